@@ -1,0 +1,1 @@
+# benchmarks: programs that print ratios; built, never run by meson test

@@ -1,0 +1,249 @@
+/* core.h — the one header other modules include from core/.
+ *
+ * Model: a BTF is a matrix B (n_lv x n_tx) of float32, row-major, one row per
+ * light/view combination and one column per texel and colour channel:
+ *   lv  = (rot * n_cam + cam) * n_led + led
+ *   col = (y * width + x) * 3 + ch
+ * so one view (rot, cam) is the contiguous block of n_led rows starting at
+ * row (rot * n_cam + cam) * n_led. Everything that streams does so by view.
+ *
+ * Errors: functions return 0 or a negative code. Our codes start at
+ * -BTF_EBASE so they never collide with -errno; btf_strerror() knows both and
+ * is thread-safe. Where the operator needs detail, a btf_error_t is filled.
+ */
+#ifndef BTF_CORE_H
+#define BTF_CORE_H
+
+#include <stddef.h>
+#include <stdint.h>
+#include <stdio.h>
+
+#define BTF_EBASE 10000
+enum btf_errcode {
+  BTF_OK = 0,
+  BTF_EINVAL = -(BTF_EBASE + 1),  /* bad argument or input value */
+  BTF_ENOMEM = -(BTF_EBASE + 2),  /* allocation failed */
+  BTF_EIO = -(BTF_EBASE + 3),     /* read/write failed */
+  BTF_EFORMAT = -(BTF_EBASE + 4), /* file exists but is not what we expect */
+  BTF_ENUMERIC = -(BTF_EBASE + 5),/* NaN/Inf, singular or ill-conditioned */
+  BTF_ENOTFOUND = -(BTF_EBASE + 6),
+  BTF_EUNSUPPORTED = -(BTF_EBASE + 7),
+  BTF_ERANGE = -(BTF_EBASE + 8),  /* size or index out of range */
+  BTF_EMISMATCH = -(BTF_EBASE + 9), /* geometries or sizes do not agree */
+  BTF_ECANCELED = -(BTF_EBASE + 10),
+  BTF_ETIMEDOUT = -(BTF_EBASE + 11),
+  BTF_EDEVICE = -(BTF_EBASE + 12),
+  BTF_EBUSY = -(BTF_EBASE + 13),
+  BTF_ESTATE = -(BTF_EBASE + 14), /* operation not valid in this state */
+  BTF_ELAST = -(BTF_EBASE + 15)
+};
+
+/* Static string for our codes; for -errno a thread-local buffer. Never NULL. */
+const char *btf_strerror(int code);
+
+/* Operator-facing detail. Every function taking a btf_error_t * accepts NULL. */
+typedef struct btf_error {
+  int code;
+  char msg[512];
+} btf_error_t;
+
+/* Fills err (if non-NULL) and returns code, so callers can
+ * `return btf_error_set(err, BTF_EINVAL, "rank %d > %d", c, n);`. */
+int btf_error_set(btf_error_t *err, int code, const char *fmt, ...)
+    __attribute__((format(printf, 3, 4)));
+
+/* ---- logging ------------------------------------------------------------
+ * Lines go to stderr. Under systemd (JOURNAL_STREAM set) each line starts
+ * with the sd-daemon "<N>" priority prefix so journald keeps the level;
+ * elsewhere "LEVEL subsys: message". Levels are per subsystem.
+ */
+enum btf_log_level {
+  BTF_LOG_ERROR = 3,
+  BTF_LOG_WARN = 4,
+  BTF_LOG_INFO = 6,
+  BTF_LOG_DEBUG = 7
+};
+/* subsys NULL sets the default for all subsystems without their own level. */
+void btf_log_set_level(const char *subsys, int level);
+/* Parses "error|warn|info|debug"; returns -1 if unknown. */
+int btf_log_level_parse(const char *s);
+int btf_log_enabled(const char *subsys, int level);
+void btf_log(int level, const char *subsys, const char *fmt, ...)
+    __attribute__((format(printf, 3, 4)));
+#define BTF_ERR(sub, ...) btf_log(BTF_LOG_ERROR, sub, __VA_ARGS__)
+#define BTF_WARN(sub, ...) btf_log(BTF_LOG_WARN, sub, __VA_ARGS__)
+#define BTF_INFO(sub, ...) btf_log(BTF_LOG_INFO, sub, __VA_ARGS__)
+#define BTF_DBG(sub, ...)                                                      \
+  do {                                                                         \
+    if (btf_log_enabled(sub, BTF_LOG_DEBUG))                                   \
+      btf_log(BTF_LOG_DEBUG, sub, __VA_ARGS__);                                \
+  } while (0)
+
+/* ---- progress -----------------------------------------------------------
+ * A one-line bar with rate and ETA, redrawn on stderr at most 10 times a
+ * second, only when stderr is a terminal (or BTF_PROGRESS=1). Not thread-safe:
+ * one owner updates it. */
+typedef struct btf_progress {
+  char label[48];
+  double total, done;
+  double t0, t_last_draw;
+  int enabled, drawn;
+} btf_progress_t;
+void btf_progress_begin(btf_progress_t *p, const char *label, double total);
+void btf_progress_update(btf_progress_t *p, double done);
+void btf_progress_end(btf_progress_t *p);
+
+/* Monotonic seconds. */
+double btf_now_s(void);
+
+/* ---- rig geometry -------------------------------------------------------
+ * Directions are unit vectors in the rig frame: z is the sample normal when
+ * the turntable is at 0, x points to azimuth 0. Rotation r turns the sample
+ * by rot_deg[r] about z; in the *sample's* frame that rotates both light and
+ * view by -rot_deg[r]. Cameras sit on an arc at azimuth 0 with inclinations
+ * (angle from the zenith) from cam_min_deg to cam_max_deg, as on the Bonn
+ * dome; LEDs sit on rings of constant inclination over the hemisphere.
+ */
+#define BTF_NAME_MAX 64
+typedef struct btf_rig {
+  char name[BTF_NAME_MAX];   /* preset name, or "custom"/"imported" */
+  int n_led, n_cam, n_rot;
+  int width, height;         /* texels */
+  int rank_c, dims_d;        /* preset defaults for training */
+  double *led_dir;           /* [n_led][3], rig frame */
+  double *cam_dir;           /* [n_cam][3], rig frame */
+  double *rot_deg;           /* [n_rot] */
+} btf_rig_t;
+
+/* Parameters a preset file gives; btf_rig_build turns them into directions. */
+typedef struct btf_rig_params {
+  char name[BTF_NAME_MAX];
+  int n_led, n_cam, n_rot;
+  int width, height;
+  int rank_c, dims_d;
+  int led_rings;             /* 0: choose automatically */
+  double led_max_incl_deg;   /* inclination of the lowest ring */
+  double cam_min_incl_deg, cam_max_incl_deg;
+  double rot_step_deg;       /* rotations at 0, step, 2*step, ... */
+} btf_rig_params_t;
+
+/* Fills p with the built-in values of preset "tiny", "small" or "paper". */
+int btf_rig_params_preset(btf_rig_params_t *p, const char *name, btf_error_t *err);
+int btf_rig_build(btf_rig_t *rig, const btf_rig_params_t *p, btf_error_t *err);
+/* Convenience: params_preset + build. config/ can also load presets from files. */
+int btf_rig_preset(btf_rig_t *rig, const char *name, btf_error_t *err);
+/* Deep copy; dst must be zeroed or freed. */
+int btf_rig_copy(btf_rig_t *dst, const btf_rig_t *src);
+void btf_rig_free(btf_rig_t *rig);
+/* 1 if equal geometry (counts, sizes, directions to 1e-9). */
+int btf_rig_equal(const btf_rig_t *a, const btf_rig_t *b);
+
+static inline int btf_rig_n_lv(const btf_rig_t *r) { return r->n_rot * r->n_cam * r->n_led; }
+static inline int btf_rig_n_tx(const btf_rig_t *r) { return r->width * r->height * 3; }
+static inline int btf_rig_n_view(const btf_rig_t *r) { return r->n_rot * r->n_cam; }
+static inline int btf_rig_lv(const btf_rig_t *r, int rot, int cam, int led) {
+  return (rot * r->n_cam + cam) * r->n_led + led;
+}
+static inline void btf_rig_lv_split(const btf_rig_t *r, int lv, int *rot, int *cam, int *led) {
+  *led = lv % r->n_led;
+  *cam = (lv / r->n_led) % r->n_cam;
+  *rot = lv / (r->n_led * r->n_cam);
+}
+static inline int btf_rig_col(const btf_rig_t *r, int x, int y, int ch) {
+  return (y * r->width + x) * 3 + ch;
+}
+/* Light and view directions of (rot, cam, led) in the sample frame. */
+void btf_rig_light_dir(const btf_rig_t *r, int rot, int led, double out[3]);
+void btf_rig_view_dir(const btf_rig_t *r, int rot, int cam, double out[3]);
+/* A stable 64-bit fingerprint of the geometry (FNV-1a over counts and
+ * directions rounded to 1e-9), printed as 16 hex digits by schedules. */
+uint64_t btf_rig_fingerprint(const btf_rig_t *r);
+
+/* JSON text of the geometry (btf.json's "rig" object); caller frees. */
+char *btf_rig_to_json(const btf_rig_t *r);
+int btf_rig_from_json(btf_rig_t *r, const char *json, btf_error_t *err);
+
+/* ---- dense BTF in memory ------------------------------------------------ */
+typedef struct btf_data {
+  btf_rig_t rig;
+  int n_lv, n_tx;
+  float *m;                  /* n_lv * n_tx, row-major, 64-byte aligned */
+  char name[BTF_NAME_MAX];
+  char *provenance_json;     /* may be NULL; owned */
+} btf_data_t;
+int btf_data_alloc(btf_data_t *b, const btf_rig_t *rig, const char *name);
+void btf_data_free(btf_data_t *b);
+static inline float *btf_data_view(btf_data_t *b, int rot, int cam) {
+  return b->m + (size_t)btf_rig_lv(&b->rig, rot, cam, 0) * b->n_tx;
+}
+
+/* 64-byte aligned allocation (for BLAS); free with btf_free. NULL on failure. */
+void *btf_alloc(size_t bytes);
+void *btf_calloc(size_t n, size_t size);
+void btf_free(void *p);
+
+/* ---- stored BTF directory (DESIGN §3) ------------------------------------
+ * NAME.btf.d/btf.json + views/r{RR}_c{CC}.exr with channels L{lll}.{R,G,B}.
+ * A writer writes each view to a temporary file and renames it; btf.json is
+ * written last (temporary + fsync + rename), so a directory without btf.json
+ * is incomplete and is refused by the reader.
+ */
+enum btf_pixel { BTF_PIXEL_HALF = 1, BTF_PIXEL_FLOAT = 2 };
+typedef struct btf_store btf_store_t;
+/* provenance_json: a JSON object text (may be NULL) stored under "provenance". */
+int btf_store_create(const char *dir, const btf_rig_t *rig, int pixel,
+                     const char *name, const char *provenance_json,
+                     btf_store_t **out, btf_error_t *err);
+/* block: n_led x n_tx floats, rows = led, as in btf_data_view. */
+int btf_store_write_view(btf_store_t *s, int rot, int cam, const float *block,
+                         btf_error_t *err);
+/* Finalises (writes btf.json once every view was written) and frees.
+ * Returns an error and leaves no btf.json if views are missing. */
+int btf_store_close(btf_store_t *s, btf_error_t *err);
+/* Frees without finalising (the directory stays incomplete). */
+void btf_store_discard(btf_store_t *s);
+int btf_store_open(const char *dir, btf_store_t **out, btf_error_t *err);
+const btf_rig_t *btf_store_rig(const btf_store_t *s);
+const char *btf_store_name(const btf_store_t *s);
+const char *btf_store_provenance(const btf_store_t *s); /* JSON text or NULL */
+int btf_store_pixel(const btf_store_t *s);
+int btf_store_read_view(btf_store_t *s, int rot, int cam, float *block,
+                        btf_error_t *err);
+/* Reads a whole stored BTF into memory. */
+int btf_store_load(const char *dir, btf_data_t *out, btf_error_t *err);
+/* Writes a whole in-memory BTF. */
+int btf_store_save(const char *dir, const btf_data_t *b, int pixel, btf_error_t *err);
+
+/* UTIA/Bonn import: src holds tv{tv}_pv{pv}/tl{tl}_pl{pl}_tv{tv}_pv{pv}.exr
+ * (angles in degrees, RGB images all of one size). Every view folder must hold
+ * the same set of light directions. Streams view by view into dst. */
+int btf_import_utia(const char *src, const char *dst, int pixel,
+                    btf_error_t *err);
+
+/* ---- factorised BTF (DESIGN §3) ------------------------------------------
+ * One multi-part EXR. Part "basis": width d, height n_lv, channel "U" FLOAT,
+ * attribute "sigma" (float vector, d), "geometry" (JSON string). Part
+ * "coefficients" (results only): width x height, channels c{kkkk}.{R,G,B}.
+ * B^ = U V with V[k][col] for col = (y*width+x)*3+ch.
+ */
+typedef struct btf_factor {
+  btf_rig_t rig;
+  int n_lv, d;
+  float *U;                  /* n_lv * d, row-major */
+  float *sigma;              /* d */
+  float *V;                  /* d * n_tx row-major, or NULL for a bare basis */
+  int n_tx;
+  char *meta_json;           /* optional JSON object text, stored as "meta" */
+} btf_factor_t;
+int btf_factor_alloc(btf_factor_t *f, const btf_rig_t *rig, int d, int with_coef);
+void btf_factor_free(btf_factor_t *f);
+/* Written to PATH.tmp, fsynced and renamed onto path. */
+int btf_factor_write(const char *path, const btf_factor_t *f, btf_error_t *err);
+int btf_factor_read(const char *path, btf_factor_t *f, btf_error_t *err);
+
+/* Small helpers shared by the file writers. */
+int btf_mkdir_p(const char *path, btf_error_t *err);
+int btf_fsync_path(const char *path);       /* fsync a file or directory */
+int btf_path_exists(const char *path);
+
+#endif

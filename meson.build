@@ -1,0 +1,38 @@
+project('btfd', 'c',
+  version : '0.1.0',
+  license : 'MIT',
+  meson_version : '>= 1.0.0',
+  default_options : ['c_std=gnu11', 'warning_level=2', 'buildtype=release',
+                     'b_ndebug=false'])
+
+cc = meson.get_compiler('c')
+add_project_arguments('-D_GNU_SOURCE', '-Wno-unused-parameter', language : 'c')
+
+m_dep = cc.find_library('m')
+thread_dep = dependency('threads')
+openblas_dep = dependency('openblas')
+lapacke_dep = dependency('lapacke')
+# The C core of OpenEXR only; the C++ half is never linked.
+openexr_pc = dependency('OpenEXR', version : '>= 3.1')
+openexr_dep = declare_dependency(
+  dependencies : [openexr_pc.partial_dependency(compile_args : true, includes : true),
+                  cc.find_library('OpenEXRCore-3_1')])
+jansson_dep = dependency('jansson')
+inih_dep = dependency('inih')
+png_dep = dependency('libpng')
+
+# Hardware backends: each optional, the simulator build needs none.
+modbus_dep = dependency('libmodbus', required : get_option('modbus'))
+gpiod_dep = dependency('libgpiod', required : get_option('gpiod'))
+aravis_dep = dependency('aravis-0.8', required : get_option('aravis'))
+usb_dep = dependency('libusb-1.0', required : get_option('usb'))
+
+top_inc = include_directories('.')
+
+subdir('core')
+subdir('config')
+subdir('solver')
+subdir('sim')
+subdir('tools')
+subdir('tests')
+subdir('bench')

@@ -1,0 +1,1 @@
+# solver/: basis learning, merge, projection, metrics

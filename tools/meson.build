@@ -1,0 +1,1 @@
+# tools/: the btf command line
