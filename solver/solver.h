@@ -1,0 +1,114 @@
+/* solver.h — the one header other modules include from solver/.
+ *
+ * Basis learning in the relative L2 metric (paper Eq. 4-5), merging of
+ * per-material bases, weighted projection, the log-space SVD baseline
+ * (Nielsen et al. 2015) and the error metrics every report uses.
+ *
+ * Matrices are float32, row-major, in the core/ layout: D is n_lv x n_tx
+ * (rows = light/view, columns = texel*3+channel). A basis U is n_lv x c,
+ * coefficients V are c x n_tx, so D ~ U V.
+ *
+ * Weights: W = 1 / max(D, eps) with eps = floor_rel * median(D) (default
+ * floor_rel = 1e-3, the same eps as the metrics in DESIGN §1), so the
+ * training objective *is* the reported mean relative error. Entries that are
+ * NaN or Inf are rejected with BTF_ENUMERIC unless mask_nonfinite is set, in
+ * which case they get weight 0 (and are counted in the result).
+ */
+#ifndef BTF_SOLVER_H
+#define BTF_SOLVER_H
+
+#include "core/core.h"
+
+/* ---- metrics (DESIGN §1) -------------------------------------------------
+ * With x the truth, xh the estimate and eps = 1e-3 * median(x):
+ *   mean_rel   = RMS over entries of (xh - x) / max(x, eps)
+ *   log_rmse   = RMS of ln max(xh, eps) - ln max(x, eps)
+ *   rel_rmse   = ||xh - x||_F / ||x||_F
+ *   median_rel = median of |xh - x| / max(x, eps)
+ *   psnr_tm    = PSNR (peak 1) of tone-mapped values t(v) = (y/(1+y))^(1/2.2),
+ *                y = max(v,0) / (4 median(x))
+ * A non-finite xh entry is counted in n_nonfinite and makes every metric
+ * +Inf (a wrong number never comes out silently). */
+typedef struct btf_metrics {
+  double mean_rel, log_rmse, rel_rmse, median_rel, psnr_tm;
+  double eps, median_x;
+  size_t n, n_nonfinite;
+} btf_metrics_t;
+
+/* Median of n floats (copies; non-finite entries ignored). NaN if none. */
+double btf_median_f(const float *x, size_t n);
+/* Whole-array metrics; median(x) computed here. */
+int btf_metrics_compute(const float *x, const float *xh, size_t n, btf_metrics_t *m);
+/* Streaming metrics for data that never fits in memory: give median(x)
+ * up front (e.g. from btf_median_f on x, or a subsample), then add blocks.
+ * median_rel is taken from a log-spaced histogram (bins 0.5% wide). */
+typedef struct btf_metrics_acc btf_metrics_acc_t;
+btf_metrics_acc_t *btf_metrics_acc_new(double median_x);
+void btf_metrics_acc_add(btf_metrics_acc_t *a, const float *x, const float *xh, size_t n);
+void btf_metrics_acc_finish(btf_metrics_acc_t *a, btf_metrics_t *m); /* frees a */
+
+/* ---- relative-L2 weighted low-rank approximation (WLRA) ------------------ */
+enum btf_wlra_method { BTF_WLRA_REFERENCE = 0, BTF_WLRA_FAST = 1 };
+
+typedef struct btf_wlra_opts {
+  int method;           /* BTF_WLRA_REFERENCE or BTF_WLRA_FAST */
+  int rank;             /* c */
+  int max_iter;         /* ALS sweeps (a sweep = V-step + U-step); default 15 */
+  double tol_rel;       /* stop when the objective's relative change < tol
+                           (0: run max_iter sweeps). Reference ignores it. */
+  double floor_rel;     /* eps = floor_rel * median(D); <= 0 means 1e-3 */
+  int mask_nonfinite;   /* 0: NaN/Inf in D is an error; 1: weight 0 */
+  uint64_t seed;        /* U starts uniform in (-1/2, 1/2) from this seed */
+  double time_limit_s;  /* 0: none */
+  FILE *trace_csv;      /* if set: "iter,time_s,objective" per sweep */
+  int progress;         /* draw a progress bar */
+} btf_wlra_opts_t;
+void btf_wlra_opts_default(btf_wlra_opts_t *o);
+
+typedef struct btf_wlra_result {
+  int n_lv, n_tx, c;
+  float *U;             /* n_lv x c, orthonormal columns */
+  float *V;             /* c x n_tx, rows mutually orthogonal, D ~ U V */
+  float *sigma;         /* c: row norms of V, descending */
+  double objective;     /* final mean relative error (RMS of W (UV - D)) */
+  int iters;
+  double seconds;
+  size_t n_masked;      /* entries given weight 0 */
+} btf_wlra_result_t;
+void btf_wlra_result_free(btf_wlra_result_t *r);
+
+int btf_wlra(const float *D, int n_lv, int n_tx, const btf_wlra_opts_t *o,
+             btf_wlra_result_t *out, btf_error_t *err);
+
+/* Weighted projection of B (n_lv x n_tx) onto basis U (n_lv x d): per column
+ * j, V[:,j] = argmin || diag(w_j) (U v - b_j) ||, w = 1/max(B, eps). V is
+ * d x n_tx, allocated by the caller. eps <= 0 means 1e-3 * median(B). */
+int btf_project_weighted(const float *U, int n_lv, int d, const float *B, int n_tx,
+                         double eps, float *V, btf_error_t *err);
+
+/* Merge per-material bases into one of d columns (paper §3, §4). U[m] is
+ * n_lv x c[m], sigma[m] its c[m] values. Writes U_out (n_lv x d, orthonormal
+ * columns) and sigma_out (d). */
+int btf_basis_merge(int n_mat, const float *const *U, const float *const *sigma,
+                    const int *c, int n_lv, int d, float *U_out, float *sigma_out,
+                    btf_error_t *err);
+
+/* ---- prior art: log-mapped SVD basis (Nielsen et al. 2015) ----------------
+ * Data are mapped to y = ln((x + eps) / (ref + eps)) with ref the per-row
+ * median over the training set; the basis is the top-d left singular
+ * vectors of the mapped training matrix. */
+typedef struct btf_logbasis {
+  int n_lv, d;
+  float *U;             /* n_lv x d */
+  float *sigma;         /* d */
+  float *ref;           /* n_lv per-row medians */
+  double eps;
+} btf_logbasis_t;
+int btf_logbasis_train(int n_mat, const float *const *D, int n_lv, int n_tx, int d,
+                       btf_logbasis_t *out, btf_error_t *err);
+/* Projects B in log space and maps back: Bh = exp(U U^T y) (ref+eps) - eps. */
+int btf_logbasis_project(const btf_logbasis_t *lb, const float *B, int n_tx, float *Bh,
+                         btf_error_t *err);
+void btf_logbasis_free(btf_logbasis_t *lb);
+
+#endif
