@@ -1,1 +1,5 @@
-# tests for tools/ (owner: tools)
+# tests for config/ and tools/
+test('config', executable('test-config', 'test-config.c',
+       include_directories : [top_inc, test_inc], dependencies : [config_dep]),
+     args : [meson.project_source_root() / 'config' / 'rigs'], suite : 'unit')
+test('cli', find_program('cli.sh'), args : [btf_exe], suite : 'unit', timeout : 300)

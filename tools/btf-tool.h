@@ -1,0 +1,70 @@
+/* btf-tool.h — what the `btf` sub-commands share: the database listing,
+ * basis training over a database, and small option helpers. */
+#ifndef BTF_TOOL_H
+#define BTF_TOOL_H
+
+#include "core/core.h"
+#include "solver/solver.h"
+
+int cmd_synth(int argc, char **argv);
+int cmd_train(int argc, char **argv);
+int cmd_project(int argc, char **argv);
+int cmd_realism(int argc, char **argv);
+int cmd_info(int argc, char **argv);
+
+/* A database is a directory of NAME.btf.d entries. The class of an entry is
+ * its name up to the last '-' ("leather-03" -> "leather"). */
+typedef struct btf_db {
+  int n;
+  char **name;   /* "leather-03" */
+  char **path;   /* "DIR/leather-03.btf.d" */
+} btf_db_t;
+/* Lists complete entries (with btf.json), sorted by name; cls (NULL: any)
+ * keeps one class, exclude (NULL-terminated list) drops names. */
+int btf_db_list(const char *dir, const char *cls, const char *const *exclude, btf_db_t *db,
+                btf_error_t *err);
+void btf_db_free(btf_db_t *db);
+/* "leather-03" -> "leather" into buf. */
+void btf_db_class_of(const char *name, char *buf, size_t n);
+
+typedef struct btf_train_opts {
+  btf_wlra_opts_t wlra;   /* rank, method, iterations, seed ... */
+  int dims;               /* d of the merged basis */
+  FILE *report;           /* per-material lines (NULL: quiet) */
+  const char *trace_dir;  /* write one CSV trace per material here (NULL: none) */
+} btf_train_opts_t;
+
+/* Trains a per-material basis for every database entry, one material in
+ * memory at a time, and merges them into d columns. out is a bare basis
+ * (V = NULL) with the entries, ranks and per-material fit errors in meta.
+ * fit_err (may be NULL) receives each material's final objective. */
+int btf_train_db(const btf_db_t *db, const btf_train_opts_t *o, btf_factor_t *out,
+                 double *fit_err, btf_error_t *err);
+
+/* Log-space SVD baseline over the same entries (all in memory). */
+int btf_train_logbasis_db(const btf_db_t *db, int d, btf_logbasis_t *out, btf_error_t *err);
+
+/* The log basis travels as a factorised EXR whose meta holds kind
+ * "log-svd", the eps and the per-row reference. rig_from: any stored BTF
+ * of the database, for the geometry. */
+int btf_logbasis_to_factor(const btf_logbasis_t *lb, const char *rig_from, btf_factor_t *f,
+                           btf_error_t *err);
+/* Returns 1 if f is a log basis (and fills lb), 0 if not, < 0 on error. */
+int btf_logbasis_from_factor(const btf_factor_t *f, btf_logbasis_t *lb, btf_error_t *err);
+
+/* Projects B onto a basis file's basis (relative-L2: weighted projection;
+ * log-SVD: log-space projection) and computes the metrics. */
+int btf_project_metrics(const btf_factor_t *basis, const btf_data_t *B, btf_metrics_t *m,
+                        btf_error_t *err);
+
+/* Reconstruction U V of B's shape, in memory: xh = U (n_lv x d) V (d x n_tx). */
+int btf_expand(const float *U, int n_lv, int d, const float *V, int n_tx, float *xh);
+
+/* Option parsing helpers: print a clear message and return -1 when bad. */
+int btf_opt_int(const char *opt, const char *v, long lo, long hi, int *out);
+int btf_opt_u64(const char *opt, const char *v, uint64_t *out);
+int btf_opt_double(const char *opt, const char *v, double lo, double hi, double *out);
+
+void btf_print_metrics(FILE *f, const char *label, const btf_metrics_t *m);
+
+#endif

@@ -1,0 +1,65 @@
+/* cmd-project.c — `btf project`: the best a basis can do for a BTF.
+ * A relative-L2 basis is fitted per texel column in the weighted metric it
+ * was trained for; a log-SVD basis in log space, as its authors do. */
+#include "tools/btf-tool.h"
+
+#include <getopt.h>
+
+int cmd_project(int argc, char **argv)
+{
+  const char *basis = NULL, *btf = NULL;
+  int json = 0;
+  static const struct option opts[] = {{"basis", required_argument, 0, 'b'},
+                                       {"btf", required_argument, 0, 'B'},
+                                       {"json", no_argument, 0, 'j'},
+                                       {"help", no_argument, 0, 'h'},
+                                       {0, 0, 0, 0}};
+  int ch;
+  while ((ch = getopt_long(argc, argv, "b:B:jh", opts, NULL)) != -1) {
+    switch (ch) {
+    case 'b': basis = optarg; break;
+    case 'B': btf = optarg; break;
+    case 'j': json = 1; break;
+    case 'h':
+      printf("usage: btf project --basis basis.exr --btf NAME.btf.d [--json]\n"
+             "Prints the held-out projection error: mean relative error, log-RMSE,\n"
+             "relative RMSE, median relative error and tone-mapped PSNR.\n");
+      return 0;
+    default: return 2;
+    }
+  }
+  if (!basis || !btf) {
+    fprintf(stderr, "btf project: --basis and --btf are required\n");
+    return 2;
+  }
+  btf_error_t err = {0};
+  btf_factor_t f;
+  btf_data_t b;
+  if (btf_factor_read(basis, &f, &err)) {
+    fprintf(stderr, "btf project: %s\n", err.msg);
+    return 1;
+  }
+  if (btf_store_load(btf, &b, &err)) {
+    fprintf(stderr, "btf project: %s\n", err.msg);
+    btf_factor_free(&f);
+    return 1;
+  }
+  btf_metrics_t m;
+  double t0 = btf_now_s();
+  int rc = btf_project_metrics(&f, &b, &m, &err);
+  if (rc) {
+    fprintf(stderr, "btf project: %s\n", err.msg[0] ? err.msg : btf_strerror(rc));
+  } else if (json) {
+    printf("{\"btf\":\"%s\",\"d\":%d,\"mean_rel\":%.6g,\"log_rmse\":%.6g,\"rel_rmse\":%.6g,"
+           "\"median_rel\":%.6g,\"psnr_tm\":%.6g}\n",
+           b.name, f.d, m.mean_rel, m.log_rmse, m.rel_rmse, m.median_rel, m.psnr_tm);
+  } else {
+    char label[256];
+    snprintf(label, sizeof label, "%s onto %s (d = %d)", b.name, basis, f.d);
+    btf_print_metrics(stdout, label, &m);
+    fprintf(stderr, "btf project: %.2f s\n", btf_now_s() - t0);
+  }
+  btf_data_free(&b);
+  btf_factor_free(&f);
+  return rc ? 1 : 0;
+}

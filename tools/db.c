@@ -1,0 +1,317 @@
+/* db.c — database listing, training over a database, shared helpers.
+ * Training keeps one material in memory at a time (80 MB at `small`), so a
+ * database of any length trains in bounded memory; only the per-material
+ * bases (n_lv x c each) are kept for the merge. */
+#include "tools/btf-tool.h"
+
+#include <cblas.h>
+#include <dirent.h>
+#include <errno.h>
+#include <jansson.h>
+#include <stdlib.h>
+#include <string.h>
+
+static int cmp_str(const void *a, const void *b)
+{
+  return strcmp(*(char *const *)a, *(char *const *)b);
+}
+
+void btf_db_class_of(const char *name, char *buf, size_t n)
+{
+  snprintf(buf, n, "%s", name);
+  char *dash = strrchr(buf, '-');
+  if (dash) *dash = 0;
+}
+
+int btf_db_list(const char *dir, const char *cls, const char *const *exclude, btf_db_t *db,
+                btf_error_t *err)
+{
+  memset(db, 0, sizeof *db);
+  DIR *d = opendir(dir);
+  if (!d) return btf_error_set(err, -errno, "database %s: %s", dir, strerror(errno));
+  char **names = NULL;
+  int n = 0, cap = 0;
+  struct dirent *e;
+  while ((e = readdir(d))) {
+    size_t len = strlen(e->d_name);
+    if (len <= 6 || strcmp(e->d_name + len - 6, ".btf.d")) continue;
+    char name[256], klass[256], json[4096];
+    snprintf(name, sizeof name, "%.*s", (int)(len - 6), e->d_name);
+    btf_db_class_of(name, klass, sizeof klass);
+    if (cls && strcmp(cls, klass)) continue;
+    int skip = 0;
+    for (int i = 0; exclude && exclude[i]; i++)
+      if (!strcmp(exclude[i], name)) skip = 1;
+    snprintf(json, sizeof json, "%s/%s/btf.json", dir, e->d_name);
+    if (skip) continue;
+    if (!btf_path_exists(json)) {
+      BTF_WARN("db", "%s/%s is incomplete (no btf.json): skipped", dir, e->d_name);
+      continue;
+    }
+    if (n == cap) {
+      cap = cap ? 2 * cap : 16;
+      names = realloc(names, cap * sizeof *names);
+    }
+    names[n++] = strdup(name);
+  }
+  closedir(d);
+  if (!n) {
+    free(names);
+    return btf_error_set(err, BTF_ENOTFOUND, "database %s: no %s entries", dir,
+                         cls ? cls : "complete");
+  }
+  qsort(names, n, sizeof *names, cmp_str);
+  db->n = n;
+  db->name = names;
+  db->path = calloc(n, sizeof *db->path);
+  for (int i = 0; i < n; i++) {
+    size_t l = strlen(dir) + strlen(names[i]) + 16;
+    db->path[i] = malloc(l);
+    snprintf(db->path[i], l, "%s/%s.btf.d", dir, names[i]);
+  }
+  return 0;
+}
+
+void btf_db_free(btf_db_t *db)
+{
+  for (int i = 0; i < db->n; i++) {
+    free(db->name[i]);
+    free(db->path[i]);
+  }
+  free(db->name);
+  free(db->path);
+  memset(db, 0, sizeof *db);
+}
+
+int btf_train_db(const btf_db_t *db, const btf_train_opts_t *o, btf_factor_t *out,
+                 double *fit_err, btf_error_t *err)
+{
+  int rc = 0, n = db->n;
+  float **U = calloc(n, sizeof *U), **S = calloc(n, sizeof *S);
+  int *c = calloc(n, sizeof *c);
+  btf_rig_t rig = {0};
+  json_t *mats = json_array();
+  int n_lv = 0;
+  memset(out, 0, sizeof *out);
+  for (int i = 0; i < n && !rc; i++) {
+    btf_data_t b;
+    rc = btf_store_load(db->path[i], &b, err);
+    if (rc) break;
+    if (i == 0) {
+      btf_rig_copy(&rig, &b.rig);
+      n_lv = b.n_lv;
+    } else if (!btf_rig_equal(&rig, &b.rig)) {
+      rc = btf_error_set(err, BTF_EMISMATCH, "%s: rig geometry differs from %s", db->name[i],
+                         db->name[0]);
+      btf_data_free(&b);
+      break;
+    }
+    btf_wlra_opts_t wo = o->wlra;
+    FILE *trace = NULL;
+    if (o->trace_dir) {
+      char p[4096];
+      snprintf(p, sizeof p, "%s/%s.csv", o->trace_dir, db->name[i]);
+      trace = fopen(p, "w");
+      wo.trace_csv = trace;
+    }
+    btf_wlra_result_t r;
+    double t0 = btf_now_s();
+    rc = btf_wlra(b.m, b.n_lv, b.n_tx, &wo, &r, err);
+    if (trace) fclose(trace);
+    btf_data_free(&b);
+    if (rc) break;
+    U[i] = r.U;
+    S[i] = r.sigma;
+    c[i] = r.c;
+    r.U = r.sigma = NULL;
+    if (fit_err) fit_err[i] = r.objective;
+    if (o->report)
+      fprintf(o->report, "  %-14s rank %d: fit error (mean relative) %.4f, %d sweeps, %.1f s\n",
+              db->name[i], r.c, r.objective, r.iters, btf_now_s() - t0);
+    json_array_append_new(mats, json_pack("{s:s,s:i,s:f,s:i}", "name", db->name[i], "rank",
+                                          r.c, "fit_mean_rel", r.objective, "sweeps", r.iters));
+    btf_wlra_result_free(&r);
+  }
+  if (!rc) {
+    int total = 0;
+    for (int i = 0; i < n; i++) total += c[i];
+    int d = o->dims < total ? o->dims : total;
+    if (d < o->dims)
+      BTF_WARN("train", "only %d basis columns in all; merged basis has d = %d, not %d", total,
+               d, o->dims);
+    rc = btf_factor_alloc(out, &rig, d, 0);
+    if (!rc)
+      rc = btf_basis_merge(n, (const float *const *)U, (const float *const *)S, c, n_lv, d,
+                           out->U, out->sigma, err);
+    if (!rc) {
+      json_t *meta = json_pack("{s:s,s:s,s:i,s:i,s:o}", "kind", "relative-l2", "method",
+                               o->wlra.method == BTF_WLRA_REFERENCE ? "reference" : "fast",
+                               "rank", o->wlra.rank, "dims", d, "materials", mats);
+      mats = NULL;
+      out->meta_json = json_dumps(meta, JSON_COMPACT);
+      json_decref(meta);
+    } else {
+      btf_factor_free(out);
+    }
+  }
+  json_decref(mats);
+  for (int i = 0; i < n; i++) {
+    free(U[i]);
+    free(S[i]);
+  }
+  free(U);
+  free(S);
+  free(c);
+  btf_rig_free(&rig);
+  return rc;
+}
+
+int btf_train_logbasis_db(const btf_db_t *db, int d, btf_logbasis_t *out, btf_error_t *err)
+{
+  btf_data_t *b = calloc(db->n, sizeof *b);
+  const float **D = calloc(db->n, sizeof *D);
+  int rc = 0, k = 0;
+  for (; k < db->n && !rc; k++) {
+    rc = btf_store_load(db->path[k], &b[k], err);
+    if (rc) break;
+    D[k] = b[k].m;
+    if (k && (b[k].n_lv != b[0].n_lv || b[k].n_tx != b[0].n_tx))
+      rc = btf_error_set(err, BTF_EMISMATCH, "%s: size differs from %s", db->name[k],
+                         db->name[0]);
+  }
+  if (!rc) rc = btf_logbasis_train(db->n, D, b[0].n_lv, b[0].n_tx, d, out, err);
+  for (int i = 0; i < db->n; i++) btf_data_free(&b[i]);
+  free(b);
+  free(D);
+  return rc;
+}
+
+int btf_expand(const float *U, int n_lv, int d, const float *V, int n_tx, float *xh)
+{
+  cblas_sgemm(CblasRowMajor, CblasNoTrans, CblasNoTrans, n_lv, n_tx, d, 1.0f, U, d, V, n_tx,
+              0.0f, xh, n_tx);
+  return 0;
+}
+
+int btf_opt_int(const char *opt, const char *v, long lo, long hi, int *out)
+{
+  char *end;
+  errno = 0;
+  long x = strtol(v ? v : "", &end, 10);
+  if (!v || errno || end == v || *end || x < lo || x > hi) {
+    fprintf(stderr, "btf: %s needs a whole number in [%ld, %ld], not '%s'\n", opt, lo, hi,
+            v ? v : "");
+    return -1;
+  }
+  *out = (int)x;
+  return 0;
+}
+
+int btf_opt_u64(const char *opt, const char *v, uint64_t *out)
+{
+  char *end;
+  errno = 0;
+  unsigned long long x = strtoull(v ? v : "", &end, 0);
+  if (!v || errno || end == v || *end || *v == '-') {
+    fprintf(stderr, "btf: %s needs a non-negative whole number, not '%s'\n", opt, v ? v : "");
+    return -1;
+  }
+  *out = x;
+  return 0;
+}
+
+int btf_opt_double(const char *opt, const char *v, double lo, double hi, double *out)
+{
+  char *end;
+  errno = 0;
+  double x = strtod(v ? v : "", &end);
+  if (!v || errno || end == v || *end || !(x >= lo && x <= hi)) {
+    fprintf(stderr, "btf: %s needs a number in [%g, %g], not '%s'\n", opt, lo, hi, v ? v : "");
+    return -1;
+  }
+  *out = x;
+  return 0;
+}
+
+void btf_print_metrics(FILE *f, const char *label, const btf_metrics_t *m)
+{
+  fprintf(f,
+          "%s: mean relative error %.4f, log-RMSE %.4f, relative RMSE %.4f, "
+          "median relative error %.4f, tone-mapped PSNR %.2f dB\n",
+          label, m->mean_rel, m->log_rmse, m->rel_rmse, m->median_rel, m->psnr_tm);
+}
+
+int btf_logbasis_to_factor(const btf_logbasis_t *lb, const char *rig_from, btf_factor_t *f,
+                           btf_error_t *err)
+{
+  btf_store_t *s;
+  int rc = btf_store_open(rig_from, &s, err);
+  if (rc) return rc;
+  rc = btf_factor_alloc(f, btf_store_rig(s), lb->d, 0);
+  btf_store_discard(s);
+  if (rc) return btf_error_set(err, rc, "log basis: out of memory");
+  memcpy(f->U, lb->U, sizeof(float) * lb->n_lv * lb->d);
+  memcpy(f->sigma, lb->sigma, sizeof(float) * lb->d);
+  json_t *ref = json_array();
+  for (int i = 0; i < lb->n_lv; i++) json_array_append_new(ref, json_real(lb->ref[i]));
+  json_t *meta = json_pack("{s:s,s:f,s:o}", "kind", "log-svd", "log_eps", lb->eps, "log_ref", ref);
+  f->meta_json = json_dumps(meta, JSON_COMPACT | JSON_REAL_PRECISION(9));
+  json_decref(meta);
+  return 0;
+}
+
+int btf_logbasis_from_factor(const btf_factor_t *f, btf_logbasis_t *lb, btf_error_t *err)
+{
+  memset(lb, 0, sizeof *lb);
+  if (!f->meta_json) return 0;
+  json_t *meta = json_loads(f->meta_json, 0, NULL);
+  const char *kind = NULL;
+  json_t *ref = NULL;
+  double eps = 0;
+  if (!meta || json_unpack(meta, "{s:s}", "kind", &kind) || strcmp(kind, "log-svd")) {
+    json_decref(meta);
+    return 0;
+  }
+  if (json_unpack(meta, "{s:F,s:o}", "log_eps", &eps, "log_ref", &ref) || !json_is_array(ref) ||
+      (int)json_array_size(ref) != f->n_lv) {
+    json_decref(meta);
+    return btf_error_set(err, BTF_EFORMAT, "log basis: meta lacks log_eps or an n_lv log_ref");
+  }
+  lb->n_lv = f->n_lv;
+  lb->d = f->d;
+  lb->eps = eps;
+  lb->U = malloc(sizeof(float) * f->n_lv * f->d);
+  lb->sigma = malloc(sizeof(float) * f->d);
+  lb->ref = malloc(sizeof(float) * f->n_lv);
+  memcpy(lb->U, f->U, sizeof(float) * f->n_lv * f->d);
+  memcpy(lb->sigma, f->sigma, sizeof(float) * f->d);
+  for (int i = 0; i < f->n_lv; i++) lb->ref[i] = (float)json_number_value(json_array_get(ref, i));
+  json_decref(meta);
+  return 1;
+}
+
+int btf_project_metrics(const btf_factor_t *basis, const btf_data_t *B, btf_metrics_t *m,
+                        btf_error_t *err)
+{
+  if (basis->n_lv != B->n_lv)
+    return btf_error_set(err, BTF_EMISMATCH, "basis has %d light/view rows, the BTF %d",
+                         basis->n_lv, B->n_lv);
+  size_t n = (size_t)B->n_lv * B->n_tx;
+  float *xh = btf_alloc(n * sizeof(float));
+  if (!xh) return btf_error_set(err, BTF_ENOMEM, "projection: out of memory");
+  btf_logbasis_t lb;
+  int rc = btf_logbasis_from_factor(basis, &lb, err);
+  if (rc == 1) {
+    rc = btf_logbasis_project(&lb, B->m, B->n_tx, xh, err);
+    btf_logbasis_free(&lb);
+  } else if (rc == 0) {
+    float *V = btf_alloc(sizeof(float) * basis->d * B->n_tx);
+    rc = V ? btf_project_weighted(basis->U, B->n_lv, basis->d, B->m, B->n_tx, 0, V, err)
+           : btf_error_set(err, BTF_ENOMEM, "projection: out of memory");
+    if (!rc) btf_expand(basis->U, B->n_lv, basis->d, V, B->n_tx, xh);
+    btf_free(V);
+  }
+  if (!rc) rc = btf_metrics_compute(B->m, xh, n, m);
+  btf_free(xh);
+  return rc;
+}
