@@ -209,6 +209,7 @@ int btf_logbasis_train(int n_mat, const float *const *D, int n_lv, int n_tx, int
                              m, i / n_tx, i % n_tx, (double)D[m][i]);
   }
 
+  const double t_start = btf_now_s();
   int rc = 0;
   double *G = NULL, *W = NULL, *w = NULL, *Ud = NULL, *blk = NULL, *lref = NULL;
   float *row = NULL;
@@ -284,6 +285,7 @@ int btf_logbasis_train(int n_mat, const float *const *D, int n_lv, int n_tx, int
       }
   }
 
+  const double t_gram = btf_now_s();
   /* Top k eigenpairs. G holds the upper triangle of a row-major matrix,
    * i.e. the lower triangle of the same column-major one: calling LAPACKE in
    * column-major order spares it a transposed copy of G. Eigenvalues come
@@ -305,6 +307,8 @@ int btf_logbasis_train(int n_mat, const float *const *D, int n_lv, int n_tx, int
                        (int)info, (int)found, k);
     goto fail;
   }
+  BTF_DBG(SUB, "Gram %d x %d: %.2f s to here, eigensolver %.2f s", msz, msz,
+          t_gram - t_start, btf_now_s() - t_gram);
   for (int a = 0, b = k - 1; a < b; a++, b--) {
     double t = w[a]; w[a] = w[b]; w[b] = t;
   }
@@ -375,8 +379,8 @@ int btf_logbasis_train(int n_mat, const float *const *D, int n_lv, int n_tx, int
   out->n_lv = n_lv;
   out->d = rank;
   out->eps = eps;
-  BTF_DBG(SUB, "trained d=%d on %d x %d, eps %.3g, sigma %.4g..%.4g", rank, n_lv, N, eps,
-          sqrt(w[0]), sqrt(w[rank - 1]));
+  BTF_DBG(SUB, "trained d=%d on %d x %d in %.2f s, eps %.3g, sigma %.4g..%.4g", rank, n_lv,
+          N, btf_now_s() - t_start, eps, sqrt(w[0]), sqrt(w[rank - 1]));
   goto done;
 
 fail:
