@@ -92,6 +92,12 @@ int btf_project_weighted(const float *U, int n_lv, int d, const float *B, int n_
 int btf_basis_merge(int n_mat, const float *const *U, const float *const *sigma,
                     const int *c, int n_lv, int d, float *U_out, float *sigma_out,
                     btf_error_t *err);
+/* (added by solver) As btf_basis_merge, which uses pow_sigma = 1: each
+ * material's columns are weighted by sigma^pow_sigma, normalised to unit
+ * Frobenius norm per material (merge.c). d > sum c is BTF_ERANGE. */
+int btf_basis_merge_pow(int n_mat, const float *const *U, const float *const *sigma,
+                        const int *c, int n_lv, int d, double pow_sigma, float *U_out,
+                        float *sigma_out, btf_error_t *err);
 
 /* ---- prior art: log-mapped SVD basis (Nielsen et al. 2015) ----------------
  * Data are mapped to y = ln((x + eps) / (ref + eps)) with ref the per-row

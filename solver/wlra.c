@@ -1,6 +1,101 @@
-/* wlra.c — placeholder; the solver lands in the next commit. */
-#include "solver/solver.h"
+/* wlra.c — relative-L2 weighted low-rank approximation (paper Eq. 4-5).
+ *
+ * Model: minimise ||W o (U V - D)||_F over U (m x c), V (c x n), with
+ *   W = 1 / max(D, eps),  eps = floor_rel * median(D)   (floor_rel 1e-3),
+ * W = 0 where D is NaN/Inf (only with mask_nonfinite; else BTF_ENUMERIC).
+ * The reported objective is RMS over the weighted (finite) entries of
+ * W o (UV - D): the mean relative error of DESIGN §1.
+ * Floor fallbacks: if median(D) <= 0 (mostly zero/negative data) eps =
+ * floor_rel * max|D|; if D is all zero, eps = 1 (nothing to fit, V = 0).
+ * Internally D is read in units of eps/floor_rel (wlra-private.h), so every
+ * weight is <= 1/floor_rel and float32 cannot overflow whatever D's units.
+ *
+ * Rank: c > min(m, n) is clamped to min(m, n) (logged; result.c says so),
+ * since more columns cannot lower the objective and make every solve
+ * singular.
+ *
+ * REFERENCE (the paper's seed, kept exact): U uniform in (-1/2, 1/2) from a
+ * splitmix64 stream of opts.seed (53-bit mantissa, open interval); V = 0 at
+ * iteration 0. A sweep = V-step then U-step, each an exact weighted least
+ * squares per column / per row in float64, solved by Householder QR (dgels)
+ * of diag(w) U, never by normal equations. If QR shows rank deficiency
+ * (min |R_kk| < 1e-12 max |R_kk|) that system is re-solved by dgelsy
+ * (pivoted QR, rcond 1e-12): the minimum-norm solution. Exactly max_iter
+ * sweeps; tol_rel is ignored. Cost per sweep 4 m n c^2 flops in
+ * BLAS-2-heavy small QRs.
+ *
+ * FAST: same alternation, same weights, same exact per-column optimum, but
+ *  - Grams batched: G = (W o W)^T KR(U) with KR the row-wise Kronecker
+ *    (symmetric half, p = c(c+1)/2), one SGEMM per block: 2 m n p flops per
+ *    half-sweep instead of 2 m n c^2 in tiny QRs; RHS (W o W o D)^T U.
+ *  - float32 GEMM: each Gram entry is a sum of nonnegative weights times
+ *    u_a u_b, so its float32 error is bounded by ~sqrt(K) eps32
+ *    sqrt(G_aa G_bb): small relative to the Jacobi-scaled matrix. Each
+ *    system is Jacobi-scaled, Cholesky-factored (dpotrf) in float64 and its
+ *    rcond estimated (dpocon). Rule: rcond < 1e-4 (TAU32) -> that column's
+ *    Gram and RHS are rebuilt in float64 (dsyrk) and solved again; a float64
+ *    system with rcond < 1e-12 (TAU64) or a failed Cholesky gets a ridge
+ *    delta*I on the scaled matrix, delta = 1e-10, x100 until it passes:
+ *    the ridge limit of the minimum-norm solution (rank-deficient data).
+ *    A coefficient whose weighted column is exactly zero is set to 0.
+ *  - rebalancing, which does not change U V: QR of U after each U-step and
+ *    LQ of V after each V-step keep the Grams as well conditioned as the
+ *    weights allow (fewer float64 rebuilds).
+ *  - initialisation: closed-form rank-one weight approximation
+ *    W ~ a b^T (two-way additive fit of ln W, exact for rank-one D), for
+ *    which the weighted problem is the plain truncated SVD of
+ *    diag(a) D diag(b); computed by a randomised range finder (c+8
+ *    columns, 2 power iterations, float32 SGEMM streamed over row blocks,
+ *    float64 QR/SVD of the thin factors).
+ *  - stop when the objective's relative decrease falls below tol_rel.
+ * Output for both: U = Q (QR of U), SVD of R V = P S Z^T -> U <- Q P,
+ * V <- S Z^T, sigma = S descending: orthonormal U, orthogonal rows of V.
+ *
+ * Blocks and memory (floats of 4 bytes unless said; D itself not counted):
+ *   V-step: KR(U) cached whole if m p <= 2^26 (256 MB) else 1024 x p per
+ *     row block; Gram block 512 x p; Q, Q o D blocks 2 x 1024 x 512.
+ *   U-step: KR(V^T) cached if n p <= 2^26 else 1024 x p; Gram block 512 x p.
+ *   U, V in float64: 8 (m + n) c bytes; float copies 4 (m + n) c.
+ *   Rebuilds: a float64 m x c (V-step) or n x c (U-step) scratch.
+ * paper (m 26136, n 49152, c 256, p 32896): KR block 135 MB, Gram 67 MB,
+ *   U/V 0.23 GB, so ~0.5 GB beside the 5.1 GB of D; 2 m n p = 8.5e13 flop
+ *   per half-sweep, 1.7e14 per sweep.
+ * DESIGN §7: the V-step is local to a column (texel) block; the U-step's
+ * column sums are the reductions (btf_wlra__ustep_accum, then _solve).
+ *
+ * Measurements (bench-wlra, synthetic HDR rank-40 + 1% noise, m 26136,
+ * n 768, c 32, this 2-vCPU machine): see MEASURED below.
+ */
+#include "solver/wlra-private.h"
+
+#include <cblas.h>
+#include <lapacke.h>
+#include <math.h>
+#include <stdlib.h>
 #include <string.h>
+
+/* MEASURED (filled in from bench runs):
+ */
+
+#define VB_ROWS 1024  /* V-step: rows per GEMM (K dimension) */
+#define VB_COLS 512   /* V-step: columns per Gram block */
+#define UB_ROWS 512   /* U-step: rows per Gram block */
+#define UB_COLS 1024  /* U-step: columns per GEMM (K dimension) */
+#define KR_CACHE_FLOATS ((size_t)1 << 26)
+
+/* ---- PRNG: splitmix64 (Steele, Lea, Flood 2014) ------------------------- */
+static uint64_t sm64(uint64_t *s)
+{
+  uint64_t z = (*s += 0x9e3779b97f4a7c15ULL);
+  z = (z ^ (z >> 30)) * 0xbf58476d1ce4e5b9ULL;
+  z = (z ^ (z >> 27)) * 0x94d049bb133111ebULL;
+  return z ^ (z >> 31);
+}
+/* Uniform in the open interval (-1/2, 1/2). */
+static double sm64_centred(uint64_t *s)
+{
+  return ((double)(sm64(s) >> 11) + 0.5) * 0x1.0p-53 - 0.5;
+}
 
 void btf_wlra_opts_default(btf_wlra_opts_t *o)
 {
@@ -8,6 +103,1071 @@ void btf_wlra_opts_default(btf_wlra_opts_t *o)
   o->method = BTF_WLRA_FAST;
   o->rank = 32;
   o->max_iter = 15;
+  o->tol_rel = 1e-4;
   o->floor_rel = 1e-3;
   o->seed = 1;
+}
+
+void btf_wlra_result_free(btf_wlra_result_t *r)
+{
+  if (!r)
+    return;
+  btf_free(r->U);
+  btf_free(r->V);
+  btf_free(r->sigma);
+  memset(r, 0, sizeof *r);
+}
+
+/* ---- median ------------------------------------------------------------- */
+static float qselect(float *a, size_t n, size_t k)
+{
+  size_t lo = 0, hi = n - 1;
+  while (lo < hi) {
+    float piv = a[lo + (hi - lo) / 2];
+    size_t i = lo, j = hi;
+    while (i <= j) {
+      while (a[i] < piv) i++;
+      while (a[j] > piv) j--;
+      if (i <= j) {
+        float t = a[i]; a[i] = a[j]; a[j] = t;
+        i++;
+        if (j == 0) break;
+        j--;
+      }
+    }
+    if (k <= j) hi = j;
+    else if (k >= i) lo = i;
+    else return a[k];
+  }
+  return a[k];
+}
+
+double btf_wlra__median(const float *x, size_t n)
+{
+  size_t stride = 1;
+  if (n > ((size_t)1 << 25))
+    stride = n >> 24;
+  size_t cap = n / stride + 1, k = 0;
+  float *buf = malloc(cap * sizeof *buf);
+  if (!buf)
+    return NAN;
+  for (size_t i = 0; i < n; i += stride)
+    if (isfinite(x[i]))
+      buf[k++] = x[i];
+  double med = NAN;
+  if (k) {
+    float hiv = qselect(buf, k, k / 2);
+    if (k % 2) {
+      med = hiv;
+    } else {
+      float lov = buf[0]; /* max of the lower half */
+      for (size_t i = 1; i < k / 2; i++)
+        if (buf[i] > lov) lov = buf[i];
+      med = 0.5 * ((double)lov + hiv);
+    }
+  }
+  free(buf);
+  return med;
+}
+
+/* ---- weights of a block ------------------------------------------------- */
+/* Q = w^2, QD = w^2 d^ for rows [i0, i0+nr) x cols [j0, j0+nc), nr x nc
+ * row-major. float32: w <= 1/floor_hat, w^2 d^ <= 1/floor_hat. */
+static void fill_q(const btf_wlra__prob_t *P, int i0, int nr, int j0, int nc,
+                   float *Q, float *QD)
+{
+  const float inv = (float)P->inv_scale, fl = (float)P->floor_hat;
+  for (int r = 0; r < nr; r++) {
+    const float *d = P->D + (size_t)(i0 + r) * P->ldd + j0;
+    float *q = Q + (size_t)r * nc, *qd = QD + (size_t)r * nc;
+    for (int j = 0; j < nc; j++) {
+      float x = d[j];
+      if (!isfinite(x)) {
+        q[j] = qd[j] = 0.f;
+        continue;
+      }
+      float dh = x * inv, w = 1.f / fmaxf(dh, fl);
+      q[j] = w * w;
+      qd[j] = w * w * dh;
+    }
+  }
+}
+
+/* w^ and d^ of one entry in float64; 0 weight for non-finite. */
+static inline void entry_wd(const btf_wlra__prob_t *P, float x, double *w, double *dh)
+{
+  if (!isfinite(x)) {
+    *w = 0;
+    *dh = 0;
+    return;
+  }
+  *dh = (double)x * P->inv_scale;
+  *w = 1.0 / fmax(*dh, P->floor_hat);
+}
+
+/* Khatri-Rao rows: kr[r] = upper triangle of f_r f_r^T. */
+static void build_kr(const float *F, int nr, int c, float *kr)
+{
+  size_t p = btf_wlra__p(c);
+  for (int r = 0; r < nr; r++) {
+    const float *f = F + (size_t)r * c;
+    float *o = kr + (size_t)r * p;
+    for (int a = 0; a < c; a++) {
+      float fa = f[a];
+      for (int b = a; b < c; b++)
+        *o++ = fa * f[b];
+    }
+  }
+}
+
+/* ---- small SPD solves ---------------------------------------------------- */
+typedef struct solve_ws {
+  int c;
+  double *A, *As, *b, *s, *work;
+  int *iwork;
+} solve_ws_t;
+
+static int solve_ws_init(solve_ws_t *w, int c)
+{
+  w->c = c;
+  w->A = malloc(sizeof(double) * ((size_t)2 * c * c + 6 * (size_t)c));
+  w->iwork = malloc(sizeof(int) * (size_t)c);
+  if (!w->A || !w->iwork) {
+    free(w->A);
+    free(w->iwork);
+    return BTF_ENOMEM;
+  }
+  w->As = w->A + (size_t)c * c;
+  w->b = w->As + (size_t)c * c;
+  w->s = w->b + c;
+  w->work = w->s + c;
+  return 0;
+}
+static void solve_ws_free(solve_ws_t *w)
+{
+  free(w->A);
+  free(w->iwork);
+}
+
+/* Solves w->A v = w->b (A: lower triangle, column-major, full c x c
+ * storage). Jacobi scaling, float64 Cholesky, rcond check against tau.
+ * Returns 1 if the system is not trusted at tau and ridge is 0 (caller
+ * rebuilds in float64); with ridge set, regularises instead and returns 0.
+ * A coefficient with a zero diagonal is set to 0. */
+static int spd_solve(solve_ws_t *w, double *v, double tau, int ridge,
+                     btf_wlra__stats_t *st)
+{
+  const int c = w->c;
+  double *A = w->A, *b = w->b, *s = w->s;
+  double maxd = 0;
+  for (int a = 0; a < c; a++) {
+    double d = A[a + (size_t)a * c];
+    if (!isfinite(d))
+      return ridge ? (memset(v, 0, sizeof(double) * c), 0) : 1;
+    if (d > maxd) maxd = d;
+  }
+  st->n_solve++;
+  if (!(maxd > 0)) {
+    memset(v, 0, sizeof(double) * c);
+    return 0;
+  }
+  for (int a = 0; a < c; a++) {
+    double d = A[a + (size_t)a * c];
+    s[a] = d > 0 ? 1.0 / sqrt(d) : 0.0;
+  }
+  for (int jb = 0; jb < c; jb++)
+    for (int ia = jb; ia < c; ia++)
+      A[ia + (size_t)jb * c] *= s[ia] * s[jb];
+  for (int a = 0; a < c; a++) {
+    if (s[a] == 0) { /* unidentifiable coefficient: decouple, v_a = 0 */
+      for (int k = 0; k < c; k++) {
+        if (k >= a) A[k + (size_t)a * c] = 0;
+        else A[a + (size_t)k * c] = 0;
+      }
+      A[a + (size_t)a * c] = 1;
+    }
+    b[a] *= s[a];
+  }
+  /* 1-norm of the symmetric matrix from its lower triangle. */
+  double anorm = 0;
+  for (int j = 0; j < c; j++) {
+    double cs = 0;
+    for (int i = 0; i < c; i++)
+      cs += fabs(i >= j ? A[i + (size_t)j * c] : A[j + (size_t)i * c]);
+    if (cs > anorm) anorm = cs;
+  }
+  memcpy(w->As, A, sizeof(double) * c * c);
+  double delta = 0;
+  for (;;) {
+    double rcond = 0;
+    lapack_int info = LAPACKE_dpotrf_work(LAPACK_COL_MAJOR, 'L', c, A, c);
+    if (info == 0)
+      info = LAPACKE_dpocon_work(LAPACK_COL_MAJOR, 'L', c, A, c, anorm + delta,
+                                 &rcond, w->work, w->iwork);
+    if (info == 0 && rcond >= tau)
+      break;
+    if (!ridge)
+      return 1;
+    delta = delta == 0 ? 1e-10 : delta * 100;
+    if (delta > 1e2) { /* cannot happen for a finite PSD matrix; stay finite */
+      memset(v, 0, sizeof(double) * c);
+      return 0;
+    }
+    if (delta == 1e-10) st->n_ridge++;
+    memcpy(A, w->As, sizeof(double) * c * c);
+    for (int a = 0; a < c; a++)
+      A[a + (size_t)a * c] += delta;
+  }
+  LAPACKE_dpotrs_work(LAPACK_COL_MAJOR, 'L', c, 1, A, c, b, c);
+  for (int a = 0; a < c; a++)
+    v[a] = s[a] * b[a];
+  return 0;
+}
+
+static void unpack_f32(solve_ws_t *w, const float *gp, const float *rf)
+{
+  const int c = w->c;
+  size_t k = 0;
+  for (int a = 0; a < c; a++)
+    for (int b = a; b < c; b++)
+      w->A[b + (size_t)a * c] = gp[k++]; /* (row b >= col a): lower */
+  for (int a = 0; a < c; a++)
+    w->b[a] = rf[a];
+}
+
+/* float64 Gram of Z (K x c row-major) = Z^T Z into w->A (lower), rhs Z^T y. */
+static void gram64(solve_ws_t *w, const double *Z, const double *y, int K)
+{
+  const int c = w->c;
+  cblas_dsyrk(CblasColMajor, CblasLower, CblasNoTrans, c, K, 1.0, Z, c, 0.0, w->A, c);
+  cblas_dgemv(CblasColMajor, CblasNoTrans, c, K, 1.0, Z, c, y, 1, 0.0, w->b, 1);
+}
+
+/* ---- V-step -------------------------------------------------------------- */
+int btf_wlra__vstep(const btf_wlra__prob_t *P, int c, const double *U, double *V,
+                    int j0, int j1, btf_wlra__stats_t *st)
+{
+  const int m = P->m, n = P->n;
+  const size_t p = btf_wlra__p(c);
+  const int cache = (size_t)m * p <= KR_CACHE_FLOATS;
+  const int nbmax = j1 - j0 < VB_COLS ? j1 - j0 : VB_COLS;
+  const int mbmax = m < VB_ROWS ? m : VB_ROWS;
+  int rc = 0;
+  solve_ws_t sw = {0};
+  float *Uf = btf_alloc(sizeof(float) * (size_t)m * c);
+  float *KR = btf_alloc(sizeof(float) * (cache ? (size_t)m : (size_t)mbmax) * p);
+  float *G = btf_alloc(sizeof(float) * (size_t)nbmax * p);
+  float *R = btf_alloc(sizeof(float) * (size_t)nbmax * c);
+  float *Q = btf_alloc(sizeof(float) * (size_t)mbmax * nbmax * 2);
+  double *Z = NULL, *y = NULL, *v = malloc(sizeof(double) * c);
+  if (!Uf || !KR || !G || !R || !Q || !v || solve_ws_init(&sw, c)) {
+    rc = BTF_ENOMEM;
+    goto out;
+  }
+  float *QD = Q + (size_t)mbmax * nbmax;
+  for (size_t k = 0; k < (size_t)m * c; k++)
+    Uf[k] = (float)U[k];
+  if (cache)
+    build_kr(Uf, m, c, KR);
+  for (int jb = j0; jb < j1; jb += VB_COLS) {
+    int nc = j1 - jb < VB_COLS ? j1 - jb : VB_COLS;
+    memset(G, 0, sizeof(float) * nc * p);
+    memset(R, 0, sizeof(float) * nc * c);
+    for (int ib = 0; ib < m; ib += VB_ROWS) {
+      int nr = m - ib < VB_ROWS ? m - ib : VB_ROWS;
+      const float *kr = KR + (size_t)ib * p;
+      if (!cache) {
+        build_kr(Uf + (size_t)ib * c, nr, c, KR);
+        kr = KR;
+      }
+      fill_q(P, ib, nr, jb, nc, Q, QD);
+      cblas_sgemm(CblasRowMajor, CblasTrans, CblasNoTrans, nc, (int)p, nr, 1.f, Q, nc,
+                  kr, (int)p, 1.f, G, (int)p);
+      cblas_sgemm(CblasRowMajor, CblasTrans, CblasNoTrans, nc, c, nr, 1.f, QD, nc,
+                  Uf + (size_t)ib * c, c, 1.f, R, c);
+      st->flops += 2.0 * nc * nr * (double)(p + c);
+    }
+    for (int jj = 0; jj < nc; jj++) {
+      int j = jb + jj;
+      unpack_f32(&sw, G + (size_t)jj * p, R + (size_t)jj * c);
+      if (spd_solve(&sw, v, BTF_WLRA__TAU32, 0, st)) {
+        /* Ill-conditioned in float32: rebuild this column in float64. */
+        if (!Z) {
+          Z = malloc(sizeof(double) * (size_t)m * c);
+          y = malloc(sizeof(double) * (size_t)m);
+          if (!Z || !y) {
+            rc = BTF_ENOMEM;
+            goto out;
+          }
+        }
+        for (int i = 0; i < m; i++) {
+          double w, dh;
+          entry_wd(P, P->D[(size_t)i * P->ldd + j], &w, &dh);
+          for (int a = 0; a < c; a++)
+            Z[(size_t)i * c + a] = w * U[(size_t)i * c + a];
+          y[i] = w * dh;
+        }
+        gram64(&sw, Z, y, m);
+        st->n_refine64++;
+        spd_solve(&sw, v, BTF_WLRA__TAU64, 1, st);
+      }
+      for (int a = 0; a < c; a++)
+        V[(size_t)a * n + j] = v[a];
+    }
+  }
+out:
+  btf_free(Uf);
+  btf_free(KR);
+  btf_free(G);
+  btf_free(R);
+  btf_free(Q);
+  free(Z);
+  free(y);
+  free(v);
+  solve_ws_free(&sw);
+  return rc;
+}
+
+/* ---- U-step -------------------------------------------------------------- */
+void btf_wlra__ustep_accum(const btf_wlra__prob_t *P, int c, const float *Vt,
+                           const float *krV, int i0, int i1, int j0, int j1,
+                           float *Gf, float *Rf, float *kr_buf, float *q_buf,
+                           float *qd_buf, btf_wlra__stats_t *st)
+{
+  const size_t p = btf_wlra__p(c);
+  const int nr = i1 - i0;
+  for (int jb = j0; jb < j1; jb += UB_COLS) {
+    int nc = j1 - jb < UB_COLS ? j1 - jb : UB_COLS;
+    const float *kr;
+    if (krV) {
+      kr = krV + (size_t)jb * p;
+    } else {
+      build_kr(Vt + (size_t)jb * c, nc, c, kr_buf);
+      kr = kr_buf;
+    }
+    fill_q(P, i0, nr, jb, nc, q_buf, qd_buf);
+    cblas_sgemm(CblasRowMajor, CblasNoTrans, CblasNoTrans, nr, (int)p, nc, 1.f, q_buf,
+                nc, kr, (int)p, 1.f, Gf, (int)p);
+    cblas_sgemm(CblasRowMajor, CblasNoTrans, CblasNoTrans, nr, c, nc, 1.f, qd_buf, nc,
+                Vt + (size_t)jb * c, c, 1.f, Rf, c);
+    st->flops += 2.0 * nc * nr * (double)(p + c);
+  }
+}
+
+int btf_wlra__ustep_solve(const btf_wlra__prob_t *P, int c, const double *V,
+                          int i0, int i1, const float *Gf, const float *Rf,
+                          double *U, btf_wlra__stats_t *st)
+{
+  const int n = P->n;
+  const size_t p = btf_wlra__p(c);
+  solve_ws_t sw = {0};
+  double *Z = NULL, *y = NULL, *v = malloc(sizeof(double) * c);
+  int rc = 0;
+  if (!v || solve_ws_init(&sw, c)) {
+    free(v);
+    return BTF_ENOMEM;
+  }
+  for (int i = i0; i < i1; i++) {
+    unpack_f32(&sw, Gf + (size_t)(i - i0) * p, Rf + (size_t)(i - i0) * c);
+    if (spd_solve(&sw, v, BTF_WLRA__TAU32, 0, st)) {
+      /* float64 rebuild; under MPI this row's sums are a further reduction. */
+      if (!Z) {
+        Z = malloc(sizeof(double) * (size_t)n * c);
+        y = malloc(sizeof(double) * (size_t)n);
+        if (!Z || !y) {
+          rc = BTF_ENOMEM;
+          break;
+        }
+      }
+      const float *d = P->D + (size_t)i * P->ldd;
+      for (int j = 0; j < n; j++) {
+        double w, dh;
+        entry_wd(P, d[j], &w, &dh);
+        for (int a = 0; a < c; a++)
+          Z[(size_t)j * c + a] = w * V[(size_t)a * n + j];
+        y[j] = w * dh;
+      }
+      gram64(&sw, Z, y, n);
+      st->n_refine64++;
+      spd_solve(&sw, v, BTF_WLRA__TAU64, 1, st);
+    }
+    memcpy(U + (size_t)i * c, v, sizeof(double) * c);
+  }
+  free(Z);
+  free(y);
+  free(v);
+  solve_ws_free(&sw);
+  return rc;
+}
+
+int btf_wlra__ustep(const btf_wlra__prob_t *P, int c, const double *V, double *U,
+                    int i0, int i1, btf_wlra__stats_t *st)
+{
+  const int n = P->n;
+  const size_t p = btf_wlra__p(c);
+  const int cache = (size_t)n * p <= KR_CACHE_FLOATS;
+  const int mbmax = i1 - i0 < UB_ROWS ? i1 - i0 : UB_ROWS;
+  const int nbmax = n < UB_COLS ? n : UB_COLS;
+  int rc = 0;
+  float *Vt = btf_alloc(sizeof(float) * (size_t)n * c);
+  float *KR = btf_alloc(sizeof(float) * (cache ? (size_t)n : (size_t)nbmax) * p);
+  float *G = btf_alloc(sizeof(float) * (size_t)mbmax * p);
+  float *R = btf_alloc(sizeof(float) * (size_t)mbmax * c);
+  float *Q = btf_alloc(sizeof(float) * (size_t)mbmax * nbmax * 2);
+  if (!Vt || !KR || !G || !R || !Q) {
+    rc = BTF_ENOMEM;
+    goto out;
+  }
+  for (int a = 0; a < c; a++)
+    for (int j = 0; j < n; j++)
+      Vt[(size_t)j * c + a] = (float)V[(size_t)a * n + j];
+  if (cache)
+    build_kr(Vt, n, c, KR);
+  for (int ib = i0; ib < i1 && !rc; ib += UB_ROWS) {
+    int nr = i1 - ib < UB_ROWS ? i1 - ib : UB_ROWS;
+    memset(G, 0, sizeof(float) * nr * p);
+    memset(R, 0, sizeof(float) * nr * c);
+    /* One rank holds all columns here; a distributed driver calls accum for
+     * its own column blocks and reduces G, R before the solve. */
+    btf_wlra__ustep_accum(P, c, Vt, cache ? KR : NULL, ib, ib + nr, 0, n, G, R, KR,
+                          Q, Q + (size_t)mbmax * nbmax, st);
+    rc = btf_wlra__ustep_solve(P, c, V, ib, ib + nr, G, R, U, st);
+  }
+out:
+  btf_free(Vt);
+  btf_free(KR);
+  btf_free(G);
+  btf_free(R);
+  btf_free(Q);
+  return rc;
+}
+
+/* ---- objective ----------------------------------------------------------- */
+int btf_wlra__objective_block(const btf_wlra__prob_t *P, int c, const double *U,
+                              const double *V, int i0, int i1, int j0, int j1,
+                              double *sum2, size_t *count)
+{
+  enum { RB = 64 };
+  const int n = P->n;
+  const int ncmax = j1 - j0 < 4096 ? j1 - j0 : 4096;
+  double *T = malloc(sizeof(double) * RB * (size_t)ncmax);
+  if (!T)
+    return BTF_ENOMEM;
+  double s = 0;
+  size_t cnt = 0;
+  for (int jb = j0; jb < j1; jb += ncmax) {
+    int nc = j1 - jb < ncmax ? j1 - jb : ncmax;
+    for (int ib = i0; ib < i1; ib += RB) {
+      int nr = i1 - ib < RB ? i1 - ib : RB;
+      cblas_dgemm(CblasRowMajor, CblasNoTrans, CblasNoTrans, nr, nc, c, 1.0,
+                  U + (size_t)ib * c, c, V + jb, n, 0.0, T, nc);
+      for (int r = 0; r < nr; r++) {
+        const float *d = P->D + (size_t)(ib + r) * P->ldd + jb;
+        const double *t = T + (size_t)r * nc;
+        for (int j = 0; j < nc; j++) {
+          double w, dh;
+          if (!isfinite(d[j]))
+            continue;
+          entry_wd(P, d[j], &w, &dh);
+          double e = w * (t[j] - dh);
+          s += e * e;
+          cnt++;
+        }
+      }
+    }
+  }
+  free(T);
+  *sum2 += s;
+  *count += cnt;
+  return 0;
+}
+
+static int objective(const btf_wlra__prob_t *P, int c, const double *U,
+                     const double *V, double *obj)
+{
+  double s = 0;
+  size_t cnt = 0;
+  int rc = btf_wlra__objective_block(P, c, U, V, 0, P->m, 0, P->n, &s, &cnt);
+  *obj = cnt ? sqrt(s / (double)cnt) : 0.0;
+  return rc;
+}
+
+/* ---- reference steps: per-system Householder QR in float64 -------------- */
+typedef struct ref_ws {
+  double *A, *b, *work;
+  lapack_int lwork;
+  int *jpvt;
+} ref_ws_t;
+
+/* Solve min ||A x - b|| for A (K x c column-major, overwritten), b (K).
+ * x in b[0..c). Falls back to dgelsy (min-norm) on rank deficiency, with
+ * the original system rebuilt by refill(). */
+static int ref_ls(ref_ws_t *w, int K, int c, double *A, double *b, double *x,
+                  void (*refill)(void *), void *ctx, btf_wlra__stats_t *st)
+{
+  lapack_int info = LAPACKE_dgels_work(LAPACK_COL_MAJOR, 'N', K, c, 1, A, K, b, K,
+                                       w->work, w->lwork);
+  double rmax = 0, rmin = INFINITY;
+  for (int k = 0; k < c; k++) {
+    double r = fabs(A[k + (size_t)k * K]);
+    if (r > rmax) rmax = r;
+    if (r < rmin) rmin = r;
+  }
+  st->n_solve++;
+  if (info != 0 || !(rmin >= 1e-12 * rmax)) {
+    st->n_ridge++;
+    refill(ctx);
+    lapack_int rank = 0;
+    for (int k = 0; k < c; k++)
+      w->jpvt[k] = 0;
+    info = LAPACKE_dgelsy_work(LAPACK_COL_MAJOR, K, c, 1, A, K, b, K, w->jpvt, 1e-12,
+                               &rank, w->work, w->lwork);
+    if (info != 0)
+      return BTF_ENUMERIC;
+  }
+  memcpy(x, b, sizeof(double) * c);
+  return 0;
+}
+
+typedef struct ref_ctx {
+  const btf_wlra__prob_t *P;
+  int c, idx;
+  const double *F;  /* U (m x c) for the V-step, V (c x n) for the U-step */
+  double *A, *b;
+} ref_ctx_t;
+
+static void fill_vcol(void *vctx)
+{
+  ref_ctx_t *x = vctx;
+  const int m = x->P->m, c = x->c, j = x->idx;
+  for (int i = 0; i < m; i++) {
+    double w, dh;
+    entry_wd(x->P, x->P->D[(size_t)i * x->P->ldd + j], &w, &dh);
+    for (int k = 0; k < c; k++)
+      x->A[i + (size_t)k * m] = w * x->F[(size_t)i * c + k];
+    x->b[i] = w * dh;
+  }
+}
+
+static void fill_urow(void *vctx)
+{
+  ref_ctx_t *x = vctx;
+  const int n = x->P->n, c = x->c, i = x->idx;
+  const float *d = x->P->D + (size_t)i * x->P->ldd;
+  for (int j = 0; j < n; j++) {
+    double w, dh;
+    entry_wd(x->P, d[j], &w, &dh);
+    x->b[j] = w * dh;
+    for (int k = 0; k < c; k++)
+      x->A[j + (size_t)k * n] = w * x->F[(size_t)k * n + j];
+  }
+}
+
+static int ref_ws_init(ref_ws_t *w, int K, int c)
+{
+  memset(w, 0, sizeof *w);
+  double q1 = 0, q2 = 0;
+  /* Workspace queries on dummy pointers are allowed (lwork = -1). */
+  double dummy = 0;
+  LAPACKE_dgels_work(LAPACK_COL_MAJOR, 'N', K, c, 1, &dummy, K, &dummy, K, &q1, -1);
+  lapack_int ip = 0, rk = 0;
+  LAPACKE_dgelsy_work(LAPACK_COL_MAJOR, K, c, 1, &dummy, K, &dummy, K, &ip, 1e-12, &rk,
+                      &q2, -1);
+  w->lwork = (lapack_int)fmax(q1, q2) + 1;
+  w->A = malloc(sizeof(double) * (size_t)K * c);
+  w->b = malloc(sizeof(double) * (size_t)K);
+  w->work = malloc(sizeof(double) * (size_t)w->lwork);
+  w->jpvt = malloc(sizeof(int) * (size_t)c);
+  if (!w->A || !w->b || !w->work || !w->jpvt)
+    return BTF_ENOMEM;
+  return 0;
+}
+static void ref_ws_free(ref_ws_t *w)
+{
+  free(w->A);
+  free(w->b);
+  free(w->work);
+  free(w->jpvt);
+}
+
+static int ref_vstep(const btf_wlra__prob_t *P, int c, const double *U, double *V,
+                     btf_wlra__stats_t *st)
+{
+  const int m = P->m, n = P->n;
+  ref_ws_t w;
+  double x[c > 0 ? c : 1];
+  int rc = ref_ws_init(&w, m, c);
+  for (int j = 0; j < n && !rc; j++) {
+    ref_ctx_t cx = {P, c, j, U, w.A, w.b};
+    fill_vcol(&cx);
+    rc = ref_ls(&w, m, c, w.A, w.b, x, fill_vcol, &cx, st);
+    for (int k = 0; k < c && !rc; k++)
+      V[(size_t)k * n + j] = x[k];
+  }
+  st->flops += 2.0 * n * (double)m * c * c;
+  ref_ws_free(&w);
+  return rc;
+}
+
+static int ref_ustep(const btf_wlra__prob_t *P, int c, const double *V, double *U,
+                     btf_wlra__stats_t *st)
+{
+  const int m = P->m, n = P->n;
+  ref_ws_t w;
+  int rc = ref_ws_init(&w, n, c);
+  for (int i = 0; i < m && !rc; i++) {
+    ref_ctx_t cx = {P, c, i, V, w.A, w.b};
+    fill_urow(&cx);
+    rc = ref_ls(&w, n, c, w.A, w.b, U + (size_t)i * c, fill_urow, &cx, st);
+  }
+  st->flops += 2.0 * m * (double)n * c * c;
+  ref_ws_free(&w);
+  return rc;
+}
+
+/* ---- rebalancing (fast path): does not change U V ------------------------ */
+/* U (m x c) <- Q, V (c x n) <- R V. */
+static int rebalance_u(int m, int n, int c, double *U, double *V)
+{
+  double *A = malloc(sizeof(double) * (size_t)m * c), *tau = malloc(sizeof(double) * c);
+  double *Rm = calloc((size_t)c * c, sizeof(double));
+  double *T = malloc(sizeof(double) * (size_t)c * n);
+  int rc = 0;
+  if (!A || !tau || !Rm || !T) {
+    rc = BTF_ENOMEM;
+    goto out;
+  }
+  for (int i = 0; i < m; i++)
+    for (int k = 0; k < c; k++)
+      A[i + (size_t)k * m] = U[(size_t)i * c + k];
+  if (LAPACKE_dgeqrf(LAPACK_COL_MAJOR, m, c, A, m, tau)) {
+    rc = BTF_ENUMERIC;
+    goto out;
+  }
+  for (int k = 0; k < c; k++)
+    for (int i = 0; i <= k; i++)
+      Rm[(size_t)i * c + k] = A[i + (size_t)k * m]; /* row-major R */
+  if (LAPACKE_dorgqr(LAPACK_COL_MAJOR, m, c, c, A, m, tau)) {
+    rc = BTF_ENUMERIC;
+    goto out;
+  }
+  for (int i = 0; i < m; i++)
+    for (int k = 0; k < c; k++)
+      U[(size_t)i * c + k] = A[i + (size_t)k * m];
+  cblas_dgemm(CblasRowMajor, CblasNoTrans, CblasNoTrans, c, n, c, 1.0, Rm, c, V, n, 0.0,
+              T, n);
+  memcpy(V, T, sizeof(double) * (size_t)c * n);
+out:
+  free(A);
+  free(tau);
+  free(Rm);
+  free(T);
+  return rc;
+}
+
+/* V (c x n) <- rows-orthonormal Q~ with V = L Q~ (U would become U L; the
+ * U-step overwrites U, so it is left alone). */
+static int rebalance_v(int n, int c, double *V)
+{
+  double *tau = malloc(sizeof(double) * c);
+  if (!tau)
+    return BTF_ENOMEM;
+  /* V row-major c x n is V^T column-major n x c: its QR gives V = R^T Q^T. */
+  int rc = 0;
+  if (LAPACKE_dgeqrf(LAPACK_COL_MAJOR, n, c, V, n, tau) ||
+      LAPACKE_dorgqr(LAPACK_COL_MAJOR, n, c, c, V, n, tau))
+    rc = BTF_ENUMERIC;
+  free(tau);
+  return rc;
+}
+
+/* ---- fast initialisation: rank-one weights, truncated SVD ---------------- */
+/* Y (m x l) = A X or Z (n x l) = A^T Y with A = diag(a) D^ diag(b)
+ * (0 where masked), streamed over row blocks of D; float32 SGEMM. */
+static int apply_A(const btf_wlra__prob_t *P, const float *a, const float *b, int l,
+                   const float *X, float *Y, int trans)
+{
+  const int m = P->m, n = P->n;
+  int rb = (int)(((size_t)1 << 22) / (size_t)n);
+  if (rb < 8) rb = 8;
+  if (rb > 256) rb = 256;
+  float *B = btf_alloc(sizeof(float) * (size_t)rb * n);
+  if (!B)
+    return BTF_ENOMEM;
+  const float inv = (float)P->inv_scale;
+  if (trans)
+    memset(Y, 0, sizeof(float) * (size_t)n * l);
+  for (int ib = 0; ib < m; ib += rb) {
+    int nr = m - ib < rb ? m - ib : rb;
+    for (int r = 0; r < nr; r++) {
+      const float *d = P->D + (size_t)(ib + r) * P->ldd;
+      float *o = B + (size_t)r * n, ar = a[ib + r];
+      for (int j = 0; j < n; j++)
+        o[j] = isfinite(d[j]) ? ar * (d[j] * inv) * b[j] : 0.f;
+    }
+    if (!trans)
+      cblas_sgemm(CblasRowMajor, CblasNoTrans, CblasNoTrans, nr, l, n, 1.f, B, n, X, l,
+                  0.f, Y + (size_t)ib * l, l);
+    else
+      cblas_sgemm(CblasRowMajor, CblasTrans, CblasNoTrans, n, l, nr, 1.f, B, n,
+                  X + (size_t)ib * l, l, 1.f, Y, l);
+  }
+  btf_free(B);
+  return 0;
+}
+
+/* Orthonormalise the columns of Y (K x l row-major float) in float64. */
+static int orth_cols(float *Y, int K, int l)
+{
+  double *A = malloc(sizeof(double) * (size_t)K * l), *tau = malloc(sizeof(double) * l);
+  int rc = 0;
+  if (!A || !tau) {
+    rc = BTF_ENOMEM;
+    goto out;
+  }
+  for (int i = 0; i < K; i++)
+    for (int k = 0; k < l; k++)
+      A[i + (size_t)k * K] = Y[(size_t)i * l + k];
+  if (LAPACKE_dgeqrf(LAPACK_COL_MAJOR, K, l, A, K, tau) ||
+      LAPACKE_dorgqr(LAPACK_COL_MAJOR, K, l, l, A, K, tau)) {
+    rc = BTF_ENUMERIC;
+    goto out;
+  }
+  for (int i = 0; i < K; i++)
+    for (int k = 0; k < l; k++)
+      Y[(size_t)i * l + k] = (float)A[i + (size_t)k * K];
+out:
+  free(A);
+  free(tau);
+  return rc;
+}
+
+static int fast_init(const btf_wlra__prob_t *P, int c, uint64_t seed, double *U,
+                     double *V)
+{
+  const int m = P->m, n = P->n;
+  int l = c + 8;
+  if (l > m) l = m;
+  if (l > n) l = n;
+  int rc = 0;
+  double *ra = calloc((size_t)m, sizeof(double)), *cb = calloc((size_t)n, sizeof(double));
+  size_t *rn = calloc((size_t)m, sizeof(size_t)), *cn = calloc((size_t)n, sizeof(size_t));
+  float *a = malloc(sizeof(float) * m), *b = malloc(sizeof(float) * n);
+  float *Y = btf_alloc(sizeof(float) * (size_t)m * l);
+  float *Z = btf_alloc(sizeof(float) * (size_t)n * l);
+  double *Zd = NULL, *s = NULL, *Pm = NULL, *Rt = NULL;
+  if (!ra || !cb || !rn || !cn || !a || !b || !Y || !Z) {
+    rc = BTF_ENOMEM;
+    goto out;
+  }
+  /* ln w = alpha_i + beta_j by least squares over the weighted entries. */
+  double tot = 0;
+  size_t ntot = 0;
+  for (int i = 0; i < m; i++) {
+    const float *d = P->D + (size_t)i * P->ldd;
+    for (int j = 0; j < n; j++) {
+      double w, dh;
+      if (!isfinite(d[j]))
+        continue;
+      entry_wd(P, d[j], &w, &dh);
+      double lw = log(w);
+      ra[i] += lw;
+      rn[i]++;
+      cb[j] += lw;
+      cn[j]++;
+    }
+  }
+  for (int i = 0; i < m; i++) {
+    tot += ra[i];
+    ntot += rn[i];
+  }
+  double mu = ntot ? tot / (double)ntot : 0;
+  for (int i = 0; i < m; i++)
+    a[i] = (float)exp(rn[i] ? ra[i] / (double)rn[i] - 0.5 * mu : 0);
+  for (int j = 0; j < n; j++)
+    b[j] = (float)exp(cn[j] ? cb[j] / (double)cn[j] - 0.5 * mu : 0);
+  /* Randomised range finder with two power iterations. */
+  uint64_t st = seed ^ 0x5851f42d4c957f2dULL;
+  for (size_t k = 0; k < (size_t)n * l; k++)
+    Z[k] = (float)sm64_centred(&st);
+  if ((rc = apply_A(P, a, b, l, Z, Y, 0)) || (rc = orth_cols(Y, m, l)))
+    goto out;
+  for (int it = 0; it < 2; it++) {
+    if ((rc = apply_A(P, a, b, l, Y, Z, 1)) || (rc = orth_cols(Z, n, l)) ||
+        (rc = apply_A(P, a, b, l, Z, Y, 0)) || (rc = orth_cols(Y, m, l)))
+      goto out;
+  }
+  if ((rc = apply_A(P, a, b, l, Y, Z, 1)))
+    goto out;
+  /* A ~ Y Z^T; SVD Z = Pm diag(s) Rt (float64). */
+  Zd = malloc(sizeof(double) * (size_t)n * l);
+  s = malloc(sizeof(double) * l);
+  Pm = malloc(sizeof(double) * (size_t)n * l);
+  Rt = malloc(sizeof(double) * (size_t)l * l);
+  if (!Zd || !s || !Pm || !Rt) {
+    rc = BTF_ENOMEM;
+    goto out;
+  }
+  for (int j = 0; j < n; j++)
+    for (int k = 0; k < l; k++)
+      Zd[j + (size_t)k * n] = Z[(size_t)j * l + k];
+  if (LAPACKE_dgesdd(LAPACK_COL_MAJOR, 'S', n, l, Zd, n, s, Pm, n, Rt, l)) {
+    rc = BTF_ENUMERIC;
+    goto out;
+  }
+  for (int i = 0; i < m; i++)
+    for (int k = 0; k < c; k++) {
+      double acc = 0;
+      for (int t = 0; t < l; t++)
+        acc += (double)Y[(size_t)i * l + t] * Rt[k + (size_t)t * l];
+      U[(size_t)i * c + k] = acc / a[i];
+    }
+  for (int k = 0; k < c; k++)
+    for (int j = 0; j < n; j++)
+      V[(size_t)k * n + j] = s[k] * Pm[j + (size_t)k * n] / b[j];
+out:
+  free(ra);
+  free(cb);
+  free(rn);
+  free(cn);
+  free(a);
+  free(b);
+  btf_free(Y);
+  btf_free(Z);
+  free(Zd);
+  free(s);
+  free(Pm);
+  free(Rt);
+  return rc;
+}
+
+/* ---- output: orthonormal U, orthogonal rows of V, sigma descending ------ */
+static int finish(const btf_wlra__prob_t *P, int c, double *U, double *V, double scale,
+                  btf_wlra_result_t *out)
+{
+  const int m = P->m, n = P->n;
+  int rc = rebalance_u(m, n, c, U, V); /* U <- Q, V <- R V */
+  double *X = NULL, *s = NULL, *Pu = NULL, *Zt = NULL;
+  if (rc)
+    return rc;
+  X = malloc(sizeof(double) * (size_t)c * n);
+  s = malloc(sizeof(double) * c);
+  Pu = malloc(sizeof(double) * (size_t)c * c);
+  Zt = malloc(sizeof(double) * (size_t)c * n);
+  out->U = btf_alloc(sizeof(float) * (size_t)m * c);
+  out->V = btf_alloc(sizeof(float) * (size_t)c * n);
+  out->sigma = btf_alloc(sizeof(float) * c);
+  if (!X || !s || !Pu || !Zt || !out->U || !out->V || !out->sigma) {
+    rc = BTF_ENOMEM;
+    goto out;
+  }
+  memcpy(X, V, sizeof(double) * (size_t)c * n);
+  if (LAPACKE_dgesdd(LAPACK_ROW_MAJOR, 'S', c, n, X, n, s, Pu, c, Zt, n)) {
+    rc = BTF_ENUMERIC;
+    goto out;
+  }
+  for (int i = 0; i < m; i++)
+    for (int k = 0; k < c; k++) {
+      double acc = 0;
+      for (int t = 0; t < c; t++)
+        acc += U[(size_t)i * c + t] * Pu[(size_t)t * c + k];
+      out->U[(size_t)i * c + k] = (float)acc;
+    }
+  for (int k = 0; k < c; k++) {
+    out->sigma[k] = (float)(s[k] * scale);
+    for (int j = 0; j < n; j++)
+      out->V[(size_t)k * n + j] = (float)(s[k] * Zt[(size_t)k * n + j] * scale);
+  }
+out:
+  free(X);
+  free(s);
+  free(Pu);
+  free(Zt);
+  return rc;
+}
+
+/* Scans D for non-finite entries; fills eps (absolute floor) per the rule in
+ * the header. */
+static int prepare(const float *D, int m, int n, const btf_wlra_opts_t *o,
+                   size_t *n_masked, double *eps, btf_error_t *err)
+{
+  size_t N = (size_t)m * n, bad = 0, first = 0;
+  double amax = 0;
+  for (size_t k = 0; k < N; k++) {
+    if (!isfinite(D[k])) {
+      if (!bad) first = k;
+      bad++;
+    } else if (fabs(D[k]) > amax) {
+      amax = fabs(D[k]);
+    }
+  }
+  *n_masked = bad;
+  if (bad && !o->mask_nonfinite)
+    return btf_error_set(err, BTF_ENUMERIC,
+                         "wlra: D has %zu NaN/Inf entries (first at row %zu, column "
+                         "%zu); set mask_nonfinite to give them weight 0",
+                         bad, first / (size_t)n, first % (size_t)n);
+  if (bad == N)
+    return btf_error_set(err, BTF_ENUMERIC, "wlra: D has no finite entry");
+  double fr = o->floor_rel > 0 ? o->floor_rel : 1e-3;
+  double med = btf_wlra__median(D, N);
+  *eps = fr * med;
+  if (!(*eps > 0) || !isfinite(*eps)) {
+    *eps = fr * amax;
+    if (!(*eps > 0) || !isfinite(*eps))
+      *eps = 1.0;
+    BTF_WARN("wlra", "median(D) = %g is not positive; floor eps = %g", med, *eps);
+  }
+  return 0;
+}
+
+int btf_wlra(const float *D, int n_lv, int n_tx, const btf_wlra_opts_t *o,
+             btf_wlra_result_t *out, btf_error_t *err)
+{
+  if (!D || !o || !out || n_lv <= 0 || n_tx <= 0)
+    return btf_error_set(err, BTF_EINVAL, "wlra: bad arguments");
+  if (o->method != BTF_WLRA_REFERENCE && o->method != BTF_WLRA_FAST)
+    return btf_error_set(err, BTF_EINVAL, "wlra: unknown method %d", o->method);
+  if (o->rank <= 0)
+    return btf_error_set(err, BTF_EINVAL, "wlra: rank %d must be positive", o->rank);
+  if (o->max_iter < 0)
+    return btf_error_set(err, BTF_EINVAL, "wlra: max_iter %d < 0", o->max_iter);
+  memset(out, 0, sizeof *out);
+  const int m = n_lv, n = n_tx;
+  int c = o->rank;
+  int cmax = m < n ? m : n;
+  if (c > cmax) {
+    BTF_WARN("wlra", "rank %d > min(n_lv, n_tx) = %d: clamped to %d", c, cmax, cmax);
+    c = cmax;
+  }
+  const double t0 = btf_now_s();
+  double eps = 1.0;
+  size_t n_masked = 0;
+  int rc = prepare(D, m, n, o, &n_masked, &eps, err);
+  if (rc)
+    return rc;
+  double fr = o->floor_rel > 0 ? o->floor_rel : 1e-3;
+  double scale = eps / fr; /* D^ = D / scale */
+  btf_wlra__prob_t P = {D, m, n, (size_t)n, 1.0 / scale, fr};
+  btf_wlra__stats_t st = {0};
+  double *U = calloc((size_t)m * c, sizeof(double));
+  double *V = calloc((size_t)c * n, sizeof(double));
+  if (!U || !V) {
+    rc = btf_error_set(err, BTF_ENOMEM, "wlra: out of memory (U, V)");
+    goto fail;
+  }
+  const int fast = o->method == BTF_WLRA_FAST;
+  if (fast) {
+    if ((rc = fast_init(&P, c, o->seed, U, V))) {
+      btf_error_set(err, rc, "wlra: initialisation failed");
+      goto fail;
+    }
+  } else {
+    uint64_t s = o->seed;
+    for (size_t k = 0; k < (size_t)m * c; k++)
+      U[k] = sm64_centred(&s);
+  }
+  double obj, prev;
+  if ((rc = objective(&P, c, U, V, &obj)))
+    goto nomem;
+  if (o->trace_csv)
+    fprintf(o->trace_csv, "iter,time_s,objective\n0,%.6f,%.9g\n", btf_now_s() - t0, obj);
+  btf_progress_t pg;
+  if (o->progress)
+    btf_progress_begin(&pg, fast ? "wlra fast" : "wlra reference", o->max_iter);
+  int it = 0;
+  while (it < o->max_iter) {
+    prev = obj;
+    if (fast) {
+      if ((rc = btf_wlra__vstep(&P, c, U, V, 0, n, &st)) || (rc = rebalance_v(n, c, V)) ||
+          (rc = btf_wlra__ustep(&P, c, V, U, 0, m, &st)) ||
+          (rc = rebalance_u(m, n, c, U, V)))
+        goto nomem;
+    } else {
+      if ((rc = ref_vstep(&P, c, U, V, &st)) || (rc = ref_ustep(&P, c, V, U, &st)))
+        goto nomem;
+    }
+    it++;
+    if ((rc = objective(&P, c, U, V, &obj)))
+      goto nomem;
+    double t = btf_now_s() - t0;
+    if (o->trace_csv) {
+      fprintf(o->trace_csv, "%d,%.6f,%.9g\n", it, t, obj);
+      fflush(o->trace_csv);
+    }
+    if (o->progress)
+      btf_progress_update(&pg, it);
+    if (o->time_limit_s > 0 && t >= o->time_limit_s)
+      break;
+    if (fast && o->tol_rel > 0 && prev - obj < o->tol_rel * prev)
+      break;
+  }
+  if (o->progress)
+    btf_progress_end(&pg);
+  BTF_DBG("wlra", "%s: %d sweeps, %ld solves, %ld rebuilt in float64, %ld regularised",
+          fast ? "fast" : "reference", it, st.n_solve, st.n_refine64, st.n_ridge);
+  if ((rc = finish(&P, c, U, V, scale, out)))
+    goto nomem;
+  out->n_lv = m;
+  out->n_tx = n;
+  out->c = c;
+  out->objective = obj;
+  out->iters = it;
+  out->seconds = btf_now_s() - t0;
+  out->n_masked = n_masked;
+  free(U);
+  free(V);
+  return 0;
+nomem:
+  if (rc == BTF_ENOMEM)
+    btf_error_set(err, rc, "wlra: out of memory");
+  else
+    btf_error_set(err, rc, "wlra: a factorisation failed (%s)", btf_strerror(rc));
+fail:
+  free(U);
+  free(V);
+  btf_wlra_result_free(out);
+  return rc;
+}
+
+/* ---- weighted projection ------------------------------------------------- */
+int btf_project_weighted(const float *U, int n_lv, int d, const float *B, int n_tx,
+                         double eps, float *V, btf_error_t *err)
+{
+  if (!U || !B || !V || n_lv <= 0 || d <= 0 || n_tx <= 0)
+    return btf_error_set(err, BTF_EINVAL, "project: bad arguments");
+  size_t N = (size_t)n_lv * n_tx;
+  if (!(eps > 0)) {
+    double med = btf_wlra__median(B, N);
+    eps = 1e-3 * med;
+    if (!(eps > 0) || !isfinite(eps))
+      return btf_error_set(err, BTF_ENUMERIC,
+                           "project: median(B) = %g gives no positive floor; pass eps",
+                           med);
+  }
+  const double fr = 1e-3, scale = eps / fr;
+  btf_wlra__prob_t P = {B, n_lv, n_tx, (size_t)n_tx, 1.0 / scale, fr};
+  btf_wlra__stats_t st = {0};
+  double *Ud = malloc(sizeof(double) * (size_t)n_lv * d);
+  double *Vd = malloc(sizeof(double) * (size_t)d * n_tx);
+  int rc = 0;
+  if (!Ud || !Vd) {
+    rc = btf_error_set(err, BTF_ENOMEM, "project: out of memory");
+    goto out;
+  }
+  for (size_t k = 0; k < (size_t)n_lv * d; k++)
+    Ud[k] = U[k];
+  if ((rc = btf_wlra__vstep(&P, d, Ud, Vd, 0, n_tx, &st))) {
+    btf_error_set(err, rc, "project: out of memory");
+    goto out;
+  }
+  for (size_t k = 0; k < (size_t)d * n_tx; k++)
+    V[k] = (float)(Vd[k] * scale);
+  if (st.n_ridge)
+    BTF_DBG("wlra", "project: %ld of %ld columns rank-deficient (ridge)", st.n_ridge,
+            st.n_solve);
+out:
+  free(Ud);
+  free(Vd);
+  return rc;
 }

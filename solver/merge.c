@@ -1,0 +1,123 @@
+/* merge.c — merge per-material bases into one basis of d columns
+ * (paper §3 last sentence, "similar to [dBSHK14]").
+ *
+ * Model: with U_m (n_lv x c_m, orthonormal) and sigma_m its values, form
+ *   M = [U_1 S_1, ..., U_n S_n],  S_m = diag(sigma_m)^pow / ||sigma_m^pow||_2,
+ * and return the top d left singular vectors of M with their singular values.
+ * Normalising each material to unit Frobenius energy keeps a bright
+ * material (absolute sigma in radiance units) from claiming the merged
+ * basis: the WLRA already measured each material in the relative metric,
+ * so every material gets an equal vote. Within a material the components
+ * still count by their sigma, sharpened or flattened by pow (default 1;
+ * 0 gives every column of every material equal weight).
+ * sigma_out is rescaled by the mean of ||sigma_m^pow||_2 so that a single
+ * material with pow = 1 gets exactly its own sigma back.
+ *
+ * Precision: M and its thin SVD (dgesdd) in float64; the output is float32,
+ * orthonormal to ~1e-7. Cost 4 n_lv T^2 + O(T^3), T = sum c_m (paper:
+ * 11 x 256 = 2816 columns, 26136 rows: ~1e12 flop, 0.6 GB for M and its
+ * left vectors). d > T or d > n_lv is an error (BTF_ERANGE): the merged
+ * basis cannot have more directions than its inputs span.
+ */
+#include "solver/solver.h"
+
+#include <lapacke.h>
+#include <math.h>
+#include <stdlib.h>
+#include <string.h>
+
+int btf_basis_merge_pow(int n_mat, const float *const *U, const float *const *sigma,
+                        const int *c, int n_lv, int d, double pow_sigma, float *U_out,
+                        float *sigma_out, btf_error_t *err)
+{
+  if (n_mat <= 0 || !U || !sigma || !c || n_lv <= 0 || d <= 0 || !U_out || !sigma_out)
+    return btf_error_set(err, BTF_EINVAL, "merge: bad arguments");
+  if (!(pow_sigma >= 0) || !isfinite(pow_sigma))
+    return btf_error_set(err, BTF_EINVAL, "merge: sigma power %g must be >= 0", pow_sigma);
+  long T = 0;
+  for (int k = 0; k < n_mat; k++) {
+    if (c[k] <= 0 || !U[k] || !sigma[k])
+      return btf_error_set(err, BTF_EINVAL, "merge: material %d has no basis", k);
+    T += c[k];
+  }
+  if (d > T || d > n_lv)
+    return btf_error_set(err, BTF_ERANGE,
+                         "merge: d = %d exceeds the %ld input columns or n_lv = %d", d, T,
+                         n_lv);
+  double *M = malloc(sizeof(double) * (size_t)n_lv * T);
+  double *s = malloc(sizeof(double) * T);
+  double *Uo = malloc(sizeof(double) * (size_t)n_lv * T);
+  double *vt = malloc(sizeof(double) * 1);
+  int rc = 0;
+  if (!M || !s || !Uo || !vt) {
+    rc = btf_error_set(err, BTF_ENOMEM, "merge: out of memory (%ld columns)", T);
+    goto out;
+  }
+  double norm_sum = 0;
+  long col = 0;
+  for (int k = 0; k < n_mat; k++) {
+    double fn = 0;
+    for (int a = 0; a < c[k]; a++) {
+      double sg = sigma[k][a];
+      if (!isfinite(sg) || sg < 0) {
+        rc = btf_error_set(err, BTF_ENUMERIC, "merge: material %d sigma[%d] = %g", k, a,
+                           sg);
+        goto out;
+      }
+      double w = pow_sigma == 0 ? 1.0 : pow(sg, pow_sigma);
+      fn += w * w;
+    }
+    fn = sqrt(fn);
+    if (!(fn > 0)) {
+      rc = btf_error_set(err, BTF_ENUMERIC, "merge: material %d has all-zero sigma", k);
+      goto out;
+    }
+    norm_sum += fn;
+    for (int a = 0; a < c[k]; a++, col++) {
+      double w = (pow_sigma == 0 ? 1.0 : pow(sigma[k][a], pow_sigma)) / fn;
+      double *dst = M + (size_t)col * n_lv; /* column-major */
+      for (int i = 0; i < n_lv; i++) {
+        float x = U[k][(size_t)i * c[k] + a];
+        if (!isfinite(x)) {
+          rc = btf_error_set(err, BTF_ENUMERIC, "merge: material %d U[%d][%d] = %g", k,
+                             i, a, (double)x);
+          goto out;
+        }
+        dst[i] = w * x;
+      }
+    }
+  }
+  /* Only left vectors are needed; dgesdd has no such mode, dgesvd does. */
+  double *superb = malloc(sizeof(double) * (T > 1 ? T : 2));
+  if (!superb) {
+    rc = btf_error_set(err, BTF_ENOMEM, "merge: out of memory");
+    goto out;
+  }
+  lapack_int info = LAPACKE_dgesvd(LAPACK_COL_MAJOR, 'S', 'N', n_lv, (int)T, M, n_lv, s,
+                                   Uo, n_lv, vt, 1, superb);
+  free(superb);
+  if (info != 0) {
+    rc = btf_error_set(err, BTF_ENUMERIC, "merge: SVD did not converge (info %d)",
+                       (int)info);
+    goto out;
+  }
+  double gscale = norm_sum / n_mat;
+  for (int i = 0; i < n_lv; i++)
+    for (int a = 0; a < d; a++)
+      U_out[(size_t)i * d + a] = (float)Uo[i + (size_t)a * n_lv];
+  for (int a = 0; a < d; a++)
+    sigma_out[a] = (float)(s[a] * gscale);
+out:
+  free(M);
+  free(s);
+  free(Uo);
+  free(vt);
+  return rc;
+}
+
+int btf_basis_merge(int n_mat, const float *const *U, const float *const *sigma,
+                    const int *c, int n_lv, int d, float *U_out, float *sigma_out,
+                    btf_error_t *err)
+{
+  return btf_basis_merge_pow(n_mat, U, sigma, c, n_lv, d, 1.0, U_out, sigma_out, err);
+}

@@ -1,0 +1,90 @@
+/* wlra-private.h — kernels of the relative-L2 WLRA, shared by wlra.c and
+ * (later) an MPI driver. Not for other modules.
+ *
+ * Problem: D (m x n, float32, row-major, leading dimension ldd) is seen in
+ * scaled units d^ = d * inv_scale, with weight w^ = 1 / max(d^, floor_hat)
+ * and w^ = 0 where d is NaN/Inf. Scaling by a reference level (eps/floor)
+ * keeps w^ <= 1/floor_hat and w^2 d^ <= 1/floor_hat in float32 whatever
+ * units D comes in; it changes neither the minimiser U nor the objective,
+ * and V^ = V * inv_scale.
+ *
+ * Kernels work on blocks so that a distributed driver can own texel
+ * (column) blocks:
+ *   V-step (per column j, sums over rows i): local to a column block.
+ *   U-step (per row i, sums over columns j): every column block adds its
+ *     part to G_R, R_R of a row block; those sums are the reductions
+ *     (MPI_Allreduce) before btf_wlra__ustep_solve.
+ * Packed Grams: row o holds the upper triangle of sum_k q_ko f_k f_k^T,
+ * index (a<=b) -> a*c - a*(a-1)/2 + (b-a), p = c(c+1)/2 entries.
+ */
+#ifndef BTF_WLRA_PRIVATE_H
+#define BTF_WLRA_PRIVATE_H
+
+#include "solver/solver.h"
+
+typedef struct btf_wlra__prob {
+  const float *D;
+  int m, n;
+  size_t ldd;
+  double inv_scale;  /* d^ = d * inv_scale */
+  double floor_hat;  /* w^ = 1 / max(d^, floor_hat) */
+} btf_wlra__prob_t;
+
+/* Counters a solve pass fills (summed over calls). */
+typedef struct btf_wlra__stats {
+  long n_solve;      /* small systems solved */
+  long n_refine64;   /* ... whose Gram was recomputed in float64 */
+  long n_ridge;      /* ... that needed the ridge (singular/rank-deficient) */
+  double flops;      /* GEMM flops spent (for GFLOP/s reports) */
+} btf_wlra__stats_t;
+
+/* Rcond (1-norm, Jacobi-scaled Gram) below which a float32 Gram is not
+ * trusted and the system is rebuilt in float64; and below which a float64
+ * Gram gets the ridge. See wlra.c. */
+#define BTF_WLRA__TAU32 1e-4
+#define BTF_WLRA__TAU64 1e-12
+
+static inline size_t btf_wlra__p(int c) { return (size_t)c * (c + 1) / 2; }
+
+/* Weighted least-squares step for V over columns [j0, j1): for each column
+ * V[:, j] = argmin || diag(w^_j) (U v - d^_j) ||. U is m x c float64
+ * row-major; V is c x n float64 row-major (only columns j0..j1 written).
+ * Float32 SGEMM Grams (Khatri-Rao), float64 Cholesky, float64 rebuild of
+ * ill-conditioned columns, ridge for singular ones. Returns 0 or
+ * BTF_ENOMEM. */
+int btf_wlra__vstep(const btf_wlra__prob_t *P, int c, const double *U, double *V,
+                    int j0, int j1, btf_wlra__stats_t *st);
+
+/* U-step, row block [i0, i1): accumulate every column block's part
+ * (the reduction), then solve. Same precision rules as the V-step.
+ * V is c x n float64; U m x c float64 (rows i0..i1 written). */
+int btf_wlra__ustep(const btf_wlra__prob_t *P, int c, const double *V, double *U,
+                    int i0, int i1, btf_wlra__stats_t *st);
+
+/* Building blocks of the U-step for a distributed driver:
+ * accumulate Gf (nr x p) and Rf (nr x c), float32, for rows [i0,i1) over
+ * columns [j0,j1) (Vt is n x c float32 = V^T); then solve rows from the
+ * reduced sums. */
+/* krV: Khatri-Rao rows of all of Vt (n x p) if the caller built them
+ * once, else NULL (then they are built into kr_buf, (j1-j0) x p).
+ * q_buf, qd_buf: (i1-i0) x (j1-j0) floats each. */
+void btf_wlra__ustep_accum(const btf_wlra__prob_t *P, int c, const float *Vt,
+                           const float *krV, int i0, int i1, int j0, int j1,
+                           float *Gf, float *Rf, float *kr_buf, float *q_buf,
+                           float *qd_buf, btf_wlra__stats_t *st);
+int btf_wlra__ustep_solve(const btf_wlra__prob_t *P, int c, const double *V,
+                          int i0, int i1, const float *Gf, const float *Rf,
+                          double *U, btf_wlra__stats_t *st);
+
+/* Objective pieces over rows [i0,i1) x columns [j0,j1): sum of
+ * (w^ (U V^ - d^))^2 and the count of weighted (finite) entries, float64.
+ * Reduction over blocks is a plain sum. */
+int btf_wlra__objective_block(const btf_wlra__prob_t *P, int c, const double *U,
+                              const double *V, int i0, int i1, int j0, int j1,
+                              double *sum2, size_t *count);
+
+/* Median of the finite entries of x (quickselect on a copy; above 2^25
+ * entries a fixed stride subsample of about 2^24 is used). NaN if none. */
+double btf_wlra__median(const float *x, size_t n);
+
+#endif
