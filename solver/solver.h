@@ -27,8 +27,10 @@
  *   median_rel = median of |xh - x| / max(x, eps)
  *   psnr_tm    = PSNR (peak 1) of tone-mapped values t(v) = (y/(1+y))^(1/2.2),
  *                y = max(v,0) / (4 median(x))
- * A non-finite xh entry is counted in n_nonfinite and makes every metric
- * +Inf (a wrong number never comes out silently). */
+ * A non-finite xh entry is counted in n_nonfinite and makes every error
+ * metric +Inf and psnr_tm -Inf (a wrong number never comes out silently,
+ * and never reads as "perfect"). A non-finite truth entry is skipped; m.n
+ * counts the entries scored. */
 typedef struct btf_metrics {
   double mean_rel, log_rmse, rel_rmse, median_rel, psnr_tm;
   double eps, median_x;
