@@ -56,6 +56,8 @@ int btf_mkdir_p(const char *path, btf_error_t *err)
   char buf[4096];
   if (snprintf(buf, sizeof buf, "%s", path) >= (int)sizeof buf)
     return btf_error_set(err, BTF_ERANGE, "path too long: %s", path);
+  if (!buf[0]) /* the loop below starts at buf + 1 */
+    return btf_error_set(err, BTF_EINVAL, "mkdir: empty path");
   for (char *p = buf + 1;; p++) {
     if (*p == '/' || *p == 0) {
       char c = *p;

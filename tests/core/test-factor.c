@@ -139,12 +139,16 @@ int main(void)
           bad++;
     CHECK_MSG(bad == 0, "%d basis pixels misplaced", bad);
     float img[64];
-    btf__exr_chan_t c3 = {"c0003.G", 0, img, 4, 32};
-    CHECK(btf__exr_read_part(in, cp, &c3, 1, &e) == 0);
     bad = 0;
-    for (int y = 0; y < 8; y++)
-      for (int x = 0; x < 8; x++)
-        if (img[y * 8 + x] != (float)(3 * 192 + (y * 8 + x) * 3 + 1) * 0.125f - 7) bad++;
+    for (int k = 0; k < 5; k++)
+      for (int c = 0; c < 3; c++) {
+        btf__exr_chan_t cc = {"", 0, img, 4, 32};
+        snprintf(cc.name, sizeof cc.name, "c%04d.%c", k, "RGB"[c]);
+        CHECK(btf__exr_read_part(in, cp, &cc, 1, &e) == 0);
+        for (int y = 0; y < 8; y++)
+          for (int x = 0; x < 8; x++)
+            if (img[y * 8 + x] != (float)(k * 192 + (y * 8 + x) * 3 + c) * 0.125f - 7) bad++;
+      }
     CHECK_MSG(bad == 0, "%d coefficient pixels misplaced", bad);
     const float *sig;
     int32_t ns;

@@ -79,13 +79,16 @@ static void test_float_round_trip(const char *tmp, const btf_rig_t *rig)
     btf__exr_chan_name(in, 0, btf__exr_find_chan(in, 0, "L017.G"), &type);
     CHECK(type == BTF__EXR_FLOAT);
     float img[8 * 8];
-    btf__exr_chan_t ch = {"L017.G", 0, img, 4, 4 * 8};
-    CHECK(btf__exr_read_part(in, 0, &ch, 1, &e) == 0);
     int bad = 0;
-    for (int y = 0; y < 8; y++)
-      for (int x = 0; x < 8; x++)
-        if (img[y * 8 + x] != known((1 * 3 + 2) * 24 + 17, (y * 8 + x) * 3 + 1)) bad++;
-    CHECK_MSG(bad == 0, "%d pixels of L017.G at the wrong place", bad);
+    for (int c = 0; c < 3; c++) {
+      btf__exr_chan_t ch = {"", 0, img, 4, 4 * 8};
+      snprintf(ch.name, sizeof ch.name, "L017.%c", "RGB"[c]);
+      CHECK(btf__exr_read_part(in, 0, &ch, 1, &e) == 0);
+      for (int y = 0; y < 8; y++)
+        for (int x = 0; x < 8; x++)
+          if (img[y * 8 + x] != known((1 * 3 + 2) * 24 + 17, (y * 8 + x) * 3 + c)) bad++;
+    }
+    CHECK_MSG(bad == 0, "%d pixels of L017 at the wrong place", bad);
     btf__exr_close(in);
   }
 
