@@ -1,0 +1,125 @@
+/* test-sim-db.c — the database at `small`: render time of the 12 leathers
+ * (budget: well under a minute on two cores), dynamic range >= 1e4 for
+ * every sample of every class, and per-class brightness statistics. With
+ * core's store built (BTF_SIM_TEST_STORE) it also times btf_sim_synth_db
+ * with writing, and checks that a stored sample reads back bit-exact. */
+#define _XOPEN_SOURCE 700
+#include "sim/sim.h"
+#include "tests/check.h"
+
+#include <ftw.h>
+#include <math.h>
+#include <stdlib.h>
+#include <string.h>
+
+/* k-th smallest of a[0..n) (reorders a). */
+static float select_k(float *a, size_t n, size_t k)
+{
+  size_t lo = 0, hi = n - 1;
+  while (lo < hi) {
+    float piv = a[lo + (hi - lo) / 2];
+    size_t i = lo, j = hi;
+    while (i <= j) {
+      while (a[i] < piv) i++;
+      while (a[j] > piv) j--;
+      if (i <= j) {
+        float t = a[i]; a[i] = a[j]; a[j] = t;
+        i++;
+        if (j == 0) break;
+        j--;
+      }
+    }
+    if (k <= j) hi = j;
+    else if (k >= i) lo = i;
+    else break;
+  }
+  return a[k];
+}
+
+#ifdef BTF_SIM_TEST_STORE
+static int rm_one(const char *p, const struct stat *st, int flag, struct FTW *f)
+{
+  return remove(p);
+}
+#endif
+
+int main(void)
+{
+  btf_rig_t rig;
+  btf_error_t err = {0};
+  if (btf_rig_preset(&rig, "small", &err)) {
+    fprintf(stderr, "%s\n", err.msg);
+    return 1;
+  }
+  size_t N = (size_t)btf_rig_n_lv(&rig) * btf_rig_n_tx(&rig);
+  float *tmp = malloc(N * sizeof(float));
+  for (int ci = 0; ci < btf_sim_class_count(); ci++) {
+    const char *cls = btf_sim_class_name(ci);
+    int n = btf_sim_class_default_count(cls);
+    double t_cls = 0, dr_min = INFINITY, dr_max = 0, mean_sum = 0, med_sum = 0;
+    for (int k = 0; k < n; k++) {
+      btf_data_t b;
+      double t0 = btf_now_s();
+      int rc = btf_sim_render(&rig, cls, btf_sim_sample_seed(cls, 1, k), &b, &err);
+      double dt = btf_now_s() - t0;
+      CHECK_MSG(rc == 0, "%s", err.msg);
+      if (rc) continue;
+      t_cls += dt;
+      double mn = INFINITY, mx = 0, sum = 0;
+      for (size_t i = 0; i < N; i++) {
+        mn = fmin(mn, b.m[i]);
+        mx = fmax(mx, b.m[i]);
+        sum += b.m[i];
+      }
+      memcpy(tmp, b.m, N * sizeof(float));
+      double med = select_k(tmp, N, N / 2), dr = mx / mn;
+      CHECK_MSG(mn > 0 && dr >= 1e4, "%s-%02d: min %.3g, dynamic range %.3g", cls, k, mn, dr);
+      fprintf(stderr, "small %s-%02d: %.2f s  mean %.4f  median %.4f  max %.3g  dynamic range %.3g\n",
+              cls, k, dt, sum / N, med, mx, dr);
+      dr_min = fmin(dr_min, dr);
+      dr_max = fmax(dr_max, dr);
+      mean_sum += sum / N;
+      med_sum += med;
+      btf_data_free(&b);
+    }
+    fprintf(stderr,
+            "small %s: %d samples in %.1f s (render, in memory); dynamic range %.3g .. %.3g; "
+            "mean brightness %.4f, median %.4f (averaged over samples)\n",
+            cls, n, t_cls, dr_min, dr_max, mean_sum / n, med_sum / n);
+    if (ci == 0) CHECK_MSG(t_cls < 60, "12 leathers took %.1f s", t_cls);
+  }
+  free(tmp);
+
+#ifdef BTF_SIM_TEST_STORE
+  char dir[] = "/tmp/btf-sim-db-XXXXXX";
+  if (!mkdtemp(dir)) {
+    perror("mkdtemp");
+    return 1;
+  }
+  double t0 = btf_now_s();
+  int rc = btf_sim_synth_db(dir, &rig, "leather", 0, 1, BTF_PIXEL_FLOAT, &err);
+  double dt = btf_now_s() - t0;
+  CHECK_MSG(rc == 0, "synth_db: %s", err.msg);
+  fprintf(stderr, "small: 12 leathers rendered and written (FLOAT) in %.1f s\n", dt);
+  CHECK_MSG(dt < 60, "12 leathers with writing took %.1f s", dt);
+  if (!rc) {
+    char path[256];
+    snprintf(path, sizeof path, "%s/leather-03.btf.d", dir);
+    btf_data_t a, b;
+    rc = btf_store_load(path, &a, &err);
+    CHECK_MSG(rc == 0, "load: %s", err.msg);
+    if (!rc) {
+      CHECK(btf_sim_render(&rig, "leather", btf_sim_sample_seed("leather", 1, 3), &b, &err) == 0);
+      CHECK(!memcmp(a.m, b.m, N * sizeof(float)));
+      CHECK(a.provenance_json && strstr(a.provenance_json, "leather"));
+      btf_data_free(&a);
+      btf_data_free(&b);
+    }
+  }
+  nftw(dir, rm_one, 16, FTW_DEPTH | FTW_PHYS);
+#else
+  fprintf(stderr, "small: core store not built; synth_db with writing not timed\n");
+#endif
+  btf_rig_free(&rig);
+  return check_result("test-sim-db");
+}
