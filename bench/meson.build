@@ -1,1 +1,4 @@
 # benchmarks: programs that print ratios; built, never run by meson test
+bench_wlra = executable('bench-wlra', 'wlra.c',
+  dependencies : solver_dep,
+  build_by_default : true)

@@ -70,6 +70,7 @@
 
 #include <cblas.h>
 #include <lapacke.h>
+#include <float.h>
 #include <math.h>
 #include <stdlib.h>
 #include <string.h>
@@ -180,15 +181,14 @@ static void fill_q(const btf_wlra__prob_t *P, int i0, int nr, int j0, int nc,
   for (int r = 0; r < nr; r++) {
     const float *d = P->D + (size_t)(i0 + r) * P->ldd + j0;
     float *q = Q + (size_t)r * nc, *qd = QD + (size_t)r * nc;
+    /* Branch-free so that it vectorises: |x| <= FLT_MAX is false for NaN
+     * and +-Inf, which get weight 0. */
     for (int j = 0; j < nc; j++) {
-      float x = d[j];
-      if (!isfinite(x)) {
-        q[j] = qd[j] = 0.f;
-        continue;
-      }
-      float dh = x * inv, w = 1.f / fmaxf(dh, fl);
-      q[j] = w * w;
-      qd[j] = w * w * dh;
+      float x = d[j], dh = x * inv;
+      float w = 1.f / (dh > fl ? dh : fl);
+      int ok = fabsf(x) <= FLT_MAX;
+      q[j] = ok ? w * w : 0.f;
+      qd[j] = ok ? w * w * dh : 0.f;
     }
   }
 }
@@ -230,7 +230,7 @@ typedef struct solve_ws {
 static int solve_ws_init(solve_ws_t *w, int c)
 {
   w->c = c;
-  w->A = malloc(sizeof(double) * ((size_t)2 * c * c + 6 * (size_t)c));
+  w->A = malloc(sizeof(double) * ((size_t)2 * c * c + 8 * (size_t)c));
   w->iwork = malloc(sizeof(int) * (size_t)c);
   if (!w->A || !w->iwork) {
     free(w->A);
@@ -247,6 +247,96 @@ static void solve_ws_free(solve_ws_t *w)
 {
   free(w->A);
   free(w->iwork);
+}
+
+/* In-place lower Cholesky of A (c x c, column-major), left-looking with
+ * axpy inner loops (vectorised; LAPACK's unblocked dpotf2 and dpocon pay
+ * more in call overhead than in flops at c = 32). Returns 0, or j+1 if
+ * the pivot of column j is not positive. */
+static int chol_lower(double *A, int c)
+{
+  for (int j = 0; j < c; j++) {
+    double *Aj = A + (size_t)j * c;
+    for (int k = 0; k < j; k++) {
+      const double *Ak = A + (size_t)k * c;
+      const double ljk = Ak[j];
+      for (int i = j; i < c; i++)
+        Aj[i] -= Ak[i] * ljk;
+    }
+    double d = Aj[j];
+    if (!(d > 0))
+      return j + 1;
+    d = sqrt(d);
+    Aj[j] = d;
+    const double inv = 1.0 / d;
+    for (int i = j + 1; i < c; i++)
+      Aj[i] *= inv;
+  }
+  return 0;
+}
+
+/* x <- (L L^T)^{-1} x. */
+static void chol_solve(const double *L, int c, double *x)
+{
+  for (int j = 0; j < c; j++) {
+    const double *Lj = L + (size_t)j * c;
+    double xj = x[j] / Lj[j];
+    x[j] = xj;
+    for (int i = j + 1; i < c; i++)
+      x[i] -= Lj[i] * xj;
+  }
+  for (int j = c - 1; j >= 0; j--) {
+    const double *Lj = L + (size_t)j * c;
+    /* four partial sums: the compiler will not reorder an FP reduction */
+    double s0 = 0, s1 = 0, s2 = 0, s3 = 0;
+    int i = j + 1;
+    for (; i + 3 < c; i += 4) {
+      s0 += Lj[i] * x[i];
+      s1 += Lj[i + 1] * x[i + 1];
+      s2 += Lj[i + 2] * x[i + 2];
+      s3 += Lj[i + 3] * x[i + 3];
+    }
+    for (; i < c; i++)
+      s0 += Lj[i] * x[i];
+    x[j] = (x[j] - ((s0 + s1) + (s2 + s3))) / Lj[j];
+  }
+}
+
+/* Reciprocal 1-norm condition estimate from the Cholesky factor: Hager's
+ * estimator of ||A^{-1}||_1 (the algorithm behind LAPACK's dlacn2/dpocon;
+ * A symmetric, so A^{-T} = A^{-1}), two iterations: at most three
+ * solves, enough for a threshold decided in decades. */
+static double chol_rcond(const double *L, int c, double anorm, double *x, double *z)
+{
+  double est = 0;
+  int jprev = 0;
+  for (int i = 0; i < c; i++)
+    x[i] = 1.0 / c;
+  for (int it = 0; it < 2; it++) {
+    chol_solve(L, c, x);
+    double nrm = 0;
+    for (int i = 0; i < c; i++)
+      nrm += fabs(x[i]);
+    if (it > 0 && nrm <= est)
+      break;
+    est = nrm;
+    for (int i = 0; i < c; i++)
+      z[i] = x[i] >= 0 ? 1.0 : -1.0;
+    chol_solve(L, c, z);
+    int jmax = 0;
+    double zx = 0; /* z^T x_current: x was ones/c, then e_jprev */
+    for (int i = 0; i < c; i++) {
+      if (fabs(z[i]) > fabs(z[jmax])) jmax = i;
+      zx += z[i];
+    }
+    zx = it == 0 ? zx / c : z[jprev];
+    if (it > 0 && fabs(z[jmax]) <= zx)
+      break;
+    jprev = jmax;
+    for (int i = 0; i < c; i++)
+      x[i] = i == jmax ? 1.0 : 0.0;
+  }
+  return est > 0 && anorm > 0 ? 1.0 / (anorm * est) : 0.0;
 }
 
 /* Solves w->A v = w->b (A: lower triangle, column-major, full c x c
@@ -290,21 +380,23 @@ static int spd_solve(solve_ws_t *w, double *v, double tau, int ridge,
   }
   /* 1-norm of the symmetric matrix from its lower triangle. */
   double anorm = 0;
-  for (int j = 0; j < c; j++) {
-    double cs = 0;
-    for (int i = 0; i < c; i++)
-      cs += fabs(i >= j ? A[i + (size_t)j * c] : A[j + (size_t)i * c]);
-    if (cs > anorm) anorm = cs;
-  }
-  memcpy(w->As, A, sizeof(double) * c * c);
+  double *cs = w->work;
+  for (int j = 0; j < c; j++)
+    cs[j] = 0;
+  for (int j = 0; j < c; j++)
+    for (int i = j; i < c; i++) {
+      double x = fabs(A[i + (size_t)j * c]);
+      cs[j] += x;
+      if (i != j) cs[i] += x;
+    }
+  for (int j = 0; j < c; j++)
+    if (cs[j] > anorm) anorm = cs[j];
+  if (ridge)
+    memcpy(w->As, A, sizeof(double) * c * c);
   double delta = 0;
   for (;;) {
-    double rcond = 0;
-    lapack_int info = LAPACKE_dpotrf_work(LAPACK_COL_MAJOR, 'L', c, A, c);
-    if (info == 0)
-      info = LAPACKE_dpocon_work(LAPACK_COL_MAJOR, 'L', c, A, c, anorm + delta,
-                                 &rcond, w->work, w->iwork);
-    if (info == 0 && rcond >= tau)
+    int bad = chol_lower(A, c);
+    if (!bad && chol_rcond(A, c, anorm + delta, w->work, w->work + c) >= tau)
       break;
     if (!ridge)
       return 1;
@@ -318,7 +410,7 @@ static int spd_solve(solve_ws_t *w, double *v, double tau, int ridge,
     for (int a = 0; a < c; a++)
       A[a + (size_t)a * c] += delta;
   }
-  LAPACKE_dpotrs_work(LAPACK_COL_MAJOR, 'L', c, 1, A, c, b, c);
+  chol_solve(A, c, b);
   for (int a = 0; a < c; a++)
     v[a] = s[a] * b[a];
   return 0;
@@ -564,14 +656,13 @@ int btf_wlra__objective_block(const btf_wlra__prob_t *P, int c, const double *U,
       for (int r = 0; r < nr; r++) {
         const float *d = P->D + (size_t)(ib + r) * P->ldd + jb;
         const double *t = T + (size_t)r * nc;
-        for (int j = 0; j < nc; j++) {
-          double w, dh;
-          if (!isfinite(d[j]))
-            continue;
-          entry_wd(P, d[j], &w, &dh);
-          double e = w * (t[j] - dh);
-          s += e * e;
-          cnt++;
+        const double inv = P->inv_scale, fl = P->floor_hat;
+        for (int j = 0; j < nc; j++) { /* branch-free, as fill_q */
+          double dh = (double)d[j] * inv;
+          double e = (t[j] - dh) / (dh > fl ? dh : fl);
+          int ok = fabsf(d[j]) <= FLT_MAX;
+          s += ok ? e * e : 0.0;
+          cnt += ok;
         }
       }
     }
