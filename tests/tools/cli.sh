@@ -19,20 +19,23 @@ check "synth wrote 4 entries" '[ $(ls -d "$T"/db/*.btf.d | wc -l) -eq 4 ]'
 check "info names the rig" 'grep -q "24 LEDs x 3 cameras x 4 rotations, 8 x 8 texels" "$T/info.txt"'
 check "info shows provenance" 'grep -q "provenance: {" "$T/info.txt"'
 
-"$BTF" train --db "$T/db" --exclude leather-03 --rank 6 --dims 16 --out "$T/basis.exr" 2>"$T/train.err"
+# d = 3 x 6 keeps every per-material column, so the merge loses nothing.
+"$BTF" train --db "$T/db" --exclude leather-03 --rank 6 --dims 18 --out "$T/basis.exr" 2>"$T/train.err"
 check "train exits 0" '[ $? -eq 0 ]'
 check "train used 3 materials" 'grep -q "3 materials" "$T/train.err"'
 check "train skipped the held-out" '! grep -q "leather-03 " "$T/train.err"'
 "$BTF" info "$T/basis.exr" >"$T/binfo.txt"
-check "basis info" 'grep -q "d = 16, basis only" "$T/binfo.txt"'
+check "basis info" 'grep -q "d = 18, basis only" "$T/binfo.txt"'
 
 "$BTF" project --json --basis "$T/basis.exr" --btf "$T/db/leather-00.btf.d" >"$T/p0.json"
 "$BTF" project --json --basis "$T/basis.exr" --btf "$T/db/leather-03.btf.d" >"$T/p3.json"
 check "project json" 'grep -q "\"mean_rel\"" "$T/p3.json"'
+# The merged span holds leather-00's own rank-6 basis, and the weighted
+# projection is optimal for its span: it fits at least as well as the WLRA.
 e0=$(sed 's/.*"mean_rel":\([^,]*\).*/\1/' "$T/p0.json")
-e3=$(sed 's/.*"mean_rel":\([^,]*\).*/\1/' "$T/p3.json")
-check "a training material fits better than the held-out ($e0 < $e3)" \
-  'awk -v a="$e0" -v b="$e3" "BEGIN{exit !(a < b && a >= 0)}"'
+f0=$(sed -n 's/.*leather-00 *rank 6: fit error (mean relative) \([0-9.e+-]*\).*/\1/p' "$T/train.err")
+check "projection of a training material ($e0) <= its own fit ($f0)" \
+  'awk -v a="$e0" -v b="$f0" "BEGIN{exit !(b > 0 && a >= 0 && a <= b * 1.001 + 1e-5)}"'
 
 "$BTF" train --db "$T/db" --method reference --iters 3 --rank 4 --dims 8 --out "$T/ref.exr" 2>/dev/null
 check "reference train" '[ $? -eq 0 ] && [ -f "$T/ref.exr" ]'
