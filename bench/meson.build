@@ -2,3 +2,8 @@
 bench_wlra = executable('bench-wlra', 'wlra.c',
   dependencies : solver_dep,
   build_by_default : true)
+if is_variable('sim_dep')
+  bench_merge = executable('bench-merge', 'merge.c',
+    dependencies : [solver_dep, sim_dep],
+    build_by_default : true)
+endif

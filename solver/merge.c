@@ -26,9 +26,83 @@
 #include <stdlib.h>
 #include <string.h>
 
+/* Row-normalised variant: SVD of diag(1/r) M, r_i = ||M_i,:|| (floored at
+ * 1e-6 max r), left vectors P mapped back as diag(r) P, orthonormalised by
+ * QR to Q; then the SVD of Q^T M orders Q's directions and gives sigma. */
+static int rownorm_basis(int n_lv, long T, int d, double *M, double *Uo, double *s,
+                         btf_error_t *err)
+{
+  double *r = malloc(sizeof(double) * n_lv), *Mc = malloc(sizeof(double) * (size_t)n_lv * T);
+  double *B = malloc(sizeof(double) * (size_t)d * T), *X = malloc(sizeof(double) * (size_t)d * d);
+  double *tau = malloc(sizeof(double) * d), *superb = malloc(sizeof(double) * (T + d + 2));
+  double *Q = malloc(sizeof(double) * (size_t)n_lv * d), vt = 0;
+  int rc = 0;
+  if (!r || !Mc || !B || !X || !tau || !superb || !Q) {
+    rc = btf_error_set(err, BTF_ENOMEM, "merge: out of memory");
+    goto out;
+  }
+  double rmax = 0;
+  for (int i = 0; i < n_lv; i++) {
+    double a = 0;
+    for (long k = 0; k < T; k++) a += M[i + (size_t)k * n_lv] * M[i + (size_t)k * n_lv];
+    r[i] = sqrt(a);
+    if (r[i] > rmax) rmax = r[i];
+  }
+  for (int i = 0; i < n_lv; i++)
+    if (!(r[i] > 1e-6 * rmax)) r[i] = 1e-6 * rmax > 0 ? 1e-6 * rmax : 1;
+  for (long k = 0; k < T; k++)
+    for (int i = 0; i < n_lv; i++) Mc[i + (size_t)k * n_lv] = M[i + (size_t)k * n_lv] / r[i];
+  if (LAPACKE_dgesvd(LAPACK_COL_MAJOR, 'S', 'N', n_lv, (int)T, Mc, n_lv, s, Uo, n_lv, &vt, 1,
+                     superb)) {
+    rc = btf_error_set(err, BTF_ENUMERIC, "merge: SVD did not converge");
+    goto out;
+  }
+  for (int a = 0; a < d; a++)
+    for (int i = 0; i < n_lv; i++) Q[i + (size_t)a * n_lv] = Uo[i + (size_t)a * n_lv] * r[i];
+  if (LAPACKE_dgeqrf(LAPACK_COL_MAJOR, n_lv, d, Q, n_lv, tau) ||
+      LAPACKE_dorgqr(LAPACK_COL_MAJOR, n_lv, d, d, Q, n_lv, tau)) {
+    rc = btf_error_set(err, BTF_ENUMERIC, "merge: QR failed");
+    goto out;
+  }
+  /* B = Q^T M (d x T), column-major */
+  for (long k = 0; k < T; k++)
+    for (int a = 0; a < d; a++) {
+      double acc = 0;
+      for (int i = 0; i < n_lv; i++) acc += Q[i + (size_t)a * n_lv] * M[i + (size_t)k * n_lv];
+      B[a + (size_t)k * d] = acc;
+    }
+  if (LAPACKE_dgesvd(LAPACK_COL_MAJOR, 'S', 'N', d, (int)T, B, d, s, X, d, &vt, 1, superb)) {
+    rc = btf_error_set(err, BTF_ENUMERIC, "merge: SVD did not converge");
+    goto out;
+  }
+  for (int a = 0; a < d; a++)
+    for (int i = 0; i < n_lv; i++) {
+      double acc = 0;
+      for (int t = 0; t < d; t++) acc += Q[i + (size_t)t * n_lv] * X[t + (size_t)a * d];
+      Uo[i + (size_t)a * n_lv] = acc;
+    }
+out:
+  free(r);
+  free(Mc);
+  free(B);
+  free(X);
+  free(tau);
+  free(superb);
+  free(Q);
+  return rc;
+}
+
 int btf_basis_merge_pow(int n_mat, const float *const *U, const float *const *sigma,
                         const int *c, int n_lv, int d, double pow_sigma, float *U_out,
                         float *sigma_out, btf_error_t *err)
+{
+  return btf_basis_merge_rows(n_mat, U, sigma, c, n_lv, d, pow_sigma, 0, U_out, sigma_out,
+                              err);
+}
+
+int btf_basis_merge_rows(int n_mat, const float *const *U, const float *const *sigma,
+                         const int *c, int n_lv, int d, double pow_sigma, int flags,
+                         float *U_out, float *sigma_out, btf_error_t *err)
 {
   if (n_mat <= 0 || !U || !sigma || !c || n_lv <= 0 || d <= 0 || !U_out || !sigma_out)
     return btf_error_set(err, BTF_EINVAL, "merge: bad arguments");
@@ -87,6 +161,11 @@ int btf_basis_merge_pow(int n_mat, const float *const *U, const float *const *si
       }
     }
   }
+  if (flags & BTF_MERGE_ROWNORM) {
+    if ((rc = rownorm_basis(n_lv, T, d, M, Uo, s, err)))
+      goto out;
+    goto write;
+  }
   /* Only left vectors are needed; dgesdd has no such mode, dgesvd does. */
   double *superb = malloc(sizeof(double) * (T > 1 ? T : 2));
   if (!superb) {
@@ -101,6 +180,7 @@ int btf_basis_merge_pow(int n_mat, const float *const *U, const float *const *si
                        (int)info);
     goto out;
   }
+write:;
   double gscale = norm_sum / n_mat;
   for (int i = 0; i < n_lv; i++)
     for (int a = 0; a < d; a++)

@@ -100,6 +100,13 @@ int btf_basis_merge(int n_mat, const float *const *U, const float *const *sigma,
 int btf_basis_merge_pow(int n_mat, const float *const *U, const float *const *sigma,
                         const int *c, int n_lv, int d, double pow_sigma, float *U_out,
                         float *sigma_out, btf_error_t *err);
+/* (added by solver) flags: BTF_MERGE_ROWNORM merges in row-normalised
+ * coordinates (each light/view row of the concatenation scaled to unit
+ * norm, then mapped back and re-orthonormalised), see merge.c. */
+#define BTF_MERGE_ROWNORM 1
+int btf_basis_merge_rows(int n_mat, const float *const *U, const float *const *sigma,
+                         const int *c, int n_lv, int d, double pow_sigma, int flags,
+                         float *U_out, float *sigma_out, btf_error_t *err);
 
 /* ---- prior art: log-mapped SVD basis (Nielsen et al. 2015) ----------------
  * Data are mapped to y = ln((x + eps) / (ref + eps)) with ref the per-row

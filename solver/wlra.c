@@ -63,8 +63,29 @@
  * DESIGN §7: the V-step is local to a column (texel) block; the U-step's
  * column sums are the reductions (btf_wlra__ustep_accum, then _solve).
  *
- * Measurements (bench-wlra, synthetic HDR rank-40 + 1% noise, m 26136,
- * n 768, c 32, this 2-vCPU machine): see MEASURED below.
+ * Measurements (bench-wlra: synthetic HDR rank-48 + 2% noise, 5.6e4
+ * dynamic range, m 26136, n 768, c 32; 1 BLAS thread; a shared 2-vCPU
+ * machine whose SGEMM peak read 94-194 GFLOP/s with load):
+ *  - KR batching: a reference sweep 17-22 s (small QRs), a fast sweep
+ *    0.85-0.9 s for 4.5e10 GEMM flop: ~20x per sweep. Kept.
+ *  - rank-one-weight SVD initialisation: objective 0.0544 at iteration 0
+ *    vs 1.0 for V = 0; reaches the reference's 5-sweep objective after
+ *    its first sweep. Kept. On sim leathers (shadows below the floor) the
+ *    ln W additive fit is poor: iteration 0 reads 45.6, the first V-step
+ *    0.87 -- harmless, but no head start there.
+ *  - rebalancing (QR of U, LQ of V): kernels fed an unbalanced U rebuilt
+ *    49% of systems in float64; with rebalancing 0% on the synthetic data,
+ *    32% on a sim leather (rank-32 fit 0.33: ill-conditioned Grams). Kept.
+ *  - LAPACK dpotrf + dpocon at c = 32 cost more in call overhead than in
+ *    flops (dlatrs, dtrsv, daxpy: 13% of a run); own Cholesky + Hager
+ *    estimator (2 iterations): sweep 1.07 -> 0.85 s. Kept.
+ *  - branch-free weight fill (vectorised): fill_q 9.6% -> ~2% of a run.
+ *  - 2 OpenBLAS threads: 16% of the run spent in sched_yield around the
+ *    small calls, no GEMM gain (shared vector units); the bench runs 1.
+ *  - extrapolation / momentum: not tried. U and V are re-based every
+ *    sweep by the rebalancing, so an extrapolation must be done on the
+ *    product or after aligning bases; open.
+ * bench-wlra prints the current figures.
  */
 #include "solver/wlra-private.h"
 
@@ -74,9 +95,6 @@
 #include <math.h>
 #include <stdlib.h>
 #include <string.h>
-
-/* MEASURED (filled in from bench runs):
- */
 
 #define VB_ROWS 1024  /* V-step: rows per GEMM (K dimension) */
 #define VB_COLS 512   /* V-step: columns per Gram block */

@@ -72,6 +72,15 @@ int main(void)
   CHECK(btf_basis_merge_pow(nm, (const float *const *)U, (const float *const *)S, cs, m,
                             d, 0.0, Uo, so, &err) == 0);
   CHECK(td_orth_err(Uo, m, d) < 1e-6);
+  /* Row-normalised merge: orthonormal, sigma descending, full d keeps all. */
+  CHECK(btf_basis_merge_rows(nm, (const float *const *)U, (const float *const *)S, cs, m, d,
+                             1.0, BTF_MERGE_ROWNORM, Uo, so, &err) == 0);
+  CHECK(td_orth_err(Uo, m, d) < 1e-6);
+  for (int a = 1; a < d; a++) CHECK(so[a] <= so[a - 1]);
+  CHECK(btf_basis_merge_rows(nm, (const float *const *)U, (const float *const *)S, cs, m, 24,
+                             1.0, BTF_MERGE_ROWNORM, Uf, sf, &err) == 0);
+  for (int k = 0; k < nm; k++)
+    for (int a = 0; a < c; a++) CHECK(in_span(Uf, m, 24, U[k] + a, c) > 1 - 1e-5);
   /* Bad input. */
   CHECK(btf_basis_merge(nm, (const float *const *)U, (const float *const *)S, cs, m, 25,
                         Uf, sf, &err) == BTF_ERANGE);
