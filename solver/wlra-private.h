@@ -41,7 +41,9 @@ typedef struct btf_wlra__stats {
 /* Rcond (1-norm, Jacobi-scaled Gram) below which a float32 Gram is not
  * trusted and the system is rebuilt in float64; and below which a float64
  * Gram gets the ridge. See wlra.c. */
-#define BTF_WLRA__TAU32 1e-4
+#ifndef BTF_WLRA__TAU32
+#define BTF_WLRA__TAU32 1e-6
+#endif
 #define BTF_WLRA__TAU64 1e-12
 
 static inline size_t btf_wlra__p(int c) { return (size_t)c * (c + 1) / 2; }

@@ -32,7 +32,7 @@
  *    u_a u_b, so its float32 error is bounded by ~sqrt(K) eps32
  *    sqrt(G_aa G_bb): small relative to the Jacobi-scaled matrix. Each
  *    system is Jacobi-scaled, Cholesky-factored (dpotrf) in float64 and its
- *    rcond estimated (dpocon). Rule: rcond < 1e-4 (TAU32) -> that column's
+ *    rcond estimated (Hager, as dpocon). Rule: rcond < 1e-6 (TAU32) -> that column's
  *    Gram and RHS are rebuilt in float64 (dsyrk) and solved again; a float64
  *    system with rcond < 1e-12 (TAU64) or a failed Cholesky gets a ridge
  *    delta*I on the scaled matrix, delta = 1e-10, x100 until it passes:
@@ -85,6 +85,12 @@
  *  - extrapolation / momentum: not tried. U and V are re-based every
  *    sweep by the rebalancing, so an extrapolation must be done on the
  *    product or after aligning bases; open.
+ *  - TAU32 on a sim leather (6 sweeps, c 32): 1e-4 rebuilt 31% of the
+ *    systems in float64, objective 0.37498; 1e-6: 5%, 0.37448, half the
+ *    time; 1e-9 (never): 0.37418. A float32 Gram error only moves the
+ *    solution along ill-determined directions, which the objective feels
+ *    to second order; 1e-6 keeps a float64 path for the truly singular
+ *    (rank-deficient) systems at little cost. Kept 1e-6.
  * bench-wlra prints the current figures.
  */
 #include "solver/wlra-private.h"
