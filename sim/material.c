@@ -142,7 +142,11 @@ static void draw_leather(btf_sim__rng_t *r, btf_sim_params_t *p)
   /* Dye pools in the creases: same hue, deeper. */
   hsv_rgb(hue, fmin(1, sat * 1.15), val * 0.6, p->albedo2_rgb);
   p->feature_texel = btf_sim__rng_uni(r, 2.5, 5.0);
-  p->depth_texel = p->feature_texel * btf_sim__rng_uni(r, 0.08, 0.18);
+  /* Grain depth over cell width: embossed and milled finished leathers
+   * (upholstery, automotive, shoe uppers) have 0.05-0.1 mm grain on
+   * 1-2 mm cells. An earlier 0.08-0.18 gave steep-walled creases whose
+   * shadows made the rank-32 log residual of single samples reach 0.39. */
+  p->depth_texel = p->feature_texel * btf_sim__rng_uni(r, 0.045, 0.10);
   p->crease_frac = btf_sim__rng_uni(r, 0.12, 0.25);
   p->fine_depth_texel = p->depth_texel * btf_sim__rng_uni(r, 0.10, 0.30);
   p->pore_density = btf_sim__rng_uni(r, 0.02, 0.12);

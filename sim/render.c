@@ -84,9 +84,14 @@ int btf_sim_material_new_params(const btf_rig_t *rig, const btf_sim_params_t *p,
   m->p = *p;
   /* A finer grid than 4 per texel changes little (the ray count per texel
    * is what antialiases); paper-size rigs use 2 to keep the tables at
-   * ~100 MB per rotation. */
+   * ~100 MB per rotation. A camera pixel integrates its whole footprint;
+   * 2 x 2 rays alias the sub-texel relief into texel-specific jumps over
+   * the view direction that no real BTF has. Measured on the 12 `small`
+   * leathers (log-space rank-32 residual, RMS): 2 x 2 rays 0.09-0.39,
+   * 4 x 4 rays 0.05-0.27, 8 x 8 rays 0.04-0.22 at 4x the cost again, so
+   * 4 x 4 it is where the texel count allows. */
   m->ss = (double)rig->width * rig->height <= 64.0 * 64 ? 4 : 2;
-  m->ps = 2;
+  m->ps = (double)rig->width * rig->height <= 64.0 * 64 ? 4 : 2;
   m->hw = rig->width * m->ss;
   m->hh = rig->height * m->ss;
   m->n_pt = m->hw * m->hh;
