@@ -13,6 +13,23 @@
  * sigma_out is rescaled by the mean of ||sigma_m^pow||_2 so that a single
  * material with pow = 1 gets exactly its own sigma back.
  *
+ * Row normalisation (BTF_MERGE_ROWNORM, the default of btf_basis_merge):
+ * the absolute SVD of M favours bright light/view rows, while the
+ * projection that uses the basis weighs rows by 1/D. So M's rows are
+ * scaled to unit norm first, the top-d left vectors P of diag(1/r) M are
+ * mapped back (diag(r) P), re-orthonormalised (QR), and ordered with their
+ * sigma by the SVD of Q^T M.
+ *
+ * Measured (bench-merge, sim leathers at `small`, c 32, d 128, 11 training
+ * leathers, held-out leather 11, weighted projection):
+ *   held-out onto its own rank-32 basis   mean_rel 0.185 log_rmse 0.447
+ *   absolute sigma, no normalisation       0.404 / 0.776
+ *   pow 1, per-material normalised          0.398 / 0.776
+ *   pow 0.5 / pow 0                         0.425 / 0.786, 0.490 / 0.967
+ *   pow 1, normalised, row-normalised       0.386 / 0.757   <- default
+ * The per-material rank-32 fits themselves are 0.07-0.33 after 15 sweeps,
+ * so on these data the merge is not what limits the held-out error.
+ *
  * Precision: M and its thin SVD (dgesdd) in float64; the output is float32,
  * orthonormal to ~1e-7. Cost 4 n_lv T^2 + O(T^3), T = sum c_m (paper:
  * 11 x 256 = 2816 columns, 26136 rows: ~1e12 flop, 0.6 GB for M and its
@@ -199,5 +216,6 @@ int btf_basis_merge(int n_mat, const float *const *U, const float *const *sigma,
                     const int *c, int n_lv, int d, float *U_out, float *sigma_out,
                     btf_error_t *err)
 {
-  return btf_basis_merge_pow(n_mat, U, sigma, c, n_lv, d, 1.0, U_out, sigma_out, err);
+  return btf_basis_merge_rows(n_mat, U, sigma, c, n_lv, d, 1.0, BTF_MERGE_ROWNORM, U_out,
+                              sigma_out, err);
 }

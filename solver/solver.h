@@ -94,7 +94,8 @@ int btf_project_weighted(const float *U, int n_lv, int d, const float *B, int n_
 int btf_basis_merge(int n_mat, const float *const *U, const float *const *sigma,
                     const int *c, int n_lv, int d, float *U_out, float *sigma_out,
                     btf_error_t *err);
-/* (added by solver) As btf_basis_merge, which uses pow_sigma = 1: each
+/* (added by solver) btf_basis_merge = btf_basis_merge_rows(pow 1,
+ * BTF_MERGE_ROWNORM). btf_basis_merge_pow: no row normalisation; each
  * material's columns are weighted by sigma^pow_sigma, normalised to unit
  * Frobenius norm per material (merge.c). d > sum c is BTF_ERANGE. */
 int btf_basis_merge_pow(int n_mat, const float *const *U, const float *const *sigma,
