@@ -1246,6 +1246,12 @@ fail:
 }
 
 /* ---- weighted projection ------------------------------------------------- */
+/* The fast V-step on B: float32 Khatri-Rao Grams, float64 Cholesky, float64
+ * rebuild below rcond 1e-6, ridge (-> minimum-norm in Jacobi-scaled
+ * coordinates) for a rank-deficient basis or a column whose weighted basis
+ * is singular; a coefficient whose weighted basis column is exactly zero
+ * is 0. NaN/Inf entries of B get weight 0. eps <= 0 with median(B) <= 0 is
+ * BTF_ENUMERIC (no floor can be derived; pass eps). */
 int btf_project_weighted(const float *U, int n_lv, int d, const float *B, int n_tx,
                          double eps, float *V, btf_error_t *err)
 {
