@@ -91,7 +91,10 @@
  *    solution along ill-determined directions, which the objective feels
  *    to second order; 1e-6 keeps a float64 path for the truly singular
  *    (rank-deficient) systems at little cost. Kept 1e-6.
- * bench-wlra prints the current figures.
+ * bench-wlra (same data, 1 thread): reference 15 sweeps 243 s (R15
+ * 0.052975); fast reaches R15 in 8.3 s (sweep 9, median of 3): 29x; a fast
+ * sweep 0.835 s = 54 GFLOP/s = 54% of the 99.8 GFLOP/s SGEMM read next to
+ * it; peak RSS 217 MB (D 80 MB + working set 90 MB + BLAS buffers).
  */
 #include "solver/wlra-private.h"
 
