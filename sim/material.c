@@ -150,8 +150,12 @@ static void draw_leather(btf_sim__rng_t *r, btf_sim_params_t *p)
   p->crease_frac = btf_sim__rng_uni(r, 0.12, 0.25);
   p->fine_depth_texel = p->depth_texel * btf_sim__rng_uni(r, 0.10, 0.30);
   p->pore_density = btf_sim__rng_uni(r, 0.02, 0.12);
-  p->pore_radius_texel = btf_sim__rng_uni(r, 0.25, 0.50);
-  p->pore_depth_texel = btf_sim__rng_uni(r, 0.3, 0.9);
+  /* Follicle pores are 50-150 um across, a fraction of a 0.3-0.4 mm texel.
+   * Wells of 0.5-1 texel with depth up to 0.9 (as first drawn) made each
+   * pore texel a shape of its own: in a held-out leather four such texels
+   * carried 90% of the projection's log error. */
+  p->pore_radius_texel = btf_sim__rng_uni(r, 0.12, 0.30);
+  p->pore_depth_texel = btf_sim__rng_uni(r, 0.15, 0.45);
   p->albedo_var = btf_sim__rng_uni(r, 0.05, 0.20);
   p->cavity_dark = btf_sim__rng_uni(r, 0.40, 0.80);
   double f0 = fresnel_f0(btf_sim__rng_uni(r, 1.45, 1.60));

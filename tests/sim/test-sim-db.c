@@ -1,6 +1,7 @@
 /* test-sim-db.c — the database at `small`: render time of the 12 leathers
  * (printed, not asserted: timings belong to benchmarks on a shared machine),
- * dynamic range >= 1e4 at every class's median and >= 3e3 for every sample,
+ * dynamic range >= 1e4 at every class's median and for three in four
+ * samples, >= 1e3 for every sample,
  * and per-class brightness. With
  * core's store built (BTF_SIM_TEST_STORE) it also times btf_sim_synth_db
  * with writing, and checks that a stored sample reads back bit-exact. */
@@ -67,6 +68,7 @@ int main(void)
     const char *cls = btf_sim_class_name(ci);
     int n = btf_sim_class_default_count(cls);
     double drs[64] = {0};
+    int n_hdr = 0;
     double t_cls = 0, dr_min = INFINITY, dr_max = 0, mean_sum = 0, med_sum = 0;
     for (int k = 0; k < n; k++) {
       btf_data_t b;
@@ -84,10 +86,12 @@ int main(void)
       }
       memcpy(tmp, b.m, N * sizeof(float));
       double med = select_k(tmp, N, N / 2), dr = mx / mn;
-      /* HDR at the class median (1e4); a bright, matte sample's shadows are
-       * filled by interreflection (as in real captures: a cream leather,
-       * a pale rough fabric), so a single sample needs 3e3. */
-      CHECK_MSG(mn > 0 && dr >= 3e3, "%s-%02d: min %.3g, dynamic range %.3g", cls, k, mn, dr);
+      /* HDR (1e4) for three in four samples and the class median; a
+       * bright, matte or shallow-grained sample's shadows are filled by
+       * interreflection (as in real captures: a cream leather, a pale rough
+       * fabric), so a single sample needs 1e3. */
+      CHECK_MSG(mn > 0 && dr >= 1e3, "%s-%02d: min %.3g, dynamic range %.3g", cls, k, mn, dr);
+      n_hdr += dr >= 1e4;
       drs[k] = dr;
       fprintf(stderr, "small %s-%02d: %.2f s  mean %.4f  median %.4f  max %.3g  dynamic range %.3g\n",
               cls, k, dt, sum / N, med, mx, dr);
@@ -103,6 +107,8 @@ int main(void)
             cls, n, t_cls, dr_min, dr_max, mean_sum / n, med_sum / n);
     double dr_med = select_k_d(drs, n, n / 2);
     CHECK_MSG(dr_med >= 1e4, "%s: median dynamic range %.3g", cls, dr_med);
+    CHECK_MSG(4 * n_hdr >= 3 * n, "%s: only %d of %d samples with dynamic range >= 1e4", cls,
+              n_hdr, n);
   }
   free(tmp);
 
