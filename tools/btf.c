@@ -5,6 +5,7 @@
  * returns a process exit status: 0 success, 1 failure, 2 usage error. */
 #include "tools/btf-tool.h"
 
+#include <cblas.h>
 #include <stdlib.h>
 #include <string.h>
 
@@ -32,6 +33,11 @@ static void usage(FILE *f)
 
 int main(int argc, char **argv)
 {
+  /* The two vCPUs share one core's vector units: a second BLAS thread buys
+   * nothing for compute-bound kernels and its spinning cost 50% more wall
+   * time on a `small` training run (measured: 39.9 s vs 26.8 s for one
+   * leather). OPENBLAS_NUM_THREADS still overrides. */
+  if (!getenv("OPENBLAS_NUM_THREADS")) openblas_set_num_threads(1);
   const char *lv = getenv("BTF_LOG");
   if (lv && btf_log_level_parse(lv) >= 0)
     btf_log_set_level(NULL, btf_log_level_parse(lv));
