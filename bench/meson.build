@@ -2,8 +2,6 @@
 bench_wlra = executable('bench-wlra', 'wlra.c',
   dependencies : solver_dep,
   build_by_default : true)
-if is_variable('sim_dep')
-  bench_merge = executable('bench-merge', 'merge.c',
-    dependencies : [solver_dep, sim_dep],
-    build_by_default : true)
-endif
+bench_merge = executable('bench-merge', 'merge.c',
+  dependencies : [solver_dep, sim_dep],
+  build_by_default : true)

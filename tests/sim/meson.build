@@ -1,4 +1,4 @@
-# tests for sim/ (owner: sim)
+# tests for sim/
 test_sim = executable('test-sim', 'test-sim.c',
   include_directories : test_inc,
   dependencies : [sim_dep, core_dep, jansson_dep])
@@ -6,14 +6,9 @@ test('sim-unit', test_sim, suite : ['unit', 'sim'], timeout : 120)
 
 # The database test renders 12 leathers (and every class) at `small`, checks
 # the per-sample dynamic range and prints timings and brightness. It writes
-# through btf_store_* when core's store is built.
-fs = import('fs')
-sim_db_args = []
-if fs.exists(meson.project_source_root() / 'core' / 'store.c')
-  sim_db_args = ['-DBTF_SIM_TEST_STORE=1']
-endif
+# through btf_store_* too.
 test_sim_db = executable('test-sim-db', 'test-sim-db.c',
   include_directories : test_inc,
-  c_args : sim_db_args,
+  c_args : ['-DBTF_SIM_TEST_STORE=1'],
   dependencies : [sim_dep, core_dep])
 test('sim-db-small', test_sim_db, suite : ['sim'], timeout : 600)

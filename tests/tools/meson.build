@@ -2,6 +2,4 @@
 test('config', executable('test-config', 'test-config.c',
        include_directories : [top_inc, test_inc], dependencies : [config_dep]),
      args : [meson.project_source_root() / 'config' / 'rigs'], suite : 'unit')
-if is_variable('btf_exe')
 test('cli', find_program('cli.sh'), args : [btf_exe], suite : 'unit', timeout : 300)
-endif

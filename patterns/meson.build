@@ -1,0 +1,1 @@
+# patterns/: multiplexing codes, sample selection, schedules
