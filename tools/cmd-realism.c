@@ -70,6 +70,7 @@ int cmd_realism(int argc, char **argv)
     char hname[256];
     snprintf(hname, sizeof hname, "%s", db.name[db.n - 1]);
     db.n--; /* train on all but the last */
+    int n_train = db.n;
     btf_store_t *s;
     btf_store_open(db.path[0], &s, NULL);
     int c = rank ? rank : btf_store_rig(s)->rank_c, d = dims ? dims : btf_store_rig(s)->dims_d;
@@ -100,8 +101,8 @@ int cmd_realism(int argc, char **argv)
     }
     ok[k] = 1;
     double fm = 0, fx = 0;
-    for (int i = 0; i < db.n - 1; i++) {
-      fm += fit[i] / (db.n - 1);
+    for (int i = 0; i < n_train; i++) {
+      fm += fit[i] / n_train;
       if (fit[i] > fx) fx = fit[i];
     }
     free(fit);
@@ -115,7 +116,7 @@ int cmd_realism(int argc, char **argv)
     btf_data_free(&h);
     btf_factor_free(&lbf);
     printf("| %s | %d | %d | %d | %.4f (%.4f) | %s | %.4f | %.4f | %.4f | %.4f |\n", cls[k],
-           db.n - 1, c, basis[k].d, fm, fx, hname, mr.mean_rel, mr.log_rmse, ml.mean_rel,
+           n_train, c, basis[k].d, fm, fx, hname, mr.mean_rel, mr.log_rmse, ml.mean_rel,
            ml.log_rmse);
     fflush(stdout);
     if (rc) break;
