@@ -81,13 +81,15 @@ static void read_trace(FILE *f, trace_t *tr)
 int main(int argc, char **argv)
 {
   int m = 26136, n = 768, c = 32, r = 48, ref_iters = 15, reps = 3, quick = 0, threads = 1;
+  const char *btf_dir = NULL;
   for (int i = 1; i < argc; i++) {
     if (!strcmp(argv[i], "--quick")) { quick = 1; ref_iters = 5; reps = 1; }
     else if (!strcmp(argv[i], "--ref-iters") && i + 1 < argc) ref_iters = atoi(argv[++i]);
     else if (!strcmp(argv[i], "--reps") && i + 1 < argc) reps = atoi(argv[++i]);
     else if (!strcmp(argv[i], "--ntx") && i + 1 < argc) n = atoi(argv[++i]);
     else if (!strcmp(argv[i], "--threads") && i + 1 < argc) threads = atoi(argv[++i]);
-    else { fprintf(stderr, "usage: %s [--quick] [--ref-iters N] [--reps N] [--ntx N] [--threads N]\n", argv[0]); return 2; }
+    else if (!strcmp(argv[i], "--btf") && i + 1 < argc) btf_dir = argv[++i];
+    else { fprintf(stderr, "usage: %s [--quick] [--ref-iters N] [--reps N] [--ntx N] [--threads N] [--btf NAME.btf.d]\n", argv[0]); return 2; }
   }
   if (threads > 0)
     openblas_set_num_threads(threads);
@@ -103,9 +105,23 @@ int main(int argc, char **argv)
   printf("SGEMM peak here: %.1f GFLOP/s (2048^3), %.1f GFLOP/s (512 x %zu x 1024, solver block)\n",
          pk_sq, pk_blk, p);
 
-  /* Data. */
+  /* Data: a stored BTF (e.g. a synthetic leather from `btf synth`), or the
+   * synthetic low-rank HDR matrix. */
+  float *D = NULL;
+  btf_data_t stored = {0};
+  if (btf_dir) {
+    btf_error_t e = {0};
+    if (btf_store_load(btf_dir, &stored, &e)) {
+      fprintf(stderr, "bench-wlra: %s\n", e.msg);
+      return 1;
+    }
+    m = stored.n_lv;
+    n = stored.n_tx;
+    D = stored.m;
+    printf("data: %s (%d x %d)\n", btf_dir, m, n);
+  } else {
   float *P = btf_alloc(sizeof(float) * (size_t)m * r), *Q = btf_alloc(sizeof(float) * (size_t)r * n);
-  float *D = btf_alloc(sizeof(float) * (size_t)m * n);
+  D = btf_alloc(sizeof(float) * (size_t)m * n);
   for (size_t i = 0; i < (size_t)m * r; i++) P[i] = (float)u01();
   for (size_t i = 0; i < (size_t)r * n; i++) Q[i] = (float)(u01() * u01() * u01());
   cblas_sgemm(CblasRowMajor, CblasNoTrans, CblasNoTrans, m, n, r, 1, P, r, Q, n, 0, D, n);
@@ -118,6 +134,7 @@ int main(int argc, char **argv)
   }
   btf_free(P);
   btf_free(Q);
+  }
   float dmin = INFINITY, dmax = 0;
   for (size_t k = 0; k < (size_t)m * n; k++) {
     if (D[k] < dmin) dmin = D[k];

@@ -11,6 +11,7 @@ int cmd_train(int argc, char **argv);
 int cmd_project(int argc, char **argv);
 int cmd_realism(int argc, char **argv);
 int cmd_info(int argc, char **argv);
+int cmd_import(int argc, char **argv);
 
 /* A database is a directory of NAME.btf.d entries. The class of an entry is
  * its name up to the last '-' ("leather-03" -> "leather"). */

@@ -18,6 +18,7 @@ static const struct {
   {"train", cmd_train, "learn a relative-L2 basis from a database"},
   {"project", cmd_project, "project a stored BTF onto a basis and print the error"},
   {"realism", cmd_realism, "leave-one-out realism report of a database, per class"},
+  {"import", cmd_import, "import a UTIA/Bonn angle-named image set as a stored BTF"},
   {"info", cmd_info, "print a stored or factorised BTF's geometry, sizes and provenance"},
 };
 

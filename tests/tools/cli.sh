@@ -50,6 +50,7 @@ check "logsvd project" 'grep -q "log-RMSE" "$T/plog.txt"'
 "$BTF" synth --preset tiny --count zero --out "$T/x" 2>"$T/e3"; check "bad --count" '[ $? -eq 2 ] && grep -q count "$T/e3"'
 "$BTF" synth --preset nonesuch --out "$T/x" 2>"$T/e4"; check "bad preset" '[ $? -eq 1 ] && grep -q nonesuch "$T/e4"'
 "$BTF" project --basis "$T/db/leather-00.btf.d/btf.json" --btf "$T/db/leather-00.btf.d" 2>"$T/e5"; check "not an EXR" '[ $? -eq 1 ] && [ -s "$T/e5" ]'
+"$BTF" import --utia "$T/nonesuch" --out "$T/imp.btf.d" 2>"$T/e6"; check "import of a missing set fails" '[ $? -eq 1 ] && grep -q nonesuch "$T/e6" && [ ! -e "$T/imp.btf.d/btf.json" ]'
 "$BTF" frobnicate 2>/dev/null; check "unknown command" '[ $? -eq 2 ]'
 check "no partial output left" '[ ! -e "$T/x.exr" ] && ! ls "$T"/*.tmp >/dev/null 2>&1'
 

@@ -1,0 +1,43 @@
+/* cmd-import.c — `btf import`: bring a UTIA/Bonn angle-named image set in
+ * as a stored BTF, one view at a time (a paper-size set never has to fit
+ * in memory). */
+#include "tools/btf-tool.h"
+
+#include <getopt.h>
+
+int cmd_import(int argc, char **argv)
+{
+  const char *src = NULL, *out = NULL;
+  int pixel = BTF_PIXEL_FLOAT;
+  static const struct option opts[] = {{"utia", required_argument, 0, 'u'},
+                                       {"out", required_argument, 0, 'o'},
+                                       {"half", no_argument, 0, 'H'},
+                                       {"help", no_argument, 0, 'h'},
+                                       {0, 0, 0, 0}};
+  int ch;
+  while ((ch = getopt_long(argc, argv, "u:o:Hh", opts, NULL)) != -1) {
+    switch (ch) {
+    case 'u': src = optarg; break;
+    case 'o': out = optarg; break;
+    case 'H': pixel = BTF_PIXEL_HALF; break;
+    case 'h':
+      printf("usage: btf import --utia SRC --out NAME.btf.d [--half]\n"
+             "  SRC holds tv{θv}_pv{φv}/tl{θl}_pl{φl}_tv{θv}_pv{φv}.exr (degrees)\n");
+      return 0;
+    default: return 2;
+    }
+  }
+  if (!src || !out) {
+    fprintf(stderr, "btf import: --utia SRC and --out DIR are required\n");
+    return 2;
+  }
+  btf_error_t err = {0};
+  double t0 = btf_now_s();
+  int rc = btf_import_utia(src, out, pixel, &err);
+  if (rc) {
+    fprintf(stderr, "btf import: %s\n", err.msg[0] ? err.msg : btf_strerror(rc));
+    return 1;
+  }
+  fprintf(stderr, "btf import: wrote %s in %.1f s\n", out, btf_now_s() - t0);
+  return 0;
+}
