@@ -1,1 +1,15 @@
 # tests for patterns/
+#
+# unit: S-matrix identities and κ against an independent SVD, K-limited row
+# weights, κ of a selection against dgesvd, argument errors.
+# properties: fast selection against the paper's exchange at equal time,
+# duplicated candidates, n_s*n_cam < d, time limit.
+patterns_tests = {
+  'codes' : 'unit',
+}
+foreach t, suite : patterns_tests
+  test(t, executable('test-' + t, 'test-' + t + '.c',
+      include_directories : test_inc,
+      dependencies : patterns_dep),
+    suite : suite, timeout : 300)
+endforeach

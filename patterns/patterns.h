@@ -1,0 +1,131 @@
+/* patterns.h — multiplexing codes, sample selection and schedules.
+ *
+ * Model (DESIGN §1): a code P is n_pat x n_led, float 0/1, row-major, one row
+ * per pattern (the LEDs lit together). Patterns act per view, M = I ⊗ P. A
+ * sample is (rotation, pattern); all n_cam cameras expose at once, so one
+ * sample gives n_cam rows of A = S M U Σ:
+ *   row(rot, cam, p) = (Σ_led P[p,led] U[lv(rot,cam,led), :]) ∘ sigma
+ * The selection S picks n_s distinct samples out of n_rot * n_pat.
+ *
+ * Conditioning figure (both selection methods optimise and report the same
+ * one, so they can be compared). With m = n_s * n_cam rows, μ_1 >= μ_2 >= ...
+ * the eigenvalues of AᵀA and r = min(m, d):
+ *   κ_λ = sqrt((μ_1 + λ²) / (μ_r + λ²))
+ * For m >= d this is exactly κ([A; λI]), the matrix the Tikhonov solve of
+ * paper Eq. 6 factors (A = SMUΣ, V = ΣZ). For m < d, κ([A; λI]) would be
+ * sqrt((μ_1+λ²)/λ²) whatever the rows are (d-m eigenvalues are exactly 0),
+ * a useless objective; there κ_λ is κ([Aᵀ; λI]), the conditioning of the
+ * m x m system A Aᵀ + λ²I that the minimum-norm Tikhonov solve
+ * Z = Aᵀ(AAᵀ + λ²I)⁻¹Y factors. It measures redundancy among the rows taken,
+ * and stays finite for duplicated rows. λ = 0 gives the plain κ (Inf when
+ * rows are dependent). See select.c for λ's default.
+ *
+ * All functions return 0 or a negative code (core.h); err may be NULL.
+ */
+#ifndef BTF_PATTERNS_H
+#define BTF_PATTERNS_H
+
+#include "core/core.h"
+
+#include <stdint.h>
+
+/* ---- codes (codes.c) ------------------------------------------------------ */
+enum btf_code_kind {
+  BTF_CODE_IDENTITY = 1,  /* one LED per pattern */
+  BTF_CODE_QR = 2,        /* cyclic quadratic-residue S-matrix, prime p ≡ 3 mod 4 */
+  BTF_CODE_SYLVESTER = 3, /* S-matrix from the Sylvester Hadamard matrix, 2^k-1 */
+  BTF_CODE_KLIMIT = 4     /* circulant, exactly K LEDs per pattern */
+};
+
+typedef struct btf_code {
+  int kind;
+  int n_pat, n_led;
+  int order;   /* S-matrix order before columns were dropped (n_led otherwise) */
+  int k_max;   /* most LEDs lit in one pattern */
+  float *P;    /* n_pat * n_led, row-major, 0/1; owned (btf_free) */
+  char name[64];
+} btf_code_t;
+
+/* Identity: n_led patterns, one LED each. κ = 1. */
+int btf_code_identity(int n_led, btf_code_t *c, btf_error_t *err);
+/* QR S-matrix of prime order p ≡ 3 mod 4 (p >= n_led), first row the
+ * indicator of {0} ∪ {quadratic residues}, cyclic shifts below; the last
+ * p - n_led columns dropped. p rows. */
+int btf_code_qr(int p, int n_led, btf_code_t *c, btf_error_t *err);
+/* Sylvester S-matrix of order n = 2^k - 1 (n >= n_led): S[i][j] = 1 iff
+ * popcount((i+1) & (j+1)) is odd; the last n - n_led columns dropped. */
+int btf_code_sylvester(int n, int n_led, btf_code_t *c, btf_error_t *err);
+/* The smallest S-matrix order >= n_led among QR primes ≡ 3 mod 4 and 2^k-1
+ * (QR preferred on a tie, i.e. at the Mersenne primes 7, 31, 127, ...),
+ * columns dropped as above. Dropping the last n - n_led columns keeps
+ * PᵀP = ((n+1)/4)(I + J) exactly (a principal block of SᵀS), so
+ * κ(P) = sqrt(n_led + 1) <= sqrt(n + 1); what is lost is the constant row
+ * weight: rows then light between (n+1)/2 - (n - n_led) and (n+1)/2 LEDs. */
+int btf_code_smatrix(int n_led, btf_code_t *c, btf_error_t *err);
+/* Order btf_code_smatrix would choose (0 if none below 2^20). */
+int btf_code_smatrix_order(int n_led);
+/* Power-limited code: n_led x n_led circulant, row i lights LEDs
+ * (j + i) mod n_led for j in a K-subset J, so every row lights exactly K
+ * LEDs and every LED is lit in exactly K patterns. J is chosen by a seeded
+ * search that maximises min_ω |Σ_{j∈J} e^{-2πiωj/n}|; the circulant's
+ * singular values are exactly those moduli, so κ = K / min_ω|.|. */
+int btf_code_klimited(int n_led, int K, uint64_t seed, btf_code_t *c, btf_error_t *err);
+void btf_code_free(btf_code_t *c);
+/* κ(P) from the singular values (float64 LAPACKE_dgesdd); Inf if singular. */
+double btf_code_kappa(const btf_code_t *c);
+
+/* ---- selection (select.c) ------------------------------------------------- */
+typedef struct btf_sample {
+  int rot, pat;
+} btf_sample_t;
+
+enum btf_select_method {
+  BTF_SELECT_EXCHANGE = 0, /* paper §3: random start, random exchanges on κ */
+  BTF_SELECT_FAST = 1      /* block D-optimal greedy (Woodbury), then exchanges */
+};
+
+typedef struct btf_select_stats {
+  double lambda;        /* λ used */
+  double kappa;         /* κ_λ of the result (also *kappa_out) */
+  double kappa_plain;   /* κ with λ = 0 over the r = min(m,d) values (Inf if dependent) */
+  double kappa_greedy;  /* FAST: κ_λ after the greedy phase; EXCHANGE: of the random start */
+  double time_s, time_greedy_s;
+  long trials, accepted;
+  int converged;        /* 1 if max_stall rejections in a row ended the exchange */
+} btf_select_stats_t;
+
+typedef struct btf_select_opts {
+  int method;           /* enum btf_select_method */
+  uint64_t seed;
+  double time_limit_s;  /* wall limit of the whole call; <= 0: none */
+  double lambda;        /* >= 0: absolute λ; < 0: automatic, see lambda_rel */
+  double lambda_rel;    /* automatic λ = lambda_rel * sqrt(n_s ‖C‖_F² / (n_cand d)),
+                           the RMS singular value a selection of n_s average
+                           candidates would have; default 1e-3 */
+  long max_trials;      /* exchange trials cap; <= 0: none */
+  long max_stall;       /* rejections in a row that count as converged;
+                           <= 0: 4 * n_s * (candidates) capped at 20000 */
+  btf_select_stats_t *stats; /* optional out */
+} btf_select_opts_t;
+void btf_select_opts_default(btf_select_opts_t *o);
+
+/* Picks n_s distinct samples. U: n_lv x d row-major (rig layout), sigma: d
+ * (NULL = ones). out: n_s samples, sorted by (rot, pat). kappa_out may be
+ * NULL. Memory: the candidate rows, n_rot*n_pat*n_cam*d doubles (27 MB at
+ * `small`, 215 MB at `paper`). */
+int btf_select(const btf_rig_t *rig, const float *U, const float *sigma, int d,
+               const btf_code_t *code, int n_s, const btf_select_opts_t *o,
+               btf_sample_t *out, double *kappa_out, btf_error_t *err);
+/* κ_λ (above) of a given selection; lambda < 0 means the automatic λ for
+ * these n_s (o's lambda_rel default). kappa_plain may be NULL. */
+int btf_select_kappa(const btf_rig_t *rig, const float *U, const float *sigma, int d,
+                     const btf_code_t *code, const btf_sample_t *s, int n_s,
+                     double lambda, double *kappa, double *kappa_plain,
+                     btf_error_t *err);
+/* Builds the rows of A for the given samples (n_s*n_cam x d, float64,
+ * row (i*n_cam + cam)), e.g. for an independent check. */
+int btf_select_rows(const btf_rig_t *rig, const float *U, const float *sigma, int d,
+                    const btf_code_t *code, const btf_sample_t *s, int n_s,
+                    double *A, btf_error_t *err);
+
+#endif

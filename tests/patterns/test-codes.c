@@ -1,0 +1,182 @@
+/* test-codes.c — S-matrix identities, κ against an independent dgesvd,
+ * Sylvester codes against a Hadamard matrix built by Kronecker products,
+ * K-limited row and column weights and their DFT-predicted κ, errors. */
+#include "check.h"
+#include "patterns/patterns.h"
+
+#include <lapacke.h>
+#include <stdlib.h>
+#include <string.h>
+
+/* κ over min(m,n) singular values by dgesvd (the code uses dgesdd). */
+static double kappa_svd(const btf_code_t *c)
+{
+  int m = c->n_pat, n = c->n_led, k = m < n ? m : n;
+  double *a = malloc(sizeof(double) * m * n), *s = malloc(sizeof(double) * k);
+  double *sup = malloc(sizeof(double) * k);
+  for (int i = 0; i < m * n; i++)
+    a[i] = c->P[i];
+  int info = LAPACKE_dgesvd(LAPACK_ROW_MAJOR, 'N', 'N', m, n, a, n, s, NULL, 1, NULL, 1, sup);
+  double r = info ? -1 : s[0] / s[k - 1];
+  free(a), free(s), free(sup);
+  return r;
+}
+
+/* PᵀP == ((n+1)/4)(I+J) exactly (integers), n the order. */
+static int gram_ok(const btf_code_t *c)
+{
+  int n = c->order, L = c->n_led;
+  long q = (n + 1) / 4;
+  for (int a = 0; a < L; a++)
+    for (int b = 0; b < L; b++) {
+      long g = 0;
+      for (int i = 0; i < c->n_pat; i++)
+        g += (long)c->P[i * L + a] * (long)c->P[i * L + b];
+      if (g != (a == b ? 2 * q : q))
+        return 0;
+    }
+  return 1;
+}
+
+static void check_square(btf_code_t *c, int n)
+{
+  CHECK(c->n_pat == n && c->n_led == n && c->order == n);
+  CHECK_MSG(gram_ok(c), "%s: SᵀS != ((n+1)/4)(I+J)", c->name);
+  for (int i = 0; i < n; i++) {
+    int k = 0, kc = 0;
+    for (int j = 0; j < n; j++) {
+      float v = c->P[i * n + j];
+      CHECK(v == 0.0f || v == 1.0f);
+      k += v != 0;
+      kc += c->P[j * n + i] != 0;
+    }
+    CHECK_MSG(k == (n + 1) / 2 && kc == (n + 1) / 2, "%s row %d: %d ones", c->name, i, k);
+  }
+  CHECK(c->k_max == (n + 1) / 2);
+  CHECK_NEAR(kappa_svd(c), sqrt(n + 1.0), 1e-9);
+  CHECK_NEAR(btf_code_kappa(c), sqrt(n + 1.0), 1e-9);
+}
+
+int main(void)
+{
+  btf_error_t e;
+  btf_code_t c;
+  /* QR S-matrices of prime order ≡ 3 mod 4 */
+  int qr[] = {3, 7, 11, 19, 23, 31, 43, 59, 127, 199};
+  for (size_t i = 0; i < sizeof qr / sizeof *qr; i++) {
+    CHECK(btf_code_qr(qr[i], qr[i], &c, &e) == 0);
+    check_square(&c, qr[i]);
+    CHECK(c.kind == BTF_CODE_QR);
+    /* cyclic: row i is row 0 shifted by i */
+    int ok = 1;
+    for (int r = 0; r < qr[i]; r++)
+      for (int j = 0; j < qr[i]; j++)
+        ok &= c.P[r * qr[i] + j] == c.P[(j - r + qr[i]) % qr[i]];
+    CHECK(ok);
+    btf_code_free(&c);
+  }
+  /* Sylvester S-matrices against H = [[1,1],[1,-1]]^{⊗k} */
+  for (int k = 2; k <= 8; k++) {
+    int N = 1 << k, n = N - 1;
+    int *H = malloc(sizeof(int) * N * N);
+    H[0] = 1;
+    for (int s = 1; s < N; s <<= 1)
+      for (int i = 0; i < s; i++)
+        for (int j = 0; j < s; j++) {
+          int h = H[i * N + j];
+          H[i * N + j + s] = h;
+          H[(i + s) * N + j] = h;
+          H[(i + s) * N + j + s] = -h;
+        }
+    CHECK(btf_code_sylvester(n, n, &c, &e) == 0);
+    int ok = 1;
+    for (int i = 0; i < n; i++)
+      for (int j = 0; j < n; j++)
+        ok &= c.P[i * n + j] == (H[(i + 1) * N + j + 1] == -1 ? 1.0f : 0.0f);
+    CHECK_MSG(ok, "sylvester %d differs from the Hadamard map", n);
+    check_square(&c, n);
+    free(H);
+    btf_code_free(&c);
+  }
+  /* 198 LEDs: QR-199 with one column dropped: Gram identity kept,
+   * κ = sqrt(199), rows light 99 or 100 LEDs. */
+  CHECK(btf_code_smatrix_order(198) == 199);
+  CHECK(btf_code_smatrix(198, &c, &e) == 0);
+  CHECK(c.kind == BTF_CODE_QR && c.n_pat == 199 && c.n_led == 198 && c.k_max == 100);
+  CHECK(gram_ok(&c));
+  CHECK_NEAR(kappa_svd(&c), sqrt(199.0), 1e-9);
+  {
+    int n99 = 0, n100 = 0;
+    for (int i = 0; i < 199; i++) {
+      int k = 0;
+      for (int j = 0; j < 198; j++)
+        k += c.P[i * 198 + j] != 0;
+      n99 += k == 99;
+      n100 += k == 100;
+    }
+    CHECK(n99 + n100 == 199 && n99 == 100); /* column 198 had 100 ones */
+  }
+  btf_code_free(&c);
+  /* order choice: 24 LEDs -> 27 is not prime, 31 is both: QR; 60 -> 63 (Sylvester)
+   * beats the next QR prime 67; 100 -> 103 QR beats 127. */
+  CHECK(btf_code_smatrix_order(24) == 31);
+  CHECK(btf_code_smatrix_order(60) == 63);
+  CHECK(btf_code_smatrix_order(100) == 103);
+  CHECK(btf_code_smatrix(60, &c, &e) == 0 && c.kind == BTF_CODE_SYLVESTER && c.order == 63);
+  CHECK(gram_ok(&c));
+  CHECK_NEAR(kappa_svd(&c), sqrt(61.0), 1e-9);
+  btf_code_free(&c);
+  /* identity */
+  CHECK(btf_code_identity(24, &c, &e) == 0);
+  CHECK_NEAR(kappa_svd(&c), 1.0, 1e-12);
+  CHECK(c.k_max == 1);
+  btf_code_free(&c);
+  /* K-limited: exactly K per row and per column; κ equals K / min |DFT| of
+   * the first row (computed here independently) and dgesvd's. */
+  int Ks[] = {1, 2, 5, 20, 50, 100};
+  for (size_t t = 0; t < sizeof Ks / sizeof *Ks; t++) {
+    int n = 198, K = Ks[t];
+    CHECK(btf_code_klimited(n, K, 7, &c, &e) == 0);
+    int ok = 1;
+    for (int i = 0; i < n; i++) {
+      int k = 0, kc = 0;
+      for (int j = 0; j < n; j++) {
+        k += c.P[i * n + j] != 0;
+        kc += c.P[j * n + i] != 0;
+      }
+      ok &= k == K && kc == K;
+    }
+    CHECK_MSG(ok, "K=%d: row or column weight differs", K);
+    double mn = INFINITY;
+    for (int w = 0; w < n; w++) {
+      long double re = 0, im = 0;
+      for (int j = 0; j < n; j++)
+        if (c.P[j]) {
+          re += cosl(2 * M_PI * (long double)w * j / n);
+          im += sinl(2 * M_PI * (long double)w * j / n);
+        }
+      double m = (double)sqrtl(re * re + im * im);
+      if (m < mn)
+        mn = m;
+    }
+    double ks = kappa_svd(&c);
+    CHECK_NEAR(ks, K / mn, 1e-8);
+    CHECK_MSG(ks < 1e3, "K=%d: κ %.3g", K, ks);
+    fprintf(stderr, "klimit K=%d n=%d: κ = %.4g\n", K, n, ks);
+    btf_code_free(&c);
+  }
+  /* same seed, same code */
+  btf_code_t c2;
+  CHECK(btf_code_klimited(50, 7, 3, &c, &e) == 0 && btf_code_klimited(50, 7, 3, &c2, &e) == 0);
+  CHECK(memcmp(c.P, c2.P, sizeof(float) * 50 * 50) == 0);
+  btf_code_free(&c), btf_code_free(&c2);
+  /* errors */
+  CHECK(btf_code_qr(197, 190, &c, &e) == BTF_EINVAL && strstr(e.msg, "3 mod 4"));
+  CHECK(btf_code_qr(15, 10, &c, &e) == BTF_EINVAL);
+  CHECK(btf_code_qr(199, 200, &c, &e) == BTF_ERANGE);
+  CHECK(btf_code_sylvester(14, 10, &c, &e) == BTF_EINVAL);
+  CHECK(btf_code_klimited(10, 0, 1, &c, &e) == BTF_ERANGE);
+  CHECK(btf_code_klimited(10, 11, 1, &c, &e) == BTF_ERANGE);
+  CHECK(btf_code_identity(0, &c, &e) == BTF_EINVAL);
+  return check_result("codes");
+}
