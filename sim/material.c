@@ -36,7 +36,7 @@ static int class_index(const char *cls)
 int btf_sim_class_default_count(const char *cls)
 {
   int i = class_index(cls);
-  return i < 0 ? 0 : i == 0 ? 12 : 4;
+  return i < 0 ? 0 : i == 0 ? 12 : 8;
 }
 
 uint64_t btf_sim__fnv(const char *s)

@@ -23,7 +23,7 @@ static void test_classes(void)
   CHECK(btf_sim_class_count() >= 3);
   CHECK(!strcmp(btf_sim_class_name(0), "leather"));
   CHECK(btf_sim_class_default_count("leather") == 12);
-  CHECK(btf_sim_class_default_count("fabric") == 4);
+  CHECK(btf_sim_class_default_count("fabric") == 8);
   CHECK(btf_sim_class_default_count("nope") == 0);
   CHECK(btf_sim_class_name(btf_sim_class_count()) == NULL);
   /* Seeds: distinct over k and classes, stable across calls. */
