@@ -6,6 +6,7 @@
 # duplicated candidates, n_s*n_cam < d, time limit.
 patterns_tests = {
   'codes' : 'unit',
+  'select-unit' : 'unit',
 }
 foreach t, suite : patterns_tests
   test(t, executable('test-' + t, 'test-' + t + '.c',

@@ -1,0 +1,584 @@
+/* select.c — choosing n_s samples (rotation, pattern) for a small κ(SMUΣ).
+ *
+ * Candidates: c = rot * n_pat + pat, n_cand = n_rot * n_pat. Candidate c owns
+ * the n_cam rows C[c*n_cam + cam, :] = (P[pat,:] U_view(rot,cam)) ∘ sigma,
+ * built once in float64 (one DGEMM per view, n_view * n_pat * n_led * d * 2
+ * flops: 1.3 GFLOP at `small`). Float64 because the figure optimised is a
+ * condition number: float32 rows would put a relative floor of 6e-8 under
+ * every eigenvalue of the Gram and blur κ above ~1e3.
+ *
+ * Objective (patterns.h): κ_λ = sqrt((μ_1 + λ²)/(μ_r + λ²)), r = min(m, d).
+ * It is evaluated from the eigenvalues (LAPACKE_dsyev, values only) of the
+ * smaller Gram: AᵀA (d x d) when m >= d, AAᵀ (m x m) otherwise, both formed
+ * by DSYRK in float64. The Gram rather than an SVD of A because the exchange
+ * evaluates it thousands of times: an exchange updates AᵀA by two rank-n_cam
+ * DSYRKs (2 n_cam d² flops) instead of re-factoring m x d. The price of
+ * squaring: eigenvalues of the Gram carry absolute errors ~1e-16 μ_1, so κ_λ
+ * has relative error ~1e-16 κ_λ², negligible below κ_λ ~ 1e6; and λ > 0
+ * bounds κ_λ by about σ_1/λ. The unit test checks κ_λ against dgesvd of
+ * [A; λI] (or [Aᵀ; λI]).
+ *
+ * Default λ (opts.lambda < 0): λ = lambda_rel * sqrt(n_s ‖C‖_F² / (n_cand d)),
+ * lambda_rel = 1e-3, i.e. 1e-3 of the RMS singular value n_s average
+ * candidates would give. It depends on the candidates and n_s only, never on
+ * the selection, so the objective is one fixed function for both methods and
+ * κ_λ equals κ(A) to ~1e-6 relative for any well-conditioned selection,
+ * while duplicated or dependent rows (κ(A) = ∞) still get a finite, ordered
+ * figure. Give the reconstruction's λ explicitly to optimise for that solve.
+ *
+ * EXCHANGE (paper §3, the reference): a uniformly random start; each trial
+ * swaps a uniformly random selected sample for a uniformly random unselected
+ * one and keeps the swap if κ_λ strictly decreases. Stops at the time limit,
+ * after max_trials, or after max_stall rejections in a row ("converged").
+ *
+ * FAST: block greedy D-optimal design, maximising log det(λ_g²I + AᵀA) one
+ * sample (n_cam rows) at a time, λ_g = λ (or the automatic λ if λ = 0).
+ * For every candidate it keeps K_c = C_c M⁻¹ C_cᵀ (n_cam x n_cam), M the
+ * current information matrix, so the gain of adding c is log det(I + K_c).
+ * Adding block B updates every K_c by Woodbury:
+ *   K_c -= (C_c M⁻¹Bᵀ) (I + B M⁻¹Bᵀ)⁻¹ (B M⁻¹C_cᵀ)
+ * with M⁻¹Bᵀ from a Cholesky solve of M (never an inverse) and the middle
+ * factor applied by a triangular solve with its Cholesky factor. Per step:
+ * one DGEMM of (n_cand n_cam) x d x n_cam (74 MFLOP at `small`), d³/3 for
+ * the Cholesky, n_cand n_cam³ for the small updates. All float64. Then the
+ * exchange above runs from the greedy result for the rest of the time.
+ * A duplicated candidate has K_c ≈ 0 once its twin is in, so it is never
+ * picked while an independent one remains.
+ */
+#include "patterns/patterns.h"
+
+#include <cblas.h>
+#include <lapacke.h>
+#include <math.h>
+#include <stdlib.h>
+#include <string.h>
+
+void btf_select_opts_default(btf_select_opts_t *o)
+{
+  memset(o, 0, sizeof *o);
+  o->method = BTF_SELECT_FAST;
+  o->seed = 1;
+  o->time_limit_s = 0;
+  o->lambda = -1;
+  o->lambda_rel = 1e-3;
+  o->max_trials = 0;
+  o->max_stall = 0;
+}
+
+typedef struct sel {
+  int n_cam, n_pat, n_rot, d, n_cand;
+  double *C;        /* n_cand * n_cam x d */
+  double frob2;     /* ‖C‖_F² */
+  double *A;        /* work: up to n_s * n_cam x d */
+  double *G;        /* work: max(d, m)² */
+  double *T;        /* work: max(d, m)² */
+  double *ev;       /* work: max(d, m) */
+} sel_t;
+
+static void sel_free(sel_t *s)
+{
+  btf_free(s->C);
+  btf_free(s->A);
+  btf_free(s->G);
+  btf_free(s->T);
+  btf_free(s->ev);
+  memset(s, 0, sizeof *s);
+}
+
+static int check_args(const btf_rig_t *rig, const float *U, const float *sigma, int d,
+                      const btf_code_t *code, int n_s, btf_error_t *err)
+{
+  if (!rig || !U || !code || !code->P)
+    return btf_error_set(err, BTF_EINVAL, "select: NULL rig, basis or code");
+  if (d < 1)
+    return btf_error_set(err, BTF_EINVAL, "select: basis has %d columns", d);
+  if (code->n_led != rig->n_led)
+    return btf_error_set(err, BTF_EMISMATCH, "select: code has %d LEDs, rig %d",
+                         code->n_led, rig->n_led);
+  if (rig->n_cam < 1 || rig->n_rot < 1 || code->n_pat < 1)
+    return btf_error_set(err, BTF_EINVAL, "select: empty rig or code");
+  long n_cand = (long)rig->n_rot * code->n_pat;
+  if (n_s < 1 || n_s > n_cand)
+    return btf_error_set(err, BTF_ERANGE, "select: n_s %d not in 1..%ld (rotations x patterns)",
+                         n_s, n_cand);
+  size_t n = (size_t)btf_rig_n_lv(rig) * d;
+  for (size_t i = 0; i < n; i++)
+    if (!isfinite(U[i]))
+      return btf_error_set(err, BTF_ENUMERIC, "select: basis entry %zu (row %zu) is not finite",
+                           i, i / d);
+  if (sigma)
+    for (int k = 0; k < d; k++)
+      if (!isfinite(sigma[k]) || sigma[k] < 0)
+        return btf_error_set(err, BTF_ENUMERIC, "select: sigma[%d] = %g is not finite and >= 0",
+                             k, sigma[k]);
+  return 0;
+}
+
+static int sel_build(sel_t *s, const btf_rig_t *rig, const float *U, const float *sigma,
+                     int d, const btf_code_t *code, int m_max, btf_error_t *err)
+{
+  memset(s, 0, sizeof *s);
+  s->n_cam = rig->n_cam;
+  s->n_pat = code->n_pat;
+  s->n_rot = rig->n_rot;
+  s->d = d;
+  s->n_cand = rig->n_rot * code->n_pat;
+  int L = rig->n_led, np = code->n_pat;
+  int g = m_max > d ? m_max : d;
+  size_t nrow = (size_t)s->n_cand * s->n_cam;
+  s->C = btf_alloc(sizeof(double) * nrow * d);
+  s->A = btf_alloc(sizeof(double) * (size_t)m_max * d);
+  s->G = btf_alloc(sizeof(double) * (size_t)g * g);
+  s->T = btf_alloc(sizeof(double) * (size_t)g * g);
+  s->ev = btf_alloc(sizeof(double) * (size_t)g);
+  double *Pd = malloc(sizeof(double) * (size_t)np * L);
+  double *Uv = malloc(sizeof(double) * (size_t)L * d);
+  double *Y = malloc(sizeof(double) * (size_t)np * d);
+  if (!s->C || !s->A || !s->G || !s->T || !s->ev || !Pd || !Uv || !Y) {
+    free(Pd), free(Uv), free(Y);
+    sel_free(s);
+    return btf_error_set(err, BTF_ENOMEM, "select: candidate rows (%zu x %d doubles)", nrow, d);
+  }
+  for (size_t i = 0; i < (size_t)np * L; i++)
+    Pd[i] = code->P[i];
+  for (int r = 0; r < rig->n_rot; r++)
+    for (int cam = 0; cam < rig->n_cam; cam++) {
+      const float *Ub = U + (size_t)btf_rig_lv(rig, r, cam, 0) * d;
+      for (size_t i = 0; i < (size_t)L * d; i++)
+        Uv[i] = Ub[i];
+      cblas_dgemm(CblasRowMajor, CblasNoTrans, CblasNoTrans, np, d, L, 1.0, Pd, L, Uv, d,
+                  0.0, Y, d);
+      for (int p = 0; p < np; p++) {
+        double *row = s->C + ((size_t)(r * np + p) * s->n_cam + cam) * d;
+        for (int k = 0; k < d; k++)
+          row[k] = Y[(size_t)p * d + k] * (sigma ? (double)sigma[k] : 1.0);
+      }
+    }
+  free(Pd), free(Uv), free(Y);
+  double f = 0;
+  for (size_t i = 0; i < nrow * d; i++)
+    f += s->C[i] * s->C[i];
+  s->frob2 = f;
+  return 0;
+}
+
+static double auto_lambda(const sel_t *s, int n_s, double rel)
+{
+  return rel * sqrt((double)n_s * s->frob2 / ((double)s->n_cand * s->d));
+}
+
+/* κ_λ from the eigenvalues of the symmetric n x n matrix in G (upper
+ * triangle, destroyed). Returns NaN if dsyev fails. */
+static double kappa_eig(double *G, int n, double *ev, double lambda, double *plain)
+{
+  lapack_int info = LAPACKE_dsyev(LAPACK_ROW_MAJOR, 'N', 'U', n, G, n, ev);
+  if (info) {
+    if (plain)
+      *plain = NAN;
+    return NAN;
+  }
+  double mx = ev[n - 1] > 0 ? ev[n - 1] : 0, mn = ev[0] > 0 ? ev[0] : 0;
+  double l2 = lambda * lambda;
+  if (plain)
+    *plain = mn > 0 ? sqrt(mx / mn) : INFINITY;
+  if (mx + l2 == 0)
+    return INFINITY; /* A = 0 and λ = 0 */
+  return mn + l2 > 0 ? sqrt((mx + l2) / (mn + l2)) : INFINITY;
+}
+
+static void gather(const sel_t *s, const int *idx, int n_s)
+{
+  size_t blk = (size_t)s->n_cam * s->d;
+  for (int i = 0; i < n_s; i++)
+    memcpy(s->A + i * blk, s->C + (size_t)idx[i] * blk, sizeof(double) * blk);
+}
+
+/* Gram of the selection into s->G: AᵀA (d x d) if m >= d else AAᵀ (m x m).
+ * Returns its order. Upper triangle only. */
+static int gram(const sel_t *s, const int *idx, int n_s)
+{
+  int m = n_s * s->n_cam, d = s->d;
+  gather(s, idx, n_s);
+  if (m >= d) {
+    cblas_dsyrk(CblasRowMajor, CblasUpper, CblasTrans, d, m, 1.0, s->A, d, 0.0, s->G, d);
+    return d;
+  }
+  cblas_dsyrk(CblasRowMajor, CblasUpper, CblasNoTrans, m, d, 1.0, s->A, d, 0.0, s->G, m);
+  return m;
+}
+
+static double kappa_sel(const sel_t *s, const int *idx, int n_s, double lambda, double *plain)
+{
+  int n = gram(s, idx, n_s);
+  return kappa_eig(s->G, n, s->ev, lambda, plain);
+}
+
+static uint64_t rng_next(uint64_t *st)
+{
+  /* splitmix64 */
+  uint64_t z = (*st += 0x9e3779b97f4a7c15ULL);
+  z = (z ^ (z >> 30)) * 0xbf58476d1ce4e5b9ULL;
+  z = (z ^ (z >> 27)) * 0x94d049bb133111ebULL;
+  return z ^ (z >> 31);
+}
+static int rng_below(uint64_t *st, int n) { return (int)(rng_next(st) % (uint64_t)n); }
+
+/* The paper's exchange from idx (n_s distinct candidates, used[] marks
+ * them). kap: κ_λ of idx on entry, of the result on return. */
+static void exchange(sel_t *s, int *idx, char *used, int n_s, double lambda, double t_end,
+                     long max_trials, long max_stall, uint64_t *rng, double *kap,
+                     btf_select_stats_t *st)
+{
+  int m = n_s * s->n_cam, d = s->d;
+  if (s->n_cand == n_s) {
+    st->converged = 1;
+    return;
+  }
+  size_t blk = (size_t)s->n_cam * d;
+  int full = m >= d;
+  if (full)
+    gram(s, idx, n_s); /* G holds the current AᵀA */
+  long stall = 0;
+  while (1) {
+    if (t_end > 0 && btf_now_s() >= t_end)
+      break;
+    if (max_trials > 0 && st->trials >= max_trials)
+      break;
+    if (stall >= max_stall) {
+      st->converged = 1;
+      break;
+    }
+    int i = rng_below(rng, n_s), j;
+    do
+      j = rng_below(rng, s->n_cand);
+    while (used[j]);
+    int old = idx[i];
+    double k2;
+    st->trials++;
+    if (full) {
+      memcpy(s->T, s->G, sizeof(double) * d * d);
+      cblas_dsyrk(CblasRowMajor, CblasUpper, CblasTrans, d, s->n_cam, -1.0,
+                  s->C + (size_t)old * blk, d, 1.0, s->T, d);
+      cblas_dsyrk(CblasRowMajor, CblasUpper, CblasTrans, d, s->n_cam, 1.0,
+                  s->C + (size_t)j * blk, d, 1.0, s->T, d);
+      k2 = kappa_eig(s->T, d, s->ev, lambda, NULL);
+    } else {
+      idx[i] = j;
+      k2 = kappa_sel(s, idx, n_s, lambda, NULL);
+      idx[i] = old;
+    }
+    if (k2 < *kap) {
+      idx[i] = j;
+      used[old] = 0;
+      used[j] = 1;
+      *kap = k2;
+      st->accepted++;
+      stall = 0;
+      if (full)
+        gram(s, idx, n_s); /* rebuild rather than accumulate rounding */
+    } else {
+      stall++;
+    }
+  }
+}
+
+/* Small dense Cholesky (lower, in place, row-major n x n); 0 if PD. */
+static int chol_small(double *a, int n)
+{
+  for (int j = 0; j < n; j++) {
+    double s = a[j * n + j];
+    for (int k = 0; k < j; k++)
+      s -= a[j * n + k] * a[j * n + k];
+    if (!(s > 0))
+      return -1;
+    double l = sqrt(s);
+    a[j * n + j] = l;
+    for (int i = j + 1; i < n; i++) {
+      double t = a[i * n + j];
+      for (int k = 0; k < j; k++)
+        t -= a[i * n + k] * a[j * n + k];
+      a[i * n + j] = t / l;
+    }
+  }
+  return 0;
+}
+
+static int greedy(sel_t *s, int *idx, char *used, int n_s, double lam_g, btf_error_t *err)
+{
+  int nc = s->n_cam, d = s->d, N = s->n_cand;
+  size_t nrow = (size_t)N * nc, blk = (size_t)nc * d;
+  double *K = btf_alloc(sizeof(double) * (size_t)N * nc * nc);
+  double *X = btf_alloc(sizeof(double) * nrow * nc);
+  double *M = btf_alloc(sizeof(double) * (size_t)d * d);
+  double *Mf = btf_alloc(sizeof(double) * (size_t)d * d);
+  double *W = btf_alloc(sizeof(double) * (size_t)d * nc);
+  double *Sb = malloc(sizeof(double) * nc * nc), *tmp = malloc(sizeof(double) * nc * nc);
+  int rc = 0;
+  if (!K || !X || !M || !Mf || !W || !Sb || !tmp) {
+    rc = btf_error_set(err, BTF_ENOMEM, "select: greedy work (%zu x %d)", nrow, nc);
+    goto out;
+  }
+  double l2 = lam_g * lam_g;
+  /* K_c = C_c C_cᵀ / λ² (M = λ² I) */
+  for (int c = 0; c < N; c++)
+    cblas_dsyrk(CblasRowMajor, CblasUpper, CblasNoTrans, nc, d, 1.0 / l2,
+                s->C + (size_t)c * blk, d, 0.0, K + (size_t)c * nc * nc, nc);
+  for (int c = 0; c < N; c++) /* fill the lower triangle */
+    for (int a = 0; a < nc; a++)
+      for (int b = 0; b < a; b++)
+        K[(size_t)c * nc * nc + a * nc + b] = K[(size_t)c * nc * nc + b * nc + a];
+  memset(M, 0, sizeof(double) * d * d);
+  for (int k = 0; k < d; k++)
+    M[k * d + k] = l2;
+  for (int t = 0; t < n_s; t++) {
+    int best = -1;
+    double bs = -INFINITY;
+    for (int c = 0; c < N; c++) {
+      if (used[c])
+        continue;
+      memcpy(tmp, K + (size_t)c * nc * nc, sizeof(double) * nc * nc);
+      for (int a = 0; a < nc; a++)
+        tmp[a * nc + a] += 1.0;
+      double sc = 0;
+      if (chol_small(tmp, nc))
+        sc = -INFINITY; /* rounding made I + K_c indefinite: no gain */
+      else
+        for (int a = 0; a < nc; a++)
+          sc += 2 * log(tmp[a * nc + a]);
+      if (sc > bs || best < 0) {
+        bs = sc;
+        best = c;
+      }
+    }
+    idx[t] = best;
+    used[best] = 1;
+    if (t == n_s - 1)
+      break;
+    const double *B = s->C + (size_t)best * blk;
+    /* W = M⁻¹ Bᵀ by Cholesky of M */
+    memcpy(Mf, M, sizeof(double) * d * d);
+    if (LAPACKE_dpotrf(LAPACK_ROW_MAJOR, 'U', d, Mf, d)) {
+      rc = btf_error_set(err, BTF_ENUMERIC, "select: information matrix lost definiteness at step %d", t);
+      goto out;
+    }
+    for (int k = 0; k < d; k++)
+      for (int a = 0; a < nc; a++)
+        W[k * nc + a] = B[(size_t)a * d + k];
+    LAPACKE_dpotrs(LAPACK_ROW_MAJOR, 'U', d, nc, Mf, d, W, nc);
+    /* X = C W : rows of every candidate against B */
+    cblas_dgemm(CblasRowMajor, CblasNoTrans, CblasNoTrans, (int)nrow, nc, d, 1.0, s->C, d, W, nc,
+                0.0, X, nc);
+    /* S_B = I + B W = R Rᵀ; Y = X R⁻ᵀ */
+    for (int a = 0; a < nc; a++)
+      for (int b = 0; b < nc; b++)
+        Sb[a * nc + b] = X[((size_t)best * nc + a) * nc + b] + (a == b);
+    for (int a = 0; a < nc; a++) /* symmetrise against rounding */
+      for (int b = 0; b < a; b++)
+        Sb[a * nc + b] = Sb[b * nc + a] = 0.5 * (Sb[a * nc + b] + Sb[b * nc + a]);
+    if (chol_small(Sb, nc)) {
+      rc = btf_error_set(err, BTF_ENUMERIC, "select: I + B M⁻¹Bᵀ not definite at step %d", t);
+      goto out;
+    }
+    for (int a = 0; a < nc; a++)
+      for (int b = a + 1; b < nc; b++)
+        Sb[a * nc + b] = 0;
+    cblas_dtrsm(CblasRowMajor, CblasRight, CblasLower, CblasTrans, CblasNonUnit, (int)nrow, nc,
+                1.0, Sb, nc, X, nc);
+    for (int c = 0; c < N; c++) {
+      if (used[c])
+        continue;
+      const double *Yc = X + (size_t)c * nc * nc;
+      double *Kc = K + (size_t)c * nc * nc;
+      cblas_dgemm(CblasRowMajor, CblasNoTrans, CblasTrans, nc, nc, nc, -1.0, Yc, nc, Yc, nc, 1.0,
+                  Kc, nc);
+    }
+    cblas_dsyrk(CblasRowMajor, CblasUpper, CblasTrans, d, nc, 1.0, B, d, 1.0, M, d);
+    for (int a = 0; a < d; a++) /* dpotrf reads the upper triangle only */
+      for (int b = 0; b < a; b++)
+        M[a * d + b] = 0;
+  }
+out:
+  btf_free(K), btf_free(X), btf_free(M), btf_free(Mf), btf_free(W);
+  free(Sb), free(tmp);
+  return rc;
+}
+
+static int cmp_int(const void *a, const void *b)
+{
+  int x = *(const int *)a, y = *(const int *)b;
+  return (x > y) - (x < y);
+}
+
+int btf_select(const btf_rig_t *rig, const float *U, const float *sigma, int d,
+               const btf_code_t *code, int n_s, const btf_select_opts_t *o,
+               btf_sample_t *out, double *kappa_out, btf_error_t *err)
+{
+  double t0 = btf_now_s();
+  btf_select_opts_t def;
+  if (!o) {
+    btf_select_opts_default(&def);
+    o = &def;
+  }
+  if (!out)
+    return btf_error_set(err, BTF_EINVAL, "select: NULL output");
+  int rc = check_args(rig, U, sigma, d, code, n_s, err);
+  if (rc)
+    return rc;
+  if (o->method != BTF_SELECT_EXCHANGE && o->method != BTF_SELECT_FAST)
+    return btf_error_set(err, BTF_EINVAL, "select: unknown method %d", o->method);
+  if (!isfinite(o->lambda) || (o->lambda < 0 && !(o->lambda_rel > 0)))
+    return btf_error_set(err, BTF_EINVAL, "select: lambda %g / lambda_rel %g invalid",
+                         o->lambda, o->lambda_rel);
+  sel_t s;
+  rc = sel_build(&s, rig, U, sigma, d, code, n_s * rig->n_cam, err);
+  if (rc)
+    return rc;
+  double t_end = o->time_limit_s > 0 ? t0 + o->time_limit_s : 0;
+  double lam_auto = auto_lambda(&s, n_s, o->lambda_rel > 0 ? o->lambda_rel : 1e-3);
+  double lambda = o->lambda >= 0 ? o->lambda : lam_auto;
+  btf_select_stats_t st = {0};
+  st.lambda = lambda;
+  int *idx = malloc(sizeof(int) * n_s);
+  char *used = calloc(s.n_cand, 1);
+  if (!idx || !used) {
+    rc = btf_error_set(err, BTF_ENOMEM, "select: %d candidates", s.n_cand);
+    goto out;
+  }
+  if (s.frob2 == 0) {
+    rc = btf_error_set(err, BTF_ENUMERIC, "select: every candidate row is zero (basis or sigma all zero)");
+    goto out;
+  }
+  uint64_t rng = o->seed ^ 0x5851f42d4c957f2dULL;
+  if (o->method == BTF_SELECT_FAST) {
+    rc = greedy(&s, idx, used, n_s, lambda > 0 ? lambda : lam_auto, err);
+    if (rc)
+      goto out;
+  } else {
+    int *perm = malloc(sizeof(int) * s.n_cand);
+    if (!perm) {
+      rc = btf_error_set(err, BTF_ENOMEM, "select: %d candidates", s.n_cand);
+      goto out;
+    }
+    for (int c = 0; c < s.n_cand; c++)
+      perm[c] = c;
+    for (int i = 0; i < n_s; i++) {
+      int j = i + rng_below(&rng, s.n_cand - i);
+      int tmp = perm[i];
+      perm[i] = perm[j];
+      perm[j] = tmp;
+      idx[i] = perm[i];
+      used[perm[i]] = 1;
+    }
+    free(perm);
+  }
+  st.time_greedy_s = btf_now_s() - t0;
+  double kap = kappa_sel(&s, idx, n_s, lambda, NULL);
+  st.kappa_greedy = kap;
+  long swaps = (long)n_s * (s.n_cand - n_s);
+  long max_stall = o->max_stall > 0 ? o->max_stall : (swaps < 5000 ? swaps : 5000);
+  exchange(&s, idx, used, n_s, lambda, t_end, o->max_trials, max_stall, &rng, &kap, &st);
+  qsort(idx, n_s, sizeof(int), cmp_int);
+  kap = kappa_sel(&s, idx, n_s, lambda, &st.kappa_plain);
+  if (!isfinite(kap) && !(kap > 0)) {
+    rc = btf_error_set(err, BTF_ENUMERIC, "select: eigenvalue solver failed");
+    goto out;
+  }
+  for (int i = 0; i < n_s; i++) {
+    out[i].rot = idx[i] / s.n_pat;
+    out[i].pat = idx[i] % s.n_pat;
+  }
+  st.kappa = kap;
+  st.time_s = btf_now_s() - t0;
+  if (kappa_out)
+    *kappa_out = kap;
+  if (o->stats)
+    *o->stats = st;
+out:
+  free(idx);
+  free(used);
+  sel_free(&s);
+  return rc;
+}
+
+static int samples_idx(const btf_rig_t *rig, const btf_code_t *code, const btf_sample_t *smp,
+                       int n_s, int *idx, btf_error_t *err)
+{
+  for (int i = 0; i < n_s; i++) {
+    if (smp[i].rot < 0 || smp[i].rot >= rig->n_rot || smp[i].pat < 0 || smp[i].pat >= code->n_pat)
+      return btf_error_set(err, BTF_ERANGE, "select: sample %d (rot %d, pattern %d) out of range",
+                           i, smp[i].rot, smp[i].pat);
+    idx[i] = smp[i].rot * code->n_pat + smp[i].pat;
+  }
+  return 0;
+}
+
+int btf_select_kappa(const btf_rig_t *rig, const float *U, const float *sigma, int d,
+                     const btf_code_t *code, const btf_sample_t *smp, int n_s,
+                     double lambda, double *kappa, double *kappa_plain, btf_error_t *err)
+{
+  if (!smp || !kappa)
+    return btf_error_set(err, BTF_EINVAL, "select kappa: NULL samples or output");
+  int rc = check_args(rig, U, sigma, d, code, 1, err);
+  if (rc)
+    return rc;
+  if (n_s < 1)
+    return btf_error_set(err, BTF_ERANGE, "select kappa: n_s %d < 1", n_s);
+  if (!isfinite(lambda))
+    return btf_error_set(err, BTF_EINVAL, "select kappa: lambda %g", lambda);
+  int *idx = malloc(sizeof(int) * n_s);
+  if (!idx)
+    return btf_error_set(err, BTF_ENOMEM, "select kappa: %d samples", n_s);
+  rc = samples_idx(rig, code, smp, n_s, idx, err);
+  if (rc) {
+    free(idx);
+    return rc;
+  }
+  sel_t s;
+  rc = sel_build(&s, rig, U, sigma, d, code, n_s * rig->n_cam, err);
+  if (rc) {
+    free(idx);
+    return rc;
+  }
+  if (lambda < 0)
+    lambda = auto_lambda(&s, n_s, 1e-3);
+  double pl;
+  *kappa = kappa_sel(&s, idx, n_s, lambda, &pl);
+  if (kappa_plain)
+    *kappa_plain = pl;
+  if (isnan(*kappa))
+    rc = btf_error_set(err, BTF_ENUMERIC, "select kappa: eigenvalue solver failed");
+  free(idx);
+  sel_free(&s);
+  return rc;
+}
+
+int btf_select_rows(const btf_rig_t *rig, const float *U, const float *sigma, int d,
+                    const btf_code_t *code, const btf_sample_t *smp, int n_s,
+                    double *A, btf_error_t *err)
+{
+  if (!smp || !A)
+    return btf_error_set(err, BTF_EINVAL, "select rows: NULL samples or output");
+  int rc = check_args(rig, U, sigma, d, code, 1, err);
+  if (rc)
+    return rc;
+  for (int i = 0; i < n_s; i++) {
+    if (smp[i].rot < 0 || smp[i].rot >= rig->n_rot || smp[i].pat < 0 || smp[i].pat >= code->n_pat)
+      return btf_error_set(err, BTF_ERANGE, "select rows: sample %d out of range", i);
+    const float *p = code->P + (size_t)smp[i].pat * code->n_led;
+    for (int cam = 0; cam < rig->n_cam; cam++) {
+      double *row = A + ((size_t)i * rig->n_cam + cam) * d;
+      memset(row, 0, sizeof(double) * d);
+      for (int l = 0; l < rig->n_led; l++) {
+        if (p[l] == 0.0f)
+          continue;
+        const float *u = U + (size_t)btf_rig_lv(rig, smp[i].rot, cam, l) * d;
+        for (int k = 0; k < d; k++)
+          row[k] += (double)p[l] * u[k];
+      }
+      if (sigma)
+        for (int k = 0; k < d; k++)
+          row[k] *= sigma[k];
+    }
+  }
+  return 0;
+}
