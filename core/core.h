@@ -246,4 +246,48 @@ int btf_mkdir_p(const char *path, btf_error_t *err);
 int btf_fsync_path(const char *path);       /* fsync a file or directory */
 int btf_path_exists(const char *path);
 
+
+/* ---- HDR merge of an exposure bracket (core/hdr.c) -----------------------
+ * A bracket is n_exp raw frames (uint16 DN, n_px pixels each, frame k at
+ * raw + k * n_px) of one scene at exposures exposure_s[k]. Per sample the
+ * radiance estimate is L_k = ((dn - black) * gain - dark * t_k) / (scale * t_k)
+ * with predicted variance (scale L t_k + dark t_k + read^2 + gain^2/12) /
+ * (scale t_k)^2 (shot + dark shot + read + quantisation, in electrons). The
+ * merge is the inverse-variance weighted mean, the variance evaluated at the
+ * pooled estimate (not at the sample's own value, which would bias the
+ * weights towards samples that came out low). core knows nothing of the
+ * camera simulator: the caller passes the noise parameters.
+ */
+typedef struct btf_hdr_noise {
+  double gain_e_per_dn;
+  double read_noise_e;
+  double black_dn;
+  double dark_e_per_s;
+  double scale_e_per_s;   /* electrons per second per unit radiance */
+  double sat_dn;          /* a sample with dn >= sat_dn is saturated, never used */
+  double min_signal_e;    /* samples predicted below this signal are "near zero" */
+  double min_snr;         /* merged radiance / sd below this: flagged dark */
+} btf_hdr_noise_t;
+
+enum btf_hdr_flag {
+  BTF_HDR_OK = 0,
+  BTF_HDR_SATURATED = 1,  /* every sample saturated */
+  BTF_HDR_DARK = 2        /* merged SNR < min_snr: indistinguishable from 0 */
+};
+
+/* Merges per pixel into radiance[n_px] (and variance[n_px], flags[n_px] when
+ * non-NULL). Samples with dn >= sat_dn are excluded; so is a sample whose
+ * predicted signal (scale * L * t_k) is below min_signal_e, except the longest
+ * unsaturated one, so a pixel always keeps its best sample.
+ *  - All samples saturated: flags = BTF_HDR_SATURATED, radiance = the lower
+ *    bound the shortest exposure gives (the radiance at which it reaches
+ *    sat_dn), variance = +INFINITY.
+ *  - Merged radiance < min_snr * sd: flags = BTF_HDR_DARK, radiance = the
+ *    estimate (unbiased, may be <= 0), variance = its variance.
+ * Valid pixels are exactly those with flags == BTF_HDR_OK. Returns 0 or
+ * BTF_EINVAL (bad parameters or exposures). */
+int btf_hdr_merge(const btf_hdr_noise_t *nz, int n_exp, const double *exposure_s,
+                  const uint16_t *raw, size_t n_px, float *radiance, float *variance,
+                  uint8_t *flags, btf_error_t *err);
+
 #endif

@@ -114,4 +114,120 @@ int btf_sim_render_params(const btf_rig_t *rig, const btf_sim_params_t *p,
 int btf_sim_synth_db(const char *outdir, const btf_rig_t *rig, const char *cls,
                      int count, uint64_t seed, int pixel, btf_error_t *err);
 
+
+/* ==== rig physics: camera noise, exposure planning, timing, frames =========
+ * sim/camera.c, sim/timing.c, sim/frame.c; the parameter records and their
+ * defaults are in sim/physics.h; docs/rig-model.md derives the numbers. */
+#include "sim/physics.h"
+
+/* Random numbers: xoshiro256** (Blackman & Vigna) seeded through splitmix64.
+ * Normal deviates by Box-Muller (both values used in turn); Poisson by
+ * sequential inversion for mean < 10 and by Hoermann's PTRS (transformed
+ * rejection with squeeze, 1993) above, which is exact, not an approximation.
+ * Same seed, same sequence, on every machine. */
+typedef struct btf_sim_rng {
+  uint64_t s[4];
+  double spare;
+  int has_spare;
+} btf_sim_rng_t;
+void btf_sim_rng_seed(btf_sim_rng_t *r, uint64_t seed);
+double btf_sim_rng_u01(btf_sim_rng_t *r);       /* [0, 1), 53 bits */
+double btf_sim_rng_normal(btf_sim_rng_t *r);
+double btf_sim_rng_poisson(btf_sim_rng_t *r, double mean); /* mean >= 0 */
+
+/* 0 if the model is usable, else BTF_EINVAL naming the field. */
+int btf_cam_check(const btf_cam_model_t *c, btf_error_t *err);
+static inline int btf_cam_max_dn(const btf_cam_model_t *c) { return (1 << c->bit_depth) - 1; }
+/* DN at or above which a sample is saturated (end of the linear range). */
+double btf_cam_sat_dn(const btf_cam_model_t *c);
+/* The noise record core's HDR merge takes (min_signal_e = read noise,
+ * min_snr = 3). */
+void btf_cam_hdr_noise(const btf_cam_model_t *c, btf_hdr_noise_t *out);
+/* Expected DN and its variance (shot + dark + read + quantisation, DN^2)
+ * for radiance L and exposure t, ignoring clipping. */
+double btf_cam_mean_dn(const btf_cam_model_t *c, double radiance, double exposure_s);
+double btf_cam_var_dn(const btf_cam_model_t *c, double radiance, double exposure_s);
+/* Single-exposure SNR of radiance (signal electrons / total noise). */
+double btf_cam_snr(const btf_cam_model_t *c, double radiance, double exposure_s);
+
+/* One exposure of n pixels: radiance[i] is the true radiance (the sum over
+ * lit LEDs of drive x BTF entry, so at full drive the BTF's unit). Writes
+ * dn[i] and, if sat is non-NULL, sat[i] = 1 where the well clipped or the
+ * DN reached btf_cam_sat_dn. rng NULL: noise-free (the mean electrons,
+ * clipped and quantised). Negative or non-finite radiance is BTF_EINVAL. */
+int btf_cam_expose(const btf_cam_model_t *c, const float *radiance, size_t n,
+                   double exposure_s, btf_sim_rng_t *rng, uint16_t *dn, uint8_t *sat,
+                   btf_error_t *err);
+
+/* Exposure bracket planning. Given the predicted brightest radiance of a
+ * sample's images and a low percentile (over texels and cameras), returns
+ * exposures in increasing order:
+ *  - the first puts radiance_max at 80% of the linear range (headroom for
+ *    the prediction's error);
+ *  - the last gives radiance_low a single-exposure SNR >= snr_target,
+ *    capped at max_exposure_s (capped = 1 then);
+ *  - between them a geometric series with the fewest steps such that the
+ *    brightest radiance still unsaturated in one exposure has SNR >=
+ *    snr_target in the one before (no hole in the covered range), at most
+ *    max_n exposures (gap = 1 if that needed more).
+ * snr_low is radiance_low's SNR in the last exposure. */
+#define BTF_CAM_MAX_BRACKET 8
+typedef struct btf_cam_bracket {
+  int n;
+  double exposure_s[BTF_CAM_MAX_BRACKET];
+  double snr_low;
+  int capped, gap;
+} btf_cam_bracket_t;
+int btf_cam_plan_bracket(const btf_cam_model_t *c, double radiance_max, double radiance_low,
+                         double snr_target, int max_n, btf_cam_bracket_t *out,
+                         btf_error_t *err);
+
+/* Timing. A step is one sample: a rotation index (into rot_deg), a pattern
+ * id (only compared: equal consecutive ids skip the LED switch and
+ * settling) and its exposures. */
+typedef struct btf_timing_step {
+  int rotation;
+  int pattern;
+  int n_exp;
+  const double *exposures_s;
+} btf_timing_step_t;
+int btf_timing_check(const btf_timing_t *t, btf_error_t *err);
+/* Trapezoidal move of |delta_deg| (triangular when too short to reach full
+ * speed), settling excluded; 0 for no move. */
+double btf_timing_move_s(const btf_timing_t *t, double delta_deg);
+/* Rig time of a schedule: homing, then the steps in order. The table moves
+ * the shorter way round (a continuous-rotation stage). frame_start_s, if
+ * non-NULL, receives the start of each frame's exposure (sum of n_exp over
+ * the steps entries, in order), seconds from the start of homing. */
+int btf_timing_schedule(const btf_timing_t *t, const double *rot_deg, int n_rot,
+                        const btf_timing_step_t *steps, int n_steps, double *frame_start_s,
+                        double *total_s, btf_error_t *err);
+
+/* One sample rendered through the camera: view(s) of rotation rot (cam < 0:
+ * every camera) under LED drive levels drive[n_led] in [0, 1] (at most
+ * 1 = full drive, the BTF's unit irradiance), for each exposure. Noise of
+ * camera c comes from seed mixed with c, so one camera rendered alone gives
+ * the same frames as in an all-camera call. Arrays are [cam][exp][n_tx]
+ * (raw, sat) and [cam][n_tx] (truth, radiance, variance, flags), cameras in
+ * index order (n_cam = 1 when one camera was asked for). rig_time_s: the
+ * step's duration without turntable move or homing (LED switch and settle,
+ * then the frames). seed 0 is a seed like any other; noise-free when
+ * noise_free is set. Free with btf_sim_frame_free. */
+typedef struct btf_sim_frame {
+  int n_cam, n_exp;
+  size_t n_tx;
+  double exposure_s[BTF_CAM_MAX_BRACKET];
+  uint16_t *raw;
+  uint8_t *sat;
+  float *truth;
+  float *radiance, *variance;
+  uint8_t *flags;
+  double rig_time_s;
+} btf_sim_frame_t;
+int btf_sim_frame(btf_sim_material_t *m, int rot, int cam, const float *drive, int n_exp,
+                  const double *exposures_s, const btf_cam_model_t *cm,
+                  const btf_timing_t *tm, uint64_t seed, int noise_free,
+                  btf_sim_frame_t *out, btf_error_t *err);
+void btf_sim_frame_free(btf_sim_frame_t *f);
+
 #endif

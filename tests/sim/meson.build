@@ -12,3 +12,8 @@ test_sim_db = executable('test-sim-db', 'test-sim-db.c',
   c_args : ['-DBTF_SIM_TEST_STORE=1'],
   dependencies : [sim_dep, core_dep])
 test('sim-db-small', test_sim_db, suite : ['sim'], timeout : 600)
+
+# rig physics: camera noise, HDR merge, timing and its calibration
+test('camera', executable('test-camera', 'test-camera.c',
+       include_directories : test_inc, dependencies : [sim_dep, core_dep]),
+     suite : ['unit', 'properties'], timeout : 60)
