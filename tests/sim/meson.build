@@ -17,3 +17,9 @@ test('sim-db-small', test_sim_db, suite : ['sim'], timeout : 600)
 test('camera', executable('test-camera', 'test-camera.c',
        include_directories : test_inc, dependencies : [sim_dep, core_dep]),
      suite : ['unit', 'properties'], timeout : 60)
+test('hdr', executable('test-hdr', 'test-hdr.c',
+       include_directories : test_inc, dependencies : [sim_dep, core_dep]),
+     suite : ['unit', 'properties'], timeout : 60)
+test('timing', executable('test-timing', 'test-timing.c',
+       include_directories : test_inc, dependencies : [sim_dep, core_dep]),
+     suite : ['unit', 'properties'], timeout : 60)
