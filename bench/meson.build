@@ -5,3 +5,6 @@ bench_wlra = executable('bench-wlra', 'wlra.c',
 bench_merge = executable('bench-merge', 'merge.c',
   dependencies : [solver_dep, sim_dep],
   build_by_default : true)
+bench_recon = executable('bench-recon', 'recon.c',
+  dependencies : solver_dep,
+  build_by_default : true)

@@ -127,4 +127,92 @@ int btf_logbasis_project(const btf_logbasis_t *lb, const float *B, int n_tx, flo
                          btf_error_t *err);
 void btf_logbasis_free(btf_logbasis_t *lb);
 
+/* ---- reconstruction from sparse multiplexed samples (paper Eq. 6) --------
+ * (added by recon) The measurement operator comes as rows: sample (rot, pat)
+ * and camera cam give a = sum_led P[pat,led] U[lv(rot,cam,led),:] (length d)
+ * and an image y (n_tx). A is m x d, Y is m x n_tx, float32 row-major.
+ * Solved: V = argmin ||A V - Y||^2 + ||lambda Sigma^-1 V||^2 (BTF_RECON_PLAIN)
+ * as Tikhonov on A Sigma (V = Sigma Z) through the float64 SVD of A Sigma;
+ * or, per column j, with relative row weights w_ij (BTF_RECON_RELATIVE),
+ * see recon.c for the model, the weights, the prior scaling and the
+ * measured ablation. Result V is d x n_tx float32, B^ = U V.
+ * Returns 0; BTF_EINVAL (bad sizes), BTF_ENUMERIC (a non-finite A entry,
+ * sigma <= 0, or a non-finite Y entry without mask_nonfinite), BTF_ENOMEM.
+ * A column whose rows are all masked gets V = 0 (counted in info). */
+enum btf_recon_weighting { BTF_RECON_PLAIN = 0, BTF_RECON_RELATIVE = 1 };
+typedef struct btf_recon_opts {
+  int weighting;        /* BTF_RECON_PLAIN (Eq. 6) or BTF_RECON_RELATIVE */
+  double lambda;        /* >= 0: fixed; < 0: chosen (GCV for PLAIN, see recon.c) */
+  int irls_iter;        /* RELATIVE: reweighting passes with w = 1/max(A v, eps) */
+  double floor_rel;     /* eps = floor_rel * median(Y); <= 0 means 1e-3 */
+  double rcond;         /* singular values of A Sigma below rcond * s_max are
+                           dropped (minimum-norm limit); <= 0 means 1e-12 */
+  int mask_nonfinite;   /* 0: NaN/Inf in Y is BTF_ENUMERIC; 1: masked */
+  int nonneg_weights;   /* RELATIVE: weight from the measured y (1) or 1 (0)
+                           in the first pass; default 1 */
+} btf_recon_opts_t;
+void btf_recon_opts_default(btf_recon_opts_t *o);
+
+typedef struct btf_recon_info {
+  double lambda;        /* the lambda used */
+  double gcv;           /* GCV value at lambda (PLAIN), NaN otherwise */
+  double s_max, s_min;  /* extreme kept singular values of A Sigma */
+  double kappa;         /* s_max / smallest singular value (Inf if rank < d) */
+  int rank;             /* singular values kept */
+  size_t n_masked;      /* Y entries given weight 0 */
+  int n_empty_cols;     /* columns with every row masked (V = 0) */
+  long n_fallback;      /* per-column systems re-solved by QR (ill-conditioned) */
+} btf_recon_info_t;
+
+/* mask: m x n_tx bytes (0 = masked) or NULL. sigma: d positive values or NULL
+ * (identity prior). V: d x n_tx, caller-allocated. info may be NULL. */
+int btf_recon_solve(const float *A, int m, int d, const float *Y, int n_tx,
+                    const uint8_t *mask, const float *sigma, const btf_recon_opts_t *o,
+                    float *V, btf_recon_info_t *info, btf_error_t *err);
+
+/* Prior in the basis's own relative metric: given coefficients Vt (d x n)
+ * of training texels (e.g. btf_project_weighted of training BTFs), each
+ * column normalised to unit norm, sigma_out[k] = RMS over columns of row k
+ * (floored at 1e-6 * max). Columns of norm 0 or non-finite are skipped. */
+int btf_recon_prior_relative(const float *Vt, int d, int n, float *sigma_out,
+                             btf_error_t *err);
+
+/* ---- online accumulator (solver/online.c) ---------------------------------
+ * Frames (one sample: n_rows = n_cam rows of A and images) are folded in as
+ * they arrive: G = Sigma A^T A Sigma (d x d) and H = Sigma A^T (M o Y)
+ * (d x n_tx), both float64. Masked entries are zeroed in H and removed from
+ * their column's Gram at solve time (a per-column system; see online.c).
+ * preview: plain Eq. 6 from G, H (eigendecomposition of G, float64).
+ * predict: A_f V_preview against y_f before the frame is added: RMS relative
+ * residual over unmasked entries, eps = floor_rel * median of the first
+ * frame(s) -- the running error estimate. final: the preview solve, or with
+ * keep_frames and RELATIVE weighting, btf_recon_solve on the kept frames. */
+typedef struct btf_online btf_online_t;
+typedef struct btf_online_opts {
+  btf_recon_opts_t recon;  /* weighting, floor, rcond for the final solve */
+  int keep_frames;         /* keep rows and images (needed for RELATIVE) */
+  int max_rows;            /* capacity hint for kept rows (0: grow) */
+} btf_online_opts_t;
+void btf_online_opts_default(btf_online_opts_t *o);
+/* sigma NULL: identity prior. lambda >= 0 (a negative lambda is BTF_EINVAL:
+ * choose it by btf_recon_solve offline, or on held-out frames). */
+int btf_online_create(int d, int n_tx, const float *sigma, double lambda,
+                      const btf_online_opts_t *o, btf_online_t **out, btf_error_t *err);
+void btf_online_free(btf_online_t *s);
+/* a: n_rows x d, y: n_rows x n_tx, mask: n_rows x n_tx or NULL. A frame with
+ * non-finite a is refused (BTF_ENUMERIC, nothing added); non-finite y
+ * entries are masked. A fully masked frame adds nothing but is counted. */
+int btf_online_add_frame(btf_online_t *s, const float *a, int n_rows, const float *y,
+                         const uint8_t *mask, btf_error_t *err);
+/* Relative RMS residual of the current preview on a frame (not added).
+ * Before the first preview the preview is V = 0 (residual ~ 1). */
+int btf_online_predict(btf_online_t *s, const float *a, int n_rows, const float *y,
+                       const uint8_t *mask, double *rel_rms, btf_error_t *err);
+/* Recomputes the preview; V_out (d x n_tx) may be NULL. */
+int btf_online_preview(btf_online_t *s, float *V_out, btf_error_t *err);
+/* Final solve into V (d x n_tx). */
+int btf_online_final(btf_online_t *s, float *V, btf_recon_info_t *info, btf_error_t *err);
+/* Counters: rows added, frames added, frames refused/empty. */
+void btf_online_counts(const btf_online_t *s, long *rows, long *frames, long *empty);
+
 #endif

@@ -1,0 +1,312 @@
+/* bench/recon.c — reconstruction benchmarks (paper Eq. 6), two modes.
+ *
+ *   bench-recon latency [d n_tx n_cam frames]
+ *     per-frame online update latency at `paper` size by default (d 1024,
+ *     128^2 texels x 3 = 49152 columns, 11 cameras): median add_frame and
+ *     predict times against their flop counts and the measured DGEMM/SGEMM
+ *     rates, one preview solve, and the per-column weighted-Gram design
+ *     measured on a column block and extrapolated.
+ *   bench-recon ablation BASIS.exr HELDOUT.btf.d [TRAIN.btf.d]
+ *     noise-free sparse samples of a held-out stored BTF: plain Eq. 6 and its
+ *     relative-metric fixes against the weighted projection (the best the
+ *     basis allows), multiplexed (quadratic-residue S-matrix, order 199,
+ *     LEDs 0..n_led-1) and single-LED, at n_s = 1.07, 2.15, 4.3 d / n_cam.
+ *     TRAIN (a training BTF) gives the relative prior (recon.c).
+ * Built by default, never run by meson test.
+ */
+#include "solver/solver.h"
+
+#include <cblas.h>
+#include <math.h>
+#include <stdio.h>
+#include <stdlib.h>
+#include <string.h>
+#include <time.h>
+
+static double now(void)
+{
+  struct timespec t;
+  clock_gettime(CLOCK_MONOTONIC, &t);
+  return t.tv_sec + 1e-9 * t.tv_nsec;
+}
+static uint64_t rs = 88172645463325252ull;
+static double urand(void)
+{
+  rs ^= rs << 13, rs ^= rs >> 7, rs ^= rs << 17;
+  return (rs >> 11) * (1.0 / 9007199254740992.0);
+}
+static int cmpd(const void *a, const void *b)
+{
+  double x = *(const double *)a, y = *(const double *)b;
+  return x < y ? -1 : x > y;
+}
+static double median(double *v, int n)
+{
+  qsort(v, n, sizeof *v, cmpd);
+  return n % 2 ? v[n / 2] : 0.5 * (v[n / 2 - 1] + v[n / 2]);
+}
+
+static int latency(int d, int n_tx, int n_cam, int frames)
+{
+  printf("online latency: d %d, n_tx %d, %d rows per frame, %d frames\n", d, n_tx, n_cam,
+         frames);
+  float *sig = malloc(sizeof(float) * d);
+  for (int k = 0; k < d; k++)
+    sig[k] = (float)(1.0 / (1 + k));
+  float *a = malloc(sizeof(float) * (size_t)n_cam * d);
+  float *y = malloc(sizeof(float) * (size_t)n_cam * n_tx);
+  btf_online_t *s;
+  btf_error_t err;
+  if (btf_online_create(d, n_tx, sig, 1e-3, NULL, &s, &err)) {
+    fprintf(stderr, "%s\n", err.msg);
+    return 1;
+  }
+  double *ta = malloc(sizeof(double) * frames), *tp = malloc(sizeof(double) * frames);
+  for (int f = 0; f < frames; f++) {
+    for (size_t k = 0; k < (size_t)n_cam * d; k++)
+      a[k] = (float)urand();
+    for (size_t k = 0; k < (size_t)n_cam * n_tx; k++)
+      y[k] = (float)(urand() + 0.01);
+    double rel, t0 = now();
+    btf_online_predict(s, a, n_cam, y, NULL, &rel, &err);
+    double t1 = now();
+    btf_online_add_frame(s, a, n_cam, y, NULL, &err);
+    double t2 = now();
+    tp[f] = t1 - t0, ta[f] = t2 - t1;
+  }
+  double ma = median(ta, frames), mp = median(tp, frames);
+  double fl = 2.0 * d * n_cam * n_tx; /* each of the two GEMMs */
+  /* reference GEMM rates at this shape */
+  double *Kd = malloc(sizeof(double) * (size_t)n_cam * d);
+  double *Yd = malloc(sizeof(double) * (size_t)n_cam * n_tx);
+  double *Hd = calloc((size_t)d * n_tx, sizeof(double));
+  for (size_t k = 0; k < (size_t)n_cam * d; k++)
+    Kd[k] = urand();
+  for (size_t k = 0; k < (size_t)n_cam * n_tx; k++)
+    Yd[k] = urand();
+  double td[5];
+  for (int r = 0; r < 5; r++) {
+    double t0 = now();
+    cblas_dgemm(CblasRowMajor, CblasTrans, CblasNoTrans, d, n_tx, n_cam, 1.0, Kd, d, Yd,
+                n_tx, 1.0, Hd, n_tx);
+    td[r] = now() - t0;
+  }
+  double mg = median(td, 5);
+  printf("  add_frame  median %.1f ms: H += K^T Y is %.2f Gflop -> %.1f GFLOP/s "
+         "(bare DGEMM of that shape %.1f ms, %.1f GFLOP/s; the rest is conversion "
+         "and the K/G update)\n",
+         1e3 * ma, fl * 1e-9, fl / ma * 1e-9, 1e3 * mg, fl / mg * 1e-9);
+  printf("  predict    median %.1f ms: A_f V is %.2f Gflop -> %.1f GFLOP/s (SGEMM) + "
+         "residual\n",
+         1e3 * mp, fl * 1e-9, fl / mp * 1e-9);
+  printf("  per frame (predict + add) %.1f ms, target 50 ms: %s\n", 1e3 * (ma + mp),
+         ma + mp <= 0.05 ? "met" : "MISSED");
+  double t0 = now();
+  btf_online_preview(s, NULL, &err);
+  double tpv = now() - t0;
+  printf("  preview solve %.2f s (Cholesky of d x d + 2 triangular solves on d x n_tx: "
+         "~%.2f Gflop), run every few frames, off the per-frame path\n",
+         tpv, (d * (double)d * d / 3 + 2.0 * d * d * n_tx) * 1e-9);
+  /* per-column weighted design: each frame adds w^2-weighted K^T K to every
+   * column's Gram: n_cam d^2 n_tx flop (d^2 n_tx doubles of storage) */
+  int nb = 64;
+  double *Gb = calloc((size_t)d * d, sizeof(double));
+  double *WK = malloc(sizeof(double) * (size_t)n_cam * d);
+  t0 = now();
+  for (int j = 0; j < nb; j++) {
+    for (size_t k = 0; k < (size_t)n_cam * d; k++)
+      WK[k] = Kd[k] * (1.0 + 1e-3 * j);
+    cblas_dsyrk(CblasRowMajor, CblasUpper, CblasTrans, d, n_cam, 1.0, WK, d, 1.0, Gb, d);
+  }
+  double tcol = (now() - t0) / nb;
+  printf("  per-column weighted Grams: %.2f ms per column per frame (%.1f GFLOP/s on "
+         "d^2 n_cam = %.1f Mflop) -> %.1f s per frame for %d columns, and %.0f GB of "
+         "Grams: not viable online; the daemon accumulates the shared G, H (above) and "
+         "applies relative weights at the final solve (recon.c) on kept frames, or on "
+         "texel blocks\n",
+         1e3 * tcol, (double)d * d * n_cam / tcol * 1e-9, (double)d * d * n_cam * 1e-6,
+         tcol * n_tx, n_tx, (double)d * (d + 1) / 2 * 8 * n_tx * 1e-9);
+  btf_online_free(s);
+  free(sig), free(a), free(y), free(ta), free(tp), free(Kd), free(Yd), free(Hd), free(Gb),
+      free(WK);
+  return 0;
+}
+
+/* ---- ablation ------------------------------------------------------------ */
+typedef struct {
+  const btf_factor_t *bs;
+  const btf_data_t *B;
+  int n_pat;
+  uint8_t *P; /* n_pat x n_led */
+} rigdata_t;
+
+static void build_rows(const rigdata_t *R, const int *rot, const int *pat, int n_s, float *A,
+                       float *Y)
+{
+  const btf_rig_t *rg = &R->B->rig;
+  int d = R->bs->d, n_tx = R->B->n_tx, nl = rg->n_led;
+  for (int s = 0; s < n_s; s++)
+    for (int c = 0; c < rg->n_cam; c++) {
+      float *a = A + (size_t)(s * rg->n_cam + c) * d;
+      float *y = Y + (size_t)(s * rg->n_cam + c) * n_tx;
+      memset(a, 0, sizeof(float) * d);
+      memset(y, 0, sizeof(float) * n_tx);
+      for (int l = 0; l < nl; l++) {
+        if (!R->P[(size_t)pat[s] * nl + l])
+          continue;
+        int lv = btf_rig_lv(rg, rot[s], c, l);
+        const float *u = R->bs->U + (size_t)lv * d;
+        const float *b = R->B->m + (size_t)lv * n_tx;
+        for (int k = 0; k < d; k++)
+          a[k] += u[k];
+        for (int j = 0; j < n_tx; j++)
+          y[j] += b[j];
+      }
+    }
+}
+
+static void score(const rigdata_t *R, const float *V, btf_metrics_t *m)
+{
+  int n_lv = R->B->n_lv, d = R->bs->d, n_tx = R->B->n_tx;
+  float *Bh = malloc(sizeof(float) * (size_t)n_lv * n_tx);
+  cblas_sgemm(CblasRowMajor, CblasNoTrans, CblasNoTrans, n_lv, n_tx, d, 1.0f, R->bs->U, d,
+              V, n_tx, 0.0f, Bh, n_tx);
+  btf_metrics_compute(R->B->m, Bh, (size_t)n_lv * n_tx, m);
+  free(Bh);
+}
+
+static int ablation(const char *basis, const char *held, const char *train)
+{
+  btf_error_t err;
+  btf_factor_t bs;
+  btf_data_t B, T;
+  if (btf_factor_read(basis, &bs, &err) || btf_store_load(held, &B, &err)) {
+    fprintf(stderr, "%s\n", err.msg);
+    return 1;
+  }
+  const btf_rig_t *rg = &B.rig;
+  int d = bs.d, n_tx = B.n_tx, nl = rg->n_led, nc = rg->n_cam;
+  printf("ablation: basis %s (d %d), held-out %s (%d x %d)\n", basis, d, held, B.n_lv, n_tx);
+  float *Vp = malloc(sizeof(float) * (size_t)d * n_tx);
+  btf_project_weighted(bs.U, B.n_lv, d, B.m, n_tx, 0, Vp, &err);
+  rigdata_t R = {&bs, &B, 0, NULL};
+  btf_metrics_t mp;
+  score(&R, Vp, &mp);
+  printf("weighted projection: mean_rel %.4f log_rmse %.4f rel_rmse %.4f median_rel %.4f\n",
+         mp.mean_rel, mp.log_rmse, mp.rel_rmse, mp.median_rel);
+  float *sig_rel = NULL;
+  if (train) {
+    if (btf_store_load(train, &T, &err)) {
+      fprintf(stderr, "%s\n", err.msg);
+      return 1;
+    }
+    float *Vt = malloc(sizeof(float) * (size_t)d * T.n_tx);
+    btf_project_weighted(bs.U, T.n_lv, d, T.m, T.n_tx, 0, Vt, &err);
+    sig_rel = malloc(sizeof(float) * d);
+    btf_recon_prior_relative(Vt, d, T.n_tx, sig_rel, &err);
+    printf("relative prior from %s: sigma_rel[0] %.3g [d/2] %.3g [d-1] %.3g (basis sigma "
+           "%.3g %.3g %.3g)\n",
+           train, sig_rel[0], sig_rel[d / 2], sig_rel[d - 1], bs.sigma[0], bs.sigma[d / 2],
+           bs.sigma[d - 1]);
+    free(Vt);
+    btf_data_free(&T);
+  }
+  int qr[199] = {0};
+  for (int x = 1; x < 199; x++)
+    qr[(x * x) % 199] = 1;
+  float *V = malloc(sizeof(float) * (size_t)d * n_tx);
+  printf("\n| code | n_s | rows/d | variant | lambda | kappa | mean_rel | log_rmse | "
+         "mean_rel/proj | log_rmse/proj | s |\n|---|---|---|---|---|---|---|---|---|---|---|\n");
+  for (int code = 0; code < 2; code++) {
+    R.n_pat = code == 0 ? 199 : nl;
+    R.P = calloc((size_t)R.n_pat * nl, 1);
+    for (int p = 0; p < R.n_pat; p++)
+      for (int l = 0; l < nl; l++)
+        R.P[(size_t)p * nl + l] = code == 0 ? qr[((l - p) % 199 + 199) % 199] : (l == p);
+    double ratios[3] = {1.07, 2.15, 4.3};
+    for (int q = 0; q < 3; q++) {
+      int n_s = (int)lround(ratios[q] * d / nc);
+      int *rot = malloc(sizeof(int) * n_s), *pat = malloc(sizeof(int) * n_s);
+      rs = 1234567 + q; /* same samples for every variant */
+      for (int s = 0; s < n_s; s++) {
+      again:
+        rot[s] = (int)(urand() * rg->n_rot);
+        pat[s] = (int)(urand() * R.n_pat);
+        for (int t = 0; t < s; t++)
+          if (rot[t] == rot[s] && pat[t] == pat[s])
+            goto again;
+      }
+      int m = n_s * nc;
+      float *A = malloc(sizeof(float) * (size_t)m * d), *Y = malloc(sizeof(float) * (size_t)m * n_tx);
+      build_rows(&R, rot, pat, n_s, A, Y);
+      struct {
+        const char *name;
+        int w;
+        double lam;
+        int irls;
+        int prior; /* 0 basis sigma, 1 relative prior, 2 identity */
+      } var[] = {
+          {"plain Eq.6, GCV", BTF_RECON_PLAIN, -1, 0, 0},
+          {"plain, lambda 1e-6 s_max", BTF_RECON_PLAIN, -2, 0, 0},
+          {"relative w=1/y, Sigma basis", BTF_RECON_RELATIVE, 1e-2, 0, 0},
+          {"relative, Sigma basis", BTF_RECON_RELATIVE, 1e-1, 0, 0},
+          {"relative, Sigma basis", BTF_RECON_RELATIVE, 1, 0, 0},
+          {"relative, Sigma relative", BTF_RECON_RELATIVE, 1e-2, 0, 1},
+          {"relative, Sigma relative", BTF_RECON_RELATIVE, 1e-1, 0, 1},
+          {"relative, Sigma relative", BTF_RECON_RELATIVE, 1, 0, 1},
+          {"relative, identity prior", BTF_RECON_RELATIVE, 1e-2, 0, 2},
+          {"relative + 2 IRLS, Sigma rel", BTF_RECON_RELATIVE, 1e-1, 2, 1},
+      };
+      for (size_t v = 0; v < sizeof var / sizeof var[0]; v++) {
+        if (var[v].prior == 1 && !sig_rel)
+          continue;
+        btf_recon_opts_t o;
+        btf_recon_opts_default(&o);
+        o.weighting = var[v].w;
+        o.irls_iter = var[v].irls;
+        o.lambda = var[v].lam;
+        const float *sg = var[v].prior == 0 ? bs.sigma : var[v].prior == 1 ? sig_rel : NULL;
+        btf_recon_info_t inf;
+        if (o.lambda == -2) { /* first get s_max */
+          o.lambda = 0;
+          btf_recon_solve(A, m, d, Y, n_tx, NULL, sg, &o, V, &inf, &err);
+          o.lambda = 1e-6 * inf.s_max;
+        }
+        double t0 = now();
+        if (btf_recon_solve(A, m, d, Y, n_tx, NULL, sg, &o, V, &inf, &err)) {
+          printf("| %s | %d | %s: %s |\n", code ? "single" : "QR199", n_s, var[v].name,
+                 err.msg);
+          continue;
+        }
+        double t = now() - t0;
+        btf_metrics_t mt;
+        score(&R, V, &mt);
+        printf("| %s | %d | %.2f | %s | %.3g | %.3g | %.4g | %.4g | %.3g | %.3g | %.2f |\n",
+               code ? "single" : "QR199", n_s, (double)m / d, var[v].name, inf.lambda,
+               inf.kappa, mt.mean_rel, mt.log_rmse, mt.mean_rel / mp.mean_rel,
+               mt.log_rmse / mp.log_rmse, t);
+        fflush(stdout);
+      }
+      free(A), free(Y), free(rot), free(pat);
+    }
+    free(R.P);
+  }
+  free(V), free(Vp), free(sig_rel);
+  btf_factor_free(&bs);
+  btf_data_free(&B);
+  return 0;
+}
+
+int main(int argc, char **argv)
+{
+  if (argc >= 2 && !strcmp(argv[1], "latency")) {
+    int d = argc > 2 ? atoi(argv[2]) : 1024, n = argc > 3 ? atoi(argv[3]) : 49152;
+    int c = argc > 4 ? atoi(argv[4]) : 11, f = argc > 5 ? atoi(argv[5]) : 15;
+    return latency(d, n, c, f);
+  }
+  if (argc >= 4 && !strcmp(argv[1], "ablation"))
+    return ablation(argv[2], argv[3], argc > 4 ? argv[4] : NULL);
+  fprintf(stderr, "usage: %s latency [d n_tx n_cam frames] | ablation BASIS HELDOUT [TRAIN]\n",
+          argv[0]);
+  return 2;
+}

@@ -1,0 +1,471 @@
+/* recon.c — reconstruction of a BTF's coefficients from sparse multiplexed
+ * samples (paper Eq. 6), and its relative-metric variant.
+ *
+ * Model. Rows a_i (1 x d) of A = S M U and images y_i (1 x n_tx) of Y = S M B.
+ * PLAIN (paper Eq. 6):  V = argmin ||A V - Y||_F^2 + ||lambda Sigma^-1 V||_F^2.
+ *   With V = Sigma Z this is Tikhonov on K = A Sigma:
+ *   Z = Q diag(s / (s^2 + lambda^2)) P^T Y for the thin SVD K = P S Q^T.
+ *   Singular values below rcond * s_max (default 1e-12) are dropped, so
+ *   lambda -> 0 is the minimum-||Sigma^-1 V|| least-squares solution, also
+ *   when m < d or A is rank deficient (zero or duplicated rows included).
+ * RELATIVE (the fix, see "Ablation"): per column j,
+ *   z_j = argmin sum_i w_ij^2 (k_i z - y_ij)^2 + (lambda / c_j)^2 ||z||^2,
+ *   w_ij = 1 / max(y_ij, eps) (the measured value: relative residuals of the
+ *   measurements), then irls_iter passes with w_ij = 1 / max(k_i z_j, eps)
+ *   (the prediction; robust to noise in y). c_j = RMS_i(y_ij) /
+ *   RMS_i ||k_i|| is the column's brightness in z units, so that the prior
+ *   weighs every texel alike whatever its brightness (the data term is
+ *   dimensionless; without c_j the prior would crush dark texels, with a
+ *   absolute-metric Sigma doubly so).
+ * Masks: mask[i,j] = 0 (saturated, dead, non-finite with mask_nonfinite)
+ *   gives w_ij = 0. In PLAIN mode masked columns get their own 0/1-weighted
+ *   system; the rest share the SVD.
+ *
+ * Precision. Inputs and V are float32; K, its SVD, P^T Y, every Gram and
+ * every small solve are float64. The per-column Grams (W K)^T (W K) square
+ * the condition number, so each is Cholesky-factored with a 1-norm rcond
+ * estimate (dpocon); below 1e-12 that column is re-solved by SVD-based least
+ * squares (dgelsd) of the stacked [W K; (lambda/c_j) I], i.e. without the
+ * squaring (counted in info.n_fallback).
+ *
+ * lambda. PLAIN, lambda < 0: GCV on the SVD over 61 values lambda = s_max *
+ *   10^(-10 .. 0): G(l) = RSS(l) / (m - sum f_i)^2, f_i = s_i^2/(s_i^2+l^2),
+ *   RSS from the coefficients of Y on P plus its component outside range(P)
+ *   (cost O(r) per grid point once P^T Y is known). Grid points with
+ *   m - sum f_i < 1e-6 (interpolation, m <= rank) are skipped.
+ *   RELATIVE, lambda < 0: BTF_RECON_LAMBDA_REL (below), the value the
+ *   ablation picked; override by passing lambda >= 0.
+ *
+ * Cost. PLAIN: SVD 4 m d^2 + P^T Y 2 m r n_tx + 2 d r n_tx. RELATIVE: per
+ * column and pass m d^2 (dsyrk) + d^3/3, i.e. n_tx m d^2 per pass: fine at
+ * `small` (768 x 550 x 128^2 = 7 Gflop), not at `paper` (see bench/recon.c).
+ *
+ * Ablation, `small` leather (basis trained on leather-00..10, d = 128, held
+ * out leather-11, noise-free, random (rotation, pattern) samples, seed 1),
+ * weighted projection = btf_project_weighted of the full held-out BTF.
+ * Numbers: bench-recon ablation (mean relative error / log-RMSE):
+ *   ABLATION_TABLE
+ */
+#include "solver/recon-private.h"
+
+#include <cblas.h>
+#include <lapacke.h>
+#include <math.h>
+#include <stdlib.h>
+#include <string.h>
+
+#define BTF_RECON_LAMBDA_REL 1e-3
+
+void btf_recon_opts_default(btf_recon_opts_t *o)
+{
+  memset(o, 0, sizeof *o);
+  o->weighting = BTF_RECON_RELATIVE;
+  o->lambda = -1;
+  o->irls_iter = 0;
+  o->floor_rel = 1e-3;
+  o->rcond = 1e-12;
+  o->mask_nonfinite = 0;
+  o->nonneg_weights = 1;
+}
+
+double btf_recon__eps(const float *Y, size_t n, double floor_rel)
+{
+  if (!(floor_rel > 0))
+    floor_rel = 1e-3;
+  double med = btf_median_f(Y, n);
+  if (med > 0 && isfinite(med))
+    return floor_rel * med;
+  double mx = 0;
+  for (size_t k = 0; k < n; k++)
+    if (isfinite(Y[k]) && fabs(Y[k]) > mx)
+      mx = fabs(Y[k]);
+  return mx > 0 ? floor_rel * mx : 1.0;
+}
+
+int btf_recon__sym_solve(double *G, int d, double lam2, double *h, int nrhs,
+                         double rcond_eig)
+{
+  double *F = malloc(sizeof(double) * (size_t)d * d);
+  if (!F)
+    return BTF_ENOMEM;
+  memcpy(F, G, sizeof(double) * (size_t)d * d);
+  double anorm = 0;
+  for (int a = 0; a < d; a++) {
+    F[(size_t)a * d + a] += lam2;
+    double cs = 0;
+    for (int b = 0; b < d; b++)
+      cs += fabs(F[(size_t)a * d + b]);
+    if (cs > anorm)
+      anorm = cs;
+  }
+  double rc = 0;
+  int info = LAPACKE_dpotrf(LAPACK_ROW_MAJOR, 'U', d, F, d);
+  if (info == 0)
+    info = LAPACKE_dpocon(LAPACK_ROW_MAJOR, 'U', d, F, d, anorm, &rc);
+  if (info == 0 && rc >= 1e-12) {
+    LAPACKE_dpotrs(LAPACK_ROW_MAJOR, 'U', d, nrhs, F, d, h, nrhs);
+    free(F);
+    return 0;
+  }
+  /* eigen fallback: G = Q diag(e) Q^T, z = Q diag(1/(e+lam2)) Q^T h */
+  double *e = malloc(sizeof(double) * d);
+  double *t = malloc(sizeof(double) * (size_t)d * nrhs);
+  if (!e || !t) {
+    free(F), free(e), free(t);
+    return BTF_ENOMEM;
+  }
+  memcpy(F, G, sizeof(double) * (size_t)d * d);
+  if (LAPACKE_dsyevd(LAPACK_ROW_MAJOR, 'V', 'U', d, F, d, e)) {
+    free(F), free(e), free(t);
+    return BTF_ENUMERIC;
+  }
+  double emax = e[d - 1] > 0 ? e[d - 1] : 0;
+  cblas_dgemm(CblasRowMajor, CblasTrans, CblasNoTrans, d, nrhs, d, 1.0, F, d, h, nrhs,
+              0.0, t, nrhs);
+  for (int a = 0; a < d; a++) {
+    double f = (e[a] > rcond_eig * emax && e[a] + lam2 > 0) ? 1.0 / (e[a] + lam2) : 0.0;
+    for (int r = 0; r < nrhs; r++)
+      t[(size_t)a * nrhs + r] *= f;
+  }
+  cblas_dgemm(CblasRowMajor, CblasNoTrans, CblasNoTrans, d, nrhs, d, 1.0, F, d, t, nrhs,
+              0.0, h, nrhs);
+  free(F), free(e), free(t);
+  return 1;
+}
+
+int btf_recon_prior_relative(const float *Vt, int d, int n, float *sigma_out,
+                             btf_error_t *err)
+{
+  if (!Vt || !sigma_out || d <= 0 || n <= 0)
+    return btf_error_set(err, BTF_EINVAL, "recon prior: bad arguments");
+  double *acc = calloc(d, sizeof(double));
+  if (!acc)
+    return btf_error_set(err, BTF_ENOMEM, "recon prior: out of memory");
+  long used = 0;
+  for (int j = 0; j < n; j++) {
+    double nn = 0;
+    for (int k = 0; k < d; k++)
+      nn += (double)Vt[(size_t)k * n + j] * Vt[(size_t)k * n + j];
+    if (!(nn > 0) || !isfinite(nn))
+      continue;
+    used++;
+    for (int k = 0; k < d; k++)
+      acc[k] += (double)Vt[(size_t)k * n + j] * Vt[(size_t)k * n + j] / nn;
+  }
+  if (!used) {
+    free(acc);
+    return btf_error_set(err, BTF_ENUMERIC, "recon prior: no usable column");
+  }
+  double mx = 0;
+  for (int k = 0; k < d; k++) {
+    acc[k] = sqrt(acc[k] / used);
+    if (acc[k] > mx)
+      mx = acc[k];
+  }
+  for (int k = 0; k < d; k++)
+    sigma_out[k] = (float)(acc[k] > 1e-6 * mx ? acc[k] : 1e-6 * mx);
+  free(acc);
+  return 0;
+}
+
+/* One weighted column: z = argmin ||diag(w)(K z - y)||^2 + lam2 ||z||^2.
+ * WK (m x d) and G (d x d) are scratch. Returns 1 if the QR/SVD fallback
+ * was used, 0 otherwise, negative on failure. */
+static int solve_column(const double *K, int m, int d, const double *w, const double *y,
+                        double lam2, double rcond, double *WK, double *G, double *z)
+{
+  int mu = 0;
+  for (int i = 0; i < m; i++) {
+    if (w[i] == 0)
+      continue;
+    for (int k = 0; k < d; k++)
+      WK[(size_t)mu * d + k] = w[i] * K[(size_t)i * d + k];
+    mu++;
+  }
+  for (int k = 0; k < d; k++)
+    z[k] = 0;
+  if (mu == 0)
+    return 0;
+  for (int i = 0, r = 0; i < m; i++)
+    if (w[i] != 0) {
+      double wy = w[i] * y[i];
+      const double *row = WK + (size_t)r * d;
+      for (int k = 0; k < d; k++)
+        z[k] += row[k] * wy;
+      r++;
+    }
+  memset(G, 0, sizeof(double) * (size_t)d * d);
+  cblas_dsyrk(CblasRowMajor, CblasUpper, CblasTrans, d, mu, 1.0, WK, d, 0.0, G, d);
+  for (int a = 0; a < d; a++)
+    for (int b = 0; b < a; b++)
+      G[(size_t)a * d + b] = G[(size_t)b * d + a];
+  double anorm = 0;
+  for (int a = 0; a < d; a++) {
+    G[(size_t)a * d + a] += lam2;
+    double cs = 0;
+    for (int b = 0; b < d; b++)
+      cs += fabs(G[(size_t)a * d + b]);
+    if (cs > anorm)
+      anorm = cs;
+  }
+  double rc = 0;
+  int info = LAPACKE_dpotrf(LAPACK_ROW_MAJOR, 'U', d, G, d);
+  if (info == 0)
+    info = LAPACKE_dpocon(LAPACK_ROW_MAJOR, 'U', d, G, d, anorm, &rc);
+  if (info == 0 && rc >= 1e-12) {
+    LAPACKE_dpotrs(LAPACK_ROW_MAJOR, 'U', d, 1, G, d, z, 1);
+    return 0;
+  }
+  /* fallback: least squares on the stacked [WK; sqrt(lam2) I], no squaring */
+  int ms = mu + (lam2 > 0 ? d : 0);
+  int ld = ms > d ? ms : d;
+  double *S = malloc(sizeof(double) * (size_t)ms * d);
+  double *rhs = calloc(ld, sizeof(double));
+  double *sv = malloc(sizeof(double) * d);
+  if (!S || !rhs || !sv) {
+    free(S), free(rhs), free(sv);
+    return BTF_ENOMEM;
+  }
+  memcpy(S, WK, sizeof(double) * (size_t)mu * d);
+  if (lam2 > 0) {
+    memset(S + (size_t)mu * d, 0, sizeof(double) * (size_t)d * d);
+    for (int k = 0; k < d; k++)
+      S[(size_t)(mu + k) * d + k] = sqrt(lam2);
+  }
+  for (int i = 0, r = 0; i < m; i++)
+    if (w[i] != 0)
+      rhs[r++] = w[i] * y[i];
+  lapack_int rank;
+  info = LAPACKE_dgelsd(LAPACK_ROW_MAJOR, ms, d, 1, S, d, rhs, 1, sv, rcond, &rank);
+  if (info == 0)
+    memcpy(z, rhs, sizeof(double) * d);
+  free(S), free(rhs), free(sv);
+  return info == 0 ? 1 : BTF_ENUMERIC;
+}
+
+int btf_recon_solve(const float *A, int m, int d, const float *Y, int n_tx,
+                    const uint8_t *mask, const float *sigma, const btf_recon_opts_t *o,
+                    float *V, btf_recon_info_t *info, btf_error_t *err)
+{
+  btf_recon_opts_t od;
+  if (!o) {
+    btf_recon_opts_default(&od);
+    o = &od;
+  }
+  btf_recon_info_t inf_local, *inf = info ? info : &inf_local;
+  memset(inf, 0, sizeof *inf);
+  inf->gcv = NAN;
+  if (!A || !Y || !V || m <= 0 || d <= 0 || n_tx <= 0)
+    return btf_error_set(err, BTF_EINVAL, "recon: bad arguments (m %d, d %d, n_tx %d)",
+                         m, d, n_tx);
+  if (o->weighting != BTF_RECON_PLAIN && o->weighting != BTF_RECON_RELATIVE)
+    return btf_error_set(err, BTF_EINVAL, "recon: unknown weighting %d", o->weighting);
+  for (size_t k = 0; k < (size_t)m * d; k++)
+    if (!isfinite(A[k]))
+      return btf_error_set(err, BTF_ENUMERIC,
+                           "recon: operator row %zu has a non-finite entry (a frame's "
+                           "pattern or basis is corrupt; drop that sample)",
+                           k / d);
+  if (sigma)
+    for (int k = 0; k < d; k++)
+      if (!(sigma[k] > 0) || !isfinite(sigma[k]))
+        return btf_error_set(err, BTF_ENUMERIC, "recon: sigma[%d] = %g is not > 0", k,
+                             sigma[k]);
+  const size_t N = (size_t)m * n_tx;
+  uint8_t *M = NULL; /* effective mask, only when something is masked */
+  for (size_t k = 0; k < N; k++) {
+    int bad = !isfinite(Y[k]);
+    if (bad && !o->mask_nonfinite)
+      return btf_error_set(err, BTF_ENUMERIC,
+                           "recon: image row %zu, column %zu is %g (set mask_nonfinite "
+                           "to mask non-finite pixels)",
+                           k / n_tx, k % n_tx, Y[k]);
+    if (bad || (mask && !mask[k])) {
+      if (!M) {
+        M = malloc(N);
+        if (!M)
+          return btf_error_set(err, BTF_ENOMEM, "recon: out of memory");
+        memset(M, 1, N);
+      }
+      M[k] = 0;
+      inf->n_masked++;
+    }
+  }
+  const double rcond = o->rcond > 0 ? o->rcond : 1e-12;
+  const double eps = btf_recon__eps(Y, N, o->floor_rel);
+  int rc = 0;
+  const int r = m < d ? m : d;
+  double *K = malloc(sizeof(double) * (size_t)m * d);
+  double *Ks = malloc(sizeof(double) * (size_t)m * d);
+  double *P = malloc(sizeof(double) * (size_t)m * r);
+  double *s = malloc(sizeof(double) * r);
+  double *Qt = malloc(sizeof(double) * (size_t)r * d);
+  double *Z = calloc((size_t)d * n_tx, sizeof(double));
+  double *Yd = malloc(sizeof(double) * N);
+  if (!K || !Ks || !P || !s || !Qt || !Z || !Yd) {
+    rc = btf_error_set(err, BTF_ENOMEM, "recon: out of memory");
+    goto out;
+  }
+  for (int i = 0; i < m; i++)
+    for (int k = 0; k < d; k++)
+      K[(size_t)i * d + k] = (double)A[(size_t)i * d + k] * (sigma ? sigma[k] : 1.0);
+  for (size_t k = 0; k < N; k++)
+    Yd[k] = (M && !M[k]) ? 0.0 : Y[k];
+  /* SVD of K (float64): kappa, rank, and the PLAIN solve. */
+  memcpy(Ks, K, sizeof(double) * (size_t)m * d);
+  if (LAPACKE_dgesdd(LAPACK_ROW_MAJOR, 'S', m, d, Ks, d, s, P, r, Qt, d)) {
+    rc = btf_error_set(err, BTF_ENUMERIC, "recon: SVD of A Sigma did not converge");
+    goto out;
+  }
+  int rank = 0;
+  for (int i = 0; i < r; i++)
+    if (s[i] > rcond * s[0])
+      rank++;
+  inf->rank = rank;
+  inf->s_max = s[0];
+  inf->s_min = rank ? s[rank - 1] : 0;
+  inf->kappa = (rank == d && s[rank - 1] > 0) ? s[0] / s[rank - 1] : INFINITY;
+
+  if (o->weighting == BTF_RECON_PLAIN) {
+    double *C = malloc(sizeof(double) * (size_t)r * n_tx);
+    if (!C) {
+      rc = btf_error_set(err, BTF_ENOMEM, "recon: out of memory");
+      goto out;
+    }
+    cblas_dgemm(CblasRowMajor, CblasTrans, CblasNoTrans, r, n_tx, m, 1.0, P, r, Yd, n_tx,
+                0.0, C, n_tx);
+    double lam = o->lambda;
+    if (lam < 0) { /* GCV */
+      double ytot = 0, ctot = 0;
+      double *cn = calloc(r, sizeof(double));
+      for (size_t k = 0; k < N; k++)
+        ytot += Yd[k] * Yd[k];
+      for (int i = 0; i < r; i++) {
+        for (int j = 0; j < n_tx; j++)
+          cn[i] += C[(size_t)i * n_tx + j] * C[(size_t)i * n_tx + j];
+        ctot += cn[i];
+      }
+      double best = INFINITY, bl = s[0] * 1e-3;
+      for (int g = 0; g <= 60; g++) {
+        double l = s[0] * pow(10.0, -10.0 + 10.0 * g / 60.0), l2 = l * l;
+        double rss = ytot - ctot, dof = 0;
+        if (rss < 0)
+          rss = 0;
+        for (int i = 0; i < rank; i++) {
+          double f = s[i] * s[i] / (s[i] * s[i] + l2);
+          dof += f;
+          rss += (1 - f) * (1 - f) * cn[i];
+        }
+        for (int i = rank; i < r; i++)
+          rss += cn[i];
+        double den = m - dof;
+        if (den < 1e-6)
+          continue;
+        double gcv = rss / (den * den);
+        if (gcv < best) {
+          best = gcv;
+          bl = l;
+        }
+      }
+      free(cn);
+      lam = bl;
+      inf->gcv = best;
+    }
+    inf->lambda = lam;
+    for (int i = 0; i < r; i++) {
+      double f = i < rank ? s[i] / (s[i] * s[i] + lam * lam) : 0.0;
+      for (int j = 0; j < n_tx; j++)
+        C[(size_t)i * n_tx + j] *= f;
+    }
+    cblas_dgemm(CblasRowMajor, CblasTrans, CblasNoTrans, d, n_tx, r, 1.0, Qt, d, C, n_tx,
+                0.0, Z, n_tx);
+    free(C);
+  } else {
+    inf->lambda = o->lambda >= 0 ? o->lambda : BTF_RECON_LAMBDA_REL;
+  }
+
+  /* per-column systems: every column (RELATIVE) or the masked ones (PLAIN) */
+  {
+    double *WK = malloc(sizeof(double) * (size_t)m * d);
+    double *G = malloc(sizeof(double) * (size_t)d * d);
+    double *w = malloc(sizeof(double) * m), *y = malloc(sizeof(double) * m);
+    double *z = malloc(sizeof(double) * d);
+    double knorm2 = 0;
+    for (size_t k = 0; k < (size_t)m * d; k++)
+      knorm2 += K[k] * K[k];
+    knorm2 /= m;
+    if (!WK || !G || !w || !y || !z) {
+      free(WK), free(G), free(w), free(y), free(z);
+      rc = btf_error_set(err, BTF_ENOMEM, "recon: out of memory");
+      goto out;
+    }
+    for (int j = 0; j < n_tx; j++) {
+      int any_masked = 0, n_live = 0;
+      double ysq = 0;
+      for (int i = 0; i < m; i++) {
+        size_t k = (size_t)i * n_tx + j;
+        int live = !M || M[k];
+        any_masked |= !live;
+        y[i] = Yd[k];
+        if (live) {
+          n_live++;
+          ysq += y[i] * y[i];
+        }
+      }
+      if (o->weighting == BTF_RECON_PLAIN && !any_masked)
+        continue;
+      if (!n_live) {
+        inf->n_empty_cols++;
+        for (int k = 0; k < d; k++)
+          Z[(size_t)k * n_tx + j] = 0;
+        continue;
+      }
+      double lam2 = inf->lambda * inf->lambda;
+      if (o->weighting == BTF_RECON_PLAIN) {
+        for (int i = 0; i < m; i++)
+          w[i] = (!M || M[(size_t)i * n_tx + j]) ? 1.0 : 0.0;
+      } else {
+        double cj = sqrt(ysq / n_live / knorm2); /* brightness in z units */
+        /* data term sum w^2 (k z - y)^2 is dimensionless; z ~ c_j, so the
+         * prior lambda^2 ||z / c_j||^2 = (lambda^2 / c_j^2) ||z||^2 */
+        lam2 = cj > 0 ? inf->lambda * inf->lambda / (cj * cj) : lam2;
+        for (int i = 0; i < m; i++) {
+          int live = !M || M[(size_t)i * n_tx + j];
+          double yy = o->nonneg_weights ? y[i] : 1.0;
+          w[i] = live ? 1.0 / (yy > eps ? yy : eps) : 0.0;
+        }
+      }
+      int npass = o->weighting == BTF_RECON_RELATIVE ? 1 + (o->irls_iter > 0 ? o->irls_iter : 0) : 1;
+      for (int pass = 0; pass < npass; pass++) {
+        if (pass > 0)
+          for (int i = 0; i < m; i++) {
+            if (w[i] == 0)
+              continue;
+            double pr = cblas_ddot(d, K + (size_t)i * d, 1, z, 1);
+            w[i] = 1.0 / (pr > eps ? pr : eps);
+          }
+        int f = solve_column(K, m, d, w, y, lam2, rcond, WK, G, z);
+        if (f < 0) {
+          rc = btf_error_set(err, f, "recon: column %d: solve failed", j);
+          break;
+        }
+        inf->n_fallback += f;
+      }
+      for (int k = 0; k < d; k++)
+        Z[(size_t)k * n_tx + j] = z[k];
+      if (rc)
+        break;
+    }
+    free(WK), free(G), free(w), free(y), free(z);
+    if (rc)
+      goto out;
+  }
+  for (int k = 0; k < d; k++) {
+    double sk = sigma ? sigma[k] : 1.0;
+    for (int j = 0; j < n_tx; j++)
+      V[(size_t)k * n_tx + j] = (float)(sk * Z[(size_t)k * n_tx + j]);
+  }
+out:
+  free(M), free(K), free(Ks), free(P), free(s), free(Qt), free(Z), free(Yd);
+  return rc;
+}
