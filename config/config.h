@@ -6,11 +6,14 @@
  * presets built into core/ — which the shipped files must equal (a unit test
  * holds them to it), so `btf` works from any directory without files.
  * Parsing is strict: an unknown section or key, or a value that is not a
- * number in range, is an error naming the file and line. */
+ * number in range, is an error naming the file and line. Sections: [rig],
+ * [camera], [timing] (docs/rig-model.md). */
 #ifndef BTF_CONFIG_H
 #define BTF_CONFIG_H
 
 #include "core/core.h"
+/* Types and defaults only (no link dependency on sim/). */
+#include "sim/physics.h"
 
 /* Parses one rig INI file into params. */
 int btf_config_rig_params_file(const char *path, btf_rig_params_t *p, btf_error_t *err);
@@ -18,5 +21,14 @@ int btf_config_rig_params_file(const char *path, btf_rig_params_t *p, btf_error_
  * non-NULL it receives the file used, or "built-in". */
 int btf_config_rig_load(const char *spec, btf_rig_t *rig, char *where, size_t where_len,
                         btf_error_t *err);
+
+/* [camera] and [timing] of a rig file (sim/physics.h records); keys a file
+ * omits keep the built-in defaults. The _load form resolves spec as
+ * btf_config_rig_load does; a built-in preset without a file gives the
+ * defaults and where = "built-in". Errors name file and line like the rest. */
+int btf_config_rig_phys_file(const char *path, btf_cam_model_t *cam, btf_timing_t *tim,
+                             btf_error_t *err);
+int btf_config_rig_phys_load(const char *spec, btf_cam_model_t *cam, btf_timing_t *tim,
+                             char *where, size_t where_len, btf_error_t *err);
 
 #endif
