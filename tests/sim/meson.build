@@ -23,3 +23,6 @@ test('hdr', executable('test-hdr', 'test-hdr.c',
 test('timing', executable('test-timing', 'test-timing.c',
        include_directories : test_inc, dependencies : [sim_dep, core_dep]),
      suite : ['unit', 'properties'], timeout : 60)
+test('frame', executable('test-frame', 'test-frame.c',
+       include_directories : test_inc, dependencies : [sim_dep, core_dep]),
+     suite : ['unit'], timeout : 60)
