@@ -145,8 +145,7 @@ static void test_planner(void)
 {
   btf_cam_model_t c = btf_cam_model_default();
   btf_cam_bracket_t b;
-  /* docs/rig-model.md, the dense reference (single LED, leather):
-   * L_max = 2, L_low = 1e-3, SNR 20. By hand: t1 = 0.8*0.95*20000/(15000*2)
+  /* A wide single-LED range, L_max = 2, L_low = 1e-3, SNR 20. By hand: t1 = 0.8*0.95*20000/(15000*2)
    * = 0.506667 s; the dark end needs 46.4 s, capped at 30 s; e_need =
    * (400 + sqrt(400^2 + 4*400*51.0833))/2 = 445.83 e-, r_max = 15200/445.83
    * = 34.09, n = 1 + ceil(ln(59.21)/ln(34.09)) = 3, ratio sqrt(59.21). */
@@ -156,7 +155,7 @@ static void test_planner(void)
   CHECK_NEAR(b.exposure_s[1], sqrt(0.5066667 * 30), 1e-6);
   CHECK_NEAR(b.exposure_s[2], 30, 1e-12);
   CHECK(b.snr_low < 20 && b.snr_low > 10);
-  /* The multiplexed reference: L_max = 10, L_low = 0.1: t1 = 0.101333 s,
+  /* A narrow bright range, L_max = 10, L_low = 0.1: t1 = 0.101333 s,
    * t_low = (604000 + sqrt(604000^2 + 4*2.25e6*20433.3))/4.5e6 = 0.298834 s. */
   CHECK(btf_cam_plan_bracket(&c, 10, 0.1, 20, 8, &b, NULL) == 0);
   CHECK(b.n == 2 && !b.capped && !b.gap);
@@ -183,6 +182,15 @@ static void test_planner(void)
       CHECK(b.capped || b.snr_low >= 20 * (1 - 1e-9));
       CHECK(b.exposure_s[b.n - 1] <= c.max_exposure_s);
     }
+  /* docs/rig-model.md's references (measured on the sim leathers at
+   * `small`): single LED L_max 0.35, L_low 1e-3 -> t1 = 15200/5250 =
+   * 2.895238 s, capped dark end 30 s, ratio 10.36 < r_max: {2.895238, 30};
+   * S-matrix pattern L_max 3, L_low 0.6 -> t1 = 0.337778 s already gives
+   * SNR > 20 at 0.6 (needs 0.0496 s): one exposure. */
+  CHECK(btf_cam_plan_bracket(&c, 0.35, 1e-3, 20, 8, &b, NULL) == 0);
+  CHECK(b.n == 2 && b.capped && fabs(b.exposure_s[0] - 2.895238) < 1e-6 && b.exposure_s[1] == 30);
+  CHECK(btf_cam_plan_bracket(&c, 3, 0.6, 20, 8, &b, NULL) == 0);
+  CHECK(b.n == 1 && !b.capped && fabs(b.exposure_s[0] - 0.3377778) < 1e-6 && b.snr_low > 20);
   /* max_n too small for the range: gap flagged, bright end kept. */
   CHECK(btf_cam_plan_bracket(&c, 2, 1e-3, 20, 1, &b, NULL) == 0);
   CHECK(b.n == 1 && b.gap && fabs(b.exposure_s[0] - 0.5066667) < 1e-6);

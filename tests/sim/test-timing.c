@@ -65,23 +65,25 @@ static void test_calibration(void)
   btf_cam_model_t c = btf_cam_model_default();
   btf_cam_bracket_t b;
   /* Dense: 198 x 12 = 2376 single-LED samples, bracket for the reference
-   * leather (L_max 2, L_low 1e-3): 0.50667, 3.8987, 30 s. docs/rig-model.md:
-   * per step 1.55 (LED) + 3 x 0.24 (set, trigger, readout) + 34.4054 =
-   * 36.6754 s; total 30 + 11 x 5 + 2376 x 36.6754 = 87225 s = 24.23 h. */
-  CHECK(btf_cam_plan_bracket(&c, 2, 1e-3, 20, 8, &b, NULL) == 0);
+   * leather (L_max 0.35, L_low 1e-3, measured): 2.895238, 30 s.
+   * docs/rig-model.md: per step 1.55 (LED) + 2 x 0.24 (set, trigger,
+   * readout) + 32.895238 = 34.925238 s; total 30 (homing) + 11 x 5 (moves)
+   * + 2376 x 34.925238 = 83067.4 s = 23.07 h. */
+  CHECK(btf_cam_plan_bracket(&c, 0.35, 1e-3, 20, 8, &b, NULL) == 0);
   double dense = schedule_s(2376, &b);
   fprintf(stderr, "dense protocol: %.0f s = %.2f h (%d exposures)\n", dense, dense / 3600, b.n);
-  CHECK_NEAR(dense, 87225, 2e-4);
+  CHECK_NEAR(dense, 83067.4, 2e-5);
   CHECK(fabs(dense - 86400) < 0.2 * 86400);
-  /* Sparse multiplexed (S-matrix, 100 LEDs on; L_max 10, L_low 0.1):
-   * bracket 0.10133, 0.29883 s; per step 1.55 + 2 x 0.24 + 0.40017 = 2.43017 s;
-   * n_s = 100: 85 + 243.0 = 328 s (5.5 min); n_s = 400: 85 + 972.1 = 1057 s
-   * (17.6 min). */
-  CHECK(btf_cam_plan_bracket(&c, 10, 0.1, 20, 8, &b, NULL) == 0);
+  /* Sparse multiplexed (S-matrix, 100 LEDs on; L_max 3, L_low 0.6,
+   * measured): one exposure of 0.337778 s, the same in every step, so the
+   * exposure is set once (0.15 s); per step 1.55 + 0.09 + 0.337778 =
+   * 1.977778 s; n_s = 100: 85.15 + 197.78 = 282.93 s (4.7 min); n_s = 400:
+   * 85.15 + 791.11 = 876.26 s (14.6 min). */
+  CHECK(btf_cam_plan_bracket(&c, 3, 0.6, 20, 8, &b, NULL) == 0);
   double s100 = schedule_s(100, &b), s400 = schedule_s(400, &b);
   fprintf(stderr, "sparse multiplexed: n_s=100 %.0f s, n_s=400 %.0f s\n", s100, s400);
-  CHECK_NEAR(s100, 328.0, 1e-3);
-  CHECK_NEAR(s400, 1057.1, 1e-3);
+  CHECK_NEAR(s100, 282.928, 1e-5);
+  CHECK_NEAR(s400, 876.261, 1e-5);
   CHECK(dense / s400 > 30); /* the point of the method */
 }
 
