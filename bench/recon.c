@@ -175,7 +175,7 @@ static void score(const rigdata_t *R, const float *V, btf_metrics_t *m)
   free(Bh);
 }
 
-static int ablation(const char *basis, const char *held, const char *train)
+static int ablation(const char *basis, const char *held, char **train, int n_train)
 {
   btf_error_t err;
   btf_factor_t bs;
@@ -195,21 +195,30 @@ static int ablation(const char *basis, const char *held, const char *train)
   printf("weighted projection: mean_rel %.4f log_rmse %.4f rel_rmse %.4f median_rel %.4f\n",
          mp.mean_rel, mp.log_rmse, mp.rel_rmse, mp.median_rel);
   float *sig_rel = NULL;
-  if (train) {
-    if (btf_store_load(train, &T, &err)) {
-      fprintf(stderr, "%s\n", err.msg);
-      return 1;
+  btf_recon_prior_t prior = {0};
+  if (n_train) {
+    float *Vt = malloc(sizeof(float) * (size_t)d * n_tx * n_train);
+    float *Vo = malloc(sizeof(float) * (size_t)d * n_tx);
+    for (int t = 0; t < n_train; t++) {
+      if (btf_store_load(train[t], &T, &err) || T.n_tx != n_tx) {
+        fprintf(stderr, "%s: %s\n", train[t], err.msg);
+        return 1;
+      }
+      btf_project_weighted(bs.U, T.n_lv, d, T.m, T.n_tx, 0, Vo, &err);
+      for (int k = 0; k < d; k++)
+        memcpy(Vt + (size_t)k * n_tx * n_train + (size_t)t * n_tx, Vo + (size_t)k * n_tx,
+               sizeof(float) * n_tx);
+      btf_data_free(&T);
     }
-    float *Vt = malloc(sizeof(float) * (size_t)d * T.n_tx);
-    btf_project_weighted(bs.U, T.n_lv, d, T.m, T.n_tx, 0, Vt, &err);
     sig_rel = malloc(sizeof(float) * d);
-    btf_recon_prior_relative(Vt, d, T.n_tx, sig_rel, &err);
-    printf("relative prior from %s: sigma_rel[0] %.3g [d/2] %.3g [d-1] %.3g (basis sigma "
-           "%.3g %.3g %.3g)\n",
-           train, sig_rel[0], sig_rel[d / 2], sig_rel[d - 1], bs.sigma[0], bs.sigma[d / 2],
+    btf_recon_prior_relative(Vt, d, n_tx * n_train, sig_rel, &err);
+    if (btf_recon_prior_fit(Vt, d, n_tx * n_train, 1e-3, &prior, &err))
+      fprintf(stderr, "%s\n", err.msg);
+    printf("relative prior from %d training BTFs: sigma_rel[0] %.3g [d/2] %.3g [d-1] %.3g "
+           "(basis sigma %.3g %.3g %.3g)\n",
+           n_train, sig_rel[0], sig_rel[d / 2], sig_rel[d - 1], bs.sigma[0], bs.sigma[d / 2],
            bs.sigma[d - 1]);
-    free(Vt);
-    btf_data_free(&T);
+    free(Vt), free(Vo);
   }
   int qr[199] = {0};
   for (int x = 1; x < 199; x++)
@@ -244,28 +253,34 @@ static int ablation(const char *basis, const char *held, const char *train)
         int w;
         double lam;
         int irls;
-        int prior; /* 0 basis sigma, 1 relative prior, 2 identity */
+        int prior; /* 0 basis sigma, 1 relative prior, 2 identity, 3 full prior */
+        double plam;
       } var[] = {
-          {"plain Eq.6, GCV", BTF_RECON_PLAIN, -1, 0, 0},
-          {"plain, lambda 1e-6 s_max", BTF_RECON_PLAIN, -2, 0, 0},
-          {"relative w=1/y, Sigma basis", BTF_RECON_RELATIVE, 1e-2, 0, 0},
-          {"relative, Sigma basis", BTF_RECON_RELATIVE, 1e-1, 0, 0},
-          {"relative, Sigma basis", BTF_RECON_RELATIVE, 1, 0, 0},
-          {"relative, Sigma relative", BTF_RECON_RELATIVE, 1e-2, 0, 1},
-          {"relative, Sigma relative", BTF_RECON_RELATIVE, 1e-1, 0, 1},
-          {"relative, Sigma relative", BTF_RECON_RELATIVE, 1, 0, 1},
-          {"relative, identity prior", BTF_RECON_RELATIVE, 1e-2, 0, 2},
-          {"relative + 2 IRLS, Sigma rel", BTF_RECON_RELATIVE, 1e-1, 2, 1},
+          {"plain Eq.6, GCV", BTF_RECON_PLAIN, -1, 0, 0, 0},
+          {"relative w=1/y, Sigma basis", BTF_RECON_RELATIVE, 1e-2, 0, 0, 0},
+          {"relative, Sigma relative", BTF_RECON_RELATIVE, 1e-1, 0, 1, 0},
+          {"relative + Gaussian rel. prior", BTF_RECON_RELATIVE, 1e-2, 0, 3, 0.01},
+          {"relative + Gaussian rel. prior", BTF_RECON_RELATIVE, 1e-2, 0, 3, 0.03},
+          {"relative + Gaussian rel. prior", BTF_RECON_RELATIVE, 1e-2, 0, 3, 0.1},
+          {"relative + Gaussian rel. prior", BTF_RECON_RELATIVE, 1e-2, 0, 3, 0.3},
+          {"plain + Gaussian rel. prior", BTF_RECON_PLAIN, -1, 0, 4, 0.03},
       };
       for (size_t v = 0; v < sizeof var / sizeof var[0]; v++) {
-        if (var[v].prior == 1 && !sig_rel)
+        if ((var[v].prior == 1 || var[v].prior >= 3) && !sig_rel)
           continue;
+        if (var[v].prior == 4)
+          continue; /* not a mode: priors act in RELATIVE only */
         btf_recon_opts_t o;
         btf_recon_opts_default(&o);
         o.weighting = var[v].w;
         o.irls_iter = var[v].irls;
         o.lambda = var[v].lam;
-        const float *sg = var[v].prior == 0 ? bs.sigma : var[v].prior == 1 ? sig_rel : NULL;
+        const float *sg = var[v].prior == 0 || var[v].prior == 3 ? bs.sigma
+                          : var[v].prior == 1 ? sig_rel : NULL;
+        if (var[v].prior == 3) {
+          prior.lambda = var[v].plam;
+          o.prior = &prior;
+        }
         btf_recon_info_t inf;
         if (o.lambda == -2) { /* first get s_max */
           o.lambda = 0;
@@ -282,7 +297,8 @@ static int ablation(const char *basis, const char *held, const char *train)
         btf_metrics_t mt;
         score(&R, V, &mt);
         printf("| %s | %d | %.2f | %s | %.3g | %.3g | %.4g | %.4g | %.3g | %.3g | %.2f |\n",
-               code ? "single" : "QR199", n_s, (double)m / d, var[v].name, inf.lambda,
+               code ? "single" : "QR199", n_s, (double)m / d, var[v].name,
+               var[v].prior == 3 ? var[v].plam : inf.lambda,
                inf.kappa, mt.mean_rel, mt.log_rmse, mt.mean_rel / mp.mean_rel,
                mt.log_rmse / mp.log_rmse, t);
         fflush(stdout);
@@ -292,6 +308,7 @@ static int ablation(const char *basis, const char *held, const char *train)
     free(R.P);
   }
   free(V), free(Vp), free(sig_rel);
+  btf_recon_prior_free(&prior);
   btf_factor_free(&bs);
   btf_data_free(&B);
   return 0;
@@ -305,8 +322,8 @@ int main(int argc, char **argv)
     return latency(d, n, c, f);
   }
   if (argc >= 4 && !strcmp(argv[1], "ablation"))
-    return ablation(argv[2], argv[3], argc > 4 ? argv[4] : NULL);
-  fprintf(stderr, "usage: %s latency [d n_tx n_cam frames] | ablation BASIS HELDOUT [TRAIN]\n",
+    return ablation(argv[2], argv[3], argv + 4, argc - 4);
+  fprintf(stderr, "usage: %s latency [d n_tx n_cam frames] | ablation BASIS HELDOUT [TRAIN...]\n",
           argv[0]);
   return 2;
 }

@@ -150,6 +150,9 @@ typedef struct btf_recon_opts {
   int mask_nonfinite;   /* 0: NaN/Inf in Y is BTF_ENUMERIC; 1: masked */
   int nonneg_weights;   /* RELATIVE: weight from the measured y (1) or 1 (0)
                            in the first pass; default 1 */
+  const struct btf_recon_prior *prior; /* RELATIVE: Gaussian prior learnt in
+                           the relative metric (replaces lambda Sigma^-1 in a
+                           second pass), or NULL */
 } btf_recon_opts_t;
 void btf_recon_opts_default(btf_recon_opts_t *o);
 
@@ -176,6 +179,21 @@ int btf_recon_solve(const float *A, int m, int d, const float *Y, int n_tx,
  * (floored at 1e-6 * max). Columns of norm 0 or non-finite are skipped. */
 int btf_recon_prior_relative(const float *Vt, int d, int n, float *sigma_out,
                              btf_error_t *err);
+
+/* Gaussian prior on the *direction* of a texel's coefficients, learnt in the
+ * relative metric: training columns v_t / ||v_t|| have mean mu and
+ * covariance C (+ shrink * trace(C)/d * I). In RELATIVE mode the second pass
+ * penalises lambda^2 (v/c_j - mu)^T C^-1 (v/c_j - mu), c_j = ||v_j|| of the
+ * first pass. cinv = C^-1 is formed from the eigendecomposition of C. */
+typedef struct btf_recon_prior {
+  int d;
+  double *mu;           /* d */
+  double *cinv;         /* d x d */
+  double lambda;        /* weight of the prior pass; fit sets 0.03 (ablation) */
+} btf_recon_prior_t;
+int btf_recon_prior_fit(const float *Vt, int d, int n, double shrink,
+                        btf_recon_prior_t *out, btf_error_t *err);
+void btf_recon_prior_free(btf_recon_prior_t *p);
 
 /* ---- online accumulator (solver/online.c) ---------------------------------
  * Frames (one sample: n_rows = n_cam rows of A and images) are folded in as

@@ -9,6 +9,8 @@ solver_tests = {
   'merge' : 'properties',
   'metrics' : 'unit',
   'logbasis' : 'properties',
+  'recon-stability' : 'stability',
+  'recon-properties' : 'properties',
 }
 foreach t, suite : solver_tests
   test(t, executable('test-' + t, 'test-' + t + '.c',

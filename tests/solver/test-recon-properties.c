@@ -1,0 +1,197 @@
+/* test-recon-properties.c — reconstruction (recon.c) and online accumulator
+ * (online.c) against known answers and independent computations:
+ *  - an in-span BTF is recovered exactly (1e-5 relative), plain and relative;
+ *  - batch PLAIN equals a long-double normal-equations solve (independent);
+ *  - the error against the truth falls as n_s grows, on average over seeds;
+ *  - online (Gram path) == batch (SVD path), with and without masks;
+ *  - the online prediction: residual 1 before any preview (V = 0), ~0 on an
+ *    in-span frame after one.
+ */
+#include "check.h"
+#include "solver/solver.h"
+#include "test-recon-data.h"
+
+#include <stdio.h>
+
+static void test_exact_in_span(void)
+{
+  const int d = 16, n = 24, m = 3 * d;
+  float *A = malloc(sizeof(float) * m * d), *Vt = malloc(sizeof(float) * d * n);
+  float *Y = malloc(sizeof(float) * m * n), *V = malloc(sizeof(float) * d * n);
+  float sig[16];
+  tr_seed(1);
+  tr_rows(m, d, A);
+  tr_coef(d, n, Vt);
+  tr_matmul(A, m, d, Vt, n, Y);
+  for (int k = 0; k < d; k++)
+    sig[k] = 1.0f / (1 + k);
+  for (int mode = 0; mode < 2; mode++) {
+    btf_recon_opts_t o;
+    btf_recon_opts_default(&o);
+    o.weighting = mode ? BTF_RECON_RELATIVE : BTF_RECON_PLAIN;
+    o.lambda = 0;
+    btf_recon_info_t inf;
+    btf_error_t err;
+    CHECK(btf_recon_solve(A, m, d, Y, n, NULL, sig, &o, V, &inf, &err) == 0);
+    double e = tr_relerr_ff(V, Vt, (size_t)d * n);
+    CHECK_MSG(e < 1e-5, "mode %d: in-span relative error %g", mode, e);
+    CHECK(inf.rank == d);
+    CHECK(isfinite(inf.kappa));
+  }
+  free(A), free(Vt), free(Y), free(V);
+}
+
+static void test_against_reference(void)
+{
+  const int d = 12, n = 10, m = 40;
+  float *A = malloc(sizeof(float) * m * d), *Y = malloc(sizeof(float) * m * n);
+  float *V = malloc(sizeof(float) * d * n);
+  double *R = malloc(sizeof(double) * d * n);
+  float sig[12];
+  tr_seed(2);
+  tr_rows(m, d, A);
+  for (int k = 0; k < m * n; k++)
+    Y[k] = (float)(1 + tr_u()); /* not in the span */
+  for (int k = 0; k < d; k++)
+    sig[k] = (float)pow(0.5, k);
+  const double lams[] = {1e-3, 1e-1, 1.0};
+  for (int t = 0; t < 3; t++) {
+    btf_recon_opts_t o;
+    btf_recon_opts_default(&o);
+    o.weighting = BTF_RECON_PLAIN;
+    o.lambda = lams[t];
+    btf_error_t err;
+    CHECK(btf_recon_solve(A, m, d, Y, n, NULL, sig, &o, V, NULL, &err) == 0);
+    tr_ref_solve(A, m, d, Y, n, sig, lams[t], R);
+    double e = tr_relerr_f(V, R, (size_t)d * n);
+    CHECK_MSG(e < 1e-5, "lambda %g: batch vs long-double reference %g", lams[t], e);
+  }
+  /* GCV picks a lambda on its grid and the result is finite */
+  btf_recon_opts_t o;
+  btf_recon_opts_default(&o);
+  o.weighting = BTF_RECON_PLAIN;
+  o.lambda = -1;
+  btf_recon_info_t inf;
+  CHECK(btf_recon_solve(A, m, d, Y, n, NULL, sig, &o, V, &inf, NULL) == 0);
+  CHECK(inf.lambda > 0 && isfinite(inf.gcv));
+  free(A), free(Y), free(V), free(R);
+}
+
+/* Truth B = U Vt + E over L rows; samples pick rows (n_s), the error over all
+ * L rows must fall with n_s on average over seeds. */
+static void test_error_falls(void)
+{
+  const int L = 400, d = 10, n = 16;
+  const int ns[3] = {15, 40, 160};
+  double err_avg[3] = {0};
+  for (int seed = 0; seed < 8; seed++) {
+    tr_seed(100 + seed);
+    float *U = malloc(sizeof(float) * L * d), *Vt = malloc(sizeof(float) * d * n);
+    float *B = malloc(sizeof(float) * L * n), *V = malloc(sizeof(float) * d * n);
+    float *Bh = malloc(sizeof(float) * L * n);
+    tr_rows(L, d, U);
+    tr_coef(d, n, Vt);
+    tr_matmul(U, L, d, Vt, n, B);
+    for (int k = 0; k < L * n; k++)
+      B[k] *= (float)(1 + 0.05 * tr_n());
+    for (int q = 0; q < 3; q++) {
+      int m = ns[q];
+      float *A = malloc(sizeof(float) * m * d), *Y = malloc(sizeof(float) * m * n);
+      for (int i = 0; i < m; i++) {
+        int r = (int)(tr_u() * L);
+        memcpy(A + (size_t)i * d, U + (size_t)r * d, sizeof(float) * d);
+        memcpy(Y + (size_t)i * n, B + (size_t)r * n, sizeof(float) * n);
+      }
+      btf_recon_opts_t o;
+      btf_recon_opts_default(&o);
+      o.lambda = 1e-3;
+      CHECK(btf_recon_solve(A, m, d, Y, n, NULL, NULL, &o, V, NULL, NULL) == 0);
+      tr_matmul(U, L, d, V, n, Bh);
+      err_avg[q] += tr_relerr_ff(Bh, B, (size_t)L * n) / 8;
+      free(A), free(Y);
+    }
+    free(U), free(Vt), free(B), free(V), free(Bh);
+  }
+  fprintf(stderr, "error vs n_s: %d %.4f, %d %.4f, %d %.4f\n", ns[0], err_avg[0], ns[1],
+          err_avg[1], ns[2], err_avg[2]);
+  CHECK(err_avg[1] < err_avg[0]);
+  CHECK(err_avg[2] < err_avg[1]);
+}
+
+static void test_online_equals_batch(void)
+{
+  const int d = 16, n = 20, rows = 3, frames = 12, m = rows * frames;
+  float *A = malloc(sizeof(float) * m * d), *Y = malloc(sizeof(float) * m * n);
+  float *Vb = malloc(sizeof(float) * d * n), *Vo = malloc(sizeof(float) * d * n);
+  uint8_t *M = malloc((size_t)m * n);
+  float sig[16];
+  tr_seed(7);
+  tr_rows(m, d, A);
+  for (int k = 0; k < m * n; k++)
+    Y[k] = (float)(1 + 3 * tr_u());
+  for (int k = 0; k < d; k++)
+    sig[k] = 1.0f / (1 + k);
+  for (int masked = 0; masked < 2; masked++) {
+    for (int k = 0; k < m * n; k++)
+      M[k] = masked ? (tr_u() > 0.05) : 1;
+    for (int mode = 0; mode < 2; mode++) {
+      const double lam = 1e-2;
+      btf_online_opts_t oo;
+      btf_online_opts_default(&oo);
+      oo.keep_frames = mode;
+      oo.recon.weighting = mode ? BTF_RECON_RELATIVE : BTF_RECON_PLAIN;
+      btf_online_t *s;
+      btf_error_t err;
+      CHECK(btf_online_create(d, n, sig, lam, &oo, &s, &err) == 0);
+      for (int f = 0; f < frames; f++)
+        CHECK(btf_online_add_frame(s, A + (size_t)f * rows * d, rows, Y + (size_t)f * rows * n,
+                                   M + (size_t)f * rows * n, &err) == 0);
+      btf_recon_info_t inf;
+      CHECK(btf_online_final(s, Vo, &inf, &err) == 0);
+      btf_recon_opts_t o = oo.recon;
+      o.lambda = lam;
+      CHECK(btf_recon_solve(A, m, d, Y, n, M, sig, &o, Vb, NULL, &err) == 0);
+      double e = tr_relerr_ff(Vo, Vb, (size_t)d * n);
+      CHECK_MSG(e < 1e-5, "masked %d mode %d: online vs batch %g", masked, mode, e);
+      btf_online_free(s);
+    }
+  }
+  free(A), free(Y), free(Vb), free(Vo), free(M);
+}
+
+static void test_predict(void)
+{
+  const int d = 8, n = 12, rows = 4, frames = 6;
+  float *A = malloc(sizeof(float) * (frames + 1) * rows * d);
+  float *Vt = malloc(sizeof(float) * d * n), *Y = malloc(sizeof(float) * (frames + 1) * rows * n);
+  tr_seed(9);
+  tr_rows((frames + 1) * rows, d, A);
+  tr_coef(d, n, Vt);
+  tr_matmul(A, (frames + 1) * rows, d, Vt, n, Y);
+  btf_online_t *s;
+  CHECK(btf_online_create(d, n, NULL, 1e-6, NULL, &s, NULL) == 0);
+  double r;
+  CHECK(btf_online_predict(s, A, rows, Y, NULL, &r, NULL) == 0);
+  CHECK_NEAR(r, 1.0, 1e-12); /* V = 0: every relative residual is -1 */
+  for (int f = 0; f < frames; f++)
+    btf_online_add_frame(s, A + (size_t)f * rows * d, rows, Y + (size_t)f * rows * n, NULL, NULL);
+  CHECK(btf_online_preview(s, NULL, NULL) == 0);
+  CHECK(btf_online_predict(s, A + (size_t)frames * rows * d, rows, Y + (size_t)frames * rows * n,
+                           NULL, &r, NULL) == 0);
+  CHECK_MSG(r < 1e-4, "in-span prediction residual %g", r);
+  long nr, nf, ne;
+  btf_online_counts(s, &nr, &nf, &ne);
+  CHECK(nr == frames * rows && nf == frames && ne == 0);
+  btf_online_free(s);
+  free(A), free(Vt), free(Y);
+}
+
+int main(void)
+{
+  test_exact_in_span();
+  test_against_reference();
+  test_error_falls();
+  test_online_equals_batch();
+  test_predict();
+  return check_result("recon-properties");
+}
