@@ -8,3 +8,6 @@ bench_merge = executable('bench-merge', 'merge.c',
 bench_recon = executable('bench-recon', 'recon.c',
   dependencies : solver_dep,
   build_by_default : true)
+bench_select = executable('bench-select', 'select.c',
+  dependencies : patterns_dep,
+  build_by_default : true)

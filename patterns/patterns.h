@@ -84,6 +84,11 @@ enum btf_select_method {
   BTF_SELECT_FAST = 1      /* block D-optimal greedy (Woodbury), then exchanges */
 };
 
+/* FAST's greedy criterion. A-optimal (min trace (λ²I + AᵀA)⁻¹) weighs the
+ * weak directions that decide κ; D-optimal (max log det) is blind to Σ for
+ * λ -> 0 (det(AᵀA) = det(Σ)² det(UᵀMᵀSᵀSMU)), measured worse on κ. */
+enum btf_select_greedy { BTF_GREEDY_A = 0, BTF_GREEDY_D = 1 };
+
 typedef struct btf_select_stats {
   double lambda;        /* λ used */
   double kappa;         /* κ_λ of the result (also *kappa_out) */
@@ -105,6 +110,7 @@ typedef struct btf_select_opts {
   long max_trials;      /* exchange trials cap; <= 0: none */
   long max_stall;       /* rejections in a row that count as converged;
                            <= 0: 4 * n_s * (candidates) capped at 20000 */
+  int greedy;           /* FAST's greedy criterion: BTF_GREEDY_A (default) or _D */
   btf_select_stats_t *stats; /* optional out */
 } btf_select_opts_t;
 void btf_select_opts_default(btf_select_opts_t *o);

@@ -223,11 +223,113 @@ static uint64_t rng_next(uint64_t *st)
 }
 static int rng_below(uint64_t *st, int n) { return (int)(rng_next(st) % (uint64_t)n); }
 
-/* The paper's exchange from idx (n_s distinct candidates, used[] marks
- * them). kap: κ_λ of idx on entry, of the result on return. */
+/* Guided proposals (FAST only). With v_min, v_max the right singular
+ * vectors of A for μ_r and μ_1 (eigenvectors of AᵀA, or Aᵀw/‖Aᵀw‖ from
+ * those of AAᵀ when m < d), moving block B in or out changes
+ * log κ_λ² to first order by ±(‖B v_max‖²/(μ_1+λ²) - ‖B v_min‖²/(μ_r+λ²)).
+ * gain() is the decrease; the best T unselected candidates (largest gain to
+ * add) and the T selected samples cheapest to drop are proposed first. */
+#define GUIDE_T 8
+typedef struct guide {
+  int in[GUIDE_T], out[GUIDE_T]; /* candidate ids, positions in idx */
+  int n_in, n_out;
+  char tried[GUIDE_T][GUIDE_T];
+  int left;                      /* untried pairs */
+  double *vmin, *vmax, *pmin, *pmax; /* d, d, n_rows, n_rows */
+} guide_t;
+
+static double block_gain(const sel_t *s, const guide_t *g, int c, double lmin, double lmax)
+{
+  double a = 0, b = 0;
+  for (int r = 0; r < s->n_cam; r++) {
+    double x = g->pmin[(size_t)c * s->n_cam + r], y = g->pmax[(size_t)c * s->n_cam + r];
+    a += x * x;
+    b += y * y;
+  }
+  return a / lmin - b / lmax;
+}
+
+static int guide_refresh(sel_t *s, guide_t *g, const int *idx, const char *used, int n_s,
+                         double lambda)
+{
+  int d = s->d, m = n_s * s->n_cam;
+  int n = gram(s, idx, n_s);
+  memcpy(s->T, s->G, sizeof(double) * n * n);
+  if (LAPACKE_dsyevd(LAPACK_ROW_MAJOR, 'V', 'U', n, s->T, n, s->ev))
+    return -1;
+  double l2 = lambda * lambda;
+  double lmin = (s->ev[0] > 0 ? s->ev[0] : 0) + l2, lmax = (s->ev[n - 1] > 0 ? s->ev[n - 1] : 0) + l2;
+  if (!(lmin > 0))
+    lmin = 1e-300;
+  if (m >= d) {
+    for (int k = 0; k < d; k++) {
+      g->vmin[k] = s->T[(size_t)k * n];
+      g->vmax[k] = s->T[(size_t)k * n + n - 1];
+    }
+  } else {
+    /* v = Aᵀ w / ‖Aᵀ w‖ (s->A holds the selection's rows after gram) */
+    double *w = malloc(sizeof(double) * 2 * m);
+    if (!w)
+      return -1;
+    for (int i = 0; i < m; i++) {
+      w[i] = s->T[(size_t)i * n];
+      w[m + i] = s->T[(size_t)i * n + n - 1];
+    }
+    cblas_dgemv(CblasRowMajor, CblasTrans, m, d, 1.0, s->A, d, w, 1, 0.0, g->vmin, 1);
+    cblas_dgemv(CblasRowMajor, CblasTrans, m, d, 1.0, s->A, d, w + m, 1, 0.0, g->vmax, 1);
+    free(w);
+    double a = cblas_dnrm2(d, g->vmin, 1), b = cblas_dnrm2(d, g->vmax, 1);
+    if (a > 0)
+      cblas_dscal(d, 1 / a, g->vmin, 1);
+    if (b > 0)
+      cblas_dscal(d, 1 / b, g->vmax, 1);
+  }
+  int nrow = s->n_cand * s->n_cam;
+  cblas_dgemv(CblasRowMajor, CblasNoTrans, nrow, d, 1.0, s->C, d, g->vmin, 1, 0.0, g->pmin, 1);
+  cblas_dgemv(CblasRowMajor, CblasNoTrans, nrow, d, 1.0, s->C, d, g->vmax, 1, 0.0, g->pmax, 1);
+  double gin[GUIDE_T], gout[GUIDE_T];
+  g->n_in = g->n_out = 0;
+  for (int c = 0; c < s->n_cand; c++) {
+    if (used[c])
+      continue;
+    double v = block_gain(s, g, c, lmin, lmax);
+    int k = g->n_in < GUIDE_T ? g->n_in++ : GUIDE_T - 1;
+    if (k == GUIDE_T - 1 && g->n_in == GUIDE_T && v <= gin[k])
+      continue;
+    while (k > 0 && gin[k - 1] < v) {
+      gin[k] = gin[k - 1];
+      g->in[k] = g->in[k - 1];
+      k--;
+    }
+    gin[k] = v;
+    g->in[k] = c;
+  }
+  for (int i = 0; i < n_s; i++) {
+    double v = block_gain(s, g, idx[i], lmin, lmax); /* loss when dropped */
+    int k = g->n_out < GUIDE_T ? g->n_out++ : GUIDE_T - 1;
+    if (k == GUIDE_T - 1 && g->n_out == GUIDE_T && v >= gout[k])
+      continue;
+    while (k > 0 && gout[k - 1] > v) {
+      gout[k] = gout[k - 1];
+      g->out[k] = g->out[k - 1];
+      k--;
+    }
+    gout[k] = v;
+    g->out[k] = i;
+  }
+  memset(g->tried, 0, sizeof g->tried);
+  g->left = g->n_in * g->n_out;
+  return 0;
+}
+
+/* The exchange from idx (n_s distinct candidates, used[] marks them). kap:
+ * κ_λ of idx on entry, of the result on return. guided (FAST): every other
+ * trial is an untried guided pair while any is left; the others are the
+ * paper's uniform random pairs, so the search can still leave a state the
+ * first-order guide misjudges. */
 static void exchange(sel_t *s, int *idx, char *used, int n_s, double lambda, double t_end,
                      long max_trials, long max_stall, uint64_t *rng, double *kap,
-                     btf_select_stats_t *st)
+                     btf_select_stats_t *st, int guided)
 {
   int m = n_s * s->n_cam, d = s->d;
   if (s->n_cand == n_s) {
@@ -236,6 +338,16 @@ static void exchange(sel_t *s, int *idx, char *used, int n_s, double lambda, dou
   }
   size_t blk = (size_t)s->n_cam * d;
   int full = m >= d;
+  guide_t g = {0};
+  if (guided) {
+    size_t nrow = (size_t)s->n_cand * s->n_cam;
+    g.vmin = malloc(sizeof(double) * d);
+    g.vmax = malloc(sizeof(double) * d);
+    g.pmin = malloc(sizeof(double) * nrow);
+    g.pmax = malloc(sizeof(double) * nrow);
+    if (!g.vmin || !g.vmax || !g.pmin || !g.pmax || guide_refresh(s, &g, idx, used, n_s, lambda))
+      guided = 0;
+  }
   if (full)
     gram(s, idx, n_s); /* G holds the current AᵀA */
   long stall = 0;
@@ -248,10 +360,23 @@ static void exchange(sel_t *s, int *idx, char *used, int n_s, double lambda, dou
       st->converged = 1;
       break;
     }
-    int i = rng_below(rng, n_s), j;
-    do
-      j = rng_below(rng, s->n_cand);
-    while (used[j]);
+    int i, j;
+    if (guided && g.left > 0 && (st->trials & 1) == 0) {
+      int a, b;
+      do {
+        a = rng_below(rng, g.n_out);
+        b = rng_below(rng, g.n_in);
+      } while (g.tried[a][b]);
+      g.tried[a][b] = 1;
+      g.left--;
+      i = g.out[a];
+      j = g.in[b];
+    } else {
+      i = rng_below(rng, n_s);
+      do
+        j = rng_below(rng, s->n_cand);
+      while (used[j]);
+    }
     int old = idx[i];
     double k2;
     st->trials++;
@@ -274,12 +399,15 @@ static void exchange(sel_t *s, int *idx, char *used, int n_s, double lambda, dou
       *kap = k2;
       st->accepted++;
       stall = 0;
+      if (guided && guide_refresh(s, &g, idx, used, n_s, lambda))
+        guided = 0;
       if (full)
         gram(s, idx, n_s); /* rebuild rather than accumulate rounding */
     } else {
       stall++;
     }
   }
+  free(g.vmin), free(g.vmax), free(g.pmin), free(g.pmax);
 }
 
 /* Small dense Cholesky (lower, in place, row-major n x n); 0 if PD. */
@@ -303,7 +431,8 @@ static int chol_small(double *a, int n)
   return 0;
 }
 
-static int greedy(sel_t *s, int *idx, char *used, int n_s, double lam_g, btf_error_t *err)
+static int greedy(sel_t *s, int *idx, char *used, int n_s, double lam_g, int aopt,
+                  btf_error_t *err)
 {
   int nc = s->n_cam, d = s->d, N = s->n_cand;
   size_t nrow = (size_t)N * nc, blk = (size_t)nc * d;
@@ -313,8 +442,10 @@ static int greedy(sel_t *s, int *idx, char *used, int n_s, double lam_g, btf_err
   double *Mf = btf_alloc(sizeof(double) * (size_t)d * d);
   double *W = btf_alloc(sizeof(double) * (size_t)d * nc);
   double *Sb = malloc(sizeof(double) * nc * nc), *tmp = malloc(sizeof(double) * nc * nc);
+  double *Z = aopt ? btf_alloc(sizeof(double) * nrow * d) : NULL; /* C M⁻¹ */
+  double *Q = malloc(sizeof(double) * blk);
   int rc = 0;
-  if (!K || !X || !M || !Mf || !W || !Sb || !tmp) {
+  if (!K || !X || !M || !Mf || !W || !Sb || !tmp || !Q || (aopt && !Z)) {
     rc = btf_error_set(err, BTF_ENOMEM, "select: greedy work (%zu x %d)", nrow, nc);
     goto out;
   }
@@ -330,7 +461,28 @@ static int greedy(sel_t *s, int *idx, char *used, int n_s, double lam_g, btf_err
   memset(M, 0, sizeof(double) * d * d);
   for (int k = 0; k < d; k++)
     M[k * d + k] = l2;
+  if (aopt)
+    for (size_t i = 0; i < nrow * d; i++)
+      Z[i] = s->C[i] / l2;
   for (int t = 0; t < n_s; t++) {
+    if (aopt && t > 0 && t % 16 == 0) {
+      /* exact refresh of Z = C M⁻¹ and K_c = C_c Z_cᵀ against Woodbury drift:
+       * M = RᵀR (upper), Z = C R⁻¹ R⁻ᵀ by two triangular solves */
+      memcpy(Mf, M, sizeof(double) * d * d);
+      if (LAPACKE_dpotrf(LAPACK_ROW_MAJOR, 'U', d, Mf, d)) {
+        rc = btf_error_set(err, BTF_ENUMERIC, "select: information matrix lost definiteness at step %d", t);
+        goto out;
+      }
+      memcpy(Z, s->C, sizeof(double) * nrow * d);
+      cblas_dtrsm(CblasRowMajor, CblasRight, CblasUpper, CblasNoTrans, CblasNonUnit, (int)nrow, d,
+                  1.0, Mf, d, Z, d);
+      cblas_dtrsm(CblasRowMajor, CblasRight, CblasUpper, CblasTrans, CblasNonUnit, (int)nrow, d,
+                  1.0, Mf, d, Z, d);
+      for (int c = 0; c < N; c++)
+        if (!used[c])
+          cblas_dgemm(CblasRowMajor, CblasNoTrans, CblasTrans, nc, nc, d, 1.0, s->C + (size_t)c * blk,
+                      d, Z + (size_t)c * blk, d, 0.0, K + (size_t)c * nc * nc, nc);
+    }
     int best = -1;
     double bs = -INFINITY;
     for (int c = 0; c < N; c++) {
@@ -340,11 +492,30 @@ static int greedy(sel_t *s, int *idx, char *used, int n_s, double lam_g, btf_err
       for (int a = 0; a < nc; a++)
         tmp[a * nc + a] += 1.0;
       double sc = 0;
-      if (chol_small(tmp, nc))
+      if (chol_small(tmp, nc)) {
         sc = -INFINITY; /* rounding made I + K_c indefinite: no gain */
-      else
+      } else if (!aopt) {
         for (int a = 0; a < nc; a++)
           sc += 2 * log(tmp[a * nc + a]);
+      } else {
+        /* trace(M⁻¹) - trace(M'⁻¹) = ‖L_c⁻¹ Z_c‖_F², L_c L_cᵀ = I + K_c */
+        memcpy(Q, Z + (size_t)c * blk, sizeof(double) * blk);
+        for (int a = 0; a < nc; a++) {
+          double *qa = Q + (size_t)a * d;
+          for (int b = 0; b < a; b++) {
+            double l = tmp[a * nc + b];
+            const double *qb = Q + (size_t)b * d;
+            for (int k = 0; k < d; k++)
+              qa[k] -= l * qb[k];
+          }
+          double inv = 1.0 / tmp[a * nc + a], ss = 0;
+          for (int k = 0; k < d; k++) {
+            qa[k] *= inv;
+            ss += qa[k] * qa[k];
+          }
+          sc += ss;
+        }
+      }
       if (sc > bs || best < 0) {
         bs = sc;
         best = c;
@@ -384,6 +555,16 @@ static int greedy(sel_t *s, int *idx, char *used, int n_s, double lam_g, btf_err
         Sb[a * nc + b] = 0;
     cblas_dtrsm(CblasRowMajor, CblasRight, CblasLower, CblasTrans, CblasNonUnit, (int)nrow, nc,
                 1.0, Sb, nc, X, nc);
+    if (aopt) {
+      /* Z -= Y (R⁻¹ Wᵀ): M'⁻¹ = M⁻¹ - W S⁻¹ Wᵀ */
+      for (int a = 0; a < nc; a++)
+        for (int k = 0; k < d; k++)
+          Q[(size_t)a * d + k] = W[k * nc + a];
+      cblas_dtrsm(CblasRowMajor, CblasLeft, CblasLower, CblasNoTrans, CblasNonUnit, nc, d, 1.0, Sb,
+                  nc, Q, d);
+      cblas_dgemm(CblasRowMajor, CblasNoTrans, CblasNoTrans, (int)nrow, d, nc, -1.0, X, nc, Q, d,
+                  1.0, Z, d);
+    }
     for (int c = 0; c < N; c++) {
       if (used[c])
         continue;
@@ -398,8 +579,8 @@ static int greedy(sel_t *s, int *idx, char *used, int n_s, double lam_g, btf_err
         M[a * d + b] = 0;
   }
 out:
-  btf_free(K), btf_free(X), btf_free(M), btf_free(Mf), btf_free(W);
-  free(Sb), free(tmp);
+  btf_free(K), btf_free(X), btf_free(M), btf_free(Mf), btf_free(W), btf_free(Z);
+  free(Sb), free(tmp), free(Q);
   return rc;
 }
 
@@ -450,7 +631,7 @@ int btf_select(const btf_rig_t *rig, const float *U, const float *sigma, int d,
   }
   uint64_t rng = o->seed ^ 0x5851f42d4c957f2dULL;
   if (o->method == BTF_SELECT_FAST) {
-    rc = greedy(&s, idx, used, n_s, lambda > 0 ? lambda : lam_auto, err);
+    rc = greedy(&s, idx, used, n_s, lambda > 0 ? lambda : lam_auto, o->greedy != BTF_GREEDY_D, err);
     if (rc)
       goto out;
   } else {
@@ -476,7 +657,8 @@ int btf_select(const btf_rig_t *rig, const float *U, const float *sigma, int d,
   st.kappa_greedy = kap;
   long swaps = (long)n_s * (s.n_cand - n_s);
   long max_stall = o->max_stall > 0 ? o->max_stall : (swaps < 5000 ? swaps : 5000);
-  exchange(&s, idx, used, n_s, lambda, t_end, o->max_trials, max_stall, &rng, &kap, &st);
+  exchange(&s, idx, used, n_s, lambda, t_end, o->max_trials, max_stall, &rng, &kap, &st,
+           o->method == BTF_SELECT_FAST);
   qsort(idx, n_s, sizeof(int), cmp_int);
   kap = kappa_sel(&s, idx, n_s, lambda, &st.kappa_plain);
   if (!isfinite(kap) && !(kap > 0)) {

@@ -7,6 +7,7 @@
 patterns_tests = {
   'codes' : 'unit',
   'select-unit' : 'unit',
+  'select-properties' : 'properties',
 }
 foreach t, suite : patterns_tests
   test(t, executable('test-' + t, 'test-' + t + '.c',
