@@ -230,25 +230,15 @@ int btf_config_rig_load(const char *spec, btf_rig_t *rig, char *where, size_t wh
 {
   char path[PATH_MAX];
   btf_rig_params_t p;
-  int rc;
-  if (!spec || !*spec) return btf_error_set(err, BTF_EINVAL, "empty rig name");
-  if (strchr(spec, '/') || strstr(spec, ".ini")) {
-    snprintf(path, sizeof path, "%s", spec);
-    goto from_file;
-  }
   /* A preset name: no path characters can reach the filesystem beyond the
    * rigs directories. */
-  const char *dirs[2] = {getenv("BTF_RIG_DIR"), BTF_RIGS_DIR};
-  for (int i = 0; i < 2; i++) {
-    if (!dirs[i] || !*dirs[i]) continue;
-    snprintf(path, sizeof path, "%s/%s.ini", dirs[i], spec);
-    if (btf_path_exists(path)) goto from_file;
-  }
-  rc = btf_rig_params_preset(&p, spec, err);
+  int rc = resolve(spec, path, sizeof path, err);
   if (rc) return rc;
-  if (where) snprintf(where, where_len, "built-in");
-  return btf_rig_build(rig, &p, err);
-from_file:
+  if (!path[0]) {
+    btf_rig_params_preset(&p, spec, NULL);
+    if (where) snprintf(where, where_len, "built-in");
+    return btf_rig_build(rig, &p, err);
+  }
   rc = btf_config_rig_params_file(path, &p, err);
   if (rc) return rc;
   if (where) snprintf(where, where_len, "%s", path);
