@@ -18,6 +18,7 @@
 #include "sim/sim.h"
 
 #include <math.h>
+#include <stdlib.h>
 #include <string.h>
 
 static inline uint64_t splitmix(uint64_t *s)
@@ -237,5 +238,59 @@ int btf_cam_plan_bracket(const btf_cam_model_t *c, double radiance_max, double r
   for (int k = 0; k < n; k++) out->exposure_s[k] = t1 * pow(ratio, k);
   if (n > 1) out->exposure_s[n - 1] = t_low; /* exact end, not pow's rounding */
   out->snr_low = btf_cam_snr(c, radiance_low, out->exposure_s[n - 1]);
+  return 0;
+}
+
+/* k-th smallest of a[0..n) (Hoare quickselect, middle pivot; reorders a). */
+static float select_k(float *a, size_t n, size_t k)
+{
+  size_t lo = 0, hi = n - 1;
+  while (lo < hi) {
+    float piv = a[lo + (hi - lo) / 2];
+    size_t i = lo, j = hi;
+    while (i <= j) {
+      while (a[i] < piv) i++;
+      while (a[j] > piv) j--;
+      if (i <= j) {
+        float t = a[i];
+        a[i] = a[j];
+        a[j] = t;
+        i++;
+        if (j == 0) break;
+        j--;
+      }
+    }
+    if (k <= j) hi = j;
+    else if (k >= i) lo = i;
+    else break;
+  }
+  return a[k];
+}
+
+int btf_cam_brightness(const float *v, size_t n, double low_frac, double *max_out,
+                       double *low_out, btf_error_t *err)
+{
+  if (!v || n == 0 || !max_out || !low_out)
+    return btf_error_set(err, BTF_EINVAL, "brightness: no values");
+  if (!(low_frac >= 0 && low_frac <= 1))
+    return btf_error_set(err, BTF_EINVAL, "brightness: low_frac %g not in [0, 1]", low_frac);
+  float *a = malloc(n * sizeof *a);
+  if (!a) return btf_error_set(err, BTF_ENOMEM, "brightness: out of memory");
+  double mx = -INFINITY;
+  for (size_t i = 0; i < n; i++) {
+    float x = v[i];
+    if (!isfinite(x)) {
+      free(a);
+      return btf_error_set(err, BTF_EINVAL, "brightness: value %zu is not finite", i);
+    }
+    a[i] = x;
+    mx = fmax(mx, x);
+  }
+  size_t k = (size_t)floor(low_frac * (double)(n - 1));
+  double lo = select_k(a, n, k);
+  free(a);
+  if (!(mx > 0)) return btf_error_set(err, BTF_EINVAL, "brightness: no positive value");
+  *max_out = mx;
+  *low_out = fmax(lo, mx * 1e-6);
   return 0;
 }

@@ -182,6 +182,15 @@ int btf_cam_plan_bracket(const btf_cam_model_t *c, double radiance_max, double r
                          double snr_target, int max_n, btf_cam_bracket_t *out,
                          btf_error_t *err);
 
+/* The planner's inputs from predicted values v[n] of a sample's images
+ * (every texel of every camera): *max_out = the largest, *low_out = the
+ * low_frac quantile (element floor(low_frac (n-1)) in sorted order), floored
+ * at 1e-6 * max, since predictions from a basis can be <= 0 and a range
+ * beyond 10^6:1 is capped by max_exposure_s anyway. O(n) (quickselect on a
+ * copy). BTF_EINVAL for non-finite values or no positive one. */
+int btf_cam_brightness(const float *v, size_t n, double low_frac, double *max_out,
+                       double *low_out, btf_error_t *err);
+
 /* Timing. A step is one sample: a rotation index (into rot_deg), a pattern
  * id (only compared: equal consecutive ids skip the LED switch and
  * settling) and its exposures. */

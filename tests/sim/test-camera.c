@@ -198,8 +198,42 @@ static void test_planner(void)
   CHECK(btf_cam_plan_bracket(&c, 1, 0, 20, 8, &b, NULL) == BTF_EINVAL);
 }
 
+static int cmpf(const void *a, const void *b)
+{
+  float x = *(const float *)a, y = *(const float *)b;
+  return x < y ? -1 : x > y;
+}
+
+static void test_brightness(void)
+{
+  enum { NB = 10007 };
+  float *v = malloc(NB * sizeof *v), *s = malloc(NB * sizeof *s);
+  btf_sim_rng_t r;
+  btf_sim_rng_seed(&r, 5);
+  for (int i = 0; i < NB; i++) v[i] = (float)(btf_sim_rng_u01(&r) * 3 - 0.1);
+  v[17] = v[18] = v[19]; /* ties */
+  memcpy(s, v, NB * sizeof *v);
+  qsort(s, NB, sizeof *s, cmpf); /* the independent reference */
+  const double fr[] = {0, 0.01, 0.5, 0.999, 1};
+  for (size_t j = 0; j < sizeof fr / sizeof fr[0]; j++) {
+    double mx, lo;
+    CHECK(btf_cam_brightness(v, NB, fr[j], &mx, &lo, NULL) == 0);
+    CHECK(mx == s[NB - 1]);
+    double ref = s[(size_t)floor(fr[j] * (NB - 1))];
+    CHECK_MSG(lo == fmax(ref, mx * 1e-6), "frac %g: %g vs %g", fr[j], lo, ref);
+  }
+  double mx, lo;
+  v[3] = NAN;
+  CHECK(btf_cam_brightness(v, NB, 0.01, &mx, &lo, NULL) == BTF_EINVAL);
+  for (int i = 0; i < 10; i++) v[i] = -1;
+  CHECK(btf_cam_brightness(v, 10, 0.01, &mx, &lo, NULL) == BTF_EINVAL);
+  free(v);
+  free(s);
+}
+
 int main(void)
 {
+  test_brightness();
   test_rng();
   test_moments();
   test_planner();
