@@ -81,7 +81,7 @@ typedef struct btf_sample {
 
 enum btf_select_method {
   BTF_SELECT_EXCHANGE = 0, /* paper §3: random start, random exchanges on κ */
-  BTF_SELECT_FAST = 1      /* block D-optimal greedy (Woodbury), then exchanges */
+  BTF_SELECT_FAST = 1      /* block A-optimal greedy (Woodbury), then guided exchanges */
 };
 
 /* FAST's greedy criterion. A-optimal (min trace (λ²I + AᵀA)⁻¹) weighs the
@@ -133,5 +133,81 @@ int btf_select_kappa(const btf_rig_t *rig, const float *U, const float *sigma, i
 int btf_select_rows(const btf_rig_t *rig, const float *U, const float *sigma, int d,
                     const btf_code_t *code, const btf_sample_t *s, int n_s,
                     double *A, btf_error_t *err);
+
+/* ---- schedules (schedule.c, DESIGN §3) ------------------------------------
+ * A schedule is what the rig executes: steps {rotation, pattern,
+ * exposures_s[]} in order. Steps are grouped by rotation, rotations visited
+ * along the shortest turntable path from the home position 0° (the table is
+ * assumed to turn either way without a cable limit, so travel between two
+ * angles is their circular distance; see btf_sched_order), patterns in
+ * increasing index within a rotation.
+ *
+ * Exposure hook: the camera model (sim/, another module) plans brackets. Until
+ * it is wired in, btf_sched_opts_t.exposure is NULL and every step gets the
+ * single fixed_exposure_s. When set, it is called once per step with the
+ * sample and the code and fills up to BTF_SCHED_MAX_EXP exposures; the
+ * intended planner predicts the brightness of the sample's rows from the
+ * basis (row of SMU times a prior coefficient) and brackets from the camera's
+ * full well and read noise. Timing hook likewise: opts.step_time NULL uses
+ * the placeholder model below (readout, LED switch, turntable speed + settle).
+ */
+#define BTF_SCHED_MAX_EXP 16
+typedef struct btf_sched_step {
+  int rot, pat;
+  int n_exp;
+  double exposures_s[BTF_SCHED_MAX_EXP];
+} btf_sched_step_t;
+
+typedef struct btf_schedule {
+  uint64_t rig_fp, basis_fp;   /* btf_rig_fingerprint, btf_sched_basis_fingerprint */
+  int n_led, n_rot, n_pat;
+  double *rot_deg;             /* n_rot; owned */
+  char code_name[64];
+  float *P;                    /* n_pat x n_led 0/1 (written as LED lists); owned */
+  double lambda, kappa;
+  int n_steps;
+  btf_sched_step_t *steps;     /* owned */
+  double predicted_s;          /* predicted acquisition time */
+} btf_schedule_t;
+
+/* exposures_s: room for BTF_SCHED_MAX_EXP; *n_exp set to 1..that. 0 or an error code. */
+typedef int (*btf_sched_exposure_fn)(void *user, const btf_rig_t *rig, const btf_code_t *code,
+                                     int rot, int pat, double *exposures_s, int *n_exp);
+/* Seconds the rig needs for step (prev NULL for the first, from home 0°). */
+typedef double (*btf_sched_time_fn)(void *user, const btf_rig_t *rig,
+                                    const btf_sched_step_t *prev, const btf_sched_step_t *step);
+
+typedef struct btf_sched_opts {
+  btf_sched_exposure_fn exposure;  /* NULL: one fixed_exposure_s per step */
+  void *exposure_user;
+  double fixed_exposure_s;         /* default 0.1 s */
+  btf_sched_time_fn step_time;     /* NULL: the placeholder model: */
+  void *step_time_user;
+  double readout_s;                /* per exposure, default 0.05 s (cameras in parallel) */
+  double led_switch_s;             /* per step, default 0.01 s */
+  double turn_deg_s;               /* turntable speed, default 10 °/s */
+  double turn_settle_s;            /* per move, default 1 s */
+} btf_sched_opts_t;
+void btf_sched_opts_default(btf_sched_opts_t *o);
+
+/* FNV-1a over d, n_lv and the bits of U and sigma (NULL: ones). */
+uint64_t btf_sched_basis_fingerprint(const float *U, int n_lv, int d, const float *sigma);
+/* Order in which to visit rotations: the n distinct indices in rots[] (any
+ * order, duplicates ignored) rewritten as the visiting order; returns the
+ * count and the travel in degrees in *travel_deg. Exact: the optimal open
+ * path from 0° over points on a circle turns back at most once, so it is one
+ * of 2(n+1) "go one way to a split point, come back, go the other way". */
+int btf_sched_order(const btf_rig_t *rig, int *rots, int n, double *travel_deg);
+/* Builds the schedule for the selection (samples in any order). */
+int btf_sched_build(const btf_rig_t *rig, const btf_code_t *code, const btf_sample_t *s,
+                    int n_s, double lambda, double kappa, uint64_t basis_fp,
+                    const btf_sched_opts_t *o, btf_schedule_t *out, btf_error_t *err);
+void btf_sched_free(btf_schedule_t *s);
+/* JSON (written to PATH.tmp, then renamed). */
+int btf_sched_write(const char *path, const btf_schedule_t *s, btf_error_t *err);
+/* Strict: every key required, no unknown keys, indices in range, LED lists
+ * strictly increasing, exposures finite and > 0; errors name the field. */
+int btf_sched_read(const char *path, btf_schedule_t *s, btf_error_t *err);
+int btf_sched_from_json(const char *text, btf_schedule_t *s, btf_error_t *err);
 
 #endif

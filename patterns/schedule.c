@@ -1,0 +1,587 @@
+/* schedule.c — ordering a selection into rig steps, and the schedule file.
+ *
+ * Model (DESIGN §3, patterns.h): steps {rotation, pattern, exposures_s[]},
+ * grouped by rotation, rotations in the order of the shortest turntable
+ * walk from home (0°), patterns ascending within a rotation. Angles are
+ * taken mod 360 and the distance between two is the circular one (the table
+ * turns either way). The predicted time is the sum of the per-step times
+ * (opts.step_time, or the placeholder model: exposures + readout each,
+ * one LED switch, and when the rotation changes |Δangle| / speed + settle).
+ *
+ * File: one JSON object,
+ *   {"format": "btfd-schedule", "version": 1,
+ *    "rig_fingerprint": "16 hex", "basis_fingerprint": "16 hex",
+ *    "n_led": L, "rotations_deg": [n_rot], "code": "name",
+ *    "lambda": λ, "kappa": κ, "patterns": [[led, ...], ...],
+ *    "steps": [{"rotation": r, "pattern": p, "exposures_s": [..]}, ...],
+ *    "predicted_time_s": t}
+ * Doubles are written with 17 significant digits, so a round trip is exact.
+ * The reader is strict: a schedule drives hardware, so anything unexpected
+ * is refused with the offending field named.
+ */
+#include "patterns/patterns.h"
+
+#include <errno.h>
+#include <inttypes.h>
+#include <jansson.h>
+#include <math.h>
+#include <stdlib.h>
+#include <string.h>
+
+void btf_sched_opts_default(btf_sched_opts_t *o)
+{
+  memset(o, 0, sizeof *o);
+  o->fixed_exposure_s = 0.1;
+  o->readout_s = 0.05;
+  o->led_switch_s = 0.01;
+  o->turn_deg_s = 10;
+  o->turn_settle_s = 1;
+}
+
+uint64_t btf_sched_basis_fingerprint(const float *U, int n_lv, int d, const float *sigma)
+{
+  uint64_t h = 0xcbf29ce484222325ULL;
+#define FNV(byte) (h = (h ^ (uint8_t)(byte)) * 0x100000001b3ULL)
+  int32_t dims[2] = {n_lv, d};
+  const uint8_t *p = (const uint8_t *)dims;
+  for (size_t i = 0; i < sizeof dims; i++)
+    FNV(p[i]);
+  p = (const uint8_t *)U;
+  for (size_t i = 0; U && i < (size_t)n_lv * d * sizeof(float); i++)
+    FNV(p[i]);
+  for (int k = 0; k < d; k++) {
+    float v = sigma ? sigma[k] : 1.0f;
+    p = (const uint8_t *)&v;
+    for (size_t i = 0; i < sizeof v; i++)
+      FNV(p[i]);
+  }
+#undef FNV
+  return h;
+}
+
+static double norm360(double a)
+{
+  a = fmod(a, 360.0);
+  return a < 0 ? a + 360.0 : a;
+}
+static double circ(double a, double b)
+{
+  double x = fabs(norm360(a) - norm360(b));
+  return x > 180 ? 360 - x : x;
+}
+
+static int cmp_rot(const void *a, const void *b, void *arg)
+{
+  const btf_rig_t *rig = arg;
+  double x = norm360(rig->rot_deg[*(const int *)a]);
+  double y = norm360(rig->rot_deg[*(const int *)b]);
+  return (x > y) - (x < y);
+}
+
+static double walk(const btf_rig_t *rig, const int *ord, int n)
+{
+  double t = 0, at = 0;
+  for (int i = 0; i < n; i++) {
+    t += circ(at, rig->rot_deg[ord[i]]);
+    at = rig->rot_deg[ord[i]];
+  }
+  return t;
+}
+
+int btf_sched_order(const btf_rig_t *rig, int *rots, int n, double *travel_deg)
+{
+  if (!rig || (!rots && n > 0) || n < 0)
+    return BTF_EINVAL;
+  /* distinct, then ascending angle in [0, 360) */
+  int m = 0;
+  for (int i = 0; i < n; i++) {
+    if (rots[i] < 0 || rots[i] >= rig->n_rot)
+      return BTF_ERANGE;
+    int dup = 0;
+    for (int j = 0; j < m; j++)
+      dup |= rots[j] == rots[i];
+    if (!dup)
+      rots[m++] = rots[i];
+  }
+  qsort_r(rots, m, sizeof(int), cmp_rot, (void *)rig);
+  int *cand = malloc(sizeof(int) * (m + 1)), *best = malloc(sizeof(int) * (m + 1));
+  if (!cand || !best) {
+    free(cand), free(best);
+    return BTF_ENOMEM;
+  }
+  double bt = INFINITY;
+  for (int j = 0; j <= m; j++)
+    for (int dir = 0; dir < 2; dir++) {
+      int k = 0;
+      if (dir == 0) { /* up to the j-th, back, then down from the top */
+        for (int i = 0; i < j; i++)
+          cand[k++] = rots[i];
+        for (int i = m - 1; i >= j; i--)
+          cand[k++] = rots[i];
+      } else {
+        for (int i = m - 1; i >= j; i--)
+          cand[k++] = rots[i];
+        for (int i = 0; i < j; i++)
+          cand[k++] = rots[i];
+      }
+      double t = walk(rig, cand, m);
+      if (t < bt - 1e-12) {
+        bt = t;
+        memcpy(best, cand, sizeof(int) * m);
+      }
+    }
+  memcpy(rots, best, sizeof(int) * m);
+  free(cand), free(best);
+  if (travel_deg)
+    *travel_deg = m ? bt : 0;
+  return m;
+}
+
+static double default_step_time(const btf_sched_opts_t *o, const btf_rig_t *rig,
+                                const btf_sched_step_t *prev, const btf_sched_step_t *st)
+{
+  double t = o->led_switch_s;
+  for (int e = 0; e < st->n_exp; e++)
+    t += st->exposures_s[e] + o->readout_s;
+  double from = prev ? rig->rot_deg[prev->rot] : 0.0;
+  double mv = circ(from, rig->rot_deg[st->rot]);
+  if (mv > 1e-9)
+    t += mv / o->turn_deg_s + o->turn_settle_s;
+  return t;
+}
+
+void btf_sched_free(btf_schedule_t *s)
+{
+  if (!s)
+    return;
+  free(s->rot_deg);
+  btf_free(s->P);
+  free(s->steps);
+  memset(s, 0, sizeof *s);
+}
+
+static int cmp_int(const void *a, const void *b)
+{
+  int x = *(const int *)a, y = *(const int *)b;
+  return (x > y) - (x < y);
+}
+
+int btf_sched_build(const btf_rig_t *rig, const btf_code_t *code, const btf_sample_t *smp,
+                    int n_s, double lambda, double kappa, uint64_t basis_fp,
+                    const btf_sched_opts_t *o, btf_schedule_t *out, btf_error_t *err)
+{
+  btf_sched_opts_t def;
+  if (!o) {
+    btf_sched_opts_default(&def);
+    o = &def;
+  }
+  if (!rig || !code || !code->P || !smp || !out || n_s < 1)
+    return btf_error_set(err, BTF_EINVAL, "schedule: NULL argument or n_s %d < 1", n_s);
+  if (code->n_led != rig->n_led)
+    return btf_error_set(err, BTF_EMISMATCH, "schedule: code has %d LEDs, rig %d", code->n_led,
+                         rig->n_led);
+  if (!o->exposure && !(o->fixed_exposure_s > 0 && isfinite(o->fixed_exposure_s)))
+    return btf_error_set(err, BTF_EINVAL, "schedule: fixed exposure %g s", o->fixed_exposure_s);
+  if (!o->step_time && !(o->turn_deg_s > 0))
+    return btf_error_set(err, BTF_EINVAL, "schedule: turntable speed %g deg/s", o->turn_deg_s);
+  memset(out, 0, sizeof *out);
+  int *rots = malloc(sizeof(int) * n_s), *pats = malloc(sizeof(int) * n_s);
+  out->steps = calloc(n_s, sizeof *out->steps);
+  out->rot_deg = malloc(sizeof(double) * rig->n_rot);
+  out->P = btf_alloc(sizeof(float) * (size_t)code->n_pat * code->n_led);
+  int rc = 0;
+  if (!rots || !pats || !out->steps || !out->rot_deg || !out->P) {
+    rc = btf_error_set(err, BTF_ENOMEM, "schedule: %d steps", n_s);
+    goto fail;
+  }
+  for (int i = 0; i < n_s; i++) {
+    if (smp[i].rot < 0 || smp[i].rot >= rig->n_rot || smp[i].pat < 0 || smp[i].pat >= code->n_pat) {
+      rc = btf_error_set(err, BTF_ERANGE, "schedule: sample %d (rot %d, pattern %d) out of range",
+                         i, smp[i].rot, smp[i].pat);
+      goto fail;
+    }
+    for (int j = 0; j < i; j++)
+      if (smp[j].rot == smp[i].rot && smp[j].pat == smp[i].pat) {
+        rc = btf_error_set(err, BTF_EINVAL, "schedule: samples %d and %d are both (rot %d, pattern %d)",
+                           j, i, smp[i].rot, smp[i].pat);
+        goto fail;
+      }
+    rots[i] = smp[i].rot;
+  }
+  int nr = btf_sched_order(rig, rots, n_s, NULL);
+  int k = 0;
+  for (int r = 0; r < nr; r++) {
+    int np = 0;
+    for (int i = 0; i < n_s; i++)
+      if (smp[i].rot == rots[r])
+        pats[np++] = smp[i].pat;
+    qsort(pats, np, sizeof(int), cmp_int);
+    for (int i = 0; i < np; i++, k++) {
+      btf_sched_step_t *st = &out->steps[k];
+      st->rot = rots[r];
+      st->pat = pats[i];
+      if (o->exposure) {
+        st->n_exp = 0;
+        rc = o->exposure(o->exposure_user, rig, code, st->rot, st->pat, st->exposures_s, &st->n_exp);
+        if (rc) {
+          rc = btf_error_set(err, rc < 0 ? rc : BTF_EINVAL,
+                             "schedule: exposure planner failed at (rot %d, pattern %d)", st->rot, st->pat);
+          goto fail;
+        }
+        if (st->n_exp < 1 || st->n_exp > BTF_SCHED_MAX_EXP) {
+          rc = btf_error_set(err, BTF_ERANGE, "schedule: planner gave %d exposures (1..%d)",
+                             st->n_exp, BTF_SCHED_MAX_EXP);
+          goto fail;
+        }
+        for (int e = 0; e < st->n_exp; e++)
+          if (!(st->exposures_s[e] > 0 && isfinite(st->exposures_s[e]))) {
+            rc = btf_error_set(err, BTF_ERANGE, "schedule: planner exposure %g s at (rot %d, pattern %d)",
+                               st->exposures_s[e], st->rot, st->pat);
+            goto fail;
+          }
+      } else {
+        st->n_exp = 1;
+        st->exposures_s[0] = o->fixed_exposure_s;
+      }
+    }
+  }
+  out->n_steps = n_s;
+  double t = 0;
+  for (int i = 0; i < n_s; i++) {
+    const btf_sched_step_t *prev = i ? &out->steps[i - 1] : NULL;
+    t += o->step_time ? o->step_time(o->step_time_user, rig, prev, &out->steps[i])
+                      : default_step_time(o, rig, prev, &out->steps[i]);
+  }
+  out->predicted_s = t;
+  out->rig_fp = btf_rig_fingerprint(rig);
+  out->basis_fp = basis_fp;
+  out->n_led = rig->n_led;
+  out->n_rot = rig->n_rot;
+  out->n_pat = code->n_pat;
+  memcpy(out->rot_deg, rig->rot_deg, sizeof(double) * rig->n_rot);
+  memcpy(out->P, code->P, sizeof(float) * (size_t)code->n_pat * code->n_led);
+  snprintf(out->code_name, sizeof out->code_name, "%s", code->name);
+  out->lambda = lambda;
+  out->kappa = kappa;
+  free(rots), free(pats);
+  return 0;
+fail:
+  free(rots), free(pats);
+  btf_sched_free(out);
+  return rc;
+}
+
+static json_t *jreal(double v)
+{
+  /* JSON has no Inf/NaN: a non-finite κ is written as null */
+  return isfinite(v) ? json_real(v) : json_null();
+}
+
+int btf_sched_write(const char *path, const btf_schedule_t *s, btf_error_t *err)
+{
+  if (!path || !s || !s->steps || !s->P || !s->rot_deg)
+    return btf_error_set(err, BTF_EINVAL, "schedule write: NULL argument");
+  char fp[2][17];
+  snprintf(fp[0], 17, "%016" PRIx64, s->rig_fp);
+  snprintf(fp[1], 17, "%016" PRIx64, s->basis_fp);
+  json_t *root = json_object(), *rd = json_array(), *pats = json_array(), *steps = json_array();
+  for (int r = 0; r < s->n_rot; r++)
+    json_array_append_new(rd, json_real(s->rot_deg[r]));
+  for (int p = 0; p < s->n_pat; p++) {
+    json_t *l = json_array();
+    for (int j = 0; j < s->n_led; j++)
+      if (s->P[(size_t)p * s->n_led + j] != 0.0f)
+        json_array_append_new(l, json_integer(j));
+    json_array_append_new(pats, l);
+  }
+  for (int i = 0; i < s->n_steps; i++) {
+    json_t *e = json_array();
+    for (int k = 0; k < s->steps[i].n_exp; k++)
+      json_array_append_new(e, json_real(s->steps[i].exposures_s[k]));
+    json_array_append_new(steps, json_pack("{s:i,s:i,s:o}", "rotation", s->steps[i].rot, "pattern",
+                                           s->steps[i].pat, "exposures_s", e));
+  }
+  json_object_set_new(root, "format", json_string("btfd-schedule"));
+  json_object_set_new(root, "version", json_integer(1));
+  json_object_set_new(root, "rig_fingerprint", json_string(fp[0]));
+  json_object_set_new(root, "basis_fingerprint", json_string(fp[1]));
+  json_object_set_new(root, "n_led", json_integer(s->n_led));
+  json_object_set_new(root, "rotations_deg", rd);
+  json_object_set_new(root, "code", json_string(s->code_name));
+  json_object_set_new(root, "lambda", jreal(s->lambda));
+  json_object_set_new(root, "kappa", jreal(s->kappa));
+  json_object_set_new(root, "patterns", pats);
+  json_object_set_new(root, "steps", steps);
+  json_object_set_new(root, "predicted_time_s", jreal(s->predicted_s));
+  char tmp[4096];
+  if (snprintf(tmp, sizeof tmp, "%s.tmp", path) >= (int)sizeof tmp) {
+    json_decref(root);
+    return btf_error_set(err, BTF_EINVAL, "schedule write: path too long");
+  }
+  int jr = json_dump_file(root, tmp, JSON_INDENT(1) | JSON_REAL_PRECISION(17) | JSON_PRESERVE_ORDER);
+  json_decref(root);
+  if (jr || btf_fsync_path(tmp) || rename(tmp, path)) {
+    int e = errno;
+    remove(tmp);
+    return btf_error_set(err, BTF_EIO, "schedule write: %s: %s", path, strerror(e));
+  }
+  return 0;
+}
+
+static int need(json_t *o, const char *key, int type, json_t **v, btf_error_t *err)
+{
+  *v = json_object_get(o, key);
+  if (!*v)
+    return btf_error_set(err, BTF_EFORMAT, "schedule: missing \"%s\"", key);
+  int ok = type == JSON_REAL ? json_is_number(*v) : (int)json_typeof(*v) == type;
+  if (!ok)
+    return btf_error_set(err, BTF_EFORMAT, "schedule: \"%s\" has the wrong type", key);
+  return 0;
+}
+
+static int hex64(const char *s, uint64_t *v)
+{
+  if (strlen(s) != 16)
+    return -1;
+  for (int i = 0; i < 16; i++)
+    if (!strchr("0123456789abcdef", s[i]))
+      return -1;
+  *v = strtoull(s, NULL, 16);
+  return 0;
+}
+
+int btf_sched_from_json(const char *text, btf_schedule_t *s, btf_error_t *err)
+{
+  if (!text || !s)
+    return btf_error_set(err, BTF_EINVAL, "schedule: NULL argument");
+  memset(s, 0, sizeof *s);
+  json_error_t je;
+  json_t *root = json_loads(text, JSON_REJECT_DUPLICATES, &je);
+  if (!root)
+    return btf_error_set(err, BTF_EFORMAT, "schedule: JSON line %d: %s", je.line, je.text);
+  int rc = 0;
+  json_t *v;
+  static const char *keys[] = {"format", "version", "rig_fingerprint", "basis_fingerprint",
+                               "n_led", "rotations_deg", "code", "lambda", "kappa", "patterns",
+                               "steps", "predicted_time_s"};
+  if (!json_is_object(root)) {
+    rc = btf_error_set(err, BTF_EFORMAT, "schedule: top level is not an object");
+    goto fail;
+  }
+  const char *key;
+  json_object_foreach(root, key, v) {
+    int known = 0;
+    for (size_t i = 0; i < sizeof keys / sizeof *keys; i++)
+      known |= !strcmp(key, keys[i]);
+    if (!known) {
+      rc = btf_error_set(err, BTF_EFORMAT, "schedule: unknown key \"%s\"", key);
+      goto fail;
+    }
+  }
+  if ((rc = need(root, "format", JSON_STRING, &v, err)))
+    goto fail;
+  if (strcmp(json_string_value(v), "btfd-schedule")) {
+    rc = btf_error_set(err, BTF_EFORMAT, "schedule: format \"%s\" is not btfd-schedule", json_string_value(v));
+    goto fail;
+  }
+  if ((rc = need(root, "version", JSON_INTEGER, &v, err)))
+    goto fail;
+  if (json_integer_value(v) != 1) {
+    rc = btf_error_set(err, BTF_EUNSUPPORTED, "schedule: version %lld (this build reads 1)",
+                       (long long)json_integer_value(v));
+    goto fail;
+  }
+  const char *fpk[2] = {"rig_fingerprint", "basis_fingerprint"};
+  for (int i = 0; i < 2; i++) {
+    if ((rc = need(root, fpk[i], JSON_STRING, &v, err)))
+      goto fail;
+    if (hex64(json_string_value(v), i ? &s->basis_fp : &s->rig_fp)) {
+      rc = btf_error_set(err, BTF_EFORMAT, "schedule: \"%s\" is not 16 lower-case hex digits", fpk[i]);
+      goto fail;
+    }
+  }
+  if ((rc = need(root, "n_led", JSON_INTEGER, &v, err)))
+    goto fail;
+  s->n_led = (int)json_integer_value(v);
+  if (s->n_led < 1 || s->n_led > 100000) {
+    rc = btf_error_set(err, BTF_ERANGE, "schedule: n_led %d", s->n_led);
+    goto fail;
+  }
+  if ((rc = need(root, "rotations_deg", JSON_ARRAY, &v, err)))
+    goto fail;
+  s->n_rot = (int)json_array_size(v);
+  if (s->n_rot < 1) {
+    rc = btf_error_set(err, BTF_ERANGE, "schedule: no rotations");
+    goto fail;
+  }
+  s->rot_deg = malloc(sizeof(double) * s->n_rot);
+  if (!s->rot_deg) {
+    rc = btf_error_set(err, BTF_ENOMEM, "schedule: rotations");
+    goto fail;
+  }
+  for (int r = 0; r < s->n_rot; r++) {
+    json_t *a = json_array_get(v, r);
+    if (!json_is_number(a) || !isfinite(json_number_value(a))) {
+      rc = btf_error_set(err, BTF_EFORMAT, "schedule: rotations_deg[%d] is not a number", r);
+      goto fail;
+    }
+    s->rot_deg[r] = json_number_value(a);
+  }
+  if ((rc = need(root, "code", JSON_STRING, &v, err)))
+    goto fail;
+  snprintf(s->code_name, sizeof s->code_name, "%s", json_string_value(v));
+  const char *rk[3] = {"lambda", "kappa", "predicted_time_s"};
+  double *rv[3] = {&s->lambda, &s->kappa, &s->predicted_s};
+  for (int i = 0; i < 3; i++) {
+    v = json_object_get(root, rk[i]);
+    if (!v) {
+      rc = btf_error_set(err, BTF_EFORMAT, "schedule: missing \"%s\"", rk[i]);
+      goto fail;
+    }
+    if (json_is_null(v) && i == 1) {
+      s->kappa = INFINITY; /* written as null when not finite */
+      continue;
+    }
+    if (!json_is_number(v) || !(json_number_value(v) >= 0) || !isfinite(json_number_value(v))) {
+      rc = btf_error_set(err, BTF_EFORMAT, "schedule: \"%s\" is not a finite number >= 0", rk[i]);
+      goto fail;
+    }
+    *rv[i] = json_number_value(v);
+  }
+  if ((rc = need(root, "patterns", JSON_ARRAY, &v, err)))
+    goto fail;
+  s->n_pat = (int)json_array_size(v);
+  if (s->n_pat < 1) {
+    rc = btf_error_set(err, BTF_ERANGE, "schedule: no patterns");
+    goto fail;
+  }
+  s->P = btf_calloc((size_t)s->n_pat * s->n_led, sizeof(float));
+  if (!s->P) {
+    rc = btf_error_set(err, BTF_ENOMEM, "schedule: %d patterns", s->n_pat);
+    goto fail;
+  }
+  for (int p = 0; p < s->n_pat; p++) {
+    json_t *l = json_array_get(v, p);
+    if (!json_is_array(l) || json_array_size(l) < 1) {
+      rc = btf_error_set(err, BTF_EFORMAT, "schedule: patterns[%d] is not a non-empty LED list", p);
+      goto fail;
+    }
+    long last = -1;
+    for (size_t j = 0; j < json_array_size(l); j++) {
+      json_t *x = json_array_get(l, j);
+      long led = json_is_integer(x) ? (long)json_integer_value(x) : -2;
+      if (led < 0 || led >= s->n_led || led <= last) {
+        rc = btf_error_set(err, BTF_EFORMAT,
+                           "schedule: patterns[%d][%zu] is not an LED index in 0..%d above the previous",
+                           p, j, s->n_led - 1);
+        goto fail;
+      }
+      last = led;
+      s->P[(size_t)p * s->n_led + led] = 1.0f;
+    }
+  }
+  if ((rc = need(root, "steps", JSON_ARRAY, &v, err)))
+    goto fail;
+  s->n_steps = (int)json_array_size(v);
+  if (s->n_steps < 1) {
+    rc = btf_error_set(err, BTF_ERANGE, "schedule: no steps");
+    goto fail;
+  }
+  s->steps = calloc(s->n_steps, sizeof *s->steps);
+  if (!s->steps) {
+    rc = btf_error_set(err, BTF_ENOMEM, "schedule: %d steps", s->n_steps);
+    goto fail;
+  }
+  for (int i = 0; i < s->n_steps; i++) {
+    json_t *st = json_array_get(v, i), *r, *p, *e;
+    if (!json_is_object(st) || json_object_size(st) != 3 ||
+        !json_is_integer(r = json_object_get(st, "rotation")) ||
+        !json_is_integer(p = json_object_get(st, "pattern")) ||
+        !json_is_array(e = json_object_get(st, "exposures_s"))) {
+      rc = btf_error_set(err, BTF_EFORMAT,
+                         "schedule: steps[%d] is not {rotation, pattern, exposures_s} exactly", i);
+      goto fail;
+    }
+    btf_sched_step_t *o = &s->steps[i];
+    o->rot = (int)json_integer_value(r);
+    o->pat = (int)json_integer_value(p);
+    if (json_integer_value(r) < 0 || json_integer_value(r) >= s->n_rot) {
+      rc = btf_error_set(err, BTF_ERANGE, "schedule: steps[%d].rotation %lld not in 0..%d", i,
+                         (long long)json_integer_value(r), s->n_rot - 1);
+      goto fail;
+    }
+    if (json_integer_value(p) < 0 || json_integer_value(p) >= s->n_pat) {
+      rc = btf_error_set(err, BTF_ERANGE, "schedule: steps[%d].pattern %lld not in 0..%d", i,
+                         (long long)json_integer_value(p), s->n_pat - 1);
+      goto fail;
+    }
+    o->n_exp = (int)json_array_size(e);
+    if (o->n_exp < 1 || o->n_exp > BTF_SCHED_MAX_EXP) {
+      rc = btf_error_set(err, BTF_ERANGE, "schedule: steps[%d] has %d exposures (1..%d)", i,
+                         o->n_exp, BTF_SCHED_MAX_EXP);
+      goto fail;
+    }
+    for (int k = 0; k < o->n_exp; k++) {
+      json_t *x = json_array_get(e, k);
+      double t = json_is_number(x) ? json_number_value(x) : NAN;
+      if (!(t > 0) || !isfinite(t)) {
+        rc = btf_error_set(err, BTF_ERANGE, "schedule: steps[%d].exposures_s[%d] is not a time > 0", i, k);
+        goto fail;
+      }
+      o->exposures_s[k] = t;
+    }
+    for (int j = 0; j < i; j++)
+      if (s->steps[j].rot == o->rot && s->steps[j].pat == o->pat) {
+        rc = btf_error_set(err, BTF_EFORMAT, "schedule: steps[%d] repeats steps[%d]", i, j);
+        goto fail;
+      }
+  }
+  json_decref(root);
+  return 0;
+fail:
+  json_decref(root);
+  btf_sched_free(s);
+  return rc;
+}
+
+int btf_sched_read(const char *path, btf_schedule_t *s, btf_error_t *err)
+{
+  if (!path || !s)
+    return btf_error_set(err, BTF_EINVAL, "schedule read: NULL argument");
+  FILE *f = fopen(path, "rb");
+  if (!f)
+    return btf_error_set(err, BTF_EIO, "schedule read: %s: %s", path, strerror(errno));
+  size_t cap = 1 << 16, n = 0;
+  char *buf = malloc(cap + 1);
+  size_t got;
+  while (buf && (got = fread(buf + n, 1, cap - n, f)) > 0) {
+    n += got;
+    if (n == cap) {
+      char *nb = cap < (1u << 28) ? realloc(buf, 2 * cap + 1) : NULL;
+      if (!nb) {
+        free(buf);
+        buf = NULL;
+        break;
+      }
+      buf = nb;
+      cap *= 2;
+    }
+  }
+  int ioerr = ferror(f);
+  fclose(f);
+  if (!buf)
+    return btf_error_set(err, BTF_ENOMEM, "schedule read: %s too large", path);
+  if (ioerr) {
+    free(buf);
+    return btf_error_set(err, BTF_EIO, "schedule read: %s: read error", path);
+  }
+  buf[n] = 0;
+  int rc = btf_sched_from_json(buf, s, err);
+  free(buf);
+  if (rc && err) {
+    char m[sizeof err->msg];
+    snprintf(m, sizeof m, "%.200s: %.300s", path, err->msg);
+    memcpy(err->msg, m, sizeof m);
+  }
+  return rc;
+}

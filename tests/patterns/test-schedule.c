@@ -1,0 +1,249 @@
+/* test-schedule.c — step order (rotations grouped, turntable walk equal to a
+ * brute-force optimum over all visiting orders), predicted time against a
+ * hand sum, the exposure hook, JSON round trip, strict reader errors. */
+#include "check.h"
+#include "patterns/patterns.h"
+
+#include <stdlib.h>
+#include <string.h>
+#include <unistd.h>
+
+static double circ(double a, double b)
+{
+  double x = fmod(fabs(a - b), 360.0);
+  return x > 180 ? 360 - x : x;
+}
+
+/* brute force: min over all permutations of the walk from 0° */
+static double best_walk(const double *ang, int n)
+{
+  int p[8];
+  for (int i = 0; i < n; i++)
+    p[i] = i;
+  double best = INFINITY;
+  while (1) {
+    double t = 0, at = 0;
+    for (int i = 0; i < n; i++) {
+      t += circ(at, ang[p[i]]);
+      at = ang[p[i]];
+    }
+    if (t < best)
+      best = t;
+    /* next permutation */
+    int i = n - 2;
+    while (i >= 0 && p[i] > p[i + 1])
+      i--;
+    if (i < 0)
+      break;
+    int j = n - 1;
+    while (p[j] < p[i])
+      j--;
+    int tmp = p[i];
+    p[i] = p[j];
+    p[j] = tmp;
+    for (int a = i + 1, b = n - 1; a < b; a++, b--)
+      tmp = p[a], p[a] = p[b], p[b] = tmp;
+  }
+  return best;
+}
+
+static int expo(void *user, const btf_rig_t *rig, const btf_code_t *code, int rot, int pat,
+                double *e, int *n)
+{
+  (*(int *)user)++;
+  *n = 3;
+  e[0] = 0.01 * (1 + pat % 3);
+  e[1] = 4 * e[0];
+  e[2] = 16 * e[0];
+  return 0;
+}
+
+static char *slurp(const char *path)
+{
+  FILE *f = fopen(path, "rb");
+  fseek(f, 0, SEEK_END);
+  long n = ftell(f);
+  rewind(f);
+  char *b = malloc(n + 1);
+  b[fread(b, 1, n, f)] = 0;
+  fclose(f);
+  return b;
+}
+
+/* replace the first occurrence of a by b in t, parse, expect rc and msg */
+static void bad(const char *t, const char *a, const char *b, int rc, const char *msg)
+{
+  const char *at = strstr(t, a);
+  CHECK_MSG(at != NULL, "pattern %s not in the file", a);
+  if (!at)
+    return;
+  size_t n = strlen(t) + strlen(b) + 1;
+  char *u = malloc(n);
+  memcpy(u, t, at - t);
+  strcpy(u + (at - t), b);
+  strcat(u, at + strlen(a));
+  btf_schedule_t s;
+  btf_error_t e = {0};
+  int r = btf_sched_from_json(u, &s, &e);
+  CHECK_MSG(r == rc && strstr(e.msg, msg), "%s -> %s: rc %d msg '%s'", a, b, r, e.msg);
+  free(u);
+}
+
+int main(void)
+{
+  btf_error_t e;
+  btf_rig_t rig = {0};
+  CHECK(btf_rig_preset(&rig, "small", &e) == 0);
+  btf_code_t code;
+  CHECK(btf_code_smatrix(198, &code, &e) == 0);
+
+  /* walk optimality on random subsets of the 12 rotations (30° apart) and
+   * on irregular angles */
+  uint64_t rs = 12345;
+  for (int t = 0; t < 200; t++) {
+    int n = 1 + t % 7, rots[8];
+    double ang[8];
+    btf_rig_t r2;
+    CHECK(btf_rig_copy(&r2, &rig) == 0);
+    if (t % 2)
+      for (int i = 0; i < r2.n_rot; i++) {
+        rs = rs * 6364136223846793005ULL + 1442695040888963407ULL;
+        r2.rot_deg[i] = (double)(rs >> 40) / (1 << 24) * 720 - 360;
+      }
+    for (int i = 0; i < n; i++) {
+      rs = rs * 6364136223846793005ULL + 1442695040888963407ULL;
+      rots[i] = (int)((rs >> 33) % 12);
+    }
+    int m = 0;
+    for (int i = 0; i < n; i++) {
+      int dup = 0;
+      for (int j = 0; j < i; j++)
+        dup |= rots[j] == rots[i];
+      if (!dup)
+        ang[m++] = r2.rot_deg[rots[i]];
+    }
+    double tr;
+    int got = btf_sched_order(&r2, rots, n, &tr);
+    CHECK(got == m);
+    double bw = best_walk(ang, m);
+    CHECK_MSG(fabs(tr - bw) < 1e-9, "walk %.6f vs brute force %.6f (n %d)", tr, bw, m);
+    double w = 0, at = 0;
+    for (int i = 0; i < got; i++) {
+      w += circ(at, r2.rot_deg[rots[i]]);
+      at = r2.rot_deg[rots[i]];
+    }
+    CHECK_NEAR(w, tr, 1e-9);
+    btf_rig_free(&r2);
+  }
+
+  /* build: grouped by rotation, patterns ascending, predicted time by hand */
+  btf_sample_t smp[] = {{5, 10}, {0, 3}, {11, 7}, {5, 2}, {1, 100}, {11, 0}, {0, 198}};
+  int ns = 7;
+  btf_sched_opts_t o;
+  btf_sched_opts_default(&o);
+  btf_schedule_t s;
+  CHECK(btf_sched_build(&rig, &code, smp, ns, 0.01, 42.5, 0xabcdefULL, &o, &s, &e) == 0);
+  CHECK(s.n_steps == 7);
+  int ok = 1;
+  for (int i = 1; i < s.n_steps; i++) {
+    if (s.steps[i].rot == s.steps[i - 1].rot)
+      ok &= s.steps[i].pat > s.steps[i - 1].pat;
+    else
+      for (int j = 0; j < i - 1; j++)
+        ok &= s.steps[j].rot != s.steps[i].rot; /* a rotation is never revisited */
+  }
+  CHECK(ok);
+  {
+    double t = 0, at = 0;
+    for (int i = 0; i < s.n_steps; i++) {
+      double a = rig.rot_deg[s.steps[i].rot], mv = circ(at, a);
+      t += 0.01 + 0.1 + 0.05 + (mv > 0 ? mv / 10 + 1 : 0);
+      at = a;
+    }
+    CHECK_NEAR(s.predicted_s, t, 1e-12);
+    /* rotations {0,1,5,11}: 0 free, then 11 (-30), back to 1, 5: 30+60+120 */
+    double tr;
+    int rr[4] = {0, 1, 5, 11};
+    btf_sched_order(&rig, rr, 4, &tr);
+    CHECK_NEAR(tr, 210, 1e-9);
+  }
+  CHECK(s.rig_fp == btf_rig_fingerprint(&rig) && s.basis_fp == 0xabcdefULL);
+
+  /* round trip */
+  char path[] = "/tmp/btf-sched-XXXXXX";
+  int fd = mkstemp(path);
+  close(fd);
+  CHECK(btf_sched_write(path, &s, &e) == 0);
+  btf_schedule_t r;
+  CHECK(btf_sched_read(path, &r, &e) == 0);
+  CHECK(r.n_steps == s.n_steps && r.n_pat == 199 && r.n_led == 198 && r.n_rot == 12);
+  CHECK(r.lambda == s.lambda && r.kappa == s.kappa && r.predicted_s == s.predicted_s);
+  CHECK(r.rig_fp == s.rig_fp && r.basis_fp == s.basis_fp && !strcmp(r.code_name, code.name));
+  CHECK(memcmp(r.P, code.P, sizeof(float) * 199 * 198) == 0);
+  ok = 1;
+  for (int i = 0; i < s.n_steps; i++)
+    ok &= r.steps[i].rot == s.steps[i].rot && r.steps[i].pat == s.steps[i].pat &&
+          r.steps[i].n_exp == 1 && r.steps[i].exposures_s[0] == 0.1;
+  CHECK(ok);
+  btf_sched_free(&r);
+
+  /* strict reader */
+  char *txt = slurp(path);
+  CHECK(btf_sched_from_json(txt, &r, &e) == 0);
+  btf_sched_free(&r);
+  bad(txt, "\"version\": 1", "\"version\": 2", BTF_EUNSUPPORTED, "version 2");
+  bad(txt, "\"format\": \"btfd-schedule\"", "\"format\": \"x\"", BTF_EFORMAT, "format");
+  bad(txt, "\"rotation\": 11", "\"rotation\": 12", BTF_ERANGE, "rotation 12 not in 0..11");
+  bad(txt, "\"pattern\": 198", "\"pattern\": 199", BTF_ERANGE, "pattern 199");
+  bad(txt, "\"exposures_s\": [\n    0.10000000000000001\n   ]",
+      "\"exposures_s\": [-1]", BTF_ERANGE, "exposures_s[0]");
+  bad(txt, "\"exposures_s\": [\n    0.10000000000000001\n   ]",
+      "\"exposures_s\": []", BTF_ERANGE, "0 exposures");
+  bad(txt, "\"n_led\": 198", "\"n_led\": 198, \"extra\": 1", BTF_EFORMAT, "unknown key \"extra\"");
+  bad(txt, "\"n_led\": 198,", "", BTF_EFORMAT, "missing \"n_led\"");
+  bad(txt, "\"rig_fingerprint\": \"", "\"rig_fingerprint\": \"z", BTF_EFORMAT, "rig_fingerprint");
+  bad(txt, "[\n   0,\n", "[\n   0,\n   0,\n", BTF_EFORMAT, "patterns[0][1]");
+  bad(txt, "\"kappa\": 42.5", "\"kappa\": \"x\"", BTF_EFORMAT, "kappa");
+  bad(txt, "\"steps\": [", "\"steps\": 3, \"x\": [", BTF_EFORMAT, "");
+  bad(txt, "}", "", BTF_EFORMAT, "JSON");
+  free(txt);
+  CHECK(btf_sched_read("/nonexistent/x.json", &r, &e) == BTF_EIO);
+  remove(path);
+  btf_sched_free(&s);
+
+  /* exposure hook: called once per step, brackets kept; time sums them */
+  int calls = 0;
+  o.exposure = expo;
+  o.exposure_user = &calls;
+  CHECK(btf_sched_build(&rig, &code, smp, ns, 0.01, 42.5, 1, &o, &s, &e) == 0);
+  CHECK(calls == ns);
+  double texp = 0;
+  for (int i = 0; i < s.n_steps; i++) {
+    CHECK(s.steps[i].n_exp == 3);
+    texp += s.steps[i].exposures_s[0] * 21 + 3 * 0.05;
+  }
+  {
+    btf_schedule_t s0;
+    btf_sched_opts_t o0;
+    btf_sched_opts_default(&o0);
+    o0.fixed_exposure_s = 1e-300; /* isolates the non-exposure time */
+    CHECK(btf_sched_build(&rig, &code, smp, ns, 0, 0, 1, &o0, &s0, &e) == 0);
+    CHECK_NEAR(s.predicted_s, s0.predicted_s - ns * 0.05 + texp, 1e-9);
+    btf_sched_free(&s0);
+  }
+  btf_sched_free(&s);
+
+  /* errors */
+  btf_sample_t dupl[2] = {{1, 2}, {1, 2}};
+  btf_sched_opts_default(&o);
+  CHECK(btf_sched_build(&rig, &code, dupl, 2, 0, 0, 0, &o, &s, &e) == BTF_EINVAL);
+  CHECK(strstr(e.msg, "both") != NULL);
+  btf_sample_t oor = {12, 0};
+  CHECK(btf_sched_build(&rig, &code, &oor, 1, 0, 0, 0, &o, &s, &e) == BTF_ERANGE);
+  o.fixed_exposure_s = 0;
+  CHECK(btf_sched_build(&rig, &code, smp, 1, 0, 0, 0, &o, &s, &e) == BTF_EINVAL);
+
+  btf_code_free(&code);
+  btf_rig_free(&rig);
+  return check_result("schedule");
+}
