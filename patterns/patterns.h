@@ -118,7 +118,10 @@ void btf_select_opts_default(btf_select_opts_t *o);
 /* Picks n_s distinct samples. U: n_lv x d row-major (rig layout), sigma: d
  * (NULL = ones). out: n_s samples, sorted by (rot, pat). kappa_out may be
  * NULL. Memory: the candidate rows, n_rot*n_pat*n_cam*d doubles (27 MB at
- * `small`, 215 MB at `paper`). */
+ * `small`, 215 MB at `paper`), twice that for FAST's A-optimal greedy.
+ * Time: the limit bounds the exchange; FAST's greedy phase always runs to
+ * the end first (0.7-2.4 s at `small`, n_s 12-50), the rest of the budget
+ * goes to exchanges. */
 int btf_select(const btf_rig_t *rig, const float *U, const float *sigma, int d,
                const btf_code_t *code, int n_s, const btf_select_opts_t *o,
                btf_sample_t *out, double *kappa_out, btf_error_t *err);

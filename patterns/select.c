@@ -31,19 +31,34 @@
  * one and keeps the swap if κ_λ strictly decreases. Stops at the time limit,
  * after max_trials, or after max_stall rejections in a row ("converged").
  *
- * FAST: block greedy D-optimal design, maximising log det(λ_g²I + AᵀA) one
- * sample (n_cam rows) at a time, λ_g = λ (or the automatic λ if λ = 0).
- * For every candidate it keeps K_c = C_c M⁻¹ C_cᵀ (n_cam x n_cam), M the
- * current information matrix, so the gain of adding c is log det(I + K_c).
- * Adding block B updates every K_c by Woodbury:
- *   K_c -= (C_c M⁻¹Bᵀ) (I + B M⁻¹Bᵀ)⁻¹ (B M⁻¹C_cᵀ)
- * with M⁻¹Bᵀ from a Cholesky solve of M (never an inverse) and the middle
- * factor applied by a triangular solve with its Cholesky factor. Per step:
- * one DGEMM of (n_cand n_cam) x d x n_cam (74 MFLOP at `small`), d³/3 for
- * the Cholesky, n_cand n_cam³ for the small updates. All float64. Then the
- * exchange above runs from the greedy result for the rest of the time.
- * A duplicated candidate has K_c ≈ 0 once its twin is in, so it is never
- * picked while an independent one remains.
+ * FAST: block greedy design, one sample (n_cam rows) at a time, with
+ * ridge λ_g = λ (or the automatic λ if λ = 0), M = λ_g²I + AᵀA the
+ * information matrix. Criterion A-optimal by default (add the candidate
+ * that most lowers trace M⁻¹), D-optimal on request (most raises log det M).
+ * D-optimality is blind to Σ as λ -> 0 (det AᵀA = det(Σ)² det(UᵀMᵀSᵀSMU)),
+ * while κ is decided by the weak, small-σ directions that A-optimality
+ * weighs; measured at `small` (d 128, n_s 50): greedy κ 1161 (D) vs 1017 (A).
+ * For every candidate it keeps K_c = C_c M⁻¹ C_cᵀ (n_cam x n_cam) and, for
+ * A, Z_c = C_c M⁻¹ (n_cam x d); the gains are log det(I + K_c) and
+ * ‖L_c⁻¹ Z_c‖_F² with L_c L_cᵀ = I + K_c. Adding block B updates them by
+ * Woodbury, M'⁻¹ = M⁻¹ - W S⁻¹ Wᵀ with W = M⁻¹Bᵀ (a Cholesky solve of M,
+ * never an inverse), S = I + B W = R Rᵀ:
+ *   K_c -= Y_c Y_cᵀ,  Z -= Y (R⁻¹ Wᵀ),  Y = (C W) R⁻ᵀ.
+ * Per step: DGEMMs of (n_cand n_cam) x d x n_cam (74 MFLOP each at
+ * `small`), d³/3 for the Cholesky, n_cand n_cam² d for the A gains. Every 16
+ * steps Z and K are recomputed exactly (two triangular solves with M's
+ * factor) so Woodbury's cancellation (entries fall from 1/λ² to 1/μ) cannot
+ * accumulate. All float64. Then the exchange runs from the greedy result
+ * for the rest of the time, every other trial a guided pair (see
+ * guide_refresh). A duplicated candidate has K_c ≈ 0 once its twin is in,
+ * so it is never picked while an independent one remains.
+ *
+ * Measured (bench-select, `small`, random orthonormal U, σ 1..1e-3, 5 s
+ * each, medians of 3 seeds, 2 shared vCPUs under load): κ exchange / fast =
+ * 0.97 (n_s 12), 0.99 (25), 1.10 (50); fast's greedy alone takes 0.7-2.4 s.
+ * On this basis a random start is already within ~35% of what either
+ * reaches, so the methods end close; on `tiny` fast is 15-35% lower at
+ * equal time (test-select-properties).
  */
 #include "patterns/patterns.h"
 
