@@ -68,7 +68,10 @@ int btf_code_smatrix_order(int n_led);
  * (j + i) mod n_led for j in a K-subset J, so every row lights exactly K
  * LEDs and every LED is lit in exactly K patterns. J is chosen by a seeded
  * search that maximises min_ω |Σ_{j∈J} e^{-2πiωj/n}|; the circulant's
- * singular values are exactly those moduli, so κ = K / min_ω|.|. */
+ * singular values are exactly those moduli, so κ = K / min_ω|.|. Measured
+ * at n_led 198, seed 7: κ = 1 (K 1), 2 (2), 5 (5), 13.2 (20), 19.5 (50),
+ * 44.2 (100); the S-matrix at 100 on has √199 = 14.1, so for K near
+ * (n+1)/2 prefer btf_code_smatrix. */
 int btf_code_klimited(int n_led, int K, uint64_t seed, btf_code_t *c, btf_error_t *err);
 void btf_code_free(btf_code_t *c);
 /* κ(P) from the singular values (float64 LAPACKE_dgesdd); Inf if singular. */
@@ -109,7 +112,8 @@ typedef struct btf_select_opts {
                            candidates would have; default 1e-3 */
   long max_trials;      /* exchange trials cap; <= 0: none */
   long max_stall;       /* rejections in a row that count as converged;
-                           <= 0: 4 * n_s * (candidates) capped at 20000 */
+                           <= 0: min(n_s * (n_cand - n_s), 5000), the
+                           number of distinct swaps capped */
   int greedy;           /* FAST's greedy criterion: BTF_GREEDY_A (default) or _D */
   btf_select_stats_t *stats; /* optional out */
 } btf_select_opts_t;
