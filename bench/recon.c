@@ -165,13 +165,29 @@ static void build_rows(const rigdata_t *R, const int *rot, const int *pat, int n
     }
 }
 
+/* metrics of B^ = U V, and of max(B^, 0) (non-negative output) into mc;
+ * neg_share: fraction of the squared relative error from entries B^ < 0 */
+static btf_metrics_t g_clamped;
+static double g_neg_share;
 static void score(const rigdata_t *R, const float *V, btf_metrics_t *m)
 {
   int n_lv = R->B->n_lv, d = R->bs->d, n_tx = R->B->n_tx;
-  float *Bh = malloc(sizeof(float) * (size_t)n_lv * n_tx);
+  size_t N = (size_t)n_lv * n_tx;
+  float *Bh = malloc(sizeof(float) * N);
   cblas_sgemm(CblasRowMajor, CblasNoTrans, CblasNoTrans, n_lv, n_tx, d, 1.0f, R->bs->U, d,
               V, n_tx, 0.0f, Bh, n_tx);
-  btf_metrics_compute(R->B->m, Bh, (size_t)n_lv * n_tx, m);
+  btf_metrics_compute(R->B->m, Bh, N, m);
+  double eps = m->eps, tot = 0, neg = 0;
+  for (size_t k = 0; k < N; k++) {
+    double x = R->B->m[k], e = (Bh[k] - x) / (x > eps ? x : eps);
+    tot += e * e;
+    if (Bh[k] < 0)
+      neg += e * e;
+    if (Bh[k] < 0)
+      Bh[k] = 0;
+  }
+  g_neg_share = tot > 0 ? neg / tot : 0;
+  btf_metrics_compute(R->B->m, Bh, N, &g_clamped);
   free(Bh);
 }
 
@@ -192,10 +208,12 @@ static int ablation(const char *basis, const char *held, char **train, int n_tra
   rigdata_t R = {&bs, &B, 0, NULL};
   btf_metrics_t mp;
   score(&R, Vp, &mp);
-  printf("weighted projection: mean_rel %.4f log_rmse %.4f rel_rmse %.4f median_rel %.4f\n",
-         mp.mean_rel, mp.log_rmse, mp.rel_rmse, mp.median_rel);
+  printf("weighted projection: mean_rel %.4f log_rmse %.4f rel_rmse %.4f median_rel %.4f; "
+         "clamped at 0: mean_rel %.4f log_rmse %.4f\n",
+         mp.mean_rel, mp.log_rmse, mp.rel_rmse, mp.median_rel, g_clamped.mean_rel,
+         g_clamped.log_rmse);
   float *sig_rel = NULL;
-  btf_recon_prior_t prior = {0};
+  btf_recon_prior_t prior = {0}, shape = {0};
   if (n_train) {
     float *Vt = malloc(sizeof(float) * (size_t)d * n_tx * n_train);
     float *Vo = malloc(sizeof(float) * (size_t)d * n_tx);
@@ -214,6 +232,8 @@ static int ablation(const char *basis, const char *held, char **train, int n_tra
     btf_recon_prior_relative(Vt, d, n_tx * n_train, sig_rel, &err);
     if (btf_recon_prior_fit(Vt, d, n_tx * n_train, 1e-3, &prior, &err))
       fprintf(stderr, "%s\n", err.msg);
+    if (btf_recon_prior_fit_shape(bs.U, B.n_lv, d, Vt, n_tx * n_train, 1e-3, &shape, &err))
+      fprintf(stderr, "%s\n", err.msg);
     printf("relative prior from %d training BTFs: sigma_rel[0] %.3g [d/2] %.3g [d-1] %.3g "
            "(basis sigma %.3g %.3g %.3g)\n",
            n_train, sig_rel[0], sig_rel[d / 2], sig_rel[d - 1], bs.sigma[0], bs.sigma[d / 2],
@@ -225,7 +245,8 @@ static int ablation(const char *basis, const char *held, char **train, int n_tra
     qr[(x * x) % 199] = 1;
   float *V = malloc(sizeof(float) * (size_t)d * n_tx);
   printf("\n| code | n_s | rows/d | variant | lambda | kappa | mean_rel | log_rmse | "
-         "mean_rel/proj | log_rmse/proj | s |\n|---|---|---|---|---|---|---|---|---|---|---|\n");
+         "mean_rel/proj | log_rmse/proj | s | clamped mean_rel | clamped log_rmse | neg share |\n"
+         "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|\n");
   for (int code = 0; code < 2; code++) {
     R.n_pat = code == 0 ? 199 : nl;
     R.P = calloc((size_t)R.n_pat * nl, 1);
@@ -233,7 +254,10 @@ static int ablation(const char *basis, const char *held, char **train, int n_tra
       for (int l = 0; l < nl; l++)
         R.P[(size_t)p * nl + l] = code == 0 ? qr[((l - p) % 199 + 199) % 199] : (l == p);
     double ratios[3] = {1.07, 2.15, 4.3};
+    const char *only = getenv("BENCH_RECON_ONLY_Q");
     for (int q = 0; q < 3; q++) {
+      if (only && atoi(only) != q)
+        continue;
       int n_s = (int)lround(ratios[q] * d / nc);
       int *rot = malloc(sizeof(int) * n_s), *pat = malloc(sizeof(int) * n_s);
       rs = 1234567 + q; /* same samples for every variant */
@@ -258,16 +282,30 @@ static int ablation(const char *basis, const char *held, char **train, int n_tra
       } var[] = {
           {"plain Eq.6, GCV", BTF_RECON_PLAIN, -1, 0, 0, 0},
           {"relative w=1/y, Sigma basis", BTF_RECON_RELATIVE, 1e-2, 0, 0, 0},
+          {"relative, Sigma basis", BTF_RECON_RELATIVE, 1e-1, 0, 0, 0},
           {"relative, Sigma relative", BTF_RECON_RELATIVE, 1e-1, 0, 1, 0},
           {"relative + Gaussian rel. prior", BTF_RECON_RELATIVE, 1e-2, 0, 3, 0.01},
-          {"relative + Gaussian rel. prior", BTF_RECON_RELATIVE, 1e-2, 0, 3, 0.03},
-          {"relative + Gaussian rel. prior", BTF_RECON_RELATIVE, 1e-2, 0, 3, 0.1},
-          {"relative + Gaussian rel. prior", BTF_RECON_RELATIVE, 1e-2, 0, 3, 0.3},
-          {"plain + Gaussian rel. prior", BTF_RECON_PLAIN, -1, 0, 4, 0.03},
+          {"relative + non-negativity", BTF_RECON_RELATIVE, 1e-2, 0, 6, 1},
+          {"relative + non-negativity g=0.1", BTF_RECON_RELATIVE, 1e-2, 0, 6, 0.1},
+          {"relative + Gauss prior + non-neg", BTF_RECON_RELATIVE, 1e-2, 0, 7, 1},
+          {"relative + shape prior", BTF_RECON_RELATIVE, 1e-2, 0, 5, 0.1},
+          {"relative + shape prior", BTF_RECON_RELATIVE, 1e-2, 0, 5, 0.3},
+          {"relative + shape prior", BTF_RECON_RELATIVE, 1e-2, 0, 5, 1},
+          {"relative + shape prior", BTF_RECON_RELATIVE, 1e-2, 0, 5, 3},
+          {"relative + shape prior", BTF_RECON_RELATIVE, 1e-2, 0, 5, 10},
       };
       for (size_t v = 0; v < sizeof var / sizeof var[0]; v++) {
         if ((var[v].prior == 1 || var[v].prior >= 3) && !sig_rel)
           continue;
+        const char *vars = getenv("BENCH_RECON_VARS");
+        if (vars) {
+          char key[8];
+          snprintf(key, sizeof key, ",%zu,", v);
+          char buf[128];
+          snprintf(buf, sizeof buf, ",%s,", vars);
+          if (!strstr(buf, key))
+            continue;
+        }
         if (var[v].prior == 4)
           continue; /* not a mode: priors act in RELATIVE only */
         btf_recon_opts_t o;
@@ -280,6 +318,22 @@ static int ablation(const char *basis, const char *held, char **train, int n_tra
         if (var[v].prior == 3) {
           prior.lambda = var[v].plam;
           o.prior = &prior;
+        }
+        if (var[v].prior >= 6) {
+          o.nonneg_U = bs.U;
+          o.nonneg_n_lv = B.n_lv;
+          o.nonneg_iter = 3;
+          o.nonneg_gamma = var[v].plam;
+          sg = bs.sigma;
+          if (var[v].prior == 7) {
+            prior.lambda = 0.01;
+            o.prior = &prior;
+          }
+        }
+        if (var[v].prior == 5) {
+          shape.lambda = var[v].plam;
+          o.prior = &shape;
+          sg = bs.sigma;
         }
         btf_recon_info_t inf;
         if (o.lambda == -2) { /* first get s_max */
@@ -296,11 +350,12 @@ static int ablation(const char *basis, const char *held, char **train, int n_tra
         double t = now() - t0;
         btf_metrics_t mt;
         score(&R, V, &mt);
-        printf("| %s | %d | %.2f | %s | %.3g | %.3g | %.4g | %.4g | %.3g | %.3g | %.2f |\n",
+        printf("| %s | %d | %.2f | %s | %.3g | %.3g | %.4g | %.4g | %.3g | %.3g | %.2f | %.4g | "
+               "%.4g | %.3f |\n",
                code ? "single" : "QR199", n_s, (double)m / d, var[v].name,
-               var[v].prior == 3 ? var[v].plam : inf.lambda,
+               var[v].prior >= 3 && var[v].prior <= 5 ? var[v].plam : inf.lambda,
                inf.kappa, mt.mean_rel, mt.log_rmse, mt.mean_rel / mp.mean_rel,
-               mt.log_rmse / mp.log_rmse, t);
+               mt.log_rmse / mp.log_rmse, t, g_clamped.mean_rel, g_clamped.log_rmse, g_neg_share);
         fflush(stdout);
       }
       free(A), free(Y), free(rot), free(pat);
@@ -309,6 +364,7 @@ static int ablation(const char *basis, const char *held, char **train, int n_tra
   }
   free(V), free(Vp), free(sig_rel);
   btf_recon_prior_free(&prior);
+  btf_recon_prior_free(&shape);
   btf_factor_free(&bs);
   btf_data_free(&B);
   return 0;

@@ -227,6 +227,61 @@ int btf_recon_prior_fit(const float *Vt, int d, int n, double shrink,
   return 0;
 }
 
+int btf_recon_prior_fit_shape(const float *U, int n_lv, int d, const float *Vt, int n,
+                              double floor_rel, btf_recon_prior_t *out, btf_error_t *err)
+{
+  if (!U || !Vt || !out || n_lv <= 0 || d <= 0 || n <= 0)
+    return btf_error_set(err, BTF_EINVAL, "recon prior: bad arguments");
+  memset(out, 0, sizeof *out);
+  double *mu = calloc(d, sizeof(double));
+  float *shape = malloc(sizeof(float) * n_lv);
+  double *WU = malloc(sizeof(double) * (size_t)n_lv * d);
+  double *P = calloc((size_t)d * d, sizeof(double));
+  if (!mu || !shape || !WU || !P) {
+    free(mu), free(shape), free(WU), free(P);
+    return btf_error_set(err, BTF_ENOMEM, "recon prior: out of memory");
+  }
+  int used = 0;
+  for (int j = 0; j < n; j++) {
+    double nn = 0;
+    for (int k = 0; k < d; k++)
+      nn += (double)Vt[(size_t)k * n + j] * Vt[(size_t)k * n + j];
+    if (!(nn > 0) || !isfinite(nn))
+      continue;
+    nn = 1 / sqrt(nn);
+    for (int k = 0; k < d; k++)
+      mu[k] += Vt[(size_t)k * n + j] * nn;
+    used++;
+  }
+  if (!used) {
+    free(mu), free(shape), free(WU), free(P);
+    return btf_error_set(err, BTF_ENUMERIC, "recon prior: no usable column");
+  }
+  for (int k = 0; k < d; k++)
+    mu[k] /= used;
+  for (int i = 0; i < n_lv; i++) {
+    double s = 0;
+    for (int k = 0; k < d; k++)
+      s += (double)U[(size_t)i * d + k] * mu[k];
+    shape[i] = (float)fabs(s);
+  }
+  double fl = (floor_rel > 0 ? floor_rel : 1e-3) * btf_median_f(shape, n_lv);
+  if (!(fl > 0))
+    fl = 1e-30;
+  for (int i = 0; i < n_lv; i++) {
+    double w = 1.0 / (shape[i] > fl ? shape[i] : fl) / sqrt((double)n_lv);
+    for (int k = 0; k < d; k++)
+      WU[(size_t)i * d + k] = w * U[(size_t)i * d + k];
+  }
+  cblas_dsyrk(CblasRowMajor, CblasUpper, CblasTrans, d, n_lv, 1.0, WU, d, 0.0, P, d);
+  for (int a = 0; a < d; a++)
+    for (int b = 0; b < a; b++)
+      P[(size_t)a * d + b] = P[(size_t)b * d + a];
+  free(shape), free(WU);
+  out->d = d, out->mu = mu, out->cinv = P, out->lambda = 1.0;
+  return 0;
+}
+
 void btf_recon_prior_free(btf_recon_prior_t *p)
 {
   if (!p)
@@ -264,6 +319,52 @@ static int solve_column_prior(const double *K, int m, int d, const double *w,
     for (int b = 0; b < a; b++)
       G[(size_t)a * d + b] = G[(size_t)b * d + a];
   return btf_recon__sym_solve(G, d, 0.0, z, 1, 1e-13);
+}
+
+/* Non-negativity passes for one column (RELATIVE): the rows of KU = U Sigma
+ * (n_lv x d) where the prediction KU z < 0 join an active set; each active
+ * row adds (wn k)^T (wn k) to the column's Gram with target 0, wn =
+ * gamma * median_i(w_i ||k_i||) / ||ku_lv|| (as heavy as a typical measured
+ * row). The union of active sets grows over iter passes; solved by
+ * btf_recon__sym_solve. G0/h0: the column's assembled system without it. */
+static int nonneg_passes(const double *KU, const double *kun, int n_lv, int d, int iter,
+                         double wn_scale, const double *G0, const double *h0, uint8_t *act,
+                         double *pred, double *G, double *z, double *Wr, int *n_act_out)
+{
+  int n_act = 0, fb = 0;
+  memset(act, 0, n_lv);
+  for (int it = 0; it < iter; it++) {
+    cblas_dgemv(CblasRowMajor, CblasNoTrans, n_lv, d, 1.0, KU, d, z, 1, 0.0, pred, 1);
+    int added = 0;
+    for (int l = 0; l < n_lv; l++)
+      if (pred[l] < 0 && !act[l] && kun[l] > 0) {
+        act[l] = 1;
+        added++;
+      }
+    if (!added)
+      break;
+    n_act += added;
+    int r = 0;
+    for (int l = 0; l < n_lv; l++)
+      if (act[l]) {
+        double wn = wn_scale / kun[l];
+        for (int k = 0; k < d; k++)
+          Wr[(size_t)r * d + k] = wn * KU[(size_t)l * d + k];
+        r++;
+      }
+    memcpy(G, G0, sizeof(double) * (size_t)d * d);
+    cblas_dsyrk(CblasRowMajor, CblasUpper, CblasTrans, d, r, 1.0, Wr, d, 1.0, G, d);
+    for (int a = 0; a < d; a++)
+      for (int b = 0; b < a; b++)
+        G[(size_t)a * d + b] = G[(size_t)b * d + a];
+    memcpy(z, h0, sizeof(double) * d);
+    int f = btf_recon__sym_solve(G, d, 0.0, z, 1, 1e-13);
+    if (f < 0)
+      return f;
+    fb += f;
+  }
+  *n_act_out = n_act;
+  return fb;
 }
 
 /* One weighted column: z = argmin ||diag(w)(K z - y)||^2 + lam2 ||z||^2.
@@ -508,6 +609,36 @@ int btf_recon_solve(const float *A, int m, int d, const float *Y, int n_tx,
         }
       }
     }
+    double *KU = NULL, *kun = NULL, *pred = NULL, *Wr = NULL, *G0 = NULL, *h0 = NULL;
+    uint8_t *act = NULL;
+    double *sgv = malloc(sizeof(double) * d);
+    for (int k = 0; k < d; k++)
+      sgv[k] = sigma ? sigma[k] : 1.0;
+    if (o->weighting == BTF_RECON_RELATIVE && o->nonneg_U && o->nonneg_n_lv > 0) {
+      int nl = o->nonneg_n_lv;
+      KU = malloc(sizeof(double) * (size_t)nl * d);
+      Wr = malloc(sizeof(double) * (size_t)nl * d);
+      kun = malloc(sizeof(double) * nl);
+      pred = malloc(sizeof(double) * nl);
+      act = malloc(nl);
+      G0 = malloc(sizeof(double) * (size_t)d * d);
+      h0 = malloc(sizeof(double) * d);
+      if (!KU || !Wr || !kun || !pred || !act || !G0 || !h0) {
+        free(KU), free(Wr), free(kun), free(pred), free(act), free(G0), free(h0);
+        KU = NULL;
+        rc = btf_error_set(err, BTF_ENOMEM, "recon: out of memory (non-negativity)");
+      } else {
+        for (int l = 0; l < nl; l++) {
+          double nn = 0;
+          for (int k = 0; k < d; k++) {
+            double v = (double)o->nonneg_U[(size_t)l * d + k] * sgv[k];
+            KU[(size_t)l * d + k] = v;
+            nn += v * v;
+          }
+          kun[l] = sqrt(nn);
+        }
+      }
+    }
     double knorm2 = 0;
     for (size_t k = 0; k < (size_t)m * d; k++)
       knorm2 += K[k] * K[k];
@@ -538,12 +669,13 @@ int btf_recon_solve(const float *A, int m, int d, const float *Y, int n_tx,
           Z[(size_t)k * n_tx + j] = 0;
         continue;
       }
-      double lam2 = inf->lambda * inf->lambda;
+      double lam2 = inf->lambda * inf->lambda, cjv = 0;
       if (o->weighting == BTF_RECON_PLAIN) {
         for (int i = 0; i < m; i++)
           w[i] = (!M || M[(size_t)i * n_tx + j]) ? 1.0 : 0.0;
       } else {
         double cj = sqrt(ysq / n_live / knorm2); /* brightness in z units */
+        cjv = cj;
         /* data term sum w^2 (k z - y)^2 is dimensionless; z ~ c_j, so the
          * prior lambda^2 ||z / c_j||^2 = (lambda^2 / c_j^2) ||z||^2 */
         lam2 = cj > 0 ? inf->lambda * inf->lambda / (cj * cj) : lam2;
@@ -583,12 +715,69 @@ int btf_recon_solve(const float *A, int m, int d, const float *Y, int n_tx,
             inf->n_fallback += f;
         }
       }
+      if (!rc && KU) {
+        /* assemble the column's system (weights w, prior/ridge) once more */
+        double c = 0;
+        for (int k = 0; k < d; k++)
+          c += z[k] * z[k] * sgv[k] * sgv[k];
+        c = sqrt(c);
+        double l2 = inf->lambda * inf->lambda / (cjv > 0 ? cjv * cjv : 1);
+        int mu = 0;
+        double wk[4096];
+        int nw = 0;
+        for (int k = 0; k < d; k++)
+          h0[k] = 0;
+        for (int i = 0; i < m; i++) {
+          if (w[i] == 0)
+            continue;
+          double kn = 0;
+          for (int k = 0; k < d; k++) {
+            WK[(size_t)mu * d + k] = w[i] * K[(size_t)i * d + k];
+            kn += WK[(size_t)mu * d + k] * WK[(size_t)mu * d + k];
+            h0[k] += WK[(size_t)mu * d + k] * w[i] * y[i];
+          }
+          if (nw < 4096)
+            wk[nw++] = sqrt(kn);
+          mu++;
+        }
+        memset(G0, 0, sizeof(double) * (size_t)d * d);
+        if (o->prior && P2 && c > 0) {
+          double pl2 = o->prior->lambda * o->prior->lambda;
+          for (size_t k = 0; k < (size_t)d * d; k++)
+            G0[k] = pl2 / (c * c) * P2[k];
+          for (int k = 0; k < d; k++)
+            h0[k] += pl2 / c * p1[k];
+        } else {
+          for (int k = 0; k < d; k++)
+            G0[(size_t)k * d + k] = l2;
+        }
+        cblas_dsyrk(CblasRowMajor, CblasUpper, CblasTrans, d, mu, 1.0, WK, d, 1.0, G0, d);
+        /* median of w_i ||k_i|| */
+        for (int a = 1; a < nw; a++) {
+          double t = wk[a];
+          int b = a - 1;
+          while (b >= 0 && wk[b] > t) {
+            wk[b + 1] = wk[b];
+            b--;
+          }
+          wk[b + 1] = t;
+        }
+        double wscale = (o->nonneg_gamma > 0 ? o->nonneg_gamma : 1.0) * (nw ? wk[nw / 2] : 1);
+        int n_act = 0;
+        int f = nonneg_passes(KU, kun, o->nonneg_n_lv, d, o->nonneg_iter > 0 ? o->nonneg_iter : 2,
+                              wscale, G0, h0, act, pred, G, z, Wr, &n_act);
+        if (f < 0)
+          rc = btf_error_set(err, f, "recon: column %d: non-negativity pass failed", j);
+        else
+          inf->n_fallback += f;
+      }
       for (int k = 0; k < d; k++)
         Z[(size_t)k * n_tx + j] = z[k];
       if (rc)
         break;
     }
     free(WK), free(G), free(w), free(y), free(z), free(P2), free(p1), free(sg);
+    free(KU), free(Wr), free(kun), free(pred), free(act), free(G0), free(h0), free(sgv);
     if (rc)
       goto out;
   }

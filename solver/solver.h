@@ -150,6 +150,12 @@ typedef struct btf_recon_opts {
   int mask_nonfinite;   /* 0: NaN/Inf in Y is BTF_ENUMERIC; 1: masked */
   int nonneg_weights;   /* RELATIVE: weight from the measured y (1) or 1 (0)
                            in the first pass; default 1 */
+  const float *nonneg_U; /* RELATIVE: the basis U (nonneg_n_lv x d); if set,
+                           rows where U v < 0 are pulled to 0 (see recon.c) */
+  int nonneg_n_lv;
+  int nonneg_iter;      /* active-set passes (default 2 when nonneg_U set) */
+  double nonneg_gamma;  /* weight of a negative row relative to a measured
+                           one; <= 0 means 1 */
   const struct btf_recon_prior *prior; /* RELATIVE: Gaussian prior learnt in
                            the relative metric (replaces lambda Sigma^-1 in a
                            second pass), or NULL */
@@ -193,6 +199,13 @@ typedef struct btf_recon_prior {
 } btf_recon_prior_t;
 int btf_recon_prior_fit(const float *Vt, int d, int n, double shrink,
                         btf_recon_prior_t *out, btf_error_t *err);
+/* The same prior form with precision taken in the relative metric over all
+ * n_lv rows of the basis: mu = mean of v_t / ||v_t||, the mean shape
+ * m = U mu, cinv = U^T diag(1 / max(|m|, floor_rel * median|m|)^2) U / n_lv.
+ * It pulls every row -- the unsampled dark ones above all -- towards the
+ * class's mean shape, scaled to the texel, in relative units. */
+int btf_recon_prior_fit_shape(const float *U, int n_lv, int d, const float *Vt, int n,
+                              double floor_rel, btf_recon_prior_t *out, btf_error_t *err);
 void btf_recon_prior_free(btf_recon_prior_t *p);
 
 /* ---- online accumulator (solver/online.c) ---------------------------------
