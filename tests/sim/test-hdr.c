@@ -95,6 +95,29 @@ static void test_noisy(void)
   /* The plan's promise: SNR >= ~15 everywhere (the capped dark end). */
   CHECK(worst_rel < 1 / 12.0);
 
+  /* Properties of a weighted mean, per pixel: the merged radiance lies
+   * between the used samples' estimates, and its variance is no larger than
+   * the best single used sample's (evaluated at the same L). */
+  int between = 1, no_worse = 1;
+  for (int i = 0; i < NP; i++) {
+    double lo = INFINITY, hi = -INFINITY, vbest = INFINITY;
+    for (int k = 0; k < b.n; k++) {
+      double dn = raw[(size_t)k * NP + i], t = b.exposure_s[k];
+      if (dn >= nz.sat_dn) continue;
+      double sig = fmax(nz.scale_e_per_s * L[i] * t, 0);
+      double Lk = ((dn - nz.black_dn) * nz.gain_e_per_dn - nz.dark_e_per_s * t) / (nz.scale_e_per_s * t);
+      double vk = (sig + nz.dark_e_per_s * t + nz.read_noise_e * nz.read_noise_e +
+                   nz.gain_e_per_dn * nz.gain_e_per_dn / 12) / pow(nz.scale_e_per_s * t, 2);
+      lo = fmin(lo, Lk);
+      hi = fmax(hi, Lk);
+      vbest = fmin(vbest, vk);
+    }
+    between &= L[i] >= lo - 1e-6 * fabs(lo) - 1e-9 && L[i] <= hi + 1e-6 * fabs(hi) + 1e-9;
+    no_worse &= v[i] <= vbest * (1 + 1e-5);
+  }
+  CHECK(between);
+  CHECK(no_worse);
+
   /* All saturated and all dark. */
   for (int i = 0; i < NP; i++) Lt[i] = i % 2 ? 1e4f : 0.0f;
   for (int k = 0; k < b.n; k++)
