@@ -114,7 +114,8 @@ int btf_sim_frame(btf_sim_material_t *m, int rot, int cam, const float *drive, i
     btf_timing_t t1 = *tm;
     t1.home_s = 0;
     btf_timing_step_t st = {0, 0, n_exp, exposures_s};
-    if ((rc = btf_timing_schedule(&t1, &rdeg, 1, &st, 1, NULL, &total, err))) goto fail;
+    if ((rc = btf_timing_schedule(&t1, &rdeg, 1, &st, 1, out->frame_start_s, &total, err)))
+      goto fail;
     out->rig_time_s = total;
   }
   btf_free(block);

@@ -220,7 +220,8 @@ int btf_timing_schedule(const btf_timing_t *t, const double *rot_deg, int n_rot,
  * (raw, sat) and [cam][n_tx] (truth, radiance, variance, flags), cameras in
  * index order (n_cam = 1 when one camera was asked for). rig_time_s: the
  * step's duration without turntable move or homing (LED switch and settle,
- * then the frames). seed 0 is a seed like any other; noise-free when
+ * then the frames; tm NULL: 0), frame_start_s its exposures' start times
+ * within it. seed 0 is a seed like any other; noise-free when
  * noise_free is set. Free with btf_sim_frame_free. */
 typedef struct btf_sim_frame {
   int n_cam, n_exp;
@@ -232,6 +233,7 @@ typedef struct btf_sim_frame {
   float *radiance, *variance;
   uint8_t *flags;
   double rig_time_s;
+  double frame_start_s[BTF_CAM_MAX_BRACKET]; /* exposure k starts here, from step start */
 } btf_sim_frame_t;
 int btf_sim_frame(btf_sim_material_t *m, int rot, int cam, const float *drive, int n_exp,
                   const double *exposures_s, const btf_cam_model_t *cm,

@@ -55,6 +55,13 @@ int main(void)
   double t_ref = 1.55;
   for (int k = 0; k < b.n; k++) t_ref += 0.24 + b.exposure_s[k];
   CHECK_NEAR(f.rig_time_s, t_ref, 1e-12);
+  /* Exposure k starts after LED, and per earlier frame 0.24 + t, plus its
+   * own exposure set (0.15) and trigger (0.01). */
+  double start = 1.55;
+  for (int k = 0; k < b.n; k++) {
+    CHECK_NEAR(f.frame_start_s[k], start + 0.16, 1e-12);
+    start += 0.24 + b.exposure_s[k];
+  }
   btf_sim_frame_free(&f);
 
   /* Noisy: one camera alone equals its slice of the all-camera call. */
