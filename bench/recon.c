@@ -57,7 +57,10 @@ static int latency(int d, int n_tx, int n_cam, int frames)
   float *y = malloc(sizeof(float) * (size_t)n_cam * n_tx);
   btf_online_t *s;
   btf_error_t err;
-  if (btf_online_create(d, n_tx, sig, 1e-3, NULL, &s, &err)) {
+  btf_online_opts_t oo;
+  btf_online_opts_default(&oo);
+  oo.predict_stride = 8;
+  if (btf_online_create(d, n_tx, sig, 1e-3, &oo, &s, &err)) {
     fprintf(stderr, "%s\n", err.msg);
     return 1;
   }
@@ -74,7 +77,12 @@ static int latency(int d, int n_tx, int n_cam, int frames)
     double t2 = now();
     tp[f] = t1 - t0, ta[f] = t2 - t1;
   }
-  double ma = median(ta, frames), mp = median(tp, frames);
+  double suma = 0, maxa = 0;
+  for (int f = 0; f < frames; f++) {
+    suma += ta[f];
+    maxa = ta[f] > maxa ? ta[f] : maxa;
+  }
+  double ma = suma / frames, mp = median(tp, frames);
   double fl = 2.0 * d * n_cam * n_tx; /* each of the two GEMMs */
   /* reference GEMM rates at this shape */
   double *Kd = malloc(sizeof(double) * (size_t)n_cam * d);
@@ -92,13 +100,15 @@ static int latency(int d, int n_tx, int n_cam, int frames)
     td[r] = now() - t0;
   }
   double mg = median(td, 5);
-  printf("  add_frame  median %.1f ms: H += K^T Y is %.2f Gflop -> %.1f GFLOP/s "
-         "(bare DGEMM of that shape %.1f ms, %.1f GFLOP/s; the rest is conversion "
-         "and the K/G update)\n",
-         1e3 * ma, fl * 1e-9, fl / ma * 1e-9, 1e3 * mg, fl / mg * 1e-9);
-  printf("  predict    median %.1f ms: A_f V is %.2f Gflop -> %.1f GFLOP/s (SGEMM) + "
-         "residual\n",
-         1e3 * mp, fl * 1e-9, fl / mp * 1e-9);
+  printf("  add_frame  mean %.1f ms (amortised; max %.1f ms at a flush of 8 frames = 88 "
+         "rows): H += K^T Y is %.2f Gflop per frame -> %.1f GFLOP/s. Unbuffered, one "
+         "DGEMM per frame (k = %d) takes %.1f ms (%.1f GFLOP/s): bound by streaming H, "
+         "2 x %.0f MB\n",
+         1e3 * ma, 1e3 * maxa, fl * 1e-9, fl / ma * 1e-9, n_cam, 1e3 * mg, fl / mg * 1e-9,
+         8.0 * d * n_tx * 1e-6);
+  printf("  predict    median %.1f ms on every 8th column (%.2f Gflop -> %.1f GFLOP/s "
+         "SGEMM) + residual; all columns cost ~8x\n",
+         1e3 * mp, fl / 8 * 1e-9, fl / 8 / mp * 1e-9);
   printf("  per frame (predict + add) %.1f ms, target 50 ms: %s\n", 1e3 * (ma + mp),
          ma + mp <= 0.05 ? "met" : "MISSED");
   double t0 = now();
@@ -288,6 +298,9 @@ static int ablation(const char *basis, const char *held, char **train, int n_tra
           {"relative + non-negativity", BTF_RECON_RELATIVE, 1e-2, 0, 6, 1},
           {"relative + non-negativity g=0.1", BTF_RECON_RELATIVE, 1e-2, 0, 6, 0.1},
           {"relative + Gauss prior + non-neg", BTF_RECON_RELATIVE, 1e-2, 0, 7, 1},
+          {"relative + non-negativity g=3", BTF_RECON_RELATIVE, 1e-2, 0, 6, 3},
+          {"relative + non-negativity g=10", BTF_RECON_RELATIVE, 1e-2, 0, 6, 10},
+          {"relative l=0.1 + non-neg g=3", BTF_RECON_RELATIVE, 1e-1, 0, 6, 3},
           {"relative + shape prior", BTF_RECON_RELATIVE, 1e-2, 0, 5, 0.1},
           {"relative + shape prior", BTF_RECON_RELATIVE, 1e-2, 0, 5, 0.3},
           {"relative + shape prior", BTF_RECON_RELATIVE, 1e-2, 0, 5, 1},

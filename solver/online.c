@@ -53,10 +53,30 @@ struct btf_online {
   float *Araw, *Yk;     /* keep_frames: rows (float32) and images */
   uint8_t *Mk;
   float *Vp;            /* preview d x n_tx (float32), zero until the first */
+  float *Vs;            /* preview columns j = 0, stride, 2 stride, ... (d x ns) */
+  int stride, ns;
   double eps;           /* relative floor for predict, from the first frame */
-  double *yd;           /* scratch n_rows x n_tx */
-  int yd_rows;
+  double *yd;           /* pending images (flush_rows x n_tx), masked zeroed */
+  int yd_rows;          /* capacity of yd in rows */
+  long pend0, n_pend;   /* pending rows: K rows [pend0, pend0 + n_pend) */
 };
+
+/* Folds the pending rows into G and H: one DSYRK and one DGEMM with
+ * k = n_pend, so H (d x n_tx float64, 400 MB at `paper`) is streamed once
+ * per flush instead of once per frame: the update is memory-bound
+ * (2 x 8 d n_tx bytes per pass) below k ~ 50. */
+static void flush(btf_online_t *s)
+{
+  if (!s->n_pend)
+    return;
+  const double *Kp = s->K + (size_t)s->pend0 * s->d;
+  cblas_dsyrk(CblasRowMajor, CblasUpper, CblasTrans, s->d, (int)s->n_pend, 1.0, Kp, s->d,
+              1.0, s->G, s->d);
+  cblas_dgemm(CblasRowMajor, CblasTrans, CblasNoTrans, s->d, s->n_tx, (int)s->n_pend, 1.0,
+              Kp, s->d, s->yd, s->n_tx, 1.0, s->H, s->n_tx);
+  s->pend0 += s->n_pend;
+  s->n_pend = 0;
+}
 
 void btf_online_opts_default(btf_online_opts_t *o)
 {
@@ -87,6 +107,15 @@ int btf_online_create(int d, int n_tx, const float *sigma, double lambda,
     btf_online_free(s);
     return btf_error_set(err, BTF_ENOMEM, "online: out of memory (%d x %d)", d, n_tx);
   }
+  s->stride = s->o.predict_stride > 1 ? s->o.predict_stride : 1;
+  s->ns = (n_tx + s->stride - 1) / s->stride;
+  s->Vs = calloc((size_t)d * s->ns, sizeof(float));
+  s->yd_rows = s->o.flush_rows > 0 ? s->o.flush_rows : 88;
+  s->yd = malloc(sizeof(double) * (size_t)s->yd_rows * n_tx);
+  if (!s->yd || !s->Vs) {
+    btf_online_free(s);
+    return btf_error_set(err, BTF_ENOMEM, "online: out of memory");
+  }
   for (int k = 0; k < d; k++) {
     if (sigma && (!(sigma[k] > 0) || !isfinite(sigma[k]))) {
       btf_online_free(s);
@@ -104,7 +133,7 @@ void btf_online_free(btf_online_t *s)
   if (!s)
     return;
   free(s->sig), free(s->G), free(s->H), free(s->K), free(s->mk);
-  free(s->Araw), free(s->Yk), free(s->Mk), free(s->Vp), free(s->yd);
+  free(s->Araw), free(s->Yk), free(s->Mk), free(s->Vp), free(s->Vs), free(s->yd);
   free(s);
 }
 
@@ -155,13 +184,13 @@ int btf_online_add_frame(btf_online_t *s, const float *a, int n_rows, const floa
     return 0;
   }
   n_mask = N - live;
-  if (s->yd_rows < n_rows) {
-    free(s->yd);
-    s->yd = malloc(sizeof(double) * N);
-    if (!s->yd) {
-      s->yd_rows = 0;
+  if (s->n_pend + n_rows > s->yd_rows)
+    flush(s);
+  if (n_rows > s->yd_rows) {
+    double *q = realloc(s->yd, sizeof(double) * N);
+    if (!q)
       return btf_error_set(err, BTF_ENOMEM, "online: out of memory");
-    }
+    s->yd = q;
     s->yd_rows = n_rows;
   }
   long r0 = s->n_rows;
@@ -186,9 +215,10 @@ int btf_online_add_frame(btf_online_t *s, const float *a, int n_rows, const floa
   for (int i = 0; i < n_rows; i++)
     for (int k = 0; k < d; k++)
       Kf[(size_t)i * d + k] = (double)a[(size_t)i * d + k] * s->sig[k];
+  double *yp = s->yd + (size_t)s->n_pend * n;
   for (size_t k = 0; k < N; k++) {
     int ok = isfinite(y[k]) && (!mask || mask[k]);
-    s->yd[k] = ok ? y[k] : 0.0;
+    yp[k] = ok ? y[k] : 0.0;
     if (!ok) {
       s->mk[s->n_mk][0] = (uint32_t)(r0 + k / n);
       s->mk[s->n_mk][1] = (uint32_t)(k % n);
@@ -203,9 +233,9 @@ int btf_online_add_frame(btf_online_t *s, const float *a, int n_rows, const floa
       s->Mk[(size_t)r0 * n + k] = (uint8_t)ok;
     }
   }
-  cblas_dsyrk(CblasRowMajor, CblasUpper, CblasTrans, d, n_rows, 1.0, Kf, d, 1.0, s->G, d);
-  cblas_dgemm(CblasRowMajor, CblasTrans, CblasNoTrans, d, n, n_rows, 1.0, Kf, d, s->yd, n,
-              1.0, s->H, n);
+  if (!s->n_pend)
+    s->pend0 = r0;
+  s->n_pend += n_rows;
   if (!(s->eps > 0)) {
     double med = btf_median_f(y, N);
     if (med > 0 && isfinite(med))
@@ -221,24 +251,29 @@ int btf_online_predict(btf_online_t *s, const float *a, int n_rows, const float 
 {
   if (!s || !a || !y || n_rows <= 0 || !rel_rms)
     return btf_error_set(err, BTF_EINVAL, "online: bad predict arguments");
-  const int n = s->n_tx;
-  float *yh = malloc(sizeof(float) * (size_t)n_rows * n);
+  const int n = s->n_tx, ns = s->ns, st = s->stride;
+  float *yh = malloc(sizeof(float) * (size_t)n_rows * ns);
   if (!yh)
     return btf_error_set(err, BTF_ENOMEM, "online: out of memory");
-  cblas_sgemm(CblasRowMajor, CblasNoTrans, CblasNoTrans, n_rows, n, s->d, 1.0f, a, s->d,
-              s->Vp, n, 0.0f, yh, n);
+  /* predict_stride > 1 scores every stride-th column only: the residual is
+   * a statistic, and the SGEMM with n_rows = 11 rows runs at ~20 GFLOP/s
+   * here (bench/recon.c), so the full product costs ~50 ms at `paper` */
+  cblas_sgemm(CblasRowMajor, CblasNoTrans, CblasNoTrans, n_rows, ns, s->d, 1.0f, a, s->d,
+              s->Vs, ns, 0.0f, yh, ns);
   double eps = s->eps;
   if (!(eps > 0))
     eps = btf_recon__eps(y, (size_t)n_rows * n, s->o.recon.floor_rel);
   double acc = 0;
   size_t cnt = 0;
-  for (size_t k = 0; k < (size_t)n_rows * n; k++) {
-    if (!isfinite(y[k]) || (mask && !mask[k]))
-      continue;
-    double e = ((double)yh[k] - y[k]) / (y[k] > eps ? y[k] : eps);
-    acc += e * e;
-    cnt++;
-  }
+  for (int i = 0; i < n_rows; i++)
+    for (int c = 0; c < ns; c++) {
+      size_t k = (size_t)i * n + (size_t)c * st;
+      if (!isfinite(y[k]) || (mask && !mask[k]))
+        continue;
+      double e = ((double)yh[(size_t)i * ns + c] - y[k]) / (y[k] > eps ? y[k] : eps);
+      acc += e * e;
+      cnt++;
+    }
   free(yh);
   *rel_rms = cnt ? sqrt(acc / cnt) : NAN;
   return 0;
@@ -253,6 +288,7 @@ static int cmp_mk(const void *x, const void *y)
 /* Plain solve from G, H into V (float32 d x n_tx). */
 static int solve_plain(btf_online_t *s, float *V, btf_recon_info_t *inf, btf_error_t *err)
 {
+  flush(s);
   const int d = s->d, n = s->n_tx;
   const double lam2 = s->lambda * s->lambda;
   double *G = malloc(sizeof(double) * (size_t)d * d);
@@ -320,6 +356,10 @@ int btf_online_preview(btf_online_t *s, float *V_out, btf_error_t *err)
   if (!s)
     return btf_error_set(err, BTF_EINVAL, "online: NULL");
   int rc = solve_plain(s, s->Vp, NULL, err);
+  if (!rc)
+    for (int k = 0; k < s->d; k++)
+      for (int c = 0; c < s->ns; c++)
+        s->Vs[(size_t)k * s->ns + c] = s->Vp[(size_t)k * s->n_tx + (size_t)c * s->stride];
   if (!rc && V_out)
     memcpy(V_out, s->Vp, sizeof(float) * (size_t)s->d * s->n_tx);
   return rc;

@@ -223,6 +223,9 @@ typedef struct btf_online_opts {
   btf_recon_opts_t recon;  /* weighting, floor, rcond for the final solve */
   int keep_frames;         /* keep rows and images (needed for RELATIVE) */
   int max_rows;            /* capacity hint for kept rows (0: grow) */
+  int predict_stride;      /* predict scores columns 0, k, 2k, ... (0/1: all) */
+  int flush_rows;          /* rows buffered before G, H are updated (one
+                              GEMM per flush; 0: 88 = 8 frames of 11) */
 } btf_online_opts_t;
 void btf_online_opts_default(btf_online_opts_t *o);
 /* sigma NULL: identity prior. lambda >= 0 (a negative lambda is BTF_EINVAL:
