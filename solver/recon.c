@@ -33,18 +33,74 @@
  *   RSS from the coefficients of Y on P plus its component outside range(P)
  *   (cost O(r) per grid point once P^T Y is known). Grid points with
  *   m - sum f_i < 1e-6 (interpolation, m <= rank) are skipped.
- *   RELATIVE, lambda < 0: BTF_RECON_LAMBDA_REL (below), the value the
- *   ablation picked; override by passing lambda >= 0.
+ *   RELATIVE, lambda < 0: BTF_RECON_LAMBDA_REL = 0.01 (below), the value the
+ *   ablation picked for multiplexed samples; override by passing lambda >= 0.
  *
  * Cost. PLAIN: SVD 4 m d^2 + P^T Y 2 m r n_tx + 2 d r n_tx. RELATIVE: per
  * column and pass m d^2 (dsyrk) + d^3/3, i.e. n_tx m d^2 per pass: fine at
  * `small` (768 x 550 x 128^2 = 7 Gflop), not at `paper` (see bench/recon.c).
  *
- * Ablation, `small` leather (basis trained on leather-00..10, d = 128, held
- * out leather-11, noise-free, random (rotation, pattern) samples, seed 1),
- * weighted projection = btf_project_weighted of the full held-out BTF.
- * Numbers: bench-recon ablation (mean relative error / log-RMSE):
- *   ABLATION_TABLE
+ * Priors (RELATIVE, optional, opts.prior): a Gaussian on the texel's
+ *   coefficient direction learnt from training projections (btf_recon_prior_fit:
+ *   mean and covariance of v_t/||v_t||), or the "shape" prior
+ *   (btf_recon_prior_fit_shape: precision U^T W^2 U of the class mean shape
+ *   over all rows). Both run as a second pass with c_j = ||v_j|| of the first.
+ * Non-negativity (RELATIVE, opts.nonneg_U = the basis U): after the solve,
+ *   rows l of U Sigma with predicted B^_lj < 0 enter an active set with
+ *   target 0 and weight gamma * median_i(w_i ||k_i||) / ||(U Sigma)_l|| (as
+ *   heavy as a typical measured row); re-solved, nonneg_iter passes (default
+ *   3), union of active sets. Cost per column and pass n_lv d (the
+ *   prediction) + n_active d^2. A soft constraint: B^ may keep small
+ *   negatives; clamp at 0 when materialising (bench-recon reports both).
+ *
+ * Ablation, `small` leather: basis from `btf train` on
+ * leather-00..10 (d = 128), held-out leather-11, noise-free, random distinct
+ * (rotation, pattern) samples; QR199 = cyclic quadratic-residue S-matrix of
+ * order 199 (100 LEDs on), single = one LED. Reference: the weighted
+ * projection of the full held-out BTF (btf_project_weighted), mean relative
+ * error 0.0308, log-RMSE 0.0334. Priors from the projections of training
+ * leathers 00,04,08 (00,02,04,06,08,10 for the Gaussian rows; 00 for
+ * Sigma relative). `bench-recon ablation` prints the table (lambda: the
+ * ridge; for prior rows the prior weight; gamma: non-negativity weight).
+ *
+ *  code   n_s variant                               mean_rel  log_rmse  x proj (mr / log)
+ *  QR199  12  plain Eq. 6, GCV                         31.7    0.467    1030 / 14.0
+ *  QR199  12  relative w=1/y, Sigma basis, l .01        8.06   0.188     262 / 5.6
+ *  QR199  25  plain Eq. 6, GCV                          8.83   0.241     287 / 7.2
+ *  QR199  25  relative, l .01                           4.99   0.150     162 / 4.5
+ *  QR199  50  plain Eq. 6, GCV (l 0.152)                4.73   0.158     153 / 4.7
+ *  QR199  50  plain, l = 1e-6 s_max                     5.05   0.170     164 / 5.1
+ *  QR199  50  plain, output clamped at 0                2.31   0.158      75 / 4.7
+ *  QR199  50  relative, Sigma basis, l .01              3.82   0.126     124 / 3.8
+ *  QR199  50  relative, Sigma basis, l .1               6.37   0.180     207 / 5.4
+ *  QR199  50  relative, Sigma relative, l .01           4.09   0.128     133 / 3.8
+ *  QR199  50  relative + 2 IRLS passes (Sigma rel, .1)  7.17   0.197     no gain over 7.14
+ *  QR199  50  relative + Gaussian prior .01             3.55   0.122     115 / 3.7
+ *  QR199  50  relative + shape prior .1                 4.73   0.152     154 / 4.6
+ *  QR199  50  relative, output clamped at 0             0.935  0.126      30 / 3.8
+ *  QR199  50  relative + non-negativity gamma 1         0.873  0.122      28 / 3.7
+ *  QR199  50  relative + non-negativity gamma 3         0.775  0.137      25 / 4.1
+ *  QR199  50  relative + non-negativity gamma 10        0.824  0.162      27 / 4.9
+ *  single 12  plain Eq. 6, GCV                         27.8    0.365     903 / 10.9
+ *  single 12  relative, Sigma basis, l .1               5.86   0.154     190 / 4.6
+ *  single 25  plain Eq. 6, GCV                         18.0    0.210     585 / 6.3
+ *  single 25  relative, Sigma basis, l .1               3.75   0.127     122 / 3.8
+ *  single 50  plain Eq. 6, GCV                         14.6    0.208     473 / 6.3
+ *  single 50  relative, Sigma basis, l .1               5.28   0.125     171 / 3.8
+ *  single 50  relative + Gaussian prior .1              4.36   0.118     142 / 3.5
+ *  single 50  relative l .01 + non-negativity 1         2.99   0.160      97 / 4.8
+ *  single 50  relative l .1 + non-negativity 3          2.11   0.115      68 / 3.4
+ * Reading: the relative weights cut log-RMSE by 20-60% at every n_s;
+ * 76-94% of the remaining squared relative error sat in entries with B^ < 0
+ * (bench column "neg share"), which the non-negativity passes remove (mean
+ * relative error /4.4 at n_s = 50, multiplexed). The priors and IRLS change
+ * little (kept as options, off by default). Targets (log-RMSE <= 2x, mean
+ * relative <= 10x the projection at n_s = 50) are NOT met: best multiplexed
+ * 3.7x / 28x. What is left is over-estimation in rows no sample constrains
+ * in the relative metric (dark, shadowed light/view pairs); that is a
+ * sampling question (selection in the relative metric) as much as a solver
+ * one. lambda matters (multiplexed best at .01, single at .1): choosing it
+ * on held-out frames is not done yet.
  */
 #include "solver/recon-private.h"
 
@@ -54,7 +110,7 @@
 #include <stdlib.h>
 #include <string.h>
 
-#define BTF_RECON_LAMBDA_REL 1e-3
+#define BTF_RECON_LAMBDA_REL 1e-2
 
 void btf_recon_opts_default(btf_recon_opts_t *o)
 {
@@ -764,7 +820,7 @@ int btf_recon_solve(const float *A, int m, int d, const float *Y, int n_tx,
         }
         double wscale = (o->nonneg_gamma > 0 ? o->nonneg_gamma : 1.0) * (nw ? wk[nw / 2] : 1);
         int n_act = 0;
-        int f = nonneg_passes(KU, kun, o->nonneg_n_lv, d, o->nonneg_iter > 0 ? o->nonneg_iter : 2,
+        int f = nonneg_passes(KU, kun, o->nonneg_n_lv, d, o->nonneg_iter > 0 ? o->nonneg_iter : 3,
                               wscale, G0, h0, act, pred, G, z, Wr, &n_act);
         if (f < 0)
           rc = btf_error_set(err, f, "recon: column %d: non-negativity pass failed", j);

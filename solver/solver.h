@@ -153,7 +153,7 @@ typedef struct btf_recon_opts {
   const float *nonneg_U; /* RELATIVE: the basis U (nonneg_n_lv x d); if set,
                            rows where U v < 0 are pulled to 0 (see recon.c) */
   int nonneg_n_lv;
-  int nonneg_iter;      /* active-set passes (default 2 when nonneg_U set) */
+  int nonneg_iter;      /* active-set passes (0: 3) */
   double nonneg_gamma;  /* weight of a negative row relative to a measured
                            one; <= 0 means 1 */
   const struct btf_recon_prior *prior; /* RELATIVE: Gaussian prior learnt in

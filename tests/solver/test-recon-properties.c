@@ -41,6 +41,57 @@ static void test_exact_in_span(void)
   free(A), free(Vt), free(Y), free(V);
 }
 
+/* Non-negativity passes: an in-span non-negative BTF stays exact (no row is
+ * active), and on out-of-span data the number of negative predicted entries
+ * over all L rows does not grow. */
+static void test_nonneg(void)
+{
+  const int L = 300, d = 10, n = 12, m = 40;
+  float *U = malloc(sizeof(float) * L * d), *Vt = malloc(sizeof(float) * d * n);
+  float *B = malloc(sizeof(float) * L * n), *V = malloc(sizeof(float) * d * n);
+  float *Bh = malloc(sizeof(float) * L * n);
+  float *A = malloc(sizeof(float) * m * d), *Y = malloc(sizeof(float) * m * n);
+  tr_seed(21);
+  tr_rows(L, d, U);
+  tr_coef(d, n, Vt);
+  tr_matmul(U, L, d, Vt, n, B);
+  int neg_truth = 0;
+  for (int k = 0; k < L * n; k++)
+    neg_truth += B[k] < 0;
+  CHECK(neg_truth == 0);
+  for (int i = 0; i < m; i++) {
+    memcpy(A + (size_t)i * d, U + (size_t)(i * 7) * d, sizeof(float) * d);
+    memcpy(Y + (size_t)i * n, B + (size_t)(i * 7) * n, sizeof(float) * n);
+  }
+  btf_recon_opts_t o;
+  btf_recon_opts_default(&o);
+  o.lambda = 0;
+  o.nonneg_U = U;
+  o.nonneg_n_lv = L;
+  CHECK(btf_recon_solve(A, m, d, Y, n, NULL, NULL, &o, V, NULL, NULL) == 0);
+  CHECK_MSG(tr_relerr_ff(V, Vt, (size_t)d * n) < 1e-5, "nonneg in-span %g",
+            tr_relerr_ff(V, Vt, (size_t)d * n));
+  /* out of span: multiplicative noise and dark rows; compare negatives */
+  for (int k = 0; k < L * n; k++)
+    B[k] = (float)(B[k] * exp(0.5 * tr_n()) - 8);
+  for (int i = 0; i < m; i++)
+    memcpy(Y + (size_t)i * n, B + (size_t)(i * 7) * n, sizeof(float) * n);
+  int neg[2];
+  for (int t = 0; t < 2; t++) {
+    o.nonneg_U = t ? U : NULL;
+    o.lambda = 1e-2;
+    CHECK(btf_recon_solve(A, m, d, Y, n, NULL, NULL, &o, V, NULL, NULL) == 0);
+    tr_matmul(U, L, d, V, n, Bh);
+    neg[t] = 0;
+    for (int k = 0; k < L * n; k++)
+      neg[t] += Bh[k] < 0;
+  }
+  fprintf(stderr, "negative entries: %d without, %d with non-negativity\n", neg[0], neg[1]);
+  CHECK(neg[1] <= neg[0]);
+  CHECK(neg[0] > 0); /* the case exercises the constraint */
+  free(U), free(Vt), free(B), free(V), free(Bh), free(A), free(Y);
+}
+
 static void test_against_reference(void)
 {
   const int d = 12, n = 10, m = 40;
@@ -190,6 +241,7 @@ int main(void)
 {
   test_exact_in_span();
   test_against_reference();
+  test_nonneg();
   test_error_falls();
   test_online_equals_batch();
   test_predict();
