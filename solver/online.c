@@ -24,9 +24,12 @@
  * the eigen fallback then keeps the result finite (rank-deficient column).
  *
  * Cost per frame (n_rows = n_cam = 11): H update 2 d n_rows n_tx flops
- * (DGEMM; 1.1 Gflop at `paper`), G update d^2 n_rows (DSYRK), the
- * prediction A_f V_preview 2 d n_rows n_tx (SGEMM). Preview: d^3 + 2 d^2 n_tx
- * (Cholesky solve) or 4 d^2 n_tx (eigen path). See bench/recon.c.
+ * (1.1 Gflop at `paper`), G update d^2 n_rows, the prediction A_f V_preview
+ * 2 d n_rows n_tx / predict_stride (SGEMM). A DGEMM with k = 11 is bound by
+ * streaming H (2 x 403 MB at `paper`: ~40-50 ms here), so rows are buffered
+ * (flush_rows, default 88 = 8 frames) and folded by one DGEMM per flush;
+ * preview and final flush first. Preview: d^3/3 + 2 d^2 n_tx (Cholesky
+ * solve) or 4 d^2 n_tx (eigen path). Measured in bench/recon.c.
  *
  * RELATIVE weighting needs the images (per-column weights from y): with
  * keep_frames the rows a (float32) and images are kept and the final solve
