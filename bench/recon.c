@@ -317,6 +317,7 @@ static int ablation(const char *basis, const char *held, char **train, int n_tra
           {"relative + non-negativity g=3", BTF_RECON_RELATIVE, 1e-2, 0, 6, 3},
           {"relative + non-negativity g=10", BTF_RECON_RELATIVE, 1e-2, 0, 6, 10},
           {"relative l=0.1 + non-neg g=3", BTF_RECON_RELATIVE, 1e-1, 0, 6, 3},
+          {"relative l=CV + non-neg g=1", BTF_RECON_RELATIVE, -1, 0, 6, 1},
           {"relative + shape prior", BTF_RECON_RELATIVE, 1e-2, 0, 5, 0.1},
           {"relative + shape prior", BTF_RECON_RELATIVE, 1e-2, 0, 5, 0.3},
           {"relative + shape prior", BTF_RECON_RELATIVE, 1e-2, 0, 5, 1},
@@ -342,6 +343,7 @@ static int ablation(const char *basis, const char *held, char **train, int n_tra
         o.weighting = var[v].w;
         o.irls_iter = var[v].irls;
         o.lambda = var[v].lam;
+        o.rows_per_sample = nc;
         const float *sg = var[v].prior == 0 || var[v].prior == 3 ? bs.sigma
                           : var[v].prior == 1 ? sig_rel : NULL;
         if (var[v].prior == 3) {

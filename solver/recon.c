@@ -33,8 +33,13 @@
  *   RSS from the coefficients of Y on P plus its component outside range(P)
  *   (cost O(r) per grid point once P^T Y is known). Grid points with
  *   m - sum f_i < 1e-6 (interpolation, m <= rank) are skipped.
- *   RELATIVE, lambda < 0: BTF_RECON_LAMBDA_REL = 0.01 (below), the value the
- *   ablation picked for multiplexed samples; override by passing lambda >= 0.
+ *   RELATIVE, lambda < 0: 4-fold cross-validation over samples (groups of
+ *   rows_per_sample rows, fold = group mod 4) on the grid 1e-3, 1e-2, 1e-1,
+ *   1: each fold is solved without its rows (no non-negativity passes, for
+ *   cost) and scored by the RMS relative residual (a_i v - y_i) / max(y_i,
+ *   eps) of the rows left out; the lambda with the lowest mean wins. With
+ *   fewer than 8 groups BTF_RECON_LAMBDA_REL = 0.01 is used. Override by
+ *   passing lambda >= 0.
  *
  * Cost. PLAIN: SVD 4 m d^2 + P^T Y 2 m r n_tx + 2 d r n_tx. RELATIVE: per
  * column and pass m d^2 (dsyrk) + d^3/3, i.e. n_tx m d^2 per pass: fine at
@@ -498,6 +503,72 @@ static int solve_column(const double *K, int m, int d, const double *w, const do
   return info == 0 ? 1 : BTF_ENUMERIC;
 }
 
+/* Held-out-sample choice of lambda for RELATIVE (see the file header). */
+static double choose_lambda_cv(const float *A, int m, int d, const float *Y, int n_tx,
+                               const uint8_t *mask, const float *sigma,
+                               const btf_recon_opts_t *o, double eps, btf_error_t *err)
+{
+  const int g = o->rows_per_sample > 0 ? o->rows_per_sample : 1;
+  const int n_groups = (m + g - 1) / g;
+  if (n_groups < 8)
+    return BTF_RECON_LAMBDA_REL;
+  static const double grid[4] = {1e-3, 1e-2, 1e-1, 1};
+  double score[4] = {0};
+  float *At = malloc(sizeof(float) * (size_t)m * d), *Yt = malloc(sizeof(float) * (size_t)m * n_tx);
+  uint8_t *Mt = malloc((size_t)m * n_tx);
+  float *Vf = malloc(sizeof(float) * (size_t)d * n_tx);
+  if (!At || !Yt || !Mt || !Vf) {
+    free(At), free(Yt), free(Mt), free(Vf);
+    return BTF_RECON_LAMBDA_REL;
+  }
+  btf_recon_opts_t oc = *o;
+  oc.nonneg_U = NULL;
+  oc.mask_nonfinite = 1;
+  for (int q = 0; q < 4; q++)
+    for (int fold = 0; fold < 4; fold++) {
+      int mt = 0;
+      for (int i = 0; i < m; i++)
+        if ((i / g) % 4 != fold) {
+          memcpy(At + (size_t)mt * d, A + (size_t)i * d, sizeof(float) * d);
+          memcpy(Yt + (size_t)mt * n_tx, Y + (size_t)i * n_tx, sizeof(float) * n_tx);
+          for (int j = 0; j < n_tx; j++)
+            Mt[(size_t)mt * n_tx + j] = mask ? mask[(size_t)i * n_tx + j] : 1;
+          mt++;
+        }
+      oc.lambda = grid[q];
+      if (btf_recon_solve(At, mt, d, Yt, n_tx, Mt, sigma, &oc, Vf, NULL, err)) {
+        score[q] = INFINITY;
+        continue;
+      }
+      double acc = 0;
+      size_t cnt = 0;
+      for (int i = 0; i < m; i++) {
+        if ((i / g) % 4 != fold)
+          continue;
+        for (int j = 0; j < n_tx; j++) {
+          size_t k = (size_t)i * n_tx + j;
+          if ((mask && !mask[k]) || !isfinite(Y[k]))
+            continue;
+          double p = 0;
+          for (int a = 0; a < d; a++)
+            p += (double)A[(size_t)i * d + a] * Vf[(size_t)a * n_tx + j];
+          double e = (p - Y[k]) / (Y[k] > eps ? Y[k] : eps);
+          acc += e * e;
+          cnt++;
+        }
+      }
+      score[q] += cnt ? sqrt(acc / cnt) / 4 : INFINITY;
+    }
+  int best = 1;
+  for (int q = 0; q < 4; q++)
+    if (score[q] < score[best])
+      best = q;
+  BTF_DBG("recon", "cv lambda: %g %g %g %g -> %g", score[0], score[1], score[2], score[3],
+          grid[best]);
+  free(At), free(Yt), free(Mt), free(Vf);
+  return grid[best];
+}
+
 int btf_recon_solve(const float *A, int m, int d, const float *Y, int n_tx,
                     const uint8_t *mask, const float *sigma, const btf_recon_opts_t *o,
                     float *V, btf_recon_info_t *info, btf_error_t *err)
@@ -636,7 +707,8 @@ int btf_recon_solve(const float *A, int m, int d, const float *Y, int n_tx,
                 0.0, Z, n_tx);
     free(C);
   } else {
-    inf->lambda = o->lambda >= 0 ? o->lambda : BTF_RECON_LAMBDA_REL;
+    inf->lambda = o->lambda >= 0 ? o->lambda
+                                 : choose_lambda_cv(A, m, d, Y, n_tx, M, sigma, o, eps, NULL);
   }
 
   /* per-column systems: every column (RELATIVE) or the masked ones (PLAIN) */

@@ -142,12 +142,15 @@ void btf_logbasis_free(btf_logbasis_t *lb);
 enum btf_recon_weighting { BTF_RECON_PLAIN = 0, BTF_RECON_RELATIVE = 1 };
 typedef struct btf_recon_opts {
   int weighting;        /* BTF_RECON_PLAIN (Eq. 6) or BTF_RECON_RELATIVE */
-  double lambda;        /* >= 0: fixed; < 0: chosen (GCV for PLAIN, see recon.c) */
+  double lambda;        /* >= 0: fixed; < 0: chosen (GCV for PLAIN, held-out
+                           samples for RELATIVE; see recon.c) */
   int irls_iter;        /* RELATIVE: reweighting passes with w = 1/max(A v, eps) */
   double floor_rel;     /* eps = floor_rel * median(Y); <= 0 means 1e-3 */
   double rcond;         /* singular values of A Sigma below rcond * s_max are
                            dropped (minimum-norm limit); <= 0 means 1e-12 */
   int mask_nonfinite;   /* 0: NaN/Inf in Y is BTF_ENUMERIC; 1: masked */
+  int rows_per_sample;  /* RELATIVE, lambda < 0: rows of one sample (n_cam),
+                           held out together by the cross-validation; 0: 1 */
   int nonneg_weights;   /* RELATIVE: weight from the measured y (1) or 1 (0)
                            in the first pass; default 1 */
   const float *nonneg_U; /* RELATIVE: the basis U (nonneg_n_lv x d); if set,

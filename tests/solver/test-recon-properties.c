@@ -92,6 +92,36 @@ static void test_nonneg(void)
   free(U), free(Vt), free(B), free(V), free(Bh), free(A), free(Y);
 }
 
+/* Held-out-sample lambda (RELATIVE, lambda < 0): noise-free in-span data
+ * pick the smallest grid value (no bias wanted); heavy noise with few rows
+ * picks a larger one. */
+static void test_cv_lambda(void)
+{
+  const int d = 12, n = 16, m = 48;
+  float *A = malloc(sizeof(float) * m * d), *Vt = malloc(sizeof(float) * d * n);
+  float *Y = malloc(sizeof(float) * m * n), *V = malloc(sizeof(float) * d * n);
+  float sig[12];
+  tr_seed(31);
+  tr_rows(m, d, A);
+  tr_coef(d, n, Vt);
+  tr_matmul(A, m, d, Vt, n, Y);
+  for (int k = 0; k < d; k++)
+    sig[k] = (float)(10.0 / (1 + k * k));
+  btf_recon_opts_t o;
+  btf_recon_opts_default(&o);
+  o.rows_per_sample = 3;
+  btf_recon_info_t inf;
+  CHECK(btf_recon_solve(A, m, d, Y, n, NULL, sig, &o, V, &inf, NULL) == 0);
+  CHECK_MSG(inf.lambda == 1e-3, "noise-free cv lambda %g", inf.lambda);
+  double l0 = inf.lambda;
+  for (int k = 0; k < m * n; k++)
+    Y[k] *= (float)exp(0.7 * tr_n());
+  CHECK(btf_recon_solve(A, 24, d, Y, n, NULL, sig, &o, V, &inf, NULL) == 0); /* 8 groups */
+  fprintf(stderr, "cv lambda: noise-free %g, noisy %g\n", l0, inf.lambda);
+  CHECK(inf.lambda > l0);
+  free(A), free(Vt), free(Y), free(V);
+}
+
 static void test_against_reference(void)
 {
   const int d = 12, n = 10, m = 40;
@@ -242,6 +272,7 @@ int main(void)
   test_exact_in_span();
   test_against_reference();
   test_nonneg();
+  test_cv_lambda();
   test_error_falls();
   test_online_equals_batch();
   test_predict();
