@@ -86,6 +86,7 @@
  *  QR199  50  relative + non-negativity gamma 1         0.873  0.122      28 / 3.7
  *  QR199  50  relative + non-negativity gamma 3         0.775  0.137      25 / 4.1
  *  QR199  50  relative + non-negativity gamma 10        0.824  0.162      27 / 4.9
+ *  QR199  50  relative, CV lambda (-> .001) + nonneg 1  1.26   0.174      41 / 5.2
  *  single 12  plain Eq. 6, GCV                         27.8    0.365     903 / 10.9
  *  single 12  relative, Sigma basis, l .1               5.86   0.154     190 / 4.6
  *  single 25  plain Eq. 6, GCV                         18.0    0.210     585 / 6.3
@@ -95,6 +96,7 @@
  *  single 50  relative + Gaussian prior .1              4.36   0.118     142 / 3.5
  *  single 50  relative l .01 + non-negativity 1         2.99   0.160      97 / 4.8
  *  single 50  relative l .1 + non-negativity 3          2.11   0.115      68 / 3.4
+ *  single 50  relative, CV lambda (-> .1) + nonneg 1     2.50   0.114      81 / 3.4
  * Reading: the relative weights cut log-RMSE by 20-60% at every n_s;
  * 76-94% of the remaining squared relative error sat in entries with B^ < 0
  * (bench column "neg share"), which the non-negativity passes remove (mean
@@ -104,8 +106,12 @@
  * 3.7x / 28x. What is left is over-estimation in rows no sample constrains
  * in the relative metric (dark, shadowed light/view pairs); that is a
  * sampling question (selection in the relative metric) as much as a solver
- * one. lambda matters (multiplexed best at .01, single at .1): choosing it
- * on held-out frames is not done yet.
+ * one. lambda matters (multiplexed best at .01, single at .1). The
+ * held-out-sample rule finds .1 for single-LED samples but .001 for
+ * multiplexed ones: a multiplexed residual is a sum dominated by bright
+ * entries and cannot see the dark rows that decide the relative error, so
+ * for multiplexed codes pass lambda = 0.01 (BTF_RECON_LAMBDA_REL) until a
+ * better rule exists.
  */
 #include "solver/recon-private.h"
 
