@@ -14,21 +14,21 @@
  *     TRAIN (a training BTF) gives the relative prior (recon.c).
  * Built by default, never run by meson test.
  *
- * Measured (latency, `paper` size, 24 frames, this 2-vCPU machine while
- * other builds and tests ran: load average ~5, DGEMM ran at 16-25 GFLOP/s
- * instead of ECOSYSTEM's 72):
- *   unbuffered (one DGEMM per frame, k = 11): add 52 ms + full predict 52 ms
- *     = 103 ms per frame: missed;
- *   buffered 8 frames + predict on every 8th column: add 54 ms amortised
- *     (a 917 ms flush every 8 frames: 8.9 Gflop at ~10 GFLOP/s under load),
- *     predict 12 ms: 66 ms per frame: missed under that load. Arithmetic
- *     unloaded: 8.9 Gflop / 72 GFLOP/s = 124 ms per flush = 15 ms per
- *     frame, predict 0.14 Gflop ~ 2-4 ms: ~20 ms per frame, inside 50 ms,
- *     which needs confirming on a quiet machine.
- *   per-column weighted Grams: 11.5 Mflop per column per frame, 17-88 s per
- *     frame at 49152 columns and 206 GB of Grams: not viable; relative
- *     weights are applied at the final solve on kept frames (recon.c).
- *   preview solve: 4.8-10 s (103 Gflop), off the per-frame path.
+ * Measured (latency, `paper` size, this 2-vCPU machine, one BLAS thread):
+ *   unbuffered (one DGEMM per frame, k = 11, bound by streaming H) + full
+ *     prediction: add 52 ms + predict 52 ms = 103 ms per frame (load ~5,
+ *     other builds running): missed;
+ *   buffered 8 frames + prediction on every 8th column (the defaults the
+ *     bench uses): at load ~1.3, add 35.4 ms amortised (a 610 ms flush of 88
+ *     rows = 8.9 Gflop every 8th frame; 49 ms for the unbuffered k = 11
+ *     DGEMM), predict 6.9 ms: 42.3 ms per frame, target 50 ms met; at load
+ *     ~5 the same took 66 ms. The flush is a latency spike: a daemon runs
+ *     add_frame off the camera threads (DESIGN §1 one owner per state).
+ *   per-column weighted Grams: 11.5 Mflop per column per frame at 32
+ *     GFLOP/s -> 17.7 s per frame for 49152 columns and 206 GB of Grams: not
+ *     viable; relative weights are applied at the final solve on kept
+ *     frames (recon.c), texel block by block.
+ *   preview solve: 5.0 s (103 Gflop), off the per-frame path.
  */
 #include "solver/solver.h"
 
