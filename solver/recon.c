@@ -97,6 +97,10 @@
  *  single 50  relative l .01 + non-negativity 1         2.99   0.160      97 / 4.8
  *  single 50  relative l .1 + non-negativity 3          2.11   0.115      68 / 3.4
  *  single 50  relative, CV lambda (-> .1) + nonneg 1     2.50   0.114      81 / 3.4
+ * Trend over n_s (relative + non-negativity; QR199 at lambda .01, gamma 1;
+ * single at lambda .1, gamma 3), mean_rel / log-RMSE:
+ *   QR199  n_s 12: 1.96 / 0.195   25: 1.35 / 0.149   50: 0.873 / 0.122
+ *   single n_s 12: 4.74 / 0.149   25: 2.33 / 0.118   50: 2.11  / 0.115
  * Reading: the relative weights cut log-RMSE by 20-60% at every n_s;
  * 76-94% of the remaining squared relative error sat in entries with B^ < 0
  * (bench column "neg share"), which the non-negativity passes remove (mean
