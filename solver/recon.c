@@ -87,6 +87,7 @@
  *  QR199  50  relative + non-negativity gamma 3         0.775  0.137      25 / 4.1
  *  QR199  50  relative + non-negativity gamma 10        0.824  0.162      27 / 4.9
  *  QR199  50  relative, CV lambda (-> .001) + nonneg 1  1.26   0.174      41 / 5.2
+ *  QR199  50  relative + Gaussian .01 + nonneg 1        1.24   0.142      40 / 4.2
  *  single 12  plain Eq. 6, GCV                         27.8    0.365     903 / 10.9
  *  single 12  relative, Sigma basis, l .1               5.86   0.154     190 / 4.6
  *  single 25  plain Eq. 6, GCV                         18.0    0.210     585 / 6.3
