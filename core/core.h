@@ -177,6 +177,13 @@ static inline float *btf_data_view(btf_data_t *b, int rot, int cam) {
   return b->m + (size_t)btf_rig_lv(&b->rig, rot, cam, 0) * b->n_tx;
 }
 
+/* k-th smallest of a[0..n) (0-based), reordering a; n >= 1, all finite.
+ * Median-of-three quickselect: runs of equal keys (zeros in dark rows)
+ * stay O(n). btf_median_inplace_f averages the two middle values for even
+ * n; NaN for n = 0. */
+float btf_kth_f(float *a, size_t n, size_t k);
+double btf_median_inplace_f(float *a, size_t n);
+
 /* 64-byte aligned allocation (for BLAS); free with btf_free. NULL on failure. */
 void *btf_alloc(size_t bytes);
 void *btf_calloc(size_t n, size_t size);

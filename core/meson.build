@@ -1,5 +1,5 @@
 core_lib = static_library('btfcore',
-  'error.c', 'log.c', 'progress.c', 'rig.c', 'data.c',
+  'error.c', 'log.c', 'progress.c', 'rig.c', 'data.c', 'select.c',
   'exrio.c', 'store.c', 'factor.c', 'import-utia.c', 'hdr.c',
   include_directories : top_inc,
   dependencies : [openexr_dep, jansson_dep, m_dep, thread_dep])

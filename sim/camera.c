@@ -241,32 +241,6 @@ int btf_cam_plan_bracket(const btf_cam_model_t *c, double radiance_max, double r
   return 0;
 }
 
-/* k-th smallest of a[0..n) (Hoare quickselect, middle pivot; reorders a). */
-static float select_k(float *a, size_t n, size_t k)
-{
-  size_t lo = 0, hi = n - 1;
-  while (lo < hi) {
-    float piv = a[lo + (hi - lo) / 2];
-    size_t i = lo, j = hi;
-    while (i <= j) {
-      while (a[i] < piv) i++;
-      while (a[j] > piv) j--;
-      if (i <= j) {
-        float t = a[i];
-        a[i] = a[j];
-        a[j] = t;
-        i++;
-        if (j == 0) break;
-        j--;
-      }
-    }
-    if (k <= j) hi = j;
-    else if (k >= i) lo = i;
-    else break;
-  }
-  return a[k];
-}
-
 int btf_cam_brightness(const float *v, size_t n, double low_frac, double *max_out,
                        double *low_out, btf_error_t *err)
 {
@@ -287,7 +261,7 @@ int btf_cam_brightness(const float *v, size_t n, double low_frac, double *max_ou
     mx = fmax(mx, x);
   }
   size_t k = (size_t)floor(low_frac * (double)(n - 1));
-  double lo = select_k(a, n, k);
+  double lo = btf_kth_f(a, n, k);
   free(a);
   if (!(mx > 0)) return btf_error_set(err, BTF_EINVAL, "brightness: no positive value");
   *max_out = mx;

@@ -117,46 +117,6 @@ static float radix_kth(int n_mat, const float *const *D, size_t n_each, uint64_t
   return fkey_inv(hi << 16 | lo);
 }
 
-/* k-th smallest of a[0..n), reordering a (same scheme as metrics.c). */
-static float select_kth(float *a, size_t n, size_t k)
-{
-  size_t lo = 0, hi = n - 1;
-  float t;
-#define SWAP(i, j) (t = a[i], a[i] = a[j], a[j] = t)
-  while (hi > lo + 1) {
-    size_t mid = lo + (hi - lo) / 2;
-    SWAP(mid, lo + 1);
-    if (a[lo] > a[hi]) SWAP(lo, hi);
-    if (a[lo + 1] > a[hi]) SWAP(lo + 1, hi);
-    if (a[lo] > a[lo + 1]) SWAP(lo, lo + 1);
-    size_t i = lo + 1, j = hi;
-    float pivot = a[lo + 1];
-    for (;;) {
-      do i++; while (a[i] < pivot);
-      do j--; while (a[j] > pivot);
-      if (j < i) break;
-      SWAP(i, j);
-    }
-    a[lo + 1] = a[j];
-    a[j] = pivot;
-    if (j >= k) hi = j - 1;
-    if (j <= k) lo = i;
-  }
-  if (hi == lo + 1 && a[hi] < a[lo]) SWAP(lo, hi);
-#undef SWAP
-  return a[k];
-}
-
-static double median_inplace(float *a, size_t n)
-{
-  size_t k = n / 2;
-  double hi = select_kth(a, n, k);
-  if (n % 2) return hi;
-  float lo = a[0];
-  for (size_t i = 1; i < k; i++)
-    if (a[i] > lo) lo = a[i];
-  return 0.5 * ((double)lo + hi);
-}
 
 static inline double logmap(float x, double eps, double lref)
 {
@@ -238,7 +198,7 @@ int btf_logbasis_train(int n_mat, const float *const *D, int n_lv, int n_tx, int
   for (int i = 0; i < n_lv; i++) {
     for (int m = 0; m < n_mat; m++)
       memcpy(row + (size_t)m * n_tx, D[m] + (size_t)i * n_tx, (size_t)n_tx * sizeof *row);
-    double r = median_inplace(row, (size_t)N);
+    double r = btf_median_inplace_f(row, (size_t)N);
     out->ref[i] = r > 0 ? (float)r : 0.0f;
     lref[i] = log((double)out->ref[i] + eps);
   }

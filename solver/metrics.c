@@ -51,57 +51,6 @@
 
 /* ---- selection ----------------------------------------------------------- */
 
-/* k-th smallest (0-based) of a[0..n), reordering a. Hoare partition with a
- * median-of-three pivot: equal keys split evenly, so runs of identical
- * values (zeros in dark BTF rows) stay O(n). */
-static float select_kth(float *a, size_t n, size_t k)
-{
-  size_t lo = 0, hi = n - 1;
-  while (hi > lo + 1) {
-    size_t mid = lo + (hi - lo) / 2;
-    float t;
-#define SWAP(i, j) (t = a[i], a[i] = a[j], a[j] = t)
-    SWAP(mid, lo + 1);
-    if (a[lo] > a[hi]) SWAP(lo, hi);
-    if (a[lo + 1] > a[hi]) SWAP(lo + 1, hi);
-    if (a[lo] > a[lo + 1]) SWAP(lo, lo + 1);
-    /* now a[lo] <= a[lo+1] = pivot <= a[hi]: both ends are sentinels */
-    size_t i = lo + 1, j = hi;
-    float pivot = a[lo + 1];
-    for (;;) {
-      do i++; while (a[i] < pivot);
-      do j--; while (a[j] > pivot);
-      if (j < i) break;
-      SWAP(i, j);
-    }
-    a[lo + 1] = a[j];
-    a[j] = pivot;
-    if (j >= k) hi = j - 1;
-    if (j <= k) lo = i;
-#undef SWAP
-  }
-  if (hi == lo + 1 && a[hi] < a[lo]) {
-    float t = a[lo];
-    a[lo] = a[hi];
-    a[hi] = t;
-  }
-  return a[k];
-}
-
-/* Median of a[0..n) (all finite), reordering a. */
-static double median_inplace(float *a, size_t n)
-{
-  if (n == 0) return NAN;
-  size_t k = n / 2;
-  double hi = select_kth(a, n, k);
-  if (n % 2) return hi;
-  /* After selection a[0..k) <= a[k]: the lower middle is their maximum. */
-  float lo = a[0];
-  for (size_t i = 1; i < k; i++)
-    if (a[i] > lo) lo = a[i];
-  return 0.5 * ((double)lo + hi);
-}
-
 double btf_median_f(const float *x, size_t n)
 {
   if (!x || n == 0) return NAN;
@@ -110,7 +59,7 @@ double btf_median_f(const float *x, size_t n)
   size_t m = 0;
   for (size_t i = 0; i < n; i++)
     if (isfinite(x[i])) a[m++] = x[i];
-  double med = median_inplace(a, m);
+  double med = btf_median_inplace_f(a, m);
   free(a);
   return med;
 }
@@ -218,7 +167,7 @@ int btf_metrics_compute(const float *x, const float *xh, size_t n, btf_metrics_t
   size_t nf = 0;
   for (size_t i = 0; i < n; i++)
     if (isfinite(x[i])) buf[nf++] = x[i];
-  double med = median_inplace(buf, nf);
+  double med = btf_median_inplace_f(buf, nf);
   if (!(med > 0) || !isfinite(med)) {
     free(buf);
     return BTF_EINVAL;
@@ -226,7 +175,7 @@ int btf_metrics_compute(const float *x, const float *xh, size_t n, btf_metrics_t
   struct sums s = {.eps = 1e-3 * med, .tm_scale = 1 / (4 * med)};
   size_t n_rel = 0;
   accumulate(&s, x, xh, n, buf, &n_rel, NULL, 0, 0);
-  double mr = median_inplace(buf, n_rel);
+  double mr = btf_median_inplace_f(buf, n_rel);
   free(buf);
   finish_sums(&s, med, mr, m);
   return 0;

@@ -147,28 +147,6 @@ void btf_wlra_result_free(btf_wlra_result_t *r)
 }
 
 /* ---- median ------------------------------------------------------------- */
-static float qselect(float *a, size_t n, size_t k)
-{
-  size_t lo = 0, hi = n - 1;
-  while (lo < hi) {
-    float piv = a[lo + (hi - lo) / 2];
-    size_t i = lo, j = hi;
-    while (i <= j) {
-      while (a[i] < piv) i++;
-      while (a[j] > piv) j--;
-      if (i <= j) {
-        float t = a[i]; a[i] = a[j]; a[j] = t;
-        i++;
-        if (j == 0) break;
-        j--;
-      }
-    }
-    if (k <= j) hi = j;
-    else if (k >= i) lo = i;
-    else return a[k];
-  }
-  return a[k];
-}
 
 double btf_wlra__median(const float *x, size_t n)
 {
@@ -184,7 +162,7 @@ double btf_wlra__median(const float *x, size_t n)
       buf[k++] = x[i];
   double med = NAN;
   if (k) {
-    float hiv = qselect(buf, k, k / 2);
+    float hiv = btf_kth_f(buf, k, k / 2);
     if (k % 2) {
       med = hiv;
     } else {
