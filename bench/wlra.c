@@ -1,9 +1,10 @@
 /* bench/wlra.c — reference vs fast relative-L2 WLRA at the `small` size.
  *
- * Data: synthetic HDR low-rank + noise of the small preset's shape
- * (n_lv 26136, n_tx 768, c 32): D = diag(10^(4(u-1/2))) P Q o (1 + 0.02 N),
- * P, Q >= 0 of rank 48, so c = 32 is an approximation (objective > 0) over
- * four decades of row brightness. Same data, same BLAS threads for both.
+ * Data: --btf NAME.btf.d (e.g. a leather from `btf synth`), or by default
+ * synthetic HDR low-rank + noise of the small preset's shape (n_lv 26136,
+ * n_tx 768, c 32): D = diag(10^(4(u-1/2))) P Q o (1 + 0.02 N), P, Q >= 0 of
+ * rank 48, so c = 32 is an approximation (objective > 0) over four decades
+ * of row brightness. Same data, same BLAS threads for both.
  *
  * Prints: SGEMM peak measured here (median of 5, square 2048 and the
  * solver's block shape), reference time for max_iter = 15 sweeps and its
@@ -11,7 +12,7 @@
  * the ratio; GFLOP/s of a fast sweep (its GEMM flops over its wall time,
  * median of sweeps) against the peak; peak RSS (getrusage) beside the
  * formula; and paper-scale arithmetic scaled from the measured sweep.
- *   bench-wlra [--quick] [--ref-iters N] [--reps N] [--ntx N] [--threads N]
+ *   bench-wlra [--quick] [--ref-iters N] [--reps N] [--ntx N] [--threads N] [--btf NAME.btf.d]
  * BLAS threads default to 1 for both methods: the 2 vCPUs share one core's
  * vector units (ECOSYSTEM.md), and a second OpenBLAS thread only spins in
  * sched_yield around the many small calls (measured: 16% of the fast run).
@@ -78,6 +79,27 @@ static void read_trace(FILE *f, trace_t *tr)
   }
 }
 
+/* The default data: HDR low rank plus 2% noise, D = diag(10^(4(u-1/2))) P Q,
+ * P, Q >= 0 of rank r. */
+static float *synth_data(int m, int n, int r)
+{
+  float *P = btf_alloc(sizeof(float) * (size_t)m * r), *Q = btf_alloc(sizeof(float) * (size_t)r * n);
+  float *D = btf_alloc(sizeof(float) * (size_t)m * n);
+  for (size_t i = 0; i < (size_t)m * r; i++) P[i] = (float)u01();
+  for (size_t i = 0; i < (size_t)r * n; i++) Q[i] = (float)(u01() * u01() * u01());
+  cblas_sgemm(CblasRowMajor, CblasNoTrans, CblasNoTrans, m, n, r, 1, P, r, Q, n, 0, D, n);
+  for (int i = 0; i < m; i++) {
+    float s = (float)pow(10.0, 4.0 * (u01() - 0.5));
+    for (int j = 0; j < n; j++) {
+      double e = 1 + 0.02 * sqrt(-2 * log(u01())) * cos(6.283185307179586 * u01());
+      D[(size_t)i * n + j] *= s * (float)e;
+    }
+  }
+  btf_free(P);
+  btf_free(Q);
+  return D;
+}
+
 int main(int argc, char **argv)
 {
   int m = 26136, n = 768, c = 32, r = 48, ref_iters = 15, reps = 3, quick = 0, threads = 1;
@@ -120,20 +142,7 @@ int main(int argc, char **argv)
     D = stored.m;
     printf("data: %s (%d x %d)\n", btf_dir, m, n);
   } else {
-  float *P = btf_alloc(sizeof(float) * (size_t)m * r), *Q = btf_alloc(sizeof(float) * (size_t)r * n);
-  D = btf_alloc(sizeof(float) * (size_t)m * n);
-  for (size_t i = 0; i < (size_t)m * r; i++) P[i] = (float)u01();
-  for (size_t i = 0; i < (size_t)r * n; i++) Q[i] = (float)(u01() * u01() * u01());
-  cblas_sgemm(CblasRowMajor, CblasNoTrans, CblasNoTrans, m, n, r, 1, P, r, Q, n, 0, D, n);
-  for (int i = 0; i < m; i++) {
-    float s = (float)pow(10.0, 4.0 * (u01() - 0.5));
-    for (int j = 0; j < n; j++) {
-      double e = 1 + 0.02 * sqrt(-2 * log(u01())) * cos(6.283185307179586 * u01());
-      D[(size_t)i * n + j] *= s * (float)e;
-    }
-  }
-  btf_free(P);
-  btf_free(Q);
+    D = synth_data(m, n, r);
   }
   float dmin = INFINITY, dmax = 0;
   for (size_t k = 0; k < (size_t)m * n; k++) {
