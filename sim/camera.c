@@ -16,41 +16,20 @@
  * (model, radiance, exposure, rng state); pixels are drawn in index order.
  */
 #include "sim/sim.h"
+#include "sim/sim-private.h"
 
 #include <math.h>
 #include <stdlib.h>
 #include <string.h>
 
-static inline uint64_t splitmix(uint64_t *s)
-{
-  uint64_t z = (*s += 0x9e3779b97f4a7c15ULL);
-  z = (z ^ (z >> 30)) * 0xbf58476d1ce4e5b9ULL;
-  z = (z ^ (z >> 27)) * 0x94d049bb133111ebULL;
-  return z ^ (z >> 31);
-}
-
-static inline uint64_t rotl(uint64_t x, int k) { return (x << k) | (x >> (64 - k)); }
-
 void btf_sim_rng_seed(btf_sim_rng_t *r, uint64_t seed)
 {
-  uint64_t s = seed;
-  for (int i = 0; i < 4; i++) r->s[i] = splitmix(&s);
+  btf_sim__xoshiro_seed(r->s, seed);
   r->has_spare = 0;
   r->spare = 0;
 }
 
-double btf_sim_rng_u01(btf_sim_rng_t *r)
-{
-  uint64_t *s = r->s;
-  uint64_t out = rotl(s[1] * 5, 7) * 9, t = s[1] << 17;
-  s[2] ^= s[0];
-  s[3] ^= s[1];
-  s[1] ^= s[2];
-  s[0] ^= s[3];
-  s[2] ^= t;
-  s[3] = rotl(s[3], 45);
-  return (out >> 11) * 0x1.0p-53;
-}
+double btf_sim_rng_u01(btf_sim_rng_t *r) { return btf_sim__xoshiro_u01(r->s); }
 
 double btf_sim_rng_normal(btf_sim_rng_t *r)
 {

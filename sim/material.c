@@ -56,17 +56,16 @@ uint64_t btf_sim_sample_seed(const char *cls, uint64_t db_seed, int k)
   return btf_sim__mix(btf_sim__mix(db_seed ^ btf_sim__fnv(cls)) + (uint64_t)k);
 }
 
-void btf_sim__rng_seed(btf_sim__rng_t *r, uint64_t seed)
+void btf_sim__xoshiro_seed(uint64_t s[4], uint64_t seed)
 {
-  uint64_t s = seed;
-  for (int i = 0; i < 4; i++) r->s[i] = btf_sim__splitmix(&s);
+  uint64_t x = seed;
+  for (int i = 0; i < 4; i++) s[i] = btf_sim__splitmix(&x);
 }
 
 static inline uint64_t rotl(uint64_t x, int k) { return (x << k) | (x >> (64 - k)); }
 
-double btf_sim__rng_u01(btf_sim__rng_t *r)
+double btf_sim__xoshiro_u01(uint64_t s[4])
 {
-  uint64_t *s = r->s;
   uint64_t out = rotl(s[1] * 5, 7) * 9, t = s[1] << 17;
   s[2] ^= s[0];
   s[3] ^= s[1];

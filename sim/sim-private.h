@@ -34,9 +34,16 @@ static inline double btf_sim__hash01(uint64_t seed, int64_t i, int64_t j, uint64
   return (h >> 11) * 0x1.0p-53;
 }
 
+/* xoshiro256** on a bare state, seeded through splitmix64: the one
+ * generator behind the material draws and the camera noise. */
+void btf_sim__xoshiro_seed(uint64_t s[4], uint64_t seed);
+double btf_sim__xoshiro_u01(uint64_t s[4]);
 typedef struct btf_sim__rng { uint64_t s[4]; } btf_sim__rng_t;
-void btf_sim__rng_seed(btf_sim__rng_t *r, uint64_t seed);
-double btf_sim__rng_u01(btf_sim__rng_t *r);
+static inline void btf_sim__rng_seed(btf_sim__rng_t *r, uint64_t seed)
+{
+  btf_sim__xoshiro_seed(r->s, seed);
+}
+static inline double btf_sim__rng_u01(btf_sim__rng_t *r) { return btf_sim__xoshiro_u01(r->s); }
 static inline double btf_sim__rng_uni(btf_sim__rng_t *r, double a, double b)
 {
   return a + (b - a) * btf_sim__rng_u01(r);
