@@ -154,13 +154,13 @@ double btf_recon__eps(const float *Y, size_t n, double floor_rel)
   return mx > 0 ? floor_rel * mx : 1.0;
 }
 
-int btf_recon__sym_solve(double *G, int d, double lam2, double *h, int nrhs,
-                         double rcond_eig)
+/* F (d x d, full symmetric) += lam2 I, then Cholesky with a condition
+ * check: on success (rcond >= 1e-12) solves F x = h in place for nrhs
+ * right-hand sides and returns 0; returns 1 (F destroyed, h untouched)
+ * when the system is too ill-conditioned for normal equations, so the
+ * caller falls back to a method that does not square the condition. */
+static int chol_ridge_solve(double *F, int d, double lam2, double *h, int nrhs)
 {
-  double *F = malloc(sizeof(double) * (size_t)d * d);
-  if (!F)
-    return BTF_ENOMEM;
-  memcpy(F, G, sizeof(double) * (size_t)d * d);
   double anorm = 0;
   for (int a = 0; a < d; a++) {
     F[(size_t)a * d + a] += lam2;
@@ -174,8 +174,20 @@ int btf_recon__sym_solve(double *G, int d, double lam2, double *h, int nrhs,
   int info = LAPACKE_dpotrf(LAPACK_ROW_MAJOR, 'U', d, F, d);
   if (info == 0)
     info = LAPACKE_dpocon(LAPACK_ROW_MAJOR, 'U', d, F, d, anorm, &rc);
-  if (info == 0 && rc >= 1e-12) {
-    LAPACKE_dpotrs(LAPACK_ROW_MAJOR, 'U', d, nrhs, F, d, h, nrhs);
+  if (info != 0 || rc < 1e-12)
+    return 1;
+  LAPACKE_dpotrs(LAPACK_ROW_MAJOR, 'U', d, nrhs, F, d, h, nrhs);
+  return 0;
+}
+
+int btf_recon__sym_solve(double *G, int d, double lam2, double *h, int nrhs,
+                         double rcond_eig)
+{
+  double *F = malloc(sizeof(double) * (size_t)d * d);
+  if (!F)
+    return BTF_ENOMEM;
+  memcpy(F, G, sizeof(double) * (size_t)d * d);
+  if (chol_ridge_solve(F, d, lam2, h, nrhs) == 0) {
     free(F);
     return 0;
   }
@@ -470,23 +482,8 @@ static int solve_column(const double *K, int m, int d, const double *w, const do
   for (int a = 0; a < d; a++)
     for (int b = 0; b < a; b++)
       G[(size_t)a * d + b] = G[(size_t)b * d + a];
-  double anorm = 0;
-  for (int a = 0; a < d; a++) {
-    G[(size_t)a * d + a] += lam2;
-    double cs = 0;
-    for (int b = 0; b < d; b++)
-      cs += fabs(G[(size_t)a * d + b]);
-    if (cs > anorm)
-      anorm = cs;
-  }
-  double rc = 0;
-  int info = LAPACKE_dpotrf(LAPACK_ROW_MAJOR, 'U', d, G, d);
-  if (info == 0)
-    info = LAPACKE_dpocon(LAPACK_ROW_MAJOR, 'U', d, G, d, anorm, &rc);
-  if (info == 0 && rc >= 1e-12) {
-    LAPACKE_dpotrs(LAPACK_ROW_MAJOR, 'U', d, 1, G, d, z, 1);
+  if (chol_ridge_solve(G, d, lam2, z, 1) == 0)
     return 0;
-  }
   /* fallback: least squares on the stacked [WK; sqrt(lam2) I], no squaring */
   int ms = mu + (lam2 > 0 ? d : 0);
   int ld = ms > d ? ms : d;
@@ -507,7 +504,7 @@ static int solve_column(const double *K, int m, int d, const double *w, const do
     if (w[i] != 0)
       rhs[r++] = w[i] * y[i];
   lapack_int rank;
-  info = LAPACKE_dgelsd(LAPACK_ROW_MAJOR, ms, d, 1, S, d, rhs, 1, sv, rcond, &rank);
+  int info = LAPACKE_dgelsd(LAPACK_ROW_MAJOR, ms, d, 1, S, d, rhs, 1, sv, rcond, &rank);
   if (info == 0)
     memcpy(z, rhs, sizeof(double) * d);
   free(S), free(rhs), free(sv);
