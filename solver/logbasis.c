@@ -123,6 +123,20 @@ static inline double logmap(float x, double eps, double lref)
   return log((x > 0 ? (double)x : 0.0) + eps) - lref;
 }
 
+/* Rows i0..i0+rb of the mapped training matrix [y(D_0) ... y(D_{n-1})]
+ * (each n_mat * n_tx wide) into blk, float64. */
+static void map_rows(const float *const *D, int n_mat, int n_tx, int i0, int rb, double eps,
+                     const double *lref, double *blk)
+{
+  size_t N = (size_t)n_mat * n_tx;
+  for (int i = 0; i < rb; i++)
+    for (int m = 0; m < n_mat; m++) {
+      const float *src = D[m] + (size_t)(i0 + i) * n_tx;
+      double *dst = blk + (size_t)i * N + (size_t)m * n_tx;
+      for (int j = 0; j < n_tx; j++) dst[j] = logmap(src[j], eps, lref[i0 + i]);
+    }
+}
+
 /* Makes the entry of largest magnitude of each column of U (n x k, row-major,
  * leading dimension k) positive. */
 static void fix_signs(double *U, int n, int k)
@@ -223,12 +237,7 @@ int btf_logbasis_train(int n_mat, const float *const *D, int n_lv, int n_tx, int
   if (tall) {
     for (int i0 = 0; i0 < n_lv; i0 += bl) {
       int rb = n_lv - i0 < bl ? n_lv - i0 : bl;
-      for (int i = 0; i < rb; i++)
-        for (int m = 0; m < n_mat; m++) {
-          const float *src = D[m] + (size_t)(i0 + i) * n_tx;
-          double *dst = blk + (size_t)i * N + (size_t)m * n_tx;
-          for (int j = 0; j < n_tx; j++) dst[j] = logmap(src[j], eps, lref[i0 + i]);
-        }
+      map_rows(D, n_mat, n_tx, i0, rb, eps, lref, blk);
       cblas_dsyrk(CblasRowMajor, CblasUpper, CblasTrans, N, rb, 1.0, blk, N, 1.0, G, N);
     }
   } else {
@@ -302,12 +311,7 @@ int btf_logbasis_train(int n_mat, const float *const *D, int n_lv, int n_tx, int
     }
     for (int i0 = 0; i0 < n_lv; i0 += bl) {
       int rb = n_lv - i0 < bl ? n_lv - i0 : bl;
-      for (int i = 0; i < rb; i++)
-        for (int m = 0; m < n_mat; m++) {
-          const float *src = D[m] + (size_t)(i0 + i) * n_tx;
-          double *dst = blk + (size_t)i * N + (size_t)m * n_tx;
-          for (int j = 0; j < n_tx; j++) dst[j] = logmap(src[j], eps, lref[i0 + i]);
-        }
+      map_rows(D, n_mat, n_tx, i0, rb, eps, lref, blk);
       cblas_dgemm(CblasRowMajor, CblasNoTrans, CblasNoTrans, rb, rank, N, 1.0, blk, N, W,
                   k, 0.0, Ud + (size_t)i0 * rank, rank);
     }
