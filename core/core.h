@@ -297,4 +297,46 @@ int btf_hdr_merge(const btf_hdr_noise_t *nz, int n_exp, const double *exposure_s
                   const uint16_t *raw, size_t n_px, float *radiance, float *variance,
                   uint8_t *flags, btf_error_t *err);
 
+/* ---- merged sample frames (core/frames.c) --------------------------------
+ * What a scan captures, one file per schedule step: the HDR-merged images of
+ * all n_cam cameras for one sample (rotation, pattern). The daemon's spool
+ * and `btf simulate --out DIR` write the same files, DIR/s{NNNNN}.exr with
+ * NNNNN the step index, so `btf reconstruct --frames DIR` reads either.
+ * File: one EXR part, width x height, channels c{CC}.R/G/B (FLOAT radiance)
+ * and c{CC}.F (FLOAT holding the btf_hdr_flag, 0 = valid), attribute
+ * "frame" (JSON string: step, rot, pat, rig_time_s, exposures_s[],
+ * schedule_fp, checksum as 16 hex digits). checksum = FNV-1a 64 over the
+ * radiance then the flag bytes. Written to PATH.tmp, fsynced, renamed and
+ * the directory fsynced: a file that exists under its final name is whole.
+ * The reader recomputes the checksum: a mismatch is BTF_EFORMAT. */
+typedef struct btf_frame {
+  int step, rot, pat;
+  int n_cam, width, height;    /* n_tx = width * height * 3 per camera */
+  float *radiance;             /* n_cam * n_tx, camera-major */
+  uint8_t *flags;              /* n_cam * n_tx, btf_hdr_flag (0 valid) */
+  double rig_time_s;           /* rig time at the end of the step, from scan start */
+  int n_exp;
+  double exposures_s[16];
+  uint64_t schedule_fp;        /* btf_sched fingerprint of the schedule it belongs to */
+  uint64_t checksum;           /* set by write and read */
+} btf_frame_t;
+int btf_frame_alloc(btf_frame_t *f, int n_cam, int width, int height);
+void btf_frame_free(btf_frame_t *f);
+uint64_t btf_frame_checksum(const btf_frame_t *f);
+/* "DIR/s%05d.exr" into buf. */
+void btf_frame_path(char *buf, size_t n, const char *dir, int step);
+int btf_frame_write(const char *path, btf_frame_t *f, btf_error_t *err);
+int btf_frame_read(const char *path, btf_frame_t *f, btf_error_t *err);
+
+/* ---- pictures (core/image.c, libpng) --------------------------------------
+ * Tone mapping for people to look at, one rule for every picture (previews,
+ * `btf render`, the eval's side-by-side images), the same curve as the PSNR
+ * metric (solver/metrics.c): y = max(v, 0) * exposure, t = (y/(1+y))^(1/2.2),
+ * 8 bit. The metric uses exposure = 1 / (4 median(truth)); pass the same to
+ * compare pictures. Non-finite input is drawn as 0. */
+void btf_tonemap_srgb8(const float *rgb, size_t n_px, double exposure, uint8_t *out);
+/* Writes an 8-bit RGB PNG (rows top first), via PATH.tmp + rename. */
+int btf_png_write_rgb8(const char *path, const uint8_t *rgb, int width, int height,
+                       btf_error_t *err);
+
 #endif

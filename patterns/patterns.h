@@ -217,4 +217,10 @@ int btf_sched_write(const char *path, const btf_schedule_t *s, btf_error_t *err)
 int btf_sched_read(const char *path, btf_schedule_t *s, btf_error_t *err);
 int btf_sched_from_json(const char *text, btf_schedule_t *s, btf_error_t *err);
 
+/* Rows of A = S M U (not sigma-scaled, as btf_online_add_frame takes them)
+ * for step k of a schedule: a is n_cam x d floats, row cam = sum over LEDs of
+ * P[pat, led] * U[lv(rot, cam, led), :]. Sizes checked against rig. */
+int btf_sched_rows(const btf_schedule_t *s, const btf_rig_t *rig, const float *U, int d,
+                   int step, float *a, btf_error_t *err);
+
 #endif

@@ -165,6 +165,14 @@ typedef struct btf_recon_opts {
 } btf_recon_opts_t;
 void btf_recon_opts_default(btf_recon_opts_t *o);
 
+/* The reconstruction the product uses (`btf reconstruct`, btfd's final
+ * solve, `btf eval` paradigm 4): the options the ablation in recon.c
+ * supports, in one place so that an improvement reaches every caller.
+ * multiplexed: the code lights more than one LED per pattern. U (n_lv x d)
+ * is the basis, kept for the non-negativity passes (not copied). */
+void btf_recon_opts_product(btf_recon_opts_t *o, const float *U, int n_lv, int d,
+                            int multiplexed);
+
 typedef struct btf_recon_info {
   double lambda;        /* the lambda used */
   double gcv;           /* GCV value at lambda (PLAIN), NaN otherwise */

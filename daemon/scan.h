@@ -1,0 +1,120 @@
+/* scan.h — one scan in btfd: the executor thread that owns the rig, the
+ * solver thread behind a bounded queue, and the frame spool. The REST side
+ * (http.c, store.c, main.c) talks to a running scan only through this
+ * header: it reads snapshots and posts commands (STYLE.md: one owner).
+ *
+ * Model. A scan executes a schedule (patterns/patterns.h) on a rig device
+ * (drivers/rig.h). Step k: move the stage to the step's rotation, apply its
+ * pattern, shoot its exposure bracket on every camera, HDR-merge each
+ * camera (core btf_hdr_merge), write the merged frame to the spool
+ * (core btf_frame_write: tmp + fsync + rename) and only then report it
+ * through on_frame, which the store records. The merged frame then goes to
+ * the solver thread through a bounded queue; if the queue is full the scan
+ * fails (state FAILED, message says so): frames are never dropped silently.
+ * The solver predicts each frame before folding it in (the running error
+ * estimate), keeps a preview solution and writes preview.png.
+ *
+ * Spool layout (scan_dir = STATE/scans/ID):
+ *   scan_dir/frames/s{NNNNN}.exr   merged frames, one per finished step
+ *   scan_dir/preview.png           refreshed by the solver thread
+ *   scan_dir/result.exr            the factorised BTF (DESIGN §3), at the end
+ * Resume: spec.recorded[k] = 1 for the steps the store has recorded. The
+ * executor reads and verifies (checksum) those frames, feeds them to the
+ * solver, and continues at the first step not recorded. A spool file that
+ * exists but is not recorded (a crash between rename and the store's
+ * commit) is re-captured and overwritten. The result of a resumed scan
+ * equals an uninterrupted one to float tolerance (noise comes from a seed
+ * per step, not from a stream).
+ *
+ * States (DESIGN §5): queued -> running -> (paused) -> completed | stopped |
+ * aborted | failed. btfd_scan_* never block on the rig except join.
+ */
+#ifndef BTFD_SCAN_H
+#define BTFD_SCAN_H
+
+#include "core/core.h"
+#include "drivers/rig.h"
+
+#include <stdint.h>
+
+enum btfd_state {
+  BTFD_QUEUED = 0,
+  BTFD_RUNNING,
+  BTFD_PAUSED,
+  BTFD_COMPLETED,
+  BTFD_STOPPED,
+  BTFD_ABORTED,
+  BTFD_FAILED
+};
+const char *btfd_state_name(int state);          /* "queued", ... */
+int btfd_state_parse(const char *s);             /* -1 if unknown */
+
+typedef struct btfd_scan_spec {
+  char id[40];
+  char sample[64];
+  char scan_dir[1024];         /* created if missing */
+  char basis_path[1024];       /* factorised EXR (bare basis) */
+  char schedule_path[1024];    /* schedule JSON (patterns/) */
+  /* Early stop: when the running error estimate (relative RMS residual of
+   * predicted frames) falls below target_err (> 0), or when it levels off
+   * (relative change < plateau_rel over plateau_steps steps; 0 disables). */
+  int early_stop;
+  double target_err;
+  double plateau_rel;
+  int plateau_steps;
+  uint64_t noise_seed;         /* the sim camera's noise: per step, seed ^ step */
+  const uint8_t *recorded;     /* n_steps flags from the store, or NULL */
+  int n_recorded_len;
+  int solver_queue_len;        /* bounded queue depth (0: 8) */
+} btfd_scan_spec_t;
+
+typedef struct btfd_scan_status {
+  int state;
+  int steps_done, steps_total; /* steps with a recorded frame */
+  long frames_done;            /* merged frames written (steps x cameras) */
+  double rig_elapsed_s, rig_remaining_s; /* remaining from the schedule's timing */
+  double running_err;          /* last predicted-frame residual, NaN before the 2nd frame */
+  double final_err;            /* at the end: the final running estimate (NaN if none) */
+  int queue_depth, queue_high; /* solver queue now and its high-water mark */
+  long queue_overflows;
+  long retries;                /* device ops retried after BTF_ETIMEDOUT */
+  char stop_reason[128];       /* "schedule complete", "target error reached", ... */
+  char message[256];           /* failure or pause reason */
+  char backends[128];          /* "light=sim camera=sim stage=sim trigger=none" */
+} btfd_scan_status_t;
+
+/* Callbacks, called from the scan's threads (never with a scan lock held,
+ * so they may call btfd_scan_status). on_frame must return 0 only once the
+ * step is durably recorded; non-zero fails the scan (the frame file stays). */
+typedef struct btfd_scan_hooks {
+  void *user;
+  int (*on_frame)(void *user, const char *id, int step, const char *path, uint64_t checksum,
+                  double rig_time_s);
+  /* type: "progress", "state", "error"; json: a JSON object text */
+  void (*on_event)(void *user, const char *id, const char *type, const char *json);
+} btfd_scan_hooks_t;
+
+typedef struct btfd_scan btfd_scan_t;
+
+/* Loads the basis and schedule, checks that they fit the rig (fingerprints,
+ * sizes), starts the executor and solver threads. The rig device stays
+ * owned by the caller but is used only by this scan's executor until join
+ * returns. */
+int btfd_scan_start(btf_rigdev_t *rig, const btfd_scan_spec_t *spec,
+                    const btfd_scan_hooks_t *hooks, btfd_scan_t **out, btf_error_t *err);
+/* Commands (thread-safe, return at once). pause: immediate = 0 pauses at the
+ * next checkpoint (after the current step's frame is recorded), 1 also
+ * interrupts a running move or exposure (that step is then redone). stop
+ * finishes cleanly: the result is solved from the frames so far and kept
+ * (state STOPPED). abort: state ABORTED, frames kept, no result. Invalid in
+ * the current state: BTF_ESTATE. */
+int btfd_scan_pause(btfd_scan_t *s, int immediate);
+int btfd_scan_resume(btfd_scan_t *s);
+int btfd_scan_stop(btfd_scan_t *s);
+int btfd_scan_abort(btfd_scan_t *s);
+void btfd_scan_status(btfd_scan_t *s, btfd_scan_status_t *out);
+/* Waits for the threads to end; returns the final state. */
+int btfd_scan_join(btfd_scan_t *s);
+void btfd_scan_free(btfd_scan_t *s);
+
+#endif

@@ -1,0 +1,180 @@
+/* rig.h — the rig interface: light, camera, stage and trigger vtables, one
+ * .c per backend (STYLE.md: libmodbus's backends), composed by name from the
+ * config (DESIGN §4).
+ *
+ * Model. A rig device (btf_rigdev_t) holds one instance of each role:
+ *   light   — the LED dome: apply a pattern of drive levels, off, status;
+ *   camera  — the camera *array*: all n_cam cameras expose one bracket
+ *             together for one sample and hand back raw frames;
+ *   stage   — the turntable: move to an angle, home, stop, position;
+ *   trigger — optional (NULL ops): a hardware trigger line and the door
+ *             interlock; with no trigger the camera uses software trigger.
+ * Each role is a const ops struct and a private self pointer. Backends do
+ * not know each other, except through what the composer hands them (the sim
+ * backends share one simulated world: the camera renders what the sim light
+ * and stage last set).
+ *
+ * Threads. One owner: the scan executor calls every op from its own thread.
+ * Nothing here is thread-safe except btf_rigdev_health (a snapshot under a
+ * lock) and btf_rigdev_cancel (an atomic flag that makes a blocking wait
+ * return BTF_ECANCELED at its next poll).
+ *
+ * Time. Every op that takes rig time reports it in *rig_s (seconds of rig
+ * time the op took: measured wall time on hardware; the timing model's
+ * figure on the sim, which sleeps rig_s * time_scale of wall time).
+ *
+ * Errors: 0 or a negative core.h code, detail in err. BTF_ETIMEDOUT: the
+ * device did not answer in its bounded wait (retryable); BTF_EDEVICE: the
+ * device is lost or in fault (not retryable without reopening);
+ * BTF_ESTATE with err->msg naming the reason: an interlock, over-temperature
+ * or over-current (the executor pauses the scan with that reason).
+ */
+#ifndef BTF_RIG_H
+#define BTF_RIG_H
+
+#include "core/core.h"
+
+#include <stdint.h>
+
+/* Backend settings: the key = value pairs of btfd.conf's [rig] section and
+ * of each backend's own section ("sim.time_scale", "modbus.uri", ...), in
+ * file order. Backends look keys up by full name and reject values they
+ * cannot parse (BTF_EINVAL naming the key). */
+typedef struct btf_kv {
+  int n;
+  char **key, **val;
+} btf_kv_t;
+const char *btf_kv_get(const btf_kv_t *kv, const char *key);   /* NULL if absent */
+int btf_kv_set(btf_kv_t *kv, const char *key, const char *val); /* replaces */
+void btf_kv_free(btf_kv_t *kv);
+
+/* What a rig is asked to open with. */
+typedef struct btf_rigdev_cfg {
+  const btf_rig_t *rig;        /* geometry (copied by the backends that need it) */
+  const btf_kv_t *kv;          /* settings, see above */
+  const char *state_dir;       /* for backends that cache (the sim's material) */
+} btf_rigdev_cfg_t;
+
+/* ---- light ---------------------------------------------------------------- */
+typedef struct btf_light_status {
+  int ready;
+  int over_temp, over_current, interlock_open;
+  double temperature_c;        /* NaN if unknown */
+  uint32_t seq;                /* applied-pattern sequence number */
+} btf_light_status_t;
+
+typedef struct btf_light_ops {
+  const char *name;
+  int (*open)(void **self, const btf_rigdev_cfg_t *cfg, btf_error_t *err);
+  /* drive: n_led levels in [0, 1]; pattern_id is a stamp the backend may
+   * record (the sim returns it with the frames). Returns once the pattern
+   * is applied and confirmed (Modbus: the sequence number advanced). */
+  int (*apply)(void *self, const float *drive, int n_led, int pattern_id, double *rig_s,
+               btf_error_t *err);
+  int (*off)(void *self, btf_error_t *err);
+  int (*status)(void *self, btf_light_status_t *st, btf_error_t *err);
+  void (*close)(void *self);
+} btf_light_ops_t;
+
+/* ---- camera array ----------------------------------------------------------
+ * One bracket of n_exp exposures on every camera. The caller owns out's
+ * buffers via btf_cam_shot_alloc: raw is [cam][exp][n_px] uint16 DN.
+ * The backend stamps each camera's frames with what it saw (frame ids, the
+ * pattern id and rotation the sim rendered), so tests can check "frame n
+ * was taken under pattern n". hdr: the noise record for core's HDR merge,
+ * per camera (calibration). */
+typedef struct btf_cam_shot {
+  int n_cam, n_exp;
+  size_t n_px;                 /* width * height * 3 (RGB after demosaic) */
+  double exposure_s[16];
+  uint16_t *raw;               /* n_cam * n_exp * n_px */
+  uint64_t *frame_id;          /* n_cam * n_exp */
+  int *stamp_pattern;          /* n_cam: pattern id the frames were taken under (-1 unknown) */
+  int *stamp_rot;              /* n_cam: rotation index (-1 unknown) */
+  btf_hdr_noise_t *hdr;        /* n_cam */
+} btf_cam_shot_t;
+int btf_cam_shot_alloc(btf_cam_shot_t *s, int n_cam, int n_exp, size_t n_px);
+void btf_cam_shot_free(btf_cam_shot_t *s);
+
+typedef struct btf_cam_counters {
+  long frames, missing_packets, underruns, timeouts, reconnects;
+} btf_cam_counters_t;
+
+typedef struct btf_camera_ops {
+  const char *name;
+  int (*open)(void **self, const btf_rigdev_cfg_t *cfg, btf_error_t *err);
+  int (*n_cam)(void *self);
+  /* Exposes and reads back one bracket on all cameras. A missing or late
+   * camera fails the whole shot (BTF_ETIMEDOUT naming the camera). */
+  int (*shoot)(void *self, int n_exp, const double *exposure_s, btf_cam_shot_t *out,
+               double *rig_s, btf_error_t *err);
+  void (*counters)(void *self, btf_cam_counters_t *c);
+  void (*close)(void *self);
+} btf_camera_ops_t;
+
+/* ---- stage ---------------------------------------------------------------- */
+typedef struct btf_stage_ops {
+  const char *name;
+  int (*open)(void **self, const btf_rigdev_cfg_t *cfg, btf_error_t *err);
+  int (*home)(void *self, double *rig_s, btf_error_t *err);
+  /* Moves to angle_deg (the shorter way round) and waits, bounded, until
+   * the stage reports idle at the target (to 0.01°). */
+  int (*move)(void *self, double angle_deg, double *rig_s, btf_error_t *err);
+  int (*stop)(void *self, btf_error_t *err);
+  int (*position)(void *self, double *angle_deg, btf_error_t *err);
+  void (*close)(void *self);
+} btf_stage_ops_t;
+
+/* ---- trigger and interlock (optional) ------------------------------------- */
+typedef struct btf_trigger_ops {
+  const char *name;
+  int (*open)(void **self, const btf_rigdev_cfg_t *cfg, btf_error_t *err);
+  int (*pulse)(void *self, btf_error_t *err);
+  int (*interlock_open)(void *self, int *is_open, btf_error_t *err);
+  void (*close)(void *self);
+} btf_trigger_ops_t;
+
+/* ---- the composed rig ------------------------------------------------------ */
+typedef struct btf_rigdev_health {
+  char light[32], camera[32], stage[32], trigger[32]; /* backend names */
+  int simulated;               /* 1 if any backend is the simulator */
+  btf_light_status_t light_st;
+  btf_cam_counters_t cam;
+  double stage_deg;
+  int interlock_open;
+  char last_error[256];
+} btf_rigdev_health_t;
+
+typedef struct btf_rigdev btf_rigdev_t;
+
+/* Composes the rig from kv: "light", "camera", "stage", "trigger" name the
+ * backends ("sim", "modbus", "aravis", "usb", "gpio", "none" for trigger).
+ * "fault" (optional) wraps the named backends in the fault shim, e.g.
+ * "camera.timeout@5,camera.lost@12,stage.slow@2,camera.corrupt@3,
+ * camera.drop@4,light.timeout@7": each fires once when that role's op
+ * counter reaches the countdown (1-based), like SQLite's test VFS. Unknown
+ * names are BTF_EINVAL listing the built ones. */
+int btf_rigdev_open(const btf_rigdev_cfg_t *cfg, btf_rigdev_t **out, btf_error_t *err);
+void btf_rigdev_close(btf_rigdev_t *r);
+
+/* The roles, for the executor (never NULL except trigger ops). */
+const btf_light_ops_t *btf_rigdev_light(btf_rigdev_t *r, void **self);
+const btf_camera_ops_t *btf_rigdev_camera(btf_rigdev_t *r, void **self);
+const btf_stage_ops_t *btf_rigdev_stage(btf_rigdev_t *r, void **self);
+const btf_trigger_ops_t *btf_rigdev_trigger(btf_rigdev_t *r, void **self);
+const btf_rig_t *btf_rigdev_geometry(const btf_rigdev_t *r);
+
+/* Thread-safe: a snapshot for /rig and /metrics, refreshed by the owner
+ * through btf_rigdev_health_update after each op it runs. */
+void btf_rigdev_health(btf_rigdev_t *r, btf_rigdev_health_t *out);
+void btf_rigdev_health_update(btf_rigdev_t *r, const char *last_error);
+void btf_rigdev_cancel(btf_rigdev_t *r, int on);
+int btf_rigdev_cancelled(const btf_rigdev_t *r);
+
+/* Backends register here (one line per backend in rig.c). */
+const btf_light_ops_t *btf_light_backend(const char *name);
+const btf_camera_ops_t *btf_camera_backend(const char *name);
+const btf_stage_ops_t *btf_stage_backend(const char *name);
+const btf_trigger_ops_t *btf_trigger_backend(const char *name);
+
+#endif
