@@ -140,6 +140,21 @@ void btf_recon_opts_default(btf_recon_opts_t *o)
   o->nonneg_weights = 1;
 }
 
+void btf_recon_opts_product(btf_recon_opts_t *o, const float *U, int n_lv, int d,
+                            int multiplexed)
+{
+  (void)d;
+  btf_recon_opts_default(o);
+  o->weighting = BTF_RECON_RELATIVE;
+  /* the ablation's best rows at n_s = 50 (header): multiplexed lambda .01,
+   * gamma 1; single-LED lambda .1, gamma 3 */
+  o->lambda = multiplexed ? BTF_RECON_LAMBDA_REL : 0.1;
+  o->nonneg_U = U;
+  o->nonneg_n_lv = U ? n_lv : 0;
+  o->nonneg_iter = 3;
+  o->nonneg_gamma = multiplexed ? 1.0 : 3.0;
+}
+
 double btf_recon__eps(const float *Y, size_t n, double floor_rel)
 {
   if (!(floor_rel > 0))
