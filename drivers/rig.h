@@ -53,6 +53,11 @@ typedef struct btf_rigdev_cfg {
   const btf_rig_t *rig;        /* geometry (copied by the backends that need it) */
   const btf_kv_t *kv;          /* settings, see above */
   const char *state_dir;       /* for backends that cache (the sim's material) */
+  /* Added for the drivers: set by btf_rigdev_open for the backends it opens
+   * (callers leave it NULL). Backends reach the cancel flag and the state
+   * they share (the sim world) through it; a backend opened alone, with
+   * owner NULL, has a private world and never sees a cancel. */
+  struct btf_rigdev *owner;
 } btf_rigdev_cfg_t;
 
 /* ---- light ---------------------------------------------------------------- */
@@ -110,6 +115,9 @@ typedef struct btf_camera_ops {
                double *rig_s, btf_error_t *err);
   void (*counters)(void *self, btf_cam_counters_t *c);
   void (*close)(void *self);
+  /* Added (optional, NULL on hardware): sets the seed of the simulated
+   * camera noise; see btf_rigdev_set_noise_seed. */
+  int (*set_noise_seed)(void *self, uint64_t seed);
 } btf_camera_ops_t;
 
 /* ---- stage ---------------------------------------------------------------- */
@@ -170,6 +178,15 @@ void btf_rigdev_health(btf_rigdev_t *r, btf_rigdev_health_t *out);
 void btf_rigdev_health_update(btf_rigdev_t *r, const char *last_error);
 void btf_rigdev_cancel(btf_rigdev_t *r, int on);
 int btf_rigdev_cancelled(const btf_rigdev_t *r);
+
+/* Added. The simulated camera's noise: shot i (0-based) after this call
+ * draws camera c's noise from a seed mixed from (seed, i, c), so an
+ * executor that calls it with seed ^ step before each step gets the same
+ * frames for that step in a resumed scan as in an uninterrupted one,
+ * whatever ran before. Until the first call the seed is 0. Returns 0, or
+ * BTF_EUNSUPPORTED when the camera is not simulated (hardware has its own
+ * noise). */
+int btf_rigdev_set_noise_seed(btf_rigdev_t *r, uint64_t seed);
 
 /* Backends register here (one line per backend in rig.c). */
 const btf_light_ops_t *btf_light_backend(const char *name);
