@@ -4,7 +4,7 @@
 # on what it wrote; without exrheader that one test is skipped (exit 77).
 exrheader = find_program('exrheader', required : false)
 
-foreach t : ['rig', 'half', 'store', 'factor', 'import']
+foreach t : ['rig', 'half', 'store', 'factor', 'import', 'frames', 'image']
   exe = executable('test-' + t, 'test-' + t + '.c',
     include_directories : test_inc,
     dependencies : core_dep)
@@ -12,6 +12,13 @@ foreach t : ['rig', 'half', 'store', 'factor', 'import']
 endforeach
 
 test('factor-exrheader', executable('test-factor-exrheader', 'test-factor.c',
+    c_args : ['-DBTF_TEST_EXRHEADER'],
+    include_directories : test_inc,
+    dependencies : core_dep),
+  args : [exrheader.found() ? exrheader.full_path() : ''],
+  suite : 'unit', timeout : 60)
+
+test('frames-exrheader', executable('test-frames-exrheader', 'test-frames.c',
     c_args : ['-DBTF_TEST_EXRHEADER'],
     include_directories : test_inc,
     dependencies : core_dep),
