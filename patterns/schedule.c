@@ -585,3 +585,38 @@ int btf_sched_read(const char *path, btf_schedule_t *s, btf_error_t *err)
   }
   return rc;
 }
+
+/* Rows of S M U for one step. Sums run in float64 and are rounded once, so
+ * a pattern lighting 100 LEDs loses no more than one rounding per entry
+ * (U entries of mixed sign cancel). Cost n_cam * k * d for k lit LEDs. */
+int btf_sched_rows(const btf_schedule_t *s, const btf_rig_t *rig, const float *U, int d,
+                   int step, float *a, btf_error_t *err)
+{
+  if (!s || !rig || !U || !a || d < 1)
+    return btf_error_set(err, BTF_EINVAL, "schedule rows: NULL argument or d %d < 1", d);
+  if (step < 0 || step >= s->n_steps)
+    return btf_error_set(err, BTF_ERANGE, "schedule rows: step %d outside 0..%d", step,
+                         s->n_steps - 1);
+  if (s->n_led != rig->n_led || s->n_rot != rig->n_rot)
+    return btf_error_set(err, BTF_EMISMATCH,
+                         "schedule rows: schedule is for %d LEDs x %d rotations, rig has %d x %d",
+                         s->n_led, s->n_rot, rig->n_led, rig->n_rot);
+  const btf_sched_step_t *st = &s->steps[step];
+  if (st->rot < 0 || st->rot >= rig->n_rot || st->pat < 0 || st->pat >= s->n_pat)
+    return btf_error_set(err, BTF_ERANGE, "schedule rows: step %d (rot %d, pattern %d) out of range",
+                         step, st->rot, st->pat);
+  double *acc = malloc(sizeof(double) * d);
+  if (!acc) return btf_error_set(err, BTF_ENOMEM, "schedule rows: out of memory");
+  const float *p = s->P + (size_t)st->pat * s->n_led;
+  for (int cam = 0; cam < rig->n_cam; cam++) {
+    for (int k = 0; k < d; k++) acc[k] = 0;
+    for (int led = 0; led < s->n_led; led++) {
+      if (p[led] == 0) continue;
+      const float *u = U + (size_t)btf_rig_lv(rig, st->rot, cam, led) * d;
+      for (int k = 0; k < d; k++) acc[k] += (double)p[led] * u[k];
+    }
+    for (int k = 0; k < d; k++) a[(size_t)cam * d + k] = (float)acc[k];
+  }
+  free(acc);
+  return 0;
+}

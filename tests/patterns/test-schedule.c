@@ -1,6 +1,7 @@
 /* test-schedule.c — step order (rotations grouped, turntable walk equal to a
  * brute-force optimum over all visiting orders), predicted time against a
- * hand sum, the exposure hook, JSON round trip, strict reader errors. */
+ * hand sum, the exposure hook, JSON round trip, strict reader errors, the
+ * rows of S M U of a step against an independent sum. */
 #include "check.h"
 #include "patterns/patterns.h"
 
@@ -232,6 +233,55 @@ int main(void)
     btf_sched_free(&s0);
   }
   btf_sched_free(&s);
+
+  /* rows of S M U: against an independent float64 sum over the pattern's
+   * lit LEDs of U[lv(rot, cam, led)], and against btf_select_rows (select.c,
+   * sigma = ones) for every step */
+  {
+    const int d = 5;
+    int n_lv = btf_rig_n_lv(&rig);
+    float *U = malloc(sizeof(float) * n_lv * d), *a = malloc(sizeof(float) * rig.n_cam * d);
+    double *ar = malloc(sizeof(double) * rig.n_cam * d);
+    uint64_t x = 77;
+    for (int i = 0; i < n_lv * d; i++) {
+      x = x * 6364136223846793005ULL + 1442695040888963407ULL;
+      U[i] = (float)((double)(x >> 11) / 9007199254740992.0 - 0.5);
+    }
+    btf_sched_opts_default(&o);
+    CHECK(btf_sched_build(&rig, &code, smp, ns, 0, 0, 1, &o, &s, &e) == 0);
+    double worst = 0, worst_sel = 0;
+    for (int k = 0; k < s.n_steps; k++) {
+      CHECK(btf_sched_rows(&s, &rig, U, d, k, a, &e) == 0);
+      int rot = s.steps[k].rot, pat = s.steps[k].pat, lit = 0;
+      for (int cam = 0; cam < rig.n_cam; cam++)
+        for (int j = 0; j < d; j++) {
+          double sum = 0;
+          for (int led = 0; led < rig.n_led; led++)
+            if (code.P[pat * rig.n_led + led] != 0) {
+              sum += U[((rot * rig.n_cam + cam) * rig.n_led + led) * d + j];
+              lit += cam == 0 && j == 0;
+            }
+          double dv = fabs(a[cam * d + j] - sum);
+          if (dv > worst) worst = dv;
+        }
+      CHECK(lit >= 99); /* an S-matrix row lights about half the LEDs */
+      btf_sample_t one = {rot, pat};
+      CHECK(btf_select_rows(&rig, U, NULL, d, &code, &one, 1, ar, &e) == 0);
+      for (int i = 0; i < rig.n_cam * d; i++)
+        if (fabs(a[i] - ar[i]) > worst_sel) worst_sel = fabs(a[i] - ar[i]);
+    }
+    /* one float32 rounding of sums of ~100 terms in (-0.5, 0.5): |sum| < 50 */
+    CHECK_MSG(worst < 50 * 6e-8, "rows differ from the hand sum by %g", worst);
+    CHECK_MSG(worst_sel < 50 * 6e-8, "rows differ from btf_select_rows by %g", worst_sel);
+    CHECK(btf_sched_rows(&s, &rig, U, d, s.n_steps, a, &e) == BTF_ERANGE);
+    CHECK(btf_sched_rows(&s, &rig, U, d, -1, a, &e) == BTF_ERANGE);
+    btf_rig_t tiny;
+    CHECK(btf_rig_preset(&tiny, "tiny", &e) == 0);
+    CHECK(btf_sched_rows(&s, &tiny, U, d, 0, a, &e) == BTF_EMISMATCH && strstr(e.msg, "LEDs"));
+    btf_rig_free(&tiny);
+    btf_sched_free(&s);
+    free(U), free(a), free(ar);
+  }
 
   /* errors */
   btf_sample_t dupl[2] = {{1, 2}, {1, 2}};
