@@ -1,0 +1,93 @@
+/* plan.h — the rig model wired into schedules: exposure brackets predicted
+ * from the basis, and step times from sim's timing model.
+ *
+ * patterns/ may not depend on sim/ (DESIGN §2), so the hooks that
+ * btf_sched_build calls (btf_sched_exposure_fn, btf_sched_time_fn) live
+ * here, in tools/, where both are visible. `btf plan`, `btf simulate` and
+ * `btf eval` share them.
+ *
+ * Brightness prediction. A sample (rot, pat) gives camera cam the image
+ *   y[cam][col] = sum_led P[pat,led] B[lv(rot,cam,led)][col] = a_cam . v_col
+ * with a_cam the step's row of S M U (btf_sched_rows) and v_col the texel's
+ * coefficients. The planner does not know the sample, so it takes a prior
+ * coefficient matrix Vp (d x n_p): either
+ *  - btf_plan_prior_btf: the least-squares coefficients of a reference
+ *    stored BTF (a database entry of the class, never the sample), one
+ *    column per texel and channel (n_p = n_tx). Plain, not relative, least
+ *    squares on purpose: the bracket is set by the brightest values, which
+ *    the plain fit gets right, and the low quantile is floored anyway; or
+ *  - btf_plan_prior_basis: the basis's first component alone, scaled so
+ *    that the median over all n_lv rows of U[:,0] s equals median_radiance
+ *    (n_p = 1). It needs no data, but predicts no texture: every texel of a
+ *    camera is alike, so the bracket spans only the spread over cameras.
+ * The predicted images Y = A Vp (n_cam x n_p) give btf_cam_brightness's
+ * brightest value and low_frac quantile, and btf_cam_plan_bracket the
+ * exposures (first puts the brightest at 80% of the linear range, last
+ * gives the low quantile snr_target). A prediction with no positive value
+ * (a basis that predicts the whole sample dark) is BTF_EINVAL, not a
+ * made-up exposure.
+ *
+ * Timing. btf_plan_step_time(prev, step) is the rig time the timing model
+ * (btf_timing_schedule) adds for `step` after `prev`: the schedule [prev,
+ * step] minus [prev] (for prev NULL: [step], homing included). The model
+ * is Markov in the previous step (angle, pattern, last exposure), so the
+ * per-step times sum exactly to btf_timing_schedule of the whole schedule,
+ * and a schedule's predicted_s is the rig model's figure.
+ */
+#ifndef BTF_TOOLS_PLAN_H
+#define BTF_TOOLS_PLAN_H
+
+#include "core/core.h"
+#include "patterns/patterns.h"
+#include "sim/sim.h"
+
+typedef struct btf_plan {
+  const btf_rig_t *rig;   /* not owned */
+  const float *U;         /* n_lv x d basis (not owned, unscaled by sigma) */
+  int d;
+  float *prior;           /* d x n_prior, owned (btf_free) */
+  int n_prior;
+  btf_cam_model_t cam;
+  btf_timing_t timing;
+  double snr_target;      /* SNR of the low quantile in the longest exposure; default 20 */
+  double low_frac;        /* quantile of the predicted images; default 0.01 */
+  int max_bracket;        /* exposures per bracket; default BTF_CAM_MAX_BRACKET */
+  long n_calls;           /* exposure hook calls (for reports) */
+  btf_error_t last_err;   /* detail of the hook's last failure */
+} btf_plan_t;
+
+/* Defaults above; camera and timing from physics.h's built-ins (pass a rig
+ * file's records over them after the call). No prior yet. */
+void btf_plan_init(btf_plan_t *p, const btf_rig_t *rig, const float *U, int d);
+void btf_plan_free(btf_plan_t *p);
+/* Prior from the basis alone (see above). median_radiance > 0, finite. */
+int btf_plan_prior_basis(btf_plan_t *p, double median_radiance, btf_error_t *err);
+/* Prior from a reference BTF of p->rig's geometry (float64 normal
+ * equations of U, Cholesky; BTF_ENUMERIC if U is rank-deficient). */
+int btf_plan_prior_btf(btf_plan_t *p, const btf_data_t *ref, btf_error_t *err);
+
+/* Predicted images of sample (rot, pat): out is n_cam x n_prior. */
+int btf_plan_predict(const btf_plan_t *p, const btf_code_t *code, int rot, int pat, float *out,
+                     btf_error_t *err);
+/* The bracket for sample (rot, pat). */
+int btf_plan_bracket(const btf_plan_t *p, const btf_code_t *code, int rot, int pat,
+                     btf_cam_bracket_t *out, btf_error_t *err);
+
+/* btf_sched_exposure_fn: user is a btf_plan_t *. */
+int btf_plan_exposure(void *user, const btf_rig_t *rig, const btf_code_t *code, int rot, int pat,
+                      double *exposures_s, int *n_exp);
+/* btf_sched_time_fn: user is a btf_plan_t * (only its timing is used);
+ * NaN if the timing model refuses the step (btf_sched_build then fails on
+ * a NaN predicted time: the caller checks). */
+double btf_plan_step_time(void *user, const btf_rig_t *rig, const btf_sched_step_t *prev,
+                          const btf_sched_step_t *step);
+/* Sets o's exposure and step_time hooks to p (o otherwise default). */
+void btf_plan_sched_opts(btf_plan_t *p, btf_sched_opts_t *o);
+
+/* Rig time of schedule s by the timing model: end_s[k] (may be NULL, room
+ * for s->n_steps) the rig time at the end of step k from the start of
+ * homing, *total_s the whole. */
+int btf_plan_schedule_time(const btf_timing_t *t, const btf_schedule_t *s, double *end_s,
+                           double *total_s, btf_error_t *err);
+
+#endif
