@@ -161,7 +161,16 @@ typedef struct btf_rigdev btf_rigdev_t;
  * "camera.timeout@5,camera.lost@12,stage.slow@2,camera.corrupt@3,
  * camera.drop@4,light.timeout@7": each fires once when that role's op
  * counter reaches the countdown (1-based), like SQLite's test VFS. Unknown
- * names are BTF_EINVAL listing the built ones. */
+ * names are BTF_EINVAL listing the built ones. Kinds, the counted ops and
+ * the optional camera suffix (camera.drop@4:2 = camera 2) are documented
+ * at the top of rig-fault.c: timeout -> BTF_ETIMEDOUT once; lost ->
+ * BTF_EDEVICE from then on; drop -> the shot fails BTF_ETIMEDOUT naming
+ * the camera; corrupt -> the shot succeeds but that camera's frame ids and
+ * stamps repeat the previous shot's (ids 0 / stamps -1 before any), so an
+ * executor must check that frame ids increase per camera and that stamps
+ * are what it applied; slow -> a stage move taking 10x its time.
+ * cfg and its kv are read during the call only. The sim's keys are listed
+ * at the top of rig-sim.c. */
 int btf_rigdev_open(const btf_rigdev_cfg_t *cfg, btf_rigdev_t **out, btf_error_t *err);
 void btf_rigdev_close(btf_rigdev_t *r);
 

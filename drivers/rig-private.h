@@ -1,0 +1,58 @@
+/* rig-private.h — what the composer (rig.c) and the backends share, and
+ * nothing outside drivers/ includes (STYLE.md: libuv's internal headers).
+ *
+ * The composer hands each backend it opens cfg->owner; through it a backend
+ * polls the cancel flag while it waits and finds the state a family of
+ * backends shares (one slot per family: the sim world). Owner NULL (a
+ * backend opened alone, as some tests do) means: never cancelled, no slot.
+ */
+#ifndef BTF_RIG_PRIVATE_H
+#define BTF_RIG_PRIVATE_H
+
+#include "drivers/rig.h"
+
+/* The backends rig.c registers (one line each there). */
+extern const btf_light_ops_t btf__sim_light_ops;
+extern const btf_camera_ops_t btf__sim_camera_ops;
+extern const btf_stage_ops_t btf__sim_stage_ops;
+extern const btf_trigger_ops_t btf__sim_trigger_ops;
+
+/* The slot of family "sim" (NULL when owner is NULL). The first backend of
+ * the family to open stores its shared state there; the state counts its
+ * users and the last one to close frees it and clears the slot. */
+void **btf__rigdev_slot(btf_rigdev_t *owner, const char *family);
+
+/* Sleeps wall_s (<= 0: returns at once), polling the owner's cancel flag
+ * every 5 ms: returns 0, or BTF_ECANCELED as soon as it is set. */
+int btf__rig_sleep(btf_rigdev_t *owner, double wall_s);
+
+/* 1 for "1|on|true|yes", 0 for "0|off|false|no", -1 otherwise. */
+int btf__parse_bool(const char *s);
+
+/* ---- the fault shim (rig-fault.c) -------------------------------------
+ * btf__fault_parse checks a "fault" value (grammar in rig.h) against the
+ * roles and kinds and returns a parsed list, or BTF_EINVAL naming the key
+ * and the item. btf__fault_wrap_* wrap an opened backend (*ops, *self) of
+ * that role if the list names it, replacing both with the shim's (closing
+ * the shim closes the inner backend); without a fault for the role they
+ * leave both alone. 0 or BTF_ENOMEM (the inner backend is untouched). */
+typedef struct btf_fault_list btf_fault_list_t;
+int btf__fault_parse(const char *spec, const btf_kv_t *kv, btf_fault_list_t **out,
+                     btf_error_t *err);
+void btf__fault_list_free(btf_fault_list_t *fl);
+int btf__fault_has_role(const btf_fault_list_t *fl, const char *role);
+int btf__fault_wrap_light(const btf_fault_list_t *fl, btf_rigdev_t *owner,
+                          const btf_light_ops_t **ops, void **self, btf_error_t *err);
+int btf__fault_wrap_camera(const btf_fault_list_t *fl, btf_rigdev_t *owner,
+                           const btf_camera_ops_t **ops, void **self, btf_error_t *err);
+int btf__fault_wrap_stage(const btf_fault_list_t *fl, btf_rigdev_t *owner,
+                          const btf_stage_ops_t **ops, void **self, btf_error_t *err);
+int btf__fault_wrap_trigger(const btf_fault_list_t *fl, btf_rigdev_t *owner,
+                            const btf_trigger_ops_t **ops, void **self, btf_error_t *err);
+
+/* Test hook (rig-sim.c): the true radiance camera cam's last shot
+ * rendered (n_tx floats, before the camera model), or NULL when the owner
+ * has no sim world. Valid until the next shot or close. */
+const float *btf__sim_truth(btf_rigdev_t *owner, int cam);
+
+#endif

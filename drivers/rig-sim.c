@@ -1,0 +1,659 @@
+/* rig-sim.c — the simulated rig: light, camera array, stage and trigger
+ * backends named "sim", sharing one simulated world.
+ *
+ * Model. The world holds what the devices would hold: the drive levels the
+ * light last applied (and its pattern id), the angle the stage stands at,
+ * per-camera frame counters, and the material. A shot renders, for the
+ * rotation the stage is at, camera c's true image
+ *   L[c][col] = sum_led drive[led] * B[(rot, c, led)][col]
+ * (float32 sgemv over the view's n_led x n_tx block, relative error below
+ * ~n_led * 2^-24 since every term is >= 0) and exposes each of the n_exp
+ * exposures through sim/'s camera model (btf_cam_expose: Poisson shot
+ * noise, read noise, clipping, quantisation). The stage must stand at one
+ * of the rig's rotations (to 0.01 deg), else the shot is BTF_ESTATE.
+ *
+ * Material. "sim.btf" = a stored BTF directory (its geometry must equal the
+ * rig's), or "sim.material" = "CLASS:SEED" (default "leather:1") rendered
+ * by sim/'s btf_sim_material_new. With a state directory and sim.cache on
+ * (default), the material is rendered once into
+ *   STATE/sim/CLASS-SEED16-RIGFP16.btf.d   (FLOAT, written to a temporary
+ * directory and renamed, so a half-written cache is never used) and later
+ * opens read it; without, views are rendered on demand. Either way the
+ * camera keeps the n_cam view blocks of recent rotations in memory (LRU,
+ * "sim.cache_mb", default 1024 MiB, at least one rotation): a schedule
+ * ordered by rotation reads or renders each view once.
+ *
+ * Time. Every op reports the timing model's rig time (sim/physics.h, from
+ * "sim.rig" = a rig spec for config/'s btf_config_rig_phys_load, or the
+ * built-in defaults): apply = led_switch_s + led_settle_s unless the same
+ * pattern id and drive are already lit (then 0); move = trapezoid +
+ * rot_settle_s (0 when already there); home = home_s; shoot = per exposure
+ * exposure_set_s (when it differs from the previous frame's), trigger_s,
+ * the exposure, readout_s. Each op then sleeps rig_s * "sim.time_scale"
+ * wall seconds (default 1, 0 = no sleep) less the wall time it already
+ * spent computing, polling the cancel flag. A cancelled move leaves the
+ * stage where the elapsed fraction of the move put it.
+ *
+ * Noise. "sim.noise" (default on). Shot i after btf_rigdev_set_noise_seed
+ * (seed) draws camera c from xoshiro256** seeded by a splitmix64 mix of
+ * (seed, i, c), so a step's frames depend only on the seed set for it.
+ *
+ * Stamps. Frame ids count per camera from 1 (0 is never a real id);
+ * stamp_pattern is the pattern id of the last apply (-1 before any or after
+ * off), stamp_rot the rotation index rendered.
+ *
+ * Invariants. One world per composed rig (the "sim" slot of the owner),
+ * freed by the last of its users to close. Settings are checked once, when
+ * the world is made: any "sim.*" key not listed above, or a value that does
+ * not parse, is BTF_EINVAL naming the key.
+ */
+#include "drivers/rig.h"
+#include "drivers/rig-private.h"
+#include "config/config.h"
+#include "sim/sim.h"
+
+#include <cblas.h>
+#include <errno.h>
+#include <inttypes.h>
+#include <math.h>
+#include <stdio.h>
+#include <stdlib.h>
+#include <string.h>
+#include <sys/stat.h>
+#include <unistd.h>
+
+typedef struct rot_slot {
+  int rot;                     /* -1: empty */
+  uint64_t used;               /* LRU clock */
+  float *blocks;               /* n_cam blocks of n_led x n_tx */
+} rot_slot_t;
+
+typedef struct sim_world {
+  int users;
+  void **slot;                 /* owner's "sim" slot, or NULL */
+  btf_rigdev_t *owner;
+  btf_rig_t rig;
+  btf_cam_model_t cam;
+  btf_timing_t tim;
+  double time_scale;
+  int noise;
+  /* material source: exactly one of store and mat */
+  btf_store_t *store;
+  btf_sim_material_t *mat;
+  char source[1100];
+  int n_slot;
+  rot_slot_t *slots;
+  uint64_t clock;
+  size_t n_tx;
+  /* light */
+  float *drive;                /* n_led, zeros when off */
+  int pattern;                 /* -1: none lit */
+  uint32_t seq;
+  /* stage */
+  double angle_deg;
+  int homed;
+  /* camera */
+  uint64_t noise_seed, shots_since_seed;
+  uint64_t *next_id;           /* n_cam, from 1 */
+  double last_exposure_s;      /* -1 before the first frame */
+  btf_cam_counters_t counters;
+  float *truth;                /* n_cam x n_tx: the last shot's true images */
+  long pulses;
+} sim_world_t;
+
+static const char *const sim_keys[] = {"sim.btf",   "sim.material", "sim.rig",
+                                       "sim.time_scale", "sim.noise", "sim.cache",
+                                       "sim.cache_mb"};
+
+static uint64_t mix64(uint64_t z)
+{
+  z = (z ^ (z >> 30)) * 0xbf58476d1ce4e5b9ULL;
+  z = (z ^ (z >> 27)) * 0x94d049bb133111ebULL;
+  return z ^ (z >> 31);
+}
+
+static void world_free(sim_world_t *w)
+{
+  if (!w) return;
+  if (w->store) btf_store_discard(w->store);
+  btf_sim_material_free(w->mat);
+  for (int i = 0; i < w->n_slot; i++) btf_free(w->slots[i].blocks);
+  free(w->slots);
+  free(w->drive);
+  free(w->next_id);
+  btf_free(w->truth);
+  btf_rig_free(&w->rig);
+  free(w);
+}
+
+static int parse_double(const btf_kv_t *kv, const char *key, double def, double lo, double hi,
+                        double *out, btf_error_t *err)
+{
+  const char *v = btf_kv_get(kv, key);
+  *out = def;
+  if (!v) return 0;
+  char *end;
+  errno = 0;
+  double d = strtod(v, &end);
+  if (end == v || *end || errno || !isfinite(d) || d < lo || d > hi)
+    return btf_error_set(err, BTF_EINVAL, "sim: %s = '%s' is not a number in [%g, %g]", key, v,
+                         lo, hi);
+  *out = d;
+  return 0;
+}
+
+static int parse_onoff(const btf_kv_t *kv, const char *key, int def, int *out, btf_error_t *err)
+{
+  const char *v = btf_kv_get(kv, key);
+  *out = def;
+  if (!v) return 0;
+  int b = btf__parse_bool(v);
+  if (b < 0)
+    return btf_error_set(err, BTF_EINVAL, "sim: %s = '%s' is not on/off", key, v);
+  *out = b;
+  return 0;
+}
+
+/* "CLASS:SEED" with SEED decimal or 0x hex. */
+static int parse_material(const char *v, char *cls, size_t n, uint64_t *seed, btf_error_t *err)
+{
+  const char *colon = strchr(v, ':');
+  int ok = colon && colon > v && (size_t)(colon - v) < n && colon[1];
+  if (ok) {
+    memcpy(cls, v, (size_t)(colon - v));
+    cls[colon - v] = 0;
+    char *end;
+    errno = 0;
+    unsigned long long s = strtoull(colon + 1, &end, 0);
+    ok = !*end && !errno && colon[1] != '-';
+    *seed = s;
+  }
+  if (ok) {
+    ok = 0;
+    for (int i = 0; i < btf_sim_class_count(); i++)
+      if (strcmp(btf_sim_class_name(i), cls) == 0) ok = 1;
+  }
+  if (!ok)
+    return btf_error_set(err, BTF_EINVAL,
+                         "sim: sim.material = '%s' is not CLASS:SEED with CLASS one of leather, "
+                         "fabric, metal",
+                         v);
+  return 0;
+}
+
+/* Renders every view of the material into a FLOAT stored BTF at dir,
+ * through dir.tmp-PID and a rename. */
+static int render_cache(sim_world_t *w, const char *dir, const char *name, btf_error_t *err)
+{
+  char tmp[1300];
+  snprintf(tmp, sizeof tmp, "%s.tmp-%ld", dir, (long)getpid());
+  char *prov = btf_sim_material_json(w->mat);
+  btf_store_t *st;
+  int rc = btf_store_create(tmp, &w->rig, BTF_PIXEL_FLOAT, name, prov, &st, err);
+  free(prov);
+  if (rc) return rc;
+  float *block = btf_alloc((size_t)w->rig.n_led * w->n_tx * sizeof(float));
+  if (!block) {
+    btf_store_discard(st);
+    return btf_error_set(err, BTF_ENOMEM, "sim: out of memory");
+  }
+  btf_progress_t pg;
+  btf_progress_begin(&pg, "sim material cache", btf_rig_n_view(&w->rig));
+  int done = 0;
+  for (int r = 0; r < w->rig.n_rot && !rc; r++)
+    for (int c = 0; c < w->rig.n_cam && !rc; c++) {
+      if ((rc = btf_sim_render_view(w->mat, r, c, block)))
+        btf_error_set(err, rc, "sim: rendering view (%d, %d): %s", r, c, btf_strerror(rc));
+      else
+        rc = btf_store_write_view(st, r, c, block, err);
+      btf_progress_update(&pg, ++done);
+    }
+  btf_progress_end(&pg);
+  btf_free(block);
+  if (rc) {
+    btf_store_discard(st);
+    return rc;
+  }
+  if ((rc = btf_store_close(st, err))) return rc;
+  if (rename(tmp, dir) != 0 && !btf_path_exists(dir))
+    return btf_error_set(err, BTF_EIO, "sim: cannot rename the material cache into place: %s",
+                         strerror(errno));
+  /* A concurrent writer may have won the rename: its copy is as good. */
+  return 0;
+}
+
+static int world_source(sim_world_t *w, const btf_rigdev_cfg_t *cfg, int cache,
+                        btf_error_t *err)
+{
+  const char *btf = btf_kv_get(cfg->kv, "sim.btf");
+  const char *mat = btf_kv_get(cfg->kv, "sim.material");
+  int rc;
+  if (btf && mat)
+    return btf_error_set(err, BTF_EINVAL, "sim: set sim.btf or sim.material, not both");
+  if (btf) {
+    if ((rc = btf_store_open(btf, &w->store, err))) return rc;
+    if (!btf_rig_equal(btf_store_rig(w->store), &w->rig))
+      return btf_error_set(err, BTF_EMISMATCH,
+                           "sim: sim.btf = %s has a different geometry from the rig", btf);
+    snprintf(w->source, sizeof w->source, "stored BTF %s", btf);
+    return 0;
+  }
+  char cls[32];
+  uint64_t seed = 1;
+  snprintf(cls, sizeof cls, "leather");
+  if (mat && (rc = parse_material(mat, cls, sizeof cls, &seed, err))) return rc;
+  if ((rc = btf_sim_material_new(&w->rig, cls, seed, &w->mat, err))) return rc;
+  snprintf(w->source, sizeof w->source, "material %s:%" PRIu64, cls, seed);
+  if (!cache || !cfg->state_dir || !*cfg->state_dir) return 0;
+
+  char sdir[1100], dir[1200], name[BTF_NAME_MAX];
+  snprintf(sdir, sizeof sdir, "%s/sim", cfg->state_dir);
+  snprintf(name, sizeof name, "%s-%016" PRIx64, cls, seed);
+  snprintf(dir, sizeof dir, "%s/%s-%016" PRIx64 ".btf.d", sdir, name,
+           btf_rig_fingerprint(&w->rig));
+  if ((rc = btf_mkdir_p(sdir, err))) return rc;
+  btf_error_t e2 = {0};
+  if (btf_store_open(dir, &w->store, &e2) != 0) {
+    BTF_INFO("rig", "sim: rendering %s into %s once", w->source, dir);
+    if ((rc = render_cache(w, dir, name, err))) return rc;
+    if ((rc = btf_store_open(dir, &w->store, err))) return rc;
+  }
+  if (!btf_rig_equal(btf_store_rig(w->store), &w->rig))
+    return btf_error_set(err, BTF_EMISMATCH, "sim: cached material %s has another geometry",
+                         dir);
+  /* The cache is the source now; the renderer's tables can go. */
+  btf_sim_material_free(w->mat);
+  w->mat = NULL;
+  snprintf(w->source + strlen(w->source), sizeof w->source - strlen(w->source),
+           " (cached in %s)", dir);
+  return 0;
+}
+
+static int world_new(const btf_rigdev_cfg_t *cfg, sim_world_t **out, btf_error_t *err)
+{
+  *out = NULL;
+  if (!cfg || !cfg->rig || !cfg->kv)
+    return btf_error_set(err, BTF_EINVAL, "sim: missing geometry or settings");
+  const btf_kv_t *kv = cfg->kv;
+  for (int i = 0; i < kv->n; i++) {
+    if (strncmp(kv->key[i], "sim.", 4) != 0) continue;
+    int known = 0;
+    for (size_t k = 0; k < sizeof sim_keys / sizeof sim_keys[0]; k++)
+      if (strcmp(kv->key[i], sim_keys[k]) == 0) known = 1;
+    if (!known)
+      return btf_error_set(err, BTF_EINVAL,
+                           "sim: unknown key '%s' (known: sim.btf, sim.material, sim.rig, "
+                           "sim.time_scale, sim.noise, sim.cache, sim.cache_mb)",
+                           kv->key[i]);
+  }
+  sim_world_t *w = calloc(1, sizeof *w);
+  if (!w) return btf_error_set(err, BTF_ENOMEM, "sim: out of memory");
+  int rc, cache;
+  double cache_mb;
+  if ((rc = parse_double(kv, "sim.time_scale", 1, 0, 1e6, &w->time_scale, err)) ||
+      (rc = parse_onoff(kv, "sim.noise", 1, &w->noise, err)) ||
+      (rc = parse_onoff(kv, "sim.cache", 1, &cache, err)) ||
+      (rc = parse_double(kv, "sim.cache_mb", 1024, 0, 1e9, &cache_mb, err)))
+    goto fail;
+  w->cam = btf_cam_model_default();
+  w->tim = btf_timing_default();
+  const char *spec = btf_kv_get(kv, "sim.rig");
+  if (spec) {
+    char where[1024];
+    btf_error_t e2 = {0};
+    if ((rc = btf_config_rig_phys_load(spec, &w->cam, &w->tim, where, sizeof where, &e2))) {
+      btf_error_set(err, rc, "sim: sim.rig = '%s': %s", spec, e2.msg);
+      goto fail;
+    }
+  }
+  if ((rc = btf_cam_check(&w->cam, err)) || (rc = btf_timing_check(&w->tim, err))) goto fail;
+  if ((rc = btf_rig_copy(&w->rig, cfg->rig))) {
+    rc = btf_error_set(err, BTF_ENOMEM, "sim: out of memory");
+    goto fail;
+  }
+  w->n_tx = (size_t)btf_rig_n_tx(&w->rig);
+  if ((rc = world_source(w, cfg, cache, err))) goto fail;
+
+  size_t per_rot = (size_t)w->rig.n_cam * w->rig.n_led * w->n_tx * sizeof(float);
+  double fit = cache_mb * 1048576.0 / (double)per_rot;
+  w->n_slot = fit < 1 ? 1 : fit > w->rig.n_rot ? w->rig.n_rot : (int)fit;
+  w->slots = calloc((size_t)w->n_slot, sizeof *w->slots);
+  w->drive = calloc((size_t)w->rig.n_led, sizeof *w->drive);
+  w->next_id = malloc((size_t)w->rig.n_cam * sizeof *w->next_id);
+  w->truth = btf_alloc((size_t)w->rig.n_cam * w->n_tx * sizeof(float));
+  if (!w->slots || !w->drive || !w->next_id || !w->truth) {
+    rc = btf_error_set(err, BTF_ENOMEM, "sim: out of memory");
+    goto fail;
+  }
+  for (int i = 0; i < w->n_slot; i++) w->slots[i].rot = -1;
+  for (int c = 0; c < w->rig.n_cam; c++) w->next_id[c] = 1;
+  w->pattern = -1;
+  w->last_exposure_s = -1;
+  w->owner = cfg->owner;
+  BTF_INFO("rig", "sim: %s, time scale %g, noise %s, %d rotation(s) in memory", w->source,
+           w->time_scale, w->noise ? "on" : "off", w->n_slot);
+  *out = w;
+  return 0;
+fail:
+  world_free(w);
+  return rc;
+}
+
+/* The owner's shared world (made on first use), or a private one. */
+static int world_get(void **self, const btf_rigdev_cfg_t *cfg, btf_error_t *err)
+{
+  *self = NULL;
+  void **slot = cfg ? btf__rigdev_slot(cfg->owner, "sim") : NULL;
+  if (slot && *slot) {
+    sim_world_t *w = *slot;
+    w->users++;
+    *self = w;
+    return 0;
+  }
+  sim_world_t *w;
+  int rc = world_new(cfg, &w, err);
+  if (rc) return rc;
+  w->users = 1;
+  w->slot = slot;
+  if (slot) *slot = w;
+  *self = w;
+  return 0;
+}
+
+static void world_put(void *self)
+{
+  sim_world_t *w = self;
+  if (!w || --w->users > 0) return;
+  if (w->slot) *w->slot = NULL;
+  world_free(w);
+}
+
+/* Sleeps what is left of rig_s * time_scale after the op's own work
+ * (started at t0). */
+static int pace(sim_world_t *w, double rig_s, double t0)
+{
+  if (w->time_scale == 0) return btf__rig_sleep(w->owner, 0);
+  return btf__rig_sleep(w->owner, rig_s * w->time_scale - (btf_now_s() - t0));
+}
+
+/* ---- light ------------------------------------------------------------- */
+
+static int light_apply(void *self, const float *drive, int n_led, int pattern_id,
+                       double *rig_s, btf_error_t *err)
+{
+  sim_world_t *w = self;
+  double t0 = btf_now_s();
+  if (rig_s) *rig_s = 0;
+  if (!drive || n_led != w->rig.n_led)
+    return btf_error_set(err, BTF_EINVAL, "sim light: %d drive levels for %d LEDs", n_led,
+                         w->rig.n_led);
+  for (int l = 0; l < n_led; l++)
+    if (!(drive[l] >= 0 && drive[l] <= 1))
+      return btf_error_set(err, BTF_EINVAL, "sim light: drive[%d] = %g not in [0, 1]", l,
+                           drive[l]);
+  int same = w->pattern == pattern_id && pattern_id >= 0 &&
+             memcmp(w->drive, drive, (size_t)n_led * sizeof *drive) == 0;
+  double t = same ? 0 : w->tim.led_switch_s + w->tim.led_settle_s;
+  if (rig_s) *rig_s = t;
+  /* The pattern is lit from the switch on; the settle wait can be cancelled
+   * but the LEDs then show it anyway. */
+  memcpy(w->drive, drive, (size_t)n_led * sizeof *drive);
+  w->pattern = pattern_id;
+  w->seq++;
+  return pace(w, t, t0);
+}
+
+static int light_off(void *self, btf_error_t *err)
+{
+  sim_world_t *w = self;
+  memset(w->drive, 0, (size_t)w->rig.n_led * sizeof *w->drive);
+  w->pattern = -1;
+  w->seq++;
+  return 0;
+}
+
+static int light_status(void *self, btf_light_status_t *st, btf_error_t *err)
+{
+  sim_world_t *w = self;
+  memset(st, 0, sizeof *st);
+  st->ready = 1;
+  st->temperature_c = NAN; /* the sim has no thermal model */
+  st->seq = w->seq;
+  return 0;
+}
+
+static int light_open(void **self, const btf_rigdev_cfg_t *cfg, btf_error_t *err)
+{
+  return world_get(self, cfg, err);
+}
+
+const btf_light_ops_t btf__sim_light_ops = {
+  .name = "sim", .open = light_open, .apply = light_apply, .off = light_off,
+  .status = light_status, .close = world_put,
+};
+
+/* ---- stage ------------------------------------------------------------- */
+
+static double wrap180(double d)
+{
+  d = fmod(d, 360.0);
+  if (d > 180) d -= 360;
+  if (d < -180) d += 360;
+  return d;
+}
+
+static int stage_home(void *self, double *rig_s, btf_error_t *err)
+{
+  sim_world_t *w = self;
+  double t0 = btf_now_s();
+  if (rig_s) *rig_s = w->tim.home_s;
+  int rc = pace(w, w->tim.home_s, t0);
+  if (rc) return btf_error_set(err, rc, "sim stage: homing cancelled");
+  w->angle_deg = 0;
+  w->homed = 1;
+  return 0;
+}
+
+static int stage_move(void *self, double angle_deg, double *rig_s, btf_error_t *err)
+{
+  sim_world_t *w = self;
+  double t0 = btf_now_s();
+  if (rig_s) *rig_s = 0;
+  if (!isfinite(angle_deg))
+    return btf_error_set(err, BTF_EINVAL, "sim stage: target %g deg", angle_deg);
+  if (!w->homed) return btf_error_set(err, BTF_ESTATE, "sim stage: not homed (home first)");
+  double delta = wrap180(angle_deg - w->angle_deg);
+  double t = fabs(delta) > 1e-9 ? btf_timing_move_s(&w->tim, delta) + w->tim.rot_settle_s : 0;
+  if (rig_s) *rig_s = t;
+  int rc = pace(w, t, t0);
+  if (rc) {
+    /* Stopped part way: where the elapsed fraction of the move got to. */
+    double frac = w->time_scale > 0 && t > 0 ? (btf_now_s() - t0) / (t * w->time_scale) : 0;
+    if (frac > 1) frac = 1;
+    w->angle_deg = fmod(w->angle_deg + frac * delta + 360.0, 360.0);
+    return btf_error_set(err, rc, "sim stage: move cancelled at %.3f deg", w->angle_deg);
+  }
+  w->angle_deg = fmod(fmod(angle_deg, 360.0) + 360.0, 360.0);
+  return 0;
+}
+
+static int stage_stop(void *self, btf_error_t *err) { return 0; }
+
+static int stage_position(void *self, double *angle_deg, btf_error_t *err)
+{
+  sim_world_t *w = self;
+  *angle_deg = w->angle_deg;
+  return 0;
+}
+
+static int stage_open(void **self, const btf_rigdev_cfg_t *cfg, btf_error_t *err)
+{
+  return world_get(self, cfg, err);
+}
+
+const btf_stage_ops_t btf__sim_stage_ops = {
+  .name = "sim", .open = stage_open, .home = stage_home, .move = stage_move,
+  .stop = stage_stop, .position = stage_position, .close = world_put,
+};
+
+/* ---- camera array ------------------------------------------------------ */
+
+/* The rotation index the stage stands at, or -1. */
+static int current_rot(const sim_world_t *w)
+{
+  for (int r = 0; r < w->rig.n_rot; r++)
+    if (fabs(wrap180(w->angle_deg - w->rig.rot_deg[r])) <= 0.01) return r;
+  return -1;
+}
+
+/* The n_cam view blocks of rotation rot, read or rendered into the least
+ * recently used slot when not in memory. */
+static int rot_blocks(sim_world_t *w, int rot, const float **out, btf_error_t *err)
+{
+  rot_slot_t *s = NULL;
+  for (int i = 0; i < w->n_slot; i++)
+    if (w->slots[i].rot == rot) s = &w->slots[i];
+  if (!s) {
+    s = &w->slots[0];
+    for (int i = 1; i < w->n_slot; i++)
+      if (w->slots[i].used < s->used) s = &w->slots[i];
+    size_t blk = (size_t)w->rig.n_led * w->n_tx;
+    if (!s->blocks) s->blocks = btf_alloc((size_t)w->rig.n_cam * blk * sizeof(float));
+    if (!s->blocks) return btf_error_set(err, BTF_ENOMEM, "sim camera: out of memory");
+    s->rot = -1;
+    for (int c = 0; c < w->rig.n_cam; c++) {
+      float *b = s->blocks + c * blk;
+      int rc = w->store ? btf_store_read_view(w->store, rot, c, b, err)
+                        : btf_sim_render_view(w->mat, rot, c, b);
+      if (rc)
+        return btf_error_set(err, rc, "sim camera: view (%d, %d) of %s: %s", rot, c, w->source,
+                             err && err->msg[0] ? err->msg : btf_strerror(rc));
+    }
+    s->rot = rot;
+  }
+  s->used = ++w->clock;
+  *out = s->blocks;
+  return 0;
+}
+
+static int cam_n(void *self) { return ((sim_world_t *)self)->rig.n_cam; }
+
+static int cam_shoot(void *self, int n_exp, const double *exposure_s, btf_cam_shot_t *out,
+                     double *rig_s, btf_error_t *err)
+{
+  sim_world_t *w = self;
+  double t0 = btf_now_s();
+  if (rig_s) *rig_s = 0;
+  const int n_cam = w->rig.n_cam, n_led = w->rig.n_led;
+  const size_t n_tx = w->n_tx;
+  if (!out || !exposure_s || n_exp < 1 || n_exp > 16)
+    return btf_error_set(err, BTF_EINVAL, "sim camera: %d exposures (1..16)", n_exp);
+  if (out->n_cam != n_cam || out->n_exp != n_exp || out->n_px != n_tx)
+    return btf_error_set(err, BTF_EINVAL,
+                         "sim camera: shot allocated for %d cameras x %d exposures x %zu px, "
+                         "the rig gives %d x %d x %zu",
+                         out->n_cam, out->n_exp, out->n_px, n_cam, n_exp, n_tx);
+  for (int k = 0; k < n_exp; k++)
+    if (!(exposure_s[k] > 0) || !isfinite(exposure_s[k]))
+      return btf_error_set(err, BTF_EINVAL, "sim camera: exposure %d = %g s", k, exposure_s[k]);
+  int rot = current_rot(w);
+  if (rot < 0)
+    return btf_error_set(err, BTF_ESTATE,
+                         "sim camera: stage at %.3f deg is not at a rotation of the rig",
+                         w->angle_deg);
+  const float *blocks = NULL;
+  int rc = rot_blocks(w, rot, &blocks, err);
+  if (rc) return rc;
+
+  const uint64_t shot_seed = mix64(w->noise_seed ^ mix64(w->shots_since_seed + 1));
+  btf_hdr_noise_t nz;
+  btf_cam_hdr_noise(&w->cam, &nz);
+  const size_t blk = (size_t)n_led * n_tx;
+  for (int c = 0; c < n_cam; c++) {
+    float *y = w->truth + c * n_tx;
+    /* y = block^T drive: rows are LEDs, so the transposed product sums rows. */
+    cblas_sgemv(CblasRowMajor, CblasTrans, n_led, (int)n_tx, 1.0f, blocks + c * blk, (int)n_tx,
+                w->drive, 1, 0.0f, y, 1);
+    btf_sim_rng_t rng;
+    btf_sim_rng_seed(&rng, mix64(shot_seed + 0x9e3779b97f4a7c15ULL * (uint64_t)(c + 1)));
+    for (int k = 0; k < n_exp; k++) {
+      btf_error_t e2 = {0};
+      rc = btf_cam_expose(&w->cam, y, n_tx, exposure_s[k], w->noise ? &rng : NULL,
+                          out->raw + ((size_t)c * n_exp + k) * n_tx, NULL, &e2);
+      if (rc)
+        return btf_error_set(err, rc, "sim camera %d (view %d, %d of %s): %s", c, rot, c,
+                             w->source, e2.msg);
+      out->frame_id[c * n_exp + k] = w->next_id[c]++;
+    }
+    out->stamp_pattern[c] = w->pattern;
+    out->stamp_rot[c] = rot;
+    out->hdr[c] = nz;
+  }
+  double t = 0;
+  for (int k = 0; k < n_exp; k++) {
+    out->exposure_s[k] = exposure_s[k];
+    if (exposure_s[k] != w->last_exposure_s) t += w->tim.exposure_set_s;
+    w->last_exposure_s = exposure_s[k];
+    t += w->tim.trigger_s + exposure_s[k] + w->tim.readout_s;
+  }
+  w->shots_since_seed++;
+  w->counters.frames += (long)n_cam * n_exp;
+  if (rig_s) *rig_s = t;
+  rc = pace(w, t, t0);
+  if (rc) return btf_error_set(err, rc, "sim camera: shot cancelled");
+  return 0;
+}
+
+static void cam_counters(void *self, btf_cam_counters_t *c) { *c = ((sim_world_t *)self)->counters; }
+
+static int cam_set_noise_seed(void *self, uint64_t seed)
+{
+  sim_world_t *w = self;
+  w->noise_seed = seed;
+  w->shots_since_seed = 0;
+  return 0;
+}
+
+static int cam_open(void **self, const btf_rigdev_cfg_t *cfg, btf_error_t *err)
+{
+  return world_get(self, cfg, err);
+}
+
+const btf_camera_ops_t btf__sim_camera_ops = {
+  .name = "sim", .open = cam_open, .n_cam = cam_n, .shoot = cam_shoot,
+  .counters = cam_counters, .close = world_put, .set_noise_seed = cam_set_noise_seed,
+};
+
+/* ---- trigger: software pulses, a door that is always shut ------------- */
+
+static int trig_pulse(void *self, btf_error_t *err)
+{
+  ((sim_world_t *)self)->pulses++;
+  return 0;
+}
+
+static int trig_interlock(void *self, int *is_open, btf_error_t *err)
+{
+  *is_open = 0;
+  return 0;
+}
+
+static int trig_open(void **self, const btf_rigdev_cfg_t *cfg, btf_error_t *err)
+{
+  return world_get(self, cfg, err);
+}
+
+const btf_trigger_ops_t btf__sim_trigger_ops = {
+  .name = "sim", .open = trig_open, .pulse = trig_pulse, .interlock_open = trig_interlock,
+  .close = world_put,
+};
+
+/* ---- test hook ---------------------------------------------------------- */
+
+const float *btf__sim_truth(btf_rigdev_t *owner, int cam)
+{
+  void **slot = btf__rigdev_slot(owner, "sim");
+  sim_world_t *w = slot ? *slot : NULL;
+  if (!w || cam < 0 || cam >= w->rig.n_cam) return NULL;
+  return w->truth + (size_t)cam * w->n_tx;
+}

@@ -1,0 +1,6 @@
+# tests for drivers/: the composer, the sim backends and the fault shim
+foreach t : ['rig']
+  test('drivers-' + t, executable('test-' + t, 'test-' + t + '.c',
+         include_directories : test_inc, dependencies : [drivers_dep]),
+       suite : ['unit', 'drivers'], timeout : 60)
+endforeach
