@@ -1,0 +1,81 @@
+/* config.h — btfd.conf: the daemon's settings, read with inih.
+ *
+ * Model. One INI file, three sections; every key has a built-in default
+ * (daemon/btfd.conf ships them all, documented), so `btfd` with no file at
+ * all runs the simulated rig on the `small` preset, on loopback, without
+ * authentication.
+ *   [daemon]    listen, state_dir, tokens, log levels, watchdog, limits
+ *   [rig]       light/camera/stage/trigger/fault and the backends' own keys
+ *               ("sim.time_scale", "modbus.uri", ...), handed to
+ *               btf_rigdev_open as btf_kv_t in file order
+ *   [defaults]  what a scan submitted with only a sample name uses: preset,
+ *               code, n_s, training and exposure planning
+ * Parsing is strict: an unknown section or key, or a value out of range, is
+ * BTF_EINVAL naming file:line. Command-line overrides (--state-dir,
+ * --listen) are applied after the file, then btfd_config_finish checks the
+ * combination (tokens are required off loopback).
+ */
+#ifndef BTFD_CONFIG_H
+#define BTFD_CONFIG_H
+
+#include "core/core.h"
+#include "drivers/rig.h"
+
+#include <stddef.h>
+#include <stdint.h>
+
+#define BTFD_MAX_TOKENS 16
+#define BTFD_MAX_LOG 16
+
+typedef struct btfd_config {
+  /* [daemon] */
+  char listen_host[64];        /* numeric IPv4/IPv6 address */
+  int listen_port;
+  char state_dir[1024];        /* "" until finish: then STATE_DIRECTORY or a per-user dir */
+  int n_tokens;
+  char tokens[BTFD_MAX_TOKENS][128];
+  char log_default[16];
+  int n_log;
+  char log_subsys[BTFD_MAX_LOG][32];
+  char log_level[BTFD_MAX_LOG][16];
+  int watchdog;                /* 1: send WATCHDOG=1 when the manager asks for it */
+  size_t max_body_bytes;
+  int http_threads;
+  int max_connections;
+  double batch_grace_s;        /* a batch seen later than start + grace missed its start */
+  int timeout_retries;         /* reserved for the executor: ops retried on BTF_ETIMEDOUT */
+  /* [rig] */
+  btf_kv_t rig_kv;
+  /* [defaults] */
+  char preset[256];            /* rig geometry: preset name or rig file */
+  char code[32];               /* smatrix | identity */
+  int n_s;                     /* 0: automatic, ceil(1.5 d / n_cam) */
+  int train_count;             /* leathers synthesised for the default basis */
+  uint64_t train_seed;
+  int rank, dims;              /* 0: the preset's */
+  int train_iters;
+  double snr_target;           /* exposure planning: SNR of the dark quantile */
+  double low_quantile;
+  int max_bracket;
+  double select_time_s;
+  int early_stop;
+  double target_err;
+  double plateau_rel;
+  int plateau_steps;
+  int solver_queue_len;
+  uint64_t noise_seed;
+} btfd_config_t;
+
+/* Built-in defaults (no file). */
+void btfd_config_default(btfd_config_t *c);
+/* Reads path over the current values of c. */
+int btfd_config_load(btfd_config_t *c, const char *path, btf_error_t *err);
+/* "HOST:PORT", "[v6]:PORT" or ":PORT". */
+int btfd_config_set_listen(btfd_config_t *c, const char *spec, btf_error_t *err);
+/* Resolves state_dir, applies log levels, refuses a non-loopback listen
+ * address without tokens. */
+int btfd_config_finish(btfd_config_t *c, btf_error_t *err);
+int btfd_config_is_loopback(const char *host);
+void btfd_config_free(btfd_config_t *c);
+
+#endif

@@ -1,0 +1,28 @@
+/* defaults.h — the basis and schedule a scan gets when it names neither.
+ *
+ * Built on first use and cached under STATE/defaults/RIG-FP16/ (the rig's
+ * name and geometry fingerprint, so changing the preset never reuses a
+ * stale basis):
+ *   basis.exr                 relative-L2 basis trained on train_count
+ *                             synthetic leathers (sim/), merged to d columns
+ *   brightness.json           per candidate sample (rot, pat) of the code:
+ *                             the brightest value and the low quantile of
+ *                             its images over the training leathers
+ *   schedule-CODE-nsN.json    selection (patterns/ FAST, κ_λ) and exposure
+ *                             brackets planned from brightness.json
+ * Each file is written to a temporary name and renamed, so a crash while
+ * building leaves no file that looks complete. Concurrent callers are
+ * serialised (one build at a time); progress goes to the log ("defaults").
+ */
+#ifndef BTFD_DEFAULTS_H
+#define BTFD_DEFAULTS_H
+
+#include "daemon/config.h"
+
+/* n_s <= 0: cfg->n_s, and if that is 0 too, ceil(1.5 d / n_cam). Writes
+ * the paths of the (now existing) basis and schedule; *n_s_used may be NULL. */
+int btfd_defaults_get(const btfd_config_t *cfg, const btf_rig_t *rig, int n_s,
+                      char *basis, size_t basis_len, char *schedule, size_t schedule_len,
+                      int *n_s_used, btf_error_t *err);
+
+#endif

@@ -1,0 +1,1228 @@
+/* http.c — the REST server (see http.h for the routes).
+ *
+ * Request life (libmicrohttpd): the handler is called once with the headers
+ * (we allocate a request context and return, so MHD can keep the
+ * connection alive), then with each body chunk (appended, up to
+ * max_body_bytes; a declared Content-Length above it is answered 413 at
+ * once, a chunked body above it is drained and answered 413), then once
+ * more with no data, when the request is routed and answered. Queuing on
+ * that later call, not the first, keeps HTTP/1.1 keep-alive: about 3x the
+ * throughput (docs: ECOSYSTEM.md).
+ *
+ * Validation is strict and total: bodies must be a JSON object of known
+ * fields with the right types and ranges, ids must look like ids, sample
+ * names are [A-Za-z0-9._-] starting alphanumeric (no "/", no ".."), so no
+ * input reaches a path but ids the store made. Nothing here aborts on bad
+ * input: every path answers with a status and {"error": ...}.
+ *
+ * Events. One ring of the last RING events (seq, scan id, type, JSON).
+ * A stream (GET .../events) starts with a "status" event, then sends every
+ * ring event of its scan with seq above its cursor; a final "state" event
+ * ends it. With nothing to send it suspends its connection and sits in the
+ * waiter list; btfd_http_publish and the keep-alive ticker resume waiters.
+ * A stream that falls more than RING events behind gets an "overrun" event
+ * (the client should re-read the status), never a silent gap.
+ */
+#include "daemon/http.h"
+
+#include <arpa/inet.h>
+#include <errno.h>
+#include <fcntl.h>
+#include <jansson.h>
+#include <math.h>
+#include <microhttpd.h>
+#include <pthread.h>
+#include <stdatomic.h>
+#include <stdlib.h>
+#include <string.h>
+#include <sys/stat.h>
+#include <time.h>
+#include <unistd.h>
+
+#define RING 1024
+#define KEEPALIVE_S 15
+
+typedef struct ev {
+  uint64_t seq;
+  char id[40];
+  char type[16];
+  char *json;
+} ev_t;
+
+typedef struct stream stream_t;
+
+struct btfd_http {
+  const btfd_config_t *cfg;
+  btfd_store_t *store;
+  btfd_queue_t *q;
+  struct MHD_Daemon *d;
+  double t0;
+  /* events, under ev_mu */
+  pthread_mutex_t ev_mu;
+  ev_t ring[RING];
+  uint64_t next_seq;           /* seq of the next event; ring[seq % RING] */
+  stream_t *waiters;           /* suspended streams */
+  uint64_t ka_gen;
+  int quitting;
+  int n_streams;
+  pthread_t ticker;
+  pthread_cond_t tick_cv;
+  int ticker_on;
+  /* counters */
+  atomic_long req_2xx, req_4xx, req_5xx, req_total;
+};
+
+struct stream {
+  btfd_http_t *h;
+  struct MHD_Connection *conn;
+  char id[40];
+  uint64_t cursor;             /* next seq to send */
+  uint64_t ka_seen;
+  char *buf;                   /* formatted, not yet sent */
+  size_t len, off;
+  int done;                    /* final event queued: end after buf drains */
+  int suspended;
+  stream_t *next;              /* waiter list */
+  int sent_status;
+};
+
+typedef struct req {
+  char *body;
+  size_t len, cap;
+  int too_large;
+  int answered_early;
+} req_t;
+
+/* ---- errors ---------------------------------------------------------------- */
+
+int btfd_http_status(int code, const char **name)
+{
+  struct { int code, status; const char *name; } map[] = {
+    {BTF_EINVAL, 400, "invalid_argument"}, {BTF_ERANGE, 400, "out_of_range"},
+    {BTF_EFORMAT, 400, "bad_format"},      {BTF_ENOTFOUND, 404, "not_found"},
+    {BTF_ESTATE, 409, "conflict"},         {BTF_EBUSY, 409, "busy"},
+    {BTF_EMISMATCH, 409, "mismatch"},      {BTF_EUNSUPPORTED, 501, "unsupported"},
+    {BTF_ENOMEM, 503, "unavailable"},      {BTF_ETIMEDOUT, 504, "device_timeout"},
+    {BTF_EDEVICE, 502, "device_error"},    {BTF_ECANCELED, 409, "canceled"},
+    {BTF_EIO, 500, "io_error"},            {BTF_ENUMERIC, 500, "numeric_error"},
+  };
+  for (size_t i = 0; i < sizeof map / sizeof map[0]; i++)
+    if (map[i].code == code) {
+      if (name) *name = map[i].name;
+      return map[i].status;
+    }
+  if (name) *name = "internal";
+  return 500;
+}
+
+static void count(btfd_http_t *h, int status)
+{
+  atomic_fetch_add(&h->req_total, 1);
+  if (status < 300) atomic_fetch_add(&h->req_2xx, 1);
+  else if (status < 500) atomic_fetch_add(&h->req_4xx, 1);
+  else atomic_fetch_add(&h->req_5xx, 1);
+}
+
+static enum MHD_Result send_text(btfd_http_t *h, struct MHD_Connection *c, int status,
+                                 const char *ctype, char *text, size_t len)
+{
+  struct MHD_Response *r =
+      MHD_create_response_from_buffer(len, text, MHD_RESPMEM_MUST_FREE);
+  if (!r) {
+    free(text);
+    return MHD_NO;
+  }
+  MHD_add_response_header(r, "Content-Type", ctype);
+  MHD_add_response_header(r, "Cache-Control", "no-store");
+  if (status == 401) MHD_add_response_header(r, "WWW-Authenticate", "Bearer realm=\"btfd\"");
+  enum MHD_Result ret = MHD_queue_response(c, status, r);
+  MHD_destroy_response(r);
+  count(h, status);
+  return ret;
+}
+
+static enum MHD_Result send_json(btfd_http_t *h, struct MHD_Connection *c, int status,
+                                 json_t *j)
+{
+  char *s = json_dumps(j, JSON_COMPACT);
+  json_decref(j);
+  if (!s) return MHD_NO;
+  size_t n = strlen(s);
+  char *t = realloc(s, n + 2);
+  if (t) {
+    t[n] = '\n';
+    t[n + 1] = 0;
+    s = t;
+    n++;
+  }
+  return send_text(h, c, status, "application/json", s, n);
+}
+
+static enum MHD_Result send_error(btfd_http_t *h, struct MHD_Connection *c, int status,
+                                  const char *code, const char *fmt, ...)
+    __attribute__((format(printf, 5, 6)));
+static enum MHD_Result send_error(btfd_http_t *h, struct MHD_Connection *c, int status,
+                                  const char *code, const char *fmt, ...)
+{
+  char msg[600];
+  va_list ap;
+  va_start(ap, fmt);
+  vsnprintf(msg, sizeof msg, fmt, ap);
+  va_end(ap);
+  if (status >= 500) BTF_WARN("http", "%d %s: %s", status, code, msg);
+  else BTF_DBG("http", "%d %s: %s", status, code, msg);
+  return send_json(h, c, status, json_pack("{s:{s:s,s:s}}", "error", "code", code, "message", msg));
+}
+
+static enum MHD_Result send_btf_error(btfd_http_t *h, struct MHD_Connection *c, int rc,
+                                      const btf_error_t *err)
+{
+  const char *name;
+  int status = btfd_http_status(rc, &name);
+  return send_error(h, c, status, name, "%s", err && err->msg[0] ? err->msg : btf_strerror(rc));
+}
+
+/* ---- small helpers --------------------------------------------------------- */
+
+static json_t *jtime(double t)
+{
+  if (!(t > 0)) return json_null();
+  time_t s = (time_t)t;
+  struct tm tm;
+  gmtime_r(&s, &tm);
+  char b[40];
+  strftime(b, sizeof b, "%Y-%m-%dT%H:%M:%SZ", &tm);
+  return json_string(b);
+}
+
+static json_t *jnum(double v) { return isfinite(v) ? json_real(v) : json_null(); }
+
+/* Constant time in the token's length: no early exit on the first
+ * mismatching byte, and every configured token is compared. */
+static int token_ok(const btfd_config_t *cfg, const char *hdr)
+{
+  if (cfg->n_tokens == 0) return 1;
+  if (!hdr || strncmp(hdr, "Bearer ", 7)) return 0;
+  const char *t = hdr + 7;
+  size_t n = strlen(t);
+  int ok = 0;
+  for (int k = 0; k < cfg->n_tokens; k++) {
+    const char *want = cfg->tokens[k];
+    size_t m = strlen(want);
+    volatile unsigned char diff = (unsigned char)(n != m);
+    for (size_t i = 0; i < m; i++) diff |= (unsigned char)(want[i] ^ (i < n ? t[i] : 0));
+    ok |= diff == 0;
+  }
+  return ok;
+}
+
+int btfd_http_valid_name(const char *s)
+{
+  size_t n = strlen(s);
+  if (n < 1 || n > 63) return 0;
+  if (!((s[0] >= 'a' && s[0] <= 'z') || (s[0] >= 'A' && s[0] <= 'Z') ||
+        (s[0] >= '0' && s[0] <= '9')))
+    return 0;
+  for (size_t i = 0; i < n; i++) {
+    char ch = s[i];
+    if (!((ch >= 'a' && ch <= 'z') || (ch >= 'A' && ch <= 'Z') || (ch >= '0' && ch <= '9') ||
+          ch == '.' || ch == '_' || ch == '-'))
+      return 0;
+  }
+  return strstr(s, "..") == NULL;
+}
+
+static int valid_id(const char *s, char prefix)
+{
+  if (s[0] != prefix) return 0;
+  size_t n = strlen(s);
+  if (n < 2 || n > 20) return 0;
+  for (size_t i = 1; i < n; i++)
+    if (s[i] < '0' || s[i] > '9') return 0;
+  return 1;
+}
+
+/* ---- body validation ------------------------------------------------------- */
+
+static json_t *parse_body(btfd_http_t *h, struct MHD_Connection *c, req_t *r, int allow_empty,
+                          enum MHD_Result *ret)
+{
+  if (r->len == 0 && allow_empty) return json_object();
+  const char *ct = MHD_lookup_connection_value(c, MHD_HEADER_KIND, "Content-Type");
+  if (ct && strncmp(ct, "application/json", 16)) {
+    *ret = send_error(h, c, 415, "unsupported_media_type",
+                      "Content-Type must be application/json, not '%.100s'", ct);
+    return NULL;
+  }
+  json_error_t je;
+  json_t *j = json_loadb(r->body ? r->body : "", r->len, JSON_REJECT_DUPLICATES, &je);
+  if (!j) {
+    *ret = send_error(h, c, 400, "invalid_json", "body is not JSON: %s (line %d, column %d)",
+                      je.text, je.line, je.column);
+    return NULL;
+  }
+  if (!json_is_object(j)) {
+    json_decref(j);
+    *ret = send_error(h, c, 400, "invalid_json", "body must be a JSON object");
+    return NULL;
+  }
+  return j;
+}
+
+/* Checks one scan description; on success *opts is the stored options
+ * object (without sample). Returns 0 or writes msg. */
+static int check_scan(json_t *j, const char *where, const char **sample, json_t **opts,
+                      char *msg, size_t n)
+{
+  *opts = NULL;
+  const char *k;
+  json_t *v;
+  json_object_foreach(j, k, v)
+  {
+    static const char *const known[] = {"sample", "n_s", "early_stop", "target_err",
+                                        "plateau_rel", "plateau_steps", "noise_seed", "basis",
+                                        "schedule", NULL};
+    int ok = 0;
+    for (int i = 0; known[i]; i++)
+      if (!strcmp(k, known[i])) ok = 1;
+    if (!ok) {
+      snprintf(msg, n, "%sunknown field '%.60s' (known: sample, n_s, early_stop, target_err, "
+               "plateau_rel, plateau_steps, noise_seed, basis, schedule)", where, k);
+      return -1;
+    }
+  }
+  json_t *s = json_object_get(j, "sample");
+  if (!s) {
+    snprintf(msg, n, "%sfield 'sample' is required", where);
+    return -1;
+  }
+  if (!json_is_string(s)) {
+    snprintf(msg, n, "%sfield 'sample' must be a string", where);
+    return -1;
+  }
+  if (!btfd_http_valid_name(json_string_value(s))) {
+    snprintf(msg, n, "%sfield 'sample': 1..63 characters of A-Z a-z 0-9 . _ -, starting with "
+             "a letter or digit, no '..'", where);
+    return -1;
+  }
+  *sample = json_string_value(s);
+  struct { const char *k; int kind; double lo, hi; } rules[] = {
+    {"n_s", 'i', 1, 100000},         {"plateau_steps", 'i', 1, 100000},
+    {"noise_seed", 'i', 0, 9.0e18},  {"target_err", 'd', 1e-9, 10},
+    {"plateau_rel", 'd', 0, 1},      {"early_stop", 'b', 0, 0},
+    {"basis", 's', 0, 0},            {"schedule", 's', 0, 0},
+  };
+  for (size_t i = 0; i < sizeof rules / sizeof rules[0]; i++) {
+    v = json_object_get(j, rules[i].k);
+    if (!v) continue;
+    const char *bad = NULL;
+    if (rules[i].kind == 'i') {
+      if (!json_is_integer(v)) bad = "an integer";
+      else if (json_integer_value(v) < rules[i].lo || json_integer_value(v) > rules[i].hi)
+        bad = "in range";
+    } else if (rules[i].kind == 'd') {
+      if (!json_is_number(v)) bad = "a number";
+      else if (!(json_number_value(v) >= rules[i].lo && json_number_value(v) <= rules[i].hi))
+        bad = "in range";
+    } else if (rules[i].kind == 'b') {
+      if (!json_is_boolean(v)) bad = "true or false";
+    } else if (!json_is_string(v) || !btfd_http_valid_name(json_string_value(v))) {
+      bad = "a file name in the library (A-Z a-z 0-9 . _ -)";
+    }
+    if (bad) {
+      if (!strcmp(bad, "in range"))
+        snprintf(msg, n, "%sfield '%s' must be in [%g, %g]", where, rules[i].k, rules[i].lo,
+                 rules[i].hi);
+      else
+        snprintf(msg, n, "%sfield '%s' must be %s", where, rules[i].k, bad);
+      return -1;
+    }
+  }
+  if (!json_object_get(j, "basis") != !json_object_get(j, "schedule")) {
+    snprintf(msg, n, "%s'basis' and 'schedule' go together (a schedule is built for one "
+             "basis)", where);
+    return -1;
+  }
+  if (json_object_get(j, "basis") && json_object_get(j, "n_s")) {
+    snprintf(msg, n, "%s'n_s' applies to the default schedule only, not with 'schedule'",
+             where);
+    return -1;
+  }
+  *opts = json_deep_copy(j);
+  json_object_del(*opts, "sample");
+  return 0;
+}
+
+/* ---- scan JSON -------------------------------------------------------------- */
+
+static json_t *scan_json(btfd_http_t *h, const btfd_scan_rec_t *r)
+{
+  btfd_queue_snap_t snap;
+  btfd_queue_snapshot(h->q, &snap);
+  int live = !strcmp(snap.id, r->id);
+  int steps_done = r->steps_done, steps_total = r->steps_total;
+  long frames = r->frames_done;
+  double elapsed = r->rig_time_s, remaining = NAN, running_err = NAN, final_err = r->final_err;
+  int state = r->state;
+  json_t *o = json_object();
+  json_object_set_new(o, "id", json_string(r->id));
+  json_object_set_new(o, "sample", json_string(r->sample));
+  if (live && snap.running) {
+    const btfd_scan_status_t *s = &snap.st;
+    state = s->state;
+    if (s->steps_done > steps_done) steps_done = s->steps_done;
+    if (s->steps_total > 0) steps_total = s->steps_total;
+    if (s->frames_done > frames) frames = s->frames_done;
+    elapsed = s->rig_elapsed_s;
+    remaining = s->rig_remaining_s;
+    running_err = s->running_err;
+    json_object_set_new(o, "retries", json_integer(s->retries));
+    json_object_set_new(o, "solver_queue",
+                        json_pack("{s:i,s:i,s:I}", "depth", s->queue_depth, "high",
+                                  s->queue_high, "overflows", (json_int_t)s->queue_overflows));
+    if (s->message[0]) json_object_set_new(o, "message", json_string(s->message));
+  }
+  json_object_set_new(o, "state", json_string(btfd_state_name(state)));
+  json_object_set_new(o, "phase", json_string(live ? snap.phase : state == BTFD_QUEUED ? "queued" : "done"));
+  if (!json_object_get(o, "message")) json_object_set_new(o, "message", json_string(r->message));
+  json_object_set_new(o, "progress",
+                      steps_total > 0 ? json_real((double)steps_done / steps_total) : json_real(0));
+  json_object_set_new(o, "steps_done", json_integer(steps_done));
+  json_object_set_new(o, "steps_total", json_integer(steps_total));
+  json_object_set_new(o, "frames_done", json_integer(frames));
+  json_object_set_new(o, "rig_elapsed_s", json_real(elapsed));
+  json_object_set_new(o, "rig_remaining_s", jnum(remaining));
+  json_object_set_new(o, "running_err", jnum(running_err));
+  json_object_set_new(o, "final_err", jnum(final_err));
+  json_object_set_new(o, "stop_reason", json_string(r->stop_reason));
+  json_object_set_new(o, "backends", json_string(r->backends));
+  json_object_set_new(o, "batch", r->batch_id[0] ? json_string(r->batch_id) : json_null());
+  json_object_set_new(o, "created_at", jtime(r->created_s));
+  json_object_set_new(o, "started_at", jtime(r->started_s));
+  json_object_set_new(o, "stopped_at", jtime(r->stopped_s));
+  json_object_set_new(o, "resumes", json_integer(r->resumes));
+  json_t *opts = json_loads(r->options, 0, NULL);
+  json_object_set_new(o, "options", opts ? opts : json_object());
+  char p[1200];
+  snprintf(p, sizeof p, "%s/scans/%s/result.exr", h->cfg->state_dir, r->id);
+  json_object_set_new(o, "has_result", json_boolean(btf_path_exists(p)));
+  return o;
+}
+
+/* ---- events ------------------------------------------------------------------ */
+
+static void resume_waiters(btfd_http_t *h, const char *id)
+{
+  /* Caller holds ev_mu. */
+  stream_t **pp = &h->waiters;
+  while (*pp) {
+    stream_t *s = *pp;
+    if (!id || !strcmp(s->id, id)) {
+      *pp = s->next;
+      s->next = NULL;
+      s->suspended = 0;
+      MHD_resume_connection(s->conn);
+    } else {
+      pp = &s->next;
+    }
+  }
+}
+
+void btfd_http_publish(void *hp, const char *scan_id, const char *type, const char *json)
+{
+  btfd_http_t *h = hp;
+  pthread_mutex_lock(&h->ev_mu);
+  ev_t *e = &h->ring[h->next_seq % RING];
+  free(e->json);
+  e->seq = h->next_seq++;
+  snprintf(e->id, sizeof e->id, "%s", scan_id);
+  snprintf(e->type, sizeof e->type, "%s", type);
+  e->json = strdup(json);
+  resume_waiters(h, scan_id);
+  pthread_mutex_unlock(&h->ev_mu);
+}
+
+static void stream_append(stream_t *s, const char *fmt, ...) __attribute__((format(printf, 2, 3)));
+static void stream_append(stream_t *s, const char *fmt, ...)
+{
+  va_list ap;
+  va_start(ap, fmt);
+  char *t = NULL;
+  int n = vasprintf(&t, fmt, ap);
+  va_end(ap);
+  if (n < 0) return;
+  if (s->off == s->len) {
+    free(s->buf);
+    s->buf = t;
+    s->len = (size_t)n;
+    s->off = 0;
+    return;
+  }
+  char *b = realloc(s->buf, s->len + n);
+  if (!b) {
+    free(t);
+    return;
+  }
+  memcpy(b + s->len, t, n);
+  s->buf = b;
+  s->len += n;
+  free(t);
+}
+
+static int final_state_event(const ev_t *e)
+{
+  if (strcmp(e->type, "state")) return 0;
+  json_t *j = json_loads(e->json, 0, NULL);
+  const char *st = j ? json_string_value(json_object_get(j, "state")) : NULL;
+  int s = st ? btfd_state_parse(st) : -1;
+  json_decref(j);
+  return s >= BTFD_COMPLETED;
+}
+
+static ssize_t stream_read(void *cls, uint64_t pos, char *buf, size_t max)
+{
+  stream_t *s = cls;
+  btfd_http_t *h = s->h;
+  if (s->off < s->len) {
+    size_t n = s->len - s->off < max ? s->len - s->off : max;
+    memcpy(buf, s->buf + s->off, n);
+    s->off += n;
+    return (ssize_t)n;
+  }
+  if (s->done) return MHD_CONTENT_READER_END_OF_STREAM;
+  pthread_mutex_lock(&h->ev_mu);
+  if (h->quitting) {
+    pthread_mutex_unlock(&h->ev_mu);
+    return MHD_CONTENT_READER_END_OF_STREAM;
+  }
+  uint64_t oldest = h->next_seq > RING ? h->next_seq - RING : 0;
+  if (s->cursor < oldest) {
+    stream_append(s, "event: overrun\ndata: {\"missed\":%llu}\n\n",
+                  (unsigned long long)(oldest - s->cursor));
+    s->cursor = oldest;
+  }
+  for (; s->cursor < h->next_seq && !s->done; s->cursor++) {
+    const ev_t *e = &h->ring[s->cursor % RING];
+    if (strcmp(e->id, s->id)) continue;
+    stream_append(s, "id: %llu\nevent: %s\ndata: %s\n\n", (unsigned long long)e->seq, e->type,
+                  e->json);
+    if (final_state_event(e)) s->done = 1;
+  }
+  if (s->off == s->len && s->ka_seen != h->ka_gen) {
+    stream_append(s, ": keep-alive\n\n");
+    s->ka_seen = h->ka_gen;
+  }
+  if (s->off == s->len) {
+    /* Nothing to send: leave MHD's loop until an event resumes us. */
+    s->suspended = 1;
+    s->next = h->waiters;
+    h->waiters = s;
+    MHD_suspend_connection(s->conn);
+    pthread_mutex_unlock(&h->ev_mu);
+    return 0;
+  }
+  pthread_mutex_unlock(&h->ev_mu);
+  return stream_read(cls, pos, buf, max);
+}
+
+static void stream_free(void *cls)
+{
+  stream_t *s = cls;
+  btfd_http_t *h = s->h;
+  pthread_mutex_lock(&h->ev_mu);
+  for (stream_t **pp = &h->waiters; *pp; pp = &(*pp)->next)
+    if (*pp == s) {
+      *pp = s->next;
+      break;
+    }
+  h->n_streams--;
+  pthread_mutex_unlock(&h->ev_mu);
+  free(s->buf);
+  free(s);
+}
+
+static enum MHD_Result route_events(btfd_http_t *h, struct MHD_Connection *c,
+                                    const btfd_scan_rec_t *r)
+{
+  stream_t *s = calloc(1, sizeof *s);
+  if (!s) return send_error(h, c, 503, "unavailable", "out of memory");
+  s->h = h;
+  s->conn = c;
+  snprintf(s->id, sizeof s->id, "%s", r->id);
+  json_t *snap = scan_json(h, r);
+  int final = json_string_value(json_object_get(snap, "state")) &&
+              btfd_state_parse(json_string_value(json_object_get(snap, "state"))) >= BTFD_COMPLETED;
+  char *t = json_dumps(snap, JSON_COMPACT);
+  json_decref(snap);
+  pthread_mutex_lock(&h->ev_mu);
+  s->cursor = h->next_seq;
+  s->ka_seen = h->ka_gen;
+  h->n_streams++;
+  pthread_mutex_unlock(&h->ev_mu);
+  stream_append(s, "retry: 2000\nevent: status\ndata: %s\n\n", t ? t : "{}");
+  free(t);
+  if (final) s->done = 1;
+  struct MHD_Response *resp =
+      MHD_create_response_from_callback(MHD_SIZE_UNKNOWN, 4096, stream_read, s, stream_free);
+  if (!resp) {
+    stream_free(s);
+    return MHD_NO;
+  }
+  MHD_add_response_header(resp, "Content-Type", "text/event-stream");
+  MHD_add_response_header(resp, "Cache-Control", "no-store");
+  enum MHD_Result ret = MHD_queue_response(c, 200, resp);
+  MHD_destroy_response(resp);
+  count(h, 200);
+  return ret;
+}
+
+static void *ticker(void *arg)
+{
+  btfd_http_t *h = arg;
+  pthread_mutex_lock(&h->ev_mu);
+  while (!h->quitting) {
+    struct timespec ts;
+    clock_gettime(CLOCK_REALTIME, &ts);
+    ts.tv_sec += KEEPALIVE_S;
+    pthread_cond_timedwait(&h->tick_cv, &h->ev_mu, &ts);
+    h->ka_gen++;
+    resume_waiters(h, NULL);
+  }
+  pthread_mutex_unlock(&h->ev_mu);
+  return NULL;
+}
+
+/* ---- routes ------------------------------------------------------------------- */
+
+static enum MHD_Result send_file(btfd_http_t *h, struct MHD_Connection *c, const char *path,
+                                 const char *ctype, const char *disposition)
+{
+  int fd = open(path, O_RDONLY | O_CLOEXEC);
+  struct stat st;
+  if (fd < 0 || fstat(fd, &st) || !S_ISREG(st.st_mode)) {
+    if (fd >= 0) close(fd);
+    return send_error(h, c, 404, "not_found", "file not available");
+  }
+  struct MHD_Response *r = MHD_create_response_from_fd((uint64_t)st.st_size, fd);
+  if (!r) {
+    close(fd);
+    return MHD_NO;
+  }
+  MHD_add_response_header(r, "Content-Type", ctype);
+  if (disposition) MHD_add_response_header(r, "Content-Disposition", disposition);
+  enum MHD_Result ret = MHD_queue_response(c, 200, r);
+  MHD_destroy_response(r);
+  count(h, 200);
+  return ret;
+}
+
+static enum MHD_Result route_submit(btfd_http_t *h, struct MHD_Connection *c, req_t *rq)
+{
+  enum MHD_Result ret = MHD_NO;
+  json_t *j = parse_body(h, c, rq, 0, &ret);
+  if (!j) return ret;
+  const char *sample;
+  json_t *opts;
+  char msg[400];
+  if (check_scan(j, "", &sample, &opts, msg, sizeof msg)) {
+    json_decref(j);
+    return send_error(h, c, 400, "invalid_argument", "%s", msg);
+  }
+  char *os = json_dumps(opts, JSON_COMPACT | JSON_SORT_KEYS);
+  json_decref(opts);
+  char id[40];
+  btf_error_t err = {0};
+  int rc = btfd_store_add_scan(h->store, sample, os, NULL, id, &err);
+  free(os);
+  if (!rc) BTF_INFO("http", "scan %s queued (sample %s)", id, sample);
+  json_decref(j);
+  if (rc) return send_btf_error(h, c, rc, &err);
+  btfd_queue_kick(h->q);
+  char href[80];
+  snprintf(href, sizeof href, "/api/v1/scans/%s", id);
+  return send_json(h, c, 202, json_pack("{s:s,s:s,s:s}", "id", id, "state", "queued", "href",
+                                        href));
+}
+
+static int parse_time(json_t *v, double *out)
+{
+  if (json_is_number(v)) {
+    *out = json_number_value(v);
+    return *out >= 0 && *out < 1e11 ? 0 : -1;
+  }
+  if (!json_is_string(v)) return -1;
+  struct tm tm;
+  memset(&tm, 0, sizeof tm);
+  const char *e = strptime(json_string_value(v), "%Y-%m-%dT%H:%M:%S", &tm);
+  if (!e) return -1;
+  if (*e == '.') {
+    e++;
+    while (*e >= '0' && *e <= '9') e++;
+  }
+  if (strcmp(e, "Z") && strcmp(e, "+00:00")) return -1; /* UTC only: no silent zone guess */
+  *out = (double)timegm(&tm);
+  return 0;
+}
+
+static enum MHD_Result route_batch(btfd_http_t *h, struct MHD_Connection *c, req_t *rq)
+{
+  enum MHD_Result ret = MHD_NO;
+  json_t *j = parse_body(h, c, rq, 0, &ret);
+  if (!j) return ret;
+  const char *k;
+  json_t *v;
+  json_object_foreach(j, k, v)
+  {
+    if (strcmp(k, "start_at") && strcmp(k, "missed") && strcmp(k, "scans")) {
+      json_decref(j);
+      return send_error(h, c, 400, "invalid_argument",
+                        "unknown field '%.60s' (known: start_at, missed, scans)", k);
+    }
+  }
+  double start;
+  if (parse_time(json_object_get(j, "start_at"), &start)) {
+    json_decref(j);
+    return send_error(h, c, 400, "invalid_argument",
+                      "field 'start_at' is required: Unix seconds or \"YYYY-MM-DDTHH:MM:SSZ\"");
+  }
+  json_t *m = json_object_get(j, "missed");
+  const char *missed = m ? json_string_value(m) : "run";
+  if (!missed || (strcmp(missed, "run") && strcmp(missed, "skip"))) {
+    json_decref(j);
+    return send_error(h, c, 400, "invalid_argument", "field 'missed' must be \"run\" or \"skip\"");
+  }
+  json_t *sc = json_object_get(j, "scans");
+  size_t n = json_is_array(sc) ? json_array_size(sc) : 0;
+  if (n < 1 || n > 100) {
+    json_decref(j);
+    return send_error(h, c, 400, "invalid_argument",
+                      "field 'scans' must be an array of 1..100 scan objects");
+  }
+  const char **samples = calloc(n, sizeof *samples);
+  char **opts = calloc(n, sizeof *opts);
+  char (*ids)[40] = calloc(n, 40);
+  char msg[400];
+  int bad = !samples || !opts || !ids;
+  for (size_t i = 0; i < n && !bad; i++) {
+    json_t *o, *e = json_array_get(sc, i);
+    char where[32];
+    snprintf(where, sizeof where, "scans[%zu]: ", i);
+    if (!json_is_object(e)) {
+      snprintf(msg, sizeof msg, "%smust be an object", where);
+      bad = 1;
+    } else if (check_scan(e, where, &samples[i], &o, msg, sizeof msg)) {
+      bad = 1;
+    } else {
+      opts[i] = json_dumps(o, JSON_COMPACT | JSON_SORT_KEYS);
+      json_decref(o);
+    }
+  }
+  char bid[40];
+  btf_error_t err = {0};
+  int rc = bad ? 0
+               : btfd_store_add_batch(h->store, start, missed, (int)n, samples,
+                                      (const char *const *)opts, bid, ids, &err);
+  if (!bad && !rc) {
+    json_t *arr = json_array();
+    for (size_t i = 0; i < n; i++) json_array_append_new(arr, json_string(ids[i]));
+    ret = send_json(h, c, 202, json_pack("{s:s,s:o,s:o,s:s}", "id", bid, "start_at",
+                                         jtime(start), "scans", arr, "missed", missed));
+    BTF_INFO("http", "batch %s of %zu scans queued, start %.0f", bid, n, start);
+    btfd_queue_kick(h->q);
+  } else if (bad) {
+    ret = send_error(h, c, 400, "invalid_argument", "%s", msg);
+  } else {
+    ret = send_btf_error(h, c, rc, &err);
+  }
+  for (size_t i = 0; i < n && opts; i++) free(opts[i]);
+  free(opts);
+  free(samples);
+  free(ids);
+  json_decref(j);
+  return ret;
+}
+
+static json_t *batch_json(const btfd_batch_rec_t *b, char (*ids)[40])
+{
+  json_t *o = json_pack("{s:s,s:o,s:s,s:s,s:o,s:i}", "id", b->id, "start_at",
+                        jtime(b->start_at_s), "missed", b->missed, "state", b->state,
+                        "created_at", jtime(b->created_s), "n_scans", b->n_scans);
+  if (ids) {
+    json_t *a = json_array();
+    for (int i = 0; i < b->n_scans; i++) json_array_append_new(a, json_string(ids[i]));
+    json_object_set_new(o, "scans", a);
+  }
+  return o;
+}
+
+static enum MHD_Result route_rig(btfd_http_t *h, struct MHD_Connection *c)
+{
+  btfd_queue_snap_t s;
+  btfd_queue_snapshot(h->q, &s);
+  json_t *o = json_object();
+  const btf_kv_t *kv = &h->cfg->rig_kv;
+  json_t *cfg = json_object();
+  for (int i = 0; i < kv->n; i++)
+    if (!strchr(kv->key[i], '.')) json_object_set_new(cfg, kv->key[i], json_string(kv->val[i]));
+  json_object_set_new(o, "configured", cfg);
+  json_object_set_new(o, "preset", json_string(h->cfg->preset));
+  json_object_set_new(o, "in_use", json_boolean(s.running));
+  json_object_set_new(o, "open_error", s.rig_error[0] ? json_string(s.rig_error) : json_null());
+  if (s.have_rig) {
+    const btf_rigdev_health_t *r = &s.rig;
+    json_object_set_new(o, "health", json_pack(
+        "{s:s,s:s,s:s,s:s,s:b,s:{s:b,s:b,s:b,s:b,s:o,s:I},s:{s:I,s:I,s:I,s:I,s:I},"
+        "s:o,s:b,s:s}",
+        "light", r->light, "camera", r->camera, "stage", r->stage, "trigger", r->trigger,
+        "simulated", r->simulated, "light_status", "ready", r->light_st.ready, "over_temp",
+        r->light_st.over_temp, "over_current", r->light_st.over_current, "interlock_open",
+        r->light_st.interlock_open, "temperature_c", jnum(r->light_st.temperature_c), "seq",
+        (json_int_t)r->light_st.seq, "camera_counters", "frames", (json_int_t)r->cam.frames,
+        "missing_packets", (json_int_t)r->cam.missing_packets, "underruns",
+        (json_int_t)r->cam.underruns, "timeouts", (json_int_t)r->cam.timeouts, "reconnects",
+        (json_int_t)r->cam.reconnects, "stage_deg", jnum(r->stage_deg), "interlock_open",
+        r->interlock_open, "last_error", r->last_error));
+    json_object_set_new(o, "health_live", json_boolean(s.running));
+  } else {
+    json_object_set_new(o, "health", json_null());
+  }
+  return send_json(h, c, 200, o);
+}
+
+static enum MHD_Result route_metrics(btfd_http_t *h, struct MHD_Connection *c)
+{
+  btfd_queue_snap_t s;
+  btfd_queue_snapshot(h->q, &s);
+  long counts[7], frames = 0;
+  btfd_store_counts(h->store, counts, &frames, NULL);
+  char *buf = NULL;
+  size_t len = 0;
+  FILE *f = open_memstream(&buf, &len);
+  if (!f) return send_error(h, c, 503, "unavailable", "out of memory");
+  fprintf(f, "# HELP btfd_uptime_seconds Seconds since btfd started.\n"
+             "# TYPE btfd_uptime_seconds gauge\nbtfd_uptime_seconds %.3f\n",
+          btf_now_s() - h->t0);
+  fprintf(f, "# HELP btfd_scans Scans in the store by state.\n# TYPE btfd_scans gauge\n");
+  for (int i = 0; i < 7; i++)
+    fprintf(f, "btfd_scans{state=\"%s\"} %ld\n", btfd_state_name(i), counts[i]);
+  fprintf(f, "# HELP btfd_frames_stored Merged camera frames recorded in the store.\n"
+             "# TYPE btfd_frames_stored gauge\nbtfd_frames_stored %ld\n", frames);
+  fprintf(f, "# HELP btfd_steps_recorded_total Steps recorded since start.\n"
+             "# TYPE btfd_steps_recorded_total counter\nbtfd_steps_recorded_total %ld\n",
+          s.frames_recorded);
+  fprintf(f, "# HELP btfd_scans_started_total Scans the dispatcher started since start.\n"
+             "# TYPE btfd_scans_started_total counter\nbtfd_scans_started_total %ld\n"
+             "# TYPE btfd_scans_failed_total counter\nbtfd_scans_failed_total %ld\n",
+          s.scans_run, s.scans_failed);
+  fprintf(f, "# HELP btfd_http_requests_total Answered requests by status class.\n"
+             "# TYPE btfd_http_requests_total counter\n"
+             "btfd_http_requests_total{class=\"2xx\"} %ld\n"
+             "btfd_http_requests_total{class=\"4xx\"} %ld\n"
+             "btfd_http_requests_total{class=\"5xx\"} %ld\n",
+          atomic_load(&h->req_2xx), atomic_load(&h->req_4xx), atomic_load(&h->req_5xx));
+  pthread_mutex_lock(&h->ev_mu);
+  int ns = h->n_streams;
+  pthread_mutex_unlock(&h->ev_mu);
+  fprintf(f, "# TYPE btfd_event_streams gauge\nbtfd_event_streams %d\n", ns);
+  fprintf(f, "# HELP btfd_scan_running 1 while a scan holds the rig.\n"
+             "# TYPE btfd_scan_running gauge\nbtfd_scan_running %d\n", s.running);
+  if (s.running) {
+    const btfd_scan_status_t *t = &s.st;
+    fprintf(f, "# TYPE btfd_scan_steps_done gauge\nbtfd_scan_steps_done %d\n"
+               "# TYPE btfd_scan_steps_total gauge\nbtfd_scan_steps_total %d\n"
+               "# TYPE btfd_scan_rig_elapsed_seconds gauge\nbtfd_scan_rig_elapsed_seconds %.3f\n"
+               "# TYPE btfd_scan_rig_remaining_seconds gauge\n"
+               "btfd_scan_rig_remaining_seconds %.3f\n"
+               "# TYPE btfd_scan_solver_queue_depth gauge\nbtfd_scan_solver_queue_depth %d\n"
+               "# TYPE btfd_scan_solver_queue_high gauge\nbtfd_scan_solver_queue_high %d\n"
+               "# TYPE btfd_scan_solver_queue_overflows_total counter\n"
+               "btfd_scan_solver_queue_overflows_total %ld\n"
+               "# TYPE btfd_scan_device_retries_total counter\n"
+               "btfd_scan_device_retries_total %ld\n",
+            t->steps_done, t->steps_total, t->rig_elapsed_s, t->rig_remaining_s,
+            t->queue_depth, t->queue_high, t->queue_overflows, t->retries);
+    if (isfinite(t->running_err))
+      fprintf(f, "# TYPE btfd_scan_running_error gauge\nbtfd_scan_running_error %.6g\n",
+              t->running_err);
+  }
+  if (s.have_rig) {
+    const btf_rigdev_health_t *r = &s.rig;
+    fprintf(f, "# TYPE btfd_rig_camera_frames_total counter\nbtfd_rig_camera_frames_total %ld\n"
+               "# TYPE btfd_rig_camera_missing_packets_total counter\n"
+               "btfd_rig_camera_missing_packets_total %ld\n"
+               "# TYPE btfd_rig_camera_timeouts_total counter\n"
+               "btfd_rig_camera_timeouts_total %ld\n"
+               "# TYPE btfd_rig_camera_reconnects_total counter\n"
+               "btfd_rig_camera_reconnects_total %ld\n"
+               "# TYPE btfd_rig_interlock_open gauge\nbtfd_rig_interlock_open %d\n"
+               "# TYPE btfd_rig_simulated gauge\nbtfd_rig_simulated %d\n",
+            r->cam.frames, r->cam.missing_packets, r->cam.timeouts, r->cam.reconnects,
+            r->interlock_open, r->simulated);
+    if (isfinite(r->light_st.temperature_c))
+      fprintf(f, "# TYPE btfd_rig_light_temperature_celsius gauge\n"
+                 "btfd_rig_light_temperature_celsius %.1f\n", r->light_st.temperature_c);
+  }
+  fclose(f);
+  return send_text(h, c, 200, "text/plain; version=0.0.4", buf, len);
+}
+
+static int cmd_of(const char *s)
+{
+  if (!strcmp(s, "pause")) return BTFD_CMD_PAUSE;
+  if (!strcmp(s, "resume")) return BTFD_CMD_RESUME;
+  if (!strcmp(s, "stop")) return BTFD_CMD_STOP;
+  if (!strcmp(s, "abort")) return BTFD_CMD_ABORT;
+  return -1;
+}
+
+static enum MHD_Result method_not_allowed(btfd_http_t *h, struct MHD_Connection *c,
+                                          const char *m, const char *url)
+{
+  return send_error(h, c, 405, "method_not_allowed", "%s is not allowed on %.200s", m, url);
+}
+
+static enum MHD_Result route(btfd_http_t *h, struct MHD_Connection *c, const char *url,
+                             const char *m, req_t *rq)
+{
+  int get = !strcmp(m, "GET") || !strcmp(m, "HEAD"), post = !strcmp(m, "POST");
+  btf_error_t err = {0};
+  if (!strcmp(url, "/health")) {
+    if (!get) return method_not_allowed(h, c, m, url);
+    long counts[7];
+    int st = btfd_store_counts(h->store, counts, NULL, NULL);
+    return send_json(h, c, st ? 503 : 200,
+                     json_pack("{s:s,s:s,s:f}", "status", st ? "store unavailable" : "ok",
+                               "version", "0.1.0", "uptime_s", btf_now_s() - h->t0));
+  }
+  if (!token_ok(h->cfg, MHD_lookup_connection_value(c, MHD_HEADER_KIND, "Authorization")))
+    return send_error(h, c, 401, "unauthorized", "missing or wrong bearer token");
+  if (!strcmp(url, "/metrics")) {
+    if (!get) return method_not_allowed(h, c, m, url);
+    return route_metrics(h, c);
+  }
+  const char *api = "/api/v1/";
+  if (strncmp(url, api, strlen(api)))
+    return send_error(h, c, 404, "not_found", "no route %.200s", url);
+  const char *p = url + strlen(api);
+  if (!strcmp(p, "rig")) return get ? route_rig(h, c) : method_not_allowed(h, c, m, url);
+  if (!strcmp(p, "scans")) {
+    if (post) return route_submit(h, c, rq);
+    if (!get) return method_not_allowed(h, c, m, url);
+    const char *sq = MHD_lookup_connection_value(c, MHD_GET_ARGUMENT_KIND, "state");
+    const char *lq = MHD_lookup_connection_value(c, MHD_GET_ARGUMENT_KIND, "limit");
+    int state = -1, limit = 100;
+    if (sq && (state = btfd_state_parse(sq)) < 0)
+      return send_error(h, c, 400, "invalid_argument", "state '%.40s' is not a scan state", sq);
+    if (lq) {
+      char *e;
+      long v = strtol(lq, &e, 10);
+      if (*e || e == lq || v < 1 || v > 1000)
+        return send_error(h, c, 400, "invalid_argument", "limit must be 1..1000");
+      limit = (int)v;
+    }
+    btfd_scan_rec_t *rs;
+    int n;
+    int rc = btfd_store_list_scans(h->store, state, limit, &rs, &n, &err);
+    if (rc) return send_btf_error(h, c, rc, &err);
+    json_t *a = json_array();
+    for (int i = 0; i < n; i++) json_array_append_new(a, scan_json(h, &rs[i]));
+    free(rs);
+    return send_json(h, c, 200, json_pack("{s:o}", "scans", a));
+  }
+  if (!strncmp(p, "scans/", 6)) {
+    char id[24];
+    const char *rest = p + 6, *slash = strchr(rest, '/');
+    size_t n = slash ? (size_t)(slash - rest) : strlen(rest);
+    if (n >= sizeof id) return send_error(h, c, 404, "not_found", "no scan with that id");
+    memcpy(id, rest, n);
+    id[n] = 0;
+    if (!valid_id(id, 's'))
+      return send_error(h, c, 404, "not_found", "'%.30s' is not a scan id", id);
+    btfd_scan_rec_t r;
+    int rc = btfd_store_get_scan(h->store, id, &r, &err);
+    if (rc) return send_btf_error(h, c, rc, &err);
+    const char *sub = slash ? slash + 1 : "";
+    if (!*sub) {
+      if (!get) return method_not_allowed(h, c, m, url);
+      return send_json(h, c, 200, scan_json(h, &r));
+    }
+    int cmd = cmd_of(sub);
+    if (cmd >= 0) {
+      if (!post) return method_not_allowed(h, c, m, url);
+      enum MHD_Result ret = MHD_NO;
+      json_t *j = parse_body(h, c, rq, 1, &ret);
+      if (!j) return ret;
+      int immediate = 0;
+      const char *k;
+      json_t *v;
+      json_object_foreach(j, k, v)
+      {
+        if (cmd != BTFD_CMD_PAUSE || strcmp(k, "immediate")) {
+          json_decref(j);
+          return send_error(h, c, 400, "invalid_argument", "unknown field '%.60s'%s", k,
+                            cmd == BTFD_CMD_PAUSE ? " (known: immediate)" : " (no fields)");
+        }
+        if (!json_is_boolean(v)) {
+          json_decref(j);
+          return send_error(h, c, 400, "invalid_argument", "field 'immediate' must be true or false");
+        }
+        immediate = json_is_true(v);
+      }
+      json_decref(j);
+      rc = btfd_queue_command(h->q, id, cmd, immediate, &err);
+      if (rc) return send_btf_error(h, c, rc, &err);
+      BTF_INFO("http", "scan %s: %s requested", id, sub);
+      btfd_queue_kick(h->q);
+      return send_json(h, c, 202, json_pack("{s:s,s:s}", "id", id, "requested", sub));
+    }
+    if (!get) return method_not_allowed(h, c, m, url);
+    char path[1200];
+    if (!strcmp(sub, "result")) {
+      snprintf(path, sizeof path, "%s/scans/%s/result.exr", h->cfg->state_dir, id);
+      if (!btf_path_exists(path))
+        return send_error(h, c, 409, "no_result", "scan %s has no result (state %s)", id,
+                          btfd_state_name(r.state));
+      char disp[200];
+      snprintf(disp, sizeof disp, "attachment; filename=\"%s-%s.exr\"", r.sample, id);
+      return send_file(h, c, path, "application/octet-stream", disp);
+    }
+    if (!strcmp(sub, "preview.png")) {
+      snprintf(path, sizeof path, "%s/scans/%s/preview.png", h->cfg->state_dir, id);
+      if (!btf_path_exists(path))
+        return send_error(h, c, 409, "no_preview", "scan %s has no preview yet", id);
+      return send_file(h, c, path, "image/png", NULL);
+    }
+    if (!strcmp(sub, "events")) return route_events(h, c, &r);
+    return send_error(h, c, 404, "not_found", "no route %.200s", url);
+  }
+  if (!strcmp(p, "queue")) {
+    if (!get) return method_not_allowed(h, c, m, url);
+    char (*ids)[40];
+    int n;
+    btfd_store_queue(h->store, &ids, &n, NULL);
+    json_t *a = json_array();
+    for (int i = 0; i < n; i++) json_array_append_new(a, json_string(ids[i]));
+    free(ids);
+    return send_json(h, c, 200, json_pack("{s:o}", "order", a));
+  }
+  if (!strcmp(p, "queue/move") || !strcmp(p, "queue/clear")) {
+    if (!post) return method_not_allowed(h, c, m, url);
+    int clear = !strcmp(p, "queue/clear");
+    enum MHD_Result ret = MHD_NO;
+    json_t *j = parse_body(h, c, rq, clear, &ret);
+    if (!j) return ret;
+    const char *k;
+    json_t *v;
+    json_object_foreach(j, k, v)
+    {
+      if (clear || (strcmp(k, "id") && strcmp(k, "position"))) {
+        json_decref(j);
+        return send_error(h, c, 400, "invalid_argument", "unknown field '%.60s'%s", k,
+                          clear ? " (no fields)" : " (known: id, position)");
+      }
+    }
+    int rc;
+    if (clear) {
+      int nr = 0;
+      rc = btfd_store_queue_clear(h->store, &nr, &err);
+      json_decref(j);
+      if (rc) return send_btf_error(h, c, rc, &err);
+      return send_json(h, c, 200, json_pack("{s:i}", "removed", nr));
+    }
+    json_t *jid = json_object_get(j, "id"), *jp = json_object_get(j, "position");
+    if (!json_is_string(jid) || !json_is_integer(jp) || json_integer_value(jp) < 0 ||
+        json_integer_value(jp) > 1000000) {
+      json_decref(j);
+      return send_error(h, c, 400, "invalid_argument",
+                        "fields 'id' (a scan id) and 'position' (integer >= 0) are required");
+    }
+    char id[40];
+    snprintf(id, sizeof id, "%s", json_string_value(jid));
+    int pos = (int)json_integer_value(jp);
+    json_decref(j);
+    if (!valid_id(id, 's'))
+      return send_error(h, c, 404, "not_found", "'%.30s' is not a scan id", id);
+    rc = btfd_store_queue_move(h->store, id, pos, &err);
+    if (rc) return send_btf_error(h, c, rc, &err);
+    char (*ids)[40];
+    int n;
+    btfd_store_queue(h->store, &ids, &n, NULL);
+    json_t *a = json_array();
+    for (int i = 0; i < n; i++) json_array_append_new(a, json_string(ids[i]));
+    free(ids);
+    return send_json(h, c, 200, json_pack("{s:o}", "order", a));
+  }
+  if (!strcmp(p, "batches")) {
+    if (post) return route_batch(h, c, rq);
+    if (!get) return method_not_allowed(h, c, m, url);
+    btfd_batch_rec_t *bs;
+    int n;
+    btfd_store_list_batches(h->store, &bs, &n, NULL);
+    json_t *a = json_array();
+    for (int i = 0; i < n; i++) json_array_append_new(a, batch_json(&bs[i], NULL));
+    free(bs);
+    return send_json(h, c, 200, json_pack("{s:o}", "batches", a));
+  }
+  if (!strncmp(p, "batches/", 8)) {
+    if (!get) return method_not_allowed(h, c, m, url);
+    const char *id = p + 8;
+    if (!valid_id(id, 'b'))
+      return send_error(h, c, 404, "not_found", "'%.30s' is not a batch id", id);
+    btfd_batch_rec_t b;
+    char (*ids)[40];
+    int rc = btfd_store_get_batch(h->store, id, &b, &ids, &err);
+    if (rc) return send_btf_error(h, c, rc, &err);
+    json_t *o = batch_json(&b, ids);
+    free(ids);
+    return send_json(h, c, 200, o);
+  }
+  return send_error(h, c, 404, "not_found", "no route %.200s", url);
+}
+
+static enum MHD_Result handler(void *cls, struct MHD_Connection *c, const char *url,
+                               const char *method, const char *version,
+                               const char *upload_data, size_t *upload_data_size, void **con_cls)
+{
+  btfd_http_t *h = cls;
+  req_t *rq = *con_cls;
+  if (!rq) {
+    rq = calloc(1, sizeof *rq);
+    if (!rq) return MHD_NO;
+    *con_cls = rq;
+    const char *cl = MHD_lookup_connection_value(c, MHD_HEADER_KIND, "Content-Length");
+    if (cl) {
+      char *e;
+      unsigned long long v = strtoull(cl, &e, 10);
+      if (*e || v > h->cfg->max_body_bytes) {
+        rq->answered_early = 1;
+        return send_error(h, c, 413, "payload_too_large", "body over the limit of %zu bytes",
+                          h->cfg->max_body_bytes);
+      }
+    }
+    return MHD_YES;
+  }
+  if (*upload_data_size) {
+    size_t n = *upload_data_size;
+    *upload_data_size = 0;
+    if (rq->answered_early || rq->too_large) return MHD_YES;
+    if (rq->len + n > h->cfg->max_body_bytes) {
+      rq->too_large = 1;
+      free(rq->body);
+      rq->body = NULL;
+      rq->len = rq->cap = 0;
+      return MHD_YES;
+    }
+    if (rq->len + n + 1 > rq->cap) {
+      size_t cap = rq->cap ? rq->cap : 1024;
+      while (cap < rq->len + n + 1) cap *= 2;
+      char *b = realloc(rq->body, cap);
+      if (!b) return MHD_NO;
+      rq->body = b;
+      rq->cap = cap;
+    }
+    memcpy(rq->body + rq->len, upload_data, n);
+    rq->len += n;
+    rq->body[rq->len] = 0;
+    return MHD_YES;
+  }
+  if (rq->answered_early) return MHD_YES;
+  if (rq->too_large)
+    return send_error(h, c, 413, "payload_too_large", "body over the limit of %zu bytes",
+                      h->cfg->max_body_bytes);
+  return route(h, c, url, method, rq);
+}
+
+static void completed(void *cls, struct MHD_Connection *c, void **con_cls,
+                      enum MHD_RequestTerminationCode toe)
+{
+  req_t *rq = *con_cls;
+  if (rq) {
+    free(rq->body);
+    free(rq);
+    *con_cls = NULL;
+  }
+}
+
+static void mhd_log(void *cls, const char *fmt, va_list ap)
+{
+  char b[512];
+  vsnprintf(b, sizeof b, fmt, ap);
+  size_t n = strlen(b);
+  while (n && b[n - 1] == '\n') b[--n] = 0;
+  BTF_DBG("http", "microhttpd: %s", b);
+}
+
+int btfd_http_new(const btfd_config_t *cfg, btfd_store_t *store, btfd_http_t **out,
+                  btf_error_t *err)
+{
+  btfd_http_t *h = calloc(1, sizeof *h);
+  if (!h) return btf_error_set(err, BTF_ENOMEM, "out of memory");
+  h->cfg = cfg;
+  h->store = store;
+  h->t0 = btf_now_s();
+  pthread_mutex_init(&h->ev_mu, NULL);
+  pthread_cond_init(&h->tick_cv, NULL);
+  *out = h;
+  return 0;
+}
+
+int btfd_http_start(btfd_http_t *h, btfd_queue_t *q, int *port_out, btf_error_t *err)
+{
+  h->q = q;
+  struct sockaddr_storage ss;
+  memset(&ss, 0, sizeof ss);
+  unsigned flags = MHD_USE_EPOLL_INTERNAL_THREAD | MHD_ALLOW_SUSPEND_RESUME | MHD_USE_ERROR_LOG;
+  struct sockaddr_in *a4 = (struct sockaddr_in *)&ss;
+  struct sockaddr_in6 *a6 = (struct sockaddr_in6 *)&ss;
+  if (inet_pton(AF_INET, h->cfg->listen_host, &a4->sin_addr) == 1) {
+    a4->sin_family = AF_INET;
+    a4->sin_port = htons(h->cfg->listen_port);
+  } else if (inet_pton(AF_INET6, h->cfg->listen_host, &a6->sin6_addr) == 1) {
+    a6->sin6_family = AF_INET6;
+    a6->sin6_port = htons(h->cfg->listen_port);
+    flags |= MHD_USE_IPv6;
+  } else {
+    return btf_error_set(err, BTF_EINVAL, "listen: bad address %s", h->cfg->listen_host);
+  }
+  h->d = MHD_start_daemon(flags, 0, NULL, NULL, handler, h, MHD_OPTION_SOCK_ADDR, &ss,
+                          MHD_OPTION_THREAD_POOL_SIZE, (unsigned)h->cfg->http_threads,
+                          MHD_OPTION_CONNECTION_LIMIT, (unsigned)h->cfg->max_connections,
+                          MHD_OPTION_CONNECTION_TIMEOUT, 60u, MHD_OPTION_NOTIFY_COMPLETED,
+                          completed, h, MHD_OPTION_EXTERNAL_LOGGER, mhd_log, h,
+                          MHD_OPTION_END);
+  if (!h->d)
+    return btf_error_set(err, BTF_EIO, "cannot listen on %s:%d: %s", h->cfg->listen_host,
+                         h->cfg->listen_port, strerror(errno ? errno : EADDRINUSE));
+  const union MHD_DaemonInfo *di = MHD_get_daemon_info(h->d, MHD_DAEMON_INFO_BIND_PORT);
+  if (port_out) *port_out = di ? di->port : h->cfg->listen_port;
+  if (pthread_create(&h->ticker, NULL, ticker, h) == 0) h->ticker_on = 1;
+  return 0;
+}
+
+void btfd_http_stop(btfd_http_t *h)
+{
+  if (!h) return;
+  pthread_mutex_lock(&h->ev_mu);
+  h->quitting = 1;
+  resume_waiters(h, NULL);
+  pthread_cond_signal(&h->tick_cv);
+  pthread_mutex_unlock(&h->ev_mu);
+  if (h->ticker_on) pthread_join(h->ticker, NULL);
+  h->ticker_on = 0;
+  if (h->d) {
+    /* Give resumed streams a moment to end before the sockets close. */
+    struct timespec ts = {0, 50 * 1000000L};
+    nanosleep(&ts, NULL);
+    MHD_stop_daemon(h->d);
+    h->d = NULL;
+  }
+}
+
+void btfd_http_free(btfd_http_t *h)
+{
+  if (!h) return;
+  for (int i = 0; i < RING; i++) free(h->ring[i].json);
+  pthread_mutex_destroy(&h->ev_mu);
+  pthread_cond_destroy(&h->tick_cv);
+  free(h);
+}

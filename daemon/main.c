@@ -1,0 +1,214 @@
+/* main.c — btfd: configuration, the state directory, the store, the
+ * dispatcher and the REST server, and the systemd protocol.
+ *
+ *   btfd [--config FILE] [--state-dir DIR] [--listen HOST:PORT]
+ *   btfd --check-config FILE
+ *
+ * Threads: signals (TERM, INT, HUP) are blocked before any thread starts
+ * and taken by this thread alone with sigtimedwait, so no handler runs in
+ * a library's thread. The same loop sends systemd WATCHDOG=1 (at half the
+ * manager's interval) and STATUS= with the running scan's progress once a
+ * second. sd_notify is a no-op without NOTIFY_SOCKET, so the same binary
+ * runs under systemd and by hand.
+ *
+ * Stop (SIGTERM/SIGINT): STOPPING=1, the dispatcher interrupts a running
+ * scan and leaves it to be resumed by the next start, the server stops,
+ * the store closes. The state directory is locked (flock on btfd.lock)
+ * for the life of the process, so two daemons never share one store.
+ */
+#include "config/config.h"
+#include "daemon/config.h"
+#include "daemon/http.h"
+#include "daemon/queue.h"
+#include "daemon/store.h"
+
+#include <errno.h>
+#include <fcntl.h>
+#include <getopt.h>
+#include <math.h>
+#include <signal.h>
+#include <stdlib.h>
+#include <string.h>
+#include <sys/file.h>
+#include <systemd/sd-daemon.h>
+#include <time.h>
+#include <unistd.h>
+
+static void usage(FILE *f)
+{
+  fprintf(f, "usage: btfd [--config FILE] [--state-dir DIR] [--listen HOST:PORT]\n"
+             "       btfd --check-config FILE\n"
+             "  --config FILE        settings (INI; every key is documented in the shipped\n"
+             "                       btfd.conf); without it the built-in defaults: the\n"
+             "                       simulated rig, preset small, 127.0.0.1:8470\n"
+             "  --state-dir DIR      the store, spool and cached defaults [$STATE_DIRECTORY,\n"
+             "                       else ~/.local/state/btfd, /var/lib/btfd for root]\n"
+             "  --listen HOST:PORT   numeric address; port 0 picks a free one (logged)\n"
+             "  --check-config FILE  validate FILE and exit (0 valid, 1 not)\n");
+}
+
+/* Everything that can be checked without starting: the file, the rig
+ * geometry and the backend names. */
+static int check_all(btfd_config_t *cfg, btf_error_t *err)
+{
+  btf_rig_t rig = {0};
+  int rc = btf_config_rig_load(cfg->preset, &rig, NULL, 0, err);
+  if (rc) return btf_error_set(err, rc, "[defaults] preset: %.450s", err->msg);
+  btf_rig_free(&rig);
+  const char *roles[4] = {"light", "camera", "stage", "trigger"};
+  for (int i = 0; i < 4; i++) {
+    const char *v = btf_kv_get(&cfg->rig_kv, roles[i]);
+    int known = !v ? 0
+                : i == 0 ? btf_light_backend(v) != NULL
+                : i == 1 ? btf_camera_backend(v) != NULL
+                : i == 2 ? btf_stage_backend(v) != NULL
+                         : (!strcmp(v, "none") || btf_trigger_backend(v) != NULL);
+    if (!known)
+      return btf_error_set(err, BTF_EINVAL, "[rig] %s = '%s': no such backend in this build",
+                           roles[i], v ? v : "");
+  }
+  return 0;
+}
+
+int main(int argc, char **argv)
+{
+  const char *config = NULL, *state_dir = NULL, *listen = NULL, *check = NULL;
+  static const struct option opts[] = {
+    {"config", required_argument, 0, 'c'},  {"state-dir", required_argument, 0, 's'},
+    {"listen", required_argument, 0, 'l'},  {"check-config", required_argument, 0, 'k'},
+    {"help", no_argument, 0, 'h'},          {"version", no_argument, 0, 'V'},
+    {0, 0, 0, 0}};
+  int ch;
+  while ((ch = getopt_long(argc, argv, "c:s:l:k:hV", opts, NULL)) != -1) {
+    switch (ch) {
+    case 'c': config = optarg; break;
+    case 's': state_dir = optarg; break;
+    case 'l': listen = optarg; break;
+    case 'k': check = optarg; break;
+    case 'h': usage(stdout); return 0;
+    case 'V': printf("btfd 0.1.0\n"); return 0;
+    default: usage(stderr); return 2;
+    }
+  }
+  if (optind < argc) {
+    fprintf(stderr, "btfd: unexpected argument '%s'\n", argv[optind]);
+    usage(stderr);
+    return 2;
+  }
+  btfd_config_t cfg;
+  btfd_config_default(&cfg);
+  btf_error_t err = {0};
+  if (check) {
+    int rc = btfd_config_load(&cfg, check, &err);
+    if (!rc && !cfg.state_dir[0]) snprintf(cfg.state_dir, sizeof cfg.state_dir, "/nonexistent");
+    if (!rc) rc = btfd_config_finish(&cfg, &err);
+    if (!rc) rc = check_all(&cfg, &err);
+    if (rc) fprintf(stderr, "btfd: %s\n", err.msg);
+    else printf("%s: OK\n", check);
+    btfd_config_free(&cfg);
+    return rc ? 1 : 0;
+  }
+  int rc = config ? btfd_config_load(&cfg, config, &err) : 0;
+  if (!rc && state_dir) {
+    if (!*state_dir || strlen(state_dir) >= sizeof cfg.state_dir)
+      rc = btf_error_set(&err, BTF_EINVAL, "--state-dir: bad path");
+    else
+      snprintf(cfg.state_dir, sizeof cfg.state_dir, "%s", state_dir);
+  }
+  if (!rc && listen) rc = btfd_config_set_listen(&cfg, listen, &err);
+  if (!rc) rc = btfd_config_finish(&cfg, &err);
+  if (!rc) rc = check_all(&cfg, &err);
+  if (rc) {
+    fprintf(stderr, "btfd: %s\n", err.msg);
+    btfd_config_free(&cfg);
+    return 1;
+  }
+
+  char path[1200];
+  snprintf(path, sizeof path, "%s/scans", cfg.state_dir);
+  if ((rc = btf_mkdir_p(path, &err))) {
+    BTF_ERR("main", "state directory %s: %s", cfg.state_dir, err.msg);
+    return 1;
+  }
+  snprintf(path, sizeof path, "%s/btfd.lock", cfg.state_dir);
+  int lock_fd = open(path, O_RDWR | O_CREAT | O_CLOEXEC, 0600);
+  if (lock_fd < 0 || flock(lock_fd, LOCK_EX | LOCK_NB)) {
+    BTF_ERR("main", "state directory %s is in use by another btfd (%s)", cfg.state_dir,
+            strerror(errno));
+    return 1;
+  }
+
+  sigset_t sigs;
+  sigemptyset(&sigs);
+  sigaddset(&sigs, SIGTERM);
+  sigaddset(&sigs, SIGINT);
+  sigaddset(&sigs, SIGHUP);
+  pthread_sigmask(SIG_BLOCK, &sigs, NULL);
+  signal(SIGPIPE, SIG_IGN);
+
+  btfd_store_t *store = NULL;
+  btfd_http_t *http = NULL;
+  btfd_queue_t *queue = NULL;
+  snprintf(path, sizeof path, "%s/btfd.db", cfg.state_dir);
+  rc = btfd_store_open(path, &store, &err);
+  int n_req = 0;
+  if (!rc) rc = btfd_store_recover(store, &n_req, &err);
+  if (!rc && n_req) BTF_INFO("main", "%d interrupted scan(s) re-queued for resume", n_req);
+  if (!rc) rc = btfd_http_new(&cfg, store, &http, &err);
+  if (!rc) rc = btfd_queue_start(&cfg, store, btfd_http_publish, http, &queue, &err);
+  int port = 0;
+  if (!rc) rc = btfd_http_start(http, queue, &port, &err);
+  if (rc) {
+    BTF_ERR("main", "%s", err.msg);
+    sd_notifyf(0, "STATUS=failed: %s", err.msg);
+    if (queue) btfd_queue_stop(queue);
+    btfd_http_free(http);
+    btfd_store_close(store);
+    btfd_config_free(&cfg);
+    return 1;
+  }
+  BTF_INFO("main", "listening on %s:%d (state %s, rig %s/%s/%s, preset %s, %s)",
+           cfg.listen_host, port, cfg.state_dir, btf_kv_get(&cfg.rig_kv, "light"),
+           btf_kv_get(&cfg.rig_kv, "camera"), btf_kv_get(&cfg.rig_kv, "stage"), cfg.preset,
+           cfg.n_tokens ? "bearer tokens required" : "no authentication, loopback only");
+  sd_notifyf(0, "READY=1\nSTATUS=idle, listening on %s:%d", cfg.listen_host, port);
+
+  uint64_t wd_usec = 0;
+  int wd = cfg.watchdog && sd_watchdog_enabled(0, &wd_usec) > 0 && wd_usec > 0;
+  double tick_s = wd ? fmin(1.0, wd_usec / 2e6) : 1.0;
+  char last_status[256] = "";
+  for (;;) {
+    struct timespec ts = {(time_t)tick_s, (long)((tick_s - floor(tick_s)) * 1e9)};
+    int sig = sigtimedwait(&sigs, NULL, &ts);
+    if (sig == SIGTERM || sig == SIGINT) {
+      BTF_INFO("main", "%s: stopping", sig == SIGTERM ? "SIGTERM" : "SIGINT");
+      break;
+    }
+    if (sig == SIGHUP) BTF_INFO("main", "SIGHUP ignored: restart btfd to change settings");
+    if (wd) sd_notify(0, "WATCHDOG=1");
+    btfd_queue_snap_t s;
+    btfd_queue_snapshot(queue, &s);
+    char st[256];
+    if (s.running)
+      snprintf(st, sizeof st, "scan %s %s: step %d/%d, rig time %.0f s, %.0f s left", s.id,
+               btfd_state_name(s.st.state), s.st.steps_done, s.st.steps_total,
+               s.st.rig_elapsed_s, s.st.rig_remaining_s);
+    else if (s.id[0])
+      snprintf(st, sizeof st, "scan %s: %s", s.id, s.phase);
+    else
+      snprintf(st, sizeof st, "idle");
+    if (strcmp(st, last_status)) {
+      sd_notifyf(0, "STATUS=%s", st);
+      snprintf(last_status, sizeof last_status, "%s", st);
+    }
+  }
+  sd_notify(0, "STOPPING=1\nSTATUS=stopping");
+  btfd_queue_stop(queue);
+  btfd_http_stop(http);
+  btfd_http_free(http);
+  btfd_store_close(store);
+  btfd_config_free(&cfg);
+  close(lock_fd);
+  BTF_INFO("main", "stopped");
+  return 0;
+}

@@ -1,0 +1,422 @@
+/* queue.c — the dispatcher thread (see queue.h for the model).
+ *
+ * Lock order: q->mu, then whatever btfd_scan_status takes inside the scan.
+ * Scan hooks run on the scan's threads and never take q->mu while the
+ * dispatcher waits in join holding nothing, so there is no cycle: the
+ * dispatcher holds q->mu only to publish or clear q->scan. */
+#include "daemon/queue.h"
+#include "daemon/defaults.h"
+#include "config/config.h"
+#include "patterns/patterns.h"
+
+#include <errno.h>
+#include <jansson.h>
+#include <math.h>
+#include <pthread.h>
+#include <stdlib.h>
+#include <string.h>
+#include <time.h>
+
+struct btfd_queue {
+  const btfd_config_t *cfg;
+  btfd_store_t *store;
+  btfd_publish_fn pub;
+  void *pub_user;
+  btf_rig_t rig;
+  btf_kv_t kv;
+  pthread_t thread;
+  pthread_mutex_t mu;
+  pthread_cond_t cv;
+  int quit, kicked;
+  /* under mu */
+  btfd_scan_t *scan;
+  btf_rigdev_t *dev;
+  char cur_id[40];
+  char phase[32];
+  int have_rig;
+  btf_rigdev_health_t health;
+  char rig_error[256];
+  long scans_run, scans_failed, frames_recorded;
+};
+
+static void publish(btfd_queue_t *q, const char *id, const char *type, json_t *j)
+{
+  char *s = json_dumps(j, JSON_COMPACT);
+  json_decref(j);
+  if (s && q->pub) q->pub(q->pub_user, id, type, s);
+  free(s);
+}
+
+static void publish_state(btfd_queue_t *q, const char *id, int state, const char *msg)
+{
+  publish(q, id, "state", json_pack("{s:s,s:s,s:s}", "id", id, "state", btfd_state_name(state),
+                                    "message", msg ? msg : ""));
+}
+
+/* ---- scan hooks ------------------------------------------------------------ */
+
+static int on_frame(void *user, const char *id, int step, const char *path, uint64_t checksum,
+                    double rig_time_s)
+{
+  btfd_queue_t *q = user;
+  btf_error_t err = {0};
+  int rc = btfd_store_record_frame(q->store, id, step, path, checksum, rig_time_s,
+                                   q->rig.n_cam, &err);
+  if (rc) {
+    BTF_ERR("queue", "scan %s: step %d not recorded: %s", id, step, err.msg);
+    return rc;
+  }
+  pthread_mutex_lock(&q->mu);
+  q->frames_recorded++;
+  pthread_mutex_unlock(&q->mu);
+  publish(q, id, "frame", json_pack("{s:s,s:i,s:f}", "id", id, "step", step, "rig_time_s",
+                                    rig_time_s));
+  return 0;
+}
+
+static void on_event(void *user, const char *id, const char *type, const char *json)
+{
+  btfd_queue_t *q = user;
+  if (!strcmp(type, "state")) {
+    /* Paused and running are mirrored into the store as they happen; final
+     * states are written after join, with the history. */
+    json_t *j = json_loads(json, 0, NULL);
+    const char *st = j ? json_string_value(json_object_get(j, "state")) : NULL;
+    int s = st ? btfd_state_parse(st) : -1;
+    if (s == BTFD_PAUSED || s == BTFD_RUNNING) {
+      const char *m = json_string_value(json_object_get(j, "message"));
+      btfd_store_set_state(q->store, id, s, m ? m : "", NULL);
+    }
+    json_decref(j);
+  }
+  if (q->pub) q->pub(q->pub_user, id, type, json);
+}
+
+/* ---- one scan ---------------------------------------------------------------- */
+
+static int opt_int(json_t *o, const char *k, int dflt)
+{
+  json_t *v = json_object_get(o, k);
+  return json_is_integer(v) ? (int)json_integer_value(v) : dflt;
+}
+static double opt_real(json_t *o, const char *k, double dflt)
+{
+  json_t *v = json_object_get(o, k);
+  return json_is_number(v) ? json_number_value(v) : dflt;
+}
+
+static int resolve_library(const btfd_config_t *cfg, const char *kind, const char *name,
+                           char *out, size_t n, btf_error_t *err)
+{
+  snprintf(out, n, "%s/library/%s", cfg->state_dir, name);
+  if (!btf_path_exists(out))
+    return btf_error_set(err, BTF_ENOTFOUND, "%s '%s' is not in the state directory's "
+                         "library/", kind, name);
+  return 0;
+}
+
+static void finish(btfd_queue_t *q, const char *id, int state, const char *msg,
+                   const char *reason, double final_err)
+{
+  btf_error_t err = {0};
+  if (btfd_store_finish(q->store, id, state, msg, reason, final_err, &err))
+    BTF_ERR("queue", "scan %s: final state not stored: %s", id, err.msg);
+  publish_state(q, id, state, msg);
+  BTF_INFO("queue", "scan %s %s%s%s", id, btfd_state_name(state), msg && *msg ? ": " : "",
+           msg ? msg : "");
+}
+
+static void run_scan(btfd_queue_t *q, btfd_scan_rec_t *rec)
+{
+  const btfd_config_t *cfg = q->cfg;
+  btf_error_t err = {0};
+  btfd_scan_spec_t spec;
+  memset(&spec, 0, sizeof spec);
+  uint8_t *recorded = NULL;
+  btf_rigdev_t *dev = NULL;
+  btfd_scan_t *scan = NULL;
+  json_t *opt = json_loads(rec->options, 0, NULL);
+  int rc = 0;
+
+  pthread_mutex_lock(&q->mu);
+  snprintf(q->cur_id, sizeof q->cur_id, "%s", rec->id);
+  snprintf(q->phase, sizeof q->phase, "preparing");
+  q->scans_run++;
+  pthread_mutex_unlock(&q->mu);
+  btfd_store_set_running(q->store, rec->id, rec->steps_total, "", NULL);
+  publish_state(q, rec->id, BTFD_RUNNING, rec->resumes ? "resuming" : "preparing");
+  BTF_INFO("queue", "scan %s (sample %s) starting%s", rec->id, rec->sample,
+           rec->resumes ? ", resuming from its recorded frames" : "");
+
+  snprintf(spec.id, sizeof spec.id, "%s", rec->id);
+  snprintf(spec.sample, sizeof spec.sample, "%s", rec->sample);
+  snprintf(spec.scan_dir, sizeof spec.scan_dir, "%s/scans/%s", cfg->state_dir, rec->id);
+  const char *bname = json_string_value(json_object_get(opt, "basis"));
+  const char *sname = json_string_value(json_object_get(opt, "schedule"));
+  if (bname && sname) {
+    rc = resolve_library(cfg, "basis", bname, spec.basis_path, sizeof spec.basis_path, &err);
+    if (!rc)
+      rc = resolve_library(cfg, "schedule", sname, spec.schedule_path,
+                           sizeof spec.schedule_path, &err);
+  } else {
+    rc = btfd_defaults_get(cfg, &q->rig, opt_int(opt, "n_s", 0), spec.basis_path,
+                           sizeof spec.basis_path, spec.schedule_path,
+                           sizeof spec.schedule_path, NULL, &err);
+  }
+  int n_steps = 0;
+  if (!rc) {
+    btf_schedule_t sc;
+    rc = btf_sched_read(spec.schedule_path, &sc, &err);
+    if (!rc) {
+      n_steps = sc.n_steps;
+      btf_sched_free(&sc);
+    }
+  }
+  int n_rec = 0;
+  if (!rc && n_steps > 0) {
+    recorded = calloc(n_steps, 1);
+    if (!recorded) rc = btf_error_set(&err, BTF_ENOMEM, "out of memory");
+    else rc = btfd_store_recorded(q->store, rec->id, recorded, n_steps, &n_rec, &err);
+  }
+  spec.recorded = recorded;
+  spec.n_recorded_len = n_steps;
+  json_t *es = json_object_get(opt, "early_stop");
+  spec.early_stop = json_is_boolean(es) ? json_is_true(es) : cfg->early_stop;
+  spec.target_err = opt_real(opt, "target_err", cfg->target_err);
+  spec.plateau_rel = opt_real(opt, "plateau_rel", cfg->plateau_rel);
+  spec.plateau_steps = opt_int(opt, "plateau_steps", cfg->plateau_steps);
+  json_t *ns = json_object_get(opt, "noise_seed");
+  spec.noise_seed = json_is_integer(ns) ? (uint64_t)json_integer_value(ns) : cfg->noise_seed;
+  spec.solver_queue_len = cfg->solver_queue_len;
+
+  if (!rc) {
+    btf_rigdev_cfg_t rc_cfg = {.rig = &q->rig, .kv = &q->kv, .state_dir = cfg->state_dir};
+    rc = btf_rigdev_open(&rc_cfg, &dev, &err);
+    pthread_mutex_lock(&q->mu);
+    if (rc) {
+      snprintf(q->rig_error, sizeof q->rig_error, "%s", err.msg);
+    } else {
+      q->dev = dev;
+      q->rig_error[0] = 0;
+    }
+    pthread_mutex_unlock(&q->mu);
+  }
+  if (!rc) {
+    btfd_scan_hooks_t hooks = {q, on_frame, on_event};
+    rc = btfd_scan_start(dev, &spec, &hooks, &scan, &err);
+  }
+  if (rc) {
+    char msg[600];
+    snprintf(msg, sizeof msg, "%s", err.msg[0] ? err.msg : btf_strerror(rc));
+    pthread_mutex_lock(&q->mu);
+    q->scans_failed++;
+    if (dev) {
+      btf_rigdev_health(dev, &q->health);
+      q->have_rig = 1;
+      q->dev = NULL;
+    }
+    q->cur_id[0] = 0;
+    snprintf(q->phase, sizeof q->phase, "idle");
+    pthread_mutex_unlock(&q->mu);
+    if (dev) btf_rigdev_close(dev);
+    finish(q, rec->id, BTFD_FAILED, msg, "", NAN);
+    free(recorded);
+    json_decref(opt);
+    return;
+  }
+  btfd_scan_status_t st;
+  btfd_scan_status(scan, &st);
+  btfd_store_set_running(q->store, rec->id, st.steps_total, st.backends, NULL);
+  pthread_mutex_lock(&q->mu);
+  q->scan = scan;
+  snprintf(q->phase, sizeof q->phase, "scanning");
+  pthread_mutex_unlock(&q->mu);
+  BTF_INFO("queue", "scan %s: %d steps (%d already recorded), %s", rec->id, st.steps_total,
+           n_rec, st.backends);
+
+  int final = btfd_scan_join(scan);
+  btfd_scan_status(scan, &st);
+  pthread_mutex_lock(&q->mu);
+  int quitting = q->quit;
+  pthread_mutex_unlock(&q->mu);
+  /* History first, while the live snapshot still answers GETs, so no reader
+   * sees the store's "running" after the scan ended. */
+  if (quitting && final == BTFD_ABORTED) {
+    /* Our own shutdown interrupted it: keep it "running" so the next start
+     * resumes it, exactly as after a crash. */
+    btfd_store_set_state(q->store, rec->id, BTFD_RUNNING,
+                         "daemon stopped during the scan: resumes on restart", NULL);
+    BTF_INFO("queue", "scan %s interrupted by shutdown; resumes on restart", rec->id);
+  } else {
+    finish(q, rec->id, final, st.message, st.stop_reason, st.final_err);
+  }
+  pthread_mutex_lock(&q->mu);
+  q->scan = NULL;
+  q->dev = NULL;
+  btf_rigdev_health(dev, &q->health);
+  q->have_rig = 1;
+  q->cur_id[0] = 0;
+  snprintf(q->phase, sizeof q->phase, "idle");
+  if (final == BTFD_FAILED) q->scans_failed++;
+  pthread_mutex_unlock(&q->mu);
+  btfd_scan_free(scan);
+  btf_rigdev_close(dev);
+  free(recorded);
+  json_decref(opt);
+}
+
+/* ---- the thread ------------------------------------------------------------ */
+
+static void *dispatcher(void *arg)
+{
+  btfd_queue_t *q = arg;
+  for (;;) {
+    pthread_mutex_lock(&q->mu);
+    if (q->quit) {
+      pthread_mutex_unlock(&q->mu);
+      break;
+    }
+    pthread_mutex_unlock(&q->mu);
+    btfd_scan_rec_t rec;
+    btf_error_t err = {0};
+    double next = 0, now = btfd_wall_s();
+    int rc = btfd_store_next(q->store, now, q->cfg->batch_grace_s, &rec, &next, &err);
+    if (rc == 0) {
+      run_scan(q, &rec);
+      continue;
+    }
+    if (rc != BTF_ENOTFOUND) BTF_ERR("queue", "store: %s", err.msg);
+    /* Sleep until kicked, the next batch start, or 1 s (a clock change or a
+     * missed kick costs at most that). */
+    double wait_s = 1.0;
+    if (next > now && next - now < wait_s) wait_s = next - now;
+    struct timespec ts;
+    clock_gettime(CLOCK_REALTIME, &ts);
+    long ns = ts.tv_nsec + (long)(wait_s * 1e9);
+    ts.tv_sec += ns / 1000000000L;
+    ts.tv_nsec = ns % 1000000000L;
+    pthread_mutex_lock(&q->mu);
+    while (!q->quit && !q->kicked)
+      if (pthread_cond_timedwait(&q->cv, &q->mu, &ts) == ETIMEDOUT) break;
+    q->kicked = 0;
+    pthread_mutex_unlock(&q->mu);
+  }
+  return NULL;
+}
+
+int btfd_queue_start(const btfd_config_t *cfg, btfd_store_t *store, btfd_publish_fn pub,
+                     void *pub_user, btfd_queue_t **out, btf_error_t *err)
+{
+  *out = NULL;
+  btfd_queue_t *q = calloc(1, sizeof *q);
+  if (!q) return btf_error_set(err, BTF_ENOMEM, "out of memory");
+  q->cfg = cfg;
+  q->store = store;
+  q->pub = pub;
+  q->pub_user = pub_user;
+  snprintf(q->phase, sizeof q->phase, "idle");
+  int rc = btf_config_rig_load(cfg->preset, &q->rig, NULL, 0, err);
+  if (rc) {
+    free(q);
+    return rc;
+  }
+  for (int i = 0; i < cfg->rig_kv.n; i++) btf_kv_set(&q->kv, cfg->rig_kv.key[i], cfg->rig_kv.val[i]);
+  /* The simulated camera's physics follow the preset's [camera]/[timing],
+   * the same records the exposure planner used. */
+  if (!btf_kv_get(&q->kv, "sim.rig") && !strcmp(btf_kv_get(&q->kv, "camera"), "sim"))
+    btf_kv_set(&q->kv, "sim.rig", cfg->preset);
+  pthread_mutex_init(&q->mu, NULL);
+  pthread_cond_init(&q->cv, NULL);
+  if (pthread_create(&q->thread, NULL, dispatcher, q)) {
+    btf_rig_free(&q->rig);
+    btf_kv_free(&q->kv);
+    free(q);
+    return btf_error_set(err, BTF_ENOMEM, "cannot start the dispatcher thread");
+  }
+  *out = q;
+  return 0;
+}
+
+void btfd_queue_kick(btfd_queue_t *q)
+{
+  pthread_mutex_lock(&q->mu);
+  q->kicked = 1;
+  pthread_cond_signal(&q->cv);
+  pthread_mutex_unlock(&q->mu);
+}
+
+void btfd_queue_stop(btfd_queue_t *q)
+{
+  if (!q) return;
+  pthread_mutex_lock(&q->mu);
+  q->quit = 1;
+  if (q->scan) btfd_scan_abort(q->scan);
+  pthread_cond_signal(&q->cv);
+  pthread_mutex_unlock(&q->mu);
+  pthread_join(q->thread, NULL);
+  pthread_mutex_destroy(&q->mu);
+  pthread_cond_destroy(&q->cv);
+  btf_rig_free(&q->rig);
+  btf_kv_free(&q->kv);
+  free(q);
+}
+
+int btfd_queue_command(btfd_queue_t *q, const char *id, int cmd, int immediate,
+                       btf_error_t *err)
+{
+  static const char *const names[] = {"pause", "resume", "stop", "abort"};
+  pthread_mutex_lock(&q->mu);
+  if (q->scan && !strcmp(q->cur_id, id)) {
+    int rc = cmd == BTFD_CMD_PAUSE    ? btfd_scan_pause(q->scan, immediate)
+             : cmd == BTFD_CMD_RESUME ? btfd_scan_resume(q->scan)
+             : cmd == BTFD_CMD_STOP   ? btfd_scan_stop(q->scan)
+                                      : btfd_scan_abort(q->scan);
+    btfd_scan_status_t st;
+    if (rc) btfd_scan_status(q->scan, &st);
+    pthread_mutex_unlock(&q->mu);
+    if (rc == BTF_ESTATE)
+      return btf_error_set(err, rc, "cannot %s scan %s: it is %s", names[cmd], id,
+                           btfd_state_name(st.state));
+    if (rc) return btf_error_set(err, rc, "%s scan %s: %s", names[cmd], id, btf_strerror(rc));
+    return 0;
+  }
+  int preparing = !strcmp(q->cur_id, id);
+  pthread_mutex_unlock(&q->mu);
+  if (preparing)
+    return btf_error_set(err, BTF_EBUSY, "scan %s is preparing its basis and schedule; "
+                         "try again in a moment", id);
+  btfd_scan_rec_t r;
+  int rc = btfd_store_get_scan(q->store, id, &r, err);
+  if (rc) return rc;
+  if (r.state == BTFD_QUEUED && cmd == BTFD_CMD_ABORT) {
+    rc = btfd_store_cancel_queued(q->store, id, "aborted while queued", err);
+    if (!rc) publish_state(q, id, BTFD_ABORTED, "aborted while queued");
+    return rc;
+  }
+  return btf_error_set(err, BTF_ESTATE, "cannot %s scan %s: it is %s", names[cmd], id,
+                       btfd_state_name(r.state));
+}
+
+void btfd_queue_snapshot(btfd_queue_t *q, btfd_queue_snap_t *out)
+{
+  memset(out, 0, sizeof *out);
+  pthread_mutex_lock(&q->mu);
+  snprintf(out->id, sizeof out->id, "%s", q->cur_id);
+  snprintf(out->phase, sizeof out->phase, "%s", q->phase);
+  if (q->scan) {
+    out->running = 1;
+    btfd_scan_status(q->scan, &out->st);
+  }
+  if (q->dev) {
+    btf_rigdev_health(q->dev, &out->rig);
+    out->have_rig = 1;
+  } else if (q->have_rig) {
+    out->rig = q->health;
+    out->have_rig = 1;
+  }
+  snprintf(out->rig_error, sizeof out->rig_error, "%s", q->rig_error);
+  out->scans_run = q->scans_run;
+  out->scans_failed = q->scans_failed;
+  out->frames_recorded = q->frames_recorded;
+  pthread_mutex_unlock(&q->mu);
+}

@@ -1,0 +1,55 @@
+/* queue.h — the dispatcher: one thread that owns the rig while a scan runs.
+ *
+ * Model. The store holds the queue (store.h); the dispatcher takes the next
+ * eligible scan (queue order; batch scans once their start time came),
+ * resolves its basis and schedule (the defaults, built on first use),
+ * opens the rig from [rig], runs btfd_scan_start .. join, and writes the
+ * history. At most one scan runs. HTTP handlers never touch the rig or the
+ * scan object directly: they read snapshots (btfd_queue_snapshot) and post
+ * commands (btfd_queue_command), both under the dispatcher's lock, which is
+ * also taken before the scan object is freed.
+ *
+ * Shutdown (btfd_queue_stop): a running scan is interrupted at once and left
+ * "running" in the store, so the next start re-queues it at the head and
+ * resumes it from its recorded frames (the same path as after kill -9).
+ */
+#ifndef BTFD_QUEUE_H
+#define BTFD_QUEUE_H
+
+#include "daemon/config.h"
+#include "daemon/scan.h"
+#include "daemon/store.h"
+
+/* Event sink (the SSE publisher): type "state", "progress", "error", "frame". */
+typedef void (*btfd_publish_fn)(void *user, const char *scan_id, const char *type,
+                                const char *json);
+
+typedef struct btfd_queue btfd_queue_t;
+
+int btfd_queue_start(const btfd_config_t *cfg, btfd_store_t *store, btfd_publish_fn pub,
+                     void *pub_user, btfd_queue_t **out, btf_error_t *err);
+void btfd_queue_stop(btfd_queue_t *q);
+/* Wakes the dispatcher (a scan was queued or the queue changed). */
+void btfd_queue_kick(btfd_queue_t *q);
+
+enum btfd_cmd { BTFD_CMD_PAUSE = 0, BTFD_CMD_RESUME, BTFD_CMD_STOP, BTFD_CMD_ABORT };
+/* On the running scan: forwarded to btfd_scan_*. On a queued scan: abort
+ * removes it (state aborted); anything else is BTF_ESTATE. Finished scans:
+ * BTF_ESTATE. Unknown id: BTF_ENOTFOUND. */
+int btfd_queue_command(btfd_queue_t *q, const char *id, int cmd, int immediate,
+                       btf_error_t *err);
+
+typedef struct btfd_queue_snap {
+  int running;                 /* 1 if a scan object is live */
+  char id[40];
+  char phase[32];              /* "idle", "preparing", "scanning" */
+  btfd_scan_status_t st;       /* valid if running */
+  int have_rig;
+  btf_rigdev_health_t rig;     /* last known health (valid if have_rig) */
+  char rig_error[256];         /* last open failure */
+  long scans_run, scans_failed;
+  long frames_recorded;
+} btfd_queue_snap_t;
+void btfd_queue_snapshot(btfd_queue_t *q, btfd_queue_snap_t *out);
+
+#endif
