@@ -1,0 +1,581 @@
+/* executor.c — the scan's executor thread, the only user of the rig device
+ * while the scan runs (rig.h: one owner).
+ *
+ * Walk. First the recorded steps (spec.recorded) are read back from the
+ * spool, verified and handed to the solver in step order (waiting for queue
+ * room: nothing is at risk while replaying). Then the stage is homed and the
+ * remaining steps run in schedule order; each live step is
+ *   move (when the rotation changes) -> apply pattern -> interlock check ->
+ *   shoot the bracket on every camera -> check the stamps -> HDR-merge each
+ *   camera -> spool write (tmp + fsync + rename) -> on_frame (the store's
+ *   commit) -> solver queue (a queue still full after a bounded grace wait
+ *   fails the scan; solver-thread.c).
+ * Between steps is the checkpoint: commands are honoured there (pause,
+ * stop, abort), and so are the solver's verdicts (failure, early stop).
+ *
+ * Device errors (rig.h):
+ *  - BTF_ETIMEDOUT: the op is retried, at most RETRY_MAX times with
+ *    exponential backoff (RETRY_BASE_S, doubling), each counted in
+ *    status.retries; then it fails the scan like any other error;
+ *  - BTF_EDEVICE: the scan fails (frames kept; resumable);
+ *  - BTF_ESTATE from light or trigger (interlock, over-temperature, over-
+ *    current): the LEDs are turned off and the scan pauses with the device's
+ *    reason; resume redoes the step;
+ *  - BTF_ECANCELED: an immediate pause or an abort interrupted the op
+ *    (btf_rigdev_cancel); the step is redone after the checkpoint.
+ * A step's frame is either recorded whole or redone: the file is written
+ * before on_frame, and a file without a record is overwritten on resume.
+ *
+ * Stamps: the camera reports frame ids and the pattern and rotation it saw.
+ * A shot whose ids do not increase per camera, or stamped with another
+ * pattern or rotation than the step's, is a stale or foreign buffer: it is
+ * never folded in under the wrong row of A; it is shot again (counted in
+ * status.retries like a timeout, RETRY_MAX times at most), then fails.
+ *
+ * Rig time: the sum of the ops' rig_s (the device's figure), from the start
+ * of the first run; a resumed scan continues from the last recorded frame's
+ * rig_time_s.
+ */
+#include "daemon/scan-private.h"
+
+#include <jansson.h>
+#include <math.h>
+#include <stdlib.h>
+#include <string.h>
+#include <time.h>
+
+#define RETRY_MAX 4
+#define RETRY_BASE_S 0.02
+
+enum { ACT_GO = 0, ACT_STOP, ACT_ABORT, ACT_EARLY, ACT_FAIL, ACT_DONE };
+
+enum op_kind { OP_HOME, OP_MOVE, OP_APPLY, OP_SHOOT };
+
+typedef struct exec_ctx {
+  btfd_scan_t *s;
+  const btf_light_ops_t *light;
+  void *light_self;
+  const btf_camera_ops_t *cam;
+  void *cam_self;
+  const btf_stage_ops_t *stage;
+  void *stage_self;
+  const btf_trigger_ops_t *trig;
+  void *trig_self;
+  btf_cam_shot_t shot;
+  int shot_exp;
+  float *drive;
+  float *var;                  /* n_tx variance of one camera's merge */
+  double rig_time_s;           /* from the scan's start */
+  int at_rot;                  /* rotation the stage is known to be at, -1 unknown */
+  int homed;
+  char fail_msg[256];
+  int device_state;            /* 1: the last error was a device BTF_ESTATE */
+  uint64_t *last_id;           /* n_cam: highest frame id seen per camera */
+} exec_ctx_t;
+
+static void sleep_s(double t)
+{
+  struct timespec ts = {(time_t)t, (long)((t - (time_t)t) * 1e9)};
+  nanosleep(&ts, NULL);
+}
+
+/* One rig op with the timeout retry policy. */
+static int rig_op(exec_ctx_t *x, int kind, int a, const btf_sched_step_t *st, btf_error_t *err)
+{
+  btfd_scan_t *s = x->s;
+  for (int attempt = 0;; attempt++) {
+    double rig_s = 0;
+    const double t0 = btf_now_s();
+    int rc;
+    memset(err, 0, sizeof *err);
+    switch (kind) {
+    case OP_HOME:
+      rc = x->stage->home(x->stage_self, &rig_s, err);
+      break;
+    case OP_MOVE:
+      rc = x->stage->move(x->stage_self, s->sched.rot_deg[a], &rig_s, err);
+      break;
+    case OP_APPLY:
+      rc = x->light->apply(x->light_self, x->drive, s->sched.n_led, a, &rig_s, err);
+      break;
+    default:
+      /* the sim camera's noise for step a: seeded per attempt, so a retried
+       * or resumed step draws the same frames (rig.h); hardware ignores it */
+      btf_rigdev_set_noise_seed(s->rig, s->spec.noise_seed ^ (uint64_t)a);
+      rc = x->cam->shoot(x->cam_self, st->n_exp, st->exposures_s, &x->shot, &rig_s, err);
+      break;
+    }
+    const double wall = btf_now_s() - t0;
+    if (rc && !err->msg[0])
+      btf_error_set(err, rc, "%s", btf_strerror(rc));
+    btf_rigdev_health_update(s->rig, rc ? err->msg : NULL);
+    if (isfinite(rig_s) && rig_s > 0)
+      x->rig_time_s += rig_s;
+    pthread_mutex_lock(&s->mu);
+    s->tm.rig_s += wall;
+    s->st.rig_elapsed_s = x->rig_time_s;
+    if (rc == BTF_ETIMEDOUT && attempt < RETRY_MAX)
+      s->st.retries++;
+    pthread_mutex_unlock(&s->mu);
+    if (rc != BTF_ETIMEDOUT || attempt >= RETRY_MAX)
+      return rc;
+    BTF_WARN("scan", "%s: %s (retry %d of %d)", s->spec.id, err->msg, attempt + 1, RETRY_MAX);
+    sleep_s(RETRY_BASE_S * (double)(1 << attempt));
+  }
+}
+
+static void lights_off(exec_ctx_t *x)
+{
+  btf_error_t e;
+  if (x->light->off(x->light_self, &e))
+    BTF_WARN("scan", "%s: LEDs off failed: %s", x->s->spec.id, e.msg);
+}
+
+/* The checkpoint between steps. Pausing turns the LEDs off (heat, and the
+ * operator may open the door) and waits for resume, stop or abort. */
+static int checkpoint(exec_ctx_t *x)
+{
+  btfd_scan_t *s = x->s;
+  int act = ACT_GO;
+  pthread_mutex_lock(&s->mu);
+  for (;;) {
+    if (s->abort_req) {
+      act = ACT_ABORT;
+      break;
+    }
+    if (s->solver_failed) {
+      act = ACT_FAIL;
+      snprintf(x->fail_msg, sizeof x->fail_msg, "%.255s", s->solver_msg);
+      break;
+    }
+    if (s->stop_req) {
+      act = ACT_STOP;
+      break;
+    }
+    if (s->early_stop_hit) {
+      act = ACT_EARLY;
+      break;
+    }
+    if (s->pause_req) {
+      btf_rigdev_cancel(s->rig, 0);
+      if (s->st.state != BTFD_PAUSED) {
+        btfd_scan__set_state_locked(s, BTFD_PAUSED);
+        snprintf(s->st.message, sizeof s->st.message, "%s",
+                 s->pause_reason[0] ? s->pause_reason : "paused by operator");
+        pthread_mutex_unlock(&s->mu);
+        lights_off(x);
+        btfd_scan__emit_state(s);
+        pthread_mutex_lock(&s->mu);
+        continue;
+      }
+      pthread_cond_wait(&s->cv, &s->mu);
+      continue;
+    }
+    break;
+  }
+  int changed = 0;
+  if (act == ACT_GO && s->st.state != BTFD_RUNNING) {
+    changed = btfd_scan__set_state_locked(s, BTFD_RUNNING);
+    s->st.message[0] = 0;
+    s->pause_reason[0] = 0;
+  }
+  btf_rigdev_cancel(s->rig, 0);
+  pthread_mutex_unlock(&s->mu);
+  if (changed)
+    btfd_scan__emit_state(s);
+  return act;
+}
+
+static json_t *jnum(double v)
+{
+  return isfinite(v) ? json_real(v) : json_null();
+}
+
+static void emit_progress(btfd_scan_t *s, int step)
+{
+  pthread_mutex_lock(&s->mu);
+  json_t *o = json_pack("{s:i, s:i, s:i, s:I, s:i, s:i}", "step", step, "steps_done",
+                        s->st.steps_done, "steps_total", s->st.steps_total, "frames_done",
+                        (json_int_t)s->st.frames_done, "queue_depth", s->st.queue_depth,
+                        "retries", (int)s->st.retries);
+  if (o) {
+    json_object_set_new(o, "running_err", jnum(s->st.running_err));
+    json_object_set_new(o, "rig_elapsed_s", jnum(s->st.rig_elapsed_s));
+    json_object_set_new(o, "rig_remaining_s", jnum(s->st.rig_remaining_s));
+  }
+  pthread_mutex_unlock(&s->mu);
+  char *txt = o ? json_dumps(o, JSON_COMPACT) : NULL;
+  json_decref(o);
+  if (txt)
+    btfd_scan__emit(s, "progress", txt);
+  free(txt);
+}
+
+/* The remaining rig time from the schedule's prediction, pro rata by steps
+ * (the schedule stores only its total). */
+static void note_step_done(btfd_scan_t *s, int n_cam)
+{
+  s->st.steps_done++;
+  s->st.frames_done += n_cam;
+  const int left = s->st.steps_total - s->st.steps_done;
+  s->st.rig_remaining_s =
+      s->sched.n_steps ? s->sched.predicted_s * (double)left / s->sched.n_steps : 0;
+}
+
+/* Replays the recorded steps into the solver. */
+static int replay(exec_ctx_t *x, btf_error_t *err)
+{
+  btfd_scan_t *s = x->s;
+  for (int k = 0; k < s->sched.n_steps; k++) {
+    if (!s->recorded || !s->recorded[k])
+      continue;
+    btfd_item_t *it = calloc(1, sizeof *it);
+    if (!it)
+      return btf_error_set(err, BTF_ENOMEM, "out of memory");
+    int rc = btfd_spool_read(s, k, &it->fr, err);
+    if (rc) {
+      free(it);
+      /* A recorded frame that is gone or damaged is data loss the operator
+       * must see; re-capturing it silently would give the store a second
+       * record of the step. */
+      return btfd_error_wrap(err, rc, "recorded step %d cannot be replayed: ", k);
+    }
+    it->noise_rel = NAN;
+    if (it->fr.rig_time_s > x->rig_time_s)
+      x->rig_time_s = it->fr.rig_time_s;
+    if ((rc = btfd_queue_push(s, it, 1))) {
+      btfd_item_free(it);
+      return btf_error_set(err, rc, "solver queue refused a replayed frame");
+    }
+    pthread_mutex_lock(&s->mu);
+    note_step_done(s, s->n_cam);
+    s->st.rig_elapsed_s = x->rig_time_s;
+    pthread_mutex_unlock(&s->mu);
+  }
+  return 0;
+}
+
+/* Relative noise RMS the merge predicts for the valid entries of one frame:
+ * sqrt(mean(var / max(y, eps)^2)), eps = 1e-3 median (DESIGN §1's floor).
+ * Over the first 4096 entries of each camera (a statistic). */
+static double noise_rel_cam(const float *y, const float *var, const uint8_t *fl, size_t n,
+                            double *acc, size_t *cnt)
+{
+  size_t m = n < 4096 ? n : 4096;
+  double med = btf_median_f(y, m);
+  double eps = med > 0 && isfinite(med) ? 1e-3 * med : 1e-30;
+  for (size_t i = 0; i < m; i++) {
+    if (fl[i] != BTF_HDR_OK || !isfinite(var[i]))
+      continue;
+    double den = y[i] > eps ? y[i] : eps;
+    *acc += var[i] / (den * den);
+    (*cnt)++;
+  }
+  return 0;
+}
+
+/* A shot belongs to this step if every camera's frame ids are new (above
+ * the last seen; 0 is never a real id) and its stamps, where the backend
+ * gives them, are the step's pattern and rotation. Anything else is a stale
+ * or foreign buffer: BTF_EDEVICE naming the camera, never folded in. */
+static int check_shot(exec_ctx_t *x, int k, const btf_sched_step_t *st, btf_error_t *err)
+{
+  for (int c = 0; c < x->s->n_cam; c++) {
+    for (int e = 0; x->shot.frame_id && e < st->n_exp; e++) {
+      uint64_t id = x->shot.frame_id[(size_t)c * st->n_exp + e];
+      if (id == 0 || id <= x->last_id[c])
+        return btf_error_set(err, BTF_EDEVICE,
+                             "step %d: camera %d returned a stale frame (id %llu, last %llu)",
+                             k, c, (unsigned long long)id, (unsigned long long)x->last_id[c]);
+    }
+    int sp = x->shot.stamp_pattern ? x->shot.stamp_pattern[c] : -1;
+    int sr = x->shot.stamp_rot ? x->shot.stamp_rot[c] : -1;
+    if ((sp >= 0 && sp != st->pat) || (sr >= 0 && sr != st->rot))
+      return btf_error_set(err, BTF_EDEVICE,
+                           "step %d: camera %d's frames are stamped pattern %d rotation %d, "
+                           "the step is pattern %d rotation %d",
+                           k, c, sp, sr, st->pat, st->rot);
+  }
+  return 0;
+}
+
+/* One live step. Returns 0, BTF_ECANCELED (interrupted: redo), a device
+ * BTF_ESTATE (x->device_state = 1: pause), BTF_EBUSY (solver queue full),
+ * or another error (fail). */
+static int live_step(exec_ctx_t *x, int k, btf_error_t *err)
+{
+  btfd_scan_t *s = x->s;
+  const btf_sched_step_t *st = &s->sched.steps[k];
+  const int nc = s->n_cam, n = s->n_tx;
+  int rc;
+  x->device_state = 0;
+  if (!x->homed) {
+    if ((rc = rig_op(x, OP_HOME, 0, st, err))) {
+      x->device_state = rc == BTF_ESTATE;
+      return rc;
+    }
+    x->homed = 1;
+    x->at_rot = -1;
+  }
+  if (x->at_rot != st->rot) {
+    x->at_rot = -1; /* unknown while moving */
+    if ((rc = rig_op(x, OP_MOVE, st->rot, st, err))) {
+      btf_error_t e2;
+      if (rc == BTF_ECANCELED)
+        x->stage->stop(x->stage_self, &e2);
+      x->device_state = rc == BTF_ESTATE;
+      return rc;
+    }
+    x->at_rot = st->rot;
+  }
+  for (int l = 0; l < s->sched.n_led; l++)
+    x->drive[l] = s->sched.P[(size_t)st->pat * s->sched.n_led + l] != 0 ? 1.0f : 0.0f;
+  if ((rc = rig_op(x, OP_APPLY, st->pat, st, err))) {
+    x->device_state = rc == BTF_ESTATE;
+    return rc;
+  }
+  if (x->trig && x->trig->interlock_open) {
+    int open = 0;
+    if ((rc = x->trig->interlock_open(x->trig_self, &open, err))) {
+      x->device_state = rc == BTF_ESTATE;
+      return rc;
+    }
+    if (open) {
+      x->device_state = 1;
+      return btf_error_set(err, BTF_ESTATE, "door interlock open");
+    }
+  }
+  if (x->shot_exp != st->n_exp) {
+    btf_cam_shot_free(&x->shot);
+    memset(&x->shot, 0, sizeof x->shot);
+    x->shot_exp = 0;
+    if ((rc = btf_cam_shot_alloc(&x->shot, nc, st->n_exp, (size_t)n)))
+      return btf_error_set(err, rc, "camera shot: out of memory");
+    x->shot_exp = st->n_exp;
+  }
+  for (int attempt = 0;; attempt++) {
+    if ((rc = rig_op(x, OP_SHOOT, k, st, err))) {
+      x->device_state = rc == BTF_ESTATE;
+      return rc;
+    }
+    if (x->shot.n_cam != nc || x->shot.n_px != (size_t)n)
+      return btf_error_set(err, BTF_EMISMATCH,
+                           "camera returned %d cameras x %zu values, the schedule needs %d x %d",
+                           x->shot.n_cam, x->shot.n_px, nc, n);
+    if (!(rc = check_shot(x, k, st, err)))
+      break;
+    /* a stale buffer is a transport fault like a timeout: shoot again */
+    if (attempt >= RETRY_MAX)
+      return rc;
+    pthread_mutex_lock(&s->mu);
+    s->st.retries++;
+    pthread_mutex_unlock(&s->mu);
+    BTF_WARN("scan", "%s: %s (retry %d of %d)", s->spec.id, err->msg, attempt + 1, RETRY_MAX);
+  }
+  for (int c = 0; c < nc; c++)
+    for (int e = 0; e < st->n_exp; e++)
+      if (x->shot.frame_id[(size_t)c * st->n_exp + e] > x->last_id[c])
+        x->last_id[c] = x->shot.frame_id[(size_t)c * st->n_exp + e];
+  btfd_item_t *it = calloc(1, sizeof *it);
+  if (!it || btf_frame_alloc(&it->fr, nc, s->geom->width, s->geom->height)) {
+    free(it);
+    return btf_error_set(err, BTF_ENOMEM, "frame: out of memory");
+  }
+  const double t_merge = btf_now_s();
+  double nacc = 0;
+  size_t ncnt = 0;
+  for (int c = 0; c < nc; c++) {
+    const uint16_t *raw = x->shot.raw + (size_t)c * st->n_exp * n;
+    float *y = it->fr.radiance + (size_t)c * n;
+    uint8_t *fl = it->fr.flags + (size_t)c * n;
+    if ((rc = btf_hdr_merge(&x->shot.hdr[c], st->n_exp, st->exposures_s, raw, (size_t)n, y,
+                            x->var, fl, err))) {
+      btfd_item_free(it);
+      return btfd_error_wrap(err, rc, "step %d camera %d: HDR merge: ", k, c);
+    }
+    noise_rel_cam(y, x->var, fl, (size_t)n, &nacc, &ncnt);
+  }
+  it->noise_rel = ncnt ? sqrt(nacc / ncnt) : NAN;
+  it->fr.step = k;
+  it->fr.rot = st->rot;
+  it->fr.pat = st->pat;
+  it->fr.rig_time_s = x->rig_time_s;
+  it->fr.n_exp = st->n_exp;
+  memcpy(it->fr.exposures_s, st->exposures_s, sizeof(double) * st->n_exp);
+  it->fr.schedule_fp = btfd_spool_schedule_fp(s);
+  const double t_spool = btf_now_s();
+  char path[1200];
+  if ((rc = btfd_spool_write(s, &it->fr, path, sizeof path, err))) {
+    btfd_item_free(it);
+    return btfd_error_wrap(err, rc, "step %d: spool write: ", k);
+  }
+  const double t_rec = btf_now_s();
+  if (s->hooks.on_frame &&
+      (rc = s->hooks.on_frame(s->hooks.user, s->spec.id, k, path, it->fr.checksum,
+                              it->fr.rig_time_s))) {
+    btfd_item_free(it);
+    return btf_error_set(err, rc < 0 ? rc : BTF_EIO,
+                         "step %d: the store did not record %s (frame kept, not recorded)", k,
+                         path);
+  }
+  const double t_end = btf_now_s();
+  pthread_mutex_lock(&s->mu);
+  s->recorded[k] = 1;
+  note_step_done(s, nc);
+  s->tm.steps++;
+  s->tm.merge_s += t_spool - t_merge;
+  s->tm.spool_s += t_rec - t_spool;
+  s->tm.record_s += t_end - t_rec;
+  pthread_mutex_unlock(&s->mu);
+  if ((rc = btfd_queue_push(s, it, 0))) {
+    btfd_item_free(it);
+    return btf_error_set(err, BTF_EBUSY,
+                         "solver queue overflow at step %d (depth %d): the solver fell "
+                         "behind; frames through step %d are spooled and recorded, resume "
+                         "to continue",
+                         k, s->q_cap, k);
+  }
+  emit_progress(s, k);
+  return 0;
+}
+
+static void push_end(btfd_scan_t *s, int solve)
+{
+  btfd_item_t *it = calloc(1, sizeof *it);
+  static btfd_item_t fallback; /* never freed: only if calloc fails */
+  if (!it) {
+    it = &fallback;
+  }
+  it->end = 1;
+  it->solve = solve;
+  btfd_queue_push(s, it, 1);
+}
+
+void *btfd_executor_main(void *arg)
+{
+  btfd_scan_t *s = arg;
+  exec_ctx_t x;
+  memset(&x, 0, sizeof x);
+  x.s = s;
+  x.at_rot = -1;
+  x.light = btf_rigdev_light(s->rig, &x.light_self);
+  x.cam = btf_rigdev_camera(s->rig, &x.cam_self);
+  x.stage = btf_rigdev_stage(s->rig, &x.stage_self);
+  x.trig = btf_rigdev_trigger(s->rig, &x.trig_self);
+  x.drive = malloc(sizeof(float) * s->sched.n_led);
+  x.var = malloc(sizeof(float) * s->n_tx);
+  x.last_id = calloc(s->n_cam, sizeof *x.last_id);
+  btf_error_t err = {0};
+  int act = ACT_GO;
+
+  pthread_mutex_lock(&s->mu);
+  int ch = btfd_scan__set_state_locked(s, BTFD_RUNNING);
+  pthread_mutex_unlock(&s->mu);
+  if (ch)
+    btfd_scan__emit_state(s);
+
+  if (!x.drive || !x.var || !x.last_id) {
+    btf_error_set(&err, BTF_ENOMEM, "out of memory");
+    snprintf(x.fail_msg, sizeof x.fail_msg, "%.255s", err.msg);
+    act = ACT_FAIL;
+  } else if (replay(&x, &err)) {
+    snprintf(x.fail_msg, sizeof x.fail_msg, "%.255s", err.msg);
+    act = ACT_FAIL;
+  }
+  int k = 0;
+  while (act == ACT_GO) {
+    act = checkpoint(&x);
+    if (act != ACT_GO)
+      break;
+    while (k < s->sched.n_steps && s->recorded[k])
+      k++;
+    if (k == s->sched.n_steps) {
+      act = ACT_DONE;
+      break;
+    }
+    int rc = live_step(&x, k, &err);
+    if (!rc || rc == BTF_ECANCELED)
+      continue;
+    if (rc == BTF_ESTATE && x.device_state) {
+      lights_off(&x);
+      pthread_mutex_lock(&s->mu);
+      s->pause_req = 1;
+      snprintf(s->pause_reason, sizeof s->pause_reason, "%.255s", err.msg);
+      pthread_mutex_unlock(&s->mu);
+      BTF_WARN("scan", "%s: paused: %s", s->spec.id, err.msg);
+      continue;
+    }
+    snprintf(x.fail_msg, sizeof x.fail_msg, "%.255s", err.msg);
+    act = ACT_FAIL;
+  }
+
+  lights_off(&x);
+  const char *reason = "";
+  int solve = 0, final_state = BTFD_FAILED;
+  switch (act) {
+  case ACT_DONE:
+    reason = "schedule complete", solve = 1, final_state = BTFD_COMPLETED;
+    break;
+  case ACT_EARLY:
+    reason = s->early_reason, solve = 1, final_state = BTFD_COMPLETED;
+    break;
+  case ACT_STOP:
+    reason = "stopped by operator", solve = 1, final_state = BTFD_STOPPED;
+    break;
+  case ACT_ABORT:
+    reason = "aborted by operator", final_state = BTFD_ABORTED;
+    break;
+  default:
+    reason = "failed";
+    break;
+  }
+  pthread_mutex_lock(&s->mu);
+  snprintf(s->st.stop_reason, sizeof s->st.stop_reason, "%s", reason);
+  if (act == ACT_FAIL)
+    snprintf(s->st.message, sizeof s->st.message, "%s", x.fail_msg);
+  const int have_frames = s->st.steps_done > 0;
+  pthread_mutex_unlock(&s->mu);
+  if (act == ACT_FAIL) {
+    BTF_ERR("scan", "%s: failed: %s", s->spec.id, x.fail_msg);
+    char *txt = NULL;
+    json_t *o = json_pack("{s:s}", "message", x.fail_msg);
+    if (o)
+      txt = json_dumps(o, JSON_COMPACT), json_decref(o);
+    if (txt)
+      btfd_scan__emit(s, "error", txt);
+    free(txt);
+  }
+  /* A stop before any frame has nothing to solve: STOPPED without result. */
+  push_end(s, solve && have_frames);
+  pthread_join(s->solver_thr, NULL);
+  s->solver_started = 0;
+
+  pthread_mutex_lock(&s->mu);
+  if (solve && have_frames && !s->result_written) {
+    final_state = BTFD_FAILED;
+    snprintf(s->st.message, sizeof s->st.message, "%s",
+             s->solver_msg[0] ? s->solver_msg : "no result was written");
+  } else if (solve && !have_frames) {
+    snprintf(s->st.message, sizeof s->st.message, "no frame captured: no result");
+  }
+  s->st.queue_depth = s->q_len;
+  ch = btfd_scan__set_state_locked(s, final_state);
+  pthread_mutex_unlock(&s->mu);
+  if (ch)
+    btfd_scan__emit_state(s);
+  {
+    btfd_scan_timing_t t;
+    btfd_scan__timing(s, &t);
+    if (t.steps)
+      BTF_INFO("scan",
+               "%s: %s (%s); per live step: rig %.1f ms, merge %.2f ms, spool %.2f ms, "
+               "record %.2f ms, queue wait %.2f ms; solver %.2f ms per frame",
+               s->spec.id, btfd_state_name(final_state), reason, 1e3 * t.rig_s / t.steps,
+               1e3 * t.merge_s / t.steps, 1e3 * t.spool_s / t.steps,
+               1e3 * t.record_s / t.steps, 1e3 * t.queue_wait_s / t.steps,
+               t.solver_frames ? 1e3 * t.solver_s / t.solver_frames : 0.0);
+  }
+  btf_cam_shot_free(&x.shot);
+  free(x.drive), free(x.var), free(x.last_id);
+  return NULL;
+}

@@ -1,0 +1,130 @@
+/* scan-private.h — what scan.c, executor.c, solver-thread.c and spool.c share
+ * (never included outside daemon/ except by the daemon's own tests).
+ *
+ * Ownership (STYLE.md: one owner per state):
+ *  - the executor thread owns the rig device, the schedule walk and the
+ *    frame it is capturing; it hands each merged frame (btfd_item_t) to the
+ *    solver queue and never touches it again;
+ *  - the solver thread owns the online accumulator, the preview and the
+ *    final solve; it frees every item it pops;
+ *  - everything either thread or a command touches is under s->mu: the
+ *    command flags, the status snapshot, the early-stop verdict and the
+ *    queue. Hooks (on_frame, on_event) are called with s->mu released.
+ * Lock order: only s->mu (the queue has no lock of its own).
+ */
+#ifndef BTFD_SCAN_PRIVATE_H
+#define BTFD_SCAN_PRIVATE_H
+
+#include "daemon/scan.h"
+#include "patterns/patterns.h"
+#include "solver/solver.h"
+
+#include <pthread.h>
+
+/* One queue entry: a merged frame (owned) for the solver, or the end marker
+ * telling the solver to finish (solve = 1: write result.exr). */
+typedef struct btfd_item {
+  int end, solve;
+  btf_frame_t fr;
+  double noise_rel;            /* predicted relative noise RMS of the frame (from the
+                                  HDR variance), NaN when unknown (a replayed frame) */
+} btfd_item_t;
+
+/* Per-phase wall time, summed over live steps (seconds). */
+typedef struct btfd_scan_timing {
+  long steps;                  /* live steps captured */
+  double rig_s;                /* wall time in rig ops (move, apply, shoot) */
+  double merge_s;              /* HDR merge of all cameras */
+  double spool_s;              /* btf_frame_write (tmp + fsync + rename) */
+  double record_s;             /* on_frame hook */
+  double solver_s;             /* solver thread: rows, predict, add, previews */
+  long solver_frames;
+  double preview_s;            /* part of solver_s: preview solves + preview.png */
+  double final_s;              /* final solve + result.exr */
+  double queue_wait_s;         /* executor waiting for room in a full queue */
+} btfd_scan_timing_t;
+
+struct btfd_scan {
+  btf_rigdev_t *rig;
+  const btf_rig_t *geom;       /* the rig device's geometry (not owned) */
+  btfd_scan_spec_t spec;       /* copy; spec.recorded points at recorded below */
+  uint8_t *recorded;           /* n_steps flags (owned copy) */
+  btfd_scan_hooks_t hooks;
+  btf_schedule_t sched;
+  btf_factor_t basis;          /* bare basis U, sigma */
+  int n_cam, n_tx, d, n_lv;
+  char frames_dir[1100];
+
+  pthread_mutex_t mu;
+  pthread_cond_t cv;           /* commands, state changes, queue space/items */
+  pthread_t exec_thr, solver_thr;
+  int exec_started, solver_started, joined;
+
+  /* commands (under mu) */
+  int pause_req, pause_immediate, stop_req, abort_req;
+  char pause_reason[256];      /* set by the executor for an interlock pause */
+
+  /* solver -> executor (under mu) */
+  int early_stop_hit;
+  char early_reason[128];
+  int solver_failed;
+  char solver_msg[256];
+  int result_written;
+
+  /* bounded queue (under mu) */
+  btfd_item_t **q;
+  int q_cap, q_head, q_len;
+
+  btfd_scan_status_t st;       /* the snapshot (under mu) */
+  btfd_scan_timing_t tm;       /* under mu */
+};
+
+/* Test-only knob: seconds the solver thread sleeps before each frame, to
+ * make it fall behind in the queue-overflow test. 0 in the product; set
+ * before btfd_scan_start. */
+extern double btfd_scan__test_solver_delay_s;
+
+/* How long a live frame may wait for room in a full solver queue before the
+ * scan fails with an overflow (seconds; solver-thread.c). Tests set 0 to
+ * make the overflow strict. */
+extern double btfd_scan__queue_grace_s;
+
+/* Timing breakdown (a copy under the lock), for the bench and the log. */
+void btfd_scan__timing(btfd_scan_t *s, btfd_scan_timing_t *out);
+
+/* ---- scan.c ---------------------------------------------------------------- */
+/* Prefixes err's message (the callee's detail) with a formatted context and
+ * sets code: btf_error_set(err, .., "%s", err->msg) would alias. */
+int btfd_error_wrap(btf_error_t *err, int code, const char *fmt, ...)
+    __attribute__((format(printf, 3, 4)));
+/* Sets the state (under mu, which the caller holds) and returns 1 if it
+ * changed, so the caller emits the "state" event after unlocking. */
+int btfd_scan__set_state_locked(btfd_scan_t *s, int state);
+void btfd_scan__emit_state(btfd_scan_t *s);
+void btfd_scan__emit(btfd_scan_t *s, const char *type, const char *json);
+
+/* ---- executor.c ------------------------------------------------------------- */
+void *btfd_executor_main(void *arg);
+
+/* ---- solver-thread.c ----------------------------------------------------------
+ * push: a live frame, refused with BTF_EBUSY when the queue is full (the
+ * caller fails the scan: frames are never dropped silently); wait = 1 blocks
+ * for room instead (replayed frames and the end marker, which lose nothing
+ * by waiting). Takes ownership of it on success only. */
+int btfd_queue_push(btfd_scan_t *s, btfd_item_t *it, int wait);
+void *btfd_solver_main(void *arg);
+void btfd_item_free(btfd_item_t *it);
+
+/* ---- spool.c ---------------------------------------------------------------- */
+/* Writes the merged frame of a step to frames_dir/s{NNNNN}.exr (tmp + fsync
+ * + rename + directory fsync, core btf_frame_write), filling f->checksum
+ * and path. */
+int btfd_spool_write(btfd_scan_t *s, btf_frame_t *f, char *path, size_t n, btf_error_t *err);
+/* Reads back a recorded step's frame and checks it belongs to this scan:
+ * checksum (btf_frame_read), step, rotation, pattern, sizes and schedule
+ * fingerprint. BTF_EFORMAT / BTF_EMISMATCH naming the file otherwise. */
+int btfd_spool_read(btfd_scan_t *s, int step, btf_frame_t *f, btf_error_t *err);
+/* The schedule fingerprint a scan's frames carry. */
+uint64_t btfd_spool_schedule_fp(const btfd_scan_t *s);
+
+#endif

@@ -1,0 +1,439 @@
+/* solver-thread.c — the solver thread of a scan: the bounded queue between
+ * the executor and it, the online accumulator (solver/online.c), the
+ * running error estimate, early stop, preview.png and the final solve.
+ *
+ * Queue. A ring of q_cap item pointers under s->mu. A live frame that finds
+ * the ring full waits at most btfd_scan__queue_grace_s (5 s: the rig idles
+ * with the frame in hand, which loses nothing; it covers a solver hiccup
+ * and a simulated rig with time_scale 0, which outruns any solver). If the
+ * ring is still full it is refused (BTF_EBUSY, queue_overflows counted) and
+ * the executor fails the scan: the frame is already spooled and recorded,
+ * so nothing is lost and a resume replays it, but it is never skipped. The
+ * solver thread never leaves before the end marker: if a frame fails in the
+ * solver it records the failure, tells the executor (solver_failed), and
+ * keeps popping (and freeing) items so the executor can never block on a
+ * dead consumer.
+ *
+ * Running estimate. For each frame f after the first, the current preview
+ * V_p predicts f's images from its rows of A before f is folded in
+ * (btf_online_predict: relative RMS residual over valid entries, every
+ * predict_stride-th column). That residual (status.running_err) measures the
+ * preview on data it has not seen. Early stop looks at a smoothed value,
+ * the mean of the last ES_WINDOW residuals, and only once the frames give
+ * at least d rows (before that the system is underdetermined and a low
+ * residual can be luck):
+ *   target:  smoothed <= target_err;
+ *   plateau: |smoothed_i - smoothed_{i-plateau_steps}| / smoothed_{i-plateau_steps}
+ *            < plateau_rel, i.e. more frames stopped improving the prediction:
+ *            it has reached the floor set by the camera noise and the basis.
+ * The reason names the frame count, the estimate and, for the plateau, the
+ * predicted noise floor (RMS relative noise of the HDR merge).
+ *
+ * Previews are refreshed every preview_every frames, a function of the sizes
+ * only (d^2 n_tx <= 2^30: every frame; else every 8, the online flush), so a
+ * scan's sequence of estimates does not depend on thread timing, and a
+ * resumed scan folds the same frames in the same order as an uninterrupted
+ * one (the final solve is then equal to float tolerance; it is the RELATIVE
+ * batch solve on the kept frames, independent of preview timing anyway).
+ *
+ * preview.png: the preview BTF under one light and view (rotation 0, the
+ * middle camera, LED 0, the top of the dome), U_row V_p, tone-mapped with
+ * core's rule (exposure 1 / (4 median)), nearest-neighbour enlarged to at
+ * least 128 px. It is written at most once a second (the picture's write
+ * fsyncs twice) and once at the end.
+ */
+#include "daemon/scan-private.h"
+
+#include <errno.h>
+#include <jansson.h>
+#include <math.h>
+#include <stdlib.h>
+#include <string.h>
+#include <time.h>
+
+#define ES_WINDOW 3
+#define PNG_PERIOD_S 1.0
+
+double btfd_scan__test_solver_delay_s = 0;
+double btfd_scan__queue_grace_s = 5.0;
+
+void btfd_item_free(btfd_item_t *it)
+{
+  if (!it)
+    return;
+  btf_frame_free(&it->fr);
+  free(it);
+}
+
+int btfd_queue_push(btfd_scan_t *s, btfd_item_t *it, int wait)
+{
+  pthread_mutex_lock(&s->mu);
+  struct timespec deadline;
+  int have_deadline = 0;
+  const double t0 = btf_now_s();
+  while (s->q_len == s->q_cap) {
+    if (!wait) {
+      if (!have_deadline) {
+        clock_gettime(CLOCK_REALTIME, &deadline);
+        double g = btfd_scan__queue_grace_s > 0 ? btfd_scan__queue_grace_s : 0;
+        deadline.tv_sec += (time_t)g;
+        deadline.tv_nsec += (long)((g - (time_t)g) * 1e9);
+        if (deadline.tv_nsec >= 1000000000L)
+          deadline.tv_sec++, deadline.tv_nsec -= 1000000000L;
+        have_deadline = 1;
+      }
+      if (pthread_cond_timedwait(&s->cv, &s->mu, &deadline) == ETIMEDOUT &&
+          s->q_len == s->q_cap) {
+        s->st.queue_overflows++;
+        s->tm.queue_wait_s += btf_now_s() - t0;
+        pthread_mutex_unlock(&s->mu);
+        return BTF_EBUSY;
+      }
+      continue;
+    }
+    pthread_cond_wait(&s->cv, &s->mu);
+  }
+  if (have_deadline)
+    s->tm.queue_wait_s += btf_now_s() - t0;
+  s->q[(s->q_head + s->q_len) % s->q_cap] = it;
+  s->q_len++;
+  s->st.queue_depth = s->q_len;
+  if (s->q_len > s->st.queue_high)
+    s->st.queue_high = s->q_len;
+  pthread_cond_broadcast(&s->cv);
+  pthread_mutex_unlock(&s->mu);
+  return 0;
+}
+
+static btfd_item_t *pop(btfd_scan_t *s)
+{
+  pthread_mutex_lock(&s->mu);
+  while (!s->q_len)
+    pthread_cond_wait(&s->cv, &s->mu);
+  btfd_item_t *it = s->q[s->q_head];
+  s->q_head = (s->q_head + 1) % s->q_cap;
+  s->q_len--;
+  s->st.queue_depth = s->q_len;
+  pthread_cond_broadcast(&s->cv);
+  pthread_mutex_unlock(&s->mu);
+  return it;
+}
+
+typedef struct solver_ctx {
+  btfd_scan_t *s;
+  btf_online_t *on;
+  btf_recon_opts_t ro;
+  float *a;                    /* n_cam x d rows of the current frame */
+  uint8_t *mask;               /* n_cam x n_tx */
+  float *Vp;                   /* preview d x n_tx */
+  int preview_every;
+  long n_added;
+  double *errs;                /* predicted residuals, one per frame after the first */
+  int n_err, cap_err;
+  double noise_sum;            /* sum of noise_rel of live frames */
+  int noise_n;
+  int failed;
+  double t_png;                /* wall time of the last preview.png */
+} solver_ctx_t;
+
+static void fail(solver_ctx_t *c, const btf_error_t *err, const char *what)
+{
+  btfd_scan_t *s = c->s;
+  c->failed = 1;
+  pthread_mutex_lock(&s->mu);
+  if (!s->solver_failed) {
+    s->solver_failed = 1;
+    snprintf(s->solver_msg, sizeof s->solver_msg, "solver: %s: %.200s", what,
+             err && err->msg[0] ? err->msg : "failed");
+  }
+  pthread_cond_broadcast(&s->cv);
+  pthread_mutex_unlock(&s->mu);
+  BTF_ERR("scan", "%s: solver: %s: %s", s->spec.id, what, err ? err->msg : "");
+}
+
+static double smoothed(const solver_ctx_t *c, int upto)
+{
+  /* mean of errs[upto - ES_WINDOW + 1 .. upto] */
+  double acc = 0;
+  for (int i = upto - ES_WINDOW + 1; i <= upto; i++)
+    acc += c->errs[i];
+  return acc / ES_WINDOW;
+}
+
+/* Early-stop verdict after the latest residual; sets the reason under mu. */
+static void early_stop_check(solver_ctx_t *c)
+{
+  btfd_scan_t *s = c->s;
+  const btfd_scan_spec_t *sp = &s->spec;
+  if (!sp->early_stop || c->n_err < ES_WINDOW || c->n_added * s->n_cam < s->d)
+    return;
+  int i = c->n_err - 1;
+  double e = smoothed(c, i);
+  char reason[128] = "";
+  if (sp->target_err > 0 && e <= sp->target_err) {
+    snprintf(reason, sizeof reason, "target error reached (%.4g <= %.4g after %ld steps)", e,
+             sp->target_err, c->n_added);
+  } else if (sp->plateau_steps > 0 && sp->plateau_rel > 0 &&
+             i - sp->plateau_steps >= ES_WINDOW - 1) {
+    double e0 = smoothed(c, i - sp->plateau_steps);
+    if (e0 > 0 && fabs(e - e0) / e0 < sp->plateau_rel) {
+      double nf = c->noise_n ? c->noise_sum / c->noise_n : NAN;
+      snprintf(reason, sizeof reason,
+               "error levelled off at %.4g (noise floor %.3g) after %ld steps", e, nf,
+               c->n_added);
+    }
+  }
+  if (!reason[0])
+    return;
+  pthread_mutex_lock(&s->mu);
+  if (!s->early_stop_hit) {
+    s->early_stop_hit = 1;
+    snprintf(s->early_reason, sizeof s->early_reason, "%s", reason);
+  }
+  pthread_cond_broadcast(&s->cv);
+  pthread_mutex_unlock(&s->mu);
+}
+
+static int write_preview(solver_ctx_t *c, btf_error_t *err)
+{
+  btfd_scan_t *s = c->s;
+  const btf_rig_t *g = s->geom;
+  const int d = s->d, n = s->n_tx, w = g->width, h = g->height;
+  const int lv = btf_rig_lv(g, 0, g->n_cam / 2, 0);
+  const float *u = s->basis.U + (size_t)lv * d;
+  float *img = malloc(sizeof(float) * n);
+  float *tmp = malloc(sizeof(float) * n);
+  int f = 1;
+  while (f * (w > h ? w : h) < 128)
+    f++;
+  uint8_t *px8 = malloc((size_t)n);
+  uint8_t *big = malloc((size_t)w * f * h * f * 3);
+  int rc = 0;
+  if (!img || !tmp || !px8 || !big) {
+    rc = btf_error_set(err, BTF_ENOMEM, "preview: out of memory");
+    goto out;
+  }
+  for (int j = 0; j < n; j++)
+    img[j] = 0;
+  for (int k = 0; k < d; k++) {
+    const float *vk = c->Vp + (size_t)k * n;
+    const float uk = u[k];
+    for (int j = 0; j < n; j++)
+      img[j] += uk * vk[j];
+  }
+  memcpy(tmp, img, sizeof(float) * n);
+  double med = btf_median_f(tmp, n);
+  btf_tonemap_srgb8(img, (size_t)w * h, med > 0 && isfinite(med) ? 1.0 / (4 * med) : 1.0, px8);
+  for (int y = 0; y < h * f; y++)
+    for (int x = 0; x < w * f; x++)
+      memcpy(big + ((size_t)y * w * f + x) * 3, px8 + ((size_t)(y / f) * w + x / f) * 3, 3);
+  char path[1200];
+  snprintf(path, sizeof path, "%s/preview.png", s->spec.scan_dir);
+  rc = btf_png_write_rgb8(path, big, w * f, h * f, err);
+out:
+  free(img), free(tmp), free(px8), free(big);
+  return rc;
+}
+
+static void process_frame(solver_ctx_t *c, btfd_item_t *it)
+{
+  btfd_scan_t *s = c->s;
+  btf_error_t err = {0};
+  const int d = s->d, n = s->n_tx, nc = s->n_cam;
+  const double t0 = btf_now_s();
+  double tprev = 0;
+  int rc = btf_sched_rows(&s->sched, s->geom, s->basis.U, d, it->fr.step, c->a, &err);
+  if (rc) {
+    fail(c, &err, "operator rows");
+    return;
+  }
+  for (size_t k = 0; k < (size_t)nc * n; k++)
+    c->mask[k] = it->fr.flags[k] == BTF_HDR_OK;
+  double e = NAN;
+  if (c->n_added > 0) {
+    if ((rc = btf_online_predict(c->on, c->a, nc, it->fr.radiance, c->mask, &e, &err))) {
+      fail(c, &err, "predict");
+      return;
+    }
+    if (c->n_err == c->cap_err) {
+      int nc2 = c->cap_err ? 2 * c->cap_err : 64;
+      double *q = realloc(c->errs, sizeof(double) * nc2);
+      if (!q) {
+        btf_error_set(&err, BTF_ENOMEM, "out of memory");
+        fail(c, &err, "running estimate");
+        return;
+      }
+      c->errs = q, c->cap_err = nc2;
+    }
+    /* a frame with every entry masked predicts nothing (NaN): not counted */
+    if (isfinite(e))
+      c->errs[c->n_err++] = e;
+  }
+  if ((rc = btf_online_add_frame(c->on, c->a, nc, it->fr.radiance, c->mask, &err))) {
+    fail(c, &err, "add frame");
+    return;
+  }
+  c->n_added++;
+  if (isfinite(it->noise_rel))
+    c->noise_sum += it->noise_rel, c->noise_n++;
+  if (c->n_added % c->preview_every == 0) {
+    double tp = btf_now_s();
+    if ((rc = btf_online_preview(c->on, c->Vp, &err))) {
+      fail(c, &err, "preview");
+      return;
+    }
+    /* the picture is for people: at most one write (two fsyncs) a second,
+     * and one at the end; the preview solve itself is never skipped */
+    if (tp - c->t_png >= PNG_PERIOD_S) {
+      c->t_png = tp;
+      if ((rc = write_preview(c, &err)))
+        /* a preview picture that cannot be written is not worth the scan */
+        BTF_WARN("scan", "%s: preview.png: %s", s->spec.id, err.msg);
+    }
+    tprev = btf_now_s() - tp;
+  }
+  early_stop_check(c);
+  const double dt = btf_now_s() - t0;
+  pthread_mutex_lock(&s->mu);
+  if (isfinite(e))
+    s->st.running_err = e;
+  s->tm.solver_s += dt;
+  s->tm.preview_s += tprev;
+  s->tm.solver_frames++;
+  pthread_mutex_unlock(&s->mu);
+}
+
+static json_t *jnum(double v)
+{
+  return isfinite(v) ? json_real(v) : json_null();
+}
+
+/* Final solve and result.exr (tmp + fsync + rename, core btf_factor_write). */
+static int finish(solver_ctx_t *c, btf_error_t *err)
+{
+  btfd_scan_t *s = c->s;
+  const double t0 = btf_now_s();
+  if (c->n_added == 0)
+    return btf_error_set(err, BTF_ESTATE, "no frame was captured: no result");
+  btf_factor_t f;
+  memset(&f, 0, sizeof f);
+  int rc = btf_factor_alloc(&f, s->geom, s->d, 1);
+  if (rc)
+    return btf_error_set(err, rc, "result: out of memory");
+  btf_recon_info_t info;
+  rc = btf_online_final(c->on, f.V, &info, err);
+  if (rc) {
+    btf_factor_free(&f);
+    return rc;
+  }
+  size_t nv = (size_t)s->d * s->n_tx;
+  for (size_t k = 0; k < nv; k++)
+    if (!isfinite(f.V[k])) {
+      btf_factor_free(&f);
+      return btf_error_set(err, BTF_ENUMERIC, "final solve gave a non-finite coefficient (%zu)",
+                           k);
+    }
+  memcpy(f.U, s->basis.U, sizeof(float) * (size_t)s->n_lv * s->d);
+  memcpy(f.sigma, s->basis.sigma, sizeof(float) * s->d);
+  double final_err = c->n_err >= ES_WINDOW ? smoothed(c, c->n_err - 1)
+                                           : (c->n_err ? c->errs[c->n_err - 1] : NAN);
+  pthread_mutex_lock(&s->mu);
+  s->st.final_err = final_err;
+  json_t *m = json_pack("{s:s, s:s, s:I, s:I, s:s, s:s}", "scan", s->spec.id, "sample",
+                        s->spec.sample, "steps_used", (json_int_t)c->n_added, "steps_total",
+                        (json_int_t)s->sched.n_steps, "stop_reason", s->st.stop_reason,
+                        "backends", s->st.backends);
+  pthread_mutex_unlock(&s->mu);
+  if (m) {
+    json_object_set_new(m, "final_err", jnum(final_err));
+    json_object_set_new(m, "lambda", jnum(info.lambda));
+    json_object_set_new(m, "kappa", jnum(info.kappa));
+    json_object_set_new(m, "weighting", json_string(c->ro.weighting == BTF_RECON_RELATIVE
+                                                        ? "relative"
+                                                        : "plain"));
+    f.meta_json = json_dumps(m, JSON_COMPACT);
+    json_decref(m);
+  }
+  char path[1200];
+  snprintf(path, sizeof path, "%s/result.exr", s->spec.scan_dir);
+  rc = btf_factor_write(path, &f, err);
+  btf_factor_free(&f);
+  if (!rc) {
+    pthread_mutex_lock(&s->mu);
+    s->result_written = 1;
+    s->tm.final_s = btf_now_s() - t0;
+    pthread_mutex_unlock(&s->mu);
+  }
+  return rc;
+}
+
+/* The reconstruction options of the final solve: the product's (solver.h
+ * btf_recon_opts_product). The preview is plain Eq. 6 with the same lambda. */
+static void final_opts(btfd_scan_t *s, btf_recon_opts_t *o)
+{
+  int multiplexed = 0;
+  for (int p = 0; p < s->sched.n_pat && !multiplexed; p++) {
+    int on = 0;
+    for (int l = 0; l < s->sched.n_led; l++)
+      on += s->sched.P[(size_t)p * s->sched.n_led + l] != 0;
+    multiplexed = on > 1;
+  }
+  btf_recon_opts_product(o, s->basis.U, s->n_lv, s->d, multiplexed);
+}
+
+void *btfd_solver_main(void *arg)
+{
+  btfd_scan_t *s = arg;
+  solver_ctx_t c;
+  memset(&c, 0, sizeof c);
+  c.s = s;
+  btf_error_t err = {0};
+  const int d = s->d, n = s->n_tx;
+  final_opts(s, &c.ro);
+  btf_online_opts_t oo;
+  btf_online_opts_default(&oo);
+  oo.recon = c.ro;
+  oo.keep_frames = 1; /* RELATIVE final solve works on the kept frames */
+  oo.max_rows = s->sched.n_steps * s->n_cam;
+  /* score about 4096 columns per prediction: it is a statistic, and the full
+   * product would cost as much as folding the frame in at `paper` */
+  oo.predict_stride = n > 4096 ? n / 4096 : 1;
+  const double lambda = c.ro.lambda >= 0 ? c.ro.lambda : 0.01;
+  c.preview_every = (double)d * d * n <= (double)(1 << 30) ? 1 : 8;
+  c.a = malloc(sizeof(float) * (size_t)s->n_cam * d);
+  c.mask = malloc((size_t)s->n_cam * n);
+  c.Vp = calloc((size_t)d * n, sizeof(float));
+  if (!c.a || !c.mask || !c.Vp) {
+    btf_error_set(&err, BTF_ENOMEM, "out of memory (%d x %d)", d, n);
+    fail(&c, &err, "start");
+  } else if (btf_online_create(d, n, s->basis.sigma, lambda, &oo, &c.on, &err)) {
+    fail(&c, &err, "start");
+  }
+  for (;;) {
+    btfd_item_t *it = pop(s);
+    if (it->end) {
+      int solve = it->solve;
+      btfd_item_free(it);
+      if (solve && !c.failed) {
+        /* preview.png shows the final frames */
+        if (!(c.n_added % c.preview_every) || !btf_online_preview(c.on, c.Vp, &err))
+          write_preview(&c, &err);
+        if (finish(&c, &err))
+          fail(&c, &err, "final solve");
+      }
+      break;
+    }
+    if (!c.failed) {
+      if (btfd_scan__test_solver_delay_s > 0) {
+        double t = btfd_scan__test_solver_delay_s;
+        struct timespec ts = {(time_t)t, (long)((t - (time_t)t) * 1e9)};
+        nanosleep(&ts, NULL);
+      }
+      process_frame(&c, it);
+    }
+    btfd_item_free(it);
+  }
+  btf_online_free(c.on);
+  free(c.a), free(c.mask), free(c.Vp), free(c.errs);
+  return NULL;
+}
