@@ -26,9 +26,16 @@
  *   early       early stop by target records its reason and leaves steps
  *               out; by plateau likewise; an unreachable target runs to the
  *               end;
+ *   crash       kill -9 of a scanning process at several instants: every
+ *               recorded frame survives and verifies, each step is recorded
+ *               once over all restarts, the resumed scan completes with the
+ *               uninterrupted result;
  *   badspec     inputs that do not fit are refused naming the field.
  */
 #include "scan-fixture.h"
+
+#include <signal.h>
+#include <sys/wait.h>
 
 static fixture_t fx;
 
@@ -446,6 +453,151 @@ static void t_early(void)
   CHECK(!strcmp(st.stop_reason, "schedule complete"));
 }
 
+/* ---- crash: a store that is a file of "step checksum" lines ------------- */
+static char crash_rec_path[400];
+
+static int file_on_frame(void *user, const char *id, int step, const char *path, uint64_t ck,
+                         double t)
+{
+  FILE *fp = fopen(crash_rec_path, "a");
+  if (!fp)
+    return -1;
+  fprintf(fp, "%d %016" PRIx64 "\n", step, ck);
+  int rc = fflush(fp) || fsync(fileno(fp));
+  fclose(fp);
+  return rc ? -1 : 0;
+}
+
+/* Reads the record: counts per step (a torn last line is not a record). */
+static int read_record(int *count, uint64_t *ck)
+{
+  memset(count, 0, sizeof(int) * N_S);
+  FILE *fp = fopen(crash_rec_path, "r");
+  if (!fp)
+    return 0;
+  char line[128];
+  int n = 0;
+  while (fgets(line, sizeof line, fp)) {
+    int step;
+    uint64_t c;
+    if (!strchr(line, '\n') || sscanf(line, "%d %" SCNx64, &step, &c) != 2 || step < 0 ||
+        step >= N_S)
+      continue;
+    count[step]++;
+    ck[step] = c;
+    n++;
+  }
+  fclose(fp);
+  return n;
+}
+
+static void crash_child(const btfd_scan_spec_t *sp0)
+{
+  int count[N_S];
+  uint64_t ck[N_S];
+  read_record(count, ck);
+  uint8_t rec[N_S];
+  for (int k = 0; k < N_S; k++)
+    rec[k] = count[k] > 0;
+  btfd_scan_spec_t sp = *sp0;
+  sp.recorded = rec;
+  sp.n_recorded_len = N_S;
+  /* 0.004: a step is ~7 ms of wall time, homing 0.12 s */
+  btf_rigdev_t *rig = fx_rig(&fx, NULL, "0.004", NULL);
+  btfd_scan_hooks_t h = {.on_frame = file_on_frame};
+  btfd_scan_t *s;
+  btf_error_t err;
+  if (btfd_scan_start(rig, &sp, &h, &s, &err))
+    _exit(3);
+  int st = btfd_scan_join(s);
+  _exit(st == BTFD_COMPLETED ? 0 : 4);
+}
+
+static void t_crash(void)
+{
+  btf_factor_t ref;
+  CHECK(reference(&ref) == 0);
+  btfd_scan_spec_t sp;
+  fx_spec(&fx, &sp, "crash");
+  snprintf(crash_rec_path, sizeof crash_rec_path, "%s/crash.rec", fx.dir);
+  /* kill once the record has grown by grow[i] steps, then extra_us later:
+   * the instants fall at different phases of a step (capture, spool write,
+   * record, solver) */
+  const int grow[] = {2, 3, 1, 4, 2, 3};
+  const int extra_us[] = {0, 3000, 1500, 4500, 700, 6000};
+  int kills = 0, count[N_S], prev = 0;
+  uint64_t ck[N_S];
+  for (size_t i = 0; i < sizeof grow / sizeof grow[0]; i++) {
+    fflush(NULL);
+    pid_t pid = fork();
+    if (pid == 0)
+      crash_child(&sp);
+    CHECK(pid > 0);
+    int status = 0, done = 0;
+    const double t0 = btf_now_s();
+    while (!done && read_record(count, ck) < prev + grow[i] && btf_now_s() - t0 < 20) {
+      if (waitpid(pid, &status, WNOHANG) == pid)
+        done = 1;
+      else
+        usleep(500);
+    }
+    if (!done) {
+      usleep(extra_us[i]);
+      if (waitpid(pid, &status, WNOHANG) == 0) {
+        kill(pid, SIGKILL);
+        waitpid(pid, &status, 0);
+        kills++;
+      }
+    }
+    int n = read_record(count, ck);
+    fprintf(stderr, "crash round %zu: %d steps recorded%s\n", i, n,
+            WIFSIGNALED(status) ? " (killed)" : "");
+    CHECK(n >= prev);
+    prev = n;
+    if (WIFEXITED(status))
+      break;
+  }
+  CHECK(kills >= 2);
+  /* every recorded frame is whole and is the one recorded */
+  for (int k = 0; k < N_S; k++) {
+    CHECK_MSG(count[k] <= 1, "step %d recorded %d times", k, count[k]);
+    if (!count[k])
+      continue;
+    char dir[1100], path[1200];
+    snprintf(dir, sizeof dir, "%s/frames", sp.scan_dir);
+    btf_frame_path(path, sizeof path, dir, k);
+    btf_frame_t f;
+    memset(&f, 0, sizeof f);
+    CHECK(btf_frame_read(path, &f, NULL) == 0 && f.checksum == ck[k]);
+    btf_frame_free(&f);
+  }
+  /* the last restart, in process: completes, records only the rest */
+  uint8_t rec[N_S];
+  int n_rec = 0;
+  for (int k = 0; k < N_S; k++)
+    rec[k] = count[k] > 0, n_rec += rec[k];
+  sp.recorded = rec;
+  sp.n_recorded_len = N_S;
+  recorder_t r;
+  rec_init(&r, N_S);
+  memcpy(r.recorded, rec, sizeof rec);
+  btf_rigdev_t *rig = fx_rig(&fx, NULL, "0", NULL);
+  btfd_scan_status_t st;
+  int state = fx_run(&fx, rig, &sp, &r, &st, NULL);
+  btf_rigdev_close(rig);
+  CHECK_MSG(state == BTFD_COMPLETED, "%s: %s", btfd_state_name(state), st.message);
+  CHECK(r.n_dup == 0 && r.n_calls == N_S - n_rec);
+  btf_factor_t res;
+  CHECK(fx_result(sp.scan_dir, &res) == 0);
+  double dv = fx_result_diff(&res, &ref);
+  fprintf(stderr, "crash: %d kills, %d steps recorded before the last restart; result vs "
+                  "uninterrupted: %.3g\n",
+          kills, n_rec, dv);
+  CHECK(dv < 1e-5);
+  btf_factor_free(&res);
+  btf_factor_free(&ref);
+}
+
 static void t_badspec(void)
 {
   btf_rigdev_t *rig = fx_rig(&fx, NULL, "0", NULL);
@@ -513,6 +665,8 @@ int main(int argc, char **argv)
     t_overflow();
   else if (!strcmp(c, "early"))
     t_early();
+  else if (!strcmp(c, "crash"))
+    t_crash();
   else if (!strcmp(c, "badspec"))
     t_badspec();
   else {
