@@ -8,6 +8,9 @@
  * from xoshiro256** seeded with splitmix-mixed (seed, c), so frames do not
  * depend on which other cameras were rendered in the same call.
  * The sum is in double per texel; the block is rendered once per camera.
+ * btf_sim_frame_views does the same from view blocks the caller holds (a
+ * stored BTF read view by view: `btf simulate`), one code path for both so
+ * a synthetic material and its stored copy give the same frames.
  */
 #include "sim/sim.h"
 #include "sim/sim-private.h"
@@ -35,13 +38,28 @@ static uint64_t cam_seed(uint64_t seed, int cam)
   return z ^ (z >> 31);
 }
 
-int btf_sim_frame(btf_sim_material_t *m, int rot, int cam, const float *drive, int n_exp,
-                  const double *exposures_s, const btf_cam_model_t *cm,
-                  const btf_timing_t *tm, uint64_t seed, int noise_free,
-                  btf_sim_frame_t *out, btf_error_t *err)
+/* Where camera c's view block comes from: rendered from a material into
+ * scratch, or a stored BTF's block handed in by the caller. */
+typedef struct view_src {
+  btf_sim_material_t *m;
+  const float *const *views;
+} view_src_t;
+
+static int get_view(const view_src_t *src, int rot, int c, float *scratch, const float **out)
 {
-  if (!m || !drive || !exposures_s || !cm || !out)
-    return btf_error_set(err, BTF_EINVAL, "sim frame: missing argument");
+  if (src->views) {
+    *out = src->views[c];
+    return *out ? 0 : BTF_EINVAL;
+  }
+  *out = scratch;
+  return btf_sim_render_view(src->m, rot, c, scratch);
+}
+
+static int frame_impl(const view_src_t *src, const btf_rig_t *rig, int rot, int cam,
+                      const float *drive, int n_exp, const double *exposures_s,
+                      const btf_cam_model_t *cm, const btf_timing_t *tm, uint64_t seed,
+                      int noise_free, btf_sim_frame_t *out, btf_error_t *err)
+{
   memset(out, 0, sizeof *out);
   int rc = btf_cam_check(cm, err);
   if (rc) return rc;
@@ -49,7 +67,6 @@ int btf_sim_frame(btf_sim_material_t *m, int rot, int cam, const float *drive, i
   if (n_exp < 1 || n_exp > BTF_CAM_MAX_BRACKET)
     return btf_error_set(err, BTF_EINVAL, "sim frame: %d exposures (1..%d)", n_exp,
                          BTF_CAM_MAX_BRACKET);
-  const btf_rig_t *rig = &m->rig;
   if (rot < 0 || rot >= rig->n_rot || cam >= rig->n_cam)
     return btf_error_set(err, BTF_ERANGE, "sim frame: rotation %d / camera %d out of range", rot,
                          cam);
@@ -73,10 +90,10 @@ int btf_sim_frame(btf_sim_material_t *m, int rot, int cam, const float *drive, i
   out->radiance = malloc(nc * n_tx * sizeof(float));
   out->variance = malloc(nc * n_tx * sizeof(float));
   out->flags = malloc(nc * n_tx);
-  float *block = btf_alloc((size_t)rig->n_led * n_tx * sizeof(float));
+  float *block = src->views ? NULL : btf_alloc((size_t)rig->n_led * n_tx * sizeof(float));
   double *acc = malloc(n_tx * sizeof(double));
   if (!out->raw || !out->sat || !out->truth || !out->radiance || !out->variance || !out->flags ||
-      !block || !acc) {
+      (!block && !src->views) || !acc) {
     rc = btf_error_set(err, BTF_ENOMEM, "sim frame: out of memory");
     goto fail;
   }
@@ -84,14 +101,15 @@ int btf_sim_frame(btf_sim_material_t *m, int rot, int cam, const float *drive, i
   btf_cam_hdr_noise(cm, &nz);
   for (int ci = 0; ci < nc; ci++) {
     int c = c0 + ci;
-    if ((rc = btf_sim_render_view(m, rot, c, block))) {
-      btf_error_set(err, rc, "sim frame: rendering view (%d, %d): %s", rot, c, btf_strerror(rc));
+    const float *view;
+    if ((rc = get_view(src, rot, c, block, &view))) {
+      btf_error_set(err, rc, "sim frame: view (%d, %d): %s", rot, c, btf_strerror(rc));
       goto fail;
     }
     memset(acc, 0, n_tx * sizeof *acc);
     for (int l = 0; l < rig->n_led; l++) {
       if (drive[l] == 0) continue;
-      const float *row = block + (size_t)l * n_tx;
+      const float *row = view + (size_t)l * n_tx;
       for (size_t j = 0; j < n_tx; j++) acc[j] += (double)drive[l] * row[j];
     }
     float *truth = out->truth + ci * n_tx;
@@ -126,4 +144,31 @@ fail:
   free(acc);
   btf_sim_frame_free(out);
   return rc;
+}
+
+int btf_sim_frame(btf_sim_material_t *m, int rot, int cam, const float *drive, int n_exp,
+                  const double *exposures_s, const btf_cam_model_t *cm,
+                  const btf_timing_t *tm, uint64_t seed, int noise_free,
+                  btf_sim_frame_t *out, btf_error_t *err)
+{
+  if (!m || !drive || !exposures_s || !cm || !out)
+    return btf_error_set(err, BTF_EINVAL, "sim frame: missing argument");
+  view_src_t src = {.m = m};
+  return frame_impl(&src, &m->rig, rot, cam, drive, n_exp, exposures_s, cm, tm, seed,
+                    noise_free, out, err);
+}
+
+int btf_sim_frame_views(const btf_rig_t *rig, const float *const *views, int rot, int cam,
+                        const float *drive, int n_exp, const double *exposures_s,
+                        const btf_cam_model_t *cm, const btf_timing_t *tm, uint64_t seed,
+                        int noise_free, btf_sim_frame_t *out, btf_error_t *err)
+{
+  if (!rig || !views || !drive || !exposures_s || !cm || !out)
+    return btf_error_set(err, BTF_EINVAL, "sim frame: missing argument");
+  for (int c = cam < 0 ? 0 : cam; c < (cam < 0 ? rig->n_cam : cam + 1) && c < rig->n_cam; c++)
+    if (!views[c])
+      return btf_error_set(err, BTF_EINVAL, "sim frame: no view block for camera %d", c);
+  view_src_t src = {.views = views};
+  return frame_impl(&src, rig, rot, cam, drive, n_exp, exposures_s, cm, tm, seed, noise_free,
+                    out, err);
 }

@@ -239,6 +239,14 @@ int btf_sim_frame(btf_sim_material_t *m, int rot, int cam, const float *drive, i
                   const double *exposures_s, const btf_cam_model_t *cm,
                   const btf_timing_t *tm, uint64_t seed, int noise_free,
                   btf_sim_frame_t *out, btf_error_t *err);
+/* The same from a stored BTF: views[c] is camera c's block of rotation rot
+ * (n_led x n_tx, as btf_store_read_view gives it; only the cameras asked
+ * for are read). Same seed and drive: the same frames as btf_sim_frame of
+ * a material whose render gives those blocks. */
+int btf_sim_frame_views(const btf_rig_t *rig, const float *const *views, int rot, int cam,
+                        const float *drive, int n_exp, const double *exposures_s,
+                        const btf_cam_model_t *cm, const btf_timing_t *tm, uint64_t seed,
+                        int noise_free, btf_sim_frame_t *out, btf_error_t *err);
 void btf_sim_frame_free(btf_sim_frame_t *f);
 
 #endif

@@ -26,3 +26,6 @@ test('timing', executable('test-timing', 'test-timing.c',
 test('frame', executable('test-frame', 'test-frame.c',
        include_directories : test_inc, dependencies : [sim_dep, core_dep]),
      suite : ['unit'], timeout : 60)
+test('frame-views', executable('test-frame-views', 'test-frame-views.c',
+       include_directories : test_inc, dependencies : [sim_dep, core_dep]),
+     suite : ['unit'], timeout : 60)
