@@ -34,6 +34,11 @@
  * spent computing, polling the cancel flag. A cancelled move leaves the
  * stage where the elapsed fraction of the move put it.
  *
+ * Threads. "sim.threads" (default 0 = one per online CPU, used for shots
+ * of >= 16384 pixels x exposures per camera and for rendering a
+ * rotation's views; N > 0: always N). Camera c's work depends on c only,
+ * so frames do not depend on the thread count.
+ *
  * Noise. "sim.noise" (default on). Shot i after btf_rigdev_set_noise_seed
  * (seed) draws camera c from xoshiro256** seeded by a splitmix64 mix of
  * (seed, i, c), so a step's frames depend only on the seed set for it.
@@ -53,6 +58,7 @@
 #include "sim/sim.h"
 
 #include <cblas.h>
+#include <pthread.h>
 #include <errno.h>
 #include <inttypes.h>
 #include <math.h>
@@ -61,6 +67,9 @@
 #include <string.h>
 #include <sys/stat.h>
 #include <unistd.h>
+
+/* Cameras per array the per-camera job tables hold. */
+#define BTF_SIM_MAX_CAM 64
 
 typedef struct rot_slot {
   int rot;                     /* -1: empty */
@@ -77,6 +86,8 @@ typedef struct sim_world {
   btf_timing_t tim;
   double time_scale;
   int noise;
+  int threads;                 /* for the per-camera work, >= 1 */
+  int threads_auto;            /* sim.threads unset or 0: small shots stay on one */
   /* material source: exactly one of store and mat */
   btf_store_t *store;
   btf_sim_material_t *mat;
@@ -103,7 +114,7 @@ typedef struct sim_world {
 
 static const char *const sim_keys[] = {"sim.btf",   "sim.material", "sim.rig",
                                        "sim.time_scale", "sim.noise", "sim.cache",
-                                       "sim.cache_mb"};
+                                       "sim.cache_mb", "sim.threads"};
 
 static uint64_t mix64(uint64_t z)
 {
@@ -283,18 +294,29 @@ static int world_new(const btf_rigdev_cfg_t *cfg, sim_world_t **out, btf_error_t
     if (!known)
       return btf_error_set(err, BTF_EINVAL,
                            "sim: unknown key '%s' (known: sim.btf, sim.material, sim.rig, "
-                           "sim.time_scale, sim.noise, sim.cache, sim.cache_mb)",
+                           "sim.time_scale, sim.noise, sim.cache, sim.cache_mb, sim.threads)",
                            kv->key[i]);
   }
   sim_world_t *w = calloc(1, sizeof *w);
   if (!w) return btf_error_set(err, BTF_ENOMEM, "sim: out of memory");
   int rc, cache;
-  double cache_mb;
+  double cache_mb, threads;
   if ((rc = parse_double(kv, "sim.time_scale", 1, 0, 1e6, &w->time_scale, err)) ||
       (rc = parse_onoff(kv, "sim.noise", 1, &w->noise, err)) ||
       (rc = parse_onoff(kv, "sim.cache", 1, &cache, err)) ||
-      (rc = parse_double(kv, "sim.cache_mb", 1024, 0, 1e9, &cache_mb, err)))
+      (rc = parse_double(kv, "sim.cache_mb", 1024, 0, 1e9, &cache_mb, err)) ||
+      (rc = parse_double(kv, "sim.threads", 0, 0, BTF_SIM_MAX_CAM, &threads, err)))
     goto fail;
+  if (threads != floor(threads)) {
+    rc = btf_error_set(err, BTF_EINVAL, "sim: sim.threads = %g is not a whole number", threads);
+    goto fail;
+  }
+  w->threads = (int)threads;
+  w->threads_auto = w->threads == 0;
+  if (w->threads == 0) {
+    long n = sysconf(_SC_NPROCESSORS_ONLN);
+    w->threads = n < 1 ? 1 : n > BTF_SIM_MAX_CAM ? BTF_SIM_MAX_CAM : (int)n;
+  }
   w->cam = btf_cam_model_default();
   w->tim = btf_timing_default();
   const char *spec = btf_kv_get(kv, "sim.rig");
@@ -312,6 +334,11 @@ static int world_new(const btf_rigdev_cfg_t *cfg, sim_world_t **out, btf_error_t
     goto fail;
   }
   w->n_tx = (size_t)btf_rig_n_tx(&w->rig);
+  if (w->rig.n_cam > BTF_SIM_MAX_CAM) {
+    rc = btf_error_set(err, BTF_ERANGE, "sim: %d cameras (at most %d)", w->rig.n_cam,
+                       BTF_SIM_MAX_CAM);
+    goto fail;
+  }
   if ((rc = world_source(w, cfg, cache, err))) goto fail;
 
   size_t per_rot = (size_t)w->rig.n_cam * w->rig.n_led * w->n_tx * sizeof(float);
@@ -506,6 +533,66 @@ static int current_rot(const sim_world_t *w)
   return -1;
 }
 
+/* Per-camera work on up to w->threads threads (cameras c = tid, tid + nt,
+ * ...). Each camera's result depends on its index only, so frames do not
+ * depend on the thread count. */
+typedef struct shot_job {
+  sim_world_t *w;
+  const float *blocks;
+  int n_exp;
+  const double *exposure_s;
+  btf_cam_shot_t *out;
+  uint64_t seed;
+  int rc[BTF_SIM_MAX_CAM];
+  char msg[BTF_SIM_MAX_CAM][160];
+} shot_job_t;
+
+typedef struct worker {
+  sim_world_t *w;
+  void (*fn)(void *arg, int cam);
+  void *arg;
+  int tid, nt;
+} worker_t;
+
+static void *worker_main(void *p)
+{
+  worker_t *wk = p;
+  for (int c = wk->tid; c < wk->w->rig.n_cam; c += wk->nt) wk->fn(wk->arg, c);
+  return NULL;
+}
+
+static void run_per_camera(sim_world_t *w, int parallel, void (*fn)(void *, int), void *arg)
+{
+  int nt = parallel ? w->threads : 1;
+  if (nt > w->rig.n_cam) nt = w->rig.n_cam;
+  if (nt < 1) nt = 1;
+  pthread_t th[BTF_SIM_MAX_CAM];
+  worker_t wk[BTF_SIM_MAX_CAM];
+  int started = 0;
+  for (int i = 0; i < nt; i++) wk[i] = (worker_t){w, fn, arg, i, nt};
+  for (int i = 1; i < nt && started == i - 1; i++)
+    if (pthread_create(&th[i], NULL, worker_main, &wk[i]) == 0) started = i;
+  /* Shares whose thread did not start run here. */
+  for (int i = started + 1; i < nt; i++) worker_main(&wk[i]);
+  worker_main(&wk[0]);
+  for (int i = 1; i <= started; i++) pthread_join(th[i], NULL);
+}
+
+typedef struct fill_job {
+  sim_world_t *w;
+  int rot;
+  float *blocks;
+  int rc[BTF_SIM_MAX_CAM];
+} fill_job_t;
+
+/* btf_sim_render_view is thread-safe over views of one material. */
+static void fill_camera(void *arg, int c)
+{
+  fill_job_t *j = arg;
+  j->rc[c] = btf_sim_render_view(j->w->mat, j->rot, c,
+                                 j->blocks + (size_t)c * j->w->rig.n_led * j->w->n_tx);
+}
+
 /* The n_cam view blocks of rotation rot, read or rendered into the least
  * recently used slot when not in memory. */
 static int rot_blocks(sim_world_t *w, int rot, const float **out, btf_error_t *err)
@@ -521,19 +608,46 @@ static int rot_blocks(sim_world_t *w, int rot, const float **out, btf_error_t *e
     if (!s->blocks) s->blocks = btf_alloc((size_t)w->rig.n_cam * blk * sizeof(float));
     if (!s->blocks) return btf_error_set(err, BTF_ENOMEM, "sim camera: out of memory");
     s->rot = -1;
-    for (int c = 0; c < w->rig.n_cam; c++) {
-      float *b = s->blocks + c * blk;
-      int rc = w->store ? btf_store_read_view(w->store, rot, c, b, err)
-                        : btf_sim_render_view(w->mat, rot, c, b);
-      if (rc)
-        return btf_error_set(err, rc, "sim camera: view (%d, %d) of %s: %s", rot, c, w->source,
-                             err && err->msg[0] ? err->msg : btf_strerror(rc));
+    if (w->store) {
+      /* The store reads through one scratch buffer: one view at a time. */
+      for (int c = 0; c < w->rig.n_cam; c++) {
+        int rc = btf_store_read_view(w->store, rot, c, s->blocks + c * blk, err);
+        if (rc) return rc;
+      }
+    } else {
+      fill_job_t job = {w, rot, s->blocks, {0}};
+      run_per_camera(w, 1, fill_camera, &job);
+      for (int c = 0; c < w->rig.n_cam; c++)
+        if (job.rc[c])
+          return btf_error_set(err, job.rc[c], "sim camera: rendering view (%d, %d) of %s: %s",
+                               rot, c, w->source, btf_strerror(job.rc[c]));
     }
     s->rot = rot;
   }
   s->used = ++w->clock;
   *out = s->blocks;
   return 0;
+}
+
+static void shot_camera(void *arg, int c)
+{
+  shot_job_t *j = arg;
+  sim_world_t *w = j->w;
+  const int n_led = w->rig.n_led;
+  const size_t n_tx = w->n_tx;
+  float *y = w->truth + c * n_tx;
+  /* y = block^T drive: rows are LEDs, so the transposed product sums rows. */
+  cblas_sgemv(CblasRowMajor, CblasTrans, n_led, (int)n_tx, 1.0f,
+              j->blocks + (size_t)c * n_led * n_tx, (int)n_tx, w->drive, 1, 0.0f, y, 1);
+  btf_sim_rng_t rng;
+  btf_sim_rng_seed(&rng, mix64(j->seed + 0x9e3779b97f4a7c15ULL * (uint64_t)(c + 1)));
+  j->rc[c] = 0;
+  for (int k = 0; k < j->n_exp && !j->rc[c]; k++) {
+    btf_error_t e2 = {0};
+    j->rc[c] = btf_cam_expose(&w->cam, y, n_tx, j->exposure_s[k], w->noise ? &rng : NULL,
+                              j->out->raw + ((size_t)c * j->n_exp + k) * n_tx, NULL, &e2);
+    if (j->rc[c]) snprintf(j->msg[c], sizeof j->msg[c], "%.150s", e2.msg);
+  }
 }
 
 static int cam_n(void *self) { return ((sim_world_t *)self)->rig.n_cam; }
@@ -544,7 +658,7 @@ static int cam_shoot(void *self, int n_exp, const double *exposure_s, btf_cam_sh
   sim_world_t *w = self;
   double t0 = btf_now_s();
   if (rig_s) *rig_s = 0;
-  const int n_cam = w->rig.n_cam, n_led = w->rig.n_led;
+  const int n_cam = w->rig.n_cam;
   const size_t n_tx = w->n_tx;
   if (!out || !exposure_s || n_exp < 1 || n_exp > 16)
     return btf_error_set(err, BTF_EINVAL, "sim camera: %d exposures (1..16)", n_exp);
@@ -565,26 +679,22 @@ static int cam_shoot(void *self, int n_exp, const double *exposure_s, btf_cam_sh
   int rc = rot_blocks(w, rot, &blocks, err);
   if (rc) return rc;
 
-  const uint64_t shot_seed = mix64(w->noise_seed ^ mix64(w->shots_since_seed + 1));
+  shot_job_t job = {.w = w, .blocks = blocks, .n_exp = n_exp, .exposure_s = exposure_s,
+                    .out = out,
+                    .seed = mix64(w->noise_seed ^ mix64(w->shots_since_seed + 1))};
+  /* Threads pay off once a camera's bracket is large (paper: 49152 px);
+   * an explicit sim.threads always uses them. */
+  run_per_camera(w, !w->threads_auto || n_tx * (size_t)n_exp >= 16384, shot_camera, &job);
+  for (int c = 0; c < n_cam; c++)
+    if (job.rc[c]) {
+      const char *m = job.msg[c];
+      return btf_error_set(err, job.rc[c], "sim camera %d (view %d, %d of %s): %s", c, rot, c,
+                           w->source, m);
+    }
   btf_hdr_noise_t nz;
   btf_cam_hdr_noise(&w->cam, &nz);
-  const size_t blk = (size_t)n_led * n_tx;
   for (int c = 0; c < n_cam; c++) {
-    float *y = w->truth + c * n_tx;
-    /* y = block^T drive: rows are LEDs, so the transposed product sums rows. */
-    cblas_sgemv(CblasRowMajor, CblasTrans, n_led, (int)n_tx, 1.0f, blocks + c * blk, (int)n_tx,
-                w->drive, 1, 0.0f, y, 1);
-    btf_sim_rng_t rng;
-    btf_sim_rng_seed(&rng, mix64(shot_seed + 0x9e3779b97f4a7c15ULL * (uint64_t)(c + 1)));
-    for (int k = 0; k < n_exp; k++) {
-      btf_error_t e2 = {0};
-      rc = btf_cam_expose(&w->cam, y, n_tx, exposure_s[k], w->noise ? &rng : NULL,
-                          out->raw + ((size_t)c * n_exp + k) * n_tx, NULL, &e2);
-      if (rc)
-        return btf_error_set(err, rc, "sim camera %d (view %d, %d of %s): %s", c, rot, c,
-                             w->source, e2.msg);
-      out->frame_id[c * n_exp + k] = w->next_id[c]++;
-    }
+    for (int k = 0; k < n_exp; k++) out->frame_id[c * n_exp + k] = w->next_id[c]++;
     out->stamp_pattern[c] = w->pattern;
     out->stamp_rot[c] = rot;
     out->hdr[c] = nz;

@@ -322,6 +322,43 @@ static void test_noise_seed(void)
   btf_rigdev_close(r);
 }
 
+/* Frames do not depend on how many threads rendered them. */
+static void test_threads(void)
+{
+  char bkv[600];
+  snprintf(bkv, sizeof bkv, "sim.btf=%s", btf_dir);
+  const size_t n_tx = (size_t)btf_rig_n_tx(&rig), n = rig.n_cam * 2 * n_tx;
+  btf_cam_shot_t a[2];
+  const char *nt[2] = {"sim.threads=1", "sim.threads=3"};
+  for (int i = 0; i < 2; i++) {
+    btf_rigdev_t *r = NULL;
+    btf_error_t err = {0};
+    btf_cam_shot_alloc(&a[i], rig.n_cam, 2, n_tx);
+    CHECK(du_open(&rig, SIM_KV(bkv, "sim.time_scale=0", nt[i]), &r, &err) == 0);
+    if (!r) continue;
+    ops_t o = ops_of(r);
+    double ex[2] = {0.003, 0.03}, t;
+    float drive[256];
+    for (int l = 0; l < rig.n_led; l++) drive[l] = (float)(l % 5) / 4;
+    CHECK(o.S->home(o.ss, &t, &err) == 0);
+    CHECK(o.S->move(o.ss, rig.rot_deg[2], &t, &err) == 0);
+    CHECK(o.L->apply(o.ls, drive, rig.n_led, 9, &t, &err) == 0);
+    CHECK(btf_rigdev_set_noise_seed(r, 99) == 0);
+    CHECK(o.C->shoot(o.cs, 2, ex, &a[i], &t, &err) == 0);
+    btf_rigdev_close(r);
+  }
+  CHECK(memcmp(a[0].raw, a[1].raw, n * sizeof *a[0].raw) == 0);
+  long nonzero = 0;
+  for (size_t i = 0; i < n; i++) nonzero += a[0].raw[i] > 64;
+  CHECK(nonzero > (long)n / 2);
+  btf_cam_shot_free(&a[0]);
+  btf_cam_shot_free(&a[1]);
+  btf_rigdev_t *r = NULL;
+  btf_error_t err = {0};
+  CHECK(du_open(&rig, SIM_KV(bkv, "sim.threads=2.5"), &r, &err) == BTF_EINVAL);
+  CHECK(strstr(err.msg, "sim.threads") != NULL);
+}
+
 static void test_timing(void)
 {
   btf_rigdev_t *r = NULL;
@@ -566,6 +603,7 @@ int main(void)
   test_stamps();
   test_radiance(&truth);
   test_noise_seed();
+  test_threads();
   test_timing();
   test_cancel();
   test_health_threads();
