@@ -217,6 +217,12 @@ int btf_sched_write(const char *path, const btf_schedule_t *s, btf_error_t *err)
 int btf_sched_read(const char *path, btf_schedule_t *s, btf_error_t *err);
 int btf_sched_from_json(const char *text, btf_schedule_t *s, btf_error_t *err);
 
+/* FNV-1a 64 over the rig and basis fingerprints, (n_led, n_rot, n_pat,
+ * n_steps) as int32, the pattern matrix's float bits and every step's
+ * (rot, pat, n_exp) as int32 and exposures' double bits: ties a merged
+ * frame (core btf_frame_t.schedule_fp) to the schedule it was taken for. */
+uint64_t btf_sched_fingerprint(const btf_schedule_t *s);
+
 /* Rows of A = S M U (not sigma-scaled, as btf_online_add_frame takes them)
  * for step k of a schedule: a is n_cam x d floats, row cam = sum over LEDs of
  * P[pat, led] * U[lv(rot, cam, led), :]. Sizes checked against rig. */

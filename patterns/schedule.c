@@ -620,3 +620,27 @@ int btf_sched_rows(const btf_schedule_t *s, const btf_rig_t *rig, const float *U
   free(acc);
   return 0;
 }
+
+uint64_t btf_sched_fingerprint(const btf_schedule_t *sc)
+{
+  uint64_t h = 0xcbf29ce484222325ULL;
+#define FNV_BYTES(ptr, len)                                                    \
+  do {                                                                         \
+    const uint8_t *p_ = (const uint8_t *)(ptr);                                \
+    for (size_t i_ = 0; i_ < (size_t)(len); i_++)                              \
+      h = (h ^ p_[i_]) * 0x100000001b3ULL;                                     \
+  } while (0)
+  FNV_BYTES(&sc->rig_fp, sizeof sc->rig_fp);
+  FNV_BYTES(&sc->basis_fp, sizeof sc->basis_fp);
+  int32_t dims[4] = {sc->n_led, sc->n_rot, sc->n_pat, sc->n_steps};
+  FNV_BYTES(dims, sizeof dims);
+  FNV_BYTES(sc->P, sizeof(float) * (size_t)sc->n_pat * sc->n_led);
+  for (int k = 0; k < sc->n_steps; k++) {
+    const btf_sched_step_t *st = &sc->steps[k];
+    int32_t v[3] = {st->rot, st->pat, st->n_exp};
+    FNV_BYTES(v, sizeof v);
+    FNV_BYTES(st->exposures_s, sizeof(double) * (size_t)st->n_exp);
+  }
+#undef FNV_BYTES
+  return h;
+}

@@ -273,6 +273,29 @@ int main(void)
     /* one float32 rounding of sums of ~100 terms in (-0.5, 0.5): |sum| < 50 */
     CHECK_MSG(worst < 50 * 6e-8, "rows differ from the hand sum by %g", worst);
     CHECK_MSG(worst_sel < 50 * 6e-8, "rows differ from btf_select_rows by %g", worst_sel);
+    /* schedule fingerprint: an independent FNV-1a over the documented
+     * bytes; any step's exposure changes it */
+    {
+      uint64_t h = 14695981039346656037ULL;
+      const uint8_t *b;
+#define HB(ptr, len) for (b = (const uint8_t *)(ptr); b < (const uint8_t *)(ptr) + (len); b++) h = (h ^ *b) * 1099511628211ULL
+      HB(&s.rig_fp, 8);
+      HB(&s.basis_fp, 8);
+      int32_t dm[4] = {s.n_led, s.n_rot, s.n_pat, s.n_steps};
+      HB(dm, 16);
+      HB(s.P, 4 * (size_t)s.n_pat * s.n_led);
+      for (int k = 0; k < s.n_steps; k++) {
+        int32_t v[3] = {s.steps[k].rot, s.steps[k].pat, s.steps[k].n_exp};
+        HB(v, 12);
+        HB(s.steps[k].exposures_s, 8 * (size_t)s.steps[k].n_exp);
+      }
+#undef HB
+      CHECK(btf_sched_fingerprint(&s) == h);
+      s.steps[3].exposures_s[0] *= 1 + 1e-15;
+      CHECK(btf_sched_fingerprint(&s) != h);
+      s.steps[3].exposures_s[0] = o.fixed_exposure_s;
+      CHECK(btf_sched_fingerprint(&s) == h);
+    }
     CHECK(btf_sched_rows(&s, &rig, U, d, s.n_steps, a, &e) == BTF_ERANGE);
     CHECK(btf_sched_rows(&s, &rig, U, d, -1, a, &e) == BTF_ERANGE);
     btf_rig_t tiny;
