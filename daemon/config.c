@@ -27,7 +27,6 @@ void btfd_config_default(btfd_config_t *c)
   c->http_threads = 2;
   c->max_connections = 256;
   c->batch_grace_s = 300;
-  c->timeout_retries = 3;
   snprintf(c->preset, sizeof c->preset, "small");
   snprintf(c->code, sizeof c->code, "smatrix");
   c->n_s = 0;
@@ -227,11 +226,6 @@ static int on_daemon(ctx_t *x, const char *key, const char *val)
   if (!strcmp(key, "batch_grace_s")) {
     if (p_real(val, 0, 1e7, &c->batch_grace_s))
       return btf_error_set(err, BTF_EINVAL, "batch_grace_s = '%s': expected 0..1e7", val);
-    return 0;
-  }
-  if (!strcmp(key, "timeout_retries")) {
-    if (p_int(val, 0, 100, &c->timeout_retries))
-      return btf_error_set(err, BTF_EINVAL, "timeout_retries = '%s': expected 0..100", val);
     return 0;
   }
   return btf_error_set(err, BTF_EINVAL, "unknown key '%s' in [daemon]", key);

@@ -43,7 +43,6 @@ typedef struct btfd_config {
   int http_threads;
   int max_connections;
   double batch_grace_s;        /* a batch seen later than start + grace missed its start */
-  int timeout_retries;         /* reserved for the executor: ops retried on BTF_ETIMEDOUT */
   /* [rig] */
   btf_kv_t rig_kv;
   /* [defaults] */

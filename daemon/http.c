@@ -376,7 +376,7 @@ static json_t *scan_json(btfd_http_t *h, const btfd_scan_rec_t *r)
     elapsed = s->rig_elapsed_s;
     remaining = s->rig_remaining_s;
     running_err = s->running_err;
-    json_object_set_new(o, "retries", json_integer(s->retries));
+    json_object_set_new(o, "retries", json_integer(r->retries + s->retries));
     json_object_set_new(o, "solver_queue",
                         json_pack("{s:i,s:i,s:I}", "depth", s->queue_depth, "high",
                                   s->queue_high, "overflows", (json_int_t)s->queue_overflows));
@@ -401,6 +401,7 @@ static json_t *scan_json(btfd_http_t *h, const btfd_scan_rec_t *r)
   json_object_set_new(o, "started_at", jtime(r->started_s));
   json_object_set_new(o, "stopped_at", jtime(r->stopped_s));
   json_object_set_new(o, "resumes", json_integer(r->resumes));
+  if (!json_object_get(o, "retries")) json_object_set_new(o, "retries", json_integer(r->retries));
   json_t *opts = json_loads(r->options, 0, NULL);
   json_object_set_new(o, "options", opts ? opts : json_object());
   char p[1200];

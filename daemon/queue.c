@@ -116,10 +116,10 @@ static int resolve_library(const btfd_config_t *cfg, const char *kind, const cha
 }
 
 static void finish(btfd_queue_t *q, const char *id, int state, const char *msg,
-                   const char *reason, double final_err)
+                   const char *reason, double final_err, long retries)
 {
   btf_error_t err = {0};
-  if (btfd_store_finish(q->store, id, state, msg, reason, final_err, &err))
+  if (btfd_store_finish(q->store, id, state, msg, reason, final_err, retries, &err))
     BTF_ERR("queue", "scan %s: final state not stored: %s", id, err.msg);
   publish_state(q, id, state, msg);
   BTF_INFO("queue", "scan %s %s%s%s", id, btfd_state_name(state), msg && *msg ? ": " : "",
@@ -219,7 +219,7 @@ static void run_scan(btfd_queue_t *q, btfd_scan_rec_t *rec)
     snprintf(q->phase, sizeof q->phase, "idle");
     pthread_mutex_unlock(&q->mu);
     if (dev) btf_rigdev_close(dev);
-    finish(q, rec->id, BTFD_FAILED, msg, "", NAN);
+    finish(q, rec->id, BTFD_FAILED, msg, "", NAN, 0);
     free(recorded);
     json_decref(opt);
     return;
@@ -248,7 +248,7 @@ static void run_scan(btfd_queue_t *q, btfd_scan_rec_t *rec)
                          "daemon stopped during the scan: resumes on restart", NULL);
     BTF_INFO("queue", "scan %s interrupted by shutdown; resumes on restart", rec->id);
   } else {
-    finish(q, rec->id, final, st.message, st.stop_reason, st.final_err);
+    finish(q, rec->id, final, st.message, st.stop_reason, st.final_err, st.retries);
   }
   pthread_mutex_lock(&q->mu);
   q->scan = NULL;

@@ -50,6 +50,8 @@ static const char *const migrations[] = {
   "CREATE TABLE batches ("
   " id TEXT PRIMARY KEY, seq INTEGER NOT NULL UNIQUE, start_at_s REAL NOT NULL,"
   " missed TEXT NOT NULL, state TEXT NOT NULL, created_s REAL NOT NULL);",
+  /* 1 -> 2: device operations retried after timeouts, kept in the history */
+  "ALTER TABLE scans ADD COLUMN retries INTEGER NOT NULL DEFAULT 0;",
 };
 #define N_MIGRATIONS ((int)(sizeof migrations / sizeof migrations[0]))
 
@@ -171,7 +173,7 @@ static void col_str(sqlite3_stmt *st, int i, char *dst, size_t n)
 #define SCAN_COLS \
   "id, seq, sample, state, batch_id, queue_pos, created_s, started_s, stopped_s, message," \
   " stop_reason, backends, steps_done, steps_total, frames_done, rig_time_s, final_err," \
-  " resumes, options"
+  " resumes, options, retries"
 
 static void read_scan(sqlite3_stmt *st, btfd_scan_rec_t *r)
 {
@@ -198,6 +200,7 @@ static void read_scan(sqlite3_stmt *st, btfd_scan_rec_t *r)
   r->final_err = sqlite3_column_type(st, 16) == SQLITE_NULL ? NAN : sqlite3_column_double(st, 16);
   r->resumes = sqlite3_column_int(st, 17);
   col_str(st, 18, r->options, sizeof r->options);
+  r->retries = (long)sqlite3_column_int64(st, 19);
 }
 
 /* Runs one statement with bound values; returns the number of changed rows
@@ -554,14 +557,15 @@ int btfd_store_set_state(btfd_store_t *s, const char *id, int state, const char 
 }
 
 int btfd_store_finish(btfd_store_t *s, const char *id, int state, const char *message,
-                      const char *stop_reason, double final_err, btf_error_t *err)
+                      const char *stop_reason, double final_err, long retries,
+                      btf_error_t *err)
 {
   lock(s);
   int rc = RUN(s, err,
                "UPDATE scans SET state = ?, queue_pos = NULL, stopped_s = ?, message = ?,"
-               " stop_reason = ?, final_err = ? WHERE id = ?",
+               " stop_reason = ?, final_err = ?, retries = retries + ? WHERE id = ?",
                T(btfd_state_name(state)), D(btfd_wall_s()), T(message ? message : ""),
-               T(stop_reason ? stop_reason : ""), D(final_err), T(id));
+               T(stop_reason ? stop_reason : ""), D(final_err), I(retries), T(id));
   unlock(s);
   if (rc == 0) return btf_error_set(err, BTF_ENOTFOUND, "no scan '%s'", id);
   return rc < 0 ? rc : 0;

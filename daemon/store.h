@@ -26,7 +26,7 @@
 
 #include <stdint.h>
 
-#define BTFD_STORE_SCHEMA 1
+#define BTFD_STORE_SCHEMA 2
 
 typedef struct btfd_store btfd_store_t;
 
@@ -47,6 +47,7 @@ typedef struct btfd_scan_rec {
   double final_err;            /* NaN if none */
   int resumes;                 /* times re-queued after a restart */
   char options[2048];          /* JSON object text of the submitted options */
+  long retries;                /* device ops retried after timeouts (all runs) */
 } btfd_scan_rec_t;
 
 typedef struct btfd_batch_rec {
@@ -96,7 +97,8 @@ int btfd_store_set_running(btfd_store_t *s, const char *id, int steps_total,
 int btfd_store_set_state(btfd_store_t *s, const char *id, int state, const char *message,
                          btf_error_t *err);
 int btfd_store_finish(btfd_store_t *s, const char *id, int state, const char *message,
-                      const char *stop_reason, double final_err, btf_error_t *err);
+                      const char *stop_reason, double final_err, long retries,
+                      btf_error_t *err);
 /* Queued -> aborted (removed from the queue), only if still queued:
  * BTF_ESTATE otherwise. */
 int btfd_store_cancel_queued(btfd_store_t *s, const char *id, const char *message,

@@ -8,3 +8,13 @@ foreach c : ['full', 'pause', 'pause-now', 'stop', 'abort', 'lost', 'unrecorded'
              'timeout', 'corrupt', 'overflow', 'early', 'crash', 'badspec']
   test('scan-' + c, test_scan_exe, args : [c], suite : 'daemon', timeout : 120)
 endforeach
+
+# REST-level tests: btfd started as a real process on a free loopback port
+# (lib.sh), driven with curl; the truth helper judges results independently.
+test_api_truth = executable('test-api-truth', 'test-api-truth.c',
+  include_directories : [top_inc, test_inc],
+  dependencies : [core_dep, sim_dep, solver_dep, openblas_dep])
+foreach t : ['scan', 'control', 'crash', 'faults']
+  test('api-' + t, find_program('test-api-' + t + '.sh'),
+       args : [btfd_exe, test_api_truth], suite : 'daemon', timeout : 180)
+endforeach

@@ -1,0 +1,129 @@
+# lib.sh — what the REST tests share: start btfd as a real process on a free
+# loopback port (it binds port 0 and logs the port it got, so there is no
+# race with another test picking the same one), talk to it with curl, stop
+# it by PID. Sourced by test-api-*.sh; $1 of the test is the btfd binary,
+# $2 the truth helper. Each test runs in its own temporary directory, removed
+# at exit, and kills the daemon it started (only that PID) on any exit.
+set -eu
+BTFD=$1
+TRUTH=${2:-}
+T=$(mktemp -d "${TMPDIR:-/tmp}/btfd-api.XXXXXX")
+PID=""
+URL=""
+TOKEN=""
+LOG="$T/btfd.log"
+: > "$LOG"
+
+cleanup() {
+  if [ -n "$PID" ] && kill -0 "$PID" 2>/dev/null; then
+    kill -9 "$PID" 2>/dev/null || true
+    wait "$PID" 2>/dev/null || true
+  fi
+  rm -rf "$T"
+}
+trap cleanup EXIT
+
+fail() {
+  echo "FAIL: $*" >&2
+  echo "--- last lines of the btfd log:" >&2
+  tail -25 "$LOG" >&2 || true
+  exit 1
+}
+ok() { echo "ok: $*"; }
+
+# A config for tests: the tiny preset, a fast simulated clock. Extra lines
+# (KEY=VALUE in SECTION order) come from stdin-free arguments: conf FILE
+# TIME_SCALE [extra INI text].
+conf() {
+  cat > "$1" <<EOC
+[daemon]
+log_level = info
+${4:-}
+[rig]
+sim.time_scale = $2
+${3:-}
+[defaults]
+preset = tiny
+select_time_s = 2
+EOC
+}
+
+# start_btfd CONF: starts, waits (10 s) for the "listening on" line.
+start_btfd() {
+  local before
+  before=$(wc -l < "$LOG")
+  "$BTFD" --config "$1" --state-dir "$T/state" --listen 127.0.0.1:0 >> "$LOG" 2>&1 &
+  PID=$!
+  local port="" i
+  for i in $(seq 1 200); do
+    port=$(tail -n +"$((before + 1))" "$LOG" | sed -n 's/.*listening on 127\.0\.0\.1:\([0-9]*\).*/\1/p' | head -1)
+    [ -n "$port" ] && break
+    kill -0 "$PID" 2>/dev/null || fail "btfd exited during start"
+    sleep 0.05
+  done
+  [ -n "$port" ] || fail "btfd did not report its port"
+  URL="http://127.0.0.1:$port"
+}
+
+stop_btfd() {
+  kill -TERM "$PID"
+  local i
+  for i in $(seq 1 200); do
+    kill -0 "$PID" 2>/dev/null || break
+    sleep 0.05
+  done
+  kill -0 "$PID" 2>/dev/null && fail "btfd did not stop within 10 s of SIGTERM"
+  wait "$PID" || fail "btfd exited with status $? after SIGTERM"
+  PID=""
+}
+
+kill9_btfd() {
+  kill -9 "$PID"
+  wait "$PID" 2>/dev/null || true
+  PID=""
+}
+
+# api METHOD PATH [BODY]: sets CODE and writes the body to $T/resp.
+api() {
+  local auth=()
+  [ -n "$TOKEN" ] && auth=(-H "Authorization: Bearer $TOKEN")
+  if [ $# -ge 3 ]; then
+    CODE=$(curl -s -o "$T/resp" -w '%{http_code}' -X "$1" "${auth[@]}" \
+           -H 'Content-Type: application/json' --data-binary "$3" "$URL$2")
+  else
+    CODE=$(curl -s -o "$T/resp" -w '%{http_code}' -X "$1" "${auth[@]}" "$URL$2")
+  fi
+}
+body() { cat "$T/resp"; }
+# jfield KEY: a top-level scalar of the last response (compact JSON).
+jfield() { sed -n "s/.*\"$1\":\(\"[^\"]*\"\|[^,}]*\).*/\1/p" "$T/resp" | head -1 | tr -d '"'; }
+expect() { # expect CODE what
+  [ "$CODE" = "$1" ] || fail "$2: HTTP $CODE, expected $1: $(body)"
+}
+
+submit() { # submit BODY -> SCAN id
+  api POST /api/v1/scans "$1"
+  expect 202 "submit $1"
+  SCAN=$(jfield id)
+}
+
+# wait_state ID STATE SECONDS: polls GET until the state matches.
+wait_state() {
+  local i n=$(( $3 * 20 ))
+  for i in $(seq 1 "$n"); do
+    api GET "/api/v1/scans/$1"
+    [ "$(jfield state)" = "$2" ] && return 0
+    sleep 0.05
+  done
+  fail "scan $1 did not reach $2 in $3 s (now: $(body))"
+}
+# wait_steps ID N SECONDS: until steps_done >= N.
+wait_steps() {
+  local i n=$(( $3 * 20 ))
+  for i in $(seq 1 "$n"); do
+    api GET "/api/v1/scans/$1"
+    [ "$(jfield steps_done)" -ge "$2" ] 2>/dev/null && return 0
+    sleep 0.05
+  done
+  fail "scan $1 did not reach $2 steps in $3 s (now: $(body))"
+}

@@ -1,0 +1,148 @@
+#!/bin/bash
+# test-api-control.sh — job control through the REST API on the simulated
+# rig: pause and resume, stop (clean end with a result), abort (frames
+# kept, no result), commands invalid in the state (409), a queue of three
+# with a move, clearing the queue, aborting a queued scan, and batches: one
+# with a start time in the future (held until then), one whose start was
+# missed with policy skip (failed, never run) and one with policy run.
+. "$(dirname "$0")/lib.sh"
+
+conf "$T/btfd.conf" 0.03 "" "batch_grace_s = 60"
+start_btfd "$T/btfd.conf"
+
+# -- pause / resume
+submit '{"sample": "p1"}'
+P=$SCAN
+wait_steps "$P" 2 90
+api POST "/api/v1/scans/$P/pause" '{}'
+expect 202 pause
+wait_state "$P" paused 20
+api GET "/api/v1/scans/$P"
+N1=$(jfield steps_done)
+TOTAL=$(jfield steps_total)
+sleep 1
+api GET "/api/v1/scans/$P"
+[ "$(jfield state)" = paused ] && [ "$(jfield steps_done)" = "$N1" ] \
+  || fail "paused scan moved on: $N1 -> $(body)"
+api POST "/api/v1/scans/$P/pause" '{}'
+expect 409 "pause while paused"
+grep -q '"code":"conflict"' "$T/resp" || fail "409 body: $(body)"
+api POST "/api/v1/scans/$P/resume"
+expect 202 resume
+wait_state "$P" completed 60
+api GET "/api/v1/scans/$P"
+[ "$(jfield steps_done)" = "$TOTAL" ] || fail "after resume: $(body)"
+api POST "/api/v1/scans/$P/resume"
+expect 409 "resume a completed scan"
+ok "pause at $N1/$TOTAL steps, resume, complete; invalid commands are 409"
+
+# -- stop: a clean end, result from the frames so far
+submit '{"sample": "st1"}'
+S=$SCAN
+wait_steps "$S" 3 30
+api POST "/api/v1/scans/$S/stop"
+expect 202 stop
+wait_state "$S" stopped 30
+api GET "/api/v1/scans/$S"
+SD=$(jfield steps_done)
+[ "$SD" -ge 3 ] && [ "$SD" -lt "$TOTAL" ] || fail "stop: steps $SD of $TOTAL"
+[ "$(jfield has_result)" = true ] || fail "stopped scan has no result: $(body)"
+api GET "/api/v1/scans/$S/result"
+expect 200 "stopped scan's result"
+ok "stop after $SD steps keeps a result"
+
+# -- abort: frames kept, no result
+submit '{"sample": "ab1"}'
+A=$SCAN
+wait_steps "$A" 2 30
+api POST "/api/v1/scans/$A/abort"
+expect 202 abort
+wait_state "$A" aborted 30
+api GET "/api/v1/scans/$A"
+AD=$(jfield steps_done)
+[ "$(jfield has_result)" = false ] || fail "aborted scan has a result"
+NF=$(ls "$T/state/scans/$A/frames" | grep -c '^s[0-9]*\.exr$' || true)
+[ "$NF" -ge "$AD" ] && [ "$AD" -ge 2 ] || fail "abort: $NF spool frames, $AD recorded"
+api GET "/api/v1/scans/$A/result"
+expect 409 "result of an aborted scan"
+ok "abort after $AD steps: frames kept, no result (409)"
+
+# -- a queue of three, with a move
+submit '{"sample": "q1"}'; Q1=$SCAN
+wait_state "$Q1" running 20
+submit '{"sample": "q2"}'; Q2=$SCAN
+submit '{"sample": "q3"}'; Q3=$SCAN
+api GET /api/v1/queue
+grep -q "\"order\":\[\"$Q2\",\"$Q3\"\]" "$T/resp" || fail "queue order: $(body)"
+api POST /api/v1/queue/move "{\"id\": \"$Q3\", \"position\": 0}"
+expect 200 move
+grep -q "\"order\":\[\"$Q3\",\"$Q2\"\]" "$T/resp" || fail "after move: $(body)"
+api POST /api/v1/queue/move "{\"id\": \"$Q1\", \"position\": 0}"
+expect 409 "move the running scan"
+api POST /api/v1/queue/move '{"id": "s999999", "position": 0}'
+expect 404 "move an unknown scan"
+wait_state "$Q2" completed 90
+api GET "/api/v1/scans/$Q3"
+[ "$(jfield state)" = completed ] || fail "q3 not done before q2: $(body)"
+L1=$(grep -n "scan $Q1 (sample" "$LOG" | cut -d: -f1)
+L3=$(grep -n "scan $Q3 (sample" "$LOG" | cut -d: -f1)
+L2=$(grep -n "scan $Q2 (sample" "$LOG" | cut -d: -f1)
+[ "$L1" -lt "$L3" ] && [ "$L3" -lt "$L2" ] || fail "run order not q1 q3 q2"
+ok "queue of three ran in order q1, q3, q2 after the move"
+
+# -- clear, and abort while queued
+submit '{"sample": "c1"}'; C1=$SCAN
+wait_state "$C1" running 20
+submit '{"sample": "c2"}'; C2=$SCAN
+submit '{"sample": "c3"}'; C3=$SCAN
+submit '{"sample": "c4"}'; C4=$SCAN
+api POST "/api/v1/scans/$C4/abort"
+expect 202 "abort a queued scan"
+api GET "/api/v1/scans/$C4"
+[ "$(jfield state)" = aborted ] || fail "queued abort: $(body)"
+api POST /api/v1/queue/clear
+expect 200 clear
+[ "$(jfield removed)" = 2 ] || fail "clear: $(body)"
+for s in "$C2" "$C3"; do
+  api GET "/api/v1/scans/$s"
+  [ "$(jfield state)" = aborted ] && [ "$(jfield steps_done)" = 0 ] || fail "cleared $s: $(body)"
+done
+wait_state "$C1" completed 60
+ok "clear removed 2 queued scans, the running one completed"
+
+# -- batches
+NOW=$(date +%s)
+api POST /api/v1/batches "{\"start_at\": $((NOW + 4)), \"scans\": [{\"sample\": \"b1\"}, {\"sample\": \"b2\", \"n_s\": 12}]}"
+expect 202 "batch"
+B=$(jfield id)
+B1=$(sed -n 's/.*"scans":\["\([^"]*\)","\([^"]*\)"\].*/\1/p' "$T/resp")
+B2=$(sed -n 's/.*"scans":\["\([^"]*\)","\([^"]*\)"\].*/\2/p' "$T/resp")
+[ -n "$B1" ] && [ -n "$B2" ] || fail "batch reply: $(body)"
+sleep 2
+api GET "/api/v1/scans/$B1"
+[ "$(jfield state)" = queued ] || fail "batch scan started before its time: $(body)"
+api GET "/api/v1/batches/$B"
+[ "$(jfield state)" = waiting ] || fail "batch state: $(body)"
+wait_state "$B2" completed 90
+api GET "/api/v1/scans/$B1"
+[ "$(jfield state)" = completed ] || fail "b1: $(body)"
+START1=$(jfield started_at)
+[ "$(date -u -d "$START1" +%s)" -ge "$((NOW + 4))" ] || fail "b1 started at $START1, before $((NOW + 4))"
+api GET "/api/v1/scans/$B2"
+[ "$(jfield steps_total)" = 12 ] || fail "b2's n_s = 12 not used: $(body)"
+api GET "/api/v1/batches/$B"
+[ "$(jfield state)" = started ] || fail "batch state after: $(body)"
+ok "batch held until its start time, then ran both scans"
+
+api POST /api/v1/batches "{\"start_at\": $((NOW - 1000)), \"missed\": \"skip\", \"scans\": [{\"sample\": \"late\"}]}"
+expect 202 "late batch, skip"
+grep -q '"start_at":"' "$T/resp" || fail "batch start_at"
+LS=$(sed -n 's/.*"scans":\["\([^"]*\)"\].*/\1/p' "$T/resp")
+wait_state "$LS" failed 10
+grep -q 'missed' "$T/resp" || fail "missed message: $(body)"
+api POST /api/v1/batches "{\"start_at\": \"$(date -u -d @$((NOW - 1000)) +%Y-%m-%dT%H:%M:%SZ)\", \"missed\": \"run\", \"scans\": [{\"sample\": \"late2\"}]}"
+expect 202 "late batch, run"
+LR=$(sed -n 's/.*"scans":\["\([^"]*\)"\].*/\1/p' "$T/resp")
+wait_state "$LR" completed 60
+ok "missed start: skip fails the scan, run runs it late"
+stop_btfd

@@ -1,0 +1,44 @@
+#!/bin/bash
+# test-api-faults.sh — rig faults through the fault shim ([rig] fault):
+#  - a camera timeout on the 3rd shot is retried, the scan completes, and the
+#    retry is in its history;
+#  - a camera lost at the 5th shot fails the scan with a message naming the
+#    device, the 4 steps captured before stay recorded with their spool
+#    frames, no result; the daemon keeps serving and the next scan (a fresh
+#    rig open) runs into the same countdown, which shows the shim re-arms.
+. "$(dirname "$0")/lib.sh"
+
+conf "$T/t.conf" 0.01 "fault = camera.timeout@3
+fault.time_scale = 0.01"
+start_btfd "$T/t.conf"
+submit '{"sample": "flaky"}'
+wait_state "$SCAN" completed 90
+api GET "/api/v1/scans/$SCAN"
+[ "$(jfield retries)" -ge 1 ] || fail "no retry recorded: $(body)"
+[ "$(jfield steps_done)" = "$(jfield steps_total)" ] || fail "incomplete: $(body)"
+ok "camera timeout retried ($(jfield retries)), scan completed"
+stop_btfd
+
+conf "$T/l.conf" 0.01 "fault = camera.lost@5"
+start_btfd "$T/l.conf"
+submit '{"sample": "lost"}'
+L=$SCAN
+wait_state "$L" failed 60
+api GET "/api/v1/scans/$L"
+MSG=$(jfield message)
+SD=$(jfield steps_done)
+[ "$SD" = 4 ] || fail "lost at shot 5: $SD steps recorded, expected 4: $(body)"
+[ "$(jfield has_result)" = false ] || fail "failed scan has a result"
+[ -n "$MSG" ] || fail "no failure message"
+NF=$(ls "$T/state/scans/$L/frames" | grep -c '^s[0-9]*\.exr$' || true)
+[ "$NF" -ge 4 ] || fail "frames not kept: $NF"
+echo "failure message: $MSG"
+api GET /health
+expect 200 "health after a lost device"
+api GET /api/v1/rig
+expect 200 rig
+grep -q '"last_error":"[^"]' "$T/resp" || fail "rig health shows no error: $(body)"
+submit '{"sample": "lost2"}'
+wait_state "$SCAN" failed 60
+ok "lost camera failed the scan at step 4 with frames kept; daemon serving"
+stop_btfd

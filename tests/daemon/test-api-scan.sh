@@ -1,0 +1,89 @@
+#!/bin/bash
+# test-api-scan.sh — end to end through the REST API: a scan submitted with
+# nothing but a sample name runs on the defaults (the tiny preset's basis and
+# schedule built on first use), completes, and its downloaded result matches
+# the simulated material's ground truth (rendered afresh by the truth
+# helper). Also: the event stream, history across a restart, /rig,
+# /metrics, /health, and the systemd notifications (READY, STATUS, STOPPING)
+# through a socat notify socket.
+. "$(dirname "$0")/lib.sh"
+
+conf "$T/btfd.conf" 0.01
+socat -u UNIX-RECV:"$T/notify.sock",unlink-early OPEN:"$T/notify.txt",creat,append &
+SOCAT=$!
+trap 'kill $SOCAT 2>/dev/null || true; cleanup' EXIT
+for i in $(seq 1 100); do [ -S "$T/notify.sock" ] && break; sleep 0.02; done
+NOTIFY_SOCKET="$T/notify.sock" start_btfd "$T/btfd.conf"
+
+api GET /health
+expect 200 "health"
+[ "$(jfield status)" = ok ] || fail "health: $(body)"
+
+submit '{"sample": "hide-1"}'
+ID1=$SCAN
+[ "$ID1" = s000001 ] || fail "first id $ID1"
+# The event stream of the scan, read while it runs (ends at the final state).
+timeout 120 curl -s -N "$URL/api/v1/scans/$ID1/events" > "$T/events.txt" &
+CURL=$!
+wait_state "$ID1" completed 120
+wait $CURL || fail "event stream did not end at the final state"
+ok "scan $ID1 completed"
+
+api GET "/api/v1/scans/$ID1"
+STEPS=$(jfield steps_total)
+[ "$STEPS" -gt 0 ] || fail "no steps: $(body)"
+[ "$(jfield steps_done)" = "$STEPS" ] || fail "steps_done != steps_total: $(body)"
+# tiny: 3 cameras, one merged frame per camera per step
+[ "$(jfield frames_done)" = "$((STEPS * 3))" ] || fail "frames_done: $(body)"
+[ "$(jfield has_result)" = true ] || fail "has_result: $(body)"
+[ "$(jfield progress)" = 1.0 ] || fail "progress: $(body)"
+case "$(jfield backends)" in *camera=sim*) ;; *) fail "backends: $(body)" ;; esac
+RIG=$(jfield rig_elapsed_s)
+awk "BEGIN{exit !($RIG > 0)}" || fail "rig time $RIG"
+NFR=$(ls "$T/state/scans/$ID1/frames" | grep -c '^s[0-9]*\.exr$')
+[ "$NFR" = "$STEPS" ] || fail "$NFR spool frames for $STEPS steps"
+ok "history: $STEPS steps, $((STEPS * 3)) frames, rig time $RIG s"
+
+grep -q '^event: status' "$T/events.txt" || fail "no status event"
+NEV=$(grep -c '^event: frame' "$T/events.txt")
+[ "$NEV" = "$STEPS" ] || fail "$NEV frame events for $STEPS steps"
+grep -q '"state":"completed"' "$T/events.txt" || fail "no completed event"
+ok "event stream: status, $NEV frame events, final state"
+
+CODE=$(curl -s -o "$T/result.exr" -w '%{http_code}' "$URL/api/v1/scans/$ID1/result")
+[ "$CODE" = 200 ] || fail "result download: $CODE"
+cmp -s "$T/result.exr" "$T/state/scans/$ID1/result.exr" || fail "downloaded result differs"
+[ "$(head -c 4 "$T/result.exr" | od -An -tx1 | tr -d ' ')" = 762f3101 ] || fail "not an EXR"
+"$TRUTH" truth "$T/result.exr" tiny leather 1 0.2 || fail "result against ground truth"
+ok "result matches the ground truth"
+
+CODE=$(curl -s -o "$T/p.png" -w '%{http_code}' "$URL/api/v1/scans/$ID1/preview.png")
+[ "$CODE" = 200 ] || fail "preview: $CODE"
+[ "$(head -c 4 "$T/p.png" | od -An -tx1 | tr -d ' ')" = 89504e47 ] || fail "preview not PNG"
+
+api GET /api/v1/rig
+expect 200 rig
+grep -q '"simulated":true' "$T/resp" || fail "rig health: $(body)"
+api GET /metrics
+expect 200 metrics
+grep -q '^btfd_scans{state="completed"} 1$' "$T/resp" || fail "metrics: $(body)"
+grep -q "^btfd_frames_stored $((STEPS * 3))\$" "$T/resp" || fail "metrics frames: $(body)"
+api GET /api/v1/scans
+grep -q "\"id\":\"$ID1\"" "$T/resp" || fail "list"
+
+# History survives a restart.
+stop_btfd
+grep -q READY=1 "$T/notify.txt" || fail "no READY=1 notification"
+grep -q "STATUS=scan $ID1" "$T/notify.txt" || fail "no STATUS with the scan's progress"
+grep -q STOPPING=1 "$T/notify.txt" || fail "no STOPPING=1 notification"
+ok "sd_notify READY, STATUS, STOPPING"
+start_btfd "$T/btfd.conf"
+api GET "/api/v1/scans/$ID1"
+[ "$(jfield state)" = completed ] && [ "$(jfield steps_done)" = "$STEPS" ] \
+  && [ "$(jfield rig_elapsed_s)" = "$RIG" ] || fail "history after restart: $(body)"
+# The defaults are cached: a second scan does not train again.
+submit '{"sample": "hide-2"}'
+wait_state "$SCAN" completed 60
+[ "$(grep -c 'first use: training' "$LOG")" = 1 ] || fail "defaults built twice"
+ok "history and cached defaults survive a restart"
+stop_btfd

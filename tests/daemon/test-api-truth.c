@@ -1,0 +1,112 @@
+/* test-api-truth.c — the daemon tests' independent judge of a scan result
+ * (the shell tests drive btfd over HTTP; this reads what it wrote).
+ *
+ *   test-api-truth truth RESULT.exr PRESET CLASS SEED MAX_MEAN_REL
+ *     Expands B^ = U V from the result file and compares it with the
+ *     material rendered afresh by sim/ (btf_sim_render, the same class and
+ *     seed as the simulated rig's sim.material), in the DESIGN §1 metrics.
+ *     Passes if the mean relative error is below MAX_MEAN_REL and clearly
+ *     below the error against a *different* leather (seed + 1) — so a
+ *     result that is merely "leather-like" fails.
+ *   test-api-truth compare A.exr B.exr TOL
+ *     Passes if the two results' B^ agree to TOL relative RMS (a resumed
+ *     scan against an uninterrupted one).
+ * Exit 0 pass, 1 fail, 2 usage or unreadable input. */
+#include "check.h"
+#include "core/core.h"
+#include "sim/sim.h"
+#include "solver/solver.h"
+
+#include <cblas.h>
+#include <stdlib.h>
+#include <string.h>
+
+static float *expand(const btf_factor_t *f)
+{
+  float *x = btf_alloc((size_t)f->n_lv * f->n_tx * sizeof(float));
+  if (!x) return NULL;
+  cblas_sgemm(CblasRowMajor, CblasNoTrans, CblasNoTrans, f->n_lv, f->n_tx, f->d, 1.0f, f->U,
+              f->d, f->V, f->n_tx, 0.0f, x, f->n_tx);
+  return x;
+}
+
+static int load(const char *path, btf_factor_t *f)
+{
+  btf_error_t err = {0};
+  if (btf_factor_read(path, f, &err)) {
+    fprintf(stderr, "%s: %s\n", path, err.msg);
+    return -1;
+  }
+  if (!f->V) {
+    fprintf(stderr, "%s: a bare basis, not a result (no coefficients)\n", path);
+    return -1;
+  }
+  return 0;
+}
+
+int main(int argc, char **argv)
+{
+  if (argc == 7 && !strcmp(argv[1], "truth")) {
+    btf_factor_t f;
+    if (load(argv[2], &f)) return 2;
+    btf_rig_t rig;
+    btf_error_t err = {0};
+    if (btf_rig_preset(&rig, argv[3], &err)) {
+      fprintf(stderr, "%s\n", err.msg);
+      return 2;
+    }
+    CHECK(btf_rig_equal(&rig, &f.rig));
+    uint64_t seed = strtoull(argv[5], NULL, 0);
+    double max_rel = atof(argv[6]);
+    btf_data_t t0, t1;
+    if (btf_sim_render(&rig, argv[4], seed, &t0, &err) ||
+        btf_sim_render(&rig, argv[4], seed + 1, &t1, &err)) {
+      fprintf(stderr, "%s\n", err.msg);
+      return 2;
+    }
+    float *xh = expand(&f);
+    size_t n = (size_t)t0.n_lv * t0.n_tx;
+    btf_metrics_t m0, m1;
+    btf_metrics_compute(t0.m, xh, n, &m0);
+    btf_metrics_compute(t1.m, xh, n, &m1);
+    printf("result vs %s:%llu: mean relative error %.4f, log-RMSE %.4f, relative RMSE %.4f\n",
+           argv[4], (unsigned long long)seed, m0.mean_rel, m0.log_rmse, m0.rel_rmse);
+    printf("result vs %s:%llu (another leather): mean relative error %.4f, log-RMSE %.4f\n",
+           argv[4], (unsigned long long)seed + 1, m1.mean_rel, m1.log_rmse);
+    CHECK(m0.n_nonfinite == 0);
+    CHECK_MSG(m0.mean_rel < max_rel, "mean relative error %.4f >= %.4f", m0.mean_rel, max_rel);
+    CHECK_MSG(m0.log_rmse < 0.5 * m1.log_rmse, "log-RMSE %.4f not clearly below %.4f against "
+              "another material", m0.log_rmse, m1.log_rmse);
+    btf_free(xh);
+    btf_data_free(&t0);
+    btf_data_free(&t1);
+    btf_rig_free(&rig);
+    btf_factor_free(&f);
+    return check_result("api-truth");
+  }
+  if (argc == 5 && !strcmp(argv[1], "compare")) {
+    btf_factor_t a, b;
+    if (load(argv[2], &a) || load(argv[3], &b)) return 2;
+    CHECK(a.n_lv == b.n_lv && a.n_tx == b.n_tx);
+    if (a.n_lv != b.n_lv || a.n_tx != b.n_tx) return check_result("api-compare");
+    float *xa = expand(&a), *xb = expand(&b);
+    size_t n = (size_t)a.n_lv * a.n_tx;
+    double num = 0, den = 0;
+    for (size_t i = 0; i < n; i++) {
+      double d = (double)xa[i] - xb[i];
+      num += d * d;
+      den += (double)xb[i] * xb[i];
+    }
+    double rel = den > 0 ? sqrt(num / den) : INFINITY;
+    printf("relative RMS difference %.3g (tolerance %s)\n", rel, argv[4]);
+    CHECK_MSG(rel <= atof(argv[4]), "%.3g > %s", rel, argv[4]);
+    btf_free(xa);
+    btf_free(xb);
+    btf_factor_free(&a);
+    btf_factor_free(&b);
+    return check_result("api-compare");
+  }
+  fprintf(stderr, "usage: test-api-truth truth RESULT PRESET CLASS SEED MAX_MEAN_REL\n"
+                  "       test-api-truth compare A.exr B.exr TOL\n");
+  return 2;
+}
