@@ -6,10 +6,13 @@
  * per-camera frame counters, and the material. A shot renders, for the
  * rotation the stage is at, camera c's true image
  *   L[c][col] = sum_led drive[led] * B[(rot, c, led)][col]
- * (float32 sgemv over the view's n_led x n_tx block, relative error below
- * ~n_led * 2^-24 since every term is >= 0) and exposes each of the n_exp
- * exposures through sim/'s camera model (btf_cam_expose: Poisson shot
- * noise, read noise, clipping, quantisation). The stage must stand at one
+ * (summed in double over the view's n_led x n_tx block, rounded once to
+ * float) and exposes each of the n_exp exposures through sim/'s camera
+ * model (btf_cam_expose: Poisson shot noise, read noise, clipping,
+ * quantisation). Sum order and per-camera seeds are btf_sim_frame's: a
+ * shot's raw frames equal btf_sim_frame_views(seed = the shot's seed) bit
+ * for bit (tests/drivers holds it to that). The cost is streaming the
+ * blocks once (paper: 11 x 39 MB) plus the camera model per pixel. The stage must stand at one
  * of the rig's rotations (to 0.01 deg), else the shot is BTF_ESTATE.
  *
  * Material. "sim.btf" = a stored BTF directory (its geometry must equal the
@@ -39,9 +42,11 @@
  * rotation's views; N > 0: always N). Camera c's work depends on c only,
  * so frames do not depend on the thread count.
  *
- * Noise. "sim.noise" (default on). Shot i after btf_rigdev_set_noise_seed
- * (seed) draws camera c from xoshiro256** seeded by a splitmix64 mix of
- * (seed, i, c), so a step's frames depend only on the seed set for it.
+ * Noise. "sim.noise" (default on). Shot i (0-based) after
+ * btf_rigdev_set_noise_seed(s) renders as btf_sim_frame with seed s for
+ * i = 0 and mix(s ^ mix(i)) after (mix: the splitmix64 finaliser), so a
+ * step's frames depend only on the seed set for it, and `seed ^ step`
+ * reproduces a scan's frames outside the daemon.
  *
  * Stamps. Frame ids count per camera from 1 (0 is never a real id);
  * stamp_pattern is the pattern id of the last apply (-1 before any or after
@@ -57,7 +62,6 @@
 #include "config/config.h"
 #include "sim/sim.h"
 
-#include <cblas.h>
 #include <pthread.h>
 #include <errno.h>
 #include <inttypes.h>
@@ -109,6 +113,7 @@ typedef struct sim_world {
   double last_exposure_s;      /* -1 before the first frame */
   btf_cam_counters_t counters;
   float *truth;                /* n_cam x n_tx: the last shot's true images */
+  double *acc;                 /* n_cam x n_tx scratch */
   long pulses;
 } sim_world_t;
 
@@ -123,6 +128,9 @@ static uint64_t mix64(uint64_t z)
   return z ^ (z >> 31);
 }
 
+/* btf_sim_frame's seed for shot i after set_noise_seed(s) (see the top). */
+static uint64_t shot_seed(uint64_t s, uint64_t i) { return i == 0 ? s : mix64(s ^ mix64(i)); }
+
 static void world_free(sim_world_t *w)
 {
   if (!w) return;
@@ -133,6 +141,7 @@ static void world_free(sim_world_t *w)
   free(w->drive);
   free(w->next_id);
   btf_free(w->truth);
+  btf_free(w->acc);
   btf_rig_free(&w->rig);
   free(w);
 }
@@ -348,7 +357,8 @@ static int world_new(const btf_rigdev_cfg_t *cfg, sim_world_t **out, btf_error_t
   w->drive = calloc((size_t)w->rig.n_led, sizeof *w->drive);
   w->next_id = malloc((size_t)w->rig.n_cam * sizeof *w->next_id);
   w->truth = btf_alloc((size_t)w->rig.n_cam * w->n_tx * sizeof(float));
-  if (!w->slots || !w->drive || !w->next_id || !w->truth) {
+  w->acc = btf_alloc((size_t)w->rig.n_cam * w->n_tx * sizeof(double));
+  if (!w->slots || !w->drive || !w->next_id || !w->truth || !w->acc) {
     rc = btf_error_set(err, BTF_ENOMEM, "sim: out of memory");
     goto fail;
   }
@@ -636,9 +646,18 @@ static void shot_camera(void *arg, int c)
   const int n_led = w->rig.n_led;
   const size_t n_tx = w->n_tx;
   float *y = w->truth + c * n_tx;
-  /* y = block^T drive: rows are LEDs, so the transposed product sums rows. */
-  cblas_sgemv(CblasRowMajor, CblasTrans, n_led, (int)n_tx, 1.0f,
-              j->blocks + (size_t)c * n_led * n_tx, (int)n_tx, w->drive, 1, 0.0f, y, 1);
+  double *acc = w->acc + c * n_tx;
+  const float *view = j->blocks + (size_t)c * n_led * n_tx;
+  /* Summed in double in LED order, skipping dark LEDs, exactly as sim/'s
+   * btf_sim_frame does, so the frames are bit-identical to its. */
+  memset(acc, 0, n_tx * sizeof *acc);
+  for (int l = 0; l < n_led; l++) {
+    const double d = w->drive[l];
+    if (d == 0) continue;
+    const float *row = view + (size_t)l * n_tx;
+    for (size_t t = 0; t < n_tx; t++) acc[t] += d * row[t];
+  }
+  for (size_t t = 0; t < n_tx; t++) y[t] = (float)acc[t];
   btf_sim_rng_t rng;
   btf_sim_rng_seed(&rng, mix64(j->seed + 0x9e3779b97f4a7c15ULL * (uint64_t)(c + 1)));
   j->rc[c] = 0;
@@ -681,7 +700,7 @@ static int cam_shoot(void *self, int n_exp, const double *exposure_s, btf_cam_sh
 
   shot_job_t job = {.w = w, .blocks = blocks, .n_exp = n_exp, .exposure_s = exposure_s,
                     .out = out,
-                    .seed = mix64(w->noise_seed ^ mix64(w->shots_since_seed + 1))};
+                    .seed = shot_seed(w->noise_seed, w->shots_since_seed)};
   /* Threads pay off once a camera's bracket is large (paper: 49152 px);
    * an explicit sim.threads always uses them. */
   run_per_camera(w, !w->threads_auto || n_tx * (size_t)n_exp >= 16384, shot_camera, &job);

@@ -277,8 +277,8 @@ static void test_radiance(const btf_data_t *truth)
   }
   fprintf(stderr, "radiance: max relative error %.3g; DN exact %ld / %ld, off by > 1: %ld\n",
           max_rel, dn_exact, dn_total, dn_off);
-  /* float32 sum of <= 24 positive terms: |err| <= 24 * 2^-24 relative */
-  CHECK(max_rel < 24 * 6e-8 + 1e-7);
+  /* summed in double, rounded once to float: half an ulp */
+  CHECK(max_rel <= 6e-8);
   CHECK(dn_off == 0);
   CHECK(dn_exact >= dn_total * 99 / 100);
   btf_cam_shot_free(&shot);
@@ -319,6 +319,64 @@ static void test_noise_seed(void)
   btf_cam_shot_free(&a);
   btf_cam_shot_free(&b);
   btf_cam_shot_free(&c);
+  btf_rigdev_close(r);
+}
+
+static uint64_t mix(uint64_t z)
+{
+  z = (z ^ (z >> 30)) * 0xbf58476d1ce4e5b9ULL;
+  z = (z ^ (z >> 27)) * 0x94d049bb133111ebULL;
+  return z ^ (z >> 31);
+}
+
+/* The sim camera is sim/'s camera model: with noise, shot i after
+ * set_noise_seed(s) gives btf_sim_frame_views' frames for the seed
+ * rig-sim.c documents (s, then mix(s ^ mix(i))), bit for bit. */
+static void test_same_as_sim_frame(void)
+{
+  char bkv[600];
+  snprintf(bkv, sizeof bkv, "sim.btf=%s", btf_dir);
+  btf_rigdev_t *r = NULL;
+  btf_error_t err = {0};
+  CHECK(du_open(&rig, SIM_KV(bkv, "sim.time_scale=0"), &r, &err) == 0);
+  if (!r) return;
+  ops_t o = ops_of(r);
+  const size_t n_tx = (size_t)btf_rig_n_tx(&rig);
+  btf_store_t *st = NULL;
+  CHECK(btf_store_open(btf_dir, &st, &err) == 0);
+  float **views = malloc(rig.n_cam * sizeof *views);
+  const int rot = 3;
+  for (int c = 0; c < rig.n_cam; c++) {
+    views[c] = malloc((size_t)rig.n_led * n_tx * sizeof(float));
+    CHECK(st && btf_store_read_view(st, rot, c, views[c], &err) == 0);
+  }
+  btf_store_discard(st);
+  btf_cam_shot_t shot;
+  btf_cam_shot_alloc(&shot, rig.n_cam, 3, n_tx);
+  double ex[3] = {0.001, 0.01, 0.1}, t;
+  float drive[256];
+  for (int l = 0; l < rig.n_led; l++) drive[l] = l % 3 ? 0.0f : 0.6f;
+  CHECK(o.S->home(o.ss, &t, &err) == 0);
+  CHECK(o.S->move(o.ss, rig.rot_deg[rot], &t, &err) == 0);
+  CHECK(o.L->apply(o.ls, drive, rig.n_led, 2, &t, &err) == 0);
+  const uint64_t s = 0xfeedULL ^ 17;
+  CHECK(btf_rigdev_set_noise_seed(r, s) == 0);
+  btf_cam_model_t cm = btf_cam_model_default();
+  for (int i = 0; i < 3; i++) {
+    CHECK(o.C->shoot(o.cs, 3, ex, &shot, &t, &err) == 0);
+    btf_sim_frame_t f;
+    uint64_t seed = i == 0 ? s : mix(s ^ mix((uint64_t)i));
+    CHECK(btf_sim_frame_views(&rig, (const float *const *)views, rot, -1, drive, 3, ex, &cm,
+                              NULL, seed, 0, &f, &err) == 0);
+    CHECK_MSG(memcmp(f.raw, shot.raw, rig.n_cam * 3 * n_tx * sizeof *f.raw) == 0,
+              "shot %d differs from btf_sim_frame_views", i);
+    for (int c = 0; c < rig.n_cam; c++)
+      CHECK(memcmp(f.truth + c * n_tx, btf__sim_truth(r, c), n_tx * sizeof(float)) == 0);
+    btf_sim_frame_free(&f);
+  }
+  for (int c = 0; c < rig.n_cam; c++) free(views[c]);
+  free(views);
+  btf_cam_shot_free(&shot);
   btf_rigdev_close(r);
 }
 
@@ -604,6 +662,7 @@ int main(void)
   test_radiance(&truth);
   test_noise_seed();
   test_threads();
+  test_same_as_sim_frame();
   test_timing();
   test_cancel();
   test_health_threads();
