@@ -1,0 +1,153 @@
+#!/bin/bash
+# test-api-input.sh — bad input never crashes btfd nor corrupts its store:
+# malformed JSON, wrong types, unknown fields and ids, a 10 MB body (with a
+# length and chunked), path traversal in the sample name, wrong content
+# types and methods, random bytes; each gets its 4xx with an {"error":
+# {"code","message"}} body and the daemon keeps serving. Then tokens:
+# missing or wrong is 401 (GET /health stays open), the right one works;
+# a non-loopback address without tokens is refused at start; and
+# --check-config on good and bad files.
+. "$(dirname "$0")/lib.sh"
+CONF_SHIPPED=$3
+
+conf "$T/btfd.conf" 0.01
+start_btfd "$T/btfd.conf"
+submit '{"sample": "good"}'
+GOOD=$SCAN
+
+bad() { # bad CODE ERRCODE METHOD PATH [BODY]
+  local want=$1 ecode=$2
+  shift 2
+  api "$@"
+  [ "$CODE" = "$want" ] || fail "$1 $2 ${3:-}: HTTP $CODE, expected $want: $(body)"
+  grep -q "^{\"error\":{\"code\":\"$ecode\",\"message\":\"[^\"]" "$T/resp" \
+    || fail "$1 $2: error body: $(body)"
+}
+bad 400 invalid_json POST /api/v1/scans '{"sample": "a",'
+bad 400 invalid_json POST /api/v1/scans 'not json'
+bad 400 invalid_json POST /api/v1/scans '["sample"]'
+bad 400 invalid_json POST /api/v1/scans ''
+bad 400 invalid_json POST /api/v1/scans '{"sample": "a", "sample": "b"}'
+bad 400 invalid_argument POST /api/v1/scans '{}'
+bad 400 invalid_argument POST /api/v1/scans '{"sample": 5}'
+bad 400 invalid_argument POST /api/v1/scans '{"sample": null}'
+bad 400 invalid_argument POST /api/v1/scans '{"sample": "a", "n_s": "12"}'
+bad 400 invalid_argument POST /api/v1/scans '{"sample": "a", "n_s": 1.5}'
+bad 400 invalid_argument POST /api/v1/scans '{"sample": "a", "n_s": 0}'
+bad 400 invalid_argument POST /api/v1/scans '{"sample": "a", "n_s": 99999999999}'
+bad 400 invalid_argument POST /api/v1/scans '{"sample": "a", "early_stop": 1}'
+bad 400 invalid_argument POST /api/v1/scans '{"sample": "a", "target_err": -1}'
+bad 400 invalid_argument POST /api/v1/scans '{"sample": "a", "colour": "red"}'
+grep -q "colour" "$T/resp" || fail "unknown field not named: $(body)"
+bad 400 invalid_argument POST /api/v1/scans '{"sample": "a", "basis": "b.exr"}'
+bad 400 invalid_argument POST /api/v1/scans '{"sample": "a", "basis": "../x", "schedule": "y"}'
+for s in '../../etc/passwd' '..' 'a/b' '/abs' '.hidden' 'a..b' '' 'x y' "$(printf 'a%.0s' $(seq 1 64))" 'é'; do
+  bad 400 invalid_argument POST /api/v1/scans "{\"sample\": \"$s\"}"
+done
+ok "malformed JSON, wrong types, unknown fields, path traversal: 400"
+
+head -c 10485760 /dev/zero | tr '\0' 'a' > "$T/big"
+CODE=$(curl -s -o "$T/resp" -w '%{http_code}' -X POST -H 'Content-Type: application/json' \
+       --data-binary @"$T/big" "$URL/api/v1/scans")
+[ "$CODE" = 413 ] || fail "10 MB body: $CODE"
+CODE=$(curl -s -o "$T/resp" -w '%{http_code}' -X POST -H 'Content-Type: application/json' \
+       -H 'Transfer-Encoding: chunked' --data-binary @"$T/big" "$URL/api/v1/scans")
+[ "$CODE" = 413 ] || fail "10 MB chunked body: $CODE"
+grep -q '"code":"payload_too_large"' "$T/resp" || fail "413 body: $(body)"
+ok "10 MB body: 413 (declared length and chunked)"
+
+CODE=$(curl -s -o "$T/resp" -w '%{http_code}' -X POST -H 'Content-Type: text/plain' \
+       --data-binary '{"sample":"a"}' "$URL/api/v1/scans")
+[ "$CODE" = 415 ] || fail "text/plain: $CODE"
+bad 404 not_found GET /api/v1/scans/s999999
+bad 404 not_found GET /api/v1/scans/abc
+bad 404 not_found GET /api/v1/scans/s1x
+bad 404 not_found POST /api/v1/scans/s999999/pause
+bad 404 not_found GET /api/v1/scans/$GOOD/nope
+bad 404 not_found GET /api/v1/batches/b999999
+bad 404 not_found GET /api/v1/nope
+bad 404 not_found GET /nope
+CODE=$(curl -s --path-as-is -o "$T/resp" -w '%{http_code}' "$URL/api/v1/scans/../../../etc/passwd")
+[ "$CODE" = 404 ] || fail "traversal in the URL: $CODE"
+bad 405 method_not_allowed DELETE /api/v1/scans
+bad 405 method_not_allowed GET /api/v1/scans/$GOOD/pause
+bad 405 method_not_allowed PUT /api/v1/queue
+bad 400 invalid_argument GET '/api/v1/scans?state=sleeping'
+bad 400 invalid_argument GET '/api/v1/scans?limit=0'
+bad 400 invalid_argument POST /api/v1/scans/$GOOD/pause '{"immediate": "yes"}'
+bad 400 invalid_argument POST /api/v1/scans/$GOOD/stop '{"force": true}'
+bad 400 invalid_argument POST /api/v1/queue/move '{"id": 3, "position": 0}'
+bad 400 invalid_argument POST /api/v1/queue/move "{\"id\": \"$GOOD\", \"position\": -1}"
+bad 400 invalid_argument POST /api/v1/queue/clear '{"all": true}'
+bad 400 invalid_argument POST /api/v1/batches '{"scans": [{"sample": "a"}]}'
+bad 400 invalid_argument POST /api/v1/batches '{"start_at": "tomorrow", "scans": [{"sample": "a"}]}'
+bad 400 invalid_argument POST /api/v1/batches '{"start_at": "2030-01-01T00:00:00+02:00", "scans": [{"sample": "a"}]}'
+bad 400 invalid_argument POST /api/v1/batches '{"start_at": 0, "missed": "maybe", "scans": [{"sample": "a"}]}'
+bad 400 invalid_argument POST /api/v1/batches '{"start_at": 0, "scans": []}'
+bad 400 invalid_argument POST /api/v1/batches '{"start_at": 0, "scans": [{"sample": "ok"}, {"sample": "../x"}]}'
+grep -q 'scans\[1\]' "$T/resp" || fail "batch error does not name the entry: $(body)"
+ok "unknown ids and routes 404, methods 405, bad commands/queue/batch bodies 400"
+
+for i in $(seq 1 100); do
+  head -c $((RANDOM % 3000 + 1)) /dev/urandom > "$T/rnd"
+  CODE=$(curl -s -o "$T/resp" -w '%{http_code}' -X POST -H 'Content-Type: application/json' \
+         --data-binary @"$T/rnd" "$URL/api/v1/scans")
+  [ "$CODE" = 400 ] || fail "random body $i: HTTP $CODE"
+done
+ok "100 random bodies: 400"
+
+kill -0 "$PID" || fail "btfd died"
+api GET /health
+expect 200 "health after bad input"
+wait_state "$GOOD" completed 60
+api GET /api/v1/scans
+[ "$(grep -o '"id":"s[0-9]*"' "$T/resp" | wc -l)" = 1 ] || fail "bad input created scans: $(body)"
+stop_btfd
+ok "daemon kept serving; the store holds exactly the one good scan"
+
+# -- tokens
+TOK=0123456789abcdef0123456789abcdef
+conf "$T/tok.conf" 0.01 "" "tokens = $TOK, another-token-of-enough-length"
+start_btfd "$T/tok.conf"
+bad 401 unauthorized GET /api/v1/scans
+TOKEN=wrong; bad 401 unauthorized GET /api/v1/scans
+TOKEN=0123456789abcdef0123456789abcdeX; bad 401 unauthorized GET /api/v1/scans
+TOKEN=${TOK}0; bad 401 unauthorized GET /api/v1/scans
+TOKEN=""; bad 401 unauthorized GET /metrics
+CODE=$(curl -s -o "$T/resp" -w '%{http_code}' -H "Authorization: Basic $TOK" "$URL/api/v1/scans")
+[ "$CODE" = 401 ] || fail "Basic scheme accepted"
+api GET /health
+expect 200 "health needs no token"
+TOKEN=$TOK; api GET /api/v1/scans/$GOOD
+expect 200 "right token"
+TOKEN=another-token-of-enough-length; api GET /metrics
+expect 200 "second token"
+TOKEN=""
+stop_btfd
+ok "tokens: missing or wrong 401, right 200, /health open"
+
+# -- listening off loopback needs tokens; --check-config
+if "$BTFD" --config "$T/btfd.conf" --state-dir "$T/state" --listen 0.0.0.0:0 > "$T/out" 2>&1; then
+  fail "started on 0.0.0.0 without tokens"
+fi
+grep -q "tokens are required" "$T/out" || fail "refusal message: $(cat "$T/out")"
+"$BTFD" --check-config "$CONF_SHIPPED" > "$T/out" 2>&1 || fail "shipped btfd.conf: $(cat "$T/out")"
+printf '[daemon]\nlisten = 0.0.0.0:8470\ntokens = %s\n' "$TOK" > "$T/c1.conf"
+"$BTFD" --check-config "$T/c1.conf" > /dev/null 2>&1 || fail "0.0.0.0 with tokens refused"
+check_bad() { # check_bad TEXT EXPECTED-MESSAGE
+  printf "$1" > "$T/c.conf"
+  if "$BTFD" --check-config "$T/c.conf" > "$T/out" 2>&1; then fail "accepted: $1"; fi
+  grep -q -- "$2" "$T/out" || fail "message for '$1': $(cat "$T/out")"
+}
+check_bad '[daemon]\nlisten = 127.0.0.1:8470\nlistne = 1\n' 'c.conf:3: unknown key .listne.'
+check_bad '[deamon]\nlisten = 127.0.0.1:1\n' 'c.conf:2: unknown section'
+check_bad '[daemon]\nmax_body_kib = 0\n' 'c.conf:2: max_body_kib'
+check_bad '[daemon]\ntokens = short\n' 'c.conf:2: tokens'
+check_bad '[daemon]\nlisten = localhost:80\n' 'not a numeric IP'
+check_bad '[rig]\ncamra = sim\n' "c.conf:2: unknown key 'camra' in \[rig\]"
+check_bad '[rig]\ncamera = laser\n' "camera = 'laser': no such backend"
+check_bad '[defaults]\npreset = nosuchrig\n' 'preset'
+check_bad '[defaults]\nn_s = -3\n' 'c.conf:2: n_s'
+check_bad '[defaults]\ncode = hadamard\n' 'c.conf:2: code'
+check_bad 'garbage line\n' 'c.conf:1'
+ok "--check-config: shipped file valid, bad keys/values refused with file:line"
