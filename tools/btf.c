@@ -19,6 +19,10 @@ static const struct {
   {"project", cmd_project, "project a stored BTF onto a basis and print the error"},
   {"realism", cmd_realism, "leave-one-out realism report of a database, per class"},
   {"import", cmd_import, "import a UTIA/Bonn angle-named image set as a stored BTF"},
+  {"plan", cmd_plan, "select samples and build the rig schedule with exposures and rig time"},
+  {"simulate", cmd_simulate, "render a schedule's merged frames from a stored BTF (camera model)"},
+  {"reconstruct", cmd_reconstruct, "reconstruct the factorised BTF from a schedule's frames"},
+  {"render", cmd_render, "one tone-mapped picture of a result or stored BTF (PNG)"},
   {"info", cmd_info, "print a stored or factorised BTF's geometry, sizes and provenance"},
 };
 
@@ -26,7 +30,7 @@ static void usage(FILE *f)
 {
   fprintf(f, "usage: btf COMMAND [OPTIONS]\n\ncommands:\n");
   for (size_t i = 0; i < sizeof cmds / sizeof cmds[0]; i++)
-    fprintf(f, "  %-10s %s\n", cmds[i].name, cmds[i].help);
+    fprintf(f, "  %-12s %s\n", cmds[i].name, cmds[i].help);
   fprintf(f, "\n`btf COMMAND --help` describes a command's options.\n"
              "Environment: BTF_LOG=debug|info|warn|error, BTF_RIG_DIR (rig .ini files),\n"
              "BTF_PROGRESS=0|1 (progress bars; default: when stderr is a terminal).\n");

@@ -3,13 +3,14 @@
 # library of its own so that tests and `btf eval` link the same code.
 btf_plan_lib = static_library('btfplan', 'plan.c',
   include_directories : top_inc,
-  dependencies : [patterns_dep, sim_dep, core_dep, openblas_dep, lapacke_dep, m_dep])
+  dependencies : [patterns_dep, sim_dep, config_dep, core_dep, openblas_dep, lapacke_dep, m_dep])
 btf_plan_dep = declare_dependency(link_with : btf_plan_lib, include_directories : top_inc,
-  dependencies : [patterns_dep, sim_dep, core_dep, openblas_dep, lapacke_dep, m_dep])
+  dependencies : [patterns_dep, sim_dep, config_dep, core_dep, openblas_dep, lapacke_dep, m_dep])
 
 btf_exe = executable('btf',
   'btf.c', 'db.c', 'cmd-synth.c', 'cmd-train.c', 'cmd-project.c', 'cmd-info.c',
   'cmd-realism.c', 'cmd-import.c',
+  'cmd-plan.c', 'cmd-simulate.c', 'cmd-reconstruct.c', 'cmd-render.c',
   include_directories : top_inc,
   dependencies : [btf_plan_dep, solver_dep, sim_dep, config_dep, core_dep, openblas_dep,
                   jansson_dep],

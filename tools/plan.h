@@ -90,4 +90,21 @@ void btf_plan_sched_opts(btf_plan_t *p, btf_sched_opts_t *o);
 int btf_plan_schedule_time(const btf_timing_t *t, const btf_schedule_t *s, double *end_s,
                            double *total_s, btf_error_t *err);
 
+/* Code by name: "smatrix" (btf_code_smatrix), "identity", or "klimit:K"
+ * (btf_code_klimited, K LEDs per pattern, seed 7 as patterns.h measured).
+ * BTF_EINVAL naming the spec otherwise. */
+int btf_plan_code_parse(const char *spec, int n_led, btf_code_t *out, btf_error_t *err);
+
+/* Per-step noise seed of a simulated capture: splitmix64 of (seed, step),
+ * so a step's frame does not depend on which other steps were simulated. */
+uint64_t btf_plan_step_seed(uint64_t seed, int step);
+
+/* Camera and timing records for a rig: spec (a preset name or a rig file,
+ * config/) when given, which must then describe geometry geom (BTF_EMISMATCH
+ * naming both otherwise); without spec, the rig file named like geom, or
+ * the built-in records for a geometry without one (imported, custom).
+ * where receives the file used or "built-in". */
+int btf_plan_rig_phys(const char *spec, const btf_rig_t *geom, btf_cam_model_t *cam,
+                      btf_timing_t *tim, char *where, size_t where_len, btf_error_t *err);
+
 #endif

@@ -1,0 +1,199 @@
+/* cmd-plan.c — `btf plan`: sample selection plus the schedule the rig runs.
+ *
+ * The basis file gives the geometry (U's rows are in the rig layout); --rig
+ * gives the camera and timing records of the rig file (sim/physics.h) and
+ * must describe the same geometry. Selection minimises κ_λ(S M U Σ)
+ * (patterns.h); the schedule's brackets come from tools/plan.c's brightness
+ * prediction (--prior: a stored BTF of the class, else the basis's first
+ * component at --median-radiance) and its predicted time is the timing
+ * model's. The schedule's "lambda" is the selection's λ (the one its κ was
+ * measured at).
+ */
+#include "tools/btf-tool.h"
+#include "tools/plan.h"
+
+#include <getopt.h>
+#include <math.h>
+#include <stdlib.h>
+#include <string.h>
+
+/* The synthetic database's typical radiance: medians of every entry of a
+ * `btf synth` database at `tiny` lie in 0.012..0.082 (fabric, leather,
+ * metal), 0.03 the middle one. */
+#define PLAN_MEDIAN_RADIANCE 0.03
+
+static void usage(FILE *f)
+{
+  fprintf(f,
+          "usage: btf plan --basis B.exr --ns N --out sched.json [--rig R]\n"
+          "                [--code smatrix|identity|klimit:K] [--method fast|exchange]\n"
+          "                [--time-limit S] [--lambda L] [--seed N]\n"
+          "                [--prior DIR.btf.d | --median-radiance R]\n"
+          "Selects N samples (rotation, pattern) minimising the condition number of\n"
+          "S M U Sigma, orders them into rig steps with exposure brackets and prints\n"
+          "kappa and the predicted rig time. --rig (default: the basis's rig name)\n"
+          "gives the camera and timing model and must match the basis's geometry.\n"
+          "Brackets are predicted from --prior (a stored BTF of the class, never the\n"
+          "sample to scan) or, without it, from the basis's first component scaled to\n"
+          "median radiance R (default %g, the synthetic database's).\n"
+          "--lambda: selection lambda (default automatic, patterns.h).\n",
+          PLAN_MEDIAN_RADIANCE);
+}
+
+int cmd_plan(int argc, char **argv)
+{
+  const char *basis = NULL, *out = NULL, *rig_spec = NULL, *code_spec = "smatrix";
+  const char *prior = NULL;
+  int ns = 0, method = BTF_SELECT_FAST;
+  double tlim = 0, lambda = -1, med = PLAN_MEDIAN_RADIANCE;
+  uint64_t seed = 1;
+  static const struct option opts[] = {
+      {"basis", required_argument, 0, 'b'},  {"out", required_argument, 0, 'o'},
+      {"rig", required_argument, 0, 'r'},    {"ns", required_argument, 0, 'n'},
+      {"code", required_argument, 0, 'c'},   {"method", required_argument, 0, 'm'},
+      {"time-limit", required_argument, 0, 't'}, {"lambda", required_argument, 0, 'l'},
+      {"seed", required_argument, 0, 's'},   {"prior", required_argument, 0, 'p'},
+      {"median-radiance", required_argument, 0, 'M'}, {"help", no_argument, 0, 'h'},
+      {0, 0, 0, 0}};
+  int ch;
+  while ((ch = getopt_long(argc, argv, "b:o:r:n:c:m:t:l:s:p:M:h", opts, NULL)) != -1) {
+    switch (ch) {
+    case 'b': basis = optarg; break;
+    case 'o': out = optarg; break;
+    case 'r': rig_spec = optarg; break;
+    case 'n':
+      if (btf_opt_int("--ns", optarg, 1, 1 << 24, &ns)) return 2;
+      break;
+    case 'c': code_spec = optarg; break;
+    case 'm':
+      if (!strcmp(optarg, "fast")) method = BTF_SELECT_FAST;
+      else if (!strcmp(optarg, "exchange")) method = BTF_SELECT_EXCHANGE;
+      else {
+        fprintf(stderr, "btf plan: --method must be fast or exchange, not '%s'\n", optarg);
+        return 2;
+      }
+      break;
+    case 't':
+      if (btf_opt_double("--time-limit", optarg, 0, 1e7, &tlim)) return 2;
+      break;
+    case 'l':
+      if (btf_opt_double("--lambda", optarg, 0, 1e30, &lambda)) return 2;
+      break;
+    case 's':
+      if (btf_opt_u64("--seed", optarg, &seed)) return 2;
+      break;
+    case 'p': prior = optarg; break;
+    case 'M':
+      if (btf_opt_double("--median-radiance", optarg, 1e-30, 1e30, &med)) return 2;
+      break;
+    case 'h': usage(stdout); return 0;
+    default: return 2;
+    }
+  }
+  if (!basis || !out || ns < 1) {
+    fprintf(stderr, "btf plan: --basis, --ns and --out are required\n");
+    return 2;
+  }
+  btf_error_t err = {0};
+  btf_factor_t f;
+  btf_code_t code = {0};
+  btf_plan_t plan = {0};
+  btf_schedule_t sched = {0};
+  btf_sample_t *smp = NULL;
+  int rc = 1;
+  double t0 = btf_now_s();
+  if (btf_factor_read(basis, &f, &err)) {
+    fprintf(stderr, "btf plan: %s\n", err.msg);
+    return 1;
+  }
+  const btf_rig_t *rig = &f.rig;
+  btf_plan_init(&plan, rig, f.U, f.d);
+  char where[512];
+  if (btf_plan_rig_phys(rig_spec, rig, &plan.cam, &plan.timing, where, sizeof where, &err)) {
+    fprintf(stderr, "btf plan: --rig: %s\n", err.msg);
+    goto done;
+  }
+  if (btf_plan_code_parse(code_spec, rig->n_led, &code, &err)) {
+    fprintf(stderr, "btf plan: --code: %s\n", err.msg);
+    goto done;
+  }
+  int n_cand = rig->n_rot * code.n_pat;
+  if (ns > n_cand) {
+    fprintf(stderr, "btf plan: --ns %d exceeds the %d candidate samples (%d rotations x %d patterns)\n",
+            ns, n_cand, rig->n_rot, code.n_pat);
+    goto done;
+  }
+  if (prior) {
+    btf_data_t ref;
+    if (btf_store_load(prior, &ref, &err)) {
+      fprintf(stderr, "btf plan: --prior: %s\n", err.msg);
+      goto done;
+    }
+    int prc = btf_plan_prior_btf(&plan, &ref, &err);
+    btf_data_free(&ref);
+    if (prc) {
+      fprintf(stderr, "btf plan: --prior %s: %s\n", prior, err.msg);
+      goto done;
+    }
+  } else if (btf_plan_prior_basis(&plan, med, &err)) {
+    fprintf(stderr, "btf plan: %s\n", err.msg);
+    goto done;
+  }
+
+  btf_select_opts_t so;
+  btf_select_stats_t st = {0};
+  btf_select_opts_default(&so);
+  so.method = method;
+  so.seed = seed;
+  so.time_limit_s = tlim;
+  so.lambda = lambda;
+  so.stats = &st;
+  smp = malloc(sizeof *smp * ns);
+  double kappa;
+  if (!smp) {
+    fprintf(stderr, "btf plan: out of memory\n");
+    goto done;
+  }
+  double ts = btf_now_s();
+  if (btf_select(rig, f.U, f.sigma, f.d, &code, ns, &so, smp, &kappa, &err)) {
+    fprintf(stderr, "btf plan: selection: %s\n", err.msg);
+    goto done;
+  }
+  ts = btf_now_s() - ts;
+  btf_sched_opts_t o;
+  btf_plan_sched_opts(&plan, &o);
+  uint64_t bfp = btf_sched_basis_fingerprint(f.U, f.n_lv, f.d, f.sigma);
+  if (btf_sched_build(rig, &code, smp, ns, st.lambda, kappa, bfp, &o, &sched, &err)) {
+    fprintf(stderr, "btf plan: schedule: %s%s%s\n", err.msg, plan.last_err.msg[0] ? ": " : "",
+            plan.last_err.msg);
+    goto done;
+  }
+  if (!isfinite(sched.predicted_s)) {
+    fprintf(stderr, "btf plan: timing model: %s\n", plan.last_err.msg);
+    goto done;
+  }
+  if (btf_sched_write(out, &sched, &err)) {
+    fprintf(stderr, "btf plan: %s\n", err.msg);
+    goto done;
+  }
+  int n_exp = 0;
+  double exp_s = 0;
+  for (int i = 0; i < sched.n_steps; i++) {
+    n_exp += sched.steps[i].n_exp;
+    for (int k = 0; k < sched.steps[i].n_exp; k++) exp_s += sched.steps[i].exposures_s[k];
+  }
+  printf("schedule %s: %d samples of code %s (%s selection, %.2f s), %d x %d rows, d = %d\n", out,
+         ns, code.name, method == BTF_SELECT_FAST ? "fast" : "exchange", ts, ns, rig->n_cam, f.d);
+  printf("kappa = %.4g at lambda %.3g (plain %.4g)\n", kappa, st.lambda, st.kappa_plain);
+  printf("predicted rig time %.1f s (%.2f min): %d exposures, %.1f s exposing; rig model %s\n",
+         sched.predicted_s, sched.predicted_s / 60, n_exp, exp_s, where);
+  fprintf(stderr, "btf plan: %.2f s\n", btf_now_s() - t0);
+  rc = 0;
+done:
+  free(smp);
+  btf_sched_free(&sched);
+  btf_code_free(&code);
+  btf_plan_free(&plan);
+  btf_factor_free(&f);
+  return rc;
+}
