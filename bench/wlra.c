@@ -12,11 +12,18 @@
  * the ratio; GFLOP/s of a fast sweep (its GEMM flops over its wall time,
  * median of sweeps) against the peak; peak RSS (getrusage) beside the
  * formula; and paper-scale arithmetic scaled from the measured sweep.
+ * Every rate is given twice: by wall time and by this thread's CPU time
+ * (peak and sweeps alike; a sweep's CPU time is that of a 30-sweep run
+ * less a 0-sweep run). On a machine shared with other jobs the wall
+ * figures move with the load between the peak reading and the sweeps;
+ * the CPU-time ratio is the one to compare across runs.
  *   bench-wlra [--quick] [--ref-iters N] [--reps N] [--ntx N] [--threads N] [--btf NAME.btf.d]
  * BLAS threads default to 1 for both methods: the 2 vCPUs share one core's
  * vector units (ECOSYSTEM.md), and a second OpenBLAS thread only spins in
  * sched_yield around the many small calls (measured: 16% of the fast run).
  * --quick: one fast repeat and 5 reference sweeps (R5 instead of R15).
+ * --ref-iters 0: no reference run (no time-to-R ratio), only the fast
+ *   sweeps' GFLOP/s against the peak: for repeated rate measurements.
  */
 #include "solver/solver.h"
 #include "solver/wlra-private.h"
@@ -26,6 +33,7 @@
 #include <stdlib.h>
 #include <string.h>
 #include <sys/resource.h>
+#include <time.h>
 
 static uint64_t rs = 0x9e3779b97f4a7c15ULL;
 static double u01(void)
@@ -47,22 +55,36 @@ static double median(double *x, int n)
   return n % 2 ? x[n / 2] : 0.5 * (x[n / 2 - 1] + x[n / 2]);
 }
 
-static double sgemm_gflops(int M, int N, int K, int reps)
+/* CPU time of this thread: on a machine shared with other jobs, wall time
+ * also counts the time the scheduler gives them; CPU time does not (it
+ * still feels their use of the shared caches and vector units). */
+static double cpu_now_s(void)
+{
+  struct timespec ts;
+  clock_gettime(CLOCK_THREAD_CPUTIME_ID, &ts);
+  return (double)ts.tv_sec + 1e-9 * (double)ts.tv_nsec;
+}
+
+/* GFLOP/s of one SGEMM shape, median of reps, by wall time (returned) and
+ * by CPU time (*cpu_gf). */
+static double sgemm_gflops(int M, int N, int K, int reps, double *cpu_gf)
 {
   float *A = btf_alloc(sizeof(float) * (size_t)M * K), *B = btf_alloc(sizeof(float) * (size_t)K * N);
   float *C = btf_alloc(sizeof(float) * (size_t)M * N);
   for (size_t i = 0; i < (size_t)M * K; i++) A[i] = (float)u01();
   for (size_t i = 0; i < (size_t)K * N; i++) B[i] = (float)u01();
-  double t[16];
+  double t[16], tc[16];
   cblas_sgemm(CblasRowMajor, CblasNoTrans, CblasNoTrans, M, N, K, 1, A, K, B, N, 0, C, N);
   for (int r = 0; r < reps; r++) {
-    double t0 = btf_now_s();
+    double t0 = btf_now_s(), c0 = cpu_now_s();
     cblas_sgemm(CblasRowMajor, CblasNoTrans, CblasNoTrans, M, N, K, 1, A, K, B, N, 0, C, N);
     t[r] = btf_now_s() - t0;
+    tc[r] = cpu_now_s() - c0;
   }
   btf_free(A);
   btf_free(B);
   btf_free(C);
+  *cpu_gf = 2.0 * M * N * K / median(tc, reps) / 1e9;
   return 2.0 * M * N * K / median(t, reps) / 1e9;
 }
 
@@ -121,11 +143,14 @@ int main(int argc, char **argv)
   printf("bench-wlra: n_lv %d, n_tx %d, c %d (p = %zu), data rank %d, BLAS threads %d%s\n",
          m, n, c, p, r, openblas_get_num_threads(), quick ? " (quick)" : "");
 
-  double pk_sq = sgemm_gflops(2048, 2048, 2048, 5);
-  double pk_blk = sgemm_gflops(512, (int)p, 1024, 5);
+  double cpk_sq, cpk_blk;
+  double pk_sq = sgemm_gflops(2048, 2048, 2048, 5, &cpk_sq);
+  double pk_blk = sgemm_gflops(512, (int)p, 1024, 5, &cpk_blk);
   double peak = pk_sq > pk_blk ? pk_sq : pk_blk; /* lowered to the adjacent reading below */
-  printf("SGEMM peak here: %.1f GFLOP/s (2048^3), %.1f GFLOP/s (512 x %zu x 1024, solver block)\n",
-         pk_sq, pk_blk, p);
+  double cpeak = cpk_sq > cpk_blk ? cpk_sq : cpk_blk;
+  printf("SGEMM peak here: %.1f GFLOP/s (2048^3), %.1f GFLOP/s (512 x %zu x 1024, solver block); "
+         "by CPU time %.1f, %.1f\n",
+         pk_sq, pk_blk, p, cpk_sq, cpk_blk);
 
   /* Data: a stored BTF (e.g. a synthetic leather from `btf synth`), or the
    * synthetic low-rank HDR matrix. */
@@ -157,43 +182,65 @@ int main(int argc, char **argv)
   o.rank = c;
   o.seed = 1;
 
-  /* Reference. */
-  o.method = BTF_WLRA_REFERENCE;
-  o.max_iter = ref_iters;
-  o.trace_csv = tmpfile();
+  /* Reference (--ref-iters 0: skipped, for the GFLOP/s figures alone). */
+  double R = -INFINITY, t_ref = 0;
   btf_wlra_result_t res = {0};
-  if (btf_wlra(D, m, n, &o, &res, &err)) {
-    fprintf(stderr, "reference: %s\n", err.msg);
-    return 1;
+  if (ref_iters > 0) {
+    o.method = BTF_WLRA_REFERENCE;
+    o.max_iter = ref_iters;
+    o.trace_csv = tmpfile();
+    memset(&res, 0, sizeof res);
+    if (btf_wlra(D, m, n, &o, &res, &err)) {
+      fprintf(stderr, "reference: %s\n", err.msg);
+      return 1;
+    }
+    trace_t tref;
+    read_trace(o.trace_csv, &tref);
+    fclose(o.trace_csv);
+    R = res.objective;
+    t_ref = tref.t[tref.n - 1];
+    printf("reference: %d sweeps in %.2f s (%.2f s/sweep), R%d = %.6f (iter 0: %.4f)\n", res.iters,
+           t_ref, t_ref / res.iters, ref_iters, R, tref.obj[0]);
+    btf_wlra_result_free(&res);
   }
-  trace_t tref;
-  read_trace(o.trace_csv, &tref);
-  fclose(o.trace_csv);
-  double R = res.objective, t_ref = tref.t[tref.n - 1];
-  printf("reference: %d sweeps in %.2f s (%.2f s/sweep), R%d = %.6f (iter 0: %.4f)\n", res.iters,
-         t_ref, t_ref / res.iters, ref_iters, R, tref.obj[0]);
-  btf_wlra_result_free(&res);
 
   /* The machine is shared: measure the peak again next to the fast runs
    * and compare each sweep with the peak of its own moment. */
-  double pk_now = sgemm_gflops(512, (int)p, 1024, 5);
-  printf("SGEMM (solver block) before the fast runs: %.1f GFLOP/s\n", pk_now);
+  double cpk_now, pk_now = sgemm_gflops(512, (int)p, 1024, 5, &cpk_now);
+  printf("SGEMM (solver block) before the fast runs: %.1f GFLOP/s (by CPU time %.1f)\n", pk_now,
+         cpk_now);
   if (pk_now < peak) peak = pk_now;
+  if (cpk_now < cpeak) cpeak = cpk_now;
 
   /* Fast: time to reach R, repeated. */
-  double t_reach[16], sweep_s[256 * 16], obj_end[16];
+  double t_reach[16], sweep_s[256 * 16], obj_end[16], sweep_cpu[16];
   int nsw = 0, reached_all = 1, it_reach = 0;
   double *Ubest = NULL;
   o.method = BTF_WLRA_FAST;
   o.max_iter = 30;
   o.tol_rel = 0;
   for (int k = 0; k < reps; k++) {
-    o.trace_csv = tmpfile();
+    /* CPU time per sweep: a 30-sweep run minus a 0-sweep run (same
+     * initialisation, objective and output). */
+    o.max_iter = 0;
+    o.trace_csv = NULL;
     memset(&res, 0, sizeof res);
+    double c0 = cpu_now_s();
     if (btf_wlra(D, m, n, &o, &res, &err)) {
       fprintf(stderr, "fast: %s\n", err.msg);
       return 1;
     }
+    double cpu_init = cpu_now_s() - c0;
+    btf_wlra_result_free(&res);
+    o.max_iter = 30;
+    o.trace_csv = tmpfile();
+    memset(&res, 0, sizeof res);
+    c0 = cpu_now_s();
+    if (btf_wlra(D, m, n, &o, &res, &err)) {
+      fprintf(stderr, "fast: %s\n", err.msg);
+      return 1;
+    }
+    sweep_cpu[k] = (cpu_now_s() - c0 - cpu_init) / (res.iters > 0 ? res.iters : 1);
     trace_t tf;
     read_trace(o.trace_csv, &tf);
     fclose(o.trace_csv);
@@ -214,10 +261,16 @@ int main(int argc, char **argv)
     btf_wlra_result_free(&res);
   }
   double tr_med = median(t_reach, reps), sw_med = median(sweep_s, nsw);
-  printf("fast: reaches R%d in %.3f s (median of %d; at sweep %d)%s; after 30 sweeps %.6f\n",
-         ref_iters, tr_med, reps, it_reach, reached_all ? "" : " [NOT REACHED in some runs]",
-         median(obj_end, reps));
-  printf("RATIO time-to-R%d reference / fast: %.1fx (target >= 10x)\n", ref_iters, t_ref / tr_med);
+  if (ref_iters > 0) {
+    printf("fast: reaches R%d in %.3f s (median of %d; at sweep %d)%s; after 30 sweeps %.6f\n",
+           ref_iters, tr_med, reps, it_reach, reached_all ? "" : " [NOT REACHED in some runs]",
+           median(obj_end, reps));
+    printf("RATIO time-to-R%d reference / fast: %.1fx (target >= 10x)\n", ref_iters,
+           t_ref / tr_med);
+  } else {
+    printf("fast: after 30 sweeps %.6f (median of %d); reference skipped (--ref-iters 0)\n",
+           median(obj_end, reps), reps);
+  }
 
   /* One sweep's kernels alone, for the GEMM rate (flops counted inside). */
   {
@@ -228,21 +281,24 @@ int main(int argc, char **argv)
     /* Start as the solver does after rebalancing: orthonormal U (the fast
      * result's), then V rows normalised (they are orthogonal). */
     for (size_t k = 0; k < (size_t)m * c; k++) U[k] = Ubest[k];
-    double tv[8], tu[8];
+    double tv[8], tu[8], tvc[8], tuc[8];
     btf_wlra__stats_t st = {0};
     int nrep = quick ? 1 : 3;
     for (int k = 0; k < nrep; k++) {
-      double t0 = btf_now_s();
+      double t0 = btf_now_s(), c0 = cpu_now_s();
       btf_wlra__vstep(&Pb, c, U, V, 0, n, &st);
       tv[k] = btf_now_s() - t0;
+      tvc[k] = cpu_now_s() - c0;
       for (int a = 0; a < c; a++) {
         double nn = 0;
         for (int j = 0; j < n; j++) nn += V[(size_t)a * n + j] * V[(size_t)a * n + j];
         for (int j = 0; j < n; j++) V[(size_t)a * n + j] /= sqrt(nn) > 0 ? sqrt(nn) : 1;
       }
       t0 = btf_now_s();
+      c0 = cpu_now_s();
       btf_wlra__ustep(&Pb, c, V, U, 0, m, &st);
       tu[k] = btf_now_s() - t0;
+      tuc[k] = cpu_now_s() - c0;
       for (size_t q = 0; q < (size_t)m * c; q++) U[q] = Ubest[q];
     }
     double fl_half = 2.0 * m * n * (double)(p + c);
@@ -253,6 +309,14 @@ int main(int argc, char **argv)
     printf("GFLOP/s per fast sweep: %.1f = %.0f%% of SGEMM peak %.1f (kernels alone: V %.0f%%, U %.0f%%; target >= 50%%)\n",
            gf_sweep, 100 * gf_sweep / peak, peak, 100 * fl_half / v_s / 1e9 / peak,
            100 * fl_half / u_s / 1e9 / peak);
+    double swc = median(sweep_cpu, reps), gfc = 2 * fl_half / swc / 1e9;
+    double vc = median(tvc, nrep), uc = median(tuc, nrep);
+    printf("by CPU time: fast sweep %.3f s (median of %d), V-step %.3f s, U-step %.3f s alone\n",
+           swc, reps, vc, uc);
+    printf("CPU-TIME GFLOP/s per fast sweep: %.1f = %.0f%% of SGEMM peak %.1f (kernels alone: V %.0f%%, "
+           "U %.0f%%; target >= 50%%)\n",
+           gfc, 100 * gfc / cpeak, cpeak, 100 * fl_half / vc / 1e9 / cpeak,
+           100 * fl_half / uc / 1e9 / cpeak);
     printf("small systems %ld, rebuilt in float64 %ld (%.2f%%), ridge %ld\n", st.n_solve, st.n_refine64,
            100.0 * st.n_refine64 / (st.n_solve ? st.n_solve : 1), st.n_ridge);
     free(U);

@@ -31,9 +31,13 @@
  *  - float32 GEMM: each Gram entry is a sum of nonnegative weights times
  *    u_a u_b, so its float32 error is bounded by ~sqrt(K) eps32
  *    sqrt(G_aa G_bb): small relative to the Jacobi-scaled matrix. Each
- *    system is Jacobi-scaled, Cholesky-factored (dpotrf) in float64 and its
- *    rcond estimated (Hager, as dpocon). Rule: rcond < 1e-6 (TAU32) -> that column's
- *    Gram and RHS are rebuilt in float64 (dsyrk) and solved again; a float64
+ *    system is Jacobi-scaled, Cholesky-factored in float64 and its rcond
+ *    estimated (Hager, as dpocon), 8 systems side by side (lane-minor
+ *    arrays, so the c = 32 loops vectorise across systems). Rule: rcond
+ *    < 1e-6 (TAU32) -> that column's Gram and RHS are rebuilt in float64
+ *    and solved again (V-step: all such columns of the step at once, one
+ *    DGEMM of float64 weights against float64 Khatri-Rao rows per row
+ *    block; U-step: a dsyrk of diag(w) V^T per row); a float64
  *    system with rcond < 1e-12 (TAU64) or a failed Cholesky gets a ridge
  *    delta*I on the scaled matrix, delta = 1e-10, x100 until it passes:
  *    the ridge limit of the minimum-norm solution (rank-deficient data).
@@ -56,7 +60,9 @@
  *     row block; Gram block 512 x p; Q, Q o D blocks 2 x 1024 x 512.
  *   U-step: KR(V^T) cached if n p <= 2^26 else 1024 x p; Gram block 512 x p.
  *   U, V in float64: 8 (m + n) c bytes; float copies 4 (m + n) c.
- *   Rebuilds: a float64 m x c (V-step) or n x c (U-step) scratch.
+ *   Rebuilds: V-step float64 KR block (<= 1024 rows) x p, Gram (<= 256
+ *     columns) x p, weights 2 x 1024 x 256, each at most 32 MB (127 x p
+ *     at c = 256); U-step a float64 n x c scratch.
  * paper (m 26136, n 49152, c 256, p 32896): KR block 135 MB, Gram 67 MB,
  *   U/V 0.23 GB, so ~0.5 GB beside the 5.1 GB of D; 2 m n p = 8.5e13 flop
  *   per half-sweep, 1.7e14 per sweep.
@@ -240,6 +246,8 @@ static int solve_ws_init(solve_ws_t *w, int c)
   if (!w->A || !w->iwork) {
     free(w->A);
     free(w->iwork);
+    w->A = NULL;
+    w->iwork = NULL;
     return BTF_ENOMEM;
   }
   w->As = w->A + (size_t)c * c;
@@ -421,7 +429,261 @@ static int spd_solve(solve_ws_t *w, double *v, double tau, int ridge,
   return 0;
 }
 
-static void unpack_f32(solve_ws_t *w, const float *gp, const float *rf)
+/* ---- batched small SPD solves: SB_L systems side by side --------------- */
+/* The same arithmetic as spd_solve (ridge 0), in the same order, on SB_L
+ * systems at once, laid out lane-minor (x[k * SB_L + l] is entry k of
+ * system l), so every inner loop is a loop over lanes that the compiler
+ * vectorises and no lane waits on another; at c = 32 one scalar system
+ * spent its time in loop overhead and dependent latencies (measurements
+ * in the header). Lanes diverge only in data (pivot failures, the
+ * estimator's column), never in control flow. */
+#define SB_L 8
+
+typedef struct solve_batch {
+  int c;
+  double *A;   /* packed lower (column a holds rows b >= a), p x SB_L */
+  double *b, *s, *x, *z, *cs; /* c x SB_L each */
+} solve_batch_t;
+
+static int solve_batch_init(solve_batch_t *w, int c)
+{
+  size_t p = btf_wlra__p(c);
+  w->c = c;
+  w->A = btf_alloc(sizeof(double) * SB_L * (p + 5 * (size_t)c));
+  if (!w->A)
+    return BTF_ENOMEM;
+  w->b = w->A + p * SB_L;
+  w->s = w->b + (size_t)c * SB_L;
+  w->x = w->s + (size_t)c * SB_L;
+  w->z = w->x + (size_t)c * SB_L;
+  w->cs = w->z + (size_t)c * SB_L;
+  return 0;
+}
+
+/* x <- (L L^T)^{-1} x for every lane; L packed lower. Same operation
+ * order as chol_solve. */
+static void chol_solve_batch(const double *L, int c, double *x)
+{
+  size_t col = 0; /* offset of column j in packed storage */
+  for (int j = 0; j < c; j++) {
+    const double *Lj = L + col * SB_L; /* Lj[(i - j) * SB_L + l] = L_ij */
+    double *xj = x + (size_t)j * SB_L;
+    for (int l = 0; l < SB_L; l++)
+      xj[l] = xj[l] / Lj[l];
+    for (int i = j + 1; i < c; i++) {
+      const double *li = Lj + (size_t)(i - j) * SB_L;
+      double *xi = x + (size_t)i * SB_L;
+      for (int l = 0; l < SB_L; l++)
+        xi[l] -= li[l] * xj[l];
+    }
+    col += (size_t)(c - j);
+  }
+  for (int j = c - 1; j >= 0; j--) {
+    col -= (size_t)(c - j);
+    const double *Lj = L + col * SB_L;
+    double s0[SB_L] = {0}, s1[SB_L] = {0}, s2[SB_L] = {0}, s3[SB_L] = {0};
+    int i = j + 1;
+    for (; i + 3 < c; i += 4) {
+      const double *l0 = Lj + (size_t)(i - j) * SB_L, *x0 = x + (size_t)i * SB_L;
+      for (int l = 0; l < SB_L; l++) {
+        s0[l] += l0[l] * x0[l];
+        s1[l] += l0[l + SB_L] * x0[l + SB_L];
+        s2[l] += l0[l + 2 * SB_L] * x0[l + 2 * SB_L];
+        s3[l] += l0[l + 3 * SB_L] * x0[l + 3 * SB_L];
+      }
+    }
+    for (; i < c; i++) {
+      const double *l0 = Lj + (size_t)(i - j) * SB_L, *x0 = x + (size_t)i * SB_L;
+      for (int l = 0; l < SB_L; l++)
+        s0[l] += l0[l] * x0[l];
+    }
+    double *xj = x + (size_t)j * SB_L;
+    for (int l = 0; l < SB_L; l++)
+      xj[l] = (xj[l] - ((s0[l] + s1[l]) + (s2[l] + s3[l]))) / Lj[l];
+  }
+}
+
+/* Lower Cholesky of every lane of the packed A, as chol_lower. bad[l] is
+ * set where a pivot is not positive (that lane's factor is then garbage,
+ * its diagonal kept at 1 so that no lane produces NaN). */
+static void chol_lower_batch(double *A, int c, int *bad)
+{
+  size_t colj = 0;
+  for (int j = 0; j < c; j++) {
+    double *Aj = A + colj * SB_L;
+    size_t colk = 0;
+    for (int k = 0; k < j; k++) {
+      /* column k from row j on: Ak[(i - j) * SB_L + l] = A_ik */
+      const double *Ak = A + (colk + (size_t)(j - k)) * SB_L;
+      double ljk[SB_L];
+      for (int l = 0; l < SB_L; l++)
+        ljk[l] = Ak[l];
+      for (int i = 0; i < c - j; i++)
+        for (int l = 0; l < SB_L; l++)
+          Aj[(size_t)i * SB_L + l] -= Ak[(size_t)i * SB_L + l] * ljk[l];
+      colk += (size_t)(c - k);
+    }
+    double inv[SB_L];
+    for (int l = 0; l < SB_L; l++) {
+      double d = Aj[l];
+      int ok = d > 0;
+      bad[l] |= !ok;
+      d = ok ? sqrt(d) : 1.0;
+      Aj[l] = d;
+      inv[l] = 1.0 / d;
+    }
+    for (int i = 1; i < c - j; i++)
+      for (int l = 0; l < SB_L; l++)
+        Aj[(size_t)i * SB_L + l] *= inv[l];
+    colj += (size_t)(c - j);
+  }
+}
+
+/* spd_solve (ridge 0) on nsys systems: packed float Grams G (row l at
+ * G + l * ldg, p entries) and right-hand sides R (ldr), solutions to v
+ * (nsys x c). ok[l] = 1 if system l is trusted at tau (v written), 0 if it
+ * must be rebuilt in float64 (v row undefined). Bitwise the numbers of
+ * spd_solve. */
+static void spd_solve_batch(solve_batch_t *w, const float *G, size_t ldg, const float *R,
+                            size_t ldr, int nsys, double *v, unsigned char *ok,
+                            double tau, btf_wlra__stats_t *st)
+{
+  const int c = w->c;
+  const size_t p = btf_wlra__p(c);
+  double *A = w->A, *b = w->b, *s = w->s, *x = w->x, *z = w->z, *cs = w->cs;
+  for (int l0 = 0; l0 < nsys; l0 += SB_L) {
+    const int nl = nsys - l0 < SB_L ? nsys - l0 : SB_L;
+    /* Load (lanes past nsys: identity systems, ignored). */
+    for (int l = 0; l < SB_L; l++) {
+      if (l < nl) {
+        const float *g = G + (size_t)(l0 + l) * ldg, *r = R + (size_t)(l0 + l) * ldr;
+        for (size_t k = 0; k < p; k++)
+          A[k * SB_L + l] = g[k];
+        for (int a = 0; a < c; a++)
+          b[(size_t)a * SB_L + l] = r[a];
+      } else {
+        size_t k = 0;
+        for (int a = 0; a < c; a++)
+          for (int i = a; i < c; i++)
+            A[k++ * SB_L + l] = i == a;
+        for (int a = 0; a < c; a++)
+          b[(size_t)a * SB_L + l] = 0;
+      }
+    }
+    /* Diagonal: non-finite -> not trusted; all <= 0 -> v = 0. */
+    int fin[SB_L], zero[SB_L], bad[SB_L];
+    double maxd[SB_L];
+    for (int l = 0; l < SB_L; l++) {
+      fin[l] = 1;
+      maxd[l] = 0;
+      bad[l] = 0;
+    }
+    {
+      size_t k = 0;
+      for (int a = 0; a < c; k += (size_t)(c - a), a++)
+        for (int l = 0; l < SB_L; l++) {
+          double d = A[k * SB_L + l];
+          fin[l] &= isfinite(d) != 0;
+          maxd[l] = d > maxd[l] ? d : maxd[l];
+          s[(size_t)a * SB_L + l] = d > 0 ? 1.0 / sqrt(d) : 0.0;
+        }
+    }
+    for (int l = 0; l < nl; l++)
+      st->n_solve += fin[l];
+    for (int l = 0; l < SB_L; l++)
+      zero[l] = !(maxd[l] > 0);
+    /* Jacobi scaling; a coefficient with s = 0 is decoupled (v_a = 0). */
+    {
+      size_t k = 0;
+      for (int a = 0; a < c; a++) {
+        const double *sa = s + (size_t)a * SB_L;
+        for (int i = a; i < c; i++, k++) {
+          const double *si = s + (size_t)i * SB_L;
+          double *Ak = A + k * SB_L;
+          for (int l = 0; l < SB_L; l++) {
+            double y = Ak[l] * (si[l] * sa[l]);
+            int dec = si[l] == 0 || sa[l] == 0;
+            Ak[l] = dec ? (i == a ? 1.0 : 0.0) : y;
+          }
+        }
+        for (int l = 0; l < SB_L; l++)
+          b[(size_t)a * SB_L + l] *= sa[l];
+      }
+    }
+    /* 1-norm of the symmetric matrix, in spd_solve's summation order. */
+    for (size_t k = 0; k < (size_t)c * SB_L; k++)
+      cs[k] = 0;
+    {
+      size_t k = 0;
+      for (int j = 0; j < c; j++)
+        for (int i = j; i < c; i++, k++)
+          for (int l = 0; l < SB_L; l++) {
+            double y = fabs(A[k * SB_L + l]);
+            cs[(size_t)j * SB_L + l] += y;
+            if (i != j) cs[(size_t)i * SB_L + l] += y;
+          }
+    }
+    double anorm[SB_L];
+    for (int l = 0; l < SB_L; l++) {
+      anorm[l] = 0;
+      for (int j = 0; j < c; j++)
+        if (cs[(size_t)j * SB_L + l] > anorm[l]) anorm[l] = cs[(size_t)j * SB_L + l];
+    }
+    chol_lower_batch(A, c, bad);
+    /* Hager's estimate as chol_rcond: solve with ones/c, then with sign(x),
+     * then with e_jmax; est = the larger of the two norms. (chol_rcond's
+     * second sign solve cannot change its result and is not done.) */
+    double est[SB_L];
+    for (size_t k = 0; k < (size_t)c * SB_L; k++)
+      x[k] = 1.0 / c;
+    chol_solve_batch(A, c, x);
+    for (int l = 0; l < SB_L; l++)
+      est[l] = 0;
+    for (int i = 0; i < c; i++)
+      for (int l = 0; l < SB_L; l++)
+        est[l] += fabs(x[(size_t)i * SB_L + l]);
+    for (size_t k = 0; k < (size_t)c * SB_L; k++)
+      z[k] = x[k] >= 0 ? 1.0 : -1.0;
+    chol_solve_batch(A, c, z);
+    int jmax[SB_L];
+    for (int l = 0; l < SB_L; l++)
+      jmax[l] = 0;
+    for (int i = 1; i < c; i++)
+      for (int l = 0; l < SB_L; l++)
+        if (fabs(z[(size_t)i * SB_L + l]) > fabs(z[(size_t)jmax[l] * SB_L + l])) jmax[l] = i;
+    for (int i = 0; i < c; i++)
+      for (int l = 0; l < SB_L; l++)
+        x[(size_t)i * SB_L + l] = i == jmax[l] ? 1.0 : 0.0;
+    chol_solve_batch(A, c, x);
+    double nrm[SB_L];
+    for (int l = 0; l < SB_L; l++)
+      nrm[l] = 0;
+    for (int i = 0; i < c; i++)
+      for (int l = 0; l < SB_L; l++)
+        nrm[l] += fabs(x[(size_t)i * SB_L + l]);
+    chol_solve_batch(A, c, b);
+    for (int l = 0; l < nl; l++) {
+      double e = nrm[l] <= est[l] ? est[l] : nrm[l];
+      double rc = e > 0 && anorm[l] > 0 ? 1.0 / (anorm[l] * e) : 0.0;
+      double *vl = v + (size_t)(l0 + l) * c;
+      if (!fin[l]) {
+        ok[l0 + l] = 0;
+      } else if (zero[l]) {
+        ok[l0 + l] = 1;
+        for (int a = 0; a < c; a++)
+          vl[a] = 0;
+      } else if (bad[l] || !(rc >= tau)) {
+        ok[l0 + l] = 0;
+      } else {
+        ok[l0 + l] = 1;
+        for (int a = 0; a < c; a++)
+          vl[a] = s[(size_t)a * SB_L + l] * b[(size_t)a * SB_L + l];
+      }
+    }
+  }
+}
+
+static void unpack_f64(solve_ws_t *w, const double *gp, const double *rf)
 {
   const int c = w->c;
   size_t k = 0;
@@ -440,6 +702,90 @@ static void gram64(solve_ws_t *w, const double *Z, const double *y, int K)
   cblas_dgemv(CblasColMajor, CblasNoTrans, c, K, 1.0, Z, c, y, 1, 0.0, w->b, 1);
 }
 
+/* Khatri-Rao rows in float64 (for the rebuilds). */
+static void build_kr64(const double *F, int nr, int c, double *kr)
+{
+  size_t p = btf_wlra__p(c);
+  for (int r = 0; r < nr; r++) {
+    const double *f = F + (size_t)r * c;
+    double *o = kr + (size_t)r * p;
+    for (int a = 0; a < c; a++) {
+      double fa = f[a];
+      for (int b = a; b < c; b++)
+        *o++ = fa * f[b];
+    }
+  }
+}
+
+/* The float64 rebuild of the V-step's untrusted columns J[0..nj), batched:
+ * G64 (k x p) = Q64^T KR64(U) and R64 (k x c) = (Q64 o D^)^T U, one DGEMM
+ * pair per row block for up to kmax columns at once, instead of forming
+ * diag(w_j) U and its dsyrk column by column (the same sums in float64;
+ * measured in the header). Then each system is solved with the ridge. */
+static int vstep_rebuild64(const btf_wlra__prob_t *P, int c, const double *U,
+                           const int *J, int nj, double *V, solve_ws_t *sw,
+                           btf_wlra__stats_t *st)
+{
+  const int m = P->m, n = P->n;
+  const size_t p = btf_wlra__p(c);
+  /* Blocks of at most 2^22 doubles (32 MB) each: 1024 rows x 256 columns
+   * at c = 32, 127 x 127 at c = 256. */
+  size_t lim = ((size_t)1 << 22) / p;
+  int kmax = lim > 256 ? 256 : lim < 1 ? 1 : (int)lim;
+  int rmax = lim > 1024 ? 1024 : lim < 16 ? 16 : (int)lim;
+  if (kmax > nj) kmax = nj;
+  if (rmax > m) rmax = m;
+  double *G = btf_alloc(sizeof(double) * (size_t)kmax * p);
+  double *R = btf_alloc(sizeof(double) * (size_t)kmax * c);
+  double *KR = btf_alloc(sizeof(double) * (size_t)rmax * p);
+  double *Q = btf_alloc(sizeof(double) * (size_t)rmax * kmax * 2);
+  double *v = malloc(sizeof(double) * c);
+  int rc = 0;
+  if (!G || !R || !KR || !Q || !v) {
+    rc = BTF_ENOMEM;
+    goto out;
+  }
+  double *QD = Q + (size_t)rmax * kmax;
+  for (int t0 = 0; t0 < nj; t0 += kmax) {
+    const int k = nj - t0 < kmax ? nj - t0 : kmax;
+    const int *Jt = J + t0;
+    memset(G, 0, sizeof(double) * (size_t)k * p);
+    memset(R, 0, sizeof(double) * (size_t)k * c);
+    for (int ib = 0; ib < m; ib += rmax) {
+      const int nr = m - ib < rmax ? m - ib : rmax;
+      build_kr64(U + (size_t)ib * c, nr, c, KR);
+      for (int r = 0; r < nr; r++) {
+        const float *d = P->D + (size_t)(ib + r) * P->ldd;
+        double *q = Q + (size_t)r * k, *qd = QD + (size_t)r * k;
+        for (int t = 0; t < k; t++) {
+          double w, dh;
+          entry_wd(P, d[Jt[t]], &w, &dh);
+          q[t] = w * w;
+          qd[t] = w * w * dh;
+        }
+      }
+      cblas_dgemm(CblasRowMajor, CblasTrans, CblasNoTrans, k, (int)p, nr, 1.0, Q, k, KR,
+                  (int)p, 1.0, G, (int)p);
+      cblas_dgemm(CblasRowMajor, CblasTrans, CblasNoTrans, k, c, nr, 1.0, QD, k,
+                  U + (size_t)ib * c, c, 1.0, R, c);
+    }
+    for (int t = 0; t < k; t++) {
+      unpack_f64(sw, G + (size_t)t * p, R + (size_t)t * c);
+      st->n_refine64++;
+      spd_solve(sw, v, BTF_WLRA__TAU64, 1, st);
+      for (int a = 0; a < c; a++)
+        V[(size_t)a * n + Jt[t]] = v[a];
+    }
+  }
+out:
+  btf_free(G);
+  btf_free(R);
+  btf_free(KR);
+  btf_free(Q);
+  free(v);
+  return rc;
+}
+
 /* ---- V-step -------------------------------------------------------------- */
 int btf_wlra__vstep(const btf_wlra__prob_t *P, int c, const double *U, double *V,
                     int j0, int j1, btf_wlra__stats_t *st)
@@ -456,8 +802,12 @@ int btf_wlra__vstep(const btf_wlra__prob_t *P, int c, const double *U, double *V
   float *G = btf_alloc(sizeof(float) * (size_t)nbmax * p);
   float *R = btf_alloc(sizeof(float) * (size_t)nbmax * c);
   float *Q = btf_alloc(sizeof(float) * (size_t)mbmax * nbmax * 2);
-  double *Z = NULL, *y = NULL, *v = malloc(sizeof(double) * c);
-  if (!Uf || !KR || !G || !R || !Q || !v || solve_ws_init(&sw, c)) {
+  double *vb = malloc(sizeof(double) * (size_t)nbmax * c);
+  unsigned char *okb = malloc((size_t)nbmax);
+  int *fail = malloc(sizeof(int) * (size_t)(j1 - j0 > 0 ? j1 - j0 : 1)), nfail = 0;
+  solve_batch_t sb = {0};
+  if (!Uf || !KR || !G || !R || !Q || !vb || !okb || !fail || solve_ws_init(&sw, c) ||
+      solve_batch_init(&sb, c)) {
     rc = BTF_ENOMEM;
     goto out;
   }
@@ -484,43 +834,28 @@ int btf_wlra__vstep(const btf_wlra__prob_t *P, int c, const double *U, double *V
                   Uf + (size_t)ib * c, c, 1.f, R, c);
       st->flops += 2.0 * nc * nr * (double)(p + c);
     }
+    spd_solve_batch(&sb, G, p, R, (size_t)c, nc, vb, okb, BTF_WLRA__TAU32, st);
     for (int jj = 0; jj < nc; jj++) {
-      int j = jb + jj;
-      unpack_f32(&sw, G + (size_t)jj * p, R + (size_t)jj * c);
-      if (spd_solve(&sw, v, BTF_WLRA__TAU32, 0, st)) {
-        /* Ill-conditioned in float32: rebuild this column in float64. */
-        if (!Z) {
-          Z = malloc(sizeof(double) * (size_t)m * c);
-          y = malloc(sizeof(double) * (size_t)m);
-          if (!Z || !y) {
-            rc = BTF_ENOMEM;
-            goto out;
-          }
-        }
-        for (int i = 0; i < m; i++) {
-          double w, dh;
-          entry_wd(P, P->D[(size_t)i * P->ldd + j], &w, &dh);
-          for (int a = 0; a < c; a++)
-            Z[(size_t)i * c + a] = w * U[(size_t)i * c + a];
-          y[i] = w * dh;
-        }
-        gram64(&sw, Z, y, m);
-        st->n_refine64++;
-        spd_solve(&sw, v, BTF_WLRA__TAU64, 1, st);
+      if (okb[jj]) {
+        for (int a = 0; a < c; a++)
+          V[(size_t)a * n + jb + jj] = vb[(size_t)jj * c + a];
+      } else { /* ill-conditioned in float32: rebuilt in float64 below */
+        fail[nfail++] = jb + jj;
       }
-      for (int a = 0; a < c; a++)
-        V[(size_t)a * n + j] = v[a];
     }
   }
+  if (nfail)
+    rc = vstep_rebuild64(P, c, U, fail, nfail, V, &sw, st);
 out:
   btf_free(Uf);
   btf_free(KR);
   btf_free(G);
   btf_free(R);
   btf_free(Q);
-  free(Z);
-  free(y);
-  free(v);
+  free(vb);
+  free(okb);
+  free(fail);
+  btf_free(sb.A);
   solve_ws_free(&sw);
   return rc;
 }
@@ -558,15 +893,21 @@ int btf_wlra__ustep_solve(const btf_wlra__prob_t *P, int c, const double *V,
   const int n = P->n;
   const size_t p = btf_wlra__p(c);
   solve_ws_t sw = {0};
+  solve_batch_t sb = {0};
   double *Z = NULL, *y = NULL, *v = malloc(sizeof(double) * c);
+  unsigned char *ok = malloc((size_t)(i1 - i0));
   int rc = 0;
-  if (!v || solve_ws_init(&sw, c)) {
+  if (!v || !ok || solve_ws_init(&sw, c) || solve_batch_init(&sb, c)) {
     free(v);
+    free(ok);
+    solve_ws_free(&sw);
+    btf_free(sb.A);
     return BTF_ENOMEM;
   }
+  spd_solve_batch(&sb, Gf, p, Rf, (size_t)c, i1 - i0, U + (size_t)i0 * c, ok,
+                  BTF_WLRA__TAU32, st);
   for (int i = i0; i < i1; i++) {
-    unpack_f32(&sw, Gf + (size_t)(i - i0) * p, Rf + (size_t)(i - i0) * c);
-    if (spd_solve(&sw, v, BTF_WLRA__TAU32, 0, st)) {
+    if (!ok[i - i0]) {
       /* float64 rebuild; under MPI this row's sums are a further reduction. */
       if (!Z) {
         Z = malloc(sizeof(double) * (size_t)n * c);
@@ -587,12 +928,14 @@ int btf_wlra__ustep_solve(const btf_wlra__prob_t *P, int c, const double *V,
       gram64(&sw, Z, y, n);
       st->n_refine64++;
       spd_solve(&sw, v, BTF_WLRA__TAU64, 1, st);
+      memcpy(U + (size_t)i * c, v, sizeof(double) * c);
     }
-    memcpy(U + (size_t)i * c, v, sizeof(double) * c);
   }
   free(Z);
   free(y);
   free(v);
+  free(ok);
+  btf_free(sb.A);
   solve_ws_free(&sw);
   return rc;
 }

@@ -8,13 +8,51 @@
  *   - V rows are orthogonal with norms sigma;
  *   - projecting B = U C recovers C;
  *   - a weighted LS column equals a long-double normal-equation solve
- *     (Gaussian elimination with partial pivoting) on a tiny case.
+ *     (Gaussian elimination with partial pivoting) on a tiny case;
+ *   - the same on 37 columns (four full batches of 8 systems and a partial
+ *     one) over a basis with a nearly collinear pair (Gram condition
+ *     ~1e9): only the float64 rebuild can meet 1e-5 there (a float32 Gram
+ *     is off by ~1e-7 x 1e9), so a wrong rebuild, a wrong trust decision
+ *     or a lane mix-up in the batched solves fails it.
  */
 #include "check.h"
 #include "solver/solver.h"
 #include "wlra-data.h"
 
 #include <string.h>
+
+/* min_v sum_i w_i^2 (U_i v - b_i)^2 with w = 1/max(b, eps), in long
+ * double by normal equations and Gaussian elimination with partial
+ * pivoting (d <= 8). */
+static void ld_wls(const float *U, int m, int d, const float *B, int n, int j, double eps,
+                   long double *x)
+{
+  long double A[8][9] = {{0}};
+  for (int i = 0; i < m; i++) {
+    long double b = B[i * n + j], w = 1.0L / (b > eps ? b : eps), q = w * w;
+    for (int a = 0; a < d; a++) {
+      for (int c2 = 0; c2 < d; c2++) A[a][c2] += q * U[i * d + a] * U[i * d + c2];
+      A[a][d] += q * U[i * d + a] * b;
+    }
+  }
+  for (int col = 0; col < d; col++) {
+    int piv = col;
+    for (int r = col + 1; r < d; r++)
+      if (fabsl(A[r][col]) > fabsl(A[piv][col])) piv = r;
+    for (int k = 0; k <= d; k++) {
+      long double t = A[col][k]; A[col][k] = A[piv][k]; A[piv][k] = t;
+    }
+    for (int r = col + 1; r < d; r++) {
+      long double f = A[r][col] / A[col][col];
+      for (int k = col; k <= d; k++) A[r][k] -= f * A[col][k];
+    }
+  }
+  for (int r = d - 1; r >= 0; r--) {
+    long double s = A[r][d];
+    for (int k = r + 1; k < d; k++) s -= A[r][k] * x[k];
+    x[r] = s / A[r][r];
+  }
+}
 
 /* Parses "iter,time_s,objective" rows; returns the count. */
 static int read_trace(FILE *f, double *obj, int max)
@@ -191,6 +229,44 @@ int main(void)
       for (int a = 0; a < d; a++)
         CHECK_NEAR(V[a * n + j], (double)x[a], 1e-4);
     }
+  }
+  /* Ill-conditioned weighted LS on 37 columns: the float64 rebuild. */
+  {
+    enum { M = 200, N = 37, Dd = 6 };
+    float *U = malloc(sizeof(float) * M * Dd), *B = malloc(sizeof(float) * M * N);
+    float *V = malloc(sizeof(float) * Dd * N);
+    for (int i = 0; i < M; i++) {
+      for (int a = 0; a < Dd - 1; a++) U[i * Dd + a] = (float)td_u01();
+      /* column 5 = column 4 + 1e-4 noise: cond(U) ~ 1e4-1e5 */
+      U[i * Dd + 5] = (float)(U[i * Dd + 4] + 1e-4 * (td_u01() - 0.5));
+    }
+    for (int i = 0; i < M; i++) {
+      double row = pow(10, 2 * (td_u01() - 0.5));
+      for (int j = 0; j < N; j++) {
+        double s = 0;
+        for (int a = 0; a < Dd; a++) s += U[i * Dd + a] * (0.5 + td_u01());
+        B[i * N + j] = (float)(row * s * (1 + 0.05 * td_normal()));
+      }
+    }
+    double eps = 1e-2;
+    CHECK(btf_project_weighted(U, M, Dd, B, N, eps, V, &err) == 0);
+    double emax = 0;
+    for (int j = 0; j < N; j++) {
+      long double x[8];
+      ld_wls(U, M, Dd, B, N, j, eps, x);
+      double num = 0, den = 0;
+      for (int a = 0; a < Dd; a++) {
+        double e = V[a * N + j] - (double)x[a];
+        num += e * e;
+        den += (double)(x[a] * x[a]);
+      }
+      if (sqrt(num / den) > emax) emax = sqrt(num / den);
+    }
+    CHECK_MSG(emax < 1e-5, "ill-conditioned projection: coefficient error %g", emax);
+    fprintf(stderr, "ill-conditioned projection: max coefficient error %.3g\n", emax);
+    free(U);
+    free(B);
+    free(V);
   }
   return check_result("wlra-properties");
 }
