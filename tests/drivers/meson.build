@@ -1,6 +1,7 @@
 # tests for drivers/: the composer, the sim backends and the fault shim
-foreach t : ['rig', 'rig-fault']
-  test('drivers-' + t, executable('test-' + t, 'test-' + t + '.c',
-         include_directories : test_inc, dependencies : [drivers_dep]),
-       suite : ['unit', 'drivers'], timeout : 60)
-endforeach
+test('drivers-rig', executable('test-rig', 'test-rig.c',
+       include_directories : test_inc, dependencies : [drivers_dep]),
+     suite : ['unit', 'drivers'], timeout : 60)
+test('drivers-rig-fault', executable('test-rig-fault', 'test-rig-fault.c',
+       include_directories : test_inc, dependencies : [drivers_dep]),
+     suite : ['unit', 'drivers', 'fault'], timeout : 60)
