@@ -1,7 +1,8 @@
 #!/usr/bin/env bash
 # cli.sh BTF — the `btf` command line end to end on the tiny preset:
-# synth -> info -> train (fast and reference, and log-SVD) -> project, plus
-# the usage errors. Checks numbers against what they must be, not against
+# synth -> info -> train (fast and reference, and log-SVD) -> project, the
+# capture pipeline plan -> simulate -> reconstruct -> render, plus the usage
+# and bad-input errors. Checks numbers against what they must be, not against
 # an earlier run: a material projected onto a basis it was trained in fits at
 # least as well as the held-out one, and the exit codes are 0/1/2 as documented.
 set -u
@@ -43,6 +44,74 @@ check "reference train" '[ $? -eq 0 ] && [ -f "$T/ref.exr" ]'
 check "logsvd train" '[ $? -eq 0 ]'
 "$BTF" project --basis "$T/log.exr" --btf "$T/db/leather-03.btf.d" >"$T/plog.txt"
 check "logsvd project" 'grep -q "log-RMSE" "$T/plog.txt"'
+
+# The capture pipeline on the held-out leather-03: 12 samples x 3 cameras =
+# 36 rows for d = 18.
+"$BTF" plan --basis "$T/basis.exr" --ns 12 --prior "$T/db/leather-00.btf.d" --out "$T/sched.json" >"$T/plan.txt" 2>"$T/plan.err"
+check "plan exits 0" '[ $? -eq 0 ] && [ -f "$T/sched.json" ]'
+check "plan prints kappa and time" 'grep -q "kappa = " "$T/plan.txt" && grep -q "predicted rig time" "$T/plan.txt"'
+nsteps=$(grep -c '"rotation"' "$T/sched.json")
+check "schedule has 12 steps ($nsteps)" '[ "$nsteps" -eq 12 ]'
+# Rig time lower bound by hand: homing 30 s, and per step at least an LED
+# switch and settle (1.55 s) and one frame (0.09 s + exposure).
+tpred=$(sed -n 's/.*"predicted_time_s": \([0-9.e+-]*\).*/\1/p' "$T/sched.json")
+check "predicted time $tpred >= 30 + 12 x 1.64 s" 'awk -v t="$tpred" "BEGIN{exit !(t >= 30 + 12 * 1.64)}"'
+
+"$BTF" simulate --schedule "$T/sched.json" --btf "$T/db/leather-03.btf.d" --noise-free --out "$T/frames" >"$T/sim.txt" 2>"$T/sim.err"
+check "simulate exits 0" '[ $? -eq 0 ]'
+check "one frame per step" '[ $(ls "$T"/frames/s*.exr | wc -l) -eq "$nsteps" ] && [ -f "$T/frames/s00011.exr" ]'
+check "no temporary frame left" '! ls "$T"/frames/*.tmp >/dev/null 2>&1'
+tsim=$(sed -n 's/.* rig time \([0-9.]*\) s .*/\1/p' "$T/sim.txt")
+check "simulated rig time ($tsim) is the schedule's ($tpred)" 'awk -v a="$tsim" -v b="$tpred" "BEGIN{exit !(a - b < 0.06 && b - a < 0.06)}"'
+
+"$BTF" project --json --basis "$T/basis.exr" --btf "$T/db/leather-03.btf.d" >"$T/p3b.json"
+"$BTF" reconstruct --json --basis "$T/basis.exr" --schedule "$T/sched.json" --frames "$T/frames" --truth "$T/db/leather-03.btf.d" --out "$T/result.exr" >"$T/rec.json" 2>"$T/rec.err"
+check "reconstruct exits 0" '[ $? -eq 0 ] && [ -f "$T/result.exr" ]'
+check "reconstruct used every frame" 'grep -q "\"frames\":12,\"steps\":12,\"missing\":0" "$T/rec.json"'
+"$BTF" info "$T/result.exr" >"$T/rinfo.txt"
+check "result has coefficients" 'grep -q "d = 18" "$T/rinfo.txt" && ! grep -q "basis only" "$T/rinfo.txt"'
+# The weighted projection minimises the mean relative error over the basis's
+# span, so no reconstruction in that span can beat it: a lower bound that
+# must hold. Upper: noise-free, 36 rows for 18 unknowns, the error may grow
+# by the sampled system's conditioning; 3x the projection and below 0.2 is
+# well above what was measured (0.083 against 0.048).
+ep=$(sed 's/.*"mean_rel":\([^,]*\).*/\1/' "$T/p3b.json")
+er=$(sed 's/.*"mean_rel":\([^,]*\).*/\1/' "$T/rec.json")
+check "reconstruction error $er >= projection $ep" 'awk -v r="$er" -v p="$ep" "BEGIN{exit !(p > 0 && r >= p * 0.999)}"'
+check "reconstruction error $er <= 3 x projection $ep and < 0.2" 'awk -v r="$er" -v p="$ep" "BEGIN{exit !(r <= 3 * p && r < 0.2)}"'
+
+# Noisy frames are other frames (seeded), and still reconstruct.
+"$BTF" simulate --schedule "$T/sched.json" --btf "$T/db/leather-03.btf.d" --noise-seed 3 --out "$T/nframes" >/dev/null 2>&1
+check "noisy frames differ from noise-free ones" '! cmp -s "$T/frames/s00004.exr" "$T/nframes/s00004.exr"'
+"$BTF" simulate --schedule "$T/sched.json" --btf "$T/db/leather-03.btf.d" --noise-seed 3 --out "$T/nframes2" >/dev/null 2>&1
+check "same seed, same frames" 'cmp -s "$T/nframes/s00004.exr" "$T/nframes2/s00004.exr"'
+
+# A missing frame is tolerated and reported.
+mkdir "$T/part" && cp "$T"/frames/s*.exr "$T/part/" && rm "$T/part/s00005.exr"
+"$BTF" reconstruct --json --basis "$T/basis.exr" --schedule "$T/sched.json" --frames "$T/part" --out "$T/part.exr" >"$T/part.json" 2>"$T/part.err"
+check "missing frame tolerated" '[ $? -eq 0 ] && grep -q "\"frames\":11,\"steps\":12,\"missing\":1" "$T/part.json" && grep -q "missing (steps 5)" "$T/part.err"'
+
+# Pictures: PNG of the result and of the truth, 8 x 8 texels scaled by 4.
+"$BTF" render "$T/result.exr" --light 3 --view 1 --rot 2 --scale 4 --exposure 10 --out "$T/r.png" >/dev/null
+check "render result" '[ $? -eq 0 ] && [ -f "$T/r.png" ]'
+"$BTF" render "$T/db/leather-03.btf.d" --light 3 --view 1 --rot 2 --scale 4 --exposure 10 --out "$T/t.png" >/dev/null
+check "render truth" '[ $? -eq 0 ] && [ -f "$T/t.png" ]'
+# PNG signature, then IHDR width and height (big-endian at bytes 16 and 20).
+check "PNG is 32 x 32" '[ "$(od -An -tx1 -j0 -N8 "$T/r.png" | tr -d " \n")" = "89504e470d0a1a0a" ] && [ "$(od -An -tx1 -j16 -N8 "$T/r.png" | tr -d " \n")" = "0000002000000020" ]'
+"$BTF" render "$T/result.exr" --light 24 --view 0 --out "$T/bad.png" 2>"$T/e10"; check "render of a light outside the rig" '[ $? -eq 1 ] && grep -q "light 24" "$T/e10" && [ ! -e "$T/bad.png" ]'
+
+# Bad input: each a clear error, exit 1, no result.
+"$BTF" reconstruct --basis "$T/basis.exr" --schedule "$T/sched.json" --frames "$T/nonesuch" --out "$T/x.exr" 2>"$T/e7"; check "missing frames dir" '[ $? -eq 1 ] && grep -q "nonesuch" "$T/e7"'
+mkdir "$T/bad" && cp "$T"/frames/s*.exr "$T/bad/"
+sz=$(wc -c <"$T/bad/s00002.exr")
+printf '\x5a' | dd of="$T/bad/s00002.exr" bs=1 seek=$((sz - 3)) conv=notrunc 2>/dev/null
+"$BTF" reconstruct --basis "$T/basis.exr" --schedule "$T/sched.json" --frames "$T/bad" --out "$T/x.exr" 2>"$T/e8"; check "corrupt frame refused" '[ $? -eq 1 ] && grep -q "s00002.exr" "$T/e8"'
+"$BTF" reconstruct --basis "$T/ref.exr" --schedule "$T/sched.json" --frames "$T/frames" --out "$T/x.exr" 2>"$T/e9"; check "schedule of another basis refused" '[ $? -eq 1 ] && grep -q "planned for basis" "$T/e9"'
+"$BTF" plan --basis "$T/basis.exr" --ns 10 --out "$T/sched2.json" >/dev/null 2>&1
+"$BTF" reconstruct --basis "$T/basis.exr" --schedule "$T/sched2.json" --frames "$T/frames" --out "$T/x.exr" 2>"$T/e11"; check "frames of another schedule refused" '[ $? -eq 1 ] && grep -q "another schedule" "$T/e11"'
+"$BTF" plan --basis "$T/basis.exr" --ns 1000 --out "$T/x.json" 2>"$T/e12"; check "plan of more samples than candidates" '[ $? -eq 1 ] && grep -q "candidate" "$T/e12" && [ ! -e "$T/x.json" ]'
+"$BTF" plan --basis "$T/basis.exr" --ns 5 --code klimit:0 --out "$T/x.json" 2>"$T/e13"; check "bad code" '[ $? -eq 1 ] && grep -q "klimit:0" "$T/e13"'
+"$BTF" simulate --schedule "$T/sched.json" --btf "$T/db/leather-03.btf.d" --out "$T/x" --noise-free --noise-seed 2 2>/dev/null; check "noise-free and a seed" '[ $? -eq 2 ]'
 
 # Usage errors exit 2, run-time errors 1, each with a message.
 "$BTF" train --db "$T/db" 2>"$T/e1"; check "missing --out is a usage error" '[ $? -eq 2 ] && [ -s "$T/e1" ]'
