@@ -251,7 +251,8 @@ static json_t *parse_body(btfd_http_t *h, struct MHD_Connection *c, req_t *r, in
   const char *ct = MHD_lookup_connection_value(c, MHD_HEADER_KIND, "Content-Type");
   if (ct && strncmp(ct, "application/json", 16)) {
     *ret = send_error(h, c, 415, "unsupported_media_type",
-                      "Content-Type must be application/json, not '%.100s'", ct);
+                      "Content-Type must be application/json, not '%.100s' (with curl: -H "
+                      "'Content-Type: application/json')", ct);
     return NULL;
   }
   json_error_t je;

@@ -6,9 +6,10 @@
  *
  * Threads: signals (TERM, INT, HUP) are blocked before any thread starts
  * and taken by this thread alone with sigtimedwait, so no handler runs in
- * a library's thread. The same loop sends systemd WATCHDOG=1 (at half the
- * manager's interval) and STATUS= with the running scan's progress once a
- * second. sd_notify is a no-op without NOTIFY_SOCKET, so the same binary
+ * a library's thread. The same loop sends systemd WATCHDOG=1 (at least at
+ * half the manager's interval, once the dispatcher's lock and the store
+ * have answered) and STATUS= with the running scan's progress once a
+ * second. SIGHUP is logged and ignored (settings need a restart). sd_notify is a no-op without NOTIFY_SOCKET, so the same binary
  * runs under systemd and by hand.
  *
  * Stop (SIGTERM/SIGINT): STOPPING=1, the dispatcher interrupts a running
@@ -185,9 +186,12 @@ int main(int argc, char **argv)
       break;
     }
     if (sig == SIGHUP) BTF_INFO("main", "SIGHUP ignored: restart btfd to change settings");
-    if (wd) sd_notify(0, "WATCHDOG=1");
+    /* The ping is sent only after the dispatcher's lock and the store
+     * answered, so a deadlock in either lets the watchdog fire. */
     btfd_queue_snap_t s;
     btfd_queue_snapshot(queue, &s);
+    long counts[7];
+    if (wd && btfd_store_counts(store, counts, NULL, NULL) == 0) sd_notify(0, "WATCHDOG=1");
     char st[256];
     if (s.running)
       snprintf(st, sizeof st, "scan %s %s: step %d/%d, rig time %.0f s, %.0f s left", s.id,

@@ -46,6 +46,17 @@ for round in 1 2 3 4 5 6 7; do
   [ "$(jfield state)" = completed ] && break
 done
 [ "$KILLS" -ge 5 ] || fail "only $KILLS kills before the scan ended"
+# A clean stop (SIGTERM) mid-scan takes the same road: interrupted, resumed.
+api GET "/api/v1/scans/$K"
+if [ "$(jfield state)" = running ]; then
+  N=$(jfield steps_done)
+  stop_btfd
+  start_btfd "$T/btfd.conf"
+  api GET "/api/v1/scans/$K"
+  [ "$(jfield steps_done)" -ge "$N" ] || fail "SIGTERM lost steps: $N -> $(body)"
+  grep -q "interrupted by shutdown; resumes on restart" "$LOG" || fail "no clean interruption"
+  ok "SIGTERM at step $N: interrupted cleanly, resumed on restart"
+fi
 [ "$RUNNING_KILLS" -ge 3 ] || fail "only $RUNNING_KILLS kills hit a running scan"
 wait_state "$K" completed 120
 api GET "/api/v1/scans/$K"
