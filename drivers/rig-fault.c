@@ -18,6 +18,10 @@
  *                    per camera, or stamps that are not what it applied.
  *           slow     stage: the move (or home) runs, then takes 9x its rig
  *                    time again (10x in all, in *rig_s and in wall time).
+ *           overtemp light: apply N is refused with BTF_ESTATE "over-
+ *           interlock        temperature" / "interlock open" (the dome's
+ *                    status bits), and status shows the bit until the next
+ *                    apply that goes through. Nothing is lit by it.
  * Counted ops, 1-based, per role: light apply and off; camera shoot; stage
  * home and move; trigger pulse. Queries (status, position, counters,
  * interlock, n_cam) and stage stop never count and only fail when lost.
@@ -38,9 +42,10 @@
 #include <string.h>
 
 enum { R_LIGHT, R_CAMERA, R_STAGE, R_TRIGGER, N_ROLE };
-enum { K_TIMEOUT = 1, K_LOST, K_DROP, K_CORRUPT, K_SLOW };
+enum { K_TIMEOUT = 1, K_LOST, K_DROP, K_CORRUPT, K_SLOW, K_OVERTEMP, K_INTERLOCK, K_LAST = K_INTERLOCK };
 static const char *const role_names[N_ROLE] = {"light", "camera", "stage", "trigger"};
-static const char *const kind_names[] = {"", "timeout", "lost", "drop", "corrupt", "slow"};
+static const char *const kind_names[] = {"",     "timeout",  "lost",     "drop",
+                                         "corrupt", "slow", "overtemp", "interlock"};
 
 typedef struct fault_item {
   int role, kind;
@@ -74,6 +79,7 @@ static int kind_ok(int role, int kind)
   if (kind == K_TIMEOUT || kind == K_LOST) return 1;
   if (kind == K_DROP || kind == K_CORRUPT) return role == R_CAMERA;
   if (kind == K_SLOW) return role == R_STAGE;
+  if (kind == K_OVERTEMP || kind == K_INTERLOCK) return role == R_LIGHT;
   return 0;
 }
 
@@ -133,7 +139,7 @@ int btf__fault_parse(const char *spec, const btf_kv_t *kv, btf_fault_list_t **ou
         if ((size_t)(dot - tok) == strlen(role_names[r]) &&
             strncmp(tok, role_names[r], (size_t)(dot - tok)) == 0)
           it.role = r;
-      for (int k = 1; k <= K_SLOW; k++)
+      for (int k = 1; k <= K_LAST; k++)
         if ((size_t)(at - dot - 1) == strlen(kind_names[k]) &&
             strncmp(dot + 1, kind_names[k], (size_t)(at - dot - 1)) == 0)
           it.kind = k;
@@ -156,7 +162,8 @@ int btf__fault_parse(const char *spec, const btf_kv_t *kv, btf_fault_list_t **ou
     if (!ok) {
       rc = btf_error_set(err, BTF_EINVAL,
                          "fault: '%s' is not ROLE.KIND@N[:CAM] (roles light, camera, stage, "
-                         "trigger; kinds timeout, lost, camera drop|corrupt, stage slow; N >= 1)",
+                         "trigger; kinds timeout, lost, camera drop|corrupt, stage slow, light "
+                         "overtemp|interlock; N >= 1)",
                          tok);
       goto out;
     }
@@ -197,6 +204,7 @@ typedef struct shim {
   uint64_t *prev_id;           /* n_cam * 16 */
   int *prev_pat, *prev_rot;
   long add_timeouts, add_missing;
+  int over_temp, interlock;    /* light: status bits an injected refusal left */
 } shim_t;
 
 static void shim_free(shim_t *s)
@@ -269,8 +277,20 @@ static int f_light_apply(void *self, const float *drive, int n_led, int pattern_
   const fault_item_t *f;
   int rc = counted(s, &f, rig_s, err);
   if (rc) return rc;
-  return ((const btf_light_ops_t *)s->inner)->apply(s->inner_self, drive, n_led, pattern_id,
-                                                     rig_s, err);
+  if (f && f->kind == K_OVERTEMP) {
+    s->over_temp = 1;
+    return btf_error_set(err, BTF_ESTATE, "over-temperature (fault injected at apply %ld)",
+                         s->count);
+  }
+  if (f && f->kind == K_INTERLOCK) {
+    s->interlock = 1;
+    return btf_error_set(err, BTF_ESTATE, "interlock open (fault injected at apply %ld)",
+                         s->count);
+  }
+  rc = ((const btf_light_ops_t *)s->inner)->apply(s->inner_self, drive, n_led, pattern_id,
+                                                   rig_s, err);
+  if (!rc) s->over_temp = s->interlock = 0;
+  return rc;
 }
 
 static int f_light_off(void *self, btf_error_t *err)
@@ -286,7 +306,10 @@ static int f_light_status(void *self, btf_light_status_t *st, btf_error_t *err)
 {
   shim_t *s = self;
   if (s->lost) return lost_err(s, err);
-  return ((const btf_light_ops_t *)s->inner)->status(s->inner_self, st, err);
+  int rc = ((const btf_light_ops_t *)s->inner)->status(s->inner_self, st, err);
+  if (!rc && s->over_temp) st->over_temp = 1, st->ready = 0;
+  if (!rc && s->interlock) st->interlock_open = 1, st->ready = 0;
+  return rc;
 }
 
 static void f_light_close(void *self)

@@ -168,7 +168,9 @@ typedef struct btf_rigdev btf_rigdev_t;
  * the camera; corrupt -> the shot succeeds but that camera's frame ids and
  * stamps repeat the previous shot's (ids 0 / stamps -1 before any), so an
  * executor must check that frame ids increase per camera and that stamps
- * are what it applied; slow -> a stage move taking 10x its time.
+ * are what it applied; slow -> a stage move taking 10x its time;
+ * light.overtemp / light.interlock -> that apply is BTF_ESTATE with the
+ * reason, and light status shows the bit until an apply goes through.
  * cfg and its kv are read during the call only. The sim's keys are listed
  * at the top of rig-sim.c. */
 int btf_rigdev_open(const btf_rigdev_cfg_t *cfg, btf_rigdev_t **out, btf_error_t *err);

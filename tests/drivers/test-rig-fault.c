@@ -203,12 +203,43 @@ static void test_slow_and_light(void)
   close_ops(&o);
 }
 
+static void test_light_state(void)
+{
+  ops_t o;
+  CHECK(open_fault("light.overtemp@2,light.interlock@4", &o, NULL) == 0);
+  if (!o.r) return;
+  btf_error_t err = {0};
+  double t;
+  float drive[256] = {0};
+  drive[2] = 1;
+  btf_light_status_t st;
+  for (int n = 1; n <= 5; n++) {
+    memset(&err, 0, sizeof err);
+    int rc = o.L->apply(o.ls, drive, rig.n_led, n, &t, &err);
+    CHECK(o.L->status(o.ls, &st, &err) == 0);
+    CHECK(shoot(&o, &t, &err) == 0);
+    if (n == 2) {
+      CHECK(rc == BTF_ESTATE && st.over_temp == 1 && !st.interlock_open && !st.ready);
+      CHECK(o.shot.stamp_pattern[0] == 1); /* still the pattern lit before */
+    } else if (n == 4) {
+      CHECK(rc == BTF_ESTATE && st.interlock_open == 1 && !st.over_temp && !st.ready);
+      CHECK(o.shot.stamp_pattern[0] == 3);
+    } else {
+      CHECK_MSG(rc == 0 && st.ready && !st.over_temp && !st.interlock_open, "apply %d", n);
+      CHECK(o.shot.stamp_pattern[0] == n);
+    }
+  }
+  btf_rigdev_health_update(o.r, NULL);
+  close_ops(&o);
+}
+
 static void test_bad_specs(void)
 {
   const char *bad[] = {"camera.slow@1",   "camera.drop@0",    "foo.timeout@1",
                        "camera.timeout@1,camera.lost@1",      "stage.drop@2",
                        "camera.drop@2:99", "camera.timeout@x", "camera.timeout",
-                       "light.lost@3:1",  ",",                "camera.corrupt@2:-1"};
+                       "light.lost@3:1",  ",",                "camera.corrupt@2:-1",
+                       "camera.overtemp@1", "stage.interlock@2"};
   for (size_t i = 0; i < sizeof bad / sizeof bad[0]; i++) {
     char f[256];
     snprintf(f, sizeof f, "fault=%s", bad[i]);
@@ -247,6 +278,7 @@ int main(void)
   test_drop();
   test_corrupt();
   test_slow_and_light();
+  test_light_state();
   test_bad_specs();
   du_rm_rf(tmp);
   free(tmp);
