@@ -19,6 +19,7 @@ static const struct {
   {"project", cmd_project, "project a stored BTF onto a basis and print the error"},
   {"realism", cmd_realism, "leave-one-out realism report of a database, per class"},
   {"import", cmd_import, "import a UTIA/Bonn angle-named image set as a stored BTF"},
+  {"eval", cmd_eval, "leave-one-out error against rig time of the acquisition paradigms"},
   {"plan", cmd_plan, "select samples and build the rig schedule with exposures and rig time"},
   {"simulate", cmd_simulate, "render a schedule's merged frames from a stored BTF (camera model)"},
   {"reconstruct", cmd_reconstruct, "reconstruct the factorised BTF from a schedule's frames"},

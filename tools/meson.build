@@ -7,11 +7,15 @@ btf_plan_lib = static_library('btfplan', 'plan.c',
 btf_plan_dep = declare_dependency(link_with : btf_plan_lib, include_directories : top_inc,
   dependencies : [patterns_dep, sim_dep, config_dep, core_dep, openblas_dep, lapacke_dep, m_dep])
 
+# cairo: the plots and image strips of `btf eval` (plot.c).
+cairo_dep = dependency('cairo')
+
 btf_exe = executable('btf',
   'btf.c', 'db.c', 'cmd-synth.c', 'cmd-train.c', 'cmd-project.c', 'cmd-info.c',
   'cmd-realism.c', 'cmd-import.c',
   'cmd-plan.c', 'cmd-simulate.c', 'cmd-reconstruct.c', 'cmd-render.c',
+  'cmd-eval.c', 'plan-k.c', 'plot.c',
   include_directories : top_inc,
-  dependencies : [btf_plan_dep, solver_dep, sim_dep, config_dep, core_dep, openblas_dep,
+  dependencies : [cairo_dep, btf_plan_dep, solver_dep, sim_dep, config_dep, core_dep, openblas_dep,
                   jansson_dep],
   install : true)

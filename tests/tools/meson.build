@@ -6,3 +6,6 @@ test('cli', find_program('cli.sh'), args : [btf_exe], suite : 'unit', timeout : 
 test('plan', executable('test-plan', 'test-plan.c',
        include_directories : [top_inc, test_inc], dependencies : [btf_plan_dep]),
      suite : 'unit', timeout : 60)
+test('eval', executable('test-eval', 'test-eval.c',
+       include_directories : [top_inc, test_inc], dependencies : [patterns_dep]),
+     args : [btf_exe], suite : 'sim', timeout : 180)

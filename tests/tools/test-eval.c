@@ -1,0 +1,247 @@
+/* test-eval.c BTF — `btf eval --preset tiny --folds 4` end to end.
+ *
+ * Runs the command into a temporary directory and checks what it wrote
+ * against independent facts, not against an earlier run:
+ *  - every output file exists and starts the way its format must (PNG
+ *    signature, SVG root, Markdown title);
+ *  - eval.csv has the documented header, 22 fields per row, the rows each
+ *    fold must have (paradigms 1-5, the K sweep and the planner at n_s =
+ *    round(ratio d / n_cam) for the paper's ratios 100, 200, 400 * 11/1024
+ *    at d = 32, n_cam = 3: 11, 23, 46), and only finite numbers (est_err
+ *    may be empty/NaN outside paradigm 5);
+ *  - paradigm 1 (dense HDR single-LED capture: every entry measured at
+ *    SNR >= ~16) has small error, and a smaller relative RMSE (dominated by
+ *    bright entries, where its noise is least) than every sparse paradigm
+ *    (not log-RMSE: a basis fit can denoise the dark entries below the raw
+ *    capture's noise, and the log basis at n_s 46 does);
+ *  - the "mean" rows are the means of the fold rows (recomputed here);
+ *  - rig time of fold 0's paradigm 1, 2 and 4 schedules, recomputed by hand
+ *    from the schedule files with docs/rig-model.md's timing numbers written
+ *    out here (homing, trapezoid moves the short way round + settle, LED
+ *    switch + settle on a pattern change, exposure set on a change, trigger,
+ *    exposure, readout), equals the CSV's, and so does the 4-to-2 ratio.
+ */
+#include "check.h"
+#include "patterns/patterns.h"
+
+#include <stdlib.h>
+#include <string.h>
+#include <sys/stat.h>
+#include <unistd.h>
+
+#define NF 22
+enum { C_STAT, C_FOLD, C_HOLD, C_PAR, C_METHOD, C_CODE, C_K, C_NS, C_STEPS, C_FRAMES,
+       C_RETAKES, C_EXPSUM, C_RIG, C_COMPUTE, C_KAPPA, C_MREL, C_LOG, C_RRMSE, C_MED, C_PSNR,
+       C_EST, C_PICK };
+
+typedef struct { char f[NF][96]; } row_t;
+
+static int split(char *line, row_t *r)
+{
+  int n = 0, q = 0;
+  char *o = r->f[0];
+  size_t len = 0;
+  for (char *p = line; *p && *p != '\n'; p++) {
+    if (*p == '"') { q = !q; continue; }
+    if (*p == ',' && !q) {
+      o[len] = 0;
+      if (++n >= NF) return n + 1;
+      o = r->f[n];
+      len = 0;
+      continue;
+    }
+    if (len < 95) o[len++] = *p;
+  }
+  o[len] = 0;
+  return n + 1;
+}
+
+static double num(const row_t *r, int c)
+{
+  char *end;
+  double v = strtod(r->f[c], &end);
+  return *end ? NAN : v;
+}
+
+/* docs/rig-model.md, [timing] */
+static const double T_TRIG = 0.010, T_READ = 0.080, T_SET = 0.150, T_SWITCH = 0.050,
+                    T_SETTLE = 1.5, V = 10, A = 10, T_ROTSET = 1.0, T_HOME = 30;
+
+static double by_hand(const btf_schedule_t *s)
+{
+  double t = T_HOME, angle = 0, prev_e = -1;
+  int prev_pat = -1;
+  for (int k = 0; k < s->n_steps; k++) {
+    const btf_sched_step_t *st = &s->steps[k];
+    double d = fabs(s->rot_deg[st->rot] - angle);
+    d = fmod(d, 360);
+    if (d > 180) d = 360 - d;
+    if (d > 1e-9) t += (d >= V * V / A ? d / V + V / A : 2 * sqrt(d / A)) + T_ROTSET;
+    angle = s->rot_deg[st->rot];
+    if (st->pat != prev_pat) t += T_SWITCH + T_SETTLE;
+    prev_pat = st->pat;
+    for (int e = 0; e < st->n_exp; e++) {
+      if (st->exposures_s[e] != prev_e) t += T_SET;
+      prev_e = st->exposures_s[e];
+      t += T_TRIG + st->exposures_s[e] + T_READ;
+    }
+  }
+  return t;
+}
+
+static int file_starts(const char *dir, const char *name, const char *magic, size_t n)
+{
+  char p[4096], buf[64] = {0};
+  snprintf(p, sizeof p, "%s/%s", dir, name);
+  FILE *f = fopen(p, "rb");
+  if (!f) return 0;
+  size_t got = fread(buf, 1, n, f);
+  fclose(f);
+  return got == n && !memcmp(buf, magic, n);
+}
+
+int main(int argc, char **argv)
+{
+  if (argc < 2) {
+    fprintf(stderr, "usage: test-eval BTF\n");
+    return 2;
+  }
+  char tmpl[] = "/tmp/btf-eval-XXXXXX";
+  const char *tdir = getenv("TMPDIR");
+  char dir[4096];
+  snprintf(dir, sizeof dir, "%s", tmpl);
+  if (tdir && strlen(tdir) < 3000) snprintf(dir, sizeof dir, "%s/btf-eval-XXXXXX", tdir);
+  if (!mkdtemp(dir)) {
+    perror("mkdtemp");
+    return 1;
+  }
+  char cmd[16384];
+  snprintf(cmd, sizeof cmd,
+           "BTF_PROGRESS=0 '%s' eval --preset tiny --folds 4 --out '%s/out' >'%s/stdout.md' "
+           "2>'%s/stderr.txt'",
+           argv[1], dir, dir, dir);
+  int st = system(cmd);
+  CHECK_MSG(st == 0, "btf eval exited with %d (see %s/stderr.txt)", st, dir);
+  char out[4200];
+  snprintf(out, sizeof out, "%s/out", dir);
+
+  CHECK(file_starts(out, "error-vs-time.png", "\x89PNG\r\n\x1a\n", 8));
+  CHECK(file_starts(out, "render-1.png", "\x89PNG\r\n\x1a\n", 8));
+  CHECK(file_starts(out, "render-2.png", "\x89PNG\r\n\x1a\n", 8));
+  CHECK(file_starts(out, "render-3.png", "\x89PNG\r\n\x1a\n", 8));
+  CHECK(file_starts(out, "error-vs-time.svg", "<?xml", 5));
+  CHECK(file_starts(out, "eval.md", "# btf eval --preset tiny", 24));
+
+  char p[4400];
+  snprintf(p, sizeof p, "%s/eval.csv", out);
+  FILE *f = fopen(p, "r");
+  CHECK(f != NULL);
+  if (!f) return check_result("eval");
+  char line[4096];
+  CHECK(fgets(line, sizeof line, f) != NULL);
+  CHECK(!strcmp(line, "stat,fold,holdout,paradigm,method,code,K,n_s,steps,frames,retakes,"
+                      "exposure_sum_s,rig_time_s,compute_s,kappa,mean_rel,log_rmse,rel_rmse,"
+                      "median_rel,psnr_tm,est_err,planner_pick\n"));
+  row_t *rows = NULL;
+  int n = 0, cap = 0, bad_fields = 0, bad_num = 0;
+  while (fgets(line, sizeof line, f)) {
+    if (n == cap) rows = realloc(rows, sizeof(row_t) * (cap = cap ? 2 * cap : 256));
+    if (split(line, &rows[n]) != NF) bad_fields++;
+    int par = atoi(rows[n].f[C_PAR]);
+    for (int c = C_FOLD; c < NF; c++) {
+      if (c == C_HOLD || c == C_METHOD || c == C_CODE) continue;
+      if (c == C_EST && par != 5) continue;
+      if (!isfinite(num(&rows[n], c))) {
+        bad_num++;
+        fprintf(stderr, "row %d column %d: '%s'\n", n + 2, c, rows[n].f[c]);
+      }
+    }
+    n++;
+  }
+  fclose(f);
+  CHECK_MSG(bad_fields == 0, "%d rows without %d fields", bad_fields, NF);
+  CHECK_MSG(bad_num == 0, "%d non-finite numbers", bad_num);
+
+  /* per fold: 1 dense, 1 full mux, 3 x (log, paper, online, planner) and the
+   * K sweep (K = 1, 2, 3, 5 and round(50 * 24 / 198) = 6; 20 * 24/198 rounds
+   * to 2, a duplicate) */
+  const int ns[3] = {11, 23, 46};
+  for (int fold = 0; fold < 4; fold++) {
+    int cnt[8] = {0}, ks[8] = {0};
+    for (int i = 0; i < n; i++) {
+      if (strcmp(rows[i].f[C_STAT], "fold") || atoi(rows[i].f[C_FOLD]) != fold) continue;
+      int par = atoi(rows[i].f[C_PAR]);
+      if (par >= 1 && par <= 7) cnt[par]++;
+      if (par == 3 || par == 4 || par == 6 || par == 7) {
+        int v = atoi(rows[i].f[C_NS]);
+        CHECK_MSG(v == ns[0] || v == ns[1] || v == ns[2], "n_s %d", v);
+      }
+      if (par == 6) {
+        int k = atoi(rows[i].f[C_K]);
+        for (int q = 0; q < 5; q++) ks[q] += k == (int[]){1, 2, 3, 5, 6}[q];
+      }
+    }
+    CHECK_MSG(cnt[1] == 1 && cnt[2] == 1 && cnt[3] == 3 && cnt[4] == 3 && cnt[5] == 3 &&
+                  cnt[6] == 15 && cnt[7] == 3,
+              "fold %d rows %d %d %d %d %d %d %d", fold, cnt[1], cnt[2], cnt[3], cnt[4], cnt[5],
+              cnt[6], cnt[7]);
+    for (int q = 0; q < 5; q++) CHECK_MSG(ks[q] == 3, "fold %d K index %d: %d rows", fold, q, ks[q]);
+  }
+
+  /* paradigm 1: the noise of a dense HDR capture */
+  double p1_rr_max = 0, sparse_rr_min = INFINITY, p1_mean_rig = 0, p1_rig_mean_row = NAN;
+  int n_p1 = 0;
+  for (int i = 0; i < n; i++) {
+    int par = atoi(rows[i].f[C_PAR]);
+    int fold_row = !strcmp(rows[i].f[C_STAT], "fold");
+    if (par == 1 && fold_row) {
+      double lg = num(&rows[i], C_LOG), rr = num(&rows[i], C_RRMSE);
+      CHECK_MSG(lg < 0.06 && rr < 0.03 && num(&rows[i], C_PSNR) > 45,
+                "dense capture error: log-RMSE %g, rel RMSE %g", lg, rr);
+      CHECK(atoi(rows[i].f[C_NS]) == 4 * 24);
+      if (rr > p1_rr_max) p1_rr_max = rr;
+      p1_mean_rig += num(&rows[i], C_RIG);
+      n_p1++;
+    }
+    if (par == 1 && !strcmp(rows[i].f[C_STAT], "mean")) p1_rig_mean_row = num(&rows[i], C_RIG);
+    if (fold_row && (par == 3 || par == 4 || par == 6) && num(&rows[i], C_RRMSE) < sparse_rr_min)
+      sparse_rr_min = num(&rows[i], C_RRMSE);
+  }
+  CHECK(n_p1 == 4);
+  CHECK_MSG(p1_rr_max < sparse_rr_min, "dense %g vs best sparse %g", p1_rr_max, sparse_rr_min);
+  CHECK_NEAR(p1_rig_mean_row, p1_mean_rig / 4, 1e-5);
+
+  /* rig time by hand from fold 0's schedules */
+  double rig_csv[3] = {NAN, NAN, NAN};
+  for (int i = 0; i < n; i++) {
+    if (strcmp(rows[i].f[C_STAT], "fold") || atoi(rows[i].f[C_FOLD]) != 0) continue;
+    int par = atoi(rows[i].f[C_PAR]);
+    if (par == 1) rig_csv[0] = num(&rows[i], C_RIG);
+    if (par == 2) rig_csv[1] = num(&rows[i], C_RIG);
+    if (par == 4 && atoi(rows[i].f[C_NS]) == 46) rig_csv[2] = num(&rows[i], C_RIG);
+  }
+  const char *sched[3] = {"fold0-p1.json", "fold0-p2.json", "fold0-p4-ns46.json"};
+  double hand[3];
+  for (int k = 0; k < 3; k++) {
+    snprintf(p, sizeof p, "%s/schedules/%s", out, sched[k]);
+    btf_schedule_t s;
+    btf_error_t err = {0};
+    int rc = btf_sched_read(p, &s, &err);
+    CHECK_MSG(rc == 0, "%s: %s", sched[k], err.msg);
+    if (rc) return check_result("eval");
+    hand[k] = by_hand(&s);
+    CHECK_NEAR(hand[k], rig_csv[k], 1e-5);
+    btf_sched_free(&s);
+  }
+  CHECK_NEAR(rig_csv[2] / rig_csv[1], hand[2] / hand[1], 1e-5);
+  /* the dense protocol takes longest, the sparse one least */
+  CHECK(hand[0] > hand[1] && hand[1] > hand[2]);
+  free(rows);
+  if (!check_failures) {
+    snprintf(cmd, sizeof cmd, "rm -rf '%s'", dir);
+    if (system(cmd)) fprintf(stderr, "could not remove %s\n", dir);
+  } else {
+    fprintf(stderr, "outputs kept in %s\n", dir);
+  }
+  return check_result("eval");
+}

@@ -1,0 +1,1303 @@
+/* cmd-eval.c — `btf eval`: reconstruction error against acquisition time,
+ * leave-one-out over the leather database (issue 3).
+ *
+ * Per fold one leather is held out; the relative-L2 basis (btf_train_db) and
+ * the log-SVD basis (btf_train_logbasis_db) are trained on the others and
+ * cached in OUT/cache. Every paradigm then "measures" the held-out stored BTF
+ * through the rig model of tools/plan-k.h: per sample the LEDs of a pattern
+ * are lit, each camera's image is the sum of their BTF rows, exposures are
+ * planned from the training mean (never from the sample), every exposure
+ * goes through the camera's noise (btf_cam_expose) and the bracket through
+ * the HDR merge; rig time is btf_timing_schedule of the ordered schedule.
+ *   1 dense single-LED: every (rotation, LED); the merged frames *are* the
+ *     estimate (its error is the capture noise).
+ *   2 full multiplexing: every (rotation, pattern) of the S-matrix;
+ *     demultiplexed per view by least squares (LAPACK QR, dgels; a column
+ *     with saturated rows is re-solved without them), then the weighted
+ *     projection onto the basis (btf_project_weighted, paper Eq. 2).
+ *   3 sparse single-LED, log basis (prior art): n_s (rotation, LED) samples
+ *     selected on the log basis (btf_select), fitted in log space (plain Eq.
+ *     6 with GCV, btf_recon_solve), mapped back.
+ *   4 sparse multiplexed, relative-L2 basis (the paper): S-matrix, btf_select,
+ *     btf_recon_opts_product.
+ *   5 as 4 in schedule order through the online accumulator: each frame is
+ *     predicted before it is folded in; stop when the running estimate stops
+ *     falling (plateau rule below), report the frames used.
+ * K sweep: circulant K-limited codes (btf_code_klimited) for K = 1, 2, 3, 5,
+ * 20, 50 (scaled by n_led / 198 for K >= 20 on smaller rigs) beside the
+ * S-matrix, each selected and reconstructed as paradigm 4. The planner rule
+ * (btf_plank_choose) picks K per n_s from a training proxy; the report says
+ * whether its pick is on the (rig time, error) front of the held-out results.
+ *
+ * Sample counts keep the paper's rows-to-columns ratio n_s n_cam / d of
+ * 100, 200, 400 at d = 1024 with 11 cameras: 1.07, 2.15, 4.30.
+ * Outputs (OUT): eval.csv, eval.md, error-vs-time.svg/.png, render-*.png,
+ * schedules/ (fold 0's paradigm 2 and 4 schedules, for checking rig time by
+ * hand), cache/ (bases), db/ (the database when none was given).
+ */
+#include "tools/btf-tool.h"
+#include "tools/plan-k.h"
+#include "tools/plot.h"
+#include "config/config.h"
+
+#include <errno.h>
+#include <getopt.h>
+#include <jansson.h>
+#include <lapacke.h>
+#include <math.h>
+#include <stdlib.h>
+#include <string.h>
+#include <stdarg.h>
+#include <sys/stat.h>
+#include <unistd.h>
+
+#define N_NS 3
+static const double ns_ratio[N_NS] = {100.0 * 11 / 1024, 200.0 * 11 / 1024, 400.0 * 11 / 1024};
+#define MAX_K 12
+
+/* snprintf for paths: vsnprintf, so the compiler does not guess at
+ * truncation; a truncated path is cut, and --out is limited to 2048 chars
+ * so none is. */
+static void pathf(char *buf, size_t n, const char *fmt, ...) __attribute__((format(printf, 3, 4)));
+static void pathf(char *buf, size_t n, const char *fmt, ...)
+{
+  va_list ap;
+  va_start(ap, fmt);
+  vsnprintf(buf, n, fmt, ap);
+  va_end(ap);
+}
+
+enum { P_DENSE = 1, P_FULLMUX, P_LOGSPARSE, P_PAPER, P_ONLINE, P_KSWEEP, P_PLAN };
+static const char *pname[] = {"", "1 dense single-LED", "2 full multiplexing + projection",
+                              "3 sparse single-LED, log basis", "4 sparse multiplexed, rel-L2",
+                              "5 = 4 + early stop", "K sweep", "planner pick"};
+
+typedef struct row {
+  int paradigm, fold, K, n_s, steps, frames, pick;
+  long retakes;               /* exposures added to the plan after saturation */
+  char holdout[BTF_NAME_MAX], code[64];
+  double exposure_sum_s, rig_time_s, compute_s, kappa, est_err;
+  btf_metrics_t m;
+} row_t;
+
+typedef struct rows {
+  row_t *r;
+  int n, cap;
+} rows_t;
+
+static row_t *rows_add(rows_t *R)
+{
+  if (R->n == R->cap) {
+    R->cap = R->cap ? 2 * R->cap : 64;
+    R->r = realloc(R->r, sizeof(row_t) * R->cap);
+  }
+  row_t *r = &R->r[R->n++];
+  memset(r, 0, sizeof *r);
+  r->est_err = NAN;
+  r->pick = -1;
+  return r;
+}
+
+typedef struct ctx {
+  const btf_rig_t *rig;
+  btf_plan_t plan;          /* exposure + timing hooks, prior from the training mean */
+  btf_data_t truth;
+  int n_lv, n_tx, d;
+  float *U, *sigma;           /* relative-L2 basis */
+  btf_logbasis_t lb;
+  float *xh, *V;              /* n_lv x n_tx, d x n_tx scratch */
+  uint64_t seed;
+  int noise_free;
+  long retakes;               /* exposures added after saturation, all captures */
+  long last_retakes;          /* of the last capture */
+  btf_progress_t prog;
+  double done;
+} ctx_t;
+
+static void step_done(ctx_t *c, double w)
+{
+  c->done += w;
+  btf_progress_update(&c->prog, c->done);
+}
+
+static int score(ctx_t *c, row_t *r)
+{
+  return btf_metrics_compute(c->truth.m, c->xh, (size_t)c->n_lv * c->n_tx, &r->m);
+}
+
+/* Captures the whole schedule: Y and mask are allocated here. */
+static int capture(ctx_t *c, btf_schedule_t *sch, float **Y, uint8_t **mask,
+                   btf_error_t *err)
+{
+  size_t n = (size_t)sch->n_steps * c->rig->n_cam * c->n_tx;
+  *Y = malloc(sizeof(float) * n);
+  *mask = malloc(n);
+  if (!*Y || !*mask) return btf_error_set(err, BTF_ENOMEM, "eval: out of memory for frames");
+  long retakes = 0;
+  int rc = btf_plank_capture(&c->plan, &c->truth, sch, c->seed, c->noise_free, *Y, *mask,
+                             &retakes, err);
+  c->retakes += retakes;
+  c->last_retakes = retakes;
+  return rc;
+}
+
+static void fill_time(ctx_t *c, row_t *r, const btf_plank_time_t *t)
+{
+  r->retakes = c->last_retakes;
+  r->steps = t->steps;
+  r->frames = t->frames;
+  r->exposure_sum_s = t->exposure_sum_s;
+  r->rig_time_s = t->total_s;
+}
+
+static int all_samples(const btf_rig_t *rig, const btf_code_t *code, btf_sample_t **s)
+{
+  int n = rig->n_rot * code->n_pat;
+  *s = malloc(sizeof **s * n);
+  for (int r = 0; r < rig->n_rot; r++)
+    for (int p = 0; p < code->n_pat; p++) (*s)[r * code->n_pat + p] = (btf_sample_t){r, p};
+  return n;
+}
+
+/* ---- paradigm 1: dense single-LED HDR capture --------------------------- */
+static int run_dense(ctx_t *c, row_t *r, const char *sched_path, btf_error_t *err)
+{
+  btf_code_t code;
+  int rc = btf_code_identity(c->rig->n_led, &code, err);
+  if (rc) return rc;
+  btf_sample_t *s;
+  int n = all_samples(c->rig, &code, &s);
+  btf_schedule_t sch;
+  float *Y = NULL;
+  uint8_t *mk = NULL;
+  rc = btf_plank_schedule(&c->plan, &code, s, n, &sch, err);
+  if (!rc) rc = capture(c, &sch, &Y, &mk, err);
+  if (!rc) {
+    double t0 = btf_now_s();
+    for (int k = 0; k < sch.n_steps; k++)
+      for (int cam = 0; cam < c->rig->n_cam; cam++)
+        memcpy(c->xh + (size_t)btf_rig_lv(c->rig, sch.steps[k].rot, cam, sch.steps[k].pat) * c->n_tx,
+               Y + ((size_t)k * c->rig->n_cam + cam) * c->n_tx, sizeof(float) * c->n_tx);
+    r->compute_s = btf_now_s() - t0;
+    btf_plank_time_t t;
+    rc = btf_plank_time(&c->plan, &sch, sch.n_steps, &t, err);
+    fill_time(c, r, &t);
+    r->kappa = 1;
+    r->n_s = n;
+    r->K = 1;
+    snprintf(r->code, sizeof r->code, "%s", code.name);
+    if (!rc) rc = score(c, r);
+    if (!rc && sched_path) rc = btf_sched_write(sched_path, &sch, err);
+    btf_sched_free(&sch);
+  }
+  free(Y);
+  free(mk);
+  free(s);
+  btf_code_free(&code);
+  return rc;
+}
+
+/* Least-squares demultiplexing of one view: Yv (n_pat x n_tx) = P X, X is
+ * n_led x n_tx. LAPACK dgels (Householder QR, float64) on every column that
+ * has no masked row; a column with masked rows is solved alone without them
+ * while n_pat - masked >= n_led keeps it full column rank; below that the
+ * saturated rows stay in at their lower bound (counted in *n_clipped). */
+static int demux_view(const btf_code_t *code, const float *Yv, const uint8_t *Mv, int n_tx,
+                      float *X, long *n_clipped, btf_error_t *err)
+{
+  int np = code->n_pat, nl = code->n_led;
+  double *A = malloc(sizeof(double) * np * nl), *B = malloc(sizeof(double) * (size_t)np * n_tx);
+  int *full = malloc(sizeof(int) * n_tx), nf = 0, rc = 0;
+  for (int j = 0; j < n_tx; j++) {
+    int ok = 1;
+    for (int i = 0; i < np && ok; i++) ok = Mv[(size_t)i * n_tx + j] != 0;
+    if (ok) full[nf++] = j;
+  }
+  for (size_t i = 0; i < (size_t)np * nl; i++) A[i] = code->P[i];
+  for (int i = 0; i < np; i++)
+    for (int q = 0; q < nf; q++) B[(size_t)i * nf + q] = Yv[(size_t)i * n_tx + full[q]];
+  if (nf) {
+    int info = LAPACKE_dgels(LAPACK_ROW_MAJOR, 'N', np, nl, nf, A, nl, B, nf);
+    if (info) rc = btf_error_set(err, BTF_ENUMERIC, "demultiplex: dgels info %d", info);
+    for (int l = 0; l < nl && !rc; l++)
+      for (int q = 0; q < nf; q++) X[(size_t)l * n_tx + full[q]] = (float)B[(size_t)l * nf + q];
+  }
+  for (int j = 0, q = 0; j < n_tx && !rc; j++) {
+    if (q < nf && full[q] == j) {
+      q++;
+      continue;
+    }
+    int m = 0;
+    for (int i = 0; i < np; i++) {
+      if (!Mv[(size_t)i * n_tx + j]) continue;
+      for (int l = 0; l < nl; l++) A[(size_t)m * nl + l] = code->P[(size_t)i * nl + l];
+      B[m] = Yv[(size_t)i * n_tx + j];
+      m++;
+    }
+    if (m < nl) {
+      /* Too few unsaturated patterns to pin every LED down: keep the
+       * saturated ones at their lower bound (what the merge returns) rather
+       * than a minimum-norm guess; counted and reported. */
+      m = np;
+      for (int i = 0; i < np; i++) {
+        for (int l = 0; l < nl; l++) A[(size_t)i * nl + l] = code->P[(size_t)i * nl + l];
+        B[i] = Yv[(size_t)i * n_tx + j];
+      }
+      (*n_clipped)++;
+    }
+    int info = LAPACKE_dgels(LAPACK_ROW_MAJOR, 'N', m, nl, 1, A, nl, B, 1);
+    if (info) rc = btf_error_set(err, BTF_ENUMERIC, "demultiplex: dgels info %d", info);
+    for (int l = 0; l < nl && !rc; l++) X[(size_t)l * n_tx + j] = (float)B[l];
+  }
+  free(A);
+  free(B);
+  free(full);
+  return rc;
+}
+
+/* ---- paradigm 2: every S-matrix pattern, demultiplexed, projected -------- */
+static int run_fullmux(ctx_t *c, row_t *r, double *demux_mean_rel, const char *sched_path,
+                       btf_error_t *err)
+{
+  const btf_rig_t *rig = c->rig;
+  btf_code_t code;
+  int rc = btf_code_smatrix(rig->n_led, &code, err);
+  if (rc) return rc;
+  btf_sample_t *s;
+  int n = all_samples(rig, &code, &s);
+  btf_schedule_t sch;
+  float *Y = NULL, *Yv = NULL, *X = NULL;
+  uint8_t *mk = NULL, *Mv = NULL;
+  int *step_of = malloc(sizeof(int) * n);
+  rc = btf_plank_schedule(&c->plan, &code, s, n, &sch, err);
+  if (!rc) rc = capture(c, &sch, &Y, &mk, err);
+  if (!rc) {
+    double t0 = btf_now_s();
+    long n_clipped = 0, n_sat = 0;
+    for (size_t i = 0; i < (size_t)sch.n_steps * rig->n_cam * c->n_tx; i++) n_sat += !mk[i];
+    for (int k = 0; k < sch.n_steps; k++) step_of[sch.steps[k].rot * code.n_pat + sch.steps[k].pat] = k;
+    Yv = malloc(sizeof(float) * (size_t)code.n_pat * c->n_tx);
+    Mv = malloc((size_t)code.n_pat * c->n_tx);
+    X = btf_alloc(sizeof(float) * (size_t)c->n_lv * c->n_tx);
+    for (int rot = 0; rot < rig->n_rot && !rc; rot++)
+      for (int cam = 0; cam < rig->n_cam && !rc; cam++) {
+        for (int p = 0; p < code.n_pat; p++) {
+          size_t src = ((size_t)step_of[rot * code.n_pat + p] * rig->n_cam + cam) * c->n_tx;
+          memcpy(Yv + (size_t)p * c->n_tx, Y + src, sizeof(float) * c->n_tx);
+          memcpy(Mv + (size_t)p * c->n_tx, mk + src, c->n_tx);
+        }
+        rc = demux_view(&code, Yv, Mv, c->n_tx,
+                        X + (size_t)btf_rig_lv(rig, rot, cam, 0) * c->n_tx, &n_clipped, err);
+      }
+    if (!rc) {
+      btf_metrics_t dm;
+      btf_metrics_compute(c->truth.m, X, (size_t)c->n_lv * c->n_tx, &dm);
+      *demux_mean_rel = dm.mean_rel;
+      BTF_INFO("eval", "paradigm 2: %ld of %zu frame entries saturated; %ld texel columns "
+               "demultiplexed with saturated lower bounds", n_sat,
+               (size_t)sch.n_steps * rig->n_cam * c->n_tx, n_clipped);
+      rc = btf_project_weighted(c->U, c->n_lv, c->d, X, c->n_tx, 0, c->V, err);
+    }
+    if (!rc) btf_expand(c->U, c->n_lv, c->d, c->V, c->n_tx, c->xh);
+    r->compute_s = btf_now_s() - t0;
+    btf_plank_time_t t;
+    if (!rc) rc = btf_plank_time(&c->plan, &sch, sch.n_steps, &t, err);
+    fill_time(c, r, &t);
+    r->kappa = btf_code_kappa(&code);
+    r->n_s = n;
+    r->K = code.k_max;
+    snprintf(r->code, sizeof r->code, "%s", code.name);
+    if (!rc) rc = score(c, r);
+    if (!rc && sched_path) rc = btf_sched_write(sched_path, &sch, err);
+    btf_sched_free(&sch);
+  }
+  free(Y);
+  free(mk);
+  free(Yv);
+  free(Mv);
+  btf_free(X);
+  free(step_of);
+  free(s);
+  btf_code_free(&code);
+  return rc;
+}
+
+static int select_samples(ctx_t *c, const float *U, const float *sigma, const btf_code_t *code,
+                          int n_s, btf_sample_t *s, double *kappa, btf_error_t *err)
+{
+  btf_select_opts_t so;
+  btf_select_opts_default(&so);
+  so.method = BTF_SELECT_FAST;
+  so.seed = c->seed;
+  so.time_limit_s = 5;
+  return btf_select(c->rig, U, sigma, c->d, code, n_s, &so, s, kappa, err);
+}
+
+/* ---- paradigm 3: sparse single-LED, log basis ---------------------------- */
+static int run_logsparse(ctx_t *c, const btf_code_t *ident, int n_s, row_t *r, btf_error_t *err)
+{
+  const btf_rig_t *rig = c->rig;
+  btf_sample_t *s = malloc(sizeof *s * n_s);
+  btf_schedule_t sch = {0};
+  float *Y = NULL, *A = NULL;
+  uint8_t *mk = NULL;
+  int rc = select_samples(c, c->lb.U, c->lb.sigma, ident, n_s, s, &r->kappa, err);
+  if (!rc) rc = btf_plank_schedule(&c->plan, ident, s, n_s, &sch, err);
+  if (!rc) rc = capture(c, &sch, &Y, &mk, err);
+  int m = n_s * rig->n_cam, d = c->lb.d;
+  if (!rc) {
+    double t0 = btf_now_s();
+    A = malloc(sizeof(float) * (size_t)m * d);
+    rc = btf_plank_rows(rig, &sch, sch.n_steps, c->lb.U, d, A, err);
+    /* the log map of the basis: y = ln((x + eps) / (ref + eps)); a merged
+     * value <= 0 (noise around a dark entry) maps as 0 does */
+    for (int k = 0; k < sch.n_steps && !rc; k++)
+      for (int cam = 0; cam < rig->n_cam; cam++) {
+        int lv = btf_rig_lv(rig, sch.steps[k].rot, cam, sch.steps[k].pat);
+        double lref = log(c->lb.ref[lv] + c->lb.eps);
+        float *y = Y + ((size_t)k * rig->n_cam + cam) * c->n_tx;
+        for (int j = 0; j < c->n_tx; j++)
+          y[j] = (float)(log(fmax(y[j], 0.0) + c->lb.eps) - lref);
+      }
+    btf_recon_opts_t o;
+    btf_recon_opts_default(&o);
+    o.weighting = BTF_RECON_PLAIN;
+    o.lambda = -1;
+    o.mask_nonfinite = 1;
+    btf_recon_info_t info;
+    if (!rc) rc = btf_recon_solve(A, m, d, Y, c->n_tx, mk, c->lb.sigma, &o, c->V, &info, err);
+    if (!rc) {
+      btf_expand(c->lb.U, c->n_lv, d, c->V, c->n_tx, c->xh);
+      for (int i = 0; i < c->n_lv; i++) {
+        double rf = c->lb.ref[i] + c->lb.eps;
+        float *x = c->xh + (size_t)i * c->n_tx;
+        for (int j = 0; j < c->n_tx; j++) x[j] = (float)(exp(x[j]) * rf - c->lb.eps);
+      }
+    }
+    r->compute_s = btf_now_s() - t0;
+    btf_plank_time_t t;
+    if (!rc) rc = btf_plank_time(&c->plan, &sch, sch.n_steps, &t, err);
+    fill_time(c, r, &t);
+    r->n_s = n_s;
+    r->K = 1;
+    snprintf(r->code, sizeof r->code, "%s", ident->name);
+    if (!rc) rc = score(c, r);
+  }
+  btf_sched_free(&sch);
+  free(Y);
+  free(mk);
+  free(A);
+  free(s);
+  return rc;
+}
+
+/* ---- paradigms 4 and the K sweep: select, capture, product recon --------- */
+static int run_sparse(ctx_t *c, const btf_code_t *code, int n_s, btf_sample_t *s, row_t *r,
+                      const char *sched_path, btf_schedule_t *keep, float **keepY,
+                      uint8_t **keepM, btf_error_t *err)
+{
+  btf_schedule_t sch = {0};
+  float *Y = NULL;
+  uint8_t *mk = NULL;
+  int rc = select_samples(c, c->U, c->sigma, code, n_s, s, &r->kappa, err);
+  if (!rc) rc = btf_plank_schedule(&c->plan, code, s, n_s, &sch, err);
+  if (!rc) rc = capture(c, &sch, &Y, &mk, err);
+  if (!rc) {
+    double t0 = btf_now_s();
+    rc = btf_plank_recon(c->rig, c->U, c->sigma, c->d, &sch, sch.n_steps, code->k_max > 1, Y, mk,
+                         c->V, NULL, err);
+    if (!rc) btf_expand(c->U, c->n_lv, c->d, c->V, c->n_tx, c->xh);
+    r->compute_s = btf_now_s() - t0;
+    btf_plank_time_t t;
+    if (!rc) rc = btf_plank_time(&c->plan, &sch, sch.n_steps, &t, err);
+    fill_time(c, r, &t);
+    r->n_s = n_s;
+    r->K = code->k_max;
+    snprintf(r->code, sizeof r->code, "%s", code->name);
+    if (!rc) rc = score(c, r);
+    if (!rc && sched_path) rc = btf_sched_write(sched_path, &sch, err);
+  }
+  if (!rc && keep) {
+    *keep = sch;
+    *keepY = Y;
+    *keepM = mk;
+    return 0;
+  }
+  btf_sched_free(&sch);
+  free(Y);
+  free(mk);
+  return rc;
+}
+
+/* ---- paradigm 5: online, predict-before-fold, plateau stop ---------------
+ * Rule: after at least ceil(d / n_cam) frames (fewer rows than basis
+ * columns cannot pin the preview down), let e_k be the median of the last
+ * W = 4 predicted residuals; stop at the first k with e_k >= 0.97 e_{k-W}
+ * (less than 3% gain over the last W frames), or when the schedule ends.
+ * The median damps the jump at the first frame of each new rotation. */
+static int run_online(ctx_t *c, const btf_schedule_t *sch, const float *Y, const uint8_t *mk,
+                      row_t *r, btf_error_t *err)
+{
+  const btf_rig_t *rig = c->rig;
+  int n_cam = rig->n_cam, d = c->d, n_tx = c->n_tx, ns = sch->n_steps;
+  btf_online_opts_t oo;
+  btf_online_opts_default(&oo);
+  btf_plank_recon_opts(&oo.recon, c->U, c->n_lv, d, 1);
+  oo.keep_frames = 1;
+  btf_online_t *on;
+  int rc = btf_online_create(d, n_tx, c->sigma, oo.recon.lambda, &oo, &on, err);
+  if (rc) return rc;
+  float *A = malloc(sizeof(float) * (size_t)ns * n_cam * d);
+  double *pred = calloc(ns, sizeof *pred);
+  rc = btf_plank_rows(rig, sch, ns, c->U, d, A, err);
+  int k_min = (d + n_cam - 1) / n_cam, W = 4, used = ns;
+  double t0 = btf_now_s(), est = NAN;
+  for (int k = 0; k < ns && !rc; k++) {
+    const float *a = A + (size_t)k * n_cam * d;
+    const float *y = Y + (size_t)k * n_cam * n_tx;
+    const uint8_t *m = mk + (size_t)k * n_cam * n_tx;
+    if (k > 0) {
+      rc = btf_online_preview(on, NULL, err);
+      if (!rc) rc = btf_online_predict(on, a, n_cam, y, m, &pred[k], err);
+    } else {
+      pred[k] = 1;
+    }
+    if (!rc) rc = btf_online_add_frame(on, a, n_cam, y, m, err);
+    if (rc || k + 1 < k_min + W || k + 1 >= ns) continue;
+    double w1[4], w0[4];
+    for (int q = 0; q < W; q++) {
+      w1[q] = pred[k - q];
+      w0[q] = pred[k - W - q > 0 ? k - W - q : 1];
+    }
+    /* median of 4 by sorting */
+    for (int i = 0; i < W; i++)
+      for (int j = i + 1; j < W; j++) {
+        if (w1[j] < w1[i]) { double t = w1[i]; w1[i] = w1[j]; w1[j] = t; }
+        if (w0[j] < w0[i]) { double t = w0[i]; w0[i] = w0[j]; w0[j] = t; }
+      }
+    double e1 = 0.5 * (w1[1] + w1[2]), e0 = 0.5 * (w0[1] + w0[2]);
+    est = e1;
+    if (e1 >= 0.97 * e0) {
+      used = k + 1;
+      break;
+    }
+  }
+  if (!rc) rc = btf_online_final(on, c->V, NULL, err);
+  if (!rc) btf_expand(c->U, c->n_lv, d, c->V, n_tx, c->xh);
+  r->compute_s = btf_now_s() - t0;
+  if (isnan(est) && used >= 2) est = pred[used - 1];
+  r->est_err = est;
+  btf_plank_time_t t;
+  if (!rc) rc = btf_plank_time(&c->plan, sch, used, &t, err);
+  fill_time(c, r, &t);
+  r->n_s = used;
+  r->K = 0;
+  if (!rc) rc = score(c, r);
+  btf_online_free(on);
+  free(A);
+  free(pred);
+  return rc;
+}
+
+/* ---- bases, cached per fold ---------------------------------------------- */
+static int meta_materials_match(const char *meta, const btf_db_t *train)
+{
+  json_t *j = meta ? json_loads(meta, 0, NULL) : NULL;
+  json_t *mats = j ? json_object_get(j, "materials") : NULL;
+  int ok = json_is_array(mats) && (int)json_array_size(mats) == train->n;
+  for (int i = 0; ok && i < train->n; i++) {
+    const char *nm = json_string_value(json_object_get(json_array_get(mats, i), "name"));
+    ok = nm && !strcmp(nm, train->name[i]);
+  }
+  json_decref(j);
+  return ok;
+}
+
+static int get_basis(const char *cache, const btf_db_t *train, const char *hold, int c, int d,
+                     btf_factor_t *f, btf_error_t *err)
+{
+  char path[4096];
+  pathf(path, sizeof path, "%s/basis-c%d-d%d-without-%s.exr", cache, c, d, hold);
+  if (btf_path_exists(path) && !btf_factor_read(path, f, NULL)) {
+    if (f->d == d && meta_materials_match(f->meta_json, train)) return 0;
+    btf_factor_free(f);
+  }
+  btf_train_opts_t to = {0};
+  btf_wlra_opts_default(&to.wlra);
+  to.wlra.rank = c;
+  to.dims = d;
+  int rc = btf_train_db(train, &to, f, NULL, err);
+  if (!rc) rc = btf_factor_write(path, f, err);
+  return rc;
+}
+
+static int get_logbasis(const char *cache, const btf_db_t *train, const char *hold, int d,
+                        btf_logbasis_t *lb, btf_error_t *err)
+{
+  char path[4096];
+  pathf(path, sizeof path, "%s/logbasis-d%d-without-%s.exr", cache, d, hold);
+  btf_factor_t f;
+  if (btf_path_exists(path) && !btf_factor_read(path, &f, NULL)) {
+    int rc = f.d == d ? btf_logbasis_from_factor(&f, lb, NULL) : 0;
+    btf_factor_free(&f);
+    if (rc == 1) return 0;
+  }
+  int rc = btf_train_logbasis_db(train, d, lb, err);
+  if (!rc) rc = btf_logbasis_to_factor(lb, train->path[0], &f, err);
+  if (!rc) {
+    /* the train list goes into meta too, so a stale cache is detected */
+    rc = btf_factor_write(path, &f, err);
+    btf_factor_free(&f);
+  }
+  return rc;
+}
+
+/* Mean of the training BTFs: the exposure planner's brightness prediction. */
+static int training_mean(const btf_db_t *train, size_t n, float *mean, btf_error_t *err)
+{
+  double *acc = calloc(n, sizeof *acc);
+  if (!acc) return btf_error_set(err, BTF_ENOMEM, "eval: out of memory");
+  int rc = 0;
+  for (int i = 0; i < train->n && !rc; i++) {
+    btf_data_t b;
+    rc = btf_store_load(train->path[i], &b, err);
+    if (rc) break;
+    if ((size_t)b.n_lv * b.n_tx != n)
+      rc = btf_error_set(err, BTF_EMISMATCH, "%s: size differs", train->name[i]);
+    for (size_t k = 0; k < n && !rc; k++) acc[k] += b.m[k];
+    btf_data_free(&b);
+  }
+  for (size_t k = 0; k < n; k++) mean[k] = (float)(acc[k] / train->n);
+  free(acc);
+  return rc;
+}
+
+/* ---- renderings ----------------------------------------------------------- */
+static int render_pairs(const char *out, const btf_rig_t *rig, const float *truth,
+                        const float *p4, const float *p2, const char *hold, int n_s,
+                        btf_error_t *err)
+{
+  int n_tx = btf_rig_n_tx(rig), w = rig->width, h = rig->height;
+  int pairs[3][3] = {{0, rig->n_cam / 2, 0},
+                     {rig->n_rot / 3, rig->n_cam - 1, rig->n_led / 2},
+                     {(2 * rig->n_rot) / 3, 0, rig->n_led - 1}};
+  uint8_t *img[3];
+  for (int k = 0; k < 3; k++) img[k] = malloc((size_t)w * h * 3);
+  int rc = 0;
+  int scale = 256 / (w > h ? w : h);
+  if (scale < 1) scale = 1;
+  for (int q = 0; q < 3 && !rc; q++) {
+    int lv = btf_rig_lv(rig, pairs[q][0], pairs[q][1], pairs[q][2]);
+    const float *src[3] = {truth + (size_t)lv * n_tx, p4 + (size_t)lv * n_tx,
+                           p2 + (size_t)lv * n_tx};
+    double med = btf_median_f(src[0], n_tx);
+    double expo = med > 0 ? 1.0 / (4 * med) : 1.0;
+    for (int k = 0; k < 3; k++) btf_tonemap_srgb8(src[k], (size_t)w * h, expo, img[k]);
+    char path[4096], cap[256], l4[64];
+    pathf(path, sizeof path, "%s/render-%d.png", out, q + 1);
+    snprintf(cap, sizeof cap, "%s, rotation %d, camera %d, LED %d", hold, pairs[q][0],
+             pairs[q][1], pairs[q][2]);
+    snprintf(l4, sizeof l4, "paradigm 4 (n_s %d)", n_s);
+    const char *labels[3] = {"truth", l4, "paradigm 2"};
+    rc = btf_plot_image_strip(path, 3, (const uint8_t *const *)img, w, h, scale, labels, cap, err);
+  }
+  for (int k = 0; k < 3; k++) free(img[k]);
+  return rc;
+}
+
+/* ---- reports ---------------------------------------------------------------- */
+/* Rows of one (paradigm, code, n_s) across folds are aggregated together;
+ * paradigm 5 by the schedule it ran in (K holds that n_s), the planner by
+ * n_s alone (its pick may differ per fold). */
+static int same_key(const row_t *a, const row_t *b)
+{
+  if (a->paradigm != b->paradigm) return 0;
+  if (a->paradigm == P_PLAN) return a->n_s == b->n_s;
+  if (a->paradigm == P_ONLINE) return a->K == b->K;
+  return !strcmp(a->code, b->code) && a->n_s == b->n_s;
+}
+
+/* Mean and worst over folds of rows with the same key. worst: max of the
+ * errors and times, min of the PSNR. */
+static void aggregate(const rows_t *R, rows_t *mean, rows_t *worst)
+{
+  for (int i = 0; i < R->n; i++) {
+    const row_t *a = &R->r[i];
+    int seen = 0;
+    for (int k = 0; k < mean->n && !seen; k++) seen = same_key(&mean->r[k], a);
+    if (seen) continue;
+    row_t *m = rows_add(mean), *w = rows_add(worst);
+    *m = *a;
+    *w = *a;
+    m->fold = w->fold = -1;
+    snprintf(m->holdout, sizeof m->holdout, "all");
+    snprintf(w->holdout, sizeof w->holdout, "all");
+    double cnt = 0;
+#define FIELDS(X) X(exposure_sum_s) X(rig_time_s) X(compute_s) X(kappa) X(est_err) \
+  X(m.mean_rel) X(m.log_rmse) X(m.rel_rmse) X(m.median_rel)
+#define ZERO(f) m->f = 0;
+    FIELDS(ZERO) m->m.psnr_tm = 0;
+    double steps = 0, frames = 0, ns = 0, rt = 0;
+    char picks[64][64];
+    int npick[64], n_picks = 0;
+    for (int j = i; j < R->n; j++) {
+      const row_t *b = &R->r[j];
+      if (!same_key(a, b)) continue;
+      cnt++;
+#define ADD(f) m->f += b->f; if (b->f > w->f) w->f = b->f;
+      FIELDS(ADD)
+      m->m.psnr_tm += b->m.psnr_tm;
+      if (b->m.psnr_tm < w->m.psnr_tm) w->m.psnr_tm = b->m.psnr_tm;
+      steps += b->steps;
+      rt += b->retakes;
+      if (b->retakes > w->retakes) w->retakes = b->retakes;
+      if (a->paradigm == P_PLAN) {
+        int q;
+        for (q = 0; q < n_picks && strcmp(picks[q], b->code); q++);
+        if (q == n_picks && n_picks < 64) {
+          snprintf(picks[n_picks], sizeof picks[0], "%s", b->code);
+          npick[n_picks++] = 0;
+        }
+        if (q < 64) npick[q]++;
+      }
+      frames += b->frames;
+      ns += b->n_s;
+      if (b->n_s > w->n_s) w->n_s = b->n_s;
+    }
+#define DIV(f) m->f /= cnt;
+    FIELDS(DIV)
+    m->m.psnr_tm /= cnt;
+    m->steps = (int)lround(steps / cnt);
+    m->frames = (int)lround(frames / cnt);
+    m->n_s = (int)lround(ns / cnt);
+    m->retakes = lround(rt / cnt);
+    if (a->paradigm == P_PLAN && n_picks > 1) {
+      /* the planner's picks over the folds, "code xN" each */
+      m->code[0] = 0;
+      for (int q = 0; q < n_picks; q++)
+        snprintf(m->code + strlen(m->code), sizeof m->code - strlen(m->code), "%s%s x%d",
+                 q ? " " : "", picks[q], npick[q]);
+      snprintf(w->code, sizeof w->code, "%s", m->code);
+      m->K = w->K = -1;
+    }
+  }
+}
+
+static void csv_row(FILE *f, const char *stat, const row_t *r)
+{
+  fprintf(f, "%s,%d,%s,%d,\"%s\",%s,%d,%d,%d,%d,%ld,%.6g,%.6g,%.6g,%.6g,%.6g,%.6g,%.6g,%.6g,%.6g,%.6g,%d\n",
+          stat, r->fold, r->holdout, r->paradigm, pname[r->paradigm], r->code, r->K, r->n_s,
+          r->steps, r->frames, r->retakes, r->exposure_sum_s, r->rig_time_s, r->compute_s, r->kappa,
+          r->m.mean_rel, r->m.log_rmse, r->m.rel_rmse, r->m.median_rel, r->m.psnr_tm, r->est_err,
+          r->pick);
+}
+
+static int write_csv(const char *path, const rows_t *R, const rows_t *mean, const rows_t *worst,
+                     btf_error_t *err)
+{
+  char tmp[4200];
+  pathf(tmp, sizeof tmp, "%s.tmp", path);
+  FILE *f = fopen(tmp, "w");
+  if (!f) return btf_error_set(err, -errno, "%s: %s", tmp, strerror(errno));
+  fprintf(f, "stat,fold,holdout,paradigm,method,code,K,n_s,steps,frames,retakes,exposure_sum_s,"
+             "rig_time_s,compute_s,kappa,mean_rel,log_rmse,rel_rmse,median_rel,psnr_tm,"
+             "est_err,planner_pick\n");
+  for (int i = 0; i < R->n; i++) csv_row(f, "fold", &R->r[i]);
+  for (int i = 0; i < mean->n; i++) csv_row(f, "mean", &mean->r[i]);
+  for (int i = 0; i < worst->n; i++) csv_row(f, "worst", &worst->r[i]);
+  int bad = ferror(f);
+  bad |= fflush(f) || fsync(fileno(f));
+  bad |= fclose(f);
+  if (bad || rename(tmp, path)) {
+    remove(tmp);
+    return btf_error_set(err, BTF_EIO, "cannot write %s", path);
+  }
+  return 0;
+}
+
+static void fmt_time(char *b, size_t n, double s)
+{
+  if (s >= 3600) snprintf(b, n, "%.1f h", s / 3600);
+  else if (s >= 120) snprintf(b, n, "%.1f min", s / 60);
+  else snprintf(b, n, "%.0f s", s);
+}
+
+/* Error of paradigm `p` interpolated at rig time t (log-log, between its
+ * points over n_s); NAN outside its range. */
+static double interp_at(const rows_t *mean, int p, double t, double *tmin, double *tmax)
+{
+  double xs[8], ys[8];
+  int n = 0;
+  for (int i = 0; i < mean->n && n < 8; i++)
+    if (mean->r[i].paradigm == p) {
+      xs[n] = mean->r[i].rig_time_s;
+      ys[n++] = mean->r[i].m.mean_rel;
+    }
+  for (int i = 0; i < n; i++)
+    for (int j = i + 1; j < n; j++)
+      if (xs[j] < xs[i]) {
+        double a = xs[i]; xs[i] = xs[j]; xs[j] = a;
+        a = ys[i]; ys[i] = ys[j]; ys[j] = a;
+      }
+  *tmin = n ? xs[0] : NAN;
+  *tmax = n ? xs[n - 1] : NAN;
+  for (int i = 0; i + 1 < n; i++)
+    if (t >= xs[i] && t <= xs[i + 1]) {
+      double u = (log(t) - log(xs[i])) / (log(xs[i + 1]) - log(xs[i]));
+      return exp((1 - u) * log(ys[i]) + u * log(ys[i + 1]));
+    }
+  return NAN;
+}
+
+static const row_t *find(const rows_t *R, int p, int n_s)
+{
+  const row_t *best = NULL;
+  for (int i = 0; i < R->n; i++)
+    if (R->r[i].paradigm == p && (n_s < 0 || R->r[i].n_s == n_s)) {
+      if (n_s >= 0 || !best || R->r[i].n_s > best->n_s) best = &R->r[i];
+    }
+  return best;
+}
+
+/* 1 if no point of the K sweep or paradigm 4 (at n_s, or any n_s when
+ * n_s < 0) has both less rig time and less error than (t, e); log: judge
+ * by log-RMSE instead of mean relative error. */
+static int on_front(const rows_t *mean, int n_s, int log, double t, double e)
+{
+  for (int i = 0; i < mean->n; i++) {
+    const row_t *r = &mean->r[i];
+    if (r->paradigm != P_KSWEEP && r->paradigm != P_PAPER) continue;
+    if (n_s >= 0 && r->n_s != n_s) continue;
+    double er = log ? r->m.log_rmse : r->m.mean_rel;
+    if (r->rig_time_s < t * (1 - 1e-9) && er < e * (1 - 1e-9)) return 0;
+  }
+  return 1;
+}
+
+static int write_md(const char *path, const char *preset, int n_folds, const char *holds,
+                    const rows_t *mean, const rows_t *worst, const int *ns, double total_s,
+                    int noise_free, btf_error_t *err)
+{
+  char tmp[4200];
+  pathf(tmp, sizeof tmp, "%s.tmp", path);
+  FILE *f = fopen(tmp, "w");
+  if (!f) return btf_error_set(err, -errno, "%s: %s", tmp, strerror(errno));
+  fprintf(f, "# btf eval --preset %s\n\n", preset);
+  fprintf(f, "Leave-one-out over the leather database: %d fold(s), held out: %s. Each cell is "
+             "the mean over folds, the worst in brackets. Capture %s through the camera model "
+             "(docs/rig-model.md); rig time from the timing model; n_s from the paper's ratio "
+             "n_s n_cam / d = 1.07, 2.15, 4.30 (n_s = %d, %d, %d). Compute time is the "
+             "reconstruction after the frames are in (one vCPU BLAS). Eval wall time %.0f s.\n\n",
+          n_folds, holds, noise_free ? "noise-free" : "with photon, dark and read noise", ns[0],
+          ns[1], ns[2], total_s);
+  fprintf(f, "| paradigm | code | K | n_s | rig time | compute s | κ | mean rel | log-RMSE | "
+             "rel RMSE | median rel | PSNR dB |\n|---|---|---|---|---|---|---|---|---|---|---|---|\n");
+  /* table order: paradigm, then K (sweep), then n_s */
+  int *idx = malloc(sizeof(int) * (mean->n ? mean->n : 1));
+  for (int i = 0; i < mean->n; i++) {
+    int j = i;
+    const row_t *a = &mean->r[i];
+    for (; j > 0; j--) {
+      const row_t *b = &mean->r[idx[j - 1]];
+      int ka = a->paradigm == P_ONLINE ? a->K : a->n_s, kb = b->paradigm == P_ONLINE ? b->K : b->n_s;
+      int before = a->paradigm != b->paradigm ? a->paradigm < b->paradigm
+                   : a->paradigm == P_KSWEEP && a->K != b->K ? a->K < b->K
+                                                              : ka < kb;
+      if (!before) break;
+      idx[j] = idx[j - 1];
+    }
+    idx[j] = i;
+  }
+  for (int ii = 0; ii < mean->n; ii++) {
+    int i = idx[ii];
+    const row_t *m = &mean->r[i], *w = &worst->r[i];
+    char tm[32], tw[32];
+    fmt_time(tm, sizeof tm, m->rig_time_s);
+    fmt_time(tw, sizeof tw, w->rig_time_s);
+    fprintf(f, "| %s | %s | %d | %d | %s (%s) | %.2f | %.3g | %.4f (%.4f) | %.4f (%.4f) | "
+               "%.4f (%.4f) | %.4f (%.4f) | %.2f (%.2f) |\n",
+            m->paradigm == P_PLAN ? "planner pick" : pname[m->paradigm], m->code, m->K, m->n_s,
+            tm, tw, m->compute_s, m->kappa, m->m.mean_rel, w->m.mean_rel, m->m.log_rmse,
+            w->m.log_rmse, m->m.rel_rmse, w->m.rel_rmse, m->m.median_rel, w->m.median_rel,
+            m->m.psnr_tm, w->m.psnr_tm);
+  }
+  free(idx);
+  fprintf(f, "\nParadigm 5's n_s is the frames it used before its stop rule fired (mean over "
+             "folds), of the paradigm 4 schedule with the n_s in its code column; its running "
+             "estimate (predict-before-fold residual) is the est_err column of eval.csv.\n\n");
+  /* targets */
+  const row_t *p2 = find(mean, P_FULLMUX, -1), *p4 = find(mean, P_PAPER, ns[N_NS - 1]);
+  fprintf(f, "## Targets\n\n");
+  if (p2 && p4) {
+    double tr = p4->rig_time_s / p2->rig_time_s;
+    double er = p4->m.mean_rel / p2->m.mean_rel, lr = p4->m.log_rmse / p2->m.log_rmse;
+    fprintf(f, "- Rig time, paradigm 4 at n_s = %d over paradigm 2: %.4f = 1/%.1f (target <= "
+               "1/30): **%s**.\n",
+            ns[N_NS - 1], tr, 1 / tr, tr <= 1.0 / 30 ? "met" : "not met");
+    fprintf(f, "- Error, paradigm 4 at n_s = %d over paradigm 2: mean relative %.2fx, log-RMSE "
+               "%.2fx (target <= 1.5x): **%s** (mean relative), **%s** (log-RMSE).\n",
+            ns[N_NS - 1], er, lr, er <= 1.5 ? "met" : "not met", lr <= 1.5 ? "met" : "not met");
+  }
+  fprintf(f, "- Paradigm 4 against paradigm 3 at equal rig time (3's mean relative error "
+             "interpolated log-log between its n_s points at 4's rig time):\n");
+  for (int q = 0; q < N_NS; q++) {
+    const row_t *a = find(mean, P_PAPER, ns[q]);
+    if (!a) continue;
+    double t0, t1, e3 = interp_at(mean, P_LOGSPARSE, a->rig_time_s, &t0, &t1);
+    char ta[32], tb[32];
+    fmt_time(ta, sizeof ta, a->rig_time_s);
+    fmt_time(tb, sizeof tb, t0);
+    if (isfinite(e3))
+      fprintf(f, "  - n_s %d (%s): paradigm 4 %.4f, paradigm 3 %.4f: %s.\n", ns[q], ta,
+              a->m.mean_rel, e3, a->m.mean_rel < e3 ? "4 better" : "3 better");
+    else {
+      const row_t *b = find(mean, P_LOGSPARSE, ns[0]);
+      fprintf(f, "  - n_s %d (%s): paradigm 3 has no point this fast (its fewest samples, n_s "
+                 "%d, take %s, error %.4f); paradigm 4 error %.4f: %s.\n",
+              ns[q], ta, ns[0], tb, b ? b->m.mean_rel : NAN, a->m.mean_rel,
+              t0 > a->rig_time_s && b && a->m.mean_rel <= b->m.mean_rel
+                  ? "4 better and faster"
+                  : b && a->m.mean_rel > b->m.mean_rel ? "3 more accurate but slower"
+                                                       : "not comparable");
+    }
+  }
+  fprintf(f, "\n## Pattern density K\n\nPlanner (tools/plan-k.c): for each n_s it simulates every "
+             "code's capture of a training leather (never the held-out one) through the same "
+             "camera and timing model, reconstructs it, and takes the lowest predicted error "
+             "(a faster code within 2%% wins).\n\n");
+  for (int i = 0; i < mean->n; i++) {
+    const row_t *r = &mean->r[i];
+    if (r->paradigm != P_PLAN) continue;
+    fprintf(f, "- n_s %d: pick %s, held-out mean relative %.4f, log-RMSE %.4f at %.0f s. "
+               "Front of the K sweep (and paradigm 4) at this n_s: %s by mean relative, %s by "
+               "log-RMSE; over every n_s: %s / %s.\n",
+            r->n_s, r->code, r->m.mean_rel, r->m.log_rmse, r->rig_time_s,
+            on_front(mean, r->n_s, 0, r->rig_time_s, r->m.mean_rel) ? "on" : "NOT on",
+            on_front(mean, r->n_s, 1, r->rig_time_s, r->m.log_rmse) ? "on" : "NOT on",
+            on_front(mean, -1, 0, r->rig_time_s, r->m.mean_rel) ? "on" : "NOT on",
+            on_front(mean, -1, 1, r->rig_time_s, r->m.log_rmse) ? "on" : "NOT on");
+  }
+  fprintf(f, "\nPlot: error-vs-time.svg / .png. Renderings (truth | paradigm 4 | paradigm 2): "
+             "render-1.png, render-2.png, render-3.png.\n");
+  int bad = ferror(f);
+  bad |= fclose(f);
+  if (bad || rename(tmp, path)) {
+    remove(tmp);
+    return btf_error_set(err, BTF_EIO, "cannot write %s", path);
+  }
+  return 0;
+}
+
+static int write_plot(const char *out, const rows_t *mean, btf_error_t *err)
+{
+  btf_plot_series_t se[32];
+  double xs[32][16], y0[32][16], y1[32][16];
+  int ns = 0;
+  /* one series per paradigm, one per K of the sweep */
+  char keys[32][80];
+  for (int i = 0; i < mean->n; i++) {
+    const row_t *r = &mean->r[i];
+    if (r->paradigm == P_PLAN) continue;
+    char key[80];
+    if (r->paradigm == P_KSWEEP)
+      snprintf(key, sizeof key, "K = %d (%s)", r->K, r->code);
+    else
+      snprintf(key, sizeof key, "%s", pname[r->paradigm]);
+    int k;
+    for (k = 0; k < ns && strcmp(keys[k], key); k++);
+    if (k == ns) {
+      if (ns == 32) continue;
+      snprintf(keys[ns], sizeof keys[ns], "%s", key);
+      memset(&se[ns], 0, sizeof se[ns]);
+      se[ns].label = keys[ns];
+      se[ns].x = xs[ns];
+      se[ns].y[0] = y0[ns];
+      se[ns].y[1] = y1[ns];
+      btf_plot_color(ns, se[ns].rgb);
+      se[ns].marker = r->paradigm == P_KSWEEP ? BTF_MARK_CIRCLE
+                      : r->paradigm == P_PAPER ? BTF_MARK_SQUARE
+                      : r->paradigm == P_ONLINE ? BTF_MARK_DIAMOND
+                      : r->paradigm == P_LOGSPARSE ? BTF_MARK_TRIANGLE : BTF_MARK_CROSS;
+      se[ns].line = r->paradigm != P_ONLINE;
+      ns++;
+    }
+    if (se[k].n < 16) {
+      xs[k][se[k].n] = r->rig_time_s;
+      y0[k][se[k].n] = r->m.mean_rel;
+      y1[k][se[k].n] = r->m.log_rmse;
+      se[k].n++;
+    }
+  }
+  /* sort each series by time so lines run left to right */
+  for (int k = 0; k < ns; k++)
+    for (int i = 0; i < se[k].n; i++)
+      for (int j = i + 1; j < se[k].n; j++)
+        if (xs[k][j] < xs[k][i]) {
+          double t = xs[k][i]; xs[k][i] = xs[k][j]; xs[k][j] = t;
+          t = y0[k][i]; y0[k][i] = y0[k][j]; y0[k][j] = t;
+          t = y1[k][i]; y1[k][i] = y1[k][j]; y1[k][j] = t;
+        }
+  btf_plot_mark_t marks[2 * N_NS];
+  char mlab[N_NS][48];
+  int nm = 0;
+  for (int i = 0; i < mean->n && nm < 2 * N_NS; i++) {
+    const row_t *r = &mean->r[i];
+    if (r->paradigm != P_PLAN) continue;
+    if (r->K > 0)
+      snprintf(mlab[nm / 2], sizeof mlab[0], "planner n_s %d: K=%d", r->n_s, r->K);
+    else
+      snprintf(mlab[nm / 2], sizeof mlab[0], "planner n_s %d (mixed K)", r->n_s);
+    marks[nm++] = (btf_plot_mark_t){0, r->rig_time_s, r->m.mean_rel, mlab[(nm - 1) / 2]};
+    marks[nm++] = (btf_plot_mark_t){1, r->rig_time_s, r->m.log_rmse, mlab[(nm - 2) / 2]};
+  }
+  btf_plot_t p = {
+    .title = "Reconstruction error against simulated rig time (mean over folds)",
+    .xlabel = "rig time [s] (log)",
+    .n_panels = 2,
+    .ylabel = {"mean relative error (log)", "log-RMSE (log)"},
+    .logx = 1,
+    .logy = 1,
+    .series = se,
+    .n_series = ns,
+    .marks = marks,
+    .n_marks = nm,
+  };
+  char svg[4096], png[4096];
+  pathf(svg, sizeof svg, "%s/error-vs-time.svg", out);
+  pathf(png, sizeof png, "%s/error-vs-time.png", out);
+  return btf_plot_write(&p, svg, png, err);
+}
+
+/* K values of the sweep: 1, 2, 3, 5 as they are, 20 and 50 scaled by
+ * n_led / 198, each kept only below the S-matrix's row weight. */
+static int k_list(int n_led, int k_smatrix, int *K)
+{
+  static const int base[] = {1, 2, 3, 5, 20, 50};
+  int n = 0;
+  for (int i = 0; i < 6; i++) {
+    int k = base[i] >= 20 ? (int)lround(base[i] * n_led / 198.0) : base[i];
+    if (k < 1 || k >= k_smatrix || k > n_led) continue;
+    int dup = 0;
+    for (int j = 0; j < n; j++) dup |= K[j] == k;
+    if (!dup) K[n++] = k;
+  }
+  return n;
+}
+
+static void usage(FILE *f)
+{
+  fprintf(f,
+          "usage: btf eval --preset tiny|small [--db DIR] [--out DIR] [--folds N] "
+          "[--noise-free] [--seed S]\n"
+          "Leave-one-out over the leather database: dense, fully multiplexed, sparse log-basis,\n"
+          "sparse multiplexed (the paper) and early-stopped acquisitions, a sweep of LEDs per\n"
+          "pattern K and the planner's pick; error against simulated rig time.\n"
+          "  --db DIR     leather database (default: OUT/db, synthesised when missing)\n"
+          "  --out DIR    results (default eval-PRESET)\n"
+          "  --folds N    held-out leathers, evenly spaced from the last (default: all for\n"
+          "               tiny; 2 for small, since each fold trains a basis on 11 leathers,\n"
+          "               ~5 min per fold on 2 vCPUs)\n"
+          "  --noise-free capture without photon and read noise (still quantised)\n"
+          "  --seed S     database and noise seed (default 1)\n");
+}
+
+int cmd_eval(int argc, char **argv)
+{
+  const char *preset = NULL, *db_dir = NULL, *out = NULL;
+  int folds = 0, noise_free = 0;
+  uint64_t seed = 1;
+  static const struct option opts[] = {
+    {"preset", required_argument, 0, 'p'}, {"db", required_argument, 0, 'D'},
+    {"out", required_argument, 0, 'o'},    {"folds", required_argument, 0, 'f'},
+    {"noise-free", no_argument, 0, 'n'},   {"seed", required_argument, 0, 's'},
+    {"help", no_argument, 0, 'h'},         {0, 0, 0, 0}};
+  int ch;
+  optind = 1;
+  while ((ch = getopt_long(argc, argv, "p:D:o:f:ns:h", opts, NULL)) != -1) {
+    switch (ch) {
+    case 'p': preset = optarg; break;
+    case 'D': db_dir = optarg; break;
+    case 'o': out = optarg; break;
+    case 'f': if (btf_opt_int("--folds", optarg, 1, 1000, &folds)) return 2; break;
+    case 'n': noise_free = 1; break;
+    case 's': if (btf_opt_u64("--seed", optarg, &seed)) return 2; break;
+    case 'h': usage(stdout); return 0;
+    default: usage(stderr); return 2;
+    }
+  }
+  if (out && strlen(out) > 2048) {
+    fprintf(stderr, "btf eval: --out path longer than 2048 characters\n");
+    return 2;
+  }
+  if (!preset || (strcmp(preset, "tiny") && strcmp(preset, "small"))) {
+    fprintf(stderr, "btf eval: --preset tiny|small is required\n");
+    return 2;
+  }
+  char outbuf[4096], cache[4096], dbbuf[4096], sdir[4096], path[4096];
+  if (!out) {
+    pathf(outbuf, sizeof outbuf, "eval-%s", preset);
+    out = outbuf;
+  }
+  btf_error_t err = {0};
+  double t_start = btf_now_s();
+  pathf(cache, sizeof cache, "%s/cache", out);
+  pathf(sdir, sizeof sdir, "%s/schedules", out);
+  if (btf_mkdir_p(cache, &err) || btf_mkdir_p(sdir, &err)) {
+    fprintf(stderr, "btf eval: %s\n", err.msg);
+    return 1;
+  }
+  btf_rig_t rig = {0};
+  char where[4096];
+  if (btf_config_rig_load(preset, &rig, where, sizeof where, &err)) {
+    fprintf(stderr, "btf eval: %s\n", err.msg);
+    return 1;
+  }
+  btf_cam_model_t cam;
+  btf_timing_t tim;
+  if (btf_config_rig_phys_load(preset, &cam, &tim, where, sizeof where, &err)) {
+    fprintf(stderr, "btf eval: %s\n", err.msg);
+    btf_rig_free(&rig);
+    return 1;
+  }
+  int rc = 0;
+  btf_db_t all = {0};
+  if (!db_dir) {
+    pathf(dbbuf, sizeof dbbuf, "%s/db", out);
+    db_dir = dbbuf;
+    int want = btf_sim_class_default_count("leather");
+    if (btf_db_list(db_dir, "leather", NULL, &all, NULL) || all.n < want) {
+      btf_db_free(&all);
+      fprintf(stderr, "btf eval: synthesising %d leathers (%s) into %s\n", want, preset, db_dir);
+      if (btf_sim_synth_db(db_dir, &rig, "leather", want, seed, BTF_PIXEL_FLOAT, &err)) {
+        fprintf(stderr, "btf eval: %s\n", err.msg);
+        btf_rig_free(&rig);
+        return 1;
+      }
+    } else {
+      btf_db_free(&all);
+    }
+  }
+  if (btf_db_list(db_dir, "leather", NULL, &all, &err)) {
+    fprintf(stderr, "btf eval: %s\n", err.msg);
+    btf_rig_free(&rig);
+    return 1;
+  }
+  if (all.n < 3) {
+    fprintf(stderr, "btf eval: %s holds %d leathers; leave-one-out needs at least 3\n", db_dir,
+            all.n);
+    btf_db_free(&all);
+    btf_rig_free(&rig);
+    return 1;
+  }
+  if (!folds) folds = strcmp(preset, "tiny") ? 2 : all.n;
+  if (folds > all.n) folds = all.n;
+  int ns[N_NS];
+  for (int q = 0; q < N_NS; q++) ns[q] = (int)lround(ns_ratio[q] * rig.dims_d / rig.n_cam);
+  btf_code_t smat, ident;
+  btf_code_smatrix(rig.n_led, &smat, NULL);
+  btf_code_identity(rig.n_led, &ident, NULL);
+  int Ks[MAX_K], nK = k_list(rig.n_led, smat.k_max, Ks);
+  btf_code_t kcode[MAX_K];
+  for (int i = 0; i < nK; i++)
+    if ((rc = btf_code_klimited(rig.n_led, Ks[i], 7, &kcode[i], &err))) {
+      fprintf(stderr, "btf eval: %s\n", err.msg);
+      return 1;
+    }
+  fprintf(stderr, "btf eval: %s rig (%s), %d leathers in %s, %d fold(s), n_s = %d %d %d, "
+                  "K sweep of %d codes + %s\n",
+          preset, where, all.n, db_dir, folds, ns[0], ns[1], ns[2], nK, smat.name);
+
+  rows_t R = {0};
+  ctx_t c = {0};
+  c.rig = &rig;
+  c.seed = seed;
+  c.noise_free = noise_free;
+  c.n_lv = btf_rig_n_lv(&rig);
+  c.n_tx = btf_rig_n_tx(&rig);
+  size_t nn = (size_t)c.n_lv * c.n_tx;
+  btf_data_t meanb;
+  if (btf_data_alloc(&meanb, &rig, "training-mean")) {
+    fprintf(stderr, "btf eval: out of memory\n");
+    return 1;
+  }
+  float *mean = meanb.m;
+  c.xh = btf_alloc(sizeof(float) * nn);
+  float *keep4 = btf_alloc(sizeof(float) * nn), *keep2 = btf_alloc(sizeof(float) * nn);
+  /* work units for the ETA: training dominates */
+  double per_fold = 40 + 2 + 2 + N_NS * (3 + nK + 1);
+  btf_progress_begin(&c.prog, "eval", folds * per_fold);
+  char holds[1024] = "";
+  for (int f = 0; f < folds && !rc; f++) {
+    int h = all.n - 1 - (int)((long)f * all.n / folds);
+    const char *hold = all.name[h];
+    snprintf(holds + strlen(holds), sizeof holds - strlen(holds), "%s%s", f ? ", " : "", hold);
+    const char *ex[2] = {hold, NULL};
+    btf_db_t train;
+    if ((rc = btf_db_list(db_dir, "leather", ex, &train, &err))) break;
+    btf_factor_t basis;
+    rc = get_basis(cache, &train, hold, rig.rank_c, rig.dims_d, &basis, &err);
+    step_done(&c, 40);
+    if (!rc) rc = get_logbasis(cache, &train, hold, basis.d, &c.lb, &err);
+    if (!rc) rc = training_mean(&train, nn, mean, &err);
+    btf_data_t proxy = {0};
+    if (!rc) rc = btf_store_load(train.path[0], &proxy, &err);
+    if (!rc) rc = btf_store_load(all.path[h], &c.truth, &err);
+    if (rc) {
+      btf_db_free(&train);
+      break;
+    }
+    if (!btf_rig_equal(&c.truth.rig, &rig)) {
+      rc = btf_error_set(&err, BTF_EMISMATCH, "%s: not the %s rig", hold, preset);
+      break;
+    }
+    step_done(&c, 2);
+    c.U = basis.U;
+    c.sigma = basis.sigma;
+    c.d = basis.d;
+    c.V = btf_alloc(sizeof(float) * (size_t)c.d * c.n_tx);
+    btf_plan_init(&c.plan, &rig, c.U, c.d);
+    c.plan.cam = cam;
+    c.plan.timing = tim;
+    if ((rc = btf_plan_prior_btf(&c.plan, &meanb, &err))) break;
+    row_t *r = rows_add(&R);
+    r->paradigm = P_DENSE;
+    r->fold = f;
+    snprintf(r->holdout, sizeof r->holdout, "%s", hold);
+    pathf(path, sizeof path, "%s/fold%d-p1.json", sdir, f);
+    rc = run_dense(&c, r, path, &err);
+    step_done(&c, 1);
+    double demux = NAN;
+    if (!rc) {
+      r = rows_add(&R);
+      r->paradigm = P_FULLMUX;
+      r->fold = f;
+      snprintf(r->holdout, sizeof r->holdout, "%s", hold);
+      pathf(path, sizeof path, "%s/fold%d-p2.json", sdir, f);
+      rc = run_fullmux(&c, r, &demux, path, &err);
+      if (!rc && f == 0) memcpy(keep2, c.xh, sizeof(float) * nn);
+      BTF_INFO("eval", "%s: paradigm 2 demultiplexed (before projection) mean relative %.4f",
+               hold, demux);
+      step_done(&c, 1);
+    }
+    btf_sample_t *cs[MAX_K + 1][N_NS] = {{0}};
+    for (int q = 0; q < N_NS && !rc; q++) {
+      r = rows_add(&R);
+      r->paradigm = P_LOGSPARSE;
+      r->fold = f;
+      snprintf(r->holdout, sizeof r->holdout, "%s", hold);
+      rc = run_logsparse(&c, &ident, ns[q], r, &err);
+      step_done(&c, 1);
+      if (rc) break;
+      r = rows_add(&R);
+      r->paradigm = P_PAPER;
+      r->fold = f;
+      snprintf(r->holdout, sizeof r->holdout, "%s", hold);
+      btf_schedule_t sch;
+      float *Y;
+      uint8_t *mk;
+      cs[nK][q] = malloc(sizeof(btf_sample_t) * ns[q]);
+      pathf(path, sizeof path, "%s/fold%d-p4-ns%d.json", sdir, f, ns[q]);
+      rc = run_sparse(&c, &smat, ns[q], cs[nK][q], r, path, &sch, &Y, &mk, &err);
+      if (!rc && f == 0 && q == N_NS - 1) memcpy(keep4, c.xh, sizeof(float) * nn);
+      step_done(&c, 1);
+      if (rc) break;
+      r = rows_add(&R);
+      r->paradigm = P_ONLINE;
+      r->fold = f;
+      snprintf(r->holdout, sizeof r->holdout, "%s", hold);
+      r->kappa = R.r[R.n - 2].kappa; /* paradigm 4's selection */
+      rc = run_online(&c, &sch, Y, mk, r, &err);
+      /* key for aggregation: the schedule it stopped in */
+      pathf(r->code, sizeof r->code, "%s n_s %d", smat.name, ns[q]);
+      r->K = ns[q];
+      btf_sched_free(&sch);
+      free(Y);
+      free(mk);
+      step_done(&c, 1);
+      for (int i = 0; i < nK && !rc; i++) {
+        r = rows_add(&R);
+        r->paradigm = P_KSWEEP;
+        r->fold = f;
+        snprintf(r->holdout, sizeof r->holdout, "%s", hold);
+        cs[i][q] = malloc(sizeof(btf_sample_t) * ns[q]);
+        rc = run_sparse(&c, &kcode[i], ns[q], cs[i][q], r, NULL, NULL, NULL, NULL, &err);
+        step_done(&c, 1);
+      }
+      if (rc) break;
+      /* planner */
+      btf_plank_cand_t cand[MAX_K + 1];
+      for (int i = 0; i <= nK; i++)
+        cand[i] = (btf_plank_cand_t){i < nK ? &kcode[i] : &smat, cs[i][q], ns[q]};
+      int pick = -1;
+      double t0 = btf_now_s();
+      rc = btf_plank_choose(&c.plan, c.U, c.sigma, c.d, &proxy, cand, nK + 1, 0, seed ^ 0x5eed,
+                            NULL, NULL, &pick, &err);
+      double t_plan = btf_now_s() - t0;
+      step_done(&c, 1);
+      if (rc) break;
+      /* the pick's held-out result is the matching sweep (or paradigm 4) row */
+      const btf_code_t *pc = cand[pick].code;
+      for (int i = R.n - 1; i >= 0; i--) {
+        row_t *s = &R.r[i];
+        if (s->fold == f && s->n_s == ns[q] && !strcmp(s->code, pc->name) &&
+            (s->paradigm == P_KSWEEP || s->paradigm == P_PAPER)) {
+          row_t copy = *s;
+          r = rows_add(&R);
+          *r = copy;
+          r->paradigm = P_PLAN;
+          r->pick = pick;
+          r->compute_s = t_plan;
+          break;
+        }
+      }
+      BTF_INFO("eval", "%s n_s %d: planner picks %s (%.1f s)", hold, ns[q], pc->name, t_plan);
+    }
+    for (int i = 0; i <= nK; i++)
+      for (int q = 0; q < N_NS; q++) free(cs[i][q]);
+    if (!rc && f == 0) {
+      rc = render_pairs(out, &rig, c.truth.m, keep4, keep2, hold, ns[N_NS - 1], &err);
+    }
+    btf_free(c.V);
+    c.V = NULL;
+    btf_plan_free(&c.plan);
+    btf_logbasis_free(&c.lb);
+    btf_factor_free(&basis);
+    btf_data_free(&c.truth);
+    btf_data_free(&proxy);
+    btf_db_free(&train);
+  }
+  btf_progress_end(&c.prog);
+  if (!rc) {
+    rows_t M = {0}, Wr = {0};
+    aggregate(&R, &M, &Wr);
+    pathf(path, sizeof path, "%s/eval.csv", out);
+    rc = write_csv(path, &R, &M, &Wr, &err);
+    if (!rc) rc = write_plot(out, &M, &err);
+    pathf(path, sizeof path, "%s/eval.md", out);
+    if (!rc)
+      rc = write_md(path, preset, folds, holds, &M, &Wr, ns, btf_now_s() - t_start, noise_free,
+                    &err);
+    if (!rc) {
+      FILE *md = fopen(path, "r");
+      char buf[4096];
+      size_t k;
+      while (md && (k = fread(buf, 1, sizeof buf, md)) > 0) fwrite(buf, 1, k, stdout);
+      if (md) fclose(md);
+    }
+    free(M.r);
+    free(Wr.r);
+  }
+  if (rc) fprintf(stderr, "btf eval: %s\n", err.msg[0] ? err.msg : btf_strerror(rc));
+  free(R.r);
+  btf_data_free(&meanb);
+  btf_free(c.xh);
+  btf_free(keep4);
+  btf_free(keep2);
+  for (int i = 0; i < nK; i++) btf_code_free(&kcode[i]);
+  btf_code_free(&smat);
+  btf_code_free(&ident);
+  btf_db_free(&all);
+  btf_rig_free(&rig);
+  fprintf(stderr, "btf eval: %.1f s\n", btf_now_s() - t_start);
+  return rc ? 1 : 0;
+}

@@ -1,0 +1,258 @@
+/* plan-k.c — rig model for the evaluation and the K rule (plan-k.h has the
+ * model). Precision: the per-camera truth sums are float64, images float32
+ * as everywhere; the reconstruction is solver/recon.c's. Cost per sample:
+ * n_lit * n_cam * n_tx multiply-adds for the truth (100 LEDs at `small`:
+ * 0.85 Mflop), plus one Poisson and one normal deviate per exposure and
+ * pixel. */
+#include "tools/plan-k.h"
+#include "tools/btf-tool.h"
+
+#include <math.h>
+#include <stdlib.h>
+#include <string.h>
+
+/* Sum over the lit LEDs of rows (rot, cam, led) of B for every camera:
+ * out is n_cam x n_tx. */
+static void pattern_image(const btf_rig_t *rig, const float *B, const btf_code_t *code, int rot,
+                          int pat, double *acc, float *out)
+{
+  int n_tx = btf_rig_n_tx(rig);
+  const float *P = code->P + (size_t)pat * code->n_led;
+  for (int cam = 0; cam < rig->n_cam; cam++) {
+    memset(acc, 0, sizeof(double) * n_tx);
+    for (int led = 0; led < rig->n_led; led++) {
+      if (P[led] == 0) continue;
+      const float *row = B + (size_t)btf_rig_lv(rig, rot, cam, led) * n_tx;
+      double w = P[led];
+      for (int j = 0; j < n_tx; j++) acc[j] += w * row[j];
+    }
+    for (int j = 0; j < n_tx; j++) out[(size_t)cam * n_tx + j] = (float)acc[j];
+  }
+}
+
+int btf_plank_schedule(const btf_plan_t *m, const btf_code_t *code, const btf_sample_t *s,
+                       int n_s, btf_schedule_t *out, btf_error_t *err)
+{
+  btf_sched_opts_t so;
+  btf_plan_sched_opts((btf_plan_t *)m, &so);
+  int rc = btf_sched_build(m->rig, code, s, n_s, 0, 0, 0, &so, out, err);
+  if (rc) {
+    if (m->last_err.msg[0])
+      return btf_error_set(err, rc, "%s (%s)", err ? err->msg : "schedule", m->last_err.msg);
+    return rc;
+  }
+  if (!isfinite(out->predicted_s)) {
+    btf_sched_free(out);
+    return btf_error_set(err, BTF_ENUMERIC, "schedule: the timing model refused a step");
+  }
+  return 0;
+}
+
+int btf_plank_time(const btf_plan_t *m, const btf_schedule_t *s, int n_steps,
+                   btf_plank_time_t *t, btf_error_t *err)
+{
+  if (n_steps < 1 || n_steps > s->n_steps)
+    return btf_error_set(err, BTF_ERANGE, "plan: %d steps of %d", n_steps, s->n_steps);
+  memset(t, 0, sizeof *t);
+  double *end_s = malloc(sizeof(double) * s->n_steps), total;
+  if (!end_s) return btf_error_set(err, BTF_ENOMEM, "plan: out of memory");
+  int rc = btf_plan_schedule_time(&m->timing, s, end_s, &total, err);
+  if (!rc) t->total_s = end_s[n_steps - 1];
+  free(end_s);
+  for (int k = 0; k < n_steps; k++) {
+    t->frames += s->steps[k].n_exp;
+    for (int e = 0; e < s->steps[k].n_exp; e++) t->exposure_sum_s += s->steps[k].exposures_s[e];
+  }
+  t->steps = n_steps;
+  return rc;
+}
+
+/* splitmix64 finaliser: decorrelates the per-frame seeds. */
+static uint64_t mix64(uint64_t z)
+{
+  z += 0x9e3779b97f4a7c15ULL;
+  z = (z ^ (z >> 30)) * 0xbf58476d1ce4e5b9ULL;
+  z = (z ^ (z >> 27)) * 0x94d049bb133111ebULL;
+  return z ^ (z >> 31);
+}
+
+static uint64_t str_hash(const char *s)
+{
+  uint64_t h = 1469598103934665603ULL;
+  for (; *s; s++) h = (h ^ (unsigned char)*s) * 1099511628211ULL;
+  return h;
+}
+
+int btf_plank_capture(const btf_plan_t *m, const btf_data_t *truth, btf_schedule_t *sch,
+                      uint64_t seed, int noise_free, float *Y, uint8_t *mask, long *n_retakes,
+                      btf_error_t *err)
+{
+  const btf_rig_t *rig = m->rig;
+  if (truth->n_lv != btf_rig_n_lv(rig) || truth->n_tx != btf_rig_n_tx(rig) ||
+      sch->n_led != rig->n_led)
+    return btf_error_set(err, BTF_EMISMATCH, "capture: BTF or schedule does not fit the rig");
+  int n_tx = truth->n_tx, n_cam = rig->n_cam;
+  btf_code_t code = {.n_pat = sch->n_pat, .n_led = sch->n_led, .P = sch->P};
+  snprintf(code.name, sizeof code.name, "%s", sch->code_name);
+  btf_hdr_noise_t nz;
+  btf_cam_hdr_noise(&m->cam, &nz);
+  float *img = malloc(sizeof(float) * (size_t)n_cam * n_tx);
+  double *acc = malloc(sizeof(double) * n_tx);
+  uint16_t *raw = malloc(sizeof(uint16_t) * (size_t)n_cam * BTF_CAM_MAX_BRACKET * n_tx);
+  uint8_t *flags = malloc(n_tx);
+  btf_sim_rng_t *rng = malloc(sizeof *rng * n_cam);
+  int rc = 0;
+  if (!img || !acc || !raw || !flags || !rng) {
+    rc = btf_error_set(err, BTF_ENOMEM, "capture: out of memory");
+    goto out;
+  }
+  uint64_t code_h = str_hash(sch->code_name);
+  if (n_retakes) *n_retakes = 0;
+  for (int k = 0; k < sch->n_steps && !rc; k++) {
+    btf_sched_step_t *st = &sch->steps[k];
+    if (st->n_exp < 1 || st->n_exp > BTF_CAM_MAX_BRACKET) {
+      rc = btf_error_set(err, BTF_ERANGE, "capture: step %d has %d exposures", k, st->n_exp);
+      break;
+    }
+    pattern_image(rig, truth->m, &code, st->rot, st->pat, acc, img);
+    for (int cam = 0; cam < n_cam; cam++)
+      btf_sim_rng_seed(&rng[cam], mix64(seed ^ mix64(code_h ^ mix64(((uint64_t)st->rot << 40) ^
+                                                                     ((uint64_t)st->pat << 16) ^
+                                                                     (uint64_t)cam))));
+    int taken = 0;
+    for (;;) {
+      for (int cam = 0; cam < n_cam && !rc; cam++)
+        for (int e = taken; e < st->n_exp && !rc; e++)
+          rc = btf_cam_expose(&m->cam, img + (size_t)cam * n_tx, n_tx, st->exposures_s[e],
+                              noise_free ? NULL : &rng[cam],
+                              raw + ((size_t)cam * BTF_CAM_MAX_BRACKET + e) * n_tx, NULL, err);
+      taken = st->n_exp;
+      long n_sat = 0;
+      for (int cam = 0; cam < n_cam && !rc; cam++) {
+        size_t row = (size_t)k * n_cam + cam;
+        rc = btf_hdr_merge(&nz, st->n_exp, st->exposures_s,
+                           raw + (size_t)cam * BTF_CAM_MAX_BRACKET * n_tx, n_tx, Y + row * n_tx,
+                           NULL, flags, err);
+        for (int j = 0; j < n_tx && !rc; j++) {
+          mask[row * n_tx + j] = flags[j] != BTF_HDR_SATURATED;
+          n_sat += flags[j] == BTF_HDR_SATURATED;
+        }
+      }
+      if (rc || !n_sat || st->n_exp >= BTF_CAM_MAX_BRACKET) break;
+      /* Retake: the prediction was too dark for this sample. One more
+       * exposure, 8x shorter than the shortest so far, as the executor would
+       * after seeing clipped pixels; charged in the step's rig time. */
+      double t_min = st->exposures_s[0];
+      for (int e = 1; e < st->n_exp; e++) t_min = fmin(t_min, st->exposures_s[e]);
+      if (t_min <= m->cam.min_exposure_s) break;
+      st->exposures_s[st->n_exp++] = fmax(t_min / 8, m->cam.min_exposure_s);
+      if (n_retakes) (*n_retakes)++;
+    }
+  }
+out:
+  free(img);
+  free(acc);
+  free(raw);
+  free(flags);
+  free(rng);
+  return rc;
+}
+
+int btf_plank_rows(const btf_rig_t *rig, const btf_schedule_t *sch, int n_steps,
+                   const float *U, int d, float *A, btf_error_t *err)
+{
+  if (n_steps < 0 || n_steps > sch->n_steps)
+    return btf_error_set(err, BTF_ERANGE, "rows: %d steps of %d", n_steps, sch->n_steps);
+  for (int k = 0; k < n_steps; k++) {
+    int rc = btf_sched_rows(sch, rig, U, d, k, A + (size_t)k * rig->n_cam * d, err);
+    if (rc) return rc;
+  }
+  return 0;
+}
+
+void btf_plank_recon_opts(btf_recon_opts_t *o, const float *U, int n_lv, int d, int multiplexed)
+{
+  btf_recon_opts_product(o, U, n_lv, d, multiplexed);
+  /* A frame's non-finite entries never reach here (the merge gives finite
+   * radiance); masking them instead of failing keeps one bad pixel from
+   * losing the scan. */
+  o->mask_nonfinite = 1;
+}
+
+int btf_plank_recon(const btf_rig_t *rig, const float *U, const float *sigma, int d,
+                    const btf_schedule_t *sch, int n_steps, int multiplexed, const float *Y,
+                    const uint8_t *mask, float *V, btf_recon_info_t *info, btf_error_t *err)
+{
+  int m = n_steps * rig->n_cam;
+  float *A = malloc(sizeof(float) * (size_t)m * d);
+  if (!A) return btf_error_set(err, BTF_ENOMEM, "recon: out of memory");
+  int rc = btf_plank_rows(rig, sch, n_steps, U, d, A, err);
+  btf_recon_opts_t o;
+  btf_plank_recon_opts(&o, U, btf_rig_n_lv(rig), d, multiplexed);
+  if (!rc)
+    rc = btf_recon_solve(A, m, d, Y, btf_rig_n_tx(rig), mask, sigma, &o, V, info, err);
+  free(A);
+  return rc;
+}
+
+int btf_plank_choose(const btf_plan_t *m, const float *U, const float *sigma, int d,
+                     const btf_data_t *proxy, const btf_plank_cand_t *cand, int n_cand,
+                     double budget_s, uint64_t seed, double *pred_err, double *pred_time_s,
+                     int *pick, btf_error_t *err)
+{
+  const btf_rig_t *rig = m->rig;
+  int n_tx = btf_rig_n_tx(rig), n_lv = btf_rig_n_lv(rig);
+  double *pe = calloc(n_cand, sizeof *pe), *pt = calloc(n_cand, sizeof *pt);
+  float *V = malloc(sizeof(float) * (size_t)d * n_tx);
+  float *xh = btf_alloc(sizeof(float) * (size_t)n_lv * n_tx);
+  int rc = 0;
+  if (!pe || !pt || !V || !xh) {
+    rc = btf_error_set(err, BTF_ENOMEM, "plan K: out of memory");
+    goto out;
+  }
+  for (int i = 0; i < n_cand && !rc; i++) {
+    btf_schedule_t sch;
+    rc = btf_plank_schedule(m, cand[i].code, cand[i].s, cand[i].n_s, &sch, err);
+    if (rc) break;
+    pt[i] = sch.predicted_s;
+    size_t rows = (size_t)sch.n_steps * rig->n_cam;
+    float *Y = malloc(sizeof(float) * rows * n_tx);
+    uint8_t *mk = malloc(rows * n_tx);
+    if (!Y || !mk) rc = btf_error_set(err, BTF_ENOMEM, "plan K: out of memory");
+    if (!rc) rc = btf_plank_capture(m, proxy, &sch, seed, 0, Y, mk, NULL, err);
+    if (!rc)
+      rc = btf_plank_recon(rig, U, sigma, d, &sch, sch.n_steps, cand[i].code->k_max > 1, Y, mk,
+                           V, NULL, err);
+    if (!rc) {
+      btf_expand(U, n_lv, d, V, n_tx, xh);
+      btf_metrics_t mt;
+      rc = btf_metrics_compute(proxy->m, xh, (size_t)n_lv * n_tx, &mt);
+      pe[i] = mt.mean_rel;
+    }
+    free(Y);
+    free(mk);
+    btf_sched_free(&sch);
+  }
+  if (rc) goto out;
+  int best = -1;
+  for (int i = 0; i < n_cand; i++)
+    if ((budget_s <= 0 || pt[i] <= budget_s) && isfinite(pe[i]) && (best < 0 || pe[i] < pe[best]))
+      best = i;
+  if (best < 0) {
+    rc = btf_error_set(err, BTF_ERANGE, "plan K: no candidate fits %.0f s", budget_s);
+    goto out;
+  }
+  int fast = best;
+  for (int i = 0; i < n_cand; i++)
+    if ((budget_s <= 0 || pt[i] <= budget_s) && pe[i] <= 1.02 * pe[best] && pt[i] < pt[fast])
+      fast = i;
+  *pick = fast;
+  if (pred_err) memcpy(pred_err, pe, sizeof(double) * n_cand);
+  if (pred_time_s) memcpy(pred_time_s, pt, sizeof(double) * n_cand);
+out:
+  free(pe);
+  free(pt);
+  free(V);
+  btf_free(xh);
+  return rc;
+}

@@ -1,0 +1,97 @@
+/* plan-k.h — the rig model as the evaluation and the planner use it:
+ * exposure brackets from a brightness prediction, rig time of a schedule,
+ * simulated captures of a stored BTF through the camera model, the product
+ * reconstruction of a schedule's frames, and the rule that picks the
+ * pattern density K (LEDs per pattern) from all of that.
+ *
+ * Model. A sample (rot, pat) lights the LEDs of row pat of a code at full
+ * drive; camera cam then sees truth[col] = sum_led P[pat,led] B[lv(rot,cam,
+ * led)][col]. Its exposure bracket is planned (btf_cam_plan_bracket, SNR 20)
+ * by tools/plan.h's hooks from the same sum over a *prediction* of B (the
+ * evaluation gives it the training database's mean BTF, never the sample
+ * being measured). Each exposure goes through
+ * btf_cam_expose (Poisson shot, read noise, 12-bit ADC, clipping) and the
+ * bracket through core's btf_hdr_merge. Noise of (code, rot, pat, cam) is
+ * seeded from (seed, code name, rot, pat, cam) only, so two paradigms that
+ * take the same sample see the same frame, as they would on a rig. Rig time
+ * is the timing model (btf_plan_schedule_time) over the schedule's steps (homing, turntable
+ * walk, LED switch + settle, exposure sets, trigger, exposure, readout).
+ *
+ * K rule (btf_plank_choose): for every candidate (a code and its selected
+ * samples) simulate the capture of a *proxy* material (a training material of
+ * the class, never the held-out one) through the same camera and timing
+ * model, reconstruct it with the product options and score the mean relative
+ * error against the proxy's truth. The pick is the candidate with the
+ * lowest predicted error among those whose rig time fits the budget; a
+ * candidate within 2% of that error and faster wins (the error prediction is
+ * not finer than that). Cost: one capture + reconstruction per candidate.
+ *
+ * Exposures and timing are tools/plan.h's (btf_plan_t, the caller's, with
+ * its prior set); the reconstruction is btf_recon_opts_product's (solver.h).
+ */
+#ifndef BTF_PLAN_K_H
+#define BTF_PLAN_K_H
+
+#include "core/core.h"
+#include "patterns/patterns.h"
+#include "sim/sim.h"
+#include "solver/solver.h"
+#include "tools/plan.h"
+
+/* What the rig time is made of (counted over the steps, for reports). */
+typedef struct btf_plank_time {
+  double total_s;         /* btf_timing_schedule */
+  int steps, frames;      /* samples; exposures */
+  double exposure_sum_s;
+} btf_plank_time_t;
+
+/* Schedule (ordered steps with planned brackets) of n_s samples of code. */
+int btf_plank_schedule(const btf_plan_t *m, const btf_code_t *code,
+                       const btf_sample_t *s, int n_s, btf_schedule_t *out, btf_error_t *err);
+/* Rig time of the first n_steps steps of a schedule (n_steps <= s->n_steps). */
+int btf_plank_time(const btf_plan_t *m, const btf_schedule_t *s, int n_steps,
+                   btf_plank_time_t *t, btf_error_t *err);
+
+/* Simulated capture of truth's steps of schedule sch: Y (n_steps*n_cam x n_tx,
+ * row step*n_cam + cam) merged radiance, mask (same shape) 0 where the merge
+ * found every exposure saturated (the value is only a lower bound there).
+ * A step with saturated pixels is retaken with one more exposure 8x shorter
+ * than its shortest (down to min_exposure_s, at most BTF_CAM_MAX_BRACKET
+ * exposures), as an executor does when the predicted brightness was too
+ * low: the exposure is appended to the step in sch, so the rig time of sch
+ * computed afterwards includes it; *n_retakes (may be NULL) counts them.
+ * noise_free: mean electrons, still quantised and clipped. */
+int btf_plank_capture(const btf_plan_t *m, const btf_data_t *truth, btf_schedule_t *sch,
+                      uint64_t seed, int noise_free, float *Y, uint8_t *mask, long *n_retakes,
+                      btf_error_t *err);
+
+/* Rows of A = S M U for the steps of sch (n_steps*n_cam x d, float32,
+ * row step*n_cam + cam), unscaled by sigma (btf_sched_rows per step). */
+int btf_plank_rows(const btf_rig_t *rig, const btf_schedule_t *sch, int n_steps,
+                   const float *U, int d, float *A, btf_error_t *err);
+
+/* btf_recon_opts_product, with non-finite frame entries masked. */
+void btf_plank_recon_opts(btf_recon_opts_t *o, const float *U, int n_lv, int d,
+                          int multiplexed);
+
+/* Reconstructs V (d x n_tx) from the first n_steps steps of sch and their
+ * frames Y/mask (as btf_plank_capture writes them). */
+int btf_plank_recon(const btf_rig_t *rig, const float *U, const float *sigma, int d,
+                    const btf_schedule_t *sch, int n_steps, int multiplexed, const float *Y,
+                    const uint8_t *mask, float *V, btf_recon_info_t *info, btf_error_t *err);
+
+typedef struct btf_plank_cand {
+  const btf_code_t *code;
+  const btf_sample_t *s;
+  int n_s;
+} btf_plank_cand_t;
+
+/* The K rule above. pred_err[i], pred_time_s[i] (may be NULL) receive each
+ * candidate's predicted mean relative error and rig time; *pick its index.
+ * budget_s <= 0: no time limit. BTF_ERANGE if no candidate fits the budget. */
+int btf_plank_choose(const btf_plan_t *m, const float *U, const float *sigma, int d,
+                     const btf_data_t *proxy, const btf_plank_cand_t *cand, int n_cand,
+                     double budget_s, uint64_t seed, double *pred_err, double *pred_time_s,
+                     int *pick, btf_error_t *err);
+
+#endif

@@ -1,0 +1,64 @@
+/* plot.h — scatter/line plots and labelled image strips, drawn with cairo.
+ *
+ * A plot is one or more panels sharing the x data of their series; each
+ * panel has its own y quantity. Axes may be logarithmic (decades labelled,
+ * non-positive values dropped from a log axis and counted in the return of
+ * btf_plot_write as a warning in err->msg, never drawn at a wrong place).
+ * Files are written to PATH.tmp and renamed, so a file under its final name
+ * is whole. SVG and PNG come from the same drawing code.
+ */
+#ifndef BTF_PLOT_H
+#define BTF_PLOT_H
+
+#include "core/core.h"
+
+enum btf_plot_marker {
+  BTF_MARK_CIRCLE = 0, BTF_MARK_SQUARE, BTF_MARK_TRIANGLE, BTF_MARK_DIAMOND, BTF_MARK_CROSS,
+  BTF_MARK_COUNT
+};
+
+typedef struct btf_plot_series {
+  const char *label;
+  int n;
+  const double *x;          /* n */
+  const double *y[4];       /* n per panel */
+  int marker;               /* enum btf_plot_marker */
+  double rgb[3];
+  int line;                 /* join the points in order */
+} btf_plot_series_t;
+
+/* A highlighted point (drawn as a ring with a label) in panel `panel`. */
+typedef struct btf_plot_mark {
+  int panel;
+  double x, y;
+  const char *label;
+} btf_plot_mark_t;
+
+typedef struct btf_plot {
+  const char *title;
+  const char *xlabel;
+  int n_panels;              /* 1..4 */
+  const char *ylabel[4];
+  int logx, logy;
+  const btf_plot_series_t *series;
+  int n_series;
+  const btf_plot_mark_t *marks;
+  int n_marks;
+} btf_plot_t;
+
+/* Distinct colour i of a fixed qualitative palette. */
+void btf_plot_color(int i, double rgb[3]);
+
+/* Writes the plot as SVG (svg_path) and/or PNG (png_path; NULL skips).
+ * Returns 0, BTF_EINVAL (no finite point to draw), BTF_EIO. */
+int btf_plot_write(const btf_plot_t *p, const char *svg_path, const char *png_path,
+                   btf_error_t *err);
+
+/* Side by side: n RGB8 images (w x h each, rows top first), each scaled by an
+ * integer factor (nearest neighbour, texels stay visible) under its label,
+ * written as one PNG. */
+int btf_plot_image_strip(const char *png_path, int n, const uint8_t *const *rgb, int w, int h,
+                         int scale, const char *const *labels, const char *caption,
+                         btf_error_t *err);
+
+#endif
