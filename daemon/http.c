@@ -890,8 +890,7 @@ static enum MHD_Result route(btfd_http_t *h, struct MHD_Connection *c, const cha
   btf_error_t err = {0};
   if (!strcmp(url, "/health")) {
     if (!get) return method_not_allowed(h, c, m, url);
-    long counts[7];
-    int st = btfd_store_counts(h->store, counts, NULL, NULL);
+    int st = btfd_store_ping(h->store);
     return send_json(h, c, st ? 503 : 200,
                      json_pack("{s:s,s:s,s:f}", "status", st ? "store unavailable" : "ok",
                                "version", "0.1.0", "uptime_s", btf_now_s() - h->t0));

@@ -190,8 +190,7 @@ int main(int argc, char **argv)
      * answered, so a deadlock in either lets the watchdog fire. */
     btfd_queue_snap_t s;
     btfd_queue_snapshot(queue, &s);
-    long counts[7];
-    if (wd && btfd_store_counts(store, counts, NULL, NULL) == 0) sd_notify(0, "WATCHDOG=1");
+    if (wd && btfd_store_ping(store) == 0) sd_notify(0, "WATCHDOG=1");
     char st[256];
     if (s.running)
       snprintf(st, sizeof st, "scan %s %s: step %d/%d, rig time %.0f s, %.0f s left", s.id,

@@ -735,3 +735,11 @@ int btfd_store_counts(btfd_store_t *s, long counts[7], long *frames_total, btf_e
   (void)err;
   return 0;
 }
+
+int btfd_store_ping(btfd_store_t *s)
+{
+  lock(s);
+  int v = (int)scalar(s, "SELECT 1", -1);
+  unlock(s);
+  return v == 1 ? 0 : BTF_EIO;
+}

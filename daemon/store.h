@@ -120,6 +120,8 @@ int btfd_store_queue_clear(btfd_store_t *s, int *n_removed, btf_error_t *err);
 
 /* Counts per state (index = enum btfd_state, 7 entries) and frames total. */
 int btfd_store_counts(btfd_store_t *s, long counts[7], long *frames_total, btf_error_t *err);
+/* 0 if the database answers a trivial query (health checks, watchdog). */
+int btfd_store_ping(btfd_store_t *s);
 /* Wall clock now, Unix seconds. */
 double btfd_wall_s(void);
 

@@ -20,3 +20,8 @@ foreach t : ['scan', 'control', 'crash', 'faults', 'input', 'load']
                meson.project_source_root() / 'daemon' / 'btfd.conf'],
        suite : 'daemon', timeout : 180)
 endforeach
+test('api-store', executable('test-api-store', 'test-api-store.c',
+       '../../daemon/store.c',
+       include_directories : [top_inc, test_inc],
+       dependencies : [btfd_scan_dep, sqlite_dep]),
+     suite : 'daemon', timeout : 60)
