@@ -64,6 +64,7 @@
 
 #include <pthread.h>
 #include <errno.h>
+#include <ftw.h>
 #include <inttypes.h>
 #include <math.h>
 #include <stdio.h>
@@ -201,6 +202,12 @@ static int parse_material(const char *v, char *cls, size_t n, uint64_t *seed, bt
   return 0;
 }
 
+static int rm_one(const char *path, const struct stat *st, int flag, struct FTW *f)
+{
+  (void)st, (void)flag, (void)f;
+  return remove(path);
+}
+
 /* Renders every view of the material into a FLOAT stored BTF at dir,
  * through dir.tmp-PID and a rename. */
 static int render_cache(sim_world_t *w, const char *dir, const char *name, btf_error_t *err)
@@ -232,13 +239,22 @@ static int render_cache(sim_world_t *w, const char *dir, const char *name, btf_e
   btf_free(block);
   if (rc) {
     btf_store_discard(st);
+    nftw(tmp, rm_one, 16, FTW_DEPTH | FTW_PHYS);
     return rc;
   }
-  if ((rc = btf_store_close(st, err))) return rc;
-  if (rename(tmp, dir) != 0 && !btf_path_exists(dir))
-    return btf_error_set(err, BTF_EIO, "sim: cannot rename the material cache into place: %s",
-                         strerror(errno));
-  /* A concurrent writer may have won the rename: its copy is as good. */
+  if ((rc = btf_store_close(st, err))) {
+    nftw(tmp, rm_one, 16, FTW_DEPTH | FTW_PHYS);
+    return rc;
+  }
+  if (rename(tmp, dir) != 0) {
+    int e = errno;
+    /* A concurrent writer may have won the rename: its copy is as good,
+     * and ours goes. */
+    nftw(tmp, rm_one, 16, FTW_DEPTH | FTW_PHYS);
+    if (!btf_path_exists(dir))
+      return btf_error_set(err, BTF_EIO, "sim: cannot rename the material cache into place: %s",
+                           strerror(e));
+  }
   return 0;
 }
 
