@@ -8,6 +8,7 @@
 #include "rig-util.h"
 #include "sim/sim.h"
 
+#include <dirent.h>
 #include <pthread.h>
 #include <stdatomic.h>
 #include <math.h>
@@ -601,6 +602,14 @@ static void test_material_cache(void)
   snprintf(dir, sizeof dir, "%s/sim/leather-%016llx-%016llx.btf.d/btf.json", state, 7ULL,
            (unsigned long long)btf_rig_fingerprint(&rig));
   CHECK_MSG(btf_path_exists(dir), "no cache at %s (%s)", dir, err.msg);
+  /* Only the finished cache is left: no temporary directory beside it. */
+  snprintf(dir, sizeof dir, "%s/sim", state);
+  DIR *dd = opendir(dir);
+  int n_ent = 0;
+  for (struct dirent *de; dd && (de = readdir(dd));)
+    n_ent += de->d_name[0] != '.';
+  if (dd) closedir(dd);
+  CHECK(n_ent == 1);
   const size_t n_tx = (size_t)btf_rig_n_tx(&rig);
   btf_cam_shot_t a, b;
   btf_cam_shot_alloc(&a, rig.n_cam, 1, n_tx);
