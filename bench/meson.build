@@ -14,3 +14,6 @@ bench_select = executable('bench-select', 'select.c',
 bench_rig = executable('bench-rig', 'rig.c',
   dependencies : drivers_dep,
   build_by_default : true)
+bench_scan = executable('bench-scan', 'scan.c',
+  dependencies : [btfd_scan_dep, sim_dep],
+  build_by_default : true)

@@ -29,6 +29,20 @@
  * The reason names the frame count, the estimate and, for the plateau, the
  * predicted noise floor (RMS relative noise of the HDR merge).
  *
+ * Masks. The preview (plain Eq. 6 from the online G, H) masks only
+ * saturated entries (a lower bound, not a measurement); a BTF_HDR_DARK
+ * entry is the merge's unbiased estimate and goes in as it is, since every
+ * masked entry costs its column a d x d system per preview (online.c: at
+ * `paper`, 358 Mflop each, tens of seconds per preview with the shadows'
+ * dark entries masked). The final solve is the product's RELATIVE solve
+ * (btf_recon_opts_product, lambda 0.01 when it leaves lambda to be chosen)
+ * by btf_recon_solve on frames this thread keeps (rows of A, images, and
+ * the full mask flags == 0: in the relative metric a noisy near-zero value
+ * would carry a weight up to 1/eps, so dark entries are left out there, as
+ * they were before this split). At `tiny` with planned brackets no entry
+ * is dark or saturated and the two masks agree; at `paper` the split took
+ * the preview from ~25 s to the time bench-scan reports.
+ *
  * Previews are refreshed every preview_every frames, a function of the sizes
  * only (d^2 n_tx <= 2^30: every frame; else every 8, the online flush), so a
  * scan's sequence of estimates does not depend on thread timing, and a
@@ -133,6 +147,11 @@ typedef struct solver_ctx {
   double noise_sum;            /* sum of noise_rel of live frames */
   int noise_n;
   int failed;
+  /* kept frames for the final RELATIVE solve (btf_recon_solve): rows of A,
+   * images and the full validity mask (flags == 0), n_keep rows */
+  float *KA, *KY;
+  uint8_t *KM;
+  long n_keep, cap_keep;
   double t_png;                /* wall time of the last preview.png */
 } solver_ctx_t;
 
@@ -247,8 +266,13 @@ static void process_frame(solver_ctx_t *c, btfd_item_t *it)
     fail(c, &err, "operator rows");
     return;
   }
+  /* Only saturated entries are masked: their radiance is a lower bound.
+   * A BTF_HDR_DARK entry is the merge's unbiased estimate of a radiance
+   * indistinguishable from 0 (it may be <= 0): it tells the fit that the
+   * texel is dark under this pattern, which is information, and masking it
+   * would also cost a per-column system in every solve (online.c). */
   for (size_t k = 0; k < (size_t)nc * n; k++)
-    c->mask[k] = it->fr.flags[k] == BTF_HDR_OK;
+    c->mask[k] = !(it->fr.flags[k] & BTF_HDR_SATURATED);
   double e = NAN;
   if (c->n_added > 0) {
     if ((rc = btf_online_predict(c->on, c->a, nc, it->fr.radiance, c->mask, &e, &err))) {
@@ -269,6 +293,31 @@ static void process_frame(solver_ctx_t *c, btfd_item_t *it)
     if (isfinite(e))
       c->errs[c->n_err++] = e;
   }
+  if (c->n_keep + nc > c->cap_keep) {
+    long cap = c->cap_keep ? 2 * c->cap_keep : (long)s->sched.n_steps * nc;
+    while (cap < c->n_keep + nc)
+      cap *= 2;
+    float *ka = realloc(c->KA, sizeof(float) * (size_t)cap * d);
+    if (ka)
+      c->KA = ka;
+    float *ky = ka ? realloc(c->KY, sizeof(float) * (size_t)cap * n) : NULL;
+    if (ky)
+      c->KY = ky;
+    uint8_t *km = ky ? realloc(c->KM, (size_t)cap * n) : NULL;
+    if (km)
+      c->KM = km;
+    if (!km) {
+      btf_error_set(&err, BTF_ENOMEM, "out of memory keeping %ld rows of %d texels", cap, n);
+      fail(c, &err, "keep frame");
+      return;
+    }
+    c->cap_keep = cap;
+  }
+  memcpy(c->KA + (size_t)c->n_keep * d, c->a, sizeof(float) * (size_t)nc * d);
+  memcpy(c->KY + (size_t)c->n_keep * n, it->fr.radiance, sizeof(float) * (size_t)nc * n);
+  for (size_t k = 0; k < (size_t)nc * n; k++)
+    c->KM[(size_t)c->n_keep * n + k] = it->fr.flags[k] == BTF_HDR_OK;
+  c->n_keep += nc;
   if ((rc = btf_online_add_frame(c->on, c->a, nc, it->fr.radiance, c->mask, &err))) {
     fail(c, &err, "add frame");
     return;
@@ -321,7 +370,13 @@ static int finish(solver_ctx_t *c, btf_error_t *err)
   if (rc)
     return btf_error_set(err, rc, "result: out of memory");
   btf_recon_info_t info;
-  rc = btf_online_final(c->on, f.V, &info, err);
+  btf_recon_opts_t ro = c->ro;
+  ro.mask_nonfinite = 1;
+  if (!(ro.lambda >= 0))
+    ro.lambda = 0.01;
+  memset(&info, 0, sizeof info);
+  rc = btf_recon_solve(c->KA, (int)c->n_keep, s->d, c->KY, s->n_tx, c->KM, s->basis.sigma, &ro,
+                       f.V, &info, err);
   if (rc) {
     btf_factor_free(&f);
     return rc;
@@ -393,8 +448,7 @@ void *btfd_solver_main(void *arg)
   btf_online_opts_t oo;
   btf_online_opts_default(&oo);
   oo.recon = c.ro;
-  oo.keep_frames = 1; /* RELATIVE final solve works on the kept frames */
-  oo.max_rows = s->sched.n_steps * s->n_cam;
+  oo.keep_frames = 0; /* the final solve keeps its own frames (full mask) */
   /* score about 4096 columns per prediction: it is a statistic, and the full
    * product would cost as much as folding the frame in at `paper` */
   oo.predict_stride = n > 4096 ? n / 4096 : 1;
@@ -434,6 +488,6 @@ void *btfd_solver_main(void *arg)
     btfd_item_free(it);
   }
   btf_online_free(c.on);
-  free(c.a), free(c.mask), free(c.Vp), free(c.errs);
+  free(c.a), free(c.mask), free(c.Vp), free(c.errs), free(c.KA), free(c.KY), free(c.KM);
   return NULL;
 }

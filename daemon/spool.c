@@ -11,10 +11,10 @@
  * frame is read back and verified (checksum, step, rotation, pattern,
  * schedule fingerprint) before the solver sees it.
  *
- * The schedule fingerprint (FNV-1a 64 over the rig and basis fingerprints,
- * the pattern matrix and every step's rotation, pattern and exposures) ties
- * a frame to the schedule it was taken for: a frame from another schedule
- * left in the directory is refused, never folded in.
+ * The schedule fingerprint (patterns btf_sched_fingerprint: the rig and
+ * basis fingerprints, the pattern matrix and every step's rotation, pattern
+ * and exposures) ties a frame to the schedule it was taken for: a frame
+ * from another schedule left in the directory is refused, never folded in.
  */
 #include "daemon/scan-private.h"
 
@@ -23,27 +23,7 @@
 
 uint64_t btfd_spool_schedule_fp(const btfd_scan_t *s)
 {
-  const btf_schedule_t *sc = &s->sched;
-  uint64_t h = 0xcbf29ce484222325ULL;
-#define FNV_BYTES(ptr, len)                                                    \
-  do {                                                                         \
-    const uint8_t *p_ = (const uint8_t *)(ptr);                                \
-    for (size_t i_ = 0; i_ < (size_t)(len); i_++)                              \
-      h = (h ^ p_[i_]) * 0x100000001b3ULL;                                     \
-  } while (0)
-  FNV_BYTES(&sc->rig_fp, sizeof sc->rig_fp);
-  FNV_BYTES(&sc->basis_fp, sizeof sc->basis_fp);
-  int32_t dims[4] = {sc->n_led, sc->n_rot, sc->n_pat, sc->n_steps};
-  FNV_BYTES(dims, sizeof dims);
-  FNV_BYTES(sc->P, sizeof(float) * (size_t)sc->n_pat * sc->n_led);
-  for (int k = 0; k < sc->n_steps; k++) {
-    const btf_sched_step_t *st = &sc->steps[k];
-    int32_t v[3] = {st->rot, st->pat, st->n_exp};
-    FNV_BYTES(v, sizeof v);
-    FNV_BYTES(st->exposures_s, sizeof(double) * (size_t)st->n_exp);
-  }
-#undef FNV_BYTES
-  return h;
+  return btf_sched_fingerprint(&s->sched);
 }
 
 int btfd_spool_write(btfd_scan_t *s, btf_frame_t *f, char *path, size_t n, btf_error_t *err)

@@ -75,6 +75,40 @@ static double frame_vs_truth(const btf_frame_t *f, int c, int rot, int pat)
   return med;
 }
 
+/* Mean relative error of the product's solve (btf_recon_opts_product,
+ * lambda 0.01) from the noise-free samples of the schedule. */
+static double ideal_mean_rel(void)
+{
+  const int n_cam = fx.rig.n_cam, d = fx.d, n_tx = fx.truth.n_tx, n_led = fx.rig.n_led;
+  const int m = N_S * n_cam, n_lv = btf_rig_n_lv(&fx.rig);
+  float *A = malloc(sizeof(float) * (size_t)m * d), *Y = malloc(sizeof(float) * (size_t)m * n_tx);
+  float *V = malloc(sizeof(float) * (size_t)d * n_tx);
+  btf_error_t err;
+  for (int k = 0; k < N_S; k++) {
+    const btf_sched_step_t *s = &fx.sched.steps[k];
+    CHECK(btf_sched_rows(&fx.sched, &fx.rig, fx.U, d, k, A + (size_t)k * n_cam * d, &err) == 0);
+    for (int c = 0; c < n_cam; c++)
+      for (int j = 0; j < n_tx; j++) {
+        double acc = 0;
+        for (int l = 0; l < n_led; l++)
+          if (fx.code.P[(size_t)s->pat * n_led + l] != 0)
+            acc += fx.truth.m[(size_t)btf_rig_lv(&fx.rig, s->rot, c, l) * n_tx + j];
+        Y[((size_t)k * n_cam + c) * n_tx + j] = (float)acc;
+      }
+  }
+  btf_recon_opts_t o;
+  btf_recon_opts_product(&o, fx.U, n_lv, d, 1);
+  if (!(o.lambda >= 0))
+    o.lambda = 0.01;
+  CHECK_MSG(btf_recon_solve(A, m, d, Y, n_tx, NULL, fx.sigma, &o, V, NULL, &err) == 0, "%s",
+            err.msg);
+  btf_factor_t f = {.U = fx.U, .V = V, .d = d, .n_tx = n_tx};
+  btf_metrics_t mt;
+  fx_result_metrics(&fx, &f, &mt);
+  free(A), free(Y), free(V);
+  return mt.mean_rel;
+}
+
 static void t_full(void)
 {
   btfd_scan_spec_t sp;
@@ -107,6 +141,7 @@ static void t_full(void)
    * truth under the scheduled (rot, pat) to noise level, and not under the
    * next pattern or another rotation. */
   double worst_right = 0, best_wrong = INFINITY, prev_t = 0;
+  long n_dark = 0, n_sat = 0;
   int t_mono = 1;
   for (int k = 0; k < N_S; k++) {
     char dir[1100];
@@ -124,6 +159,8 @@ static void t_full(void)
     if (f.rig_time_s < prev_t)
       t_mono = 0;
     prev_t = f.rig_time_s;
+    for (size_t q = 0; q < (size_t)f.n_cam * fx.truth.n_tx; q++)
+      n_dark += (f.flags[q] & BTF_HDR_DARK) != 0, n_sat += (f.flags[q] & BTF_HDR_SATURATED) != 0;
     /* the scheduled (rot, pat) must be the unique best match among all */
     double right = 0, best_other = INFINITY;
     for (int ro = 0; ro < fx.rig.n_rot; ro++)
@@ -145,8 +182,10 @@ static void t_full(void)
     btf_frame_free(&f);
   }
   CHECK(t_mono);
-  fprintf(stderr, "frames: median rel diff to the scheduled truth <= %.4f, to a wrong one >= %.4f\n",
-          worst_right, best_wrong);
+  fprintf(stderr,
+          "frames: median rel diff to the scheduled truth <= %.4f, to a wrong one >= %.4f; "
+          "%ld dark, %ld saturated entries\n",
+          worst_right, best_wrong, n_dark, n_sat);
   CHECK(worst_right < 0.03);
   btf_factor_t res;
   CHECK(fx_result(sp.scan_dir, &res) == 0);
@@ -156,9 +195,13 @@ static void t_full(void)
           "result: mean rel %.4f, log-RMSE %.4f (weighted projection floor %.4f); running "
           "estimate %.4f; %.2f s wall\n",
           m.mean_rel, m.log_rmse, fx.proj_mean_rel, st.final_err, wall);
-  /* N_S = 24 samples x 3 cameras = 72 rows for d = 32 coefficients, with
-   * camera noise: within 3x the basis's floor plus 0.02 */
-  CHECK(m.mean_rel <= 3 * fx.proj_mean_rel + 0.02);
+  /* The same schedule solved offline from noise-free samples (the truth
+   * under each step's pattern, no rig, merge, spool or online path): the
+   * scan may differ only by its camera noise. */
+  double ideal = ideal_mean_rel();
+  fprintf(stderr, "noise-free samples of the same schedule: mean rel %.4f\n", ideal);
+  CHECK(m.mean_rel <= 1.25 * ideal + 0.01);
+  CHECK(ideal >= fx.proj_mean_rel * 0.99); /* no schedule beats the projection */
   CHECK(m.n_nonfinite == 0);
   CHECK(res.meta_json && strstr(res.meta_json, "\"steps_used\":24"));
   btf_factor_free(&res);
