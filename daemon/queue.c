@@ -189,6 +189,22 @@ static void run_scan(btfd_queue_t *q, btfd_scan_rec_t *rec)
   spec.noise_seed = json_is_integer(ns) ? (uint64_t)json_integer_value(ns) : cfg->noise_seed;
   spec.solver_queue_len = cfg->solver_queue_len;
 
+  pthread_mutex_lock(&q->mu);
+  int quit_early = q->quit;
+  pthread_mutex_unlock(&q->mu);
+  if (quit_early) {
+    /* Shutdown arrived while the defaults were built: leave the scan
+     * "running" so the next start resumes it, and start nothing. */
+    btfd_store_set_state(q->store, rec->id, BTFD_RUNNING,
+                         "daemon stopped before the scan started: resumes on restart", NULL);
+    pthread_mutex_lock(&q->mu);
+    q->cur_id[0] = 0;
+    snprintf(q->phase, sizeof q->phase, "idle");
+    pthread_mutex_unlock(&q->mu);
+    free(recorded);
+    json_decref(opt);
+    return;
+  }
   if (!rc) {
     btf_rigdev_cfg_t rc_cfg = {.rig = &q->rig, .kv = &q->kv, .state_dir = cfg->state_dir};
     rc = btf_rigdev_open(&rc_cfg, &dev, &err);
@@ -230,6 +246,7 @@ static void run_scan(btfd_queue_t *q, btfd_scan_rec_t *rec)
   pthread_mutex_lock(&q->mu);
   q->scan = scan;
   snprintf(q->phase, sizeof q->phase, "scanning");
+  if (q->quit) btfd_scan_abort(scan); /* stop arrived between the check and here */
   pthread_mutex_unlock(&q->mu);
   BTF_INFO("queue", "scan %s: %d steps (%d already recorded), %s", rec->id, st.steps_total,
            n_rec, st.backends);
