@@ -21,6 +21,9 @@
  *   timeout     timeouts on camera, light and stage are retried (counted)
  *               and the result equals the uninterrupted one;
  *   corrupt     a stale camera buffer is refused and re-shot;
+ *   overtemp    an over-temperature (then an interlock) refusal from the
+ *               light pauses the scan with the device's reason and the LEDs
+ *               off; resume finishes with the uninterrupted result;
  *   overflow    a solver queue of 1 and a slow solver: the scan fails
  *               loudly, counts the overflow, keeps every recorded frame;
  *   early       early stop by target records its reason and leaves steps
@@ -423,6 +426,62 @@ static void t_retry(const char *fault, long expect_retries)
   btf_factor_free(&ref);
 }
 
+/* While the scan is paused its executor waits at the checkpoint, so the
+ * test may probe the rig: a shot now is stamped with the pattern lit, -1
+ * when the LEDs are off (rig-sim.c). */
+static int probe_lit_pattern(btf_rigdev_t *rig)
+{
+  void *cs;
+  const btf_camera_ops_t *cam = btf_rigdev_camera(rig, &cs);
+  btf_cam_shot_t shot;
+  memset(&shot, 0, sizeof shot);
+  btf_cam_shot_alloc(&shot, fx.rig.n_cam, 1, (size_t)fx.truth.n_tx);
+  double e = 0.001, rs;
+  int pat = -2;
+  if (cam->shoot(cs, 1, &e, &shot, &rs, NULL) == 0)
+    pat = shot.stamp_pattern[0];
+  btf_cam_shot_free(&shot);
+  return pat;
+}
+
+static void t_overtemp(void)
+{
+  btf_factor_t ref;
+  CHECK(reference(&ref) == 0);
+  btfd_scan_spec_t sp;
+  fx_spec(&fx, &sp, "overtemp");
+  recorder_t r;
+  rec_init(&r, fx.sched.n_steps);
+  btf_rigdev_t *rig = fx_rig(&fx, "light.overtemp@5,light.interlock@12", "0", NULL);
+  btfd_scan_t *s;
+  btfd_scan_status_t st;
+  fx_run(&fx, rig, &sp, &r, &st, &s);
+  const char *want[2] = {"over-temperature", "interlock open"};
+  for (int i = 0; i < 2; i++) {
+    wait_state(s, BTFD_PAUSED, 20);
+    btfd_scan_status(s, &st);
+    fprintf(stderr, "paused after %d steps: %s\n", st.steps_done, st.message);
+    CHECK(st.state == BTFD_PAUSED);
+    CHECK(strstr(st.message, want[i]) != NULL);
+    CHECK(probe_lit_pattern(rig) == -1);
+    CHECK(btfd_scan_resume(s) == 0);
+    /* wait until it runs again before looking for the next pause */
+    wait_state(s, BTFD_RUNNING, 20);
+  }
+  int state = btfd_scan_join(s);
+  btfd_scan_status(s, &st);
+  CHECK_MSG(state == BTFD_COMPLETED, "%s: %s", btfd_state_name(state), st.message);
+  btfd_scan_free(s);
+  btf_rigdev_close(rig);
+  CHECK(r.n_dup == 0 && r.n_calls == N_S);
+  btf_factor_t res;
+  CHECK(fx_result(sp.scan_dir, &res) == 0);
+  double dv = fx_result_diff(&res, &ref);
+  CHECK_MSG(dv < 1e-5, "differs from uninterrupted by %g", dv);
+  btf_factor_free(&res);
+  btf_factor_free(&ref);
+}
+
 static void t_overflow(void)
 {
   btfd_scan_spec_t sp;
@@ -704,6 +763,8 @@ int main(int argc, char **argv)
     t_retry("camera.timeout@3,light.timeout@5,stage.timeout@2", 3);
   else if (!strcmp(c, "corrupt"))
     t_retry("camera.corrupt@4", 1);
+  else if (!strcmp(c, "overtemp"))
+    t_overtemp();
   else if (!strcmp(c, "overflow"))
     t_overflow();
   else if (!strcmp(c, "early"))
