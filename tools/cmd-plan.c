@@ -19,7 +19,15 @@
 
 /* The synthetic database's typical radiance: medians of every entry of a
  * `btf synth` database at `tiny` lie in 0.012..0.082 (fabric, leather,
- * metal), 0.03 the middle one. */
+ * metal), 0.03 the middle one; leathers at `small` have 0.011..0.013.
+ * Measured at `small` (basis of 11 leathers, held-out leather-11, QR199,
+ * n_s 50, seeded noise; mean relative error / log-RMSE of the result):
+ *   --prior leather-00          21.9 s exposing, 3 samples saturated,  1.77 / 0.148
+ *   basis only, 0.03 (default)  12.1 s,          none saturated,       2.21 / 0.170
+ *   basis only, 0.012           30.3 s,          12553 (3%) saturated, 1.69 / 0.141
+ * The basis-only prediction has no texture, so the database's own median
+ * leaves no headroom for bright texels; the default errs towards short
+ * exposures (no sample lost to saturation), and --prior is the better plan. */
 #define PLAN_MEDIAN_RADIANCE 0.03
 
 static void usage(FILE *f)
