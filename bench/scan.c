@@ -149,18 +149,25 @@ int main(int argc, char **argv)
     step_rig_s += tm.trigger_s + sc.steps[0].exposures_s[e] + tm.readout_s +
                   (e || n_exp > 1 ? tm.exposure_set_s : 0);
   const double ns = t.steps ? (double)t.steps : 1, nf = t.solver_frames ? t.solver_frames : 1;
-  const double ours = (t.merge_s + t.spool_s + t.record_s) / ns + t.solver_s / nf;
   printf("bench-scan %s: %d x %d texels, %d cameras, d %d, %d steps x %d exposures, state %s, "
          "%.2f s wall\n",
          preset, rig.width, rig.height, rig.n_cam, d, (int)t.steps, n_exp,
          btfd_state_name(state), wall);
+  const double frame_s = (t.solver_s - t.preview_s) / nf;
+  const double prev_s = t.previews ? t.preview_solve_s / t.previews : 0;
+  const double png_s = t.pngs ? (t.preview_s - t.preview_solve_s) / t.pngs : 0;
+  const int every = (double)d * d * rig.width * rig.height * 3 <= (double)(1 << 30) ? 1 : 8;
+  /* preview.png: at most one a second, so per step png_s / step_rig_s */
+  const double ours = (t.merge_s + t.spool_s + t.record_s) / ns + frame_s + prev_s / every +
+                      png_s * (step_rig_s < 1 ? 1 : 1 / step_rig_s);
   printf("  per step (means): sim rig %.1f ms | merge %.2f ms | spool %.2f ms | record %.2f ms "
-         "| queue wait %.2f ms | solver %.2f ms per frame (previews %.2f ms of it)\n",
+         "| queue wait %.2f ms | solver %.2f ms per frame + %.1f ms per preview solve (%ld, "
+         "one due every %d frames, %ld deferred by backlog) + %.1f ms per preview.png (%ld)\n",
          1e3 * t.rig_s / ns, 1e3 * t.merge_s / ns, 1e3 * t.spool_s / ns,
-         1e3 * t.record_s / ns, 1e3 * t.queue_wait_s / ns, 1e3 * t.solver_s / nf,
-         1e3 * t.preview_s / nf);
-  printf("  daemon work per step %.1f ms = %.4f of the step's %.2f s hardware rig time; queue "
-         "high-water %d of %d, overflows %ld\n",
+         1e3 * t.record_s / ns, 1e3 * t.queue_wait_s / ns, 1e3 * frame_s, 1e3 * prev_s,
+         t.previews, every, t.previews_deferred, 1e3 * png_s, t.pngs);
+  printf("  daemon work per step (previews amortised) %.1f ms = %.4f of the step's %.2f s "
+         "hardware rig time; queue high-water %d of %d, overflows %ld\n",
          1e3 * ours, ours / step_rig_s, step_rig_s, st.queue_high, 8, st.queue_overflows);
   char cmd[400];
   snprintf(cmd, sizeof cmd, "rm -rf '%s'", dir);

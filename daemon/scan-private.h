@@ -40,8 +40,12 @@ typedef struct btfd_scan_timing {
   double solver_s;             /* solver thread: rows, predict, add, previews */
   long solver_frames;
   double preview_s;            /* part of solver_s: preview solves + preview.png */
+  long previews;               /* preview solves in preview_s */
+  double preview_solve_s;      /* part of preview_s: the solves alone */
+  long pngs;                   /* preview.png writes in preview_s */
   double final_s;              /* final solve + result.exr */
   double queue_wait_s;         /* executor waiting for room in a full queue */
+  long previews_deferred;      /* frames at which a due preview waited for the backlog */
 } btfd_scan_timing_t;
 
 struct btfd_scan {

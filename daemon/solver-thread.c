@@ -44,11 +44,16 @@
  * the preview from ~25 s to the time bench-scan reports.
  *
  * Previews are refreshed every preview_every frames, a function of the sizes
- * only (d^2 n_tx <= 2^30: every frame; else every 8, the online flush), so a
- * scan's sequence of estimates does not depend on thread timing, and a
- * resumed scan folds the same frames in the same order as an uninterrupted
- * one (the final solve is then equal to float tolerance; it is the RELATIVE
- * batch solve on the kept frames, independent of preview timing anyway).
+ * only (d^2 n_tx <= 2^30: every frame; else every 8, the online flush; a
+ * preview costs 2 d^2 n_tx flops, 100 Gflop at `paper`). A refresh that
+ * falls due while the queue is at least half full is deferred until it is
+ * not: frames are never dropped, previews are (the prediction then uses an
+ * older preview, which is still a prediction of unseen data). So while the
+ * solver keeps up, a scan's sequence of estimates does not depend on thread
+ * timing; behind, it does. Neither touches the result: the final solve is
+ * the RELATIVE batch solve on the kept frames, and a resumed scan folds the
+ * same frames in the same order as an uninterrupted one (equal to float
+ * tolerance, bit-identical in the tests).
  *
  * preview.png: the preview BTF under one light and view (rotation 0, the
  * middle camera, LED 0, the top of the dome), U_row V_p, tone-mapped with
@@ -141,6 +146,8 @@ typedef struct solver_ctx {
   uint8_t *mask;               /* n_cam x n_tx */
   float *Vp;                   /* preview d x n_tx */
   int preview_every;
+  int preview_due;             /* a refresh is owed (deferred while the queue is half full) */
+  long previews_deferred;
   long n_added;
   double *errs;                /* predicted residuals, one per frame after the first */
   int n_err, cap_err;
@@ -260,7 +267,8 @@ static void process_frame(solver_ctx_t *c, btfd_item_t *it)
   btf_error_t err = {0};
   const int d = s->d, n = s->n_tx, nc = s->n_cam;
   const double t0 = btf_now_s();
-  double tprev = 0;
+  double tprev = 0, tsolve = 0;
+  int n_png = 0;
   int rc = btf_sched_rows(&s->sched, s->geom, s->basis.U, d, it->fr.step, c->a, &err);
   if (rc) {
     fail(c, &err, "operator rows");
@@ -325,7 +333,16 @@ static void process_frame(solver_ctx_t *c, btfd_item_t *it)
   c->n_added++;
   if (isfinite(it->noise_rel))
     c->noise_sum += it->noise_rel, c->noise_n++;
-  if (c->n_added % c->preview_every == 0) {
+  if (c->n_added % c->preview_every == 0)
+    c->preview_due = 1;
+  int backlog;
+  pthread_mutex_lock(&s->mu);
+  backlog = s->q_cap >= 2 && 2 * s->q_len >= s->q_cap;
+  pthread_mutex_unlock(&s->mu);
+  if (c->preview_due && backlog)
+    c->previews_deferred++;
+  if (c->preview_due && !backlog) {
+    c->preview_due = 0;
     double tp = btf_now_s();
     if ((rc = btf_online_preview(c->on, c->Vp, &err))) {
       fail(c, &err, "preview");
@@ -333,8 +350,10 @@ static void process_frame(solver_ctx_t *c, btfd_item_t *it)
     }
     /* the picture is for people: at most one write (two fsyncs) a second,
      * and one at the end; the preview solve itself is never skipped */
+    tsolve = btf_now_s() - tp;
     if (tp - c->t_png >= PNG_PERIOD_S) {
       c->t_png = tp;
+      n_png = 1;
       if ((rc = write_preview(c, &err)))
         /* a preview picture that cannot be written is not worth the scan */
         BTF_WARN("scan", "%s: preview.png: %s", s->spec.id, err.msg);
@@ -348,7 +367,11 @@ static void process_frame(solver_ctx_t *c, btfd_item_t *it)
     s->st.running_err = e;
   s->tm.solver_s += dt;
   s->tm.preview_s += tprev;
+  s->tm.previews += tprev > 0;
+  s->tm.preview_solve_s += tsolve;
+  s->tm.pngs += n_png;
   s->tm.solver_frames++;
+  s->tm.previews_deferred = c->previews_deferred;
   pthread_mutex_unlock(&s->mu);
 }
 
@@ -470,7 +493,7 @@ void *btfd_solver_main(void *arg)
       btfd_item_free(it);
       if (solve && !c.failed) {
         /* preview.png shows the final frames */
-        if (!(c.n_added % c.preview_every) || !btf_online_preview(c.on, c.Vp, &err))
+        if (!c.preview_due || !btf_online_preview(c.on, c.Vp, &err))
           write_preview(&c, &err);
         if (finish(&c, &err))
           fail(&c, &err, "final solve");
