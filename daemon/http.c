@@ -676,9 +676,11 @@ static enum MHD_Result route_batch(btfd_http_t *h, struct MHD_Connection *c, req
   json_object_foreach(j, k, v)
   {
     if (strcmp(k, "start_at") && strcmp(k, "missed") && strcmp(k, "scans")) {
+      /* k lives in j: answer before releasing it */
+      ret = send_error(h, c, 400, "invalid_argument",
+                       "unknown field '%.60s' (known: start_at, missed, scans)", k);
       json_decref(j);
-      return send_error(h, c, 400, "invalid_argument",
-                        "unknown field '%.60s' (known: start_at, missed, scans)", k);
+      return ret;
     }
   }
   double start;
@@ -959,9 +961,10 @@ static enum MHD_Result route(btfd_http_t *h, struct MHD_Connection *c, const cha
       json_object_foreach(j, k, v)
       {
         if (cmd != BTFD_CMD_PAUSE || strcmp(k, "immediate")) {
+          ret = send_error(h, c, 400, "invalid_argument", "unknown field '%.60s'%s", k,
+                           cmd == BTFD_CMD_PAUSE ? " (known: immediate)" : " (no fields)");
           json_decref(j);
-          return send_error(h, c, 400, "invalid_argument", "unknown field '%.60s'%s", k,
-                            cmd == BTFD_CMD_PAUSE ? " (known: immediate)" : " (no fields)");
+          return ret;
         }
         if (!json_is_boolean(v)) {
           json_decref(j);
@@ -1017,9 +1020,10 @@ static enum MHD_Result route(btfd_http_t *h, struct MHD_Connection *c, const cha
     json_object_foreach(j, k, v)
     {
       if (clear || (strcmp(k, "id") && strcmp(k, "position"))) {
+        ret = send_error(h, c, 400, "invalid_argument", "unknown field '%.60s'%s", k,
+                         clear ? " (no fields)" : " (known: id, position)");
         json_decref(j);
-        return send_error(h, c, 400, "invalid_argument", "unknown field '%.60s'%s", k,
-                          clear ? " (no fields)" : " (known: id, position)");
+        return ret;
       }
     }
     int rc;
