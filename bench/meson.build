@@ -6,7 +6,7 @@ bench_merge = executable('bench-merge', 'merge.c',
   dependencies : [solver_dep, sim_dep],
   build_by_default : true)
 bench_recon = executable('bench-recon', 'recon.c',
-  dependencies : solver_dep,
+  dependencies : [solver_dep, patterns_dep],
   build_by_default : true)
 bench_select = executable('bench-select', 'select.c',
   dependencies : patterns_dep,

@@ -30,6 +30,7 @@
  *     frames (recon.c), texel block by block.
  *   preview solve: 5.0 s (103 Gflop), off the per-frame path.
  */
+#include "patterns/patterns.h"
 #include "solver/solver.h"
 
 #include <cblas.h>
@@ -217,11 +218,55 @@ static void score(const rigdata_t *R, const float *V, btf_metrics_t *m)
   free(Bh);
 }
 
-static int ablation(const char *basis, const char *held, char **train, int n_train)
+/* samples: 0 random distinct (seeded, the same for every variant), 1
+ * btf_select FAST on U, 2 btf_select FAST on the relative basis
+ * (btf_select_relative_basis, power 0.5) */
+static int pick_samples(int mode, const btf_rig_t *rg, const btf_factor_t *bs,
+                        const btf_code_t *code, int n_s, int q, btf_sample_t *out,
+                        double *sel_s)
+{
+  btf_error_t err;
+  *sel_s = 0;
+  if (mode == 0) {
+    rs = 1234567 + q;
+    for (int s = 0; s < n_s; s++) {
+    again:
+      out[s].rot = (int)(urand() * rg->n_rot);
+      out[s].pat = (int)(urand() * code->n_pat);
+      for (int t = 0; t < s; t++)
+        if (out[t].rot == out[s].rot && out[t].pat == out[s].pat)
+          goto again;
+    }
+    return 0;
+  }
+  float *Ur = NULL;
+  if (mode == 2) {
+    Ur = malloc(sizeof(float) * (size_t)bs->n_lv * bs->d);
+    if (!Ur || btf_select_relative_basis(bs->U, bs->n_lv, bs->d, 0.5, Ur, &err)) {
+      fprintf(stderr, "relative basis: %s\n", Ur ? err.msg : "out of memory");
+      free(Ur);
+      return 1;
+    }
+  }
+  btf_select_opts_t so;
+  btf_select_opts_default(&so);
+  so.method = BTF_SELECT_FAST;
+  so.seed = 1;
+  so.time_limit_s = 15;
+  double t0 = now(), kap;
+  int rc = btf_select(rg, Ur ? Ur : bs->U, bs->sigma, bs->d, code, n_s, &so, out, &kap, &err);
+  *sel_s = now() - t0;
+  if (rc)
+    fprintf(stderr, "select: %s\n", err.msg);
+  free(Ur);
+  return rc;
+}
+
+static int ablation(const char *basis, const char *held)
 {
   btf_error_t err;
   btf_factor_t bs;
-  btf_data_t B, T;
+  btf_data_t B;
   if (btf_factor_read(basis, &bs, &err) || btf_store_load(held, &B, &err)) {
     fprintf(stderr, "%s\n", err.msg);
     return 1;
@@ -230,172 +275,105 @@ static int ablation(const char *basis, const char *held, char **train, int n_tra
   int d = bs.d, n_tx = B.n_tx, nl = rg->n_led, nc = rg->n_cam;
   printf("ablation: basis %s (d %d), held-out %s (%d x %d)\n", basis, d, held, B.n_lv, n_tx);
   float *Vp = malloc(sizeof(float) * (size_t)d * n_tx);
+  double t0 = now();
   btf_project_weighted(bs.U, B.n_lv, d, B.m, n_tx, 0, Vp, &err);
   rigdata_t R = {&bs, &B, 0, NULL};
   btf_metrics_t mp;
   score(&R, Vp, &mp);
-  printf("weighted projection: mean_rel %.4f log_rmse %.4f rel_rmse %.4f median_rel %.4f; "
-         "clamped at 0: mean_rel %.4f log_rmse %.4f\n",
-         mp.mean_rel, mp.log_rmse, mp.rel_rmse, mp.median_rel, g_clamped.mean_rel,
+  printf("weighted projection (%.0f s): mean_rel %.4f log_rmse %.4f rel_rmse %.4f median_rel "
+         "%.4f; clamped at 0: mean_rel %.4f log_rmse %.4f\n",
+         now() - t0, mp.mean_rel, mp.log_rmse, mp.rel_rmse, mp.median_rel, g_clamped.mean_rel,
          g_clamped.log_rmse);
-  float *sig_rel = NULL;
-  btf_recon_prior_t prior = {0}, shape = {0};
-  if (n_train) {
-    float *Vt = malloc(sizeof(float) * (size_t)d * n_tx * n_train);
-    float *Vo = malloc(sizeof(float) * (size_t)d * n_tx);
-    for (int t = 0; t < n_train; t++) {
-      if (btf_store_load(train[t], &T, &err) || T.n_tx != n_tx) {
-        fprintf(stderr, "%s: %s\n", train[t], err.msg);
-        return 1;
-      }
-      btf_project_weighted(bs.U, T.n_lv, d, T.m, T.n_tx, 0, Vo, &err);
-      for (int k = 0; k < d; k++)
-        memcpy(Vt + (size_t)k * n_tx * n_train + (size_t)t * n_tx, Vo + (size_t)k * n_tx,
-               sizeof(float) * n_tx);
-      btf_data_free(&T);
-    }
-    sig_rel = malloc(sizeof(float) * d);
-    btf_recon_prior_relative(Vt, d, n_tx * n_train, sig_rel, &err);
-    if (btf_recon_prior_fit(Vt, d, n_tx * n_train, 1e-3, &prior, &err))
-      fprintf(stderr, "%s\n", err.msg);
-    if (btf_recon_prior_fit_shape(bs.U, B.n_lv, d, Vt, n_tx * n_train, 1e-3, &shape, &err))
-      fprintf(stderr, "%s\n", err.msg);
-    printf("relative prior from %d training BTFs: sigma_rel[0] %.3g [d/2] %.3g [d-1] %.3g "
-           "(basis sigma %.3g %.3g %.3g)\n",
-           n_train, sig_rel[0], sig_rel[d / 2], sig_rel[d - 1], bs.sigma[0], bs.sigma[d / 2],
-           bs.sigma[d - 1]);
-    free(Vt), free(Vo);
-  }
-  int qr[199] = {0};
-  for (int x = 1; x < 199; x++)
-    qr[(x * x) % 199] = 1;
   float *V = malloc(sizeof(float) * (size_t)d * n_tx);
-  printf("\n| code | n_s | rows/d | variant | lambda | kappa | mean_rel | log_rmse | "
-         "mean_rel/proj | log_rmse/proj | s | clamped mean_rel | clamped log_rmse | neg share |\n"
-         "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|\n");
-  for (int code = 0; code < 2; code++) {
-    R.n_pat = code == 0 ? 199 : nl;
-    R.P = calloc((size_t)R.n_pat * nl, 1);
-    for (int p = 0; p < R.n_pat; p++)
-      for (int l = 0; l < nl; l++)
-        R.P[(size_t)p * nl + l] = code == 0 ? qr[((l - p) % 199 + 199) % 199] : (l == p);
+  /* codes: 0 S-matrix (order 199 at 198 LEDs), 1 single LED, K > 1
+   * K-limited circulant; BENCH_RECON_CODES="0,1,5,20" by default */
+  const char *codes_env = getenv("BENCH_RECON_CODES");
+  char codes_buf[128];
+  snprintf(codes_buf, sizeof codes_buf, "%s", codes_env ? codes_env : "0,1,5,20");
+  const char *modes_env = getenv("BENCH_RECON_SAMPLES"); /* e.g. "0,1,2" */
+  const char *vars = getenv("BENCH_RECON_VARS");          /* e.g. "0,2" */
+  const char *only = getenv("BENCH_RECON_ONLY_Q");        /* default: 2 (n_s 4.3 d/n_cam) */
+  static const char *mode_name[3] = {"random", "FAST", "FAST-rel"};
+  printf("\n| code | n_s | samples | variant | lambda | kappa | mean_rel | log_rmse | "
+         "mean_rel/proj | log_rmse/proj | solve s | clamped mean_rel | neg share |\n"
+         "|---|---|---|---|---|---|---|---|---|---|---|---|---|\n");
+  for (char *tok = strtok(codes_buf, ","); tok; tok = strtok(NULL, ",")) {
+    int K = atoi(tok);
+    btf_code_t code;
+    int crc = K == 0   ? btf_code_smatrix(nl, &code, &err)
+              : K == 1 ? btf_code_identity(nl, &code, &err)
+                       : btf_code_klimited(nl, K, 7, &code, &err);
+    if (crc) {
+      fprintf(stderr, "code %d: %s\n", K, err.msg);
+      continue;
+    }
+    R.n_pat = code.n_pat;
+    R.P = malloc((size_t)code.n_pat * nl);
+    for (size_t k = 0; k < (size_t)code.n_pat * nl; k++)
+      R.P[k] = code.P[k] > 0.5f;
     double ratios[3] = {1.07, 2.15, 4.3};
-    const char *only = getenv("BENCH_RECON_ONLY_Q");
     for (int q = 0; q < 3; q++) {
-      if (only && atoi(only) != q)
+      if (only ? atoi(only) != q : q != 2)
         continue;
       int n_s = (int)lround(ratios[q] * d / nc);
+      btf_sample_t *smp = malloc(sizeof *smp * n_s);
       int *rot = malloc(sizeof(int) * n_s), *pat = malloc(sizeof(int) * n_s);
-      rs = 1234567 + q; /* same samples for every variant */
-      for (int s = 0; s < n_s; s++) {
-      again:
-        rot[s] = (int)(urand() * rg->n_rot);
-        pat[s] = (int)(urand() * R.n_pat);
-        for (int t = 0; t < s; t++)
-          if (rot[t] == rot[s] && pat[t] == pat[s])
-            goto again;
-      }
       int m = n_s * nc;
-      float *A = malloc(sizeof(float) * (size_t)m * d), *Y = malloc(sizeof(float) * (size_t)m * n_tx);
-      build_rows(&R, rot, pat, n_s, A, Y);
-      struct {
-        const char *name;
-        int w;
-        double lam;
-        int irls;
-        int prior; /* 0 basis sigma, 1 relative prior, 2 identity, 3 full prior */
-        double plam;
-      } var[] = {
-          {"plain Eq.6, GCV", BTF_RECON_PLAIN, -1, 0, 0, 0},
-          {"relative w=1/y, Sigma basis", BTF_RECON_RELATIVE, 1e-2, 0, 0, 0},
-          {"relative, Sigma basis", BTF_RECON_RELATIVE, 1e-1, 0, 0, 0},
-          {"relative, Sigma relative", BTF_RECON_RELATIVE, 1e-1, 0, 1, 0},
-          {"relative + Gaussian rel. prior", BTF_RECON_RELATIVE, 1e-2, 0, 3, 0.01},
-          {"relative + non-negativity", BTF_RECON_RELATIVE, 1e-2, 0, 6, 1},
-          {"relative + non-negativity g=0.1", BTF_RECON_RELATIVE, 1e-2, 0, 6, 0.1},
-          {"relative + Gauss prior + non-neg", BTF_RECON_RELATIVE, 1e-2, 0, 7, 1},
-          {"relative + non-negativity g=3", BTF_RECON_RELATIVE, 1e-2, 0, 6, 3},
-          {"relative + non-negativity g=10", BTF_RECON_RELATIVE, 1e-2, 0, 6, 10},
-          {"relative l=0.1 + non-neg g=3", BTF_RECON_RELATIVE, 1e-1, 0, 6, 3},
-          {"relative l=CV + non-neg g=1", BTF_RECON_RELATIVE, -1, 0, 6, 1},
-          {"relative + shape prior", BTF_RECON_RELATIVE, 1e-2, 0, 5, 0.1},
-          {"relative + shape prior", BTF_RECON_RELATIVE, 1e-2, 0, 5, 0.3},
-          {"relative + shape prior", BTF_RECON_RELATIVE, 1e-2, 0, 5, 1},
-          {"relative + shape prior", BTF_RECON_RELATIVE, 1e-2, 0, 5, 3},
-          {"relative + shape prior", BTF_RECON_RELATIVE, 1e-2, 0, 5, 10},
-      };
-      for (size_t v = 0; v < sizeof var / sizeof var[0]; v++) {
-        if ((var[v].prior == 1 || var[v].prior >= 3) && !sig_rel)
+      float *A = malloc(sizeof(float) * (size_t)m * d);
+      float *Y = malloc(sizeof(float) * (size_t)m * n_tx);
+      for (int mode = 0; mode < 3; mode++) {
+        char key[8], buf[128];
+        snprintf(key, sizeof key, ",%d,", mode);
+        snprintf(buf, sizeof buf, ",%s,", modes_env ? modes_env : "0,1,2");
+        if (!strstr(buf, key))
           continue;
-        const char *vars = getenv("BENCH_RECON_VARS");
-        if (vars) {
-          char key[8];
-          snprintf(key, sizeof key, ",%zu,", v);
-          char buf[128];
-          snprintf(buf, sizeof buf, ",%s,", vars);
+        double sel_s;
+        if (pick_samples(mode, rg, &bs, &code, n_s, q, smp, &sel_s))
+          continue;
+        for (int s = 0; s < n_s; s++)
+          rot[s] = smp[s].rot, pat[s] = smp[s].pat;
+        build_rows(&R, rot, pat, n_s, A, Y);
+        /* variants: 0 plain Eq. 6 (GCV), 1 relative (product lambda, no
+         * non-negativity), 2 the product (btf_recon_opts_product) */
+        for (int v = 0; v < 3; v++) {
+          snprintf(key, sizeof key, ",%d,", v);
+          snprintf(buf, sizeof buf, ",%s,", vars ? vars : "0,1,2");
           if (!strstr(buf, key))
             continue;
-        }
-        if (var[v].prior == 4)
-          continue; /* not a mode: priors act in RELATIVE only */
-        btf_recon_opts_t o;
-        btf_recon_opts_default(&o);
-        o.weighting = var[v].w;
-        o.irls_iter = var[v].irls;
-        o.lambda = var[v].lam;
-        o.rows_per_sample = nc;
-        const float *sg = var[v].prior == 0 || var[v].prior == 3 ? bs.sigma
-                          : var[v].prior == 1 ? sig_rel : NULL;
-        if (var[v].prior == 3) {
-          prior.lambda = var[v].plam;
-          o.prior = &prior;
-        }
-        if (var[v].prior >= 6) {
-          o.nonneg_U = bs.U;
-          o.nonneg_n_lv = B.n_lv;
-          o.nonneg_iter = 3;
-          o.nonneg_gamma = var[v].plam;
-          sg = bs.sigma;
-          if (var[v].prior == 7) {
-            prior.lambda = 0.01;
-            o.prior = &prior;
+          static const char *vname[3] = {"plain Eq. 6, GCV", "relative", "product"};
+          btf_recon_opts_t o;
+          btf_recon_opts_product(&o, bs.U, B.n_lv, d, code.k_max > 1);
+          o.rows_per_sample = nc;
+          if (v == 0) {
+            o.weighting = BTF_RECON_PLAIN;
+            o.lambda = -1;
           }
+          if (v < 2)
+            o.nonneg_U = NULL, o.nonneg_n_lv = 0;
+          btf_recon_info_t inf;
+          double t1 = now();
+          if (btf_recon_solve(A, m, d, Y, n_tx, NULL, bs.sigma, &o, V, &inf, &err)) {
+            printf("| %s | %d | %s | %s: %s |\n", code.name, n_s, mode_name[mode], vname[v],
+                   err.msg);
+            continue;
+          }
+          double t = now() - t1;
+          btf_metrics_t mt;
+          score(&R, V, &mt);
+          printf("| %s | %d | %s | %s | %.3g | %.3g | %.4g | %.4g | %.3g | %.3g | %.1f | %.4g "
+                 "| %.3f |\n",
+                 code.name, n_s, mode_name[mode], vname[v], inf.lambda, inf.kappa, mt.mean_rel,
+                 mt.log_rmse, mt.mean_rel / mp.mean_rel, mt.log_rmse / mp.log_rmse, t,
+                 g_clamped.mean_rel, g_neg_share);
+          fflush(stdout);
         }
-        if (var[v].prior == 5) {
-          shape.lambda = var[v].plam;
-          o.prior = &shape;
-          sg = bs.sigma;
-        }
-        btf_recon_info_t inf;
-        if (o.lambda == -2) { /* first get s_max */
-          o.lambda = 0;
-          btf_recon_solve(A, m, d, Y, n_tx, NULL, sg, &o, V, &inf, &err);
-          o.lambda = 1e-6 * inf.s_max;
-        }
-        double t0 = now();
-        if (btf_recon_solve(A, m, d, Y, n_tx, NULL, sg, &o, V, &inf, &err)) {
-          printf("| %s | %d | %s: %s |\n", code ? "single" : "QR199", n_s, var[v].name,
-                 err.msg);
-          continue;
-        }
-        double t = now() - t0;
-        btf_metrics_t mt;
-        score(&R, V, &mt);
-        printf("| %s | %d | %.2f | %s | %.3g | %.3g | %.4g | %.4g | %.3g | %.3g | %.2f | %.4g | "
-               "%.4g | %.3f |\n",
-               code ? "single" : "QR199", n_s, (double)m / d, var[v].name,
-               var[v].prior >= 3 && var[v].prior <= 5 ? var[v].plam : inf.lambda,
-               inf.kappa, mt.mean_rel, mt.log_rmse, mt.mean_rel / mp.mean_rel,
-               mt.log_rmse / mp.log_rmse, t, g_clamped.mean_rel, g_clamped.log_rmse, g_neg_share);
-        fflush(stdout);
       }
-      free(A), free(Y), free(rot), free(pat);
+      free(A), free(Y), free(rot), free(pat), free(smp);
     }
     free(R.P);
+    btf_code_free(&code);
   }
-  free(V), free(Vp), free(sig_rel);
-  btf_recon_prior_free(&prior);
-  btf_recon_prior_free(&shape);
+  free(V), free(Vp);
   btf_factor_free(&bs);
   btf_data_free(&B);
   return 0;
@@ -408,9 +386,9 @@ int main(int argc, char **argv)
     int c = argc > 4 ? atoi(argv[4]) : 11, f = argc > 5 ? atoi(argv[5]) : 15;
     return latency(d, n, c, f);
   }
-  if (argc >= 4 && !strcmp(argv[1], "ablation"))
-    return ablation(argv[2], argv[3], argv + 4, argc - 4);
-  fprintf(stderr, "usage: %s latency [d n_tx n_cam frames] | ablation BASIS HELDOUT [TRAIN...]\n",
+  if (argc == 4 && !strcmp(argv[1], "ablation"))
+    return ablation(argv[2], argv[3]);
+  fprintf(stderr, "usage: %s latency [d n_tx n_cam frames] | ablation BASIS HELDOUT\n",
           argv[0]);
   return 2;
 }

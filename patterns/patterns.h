@@ -141,6 +141,19 @@ int btf_select_rows(const btf_rig_t *rig, const float *U, const float *sigma, in
                     const btf_code_t *code, const btf_sample_t *s, int n_s,
                     double *A, btf_error_t *err);
 
+/* (added by recon) Selection in the relative metric: btf_select optimises
+ * κ of the rows as they are, so bright rows dominate and the dark, shadowed
+ * light/view rows that decide the relative error stay unsampled. Passing
+ * U_out = diag(b)^-power U instead of U, b_l = |U[l,0]| (the basis's first
+ * column predicts row brightness; floored at 1e-3 of its median), makes
+ * btf_select optimise the conditioning of the relatively weighted system.
+ * power 0.5 is what recon.c's ablation measured best (power 1 over-weights
+ * the darkest rows). Reconstruct with the unscaled U. U_out may equal U.
+ * BTF_EINVAL (bad sizes, power outside [0, 4]), BTF_ENUMERIC (non-finite
+ * U[:,0], or zero on half the rows). */
+int btf_select_relative_basis(const float *U, int n_lv, int d, double power, float *U_out,
+                              btf_error_t *err);
+
 /* ---- schedules (schedule.c, DESIGN §3) ------------------------------------
  * A schedule is what the rig executes: steps {rotation, pattern,
  * exposures_s[]} in order. Steps are grouped by rotation, rotations visited

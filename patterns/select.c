@@ -779,3 +779,45 @@ int btf_select_rows(const btf_rig_t *rig, const float *U, const float *sigma, in
   }
   return 0;
 }
+
+/* Relative-metric selection (see patterns.h). The brightness predictor is
+ * the basis's first column: in the relative metric the leading singular
+ * vector is the class's mean shape (at `small` leather, log |U[:,0]| against
+ * the log mean training row: correlation 0.987), so no training data is
+ * needed at planning time. Rows are scaled by b_l^-power with b_l floored at
+ * 1e-3 of its median, so no row is blown up by more than 1e3^power. */
+int btf_select_relative_basis(const float *U, int n_lv, int d, double power, float *U_out,
+                              btf_error_t *err)
+{
+  if (!U || !U_out || n_lv <= 0 || d <= 0 || !(power >= 0) || !(power <= 4))
+    return btf_error_set(err, BTF_EINVAL,
+                         "select relative basis: bad arguments (n_lv %d, d %d, power %g)",
+                         n_lv, d, power);
+  float *b = malloc(sizeof(float) * n_lv);
+  if (!b)
+    return btf_error_set(err, BTF_ENOMEM, "select relative basis: out of memory");
+  for (int l = 0; l < n_lv; l++) {
+    float v = U[(size_t)l * d];
+    if (!isfinite(v)) {
+      free(b);
+      return btf_error_set(err, BTF_ENUMERIC, "select relative basis: U[%d][0] = %g", l, v);
+    }
+    b[l] = fabsf(v);
+  }
+  double med = btf_median_inplace_f(b, (size_t)n_lv);
+  double fl = 1e-3 * med;
+  if (!(fl > 0)) {
+    free(b);
+    return btf_error_set(err, BTF_ENUMERIC,
+                         "select relative basis: the basis's first column is zero on at "
+                         "least half of the rows (no brightness to scale by)");
+  }
+  for (int l = 0; l < n_lv; l++) {
+    double v = fabs((double)U[(size_t)l * d]);
+    double s = pow(v > fl ? v : fl, -power);
+    for (int k = 0; k < d; k++)
+      U_out[(size_t)l * d + k] = (float)(s * U[(size_t)l * d + k]);
+  }
+  free(b);
+  return 0;
+}

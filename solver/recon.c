@@ -267,159 +267,6 @@ int btf_recon_prior_relative(const float *Vt, int d, int n, float *sigma_out,
   return 0;
 }
 
-int btf_recon_prior_fit(const float *Vt, int d, int n, double shrink,
-                        btf_recon_prior_t *out, btf_error_t *err)
-{
-  if (!Vt || !out || d <= 0 || n <= 0)
-    return btf_error_set(err, BTF_EINVAL, "recon prior: bad arguments");
-  memset(out, 0, sizeof *out);
-  double *X = malloc(sizeof(double) * (size_t)n * d);
-  double *mu = calloc(d, sizeof(double));
-  double *C = calloc((size_t)d * d, sizeof(double));
-  double *e = malloc(sizeof(double) * d);
-  double *T = malloc(sizeof(double) * (size_t)d * d);
-  if (!X || !mu || !C || !e || !T) {
-    free(X), free(mu), free(C), free(e), free(T);
-    return btf_error_set(err, BTF_ENOMEM, "recon prior: out of memory");
-  }
-  int used = 0;
-  for (int j = 0; j < n; j++) {
-    double nn = 0;
-    for (int k = 0; k < d; k++)
-      nn += (double)Vt[(size_t)k * n + j] * Vt[(size_t)k * n + j];
-    if (!(nn > 0) || !isfinite(nn))
-      continue;
-    nn = 1 / sqrt(nn);
-    for (int k = 0; k < d; k++)
-      X[(size_t)used * d + k] = Vt[(size_t)k * n + j] * nn;
-    used++;
-  }
-  if (used < 2) {
-    free(X), free(mu), free(C), free(e), free(T);
-    return btf_error_set(err, BTF_ENUMERIC, "recon prior: fewer than 2 usable columns");
-  }
-  for (int t = 0; t < used; t++)
-    for (int k = 0; k < d; k++)
-      mu[k] += X[(size_t)t * d + k] / used;
-  for (int t = 0; t < used; t++)
-    for (int k = 0; k < d; k++)
-      X[(size_t)t * d + k] -= mu[k];
-  cblas_dsyrk(CblasRowMajor, CblasUpper, CblasTrans, d, used, 1.0 / used, X, d, 0.0, C, d);
-  double tr = 0;
-  for (int k = 0; k < d; k++)
-    tr += C[(size_t)k * d + k];
-  double floor = (shrink > 0 ? shrink : 1e-3) * tr / d;
-  if (!(floor > 0))
-    floor = 1e-12;
-  /* C = Q diag(e) Q^T; C^-1 = Q diag(1/(e + floor)) Q^T (shrinkage keeps it PD) */
-  if (LAPACKE_dsyevd(LAPACK_ROW_MAJOR, 'V', 'U', d, C, d, e)) {
-    free(X), free(mu), free(C), free(e), free(T);
-    return btf_error_set(err, BTF_ENUMERIC, "recon prior: eigendecomposition failed");
-  }
-  for (int a = 0; a < d; a++)
-    for (int k = 0; k < d; k++)
-      T[(size_t)a * d + k] = C[(size_t)a * d + k] / sqrt((e[k] > 0 ? e[k] : 0) + floor);
-  double *Ci = calloc((size_t)d * d, sizeof(double));
-  cblas_dgemm(CblasRowMajor, CblasNoTrans, CblasTrans, d, d, d, 1.0, T, d, T, d, 0.0, Ci, d);
-  free(X), free(C), free(e), free(T);
-  out->d = d, out->mu = mu, out->cinv = Ci, out->lambda = 0.03;
-  return 0;
-}
-
-int btf_recon_prior_fit_shape(const float *U, int n_lv, int d, const float *Vt, int n,
-                              double floor_rel, btf_recon_prior_t *out, btf_error_t *err)
-{
-  if (!U || !Vt || !out || n_lv <= 0 || d <= 0 || n <= 0)
-    return btf_error_set(err, BTF_EINVAL, "recon prior: bad arguments");
-  memset(out, 0, sizeof *out);
-  double *mu = calloc(d, sizeof(double));
-  float *shape = malloc(sizeof(float) * n_lv);
-  double *WU = malloc(sizeof(double) * (size_t)n_lv * d);
-  double *P = calloc((size_t)d * d, sizeof(double));
-  if (!mu || !shape || !WU || !P) {
-    free(mu), free(shape), free(WU), free(P);
-    return btf_error_set(err, BTF_ENOMEM, "recon prior: out of memory");
-  }
-  int used = 0;
-  for (int j = 0; j < n; j++) {
-    double nn = 0;
-    for (int k = 0; k < d; k++)
-      nn += (double)Vt[(size_t)k * n + j] * Vt[(size_t)k * n + j];
-    if (!(nn > 0) || !isfinite(nn))
-      continue;
-    nn = 1 / sqrt(nn);
-    for (int k = 0; k < d; k++)
-      mu[k] += Vt[(size_t)k * n + j] * nn;
-    used++;
-  }
-  if (!used) {
-    free(mu), free(shape), free(WU), free(P);
-    return btf_error_set(err, BTF_ENUMERIC, "recon prior: no usable column");
-  }
-  for (int k = 0; k < d; k++)
-    mu[k] /= used;
-  for (int i = 0; i < n_lv; i++) {
-    double s = 0;
-    for (int k = 0; k < d; k++)
-      s += (double)U[(size_t)i * d + k] * mu[k];
-    shape[i] = (float)fabs(s);
-  }
-  double fl = (floor_rel > 0 ? floor_rel : 1e-3) * btf_median_f(shape, n_lv);
-  if (!(fl > 0))
-    fl = 1e-30;
-  for (int i = 0; i < n_lv; i++) {
-    double w = 1.0 / (shape[i] > fl ? shape[i] : fl) / sqrt((double)n_lv);
-    for (int k = 0; k < d; k++)
-      WU[(size_t)i * d + k] = w * U[(size_t)i * d + k];
-  }
-  cblas_dsyrk(CblasRowMajor, CblasUpper, CblasTrans, d, n_lv, 1.0, WU, d, 0.0, P, d);
-  for (int a = 0; a < d; a++)
-    for (int b = 0; b < a; b++)
-      P[(size_t)a * d + b] = P[(size_t)b * d + a];
-  free(shape), free(WU);
-  out->d = d, out->mu = mu, out->cinv = P, out->lambda = 1.0;
-  return 0;
-}
-
-void btf_recon_prior_free(btf_recon_prior_t *p)
-{
-  if (!p)
-    return;
-  free(p->mu), free(p->cinv);
-  memset(p, 0, sizeof *p);
-}
-
-/* One weighted column with the Gaussian prior, in z coordinates (v = S z):
- * G = (W K)^T (W K) + (lam2/c^2) S Cinv S, h = (W K)^T W y + (lam2/c) S Cinv mu.
- * P2 = S Cinv S and p1 = S Cinv mu are precomputed. Solved by
- * btf_recon__sym_solve (Cholesky + rcond, eigen fallback). */
-static int solve_column_prior(const double *K, int m, int d, const double *w,
-                              const double *y, double lam2, double c, const double *P2,
-                              const double *p1, double *WK, double *G, double *z)
-{
-  int mu = 0;
-  for (int k = 0; k < d; k++)
-    z[k] = lam2 / c * p1[k];
-  for (int i = 0; i < m; i++) {
-    if (w[i] == 0)
-      continue;
-    double wy = w[i] * y[i];
-    for (int k = 0; k < d; k++) {
-      WK[(size_t)mu * d + k] = w[i] * K[(size_t)i * d + k];
-      z[k] += WK[(size_t)mu * d + k] * wy;
-    }
-    mu++;
-  }
-  for (size_t k = 0; k < (size_t)d * d; k++)
-    G[k] = lam2 / (c * c) * P2[k];
-  if (mu)
-    cblas_dsyrk(CblasRowMajor, CblasUpper, CblasTrans, d, mu, 1.0, WK, d, 1.0, G, d);
-  for (int a = 0; a < d; a++)
-    for (int b = 0; b < a; b++)
-      G[(size_t)a * d + b] = G[(size_t)b * d + a];
-  return btf_recon__sym_solve(G, d, 0.0, z, 1, 1e-13);
-}
-
 /* Non-negativity passes for one column (RELATIVE): the rows of KU = U Sigma
  * (n_lv x d) where the prediction KU z < 0 join an active set; each active
  * row adds (wn k)^T (wn k) to the column's Gram with target 0, wn =
@@ -740,26 +587,6 @@ int btf_recon_solve(const float *A, int m, int d, const float *Y, int n_tx,
     double *G = malloc(sizeof(double) * (size_t)d * d);
     double *w = malloc(sizeof(double) * m), *y = malloc(sizeof(double) * m);
     double *z = malloc(sizeof(double) * d);
-    double *P2 = NULL, *p1 = NULL, *sg = NULL;
-    if (o->weighting == BTF_RECON_RELATIVE && o->prior) {
-      if (o->prior->d != d) {
-        free(WK), free(G), free(w), free(y), free(z);
-        rc = btf_error_set(err, BTF_EMISMATCH, "recon: prior d %d != %d", o->prior->d, d);
-        goto out;
-      }
-      P2 = malloc(sizeof(double) * (size_t)d * d);
-      p1 = malloc(sizeof(double) * d);
-      sg = malloc(sizeof(double) * d);
-      for (int k = 0; k < d; k++)
-        sg[k] = sigma ? sigma[k] : 1.0;
-      for (int a = 0; a < d; a++) {
-        p1[a] = 0;
-        for (int b = 0; b < d; b++) {
-          P2[(size_t)a * d + b] = sg[a] * o->prior->cinv[(size_t)a * d + b] * sg[b];
-          p1[a] += sg[a] * o->prior->cinv[(size_t)a * d + b] * o->prior->mu[b];
-        }
-      }
-    }
     double *KU = NULL, *kun = NULL, *pred = NULL, *Wr = NULL, *G0 = NULL, *h0 = NULL;
     uint8_t *act = NULL;
     double *sgv = malloc(sizeof(double) * d);
@@ -852,26 +679,8 @@ int btf_recon_solve(const float *A, int m, int d, const float *Y, int n_tx,
         }
         inf->n_fallback += f;
       }
-      if (!rc && o->weighting == BTF_RECON_RELATIVE && o->prior && P2) {
-        double c = 0;
-        for (int k = 0; k < d; k++)
-          c += z[k] * z[k] * sg[k] * sg[k];
-        c = sqrt(c);
-        if (c > 0) {
-          int f = solve_column_prior(K, m, d, w, y, o->prior->lambda * o->prior->lambda, c, P2, p1,
-                                     WK, G, z);
-          if (f < 0)
-            rc = btf_error_set(err, f, "recon: column %d: prior solve failed", j);
-          else
-            inf->n_fallback += f;
-        }
-      }
       if (!rc && KU) {
-        /* assemble the column's system (weights w, prior/ridge) once more */
-        double c = 0;
-        for (int k = 0; k < d; k++)
-          c += z[k] * z[k] * sgv[k] * sgv[k];
-        c = sqrt(c);
+        /* assemble the column's system (weights w, ridge) once more */
         double l2 = inf->lambda * inf->lambda / (cjv > 0 ? cjv * cjv : 1);
         int mu = 0;
         double wk[4096];
@@ -892,16 +701,8 @@ int btf_recon_solve(const float *A, int m, int d, const float *Y, int n_tx,
           mu++;
         }
         memset(G0, 0, sizeof(double) * (size_t)d * d);
-        if (o->prior && P2 && c > 0) {
-          double pl2 = o->prior->lambda * o->prior->lambda;
-          for (size_t k = 0; k < (size_t)d * d; k++)
-            G0[k] = pl2 / (c * c) * P2[k];
-          for (int k = 0; k < d; k++)
-            h0[k] += pl2 / c * p1[k];
-        } else {
-          for (int k = 0; k < d; k++)
-            G0[(size_t)k * d + k] = l2;
-        }
+        for (int k = 0; k < d; k++)
+          G0[(size_t)k * d + k] = l2;
         cblas_dsyrk(CblasRowMajor, CblasUpper, CblasTrans, d, mu, 1.0, WK, d, 1.0, G0, d);
         /* median of w_i ||k_i|| */
         for (int a = 1; a < nw; a++) {
@@ -927,7 +728,7 @@ int btf_recon_solve(const float *A, int m, int d, const float *Y, int n_tx,
       if (rc)
         break;
     }
-    free(WK), free(G), free(w), free(y), free(z), free(P2), free(p1), free(sg);
+    free(WK), free(G), free(w), free(y), free(z);
     free(KU), free(Wr), free(kun), free(pred), free(act), free(G0), free(h0), free(sgv);
     if (rc)
       goto out;

@@ -159,9 +159,6 @@ typedef struct btf_recon_opts {
   int nonneg_iter;      /* active-set passes (0: 3) */
   double nonneg_gamma;  /* weight of a negative row relative to a measured
                            one; <= 0 means 1 */
-  const struct btf_recon_prior *prior; /* RELATIVE: Gaussian prior learnt in
-                           the relative metric (replaces lambda Sigma^-1 in a
-                           second pass), or NULL */
 } btf_recon_opts_t;
 void btf_recon_opts_default(btf_recon_opts_t *o);
 
@@ -197,27 +194,6 @@ int btf_recon_solve(const float *A, int m, int d, const float *Y, int n_tx,
 int btf_recon_prior_relative(const float *Vt, int d, int n, float *sigma_out,
                              btf_error_t *err);
 
-/* Gaussian prior on the *direction* of a texel's coefficients, learnt in the
- * relative metric: training columns v_t / ||v_t|| have mean mu and
- * covariance C (+ shrink * trace(C)/d * I). In RELATIVE mode the second pass
- * penalises lambda^2 (v/c_j - mu)^T C^-1 (v/c_j - mu), c_j = ||v_j|| of the
- * first pass. cinv = C^-1 is formed from the eigendecomposition of C. */
-typedef struct btf_recon_prior {
-  int d;
-  double *mu;           /* d */
-  double *cinv;         /* d x d */
-  double lambda;        /* weight of the prior pass; fit sets 0.03 (ablation) */
-} btf_recon_prior_t;
-int btf_recon_prior_fit(const float *Vt, int d, int n, double shrink,
-                        btf_recon_prior_t *out, btf_error_t *err);
-/* The same prior form with precision taken in the relative metric over all
- * n_lv rows of the basis: mu = mean of v_t / ||v_t||, the mean shape
- * m = U mu, cinv = U^T diag(1 / max(|m|, floor_rel * median|m|)^2) U / n_lv.
- * It pulls every row -- the unsampled dark ones above all -- towards the
- * class's mean shape, scaled to the texel, in relative units. */
-int btf_recon_prior_fit_shape(const float *U, int n_lv, int d, const float *Vt, int n,
-                              double floor_rel, btf_recon_prior_t *out, btf_error_t *err);
-void btf_recon_prior_free(btf_recon_prior_t *p);
 
 /* ---- online accumulator (solver/online.c) ---------------------------------
  * Frames (one sample: n_rows = n_cam rows of A and images) are folded in as

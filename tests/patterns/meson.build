@@ -8,6 +8,7 @@ patterns_tests = {
   'codes' : 'unit',
   'select-unit' : 'unit',
   'select-properties' : 'properties',
+  'select-relative' : 'properties',
   'schedule' : 'unit',
 }
 foreach t, suite : patterns_tests
