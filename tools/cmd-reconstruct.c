@@ -5,11 +5,17 @@
  * the step's rows of S M U (btf_sched_rows). Frames are folded one at a
  * time into solver/online.c's accumulator (keep_frames, so the final solve
  * is the relative-weighted one of btf_recon_opts_product, the options every
- * product path shares); before each frame is folded its prediction from the
- * running preview is scored (the running error estimate the daemon shows),
- * and the last one is reported. Samples the HDR merge flagged (saturated:
- * only a lower bound; dark: SNR < 3) are masked: core's rule, valid pixels
- * are exactly those with flag 0.
+ * product path shares). Before a frame is folded its prediction from the
+ * running preview is scored (the running error estimate the daemon shows;
+ * here for about ten frames of the schedule, BTF_LOG=debug lists them),
+ * and the last one is reported. Samples the HDR merge flagged saturated
+ * are masked (the value is only a lower bound). Samples flagged dark (SNR <
+ * 3) are kept: their merged value is the unbiased estimate, and "this is
+ * near 0" is exactly what the relative metric needs to know of a shadowed
+ * row. Masking them, measured on the complete identity schedule at `tiny`
+ * (every row of B seen, noise-free), left 24 dark entries unconstrained and
+ * the mean relative error at 5.8 against the projection's 0.11; kept, the
+ * result is the projection to 0.1%.
  *
  * What is refused: a schedule planned for another basis or rig (its
  * fingerprints), a frame of another schedule (schedule_fp), of another
@@ -126,6 +132,7 @@ int cmd_reconstruct(int argc, char **argv)
     goto done;
   }
   uint64_t sfp = btf_sched_fingerprint(&s);
+  int pred_stride = s.n_steps / 10 > 1 ? s.n_steps / 10 : 1;
   btf_progress_t pg;
   btf_progress_begin(&pg, "reconstruct", s.n_steps);
   for (int k = 0; k < s.n_steps; k++) {
@@ -163,8 +170,11 @@ int cmd_reconstruct(int argc, char **argv)
       fprintf(stderr, "btf reconstruct: %s\n", err.msg);
       goto done;
     }
-    for (size_t i = 0; i < (size_t)nc * n_tx; i++) mask[i] = fr.flags[i] == BTF_HDR_OK;
-    if (n_used > 0 && btf_online_preview(on, NULL, &err) == 0 &&
+    for (size_t i = 0; i < (size_t)nc * n_tx; i++) mask[i] = !(fr.flags[i] & BTF_HDR_SATURATED);
+    /* a preview costs d^2 n_tx (5e10 flop at `paper`): score about ten
+     * frames of the schedule, always the last one present */
+    int score = n_used > 0 && (n_used % pred_stride == 0 || k == s.n_steps - 1);
+    if (score && btf_online_preview(on, NULL, &err) == 0 &&
         btf_online_predict(on, a, nc, fr.radiance, mask, &last_pred, &err) == 0)
       BTF_DBG("reconstruct", "step %d at %.1f s rig time: predicted relative residual %.4g", k,
               fr.rig_time_s, last_pred);
@@ -221,7 +231,7 @@ int cmd_reconstruct(int argc, char **argv)
   }
   if (!json)
     printf("result %s: %d of %d frames (%d x %d rows, d = %d), lambda %.3g, kappa %.4g, %zu "
-           "samples masked; rig time %.1f s; last predicted residual %.4g; solve %.2f s\n",
+           "samples masked; rig time %.1f s; predicted residual of the last frame %.4g; solve %.2f s\n",
            out, n_used, s.n_steps, n_used, nc, f.d, info.lambda, info.kappa, info.n_masked,
            last_time_s, last_pred, ts);
   if (truth) {

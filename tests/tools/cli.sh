@@ -72,13 +72,26 @@ check "reconstruct used every frame" 'grep -q "\"frames\":12,\"steps\":12,\"miss
 check "result has coefficients" 'grep -q "d = 18" "$T/rinfo.txt" && ! grep -q "basis only" "$T/rinfo.txt"'
 # The weighted projection minimises the mean relative error over the basis's
 # span, so no reconstruction in that span can beat it: a lower bound that
-# must hold. Upper: noise-free, 36 rows for 18 unknowns, the error may grow
-# by the sampled system's conditioning; 3x the projection and below 0.2 is
-# well above what was measured (0.083 against 0.048).
+# must hold. 12 multiplexed samples leave the dark rows unconstrained, so
+# above it only a sanity bound: linear relative RMSE within 2x the
+# projection's (measured 0.06-0.10 against 0.055-0.12).
 ep=$(sed 's/.*"mean_rel":\([^,]*\).*/\1/' "$T/p3b.json")
 er=$(sed 's/.*"mean_rel":\([^,]*\).*/\1/' "$T/rec.json")
+lp=$(sed 's/.*"rel_rmse":\([^,]*\).*/\1/' "$T/p3b.json")
+lr=$(sed 's/.*"rel_rmse":\([^,]*\).*/\1/' "$T/rec.json")
 check "reconstruction error $er >= projection $ep" 'awk -v r="$er" -v p="$ep" "BEGIN{exit !(p > 0 && r >= p * 0.999)}"'
-check "reconstruction error $er <= 3 x projection $ep and < 0.2" 'awk -v r="$er" -v p="$ep" "BEGIN{exit !(r <= 3 * p && r < 0.2)}"'
+check "reconstruction relative RMSE $lr <= 2 x projection's $lp" 'awk -v r="$lr" -v p="$lp" "BEGIN{exit !(r > 0 && r <= 2 * p)}"'
+# The sharp check: every LED alone at every rotation (identity code, all 96
+# samples) measures every row of B, so the noise-free unregularised
+# (--lambda 0) reconstruction is the weighted least-squares fit to all of B:
+# the projection itself, up to the ADC's rounding (measured 0.048126 against
+# 0.048126, 0.10976 against 0.10967 on another rig layout): within 1%.
+"$BTF" plan --basis "$T/basis.exr" --ns 96 --code identity --prior "$T/db/leather-00.btf.d" --out "$T/sid.json" >/dev/null 2>&1
+"$BTF" simulate --schedule "$T/sid.json" --btf "$T/db/leather-03.btf.d" --noise-free --out "$T/fid" >/dev/null 2>&1
+"$BTF" reconstruct --json --lambda 0 --basis "$T/basis.exr" --schedule "$T/sid.json" --frames "$T/fid" --truth "$T/db/leather-03.btf.d" --out "$T/rid.exr" >"$T/rid.json" 2>/dev/null
+check "full identity schedule reconstructs" '[ $? -eq 0 ] && grep -q "\"frames\":96" "$T/rid.json"'
+ei=$(sed 's/.*"mean_rel":\([^,]*\).*/\1/' "$T/rid.json")
+check "full identity schedule error $ei = projection $ep within 1%" 'awk -v r="$ei" -v p="$ep" "BEGIN{exit !(r >= p * 0.999 && r <= p * 1.01)}"'
 
 # Noisy frames are other frames (seeded), and still reconstruct.
 "$BTF" simulate --schedule "$T/sched.json" --btf "$T/db/leather-03.btf.d" --noise-seed 3 --out "$T/nframes" >/dev/null 2>&1
