@@ -432,9 +432,10 @@ static int run_sparse(ctx_t *c, const btf_code_t *code, int n_s, btf_sample_t *s
 /* ---- paradigm 5: online, predict-before-fold, plateau stop ---------------
  * Rule: after at least ceil(d / n_cam) frames (fewer rows than basis
  * columns cannot pin the preview down), let e_k be the median of the last
- * W = 4 predicted residuals; stop at the first k with e_k >= 0.97 e_{k-W}
- * (less than 3% gain over the last W frames), or when the schedule ends.
- * The median damps the jump at the first frame of each new rotation. */
+ * W = 4 predicted residuals; stop at the second k in a row with e_k >=
+ * 0.97 e_{k-W} (less than 3% gain over the last W frames, twice), or when
+ * the schedule ends. The median damps the jump at the first frame of each
+ * new rotation; asking twice keeps one flat stretch from ending the scan. */
 static int run_online(ctx_t *c, const btf_schedule_t *sch, const float *Y, const uint8_t *mk,
                       row_t *r, btf_error_t *err)
 {
@@ -450,7 +451,7 @@ static int run_online(ctx_t *c, const btf_schedule_t *sch, const float *Y, const
   float *A = malloc(sizeof(float) * (size_t)ns * n_cam * d);
   double *pred = calloc(ns, sizeof *pred);
   rc = btf_plank_rows(rig, sch, ns, c->U, d, A, err);
-  int k_min = (d + n_cam - 1) / n_cam, W = 4, used = ns;
+  int k_min = (d + n_cam - 1) / n_cam, W = 4, used = ns, flat = 0;
   double t0 = btf_now_s(), est = NAN;
   for (int k = 0; k < ns && !rc; k++) {
     const float *a = A + (size_t)k * n_cam * d;
@@ -478,8 +479,12 @@ static int run_online(ctx_t *c, const btf_schedule_t *sch, const float *Y, const
     double e1 = 0.5 * (w1[1] + w1[2]), e0 = 0.5 * (w0[1] + w0[2]);
     est = e1;
     if (e1 >= 0.97 * e0) {
-      used = k + 1;
-      break;
+      if (++flat >= 2) {
+        used = k + 1;
+        break;
+      }
+    } else {
+      flat = 0;
     }
   }
   if (!rc) rc = btf_online_final(on, c->V, NULL, err);
@@ -822,6 +827,16 @@ static int write_md(const char *path, const char *preset, int n_folds, const cha
             m->m.psnr_tm, w->m.psnr_tm);
   }
   free(idx);
+  fprintf(f, "\nκ: for the sparse selections κ_λ of A = S M U Σ (patterns.h, what btf_select "
+             "minimises); for paradigms 1 and 2 κ(P) of the code. Exposure retakes (a step "
+             "whose planned bracket saturated gets one more, 8x shorter exposure, charged in its "
+             "rig time), mean per fold:");
+  for (int i = 0; i < mean->n; i++)
+    if (mean->r[i].retakes && mean->r[i].paradigm != P_PLAN && mean->r[i].paradigm != P_ONLINE)
+      fprintf(f, " %s%s n_s %d: %ld;", mean->r[i].paradigm == P_KSWEEP ? "K sweep " : "p",
+              mean->r[i].paradigm == P_KSWEEP ? mean->r[i].code : (char[2]){(char)('0' + mean->r[i].paradigm), 0},
+              mean->r[i].n_s, mean->r[i].retakes);
+  fprintf(f, "\n");
   fprintf(f, "\nParadigm 5's n_s is the frames it used before its stop rule fired (mean over "
              "folds), of the paradigm 4 schedule with the n_s in its code column; its running "
              "estimate (predict-before-fold residual) is the est_err column of eval.csv.\n\n");
