@@ -66,6 +66,6 @@ TOTAL=$(jfield steps_total)
 ok "$KILLS kills ($RUNNING_KILLS while running), resumed $(jfield resumes) times, completed $TOTAL steps"
 "$TRUTH" compare "$T/state/scans/$K/result.exr" "$T/state/scans/$REF/result.exr" 1e-4 \
   || fail "resumed result differs from the uninterrupted one"
-"$TRUTH" truth "$T/state/scans/$K/result.exr" tiny leather 1 0.2 || fail "truth"
+"$TRUTH" truth "$T/state/scans/$K/result.exr" tiny leather 1 0.15 || fail "truth"
 ok "resumed result equals the uninterrupted one"
 stop_btfd

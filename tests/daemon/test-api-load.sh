@@ -27,7 +27,7 @@ NF=$(ls "$T/state/scans/$ID/frames" | grep -c '^s[0-9]*\.exr$')
 [ "$NF" = "$TOTAL" ] || fail "$NF spool frames for $TOTAL steps"
 grep -q 'Non-2xx' "$T/wrk.txt" && fail "some polls were not 200: $(cat "$T/wrk.txt")"
 grep -q 'Socket errors' "$T/wrk.txt" && fail "socket errors: $(cat "$T/wrk.txt")"
-"$TRUTH" truth "$T/state/scans/$ID/result.exr" tiny leather 1 0.2 || fail "truth"
+"$TRUTH" truth "$T/state/scans/$ID/result.exr" tiny leather 1 0.15 || fail "truth"
 RPS=$(sed -n 's/^Requests\/sec: *\([0-9.]*\).*/\1/p' "$T/wrk.txt")
 echo "status polls during the scan: $RPS requests/s (wrk -t2 -c50, same 2-vCPU machine)"
 grep -A4 'Latency Distribution' "$T/wrk.txt" || true

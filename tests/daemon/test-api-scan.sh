@@ -54,7 +54,7 @@ CODE=$(curl -s -o "$T/result.exr" -w '%{http_code}' "$URL/api/v1/scans/$ID1/resu
 [ "$CODE" = 200 ] || fail "result download: $CODE"
 cmp -s "$T/result.exr" "$T/state/scans/$ID1/result.exr" || fail "downloaded result differs"
 [ "$(head -c 4 "$T/result.exr" | od -An -tx1 | tr -d ' ')" = 762f3101 ] || fail "not an EXR"
-"$TRUTH" truth "$T/result.exr" tiny leather 1 0.2 || fail "result against ground truth"
+"$TRUTH" truth "$T/result.exr" tiny leather 1 0.15 || fail "result against ground truth"
 ok "result matches the ground truth"
 
 CODE=$(curl -s -o "$T/p.png" -w '%{http_code}' "$URL/api/v1/scans/$ID1/preview.png")

@@ -1,13 +1,17 @@
 /* test-api-truth.c — the daemon tests' independent judge of a scan result
  * (the shell tests drive btfd over HTTP; this reads what it wrote).
  *
- *   test-api-truth truth RESULT.exr PRESET CLASS SEED MAX_MEAN_REL
+ *   test-api-truth truth RESULT.exr PRESET CLASS SEED MAX_REL_RMSE
  *     Expands B^ = U V from the result file and compares it with the
  *     material rendered afresh by sim/ (btf_sim_render, the same class and
  *     seed as the simulated rig's sim.material), in the DESIGN §1 metrics.
- *     Passes if the mean relative error is below MAX_MEAN_REL and clearly
- *     below the error against a *different* leather (seed + 1) — so a
- *     result that is merely "leather-like" fails.
+ *     Passes if the relative RMSE is below MAX_REL_RMSE and both relative
+ *     metrics are far below the same metrics against a *different* leather
+ *     (seed + 1): log-RMSE under half, mean relative error under a quarter.
+ *     So a result that is merely "leather-like" fails. (The mean relative
+ *     error itself is not bounded absolutely: it is dominated by the few
+ *     entries in deep shadow, which depend on the rig's lowest LED ring
+ *     more than on the daemon; the solver's own tests bound it.)
  *   test-api-truth compare A.exr B.exr TOL
  *     Passes if the two results' B^ agree to TOL relative RMS (a resumed
  *     scan against an uninterrupted one).
@@ -57,7 +61,7 @@ int main(int argc, char **argv)
     }
     CHECK(btf_rig_equal(&rig, &f.rig));
     uint64_t seed = strtoull(argv[5], NULL, 0);
-    double max_rel = atof(argv[6]);
+    double max_rmse = atof(argv[6]);
     btf_data_t t0, t1;
     if (btf_sim_render(&rig, argv[4], seed, &t0, &err) ||
         btf_sim_render(&rig, argv[4], seed + 1, &t1, &err)) {
@@ -71,10 +75,13 @@ int main(int argc, char **argv)
     btf_metrics_compute(t1.m, xh, n, &m1);
     printf("result vs %s:%llu: mean relative error %.4f, log-RMSE %.4f, relative RMSE %.4f\n",
            argv[4], (unsigned long long)seed, m0.mean_rel, m0.log_rmse, m0.rel_rmse);
-    printf("result vs %s:%llu (another leather): mean relative error %.4f, log-RMSE %.4f\n",
-           argv[4], (unsigned long long)seed + 1, m1.mean_rel, m1.log_rmse);
+    printf("result vs %s:%llu (another leather): mean relative error %.4f, log-RMSE %.4f, "
+           "relative RMSE %.4f\n", argv[4], (unsigned long long)seed + 1, m1.mean_rel,
+           m1.log_rmse, m1.rel_rmse);
     CHECK(m0.n_nonfinite == 0);
-    CHECK_MSG(m0.mean_rel < max_rel, "mean relative error %.4f >= %.4f", m0.mean_rel, max_rel);
+    CHECK_MSG(m0.rel_rmse < max_rmse, "relative RMSE %.4f >= %.4f", m0.rel_rmse, max_rmse);
+    CHECK_MSG(m0.mean_rel < 0.25 * m1.mean_rel, "mean relative error %.4f not far below %.4f "
+              "against another material", m0.mean_rel, m1.mean_rel);
     CHECK_MSG(m0.log_rmse < 0.5 * m1.log_rmse, "log-RMSE %.4f not clearly below %.4f against "
               "another material", m0.log_rmse, m1.log_rmse);
     btf_free(xh);
@@ -106,7 +113,7 @@ int main(int argc, char **argv)
     btf_factor_free(&b);
     return check_result("api-compare");
   }
-  fprintf(stderr, "usage: test-api-truth truth RESULT PRESET CLASS SEED MAX_MEAN_REL\n"
+  fprintf(stderr, "usage: test-api-truth truth RESULT PRESET CLASS SEED MAX_REL_RMSE\n"
                   "       test-api-truth compare A.exr B.exr TOL\n");
   return 2;
 }
