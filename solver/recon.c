@@ -45,11 +45,6 @@
  * column and pass m d^2 (dsyrk) + d^3/3, i.e. n_tx m d^2 per pass: fine at
  * `small` (768 x 550 x 128^2 = 7 Gflop), not at `paper` (see bench/recon.c).
  *
- * Priors (RELATIVE, optional, opts.prior): a Gaussian on the texel's
- *   coefficient direction learnt from training projections (btf_recon_prior_fit:
- *   mean and covariance of v_t/||v_t||), or the "shape" prior
- *   (btf_recon_prior_fit_shape: precision U^T W^2 U of the class mean shape
- *   over all rows). Both run as a second pass with c_j = ||v_j|| of the first.
  * Non-negativity (RELATIVE, opts.nonneg_U = the basis U): after the solve,
  *   rows l of U Sigma with predicted B^_lj < 0 enter an active set with
  *   target 0 and weight gamma * median_i(w_i ||k_i||) / ||(U Sigma)_l|| (as
@@ -59,64 +54,56 @@
  *   negatives; clamp at 0 when materialising (bench-recon reports both).
  *
  * Ablation, `small` leather: basis from `btf train` on
- * leather-00..10 (d = 128), held-out leather-11, noise-free, random distinct
- * (rotation, pattern) samples; QR199 = cyclic quadratic-residue S-matrix of
- * order 199 (100 LEDs on), single = one LED. Reference: the weighted
- * projection of the full held-out BTF (btf_project_weighted), mean relative
- * error 0.0308, log-RMSE 0.0334. Priors from the projections of training
- * leathers 00,04,08 (00,02,04,06,08,10 for the Gaussian rows; 00 for
- * Sigma relative). `bench-recon ablation` prints the table (lambda: the
- * ridge; for prior rows the prior weight; gamma: non-negativity weight).
+ * leather-00..10 (c 32, d = 128), held-out leather-11, noise-free.
+ * Reference: the weighted projection of the full held-out BTF
+ * (btf_project_weighted), mean relative error 0.0308, log-RMSE 0.0334.
+ * Targets at n_s = 50: log-RMSE <= 2x, mean relative <= 10x the projection.
+ * Codes: QR199 = cyclic quadratic-residue S-matrix (100 LEDs on), single =
+ * one LED, K5/K20 = btf_code_klimited. Samples: random distinct (rotation,
+ * pattern); FAST = btf_select FAST on U; FAST-rel = btf_select FAST on
+ * btf_select_relative_basis(U, power 0.5) (rows scaled by |U[l,0]|^-1/2,
+ * the first column predicting brightness). "nn" = non-negativity passes.
  *
- *  code   n_s variant                               mean_rel  log_rmse  x proj (mr / log)
- *  QR199  12  plain Eq. 6, GCV                         31.7    0.467    1030 / 14.0
- *  QR199  12  relative w=1/y, Sigma basis, l .01        8.06   0.188     262 / 5.6
- *  QR199  25  plain Eq. 6, GCV                          8.83   0.241     287 / 7.2
- *  QR199  25  relative, l .01                           4.99   0.150     162 / 4.5
- *  QR199  50  plain Eq. 6, GCV (l 0.152)                4.73   0.158     153 / 4.7
- *  QR199  50  plain, l = 1e-6 s_max                     5.05   0.170     164 / 5.1
- *  QR199  50  plain, output clamped at 0                2.31   0.158      75 / 4.7
- *  QR199  50  relative, Sigma basis, l .01              3.82   0.126     124 / 3.8
- *  QR199  50  relative, Sigma basis, l .1               6.37   0.180     207 / 5.4
- *  QR199  50  relative, Sigma relative, l .01           4.09   0.128     133 / 3.8
- *  QR199  50  relative + 2 IRLS passes (Sigma rel, .1)  7.17   0.197     no gain over 7.14
- *  QR199  50  relative + Gaussian prior .01             3.55   0.122     115 / 3.7
- *  QR199  50  relative + shape prior .1                 4.73   0.152     154 / 4.6
- *  QR199  50  relative, output clamped at 0             0.935  0.126      30 / 3.8
- *  QR199  50  relative + non-negativity gamma 1         0.873  0.122      28 / 3.7
- *  QR199  50  relative + non-negativity gamma 3         0.775  0.137      25 / 4.1
- *  QR199  50  relative + non-negativity gamma 10        0.824  0.162      27 / 4.9
- *  QR199  50  relative, CV lambda (-> .001) + nonneg 1  1.26   0.174      41 / 5.2
- *  QR199  50  relative + Gaussian .01 + nonneg 1        1.24   0.142      40 / 4.2
- *  single 12  plain Eq. 6, GCV                         27.8    0.365     903 / 10.9
- *  single 12  relative, Sigma basis, l .1               5.86   0.154     190 / 4.6
- *  single 25  plain Eq. 6, GCV                         18.0    0.210     585 / 6.3
- *  single 25  relative, Sigma basis, l .1               3.75   0.127     122 / 3.8
- *  single 50  plain Eq. 6, GCV                         14.6    0.208     473 / 6.3
- *  single 50  relative, Sigma basis, l .1               5.28   0.125     171 / 3.8
- *  single 50  relative + Gaussian prior .1              4.36   0.118     142 / 3.5
- *  single 50  relative l .01 + non-negativity 1         2.99   0.160      97 / 4.8
- *  single 50  relative l .1 + non-negativity 3          2.11   0.115      68 / 3.4
- *  single 50  relative, CV lambda (-> .1) + nonneg 1     2.50   0.114      81 / 3.4
- * Trend over n_s (relative + non-negativity; QR199 at lambda .01, gamma 1;
- * single at lambda .1, gamma 3), mean_rel / log-RMSE:
- *   QR199  n_s 12: 1.96 / 0.195   25: 1.35 / 0.149   50: 0.873 / 0.122
- *   single n_s 12: 4.74 / 0.149   25: 2.33 / 0.118   50: 2.11  / 0.115
- * Reading: the relative weights cut log-RMSE by 20-60% at every n_s;
- * 76-94% of the remaining squared relative error sat in entries with B^ < 0
- * (bench column "neg share"), which the non-negativity passes remove (mean
- * relative error /4.4 at n_s = 50, multiplexed). The priors and IRLS change
- * little (kept as options, off by default). Targets (log-RMSE <= 2x, mean
- * relative <= 10x the projection at n_s = 50) are NOT met: best multiplexed
- * 3.7x / 28x. What is left is over-estimation in rows no sample constrains
- * in the relative metric (dark, shadowed light/view pairs); that is a
- * sampling question (selection in the relative metric) as much as a solver
- * one. lambda matters (multiplexed best at .01, single at .1). The
- * held-out-sample rule finds .1 for single-LED samples but .001 for
- * multiplexed ones: a multiplexed residual is a sum dominated by bright
- * entries and cannot see the dark rows that decide the relative error, so
- * for multiplexed codes pass lambda = 0.01 (BTF_RECON_LAMBDA_REL) until a
- * better rule exists.
+ * Earlier session (random samples, n_s 50), mean_rel / log-RMSE:
+ *  QR199 plain Eq. 6, GCV 4.73 / 0.158; relative l .01 3.82 / 0.126;
+ *  relative + IRLS, relative + Gaussian direction prior (3.55 / 0.122),
+ *  relative + class-mean shape prior (4.73 / 0.152): no gain, removed;
+ *  relative + nn gamma 1: 0.873 / 0.122 (28x / 3.7x). Single LED: plain
+ *  14.6 / 0.208; relative l .1 + nn gamma 3: 2.11 / 0.115 (68x / 3.4x).
+ * This session (numpy prototype of this solver, same data; "C" rows from
+ * bench-recon ablation):
+ *  code   samples   variant                    mean_rel  log_rmse  x proj (mr / log)
+ *  single random    nn, l .1 g 3 (C)             2.11    0.115      68 / 3.44
+ *  single FAST      nn, l .1 g 3 (C)             0.853   0.0799     28 / 2.39
+ *  single FAST-rel  nn, l .1 g 3 (C)             1.44    0.0752     47 / 2.25
+ *  single FAST-rel  power 1 (1/brightness)       1.75    0.0784     57 / 2.35
+ *  single FAST-rel  mean training row, power .5  1.16    0.0732     38 / 2.19
+ *  K5     random    nn, l .01 g 1                2.33    0.119      76 / 3.56
+ *  K5     FAST      nn, l .01 g 1                1.09    0.0884     36 / 2.64
+ *  K5     FAST-rel  nn, l .01 g 1                1.18    0.0926     38 / 2.77
+ *  K5     FAST-rel  nn, l .1 g 3                 1.09    0.111      35 / 3.32
+ *  K20    random    nn, l .01 g 1                1.33    0.117      43 / 3.49
+ *  K20    FAST      nn, l .01 g 1                1.22    0.0983     40 / 2.94
+ *  QR199  random    nn, l .01 g 1                0.864   0.122      28 / 3.65
+ *  per-row envelopes [min, max] of B / texel mean from training (two-sided
+ *   active set like nn): 2.18 / 0.163 (worse); even the held-out BTF's own
+ *   envelope: 0.963 / 0.107 (no real gain): removed.
+ *  camera noise (numpy: per image exposure to its brightest pixel, full well
+ *   20000 e-, Poisson + 5 e- read): single FAST-rel 1.49 / 0.0753 (as
+ *   noise-free), QR199 random 1.52 / 0.144 (worse than noise-free).
+ * Reading: selection is what moves log-RMSE: a kappa-optimised selection
+ * (FAST) beats random at every K, and fewer LEDs per pattern keep the dark
+ * rows visible (single < K5 < K20 < QR199 on log-RMSE when selected).
+ * Best log-RMSE 0.075 (2.25x) = single-LED, relative selection, nn: the
+ * log-RMSE target (2x) is nearly met, the mean-relative one (10x) is not:
+ * 99.5% of the squared relative error sits in the top 0.01% of entries
+ * (truth below eps = 1e-3 median, i.e. per-texel hard shadows in rows that
+ * are bright on average; estimates 100-2000 eps), which no sample of 4% of
+ * the rows can locate. lambda: multiplexed .01 / gamma 1, single .1 /
+ * gamma 3 (btf_recon_opts_product). The held-out-sample lambda rule finds
+ * .1 for single-LED samples but .001 for multiplexed ones (a multiplexed
+ * residual is dominated by bright entries), so the product fixes lambda by
+ * the code instead of choosing it.
  */
 #include "solver/recon-private.h"
 
@@ -147,7 +134,10 @@ void btf_recon_opts_product(btf_recon_opts_t *o, const float *U, int n_lv, int d
   btf_recon_opts_default(o);
   o->weighting = BTF_RECON_RELATIVE;
   /* the ablation's best rows at n_s = 50 (header): multiplexed lambda .01,
-   * gamma 1; single-LED lambda .1, gamma 3 */
+   * gamma 1; single-LED lambda .1, gamma 3. Fixed, not cross-validated: the
+   * held-out-sample rule picks too small a lambda for multiplexed rows. The
+   * samples matter more than these options: plan them with btf_select on
+   * btf_select_relative_basis(U, 0.5) (patterns.h). */
   o->lambda = multiplexed ? BTF_RECON_LAMBDA_REL : 0.1;
   o->nonneg_U = U;
   o->nonneg_n_lv = U ? n_lv : 0;
