@@ -6,12 +6,15 @@
  *     predict times against their flop counts and the measured DGEMM/SGEMM
  *     rates, one preview solve, and the per-column weighted-Gram design
  *     measured on a column block and extrapolated.
- *   bench-recon ablation BASIS.exr HELDOUT.btf.d [TRAIN.btf.d]
- *     noise-free sparse samples of a held-out stored BTF: plain Eq. 6 and its
- *     relative-metric fixes against the weighted projection (the best the
- *     basis allows), multiplexed (quadratic-residue S-matrix, order 199,
- *     LEDs 0..n_led-1) and single-LED, at n_s = 1.07, 2.15, 4.3 d / n_cam.
- *     TRAIN (a training BTF) gives the relative prior (recon.c).
+ *   bench-recon ablation BASIS.exr HELDOUT.btf.d
+ *     noise-free sparse samples of a held-out stored BTF against the
+ *     weighted projection (the best the basis allows): codes
+ *     BENCH_RECON_CODES (0 S-matrix, 1 single LED, K > 1 K-limited; default
+ *     "0,1,5,20") x samples BENCH_RECON_SAMPLES (0 random distinct, 1
+ *     btf_select FAST, 2 FAST on btf_select_relative_basis(U, 0.5)) x
+ *     variants BENCH_RECON_VARS (0 plain Eq. 6 GCV, 1 relative, 2 the
+ *     product, btf_recon_opts_product), at n_s = 4.3 d / n_cam
+ *     (BENCH_RECON_ONLY_Q = 0, 1, 2 for 1.07, 2.15, 4.3). Table in recon.c.
  * Built by default, never run by meson test.
  *
  * Measured (latency, `paper` size, this 2-vCPU machine, one BLAS thread):

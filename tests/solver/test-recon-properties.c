@@ -267,8 +267,51 @@ static void test_predict(void)
   free(A), free(Vt), free(Y);
 }
 
+/* The product options (btf_recon_opts_product): relative weights,
+ * non-negativity on the given basis, lambda fixed by the code (.01
+ * multiplexed, .1 single, see recon.c). On in-span non-negative data the
+ * product's solve stays within the ridge's bias: an independent long-double
+ * ridge solve with the same per-column scaling is not available, so the
+ * bound is against the truth at 1e-2 (lambda .1 / c_j ridge on a
+ * well-conditioned system of 4x more rows than unknowns). */
+static void test_product(void)
+{
+  const int L = 300, d = 10, n = 12, m = 40;
+  float *U = malloc(sizeof(float) * L * d), *Vt = malloc(sizeof(float) * d * n);
+  float *B = malloc(sizeof(float) * L * n), *V = malloc(sizeof(float) * d * n);
+  float *A = malloc(sizeof(float) * m * d), *Y = malloc(sizeof(float) * m * n);
+  tr_seed(21);
+  tr_rows(L, d, U);
+  tr_coef(d, n, Vt);
+  tr_matmul(U, L, d, Vt, n, B);
+  for (int i = 0; i < m; i++) {
+    memcpy(A + (size_t)i * d, U + (size_t)(i * 7) * d, sizeof(float) * d);
+    memcpy(Y + (size_t)i * n, B + (size_t)(i * 7) * n, sizeof(float) * n);
+  }
+  for (int mux = 0; mux < 2; mux++) {
+    btf_recon_opts_t o;
+    btf_recon_opts_product(&o, U, L, d, mux);
+    CHECK(o.weighting == BTF_RECON_RELATIVE && o.nonneg_U == U && o.nonneg_n_lv == L);
+    CHECK_NEAR(o.lambda, mux ? 0.01 : 0.1, 0);
+    CHECK_NEAR(o.nonneg_gamma, mux ? 1.0 : 3.0, 0);
+    btf_error_t err;
+    CHECK(btf_recon_solve(A, m, d, Y, n, NULL, NULL, &o, V, NULL, &err) == 0);
+    double e = tr_relerr_ff(V, Vt, (size_t)d * n);
+    CHECK_MSG(e < 1e-2, "product (multiplexed %d) in-span error %g", mux, e);
+    o.lambda = 0; /* without the ridge: exact */
+    CHECK(btf_recon_solve(A, m, d, Y, n, NULL, NULL, &o, V, NULL, &err) == 0);
+    e = tr_relerr_ff(V, Vt, (size_t)d * n);
+    CHECK_MSG(e < 1e-5, "product lambda 0 in-span error %g", e);
+  }
+  btf_recon_opts_t o;
+  btf_recon_opts_product(&o, NULL, L, d, 1); /* no basis: no non-negativity */
+  CHECK(o.nonneg_U == NULL && o.nonneg_n_lv == 0);
+  free(U), free(Vt), free(B), free(V), free(A), free(Y);
+}
+
 int main(void)
 {
+  test_product();
   test_exact_in_span();
   test_against_reference();
   test_nonneg();
