@@ -432,10 +432,9 @@ static int run_sparse(ctx_t *c, const btf_code_t *code, int n_s, btf_sample_t *s
 /* ---- paradigm 5: online, predict-before-fold, plateau stop ---------------
  * Rule: after at least ceil(d / n_cam) frames (fewer rows than basis
  * columns cannot pin the preview down), let e_k be the median of the last
- * W = 4 predicted residuals; stop at the second k in a row with e_k >=
- * 0.97 e_{k-W} (less than 3% gain over the last W frames, twice), or when
- * the schedule ends. The median damps the jump at the first frame of each
- * new rotation; asking twice keeps one flat stretch from ending the scan. */
+ * W = 4 predicted residuals; stop at the first k with e_k >= 0.97 e_{k-W}
+ * (less than 3% gain over the last W frames), or when the schedule ends.
+ * The median damps the jump at the first frame of each new rotation. */
 static int run_online(ctx_t *c, const btf_schedule_t *sch, const float *Y, const uint8_t *mk,
                       row_t *r, btf_error_t *err)
 {
@@ -451,7 +450,7 @@ static int run_online(ctx_t *c, const btf_schedule_t *sch, const float *Y, const
   float *A = malloc(sizeof(float) * (size_t)ns * n_cam * d);
   double *pred = calloc(ns, sizeof *pred);
   rc = btf_plank_rows(rig, sch, ns, c->U, d, A, err);
-  int k_min = (d + n_cam - 1) / n_cam, W = 4, used = ns, flat = 0;
+  int k_min = (d + n_cam - 1) / n_cam, W = 4, used = ns;
   double t0 = btf_now_s(), est = NAN;
   for (int k = 0; k < ns && !rc; k++) {
     const float *a = A + (size_t)k * n_cam * d;
@@ -479,12 +478,8 @@ static int run_online(ctx_t *c, const btf_schedule_t *sch, const float *Y, const
     double e1 = 0.5 * (w1[1] + w1[2]), e0 = 0.5 * (w0[1] + w0[2]);
     est = e1;
     if (e1 >= 0.97 * e0) {
-      if (++flat >= 2) {
-        used = k + 1;
-        break;
-      }
-    } else {
-      flat = 0;
+      used = k + 1;
+      break;
     }
   }
   if (!rc) rc = btf_online_final(on, c->V, NULL, err);
