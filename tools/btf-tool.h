@@ -17,6 +17,8 @@ int cmd_simulate(int argc, char **argv);
 int cmd_reconstruct(int argc, char **argv);
 int cmd_render(int argc, char **argv);
 int cmd_eval(int argc, char **argv);
+int cmd_score(int argc, char **argv);
+int cmd_scan(int argc, char **argv);
 
 /* A database is a directory of NAME.btf.d entries. The class of an entry is
  * its name up to the last '-' ("leather-03" -> "leather"). */

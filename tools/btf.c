@@ -24,6 +24,8 @@ static const struct {
   {"simulate", cmd_simulate, "render a schedule's merged frames from a stored BTF (camera model)"},
   {"reconstruct", cmd_reconstruct, "reconstruct the factorised BTF from a schedule's frames"},
   {"render", cmd_render, "one tone-mapped picture of a result or stored BTF (PNG)"},
+  {"score", cmd_score, "a result against ground truth (a stored BTF), in the DESIGN metrics"},
+  {"scan", cmd_scan, "talk to btfd: submit, list, status, wait, pause, resume, stop, abort, result"},
   {"info", cmd_info, "print a stored or factorised BTF's geometry, sizes and provenance"},
 };
 

@@ -28,7 +28,7 @@
 #include <string.h>
 #include <unistd.h>
 
-#define SCAN_DEFAULT_URL "http://127.0.0.1:8421"
+#define SCAN_DEFAULT_URL "http://127.0.0.1:8470"
 
 typedef struct {
   char *buf;
@@ -197,7 +197,7 @@ static int do_wait(const client_t *c, const char *id)
     const char *state = jstr(j, "state");
     double done = jnum(j, "steps_done"), total = jnum(j, "steps_total");
     double el = jnum(j, "rig_elapsed_s"), rem = jnum(j, "rig_remaining_s");
-    double e = jnum(j, "running_error");
+    double e = jnum(j, "running_err");
     char be[32], br[32];
     fmt_dur(be, sizeof be, el);
     fmt_dur(br, sizeof br, rem);
@@ -231,7 +231,7 @@ static int do_wait(const client_t *c, const char *id)
       if (*msg)
         printf(": %s", msg);
       printf("\n");
-      double fe = jnum(j, "final_error");
+      double fe = jnum(j, "final_err");
       if (isfinite(fe))
         printf("final running error estimate %.4f\n", fe);
       if (isfinite(el))
@@ -357,7 +357,7 @@ int cmd_scan(int argc, char **argv)
     if (early)
       json_object_set_new(o, "early_stop", json_true());
     if (target > 0)
-      json_object_set_new(o, "target_error", json_real(target));
+      json_object_set_new(o, "target_err", json_real(target));
     char *body = json_dumps(o, JSON_COMPACT);
     json_decref(o);
     json_t *r = call_json(&c, "POST", "/scans", body, !wait);

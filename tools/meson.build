@@ -9,13 +9,15 @@ btf_plan_dep = declare_dependency(link_with : btf_plan_lib, include_directories 
 
 # cairo: the plots and image strips of `btf eval` (plot.c).
 cairo_dep = dependency('cairo')
+# libcurl: `btf scan`, the daemon's REST client (cmd-scan.c).
+curl_dep = dependency('libcurl')
 
 btf_exe = executable('btf',
   'btf.c', 'db.c', 'cmd-synth.c', 'cmd-train.c', 'cmd-project.c', 'cmd-info.c',
   'cmd-realism.c', 'cmd-import.c',
   'cmd-plan.c', 'cmd-simulate.c', 'cmd-reconstruct.c', 'cmd-render.c',
-  'cmd-eval.c', 'plan-k.c', 'plot.c',
+  'cmd-eval.c', 'plan-k.c', 'plot.c', 'cmd-scan.c', 'cmd-score.c',
   include_directories : top_inc,
-  dependencies : [cairo_dep, btf_plan_dep, solver_dep, sim_dep, config_dep, core_dep, openblas_dep,
+  dependencies : [curl_dep, cairo_dep, btf_plan_dep, solver_dep, sim_dep, config_dep, core_dep, openblas_dep,
                   jansson_dep],
   install : true)
