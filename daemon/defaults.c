@@ -32,10 +32,14 @@
 #include <jansson.h>
 #include <math.h>
 #include <pthread.h>
+#include <stdatomic.h>
 #include <stdlib.h>
 #include <string.h>
 
 static pthread_mutex_t build_mu = PTHREAD_MUTEX_INITIALIZER;
+static atomic_int cancelled;
+
+void btfd_defaults_cancel(int on) { atomic_store(&cancelled, on); }
 
 static int make_code(const char *name, int n_led, btf_code_t *code, btf_error_t *err)
 {
@@ -117,6 +121,10 @@ static int train(const btfd_config_t *cfg, const btf_rig_t *rig, const char *dir
   BTF_INFO("defaults", "first use: training the default basis for rig %s (%d leathers, c = %d, "
            "d = %d) in %s", rig->name, n, c, d, dir);
   for (int m = 0; m < n && !rc; m++) {
+    if (atomic_load(&cancelled)) {
+      rc = btf_error_set(err, BTF_ECANCELED, "defaults: training cancelled");
+      break;
+    }
     uint64_t seed = btf_sim_sample_seed("leather", cfg->train_seed, m);
     btf_data_t B;
     rc = btf_sim_render(rig, "leather", seed, &B, err);
@@ -272,6 +280,10 @@ static int build_schedule(const btfd_config_t *cfg, const btf_rig_t *rig, int n_
     goto out;
   }
   if ((rc = read_brightness(bright_path, n_cand, pl.bmax, pl.blow, err))) goto out;
+  if (atomic_load(&cancelled)) {
+    rc = btf_error_set(err, BTF_ECANCELED, "defaults: schedule cancelled");
+    goto out;
+  }
   BTF_INFO("defaults", "selecting %d samples of %zu (code %s, %d patterns, time limit %g s)",
            n_s, n_cand, code.name, code.n_pat, cfg->select_time_s);
   btf_select_opts_t so;

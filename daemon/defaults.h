@@ -25,4 +25,9 @@ int btfd_defaults_get(const btfd_config_t *cfg, const btf_rig_t *rig, int n_s,
                       char *basis, size_t basis_len, char *schedule, size_t schedule_len,
                       int *n_s_used, btf_error_t *err);
 
+/* Asks a build in progress to give up at its next checkpoint (between
+ * leathers, before the selection): it then returns BTF_ECANCELED and leaves
+ * no file. Thread-safe; for shutdown. */
+void btfd_defaults_cancel(int on);
+
 #endif

@@ -162,7 +162,7 @@ int main(int argc, char **argv)
   if (rc) {
     BTF_ERR("main", "%s", err.msg);
     sd_notifyf(0, "STATUS=failed: %s", err.msg);
-    if (queue) btfd_queue_stop(queue);
+    if (queue && btfd_queue_stop(queue, 5.0)) _exit(1);
     btfd_http_free(http);
     btfd_store_close(store);
     btfd_config_free(&cfg);
@@ -206,7 +206,13 @@ int main(int argc, char **argv)
     }
   }
   sd_notify(0, "STOPPING=1\nSTATUS=stopping");
-  btfd_queue_stop(queue);
+  if (btfd_queue_stop(queue, 5.0)) {
+    /* The dispatcher is inside a defaults build that cannot stop sooner:
+     * everything acknowledged is in the store already, so leave now. */
+    btfd_http_stop(http);
+    BTF_INFO("main", "stopped (defaults build abandoned)");
+    _exit(0);
+  }
   btfd_http_stop(http);
   btfd_http_free(http);
   btfd_store_close(store);

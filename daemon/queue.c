@@ -362,20 +362,43 @@ void btfd_queue_kick(btfd_queue_t *q)
   pthread_mutex_unlock(&q->mu);
 }
 
-void btfd_queue_stop(btfd_queue_t *q)
+int btfd_queue_stop(btfd_queue_t *q, double wait_s)
 {
-  if (!q) return;
+  if (!q) return 0;
   pthread_mutex_lock(&q->mu);
   q->quit = 1;
   if (q->scan) btfd_scan_abort(q->scan);
   pthread_cond_signal(&q->cv);
   pthread_mutex_unlock(&q->mu);
-  pthread_join(q->thread, NULL);
+  btfd_defaults_cancel(1);
+  struct timespec ts;
+  clock_gettime(CLOCK_REALTIME, &ts);
+  long ns = ts.tv_nsec + (long)((wait_s - floor(wait_s)) * 1e9);
+  ts.tv_sec += (time_t)wait_s + ns / 1000000000L;
+  ts.tv_nsec = ns % 1000000000L;
+  /* A running scan ends promptly once aborted: wait for it without limit;
+   * only a defaults build can outlast wait_s. */
+  for (;;) {
+    int r = pthread_timedjoin_np(q->thread, NULL, &ts);
+    if (r == 0) break;
+    pthread_mutex_lock(&q->mu);
+    int preparing = !q->scan && !strcmp(q->phase, "preparing");
+    pthread_mutex_unlock(&q->mu);
+    if (preparing) {
+      BTF_WARN("queue", "stopping while the defaults are built: the build is abandoned and "
+               "restarts on the next start");
+      return 1;
+    }
+    clock_gettime(CLOCK_REALTIME, &ts);
+    ts.tv_sec += 1;
+  }
+  btfd_defaults_cancel(0);
   pthread_mutex_destroy(&q->mu);
   pthread_cond_destroy(&q->cv);
   btf_rig_free(&q->rig);
   btf_kv_free(&q->kv);
   free(q);
+  return 0;
 }
 
 int btfd_queue_command(btfd_queue_t *q, const char *id, int cmd, int immediate,

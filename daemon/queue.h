@@ -28,7 +28,12 @@ typedef struct btfd_queue btfd_queue_t;
 
 int btfd_queue_start(const btfd_config_t *cfg, btfd_store_t *store, btfd_publish_fn pub,
                      void *pub_user, btfd_queue_t **out, btf_error_t *err);
-void btfd_queue_stop(btfd_queue_t *q);
+/* Returns 0 once the dispatcher ended and q is freed. Returns 1 if the
+ * dispatcher is still building the defaults after wait_s (a leather at
+ * `small` takes a minute): q is then abandoned, still running, and the
+ * caller must exit the process without closing the store (committed
+ * transactions are durable; the scan resumes on the next start). */
+int btfd_queue_stop(btfd_queue_t *q, double wait_s);
 /* Wakes the dispatcher (a scan was queued or the queue changed). */
 void btfd_queue_kick(btfd_queue_t *q);
 
