@@ -4,7 +4,8 @@
 # schedule built on first use), completes, and its downloaded result matches
 # the simulated material's ground truth (rendered afresh by the truth
 # helper). Also: the event stream, history across a restart, /rig,
-# /metrics, /health, and the systemd notifications (READY, STATUS, STOPPING)
+# /metrics, /health, and the systemd notifications (READY, STATUS, WATCHDOG,
+# STOPPING)
 # through a socat notify socket.
 . "$(dirname "$0")/lib.sh"
 
@@ -13,7 +14,7 @@ socat -u UNIX-RECV:"$T/notify.sock",unlink-early OPEN:"$T/notify.txt",creat,appe
 SOCAT=$!
 trap 'kill $SOCAT 2>/dev/null || true; cleanup' EXIT
 for i in $(seq 1 100); do [ -S "$T/notify.sock" ] && break; sleep 0.02; done
-NOTIFY_SOCKET="$T/notify.sock" start_btfd "$T/btfd.conf"
+NOTIFY_SOCKET="$T/notify.sock" WATCHDOG_USEC=400000 start_btfd "$T/btfd.conf"
 
 api GET /health
 expect 200 "health"
@@ -76,7 +77,9 @@ stop_btfd
 grep -q READY=1 "$T/notify.txt" || fail "no READY=1 notification"
 grep -q "STATUS=scan $ID1" "$T/notify.txt" || fail "no STATUS with the scan's progress"
 grep -q STOPPING=1 "$T/notify.txt" || fail "no STOPPING=1 notification"
-ok "sd_notify READY, STATUS, STOPPING"
+# WatchdogSec=0.4 s: pings at 0.2 s; the scan took several seconds
+[ "$(grep -o WATCHDOG=1 "$T/notify.txt" | wc -l)" -ge 5 ] || fail "too few WATCHDOG=1 pings"
+ok "sd_notify READY, STATUS, WATCHDOG, STOPPING"
 start_btfd "$T/btfd.conf"
 api GET "/api/v1/scans/$ID1"
 [ "$(jfield state)" = completed ] && [ "$(jfield steps_done)" = "$STEPS" ] \
