@@ -140,7 +140,8 @@ static void fx_init(fixture_t *fx)
   btf_sample_t smp[N_S];
   btf_select_opts_t so;
   btf_select_opts_default(&so);
-  so.time_limit_s = 0.5;
+  so.time_limit_s = 0; /* deterministic: a trial cap, not a wall-time limit */
+  so.max_trials = 400;
   double kappa;
   if (btf_select(&fx->rig, fx->U, fx->sigma, fx->d, &fx->code, N_S, &so, smp, &kappa, &err))
     fx_fail("select", &err);
