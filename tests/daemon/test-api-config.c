@@ -1,0 +1,60 @@
+/* test-api-config.c — btfd.conf as shipped equals the built-in defaults
+ * (so the documented file never drifts from what `btfd` without a file
+ * does), listen address parsing, and the loopback rule. */
+#include "check.h"
+#include "daemon/config.h"
+
+#include <string.h>
+
+int main(int argc, char **argv)
+{
+  if (argc != 2) return 2;
+  btfd_config_t a, b;
+  btfd_config_default(&a);
+  btfd_config_default(&b);
+  btf_error_t err = {0};
+  CHECK_MSG(btfd_config_load(&b, argv[1], &err) == 0, "%s", err.msg);
+  /* Field by field: the kv pointers differ, their contents must not. */
+  CHECK(!strcmp(a.listen_host, b.listen_host) && a.listen_port == b.listen_port);
+  CHECK(!strcmp(a.state_dir, b.state_dir) && a.n_tokens == b.n_tokens && b.n_tokens == 0);
+  CHECK(!strcmp(a.log_default, b.log_default) && a.n_log == b.n_log);
+  CHECK(a.watchdog == b.watchdog && a.max_body_bytes == b.max_body_bytes);
+  CHECK(a.http_threads == b.http_threads && a.max_connections == b.max_connections);
+  CHECK(a.batch_grace_s == b.batch_grace_s);
+  CHECK(a.rig_kv.n == b.rig_kv.n);
+  for (int i = 0; i < a.rig_kv.n && i < b.rig_kv.n; i++)
+    CHECK_MSG(!strcmp(a.rig_kv.key[i], b.rig_kv.key[i]) &&
+              !strcmp(a.rig_kv.val[i], b.rig_kv.val[i]), "[rig] %s", a.rig_kv.key[i]);
+  CHECK(!strcmp(a.preset, b.preset) && !strcmp(a.code, b.code) && a.n_s == b.n_s);
+  CHECK(a.train_count == b.train_count && a.train_seed == b.train_seed);
+  CHECK(a.rank == b.rank && a.dims == b.dims && a.train_iters == b.train_iters);
+  CHECK(a.snr_target == b.snr_target && a.low_quantile == b.low_quantile);
+  CHECK(a.max_bracket == b.max_bracket && a.select_time_s == b.select_time_s);
+  CHECK(a.early_stop == b.early_stop && a.target_err == b.target_err);
+  CHECK(a.plateau_rel == b.plateau_rel && a.plateau_steps == b.plateau_steps);
+  CHECK(a.solver_queue_len == b.solver_queue_len && a.noise_seed == b.noise_seed);
+  /* the built-in values the documentation promises */
+  CHECK(!strcmp(a.listen_host, "127.0.0.1") && a.listen_port == 8470);
+  CHECK(!strcmp(a.preset, "small") && !strcmp(btf_kv_get(&a.rig_kv, "camera"), "sim"));
+  CHECK(a.max_body_bytes == 65536);
+
+  btfd_config_t c;
+  btfd_config_default(&c);
+  CHECK(btfd_config_set_listen(&c, "[::1]:9000", &err) == 0);
+  CHECK(!strcmp(c.listen_host, "::1") && c.listen_port == 9000);
+  CHECK(btfd_config_is_loopback("::1") && btfd_config_is_loopback("127.1.2.3"));
+  CHECK(!btfd_config_is_loopback("0.0.0.0") && !btfd_config_is_loopback("::"));
+  CHECK(!btfd_config_is_loopback("10.0.0.1") && !btfd_config_is_loopback("localhost"));
+  CHECK(btfd_config_set_listen(&c, ":0", &err) == 0 && !strcmp(c.listen_host, "127.0.0.1"));
+  CHECK(btfd_config_set_listen(&c, "127.0.0.1:65536", &err) == BTF_EINVAL);
+  CHECK(btfd_config_set_listen(&c, "127.0.0.1", &err) == BTF_EINVAL);
+  CHECK(btfd_config_set_listen(&c, "localhost:80", &err) == BTF_EINVAL);
+  CHECK(btfd_config_set_listen(&c, "[::1:80", &err) == BTF_EINVAL);
+  CHECK(btfd_config_set_listen(&c, "0.0.0.0:8470", &err) == 0);
+  snprintf(c.state_dir, sizeof c.state_dir, "/nonexistent");
+  CHECK(btfd_config_finish(&c, &err) == BTF_EINVAL && strstr(err.msg, "tokens") != NULL);
+  btfd_config_free(&a);
+  btfd_config_free(&b);
+  btfd_config_free(&c);
+  return check_result("api-config");
+}
