@@ -7,7 +7,7 @@
 # missed with policy skip (failed, never run) and one with policy run.
 . "$(dirname "$0")/lib.sh"
 
-conf "$T/btfd.conf" 0.03 "" "batch_grace_s = 60"
+conf "$T/btfd.conf" 0.02 "" "batch_grace_s = 60"
 start_btfd "$T/btfd.conf"
 
 # -- pause / resume
