@@ -14,8 +14,11 @@
  *   U-step (per row i, sums over columns j): every column block adds its
  *     part to G_R, R_R of a row block; those sums are the reductions
  *     (MPI_Allreduce) before btf_wlra__ustep_solve.
- * Packed Grams: row o holds the upper triangle of sum_k q_ko f_k f_k^T,
- * index (a<=b) -> a*c - a*(a-1)/2 + (b-a), p = c(c+1)/2 entries.
+ * Packed Grams: system o's Gram is the upper triangle of
+ * sum_k q_ko f_k f_k^T, index (a<=b) -> a*c - a*(a-1)/2 + (b-a), p =
+ * c(c+1)/2 entries, stored system-minor: entry t of system o at
+ * G[t * n_sys + o] (p x n_sys), right-hand sides likewise (c x n_sys), so
+ * that the batched solves read 8 systems' entry t contiguously.
  */
 #ifndef BTF_WLRA_PRIVATE_H
 #define BTF_WLRA_PRIVATE_H
@@ -64,7 +67,8 @@ int btf_wlra__ustep(const btf_wlra__prob_t *P, int c, const double *V, double *U
                     int i0, int i1, btf_wlra__stats_t *st);
 
 /* Building blocks of the U-step for a distributed driver:
- * accumulate Gf (nr x p) and Rf (nr x c), float32, for rows [i0,i1) over
+ * accumulate Gf (p x nr) and Rf (c x nr), float32, nr = i1 - i0,
+ * system-minor (above), for rows [i0,i1) over
  * columns [j0,j1) (Vt is n x c float32 = V^T); then solve rows from the
  * reduced sums. */
 /* krV: Khatri-Rao rows of all of Vt (n x p) if the caller built them

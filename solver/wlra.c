@@ -108,6 +108,7 @@
 #include <lapacke.h>
 #include <float.h>
 #include <math.h>
+#include <stdint.h>
 #include <stdlib.h>
 #include <string.h>
 
@@ -192,14 +193,23 @@ static void fill_q(const btf_wlra__prob_t *P, int i0, int nr, int j0, int nc,
   for (int r = 0; r < nr; r++) {
     const float *d = P->D + (size_t)(i0 + r) * P->ldd + j0;
     float *q = Q + (size_t)r * nc, *qd = QD + (size_t)r * nc;
-    /* Branch-free so that it vectorises: |x| <= FLT_MAX is false for NaN
-     * and +-Inf, which get weight 0. */
+    /* Branch-free so that it vectorises: NaN and +-Inf (all exponent bits
+     * set) get weight 0 through an integer mask (GCC 12 keeps a float
+     * select on |x| <= FLT_MAX as a branch and the loop scalar). */
     for (int j = 0; j < nc; j++) {
       float x = d[j], dh = x * inv;
+      uint32_t u;
+      memcpy(&u, &x, sizeof u);
+      const uint32_t keep = (u & 0x7f800000u) != 0x7f800000u ? 0xffffffffu : 0u;
       float w = 1.f / (dh > fl ? dh : fl);
-      int ok = fabsf(x) <= FLT_MAX;
-      q[j] = ok ? w * w : 0.f;
-      qd[j] = ok ? w * w * dh : 0.f;
+      float a = w * w, b = w * w * dh;
+      uint32_t ab, bb;
+      memcpy(&ab, &a, sizeof ab);
+      memcpy(&bb, &b, sizeof bb);
+      ab &= keep;
+      bb &= keep;
+      memcpy(q + j, &ab, sizeof ab);
+      memcpy(qd + j, &bb, sizeof bb);
     }
   }
 }
@@ -439,6 +449,19 @@ static int spd_solve(solve_ws_t *w, double *v, double tau, int ridge,
  * estimator's column), never in control flow. */
 #define SB_L 8
 
+/* The batched solves are compiled for AVX-512 and AVX2 (+FMA) beside the
+ * baseline ISA and picked at load time (GCC function multiversioning);
+ * the build's baseline x86-64 has 2-wide SSE2 vectors only. Fused
+ * multiply-adds round once where the scalar solve rounds twice, so the
+ * clones differ from spd_solve in the last bits. */
+#if defined(__x86_64__) && defined(__GNUC__) && !defined(__clang__) && __GNUC__ >= 11 && \
+    defined(__linux__)
+#define SB_CLONES __attribute__((target_clones("arch=x86-64-v4", "arch=x86-64-v3", "default")))
+#else
+#define SB_CLONES
+#endif
+#define SB_INLINE static inline __attribute__((always_inline))
+
 typedef struct solve_batch {
   int c;
   double *A;   /* packed lower (column a holds rows b >= a), p x SB_L */
@@ -462,19 +485,19 @@ static int solve_batch_init(solve_batch_t *w, int c)
 
 /* x <- (L L^T)^{-1} x for every lane; L packed lower. Same operation
  * order as chol_solve. */
-static void chol_solve_batch(const double *L, int c, double *x)
+SB_INLINE void chol_solve_batch(const double *restrict L, int c, double *restrict x)
 {
   size_t col = 0; /* offset of column j in packed storage */
   for (int j = 0; j < c; j++) {
     const double *Lj = L + col * SB_L; /* Lj[(i - j) * SB_L + l] = L_ij */
-    double *xj = x + (size_t)j * SB_L;
+    double *xj = x + (size_t)j * SB_L, t[SB_L]; /* t: no aliasing with x_i */
     for (int l = 0; l < SB_L; l++)
-      xj[l] = xj[l] / Lj[l];
+      xj[l] = t[l] = xj[l] / Lj[l];
     for (int i = j + 1; i < c; i++) {
       const double *li = Lj + (size_t)(i - j) * SB_L;
       double *xi = x + (size_t)i * SB_L;
       for (int l = 0; l < SB_L; l++)
-        xi[l] -= li[l] * xj[l];
+        xi[l] -= li[l] * t[l];
     }
     col += (size_t)(c - j);
   }
@@ -506,7 +529,7 @@ static void chol_solve_batch(const double *L, int c, double *x)
 /* Lower Cholesky of every lane of the packed A, as chol_lower. bad[l] is
  * set where a pivot is not positive (that lane's factor is then garbage,
  * its diagonal kept at 1 so that no lane produces NaN). */
-static void chol_lower_batch(double *A, int c, int *bad)
+SB_INLINE void chol_lower_batch(double *restrict A, int c, int *restrict bad)
 {
   size_t colj = 0;
   for (int j = 0; j < c; j++) {
@@ -539,12 +562,12 @@ static void chol_lower_batch(double *A, int c, int *bad)
   }
 }
 
-/* spd_solve (ridge 0) on nsys systems: packed float Grams G (row l at
- * G + l * ldg, p entries) and right-hand sides R (ldr), solutions to v
- * (nsys x c). ok[l] = 1 if system l is trusted at tau (v written), 0 if it
+/* spd_solve (ridge 0) on nsys systems: packed float Grams G, system-
+ * minor (entry k of system l at G[k * ldg + l], p entries), right-hand
+ * sides R likewise (R[a * ldr + l]), solutions to v (nsys x c, row l). ok[l] = 1 if system l is trusted at tau (v written), 0 if it
  * must be rebuilt in float64 (v row undefined). Bitwise the numbers of
- * spd_solve. */
-static void spd_solve_batch(solve_batch_t *w, const float *G, size_t ldg, const float *R,
+ * spd_solve in the baseline clone. */
+SB_CLONES static void spd_solve_batch(solve_batch_t *w, const float *G, size_t ldg, const float *R,
                             size_t ldr, int nsys, double *v, unsigned char *ok,
                             double tau, btf_wlra__stats_t *st)
 {
@@ -553,22 +576,24 @@ static void spd_solve_batch(solve_batch_t *w, const float *G, size_t ldg, const 
   double *A = w->A, *b = w->b, *s = w->s, *x = w->x, *z = w->z, *cs = w->cs;
   for (int l0 = 0; l0 < nsys; l0 += SB_L) {
     const int nl = nsys - l0 < SB_L ? nsys - l0 : SB_L;
-    /* Load (lanes past nsys: identity systems, ignored). */
-    for (int l = 0; l < SB_L; l++) {
-      if (l < nl) {
-        const float *g = G + (size_t)(l0 + l) * ldg, *r = R + (size_t)(l0 + l) * ldr;
-        for (size_t k = 0; k < p; k++)
-          A[k * SB_L + l] = g[k];
-        for (int a = 0; a < c; a++)
-          b[(size_t)a * SB_L + l] = r[a];
-      } else {
-        size_t k = 0;
-        for (int a = 0; a < c; a++)
-          for (int i = a; i < c; i++)
-            A[k++ * SB_L + l] = i == a;
-        for (int a = 0; a < c; a++)
-          b[(size_t)a * SB_L + l] = 0;
-      }
+    /* Load (lanes past nsys: identity systems, ignored). The inputs are
+     * system-minor already, so this is a contiguous float -> double copy. */
+    if (nl == SB_L) {
+      for (size_t k = 0; k < p; k++)
+        for (int l = 0; l < SB_L; l++)
+          A[k * SB_L + l] = G[k * ldg + (size_t)l0 + l];
+      for (int a = 0; a < c; a++)
+        for (int l = 0; l < SB_L; l++)
+          b[(size_t)a * SB_L + l] = R[(size_t)a * ldr + (size_t)l0 + l];
+    } else {
+      size_t k = 0;
+      for (int a = 0; a < c; a++)
+        for (int i = a; i < c; i++, k++)
+          for (int l = 0; l < SB_L; l++)
+            A[k * SB_L + l] = l < nl ? G[k * ldg + (size_t)l0 + l] : (double)(i == a);
+      for (int a = 0; a < c; a++)
+        for (int l = 0; l < SB_L; l++)
+          b[(size_t)a * SB_L + l] = l < nl ? R[(size_t)a * ldr + (size_t)l0 + l] : 0.0;
     }
     /* Diagonal: non-finite -> not trusted; all <= 0 -> v = 0. */
     int fin[SB_L], zero[SB_L], bad[SB_L];
@@ -615,13 +640,20 @@ static void spd_solve_batch(solve_batch_t *w, const float *G, size_t ldg, const 
       cs[k] = 0;
     {
       size_t k = 0;
-      for (int j = 0; j < c; j++)
-        for (int i = j; i < c; i++, k++)
+      for (int j = 0; j < c; j++) {
+        double *csj = cs + (size_t)j * SB_L;
+        for (int l = 0; l < SB_L; l++)
+          csj[l] += fabs(A[k * SB_L + l]);
+        k++;
+        for (int i = j + 1; i < c; i++, k++) {
+          double *csi = cs + (size_t)i * SB_L;
           for (int l = 0; l < SB_L; l++) {
             double y = fabs(A[k * SB_L + l]);
-            cs[(size_t)j * SB_L + l] += y;
-            if (i != j) cs[(size_t)i * SB_L + l] += y;
+            csj[l] += y;
+            csi[l] += y;
           }
+        }
+      }
     }
     double anorm[SB_L];
     for (int l = 0; l < SB_L; l++) {
@@ -645,15 +677,21 @@ static void spd_solve_batch(solve_batch_t *w, const float *G, size_t ldg, const 
     for (size_t k = 0; k < (size_t)c * SB_L; k++)
       z[k] = x[k] >= 0 ? 1.0 : -1.0;
     chol_solve_batch(A, c, z);
-    int jmax[SB_L];
-    for (int l = 0; l < SB_L; l++)
+    double zmax[SB_L], jmax[SB_L]; /* first index of max |z| (a double: vectorises) */
+    for (int l = 0; l < SB_L; l++) {
+      zmax[l] = fabs(z[l]);
       jmax[l] = 0;
+    }
     for (int i = 1; i < c; i++)
-      for (int l = 0; l < SB_L; l++)
-        if (fabs(z[(size_t)i * SB_L + l]) > fabs(z[(size_t)jmax[l] * SB_L + l])) jmax[l] = i;
+      for (int l = 0; l < SB_L; l++) {
+        double y = fabs(z[(size_t)i * SB_L + l]);
+        int up = y > zmax[l];
+        zmax[l] = up ? y : zmax[l];
+        jmax[l] = up ? (double)i : jmax[l];
+      }
     for (int i = 0; i < c; i++)
       for (int l = 0; l < SB_L; l++)
-        x[(size_t)i * SB_L + l] = i == jmax[l] ? 1.0 : 0.0;
+        x[(size_t)i * SB_L + l] = (double)i == jmax[l] ? 1.0 : 0.0;
     chol_solve_batch(A, c, x);
     double nrm[SB_L];
     for (int l = 0; l < SB_L; l++)
@@ -828,13 +866,14 @@ int btf_wlra__vstep(const btf_wlra__prob_t *P, int c, const double *U, double *V
         kr = KR;
       }
       fill_q(P, ib, nr, jb, nc, Q, QD);
-      cblas_sgemm(CblasRowMajor, CblasTrans, CblasNoTrans, nc, (int)p, nr, 1.f, Q, nc,
-                  kr, (int)p, 1.f, G, (int)p);
-      cblas_sgemm(CblasRowMajor, CblasTrans, CblasNoTrans, nc, c, nr, 1.f, QD, nc,
-                  Uf + (size_t)ib * c, c, 1.f, R, c);
+      /* G^T (p x nc) and R^T (c x nc): system-minor, as the solves read. */
+      cblas_sgemm(CblasRowMajor, CblasTrans, CblasNoTrans, (int)p, nc, nr, 1.f, kr, (int)p,
+                  Q, nc, 1.f, G, nc);
+      cblas_sgemm(CblasRowMajor, CblasTrans, CblasNoTrans, c, nc, nr, 1.f,
+                  Uf + (size_t)ib * c, c, QD, nc, 1.f, R, nc);
       st->flops += 2.0 * nc * nr * (double)(p + c);
     }
-    spd_solve_batch(&sb, G, p, R, (size_t)c, nc, vb, okb, BTF_WLRA__TAU32, st);
+    spd_solve_batch(&sb, G, (size_t)nc, R, (size_t)nc, nc, vb, okb, BTF_WLRA__TAU32, st);
     for (int jj = 0; jj < nc; jj++) {
       if (okb[jj]) {
         for (int a = 0; a < c; a++)
@@ -878,10 +917,10 @@ void btf_wlra__ustep_accum(const btf_wlra__prob_t *P, int c, const float *Vt,
       kr = kr_buf;
     }
     fill_q(P, i0, nr, jb, nc, q_buf, qd_buf);
-    cblas_sgemm(CblasRowMajor, CblasNoTrans, CblasNoTrans, nr, (int)p, nc, 1.f, q_buf,
-                nc, kr, (int)p, 1.f, Gf, (int)p);
-    cblas_sgemm(CblasRowMajor, CblasNoTrans, CblasNoTrans, nr, c, nc, 1.f, qd_buf, nc,
-                Vt + (size_t)jb * c, c, 1.f, Rf, c);
+    cblas_sgemm(CblasRowMajor, CblasTrans, CblasTrans, (int)p, nr, nc, 1.f, kr, (int)p,
+                q_buf, nc, 1.f, Gf, nr);
+    cblas_sgemm(CblasRowMajor, CblasTrans, CblasTrans, c, nr, nc, 1.f, Vt + (size_t)jb * c,
+                c, qd_buf, nc, 1.f, Rf, nr);
     st->flops += 2.0 * nc * nr * (double)(p + c);
   }
 }
@@ -891,7 +930,6 @@ int btf_wlra__ustep_solve(const btf_wlra__prob_t *P, int c, const double *V,
                           double *U, btf_wlra__stats_t *st)
 {
   const int n = P->n;
-  const size_t p = btf_wlra__p(c);
   solve_ws_t sw = {0};
   solve_batch_t sb = {0};
   double *Z = NULL, *y = NULL, *v = malloc(sizeof(double) * c);
@@ -904,7 +942,8 @@ int btf_wlra__ustep_solve(const btf_wlra__prob_t *P, int c, const double *V,
     btf_free(sb.A);
     return BTF_ENOMEM;
   }
-  spd_solve_batch(&sb, Gf, p, Rf, (size_t)c, i1 - i0, U + (size_t)i0 * c, ok,
+  spd_solve_batch(&sb, Gf, (size_t)(i1 - i0), Rf, (size_t)(i1 - i0), i1 - i0,
+                  U + (size_t)i0 * c, ok,
                   BTF_WLRA__TAU32, st);
   for (int i = i0; i < i1; i++) {
     if (!ok[i - i0]) {
