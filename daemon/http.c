@@ -1007,7 +1007,10 @@ static enum MHD_Result route(btfd_http_t *h, struct MHD_Connection *c, const cha
     json_t *a = json_array();
     for (int i = 0; i < n; i++) json_array_append_new(a, json_string(ids[i]));
     free(ids);
-    return send_json(h, c, 200, json_pack("{s:o}", "order", a));
+    btfd_queue_snap_t snap;
+    btfd_queue_snapshot(h->q, &snap);
+    return send_json(h, c, 200, json_pack("{s:o,s:o}", "order", a, "running",
+                                          snap.id[0] ? json_string(snap.id) : json_null()));
   }
   if (!strcmp(p, "queue/move") || !strcmp(p, "queue/clear")) {
     if (!post) return method_not_allowed(h, c, m, url);

@@ -73,7 +73,7 @@ wait_state "$Q1" running 20
 submit '{"sample": "q2"}'; Q2=$SCAN
 submit '{"sample": "q3"}'; Q3=$SCAN
 api GET /api/v1/queue
-grep -q "\"order\":\[\"$Q2\",\"$Q3\"\]" "$T/resp" || fail "queue order: $(body)"
+grep -q "\"order\":\[\"$Q2\",\"$Q3\"\],\"running\":\"$Q1\"" "$T/resp" || fail "queue order: $(body)"
 api POST /api/v1/queue/move "{\"id\": \"$Q3\", \"position\": 0}"
 expect 200 move
 grep -q "\"order\":\[\"$Q3\",\"$Q2\"\]" "$T/resp" || fail "after move: $(body)"
