@@ -258,8 +258,8 @@ static int replay(exec_ctx_t *x, btf_error_t *err)
 /* Relative noise RMS the merge predicts for the valid entries of one frame:
  * sqrt(mean(var / max(y, eps)^2)), eps = 1e-3 median (DESIGN §1's floor).
  * Over the first 4096 entries of each camera (a statistic). */
-static double noise_rel_cam(const float *y, const float *var, const uint8_t *fl, size_t n,
-                            double *acc, size_t *cnt)
+static void noise_rel_cam(const float *y, const float *var, const uint8_t *fl, size_t n,
+                          double *acc, size_t *cnt)
 {
   size_t m = n < 4096 ? n : 4096;
   double med = btf_median_f(y, m);
@@ -271,7 +271,6 @@ static double noise_rel_cam(const float *y, const float *var, const uint8_t *fl,
     *acc += var[i] / (den * den);
     (*cnt)++;
   }
-  return 0;
 }
 
 /* A shot belongs to this step if every camera's frame ids are new (above
@@ -439,13 +438,12 @@ static int live_step(exec_ctx_t *x, int k, btf_error_t *err)
   return 0;
 }
 
+/* The end marker was allocated at start (s->end_item), so ending a scan
+ * never depends on an allocation succeeding. */
 static void push_end(btfd_scan_t *s, int solve)
 {
-  btfd_item_t *it = calloc(1, sizeof *it);
-  static btfd_item_t fallback; /* never freed: only if calloc fails */
-  if (!it) {
-    it = &fallback;
-  }
+  btfd_item_t *it = s->end_item;
+  s->end_item = NULL;
   it->end = 1;
   it->solve = solve;
   btfd_queue_push(s, it, 1);

@@ -78,6 +78,7 @@ struct btfd_scan {
   /* bounded queue (under mu) */
   btfd_item_t **q;
   int q_cap, q_head, q_len;
+  btfd_item_t *end_item;       /* the end marker, allocated at start */
 
   btfd_scan_status_t st;       /* the snapshot (under mu) */
   btfd_scan_timing_t tm;       /* under mu */

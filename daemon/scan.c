@@ -101,6 +101,7 @@ static void scan_free_parts(btfd_scan_t *s)
   btf_sched_free(&s->sched);
   btf_factor_free(&s->basis);
   free(s->recorded);
+  btfd_item_free(s->end_item);
   if (s->q) {
     for (int i = 0; i < s->q_len; i++)
       btfd_item_free(s->q[(s->q_head + i) % s->q_cap]);
@@ -185,7 +186,8 @@ static int load(btfd_scan_t *s, const btfd_scan_spec_t *spec, btf_error_t *err)
     return btfd_error_wrap(err, rc, "scan spec \"scan_dir\": ");
   s->q_cap = spec->solver_queue_len > 0 ? spec->solver_queue_len : 8;
   s->q = calloc(s->q_cap, sizeof *s->q);
-  if (!s->q)
+  s->end_item = calloc(1, sizeof *s->end_item);
+  if (!s->q || !s->end_item)
     return btf_error_set(err, BTF_ENOMEM, "out of memory");
   return 0;
 }
@@ -225,11 +227,10 @@ int btfd_scan_start(btf_rigdev_t *rig, const btfd_scan_spec_t *spec,
   }
   s->solver_started = 1;
   if (pthread_create(&s->exec_thr, NULL, btfd_executor_main, s)) {
-    btfd_item_t *it = calloc(1, sizeof *it);
-    if (it) {
-      it->end = 1;
-      btfd_queue_push(s, it, 1);
-    }
+    btfd_item_t *it = s->end_item;
+    s->end_item = NULL;
+    it->end = 1;
+    btfd_queue_push(s, it, 1);
     pthread_join(s->solver_thr, NULL);
     scan_free_parts(s);
     return btf_error_set(err, BTF_ENOMEM, "scan: cannot start the executor thread");

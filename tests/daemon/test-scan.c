@@ -264,8 +264,9 @@ static void t_pause_now(void)
   fx_spec(&fx, &sp, "pausenow");
   recorder_t r;
   rec_init(&r, fx.sched.n_steps);
-  /* time_scale 0.05: homing (30 s rig) takes 1.5 s of wall time */
-  btf_rigdev_t *rig = fx_rig(&fx, NULL, "0.05", NULL);
+  /* time_scale 0.005 and a slow first stage op: homing (30 s rig, 10x)
+   * takes 1.5 s of wall time, the rest of the scan well under one */
+  btf_rigdev_t *rig = fx_rig(&fx, "stage.slow@1", "0.005", NULL);
   btfd_scan_t *s;
   btfd_scan_status_t st;
   fx_run(&fx, rig, &sp, &r, &st, &s);
