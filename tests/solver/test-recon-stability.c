@@ -320,6 +320,73 @@ static void test_precision(void)
   free(A), free(Y), free(V), free(R);
 }
 
+/* The product's options (relative weights + non-negativity passes over a
+ * basis of L rows) on the degenerate inputs above: all-dark data gives V = 0
+ * exactly; every entry masked gives V = 0 and every column counted empty;
+ * NaN pixels are refused by default and masked on request; m < d and a
+ * sigma spanning 1e-13 stay finite; duplicated samples (lambda 0) change
+ * nothing. */
+static void test_product_degenerate(void)
+{
+  const int L = 120, d = 8, n = 6, m = 20;
+  float *U = malloc(sizeof(float) * L * d), *Vt = malloc(sizeof(float) * d * n);
+  float *A = malloc(sizeof(float) * 2 * m * d), *Y = malloc(sizeof(float) * 2 * m * n);
+  float *V = malloc(sizeof(float) * d * n), *V2 = malloc(sizeof(float) * d * n);
+  uint8_t *M = malloc((size_t)2 * m * n);
+  tr_seed(31);
+  tr_rows(L, d, U);
+  tr_coef(d, n, Vt);
+  for (int i = 0; i < m; i++)
+    memcpy(A + (size_t)i * d, U + (size_t)(i * 5) * d, sizeof(float) * d);
+  btf_recon_opts_t o;
+  btf_recon_opts_product(&o, U, L, d, 1);
+  btf_recon_info_t inf;
+  btf_error_t err;
+  /* all dark */
+  memset(Y, 0, sizeof(float) * m * n);
+  CHECK(btf_recon_solve(A, m, d, Y, n, NULL, NULL, &o, V, &inf, &err) == 0);
+  int z = 1;
+  for (int k = 0; k < d * n; k++)
+    z &= V[k] == 0.0f;
+  CHECK_MSG(z, "product: all-dark V not zero");
+  /* everything masked (saturated frames) */
+  tr_matmul(A, m, d, Vt, n, Y);
+  memset(M, 0, (size_t)m * n);
+  CHECK(btf_recon_solve(A, m, d, Y, n, M, NULL, &o, V, &inf, &err) == 0);
+  CHECK(inf.n_empty_cols == n && inf.n_masked == (size_t)m * n);
+  z = 1;
+  for (int k = 0; k < d * n; k++)
+    z &= V[k] == 0.0f;
+  CHECK(z);
+  /* NaN pixel */
+  Y[3 * n + 2] = NAN;
+  CHECK(btf_recon_solve(A, m, d, Y, n, NULL, NULL, &o, V, NULL, &err) == BTF_ENUMERIC);
+  o.mask_nonfinite = 1;
+  CHECK(btf_recon_solve(A, m, d, Y, n, NULL, NULL, &o, V, &inf, &err) == 0);
+  CHECK(inf.n_masked == 1 && finite_all(V, (size_t)d * n));
+  o.mask_nonfinite = 0;
+  tr_matmul(A, m, d, Vt, n, Y);
+  /* m < d: one sample of 5 rows */
+  CHECK(btf_recon_solve(A, 5, d, Y, n, NULL, NULL, &o, V, &inf, &err) == 0);
+  CHECK(finite_all(V, (size_t)d * n) && inf.rank == 5);
+  /* sigma spanning 1e-13 (kappa of A Sigma >= 1e12) */
+  float sig[8];
+  for (int k = 0; k < d; k++)
+    sig[k] = (float)pow(10.0, -13.0 * k / (d - 1));
+  CHECK(btf_recon_solve(A, m, d, Y, n, NULL, sig, &o, V, &inf, &err) == 0);
+  CHECK(finite_all(V, (size_t)d * n));
+  CHECK(inf.kappa >= 1e12 || inf.rank < d);
+  /* duplicated samples, lambda 0 */
+  memcpy(A + m * d, A, sizeof(float) * m * d);
+  memcpy(Y + m * n, Y, sizeof(float) * m * n);
+  o.lambda = 0;
+  CHECK(btf_recon_solve(A, m, d, Y, n, NULL, NULL, &o, V, NULL, &err) == 0);
+  CHECK(btf_recon_solve(A, 2 * m, d, Y, n, NULL, NULL, &o, V2, NULL, &err) == 0);
+  CHECK_MSG(tr_relerr_ff(V2, V, (size_t)d * n) < 1e-5, "product duplicates %g",
+            tr_relerr_ff(V2, V, (size_t)d * n));
+  free(U), free(Vt), free(A), free(Y), free(V), free(V2), free(M);
+}
+
 int main(void)
 {
   test_stiff();
@@ -327,5 +394,6 @@ int main(void)
   test_duplicates_dark_masked();
   test_nan();
   test_precision();
+  test_product_degenerate();
   return check_result("recon-stability");
 }
