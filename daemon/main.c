@@ -168,8 +168,9 @@ int main(int argc, char **argv)
     btfd_config_free(&cfg);
     return 1;
   }
-  BTF_INFO("main", "listening on %s:%d (state %s, rig %s/%s/%s, preset %s, %s)",
-           cfg.listen_host, port, cfg.state_dir, btf_kv_get(&cfg.rig_kv, "light"),
+  int v6 = strchr(cfg.listen_host, ':') != NULL;
+  BTF_INFO("main", "listening on %s%s%s:%d (state %s, rig %s/%s/%s, preset %s, %s)",
+           v6 ? "[" : "", cfg.listen_host, v6 ? "]" : "", port, cfg.state_dir, btf_kv_get(&cfg.rig_kv, "light"),
            btf_kv_get(&cfg.rig_kv, "camera"), btf_kv_get(&cfg.rig_kv, "stage"), cfg.preset,
            cfg.n_tokens ? "bearer tokens required" : "no authentication, loopback only");
   sd_notifyf(0, "READY=1\nSTATUS=idle, listening on %s:%d", cfg.listen_host, port);
