@@ -22,6 +22,7 @@
 struct btfd_store {
   sqlite3 *db;
   pthread_mutex_t mu;
+  sqlite3_stmt *get_st;        /* the status poll's statement, prepared once (under mu) */
 };
 
 double btfd_wall_s(void)
@@ -149,6 +150,7 @@ int btfd_store_open(const char *path, btfd_store_t **out, btf_error_t *err)
 void btfd_store_close(btfd_store_t *s)
 {
   if (!s) return;
+  sqlite3_finalize(s->get_st);
   if (s->db) sqlite3_close(s->db);
   pthread_mutex_destroy(&s->mu);
   free(s);
@@ -312,18 +314,20 @@ int btfd_store_get_scan(btfd_store_t *s, const char *id, btfd_scan_rec_t *out,
                         btf_error_t *err)
 {
   lock(s);
-  sqlite3_stmt *st;
   int rc = 0;
-  if (sqlite3_prepare_v2(s->db, "SELECT " SCAN_COLS " FROM scans WHERE id = ?", -1, &st,
-                         NULL) != SQLITE_OK) {
+  if (!s->get_st && sqlite3_prepare_v2(s->db, "SELECT " SCAN_COLS " FROM scans WHERE id = ?",
+                                       -1, &s->get_st, NULL) != SQLITE_OK) {
+    s->get_st = NULL;
     rc = db_err(s, err, "get");
   } else {
+    sqlite3_stmt *st = s->get_st;
     bind_text(st, 1, id);
     int r = sqlite3_step(st);
     if (r == SQLITE_ROW) read_scan(st, out);
     else if (r == SQLITE_DONE) rc = btf_error_set(err, BTF_ENOTFOUND, "no scan '%s'", id);
     else rc = db_err(s, err, "get");
-    sqlite3_finalize(st);
+    sqlite3_reset(st);
+    sqlite3_clear_bindings(st);
   }
   unlock(s);
   return rc;
