@@ -62,7 +62,7 @@
  *   U, V in float64: 8 (m + n) c bytes; float copies 4 (m + n) c.
  *   Rebuilds: V-step float64 KR block (<= 1024 rows) x p, Gram (<= 256
  *     columns) x p, weights 2 x 1024 x 256, each at most 32 MB (127 x p
- *     at c = 256); U-step a float64 n x c scratch.
+ *     at c = 256); U-step a float64 2 x n x c scratch per row block.
  * paper (m 26136, n 49152, c 256, p 32896): KR block 135 MB, Gram 67 MB,
  *   U/V 0.23 GB, so ~0.5 GB beside the 5.1 GB of D; 2 m n p = 8.5e13 flop
  *   per half-sweep, 1.7e14 per sweep.
@@ -948,20 +948,24 @@ int btf_wlra__ustep_solve(const btf_wlra__prob_t *P, int c, const double *V,
   for (int i = i0; i < i1; i++) {
     if (!ok[i - i0]) {
       /* float64 rebuild; under MPI this row's sums are a further reduction. */
-      if (!Z) {
-        Z = malloc(sizeof(double) * (size_t)n * c);
+      if (!Z) { /* Z and V^T (n x c, contiguous rows for the fill) */
+        Z = malloc(sizeof(double) * (size_t)n * c * 2);
         y = malloc(sizeof(double) * (size_t)n);
         if (!Z || !y) {
           rc = BTF_ENOMEM;
           break;
         }
+        for (int a = 0; a < c; a++)
+          for (int j = 0; j < n; j++)
+            Z[(size_t)n * c + (size_t)j * c + a] = V[(size_t)a * n + j];
       }
       const float *d = P->D + (size_t)i * P->ldd;
+      const double *Vt = Z + (size_t)n * c;
       for (int j = 0; j < n; j++) {
         double w, dh;
         entry_wd(P, d[j], &w, &dh);
         for (int a = 0; a < c; a++)
-          Z[(size_t)j * c + a] = w * V[(size_t)a * n + j];
+          Z[(size_t)j * c + a] = w * Vt[(size_t)j * c + a];
         y[j] = w * dh;
       }
       gram64(&sw, Z, y, n);
@@ -1022,6 +1026,23 @@ out:
 }
 
 /* ---- objective ----------------------------------------------------------- */
+/* (w^ (t - d^))^2 of one entry, 0 for a non-finite d (counted in *cnt if
+ * finite). Branch-free through an integer mask, as fill_q. */
+static inline double obj_term(float x, double t, double inv, double fl, size_t *cnt)
+{
+  double dh = (double)x * inv;
+  double e = (t - dh) / (dh > fl ? dh : fl), e2 = e * e;
+  uint32_t u;
+  memcpy(&u, &x, sizeof u);
+  const int ok = (u & 0x7f800000u) != 0x7f800000u;
+  uint64_t eb, keep = (uint64_t)0 - (uint64_t)ok;
+  memcpy(&eb, &e2, sizeof eb);
+  eb &= keep;
+  memcpy(&e2, &eb, sizeof e2);
+  *cnt += (size_t)ok;
+  return e2;
+}
+
 int btf_wlra__objective_block(const btf_wlra__prob_t *P, int c, const double *U,
                               const double *V, int i0, int i1, int j0, int j1,
                               double *sum2, size_t *count)
@@ -1032,7 +1053,10 @@ int btf_wlra__objective_block(const btf_wlra__prob_t *P, int c, const double *U,
   double *T = malloc(sizeof(double) * RB * (size_t)ncmax);
   if (!T)
     return BTF_ENOMEM;
-  double s = 0;
+  /* OB_L partial sums, one per lane: the compiler may not reorder one FP
+   * sum, and the scalar loop was a tenth of a sweep's non-GEMM time. */
+  enum { OB_L = 8 };
+  double acc[OB_L] = {0};
   size_t cnt = 0;
   for (int jb = j0; jb < j1; jb += ncmax) {
     int nc = j1 - jb < ncmax ? j1 - jb : ncmax;
@@ -1044,17 +1068,22 @@ int btf_wlra__objective_block(const btf_wlra__prob_t *P, int c, const double *U,
         const float *d = P->D + (size_t)(ib + r) * P->ldd + jb;
         const double *t = T + (size_t)r * nc;
         const double inv = P->inv_scale, fl = P->floor_hat;
-        for (int j = 0; j < nc; j++) { /* branch-free, as fill_q */
-          double dh = (double)d[j] * inv;
-          double e = (t[j] - dh) / (dh > fl ? dh : fl);
-          int ok = fabsf(d[j]) <= FLT_MAX;
-          s += ok ? e * e : 0.0;
-          cnt += ok;
+        for (int j0l = 0; j0l < nc; j0l += OB_L) {
+          if (j0l + OB_L <= nc) {
+            for (int l = 0; l < OB_L; l++) /* branch-free, as fill_q */
+              acc[l] += obj_term(d[j0l + l], t[j0l + l], inv, fl, &cnt);
+          } else {
+            for (int l = 0; j0l + l < nc; l++)
+              acc[l] += obj_term(d[j0l + l], t[j0l + l], inv, fl, &cnt);
+          }
         }
       }
     }
   }
   free(T);
+  double s = 0;
+  for (int l = 0; l < OB_L; l++)
+    s += acc[l];
   *sum2 += s;
   *count += cnt;
   return 0;
