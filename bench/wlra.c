@@ -183,17 +183,19 @@ int main(int argc, char **argv)
   o.seed = 1;
 
   /* Reference (--ref-iters 0: skipped, for the GFLOP/s figures alone). */
-  double R = -INFINITY, t_ref = 0;
+  double R = -INFINITY, t_ref = 0, cpu_ref = 0;
   btf_wlra_result_t res = {0};
   if (ref_iters > 0) {
     o.method = BTF_WLRA_REFERENCE;
     o.max_iter = ref_iters;
     o.trace_csv = tmpfile();
     memset(&res, 0, sizeof res);
+    double c0 = cpu_now_s();
     if (btf_wlra(D, m, n, &o, &res, &err)) {
       fprintf(stderr, "reference: %s\n", err.msg);
       return 1;
     }
+    cpu_ref = cpu_now_s() - c0;
     trace_t tref;
     read_trace(o.trace_csv, &tref);
     fclose(o.trace_csv);
@@ -213,7 +215,7 @@ int main(int argc, char **argv)
   if (cpk_now < cpeak) cpeak = cpk_now;
 
   /* Fast: time to reach R, repeated. */
-  double t_reach[16], sweep_s[256 * 16], obj_end[16], sweep_cpu[16];
+  double t_reach[16], sweep_s[256 * 16], obj_end[16], sweep_cpu[16], init_cpu[16];
   int nsw = 0, reached_all = 1, it_reach = 0;
   double *Ubest = NULL;
   o.method = BTF_WLRA_FAST;
@@ -231,6 +233,7 @@ int main(int argc, char **argv)
       return 1;
     }
     double cpu_init = cpu_now_s() - c0;
+    init_cpu[k] = cpu_init;
     btf_wlra_result_free(&res);
     o.max_iter = 30;
     o.trace_csv = tmpfile();
@@ -267,6 +270,10 @@ int main(int argc, char **argv)
            median(obj_end, reps));
     printf("RATIO time-to-R%d reference / fast: %.1fx (target >= 10x)\n", ref_iters,
            t_ref / tr_med);
+    /* By CPU time: fast to R = its initialisation + it_reach sweeps. */
+    double cpu_fast = median(init_cpu, reps) + it_reach * median(sweep_cpu, reps);
+    printf("RATIO by CPU time: reference %.2f s / fast %.3f s = %.1fx\n", cpu_ref, cpu_fast,
+           cpu_ref / cpu_fast);
   } else {
     printf("fast: after 30 sweeps %.6f (median of %d); reference skipped (--ref-iters 0)\n",
            median(obj_end, reps), reps);
