@@ -455,7 +455,7 @@ static int spd_solve(solve_ws_t *w, double *v, double tau, int ridge,
  * multiply-adds round once where the scalar solve rounds twice, so the
  * clones differ from spd_solve in the last bits. */
 #if defined(__x86_64__) && defined(__GNUC__) && !defined(__clang__) && __GNUC__ >= 11 && \
-    defined(__linux__)
+    defined(__linux__) && !defined(BTF_WLRA__NO_CLONES) /* (to test the baseline) */
 #define SB_CLONES __attribute__((target_clones("arch=x86-64-v4", "arch=x86-64-v3", "default")))
 #else
 #define SB_CLONES
@@ -840,8 +840,8 @@ int btf_wlra__vstep(const btf_wlra__prob_t *P, int c, const double *U, double *V
   float *G = btf_alloc(sizeof(float) * (size_t)nbmax * p);
   float *R = btf_alloc(sizeof(float) * (size_t)nbmax * c);
   float *Q = btf_alloc(sizeof(float) * (size_t)mbmax * nbmax * 2);
-  double *vb = malloc(sizeof(double) * (size_t)nbmax * c);
-  unsigned char *okb = malloc((size_t)nbmax);
+  double *vb = malloc(sizeof(double) * (size_t)(nbmax > 0 ? nbmax : 1) * c);
+  unsigned char *okb = malloc((size_t)(nbmax > 0 ? nbmax : 1));
   int *fail = malloc(sizeof(int) * (size_t)(j1 - j0 > 0 ? j1 - j0 : 1)), nfail = 0;
   solve_batch_t sb = {0};
   if (!Uf || !KR || !G || !R || !Q || !vb || !okb || !fail || solve_ws_init(&sw, c) ||
@@ -933,7 +933,7 @@ int btf_wlra__ustep_solve(const btf_wlra__prob_t *P, int c, const double *V,
   solve_ws_t sw = {0};
   solve_batch_t sb = {0};
   double *Z = NULL, *y = NULL, *v = malloc(sizeof(double) * c);
-  unsigned char *ok = malloc((size_t)(i1 - i0));
+  unsigned char *ok = malloc((size_t)(i1 > i0 ? i1 - i0 : 1));
   int rc = 0;
   if (!v || !ok || solve_ws_init(&sw, c) || solve_batch_init(&sb, c)) {
     free(v);
