@@ -774,7 +774,8 @@ static int on_front(const rows_t *mean, int n_s, int log, double t, double e)
   return 1;
 }
 
-static int write_md(const char *path, const char *preset, int n_folds, const char *holds,
+static int write_md(const char *path, const char *preset, int n_folds, int n_planned,
+                    const char *holds,
                     const rows_t *mean, const rows_t *worst, const int *ns, double total_s,
                     int noise_free, btf_error_t *err)
 {
@@ -783,6 +784,8 @@ static int write_md(const char *path, const char *preset, int n_folds, const cha
   FILE *f = fopen(tmp, "w");
   if (!f) return btf_error_set(err, -errno, "%s: %s", tmp, strerror(errno));
   fprintf(f, "# btf eval --preset %s\n\n", preset);
+  if (n_folds < n_planned)
+    fprintf(f, "**Partial: %d of %d folds done so far.**\n\n", n_folds, n_planned);
   fprintf(f, "Leave-one-out over the leather database: %d fold(s), held out: %s. Each cell is "
              "the mean over folds, the worst in brackets. Capture %s through the camera model "
              "(docs/rig-model.md); rig time from the timing model; n_s from the paper's ratio "
@@ -976,6 +979,26 @@ static int write_plot(const char *out, const rows_t *mean, btf_error_t *err)
   pathf(svg, sizeof svg, "%s/error-vs-time.svg", out);
   pathf(png, sizeof png, "%s/error-vs-time.png", out);
   return btf_plot_write(&p, svg, png, err);
+}
+
+/* eval.csv, the plot and eval.md from the rows so far; called after every
+ * fold, so a long run that stops keeps the folds it finished (eval.md then
+ * says how many). */
+static int write_outputs(const char *out, const char *preset, int done, int folds,
+                         const char *holds, const rows_t *R, const int *ns, double wall_s,
+                         int noise_free, btf_error_t *err)
+{
+  char path[4200];
+  rows_t M = {0}, Wr = {0};
+  aggregate(R, &M, &Wr);
+  pathf(path, sizeof path, "%s/eval.csv", out);
+  int rc = write_csv(path, R, &M, &Wr, err);
+  if (!rc) rc = write_plot(out, &M, err);
+  pathf(path, sizeof path, "%s/eval.md", out);
+  if (!rc) rc = write_md(path, preset, done, folds, holds, &M, &Wr, ns, wall_s, noise_free, err);
+  free(M.r);
+  free(Wr.r);
+  return rc;
 }
 
 /* K values of the sweep: 1, 2, 3, 5 as they are, 20 and 50 scaled by
@@ -1267,6 +1290,9 @@ int cmd_eval(int argc, char **argv)
     if (!rc && f == 0) {
       rc = render_pairs(out, &rig, c.truth.m, keep4, keep2, hold, ns[N_NS - 1], &err);
     }
+    if (!rc && f + 1 < folds)
+      rc = write_outputs(out, preset, f + 1, folds, holds, &R, ns, btf_now_s() - t_start,
+                         noise_free, &err);
     btf_free(c.V);
     c.V = NULL;
     btf_plan_free(&c.plan);
@@ -1278,24 +1304,14 @@ int cmd_eval(int argc, char **argv)
   }
   btf_progress_end(&c.prog);
   if (!rc) {
-    rows_t M = {0}, Wr = {0};
-    aggregate(&R, &M, &Wr);
-    pathf(path, sizeof path, "%s/eval.csv", out);
-    rc = write_csv(path, &R, &M, &Wr, &err);
-    if (!rc) rc = write_plot(out, &M, &err);
+    rc = write_outputs(out, preset, folds, folds, holds, &R, ns, btf_now_s() - t_start,
+                       noise_free, &err);
     pathf(path, sizeof path, "%s/eval.md", out);
-    if (!rc)
-      rc = write_md(path, preset, folds, holds, &M, &Wr, ns, btf_now_s() - t_start, noise_free,
-                    &err);
-    if (!rc) {
-      FILE *md = fopen(path, "r");
-      char buf[4096];
-      size_t k;
-      while (md && (k = fread(buf, 1, sizeof buf, md)) > 0) fwrite(buf, 1, k, stdout);
-      if (md) fclose(md);
-    }
-    free(M.r);
-    free(Wr.r);
+    FILE *md = rc ? NULL : fopen(path, "r");
+    char buf[4096];
+    size_t k;
+    while (md && (k = fread(buf, 1, sizeof buf, md)) > 0) fwrite(buf, 1, k, stdout);
+    if (md) fclose(md);
   }
   if (rc) fprintf(stderr, "btf eval: %s\n", err.msg[0] ? err.msg : btf_strerror(rc));
   free(R.r);
