@@ -36,7 +36,8 @@ void btfd_config_default(btfd_config_t *c)
   c->snr_target = 20;
   c->low_quantile = 0.01;
   c->max_bracket = 4;
-  c->select_time_s = 10;
+  c->select_time_s = 60;
+  c->select_trials = 2000;
   c->early_stop = 0;
   c->target_err = 0.02;
   c->plateau_rel = 0;
@@ -271,6 +272,13 @@ static int on_defaults(ctx_t *x, const char *key, const char *val)
     if (p_u64(val, !strcmp(key, "train_seed") ? &c->train_seed : &c->noise_seed))
       return btf_error_set(err, BTF_EINVAL, "%s = '%s': expected an unsigned integer", key,
                            val);
+    return 0;
+  }
+  if (!strcmp(key, "select_trials")) {
+    int v;
+    if (p_int(val, 0, 100000000, &v))
+      return btf_error_set(err, BTF_EINVAL, "select_trials = '%s': expected 0..1e8", val);
+    c->select_trials = v;
     return 0;
   }
   if (!strcmp(key, "early_stop")) {

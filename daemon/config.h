@@ -56,7 +56,10 @@ typedef struct btfd_config {
   double snr_target;           /* exposure planning: SNR of the dark quantile */
   double low_quantile;
   int max_bracket;
-  double select_time_s;
+  double select_time_s;        /* safety cap on the selection's wall time (0: none) */
+  long select_trials;          /* exchange trials (0: until converged); the cap that
+                                  normally ends it, so the default schedule is the same
+                                  on every machine */
   int early_stop;
   double target_err;
   double plateau_rel;

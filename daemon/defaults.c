@@ -18,7 +18,9 @@
  * basis that predicts dark rows badly cannot shorten an exposure.
  *
  * Selection: patterns/ FAST (A-optimal greedy + guided exchange) with the
- * automatic λ, time-limited by select_time_s. The schedule's predicted time
+ * automatic λ, ended by a trial cap (select_trials), so the default
+ * schedule is the same on every machine; select_time_s is only a safety cap
+ * (the log says when it, not the trial cap, ended the selection). The schedule's predicted time
  * is the rig timing model's figure (sim's btf_timing_schedule) for the
  * preset's [timing]. */
 #include "daemon/defaults.h"
@@ -292,10 +294,18 @@ static int build_schedule(const btfd_config_t *cfg, const btf_rig_t *rig, int n_
   so.method = BTF_SELECT_FAST;
   so.seed = cfg->train_seed;
   so.time_limit_s = cfg->select_time_s;
+  so.max_trials = cfg->select_trials;
   so.stats = &stats;
   double kappa;
   rc = btf_select(rig, f.U, f.sigma, f.d, &code, n_s, &so, smp, &kappa, err);
   if (rc) goto out;
+  int by_time = cfg->select_time_s > 0 && stats.time_s >= cfg->select_time_s &&
+                !stats.converged && (cfg->select_trials <= 0 || stats.trials < cfg->select_trials);
+  BTF_INFO("defaults", "selection: kappa %.4g (greedy %.4g), %ld exchange trials, %ld accepted, "
+           "%.1f s%s", kappa, stats.kappa_greedy, stats.trials, stats.accepted, stats.time_s,
+           by_time ? " - ended by select_time_s, so this schedule depends on the machine's "
+                     "speed (raise select_time_s or lower select_trials)"
+                   : stats.converged ? ", converged" : ", trial cap reached");
   btf_sched_opts_t o;
   btf_sched_opts_default(&o);
   o.exposure = plan_exposure;

@@ -44,7 +44,8 @@ sim.time_scale = $2
 ${3:-}
 [defaults]
 preset = tiny
-select_time_s = 2
+select_trials = 200
+select_time_s = 0
 EOC
 }
 

@@ -30,6 +30,7 @@ int main(int argc, char **argv)
   CHECK(a.rank == b.rank && a.dims == b.dims && a.train_iters == b.train_iters);
   CHECK(a.snr_target == b.snr_target && a.low_quantile == b.low_quantile);
   CHECK(a.max_bracket == b.max_bracket && a.select_time_s == b.select_time_s);
+  CHECK(a.select_trials == b.select_trials);
   CHECK(a.early_stop == b.early_stop && a.target_err == b.target_err);
   CHECK(a.plateau_rel == b.plateau_rel && a.plateau_steps == b.plateau_steps);
   CHECK(a.solver_queue_len == b.solver_queue_len && a.noise_seed == b.noise_seed);
