@@ -255,7 +255,8 @@ static int pick_samples(int mode, const btf_rig_t *rg, const btf_factor_t *bs,
   btf_select_opts_default(&so);
   so.method = BTF_SELECT_FAST;
   so.seed = 1;
-  so.time_limit_s = 15;
+  so.max_trials = 2000; /* a trial count, not a time limit: the same */
+  so.time_limit_s = 120; /* samples on a loaded machine (safety limit only) */
   double t0 = now(), kap;
   int rc = btf_select(rg, Ur ? Ur : bs->U, bs->sigma, bs->d, code, n_s, &so, out, &kap, &err);
   *sel_s = now() - t0;
