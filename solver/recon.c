@@ -607,6 +607,12 @@ int btf_recon_solve(const float *A, int m, int d, const float *Y, int n_tx,
     double *KU = NULL, *kun = NULL, *pred = NULL, *Wr = NULL, *G0 = NULL, *h0 = NULL;
     uint8_t *act = NULL;
     double *sgv = malloc(sizeof(double) * d);
+    float *wkf = malloc(sizeof(float) * m); /* w_i ||k_i|| for the nn weight */
+    if (!WK || !G || !w || !y || !z || !wkf || !sgv) {
+      free(WK), free(G), free(w), free(y), free(z), free(wkf), free(sgv);
+      rc = btf_error_set(err, BTF_ENOMEM, "recon: out of memory");
+      goto out;
+    }
     for (int k = 0; k < d; k++)
       sgv[k] = sigma ? sigma[k] : 1.0;
     if (o->weighting == BTF_RECON_RELATIVE && o->nonneg_U && o->nonneg_n_lv > 0) {
@@ -620,29 +626,31 @@ int btf_recon_solve(const float *A, int m, int d, const float *Y, int n_tx,
       h0 = malloc(sizeof(double) * d);
       if (!KU || !Wr || !kun || !pred || !act || !G0 || !h0) {
         free(KU), free(Wr), free(kun), free(pred), free(act), free(G0), free(h0);
-        KU = NULL;
+        free(WK), free(G), free(w), free(y), free(z), free(wkf), free(sgv);
         rc = btf_error_set(err, BTF_ENOMEM, "recon: out of memory (non-negativity)");
-      } else {
-        for (int l = 0; l < nl; l++) {
-          double nn = 0;
-          for (int k = 0; k < d; k++) {
-            double v = (double)o->nonneg_U[(size_t)l * d + k] * sgv[k];
-            KU[(size_t)l * d + k] = v;
-            nn += v * v;
-          }
-          kun[l] = sqrt(nn);
+        goto out;
+      }
+      for (int l = 0; l < nl; l++) {
+        double nn = 0;
+        for (int k = 0; k < d; k++) {
+          double v = (double)o->nonneg_U[(size_t)l * d + k] * sgv[k];
+          KU[(size_t)l * d + k] = v;
+          nn += v * v;
         }
+        if (!isfinite(nn)) {
+          free(KU), free(Wr), free(kun), free(pred), free(act), free(G0), free(h0);
+          free(WK), free(G), free(w), free(y), free(z), free(wkf), free(sgv);
+          rc = btf_error_set(err, BTF_ENUMERIC,
+                             "recon: nonneg_U row %d has a non-finite entry (corrupt basis)", l);
+          goto out;
+        }
+        kun[l] = sqrt(nn);
       }
     }
     double knorm2 = 0;
     for (size_t k = 0; k < (size_t)m * d; k++)
       knorm2 += K[k] * K[k];
     knorm2 /= m;
-    if (!WK || !G || !w || !y || !z) {
-      free(WK), free(G), free(w), free(y), free(z);
-      rc = btf_error_set(err, BTF_ENOMEM, "recon: out of memory");
-      goto out;
-    }
     for (int j = 0; j < n_tx; j++) {
       int any_masked = 0, n_live = 0;
       double ysq = 0;
@@ -700,7 +708,6 @@ int btf_recon_solve(const float *A, int m, int d, const float *Y, int n_tx,
         /* assemble the column's system (weights w, ridge) once more */
         double l2 = inf->lambda * inf->lambda / (cjv > 0 ? cjv * cjv : 1);
         int mu = 0;
-        double wk[4096];
         int nw = 0;
         for (int k = 0; k < d; k++)
           h0[k] = 0;
@@ -713,25 +720,16 @@ int btf_recon_solve(const float *A, int m, int d, const float *Y, int n_tx,
             kn += WK[(size_t)mu * d + k] * WK[(size_t)mu * d + k];
             h0[k] += WK[(size_t)mu * d + k] * w[i] * y[i];
           }
-          if (nw < 4096)
-            wk[nw++] = sqrt(kn);
+          wkf[nw++] = (float)sqrt(kn);
           mu++;
         }
         memset(G0, 0, sizeof(double) * (size_t)d * d);
         for (int k = 0; k < d; k++)
           G0[(size_t)k * d + k] = l2;
         cblas_dsyrk(CblasRowMajor, CblasUpper, CblasTrans, d, mu, 1.0, WK, d, 1.0, G0, d);
-        /* median of w_i ||k_i|| */
-        for (int a = 1; a < nw; a++) {
-          double t = wk[a];
-          int b = a - 1;
-          while (b >= 0 && wk[b] > t) {
-            wk[b + 1] = wk[b];
-            b--;
-          }
-          wk[b + 1] = t;
-        }
-        double wscale = (o->nonneg_gamma > 0 ? o->nonneg_gamma : 1.0) * (nw ? wk[nw / 2] : 1);
+        /* median of w_i ||k_i|| over every live row (O(m) quickselect) */
+        double wmed = nw ? btf_kth_f(wkf, (size_t)nw, (size_t)nw / 2) : 1.0;
+        double wscale = (o->nonneg_gamma > 0 ? o->nonneg_gamma : 1.0) * wmed;
         int n_act = 0;
         int f = nonneg_passes(KU, kun, o->nonneg_n_lv, d, o->nonneg_iter > 0 ? o->nonneg_iter : 3,
                               wscale, G0, h0, act, pred, G, z, Wr, &n_act);
@@ -747,6 +745,7 @@ int btf_recon_solve(const float *A, int m, int d, const float *Y, int n_tx,
     }
     free(WK), free(G), free(w), free(y), free(z);
     free(KU), free(Wr), free(kun), free(pred), free(act), free(G0), free(h0), free(sgv);
+    free(wkf);
     if (rc)
       goto out;
   }

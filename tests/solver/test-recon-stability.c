@@ -376,6 +376,12 @@ static void test_product_degenerate(void)
   CHECK(btf_recon_solve(A, m, d, Y, n, NULL, sig, &o, V, &inf, &err) == 0);
   CHECK(finite_all(V, (size_t)d * n));
   CHECK(inf.kappa >= 1e12 || inf.rank < d);
+  /* a corrupt basis for the non-negativity passes is refused, naming it */
+  float keep = U[7 * d + 3];
+  U[7 * d + 3] = NAN;
+  CHECK(btf_recon_solve(A, m, d, Y, n, NULL, NULL, &o, V, NULL, &err) == BTF_ENUMERIC);
+  CHECK(strstr(err.msg, "nonneg_U row 7") != NULL);
+  U[7 * d + 3] = keep;
   /* duplicated samples, lambda 0 */
   memcpy(A + m * d, A, sizeof(float) * m * d);
   memcpy(Y + m * n, Y, sizeof(float) * m * n);
