@@ -1021,7 +1021,7 @@ static void usage(FILE *f)
 {
   fprintf(f,
           "usage: btf eval --preset tiny|small [--db DIR] [--out DIR] [--folds N] "
-          "[--noise-free] [--seed S]\n"
+          "[--noise-free] [--seed S] [--holdout NAME,...]\n"
           "Leave-one-out over the leather database: dense, fully multiplexed, sparse log-basis,\n"
           "sparse multiplexed (the paper) and early-stopped acquisitions, a sweep of LEDs per\n"
           "pattern K and the planner's pick; error against simulated rig time.\n"
@@ -1031,6 +1031,7 @@ static void usage(FILE *f)
           "               tiny; 2 for small, since each fold trains a basis on 11 leathers,\n"
           "               ~5 min per fold on 2 vCPUs)\n"
           "  --noise-free capture without photon and read noise (still quantised)\n"
+          "  --holdout A,B  hold out exactly these leathers (overrides --folds)\n"
           "  --seed S     database and noise seed (default 1)\n");
 }
 
@@ -1043,16 +1044,19 @@ int cmd_eval(int argc, char **argv)
     {"preset", required_argument, 0, 'p'}, {"db", required_argument, 0, 'D'},
     {"out", required_argument, 0, 'o'},    {"folds", required_argument, 0, 'f'},
     {"noise-free", no_argument, 0, 'n'},   {"seed", required_argument, 0, 's'},
+    {"holdout", required_argument, 0, 'H'},
     {"help", no_argument, 0, 'h'},         {0, 0, 0, 0}};
   int ch;
   optind = 1;
-  while ((ch = getopt_long(argc, argv, "p:D:o:f:ns:h", opts, NULL)) != -1) {
+  const char *holdout = NULL;
+  while ((ch = getopt_long(argc, argv, "p:D:o:f:ns:H:h", opts, NULL)) != -1) {
     switch (ch) {
     case 'p': preset = optarg; break;
     case 'D': db_dir = optarg; break;
     case 'o': out = optarg; break;
     case 'f': if (btf_opt_int("--folds", optarg, 1, 1000, &folds)) return 2; break;
     case 'n': noise_free = 1; break;
+    case 'H': holdout = optarg; break;
     case 's': if (btf_opt_u64("--seed", optarg, &seed)) return 2; break;
     case 'h': usage(stdout); return 0;
     default: usage(stderr); return 2;
@@ -1124,6 +1128,26 @@ int cmd_eval(int argc, char **argv)
   }
   if (!folds) folds = strcmp(preset, "tiny") ? 2 : all.n;
   if (folds > all.n) folds = all.n;
+  /* held-out entries: --holdout names them, else folds evenly spaced from the last */
+  int hold_idx[1000];
+  if (holdout) {
+    folds = 0;
+    char list[4096];
+    snprintf(list, sizeof list, "%s", holdout);
+    for (char *sv, *t = strtok_r(list, ",", &sv); t; t = strtok_r(NULL, ",", &sv)) {
+      int h;
+      for (h = 0; h < all.n && strcmp(all.name[h], t); h++);
+      if (h == all.n || folds == 1000) {
+        fprintf(stderr, "btf eval: --holdout: no leather '%s' in %s\n", t, db_dir);
+        btf_db_free(&all);
+        btf_rig_free(&rig);
+        return 2;
+      }
+      hold_idx[folds++] = h;
+    }
+  } else {
+    for (int f = 0; f < folds; f++) hold_idx[f] = all.n - 1 - (int)((long)f * all.n / folds);
+  }
   int ns[N_NS];
   for (int q = 0; q < N_NS; q++) ns[q] = (int)lround(ns_ratio[q] * rig.dims_d / rig.n_cam);
   btf_code_t smat, ident;
@@ -1161,7 +1185,7 @@ int cmd_eval(int argc, char **argv)
   btf_progress_begin(&c.prog, "eval", folds * per_fold);
   char holds[1024] = "";
   for (int f = 0; f < folds && !rc; f++) {
-    int h = all.n - 1 - (int)((long)f * all.n / folds);
+    int h = hold_idx[f];
     const char *hold = all.name[h];
     snprintf(holds + strlen(holds), sizeof holds - strlen(holds), "%s%s", f ? ", " : "", hold);
     const char *ex[2] = {hold, NULL};
