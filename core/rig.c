@@ -4,10 +4,14 @@
  * Invariants: every direction is a unit vector with z >= 0 in the rig
  * frame; rot_deg are the turntable angles at which the sample is measured.
  * LEDs are laid on `led_rings` rings of constant inclination, equally spaced
- * in inclination up to led_max_incl_deg, with counts proportional to the
- * ring's circumference (sin of the inclination) so the hemisphere is covered
- * evenly; ring azimuths are staggered by the golden angle so no two rings
- * line up with the camera arc. */
+ * in inclination: the lowest ring sits at led_max_incl_deg (as core.h says)
+ * and the top one half a spacing from the zenith, spacing =
+ * led_max_incl_deg / (rings - 1/2); `small`'s 8 rings sit at 5.5, 16.4, ...,
+ * 82 degrees. (Until the shadows of shallow leather grain needed grazing
+ * light the lowest ring sat half a spacing inside, at 77 degrees.) Counts
+ * are proportional to the ring's circumference (sin of the inclination) so
+ * the hemisphere is covered evenly; ring azimuths are staggered by the
+ * golden angle so no two rings line up with the camera arc. */
 #include "core.h"
 
 #include <jansson.h>
@@ -82,7 +86,7 @@ int btf_rig_build(btf_rig_t *rig, const btf_rig_params_t *p, btf_error_t *err)
   }
   double wsum = 0;
   for (int r = 0; r < rings; r++) {
-    double incl = p->led_max_incl_deg * (r + 0.5) / rings;
+    double incl = p->led_max_incl_deg * (r + 0.5) / (rings - 0.5);
     want[r] = sin(incl * M_PI / 180);
     wsum += want[r];
   }
@@ -105,7 +109,7 @@ int btf_rig_build(btf_rig_t *rig, const btf_rig_params_t *p, btf_error_t *err)
   int k = 0;
   const double golden = 137.50776405003785;
   for (int r = 0; r < rings; r++) {
-    double incl = p->led_max_incl_deg * (r + 0.5) / rings;
+    double incl = p->led_max_incl_deg * (r + 0.5) / (rings - 0.5);
     for (int j = 0; j < count[r]; j++, k++)
       sph(incl, fmod(golden * r + 360.0 * (j + 0.5) / count[r], 360.0), rig->led_dir + 3 * k);
   }

@@ -1,7 +1,7 @@
 /* test-sim-db.c — the database at `small`: render time of the 12 leathers
  * (printed, not asserted: timings belong to benchmarks on a shared machine),
- * dynamic range >= 1e4 at every class's median and for three in four
- * leathers, >= 1e3 for every sample,
+ * dynamic range (max / min over every entry) >= 1e4 for every leather and
+ * metal sample and at the fabric median, >= FABRIC_DR_MIN for every fabric,
  * and per-class brightness. With
  * core's store built (BTF_SIM_TEST_STORE) it also times btf_sim_synth_db
  * with writing, and checks that a stored sample reads back bit-exact. */
@@ -13,6 +13,12 @@
 #include <math.h>
 #include <stdlib.h>
 #include <string.h>
+
+/* Pale deep weaves stay below 1e4: the lit flanks of the neighbouring yarns
+ * face the shadowed ones (a one-bounce view-factor estimate fills them even
+ * more than the model's term), as a white cloth under grazing light is
+ * filled in a real capture. Measured 1.8e3 for the palest of the 8. */
+#define FABRIC_DR_MIN 1.5e3
 
 /* k-th smallest of a[0..n) (reorders a). */
 static float select_k(float *a, size_t n, size_t k)
@@ -68,7 +74,7 @@ int main(void)
     const char *cls = btf_sim_class_name(ci);
     int n = btf_sim_class_default_count(cls);
     double drs[64] = {0};
-    int n_hdr = 0;
+    int n_hdr = 0, is_fabric = !strcmp(cls, "fabric");
     double t_cls = 0, dr_min = INFINITY, dr_max = 0, mean_sum = 0, med_sum = 0;
     for (int k = 0; k < n; k++) {
       btf_data_t b;
@@ -86,11 +92,11 @@ int main(void)
       }
       memcpy(tmp, b.m, N * sizeof(float));
       double med = select_k(tmp, N, N / 2), dr = mx / mn;
-      /* HDR (1e4) for three in four samples and the class median; a
-       * bright, matte or shallow-grained sample's shadows are filled by
-       * interreflection (as in real captures: a cream leather, a pale rough
-       * fabric), so a single sample needs 1e3. */
-      CHECK_MSG(mn > 0 && dr >= 1e3, "%s-%02d: min %.3g, dynamic range %.3g", cls, k, mn, dr);
+      /* HDR (1e4) for every sample: the lowest LED ring, 8 degrees above
+       * the sample, gives even shallow pale grain full shadows. */
+      double need = is_fabric ? FABRIC_DR_MIN : 1e4;
+      CHECK_MSG(mn > 0 && dr >= need, "%s-%02d: min %.3g, dynamic range %.3g < %.3g", cls, k, mn,
+                dr, need);
       n_hdr += dr >= 1e4;
       drs[k] = dr;
       fprintf(stderr, "small %s-%02d: %.2f s  mean %.4f  median %.4f  max %.3g  dynamic range %.3g\n",
@@ -107,12 +113,7 @@ int main(void)
             cls, n, t_cls, dr_min, dr_max, mean_sum / n, med_sum / n);
     double dr_med = select_k_d(drs, n, n / 2);
     CHECK_MSG(dr_med >= 1e4, "%s: median dynamic range %.3g", cls, dr_med);
-    /* Leather, the class the method is judged on, is HDR in three of four
-     * samples; for the others the class median is the bar (pale rough
-     * fabrics are legitimately low-contrast). */
-    if (ci == 0)
-      CHECK_MSG(4 * n_hdr >= 3 * n, "%s: only %d of %d samples with dynamic range >= 1e4", cls,
-                n_hdr, n);
+    fprintf(stderr, "small %s: %d of %d samples with dynamic range >= 1e4\n", cls, n_hdr, n);
   }
   free(tmp);
 

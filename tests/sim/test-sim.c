@@ -98,9 +98,10 @@ static void test_range(void)
       double dr = mx / mn;
       dr_best = fmax(dr_best, dr);
       n_hdr += dr >= 1e4;
-      /* tiny's lowest LEDs sit at 67 degrees: its bright matte samples are
-       * not HDR. The HDR check is the class's best here and the `small`
-       * database test (sim suite). */
+      /* tiny has 24 LEDs on 3 rings (the lowest at 80 degrees) and 8 x 8
+       * texels: too few grazing LEDs and texels for every sample to be HDR.
+       * The HDR check is the class's best here and the `small` database
+       * test (sim suite). */
       CHECK_MSG(dr >= 20, "%s-%02d: dynamic range %.3g", cls, k, dr);
       fprintf(stderr, "tiny %s-%02d: min %.3g max %.3g dynamic range %.3g\n", cls, k, mn, mx, dr);
       btf_data_free(&b);
