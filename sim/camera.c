@@ -68,7 +68,11 @@ double btf_sim_rng_poisson(btf_sim_rng_t *r, double mu)
     double k = floor((2 * a / us + b) * U + mu + 0.43);
     if (us >= 0.07 && V <= vr) return k;
     if (k < 0 || (us < 0.013 && V > us)) continue;
-    if (log(V) + log(inv_alpha) - log(a / (us * us) + b) <= -mu + k * log_mu - lgamma(k + 1))
+    /* lgamma_r: plain lgamma writes the global signgam, a data race once
+     * several cameras expose on their own threads (the sim rig does). */
+    int sign;
+    if (log(V) + log(inv_alpha) - log(a / (us * us) + b) <=
+        -mu + k * log_mu - lgamma_r(k + 1, &sign))
       return k;
   }
 }
