@@ -221,6 +221,10 @@ int btfd_scan_start(btf_rigdev_t *rig, const btfd_scan_spec_t *spec,
   snprintf(s->st.backends, sizeof s->st.backends, "light=%.24s camera=%.24s stage=%.24s trigger=%.24s",
            h.light, h.camera, h.stage, h.trigger[0] ? h.trigger : "none");
   btf_rigdev_cancel(rig, 0);
+  /* counted before the executor starts: it writes recorded[] (under mu) */
+  int n_rec = 0;
+  for (int k = 0; k < s->sched.n_steps; k++)
+    n_rec += s->recorded[k];
   if (pthread_create(&s->solver_thr, NULL, btfd_solver_main, s)) {
     scan_free_parts(s);
     return btf_error_set(err, BTF_ENOMEM, "scan: cannot start the solver thread");
@@ -236,9 +240,6 @@ int btfd_scan_start(btf_rigdev_t *rig, const btfd_scan_spec_t *spec,
     return btf_error_set(err, BTF_ENOMEM, "scan: cannot start the executor thread");
   }
   s->exec_started = 1;
-  int n_rec = 0;
-  for (int k = 0; k < s->sched.n_steps; k++)
-    n_rec += s->recorded[k];
   BTF_INFO("scan", "%s: started (%d steps, %d recorded, %s)", s->spec.id, s->sched.n_steps,
            n_rec, s->st.backends);
   *out = s;

@@ -225,7 +225,7 @@ typedef struct recorder {
   /* a command issued from on_frame once step cmd_at is recorded */
   int cmd_at;
   int (*cmd)(btfd_scan_t *);
-  btfd_scan_t *scan;           /* set after start; read atomically */
+  btfd_scan_t *scan;           /* set after start, under mu */
   int n_events, n_state_events;
   char last_state[64];
 } recorder_t;
@@ -272,8 +272,14 @@ static int rec_on_frame(void *user, const char *id, int step, const char *path,
   btf_frame_free(&f);
   if (fire) {
     btfd_scan_t *s;
-    while (!(s = __atomic_load_n(&r->scan, __ATOMIC_ACQUIRE)))
+    for (;;) {
+      pthread_mutex_lock(&r->mu);
+      s = r->scan;
+      pthread_mutex_unlock(&r->mu);
+      if (s)
+        break;
       sched_yield();
+    }
     r->cmd(s);
   }
   return 0;
@@ -314,7 +320,9 @@ static int fx_run(fixture_t *fx, btf_rigdev_t *rig, const btfd_scan_spec_t *sp, 
     fprintf(stderr, "start: %s\n", err.msg);
     return -1;
   }
-  __atomic_store_n(&r->scan, s, __ATOMIC_RELEASE);
+  pthread_mutex_lock(&r->mu);
+  r->scan = s;
+  pthread_mutex_unlock(&r->mu);
   if (keep) {
     *keep = s;
     return BTFD_RUNNING;
