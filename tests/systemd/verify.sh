@@ -6,7 +6,7 @@
 # usage: verify.sh BUILT_UNIT_DIR TIMER_FILE BTFD_EXE BTF_EXE
 set -u
 command -v systemd-analyze >/dev/null || { echo "SKIP: no systemd-analyze"; exit 77; }
-units=$1 timer=$2 btfd=$3 btf=$4
+units=$1 timer=$2 btfd=$(realpath "$3") btf=$(realpath "$4")
 tmp=$(mktemp -d)
 trap 'rm -rf "$tmp"' EXIT
 for u in btfd.service btfd-batch.service; do
