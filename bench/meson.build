@@ -17,3 +17,6 @@ bench_rig = executable('bench-rig', 'rig.c',
 bench_scan = executable('bench-scan', 'scan.c',
   dependencies : [btfd_scan_dep, sim_dep],
   build_by_default : true)
+bench_daemon = executable('bench-daemon', 'daemon.c',
+  dependencies : [dependency('libcurl'), jansson_dep, thread_dep],
+  build_by_default : true)
