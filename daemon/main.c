@@ -54,7 +54,12 @@ static int check_all(btfd_config_t *cfg, btf_error_t *err)
 {
   btf_rig_t rig = {0};
   int rc = btf_config_rig_load(cfg->preset, &rig, NULL, 0, err);
-  if (rc) return btf_error_set(err, rc, "[defaults] preset: %.450s", err->msg);
+  if (rc) {
+    /* a copy: formatting err->msg into itself is undefined behaviour */
+    char m[sizeof err->msg];
+    snprintf(m, sizeof m, "%s", err->msg);
+    return btf_error_set(err, rc, "[defaults] preset: %.450s", m);
+  }
   btf_rig_free(&rig);
   const char *roles[4] = {"light", "camera", "stage", "trigger"};
   for (int i = 0; i < 4; i++) {
