@@ -85,7 +85,28 @@
  *  - LAPACK dpotrf + dpocon at c = 32 cost more in call overhead than in
  *    flops (dlatrs, dtrsv, daxpy: 13% of a run); own Cholesky + Hager
  *    estimator (2 iterations): sweep 1.07 -> 0.85 s. Kept.
- *  - branch-free weight fill (vectorised): fill_q 9.6% -> ~2% of a run.
+ *  - branch-free weight fill: fill_q 9.6% -> ~2% of a run. (Later found
+ *    scalar under GCC 12 -- the float select stayed a branch; an integer
+ *    mask vectorises it.)
+ *  Gap to 50% on a sim leather (leather-05 of `btf synth --preset small
+ *  --class leather`, rank-32 fit 0.043; times are thread CPU time, since
+ *  the shared machine ran at load 10-17 and wall time moved 3-4x):
+ *  - 94 of its 768 V-step columns (12%) and 0.9% of the U-step rows are
+ *    rebuilt in float64. Column by column (diag(w) U, dsyrk, strided reads
+ *    of D) that was 0.2 s of a 0.56 s V-step; one DGEMM of float64 weights
+ *    against float64 KR rows for all of them: V-step 0.45 s. Kept.
+ *  - small solves, one system at a time: ~0.2 s of a 0.49 s U-step (26136
+ *    systems at c = 32: loop overhead and dependent latencies). 8 systems
+ *    side by side (lane-minor arrays): 0.43 s with the baseline build's
+ *    2-wide SSE2; AVX-512 / AVX2 clones (target_clones) and the vectorised
+ *    fill_q: 0.37 s; Grams produced system-minor by the GEMMs (no
+ *    transposition in the solves): V-step 0.38 s, U-step 0.37 s. Kept.
+ *    Left: scalar sqrt (errno keeps it out of vectors without
+ *    -fno-math-errno), ~0.06 s of solves per sweep.
+ *  - objective loop vectorised (8 masked partial sums): ~3% -> ~1%.
+ *  - not done: skipping the float32 GEMM of the columns that will be
+ *    rebuilt (12% of the V-step's flops on leather-05) needs the previous
+ *    sweep's verdicts carried between calls.
  *  - 2 OpenBLAS threads: 16% of the run spent in sched_yield around the
  *    small calls, no GEMM gain (shared vector units); the bench runs 1.
  *  - extrapolation / momentum: not tried. U and V are re-based every
@@ -101,6 +122,18 @@
  * 0.052975); fast reaches R15 in 8.3 s (sweep 9, median of 3): 29x; a fast
  * sweep 0.835 s = 54 GFLOP/s = 54% of the 99.8 GFLOP/s SGEMM read next to
  * it; peak RSS 217 MB (D 80 MB + working set 90 MB + BLAS buffers).
+ * After the batched rebuild and solves (bench-wlra --ref-iters 0, 3 runs
+ * each, before/after interleaved, load 6-18 on the 2 vCPUs; the % is of
+ * the SGEMM peak read by CPU time in the same run, 89-98 GFLOP/s; median
+ * of the three):
+ *   synthetic:  before 50% (48-53), sweep 0.97 s CPU; after 62% (58-63),
+ *               0.81 s; objective after 30 sweeps 0.052867 both.
+ *   leather-05: before 37% (37-39), sweep 1.30 s CPU; after 57% (55-57),
+ *               0.88 s; objective after 30 sweeps 0.042876 -> 0.042874.
+ *   (The wall-time ratios of the same runs scatter 20-80% with the load.)
+ * leather-05 with the reference: R15 0.047413 in 265 s CPU; fast reaches
+ * it at sweep 5 in 5.3 s CPU (24 s wall at load ~15): 49.7x (49.5x by wall
+ * time); the fast sweep there 52% by CPU time, 57% by wall time.
  */
 #include "solver/wlra-private.h"
 
