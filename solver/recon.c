@@ -110,6 +110,20 @@
  *  (rig time 1545 s); S-matrix noise-free 1.35 / 0.118, noisy 2.00 / 0.146
  *  (rig time 196 s). A simple shot + read model in numpy agrees: single
  *  FAST-rel 1.49 / 0.0753 noisy (as noise-free).
+ * Re-measured after the rig change that put the lowest LED ring at 82 deg
+ * (was 77; leather now HDR): db re-synthesised, basis re-trained the same
+ * way; projection 0.0731 / 0.0805 (the grazing ring is harder for the basis
+ * too). n_s = 50, mean_rel / log-RMSE (x projection):
+ *  QR199  random    plain Eq. 6, GCV    12.4  / 0.312  (170 / 3.88)
+ *  QR199  random    product              3.11 / 0.303  ( 43 / 3.76)
+ *  QR199  FAST      product              3.02 / 0.317  ( 41 / 3.93)
+ *  K5     random    product              8.76 / 0.245  (120 / 3.04)
+ *  K5     FAST      product              3.36 / 0.210  ( 46 / 2.61)
+ *  single random    product              9.71 / 0.215  (133 / 2.66)
+ *  single FAST      product              3.18 / 0.143  ( 43 / 1.78)
+ *  single FAST-rel  product              3.36 / 0.140  ( 46 / 1.74)
+ * i.e. the log-RMSE target (2x) is met by single-LED selected samples with
+ * these options; mean relative error stays at 40-46x (the shadow entries).
  * Reading: the samples move log-RMSE, not the solver: a kappa-optimised
  * selection beats random for every code (single 0.115 -> 0.080), and
  * fewer LEDs per pattern keep the dark rows visible (selected: single 0.075
