@@ -130,10 +130,15 @@
  *               0.81 s; objective after 30 sweeps 0.052867 both.
  *   leather-05: before 37% (37-39), sweep 1.30 s CPU; after 57% (55-57),
  *               0.88 s; objective after 30 sweeps 0.042876 -> 0.042874.
- *   (The wall-time ratios of the same runs scatter 20-80% with the load.)
+ *   (The wall-time ratios of the same runs scatter 20-80% with the load.
+ *   Two more leather runs as the load fell to ~1: 55% and 59% by CPU
+ *   time; wall sweep 0.862 s = 52.2 GFLOP/s, ~53% of the 95-100 GFLOP/s
+ *   this machine reads unloaded; the wall peak read in that run was low.)
  * leather-05 with the reference: R15 0.047413 in 265 s CPU; fast reaches
  * it at sweep 5 in 5.3 s CPU (24 s wall at load ~15): 49.7x (49.5x by wall
  * time); the fast sweep there 52% by CPU time, 57% by wall time.
+ * Synthetic with the reference: R15 0.052975 in 275 s CPU (741 s wall);
+ * fast reaches it at sweep 9, 7.4 s CPU: 37.0x (50.7x by wall time).
  */
 #include "solver/wlra-private.h"
 
