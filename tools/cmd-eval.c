@@ -296,7 +296,24 @@ static int run_fullmux(ctx_t *c, row_t *r, double *demux_mean_rel, const char *s
       BTF_INFO("eval", "paradigm 2: %ld of %zu frame entries saturated; %ld texel columns "
                "demultiplexed with saturated lower bounds", n_sat,
                (size_t)sch.n_steps * rig->n_cam * c->n_tx, n_clipped);
-      rc = btf_project_weighted(c->U, c->n_lv, c->d, X, c->n_tx, 0, c->V, err);
+      /* The relative weights 1/max(x, eps) must not trust entries below the
+       * demultiplexing noise: its error is absolute and the same for every
+       * LED of a pixel, so the dark entries come out as +-sigma noise and
+       * eps = 1e-3 median would weight that noise 1000x (measured at
+       * `small`: log-RMSE 4.6 after projection). sigma is estimated from
+       * the negative values (noise around true values near 0, symmetric):
+       * eps = max(1e-3 median, 3 sigma). */
+      double s2 = 0, med = btf_median_f(X, (size_t)c->n_lv * c->n_tx);
+      size_t n_neg = 0;
+      for (size_t i = 0; i < (size_t)c->n_lv * c->n_tx; i++)
+        if (X[i] < 0) {
+          s2 += (double)X[i] * X[i];
+          n_neg++;
+        }
+      double eps = fmax(1e-3 * med, n_neg ? 3 * sqrt(s2 / n_neg) : 0);
+      BTF_INFO("eval", "paradigm 2: projection floor eps %.3g (1e-3 median %.3g, %zu negative "
+               "entries)", eps, 1e-3 * med, n_neg);
+      rc = btf_project_weighted(c->U, c->n_lv, c->d, X, c->n_tx, eps, c->V, err);
     }
     if (!rc) btf_expand(c->U, c->n_lv, c->d, c->V, c->n_tx, c->xh);
     r->compute_s = btf_now_s() - t0;
