@@ -1,0 +1,86 @@
+#!/bin/bash
+# test-api-client.sh — `btf scan`, the operator's client, against a real
+# btfd: submit with --wait follows a scan to completion (exit 0, final line
+# names the state), status/list print the daemon's JSON, result downloads
+# the same bytes the daemon spooled (and only under the final name when
+# whole), `btf score` judges it against the simulated material, pause /
+# resume / abort drive a second scan, and the error paths (unknown id, a
+# daemon that is not there, a wrong token, bad usage) exit non-zero with
+# the daemon's message. $3 of this test is the btf binary.
+. "$(dirname "$0")/lib.sh"
+BTF=$4
+
+conf "$T/btfd.conf" 0.02
+start_btfd "$T/btfd.conf"
+export BTFD_URL=$URL
+
+"$BTF" scan submit cli-1 --wait > "$T/wait.txt" 2> "$T/wait.err" || fail "submit --wait: $(cat "$T/wait.err")"
+grep -q '^scan s000001 completed' "$T/wait.txt" || fail "wait output: $(cat "$T/wait.txt")"
+grep -q '^rig time [0-9.]* s' "$T/wait.txt" || fail "no rig time: $(cat "$T/wait.txt")"
+ok "submit --wait followed the scan to completion"
+
+"$BTF" scan status s000001 > "$T/status.json" || fail "status"
+grep -q '"state": "completed"' "$T/status.json" || fail "status: $(cat "$T/status.json")"
+"$BTF" scan list > "$T/list.json" || fail "list"
+grep -q '"s000001"' "$T/list.json" || fail "list: $(cat "$T/list.json")"
+ok "status and list"
+
+"$BTF" scan result s000001 --out "$T/r.exr" > /dev/null || fail "result"
+cmp -s "$T/r.exr" "$T/state/scans/s000001/result.exr" || fail "downloaded result differs from the spool's"
+[ ! -e "$T/r.exr.part" ] || fail "partial download left behind"
+TRUTHDIR=$(ls -d "$T"/state/sim/*.btf.d | head -1)
+"$BTF" score "$T/r.exr" --truth "$TRUTHDIR" > "$T/score.txt" || fail "score"
+# An independent bound: the daemon's own truth judge, same material.
+"$TRUTH" truth "$T/r.exr" tiny leather 1 0.15 || fail "result against ground truth"
+grep -q 'result vs truth: mean relative error' "$T/score.txt" || fail "score output: $(cat "$T/score.txt")"
+ok "result downloaded and scored: $(cat "$T/score.txt")"
+
+# A slow second scan to drive: pause, resume, abort.
+stop_btfd
+conf "$T/btfd.conf" 0.3
+start_btfd "$T/btfd.conf"
+export BTFD_URL=$URL
+"$BTF" scan submit cli-2 > "$T/sub.json" || fail "submit"
+ID=$(sed -n 's/.*"id": "\([^"]*\)".*/\1/p' "$T/sub.json")
+[ "$ID" = s000002 ] || fail "second id: $(cat "$T/sub.json")"
+wait_steps "$ID" 1 60
+"$BTF" scan pause "$ID" > /dev/null || fail "pause"
+wait_state "$ID" paused 60
+"$BTF" scan resume "$ID" > /dev/null || fail "resume"
+wait_state "$ID" running 30
+"$BTF" scan abort "$ID" > /dev/null || fail "abort"
+wait_state "$ID" aborted 60
+set +e
+"$BTF" scan wait "$ID" > "$T/wait2.txt" 2>/dev/null; rc=$?
+set -e
+[ "$rc" = 3 ] || fail "wait on an aborted scan exited $rc, expected 3"
+ok "pause, resume, abort; wait reports the aborted scan (exit 3)"
+
+set +e
+"$BTF" scan status s999999 > /dev/null 2> "$T/e1"; r1=$?
+"$BTF" scan result "$ID" --out "$T/none.exr" > /dev/null 2> "$T/e2"; r2=$?
+"$BTF" scan --url http://127.0.0.1:1 status s000001 > /dev/null 2> "$T/e3"; r3=$?
+"$BTF" scan frobnicate > /dev/null 2>&1; r4=$?
+"$BTF" scan status 'a/../b' > /dev/null 2>&1; r5=$?
+set -e
+[ "$r1" = 1 ] && grep -q 'HTTP 404' "$T/e1" || fail "unknown id: rc $r1, $(cat "$T/e1")"
+[ "$r2" = 1 ] && [ ! -e "$T/none.exr" ] && [ ! -e "$T/none.exr.part" ] || fail "result of an aborted scan: rc $r2, $(cat "$T/e2")"
+[ "$r3" = 1 ] || fail "no daemon: rc $r3"
+[ "$r4" = 2 ] || fail "bad usage: rc $r4"
+[ "$r5" = 1 ] || fail "bad id: rc $r5"
+ok "errors: unknown id, no result, no daemon, bad usage, bad id"
+stop_btfd
+
+# With tokens: no token and a wrong one are refused, the right one works.
+conf "$T/btfd.conf" 0.02 "" "tokens = cli-test-token-0123456789"
+start_btfd "$T/btfd.conf"
+export BTFD_URL=$URL
+set +e
+BTFD_TOKEN= "$BTF" scan list > /dev/null 2> "$T/e5"; r6=$?
+BTFD_TOKEN=wrong-token-0123456789 "$BTF" scan list > /dev/null 2>&1; r7=$?
+set -e
+[ "$r6" = 1 ] && grep -q 'HTTP 401' "$T/e5" || fail "no token: rc $r6, $(cat "$T/e5")"
+[ "$r7" = 1 ] || fail "wrong token: rc $r7"
+BTFD_TOKEN=cli-test-token-0123456789 "$BTF" scan list > /dev/null || fail "right token refused"
+ok "tokens: missing and wrong refused, right accepted"
+stop_btfd
