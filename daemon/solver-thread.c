@@ -37,11 +37,14 @@
  * dark entries masked). The final solve is the product's RELATIVE solve
  * (btf_recon_opts_product, lambda 0.01 when it leaves lambda to be chosen)
  * by btf_recon_solve on frames this thread keeps (rows of A, images, and
- * the full mask flags == 0: in the relative metric a noisy near-zero value
- * would carry a weight up to 1/eps, so dark entries are left out there, as
- * they were before this split). At `tiny` with planned brackets no entry
- * is dark or saturated and the two masks agree; at `paper` the split took
- * the preview from ~25 s to the time bench-scan reports.
+ * the same saturation-only mask, as `btf reconstruct` uses: the relative
+ * weights are 1/max(y, eps), so a dark entry's weight is bounded, and
+ * leaving dark entries out leaves the shadowed rows unconstrained -- on
+ * the complete single-LED schedule at `tiny` masking them gave mean
+ * relative error 5.8 against the projection's 0.11, keeping them matched
+ * it to 0.1%). At `tiny` with planned brackets no entry is dark or
+ * saturated; at `paper` masking only saturation took the preview from
+ * ~25 s to the time bench-scan reports.
  *
  * Previews are refreshed every preview_every frames, a function of the sizes
  * only (d^2 n_tx <= 2^30: every frame; else every 8, the online flush; a
@@ -155,7 +158,7 @@ typedef struct solver_ctx {
   int noise_n;
   int failed;
   /* kept frames for the final RELATIVE solve (btf_recon_solve): rows of A,
-   * images and the full validity mask (flags == 0), n_keep rows */
+   * images and the saturation mask, n_keep rows */
   float *KA, *KY;
   uint8_t *KM;
   long n_keep, cap_keep;
@@ -324,7 +327,7 @@ static void process_frame(solver_ctx_t *c, btfd_item_t *it)
   memcpy(c->KA + (size_t)c->n_keep * d, c->a, sizeof(float) * (size_t)nc * d);
   memcpy(c->KY + (size_t)c->n_keep * n, it->fr.radiance, sizeof(float) * (size_t)nc * n);
   for (size_t k = 0; k < (size_t)nc * n; k++)
-    c->KM[(size_t)c->n_keep * n + k] = it->fr.flags[k] == BTF_HDR_OK;
+    c->KM[(size_t)c->n_keep * n + k] = !(it->fr.flags[k] & BTF_HDR_SATURATED);
   c->n_keep += nc;
   if ((rc = btf_online_add_frame(c->on, c->a, nc, it->fr.radiance, c->mask, &err))) {
     fail(c, &err, "add frame");
