@@ -303,7 +303,8 @@ int btf_hdr_merge(const btf_hdr_noise_t *nz, int n_exp, const double *exposure_s
  * and `btf simulate --out DIR` write the same files, DIR/s{NNNNN}.exr with
  * NNNNN the step index, so `btf reconstruct --frames DIR` reads either.
  * File: one EXR part, width x height, channels c{CC}.R/G/B (FLOAT radiance)
- * and c{CC}.F (FLOAT holding the btf_hdr_flag, 0 = valid), attribute
+ * and c{CC}.F (FLOAT: the pixel's three btf_hdr_flags packed as
+ * fR + 4 fG + 16 fB, 0 = all valid; flags[] holds them per channel), attribute
  * "frame" (JSON string: step, rot, pat, rig_time_s, exposures_s[],
  * schedule_fp, checksum as 16 hex digits). checksum = FNV-1a 64 over the
  * radiance then the flag bytes. Written to PATH.tmp, fsynced, renamed and
