@@ -438,6 +438,14 @@ static int finish(solver_ctx_t *c, btf_error_t *err)
   char path[1200];
   snprintf(path, sizeof path, "%s/result.exr", s->spec.scan_dir);
   rc = btf_factor_write(path, &f, err);
+  if (!rc && c->Vp) {
+    /* The last picture is the result itself: the running preview is plain
+     * Eq. 6 (cheap enough for every frame), far noisier in the dark rows. */
+    memcpy(c->Vp, f.V, sizeof(float) * nv);
+    btf_error_t perr = {0};
+    if (write_preview(c, &perr))
+      BTF_WARN("scan", "%s: preview.png: %s", s->spec.id, perr.msg);
+  }
   btf_factor_free(&f);
   if (!rc) {
     pthread_mutex_lock(&s->mu);
