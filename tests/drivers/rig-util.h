@@ -6,31 +6,12 @@
 #include "core/core.h"
 #include "drivers/rig.h"
 #include "drivers/rig-private.h"
+/* temp directories: tu_tmpdir, tu_rm_rf (shared with the core tests) */
+#include "../core/util.h"
 
-#include <ftw.h>
 #include <stdio.h>
 #include <stdlib.h>
 #include <string.h>
-
-static inline char *du_tmpdir(const char *tag)
-{
-  const char *base = getenv("TMPDIR");
-  if (!base || !*base) base = "/tmp";
-  char *p = malloc(strlen(base) + strlen(tag) + 32);
-  sprintf(p, "%s/btfd-%s-XXXXXX", base, tag);
-  if (!mkdtemp(p)) {
-    perror("mkdtemp");
-    exit(2);
-  }
-  return p;
-}
-
-static int du_rm_one(const char *path, const struct stat *st, int flag, struct FTW *f)
-{
-  (void)st; (void)flag; (void)f;
-  return remove(path);
-}
-static inline void du_rm_rf(const char *path) { nftw(path, du_rm_one, 16, FTW_DEPTH | FTW_PHYS); }
 
 /* Entries in [0.01, 1.01) from a 64-bit LCG: every one positive. */
 static inline uint64_t du_lcg(uint64_t *s)

@@ -268,7 +268,7 @@ int main(void)
 {
   btf_log_set_level(NULL, BTF_LOG_WARN);
   if (btf_rig_preset(&rig, "tiny", NULL)) return 2;
-  tmp = du_tmpdir("drivers-fault");
+  tmp = tu_tmpdir("drivers-fault");
   btf_dir = malloc(strlen(tmp) + 16);
   sprintf(btf_dir, "%s/r.btf.d", tmp);
   if (du_random_btf(&rig, btf_dir, 9, NULL)) return 2;
@@ -280,7 +280,7 @@ int main(void)
   test_slow_and_light();
   test_light_state();
   test_bad_specs();
-  du_rm_rf(tmp);
+  tu_rm_rf(tmp);
   free(tmp);
   free(btf_dir);
   btf_rig_free(&rig);

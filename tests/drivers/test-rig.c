@@ -660,7 +660,7 @@ int main(void)
 {
   btf_log_set_level(NULL, BTF_LOG_WARN);
   if (btf_rig_preset(&rig, "tiny", NULL)) return 2;
-  tmp = du_tmpdir("drivers");
+  tmp = tu_tmpdir("drivers");
   btf_dir = malloc(strlen(tmp) + 16);
   sprintf(btf_dir, "%s/r.btf.d", tmp);
   btf_data_t truth;
@@ -677,7 +677,7 @@ int main(void)
   test_health_threads();
   test_material_cache();
   btf_data_free(&truth);
-  du_rm_rf(tmp);
+  tu_rm_rf(tmp);
   free(tmp);
   free(btf_dir);
   btf_rig_free(&rig);
