@@ -35,13 +35,8 @@ int main(int argc, char **argv)
   CHECK(btf_factor_alloc(&f, &rig, 6, 1) == 0);
   fill(&f);
   CHECK_MSG(btf_factor_write(path, &f, &e) == 0, "%s", e.msg);
-  char cmd[4096];
-  snprintf(cmd, sizeof cmd, "'%s' '%s' 2>&1", argv[1], path);
-  FILE *p = popen(cmd, "r");
-  char *out = calloc(1, 1 << 20);
-  size_t n = p ? fread(out, 1, (1 << 20) - 1, p) : 0;
-  int st = p ? pclose(p) : -1;
-  out[n] = 0;
+  int st;
+  char *out = tu_run_capture(argv[1], path, &st);
   CHECK_MSG(st == 0, "exrheader exit status %d: %s", st, out);
   CHECK(strstr(out, "name (type string): \"basis\"") != NULL);
   CHECK(strstr(out, "name (type string): \"coefficients\"") != NULL);

@@ -61,13 +61,8 @@ int main(int argc, char **argv)
   CHECK(btf_frame_alloc(&f, NC, W, H) == 0);
   fill(&f);
   CHECK_MSG(btf_frame_write(path, &f, &e) == 0, "%s", e.msg);
-  char cmd[8192];
-  snprintf(cmd, sizeof cmd, "'%s' '%s' 2>&1", argv[1], path);
-  FILE *p = popen(cmd, "r");
-  char *out = calloc(1, 1 << 20);
-  size_t n = p ? fread(out, 1, (1 << 20) - 1, p) : 0;
-  int st = p ? pclose(p) : -1;
-  out[n] = 0;
+  int st;
+  char *out = tu_run_capture(argv[1], path, &st);
   CHECK_MSG(st == 0, "exrheader exit status %d: %s", st, out);
   CHECK(strstr(out, "frame (type string)") != NULL);
   CHECK(strstr(out, "\"step\":17") != NULL);

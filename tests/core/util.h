@@ -94,4 +94,18 @@ static inline float tu_half_round(float x)
   }
   return (float)(signbit(x) ? -r : r);
 }
+/* Runs `'exe' 'arg' 2>&1` and returns its output (up to 1 MiB, caller
+ * frees); *status is pclose's status, -1 if it could not start. */
+static inline char *tu_run_capture(const char *exe, const char *arg, int *status)
+{
+  char cmd[8192];
+  snprintf(cmd, sizeof cmd, "'%s' '%s' 2>&1", exe, arg);
+  FILE *p = popen(cmd, "r");
+  char *out = calloc(1, 1 << 20);
+  size_t n = p ? fread(out, 1, (1 << 20) - 1, p) : 0;
+  *status = p ? pclose(p) : -1;
+  out[n] = 0;
+  return out;
+}
+
 #endif
