@@ -235,38 +235,21 @@ int cmd_reconstruct(int argc, char **argv)
            out, n_used, s.n_steps, n_used, nc, f.d, info.lambda, info.kappa, info.n_masked,
            last_time_s, last_pred, ts);
   if (truth) {
-    btf_data_t B;
-    if (btf_store_load(truth, &B, &err)) {
+    btf_metrics_t m;
+    if (btf_score_stored(&res, truth, &m, NULL, &err)) {
       fprintf(stderr, "btf reconstruct: --truth: %s\n", err.msg);
       goto done;
     }
-    if (!btf_rig_equal(&B.rig, rig)) {
-      fprintf(stderr, "btf reconstruct: --truth %s has another geometry than the basis\n", truth);
-      btf_data_free(&B);
-      goto done;
-    }
-    size_t n = (size_t)B.n_lv * B.n_tx;
-    float *xh = btf_alloc(sizeof(float) * n);
-    btf_metrics_t m;
-    if (!xh) {
-      fprintf(stderr, "btf reconstruct: out of memory for the metrics\n");
-      btf_data_free(&B);
-      goto done;
-    }
-    btf_expand(res.U, res.n_lv, res.d, res.V, res.n_tx, xh);
-    btf_metrics_compute(B.m, xh, n, &m);
     if (json)
       printf("{\"frames\":%d,\"steps\":%d,\"missing\":%d,\"lambda\":%.6g,\"mean_rel\":%.6g,"
              "\"log_rmse\":%.6g,\"rel_rmse\":%.6g,\"median_rel\":%.6g,\"psnr_tm\":%.6g}\n",
              n_used, s.n_steps, n_missing, info.lambda, m.mean_rel, m.log_rmse, m.rel_rmse,
              m.median_rel, m.psnr_tm);
     else {
-      char label[256];
-      snprintf(label, sizeof label, "%s against %s", out, B.name);
+      char label[4200];
+      snprintf(label, sizeof label, "%s against %s", out, truth);
       btf_print_metrics(stdout, label, &m);
     }
-    btf_free(xh);
-    btf_data_free(&B);
   } else if (json) {
     printf("{\"frames\":%d,\"steps\":%d,\"missing\":%d,\"lambda\":%.6g}\n", n_used, s.n_steps,
            n_missing, info.lambda);

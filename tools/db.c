@@ -315,3 +315,65 @@ int btf_project_metrics(const btf_factor_t *basis, const btf_data_t *B, btf_metr
   btf_free(xh);
   return rc;
 }
+
+int btf_score_stored(const btf_factor_t *f, const char *truth, btf_metrics_t *m,
+                     int *median_stride, btf_error_t *err)
+{
+  if (!f->V)
+    return btf_error_set(err, BTF_EINVAL, "a bare basis, not a result (no coefficients part)");
+  btf_store_t *st = NULL;
+  int rc = btf_store_open(truth, &st, err);
+  if (rc) return rc;
+  const btf_rig_t *rig = btf_store_rig(st);
+  if (!btf_rig_equal(rig, &f->rig) || f->n_tx != btf_rig_n_tx(rig)) {
+    btf_store_close(st, NULL);
+    return btf_error_set(err, BTF_EMISMATCH, "%s has another rig geometry than the result", truth);
+  }
+  int nl = rig->n_led, ntx = f->n_tx, nview = btf_rig_n_view(rig);
+  size_t vsz = (size_t)nl * ntx;
+  int stride = 1;
+  while ((size_t)(nview / stride) * vsz > ((size_t)1 << 26))
+    stride++;
+  size_t ns = (size_t)((nview + stride - 1) / stride) * vsz, k = 0;
+  float *samp = malloc(ns * sizeof(float)), *blk = malloc(vsz * sizeof(float)),
+        *hat = malloc(vsz * sizeof(float));
+  btf_metrics_acc_t *acc = NULL;
+  if (!samp || !blk || !hat) {
+    rc = btf_error_set(err, BTF_ENOMEM, "out of memory scoring against %s", truth);
+    goto out;
+  }
+  for (int v = 0; v < nview && !rc; v += stride, k += vsz)
+    rc = btf_store_read_view(st, v / rig->n_cam, v % rig->n_cam, samp + k, err);
+  if (rc) goto out;
+  /* btf_median_f copies, so samp still holds the views in order: with
+   * stride 1 it is the whole truth and nothing is read twice. */
+  if (!(acc = btf_metrics_acc_new(btf_median_f(samp, k)))) {
+    rc = btf_error_set(err, BTF_ENOMEM, "out of memory scoring against %s", truth);
+    goto out;
+  }
+  for (int v = 0; v < nview; v++) {
+    int rot = v / rig->n_cam, cam = v % rig->n_cam;
+    const float *x = samp + (size_t)v * vsz;
+    if (stride > 1) {
+      if ((rc = btf_store_read_view(st, rot, cam, blk, err))) goto out;
+      x = blk;
+    }
+    const float *u = f->U + (size_t)btf_rig_lv(rig, rot, cam, 0) * f->d;
+    cblas_sgemm(CblasRowMajor, CblasNoTrans, CblasNoTrans, nl, ntx, f->d, 1.0f, u, f->d, f->V,
+                ntx, 0.0f, hat, ntx);
+    btf_metrics_acc_add(acc, x, hat, vsz);
+  }
+  btf_metrics_acc_finish(acc, m);
+  acc = NULL;
+  if (median_stride) *median_stride = stride;
+out:
+  if (acc) {
+    btf_metrics_t dummy;
+    btf_metrics_acc_finish(acc, &dummy);
+  }
+  free(samp);
+  free(blk);
+  free(hat);
+  btf_store_close(st, NULL);
+  return rc;
+}
