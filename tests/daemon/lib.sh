@@ -51,9 +51,16 @@ EOC
 
 # start_btfd CONF: starts, waits (10 s) for the "listening on" line.
 start_btfd() {
+  launch_btfd "$BTFD" --config "$1" --state-dir "$T/state" --listen 127.0.0.1:0
+}
+
+# launch_btfd COMMAND...: runs COMMAND (btfd, or `env VAR=... btfd`, which
+# execs it, so $! is btfd's PID) in the background with its output in the
+# log, and waits (10 s) for the "listening on" line; sets PID and URL.
+launch_btfd() {
   local before
   before=$(wc -l < "$LOG")
-  "$BTFD" --config "$1" --state-dir "$T/state" --listen 127.0.0.1:0 >> "$LOG" 2>&1 &
+  "$@" >> "$LOG" 2>&1 &
   PID=$!
   local port="" i
   for i in $(seq 1 200); do

@@ -9,19 +9,7 @@
 . "$(dirname "$0")/lib.sh"
 
 start_bare() {
-  local before
-  before=$(wc -l < "$LOG")
-  STATE_DIRECTORY="$T/sd" "$BTFD" --listen 127.0.0.1:0 >> "$LOG" 2>&1 &
-  PID=$!
-  local port="" i
-  for i in $(seq 1 200); do
-    port=$(tail -n +"$((before + 1))" "$LOG" | sed -n 's/.*listening on 127\.0\.0\.1:\([0-9]*\).*/\1/p' | head -1)
-    [ -n "$port" ] && break
-    kill -0 "$PID" 2>/dev/null || fail "btfd exited during start"
-    sleep 0.05
-  done
-  [ -n "$port" ] || fail "btfd did not report its port"
-  URL="http://127.0.0.1:$port"
+  launch_btfd env STATE_DIRECTORY="$T/sd" "$BTFD" --listen 127.0.0.1:0
 }
 start_bare
 grep -q "state $T/sd, rig sim/sim/sim, preset small, no authentication, loopback only" "$LOG" \
