@@ -206,10 +206,17 @@ int btf_timing_check(const btf_timing_t *t, btf_error_t *err);
 /* Trapezoidal move of |delta_deg| (triangular when too short to reach full
  * speed), settling excluded; 0 for no move. */
 double btf_timing_move_s(const btf_timing_t *t, double delta_deg);
-/* Rig time of a schedule: homing, then the steps in order. The table moves
- * the shorter way round (a continuous-rotation stage). frame_start_s, if
- * non-NULL, receives the start of each frame's exposure (sum of n_exp over
- * the steps entries, in order), seconds from the start of homing. */
+/* Rig time of a schedule: the steps in order, the LED settle overlapped
+ * with the stage motion and the first exposure set (sim/timing.c): per step
+ * (led_switch_s if the pattern changes) + max(led_settle_s if it changes,
+ * motion, the first frame's exposure_set_s if its exposure changes), then
+ * per frame trigger, exposure, readout, each later frame after its
+ * exposure_set_s if changed. Motion: homing (home_s) in the first step, a
+ * trapezoid + rot_settle_s when the rotation changes; the table moves the
+ * shorter way round (a continuous-rotation stage). No step: home_s.
+ * frame_start_s, if non-NULL, receives the start of each frame's exposure
+ * (the end of its trigger; sum of n_exp over the steps entries, in order),
+ * seconds from the start of the first step. */
 int btf_timing_schedule(const btf_timing_t *t, const double *rot_deg, int n_rot,
                         const btf_timing_step_t *steps, int n_steps, double *frame_start_s,
                         double *total_s, btf_error_t *err);

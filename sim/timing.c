@@ -1,20 +1,30 @@
 /* timing.c — rig time of a schedule (sim.h, parameters in sim/physics.h).
  *
- * Model: the rig does one thing at a time (the scan executor is sequential:
- * it applies a pattern, waits, triggers, reads out). Homing first; then per
- * step, in order:
- *   turntable move (if the rotation changes): trapezoid + rot_settle_s,
- *   LED pattern (if the pattern id changes): led_switch_s + led_settle_s,
- *   per exposure: exposure_set_s if it differs from the previous frame's,
- *                 trigger_s, exposure_s, readout_s.
- * The move and the LED switch are not overlapped: LEDs settle thermally
- * after being switched, and a settling table shakes the sample, so both
- * must be over before the first trigger; overlapping them is a later
- * optimisation the numbers here make visible. The trapezoid: with
- * d_acc = v^2 / a (distance spent accelerating plus decelerating),
- *   d >= d_acc: t = d / v + v / a;   d < d_acc: t = 2 sqrt(d / a).
- * Invariant: total time is the sum of the listed terms exactly, so a test
- * can redo it by hand.
+ * Model: the dome, the turntable and the cameras are separate devices, and
+ * the executor overlaps what can overlap (daemon/executor.c: apply latches
+ * the pattern, then the stage moves and the cameras take the first
+ * exposure while the LEDs settle). Per step, in order:
+ *   1. if the pattern id changes (or none is lit yet): led_switch_s; at its
+ *      end the pattern is latched (lit, still settling) and led_settle_s
+ *      runs in the background;
+ *   2. concurrently with that settle, and with each other: the stage motion
+ *      (home_s before the first step; a trapezoid + rot_settle_s when the
+ *      rotation changes) and the first frame's exposure_set_s (when its
+ *      exposure differs from the previous frame's);
+ *   3. the first trigger waits for all three:
+ *        pre = (changed ? led_switch_s : 0)
+ *              + max(changed ? led_settle_s : 0, motion, first exposure set);
+ *   4. per frame: trigger_s, exposure_s, readout_s; every later frame of the
+ *      bracket first exposure_set_s if its exposure changed (sequential:
+ *      the cameras are busy with the previous frame until its readout).
+ * The settle must be over before the first trigger (junction heating), and
+ * so must the stage's settling (a settling table shakes the sample). The
+ * trapezoid: with d_acc = v^2 / a (distance spent accelerating plus
+ * decelerating), d >= d_acc: t = d / v + v / a; d < d_acc: t = 2 sqrt(d / a).
+ * Zero steps: the total is home_s. frame_start_s[f] is the end of frame f's
+ * trigger (where its exposure starts).
+ * Invariant: the total is the sum of the listed terms and maxima exactly,
+ * so a test can redo it by hand.
  */
 #include "sim/sim.h"
 
@@ -50,7 +60,9 @@ int btf_timing_schedule(const btf_timing_t *t, const double *rot_deg, int n_rot,
   if (rc) return rc;
   if (n_steps < 0 || (n_steps && (!steps || !rot_deg)) || !total_s)
     return btf_error_set(err, BTF_EINVAL, "timing: missing steps or output");
-  double now = t->home_s, angle = 0, prev_exp = -1;
+  /* Homing is the first step's stage motion (below); with no step it is
+   * the whole schedule. */
+  double now = n_steps ? 0 : t->home_s, angle = 0, prev_exp = -1;
   int have_pattern = 0, pattern = 0;
   size_t f = 0;
   for (int i = 0; i < n_steps; i++) {
@@ -60,20 +72,27 @@ int btf_timing_schedule(const btf_timing_t *t, const double *rot_deg, int n_rot,
                            s->rotation, n_rot - 1);
     if (s->n_exp < 0 || (s->n_exp && !s->exposures_s))
       return btf_error_set(err, BTF_EINVAL, "timing: step %d has no exposures", i);
+    for (int k = 0; k < s->n_exp; k++)
+      if (!(s->exposures_s[k] > 0) || !isfinite(s->exposures_s[k]))
+        return btf_error_set(err, BTF_EINVAL, "timing: step %d exposure %d = %g s", i, k,
+                             s->exposures_s[k]);
     double target = rot_deg[s->rotation];
     double delta = fmod(target - angle, 360.0);
     if (delta > 180) delta -= 360;
     if (delta < -180) delta += 360;
-    if (fabs(delta) > 1e-9) now += btf_timing_move_s(t, delta) + t->rot_settle_s;
+    double motion = i == 0 ? t->home_s : 0;
+    if (fabs(delta) > 1e-9) motion += btf_timing_move_s(t, delta) + t->rot_settle_s;
     angle = target;
-    if (!have_pattern || s->pattern != pattern) now += t->led_switch_s + t->led_settle_s;
+    const int changed = !have_pattern || s->pattern != pattern;
     have_pattern = 1;
     pattern = s->pattern;
+    double settle = changed ? t->led_settle_s : 0;
+    double expset = s->n_exp && s->exposures_s[0] != prev_exp ? t->exposure_set_s : 0;
+    if (changed) now += t->led_switch_s;
+    now += fmax(settle, fmax(motion, expset));
     for (int k = 0; k < s->n_exp; k++) {
       double e = s->exposures_s[k];
-      if (!(e > 0) || !isfinite(e))
-        return btf_error_set(err, BTF_EINVAL, "timing: step %d exposure %d = %g s", i, k, e);
-      if (e != prev_exp) now += t->exposure_set_s;
+      if (k > 0 && e != prev_exp) now += t->exposure_set_s;
       prev_exp = e;
       now += t->trigger_s;
       if (frame_start_s) frame_start_s[f] = now;

@@ -51,16 +51,18 @@ int main(void)
   }
   CHECK(ok_truth);
   CHECK(ok_rad);
-  /* Rig time: LED 0.05 + 1.5, then per exposure 0.15 + 0.01 + t + 0.08. */
+  /* Rig time (sim/timing.c): LED switch 0.05, then max(settle 1.5, the
+   * first exposure set 0.15) = 1.55 before the first trigger; per exposure
+   * 0.01 + t + 0.08, every one after the first with its own set 0.15. */
   double t_ref = 1.55;
-  for (int k = 0; k < b.n; k++) t_ref += 0.24 + b.exposure_s[k];
+  for (int k = 0; k < b.n; k++) t_ref += (k ? 0.15 : 0) + 0.09 + b.exposure_s[k];
   CHECK_NEAR(f.rig_time_s, t_ref, 1e-12);
-  /* Exposure k starts after LED, and per earlier frame 0.24 + t, plus its
-   * own exposure set (0.15) and trigger (0.01). */
-  double start = 1.55;
+  /* Exposure k starts at its trigger's end: 1.55 + 0.01 for the first,
+   * then per earlier frame t + 0.08, plus its own set and trigger. */
+  double start = 1.55 + 0.01;
   for (int k = 0; k < b.n; k++) {
-    CHECK_NEAR(f.frame_start_s[k], start + 0.16, 1e-12);
-    start += 0.24 + b.exposure_s[k];
+    CHECK_NEAR(f.frame_start_s[k], start, 1e-12);
+    start += b.exposure_s[k] + 0.08 + 0.15 + 0.01;
   }
   btf_sim_frame_free(&f);
 

@@ -52,10 +52,11 @@ check "plan exits 0" '[ $? -eq 0 ] && [ -f "$T/sched.json" ]'
 check "plan prints kappa and time" 'grep -q "kappa = " "$T/plan.txt" && grep -q "predicted rig time" "$T/plan.txt"'
 nsteps=$(grep -c '"rotation"' "$T/sched.json")
 check "schedule has 12 steps ($nsteps)" '[ "$nsteps" -eq 12 ]'
-# Rig time lower bound by hand: homing 30 s, and per step at least an LED
-# switch and settle (1.55 s) and one frame (0.09 s + exposure).
+# Rig time lower bound by hand: per step at least an LED switch (0.05 s)
+# and one frame (0.09 s + exposure); the first step waits for homing (30 s),
+# each later one at least for the LED settle (1.5 s).
 tpred=$(sed -n 's/.*"predicted_time_s": \([0-9.e+-]*\).*/\1/p' "$T/sched.json")
-check "predicted time $tpred >= 30 + 12 x 1.64 s" 'awk -v t="$tpred" "BEGIN{exit !(t >= 30 + 12 * 1.64)}"'
+check "predicted time $tpred >= 30 + 12 x 0.14 + 11 x 1.5 s" 'awk -v t="$tpred" "BEGIN{exit !(t >= 30 + 12 * 0.14 + 11 * 1.5)}"'
 
 "$BTF" simulate --schedule "$T/sched.json" --btf "$T/db/leather-03.btf.d" --noise-free --out "$T/frames" >"$T/sim.txt" 2>"$T/sim.err"
 check "simulate exits 0" '[ $? -eq 0 ]'

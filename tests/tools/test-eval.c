@@ -17,9 +17,12 @@
  *  - the "mean" rows are the means of the fold rows (recomputed here);
  *  - rig time of fold 0's paradigm 1, 2 and 4 schedules, recomputed by hand
  *    from the schedule files with docs/rig-model.md's timing numbers written
- *    out here (homing, trapezoid moves the short way round + settle, LED
- *    switch + settle on a pattern change, exposure set on a change, trigger,
- *    exposure, readout), equals the CSV's, and so does the 4-to-2 ratio.
+ *    out here (LED switch on a pattern change, then the longest of its
+ *    settle, the stage motion - homing in the first step, trapezoid moves
+ *    the short way round + settle - and the first frame's exposure set on a
+ *    change; per frame the exposure set on a change after the first,
+ *    trigger, exposure, readout), equals the CSV's, and so does the 4-to-2
+ *    ratio.
  */
 #include "check.h"
 #include "patterns/patterns.h"
@@ -69,19 +72,26 @@ static const double T_TRIG = 0.010, T_READ = 0.080, T_SET = 0.150, T_SWITCH = 0.
 
 static double by_hand(const btf_schedule_t *s)
 {
-  double t = T_HOME, angle = 0, prev_e = -1;
+  double t = s->n_steps ? 0 : T_HOME, angle = 0, prev_e = -1;
   int prev_pat = -1;
   for (int k = 0; k < s->n_steps; k++) {
     const btf_sched_step_t *st = &s->steps[k];
     double d = fabs(s->rot_deg[st->rot] - angle);
     d = fmod(d, 360);
     if (d > 180) d = 360 - d;
-    if (d > 1e-9) t += (d >= V * V / A ? d / V + V / A : 2 * sqrt(d / A)) + T_ROTSET;
+    /* the stage (homing first), the LED settle and the first exposure set
+     * run at once after the LED switch; the first trigger waits for all */
+    double motion = k == 0 ? T_HOME : 0;
+    if (d > 1e-9) motion += (d >= V * V / A ? d / V + V / A : 2 * sqrt(d / A)) + T_ROTSET;
     angle = s->rot_deg[st->rot];
-    if (st->pat != prev_pat) t += T_SWITCH + T_SETTLE;
+    double settle = 0, set0 = 0;
+    if (st->pat != prev_pat) t += T_SWITCH, settle = T_SETTLE;
     prev_pat = st->pat;
+    if (st->n_exp > 0 && st->exposures_s[0] != prev_e) set0 = T_SET;
+    double pre = settle > motion ? settle : motion;
+    t += pre > set0 ? pre : set0;
     for (int e = 0; e < st->n_exp; e++) {
-      if (st->exposures_s[e] != prev_e) t += T_SET;
+      if (e > 0 && st->exposures_s[e] != prev_e) t += T_SET;
       prev_e = st->exposures_s[e];
       t += T_TRIG + st->exposures_s[e] + T_READ;
     }

@@ -97,10 +97,12 @@ int main(void)
     }
   btf_sched_free(&s);
 
-  /* two steps by hand: home 30; step 1 at rot 1 (90 deg at tiny): move
-   * d = 90 >= v^2/a = 10 -> 90/10 + 10/10 = 10 s, settle 1; LED 0.05 + 1.5;
-   * per exposure: set 0.15 (if it changed), trigger 0.01, e, readout 0.08.
-   * step 2, same rotation, other pattern: LED 0.05 + 1.5 and its frames. */
+  /* two steps by hand: step 1 at rot 1 (90 deg at tiny): LED switch 0.05,
+   * then the longest of settle 1.5, the stage (home 30, then the move
+   * d = 90 >= v^2/a = 10 -> 90/10 + 10/10 = 10 s, settle 1) and the first
+   * exposure set 0.15; the frame: trigger 0.01, e, readout 0.08. Step 2,
+   * same rotation and exposure, other pattern: 0.05 + settle 1.5 and its
+   * frame. */
   {
     btf_sched_opts_t o2;
     btf_plan_sched_opts(&p, &o2);
@@ -110,8 +112,8 @@ int main(void)
     CHECK(btf_sched_build(&rig, &code, two, 2, 0, 0, 1, &o2, &s, &e) == 0);
     double rot1 = rig.rot_deg[1];
     double mv = rot1 >= 10 ? rot1 / 10 + 1 : 2 * sqrt(rot1 / 10);
-    double hand = 30 + mv + 1 + (0.05 + 1.5) + (0.15 + 0.01 + 0.1 + 0.08) +
-                  (0.05 + 1.5) + (0.01 + 0.1 + 0.08);
+    double hand = 0.05 + (30 + mv + 1) + (0.01 + 0.1 + 0.08) + (0.05 + 1.5) +
+                  (0.01 + 0.1 + 0.08);
     CHECK_NEAR(s.predicted_s, hand, 1e-9);
     btf_sched_free(&s);
   }
