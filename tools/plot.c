@@ -23,6 +23,8 @@
 #define MARGIN_T 40.0
 #define MARGIN_B 50.0
 #define LEGEND_ROW 18.0
+#define MARK_RING 9.0   /* radius of a highlighted point's ring */
+#define MAX_MARKS 32     /* highlighted points per panel (more are not drawn) */
 
 void btf_plot_color(int i, double rgb[3])
 {
@@ -138,6 +140,44 @@ static void text_at(cairo_t *cr, double x, double y, const char *s, double ax, d
   cairo_show_text(cr, s);
 }
 
+/* Area of the intersection of boxes [a0, a1] x [b0, b1] and [c0, c1] x [d0, d1]. */
+static double box_overlap(double a0, double b0, double a1, double b1, double c0, double d0,
+                          double c1, double d1)
+{
+  double dx = fmin(a1, c1) - fmax(a0, c0), dy = fmin(b1, d1) - fmax(b0, d0);
+  return dx > 0 && dy > 0 ? dx * dy : 0;
+}
+
+void btf_plot_place_labels(int n, const double *ax, const double *ay, const double *w,
+                           const double *h, double ring, double x0, double y0, double x1,
+                           double y1, double *lx, double *ly)
+{
+  const double gap = 2;
+  for (int i = 0; i < n; i++) {
+    double best = INFINITY, bx = ax[i] + ring, by = ay[i] - ring - h[i];
+    for (int c = 0; c < 8 && best > 0; c++) {
+      int left = c & 2, below = c & 1, far = c >= 4;
+      double x = left ? ax[i] - ring - w[i] : ax[i] + ring;
+      double y = below ? ay[i] + ring : ay[i] - ring - h[i];
+      if (far) y += below ? h[i] + gap : -(h[i] + gap);
+      double xe = x + w[i], ye = y + h[i];
+      /* what the box leaves of the panel, and what it covers of others */
+      double bad = w[i] * h[i] - box_overlap(x, y, xe, ye, x0, y0, x1, y1);
+      for (int j = 0; j < n; j++) {
+        bad += box_overlap(x, y, xe, ye, ax[j] - ring, ay[j] - ring, ax[j] + ring, ay[j] + ring);
+        if (j < i) bad += box_overlap(x, y, xe, ye, lx[j], ly[j], lx[j] + w[j], ly[j] + h[j]);
+      }
+      if (bad < best) {
+        best = bad;
+        bx = x;
+        by = y;
+      }
+    }
+    lx[i] = bx;
+    ly[i] = by;
+  }
+}
+
 static int legend_rows(const btf_plot_t *p, double width)
 {
   int per_row = (int)(width / 210.0);
@@ -249,20 +289,33 @@ static void draw(cairo_t *cr, const btf_plot_t *p, double W, double Hp)
         draw_marker(cr, se->marker, PX(tr(x, p->logx)), PY(tr(y, p->logy)), 4);
       }
     }
-    for (int m = 0; m < p->n_marks; m++) {
+    /* Rings first, then the labels placed so that none covers another
+     * label or a ring (several marks often sit close together). */
+    double mx[MAX_MARKS], my[MAX_MARKS], mw[MAX_MARKS], mh[MAX_MARKS], lx[MAX_MARKS],
+        ly[MAX_MARKS];
+    const char *mlab[MAX_MARKS];
+    int nm = 0;
+    cairo_set_font_size(cr, 11);
+    for (int m = 0; m < p->n_marks && nm < MAX_MARKS; m++) {
       const btf_plot_mark_t *mk = &p->marks[m];
       if (mk->panel != k || !usable(mk->x, p->logx) || !usable(mk->y, p->logy)) continue;
       double px = PX(tr(mk->x, p->logx)), py = PY(tr(mk->y, p->logy));
       cairo_set_source_rgb(cr, 0.85, 0, 0);
       cairo_set_line_width(cr, 2);
       cairo_new_sub_path(cr);
-      cairo_arc(cr, px, py, 9, 0, 2 * M_PI);
+      cairo_arc(cr, px, py, MARK_RING, 0, 2 * M_PI);
       cairo_stroke(cr);
-      if (mk->label) {
-        cairo_set_font_size(cr, 11);
-        text_at(cr, px + 11, py - 11, mk->label, 0, 1);
-      }
+      cairo_text_extents_t e;
+      cairo_text_extents(cr, mk->label ? mk->label : "", &e);
+      mx[nm] = px;
+      my[nm] = py;
+      mw[nm] = e.width;
+      mh[nm] = e.height;
+      mlab[nm++] = mk->label;
     }
+    btf_plot_place_labels(nm, mx, my, mw, mh, MARK_RING + 2, x0, y0, x1, y1, lx, ly);
+    for (int m = 0; m < nm; m++)
+      if (mlab[m] && mlab[m][0]) text_at(cr, lx[m], ly[m], mlab[m], 0, 0);
     cairo_restore(cr);
 #undef PX
 #undef PY

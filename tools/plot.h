@@ -55,6 +55,19 @@ void btf_plot_color(int i, double rgb[3]);
  * a log axis of less than 3 decades also gets 2x and 5x sub-ticks. */
 int btf_plot_ticks(double lo, double hi, int log, double *v, int *major, int max);
 
+/* Places n label boxes (w[i] x h[i], device units, y down) beside their
+ * marks at (ax[i], ay[i]), each mark drawn as a ring of radius ring.
+ * Label i takes the first of 8 candidate spots (beside the ring to the
+ * upper right, lower right, upper left, lower left, then the same one line
+ * further out) whose box overlaps no earlier label, no ring and does not
+ * leave the panel [x0, x1] x [y0, y1]; if every spot collides, the one
+ * with the least overlapping area (ties: the earlier spot). Greedy in
+ * index order, so the first label keeps the plain upper-right spot. Out:
+ * each box's top-left corner (lx[i], ly[i]). */
+void btf_plot_place_labels(int n, const double *ax, const double *ay, const double *w,
+                           const double *h, double ring, double x0, double y0, double x1,
+                           double y1, double *lx, double *ly);
+
 /* Writes the plot as SVG (svg_path) and/or PNG (png_path; NULL skips).
  * Returns 0, BTF_EINVAL (no finite point to draw), BTF_EIO. */
 int btf_plot_write(const btf_plot_t *p, const char *svg_path, const char *png_path,

@@ -2,11 +2,28 @@
  * a log axis labels its 2x and 5x sub-ticks below its first full decade
  * (the eval plot once showed nothing under 1 on an axis from 0.15 to 50),
  * long log axes get decades only, linear axes steps of 1, 2 or 5 x 10^k,
- * and empty or non-finite ranges give no ticks. */
+ * and empty or non-finite ranges give no ticks. Label placement (the eval
+ * plot's planner labels once lay on top of each other) against spots worked
+ * out by hand: 50 x 10 boxes, rings of radius 11, a 400 x 300 panel. */
 #include "check.h"
 #include "tools/plot.h"
 
 #include <math.h>
+
+static int placed(int n, const double *ax, const double *ay, double x0, double y0, double x1,
+                  double y1, const double *want_x, const double *want_y)
+{
+  double w[8], h[8], lx[8], ly[8];
+  for (int i = 0; i < n; i++) w[i] = 50, h[i] = 10;
+  btf_plot_place_labels(n, ax, ay, w, h, 11, x0, y0, x1, y1, lx, ly);
+  for (int i = 0; i < n; i++)
+    if (lx[i] != want_x[i] || ly[i] != want_y[i]) {
+      fprintf(stderr, "label %d at (%g, %g), want (%g, %g)\n", i, lx[i], ly[i], want_x[i],
+              want_y[i]);
+      return 0;
+    }
+  return 1;
+}
 
 static int same_ticks(double lo, double hi, int log, const double *want, const int *want_major,
                       int n_want)
@@ -63,5 +80,31 @@ int main(void)
   CHECK(btf_plot_ticks(NAN, 1, 1, v, major, 4) == 0);
   CHECK(btf_plot_ticks(0, INFINITY, 0, v, major, 4) == 0);
   CHECK(btf_plot_ticks(0, 1, 0, v, major, 4) == 4); /* never more than max */
+  {
+    /* one label: upper right of its ring */
+    const double ax[] = {100}, ay[] = {100}, wx[] = {111}, wy[] = {79};
+    CHECK(placed(1, ax, ay, 0, 0, 400, 300, wx, wy));
+  }
+  {
+    /* three marks on one point: upper right, lower right, upper left */
+    const double ax[] = {100, 100, 100}, ay[] = {100, 100, 100};
+    const double wx[] = {111, 111, 39}, wy[] = {79, 111, 79};
+    CHECK(placed(3, ax, ay, 0, 0, 400, 300, wx, wy));
+  }
+  {
+    /* near the right edge: to the left */
+    const double ax[] = {390}, ay[] = {100}, wx[] = {329}, wy[] = {79};
+    CHECK(placed(1, ax, ay, 0, 0, 400, 300, wx, wy));
+  }
+  {
+    /* mark B's ring covers A's first spot (22 x 10): A goes below; B keeps its own */
+    const double ax[] = {100, 130}, ay[] = {100, 85}, wx[] = {111, 141}, wy[] = {111, 64};
+    CHECK(placed(2, ax, ay, 0, 0, 400, 300, wx, wy));
+  }
+  {
+    /* a panel too small for any spot: the first of the equally bad ones */
+    const double ax[] = {100}, ay[] = {100}, wx[] = {111}, wy[] = {79};
+    CHECK(placed(1, ax, ay, 95, 95, 105, 105, wx, wy));
+  }
   return check_result("plot");
 }
