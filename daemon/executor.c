@@ -3,15 +3,25 @@
  *
  * Walk. First the recorded steps (spec.recorded) are read back from the
  * spool, verified and handed to the solver in step order (waiting for queue
- * room: nothing is at risk while replaying). Then the stage is homed and the
- * remaining steps run in schedule order; each live step is
- *   move (when the rotation changes) -> apply pattern -> interlock check ->
- *   shoot the bracket on every camera -> check the stamps -> dome status and
+ * room: nothing is at risk while replaying). Then the remaining steps run
+ * in schedule order; each live step is
+ *   apply pattern (returns at the latch: lit, still settling) -> home (the
+ *   first live step) / move (when the rotation changes) -> camera prepare
+ *   (the first exposure, where the camera has the op) -> light wait_ready
+ *   (what is left of the settle, where the light has the op) -> interlock
+ *   check -> shoot the bracket on every camera -> check the stamps -> dome
+ *   status and
  *   interlock again (a safety cut under the exposures discards the shot:
  *   BTF_ESTATE, pause, redo) -> HDR-merge each
  *   camera -> spool write (tmp + fsync + rename) -> on_frame (the store's
  *   commit) -> solver queue (a queue still full after a bounded grace wait
  *   fails the scan; solver-thread.c).
+ * The settle overlaps the stage motion and the exposure set that way (the
+ * dome, the table and the cameras are separate devices; sim/timing.c's
+ * model). The calls themselves are sequential in this one thread (rig.h:
+ * one owner), so on hardware, where rig_s is wall time, the move and the
+ * exposure set add up while the settle hides under them; the sim charges
+ * the set in parallel with the motion, as the model does.
  * Between steps is the checkpoint: commands are honoured there (pause,
  * stop, abort), and so are the solver's verdicts (failure, early stop).
  *
@@ -34,9 +44,11 @@
  * never folded in under the wrong row of A; it is shot again (counted in
  * status.retries like a timeout, RETRY_MAX times at most), then fails.
  *
- * Rig time: the sum of the ops' rig_s (the device's figure), from the start
- * of the first run; a resumed scan continues from the last recorded frame's
- * rig_time_s.
+ * Rig time: the sum of the ops' rig_s (the device's figure: on hardware
+ * the op's wall time, so wait_ready counts only the settle left after the
+ * move and the exposure set), from the start of the first run; a resumed
+ * scan continues from the last recorded frame's rig_time_s. A frame's
+ * applied_unix_s is the latch (when apply returned).
  */
 #include "daemon/scan-private.h"
 
@@ -51,7 +63,7 @@
 
 enum { ACT_GO = 0, ACT_STOP, ACT_ABORT, ACT_EARLY, ACT_FAIL, ACT_DONE };
 
-enum op_kind { OP_HOME, OP_MOVE, OP_APPLY, OP_SHOOT, OP_STATUS };
+enum op_kind { OP_HOME, OP_MOVE, OP_APPLY, OP_READY, OP_PREPARE, OP_SHOOT, OP_STATUS };
 
 typedef struct exec_ctx {
   btfd_scan_t *s;
@@ -100,6 +112,12 @@ static int rig_op(exec_ctx_t *x, int kind, int a, const btf_sched_step_t *st, bt
       break;
     case OP_APPLY:
       rc = x->light->apply(x->light_self, x->drive, s->sched.n_led, a, &rig_s, err);
+      break;
+    case OP_READY:
+      rc = x->light->wait_ready(x->light_self, &rig_s, err);
+      break;
+    case OP_PREPARE:
+      rc = x->cam->prepare(x->cam_self, st->exposures_s[0], &rig_s, err);
       break;
     case OP_STATUS:
       rc = x->light->status(x->light_self, &x->light_st, err);
@@ -333,6 +351,15 @@ static int live_step(exec_ctx_t *x, int k, btf_error_t *err)
   const int nc = s->n_cam, n = s->n_tx;
   int rc;
   x->device_state = 0;
+  /* The pattern first: its settle runs while the stage and the cameras
+   * get ready. */
+  for (int l = 0; l < s->sched.n_led; l++)
+    x->drive[l] = s->sched.P[(size_t)st->pat * s->sched.n_led + l] != 0 ? 1.0f : 0.0f;
+  if ((rc = rig_op(x, OP_APPLY, st->pat, st, err))) {
+    x->device_state = rc == BTF_ESTATE;
+    return rc;
+  }
+  const double applied_unix_s = unix_now_s(); /* the latch */
   if (!x->homed) {
     if ((rc = rig_op(x, OP_HOME, 0, st, err))) {
       x->device_state = rc == BTF_ESTATE;
@@ -352,13 +379,16 @@ static int live_step(exec_ctx_t *x, int k, btf_error_t *err)
     }
     x->at_rot = st->rot;
   }
-  for (int l = 0; l < s->sched.n_led; l++)
-    x->drive[l] = s->sched.P[(size_t)st->pat * s->sched.n_led + l] != 0 ? 1.0f : 0.0f;
-  if ((rc = rig_op(x, OP_APPLY, st->pat, st, err))) {
+  if (x->cam->prepare && st->n_exp > 0 && (rc = rig_op(x, OP_PREPARE, 0, st, err))) {
     x->device_state = rc == BTF_ESTATE;
     return rc;
   }
-  const double applied_unix_s = unix_now_s();
+  /* The first trigger waits for the settle (a fault during it is the
+   * dome's BTF_ESTATE: pause with the reason, as from apply). */
+  if (x->light->wait_ready && (rc = rig_op(x, OP_READY, 0, st, err))) {
+    x->device_state = rc == BTF_ESTATE;
+    return rc;
+  }
   int door_open;
   if ((rc = trigger_door_open(x, &door_open, err))) {
     x->device_state = rc == BTF_ESTATE;

@@ -22,9 +22,20 @@
  *           interlock        temperature" / "interlock open" (the dome's
  *                    status bits), and status shows the bit until the next
  *                    apply that goes through. Nothing is lit by it.
+ *           unready  light: wait_ready call N (counted apart, over
+ *                    wait_ready calls only) never sees the dome ready:
+ *                    after the bounded wait ("fault.timeout_s") it returns
+ *                    BTF_ETIMEDOUT; the next call waits normally. The
+ *                    pattern stays latched (a dome stuck settling).
  * Counted ops, 1-based, per role: light apply and off; camera shoot; stage
  * home and move; trigger pulse. Queries (status, position, counters,
- * interlock, n_cam) and stage stop never count and only fail when lost.
+ * interlock, n_cam), stage stop, light wait_ready and camera prepare never
+ * count (so adding the settle overlap did not shift any countdown) and only
+ * fail when lost; wait_ready has its own "unready" countdown above, and a
+ * fault in the settle that the dome reports (over-temperature, interlock)
+ * comes from the backend itself. An inner backend without wait_ready or
+ * prepare (its apply settles, its shoot sets) is forwarded as a no-op of
+ * rig time 0.
  * Each item fires once; two items for the same role and N are an error.
  * Wall time of an injected wait: rig seconds x "fault.time_scale" (default
  * the value of sim.time_scale if set, else 1), polling the cancel flag.
@@ -42,10 +53,11 @@
 #include <string.h>
 
 enum { R_LIGHT, R_CAMERA, R_STAGE, R_TRIGGER, N_ROLE };
-enum { K_TIMEOUT = 1, K_LOST, K_DROP, K_CORRUPT, K_SLOW, K_OVERTEMP, K_INTERLOCK, K_LAST = K_INTERLOCK };
+enum { K_TIMEOUT = 1, K_LOST, K_DROP, K_CORRUPT, K_SLOW, K_OVERTEMP, K_INTERLOCK, K_UNREADY,
+       K_LAST = K_UNREADY };
 static const char *const role_names[N_ROLE] = {"light", "camera", "stage", "trigger"};
-static const char *const kind_names[] = {"",     "timeout",  "lost",     "drop",
-                                         "corrupt", "slow", "overtemp", "interlock"};
+static const char *const kind_names[] = {"",     "timeout",  "lost",      "drop",   "corrupt",
+                                         "slow", "overtemp", "interlock", "unready"};
 
 typedef struct fault_item {
   int role, kind;
@@ -79,7 +91,7 @@ static int kind_ok(int role, int kind)
   if (kind == K_TIMEOUT || kind == K_LOST) return 1;
   if (kind == K_DROP || kind == K_CORRUPT) return role == R_CAMERA;
   if (kind == K_SLOW) return role == R_STAGE;
-  if (kind == K_OVERTEMP || kind == K_INTERLOCK) return role == R_LIGHT;
+  if (kind == K_OVERTEMP || kind == K_INTERLOCK || kind == K_UNREADY) return role == R_LIGHT;
   return 0;
 }
 
@@ -150,12 +162,13 @@ int btf__fault_parse(const char *spec, const btf_kv_t *kv, btf_fault_list_t **ou
       rc = btf_error_set(err, BTF_EINVAL,
                          "fault: '%s' is not ROLE.KIND@N[:CAM] (roles light, camera, stage, "
                          "trigger; kinds timeout, lost, camera drop|corrupt, stage slow, light "
-                         "overtemp|interlock; N >= 1)",
+                         "overtemp|interlock|unready; N >= 1)",
                          tok);
       goto out;
     }
     for (int i = 0; i < fl->n; i++)
-      if (fl->items[i].role == it.role && fl->items[i].at == it.at) {
+      if (fl->items[i].role == it.role && fl->items[i].at == it.at &&
+          (fl->items[i].kind == K_UNREADY) == (it.kind == K_UNREADY)) { /* one countdown each */
         rc = btf_error_set(err, BTF_EINVAL, "fault: two faults for %s op %ld ('%s')",
                            role_names[it.role], it.at, tok);
         goto out;
@@ -184,6 +197,7 @@ typedef struct shim {
   fault_item_t *items;
   unsigned char *fired;
   long count;
+  long count_ready;            /* light: wait_ready calls (the "unready" countdown) */
   int lost;
   double timeout_s, time_scale;
   /* camera: what the previous shot delivered, per camera */
@@ -210,7 +224,7 @@ static const fault_item_t *tick(shim_t *s)
 {
   s->count++;
   for (int i = 0; i < s->n; i++)
-    if (!s->fired[i] && s->items[i].at == s->count) {
+    if (!s->fired[i] && s->items[i].kind != K_UNREADY && s->items[i].at == s->count) {
       s->fired[i] = 1;
       if (s->items[i].kind == K_LOST) s->lost = 1;
       return &s->items[i];
@@ -280,6 +294,27 @@ static int f_light_apply(void *self, const float *drive, int n_led, int pattern_
   return rc;
 }
 
+static int f_light_wait_ready(void *self, double *rig_s, btf_error_t *err)
+{
+  shim_t *s = self;
+  if (rig_s) *rig_s = 0;
+  if (s->lost) return lost_err(s, err);
+  s->count_ready++;
+  for (int i = 0; i < s->n; i++)
+    if (!s->fired[i] && s->items[i].kind == K_UNREADY && s->items[i].at == s->count_ready) {
+      s->fired[i] = 1;
+      if (rig_s) *rig_s = s->timeout_s;
+      s->add_timeouts++;
+      int rc = btf__rig_sleep(s->owner, s->timeout_s * s->time_scale);
+      if (rc) return btf_error_set(err, rc, "light: cancelled");
+      return btf_error_set(err, BTF_ETIMEDOUT,
+                           "light: dome not ready in %g s (fault injected at wait %ld)",
+                           s->timeout_s, s->count_ready);
+    }
+  const btf_light_ops_t *in = s->inner;
+  return in->wait_ready ? in->wait_ready(s->inner_self, rig_s, err) : 0;
+}
+
 static int f_light_off(void *self, btf_error_t *err)
 {
   shim_t *s = self;
@@ -308,7 +343,7 @@ static void f_light_close(void *self)
 
 static const btf_light_ops_t fault_light_ops = {
   .name = "fault", .open = f_open, .apply = f_light_apply, .off = f_light_off,
-  .status = f_light_status, .close = f_light_close,
+  .status = f_light_status, .close = f_light_close, .wait_ready = f_light_wait_ready,
 };
 
 /* ---- camera ------------------------------------------------------------- */
@@ -366,6 +401,15 @@ static int f_cam_shoot(void *self, int n_exp, const double *exposure_s, btf_cam_
   return 0;
 }
 
+static int f_cam_prepare(void *self, double exposure_s, double *rig_s, btf_error_t *err)
+{
+  shim_t *s = self;
+  if (rig_s) *rig_s = 0;
+  if (s->lost) return lost_err(s, err);
+  const btf_camera_ops_t *in = s->inner;
+  return in->prepare ? in->prepare(s->inner_self, exposure_s, rig_s, err) : 0;
+}
+
 static void f_cam_counters(void *self, btf_cam_counters_t *c)
 {
   shim_t *s = self;
@@ -391,6 +435,7 @@ static void f_cam_close(void *self)
 static const btf_camera_ops_t fault_camera_ops = {
   .name = "fault", .open = f_open, .n_cam = f_cam_n, .shoot = f_cam_shoot,
   .counters = f_cam_counters, .close = f_cam_close, .set_noise_seed = f_cam_set_noise_seed,
+  .prepare = f_cam_prepare,
 };
 
 /* ---- stage -------------------------------------------------------------- */

@@ -28,14 +28,25 @@
  *
  * Time. Every op reports the timing model's rig time (sim/physics.h, from
  * "sim.rig" = a rig spec for config/'s btf_config_rig_phys_load, or the
- * built-in defaults): apply = led_switch_s + led_settle_s unless the same
- * pattern id and drive are already lit (then 0); move = trapezoid +
- * rot_settle_s (0 when already there); home = home_s; shoot = per exposure
- * exposure_set_s (when it differs from the previous frame's), trigger_s,
- * the exposure, readout_s. Each op then sleeps rig_s * "sim.time_scale"
- * wall seconds (default 1, 0 = no sleep) less the wall time it already
- * spent computing, polling the cancel flag. A cancelled move leaves the
- * stage where the elapsed fraction of the move put it.
+ * built-in defaults), and the world keeps a rig clock, the sum of every
+ * op's rig_s. apply = led_switch_s unless the same pattern id and drive
+ * are already lit (then 0): at its end the pattern is latched and settles
+ * until settle_end = clock + led_settle_s; wait_ready = max(0, settle_end
+ * - clock), so the stage ops and the exposure set run in between for free
+ * up to the settle; move = trapezoid + rot_settle_s (0 when already
+ * there); home = home_s; prepare = what is left of exposure_set_s (when
+ * the exposure differs from the cameras' current one) after the rig time
+ * spent since the step began (the last latch or the end of the last shot:
+ * the stage moving meanwhile; the cameras are another device, so the set
+ * runs in parallel with the motion, as in sim/timing.c); shoot = per
+ * exposure exposure_set_s (when it differs from the cameras' current one,
+ * so not for a prepared first frame), trigger_s, the exposure, readout_s.
+ * In the executor's order (apply, home/move, prepare, wait_ready, shoot)
+ * the sum is btf_timing_schedule's step time exactly. Each op then sleeps
+ * rig_s * "sim.time_scale" wall seconds (default 1, 0 = no sleep) less the
+ * wall time it already spent computing, polling the cancel flag. A
+ * cancelled move leaves the stage where the elapsed fraction of the move
+ * put it.
  *
  * Threads. "sim.threads" (default 0 = one per online CPU, used for shots
  * of >= 16384 pixels x exposures per camera and for rendering a
@@ -101,7 +112,11 @@ typedef struct sim_world {
   rot_slot_t *slots;
   uint64_t clock;
   size_t n_tx;
+  /* rig time: the sum of every op's rig_s */
+  double clock_s;
+  double step_start_s;         /* clock at the last latch or shot end */
   /* light */
+  double settle_end_s;         /* clock when the latched pattern has settled */
   float *drive;                /* n_led, zeros when off */
   int pattern;                 /* -1: none lit */
   uint32_t seq;
@@ -423,14 +438,31 @@ static int light_apply(void *self, const float *drive, int n_led, int pattern_id
                            drive[l]);
   int same = w->pattern == pattern_id && pattern_id >= 0 &&
              memcmp(w->drive, drive, (size_t)n_led * sizeof *drive) == 0;
-  double t = same ? 0 : w->tim.led_switch_s + w->tim.led_settle_s;
+  double t = same ? 0 : w->tim.led_switch_s;
   if (rig_s) *rig_s = t;
-  /* The pattern is lit from the switch on; the settle wait can be cancelled
-   * but the LEDs then show it anyway. */
+  /* The pattern is lit (latched) from the switch's end on and settles in
+   * the background; a cancelled switch leaves it lit anyway. */
   memcpy(w->drive, drive, (size_t)n_led * sizeof *drive);
   w->pattern = pattern_id;
   w->seq++;
+  w->clock_s += t;
+  if (!same) {
+    w->settle_end_s = w->clock_s + w->tim.led_settle_s;
+    w->step_start_s = w->clock_s;
+  }
   return pace(w, t, t0);
+}
+
+static int light_wait_ready(void *self, double *rig_s, btf_error_t *err)
+{
+  sim_world_t *w = self;
+  double t0 = btf_now_s();
+  double t = w->settle_end_s > w->clock_s ? w->settle_end_s - w->clock_s : 0;
+  if (rig_s) *rig_s = t;
+  w->clock_s += t;
+  int rc = pace(w, t, t0);
+  if (rc) return btf_error_set(err, rc, "sim light: settle wait cancelled");
+  return 0;
 }
 
 static int light_off(void *self, btf_error_t *err)
@@ -439,6 +471,7 @@ static int light_off(void *self, btf_error_t *err)
   memset(w->drive, 0, (size_t)w->rig.n_led * sizeof *w->drive);
   w->pattern = -1;
   w->seq++;
+  w->settle_end_s = w->clock_s; /* nothing lit, nothing to settle */
   return 0;
 }
 
@@ -446,7 +479,7 @@ static int light_status(void *self, btf_light_status_t *st, btf_error_t *err)
 {
   sim_world_t *w = self;
   memset(st, 0, sizeof *st);
-  st->ready = 1;
+  st->ready = w->clock_s >= w->settle_end_s; /* settled by the rig clock */
   st->temperature_c = NAN; /* the sim has no thermal model */
   st->seq = w->seq;
   return 0;
@@ -459,7 +492,7 @@ static int light_open(void **self, const btf_rigdev_cfg_t *cfg, btf_error_t *err
 
 const btf_light_ops_t btf__sim_light_ops = {
   .name = "sim", .open = light_open, .apply = light_apply, .off = light_off,
-  .status = light_status, .close = world_put,
+  .status = light_status, .close = world_put, .wait_ready = light_wait_ready,
 };
 
 /* ---- stage ------------------------------------------------------------- */
@@ -477,6 +510,7 @@ static int stage_home(void *self, double *rig_s, btf_error_t *err)
   sim_world_t *w = self;
   double t0 = btf_now_s();
   if (rig_s) *rig_s = w->tim.home_s;
+  w->clock_s += w->tim.home_s;
   int rc = pace(w, w->tim.home_s, t0);
   if (rc) return btf_error_set(err, rc, "sim stage: homing cancelled");
   w->angle_deg = 0;
@@ -495,6 +529,7 @@ static int stage_move(void *self, double angle_deg, double *rig_s, btf_error_t *
   double delta = wrap180(angle_deg - w->angle_deg);
   double t = fabs(delta) > 1e-9 ? btf_timing_move_s(&w->tim, delta) + w->tim.rot_settle_s : 0;
   if (rig_s) *rig_s = t;
+  w->clock_s += t;
   int rc = pace(w, t, t0);
   if (rc) {
     /* Stopped part way: where the elapsed fraction of the move got to. */
@@ -721,8 +756,31 @@ static int cam_shoot(void *self, int n_exp, const double *exposure_s, btf_cam_sh
   w->shots_since_seed++;
   w->counters.frames += (long)n_cam * n_exp;
   if (rig_s) *rig_s = t;
+  w->clock_s += t;
+  w->step_start_s = w->clock_s;
   rc = pace(w, t, t0);
   if (rc) return btf_error_set(err, rc, "sim camera: shot cancelled");
+  return 0;
+}
+
+static int cam_prepare(void *self, double exposure_s, double *rig_s, btf_error_t *err)
+{
+  sim_world_t *w = self;
+  double t0 = btf_now_s();
+  if (rig_s) *rig_s = 0;
+  if (!(exposure_s > 0) || !isfinite(exposure_s))
+    return btf_error_set(err, BTF_EINVAL, "sim camera: exposure %g s", exposure_s);
+  double t = 0;
+  if (exposure_s != w->last_exposure_s) {
+    /* In parallel with whatever the stage did since the step began. */
+    double overlap = w->clock_s - w->step_start_s;
+    t = w->tim.exposure_set_s > overlap ? w->tim.exposure_set_s - overlap : 0;
+  }
+  w->last_exposure_s = exposure_s;
+  if (rig_s) *rig_s = t;
+  w->clock_s += t;
+  int rc = pace(w, t, t0);
+  if (rc) return btf_error_set(err, rc, "sim camera: exposure set cancelled");
   return 0;
 }
 
@@ -744,6 +802,7 @@ static int cam_open(void **self, const btf_rigdev_cfg_t *cfg, btf_error_t *err)
 const btf_camera_ops_t btf__sim_camera_ops = {
   .name = "sim", .open = cam_open, .n_cam = cam_n, .shoot = cam_shoot,
   .counters = cam_counters, .close = world_put, .set_noise_seed = cam_set_noise_seed,
+  .prepare = cam_prepare,
 };
 
 /* ---- trigger: software pulses, a door that is always shut ------------- */

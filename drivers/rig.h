@@ -73,12 +73,24 @@ typedef struct btf_light_ops {
   int (*open)(void **self, const btf_rigdev_cfg_t *cfg, btf_error_t *err);
   /* drive: n_led levels in [0, 1]; pattern_id is a stamp the backend may
    * record (the sim returns it with the frames). Returns once the pattern
-   * is applied and confirmed (Modbus: the sequence number advanced). */
+   * is latched: lit and confirmed (Modbus: the sequence number advanced),
+   * though the LEDs may still be settling (wait_ready); rig_s is the time
+   * to the latch. */
   int (*apply)(void *self, const float *drive, int n_led, int pattern_id, double *rig_s,
                btf_error_t *err);
   int (*off)(void *self, btf_error_t *err);
   int (*status)(void *self, btf_light_status_t *st, btf_error_t *err);
   void (*close)(void *self);
+  /* Added (optional; NULL: apply already waits for the settle). Blocks,
+   * bounded and cancellable through the rig's cancel flag like the other
+   * waits, until the dome reports the latched pattern settled (ready,
+   * DESIGN §4 status bit 0); *rig_s = the wait, only what was left of the
+   * settle. Faults as in apply: an interlock, over-temperature or over-
+   * current seen while waiting turns the LEDs off and is BTF_ESTATE with
+   * the reason; no answer in the bounded wait is BTF_ETIMEDOUT. The stage
+   * and the cameras may be used between apply and wait_ready: that is what
+   * the settle is overlapped with. */
+  int (*wait_ready)(void *self, double *rig_s, btf_error_t *err);
 } btf_light_ops_t;
 
 /* ---- camera array ----------------------------------------------------------
@@ -118,6 +130,12 @@ typedef struct btf_camera_ops {
   /* Added (optional, NULL on hardware): sets the seed of the simulated
    * camera noise; see btf_rigdev_set_noise_seed. */
   int (*set_noise_seed)(void *self, uint64_t seed);
+  /* Added (optional; NULL: shoot sets every exposure itself). Sets, in
+   * advance, the exposure of the next shot's first frame on every camera
+   * (while the LEDs settle and the stage moves); a shoot whose first
+   * exposure equals it does not set, or charge, it again. rig_s: the time
+   * the set took (0 when the cameras already had it). */
+  int (*prepare)(void *self, double exposure_s, double *rig_s, btf_error_t *err);
 } btf_camera_ops_t;
 
 /* ---- stage ---------------------------------------------------------------- */

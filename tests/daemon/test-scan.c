@@ -132,6 +132,22 @@ static void t_full(void)
   CHECK(isfinite(st.running_err) && st.running_err > 0);
   CHECK(isfinite(st.final_err) && st.final_err > 0);
   CHECK(st.rig_elapsed_s > 30);             /* homing alone is 30 s of rig time */
+  {
+    /* The sim's ops (apply to the latch, home/move, prepare, wait_ready,
+     * shoot: their own clock) sum to sim/timing.c's overlapped model of
+     * the same steps, with the sim's default timing. */
+    btf_timing_step_t *ts = calloc((size_t)fx.sched.n_steps, sizeof *ts);
+    for (int k = 0; ts && k < fx.sched.n_steps; k++)
+      ts[k] = (btf_timing_step_t){fx.sched.steps[k].rot, fx.sched.steps[k].pat,
+                                  fx.sched.steps[k].n_exp, fx.sched.steps[k].exposures_s};
+    btf_timing_t tm = btf_timing_default();
+    double model = -1;
+    CHECK(ts && btf_timing_schedule(&tm, fx.sched.rot_deg, fx.sched.n_rot, ts, fx.sched.n_steps,
+                                    NULL, &model, NULL) == 0);
+    CHECK_MSG(fabs(st.rig_elapsed_s - model) < 1e-9 * model, "rig time %.9f s, model %.9f s",
+              st.rig_elapsed_s, model);
+    free(ts);
+  }
   CHECK(st.rig_remaining_s == 0);
   CHECK(strstr(st.backends, "camera=sim") != NULL);
   CHECK(r.n_state_events >= 2 && strstr(r.last_state, "completed"));

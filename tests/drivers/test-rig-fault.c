@@ -203,6 +203,7 @@ static void test_light_state(void)
   for (int n = 1; n <= 5; n++) {
     memset(&err, 0, sizeof err);
     int rc = o.L->apply(o.ls, drive, rig.n_led, n, &t, &err);
+    if (rc == 0) CHECK(o.L->wait_ready(o.ls, &t, &err) == 0); /* ready once settled */
     CHECK(o.L->status(o.ls, &st, &err) == 0);
     CHECK(shoot(&o, &t, &err) == 0);
     if (n == 2) {
@@ -220,13 +221,58 @@ static void test_light_state(void)
   close_ops(&o);
 }
 
+/* light.unready@2 with light.timeout@2: the two countdowns are apart, so
+ * the second apply times out and so does the second wait_ready (not the
+ * third light op); the settle overlap's ops (wait_ready, prepare) never
+ * shift the apply count; prepare is forwarded (the sim's set, 0.15 s, runs
+ * under the 1.5 s settle). */
+static void test_unready(void)
+{
+  du_ops_t o;
+  CHECK(open_fault("light.unready@2,light.timeout@2", &o, NULL) == 0);
+  if (!o.r) return;
+  btf_error_t err = {0};
+  double t;
+  float drive[256] = {0};
+  drive[3] = 1;
+  CHECK(o.L->wait_ready && o.C->prepare);
+  CHECK(o.L->apply(o.ls, drive, rig.n_led, 1, &t, &err) == 0);  /* apply 1 */
+  CHECK(o.C->prepare(o.cs, 0.02, &t, &err) == 0);
+  CHECK_NEAR(t, 0.15, 1e-12);                                   /* the sim's set */
+  CHECK(o.L->wait_ready(o.ls, &t, &err) == 0);                 /* wait 1 */
+  CHECK_NEAR(t, 1.35, 1e-12);                                   /* the settle left */
+  drive[4] = 1;
+  CHECK(o.L->apply(o.ls, drive, rig.n_led, 2, &t, &err) == BTF_ETIMEDOUT); /* apply 2 */
+  CHECK(o.L->apply(o.ls, drive, rig.n_led, 2, &t, &err) == 0);             /* apply 3 */
+  memset(&err, 0, sizeof err);
+  CHECK(o.L->wait_ready(o.ls, &t, &err) == BTF_ETIMEDOUT);     /* wait 2: stuck */
+  CHECK(t == 2.0 && strstr(err.msg, "not ready") != NULL);
+  CHECK(o.L->wait_ready(o.ls, &t, &err) == 0);                 /* wait 3: settles */
+  btf_light_status_t st;
+  CHECK(o.L->status(o.ls, &st, &err) == 0 && st.ready);
+  CHECK(shoot(&o, &t, &err) == 0 && o.shot.stamp_pattern[0] == 2);
+  close_ops(&o);
+  /* lost: wait_ready and prepare fail like the queries. */
+  CHECK(open_fault("light.lost@2,camera.lost@1", &o, NULL) == 0);
+  if (!o.r) return;
+  CHECK(o.L->apply(o.ls, drive, rig.n_led, 1, &t, &err) == 0);
+  CHECK(o.L->wait_ready(o.ls, &t, &err) == 0);
+  CHECK(o.L->apply(o.ls, drive, rig.n_led, 2, &t, &err) == BTF_EDEVICE);
+  CHECK(o.L->wait_ready(o.ls, &t, &err) == BTF_EDEVICE);
+  CHECK(o.C->prepare(o.cs, 0.02, &t, &err) == 0); /* not counted: camera not lost yet */
+  CHECK(shoot(&o, &t, &err) == BTF_EDEVICE);
+  CHECK(o.C->prepare(o.cs, 0.03, &t, &err) == BTF_EDEVICE);
+  close_ops(&o);
+}
+
 static void test_bad_specs(void)
 {
   const char *bad[] = {"camera.slow@1",   "camera.drop@0",    "foo.timeout@1",
                        "camera.timeout@1,camera.lost@1",      "stage.drop@2",
                        "camera.drop@2:99", "camera.timeout@x", "camera.timeout",
                        "light.lost@3:1",  ",",                "camera.corrupt@2:-1",
-                       "camera.overtemp@1", "stage.interlock@2"};
+                       "camera.overtemp@1", "stage.interlock@2", "camera.unready@1",
+                       "light.unready@1,light.unready@1"};
   for (size_t i = 0; i < sizeof bad / sizeof bad[0]; i++) {
     char f[256];
     snprintf(f, sizeof f, "fault=%s", bad[i]);
@@ -266,6 +312,7 @@ int main(void)
   test_corrupt();
   test_slow_and_light();
   test_light_state();
+  test_unready();
   test_bad_specs();
   tu_rm_rf(tmp);
   free(tmp);

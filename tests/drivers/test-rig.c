@@ -140,6 +140,7 @@ static void test_stamps(void)
     for (int l = 0; l < rig.n_led; l++) drive[l] = (l + n) % 3 == 0 ? 1.0f : 0.0f;
     CHECK(o.S->move(o.ss, rig.rot_deg[rot], &t, &err) == 0);
     CHECK(o.L->apply(o.ls, drive, rig.n_led, 100 + n, &t, &err) == 0);
+    CHECK(o.L->wait_ready(o.ls, &t, &err) == 0); /* settled: ready below */
     CHECK(o.C->shoot(o.cs, 2, ex, &shot, &t, &err) == 0);
     double deg = -1;
     CHECK(o.S->position(o.ss, &deg, &err) == 0 && fabs(deg - rig.rot_deg[rot]) < 1e-9);
@@ -419,20 +420,60 @@ static void test_timing(void)
   wall = btf_now_s() - w0;
   CHECK_NEAR(t, 11.0, 1e-12);
   CHECK_MSG(wall >= 0.11 && wall < 0.11 + 0.25, "move wall %.3f s", wall);
-  /* Apply: 0.05 + 1.5 s; again with the same id and drive: nothing to do. */
+  /* Apply latches after the switch, 0.05 s; the settle, 1.5 s, is what
+   * wait_ready waits when nothing ran in between (wall 15 ms at 0.01).
+   * Again with the same id and drive: nothing to do, nothing to wait. */
   float drive[256] = {0};
   drive[0] = 1;
+  CHECK(o.L->wait_ready && o.C->prepare);
   CHECK(o.L->apply(o.ls, drive, rig.n_led, 4, &t, &err) == 0);
-  CHECK_NEAR(t, 1.55, 1e-12);
+  CHECK_NEAR(t, 0.05, 1e-12);
+  btf_light_status_t lst;
+  CHECK(o.L->status(o.ls, &lst, &err) == 0 && !lst.ready); /* still settling */
+  w0 = btf_now_s();
+  CHECK(o.L->wait_ready(o.ls, &t, &err) == 0);
+  wall = btf_now_s() - w0;
+  CHECK_NEAR(t, 1.5, 1e-12);
+  CHECK_MSG(wall >= 0.015 && wall < 0.015 + 0.25, "settle wall %.3f s", wall);
+  CHECK(o.L->status(o.ls, &lst, &err) == 0 && lst.ready);
   CHECK(o.L->apply(o.ls, drive, rig.n_led, 4, &t, &err) == 0);
   CHECK(t == 0);
+  CHECK(o.L->wait_ready(o.ls, &t, &err) == 0 && t == 0);
   /* Shot: two exposures, each new: 2 x (0.15 + 0.01 + 0.08) + 0.01 + 0.04. */
   btf_cam_shot_t shot;
   btf_cam_shot_alloc(&shot, rig.n_cam, 2, (size_t)btf_rig_n_tx(&rig));
   double ex[2] = {0.01, 0.04};
   CHECK(o.C->shoot(o.cs, 2, ex, &shot, &t, &err) == 0);
   CHECK_NEAR(t, 2 * 0.24 + 0.05, 1e-12);
-  /* Same bracket again: the last exposure (0.04) differs from the first. */
+  /* A new pattern, then a 90-degree move (11 s): the settle and the
+   * exposure set (0.01 after 0.04) ran during the move, so prepare and
+   * wait_ready take nothing, and the shot sets only its second exposure:
+   * 0.01 + 0.01 + 0.08 + 0.15 + 0.01 + 0.04 + 0.08 = 0.38. */
+  drive[1] = 1;
+  CHECK(o.L->apply(o.ls, drive, rig.n_led, 5, &t, &err) == 0);
+  CHECK_NEAR(t, 0.05, 1e-12);
+  CHECK(o.S->move(o.ss, 180, &t, &err) == 0);
+  CHECK_NEAR(t, 11.0, 1e-12);
+  CHECK(o.C->prepare(o.cs, 0.01, &t, &err) == 0 && t == 0);
+  CHECK(o.L->wait_ready(o.ls, &t, &err) == 0 && t == 0);
+  CHECK(o.C->shoot(o.cs, 2, ex, &shot, &t, &err) == 0);
+  CHECK_NEAR(t, 0.38, 1e-12);
+  /* A new pattern without a move: the set (0.15, 0.02 after 0.04) runs
+   * under the settle, which then has 1.35 s left: 0.05 + max(1.5, 0.15). A
+   * prepare of the current exposure costs nothing. */
+  drive[2] = 1;
+  CHECK(o.L->apply(o.ls, drive, rig.n_led, 6, &t, &err) == 0);
+  CHECK_NEAR(t, 0.05, 1e-12);
+  CHECK(o.C->prepare(o.cs, 0.04, &t, &err) == 0 && t == 0);
+  CHECK(o.C->prepare(o.cs, 0.02, &t, &err) == 0);
+  CHECK_NEAR(t, 0.15, 1e-12);
+  CHECK(o.L->wait_ready(o.ls, &t, &err) == 0);
+  CHECK_NEAR(t, 1.35, 1e-12);
+  CHECK(o.C->prepare(o.cs, -1, &t, &err) == BTF_EINVAL);
+  /* The bracket again: the cameras hold 0.02, so both exposures are set. */
+  CHECK(o.C->shoot(o.cs, 2, ex, &shot, &t, &err) == 0);
+  CHECK_NEAR(t, 2 * 0.24 + 0.05, 1e-12);
+  /* And again: its last exposure (0.04) differs from its first. */
   CHECK(o.C->shoot(o.cs, 2, ex, &shot, &t, &err) == 0);
   CHECK_NEAR(t, 2 * 0.24 + 0.05, 1e-12);
   double ex1[1] = {0.04};
