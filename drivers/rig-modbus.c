@@ -18,7 +18,10 @@
  * (bounded) for the ready bit if an earlier apply is still settling, write
  * 1 to holding 1000, then poll 1001..1003 every modbus.poll_ms until the
  * sequence number differs from the one read before the command (bounded by
- * modbus.apply_timeout_s: BTF_ETIMEDOUT). A fault bit seen while waiting or
+ * modbus.apply_timeout_s: BTF_ETIMEDOUT): the pattern is latched. The
+ * dome keeps the ready bit clear until the latched pattern has settled;
+ * wait_ready polls for it (same bound, cancellable), so the executor can
+ * move the stage and set the exposure during the settle. A fault bit seen while waiting or
  * with the new sequence number is the same BTF_ESTATE: "interlock open",
  * "over-temperature (T degC)", "over-current", each followed by "(LEDs
  * turned off)" once the off pattern was applied and confirmed. Turning off
@@ -578,6 +581,22 @@ out:
 
 static int light_off(void *self, btf_error_t *err) { return dome_off(self, err); }
 
+/* The dome clears the ready bit from the latch until the LEDs have
+ * settled (and while a fault holds); the executor moves the stage and sets
+ * the first exposure meanwhile, then waits here. */
+static int light_wait_ready(void *self, double *rig_s, btf_error_t *err)
+{
+  mb_dev_t *d = self;
+  const double t0 = btf_now_s();
+  uint16_t st[3];
+  int rc = rd_in(d, MB_IN_SEQ, 3, st, "the status read", err);
+  if (!rc) rc = wait_ready(d, 1, st, err);
+  if (!rc && (st[1] & MB_ST_FAULTS)) rc = dome_fault(d, st, err);
+  if (rig_s) *rig_s = btf_now_s() - t0;
+  return rc;
+}
+
+
 static int light_status(void *self, btf_light_status_t *s, btf_error_t *err)
 {
   mb_dev_t *d = self;
@@ -675,6 +694,7 @@ static int light_open(void **self, const btf_rigdev_cfg_t *cfg, btf_error_t *err
 
 const btf_light_ops_t btf__modbus_light_ops = {
   .name = "modbus", .open = light_open, .apply = light_apply, .off = light_off,
+  .wait_ready = light_wait_ready,
   .status = light_status, .close = dev_close,
 };
 

@@ -19,15 +19,20 @@
  *
  * Registers. Dome: coils 0..n-1 and holding 0..n-1 (levels) are staged
  * storage; holding 1000 := 1 applies: the staged coils and levels are
- * copied at that moment, and after (led_switch_s + led_settle_s) x
- * time_scale the copy is lit, the sequence number (input 1001) increments
- * and the pattern is logged. Holding 1000 reads 1 while an apply is
- * pending. Input 1002: bit 0 ready (no apply pending and no fault), 1
+ * copied at that moment, and after led_switch_s x time_scale the copy is
+ * latched: lit, the sequence number (input 1001) increments and the
+ * pattern is logged ("apply"); the LEDs then settle for led_settle_s x
+ * time_scale more, logged "settled" at the end. Holding 1000 reads 1 while
+ * an apply is pending (before its latch). Input 1002: bit 0 ready (no
+ * apply pending, the latched pattern settled, no fault), 1
  * over-temperature, 2 over-current, 3 interlock open; input 1003: the
  * temperature in 0.1 degC (25 degC plus 20 degC x the lit fraction of full
  * drive; 85 degC while over-temperature). With a fault bit set the
  * controller has cut the LEDs: an apply whose pattern has any coil on is
- * refused (logged, sequence unchanged), an all-off apply goes through.
+ * refused (logged, sequence unchanged), an all-off apply goes through; a
+ * fault during the settle cuts the settling pattern (no "settled"). An
+ * apply while the previous pattern settles is accepted (the settle starts
+ * again at its latch); only one before its latch is busy.
  * Turntable: the axis is continuous, in millidegrees (signed 32-bit, high
  * word first in input 0..1); command 1 moves to the absolute target in
  * holding 0..1 along the trapezoid of the rig's turntable speed and
@@ -46,8 +51,9 @@
  *
  * Log (--log FILE, default stderr): one line per event, flushed per line,
  * "SECONDS.MICROS EVENT key=value ..." with CLOCK_REALTIME. Events: start,
- * connect, disconnect, apply (seq=S n=K leds=I:LEVEL,... or leds=-),
- * refuse (apply=N reason=R), safety-off (reason=R), interlock
+ * connect, disconnect, apply (seq=S n=K leds=I:LEVEL,... or leds=-; at
+ * the latch), settled (seq=S; the settle's end), refuse (apply=N
+ * reason=R), safety-off (reason=R), interlock
  * (open|closed), overtemp (on temp=T|off), overcurrent (on|off), mute,
  * unmute, move (from=P to=T slow=F), move-done (at=P), home (from=P),
  * home-done (at=0), stop (at=P), stage-fault (at=P|off), mark (TEXT),
@@ -118,7 +124,9 @@ typedef struct emu {
   /* dome */
   modbus_mapping_t *dome;      /* coils 0..n-1, holding 0..1000, input 1001..1003 (at 0..2) */
   int pending;
-  double apply_done;           /* wall time the pending apply lights */
+  double apply_done;           /* wall time the pending apply latches */
+  int settling;
+  double settle_done;          /* wall time the latched pattern has settled */
   uint8_t snap_coil[EMU_MAX_LED];
   uint16_t snap_level[EMU_MAX_LED];
   uint8_t lit_coil[EMU_MAX_LED];
@@ -202,6 +210,7 @@ static void safety_cut(emu_t *e)
     e->pending = 0;
     logf_(e, "refuse apply=pending reason=%s", fault_name(e));
   }
+  e->settling = 0; /* nothing left lit to settle */
   if (lit) {
     memset(e->lit_coil, 0, sizeof e->lit_coil);
     logf_(e, "safety-off reason=%s", fault_name(e));
@@ -228,6 +237,9 @@ static void set_mute(emu_t *e, int on, const char *why)
   logf_(e, "%s%s%s", on ? "mute" : "unmute", why ? " reason=" : "", why ? why : "");
 }
 
+/* The latch: the pattern is lit and counted; it settles until
+ * settle_done (from the scheduled latch time, so polling late does not
+ * stretch the settle). */
 static void apply_complete(emu_t *e)
 {
   memcpy(e->lit_coil, e->snap_coil, sizeof e->lit_coil);
@@ -235,6 +247,12 @@ static void apply_complete(emu_t *e)
   e->seq++;
   e->pending = 0;
   log_pattern(e);
+  e->settling = 1;
+  e->settle_done = e->apply_done + e->tim.led_settle_s * e->k;
+  if (e->k == 0) {
+    e->settling = 0;
+    logf_(e, "settled seq=%u", e->seq);
+  }
 }
 
 static void apply_command(emu_t *e, double now)
@@ -254,14 +272,15 @@ static void apply_command(emu_t *e, double now)
     return;
   }
   e->pending = 1;
-  e->apply_done = now + (e->tim.led_switch_s + e->tim.led_settle_s) * e->k;
+  e->settling = 0;
+  e->apply_done = now + e->tim.led_switch_s * e->k;
   if (e->k == 0) apply_complete(e);
 }
 
 static void dome_inputs(emu_t *e)
 {
   uint16_t st = 0;
-  if (!e->pending && !faults(e)) st |= ST_READY;
+  if (!e->pending && !e->settling && !faults(e)) st |= ST_READY;
   if (e->overtemp) st |= ST_OVERTEMP;
   if (e->overcurrent) st |= ST_OVERCURRENT;
   if (e->interlock) st |= ST_INTERLOCK;
@@ -350,6 +369,14 @@ static double advance(emu_t *e, double now)
   if (e->pending) {
     if (now >= e->apply_done) apply_complete(e);
     else if (e->apply_done < next) next = e->apply_done;
+  }
+  if (e->settling) {
+    if (now >= e->settle_done) {
+      e->settling = 0;
+      logf_(e, "settled seq=%u", e->seq);
+    } else if (e->settle_done < next) {
+      next = e->settle_done;
+    }
   }
   if (e->tstate == T_MOVING) {
     if (e->t_fault >= 0 && now >= e->t_fault) {
@@ -649,7 +676,8 @@ static void usage(FILE *f)
       "      interlock open|closed|toggle   overtemp on|off   overcurrent on|off\n"
       "      reply on|off   stage-fault on|off   slow-factor F   mark TEXT   quit\n"
       "Log lines: 'SECONDS.MICROS EVENT key=value...' (CLOCK_REALTIME), events\n"
-      "  apply seq=S n=K leds=I:LEVEL,...|-   refuse   safety-off   interlock\n"
+      "  apply seq=S n=K leds=I:LEVEL,...|- (latched)   settled seq=S   refuse\n"
+      "  safety-off   interlock\n"
       "  overtemp   overcurrent   mute   unmute   move from=P to=T   move-done at=P\n"
       "  home   home-done   stop at=P   stage-fault   connect   disconnect   mark   exit\n"
       "  (angles: axis millidegrees).\n",

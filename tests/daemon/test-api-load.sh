@@ -7,7 +7,7 @@
 . "$(dirname "$0")/lib.sh"
 command -v wrk > /dev/null || { echo "wrk not installed (scripts/deps installs it)"; exit 77; }
 
-conf "$T/btfd.conf" 0.05
+conf "$T/btfd.conf" 0.1
 start_btfd "$T/btfd.conf"
 submit '{"sample": "busy", "n_s": 24}'
 ID=$SCAN

@@ -284,7 +284,8 @@ enum { EMU_APPLY = 1, EMU_MOVE_START, EMU_MOVE_DONE, EMU_HOME_START, EMU_HOME_DO
 typedef struct emu_ev {
   double t;            /* unix seconds */
   int kind;
-  double settled_t;    /* EMU_APPLY: when the LEDs had settled (>= t) */
+  double settled_t;    /* EMU_APPLY: when the LEDs had settled (>= t; INFINITY: never) */
+  unsigned seq;        /* EMU_APPLY: btf-emu's sequence number (0 for safety-off) */
   double angle_deg;    /* moves: the target / where it ended */
   unsigned char lit[MAX_LED];
   int n_lit;
@@ -297,9 +298,11 @@ typedef struct emu_log {
 } emu_log_t;
 
 /* "SECONDS.MICROS EVENT key=value ..." (btf-emu's --log; angles in axis
- * millidegrees). An apply line is written when the pattern is lit, which
- * btf-emu does after led_switch_s + led_settle_s: its time is the settled
- * time. safety-off (the controller cut the LEDs) counts as an apply of
+ * millidegrees). An apply line is written when the pattern is latched
+ * (lit, after led_switch_s), a "settled seq=S" line led_settle_s later: that
+ * is the apply's settled time. An apply with no settled line (a fault cut
+ * it while it settled) never settled: a trigger under it fails (a).
+ * safety-off (the controller cut the LEDs) counts as an apply of
  * nothing; stop leaves the table idle where it stopped; stage-fault leaves
  * it nowhere. Lit LEDs of an apply must be at full drive (65535): btfd
  * drives a pattern's LEDs at 1. */
@@ -323,8 +326,22 @@ static void load_emu(const char *dir, emu_log_t *el)
     x.t = t;
     x.settled_t = t;
     double mdeg = 0;
+    if (!strcmp(ev, "settled")) {
+      unsigned sq;
+      const char *q = strstr(rest, "seq=");
+      if (!q || sscanf(q, "seq=%u", &sq) != 1) die("%s: no seq= in: %s", p, line);
+      for (int e = el->n - 1; e >= 0; e--)
+        if (el->ev[e].kind == EMU_APPLY && !el->ev[e].safety) {
+          if (el->ev[e].seq == sq) el->ev[e].settled_t = t;
+          break; /* only the latest apply can settle */
+        }
+      continue;
+    }
     if (!strcmp(ev, "apply")) {
       x.kind = EMU_APPLY;
+      x.settled_t = INFINITY;
+      const char *q = strstr(rest, "seq=");
+      if (!q || sscanf(q, "seq=%u", &x.seq) != 1) die("%s: apply without seq=: %s", p, line);
       const char *l = strstr(rest, "leds=");
       if (!l) die("%s: apply without leds=: %s", p, line);
       l += 5;

@@ -4,7 +4,8 @@
 # log, 11 fake cameras' logs, GET /scans and /metrics) that is right, and
 # passes it; then the same record with one thing wrong at a time, each of
 # which it must fail with the check that names it:
-#   a pattern lit after the step's trigger, the LEDs cut between a step's
+#   a pattern lit after the step's trigger, a pattern still settling (or
+#   never settled) at it, the LEDs cut between a step's
 #   triggers, a lit LED below full drive, the table at another angle, a
 #   camera triggered with another exposure, a camera short of a trigger, a
 #   step missing from the spool, a rig time off the plan.
@@ -54,10 +55,12 @@ EOF
     echo "$(at 0.500) home-done at=0"
     echo "$(at 0.510) move from=0 to=30000 slow=1"
     echo "$(at 0.760) move-done at=30000"
-    echo "$(at 0.800) apply seq=1 n=3 leds=0:65535,1:65535,2:65535"
+    echo "$(at 0.700) apply seq=1 n=3 leds=0:65535,1:65535,2:65535"
+    echo "$(at 0.800) settled seq=1"
     echo "$(at 0.900) move from=30000 to=60000 slow=1"
+    echo "$(at 1.000) apply seq=2 n=2 leds=3:65535,4:65535"
     echo "$(at 1.150) move-done at=60000"
-    echo "$(at 1.200) apply seq=2 n=2 leds=3:65535,4:65535"
+    echo "$(at 1.200) settled seq=2"
   } > "$d/emu.log"
   for c in $(seq 0 10); do
     local w="device> [GvFakeCamera::handle_control_packet] Write register command"
@@ -92,7 +95,9 @@ make_good
 [ "$(grep -c '^ok:' "$T/good.out")" -ge 7 ] || { cat "$T/good.out" >&2; fail "too few checks ran"; }
 echo "ok: the right record passes ($(grep -c '^ok:' "$T/good.out") checks)"
 
-bad lit-late "pattern" emu.log "s/^$(at 1.200 | sed 's/\./\\./') apply/$(at 1.206) apply/"
+bad lit-late "pattern" emu.log "s/^$(at 1.000 | sed 's/\./\\./') apply/$(at 1.206) apply/"
+bad settle-late "settled" emu.log "s/^$(at 1.200 | sed 's/\./\\./') settled/$(at 1.206) settled/"
+bad never-settled "settled" emu.log "/ settled seq=2/d"
 bad cut-mid "safety-off" emu.log "/ move from=30000 to=60000/i $(at 0.830) safety-off reason=interlock"
 bad dim-led "level" emu.log "s/3:65535,4:65535/3:65535,4:30000/"
 bad wrong-angle "rotation 2" emu.log "s/move-done at=60000/move-done at=90000/"

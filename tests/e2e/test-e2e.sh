@@ -339,8 +339,14 @@ fault-camera-killed)
   ;;
 fault-interlock|fault-interlock-mid-shot)
   if [ "$MODE" = fault-interlock-mid-shot ]; then
+    # step 3's pattern (seq 4) has settled and the table has arrived (its
+    # move starts right after the apply, the settle runs during it): the
+    # shot comes next
     for i in $(seq 1 4000); do
-      grep -q '^[0-9.]* apply seq=4 n=[1-9]' "$T/emu.log" && break
+      awk '$2 == "apply" && $3 == "seq=4" { a = 1; next }
+           a && $2 == "move" { mv = 1 } a && $2 == "move-done" { md = 1 }
+           a && $2 == "settled" && $3 == "seq=4" { st = 1 }
+           END { exit !(st && (!mv || md)) }' "$T/emu.log" && break
       sleep 0.005
     done
     sleep 0.03
@@ -353,8 +359,8 @@ fault-interlock|fault-interlock-mid-shot)
   leds_off_since_interlock || efail "LEDs not turned off by btfd after the interlock opened"
   if [ "$MODE" = fault-interlock-mid-shot ]; then
     # it did open under a shot: camera 0 was triggered after step 3's pattern
-    # was lit and before the door opened (seconds of the day, UTC)
-    LIT=$(awk '$2 == "apply" && $3 == "seq=4" { printf "%.6f\n", $1 % 86400; exit }' "$T/emu.log")
+    # had settled and before the door opened (seconds of the day, UTC)
+    LIT=$(awk '$2 == "settled" && $3 == "seq=4" { printf "%.6f\n", $1 % 86400; exit }' "$T/emu.log")
     OPEN=$(awk '$2 == "interlock" && $3 == "open" { printf "%.6f\n", $1 % 86400; exit }' "$T/emu.log")
     N=$(awk -v a="$LIT" -v b="$OPEN" '/Write register command 780 -> 1/ {
           t = substr($0, 2, 2) * 3600 + substr($0, 5, 2) * 60 + substr($0, 8, 6)

@@ -290,9 +290,10 @@ static void group_tcp(void)
   }
   mu_stop(m.pid);
 
-  /* Timing from the rig spec at time scale 0.02: an apply waits for
-   * (led_switch_s + led_settle_s) = 1.55 s rig -> 31 ms; a 90-degree move
-   * 9 + 1 s trapezoid + 1 s settle = 11 s -> 220 ms; homing 30 s -> 0.6 s. */
+  /* Timing from the rig spec at time scale 0.02: an apply returns at the
+   * latch, led_switch_s = 0.05 s rig -> 1 ms; the ready bit comes back
+   * led_settle_s = 1.5 s rig -> 30 ms after it; a 90-degree move 9 + 1 s
+   * trapezoid + 1 s settle = 11 s -> 220 ms; homing 30 s -> 0.6 s. */
   const char *timed[] = {"--time-scale", "0.02", "--rig", "small", NULL};
   if (mu_emu_start(&m, g_emu, g_dir, "tcp-timed", 0, NULL, timed)) {
     CHECK(0);
@@ -311,13 +312,30 @@ static void group_tcp(void)
     CHECK(lo == &LOPS && so == &SOPS);
     float d[24];
     rand_drive(d, 24);
-    double rs = 0;
+    double rs = 0, rw = 0;
+    double t_ap = btf_now_s();
     CHECK_MSG(lo->apply(ls, d, 24, 0, &rs, &err) == 0, "%s", err.msg);
-    CHECK_MSG(rs >= 0.031 && rs < 0.031 + 0.5, "apply rig_s %g", rs);
+    CHECK_MSG(rs >= 0.001 && rs < 0.001 + 0.5, "apply rig_s %g", rs);
+    /* Latched (sequence advanced) but settling: not ready, unless this
+     * process was descheduled past the 30 ms settle. */
+    btf_light_status_t lst;
+    CHECK(lo->status(ls, &lst, &err) == 0 && lst.seq == 1);
+    CHECK_MSG(!lst.ready || btf_now_s() - t_ap > 0.030, "ready %g s after the apply",
+              btf_now_s() - t_ap);
+    CHECK(lo->wait_ready(ls, &rw, &err) == 0);
+    CHECK_MSG(rs + rw >= 0.030 && rw < 0.030 + 0.5, "apply %g s + wait_ready %g s", rs, rw);
+    CHECK(mu_wait_log(&m, " settled seq=1", 1, 1.0) == 0);
+    CHECK_NEAR(mu_last_value(&m, " settled ", "seq="), 1, 0);
     int n = mu_applies(&m, g_ap, 4096);
     CHECK(n == 1 && apply_matches(&g_ap[0], d, 24));
+    /* The settle runs on while the stage homes: after the 0.6 s home
+     * there is nothing left to wait for. */
+    rand_drive(d, 24);
+    CHECK_MSG(lo->apply(ls, d, 24, 1, &rs, &err) == 0, "%s", err.msg);
     CHECK_MSG(so->home(ss, &rs, &err) == 0, "%s", err.msg);
     CHECK_MSG(rs >= 0.6 && rs < 0.6 + 0.5, "home rig_s %g", rs);
+    CHECK(lo->wait_ready(ls, &rw, &err) == 0);
+    CHECK_MSG(rw < 0.020, "wait_ready after the home %g s (the settle was 30 ms)", rw);
     CHECK_MSG(so->move(ss, 90, &rs, &err) == 0, "%s", err.msg);
     CHECK_MSG(rs >= 0.22 && rs < 0.22 + 0.5, "move rig_s %g", rs);
     /* One bus for both roles (same URI): the counters are one. */
@@ -347,8 +365,8 @@ static void group_tcp(void)
      * a cancel. */
     btf_rigdev_cancel(r, 1);
     rand_drive(d, 24);
-    CHECK(lo->apply(ls, d, 24, 1, &rs, &err) == BTF_ECANCELED);
-    mu_sleep(0.1); /* that apply still lights (31 ms): the dome does not know */
+    CHECK(lo->apply(ls, d, 24, 2, &rs, &err) == BTF_ECANCELED);
+    mu_sleep(0.1); /* that apply still lights (1 ms): the dome does not know */
     int na = mu_applies(&m, g_ap, 4096);
     CHECK(lo->off(ls, &err) == 0);
     CHECK(mu_applies(&m, g_ap, 4096) == na + 1 && g_ap[na].n == 0);
@@ -550,6 +568,47 @@ static void group_fault(void)
   if (!mu_emu_start(&m, g_emu, g_dir, "amp", 0, NULL, amp)) {
     snprintf(uri, sizeof uri, "modbus.uri=tcp://127.0.0.1:%d", m.port);
     fault_estate(uri, &m, &tiny, "over-current", "overcurrent off", " overcurrent off");
+    mu_stop(m.pid);
+  } else {
+    CHECK(0);
+  }
+
+  /* The interlock opens while a latched pattern settles (small rig at
+   * time scale 0.2: a 0.3 s settle): wait_ready sees the fault, turns the
+   * LEDs off and says why; the pattern never settles. Closed again, an
+   * apply and its wait go through. */
+  const char *slow[] = {"--time-scale", "0.2", "--rig", "small", NULL};
+  if (!mu_emu_start(&m, g_emu, g_dir, "settle", 0, NULL, slow)) {
+    snprintf(uri, sizeof uri, "modbus.uri=tcp://127.0.0.1:%d", m.port);
+    const char *kv[] = {uri, "modbus.poll_ms=2", NULL};
+    void *light = NULL;
+    btf_rig_t small = {0};
+    CHECK(btf_rig_preset(&small, "small", &err) == 0);
+    CHECK_MSG(open_light(&small, kv, &light, &err) == 0, "%s", err.msg);
+    if (light) {
+      float ds[198];
+      rand_drive(ds, 198);
+      double rs = 0, rw = 0;
+      CHECK_MSG(LOPS.apply(light, ds, 198, 0, &rs, &err) == 0, "%s", err.msg);
+      CHECK(mu_ctl(&m, "interlock open", " interlock open") == 0);
+      int rc = LOPS.wait_ready(light, &rw, &err);
+      CHECK_MSG(rc == BTF_ESTATE && strstr(err.msg, "interlock open") &&
+                    strstr(err.msg, "LEDs turned off"),
+                "%d %s", rc, err.msg);
+      CHECK(mu_log_count(&m, " settled seq=1\n") == 0);
+      CHECK(mu_log_count(&m, " safety-off reason=interlock") == 1);
+      CHECK(mu_ctl(&m, "interlock closed", " interlock closed") == 0);
+      CHECK_MSG(LOPS.apply(light, ds, 198, 1, &rs, &err) == 0, "%s", err.msg);
+      CHECK_MSG(LOPS.wait_ready(light, &rw, &err) == 0, "%s", err.msg);
+      CHECK_MSG(rs + rw >= 0.30 && rs + rw < 0.30 + 0.5, "apply %g + wait_ready %g s", rs, rw);
+      /* The off pattern in between latched as seq 2. */
+      int na = mu_applies(&m, g_ap, 4096);
+      CHECK(na == 3 && g_ap[1].n == 0 && apply_matches(&g_ap[2], ds, 198));
+      CHECK(na == 3 && mu_last_value(&m, " settled ", "seq=") == g_ap[2].seq);
+      CHECK(mu_log_count(&m, " settled seq=1\n") == 0);
+      LOPS.close(light);
+    }
+    btf_rig_free(&small);
     mu_stop(m.pid);
   } else {
     CHECK(0);
