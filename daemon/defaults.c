@@ -32,6 +32,7 @@
 #include <cblas.h>
 #include <errno.h>
 #include <jansson.h>
+#include <limits.h>
 #include <math.h>
 #include <pthread.h>
 #include <stdatomic.h>
@@ -87,8 +88,9 @@ static int fold_brightness(const btf_rig_t *rig, const btf_code_t *code, const b
 
 static int write_json_atomic(const char *path, json_t *j, btf_error_t *err)
 {
-  char tmp[1100];
-  snprintf(tmp, sizeof tmp, "%s.tmp", path);
+  char tmp[PATH_MAX];
+  if (snprintf(tmp, sizeof tmp, "%s.tmp", path) >= (int)sizeof tmp)
+    return btf_error_set(err, BTF_ERANGE, "path too long: %s.tmp", path);
   if (json_dump_file(j, tmp, JSON_COMPACT))
     return btf_error_set(err, BTF_EIO, "cannot write %s", tmp);
   btf_fsync_path(tmp);

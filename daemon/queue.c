@@ -108,7 +108,9 @@ static double opt_real(json_t *o, const char *k, double dflt)
 static int resolve_library(const btfd_config_t *cfg, const char *kind, const char *name,
                            char *out, size_t n, btf_error_t *err)
 {
-  snprintf(out, n, "%s/library/%s", cfg->state_dir, name);
+  if (snprintf(out, n, "%s/library/%s", cfg->state_dir, name) >= (int)n)
+    return btf_error_set(err, BTF_ERANGE, "%s '%s': its path in the state directory is longer "
+                         "than %zu bytes", kind, name, n - 1);
   if (!btf_path_exists(out))
     return btf_error_set(err, BTF_ENOTFOUND, "%s '%s' is not in the state directory's "
                          "library/", kind, name);
@@ -150,10 +152,15 @@ static void run_scan(btfd_queue_t *q, btfd_scan_rec_t *rec)
 
   snprintf(spec.id, sizeof spec.id, "%s", rec->id);
   snprintf(spec.sample, sizeof spec.sample, "%s", rec->sample);
-  snprintf(spec.scan_dir, sizeof spec.scan_dir, "%s/scans/%s", cfg->state_dir, rec->id);
+  if (snprintf(spec.scan_dir, sizeof spec.scan_dir, "%s/scans/%s", cfg->state_dir, rec->id) >=
+      (int)sizeof spec.scan_dir)
+    rc = btf_error_set(&err, BTF_ERANGE, "the scan directory (state directory %s) is longer "
+                       "than %zu bytes", cfg->state_dir, sizeof spec.scan_dir - 1);
   const char *bname = json_string_value(json_object_get(opt, "basis"));
   const char *sname = json_string_value(json_object_get(opt, "schedule"));
-  if (bname && sname) {
+  if (rc) {
+    /* the error above stands */
+  } else if (bname && sname) {
     rc = resolve_library(cfg, "basis", bname, spec.basis_path, sizeof spec.basis_path, &err);
     if (!rc)
       rc = resolve_library(cfg, "schedule", sname, spec.schedule_path,
@@ -210,7 +217,8 @@ static void run_scan(btfd_queue_t *q, btfd_scan_rec_t *rec)
     rc = btf_rigdev_open(&rc_cfg, &dev, &err);
     pthread_mutex_lock(&q->mu);
     if (rc) {
-      snprintf(q->rig_error, sizeof q->rig_error, "%s", err.msg);
+      /* a shorter message is still the message: cut to the field */
+      snprintf(q->rig_error, sizeof q->rig_error, "%.*s", (int)sizeof q->rig_error - 1, err.msg);
     } else {
       q->dev = dev;
       q->rig_error[0] = 0;

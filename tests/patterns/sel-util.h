@@ -40,7 +40,7 @@ static void su_basis(int n, int d, float *U, float *sigma)
 }
 
 /* κ of [A; λI] (m >= d) or [Aᵀ; λI] (m < d) by dgesvd; A is m x d. */
-static double su_kappa_svd(const double *A, int m, int d, double lambda)
+static inline double su_kappa_svd(const double *A, int m, int d, double lambda)
 {
   int wide = m < d;
   int r = wide ? m : d;          /* columns of the stacked matrix */
