@@ -115,6 +115,11 @@ typedef struct btf_select_opts {
                            <= 0: min(n_s * (n_cand - n_s), 5000), the
                            number of distinct swaps capped */
   int greedy;           /* FAST's greedy criterion: BTF_GREEDY_A (default) or _D */
+  const unsigned char *rot_allowed; /* n_rot flags, NULL = all: samples only at rotations
+                           flagged non-zero (a turntable budget: fewer or closer
+                           rotations, less travel). λ's automatic scale still counts
+                           every candidate. Fewer allowed candidates than n_s:
+                           BTF_ERANGE (none allowed: BTF_EINVAL) */
   btf_select_stats_t *stats; /* optional out */
 } btf_select_opts_t;
 void btf_select_opts_default(btf_select_opts_t *o);

@@ -82,6 +82,7 @@ void btf_select_opts_default(btf_select_opts_t *o)
 
 typedef struct sel {
   int n_cam, n_pat, n_rot, d, n_cand;
+  int n_free;       /* candidates at allowed rotations (opts.rot_allowed) */
   double *C;        /* n_cand * n_cam x d */
   double frob2;     /* ‖C‖_F² */
   double *A;        /* work: up to n_s * n_cam x d */
@@ -347,7 +348,7 @@ static void exchange(sel_t *s, int *idx, char *used, int n_s, double lambda, dou
                      btf_select_stats_t *st, int guided)
 {
   int m = n_s * s->n_cam, d = s->d;
-  if (s->n_cand == n_s) {
+  if (s->n_free == n_s) {
     st->converged = 1;
     return;
   }
@@ -640,6 +641,23 @@ int btf_select(const btf_rig_t *rig, const float *U, const float *sigma, int d,
     rc = btf_error_set(err, BTF_ENOMEM, "select: %d candidates", s.n_cand);
     goto out;
   }
+  /* Excluded rotations: their candidates are marked used from the start
+   * and never enter idx, so no phase (greedy, random start, exchange)
+   * picks them. */
+  s.n_free = s.n_cand;
+  if (o->rot_allowed) {
+    s.n_free = 0;
+    for (int c = 0; c < s.n_cand; c++) {
+      used[c] = !o->rot_allowed[c / s.n_pat];
+      s.n_free += !used[c];
+    }
+    if (s.n_free < n_s) {
+      rc = btf_error_set(err, s.n_free ? BTF_ERANGE : BTF_EINVAL,
+                         "select: %d samples asked, %d candidates at the allowed rotations",
+                         n_s, s.n_free);
+      goto out;
+    }
+  }
   if (s.frob2 == 0) {
     rc = btf_error_set(err, BTF_ENUMERIC, "select: every candidate row is zero (basis or sigma all zero)");
     goto out;
@@ -655,10 +673,11 @@ int btf_select(const btf_rig_t *rig, const float *U, const float *sigma, int d,
       rc = btf_error_set(err, BTF_ENOMEM, "select: %d candidates", s.n_cand);
       goto out;
     }
+    int nf = 0;
     for (int c = 0; c < s.n_cand; c++)
-      perm[c] = c;
+      if (!used[c]) perm[nf++] = c;
     for (int i = 0; i < n_s; i++) {
-      int j = i + rng_below(&rng, s.n_cand - i);
+      int j = i + rng_below(&rng, nf - i);
       int tmp = perm[i];
       perm[i] = perm[j];
       perm[j] = tmp;
@@ -670,7 +689,7 @@ int btf_select(const btf_rig_t *rig, const float *U, const float *sigma, int d,
   st.time_greedy_s = btf_now_s() - t0;
   double kap = kappa_sel(&s, idx, n_s, lambda, NULL);
   st.kappa_greedy = kap;
-  long swaps = (long)n_s * (s.n_cand - n_s);
+  long swaps = (long)n_s * (s.n_free - n_s);
   long max_stall = o->max_stall > 0 ? o->max_stall : (swaps < 5000 ? swaps : 5000);
   exchange(&s, idx, used, n_s, lambda, t_end, o->max_trials, max_stall, &rng, &kap, &st,
            o->method == BTF_SELECT_FAST);

@@ -12,6 +12,7 @@
 #include "tools/btf-tool.h"
 #include "tools/plan.h"
 
+#include <errno.h>
 #include <getopt.h>
 #include <math.h>
 #include <stdlib.h>
@@ -36,7 +37,7 @@ static void usage(FILE *f)
           "usage: btf plan --basis B.exr --ns N --out sched.json [--rig R]\n"
           "                [--code smatrix|identity|klimit:K] [--method fast|exchange]\n"
           "                [--time-limit S] [--lambda L] [--seed N]\n"
-          "                [--prior DIR.btf.d | --median-radiance R]\n"
+          "                [--prior DIR.btf.d | --median-radiance R] [--rotations I,J,...]\n"
           "Selects N samples (rotation, pattern) minimising the condition number of\n"
           "S M U Sigma, orders them into rig steps with exposure brackets and prints\n"
           "kappa and the predicted rig time. --rig (default: the basis's rig name)\n"
@@ -44,14 +45,50 @@ static void usage(FILE *f)
           "Brackets are predicted from --prior (a stored BTF of the class, never the\n"
           "sample to scan) or, without it, from the basis's first component scaled to\n"
           "median radiance R (default %g, the synthetic database's).\n"
-          "--lambda: selection lambda (default automatic, patterns.h).\n",
+          "--lambda: selection lambda (default automatic, patterns.h).\n"
+          "--rotations: sample only at these turntable rotation indices (0-based;\n"
+          "default all): less travel for a shorter scan, at some error (docs/rig-model.md).\n",
           PLAN_MEDIAN_RADIANCE);
+}
+
+/* "I,J,..." -> n_rot flags (malloc'd), or NULL after saying why: every
+ * entry a whole number in 0..n_rot-1, none twice, at least one. */
+static unsigned char *parse_rotations(const char *spec, int n_rot, int *n_ok)
+{
+  unsigned char *ok = calloc((size_t)n_rot, 1);
+  if (!ok) {
+    fprintf(stderr, "btf plan: out of memory\n");
+    return NULL;
+  }
+  *n_ok = 0;
+  const char *p = spec;
+  for (;;) {
+    char *end;
+    errno = 0;
+    long v = strtol(p, &end, 10);
+    if (end == p || errno || (*end && *end != ',') || v < 0 || v >= n_rot) {
+      fprintf(stderr, "btf plan: --rotations '%s': expected comma-separated rotation indices "
+              "in 0..%d\n", spec, n_rot - 1);
+      free(ok);
+      return NULL;
+    }
+    if (ok[v]) {
+      fprintf(stderr, "btf plan: --rotations '%s': rotation %ld given twice\n", spec, v);
+      free(ok);
+      return NULL;
+    }
+    ok[v] = 1;
+    ++*n_ok;
+    if (!*end) break;
+    p = end + 1;
+  }
+  return ok;
 }
 
 int cmd_plan(int argc, char **argv)
 {
   const char *basis = NULL, *out = NULL, *rig_spec = NULL, *code_spec = "smatrix";
-  const char *prior = NULL;
+  const char *prior = NULL, *rot_spec = NULL;
   int ns = 0, method = BTF_SELECT_FAST;
   double tlim = 0, lambda = -1, med = PLAN_MEDIAN_RADIANCE;
   uint64_t seed = 1;
@@ -62,9 +99,10 @@ int cmd_plan(int argc, char **argv)
       {"time-limit", required_argument, 0, 't'}, {"lambda", required_argument, 0, 'l'},
       {"seed", required_argument, 0, 's'},   {"prior", required_argument, 0, 'p'},
       {"median-radiance", required_argument, 0, 'M'}, {"help", no_argument, 0, 'h'},
+      {"rotations", required_argument, 0, 'R'},
       {0, 0, 0, 0}};
   int ch;
-  while ((ch = getopt_long(argc, argv, "b:o:r:n:c:m:t:l:s:p:M:h", opts, NULL)) != -1) {
+  while ((ch = getopt_long(argc, argv, "b:o:r:n:c:m:t:l:s:p:M:hR:", opts, NULL)) != -1) {
     switch (ch) {
     case 'b': basis = optarg; break;
     case 'o': out = optarg; break;
@@ -91,6 +129,7 @@ int cmd_plan(int argc, char **argv)
       if (btf_opt_u64("--seed", optarg, &seed)) return 2;
       break;
     case 'p': prior = optarg; break;
+    case 'R': rot_spec = optarg; break;
     case 'M':
       if (btf_opt_double("--median-radiance", optarg, 1e-30, 1e30, &med)) return 2;
       break;
@@ -115,6 +154,8 @@ int cmd_plan(int argc, char **argv)
     return 1;
   }
   const btf_rig_t *rig = &f.rig;
+  unsigned char *rot_ok = NULL;
+  int n_rot_ok = rig->n_rot;
   btf_plan_init(&plan, rig, f.U, f.d);
   char where[512];
   if (btf_plan_rig_phys(rig_spec, rig, &plan.cam, &plan.timing, where, sizeof where, &err)) {
@@ -125,10 +166,11 @@ int cmd_plan(int argc, char **argv)
     fprintf(stderr, "btf plan: --code: %s\n", err.msg);
     goto done;
   }
-  int n_cand = rig->n_rot * code.n_pat;
+  if (rot_spec && !(rot_ok = parse_rotations(rot_spec, rig->n_rot, &n_rot_ok))) goto done;
+  int n_cand = n_rot_ok * code.n_pat;
   if (ns > n_cand) {
     fprintf(stderr, "btf plan: --ns %d exceeds the %d candidate samples (%d rotations x %d patterns)\n",
-            ns, n_cand, rig->n_rot, code.n_pat);
+            ns, n_cand, n_rot_ok, code.n_pat);
     goto done;
   }
   if (prior) {
@@ -156,6 +198,7 @@ int cmd_plan(int argc, char **argv)
   so.time_limit_s = tlim;
   so.lambda = lambda;
   so.stats = &st;
+  so.rot_allowed = rot_ok;
   smp = malloc(sizeof *smp * ns);
   double kappa;
   if (!smp) {
@@ -193,12 +236,14 @@ int cmd_plan(int argc, char **argv)
   printf("schedule %s: %d samples of code %s (%s selection, %.2f s), %d x %d rows, d = %d\n", out,
          ns, code.name, method == BTF_SELECT_FAST ? "fast" : "exchange", ts, ns, rig->n_cam, f.d);
   printf("kappa = %.4g at lambda %.3g (plain %.4g)\n", kappa, st.lambda, st.kappa_plain);
+  if (rot_ok) printf("rotations: samples at %d of %d (--rotations %s)\n", n_rot_ok, rig->n_rot, rot_spec);
   printf("predicted rig time %.1f s (%.2f min): %d exposures, %.1f s exposing; rig model %s\n",
          sched.predicted_s, sched.predicted_s / 60, n_exp, exp_s, where);
   fprintf(stderr, "btf plan: %.2f s\n", btf_now_s() - t0);
   rc = 0;
 done:
   free(smp);
+  free(rot_ok);
   btf_sched_free(&sched);
   btf_code_free(&code);
   btf_plan_free(&plan);

@@ -1,6 +1,6 @@
 /* test-select-unit.c — rows of A against a hand sum, κ_λ against dgesvd in
  * both regimes (m >= d and m < d), λ = 0, duplicated samples, output
- * invariants, argument errors. Rig `tiny` (24 LEDs x 3 cams x 4 rots),
+ * invariants, the rotation mask, argument errors. Rig `tiny` (24 LEDs x 3 cams x 4 rots),
  * d = 32, the QR-31 code with 7 columns dropped: 124 candidates. */
 #include "check.h"
 #include "sel-util.h"
@@ -119,6 +119,48 @@ int main(void)
     CHECK(btf_select(&rig, U, sigma, d, &code, n_cand, &o, out, &kap, &e) == 0);
     CHECK(isfinite(kap) && out[n_cand - 1].rot == rig.n_rot - 1 && out[n_cand - 1].pat == code.n_pat - 1);
     free(out);
+  }
+
+  /* rotation mask: only allowed rotations are picked, by both methods,
+   * with κ as recomputed; an all-allowed mask is the unmasked run exactly;
+   * n_s = every allowed candidate takes them all, one more is BTF_ERANGE,
+   * none allowed BTF_EINVAL. */
+  for (int meth = 0; meth < 2; meth++) {
+    btf_select_opts_t o;
+    btf_select_stats_t st;
+    btf_select_opts_default(&o);
+    o.method = meth;
+    o.max_trials = 300;
+    o.seed = 5;
+    o.stats = &st;
+    unsigned char allow[4] = {0, 1, 0, 1}, every[4] = {1, 1, 1, 1};
+    o.rot_allowed = allow;
+    btf_sample_t out[16], ref[16], a2[16];
+    double kap, kref, k2;
+    CHECK(btf_select(&rig, U, sigma, d, &code, 16, &o, out, &kap, &e) == 0);
+    int ok = 1;
+    for (int i = 0; i < 16; i++) ok &= out[i].rot == 1 || out[i].rot == 3;
+    CHECK_MSG(ok, "method %d: a sample at an excluded rotation", meth);
+    CHECK(btf_select_kappa(&rig, U, sigma, d, &code, out, 16, st.lambda, &k2, NULL, &e) == 0);
+    CHECK_NEAR(kap, k2, 1e-9);
+    o.rot_allowed = NULL;
+    CHECK(btf_select(&rig, U, sigma, d, &code, 16, &o, ref, &kref, &e) == 0);
+    o.rot_allowed = every;
+    CHECK(btf_select(&rig, U, sigma, d, &code, 16, &o, a2, &k2, &e) == 0);
+    CHECK_MSG(k2 == kref && !memcmp(a2, ref, sizeof ref), "method %d: all-allowed mask differs", meth);
+    /* exactly the allowed candidates: all of them, no exchange possible */
+    int n_ok = 2 * code.n_pat;
+    btf_sample_t *all = malloc(sizeof(btf_sample_t) * n_ok);
+    o.rot_allowed = allow;
+    CHECK(btf_select(&rig, U, sigma, d, &code, n_ok, &o, all, &kap, &e) == 0);
+    CHECK(all[0].rot == 1 && all[0].pat == 0 && all[n_ok - 1].rot == 3 &&
+          all[n_ok - 1].pat == code.n_pat - 1 && isfinite(kap));
+    CHECK(btf_select(&rig, U, sigma, d, &code, n_ok + 1, &o, all, &kap, &e) == BTF_ERANGE);
+    CHECK_MSG(strstr(e.msg, "allowed rotations") != NULL, "%s", e.msg);
+    free(all);
+    unsigned char none[4] = {0};
+    o.rot_allowed = none;
+    CHECK(btf_select(&rig, U, sigma, d, &code, 4, &o, out, &kap, &e) == BTF_EINVAL);
   }
 
   /* errors */

@@ -58,6 +58,23 @@ check "schedule has 12 steps ($nsteps)" '[ "$nsteps" -eq 12 ]'
 tpred=$(sed -n 's/.*"predicted_time_s": \([0-9.e+-]*\).*/\1/p' "$T/sched.json")
 check "predicted time $tpred >= 30 + 12 x 0.14 + 11 x 1.5 s" 'awk -v t="$tpred" "BEGIN{exit !(t >= 30 + 12 * 0.14 + 11 * 1.5)}"'
 
+# --rotations: samples only at rotations 0 and 1 of tiny's four (90 degrees
+# apart), so one 90-degree move (11 s) instead of three: a shorter plan.
+"$BTF" plan --basis "$T/basis.exr" --ns 12 --prior "$T/db/leather-00.btf.d" --rotations 0,1 --out "$T/s01.json" >"$T/p01.txt" 2>&1
+check "plan --rotations 0,1 exits 0" '[ $? -eq 0 ] && grep -q "samples at 2 of 4" "$T/p01.txt"'
+rots=$(grep -o '"rotation": *[0-9]*' "$T/s01.json" | sed 's/.*: *//' | sort -u | tr '\n' ' ')
+check "only rotations 0 and 1 sampled ($rots)" '[ "$rots" = "0 1 " ]'
+t01=$(sed -n 's/.*"predicted_time_s": \([0-9.e+-]*\).*/\1/p' "$T/s01.json")
+# (two moves saved, 2 x 9.5 s net of the overlapped settle; the brackets of
+# other samples may differ, so only more than one move's 11 s is asserted)
+check "two rotations plan shorter ($t01 s) than four ($tpred s) by more than a move" 'awk -v a="$t01" -v b="$tpred" "BEGIN{exit !(a < b - 11)}"'
+for bad in 0,4 1,1 x 0, -1; do
+  "$BTF" plan --basis "$T/basis.exr" --ns 12 --rotations "$bad" --out "$T/sbad.json" 2>"$T/ebad"
+  check "--rotations '$bad' refused" '[ $? -eq 1 ] && grep -q -- "--rotations" "$T/ebad" && [ ! -e "$T/sbad.json" ]'
+done
+"$BTF" plan --basis "$T/basis.exr" --ns 100 --rotations 2 --out "$T/sbad.json" 2>"$T/ebad"
+check "more samples than one rotation holds" '[ $? -eq 1 ] && grep -q "1 rotations" "$T/ebad" && [ ! -e "$T/sbad.json" ]'
+
 "$BTF" simulate --schedule "$T/sched.json" --btf "$T/db/leather-03.btf.d" --noise-free --out "$T/frames" >"$T/sim.txt" 2>"$T/sim.err"
 check "simulate exits 0" '[ $? -eq 0 ]'
 check "one frame per step" '[ $(ls "$T"/frames/s*.exr | wc -l) -eq "$nsteps" ] && [ -f "$T/frames/s00011.exr" ]'
