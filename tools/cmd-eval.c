@@ -28,6 +28,10 @@
  * S-matrix, each selected and reconstructed as paradigm 4. The planner rule
  * (btf_plank_choose) picks K per n_s from a training proxy; the report says
  * whether its pick is on the (rig time, error) front of the held-out results.
+ * Turntable budget: paradigm 4 with samples only at every other rotation
+ * (half the stops, the same travel) and only at the first half turn (half
+ * the travel), btf_select's rot_allowed: what the homing-plus-travel
+ * overhead costs in error (rig time is mostly that overhead at small n_s).
  *
  * Sample counts keep the paper's rows-to-columns ratio n_s n_cam / d of
  * 100, 200, 400 at d = 1024 with 11 cameras: 1.07, 2.15, 4.30.
@@ -67,10 +71,12 @@ static void pathf(char *buf, size_t n, const char *fmt, ...)
   va_end(ap);
 }
 
-enum { P_DENSE = 1, P_FULLMUX, P_LOGSPARSE, P_PAPER, P_ONLINE, P_KSWEEP, P_PLAN };
+#define BTF_TURN_MAX_ROT 64
+enum { P_DENSE = 1, P_FULLMUX, P_LOGSPARSE, P_PAPER, P_ONLINE, P_KSWEEP, P_PLAN, P_TURN };
 static const char *pname[] = {"", "1 dense single-LED", "2 full multiplexing + projection",
                               "3 sparse single-LED, log basis", "4 sparse multiplexed, rel-L2",
-                              "5 = 4 + early stop", "K sweep", "planner pick"};
+                              "5 = 4 + early stop", "K sweep", "planner pick",
+                              "4 on fewer rotations"};
 
 typedef struct row {
   int paradigm, fold, K, n_s, steps, frames, pick;
@@ -108,6 +114,7 @@ typedef struct ctx {
   float *xh, *V;              /* n_lv x n_tx, d x n_tx scratch */
   uint64_t seed;
   int noise_free;
+  const unsigned char *rot_allowed; /* NULL: every rotation (the turntable budget rows) */
   long retakes;               /* exposures added after saturation, all captures */
   long last_retakes;          /* of the last capture */
   btf_progress_t prog;
@@ -347,6 +354,7 @@ static int select_samples(ctx_t *c, const float *U, const float *sigma, const bt
   so.method = BTF_SELECT_FAST;
   so.seed = c->seed;
   so.time_limit_s = 5;
+  so.rot_allowed = c->rot_allowed;
   return btf_select(c->rig, U, sigma, c->d, code, n_s, &so, s, kappa, err);
 }
 
@@ -822,7 +830,9 @@ static int write_md(const char *path, const char *preset, int n_folds, int n_pla
       int ka = a->paradigm == P_ONLINE ? a->K : a->n_s, kb = b->paradigm == P_ONLINE ? b->K : b->n_s;
       int before = a->paradigm != b->paradigm ? a->paradigm < b->paradigm
                    : a->paradigm == P_KSWEEP && a->K != b->K ? a->K < b->K
-                                                              : ka < kb;
+                   : a->paradigm == P_TURN && strcmp(a->code, b->code)
+                       ? strcmp(a->code, b->code) < 0
+                       : ka < kb;
       if (!before) break;
       idx[j] = idx[j - 1];
     }
@@ -848,8 +858,10 @@ static int write_md(const char *path, const char *preset, int n_folds, int n_pla
              "rig time), mean per fold:");
   for (int i = 0; i < mean->n; i++)
     if (mean->r[i].retakes && mean->r[i].paradigm != P_PLAN && mean->r[i].paradigm != P_ONLINE)
-      fprintf(f, " %s%s n_s %d: %ld;", mean->r[i].paradigm == P_KSWEEP ? "K sweep " : "p",
-              mean->r[i].paradigm == P_KSWEEP ? mean->r[i].code : (char[2]){(char)('0' + mean->r[i].paradigm), 0},
+      fprintf(f, " %s%s n_s %d: %ld;",
+              mean->r[i].paradigm == P_KSWEEP ? "K sweep " : mean->r[i].paradigm == P_TURN ? "p4 on " : "p",
+              mean->r[i].paradigm == P_KSWEEP || mean->r[i].paradigm == P_TURN
+                  ? mean->r[i].code : (char[2]){(char)('0' + mean->r[i].paradigm), 0},
               mean->r[i].n_s, mean->r[i].retakes);
   fprintf(f, "\n");
   fprintf(f, "\nParadigm 5's n_s is the frames it used before its stop rule fired (mean over "
@@ -867,6 +879,20 @@ static int write_md(const char *path, const char *preset, int n_folds, int n_pla
     fprintf(f, "- Error, paradigm 4 at n_s = %d over paradigm 2: mean relative %.2fx, log-RMSE "
                "%.2fx (target <= 1.5x): **%s** (mean relative), **%s** (log-RMSE).\n",
             ns[N_NS - 1], er, lr, er <= 1.5 ? "met" : "not met", lr <= 1.5 ? "met" : "not met");
+    for (int i = 0; i < mean->n; i++) {
+      const row_t *a = &mean->r[i];
+      if (a->paradigm != P_TURN || a->n_s != ns[N_NS - 1]) continue;
+      double ta = a->rig_time_s / p2->rig_time_s;
+      double ea = a->m.mean_rel / p2->m.mean_rel, la = a->m.log_rmse / p2->m.log_rmse;
+      fprintf(f, "  - Turntable budget, paradigm 4 on %s at n_s = %d: rig time 1/%.1f of "
+                 "paradigm 2's (**%s**), mean relative %.2fx, log-RMSE %.2fx (**%s**, **%s**); "
+                 "against paradigm 4 on every rotation: %+.0f s, mean relative %.2fx, "
+                 "log-RMSE %.2fx.\n",
+              a->code, a->n_s, 1 / ta, ta <= 1.0 / 30 ? "met" : "not met", ea, la,
+              ea <= 1.5 ? "met" : "not met", la <= 1.5 ? "met" : "not met",
+              a->rig_time_s - p4->rig_time_s, a->m.mean_rel / p4->m.mean_rel,
+              a->m.log_rmse / p4->m.log_rmse);
+    }
   }
   fprintf(f, "- Paradigm 4 against paradigm 3 at equal rig time (3's mean relative error "
              "interpolated log-log between its n_s points at 4's rig time):\n");
@@ -931,6 +957,8 @@ static int write_plot(const char *out, const rows_t *mean, btf_error_t *err)
     char key[80];
     if (r->paradigm == P_KSWEEP)
       snprintf(key, sizeof key, "K = %d (%s)", r->K, r->code);
+    else if (r->paradigm == P_TURN)
+      snprintf(key, sizeof key, "4 on %s", strchr(r->code, ' ') ? strchr(r->code, ' ') + 1 : r->code);
     else
       snprintf(key, sizeof key, "%s", pname[r->paradigm]);
     int k;
@@ -945,7 +973,7 @@ static int write_plot(const char *out, const rows_t *mean, btf_error_t *err)
       se[ns].y[1] = y1[ns];
       btf_plot_color(ns, se[ns].rgb);
       se[ns].marker = r->paradigm == P_KSWEEP ? BTF_MARK_CIRCLE
-                      : r->paradigm == P_PAPER ? BTF_MARK_SQUARE
+                      : r->paradigm == P_PAPER || r->paradigm == P_TURN ? BTF_MARK_SQUARE
                       : r->paradigm == P_ONLINE ? BTF_MARK_DIAMOND
                       : r->paradigm == P_LOGSPARSE ? BTF_MARK_TRIANGLE : BTF_MARK_CROSS;
       se[ns].line = r->paradigm != P_ONLINE;
@@ -1198,7 +1226,7 @@ int cmd_eval(int argc, char **argv)
   c.xh = btf_alloc(sizeof(float) * nn);
   float *keep4 = btf_alloc(sizeof(float) * nn), *keep2 = btf_alloc(sizeof(float) * nn);
   /* work units for the ETA: training dominates */
-  double per_fold = 40 + 2 + 2 + N_NS * (3 + nK + 1);
+  double per_fold = 40 + 2 + 2 + N_NS * (4 + nK + 1);
   btf_progress_begin(&c.prog, "eval", folds * per_fold);
   char holds[1024] = "";
   for (int f = 0; f < folds && !rc; f++) {
@@ -1287,6 +1315,33 @@ int cmd_eval(int argc, char **argv)
       btf_sched_free(&sch);
       free(Y);
       free(mk);
+      step_done(&c, 1);
+      /* the turntable budget: every other rotation, the first half turn */
+      for (int v = 0; v < 2 && !rc; v++) {
+        unsigned char ok[BTF_TURN_MAX_ROT] = {0};
+        char lab[64];
+        int n_ok = 0;
+        for (int k = 0; k < rig.n_rot && k < BTF_TURN_MAX_ROT; k++) {
+          ok[k] = v == 0 ? k % 2 == 0 : 2 * k < rig.n_rot;
+          n_ok += ok[k];
+        }
+        if (v == 0)
+          snprintf(lab, sizeof lab, "%.24s every 2nd rotation (%d)", smat.name, n_ok);
+        else
+          snprintf(lab, sizeof lab, "%.24s half turn (%d rotations)", smat.name, n_ok);
+        if (rig.n_rot < 2 || rig.n_rot > BTF_TURN_MAX_ROT || n_ok * smat.n_pat < ns[q]) continue;
+        r = rows_add(&R);
+        r->paradigm = P_TURN;
+        r->fold = f;
+        snprintf(r->holdout, sizeof r->holdout, "%s", hold);
+        btf_sample_t *ts = malloc(sizeof(btf_sample_t) * ns[q]);
+        c.rot_allowed = ok;
+        rc = ts ? run_sparse(&c, &smat, ns[q], ts, r, NULL, NULL, NULL, NULL, &err)
+                : btf_error_set(&err, BTF_ENOMEM, "eval: out of memory");
+        c.rot_allowed = NULL;
+        free(ts);
+        snprintf(r->code, sizeof r->code, "%s", lab);
+      }
       step_done(&c, 1);
       for (int i = 0; i < nK && !rc; i++) {
         r = rows_add(&R);

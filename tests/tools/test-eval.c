@@ -5,7 +5,8 @@
  *  - every output file exists and starts the way its format must (PNG
  *    signature, SVG root, Markdown title);
  *  - eval.csv has the documented header, 22 fields per row, the rows each
- *    fold must have (paradigms 1-5, the K sweep and the planner at n_s =
+ *    fold must have (paradigms 1-5, the K sweep, the planner and paradigm 4
+ *    on fewer rotations at n_s =
  *    round(ratio d / n_cam) for the paper's ratios 100, 200, 400 * 11/1024
  *    at d = 32, n_cam = 3: 11, 23, 46), and only finite numbers (est_err
  *    may be empty/NaN outside paradigm 5);
@@ -177,14 +178,19 @@ int main(int argc, char **argv)
    * to 2, a duplicate) */
   const int ns[3] = {11, 23, 46};
   for (int fold = 0; fold < 4; fold++) {
-    int cnt[8] = {0}, ks[8] = {0};
+    int cnt[9] = {0}, ks[8] = {0};
+    double rig4[3] = {NAN, NAN, NAN}, rig_half[3] = {NAN, NAN, NAN}, rig_2nd[3] = {NAN, NAN, NAN};
     for (int i = 0; i < n; i++) {
       if (strcmp(rows[i].f[C_STAT], "fold") || atoi(rows[i].f[C_FOLD]) != fold) continue;
       int par = atoi(rows[i].f[C_PAR]);
-      if (par >= 1 && par <= 7) cnt[par]++;
-      if (par == 3 || par == 4 || par == 6 || par == 7) {
+      if (par >= 1 && par <= 8) cnt[par]++;
+      if (par == 3 || par == 4 || par == 6 || par == 7 || par == 8) {
         int v = atoi(rows[i].f[C_NS]);
         CHECK_MSG(v == ns[0] || v == ns[1] || v == ns[2], "n_s %d", v);
+        for (int q = 0; q < 3; q++)
+          if (v == ns[q] && par == 4) rig4[q] = num(&rows[i], C_RIG);
+          else if (v == ns[q] && par == 8)
+            *(strstr(rows[i].f[C_CODE], "half turn") ? &rig_half[q] : &rig_2nd[q]) = num(&rows[i], C_RIG);
       }
       if (par == 6) {
         int k = atoi(rows[i].f[C_K]);
@@ -192,9 +198,22 @@ int main(int argc, char **argv)
       }
     }
     CHECK_MSG(cnt[1] == 1 && cnt[2] == 1 && cnt[3] == 3 && cnt[4] == 3 && cnt[5] == 3 &&
-                  cnt[6] == 15 && cnt[7] == 3,
-              "fold %d rows %d %d %d %d %d %d %d", fold, cnt[1], cnt[2], cnt[3], cnt[4], cnt[5],
-              cnt[6], cnt[7]);
+                  cnt[6] == 15 && cnt[7] == 3 && cnt[8] == 6,
+              "fold %d rows %d %d %d %d %d %d %d %d", fold, cnt[1], cnt[2], cnt[3], cnt[4], cnt[5],
+              cnt[6], cnt[7], cnt[8]);
+    /* the turntable budget on tiny's 4 rotations, 90 degrees apart, against
+     * paradigm 4's three 90-degree moves (1 + 8 + 1 s trapezoid + 1 s
+     * settle = 11 s each, 1.5 s of it under the LED settle: 28.5 s): the
+     * half turn (0, 1) moves once, 9.5 s, so 19 s less; every 2nd (0, 2)
+     * moves once by 180 degrees, 19 + 1 - 1.5 = 18.5 s, so 10 s less. The
+     * brackets of other samples differ by a few seconds, so: the half turn
+     * more than one move's 9.5 s shorter, every 2nd shorter. */
+    for (int q = 0; q < 3; q++) {
+      CHECK_MSG(rig_half[q] < rig4[q] - 9.5, "fold %d n_s %d: half turn %g s, all rotations %g s",
+                fold, ns[q], rig_half[q], rig4[q]);
+      CHECK_MSG(rig_2nd[q] < rig4[q], "fold %d n_s %d: every 2nd %g s, all rotations %g s", fold,
+                ns[q], rig_2nd[q], rig4[q]);
+    }
     for (int q = 0; q < 5; q++) CHECK_MSG(ks[q] == 3, "fold %d K index %d: %d rows", fold, q, ks[q]);
   }
 
