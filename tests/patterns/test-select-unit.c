@@ -5,6 +5,16 @@
 #include "check.h"
 #include "sel-util.h"
 
+/* method meth, 300 exchange trials, seed 5, stats into st */
+static void method_opts(btf_select_opts_t *o, int meth, btf_select_stats_t *st)
+{
+  btf_select_opts_default(o);
+  o->method = meth;
+  o->max_trials = 300;
+  o->seed = 5;
+  o->stats = st;
+}
+
 int main(void)
 {
   btf_error_t e;
@@ -76,11 +86,7 @@ int main(void)
   for (int meth = 0; meth < 2; meth++) {
     btf_select_opts_t o;
     btf_select_stats_t st;
-    btf_select_opts_default(&o);
-    o.method = meth;
-    o.max_trials = 300;
-    o.seed = 5;
-    o.stats = &st;
+    method_opts(&o, meth, &st);
     btf_sample_t out[16];
     double kap;
     CHECK(btf_select(&rig, U, sigma, d, &code, 16, &o, out, &kap, &e) == 0);
@@ -128,11 +134,7 @@ int main(void)
   for (int meth = 0; meth < 2; meth++) {
     btf_select_opts_t o;
     btf_select_stats_t st;
-    btf_select_opts_default(&o);
-    o.method = meth;
-    o.max_trials = 300;
-    o.seed = 5;
-    o.stats = &st;
+    method_opts(&o, meth, &st);
     unsigned char allow[4] = {0, 1, 0, 1}, every[4] = {1, 1, 1, 1};
     o.rot_allowed = allow;
     btf_sample_t out[16], ref[16], a2[16];
