@@ -17,7 +17,12 @@
  *     projection onto the basis (btf_project_weighted, paper Eq. 2).
  *   3 sparse single-LED, log basis (prior art): n_s (rotation, LED) samples
  *     selected on the log basis (btf_select), fitted in log space (plain Eq.
- *     6 with GCV, btf_recon_solve), mapped back.
+ *     6 with GCV, btf_recon_solve), mapped back. The fitted log ratio is
+ *     clamped to the physical range before the exp: x >= 0 below, the
+ *     brightest training entry above. Unclamped, a near-square fit (n_s 13:
+ *     143 rows for d = 128) with GCV's small lambda on noise-free frames
+ *     reached e^84 in unobserved rows (mean relative error 5.7e36); the
+ *     report counts the clamped entries.
  *   4 sparse multiplexed, relative-L2 basis (the paper): S-matrix, btf_select,
  *     btf_recon_opts_product.
  *   5 as 4 in schedule order through the online accumulator: each frame is
@@ -81,6 +86,7 @@ static const char *pname[] = {"", "1 dense single-LED", "2 full multiplexing + p
 typedef struct row {
   int paradigm, fold, K, n_s, steps, frames, pick;
   long retakes;               /* exposures added to the plan after saturation */
+  long clamped;               /* paradigm 3: entries clamped to the training range */
   char holdout[BTF_NAME_MAX], code[64];
   double exposure_sum_s, rig_time_s, compute_s, kappa, est_err;
   btf_metrics_t m;
@@ -116,6 +122,7 @@ typedef struct ctx {
   int noise_free;
   const unsigned char *rot_allowed; /* NULL: every rotation (the turntable budget rows) */
   long retakes;               /* exposures added after saturation, all captures */
+  double train_max;           /* the brightest finite training entry (paradigm 3's cap) */
   long last_retakes;          /* of the last capture */
   btf_progress_t prog;
   double done;
@@ -393,11 +400,22 @@ static int run_logsparse(ctx_t *c, const btf_code_t *ident, int n_s, row_t *r, b
     if (!rc) rc = btf_recon_solve(A, m, d, Y, c->n_tx, mk, c->lb.sigma, &o, c->V, &info, err);
     if (!rc) {
       btf_expand(c->lb.U, c->n_lv, d, c->V, c->n_tx, c->xh);
+      long clamped = 0;
       for (int i = 0; i < c->n_lv; i++) {
         double rf = c->lb.ref[i] + c->lb.eps;
+        double lo = log(c->lb.eps / rf), hi = log((c->train_max + c->lb.eps) / rf);
         float *x = c->xh + (size_t)i * c->n_tx;
-        for (int j = 0; j < c->n_tx; j++) x[j] = (float)(exp(x[j]) * rf - c->lb.eps);
+        for (int j = 0; j < c->n_tx; j++) {
+          double y = x[j];
+          if (!(y >= lo)) y = lo, clamped++; /* NaN too: then x = 0, and it is counted */
+          else if (y > hi) y = hi, clamped++;
+          x[j] = (float)(exp(y) * rf - c->lb.eps);
+        }
       }
+      r->clamped = clamped;
+      if (clamped)
+        BTF_INFO("eval", "paradigm 3 n_s %d: %ld of %zu entries clamped to [0, %.3g]", n_s,
+                 clamped, (size_t)c->n_lv * c->n_tx, c->train_max);
     }
     r->compute_s = btf_now_s() - t0;
     btf_plank_time_t t;
@@ -578,8 +596,10 @@ static int get_logbasis(const char *cache, const btf_db_t *train, const char *ho
 }
 
 /* Mean of the training BTFs: the exposure planner's brightness prediction. */
-static int training_mean(const btf_db_t *train, size_t n, float *mean, btf_error_t *err)
+static int training_mean(const btf_db_t *train, size_t n, float *mean, double *vmax,
+                         btf_error_t *err)
 {
+  *vmax = 0;
   double *acc = calloc(n, sizeof *acc);
   if (!acc) return btf_error_set(err, BTF_ENOMEM, "eval: out of memory");
   int rc = 0;
@@ -589,7 +609,10 @@ static int training_mean(const btf_db_t *train, size_t n, float *mean, btf_error
     if (rc) break;
     if ((size_t)b.n_lv * b.n_tx != n)
       rc = btf_error_set(err, BTF_EMISMATCH, "%s: size differs", train->name[i]);
-    for (size_t k = 0; k < n && !rc; k++) acc[k] += b.m[k];
+    for (size_t k = 0; k < n && !rc; k++) {
+      acc[k] += b.m[k];
+      if (isfinite(b.m[k]) && b.m[k] > *vmax) *vmax = b.m[k];
+    }
     btf_data_free(&b);
   }
   for (size_t k = 0; k < n; k++) mean[k] = (float)(acc[k] / train->n);
@@ -662,7 +685,7 @@ static void aggregate(const rows_t *R, rows_t *mean, rows_t *worst)
   X(m.mean_rel) X(m.log_rmse) X(m.rel_rmse) X(m.median_rel)
 #define ZERO(f) m->f = 0;
     FIELDS(ZERO) m->m.psnr_tm = 0;
-    double steps = 0, frames = 0, ns = 0, rt = 0;
+    double steps = 0, frames = 0, ns = 0, rt = 0, cl = 0;
     char picks[64][64];
     int npick[64], n_picks = 0;
     for (int j = i; j < R->n; j++) {
@@ -676,6 +699,8 @@ static void aggregate(const rows_t *R, rows_t *mean, rows_t *worst)
       steps += b->steps;
       rt += b->retakes;
       if (b->retakes > w->retakes) w->retakes = b->retakes;
+      cl += b->clamped;
+      if (b->clamped > w->clamped) w->clamped = b->clamped;
       if (a->paradigm == P_PLAN) {
         int q;
         for (q = 0; q < n_picks && strcmp(picks[q], b->code); q++);
@@ -696,6 +721,7 @@ static void aggregate(const rows_t *R, rows_t *mean, rows_t *worst)
     m->frames = (int)lround(frames / cnt);
     m->n_s = (int)lround(ns / cnt);
     m->retakes = lround(rt / cnt);
+    m->clamped = lround(cl / cnt);
     if (a->paradigm == P_PLAN && n_picks > 1) {
       /* the planner's picks over the folds, "code xN" each */
       m->code[0] = 0;
@@ -863,6 +889,13 @@ static int write_md(const char *path, const char *preset, int n_folds, int n_pla
               mean->r[i].paradigm == P_KSWEEP || mean->r[i].paradigm == P_TURN
                   ? mean->r[i].code : (char[2]){(char)('0' + mean->r[i].paradigm), 0},
               mean->r[i].n_s, mean->r[i].retakes);
+  fprintf(f, "\n");
+  fprintf(f, "\nParadigm 3's fitted log ratios are clamped to the physical range before the "
+             "exp (x >= 0, and at most the brightest training entry); entries clamped, mean "
+             "per fold:");
+  for (int i = 0; i < mean->n; i++)
+    if (mean->r[i].paradigm == P_LOGSPARSE)
+      fprintf(f, " n_s %d: %ld;", mean->r[i].n_s, mean->r[i].clamped);
   fprintf(f, "\n");
   fprintf(f, "\nParadigm 5's n_s is the frames it used before its stop rule fired (mean over "
              "folds), of the paradigm 4 schedule with the n_s in its code column; its running "
@@ -1240,7 +1273,7 @@ int cmd_eval(int argc, char **argv)
     rc = get_basis(cache, &train, hold, rig.rank_c, rig.dims_d, &basis, &err);
     step_done(&c, 40);
     if (!rc) rc = get_logbasis(cache, &train, hold, basis.d, &c.lb, &err);
-    if (!rc) rc = training_mean(&train, nn, mean, &err);
+    if (!rc) rc = training_mean(&train, nn, mean, &c.train_max, &err);
     btf_data_t proxy = {0};
     if (!rc) rc = btf_store_load(train.path[0], &proxy, &err);
     if (!rc) rc = btf_store_load(all.path[h], &c.truth, &err);
