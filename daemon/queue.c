@@ -158,14 +158,12 @@ static void run_scan(btfd_queue_t *q, btfd_scan_rec_t *rec)
                        "than %zu bytes", cfg->state_dir, sizeof spec.scan_dir - 1);
   const char *bname = json_string_value(json_object_get(opt, "basis"));
   const char *sname = json_string_value(json_object_get(opt, "schedule"));
-  if (rc) {
-    /* the error above stands */
-  } else if (bname && sname) {
+  if (!rc && bname && sname) {
     rc = resolve_library(cfg, "basis", bname, spec.basis_path, sizeof spec.basis_path, &err);
     if (!rc)
       rc = resolve_library(cfg, "schedule", sname, spec.schedule_path,
                            sizeof spec.schedule_path, &err);
-  } else {
+  } else if (!rc) {
     rc = btfd_defaults_get(cfg, &q->rig, opt_int(opt, "n_s", 0), spec.basis_path,
                            sizeof spec.basis_path, spec.schedule_path,
                            sizeof spec.schedule_path, NULL, &err);

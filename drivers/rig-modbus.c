@@ -21,10 +21,11 @@
  * modbus.apply_timeout_s: BTF_ETIMEDOUT): the pattern is latched. The
  * dome keeps the ready bit clear until the latched pattern has settled;
  * wait_ready polls for it (same bound, cancellable), so the executor can
- * move the stage and set the exposure during the settle. A fault bit seen while waiting or
- * with the new sequence number is the same BTF_ESTATE: "interlock open",
- * "over-temperature (T degC)", "over-current", each followed by "(LEDs
- * turned off)" once the off pattern was applied and confirmed. Turning off
+ * move the stage and set the exposure during the settle. A fault bit seen
+ * while waiting or with the new sequence number is the same BTF_ESTATE:
+ * "interlock open", "over-temperature (T degC)", "over-current", each
+ * followed by "(LEDs turned off)" once the off pattern was applied and
+ * confirmed. Turning off
  * writes all coils 0 and applies (levels are left as staged: an LED is lit
  * only when its coil is on). Off and the safety off never poll the cancel
  * flag: they must finish even while the executor cancels.
@@ -595,7 +596,6 @@ static int light_wait_ready(void *self, double *rig_s, btf_error_t *err)
   if (rig_s) *rig_s = btf_now_s() - t0;
   return rc;
 }
-
 
 static int light_status(void *self, btf_light_status_t *s, btf_error_t *err)
 {

@@ -76,7 +76,6 @@ static void pathf(char *buf, size_t n, const char *fmt, ...)
   va_end(ap);
 }
 
-#define BTF_TURN_MAX_ROT 64
 enum { P_DENSE = 1, P_FULLMUX, P_LOGSPARSE, P_PAPER, P_ONLINE, P_KSWEEP, P_PLAN, P_TURN };
 static const char *pname[] = {"", "1 dense single-LED", "2 full multiplexing + projection",
                               "3 sparse single-LED, log basis", "4 sparse multiplexed, rel-L2",
@@ -1350,30 +1349,30 @@ int cmd_eval(int argc, char **argv)
       free(mk);
       step_done(&c, 1);
       /* the turntable budget: every other rotation, the first half turn */
-      for (int v = 0; v < 2 && !rc; v++) {
-        unsigned char ok[BTF_TURN_MAX_ROT] = {0};
-        char lab[64];
-        int n_ok = 0;
-        for (int k = 0; k < rig.n_rot && k < BTF_TURN_MAX_ROT; k++) {
-          ok[k] = v == 0 ? k % 2 == 0 : 2 * k < rig.n_rot;
-          n_ok += ok[k];
-        }
-        if (v == 0)
-          snprintf(lab, sizeof lab, "%.24s every 2nd rotation (%d)", smat.name, n_ok);
-        else
-          snprintf(lab, sizeof lab, "%.24s half turn (%d rotations)", smat.name, n_ok);
-        if (rig.n_rot < 2 || rig.n_rot > BTF_TURN_MAX_ROT || n_ok * smat.n_pat < ns[q]) continue;
-        r = rows_add(&R);
-        r->paradigm = P_TURN;
-        r->fold = f;
-        snprintf(r->holdout, sizeof r->holdout, "%s", hold);
+      for (int v = 0; v < 2 && !rc && rig.n_rot >= 2; v++) {
+        unsigned char *ok = calloc((size_t)rig.n_rot, 1);
         btf_sample_t *ts = malloc(sizeof(btf_sample_t) * ns[q]);
-        c.rot_allowed = ok;
-        rc = ts ? run_sparse(&c, &smat, ns[q], ts, r, NULL, NULL, NULL, NULL, &err)
-                : btf_error_set(&err, BTF_ENOMEM, "eval: out of memory");
-        c.rot_allowed = NULL;
+        if (!ok || !ts) {
+          rc = btf_error_set(&err, BTF_ENOMEM, "eval: out of memory");
+        } else {
+          int n_ok = 0;
+          for (int k = 0; k < rig.n_rot; k++) n_ok += ok[k] = v == 0 ? k % 2 == 0 : 2 * k < rig.n_rot;
+          if (n_ok * smat.n_pat >= ns[q]) {
+            r = rows_add(&R);
+            r->paradigm = P_TURN;
+            r->fold = f;
+            snprintf(r->holdout, sizeof r->holdout, "%s", hold);
+            c.rot_allowed = ok;
+            rc = run_sparse(&c, &smat, ns[q], ts, r, NULL, NULL, NULL, NULL, &err);
+            c.rot_allowed = NULL;
+            if (v == 0)
+              snprintf(r->code, sizeof r->code, "%.24s every 2nd rotation (%d)", smat.name, n_ok);
+            else
+              snprintf(r->code, sizeof r->code, "%.24s half turn (%d rotations)", smat.name, n_ok);
+          }
+        }
+        free(ok);
         free(ts);
-        snprintf(r->code, sizeof r->code, "%s", lab);
       }
       step_done(&c, 1);
       for (int i = 0; i < nK && !rc; i++) {

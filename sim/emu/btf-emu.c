@@ -247,12 +247,9 @@ static void apply_complete(emu_t *e)
   e->seq++;
   e->pending = 0;
   log_pattern(e);
-  e->settling = 1;
+  e->settling = e->k != 0;
   e->settle_done = e->apply_done + e->tim.led_settle_s * e->k;
-  if (e->k == 0) {
-    e->settling = 0;
-    logf_(e, "settled seq=%u", e->seq);
-  }
+  if (!e->settling) logf_(e, "settled seq=%u", e->seq);
 }
 
 static void apply_command(emu_t *e, double now)
