@@ -127,6 +127,38 @@ int btf_logbasis_project(const btf_logbasis_t *lb, const float *B, int n_tx, flo
                          btf_error_t *err);
 void btf_logbasis_free(btf_logbasis_t *lb);
 
+/* Fit of the log basis to multiplexed measurements (logmux.c): measurement
+ * i is y_i = sum_{q in ptr[i]..ptr[i+1]} w[q] x_{lv[q]} of each texel, with
+ * x = (ref + eps) exp(U z) - eps; z per texel by damped Gauss-Newton on
+ * relative residuals with a Gaussian prior (see logmux.c), Bh (n_lv x n_tx)
+ * the clamped expansion 0 <= Bh <= cap. Returns 0; BTF_EINVAL (bad sizes or
+ * options), BTF_ENUMERIC (sigma <= 0, an objective that is not finite),
+ * BTF_ENOMEM. */
+typedef struct btf_logmux_rows {
+  int m;                /* measurements */
+  const int *ptr;       /* m + 1 offsets into lv, w */
+  const int *lv;        /* basis row of each term */
+  const float *w;       /* its weight (the LED level) */
+} btf_logmux_rows_t;
+typedef struct btf_logmux_opts {
+  double lambda;        /* prior weight = expected relative residual (0.05) */
+  int max_iter;         /* evaluations per texel (40) */
+  double tol;           /* stop when f falls by less than tol f (1e-5) */
+  double floor_rel;     /* weights 1 / max(y, floor_rel median y) (1e-3) */
+  double prior_n;       /* training columns behind sigma (0: sigma is the spread) */
+  double cap;           /* brightest plausible entry; required */
+} btf_logmux_opts_t;
+typedef struct btf_logmux_info {
+  long n_clamped, n_unconverged;
+  double iters_mean;
+  int iters_max;
+} btf_logmux_info_t;
+void btf_logmux_opts_default(btf_logmux_opts_t *o);
+int btf_logbasis_fit_mux(const btf_logbasis_t *lb, const btf_logmux_rows_t *rows,
+                         const float *Y, const uint8_t *mask, int n_tx,
+                         const btf_logmux_opts_t *opts, float *Bh, btf_logmux_info_t *info,
+                         btf_error_t *err);
+
 /* ---- reconstruction from sparse multiplexed samples (paper Eq. 6) --------
  * (added by recon) The measurement operator comes as rows: sample (rot, pat)
  * and camera cam give a = sum_led P[pat,led] U[lv(rot,cam,led),:] (length d)

@@ -9,6 +9,7 @@ solver_tests = {
   'merge' : 'properties',
   'metrics' : 'unit',
   'logbasis' : 'properties',
+  'logmux' : 'stability',
   'recon-stability' : 'stability',
   'recon-properties' : 'properties',
 }

@@ -25,17 +25,7 @@ static double median_sorted(const float *x, size_t n)
 }
 
 static uint64_t rng = 88172645463325252ull;
-static double urand(void) /* xorshift64, (0, 1) */
-{
-  rng ^= rng << 13;
-  rng ^= rng >> 7;
-  rng ^= rng << 17;
-  return ((rng >> 11) + 0.5) / 9007199254740992.0;
-}
-static double nrand(void)
-{
-  return sqrt(-2 * log(urand())) * cos(6.283185307179586 * urand());
-}
+#include "rng.h"
 
 static void test_median(void)
 {

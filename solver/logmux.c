@@ -1,0 +1,350 @@
+/* logmux.c — reconstruction of a BTF in the log basis from multiplexed
+ * (summed) measurements, by damped Gauss-Newton.
+ *
+ * Why. The log basis (logbasis.c) models an entry as
+ *     x_l(z) = (ref_l + eps) exp(u_l z) - eps,
+ * so a texel's shadows and highlights are multiplicative: one coefficient
+ * vector z darkens a whole family of rows at once. Fitted to single-LED
+ * samples (paradigm 3) that extrapolates to unobserved rows far better in the
+ * relative metric than the linear relative-L2 basis does (eval: n_s 50 mean
+ * relative 0.39 against 12.2 on the same kind of samples). A multiplexed
+ * measurement is a sum in linear space, y_i = sum_k w_ik x_{l_ik}, so the
+ * log-linear model is no longer linear in z; this fits it anyway:
+ *
+ *   z = argmin sum_i omega_i^2 (y_i - yh_i(z))^2 + lambda^2 sum_k (z_k / s_k)^2
+ *
+ *   omega_i = 1 / max(y_i, eps_y): relative residuals (the basis's metric;
+ *     a sum is as bright as its brightest term, so an absolute fit would
+ *     let highlights decide), eps_y = floor_rel * median of the unmasked y.
+ *     A masked (saturated, dead) or non-finite y_i gets omega_i = 0.
+ *   s_k = sigma_k / sqrt(prior_n): the spread of the training coefficients
+ *     (U^T y over prior_n training columns), i.e. a Gaussian prior around the
+ *     per-row median; lambda is then the expected relative residual of a row
+ *     (the MAP estimate for that noise). prior_n 0 takes s_k = sigma_k.
+ *
+ * Iteration, per texel, batched over texel blocks for the GEMMs: start at
+ * z = 0 (every row at its training median); forward L = U z (dgemm over the
+ * needed rows only), the clamp below, yh, f; if f rose, halve the step back
+ * towards the last accepted z and raise the damping mu (x4); else accept,
+ * lower mu (/3), build J_i = omega_i sum_k w_ik (x_l + eps) u_l (clamped
+ * entries have zero derivative), and solve (J^T J + lambda^2 S^-2 + mu
+ * diag(J^T J)) delta = J^T r - lambda^2 S^-2 z by Cholesky (float64; the
+ * prior makes it positive definite for lambda > 0; at lambda = 0 a
+ * rank-deficient J^T J is kept definite by mu and by a 1e-12 relative
+ * ridge). Stop when an accepted step lowers f by less than tol * f, or after
+ * max_iter evaluations (counted in info.n_unconverged).
+ *
+ * Clamp (as paradigm 3's): u_l z is kept in [ln(eps / (ref_l + eps)),
+ * ln((cap + eps) / (ref_l + eps))], i.e. 0 <= x_l <= cap, before the exp. A
+ * fit that runs away in unobserved rows cannot overflow or go negative; the
+ * final expansion counts the clamped entries (info.n_clamped).
+ *
+ * Cost per texel and iteration: forward 2 n_need d, J m nnz_row d, Gram m d^2,
+ * solve d^3 / 3. At `small` (m 550, d 128, QR199 100 LEDs per row) ~16 Mflop.
+ */
+#include "solver.h"
+
+#include <cblas.h>
+#include <lapacke.h>
+#include <math.h>
+#include <stdlib.h>
+#include <string.h>
+
+#define SUB "logmux"
+#define BLOCK 32
+
+void btf_logmux_opts_default(btf_logmux_opts_t *o)
+{
+  memset(o, 0, sizeof *o);
+  o->lambda = 0.05;
+  o->max_iter = 40;
+  o->tol = 1e-5;
+  o->floor_rel = 1e-3;
+  o->prior_n = 0;
+  o->cap = 0;
+}
+
+typedef struct tex {
+  double f, f_prev, mu, *z, *z_prev;
+  int iters, done;
+} tex_t;
+
+/* Cholesky solve of the d x d system G (row-major, overwritten) for h. */
+static int spd_solve(double *G, int d, double *h)
+{
+  int info = LAPACKE_dpotrf(LAPACK_ROW_MAJOR, 'U', d, G, d);
+  if (info) return info;
+  return LAPACKE_dpotrs(LAPACK_ROW_MAJOR, 'U', d, 1, G, d, h, 1);
+}
+
+int btf_logbasis_fit_mux(const btf_logbasis_t *lb, const btf_logmux_rows_t *rows,
+                         const float *Y, const uint8_t *mask, int n_tx,
+                         const btf_logmux_opts_t *opts, float *Bh, btf_logmux_info_t *info,
+                         btf_error_t *err)
+{
+  btf_logmux_opts_t o;
+  if (info) memset(info, 0, sizeof *info);
+  if (opts) o = *opts;
+  else btf_logmux_opts_default(&o);
+  if (!lb || !lb->U || !lb->ref || !lb->sigma || lb->n_lv <= 0 || lb->d <= 0 || !(lb->eps > 0))
+    return btf_error_set(err, BTF_EINVAL, "logmux: basis not trained");
+  if (!rows || rows->m <= 0 || !rows->ptr || !rows->lv || !rows->w || !Y || !Bh || n_tx <= 0)
+    return btf_error_set(err, BTF_EINVAL, "logmux: bad arguments");
+  if (!(o.lambda >= 0) || !isfinite(o.lambda) || o.max_iter < 1 || !(o.tol >= 0) ||
+      !(o.cap > 0) || !isfinite(o.cap))
+    return btf_error_set(err, BTF_EINVAL,
+                         "logmux: lambda %g must be >= 0, max_iter %d >= 1, tol %g >= 0 and "
+                         "cap %g > 0 (the brightest plausible entry)",
+                         o.lambda, o.max_iter, o.tol, o.cap);
+  const int n_lv = lb->n_lv, d = lb->d, m = rows->m;
+  const double eps = lb->eps;
+  if (rows->ptr[0] != 0)
+    return btf_error_set(err, BTF_EINVAL, "logmux: row pointer must start at 0");
+  for (int i = 0; i < m; i++) {
+    if (rows->ptr[i + 1] < rows->ptr[i])
+      return btf_error_set(err, BTF_EINVAL, "logmux: row pointer decreases at row %d", i);
+    for (int q = rows->ptr[i]; q < rows->ptr[i + 1]; q++)
+      if (rows->lv[q] < 0 || rows->lv[q] >= n_lv || !isfinite(rows->w[q]))
+        return btf_error_set(err, BTF_EINVAL, "logmux: row %d term %d: lv %d outside 0..%d or "
+                             "weight %g not finite", i, q, rows->lv[q], n_lv - 1,
+                             (double)rows->w[q]);
+  }
+  for (int k = 0; k < d; k++)
+    if (!(lb->sigma[k] > 0) || !isfinite(lb->sigma[k]))
+      return btf_error_set(err, BTF_ENUMERIC, "logmux: sigma[%d] = %g must be > 0", k,
+                           (double)lb->sigma[k]);
+
+  const int nnz = rows->ptr[m];
+  int *loc = malloc(sizeof(int) * n_lv), *need = malloc(sizeof(int) * n_lv);
+  int *qloc = malloc(sizeof(int) * (nnz ? nnz : 1));
+  double *om = malloc(sizeof(double) * (size_t)m * n_tx);
+  double *prec = malloc(sizeof(double) * d);
+  int rc = 0;
+  double *Us = NULL, *lref = NULL, *lo = NULL, *hi = NULL, *L = NULL, *Zb = NULL, *J = NULL,
+         *G = NULL, *g = NULL, *Ud = NULL, *E = NULL;
+  tex_t *tx = NULL;
+  if (!loc || !need || !qloc || !om || !prec) goto oom;
+  int n_need = 0;
+  for (int l = 0; l < n_lv; l++) loc[l] = -1;
+  for (int q = 0; q < nnz; q++) {
+    int l = rows->lv[q];
+    if (loc[l] < 0) {
+      loc[l] = n_need;
+      need[n_need++] = l;
+    }
+    qloc[q] = loc[l];
+  }
+  Us = malloc(sizeof(double) * (size_t)(n_need ? n_need : 1) * d);
+  lref = malloc(sizeof(double) * (n_need ? n_need : 1));
+  lo = malloc(sizeof(double) * (n_need ? n_need : 1));
+  hi = malloc(sizeof(double) * (n_need ? n_need : 1));
+  L = malloc(sizeof(double) * (size_t)(n_need ? n_need : 1) * BLOCK);
+  E = malloc(sizeof(double) * (n_need ? n_need : 1));
+  Zb = malloc(sizeof(double) * (size_t)d * BLOCK);
+  J = malloc(sizeof(double) * (size_t)m * d);
+  G = malloc(sizeof(double) * (size_t)d * d);
+  g = malloc(sizeof(double) * d);
+  tx = calloc(BLOCK, sizeof *tx);
+  if (!Us || !lref || !lo || !hi || !L || !E || !Zb || !J || !G || !g || !tx) goto oom;
+  for (int b = 0; b < BLOCK; b++) {
+    tx[b].z = malloc(sizeof(double) * d);
+    tx[b].z_prev = malloc(sizeof(double) * d);
+    if (!tx[b].z || !tx[b].z_prev) goto oom;
+  }
+  for (int a = 0; a < n_need; a++) {
+    int l = need[a];
+    for (int k = 0; k < d; k++) Us[(size_t)a * d + k] = lb->U[(size_t)l * d + k];
+    double rf = (double)lb->ref[l] + eps;
+    lref[a] = log(rf);
+    lo[a] = log(eps / rf);
+    hi[a] = log((o.cap + eps) / rf);
+  }
+  double sn = o.prior_n > 0 ? sqrt(o.prior_n) : 1.0;
+  for (int k = 0; k < d; k++) {
+    double s = lb->sigma[k] / sn;
+    prec[k] = o.lambda * o.lambda / (s * s);
+  }
+  /* measurement weights */
+  {
+    size_t n_ok = 0;
+    float *tmp = malloc(sizeof(float) * (size_t)m * n_tx);
+    if (!tmp) goto oom;
+    for (size_t e = 0; e < (size_t)m * n_tx; e++)
+      if (isfinite(Y[e]) && (!mask || mask[e])) tmp[n_ok++] = Y[e];
+    double med = n_ok ? btf_median_f(tmp, n_ok) : NAN;
+    free(tmp);
+    double ey = med > 0 && isfinite(med) ? o.floor_rel * med : 0;
+    if (!(ey > 0)) ey = o.floor_rel * o.cap;
+    for (size_t e = 0; e < (size_t)m * n_tx; e++)
+      om[e] = isfinite(Y[e]) && (!mask || mask[e]) ? 1.0 / fmax(Y[e], ey) : 0.0;
+  }
+
+  long n_unconv = 0, iter_sum = 0;
+  int iter_max = 0;
+  for (int j0 = 0; j0 < n_tx && !rc; j0 += BLOCK) {
+    int nb = n_tx - j0 < BLOCK ? n_tx - j0 : BLOCK;
+    for (int b = 0; b < nb; b++) {
+      memset(tx[b].z, 0, sizeof(double) * d);
+      memset(tx[b].z_prev, 0, sizeof(double) * d);
+      tx[b].f_prev = INFINITY;
+      tx[b].mu = 1e-3;
+      tx[b].iters = 0;
+      tx[b].done = 0;
+    }
+    for (int pass = 0; pass < o.max_iter; pass++) {
+      int live = 0;
+      for (int b = 0; b < nb; b++) {
+        live += !tx[b].done;
+        for (int k = 0; k < d; k++) Zb[(size_t)k * nb + b] = tx[b].z[k];
+      }
+      if (!live) break;
+      if (n_need)
+        cblas_dgemm(CblasRowMajor, CblasNoTrans, CblasNoTrans, n_need, nb, d, 1.0, Us, d, Zb, nb,
+                    0.0, L, nb);
+      for (int b = 0; b < nb && !rc; b++) {
+        tex_t *t = &tx[b];
+        if (t->done) continue;
+        int j = j0 + b;
+        t->iters++;
+        /* E = x + eps at the clamped log value; a clamped entry flags its
+         * derivative off by a negative sign */
+        for (int a = 0; a < n_need; a++) {
+          double v = L[(size_t)a * nb + b];
+          if (v < lo[a]) E[a] = -exp(lo[a] + lref[a]);
+          else if (v > hi[a]) E[a] = -exp(hi[a] + lref[a]);
+          else E[a] = exp(v + lref[a]);
+        }
+        double f = 0;
+        for (int k = 0; k < d; k++) f += prec[k] * t->z[k] * t->z[k];
+        for (int i = 0; i < m; i++) {
+          double w = om[(size_t)i * n_tx + j];
+          if (w == 0) continue;
+          double yh = 0;
+          for (int q = rows->ptr[i]; q < rows->ptr[i + 1]; q++)
+            yh += rows->w[q] * (fabs(E[qloc[q]]) - eps);
+          double r = w * (Y[(size_t)i * n_tx + j] - yh);
+          f += r * r;
+        }
+        if (!isfinite(f)) {
+          rc = btf_error_set(err, BTF_ENUMERIC, "logmux: objective not finite at texel %d", j);
+          break;
+        }
+        if (f > t->f_prev) {
+          /* backtrack halfway to the last accepted point, damp harder */
+          for (int k = 0; k < d; k++) t->z[k] = 0.5 * (t->z[k] + t->z_prev[k]);
+          t->mu *= 4;
+          if (t->mu > 1e8) t->done = 1, memcpy(t->z, t->z_prev, sizeof(double) * d);
+          continue;
+        }
+        int small = t->f_prev - f <= o.tol * f;
+        t->f_prev = f;
+        t->mu = fmax(t->mu / 3, 1e-9);
+        if (small) {
+          t->done = 1;
+          continue;
+        }
+        /* J and the gradient */
+        memset(g, 0, sizeof(double) * d);
+        for (int i = 0; i < m; i++) {
+          double *Ji = J + (size_t)i * d;
+          memset(Ji, 0, sizeof(double) * d);
+          double w = om[(size_t)i * n_tx + j];
+          if (w == 0) continue;
+          double yh = 0;
+          for (int q = rows->ptr[i]; q < rows->ptr[i + 1]; q++) {
+            double e = E[qloc[q]];
+            yh += rows->w[q] * (fabs(e) - eps);
+            if (e <= 0) continue;
+            double c = w * rows->w[q] * e;
+            const double *u = Us + (size_t)qloc[q] * d;
+            for (int k = 0; k < d; k++) Ji[k] += c * u[k];
+          }
+          double r = w * (Y[(size_t)i * n_tx + j] - yh);
+          for (int k = 0; k < d; k++) g[k] += r * Ji[k];
+        }
+        cblas_dsyrk(CblasRowMajor, CblasUpper, CblasTrans, d, m, 1.0, J, d, 0.0, G, d);
+        double tr = 0;
+        for (int k = 0; k < d; k++) tr += G[(size_t)k * d + k];
+        for (int k = 0; k < d; k++) {
+          double gk = G[(size_t)k * d + k];
+          G[(size_t)k * d + k] = gk + prec[k] + t->mu * gk + 1e-12 * tr / d;
+          g[k] -= prec[k] * t->z[k];
+        }
+        memcpy(t->z_prev, t->z, sizeof(double) * d);
+        if (spd_solve(G, d, g)) {
+          /* not definite even with the ridge: damp and retry from here */
+          t->mu *= 10;
+          t->f_prev = INFINITY;
+          continue;
+        }
+        for (int k = 0; k < d; k++) t->z[k] += g[k];
+      }
+    }
+    for (int b = 0; b < nb; b++) {
+      if (!tx[b].done) {
+        n_unconv++;
+        /* the last evaluated point may be a rejected one: keep the accepted */
+        if (isfinite(tx[b].f_prev)) memcpy(tx[b].z, tx[b].z_prev, sizeof(double) * d);
+      }
+      iter_sum += tx[b].iters;
+      if (tx[b].iters > iter_max) iter_max = tx[b].iters;
+      for (int k = 0; k < d; k++) Zb[(size_t)k * nb + b] = tx[b].z[k];
+    }
+    /* expand every row of this block: Bh = clamp-exp(U z) */
+    if (!Ud) {
+      Ud = malloc(sizeof(double) * (size_t)n_lv * d);
+      if (!Ud) goto oom;
+      for (size_t e = 0; e < (size_t)n_lv * d; e++) Ud[e] = lb->U[e];
+    }
+    double *Lf = malloc(sizeof(double) * (size_t)n_lv * nb);
+    if (!Lf) goto oom;
+    cblas_dgemm(CblasRowMajor, CblasNoTrans, CblasNoTrans, n_lv, nb, d, 1.0, Ud, d, Zb, nb, 0.0,
+                Lf, nb);
+    for (int l = 0; l < n_lv; l++) {
+      double rf = (double)lb->ref[l] + eps, vlo = log(eps / rf);
+      double vhi = log((o.cap + eps) / rf);
+      for (int b = 0; b < nb; b++) {
+        double v = Lf[(size_t)l * nb + b];
+        if (!(v >= vlo)) v = vlo, info ? info->n_clamped++ : 0;
+        else if (v > vhi) v = vhi, info ? info->n_clamped++ : 0;
+        Bh[(size_t)l * n_tx + j0 + b] = (float)(exp(v) * rf - eps);
+      }
+    }
+    free(Lf);
+  }
+  if (info && !rc) {
+    info->n_unconverged = n_unconv;
+    info->iters_mean = (double)iter_sum / n_tx;
+    info->iters_max = iter_max;
+  }
+  if (!rc && n_unconv)
+    BTF_INFO(SUB, "%ld of %d texels stopped at max_iter %d before the tolerance", n_unconv, n_tx,
+             o.max_iter);
+  goto done;
+oom:
+  rc = btf_error_set(err, BTF_ENOMEM, "logmux: out of memory");
+done:
+  if (tx)
+    for (int b = 0; b < BLOCK; b++) {
+      free(tx[b].z);
+      free(tx[b].z_prev);
+    }
+  free(tx);
+  free(loc);
+  free(need);
+  free(qloc);
+  free(om);
+  free(prec);
+  free(Us);
+  free(lref);
+  free(lo);
+  free(hi);
+  free(L);
+  free(E);
+  free(Zb);
+  free(J);
+  free(G);
+  free(g);
+  free(Ud);
+  return rc;
+}

@@ -1,0 +1,322 @@
+/* test-logmux.c — the log-basis fit to multiplexed sums (solver/logmux.c).
+ *
+ * A hand-made log basis: n_lv = N_VIEW x N_LED rows, U orthonormal (a
+ * Householder QR of a random matrix), ref per row. Truth x = (ref + eps)
+ * exp(U z) - eps for known z, measurements y_i = sum of K LEDs of one view,
+ * all computed here in double. Checks:
+ *  - noise-free, lambda ~ 0: every row (measured or not, the model is exact
+ *    in span) is recovered to 1e-4 relative, also with ref spanning 1e7;
+ *  - with noise and lambda > 0: the result is a minimum of the objective as
+ *    written in logmux.c, evaluated independently here (z from the output
+ *    by the log map, every +-h coordinate step is no lower);
+ *  - stability: every row masked (the prior: x = ref), a NaN measurement
+ *    (weight 0: the same result as masking it), fewer rows than d at lambda
+ *    0 (finite, fits the rows), all-zero measurements (finite, >= 0), the
+ *    cap (entries above it clamped, counted), and bad arguments.
+ */
+#include "check.h"
+#include "solver/solver.h"
+
+#include <lapacke.h>
+#include <stdlib.h>
+#include <string.h>
+
+#define N_VIEW 6
+#define N_LED 12
+#define N_LV (N_VIEW * N_LED)
+#define D 5
+#define N_TX 4
+#define K 4
+
+static uint64_t rng = 0x2545f4914f6cdd1dull;
+#include "rng.h"
+
+typedef struct {
+  btf_logbasis_t lb;
+  double z[D * N_TX]; /* d x n_tx */
+  double x[N_LV * N_TX];
+  int m, ptr[400], lv[400 * K];
+  float w[400 * K];
+} prob_t;
+
+static void make_basis(prob_t *p, double ref_lo, double ref_hi)
+{
+  double A[N_LV * D], tau[D];
+  for (int i = 0; i < N_LV * D; i++) A[i] = nrand();
+  LAPACKE_dgeqrf(LAPACK_ROW_MAJOR, N_LV, D, A, D, tau);
+  LAPACKE_dorgqr(LAPACK_ROW_MAJOR, N_LV, D, D, A, D, tau);
+  p->lb.n_lv = N_LV;
+  p->lb.d = D;
+  p->lb.U = malloc(sizeof(float) * N_LV * D);
+  p->lb.sigma = malloc(sizeof(float) * D);
+  p->lb.ref = malloc(sizeof(float) * N_LV);
+  for (int i = 0; i < N_LV * D; i++) p->lb.U[i] = (float)A[i];
+  for (int k = 0; k < D; k++) p->lb.sigma[k] = (float)(8.0 / (k + 1));
+  for (int l = 0; l < N_LV; l++) p->lb.ref[l] = (float)(ref_lo * pow(ref_hi / ref_lo, urand()));
+  p->lb.eps = 1e-3 * ref_lo;
+}
+
+/* truth from z (scale s per coefficient), in double from the float basis */
+static void make_truth(prob_t *p, double s)
+{
+  for (int i = 0; i < D * N_TX; i++) p->z[i] = s * nrand();
+  for (int l = 0; l < N_LV; l++)
+    for (int j = 0; j < N_TX; j++) {
+      double v = 0;
+      for (int k = 0; k < D; k++) v += (double)p->lb.U[l * D + k] * p->z[k * N_TX + j];
+      p->x[l * N_TX + j] = ((double)p->lb.ref[l] + p->lb.eps) * exp(v) - p->lb.eps;
+    }
+}
+
+/* m rows, each K distinct LEDs of a random view */
+static void make_rows(prob_t *p, int m)
+{
+  p->m = m;
+  int q = 0;
+  for (int i = 0; i < m; i++) {
+    p->ptr[i] = q;
+    int v = (int)(urand() * N_VIEW), used[N_LED] = {0};
+    for (int k = 0; k < K; k++) {
+      int led;
+      do led = (int)(urand() * N_LED); while (used[led]);
+      used[led] = 1;
+      p->lv[q] = v * N_LED + led;
+      p->w[q++] = 1;
+    }
+  }
+  p->ptr[m] = q;
+}
+
+static void measure(const prob_t *p, double noise, float *Y)
+{
+  for (int i = 0; i < p->m; i++)
+    for (int j = 0; j < N_TX; j++) {
+      double y = 0;
+      for (int q = p->ptr[i]; q < p->ptr[i + 1]; q++) y += p->w[q] * p->x[p->lv[q] * N_TX + j];
+      Y[i * N_TX + j] = (float)(y * (1 + noise * nrand()));
+    }
+}
+
+static btf_logmux_rows_t rows_of(const prob_t *p)
+{
+  return (btf_logmux_rows_t){p->m, p->ptr, p->lv, p->w};
+}
+
+static double max_rel(const prob_t *p, const float *Bh)
+{
+  double e = 0;
+  for (int i = 0; i < N_LV * N_TX; i++)
+    e = fmax(e, fabs(Bh[i] - p->x[i]) / fmax(p->x[i], p->lb.eps));
+  return e;
+}
+
+static void free_prob(prob_t *p)
+{
+  btf_logbasis_free(&p->lb);
+}
+
+/* the objective of logmux.c at z (d x n_tx), written out independently */
+static double objective(const prob_t *p, const float *Y, const btf_logmux_opts_t *o,
+                        const double *z, int j, double ey)
+{
+  double f = 0, sn = o->prior_n > 0 ? sqrt(o->prior_n) : 1;
+  for (int k = 0; k < D; k++) {
+    double s = p->lb.sigma[k] / sn;
+    f += o->lambda * o->lambda * z[k] * z[k] / (s * s);
+  }
+  for (int i = 0; i < p->m; i++) {
+    double yh = 0;
+    for (int q = p->ptr[i]; q < p->ptr[i + 1]; q++) {
+      int l = p->lv[q];
+      double v = 0;
+      for (int k = 0; k < D; k++) v += (double)p->lb.U[l * D + k] * z[k];
+      yh += p->w[q] * (((double)p->lb.ref[l] + p->lb.eps) * exp(v) - p->lb.eps);
+    }
+    double y = Y[i * N_TX + j], r = (y - yh) / fmax(y, ey);
+    f += r * r;
+  }
+  return f;
+}
+
+static void test_exact(double ref_lo, double ref_hi, const char *what)
+{
+  prob_t p = {0};
+  make_basis(&p, ref_lo, ref_hi);
+  make_truth(&p, 0.6);
+  make_rows(&p, 60);
+  float Y[60 * N_TX], Bh[N_LV * N_TX];
+  measure(&p, 0, Y);
+  btf_logmux_opts_t o;
+  btf_logmux_opts_default(&o);
+  o.lambda = 1e-7;
+  o.cap = 1e9;
+  o.tol = 1e-14;
+  o.max_iter = 200;
+  btf_logmux_rows_t r = rows_of(&p);
+  btf_logmux_info_t info;
+  btf_error_t err = {0};
+  int rc = btf_logbasis_fit_mux(&p.lb, &r, Y, NULL, N_TX, &o, Bh, &info, &err);
+  CHECK_MSG(rc == 0, "%s: %s", what, err.msg);
+  double e = max_rel(&p, Bh);
+  CHECK_MSG(e < 1e-4, "%s: in-span recovery, max relative error %.3g (every row, unmeasured "
+            "ones too)", what, e);
+  CHECK(info.n_clamped == 0);
+  fprintf(stderr, "%s: exact recovery max rel %.3g, iterations mean %.1f max %d\n", what, e,
+          info.iters_mean, info.iters_max);
+  free_prob(&p);
+}
+
+static void test_minimum(void)
+{
+  prob_t p = {0};
+  make_basis(&p, 0.05, 50);
+  make_truth(&p, 0.5);
+  make_rows(&p, 40);
+  float Y[40 * N_TX], Bh[N_LV * N_TX];
+  measure(&p, 0.03, Y);
+  btf_logmux_opts_t o;
+  btf_logmux_opts_default(&o);
+  o.lambda = 0.05;
+  o.prior_n = 16;
+  o.cap = 1e9;
+  o.tol = 1e-13;
+  o.max_iter = 300;
+  btf_logmux_rows_t r = rows_of(&p);
+  btf_error_t err = {0};
+  CHECK(btf_logbasis_fit_mux(&p.lb, &r, Y, NULL, N_TX, &o, Bh, NULL, &err) == 0);
+  /* ey as logmux.c: floor_rel * median of the measurements */
+  float tmp[40 * N_TX];
+  memcpy(tmp, Y, sizeof tmp);
+  double ey = o.floor_rel * btf_median_f(tmp, 40 * N_TX);
+  for (int j = 0; j < N_TX; j++) {
+    double z[D];
+    for (int k = 0; k < D; k++) {
+      double s = 0;
+      for (int l = 0; l < N_LV; l++)
+        s += (double)p.lb.U[l * D + k] *
+             log(((double)Bh[l * N_TX + j] + p.lb.eps) / ((double)p.lb.ref[l] + p.lb.eps));
+      z[k] = s;
+    }
+    double f0 = objective(&p, Y, &o, z, j, ey), worst = INFINITY;
+    for (int k = 0; k < D; k++)
+      for (int sg = -1; sg <= 1; sg += 2) {
+        double zz[D];
+        memcpy(zz, z, sizeof zz);
+        zz[k] += sg * 1e-3;
+        worst = fmin(worst, objective(&p, Y, &o, zz, j, ey) - f0);
+      }
+    /* float32 output perturbs z by ~1e-7; a 1e-3 step off a minimum
+     * raises f by ~1e-6 f'' */
+    CHECK_MSG(worst > -1e-7 * fmax(f0, 1), "texel %d: a coordinate step lowers f by %.3g "
+              "(f %.6g): not a minimum", j, -worst, f0);
+    double zerr = 0;
+    for (int k = 0; k < D; k++) zerr = fmax(zerr, fabs(z[k] - p.z[k * N_TX + j]));
+    CHECK_MSG(zerr < 0.3, "texel %d: 3%% noise moved z by %.3g", j, zerr);
+  }
+  free_prob(&p);
+}
+
+static void test_stability(void)
+{
+  prob_t p = {0};
+  make_basis(&p, 0.1, 10);
+  make_truth(&p, 0.5);
+  make_rows(&p, 30);
+  float Y[30 * N_TX], Bh[N_LV * N_TX], Bh2[N_LV * N_TX];
+  uint8_t mask[30 * N_TX];
+  measure(&p, 0, Y);
+  btf_logmux_opts_t o;
+  btf_logmux_opts_default(&o);
+  o.cap = 1e6;
+  btf_logmux_rows_t r = rows_of(&p);
+  btf_logmux_info_t info;
+  btf_error_t err = {0};
+
+  /* every measurement masked: the prior's answer, x = ref */
+  memset(mask, 0, sizeof mask);
+  CHECK(btf_logbasis_fit_mux(&p.lb, &r, Y, mask, N_TX, &o, Bh, &info, &err) == 0);
+  double e = 0;
+  for (int l = 0; l < N_LV; l++)
+    for (int j = 0; j < N_TX; j++)
+      e = fmax(e, fabs(Bh[l * N_TX + j] - p.lb.ref[l]) / p.lb.ref[l]);
+  CHECK_MSG(e < 1e-6, "all masked: %.3g from the per-row reference", e);
+
+  /* a NaN measurement weighs 0: the same as masking it */
+  memset(mask, 1, sizeof mask);
+  float Yn[30 * N_TX];
+  memcpy(Yn, Y, sizeof Y);
+  Yn[7 * N_TX + 2] = NAN;
+  mask[7 * N_TX + 2] = 0;
+  CHECK(btf_logbasis_fit_mux(&p.lb, &r, Y, mask, N_TX, &o, Bh, NULL, &err) == 0);
+  CHECK(btf_logbasis_fit_mux(&p.lb, &r, Yn, NULL, N_TX, &o, Bh2, NULL, &err) == 0);
+  CHECK(memcmp(Bh, Bh2, sizeof Bh) == 0);
+
+  /* fewer rows than d, lambda 0: finite, and the rows are fitted */
+  prob_t q = {0};
+  make_basis(&q, 0.1, 10);
+  make_truth(&q, 0.5);
+  make_rows(&q, 2);
+  float Yq[2 * N_TX], Bq[N_LV * N_TX];
+  measure(&q, 0, Yq);
+  btf_logmux_rows_t rq = rows_of(&q);
+  btf_logmux_opts_t o0 = o;
+  o0.lambda = 0;
+  o0.tol = 1e-14;
+  o0.max_iter = 200;
+  CHECK(btf_logbasis_fit_mux(&q.lb, &rq, Yq, NULL, N_TX, &o0, Bq, &info, &err) == 0);
+  int fin = 1;
+  for (int i = 0; i < N_LV * N_TX; i++) fin &= isfinite(Bq[i]) && Bq[i] >= 0;
+  CHECK(fin);
+  double fit = 0;
+  for (int i = 0; i < 2; i++)
+    for (int j = 0; j < N_TX; j++) {
+      double yh = 0;
+      for (int t = q.ptr[i]; t < q.ptr[i + 1]; t++) yh += Bq[q.lv[t] * N_TX + j];
+      fit = fmax(fit, fabs(yh - Yq[i * N_TX + j]) / Yq[i * N_TX + j]);
+    }
+  CHECK_MSG(fit < 1e-3, "m 2 < d %d at lambda 0: rows fitted to %.3g", D, fit);
+  free_prob(&q);
+
+  /* all-dark measurements: finite, non-negative (pushed to the lower clamp) */
+  float Z[30 * N_TX] = {0};
+  CHECK(btf_logbasis_fit_mux(&p.lb, &r, Z, NULL, N_TX, &o, Bh, &info, &err) == 0);
+  fin = 1;
+  for (int i = 0; i < N_LV * N_TX; i++) fin &= isfinite(Bh[i]) && Bh[i] >= 0;
+  CHECK(fin);
+
+  /* the cap: truth far above it is clamped and counted */
+  btf_logmux_opts_t oc = o;
+  oc.cap = 0.5;
+  CHECK(btf_logbasis_fit_mux(&p.lb, &r, Y, NULL, N_TX, &oc, Bh, &info, &err) == 0);
+  float mx = 0;
+  for (int i = 0; i < N_LV * N_TX; i++) mx = fmaxf(mx, Bh[i]);
+  CHECK_MSG(mx <= 0.5f * (1 + 1e-6f), "cap 0.5, max %g", mx);
+  CHECK(info.n_clamped > 0);
+
+  /* bad arguments */
+  oc.cap = 0;
+  CHECK(btf_logbasis_fit_mux(&p.lb, &r, Y, NULL, N_TX, &oc, Bh, NULL, &err) == BTF_EINVAL);
+  oc = o;
+  oc.lambda = -1;
+  CHECK(btf_logbasis_fit_mux(&p.lb, &r, Y, NULL, N_TX, &oc, Bh, NULL, &err) == BTF_EINVAL);
+  int save = p.lv[3];
+  p.lv[3] = N_LV;
+  CHECK(btf_logbasis_fit_mux(&p.lb, &r, Y, NULL, N_TX, &o, Bh, NULL, &err) == BTF_EINVAL);
+  p.lv[3] = save;
+  int sp = p.ptr[5];
+  p.ptr[5] = p.ptr[4] - 1;
+  CHECK(btf_logbasis_fit_mux(&p.lb, &r, Y, NULL, N_TX, &o, Bh, NULL, &err) == BTF_EINVAL);
+  p.ptr[5] = sp;
+  p.lb.sigma[2] = 0;
+  CHECK(btf_logbasis_fit_mux(&p.lb, &r, Y, NULL, N_TX, &o, Bh, NULL, &err) == BTF_ENUMERIC);
+  free_prob(&p);
+}
+
+int main(void)
+{
+  test_exact(0.1, 10, "ref 1e2");
+  test_exact(1e-4, 1e3, "ref 1e7");
+  test_minimum();
+  test_stability();
+  return check_result("logmux");
+}
