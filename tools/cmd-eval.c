@@ -25,6 +25,11 @@
  *     report counts the clamped entries.
  *   4 sparse multiplexed, relative-L2 basis (the paper): S-matrix, btf_select,
  *     btf_recon_opts_product.
+ *   4L paradigm 4's frames (and those of the turntable-budget rows) fitted
+ *     in the log basis instead (solver/logmux.c): the same acquisition,
+ *     another reconstruction, lambda picked on a training leather.
+ *   projection: the held-out BTF projected onto each basis in its own
+ *     metric, the best the basis allows (issue 3's "against the projection").
  *   5 as 4 in schedule order through the online accumulator: each frame is
  *     predicted before it is folded in; stop when the running estimate stops
  *     falling (plateau rule below), report the frames used.
@@ -34,8 +39,8 @@
  * (btf_plank_choose) picks K per n_s from a training proxy; the report says
  * whether its pick is on the (rig time, error) front of the held-out results.
  * Turntable budget: paradigm 4 with samples only at every other rotation
- * (half the stops, the same travel) and only at the first half turn (half
- * the travel), btf_select's rot_allowed: what the homing-plus-travel
+ * (half the stops, the same travel), only at the first half turn (half
+ * the travel) and at the first three quarters, btf_select's rot_allowed: what the homing-plus-travel
  * overhead costs in error (rig time is mostly that overhead at small n_s).
  *
  * Sample counts keep the paper's rows-to-columns ratio n_s n_cam / d of
@@ -76,11 +81,12 @@ static void pathf(char *buf, size_t n, const char *fmt, ...)
   va_end(ap);
 }
 
-enum { P_DENSE = 1, P_FULLMUX, P_LOGSPARSE, P_PAPER, P_ONLINE, P_KSWEEP, P_PLAN, P_TURN };
+enum { P_DENSE = 1, P_FULLMUX, P_LOGSPARSE, P_PAPER, P_ONLINE, P_KSWEEP, P_PLAN, P_TURN, P_LOGMUX, P_PROJ };
 static const char *pname[] = {"", "1 dense single-LED", "2 full multiplexing + projection",
                               "3 sparse single-LED, log basis", "4 sparse multiplexed, rel-L2",
                               "5 = 4 + early stop", "K sweep", "planner pick",
-                              "4 on fewer rotations"};
+                              "4 on fewer rotations", "4L sparse multiplexed, log basis",
+                              "projection (the basis's best)"};
 
 typedef struct row {
   int paradigm, fold, K, n_s, steps, frames, pick;
@@ -88,6 +94,7 @@ typedef struct row {
   long clamped;               /* paradigm 3: entries clamped to the training range */
   char holdout[BTF_NAME_MAX], code[64];
   double exposure_sum_s, rig_time_s, compute_s, kappa, est_err;
+  double lambda;              /* paradigm 4L: the lambda chosen on the training proxy */
   btf_metrics_t m;
 } row_t;
 
@@ -122,6 +129,8 @@ typedef struct ctx {
   const unsigned char *rot_allowed; /* NULL: every rotation (the turntable budget rows) */
   long retakes;               /* exposures added after saturation, all captures */
   double train_max;           /* the brightest finite training entry (paradigm 3's cap) */
+  double prior_n;             /* training columns behind the log basis's sigma */
+  const btf_data_t *proxy;    /* a training leather (4L's lambda, as the K planner's) */
   long last_retakes;          /* of the last capture */
   btf_progress_t prog;
   double done;
@@ -352,16 +361,33 @@ static int run_fullmux(ctx_t *c, row_t *r, double *demux_mean_rel, const char *s
   return rc;
 }
 
-static int select_samples(ctx_t *c, const float *U, const float *sigma, const btf_code_t *code,
-                          int n_s, btf_sample_t *s, double *kappa, btf_error_t *err)
+#define EVAL_SELECT_TRIALS 2000
+static int select_samples(ctx_t *c, const float *U, const float *sigma, int d,
+                          const btf_code_t *code, int n_s, btf_sample_t *s, double *kappa,
+                          btf_error_t *err)
 {
   btf_select_opts_t so;
   btf_select_opts_default(&so);
   so.method = BTF_SELECT_FAST;
   so.seed = c->seed;
-  so.time_limit_s = 5;
+  /* A trial cap, as the daemon's default schedule has, so the eval gives
+   * the same selection on every machine and at any load (a wall-time limit
+   * made paradigm 4's error move by 7% between two runs); the time limit is
+   * only a safety stop, and the log says when it ended a selection. */
+  so.max_trials = EVAL_SELECT_TRIALS;
+  so.time_limit_s = 120;
   so.rot_allowed = c->rot_allowed;
-  return btf_select(c->rig, U, sigma, c->d, code, n_s, &so, s, kappa, err);
+  btf_select_stats_t st;
+  so.stats = &st;
+  int rc = btf_select(c->rig, U, sigma, d, code, n_s, &so, s, kappa, err);
+  if (!rc && !st.converged && st.trials < so.max_trials)
+    BTF_WARN("eval", "%s n_s %d: selection stopped by its %.0f s safety limit after %ld of %ld "
+             "trials; this row is not reproducible", code->name, n_s, so.time_limit_s, st.trials,
+             so.max_trials);
+  else if (!rc)
+    BTF_INFO("eval", "%s n_s %d: selection %ld trials in %.1f s, kappa %.3g", code->name, n_s,
+             st.trials, st.time_s, st.kappa);
+  return rc;
 }
 
 /* ---- paradigm 3: sparse single-LED, log basis ---------------------------- */
@@ -372,7 +398,7 @@ static int run_logsparse(ctx_t *c, const btf_code_t *ident, int n_s, row_t *r, b
   btf_schedule_t sch = {0};
   float *Y = NULL, *A = NULL;
   uint8_t *mk = NULL;
-  int rc = select_samples(c, c->lb.U, c->lb.sigma, ident, n_s, s, &r->kappa, err);
+  int rc = select_samples(c, c->lb.U, c->lb.sigma, c->lb.d, ident, n_s, s, &r->kappa, err);
   if (!rc) rc = btf_plank_schedule(&c->plan, ident, s, n_s, &sch, err);
   if (!rc) rc = capture(c, &sch, &Y, &mk, err);
   int m = n_s * rig->n_cam, d = c->lb.d;
@@ -441,7 +467,7 @@ static int run_sparse(ctx_t *c, const btf_code_t *code, int n_s, btf_sample_t *s
   btf_schedule_t sch = {0};
   float *Y = NULL;
   uint8_t *mk = NULL;
-  int rc = select_samples(c, c->U, c->sigma, code, n_s, s, &r->kappa, err);
+  int rc = select_samples(c, c->U, c->sigma, c->d, code, n_s, s, &r->kappa, err);
   if (!rc) rc = btf_plank_schedule(&c->plan, code, s, n_s, &sch, err);
   if (!rc) rc = capture(c, &sch, &Y, &mk, err);
   if (!rc) {
@@ -468,6 +494,112 @@ static int run_sparse(ctx_t *c, const btf_code_t *code, int n_s, btf_sample_t *s
   btf_sched_free(&sch);
   free(Y);
   free(mk);
+  return rc;
+}
+
+/* ---- paradigm 4L: paradigm 4's frames, fitted in the log basis ------------
+ * The same schedule and the same captured frames as the paradigm 4 (or
+ * turntable budget) row it follows, so the same rig time; only the
+ * reconstruction differs: btf_logbasis_fit_mux (solver/logmux.c), capped at
+ * the brightest training entry. lambda (the expected relative residual of a
+ * row) is chosen per fold and schedule on a training leather, never the
+ * held-out one, as the K planner does: that leather is captured through the
+ * same schedule and camera model, fitted at each of logmux_lambdas, and the
+ * lowest mean relative error wins. The turntable-budget rows reuse the
+ * lambda of the paradigm 4 schedule with their n_s. */
+static const double logmux_lambdas[] = {0.01, 0.02, 0.05};
+#define N_LOGMUX_LAMBDAS 3
+
+static int logmux_rows(const btf_rig_t *rig, const btf_code_t *code, const btf_schedule_t *sch,
+                       btf_logmux_rows_t *rows, btf_error_t *err)
+{
+  int m = sch->n_steps * rig->n_cam, nnz = 0;
+  for (int k = 0; k < sch->n_steps; k++)
+    for (int l = 0; l < code->n_led; l++)
+      nnz += code->P[(size_t)sch->steps[k].pat * code->n_led + l] != 0;
+  nnz *= rig->n_cam;
+  int *ptr = malloc(sizeof(int) * (m + 1)), *lv = malloc(sizeof(int) * (nnz ? nnz : 1));
+  float *w = malloc(sizeof(float) * (nnz ? nnz : 1));
+  if (!ptr || !lv || !w) {
+    free(ptr), free(lv), free(w);
+    return btf_error_set(err, BTF_ENOMEM, "eval: out of memory");
+  }
+  int q = 0;
+  for (int k = 0; k < sch->n_steps; k++)
+    for (int cam = 0; cam < rig->n_cam; cam++) {
+      ptr[k * rig->n_cam + cam] = q;
+      const float *p = code->P + (size_t)sch->steps[k].pat * code->n_led;
+      for (int l = 0; l < code->n_led; l++)
+        if (p[l] != 0) {
+          lv[q] = btf_rig_lv(rig, sch->steps[k].rot, cam, l);
+          w[q++] = p[l];
+        }
+    }
+  ptr[m] = q;
+  *rows = (btf_logmux_rows_t){m, ptr, lv, w};
+  return 0;
+}
+
+static void logmux_rows_free(btf_logmux_rows_t *rows)
+{
+  free((void *)rows->ptr);
+  free((void *)rows->lv);
+  free((void *)rows->w);
+}
+
+static int run_logmux(ctx_t *c, const btf_code_t *code, const btf_schedule_t *sch, const float *Y,
+                      const uint8_t *mk, double *lambda, row_t *r, btf_error_t *err)
+{
+  btf_logmux_rows_t rows;
+  int rc = logmux_rows(c->rig, code, sch, &rows, err);
+  if (rc) return rc;
+  btf_logmux_opts_t o;
+  btf_logmux_opts_default(&o);
+  o.cap = c->train_max;
+  o.prior_n = c->prior_n;
+  btf_logmux_info_t info;
+  double t0 = btf_now_s();
+  if (!(*lambda >= 0)) {
+    size_t nf = (size_t)rows.m * c->n_tx;
+    float *Yp = malloc(sizeof(float) * nf);
+    uint8_t *mp = malloc(nf);
+    /* a copy of the steps: a retake on the proxy must not change the
+     * held-out capture's schedule (btf_plank_capture appends exposures) */
+    btf_schedule_t ps = *sch;
+    ps.steps = malloc(sizeof *ps.steps * (sch->n_steps ? sch->n_steps : 1));
+    if (!Yp || !mp || !ps.steps) rc = btf_error_set(err, BTF_ENOMEM, "eval: out of memory");
+    else memcpy(ps.steps, sch->steps, sizeof *ps.steps * sch->n_steps);
+    if (!rc)
+      rc = btf_plank_capture(&c->plan, c->proxy, &ps, c->seed ^ 0x10a, c->noise_free, Yp, mp,
+                             NULL, err);
+    free(ps.steps);
+    double best = INFINITY;
+    for (int k = 0; k < N_LOGMUX_LAMBDAS && !rc; k++) {
+      o.lambda = logmux_lambdas[k];
+      btf_metrics_t pm;
+      rc = btf_logbasis_fit_mux(&c->lb, &rows, Yp, mp, c->n_tx, &o, c->xh, NULL, err);
+      if (!rc) rc = btf_metrics_compute(c->proxy->m, c->xh, (size_t)c->n_lv * c->n_tx, &pm);
+      BTF_INFO("eval", "paradigm 4L n_s %d: lambda %g on the training proxy: mean relative "
+               "%.4f, log-RMSE %.4f", sch->n_steps, o.lambda, pm.mean_rel, pm.log_rmse);
+      if (!rc && pm.mean_rel < best) best = pm.mean_rel, *lambda = o.lambda;
+    }
+    free(Yp);
+    free(mp);
+  }
+  o.lambda = *lambda;
+  double t1 = btf_now_s();
+  if (!rc) rc = btf_logbasis_fit_mux(&c->lb, &rows, Y, mk, c->n_tx, &o, c->xh, &info, err);
+  r->compute_s = btf_now_s() - t1;
+  if (!rc) {
+    r->clamped = info.n_clamped;
+    r->lambda = o.lambda;
+    BTF_INFO("eval", "paradigm 4L n_s %d (lambda %g, chosen in %.1f s): %.1f s, iterations "
+             "mean %.1f max %d, %ld unconverged, %ld clamped", sch->n_steps, o.lambda, t1 - t0,
+             r->compute_s, info.iters_mean, info.iters_max, info.n_unconverged,
+             info.n_clamped);
+    rc = score(c, r);
+  }
+  logmux_rows_free(&rows);
   return rc;
 }
 
@@ -621,34 +753,35 @@ static int training_mean(const btf_db_t *train, size_t n, float *mean, double *v
 
 /* ---- renderings ----------------------------------------------------------- */
 static int render_pairs(const char *out, const btf_rig_t *rig, const float *truth,
-                        const float *p4, const float *p2, const char *hold, int n_s,
-                        btf_error_t *err)
+                        const float *p4, const float *p4l, const float *p2, const char *hold,
+                        int n_s, btf_error_t *err)
 {
   int n_tx = btf_rig_n_tx(rig), w = rig->width, h = rig->height;
   int pairs[3][3] = {{0, rig->n_cam / 2, 0},
                      {rig->n_rot / 3, rig->n_cam - 1, rig->n_led / 2},
                      {(2 * rig->n_rot) / 3, 0, rig->n_led - 1}};
-  uint8_t *img[3];
-  for (int k = 0; k < 3; k++) img[k] = malloc((size_t)w * h * 3);
+  uint8_t *img[4];
+  for (int k = 0; k < 4; k++) img[k] = malloc((size_t)w * h * 3);
   int rc = 0;
   int scale = 256 / (w > h ? w : h);
   if (scale < 1) scale = 1;
   for (int q = 0; q < 3 && !rc; q++) {
     int lv = btf_rig_lv(rig, pairs[q][0], pairs[q][1], pairs[q][2]);
-    const float *src[3] = {truth + (size_t)lv * n_tx, p4 + (size_t)lv * n_tx,
-                           p2 + (size_t)lv * n_tx};
+    const float *src[4] = {truth + (size_t)lv * n_tx, p4 + (size_t)lv * n_tx,
+                           p4l + (size_t)lv * n_tx, p2 + (size_t)lv * n_tx};
     double med = btf_median_f(src[0], n_tx);
     double expo = med > 0 ? 1.0 / (4 * med) : 1.0;
-    for (int k = 0; k < 3; k++) btf_tonemap_srgb8(src[k], (size_t)w * h, expo, img[k]);
-    char path[4096], cap[256], l4[64];
+    for (int k = 0; k < 4; k++) btf_tonemap_srgb8(src[k], (size_t)w * h, expo, img[k]);
+    char path[4096], cap[256], l4[64], l4l[64];
     pathf(path, sizeof path, "%s/render-%d.png", out, q + 1);
     snprintf(cap, sizeof cap, "%s, rotation %d, camera %d, LED %d", hold, pairs[q][0],
              pairs[q][1], pairs[q][2]);
     snprintf(l4, sizeof l4, "paradigm 4 (n_s %d)", n_s);
-    const char *labels[3] = {"truth", l4, "paradigm 2"};
-    rc = btf_plot_image_strip(path, 3, (const uint8_t *const *)img, w, h, scale, labels, cap, err);
+    snprintf(l4l, sizeof l4l, "4L, same frames");
+    const char *labels[4] = {"truth", l4, l4l, "paradigm 2"};
+    rc = btf_plot_image_strip(path, 4, (const uint8_t *const *)img, w, h, scale, labels, cap, err);
   }
-  for (int k = 0; k < 3; k++) free(img[k]);
+  for (int k = 0; k < 4; k++) free(img[k]);
   return rc;
 }
 
@@ -681,7 +814,7 @@ static void aggregate(const rows_t *R, rows_t *mean, rows_t *worst)
     snprintf(w->holdout, sizeof w->holdout, "all");
     double cnt = 0;
 #define FIELDS(X) X(exposure_sum_s) X(rig_time_s) X(compute_s) X(kappa) X(est_err) \
-  X(m.mean_rel) X(m.log_rmse) X(m.rel_rmse) X(m.median_rel)
+  X(m.mean_rel) X(m.log_rmse) X(m.rel_rmse) X(m.median_rel) X(lambda)
 #define ZERO(f) m->f = 0;
     FIELDS(ZERO) m->m.psnr_tm = 0;
     double steps = 0, frames = 0, ns = 0, rt = 0, cl = 0;
@@ -855,7 +988,8 @@ static int write_md(const char *path, const char *preset, int n_folds, int n_pla
       int ka = a->paradigm == P_ONLINE ? a->K : a->n_s, kb = b->paradigm == P_ONLINE ? b->K : b->n_s;
       int before = a->paradigm != b->paradigm ? a->paradigm < b->paradigm
                    : a->paradigm == P_KSWEEP && a->K != b->K ? a->K < b->K
-                   : a->paradigm == P_TURN && strcmp(a->code, b->code)
+                   : (a->paradigm == P_TURN || a->paradigm == P_LOGMUX || a->paradigm == P_PROJ) &&
+                           strcmp(a->code, b->code)
                        ? strcmp(a->code, b->code) < 0
                        : ka < kb;
       if (!before) break;
@@ -869,6 +1003,7 @@ static int write_md(const char *path, const char *preset, int n_folds, int n_pla
     char tm[32], tw[32];
     fmt_time(tm, sizeof tm, m->rig_time_s);
     fmt_time(tw, sizeof tw, w->rig_time_s);
+    if (m->paradigm == P_PROJ) snprintf(tm, sizeof tm, "-"), snprintf(tw, sizeof tw, "-");
     fprintf(f, "| %s | %s | %d | %d | %s (%s) | %.2f | %.3g | %.4f (%.4f) | %.4f (%.4f) | "
                "%.4f (%.4f) | %.4f (%.4f) | %.2f (%.2f) |\n",
             m->paradigm == P_PLAN ? "planner pick" : pname[m->paradigm], m->code, m->K, m->n_s,
@@ -895,6 +1030,21 @@ static int write_md(const char *path, const char *preset, int n_folds, int n_pla
   for (int i = 0; i < mean->n; i++)
     if (mean->r[i].paradigm == P_LOGSPARSE)
       fprintf(f, " n_s %d: %ld;", mean->r[i].n_s, mean->r[i].clamped);
+  fprintf(f, "\n");
+  fprintf(f, "\nParadigm 4L reconstructs paradigm 4's frames (the same schedule, so the same "
+             "rig time and kappa) in the log basis instead: a Gauss-Newton fit of the log model "
+             "to the multiplexed sums with relative residuals and a Gaussian prior of the "
+             "training coefficients (solver/logmux.c), capped at the brightest training entry. "
+             "Its lambda (the expected relative residual of a row) is picked per fold and "
+             "schedule from");
+  for (int k = 0; k < N_LOGMUX_LAMBDAS; k++)
+    fprintf(f, "%s %g", k ? (k + 1 == N_LOGMUX_LAMBDAS ? " and" : ",") : "", logmux_lambdas[k]);
+  fprintf(f, " on a training leather captured through the same schedule (never the held-out "
+             "one); mean over folds, and entries clamped, per fold:");
+  for (int i = 0; i < mean->n; i++)
+    if (mean->r[i].paradigm == P_LOGMUX)
+      fprintf(f, " %s n_s %d: lambda %.3g, %ld clamped;", mean->r[i].code, mean->r[i].n_s,
+              mean->r[i].lambda, mean->r[i].clamped);
   fprintf(f, "\n");
   fprintf(f, "\nParadigm 5's n_s is the frames it used before its stop rule fired (mean over "
              "folds), of the paradigm 4 schedule with the n_s in its code column; its running "
@@ -926,6 +1076,47 @@ static int write_md(const char *path, const char *preset, int n_folds, int n_pla
               a->m.log_rmse / p4->m.log_rmse);
     }
   }
+  const row_t *p4l = NULL;
+  for (int i = 0; i < mean->n; i++)
+    if (mean->r[i].paradigm == P_LOGMUX && mean->r[i].n_s == ns[N_NS - 1] &&
+        !strchr(mean->r[i].code, ' '))
+      p4l = &mean->r[i];
+  if (p2 && p4l) {
+    double er = p4l->m.mean_rel / p2->m.mean_rel, lr = p4l->m.log_rmse / p2->m.log_rmse;
+    fprintf(f, "- Error, paradigm 4L (paradigm 4's frames, log-basis fit) at n_s = %d over "
+               "paradigm 2: mean relative %.2fx, log-RMSE %.2fx (target <= 1.5x): **%s**, "
+               "**%s**; rig time as paradigm 4's, 1/%.1f.\n",
+            ns[N_NS - 1], er, lr, er <= 1.5 ? "met" : "not met", lr <= 1.5 ? "met" : "not met",
+            p2->rig_time_s / p4l->rig_time_s);
+    for (int i = 0; i < mean->n; i++) {
+      const row_t *a = &mean->r[i];
+      if (a->paradigm != P_LOGMUX || a->n_s != ns[N_NS - 1] || !strchr(a->code, ' ')) continue;
+      double ta = a->rig_time_s / p2->rig_time_s;
+      double ea = a->m.mean_rel / p2->m.mean_rel, la = a->m.log_rmse / p2->m.log_rmse;
+      fprintf(f, "  - Turntable budget, paradigm 4L on %s at n_s = %d: rig time 1/%.1f of "
+                 "paradigm 2's (**%s**), mean relative %.2fx, log-RMSE %.2fx (**%s**, **%s**).\n",
+              strchr(a->code, ' ') + 1, a->n_s, 1 / ta, ta <= 1.0 / 30 ? "met" : "not met", ea,
+              la, ea <= 1.5 ? "met" : "not met", la <= 1.5 ? "met" : "not met");
+    }
+  }
+  const row_t *pr = NULL, *pl = NULL;
+  for (int i = 0; i < mean->n; i++)
+    if (mean->r[i].paradigm == P_PROJ) *(strstr(mean->r[i].code, "log") ? &pl : &pr) = &mean->r[i];
+  if (pr && p4)
+    fprintf(f, "- Against the weighted projection onto the same basis (the best it allows; "
+               "targets: log-RMSE <= 2x, mean relative <= 10x), paradigm 4 at n_s = %d: mean "
+               "relative %.1fx, log-RMSE %.2fx (**%s**, **%s**).\n",
+            ns[N_NS - 1], p4->m.mean_rel / pr->m.mean_rel, p4->m.log_rmse / pr->m.log_rmse,
+            p4->m.mean_rel <= 10 * pr->m.mean_rel ? "met" : "not met",
+            p4->m.log_rmse <= 2 * pr->m.log_rmse ? "met" : "not met");
+  if (pl && pr && p4l)
+    fprintf(f, "  - Paradigm 4L against the log basis's own projection: mean relative %.1fx, "
+               "log-RMSE %.2fx (**%s**, **%s**); against the rel-L2 basis's weighted "
+               "projection: %.1fx, %.2fx.\n",
+            p4l->m.mean_rel / pl->m.mean_rel, p4l->m.log_rmse / pl->m.log_rmse,
+            p4l->m.mean_rel <= 10 * pl->m.mean_rel ? "met" : "not met",
+            p4l->m.log_rmse <= 2 * pl->m.log_rmse ? "met" : "not met",
+            p4l->m.mean_rel / pr->m.mean_rel, p4l->m.log_rmse / pr->m.log_rmse);
   fprintf(f, "- Paradigm 4 against paradigm 3 at equal rig time (3's mean relative error "
              "interpolated log-log between its n_s points at 4's rig time):\n");
   for (int q = 0; q < N_NS; q++) {
@@ -965,7 +1156,7 @@ static int write_md(const char *path, const char *preset, int n_folds, int n_pla
             on_front(mean, -1, 0, r->rig_time_s, r->m.mean_rel) ? "on" : "NOT on",
             on_front(mean, -1, 1, r->rig_time_s, r->m.log_rmse) ? "on" : "NOT on");
   }
-  fprintf(f, "\nPlot: error-vs-time.svg / .png. Renderings (truth | paradigm 4 | paradigm 2): "
+  fprintf(f, "\nPlot: error-vs-time.svg / .png. Renderings (truth | paradigm 4 | 4L | paradigm 2): "
              "render-1.png, render-2.png, render-3.png.\n");
   int bad = ferror(f);
   bad |= fclose(f);
@@ -985,12 +1176,15 @@ static int write_plot(const char *out, const rows_t *mean, btf_error_t *err)
   char keys[32][80];
   for (int i = 0; i < mean->n; i++) {
     const row_t *r = &mean->r[i];
-    if (r->paradigm == P_PLAN) continue;
+    if (r->paradigm == P_PLAN || r->paradigm == P_PROJ) continue;
     char key[80];
     if (r->paradigm == P_KSWEEP)
       snprintf(key, sizeof key, "K = %d (%s)", r->K, r->code);
     else if (r->paradigm == P_TURN)
       snprintf(key, sizeof key, "4 on %s", strchr(r->code, ' ') ? strchr(r->code, ' ') + 1 : r->code);
+    else if (r->paradigm == P_LOGMUX)
+      snprintf(key, sizeof key, "4L%s%s", strchr(r->code, ' ') ? " on " : "",
+               strchr(r->code, ' ') ? strchr(r->code, ' ') + 1 : "");
     else
       snprintf(key, sizeof key, "%s", pname[r->paradigm]);
     int k;
@@ -1006,6 +1200,7 @@ static int write_plot(const char *out, const rows_t *mean, btf_error_t *err)
       btf_plot_color(ns, se[ns].rgb);
       se[ns].marker = r->paradigm == P_KSWEEP ? BTF_MARK_CIRCLE
                       : r->paradigm == P_PAPER || r->paradigm == P_TURN ? BTF_MARK_SQUARE
+                      : r->paradigm == P_LOGMUX ? BTF_MARK_TRIANGLE
                       : r->paradigm == P_ONLINE ? BTF_MARK_DIAMOND
                       : r->paradigm == P_LOGSPARSE ? BTF_MARK_TRIANGLE : BTF_MARK_CROSS;
       se[ns].line = r->paradigm != P_ONLINE;
@@ -1257,8 +1452,9 @@ int cmd_eval(int argc, char **argv)
   float *mean = meanb.m;
   c.xh = btf_alloc(sizeof(float) * nn);
   float *keep4 = btf_alloc(sizeof(float) * nn), *keep2 = btf_alloc(sizeof(float) * nn);
+  float *keep4l = btf_alloc(sizeof(float) * nn);
   /* work units for the ETA: training dominates */
-  double per_fold = 40 + 2 + 2 + N_NS * (4 + nK + 1);
+  double per_fold = 40 + 2 + 2 + N_NS * (5 + nK + 1);
   btf_progress_begin(&c.prog, "eval", folds * per_fold);
   char holds[1024] = "";
   for (int f = 0; f < folds && !rc; f++) {
@@ -1273,6 +1469,7 @@ int cmd_eval(int argc, char **argv)
     step_done(&c, 40);
     if (!rc) rc = get_logbasis(cache, &train, hold, basis.d, &c.lb, &err);
     if (!rc) rc = training_mean(&train, nn, mean, &c.train_max, &err);
+    c.prior_n = (double)train.n * c.n_tx;
     btf_data_t proxy = {0};
     if (!rc) rc = btf_store_load(train.path[0], &proxy, &err);
     if (!rc) rc = btf_store_load(all.path[h], &c.truth, &err);
@@ -1292,6 +1489,7 @@ int cmd_eval(int argc, char **argv)
     btf_plan_init(&c.plan, &rig, c.U, c.d);
     c.plan.cam = cam;
     c.plan.timing = tim;
+    c.proxy = &proxy;
     if ((rc = btf_plan_prior_btf(&c.plan, &meanb, &err))) break;
     row_t *r = rows_add(&R);
     r->paradigm = P_DENSE;
@@ -1312,6 +1510,24 @@ int cmd_eval(int argc, char **argv)
       BTF_INFO("eval", "%s: paradigm 2 demultiplexed (before projection) mean relative %.4f",
                hold, demux);
       step_done(&c, 1);
+    }
+    /* the best each basis allows: the held-out BTF projected in the basis's
+     * own metric (weighted for rel-L2, log space for the log basis) */
+    for (int b = 0; b < 2 && !rc; b++) {
+      r = rows_add(&R);
+      r->paradigm = P_PROJ;
+      r->fold = f;
+      snprintf(r->holdout, sizeof r->holdout, "%s", hold);
+      snprintf(r->code, sizeof r->code, "%s", b ? "log basis" : "rel-L2 basis");
+      double t0 = btf_now_s();
+      if (b == 0) {
+        rc = btf_project_metrics(&basis, &c.truth, &r->m, &err);
+      } else {
+        rc = btf_logbasis_project(&c.lb, c.truth.m, c.n_tx, c.xh, &err);
+        if (!rc) rc = score(&c, r);
+      }
+      r->compute_s = btf_now_s() - t0;
+      r->kappa = 1;
     }
     btf_sample_t *cs[MAX_K + 1][N_NS] = {{0}};
     for (int q = 0; q < N_NS && !rc; q++) {
@@ -1335,11 +1551,20 @@ int cmd_eval(int argc, char **argv)
       if (!rc && f == 0 && q == N_NS - 1) memcpy(keep4, c.xh, sizeof(float) * nn);
       step_done(&c, 1);
       if (rc) break;
+      int p4i = R.n - 1;
+      double lam4 = -1;
+      r = rows_add(&R);
+      *r = R.r[p4i]; /* the same schedule and frames: rig time, kappa, n_s */
+      r->paradigm = P_LOGMUX;
+      rc = run_logmux(&c, &smat, &sch, Y, mk, &lam4, r, &err);
+      if (!rc && f == 0 && q == N_NS - 1) memcpy(keep4l, c.xh, sizeof(float) * nn);
+      step_done(&c, 1);
+      if (rc) break;
       r = rows_add(&R);
       r->paradigm = P_ONLINE;
       r->fold = f;
       snprintf(r->holdout, sizeof r->holdout, "%s", hold);
-      r->kappa = R.r[R.n - 2].kappa; /* paradigm 4's selection */
+      r->kappa = R.r[p4i].kappa; /* paradigm 4's selection */
       rc = run_online(&c, &sch, Y, mk, r, &err);
       /* key for aggregation: the schedule it stopped in */
       pathf(r->code, sizeof r->code, "%s n_s %d", smat.name, ns[q]);
@@ -1348,27 +1573,45 @@ int cmd_eval(int argc, char **argv)
       free(Y);
       free(mk);
       step_done(&c, 1);
-      /* the turntable budget: every other rotation, the first half turn */
-      for (int v = 0; v < 2 && !rc && rig.n_rot >= 2; v++) {
+      /* the turntable budget: every other rotation, the first half turn, the
+       * first three quarters (the arc whose travel brings the fixed overhead
+       * under what a 1/30 rig-time ratio allows at `small`, docs/rig-model.md) */
+      for (int v = 0; v < 3 && !rc && rig.n_rot >= 2; v++) {
         unsigned char *ok = calloc((size_t)rig.n_rot, 1);
         btf_sample_t *ts = malloc(sizeof(btf_sample_t) * ns[q]);
         if (!ok || !ts) {
           rc = btf_error_set(&err, BTF_ENOMEM, "eval: out of memory");
         } else {
           int n_ok = 0;
-          for (int k = 0; k < rig.n_rot; k++) n_ok += ok[k] = v == 0 ? k % 2 == 0 : 2 * k < rig.n_rot;
+          for (int k = 0; k < rig.n_rot; k++)
+            n_ok += ok[k] = v == 0 ? k % 2 == 0 : v == 1 ? 2 * k < rig.n_rot : 4 * k < 3 * rig.n_rot;
           if (n_ok * smat.n_pat >= ns[q]) {
             r = rows_add(&R);
             r->paradigm = P_TURN;
             r->fold = f;
             snprintf(r->holdout, sizeof r->holdout, "%s", hold);
             c.rot_allowed = ok;
-            rc = run_sparse(&c, &smat, ns[q], ts, r, NULL, NULL, NULL, NULL, &err);
+            btf_schedule_t tsch;
+            float *tY = NULL;
+            uint8_t *tmk = NULL;
+            rc = run_sparse(&c, &smat, ns[q], ts, r, NULL, &tsch, &tY, &tmk, &err);
             c.rot_allowed = NULL;
             if (v == 0)
               snprintf(r->code, sizeof r->code, "%.24s every 2nd rotation (%d)", smat.name, n_ok);
-            else
+            else if (v == 1)
               snprintf(r->code, sizeof r->code, "%.24s half turn (%d rotations)", smat.name, n_ok);
+            else
+              snprintf(r->code, sizeof r->code, "%.24s 3/4 turn (%d rotations)", smat.name, n_ok);
+            if (!rc) {
+              int ti = R.n - 1;
+              r = rows_add(&R);
+              *r = R.r[ti];
+              r->paradigm = P_LOGMUX;
+              rc = run_logmux(&c, &smat, &tsch, tY, tmk, &lam4, r, &err);
+              btf_sched_free(&tsch);
+              free(tY);
+              free(tmk);
+            }
           }
         }
         free(ok);
@@ -1416,7 +1659,7 @@ int cmd_eval(int argc, char **argv)
     for (int i = 0; i <= nK; i++)
       for (int q = 0; q < N_NS; q++) free(cs[i][q]);
     if (!rc && f == 0) {
-      rc = render_pairs(out, &rig, c.truth.m, keep4, keep2, hold, ns[N_NS - 1], &err);
+      rc = render_pairs(out, &rig, c.truth.m, keep4, keep4l, keep2, hold, ns[N_NS - 1], &err);
     }
     if (!rc && f + 1 < folds)
       rc = write_outputs(out, preset, f + 1, folds, holds, &R, ns, btf_now_s() - t_start,
@@ -1446,6 +1689,7 @@ int cmd_eval(int argc, char **argv)
   btf_data_free(&meanb);
   btf_free(c.xh);
   btf_free(keep4);
+  btf_free(keep4l);
   btf_free(keep2);
   for (int i = 0; i < nK; i++) btf_code_free(&kcode[i]);
   btf_code_free(&smat);

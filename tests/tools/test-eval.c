@@ -5,11 +5,17 @@
  *  - every output file exists and starts the way its format must (PNG
  *    signature, SVG root, Markdown title);
  *  - eval.csv has the documented header, 22 fields per row, the rows each
- *    fold must have (paradigms 1-5, the K sweep, the planner and paradigm 4
- *    on fewer rotations at n_s =
+ *    fold must have (paradigms 1-5, the K sweep, the planner, paradigm 4
+ *    on fewer rotations and 4L beside paradigm 4 and each of those at n_s =
  *    round(ratio d / n_cam) for the paper's ratios 100, 200, 400 * 11/1024
  *    at d = 32, n_cam = 3: 11, 23, 46), and only finite numbers (est_err
  *    may be empty/NaN outside paradigm 5);
+ *  - the rel-L2 basis's weighted projection of the held-out BTF (paradigm
+ *    10) minimises the RMS relative error over the basis's span, so no
+ *    estimate in that span (paradigms 4, 5, 6, 7, 8: U V, unclamped) may
+ *    have a lower mean relative error in its fold;
+ *  - every 4L row reconstructs the frames of the paradigm 4 (or fewer
+ *    rotations) row of its fold, n_s and code: the same rig time, exactly;
  *  - paradigm 1 (dense HDR single-LED capture) has small median and
  *    relative-RMSE error, and a smaller relative RMSE (dominated by
  *    bright entries, where its noise is least) than every sparse paradigm
@@ -178,19 +184,50 @@ int main(int argc, char **argv)
    * to 2, a duplicate) */
   const int ns[3] = {11, 23, 46};
   for (int fold = 0; fold < 4; fold++) {
-    int cnt[9] = {0}, ks[8] = {0};
+    int cnt[11] = {0}, ks[8] = {0};
+    double proj = NAN;
+    for (int i = 0; i < n; i++)
+      if (!strcmp(rows[i].f[C_STAT], "fold") && atoi(rows[i].f[C_FOLD]) == fold &&
+          atoi(rows[i].f[C_PAR]) == 10 && !strcmp(rows[i].f[C_CODE], "rel-L2 basis"))
+        proj = num(&rows[i], C_MREL);
+    CHECK_MSG(isfinite(proj) && proj > 0, "fold %d: no rel-L2 projection row", fold);
     double rig4[3] = {NAN, NAN, NAN}, rig_half[3] = {NAN, NAN, NAN}, rig_2nd[3] = {NAN, NAN, NAN};
+    double rig_34[3] = {NAN, NAN, NAN};
     for (int i = 0; i < n; i++) {
       if (strcmp(rows[i].f[C_STAT], "fold") || atoi(rows[i].f[C_FOLD]) != fold) continue;
       int par = atoi(rows[i].f[C_PAR]);
-      if (par >= 1 && par <= 8) cnt[par]++;
+      if (par >= 1 && par <= 10) cnt[par]++;
+      if (par >= 4 && par <= 8)
+        CHECK_MSG(num(&rows[i], C_MREL) >= proj * (1 - 1e-3), "fold %d paradigm %d %s n_s %s: "
+                  "mean relative %g below the weighted projection's %g", fold, par,
+                  rows[i].f[C_CODE], rows[i].f[C_NS], num(&rows[i], C_MREL), proj);
+      if (par == 9) {
+        /* its twin: paradigm 4 (code without a suffix) or 8 (same code) */
+        int twin = 0;
+        for (int k = 0; k < n; k++) {
+          if (strcmp(rows[k].f[C_STAT], "fold") || atoi(rows[k].f[C_FOLD]) != fold) continue;
+          int pk = atoi(rows[k].f[C_PAR]);
+          if (strcmp(rows[k].f[C_NS], rows[i].f[C_NS]) || strcmp(rows[k].f[C_CODE], rows[i].f[C_CODE]))
+            continue;
+          if (pk == 4 || pk == 8) {
+            twin++;
+            CHECK_MSG(num(&rows[k], C_RIG) == num(&rows[i], C_RIG), "fold %d 4L %s n_s %s: rig "
+                      "time %g, its paradigm %d twin %g", fold, rows[i].f[C_CODE], rows[i].f[C_NS],
+                      num(&rows[i], C_RIG), pk, num(&rows[k], C_RIG));
+          }
+        }
+        CHECK_MSG(twin == 1, "fold %d 4L %s n_s %s: %d twins", fold, rows[i].f[C_CODE],
+                  rows[i].f[C_NS], twin);
+      }
       if (par == 3 || par == 4 || par == 6 || par == 7 || par == 8) {
         int v = atoi(rows[i].f[C_NS]);
         CHECK_MSG(v == ns[0] || v == ns[1] || v == ns[2], "n_s %d", v);
         for (int q = 0; q < 3; q++)
           if (v == ns[q] && par == 4) rig4[q] = num(&rows[i], C_RIG);
           else if (v == ns[q] && par == 8)
-            *(strstr(rows[i].f[C_CODE], "half turn") ? &rig_half[q] : &rig_2nd[q]) = num(&rows[i], C_RIG);
+            *(strstr(rows[i].f[C_CODE], "half turn")  ? &rig_half[q]
+              : strstr(rows[i].f[C_CODE], "3/4 turn") ? &rig_34[q]
+                                                      : &rig_2nd[q]) = num(&rows[i], C_RIG);
       }
       if (par == 6) {
         int k = atoi(rows[i].f[C_K]);
@@ -198,21 +235,24 @@ int main(int argc, char **argv)
       }
     }
     CHECK_MSG(cnt[1] == 1 && cnt[2] == 1 && cnt[3] == 3 && cnt[4] == 3 && cnt[5] == 3 &&
-                  cnt[6] == 15 && cnt[7] == 3 && cnt[8] == 6,
-              "fold %d rows %d %d %d %d %d %d %d %d", fold, cnt[1], cnt[2], cnt[3], cnt[4], cnt[5],
-              cnt[6], cnt[7], cnt[8]);
+                  cnt[6] == 15 && cnt[7] == 3 && cnt[8] == 9 && cnt[9] == 12 && cnt[10] == 2,
+              "fold %d rows %d %d %d %d %d %d %d %d %d %d", fold, cnt[1], cnt[2], cnt[3], cnt[4],
+              cnt[5], cnt[6], cnt[7], cnt[8], cnt[9], cnt[10]);
     /* the turntable budget on tiny's 4 rotations, 90 degrees apart, against
      * paradigm 4's three 90-degree moves (1 + 8 + 1 s trapezoid + 1 s
      * settle = 11 s each, 1.5 s of it under the LED settle: 28.5 s): the
      * half turn (0, 1) moves once, 9.5 s, so 19 s less; every 2nd (0, 2)
-     * moves once by 180 degrees, 19 + 1 - 1.5 = 18.5 s, so 10 s less. The
+     * moves once by 180 degrees, 19 + 1 - 1.5 = 18.5 s, so 10 s less; the
+     * 3/4 turn (0, 1, 2) moves twice, 9.5 s less. The
      * brackets of other samples differ by a few seconds, so: the half turn
-     * more than one move's 9.5 s shorter, every 2nd shorter. */
+     * more than one move's 9.5 s shorter, every 2nd and the 3/4 turn shorter. */
     for (int q = 0; q < 3; q++) {
       CHECK_MSG(rig_half[q] < rig4[q] - 9.5, "fold %d n_s %d: half turn %g s, all rotations %g s",
                 fold, ns[q], rig_half[q], rig4[q]);
       CHECK_MSG(rig_2nd[q] < rig4[q], "fold %d n_s %d: every 2nd %g s, all rotations %g s", fold,
                 ns[q], rig_2nd[q], rig4[q]);
+      CHECK_MSG(rig_34[q] < rig4[q], "fold %d n_s %d: 3/4 turn %g s, all rotations %g s", fold,
+                ns[q], rig_34[q], rig4[q]);
     }
     for (int q = 0; q < 5; q++) CHECK_MSG(ks[q] == 3, "fold %d K index %d: %d rows", fold, q, ks[q]);
   }
