@@ -40,7 +40,12 @@
  * final expansion counts the clamped entries (info.n_clamped).
  *
  * Cost per texel and iteration: forward 2 n_need d, J m nnz_row d, Gram m d^2,
- * solve d^3 / 3. At `small` (m 550, d 128, QR199 100 LEDs per row) ~16 Mflop.
+ * solve d^3 / 3. At `small` (m 550, d 128, QR199 100 LEDs per row) ~16 Mflop,
+ * ~8 evaluations per texel: 768 texels in ~20 s (measured in `btf eval`).
+ * At `paper` (m 4400 at n_s 400, d 1024, 16384 texels) the Gram alone is
+ * m d^2 = 4.6 Gflop per texel and evaluation, ~6e14 flop for 8: hours, not
+ * the seconds of the linear solve. It is an offline reconstruction there,
+ * unless the log basis is kept at d ~ 128 (the Gram then 0.07 Gflop).
  */
 #include "solver.h"
 

@@ -1117,27 +1117,37 @@ static int write_md(const char *path, const char *preset, int n_folds, int n_pla
             p4l->m.mean_rel <= 10 * pl->m.mean_rel ? "met" : "not met",
             p4l->m.log_rmse <= 2 * pl->m.log_rmse ? "met" : "not met",
             p4l->m.mean_rel / pr->m.mean_rel, p4l->m.log_rmse / pr->m.log_rmse);
-  fprintf(f, "- Paradigm 4 against paradigm 3 at equal rig time (3's mean relative error "
-             "interpolated log-log between its n_s points at 4's rig time):\n");
-  for (int q = 0; q < N_NS; q++) {
-    const row_t *a = find(mean, P_PAPER, ns[q]);
-    if (!a) continue;
-    double t0, t1, e3 = interp_at(mean, P_LOGSPARSE, a->rig_time_s, &t0, &t1);
-    char ta[32], tb[32];
-    fmt_time(ta, sizeof ta, a->rig_time_s);
-    fmt_time(tb, sizeof tb, t0);
-    if (isfinite(e3))
-      fprintf(f, "  - n_s %d (%s): paradigm 4 %.4f, paradigm 3 %.4f: %s.\n", ns[q], ta,
-              a->m.mean_rel, e3, a->m.mean_rel < e3 ? "4 better" : "3 better");
-    else {
-      const row_t *b = find(mean, P_LOGSPARSE, ns[0]);
-      fprintf(f, "  - n_s %d (%s): paradigm 3 has no point this fast (its fewest samples, n_s "
-                 "%d, take %s, error %.4f); paradigm 4 error %.4f: %s.\n",
-              ns[q], ta, ns[0], tb, b ? b->m.mean_rel : NAN, a->m.mean_rel,
-              t0 > a->rig_time_s && b && a->m.mean_rel <= b->m.mean_rel
-                  ? "4 better and faster"
-                  : b && a->m.mean_rel > b->m.mean_rel ? "3 more accurate but slower"
-                                                       : "not comparable");
+  /* paradigm 4 and 4L (every rotation) against paradigm 3 at equal rig time */
+  for (int pp = 0; pp < 2; pp++) {
+    const char *nm = pp ? "4L" : "4";
+    fprintf(f, "- Paradigm %s against paradigm 3 at equal rig time (3's mean relative error "
+               "interpolated log-log between its n_s points at %s's rig time; log-RMSE in "
+               "brackets):\n", nm, nm);
+    for (int q = 0; q < N_NS; q++) {
+      const row_t *a = NULL;
+      for (int i = 0; i < mean->n && !a; i++)
+        if (mean->r[i].paradigm == (pp ? P_LOGMUX : P_PAPER) && mean->r[i].n_s == ns[q] &&
+            !strchr(mean->r[i].code, ' '))
+          a = &mean->r[i];
+      if (!a) continue;
+      double t0, t1, e3 = interp_at(mean, P_LOGSPARSE, a->rig_time_s, &t0, &t1);
+      char ta[32], tb[32];
+      fmt_time(ta, sizeof ta, a->rig_time_s);
+      fmt_time(tb, sizeof tb, t0);
+      if (isfinite(e3)) {
+        fprintf(f, "  - n_s %d (%s): paradigm %s %.4f, paradigm 3 %.4f: %s better.\n", ns[q], ta,
+                nm, a->m.mean_rel, e3, a->m.mean_rel < e3 ? nm : "3");
+      } else {
+        const row_t *b = find(mean, P_LOGSPARSE, ns[0]);
+        fprintf(f, "  - n_s %d (%s): paradigm 3 has no point this fast (its fewest samples, n_s "
+                   "%d, take %s, error %.4f (%.4f)); paradigm %s error %.4f (%.4f): %s.\n",
+                ns[q], ta, ns[0], tb, b ? b->m.mean_rel : NAN, b ? b->m.log_rmse : NAN, nm,
+                a->m.mean_rel, a->m.log_rmse,
+                t0 > a->rig_time_s && b && a->m.mean_rel <= b->m.mean_rel
+                    ? "better and faster"
+                    : b && a->m.mean_rel > b->m.mean_rel ? "3 more accurate but slower"
+                                                         : "not comparable");
+      }
     }
   }
   fprintf(f, "\n## Pattern density K\n\nPlanner (tools/plan-k.c): for each n_s it simulates every "
