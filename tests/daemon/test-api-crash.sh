@@ -8,7 +8,7 @@
 
 conf "$T/btfd.conf" 0.05
 start_btfd "$T/btfd.conf"
-OPTS='"n_s": 24, "noise_seed": 7'
+OPTS='"n_s": 60, "noise_seed": 7'
 submit "{\"sample\": \"ref\", $OPTS}"
 REF=$SCAN
 wait_state "$REF" completed 120
