@@ -145,6 +145,11 @@
  * single-LED samples but .001 for multiplexed ones (a multiplexed residual
  * is dominated by bright entries and cannot see the dark rows), so the
  * product fixes lambda by the code ("one LED per pattern or not") instead.
+ * Beyond this solver: the same multiplexed frames fitted in the log basis
+ * (logmux.c, Gauss-Newton on the sums; `btf eval` paradigm 4L) reach about
+ * half of these mean relative errors and log-RMSEs at `small`, because a
+ * model that is linear in log space extrapolates the dark rows it never sees
+ * multiplicatively (docs/eval-small/eval.md has the rows side by side).
  */
 #include "solver/recon-private.h"
 
