@@ -61,7 +61,7 @@
 void btf_logmux_opts_default(btf_logmux_opts_t *o)
 {
   memset(o, 0, sizeof *o);
-  o->lambda = 0.05;
+  o->lambda = 0.02; /* what btf eval's training-leather rule picked at every n_s of `small` */
   o->max_iter = 40;
   o->tol = 1e-5;
   o->floor_rel = 1e-3;
@@ -70,7 +70,7 @@ void btf_logmux_opts_default(btf_logmux_opts_t *o)
 }
 
 typedef struct tex {
-  double f, f_prev, mu, *z, *z_prev;
+  double f_prev, mu, *z, *z_prev;
   int iters, done;
 } tex_t;
 
@@ -238,7 +238,10 @@ int btf_logbasis_fit_mux(const btf_logbasis_t *lb, const btf_logmux_rows_t *rows
           /* backtrack halfway to the last accepted point, damp harder */
           for (int k = 0; k < d; k++) t->z[k] = 0.5 * (t->z[k] + t->z_prev[k]);
           t->mu *= 4;
-          if (t->mu > 1e8) t->done = 1, memcpy(t->z, t->z_prev, sizeof(double) * d);
+          if (t->mu > 1e8) { /* no descent left at this point: keep the accepted one */
+            t->done = 1;
+            memcpy(t->z, t->z_prev, sizeof(double) * d);
+          }
           continue;
         }
         int small = t->f_prev - f <= o.tol * f;

@@ -141,7 +141,7 @@ typedef struct btf_logmux_rows {
   const float *w;       /* its weight (the LED level) */
 } btf_logmux_rows_t;
 typedef struct btf_logmux_opts {
-  double lambda;        /* prior weight = expected relative residual (0.05) */
+  double lambda;        /* prior weight = expected relative residual (0.02) */
   int max_iter;         /* evaluations per texel (40) */
   double tol;           /* stop when f falls by less than tol f (1e-5) */
   double floor_rel;     /* weights 1 / max(y, floor_rel median y) (1e-3) */
