@@ -973,7 +973,8 @@ static int write_md(const char *path, const char *preset, int n_folds, int n_pla
              "the mean over folds, the worst in brackets. Capture %s through the camera model "
              "(docs/rig-model.md); rig time from the timing model; n_s from the paper's ratio "
              "n_s n_cam / d = 1.07, 2.15, 4.30 (n_s = %d, %d, %d). Compute time is the "
-             "reconstruction after the frames are in (one vCPU BLAS). Eval wall time %.0f s.\n\n",
+             "reconstruction after the frames are in (one vCPU BLAS; for 4L without the lambda pick "
+             "on the training leather, three more fits). Eval wall time %.0f s.\n\n",
           n_folds, holds, noise_free ? "noise-free" : "with photon, dark and read noise", ns[0],
           ns[1], ns[2], total_s);
   fprintf(f, "| paradigm | code | K | n_s | rig time | compute s | κ | mean rel | log-RMSE | "
@@ -1013,11 +1014,13 @@ static int write_md(const char *path, const char *preset, int n_folds, int n_pla
   }
   free(idx);
   fprintf(f, "\nκ: for the sparse selections κ_λ of A = S M U Σ (patterns.h, what btf_select "
-             "minimises); for paradigms 1 and 2 κ(P) of the code. Exposure retakes (a step "
+             "minimises); for paradigms 1 and 2 κ(P) of the code; 1 for the projections. Exposure retakes (a step "
              "whose planned bracket saturated gets one more, 8x shorter exposure, charged in its "
              "rig time), mean per fold:");
   for (int i = 0; i < mean->n; i++)
-    if (mean->r[i].retakes && mean->r[i].paradigm != P_PLAN && mean->r[i].paradigm != P_ONLINE)
+    /* planner, paradigm 5 and 4L rows share their twin's capture */
+    if (mean->r[i].retakes && mean->r[i].paradigm != P_PLAN && mean->r[i].paradigm != P_ONLINE &&
+        mean->r[i].paradigm != P_LOGMUX)
       fprintf(f, " %s%s n_s %d: %ld;",
               mean->r[i].paradigm == P_KSWEEP ? "K sweep " : mean->r[i].paradigm == P_TURN ? "p4 on " : "p",
               mean->r[i].paradigm == P_KSWEEP || mean->r[i].paradigm == P_TURN
