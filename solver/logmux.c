@@ -122,13 +122,13 @@ int btf_logbasis_fit_mux(const btf_logbasis_t *lb, const btf_logmux_rows_t *rows
   const int nnz = rows->ptr[m];
   int *loc = malloc(sizeof(int) * n_lv), *need = malloc(sizeof(int) * n_lv);
   int *qloc = malloc(sizeof(int) * (nnz ? nnz : 1));
-  double *om = malloc(sizeof(double) * (size_t)m * n_tx);
+  double *om = malloc(sizeof(double) * (size_t)m * n_tx), *res = malloc(sizeof(double) * m);
   double *prec = malloc(sizeof(double) * d);
   int rc = 0;
   double *Us = NULL, *lref = NULL, *lo = NULL, *hi = NULL, *L = NULL, *Zb = NULL, *J = NULL,
          *G = NULL, *g = NULL, *Ud = NULL, *E = NULL;
   tex_t *tx = NULL;
-  if (!loc || !need || !qloc || !om || !prec) goto oom;
+  if (!loc || !need || !qloc || !om || !res || !prec) goto oom;
   int n_need = 0;
   for (int l = 0; l < n_lv; l++) loc[l] = -1;
   for (int q = 0; q < nnz; q++) {
@@ -223,12 +223,13 @@ int btf_logbasis_fit_mux(const btf_logbasis_t *lb, const btf_logmux_rows_t *rows
         for (int k = 0; k < d; k++) f += prec[k] * t->z[k] * t->z[k];
         for (int i = 0; i < m; i++) {
           double w = om[(size_t)i * n_tx + j];
+          res[i] = 0;
           if (w == 0) continue;
           double yh = 0;
           for (int q = rows->ptr[i]; q < rows->ptr[i + 1]; q++)
             yh += rows->w[q] * (fabs(E[qloc[q]]) - eps);
-          double r = w * (Y[(size_t)i * n_tx + j] - yh);
-          f += r * r;
+          res[i] = w * (Y[(size_t)i * n_tx + j] - yh);
+          f += res[i] * res[i];
         }
         if (!isfinite(f)) {
           rc = btf_error_set(err, BTF_ENUMERIC, "logmux: objective not finite at texel %d", j);
@@ -251,24 +252,21 @@ int btf_logbasis_fit_mux(const btf_logbasis_t *lb, const btf_logmux_rows_t *rows
           t->done = 1;
           continue;
         }
-        /* J and the gradient */
+        /* J and the gradient, at the point f (and res) was just evaluated */
         memset(g, 0, sizeof(double) * d);
         for (int i = 0; i < m; i++) {
           double *Ji = J + (size_t)i * d;
           memset(Ji, 0, sizeof(double) * d);
           double w = om[(size_t)i * n_tx + j];
           if (w == 0) continue;
-          double yh = 0;
           for (int q = rows->ptr[i]; q < rows->ptr[i + 1]; q++) {
             double e = E[qloc[q]];
-            yh += rows->w[q] * (fabs(e) - eps);
             if (e <= 0) continue;
             double c = w * rows->w[q] * e;
             const double *u = Us + (size_t)qloc[q] * d;
             for (int k = 0; k < d; k++) Ji[k] += c * u[k];
           }
-          double r = w * (Y[(size_t)i * n_tx + j] - yh);
-          for (int k = 0; k < d; k++) g[k] += r * Ji[k];
+          for (int k = 0; k < d; k++) g[k] += res[i] * Ji[k];
         }
         cblas_dsyrk(CblasRowMajor, CblasUpper, CblasTrans, d, m, 1.0, J, d, 0.0, G, d);
         double tr = 0;
@@ -342,6 +340,7 @@ done:
   free(need);
   free(qloc);
   free(om);
+  free(res);
   free(prec);
   free(Us);
   free(lref);
