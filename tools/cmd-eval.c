@@ -547,9 +547,16 @@ static void logmux_rows_free(btf_logmux_rows_t *rows)
   free((void *)rows->w);
 }
 
-static int run_logmux(ctx_t *c, const btf_code_t *code, const btf_schedule_t *sch, const float *Y,
-                      const uint8_t *mk, double *lambda, row_t *r, btf_error_t *err)
+/* Appends the 4L twin of row R->r[twin], whose schedule sch captured Y, mk:
+ * the copy carries its rig time, kappa and n_s, which 4L shares by
+ * construction. */
+static int run_logmux(ctx_t *c, rows_t *R, int twin, const btf_code_t *code,
+                      const btf_schedule_t *sch, const float *Y, const uint8_t *mk,
+                      double *lambda, btf_error_t *err)
 {
+  row_t *r = rows_add(R);
+  *r = R->r[twin];
+  r->paradigm = P_LOGMUX;
   btf_logmux_rows_t rows;
   int rc = logmux_rows(c->rig, code, sch, &rows, err);
   if (rc) return rc;
@@ -1566,10 +1573,7 @@ int cmd_eval(int argc, char **argv)
       if (rc) break;
       int p4i = R.n - 1;
       double lam4 = -1;
-      r = rows_add(&R);
-      *r = R.r[p4i]; /* the same schedule and frames: rig time, kappa, n_s */
-      r->paradigm = P_LOGMUX;
-      rc = run_logmux(&c, &smat, &sch, Y, mk, &lam4, r, &err);
+      rc = run_logmux(&c, &R, p4i, &smat, &sch, Y, mk, &lam4, &err);
       if (!rc && f == 0 && q == N_NS - 1) memcpy(keep4l, c.xh, sizeof(float) * nn);
       step_done(&c, 1);
       if (rc) break;
@@ -1616,11 +1620,7 @@ int cmd_eval(int argc, char **argv)
             else
               snprintf(r->code, sizeof r->code, "%.24s 3/4 turn (%d rotations)", smat.name, n_ok);
             if (!rc) {
-              int ti = R.n - 1;
-              r = rows_add(&R);
-              *r = R.r[ti];
-              r->paradigm = P_LOGMUX;
-              rc = run_logmux(&c, &smat, &tsch, tY, tmk, &lam4, r, &err);
+              rc = run_logmux(&c, &R, R.n - 1, &smat, &tsch, tY, tmk, &lam4, &err);
               btf_sched_free(&tsch);
               free(tY);
               free(tmk);
