@@ -142,6 +142,20 @@ int main(int argc, char **argv)
   const size_t p = btf_wlra__p(c);
   printf("bench-wlra: n_lv %d, n_tx %d, c %d (p = %zu), data rank %d, BLAS threads %d%s\n",
          m, n, c, p, r, openblas_get_num_threads(), quick ? " (quick)" : "");
+  /* btf_alloc advises its buffers of 2 MB and more for huge pages; the
+   * sweep rate depends on whether the kernel honours that (solver header). */
+  {
+    char thp[128] = "unknown (no /sys/kernel/mm/transparent_hugepage)";
+    FILE *f = fopen("/sys/kernel/mm/transparent_hugepage/enabled", "r");
+    if (f) {
+      if (!fgets(thp, sizeof thp, f))
+        snprintf(thp, sizeof thp, "unreadable");
+      thp[strcspn(thp, "\n")] = 0;
+      fclose(f);
+    }
+    printf("transparent huge pages: %s (btf_alloc advises buffers >= 2 MB; \"never\" slows a "
+           "sweep by ~15%%)\n", thp);
+  }
 
   double cpk_sq, cpk_blk;
   double pk_sq = sgemm_gflops(2048, 2048, 2048, 5, &cpk_sq);

@@ -184,7 +184,8 @@ static inline float *btf_data_view(btf_data_t *b, int rot, int cam) {
 float btf_kth_f(float *a, size_t n, size_t k);
 double btf_median_inplace_f(float *a, size_t n);
 
-/* 64-byte aligned allocation (for BLAS); free with btf_free. NULL on failure. */
+/* 64-byte aligned allocation (for BLAS); 2 MB aligned and advised for
+ * transparent huge pages from 2 MB up. Free with btf_free. NULL on failure. */
 void *btf_alloc(size_t bytes);
 void *btf_calloc(size_t n, size_t size);
 void btf_free(void *p);

@@ -6,12 +6,29 @@
 #include <fcntl.h>
 #include <stdlib.h>
 #include <string.h>
+#include <sys/mman.h>
 #include <sys/stat.h>
 #include <unistd.h>
+
+/* Buffers of 2 MB and more are 2 MB aligned and advised for transparent
+ * huge pages. The solver streams such buffers (a 55 MB Khatri-Rao cache,
+ * D read column-wise at a 3 KB stride, one row per 4 KB page) and a fresh
+ * one is faulted in every sweep: with 4 KB pages, page faults and TLB
+ * misses cost 13% of a WLRA sweep on a sim leather (bench-wlra, solver
+ * header). Advice only: with THP "never" it changes nothing. */
+#define HUGE_BYTES ((size_t)2 << 20)
 
 void *btf_alloc(size_t bytes)
 {
   void *p = NULL;
+  if (bytes >= HUGE_BYTES) {
+    if (posix_memalign(&p, HUGE_BYTES, bytes))
+      return NULL;
+#ifdef MADV_HUGEPAGE
+    (void)madvise(p, bytes, MADV_HUGEPAGE);
+#endif
+    return p;
+  }
   if (posix_memalign(&p, 64, bytes ? bytes : 64))
     return NULL;
   return p;

@@ -139,6 +139,37 @@
  * time); the fast sweep there 52% by CPU time, 57% by wall time.
  * Synthetic with the reference: R15 0.052975 in 275 s CPU (741 s wall);
  * fast reaches it at sweep 9, 7.4 s CPU: 37.0x (50.7x by wall time).
+ * On a machine whose SGEMM peak reads 104-109 GFLOP/s the same leather
+ * sweep (0.925 s) was only 46%: 262 of its 768 V-step columns (34%) are
+ * rebuilt, and the rebuild's DGEMM (7.3 GFLOP) takes 0.19 s of the 0.56 s
+ * V-step. Two things measured there (bench-wlra --ref-iters 0, 1 thread):
+ *  - transparent huge pages (btf_alloc, core/data.c, advises buffers of
+ *    2 MB and more; THP "madvise" here): the V-step faulted in a fresh 55
+ *    MB KR cache every sweep and read D column-wise at a 3 KB stride, a
+ *    4 KB page per entry. Leather-05 sweep 0.925 / 0.938 s -> 0.804 /
+ *    0.811 s (47% / 45% -> 53% / 53% of the peak), V-step 0.56 -> 0.44
+ *    s; synthetic 0.711 -> 0.599 s (59% -> 71%), V-step 0.380 -> 0.255
+ *    s. Kept. (Keeping the steps' buffers from sweep to sweep on top of
+ *    it: 0.789 / 0.796 s, within the noise; not kept.)
+ *  - conjugate gradients instead of the rebuild: the float64 normal
+ *    equations, with the float32 Gram's Cholesky factor as preconditioner
+ *    and the residual formed from the data (U^T (w^2 o (d^ - U v))), 4 m c
+ *    flops per product against the rebuild's m c (c + 1). The estimated
+ *    objective excess r^T G~^-1 r / f of the float32 solution, per rcond
+ *    decade of the float32 Gram, median (max): 1e-4: 4.5e-9 (8.2e-7);
+ *    1e-5: 3.8e-7 (1.7e-4); 1e-6: 1.5e-4 (3.2e-2); 1e-7: 8.7e-3 (0.24);
+ *    1e-8: 5.8e-2 (2). PCG gains about a decade per product: 1e-9 in a
+ *    median 3 products (90%: 6). With narrow DGEMMs (inner dimension c,
+ *    fewer columns as they settle) that was 0.26 s against the rebuild's
+ *    0.19 s, 0.25 s with the weights kept in float64 between products.
+ *    Not kept; the rebuild's one DGEMM per row block runs near the DGEMM
+ *    peak. (The excesses above also say what TAU32 1e-6 accepts: up to 3%
+ *    of one column's objective at its threshold.)
+ * bench-wlra with the reference after the huge pages (quiet, 1 thread,
+ * peak 108.6): leather-05 R15 0.095681 in 204.5 s, fast at sweep 4 in
+ * 3.98 s: 51.4x; sweep 0.793 s = 56.7 GFLOP/s = 52%. Synthetic: 29.7x,
+ * 64% (68.7 GFLOP/s of 107.5, a compile running beside it); alone
+ * (--ref-iters 0) 0.587 s, 70% of 109.0.
  */
 #include "solver/wlra-private.h"
 
