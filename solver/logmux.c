@@ -39,6 +39,23 @@
  * fit that runs away in unobserved rows cannot overflow or go negative; the
  * final expansion counts the clamped entries (info.n_clamped).
  *
+ * Posterior and the relative-error estimate. F / lambda^2 is the negative
+ * log posterior (x2) of z for a relative noise lambda per row and the
+ * prior above, so at the fit its Laplace covariance is
+ *   C = lambda^2 (J^T J + lambda^2 S^-2)^-1
+ * (J at the final z, clamped entries without derivative), and ln(x_l +
+ * eps) has variance v_l = u_l C u_l^T: small for rows the frames pin down,
+ * up to the prior's spread for rows no frame sees. opts.logvar receives
+ * it (one d x d Cholesky per texel and a triangular solve with all n_lv
+ * rows, n_lv d^2 flops: ~0.4 Gflop per texel at `small`). If x + eps is
+ * log-normal (mean mu, variance v), the estimate minimising the expected
+ * squared relative error E[((xh - x) / x)^2], the metric's mean relative
+ * error, is E[1/x] / E[1/x^2] = exp(mu - 3 v / 2): below the MAP exp(mu)
+ * by exp(-1.5 v), a lot for unseen rows, nothing for measured ones. It
+ * trades a bias of 1.5 v in ln x (log-RMSE) for the overshoots that
+ * dominate a mean of squared relative errors. btf_logmux_shrink applies
+ * exp(-gamma v); `btf eval` picks gamma with lambda on a training leather.
+ *
  * Cost per texel and iteration: forward 2 n_need d, J m nnz_row d, Gram m d^2,
  * solve d^3 / 3. At `small` (m 550, d 128, QR199 100 LEDs per row) ~16 Mflop,
  * ~8 evaluations per texel: 768 texels in ~20 s (measured in `btf eval`).
@@ -80,6 +97,75 @@ static int spd_solve(double *G, int d, double *h)
   int info = LAPACKE_dpotrf(LAPACK_ROW_MAJOR, 'U', d, G, d);
   if (info) return info;
   return LAPACKE_dpotrs(LAPACK_ROW_MAJOR, 'U', d, 1, G, d, h, 1);
+}
+
+/* J (m x d) of texel j: J_i = omega_i sum_k w_ik (x_l + eps) u_l over the
+ * terms of row i, with E = x + eps of the needed rows (<= 0: clamped, no
+ * derivative). */
+static void jacobian(const btf_logmux_rows_t *rows, const double *om, int n_tx, int j,
+                     const double *E, const int *qloc, const double *Us, int d, double *J)
+{
+  for (int i = 0; i < rows->m; i++) {
+    double *Ji = J + (size_t)i * d;
+    memset(Ji, 0, sizeof(double) * d);
+    double w = om[(size_t)i * n_tx + j];
+    if (w == 0) continue;
+    for (int q = rows->ptr[i]; q < rows->ptr[i + 1]; q++) {
+      double e = E[qloc[q]];
+      if (e <= 0) continue;
+      double c = w * rows->w[q] * e;
+      const double *u = Us + (size_t)qloc[q] * d;
+      for (int k = 0; k < d; k++) Ji[k] += c * u[k];
+    }
+  }
+}
+
+/* opts.logvar for the texels j0..j0+nb of a block, whose ln(x + eps) - ln
+ * ref for every row are in Lf (n_lv x nb): J at that point, C = lambda^2
+ * (J^T J + diag(prec))^-1 by Cholesky R^T R, then v_l = lambda^2 |u_l
+ * R^-1|^2 for every row l (one triangular solve on a copy of U). */
+static int posterior_logvar(const btf_logbasis_t *lb, const btf_logmux_rows_t *rows,
+                            const double *om, int n_tx, int j0, int nb, const double *Lf,
+                            const int *need, int n_need, const int *qloc, const double *lo,
+                            const double *hi, const double *lref, const double *Us,
+                            const double *prec, double lambda, double *J, double *G,
+                            double **Xv, float *logvar, btf_error_t *err)
+{
+  const int n_lv = lb->n_lv, d = lb->d, m = rows->m;
+  double *E = malloc(sizeof(double) * (n_need ? n_need : 1));
+  if (!*Xv) *Xv = malloc(sizeof(double) * (size_t)n_lv * d);
+  if (!E || !*Xv) {
+    free(E);
+    return btf_error_set(err, BTF_ENOMEM, "logmux: out of memory (posterior)");
+  }
+  double *X = *Xv;
+  for (int b = 0; b < nb; b++) {
+    const int j = j0 + b;
+    for (int a = 0; a < n_need; a++) {
+      double v = Lf[(size_t)need[a] * nb + b];
+      E[a] = v < lo[a] || v > hi[a] ? 0.0 : exp(v + lref[a]); /* clamped: no derivative */
+    }
+    jacobian(rows, om, n_tx, j, E, qloc, Us, d, J);
+    cblas_dsyrk(CblasRowMajor, CblasUpper, CblasTrans, d, m, 1.0, J, d, 0.0, G, d);
+    double tr = 0;
+    for (int k = 0; k < d; k++) tr += G[(size_t)k * d + k] + prec[k];
+    for (int k = 0; k < d; k++) G[(size_t)k * d + k] += prec[k] + 1e-12 * tr / d;
+    if (LAPACKE_dpotrf(LAPACK_ROW_MAJOR, 'U', d, G, d)) {
+      free(E);
+      return btf_error_set(err, BTF_ENUMERIC, "logmux: posterior of texel %d not definite", j);
+    }
+    for (size_t e = 0; e < (size_t)n_lv * d; e++) X[e] = lb->U[e];
+    cblas_dtrsm(CblasRowMajor, CblasRight, CblasUpper, CblasNoTrans, CblasNonUnit, n_lv, d, 1.0,
+                G, d, X, d);
+    for (int l = 0; l < n_lv; l++) {
+      const double *x = X + (size_t)l * d;
+      double s = 0;
+      for (int k = 0; k < d; k++) s += x[k] * x[k];
+      logvar[(size_t)l * n_tx + j] = (float)(lambda * lambda * s);
+    }
+  }
+  free(E);
+  return 0;
 }
 
 int btf_logbasis_fit_mux(const btf_logbasis_t *lb, const btf_logmux_rows_t *rows,
@@ -126,7 +212,7 @@ int btf_logbasis_fit_mux(const btf_logbasis_t *lb, const btf_logmux_rows_t *rows
   double *prec = malloc(sizeof(double) * d);
   int rc = 0;
   double *Us = NULL, *lref = NULL, *lo = NULL, *hi = NULL, *L = NULL, *Zb = NULL, *J = NULL,
-         *G = NULL, *g = NULL, *Ud = NULL, *E = NULL;
+         *G = NULL, *g = NULL, *Ud = NULL, *E = NULL, *Xv = NULL;
   tex_t *tx = NULL;
   if (!loc || !need || !qloc || !om || !res || !prec) goto oom;
   int n_need = 0;
@@ -253,21 +339,10 @@ int btf_logbasis_fit_mux(const btf_logbasis_t *lb, const btf_logmux_rows_t *rows
           continue;
         }
         /* J and the gradient, at the point f (and res) was just evaluated */
+        jacobian(rows, om, n_tx, j, E, qloc, Us, d, J);
         memset(g, 0, sizeof(double) * d);
-        for (int i = 0; i < m; i++) {
-          double *Ji = J + (size_t)i * d;
-          memset(Ji, 0, sizeof(double) * d);
-          double w = om[(size_t)i * n_tx + j];
-          if (w == 0) continue;
-          for (int q = rows->ptr[i]; q < rows->ptr[i + 1]; q++) {
-            double e = E[qloc[q]];
-            if (e <= 0) continue;
-            double c = w * rows->w[q] * e;
-            const double *u = Us + (size_t)qloc[q] * d;
-            for (int k = 0; k < d; k++) Ji[k] += c * u[k];
-          }
-          for (int k = 0; k < d; k++) g[k] += res[i] * Ji[k];
-        }
+        for (int i = 0; i < m; i++)
+          for (int k = 0; k < d; k++) g[k] += res[i] * J[(size_t)i * d + k];
         cblas_dsyrk(CblasRowMajor, CblasUpper, CblasTrans, d, m, 1.0, J, d, 0.0, G, d);
         double tr = 0;
         for (int k = 0; k < d; k++) tr += G[(size_t)k * d + k];
@@ -316,6 +391,13 @@ int btf_logbasis_fit_mux(const btf_logbasis_t *lb, const btf_logmux_rows_t *rows
         Bh[(size_t)l * n_tx + j0 + b] = (float)(exp(v) * rf - eps);
       }
     }
+    if (o.logvar && o.lambda > 0) {
+      rc = posterior_logvar(lb, rows, om, n_tx, j0, nb, Lf, need, n_need, qloc, lo, hi, lref,
+                            Us, prec, o.lambda, J, G, &Xv, o.logvar, err);
+    } else if (o.logvar) { /* lambda 0: no prior, no noise model; the MAP stands */
+      for (int l = 0; l < n_lv; l++)
+        for (int b = 0; b < nb; b++) o.logvar[(size_t)l * n_tx + j0 + b] = 0;
+    }
     free(Lf);
   }
   if (info && !rc) {
@@ -353,5 +435,21 @@ done:
   free(G);
   free(g);
   free(Ud);
+  free(Xv);
   return rc;
+}
+
+void btf_logmux_shrink(const btf_logbasis_t *lb, const float *Bh, const float *logvar,
+                       size_t n, double gamma, float *Xo)
+{
+  const double eps = lb->eps;
+  for (size_t e = 0; e < n; e++) {
+    double v = logvar[e], x = Bh[e];
+    if (!(gamma > 0) || !(v > 0) || !isfinite(x)) {
+      Xo[e] = (float)x;
+      continue;
+    }
+    double y = (x + eps) * exp(-gamma * v) - eps;
+    Xo[e] = (float)(y > 0 ? y : 0);
+  }
 }

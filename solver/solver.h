@@ -147,6 +147,8 @@ typedef struct btf_logmux_opts {
   double floor_rel;     /* weights 1 / max(y, floor_rel median y) (1e-3) */
   double prior_n;       /* training columns behind sigma (0: sigma is the spread) */
   double cap;           /* brightest plausible entry; required */
+  float *logvar;        /* optional out, n_lv x n_tx: the posterior variance of
+                           ln(x + eps) per entry (Laplace, see logmux.c) */
 } btf_logmux_opts_t;
 typedef struct btf_logmux_info {
   long n_clamped, n_unconverged;
@@ -158,6 +160,12 @@ int btf_logbasis_fit_mux(const btf_logbasis_t *lb, const btf_logmux_rows_t *rows
                          const float *Y, const uint8_t *mask, int n_tx,
                          const btf_logmux_opts_t *opts, float *Bh, btf_logmux_info_t *info,
                          btf_error_t *err);
+/* Xo = the estimate of each entry that minimises its expected squared
+ * relative error under the fit's log-normal posterior: (Bh + eps)
+ * exp(-gamma logvar) - eps, at least 0; gamma 1.5 is that minimiser
+ * (logmux.c), 0 returns the MAP fit Bh. Xo may be Bh. */
+void btf_logmux_shrink(const btf_logbasis_t *lb, const float *Bh, const float *logvar,
+                       size_t n, double gamma, float *Xo);
 
 /* ---- reconstruction from sparse multiplexed samples (paper Eq. 6) --------
  * (added by recon) The measurement operator comes as rows: sample (rot, pat)

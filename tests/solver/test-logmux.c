@@ -9,6 +9,13 @@
  *  - with noise and lambda > 0: the result is a minimum of the objective as
  *    written in logmux.c, evaluated independently here (z from the output
  *    by the log map, every +-h coordinate step is no lower);
+ *  - the posterior variance (opts.logvar): against the Laplace covariance
+ *    lambda^2 (J^T J + lambda^2 S^-2)^-1 built here from a central-difference
+ *    Jacobian of the residuals at the fit, row by row; measured rows below
+ *    unmeasured ones on average; 0 everywhere at lambda 0;
+ *  - btf_logmux_shrink at gamma 1.5 against the minimiser of the mean
+ *    squared relative error over log-normal samples (sum 1/x / sum 1/x^2),
+ *    and its edge cases (gamma 0, v 0, v huge -> 0, in place);
  *  - stability: every row masked (the prior: x = ref), a NaN measurement
  *    (weight 0: the same result as masking it), fewer rows than d at lambda
  *    0 (finite, fits the rows), all-zero measurements (finite, >= 0), the
@@ -312,11 +319,151 @@ static void test_stability(void)
   free_prob(&p);
 }
 
+/* residuals r_i(z) = (y_i - yh_i(z)) / max(y_i, ey) of texel j, written out */
+static void residuals(const prob_t *p, const float *Y, const double *z, int j, double ey,
+                      double *r)
+{
+  for (int i = 0; i < p->m; i++) {
+    double yh = 0;
+    for (int q = p->ptr[i]; q < p->ptr[i + 1]; q++) {
+      int l = p->lv[q];
+      double v = 0;
+      for (int k = 0; k < D; k++) v += (double)p->lb.U[l * D + k] * z[k];
+      yh += p->w[q] * (((double)p->lb.ref[l] + p->lb.eps) * exp(v) - p->lb.eps);
+    }
+    double y = Y[i * N_TX + j];
+    r[i] = (y - yh) / fmax(y, ey);
+  }
+}
+
+static void test_posterior(void)
+{
+  enum { M = 40 };
+  prob_t p = {0};
+  make_basis(&p, 0.05, 50);
+  make_truth(&p, 0.5);
+  make_rows(&p, M);
+  float Y[M * N_TX], Bh[N_LV * N_TX], lv[N_LV * N_TX];
+  measure(&p, 0.03, Y);
+  btf_logmux_opts_t o;
+  btf_logmux_opts_default(&o);
+  o.lambda = 0.05;
+  o.prior_n = 16;
+  o.cap = 1e9;
+  o.tol = 1e-13;
+  o.max_iter = 300;
+  o.logvar = lv;
+  btf_logmux_rows_t r = rows_of(&p);
+  btf_error_t err = {0};
+  CHECK(btf_logbasis_fit_mux(&p.lb, &r, Y, NULL, N_TX, &o, Bh, NULL, &err) == 0);
+  float tmp[M * N_TX];
+  memcpy(tmp, Y, sizeof tmp);
+  double ey = o.floor_rel * btf_median_f(tmp, M * N_TX), worst = 0;
+  int measured[N_LV] = {0};
+  for (int q = 0; q < p.ptr[M]; q++) measured[p.lv[q]] = 1;
+  double sum_meas = 0, sum_un = 0;
+  int n_meas = 0, n_un = 0;
+  for (int j = 0; j < N_TX; j++) {
+    double z[D], J[M * D], r0[M], r1[M], H[D * D] = {0};
+    for (int k = 0; k < D; k++) {
+      double s = 0;
+      for (int l = 0; l < N_LV; l++)
+        s += (double)p.lb.U[l * D + k] *
+             log(((double)Bh[l * N_TX + j] + p.lb.eps) / ((double)p.lb.ref[l] + p.lb.eps));
+      z[k] = s;
+    }
+    for (int k = 0; k < D; k++) {
+      double zp[D], zm[D], h = 1e-6;
+      memcpy(zp, z, sizeof zp);
+      memcpy(zm, z, sizeof zm);
+      zp[k] += h;
+      zm[k] -= h;
+      residuals(&p, Y, zp, j, ey, r0);
+      residuals(&p, Y, zm, j, ey, r1);
+      for (int i = 0; i < M; i++) J[i * D + k] = (r0[i] - r1[i]) / (2 * h);
+    }
+    for (int a = 0; a < D; a++)
+      for (int b = 0; b < D; b++)
+        for (int i = 0; i < M; i++) H[a * D + b] += J[i * D + a] * J[i * D + b];
+    for (int k = 0; k < D; k++) {
+      double s = p.lb.sigma[k] / sqrt(o.prior_n);
+      H[k * D + k] += o.lambda * o.lambda / (s * s);
+    }
+    CHECK(LAPACKE_dpotrf(LAPACK_ROW_MAJOR, 'L', D, H, D) == 0);
+    CHECK(LAPACKE_dpotri(LAPACK_ROW_MAJOR, 'L', D, H, D) == 0);
+    for (int a = 0; a < D; a++)
+      for (int b = a + 1; b < D; b++) H[a * D + b] = H[b * D + a];
+    for (int l = 0; l < N_LV; l++) {
+      double v = 0;
+      for (int a = 0; a < D; a++)
+        for (int b = 0; b < D; b++)
+          v += (double)p.lb.U[l * D + a] * H[a * D + b] * p.lb.U[l * D + b];
+      v *= o.lambda * o.lambda;
+      double got = lv[l * N_TX + j];
+      worst = fmax(worst, fabs(got - v) / v);
+      if (measured[l]) sum_meas += got, n_meas++;
+      else sum_un += got, n_un++;
+    }
+  }
+  CHECK_MSG(worst < 1e-3, "posterior variance off the Laplace covariance by %.3g (relative)",
+            worst);
+  CHECK_MSG(n_meas > 0 && n_un > 0 && sum_meas / n_meas < sum_un / n_un,
+            "measured rows' mean variance %.4g not below the unmeasured rows' %.4g",
+            sum_meas / n_meas, sum_un / n_un);
+  fprintf(stderr, "posterior: variance within %.2g of the Laplace covariance; mean %.4g on "
+          "measured rows, %.4g on unmeasured ones\n", worst, sum_meas / n_meas, sum_un / n_un);
+  /* lambda 0: no noise model, no posterior spread */
+  o.lambda = 0;
+  for (int e = 0; e < N_LV * N_TX; e++) lv[e] = -1;
+  CHECK(btf_logbasis_fit_mux(&p.lb, &r, Y, NULL, N_TX, &o, Bh, NULL, &err) == 0);
+  int zero = 1;
+  for (int e = 0; e < N_LV * N_TX; e++) zero &= lv[e] == 0;
+  CHECK_MSG(zero, "lambda 0: logvar not all 0");
+  free_prob(&p);
+}
+
+static void test_shrink(void)
+{
+  /* x + eps log-normal with mean mu and variance v of its log: the minimiser
+   * of sum ((xh - x) / x)^2 over samples is sum(1/x) / sum(1/x^2). */
+  btf_logbasis_t lb = {0};
+  lb.eps = 1e-9; /* x itself log-normal (the metric's floor is not modelled here) */
+  const double mu = log(0.2), vs[] = {0.01, 0.1, 0.5, 1.0};
+  for (int t = 0; t < 4; t++) {
+    double s1 = 0, s2 = 0;
+    const int n = 400000;
+    for (int i = 0; i < n; i++) {
+      double x = exp(mu + sqrt(vs[t]) * nrand()) - lb.eps;
+      x = fmax(x, 1e-12);
+      s1 += 1 / x;
+      s2 += 1 / (x * x);
+    }
+    double want = s1 / s2;
+    float bh = (float)(exp(mu) - lb.eps), v = (float)vs[t], got;
+    btf_logmux_shrink(&lb, &bh, &v, 1, 1.5, &got);
+    /* Monte Carlo: the ratio's spread grows as exp(2v); 400k samples */
+    CHECK_MSG(fabs(got / want - 1) < 0.02 + 0.03 * vs[t], "v %g: shrink %.5g, sample minimiser "
+              "%.5g", vs[t], (double)got, want);
+    fprintf(stderr, "shrink v %g: %.5g against the sample minimiser %.5g (MAP %.5g)\n", vs[t],
+            (double)got, want, (double)bh);
+  }
+  float b[4] = {0.5f, 0.5f, 0.5f, 0.f}, v[4] = {0.2f, 0.f, 1e4f, 0.3f}, x[4];
+  btf_logmux_shrink(&lb, b, v, 4, 0, x);
+  CHECK(memcmp(b, x, sizeof x) == 0); /* gamma 0: the MAP */
+  btf_logmux_shrink(&lb, b, v, 4, 1.5, b); /* in place */
+  CHECK(b[0] < 0.5f && b[0] > 0);
+  CHECK(b[1] == 0.5f); /* v 0: unchanged */
+  CHECK(b[2] == 0.f);  /* v huge: down to 0, never below */
+  CHECK(b[3] == 0.f);  /* 0 stays 0 */
+}
+
 int main(void)
 {
   test_exact(0.1, 10, "ref 1e2");
   test_exact(1e-4, 1e3, "ref 1e7");
   test_minimum();
+  test_posterior();
+  test_shrink();
   test_stability();
   return check_result("logmux");
 }
