@@ -94,7 +94,7 @@ typedef struct row {
   long clamped;               /* paradigm 3: entries clamped to the training range */
   char holdout[BTF_NAME_MAX], code[64];
   double exposure_sum_s, rig_time_s, compute_s, kappa, est_err;
-  double lambda;              /* paradigm 4L: the lambda chosen on the training proxy */
+  double lambda, gamma;       /* paradigm 4L: lambda and the shrink chosen on the training proxy */
   btf_metrics_t m;
 } row_t;
 
@@ -505,10 +505,19 @@ static int run_sparse(ctx_t *c, const btf_code_t *code, int n_s, btf_sample_t *s
  * row) is chosen per fold and schedule on a training leather, never the
  * held-out one, as the K planner does: that leather is captured through the
  * same schedule and camera model, fitted at each of logmux_lambdas, and the
- * lowest mean relative error wins. The turntable-budget rows reuse the
- * lambda of the paradigm 4 schedule with their n_s. */
+ * lowest mean relative error wins. The same proxy fits pick gamma, the
+ * posterior shrink exp(-gamma var ln x) (btf_logmux_shrink; 0 is the MAP
+ * fit, 1.5 the minimiser of the expected squared relative error if the
+ * Laplace variance were calibrated; a larger pick says by how much it is
+ * too small). A gamma > 0 competes only if its proxy log-RMSE is no worse
+ * than the MAP fit's at that lambda: the shrink must not buy mean relative
+ * error (squared, so ruled by overshoots) with log-RMSE. The
+ * turntable-budget rows reuse the lambda and gamma of the paradigm 4
+ * schedule with their n_s. */
 static const double logmux_lambdas[] = {0.01, 0.02, 0.05};
 #define N_LOGMUX_LAMBDAS 3
+static const double logmux_gammas[] = {0, 0.5, 1, 1.5, 2, 3, 4.5, 6, 9, 12};
+#define N_LOGMUX_GAMMAS 10
 
 static int logmux_rows(const btf_rig_t *rig, const btf_code_t *code, const btf_schedule_t *sch,
                        btf_logmux_rows_t *rows, btf_error_t *err)
@@ -552,7 +561,7 @@ static void logmux_rows_free(btf_logmux_rows_t *rows)
  * construction. */
 static int run_logmux(ctx_t *c, rows_t *R, int twin, const btf_code_t *code,
                       const btf_schedule_t *sch, const float *Y, const uint8_t *mk,
-                      double *lambda, btf_error_t *err)
+                      double *lambda, double *gamma, btf_error_t *err)
 {
   row_t *r = rows_add(R);
   *r = R->r[twin];
@@ -565,8 +574,12 @@ static int run_logmux(ctx_t *c, rows_t *R, int twin, const btf_code_t *code,
   o.cap = c->train_max;
   o.prior_n = c->prior_n;
   btf_logmux_info_t info;
+  const size_t nx = (size_t)c->n_lv * c->n_tx;
+  float *lv = malloc(sizeof(float) * nx), *xs = malloc(sizeof(float) * nx);
+  if (!lv || !xs) rc = btf_error_set(err, BTF_ENOMEM, "eval: out of memory");
+  o.logvar = lv;
   double t0 = btf_now_s();
-  if (!(*lambda >= 0)) {
+  if (!rc && !(*lambda >= 0)) {
     size_t nf = (size_t)rows.m * c->n_tx;
     float *Yp = malloc(sizeof(float) * nf);
     uint8_t *mp = malloc(nf);
@@ -583,12 +596,20 @@ static int run_logmux(ctx_t *c, rows_t *R, int twin, const btf_code_t *code,
     double best = INFINITY;
     for (int k = 0; k < N_LOGMUX_LAMBDAS && !rc; k++) {
       o.lambda = logmux_lambdas[k];
-      btf_metrics_t pm;
       rc = btf_logbasis_fit_mux(&c->lb, &rows, Yp, mp, c->n_tx, &o, c->xh, NULL, err);
-      if (!rc) rc = btf_metrics_compute(c->proxy->m, c->xh, (size_t)c->n_lv * c->n_tx, &pm);
-      BTF_INFO("eval", "paradigm 4L n_s %d: lambda %g on the training proxy: mean relative "
-               "%.4f, log-RMSE %.4f", sch->n_steps, o.lambda, pm.mean_rel, pm.log_rmse);
-      if (!rc && pm.mean_rel < best) best = pm.mean_rel, *lambda = o.lambda;
+      double log0 = INFINITY;
+      for (int g = 0; g < N_LOGMUX_GAMMAS && !rc; g++) {
+        btf_metrics_t pm;
+        btf_logmux_shrink(&c->lb, c->xh, lv, nx, logmux_gammas[g], xs);
+        rc = btf_metrics_compute(c->proxy->m, xs, nx, &pm);
+        if (g == 0) log0 = pm.log_rmse;
+        int ok = g == 0 || pm.log_rmse <= log0;
+        BTF_INFO("eval", "paradigm 4L n_s %d: lambda %g, gamma %g on the training proxy: mean "
+                 "relative %.4f, log-RMSE %.4f%s", sch->n_steps, o.lambda, logmux_gammas[g],
+                 pm.mean_rel, pm.log_rmse, ok ? "" : " (log-RMSE above the MAP's: out)");
+        if (!rc && ok && pm.mean_rel < best)
+          best = pm.mean_rel, *lambda = o.lambda, *gamma = logmux_gammas[g];
+      }
     }
     free(Yp);
     free(mp);
@@ -596,16 +617,20 @@ static int run_logmux(ctx_t *c, rows_t *R, int twin, const btf_code_t *code,
   o.lambda = *lambda;
   double t1 = btf_now_s();
   if (!rc) rc = btf_logbasis_fit_mux(&c->lb, &rows, Y, mk, c->n_tx, &o, c->xh, &info, err);
+  if (!rc) btf_logmux_shrink(&c->lb, c->xh, lv, nx, *gamma, c->xh);
   r->compute_s = btf_now_s() - t1;
   if (!rc) {
     r->clamped = info.n_clamped;
     r->lambda = o.lambda;
-    BTF_INFO("eval", "paradigm 4L n_s %d (lambda %g, chosen in %.1f s): %.1f s, iterations "
-             "mean %.1f max %d, %ld unconverged, %ld clamped", sch->n_steps, o.lambda, t1 - t0,
-             r->compute_s, info.iters_mean, info.iters_max, info.n_unconverged,
-             info.n_clamped);
+    r->gamma = *gamma;
+    BTF_INFO("eval", "paradigm 4L n_s %d (lambda %g, gamma %g, chosen in %.1f s): %.1f s, "
+             "iterations mean %.1f max %d, %ld unconverged, %ld clamped", sch->n_steps,
+             o.lambda, *gamma, t1 - t0, r->compute_s, info.iters_mean, info.iters_max,
+             info.n_unconverged, info.n_clamped);
     rc = score(c, r);
   }
+  free(lv);
+  free(xs);
   logmux_rows_free(&rows);
   return rc;
 }
@@ -821,7 +846,7 @@ static void aggregate(const rows_t *R, rows_t *mean, rows_t *worst)
     snprintf(w->holdout, sizeof w->holdout, "all");
     double cnt = 0;
 #define FIELDS(X) X(exposure_sum_s) X(rig_time_s) X(compute_s) X(kappa) X(est_err) \
-  X(m.mean_rel) X(m.log_rmse) X(m.rel_rmse) X(m.median_rel) X(lambda)
+  X(m.mean_rel) X(m.log_rmse) X(m.rel_rmse) X(m.median_rel) X(lambda) X(gamma)
 #define ZERO(f) m->f = 0;
     FIELDS(ZERO) m->m.psnr_tm = 0;
     double steps = 0, frames = 0, ns = 0, rt = 0, cl = 0;
@@ -1050,11 +1075,17 @@ static int write_md(const char *path, const char *preset, int n_folds, int n_pla
   for (int k = 0; k < N_LOGMUX_LAMBDAS; k++)
     fprintf(f, "%s %g", k ? (k + 1 == N_LOGMUX_LAMBDAS ? " and" : ",") : "", logmux_lambdas[k]);
   fprintf(f, " on a training leather captured through the same schedule (never the held-out "
-             "one); mean over folds, and entries clamped, per fold:");
+             "one), and with it gamma from");
+  for (int k = 0; k < N_LOGMUX_GAMMAS; k++)
+    fprintf(f, "%s %g", k ? (k + 1 == N_LOGMUX_GAMMAS ? " and" : ",") : "", logmux_gammas[k]);
+  fprintf(f, ": each entry is lowered by exp(-gamma v), v the Laplace posterior variance of its "
+             "log (large for rows no frame sees, small for measured ones); gamma 0 is the MAP "
+             "fit and 1.5 minimises the expected squared relative error under a log-normal "
+             "posterior. Mean over folds, and entries clamped, per fold:");
   for (int i = 0; i < mean->n; i++)
     if (mean->r[i].paradigm == P_LOGMUX)
-      fprintf(f, " %s n_s %d: lambda %.3g, %ld clamped;", mean->r[i].code, mean->r[i].n_s,
-              mean->r[i].lambda, mean->r[i].clamped);
+      fprintf(f, " %s n_s %d: lambda %.3g, gamma %.3g, %ld clamped;", mean->r[i].code,
+              mean->r[i].n_s, mean->r[i].lambda, mean->r[i].gamma, mean->r[i].clamped);
   fprintf(f, "\n");
   fprintf(f, "\nParadigm 5's n_s is the frames it used before its stop rule fired (mean over "
              "folds), of the paradigm 4 schedule with the n_s in its code column; its running "
@@ -1572,8 +1603,8 @@ int cmd_eval(int argc, char **argv)
       step_done(&c, 1);
       if (rc) break;
       int p4i = R.n - 1;
-      double lam4 = -1;
-      rc = run_logmux(&c, &R, p4i, &smat, &sch, Y, mk, &lam4, &err);
+      double lam4 = -1, gam4 = 0;
+      rc = run_logmux(&c, &R, p4i, &smat, &sch, Y, mk, &lam4, &gam4, &err);
       if (!rc && f == 0 && q == N_NS - 1) memcpy(keep4l, c.xh, sizeof(float) * nn);
       step_done(&c, 1);
       if (rc) break;
@@ -1620,7 +1651,7 @@ int cmd_eval(int argc, char **argv)
             else
               snprintf(r->code, sizeof r->code, "%.24s 3/4 turn (%d rotations)", smat.name, n_ok);
             if (!rc) {
-              rc = run_logmux(&c, &R, R.n - 1, &smat, &tsch, tY, tmk, &lam4, &err);
+              rc = run_logmux(&c, &R, R.n - 1, &smat, &tsch, tY, tmk, &lam4, &gam4, &err);
               btf_sched_free(&tsch);
               free(tY);
               free(tmk);
