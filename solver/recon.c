@@ -146,10 +146,12 @@
  * is dominated by bright entries and cannot see the dark rows), so the
  * product fixes lambda by the code ("one LED per pattern or not") instead.
  * Beyond this solver: the same multiplexed frames fitted in the log basis
- * (logmux.c, Gauss-Newton on the sums; `btf eval` paradigm 4L) reach about
- * half of these mean relative errors and log-RMSEs at `small`, because a
- * model that is linear in log space extrapolates the dark rows it never sees
- * multiplicatively (docs/eval-small/eval.md has the rows side by side).
+ * (logmux.c, Gauss-Newton on the sums, then the posterior shrink; `btf eval`
+ * paradigm 4L) reach a mean relative error of 1.56 against this solver's
+ * 9.90 at `small`, n_s 50 (log-RMSE 0.226 against 0.481), because a model
+ * that is linear in log space extrapolates the dark rows it never sees
+ * multiplicatively, and the shrink lowers the rows it is unsure of
+ * (docs/eval-small/eval.md has the rows side by side).
  */
 #include "solver/recon-private.h"
 
