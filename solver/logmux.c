@@ -55,6 +55,13 @@
  * trades a bias of 1.5 v in ln x (log-RMSE) for the overshoots that
  * dominate a mean of squared relative errors. btf_logmux_shrink applies
  * exp(-gamma v); `btf eval` picks gamma with lambda on a training leather.
+ * Measured there (`small`, the training proxy of fold 0 at n_s 13, lambda
+ * 0.02): mean relative 6.09 (MAP), 2.12 at gamma 1.5, 1.05 at 3; log-RMSE
+ * 0.261, 0.231, 0.250 -- the MAP overshoots in log space too, where rows
+ * are unseen. The proxy picks gamma 3 to 6 (n_s 13 to 50), so the Laplace
+ * variance reads 2-4x smaller than the errors it should describe. On the
+ * held-out leathers at n_s 50: mean relative 4.96 -> 1.56, log-RMSE 0.228
+ * -> 0.226 (docs/eval-small/eval.md, 4L rows).
  *
  * Cost per texel and iteration: forward 2 n_need d, J m nnz_row d, Gram m d^2,
  * solve d^3 / 3. At `small` (m 550, d 128, QR199 100 LEDs per row) ~16 Mflop,
