@@ -122,15 +122,10 @@ static void free_prob(prob_t *p)
   btf_logbasis_free(&p->lb);
 }
 
-/* the objective of logmux.c at z (d x n_tx), written out independently */
-static double objective(const prob_t *p, const float *Y, const btf_logmux_opts_t *o,
-                        const double *z, int j, double ey)
+/* residuals r_i(z) = (y_i - yh_i(z)) / max(y_i, ey) of texel j, written out */
+static void residuals(const prob_t *p, const float *Y, const double *z, int j, double ey,
+                      double *r)
 {
-  double f = 0, sn = o->prior_n > 0 ? sqrt(o->prior_n) : 1;
-  for (int k = 0; k < D; k++) {
-    double s = p->lb.sigma[k] / sn;
-    f += o->lambda * o->lambda * z[k] * z[k] / (s * s);
-  }
   for (int i = 0; i < p->m; i++) {
     double yh = 0;
     for (int q = p->ptr[i]; q < p->ptr[i + 1]; q++) {
@@ -139,9 +134,22 @@ static double objective(const prob_t *p, const float *Y, const btf_logmux_opts_t
       for (int k = 0; k < D; k++) v += (double)p->lb.U[l * D + k] * z[k];
       yh += p->w[q] * (((double)p->lb.ref[l] + p->lb.eps) * exp(v) - p->lb.eps);
     }
-    double y = Y[i * N_TX + j], r = (y - yh) / fmax(y, ey);
-    f += r * r;
+    double y = Y[i * N_TX + j];
+    r[i] = (y - yh) / fmax(y, ey);
   }
+}
+
+/* the objective of logmux.c at z (d x n_tx), written out independently */
+static double objective(const prob_t *p, const float *Y, const btf_logmux_opts_t *o,
+                        const double *z, int j, double ey)
+{
+  double f = 0, sn = o->prior_n > 0 ? sqrt(o->prior_n) : 1, r[400];
+  for (int k = 0; k < D; k++) {
+    double s = p->lb.sigma[k] / sn;
+    f += o->lambda * o->lambda * z[k] * z[k] / (s * s);
+  }
+  residuals(p, Y, z, j, ey, r);
+  for (int i = 0; i < p->m; i++) f += r[i] * r[i];
   return f;
 }
 
@@ -173,37 +181,52 @@ static void test_exact(double ref_lo, double ref_hi, const char *what)
   free_prob(&p);
 }
 
+/* The noisy problem of test_minimum and test_posterior: 40 rows, 3% noise,
+ * lambda 0.05 over 16 training columns, fitted to convergence into Bh. */
+#define NOISY_M 40
+static void noisy_fit(prob_t *p, float *Y, float *Bh, btf_logmux_opts_t *o, float *logvar)
+{
+  make_basis(p, 0.05, 50);
+  make_truth(p, 0.5);
+  make_rows(p, NOISY_M);
+  measure(p, 0.03, Y);
+  btf_logmux_opts_default(o);
+  o->lambda = 0.05;
+  o->prior_n = 16;
+  o->cap = 1e9;
+  o->tol = 1e-13;
+  o->max_iter = 300;
+  o->logvar = logvar;
+  btf_logmux_rows_t r = rows_of(p);
+  btf_error_t err = {0};
+  CHECK(btf_logbasis_fit_mux(&p->lb, &r, Y, NULL, N_TX, o, Bh, NULL, &err) == 0);
+}
+
+/* z of texel j from the output, by the log map (U is orthonormal) */
+static void z_of(const prob_t *p, const float *Bh, int j, double *z)
+{
+  for (int k = 0; k < D; k++) {
+    double s = 0;
+    for (int l = 0; l < N_LV; l++)
+      s += (double)p->lb.U[l * D + k] *
+           log(((double)Bh[l * N_TX + j] + p->lb.eps) / ((double)p->lb.ref[l] + p->lb.eps));
+    z[k] = s;
+  }
+}
+
 static void test_minimum(void)
 {
   prob_t p = {0};
-  make_basis(&p, 0.05, 50);
-  make_truth(&p, 0.5);
-  make_rows(&p, 40);
-  float Y[40 * N_TX], Bh[N_LV * N_TX];
-  measure(&p, 0.03, Y);
+  float Y[NOISY_M * N_TX], Bh[N_LV * N_TX];
   btf_logmux_opts_t o;
-  btf_logmux_opts_default(&o);
-  o.lambda = 0.05;
-  o.prior_n = 16;
-  o.cap = 1e9;
-  o.tol = 1e-13;
-  o.max_iter = 300;
-  btf_logmux_rows_t r = rows_of(&p);
-  btf_error_t err = {0};
-  CHECK(btf_logbasis_fit_mux(&p.lb, &r, Y, NULL, N_TX, &o, Bh, NULL, &err) == 0);
+  noisy_fit(&p, Y, Bh, &o, NULL);
   /* ey as logmux.c: floor_rel * median of the measurements */
-  float tmp[40 * N_TX];
+  float tmp[NOISY_M * N_TX];
   memcpy(tmp, Y, sizeof tmp);
-  double ey = o.floor_rel * btf_median_f(tmp, 40 * N_TX);
+  double ey = o.floor_rel * btf_median_f(tmp, NOISY_M * N_TX);
   for (int j = 0; j < N_TX; j++) {
     double z[D];
-    for (int k = 0; k < D; k++) {
-      double s = 0;
-      for (int l = 0; l < N_LV; l++)
-        s += (double)p.lb.U[l * D + k] *
-             log(((double)Bh[l * N_TX + j] + p.lb.eps) / ((double)p.lb.ref[l] + p.lb.eps));
-      z[k] = s;
-    }
+    z_of(&p, Bh, j, z);
     double f0 = objective(&p, Y, &o, z, j, ey), worst = INFINITY;
     for (int k = 0; k < D; k++)
       for (int sg = -1; sg <= 1; sg += 2) {
@@ -319,43 +342,15 @@ static void test_stability(void)
   free_prob(&p);
 }
 
-/* residuals r_i(z) = (y_i - yh_i(z)) / max(y_i, ey) of texel j, written out */
-static void residuals(const prob_t *p, const float *Y, const double *z, int j, double ey,
-                      double *r)
-{
-  for (int i = 0; i < p->m; i++) {
-    double yh = 0;
-    for (int q = p->ptr[i]; q < p->ptr[i + 1]; q++) {
-      int l = p->lv[q];
-      double v = 0;
-      for (int k = 0; k < D; k++) v += (double)p->lb.U[l * D + k] * z[k];
-      yh += p->w[q] * (((double)p->lb.ref[l] + p->lb.eps) * exp(v) - p->lb.eps);
-    }
-    double y = Y[i * N_TX + j];
-    r[i] = (y - yh) / fmax(y, ey);
-  }
-}
-
 static void test_posterior(void)
 {
-  enum { M = 40 };
+  enum { M = NOISY_M };
   prob_t p = {0};
-  make_basis(&p, 0.05, 50);
-  make_truth(&p, 0.5);
-  make_rows(&p, M);
   float Y[M * N_TX], Bh[N_LV * N_TX], lv[N_LV * N_TX];
-  measure(&p, 0.03, Y);
   btf_logmux_opts_t o;
-  btf_logmux_opts_default(&o);
-  o.lambda = 0.05;
-  o.prior_n = 16;
-  o.cap = 1e9;
-  o.tol = 1e-13;
-  o.max_iter = 300;
-  o.logvar = lv;
+  noisy_fit(&p, Y, Bh, &o, lv);
   btf_logmux_rows_t r = rows_of(&p);
   btf_error_t err = {0};
-  CHECK(btf_logbasis_fit_mux(&p.lb, &r, Y, NULL, N_TX, &o, Bh, NULL, &err) == 0);
   float tmp[M * N_TX];
   memcpy(tmp, Y, sizeof tmp);
   double ey = o.floor_rel * btf_median_f(tmp, M * N_TX), worst = 0;
@@ -365,13 +360,7 @@ static void test_posterior(void)
   int n_meas = 0, n_un = 0;
   for (int j = 0; j < N_TX; j++) {
     double z[D], J[M * D], r0[M], r1[M], H[D * D] = {0};
-    for (int k = 0; k < D; k++) {
-      double s = 0;
-      for (int l = 0; l < N_LV; l++)
-        s += (double)p.lb.U[l * D + k] *
-             log(((double)Bh[l * N_TX + j] + p.lb.eps) / ((double)p.lb.ref[l] + p.lb.eps));
-      z[k] = s;
-    }
+    z_of(&p, Bh, j, z);
     for (int k = 0; k < D; k++) {
       double zp[D], zm[D], h = 1e-6;
       memcpy(zp, z, sizeof zp);
