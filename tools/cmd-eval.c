@@ -27,7 +27,8 @@
  *     btf_recon_opts_product.
  *   4L paradigm 4's frames (and those of the turntable-budget rows) fitted
  *     in the log basis instead (solver/logmux.c): the same acquisition,
- *     another reconstruction, lambda picked on a training leather.
+ *     another reconstruction, lambda and the posterior shrink gamma picked
+ *     on a training leather.
  *   projection: the held-out BTF projected onto each basis in its own
  *     metric, the best the basis allows (issue 3's "against the projection").
  *   5 as 4 in schedule order through the online accumulator: each frame is
