@@ -130,21 +130,19 @@ static void jacobian(const btf_logmux_rows_t *rows, const double *om, int n_tx, 
 /* opts.logvar for the texels j0..j0+nb of a block, whose ln(x + eps) - ln
  * ref for every row are in Lf (n_lv x nb): J at that point, C = lambda^2
  * (J^T J + diag(prec))^-1 by Cholesky R^T R, then v_l = lambda^2 |u_l
- * R^-1|^2 for every row l (one triangular solve on a copy of U). */
+ * R^-1|^2 for every row l (one triangular solve on a copy of Ud, the basis
+ * in float64). E, J and G are the fit's scratch. */
 static int posterior_logvar(const btf_logbasis_t *lb, const btf_logmux_rows_t *rows,
                             const double *om, int n_tx, int j0, int nb, const double *Lf,
                             const int *need, int n_need, const int *qloc, const double *lo,
                             const double *hi, const double *lref, const double *Us,
-                            const double *prec, double lambda, double *J, double *G,
-                            double **Xv, float *logvar, btf_error_t *err)
+                            const double *Ud, const double *prec, double lambda, double *E,
+                            double *J, double *G, double **Xv, float *logvar, btf_error_t *err)
 {
   const int n_lv = lb->n_lv, d = lb->d, m = rows->m;
-  double *E = malloc(sizeof(double) * (n_need ? n_need : 1));
   if (!*Xv) *Xv = malloc(sizeof(double) * (size_t)n_lv * d);
-  if (!E || !*Xv) {
-    free(E);
+  if (!*Xv)
     return btf_error_set(err, BTF_ENOMEM, "logmux: out of memory (posterior)");
-  }
   double *X = *Xv;
   for (int b = 0; b < nb; b++) {
     const int j = j0 + b;
@@ -157,11 +155,9 @@ static int posterior_logvar(const btf_logbasis_t *lb, const btf_logmux_rows_t *r
     double tr = 0;
     for (int k = 0; k < d; k++) tr += G[(size_t)k * d + k] + prec[k];
     for (int k = 0; k < d; k++) G[(size_t)k * d + k] += prec[k] + 1e-12 * tr / d;
-    if (LAPACKE_dpotrf(LAPACK_ROW_MAJOR, 'U', d, G, d)) {
-      free(E);
+    if (LAPACKE_dpotrf(LAPACK_ROW_MAJOR, 'U', d, G, d))
       return btf_error_set(err, BTF_ENUMERIC, "logmux: posterior of texel %d not definite", j);
-    }
-    for (size_t e = 0; e < (size_t)n_lv * d; e++) X[e] = lb->U[e];
+    memcpy(X, Ud, sizeof(double) * (size_t)n_lv * d);
     cblas_dtrsm(CblasRowMajor, CblasRight, CblasUpper, CblasNoTrans, CblasNonUnit, n_lv, d, 1.0,
                 G, d, X, d);
     for (int l = 0; l < n_lv; l++) {
@@ -171,7 +167,6 @@ static int posterior_logvar(const btf_logbasis_t *lb, const btf_logmux_rows_t *r
       logvar[(size_t)l * n_tx + j] = (float)(lambda * lambda * s);
     }
   }
-  free(E);
   return 0;
 }
 
@@ -400,7 +395,7 @@ int btf_logbasis_fit_mux(const btf_logbasis_t *lb, const btf_logmux_rows_t *rows
     }
     if (o.logvar && o.lambda > 0) {
       rc = posterior_logvar(lb, rows, om, n_tx, j0, nb, Lf, need, n_need, qloc, lo, hi, lref,
-                            Us, prec, o.lambda, J, G, &Xv, o.logvar, err);
+                            Us, Ud, prec, o.lambda, E, J, G, &Xv, o.logvar, err);
     } else if (o.logvar) { /* lambda 0: no prior, no noise model; the MAP stands */
       for (int l = 0; l < n_lv; l++)
         for (int b = 0; b < nb; b++) o.logvar[(size_t)l * n_tx + j0 + b] = 0;
