@@ -576,19 +576,20 @@ static int run_logmux(ctx_t *c, rows_t *R, int twin, const btf_code_t *code,
   o.prior_n = c->prior_n;
   btf_logmux_info_t info;
   const size_t nx = (size_t)c->n_lv * c->n_tx;
-  float *lv = malloc(sizeof(float) * nx), *xs = malloc(sizeof(float) * nx);
-  if (!lv || !xs) rc = btf_error_set(err, BTF_ENOMEM, "eval: out of memory");
+  float *lv = malloc(sizeof(float) * nx);
+  if (!lv) rc = btf_error_set(err, BTF_ENOMEM, "eval: out of memory");
   o.logvar = lv;
   double t0 = btf_now_s();
   if (!rc && !(*lambda >= 0)) {
     size_t nf = (size_t)rows.m * c->n_tx;
-    float *Yp = malloc(sizeof(float) * nf);
+    float *Yp = malloc(sizeof(float) * nf), *xs = malloc(sizeof(float) * nx);
     uint8_t *mp = malloc(nf);
     /* a copy of the steps: a retake on the proxy must not change the
      * held-out capture's schedule (btf_plank_capture appends exposures) */
     btf_schedule_t ps = *sch;
     ps.steps = malloc(sizeof *ps.steps * (sch->n_steps ? sch->n_steps : 1));
-    if (!Yp || !mp || !ps.steps) rc = btf_error_set(err, BTF_ENOMEM, "eval: out of memory");
+    if (!Yp || !xs || !mp || !ps.steps)
+      rc = btf_error_set(err, BTF_ENOMEM, "eval: out of memory");
     else memcpy(ps.steps, sch->steps, sizeof *ps.steps * sch->n_steps);
     if (!rc)
       rc = btf_plank_capture(&c->plan, c->proxy, &ps, c->seed ^ 0x10a, c->noise_free, Yp, mp,
@@ -613,12 +614,14 @@ static int run_logmux(ctx_t *c, rows_t *R, int twin, const btf_code_t *code,
       }
     }
     free(Yp);
+    free(xs);
     free(mp);
   }
   o.lambda = *lambda;
+  o.logvar = *gamma > 0 ? lv : NULL; /* gamma 0 keeps the MAP: no posterior needed */
   double t1 = btf_now_s();
   if (!rc) rc = btf_logbasis_fit_mux(&c->lb, &rows, Y, mk, c->n_tx, &o, c->xh, &info, err);
-  if (!rc) btf_logmux_shrink(&c->lb, c->xh, lv, nx, *gamma, c->xh);
+  if (!rc && o.logvar) btf_logmux_shrink(&c->lb, c->xh, lv, nx, *gamma, c->xh);
   r->compute_s = btf_now_s() - t1;
   if (!rc) {
     r->clamped = info.n_clamped;
@@ -631,7 +634,6 @@ static int run_logmux(ctx_t *c, rows_t *R, int twin, const btf_code_t *code,
     rc = score(c, r);
   }
   free(lv);
-  free(xs);
   logmux_rows_free(&rows);
   return rc;
 }
@@ -965,6 +967,16 @@ static double interp_at(const rows_t *mean, int p, double t, double *tmin, doubl
   return NAN;
 }
 
+/* The row of paradigm p at n_s sampled at every rotation (its code names no
+ * turntable budget), or NULL. */
+static const row_t *find_every_rot(const rows_t *R, int p, int n_s)
+{
+  for (int i = 0; i < R->n; i++)
+    if (R->r[i].paradigm == p && R->r[i].n_s == n_s && !strchr(R->r[i].code, ' '))
+      return &R->r[i];
+  return NULL;
+}
+
 static const row_t *find(const rows_t *R, int p, int n_s)
 {
   const row_t *best = NULL;
@@ -1118,11 +1130,7 @@ static int write_md(const char *path, const char *preset, int n_folds, int n_pla
               a->m.log_rmse / p4->m.log_rmse);
     }
   }
-  const row_t *p4l = NULL;
-  for (int i = 0; i < mean->n; i++)
-    if (mean->r[i].paradigm == P_LOGMUX && mean->r[i].n_s == ns[N_NS - 1] &&
-        !strchr(mean->r[i].code, ' '))
-      p4l = &mean->r[i];
+  const row_t *p4l = find_every_rot(mean, P_LOGMUX, ns[N_NS - 1]);
   if (p2 && p4l) {
     double er = p4l->m.mean_rel / p2->m.mean_rel, lr = p4l->m.log_rmse / p2->m.log_rmse;
     fprintf(f, "- Error, paradigm 4L (paradigm 4's frames, log-basis fit) at n_s = %d over "
@@ -1166,11 +1174,7 @@ static int write_md(const char *path, const char *preset, int n_folds, int n_pla
                "interpolated log-log between its n_s points at %s's rig time; log-RMSE in "
                "brackets):\n", nm, nm);
     for (int q = 0; q < N_NS; q++) {
-      const row_t *a = NULL;
-      for (int i = 0; i < mean->n && !a; i++)
-        if (mean->r[i].paradigm == (pp ? P_LOGMUX : P_PAPER) && mean->r[i].n_s == ns[q] &&
-            !strchr(mean->r[i].code, ' '))
-          a = &mean->r[i];
+      const row_t *a = find_every_rot(mean, pp ? P_LOGMUX : P_PAPER, ns[q]);
       if (!a) continue;
       double t0, t1, e3 = interp_at(mean, P_LOGSPARSE, a->rig_time_s, &t0, &t1);
       char ta[32], tb[32];
