@@ -301,11 +301,9 @@ static int build_schedule(const btfd_config_t *cfg, const btf_rig_t *rig, int n_
   double kappa;
   rc = btf_select(rig, f.U, f.sigma, f.d, &code, n_s, &so, smp, &kappa, err);
   if (rc) goto out;
-  int by_time = cfg->select_time_s > 0 && stats.time_s >= cfg->select_time_s &&
-                !stats.converged && (cfg->select_trials <= 0 || stats.trials < cfg->select_trials);
   BTF_INFO("defaults", "selection: kappa %.4g (greedy %.4g), %ld exchange trials, %ld accepted, "
            "%.1f s%s", kappa, stats.kappa_greedy, stats.trials, stats.accepted, stats.time_s,
-           by_time ? " - ended by select_time_s, so this schedule depends on the machine's "
+           stats.timed_out ? " - ended by select_time_s, so this schedule depends on the machine's "
                      "speed (raise select_time_s or lower select_trials)"
                    : stats.converged ? ", converged" : ", trial cap reached");
   btf_sched_opts_t o;

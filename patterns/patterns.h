@@ -100,6 +100,8 @@ typedef struct btf_select_stats {
   double time_s, time_greedy_s;
   long trials, accepted;
   int converged;        /* 1 if max_stall rejections in a row ended the exchange */
+  int timed_out;        /* 1 if time_limit_s ended it (the result then depends on the
+                           machine's speed) */
 } btf_select_stats_t;
 
 typedef struct btf_select_opts {

@@ -368,8 +368,10 @@ static void exchange(sel_t *s, int *idx, char *used, int n_s, double lambda, dou
     gram(s, idx, n_s); /* G holds the current AᵀA */
   long stall = 0;
   while (1) {
-    if (t_end > 0 && btf_now_s() >= t_end)
+    if (t_end > 0 && btf_now_s() >= t_end) {
+      st->timed_out = 1;
       break;
+    }
     if (max_trials > 0 && st->trials >= max_trials)
       break;
     if (stall >= max_stall) {

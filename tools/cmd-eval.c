@@ -381,7 +381,7 @@ static int select_samples(ctx_t *c, const float *U, const float *sigma, int d,
   btf_select_stats_t st;
   so.stats = &st;
   int rc = btf_select(c->rig, U, sigma, d, code, n_s, &so, s, kappa, err);
-  if (!rc && !st.converged && st.trials < so.max_trials)
+  if (!rc && st.timed_out)
     BTF_WARN("eval", "%s n_s %d: selection stopped by its %.0f s safety limit after %ld of %ld "
              "trials; this row is not reproducible", code->name, n_s, so.time_limit_s, st.trials,
              so.max_trials);

@@ -170,6 +170,7 @@ int main(void)
     double t = btf_now_s() - t0;
     CHECK_MSG(t >= 0.29 && t < 1.3, "method %d: %.3f s for a 0.3 s limit", meth, t);
     CHECK(!st.converged && st.trials > 0);
+    CHECK(st.timed_out);
   }
 
   /* determinism: trial cap, no time limit */
@@ -179,8 +180,10 @@ int main(void)
     o.method = meth;
     o.max_trials = 200;
     o.seed = 77;
+    o.stats = &st;
     double k1, k2;
     CHECK(btf_select(&rig, U, sigma, d, &code, 23, &o, out, &k1, &e) == 0);
+    CHECK(!st.timed_out); /* the trial cap ended it */
     CHECK(btf_select(&rig, U, sigma, d, &code, 23, &o, out2, &k2, &e) == 0);
     CHECK(k1 == k2 && memcmp(out, out2, sizeof(btf_sample_t) * 23) == 0);
   }
