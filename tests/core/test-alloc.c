@@ -72,6 +72,7 @@ int main(void)
     btf_free(z);
   }
   CHECK_MSG(btf_calloc(SIZE_MAX / 2, 4) == NULL, "btf_calloc: n * size overflow not refused");
+  CHECK_MSG(btf_alloc(SIZE_MAX - 4096) == NULL, "btf_alloc: an impossible size not refused");
   btf_free(NULL);
   return check_result("alloc");
 }

@@ -444,6 +444,12 @@ static void test_shrink(void)
   CHECK(b[1] == 0.5f); /* v 0: unchanged */
   CHECK(b[2] == 0.f);  /* v huge: down to 0, never below */
   CHECK(b[3] == 0.f);  /* 0 stays 0 */
+  /* a NaN never turns into a number: a NaN entry stays NaN, a NaN variance
+   * leaves the entry as it is */
+  float bn[2] = {NAN, 0.3f}, vn[2] = {0.5f, NAN}, xn[2];
+  btf_logmux_shrink(&lb, bn, vn, 2, 1.5, xn);
+  CHECK(isnan(xn[0]));
+  CHECK(xn[1] == 0.3f);
 }
 
 int main(void)
