@@ -8,6 +8,9 @@ bench_merge = executable('bench-merge', 'merge.c',
 bench_recon = executable('bench-recon', 'recon.c',
   dependencies : [solver_dep, patterns_dep],
   build_by_default : true)
+bench_logmux = executable('bench-logmux', 'logmux.c',
+  dependencies : [solver_dep, patterns_dep],
+  build_by_default : true)
 bench_select = executable('bench-select', 'select.c',
   dependencies : patterns_dep,
   build_by_default : true)

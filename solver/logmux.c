@@ -65,7 +65,13 @@
  *
  * Cost per texel and iteration: forward 2 n_need d, J m nnz_row d, Gram m d^2,
  * solve d^3 / 3. At `small` (m 550, d 128, QR199 100 LEDs per row) ~16 Mflop,
- * ~8 evaluations per texel: 768 texels in ~20 s (measured in `btf eval`).
+ * ~5-8 evaluations per texel. The Jacobian was a scalar axpy loop per texel
+ * and took most of it; it is now one DGEMM per measurement over the
+ * block's texels (jacobian_batch), and the posterior's product with all
+ * n_lv rows a float32 triangular multiply. bench-logmux (synthetic, `small`
+ * size, n_s 50, 1 thread, median of 3): fit 14.1 s -> 5.2 s (2.7x), fit +
+ * posterior 31.8 s -> 12.0 s (2.6x); the fit is bitwise the same, the
+ * variance within 1.6e-7.
  * At `paper` (m 4400 at n_s 400, d 1024, 16384 texels) the Gram alone is
  * m d^2 = 4.6 Gflop per texel and evaluation, ~6e14 flop for 8: hours, not
  * the seconds of the linear solve. It is an offline reconstruction there,
@@ -127,44 +133,132 @@ static void jacobian(const btf_logmux_rows_t *rows, const double *om, int n_tx, 
   }
 }
 
+/* J of several texels of a block at once, J_t = J + t m d (m x d,
+ * row-major) for the block's texels tb[0..na): per measurement i one DGEMM
+ * C U_i, with C[t][k] = omega_{i,j} w_ik E_t[l_ik] (E_t = E + tb[t] ldE, x +
+ * eps of the needed rows, <= 0: clamped, no derivative) and U_i the basis
+ * rows of the terms of i gathered into Ui. The per-texel loop does the
+ * same sum as na x nnz axpys; a DGEMM runs them at BLAS speed (the gather
+ * is nnz_i d copies per measurement, paid once for all na texels). C holds
+ * na x (most terms of a row), Ui (most terms) x d. */
+static void jacobian_batch(const btf_logmux_rows_t *rows, const double *om, int n_tx, int j0,
+                           const int *tb, int na, const double *E, size_t ldE, const int *qloc,
+                           const double *Us, int d, double *C, double *Ui, double *J)
+{
+  const int m = rows->m;
+  const size_t ldj = (size_t)m * d;
+  for (int i = 0; i < m; i++) {
+    const int p0 = rows->ptr[i], nq = rows->ptr[i + 1] - p0;
+    if (!nq) {
+      for (int t = 0; t < na; t++) memset(J + t * ldj + (size_t)i * d, 0, sizeof(double) * d);
+      continue;
+    }
+    for (int k = 0; k < nq; k++)
+      memcpy(Ui + (size_t)k * d, Us + (size_t)qloc[p0 + k] * d, sizeof(double) * d);
+    for (int t = 0; t < na; t++) {
+      const double w = om[(size_t)i * n_tx + j0 + tb[t]], *Et = E + tb[t] * ldE;
+      double *Ct = C + (size_t)t * nq;
+      for (int k = 0; k < nq; k++) {
+        double e = Et[qloc[p0 + k]];
+        Ct[k] = w != 0 && e > 0 ? w * rows->w[p0 + k] * e : 0.0;
+      }
+    }
+    cblas_dgemm(CblasRowMajor, CblasNoTrans, CblasNoTrans, na, d, nq, 1.0, C, nq, Ui, d, 0.0,
+                J + (size_t)i * d, (int)ldj);
+  }
+}
+
+/* Scratch of the Jacobians: nbj texels' J (m x d each) at a time, the
+ * chunk capped so that J stays under ~256 MB at any size. */
+typedef struct jac_scratch {
+  int nbj, rowwise;
+  double *J, *C, *Ui;
+} jac_scratch_t;
+
+/* The Jacobians of the block's texels tb[0..na) (na <= js->nbj) into
+ * js->J, batched or (rowwise, or a single texel) one texel at a time. */
+static void jacobians(const btf_logmux_rows_t *rows, const double *om, int n_tx, int j0,
+                      const int *tb, int na, const double *E, size_t ldE, const int *qloc,
+                      const double *Us, int d, jac_scratch_t *js)
+{
+  if (js->rowwise || na == 1) {
+    for (int t = 0; t < na; t++)
+      jacobian(rows, om, n_tx, j0 + tb[t], E + tb[t] * ldE, qloc, Us, d,
+               js->J + (size_t)t * rows->m * d);
+    return;
+  }
+  jacobian_batch(rows, om, n_tx, j0, tb, na, E, ldE, qloc, Us, d, js->C, js->Ui, js->J);
+}
+
 /* opts.logvar for the texels j0..j0+nb of a block, whose ln(x + eps) - ln
  * ref for every row are in Lf (n_lv x nb): J at that point, C = lambda^2
  * (J^T J + diag(prec))^-1 by Cholesky R^T R, then v_l = lambda^2 |u_l
- * R^-1|^2 for every row l (one triangular solve on a copy of Ud, the basis
- * in float64). E, J and G are the fit's scratch. */
+ * R^-1|^2 for every row l. R and its inverse are float64; the product with
+ * all n_lv rows (n_lv d^2 flops, most of the posterior's cost) is one SGEMM
+ * of the float32 basis with R^-1 rounded to float32: the variance feeds a
+ * shrink factor exp(-gamma v), which a relative error of ~1e-6 d kappa(R)
+ * in v does not move (test-logmux holds it to the float64 Laplace
+ * covariance within 1e-3). Eb (nb x n_need), js and G are the fit's
+ * scratch; *Xv (n_lv x d) and *Rv (d x d) floats are allocated here. */
 static int posterior_logvar(const btf_logbasis_t *lb, const btf_logmux_rows_t *rows,
                             const double *om, int n_tx, int j0, int nb, const double *Lf,
                             const int *need, int n_need, const int *qloc, const double *lo,
                             const double *hi, const double *lref, const double *Us,
-                            const double *Ud, const double *prec, double lambda, double *E,
-                            double *J, double *G, double **Xv, float *logvar, btf_error_t *err)
+                            const double *prec, double lambda, double *Eb,
+                            const int *tb, jac_scratch_t *js, double *G, float **Xv,
+                            float **Rv, const double *Ud, double **Xd, float *logvar,
+                            btf_error_t *err)
 {
-  const int n_lv = lb->n_lv, d = lb->d, m = rows->m;
-  if (!*Xv) *Xv = malloc(sizeof(double) * (size_t)n_lv * d);
-  if (!*Xv)
+  const int n_lv = lb->n_lv, d = lb->d, m = rows->m, ref = js->rowwise;
+  if (!*Xv) *Xv = malloc(sizeof(float) * (size_t)n_lv * d);
+  if (!*Rv) *Rv = malloc(sizeof(float) * (size_t)d * d);
+  if (ref && !*Xd) *Xd = malloc(sizeof(double) * (size_t)n_lv * d);
+  if (!*Xv || !*Rv || (ref && !*Xd))
     return btf_error_set(err, BTF_ENOMEM, "logmux: out of memory (posterior)");
-  double *X = *Xv;
-  for (int b = 0; b < nb; b++) {
-    const int j = j0 + b;
+  float *X = *Xv, *Ri = *Rv;
+  for (int b = 0; b < nb; b++)
     for (int a = 0; a < n_need; a++) {
       double v = Lf[(size_t)need[a] * nb + b];
-      E[a] = v < lo[a] || v > hi[a] ? 0.0 : exp(v + lref[a]); /* clamped: no derivative */
+      Eb[(size_t)b * n_need + a] = v < lo[a] || v > hi[a] ? 0.0 : exp(v + lref[a]);
     }
-    jacobian(rows, om, n_tx, j, E, qloc, Us, d, J);
-    cblas_dsyrk(CblasRowMajor, CblasUpper, CblasTrans, d, m, 1.0, J, d, 0.0, G, d);
-    double tr = 0;
-    for (int k = 0; k < d; k++) tr += G[(size_t)k * d + k] + prec[k];
-    for (int k = 0; k < d; k++) G[(size_t)k * d + k] += prec[k] + 1e-12 * tr / d;
-    if (LAPACKE_dpotrf(LAPACK_ROW_MAJOR, 'U', d, G, d))
-      return btf_error_set(err, BTF_ENUMERIC, "logmux: posterior of texel %d not definite", j);
-    memcpy(X, Ud, sizeof(double) * (size_t)n_lv * d);
-    cblas_dtrsm(CblasRowMajor, CblasRight, CblasUpper, CblasNoTrans, CblasNonUnit, n_lv, d, 1.0,
-                G, d, X, d);
-    for (int l = 0; l < n_lv; l++) {
-      const double *x = X + (size_t)l * d;
-      double s = 0;
-      for (int k = 0; k < d; k++) s += x[k] * x[k];
-      logvar[(size_t)l * n_tx + j] = (float)(lambda * lambda * s);
+  for (int c0 = 0; c0 < nb; c0 += js->nbj) {
+    const int nc = nb - c0 < js->nbj ? nb - c0 : js->nbj;
+    jacobians(rows, om, n_tx, j0, tb + c0, nc, Eb, (size_t)n_need, qloc, Us, d, js);
+    for (int t = 0; t < nc; t++) {
+      const int j = j0 + c0 + t;
+      const double *J = js->J + (size_t)t * m * d;
+      cblas_dsyrk(CblasRowMajor, CblasUpper, CblasTrans, d, m, 1.0, J, d, 0.0, G, d);
+      double tr = 0;
+      for (int k = 0; k < d; k++) tr += G[(size_t)k * d + k] + prec[k];
+      for (int k = 0; k < d; k++) G[(size_t)k * d + k] += prec[k] + 1e-12 * tr / d;
+      if (LAPACKE_dpotrf(LAPACK_ROW_MAJOR, 'U', d, G, d))
+        return btf_error_set(err, BTF_ENUMERIC, "logmux: posterior of texel %d not definite", j);
+      if (ref) { /* the reference: float64 u_l R^-1 by a triangular solve */
+        double *Y = *Xd;
+        memcpy(Y, Ud, sizeof(double) * (size_t)n_lv * d);
+        cblas_dtrsm(CblasRowMajor, CblasRight, CblasUpper, CblasNoTrans, CblasNonUnit, n_lv, d,
+                    1.0, G, d, Y, d);
+        for (int l = 0; l < n_lv; l++) {
+          const double *x = Y + (size_t)l * d;
+          double s = 0;
+          for (int k = 0; k < d; k++) s += x[k] * x[k];
+          logvar[(size_t)l * n_tx + j] = (float)(lambda * lambda * s);
+        }
+        continue;
+      }
+      if (LAPACKE_dtrtri(LAPACK_ROW_MAJOR, 'U', 'N', d, G, d))
+        return btf_error_set(err, BTF_ENUMERIC, "logmux: posterior of texel %d not definite", j);
+      for (int r = 0; r < d; r++)
+        for (int k = 0; k < d; k++) Ri[(size_t)r * d + k] = k < r ? 0.f : (float)G[(size_t)r * d + k];
+      memcpy(X, lb->U, sizeof(float) * (size_t)n_lv * d);
+      cblas_strmm(CblasRowMajor, CblasRight, CblasUpper, CblasNoTrans, CblasNonUnit, n_lv, d,
+                  1.f, Ri, d, X, d);
+      for (int l = 0; l < n_lv; l++) {
+        const float *x = X + (size_t)l * d;
+        double s = 0;
+        for (int k = 0; k < d; k++) s += x[k] * x[k];
+        logvar[(size_t)l * n_tx + j] = (float)(lambda * lambda * s);
+      }
     }
   }
   return 0;
@@ -210,12 +304,17 @@ int btf_logbasis_fit_mux(const btf_logbasis_t *lb, const btf_logmux_rows_t *rows
   const int nnz = rows->ptr[m];
   int *loc = malloc(sizeof(int) * n_lv), *need = malloc(sizeof(int) * n_lv);
   int *qloc = malloc(sizeof(int) * (nnz ? nnz : 1));
-  double *om = malloc(sizeof(double) * (size_t)m * n_tx), *res = malloc(sizeof(double) * m);
+  double *om = malloc(sizeof(double) * (size_t)m * n_tx);
+  double *res = malloc(sizeof(double) * (size_t)m * BLOCK);
   double *prec = malloc(sizeof(double) * d);
   int rc = 0;
-  double *Us = NULL, *lref = NULL, *lo = NULL, *hi = NULL, *L = NULL, *Zb = NULL, *J = NULL,
-         *G = NULL, *g = NULL, *Ud = NULL, *E = NULL, *Xv = NULL;
+  double *Us = NULL, *lref = NULL, *lo = NULL, *hi = NULL, *L = NULL, *Zb = NULL, *G = NULL,
+         *g = NULL, *Ud = NULL, *E = NULL;
+  float *Xv = NULL, *Rv = NULL;
+  double *Xd = NULL;
   tex_t *tx = NULL;
+  jac_scratch_t js = {0};
+  int tb[BLOCK], tall[BLOCK];
   if (!loc || !need || !qloc || !om || !res || !prec) goto oom;
   int n_need = 0;
   for (int l = 0; l < n_lv; l++) loc[l] = -1;
@@ -232,13 +331,27 @@ int btf_logbasis_fit_mux(const btf_logbasis_t *lb, const btf_logmux_rows_t *rows
   lo = malloc(sizeof(double) * (n_need ? n_need : 1));
   hi = malloc(sizeof(double) * (n_need ? n_need : 1));
   L = malloc(sizeof(double) * (size_t)(n_need ? n_need : 1) * BLOCK);
-  E = malloc(sizeof(double) * (n_need ? n_need : 1));
+  E = malloc(sizeof(double) * (size_t)(n_need ? n_need : 1) * BLOCK);
   Zb = malloc(sizeof(double) * (size_t)d * BLOCK);
-  J = malloc(sizeof(double) * (size_t)m * d);
   G = malloc(sizeof(double) * (size_t)d * d);
   g = malloc(sizeof(double) * d);
   tx = calloc(BLOCK, sizeof *tx);
-  if (!Us || !lref || !lo || !hi || !L || !E || !Zb || !J || !G || !g || !tx) goto oom;
+  {
+    int row_max = 1;
+    for (int i = 0; i < m; i++)
+      if (rows->ptr[i + 1] - rows->ptr[i] > row_max) row_max = rows->ptr[i + 1] - rows->ptr[i];
+    size_t per = sizeof(double) * (size_t)m * d;
+    js.rowwise = o.reference_path;
+    js.nbj = js.rowwise ? 1 : (int)((256u << 20) / per);
+    js.nbj = js.nbj < 1 ? 1 : js.nbj > BLOCK ? BLOCK : js.nbj;
+    js.J = malloc(per * js.nbj);
+    js.C = malloc(sizeof(double) * (size_t)row_max * js.nbj);
+    js.Ui = malloc(sizeof(double) * (size_t)row_max * d);
+  }
+  if (!Us || !lref || !lo || !hi || !L || !E || !Zb || !G || !g || !tx || !js.J || !js.C ||
+      !js.Ui)
+    goto oom;
+  for (int b = 0; b < BLOCK; b++) tall[b] = b;
   for (int b = 0; b < BLOCK; b++) {
     tx[b].z = malloc(sizeof(double) * d);
     tx[b].z_prev = malloc(sizeof(double) * d);
@@ -294,30 +407,34 @@ int btf_logbasis_fit_mux(const btf_logbasis_t *lb, const btf_logmux_rows_t *rows
       if (n_need)
         cblas_dgemm(CblasRowMajor, CblasNoTrans, CblasNoTrans, n_need, nb, d, 1.0, Us, d, Zb, nb,
                     0.0, L, nb);
+      /* evaluate every live texel; those whose step was accepted and
+       * still move get a Gauss-Newton step below, their Jacobians batched */
+      int na = 0;
       for (int b = 0; b < nb && !rc; b++) {
         tex_t *t = &tx[b];
         if (t->done) continue;
         int j = j0 + b;
+        double *Et = E + (size_t)b * n_need, *rb = res + (size_t)b * m;
         t->iters++;
         /* E = x + eps at the clamped log value; a clamped entry flags its
          * derivative off by a negative sign */
         for (int a = 0; a < n_need; a++) {
           double v = L[(size_t)a * nb + b];
-          if (v < lo[a]) E[a] = -exp(lo[a] + lref[a]);
-          else if (v > hi[a]) E[a] = -exp(hi[a] + lref[a]);
-          else E[a] = exp(v + lref[a]);
+          if (v < lo[a]) Et[a] = -exp(lo[a] + lref[a]);
+          else if (v > hi[a]) Et[a] = -exp(hi[a] + lref[a]);
+          else Et[a] = exp(v + lref[a]);
         }
         double f = 0;
         for (int k = 0; k < d; k++) f += prec[k] * t->z[k] * t->z[k];
         for (int i = 0; i < m; i++) {
           double w = om[(size_t)i * n_tx + j];
-          res[i] = 0;
+          rb[i] = 0;
           if (w == 0) continue;
           double yh = 0;
           for (int q = rows->ptr[i]; q < rows->ptr[i + 1]; q++)
-            yh += rows->w[q] * (fabs(E[qloc[q]]) - eps);
-          res[i] = w * (Y[(size_t)i * n_tx + j] - yh);
-          f += res[i] * res[i];
+            yh += rows->w[q] * (fabs(Et[qloc[q]]) - eps);
+          rb[i] = w * (Y[(size_t)i * n_tx + j] - yh);
+          f += rb[i] * rb[i];
         }
         if (!isfinite(f)) {
           rc = btf_error_set(err, BTF_ENUMERIC, "logmux: objective not finite at texel %d", j);
@@ -340,27 +457,34 @@ int btf_logbasis_fit_mux(const btf_logbasis_t *lb, const btf_logmux_rows_t *rows
           t->done = 1;
           continue;
         }
-        /* J and the gradient, at the point f (and res) was just evaluated */
-        jacobian(rows, om, n_tx, j, E, qloc, Us, d, J);
-        memset(g, 0, sizeof(double) * d);
-        for (int i = 0; i < m; i++)
-          for (int k = 0; k < d; k++) g[k] += res[i] * J[(size_t)i * d + k];
-        cblas_dsyrk(CblasRowMajor, CblasUpper, CblasTrans, d, m, 1.0, J, d, 0.0, G, d);
-        double tr = 0;
-        for (int k = 0; k < d; k++) tr += G[(size_t)k * d + k];
-        for (int k = 0; k < d; k++) {
-          double gk = G[(size_t)k * d + k];
-          G[(size_t)k * d + k] = gk + prec[k] + t->mu * gk + 1e-12 * tr / d;
-          g[k] -= prec[k] * t->z[k];
+        tb[na++] = b;
+      }
+      /* J and the gradient at the point f (and res) was just evaluated */
+      for (int c0 = 0; c0 < na && !rc; c0 += js.nbj) {
+        const int nc = na - c0 < js.nbj ? na - c0 : js.nbj;
+        jacobians(rows, om, n_tx, j0, tb + c0, nc, E, (size_t)n_need, qloc, Us, d, &js);
+        for (int c = 0; c < nc; c++) {
+          tex_t *t = &tx[tb[c0 + c]];
+          const double *J = js.J + (size_t)c * m * d;
+          cblas_dgemv(CblasRowMajor, CblasTrans, m, d, 1.0, J, d, res + (size_t)tb[c0 + c] * m,
+                      1, 0.0, g, 1);
+          cblas_dsyrk(CblasRowMajor, CblasUpper, CblasTrans, d, m, 1.0, J, d, 0.0, G, d);
+          double tr = 0;
+          for (int k = 0; k < d; k++) tr += G[(size_t)k * d + k];
+          for (int k = 0; k < d; k++) {
+            double gk = G[(size_t)k * d + k];
+            G[(size_t)k * d + k] = gk + prec[k] + t->mu * gk + 1e-12 * tr / d;
+            g[k] -= prec[k] * t->z[k];
+          }
+          memcpy(t->z_prev, t->z, sizeof(double) * d);
+          if (spd_solve(G, d, g)) {
+            /* not definite even with the ridge: damp and retry from here */
+            t->mu *= 10;
+            t->f_prev = INFINITY;
+            continue;
+          }
+          for (int k = 0; k < d; k++) t->z[k] += g[k];
         }
-        memcpy(t->z_prev, t->z, sizeof(double) * d);
-        if (spd_solve(G, d, g)) {
-          /* not definite even with the ridge: damp and retry from here */
-          t->mu *= 10;
-          t->f_prev = INFINITY;
-          continue;
-        }
-        for (int k = 0; k < d; k++) t->z[k] += g[k];
       }
     }
     for (int b = 0; b < nb; b++) {
@@ -395,7 +519,8 @@ int btf_logbasis_fit_mux(const btf_logbasis_t *lb, const btf_logmux_rows_t *rows
     }
     if (o.logvar && o.lambda > 0) {
       rc = posterior_logvar(lb, rows, om, n_tx, j0, nb, Lf, need, n_need, qloc, lo, hi, lref,
-                            Us, Ud, prec, o.lambda, E, J, G, &Xv, o.logvar, err);
+                            Us, prec, o.lambda, E, tall, &js, G, &Xv, &Rv, Ud, &Xd, o.logvar,
+                            err);
     } else if (o.logvar) { /* lambda 0: no prior, no noise model; the MAP stands */
       for (int l = 0; l < n_lv; l++)
         for (int b = 0; b < nb; b++) o.logvar[(size_t)l * n_tx + j0 + b] = 0;
@@ -433,11 +558,15 @@ done:
   free(L);
   free(E);
   free(Zb);
-  free(J);
+  free(js.J);
+  free(js.C);
+  free(js.Ui);
   free(G);
   free(g);
   free(Ud);
   free(Xv);
+  free(Rv);
+  free(Xd);
   return rc;
 }
 

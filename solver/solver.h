@@ -149,6 +149,11 @@ typedef struct btf_logmux_opts {
   double cap;           /* brightest plausible entry; required */
   float *logvar;        /* optional out, n_lv x n_tx: the posterior variance of
                            ln(x + eps) per entry (Laplace, see logmux.c) */
+  int reference_path;   /* 1: the per-texel Jacobian loop and the float64
+                           triangular solve of the posterior, the code before
+                           the texel-batched DGEMMs and the float32 SGEMM-class
+                           posterior (bench-logmux's baseline, test-logmux's
+                           cross-check; the same iteration) */
 } btf_logmux_opts_t;
 typedef struct btf_logmux_info {
   long n_clamped, n_unconverged;

@@ -13,6 +13,10 @@
  *    lambda^2 (J^T J + lambda^2 S^-2)^-1 built here from a central-difference
  *    Jacobian of the residuals at the fit, row by row; measured rows below
  *    unmeasured ones on average; 0 everywhere at lambda 0;
+ *  - the texel-batched Jacobian and float32 posterior product (the default)
+ *    against the reference path (opts.reference_path: per-texel loop,
+ *    float64 triangular solve): the same fit and variance to 1e-5, with
+ *    texels that stop at different passes;
  *  - btf_logmux_shrink at gamma 1.5 against the minimiser of the mean
  *    squared relative error over log-normal samples (sum 1/x / sum 1/x^2),
  *    and its edge cases (gamma 0, v 0, v huge -> 0, in place);
@@ -411,6 +415,41 @@ static void test_posterior(void)
   free_prob(&p);
 }
 
+static void test_batched(void)
+{
+  enum { M = NOISY_M };
+  prob_t p = {0};
+  float Y[M * N_TX], B1[N_LV * N_TX], B2[N_LV * N_TX], v1[N_LV * N_TX], v2[N_LV * N_TX];
+  btf_logmux_opts_t o;
+  noisy_fit(&p, Y, B1, &o, v1);
+  btf_logmux_rows_t r = rows_of(&p);
+  btf_error_t err = {0};
+  btf_logmux_info_t i1, i2;
+  /* texel 0 pinned to its prior (all its rows masked): it stops passes
+   * before the others, so batches shrink as they go */
+  uint8_t mask[M * N_TX];
+  for (int e = 0; e < M * N_TX; e++) mask[e] = e % N_TX != 0;
+  o.logvar = v1;
+  CHECK(btf_logbasis_fit_mux(&p.lb, &r, Y, mask, N_TX, &o, B1, &i1, &err) == 0);
+  o.logvar = v2;
+  o.reference_path = 1;
+  CHECK(btf_logbasis_fit_mux(&p.lb, &r, Y, mask, N_TX, &o, B2, &i2, &err) == 0);
+  double db = 0, dv = 0;
+  for (int e = 0; e < N_LV * N_TX; e++) {
+    db = fmax(db, fabs(B1[e] - B2[e]) / fmax(fabs(B2[e]), 1e-30));
+    dv = fmax(dv, fabs(v1[e] - v2[e]) / fmax(fabs(v2[e]), 1e-30));
+  }
+  CHECK_MSG(db < 1e-5 && dv < 1e-5, "batched against the reference path: fit %.3g, variance "
+            "%.3g apart (relative)", db, dv);
+  /* at tol 1e-13 the last digits decide when a texel stops: a pass apart */
+  CHECK(abs(i1.iters_max - i2.iters_max) <= 1);
+  CHECK_MSG(i1.iters_max > 4, "iterations: max %d, mean %.1f: the texels should stop at "
+            "different passes", i1.iters_max, i1.iters_mean);
+  fprintf(stderr, "batched path: fit within %.2g, variance within %.2g of the reference "
+          "path (iterations mean %.1f, max %d)\n", db, dv, i1.iters_mean, i1.iters_max);
+  free_prob(&p);
+}
+
 static void test_shrink(void)
 {
   /* x + eps log-normal with mean mu and variance v of its log: the minimiser
@@ -458,6 +497,7 @@ int main(void)
   test_exact(1e-4, 1e3, "ref 1e7");
   test_minimum();
   test_posterior();
+  test_batched();
   test_shrink();
   test_stability();
   return check_result("logmux");
