@@ -39,6 +39,9 @@
  * S-matrix, each selected and reconstructed as paradigm 4. The planner rule
  * (btf_plank_choose) picks K per n_s from a training proxy; the report says
  * whether its pick is on the (rig time, error) front of the held-out results.
+ * 4L K sweep: each K's frames fitted in the log basis as 4L is; the 4L
+ * planner applies the same rule to those fits' proxy errors (candidates:
+ * the sweep and 4L on the S-matrix), reported against the 4L front.
  * Turntable budget: paradigm 4 with samples only at every other rotation
  * (half the stops, the same travel), only at the first half turn (half
  * the travel) and at the first three quarters, btf_select's rot_allowed: what the homing-plus-travel
@@ -46,7 +49,8 @@
  *
  * Sample counts keep the paper's rows-to-columns ratio n_s n_cam / d of
  * 100, 200, 400 at d = 1024 with 11 cameras: 1.07, 2.15, 4.30.
- * Outputs (OUT): eval.csv, eval.md, error-vs-time.svg/.png, render-*.png,
+ * Outputs (OUT): eval.csv, eval.md, error-vs-time.svg/.png (and -4l, the
+ * log-basis fits by K), render-*.png,
  * schedules/ (fold 0's paradigm 2 and 4 schedules, for checking rig time by
  * hand), cache/ (bases), db/ (the database when none was given).
  */
@@ -82,20 +86,23 @@ static void pathf(char *buf, size_t n, const char *fmt, ...)
   va_end(ap);
 }
 
-enum { P_DENSE = 1, P_FULLMUX, P_LOGSPARSE, P_PAPER, P_ONLINE, P_KSWEEP, P_PLAN, P_TURN, P_LOGMUX, P_PROJ };
+enum { P_DENSE = 1, P_FULLMUX, P_LOGSPARSE, P_PAPER, P_ONLINE, P_KSWEEP, P_PLAN, P_TURN, P_LOGMUX, P_PROJ,
+       P_LOGMUX_K, P_LOGMUX_PLAN };
 static const char *pname[] = {"", "1 dense single-LED", "2 full multiplexing + projection",
                               "3 sparse single-LED, log basis", "4 sparse multiplexed, rel-L2",
                               "5 = 4 + early stop", "K sweep", "planner pick",
                               "4 on fewer rotations", "4L sparse multiplexed, log basis",
-                              "projection (the basis's best)"};
+                              "projection (the basis's best)", "4L K sweep", "4L planner pick"};
 
 typedef struct row {
   int paradigm, fold, K, n_s, steps, frames, pick;
   long retakes;               /* exposures added to the plan after saturation */
   long clamped;               /* paradigm 3: entries clamped to the training range */
-  char holdout[BTF_NAME_MAX], code[64];
+  char holdout[BTF_NAME_MAX], code[160]; /* code: the planner's picks over folds too */
   double exposure_sum_s, rig_time_s, compute_s, kappa, est_err;
   double lambda, gamma;       /* paradigm 4L: lambda and the shrink chosen on the training proxy */
+  double proxy_err;           /* 4L: the proxy's mean relative error at that choice */
+  double planned_s;           /* the schedule's predicted rig time (before any retake) */
   btf_metrics_t m;
 } row_t;
 
@@ -514,11 +521,16 @@ static int run_sparse(ctx_t *c, const btf_code_t *code, int n_s, btf_sample_t *s
  * than the MAP fit's at that lambda: the shrink must not buy mean relative
  * error (squared, so ruled by overshoots) with log-RMSE. The
  * turntable-budget rows reuse the lambda and gamma of the paradigm 4
- * schedule with their n_s. */
+ * schedule with their n_s. The 4L K sweep fits each K's frames at lambda
+ * LOGMUX_LAMBDA_K (what the grid picks at most points of `small`) and
+ * picks gamma alone on the proxy: one proxy fit per schedule, not three.
+ * Its proxy errors are the 4L planner's predictions (the K rule of
+ * plan-k.h applied to these fits). */
 static const double logmux_lambdas[] = {0.01, 0.02, 0.05};
 #define N_LOGMUX_LAMBDAS 3
 static const double logmux_gammas[] = {0, 0.5, 1, 1.5, 2, 3, 4.5, 6, 9, 12};
 #define N_LOGMUX_GAMMAS 10
+#define LOGMUX_LAMBDA_K 0.02
 
 static int logmux_rows(const btf_rig_t *rig, const btf_code_t *code, const btf_schedule_t *sch,
                        btf_logmux_rows_t *rows, btf_error_t *err)
@@ -559,7 +571,8 @@ static void logmux_rows_free(btf_logmux_rows_t *rows)
 
 /* Appends the 4L twin of row R->r[twin], whose schedule sch captured Y, mk:
  * the copy carries its rig time, kappa and n_s, which 4L shares by
- * construction. */
+ * construction. *lambda < 0: lambda and gamma are picked on the proxy;
+ * *gamma < 0 alone: gamma at the given lambda; both set: used as given. */
 static int run_logmux(ctx_t *c, rows_t *R, int twin, const btf_code_t *code,
                       const btf_schedule_t *sch, const float *Y, const uint8_t *mk,
                       double *lambda, double *gamma, btf_error_t *err)
@@ -580,7 +593,11 @@ static int run_logmux(ctx_t *c, rows_t *R, int twin, const btf_code_t *code,
   if (!lv) rc = btf_error_set(err, BTF_ENOMEM, "eval: out of memory");
   o.logvar = lv;
   double t0 = btf_now_s();
-  if (!rc && !(*lambda >= 0)) {
+  r->proxy_err = NAN;
+  r->planned_s = sch->predicted_s;
+  if (!rc && (!(*lambda >= 0) || !(*gamma >= 0))) {
+    const int pick_lambda = !(*lambda >= 0);
+    const double fixed_lambda = *lambda;
     size_t nf = (size_t)rows.m * c->n_tx;
     float *Yp = malloc(sizeof(float) * nf), *xs = malloc(sizeof(float) * nx);
     uint8_t *mp = malloc(nf);
@@ -596,8 +613,8 @@ static int run_logmux(ctx_t *c, rows_t *R, int twin, const btf_code_t *code,
                              NULL, err);
     free(ps.steps);
     double best = INFINITY;
-    for (int k = 0; k < N_LOGMUX_LAMBDAS && !rc; k++) {
-      o.lambda = logmux_lambdas[k];
+    for (int k = 0; k < (pick_lambda ? N_LOGMUX_LAMBDAS : 1) && !rc; k++) {
+      o.lambda = pick_lambda ? logmux_lambdas[k] : fixed_lambda;
       rc = btf_logbasis_fit_mux(&c->lb, &rows, Yp, mp, c->n_tx, &o, c->xh, NULL, err);
       double log0 = INFINITY;
       for (int g = 0; g < N_LOGMUX_GAMMAS && !rc; g++) {
@@ -613,6 +630,7 @@ static int run_logmux(ctx_t *c, rows_t *R, int twin, const btf_code_t *code,
           best = pm.mean_rel, *lambda = o.lambda, *gamma = logmux_gammas[g];
       }
     }
+    r->proxy_err = best;
     free(Yp);
     free(xs);
     free(mp);
@@ -827,7 +845,7 @@ static int render_pairs(const char *out, const btf_rig_t *rig, const float *trut
 static int same_key(const row_t *a, const row_t *b)
 {
   if (a->paradigm != b->paradigm) return 0;
-  if (a->paradigm == P_PLAN) return a->n_s == b->n_s;
+  if (a->paradigm == P_PLAN || a->paradigm == P_LOGMUX_PLAN) return a->n_s == b->n_s;
   if (a->paradigm == P_ONLINE) return a->K == b->K;
   return !strcmp(a->code, b->code) && a->n_s == b->n_s;
 }
@@ -849,11 +867,12 @@ static void aggregate(const rows_t *R, rows_t *mean, rows_t *worst)
     snprintf(w->holdout, sizeof w->holdout, "all");
     double cnt = 0;
 #define FIELDS(X) X(exposure_sum_s) X(rig_time_s) X(compute_s) X(kappa) X(est_err) \
-  X(m.mean_rel) X(m.log_rmse) X(m.rel_rmse) X(m.median_rel) X(lambda) X(gamma)
+  X(m.mean_rel) X(m.log_rmse) X(m.rel_rmse) X(m.median_rel) X(lambda) X(gamma) \
+  X(proxy_err) X(planned_s)
 #define ZERO(f) m->f = 0;
     FIELDS(ZERO) m->m.psnr_tm = 0;
     double steps = 0, frames = 0, ns = 0, rt = 0, cl = 0;
-    char picks[64][64];
+    char picks[64][sizeof a->code];
     int npick[64], n_picks = 0;
     for (int j = i; j < R->n; j++) {
       const row_t *b = &R->r[j];
@@ -868,7 +887,7 @@ static void aggregate(const rows_t *R, rows_t *mean, rows_t *worst)
       if (b->retakes > w->retakes) w->retakes = b->retakes;
       cl += b->clamped;
       if (b->clamped > w->clamped) w->clamped = b->clamped;
-      if (a->paradigm == P_PLAN) {
+      if (a->paradigm == P_PLAN || a->paradigm == P_LOGMUX_PLAN) {
         int q;
         for (q = 0; q < n_picks && strcmp(picks[q], b->code); q++);
         if (q == n_picks && n_picks < 64) {
@@ -889,7 +908,7 @@ static void aggregate(const rows_t *R, rows_t *mean, rows_t *worst)
     m->n_s = (int)lround(ns / cnt);
     m->retakes = lround(rt / cnt);
     m->clamped = lround(cl / cnt);
-    if (a->paradigm == P_PLAN && n_picks > 1) {
+    if ((a->paradigm == P_PLAN || a->paradigm == P_LOGMUX_PLAN) && n_picks > 1) {
       /* the planner's picks over the folds, "code xN" each */
       m->code[0] = 0;
       for (int q = 0; q < n_picks; q++)
@@ -987,14 +1006,17 @@ static const row_t *find(const rows_t *R, int p, int n_s)
   return best;
 }
 
-/* 1 if no point of the K sweep or paradigm 4 (at n_s, or any n_s when
- * n_s < 0) has both less rig time and less error than (t, e); log: judge
- * by log-RMSE instead of mean relative error. */
-static int on_front(const rows_t *mean, int n_s, int log, double t, double e)
+/* 1 if no point of the K sweep or paradigm 4 (l4: of the 4L K sweep or 4L
+ * on every rotation) at n_s, or any n_s when n_s < 0, has both less rig
+ * time and less error than (t, e); log: judge by log-RMSE instead of mean
+ * relative error. */
+static int on_front(const rows_t *mean, int l4, int n_s, int log, double t, double e)
 {
   for (int i = 0; i < mean->n; i++) {
     const row_t *r = &mean->r[i];
-    if (r->paradigm != P_KSWEEP && r->paradigm != P_PAPER) continue;
+    if (l4 ? r->paradigm != P_LOGMUX_K && !(r->paradigm == P_LOGMUX && !strchr(r->code, ' '))
+           : r->paradigm != P_KSWEEP && r->paradigm != P_PAPER)
+      continue;
     if (n_s >= 0 && r->n_s != n_s) continue;
     double er = log ? r->m.log_rmse : r->m.mean_rel;
     if (r->rig_time_s < t * (1 - 1e-9) && er < e * (1 - 1e-9)) return 0;
@@ -1033,7 +1055,8 @@ static int write_md(const char *path, const char *preset, int n_folds, int n_pla
       const row_t *b = &mean->r[idx[j - 1]];
       int ka = a->paradigm == P_ONLINE ? a->K : a->n_s, kb = b->paradigm == P_ONLINE ? b->K : b->n_s;
       int before = a->paradigm != b->paradigm ? a->paradigm < b->paradigm
-                   : a->paradigm == P_KSWEEP && a->K != b->K ? a->K < b->K
+                   : (a->paradigm == P_KSWEEP || a->paradigm == P_LOGMUX_K) && a->K != b->K
+                       ? a->K < b->K
                    : (a->paradigm == P_TURN || a->paradigm == P_LOGMUX || a->paradigm == P_PROJ) &&
                            strcmp(a->code, b->code)
                        ? strcmp(a->code, b->code) < 0
@@ -1096,7 +1119,7 @@ static int write_md(const char *path, const char *preset, int n_folds, int n_pla
              "fit and 1.5 minimises the expected squared relative error under a log-normal "
              "posterior. Mean over folds, and entries clamped, per fold:");
   for (int i = 0; i < mean->n; i++)
-    if (mean->r[i].paradigm == P_LOGMUX)
+    if (mean->r[i].paradigm == P_LOGMUX || mean->r[i].paradigm == P_LOGMUX_K)
       fprintf(f, " %s n_s %d: lambda %.3g, gamma %.3g, %ld clamped;", mean->r[i].code,
               mean->r[i].n_s, mean->r[i].lambda, mean->r[i].gamma, mean->r[i].clamped);
   fprintf(f, "\n");
@@ -1167,6 +1190,38 @@ static int write_md(const char *path, const char *preset, int n_folds, int n_pla
             p4l->m.mean_rel <= 10 * pl->m.mean_rel ? "met" : "not met",
             p4l->m.log_rmse <= 2 * pl->m.log_rmse ? "met" : "not met",
             p4l->m.mean_rel / pr->m.mean_rel, p4l->m.log_rmse / pr->m.log_rmse);
+  if (pr && p2)
+    fprintf(f, "  - Paradigm 2 (every pattern at every rotation, the most a multiplexed capture "
+               "measures) against the rel-L2 basis's projection: mean relative %.1fx, log-RMSE "
+               "%.2fx: the capture noise of the summed frames, which no subset of them removes.\n",
+            p2->m.mean_rel / pr->m.mean_rel, p2->m.log_rmse / pr->m.log_rmse);
+  /* the 4L K sweep against both targets: per K at the largest n_s, and the
+   * best point inside the rig-time budget */
+  if (pl && p2) {
+    const row_t *bb = NULL;
+    for (int i = 0; i < mean->n; i++) {
+      const row_t *a = &mean->r[i];
+      if (a->paradigm != P_LOGMUX_K && !(a->paradigm == P_LOGMUX && !strchr(a->code, ' ')))
+        continue;
+      if (a->n_s == ns[N_NS - 1])
+        fprintf(f, "  - 4L on %s at n_s = %d (%.0f s, %.3g of paradigm 2's rig time): against "
+                   "the log basis's projection mean relative %.1fx, log-RMSE %.2fx (**%s**, "
+                   "**%s**); against paradigm 2 %.2fx, %.2fx.\n",
+                a->code, a->n_s, a->rig_time_s, a->rig_time_s / p2->rig_time_s,
+                a->m.mean_rel / pl->m.mean_rel, a->m.log_rmse / pl->m.log_rmse,
+                a->m.mean_rel <= 10 * pl->m.mean_rel ? "met" : "not met",
+                a->m.log_rmse <= 2 * pl->m.log_rmse ? "met" : "not met",
+                a->m.mean_rel / p2->m.mean_rel, a->m.log_rmse / p2->m.log_rmse);
+      if (a->rig_time_s <= p2->rig_time_s / 30 && (!bb || a->m.log_rmse < bb->m.log_rmse)) bb = a;
+    }
+    if (bb)
+      fprintf(f, "- Within 1/30 of paradigm 2's rig time, the 4L point (K sweep or S-matrix, "
+                 "every rotation) of lowest log-RMSE: %s at n_s = %d, 1/%.1f, mean relative "
+                 "%.2fx and log-RMSE %.2fx of paradigm 2's (**%s**, **%s**).\n",
+              bb->code, bb->n_s, p2->rig_time_s / bb->rig_time_s, bb->m.mean_rel / p2->m.mean_rel,
+              bb->m.log_rmse / p2->m.log_rmse, bb->m.mean_rel <= 1.5 * p2->m.mean_rel ? "met" : "not met",
+              bb->m.log_rmse <= 1.5 * p2->m.log_rmse ? "met" : "not met");
+  }
   /* paradigm 4 and 4L (every rotation) against paradigm 3 at equal rig time */
   for (int pp = 0; pp < 2; pp++) {
     const char *nm = pp ? "4L" : "4";
@@ -1207,12 +1262,29 @@ static int write_md(const char *path, const char *preset, int n_folds, int n_pla
                "Front of the K sweep (and paradigm 4) at this n_s: %s by mean relative, %s by "
                "log-RMSE; over every n_s: %s / %s.\n",
             r->n_s, r->code, r->m.mean_rel, r->m.log_rmse, r->rig_time_s,
-            on_front(mean, r->n_s, 0, r->rig_time_s, r->m.mean_rel) ? "on" : "NOT on",
-            on_front(mean, r->n_s, 1, r->rig_time_s, r->m.log_rmse) ? "on" : "NOT on",
-            on_front(mean, -1, 0, r->rig_time_s, r->m.mean_rel) ? "on" : "NOT on",
-            on_front(mean, -1, 1, r->rig_time_s, r->m.log_rmse) ? "on" : "NOT on");
+            on_front(mean, 0, r->n_s, 0, r->rig_time_s, r->m.mean_rel) ? "on" : "NOT on",
+            on_front(mean, 0, r->n_s, 1, r->rig_time_s, r->m.log_rmse) ? "on" : "NOT on",
+            on_front(mean, 0, -1, 0, r->rig_time_s, r->m.mean_rel) ? "on" : "NOT on",
+            on_front(mean, 0, -1, 1, r->rig_time_s, r->m.log_rmse) ? "on" : "NOT on");
   }
-  fprintf(f, "\nPlot: error-vs-time.svg / .png. Renderings (truth | paradigm 4 | 4L | paradigm 2): "
+  fprintf(f, "\nThe same sweep fitted in the log basis (4L K sweep: each K's frames, lambda %g, "
+             "gamma picked on the training proxy) and the same rule on those proxy fits (4L "
+             "planner, candidates the K sweep and the S-matrix on every rotation):\n\n",
+          LOGMUX_LAMBDA_K);
+  for (int i = 0; i < mean->n; i++) {
+    const row_t *r = &mean->r[i];
+    if (r->paradigm != P_LOGMUX_PLAN) continue;
+    fprintf(f, "- n_s %d: 4L pick %s, held-out mean relative %.4f, log-RMSE %.4f at %.0f s. "
+               "Front of the 4L K sweep (and 4L on the S-matrix) at this n_s: %s by mean "
+               "relative, %s by log-RMSE; over every n_s: %s / %s.\n",
+            r->n_s, r->code, r->m.mean_rel, r->m.log_rmse, r->rig_time_s,
+            on_front(mean, 1, r->n_s, 0, r->rig_time_s, r->m.mean_rel) ? "on" : "NOT on",
+            on_front(mean, 1, r->n_s, 1, r->rig_time_s, r->m.log_rmse) ? "on" : "NOT on",
+            on_front(mean, 1, -1, 0, r->rig_time_s, r->m.mean_rel) ? "on" : "NOT on",
+            on_front(mean, 1, -1, 1, r->rig_time_s, r->m.log_rmse) ? "on" : "NOT on");
+  }
+  fprintf(f, "\nPlots: error-vs-time.svg / .png, and the 4L K sweep in error-vs-time-4l.svg / "
+             ".png. Renderings (truth | paradigm 4 | 4L | paradigm 2): "
              "render-1.png, render-2.png, render-3.png.\n");
   int bad = ferror(f);
   bad |= fclose(f);
@@ -1223,7 +1295,19 @@ static int write_md(const char *path, const char *preset, int n_folds, int n_pla
   return 0;
 }
 
-static int write_plot(const char *out, const rows_t *mean, btf_error_t *err)
+/* l4 0: error-vs-time, every paradigm but the 4L K sweep and its planner;
+ * l4 1: error-vs-time-4l, the log-basis fits of multiplexed frames (4L,
+ * its K sweep and planner) beside paradigms 1 to 3, so that neither plot
+ * runs out of distinguishable colours. */
+static int in_plot(int l4, int p)
+{
+  if (p == P_PROJ) return 0;
+  if (p == P_DENSE || p == P_FULLMUX || p == P_LOGSPARSE) return 1;
+  int is4l = p == P_LOGMUX || p == P_LOGMUX_K || p == P_LOGMUX_PLAN;
+  return l4 ? is4l : !is4l || p == P_LOGMUX;
+}
+
+static int write_plot(const char *out, int l4, const rows_t *mean, btf_error_t *err)
 {
   btf_plot_series_t se[32];
   double xs[32][16], y0[32][16], y1[32][16];
@@ -1232,14 +1316,17 @@ static int write_plot(const char *out, const rows_t *mean, btf_error_t *err)
   char keys[32][80];
   for (int i = 0; i < mean->n; i++) {
     const row_t *r = &mean->r[i];
-    if (r->paradigm == P_PLAN || r->paradigm == P_PROJ) continue;
+    if (r->paradigm == P_PLAN || r->paradigm == P_LOGMUX_PLAN || !in_plot(l4, r->paradigm))
+      continue;
     char key[80];
     if (r->paradigm == P_KSWEEP)
-      snprintf(key, sizeof key, "K = %d (%s)", r->K, r->code);
+      snprintf(key, sizeof key, "K = %d (%.60s)", r->K, r->code);
+    else if (r->paradigm == P_LOGMUX_K)
+      snprintf(key, sizeof key, "4L, K = %d", r->K);
     else if (r->paradigm == P_TURN)
-      snprintf(key, sizeof key, "4 on %s", strchr(r->code, ' ') ? strchr(r->code, ' ') + 1 : r->code);
+      snprintf(key, sizeof key, "4 on %.70s", strchr(r->code, ' ') ? strchr(r->code, ' ') + 1 : r->code);
     else if (r->paradigm == P_LOGMUX)
-      snprintf(key, sizeof key, "4L%s%s", strchr(r->code, ' ') ? " on " : "",
+      snprintf(key, sizeof key, "4L%s%.70s", strchr(r->code, ' ') ? " on " : "",
                strchr(r->code, ' ') ? strchr(r->code, ' ') + 1 : "");
     else
       snprintf(key, sizeof key, "%s", pname[r->paradigm]);
@@ -1256,7 +1343,7 @@ static int write_plot(const char *out, const rows_t *mean, btf_error_t *err)
       btf_plot_color(ns, se[ns].rgb);
       se[ns].marker = r->paradigm == P_KSWEEP ? BTF_MARK_CIRCLE
                       : r->paradigm == P_PAPER || r->paradigm == P_TURN ? BTF_MARK_SQUARE
-                      : r->paradigm == P_LOGMUX ? BTF_MARK_TRIANGLE
+                      : r->paradigm == P_LOGMUX || r->paradigm == P_LOGMUX_K ? BTF_MARK_TRIANGLE
                       : r->paradigm == P_ONLINE ? BTF_MARK_DIAMOND
                       : r->paradigm == P_LOGSPARSE ? BTF_MARK_TRIANGLE : BTF_MARK_CROSS;
       se[ns].line = r->paradigm != P_ONLINE;
@@ -1278,21 +1365,24 @@ static int write_plot(const char *out, const rows_t *mean, btf_error_t *err)
           t = y0[k][i]; y0[k][i] = y0[k][j]; y0[k][j] = t;
           t = y1[k][i]; y1[k][i] = y1[k][j]; y1[k][j] = t;
         }
-  btf_plot_mark_t marks[2 * N_NS];
-  char mlab[N_NS][48];
+  btf_plot_mark_t marks[4 * N_NS];
+  char mlab[2 * N_NS][48];
   int nm = 0;
-  for (int i = 0; i < mean->n && nm < 2 * N_NS; i++) {
+  for (int i = 0; i < mean->n && nm < 4 * N_NS; i++) {
     const row_t *r = &mean->r[i];
-    if (r->paradigm != P_PLAN) continue;
+    if ((r->paradigm != P_PLAN && r->paradigm != P_LOGMUX_PLAN) || (r->paradigm == P_PLAN) == l4)
+      continue;
+    const char *who = r->paradigm == P_PLAN ? "planner" : "4L planner";
     if (r->K > 0)
-      snprintf(mlab[nm / 2], sizeof mlab[0], "planner n_s %d: K=%d", r->n_s, r->K);
+      snprintf(mlab[nm / 2], sizeof mlab[0], "%s n_s %d: K=%d", who, r->n_s, r->K);
     else
-      snprintf(mlab[nm / 2], sizeof mlab[0], "planner n_s %d (mixed K)", r->n_s);
+      snprintf(mlab[nm / 2], sizeof mlab[0], "%s n_s %d (mixed K)", who, r->n_s);
     marks[nm++] = (btf_plot_mark_t){0, r->rig_time_s, r->m.mean_rel, mlab[(nm - 1) / 2]};
     marks[nm++] = (btf_plot_mark_t){1, r->rig_time_s, r->m.log_rmse, mlab[(nm - 2) / 2]};
   }
   btf_plot_t p = {
-    .title = "Reconstruction error against simulated rig time (mean over folds)",
+    .title = l4 ? "Log-basis fits of multiplexed frames (4L) by K: error against rig time"
+                : "Reconstruction error against simulated rig time (mean over folds)",
     .xlabel = "rig time [s] (log)",
     .n_panels = 2,
     .ylabel = {"mean relative error (log)", "log-RMSE (log)"},
@@ -1304,8 +1394,8 @@ static int write_plot(const char *out, const rows_t *mean, btf_error_t *err)
     .n_marks = nm,
   };
   char svg[4096], png[4096];
-  pathf(svg, sizeof svg, "%s/error-vs-time.svg", out);
-  pathf(png, sizeof png, "%s/error-vs-time.png", out);
+  pathf(svg, sizeof svg, "%s/error-vs-time%s.svg", out, l4 ? "-4l" : "");
+  pathf(png, sizeof png, "%s/error-vs-time%s.png", out, l4 ? "-4l" : "");
   return btf_plot_write(&p, svg, png, err);
 }
 
@@ -1321,7 +1411,8 @@ static int write_outputs(const char *out, const char *preset, int done, int fold
   aggregate(R, &M, &Wr);
   pathf(path, sizeof path, "%s/eval.csv", out);
   int rc = write_csv(path, R, &M, &Wr, err);
-  if (!rc) rc = write_plot(out, &M, err);
+  if (!rc) rc = write_plot(out, 0, &M, err);
+  if (!rc) rc = write_plot(out, 1, &M, err);
   pathf(path, sizeof path, "%s/eval.md", out);
   if (!rc) rc = write_md(path, preset, done, folds, holds, &M, &Wr, ns, wall_s, noise_free, err);
   free(M.r);
@@ -1510,7 +1601,7 @@ int cmd_eval(int argc, char **argv)
   float *keep4 = btf_alloc(sizeof(float) * nn), *keep2 = btf_alloc(sizeof(float) * nn);
   float *keep4l = btf_alloc(sizeof(float) * nn);
   /* work units for the ETA: training dominates */
-  double per_fold = 40 + 2 + 2 + N_NS * (5 + nK + 1);
+  double per_fold = 40 + 2 + 2 + N_NS * (5 + 2 * nK + 1);
   btf_progress_begin(&c.prog, "eval", folds * per_fold);
   char holds[1024] = "";
   for (int f = 0; f < folds && !rc; f++) {
@@ -1667,16 +1758,63 @@ int cmd_eval(int argc, char **argv)
         free(ts);
       }
       step_done(&c, 1);
+      int l4k0 = R.n; /* the 4L K-sweep rows of this n_s start after the first sweep row */
       for (int i = 0; i < nK && !rc; i++) {
         r = rows_add(&R);
         r->paradigm = P_KSWEEP;
         r->fold = f;
         snprintf(r->holdout, sizeof r->holdout, "%s", hold);
         cs[i][q] = malloc(sizeof(btf_sample_t) * ns[q]);
-        rc = run_sparse(&c, &kcode[i], ns[q], cs[i][q], r, NULL, NULL, NULL, NULL, &err);
+        btf_schedule_t ksch;
+        float *kY = NULL;
+        uint8_t *kmk = NULL;
+        rc = run_sparse(&c, &kcode[i], ns[q], cs[i][q], r, NULL, &ksch, &kY, &kmk, &err);
+        step_done(&c, 1);
+        if (rc) break;
+        double kl = LOGMUX_LAMBDA_K, kg = -1;
+        rc = run_logmux(&c, &R, R.n - 1, &kcode[i], &ksch, kY, kmk, &kl, &kg, &err);
+        if (!rc) R.r[R.n - 1].paradigm = P_LOGMUX_K;
+        btf_sched_free(&ksch);
+        free(kY);
+        free(kmk);
         step_done(&c, 1);
       }
       if (rc) break;
+      /* the 4L planner: the K rule on the 4L proxy fits of this n_s (the K
+       * sweep's and the S-matrix's, every rotation): the lowest predicted
+       * error, a faster candidate within 2% of it winning; time is the
+       * schedule's prediction */
+      {
+        const row_t *cand4[MAX_K + 2];
+        int nc4 = 0;
+        for (int i = l4k0; i < R.n; i++)
+          if (R.r[i].paradigm == P_LOGMUX_K && nc4 < MAX_K + 1) cand4[nc4++] = &R.r[i];
+        const row_t *s4 = NULL;
+        for (int i = R.n - 1; i >= 0; i--) /* this fold's */
+          if (R.r[i].paradigm == P_LOGMUX && R.r[i].fold == f && R.r[i].n_s == ns[q] &&
+              !strchr(R.r[i].code, ' ')) {
+            s4 = &R.r[i];
+            break;
+          }
+        if (s4) cand4[nc4++] = s4;
+        double e_best = INFINITY;
+        for (int i = 0; i < nc4; i++)
+          if (cand4[i]->proxy_err < e_best) e_best = cand4[i]->proxy_err;
+        int pk = -1;
+        for (int i = 0; i < nc4; i++)
+          if (cand4[i]->proxy_err <= e_best * 1.02 &&
+              (pk < 0 || cand4[i]->planned_s < cand4[pk]->planned_s))
+            pk = i;
+        if (pk >= 0) {
+          row_t copy = *cand4[pk];
+          r = rows_add(&R);
+          *r = copy;
+          r->paradigm = P_LOGMUX_PLAN;
+          r->pick = pk;
+          BTF_INFO("eval", "%s n_s %d: the 4L planner picks %s (proxy mean relative %.4f)", hold,
+                   ns[q], r->code, r->proxy_err);
+        }
+      }
       /* planner */
       btf_plank_cand_t cand[MAX_K + 1];
       for (int i = 0; i <= nK; i++)
