@@ -87,12 +87,13 @@ static void pathf(char *buf, size_t n, const char *fmt, ...)
 }
 
 enum { P_DENSE = 1, P_FULLMUX, P_LOGSPARSE, P_PAPER, P_ONLINE, P_KSWEEP, P_PLAN, P_TURN, P_LOGMUX, P_PROJ,
-       P_LOGMUX_K, P_LOGMUX_PLAN };
+       P_LOGMUX_K, P_LOGMUX_PLAN, P_LOGMUX_FULL };
 static const char *pname[] = {"", "1 dense single-LED", "2 full multiplexing + projection",
                               "3 sparse single-LED, log basis", "4 sparse multiplexed, rel-L2",
                               "5 = 4 + early stop", "K sweep", "planner pick",
                               "4 on fewer rotations", "4L sparse multiplexed, log basis",
-                              "projection (the basis's best)", "4L K sweep", "4L planner pick"};
+                              "projection (the basis's best)", "4L K sweep", "4L planner pick",
+                              "2L full multiplexing, log-basis fit"};
 
 typedef struct row {
   int paradigm, fold, K, n_s, steps, frames, pick;
@@ -286,8 +287,10 @@ static int demux_view(const btf_code_t *code, const float *Yv, const uint8_t *Mv
 }
 
 /* ---- paradigm 2: every S-matrix pattern, demultiplexed, projected -------- */
+/* keep (may be NULL): receives the schedule and, in *keepY / *keepM, the
+ * frames (the caller frees them), for 2L. */
 static int run_fullmux(ctx_t *c, row_t *r, double *demux_mean_rel, const char *sched_path,
-                       btf_error_t *err)
+                       btf_schedule_t *keep, float **keepY, uint8_t **keepM, btf_error_t *err)
 {
   const btf_rig_t *rig = c->rig;
   btf_code_t code;
@@ -356,7 +359,15 @@ static int run_fullmux(ctx_t *c, row_t *r, double *demux_mean_rel, const char *s
     snprintf(r->code, sizeof r->code, "%s", code.name);
     if (!rc) rc = score(c, r);
     if (!rc && sched_path) rc = btf_sched_write(sched_path, &sch, err);
-    btf_sched_free(&sch);
+    if (!rc && keep) {
+      *keep = sch;
+      *keepY = Y;
+      *keepM = mk;
+      Y = NULL;
+      mk = NULL;
+    } else {
+      btf_sched_free(&sch);
+    }
   }
   free(Y);
   free(mk);
@@ -1195,6 +1206,19 @@ static int write_md(const char *path, const char *preset, int n_folds, int n_pla
                "measures) against the rel-L2 basis's projection: mean relative %.1fx, log-RMSE "
                "%.2fx: the capture noise of the summed frames, which no subset of them removes.\n",
             p2->m.mean_rel / pr->m.mean_rel, p2->m.log_rmse / pr->m.log_rmse);
+  const row_t *p2l = find(mean, P_LOGMUX_FULL, -1);
+  char t2l[32];
+  if (p2l) fmt_time(t2l, sizeof t2l, p2l->rig_time_s);
+  if (pl && p2l)
+    fprintf(f, "  - Paradigm 2's frames fitted in the log basis (2L, every sample at every rotation, "
+               "%s) against the log basis's projection: mean relative %.1fx, log-RMSE %.2fx "
+               "(**%s**, **%s**): the floor of any log-basis fit to this rig's multiplexed "
+               "frames%s.\n",
+            t2l, p2l->m.mean_rel / pl->m.mean_rel,
+            p2l->m.log_rmse / pl->m.log_rmse,
+            p2l->m.mean_rel <= 10 * pl->m.mean_rel ? "met" : "not met",
+            p2l->m.log_rmse <= 2 * pl->m.log_rmse ? "met" : "not met",
+            noise_free ? " without capture noise" : " with the camera's noise");
   /* the 4L K sweep against both targets: per K at the largest n_s, and the
    * best point inside the rig-time budget */
   if (pl && p2) {
@@ -1303,7 +1327,7 @@ static int in_plot(int l4, int p)
 {
   if (p == P_PROJ) return 0;
   if (p == P_DENSE || p == P_FULLMUX || p == P_LOGSPARSE) return 1;
-  int is4l = p == P_LOGMUX || p == P_LOGMUX_K || p == P_LOGMUX_PLAN;
+  int is4l = p == P_LOGMUX || p == P_LOGMUX_K || p == P_LOGMUX_PLAN || p == P_LOGMUX_FULL;
   return l4 ? is4l : !is4l || p == P_LOGMUX;
 }
 
@@ -1601,7 +1625,7 @@ int cmd_eval(int argc, char **argv)
   float *keep4 = btf_alloc(sizeof(float) * nn), *keep2 = btf_alloc(sizeof(float) * nn);
   float *keep4l = btf_alloc(sizeof(float) * nn);
   /* work units for the ETA: training dominates */
-  double per_fold = 40 + 2 + 2 + N_NS * (5 + 2 * nK + 1);
+  double per_fold = 40 + 2 + 2 + 2 + N_NS * (5 + 2 * nK + 1);
   btf_progress_begin(&c.prog, "eval", folds * per_fold);
   char holds[1024] = "";
   for (int f = 0; f < folds && !rc; f++) {
@@ -1652,11 +1676,29 @@ int cmd_eval(int argc, char **argv)
       r->fold = f;
       snprintf(r->holdout, sizeof r->holdout, "%s", hold);
       pathf(path, sizeof path, "%s/fold%d-p2.json", sdir, f);
-      rc = run_fullmux(&c, r, &demux, path, &err);
+      btf_schedule_t sch2;
+      float *Y2 = NULL;
+      uint8_t *M2 = NULL;
+      rc = run_fullmux(&c, r, &demux, path, &sch2, &Y2, &M2, &err);
       if (!rc && f == 0) memcpy(keep2, c.xh, sizeof(float) * nn);
       BTF_INFO("eval", "%s: paradigm 2 demultiplexed (before projection) mean relative %.4f",
                hold, demux);
       step_done(&c, 1);
+      /* 2L: every frame of paradigm 2 fitted in the log basis, the most a
+       * multiplexed capture gives it (the floor under 4L's error). As the
+       * 4L K sweep: lambda LOGMUX_LAMBDA_K, gamma picked on the proxy (a
+       * row in a bright sum is measured but not pinned down, so the shrink
+       * still matters; at `tiny` the MAP had 16x the projection's mean
+       * relative error). Each fit has every sample's rows: minutes. */
+      if (!rc) {
+        double l2 = LOGMUX_LAMBDA_K, g2 = -1;
+        rc = run_logmux(&c, &R, R.n - 1, &smat, &sch2, Y2, M2, &l2, &g2, &err);
+        if (!rc) R.r[R.n - 1].paradigm = P_LOGMUX_FULL;
+        btf_sched_free(&sch2);
+        free(Y2);
+        free(M2);
+        step_done(&c, 2);
+      }
     }
     /* the best each basis allows: the held-out BTF projected in the basis's
      * own metric (weighted for rel-L2, log space for the log basis) */

@@ -17,7 +17,8 @@
  *  - every 4L row reconstructs the frames of the paradigm 4 (or fewer
  *    rotations) row of its fold, n_s and code: the same rig time, exactly;
  *    every 4L K-sweep row (paradigm 11) those of its K-sweep twin
- *    (paradigm 6); each 4L planner row (12) is one of its candidates at
+ *    (paradigm 6), the 2L row (13) those of paradigm 2; each 4L planner
+ *    row (12) is one of its candidates at
  *    its fold and n_s (a paradigm 11 row, or 9 on every rotation) with the
  *    same numbers;
  *  - paradigm 1 (dense HDR single-LED capture) has small median and
@@ -190,7 +191,7 @@ int main(int argc, char **argv)
    * to 2, a duplicate) */
   const int ns[3] = {11, 23, 46};
   for (int fold = 0; fold < 4; fold++) {
-    int cnt[13] = {0}, ks[8] = {0};
+    int cnt[14] = {0}, ks[8] = {0};
     double proj = NAN;
     for (int i = 0; i < n; i++)
       if (!strcmp(rows[i].f[C_STAT], "fold") && atoi(rows[i].f[C_FOLD]) == fold &&
@@ -202,8 +203,8 @@ int main(int argc, char **argv)
     for (int i = 0; i < n; i++) {
       if (strcmp(rows[i].f[C_STAT], "fold") || atoi(rows[i].f[C_FOLD]) != fold) continue;
       int par = atoi(rows[i].f[C_PAR]);
-      if (par >= 1 && par <= 12) cnt[par]++;
-      if (par == 11 || par == 12) {
+      if (par >= 1 && par <= 13) cnt[par]++;
+      if (par == 11 || par == 12 || par == 13) {
         /* 11: the K-sweep row of the same code and n_s captured its frames;
          * 12: a copy of one candidate of its fold and n_s */
         int hits = 0;
@@ -212,7 +213,7 @@ int main(int argc, char **argv)
           int pk = atoi(rows[k].f[C_PAR]);
           if (strcmp(rows[k].f[C_NS], rows[i].f[C_NS]) || strcmp(rows[k].f[C_CODE], rows[i].f[C_CODE]))
             continue;
-          if (par == 11 && pk == 6)
+          if ((par == 11 && pk == 6) || (par == 13 && pk == 2))
             hits += num(&rows[k], C_RIG) == num(&rows[i], C_RIG);
           if (par == 12 && (pk == 11 || pk == 9))
             hits += num(&rows[k], C_RIG) == num(&rows[i], C_RIG) &&
@@ -261,9 +262,9 @@ int main(int argc, char **argv)
     }
     CHECK_MSG(cnt[1] == 1 && cnt[2] == 1 && cnt[3] == 3 && cnt[4] == 3 && cnt[5] == 3 &&
                   cnt[6] == 15 && cnt[7] == 3 && cnt[8] == 9 && cnt[9] == 12 && cnt[10] == 2 &&
-                  cnt[11] == 15 && cnt[12] == 3,
-              "fold %d rows %d %d %d %d %d %d %d %d %d %d %d %d", fold, cnt[1], cnt[2], cnt[3],
-              cnt[4], cnt[5], cnt[6], cnt[7], cnt[8], cnt[9], cnt[10], cnt[11], cnt[12]);
+                  cnt[11] == 15 && cnt[12] == 3 && cnt[13] == 1,
+              "fold %d rows %d %d %d %d %d %d %d %d %d %d %d %d %d", fold, cnt[1], cnt[2], cnt[3],
+              cnt[4], cnt[5], cnt[6], cnt[7], cnt[8], cnt[9], cnt[10], cnt[11], cnt[12], cnt[13]);
     /* the turntable budget on tiny's 4 rotations, 90 degrees apart, against
      * paradigm 4's three 90-degree moves (1 + 8 + 1 s trapezoid + 1 s
      * settle = 11 s each, 1.5 s of it under the LED settle: 28.5 s): the
