@@ -194,12 +194,14 @@ static void jacobians(const btf_logmux_rows_t *rows, const double *om, int n_tx,
  * ref for every row are in Lf (n_lv x nb): J at that point, C = lambda^2
  * (J^T J + diag(prec))^-1 by Cholesky R^T R, then v_l = lambda^2 |u_l
  * R^-1|^2 for every row l. R and its inverse are float64; the product with
- * all n_lv rows (n_lv d^2 flops, most of the posterior's cost) is one SGEMM
- * of the float32 basis with R^-1 rounded to float32: the variance feeds a
+ * all n_lv rows (n_lv d^2 flops, most of the posterior's cost) is one
+ * float32 triangular multiply (STRMM) of the float32 basis with R^-1
+ * rounded to float32, twice the speed of the float64 solve: the variance feeds a
  * shrink factor exp(-gamma v), which a relative error of ~1e-6 d kappa(R)
  * in v does not move (test-logmux holds it to the float64 Laplace
  * covariance within 1e-3). Eb (nb x n_need), js and G are the fit's
- * scratch; *Xv (n_lv x d) and *Rv (d x d) floats are allocated here. */
+ * scratch; *Xv (n_lv x d) and *Rv (d x d) floats, or on the reference path
+ * *Xd (n_lv x d doubles, the solve on a copy of Ud), are allocated here. */
 static int posterior_logvar(const btf_logbasis_t *lb, const btf_logmux_rows_t *rows,
                             const double *om, int n_tx, int j0, int nb, const double *Lf,
                             const int *need, int n_need, const int *qloc, const double *lo,
@@ -210,10 +212,10 @@ static int posterior_logvar(const btf_logbasis_t *lb, const btf_logmux_rows_t *r
                             btf_error_t *err)
 {
   const int n_lv = lb->n_lv, d = lb->d, m = rows->m, ref = js->rowwise;
-  if (!*Xv) *Xv = malloc(sizeof(float) * (size_t)n_lv * d);
-  if (!*Rv) *Rv = malloc(sizeof(float) * (size_t)d * d);
+  if (!ref && !*Xv) *Xv = malloc(sizeof(float) * (size_t)n_lv * d);
+  if (!ref && !*Rv) *Rv = malloc(sizeof(float) * (size_t)d * d);
   if (ref && !*Xd) *Xd = malloc(sizeof(double) * (size_t)n_lv * d);
-  if (!*Xv || !*Rv || (ref && !*Xd))
+  if (ref ? !*Xd : !*Xv || !*Rv)
     return btf_error_set(err, BTF_ENOMEM, "logmux: out of memory (posterior)");
   float *X = *Xv, *Ri = *Rv;
   for (int b = 0; b < nb; b++)
