@@ -173,14 +173,17 @@ int btf_logbasis_train(int n_mat, const float *const *D, int n_lv, int n_tx, int
                          n_mat, n_tx);
   const size_t n_each = (size_t)n_lv * n_tx;
   const int N = n_mat * n_tx;
+  double x_max = 0;
   for (int m = 0; m < n_mat; m++) {
     if (!D[m]) return btf_error_set(err, BTF_EINVAL, "logbasis: material %d is NULL", m);
-    for (size_t i = 0; i < n_each; i++)
+    for (size_t i = 0; i < n_each; i++) {
       if (!isfinite(D[m][i]))
         return btf_error_set(err, BTF_ENUMERIC,
                              "logbasis: material %d entry (row %zu, col %zu) is %g; "
                              "training data must be finite",
                              m, i / n_tx, i % n_tx, (double)D[m][i]);
+      if (D[m][i] > x_max) x_max = D[m][i];
+    }
   }
 
   const double t_start = btf_now_s();
@@ -335,6 +338,8 @@ int btf_logbasis_train(int n_mat, const float *const *D, int n_lv, int n_tx, int
   }
   fix_signs(Ud, n_lv, rank);
 
+  out->n_cols = N;
+  out->train_max = x_max;
   out->U = btf_alloc((size_t)n_lv * rank * sizeof(float));
   out->sigma = btf_alloc((size_t)rank * sizeof(float));
   if (!out->U || !out->sigma) { rc = BTF_ENOMEM; goto fail; }

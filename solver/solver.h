@@ -119,6 +119,8 @@ typedef struct btf_logbasis {
   float *sigma;         /* d */
   float *ref;           /* n_lv per-row medians */
   double eps;
+  double n_cols;        /* training columns behind sigma (0: unknown) */
+  double train_max;     /* the brightest training entry (0: unknown) */
 } btf_logbasis_t;
 int btf_logbasis_train(int n_mat, const float *const *D, int n_lv, int n_tx, int d,
                        btf_logbasis_t *out, btf_error_t *err);

@@ -17,6 +17,26 @@
  * the mean relative error at 5.8 against the projection's 0.11; kept, the
  * result is the projection to 0.1%.
  *
+ * --log-basis LB.exr (a `btf train --method logsvd` basis of the same rig):
+ * the frames are fitted in the log basis instead (btf eval's paradigm 4L,
+ * solver/logmux.c): damped Gauss-Newton on relative residuals with the
+ * training coefficients' Gaussian prior, then the posterior shrink
+ * exp(-gamma v) of every entry. The result is not linear in any
+ * coefficients, so it is written expanded, as a stored BTF directory
+ * (btf.json last: an interrupted write is refused by every reader).
+ * Defaults, from `btf eval --preset small` (docs/eval-small): lambda 0.02
+ * (its pick at most points), gamma 3 (the smallest of its picks, 3 to 6
+ * from n_s 13 to 50; a larger gamma lowers the mean relative error and
+ * raises the log-RMSE). The prior's spread is sigma over the square root
+ * of the basis's training columns, and an entry is capped at the
+ * brightest training entry, both recorded in the basis (as the eval does).
+ * A basis written before they were recorded falls back, with a warning, to
+ * sigma itself and to the brightest unmasked frame value (with 0/1
+ * patterns an entry of a measured row is at most its row's value).
+ * The basis the schedule was planned for (--basis) is still required, to
+ * check the schedule. Cost: minutes at `small`, hours at `paper`
+ * (solver/logmux.c); memory two full BTFs (n_lv x n_tx floats each).
+ *
  * What is refused: a schedule planned for another basis or rig (its
  * fingerprints), a frame of another schedule (schedule_fp), of another
  * step / rotation / pattern than its file name says, of another size, or
@@ -38,26 +58,263 @@ static void usage(FILE *f)
   fprintf(f,
           "usage: btf reconstruct --basis B.exr --schedule S.json --frames DIR --out result.exr\n"
           "                       [--lambda L] [--truth DIR.btf.d] [--json]\n"
+          "       btf reconstruct --basis B.exr --log-basis LB.exr [--gamma G] ... --out R.btf.d\n"
           "Folds the frames DIR/s{NNNNN}.exr of the schedule's steps into the online\n"
           "reconstruction and writes the factorised result (basis U and coefficients V).\n"
           "Missing frames are skipped and listed. --lambda overrides the product's\n"
           "regularisation; --truth prints the error metrics against a stored BTF;\n"
-          "--json prints them as one JSON line.\n");
+          "--json prints them as one JSON line. --log-basis fits the frames in a log-SVD\n"
+          "basis instead (lambda 0.02, posterior shrink gamma 3 by default) and writes the\n"
+          "expanded result as a stored BTF directory.\n");
+}
+
+/* Reads step k's frame at path into fr and checks that it is that step's
+ * frame of this schedule and rig: 0, or 1 with the reason printed. */
+static int read_frame(const char *path, int k, const btf_schedule_t *s, uint64_t sfp,
+                      const btf_rig_t *rig, btf_frame_t *fr)
+{
+  btf_error_t err = {0};
+  if (btf_frame_read(path, fr, &err)) {
+    fprintf(stderr, "btf reconstruct: %s\n", err.msg);
+    return 1;
+  }
+  const btf_sched_step_t *st = &s->steps[k];
+  const int nc = rig->n_cam;
+  const char *bad = fr->schedule_fp != sfp ? "belongs to another schedule (schedule_fp)"
+                    : fr->step != k ? "holds another step"
+                    : fr->rot != st->rot || fr->pat != st->pat ? "is of another sample"
+                    : fr->n_cam != nc || fr->width != rig->width || fr->height != rig->height
+                        ? "has another size"
+                        : NULL;
+  if (!bad) return 0;
+  fprintf(stderr,
+          "btf reconstruct: frame %s %s: step %d rot %d pattern %d, %d cameras %dx%d, "
+          "schedule %016llx; expected step %d rot %d pattern %d, %d cameras %dx%d, "
+          "schedule %016llx\n",
+          path, bad, fr->step, fr->rot, fr->pat, fr->n_cam, fr->width, fr->height,
+          (unsigned long long)fr->schedule_fp, k, st->rot, st->pat, nc, rig->width, rig->height,
+          (unsigned long long)sfp);
+  return 1;
+}
+
+/* --log-basis: every present frame fitted in the log basis (see the top),
+ * the expanded result written to the stored BTF directory out. */
+static int reconstruct_log(const btf_factor_t *f, const btf_schedule_t *s, const char *lb_path,
+                           const char *frames, const char *out, const char *truth,
+                           double lambda, double gamma, int json)
+{
+  const btf_rig_t *rig = &f->rig;
+  const int nc = rig->n_cam, n_tx = btf_rig_n_tx(rig), n_lv = f->n_lv;
+  btf_error_t err = {0};
+  btf_factor_t lf = {0};
+  btf_logbasis_t lb = {0};
+  btf_frame_t fr = {0};
+  btf_data_t res = {0}, tb = {0};
+  float *Y = NULL, *wv = NULL, *lvar = NULL;
+  uint8_t *mask = NULL;
+  int *ptr = NULL, *lv = NULL, *missing = NULL, n_missing = 0, n_used = 0, rc = 1;
+  double t0 = btf_now_s(), last_time_s = 0, cap = 0;
+  if (btf_factor_read(lb_path, &lf, &err)) {
+    fprintf(stderr, "btf reconstruct: %s\n", err.msg);
+    return 1;
+  }
+  int is_log = btf_logbasis_from_factor(&lf, &lb, &err);
+  if (is_log < 0) {
+    fprintf(stderr, "btf reconstruct: %s: %s\n", lb_path, err.msg);
+    goto done;
+  }
+  if (!is_log) {
+    fprintf(stderr, "btf reconstruct: %s is not a log-SVD basis (train one with `btf train "
+            "--method logsvd`)\n", lb_path);
+    goto done;
+  }
+  if (!btf_rig_equal(&lf.rig, rig)) {
+    fprintf(stderr, "btf reconstruct: log basis %s is of another rig than the schedule's "
+            "basis\n", lb_path);
+    goto done;
+  }
+  int nnz_max = 0;
+  for (int p = 0; p < s->n_pat; p++) {
+    int lit = 0;
+    for (int l = 0; l < s->n_led; l++) lit += s->P[(size_t)p * s->n_led + l] != 0;
+    if (lit > nnz_max) nnz_max = lit;
+  }
+  size_t m_max = (size_t)s->n_steps * nc;
+  Y = malloc(sizeof(float) * m_max * n_tx);
+  mask = malloc(m_max * n_tx);
+  ptr = malloc(sizeof(int) * (m_max + 1));
+  lv = malloc(sizeof(int) * (m_max * nnz_max + 1));
+  wv = malloc(sizeof(float) * (m_max * nnz_max + 1));
+  missing = malloc(sizeof(int) * (s->n_steps ? s->n_steps : 1));
+  if (!Y || !mask || !ptr || !lv || !wv || !missing) {
+    fprintf(stderr, "btf reconstruct: out of memory\n");
+    goto done;
+  }
+  uint64_t sfp = btf_sched_fingerprint(s);
+  int m = 0, q = 0;
+  ptr[0] = 0;
+  btf_progress_t pg;
+  btf_progress_begin(&pg, "reconstruct", s->n_steps);
+  for (int k = 0; k < s->n_steps; k++) {
+    char path[4096];
+    btf_frame_path(path, sizeof path, frames, k);
+    if (!btf_path_exists(path)) {
+      missing[n_missing++] = k;
+      continue;
+    }
+    if (read_frame(path, k, s, sfp, rig, &fr)) {
+      btf_progress_end(&pg);
+      goto done;
+    }
+    const btf_sched_step_t *st = &s->steps[k];
+    const float *P = s->P + (size_t)st->pat * s->n_led;
+    for (int cam = 0; cam < nc; cam++, m++) {
+      for (int l = 0; l < s->n_led; l++)
+        if (P[l] != 0) {
+          lv[q] = btf_rig_lv(rig, st->rot, cam, l);
+          wv[q++] = P[l];
+        }
+      ptr[m + 1] = q;
+      for (int j = 0; j < n_tx; j++) {
+        size_t e = (size_t)cam * n_tx + j, o = (size_t)m * n_tx + j;
+        float y = fr.radiance[e];
+        Y[o] = y;
+        /* saturated: a lower bound only; non-finite: no measurement */
+        mask[o] = !(fr.flags[e] & BTF_HDR_SATURATED) && isfinite(y);
+        if (mask[o] && y > cap) cap = y;
+      }
+    }
+    last_time_s = fr.rig_time_s;
+    n_used++;
+    btf_frame_free(&fr);
+    btf_progress_update(&pg, k + 1);
+  }
+  btf_progress_end(&pg);
+  if (n_used == 0) {
+    fprintf(stderr, "btf reconstruct: none of the %d frames of the schedule is in %s\n",
+            s->n_steps, frames);
+    goto done;
+  }
+  if (lb.train_max > 0) cap = lb.train_max;
+  else
+    fprintf(stderr, "btf reconstruct: warning: %s records no brightest training entry; entries "
+            "are capped at the brightest frame value, %.4g\n", lb_path, cap);
+  if (!(lb.n_cols > 0))
+    fprintf(stderr, "btf reconstruct: warning: %s records no training column count; the prior "
+            "is the loosest one, sigma itself\n", lb_path);
+  if (!(cap > 0)) {
+    fprintf(stderr, "btf reconstruct: no frame holds a positive unsaturated value; nothing to "
+            "fit\n");
+    goto done;
+  }
+  if (n_missing) {
+    fprintf(stderr, "btf reconstruct: %d of %d frames missing (steps", n_missing, s->n_steps);
+    for (int i = 0; i < n_missing && i < 20; i++) fprintf(stderr, " %d", missing[i]);
+    fprintf(stderr, "%s); solving from the other %d\n", n_missing > 20 ? " ..." : "", n_used);
+  }
+  if (btf_data_alloc(&res, rig, "reconstruction")) {
+    fprintf(stderr, "btf reconstruct: out of memory for the %d x %d result\n", n_lv, n_tx);
+    goto done;
+  }
+  if (gamma > 0 && !(lvar = btf_alloc(sizeof(float) * (size_t)n_lv * n_tx))) {
+    fprintf(stderr, "btf reconstruct: out of memory for the posterior\n");
+    goto done;
+  }
+  btf_logmux_rows_t rows = {m, ptr, lv, wv};
+  btf_logmux_opts_t o;
+  btf_logmux_opts_default(&o);
+  if (lambda >= 0) o.lambda = lambda;
+  o.cap = cap;
+  o.prior_n = lb.n_cols;
+  o.logvar = lvar;
+  btf_logmux_info_t info;
+  double ts = btf_now_s();
+  if (btf_logbasis_fit_mux(&lb, &rows, Y, mask, n_tx, &o, res.m, &info, &err)) {
+    fprintf(stderr, "btf reconstruct: log-basis fit: %s\n", err.msg);
+    goto done;
+  }
+  if (lvar) btf_logmux_shrink(&lb, res.m, lvar, (size_t)n_lv * n_tx, gamma, res.m);
+  ts = btf_now_s() - ts;
+  for (size_t i = 0; i < (size_t)n_lv * n_tx; i++)
+    if (!isfinite(res.m[i])) {
+      fprintf(stderr, "btf reconstruct: the fit gave a non-finite entry; not written\n");
+      goto done;
+    }
+  json_t *miss = json_array();
+  for (int i = 0; i < n_missing; i++) json_array_append_new(miss, json_integer(missing[i]));
+  json_t *meta = json_pack("{s:s,s:s,s:i,s:i,s:o,s:f,s:f,s:f,s:f,s:I,s:I}", "kind",
+                           "log-basis reconstruction", "log_basis", lb_path, "frames", n_used,
+                           "steps", s->n_steps, "missing_steps", miss, "lambda", o.lambda,
+                           "gamma", gamma, "cap", cap, "rig_time_s", last_time_s, "clamped",
+                           (json_int_t)info.n_clamped, "unconverged",
+                           (json_int_t)info.n_unconverged);
+  res.provenance_json = meta ? json_dumps(meta, JSON_COMPACT | JSON_REAL_PRECISION(9)) : NULL;
+  json_decref(meta);
+  if (btf_store_save(out, &res, BTF_PIXEL_FLOAT, &err)) {
+    fprintf(stderr, "btf reconstruct: %s\n", err.msg);
+    goto done;
+  }
+  if (!json)
+    printf("result %s: %d of %d frames (%d rows, log basis d = %d), lambda %.3g, gamma %.3g, "
+           "cap %.4g, %ld entries clamped, %ld of %d texels unconverged; rig time %.1f s; "
+           "fit %.2f s\n",
+           out, n_used, s->n_steps, m, lb.d, o.lambda, gamma, cap, info.n_clamped,
+           info.n_unconverged, n_tx, last_time_s, ts);
+  if (truth) {
+    btf_metrics_t mt;
+    if (btf_store_load(truth, &tb, &err)) {
+      fprintf(stderr, "btf reconstruct: --truth: %s\n", err.msg);
+      goto done;
+    }
+    if (!btf_rig_equal(&tb.rig, rig)) {
+      fprintf(stderr, "btf reconstruct: --truth: %s has another rig geometry than the result\n",
+              truth);
+      goto done;
+    }
+    btf_metrics_compute(tb.m, res.m, (size_t)n_lv * n_tx, &mt);
+    if (json)
+      printf("{\"frames\":%d,\"steps\":%d,\"missing\":%d,\"lambda\":%.6g,\"gamma\":%.6g,"
+             "\"mean_rel\":%.6g,\"log_rmse\":%.6g,\"rel_rmse\":%.6g,\"median_rel\":%.6g,"
+             "\"psnr_tm\":%.6g}\n",
+             n_used, s->n_steps, n_missing, o.lambda, gamma, mt.mean_rel, mt.log_rmse,
+             mt.rel_rmse, mt.median_rel, mt.psnr_tm);
+    else {
+      char label[4200];
+      snprintf(label, sizeof label, "%s against %s", out, truth);
+      btf_print_metrics(stdout, label, &mt);
+    }
+  } else if (json) {
+    printf("{\"frames\":%d,\"steps\":%d,\"missing\":%d,\"lambda\":%.6g,\"gamma\":%.6g}\n",
+           n_used, s->n_steps, n_missing, o.lambda, gamma);
+  }
+  fprintf(stderr, "btf reconstruct: %.2f s\n", btf_now_s() - t0);
+  rc = 0;
+done:
+  btf_frame_free(&fr);
+  free(Y), free(mask), free(ptr), free(lv), free(wv), free(missing);
+  btf_free(lvar);
+  btf_data_free(&res);
+  btf_data_free(&tb);
+  btf_logbasis_free(&lb);
+  btf_factor_free(&lf);
+  return rc;
 }
 
 int cmd_reconstruct(int argc, char **argv)
 {
   const char *basis = NULL, *sched_path = NULL, *frames = NULL, *out = NULL, *truth = NULL;
-  double lambda = -1;
+  const char *log_basis = NULL;
+  double lambda = -1, gamma = 3;
   int json = 0;
   static const struct option opts[] = {
       {"basis", required_argument, 0, 'b'}, {"schedule", required_argument, 0, 's'},
       {"frames", required_argument, 0, 'f'}, {"out", required_argument, 0, 'o'},
       {"lambda", required_argument, 0, 'l'}, {"truth", required_argument, 0, 't'},
       {"json", no_argument, 0, 'j'},         {"help", no_argument, 0, 'h'},
+      {"log-basis", required_argument, 0, 'L'}, {"gamma", required_argument, 0, 'g'},
       {0, 0, 0, 0}};
   int ch;
-  while ((ch = getopt_long(argc, argv, "b:s:f:o:l:t:jh", opts, NULL)) != -1) {
+  while ((ch = getopt_long(argc, argv, "b:s:f:o:l:t:jhL:g:", opts, NULL)) != -1) {
     switch (ch) {
     case 'b': basis = optarg; break;
     case 's': sched_path = optarg; break;
@@ -67,6 +324,10 @@ int cmd_reconstruct(int argc, char **argv)
       if (btf_opt_double("--lambda", optarg, 0, 1e30, &lambda)) return 2;
       break;
     case 't': truth = optarg; break;
+    case 'L': log_basis = optarg; break;
+    case 'g':
+      if (btf_opt_double("--gamma", optarg, 0, 100, &gamma)) return 2;
+      break;
     case 'j': json = 1; break;
     case 'h': usage(stdout); return 0;
     default: return 2;
@@ -107,6 +368,10 @@ int cmd_reconstruct(int argc, char **argv)
     fprintf(stderr, "btf reconstruct: frames directory %s does not exist\n", frames);
     goto done;
   }
+  if (log_basis) {
+    rc = reconstruct_log(&f, &s, log_basis, frames, out, truth, lambda, gamma, json);
+    goto done;
+  }
   int multiplexed = 0;
   for (int p = 0; p < s.n_pat && !multiplexed; p++) {
     int lit = 0;
@@ -142,27 +407,8 @@ int cmd_reconstruct(int argc, char **argv)
       missing[n_missing++] = k;
       continue;
     }
-    if (btf_frame_read(path, &fr, &err)) {
+    if (read_frame(path, k, &s, sfp, rig, &fr)) {
       btf_progress_end(&pg);
-      fprintf(stderr, "btf reconstruct: %s\n", err.msg);
-      goto done;
-    }
-    const btf_sched_step_t *st = &s.steps[k];
-    const char *bad = fr.schedule_fp != sfp ? "belongs to another schedule (schedule_fp)"
-                      : fr.step != k ? "holds another step"
-                      : fr.rot != st->rot || fr.pat != st->pat ? "is of another sample"
-                      : fr.n_cam != nc || fr.width != rig->width || fr.height != rig->height
-                          ? "has another size"
-                          : NULL;
-    if (bad) {
-      btf_progress_end(&pg);
-      fprintf(stderr,
-              "btf reconstruct: frame %s %s: step %d rot %d pattern %d, %d cameras %dx%d, "
-              "schedule %016llx; expected step %d rot %d pattern %d, %d cameras %dx%d, "
-              "schedule %016llx\n",
-              path, bad, fr.step, fr.rot, fr.pat, fr.n_cam, fr.width, fr.height,
-              (unsigned long long)fr.schedule_fp, k, st->rot, st->pat, nc, rig->width,
-              rig->height, (unsigned long long)sfp);
       goto done;
     }
     if (btf_sched_rows(&s, rig, f.U, f.d, k, a, &err)) {

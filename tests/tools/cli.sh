@@ -111,6 +111,37 @@ check "full identity schedule reconstructs" '[ $? -eq 0 ] && grep -q "\"frames\"
 ei=$(sed 's/.*"mean_rel":\([^,]*\).*/\1/' "$T/rid.json")
 check "full identity schedule error $ei = projection $ep within 1%" 'awk -v r="$ei" -v p="$ep" "BEGIN{exit !(r >= p * 0.999 && r <= p * 1.01)}"'
 
+# --log-basis: the same frames fitted in a log-SVD basis (d 18, trained
+# without leather-03), written expanded as a stored BTF. Two bounds that
+# must hold. With every row measured alone and noise-free (the identity
+# schedule) and lambda 0, the fit minimises the mean relative error itself
+# over the log model's family (relative residuals, the metric's floor), so
+# it is at most the log-space projection's, which is one member of that
+# family (measured 0.101 against 0.128). The sparse fit without the shrink
+# (gamma 0) is another member, so it is at least the identity fit's.
+"$BTF" train --db "$T/db" --exclude leather-03 --method logsvd --dims 18 --out "$T/log18.exr" 2>/dev/null
+"$BTF" project --json --basis "$T/log18.exr" --btf "$T/db/leather-03.btf.d" >"$T/pl18.json"
+"$BTF" reconstruct --json --lambda 0 --gamma 0 --basis "$T/basis.exr" --log-basis "$T/log18.exr" --schedule "$T/sid.json" --frames "$T/fid" --truth "$T/db/leather-03.btf.d" --out "$T/lid.btf.d" >"$T/lid.json" 2>"$T/lid.err"
+check "log-basis reconstruct of the identity schedule" '[ $? -eq 0 ] && [ -f "$T/lid.btf.d/btf.json" ] && grep -q "\"frames\":96" "$T/lid.json"'
+epl=$(sed 's/.*"mean_rel":\([^,]*\).*/\1/' "$T/pl18.json")
+eli=$(sed 's/.*"mean_rel":\([^,]*\).*/\1/' "$T/lid.json")
+check "log fit of every row ($eli) <= log projection ($epl)" 'awk -v r="$eli" -v p="$epl" "BEGIN{exit !(r > 0 && r <= p * 1.001)}"'
+"$BTF" reconstruct --json --gamma 0 --basis "$T/basis.exr" --log-basis "$T/log18.exr" --schedule "$T/sched.json" --frames "$T/frames" --truth "$T/db/leather-03.btf.d" --out "$T/ls0.btf.d" >"$T/ls0.json" 2>/dev/null
+els=$(sed 's/.*"mean_rel":\([^,]*\).*/\1/' "$T/ls0.json")
+check "sparse log fit ($els) >= the fit of every row ($eli)" 'awk -v r="$els" -v p="$eli" "BEGIN{exit !(r >= p * 0.999)}"'
+# The default shrink (gamma 3) lowers what no frame pins down; the result
+# is a stored BTF that info and render read, with its provenance.
+"$BTF" reconstruct --json --basis "$T/basis.exr" --log-basis "$T/log18.exr" --schedule "$T/sched.json" --frames "$T/frames" --truth "$T/db/leather-03.btf.d" --out "$T/ls.btf.d" >"$T/ls.json" 2>/dev/null
+check "log-basis reconstruct, default shrink" '[ $? -eq 0 ] && grep -q "\"gamma\":3" "$T/ls.json"'
+"$BTF" info "$T/ls.btf.d" >"$T/lsinfo.txt"
+check "log result is a stored BTF with provenance" 'grep -q "log-basis reconstruction" "$T/lsinfo.txt"'
+"$BTF" render "$T/ls.btf.d" --light 3 --view 1 --rot 2 --scale 4 --exposure 10 --out "$T/ls.png" >/dev/null
+check "render the log result" '[ $? -eq 0 ] && [ -f "$T/ls.png" ]'
+"$BTF" reconstruct --basis "$T/basis.exr" --log-basis "$T/basis.exr" --schedule "$T/sched.json" --frames "$T/frames" --out "$T/lx.btf.d" 2>"$T/e16"
+check "a rel-L2 basis as --log-basis refused" '[ $? -eq 1 ] && grep -q "not a log-SVD basis" "$T/e16" && [ ! -e "$T/lx.btf.d/btf.json" ]'
+"$BTF" reconstruct --basis "$T/basis.exr" --log-basis "$T/log18.exr" --gamma -1 --schedule "$T/sched.json" --frames "$T/frames" --out "$T/lx.btf.d" 2>"$T/e17"
+check "negative --gamma is a usage error" '[ $? -eq 2 ] && grep -q -- "--gamma" "$T/e17" && [ ! -e "$T/lx.btf.d/btf.json" ]'
+
 # Noisy frames are other frames (seeded), and still reconstruct.
 "$BTF" simulate --schedule "$T/sched.json" --btf "$T/db/leather-03.btf.d" --noise-seed 3 --out "$T/nframes" >/dev/null 2>&1
 check "noisy frames differ from noise-free ones" '! cmp -s "$T/frames/s00004.exr" "$T/nframes/s00004.exr"'
