@@ -30,9 +30,10 @@
  * raises the log-RMSE). The prior's spread is sigma over the square root
  * of the basis's training columns, and an entry is capped at the
  * brightest training entry, both recorded in the basis (as the eval does).
- * A basis written before they were recorded falls back, with a warning, to
- * sigma itself and to the brightest unmasked frame value (with 0/1
- * patterns an entry of a measured row is at most its row's value).
+ * A basis written before they were recorded is refused: with sigma itself
+ * as the spread the prior is ~sqrt(columns) = 92x too loose at `small`,
+ * and on the demo's 18 frames the fit ran away (mean relative error 136,
+ * log-RMSE 3.3, against 7.1 and 0.26 with the recorded count).
  * The basis the schedule was planned for (--basis) is still required, to
  * check the schedule. Cost: minutes at `small`, hours at `paper`
  * (solver/logmux.c); memory two full BTFs (n_lv x n_tx floats each).
@@ -113,7 +114,7 @@ static int reconstruct_log(const btf_factor_t *f, const btf_schedule_t *s, const
   float *Y = NULL, *wv = NULL, *lvar = NULL;
   uint8_t *mask = NULL;
   int *ptr = NULL, *lv = NULL, *missing = NULL, n_missing = 0, n_used = 0, rc = 1;
-  double t0 = btf_now_s(), last_time_s = 0, cap = 0;
+  double t0 = btf_now_s(), last_time_s = 0, y_max = 0;
   if (btf_factor_read(lb_path, &lf, &err)) {
     fprintf(stderr, "btf reconstruct: %s\n", err.msg);
     return 1;
@@ -126,6 +127,12 @@ static int reconstruct_log(const btf_factor_t *f, const btf_schedule_t *s, const
   if (!is_log) {
     fprintf(stderr, "btf reconstruct: %s is not a log-SVD basis (train one with `btf train "
             "--method logsvd`)\n", lb_path);
+    goto done;
+  }
+  if (!(lb.n_cols > 0) || !(lb.train_max > 0)) {
+    fprintf(stderr, "btf reconstruct: log basis %s does not record its training column count "
+            "and brightest entry (the prior's spread and the cap); train it again with `btf "
+            "train --method logsvd`\n", lb_path);
     goto done;
   }
   if (!btf_rig_equal(&lf.rig, rig)) {
@@ -181,7 +188,7 @@ static int reconstruct_log(const btf_factor_t *f, const btf_schedule_t *s, const
         Y[o] = y;
         /* saturated: a lower bound only; non-finite: no measurement */
         mask[o] = !(fr.flags[e] & BTF_HDR_SATURATED) && isfinite(y);
-        if (mask[o] && y > cap) cap = y;
+        if (mask[o] && y > y_max) y_max = y;
       }
     }
     last_time_s = fr.rig_time_s;
@@ -195,14 +202,7 @@ static int reconstruct_log(const btf_factor_t *f, const btf_schedule_t *s, const
             s->n_steps, frames);
     goto done;
   }
-  if (lb.train_max > 0) cap = lb.train_max;
-  else
-    fprintf(stderr, "btf reconstruct: warning: %s records no brightest training entry; entries "
-            "are capped at the brightest frame value, %.4g\n", lb_path, cap);
-  if (!(lb.n_cols > 0))
-    fprintf(stderr, "btf reconstruct: warning: %s records no training column count; the prior "
-            "is the loosest one, sigma itself\n", lb_path);
-  if (!(cap > 0)) {
+  if (!(y_max > 0)) {
     fprintf(stderr, "btf reconstruct: no frame holds a positive unsaturated value; nothing to "
             "fit\n");
     goto done;
@@ -224,7 +224,7 @@ static int reconstruct_log(const btf_factor_t *f, const btf_schedule_t *s, const
   btf_logmux_opts_t o;
   btf_logmux_opts_default(&o);
   if (lambda >= 0) o.lambda = lambda;
-  o.cap = cap;
+  o.cap = lb.train_max;
   o.prior_n = lb.n_cols;
   o.logvar = lvar;
   btf_logmux_info_t info;
@@ -245,7 +245,7 @@ static int reconstruct_log(const btf_factor_t *f, const btf_schedule_t *s, const
   json_t *meta = json_pack("{s:s,s:s,s:i,s:i,s:o,s:f,s:f,s:f,s:f,s:I,s:I}", "kind",
                            "log-basis reconstruction", "log_basis", lb_path, "frames", n_used,
                            "steps", s->n_steps, "missing_steps", miss, "lambda", o.lambda,
-                           "gamma", gamma, "cap", cap, "rig_time_s", last_time_s, "clamped",
+                           "gamma", gamma, "cap", o.cap, "rig_time_s", last_time_s, "clamped",
                            (json_int_t)info.n_clamped, "unconverged",
                            (json_int_t)info.n_unconverged);
   res.provenance_json = meta ? json_dumps(meta, JSON_COMPACT | JSON_REAL_PRECISION(9)) : NULL;
@@ -258,7 +258,7 @@ static int reconstruct_log(const btf_factor_t *f, const btf_schedule_t *s, const
     printf("result %s: %d of %d frames (%d rows, log basis d = %d), lambda %.3g, gamma %.3g, "
            "cap %.4g, %ld entries clamped, %ld of %d texels unconverged; rig time %.1f s; "
            "fit %.2f s\n",
-           out, n_used, s->n_steps, m, lb.d, o.lambda, gamma, cap, info.n_clamped,
+           out, n_used, s->n_steps, m, lb.d, o.lambda, gamma, o.cap, info.n_clamped,
            info.n_unconverged, n_tx, last_time_s, ts);
   if (truth) {
     btf_metrics_t mt;
