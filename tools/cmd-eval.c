@@ -539,8 +539,8 @@ static int run_sparse(ctx_t *c, const btf_code_t *code, int n_s, btf_sample_t *s
  * plan-k.h applied to these fits). */
 static const double logmux_lambdas[] = {0.01, 0.02, 0.05};
 #define N_LOGMUX_LAMBDAS 3
-static const double logmux_gammas[] = {0, 0.5, 1, 1.5, 2, 3, 4.5, 6, 9, 12};
-#define N_LOGMUX_GAMMAS 10
+static const double logmux_gammas[] = {0, 0.5, 1, 1.5, 2, 3, 4.5, 6, 9, 12, 18, 27};
+#define N_LOGMUX_GAMMAS 12
 #define LOGMUX_LAMBDA_K 0.02
 
 static int logmux_rows(const btf_rig_t *rig, const btf_code_t *code, const btf_schedule_t *sch,
