@@ -495,6 +495,8 @@ int btf_logbasis_fit_mux(const btf_logbasis_t *lb, const btf_logmux_rows_t *rows
         /* the last evaluated point may be a rejected one: keep the accepted */
         if (isfinite(tx[b].f_prev)) memcpy(tx[b].z, tx[b].z_prev, sizeof(double) * d);
       }
+      if (o.coef)
+        for (int k = 0; k < d; k++) o.coef[(size_t)k * n_tx + j0 + b] = (float)tx[b].z[k];
       iter_sum += tx[b].iters;
       if (tx[b].iters > iter_max) iter_max = tx[b].iters;
       for (int k = 0; k < d; k++) Zb[(size_t)k * nb + b] = tx[b].z[k];
@@ -585,4 +587,68 @@ void btf_logmux_shrink(const btf_logbasis_t *lb, const float *Bh, const float *l
     double y = (x + eps) * exp(-gamma * v) - eps;
     Xo[e] = (float)(y > 0 ? y : 0);
   }
+}
+
+/* Orthonormalises the k columns of Y (n x k, row-major) in place by a
+ * Householder QR. */
+static int orth(float *Y, int n, int k, float *tau)
+{
+  if (LAPACKE_sgeqrf(LAPACK_ROW_MAJOR, n, k, Y, k, tau)) return 1;
+  return LAPACKE_sorgqr(LAPACK_ROW_MAJOR, n, k, k, Y, k, tau) != 0;
+}
+
+int btf_logmux_var_lowrank(const float *logvar, int n_lv, int n_tx, int r, float *A, float *B,
+                           btf_error_t *err)
+{
+  const int mn = n_lv < n_tx ? n_lv : n_tx;
+  if (!logvar || !A || !B || r < 1 || r > mn)
+    return btf_error_set(err, BTF_EINVAL, "logmux: rank %d outside 1..%d", r, mn);
+  for (size_t e = 0; e < (size_t)n_lv * n_tx; e++)
+    if (!isfinite(logvar[e]))
+      return btf_error_set(err, BTF_EINVAL, "logmux: variance %zu is %g", e, (double)logvar[e]);
+  /* range finder of k = r + 10 columns (Halko, Martinsson and Tropp 2011),
+   * two power iterations: the variance field's spectrum falls fast (the
+   * rows no frame sees share the prior's spread), so this is ample */
+  int k = r + 10 < mn ? r + 10 : mn, rc = 0;
+  float *Om = malloc(sizeof(float) * (size_t)n_tx * k), *Y = malloc(sizeof(float) * (size_t)n_lv * k);
+  float *Z = malloc(sizeof(float) * (size_t)n_tx * k), *Bk = malloc(sizeof(float) * (size_t)k * n_tx);
+  float *tau = malloc(sizeof(float) * k), *S = malloc(sizeof(float) * k);
+  float *Ub = malloc(sizeof(float) * (size_t)k * k), *Vt = malloc(sizeof(float) * (size_t)k * n_tx);
+  if (!Om || !Y || !Z || !Bk || !tau || !S || !Ub || !Vt) {
+    rc = btf_error_set(err, BTF_ENOMEM, "logmux: out of memory (low-rank variance)");
+    goto out;
+  }
+  uint64_t s = 0x853c49e6748fea9bull;
+  for (size_t e = 0; e < (size_t)n_tx * k; e++) {
+    s ^= s << 13, s ^= s >> 7, s ^= s << 17;
+    Om[e] = (float)((double)(s >> 11) * (1.0 / 9007199254740992.0) - 0.5);
+  }
+  cblas_sgemm(CblasRowMajor, CblasNoTrans, CblasNoTrans, n_lv, k, n_tx, 1.f, logvar, n_tx, Om, k,
+              0.f, Y, k);
+  if (orth(Y, n_lv, k, tau)) goto lapack;
+  for (int q = 0; q < 2; q++) {
+    cblas_sgemm(CblasRowMajor, CblasTrans, CblasNoTrans, n_tx, k, n_lv, 1.f, logvar, n_tx, Y, k,
+                0.f, Z, k);
+    if (orth(Z, n_tx, k, tau)) goto lapack;
+    cblas_sgemm(CblasRowMajor, CblasNoTrans, CblasNoTrans, n_lv, k, n_tx, 1.f, logvar, n_tx, Z, k,
+                0.f, Y, k);
+    if (orth(Y, n_lv, k, tau)) goto lapack;
+  }
+  /* B_k = Y^T V (k x n_tx) = Ub S Vt; V ~ (Y Ub_r S_r) Vt_r */
+  cblas_sgemm(CblasRowMajor, CblasTrans, CblasNoTrans, k, n_tx, n_lv, 1.f, Y, k, logvar, n_tx,
+              0.f, Bk, n_tx);
+  if (LAPACKE_sgesdd(LAPACK_ROW_MAJOR, 'S', k, n_tx, Bk, n_tx, S, Ub, k, Vt, n_tx)) goto lapack;
+  for (int l = 0; l < n_lv; l++)
+    for (int c = 0; c < r; c++) {
+      double acc = 0;
+      for (int t = 0; t < k; t++) acc += (double)Y[(size_t)l * k + t] * Ub[(size_t)t * k + c];
+      A[(size_t)l * r + c] = (float)(acc * S[c]);
+    }
+  memcpy(B, Vt, sizeof(float) * (size_t)r * n_tx);
+  goto out;
+lapack:
+  rc = btf_error_set(err, BTF_ENUMERIC, "logmux: LAPACK failed in the low-rank variance");
+out:
+  free(Om), free(Y), free(Z), free(Bk), free(tau), free(S), free(Ub), free(Vt);
+  return rc;
 }

@@ -151,6 +151,8 @@ typedef struct btf_logmux_opts {
   double cap;           /* brightest plausible entry; required */
   float *logvar;        /* optional out, n_lv x n_tx: the posterior variance of
                            ln(x + eps) per entry (Laplace, see logmux.c) */
+  float *coef;          /* optional out, d x n_tx: the fitted z per texel (Bh is
+                           the clamped expansion of U z, see logmux.c) */
   int reference_path;   /* 1: the per-texel Jacobian loop and the float64
                            triangular solve of the posterior, the code before
                            the texel-batched DGEMMs and the float32 SGEMM-class
@@ -173,6 +175,14 @@ int btf_logbasis_fit_mux(const btf_logbasis_t *lb, const btf_logmux_rows_t *rows
  * (logmux.c), 0 returns the MAP fit Bh. Xo may be Bh. */
 void btf_logmux_shrink(const btf_logbasis_t *lb, const float *Bh, const float *logvar,
                        size_t n, double gamma, float *Xo);
+/* A rank-r factorisation logvar ~ A B (A n_lv x r, B r x n_tx), by a
+ * randomised range finder (seeded, two power iterations; logmux.c): the
+ * shrink of a result is then r more columns of its log model, so the
+ * shrunk result stays factorised (btf reconstruct --log-basis). Returns 0,
+ * BTF_EINVAL (r < 1, r > min(n_lv, n_tx), a non-finite variance),
+ * BTF_ENUMERIC (a LAPACK failure), BTF_ENOMEM. */
+int btf_logmux_var_lowrank(const float *logvar, int n_lv, int n_tx, int r, float *A, float *B,
+                           btf_error_t *err);
 
 /* ---- reconstruction from sparse multiplexed samples (paper Eq. 6) --------
  * (added by recon) The measurement operator comes as rows: sample (rot, pat)

@@ -21,9 +21,16 @@
  * the frames are fitted in the log basis instead (btf eval's paradigm 4L,
  * solver/logmux.c): damped Gauss-Newton on relative residuals with the
  * training coefficients' Gaussian prior, then the posterior shrink
- * exp(-gamma v) of every entry. The result is not linear in any
- * coefficients, so it is written expanded, as a stored BTF directory
- * (btf.json last: an interrupted write is refused by every reader).
+ * exp(-gamma v) of every entry. Written factorised (R.exr) by default: the
+ * per-entry variance v is replaced by its rank-r factorisation A B
+ * (btf_logmux_var_lowrank, --shrink-rank, 8), so that the shrunk log is U z
+ * - gamma A B, a log model with r more columns (btf-tool.h
+ * btf_logresult_t has the expansion rule; render, score and info read
+ * it). On the demo's 18 frames (`small`, gamma 3) rank 8 gave mean relative
+ * error 1.71 and log-RMSE 0.2378 against the exact shrink's 2.05 and
+ * 0.2383, in 15 MB instead of 79. An --out ending in .btf.d writes the exact
+ * per-entry result expanded instead, as a stored BTF (btf.json last: an
+ * interrupted write is refused by every reader).
  * Defaults, from `btf eval --preset small` (docs/eval-small): lambda 0.02
  * (its pick at most points), gamma 3 (the smallest of its picks, 3 to 6
  * from n_s 13 to 50; a larger gamma lowers the mean relative error and
@@ -59,14 +66,15 @@ static void usage(FILE *f)
   fprintf(f,
           "usage: btf reconstruct --basis B.exr --schedule S.json --frames DIR --out result.exr\n"
           "                       [--lambda L] [--truth DIR.btf.d] [--json]\n"
-          "       btf reconstruct --basis B.exr --log-basis LB.exr [--gamma G] ... --out R.btf.d\n"
+          "       btf reconstruct --basis B.exr --log-basis LB.exr [--gamma G] [--shrink-rank R]\n"
+          "                       ... --out R.exr|R.btf.d\n"
           "Folds the frames DIR/s{NNNNN}.exr of the schedule's steps into the online\n"
           "reconstruction and writes the factorised result (basis U and coefficients V).\n"
           "Missing frames are skipped and listed. --lambda overrides the product's\n"
           "regularisation; --truth prints the error metrics against a stored BTF;\n"
           "--json prints them as one JSON line. --log-basis fits the frames in a log-SVD\n"
-          "basis instead (lambda 0.02, posterior shrink gamma 3 by default) and writes the\n"
-          "expanded result as a stored BTF directory.\n");
+          "basis instead (lambda 0.02, posterior shrink gamma 3 by default): R.exr holds it\n"
+          "factorised (the shrink at rank R, 8), R.btf.d expanded with the exact shrink.\n");
 }
 
 /* Reads step k's frame at path into fr and checks that it is that step's
@@ -102,7 +110,7 @@ static int read_frame(const char *path, int k, const btf_schedule_t *s, uint64_t
  * the expanded result written to the stored BTF directory out. */
 static int reconstruct_log(const btf_factor_t *f, const btf_schedule_t *s, const char *lb_path,
                            const char *frames, const char *out, const char *truth,
-                           double lambda, double gamma, int json)
+                           double lambda, double gamma, int shrink_rank, int json)
 {
   const btf_rig_t *rig = &f->rig;
   const int nc = rig->n_cam, n_tx = btf_rig_n_tx(rig), n_lv = f->n_lv;
@@ -111,7 +119,11 @@ static int reconstruct_log(const btf_factor_t *f, const btf_schedule_t *s, const
   btf_logbasis_t lb = {0};
   btf_frame_t fr = {0};
   btf_data_t res = {0}, tb = {0};
-  float *Y = NULL, *wv = NULL, *lvar = NULL;
+  btf_factor_t F = {0};
+  float *Y = NULL, *wv = NULL, *lvar = NULL, *coef = NULL;
+  /* R.btf.d: the exact per-entry shrink, expanded; otherwise factorised */
+  const size_t ol = strlen(out);
+  const int expanded = ol >= 6 && !strcmp(out + ol - 6, ".btf.d");
   uint8_t *mask = NULL;
   int *ptr = NULL, *lv = NULL, *missing = NULL, n_missing = 0, n_used = 0, rc = 1;
   double t0 = btf_now_s(), last_time_s = 0, y_max = 0;
@@ -220,6 +232,10 @@ static int reconstruct_log(const btf_factor_t *f, const btf_schedule_t *s, const
     fprintf(stderr, "btf reconstruct: out of memory for the posterior\n");
     goto done;
   }
+  if (!expanded && !(coef = btf_alloc(sizeof(float) * (size_t)lb.d * n_tx))) {
+    fprintf(stderr, "btf reconstruct: out of memory for the coefficients\n");
+    goto done;
+  }
   btf_logmux_rows_t rows = {m, ptr, lv, wv};
   btf_logmux_opts_t o;
   btf_logmux_opts_default(&o);
@@ -227,6 +243,7 @@ static int reconstruct_log(const btf_factor_t *f, const btf_schedule_t *s, const
   o.cap = lb.train_max;
   o.prior_n = lb.n_cols;
   o.logvar = lvar;
+  o.coef = coef;
   btf_logmux_info_t info;
   double ts = btf_now_s();
   if (btf_logbasis_fit_mux(&lb, &rows, Y, mask, n_tx, &o, res.m, &info, &err)) {
@@ -242,36 +259,92 @@ static int reconstruct_log(const btf_factor_t *f, const btf_schedule_t *s, const
     }
   json_t *miss = json_array();
   for (int i = 0; i < n_missing; i++) json_array_append_new(miss, json_integer(missing[i]));
-  json_t *meta = json_pack("{s:s,s:s,s:i,s:i,s:o,s:f,s:f,s:f,s:f,s:I,s:I}", "kind",
-                           "log-basis reconstruction", "log_basis", lb_path, "frames", n_used,
-                           "steps", s->n_steps, "missing_steps", miss, "lambda", o.lambda,
-                           "gamma", gamma, "cap", o.cap, "rig_time_s", last_time_s, "clamped",
-                           (json_int_t)info.n_clamped, "unconverged",
-                           (json_int_t)info.n_unconverged);
-  res.provenance_json = meta ? json_dumps(meta, JSON_COMPACT | JSON_REAL_PRECISION(9)) : NULL;
-  json_decref(meta);
-  if (btf_store_save(out, &res, BTF_PIXEL_FLOAT, &err)) {
-    fprintf(stderr, "btf reconstruct: %s\n", err.msg);
+  const int r = gamma > 0 && expanded == 0 ? shrink_rank : 0;
+  json_t *meta = json_pack("{s:s,s:s,s:i,s:i,s:o,s:f,s:f,s:f,s:f,s:I,s:I,s:i}", "kind",
+                           expanded ? "log-basis reconstruction" : "log-svd result", "log_basis",
+                           lb_path, "frames", n_used, "steps", s->n_steps, "missing_steps", miss,
+                           "lambda", o.lambda, "gamma", gamma, "log_cap", o.cap, "rig_time_s",
+                           last_time_s, "clamped", (json_int_t)info.n_clamped, "unconverged",
+                           (json_int_t)info.n_unconverged, "shrink_rank", r);
+  if (!meta) {
+    fprintf(stderr, "btf reconstruct: out of memory\n");
     goto done;
   }
+  if (expanded) {
+    res.provenance_json = json_dumps(meta, JSON_COMPACT | JSON_REAL_PRECISION(9));
+    if (btf_store_save(out, &res, BTF_PIXEL_FLOAT, &err)) {
+      json_decref(meta);
+      fprintf(stderr, "btf reconstruct: %s\n", err.msg);
+      goto done;
+    }
+  } else {
+    /* factorised: [U | A] and [z ; -gamma B] with A B the rank-r variance */
+    const int d = lb.d, D = d + r;
+    float *A = r ? malloc(sizeof(float) * (size_t)n_lv * r) : NULL;
+    float *Bv = r ? malloc(sizeof(float) * (size_t)r * n_tx) : NULL;
+    int bad = (r && (!A || !Bv)) || btf_factor_alloc(&F, rig, D, 1);
+    if (bad) fprintf(stderr, "btf reconstruct: out of memory for the factorised result\n");
+    if (!bad && r && btf_logmux_var_lowrank(lvar, n_lv, n_tx, r, A, Bv, &err)) {
+      fprintf(stderr, "btf reconstruct: %s\n", err.msg);
+      bad = 1;
+    }
+    if (!bad) {
+      for (int l = 0; l < n_lv; l++) {
+        memcpy(F.U + (size_t)l * D, lb.U + (size_t)l * d, sizeof(float) * d);
+        if (r) memcpy(F.U + (size_t)l * D + d, A + (size_t)l * r, sizeof(float) * r);
+      }
+      for (int k = 0; k < D; k++) F.sigma[k] = k < d ? lb.sigma[k] : 1.f;
+      memcpy(F.V, coef, sizeof(float) * (size_t)d * n_tx);
+      for (size_t e = 0; e < (size_t)r * n_tx; e++) F.V[(size_t)d * n_tx + e] = (float)(-gamma * Bv[e]);
+      json_t *ref = json_array();
+      for (int l = 0; l < n_lv; l++) json_array_append_new(ref, json_real(lb.ref[l]));
+      json_object_set_new(meta, "log_eps", json_real(lb.eps));
+      json_object_set_new(meta, "log_d", json_integer(d));
+      json_object_set_new(meta, "log_ref", ref);
+      F.meta_json = json_dumps(meta, JSON_COMPACT | JSON_REAL_PRECISION(9));
+      if (btf_factor_write(out, &F, &err)) {
+        fprintf(stderr, "btf reconstruct: %s\n", err.msg);
+        bad = 1;
+      }
+    }
+    free(A);
+    free(Bv);
+    if (bad) {
+      json_decref(meta);
+      goto done;
+    }
+  }
+  json_decref(meta);
+  char form[64];
+  if (expanded) snprintf(form, sizeof form, "expanded");
+  else snprintf(form, sizeof form, "factorised, rank-%d shrink", r);
   if (!json)
-    printf("result %s: %d of %d frames (%d rows, log basis d = %d), lambda %.3g, gamma %.3g, "
-           "cap %.4g, %ld entries clamped, %ld of %d texels unconverged; rig time %.1f s; "
+    printf("result %s: %d of %d frames (%d rows, log basis d = %d), lambda %.3g, gamma %.3g "
+           "(%s), cap %.4g, %ld entries clamped, %ld of %d texels unconverged; rig time %.1f s; "
            "fit %.2f s\n",
-           out, n_used, s->n_steps, m, lb.d, o.lambda, gamma, o.cap, info.n_clamped,
+           out, n_used, s->n_steps, m, lb.d, o.lambda, gamma, form, o.cap, info.n_clamped,
            info.n_unconverged, n_tx, last_time_s, ts);
   if (truth) {
+    /* the metrics of what was written: the factorised result by its
+     * expansion rule, the expanded one as it is */
     btf_metrics_t mt;
-    if (btf_store_load(truth, &tb, &err)) {
-      fprintf(stderr, "btf reconstruct: --truth: %s\n", err.msg);
-      goto done;
+    if (!expanded) {
+      if (btf_score_stored(&F, truth, &mt, NULL, &err)) {
+        fprintf(stderr, "btf reconstruct: --truth: %s\n", err.msg);
+        goto done;
+      }
+    } else {
+      if (btf_store_load(truth, &tb, &err)) {
+        fprintf(stderr, "btf reconstruct: --truth: %s\n", err.msg);
+        goto done;
+      }
+      if (!btf_rig_equal(&tb.rig, rig)) {
+        fprintf(stderr, "btf reconstruct: --truth: %s has another rig geometry than the result\n",
+                truth);
+        goto done;
+      }
+      btf_metrics_compute(tb.m, res.m, (size_t)n_lv * n_tx, &mt);
     }
-    if (!btf_rig_equal(&tb.rig, rig)) {
-      fprintf(stderr, "btf reconstruct: --truth: %s has another rig geometry than the result\n",
-              truth);
-      goto done;
-    }
-    btf_metrics_compute(tb.m, res.m, (size_t)n_lv * n_tx, &mt);
     if (json)
       printf("{\"frames\":%d,\"steps\":%d,\"missing\":%d,\"lambda\":%.6g,\"gamma\":%.6g,"
              "\"mean_rel\":%.6g,\"log_rmse\":%.6g,\"rel_rmse\":%.6g,\"median_rel\":%.6g,"
@@ -295,6 +368,8 @@ done:
   btf_free(lvar);
   btf_data_free(&res);
   btf_data_free(&tb);
+  btf_factor_free(&F);
+  btf_free(coef);
   btf_logbasis_free(&lb);
   btf_factor_free(&lf);
   return rc;
@@ -305,6 +380,7 @@ int cmd_reconstruct(int argc, char **argv)
   const char *basis = NULL, *sched_path = NULL, *frames = NULL, *out = NULL, *truth = NULL;
   const char *log_basis = NULL;
   double lambda = -1, gamma = 3;
+  int shrink_rank = 8;
   int json = 0;
   static const struct option opts[] = {
       {"basis", required_argument, 0, 'b'}, {"schedule", required_argument, 0, 's'},
@@ -312,9 +388,10 @@ int cmd_reconstruct(int argc, char **argv)
       {"lambda", required_argument, 0, 'l'}, {"truth", required_argument, 0, 't'},
       {"json", no_argument, 0, 'j'},         {"help", no_argument, 0, 'h'},
       {"log-basis", required_argument, 0, 'L'}, {"gamma", required_argument, 0, 'g'},
+      {"shrink-rank", required_argument, 0, 'r'},
       {0, 0, 0, 0}};
   int ch;
-  while ((ch = getopt_long(argc, argv, "b:s:f:o:l:t:jhL:g:", opts, NULL)) != -1) {
+  while ((ch = getopt_long(argc, argv, "b:s:f:o:l:t:jhL:g:r:", opts, NULL)) != -1) {
     switch (ch) {
     case 'b': basis = optarg; break;
     case 's': sched_path = optarg; break;
@@ -327,6 +404,9 @@ int cmd_reconstruct(int argc, char **argv)
     case 'L': log_basis = optarg; break;
     case 'g':
       if (btf_opt_double("--gamma", optarg, 0, 100, &gamma)) return 2;
+      break;
+    case 'r':
+      if (btf_opt_int("--shrink-rank", optarg, 1, 64, &shrink_rank)) return 2;
       break;
     case 'j': json = 1; break;
     case 'h': usage(stdout); return 0;
@@ -369,7 +449,7 @@ int cmd_reconstruct(int argc, char **argv)
     goto done;
   }
   if (log_basis) {
-    rc = reconstruct_log(&f, &s, log_basis, frames, out, truth, lambda, gamma, json);
+    rc = reconstruct_log(&f, &s, log_basis, frames, out, truth, lambda, gamma, shrink_rank, json);
     goto done;
   }
   int multiplexed = 0;

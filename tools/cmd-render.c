@@ -2,7 +2,8 @@
  * view, for people to look at.
  *
  * The image is row lv = (rot * n_cam + view) * n_led + light of B: for a
- * factorised result B^[lv] = U[lv,:] V (float64 sums over d), for a stored
+ * factorised result B^[lv] = U[lv,:] V (float64 sums over d; a log-model
+ * result by its expansion rule, btf-tool.h btf_logresult_rows), for a stored
  * BTF the row itself, so a reconstruction and its ground truth render side
  * by side with the same --exposure. Tone mapping is core's one curve
  * (btf_tonemap_srgb8, the PSNR metric's); the default exposure is the
@@ -71,7 +72,8 @@ int cmd_render(int argc, char **argv)
   btf_factor_t f = {0};
   btf_store_t *st = NULL;
   const btf_rig_t *rig;
-  int is_store = 0;
+  int is_store = 0, is_log = 0;
+  btf_logresult_t lr = {0};
   char js[4096];
   snprintf(js, sizeof js, "%s/btf.json", path);
   if (btf_path_exists(js)) {
@@ -93,6 +95,12 @@ int cmd_render(int argc, char **argv)
       return 1;
     }
     rig = &f.rig;
+    is_log = btf_logresult_from_factor(&f, &lr, &err);
+    if (is_log < 0) {
+      fprintf(stderr, "btf render: %s: %s\n", path, err.msg);
+      btf_factor_free(&f);
+      return 1;
+    }
   }
   int rc = 1;
   float *img = NULL, *blk = NULL;
@@ -118,6 +126,11 @@ int cmd_render(int argc, char **argv)
       goto done;
     }
     memcpy(img, blk + (size_t)light * n_tx, sizeof(float) * n_tx);
+  } else if (is_log) {
+    if (btf_logresult_rows(&f, &lr, btf_rig_lv(rig, rot, view, light), 1, img, &err)) {
+      fprintf(stderr, "btf render: %s\n", err.msg);
+      goto done;
+    }
   } else {
     const float *u = f.U + (size_t)btf_rig_lv(rig, rot, view, light) * f.d;
     for (int j = 0; j < n_tx; j++) {
@@ -151,5 +164,6 @@ done:
   btf_free(blk);
   if (st) btf_store_close(st, NULL);
   btf_factor_free(&f);
+  btf_logresult_free(&lr);
   return rc;
 }

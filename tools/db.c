@@ -8,6 +8,7 @@
 #include <dirent.h>
 #include <errno.h>
 #include <jansson.h>
+#include <math.h>
 #include <stdlib.h>
 #include <string.h>
 
@@ -296,6 +297,73 @@ int btf_logbasis_from_factor(const btf_factor_t *f, btf_logbasis_t *lb, btf_erro
   return 1;
 }
 
+int btf_logresult_from_factor(const btf_factor_t *f, btf_logresult_t *lr, btf_error_t *err)
+{
+  memset(lr, 0, sizeof *lr);
+  if (!f->meta_json) return 0;
+  json_t *meta = json_loads(f->meta_json, 0, NULL), *ref = NULL;
+  const char *kind = NULL;
+  if (!meta || json_unpack(meta, "{s:s}", "kind", &kind) || strcmp(kind, "log-svd result")) {
+    json_decref(meta);
+    return 0;
+  }
+  double eps = 0, cap = 0;
+  int dm = 0;
+  if (json_unpack(meta, "{s:F,s:F,s:i,s:o}", "log_eps", &eps, "log_cap", &cap, "log_d", &dm,
+                  "log_ref", &ref) ||
+      !json_is_array(ref) || (int)json_array_size(ref) != f->n_lv || !(eps > 0) ||
+      !(cap > 0) || dm < 1 || dm > f->d || !f->V) {
+    json_decref(meta);
+    return btf_error_set(err, BTF_EFORMAT, "log-model result: meta lacks log_eps > 0, log_cap "
+                         "> 0, log_d in 1..d, an n_lv log_ref, or the coefficients");
+  }
+  lr->ref = malloc(sizeof(float) * f->n_lv);
+  if (!lr->ref) {
+    json_decref(meta);
+    return btf_error_set(err, BTF_ENOMEM, "log-model result: out of memory");
+  }
+  for (int i = 0; i < f->n_lv; i++) lr->ref[i] = (float)json_number_value(json_array_get(ref, i));
+  lr->d_model = dm;
+  lr->eps = eps;
+  lr->cap = cap;
+  json_decref(meta);
+  return 1;
+}
+
+void btf_logresult_free(btf_logresult_t *lr)
+{
+  free(lr->ref);
+  memset(lr, 0, sizeof *lr);
+}
+
+int btf_logresult_rows(const btf_factor_t *f, const btf_logresult_t *lr, int lv0, int n,
+                       float *out, btf_error_t *err)
+{
+  const int D = f->d, dm = lr->d_model, nt = f->n_tx;
+  float *s2 = D > dm ? malloc(sizeof(float) * (size_t)n * nt) : NULL;
+  if (D > dm && !s2) return btf_error_set(err, BTF_ENOMEM, "log-model result: out of memory");
+  const float *U = f->U + (size_t)lv0 * D;
+  cblas_sgemm(CblasRowMajor, CblasNoTrans, CblasNoTrans, n, nt, dm, 1.f, U, D, f->V, nt, 0.f,
+              out, nt);
+  if (s2)
+    cblas_sgemm(CblasRowMajor, CblasNoTrans, CblasNoTrans, n, nt, D - dm, 1.f, U + dm, D,
+                f->V + (size_t)dm * nt, nt, 0.f, s2, nt);
+  for (int i = 0; i < n; i++) {
+    double rf = (double)lr->ref[lv0 + i] + lr->eps, lo = log(lr->eps / rf);
+    double hi = log((lr->cap + lr->eps) / rf);
+    for (int j = 0; j < nt; j++) {
+      size_t e = (size_t)i * nt + j;
+      double v = out[e];
+      v = v < lo ? lo : v > hi ? hi : v; /* NaN stays NaN: it is drawn and scored as such */
+      if (s2 && s2[e] < 0) v += s2[e];
+      double x = exp(v) * rf - lr->eps;
+      out[e] = (float)(isnan(x) || x > 0 ? x : 0);
+    }
+  }
+  free(s2);
+  return 0;
+}
+
 int btf_project_metrics(const btf_factor_t *basis, const btf_data_t *B, btf_metrics_t *m,
                         btf_error_t *err)
 {
@@ -328,11 +396,18 @@ int btf_score_stored(const btf_factor_t *f, const char *truth, btf_metrics_t *m,
   if (!f->V)
     return btf_error_set(err, BTF_EINVAL, "a bare basis, not a result (no coefficients part)");
   btf_store_t *st = NULL;
+  btf_logresult_t lr;
+  int is_log = btf_logresult_from_factor(f, &lr, err);
+  if (is_log < 0) return is_log;
   int rc = btf_store_open(truth, &st, err);
-  if (rc) return rc;
+  if (rc) {
+    btf_logresult_free(&lr);
+    return rc;
+  }
   const btf_rig_t *rig = btf_store_rig(st);
   if (!btf_rig_equal(rig, &f->rig) || f->n_tx != btf_rig_n_tx(rig)) {
     btf_store_close(st, NULL);
+    btf_logresult_free(&lr);
     return btf_error_set(err, BTF_EMISMATCH, "%s has another rig geometry than the result", truth);
   }
   int nl = rig->n_led, ntx = f->n_tx, nview = btf_rig_n_view(rig);
@@ -364,9 +439,13 @@ int btf_score_stored(const btf_factor_t *f, const char *truth, btf_metrics_t *m,
       if ((rc = btf_store_read_view(st, rot, cam, blk, err))) goto out;
       x = blk;
     }
-    const float *u = f->U + (size_t)btf_rig_lv(rig, rot, cam, 0) * f->d;
-    cblas_sgemm(CblasRowMajor, CblasNoTrans, CblasNoTrans, nl, ntx, f->d, 1.0f, u, f->d, f->V,
-                ntx, 0.0f, hat, ntx);
+    const int lv0 = btf_rig_lv(rig, rot, cam, 0);
+    if (is_log) {
+      if ((rc = btf_logresult_rows(f, &lr, lv0, nl, hat, err))) goto out;
+    } else {
+      cblas_sgemm(CblasRowMajor, CblasNoTrans, CblasNoTrans, nl, ntx, f->d, 1.0f,
+                  f->U + (size_t)lv0 * f->d, f->d, f->V, ntx, 0.0f, hat, ntx);
+    }
     btf_metrics_acc_add(acc, x, hat, vsz);
   }
   btf_metrics_acc_finish(acc, m);
@@ -381,5 +460,6 @@ out:
   free(blk);
   free(hat);
   btf_store_close(st, NULL);
+  btf_logresult_free(&lr);
   return rc;
 }

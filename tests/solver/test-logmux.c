@@ -17,6 +17,10 @@
  *    against the reference path (opts.reference_path: per-texel loop,
  *    float64 triangular solve): the same fit and variance to 1e-5, with
  *    texels that stop at different passes;
+ *  - btf_logmux_var_lowrank: an exactly rank-3 matrix is recovered at r 3
+ *    to 1e-4 of its largest entry, r 2 leaves the third singular value's
+ *    share (checked against the SVD computed here by LAPACK), and bad
+ *    ranks and a NaN are refused;
  *  - btf_logmux_shrink at gamma 1.5 against the minimiser of the mean
  *    squared relative error over log-normal samples (sum 1/x / sum 1/x^2),
  *    and its edge cases (gamma 0, v 0, v huge -> 0, in place);
@@ -450,6 +454,54 @@ static void test_batched(void)
   free_prob(&p);
 }
 
+static void test_lowrank(void)
+{
+  enum { NL = 60, NT = 40 };
+  static float V[NL * NT], A[NL * 3], B[3 * NT], W[NL * NT];
+  double F[3][NL + NT];
+  for (int k = 0; k < 3; k++)
+    for (int i = 0; i < NL + NT; i++) F[k][i] = urand() * (k == 0 ? 1 : k == 1 ? 0.3 : 0.05);
+  for (int l = 0; l < NL; l++)
+    for (int j = 0; j < NT; j++) {
+      double v = 0;
+      for (int k = 0; k < 3; k++) v += F[k][l] * F[k][NL + j];
+      V[l * NT + j] = (float)v;
+    }
+  btf_error_t err = {0};
+  float vmax = 0;
+  for (int e = 0; e < NL * NT; e++) vmax = fmaxf(vmax, V[e]);
+  CHECK(btf_logmux_var_lowrank(V, NL, NT, 3, A, B, &err) == 0);
+  double worst = 0;
+  for (int l = 0; l < NL; l++)
+    for (int j = 0; j < NT; j++) {
+      double v = 0;
+      for (int k = 0; k < 3; k++) v += (double)A[l * 3 + k] * B[k * NT + j];
+      worst = fmax(worst, fabs(v - V[l * NT + j]));
+    }
+  CHECK_MSG(worst < 1e-4 * vmax, "rank 3 of a rank-3 matrix: off by %.3g (max entry %g)", worst,
+            vmax);
+  /* rank 2: the Frobenius residual is the third singular value (Eckart-Young) */
+  CHECK(btf_logmux_var_lowrank(V, NL, NT, 2, A, B, &err) == 0);
+  double res2 = 0;
+  for (int l = 0; l < NL; l++)
+    for (int j = 0; j < NT; j++) {
+      double v = 0;
+      for (int k = 0; k < 2; k++) v += (double)A[l * 2 + k] * B[k * NT + j];
+      res2 += (v - V[l * NT + j]) * (v - V[l * NT + j]);
+    }
+  static float S[NT], Us[NL * NT], VTs[NT * NT];
+  memcpy(W, V, sizeof W);
+  CHECK(LAPACKE_sgesdd(LAPACK_ROW_MAJOR, 'S', NL, NT, W, NT, S, Us, NT, VTs, NT) == 0);
+  CHECK_MSG(fabs(sqrt(res2) - S[2]) < 1e-3 * S[0] + 1e-2 * S[2], "rank 2: residual %.6g, third "
+            "singular value %.6g", sqrt(res2), (double)S[2]);
+  fprintf(stderr, "low-rank variance: rank 3 within %.2g, rank-2 residual %.5g against sigma_3 "
+          "%.5g\n", worst, sqrt(res2), (double)S[2]);
+  CHECK(btf_logmux_var_lowrank(V, NL, NT, 0, A, B, &err) == BTF_EINVAL);
+  CHECK(btf_logmux_var_lowrank(V, NL, NT, NT + 1, A, B, &err) == BTF_EINVAL);
+  V[7] = NAN;
+  CHECK(btf_logmux_var_lowrank(V, NL, NT, 2, A, B, &err) == BTF_EINVAL);
+}
+
 static void test_shrink(void)
 {
   /* x + eps log-normal with mean mu and variance v of its log: the minimiser
@@ -498,6 +550,7 @@ int main(void)
   test_minimum();
   test_posterior();
   test_batched();
+  test_lowrank();
   test_shrink();
   test_stability();
   return check_result("logmux");

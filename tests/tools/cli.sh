@@ -129,14 +129,37 @@ check "log fit of every row ($eli) <= log projection ($epl)" 'awk -v r="$eli" -v
 "$BTF" reconstruct --json --gamma 0 --basis "$T/basis.exr" --log-basis "$T/log18.exr" --schedule "$T/sched.json" --frames "$T/frames" --truth "$T/db/leather-03.btf.d" --out "$T/ls0.btf.d" >"$T/ls0.json" 2>/dev/null
 els=$(sed 's/.*"mean_rel":\([^,]*\).*/\1/' "$T/ls0.json")
 check "sparse log fit ($els) >= the fit of every row ($eli)" 'awk -v r="$els" -v p="$eli" "BEGIN{exit !(r >= p * 0.999)}"'
-# The default shrink (gamma 3) lowers what no frame pins down; the result
-# is a stored BTF that info and render read, with its provenance.
+# The default shrink (gamma 3) lowers what no frame pins down. R.btf.d
+# writes it per entry, expanded (a stored BTF that info and render read);
+# R.exr factorised: the log model plus 8 columns for the rank-8 variance.
+# Without the shrink the factorised file's expansion rule (btf-tool.h, in
+# float32) must give the fit's own expansion (solver/logmux.c, float64): the
+# same metrics. With it, the rank-8 shrink stays near the exact one
+# (measured at gamma 3: mean relative 0.508 against 0.500, log-RMSE 0.2073
+# against 0.2075; at rank 1: 1.48).
 "$BTF" reconstruct --json --basis "$T/basis.exr" --log-basis "$T/log18.exr" --schedule "$T/sched.json" --frames "$T/frames" --truth "$T/db/leather-03.btf.d" --out "$T/ls.btf.d" >"$T/ls.json" 2>/dev/null
-check "log-basis reconstruct, default shrink" '[ $? -eq 0 ] && grep -q "\"gamma\":3" "$T/ls.json"'
+check "log-basis reconstruct, default shrink, expanded" '[ $? -eq 0 ] && grep -q "\"gamma\":3" "$T/ls.json"'
 "$BTF" info "$T/ls.btf.d" >"$T/lsinfo.txt"
-check "log result is a stored BTF with provenance" 'grep -q "log-basis reconstruction" "$T/lsinfo.txt"'
+check "expanded log result is a stored BTF with provenance" 'grep -q "log-basis reconstruction" "$T/lsinfo.txt"'
 "$BTF" render "$T/ls.btf.d" --light 3 --view 1 --rot 2 --scale 4 --exposure 10 --out "$T/ls.png" >/dev/null
-check "render the log result" '[ $? -eq 0 ] && [ -f "$T/ls.png" ]'
+check "render the expanded log result" '[ $? -eq 0 ] && [ -f "$T/ls.png" ]'
+"$BTF" reconstruct --json --basis "$T/basis.exr" --log-basis "$T/log18.exr" --schedule "$T/sched.json" --frames "$T/frames" --truth "$T/db/leather-03.btf.d" --out "$T/lf.exr" >"$T/lf.json" 2>/dev/null
+check "log-basis reconstruct, factorised" '[ $? -eq 0 ] && [ -f "$T/lf.exr" ]'
+"$BTF" info "$T/lf.exr" >"$T/lfinfo.txt"
+check "factorised log result: d = 18 + 8, kind in its meta" 'grep -q "d = 26, with coefficients" "$T/lfinfo.txt" && grep -q "log-svd result" "$T/lfinfo.txt"'
+"$BTF" reconstruct --json --gamma 0 --basis "$T/basis.exr" --log-basis "$T/log18.exr" --schedule "$T/sched.json" --frames "$T/frames" --truth "$T/db/leather-03.btf.d" --out "$T/lf0.exr" >"$T/lf0.json" 2>/dev/null
+ef0=$(sed 's/.*"mean_rel":\([^,]*\).*/\1/' "$T/lf0.json"); lf0=$(sed 's/.*"log_rmse":\([^,]*\).*/\1/' "$T/lf0.json")
+ls0l=$(sed 's/.*"log_rmse":\([^,]*\).*/\1/' "$T/ls0.json")
+check "factorised gamma 0 ($ef0, $lf0) = the fit's expansion ($els, $ls0l)" 'awk -v a="$ef0" -v b="$els" -v c="$lf0" -v d="$ls0l" "BEGIN{exit !(a > 0 && a <= b * 1.0001 && a >= b * 0.9999 && c <= d * 1.0001 && c >= d * 0.9999)}"'
+ef=$(sed 's/.*"mean_rel":\([^,]*\).*/\1/' "$T/lf.json"); lf=$(sed 's/.*"log_rmse":\([^,]*\).*/\1/' "$T/lf.json")
+ex=$(sed 's/.*"mean_rel":\([^,]*\).*/\1/' "$T/ls.json"); lx=$(sed 's/.*"log_rmse":\([^,]*\).*/\1/' "$T/ls.json")
+check "rank-8 shrink ($ef, $lf) near the exact one ($ex, $lx)" 'awk -v a="$ef" -v b="$ex" -v c="$lf" -v d="$lx" "BEGIN{exit !(a <= b * 1.1 && a >= b * 0.9 && c <= d * 1.02 && c >= d * 0.98)}"'
+check "the shrink lowered the mean relative error ($ef < $ef0)" 'awk -v a="$ef" -v b="$ef0" "BEGIN{exit !(a < b)}"'
+"$BTF" score "$T/lf.exr" --truth "$T/db/leather-03.btf.d" >"$T/lfs.txt"
+sf=$(sed -n 's/.*mean relative error \([0-9.]*\),.*/\1/p' "$T/lfs.txt")
+check "btf score reads the factorised log result as written ($sf, $ef)" 'awk -v a="$sf" -v b="$ef" "BEGIN{exit !(a > 0 && a - b < 1e-4 * b + 1e-4 && b - a < 1e-4 * b + 1e-4)}"'
+"$BTF" render "$T/lf.exr" --light 3 --view 1 --rot 2 --scale 4 --exposure 10 --out "$T/lf.png" >/dev/null
+check "render the factorised log result" '[ $? -eq 0 ] && [ -f "$T/lf.png" ]'
 "$BTF" reconstruct --basis "$T/basis.exr" --log-basis "$T/basis.exr" --schedule "$T/sched.json" --frames "$T/frames" --out "$T/lx.btf.d" 2>"$T/e16"
 check "a rel-L2 basis as --log-basis refused" '[ $? -eq 1 ] && grep -q "not a log-SVD basis" "$T/e16" && [ ! -e "$T/lx.btf.d/btf.json" ]'
 "$BTF" reconstruct --basis "$T/basis.exr" --log-basis "$T/log18.exr" --gamma -1 --schedule "$T/sched.json" --frames "$T/frames" --out "$T/lx.btf.d" 2>"$T/e17"
