@@ -1279,33 +1279,25 @@ static int write_md(const char *path, const char *preset, int n_folds, int n_pla
              "code's capture of a training leather (never the held-out one) through the same "
              "camera and timing model, reconstructs it, and takes the lowest predicted error "
              "(a faster code within 2%% wins).\n\n");
-  for (int i = 0; i < mean->n; i++) {
-    const row_t *r = &mean->r[i];
-    if (r->paradigm != P_PLAN) continue;
-    fprintf(f, "- n_s %d: pick %s, held-out mean relative %.4f, log-RMSE %.4f at %.0f s. "
-               "Front of the K sweep (and paradigm 4) at this n_s: %s by mean relative, %s by "
-               "log-RMSE; over every n_s: %s / %s.\n",
-            r->n_s, r->code, r->m.mean_rel, r->m.log_rmse, r->rig_time_s,
-            on_front(mean, 0, r->n_s, 0, r->rig_time_s, r->m.mean_rel) ? "on" : "NOT on",
-            on_front(mean, 0, r->n_s, 1, r->rig_time_s, r->m.log_rmse) ? "on" : "NOT on",
-            on_front(mean, 0, -1, 0, r->rig_time_s, r->m.mean_rel) ? "on" : "NOT on",
-            on_front(mean, 0, -1, 1, r->rig_time_s, r->m.log_rmse) ? "on" : "NOT on");
-  }
-  fprintf(f, "\nThe same sweep fitted in the log basis (4L K sweep: each K's frames, lambda %g, "
-             "gamma picked on the training proxy) and the same rule on those proxy fits (4L "
-             "planner, candidates the K sweep and the S-matrix on every rotation):\n\n",
-          LOGMUX_LAMBDA_K);
-  for (int i = 0; i < mean->n; i++) {
-    const row_t *r = &mean->r[i];
-    if (r->paradigm != P_LOGMUX_PLAN) continue;
-    fprintf(f, "- n_s %d: 4L pick %s, held-out mean relative %.4f, log-RMSE %.4f at %.0f s. "
-               "Front of the 4L K sweep (and 4L on the S-matrix) at this n_s: %s by mean "
-               "relative, %s by log-RMSE; over every n_s: %s / %s.\n",
-            r->n_s, r->code, r->m.mean_rel, r->m.log_rmse, r->rig_time_s,
-            on_front(mean, 1, r->n_s, 0, r->rig_time_s, r->m.mean_rel) ? "on" : "NOT on",
-            on_front(mean, 1, r->n_s, 1, r->rig_time_s, r->m.log_rmse) ? "on" : "NOT on",
-            on_front(mean, 1, -1, 0, r->rig_time_s, r->m.mean_rel) ? "on" : "NOT on",
-            on_front(mean, 1, -1, 1, r->rig_time_s, r->m.log_rmse) ? "on" : "NOT on");
+  for (int l4 = 0; l4 < 2; l4++) {
+    if (l4)
+      fprintf(f, "\nThe same sweep fitted in the log basis (4L K sweep: each K's frames, lambda "
+                 "%g, gamma picked on the training proxy) and the same rule on those proxy fits "
+                 "(4L planner, candidates the K sweep and the S-matrix on every rotation):\n\n",
+              LOGMUX_LAMBDA_K);
+    for (int i = 0; i < mean->n; i++) {
+      const row_t *r = &mean->r[i];
+      if (r->paradigm != (l4 ? P_LOGMUX_PLAN : P_PLAN)) continue;
+      fprintf(f, "- n_s %d: %spick %s, held-out mean relative %.4f, log-RMSE %.4f at %.0f s. "
+                 "Front of the %s at this n_s: %s by mean relative, %s by log-RMSE; over every "
+                 "n_s: %s / %s.\n",
+              r->n_s, l4 ? "4L " : "", r->code, r->m.mean_rel, r->m.log_rmse, r->rig_time_s,
+              l4 ? "4L K sweep (and 4L on the S-matrix)" : "K sweep (and paradigm 4)",
+              on_front(mean, l4, r->n_s, 0, r->rig_time_s, r->m.mean_rel) ? "on" : "NOT on",
+              on_front(mean, l4, r->n_s, 1, r->rig_time_s, r->m.log_rmse) ? "on" : "NOT on",
+              on_front(mean, l4, -1, 0, r->rig_time_s, r->m.mean_rel) ? "on" : "NOT on",
+              on_front(mean, l4, -1, 1, r->rig_time_s, r->m.log_rmse) ? "on" : "NOT on");
+    }
   }
   fprintf(f, "\nPlots: error-vs-time.svg / .png, and the 4L K sweep in error-vs-time-4l.svg / "
              ".png. Renderings (truth | paradigm 4 | 4L | paradigm 2): "

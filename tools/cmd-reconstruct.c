@@ -106,6 +106,24 @@ static int read_frame(const char *path, int k, const btf_schedule_t *s, uint64_t
   return 1;
 }
 
+/* After the frame loop: 1 (printed) if no frame was there; else lists the
+ * missing steps, if any, and returns 0. */
+static int frames_used(int n_used, int n_missing, const int *missing, int n_steps,
+                       const char *frames)
+{
+  if (n_used == 0) {
+    fprintf(stderr, "btf reconstruct: none of the %d frames of the schedule is in %s\n", n_steps,
+            frames);
+    return 1;
+  }
+  if (n_missing) {
+    fprintf(stderr, "btf reconstruct: %d of %d frames missing (steps", n_missing, n_steps);
+    for (int i = 0; i < n_missing && i < 20; i++) fprintf(stderr, " %d", missing[i]);
+    fprintf(stderr, "%s); solving from the other %d\n", n_missing > 20 ? " ..." : "", n_used);
+  }
+  return 0;
+}
+
 /* --log-basis: every present frame fitted in the log basis (see the top),
  * the expanded result written to the stored BTF directory out. */
 static int reconstruct_log(const btf_factor_t *f, const btf_schedule_t *s, const char *lb_path,
@@ -164,7 +182,7 @@ static int reconstruct_log(const btf_factor_t *f, const btf_schedule_t *s, const
   ptr = malloc(sizeof(int) * (m_max + 1));
   lv = malloc(sizeof(int) * (m_max * nnz_max + 1));
   wv = malloc(sizeof(float) * (m_max * nnz_max + 1));
-  missing = malloc(sizeof(int) * (s->n_steps ? s->n_steps : 1));
+  missing = calloc(s->n_steps ? s->n_steps : 1, sizeof(int));
   if (!Y || !mask || !ptr || !lv || !wv || !missing) {
     fprintf(stderr, "btf reconstruct: out of memory\n");
     goto done;
@@ -209,20 +227,11 @@ static int reconstruct_log(const btf_factor_t *f, const btf_schedule_t *s, const
     btf_progress_update(&pg, k + 1);
   }
   btf_progress_end(&pg);
-  if (n_used == 0) {
-    fprintf(stderr, "btf reconstruct: none of the %d frames of the schedule is in %s\n",
-            s->n_steps, frames);
-    goto done;
-  }
+  if (frames_used(n_used, n_missing, missing, s->n_steps, frames)) goto done;
   if (!(y_max > 0)) {
     fprintf(stderr, "btf reconstruct: no frame holds a positive unsaturated value; nothing to "
             "fit\n");
     goto done;
-  }
-  if (n_missing) {
-    fprintf(stderr, "btf reconstruct: %d of %d frames missing (steps", n_missing, s->n_steps);
-    for (int i = 0; i < n_missing && i < 20; i++) fprintf(stderr, " %d", missing[i]);
-    fprintf(stderr, "%s); solving from the other %d\n", n_missing > 20 ? " ..." : "", n_used);
   }
   if (btf_data_alloc(&res, rig, "reconstruction")) {
     fprintf(stderr, "btf reconstruct: out of memory for the %d x %d result\n", n_lv, n_tx);
@@ -471,7 +480,7 @@ int cmd_reconstruct(int argc, char **argv)
   }
   a = malloc(sizeof(float) * nc * f.d);
   mask = malloc((size_t)nc * n_tx);
-  missing = malloc(sizeof(int) * (s.n_steps ? s.n_steps : 1));
+  missing = calloc(s.n_steps ? s.n_steps : 1, sizeof(int));
   if (!a || !mask || !missing) {
     fprintf(stderr, "btf reconstruct: out of memory\n");
     goto done;
@@ -515,16 +524,7 @@ int cmd_reconstruct(int argc, char **argv)
     btf_progress_update(&pg, k + 1);
   }
   btf_progress_end(&pg);
-  if (n_used == 0) {
-    fprintf(stderr, "btf reconstruct: none of the %d frames of the schedule is in %s\n",
-            s.n_steps, frames);
-    goto done;
-  }
-  if (n_missing) {
-    fprintf(stderr, "btf reconstruct: %d of %d frames missing (steps", n_missing, s.n_steps);
-    for (int i = 0; i < n_missing && i < 20; i++) fprintf(stderr, " %d", missing[i]);
-    fprintf(stderr, "%s); solving from the other %d\n", n_missing > 20 ? " ..." : "", n_used);
-  }
+  if (frames_used(n_used, n_missing, missing, s.n_steps, frames)) goto done;
   if (btf_factor_alloc(&res, rig, f.d, 1)) {
     fprintf(stderr, "btf reconstruct: out of memory\n");
     goto done;
