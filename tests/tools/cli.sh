@@ -175,6 +175,8 @@ check "same seed, same frames" 'cmp -s "$T/nframes/s00004.exr" "$T/nframes2/s000
 mkdir "$T/part" && cp "$T"/frames/s*.exr "$T/part/" && rm "$T/part/s00005.exr"
 "$BTF" reconstruct --json --basis "$T/basis.exr" --schedule "$T/sched.json" --frames "$T/part" --out "$T/part.exr" >"$T/part.json" 2>"$T/part.err"
 check "missing frame tolerated" '[ $? -eq 0 ] && grep -q "\"frames\":11,\"steps\":12,\"missing\":1" "$T/part.json" && grep -q "missing (steps 5)" "$T/part.err"'
+"$BTF" reconstruct --json --basis "$T/basis.exr" --log-basis "$T/log18.exr" --schedule "$T/sched.json" --frames "$T/part" --out "$T/lpart.exr" >"$T/lpart.json" 2>"$T/lpart.err"
+check "missing frame tolerated by the log-basis fit" '[ $? -eq 0 ] && grep -q "\"frames\":11,\"steps\":12,\"missing\":1" "$T/lpart.json" && grep -q "missing (steps 5)" "$T/lpart.err"'
 
 # Pictures: PNG of the result and of the truth, 8 x 8 texels scaled by 4.
 "$BTF" render "$T/result.exr" --light 3 --view 1 --rot 2 --scale 4 --exposure 10 --out "$T/r.png" >/dev/null
