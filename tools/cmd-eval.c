@@ -1204,7 +1204,7 @@ static int write_md(const char *path, const char *preset, int n_folds, int n_pla
   if (pr && p2)
     fprintf(f, "  - Paradigm 2 (every pattern at every rotation, the most a multiplexed capture "
                "measures) against the rel-L2 basis's projection: mean relative %.1fx, log-RMSE "
-               "%.2fx: the capture noise of the summed frames, which no subset of them removes.\n",
+               "%.2fx.\n",
             p2->m.mean_rel / pr->m.mean_rel, p2->m.log_rmse / pr->m.log_rmse);
   const row_t *p2l = find(mean, P_LOGMUX_FULL, -1);
   char t2l[32];
@@ -1212,13 +1212,13 @@ static int write_md(const char *path, const char *preset, int n_folds, int n_pla
   if (pl && p2l)
     fprintf(f, "  - Paradigm 2's frames fitted in the log basis (2L, every sample at every rotation, "
                "%s) against the log basis's projection: mean relative %.1fx, log-RMSE %.2fx "
-               "(**%s**, **%s**): the floor of any log-basis fit to this rig's multiplexed "
-               "frames%s.\n",
+               "(**%s**, **%s**): every frame of the capture%s, fitted as 4L is (lambda %g, "
+               "gamma picked on the proxy).\n",
             t2l, p2l->m.mean_rel / pl->m.mean_rel,
             p2l->m.log_rmse / pl->m.log_rmse,
             p2l->m.mean_rel <= 10 * pl->m.mean_rel ? "met" : "not met",
             p2l->m.log_rmse <= 2 * pl->m.log_rmse ? "met" : "not met",
-            noise_free ? " without capture noise" : " with the camera's noise");
+            noise_free ? " without capture noise" : " with the camera's noise", LOGMUX_LAMBDA_K);
   /* the 4L K sweep against both targets: per K at the largest n_s, and the
    * best point inside the rig-time budget */
   if (pl && p2) {
