@@ -305,6 +305,14 @@ static int reconstruct_log(const btf_factor_t *f, const btf_schedule_t *s, const
       for (int k = 0; k < D; k++) F.sigma[k] = k < d ? lb.sigma[k] : 1.f;
       memcpy(F.V, coef, sizeof(float) * (size_t)d * n_tx);
       for (size_t e = 0; e < (size_t)r * n_tx; e++) F.V[(size_t)d * n_tx + e] = (float)(-gamma * Bv[e]);
+      for (size_t e = 0; e < (size_t)D * n_tx && !bad; e++)
+        bad = !isfinite(F.V[e]);
+      for (size_t e = 0; e < (size_t)n_lv * D && !bad; e++)
+        bad = !isfinite(F.U[e]);
+      if (bad) fprintf(stderr, "btf reconstruct: a non-finite coefficient or shrink column; not "
+                       "written\n");
+    }
+    if (!bad) {
       json_t *ref = json_array();
       for (int l = 0; l < n_lv; l++) json_array_append_new(ref, json_real(lb.ref[l]));
       json_object_set_new(meta, "log_eps", json_real(lb.eps));
