@@ -292,7 +292,15 @@ int btf_logbasis_from_factor(const btf_factor_t *f, btf_logbasis_t *lb, btf_erro
   lb->ref = malloc(sizeof(float) * f->n_lv);
   memcpy(lb->U, f->U, sizeof(float) * f->n_lv * f->d);
   memcpy(lb->sigma, f->sigma, sizeof(float) * f->d);
-  for (int i = 0; i < f->n_lv; i++) lb->ref[i] = (float)json_number_value(json_array_get(ref, i));
+  for (int i = 0; i < f->n_lv; i++) {
+    json_t *v = json_array_get(ref, i);
+    if (!json_is_number(v) || !(json_number_value(v) >= 0)) {
+      json_decref(meta);
+      btf_logbasis_free(lb);
+      return btf_error_set(err, BTF_EFORMAT, "log basis: log_ref[%d] is not a number >= 0", i);
+    }
+    lb->ref[i] = (float)json_number_value(v);
+  }
   json_decref(meta);
   return 1;
 }
@@ -322,7 +330,16 @@ int btf_logresult_from_factor(const btf_factor_t *f, btf_logresult_t *lr, btf_er
     json_decref(meta);
     return btf_error_set(err, BTF_ENOMEM, "log-model result: out of memory");
   }
-  for (int i = 0; i < f->n_lv; i++) lr->ref[i] = (float)json_number_value(json_array_get(ref, i));
+  for (int i = 0; i < f->n_lv; i++) {
+    json_t *v = json_array_get(ref, i);
+    if (!json_is_number(v) || !(json_number_value(v) >= 0)) {
+      json_decref(meta);
+      btf_logresult_free(lr);
+      return btf_error_set(err, BTF_EFORMAT, "log-model result: log_ref[%d] is not a number >= 0",
+                           i);
+    }
+    lr->ref[i] = (float)json_number_value(v);
+  }
   lr->d_model = dm;
   lr->eps = eps;
   lr->cap = cap;
