@@ -52,34 +52,6 @@ int btf_train_db(const btf_db_t *db, const btf_train_opts_t *o, btf_factor_t *ou
 /* Log-space SVD baseline over the same entries (all in memory). */
 int btf_train_logbasis_db(const btf_db_t *db, int d, btf_logbasis_t *out, btf_error_t *err);
 
-/* The log basis travels as a factorised EXR whose meta holds kind
- * "log-svd", the eps and the per-row reference. rig_from: any stored BTF
- * of the database, for the geometry. */
-int btf_logbasis_to_factor(const btf_logbasis_t *lb, const char *rig_from, btf_factor_t *f,
-                           btf_error_t *err);
-/* Returns 1 if f is a log basis (and fills lb), 0 if not, < 0 on error. */
-int btf_logbasis_from_factor(const btf_factor_t *f, btf_logbasis_t *lb, btf_error_t *err);
-
-/* A factorised log-model result (btf reconstruct --log-basis --out R.exr):
- * the basis part holds [U | A] (n_lv x (d + r)), the coefficients [z ; C]
- * ((d + r) x n_tx: z the log-basis fit, C = -gamma B with A B the rank-r
- * posterior log-variance), meta kind "log-svd result" with log_eps,
- * log_cap, log_d (= d) and log_ref (n_lv). Entry (l, j) is
- *   max(0, (ref_l + eps) exp(clamp(U_l z_j, lo_l, hi_l) + min(0, A_l C_j)) - eps),
- * lo_l = ln(eps / (ref_l + eps)), hi_l = ln((cap + eps) / (ref_l + eps)):
- * the clamped fit, lowered by the shrink (never raised). */
-typedef struct btf_logresult {
-  int d_model;
-  double eps, cap;
-  float *ref;
-} btf_logresult_t;
-/* 1 if f is a log-model result (lr filled), 0 if not, < 0 on error. */
-int btf_logresult_from_factor(const btf_factor_t *f, btf_logresult_t *lr, btf_error_t *err);
-void btf_logresult_free(btf_logresult_t *lr);
-/* Rows lv0 .. lv0 + n - 1 of the result, out n x n_tx. */
-int btf_logresult_rows(const btf_factor_t *f, const btf_logresult_t *lr, int lv0, int n,
-                       float *out, btf_error_t *err);
-
 /* Projects B onto a basis file's basis (relative-L2: weighted projection;
  * log-SVD: log-space projection) and computes the metrics. */
 int btf_project_metrics(const btf_factor_t *basis, const btf_data_t *B, btf_metrics_t *m,

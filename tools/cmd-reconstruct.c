@@ -24,7 +24,7 @@
  * exp(-gamma v) of every entry. Written factorised (R.exr) by default: the
  * per-entry variance v is replaced by its rank-r factorisation A B
  * (btf_logmux_var_lowrank, --shrink-rank, 8), so that the shrunk log is U z
- * - gamma A B, a log model with r more columns (btf-tool.h
+ * - gamma A B, a log model with r more columns (solver.h
  * btf_logresult_t has the expansion rule; render, score and info read
  * it). On the demo's 18 frames (`small`, gamma 3) rank 8 gave mean relative
  * error 1.71 and log-RMSE 0.2378 against the exact shrink's 2.05 and

@@ -3,7 +3,7 @@
  *
  * The image is row lv = (rot * n_cam + view) * n_led + light of B: for a
  * factorised result B^[lv] = U[lv,:] V (float64 sums over d; a log-model
- * result by its expansion rule, btf-tool.h btf_logresult_rows), for a stored
+ * result by its expansion rule, solver.h btf_logresult_rows), for a stored
  * BTF the row itself, so a reconstruction and its ground truth render side
  * by side with the same --exposure. Tone mapping is core's one curve
  * (btf_tonemap_srgb8, the PSNR metric's); the default exposure is the

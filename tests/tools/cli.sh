@@ -132,7 +132,7 @@ check "sparse log fit ($els) >= the fit of every row ($eli)" 'awk -v r="$els" -v
 # The default shrink (gamma 3) lowers what no frame pins down. R.btf.d
 # writes it per entry, expanded (a stored BTF that info and render read);
 # R.exr factorised: the log model plus 8 columns for the rank-8 variance.
-# Without the shrink the factorised file's expansion rule (btf-tool.h, in
+# Without the shrink the factorised file's expansion rule (solver.h, in
 # float32) must give the fit's own expansion (solver/logmux.c, float64): the
 # same metrics. With it, the rank-8 shrink stays near the exact one
 # (measured at gamma 3: mean relative 0.508 against 0.500, log-RMSE 0.2073
