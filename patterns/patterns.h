@@ -197,6 +197,16 @@ typedef struct btf_schedule {
   double predicted_s;          /* predicted acquisition time */
 } btf_schedule_t;
 
+/* The measurement rows of the log-basis fit (solver.h btf_logmux_rows_t)
+ * for steps[0..n) of s (steps NULL: the first n), n_cam rows per step in
+ * camera order, each the step pattern's lit LEDs of that view at their
+ * level: the row order of the steps' frames. Allocated here, freed by
+ * btf_sched_logmux_rows_free. BTF_EINVAL for a step outside s, BTF_ENOMEM. */
+struct btf_logmux_rows;
+int btf_sched_logmux_rows(const btf_schedule_t *s, const btf_rig_t *rig, const int *steps, int n,
+                          struct btf_logmux_rows *rows, btf_error_t *err);
+void btf_sched_logmux_rows_free(struct btf_logmux_rows *rows);
+
 /* exposures_s: room for BTF_SCHED_MAX_EXP; *n_exp set to 1..that. 0 or an error code. */
 typedef int (*btf_sched_exposure_fn)(void *user, const btf_rig_t *rig, const btf_code_t *code,
                                      int rot, int pat, double *exposures_s, int *n_exp);

@@ -20,6 +20,7 @@
  * is refused with the offending field named.
  */
 #include "patterns/patterns.h"
+#include "solver/solver.h"
 
 #include <errno.h>
 #include <inttypes.h>
@@ -643,4 +644,52 @@ uint64_t btf_sched_fingerprint(const btf_schedule_t *sc)
   }
 #undef FNV_BYTES
   return h;
+}
+
+int btf_sched_logmux_rows(const btf_schedule_t *s, const btf_rig_t *rig, const int *steps, int n,
+                          btf_logmux_rows_t *rows, btf_error_t *err)
+{
+  memset(rows, 0, sizeof *rows);
+  if (!s || !rig || n < 0 || n > s->n_steps || !s->P)
+    return btf_error_set(err, BTF_EINVAL, "schedule: %d steps for the log-basis rows", n);
+  const int nc = rig->n_cam;
+  size_t nnz = 0;
+  for (int a = 0; a < n; a++) {
+    int k = steps ? steps[a] : a;
+    if (k < 0 || k >= s->n_steps)
+      return btf_error_set(err, BTF_EINVAL, "schedule: step %d outside 0..%d", k, s->n_steps - 1);
+    const float *P = s->P + (size_t)s->steps[k].pat * s->n_led;
+    for (int l = 0; l < s->n_led; l++) nnz += P[l] != 0;
+  }
+  nnz *= nc;
+  int m = n * nc, *ptr = malloc(sizeof(int) * (m + 1)), *lv = malloc(sizeof(int) * (nnz ? nnz : 1));
+  float *w = malloc(sizeof(float) * (nnz ? nnz : 1));
+  if (!ptr || !lv || !w) {
+    free(ptr), free(lv), free(w);
+    return btf_error_set(err, BTF_ENOMEM, "schedule: out of memory for the log-basis rows");
+  }
+  int q = 0;
+  for (int a = 0; a < n; a++) {
+    const btf_sched_step_t *st = &s->steps[steps ? steps[a] : a];
+    const float *P = s->P + (size_t)st->pat * s->n_led;
+    for (int cam = 0; cam < nc; cam++) {
+      ptr[a * nc + cam] = q;
+      for (int l = 0; l < s->n_led; l++)
+        if (P[l] != 0) {
+          lv[q] = btf_rig_lv(rig, st->rot, cam, l);
+          w[q++] = P[l];
+        }
+    }
+  }
+  ptr[m] = q;
+  *rows = (btf_logmux_rows_t){m, ptr, lv, w};
+  return 0;
+}
+
+void btf_sched_logmux_rows_free(btf_logmux_rows_t *rows)
+{
+  free((void *)rows->ptr);
+  free((void *)rows->lv);
+  free((void *)rows->w);
+  memset(rows, 0, sizeof *rows);
 }

@@ -543,56 +543,19 @@ static const double logmux_gammas[] = {0, 0.5, 1, 1.5, 2, 3, 4.5, 6, 9, 12, 18, 
 #define N_LOGMUX_GAMMAS 12
 #define LOGMUX_LAMBDA_K 0.02
 
-static int logmux_rows(const btf_rig_t *rig, const btf_code_t *code, const btf_schedule_t *sch,
-                       btf_logmux_rows_t *rows, btf_error_t *err)
-{
-  int m = sch->n_steps * rig->n_cam, nnz = 0;
-  for (int k = 0; k < sch->n_steps; k++)
-    for (int l = 0; l < code->n_led; l++)
-      nnz += code->P[(size_t)sch->steps[k].pat * code->n_led + l] != 0;
-  nnz *= rig->n_cam;
-  int *ptr = malloc(sizeof(int) * (m + 1)), *lv = malloc(sizeof(int) * (nnz ? nnz : 1));
-  float *w = malloc(sizeof(float) * (nnz ? nnz : 1));
-  if (!ptr || !lv || !w) {
-    free(ptr), free(lv), free(w);
-    return btf_error_set(err, BTF_ENOMEM, "eval: out of memory");
-  }
-  int q = 0;
-  for (int k = 0; k < sch->n_steps; k++)
-    for (int cam = 0; cam < rig->n_cam; cam++) {
-      ptr[k * rig->n_cam + cam] = q;
-      const float *p = code->P + (size_t)sch->steps[k].pat * code->n_led;
-      for (int l = 0; l < code->n_led; l++)
-        if (p[l] != 0) {
-          lv[q] = btf_rig_lv(rig, sch->steps[k].rot, cam, l);
-          w[q++] = p[l];
-        }
-    }
-  ptr[m] = q;
-  *rows = (btf_logmux_rows_t){m, ptr, lv, w};
-  return 0;
-}
-
-static void logmux_rows_free(btf_logmux_rows_t *rows)
-{
-  free((void *)rows->ptr);
-  free((void *)rows->lv);
-  free((void *)rows->w);
-}
-
 /* Appends the 4L twin of row R->r[twin], whose schedule sch captured Y, mk:
  * the copy carries its rig time, kappa and n_s, which 4L shares by
  * construction. *lambda < 0: lambda and gamma are picked on the proxy;
  * *gamma < 0 alone: gamma at the given lambda; both set: used as given. */
-static int run_logmux(ctx_t *c, rows_t *R, int twin, const btf_code_t *code,
-                      const btf_schedule_t *sch, const float *Y, const uint8_t *mk,
+static int run_logmux(ctx_t *c, rows_t *R, int twin, const btf_schedule_t *sch,
+                      const float *Y, const uint8_t *mk,
                       double *lambda, double *gamma, btf_error_t *err)
 {
   row_t *r = rows_add(R);
   *r = R->r[twin];
   r->paradigm = P_LOGMUX;
   btf_logmux_rows_t rows;
-  int rc = logmux_rows(c->rig, code, sch, &rows, err);
+  int rc = btf_sched_logmux_rows(sch, c->rig, NULL, sch->n_steps, &rows, err);
   if (rc) return rc;
   btf_logmux_opts_t o;
   btf_logmux_opts_default(&o);
@@ -663,7 +626,7 @@ static int run_logmux(ctx_t *c, rows_t *R, int twin, const btf_code_t *code,
     rc = score(c, r);
   }
   free(lv);
-  logmux_rows_free(&rows);
+  btf_sched_logmux_rows_free(&rows);
   return rc;
 }
 
@@ -1684,7 +1647,7 @@ int cmd_eval(int argc, char **argv)
        * relative error). Each fit has every sample's rows: minutes. */
       if (!rc) {
         double l2 = LOGMUX_LAMBDA_K, g2 = -1;
-        rc = run_logmux(&c, &R, R.n - 1, &smat, &sch2, Y2, M2, &l2, &g2, &err);
+        rc = run_logmux(&c, &R, R.n - 1, &sch2, Y2, M2, &l2, &g2, &err);
         if (!rc) R.r[R.n - 1].paradigm = P_LOGMUX_FULL;
         btf_sched_free(&sch2);
         free(Y2);
@@ -1734,7 +1697,7 @@ int cmd_eval(int argc, char **argv)
       if (rc) break;
       int p4i = R.n - 1;
       double lam4 = -1, gam4 = 0;
-      rc = run_logmux(&c, &R, p4i, &smat, &sch, Y, mk, &lam4, &gam4, &err);
+      rc = run_logmux(&c, &R, p4i, &sch, Y, mk, &lam4, &gam4, &err);
       if (!rc && f == 0 && q == N_NS - 1) memcpy(keep4l, c.xh, sizeof(float) * nn);
       step_done(&c, 1);
       if (rc) break;
@@ -1781,7 +1744,7 @@ int cmd_eval(int argc, char **argv)
             else
               snprintf(r->code, sizeof r->code, "%.24s 3/4 turn (%d rotations)", smat.name, n_ok);
             if (!rc) {
-              rc = run_logmux(&c, &R, R.n - 1, &smat, &tsch, tY, tmk, &lam4, &gam4, &err);
+              rc = run_logmux(&c, &R, R.n - 1, &tsch, tY, tmk, &lam4, &gam4, &err);
               btf_sched_free(&tsch);
               free(tY);
               free(tmk);
@@ -1806,7 +1769,7 @@ int cmd_eval(int argc, char **argv)
         step_done(&c, 1);
         if (rc) break;
         double kl = LOGMUX_LAMBDA_K, kg = -1;
-        rc = run_logmux(&c, &R, R.n - 1, &kcode[i], &ksch, kY, kmk, &kl, &kg, &err);
+        rc = run_logmux(&c, &R, R.n - 1, &ksch, kY, kmk, &kl, &kg, &err);
         if (!rc) R.r[R.n - 1].paradigm = P_LOGMUX_K;
         btf_sched_free(&ksch);
         free(kY);

@@ -138,12 +138,13 @@ static int reconstruct_log(const btf_factor_t *f, const btf_schedule_t *s, const
   btf_frame_t fr = {0};
   btf_data_t res = {0}, tb = {0};
   btf_factor_t F = {0};
-  float *Y = NULL, *wv = NULL, *lvar = NULL, *coef = NULL;
+  float *Y = NULL, *lvar = NULL, *coef = NULL;
+  btf_logmux_rows_t rows = {0};
   /* R.btf.d: the exact per-entry shrink, expanded; otherwise factorised */
   const size_t ol = strlen(out);
   const int expanded = ol >= 6 && !strcmp(out + ol - 6, ".btf.d");
   uint8_t *mask = NULL;
-  int *ptr = NULL, *lv = NULL, *missing = NULL, n_missing = 0, n_used = 0, rc = 1;
+  int *used = NULL, *missing = NULL, n_missing = 0, n_used = 0, rc = 1;
   double t0 = btf_now_s(), last_time_s = 0, y_max = 0;
   if (btf_factor_read(lb_path, &lf, &err)) {
     fprintf(stderr, "btf reconstruct: %s\n", err.msg);
@@ -170,26 +171,17 @@ static int reconstruct_log(const btf_factor_t *f, const btf_schedule_t *s, const
             "basis\n", lb_path);
     goto done;
   }
-  int nnz_max = 0;
-  for (int p = 0; p < s->n_pat; p++) {
-    int lit = 0;
-    for (int l = 0; l < s->n_led; l++) lit += s->P[(size_t)p * s->n_led + l] != 0;
-    if (lit > nnz_max) nnz_max = lit;
-  }
   size_t m_max = (size_t)s->n_steps * nc;
   Y = malloc(sizeof(float) * m_max * n_tx);
   mask = malloc(m_max * n_tx);
-  ptr = malloc(sizeof(int) * (m_max + 1));
-  lv = malloc(sizeof(int) * (m_max * nnz_max + 1));
-  wv = malloc(sizeof(float) * (m_max * nnz_max + 1));
+  used = calloc(s->n_steps ? s->n_steps : 1, sizeof(int));
   missing = calloc(s->n_steps ? s->n_steps : 1, sizeof(int));
-  if (!Y || !mask || !ptr || !lv || !wv || !missing) {
+  if (!Y || !mask || !used || !missing) {
     fprintf(stderr, "btf reconstruct: out of memory\n");
     goto done;
   }
   uint64_t sfp = btf_sched_fingerprint(s);
-  int m = 0, q = 0;
-  ptr[0] = 0;
+  int m = 0;
   btf_progress_t pg;
   btf_progress_begin(&pg, "reconstruct", s->n_steps);
   for (int k = 0; k < s->n_steps; k++) {
@@ -203,15 +195,7 @@ static int reconstruct_log(const btf_factor_t *f, const btf_schedule_t *s, const
       btf_progress_end(&pg);
       goto done;
     }
-    const btf_sched_step_t *st = &s->steps[k];
-    const float *P = s->P + (size_t)st->pat * s->n_led;
-    for (int cam = 0; cam < nc; cam++, m++) {
-      for (int l = 0; l < s->n_led; l++)
-        if (P[l] != 0) {
-          lv[q] = btf_rig_lv(rig, st->rot, cam, l);
-          wv[q++] = P[l];
-        }
-      ptr[m + 1] = q;
+    for (int cam = 0; cam < nc; cam++, m++)
       for (int j = 0; j < n_tx; j++) {
         size_t e = (size_t)cam * n_tx + j, o = (size_t)m * n_tx + j;
         float y = fr.radiance[e];
@@ -220,9 +204,8 @@ static int reconstruct_log(const btf_factor_t *f, const btf_schedule_t *s, const
         mask[o] = !(fr.flags[e] & BTF_HDR_SATURATED) && isfinite(y);
         if (mask[o] && y > y_max) y_max = y;
       }
-    }
     last_time_s = fr.rig_time_s;
-    n_used++;
+    used[n_used++] = k;
     btf_frame_free(&fr);
     btf_progress_update(&pg, k + 1);
   }
@@ -245,7 +228,11 @@ static int reconstruct_log(const btf_factor_t *f, const btf_schedule_t *s, const
     fprintf(stderr, "btf reconstruct: out of memory for the coefficients\n");
     goto done;
   }
-  btf_logmux_rows_t rows = {m, ptr, lv, wv};
+  /* the rows of the present steps, in the order their frames went into Y */
+  if (btf_sched_logmux_rows(s, rig, used, n_used, &rows, &err)) {
+    fprintf(stderr, "btf reconstruct: %s\n", err.msg);
+    goto done;
+  }
   btf_logmux_opts_t o;
   btf_logmux_opts_default(&o);
   if (lambda >= 0) o.lambda = lambda;
@@ -259,7 +246,9 @@ static int reconstruct_log(const btf_factor_t *f, const btf_schedule_t *s, const
     fprintf(stderr, "btf reconstruct: log-basis fit: %s\n", err.msg);
     goto done;
   }
-  if (lvar) btf_logmux_shrink(&lb, res.m, lvar, (size_t)n_lv * n_tx, gamma, res.m);
+  /* the exact shrink is what an expanded result holds; a factorised one
+   * carries it as its rank-r columns instead */
+  if (lvar && expanded) btf_logmux_shrink(&lb, res.m, lvar, (size_t)n_lv * n_tx, gamma, res.m);
   ts = btf_now_s() - ts;
   for (size_t i = 0; i < (size_t)n_lv * n_tx; i++)
     if (!isfinite(res.m[i])) {
@@ -381,7 +370,8 @@ static int reconstruct_log(const btf_factor_t *f, const btf_schedule_t *s, const
   rc = 0;
 done:
   btf_frame_free(&fr);
-  free(Y), free(mask), free(ptr), free(lv), free(wv), free(missing);
+  free(Y), free(mask), free(used), free(missing);
+  btf_sched_logmux_rows_free(&rows);
   btf_free(lvar);
   btf_data_free(&res);
   btf_data_free(&tb);
