@@ -1777,10 +1777,9 @@ int cmd_eval(int argc, char **argv)
         step_done(&c, 1);
       }
       if (rc) break;
-      /* the 4L planner: the K rule on the 4L proxy fits of this n_s (the K
-       * sweep's and the S-matrix's, every rotation): the lowest predicted
-       * error, a faster candidate within 2% of it winning; time is the
-       * schedule's prediction */
+      /* the 4L planner: the K rule (btf_plank_pick) on the 4L proxy fits of
+       * this n_s (the K sweep's and the S-matrix's, every rotation), time
+       * the schedule's prediction */
       {
         const row_t *cand4[MAX_K + 2];
         int nc4 = 0;
@@ -1794,14 +1793,9 @@ int cmd_eval(int argc, char **argv)
             break;
           }
         if (s4) cand4[nc4++] = s4;
-        double e_best = INFINITY;
-        for (int i = 0; i < nc4; i++)
-          if (cand4[i]->proxy_err < e_best) e_best = cand4[i]->proxy_err;
-        int pk = -1;
-        for (int i = 0; i < nc4; i++)
-          if (cand4[i]->proxy_err <= e_best * 1.02 &&
-              (pk < 0 || cand4[i]->planned_s < cand4[pk]->planned_s))
-            pk = i;
+        double pe[MAX_K + 2], pt[MAX_K + 2];
+        for (int i = 0; i < nc4; i++) pe[i] = cand4[i]->proxy_err, pt[i] = cand4[i]->planned_s;
+        int pk = btf_plank_pick(pe, pt, nc4, 0);
         if (pk >= 0) {
           row_t copy = *cand4[pk];
           r = rows_add(&R);

@@ -195,6 +195,22 @@ int btf_plank_recon(const btf_rig_t *rig, const float *U, const float *sigma, in
   return rc;
 }
 
+int btf_plank_pick(const double *pred_err, const double *time_s, int n, double budget_s)
+{
+  int best = -1;
+  for (int i = 0; i < n; i++)
+    if ((budget_s <= 0 || time_s[i] <= budget_s) && isfinite(pred_err[i]) &&
+        (best < 0 || pred_err[i] < pred_err[best]))
+      best = i;
+  if (best < 0) return -1;
+  int fast = best;
+  for (int i = 0; i < n; i++)
+    if ((budget_s <= 0 || time_s[i] <= budget_s) && pred_err[i] <= 1.02 * pred_err[best] &&
+        time_s[i] < time_s[fast])
+      fast = i;
+  return fast;
+}
+
 int btf_plank_choose(const btf_plan_t *m, const float *U, const float *sigma, int d,
                      const btf_data_t *proxy, const btf_plank_cand_t *cand, int n_cand,
                      double budget_s, uint64_t seed, double *pred_err, double *pred_time_s,
@@ -234,19 +250,11 @@ int btf_plank_choose(const btf_plan_t *m, const float *U, const float *sigma, in
     btf_sched_free(&sch);
   }
   if (rc) goto out;
-  int best = -1;
-  for (int i = 0; i < n_cand; i++)
-    if ((budget_s <= 0 || pt[i] <= budget_s) && isfinite(pe[i]) && (best < 0 || pe[i] < pe[best]))
-      best = i;
-  if (best < 0) {
+  *pick = btf_plank_pick(pe, pt, n_cand, budget_s);
+  if (*pick < 0) {
     rc = btf_error_set(err, BTF_ERANGE, "plan K: no candidate fits %.0f s", budget_s);
     goto out;
   }
-  int fast = best;
-  for (int i = 0; i < n_cand; i++)
-    if ((budget_s <= 0 || pt[i] <= budget_s) && pe[i] <= 1.02 * pe[best] && pt[i] < pt[fast])
-      fast = i;
-  *pick = fast;
   if (pred_err) memcpy(pred_err, pe, sizeof(double) * n_cand);
   if (pred_time_s) memcpy(pred_time_s, pt, sizeof(double) * n_cand);
 out:

@@ -86,6 +86,12 @@ typedef struct btf_plank_cand {
   int n_s;
 } btf_plank_cand_t;
 
+/* The rule alone, on predictions made elsewhere (btf eval's 4L planner):
+ * the index of the lowest finite pred_err among the candidates whose
+ * time_s fits budget_s (<= 0: no limit), or of a faster one within 2% of
+ * it; -1 if none fits. */
+int btf_plank_pick(const double *pred_err, const double *time_s, int n, double budget_s);
+
 /* The K rule above. pred_err[i], pred_time_s[i] (may be NULL) receive each
  * candidate's predicted mean relative error and rig time; *pick its index.
  * budget_s <= 0: no time limit. BTF_ERANGE if no candidate fits the budget. */
