@@ -10,6 +10,7 @@ solver_tests = {
   'metrics' : 'unit',
   'logbasis' : 'properties',
   'logmux' : 'stability',
+  'logfile' : 'unit',
   'recon-stability' : 'stability',
   'recon-properties' : 'properties',
 }

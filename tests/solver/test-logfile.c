@@ -1,0 +1,112 @@
+/* test-logfile.c — the log models in the factorised file (solver/logfile.c).
+ *
+ * On the `tiny` rig, with U, V and the meta written here:
+ *  - a log-model result expands by its documented rule, recomputed here in
+ *    double entry by entry: clamp(U_l z_j) to [lo_l, hi_l], plus the shrink
+ *    term only where it is negative, exp, times (ref + eps), minus eps,
+ *    floored at 0; the test data put entries on both clamps and both
+ *    signs of the shrink;
+ *  - malformed meta is refused with BTF_EFORMAT, not read as something:
+ *    a result without log_cap, with log_d outside 1..d, with a non-number
+ *    in log_ref; a log basis with a non-number in log_ref;
+ *  - a log basis written before log_columns / log_train_max reads them as
+ *    0 (unknown), which btf reconstruct refuses;
+ *  - a factor of another kind is neither (0).
+ */
+#include "check.h"
+#include "solver/solver.h"
+
+#include <jansson.h>
+#include <stdlib.h>
+#include <string.h>
+
+static uint64_t rng = 0x9b05688c2b3e6c1full;
+#include "rng.h"
+
+static char *meta_with(const btf_factor_t *f, const char *kind, int d_model, double cap,
+                       int bad_ref)
+{
+  json_t *ref = json_array();
+  for (int l = 0; l < f->n_lv; l++)
+    json_array_append_new(ref, bad_ref && l == 3 ? json_string("x") : json_real(0.01 + 0.001 * l));
+  json_t *m = json_pack("{s:s,s:f,s:o}", "kind", kind, "log_eps", 1e-3, "log_ref", ref);
+  if (cap > 0) json_object_set_new(m, "log_cap", json_real(cap));
+  if (d_model) json_object_set_new(m, "log_d", json_integer(d_model));
+  char *s = json_dumps(m, JSON_COMPACT);
+  json_decref(m);
+  return s;
+}
+
+int main(void)
+{
+  btf_rig_t rig;
+  btf_error_t err = {0};
+  CHECK(btf_rig_preset(&rig, "tiny", &err) == 0);
+  btf_factor_t f;
+  const int D = 5, dm = 3;
+  CHECK(btf_factor_alloc(&f, &rig, D, 1) == 0);
+  const int n_lv = f.n_lv, n_tx = f.n_tx;
+  for (int e = 0; e < n_lv * D; e++) f.U[e] = (float)(2 * nrand());
+  for (int e = 0; e < D * n_tx; e++) f.V[e] = (float)(2 * nrand());
+  const double cap = 0.05, eps = 1e-3;
+  f.meta_json = meta_with(&f, "log-svd result", dm, cap, 0);
+
+  btf_logresult_t lr;
+  CHECK(btf_logresult_from_factor(&f, &lr, &err) == 1);
+  float *out = malloc(sizeof(float) * (size_t)n_lv * n_tx);
+  CHECK(btf_logresult_rows(&f, &lr, 0, n_lv, out, &err) == 0);
+  double worst = 0;
+  long n_lo = 0, n_hi = 0, n_neg = 0, n_pos = 0;
+  for (int l = 0; l < n_lv; l++) {
+    double rf = 0.01 + 0.001 * l + eps, lo = log(eps / rf), hi = log((cap + eps) / rf);
+    for (int j = 0; j < n_tx; j++) {
+      double s1 = 0, s2 = 0;
+      for (int k = 0; k < D; k++)
+        *(k < dm ? &s1 : &s2) += (double)f.U[(size_t)l * D + k] * f.V[(size_t)k * n_tx + j];
+      n_lo += s1 < lo, n_hi += s1 > hi, n_neg += s2 < 0, n_pos += s2 > 0;
+      double v = s1 < lo ? lo : s1 > hi ? hi : s1;
+      double x = exp(v + (s2 < 0 ? s2 : 0)) * rf - eps;
+      x = x > 0 ? x : 0;
+      worst = fmax(worst, fabs(out[(size_t)l * n_tx + j] - x) / fmax(x, eps));
+    }
+  }
+  CHECK_MSG(worst < 1e-4, "expansion off the rule by %.3g (relative)", worst);
+  CHECK_MSG(n_lo > 0 && n_hi > 0 && n_neg > 0 && n_pos > 0,
+            "test data miss a case: %ld below, %ld above the clamp, %ld / %ld shrink signs", n_lo,
+            n_hi, n_neg, n_pos);
+  fprintf(stderr, "log result: expansion within %.2g of the rule (%ld / %ld clamped low / high, "
+          "%ld / %ld shrink terms negative / positive)\n", worst, n_lo, n_hi, n_neg, n_pos);
+  btf_logresult_free(&lr);
+
+  /* malformed meta: refused */
+  const struct { int d_model; double cap; int bad_ref; const char *what; } bad[] = {
+      {dm, 0, 0, "no log_cap"}, {0, cap, 0, "no log_d"}, {D + 1, cap, 0, "log_d > d"},
+      {dm, cap, 1, "a non-number in log_ref"}};
+  for (int b = 0; b < 4; b++) {
+    free(f.meta_json);
+    f.meta_json = meta_with(&f, "log-svd result", bad[b].d_model, bad[b].cap, bad[b].bad_ref);
+    CHECK_MSG(btf_logresult_from_factor(&f, &lr, &err) == BTF_EFORMAT, "result with %s not "
+              "refused", bad[b].what);
+    CHECK(lr.ref == NULL);
+  }
+  /* a log basis: the reference must be numbers; an old one reads 0 / 0 */
+  btf_logbasis_t lb;
+  free(f.meta_json);
+  f.meta_json = meta_with(&f, "log-svd", 0, 0, 1);
+  CHECK(btf_logbasis_from_factor(&f, &lb, &err) == BTF_EFORMAT);
+  CHECK(lb.U == NULL && lb.ref == NULL);
+  free(f.meta_json);
+  f.meta_json = meta_with(&f, "log-svd", 0, 0, 0);
+  CHECK(btf_logbasis_from_factor(&f, &lb, &err) == 1);
+  CHECK(lb.n_cols == 0 && lb.train_max == 0 && lb.eps == 1e-3 && lb.d == D);
+  btf_logbasis_free(&lb);
+  /* another kind is neither */
+  free(f.meta_json);
+  f.meta_json = meta_with(&f, "reconstruction", dm, cap, 0);
+  CHECK(btf_logresult_from_factor(&f, &lr, &err) == 0);
+  CHECK(btf_logbasis_from_factor(&f, &lb, &err) == 0);
+  free(out);
+  btf_factor_free(&f);
+  btf_rig_free(&rig);
+  return check_result("logfile");
+}
