@@ -19,8 +19,15 @@ int btf_logbasis_to_factor(const btf_logbasis_t *lb, const char *rig_from, btf_f
   btf_store_t *s;
   int rc = btf_store_open(rig_from, &s, err);
   if (rc) return rc;
-  rc = btf_factor_alloc(f, btf_store_rig(s), lb->d, 0);
+  rc = btf_logbasis_to_factor_rig(lb, btf_store_rig(s), f, err);
   btf_store_discard(s);
+  return rc;
+}
+
+int btf_logbasis_to_factor_rig(const btf_logbasis_t *lb, const btf_rig_t *rig, btf_factor_t *f,
+                               btf_error_t *err)
+{
+  int rc = btf_factor_alloc(f, rig, lb->d, 0);
   if (rc) return btf_error_set(err, rc, "log basis: out of memory");
   memcpy(f->U, lb->U, sizeof(float) * lb->n_lv * lb->d);
   memcpy(f->sigma, lb->sigma, sizeof(float) * lb->d);
@@ -31,6 +38,10 @@ int btf_logbasis_to_factor(const btf_logbasis_t *lb, const char *rig_from, btf_f
                            lb->train_max);
   f->meta_json = json_dumps(meta, JSON_COMPACT | JSON_REAL_PRECISION(9));
   json_decref(meta);
+  if (!f->meta_json) {
+    btf_factor_free(f);
+    return btf_error_set(err, BTF_ENOMEM, "log basis: out of memory for the meta");
+  }
   return 0;
 }
 

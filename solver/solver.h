@@ -184,12 +184,37 @@ void btf_logmux_shrink(const btf_logbasis_t *lb, const float *Bh, const float *l
 int btf_logmux_var_lowrank(const float *logvar, int n_lv, int n_tx, int r, float *A, float *B,
                            btf_error_t *err);
 
+/* A scan's frames as a factorised log-model result (logresult.c; the
+ * layout of btf_logresult_t below): the fit above with the basis's
+ * recorded training columns (the prior's spread) and brightest entry (the
+ * cap), then for gamma > 0 the rank-r factorisation of the posterior
+ * log-variance as r shrink columns. btf reconstruct --log-basis and btfd's
+ * final solve both write it. Defaults (btf eval --preset small's picks):
+ * lambda -1 (the fit's 0.02), gamma 3, rank 8. meta_extra: a JSON object
+ * text whose fields the result's meta keeps (may be NULL). F is allocated
+ * here. Returns 0; BTF_EINVAL (a basis without its training record, bad
+ * gamma or rank), BTF_EMISMATCH (another rig), BTF_ENUMERIC (a non-finite
+ * coefficient: nothing is returned), the fit's errors, BTF_ENOMEM. */
+typedef struct btf_logfit_opts {
+  double lambda;        /* < 0: the fit's default */
+  double gamma;         /* shrink weight, >= 0 (0: the MAP fit, no shrink) */
+  int rank;             /* shrink columns r, used when gamma > 0 */
+} btf_logfit_opts_t;
+void btf_logfit_opts_default(btf_logfit_opts_t *o);
+int btf_logmux_result(const btf_logbasis_t *lb, const btf_rig_t *rig,
+                      const btf_logmux_rows_t *rows, const float *Y, const uint8_t *mask,
+                      const btf_logfit_opts_t *fo, const char *meta_extra, btf_factor_t *F,
+                      btf_logmux_info_t *info, btf_error_t *err);
+
 /* ---- log models in the factorised file (logfile.c) ----------------------- */
 /* The log basis travels as a factorised EXR whose meta holds kind
  * "log-svd", the eps and the per-row reference. rig_from: any stored BTF
  * of the database, for the geometry. */
 int btf_logbasis_to_factor(const btf_logbasis_t *lb, const char *rig_from, btf_factor_t *f,
                            btf_error_t *err);
+/* The same for a rig in hand (btfd's default log basis). */
+int btf_logbasis_to_factor_rig(const btf_logbasis_t *lb, const btf_rig_t *rig, btf_factor_t *f,
+                               btf_error_t *err);
 /* Returns 1 if f is a log basis (and fills lb), 0 if not, < 0 on error. */
 int btf_logbasis_from_factor(const btf_factor_t *f, btf_logbasis_t *lb, btf_error_t *err);
 

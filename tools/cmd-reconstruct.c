@@ -138,7 +138,7 @@ static int reconstruct_log(const btf_factor_t *f, const btf_schedule_t *s, const
   btf_frame_t fr = {0};
   btf_data_t res = {0}, tb = {0};
   btf_factor_t F = {0};
-  float *Y = NULL, *lvar = NULL, *coef = NULL;
+  float *Y = NULL, *lvar = NULL;
   btf_logmux_rows_t rows = {0};
   /* R.btf.d: the exact per-entry shrink, expanded; otherwise factorised */
   const size_t ol = strlen(out);
@@ -216,111 +216,90 @@ static int reconstruct_log(const btf_factor_t *f, const btf_schedule_t *s, const
             "fit\n");
     goto done;
   }
-  if (btf_data_alloc(&res, rig, "reconstruction")) {
-    fprintf(stderr, "btf reconstruct: out of memory for the %d x %d result\n", n_lv, n_tx);
-    goto done;
-  }
-  if (gamma > 0 && !(lvar = btf_alloc(sizeof(float) * (size_t)n_lv * n_tx))) {
-    fprintf(stderr, "btf reconstruct: out of memory for the posterior\n");
-    goto done;
-  }
-  if (!expanded && !(coef = btf_alloc(sizeof(float) * (size_t)lb.d * n_tx))) {
-    fprintf(stderr, "btf reconstruct: out of memory for the coefficients\n");
-    goto done;
-  }
   /* the rows of the present steps, in the order their frames went into Y */
   if (btf_sched_logmux_rows(s, rig, used, n_used, &rows, &err)) {
     fprintf(stderr, "btf reconstruct: %s\n", err.msg);
     goto done;
   }
+  json_t *miss = json_array();
+  for (int i = 0; i < n_missing; i++) json_array_append_new(miss, json_integer(missing[i]));
+  json_t *meta = json_pack("{s:s,s:i,s:i,s:o,s:f}", "log_basis", lb_path, "frames", n_used,
+                           "steps", s->n_steps, "missing_steps", miss, "rig_time_s", last_time_s);
+  if (!meta) {
+    fprintf(stderr, "btf reconstruct: out of memory\n");
+    goto done;
+  }
+  btf_logmux_info_t info;
+  btf_logfit_opts_t fo;
+  btf_logfit_opts_default(&fo);
+  fo.lambda = lambda;
+  fo.gamma = gamma;
+  fo.rank = shrink_rank;
   btf_logmux_opts_t o;
   btf_logmux_opts_default(&o);
   if (lambda >= 0) o.lambda = lambda;
   o.cap = lb.train_max;
   o.prior_n = lb.n_cols;
-  o.logvar = lvar;
-  o.coef = coef;
-  btf_logmux_info_t info;
   double ts = btf_now_s();
-  if (btf_logbasis_fit_mux(&lb, &rows, Y, mask, n_tx, &o, res.m, &info, &err)) {
-    fprintf(stderr, "btf reconstruct: log-basis fit: %s\n", err.msg);
-    goto done;
-  }
-  /* the exact shrink is what an expanded result holds; a factorised one
-   * carries it as its rank-r columns instead */
-  if (lvar && expanded) btf_logmux_shrink(&lb, res.m, lvar, (size_t)n_lv * n_tx, gamma, res.m);
-  ts = btf_now_s() - ts;
-  for (size_t i = 0; i < (size_t)n_lv * n_tx; i++)
-    if (!isfinite(res.m[i])) {
-      fprintf(stderr, "btf reconstruct: the fit gave a non-finite entry; not written\n");
+  if (!expanded) {
+    /* factorised: [U | A] and [z ; -gamma B] with A B the rank-r variance */
+    char *extra = json_dumps(meta, JSON_COMPACT | JSON_REAL_PRECISION(9));
+    if (!extra) btf_error_set(&err, BTF_ENOMEM, "out of memory");
+    int frc = !extra ||
+              btf_logmux_result(&lb, rig, &rows, Y, mask, &fo, extra, &F, &info, &err);
+    free(extra);
+    json_decref(meta);
+    if (frc) {
+      fprintf(stderr, "btf reconstruct: log-basis fit: %s\n", err.msg);
       goto done;
     }
-  json_t *miss = json_array();
-  for (int i = 0; i < n_missing; i++) json_array_append_new(miss, json_integer(missing[i]));
-  const int r = gamma > 0 && expanded == 0 ? shrink_rank : 0;
-  json_t *meta = json_pack("{s:s,s:s,s:i,s:i,s:o,s:f,s:f,s:f,s:f,s:I,s:I,s:i}", "kind",
-                           expanded ? "log-basis reconstruction" : "log-svd result", "log_basis",
-                           lb_path, "frames", n_used, "steps", s->n_steps, "missing_steps", miss,
-                           "lambda", o.lambda, "gamma", gamma, "log_cap", o.cap, "rig_time_s",
-                           last_time_s, "clamped", (json_int_t)info.n_clamped, "unconverged",
-                           (json_int_t)info.n_unconverged, "shrink_rank", r);
-  if (!meta) {
-    fprintf(stderr, "btf reconstruct: out of memory\n");
-    goto done;
-  }
-  if (expanded) {
-    res.provenance_json = json_dumps(meta, JSON_COMPACT | JSON_REAL_PRECISION(9));
-    if (btf_store_save(out, &res, BTF_PIXEL_FLOAT, &err)) {
-      json_decref(meta);
+    ts = btf_now_s() - ts;
+    if (btf_factor_write(out, &F, &err)) {
       fprintf(stderr, "btf reconstruct: %s\n", err.msg);
       goto done;
     }
   } else {
-    /* factorised: [U | A] and [z ; -gamma B] with A B the rank-r variance */
-    const int d = lb.d, D = d + r;
-    float *A = r ? malloc(sizeof(float) * (size_t)n_lv * r) : NULL;
-    float *Bv = r ? malloc(sizeof(float) * (size_t)r * n_tx) : NULL;
-    int bad = (r && (!A || !Bv)) || btf_factor_alloc(&F, rig, D, 1);
-    if (bad) fprintf(stderr, "btf reconstruct: out of memory for the factorised result\n");
-    if (!bad && r && btf_logmux_var_lowrank(lvar, n_lv, n_tx, r, A, Bv, &err)) {
-      fprintf(stderr, "btf reconstruct: %s\n", err.msg);
-      bad = 1;
-    }
-    if (!bad) {
-      for (int l = 0; l < n_lv; l++) {
-        memcpy(F.U + (size_t)l * D, lb.U + (size_t)l * d, sizeof(float) * d);
-        if (r) memcpy(F.U + (size_t)l * D + d, A + (size_t)l * r, sizeof(float) * r);
-      }
-      for (int k = 0; k < D; k++) F.sigma[k] = k < d ? lb.sigma[k] : 1.f;
-      memcpy(F.V, coef, sizeof(float) * (size_t)d * n_tx);
-      for (size_t e = 0; e < (size_t)r * n_tx; e++) F.V[(size_t)d * n_tx + e] = (float)(-gamma * Bv[e]);
-      for (size_t e = 0; e < (size_t)D * n_tx && !bad; e++)
-        bad = !isfinite(F.V[e]);
-      for (size_t e = 0; e < (size_t)n_lv * D && !bad; e++)
-        bad = !isfinite(F.U[e]);
-      if (bad) fprintf(stderr, "btf reconstruct: a non-finite coefficient or shrink column; not "
-                       "written\n");
-    }
-    if (!bad) {
-      json_t *ref = json_array();
-      for (int l = 0; l < n_lv; l++) json_array_append_new(ref, json_real(lb.ref[l]));
-      json_object_set_new(meta, "log_eps", json_real(lb.eps));
-      json_object_set_new(meta, "log_d", json_integer(d));
-      json_object_set_new(meta, "log_ref", ref);
-      F.meta_json = json_dumps(meta, JSON_COMPACT | JSON_REAL_PRECISION(9));
-      if (btf_factor_write(out, &F, &err)) {
-        fprintf(stderr, "btf reconstruct: %s\n", err.msg);
-        bad = 1;
-      }
-    }
-    free(A);
-    free(Bv);
-    if (bad) {
+    /* expanded: the exact per-entry shrink */
+    if (btf_data_alloc(&res, rig, "reconstruction")) {
+      fprintf(stderr, "btf reconstruct: out of memory for the %d x %d result\n", n_lv, n_tx);
       json_decref(meta);
       goto done;
     }
+    if (gamma > 0 && !(lvar = btf_alloc(sizeof(float) * (size_t)n_lv * n_tx))) {
+      fprintf(stderr, "btf reconstruct: out of memory for the posterior\n");
+      json_decref(meta);
+      goto done;
+    }
+    o.logvar = lvar;
+    if (btf_logbasis_fit_mux(&lb, &rows, Y, mask, n_tx, &o, res.m, &info, &err)) {
+      fprintf(stderr, "btf reconstruct: log-basis fit: %s\n", err.msg);
+      json_decref(meta);
+      goto done;
+    }
+    if (lvar) btf_logmux_shrink(&lb, res.m, lvar, (size_t)n_lv * n_tx, gamma, res.m);
+    ts = btf_now_s() - ts;
+    int bad = 0;
+    for (size_t i = 0; i < (size_t)n_lv * n_tx && !bad; i++) bad = !isfinite(res.m[i]);
+    if (bad) {
+      fprintf(stderr, "btf reconstruct: the fit gave a non-finite entry; not written\n");
+      json_decref(meta);
+      goto done;
+    }
+    json_object_set_new(meta, "kind", json_string("log-basis reconstruction"));
+    json_object_set_new(meta, "lambda", json_real(o.lambda));
+    json_object_set_new(meta, "gamma", json_real(gamma));
+    json_object_set_new(meta, "log_cap", json_real(o.cap));
+    json_object_set_new(meta, "clamped", json_integer(info.n_clamped));
+    json_object_set_new(meta, "unconverged", json_integer(info.n_unconverged));
+    json_object_set_new(meta, "shrink_rank", json_integer(0));
+    res.provenance_json = json_dumps(meta, JSON_COMPACT | JSON_REAL_PRECISION(9));
+    json_decref(meta);
+    if (btf_store_save(out, &res, BTF_PIXEL_FLOAT, &err)) {
+      fprintf(stderr, "btf reconstruct: %s\n", err.msg);
+      goto done;
+    }
   }
-  json_decref(meta);
+  const int r = gamma > 0 && expanded == 0 ? shrink_rank : 0;
   char form[64];
   if (expanded) snprintf(form, sizeof form, "expanded");
   else snprintf(form, sizeof form, "factorised, rank-%d shrink", r);
@@ -376,7 +355,6 @@ done:
   btf_data_free(&res);
   btf_data_free(&tb);
   btf_factor_free(&F);
-  btf_free(coef);
   btf_logbasis_free(&lb);
   btf_factor_free(&lf);
   return rc;

@@ -1,0 +1,125 @@
+/* logresult.c — a scan's frames as a factorised log-model result: the fit
+ * of the multiplexed sums in a log-SVD basis (logmux.c), its posterior
+ * shrink as r more columns, and the layout solver.h's btf_logresult_t
+ * reads. One function, because two products write this file: `btf
+ * reconstruct --log-basis` offline and btfd's final solve; the two must not
+ * drift apart in what they fit or how they lay it out.
+ *
+ * The prior's spread and the cap are the basis's recorded training column
+ * count and brightest entry. A basis without them is refused rather than
+ * fitted with sigma itself as the spread: that prior is ~sqrt(columns) =
+ * 92x too loose at `small`, and on the demo's frames the fit ran away
+ * (mean relative error 136 against 1.7).
+ *
+ * Memory beyond the inputs: the fit's expanded BTF and, for gamma > 0, the
+ * per-entry log-variance (n_lv x n_tx floats each), freed before return. */
+#include "solver.h"
+
+#include <jansson.h>
+#include <math.h>
+#include <stdlib.h>
+#include <string.h>
+
+void btf_logfit_opts_default(btf_logfit_opts_t *o)
+{
+  o->lambda = -1;
+  o->gamma = 3;
+  o->rank = 8;
+}
+
+int btf_logmux_result(const btf_logbasis_t *lb, const btf_rig_t *rig,
+                      const btf_logmux_rows_t *rows, const float *Y, const uint8_t *mask,
+                      const btf_logfit_opts_t *fo, const char *meta_extra, btf_factor_t *F,
+                      btf_logmux_info_t *info_out, btf_error_t *err)
+{
+  const int n_lv = btf_rig_n_lv(rig), n_tx = btf_rig_n_tx(rig), d = lb->d;
+  memset(F, 0, sizeof *F);
+  if (!(lb->n_cols > 0) || !(lb->train_max > 0))
+    return btf_error_set(err, BTF_EINVAL, "the log basis does not record its training column "
+                         "count and brightest entry (the prior's spread and the cap); train it "
+                         "again with `btf train --method logsvd`");
+  if (lb->n_lv != n_lv)
+    return btf_error_set(err, BTF_EMISMATCH, "the log basis has %d light/view rows, the rig %d",
+                         lb->n_lv, n_lv);
+  if (!(fo->gamma >= 0) || !isfinite(fo->gamma) || fo->rank < 0 ||
+      (fo->gamma > 0 && (fo->rank < 1 || fo->rank > (n_lv < n_tx ? n_lv : n_tx))))
+    return btf_error_set(err, BTF_EINVAL, "log fit: gamma %g must be >= 0 and finite, and with "
+                         "gamma > 0 the shrink rank %d in 1..%d", fo->gamma, fo->rank,
+                         n_lv < n_tx ? n_lv : n_tx);
+  const int r = fo->gamma > 0 ? fo->rank : 0, D = d + r;
+  float *Bh = btf_alloc(sizeof(float) * (size_t)n_lv * n_tx);
+  float *lvar = r ? btf_alloc(sizeof(float) * (size_t)n_lv * n_tx) : NULL;
+  float *coef = btf_alloc(sizeof(float) * (size_t)d * n_tx);
+  float *A = r ? malloc(sizeof(float) * (size_t)n_lv * r) : NULL;
+  float *Bv = r ? malloc(sizeof(float) * (size_t)r * n_tx) : NULL;
+  json_t *meta = NULL;
+  int rc = 0;
+  if (!Bh || !coef || (r && (!lvar || !A || !Bv))) {
+    rc = btf_error_set(err, BTF_ENOMEM, "log fit: out of memory (%d x %d)", n_lv, n_tx);
+    goto out;
+  }
+  btf_logmux_opts_t o;
+  btf_logmux_opts_default(&o);
+  if (fo->lambda >= 0) o.lambda = fo->lambda;
+  o.cap = lb->train_max;
+  o.prior_n = lb->n_cols;
+  o.logvar = lvar;
+  o.coef = coef;
+  btf_logmux_info_t info;
+  if ((rc = btf_logbasis_fit_mux(lb, rows, Y, mask, n_tx, &o, Bh, &info, err))) goto out;
+  if (r && (rc = btf_logmux_var_lowrank(lvar, n_lv, n_tx, r, A, Bv, err))) goto out;
+  if ((rc = btf_factor_alloc(F, rig, D, 1))) {
+    rc = btf_error_set(err, rc, "log fit: out of memory for the result");
+    goto out;
+  }
+  /* [U | A] and [z ; -gamma B]: the shrunk log is U z - gamma A B */
+  for (int l = 0; l < n_lv; l++) {
+    memcpy(F->U + (size_t)l * D, lb->U + (size_t)l * d, sizeof(float) * d);
+    if (r) memcpy(F->U + (size_t)l * D + d, A + (size_t)l * r, sizeof(float) * r);
+  }
+  for (int k = 0; k < D; k++) F->sigma[k] = k < d ? lb->sigma[k] : 1.f;
+  memcpy(F->V, coef, sizeof(float) * (size_t)d * n_tx);
+  for (size_t e = 0; e < (size_t)r * n_tx; e++)
+    F->V[(size_t)d * n_tx + e] = (float)(-fo->gamma * Bv[e]);
+  for (size_t e = 0; e < (size_t)D * n_tx; e++)
+    if (!isfinite(F->V[e])) {
+      rc = btf_error_set(err, BTF_ENUMERIC, "log fit: a non-finite coefficient (%zu); nothing "
+                         "written", e);
+      goto out;
+    }
+  for (size_t e = 0; e < (size_t)n_lv * D; e++)
+    if (!isfinite(F->U[e])) {
+      rc = btf_error_set(err, BTF_ENUMERIC, "log fit: a non-finite shrink column entry (%zu); "
+                         "nothing written", e);
+      goto out;
+    }
+  meta = meta_extra ? json_loads(meta_extra, 0, NULL) : json_object();
+  if (!json_is_object(meta)) {
+    rc = btf_error_set(err, BTF_EINVAL, "log fit: the extra meta is not a JSON object");
+    goto out;
+  }
+  json_t *ref = json_array();
+  for (int l = 0; l < n_lv; l++) json_array_append_new(ref, json_real(lb->ref[l]));
+  json_object_set_new(meta, "kind", json_string("log-svd result"));
+  json_object_set_new(meta, "lambda", json_real(o.lambda));
+  json_object_set_new(meta, "gamma", json_real(fo->gamma));
+  json_object_set_new(meta, "shrink_rank", json_integer(r));
+  json_object_set_new(meta, "clamped", json_integer(info.n_clamped));
+  json_object_set_new(meta, "unconverged", json_integer(info.n_unconverged));
+  json_object_set_new(meta, "log_cap", json_real(o.cap));
+  json_object_set_new(meta, "log_eps", json_real(lb->eps));
+  json_object_set_new(meta, "log_d", json_integer(d));
+  json_object_set_new(meta, "log_ref", ref);
+  F->meta_json = json_dumps(meta, JSON_COMPACT | JSON_REAL_PRECISION(9));
+  if (!F->meta_json) rc = btf_error_set(err, BTF_ENOMEM, "log fit: out of memory for the meta");
+  if (info_out) *info_out = info;
+out:
+  if (rc) btf_factor_free(F);
+  json_decref(meta);
+  btf_free(Bh);
+  btf_free(lvar);
+  btf_free(coef);
+  free(A);
+  free(Bv);
+  return rc;
+}
