@@ -44,6 +44,9 @@ void btfd_config_default(btfd_config_t *c)
   c->plateau_steps = 4;
   c->solver_queue_len = 8;
   c->noise_seed = 1;
+  c->final_log = 1;
+  c->log_gamma = 3;
+  c->log_rank = 8;
   btf_kv_set(&c->rig_kv, "light", "sim");
   btf_kv_set(&c->rig_kv, "camera", "sim");
   btf_kv_set(&c->rig_kv, "stage", "sim");
@@ -281,6 +284,12 @@ static int on_defaults(ctx_t *x, const char *key, const char *val)
     c->select_trials = v;
     return 0;
   }
+  if (!strcmp(key, "final_fit")) {
+    if (strcmp(val, "log") && strcmp(val, "relative"))
+      return btf_error_set(err, BTF_EINVAL, "final_fit = '%s': expected log or relative", val);
+    c->final_log = !strcmp(val, "log");
+    return 0;
+  }
   if (!strcmp(key, "early_stop")) {
     if (p_bool(val, &c->early_stop))
       return btf_error_set(err, BTF_EINVAL, "early_stop = '%s': expected yes or no", val);
@@ -295,6 +304,8 @@ static int on_defaults(ctx_t *x, const char *key, const char *val)
     {"max_bracket", &c->max_bracket, NULL, 1, 8},
     {"plateau_steps", &c->plateau_steps, NULL, 1, 100000},
     {"solver_queue_len", &c->solver_queue_len, NULL, 1, 4096},
+    {"log_shrink_rank", &c->log_rank, NULL, 1, 256},
+    {"log_gamma", NULL, &c->log_gamma, 0, 100},
     {"snr_target", NULL, &c->snr_target, 1, 1e4},
     {"low_quantile", NULL, &c->low_quantile, 0, 0.5},
     {"select_time_s", NULL, &c->select_time_s, 0, 86400},

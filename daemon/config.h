@@ -66,6 +66,9 @@ typedef struct btfd_config {
   int plateau_steps;
   int solver_queue_len;
   uint64_t noise_seed;
+  int final_log;               /* final_fit: 1 log (the log-SVD fit), 0 relative (Eq. 6) */
+  double log_gamma;            /* the log fit's posterior shrink weight (>= 0) */
+  int log_rank;                /* its shrink columns in result.exr */
 } btfd_config_t;
 
 /* Built-in defaults (no file). */

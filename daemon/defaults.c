@@ -204,6 +204,51 @@ static int train(const btfd_config_t *cfg, const btf_rig_t *rig, const char *dir
   return rc;
 }
 
+/* The log-SVD basis of the final log fit, from the same leathers as the
+ * relative-L2 basis (rendered again: the SVD needs them all at once, 27 MB
+ * each at `small`, and a cache that has basis.exr but not logbasis.exr,
+ * from before final_fit = log or from a build cut short, needs only this). */
+static int train_log(const btfd_config_t *cfg, const btf_rig_t *rig, const char *path,
+                     btf_error_t *err)
+{
+  int n = cfg->train_count, d = cfg->dims ? cfg->dims : rig->dims_d;
+  btf_data_t *B = calloc(n, sizeof *B);
+  const float **D = calloc(n, sizeof *D);
+  btf_logbasis_t lb = {0};
+  btf_factor_t f = {0};
+  int rc = !B || !D ? btf_error_set(err, BTF_ENOMEM, "out of memory") : 0;
+  double t0 = btf_now_s();
+  BTF_INFO("defaults", "first use: training the log basis of the final fit (%d leathers, d = "
+           "%d; %.0f MB of renderings)", n, d,
+           (double)n * btf_rig_n_lv(rig) * btf_rig_n_tx(rig) * 4 / 1e6);
+  for (int m = 0; m < n && !rc; m++) {
+    if (atomic_load(&cancelled)) {
+      rc = btf_error_set(err, BTF_ECANCELED, "defaults: training cancelled");
+      break;
+    }
+    rc = btf_sim_render(rig, "leather", btf_sim_sample_seed("leather", cfg->train_seed, m),
+                        &B[m], err);
+    if (rc == BTF_ENOMEM)
+      btf_error_set(err, rc, "out of memory rendering %d leathers for the log basis: set "
+                    "[defaults] final_fit = relative, or give scans a trained log_basis", n);
+    D[m] = B[m].m;
+  }
+  if (!rc && atomic_load(&cancelled))
+    rc = btf_error_set(err, BTF_ECANCELED, "defaults: training cancelled");
+  if (!rc) rc = btf_logbasis_train(n, D, btf_rig_n_lv(rig), btf_rig_n_tx(rig), d, &lb, err);
+  for (int m = 0; B && m < n; m++) btf_data_free(&B[m]);
+  free(B);
+  free(D);
+  if (!rc) rc = btf_logbasis_to_factor_rig(&lb, rig, &f, err);
+  if (!rc) rc = btf_factor_write(path, &f, err);
+  if (!rc)
+    BTF_INFO("defaults", "log basis (d = %d) written to %s in %.1f s", lb.d, path,
+             btf_now_s() - t0);
+  btf_factor_free(&f);
+  btf_logbasis_free(&lb);
+  return rc;
+}
+
 typedef struct {
   const btfd_config_t *cfg;
   btf_cam_model_t cam;
@@ -342,8 +387,8 @@ out:
 }
 
 int btfd_defaults_get(const btfd_config_t *cfg, const btf_rig_t *rig, int n_s, char *basis,
-                      size_t basis_len, char *schedule, size_t schedule_len, int *n_s_used,
-                      btf_error_t *err)
+                      size_t basis_len, char *schedule, size_t schedule_len, char *log_basis,
+                      size_t log_len, int *n_s_used, btf_error_t *err)
 {
   int d = cfg->dims ? cfg->dims : rig->dims_d;
   if (n_s <= 0) n_s = cfg->n_s;
@@ -358,6 +403,7 @@ int btfd_defaults_get(const btfd_config_t *cfg, const btf_rig_t *rig, int n_s, c
   snprintf(basis, basis_len, "%s/basis.exr", dir);
   snprintf(bright, sizeof bright, "%s/brightness-%s.json", dir, cfg->code);
   snprintf(schedule, schedule_len, "%s/schedule-%s-ns%d.json", dir, cfg->code, n_s);
+  if (log_basis) snprintf(log_basis, log_len, "%s/logbasis.exr", dir);
   int rc = 0;
   pthread_mutex_lock(&build_mu);
   if (!btf_path_exists(basis) || !btf_path_exists(bright)) {
@@ -366,6 +412,8 @@ int btfd_defaults_get(const btfd_config_t *cfg, const btf_rig_t *rig, int n_s, c
   }
   if (!rc && !btf_path_exists(schedule))
     rc = build_schedule(cfg, rig, n_s, basis, bright, schedule, err);
+  if (!rc && log_basis && !btf_path_exists(log_basis))
+    rc = train_log(cfg, rig, log_basis, err);
   pthread_mutex_unlock(&build_mu);
   return rc;
 }

@@ -10,6 +10,9 @@
  *                             its images over the training leathers
  *   schedule-CODE-nsN.json    selection (patterns/ FAST, κ_λ) and exposure
  *                             brackets planned from brightness.json
+ *   logbasis.exr              log-SVD basis of the same leathers (solver/
+ *                             logbasis.c), for the final log fit; built only
+ *                             when log_basis is asked for (final_fit = log)
  * Each file is written to a temporary name and renamed, so a crash while
  * building leaves no file that looks complete. Concurrent callers are
  * serialised (one build at a time); progress goes to the log ("defaults").
@@ -20,10 +23,11 @@
 #include "daemon/config.h"
 
 /* n_s <= 0: cfg->n_s, and if that is 0 too, ceil(1.5 d / n_cam). Writes
- * the paths of the (now existing) basis and schedule; *n_s_used may be NULL. */
+ * the paths of the (now existing) basis and schedule, and with log_basis
+ * non-NULL the log basis's; *n_s_used may be NULL. */
 int btfd_defaults_get(const btfd_config_t *cfg, const btf_rig_t *rig, int n_s,
                       char *basis, size_t basis_len, char *schedule, size_t schedule_len,
-                      int *n_s_used, btf_error_t *err);
+                      char *log_basis, size_t log_len, int *n_s_used, btf_error_t *err);
 
 /* Asks a build in progress to give up at its next checkpoint (between
  * leathers, before the selection): it then returns BTF_ECANCELED and leaves

@@ -282,13 +282,14 @@ static int check_scan(json_t *j, const char *where, const char **sample, json_t 
   {
     static const char *const known[] = {"sample", "n_s", "early_stop", "target_err",
                                         "plateau_rel", "plateau_steps", "noise_seed", "basis",
-                                        "schedule", NULL};
+                                        "schedule", "log_basis", "final_fit", NULL};
     int ok = 0;
     for (int i = 0; known[i]; i++)
       if (!strcmp(k, known[i])) ok = 1;
     if (!ok) {
       snprintf(msg, n, "%sunknown field '%.60s' (known: sample, n_s, early_stop, target_err, "
-               "plateau_rel, plateau_steps, noise_seed, basis, schedule)", where, k);
+               "plateau_rel, plateau_steps, noise_seed, basis, schedule, log_basis, final_fit)", where,
+               k);
       return -1;
     }
   }
@@ -312,6 +313,7 @@ static int check_scan(json_t *j, const char *where, const char **sample, json_t 
     {"noise_seed", 'i', 0, 9.0e18},  {"target_err", 'd', 1e-9, 10},
     {"plateau_rel", 'd', 0, 1},      {"early_stop", 'b', 0, 0},
     {"basis", 's', 0, 0},            {"schedule", 's', 0, 0},
+    {"log_basis", 's', 0, 0},
   };
   for (size_t i = 0; i < sizeof rules / sizeof rules[0]; i++) {
     v = json_object_get(j, rules[i].k);
@@ -342,6 +344,23 @@ static int check_scan(json_t *j, const char *where, const char **sample, json_t 
   if (!json_object_get(j, "basis") != !json_object_get(j, "schedule")) {
     snprintf(msg, n, "%s'basis' and 'schedule' go together (a schedule is built for one "
              "basis)", where);
+    return -1;
+  }
+  json_t *ff = json_object_get(j, "final_fit");
+  if (ff && (!json_is_string(ff) || (strcmp(json_string_value(ff), "log") &&
+                                     strcmp(json_string_value(ff), "relative")))) {
+    snprintf(msg, n, "%sfield 'final_fit' must be \"log\" or \"relative\"", where);
+    return -1;
+  }
+  if (ff && !strcmp(json_string_value(ff), "relative") && json_object_get(j, "log_basis")) {
+    snprintf(msg, n, "%s'log_basis' is the final log fit's basis: not with final_fit "
+             "\"relative\"", where);
+    return -1;
+  }
+  if (ff && !strcmp(json_string_value(ff), "log") && json_object_get(j, "basis") &&
+      !json_object_get(j, "log_basis")) {
+    snprintf(msg, n, "%sfinal_fit \"log\" with a library 'basis' needs a 'log_basis' (btfd "
+             "trains its own only for its default basis)", where);
     return -1;
   }
   if (json_object_get(j, "basis") && json_object_get(j, "n_s")) {

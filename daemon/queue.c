@@ -158,16 +158,29 @@ static void run_scan(btfd_queue_t *q, btfd_scan_rec_t *rec)
                        "than %zu bytes", cfg->state_dir, sizeof spec.scan_dir - 1);
   const char *bname = json_string_value(json_object_get(opt, "basis"));
   const char *sname = json_string_value(json_object_get(opt, "schedule"));
+  const char *lname = json_string_value(json_object_get(opt, "log_basis"));
+  const char *ff = json_string_value(json_object_get(opt, "final_fit"));
+  /* The final fit (http.c checked the combination): a named log basis, or
+   * the defaults' own for a default scan when final_fit is log; a library
+   * basis without a log basis gets the relative solve. */
+  const int want_log = lname || (ff ? !strcmp(ff, "log") : (cfg->final_log && !bname));
+  if (!rc && lname)
+    rc = resolve_library(cfg, "log_basis", lname, spec.log_basis_path,
+                         sizeof spec.log_basis_path, &err);
   if (!rc && bname && sname) {
     rc = resolve_library(cfg, "basis", bname, spec.basis_path, sizeof spec.basis_path, &err);
     if (!rc)
       rc = resolve_library(cfg, "schedule", sname, spec.schedule_path,
                            sizeof spec.schedule_path, &err);
   } else if (!rc) {
+    const int own_log = want_log && !lname;
     rc = btfd_defaults_get(cfg, &q->rig, opt_int(opt, "n_s", 0), spec.basis_path,
                            sizeof spec.basis_path, spec.schedule_path,
-                           sizeof spec.schedule_path, NULL, &err);
+                           sizeof spec.schedule_path, own_log ? spec.log_basis_path : NULL,
+                           sizeof spec.log_basis_path, NULL, &err);
   }
+  spec.log_gamma = cfg->log_gamma;
+  spec.log_rank = cfg->log_rank;
   int n_steps = 0;
   if (!rc) {
     btf_schedule_t sc;

@@ -56,6 +56,7 @@ struct btfd_scan {
   btfd_scan_hooks_t hooks;
   btf_schedule_t sched;
   btf_factor_t basis;          /* bare basis U, sigma */
+  btf_logbasis_t logb;         /* the final log fit's basis (d 0: the relative solve) */
   int n_cam, n_tx, d, n_lv;
   char frames_dir[1100];
 

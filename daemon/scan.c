@@ -100,6 +100,7 @@ static void scan_free_parts(btfd_scan_t *s)
 {
   btf_sched_free(&s->sched);
   btf_factor_free(&s->basis);
+  btf_logbasis_free(&s->logb);
   free(s->recorded);
   btfd_item_free(s->end_item);
   if (s->q) {
@@ -110,6 +111,35 @@ static void scan_free_parts(btfd_scan_t *s)
   pthread_mutex_destroy(&s->mu);
   pthread_cond_destroy(&s->cv);
   free(s);
+}
+
+/* The final log fit's basis: a log-SVD basis of this rig that records its
+ * training (the prior's spread and the cap), checked before the first
+ * frame rather than when the rig time is spent. */
+static int load_log_basis(btfd_scan_t *s, const btfd_scan_spec_t *spec, btf_error_t *err)
+{
+  btf_factor_t f = {0};
+  int rc = btf_factor_read(spec->log_basis_path, &f, err);
+  if (rc) return btfd_error_wrap(err, rc, "scan spec \"log_basis_path\": ");
+  if (!btf_rig_equal(&f.rig, s->geom))
+    rc = btf_error_set(err, BTF_EMISMATCH, "scan spec \"log_basis_path\": the log basis is for "
+                       "rig \"%s\", not this rig (\"%s\")", f.rig.name, s->geom->name);
+  int is_log = rc ? 0 : btf_logbasis_from_factor(&f, &s->logb, err);
+  if (!rc && is_log < 0) rc = btfd_error_wrap(err, is_log, "scan spec \"log_basis_path\": ");
+  else if (!rc && !is_log)
+    rc = btf_error_set(err, BTF_EINVAL, "scan spec \"log_basis_path\": not a log-SVD basis "
+                       "(train one with `btf train --method logsvd`)");
+  else if (!rc && (!(s->logb.n_cols > 0) || !(s->logb.train_max > 0)))
+    rc = btf_error_set(err, BTF_EINVAL, "scan spec \"log_basis_path\": the log basis does not "
+                       "record its training column count and brightest entry; train it again "
+                       "with `btf train --method logsvd`");
+  else if (!rc && (!(spec->log_gamma >= 0) || !isfinite(spec->log_gamma) ||
+                   (spec->log_gamma > 0 && spec->log_rank < 1)))
+    rc = btf_error_set(err, BTF_EINVAL, "scan spec: \"log_gamma\" %g must be >= 0, and "
+                       "\"log_rank\" %d >= 1 with it", spec->log_gamma, spec->log_rank);
+  btf_factor_free(&f);
+  if (rc) btf_logbasis_free(&s->logb);
+  return rc;
 }
 
 /* Checks what start is given against the rig; errors name the field. */
@@ -145,6 +175,8 @@ static int load(btfd_scan_t *s, const btfd_scan_spec_t *spec, btf_error_t *err)
                          s->basis.rig.name, s->geom->name);
   if ((rc = btf_sched_read(spec->schedule_path, &s->sched, err)))
     return btfd_error_wrap(err, rc, "scan spec \"schedule_path\": ");
+  if (spec->log_basis_path[0] && (rc = load_log_basis(s, spec, err)))
+    return rc;
   s->d = s->basis.d;
   s->n_lv = btf_rig_n_lv(s->geom);
   s->n_cam = s->geom->n_cam;

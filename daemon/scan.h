@@ -55,6 +55,13 @@ typedef struct btfd_scan_spec {
   char scan_dir[1024];         /* created if missing */
   char basis_path[1024];       /* factorised EXR (bare basis) */
   char schedule_path[1024];    /* schedule JSON (patterns/) */
+  /* The final solve: "" the relative Eq. 6 solve (solver/recon.c), else a
+   * log-SVD basis (`btf train --method logsvd`, or the defaults' own) in
+   * which the frames are fitted (solver/logresult.c), result.exr then a
+   * log-model result with log_rank shrink columns at weight log_gamma. */
+  char log_basis_path[1024];
+  double log_gamma;
+  int log_rank;
   /* Early stop: when the running error estimate (relative RMS residual of
    * predicted frames) falls below target_err (> 0), or when it levels off
    * (relative change < plateau_rel over plateau_steps steps; 0 disables). */

@@ -162,6 +162,7 @@ typedef struct solver_ctx {
   float *KA, *KY;
   uint8_t *KM;
   long n_keep, cap_keep;
+  int *steps;                  /* the schedule step of each kept frame (the log fit's rows) */
   double t_png;                /* wall time of the last preview.png */
 } solver_ctx_t;
 
@@ -223,14 +224,12 @@ static void early_stop_check(solver_ctx_t *c)
   pthread_mutex_unlock(&s->mu);
 }
 
-static int write_preview(solver_ctx_t *c, btf_error_t *err)
+/* preview.png of one light/view image img (n_tx, consumed as scratch) */
+static int write_png(solver_ctx_t *c, float *img, btf_error_t *err)
 {
   btfd_scan_t *s = c->s;
   const btf_rig_t *g = s->geom;
-  const int d = s->d, n = s->n_tx, w = g->width, h = g->height;
-  const int lv = btf_rig_lv(g, 0, g->n_cam / 2, 0);
-  const float *u = s->basis.U + (size_t)lv * d;
-  float *img = malloc(sizeof(float) * n);
+  const int n = s->n_tx, w = g->width, h = g->height;
   float *tmp = malloc(sizeof(float) * n);
   int f = 1;
   while (f * (w > h ? w : h) < 128)
@@ -238,17 +237,9 @@ static int write_preview(solver_ctx_t *c, btf_error_t *err)
   uint8_t *px8 = malloc((size_t)n);
   uint8_t *big = malloc((size_t)w * f * h * f * 3);
   int rc = 0;
-  if (!img || !tmp || !px8 || !big) {
+  if (!tmp || !px8 || !big) {
     rc = btf_error_set(err, BTF_ENOMEM, "preview: out of memory");
     goto out;
-  }
-  for (int j = 0; j < n; j++)
-    img[j] = 0;
-  for (int k = 0; k < d; k++) {
-    const float *vk = c->Vp + (size_t)k * n;
-    const float uk = u[k];
-    for (int j = 0; j < n; j++)
-      img[j] += uk * vk[j];
   }
   memcpy(tmp, img, sizeof(float) * n);
   double med = btf_median_f(tmp, n);
@@ -260,7 +251,33 @@ static int write_preview(solver_ctx_t *c, btf_error_t *err)
   snprintf(path, sizeof path, "%s/preview.png", s->spec.scan_dir);
   rc = btf_png_write_rgb8(path, big, w * f, h * f, err);
 out:
-  free(img), free(tmp), free(px8), free(big);
+  free(tmp), free(px8), free(big);
+  return rc;
+}
+
+/* The preview's light/view: rotation 0, the middle camera, LED 0. */
+static int preview_lv(const btfd_scan_t *s)
+{
+  return btf_rig_lv(s->geom, 0, s->geom->n_cam / 2, 0);
+}
+
+static int write_preview(solver_ctx_t *c, btf_error_t *err)
+{
+  btfd_scan_t *s = c->s;
+  const int d = s->d, n = s->n_tx;
+  const float *u = s->basis.U + (size_t)preview_lv(s) * d;
+  float *img = malloc(sizeof(float) * n);
+  if (!img) return btf_error_set(err, BTF_ENOMEM, "preview: out of memory");
+  for (int j = 0; j < n; j++)
+    img[j] = 0;
+  for (int k = 0; k < d; k++) {
+    const float *vk = c->Vp + (size_t)k * n;
+    const float uk = u[k];
+    for (int j = 0; j < n; j++)
+      img[j] += uk * vk[j];
+  }
+  int rc = write_png(c, img, err);
+  free(img);
   return rc;
 }
 
@@ -317,7 +334,10 @@ static void process_frame(solver_ctx_t *c, btfd_item_t *it)
     uint8_t *km = ky ? realloc(c->KM, (size_t)cap * n) : NULL;
     if (km)
       c->KM = km;
-    if (!km) {
+    int *st = km ? realloc(c->steps, sizeof(int) * (size_t)(cap / nc + 1)) : NULL;
+    if (st)
+      c->steps = st;
+    if (!st) {
       btf_error_set(&err, BTF_ENOMEM, "out of memory keeping %ld rows of %d texels", cap, n);
       fail(c, &err, "keep frame");
       return;
@@ -328,6 +348,7 @@ static void process_frame(solver_ctx_t *c, btfd_item_t *it)
   memcpy(c->KY + (size_t)c->n_keep * n, it->fr.radiance, sizeof(float) * (size_t)nc * n);
   for (size_t k = 0; k < (size_t)nc * n; k++)
     c->KM[(size_t)c->n_keep * n + k] = !(it->fr.flags[k] & BTF_HDR_SATURATED);
+  c->steps[c->n_keep / nc] = it->fr.step;
   c->n_keep += nc;
   if ((rc = btf_online_add_frame(c->on, c->a, nc, it->fr.radiance, c->mask, &err))) {
     fail(c, &err, "add frame");
@@ -383,16 +404,11 @@ static json_t *jnum(double v)
   return isfinite(v) ? json_real(v) : json_null();
 }
 
-/* Final solve and result.exr (tmp + fsync + rename, core btf_factor_write). */
-static int finish(solver_ctx_t *c, btf_error_t *err)
+/* The relative Eq. 6 solve (btf_recon_opts_product) of the kept frames. */
+static int solve_relative(solver_ctx_t *c, json_t *m, btf_factor_t *f, btf_error_t *err)
 {
   btfd_scan_t *s = c->s;
-  const double t0 = btf_now_s();
-  if (c->n_added == 0)
-    return btf_error_set(err, BTF_ESTATE, "no frame was captured: no result");
-  btf_factor_t f;
-  memset(&f, 0, sizeof f);
-  int rc = btf_factor_alloc(&f, s->geom, s->d, 1);
+  int rc = btf_factor_alloc(f, s->geom, s->d, 1);
   if (rc)
     return btf_error_set(err, rc, "result: out of memory");
   btf_recon_info_t info;
@@ -402,20 +418,98 @@ static int finish(solver_ctx_t *c, btf_error_t *err)
     ro.lambda = 0.01;
   memset(&info, 0, sizeof info);
   rc = btf_recon_solve(c->KA, (int)c->n_keep, s->d, c->KY, s->n_tx, c->KM, s->basis.sigma, &ro,
-                       f.V, &info, err);
-  if (rc) {
-    btf_factor_free(&f);
+                       f->V, &info, err);
+  if (rc)
     return rc;
-  }
   size_t nv = (size_t)s->d * s->n_tx;
   for (size_t k = 0; k < nv; k++)
-    if (!isfinite(f.V[k])) {
-      btf_factor_free(&f);
+    if (!isfinite(f->V[k]))
       return btf_error_set(err, BTF_ENUMERIC, "final solve gave a non-finite coefficient (%zu)",
                            k);
-    }
-  memcpy(f.U, s->basis.U, sizeof(float) * (size_t)s->n_lv * s->d);
-  memcpy(f.sigma, s->basis.sigma, sizeof(float) * s->d);
+  memcpy(f->U, s->basis.U, sizeof(float) * (size_t)s->n_lv * s->d);
+  memcpy(f->sigma, s->basis.sigma, sizeof(float) * s->d);
+  json_object_set_new(m, "fit", json_string("relative"));
+  json_object_set_new(m, "lambda", jnum(info.lambda));
+  json_object_set_new(m, "kappa", jnum(info.kappa));
+  json_object_set_new(m, "weighting", json_string(c->ro.weighting == BTF_RECON_RELATIVE
+                                                      ? "relative"
+                                                      : "plain"));
+  f->meta_json = json_dumps(m, JSON_COMPACT);
+  return f->meta_json ? 0 : btf_error_set(err, BTF_ENOMEM, "result: out of memory");
+}
+
+/* The log fit (solver/logresult.c, what `btf reconstruct --log-basis`
+ * writes) of the kept frames, rows in the order they arrived. The mask is
+ * the saturation mask and, as offline, no non-finite value. */
+static int solve_log(solver_ctx_t *c, json_t *m, btf_factor_t *f, btf_error_t *err)
+{
+  btfd_scan_t *s = c->s;
+  const size_t ne = (size_t)c->n_keep * s->n_tx;
+  btf_logmux_rows_t rows = {0};
+  uint8_t *mask = malloc(ne ? ne : 1);
+  char *extra = NULL;
+  int rc = 0;
+  if (!mask)
+    return btf_error_set(err, BTF_ENOMEM, "log fit: out of memory");
+  for (size_t e = 0; e < ne; e++)
+    mask[e] = c->KM[e] && isfinite(c->KY[e]);
+  rc = btf_sched_logmux_rows(&s->sched, s->geom, c->steps, (int)(c->n_keep / s->n_cam), &rows,
+                             err);
+  if (!rc) {
+    json_object_set_new(m, "fit", json_string("log"));
+    json_object_set_new(m, "log_basis", json_string(s->spec.log_basis_path));
+    extra = json_dumps(m, JSON_COMPACT | JSON_REAL_PRECISION(9));
+    if (!extra)
+      rc = btf_error_set(err, BTF_ENOMEM, "log fit: out of memory");
+  }
+  if (!rc) {
+    btf_logfit_opts_t fo;
+    btf_logfit_opts_default(&fo);
+    fo.gamma = s->spec.log_gamma;
+    fo.rank = s->spec.log_rank;
+    btf_logmux_info_t info;
+    rc = btf_logmux_result(&s->logb, s->geom, &rows, c->KY, mask, &fo, extra, f, &info, err);
+    if (!rc && info.n_unconverged)
+      BTF_INFO("scan", "%s: log fit: %ld of %d texels stopped at the iteration cap", s->spec.id,
+               info.n_unconverged, s->n_tx);
+  }
+  free(extra);
+  free(mask);
+  btf_sched_logmux_rows_free(&rows);
+  return rc;
+}
+
+/* The result's picture for preview.png, by the result's own expansion. */
+static int result_preview(solver_ctx_t *c, const btf_factor_t *f, btf_error_t *err)
+{
+  btfd_scan_t *s = c->s;
+  if (!s->logb.d) {
+    /* the running preview is plain Eq. 6 (cheap enough for every frame),
+     * far noisier in the dark rows */
+    memcpy(c->Vp, f->V, sizeof(float) * (size_t)s->d * s->n_tx);
+    return write_preview(c, err);
+  }
+  btf_logresult_t lr;
+  int rc = btf_logresult_from_factor(f, &lr, err);
+  if (rc != 1)
+    return rc < 0 ? rc : btf_error_set(err, BTF_EFORMAT, "preview: not a log-model result");
+  float *img = malloc(sizeof(float) * s->n_tx);
+  rc = img ? btf_logresult_rows(f, &lr, preview_lv(s), 1, img, err)
+           : btf_error_set(err, BTF_ENOMEM, "preview: out of memory");
+  if (!rc)
+    rc = write_png(c, img, err);
+  free(img);
+  btf_logresult_free(&lr);
+  return rc;
+}
+
+/* Final solve and result.exr (tmp + fsync + rename, core btf_factor_write). */
+static int finish(solver_ctx_t *c, btf_error_t *err)
+{
+  btfd_scan_t *s = c->s;
+  const double t0 = btf_now_s();
+  if (c->n_added == 0)
+    return btf_error_set(err, BTF_ESTATE, "no frame was captured: no result");
   double final_err = c->n_err >= ES_WINDOW ? smoothed(c, c->n_err - 1)
                                            : (c->n_err ? c->errs[c->n_err - 1] : NAN);
   pthread_mutex_lock(&s->mu);
@@ -425,25 +519,20 @@ static int finish(solver_ctx_t *c, btf_error_t *err)
                         (json_int_t)s->sched.n_steps, "stop_reason", s->st.stop_reason,
                         "backends", s->st.backends);
   pthread_mutex_unlock(&s->mu);
-  if (m) {
-    json_object_set_new(m, "final_err", jnum(final_err));
-    json_object_set_new(m, "lambda", jnum(info.lambda));
-    json_object_set_new(m, "kappa", jnum(info.kappa));
-    json_object_set_new(m, "weighting", json_string(c->ro.weighting == BTF_RECON_RELATIVE
-                                                        ? "relative"
-                                                        : "plain"));
-    f.meta_json = json_dumps(m, JSON_COMPACT);
-    json_decref(m);
-  }
+  if (!m)
+    return btf_error_set(err, BTF_ENOMEM, "result: out of memory");
+  json_object_set_new(m, "final_err", jnum(final_err));
+  btf_factor_t f;
+  memset(&f, 0, sizeof f);
+  int rc = s->logb.d ? solve_log(c, m, &f, err) : solve_relative(c, m, &f, err);
+  json_decref(m);
   char path[1200];
   snprintf(path, sizeof path, "%s/result.exr", s->spec.scan_dir);
-  rc = btf_factor_write(path, &f, err);
+  if (!rc)
+    rc = btf_factor_write(path, &f, err);
   if (!rc && c->Vp) {
-    /* The last picture is the result itself: the running preview is plain
-     * Eq. 6 (cheap enough for every frame), far noisier in the dark rows. */
-    memcpy(c->Vp, f.V, sizeof(float) * nv);
     btf_error_t perr = {0};
-    if (write_preview(c, &perr))
+    if (result_preview(c, &f, &perr))
       BTF_WARN("scan", "%s: preview.png: %s", s->spec.id, perr.msg);
   }
   btf_factor_free(&f);
@@ -522,6 +611,6 @@ void *btfd_solver_main(void *arg)
     btfd_item_free(it);
   }
   btf_online_free(c.on);
-  free(c.a), free(c.mask), free(c.Vp), free(c.errs), free(c.KA), free(c.KY), free(c.KM);
+  free(c.a), free(c.mask), free(c.Vp), free(c.errs), free(c.KA), free(c.KY), free(c.KM), free(c.steps);
   return NULL;
 }

@@ -20,10 +20,12 @@ foreach t : ['scan', 'control', 'crash', 'faults', 'input', 'load', 'defaults']
                meson.project_source_root() / 'daemon' / 'btfd.conf'],
        suite : 'daemon', timeout : 180)
 endforeach
-test('api-client', find_program('test-api-client.sh'),
-     args : [btfd_exe, test_api_truth,
-             meson.project_source_root() / 'daemon' / 'btfd.conf', btf_exe],
-     suite : 'daemon', timeout : 180)
+foreach t : ['client', 'finalfit']
+  test('api-' + t, find_program('test-api-' + t + '.sh'),
+       args : [btfd_exe, test_api_truth,
+               meson.project_source_root() / 'daemon' / 'btfd.conf', btf_exe],
+       suite : 'daemon', timeout : 180)
+endforeach
 test('api-store', executable('test-api-store', 'test-api-store.c',
        '../../daemon/store.c',
        include_directories : [top_inc, test_inc],

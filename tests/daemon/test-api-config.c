@@ -34,10 +34,12 @@ int main(int argc, char **argv)
   CHECK(a.early_stop == b.early_stop && a.target_err == b.target_err);
   CHECK(a.plateau_rel == b.plateau_rel && a.plateau_steps == b.plateau_steps);
   CHECK(a.solver_queue_len == b.solver_queue_len && a.noise_seed == b.noise_seed);
+  CHECK(a.final_log == b.final_log && a.log_gamma == b.log_gamma && a.log_rank == b.log_rank);
   /* the built-in values the documentation promises */
   CHECK(!strcmp(a.listen_host, "127.0.0.1") && a.listen_port == 8470);
   CHECK(!strcmp(a.preset, "small") && !strcmp(btf_kv_get(&a.rig_kv, "camera"), "sim"));
   CHECK(a.max_body_bytes == 65536);
+  CHECK(a.final_log == 1 && a.log_gamma == 3 && a.log_rank == 8);
 
   btfd_config_t c;
   btfd_config_default(&c);

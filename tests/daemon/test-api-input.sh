@@ -41,6 +41,13 @@ bad 400 invalid_argument POST /api/v1/scans '{"sample": "a", "colour": "red"}'
 grep -q "colour" "$T/resp" || fail "unknown field not named: $(body)"
 bad 400 invalid_argument POST /api/v1/scans '{"sample": "a", "basis": "b.exr"}'
 bad 400 invalid_argument POST /api/v1/scans '{"sample": "a", "basis": "../x", "schedule": "y"}'
+bad 400 invalid_argument POST /api/v1/scans '{"sample": "a", "final_fit": "best"}'
+grep -q "final_fit" "$T/resp" || fail "bad final_fit not named: $(body)"
+bad 400 invalid_argument POST /api/v1/scans '{"sample": "a", "final_fit": 1}'
+bad 400 invalid_argument POST /api/v1/scans '{"sample": "a", "final_fit": "relative", "log_basis": "l.exr"}'
+bad 400 invalid_argument POST /api/v1/scans '{"sample": "a", "basis": "b.exr", "schedule": "s.json", "final_fit": "log"}'
+grep -q "needs a 'log_basis'" "$T/resp" || fail "library log fit without a log basis: $(body)"
+bad 400 invalid_argument POST /api/v1/scans '{"sample": "a", "log_basis": "../l.exr"}'
 for s in '../../etc/passwd' '..' 'a/b' '/abs' '.hidden' 'a..b' '' 'x y' "$(printf 'a%.0s' $(seq 1 64))" 'é'; do
   bad 400 invalid_argument POST /api/v1/scans "{\"sample\": \"$s\"}"
 done
@@ -149,5 +156,8 @@ check_bad '[rig]\ncamera = laser\n' "camera = 'laser': no such backend"
 check_bad '[defaults]\npreset = nosuchrig\n' 'preset'
 check_bad '[defaults]\nn_s = -3\n' 'c.conf:2: n_s'
 check_bad '[defaults]\ncode = hadamard\n' 'c.conf:2: code'
+check_bad '[defaults]\nfinal_fit = logarithmic\n' 'c.conf:2: final_fit'
+check_bad '[defaults]\nlog_gamma = -1\n' 'c.conf:2: log_gamma'
+check_bad '[defaults]\nlog_shrink_rank = 0\n' 'c.conf:2: log_shrink_rank'
 check_bad 'garbage line\n' 'c.conf:1'
 ok "--check-config: shipped file valid, bad keys/values refused with file:line"

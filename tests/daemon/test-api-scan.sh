@@ -87,6 +87,7 @@ api GET "/api/v1/scans/$ID1"
 # The defaults are cached: a second scan does not train again.
 submit '{"sample": "hide-2"}'
 wait_state "$SCAN" completed 60
-[ "$(grep -c 'first use: training' "$LOG")" = 1 ] || fail "defaults built twice"
+[ "$(grep -c 'first use: training the default basis' "$LOG")" = 1 ] \
+  && [ "$(grep -c 'first use: training the log basis' "$LOG")" = 1 ] || fail "defaults built twice"
 ok "history and cached defaults survive a restart"
 stop_btfd

@@ -2,7 +2,7 @@
  * (the shell tests drive btfd over HTTP; this reads what it wrote).
  *
  *   test-api-truth truth RESULT.exr PRESET CLASS SEED MAX_REL_RMSE
- *     Expands B^ = U V from the result file and compares it with the
+ *     Expands B^ (U V, or a log-model result's own rule) from the result file and compares it with the
  *     material rendered afresh by sim/ (btf_sim_render, the same class and
  *     seed as the simulated rig's sim.material), in the DESIGN §1 metrics.
  *     Passes if the relative RMSE is below MAX_REL_RMSE and both relative
@@ -22,15 +22,48 @@
 #include "solver/solver.h"
 
 #include <cblas.h>
+#include <math.h>
 #include <stdlib.h>
 #include <string.h>
 
+/* B^ of a result: U V, or for a log-model result (btfd's final log fit)
+ * solver.h's expansion rule, written out here again in float64 rather than
+ * through btf_logresult_rows, so the judge does not share the product's
+ * code for it (only its meta parser). */
 static float *expand(const btf_factor_t *f)
 {
   float *x = btf_alloc((size_t)f->n_lv * f->n_tx * sizeof(float));
   if (!x) return NULL;
-  cblas_sgemm(CblasRowMajor, CblasNoTrans, CblasNoTrans, f->n_lv, f->n_tx, f->d, 1.0f, f->U,
-              f->d, f->V, f->n_tx, 0.0f, x, f->n_tx);
+  btf_logresult_t lr;
+  btf_error_t err = {0};
+  int is_log = btf_logresult_from_factor(f, &lr, &err);
+  if (is_log < 0) {
+    fprintf(stderr, "%s\n", err.msg);
+    btf_free(x);
+    return NULL;
+  }
+  if (!is_log) {
+    cblas_sgemm(CblasRowMajor, CblasNoTrans, CblasNoTrans, f->n_lv, f->n_tx, f->d, 1.0f, f->U,
+                f->d, f->V, f->n_tx, 0.0f, x, f->n_tx);
+    return x;
+  }
+  const int D = f->d, dm = lr.d_model;
+  for (int l = 0; l < f->n_lv; l++) {
+    const double r = (double)lr.ref[l] + lr.eps;
+    const double lo = log(lr.eps / r), hi = log((lr.cap + lr.eps) / r);
+    for (int j = 0; j < f->n_tx; j++) {
+      double y = 0, sh = 0;
+      for (int k = 0; k < D; k++) {
+        double t = (double)f->U[(size_t)l * D + k] * f->V[(size_t)k * f->n_tx + j];
+        if (k < dm) y += t;
+        else sh += t;
+      }
+      y = y < lo ? lo : y > hi ? hi : y;
+      double v = r * exp(y + (sh < 0 ? sh : 0)) - lr.eps;
+      x[(size_t)l * f->n_tx + j] = (float)(v > 0 ? v : 0);
+    }
+  }
+  btf_logresult_free(&lr);
   return x;
 }
 
@@ -69,6 +102,7 @@ int main(int argc, char **argv)
       return 2;
     }
     float *xh = expand(&f);
+    if (!xh) return 2;
     size_t n = (size_t)t0.n_lv * t0.n_tx;
     btf_metrics_t m0, m1;
     btf_metrics_compute(t0.m, xh, n, &m0);
@@ -97,6 +131,7 @@ int main(int argc, char **argv)
     CHECK(a.n_lv == b.n_lv && a.n_tx == b.n_tx);
     if (a.n_lv != b.n_lv || a.n_tx != b.n_tx) return check_result("api-compare");
     float *xa = expand(&a), *xb = expand(&b);
+    if (!xa || !xb) return 2;
     size_t n = (size_t)a.n_lv * a.n_tx;
     double num = 0, den = 0;
     for (size_t i = 0; i < n; i++) {
