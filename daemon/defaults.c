@@ -205,7 +205,7 @@ static int train(const btfd_config_t *cfg, const btf_rig_t *rig, const char *dir
 }
 
 /* The log-SVD basis of the final log fit, from the same leathers as the
- * relative-L2 basis (rendered again: the SVD needs them all at once, 27 MB
+ * relative-L2 basis (rendered again: the SVD needs them all at once, 80 MB
  * each at `small`, and a cache that has basis.exr but not logbasis.exr,
  * from before final_fit = log or from a build cut short, needs only this). */
 static int train_log(const btfd_config_t *cfg, const btf_rig_t *rig, const char *path,

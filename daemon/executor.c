@@ -654,11 +654,13 @@ void *btfd_executor_main(void *arg)
     if (t.steps)
       BTF_INFO("scan",
                "%s: %s (%s); per live step: rig %.1f ms, merge %.2f ms, spool %.2f ms, "
-               "record %.2f ms, queue wait %.2f ms; solver %.2f ms per frame",
+               "record %.2f ms, queue wait %.2f ms; solver %.2f ms per frame; final %s solve "
+               "and result.exr %.2f s",
                s->spec.id, btfd_state_name(final_state), reason, 1e3 * t.rig_s / t.steps,
                1e3 * t.merge_s / t.steps, 1e3 * t.spool_s / t.steps,
                1e3 * t.record_s / t.steps, 1e3 * t.queue_wait_s / t.steps,
-               t.solver_frames ? 1e3 * t.solver_s / t.solver_frames : 0.0);
+               t.solver_frames ? 1e3 * t.solver_s / t.solver_frames : 0.0,
+               s->logb.d ? "log" : "relative", t.final_s);
   }
   btf_cam_shot_free(&x.shot);
   free(x.drive), free(x.var), free(x.last_id);

@@ -34,10 +34,20 @@
  * entry is the merge's unbiased estimate and goes in as it is, since every
  * masked entry costs its column a d x d system per preview (online.c: at
  * `paper`, 358 Mflop each, tens of seconds per preview with the shadows'
- * dark entries masked). The final solve is the product's RELATIVE solve
- * (btf_recon_opts_product, lambda 0.01 when it leaves lambda to be chosen)
- * by btf_recon_solve on frames this thread keeps (rows of A, images, and
- * the same saturation-only mask, as `btf reconstruct` uses: the relative
+ * dark entries masked).
+ *
+ * The final solve runs on frames this thread keeps (rows of A, images, the
+ * schedule step of each, and the same saturation-only mask). With a log
+ * basis (spec.log_basis_path; final_fit = log, the default) it is the log
+ * fit of solver/logresult.c, exactly what `btf reconstruct --log-basis`
+ * computes from the spooled frames (test-api-finalfit: 9e-8 apart at
+ * `tiny`), non-finite values also masked, and result.exr is a log-model
+ * result; at `tiny` it gave mean relative error 0.99 and log-RMSE 0.228
+ * where the relative solve of the same frames gave 6.56 and 0.463, on the
+ * demo's scan at `small` 1.71 / 0.238 against 7.15 / 0.607. Without one it
+ * is the product's RELATIVE solve (btf_recon_opts_product, lambda 0.01 when
+ * it leaves lambda to be chosen) by btf_recon_solve, with the mask `btf
+ * reconstruct` uses: the relative
  * weights are 1/max(y, eps), so a dark entry's weight is bounded, and
  * leaving dark entries out leaves the shadowed rows unconstrained -- on
  * the complete single-LED schedule at `tiny` masking them gave mean
@@ -54,7 +64,7 @@
  * older preview, which is still a prediction of unseen data). So while the
  * solver keeps up, a scan's sequence of estimates does not depend on thread
  * timing; behind, it does. Neither touches the result: the final solve is
- * the RELATIVE batch solve on the kept frames, and a resumed scan folds the
+ * a batch solve of the kept frames, and a resumed scan folds the
  * same frames in the same order as an uninterrupted one (equal to float
  * tolerance, bit-identical in the tests).
  *
