@@ -532,16 +532,19 @@ static int run_sparse(ctx_t *c, const btf_code_t *code, int n_s, btf_sample_t *s
  * than the MAP fit's at that lambda: the shrink must not buy mean relative
  * error (squared, so ruled by overshoots) with log-RMSE. The
  * turntable-budget rows reuse the lambda and gamma of the paradigm 4
- * schedule with their n_s. The 4L K sweep fits each K's frames at lambda
- * LOGMUX_LAMBDA_K (what the grid picks at most points of `small`) and
- * picks gamma alone on the proxy: one proxy fit per schedule, not three.
- * Its proxy errors are the 4L planner's predictions (the K rule of
- * plan-k.h applied to these fits). */
-static const double logmux_lambdas[] = {0.01, 0.02, 0.05};
-#define N_LOGMUX_LAMBDAS 3
+ * schedule with their n_s. The 4L K sweep picks both the same way: sparse
+ * patterns want a stronger prior than the S-matrix (at `small`, fold
+ * leather-11, n_s 50, single LEDs: lambda 0.02 gave mean relative error
+ * 3.2 and log-RMSE 0.200, 0.15 gave 0.35 / 0.123, 0.3 0.24 / 0.125, and 1.0
+ * 0.22 / 0.183, so the grid stops at 0.4 where the mean relative error
+ * stops paying for log-RMSE). Its proxy errors are the 4L planner's
+ * predictions (the K rule of plan-k.h applied to these fits). 2L keeps
+ * LOGMUX_LAMBDA_FULL: each of its fits has every sample's rows (minutes). */
+static const double logmux_lambdas[] = {0.01, 0.02, 0.05, 0.1, 0.2, 0.4};
+#define N_LOGMUX_LAMBDAS 6
 static const double logmux_gammas[] = {0, 0.5, 1, 1.5, 2, 3, 4.5, 6, 9, 12, 18, 27};
 #define N_LOGMUX_GAMMAS 12
-#define LOGMUX_LAMBDA_K 0.02
+#define LOGMUX_LAMBDA_FULL 0.02
 
 /* Appends the 4L twin of row R->r[twin], whose schedule sch captured Y, mk:
  * the copy carries its rig time, kappa and n_s, which 4L shares by
@@ -1181,7 +1184,7 @@ static int write_md(const char *path, const char *preset, int n_folds, int n_pla
             p2l->m.log_rmse / pl->m.log_rmse,
             p2l->m.mean_rel <= 10 * pl->m.mean_rel ? "met" : "not met",
             p2l->m.log_rmse <= 2 * pl->m.log_rmse ? "met" : "not met",
-            noise_free ? " without capture noise" : " with the camera's noise", LOGMUX_LAMBDA_K);
+            noise_free ? " without capture noise" : " with the camera's noise", LOGMUX_LAMBDA_FULL);
   /* the 4L K sweep against both targets: per K at the largest n_s, and the
    * best point inside the rig-time budget */
   if (pl && p2) {
@@ -1245,9 +1248,8 @@ static int write_md(const char *path, const char *preset, int n_folds, int n_pla
   for (int l4 = 0; l4 < 2; l4++) {
     if (l4)
       fprintf(f, "\nThe same sweep fitted in the log basis (4L K sweep: each K's frames, lambda "
-                 "%g, gamma picked on the training proxy) and the same rule on those proxy fits "
-                 "(4L planner, candidates the K sweep and the S-matrix on every rotation):\n\n",
-              LOGMUX_LAMBDA_K);
+                 "and gamma picked on the training proxy) and the same rule on those proxy fits "
+                 "(4L planner, candidates the K sweep and the S-matrix on every rotation):\n\n");
     for (int i = 0; i < mean->n; i++) {
       const row_t *r = &mean->r[i];
       if (r->paradigm != (l4 ? P_LOGMUX_PLAN : P_PLAN)) continue;
@@ -1641,12 +1643,12 @@ int cmd_eval(int argc, char **argv)
       step_done(&c, 1);
       /* 2L: every frame of paradigm 2 fitted in the log basis, the most a
        * multiplexed capture gives it (the floor under 4L's error). As the
-       * 4L K sweep: lambda LOGMUX_LAMBDA_K, gamma picked on the proxy (a
+       * 4L K sweep but at lambda LOGMUX_LAMBDA_FULL: gamma picked on the proxy (a
        * row in a bright sum is measured but not pinned down, so the shrink
        * still matters; at `tiny` the MAP had 16x the projection's mean
        * relative error). Each fit has every sample's rows: minutes. */
       if (!rc) {
-        double l2 = LOGMUX_LAMBDA_K, g2 = -1;
+        double l2 = LOGMUX_LAMBDA_FULL, g2 = -1;
         rc = run_logmux(&c, &R, R.n - 1, &sch2, Y2, M2, &l2, &g2, &err);
         if (!rc) R.r[R.n - 1].paradigm = P_LOGMUX_FULL;
         btf_sched_free(&sch2);
@@ -1768,7 +1770,7 @@ int cmd_eval(int argc, char **argv)
         rc = run_sparse(&c, &kcode[i], ns[q], cs[i][q], r, NULL, &ksch, &kY, &kmk, &err);
         step_done(&c, 1);
         if (rc) break;
-        double kl = LOGMUX_LAMBDA_K, kg = -1;
+        double kl = -1, kg = -1;
         rc = run_logmux(&c, &R, R.n - 1, &ksch, kY, kmk, &kl, &kg, &err);
         if (!rc) R.r[R.n - 1].paradigm = P_LOGMUX_K;
         btf_sched_free(&ksch);
