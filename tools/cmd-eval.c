@@ -532,16 +532,25 @@ static int run_sparse(ctx_t *c, const btf_code_t *code, int n_s, btf_sample_t *s
  * than the MAP fit's at that lambda: the shrink must not buy mean relative
  * error (squared, so ruled by overshoots) with log-RMSE. The
  * turntable-budget rows reuse the lambda and gamma of the paradigm 4
- * schedule with their n_s. The 4L K sweep picks both the same way: sparse
- * patterns want a stronger prior than the S-matrix (at `small`, fold
- * leather-11, n_s 50, single LEDs: lambda 0.02 gave mean relative error
- * 3.2 and log-RMSE 0.200, 0.15 gave 0.35 / 0.123, 0.3 0.24 / 0.125, and 1.0
- * 0.22 / 0.183, so the grid stops at 0.4 where the mean relative error
- * stops paying for log-RMSE). Its proxy errors are the 4L planner's
- * predictions (the K rule of plan-k.h applied to these fits). 2L keeps
- * LOGMUX_LAMBDA_FULL: each of its fits has every sample's rows (minutes). */
-static const double logmux_lambdas[] = {0.01, 0.02, 0.05, 0.1, 0.2, 0.4};
-#define N_LOGMUX_LAMBDAS 6
+ * schedule with their n_s. The 4L K sweep picks lambda from a wider grid,
+ * because sparse patterns want a stronger prior than the S-matrix (at
+ * `small`, fold leather-11, n_s 50, single LEDs: lambda 0.02 gave mean
+ * relative error 3.2 and log-RMSE 0.200, 0.15 gave 0.35 / 0.123, 0.3 0.24 /
+ * 0.125, and 1.0 0.22 / 0.183, so the grid stops at 0.4, where the mean
+ * relative error stops paying for log-RMSE), but by the MAP fits alone;
+ * then gamma is picked at that lambda and at LOGMUX_LAMBDA_FULL, the
+ * better pair winning. A posterior costs about as much as the fit at any
+ * n_s (every row of the BTF), so six per schedule would have doubled the
+ * `small` eval; and gamma at the MAP's lambda alone lost to the fixed 0.02
+ * for K >= 2 (at `tiny`, n_s 46: K = 3 mean relative 1.33 against 0.83,
+ * K = 5 1.48 against 0.90: the shrink, not the prior, tames the MAP's
+ * overshoots there), while for single LEDs it gave 0.19 against 1.7. Its proxy errors are the 4L planner's predictions (the
+ * K rule of plan-k.h applied to these fits). 2L keeps LOGMUX_LAMBDA_FULL:
+ * each of its fits has every sample's rows (minutes). */
+static const double logmux_lambdas[] = {0.01, 0.02, 0.05};
+#define N_LOGMUX_LAMBDAS 3
+static const double logmux_lambdas_k[] = {0.01, 0.02, 0.05, 0.1, 0.2, 0.4};
+#define N_LOGMUX_LAMBDAS_K 6
 static const double logmux_gammas[] = {0, 0.5, 1, 1.5, 2, 3, 4.5, 6, 9, 12, 18, 27};
 #define N_LOGMUX_GAMMAS 12
 #define LOGMUX_LAMBDA_FULL 0.02
@@ -552,7 +561,7 @@ static const double logmux_gammas[] = {0, 0.5, 1, 1.5, 2, 3, 4.5, 6, 9, 12, 18, 
  * *gamma < 0 alone: gamma at the given lambda; both set: used as given. */
 static int run_logmux(ctx_t *c, rows_t *R, int twin, const btf_schedule_t *sch,
                       const float *Y, const uint8_t *mk,
-                      double *lambda, double *gamma, btf_error_t *err)
+                      double *lambda, double *gamma, int sweep, btf_error_t *err)
 {
   row_t *r = rows_add(R);
   *r = R->r[twin];
@@ -590,8 +599,33 @@ static int run_logmux(ctx_t *c, rows_t *R, int twin, const btf_schedule_t *sch,
                              NULL, err);
     free(ps.steps);
     double best = INFINITY;
-    for (int k = 0; k < (pick_lambda ? N_LOGMUX_LAMBDAS : 1) && !rc; k++) {
-      o.lambda = pick_lambda ? logmux_lambdas[k] : fixed_lambda;
+    int joint = pick_lambda;
+    double lam = fixed_lambda, lams[2];
+    int n_lam = 1;
+    if (pick_lambda && sweep) {
+      /* the K sweep: the best lambda of the MAP fits and LOGMUX_LAMBDA_FULL,
+       * each with gamma (see above) */
+      double bm = INFINITY;
+      o.logvar = NULL;
+      for (int k = 0; k < N_LOGMUX_LAMBDAS_K && !rc; k++) {
+        btf_metrics_t pm;
+        o.lambda = logmux_lambdas_k[k];
+        rc = btf_logbasis_fit_mux(&c->lb, &rows, Yp, mp, c->n_tx, &o, c->xh, NULL, err);
+        if (!rc) rc = btf_metrics_compute(c->proxy->m, c->xh, nx, &pm);
+        if (rc) break;
+        BTF_INFO("eval", "paradigm 4L n_s %d: lambda %g (MAP) on the training proxy: mean "
+                 "relative %.4f, log-RMSE %.4f", sch->n_steps, o.lambda, pm.mean_rel,
+                 pm.log_rmse);
+        if (pm.mean_rel < bm) bm = pm.mean_rel, lam = o.lambda;
+      }
+      o.logvar = lv;
+      joint = 0;
+      lams[1] = LOGMUX_LAMBDA_FULL;
+      n_lam = lam == LOGMUX_LAMBDA_FULL ? 1 : 2;
+    }
+    lams[0] = lam;
+    for (int k = 0; k < (joint ? N_LOGMUX_LAMBDAS : n_lam) && !rc; k++) {
+      o.lambda = joint ? logmux_lambdas[k] : lams[k];
       rc = btf_logbasis_fit_mux(&c->lb, &rows, Yp, mp, c->n_tx, &o, c->xh, NULL, err);
       double log0 = INFINITY;
       for (int g = 0; g < N_LOGMUX_GAMMAS && !rc; g++) {
@@ -1248,7 +1282,9 @@ static int write_md(const char *path, const char *preset, int n_folds, int n_pla
   for (int l4 = 0; l4 < 2; l4++) {
     if (l4)
       fprintf(f, "\nThe same sweep fitted in the log basis (4L K sweep: each K's frames, lambda "
-                 "and gamma picked on the training proxy) and the same rule on those proxy fits "
+                 "the best of the training proxy's MAP fits from 0.01 to 0.4 or 0.02, with gamma "
+                 "picked at each) "
+                 "and the same rule on those proxy fits "
                  "(4L planner, candidates the K sweep and the S-matrix on every rotation):\n\n");
     for (int i = 0; i < mean->n; i++) {
       const row_t *r = &mean->r[i];
@@ -1649,7 +1685,7 @@ int cmd_eval(int argc, char **argv)
        * relative error). Each fit has every sample's rows: minutes. */
       if (!rc) {
         double l2 = LOGMUX_LAMBDA_FULL, g2 = -1;
-        rc = run_logmux(&c, &R, R.n - 1, &sch2, Y2, M2, &l2, &g2, &err);
+        rc = run_logmux(&c, &R, R.n - 1, &sch2, Y2, M2, &l2, &g2, 0, &err);
         if (!rc) R.r[R.n - 1].paradigm = P_LOGMUX_FULL;
         btf_sched_free(&sch2);
         free(Y2);
@@ -1699,7 +1735,7 @@ int cmd_eval(int argc, char **argv)
       if (rc) break;
       int p4i = R.n - 1;
       double lam4 = -1, gam4 = 0;
-      rc = run_logmux(&c, &R, p4i, &sch, Y, mk, &lam4, &gam4, &err);
+      rc = run_logmux(&c, &R, p4i, &sch, Y, mk, &lam4, &gam4, 0, &err);
       if (!rc && f == 0 && q == N_NS - 1) memcpy(keep4l, c.xh, sizeof(float) * nn);
       step_done(&c, 1);
       if (rc) break;
@@ -1746,7 +1782,7 @@ int cmd_eval(int argc, char **argv)
             else
               snprintf(r->code, sizeof r->code, "%.24s 3/4 turn (%d rotations)", smat.name, n_ok);
             if (!rc) {
-              rc = run_logmux(&c, &R, R.n - 1, &tsch, tY, tmk, &lam4, &gam4, &err);
+              rc = run_logmux(&c, &R, R.n - 1, &tsch, tY, tmk, &lam4, &gam4, 0, &err);
               btf_sched_free(&tsch);
               free(tY);
               free(tmk);
@@ -1771,7 +1807,7 @@ int cmd_eval(int argc, char **argv)
         step_done(&c, 1);
         if (rc) break;
         double kl = -1, kg = -1;
-        rc = run_logmux(&c, &R, R.n - 1, &ksch, kY, kmk, &kl, &kg, &err);
+        rc = run_logmux(&c, &R, R.n - 1, &ksch, kY, kmk, &kl, &kg, 1, &err);
         if (!rc) R.r[R.n - 1].paradigm = P_LOGMUX_K;
         btf_sched_free(&ksch);
         free(kY);

@@ -25,6 +25,7 @@ stop_btfd
 [ $(( $(date +%s) - T0 )) -le 8 ] || fail "stop took $(( $(date +%s) - T0 )) s"
 grep -q "build is abandoned" "$LOG" || fail "no abandon message"
 [ ! -e "$T/sd/defaults/"*/basis.exr ] || fail "a basis file exists after an abandoned build"
+[ ! -e "$T/sd/defaults/"*/logbasis.exr ] || fail "a log basis file exists after an abandoned build"
 ok "no-config daemon: small preset, loopback, POST {sample}; SIGTERM mid-build stops in time"
 start_bare
 api GET "/api/v1/scans/$SCAN"
