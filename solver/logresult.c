@@ -20,6 +20,22 @@
 #include <stdlib.h>
 #include <string.h>
 
+/* Measured at `small` (fold leather-11, n_s 50, gamma 3, mean relative
+ * error / log-RMSE): on the S-matrix btf eval picks 0.02 at nearly every
+ * point; with single LEDs 0.02 gave 3.0 / 0.200, 0.15 0.22 / 0.132, 0.3
+ * 0.17 / 0.147 and 1.0 0.21 / 0.279. A sum of several LEDs is measured at
+ * a better relative noise than a single dim LED, and the shrink (gamma)
+ * rather than the prior tames its fit's overshoots. */
+#define LOGFIT_LAMBDA_MUX 0.02
+#define LOGFIT_LAMBDA_SINGLE 0.3
+
+double btf_logfit_lambda_auto(const btf_logmux_rows_t *rows)
+{
+  for (int i = 0; i < rows->m; i++)
+    if (rows->ptr[i + 1] - rows->ptr[i] > 1) return LOGFIT_LAMBDA_MUX;
+  return rows->m ? LOGFIT_LAMBDA_SINGLE : LOGFIT_LAMBDA_MUX;
+}
+
 void btf_logfit_opts_default(btf_logfit_opts_t *o)
 {
   o->lambda = -1;
@@ -60,7 +76,7 @@ int btf_logmux_result(const btf_logbasis_t *lb, const btf_rig_t *rig,
   }
   btf_logmux_opts_t o;
   btf_logmux_opts_default(&o);
-  if (fo->lambda >= 0) o.lambda = fo->lambda;
+  o.lambda = fo->lambda >= 0 ? fo->lambda : btf_logfit_lambda_auto(rows);
   o.cap = lb->train_max;
   o.prior_n = lb->n_cols;
   o.logvar = lvar;

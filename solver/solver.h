@@ -190,7 +190,7 @@ int btf_logmux_var_lowrank(const float *logvar, int n_lv, int n_tx, int r, float
  * cap), then for gamma > 0 the rank-r factorisation of the posterior
  * log-variance as r shrink columns. btf reconstruct --log-basis and btfd's
  * final solve both write it. Defaults (btf eval --preset small's picks):
- * lambda -1 (the fit's 0.02), gamma 3, rank 8. meta_extra: a JSON object
+ * lambda -1 (btf_logfit_lambda_auto), gamma 3, rank 8. meta_extra: a JSON object
  * text whose fields the result's meta keeps (may be NULL). F is allocated
  * here. Returns 0; BTF_EINVAL (a basis without its training record, bad
  * gamma or rank), BTF_EMISMATCH (another rig), BTF_ENUMERIC (a non-finite
@@ -201,6 +201,10 @@ typedef struct btf_logfit_opts {
   int rank;             /* shrink columns r, used when gamma > 0 */
 } btf_logfit_opts_t;
 void btf_logfit_opts_default(btf_logfit_opts_t *o);
+/* The default lambda for these rows (logresult.c): 0.02 for multiplexed
+ * patterns, 0.3 when every row is one LED (single LEDs want the stronger
+ * prior; btf eval's picks). Used when lambda < 0. */
+double btf_logfit_lambda_auto(const btf_logmux_rows_t *rows);
 int btf_logmux_result(const btf_logbasis_t *lb, const btf_rig_t *rig,
                       const btf_logmux_rows_t *rows, const float *Y, const uint8_t *mask,
                       const btf_logfit_opts_t *fo, const char *meta_extra, btf_factor_t *F,

@@ -32,7 +32,8 @@
  * per-entry result expanded instead, as a stored BTF (btf.json last: an
  * interrupted write is refused by every reader).
  * Defaults, from `btf eval --preset small` (docs/eval-small): lambda 0.02
- * (its pick at most points), gamma 3 (the smallest of its picks, 3 to 6
+ * (its pick at most points), 0.3 when every pattern is one LED
+ * (btf_logfit_lambda_auto), gamma 3 (the smallest of its picks, 3 to 6
  * from n_s 13 to 50; a larger gamma lowers the mean relative error and
  * raises the log-RMSE). The prior's spread is sigma over the square root
  * of the basis's training columns, and an entry is capped at the
@@ -73,8 +74,9 @@ static void usage(FILE *f)
           "Missing frames are skipped and listed. --lambda overrides the product's\n"
           "regularisation; --truth prints the error metrics against a stored BTF;\n"
           "--json prints them as one JSON line. --log-basis fits the frames in a log-SVD\n"
-          "basis instead (lambda 0.02, posterior shrink gamma 3 by default): R.exr holds it\n"
-          "factorised (the shrink at rank R, 8), R.btf.d expanded with the exact shrink.\n");
+          "basis instead (lambda 0.02, 0.3 for single-LED patterns, posterior shrink gamma 3\n"
+          "by default): R.exr holds it factorised (the shrink at rank R, 8), R.btf.d\n"
+          "expanded with the exact shrink.\n");
 }
 
 /* Reads step k's frame at path into fr and checks that it is that step's
@@ -237,7 +239,8 @@ static int reconstruct_log(const btf_factor_t *f, const btf_schedule_t *s, const
   fo.rank = shrink_rank;
   btf_logmux_opts_t o;
   btf_logmux_opts_default(&o);
-  if (lambda >= 0) o.lambda = lambda;
+  o.lambda = lambda >= 0 ? lambda : btf_logfit_lambda_auto(&rows);
+  fo.lambda = o.lambda;
   o.cap = lb.train_max;
   o.prior_n = lb.n_cols;
   double ts = btf_now_s();
