@@ -62,6 +62,14 @@ int btf_logmux_result(const btf_logbasis_t *lb, const btf_rig_t *rig,
     return btf_error_set(err, BTF_EINVAL, "log fit: gamma %g must be >= 0 and finite, and with "
                          "gamma > 0 the shrink rank %d in 1..%d", fo->gamma, fo->rank,
                          n_lv < n_tx ? n_lv : n_tx);
+  /* all-dark or all-saturated frames carry no level for the log model:
+   * refused rather than fitted to the prior alone */
+  int any = 0;
+  for (size_t e = 0; e < (size_t)rows->m * n_tx && !any; e++)
+    any = (!mask || mask[e]) && Y[e] > 0 && isfinite(Y[e]);
+  if (!any)
+    return btf_error_set(err, BTF_EINVAL, "log fit: no frame holds a positive unsaturated value; "
+                         "nothing to fit");
   const int r = fo->gamma > 0 ? fo->rank : 0, D = d + r;
   float *Bh = btf_alloc(sizeof(float) * (size_t)n_lv * n_tx);
   float *lvar = r ? btf_alloc(sizeof(float) * (size_t)n_lv * n_tx) : NULL;

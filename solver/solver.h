@@ -193,7 +193,7 @@ int btf_logmux_var_lowrank(const float *logvar, int n_lv, int n_tx, int r, float
  * lambda -1 (btf_logfit_lambda_auto), gamma 3, rank 8. meta_extra: a JSON object
  * text whose fields the result's meta keeps (may be NULL). F is allocated
  * here. Returns 0; BTF_EINVAL (a basis without its training record, bad
- * gamma or rank), BTF_EMISMATCH (another rig), BTF_ENUMERIC (a non-finite
+ * gamma or rank, no unmasked positive measurement), BTF_EMISMATCH (another rig), BTF_ENUMERIC (a non-finite
  * coefficient: nothing is returned), the fit's errors, BTF_ENOMEM. */
 typedef struct btf_logfit_opts {
   double lambda;        /* < 0: the fit's default */

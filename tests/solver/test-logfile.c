@@ -11,12 +11,19 @@
  *    in log_ref; a log basis with a non-number in log_ref;
  *  - a log basis written before log_columns / log_train_max reads them as
  *    0 (unknown), which btf reconstruct refuses;
- *  - a factor of another kind is neither (0).
+ *  - a factor of another kind is neither (0);
+ *  - btf_logmux_result (logresult.c): a noise-free single-LED capture of
+ *    every row of a BTF in the log model's span, fitted without prior or
+ *    shrink, comes back exact (1e-4), with the caller's meta kept; the
+ *    shrink adds its r columns; a shrink of rank 0, all-dark, all-NaN and
+ *    all-masked frames and a basis without its training record are
+ *    refused with BTF_EINVAL and nothing allocated.
  */
 #include "check.h"
 #include "solver/solver.h"
 
 #include <jansson.h>
+#include <math.h>
 #include <stdlib.h>
 #include <string.h>
 
@@ -107,6 +114,77 @@ int main(void)
   CHECK(btf_logbasis_from_factor(&f, &lb, &err) == 0);
   free(out);
   btf_factor_free(&f);
+
+  /* btf_logmux_result: a noise-free capture of a BTF in the log model's
+   * span, one LED per row, every row of the BTF measured, fitted without
+   * prior or shrink, comes back exact; what cannot be fitted is refused */
+  {
+    const int d = 3, m = n_lv;
+    btf_logbasis_t L = {n_lv, d, malloc(sizeof(float) * n_lv * d), malloc(sizeof(float) * d),
+                        malloc(sizeof(float) * n_lv), 1e-3, 100, 10};
+    for (int e = 0; e < n_lv * d; e++) L.U[e] = (float)(0.1 * nrand());
+    for (int k = 0; k < d; k++) L.sigma[k] = (float)(1.0 / (k + 1));
+    for (int l = 0; l < n_lv; l++) L.ref[l] = (float)(0.01 + 0.001 * l);
+    int *ptr = malloc(sizeof(int) * (m + 1)), *lvi = malloc(sizeof(int) * m);
+    float *w = malloc(sizeof(float) * m), *Y = malloc(sizeof(float) * (size_t)m * n_tx);
+    float *Bh = malloc(sizeof(float) * (size_t)n_lv * n_tx);
+    uint8_t *mask = malloc((size_t)m * n_tx);
+    for (int i = 0; i <= m; i++) ptr[i] = i;
+    for (int i = 0; i < m; i++) lvi[i] = i, w[i] = 1;
+    for (int j = 0; j < n_tx; j++) {
+      double z[3] = {nrand(), nrand(), nrand()};
+      for (int l = 0; l < n_lv; l++) {
+        double y = 0;
+        for (int k = 0; k < d; k++) y += (double)L.U[(size_t)l * d + k] * z[k];
+        Y[(size_t)l * n_tx + j] = (float)((L.ref[l] + L.eps) * exp(y) - L.eps);
+      }
+    }
+    memset(mask, 1, (size_t)m * n_tx);
+    btf_logmux_rows_t rows = {m, ptr, lvi, w};
+    btf_logfit_opts_t fo = {0, 0, 0};
+    btf_factor_t F;
+    CHECK(btf_logmux_result(&L, &rig, &rows, Y, mask, &fo, "{\"scan\":\"t\"}", &F, NULL, &err)
+          == 0);
+    CHECK(F.d == d && F.meta_json && strstr(F.meta_json, "\"scan\":\"t\"") &&
+          strstr(F.meta_json, "log-svd result"));
+    CHECK(btf_logresult_from_factor(&F, &lr, &err) == 1);
+    CHECK(btf_logresult_rows(&F, &lr, 0, n_lv, Bh, &err) == 0);
+    double wr = 0;
+    for (size_t e = 0; e < (size_t)n_lv * n_tx; e++)
+      wr = fmax(wr, fabs(Bh[e] - Y[e]) / fmax(Y[e], 1e-3));
+    CHECK_MSG(wr < 1e-4, "in-span noise-free fit off by %.3g (relative)", wr);
+    fprintf(stderr, "log fit result: in-span noise-free capture recovered within %.2g\n", wr);
+    btf_logresult_free(&lr);
+    btf_factor_free(&F);
+    /* with the shrink: d + r columns */
+    fo = (btf_logfit_opts_t){-1, 3, 2};
+    CHECK(btf_logmux_result(&L, &rig, &rows, Y, mask, &fo, NULL, &F, NULL, &err) == 0);
+    CHECK(F.d == d + 2);
+    btf_factor_free(&F);
+    fo = (btf_logfit_opts_t){-1, 3, 0};
+    CHECK(btf_logmux_result(&L, &rig, &rows, Y, mask, &fo, NULL, &F, NULL, &err) == BTF_EINVAL);
+    CHECK(F.U == NULL);
+    fo = (btf_logfit_opts_t){-1, 0, 0};
+    /* all dark, all NaN, all masked: nothing to fit */
+    for (int c = 0; c < 3; c++) {
+      for (size_t e = 0; e < (size_t)m * n_tx; e++) {
+        if (c == 0) Y[e] = 0;
+        if (c == 1) Y[e] = NAN;
+        mask[e] = c != 2;
+      }
+      if (c == 2) Y[0] = 1;
+      CHECK_MSG(btf_logmux_result(&L, &rig, &rows, Y, mask, &fo, NULL, &F, NULL, &err) ==
+                BTF_EINVAL, "case %d not refused", c);
+      CHECK(F.U == NULL);
+    }
+    /* a basis without its training record */
+    L.n_cols = 0;
+    Y[0] = 1, mask[0] = 1;
+    CHECK(btf_logmux_result(&L, &rig, &rows, Y, mask, &fo, NULL, &F, NULL, &err) == BTF_EINVAL);
+    CHECK(strstr(err.msg, "training") != NULL);
+    btf_logbasis_free(&L);
+    free(ptr), free(lvi), free(w), free(Y), free(Bh), free(mask);
+  }
   btf_rig_free(&rig);
   /* the default lambda by pattern density: one LED per row, or a sum */
   {
