@@ -234,7 +234,6 @@ static int reconstruct_log(const btf_factor_t *f, const btf_schedule_t *s, const
   btf_logmux_info_t info;
   btf_logfit_opts_t fo;
   btf_logfit_opts_default(&fo);
-  fo.lambda = lambda;
   fo.gamma = gamma;
   fo.rank = shrink_rank;
   btf_logmux_opts_t o;
