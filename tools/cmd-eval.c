@@ -59,6 +59,7 @@
 #include "tools/plot.h"
 #include "config/config.h"
 
+#include <cblas.h>
 #include <errno.h>
 #include <getopt.h>
 #include <jansson.h>
@@ -1051,10 +1052,11 @@ static int write_md(const char *path, const char *preset, int n_folds, int n_pla
              "the mean over folds, the worst in brackets. Capture %s through the camera model "
              "(docs/rig-model.md); rig time from the timing model; n_s from the paper's ratio "
              "n_s n_cam / d = 1.07, 2.15, 4.30 (n_s = %d, %d, %d). Compute time is the "
-             "reconstruction after the frames are in (one vCPU BLAS; for 4L without the lambda pick "
-             "on the training leather, three more fits). Eval wall time %.0f s.\n\n",
+             "reconstruction after the frames are in (%d BLAS thread%s; for 4L without the lambda "
+             "pick on the training leather). Eval wall time %.0f s.\n\n",
           n_folds, holds, noise_free ? "noise-free" : "with photon, dark and read noise", ns[0],
-          ns[1], ns[2], total_s);
+          ns[1], ns[2], openblas_get_num_threads(), openblas_get_num_threads() == 1 ? "" : "s",
+          total_s);
   fprintf(f, "| paradigm | code | K | n_s | rig time | compute s | κ | mean rel | log-RMSE | "
              "rel RMSE | median rel | PSNR dB |\n|---|---|---|---|---|---|---|---|---|---|---|---|\n");
   /* table order: paradigm, then K (sweep), then n_s */
