@@ -1,7 +1,8 @@
 /* cmd-scan.c — `btf scan ...`: the operator's client for btfd's REST API
  * (DESIGN §5), over libcurl.
  *
- *   btf scan submit NAME [--n-s N] [--early-stop] [--target-error E] [--wait]
+ *   btf scan submit NAME [--n-s N] [--early-stop] [--target-error E]
+ *                        [--final-fit log|relative] [--wait]
  *   btf scan submit --batch FILE.json      (a batch: {"start_at", "missed", "scans"})
  *   btf scan list | status ID | wait ID | pause ID [--immediate] | resume ID
  *   btf scan stop ID | abort ID | result ID --out FILE.exr
@@ -249,7 +250,8 @@ static int usage(void)
 {
   fprintf(stderr,
           "usage: btf scan [--url URL] [--token T] COMMAND ...\n"
-          "  submit NAME [--n-s N] [--early-stop] [--target-error E] [--wait]\n"
+          "  submit NAME [--n-s N] [--early-stop] [--target-error E]\n"
+          "         [--final-fit log|relative] [--wait]\n"
           "  submit --batch FILE.json\n"
           "  list | status ID | wait ID | pause ID [--immediate] | resume ID\n"
           "  stop ID | abort ID | result ID --out FILE.exr\n"
@@ -304,7 +306,7 @@ int cmd_scan(int argc, char **argv)
   char path[512];
 
   if (!strcmp(cmd, "submit")) {
-    const char *name = NULL, *batch = NULL;
+    const char *name = NULL, *batch = NULL, *final_fit = NULL;
     int wait = 0, early = 0, n_s = 0;
     double target = -1;
     for (; i < argc; i++) {
@@ -321,6 +323,12 @@ int cmd_scan(int argc, char **argv)
         if (btf_opt_double("--target-error", argv[++i], 1e-9, 1e9, &target))
           goto out_usage;
         early = 1;
+      } else if (!strcmp(argv[i], "--final-fit") && i + 1 < argc) {
+        final_fit = argv[++i];
+        if (strcmp(final_fit, "log") && strcmp(final_fit, "relative")) {
+          fprintf(stderr, "btf scan: --final-fit must be log or relative, not '%s'\n", final_fit);
+          goto out_usage;
+        }
       } else if (argv[i][0] != '-' && !name)
         name = argv[i];
       else
@@ -358,6 +366,8 @@ int cmd_scan(int argc, char **argv)
       json_object_set_new(o, "early_stop", json_true());
     if (target > 0)
       json_object_set_new(o, "target_err", json_real(target));
+    if (final_fit)
+      json_object_set_new(o, "final_fit", json_string(final_fit));
     char *body = json_dumps(o, JSON_COMPACT);
     json_decref(o);
     json_t *r = call_json(&c, "POST", "/scans", body, !wait);

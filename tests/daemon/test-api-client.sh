@@ -35,6 +35,13 @@ TRUTHDIR=$(ls -d "$T"/state/sim/*.btf.d | head -1)
 grep -q 'result vs truth: mean relative error' "$T/score.txt" || fail "score output: $(cat "$T/score.txt")"
 ok "result downloaded and scored: $(cat "$T/score.txt")"
 
+"$BTF" info "$T/r.exr" | grep -q '"fit":"log"' || fail "default scan not fitted in the log basis"
+set +e
+"$BTF" scan submit cli-x --final-fit best > /dev/null 2>&1; r0=$?
+set -e
+[ "$r0" = 2 ] || fail "--final-fit best exited $r0, expected 2 (usage)"
+ok "the default final fit is log; a bad --final-fit is a usage error"
+
 # A slow second scan to drive: pause, resume, abort.
 stop_btfd
 conf "$T/btfd.conf" 0.3
