@@ -118,28 +118,15 @@ static void scan_free_parts(btfd_scan_t *s)
  * frame rather than when the rig time is spent. */
 static int load_log_basis(btfd_scan_t *s, const btfd_scan_spec_t *spec, btf_error_t *err)
 {
-  btf_factor_t f = {0};
-  int rc = btf_factor_read(spec->log_basis_path, &f, err);
+  int rc = btf_logbasis_load(spec->log_basis_path, s->geom, &s->logb, err);
   if (rc) return btfd_error_wrap(err, rc, "scan spec \"log_basis_path\": ");
-  if (!btf_rig_equal(&f.rig, s->geom))
-    rc = btf_error_set(err, BTF_EMISMATCH, "scan spec \"log_basis_path\": the log basis is for "
-                       "rig \"%s\", not this rig (\"%s\")", f.rig.name, s->geom->name);
-  int is_log = rc ? 0 : btf_logbasis_from_factor(&f, &s->logb, err);
-  if (!rc && is_log < 0) rc = btfd_error_wrap(err, is_log, "scan spec \"log_basis_path\": ");
-  else if (!rc && !is_log)
-    rc = btf_error_set(err, BTF_EINVAL, "scan spec \"log_basis_path\": not a log-SVD basis "
-                       "(train one with `btf train --method logsvd`)");
-  else if (!rc && (!(s->logb.n_cols > 0) || !(s->logb.train_max > 0)))
-    rc = btf_error_set(err, BTF_EINVAL, "scan spec \"log_basis_path\": the log basis does not "
-                       "record its training column count and brightest entry; train it again "
-                       "with `btf train --method logsvd`");
-  else if (!rc && (!(spec->log_gamma >= 0) || !isfinite(spec->log_gamma) ||
-                   (spec->log_gamma > 0 && spec->log_rank < 1)))
-    rc = btf_error_set(err, BTF_EINVAL, "scan spec: \"log_gamma\" %g must be >= 0, and "
-                       "\"log_rank\" %d >= 1 with it", spec->log_gamma, spec->log_rank);
-  btf_factor_free(&f);
-  if (rc) btf_logbasis_free(&s->logb);
-  return rc;
+  if (!(spec->log_gamma >= 0) || !isfinite(spec->log_gamma) ||
+      (spec->log_gamma > 0 && spec->log_rank < 1)) {
+    btf_logbasis_free(&s->logb);
+    return btf_error_set(err, BTF_EINVAL, "scan spec: \"log_gamma\" %g must be >= 0, and "
+                         "\"log_rank\" %d >= 1 with it", spec->log_gamma, spec->log_rank);
+  }
+  return 0;
 }
 
 /* Checks what start is given against the rig; errors name the field. */

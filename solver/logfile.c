@@ -87,6 +87,31 @@ int btf_logbasis_from_factor(const btf_factor_t *f, btf_logbasis_t *lb, btf_erro
   return 1;
 }
 
+int btf_logbasis_load(const char *path, const btf_rig_t *rig, btf_logbasis_t *lb,
+                      btf_error_t *err)
+{
+  btf_factor_t f = {0};
+  memset(lb, 0, sizeof *lb);
+  int rc = btf_factor_read(path, &f, err);
+  if (rc) return rc;
+  if (!btf_rig_equal(&f.rig, rig))
+    rc = btf_error_set(err, BTF_EMISMATCH, "%s: the log basis is for rig \"%s\", not \"%s\"",
+                       path, f.rig.name, rig->name);
+  int is_log = rc ? 0 : btf_logbasis_from_factor(&f, lb, err);
+  if (!rc && is_log < 0)
+    rc = is_log;
+  else if (!rc && !is_log)
+    rc = btf_error_set(err, BTF_EINVAL, "%s is not a log-SVD basis (train one with `btf train "
+                       "--method logsvd`)", path);
+  else if (!rc && (!(lb->n_cols > 0) || !(lb->train_max > 0)))
+    rc = btf_error_set(err, BTF_EINVAL, "log basis %s does not record its training column count "
+                       "and brightest entry (the prior's spread and the cap); train it again "
+                       "with `btf train --method logsvd`", path);
+  btf_factor_free(&f);
+  if (rc) btf_logbasis_free(lb);
+  return rc;
+}
+
 int btf_logresult_from_factor(const btf_factor_t *f, btf_logresult_t *lr, btf_error_t *err)
 {
   memset(lr, 0, sizeof *lr);

@@ -221,6 +221,12 @@ int btf_logbasis_to_factor_rig(const btf_logbasis_t *lb, const btf_rig_t *rig, b
                                btf_error_t *err);
 /* Returns 1 if f is a log basis (and fills lb), 0 if not, < 0 on error. */
 int btf_logbasis_from_factor(const btf_factor_t *f, btf_logbasis_t *lb, btf_error_t *err);
+/* Reads a log basis that a fit can use: of this rig (BTF_EMISMATCH), a
+ * log-SVD basis that records its training column count and brightest entry
+ * (BTF_EINVAL, naming the command that fixes it), or the file's read error.
+ * btf reconstruct --log-basis and btfd check a log basis with it. */
+int btf_logbasis_load(const char *path, const btf_rig_t *rig, btf_logbasis_t *lb,
+                      btf_error_t *err);
 
 /* A factorised log-model result (btf reconstruct --log-basis --out R.exr):
  * the basis part holds [U | A] (n_lv x (d + r)), the coefficients [z ; C]

@@ -135,7 +135,6 @@ static int reconstruct_log(const btf_factor_t *f, const btf_schedule_t *s, const
   const btf_rig_t *rig = &f->rig;
   const int nc = rig->n_cam, n_tx = btf_rig_n_tx(rig), n_lv = f->n_lv;
   btf_error_t err = {0};
-  btf_factor_t lf = {0};
   btf_logbasis_t lb = {0};
   btf_frame_t fr = {0};
   btf_data_t res = {0}, tb = {0};
@@ -148,30 +147,9 @@ static int reconstruct_log(const btf_factor_t *f, const btf_schedule_t *s, const
   uint8_t *mask = NULL;
   int *used = NULL, *missing = NULL, n_missing = 0, n_used = 0, rc = 1;
   double t0 = btf_now_s(), last_time_s = 0, y_max = 0;
-  if (btf_factor_read(lb_path, &lf, &err)) {
+  if (btf_logbasis_load(lb_path, rig, &lb, &err)) {
     fprintf(stderr, "btf reconstruct: %s\n", err.msg);
     return 1;
-  }
-  int is_log = btf_logbasis_from_factor(&lf, &lb, &err);
-  if (is_log < 0) {
-    fprintf(stderr, "btf reconstruct: %s: %s\n", lb_path, err.msg);
-    goto done;
-  }
-  if (!is_log) {
-    fprintf(stderr, "btf reconstruct: %s is not a log-SVD basis (train one with `btf train "
-            "--method logsvd`)\n", lb_path);
-    goto done;
-  }
-  if (!(lb.n_cols > 0) || !(lb.train_max > 0)) {
-    fprintf(stderr, "btf reconstruct: log basis %s does not record its training column count "
-            "and brightest entry (the prior's spread and the cap); train it again with `btf "
-            "train --method logsvd`\n", lb_path);
-    goto done;
-  }
-  if (!btf_rig_equal(&lf.rig, rig)) {
-    fprintf(stderr, "btf reconstruct: log basis %s is of another rig than the schedule's "
-            "basis\n", lb_path);
-    goto done;
   }
   size_t m_max = (size_t)s->n_steps * nc;
   Y = malloc(sizeof(float) * m_max * n_tx);
@@ -358,7 +336,6 @@ done:
   btf_data_free(&tb);
   btf_factor_free(&F);
   btf_logbasis_free(&lb);
-  btf_factor_free(&lf);
   return rc;
 }
 
