@@ -11,12 +11,32 @@
  * measurement is a sum in linear space, y_i = sum_k w_ik x_{l_ik}, so the
  * log-linear model is no longer linear in z; this fits it anyway:
  *
- *   z = argmin sum_i omega_i^2 (y_i - yh_i(z))^2 + lambda^2 sum_k (z_k / s_k)^2
+ *   z = argmin sum_i r_i(z)^2 + lambda^2 sum_k (z_k / s_k)^2
  *
- *   omega_i = 1 / max(y_i, eps_y): relative residuals (the basis's metric;
- *     a sum is as bright as its brightest term, so an absolute fit would
- *     let highlights decide), eps_y = floor_rel * median of the unmasked y.
- *     A masked (saturated, dead) or non-finite y_i gets omega_i = 0.
+ *   r_i = ln(max(y_i, 0) + eps W_i) - ln(yh_i(z) + eps W_i)   (log_resid 1,
+ *     the default), W_i = sum_k w_ik. Every term of the model is x + eps
+ *     >= eps, so yh + eps W = sum_k w_ik (x_l + eps) > 0 and the residual is
+ *     the log-basis map of the sum. For a single LED it is exactly the
+ *     log-space residual paradigm 3 fits linearly, so the fit is that least
+ *     squares (test-logmux checks it against LAPACK), and a reading at or
+ *     below 0 counts as the floor instead of a huge relative miss. A
+ *     masked (saturated, dead) or non-finite y_i, or a row with W_i <= 0,
+ *     weighs 0; negative weights are refused (no log of them).
+ *   r_i = omega_i (y_i - yh_i(z)), omega_i = 1 / max(y_i, eps_y)
+ *     (log_resid 0, the fit before): relative residuals, eps_y = floor_rel
+ *     * median of the unmasked y. They agree with the log residual to first
+ *     order, but cap an undershoot at 1 while an overshoot grows without
+ *     bound, and give a dark, noisy reading the weight 1 / eps_y.
+ *     Measured at `small` (fold leather-11, n_s 50, gamma 0, noise):
+ *     single LEDs at lambda 0.3 gave log-RMSE 0.125 (relative) against
+ *     0.102 (log), mean relative 0.24 against 0.28; K = 2 at 0.02 0.153
+ *     against 0.153, the S-matrix 0.247 against 0.247. At `tiny` (btf
+ *     eval, 12 folds) every 4L row improved, the S-matrix at n_s 46 from
+ *     0.92 / 0.297 to 0.49 / 0.206, and the eval ran in 32 s instead of 76.
+ *   Either way a sum is as bright as its brightest term (an absolute fit
+ *   would let highlights decide); the Jacobian row is omega_i sum_k w_ik
+ *   (x_l + eps) u_l with omega_i = 1 / (yh_i + eps W_i) for the log
+ *   residual, recomputed at every evaluated point.
  *   s_k = sigma_k / sqrt(prior_n): the spread of the training coefficients
  *     (U^T y over prior_n training columns), i.e. a Gaussian prior around the
  *     per-row median; lambda is then the expected relative residual of a row
@@ -97,6 +117,7 @@ void btf_logmux_opts_default(btf_logmux_opts_t *o)
   o->floor_rel = 1e-3;
   o->prior_n = 0;
   o->cap = 0;
+  o->log_resid = 1;
 }
 
 typedef struct tex {
@@ -203,7 +224,7 @@ static void jacobians(const btf_logmux_rows_t *rows, const double *om, int n_tx,
  * scratch; *Xv (n_lv x d) and *Rv (d x d) floats, or on the reference path
  * *Xd (n_lv x d doubles, the solve on a copy of Ud), are allocated here. */
 static int posterior_logvar(const btf_logbasis_t *lb, const btf_logmux_rows_t *rows,
-                            const double *om, int n_tx, int j0, int nb, const double *Lf,
+                            int log_resid, double *om, int n_tx, int j0, int nb, const double *Lf,
                             const int *need, int n_need, const int *qloc, const double *lo,
                             const double *hi, const double *lref, const double *Us,
                             const double *prec, double lambda, double *Eb,
@@ -218,11 +239,22 @@ static int posterior_logvar(const btf_logbasis_t *lb, const btf_logmux_rows_t *r
   if (ref ? !*Xd : !*Xv || !*Rv)
     return btf_error_set(err, BTF_ENOMEM, "logmux: out of memory (posterior)");
   float *X = *Xv, *Ri = *Rv;
-  for (int b = 0; b < nb; b++)
+  for (int b = 0; b < nb; b++) {
+    double *Et = Eb + (size_t)b * n_need;
     for (int a = 0; a < n_need; a++) {
       double v = Lf[(size_t)need[a] * nb + b];
-      Eb[(size_t)b * n_need + a] = v < lo[a] || v > hi[a] ? 0.0 : exp(v + lref[a]);
+      Et[a] = v < lo[a] ? -exp(lo[a] + lref[a]) : v > hi[a] ? -exp(hi[a] + lref[a])
+                                                             : exp(v + lref[a]);
     }
+    /* the log residual's weights 1 / s at the final point (the fit's last
+     * evaluation may have been a rejected step) */
+    for (int i = 0; log_resid && i < m; i++) {
+      double *w = om + (size_t)i * n_tx + j0 + b, sh = 0;
+      if (*w == 0) continue;
+      for (int q = rows->ptr[i]; q < rows->ptr[i + 1]; q++) sh += rows->w[q] * fabs(Et[qloc[q]]);
+      *w = 1.0 / sh;
+    }
+  }
   for (int c0 = 0; c0 < nb; c0 += js->nbj) {
     const int nc = nb - c0 < js->nbj ? nb - c0 : js->nbj;
     jacobians(rows, om, n_tx, j0, tb + c0, nc, Eb, (size_t)n_need, qloc, Us, d, js);
@@ -292,11 +324,16 @@ int btf_logbasis_fit_mux(const btf_logbasis_t *lb, const btf_logmux_rows_t *rows
   for (int i = 0; i < m; i++) {
     if (rows->ptr[i + 1] < rows->ptr[i])
       return btf_error_set(err, BTF_EINVAL, "logmux: row pointer decreases at row %d", i);
-    for (int q = rows->ptr[i]; q < rows->ptr[i + 1]; q++)
+    for (int q = rows->ptr[i]; q < rows->ptr[i + 1]; q++) {
       if (rows->lv[q] < 0 || rows->lv[q] >= n_lv || !isfinite(rows->w[q]))
         return btf_error_set(err, BTF_EINVAL, "logmux: row %d term %d: lv %d outside 0..%d or "
                              "weight %g not finite", i, q, rows->lv[q], n_lv - 1,
                              (double)rows->w[q]);
+      if (o.log_resid && rows->w[q] < 0)
+        return btf_error_set(err, BTF_EINVAL, "logmux: row %d term %d: weight %g < 0 has no "
+                             "log residual (a sum of light is positive)", i, q,
+                             (double)rows->w[q]);
+    }
   }
   for (int k = 0; k < d; k++)
     if (!(lb->sigma[k] > 0) || !isfinite(lb->sigma[k]))
@@ -313,7 +350,7 @@ int btf_logbasis_fit_mux(const btf_logbasis_t *lb, const btf_logmux_rows_t *rows
   double *Us = NULL, *lref = NULL, *lo = NULL, *hi = NULL, *L = NULL, *Zb = NULL, *G = NULL,
          *g = NULL, *Ud = NULL, *E = NULL;
   float *Xv = NULL, *Rv = NULL;
-  double *Xd = NULL;
+  double *Xd = NULL, *lt = NULL;
   tex_t *tx = NULL;
   jac_scratch_t js = {0};
   int tb[BLOCK], tall[BLOCK];
@@ -386,6 +423,22 @@ int btf_logbasis_fit_mux(const btf_logbasis_t *lb, const btf_logmux_rows_t *rows
     for (size_t e = 0; e < (size_t)m * n_tx; e++)
       om[e] = isfinite(Y[e]) && (!mask || mask[e]) ? 1.0 / fmax(Y[e], ey) : 0.0;
   }
+  if (o.log_resid) {
+    /* ln t = ln(max(y, 0) + eps W): each term of the model is x + eps >= eps,
+     * so a sum of W's worth of terms is at least eps W, and a reading below
+     * that (noise around dark entries) is read as that floor */
+    lt = malloc(sizeof(double) * (size_t)m * n_tx);
+    if (!lt) goto oom;
+    for (int i = 0; i < m; i++) {
+      double W = 0;
+      for (int q = rows->ptr[i]; q < rows->ptr[i + 1]; q++) W += rows->w[q];
+      for (int j = 0; j < n_tx; j++) {
+        size_t e = (size_t)i * n_tx + j;
+        if (!(W > 0)) om[e] = 0; /* a row with no light says nothing */
+        if (om[e] != 0) lt[e] = log(fmax(Y[e], 0.0) + eps * W);
+      }
+    }
+  }
 
   long n_unconv = 0, iter_sum = 0;
   int iter_max = 0;
@@ -432,10 +485,20 @@ int btf_logbasis_fit_mux(const btf_logbasis_t *lb, const btf_logmux_rows_t *rows
           double w = om[(size_t)i * n_tx + j];
           rb[i] = 0;
           if (w == 0) continue;
-          double yh = 0;
-          for (int q = rows->ptr[i]; q < rows->ptr[i + 1]; q++)
-            yh += rows->w[q] * (fabs(Et[qloc[q]]) - eps);
-          rb[i] = w * (Y[(size_t)i * n_tx + j] - yh);
+          if (o.log_resid) {
+            /* s = yh + eps W > 0; the row's weight is 1 / s at this point,
+             * which the Jacobian below (and the posterior) read */
+            double sh = 0;
+            for (int q = rows->ptr[i]; q < rows->ptr[i + 1]; q++)
+              sh += rows->w[q] * fabs(Et[qloc[q]]);
+            om[(size_t)i * n_tx + j] = 1.0 / sh;
+            rb[i] = lt[(size_t)i * n_tx + j] - log(sh);
+          } else {
+            double yh = 0;
+            for (int q = rows->ptr[i]; q < rows->ptr[i + 1]; q++)
+              yh += rows->w[q] * (fabs(Et[qloc[q]]) - eps);
+            rb[i] = w * (Y[(size_t)i * n_tx + j] - yh);
+          }
           f += rb[i] * rb[i];
         }
         if (!isfinite(f)) {
@@ -522,7 +585,7 @@ int btf_logbasis_fit_mux(const btf_logbasis_t *lb, const btf_logmux_rows_t *rows
       }
     }
     if (o.logvar && o.lambda > 0) {
-      rc = posterior_logvar(lb, rows, om, n_tx, j0, nb, Lf, need, n_need, qloc, lo, hi, lref,
+      rc = posterior_logvar(lb, rows, o.log_resid, om, n_tx, j0, nb, Lf, need, n_need, qloc, lo, hi, lref,
                             Us, prec, o.lambda, E, tall, &js, G, &Xv, &Rv, Ud, &Xd, o.logvar,
                             err);
     } else if (o.logvar) { /* lambda 0: no prior, no noise model; the MAP stands */
@@ -553,6 +616,7 @@ done:
   free(need);
   free(qloc);
   free(om);
+  free(lt);
   free(res);
   free(prec);
   free(Us);

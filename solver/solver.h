@@ -153,6 +153,9 @@ typedef struct btf_logmux_opts {
                            ln(x + eps) per entry (Laplace, see logmux.c) */
   float *coef;          /* optional out, d x n_tx: the fitted z per texel (Bh is
                            the clamped expansion of U z, see logmux.c) */
+  int log_resid;        /* 1: residuals ln(max(y,0) + eps W_i) - ln(yh + eps W_i),
+                           W_i the row's weight sum (logmux.c); 0: relative
+                           residuals (y - yh) / max(y, floor) */
   int reference_path;   /* 1: the per-texel Jacobian loop and the float64
                            triangular solve of the posterior, the code before
                            the texel-batched DGEMMs and the float32 SGEMM-class

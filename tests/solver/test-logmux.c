@@ -130,20 +130,27 @@ static void free_prob(prob_t *p)
   btf_logbasis_free(&p->lb);
 }
 
-/* residuals r_i(z) = (y_i - yh_i(z)) / max(y_i, ey) of texel j, written out */
+/* which residual the fits below use (opts.log_resid) */
+static int g_log;
+
+/* residuals of texel j, written out: r_i(z) = (y_i - yh_i(z)) / max(y_i,
+ * ey), or with g_log ln(max(y_i, 0) + eps W_i) - ln(yh_i(z) + eps W_i), W_i
+ * the row's weight sum */
 static void residuals(const prob_t *p, const float *Y, const double *z, int j, double ey,
                       double *r)
 {
   for (int i = 0; i < p->m; i++) {
-    double yh = 0;
+    double yh = 0, W = 0;
     for (int q = p->ptr[i]; q < p->ptr[i + 1]; q++) {
+      W += p->w[q];
       int l = p->lv[q];
       double v = 0;
       for (int k = 0; k < D; k++) v += (double)p->lb.U[l * D + k] * z[k];
       yh += p->w[q] * (((double)p->lb.ref[l] + p->lb.eps) * exp(v) - p->lb.eps);
     }
     double y = Y[i * N_TX + j];
-    r[i] = (y - yh) / fmax(y, ey);
+    r[i] = g_log ? log(fmax(y, 0) + p->lb.eps * W) - log(yh + p->lb.eps * W)
+                 : (y - yh) / fmax(y, ey);
   }
 }
 
@@ -171,6 +178,7 @@ static void test_exact(double ref_lo, double ref_hi, const char *what)
   measure(&p, 0, Y);
   btf_logmux_opts_t o;
   btf_logmux_opts_default(&o);
+  o.log_resid = g_log;
   o.lambda = 1e-7;
   o.cap = 1e9;
   o.tol = 1e-14;
@@ -199,6 +207,7 @@ static void noisy_fit(prob_t *p, float *Y, float *Bh, btf_logmux_opts_t *o, floa
   make_rows(p, NOISY_M);
   measure(p, 0.03, Y);
   btf_logmux_opts_default(o);
+  o->log_resid = g_log;
   o->lambda = 0.05;
   o->prior_n = 16;
   o->cap = 1e9;
@@ -445,8 +454,10 @@ static void test_batched(void)
   }
   CHECK_MSG(db < 1e-5 && dv < 1e-5, "batched against the reference path: fit %.3g, variance "
             "%.3g apart (relative)", db, dv);
-  /* at tol 1e-13 the last digits decide when a texel stops: a pass apart */
-  CHECK(abs(i1.iters_max - i2.iters_max) <= 1);
+  /* at tol 1e-13 the last digits decide when a texel stops: a pass or
+   * two apart (log residuals measured 7 against 9; the fits above agree) */
+  CHECK_MSG(abs(i1.iters_max - i2.iters_max) <= 2, "iterations max %d (batched) against %d",
+            i1.iters_max, i2.iters_max);
   CHECK_MSG(i1.iters_max > 4, "iterations: max %d, mean %.1f: the texels should stop at "
             "different passes", i1.iters_max, i1.iters_mean);
   fprintf(stderr, "batched path: fit within %.2g, variance within %.2g of the reference "
@@ -543,13 +554,82 @@ static void test_shrink(void)
   CHECK(xn[1] == 0.3f);
 }
 
+/* Single LEDs with log residuals: every row is ln t_i = ln(ref_l + eps) +
+ * u_l z, linear in z, so the fit must equal the regularised least squares
+ * (U_s^T U_s + lambda^2 S^-2) z = U_s^T (ln t - ln(ref + eps)), solved here
+ * by LAPACK in double: paradigm 3's log-space fit. Noisy data, a reading
+ * below 0 (read as the floor eps), rows with weight 2 (W = 2). */
+static void test_single_led(void)
+{
+  enum { M = 30 };
+  prob_t p = {0};
+  make_basis(&p, 0.05, 50);
+  make_truth(&p, 0.4);
+  p.m = M;
+  for (int i = 0; i < M; i++) {
+    p.ptr[i] = i;
+    p.lv[i] = (i * 7) % N_LV;
+    p.w[i] = i % 3 == 0 ? 2.f : 1.f;
+  }
+  p.ptr[M] = M;
+  float Y[M * N_TX], Bh[N_LV * N_TX];
+  measure(&p, 0.05, Y);
+  Y[4 * N_TX + 1] = -0.01f;
+  btf_logmux_opts_t o;
+  btf_logmux_opts_default(&o);
+  CHECK_MSG(o.log_resid == 1, "log residuals are the default");
+  o.lambda = 0.1;
+  o.prior_n = 9;
+  o.cap = 1e9;
+  o.tol = 1e-14;
+  o.max_iter = 100;
+  float coef[D * N_TX];
+  o.coef = coef;
+  btf_logmux_rows_t r = rows_of(&p);
+  btf_error_t err = {0};
+  CHECK(btf_logbasis_fit_mux(&p.lb, &r, Y, NULL, N_TX, &o, Bh, NULL, &err) == 0);
+  double worst = 0;
+  for (int j = 0; j < N_TX; j++) {
+    double G[D * D] = {0}, h[D] = {0};
+    for (int i = 0; i < M; i++) {
+      int l = p.lv[i];
+      double W = p.w[i], t = log(fmax(Y[i * N_TX + j], 0) + p.lb.eps * W);
+      double b = t - log(W * ((double)p.lb.ref[l] + p.lb.eps));
+      for (int a = 0; a < D; a++) {
+        h[a] += p.lb.U[l * D + a] * b;
+        for (int c = 0; c < D; c++) G[a * D + c] += p.lb.U[l * D + a] * p.lb.U[l * D + c];
+      }
+    }
+    for (int k = 0; k < D; k++) {
+      double s = p.lb.sigma[k] / 3.0;
+      G[k * D + k] += o.lambda * o.lambda / (s * s);
+    }
+    CHECK(LAPACKE_dposv(LAPACK_ROW_MAJOR, 'U', D, 1, G, D, h, 1) == 0);
+    for (int k = 0; k < D; k++) {
+      worst = fmax(worst, fabs(coef[k * N_TX + j] - h[k]) / fmax(fabs(h[k]), 1e-3));
+    }
+  }
+  CHECK_MSG(worst < 1e-5, "single LEDs, log residuals: z off the log-space least squares by "
+            "%.3g", worst);
+  fprintf(stderr, "single LEDs: log residual fit = log-space least squares within %.2g\n",
+          worst);
+  /* negative weights have no log residual */
+  p.w[3] = -1;
+  CHECK(btf_logbasis_fit_mux(&p.lb, &r, Y, NULL, N_TX, &o, Bh, NULL, &err) == BTF_EINVAL);
+  free_prob(&p);
+}
+
 int main(void)
 {
-  test_exact(0.1, 10, "ref 1e2");
-  test_exact(1e-4, 1e3, "ref 1e7");
-  test_minimum();
-  test_posterior();
-  test_batched();
+  test_single_led();
+  for (g_log = 0; g_log <= 1; g_log++) {
+    fprintf(stderr, "-- %s residuals\n", g_log ? "log" : "relative");
+    test_exact(0.1, 10, "ref 1e2");
+    test_exact(1e-4, 1e3, "ref 1e7");
+    test_minimum();
+    test_posterior();
+    test_batched();
+  }
   test_lowrank();
   test_shrink();
   test_stability();

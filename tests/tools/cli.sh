@@ -112,20 +112,21 @@ ei=$(sed 's/.*"mean_rel":\([^,]*\).*/\1/' "$T/rid.json")
 check "full identity schedule error $ei = projection $ep within 1%" 'awk -v r="$ei" -v p="$ep" "BEGIN{exit !(r >= p * 0.999 && r <= p * 1.01)}"'
 
 # --log-basis: the same frames fitted in a log-SVD basis (d 18, trained
-# without leather-03), written expanded as a stored BTF. Two bounds that
-# must hold. With every row measured alone and noise-free (the identity
-# schedule) and lambda 0, the fit minimises the mean relative error itself
-# over the log model's family (relative residuals, the metric's floor), so
-# it is at most the log-space projection's, which is one member of that
-# family (measured 0.101 against 0.128). The sparse fit without the shrink
-# (gamma 0) is another member, so it is at least the identity fit's.
+# without leather-03), written expanded as a stored BTF. A known answer
+# and a bound. With every row measured alone and noise-free (the identity
+# schedule) and lambda 0, the fit's log residuals are the log map of every
+# entry, so it is the least squares in log space over every row: the
+# log-space projection, to the float32 frames' rounding. The sparse fit
+# without the shrink (gamma 0) sees fewer rows, so its mean relative error
+# is at least the identity fit's.
 "$BTF" train --db "$T/db" --exclude leather-03 --method logsvd --dims 18 --out "$T/log18.exr" 2>/dev/null
 "$BTF" project --json --basis "$T/log18.exr" --btf "$T/db/leather-03.btf.d" >"$T/pl18.json"
 "$BTF" reconstruct --json --lambda 0 --gamma 0 --basis "$T/basis.exr" --log-basis "$T/log18.exr" --schedule "$T/sid.json" --frames "$T/fid" --truth "$T/db/leather-03.btf.d" --out "$T/lid.btf.d" >"$T/lid.json" 2>"$T/lid.err"
 check "log-basis reconstruct of the identity schedule" '[ $? -eq 0 ] && [ -f "$T/lid.btf.d/btf.json" ] && grep -q "\"frames\":96" "$T/lid.json"'
 epl=$(sed 's/.*"mean_rel":\([^,]*\).*/\1/' "$T/pl18.json")
 eli=$(sed 's/.*"mean_rel":\([^,]*\).*/\1/' "$T/lid.json")
-check "log fit of every row ($eli) <= log projection ($epl)" 'awk -v r="$eli" -v p="$epl" "BEGIN{exit !(r > 0 && r <= p * 1.001)}"'
+lpl=$(sed 's/.*"log_rmse":\([^,]*\).*/\1/' "$T/pl18.json"); lli=$(sed 's/.*"log_rmse":\([^,]*\).*/\1/' "$T/lid.json")
+check "log fit of every row ($eli, $lli) = log projection ($epl, $lpl)" 'awk -v r="$eli" -v p="$epl" -v a="$lli" -v b="$lpl" "BEGIN{exit !(r > 0 && r <= p * 1.001 && r >= p * 0.999 && a <= b * 1.001 && a >= b * 0.999)}"'
 "$BTF" reconstruct --json --gamma 0 --basis "$T/basis.exr" --log-basis "$T/log18.exr" --schedule "$T/sched.json" --frames "$T/frames" --truth "$T/db/leather-03.btf.d" --out "$T/ls0.btf.d" >"$T/ls0.json" 2>/dev/null
 els=$(sed 's/.*"mean_rel":\([^,]*\).*/\1/' "$T/ls0.json")
 check "sparse log fit ($els) >= the fit of every row ($eli)" 'awk -v r="$els" -v p="$eli" "BEGIN{exit !(r >= p * 0.999)}"'
