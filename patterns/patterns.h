@@ -122,6 +122,13 @@ typedef struct btf_select_opts {
                            rotations, less travel). λ's automatic scale still counts
                            every candidate. Fewer allowed candidates than n_s:
                            BTF_ERANGE (none allowed: BTF_EINVAL) */
+  const float *lv_gain;  /* n_lv, NULL = none: select for the log model, whose
+                           measurement of a pattern is ln sum_l P_l x_l, not a
+                           sum of rows. Its row at the prior (x_l = g_l, the log
+                           basis's ref + eps) is sum_l P_l g_l u_l / sum_l P_l
+                           g_l: a term counts by its predicted share of the sum,
+                           so a dark LED beside a bright one adds little (see
+                           docs on 4L). All > 0 and finite. */
   btf_select_stats_t *stats; /* optional out */
 } btf_select_opts_t;
 void btf_select_opts_default(btf_select_opts_t *o);

@@ -131,7 +131,8 @@ static int check_args(const btf_rig_t *rig, const float *U, const float *sigma, 
 }
 
 static int sel_build(sel_t *s, const btf_rig_t *rig, const float *U, const float *sigma,
-                     int d, const btf_code_t *code, int m_max, btf_error_t *err)
+                     int d, const btf_code_t *code, int m_max, const float *gain,
+                     btf_error_t *err)
 {
   memset(s, 0, sizeof *s);
   s->n_cam = rig->n_cam;
@@ -159,15 +160,22 @@ static int sel_build(sel_t *s, const btf_rig_t *rig, const float *U, const float
     Pd[i] = code->P[i];
   for (int r = 0; r < rig->n_rot; r++)
     for (int cam = 0; cam < rig->n_cam; cam++) {
-      const float *Ub = U + (size_t)btf_rig_lv(rig, r, cam, 0) * d;
+      size_t lv0 = (size_t)btf_rig_lv(rig, r, cam, 0);
+      const float *Ub = U + lv0 * d;
       for (size_t i = 0; i < (size_t)L * d; i++)
-        Uv[i] = Ub[i];
+        Uv[i] = Ub[i] * (gain ? (double)gain[lv0 + i / d] : 1.0);
       cblas_dgemm(CblasRowMajor, CblasNoTrans, CblasNoTrans, np, d, L, 1.0, Pd, L, Uv, d,
                   0.0, Y, d);
       for (int p = 0; p < np; p++) {
         double *row = s->C + ((size_t)(r * np + p) * s->n_cam + cam) * d;
+        double den = 1.0; /* with gains: the row's predicted total, sum_l P g_l */
+        if (gain) {
+          den = 0;
+          for (int l = 0; l < L; l++) den += Pd[(size_t)p * L + l] * gain[lv0 + l];
+          den = den > 0 ? 1.0 / den : 0.0;
+        }
         for (int k = 0; k < d; k++)
-          row[k] = Y[(size_t)p * d + k] * (sigma ? (double)sigma[k] : 1.0);
+          row[k] = Y[(size_t)p * d + k] * den * (sigma ? (double)sigma[k] : 1.0);
       }
     }
   free(Pd), free(Uv), free(Y);
@@ -628,8 +636,13 @@ int btf_select(const btf_rig_t *rig, const float *U, const float *sigma, int d,
   if (!isfinite(o->lambda) || (o->lambda < 0 && !(o->lambda_rel > 0)))
     return btf_error_set(err, BTF_EINVAL, "select: lambda %g / lambda_rel %g invalid",
                          o->lambda, o->lambda_rel);
+  if (o->lv_gain)
+    for (int i = 0; i < btf_rig_n_lv(rig); i++)
+      if (!(o->lv_gain[i] > 0) || !isfinite(o->lv_gain[i]))
+        return btf_error_set(err, BTF_EINVAL, "select: lv_gain[%d] = %g must be > 0 and finite",
+                             i, (double)o->lv_gain[i]);
   sel_t s;
-  rc = sel_build(&s, rig, U, sigma, d, code, n_s * rig->n_cam, err);
+  rc = sel_build(&s, rig, U, sigma, d, code, n_s * rig->n_cam, o->lv_gain, err);
   if (rc)
     return rc;
   double t_end = o->time_limit_s > 0 ? t0 + o->time_limit_s : 0;
@@ -752,7 +765,7 @@ int btf_select_kappa(const btf_rig_t *rig, const float *U, const float *sigma, i
     return rc;
   }
   sel_t s;
-  rc = sel_build(&s, rig, U, sigma, d, code, n_s * rig->n_cam, err);
+  rc = sel_build(&s, rig, U, sigma, d, code, n_s * rig->n_cam, NULL, err);
   if (rc) {
     free(idx);
     return rc;

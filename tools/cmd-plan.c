@@ -147,6 +147,7 @@ int cmd_plan(int argc, char **argv)
   btf_plan_t plan = {0};
   btf_schedule_t sched = {0};
   btf_sample_t *smp = NULL;
+  float *gain = NULL;
   int rc = 1;
   double t0 = btf_now_s();
   if (btf_factor_read(basis, &f, &err)) {
@@ -199,6 +200,24 @@ int cmd_plan(int argc, char **argv)
   so.lambda = lambda;
   so.stats = &st;
   so.rot_allowed = rot_ok;
+  /* a log basis plans for the log fit (btf reconstruct --log-basis): its
+   * rows weighted by their predicted share of each pattern's sum */
+  btf_logbasis_t lb = {0};
+  int is_log = btf_logbasis_from_factor(&f, &lb, &err);
+  if (is_log < 0) {
+    fprintf(stderr, "btf plan: --basis %s: %s\n", basis, err.msg);
+    goto done;
+  }
+  if (is_log) {
+    if (!(gain = malloc(sizeof(float) * f.n_lv))) {
+      btf_logbasis_free(&lb);
+      fprintf(stderr, "btf plan: out of memory\n");
+      goto done;
+    }
+    for (int l = 0; l < f.n_lv; l++) gain[l] = (float)(lb.ref[l] + lb.eps);
+    btf_logbasis_free(&lb);
+    so.lv_gain = gain;
+  }
   smp = malloc(sizeof *smp * ns);
   double kappa;
   if (!smp) {
@@ -235,7 +254,8 @@ int cmd_plan(int argc, char **argv)
   }
   printf("schedule %s: %d samples of code %s (%s selection, %.2f s), %d x %d rows, d = %d\n", out,
          ns, code.name, method == BTF_SELECT_FAST ? "fast" : "exchange", ts, ns, rig->n_cam, f.d);
-  printf("kappa = %.4g at lambda %.3g (plain %.4g)\n", kappa, st.lambda, st.kappa_plain);
+  printf("kappa = %.4g at lambda %.3g (plain %.4g)%s\n", kappa, st.lambda, st.kappa_plain,
+         gain ? ", of the log model's rows at the prior" : "");
   if (rot_ok) printf("rotations: samples at %d of %d (--rotations %s)\n", n_rot_ok, rig->n_rot, rot_spec);
   printf("predicted rig time %.1f s (%.2f min): %d exposures, %.1f s exposing; rig model %s\n",
          sched.predicted_s, sched.predicted_s / 60, n_exp, exp_s, where);
@@ -243,6 +263,7 @@ int cmd_plan(int argc, char **argv)
   rc = 0;
 done:
   free(smp);
+  free(gain);
   free(rot_ok);
   btf_sched_free(&sched);
   btf_code_free(&code);

@@ -202,6 +202,41 @@ int main(void)
     CHECK(btf_select(&rig, Z, sigma, d, &code, 4, &o, out, &kap, &e) == BTF_ENUMERIC);
     free(Z);
   }
+  /* lv_gain (the log model's rows): κ of the selection it returns against
+   * dgesvd of rows built here, sum_l P_l g_l u_l / sum_l P_l g_l, gains
+   * spanning 1e4; a gain <= 0 or NaN is refused */
+  {
+    float *g = malloc(sizeof(float) * n_lv);
+    for (int l = 0; l < n_lv; l++) g[l] = (float)pow(10.0, 4.0 * su_u01());
+    btf_select_opts_t o;
+    btf_select_stats_t st;
+    method_opts(&o, BTF_SELECT_FAST, &st);
+    o.lv_gain = g;
+    btf_sample_t s[20];
+    double k;
+    CHECK_MSG(btf_select(&rig, U, sigma, d, &code, 20, &o, s, &k, &e) == 0, "%s", e.msg);
+    double *A = calloc((size_t)20 * nc * d, sizeof(double));
+    for (int i = 0; i < 20; i++)
+      for (int cam = 0; cam < nc; cam++) {
+        double den = 0, *row = A + ((size_t)i * nc + cam) * d;
+        for (int l = 0; l < rig.n_led; l++) {
+          double p = code.P[(size_t)s[i].pat * rig.n_led + l];
+          int lv = btf_rig_lv(&rig, s[i].rot, cam, l);
+          den += p * g[lv];
+          for (int q = 0; q < d; q++) row[q] += p * g[lv] * U[(size_t)lv * d + q];
+        }
+        for (int q = 0; q < d; q++) row[q] *= sigma[q] / den;
+      }
+    double ref = su_kappa_svd(A, 20 * nc, d, st.lambda);
+    CHECK_MSG(fabs(k - ref) <= 1e-7 * ref, "lv_gain: κ %.12g vs dgesvd %.12g of the gained rows",
+              k, ref);
+    g[7] = 0;
+    CHECK(btf_select(&rig, U, sigma, d, &code, 20, &o, s, &k, &e) == BTF_EINVAL);
+    g[7] = NAN;
+    CHECK(btf_select(&rig, U, sigma, d, &code, 20, &o, s, &k, &e) == BTF_EINVAL);
+    free(A);
+    free(g);
+  }
   btf_code_free(&code);
   free(U);
   btf_rig_free(&rig);
