@@ -538,8 +538,12 @@ static int run_sparse(ctx_t *c, const btf_code_t *code, int n_s, btf_sample_t *s
  * `small`, fold leather-11, n_s 50, single LEDs: lambda 0.02 gave mean
  * relative error 3.2 and log-RMSE 0.200, 0.15 gave 0.35 / 0.123, 0.3 0.24 /
  * 0.125, and 1.0 0.22 / 0.183, so the grid stops at 0.4, where the mean
- * relative error stops paying for log-RMSE), but by the MAP fits alone;
- * then gamma is picked at that lambda and at LOGMUX_LAMBDA_FULL, the
+ * relative error stops paying for log-RMSE), but by the MAP fits alone,
+ * and by their log-RMSE: the MAP is the log-space estimate, and the shrink
+ * below is what trades for mean relative error (with log residuals, same
+ * fold: lambda 0.1 / 0.2 / 0.5 gave log-RMSE 0.105 / 0.099 / 0.112 and mean
+ * relative 0.32 / 0.28 / 0.30, so both metrics agree on single LEDs; K = 2
+ * had its lowest of both at 0.02); then gamma is picked at that lambda and at LOGMUX_LAMBDA_FULL, the
  * better pair winning. A posterior costs about as much as the fit at any
  * n_s (every row of the BTF), so six per schedule would have doubled the
  * `small` eval; and gamma at the MAP's lambda alone lost to the fixed 0.02
@@ -604,8 +608,8 @@ static int run_logmux(ctx_t *c, rows_t *R, int twin, const btf_schedule_t *sch,
     double lam = fixed_lambda, lams[2];
     int n_lam = 1;
     if (pick_lambda && sweep) {
-      /* the K sweep: the best lambda of the MAP fits and LOGMUX_LAMBDA_FULL,
-       * each with gamma (see above) */
+      /* the K sweep: the lambda of the MAP fit with the lowest log-RMSE,
+       * and LOGMUX_LAMBDA_FULL, each with gamma (see above) */
       double bm = INFINITY;
       o.logvar = NULL;
       for (int k = 0; k < N_LOGMUX_LAMBDAS_K && !rc; k++) {
@@ -617,7 +621,7 @@ static int run_logmux(ctx_t *c, rows_t *R, int twin, const btf_schedule_t *sch,
         BTF_INFO("eval", "paradigm 4L n_s %d: lambda %g (MAP) on the training proxy: mean "
                  "relative %.4f, log-RMSE %.4f", sch->n_steps, o.lambda, pm.mean_rel,
                  pm.log_rmse);
-        if (pm.mean_rel < bm) bm = pm.mean_rel, lam = o.lambda;
+        if (pm.log_rmse < bm) bm = pm.log_rmse, lam = o.lambda;
       }
       o.logvar = lv;
       joint = 0;
