@@ -20,14 +20,15 @@
 #include <stdlib.h>
 #include <string.h>
 
-/* Measured at `small` (fold leather-11, n_s 50, gamma 3, mean relative
- * error / log-RMSE): on the S-matrix btf eval picks 0.02 at nearly every
- * point; with single LEDs 0.02 gave 3.0 / 0.200, 0.15 0.22 / 0.132, 0.3
- * 0.17 / 0.147 and 1.0 0.21 / 0.279. A sum of several LEDs is measured at
- * a better relative noise than a single dim LED, and the shrink (gamma)
- * rather than the prior tames its fit's overshoots. */
+/* Measured at `small` (fold leather-11, n_s 50, mean relative error /
+ * log-RMSE): on the S-matrix btf eval picks 0.02 at nearly every point;
+ * with single LEDs and log residuals (logmux.c), gamma 0, 0.1 gave 0.32 /
+ * 0.105, 0.2 0.28 / 0.099 and 0.5 0.30 / 0.112, and btf eval's pick on the
+ * training proxy was 0.2 at every n_s of both folds. A sum of several LEDs
+ * is measured at a better relative noise than a single dim LED, and the
+ * shrink (gamma) rather than the prior tames its fit's overshoots. */
 #define LOGFIT_LAMBDA_MUX 0.02
-#define LOGFIT_LAMBDA_SINGLE 0.3
+#define LOGFIT_LAMBDA_SINGLE 0.2
 
 double btf_logfit_lambda_auto(const btf_logmux_rows_t *rows)
 {

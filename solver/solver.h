@@ -205,7 +205,7 @@ typedef struct btf_logfit_opts {
 } btf_logfit_opts_t;
 void btf_logfit_opts_default(btf_logfit_opts_t *o);
 /* The default lambda for these rows (logresult.c): 0.02 for multiplexed
- * patterns, 0.3 when every row is one LED (single LEDs want the stronger
+ * patterns, 0.2 when every row is one LED (single LEDs want the stronger
  * prior; btf eval's picks). Used when lambda < 0. */
 double btf_logfit_lambda_auto(const btf_logmux_rows_t *rows);
 int btf_logmux_result(const btf_logbasis_t *lb, const btf_rig_t *rig,

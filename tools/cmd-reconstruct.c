@@ -32,7 +32,7 @@
  * per-entry result expanded instead, as a stored BTF (btf.json last: an
  * interrupted write is refused by every reader).
  * Defaults, from `btf eval --preset small` (docs/eval-small): lambda 0.02
- * (its pick at most points), 0.3 when every pattern is one LED
+ * (its pick at most points), 0.2 when every pattern is one LED
  * (btf_logfit_lambda_auto), gamma 3 (the smallest of its picks, 3 to 6
  * from n_s 13 to 50; a larger gamma lowers the mean relative error and
  * raises the log-RMSE). The prior's spread is sigma over the square root
@@ -74,7 +74,7 @@ static void usage(FILE *f)
           "Missing frames are skipped and listed. --lambda overrides the product's\n"
           "regularisation; --truth prints the error metrics against a stored BTF;\n"
           "--json prints them as one JSON line. --log-basis fits the frames in a log-SVD\n"
-          "basis instead (lambda 0.02, 0.3 for single-LED patterns, posterior shrink gamma 3\n"
+          "basis instead (lambda 0.02, 0.2 for single-LED patterns, posterior shrink gamma 3\n"
           "by default): R.exr holds it factorised (the shrink at rank R, 8), R.btf.d\n"
           "expanded with the exact shrink.\n");
 }

@@ -191,7 +191,7 @@ int main(void)
     const int ptr1[] = {0, 1, 2, 3}, ptr2[] = {0, 1, 3, 4}, lv[] = {0, 1, 2, 3};
     const float w[] = {1, 1, 1, 1};
     btf_logmux_rows_t single = {3, ptr1, lv, w}, mixed = {3, ptr2, lv, w};
-    CHECK(btf_logfit_lambda_auto(&single) == 0.3);
+    CHECK(btf_logfit_lambda_auto(&single) == 0.2);
     CHECK(btf_logfit_lambda_auto(&mixed) == 0.02);
   }
   return check_result("logfile");
