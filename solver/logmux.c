@@ -224,9 +224,9 @@ static void jacobians(const btf_logmux_rows_t *rows, const double *om, int n_tx,
  * scratch; *Xv (n_lv x d) and *Rv (d x d) floats, or on the reference path
  * *Xd (n_lv x d doubles, the solve on a copy of Ud), are allocated here. */
 static int posterior_logvar(const btf_logbasis_t *lb, const btf_logmux_rows_t *rows,
-                            int log_resid, double *om, int n_tx, int j0, int nb, const double *Lf,
-                            const int *need, int n_need, const int *qloc, const double *lo,
-                            const double *hi, const double *lref, const double *Us,
+                            int log_resid, double *om, int n_tx, int j0, int nb,
+                            const double *Lf, const int *need, int n_need, const int *qloc,
+                            const double *lo, const double *hi, const double *lref, const double *Us,
                             const double *prec, double lambda, double *Eb,
                             const int *tb, jac_scratch_t *js, double *G, float **Xv,
                             float **Rv, const double *Ud, double **Xd, float *logvar,
@@ -585,9 +585,9 @@ int btf_logbasis_fit_mux(const btf_logbasis_t *lb, const btf_logmux_rows_t *rows
       }
     }
     if (o.logvar && o.lambda > 0) {
-      rc = posterior_logvar(lb, rows, o.log_resid, om, n_tx, j0, nb, Lf, need, n_need, qloc, lo, hi, lref,
-                            Us, prec, o.lambda, E, tall, &js, G, &Xv, &Rv, Ud, &Xd, o.logvar,
-                            err);
+      rc = posterior_logvar(lb, rows, o.log_resid, om, n_tx, j0, nb, Lf, need, n_need, qloc,
+                            lo, hi, lref, Us, prec, o.lambda, E, tall, &js, G, &Xv, &Rv, Ud,
+                            &Xd, o.logvar, err);
     } else if (o.logvar) { /* lambda 0: no prior, no noise model; the MAP stands */
       for (int l = 0; l < n_lv; l++)
         for (int b = 0; b < nb; b++) o.logvar[(size_t)l * n_tx + j0 + b] = 0;

@@ -146,7 +146,8 @@ typedef struct btf_logmux_opts {
   double lambda;        /* prior weight = expected relative residual (0.02) */
   int max_iter;         /* evaluations per texel (40) */
   double tol;           /* stop when f falls by less than tol f (1e-5) */
-  double floor_rel;     /* weights 1 / max(y, floor_rel median y) (1e-3) */
+  double floor_rel;     /* relative residuals only: weights 1 / max(y, floor_rel
+                           median y) (1e-3) */
   double prior_n;       /* training columns behind sigma (0: sigma is the spread) */
   double cap;           /* brightest plausible entry; required */
   float *logvar;        /* optional out, n_lv x n_tx: the posterior variance of

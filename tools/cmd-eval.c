@@ -543,8 +543,9 @@ static int run_sparse(ctx_t *c, const btf_code_t *code, int n_s, btf_sample_t *s
  * below is what trades for mean relative error (with log residuals, same
  * fold: lambda 0.1 / 0.2 / 0.5 gave log-RMSE 0.105 / 0.099 / 0.112 and mean
  * relative 0.32 / 0.28 / 0.30, so both metrics agree on single LEDs; K = 2
- * had its lowest of both at 0.02); then gamma is picked at that lambda and at LOGMUX_LAMBDA_FULL, the
- * better pair winning. A posterior costs about as much as the fit at any
+ * had its lowest of both at 0.02; docs/eval-small: 0.2 for single LEDs at
+ * every n_s of both folds); then gamma is picked at that lambda and at
+ * LOGMUX_LAMBDA_FULL, the better pair winning. A posterior costs about as much as the fit at any
  * n_s (every row of the BTF), so six per schedule would have doubled the
  * `small` eval; and gamma at the MAP's lambda alone lost to the fixed 0.02
  * for K >= 2 (at `tiny`, n_s 46: K = 3 mean relative 1.33 against 0.83,
