@@ -127,6 +127,14 @@ epl=$(sed 's/.*"mean_rel":\([^,]*\).*/\1/' "$T/pl18.json")
 eli=$(sed 's/.*"mean_rel":\([^,]*\).*/\1/' "$T/lid.json")
 lpl=$(sed 's/.*"log_rmse":\([^,]*\).*/\1/' "$T/pl18.json"); lli=$(sed 's/.*"log_rmse":\([^,]*\).*/\1/' "$T/lid.json")
 check "log fit of every row ($eli, $lli) = log projection ($epl, $lpl)" 'awk -v r="$eli" -v p="$epl" -v a="$lli" -v b="$lpl" "BEGIN{exit !(r > 0 && r <= p * 1.001 && r >= p * 0.999 && a <= b * 1.001 && a >= b * 0.999)}"'
+# A log basis given to btf plan plans for the log fit (each LED weighted by
+# its predicted share of the pattern's sum; κ against an independent SVD in
+# test-select-unit); the schedule it writes is captured and fitted.
+"$BTF" plan --basis "$T/log18.exr" --ns 12 --code klimit:2 --prior "$T/db/leather-00.btf.d" --out "$T/slog.json" >"$T/plog2.txt" 2>&1
+check "plan on a log basis says it selects for the log model" '[ $? -eq 0 ] && grep -q "of the log model.s rows at the prior" "$T/plog2.txt"'
+"$BTF" simulate --schedule "$T/slog.json" --btf "$T/db/leather-03.btf.d" --out "$T/flog" >/dev/null 2>&1
+"$BTF" reconstruct --json --basis "$T/log18.exr" --log-basis "$T/log18.exr" --schedule "$T/slog.json" --frames "$T/flog" --truth "$T/db/leather-03.btf.d" --out "$T/rlog.exr" >"$T/rlog.json" 2>/dev/null
+check "its schedule is fitted in the log basis" '[ $? -eq 0 ] && grep -q "\"frames\":12" "$T/rlog.json" && grep -q "\"log_rmse\":[0-9]" "$T/rlog.json"'
 "$BTF" reconstruct --json --gamma 0 --basis "$T/basis.exr" --log-basis "$T/log18.exr" --schedule "$T/sched.json" --frames "$T/frames" --truth "$T/db/leather-03.btf.d" --out "$T/ls0.btf.d" >"$T/ls0.json" 2>/dev/null
 els=$(sed 's/.*"mean_rel":\([^,]*\).*/\1/' "$T/ls0.json")
 check "sparse log fit ($els) >= the fit of every row ($eli)" 'awk -v r="$els" -v p="$eli" "BEGIN{exit !(r >= p * 0.999)}"'
