@@ -409,20 +409,10 @@ int btf_logbasis_fit_mux(const btf_logbasis_t *lb, const btf_logmux_rows_t *rows
     double s = lb->sigma[k] / sn;
     prec[k] = o.lambda * o.lambda / (s * s);
   }
-  /* measurement weights */
-  {
-    size_t n_ok = 0;
-    float *tmp = malloc(sizeof(float) * (size_t)m * n_tx);
-    if (!tmp) goto oom;
-    for (size_t e = 0; e < (size_t)m * n_tx; e++)
-      if (isfinite(Y[e]) && (!mask || mask[e])) tmp[n_ok++] = Y[e];
-    double med = n_ok ? btf_median_f(tmp, n_ok) : NAN;
-    free(tmp);
-    double ey = med > 0 && isfinite(med) ? o.floor_rel * med : 0;
-    if (!(ey > 0)) ey = o.floor_rel * o.cap;
-    for (size_t e = 0; e < (size_t)m * n_tx; e++)
-      om[e] = isfinite(Y[e]) && (!mask || mask[e]) ? 1.0 / fmax(Y[e], ey) : 0.0;
-  }
+  /* measurement weights: om = 0 drops a masked (saturated, dead) or
+   * non-finite reading; otherwise the relative residual's fixed 1 / max(y,
+   * ey), or for the log residual a placeholder 1 that every evaluation
+   * replaces by 1 / (yh + eps W) */
   if (o.log_resid) {
     /* ln t = ln(max(y, 0) + eps W): each term of the model is x + eps >= eps,
      * so a sum of W's worth of terms is at least eps W, and a reading below
@@ -434,10 +424,23 @@ int btf_logbasis_fit_mux(const btf_logbasis_t *lb, const btf_logmux_rows_t *rows
       for (int q = rows->ptr[i]; q < rows->ptr[i + 1]; q++) W += rows->w[q];
       for (int j = 0; j < n_tx; j++) {
         size_t e = (size_t)i * n_tx + j;
-        if (!(W > 0)) om[e] = 0; /* a row with no light says nothing */
+        /* a row with no light (W 0) says nothing */
+        om[e] = W > 0 && isfinite(Y[e]) && (!mask || mask[e]) ? 1.0 : 0.0;
         if (om[e] != 0) lt[e] = log(fmax(Y[e], 0.0) + eps * W);
       }
     }
+  } else {
+    size_t n_ok = 0;
+    float *tmp = malloc(sizeof(float) * (size_t)m * n_tx);
+    if (!tmp) goto oom;
+    for (size_t e = 0; e < (size_t)m * n_tx; e++)
+      if (isfinite(Y[e]) && (!mask || mask[e])) tmp[n_ok++] = Y[e];
+    double med = n_ok ? btf_median_f(tmp, n_ok) : NAN;
+    free(tmp);
+    double ey = med > 0 && isfinite(med) ? o.floor_rel * med : 0;
+    if (!(ey > 0)) ey = o.floor_rel * o.cap;
+    for (size_t e = 0; e < (size_t)m * n_tx; e++)
+      om[e] = isfinite(Y[e]) && (!mask || mask[e]) ? 1.0 / fmax(Y[e], ey) : 0.0;
   }
 
   long n_unconv = 0, iter_sum = 0;

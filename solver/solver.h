@@ -194,11 +194,12 @@ int btf_logmux_var_lowrank(const float *logvar, int n_lv, int n_tx, int r, float
  * cap), then for gamma > 0 the rank-r factorisation of the posterior
  * log-variance as r shrink columns. btf reconstruct --log-basis and btfd's
  * final solve both write it. Defaults (btf eval --preset small's picks):
- * lambda -1 (btf_logfit_lambda_auto), gamma 3, rank 8. meta_extra: a JSON object
- * text whose fields the result's meta keeps (may be NULL). F is allocated
+ * lambda -1 (btf_logfit_lambda_auto), gamma 3, rank 8. meta_extra: a JSON
+ * object text whose fields the result's meta keeps (may be NULL). F is allocated
  * here. Returns 0; BTF_EINVAL (a basis without its training record, bad
- * gamma or rank, no unmasked positive measurement), BTF_EMISMATCH (another rig), BTF_ENUMERIC (a non-finite
- * coefficient: nothing is returned), the fit's errors, BTF_ENOMEM. */
+ * gamma or rank, no unmasked positive measurement), BTF_EMISMATCH (another
+ * rig), BTF_ENUMERIC (a non-finite coefficient: nothing is returned), the
+ * fit's errors, BTF_ENOMEM. */
 typedef struct btf_logfit_opts {
   double lambda;        /* < 0: the fit's default */
   double gamma;         /* shrink weight, >= 0 (0: the MAP fit, no shrink) */

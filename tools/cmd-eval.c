@@ -545,12 +545,13 @@ static int run_sparse(ctx_t *c, const btf_code_t *code, int n_s, btf_sample_t *s
  * relative 0.32 / 0.28 / 0.30, so both metrics agree on single LEDs; K = 2
  * had its lowest of both at 0.02; docs/eval-small: 0.2 for single LEDs at
  * every n_s of both folds); then gamma is picked at that lambda and at
- * LOGMUX_LAMBDA_FULL, the better pair winning. A posterior costs about as much as the fit at any
- * n_s (every row of the BTF), so six per schedule would have doubled the
- * `small` eval; and gamma at the MAP's lambda alone lost to the fixed 0.02
- * for K >= 2 (at `tiny`, n_s 46: K = 3 mean relative 1.33 against 0.83,
- * K = 5 1.48 against 0.90: the shrink, not the prior, tames the MAP's
- * overshoots there), while for single LEDs it gave 0.19 against 1.7. Its proxy errors are the 4L planner's predictions (the
+ * LOGMUX_LAMBDA_FULL, the better pair winning. A posterior costs about as
+ * much as the fit at any n_s (every row of the BTF), so six per schedule
+ * would have doubled the `small` eval; and gamma at the MAP's lambda alone
+ * lost to the fixed 0.02 for K >= 2 (at `tiny`, n_s 46: K = 3 mean
+ * relative 1.33 against 0.83, K = 5 1.48 against 0.90: the shrink, not the
+ * prior, tames the MAP's overshoots there), while for single LEDs it gave
+ * 0.19 against 1.7. Its proxy errors are the 4L planner's predictions (the
  * K rule of plan-k.h applied to these fits). 2L keeps LOGMUX_LAMBDA_FULL:
  * each of its fits has every sample's rows (minutes). */
 static const double logmux_lambdas[] = {0.01, 0.02, 0.05};
@@ -1289,7 +1290,8 @@ static int write_md(const char *path, const char *preset, int n_folds, int n_pla
   for (int l4 = 0; l4 < 2; l4++) {
     if (l4)
       fprintf(f, "\nThe same sweep fitted in the log basis (4L K sweep: each K's frames, lambda "
-                 "the best of the training proxy's MAP fits from 0.01 to 0.4 or 0.02, with gamma "
+                 "that of the training proxy's MAP fits from 0.01 to 0.4 with the lowest "
+                 "log-RMSE, or 0.02, with gamma "
                  "picked at each) "
                  "and the same rule on those proxy fits "
                  "(4L planner, candidates the K sweep and the S-matrix on every rotation):\n\n");
