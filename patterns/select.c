@@ -317,9 +317,12 @@ static int guide_refresh(sel_t *s, guide_t *g, const int *idx, const char *used,
     if (used[c])
       continue;
     double v = block_gain(s, g, c, lmin, lmax);
-    int k = g->n_in < GUIDE_T ? g->n_in++ : GUIDE_T - 1;
-    if (k == GUIDE_T - 1 && g->n_in == GUIDE_T && v <= gin[k])
+    /* a full list drops v unless it beats the last; filling the last free
+     * slot must not compare against it (it was read unset, and a skip left
+     * g->in[GUIDE_T - 1] unset for the exchange to use) */
+    if (g->n_in == GUIDE_T && v <= gin[GUIDE_T - 1])
       continue;
+    int k = g->n_in < GUIDE_T ? g->n_in++ : GUIDE_T - 1;
     while (k > 0 && gin[k - 1] < v) {
       gin[k] = gin[k - 1];
       g->in[k] = g->in[k - 1];
@@ -330,9 +333,9 @@ static int guide_refresh(sel_t *s, guide_t *g, const int *idx, const char *used,
   }
   for (int i = 0; i < n_s; i++) {
     double v = block_gain(s, g, idx[i], lmin, lmax); /* loss when dropped */
-    int k = g->n_out < GUIDE_T ? g->n_out++ : GUIDE_T - 1;
-    if (k == GUIDE_T - 1 && g->n_out == GUIDE_T && v >= gout[k])
+    if (g->n_out == GUIDE_T && v >= gout[GUIDE_T - 1])
       continue;
+    int k = g->n_out < GUIDE_T ? g->n_out++ : GUIDE_T - 1;
     while (k > 0 && gout[k - 1] > v) {
       gout[k] = gout[k - 1];
       g->out[k] = g->out[k - 1];
