@@ -278,6 +278,123 @@ int btf_code_klimited(int n_led, int K, uint64_t seed, btf_code_t *c, btf_error_
   return 0;
 }
 
+/* Arcs (patterns.h). Why: a circulant K-limited code lights LEDs spread
+ * over the dome, so a pattern's sum is as bright as its brightest member and
+ * the log fit learns little about the others: the dark tail, where the
+ * log-RMSE is lost, goes unmeasured. Azimuthal neighbours at one inclination
+ * share the foreshortening and the shadowing, the terms that make an entry
+ * dark, so their values stay close and the sum informs every member. A
+ * compact blob of nearest LEDs mixes inclinations and so hides a grazing LED
+ * under its brighter neighbour from the next ring up.
+ *   Measured at `small` (fold leather-11: bases trained on the other 11,
+ *   btf plan / simulate with noise / reconstruct --log-basis, gamma 0, the
+ *   best lambda of 0.02-0.2 each), n_s 50; log-RMSE, mean relative, rig
+ *   time. The log basis's projection: 0.0501, 0.097.
+ *     single LEDs (klimit-1)       0.094  0.21  1573 s
+ *     circulant klimit-2           0.161  1.25   855 s
+ *     5 nearest LEDs (a blob)      0.153  1.12   511 s
+ *     arc-2                        0.096  0.20  1190 s
+ *     arc-5                        0.086  0.21   991 s
+ *     arc-10                       0.110  0.40   745 s
+ *   So arc-5 beats single LEDs in both errors at 63% of their rig time,
+ *   and stays within 2x the projection's log-RMSE, which no spread-out
+ *   code reached (docs/eval-small: 2.9x at K = 2). The slowest steps are
+ *   grazing arcs at the exposure cap, which is why the time falls by less
+ *   than K. */
+#define ARC_RING_TOL (0.5 * M_PI / 180) /* one ring: inclinations this close */
+
+typedef struct arc_led {
+  double incl, azim;
+  int led;
+} arc_led_t;
+
+static int arc_cmp(const void *a, const void *b)
+{
+  const arc_led_t *x = a, *y = b;
+  if (fabs(x->incl - y->incl) > ARC_RING_TOL) return x->incl < y->incl ? -1 : 1;
+  if (x->azim != y->azim) return x->azim < y->azim ? -1 : 1;
+  return (x->led > y->led) - (x->led < y->led);
+}
+
+static int int_cmp(const void *a, const void *b)
+{
+  int x = *(const int *)a, y = *(const int *)b;
+  return (x > y) - (x < y);
+}
+
+int btf_code_arc(const btf_rig_t *rig, int K, btf_code_t *c, btf_error_t *err)
+{
+  if (!rig || !c || rig->n_led < 1 || !rig->led_dir)
+    return btf_error_set(err, BTF_EINVAL, "code arc: no rig");
+  int n = rig->n_led;
+  if (K < 1 || K > n)
+    return btf_error_set(err, BTF_ERANGE, "code arc: K %d not in 1..%d", K, n);
+  arc_led_t *o = malloc(sizeof(arc_led_t) * n);
+  int *ring = malloc(sizeof(int) * n), *sets = malloc(sizeof(int) * (size_t)n * K);
+  double *dot = malloc(sizeof(double) * n);
+  char *in = malloc(n);
+  if (!o || !ring || !sets || !dot || !in) {
+    free(o), free(ring), free(sets), free(dot), free(in);
+    return btf_error_set(err, BTF_ENOMEM, "code arc: n %d", n);
+  }
+  for (int i = 0; i < n; i++) {
+    const double *v = rig->led_dir + 3 * i;
+    o[i].incl = acos(fmax(-1.0, fmin(1.0, v[2])));
+    o[i].azim = atan2(v[1], v[0]);
+    o[i].led = i;
+  }
+  qsort(o, n, sizeof *o, arc_cmp);
+  /* rings: runs of o within ARC_RING_TOL of the run's first inclination */
+  for (int i = 0, r0 = 0; i < n; i++) {
+    if (fabs(o[i].incl - o[r0].incl) > ARC_RING_TOL) r0 = i;
+    ring[i] = r0;
+  }
+  int n_pat = 0;
+  for (int i = 0; i < n; i++) {
+    int r0 = ring[i], r1 = i;
+    while (r1 + 1 < n && ring[r1 + 1] == r0) r1++;
+    int len = r1 - r0 + 1, t = 0;
+    int *set = sets + (size_t)n_pat * K;
+    memset(in, 0, n);
+    /* the arc from LED o[i] onwards in azimuth, wrapping within the ring */
+    for (; t < K && t < len; t++) {
+      set[t] = o[r0 + (i - r0 + t) % len].led;
+      in[set[t]] = 1;
+    }
+    /* a ring shorter than K: the nearest LEDs outside it (by angle to o[i])
+     * keep every pattern at exactly K */
+    if (t < K) {
+      const double *a = rig->led_dir + 3 * o[i].led;
+      for (int j = 0; j < n; j++) {
+        const double *b = rig->led_dir + 3 * j;
+        dot[j] = a[0] * b[0] + a[1] * b[1] + a[2] * b[2];
+      }
+      for (; t < K; t++) {
+        int best = -1;
+        for (int j = 0; j < n; j++)
+          if (!in[j] && (best < 0 || dot[j] > dot[best])) best = j;
+        set[t] = best;
+        in[best] = 1;
+      }
+    }
+    qsort(set, K, sizeof(int), int_cmp);
+    int dup = 0;
+    for (int p = 0; p < n_pat && !dup; p++)
+      dup = !memcmp(sets + (size_t)p * K, set, sizeof(int) * K);
+    n_pat += !dup;
+  }
+  free(o), free(ring), free(dot), free(in);
+  int rc = code_alloc(c, BTF_CODE_ARC, n_pat, n, n, err);
+  if (!rc) {
+    for (int p = 0; p < n_pat; p++)
+      for (int t = 0; t < K; t++) c->P[(size_t)p * n + sets[(size_t)p * K + t]] = 1.0f;
+    snprintf(c->name, sizeof c->name, "arc-%d/%d", K, n);
+    code_finish(c);
+  }
+  free(sets);
+  return rc;
+}
+
 double btf_code_kappa(const btf_code_t *c)
 {
   if (!c || !c->P || c->n_pat < 1 || c->n_led < 1)

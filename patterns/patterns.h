@@ -34,7 +34,8 @@ enum btf_code_kind {
   BTF_CODE_IDENTITY = 1,  /* one LED per pattern */
   BTF_CODE_QR = 2,        /* cyclic quadratic-residue S-matrix, prime p ≡ 3 mod 4 */
   BTF_CODE_SYLVESTER = 3, /* S-matrix from the Sylvester Hadamard matrix, 2^k-1 */
-  BTF_CODE_KLIMIT = 4     /* circulant, exactly K LEDs per pattern */
+  BTF_CODE_KLIMIT = 4,    /* circulant, exactly K LEDs per pattern */
+  BTF_CODE_ARC = 5        /* K azimuthal neighbours of one LED ring per pattern */
 };
 
 typedef struct btf_code {
@@ -73,6 +74,18 @@ int btf_code_smatrix_order(int n_led);
  * 44.2 (100); the S-matrix at 100 on has √199 = 14.1, so for K near
  * (n+1)/2 prefer btf_code_smatrix. */
 int btf_code_klimited(int n_led, int K, uint64_t seed, btf_code_t *c, btf_error_t *err);
+/* Arc code: pattern i lights LED i and the K - 1 LEDs after it in azimuth
+ * on its ring (LEDs whose inclinations are within 0.5 degrees), wrapping
+ * round the ring; a ring of fewer than K LEDs is filled up with the LEDs
+ * nearest LED i by angle. Duplicate sets are dropped, so n_pat <= n_led and
+ * every pattern lights exactly K LEDs. Neighbours at one inclination see
+ * nearly the same reflectance, so an arc acts as one K times brighter LED:
+ * K times the photons for a little azimuthal detail, and a dark grazing
+ * direction is summed with dark neighbours instead of hidden under a
+ * highlight as the spread-out circulant codes hide it (codes.c has the
+ * measurement). κ(P) may be Inf; what selection needs is κ of S M U Σ.
+ * BTF_EINVAL (no rig), BTF_ERANGE (K outside 1..n_led), BTF_ENOMEM. */
+int btf_code_arc(const btf_rig_t *rig, int K, btf_code_t *c, btf_error_t *err);
 void btf_code_free(btf_code_t *c);
 /* κ(P) from the singular values (float64 LAPACKE_dgesdd); Inf if singular. */
 double btf_code_kappa(const btf_code_t *c);

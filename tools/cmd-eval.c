@@ -36,7 +36,9 @@
  *     falling (plateau rule below), report the frames used.
  * K sweep: circulant K-limited codes (btf_code_klimited) for K = 1, 2, 3, 5,
  * 20, 50 (scaled by n_led / 198 for K >= 20 on smaller rigs) beside the
- * S-matrix, each selected and reconstructed as paradigm 4. The planner rule
+ * S-matrix, each selected and reconstructed as paradigm 4, and arc codes
+ * (btf_code_arc: K azimuthal neighbours on one LED ring) for K = 2, 5, 10,
+ * the same way. The planner rule
  * (btf_plank_choose) picks K per n_s from a training proxy; the report says
  * whether its pick is on the (rig time, error) front of the held-out results.
  * 4L K sweep: each K's frames fitted in the log basis as 4L is; the 4L
@@ -1074,8 +1076,9 @@ static int write_md(const char *path, const char *preset, int n_folds, int n_pla
       const row_t *b = &mean->r[idx[j - 1]];
       int ka = a->paradigm == P_ONLINE ? a->K : a->n_s, kb = b->paradigm == P_ONLINE ? b->K : b->n_s;
       int before = a->paradigm != b->paradigm ? a->paradigm < b->paradigm
-                   : (a->paradigm == P_KSWEEP || a->paradigm == P_LOGMUX_K) && a->K != b->K
-                       ? a->K < b->K
+                   : (a->paradigm == P_KSWEEP || a->paradigm == P_LOGMUX_K) &&
+                           (a->K != b->K || strcmp(a->code, b->code))
+                       ? a->K != b->K ? a->K < b->K : strcmp(a->code, b->code) > 0
                    : (a->paradigm == P_TURN || a->paradigm == P_LOGMUX || a->paradigm == P_PROJ) &&
                            strcmp(a->code, b->code)
                        ? strcmp(a->code, b->code) < 0
@@ -1123,9 +1126,10 @@ static int write_md(const char *path, const char *preset, int n_folds, int n_pla
   fprintf(f, "\n");
   fprintf(f, "\nParadigm 4L reconstructs paradigm 4's frames (the same schedule, so the same "
              "rig time and kappa) in the log basis instead: a Gauss-Newton fit of the log model "
-             "to the multiplexed sums with relative residuals and a Gaussian prior of the "
-             "training coefficients (solver/logmux.c), capped at the brightest training entry. "
-             "Its lambda (the expected relative residual of a row) is picked per fold and "
+             "to the multiplexed sums with log residuals, ln(y + eps W) - ln(yh + eps W), and a "
+             "Gaussian prior of the training coefficients (solver/logmux.c), capped at the "
+             "brightest training entry. Its lambda (the expected residual of a row) is picked "
+             "per fold and "
              "schedule from");
   for (int k = 0; k < N_LOGMUX_LAMBDAS; k++)
     fprintf(f, "%s %g", k ? (k + 1 == N_LOGMUX_LAMBDAS ? " and" : ",") : "", logmux_lambdas[k]);
@@ -1348,7 +1352,7 @@ static int write_plot(const char *out, int l4, const rows_t *mean, btf_error_t *
     if (r->paradigm == P_KSWEEP)
       snprintf(key, sizeof key, "K = %d (%.60s)", r->K, r->code);
     else if (r->paradigm == P_LOGMUX_K)
-      snprintf(key, sizeof key, "4L, K = %d", r->K);
+      snprintf(key, sizeof key, "4L, K = %d%s", r->K, strncmp(r->code, "arc", 3) ? "" : " arc");
     else if (r->paradigm == P_TURN)
       snprintf(key, sizeof key, "4 on %.70s", strchr(r->code, ' ') ? strchr(r->code, ' ') + 1 : r->code);
     else if (r->paradigm == P_LOGMUX)
@@ -1598,16 +1602,26 @@ int cmd_eval(int argc, char **argv)
   btf_code_t smat, ident;
   btf_code_smatrix(rig.n_led, &smat, NULL);
   btf_code_identity(rig.n_led, &ident, NULL);
-  int Ks[MAX_K], nK = k_list(rig.n_led, smat.k_max, Ks);
+  int Ks[MAX_K], nK = k_list(rig.n_led, smat.k_max, Ks), nKc = nK;
   btf_code_t kcode[MAX_K];
-  for (int i = 0; i < nK; i++)
+  for (int i = 0; i < nKc; i++)
     if ((rc = btf_code_klimited(rig.n_led, Ks[i], 7, &kcode[i], &err))) {
       fprintf(stderr, "btf eval: %s\n", err.msg);
       return 1;
     }
+  /* the arcs after the circulant codes (patterns.h says why) */
+  static const int arc_k[] = {2, 5, 10};
+  for (int i = 0; i < 3 && nK < MAX_K; i++) {
+    if (arc_k[i] >= smat.k_max || arc_k[i] > rig.n_led) continue;
+    Ks[nK] = arc_k[i];
+    if ((rc = btf_code_arc(&rig, arc_k[i], &kcode[nK++], &err))) {
+      fprintf(stderr, "btf eval: %s\n", err.msg);
+      return 1;
+    }
+  }
   fprintf(stderr, "btf eval: %s rig (%s), %d leathers in %s, %d fold(s), n_s = %d %d %d, "
-                  "K sweep of %d codes + %s\n",
-          preset, where, all.n, db_dir, folds, ns[0], ns[1], ns[2], nK, smat.name);
+                  "K sweep of %d codes (%d circulant, %d arcs) + %s\n",
+          preset, where, all.n, db_dir, folds, ns[0], ns[1], ns[2], nK, nKc, nK - nKc, smat.name);
 
   rows_t R = {0};
   ctx_t c = {0};

@@ -35,7 +35,7 @@ static void usage(FILE *f)
 {
   fprintf(f,
           "usage: btf plan --basis B.exr --ns N --out sched.json [--rig R]\n"
-          "                [--code smatrix|identity|klimit:K] [--method fast|exchange]\n"
+          "                [--code smatrix|identity|klimit:K|arc:K] [--method fast|exchange]\n"
           "                [--time-limit S] [--lambda L] [--seed N]\n"
           "                [--prior DIR.btf.d | --median-radiance R] [--rotations I,J,...]\n"
           "Selects N samples (rotation, pattern) minimising the condition number of\n"
@@ -163,7 +163,7 @@ int cmd_plan(int argc, char **argv)
     fprintf(stderr, "btf plan: --rig: %s\n", err.msg);
     goto done;
   }
-  if (btf_plan_code_parse(code_spec, rig->n_led, &code, &err)) {
+  if (btf_plan_code_parse(code_spec, rig, &code, &err)) {
     fprintf(stderr, "btf plan: --code: %s\n", err.msg);
     goto done;
   }

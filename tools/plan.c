@@ -226,10 +226,12 @@ int btf_plan_schedule_time(const btf_timing_t *t, const btf_schedule_t *s, doubl
   return rc;
 }
 
-int btf_plan_code_parse(const char *spec, int n_led, btf_code_t *out, btf_error_t *err)
+int btf_plan_code_parse(const char *spec, const btf_rig_t *rig, btf_code_t *out,
+                        btf_error_t *err)
 {
   memset(out, 0, sizeof *out);
   if (!spec) return btf_error_set(err, BTF_EINVAL, "code: no name");
+  int n_led = rig->n_led;
   if (!strcmp(spec, "smatrix")) return btf_code_smatrix(n_led, out, err);
   if (!strcmp(spec, "identity")) return btf_code_identity(n_led, out, err);
   if (!strncmp(spec, "klimit:", 7)) {
@@ -240,8 +242,16 @@ int btf_plan_code_parse(const char *spec, int n_led, btf_code_t *out, btf_error_
                            n_led);
     return btf_code_klimited(n_led, (int)k, 7, out, err);
   }
+  if (!strncmp(spec, "arc:", 4)) {
+    char *end;
+    long k = strtol(spec + 4, &end, 10);
+    if (end == spec + 4 || *end || k < 1 || k > n_led)
+      return btf_error_set(err, BTF_EINVAL, "code '%s': K must be a whole number in 1..%d", spec,
+                           n_led);
+    return btf_code_arc(rig, (int)k, out, err);
+  }
   return btf_error_set(err, BTF_EINVAL,
-                       "code '%s' unknown (smatrix, identity or klimit:K)", spec);
+                       "code '%s' unknown (smatrix, identity, klimit:K or arc:K)", spec);
 }
 
 uint64_t btf_plan_step_seed(uint64_t seed, int step)

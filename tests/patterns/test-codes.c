@@ -1,10 +1,13 @@
 /* test-codes.c — S-matrix identities, κ against an independent dgesvd,
  * Sylvester codes against a Hadamard matrix built by Kronecker products,
- * K-limited row and column weights and their DFT-predicted κ, errors. */
+ * K-limited row and column weights and their DFT-predicted κ, arc codes on
+ * a hand-laid dome (known patterns) and on the small rig (arcs checked
+ * against rings rebuilt here), errors. */
 #include "check.h"
 #include "patterns/patterns.h"
 
 #include <lapacke.h>
+#include <math.h>
 #include <stdlib.h>
 #include <string.h>
 
@@ -55,6 +58,129 @@ static void check_square(btf_code_t *c, int n)
   CHECK(c->k_max == (n + 1) / 2);
   CHECK_NEAR(kappa_svd(c), sqrt(n + 1.0), 1e-9);
   CHECK_NEAR(btf_code_kappa(c), sqrt(n + 1.0), 1e-9);
+}
+
+/* 1 if pattern row p of c lights exactly the LEDs in want[0..k) */
+static int row_is(const btf_code_t *c, int p, const int *want, int k)
+{
+  int n = 0;
+  for (int j = 0; j < c->n_led; j++) n += c->P[(size_t)p * c->n_led + j] != 0;
+  if (n != k) return 0;
+  for (int t = 0; t < k; t++)
+    if (c->P[(size_t)p * c->n_led + want[t]] != 1.0f) return 0;
+  return 1;
+}
+
+/* some row of c lights exactly want */
+static int has_row(const btf_code_t *c, const int *want, int k)
+{
+  for (int p = 0; p < c->n_pat; p++)
+    if (row_is(c, p, want, k)) return 1;
+  return 0;
+}
+
+static void dir(double *v, double incl_deg, double az_deg)
+{
+  double t = incl_deg * M_PI / 180, a = az_deg * M_PI / 180;
+  v[0] = sin(t) * cos(a), v[1] = sin(t) * sin(a), v[2] = cos(t);
+}
+
+/* Arcs on a hand-laid dome whose patterns are known: LEDs 0-3 a ring at 30
+ * degrees (azimuths 0, 90, 180, 270), 4-5 a ring at 60 (0, 180), 6 the
+ * zenith. K = 3: the four arcs of ring A; ring B's two LEDs each with the
+ * ring-A LED above them (30 degrees away, the zenith is 60); the zenith
+ * with the two lowest-indexed of its four equidistant neighbours. Then the
+ * small rig: every row K LEDs, no row twice, and each arc (K within its
+ * ring) K cyclically consecutive LEDs of one ring, the rings and their
+ * azimuth order rebuilt here from the directions. */
+static void test_arcs(void)
+{
+  btf_error_t e;
+  btf_code_t c;
+  double d[7 * 3];
+  dir(d + 0, 30, 0), dir(d + 3, 30, 90), dir(d + 6, 30, 180), dir(d + 9, 30, 270);
+  dir(d + 12, 60, 0), dir(d + 15, 60, 180), dir(d + 18, 0, 0);
+  btf_rig_t hand;
+  memset(&hand, 0, sizeof hand);
+  hand.n_led = 7;
+  hand.led_dir = d;
+  CHECK(btf_code_arc(&hand, 3, &c, &e) == 0);
+  CHECK(c.kind == BTF_CODE_ARC && c.n_led == 7 && c.k_max == 3 && !strcmp(c.name, "arc-3/7"));
+  CHECK_MSG(c.n_pat == 7, "hand dome: %d patterns, want 7", c.n_pat);
+  static const int want[7][3] = {{3, 0, 1}, {0, 1, 2}, {1, 2, 3}, {2, 3, 0},
+                                 {4, 5, 0}, {4, 5, 2}, {6, 0, 1}};
+  for (int p = 0; p < 7; p++)
+    CHECK_MSG(has_row(&c, want[p], 3), "hand dome: no pattern {%d, %d, %d}", want[p][0],
+              want[p][1], want[p][2]);
+  btf_code_free(&c);
+  /* K = 1 is the identity up to row order */
+  CHECK(btf_code_arc(&hand, 1, &c, &e) == 0 && c.n_pat == 7);
+  for (int p = 0; p < 7; p++) CHECK(has_row(&c, &p, 1));
+  btf_code_free(&c);
+
+  btf_rig_t rig;
+  CHECK(btf_rig_preset(&rig, "small", &e) == 0);
+  int n = rig.n_led;
+  int *ring = malloc(sizeof(int) * n), *pos = malloc(sizeof(int) * n), *len = calloc(n, sizeof(int));
+  /* ring = index of the first LED with the same inclination to 0.01 degree;
+   * pos = rank of the azimuth within the ring */
+  for (int i = 0; i < n; i++) {
+    double ti = acos(rig.led_dir[3 * i + 2]) * 180 / M_PI;
+    ring[i] = i;
+    for (int j = 0; j < i; j++)
+      if (fabs(acos(rig.led_dir[3 * j + 2]) * 180 / M_PI - ti) < 0.01) {
+        ring[i] = ring[j];
+        break;
+      }
+    len[ring[i]]++;
+  }
+  for (int i = 0; i < n; i++) {
+    double ai = atan2(rig.led_dir[3 * i + 1], rig.led_dir[3 * i]);
+    pos[i] = 0;
+    for (int j = 0; j < n; j++)
+      if (ring[j] == ring[i] && atan2(rig.led_dir[3 * j + 1], rig.led_dir[3 * j]) < ai) pos[i]++;
+  }
+  int Ks[] = {1, 2, 5, 10};
+  for (size_t t = 0; t < sizeof Ks / sizeof *Ks; t++) {
+    int K = Ks[t];
+    CHECK(btf_code_arc(&rig, K, &c, &e) == 0);
+    int ok_w = 1, ok_dup = 1, ok_arc = 1, n_arc = 0;
+    for (int p = 0; p < c.n_pat; p++) {
+      int mem[16], k = 0;
+      for (int j = 0; j < n; j++)
+        if (c.P[(size_t)p * n + j] != 0) {
+          if (k < 16) mem[k] = j;
+          k++;
+        }
+      ok_w &= k == K;
+      for (int q = 0; q < p && ok_dup; q++)
+        ok_dup = memcmp(c.P + (size_t)p * n, c.P + (size_t)q * n, sizeof(float) * n) != 0;
+      if (k != K || len[ring[mem[0]]] < K) continue;
+      /* one ring, and the members' positions cover K consecutive slots */
+      int L = len[ring[mem[0]]], one = 1;
+      char slot[256] = {0};
+      for (int a = 0; a < K; a++) {
+        one &= ring[mem[a]] == ring[mem[0]];
+        slot[pos[mem[a]]] = 1;
+      }
+      int starts = 0;
+      for (int s0 = 0; s0 < L; s0++) starts += slot[s0] && !slot[(s0 + L - 1) % L];
+      ok_arc &= one && (K == L ? starts == 0 : starts == 1);
+      n_arc++;
+    }
+    CHECK_MSG(ok_w, "arc K=%d: a pattern does not light K LEDs", K);
+    CHECK_MSG(ok_dup, "arc K=%d: a pattern appears twice", K);
+    CHECK_MSG(ok_arc && n_arc > 0, "arc K=%d: a pattern is not one ring's consecutive arc", K);
+    CHECK(c.n_pat <= n && (K > 1 || c.n_pat == n));
+    fprintf(stderr, "arc K=%d n=%d: %d patterns, %d of them arcs of one ring\n", K, n, c.n_pat,
+            n_arc);
+    btf_code_free(&c);
+  }
+  CHECK(btf_code_arc(&rig, 0, &c, &e) == BTF_ERANGE);
+  CHECK(btf_code_arc(&rig, n + 1, &c, &e) == BTF_ERANGE);
+  CHECK(btf_code_arc(NULL, 2, &c, &e) == BTF_EINVAL);
+  free(ring), free(pos), free(len);
+  btf_rig_free(&rig);
 }
 
 int main(void)
@@ -178,5 +304,6 @@ int main(void)
   CHECK(btf_code_klimited(10, 0, 1, &c, &e) == BTF_ERANGE);
   CHECK(btf_code_klimited(10, 11, 1, &c, &e) == BTF_ERANGE);
   CHECK(btf_code_identity(0, &c, &e) == BTF_EINVAL);
+  test_arcs();
   return check_result("codes");
 }

@@ -207,6 +207,11 @@ printf '\x5a' | dd of="$T/bad/s00002.exr" bs=1 seek=$((sz - 3)) conv=notrunc 2>/
 "$BTF" reconstruct --basis "$T/basis.exr" --schedule "$T/sched2.json" --frames "$T/frames" --out "$T/x.exr" 2>"$T/e11"; check "frames of another schedule refused" '[ $? -eq 1 ] && grep -q "another schedule" "$T/e11"'
 "$BTF" plan --basis "$T/basis.exr" --ns 1000 --out "$T/x.json" 2>"$T/e12"; check "plan of more samples than candidates" '[ $? -eq 1 ] && grep -q "candidate" "$T/e12" && [ ! -e "$T/x.json" ]'
 "$BTF" plan --basis "$T/basis.exr" --ns 5 --code klimit:0 --out "$T/x.json" 2>"$T/e13"; check "bad code" '[ $? -eq 1 ] && grep -q "klimit:0" "$T/e13"'
+# Arc codes (patterns.h): every pattern of the schedule lights 3 LEDs (test-codes
+# checks which); an arc of 0 LEDs is refused.
+"$BTF" plan --basis "$T/basis.exr" --ns 8 --code arc:3 --out "$T/sarc.json" >/dev/null 2>&1
+check "plan with an arc code" '[ $? -eq 0 ] && grep -q "\"code\": *\"arc-3/24\"" "$T/sarc.json" && python3 -c "import json,sys; s=json.load(open(sys.argv[1])); sys.exit(not all(len(s[\"patterns\"][t[\"pattern\"]]) == 3 for t in s[\"steps\"]))" "$T/sarc.json"'
+"$BTF" plan --basis "$T/basis.exr" --ns 5 --code arc:0 --out "$T/x.json" 2>"$T/e13b"; check "bad arc code" '[ $? -eq 1 ] && grep -q "arc:0" "$T/e13b" && [ ! -e "$T/x.json" ]'
 "$BTF" plan --basis "$T/basis.exr" --ns 5 --rig small --out "$T/x.json" 2>"$T/e14"; check "plan on another rig's geometry" '[ $? -eq 1 ] && grep -q "not the geometry" "$T/e14" && [ ! -e "$T/x.json" ]'
 "$BTF" simulate --schedule "$T/sched.json" --btf "$T/db/leather-03.btf.d" --rig small --out "$T/x" 2>"$T/e15"; check "simulate with another rig's model" '[ $? -eq 1 ] && grep -q "not the geometry" "$T/e15"'
 "$BTF" simulate --schedule "$T/sched.json" --btf "$T/db/leather-03.btf.d" --out "$T/x" --noise-free --noise-seed 2 2>/dev/null; check "noise-free and a seed" '[ $? -eq 2 ]'

@@ -188,10 +188,12 @@ int main(int argc, char **argv)
 
   /* per fold: 1 dense, 1 full mux, 3 x (log, paper, online, planner) and the
    * K sweep (K = 1, 2, 3, 5 and round(50 * 24 / 198) = 6; 20 * 24/198 rounds
-   * to 2, a duplicate) */
+   * to 2, a duplicate), then the arcs K = 2, 5, 10 (all below the order-31
+   * S-matrix's 16), each at the three n_s, in both the paradigm 4 and the 4L
+   * sweep: 24 rows each */
   const int ns[3] = {11, 23, 46};
   for (int fold = 0; fold < 4; fold++) {
-    int cnt[14] = {0}, ks[8] = {0};
+    int cnt[14] = {0}, ks[8] = {0}, ka[3] = {0};
     double proj = NAN;
     for (int i = 0; i < n; i++)
       if (!strcmp(rows[i].f[C_STAT], "fold") && atoi(rows[i].f[C_FOLD]) == fold &&
@@ -257,12 +259,15 @@ int main(int argc, char **argv)
       }
       if (par == 6) {
         int k = atoi(rows[i].f[C_K]);
-        for (int q = 0; q < 5; q++) ks[q] += k == (int[]){1, 2, 3, 5, 6}[q];
+        if (!strncmp(rows[i].f[C_CODE], "arc-", 4))
+          for (int q = 0; q < 3; q++) ka[q] += k == (int[]){2, 5, 10}[q];
+        else
+          for (int q = 0; q < 5; q++) ks[q] += k == (int[]){1, 2, 3, 5, 6}[q];
       }
     }
     CHECK_MSG(cnt[1] == 1 && cnt[2] == 1 && cnt[3] == 3 && cnt[4] == 3 && cnt[5] == 3 &&
-                  cnt[6] == 15 && cnt[7] == 3 && cnt[8] == 9 && cnt[9] == 12 && cnt[10] == 2 &&
-                  cnt[11] == 15 && cnt[12] == 3 && cnt[13] == 1,
+                  cnt[6] == 24 && cnt[7] == 3 && cnt[8] == 9 && cnt[9] == 12 && cnt[10] == 2 &&
+                  cnt[11] == 24 && cnt[12] == 3 && cnt[13] == 1,
               "fold %d rows %d %d %d %d %d %d %d %d %d %d %d %d %d", fold, cnt[1], cnt[2], cnt[3],
               cnt[4], cnt[5], cnt[6], cnt[7], cnt[8], cnt[9], cnt[10], cnt[11], cnt[12], cnt[13]);
     /* the turntable budget on tiny's 4 rotations, 90 degrees apart, against
@@ -282,6 +287,7 @@ int main(int argc, char **argv)
                 ns[q], rig_34[q], rig4[q]);
     }
     for (int q = 0; q < 5; q++) CHECK_MSG(ks[q] == 3, "fold %d K index %d: %d rows", fold, q, ks[q]);
+    for (int q = 0; q < 3; q++) CHECK_MSG(ka[q] == 3, "fold %d arc index %d: %d rows", fold, q, ka[q]);
   }
 
   /* paradigm 1: the noise of a dense HDR capture */
