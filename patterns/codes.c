@@ -296,6 +296,8 @@ int btf_code_klimited(int n_led, int K, uint64_t seed, btf_code_t *c, btf_error_
  *     arc-2                        0.096  0.20  1190 s
  *     arc-5                        0.086  0.21   991 s
  *     arc-10                       0.110  0.40   745 s
+ *   Fold leather-05 (projection 0.064, 0.155): arc-5 0.102 0.62 1062 s,
+ *   single LEDs 0.108 0.99 1643 s.
  *   So arc-5 beats single LEDs in both errors at 63% of their rig time,
  *   and stays within 2x the projection's log-RMSE, which no spread-out
  *   code reached (docs/eval-small: 2.9x at K = 2). The slowest steps are
