@@ -152,6 +152,10 @@ static inline void btf_rig_lv_split(const btf_rig_t *r, int lv, int *rot, int *c
 static inline int btf_rig_col(const btf_rig_t *r, int x, int y, int ch) {
   return (y * r->width + x) * 3 + ch;
 }
+/* LEDs whose inclinations differ by at most this lie on one ring: the arc
+ * codes (patterns.h) and the log fit's default lambda (solver.h) agree on
+ * what a ring is. */
+#define BTF_RIG_RING_TOL_DEG 0.5
 /* Light and view directions of (rot, cam, led) in the sample frame. */
 void btf_rig_light_dir(const btf_rig_t *r, int rot, int led, double out[3]);
 void btf_rig_view_dir(const btf_rig_t *r, int rot, int cam, double out[3]);

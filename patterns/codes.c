@@ -303,7 +303,7 @@ int btf_code_klimited(int n_led, int K, uint64_t seed, btf_code_t *c, btf_error_
  *   code reached (docs/eval-small: 2.9x at K = 2). The slowest steps are
  *   grazing arcs at the exposure cap, which is why the time falls by less
  *   than K. */
-#define ARC_RING_TOL (0.5 * M_PI / 180) /* one ring: inclinations this close */
+#define ARC_RING_TOL (BTF_RIG_RING_TOL_DEG * M_PI / 180)
 
 typedef struct arc_led {
   double incl, azim;

@@ -30,11 +30,52 @@
 #define LOGFIT_LAMBDA_MUX 0.02
 #define LOGFIT_LAMBDA_SINGLE 0.2
 
-double btf_logfit_lambda_auto(const btf_logmux_rows_t *rows)
+/* Why the arc rule: a sum of LEDs of one ring (patterns.h's arcs) informs
+ * each member almost as a single LED does, so it wants a prior near the
+ * single-LED one, weakening with the LEDs per row. Measured at `small` (fold
+ * leather-11, n_s 50, gamma 3, the product's shrink; log-RMSE / mean
+ * relative at lambda 0.02, 0.05, 0.1, 0.2):
+ *   arc-2   0.140/0.68  0.116/0.26  0.104/0.19  0.109/0.18
+ *   arc-5   0.111/0.23  0.093/0.20  0.090/0.19  0.101/0.20
+ *   arc-10  0.122/0.46  0.110/0.34  0.113/0.33  0.127/0.33
+ * and 0.2 / sqrt(K) = 0.14, 0.089, 0.063 sits at or next to each best; the
+ * circulant codes' sums (LEDs spread over the dome) did best at 0.02-0.05. */
+static int one_ring(const btf_rig_t *rig, const btf_logmux_rows_t *rows, int i)
 {
+  int led0 = rows->lv[rows->ptr[i]] % rig->n_led;
+  double z0 = acos(fmax(-1.0, fmin(1.0, rig->led_dir[3 * led0 + 2])));
+  for (int q = rows->ptr[i] + 1; q < rows->ptr[i + 1]; q++) {
+    int led = rows->lv[q] % rig->n_led;
+    double z = acos(fmax(-1.0, fmin(1.0, rig->led_dir[3 * led + 2])));
+    if (fabs(z - z0) > BTF_RIG_RING_TOL_DEG * M_PI / 180) return 0;
+  }
+  return 1;
+}
+
+static int int_cmp(const void *a, const void *b)
+{
+  int x = *(const int *)a, y = *(const int *)b;
+  return (x > y) - (x < y);
+}
+
+double btf_logfit_lambda_auto(const btf_rig_t *rig, const btf_logmux_rows_t *rows)
+{
+  if (!rows->m) return LOGFIT_LAMBDA_MUX;
+  int n_mux = 0, n_ring = 0;
   for (int i = 0; i < rows->m; i++)
-    if (rows->ptr[i + 1] - rows->ptr[i] > 1) return LOGFIT_LAMBDA_MUX;
-  return rows->m ? LOGFIT_LAMBDA_SINGLE : LOGFIT_LAMBDA_MUX;
+    if (rows->ptr[i + 1] - rows->ptr[i] > 1) {
+      n_mux++;
+      n_ring += rig && rig->led_dir && one_ring(rig, rows, i);
+    }
+  if (!n_mux) return LOGFIT_LAMBDA_SINGLE;
+  if (10 * n_ring < 9 * n_mux) return LOGFIT_LAMBDA_MUX;
+  int *k = malloc(sizeof(int) * rows->m);
+  if (!k) return LOGFIT_LAMBDA_MUX;
+  for (int i = 0; i < rows->m; i++) k[i] = rows->ptr[i + 1] - rows->ptr[i];
+  qsort(k, rows->m, sizeof(int), int_cmp);
+  int med = k[rows->m / 2];
+  free(k);
+  return LOGFIT_LAMBDA_SINGLE / sqrt(med > 1 ? med : 1);
 }
 
 void btf_logfit_opts_default(btf_logfit_opts_t *o)
@@ -85,7 +126,7 @@ int btf_logmux_result(const btf_logbasis_t *lb, const btf_rig_t *rig,
   }
   btf_logmux_opts_t o;
   btf_logmux_opts_default(&o);
-  o.lambda = fo->lambda >= 0 ? fo->lambda : btf_logfit_lambda_auto(rows);
+  o.lambda = fo->lambda >= 0 ? fo->lambda : btf_logfit_lambda_auto(rig, rows);
   o.cap = lb->train_max;
   o.prior_n = lb->n_cols;
   o.logvar = lvar;

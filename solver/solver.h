@@ -206,10 +206,12 @@ typedef struct btf_logfit_opts {
   int rank;             /* shrink columns r, used when gamma > 0 */
 } btf_logfit_opts_t;
 void btf_logfit_opts_default(btf_logfit_opts_t *o);
-/* The default lambda for these rows (logresult.c): 0.02 for multiplexed
- * patterns, 0.2 when every row is one LED (single LEDs want the stronger
- * prior; btf eval's picks). Used when lambda < 0. */
-double btf_logfit_lambda_auto(const btf_logmux_rows_t *rows);
+/* The default lambda for these rows of rig's LEDs (logresult.c): 0.2 when
+ * every row is one LED (single LEDs want the stronger prior; btf eval's
+ * picks); 0.2 / sqrt(K) when at least 90% of the summed rows light LEDs of
+ * one ring (arc codes, K the median LEDs per row); 0.02 for other
+ * multiplexed patterns and for no rows. Used when lambda < 0. */
+double btf_logfit_lambda_auto(const btf_rig_t *rig, const btf_logmux_rows_t *rows);
 int btf_logmux_result(const btf_logbasis_t *lb, const btf_rig_t *rig,
                       const btf_logmux_rows_t *rows, const float *Y, const uint8_t *mask,
                       const btf_logfit_opts_t *fo, const char *meta_extra, btf_factor_t *F,

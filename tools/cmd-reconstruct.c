@@ -32,8 +32,8 @@
  * per-entry result expanded instead, as a stored BTF (btf.json last: an
  * interrupted write is refused by every reader).
  * Defaults, from `btf eval --preset small` (docs/eval-small): lambda 0.02
- * (its pick at most points), 0.2 when every pattern is one LED
- * (btf_logfit_lambda_auto), gamma 3 (the smallest of its picks, 3 to 6
+ * (its pick at most points), 0.2 when every pattern is one LED, 0.2 /
+ * sqrt(K) for arcs of K LEDs on one ring (btf_logfit_lambda_auto), gamma 3 (the smallest of its picks, 3 to 6
  * from n_s 13 to 50; a larger gamma lowers the mean relative error and
  * raises the log-RMSE). The prior's spread is sigma over the square root
  * of the basis's training columns, and an entry is capped at the
@@ -216,7 +216,7 @@ static int reconstruct_log(const btf_factor_t *f, const btf_schedule_t *s, const
   fo.rank = shrink_rank;
   btf_logmux_opts_t o;
   btf_logmux_opts_default(&o);
-  o.lambda = lambda >= 0 ? lambda : btf_logfit_lambda_auto(&rows);
+  o.lambda = lambda >= 0 ? lambda : btf_logfit_lambda_auto(rig, &rows);
   fo.lambda = o.lambda;
   o.cap = lb.train_max;
   o.prior_n = lb.n_cols;

@@ -186,13 +186,35 @@ int main(void)
     free(ptr), free(lvi), free(w), free(Y), free(Bh), free(mask);
   }
   btf_rig_free(&rig);
-  /* the default lambda by pattern density: one LED per row, or a sum */
+  /* the default lambda by pattern: one LED per row; sums of LEDs of one
+   * ring (0.2 / sqrt(K), K the median LEDs per row); sums across rings; no
+   * rows. A hand-laid dome: LEDs 0-3 at 30 degrees, 4-5 at 60. */
   {
     const int ptr1[] = {0, 1, 2, 3}, ptr2[] = {0, 1, 3, 4}, lv[] = {0, 1, 2, 3};
-    const float w[] = {1, 1, 1, 1};
-    btf_logmux_rows_t single = {3, ptr1, lv, w}, mixed = {3, ptr2, lv, w};
-    CHECK(btf_logfit_lambda_auto(&single) == 0.2);
-    CHECK(btf_logfit_lambda_auto(&mixed) == 0.02);
+    const float w[] = {1, 1, 1, 1, 1, 1, 1, 1, 1, 1, 1, 1};
+    double dirs[6 * 3];
+    for (int i = 0; i < 6; i++) {
+      double t = (i < 4 ? 30 : 60) * M_PI / 180, a = (i < 4 ? 90 * i : 180 * (i - 4)) * M_PI / 180;
+      dirs[3 * i] = sin(t) * cos(a), dirs[3 * i + 1] = sin(t) * sin(a), dirs[3 * i + 2] = cos(t);
+    }
+    btf_rig_t dome;
+    memset(&dome, 0, sizeof dome);
+    dome.n_led = 6;
+    dome.n_cam = 1;
+    dome.led_dir = dirs;
+    btf_logmux_rows_t single = {3, ptr1, lv, w}, mixed = {3, ptr2, lv, w}, none = {0, ptr1, lv, w};
+    CHECK(btf_logfit_lambda_auto(&dome, &single) == 0.2);
+    /* one sum of LEDs 1 and 2 (one ring) beside two single rows: median K 1 */
+    CHECK(btf_logfit_lambda_auto(&dome, &mixed) == 0.2);
+    /* arcs of 3 on ring A at rotation 1 (lv = n_led + led), median K 3 */
+    const int ptr3[] = {0, 3, 6}, lv3[] = {6, 7, 8, 7, 8, 9};
+    btf_logmux_rows_t arc3 = {2, ptr3, lv3, w};
+    CHECK_NEAR(btf_logfit_lambda_auto(&dome, &arc3), 0.2 / sqrt(3.0), 1e-15);
+    /* one of the two sums crosses rings (LED 3 with LED 4): not arcs */
+    const int lv4[] = {0, 1, 2, 3, 4, 5};
+    btf_logmux_rows_t cross = {2, ptr3, lv4, w};
+    CHECK(btf_logfit_lambda_auto(&dome, &cross) == 0.02);
+    CHECK(btf_logfit_lambda_auto(&dome, &none) == 0.02);
   }
   return check_result("logfile");
 }
