@@ -266,8 +266,14 @@ static int on_defaults(ctx_t *x, const char *key, const char *val)
     return 0;
   }
   if (!strcmp(key, "code")) {
-    if (strcmp(val, "smatrix") && strcmp(val, "identity"))
-      return btf_error_set(err, BTF_EINVAL, "code = '%s': expected smatrix or identity", val);
+    /* arc:K's K against the rig's LED count is checked when the defaults
+     * are built (the preset may come later in the file) */
+    char *end = NULL;
+    long k = !strncmp(val, "arc:", 4) ? strtol(val + 4, &end, 10) : 0;
+    int arc_ok = end && end != val + 4 && !*end && k >= 1 && k <= 100000;
+    if (strcmp(val, "smatrix") && strcmp(val, "identity") && !arc_ok)
+      return btf_error_set(err, BTF_EINVAL,
+                           "code = '%s': expected smatrix, identity or arc:K (K LEDs, >= 1)", val);
     snprintf(c->code, sizeof c->code, "%s", val);
     return 0;
   }

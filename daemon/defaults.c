@@ -44,10 +44,12 @@ static atomic_int cancelled;
 
 void btfd_defaults_cancel(int on) { atomic_store(&cancelled, on); }
 
-static int make_code(const char *name, int n_led, btf_code_t *code, btf_error_t *err)
+static int make_code(const char *name, const btf_rig_t *rig, btf_code_t *code, btf_error_t *err)
 {
-  if (!strcmp(name, "identity")) return btf_code_identity(n_led, code, err);
-  return btf_code_smatrix(n_led, code, err);
+  if (!strcmp(name, "identity")) return btf_code_identity(rig->n_led, code, err);
+  /* config.c admitted only a whole K >= 1 after "arc:" */
+  if (!strncmp(name, "arc:", 4)) return btf_code_arc(rig, atoi(name + 4), code, err);
+  return btf_code_smatrix(rig->n_led, code, err);
 }
 
 /* Per-candidate brightness of one material, folded into bmax/blow. */
@@ -112,7 +114,7 @@ static int train(const btfd_config_t *cfg, const btf_rig_t *rig, const char *dir
     return btf_error_set(err, BTF_EINVAL, "defaults: %d leathers x rank %d < dims %d: raise "
                          "[defaults] train_count", n, c, d);
   btf_code_t code = {0};
-  int rc = make_code(cfg->code, rig->n_led, &code, err);
+  int rc = make_code(cfg->code, rig, &code, err);
   if (rc) return rc;
   size_t n_cand = (size_t)rig->n_rot * code.n_pat;
   double *bmax = malloc(n_cand * sizeof *bmax), *blow = malloc(n_cand * sizeof *blow);
@@ -306,7 +308,7 @@ static int build_schedule(const btfd_config_t *cfg, const btf_rig_t *rig, int n_
   btf_timing_step_t *ts = NULL;
   double t0 = btf_now_s();
   int rc = btf_factor_read(basis_path, &f, err);
-  if (!rc) rc = make_code(cfg->code, rig->n_led, &code, err);
+  if (!rc) rc = make_code(cfg->code, rig, &code, err);
   if (!rc) rc = btf_config_rig_phys_load(cfg->preset, &pl.cam, &tim, NULL, 0, err);
   if (rc) goto out;
   if (!btf_rig_equal(&f.rig, rig)) {

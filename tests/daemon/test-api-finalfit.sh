@@ -70,3 +70,23 @@ grep -q 'not a log-SVD basis' "$T/resp" || fail "failure message: $(body)"
 [ "$(jfield steps_done)" = 0 ] || fail "rig time spent before the log basis was checked: $(body)"
 ok "library log basis: same result; a relative-L2 basis as log_basis fails before the first step"
 stop_btfd
+
+# code = arc:3 (patterns.h's arcs): the defaults build an arc schedule, every
+# step lights 3 LEDs, and the final fit's default lambda is the arc rule's
+# 0.2 / sqrt(3) (solver.h), recorded in the result.
+conf "$T/arc.conf" 0.01
+sed -i 's/^preset = tiny$/preset = tiny\ncode = arc:3/' "$T/arc.conf"
+start_btfd "$T/arc.conf"
+submit '{"sample": "ff-arc"}'
+ARCID=$SCAN
+wait_state "$ARCID" completed 120
+ASCHED=$(grep -l '"code": *"arc-3/24"' "$T"/state/defaults/*/schedule-*.json | head -1)
+[ -n "$ASCHED" ] || fail "no arc-3/24 schedule among the defaults"
+python3 -c "import json,sys; s=json.load(open(sys.argv[1])); sys.exit(not all(len(s['patterns'][t['pattern']]) == 3 for t in s['steps']))" "$ASCHED" \
+  || fail "an arc schedule step does not light 3 LEDs"
+"$BTF" info "$T/state/scans/$ARCID/result.exr" > "$T/info-arc.txt" || fail "btf info (arc)"
+grep -q '"lambda":0.11547' "$T/info-arc.txt" || fail "arc lambda: $(grep -o '"lambda":[0-9.e-]*' "$T/info-arc.txt")"
+"$TRUTH" truth "$T/state/scans/$ARCID/result.exr" tiny leather 1 0.15 > "$T/t-arc.txt" \
+  || fail "arc result against ground truth: $(cat "$T/t-arc.txt")"
+ok "code = arc:3: arc schedule, lambda 0.2/sqrt(3), $(metric 'log-RMSE' "$T/t-arc.txt") log-RMSE against the truth"
+stop_btfd

@@ -156,6 +156,10 @@ check_bad '[rig]\ncamera = laser\n' "camera = 'laser': no such backend"
 check_bad '[defaults]\npreset = nosuchrig\n' 'preset'
 check_bad '[defaults]\nn_s = -3\n' 'c.conf:2: n_s'
 check_bad '[defaults]\ncode = hadamard\n' 'c.conf:2: code'
+check_bad '[defaults]\ncode = arc:0\n' 'c.conf:2: code'
+check_bad '[defaults]\ncode = arc:3x\n' 'c.conf:2: code'
+printf '[defaults]\ncode = arc:3\n' > "$T/c2.conf"
+"$BTFD" --check-config "$T/c2.conf" > "$T/out" 2>&1 || fail "code = arc:3 refused: $(cat "$T/out")"
 check_bad '[defaults]\nfinal_fit = logarithmic\n' 'c.conf:2: final_fit'
 check_bad '[defaults]\nlog_gamma = -1\n' 'c.conf:2: log_gamma'
 check_bad '[defaults]\nlog_shrink_rank = 0\n' 'c.conf:2: log_shrink_rank'
