@@ -310,10 +310,19 @@ typedef struct arc_led {
   int led;
 } arc_led_t;
 
-static int arc_cmp(const void *a, const void *b)
+/* by inclination (rings are then runs), and by azimuth within a ring; both
+ * strict orders, so qsort sees a consistent comparison even where a rig
+ * file's inclinations scatter within the tolerance */
+static int incl_cmp(const void *a, const void *b)
 {
   const arc_led_t *x = a, *y = b;
-  if (fabs(x->incl - y->incl) > ARC_RING_TOL) return x->incl < y->incl ? -1 : 1;
+  if (x->incl != y->incl) return x->incl < y->incl ? -1 : 1;
+  return (x->led > y->led) - (x->led < y->led);
+}
+
+static int azim_cmp(const void *a, const void *b)
+{
+  const arc_led_t *x = a, *y = b;
   if (x->azim != y->azim) return x->azim < y->azim ? -1 : 1;
   return (x->led > y->led) - (x->led < y->led);
 }
@@ -345,11 +354,15 @@ int btf_code_arc(const btf_rig_t *rig, int K, btf_code_t *c, btf_error_t *err)
     o[i].azim = atan2(v[1], v[0]);
     o[i].led = i;
   }
-  qsort(o, n, sizeof *o, arc_cmp);
-  /* rings: runs of o within ARC_RING_TOL of the run's first inclination */
-  for (int i = 0, r0 = 0; i < n; i++) {
-    if (fabs(o[i].incl - o[r0].incl) > ARC_RING_TOL) r0 = i;
-    ring[i] = r0;
+  qsort(o, n, sizeof *o, incl_cmp);
+  /* rings: runs of o within ARC_RING_TOL of the run's first inclination,
+   * each then ordered by azimuth */
+  for (int i = 0, r0 = 0; i <= n; i++) {
+    if (i == n || o[i].incl - o[r0].incl > ARC_RING_TOL) {
+      qsort(o + r0, i - r0, sizeof *o, azim_cmp);
+      r0 = i;
+    }
+    if (i < n) ring[i] = r0;
   }
   int n_pat = 0;
   for (int i = 0; i < n; i++) {
