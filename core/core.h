@@ -156,6 +156,8 @@ static inline int btf_rig_col(const btf_rig_t *r, int x, int y, int ch) {
  * codes (patterns.h) and the log fit's default lambda (solver.h) agree on
  * what a ring is. */
 #define BTF_RIG_RING_TOL_DEG 0.5
+/* Inclination of LED led from the dome's zenith, radians (rig frame). */
+double btf_rig_led_incl(const btf_rig_t *r, int led);
 /* Light and view directions of (rot, cam, led) in the sample frame. */
 void btf_rig_light_dir(const btf_rig_t *r, int rot, int led, double out[3]);
 void btf_rig_view_dir(const btf_rig_t *r, int rot, int cam, double out[3]);

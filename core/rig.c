@@ -183,6 +183,11 @@ static void to_sample(const btf_rig_t *r, int rot, const double *v, double *out)
   out[2] = v[2];
 }
 
+double btf_rig_led_incl(const btf_rig_t *r, int led)
+{
+  return acos(fmax(-1.0, fmin(1.0, r->led_dir[3 * led + 2])));
+}
+
 void btf_rig_light_dir(const btf_rig_t *r, int rot, int led, double out[3])
 {
   to_sample(r, rot, r->led_dir + 3 * led, out);

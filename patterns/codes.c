@@ -350,7 +350,7 @@ int btf_code_arc(const btf_rig_t *rig, int K, btf_code_t *c, btf_error_t *err)
   }
   for (int i = 0; i < n; i++) {
     const double *v = rig->led_dir + 3 * i;
-    o[i].incl = acos(fmax(-1.0, fmin(1.0, v[2])));
+    o[i].incl = btf_rig_led_incl(rig, i);
     o[i].azim = atan2(v[1], v[0]);
     o[i].led = i;
   }

@@ -42,13 +42,11 @@
  * circulant codes' sums (LEDs spread over the dome) did best at 0.02-0.05. */
 static int one_ring(const btf_rig_t *rig, const btf_logmux_rows_t *rows, int i)
 {
-  int led0 = rows->lv[rows->ptr[i]] % rig->n_led;
-  double z0 = acos(fmax(-1.0, fmin(1.0, rig->led_dir[3 * led0 + 2])));
-  for (int q = rows->ptr[i] + 1; q < rows->ptr[i + 1]; q++) {
-    int led = rows->lv[q] % rig->n_led;
-    double z = acos(fmax(-1.0, fmin(1.0, rig->led_dir[3 * led + 2])));
-    if (fabs(z - z0) > BTF_RIG_RING_TOL_DEG * M_PI / 180) return 0;
-  }
+  double z0 = btf_rig_led_incl(rig, rows->lv[rows->ptr[i]] % rig->n_led);
+  for (int q = rows->ptr[i] + 1; q < rows->ptr[i + 1]; q++)
+    if (fabs(btf_rig_led_incl(rig, rows->lv[q] % rig->n_led) - z0) >
+        BTF_RIG_RING_TOL_DEG * M_PI / 180)
+      return 0;
   return 1;
 }
 
