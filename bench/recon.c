@@ -18,20 +18,22 @@
  * Built by default, never run by meson test.
  *
  * Measured (latency, `paper` size, this 2-vCPU machine, one BLAS thread):
- *   unbuffered (one DGEMM per frame, k = 11, bound by streaming H) + full
- *     prediction: add 52 ms + predict 52 ms = 103 ms per frame (load ~5,
- *     other builds running): missed;
- *   buffered 8 frames + prediction on every 8th column (the defaults the
- *     bench uses): at load ~1.3, add 35.4 ms amortised (a 610 ms flush of 88
- *     rows = 8.9 Gflop every 8th frame; 49 ms for the unbuffered k = 11
- *     DGEMM), predict 6.9 ms: 42.3 ms per frame, target 50 ms met; at load
- *     ~5 the same took 66 ms. The flush is a latency spike: a daemon runs
- *     add_frame off the camera threads (DESIGN §1 one owner per state).
- *   per-column weighted Grams: 11.5 Mflop per column per frame at 32
- *     GFLOP/s -> 17.7 s per frame for 49152 columns and 206 GB of Grams: not
+ *   per-frame update: 33 frames, amortised over frames 1-32 (4 flushes of
+ *     8 frames); three runs at load ~0.3: add 21.4-21.5 ms (51 GFLOP/s),
+ *     predict on every 8th column 3.5-3.6 ms: 25.0 / 25.0 / 25.1 ms per
+ *     frame, target 50 ms met. The unbuffered DGEMM (k = 11, in the same
+ *     process) took 28.4-29.3 ms: buffered / unbuffered 0.73-0.76. A flush
+ *     of 88 rows takes ~170 ms.
+ *   before the accumulator pre-faulted H at create, its first flush also
+ *     paid the page faults of 403 MB of calloc'ed zero pages (1008 ms), and
+ *     the old 15-frame window (one flush, that cold one) gave 76.8 ms per
+ *     frame on the same machine; earlier sessions' 35-66 ms came from that
+ *     window at varying load.
+ *   per-column weighted Grams: 11.5 Mflop per column per frame at 41
+ *     GFLOP/s -> 14 s per frame for 49152 columns and 206 GB of Grams: not
  *     viable; relative weights are applied at the final solve on kept
  *     frames (recon.c), texel block by block.
- *   preview solve: 5.0 s (103 Gflop), off the per-frame path.
+ *   preview solve: 6.7-7.0 s (103 Gflop), off the per-frame path.
  */
 #include "patterns/patterns.h"
 #include "solver/solver.h"
@@ -80,6 +82,7 @@ static int latency(int d, int n_tx, int n_cam, int frames)
   btf_online_opts_t oo;
   btf_online_opts_default(&oo);
   oo.predict_stride = 8;
+  oo.flush_rows = 8 * n_cam; /* 8 frames per flush: the window below counts on it */
   if (btf_online_create(d, n_tx, sig, 1e-3, &oo, &s, &err)) {
     fprintf(stderr, "%s\n", err.msg);
     return 1;
@@ -97,12 +100,18 @@ static int latency(int d, int n_tx, int n_cam, int frames)
     double t2 = now();
     tp[f] = t1 - t0, ta[f] = t2 - t1;
   }
-  double suma = 0, maxa = 0;
-  for (int f = 0; f < frames; f++) {
+  /* Amortised over whole flush cycles: the add of frame 8c folds frames
+   * 8(c-1) .. 8c-1, so frames 1 .. 8m hold m flushes of 8 frames each (frame
+   * 0 alone also sets the relative floor). Fewer than 9 frames: the mean of
+   * what ran, flushes missing. */
+  int m8 = (frames - 1) / 8, f0 = m8 ? 1 : 0, f1 = m8 ? 8 * m8 : frames - 1;
+  double suma = 0, maxa = 0, maxn = 0;
+  for (int f = f0; f <= f1; f++) {
     suma += ta[f];
-    maxa = ta[f] > maxa ? ta[f] : maxa;
+    if (f % 8) maxn = ta[f] > maxn ? ta[f] : maxn;
+    else maxa = ta[f] > maxa ? ta[f] : maxa;
   }
-  double ma = suma / frames, mp = median(tp, frames);
+  double ma = suma / (f1 - f0 + 1), mp = median(tp, frames);
   double fl = 2.0 * d * n_cam * n_tx; /* each of the two GEMMs */
   /* reference GEMM rates at this shape */
   double *Kd = malloc(sizeof(double) * (size_t)n_cam * d);
@@ -120,15 +129,16 @@ static int latency(int d, int n_tx, int n_cam, int frames)
     td[r] = now() - t0;
   }
   double mg = median(td, 5);
-  printf("  add_frame  mean %.1f ms (amortised; max %.1f ms at a flush of 8 frames = 88 "
-         "rows): H += K^T Y is %.2f Gflop per frame -> %.1f GFLOP/s. Unbuffered, one "
-         "DGEMM per frame (k = %d) takes %.1f ms (%.1f GFLOP/s): bound by streaming H, "
-         "2 x %.0f MB\n",
-         1e3 * ma, 1e3 * maxa, fl * 1e-9, fl / ma * 1e-9, n_cam, 1e3 * mg, fl / mg * 1e-9,
-         8.0 * d * n_tx * 1e-6);
+  printf("  add_frame  mean %.1f ms (amortised over frames %d-%d, %d flushes; max %.1f ms "
+         "at a flush of 8 frames = %d rows, %.1f ms between flushes): H += K^T Y is %.2f "
+         "Gflop per frame -> %.1f GFLOP/s. Unbuffered, one DGEMM per frame (k = %d) takes "
+         "%.1f ms (%.1f GFLOP/s): bound by streaming H, 2 x %.0f MB\n",
+         1e3 * ma, f0, f1, m8, 1e3 * maxa, 8 * n_cam, 1e3 * maxn, fl * 1e-9, fl / ma * 1e-9,
+         n_cam, 1e3 * mg, fl / mg * 1e-9, 8.0 * d * n_tx * 1e-6);
   printf("  predict    median %.1f ms on every 8th column (%.2f Gflop -> %.1f GFLOP/s "
          "SGEMM) + residual; all columns cost ~8x\n",
          1e3 * mp, fl / 8 * 1e-9, fl / 8 / mp * 1e-9);
+  printf("  buffered / unbuffered add: %.2f\n", ma / mg);
   printf("  per frame (predict + add) %.1f ms, target 50 ms: %s\n", 1e3 * (ma + mp),
          ma + mp <= 0.05 ? "met" : "MISSED");
   double t0 = now();
@@ -387,7 +397,7 @@ int main(int argc, char **argv)
 {
   if (argc >= 2 && !strcmp(argv[1], "latency")) {
     int d = argc > 2 ? atoi(argv[2]) : 1024, n = argc > 3 ? atoi(argv[3]) : 49152;
-    int c = argc > 4 ? atoi(argv[4]) : 11, f = argc > 5 ? atoi(argv[5]) : 15;
+    int c = argc > 4 ? atoi(argv[4]) : 11, f = argc > 5 ? atoi(argv[5]) : 33;
     return latency(d, n, c, f);
   }
   if (argc == 4 && !strcmp(argv[1], "ablation"))

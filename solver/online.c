@@ -26,8 +26,9 @@
  * Cost per frame (n_rows = n_cam = 11): H update 2 d n_rows n_tx flops
  * (1.1 Gflop at `paper`), G update d^2 n_rows, the prediction A_f V_preview
  * 2 d n_rows n_tx / predict_stride (SGEMM). A DGEMM with k = 11 is bound by
- * streaming H (2 x 403 MB at `paper`: ~40-50 ms here), so rows are buffered
- * (flush_rows, default 88 = 8 frames) and folded by one DGEMM per flush;
+ * streaming H (2 x 403 MB at `paper`: ~29 ms, 39 GFLOP/s here), so rows are
+ * buffered (flush_rows, default 88 = 8 frames) and folded by one DGEMM per
+ * flush (~170 ms, 52 GFLOP/s: 21.5 ms per frame amortised);
  * preview and final flush first. Preview: d^3/3 + 2 d^2 n_tx (Cholesky
  * solve) or 4 d^2 n_tx (eigen path). Measured in bench/recon.c.
  *
@@ -42,6 +43,7 @@
 #include <math.h>
 #include <stdlib.h>
 #include <string.h>
+#include <unistd.h>
 
 struct btf_online {
   int d, n_tx;
@@ -63,6 +65,21 @@ struct btf_online {
   int yd_rows;          /* capacity of yd in rows */
   long pend0, n_pend;   /* pending rows: K rows [pend0, pend0 + n_pend) */
 };
+
+/* Touches one byte per page so that the kernel maps (and zeroes) them now,
+ * at create, before the scan's first frame: calloc hands back untouched
+ * zero pages, and the first flush would fault in all of H (403 MB at
+ * `paper`) in the middle of the scan. bench/recon.c measured that flush at
+ * 1008 ms against 163 ms for a warm one. */
+static void prefault(void *p, size_t bytes)
+{
+  volatile unsigned char *c = p;
+  long pg = sysconf(_SC_PAGESIZE);
+  if (pg <= 0)
+    pg = 4096;
+  for (size_t i = 0; i < bytes; i += (size_t)pg)
+    c[i] = 0;
+}
 
 /* Folds the pending rows into G and H: one DSYRK and one DGEMM with
  * k = n_pend, so H (d x n_tx float64, 400 MB at `paper`) is streamed once
@@ -119,6 +136,9 @@ int btf_online_create(int d, int n_tx, const float *sigma, double lambda,
     btf_online_free(s);
     return btf_error_set(err, BTF_ENOMEM, "online: out of memory");
   }
+  prefault(s->G, sizeof(double) * (size_t)d * d);
+  prefault(s->H, sizeof(double) * (size_t)d * n_tx);
+  prefault(s->yd, sizeof(double) * (size_t)s->yd_rows * n_tx);
   for (int k = 0; k < d; k++) {
     if (sigma && (!(sigma[k] > 0) || !isfinite(sigma[k]))) {
       btf_online_free(s);
