@@ -105,7 +105,7 @@ typedef struct row {
   char holdout[BTF_NAME_MAX], code[160]; /* code: the planner's picks over folds too */
   double exposure_sum_s, rig_time_s, compute_s, kappa, est_err;
   double lambda, gamma;       /* paradigm 4L: lambda and the shrink chosen on the training proxy */
-  double proxy_err;           /* 4L: the proxy's mean relative error at that choice */
+  double proxy_err, proxy_log; /* 4L: the proxy's mean relative error and log-RMSE there */
   double planned_s;           /* the schedule's predicted rig time (before any retake) */
   btf_metrics_t m;
 } row_t;
@@ -123,7 +123,7 @@ static row_t *rows_add(rows_t *R)
   }
   row_t *r = &R->r[R->n++];
   memset(r, 0, sizeof *r);
-  r->est_err = NAN;
+  r->est_err = r->proxy_err = r->proxy_log = NAN;
   r->pick = -1;
   return r;
 }
@@ -588,7 +588,7 @@ static int run_logmux(ctx_t *c, rows_t *R, int twin, const btf_schedule_t *sch,
   if (!lv) rc = btf_error_set(err, BTF_ENOMEM, "eval: out of memory");
   o.logvar = lv;
   double t0 = btf_now_s();
-  r->proxy_err = NAN;
+  r->proxy_err = r->proxy_log = NAN;
   r->planned_s = sch->predicted_s;
   if (!rc && (!(*lambda >= 0) || !(*gamma >= 0))) {
     const int pick_lambda = !(*lambda >= 0);
@@ -607,7 +607,7 @@ static int run_logmux(ctx_t *c, rows_t *R, int twin, const btf_schedule_t *sch,
       rc = btf_plank_capture(&c->plan, c->proxy, &ps, c->seed ^ 0x10a, c->noise_free, Yp, mp,
                              NULL, err);
     free(ps.steps);
-    double best = INFINITY;
+    double best = INFINITY, best_log = NAN;
     int joint = pick_lambda;
     double lam = fixed_lambda, lams[2];
     int n_lam = 1;
@@ -647,10 +647,12 @@ static int run_logmux(ctx_t *c, rows_t *R, int twin, const btf_schedule_t *sch,
                  "relative %.4f, log-RMSE %.4f%s", sch->n_steps, o.lambda, logmux_gammas[g],
                  pm.mean_rel, pm.log_rmse, ok ? "" : " (log-RMSE above the MAP's: out)");
         if (!rc && ok && pm.mean_rel < best)
-          best = pm.mean_rel, *lambda = o.lambda, *gamma = logmux_gammas[g];
+          best = pm.mean_rel, best_log = pm.log_rmse, *lambda = o.lambda,
+          *gamma = logmux_gammas[g];
       }
     }
     r->proxy_err = best;
+    r->proxy_log = best_log;
     free(Yp);
     free(xs);
     free(mp);
@@ -888,7 +890,7 @@ static void aggregate(const rows_t *R, rows_t *mean, rows_t *worst)
     double cnt = 0;
 #define FIELDS(X) X(exposure_sum_s) X(rig_time_s) X(compute_s) X(kappa) X(est_err) \
   X(m.mean_rel) X(m.log_rmse) X(m.rel_rmse) X(m.median_rel) X(lambda) X(gamma) \
-  X(proxy_err) X(planned_s)
+  X(proxy_err) X(proxy_log) X(planned_s)
 #define ZERO(f) m->f = 0;
     FIELDS(ZERO) m->m.psnr_tm = 0;
     double steps = 0, frames = 0, ns = 0, rt = 0, cl = 0;
@@ -1026,6 +1028,14 @@ static const row_t *find(const rows_t *R, int p, int n_s)
   return best;
 }
 
+/* A planner's candidate: a K-sweep row or paradigm 4 (l4: a 4L K-sweep row
+ * or 4L on every rotation, whose code names no turntable budget). */
+static int is_candidate(const row_t *r, int l4)
+{
+  return l4 ? r->paradigm == P_LOGMUX_K || (r->paradigm == P_LOGMUX && !strchr(r->code, ' '))
+            : r->paradigm == P_KSWEEP || r->paradigm == P_PAPER;
+}
+
 /* 1 if no point of the K sweep or paradigm 4 (l4: of the 4L K sweep or 4L
  * on every rotation) at n_s, or any n_s when n_s < 0, has both less rig
  * time and less error than (t, e); log: judge by log-RMSE instead of mean
@@ -1034,9 +1044,7 @@ static int on_front(const rows_t *mean, int l4, int n_s, int log, double t, doub
 {
   for (int i = 0; i < mean->n; i++) {
     const row_t *r = &mean->r[i];
-    if (l4 ? r->paradigm != P_LOGMUX_K && !(r->paradigm == P_LOGMUX && !strchr(r->code, ' '))
-           : r->paradigm != P_KSWEEP && r->paradigm != P_PAPER)
-      continue;
+    if (!is_candidate(r, l4)) continue;
     if (n_s >= 0 && r->n_s != n_s) continue;
     double er = log ? r->m.log_rmse : r->m.mean_rel;
     if (r->rig_time_s < t * (1 - 1e-9) && er < e * (1 - 1e-9)) return 0;
@@ -1044,8 +1052,31 @@ static int on_front(const rows_t *mean, int l4, int n_s, int log, double t, doub
   return 1;
 }
 
+/* The planner's evidence: over the folds, the share of candidate pairs (of
+ * one fold and n_s; l4: the 4L K sweep and 4L on every rotation, else the K
+ * sweep and paradigm 4) that the training proxy orders as the held-out
+ * sample does, by log-RMSE (log) or by mean relative error. NAN if no pair
+ * has both predictions. */
+static double proxy_agreement(const rows_t *R, int l4, int n_s, int log)
+{
+  long agree = 0, pairs = 0;
+  for (int i = 0; i < R->n; i++)
+    for (int j = i + 1; j < R->n; j++) {
+      const row_t *a = &R->r[i], *b = &R->r[j];
+      if (a->fold != b->fold || a->n_s != n_s || b->n_s != n_s || !is_candidate(a, l4) ||
+          !is_candidate(b, l4))
+        continue;
+      double pa = log ? a->proxy_log : a->proxy_err, pb = log ? b->proxy_log : b->proxy_err;
+      double ha = log ? a->m.log_rmse : a->m.mean_rel, hb = log ? b->m.log_rmse : b->m.mean_rel;
+      if (!isfinite(pa) || !isfinite(pb) || pa == pb || ha == hb) continue;
+      pairs++;
+      agree += (pa < pb) == (ha < hb);
+    }
+  return pairs ? (double)agree / pairs : NAN;
+}
+
 static int write_md(const char *path, const char *preset, int n_folds, int n_planned,
-                    const char *holds,
+                    const char *holds, const rows_t *R,
                     const rows_t *mean, const rows_t *worst, const int *ns, double total_s,
                     int noise_free, btf_error_t *err)
 {
@@ -1289,8 +1320,11 @@ static int write_md(const char *path, const char *preset, int n_folds, int n_pla
   }
   fprintf(f, "\n## Pattern density K\n\nPlanner (tools/plan-k.c): for each n_s it simulates every "
              "code's capture of a training leather (never the held-out one) through the same "
-             "camera and timing model, reconstructs it, and takes the lowest predicted error "
-             "(a faster code within 2%% wins).\n\n");
+             "camera and timing model, reconstructs it, and takes the lowest predicted "
+             "log-RMSE (a faster code within 2%% wins). Log-RMSE because the proxy ranks the "
+             "codes by it as the held-out sample does far more often than by mean relative "
+             "error, a squared ratio ruled by a few overshoots (the agreement is measured "
+             "below).\n\n");
   for (int l4 = 0; l4 < 2; l4++) {
     if (l4)
       fprintf(f, "\nThe same sweep fitted in the log basis (4L K sweep: each K's frames, lambda "
@@ -1312,6 +1346,15 @@ static int write_md(const char *path, const char *preset, int n_folds, int n_pla
               on_front(mean, l4, -1, 0, r->rig_time_s, r->m.mean_rel) ? "on" : "NOT on",
               on_front(mean, l4, -1, 1, r->rig_time_s, r->m.log_rmse) ? "on" : "NOT on");
     }
+    fprintf(f, "\n%s's evidence: the share of candidate pairs (per fold and n_s) that the "
+               "training proxy orders as the held-out sample does, by log-RMSE%s:",
+            l4 ? "The 4L planner" : "The planner", l4 ? " (and by mean relative error)" : "");
+    for (int q = 0; q < N_NS; q++) {
+      double al = proxy_agreement(R, l4, ns[q], 1), am = proxy_agreement(R, l4, ns[q], 0);
+      fprintf(f, "%s n_s %d: %.0f%%", q ? ";" : "", ns[q], 100 * al);
+      if (l4) fprintf(f, " (%.0f%%)", 100 * am);
+    }
+    fprintf(f, ".\n");
   }
   fprintf(f, "\nPlots: error-vs-time.svg / .png, and the 4L K sweep in error-vs-time-4l.svg / "
              ".png. Renderings (truth | paradigm 4 | 4L | paradigm 2): "
@@ -1444,7 +1487,8 @@ static int write_outputs(const char *out, const char *preset, int done, int fold
   if (!rc) rc = write_plot(out, 0, &M, err);
   if (!rc) rc = write_plot(out, 1, &M, err);
   pathf(path, sizeof path, "%s/eval.md", out);
-  if (!rc) rc = write_md(path, preset, done, folds, holds, &M, &Wr, ns, wall_s, noise_free, err);
+  if (!rc)
+    rc = write_md(path, preset, done, folds, holds, R, &M, &Wr, ns, wall_s, noise_free, err);
   free(M.r);
   free(Wr.r);
   return rc;
@@ -1838,9 +1882,10 @@ int cmd_eval(int argc, char **argv)
         step_done(&c, 1);
       }
       if (rc) break;
-      /* the 4L planner: the K rule (btf_plank_pick) on the 4L proxy fits of
-       * this n_s (the K sweep's and the S-matrix's, every rotation), time
-       * the schedule's prediction */
+      /* the 4L planner: the K rule (btf_plank_pick) on the proxy log-RMSE
+       * of the 4L fits of this n_s (the K sweep's and the S-matrix's, every
+       * rotation; plan-k.h says why log-RMSE), time the schedule's
+       * prediction */
       {
         const row_t *cand4[MAX_K + 2];
         int nc4 = 0;
@@ -1855,7 +1900,7 @@ int cmd_eval(int argc, char **argv)
           }
         if (s4) cand4[nc4++] = s4;
         double pe[MAX_K + 2], pt[MAX_K + 2];
-        for (int i = 0; i < nc4; i++) pe[i] = cand4[i]->proxy_err, pt[i] = cand4[i]->planned_s;
+        for (int i = 0; i < nc4; i++) pe[i] = cand4[i]->proxy_log, pt[i] = cand4[i]->planned_s;
         int pk = btf_plank_pick(pe, pt, nc4, 0);
         if (pk >= 0) {
           row_t copy = *cand4[pk];
@@ -1863,8 +1908,8 @@ int cmd_eval(int argc, char **argv)
           *r = copy;
           r->paradigm = P_LOGMUX_PLAN;
           r->pick = pk;
-          BTF_INFO("eval", "%s n_s %d: the 4L planner picks %s (proxy mean relative %.4f)", hold,
-                   ns[q], r->code, r->proxy_err);
+          BTF_INFO("eval", "%s n_s %d: the 4L planner picks %s (proxy log-RMSE %.4f, mean "
+                   "relative %.4f)", hold, ns[q], r->code, r->proxy_log, r->proxy_err);
         }
       }
       /* planner */
@@ -1872,12 +1917,23 @@ int cmd_eval(int argc, char **argv)
       for (int i = 0; i <= nK; i++)
         cand[i] = (btf_plank_cand_t){i < nK ? &kcode[i] : &smat, cs[i][q], ns[q]};
       int pick = -1;
-      double t0 = btf_now_s();
+      double t0 = btf_now_s(), pe_k[MAX_K + 1];
       rc = btf_plank_choose(&c.plan, c.U, c.sigma, c.d, &proxy, cand, nK + 1, 0, seed ^ 0x5eed,
-                            NULL, NULL, &pick, &err);
+                            pe_k, NULL, &pick, &err);
       double t_plan = btf_now_s() - t0;
       step_done(&c, 1);
       if (rc) break;
+      /* the predictions beside the held-out results, for the report's
+       * proxy_agreement */
+      for (int i = 0; i <= nK; i++)
+        for (int j = R.n - 1; j >= 0; j--) {
+          row_t *s = &R.r[j];
+          if (s->fold == f && s->n_s == ns[q] && !strcmp(s->code, cand[i].code->name) &&
+              (s->paradigm == P_KSWEEP || s->paradigm == P_PAPER)) {
+            s->proxy_log = pe_k[i];
+            break;
+          }
+        }
       /* the pick's held-out result is the matching sweep (or paradigm 4) row */
       const btf_code_t *pc = cand[pick].code;
       for (int i = R.n - 1; i >= 0; i--) {

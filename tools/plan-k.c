@@ -243,7 +243,7 @@ int btf_plank_choose(const btf_plan_t *m, const float *U, const float *sigma, in
       btf_expand(U, n_lv, d, V, n_tx, xh);
       btf_metrics_t mt;
       rc = btf_metrics_compute(proxy->m, xh, (size_t)n_lv * n_tx, &mt);
-      pe[i] = mt.mean_rel;
+      pe[i] = mt.log_rmse; /* plan-k.h: the metric the proxy ranks best by */
     }
     free(Y);
     free(mk);

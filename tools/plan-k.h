@@ -20,11 +20,20 @@
  * K rule (btf_plank_choose): for every candidate (a code and its selected
  * samples) simulate the capture of a *proxy* material (a training material of
  * the class, never the held-out one) through the same camera and timing
- * model, reconstruct it with the product options and score the mean relative
- * error against the proxy's truth. The pick is the candidate with the
- * lowest predicted error among those whose rig time fits the budget; a
- * candidate within 2% of that error and faster wins (the error prediction is
- * not finer than that). Cost: one capture + reconstruction per candidate.
+ * model, reconstruct it with the product options and score the log-RMSE
+ * against the proxy's truth. The pick is the candidate with the lowest
+ * predicted error among those whose rig time fits the budget; a candidate
+ * within 2% of that error and faster wins (the error prediction is not
+ * finer than that). Cost: one capture + reconstruction per candidate.
+ * Why log-RMSE: the proxy must rank the candidates as the held-out sample
+ * would. In docs/eval-small (2 folds, 10 candidates per n_s, 4L fits) the
+ * proxy's log-RMSE ordered 93-100% of the candidate pairs as the held-out
+ * log-RMSE did at n_s 25 and 50, its mean relative error 80-93%: that
+ * metric is a squared ratio ruled by a few overshooting entries, which
+ * differ between materials. Scored on the mean relative error, the 4L
+ * planner picked arc-2 on one fold and arc-5 on the other at n_s 25, and the
+ * pair was dominated by arc-5 alone. At the smallest n_s (rows ~1.1 d)
+ * neither metric ranks better than 56-78%: there the pick is a guess.
  *
  * Exposures and timing are tools/plan.h's (btf_plan_t, the caller's, with
  * its prior set); the reconstruction is btf_recon_opts_product's (solver.h).
@@ -93,7 +102,7 @@ typedef struct btf_plank_cand {
 int btf_plank_pick(const double *pred_err, const double *time_s, int n, double budget_s);
 
 /* The K rule above. pred_err[i], pred_time_s[i] (may be NULL) receive each
- * candidate's predicted mean relative error and rig time; *pick its index.
+ * candidate's predicted log-RMSE and rig time; *pick its index.
  * budget_s <= 0: no time limit. BTF_ERANGE if no candidate fits the budget. */
 int btf_plank_choose(const btf_plan_t *m, const float *U, const float *sigma, int d,
                      const btf_data_t *proxy, const btf_plank_cand_t *cand, int n_cand,
