@@ -6,6 +6,7 @@
  * backend's prefix ("sim.", "modbus.", ...), so a typo in a role name or a
  * prefix is still caught here and not silently ignored. */
 #include "daemon/config.h"
+#include "patterns/patterns.h"
 
 #include <arpa/inet.h>
 #include <errno.h>
@@ -266,14 +267,13 @@ static int on_defaults(ctx_t *x, const char *key, const char *val)
     return 0;
   }
   if (!strcmp(key, "code")) {
-    /* arc:K's K against the rig's LED count is checked when the defaults
-     * are built (the preset may come later in the file) */
-    char *end = NULL;
-    long k = !strncmp(val, "arc:", 4) ? strtol(val + 4, &end, 10) : 0;
-    int arc_ok = end && end != val + 4 && !*end && k >= 1 && k <= 100000;
-    if (strcmp(val, "smatrix") && strcmp(val, "identity") && !arc_ok)
-      return btf_error_set(err, BTF_EINVAL,
-                           "code = '%s': expected smatrix, identity or arc:K (K LEDs, >= 1)", val);
+    /* the name alone: K against the rig's LED count is checked when the
+     * defaults are built (the preset may come later in the file) */
+    int rc = btf_code_spec_check(val, 0, err);
+    if (rc) return rc;
+    if (strlen(val) >= sizeof c->code)
+      return btf_error_set(err, BTF_EINVAL, "code = '%s': longer than %zu characters", val,
+                           sizeof c->code - 1);
     snprintf(c->code, sizeof c->code, "%s", val);
     return 0;
   }

@@ -47,7 +47,7 @@ typedef struct btfd_config {
   btf_kv_t rig_kv;
   /* [defaults] */
   char preset[256];            /* rig geometry: preset name or rig file */
-  char code[32];               /* smatrix | identity | arc:K */
+  char code[32];               /* smatrix | identity | klimit:K | arc:K (patterns.h) */
   int n_s;                     /* 0: automatic, ceil(1.5 d / n_cam) */
   int train_count;             /* leathers synthesised for the default basis */
   uint64_t train_seed;

@@ -44,12 +44,11 @@ static atomic_int cancelled;
 
 void btfd_defaults_cancel(int on) { atomic_store(&cancelled, on); }
 
+/* The same names as `btf plan --code`; K against the rig's LEDs here, since
+ * config.c checked the name before the preset was known */
 static int make_code(const char *name, const btf_rig_t *rig, btf_code_t *code, btf_error_t *err)
 {
-  if (!strcmp(name, "identity")) return btf_code_identity(rig->n_led, code, err);
-  /* config.c admitted only a whole K >= 1 after "arc:" */
-  if (!strncmp(name, "arc:", 4)) return btf_code_arc(rig, atoi(name + 4), code, err);
-  return btf_code_smatrix(rig->n_led, code, err);
+  return btf_code_from_spec(name, rig, code, err);
 }
 
 /* Per-candidate brightness of one material, folded into bmax/blow. */

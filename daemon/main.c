@@ -22,6 +22,7 @@
 #include "daemon/http.h"
 #include "daemon/queue.h"
 #include "daemon/store.h"
+#include "patterns/patterns.h"
 
 #include <errno.h>
 #include <fcntl.h>
@@ -49,7 +50,7 @@ static void usage(FILE *f)
 }
 
 /* Everything that can be checked without starting: the file, the rig
- * geometry and the backend names. */
+ * geometry, the code against its LEDs and the backend names. */
 static int check_all(btfd_config_t *cfg, btf_error_t *err)
 {
   btf_rig_t rig = {0};
@@ -60,7 +61,14 @@ static int check_all(btfd_config_t *cfg, btf_error_t *err)
     snprintf(m, sizeof m, "%s", err->msg);
     return btf_error_set(err, rc, "[defaults] preset: %.450s", m);
   }
+  /* config.c checked the code's name; its K must also fit this rig */
+  rc = btf_code_spec_check(cfg->code, rig.n_led, err);
   btf_rig_free(&rig);
+  if (rc) {
+    char m[sizeof err->msg];
+    snprintf(m, sizeof m, "%s", err->msg);
+    return btf_error_set(err, rc, "[defaults] %.450s", m);
+  }
   const char *roles[4] = {"light", "camera", "stage", "trigger"};
   for (int i = 0; i < 4; i++) {
     const char *v = btf_kv_get(&cfg->rig_kv, roles[i]);

@@ -24,7 +24,9 @@
  */
 #include "patterns/patterns.h"
 
+#include <ctype.h>
 #include <lapacke.h>
+#include <limits.h>
 #include <math.h>
 #include <stdlib.h>
 #include <string.h>
@@ -426,4 +428,63 @@ double btf_code_kappa(const btf_code_t *c)
   double kap = info ? NAN : (s[k - 1] > 0 ? s[0] / s[k - 1] : INFINITY);
   free(a), free(s);
   return kap;
+}
+
+/* K of "NAME:K" when spec starts with prefix "NAME:": 1..n_led (no upper
+ * bound when n_led <= 0), or 0 after setting err; -1 when spec has another
+ * prefix. */
+static int spec_k(const char *spec, const char *prefix, int n_led, btf_error_t *err)
+{
+  size_t n = strlen(prefix);
+  if (strncmp(spec, prefix, n)) return -1;
+  char *end;
+  /* digits only: strtol alone would take " 3" and "+3" */
+  long k = isdigit((unsigned char)spec[n]) ? strtol(spec + n, &end, 10) : 0;
+  long hi = n_led > 0 ? n_led : INT_MAX;
+  if (!k || *end || k < 1 || k > hi) {
+    if (n_led > 0)
+      btf_error_set(err, BTF_EINVAL, "code '%s': K must be a whole number in 1..%d", spec,
+                    n_led);
+    else
+      btf_error_set(err, BTF_EINVAL, "code '%s': K must be a whole number >= 1", spec);
+    return 0;
+  }
+  return (int)k;
+}
+
+enum { SPEC_SMATRIX, SPEC_IDENTITY, SPEC_KLIMIT, SPEC_ARC };
+
+/* The K of a valid spec (0 for smatrix and identity) and its SPEC_ kind, or
+ * -1 after setting err. */
+static int spec_parse(const char *spec, int n_led, int *kind, btf_error_t *err)
+{
+  if (!spec) return btf_error_set(err, BTF_EINVAL, "code: no name"), -1;
+  if (!strcmp(spec, "smatrix")) return *kind = SPEC_SMATRIX, 0;
+  if (!strcmp(spec, "identity")) return *kind = SPEC_IDENTITY, 0;
+  int k;
+  if ((k = spec_k(spec, "klimit:", n_led, err)) >= 0) return *kind = SPEC_KLIMIT, k ? k : -1;
+  if ((k = spec_k(spec, "arc:", n_led, err)) >= 0) return *kind = SPEC_ARC, k ? k : -1;
+  btf_error_set(err, BTF_EINVAL,
+                "code '%s' unknown (smatrix, identity, klimit:K or arc:K)", spec);
+  return -1;
+}
+
+int btf_code_spec_check(const char *spec, int n_led, btf_error_t *err)
+{
+  int kind;
+  return spec_parse(spec, n_led, &kind, err) < 0 ? BTF_EINVAL : 0;
+}
+
+int btf_code_from_spec(const char *spec, const btf_rig_t *rig, btf_code_t *c, btf_error_t *err)
+{
+  memset(c, 0, sizeof *c);
+  if (!rig) return btf_error_set(err, BTF_EINVAL, "code: no rig");
+  int kind, k = spec_parse(spec, rig->n_led, &kind, err);
+  if (k < 0) return BTF_EINVAL;
+  switch (kind) {
+  case SPEC_IDENTITY: return btf_code_identity(rig->n_led, c, err);
+  case SPEC_KLIMIT: return btf_code_klimited(rig->n_led, k, 7, c, err);
+  case SPEC_ARC: return btf_code_arc(rig, k, c, err);
+  default: return btf_code_smatrix(rig->n_led, c, err);
+  }
 }

@@ -87,6 +87,16 @@ int btf_code_klimited(int n_led, int K, uint64_t seed, btf_code_t *c, btf_error_
  * BTF_EINVAL (no rig), BTF_ERANGE (K outside 1..n_led), BTF_ENOMEM. */
 int btf_code_arc(const btf_rig_t *rig, int K, btf_code_t *c, btf_error_t *err);
 void btf_code_free(btf_code_t *c);
+
+/* Codes by name, as `btf plan --code` and btfd's [defaults] code = take
+ * them: "smatrix" (btf_code_smatrix), "identity", "klimit:K"
+ * (btf_code_klimited, seed 7 as measured above) or "arc:K" (btf_code_arc),
+ * K a whole number of LEDs >= 1. btf_code_spec_check checks the name alone,
+ * and K <= n_led when n_led > 0 (a config file is checked before its rig is
+ * known); btf_code_from_spec checks it against rig's LEDs and builds the
+ * code. BTF_EINVAL naming the spec on a bad name. */
+int btf_code_spec_check(const char *spec, int n_led, btf_error_t *err);
+int btf_code_from_spec(const char *spec, const btf_rig_t *rig, btf_code_t *c, btf_error_t *err);
 /* κ(P) from the singular values (float64 LAPACKE_dgesdd); Inf if singular. */
 double btf_code_kappa(const btf_code_t *c);
 

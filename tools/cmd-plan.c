@@ -163,7 +163,7 @@ int cmd_plan(int argc, char **argv)
     fprintf(stderr, "btf plan: --rig: %s\n", err.msg);
     goto done;
   }
-  if (btf_plan_code_parse(code_spec, rig, &code, &err)) {
+  if (btf_code_from_spec(code_spec, rig, &code, &err)) {
     fprintf(stderr, "btf plan: --code: %s\n", err.msg);
     goto done;
   }

@@ -226,37 +226,6 @@ int btf_plan_schedule_time(const btf_timing_t *t, const btf_schedule_t *s, doubl
   return rc;
 }
 
-/* K of "NAME:K" when spec starts with prefix "NAME:": 1..n_led, or 0 after
- * setting err; -1 when spec has another prefix. */
-static int code_k(const char *spec, const char *prefix, int n_led, btf_error_t *err)
-{
-  size_t n = strlen(prefix);
-  if (strncmp(spec, prefix, n)) return -1;
-  char *end;
-  long k = strtol(spec + n, &end, 10);
-  if (end == spec + n || *end || k < 1 || k > n_led) {
-    btf_error_set(err, BTF_EINVAL, "code '%s': K must be a whole number in 1..%d", spec, n_led);
-    return 0;
-  }
-  return (int)k;
-}
-
-int btf_plan_code_parse(const char *spec, const btf_rig_t *rig, btf_code_t *out,
-                        btf_error_t *err)
-{
-  memset(out, 0, sizeof *out);
-  if (!spec) return btf_error_set(err, BTF_EINVAL, "code: no name");
-  int n_led = rig->n_led, k;
-  if (!strcmp(spec, "smatrix")) return btf_code_smatrix(n_led, out, err);
-  if (!strcmp(spec, "identity")) return btf_code_identity(n_led, out, err);
-  if ((k = code_k(spec, "klimit:", n_led, err)) >= 0)
-    return k ? btf_code_klimited(n_led, k, 7, out, err) : BTF_EINVAL;
-  if ((k = code_k(spec, "arc:", n_led, err)) >= 0)
-    return k ? btf_code_arc(rig, k, out, err) : BTF_EINVAL;
-  return btf_error_set(err, BTF_EINVAL,
-                       "code '%s' unknown (smatrix, identity, klimit:K or arc:K)", spec);
-}
-
 uint64_t btf_plan_step_seed(uint64_t seed, int step)
 {
   uint64_t z = seed + 0x9e3779b97f4a7c15ULL * ((uint64_t)step + 1);

@@ -90,13 +90,6 @@ void btf_plan_sched_opts(btf_plan_t *p, btf_sched_opts_t *o);
 int btf_plan_schedule_time(const btf_timing_t *t, const btf_schedule_t *s, double *end_s,
                            double *total_s, btf_error_t *err);
 
-/* Code by name: "smatrix" (btf_code_smatrix), "identity", "klimit:K"
- * (btf_code_klimited, K LEDs per pattern, seed 7 as patterns.h measured) or
- * "arc:K" (btf_code_arc, K azimuthal neighbours on one LED ring).
- * BTF_EINVAL naming the spec otherwise. */
-int btf_plan_code_parse(const char *spec, const btf_rig_t *rig, btf_code_t *out,
-                        btf_error_t *err);
-
 /* Per-step noise seed of a simulated capture: splitmix64 of (seed, step),
  * so a step's frame does not depend on which other steps were simulated. */
 uint64_t btf_plan_step_seed(uint64_t seed, int step);

@@ -34,6 +34,6 @@ test('api-store', executable('test-api-store', 'test-api-store.c',
 test('api-config', executable('test-api-config', 'test-api-config.c',
        '../../daemon/config.c',
        include_directories : [top_inc, test_inc],
-       dependencies : [drivers_dep, inih_dep]),
+       dependencies : [drivers_dep, patterns_dep, inih_dep]),
      args : [meson.project_source_root() / 'daemon' / 'btfd.conf'],
      suite : 'daemon', timeout : 30)

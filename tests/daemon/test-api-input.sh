@@ -158,8 +158,14 @@ check_bad '[defaults]\nn_s = -3\n' 'c.conf:2: n_s'
 check_bad '[defaults]\ncode = hadamard\n' 'c.conf:2: code'
 check_bad '[defaults]\ncode = arc:0\n' 'c.conf:2: code'
 check_bad '[defaults]\ncode = arc:3x\n' 'c.conf:2: code'
-printf '[defaults]\ncode = arc:3\n' > "$T/c2.conf"
-"$BTFD" --check-config "$T/c2.conf" > "$T/out" 2>&1 || fail "code = arc:3 refused: $(cat "$T/out")"
+check_bad '[defaults]\ncode = klimit:0\n' 'c.conf:2: code'
+check_bad '[defaults]\ncode = klimit:\n' 'c.conf:2: code'
+# the name is valid, but the small preset has 198 LEDs: refused against the rig
+check_bad '[defaults]\ncode = arc:199\n' "\\[defaults\\] code 'arc:199': K must be a whole number in 1..198"
+for c in arc:3 klimit:4 identity; do
+  printf '[defaults]\ncode = %s\n' "$c" > "$T/c2.conf"
+  "$BTFD" --check-config "$T/c2.conf" > "$T/out" 2>&1 || fail "code = $c refused: $(cat "$T/out")"
+done
 check_bad '[defaults]\nfinal_fit = logarithmic\n' 'c.conf:2: final_fit'
 check_bad '[defaults]\nlog_gamma = -1\n' 'c.conf:2: log_gamma'
 check_bad '[defaults]\nlog_shrink_rank = 0\n' 'c.conf:2: log_shrink_rank'

@@ -183,6 +183,63 @@ static void test_arcs(void)
   btf_rig_free(&rig);
 }
 
+/* LEDs lit in each row of c: all equal to k (returns 1) or not. */
+static int rows_light(const btf_code_t *c, int k)
+{
+  for (int p = 0; p < c->n_pat; p++) {
+    int n = 0;
+    for (int l = 0; l < c->n_led; l++) n += c->P[(size_t)p * c->n_led + l] != 0;
+    if (n != k) return 0;
+  }
+  return 1;
+}
+
+/* Codes by name (btf_code_spec_check / btf_code_from_spec), on the small
+ * rig's 198 LEDs: each name gives the code its constructor gives, with the
+ * properties known for it; bad names are refused naming the spec. */
+static void test_specs(void)
+{
+  btf_error_t e;
+  btf_rig_t rig;
+  btf_code_t c;
+  CHECK(btf_rig_preset(&rig, "small", &e) == 0 && rig.n_led == 198);
+  CHECK(btf_code_from_spec("smatrix", &rig, &c, &e) == 0);
+  /* QR-199 with one column dropped: (199 + 1) / 2 = 100 LEDs per full row */
+  CHECK(c.kind == BTF_CODE_QR && c.order == 199 && c.n_led == 198 && c.k_max == 100);
+  btf_code_free(&c);
+  CHECK(btf_code_from_spec("identity", &rig, &c, &e) == 0);
+  CHECK(c.kind == BTF_CODE_IDENTITY && c.n_pat == 198 && rows_light(&c, 1));
+  btf_code_free(&c);
+  CHECK(btf_code_from_spec("klimit:5", &rig, &c, &e) == 0);
+  CHECK(c.kind == BTF_CODE_KLIMIT && rows_light(&c, 5));
+  /* seed 7, the one patterns.h documents, so btf plan and btfd agree */
+  btf_code_t c7;
+  CHECK(btf_code_klimited(198, 5, 7, &c7, &e) == 0);
+  CHECK(c.n_pat == c7.n_pat && !memcmp(c.P, c7.P, sizeof(float) * c.n_pat * 198));
+  btf_code_free(&c), btf_code_free(&c7);
+  CHECK(btf_code_from_spec("arc:3", &rig, &c, &e) == 0);
+  CHECK(c.kind == BTF_CODE_ARC && rows_light(&c, 3));
+  btf_code_free(&c);
+  CHECK(btf_code_from_spec("klimit:198", &rig, &c, &e) == 0 && rows_light(&c, 198));
+  btf_code_free(&c);
+  const char *bad[] = {"arc:0", "arc:", "arc:3x", "arc:-2", "klimit:199", "arc:199",
+                       "klimit", "smatrixx", "", "Arc:3", "arc: 3", "arc:+3", "arc:99999999999999999999"};
+  for (size_t i = 0; i < sizeof bad / sizeof *bad; i++) {
+    e.msg[0] = 0;
+    CHECK_MSG(btf_code_from_spec(bad[i], &rig, &c, &e) == BTF_EINVAL && c.P == NULL &&
+                  strstr(e.msg, bad[i]),
+              "'%s': %s", bad[i], e.msg);
+    CHECK_MSG(btf_code_spec_check(bad[i], 198, &e) == BTF_EINVAL, "'%s'", bad[i]);
+  }
+  CHECK(btf_code_from_spec(NULL, &rig, &c, &e) == BTF_EINVAL);
+  CHECK(btf_code_from_spec("smatrix", NULL, &c, &e) == BTF_EINVAL);
+  /* no rig yet (a config file): only the name, any K >= 1 */
+  CHECK(btf_code_spec_check("arc:199", 0, &e) == 0);
+  CHECK(btf_code_spec_check("klimit:100000", 0, &e) == 0);
+  CHECK(btf_code_spec_check("arc:0", 0, &e) == BTF_EINVAL && strstr(e.msg, ">= 1"));
+  btf_rig_free(&rig);
+}
+
 int main(void)
 {
   btf_error_t e;
@@ -305,5 +362,6 @@ int main(void)
   CHECK(btf_code_klimited(10, 11, 1, &c, &e) == BTF_ERANGE);
   CHECK(btf_code_identity(0, &c, &e) == BTF_EINVAL);
   test_arcs();
+  test_specs();
   return check_result("codes");
 }
