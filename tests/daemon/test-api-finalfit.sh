@@ -90,3 +90,23 @@ grep -q '"lambda":0.11547' "$T/info-arc.txt" || fail "arc lambda: $(grep -o '"la
   || fail "arc result against ground truth: $(cat "$T/t-arc.txt")"
 ok "code = arc:3: arc schedule, lambda 0.2/sqrt(3), $(metric 'log-RMSE' "$T/t-arc.txt") log-RMSE against the truth"
 stop_btfd
+
+# code = klimit:4 (the circulant power-budget code, by the name btf plan takes):
+# every step lights 4 LEDs spread over the dome, so the lambda rule gives the
+# sum-across-rings 0.02; the result still matches the truth.
+conf "$T/kl.conf" 0.01
+sed -i 's/^preset = tiny$/preset = tiny\ncode = klimit:4/' "$T/kl.conf"
+start_btfd "$T/kl.conf"
+submit '{"sample": "ff-kl"}'
+KLID=$SCAN
+wait_state "$KLID" completed 120
+KSCHED=$(grep -l '"code": *"klimit-4/24"' "$T"/state/defaults/*/schedule-*.json | head -1)
+[ -n "$KSCHED" ] || fail "no klimit-4/24 schedule among the defaults"
+python3 -c "import json,sys; s=json.load(open(sys.argv[1])); sys.exit(not all(len(s['patterns'][t['pattern']]) == 4 for t in s['steps']))" "$KSCHED" \
+  || fail "a klimit:4 schedule step does not light 4 LEDs"
+"$BTF" info "$T/state/scans/$KLID/result.exr" > "$T/info-kl.txt" || fail "btf info (klimit)"
+grep -q '"lambda":0.02[,}]' "$T/info-kl.txt" || fail "klimit lambda: $(grep -o '"lambda":[0-9.e-]*' "$T/info-kl.txt")"
+"$TRUTH" truth "$T/state/scans/$KLID/result.exr" tiny leather 1 0.15 > "$T/t-kl.txt" \
+  || fail "klimit result against ground truth: $(cat "$T/t-kl.txt")"
+ok "code = klimit:4: 4 LEDs per step, lambda 0.02, $(metric 'log-RMSE' "$T/t-kl.txt") log-RMSE against the truth"
+stop_btfd
