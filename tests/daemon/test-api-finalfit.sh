@@ -71,42 +71,36 @@ grep -q 'not a log-SVD basis' "$T/resp" || fail "failure message: $(body)"
 ok "library log basis: same result; a relative-L2 basis as log_basis fails before the first step"
 stop_btfd
 
-# code = arc:3 (patterns.h's arcs): the defaults build an arc schedule, every
-# step lights 3 LEDs, and the final fit's default lambda is the arc rule's
-# 0.2 / sqrt(3) (solver.h), recorded in the result.
-conf "$T/arc.conf" 0.01
-sed -i 's/^preset = tiny$/preset = tiny\ncode = arc:3/' "$T/arc.conf"
-start_btfd "$T/arc.conf"
-submit '{"sample": "ff-arc"}'
-ARCID=$SCAN
-wait_state "$ARCID" completed 120
-ASCHED=$(grep -l '"code": *"arc-3/24"' "$T"/state/defaults/*/schedule-*.json | head -1)
-[ -n "$ASCHED" ] || fail "no arc-3/24 schedule among the defaults"
-python3 -c "import json,sys; s=json.load(open(sys.argv[1])); sys.exit(not all(len(s['patterns'][t['pattern']]) == 3 for t in s['steps']))" "$ASCHED" \
-  || fail "an arc schedule step does not light 3 LEDs"
-"$BTF" info "$T/state/scans/$ARCID/result.exr" > "$T/info-arc.txt" || fail "btf info (arc)"
-grep -q '"lambda":0.11547' "$T/info-arc.txt" || fail "arc lambda: $(grep -o '"lambda":[0-9.e-]*' "$T/info-arc.txt")"
-"$TRUTH" truth "$T/state/scans/$ARCID/result.exr" tiny leather 1 0.15 > "$T/t-arc.txt" \
-  || fail "arc result against ground truth: $(cat "$T/t-arc.txt")"
-ok "code = arc:3: arc schedule, lambda 0.2/sqrt(3), $(metric 'log-RMSE' "$T/t-arc.txt") log-RMSE against the truth"
-stop_btfd
-
-# code = klimit:4 (the circulant power-budget code, by the name btf plan takes):
-# every step lights 4 LEDs spread over the dome, so the lambda rule gives the
-# sum-across-rings 0.02; the result still matches the truth.
-conf "$T/kl.conf" 0.01
-sed -i 's/^preset = tiny$/preset = tiny\ncode = klimit:4/' "$T/kl.conf"
-start_btfd "$T/kl.conf"
-submit '{"sample": "ff-kl"}'
-KLID=$SCAN
-wait_state "$KLID" completed 120
-KSCHED=$(grep -l '"code": *"klimit-4/24"' "$T"/state/defaults/*/schedule-*.json | head -1)
-[ -n "$KSCHED" ] || fail "no klimit-4/24 schedule among the defaults"
-python3 -c "import json,sys; s=json.load(open(sys.argv[1])); sys.exit(not all(len(s['patterns'][t['pattern']]) == 4 for t in s['steps']))" "$KSCHED" \
-  || fail "a klimit:4 schedule step does not light 4 LEDs"
-"$BTF" info "$T/state/scans/$KLID/result.exr" > "$T/info-kl.txt" || fail "btf info (klimit)"
-grep -q '"lambda":0.02[,}]' "$T/info-kl.txt" || fail "klimit lambda: $(grep -o '"lambda":[0-9.e-]*' "$T/info-kl.txt")"
-"$TRUTH" truth "$T/state/scans/$KLID/result.exr" tiny leather 1 0.15 > "$T/t-kl.txt" \
-  || fail "klimit result against ground truth: $(cat "$T/t-kl.txt")"
-ok "code = klimit:4: 4 LEDs per step, lambda 0.02, $(metric 'log-RMSE' "$T/t-kl.txt") log-RMSE against the truth"
-stop_btfd
+# code_scan SPEC NAME LEDS LAMBDA: a btfd scan with `code = SPEC` in
+# [defaults]. Its default schedule is of code NAME and every step lights LEDS
+# LEDs; the final fit's default lambda (solver.h's rule for these rows) is
+# LAMBDA (within 1e-5), recorded in the result; the result matches the
+# truth.
+code_scan() {
+  local spec=$1 name=$2 leds=$3 lambda=$4 tag
+  tag=$(echo "$spec" | tr -c 'a-z0-9\n' '-')
+  conf "$T/$tag.conf" 0.01
+  sed -i "s/^preset = tiny\$/preset = tiny\ncode = $spec/" "$T/$tag.conf"
+  start_btfd "$T/$tag.conf"
+  submit "{\"sample\": \"ff-$tag\"}"
+  local id=$SCAN sched
+  wait_state "$id" completed 120
+  sched=$(grep -l "\"code\": *\"$name\"" "$T"/state/defaults/*/schedule-*.json | head -1)
+  [ -n "$sched" ] || fail "no $name schedule among the defaults"
+  python3 -c "import json,sys; s=json.load(open(sys.argv[1])); sys.exit(not all(len(s['patterns'][t['pattern']]) == int(sys.argv[2]) for t in s['steps']))" "$sched" "$leds" \
+    || fail "a $spec schedule step does not light $leds LEDs"
+  "$BTF" info "$T/state/scans/$id/result.exr" > "$T/info-$tag.txt" || fail "btf info ($spec)"
+  local got
+  got=$(grep -o '"lambda":[0-9.e-]*' "$T/info-$tag.txt" | head -1 | cut -d: -f2)
+  python3 -c "import sys; sys.exit(not abs(float(sys.argv[1]) - float(sys.argv[2])) < 1e-5)" \
+    "${got:-nan}" "$lambda" || fail "$spec lambda $got, expected $lambda"
+  "$TRUTH" truth "$T/state/scans/$id/result.exr" tiny leather 1 0.15 > "$T/t-$tag.txt" \
+    || fail "$spec result against ground truth: $(cat "$T/t-$tag.txt")"
+  ok "code = $spec: $leds LEDs per step, lambda $lambda, $(metric 'log-RMSE' "$T/t-$tag.txt") log-RMSE against the truth"
+  stop_btfd
+}
+# arcs (patterns.h): the arc rule's 0.2 / sqrt(3)
+code_scan arc:3 arc-3/24 3 0.11547
+# the circulant power-budget code, by the name btf plan takes: its LEDs are
+# spread over the dome, so the rule gives the sum-across-rings 0.02
+code_scan klimit:4 klimit-4/24 4 0.02
