@@ -1036,6 +1036,18 @@ static int is_candidate(const row_t *r, int l4)
             : r->paradigm == P_KSWEEP || r->paradigm == P_PAPER;
 }
 
+/* Index of fold's latest K-sweep or paradigm 4 row of code at n_s, -1 if
+ * none: the held-out result of the planner's candidate of that name. */
+static int candidate_row(const rows_t *R, int fold, int n_s, const char *code)
+{
+  for (int i = R->n - 1; i >= 0; i--) {
+    const row_t *s = &R->r[i];
+    if (s->fold == fold && s->n_s == n_s && !strcmp(s->code, code) && is_candidate(s, 0))
+      return i;
+  }
+  return -1;
+}
+
 /* 1 if no point of the K sweep or paradigm 4 (l4: of the 4L K sweep or 4L
  * on every rotation) at n_s, or any n_s when n_s < 0, has both less rig
  * time and less error than (t, e); log: judge by log-RMSE instead of mean
@@ -1923,31 +1935,22 @@ int cmd_eval(int argc, char **argv)
       double t_plan = btf_now_s() - t0;
       step_done(&c, 1);
       if (rc) break;
-      /* the predictions beside the held-out results, for the report's
-       * proxy_agreement */
-      for (int i = 0; i <= nK; i++)
-        for (int j = R.n - 1; j >= 0; j--) {
-          row_t *s = &R.r[j];
-          if (s->fold == f && s->n_s == ns[q] && !strcmp(s->code, cand[i].code->name) &&
-              (s->paradigm == P_KSWEEP || s->paradigm == P_PAPER)) {
-            s->proxy_log = pe_k[i];
-            break;
-          }
-        }
-      /* the pick's held-out result is the matching sweep (or paradigm 4) row */
+      /* each candidate's held-out result is its sweep (or paradigm 4) row:
+       * the prediction goes beside it, for the report's proxy_agreement,
+       * and the pick's is copied as the planner's row */
+      int held[MAX_K + 1];
+      for (int i = 0; i <= nK; i++) {
+        held[i] = candidate_row(&R, f, ns[q], cand[i].code->name);
+        if (held[i] >= 0) R.r[held[i]].proxy_log = pe_k[i];
+      }
       const btf_code_t *pc = cand[pick].code;
-      for (int i = R.n - 1; i >= 0; i--) {
-        row_t *s = &R.r[i];
-        if (s->fold == f && s->n_s == ns[q] && !strcmp(s->code, pc->name) &&
-            (s->paradigm == P_KSWEEP || s->paradigm == P_PAPER)) {
-          row_t copy = *s;
-          r = rows_add(&R);
-          *r = copy;
-          r->paradigm = P_PLAN;
-          r->pick = pick;
-          r->compute_s = t_plan;
-          break;
-        }
+      if (held[pick] >= 0) {
+        row_t copy = R.r[held[pick]];
+        r = rows_add(&R);
+        *r = copy;
+        r->paradigm = P_PLAN;
+        r->pick = pick;
+        r->compute_s = t_plan;
       }
       BTF_INFO("eval", "%s n_s %d: planner picks %s (%.1f s)", hold, ns[q], pc->name, t_plan);
     }
