@@ -44,13 +44,6 @@ static atomic_int cancelled;
 
 void btfd_defaults_cancel(int on) { atomic_store(&cancelled, on); }
 
-/* The same names as `btf plan --code`; K against the rig's LEDs here, since
- * config.c checked the name before the preset was known */
-static int make_code(const char *name, const btf_rig_t *rig, btf_code_t *code, btf_error_t *err)
-{
-  return btf_code_from_spec(name, rig, code, err);
-}
-
 /* Per-candidate brightness of one material, folded into bmax/blow. */
 static int fold_brightness(const btf_rig_t *rig, const btf_code_t *code, const btf_data_t *B,
                            double low_frac, double *bmax, double *blow, btf_error_t *err)
@@ -113,7 +106,7 @@ static int train(const btfd_config_t *cfg, const btf_rig_t *rig, const char *dir
     return btf_error_set(err, BTF_EINVAL, "defaults: %d leathers x rank %d < dims %d: raise "
                          "[defaults] train_count", n, c, d);
   btf_code_t code = {0};
-  int rc = make_code(cfg->code, rig, &code, err);
+  int rc = btf_code_from_spec(cfg->code, rig, &code, err);
   if (rc) return rc;
   size_t n_cand = (size_t)rig->n_rot * code.n_pat;
   double *bmax = malloc(n_cand * sizeof *bmax), *blow = malloc(n_cand * sizeof *blow);
@@ -307,7 +300,7 @@ static int build_schedule(const btfd_config_t *cfg, const btf_rig_t *rig, int n_
   btf_timing_step_t *ts = NULL;
   double t0 = btf_now_s();
   int rc = btf_factor_read(basis_path, &f, err);
-  if (!rc) rc = make_code(cfg->code, rig, &code, err);
+  if (!rc) rc = btf_code_from_spec(cfg->code, rig, &code, err);
   if (!rc) rc = btf_config_rig_phys_load(cfg->preset, &pl.cam, &tim, NULL, 0, err);
   if (rc) goto out;
   if (!btf_rig_equal(&f.rig, rig)) {

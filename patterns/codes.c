@@ -441,7 +441,7 @@ static int spec_k(const char *spec, const char *prefix, int n_led, btf_error_t *
   /* digits only: strtol alone would take " 3" and "+3" */
   long k = isdigit((unsigned char)spec[n]) ? strtol(spec + n, &end, 10) : 0;
   long hi = n_led > 0 ? n_led : INT_MAX;
-  if (!k || *end || k < 1 || k > hi) {
+  if (!k || *end || k > hi) {
     if (n_led > 0)
       btf_error_set(err, BTF_EINVAL, "code '%s': K must be a whole number in 1..%d", spec,
                     n_led);
