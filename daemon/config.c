@@ -34,9 +34,7 @@ void btfd_config_default(btfd_config_t *c)
   c->train_count = 8;
   c->train_seed = 1;
   c->train_iters = 15;
-  c->snr_target = 20;
-  c->low_quantile = 0.01;
-  c->max_bracket = 4;
+  c->expo = btf_expo_opts_default();
   c->select_time_s = 60;
   c->select_trials = 2000;
   c->early_stop = 0;
@@ -296,6 +294,11 @@ static int on_defaults(ctx_t *x, const char *key, const char *val)
     c->final_log = !strcmp(val, "log");
     return 0;
   }
+  if (!strcmp(key, "auto_exposure")) {
+    if (p_bool(val, &c->expo.meter))
+      return btf_error_set(err, BTF_EINVAL, "auto_exposure = '%s': expected yes or no", val);
+    return 0;
+  }
   if (!strcmp(key, "early_stop")) {
     if (p_bool(val, &c->early_stop))
       return btf_error_set(err, BTF_EINVAL, "early_stop = '%s': expected yes or no", val);
@@ -307,13 +310,14 @@ static int on_defaults(ctx_t *x, const char *key, const char *val)
     {"rank", &c->rank, NULL, 0, 100000},
     {"dims", &c->dims, NULL, 0, 1000000},
     {"train_iters", &c->train_iters, NULL, 1, 10000},
-    {"max_bracket", &c->max_bracket, NULL, 1, 8},
+    {"max_bracket", &c->expo.max_bracket, NULL, 1, 8},
     {"plateau_steps", &c->plateau_steps, NULL, 1, 100000},
     {"solver_queue_len", &c->solver_queue_len, NULL, 1, 4096},
     {"log_shrink_rank", &c->log_rank, NULL, 1, 256},
     {"log_gamma", NULL, &c->log_gamma, 0, 100},
-    {"snr_target", NULL, &c->snr_target, 1, 1e4},
-    {"low_quantile", NULL, &c->low_quantile, 0, 0.5},
+    {"snr_target", NULL, &c->expo.snr_target, 1, 1e4},
+    {"low_quantile", NULL, &c->expo.low_frac, 0, 0.5},
+    {"saturated_tolerance", NULL, &c->expo.sat_tol, 0, 0.5},
     {"select_time_s", NULL, &c->select_time_s, 0, 86400},
     {"target_err", NULL, &c->target_err, 0, 10},
     {"plateau_rel", NULL, &c->plateau_rel, 0, 1},

@@ -20,6 +20,7 @@
 
 #include "core/core.h"
 #include "drivers/rig.h"
+#include "sim/physics.h"
 
 #include <stddef.h>
 #include <stdint.h>
@@ -53,9 +54,8 @@ typedef struct btfd_config {
   uint64_t train_seed;
   int rank, dims;              /* 0: the preset's */
   int train_iters;
-  double snr_target;           /* exposure planning: SNR of the dark quantile */
-  double low_quantile;
-  int max_bracket;
+  btf_expo_opts_t expo;        /* auto exposure (sim.h): snr_target, low_quantile,
+                                  max_bracket, auto_exposure, saturated_tolerance */
   double select_time_s;        /* safety cap on the selection's wall time (0: none) */
   long select_trials;          /* exchange trials (0: until converged); the cap that
                                   normally ends it, so the default schedule is the same

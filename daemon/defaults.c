@@ -7,15 +7,14 @@
  * bases merged to d columns (solver/). Only the n_lv x c bases are kept, so
  * memory is one material (80 MB at `small`) plus the bases.
  *
- * Brightness for exposure planning. While a leather is in memory, every
- * candidate sample's images are formed exactly (Y = P B_view per view, one
- * SGEMM, n_pat x n_led x n_tx per view) and reduced to their brightest
- * value and low quantile (sim's btf_cam_brightness). Over the leathers the
- * planner keeps the maximum of the maxima and the minimum of the low
- * quantiles, so a bracket covers every training leather; a held-out sample
- * brighter than all of them still has the planner's 20% headroom. This is
- * measured data of the class, not a prediction through the basis, so a
- * basis that predicts dark rows badly cannot shorten an exposure.
+ * Brightness for exposure planning: sim's brightness table (btf_expo_table,
+ * the one plan `btf eval` and `btf plan --db` use too) of the code's
+ * candidates over the same leathers, while each is in memory. A code whose
+ * table is missing renders the leathers again for the table alone: a new
+ * code never retrains the basis, so schedules planned on it stay valid.
+ * It is measured data of the class, not a prediction through the basis.
+ * Each schedule step carries its prediction, and the executor meters the
+ * sample against it (sim.h's auto exposure).
  *
  * Selection: patterns/ FAST (A-optimal greedy + guided exchange) with the
  * automatic λ, ended by a trial cap (select_trials), so the default
@@ -39,46 +38,14 @@
 #include <stdlib.h>
 #include <string.h>
 
+/* The brightness file's kind: older caches (a minimum of the low
+ * quantiles, no kind) are rebuilt under the new name, never misread. */
+#define EXPO_TABLE_KIND "btf_expo_table/1"
+
 static pthread_mutex_t build_mu = PTHREAD_MUTEX_INITIALIZER;
 static atomic_int cancelled;
 
 void btfd_defaults_cancel(int on) { atomic_store(&cancelled, on); }
-
-/* Per-candidate brightness of one material, folded into bmax/blow. */
-static int fold_brightness(const btf_rig_t *rig, const btf_code_t *code, const btf_data_t *B,
-                           double low_frac, double *bmax, double *blow, btf_error_t *err)
-{
-  int n_pat = code->n_pat, n_cam = rig->n_cam, n_led = rig->n_led, n_tx = B->n_tx;
-  size_t per = (size_t)n_cam * n_tx;
-  float *Y = btf_alloc((size_t)n_pat * per * sizeof(float));
-  float *tmp = btf_alloc((size_t)n_pat * n_tx * sizeof(float));
-  float *one = btf_alloc(per * sizeof(float));
-  int rc = 0;
-  if (!Y || !tmp || !one) rc = btf_error_set(err, BTF_ENOMEM, "defaults: out of memory");
-  for (int r = 0; r < rig->n_rot && !rc; r++) {
-    for (int c = 0; c < n_cam; c++) {
-      const float *view = B->m + (size_t)btf_rig_lv(rig, r, c, 0) * n_tx;
-      cblas_sgemm(CblasRowMajor, CblasNoTrans, CblasNoTrans, n_pat, n_tx, n_led, 1.0f,
-                  code->P, n_led, view, n_tx, 0.0f, tmp, n_tx);
-      for (int p = 0; p < n_pat; p++)
-        memcpy(Y + (size_t)p * per + (size_t)c * n_tx, tmp + (size_t)p * n_tx,
-               n_tx * sizeof(float));
-    }
-    for (int p = 0; p < n_pat && !rc; p++) {
-      memcpy(one, Y + (size_t)p * per, per * sizeof(float));
-      double mx, lo;
-      rc = btf_cam_brightness(one, per, low_frac, &mx, &lo, err);
-      if (rc) break;
-      size_t k = (size_t)r * n_pat + p;
-      if (!(bmax[k] >= mx)) bmax[k] = mx;
-      if (!(blow[k] <= lo)) blow[k] = lo;
-    }
-  }
-  btf_free(Y);
-  btf_free(tmp);
-  btf_free(one);
-  return rc;
-}
 
 static int write_json_atomic(const char *path, json_t *j, btf_error_t *err)
 {
@@ -93,31 +60,62 @@ static int write_json_atomic(const char *path, json_t *j, btf_error_t *err)
   return 0;
 }
 
+static int write_table(const char *path, const btfd_config_t *cfg, const btf_rig_t *rig,
+                       const btf_expo_table_t *t, btf_error_t *err)
+{
+  size_t n_cand = (size_t)rig->n_rot * t->n_pat;
+  json_t *j = json_object(), *jm = json_array(), *jl = json_array();
+  for (size_t k = 0; k < n_cand; k++) {
+    json_array_append_new(jm, json_real(t->max[k]));
+    json_array_append_new(jl, json_real(t->low[k]));
+  }
+  json_object_set_new(j, "kind", json_string(EXPO_TABLE_KIND));
+  json_object_set_new(j, "code", json_string(cfg->code));
+  json_object_set_new(j, "n_rot", json_integer(rig->n_rot));
+  json_object_set_new(j, "n_pat", json_integer(t->n_pat));
+  json_object_set_new(j, "materials", json_integer(t->n_mat));
+  json_object_set_new(j, "low_quantile", json_real(cfg->expo.low_frac));
+  json_object_set_new(j, "max", jm);
+  json_object_set_new(j, "low", jl);
+  int rc = write_json_atomic(path, j, err);
+  json_decref(j);
+  return rc;
+}
+
+/* Renders the training leathers once and builds what is missing: the basis
+ * (basis_path non-NULL) and the code's brightness table (bright_path
+ * non-NULL). */
 static int train(const btfd_config_t *cfg, const btf_rig_t *rig, const char *dir,
                  const char *basis_path, const char *bright_path, btf_error_t *err)
 {
   int n = cfg->train_count, c = cfg->rank ? cfg->rank : rig->rank_c;
   int d = cfg->dims ? cfg->dims : rig->dims_d;
   int n_lv = btf_rig_n_lv(rig);
-  if (c < 1 || d < 1)
+  if (basis_path && (c < 1 || d < 1))
     return btf_error_set(err, BTF_EINVAL, "defaults: rig '%s' gives no rank/dims: set "
                          "[defaults] rank and dims", rig->name);
-  if ((long)n * c < d)
+  if (basis_path && (long)n * c < d)
     return btf_error_set(err, BTF_EINVAL, "defaults: %d leathers x rank %d < dims %d: raise "
                          "[defaults] train_count", n, c, d);
   btf_code_t code = {0};
+  btf_expo_table_t tab = {0};
   int rc = btf_code_from_spec(cfg->code, rig, &code, err);
-  if (rc) return rc;
-  size_t n_cand = (size_t)rig->n_rot * code.n_pat;
-  double *bmax = malloc(n_cand * sizeof *bmax), *blow = malloc(n_cand * sizeof *blow);
+  if (!rc && bright_path) rc = btf_expo_table_init(&tab, code.name, rig->n_rot, code.n_pat, n, err);
+  if (rc) {
+    btf_code_free(&code);
+    return rc;
+  }
   float **U = calloc(n, sizeof *U), **S = calloc(n, sizeof *S);
   int *cs = calloc(n, sizeof *cs);
   json_t *mats = json_array();
-  if (!bmax || !blow || !U || !S || !cs) rc = btf_error_set(err, BTF_ENOMEM, "out of memory");
-  for (size_t k = 0; !rc && k < n_cand; k++) bmax[k] = NAN, blow[k] = NAN;
+  if (!U || !S || !cs) rc = btf_error_set(err, BTF_ENOMEM, "out of memory");
   double t0 = btf_now_s();
-  BTF_INFO("defaults", "first use: training the default basis for rig %s (%d leathers, c = %d, "
-           "d = %d) in %s", rig->name, n, c, d, dir);
+  if (basis_path)
+    BTF_INFO("defaults", "first use: training the default basis for rig %s (%d leathers, c = "
+             "%d, d = %d) in %s", rig->name, n, c, d, dir);
+  else
+    BTF_INFO("defaults", "code %s: the brightness of its patterns over the %d training "
+             "leathers (the basis stays as it is)", cfg->code, n);
   for (int m = 0; m < n && !rc; m++) {
     if (atomic_load(&cancelled)) {
       rc = btf_error_set(err, BTF_ECANCELED, "defaults: training cancelled");
@@ -127,62 +125,56 @@ static int train(const btfd_config_t *cfg, const btf_rig_t *rig, const char *dir
     btf_data_t B;
     rc = btf_sim_render(rig, "leather", seed, &B, err);
     if (rc) break;
-    btf_wlra_opts_t wo;
-    btf_wlra_opts_default(&wo);
-    wo.method = BTF_WLRA_FAST;
-    wo.rank = c;
-    wo.seed = cfg->train_seed;
-    wo.max_iter = cfg->train_iters;
-    btf_wlra_result_t r;
-    rc = btf_wlra(B.m, B.n_lv, B.n_tx, &wo, &r, err);
-    if (!rc) rc = fold_brightness(rig, &code, &B, cfg->low_quantile, bmax, blow, err);
+    btf_wlra_result_t r = {0};
+    if (basis_path) {
+      btf_wlra_opts_t wo;
+      btf_wlra_opts_default(&wo);
+      wo.method = BTF_WLRA_FAST;
+      wo.rank = c;
+      wo.seed = cfg->train_seed;
+      wo.max_iter = cfg->train_iters;
+      rc = btf_wlra(B.m, B.n_lv, B.n_tx, &wo, &r, err);
+    }
+    if (!rc && bright_path)
+      rc = btf_expo_table_fold(&tab, rig, code.P, &B, cfg->expo.low_frac, err);
     char name[BTF_NAME_MAX];
     snprintf(name, sizeof name, "%s", B.name);
     btf_data_free(&B);
-    if (rc) break;
-    U[m] = r.U;
-    S[m] = r.sigma;
-    cs[m] = r.c;
-    r.U = r.sigma = NULL;
-    json_array_append_new(mats, json_pack("{s:s,s:f}", "name", name, "fit_mean_rel",
-                                          r.objective));
+    if (rc) {
+      btf_wlra_result_free(&r);
+      break;
+    }
+    if (basis_path) {
+      U[m] = r.U;
+      S[m] = r.sigma;
+      cs[m] = r.c;
+      r.U = r.sigma = NULL;
+      json_array_append_new(mats, json_pack("{s:s,s:f}", "name", name, "fit_mean_rel",
+                                            r.objective));
+    }
     btf_wlra_result_free(&r);
     double el = btf_now_s() - t0;
-    BTF_INFO("defaults", "leather %d/%d trained (fit error %.4f), %.0f s elapsed, ETA %.0f s",
-             m + 1, n, json_real_value(json_object_get(json_array_get(mats, m),
-                                                       "fit_mean_rel")),
-             el, el / (m + 1) * (n - m - 1));
+    BTF_INFO("defaults", "leather %d/%d done, %.0f s elapsed, ETA %.0f s", m + 1, n, el,
+             el / (m + 1) * (n - m - 1));
   }
   btf_factor_t f = {0};
-  if (!rc) rc = btf_factor_alloc(&f, rig, d, 0);
-  if (!rc)
-    rc = btf_basis_merge(n, (const float *const *)U, (const float *const *)S, cs, n_lv, d, f.U,
-                         f.sigma, err);
-  if (!rc) {
-    json_t *meta = json_pack("{s:s,s:s,s:i,s:i,s:s,s:I,s:o}", "kind", "relative-l2", "method",
-                             "fast", "rank", c, "dims", d, "source", "btfd defaults",
-                             "train_seed", (json_int_t)cfg->train_seed, "materials", mats);
-    mats = NULL;
-    f.meta_json = json_dumps(meta, JSON_COMPACT);
-    json_decref(meta);
-    rc = btf_factor_write(basis_path, &f, err);
-  }
-  if (!rc) {
-    json_t *j = json_object(), *jm = json_array(), *jl = json_array();
-    for (size_t k = 0; k < n_cand; k++) {
-      json_array_append_new(jm, json_real(bmax[k]));
-      json_array_append_new(jl, json_real(blow[k]));
+  if (!rc && basis_path) {
+    rc = btf_factor_alloc(&f, rig, d, 0);
+    if (!rc)
+      rc = btf_basis_merge(n, (const float *const *)U, (const float *const *)S, cs, n_lv, d,
+                           f.U, f.sigma, err);
+    if (!rc) {
+      json_t *meta = json_pack("{s:s,s:s,s:i,s:i,s:s,s:I,s:o}", "kind", "relative-l2", "method",
+                               "fast", "rank", c, "dims", d, "source", "btfd defaults",
+                               "train_seed", (json_int_t)cfg->train_seed, "materials", mats);
+      mats = NULL;
+      f.meta_json = json_dumps(meta, JSON_COMPACT);
+      json_decref(meta);
+      rc = btf_factor_write(basis_path, &f, err);
     }
-    json_object_set_new(j, "code", json_string(cfg->code));
-    json_object_set_new(j, "n_rot", json_integer(rig->n_rot));
-    json_object_set_new(j, "n_pat", json_integer(code.n_pat));
-    json_object_set_new(j, "low_quantile", json_real(cfg->low_quantile));
-    json_object_set_new(j, "max", jm);
-    json_object_set_new(j, "low", jl);
-    rc = write_json_atomic(bright_path, j, err);
-    json_decref(j);
+    if (!rc) BTF_INFO("defaults", "basis written to %s in %.1f s", basis_path, btf_now_s() - t0);
   }
-  if (!rc) BTF_INFO("defaults", "basis written to %s in %.1f s", basis_path, btf_now_s() - t0);
+  if (!rc && bright_path) rc = write_table(bright_path, cfg, rig, &tab, err);
   btf_factor_free(&f);
   json_decref(mats);
   for (int m = 0; m < n; m++) {
@@ -192,8 +184,7 @@ static int train(const btfd_config_t *cfg, const btf_rig_t *rig, const char *dir
   free(U);
   free(S);
   free(cs);
-  free(bmax);
-  free(blow);
+  btf_expo_table_free(&tab);
   btf_code_free(&code);
   return rc;
 }
@@ -244,25 +235,32 @@ static int train_log(const btfd_config_t *cfg, const btf_rig_t *rig, const char 
 }
 
 typedef struct {
-  const btfd_config_t *cfg;
-  btf_cam_model_t cam;
+  btf_expo_t expo;             /* no frame metered: the gains are 1 */
   int n_pat;
   double *bmax, *blow;
   btf_error_t err;
 } plan_t;
 
+static int plan_brightness(void *user, const btf_rig_t *rig, const btf_code_t *code, int rot,
+                           int pat, double *pred_max, double *pred_low)
+{
+  plan_t *p = user;
+  size_t k = (size_t)rot * p->n_pat + pat;
+  *pred_max = p->bmax[k];
+  *pred_low = p->blow[k];
+  return 0;
+}
+
+/* The executor's first bracket for the step, before any frame is metered:
+ * btf_expo_bracket at gains 1 (sim.h), so the schedule's exposures and its
+ * predicted rig time are what an in-class sample gets. */
 static int plan_exposure(void *user, const btf_rig_t *rig, const btf_code_t *code, int rot,
                          int pat, double *exposures_s, int *n_exp)
 {
   plan_t *p = user;
   size_t k = (size_t)rot * p->n_pat + pat;
-  btf_cam_bracket_t b;
-  int rc = btf_cam_plan_bracket(&p->cam, p->bmax[k], p->blow[k], p->cfg->snr_target,
-                                p->cfg->max_bracket, &b, &p->err);
-  if (rc) return rc;
-  for (int i = 0; i < b.n; i++) exposures_s[i] = b.exposure_s[i];
-  *n_exp = b.n;
-  return 0;
+  return btf_expo_bracket(&p->expo, p->bmax[k], p->blow[k], NULL, 0, exposures_s, n_exp,
+                          &p->err);
 }
 
 static int read_brightness(const char *path, size_t n_cand, double *bmax, double *blow,
@@ -272,8 +270,12 @@ static int read_brightness(const char *path, size_t n_cand, double *bmax, double
   json_t *j = json_load_file(path, 0, &je);
   if (!j) return btf_error_set(err, BTF_EFORMAT, "%s: %s", path, je.text);
   json_t *jm = json_object_get(j, "max"), *jl = json_object_get(j, "low");
+  const char *kind = json_string_value(json_object_get(j, "kind"));
   int rc = 0;
-  if (!json_is_array(jm) || !json_is_array(jl) || json_array_size(jm) != n_cand ||
+  if (!kind || strcmp(kind, EXPO_TABLE_KIND))
+    rc = btf_error_set(err, BTF_EFORMAT, "%s: not a brightness table (kind %s)", path,
+                       EXPO_TABLE_KIND);
+  else if (!json_is_array(jm) || !json_is_array(jl) || json_array_size(jm) != n_cand ||
       json_array_size(jl) != n_cand)
     rc = btf_error_set(err, BTF_EFORMAT, "%s: expected %zu candidates", path, n_cand);
   for (size_t k = 0; !rc && k < n_cand; k++) {
@@ -295,13 +297,15 @@ static int build_schedule(const btfd_config_t *cfg, const btf_rig_t *rig, int n_
   btf_code_t code = {0};
   btf_schedule_t sched = {0};
   btf_sample_t *smp = NULL;
-  plan_t pl = {cfg, btf_cam_model_default(), 0, NULL, NULL, {0}};
+  plan_t pl = {0};
+  btf_cam_model_t cam;
   btf_timing_t tim = btf_timing_default();
   btf_timing_step_t *ts = NULL;
   double t0 = btf_now_s();
   int rc = btf_factor_read(basis_path, &f, err);
   if (!rc) rc = btf_code_from_spec(cfg->code, rig, &code, err);
-  if (!rc) rc = btf_config_rig_phys_load(cfg->preset, &pl.cam, &tim, NULL, 0, err);
+  if (!rc) rc = btf_config_rig_phys_load(cfg->preset, &cam, &tim, NULL, 0, err);
+  if (!rc) rc = btf_expo_init(&pl.expo, &cam, &cfg->expo, err);
   if (rc) goto out;
   if (!btf_rig_equal(&f.rig, rig)) {
     rc = btf_error_set(err, BTF_EMISMATCH, "%s: basis geometry differs from rig %s", basis_path,
@@ -349,6 +353,8 @@ static int build_schedule(const btfd_config_t *cfg, const btf_rig_t *rig, int n_
   btf_sched_opts_default(&o);
   o.exposure = plan_exposure;
   o.exposure_user = &pl;
+  o.brightness = plan_brightness;
+  o.brightness_user = &pl;
   uint64_t bfp = btf_sched_basis_fingerprint(f.U, f.n_lv, f.d, f.sigma);
   rc = btf_sched_build(rig, &code, smp, n_s, stats.lambda, kappa, bfp, &o, &sched, err);
   if (rc) {
@@ -374,8 +380,18 @@ out:
   free(smp);
   free(pl.bmax);
   free(pl.blow);
+  btf_expo_free(&pl.expo);
   btf_sched_free(&sched);
   btf_code_free(&code);
+  btf_factor_free(&f);
+  return rc;
+}
+
+static int basis_fp(const char *path, uint64_t *fp, btf_error_t *err)
+{
+  btf_factor_t f = {0};
+  int rc = btf_factor_read(path, &f, err);
+  if (!rc) *fp = btf_sched_basis_fingerprint(f.U, f.n_lv, f.d, f.sigma);
   btf_factor_free(&f);
   return rc;
 }
@@ -395,17 +411,26 @@ int btfd_defaults_get(const btfd_config_t *cfg, const btf_rig_t *rig, int n_s, c
            cfg->rank ? cfg->rank : rig->rank_c, d, cfg->train_count,
            (unsigned long long)cfg->train_seed);
   snprintf(basis, basis_len, "%s/basis.exr", dir);
-  snprintf(bright, sizeof bright, "%s/brightness-%s.json", dir, cfg->code);
-  snprintf(schedule, schedule_len, "%s/schedule-%s-ns%d.json", dir, cfg->code, n_s);
+  snprintf(bright, sizeof bright, "%s/expo-%s.json", dir, cfg->code);
   if (log_basis) snprintf(log_basis, log_len, "%s/logbasis.exr", dir);
   int rc = 0;
   pthread_mutex_lock(&build_mu);
-  if (!btf_path_exists(basis) || !btf_path_exists(bright)) {
+  const int need_basis = !btf_path_exists(basis), need_bright = !btf_path_exists(bright);
+  if (need_basis || need_bright) {
     rc = btf_mkdir_p(dir, err);
-    if (!rc) rc = train(cfg, rig, dir, basis, bright, err);
+    if (!rc) rc = train(cfg, rig, dir, need_basis ? basis : NULL, need_bright ? bright : NULL,
+                        err);
   }
-  if (!rc && !btf_path_exists(schedule))
-    rc = build_schedule(cfg, rig, n_s, basis, bright, schedule, err);
+  /* The schedule is named by the basis it was selected on, so a schedule
+   * can never be paired with another basis than its own. */
+  uint64_t bfp = 0;
+  if (!rc) rc = basis_fp(basis, &bfp, err);
+  if (!rc) {
+    snprintf(schedule, schedule_len, "%s/schedule-%s-ns%d-%016llx.json", dir, cfg->code, n_s,
+             (unsigned long long)bfp);
+    if (!btf_path_exists(schedule))
+      rc = build_schedule(cfg, rig, n_s, basis, bright, schedule, err);
+  }
   if (!rc && log_basis && !btf_path_exists(log_basis))
     rc = train_log(cfg, rig, log_basis, err);
   pthread_mutex_unlock(&build_mu);

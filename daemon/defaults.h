@@ -5,11 +5,13 @@
  * stale basis):
  *   basis.exr                 relative-L2 basis trained on train_count
  *                             synthetic leathers (sim/), merged to d columns
- *   brightness.json           per candidate sample (rot, pat) of the code:
- *                             the brightest value and the low quantile of
- *                             its images over the training leathers
- *   schedule-CODE-nsN.json    selection (patterns/ FAST, κ_λ) and exposure
- *                             brackets planned from brightness.json
+ *   expo-CODE.json            sim's brightness table of the code's candidate
+ *                             samples (rot, pat) over the training leathers:
+ *                             the prediction the executor meters against
+ *   schedule-CODE-nsN-BFP.json
+ *                             selection (patterns/ FAST, κ_λ) on the basis
+ *                             with fingerprint BFP, each step with its
+ *                             predicted brightness and its first bracket
  *   logbasis.exr              log-SVD basis of the same leathers (solver/
  *                             logbasis.c), for the final log fit; built only
  *                             when log_basis is asked for (final_fit = log)

@@ -12,8 +12,9 @@
  *   check -> shoot the bracket on every camera -> check the stamps -> dome
  *   status and
  *   interlock again (a safety cut under the exposures discards the shot:
- *   BTF_ESTATE, pause, redo) -> HDR-merge each
- *   camera -> spool write (tmp + fsync + rename) -> on_frame (the store's
+ *   BTF_ESTATE, pause, redo) -> HDR-merge each camera -> while too much of
+ *   the frame is saturated, a retake (one more, shorter exposure on every
+ *   camera, checked the same way) and the merge again -> meter -> spool write (tmp + fsync + rename) -> on_frame (the store's
  *   commit) -> solver queue (a queue still full after a bounded grace wait
  *   fails the scan; solver-thread.c).
  * The settle overlaps the stage motion and the exposure set that way (the
@@ -37,6 +38,16 @@
  *    (btf_rigdev_cancel); the step is redone after the checkpoint.
  * A step's frame is either recorded whole or redone: the file is written
  * before on_frame, and a file without a record is overwritten on resume.
+ *
+ * Exposure (sim.h's auto exposure, the plan `btf eval` and `btf simulate`
+ * run too): a step's bracket is planned from its predicted brightness
+ * scaled by the gains metered on the frames recorded so far (replayed
+ * frames meter again on resume, in step order, so a resumed scan plans
+ * as the live one did); a step without a prediction keeps the schedule's
+ * exposures. Retakes are counted in status.retakes, their exposures in
+ * the frame's exposures_s and their time in the rig time. A step cut
+ * short anywhere (kill, pause, fault) is redone whole, with the same noise
+ * seeds, so its retakes come out the same.
  *
  * Stamps: the camera reports frame ids and the pattern and rotation it saw.
  * A shot whose ids do not increase per camera, or stamped with another
@@ -76,8 +87,12 @@ typedef struct exec_ctx {
   const btf_trigger_ops_t *trig;
   void *trig_self;
   btf_light_status_t light_st; /* OP_STATUS's answer */
-  btf_cam_shot_t shot;
+  btf_cam_shot_t shot;         /* the last shot (its bracket, or one retake) */
   int shot_exp;
+  btf_expo_t expo;             /* auto exposure: metered on every recorded frame */
+  uint16_t *raw_all;           /* n_cam x BTF_EXPO_MAX_EXP x n_tx: a step's exposures */
+  uint64_t *ids_all;           /* n_cam x BTF_EXPO_MAX_EXP */
+  btf_hdr_noise_t *hdr;        /* n_cam: the bracket's noise records, which retakes share */
   float *drive;
   float *var;                  /* n_tx variance of one camera's merge */
   double rig_time_s;           /* from the scan's start */
@@ -124,8 +139,11 @@ static int rig_op(exec_ctx_t *x, int kind, int a, const btf_sched_step_t *st, bt
       break;
     default:
       /* the sim camera's noise for step a: seeded per attempt, so a retried
-       * or resumed step draws the same frames (rig.h); hardware ignores it */
-      btf_rigdev_set_noise_seed(s->rig, s->spec.noise_seed ^ (uint64_t)a);
+       * or resumed step draws the same frames (rig.h); hardware ignores it.
+       * Retake r of the step (st is then that one exposure) draws from
+       * seed ^ step + r * golden, another stream, as reproducible. */
+      btf_rigdev_set_noise_seed(s->rig, (s->spec.noise_seed ^ (uint64_t)(a & 0xffffff)) +
+                                            0x9e3779b97f4a7c15ULL * (uint64_t)(a >> 24));
       rc = x->cam->shoot(x->cam_self, st->n_exp, st->exposures_s, &x->shot, &rig_s, err);
       break;
     }
@@ -218,10 +236,11 @@ static json_t *jnum(double v)
 static void emit_progress(btfd_scan_t *s, int step)
 {
   pthread_mutex_lock(&s->mu);
-  json_t *o = json_pack("{s:i, s:i, s:i, s:I, s:i, s:i}", "step", step, "steps_done",
+  json_t *o = json_pack("{s:i, s:i, s:i, s:I, s:i, s:i, s:I, s:I}", "step", step, "steps_done",
                         s->st.steps_done, "steps_total", s->st.steps_total, "frames_done",
                         (json_int_t)s->st.frames_done, "queue_depth", s->st.queue_depth,
-                        "retries", (int)s->st.retries);
+                        "retries", (int)s->st.retries, "retakes", (json_int_t)s->st.retakes,
+                        "saturated", (json_int_t)s->st.saturated);
   if (o) {
     json_object_set_new(o, "running_err", jnum(s->st.running_err));
     json_object_set_new(o, "rig_elapsed_s", jnum(s->st.rig_elapsed_s));
@@ -265,6 +284,13 @@ static int replay(exec_ctx_t *x, btf_error_t *err)
       return btfd_error_wrap(err, rc, "recorded step %d cannot be replayed: ", k);
     }
     it->noise_rel = NAN;
+    /* the meter as the live run left it: the same frames in step order */
+    const btf_sched_step_t *st = &s->sched.steps[k];
+    if ((rc = btf_expo_meter(&x->expo, st->pred_max, st->pred_low, it->fr.radiance,
+                             (size_t)s->n_cam * s->n_tx, err))) {
+      btfd_item_free(it);
+      return btfd_error_wrap(err, rc, "recorded step %d: metering: ", k);
+    }
     if (it->fr.rig_time_s > x->rig_time_s)
       x->rig_time_s = it->fr.rig_time_s;
     if ((rc = btfd_queue_push(s, it, 1))) {
@@ -304,8 +330,8 @@ static void noise_rel_cam(const float *y, const float *var, const uint8_t *fl, s
 static int check_shot(exec_ctx_t *x, int k, const btf_sched_step_t *st, btf_error_t *err)
 {
   for (int c = 0; c < x->s->n_cam; c++) {
-    for (int e = 0; x->shot.frame_id && e < st->n_exp; e++) {
-      uint64_t id = x->shot.frame_id[(size_t)c * st->n_exp + e];
+    for (int e = 0; x->shot.frame_id && e < x->shot.n_exp; e++) {
+      uint64_t id = x->shot.frame_id[(size_t)c * x->shot.n_exp + e];
       if (id == 0 || id <= x->last_id[c])
         return btf_error_set(err, BTF_EDEVICE,
                              "step %d: camera %d returned a stale frame (id %llu, last %llu)",
@@ -341,6 +367,108 @@ static int trigger_door_open(exec_ctx_t *x, int *open, btf_error_t *err)
   return x->trig->interlock_open(x->trig_self, open, err);
 }
 
+/* Shoots exposures run->exposures_s[first .. first + n) of step k on every
+ * camera (retake r: 0 for the bracket), checks the frames belong to the
+ * step and that the dome did not cut the LEDs under them, and copies them
+ * into x->raw_all at exposure index first. Same returns as live_step. */
+static int shoot_checked(exec_ctx_t *x, int k, int r, const btf_sched_step_t *run, int first,
+                         int n, double *shot_unix_s, btf_error_t *err)
+{
+  btfd_scan_t *s = x->s;
+  const int nc = s->n_cam, npx = s->n_tx;
+  btf_sched_step_t one = *run;
+  one.n_exp = n;
+  memcpy(one.exposures_s, run->exposures_s + first, sizeof(double) * n);
+  int rc;
+  if (x->shot_exp != n) {
+    btf_cam_shot_free(&x->shot);
+    memset(&x->shot, 0, sizeof x->shot);
+    x->shot_exp = 0;
+    if ((rc = btf_cam_shot_alloc(&x->shot, nc, n, (size_t)npx)))
+      return btf_error_set(err, rc, "camera shot: out of memory");
+    x->shot_exp = n;
+  }
+  for (int attempt = 0;; attempt++) {
+    *shot_unix_s = unix_now_s(); /* the accepted attempt's */
+    if ((rc = rig_op(x, OP_SHOOT, k | r << 24, &one, err))) {
+      x->device_state = rc == BTF_ESTATE;
+      return rc;
+    }
+    if (x->shot.n_cam != nc || x->shot.n_px != (size_t)npx)
+      return btf_error_set(err, BTF_EMISMATCH,
+                           "camera returned %d cameras x %zu values, the schedule needs %d x %d",
+                           x->shot.n_cam, x->shot.n_px, nc, npx);
+    if (!(rc = check_shot(x, k, &one, err)))
+      break;
+    /* a stale buffer is a transport fault like a timeout: shoot again */
+    if (attempt >= RETRY_MAX)
+      return rc;
+    pthread_mutex_lock(&s->mu);
+    s->st.retries++;
+    pthread_mutex_unlock(&s->mu);
+    BTF_WARN("scan", "%s: %s (retry %d of %d)", s->spec.id, err->msg, attempt + 1, RETRY_MAX);
+  }
+  /* The dome may have cut the LEDs under the exposures (an interlock
+   * opening or a thermal trip during the shot). Its status bits say so; the
+   * sequence number does not (a safety cut is not an apply). Such a shot
+   * is not the step's frame: pause with the reason, and resume redoes the
+   * step. The frame ids seen still count, so a redo must bring new ones. */
+  const char *cut = NULL;
+  if ((rc = rig_op(x, OP_STATUS, 0, run, err))) {
+    x->device_state = rc == BTF_ESTATE;
+    return rc;
+  }
+  if (x->light_st.interlock_open)
+    cut = "the door interlock opened";
+  else if (x->light_st.over_temp)
+    cut = "over-temperature";
+  else if (x->light_st.over_current)
+    cut = "over-current";
+  if (!cut) {
+    int door_open;
+    if ((rc = trigger_door_open(x, &door_open, err))) {
+      x->device_state = rc == BTF_ESTATE;
+      return rc;
+    }
+    if (door_open) cut = "the door interlock opened";
+  }
+  for (int c = 0; c < nc; c++)
+    for (int e = 0; e < n; e++) {
+      uint64_t id = x->shot.frame_id[(size_t)c * n + e];
+      if (id > x->last_id[c]) x->last_id[c] = id;
+      x->ids_all[(size_t)c * BTF_EXPO_MAX_EXP + first + e] = id;
+      memcpy(x->raw_all + ((size_t)c * BTF_EXPO_MAX_EXP + first + e) * npx,
+             x->shot.raw + ((size_t)c * n + e) * npx, sizeof(uint16_t) * npx);
+    }
+  if (cut) {
+    x->device_state = 1;
+    return btf_error_set(err, BTF_ESTATE,
+                         "%s during step %d's exposures: shot discarded, the step is redone on "
+                         "resume", cut, k);
+  }
+  return 0;
+}
+
+/* HDR-merges every camera's exposures of x->raw_all into fr; *n_sat the
+ * saturated entries, *nacc and *ncnt the relative noise statistic. */
+static int merge_all(exec_ctx_t *x, int k, const btf_sched_step_t *run, const btf_hdr_noise_t *hdr,
+                     btf_frame_t *fr, size_t *n_sat, double *nacc, size_t *ncnt, btf_error_t *err)
+{
+  const int nc = x->s->n_cam, npx = x->s->n_tx;
+  *n_sat = 0, *nacc = 0, *ncnt = 0;
+  for (int c = 0; c < nc; c++) {
+    const uint16_t *raw = x->raw_all + (size_t)c * BTF_EXPO_MAX_EXP * npx;
+    float *y = fr->radiance + (size_t)c * npx;
+    uint8_t *fl = fr->flags + (size_t)c * npx;
+    int rc = btf_hdr_merge(&hdr[c], run->n_exp, run->exposures_s, raw, (size_t)npx, y, x->var,
+                           fl, err);
+    if (rc) return btfd_error_wrap(err, rc, "step %d camera %d: HDR merge: ", k, c);
+    noise_rel_cam(y, x->var, fl, (size_t)npx, nacc, ncnt);
+    *n_sat += btf_expo_saturated(fl, (size_t)npx);
+  }
+  return 0;
+}
+
 /* One live step. Returns 0, BTF_ECANCELED (interrupted: redo), a device
  * BTF_ESTATE (x->device_state = 1: pause), BTF_EBUSY (solver queue full),
  * or another error (fail). */
@@ -351,6 +479,12 @@ static int live_step(exec_ctx_t *x, int k, btf_error_t *err)
   const int nc = s->n_cam, n = s->n_tx;
   int rc;
   x->device_state = 0;
+  /* The step as it runs: its bracket from the metered prediction, grown by
+   * the retakes (sim.h's auto exposure). */
+  btf_sched_step_t run = *st;
+  if ((rc = btf_expo_bracket(&x->expo, st->pred_max, st->pred_low, st->exposures_s, st->n_exp,
+                             run.exposures_s, &run.n_exp, err)))
+    return btfd_error_wrap(err, rc, "step %d: exposure: ", k);
   /* The pattern first: its settle runs while the stage and the cameras
    * get ready. */
   for (int l = 0; l < s->sched.n_led; l++)
@@ -379,7 +513,7 @@ static int live_step(exec_ctx_t *x, int k, btf_error_t *err)
     }
     x->at_rot = st->rot;
   }
-  if (x->cam->prepare && st->n_exp > 0 && (rc = rig_op(x, OP_PREPARE, 0, st, err))) {
+  if (x->cam->prepare && run.n_exp > 0 && (rc = rig_op(x, OP_PREPARE, 0, &run, err))) {
     x->device_state = rc == BTF_ESTATE;
     return rc;
   }
@@ -398,94 +532,52 @@ static int live_step(exec_ctx_t *x, int k, btf_error_t *err)
     x->device_state = 1;
     return btf_error_set(err, BTF_ESTATE, "door interlock open");
   }
-  if (x->shot_exp != st->n_exp) {
-    btf_cam_shot_free(&x->shot);
-    memset(&x->shot, 0, sizeof x->shot);
-    x->shot_exp = 0;
-    if ((rc = btf_cam_shot_alloc(&x->shot, nc, st->n_exp, (size_t)n)))
-      return btf_error_set(err, rc, "camera shot: out of memory");
-    x->shot_exp = st->n_exp;
-  }
-  double shot_unix_s = 0;
-  for (int attempt = 0;; attempt++) {
-    shot_unix_s = unix_now_s(); /* the accepted attempt's */
-    if ((rc = rig_op(x, OP_SHOOT, k, st, err))) {
-      x->device_state = rc == BTF_ESTATE;
-      return rc;
-    }
-    if (x->shot.n_cam != nc || x->shot.n_px != (size_t)n)
-      return btf_error_set(err, BTF_EMISMATCH,
-                           "camera returned %d cameras x %zu values, the schedule needs %d x %d",
-                           x->shot.n_cam, x->shot.n_px, nc, n);
-    if (!(rc = check_shot(x, k, st, err)))
-      break;
-    /* a stale buffer is a transport fault like a timeout: shoot again */
-    if (attempt >= RETRY_MAX)
-      return rc;
-    pthread_mutex_lock(&s->mu);
-    s->st.retries++;
-    pthread_mutex_unlock(&s->mu);
-    BTF_WARN("scan", "%s: %s (retry %d of %d)", s->spec.id, err->msg, attempt + 1, RETRY_MAX);
-  }
-  /* The dome may have cut the LEDs under the exposures (an interlock
-   * opening or a thermal trip during the shot). Its status bits say so; the
-   * sequence number does not (a safety cut is not an apply). Such a shot
-   * is not the step's frame: pause with the reason, and resume redoes the
-   * step. The frame ids seen still count, so a redo must bring new ones. */
-  const char *cut = NULL;
-  if ((rc = rig_op(x, OP_STATUS, 0, st, err))) {
-    x->device_state = rc == BTF_ESTATE;
+  double shot_unix_s = unix_now_s();
+  if ((rc = shoot_checked(x, k, 0, &run, 0, run.n_exp, &shot_unix_s, err)))
     return rc;
-  }
-  if (x->light_st.interlock_open)
-    cut = "the door interlock opened";
-  else if (x->light_st.over_temp)
-    cut = "over-temperature";
-  else if (x->light_st.over_current)
-    cut = "over-current";
-  if (!cut) {
-    if ((rc = trigger_door_open(x, &door_open, err))) {
-      x->device_state = rc == BTF_ESTATE;
-      return rc;
-    }
-    if (door_open) cut = "the door interlock opened";
-  }
-  for (int c = 0; c < nc; c++)
-    for (int e = 0; e < st->n_exp; e++)
-      if (x->shot.frame_id[(size_t)c * st->n_exp + e] > x->last_id[c])
-        x->last_id[c] = x->shot.frame_id[(size_t)c * st->n_exp + e];
-  if (cut) {
-    x->device_state = 1;
-    return btf_error_set(err, BTF_ESTATE,
-                         "%s during step %d's exposures: shot discarded, the step is redone on "
-                         "resume", cut, k);
-  }
   btfd_item_t *it = calloc(1, sizeof *it);
   if (!it || btf_frame_alloc(&it->fr, nc, s->geom->width, s->geom->height)) {
     free(it);
     return btf_error_set(err, BTF_ENOMEM, "frame: out of memory");
   }
   const double t_merge = btf_now_s();
-  double nacc = 0;
-  size_t ncnt = 0;
-  for (int c = 0; c < nc; c++) {
-    const uint16_t *raw = x->shot.raw + (size_t)c * st->n_exp * n;
-    float *y = it->fr.radiance + (size_t)c * n;
-    uint8_t *fl = it->fr.flags + (size_t)c * n;
-    if ((rc = btf_hdr_merge(&x->shot.hdr[c], st->n_exp, st->exposures_s, raw, (size_t)n, y,
-                            x->var, fl, err))) {
+  memcpy(x->hdr, x->shot.hdr, sizeof(btf_hdr_noise_t) * nc);
+  double nacc;
+  size_t ncnt, n_sat;
+  for (int r = 1;; r++) {
+    if ((rc = merge_all(x, k, &run, x->hdr, &it->fr, &n_sat, &nacc, &ncnt, err))) {
       btfd_item_free(it);
-      return btfd_error_wrap(err, rc, "step %d camera %d: HDR merge: ", k, c);
+      return rc;
     }
-    noise_rel_cam(y, x->var, fl, (size_t)n, &nacc, &ncnt);
+    int first = run.n_exp;
+    if (!btf_expo_retake(&x->expo, n_sat, (size_t)nc * n, run.exposures_s, &run.n_exp))
+      break;
+    BTF_INFO("scan", "%s: step %d: %zu of %zu entries saturated: retake %d at %.3g ms",
+             s->spec.id, k, n_sat, (size_t)nc * n, r, 1e3 * run.exposures_s[first]);
+    pthread_mutex_lock(&s->mu);
+    s->st.retakes++;
+    pthread_mutex_unlock(&s->mu);
+    double retake_unix_s;
+    if ((rc = shoot_checked(x, k, r, &run, first, 1, &retake_unix_s, err))) {
+      btfd_item_free(it);
+      return rc;
+    }
+  }
+  pthread_mutex_lock(&s->mu);
+  s->st.saturated += (long)n_sat;
+  pthread_mutex_unlock(&s->mu);
+  if ((rc = btf_expo_meter(&x->expo, st->pred_max, st->pred_low, it->fr.radiance,
+                           (size_t)nc * n, err))) {
+    btfd_item_free(it);
+    return btfd_error_wrap(err, rc, "step %d: metering: ", k);
   }
   it->noise_rel = ncnt ? sqrt(nacc / ncnt) : NAN;
   it->fr.step = k;
   it->fr.rot = st->rot;
   it->fr.pat = st->pat;
   it->fr.rig_time_s = x->rig_time_s;
-  it->fr.n_exp = st->n_exp;
-  memcpy(it->fr.exposures_s, st->exposures_s, sizeof(double) * st->n_exp);
+  it->fr.n_exp = run.n_exp;
+  memcpy(it->fr.exposures_s, run.exposures_s, sizeof(double) * run.n_exp);
   it->fr.schedule_fp = btfd_spool_schedule_fp(s);
   it->fr.applied_unix_s = applied_unix_s;
   it->fr.shot_unix_s = shot_unix_s;
@@ -550,8 +642,13 @@ void *btfd_executor_main(void *arg)
   x.drive = malloc(sizeof(float) * s->sched.n_led);
   x.var = malloc(sizeof(float) * s->n_tx);
   x.last_id = calloc(s->n_cam, sizeof *x.last_id);
+  x.raw_all = btf_alloc(sizeof(uint16_t) * (size_t)s->n_cam * BTF_EXPO_MAX_EXP * s->n_tx);
+  x.ids_all = calloc((size_t)s->n_cam * BTF_EXPO_MAX_EXP, sizeof *x.ids_all);
+  x.hdr = calloc((size_t)s->n_cam, sizeof *x.hdr);
   btf_error_t err = {0};
   int act = ACT_GO;
+  /* checked when the scan was loaded */
+  const int expo_rc = btf_expo_init(&x.expo, &s->spec.cam, &s->spec.expo, &err);
 
   pthread_mutex_lock(&s->mu);
   int ch = btfd_scan__set_state_locked(s, BTFD_RUNNING);
@@ -559,7 +656,10 @@ void *btfd_executor_main(void *arg)
   if (ch)
     btfd_scan__emit_state(s);
 
-  if (!x.drive || !x.var || !x.last_id) {
+  if (expo_rc) {
+    snprintf(x.fail_msg, sizeof x.fail_msg, "auto exposure: %.230s", err.msg);
+    act = ACT_FAIL;
+  } else if (!x.drive || !x.var || !x.last_id || !x.raw_all || !x.ids_all || !x.hdr) {
     btf_error_set(&err, BTF_ENOMEM, "out of memory");
     snprintf(x.fail_msg, sizeof x.fail_msg, "%.255s", err.msg);
     act = ACT_FAIL;
@@ -653,10 +753,11 @@ void *btfd_executor_main(void *arg)
     btfd_scan__timing(s, &t);
     if (t.steps)
       BTF_INFO("scan",
-               "%s: %s (%s); per live step: rig %.1f ms, merge %.2f ms, spool %.2f ms, "
+               "%s: %s (%s); %ld retakes, %ld entries left saturated; per live step: rig %.1f ms, merge %.2f ms, spool %.2f ms, "
                "record %.2f ms, queue wait %.2f ms; solver %.2f ms per frame; final %s solve "
                "and result.exr %.2f s",
-               s->spec.id, btfd_state_name(final_state), reason, 1e3 * t.rig_s / t.steps,
+               s->spec.id, btfd_state_name(final_state), reason, s->st.retakes, s->st.saturated,
+               1e3 * t.rig_s / t.steps,
                1e3 * t.merge_s / t.steps, 1e3 * t.spool_s / t.steps,
                1e3 * t.record_s / t.steps, 1e3 * t.queue_wait_s / t.steps,
                t.solver_frames ? 1e3 * t.solver_s / t.solver_frames : 0.0,
@@ -664,5 +765,8 @@ void *btfd_executor_main(void *arg)
   }
   btf_cam_shot_free(&x.shot);
   free(x.drive), free(x.var), free(x.last_id);
+  btf_free(x.raw_all);
+  free(x.ids_all), free(x.hdr);
+  btf_expo_free(&x.expo);
   return NULL;
 }

@@ -397,6 +397,8 @@ static json_t *scan_json(btfd_http_t *h, const btfd_scan_rec_t *r)
     remaining = s->rig_remaining_s;
     running_err = s->running_err;
     json_object_set_new(o, "retries", json_integer(r->retries + s->retries));
+    json_object_set_new(o, "exposure", json_pack("{s:I,s:I}", "retakes", (json_int_t)s->retakes,
+                                                 "saturated", (json_int_t)s->saturated));
     json_object_set_new(o, "solver_queue",
                         json_pack("{s:i,s:i,s:I}", "depth", s->queue_depth, "high",
                                   s->queue_high, "overflows", (json_int_t)s->queue_overflows));

@@ -206,6 +206,11 @@ static void run_scan(btfd_queue_t *q, btfd_scan_rec_t *rec)
   json_t *ns = json_object_get(opt, "noise_seed");
   spec.noise_seed = json_is_integer(ns) ? (uint64_t)json_integer_value(ns) : cfg->noise_seed;
   spec.solver_queue_len = cfg->solver_queue_len;
+  spec.expo = cfg->expo;
+  if (!rc) {
+    btf_timing_t tim;
+    rc = btf_config_rig_phys_load(cfg->preset, &spec.cam, &tim, NULL, 0, &err);
+  }
 
   pthread_mutex_lock(&q->mu);
   int quit_early = q->quit;

@@ -17,6 +17,7 @@
 
 #include "daemon/scan.h"
 #include "patterns/patterns.h"
+#include "sim/sim.h"
 #include "solver/solver.h"
 
 #include <pthread.h>

@@ -198,6 +198,10 @@ static int load(btfd_scan_t *s, const btfd_scan_spec_t *spec, btf_error_t *err)
   for (int k = 0; spec->recorded && k < s->sched.n_steps; k++)
     s->recorded[k] = spec->recorded[k] != 0;
   s->spec = *spec;
+  if (s->spec.cam.full_well_e == 0) s->spec.cam = btf_cam_model_default();
+  if (s->spec.expo.max_bracket == 0) s->spec.expo = btf_expo_opts_default();
+  if ((rc = btf_cam_check(&s->spec.cam, err)) || (rc = btf_expo_check(&s->spec.expo, err)))
+    return btfd_error_wrap(err, rc, "scan spec: ");
   s->spec.recorded = s->recorded;
   s->spec.n_recorded_len = s->sched.n_steps;
   snprintf(s->frames_dir, sizeof s->frames_dir, "%s/frames", spec->scan_dir);

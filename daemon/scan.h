@@ -34,6 +34,7 @@
 
 #include "core/core.h"
 #include "drivers/rig.h"
+#include "sim/physics.h"
 
 #include <stdint.h>
 
@@ -70,6 +71,11 @@ typedef struct btfd_scan_spec {
   double plateau_rel;
   int plateau_steps;
   uint64_t noise_seed;         /* the sim camera's noise: per step, seed ^ step */
+  /* Auto exposure (sim.h btf_expo_*): the camera model the brackets are
+   * planned for and the options. Zero (full_well_e 0, max_bracket 0): the
+   * built-in model and btf_expo_opts_default(). */
+  btf_cam_model_t cam;
+  btf_expo_opts_t expo;
   const uint8_t *recorded;     /* n_steps flags from the store, or NULL */
   int n_recorded_len;
   int solver_queue_len;        /* bounded queue depth (0: 8) */
@@ -85,6 +91,8 @@ typedef struct btfd_scan_status {
   int queue_depth, queue_high; /* solver queue now and its high-water mark */
   long queue_overflows;
   long retries;                /* device ops retried after BTF_ETIMEDOUT */
+  long retakes;                /* exposures added to saturated steps (auto exposure) */
+  long saturated;              /* entries still saturated in the recorded frames */
   char stop_reason[128];       /* "schedule complete", "target error reached", ... */
   char message[256];           /* failure or pause reason */
   char backends[128];          /* "light=sim camera=sim stage=sim trigger=none" */

@@ -213,6 +213,10 @@ typedef struct btf_sched_step {
   int rot, pat;
   int n_exp;
   double exposures_s[BTF_SCHED_MAX_EXP];
+  /* The predicted brightest value and low quantile of the step's images
+   * (sim.h's auto exposure meters the sample against them); NaN when the
+   * schedule has none (a hand-made one: the exposures then stand). */
+  double pred_max, pred_low;
 } btf_sched_step_t;
 
 typedef struct btf_schedule {
@@ -240,6 +244,10 @@ void btf_sched_logmux_rows_free(struct btf_logmux_rows *rows);
 /* exposures_s: room for BTF_SCHED_MAX_EXP; *n_exp set to 1..that. 0 or an error code. */
 typedef int (*btf_sched_exposure_fn)(void *user, const btf_rig_t *rig, const btf_code_t *code,
                                      int rot, int pat, double *exposures_s, int *n_exp);
+/* The step's predicted brightness (pred_max, pred_low), called before the
+ * exposure hook; both finite and > 0, or an error code. */
+typedef int (*btf_sched_brightness_fn)(void *user, const btf_rig_t *rig, const btf_code_t *code,
+                                       int rot, int pat, double *pred_max, double *pred_low);
 /* Seconds the rig needs for step (prev NULL for the first, from home 0°). */
 typedef double (*btf_sched_time_fn)(void *user, const btf_rig_t *rig,
                                     const btf_sched_step_t *prev, const btf_sched_step_t *step);
@@ -247,6 +255,8 @@ typedef double (*btf_sched_time_fn)(void *user, const btf_rig_t *rig,
 typedef struct btf_sched_opts {
   btf_sched_exposure_fn exposure;  /* NULL: one fixed_exposure_s per step */
   void *exposure_user;
+  btf_sched_brightness_fn brightness; /* NULL: steps without a prediction */
+  void *brightness_user;
   double fixed_exposure_s;         /* default 0.1 s */
   btf_sched_time_fn step_time;     /* NULL: the placeholder model: */
   void *step_time_user;

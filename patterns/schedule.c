@@ -13,8 +13,12 @@
  *    "rig_fingerprint": "16 hex", "basis_fingerprint": "16 hex",
  *    "n_led": L, "rotations_deg": [n_rot], "code": "name",
  *    "lambda": λ, "kappa": κ, "patterns": [[led, ...], ...],
- *    "steps": [{"rotation": r, "pattern": p, "exposures_s": [..]}, ...],
+ *    "steps": [{"rotation": r, "pattern": p, "exposures_s": [..]
+ *               [, "brightness": [pred_max, pred_low]]}, ...],
  *    "predicted_time_s": t}
+ * A step's "brightness" (the prediction sim.h's auto exposure meters the
+ * sample against) is written when the schedule has one; a file without it
+ * reads as NaN, so older schedules keep their exposures as planned.
  * Doubles are written with 17 significant digits, so a round trip is exact.
  * The reader is strict: a schedule drives hardware, so anything unexpected
  * is refused with the offending field named.
@@ -221,6 +225,20 @@ int btf_sched_build(const btf_rig_t *rig, const btf_code_t *code, const btf_samp
       btf_sched_step_t *st = &out->steps[k];
       st->rot = rots[r];
       st->pat = pats[i];
+      st->pred_max = st->pred_low = NAN;
+      if (o->brightness) {
+        rc = o->brightness(o->brightness_user, rig, code, st->rot, st->pat, &st->pred_max,
+                           &st->pred_low);
+        if (!rc && !(st->pred_max > 0 && st->pred_low > 0 && isfinite(st->pred_max) &&
+                     isfinite(st->pred_low)))
+          rc = BTF_ERANGE;
+        if (rc) {
+          rc = btf_error_set(err, rc < 0 ? rc : BTF_EINVAL,
+                             "schedule: brightness prediction failed at (rot %d, pattern %d)",
+                             st->rot, st->pat);
+          goto fail;
+        }
+      }
       if (o->exposure) {
         st->n_exp = 0;
         rc = o->exposure(o->exposure_user, rig, code, st->rot, st->pat, st->exposures_s, &st->n_exp);
@@ -272,6 +290,12 @@ fail:
   return rc;
 }
 
+static int has_pred(const btf_sched_step_t *st)
+{
+  return st->pred_max > 0 && st->pred_low > 0 && isfinite(st->pred_max) &&
+         isfinite(st->pred_low);
+}
+
 static json_t *jreal(double v)
 {
   /* JSON has no Inf/NaN: a non-finite κ is written as null */
@@ -299,8 +323,12 @@ int btf_sched_write(const char *path, const btf_schedule_t *s, btf_error_t *err)
     json_t *e = json_array();
     for (int k = 0; k < s->steps[i].n_exp; k++)
       json_array_append_new(e, json_real(s->steps[i].exposures_s[k]));
-    json_array_append_new(steps, json_pack("{s:i,s:i,s:o}", "rotation", s->steps[i].rot, "pattern",
-                                           s->steps[i].pat, "exposures_s", e));
+    json_t *jst = json_pack("{s:i,s:i,s:o}", "rotation", s->steps[i].rot, "pattern",
+                            s->steps[i].pat, "exposures_s", e);
+    if (has_pred(&s->steps[i]))
+      json_object_set_new(jst, "brightness",
+                          json_pack("[ff]", s->steps[i].pred_max, s->steps[i].pred_low));
+    json_array_append_new(steps, jst);
   }
   json_object_set_new(root, "format", json_string("btfd-schedule"));
   json_object_set_new(root, "version", json_integer(1));
@@ -494,16 +522,29 @@ int btf_sched_from_json(const char *text, btf_schedule_t *s, btf_error_t *err)
     goto fail;
   }
   for (int i = 0; i < s->n_steps; i++) {
-    json_t *st = json_array_get(v, i), *r, *p, *e;
-    if (!json_is_object(st) || json_object_size(st) != 3 ||
-        !json_is_integer(r = json_object_get(st, "rotation")) ||
+    json_t *st = json_array_get(v, i), *r, *p, *e, *b = NULL;
+    size_t n_keys = json_is_object(st) ? json_object_size(st) : 0;
+    if (n_keys == 4) b = json_object_get(st, "brightness");
+    if ((n_keys != 3 && !b) || !json_is_integer(r = json_object_get(st, "rotation")) ||
         !json_is_integer(p = json_object_get(st, "pattern")) ||
         !json_is_array(e = json_object_get(st, "exposures_s"))) {
       rc = btf_error_set(err, BTF_EFORMAT,
-                         "schedule: steps[%d] is not {rotation, pattern, exposures_s} exactly", i);
+                         "schedule: steps[%d] is not {rotation, pattern, exposures_s[, "
+                         "brightness]} exactly", i);
       goto fail;
     }
     btf_sched_step_t *o = &s->steps[i];
+    o->pred_max = o->pred_low = NAN;
+    if (b) {
+      json_t *b0 = json_array_get(b, 0), *b1 = json_array_get(b, 1);
+      o->pred_max = json_is_number(b0) ? json_number_value(b0) : NAN;
+      o->pred_low = json_is_number(b1) ? json_number_value(b1) : NAN;
+      if (!json_is_array(b) || json_array_size(b) != 2 || !has_pred(o)) {
+        rc = btf_error_set(err, BTF_EFORMAT,
+                           "schedule: steps[%d].brightness is not [max, low] with 0 < values", i);
+        goto fail;
+      }
+    }
     o->rot = (int)json_integer_value(r);
     o->pat = (int)json_integer_value(p);
     if (json_integer_value(r) < 0 || json_integer_value(r) >= s->n_rot) {
@@ -641,6 +682,12 @@ uint64_t btf_sched_fingerprint(const btf_schedule_t *sc)
     int32_t v[3] = {st->rot, st->pat, st->n_exp};
     FNV_BYTES(v, sizeof v);
     FNV_BYTES(st->exposures_s, sizeof(double) * (size_t)st->n_exp);
+    /* only when present, so a schedule without predictions keeps the
+     * fingerprint its frames were spooled under */
+    if (has_pred(st)) {
+      double pb[2] = {st->pred_max, st->pred_low};
+      FNV_BYTES(pb, sizeof pb);
+    }
   }
 #undef FNV_BYTES
   return h;

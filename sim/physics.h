@@ -75,4 +75,27 @@ static inline btf_timing_t btf_timing_default(void)
   return t;
 }
 
+/* Auto exposure (sim/exposure.c, sim.h's btf_expo_*): how a step's bracket
+ * is planned from the predicted brightness and the metered gains, and when
+ * a saturated step is retaken. One record for btfd's executor, `btf
+ * simulate`, `btf plan` and `btf eval`, so they plan alike. */
+typedef struct btf_expo_opts {
+  double snr_target;          /* SNR of the low quantile in the longest exposure */
+  double low_frac;            /* the low quantile (of a step's images) */
+  int max_bracket;            /* planned exposures per step, 1..8 */
+  int meter;                  /* 1: scale predictions by gains metered on the frames taken */
+  double sat_tol;             /* fraction of a step's entries that may stay saturated */
+  double retake_factor;       /* a retake's exposure: the shortest so far / this */
+  int max_exp;                /* exposures a step may reach with retakes, 1..16 */
+} btf_expo_opts_t;
+
+static inline btf_expo_opts_t btf_expo_opts_default(void)
+{
+  btf_expo_opts_t o = {
+    .snr_target = 20, .low_frac = 0.01, .max_bracket = 8, .meter = 1,
+    .sat_tol = 1e-4, .retake_factor = 8, .max_exp = 16,
+  };
+  return o;
+}
+
 #endif

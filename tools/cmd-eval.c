@@ -6,9 +6,12 @@
  * cached in OUT/cache. Every paradigm then "measures" the held-out stored BTF
  * through the rig model of tools/plan-k.h: per sample the LEDs of a pattern
  * are lit, each camera's image is the sum of their BTF rows, exposures are
- * planned from the training mean (never from the sample), every exposure
- * goes through the camera's noise (btf_cam_expose) and the bracket through
- * the HDR merge; rig time is btf_timing_schedule of the ordered schedule.
+ * btfd's executor's (sim.h's auto exposure: brackets from the training
+ * leathers' brightness table, as btfd's defaults build it, metered on the
+ * sample's own frames, saturated steps retaken), every exposure goes
+ * through the camera's noise (btf_cam_expose) and the bracket through the
+ * HDR merge; rig time is btf_timing_schedule of the ordered schedule with
+ * the exposures the capture took.
  *   1 dense single-LED: every (rotation, LED); the merged frames *are* the
  *     estimate (its error is the capture noise).
  *   2 full multiplexing: every (rotation, pattern) of the S-matrix;
@@ -130,7 +133,7 @@ static row_t *rows_add(rows_t *R)
 
 typedef struct ctx {
   const btf_rig_t *rig;
-  btf_plan_t plan;          /* exposure + timing hooks, prior from the training mean */
+  btf_plan_t plan;            /* exposure + timing hooks, brightness from the training tables */
   btf_data_t truth;
   int n_lv, n_tx, d;
   float *U, *sigma;           /* relative-L2 basis */
@@ -801,28 +804,30 @@ static int get_logbasis(const char *cache, const btf_db_t *train, const char *ho
   return rc;
 }
 
-/* Mean of the training BTFs: the exposure planner's brightness prediction. */
-static int training_mean(const btf_db_t *train, size_t n, float *mean, double *vmax,
-                         btf_error_t *err)
+/* The exposure planner's prediction, as btfd's defaults build it: sim's
+ * brightness table of every code the eval runs, over the training BTFs
+ * (tables[i] for codes[i]); *vmax the brightest finite training entry. */
+static int training_tables(const btf_db_t *train, const btf_rig_t *rig,
+                           const btf_code_t *const *codes, int n_codes, double low_frac,
+                           btf_expo_table_t *tables, double *vmax, btf_error_t *err)
 {
   *vmax = 0;
-  double *acc = calloc(n, sizeof *acc);
-  if (!acc) return btf_error_set(err, BTF_ENOMEM, "eval: out of memory");
   int rc = 0;
-  for (int i = 0; i < train->n && !rc; i++) {
+  for (int i = 0; i < n_codes && !rc; i++)
+    rc = btf_expo_table_init(&tables[i], codes[i]->name, rig->n_rot, codes[i]->n_pat, train->n,
+                             err);
+  for (int m = 0; m < train->n && !rc; m++) {
     btf_data_t b;
-    rc = btf_store_load(train->path[i], &b, err);
+    rc = btf_store_load(train->path[m], &b, err);
     if (rc) break;
-    if ((size_t)b.n_lv * b.n_tx != n)
-      rc = btf_error_set(err, BTF_EMISMATCH, "%s: size differs", train->name[i]);
-    for (size_t k = 0; k < n && !rc; k++) {
-      acc[k] += b.m[k];
+    if (!btf_rig_equal(&b.rig, rig))
+      rc = btf_error_set(err, BTF_EMISMATCH, "%s: not the eval's rig", train->name[m]);
+    for (size_t k = 0; !rc && k < (size_t)b.n_lv * b.n_tx; k++)
       if (isfinite(b.m[k]) && b.m[k] > *vmax) *vmax = b.m[k];
-    }
+    for (int i = 0; i < n_codes && !rc; i++)
+      rc = btf_expo_table_fold(&tables[i], rig, codes[i]->P, &b, low_frac, err);
     btf_data_free(&b);
   }
-  for (size_t k = 0; k < n; k++) mean[k] = (float)(acc[k] / train->n);
-  free(acc);
   return rc;
 }
 
@@ -1147,9 +1152,12 @@ static int write_md(const char *path, const char *preset, int n_folds, int n_pla
   }
   free(idx);
   fprintf(f, "\nκ: for the sparse selections κ_λ of A = S M U Σ (patterns.h, what btf_select "
-             "minimises); for paradigms 1 and 2 κ(P) of the code; 1 for the projections. Exposure retakes (a step "
-             "whose planned bracket saturated gets one more, 8x shorter exposure, charged in its "
-             "rig time), mean per fold:");
+             "minimises); for paradigms 1 and 2 κ(P) of the code; 1 for the projections. Exposures are btfd's "
+             "executor's auto exposure (sim.h): each step's bracket from the training leathers' "
+             "brightness table scaled by the gains metered on the frames before it, and a step "
+             "with more than %g%% of its entries saturated retaken with one more, %gx shorter "
+             "exposure, charged in its rig time. Retakes, mean per fold:",
+          100 * btf_expo_opts_default().sat_tol, btf_expo_opts_default().retake_factor);
   for (int i = 0; i < mean->n; i++)
     /* planner, paradigm 5 and 4L rows share their twin's capture */
     if (mean->r[i].retakes && mean->r[i].paradigm != P_PLAN && mean->r[i].paradigm != P_ONLINE &&
@@ -1687,12 +1695,14 @@ int cmd_eval(int argc, char **argv)
   c.n_lv = btf_rig_n_lv(&rig);
   c.n_tx = btf_rig_n_tx(&rig);
   size_t nn = (size_t)c.n_lv * c.n_tx;
-  btf_data_t meanb;
-  if (btf_data_alloc(&meanb, &rig, "training-mean")) {
-    fprintf(stderr, "btf eval: out of memory\n");
-    return 1;
-  }
-  float *mean = meanb.m;
+  /* the codes the eval plans exposures for, each with its brightness table */
+  const btf_code_t *tcodes[MAX_K + 2];
+  int n_tcodes = 0;
+  tcodes[n_tcodes++] = &ident;
+  tcodes[n_tcodes++] = &smat;
+  for (int i = 0; i < nK; i++) tcodes[n_tcodes++] = &kcode[i];
+  btf_expo_table_t tables[MAX_K + 2];
+  memset(tables, 0, sizeof tables);
   c.xh = btf_alloc(sizeof(float) * nn);
   float *keep4 = btf_alloc(sizeof(float) * nn), *keep2 = btf_alloc(sizeof(float) * nn);
   float *keep4l = btf_alloc(sizeof(float) * nn);
@@ -1711,7 +1721,10 @@ int cmd_eval(int argc, char **argv)
     rc = get_basis(cache, &train, hold, rig.rank_c, rig.dims_d, &basis, &err);
     step_done(&c, 40);
     if (!rc) rc = get_logbasis(cache, &train, hold, basis.d, &c.lb, &err);
-    if (!rc) rc = training_mean(&train, nn, mean, &c.train_max, &err);
+    for (int i = 0; i < n_tcodes; i++) btf_expo_table_free(&tables[i]);
+    if (!rc)
+      rc = training_tables(&train, &rig, tcodes, n_tcodes, btf_expo_opts_default().low_frac,
+                           tables, &c.train_max, &err);
     c.prior_n = (double)train.n * c.n_tx;
     btf_data_t proxy = {0};
     if (!rc) rc = btf_store_load(train.path[0], &proxy, &err);
@@ -1733,7 +1746,8 @@ int cmd_eval(int argc, char **argv)
     c.plan.cam = cam;
     c.plan.timing = tim;
     c.proxy = &proxy;
-    if ((rc = btf_plan_prior_btf(&c.plan, &meanb, &err))) break;
+    c.plan.tables = tables;
+    c.plan.n_tables = n_tcodes;
     row_t *r = rows_add(&R);
     r->paradigm = P_DENSE;
     r->fold = f;
@@ -1984,7 +1998,7 @@ int cmd_eval(int argc, char **argv)
   }
   if (rc) fprintf(stderr, "btf eval: %s\n", err.msg[0] ? err.msg : btf_strerror(rc));
   free(R.r);
-  btf_data_free(&meanb);
+  for (int i = 0; i < n_tcodes; i++) btf_expo_table_free(&tables[i]);
   btf_free(c.xh);
   btf_free(keep4);
   btf_free(keep4l);

@@ -4,9 +4,11 @@
  * gives the camera and timing records of the rig file (sim/physics.h) and
  * must describe the same geometry. Selection minimises κ_λ(S M U Σ)
  * (patterns.h); the schedule's brackets come from tools/plan.c's brightness
- * prediction (--prior: a stored BTF of the class, else the basis's first
- * component at --median-radiance) and its predicted time is the timing
- * model's. The schedule's "lambda" is the selection's λ (the one its κ was
+ * prediction (--db: sim's brightness table over a database, the prediction
+ * btfd's defaults and btf eval use; --prior: a stored BTF of the class;
+ * else the basis's first component at --median-radiance), planned as
+ * btfd's executor starts (sim.h's auto exposure), and its predicted time is
+ * the timing model's. The schedule's "lambda" is the selection's λ (the one its κ was
  * measured at).
  */
 #include "tools/btf-tool.h"
@@ -37,14 +39,19 @@ static void usage(FILE *f)
           "usage: btf plan --basis B.exr --ns N --out sched.json [--rig R]\n"
           "                [--code smatrix|identity|klimit:K|arc:K] [--method fast|exchange]\n"
           "                [--time-limit S] [--lambda L] [--seed N]\n"
-          "                [--prior DIR.btf.d | --median-radiance R] [--rotations I,J,...]\n"
+          "                [--db DIR | --prior DIR.btf.d | --median-radiance R]\n"
+          "                [--rotations I,J,...]\n"
           "Selects N samples (rotation, pattern) minimising the condition number of\n"
           "S M U Sigma, orders them into rig steps with exposure brackets and prints\n"
           "kappa and the predicted rig time. --rig (default: the basis's rig name)\n"
           "gives the camera and timing model and must match the basis's geometry.\n"
-          "Brackets are predicted from --prior (a stored BTF of the class, never the\n"
-          "sample to scan) or, without it, from the basis's first component scaled to\n"
-          "median radiance R (default %g, the synthetic database's).\n"
+          "Each step stores its predicted brightness, which btfd's executor (and btf\n"
+          "simulate, btf eval) meter the sample against: from --db (the brightness of\n"
+          "the code's patterns over a database of the class, as btfd's defaults and\n"
+          "btf eval plan), --prior (one stored BTF of the class, never the sample to\n"
+          "scan) or, without either, the basis's first component scaled to median\n"
+          "radiance R (default %g, the synthetic database's). The brackets are the\n"
+          "executor's first plan of an in-class sample.\n"
           "--lambda: selection lambda (default automatic, patterns.h).\n"
           "--rotations: sample only at these turntable rotation indices (0-based;\n"
           "default all): less travel for a shorter scan, at some error (docs/rig-model.md).\n",
@@ -88,7 +95,7 @@ static unsigned char *parse_rotations(const char *spec, int n_rot, int *n_ok)
 int cmd_plan(int argc, char **argv)
 {
   const char *basis = NULL, *out = NULL, *rig_spec = NULL, *code_spec = "smatrix";
-  const char *prior = NULL, *rot_spec = NULL;
+  const char *prior = NULL, *rot_spec = NULL, *db_dir = NULL;
   int ns = 0, method = BTF_SELECT_FAST;
   double tlim = 0, lambda = -1, med = PLAN_MEDIAN_RADIANCE;
   uint64_t seed = 1;
@@ -99,10 +106,10 @@ int cmd_plan(int argc, char **argv)
       {"time-limit", required_argument, 0, 't'}, {"lambda", required_argument, 0, 'l'},
       {"seed", required_argument, 0, 's'},   {"prior", required_argument, 0, 'p'},
       {"median-radiance", required_argument, 0, 'M'}, {"help", no_argument, 0, 'h'},
-      {"rotations", required_argument, 0, 'R'},
+      {"rotations", required_argument, 0, 'R'}, {"db", required_argument, 0, 'D'},
       {0, 0, 0, 0}};
   int ch;
-  while ((ch = getopt_long(argc, argv, "b:o:r:n:c:m:t:l:s:p:M:hR:", opts, NULL)) != -1) {
+  while ((ch = getopt_long(argc, argv, "b:o:r:n:c:m:t:l:s:p:M:hR:D:", opts, NULL)) != -1) {
     switch (ch) {
     case 'b': basis = optarg; break;
     case 'o': out = optarg; break;
@@ -129,6 +136,7 @@ int cmd_plan(int argc, char **argv)
       if (btf_opt_u64("--seed", optarg, &seed)) return 2;
       break;
     case 'p': prior = optarg; break;
+    case 'D': db_dir = optarg; break;
     case 'R': rot_spec = optarg; break;
     case 'M':
       if (btf_opt_double("--median-radiance", optarg, 1e-30, 1e30, &med)) return 2;
@@ -141,6 +149,10 @@ int cmd_plan(int argc, char **argv)
     fprintf(stderr, "btf plan: --basis, --ns and --out are required\n");
     return 2;
   }
+  if (db_dir && prior) {
+    fprintf(stderr, "btf plan: --db and --prior exclude each other\n");
+    return 2;
+  }
   btf_error_t err = {0};
   btf_factor_t f;
   btf_code_t code = {0};
@@ -148,6 +160,7 @@ int cmd_plan(int argc, char **argv)
   btf_schedule_t sched = {0};
   btf_sample_t *smp = NULL;
   float *gain = NULL;
+  btf_expo_table_t table = {0};
   int rc = 1;
   double t0 = btf_now_s();
   if (btf_factor_read(basis, &f, &err)) {
@@ -174,7 +187,30 @@ int cmd_plan(int argc, char **argv)
             ns, n_cand, n_rot_ok, code.n_pat);
     goto done;
   }
-  if (prior) {
+  if (db_dir) {
+    /* btfd's and btf eval's prediction: the code's brightness table over
+     * the database's materials (sim.h) */
+    btf_db_t db = {0};
+    int drc = btf_db_list(db_dir, NULL, NULL, &db, &err);
+    if (!drc && db.n < 1) drc = btf_error_set(&err, BTF_EINVAL, "no stored BTF in %s", db_dir);
+    if (!drc) drc = btf_expo_table_init(&table, code.name, rig->n_rot, code.n_pat, db.n, &err);
+    for (int i = 0; !drc && i < db.n; i++) {
+      btf_data_t b;
+      if ((drc = btf_store_load(db.path[i], &b, &err))) break;
+      drc = !btf_rig_equal(&b.rig, rig)
+                ? btf_error_set(&err, BTF_EMISMATCH, "%s: another geometry", db.name[i])
+                : btf_expo_table_fold(&table, rig, code.P, &b, plan.expo.low_frac, &err);
+      btf_data_free(&b);
+    }
+    btf_db_free(&db);
+    if (drc) {
+      fprintf(stderr, "btf plan: --db: %s\n", err.msg);
+      btf_expo_table_free(&table);
+      goto done;
+    }
+    plan.tables = &table;
+    plan.n_tables = 1;
+  } else if (prior) {
     btf_data_t ref;
     if (btf_store_load(prior, &ref, &err)) {
       fprintf(stderr, "btf plan: --prior: %s\n", err.msg);
@@ -268,6 +304,7 @@ done:
   btf_sched_free(&sched);
   btf_code_free(&code);
   btf_plan_free(&plan);
+  btf_expo_table_free(&table);
   btf_factor_free(&f);
   return rc;
 }

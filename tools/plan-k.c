@@ -92,16 +92,19 @@ int btf_plank_capture(const btf_plan_t *m, const btf_data_t *truth, btf_schedule
       sch->n_led != rig->n_led)
     return btf_error_set(err, BTF_EMISMATCH, "capture: BTF or schedule does not fit the rig");
   int n_tx = truth->n_tx, n_cam = rig->n_cam;
+  size_t n = (size_t)n_cam * n_tx;
   btf_code_t code = {.n_pat = sch->n_pat, .n_led = sch->n_led, .P = sch->P};
   snprintf(code.name, sizeof code.name, "%s", sch->code_name);
   btf_hdr_noise_t nz;
   btf_cam_hdr_noise(&m->cam, &nz);
-  float *img = malloc(sizeof(float) * (size_t)n_cam * n_tx);
+  btf_expo_t ex;
+  int rc = btf_expo_init(&ex, &m->cam, &m->expo, err);
+  if (rc) return rc;
+  float *img = malloc(sizeof(float) * n);
   double *acc = malloc(sizeof(double) * n_tx);
-  uint16_t *raw = malloc(sizeof(uint16_t) * (size_t)n_cam * BTF_CAM_MAX_BRACKET * n_tx);
-  uint8_t *flags = malloc(n_tx);
+  uint16_t *raw = malloc(sizeof(uint16_t) * (size_t)n_cam * BTF_EXPO_MAX_EXP * n_tx);
+  uint8_t *flags = malloc(n);
   btf_sim_rng_t *rng = malloc(sizeof *rng * n_cam);
-  int rc = 0;
   if (!img || !acc || !raw || !flags || !rng) {
     rc = btf_error_set(err, BTF_ENOMEM, "capture: out of memory");
     goto out;
@@ -110,10 +113,12 @@ int btf_plank_capture(const btf_plan_t *m, const btf_data_t *truth, btf_schedule
   if (n_retakes) *n_retakes = 0;
   for (int k = 0; k < sch->n_steps && !rc; k++) {
     btf_sched_step_t *st = &sch->steps[k];
-    if (st->n_exp < 1 || st->n_exp > BTF_CAM_MAX_BRACKET) {
-      rc = btf_error_set(err, BTF_ERANGE, "capture: step %d has %d exposures", k, st->n_exp);
+    /* The executor's plan (sim.h's auto exposure): the bracket from the
+     * step's prediction and the gains metered so far, written back into
+     * the step so the rig time computed afterwards is the run's. */
+    if ((rc = btf_expo_bracket(&ex, st->pred_max, st->pred_low, st->exposures_s, st->n_exp,
+                               st->exposures_s, &st->n_exp, err)))
       break;
-    }
     pattern_image(rig, truth->m, &code, st->rot, st->pat, acc, img);
     for (int cam = 0; cam < n_cam; cam++)
       btf_sim_rng_seed(&rng[cam], mix64(seed ^ mix64(code_h ^ mix64(((uint64_t)st->rot << 40) ^
@@ -125,29 +130,25 @@ int btf_plank_capture(const btf_plan_t *m, const btf_data_t *truth, btf_schedule
         for (int e = taken; e < st->n_exp && !rc; e++)
           rc = btf_cam_expose(&m->cam, img + (size_t)cam * n_tx, n_tx, st->exposures_s[e],
                               noise_free ? NULL : &rng[cam],
-                              raw + ((size_t)cam * BTF_CAM_MAX_BRACKET + e) * n_tx, NULL, err);
+                              raw + ((size_t)cam * BTF_EXPO_MAX_EXP + e) * n_tx, NULL, err);
       taken = st->n_exp;
-      long n_sat = 0;
       for (int cam = 0; cam < n_cam && !rc; cam++) {
         size_t row = (size_t)k * n_cam + cam;
         rc = btf_hdr_merge(&nz, st->n_exp, st->exposures_s,
-                           raw + (size_t)cam * BTF_CAM_MAX_BRACKET * n_tx, n_tx, Y + row * n_tx,
-                           NULL, flags, err);
-        for (int j = 0; j < n_tx && !rc; j++) {
-          mask[row * n_tx + j] = flags[j] != BTF_HDR_SATURATED;
-          n_sat += flags[j] == BTF_HDR_SATURATED;
-        }
+                           raw + (size_t)cam * BTF_EXPO_MAX_EXP * n_tx, n_tx, Y + row * n_tx,
+                           NULL, flags + (size_t)cam * n_tx, err);
       }
-      if (rc || !n_sat || st->n_exp >= BTF_CAM_MAX_BRACKET) break;
-      /* Retake: the prediction was too dark for this sample. One more
-       * exposure, 8x shorter than the shortest so far, as the executor would
-       * after seeing clipped pixels; charged in the step's rig time. */
-      double t_min = st->exposures_s[0];
-      for (int e = 1; e < st->n_exp; e++) t_min = fmin(t_min, st->exposures_s[e]);
-      if (t_min <= m->cam.min_exposure_s) break;
-      st->exposures_s[st->n_exp++] = fmax(t_min / 8, m->cam.min_exposure_s);
+      if (rc) break;
+      /* the executor's retake rule: one more, shorter exposure while too
+       * much of the step is saturated; charged in the step's rig time */
+      if (!btf_expo_retake(&ex, btf_expo_saturated(flags, n), n, st->exposures_s, &st->n_exp))
+        break;
       if (n_retakes) (*n_retakes)++;
     }
+    if (rc) break;
+    for (size_t i = 0; i < n; i++)
+      mask[(size_t)k * n + i] = flags[i] != BTF_HDR_SATURATED;
+    rc = btf_expo_meter(&ex, st->pred_max, st->pred_low, Y + (size_t)k * n, n, err);
   }
 out:
   free(img);
@@ -155,6 +156,7 @@ out:
   free(raw);
   free(flags);
   free(rng);
+  btf_expo_free(&ex);
   return rc;
 }
 

@@ -64,11 +64,12 @@ int btf_plank_time(const btf_plan_t *m, const btf_schedule_t *s, int n_steps,
 /* Simulated capture of truth's steps of schedule sch: Y (n_steps*n_cam x n_tx,
  * row step*n_cam + cam) merged radiance, mask (same shape) 0 where the merge
  * found every exposure saturated (the value is only a lower bound there).
- * A step with saturated pixels is retaken with one more exposure 8x shorter
- * than its shortest (down to min_exposure_s, at most BTF_CAM_MAX_BRACKET
- * exposures), as an executor does when the predicted brightness was too
- * low: the exposure is appended to the step in sch, so the rig time of sch
- * computed afterwards includes it; *n_retakes (may be NULL) counts them.
+ * Exposures are btfd's executor's (sim.h's auto exposure, m->expo): each
+ * step's bracket is planned from its prediction and the gains metered on
+ * the frames before it, and a step with too much saturated is retaken
+ * with one more, shorter exposure. The exposures are written into the
+ * steps of sch, so the rig time of sch computed afterwards is the run's;
+ * *n_retakes (may be NULL) counts the retakes.
  * noise_free: mean electrons, still quantised and clipped. */
 int btf_plank_capture(const btf_plan_t *m, const btf_data_t *truth, btf_schedule_t *sch,
                       uint64_t seed, int noise_free, float *Y, uint8_t *mask, long *n_retakes,

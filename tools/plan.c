@@ -24,9 +24,7 @@ void btf_plan_init(btf_plan_t *p, const btf_rig_t *rig, const float *U, int d)
   p->d = d;
   p->cam = btf_cam_model_default();
   p->timing = btf_timing_default();
-  p->snr_target = 20;
-  p->low_frac = 0.01;
-  p->max_bracket = BTF_CAM_MAX_BRACKET;
+  p->expo = btf_expo_opts_default();
 }
 
 void btf_plan_free(btf_plan_t *p)
@@ -145,20 +143,57 @@ int btf_plan_predict(const btf_plan_t *p, const btf_code_t *code, int rot, int p
   return 0;
 }
 
-int btf_plan_bracket(const btf_plan_t *p, const btf_code_t *code, int rot, int pat,
-                     btf_cam_bracket_t *out, btf_error_t *err)
+int btf_plan_brightness(const btf_plan_t *p, const btf_code_t *code, int rot, int pat,
+                        double *pred_max, double *pred_low, btf_error_t *err)
 {
+  if (p->n_tables) {
+    const btf_expo_table_t *t = NULL;
+    for (int i = 0; i < p->n_tables && !t; i++)
+      if (!strcmp(p->tables[i].code, code->name)) t = &p->tables[i];
+    if (!t)
+      return btf_error_set(err, BTF_EMISMATCH, "plan: no brightness table for code %s",
+                           code->name);
+    if (t->n_pat != code->n_pat || t->n_rot != p->rig->n_rot || rot < 0 || rot >= t->n_rot ||
+        pat < 0 || pat >= t->n_pat)
+      return btf_error_set(err, BTF_EMISMATCH,
+                           "plan: the brightness table (%d x %d) is not code %s's (%d x %d)",
+                           t->n_rot, t->n_pat, code->name, p->rig->n_rot, code->n_pat);
+    size_t k = (size_t)rot * t->n_pat + pat;
+    *pred_max = t->max[k];
+    *pred_low = t->low[k];
+    if (!(*pred_max > 0 && *pred_low > 0 && isfinite(*pred_max)))
+      return btf_error_set(err, BTF_EINVAL, "plan: no brightness for (rot %d, pattern %d)", rot,
+                           pat);
+    return 0;
+  }
   size_t n = (size_t)p->rig->n_cam * p->n_prior;
   float *y = malloc(sizeof(float) * (n ? n : 1));
   if (!y) return btf_error_set(err, BTF_ENOMEM, "plan: out of memory");
-  double mx, lo;
   int rc = btf_plan_predict(p, code, rot, pat, y, err);
-  if (!rc) rc = btf_cam_brightness(y, n, p->low_frac, &mx, &lo, err);
+  if (!rc) rc = btf_cam_brightness(y, n, p->expo.low_frac, pred_max, pred_low, err);
   free(y);
+  return rc;
+}
+
+int btf_plan_bracket(const btf_plan_t *p, const btf_code_t *code, int rot, int pat,
+                     btf_cam_bracket_t *out, btf_error_t *err)
+{
+  double mx, lo;
+  int rc = btf_plan_brightness(p, code, rot, pat, &mx, &lo, err);
+  btf_expo_t e;
+  if (!rc) rc = btf_expo_init(&e, &p->cam, &p->expo, err);
   if (rc) return rc;
-  int mb = p->max_bracket < 1 || p->max_bracket > BTF_CAM_MAX_BRACKET ? BTF_CAM_MAX_BRACKET
-                                                                       : p->max_bracket;
-  return btf_cam_plan_bracket(&p->cam, mx, lo, p->snr_target, mb, out, err);
+  memset(out, 0, sizeof *out);
+  rc = btf_expo_bracket(&e, mx, lo, NULL, 0, out->exposure_s, &out->n, err);
+  btf_expo_free(&e);
+  return rc;
+}
+
+int btf_plan_brightness_hook(void *user, const btf_rig_t *rig, const btf_code_t *code, int rot,
+                             int pat, double *pred_max, double *pred_low)
+{
+  btf_plan_t *p = user;
+  return btf_plan_brightness(p, code, rot, pat, pred_max, pred_low, &p->last_err);
 }
 
 int btf_plan_exposure(void *user, const btf_rig_t *rig, const btf_code_t *code, int rot, int pat,
@@ -204,6 +239,8 @@ double btf_plan_step_time(void *user, const btf_rig_t *rig, const btf_sched_step
 void btf_plan_sched_opts(btf_plan_t *p, btf_sched_opts_t *o)
 {
   btf_sched_opts_default(o);
+  o->brightness = btf_plan_brightness_hook;
+  o->brightness_user = p;
   o->exposure = btf_plan_exposure;
   o->exposure_user = p;
   o->step_time = btf_plan_step_time;

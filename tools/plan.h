@@ -21,11 +21,15 @@
  *    (n_p = 1). It needs no data, but predicts no texture: every texel of a
  *    camera is alike, so the bracket spans only the spread over cameras.
  * The predicted images Y = A Vp (n_cam x n_p) give btf_cam_brightness's
- * brightest value and low_frac quantile, and btf_cam_plan_bracket the
- * exposures (first puts the brightest at 80% of the linear range, last
- * gives the low quantile snr_target). A prediction with no positive value
- * (a basis that predicts the whole sample dark) is BTF_EINVAL, not a
- * made-up exposure.
+ * brightest value and low_frac quantile. Or, with p->tables, the brightness
+ * comes from sim's tables of the training materials' exact images (the
+ * prediction btfd's defaults use). Each step of a schedule stores that
+ * prediction, and its bracket is sim.h's btf_expo_bracket of it before any
+ * frame is metered (first exposure puts the brightest at 80% of the linear
+ * range, last gives the low quantile snr_target): the plan btfd's executor
+ * starts from and then meters. A prediction with no positive value (a
+ * basis that predicts the whole sample dark) is BTF_EINVAL, not a made-up
+ * exposure.
  *
  * Timing. btf_plan_step_time(prev, step) is the rig time the timing model
  * (btf_timing_schedule) adds for `step` after `prev`: the schedule [prev,
@@ -49,9 +53,13 @@ typedef struct btf_plan {
   int n_prior;
   btf_cam_model_t cam;
   btf_timing_t timing;
-  double snr_target;      /* SNR of the low quantile in the longest exposure; default 20 */
-  double low_frac;        /* quantile of the predicted images; default 0.01 */
-  int max_bracket;        /* exposures per bracket; default BTF_CAM_MAX_BRACKET */
+  btf_expo_opts_t expo;   /* auto exposure (sim.h): btf_expo_opts_default() */
+  /* When set (not owned), the brightness comes from these tables of
+   * candidates (sim.h btf_expo_table_t: the training materials' exact
+   * images, what btfd's defaults use), the one named like the schedule's
+   * code, instead of the prior; a code without one is BTF_EMISMATCH. */
+  const btf_expo_table_t *tables;
+  int n_tables;
   long n_calls;           /* exposure hook calls (for reports) */
   btf_error_t last_err;   /* detail of the hook's last failure */
 } btf_plan_t;
@@ -69,10 +77,19 @@ int btf_plan_prior_btf(btf_plan_t *p, const btf_data_t *ref, btf_error_t *err);
 /* Predicted images of sample (rot, pat): out is n_cam x n_prior. */
 int btf_plan_predict(const btf_plan_t *p, const btf_code_t *code, int rot, int pat, float *out,
                      btf_error_t *err);
-/* The bracket for sample (rot, pat). */
+/* The predicted brightest value and low quantile of sample (rot, pat):
+ * the table's entry, or btf_cam_brightness of the prior's images. */
+int btf_plan_brightness(const btf_plan_t *p, const btf_code_t *code, int rot, int pat,
+                        double *pred_max, double *pred_low, btf_error_t *err);
+/* The bracket for sample (rot, pat): sim.h's btf_expo_bracket of that
+ * brightness before any frame is metered (what the executor's first
+ * bracket of an in-class sample is). */
 int btf_plan_bracket(const btf_plan_t *p, const btf_code_t *code, int rot, int pat,
                      btf_cam_bracket_t *out, btf_error_t *err);
 
+/* btf_sched_brightness_fn: user is a btf_plan_t *. */
+int btf_plan_brightness_hook(void *user, const btf_rig_t *rig, const btf_code_t *code, int rot,
+                             int pat, double *pred_max, double *pred_low);
 /* btf_sched_exposure_fn: user is a btf_plan_t *. */
 int btf_plan_exposure(void *user, const btf_rig_t *rig, const btf_code_t *code, int rot, int pat,
                       double *exposures_s, int *n_exp);
@@ -81,7 +98,8 @@ int btf_plan_exposure(void *user, const btf_rig_t *rig, const btf_code_t *code, 
  * a NaN predicted time: the caller checks). */
 double btf_plan_step_time(void *user, const btf_rig_t *rig, const btf_sched_step_t *prev,
                           const btf_sched_step_t *step);
-/* Sets o's exposure and step_time hooks to p (o otherwise default). */
+/* Sets o's brightness, exposure and step_time hooks to p (o otherwise
+ * default). */
 void btf_plan_sched_opts(btf_plan_t *p, btf_sched_opts_t *o);
 
 /* Rig time of schedule s by the timing model: end_s[k] (may be NULL, room

@@ -28,8 +28,9 @@ int main(int argc, char **argv)
   CHECK(!strcmp(a.preset, b.preset) && !strcmp(a.code, b.code) && a.n_s == b.n_s);
   CHECK(a.train_count == b.train_count && a.train_seed == b.train_seed);
   CHECK(a.rank == b.rank && a.dims == b.dims && a.train_iters == b.train_iters);
-  CHECK(a.snr_target == b.snr_target && a.low_quantile == b.low_quantile);
-  CHECK(a.max_bracket == b.max_bracket && a.select_time_s == b.select_time_s);
+  CHECK(a.expo.snr_target == b.expo.snr_target && a.expo.low_frac == b.expo.low_frac);
+  CHECK(a.expo.max_bracket == b.expo.max_bracket && a.select_time_s == b.select_time_s);
+  CHECK(a.expo.meter == b.expo.meter && a.expo.sat_tol == b.expo.sat_tol);
   CHECK(a.select_trials == b.select_trials);
   CHECK(a.early_stop == b.early_stop && a.target_err == b.target_err);
   CHECK(a.plateau_rel == b.plateau_rel && a.plateau_steps == b.plateau_steps);

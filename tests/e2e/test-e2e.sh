@@ -179,7 +179,11 @@ write_calib() {
 # The daemon's config is config/btfd-hw.conf itself, with only what must
 # differ on loopback replaced: addresses, the software trigger (no GPIO
 # here), the fake cameras' format and a ROI, short timeouts, this test's rig
-# file and a small basis. Every replaced key must exist in the example, so
+# file and a small basis. The fake cameras' images do not depend on the LEDs
+# or the exposure (a fill pattern, saturated in places at any exposure), so
+# auto exposure is off and no step is retaken: each camera is triggered with
+# the schedule's exposures, which the checker holds it to. Every replaced
+# key must exist in the example, so
 # the test also keeps the example complete; every other key of it goes
 # through the backends' own key checks when the rig opens.
 write_conf() {
@@ -206,6 +210,8 @@ train_count = 4
 train_iters = 8
 n_s = 10
 snr_target = 100
+auto_exposure = no
+saturated_tolerance = 0.5
 select_trials = 200
 select_time_s = 0"
   awk -v ovr="$ovr" '

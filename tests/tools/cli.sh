@@ -75,7 +75,10 @@ done
 "$BTF" plan --basis "$T/basis.exr" --ns 100 --rotations 2 --out "$T/sbad.json" 2>"$T/ebad"
 check "more samples than one rotation holds" '[ $? -eq 1 ] && grep -q "1 rotations" "$T/ebad" && [ ! -e "$T/sbad.json" ]'
 
-"$BTF" simulate --schedule "$T/sched.json" --btf "$T/db/leather-03.btf.d" --noise-free --out "$T/frames" >"$T/sim.txt" 2>"$T/sim.err"
+# --auto-exposure no: the schedule's brackets as planned (nothing saturates
+# in this noise-free capture, so nothing is retaken), so the rig time is the
+# plan's; the metered exposures have tests of their own (test-expo).
+"$BTF" simulate --schedule "$T/sched.json" --btf "$T/db/leather-03.btf.d" --noise-free --auto-exposure no --out "$T/frames" >"$T/sim.txt" 2>"$T/sim.err"
 check "simulate exits 0" '[ $? -eq 0 ]'
 check "one frame per step" '[ $(ls "$T"/frames/s*.exr | wc -l) -eq "$nsteps" ] && [ -f "$T/frames/s00011.exr" ]'
 check "no temporary frame left" '! ls "$T"/frames/*.tmp >/dev/null 2>&1'
@@ -105,7 +108,7 @@ check "reconstruction relative RMSE $lr <= 2 x projection's $lp" 'awk -v r="$lr"
 # the projection itself, up to the ADC's rounding (measured 0.048126 against
 # 0.048126, 0.10976 against 0.10967 on another rig layout): within 1%.
 "$BTF" plan --basis "$T/basis.exr" --ns 96 --code identity --prior "$T/db/leather-00.btf.d" --out "$T/sid.json" >/dev/null 2>&1
-"$BTF" simulate --schedule "$T/sid.json" --btf "$T/db/leather-03.btf.d" --noise-free --out "$T/fid" >/dev/null 2>&1
+"$BTF" simulate --schedule "$T/sid.json" --btf "$T/db/leather-03.btf.d" --noise-free --auto-exposure no --out "$T/fid" >/dev/null 2>&1
 "$BTF" reconstruct --json --lambda 0 --basis "$T/basis.exr" --schedule "$T/sid.json" --frames "$T/fid" --truth "$T/db/leather-03.btf.d" --out "$T/rid.exr" >"$T/rid.json" 2>/dev/null
 check "full identity schedule reconstructs" '[ $? -eq 0 ] && grep -q "\"frames\":96" "$T/rid.json"'
 ei=$(sed 's/.*"mean_rel":\([^,]*\).*/\1/' "$T/rid.json")

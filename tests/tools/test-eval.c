@@ -251,11 +251,12 @@ int main(int argc, char **argv)
         int v = atoi(rows[i].f[C_NS]);
         CHECK_MSG(v == ns[0] || v == ns[1] || v == ns[2], "n_s %d", v);
         for (int q = 0; q < 3; q++)
-          if (v == ns[q] && par == 4) rig4[q] = num(&rows[i], C_RIG);
+          if (v == ns[q] && par == 4) rig4[q] = num(&rows[i], C_RIG) - num(&rows[i], C_EXPSUM);
           else if (v == ns[q] && par == 8)
             *(strstr(rows[i].f[C_CODE], "half turn")  ? &rig_half[q]
               : strstr(rows[i].f[C_CODE], "3/4 turn") ? &rig_34[q]
-                                                      : &rig_2nd[q]) = num(&rows[i], C_RIG);
+                                                      : &rig_2nd[q]) =
+                num(&rows[i], C_RIG) - num(&rows[i], C_EXPSUM);
       }
       if (par == 6) {
         int k = atoi(rows[i].f[C_K]);
@@ -275,11 +276,13 @@ int main(int argc, char **argv)
      * settle = 11 s each, 1.5 s of it under the LED settle: 28.5 s): the
      * half turn (0, 1) moves once, 9.5 s, so 19 s less; every 2nd (0, 2)
      * moves once by 180 degrees, 19 + 1 - 1.5 = 18.5 s, so 10 s less; the
-     * 3/4 turn (0, 1, 2) moves twice, 9.5 s less. The
-     * brackets of other samples differ by a few seconds, so: the half turn
-     * more than one move's 9.5 s shorter, every 2nd and the 3/4 turn shorter. */
+     * 3/4 turn (0, 1, 2) moves twice, 9.5 s less. Compared net of the
+     * time spent exposing: other samples have other brackets, metered on
+     * the sample as it is captured (sim.h's auto exposure), which moves the
+     * exposure sum by more than a move. The half turn more than one move's
+     * 9.5 s shorter, every 2nd and the 3/4 turn shorter. */
     for (int q = 0; q < 3; q++) {
-      CHECK_MSG(rig_half[q] < rig4[q] - 9.5, "fold %d n_s %d: half turn %g s, all rotations %g s",
+      CHECK_MSG(rig_half[q] < rig4[q] - 9.5, "fold %d n_s %d: half turn %g s, all rotations %g s (net of exposing)",
                 fold, ns[q], rig_half[q], rig4[q]);
       CHECK_MSG(rig_2nd[q] < rig4[q], "fold %d n_s %d: every 2nd %g s, all rotations %g s", fold,
                 ns[q], rig_2nd[q], rig4[q]);

@@ -135,7 +135,7 @@ int main(void)
   /* a prior predicting nothing positive fails the build */
   for (int k = 0; k < d; k++) p.prior[k] = -1;
   CHECK(btf_sched_build(&rig, &code, smp, 5, 0.01, 3, 1, &o, &s, &e) != 0 &&
-        strstr(e.msg, "exposure planner"));
+        strstr(e.msg, "brightness prediction"));
   CHECK(strstr(p.last_err.msg, "positive") != NULL);
 
   free(all), free(y), free(h), free(U), free(V);
