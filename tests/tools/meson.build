@@ -6,6 +6,11 @@ test('cli', find_program('cli.sh'), args : [btf_exe], suite : 'unit', timeout : 
 test('plan', executable('test-plan', 'test-plan.c',
        include_directories : [top_inc, test_inc], dependencies : [btf_plan_dep]),
      suite : 'unit', timeout : 60)
+test('expo', executable('test-expo', 'test-expo.c', '../../tools/plan-k.c',
+       '../../tools/db.c',
+       include_directories : [top_inc, test_inc],
+       dependencies : [btf_plan_dep, solver_dep, sim_dep, patterns_dep, core_dep, config_dep]),
+     suite : 'unit', timeout : 60)
 test('plank', executable('test-plank', 'test-plank.c', '../../tools/plan-k.c',
        '../../tools/db.c',
        include_directories : [top_inc, test_inc],
