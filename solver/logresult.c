@@ -6,7 +6,12 @@
  * drift apart in what they fit or how they lay it out.
  *
  * The prior's spread and the cap are the basis's recorded training column
- * count and brightest entry. A basis without them is refused rather than
+ * count and brightest entry, with the basis placed at the sample's level
+ * (btf_logmux_level: the frames' median ratio to the training median), so
+ * a sample 100x brighter than the training is fitted about its own
+ * brightness and its highlights are not clamped at the training's; the
+ * result's meta keeps the level, and its model (ref, eps, cap) is the
+ * leveled basis's, so readers expand it unchanged. A basis without them is refused rather than
  * fitted with sigma itself as the spread: that prior is ~sqrt(columns) =
  * 92x too loose at `small`, and on the demo's frames the fit ran away
  * (mean relative error 136 against 1.7).
@@ -81,6 +86,7 @@ void btf_logfit_opts_default(btf_logfit_opts_t *o)
   o->lambda = -1;
   o->gamma = 3;
   o->rank = 8;
+  o->level = 1;
 }
 
 int btf_logmux_result(const btf_logbasis_t *lb, const btf_rig_t *rig,
@@ -116,9 +122,11 @@ int btf_logmux_result(const btf_logbasis_t *lb, const btf_rig_t *rig,
   float *coef = btf_alloc(sizeof(float) * (size_t)d * n_tx);
   float *A = r ? malloc(sizeof(float) * (size_t)n_lv * r) : NULL;
   float *Bv = r ? malloc(sizeof(float) * (size_t)r * n_tx) : NULL;
+  float *lref = malloc(sizeof(float) * n_lv);
+  btf_logbasis_t lbl;
   json_t *meta = NULL;
   int rc = 0;
-  if (!Bh || !coef || (r && (!lvar || !A || !Bv))) {
+  if (!Bh || !coef || !lref || (r && (!lvar || !A || !Bv))) {
     rc = btf_error_set(err, BTF_ENOMEM, "log fit: out of memory (%d x %d)", n_lv, n_tx);
     goto out;
   }
@@ -130,7 +138,17 @@ int btf_logmux_result(const btf_logbasis_t *lb, const btf_rig_t *rig,
   o.logvar = lvar;
   o.coef = coef;
   btf_logmux_info_t info;
-  if ((rc = btf_logbasis_fit_mux(lb, rows, Y, mask, n_tx, &o, Bh, &info, err))) goto out;
+  /* the basis at the sample's level (solver.h): the prior and the cap
+   * follow the frames' brightness, and the result's model is the leveled
+   * basis's (ref, eps, cap), so readers expand it unchanged */
+  double level = 1;
+  if (fo->level)
+    rc = btf_logbasis_fit_mux_leveled(lb, rows, Y, mask, n_tx, &o, lref, &lbl, &level, &o.cap,
+                                      Bh, &info, err);
+  else
+    rc = btf_logbasis_fit_mux(lb, rows, Y, mask, n_tx, &o, Bh, &info, err), lbl = *lb;
+  if (rc) goto out;
+  lb = &lbl;
   if (r && (rc = btf_logmux_var_lowrank(lvar, n_lv, n_tx, r, A, Bv, err))) goto out;
   if ((rc = btf_factor_alloc(F, rig, D, 1))) {
     rc = btf_error_set(err, rc, "log fit: out of memory for the result");
@@ -171,6 +189,7 @@ int btf_logmux_result(const btf_logbasis_t *lb, const btf_rig_t *rig,
   json_object_set_new(meta, "clamped", json_integer(info.n_clamped));
   json_object_set_new(meta, "unconverged", json_integer(info.n_unconverged));
   json_object_set_new(meta, "log_cap", json_real(o.cap));
+  json_object_set_new(meta, "level", json_real(level));
   json_object_set_new(meta, "log_eps", json_real(lb->eps));
   json_object_set_new(meta, "log_d", json_integer(d));
   json_object_set_new(meta, "log_ref", ref);
@@ -185,5 +204,6 @@ out:
   btf_free(coef);
   free(A);
   free(Bv);
+  free(lref);
   return rc;
 }

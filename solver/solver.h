@@ -167,12 +167,47 @@ typedef struct btf_logmux_info {
   long n_clamped, n_unconverged;
   double iters_mean;
   int iters_max;
+  double level, cap;    /* the basis's level and the cap the fit used (the
+                           leveled fit's; 1 and opts.cap otherwise) */
 } btf_logmux_info_t;
 void btf_logmux_opts_default(btf_logmux_opts_t *o);
 int btf_logbasis_fit_mux(const btf_logbasis_t *lb, const btf_logmux_rows_t *rows,
                          const float *Y, const uint8_t *mask, int n_tx,
                          const btf_logmux_opts_t *opts, float *Bh, btf_logmux_info_t *info,
                          btf_error_t *err);
+/* The fit's level: exp of the median, over the unmasked finite readings
+ * y_i of rows with weight W_i > 0 (every texel, or an even subsample of
+ * about 1e6 readings), of the log residual ln(max(y_i, 0) + eps W_i) -
+ * ln(yh_i + eps W_i) of the fit Bh (yh_i = sum_k w_ik Bh_l). About 1 when
+ * the basis explains the frames' brightness; about 100 for a sample 100x
+ * brighter than the training, which the prior pulls back and the cap
+ * clamps; 1 when nothing is measured. */
+double btf_logmux_resid_level(const btf_logbasis_t *lb, const btf_logmux_rows_t *rows,
+                              const float *Y, const uint8_t *mask, int n_tx, const float *Bh);
+/* btf_logbasis_fit_mux with the basis placed at the sample's level: the
+ * frames are fitted as trained, or, when their median ratio to the
+ * training median's prediction (z = 0) is beyond 2x either way (logmux.c
+ * says why 2), with lb at that ratio; while the fit's level (above) is
+ * off by more than 1.5x, they are fitted again with lb at the accumulated
+ * level (at most 4 fits). Fitting the basis at level g is fitting Y / g with
+ * the basis as trained: the prior is centred on the sample's brightness
+ * and the cap (opts->cap, the brightest plausible entry) moves with it,
+ * so a measured value brighter than anything in training is data, not an
+ * outlier. A sample the basis explains (level within 1.5x) is fitted once,
+ * exactly as btf_logbasis_fit_mux. *lbl receives the basis used (ref:
+ * n_lv floats of the caller's, see btf_logbasis_at_level), *level its
+ * level, *cap_used the cap; opts' logvar and coef receive the last fit's. */
+int btf_logbasis_fit_mux_leveled(const btf_logbasis_t *lb, const btf_logmux_rows_t *rows,
+                                 const float *Y, const uint8_t *mask, int n_tx,
+                                 const btf_logmux_opts_t *opts, float *ref, btf_logbasis_t *lbl,
+                                 double *level, double *cap_used, float *Bh,
+                                 btf_logmux_info_t *info, btf_error_t *err);
+/* out = lb at level g > 0: ref_l' + eps' = g (ref_l + eps), eps' = g eps,
+ * train_max' = g train_max, so x' = g x for every z. ref (n_lv floats, the
+ * caller's) receives ref'; out borrows lb's U and sigma: never pass it to
+ * btf_logbasis_free. */
+void btf_logbasis_at_level(const btf_logbasis_t *lb, double g, float *ref, btf_logbasis_t *out);
+
 /* Xo = the estimate of each entry that minimises its expected squared
  * relative error under the fit's log-normal posterior: (Bh + eps)
  * exp(-gamma logvar) - eps, at least 0; gamma 1.5 is that minimiser
@@ -204,6 +239,8 @@ typedef struct btf_logfit_opts {
   double lambda;        /* < 0: the fit's default */
   double gamma;         /* shrink weight, >= 0 (0: the MAP fit, no shrink) */
   int rank;             /* shrink columns r, used when gamma > 0 */
+  int level;            /* 1: the basis at the frames' level (btf_logmux_level, the
+                           default); 0: as trained */
 } btf_logfit_opts_t;
 void btf_logfit_opts_default(btf_logfit_opts_t *o);
 /* The default lambda for these rows of rig's LEDs (logresult.c): 0.2 when

@@ -587,8 +587,8 @@ static int run_logmux(ctx_t *c, rows_t *R, int twin, const btf_schedule_t *sch,
   o.prior_n = c->prior_n;
   btf_logmux_info_t info;
   const size_t nx = (size_t)c->n_lv * c->n_tx;
-  float *lv = malloc(sizeof(float) * nx);
-  if (!lv) rc = btf_error_set(err, BTF_ENOMEM, "eval: out of memory");
+  float *lv = malloc(sizeof(float) * nx), *lref = malloc(sizeof(float) * c->n_lv);
+  if (!lv || !lref) rc = btf_error_set(err, BTF_ENOMEM, "eval: out of memory");
   o.logvar = lv;
   double t0 = btf_now_s();
   r->proxy_err = r->proxy_log = NAN;
@@ -610,6 +610,9 @@ static int run_logmux(ctx_t *c, rows_t *R, int twin, const btf_schedule_t *sch,
       rc = btf_plank_capture(&c->plan, c->proxy, &ps, c->seed ^ 0x10a, c->noise_free, Yp, mp,
                              NULL, err);
     free(ps.steps);
+    /* each fit at the frames' level, as the product fits (solver.h) */
+    btf_logbasis_t lbp = c->lb;
+    double lev_p, cap_p;
     double best = INFINITY, best_log = NAN;
     int joint = pick_lambda;
     double lam = fixed_lambda, lams[2];
@@ -622,7 +625,8 @@ static int run_logmux(ctx_t *c, rows_t *R, int twin, const btf_schedule_t *sch,
       for (int k = 0; k < N_LOGMUX_LAMBDAS_K && !rc; k++) {
         btf_metrics_t pm;
         o.lambda = logmux_lambdas_k[k];
-        rc = btf_logbasis_fit_mux(&c->lb, &rows, Yp, mp, c->n_tx, &o, c->xh, NULL, err);
+        rc = btf_logbasis_fit_mux_leveled(&c->lb, &rows, Yp, mp, c->n_tx, &o, lref, &lbp,
+                                          &lev_p, &cap_p, c->xh, NULL, err);
         if (!rc) rc = btf_metrics_compute(c->proxy->m, c->xh, nx, &pm);
         if (rc) break;
         BTF_INFO("eval", "paradigm 4L n_s %d: lambda %g (MAP) on the training proxy: mean "
@@ -638,11 +642,12 @@ static int run_logmux(ctx_t *c, rows_t *R, int twin, const btf_schedule_t *sch,
     lams[0] = lam;
     for (int k = 0; k < (joint ? N_LOGMUX_LAMBDAS : n_lam) && !rc; k++) {
       o.lambda = joint ? logmux_lambdas[k] : lams[k];
-      rc = btf_logbasis_fit_mux(&c->lb, &rows, Yp, mp, c->n_tx, &o, c->xh, NULL, err);
+      rc = btf_logbasis_fit_mux_leveled(&c->lb, &rows, Yp, mp, c->n_tx, &o, lref, &lbp, &lev_p,
+                                        &cap_p, c->xh, NULL, err);
       double log0 = INFINITY;
       for (int g = 0; g < N_LOGMUX_GAMMAS && !rc; g++) {
         btf_metrics_t pm;
-        btf_logmux_shrink(&c->lb, c->xh, lv, nx, logmux_gammas[g], xs);
+        btf_logmux_shrink(&lbp, c->xh, lv, nx, logmux_gammas[g], xs);
         rc = btf_metrics_compute(c->proxy->m, xs, nx, &pm);
         if (g == 0) log0 = pm.log_rmse;
         int ok = g == 0 || pm.log_rmse <= log0;
@@ -663,8 +668,12 @@ static int run_logmux(ctx_t *c, rows_t *R, int twin, const btf_schedule_t *sch,
   o.lambda = *lambda;
   o.logvar = *gamma > 0 ? lv : NULL; /* gamma 0 keeps the MAP: no posterior needed */
   double t1 = btf_now_s();
-  if (!rc) rc = btf_logbasis_fit_mux(&c->lb, &rows, Y, mk, c->n_tx, &o, c->xh, &info, err);
-  if (!rc && o.logvar) btf_logmux_shrink(&c->lb, c->xh, lv, nx, *gamma, c->xh);
+  btf_logbasis_t lbh = c->lb;
+  double lev = 1, cap_h;
+  if (!rc)
+    rc = btf_logbasis_fit_mux_leveled(&c->lb, &rows, Y, mk, c->n_tx, &o, lref, &lbh, &lev,
+                                      &cap_h, c->xh, &info, err);
+  if (!rc && o.logvar) btf_logmux_shrink(&lbh, c->xh, lv, nx, *gamma, c->xh);
   r->compute_s = btf_now_s() - t1;
   if (!rc) {
     r->clamped = info.n_clamped;
@@ -677,6 +686,7 @@ static int run_logmux(ctx_t *c, rows_t *R, int twin, const btf_schedule_t *sch,
     rc = score(c, r);
   }
   free(lv);
+  free(lref);
   btf_sched_logmux_rows_free(&rows);
   return rc;
 }

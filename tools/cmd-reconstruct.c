@@ -68,7 +68,7 @@ static void usage(FILE *f)
           "usage: btf reconstruct --basis B.exr --schedule S.json --frames DIR --out result.exr\n"
           "                       [--lambda L] [--truth DIR.btf.d] [--json]\n"
           "       btf reconstruct --basis B.exr --log-basis LB.exr [--gamma G] [--shrink-rank R]\n"
-          "                       ... --out R.exr|R.btf.d\n"
+          "                       [--level auto|off] ... --out R.exr|R.btf.d\n"
           "Folds the frames DIR/s{NNNNN}.exr of the schedule's steps into the online\n"
           "reconstruction and writes the factorised result (basis U and coefficients V).\n"
           "Missing frames are skipped and listed. --lambda overrides the product's\n"
@@ -76,7 +76,10 @@ static void usage(FILE *f)
           "--json prints them as one JSON line. --log-basis fits the frames in a log-SVD\n"
           "basis instead (lambda 0.02, 0.2 for single-LED patterns, posterior shrink gamma 3\n"
           "by default): R.exr holds it factorised (the shrink at rank R, 8), R.btf.d\n"
-          "expanded with the exact shrink.\n");
+          "expanded with the exact shrink. --level auto (btfd's) fits the frames with the\n"
+          "log basis placed at their own brightness (a sample brighter or darker than the\n"
+          "training is not pulled to the training's level, nor clamped at its brightest\n"
+          "entry); off fits the basis as trained.\n");
 }
 
 /* Reads step k's frame at path into fr and checks that it is that step's
@@ -130,7 +133,7 @@ static int frames_used(int n_used, int n_missing, const int *missing, int n_step
  * the expanded result written to the stored BTF directory out. */
 static int reconstruct_log(const btf_factor_t *f, const btf_schedule_t *s, const char *lb_path,
                            const char *frames, const char *out, const char *truth,
-                           double lambda, double gamma, int shrink_rank, int json)
+                           double lambda, double gamma, int shrink_rank, int level, int json)
 {
   const btf_rig_t *rig = &f->rig;
   const int nc = rig->n_cam, n_tx = btf_rig_n_tx(rig), n_lv = f->n_lv;
@@ -214,12 +217,14 @@ static int reconstruct_log(const btf_factor_t *f, const btf_schedule_t *s, const
   btf_logfit_opts_default(&fo);
   fo.gamma = gamma;
   fo.rank = shrink_rank;
+  fo.level = level;
   btf_logmux_opts_t o;
   btf_logmux_opts_default(&o);
   o.lambda = lambda >= 0 ? lambda : btf_logfit_lambda_auto(rig, &rows);
   fo.lambda = o.lambda;
-  o.cap = lb.train_max;
   o.prior_n = lb.n_cols;
+  o.cap = lb.train_max;
+  double lev = 1;
   double ts = btf_now_s();
   if (!expanded) {
     /* factorised: [U | A] and [z ; -gamma B] with A B the rank-r variance */
@@ -234,6 +239,8 @@ static int reconstruct_log(const btf_factor_t *f, const btf_schedule_t *s, const
       goto done;
     }
     ts = btf_now_s() - ts;
+    lev = info.level;
+    o.cap = info.cap;
     if (btf_factor_write(out, &F, &err)) {
       fprintf(stderr, "btf reconstruct: %s\n", err.msg);
       goto done;
@@ -251,12 +258,21 @@ static int reconstruct_log(const btf_factor_t *f, const btf_schedule_t *s, const
       goto done;
     }
     o.logvar = lvar;
-    if (btf_logbasis_fit_mux(&lb, &rows, Y, mask, n_tx, &o, res.m, &info, &err)) {
-      fprintf(stderr, "btf reconstruct: log-basis fit: %s\n", err.msg);
+    /* the basis at the frames' level, as btf_logmux_result places it */
+    float *lref = malloc(sizeof(float) * n_lv);
+    btf_logbasis_t lbl = lb;
+    int frc = !lref ? BTF_ENOMEM
+              : level ? btf_logbasis_fit_mux_leveled(&lb, &rows, Y, mask, n_tx, &o, lref, &lbl,
+                                                     &lev, &o.cap, res.m, &info, &err)
+                      : btf_logbasis_fit_mux(&lb, &rows, Y, mask, n_tx, &o, res.m, &info, &err);
+    if (frc) {
+      fprintf(stderr, "btf reconstruct: log-basis fit: %s\n", lref ? err.msg : "out of memory");
+      free(lref);
       json_decref(meta);
       goto done;
     }
-    if (lvar) btf_logmux_shrink(&lb, res.m, lvar, (size_t)n_lv * n_tx, gamma, res.m);
+    if (lvar) btf_logmux_shrink(&lbl, res.m, lvar, (size_t)n_lv * n_tx, gamma, res.m);
+    free(lref);
     ts = btf_now_s() - ts;
     int bad = 0;
     for (size_t i = 0; i < (size_t)n_lv * n_tx && !bad; i++) bad = !isfinite(res.m[i]);
@@ -269,6 +285,7 @@ static int reconstruct_log(const btf_factor_t *f, const btf_schedule_t *s, const
     json_object_set_new(meta, "lambda", json_real(o.lambda));
     json_object_set_new(meta, "gamma", json_real(gamma));
     json_object_set_new(meta, "log_cap", json_real(o.cap));
+    json_object_set_new(meta, "level", json_real(lev));
     json_object_set_new(meta, "clamped", json_integer(info.n_clamped));
     json_object_set_new(meta, "unconverged", json_integer(info.n_unconverged));
     json_object_set_new(meta, "shrink_rank", json_integer(0));
@@ -285,9 +302,9 @@ static int reconstruct_log(const btf_factor_t *f, const btf_schedule_t *s, const
   else snprintf(form, sizeof form, "factorised, rank-%d shrink", r);
   if (!json)
     printf("result %s: %d of %d frames (%d rows, log basis d = %d), lambda %.3g, gamma %.3g "
-           "(%s), cap %.4g, %ld entries clamped, %ld of %d texels unconverged; rig time %.1f s; "
+           "(%s), level %.3g, cap %.4g, %ld entries clamped, %ld of %d texels unconverged; rig time %.1f s; "
            "fit %.2f s\n",
-           out, n_used, s->n_steps, m, lb.d, o.lambda, gamma, form, o.cap, info.n_clamped,
+           out, n_used, s->n_steps, m, lb.d, o.lambda, gamma, form, lev, o.cap, info.n_clamped,
            info.n_unconverged, n_tx, last_time_s, ts);
   if (truth) {
     /* the metrics of what was written: the factorised result by its
@@ -344,7 +361,7 @@ int cmd_reconstruct(int argc, char **argv)
   const char *basis = NULL, *sched_path = NULL, *frames = NULL, *out = NULL, *truth = NULL;
   const char *log_basis = NULL;
   double lambda = -1, gamma = 3;
-  int shrink_rank = 8;
+  int shrink_rank = 8, level = 1;
   int json = 0;
   static const struct option opts[] = {
       {"basis", required_argument, 0, 'b'}, {"schedule", required_argument, 0, 's'},
@@ -352,10 +369,10 @@ int cmd_reconstruct(int argc, char **argv)
       {"lambda", required_argument, 0, 'l'}, {"truth", required_argument, 0, 't'},
       {"json", no_argument, 0, 'j'},         {"help", no_argument, 0, 'h'},
       {"log-basis", required_argument, 0, 'L'}, {"gamma", required_argument, 0, 'g'},
-      {"shrink-rank", required_argument, 0, 'r'},
+      {"shrink-rank", required_argument, 0, 'r'}, {"level", required_argument, 0, 'V'},
       {0, 0, 0, 0}};
   int ch;
-  while ((ch = getopt_long(argc, argv, "b:s:f:o:l:t:jhL:g:r:", opts, NULL)) != -1) {
+  while ((ch = getopt_long(argc, argv, "b:s:f:o:l:t:jhL:g:r:V:", opts, NULL)) != -1) {
     switch (ch) {
     case 'b': basis = optarg; break;
     case 's': sched_path = optarg; break;
@@ -371,6 +388,13 @@ int cmd_reconstruct(int argc, char **argv)
       break;
     case 'r':
       if (btf_opt_int("--shrink-rank", optarg, 1, 64, &shrink_rank)) return 2;
+      break;
+    case 'V':
+      if (strcmp(optarg, "auto") && strcmp(optarg, "off")) {
+        fprintf(stderr, "btf reconstruct: --level must be auto or off, not '%s'\n", optarg);
+        return 2;
+      }
+      level = !strcmp(optarg, "auto");
       break;
     case 'j': json = 1; break;
     case 'h': usage(stdout); return 0;
@@ -413,7 +437,8 @@ int cmd_reconstruct(int argc, char **argv)
     goto done;
   }
   if (log_basis) {
-    rc = reconstruct_log(&f, &s, log_basis, frames, out, truth, lambda, gamma, shrink_rank, json);
+    rc = reconstruct_log(&f, &s, log_basis, frames, out, truth, lambda, gamma, shrink_rank, level,
+                         json);
     goto done;
   }
   int multiplexed = 0;

@@ -12,6 +12,11 @@
  *     error itself is not bounded absolutely: it is dominated by the few
  *     entries in deep shadow, which depend on the rig's lowest LED ring
  *     more than on the daemon; the solver's own tests bound it.)
+ *   test-api-truth truth RESULT.exr PRESET CLASS SEED MAX_REL_RMSE SCALE
+ *     The same against the material with every entry times SCALE.
+ *   test-api-truth scaled PRESET CLASS SEED SCALE OUT.btf.d
+ *     Writes that material, every entry times SCALE, as a stored BTF (a
+ *     sample brighter or darker than the database, for sim.btf).
  *   test-api-truth compare A.exr B.exr TOL
  *     Passes if the two results' B^ agree to TOL relative RMS (a resumed
  *     scan against an uninterrupted one).
@@ -83,7 +88,24 @@ static int load(const char *path, btf_factor_t *f)
 
 int main(int argc, char **argv)
 {
-  if (argc == 7 && !strcmp(argv[1], "truth")) {
+  if (argc == 7 && !strcmp(argv[1], "scaled")) {
+    btf_rig_t rig;
+    btf_error_t err = {0};
+    btf_data_t t;
+    double scale = atof(argv[5]);
+    if (btf_rig_preset(&rig, argv[2], &err) ||
+        btf_sim_render(&rig, argv[3], strtoull(argv[4], NULL, 0), &t, &err)) {
+      fprintf(stderr, "%s\n", err.msg);
+      return 2;
+    }
+    for (size_t i = 0; i < (size_t)t.n_lv * t.n_tx; i++) t.m[i] = (float)(t.m[i] * scale);
+    int rc = btf_store_save(argv[6], &t, BTF_PIXEL_FLOAT, &err);
+    if (rc) fprintf(stderr, "%s\n", err.msg);
+    btf_data_free(&t);
+    btf_rig_free(&rig);
+    return rc ? 2 : 0;
+  }
+  if ((argc == 7 || argc == 8) && !strcmp(argv[1], "truth")) {
     btf_factor_t f;
     if (load(argv[2], &f)) return 2;
     btf_rig_t rig;
@@ -101,6 +123,9 @@ int main(int argc, char **argv)
       fprintf(stderr, "%s\n", err.msg);
       return 2;
     }
+    const double scale = argc == 8 ? atof(argv[7]) : 1;
+    for (size_t i = 0; i < (size_t)t0.n_lv * t0.n_tx; i++)
+      t0.m[i] = (float)(t0.m[i] * scale), t1.m[i] = (float)(t1.m[i] * scale);
     float *xh = expand(&f);
     if (!xh) return 2;
     size_t n = (size_t)t0.n_lv * t0.n_tx;

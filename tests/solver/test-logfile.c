@@ -141,7 +141,8 @@ int main(void)
     }
     memset(mask, 1, (size_t)m * n_tx);
     btf_logmux_rows_t rows = {m, ptr, lvi, w};
-    btf_logfit_opts_t fo = {0, 0, 0};
+    /* level off: the basis as trained, whose span the capture is in */
+    btf_logfit_opts_t fo = {0, 0, 0, 0};
     btf_factor_t F;
     CHECK(btf_logmux_result(&L, &rig, &rows, Y, mask, &fo, "{\"scan\":\"t\"}", &F, NULL, &err)
           == 0);
@@ -156,15 +157,49 @@ int main(void)
     fprintf(stderr, "log fit result: in-span noise-free capture recovered within %.2g\n", wr);
     btf_logresult_free(&lr);
     btf_factor_free(&F);
+    /* The same BTF 100x brighter (entries up to ~9x the cap of 10): with
+     * the basis as trained its bright rows clamp at the cap; at the frames'
+     * level it is 100 (x) the in-span BTF, recovered to the eps-offset
+     * mismatch of a level that is the median ratio, not exactly 100 */
+    {
+      float *Y100 = malloc(sizeof(float) * (size_t)m * n_tx), ymax = 0;
+      for (size_t e = 0; e < (size_t)m * n_tx; e++)
+        Y100[e] = 100 * Y[e], ymax = fmaxf(ymax, Y100[e]);
+      CHECK(ymax > 2 * L.train_max);
+      double w_off = 0, w_lev = 0;
+      for (int lev = 0; lev < 2; lev++) {
+        fo = (btf_logfit_opts_t){0, 0, 0, lev};
+        CHECK(btf_logmux_result(&L, &rig, &rows, Y100, mask, &fo, NULL, &F, NULL, &err) == 0);
+        CHECK(btf_logresult_from_factor(&F, &lr, &err) == 1);
+        CHECK(btf_logresult_rows(&F, &lr, 0, n_lv, Bh, &err) == 0);
+        double wq = 0;
+        for (size_t e = 0; e < (size_t)n_lv * n_tx; e++)
+          wq = fmax(wq, fabs(Bh[e] - Y100[e]) / fmax(Y100[e], 1e-3));
+        if (lev) {
+          w_lev = wq;
+          CHECK(strstr(F.meta_json, "\"level\":"));
+          CHECK_MSG(lr.cap > 50 * L.train_max, "leveled cap %g", lr.cap);
+        } else {
+          w_off = wq;
+        }
+        btf_logresult_free(&lr);
+        btf_factor_free(&F);
+      }
+      fprintf(stderr, "100x brighter: worst relative error %.3g as trained, %.3g at its level\n",
+              w_off, w_lev);
+      CHECK_MSG(w_off > 0.5, "as trained, the clamp at the cap should cost: %g", w_off);
+      CHECK_MSG(w_lev < 0.02, "at its level: %g", w_lev);
+      free(Y100);
+    }
     /* with the shrink: d + r columns */
-    fo = (btf_logfit_opts_t){-1, 3, 2};
+    fo = (btf_logfit_opts_t){-1, 3, 2, 1};
     CHECK(btf_logmux_result(&L, &rig, &rows, Y, mask, &fo, NULL, &F, NULL, &err) == 0);
     CHECK(F.d == d + 2);
     btf_factor_free(&F);
-    fo = (btf_logfit_opts_t){-1, 3, 0};
+    fo = (btf_logfit_opts_t){-1, 3, 0, 1};
     CHECK(btf_logmux_result(&L, &rig, &rows, Y, mask, &fo, NULL, &F, NULL, &err) == BTF_EINVAL);
     CHECK(F.U == NULL);
-    fo = (btf_logfit_opts_t){-1, 0, 0};
+    fo = (btf_logfit_opts_t){-1, 0, 0, 1};
     /* all dark, all NaN, all masked: nothing to fit */
     for (int c = 0; c < 3; c++) {
       for (size_t e = 0; e < (size_t)m * n_tx; e++) {

@@ -119,12 +119,13 @@ check "full identity schedule error $ei = projection $ep within 1%" 'awk -v r="$
 # and a bound. With every row measured alone and noise-free (the identity
 # schedule) and lambda 0, the fit's log residuals are the log map of every
 # entry, so it is the least squares in log space over every row: the
-# log-space projection, to the float32 frames' rounding. The sparse fit
+# log-space projection, to the float32 frames' rounding (--level off: the
+# basis as trained, as the projection uses it). The sparse fit
 # without the shrink (gamma 0) sees fewer rows, so its mean relative error
 # is at least the identity fit's.
 "$BTF" train --db "$T/db" --exclude leather-03 --method logsvd --dims 18 --out "$T/log18.exr" 2>/dev/null
 "$BTF" project --json --basis "$T/log18.exr" --btf "$T/db/leather-03.btf.d" >"$T/pl18.json"
-"$BTF" reconstruct --json --lambda 0 --gamma 0 --basis "$T/basis.exr" --log-basis "$T/log18.exr" --schedule "$T/sid.json" --frames "$T/fid" --truth "$T/db/leather-03.btf.d" --out "$T/lid.btf.d" >"$T/lid.json" 2>"$T/lid.err"
+"$BTF" reconstruct --json --lambda 0 --gamma 0 --level off --basis "$T/basis.exr" --log-basis "$T/log18.exr" --schedule "$T/sid.json" --frames "$T/fid" --truth "$T/db/leather-03.btf.d" --out "$T/lid.btf.d" >"$T/lid.json" 2>"$T/lid.err"
 check "log-basis reconstruct of the identity schedule" '[ $? -eq 0 ] && [ -f "$T/lid.btf.d/btf.json" ] && grep -q "\"frames\":96" "$T/lid.json"'
 epl=$(sed 's/.*"mean_rel":\([^,]*\).*/\1/' "$T/pl18.json")
 eli=$(sed 's/.*"mean_rel":\([^,]*\).*/\1/' "$T/lid.json")

@@ -1,0 +1,91 @@
+#!/bin/bash
+# test-api-expo.sh — auto exposure through btfd as a real process: a sample
+# 100x brighter than the leathers its default schedule was planned from
+# (sim.btf, written by the truth helper) saturates its first step, which the
+# executor retakes with shorter exposures; the meter then shortens every
+# later bracket. Checked from outside the daemon: the spool frames'
+# exposures (exrheader), the saturated entries it logs, and the result
+# against the scaled material. Then a kill -9 in the middle of that retake
+# (the fault shim holds the retake's shot for 4 s, a timeout the executor
+# retries): the restarted scan redoes the step, retakes it again, and its
+# result equals the uninterrupted scan's.
+. "$(dirname "$0")/lib.sh"
+command -v exrheader >/dev/null || { echo "exrheader (openexr) not installed"; exit 77; }
+
+"$TRUTH" scaled tiny leather 1 100 "$T/bright.btf.d" || fail "cannot write the bright sample"
+# camera shoot 2 is the first step's first retake (shoot 1 is its bracket)
+conf "$T/btfd.conf" 0.02 "sim.btf = $T/bright.btf.d
+fault = camera.timeout@2
+fault.timeout_s = 4
+fault.time_scale = 1"
+start_btfd "$T/btfd.conf"
+OPTS='"n_s": 12, "noise_seed": 3'
+submit "{\"sample\": \"bright\", $OPTS}"
+REF=$SCAN
+wait_state "$REF" completed 120
+ok "reference scan $REF of the 100x brighter sample completed"
+
+# the schedule's first step as planned, and as taken
+SCHED=$(ls "$T"/state/defaults/*/schedule-*.json | head -1)
+planned=$(python3 -c 'import json,sys; print(len(json.load(open(sys.argv[1]))["steps"][0]["exposures_s"]))' "$SCHED")
+frame_exps() { # frame_exps FILE -> the frame's exposures, one per line
+  exrheader "$1" | sed -n 's/^frame (type string): "\(.*\)"$/\1/p' | sed 's/\\"/"/g' |
+    python3 -c 'import json,sys; [print(e) for e in json.loads(sys.stdin.read())["exposures_s"]]'
+}
+F0="$T/state/scans/$REF/frames/s00000.exr"
+taken=$(frame_exps "$F0" | wc -l)
+[ "$taken" -gt "$planned" ] || fail "step 0 took $taken exposures, planned $planned: no retake"
+# every retake is 8x shorter than the shortest before it
+python3 - "$F0" "$planned" <<'PY' || fail "retake exposures are not 8x steps down"
+import json, subprocess, sys
+h = subprocess.run(["exrheader", sys.argv[1]], capture_output=True, text=True).stdout
+line = [l for l in h.splitlines() if l.startswith("frame (type string)")][0]
+fr = json.loads(line.split(": ", 1)[1].strip().strip('"').replace('\\"', '"'))
+e, n = fr["exposures_s"], int(sys.argv[2])
+for k in range(n, len(e)):
+    want = max(min(e[:k]) / 8, 50e-6)
+    assert abs(e[k] - want) <= 1e-9 * want, (k, e[k], want)
+print("retakes", e[n:])
+PY
+ok "step 0: $planned planned exposures, $taken taken (retakes 8x shorter each)"
+# the meter: a later step's first exposure is far shorter than planned
+later=$(python3 -c 'import json,sys; print(json.load(open(sys.argv[1]))["steps"][5]["exposures_s"][0])' "$SCHED")
+got=$(frame_exps "$T/state/scans/$REF/frames/s00005.exr" | head -1)
+awk -v g="$got" -v p="$later" 'BEGIN{exit !(g < p / 20)}' \
+  || fail "step 5's first exposure $got s is not metered down from the plan's $later s"
+ok "step 5 metered: first exposure $got s, planned $later s"
+# at most 0.1% of the recorded entries saturated (tiny: 12 steps x 4
+# cameras x 8x8x3 entries)
+line=$(grep "$REF: completed" "$LOG" | grep -o '[0-9]* retakes, [0-9]* entries left saturated' | tail -1)
+[ -n "$line" ] || fail "no retake summary in the log"
+nsat=$(echo "$line" | awk '{print $3}')
+nret=$(echo "$line" | awk '{print $1}')
+total=$((12 * 4 * 8 * 8 * 3))
+awk -v s="$nsat" -v t="$total" 'BEGIN{exit !(s <= 0.001 * t)}' || fail "$nsat of $total saturated"
+[ "$nret" -ge 1 ] || fail "no retake counted"
+ok "$nret retakes, $nsat of $total entries left saturated"
+"$TRUTH" truth "$T/state/scans/$REF/result.exr" tiny leather 1 0.3 100 || fail "truth"
+ok "result matches the 100x brighter material"
+
+# kill -9 while the retake's shot is held
+submit "{\"sample\": \"bright-kill\", $OPTS}"
+K=$SCAN
+for i in $(seq 1 400); do
+  grep -q "$K: step 0: .* retake 1" "$LOG" && break
+  sleep 0.05
+done
+grep -q "$K: step 0: .* retake 1" "$LOG" || fail "scan $K never retook step 0"
+sleep 0.5
+api GET "/api/v1/scans/$K"
+[ "$(jfield steps_done)" = 0 ] || fail "step 0 recorded before its retake ended: $(body)"
+kill9_btfd
+ok "kill -9 during step 0's retake"
+[ ! -e "$T/state/scans/$K/frames/s00000.exr" ] || fail "a frame of the interrupted step was spooled"
+start_btfd "$T/btfd.conf"
+wait_state "$K" completed 120
+"$TRUTH" compare "$T/state/scans/$K/result.exr" "$T/state/scans/$REF/result.exr" 1e-4 \
+  || fail "the resumed scan's result differs from the uninterrupted one"
+[ "$(frame_exps "$T/state/scans/$K/frames/s00000.exr" | wc -l)" = "$taken" ] \
+  || fail "the redone step 0 took another number of exposures"
+ok "resumed after the kill: step 0 redone with its retakes, result equals the reference"
+stop_btfd
