@@ -35,3 +35,10 @@ test('frame-views', executable('test-frame-views', 'test-frame-views.c',
 test('fibre', executable('test-fibre', 'test-fibre.c',
        include_directories : test_inc, dependencies : [sim_dep, core_dep]),
      suite : ['unit', 'sim', 'properties'], timeout : 60)
+
+# The outside generator (sim/outside.c): determinism, the floor, hand-made
+# hard shadows, Beckmann / Cook-Torrance energy and reciprocity, and the
+# classes' floor fraction and brightness against a leather of the database.
+test('outside', executable('test-outside', 'test-outside.c',
+       include_directories : test_inc, dependencies : [sim_dep, core_dep]),
+     suite : ['unit', 'sim', 'properties'], timeout : 120)
