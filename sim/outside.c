@@ -801,38 +801,38 @@ static json_t *og_vec3(const double *v) { return json_pack("[fff]", v[0], v[1], 
 char *btf_outside_params_json(const btf_outside_params_t *p, const btf_rig_t *rig)
 {
   static const char *const relief_names[] = {"pebbles", "flat", "column"};
-  static const struct { const char *key; size_t off; } scalars[] = {
-    {"pebble_density", offsetof(btf_outside_params_t, pebble_density)},
-    {"pebble_sigma_texel", offsetof(btf_outside_params_t, pebble_sigma_texel)},
-    {"pebble_height_texel", offsetof(btf_outside_params_t, pebble_height_texel)},
-    {"cap_texel", offsetof(btf_outside_params_t, cap_texel)},
-    {"wrinkle_texel", offsetof(btf_outside_params_t, wrinkle_texel)},
-    {"wrinkle_cell_texel", offsetof(btf_outside_params_t, wrinkle_cell_texel)},
-    {"column_x", offsetof(btf_outside_params_t, column_x)},
-    {"column_y", offsetof(btf_outside_params_t, column_y)},
-    {"column_r", offsetof(btf_outside_params_t, column_r)},
-    {"column_h", offsetof(btf_outside_params_t, column_h)},
-    {"albedo_var", offsetof(btf_outside_params_t, albedo_var)},
-    {"cavity_dark", offsetof(btf_outside_params_t, cavity_dark)},
-    {"f0", offsetof(btf_outside_params_t, f0)},
-    {"beckmann_m", offsetof(btf_outside_params_t, beckmann_m)},
-    {"led_radius_deg", offsetof(btf_outside_params_t, led_radius_deg)},
-    {"ambient", offsetof(btf_outside_params_t, ambient)}};
+  /* relief -1: every sample; else only samples of that relief */
+#define OG_KEY(k, r) {#k, offsetof(btf_outside_params_t, k), r}
+  static const struct { const char *key; size_t off; int relief; } scalars[] = {
+    OG_KEY(pebble_density, BTF_OUTSIDE_RELIEF_PEBBLES),
+    OG_KEY(pebble_sigma_texel, BTF_OUTSIDE_RELIEF_PEBBLES),
+    OG_KEY(pebble_height_texel, BTF_OUTSIDE_RELIEF_PEBBLES),
+    OG_KEY(cap_texel, BTF_OUTSIDE_RELIEF_PEBBLES),
+    OG_KEY(wrinkle_texel, BTF_OUTSIDE_RELIEF_PEBBLES),
+    OG_KEY(wrinkle_cell_texel, BTF_OUTSIDE_RELIEF_PEBBLES),
+    OG_KEY(column_x, BTF_OUTSIDE_RELIEF_COLUMN), OG_KEY(column_y, BTF_OUTSIDE_RELIEF_COLUMN),
+    OG_KEY(column_r, BTF_OUTSIDE_RELIEF_COLUMN), OG_KEY(column_h, BTF_OUTSIDE_RELIEF_COLUMN),
+    OG_KEY(albedo_var, -1), OG_KEY(cavity_dark, -1), OG_KEY(f0, -1), OG_KEY(beckmann_m, -1),
+    OG_KEY(led_radius_deg, -1), OG_KEY(ambient, -1)};
+#undef OG_KEY
   char seed_hex[24];
   snprintf(seed_hex, sizeof seed_hex, "%016llx", (unsigned long long)p->seed);
   json_t *pj = json_object();
-  json_object_set_new(pj, "relief", json_string(relief_names[p->relief]));
+  int rl = p->relief >= 0 && p->relief <= BTF_OUTSIDE_RELIEF_COLUMN ? p->relief : -1;
+  json_object_set_new(pj, "relief", json_string(rl < 0 ? "?" : relief_names[rl]));
   for (size_t i = 0; i < sizeof scalars / sizeof *scalars; i++)
-    json_object_set_new(pj, scalars[i].key,
-                        json_real(*(const double *)((const char *)p + scalars[i].off)));
+    if (scalars[i].relief < 0 || scalars[i].relief == p->relief)
+      json_object_set_new(pj, scalars[i].key,
+                          json_real(*(const double *)((const char *)p + scalars[i].off)));
   json_object_set_new(pj, "albedo_rgb", og_vec3(p->albedo_rgb));
   json_object_set_new(pj, "spec_rgb", og_vec3(p->spec_rgb));
   json_t *o = json_object();
   json_object_set_new(o, "generator", json_string("btfd outside v1"));
   json_object_set_new(o, "model",
       json_string("capped Gaussian pebbles + value-noise wrinkles; Lambert + Cook-Torrance "
-                  "(Beckmann, V-cavity, exact dielectric Fresnel); hard ray-marched cast "
-                  "shadows (LED disk sampled per pixel ray); constant ambient floor"));
+                  "(Beckmann widened by the ray footprint, V-cavity, exact dielectric Fresnel); "
+                  "hard cast shadows from marched shadow-height maps (LED disk sampled per "
+                  "pixel ray); constant ambient floor"));
   json_object_set_new(o, "class", json_string(p->cls));
   json_object_set_new(o, "seed", json_string(seed_hex));
   json_object_set_new(o, "units",
