@@ -219,7 +219,21 @@ check "plan with an arc code" '[ $? -eq 0 ] && grep -q "\"code\": *\"arc-3/24\""
 "$BTF" simulate --schedule "$T/sched.json" --btf "$T/db/leather-03.btf.d" --rig small --out "$T/x" 2>"$T/e15"; check "simulate with another rig's model" '[ $? -eq 1 ] && grep -q "not the geometry" "$T/e15"'
 "$BTF" simulate --schedule "$T/sched.json" --btf "$T/db/leather-03.btf.d" --out "$T/x" --noise-free --noise-seed 2 2>/dev/null; check "noise-free and a seed" '[ $? -eq 2 ]'
 
+# The outside generator writes stored BTFs like the database's: info reads
+# them, their provenance names the generator, and a basis of the database
+# projects them (the held-out-from-everything case `btf eval` wants).
+"$BTF" synth --generator outside --preset tiny --class outside-b --count 2 --seed 3 --out "$T/out" 2>"$T/osynth.err"
+check "synth --generator outside exits 0" '[ $? -eq 0 ] && grep -q "generator outside" "$T/osynth.err"'
+check "outside wrote 2 entries" '[ $(ls -d "$T"/out/outside-b-*.btf.d | wc -l) -eq 2 ] && [ -f "$T/out/outside-b-01.btf.d/btf.json" ]'
+"$BTF" info "$T/out/outside-b-01.btf.d" >"$T/oinfo.txt"
+check "info reads an outside sample" '[ $? -eq 0 ] && grep -q "24 LEDs x 3 cameras x 4 rotations, 8 x 8 texels" "$T/oinfo.txt"'
+check "its provenance names the generator" 'grep -q "\"generator\":\"btfd outside v1\"" "$T/oinfo.txt" && grep -q "\"class\":\"outside-b\"" "$T/oinfo.txt"'
+"$BTF" project --json --basis "$T/basis.exr" --btf "$T/out/outside-b-00.btf.d" >"$T/pout.json"
+check "a database basis projects an outside sample" '[ $? -eq 0 ] && grep -q "\"mean_rel\"" "$T/pout.json"'
+
 # Usage errors exit 2, run-time errors 1, each with a message.
+"$BTF" synth --generator nonesuch --preset tiny --out "$T/x" 2>"$T/e18"; check "unknown generator" '[ $? -eq 2 ] && grep -q nonesuch "$T/e18"'
+"$BTF" synth --generator outside --class leather --preset tiny --out "$T/xo" 2>"$T/e19"; check "a database class is not an outside class" '[ $? -eq 2 ] && grep -q leather "$T/e19" && [ ! -e "$T/xo" ]'
 "$BTF" train --db "$T/db" 2>"$T/e1"; check "missing --out is a usage error" '[ $? -eq 2 ] && [ -s "$T/e1" ]'
 "$BTF" train --db "$T/nonesuch" --out "$T/x.exr" 2>"$T/e2"; check "missing db fails" '[ $? -eq 1 ] && grep -q nonesuch "$T/e2"'
 "$BTF" synth --preset tiny --count zero --out "$T/x" 2>"$T/e3"; check "bad --count" '[ $? -eq 2 ] && grep -q count "$T/e3"'
