@@ -92,9 +92,9 @@ static long og_wrap(long i, long n)
 }
 
 /* ---- classes and parameters ---------------------------------------------- */
-static const char *const og_classes[] = {"outside-a", "outside-b", "outside-bright",
-                                         "outside-dark", "outside"};
-#define OG_N_CLASS ((int)(sizeof og_classes / sizeof *og_classes))
+enum { OG_A, OG_B, OG_BRIGHT, OG_DARK, OG_DRAWN, OG_N_CLASS };
+static const char *const og_classes[OG_N_CLASS] = {"outside-a", "outside-b", "outside-bright",
+                                                   "outside-dark", "outside"};
 
 static int og_class_index(const char *cls)
 {
@@ -109,7 +109,7 @@ const char *btf_outside_class_name(int i) { return i >= 0 && i < OG_N_CLASS ? og
 int btf_outside_class_default_count(const char *cls)
 {
   int i = og_class_index(cls);
-  return i < 0 ? 0 : i == OG_N_CLASS - 1 ? 8 : 1;
+  return i < 0 ? 0 : i == OG_DRAWN ? 8 : 1;
 }
 
 uint64_t btf_outside_sample_seed(const char *cls, uint64_t set_seed, int k)
@@ -143,16 +143,6 @@ static const btf_outside_params_t og_preset_b = {
   .albedo_rgb = {0.055, 0.055, 0.06}, .albedo_var = 0.1, .cavity_dark = 0.5,
   .f0 = 0.045, .spec_rgb = {1, 1, 1}, .beckmann_m = 0.012,
   .led_radius_deg = 0.0, .ambient = OG_AMBIENT};
-
-/* outside-bright: outside-a's relief laminated with a gold metal foil
- * (f0 0.8, tinted), mirror-like. */
-static const btf_outside_params_t og_preset_bright = {
-  .cls = "outside-bright", .relief = BTF_OUTSIDE_RELIEF_PEBBLES,
-  .pebble_density = 0.35, .pebble_sigma_texel = 0.9, .pebble_height_texel = 0.35,
-  .cap_texel = 0.3, .wrinkle_texel = 0.1, .wrinkle_cell_texel = 1.0,
-  .albedo_rgb = {0.10, 0.07, 0.04}, .albedo_var = 0.15, .cavity_dark = 0.6,
-  .f0 = 0.8, .spec_rgb = {1, 0.85, 0.6}, .beckmann_m = 0.01,
-  .led_radius_deg = 1.5, .ambient = OG_AMBIENT};
 
 int btf_outside_params_check(const btf_outside_params_t *p, btf_error_t *err)
 {
@@ -238,16 +228,30 @@ int btf_outside_params_class(const char *cls, uint64_t seed, btf_outside_params_
     return btf_error_set(err, BTF_ENOTFOUND,
                          "outside: unknown class '%s' (known: outside-a, outside-b, "
                          "outside-bright, outside-dark, outside)", cls ? cls : "(null)");
-  if (i == OG_N_CLASS - 1) return btf_outside_params_draw(seed, p, err);
-  static const btf_outside_params_t *const presets[] = {&og_preset_a, &og_preset_b,
-                                                        &og_preset_bright, &og_preset_b};
+  if (i == OG_DRAWN) return btf_outside_params_draw(seed, p, err);
+  /* outside-bright and outside-dark are outside-a and outside-b with
+   * another finish. */
+  static const btf_outside_params_t *const presets[OG_DRAWN] = {
+    [OG_A] = &og_preset_a, [OG_B] = &og_preset_b,
+    [OG_BRIGHT] = &og_preset_a, [OG_DARK] = &og_preset_b};
   *p = *presets[i];
-  if (i == 3) { /* outside-dark: outside-b reflecting a hundredth, both lobes */
-    snprintf(p->cls, sizeof p->cls, "outside-dark");
+  snprintf(p->cls, sizeof p->cls, "%s", og_classes[i]);
+  switch (i) {
+  case OG_BRIGHT: { /* outside-a's relief laminated with a gold metal foil, mirror-like */
+    static const double albedo[3] = {0.10, 0.07, 0.04}, tint[3] = {1, 0.85, 0.6};
+    memcpy(p->albedo_rgb, albedo, sizeof albedo);
+    memcpy(p->spec_rgb, tint, sizeof tint);
+    p->f0 = 0.8;
+    p->beckmann_m = 0.01;
+    p->led_radius_deg = 1.5;
+    break;
+  }
+  case OG_DARK: /* outside-b reflecting a hundredth, both lobes */
     for (int c = 0; c < 3; c++) {
       p->albedo_rgb[c] *= 0.01;
       p->spec_rgb[c] *= 0.01;
     }
+    break;
   }
   p->seed = seed;
   return btf_outside_params_check(p, err);
@@ -311,26 +315,36 @@ struct btf_outside {
   double eta;                /* Fresnel index from f0 */
 };
 
-/* Bilinear height at texel coordinates (x, y), wrapping. */
-static double og_height(const btf_outside_t *o, double x, double y)
+/* The four grid points around texel point (x, y), wrapping, and their
+ * bilinear weights (order: x0y0, x1y0, x0y1, x1y1). */
+static inline void og_cell(const btf_outside_t *o, double x, double y, long idx[4], double w[4])
 {
   double gx = x * OG_SS, gy = y * OG_SS, fx = floor(gx), fy = floor(gy);
   double tx = gx - fx, ty = gy - fy;
   long x0 = og_wrap((long)fx, o->gw), y0 = og_wrap((long)fy, o->gh);
   long x1 = x0 + 1 == o->gw ? 0 : x0 + 1, y1 = y0 + 1 == o->gh ? 0 : y0 + 1;
-  const double *r0 = o->h + y0 * o->gw, *r1 = o->h + y1 * o->gw;
-  return (1 - ty) * ((1 - tx) * r0[x0] + tx * r0[x1]) + ty * ((1 - tx) * r1[x0] + tx * r1[x1]);
+  idx[0] = y0 * o->gw + x0, idx[1] = y0 * o->gw + x1;
+  idx[2] = y1 * o->gw + x0, idx[3] = y1 * o->gw + x1;
+  w[0] = (1 - tx) * (1 - ty), w[1] = tx * (1 - ty), w[2] = (1 - tx) * ty, w[3] = tx * ty;
 }
+
+/* Bilinear value of a grid (the heights, or a shadow map) at (x, y). */
+static inline double og_bilerp(const btf_outside_t *o, const double *grid, double x, double y)
+{
+  long idx[4];
+  double w[4];
+  og_cell(o, x, y, idx, w);
+  return w[0] * grid[idx[0]] + w[1] * grid[idx[1]] + w[2] * grid[idx[2]] + w[3] * grid[idx[3]];
+}
+
+static double og_height(const btf_outside_t *o, double x, double y) { return og_bilerp(o, o->h, x, y); }
 
 /* Bilinear normal (renormalised) and albedo at (x, y). */
 static void og_attr(const btf_outside_t *o, double x, double y, double n[3], double rho[3])
 {
-  double gx = x * OG_SS, gy = y * OG_SS, fx = floor(gx), fy = floor(gy);
-  double tx = gx - fx, ty = gy - fy;
-  long x0 = og_wrap((long)fx, o->gw), y0 = og_wrap((long)fy, o->gh);
-  long x1 = x0 + 1 == o->gw ? 0 : x0 + 1, y1 = y0 + 1 == o->gh ? 0 : y0 + 1;
-  long idx[4] = {y0 * o->gw + x0, y0 * o->gw + x1, y1 * o->gw + x0, y1 * o->gw + x1};
-  double w[4] = {(1 - tx) * (1 - ty), tx * (1 - ty), (1 - tx) * ty, tx * ty};
+  long idx[4];
+  double w[4];
+  og_cell(o, x, y, idx, w);
   for (int c = 0; c < 3; c++) {
     n[c] = rho[c] = 0;
     for (int k = 0; k < 4; k++) {
@@ -709,17 +723,6 @@ static void og_task_map(og_rot_t *c, int i)
                                     : o->h_max + 1; /* disk point below the horizon */
 }
 
-/* Bilinear shadow height of one map at texel point (x, y), wrapping. */
-static double og_map_at(const btf_outside_t *o, const double *map, double x, double y)
-{
-  double gx = x * OG_SS, gy = y * OG_SS, fx = floor(gx), fy = floor(gy);
-  double tx = gx - fx, ty = gy - fy;
-  long x0 = og_wrap((long)fx, o->gw), y0 = og_wrap((long)fy, o->gh);
-  long x1 = x0 + 1 == o->gw ? 0 : x0 + 1, y1 = y0 + 1 == o->gh ? 0 : y0 + 1;
-  const double *r0 = map + y0 * o->gw, *r1 = map + y1 * o->gw;
-  return (1 - ty) * ((1 - tx) * r0[x0] + tx * r0[x1]) + ty * ((1 - tx) * r1[x0] + tx * r1[x1]);
-}
-
 static void og_task_shade(og_rot_t *c, int i)
 {
   const btf_outside_t *o = c->o;
@@ -745,7 +748,7 @@ static void og_task_shade(og_rot_t *c, int i)
       double nl = q->n[0] * l[0] + q->n[1] * l[1] + q->n[2] * l[2];
       if (!(nl > 0) || !(q->nv > 0)) continue;
       const double *map = maps + (size_t)((j + turn) % nd) * n_pt;
-      if (q->p[2] < og_map_at(o, map, q->p[0], q->p[1]) - OG_BIAS) continue;
+      if (q->p[2] < og_bilerp(o, map, q->p[0], q->p[1]) - OG_BIAS) continue;
       double nh = (q->n[0] * hv[0] + q->n[1] * hv[1] + q->n[2] * hv[2]) / hn;
       double s = o->p.f0 > 0 ? og_spec(o->eta, q->m, nl, q->nv, nh, 0.5 * hn) : 0;
       for (int k = 0; k < 3; k++) sum[k] += (q->rho[k] / M_PI + o->p.spec_rgb[k] * s) * nl;

@@ -3,24 +3,26 @@
  *
  * Model (sim/outside.c; sim/README.md "The outside generator"): a periodic
  * height field of Gaussian pebbles, saturated into plateaus by a tanh cap,
- * plus a fractal value-noise wrinkle, on a grid of OG_SS points per texel.
+ * plus a fractal value-noise wrinkle, on a grid of 4 points per texel.
  * A BTF entry is the radiance a camera pixel (ps x ps rays cast into the
  * height field) records under one LED of unit irradiance:
  *   L = ambient + mean over the pixel's rays of  f(l, v) * max(n.l, 0) * S
  *   f = rho / pi + k_s * F(v.h) D(h) G(l, v) / (4 (n.l)(n.v))
- * with D the isotropic Beckmann distribution (RMS slope m), G the V-cavity
- * masking of Torrance-Sparrow / Cook-Torrance, F the exact unpolarised
- * Fresnel factor of a dielectric whose normal reflectance is f0, and S the
- * HARD binary visibility of the LED, marched through the height field from
- * the ray's hit point (a point LED; with led_radius_deg > 0 the rays of a
- * pixel aim at different points of the LED's disk, so shadows get a
- * penumbra as wide as the disk). ambient is a constant, neutral radiance
- * (dome stray light and camera veiling glare), so every entry is >= it.
+ * with D the isotropic Beckmann distribution (RMS slope m, widened per ray
+ * by the spread of normals in its footprint), G the V-cavity masking of
+ * Torrance-Sparrow / Cook-Torrance, F the exact unpolarised Fresnel factor
+ * of a dielectric whose normal reflectance is f0, and S the HARD binary
+ * visibility of the LED: the hit is lit iff it lies at or above the shadow
+ * height that a march through the height field toward the LED gives there
+ * (a point LED; with led_radius_deg > 0 the rays of a pixel aim at
+ * different points of the LED's disk, so shadows get a penumbra as wide
+ * as the disk). ambient is a constant, neutral radiance (dome stray light
+ * and camera veiling glare), so every entry is >= (float)ambient.
  *
  * It shares no code with sim/material.c or sim/render.c: its own relief,
  * BRDF family, shadowing, hash and random numbers. Everything is a pure
  * function of (rig, params), params of (class, seed): bit-identical across
- * runs and thread counts. Entries are finite and >= ambient > 0.
+ * runs and thread counts. Entries are finite and >= (float)ambient > 0.
  */
 #ifndef BTF_SIM_OUTSIDE_H
 #define BTF_SIM_OUTSIDE_H
