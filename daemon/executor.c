@@ -742,6 +742,10 @@ void *btfd_executor_main(void *arg)
              s->solver_msg[0] ? s->solver_msg : "no result was written");
   } else if (solve && !have_frames) {
     snprintf(s->st.message, sizeof s->st.message, "no frame captured: no result");
+  } else if (solve && s->st.warning[0]) {
+    /* completed, and says so: the result's quality warning is the status
+     * message the store keeps */
+    snprintf(s->st.message, sizeof s->st.message, "quality warning: %.230s", s->st.warning);
   }
   s->st.queue_depth = s->q_len;
   ch = btfd_scan__set_state_locked(s, final_state);

@@ -399,6 +399,9 @@ static json_t *scan_json(btfd_http_t *h, const btfd_scan_rec_t *r)
     json_object_set_new(o, "retries", json_integer(r->retries + s->retries));
     json_object_set_new(o, "exposure", json_pack("{s:I,s:I}", "retakes", (json_int_t)s->retakes,
                                                  "saturated", (json_int_t)s->saturated));
+    if (s->verdict[0])
+      json_object_set_new(o, "quality", json_pack("{s:s,s:s}", "verdict", s->verdict,
+                                                  "warning", s->warning));
     json_object_set_new(o, "solver_queue",
                         json_pack("{s:i,s:i,s:I}", "depth", s->queue_depth, "high",
                                   s->queue_high, "overflows", (json_int_t)s->queue_overflows));

@@ -95,6 +95,8 @@ typedef struct btfd_scan_status {
   long saturated;              /* entries still saturated in the recorded frames */
   char stop_reason[128];       /* "schedule complete", "target error reached", ... */
   char message[256];           /* failure or pause reason */
+  char verdict[16];            /* the result's quality verdict: "ok", "warning", "" before */
+  char warning[256];           /* its first warning ("" when ok) */
   char backends[128];          /* "light=sim camera=sim stage=sim trigger=none" */
 } btfd_scan_status_t;
 

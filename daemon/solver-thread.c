@@ -451,7 +451,8 @@ static int solve_relative(solver_ctx_t *c, json_t *m, btf_factor_t *f, btf_error
 /* The log fit (solver/logresult.c, what `btf reconstruct --log-basis`
  * writes) of the kept frames, rows in the order they arrived. The mask is
  * the saturation mask and, as offline, no non-finite value. */
-static int solve_log(solver_ctx_t *c, json_t *m, btf_factor_t *f, btf_error_t *err)
+static int solve_log(solver_ctx_t *c, json_t *m, btf_factor_t *f, json_t *quality,
+                     btf_error_t *err)
 {
   btfd_scan_t *s = c->s;
   const size_t ne = (size_t)c->n_keep * s->n_tx;
@@ -482,6 +483,21 @@ static int solve_log(solver_ctx_t *c, json_t *m, btf_factor_t *f, btf_error_t *e
     if (!rc && info.n_unconverged)
       BTF_INFO("scan", "%s: log fit: %ld of %d texels stopped at the iteration cap", s->spec.id,
                info.n_unconverged, s->n_tx);
+    /* the fit's own quality flags, and its held-out check: every 5th
+     * step's frames predicted by a fit of the others */
+    btf_logmux_heldout_t ho;
+    if (!rc)
+      rc = btf_logmux_heldout(&s->logb, s->geom, &rows, s->n_cam, c->KY, mask, s->n_tx,
+                              fo.lambda, 5, &ho, err);
+    if (!rc) {
+      json_t *q = json_object_get(quality, "warnings");
+      btf_logfit_flags(&info, &ho, s->n_lv, s->n_tx, q);
+      json_object_set_new(quality, "clamped", json_integer(info.n_clamped));
+      json_object_set_new(quality, "unconverged_texels", json_integer(info.n_unconverged));
+      json_object_set_new(quality, "level", json_real(info.level));
+      json_object_set_new(quality, "heldout_frame_log_residual", jnum(ho.frame_log_rmse));
+      json_object_set_new(quality, "heldout_steps", json_integer(ho.steps_held));
+    }
   }
   free(extra);
   free(mask);
@@ -513,6 +529,39 @@ static int result_preview(solver_ctx_t *c, const btf_factor_t *f, btf_error_t *e
   return rc;
 }
 
+/* Adds the quality object to the result's meta, with its verdict ("ok",
+ * or "warning" and the first warning), and shows it in the status (the
+ * message of a completed scan), the log and a "quality" event. */
+static int attach_quality(btfd_scan_t *s, btf_factor_t *f, json_t *quality, btf_error_t *err)
+{
+  json_t *w = json_object_get(quality, "warnings");
+  const size_t nw = json_array_size(w);
+  json_object_set_new(quality, "verdict", json_string(nw ? "warning" : "ok"));
+  json_t *meta = f->meta_json ? json_loads(f->meta_json, 0, NULL) : json_object();
+  if (!meta)
+    return btf_error_set(err, BTF_EFORMAT, "result: its meta is not JSON");
+  json_object_set(meta, "quality", quality);
+  char *txt = json_dumps(meta, JSON_COMPACT | JSON_REAL_PRECISION(9));
+  json_decref(meta);
+  if (!txt)
+    return btf_error_set(err, BTF_ENOMEM, "result: out of memory");
+  free(f->meta_json);
+  f->meta_json = txt;
+  for (size_t i = 0; i < nw; i++)
+    BTF_WARN("scan", "%s: quality: %s", s->spec.id, json_string_value(json_array_get(w, i)));
+  pthread_mutex_lock(&s->mu);
+  snprintf(s->st.verdict, sizeof s->st.verdict, "%s", nw ? "warning" : "ok");
+  if (nw)
+    snprintf(s->st.warning, sizeof s->st.warning, "%s%s",
+             json_string_value(json_array_get(w, 0)), nw > 1 ? " (and more: see the result)" : "");
+  pthread_mutex_unlock(&s->mu);
+  char *ev = json_dumps(quality, JSON_COMPACT | JSON_REAL_PRECISION(6));
+  if (ev)
+    btfd_scan__emit(s, "quality", ev);
+  free(ev);
+  return 0;
+}
+
 /* Final solve and result.exr (tmp + fsync + rename, core btf_factor_write). */
 static int finish(solver_ctx_t *c, btf_error_t *err)
 {
@@ -534,8 +583,27 @@ static int finish(solver_ctx_t *c, btf_error_t *err)
   json_object_set_new(m, "final_err", jnum(final_err));
   btf_factor_t f;
   memset(&f, 0, sizeof f);
-  int rc = s->logb.d ? solve_log(c, m, &f, err) : solve_relative(c, m, &f, err);
+  /* quality flags: the capture's (saturation, retakes), the fit's
+   * (btf_logfit_flags), and a verdict, in the result's meta and the status */
+  json_t *quality = json_pack("{s:[]}", "warnings");
+  if (!quality) {
+    json_decref(m);
+    return btf_error_set(err, BTF_ENOMEM, "result: out of memory");
+  }
+  pthread_mutex_lock(&s->mu);
+  const long n_sat = s->st.saturated, n_ret = s->st.retakes;
+  pthread_mutex_unlock(&s->mu);
+  const double n_entries = (double)c->n_added * s->n_cam * s->n_tx;
+  json_object_set_new(quality, "saturated", json_integer(n_sat));
+  json_object_set_new(quality, "retakes", json_integer(n_ret));
+  if (n_entries > 0 && n_sat > 1e-3 * n_entries)
+    json_array_append_new(json_object_get(quality, "warnings"),
+                          json_sprintf("%.2f%% of the recorded entries stayed saturated after "
+                                       "%ld retakes", 100.0 * n_sat / n_entries, n_ret));
+  int rc = s->logb.d ? solve_log(c, m, &f, quality, err) : solve_relative(c, m, &f, err);
   json_decref(m);
+  if (!rc) rc = attach_quality(s, &f, quality, err);
+  json_decref(quality);
   char path[1200];
   snprintf(path, sizeof path, "%s/result.exr", s->spec.scan_dir);
   if (!rc)

@@ -22,6 +22,8 @@
 
 #include <jansson.h>
 #include <math.h>
+#include <stdarg.h>
+#include <stdio.h>
 #include <stdlib.h>
 #include <string.h>
 
@@ -206,4 +208,120 @@ out:
   free(Bv);
   free(lref);
   return rc;
+}
+
+int btf_logmux_heldout(const btf_logbasis_t *lb, const btf_rig_t *rig,
+                       const btf_logmux_rows_t *rows, int rows_per_step, const float *Y,
+                       const uint8_t *mask, int n_tx, double lambda, int every,
+                       btf_logmux_heldout_t *out, btf_error_t *err)
+{
+  memset(out, 0, sizeof *out);
+  out->frame_log_rmse = NAN;
+  out->level = 1;
+  if (!lb || !rows || rows_per_step < 1 || rows->m % rows_per_step || every < 2 || n_tx < 1)
+    return btf_error_set(err, BTF_EINVAL, "held-out check: bad arguments");
+  const int n_steps = rows->m / rows_per_step, n_lv = lb->n_lv;
+  if (n_steps < 3) return 0;
+  int *ptr = malloc(sizeof(int) * (rows->m + 1)), *lv = malloc(sizeof(int) * rows->ptr[rows->m]);
+  float *w = malloc(sizeof(float) * rows->ptr[rows->m]);
+  float *Yt = malloc(sizeof(float) * (size_t)rows->m * n_tx);
+  uint8_t *mt = malloc((size_t)rows->m * n_tx);
+  float *Bh = btf_alloc(sizeof(float) * (size_t)n_lv * n_tx), *ref = malloc(sizeof(float) * n_lv);
+  int rc = 0;
+  if (!ptr || !lv || !w || !Yt || !mt || !Bh || !ref) {
+    rc = btf_error_set(err, BTF_ENOMEM, "held-out check: out of memory");
+    goto out;
+  }
+  btf_logmux_rows_t tr = {0, ptr, lv, w};
+  ptr[0] = 0;
+  int held = 0;
+  for (int st = 0; st < n_steps; st++) {
+    if (st % every == every / 2) {
+      held++;
+      continue;
+    }
+    for (int r = st * rows_per_step; r < (st + 1) * rows_per_step; r++) {
+      int nq = 0;
+      for (int q = rows->ptr[r]; q < rows->ptr[r + 1]; q++, nq++) {
+        lv[ptr[tr.m] + nq] = rows->lv[q];
+        w[ptr[tr.m] + nq] = rows->w[q];
+      }
+      memcpy(Yt + (size_t)tr.m * n_tx, Y + (size_t)r * n_tx, sizeof(float) * n_tx);
+      for (int j = 0; j < n_tx; j++)
+        mt[(size_t)tr.m * n_tx + j] = !mask || mask[(size_t)r * n_tx + j];
+      ptr[tr.m + 1] = ptr[tr.m] + nq;
+      tr.m++;
+    }
+  }
+  btf_logmux_opts_t o;
+  btf_logmux_opts_default(&o);
+  o.lambda = lambda >= 0 ? lambda : btf_logfit_lambda_auto(rig, rows);
+  o.cap = lb->train_max;
+  o.prior_n = lb->n_cols;
+  btf_logbasis_t lbl;
+  double level, cap;
+  if ((rc = btf_logbasis_fit_mux_leveled(lb, &tr, Yt, mt, n_tx, &o, ref, &lbl, &level, &cap, Bh,
+                                         NULL, err)))
+    goto out;
+  double ss = 0;
+  long n = 0;
+  for (int st = 0; st < n_steps; st++) {
+    if (st % every != every / 2) continue;
+    for (int r = st * rows_per_step; r < (st + 1) * rows_per_step; r++) {
+      double W = 0;
+      for (int q = rows->ptr[r]; q < rows->ptr[r + 1]; q++) W += rows->w[q];
+      if (!(W > 0)) continue;
+      for (int j = 0; j < n_tx; j++) {
+        size_t e = (size_t)r * n_tx + j;
+        if ((mask && !mask[e]) || !isfinite(Y[e])) continue;
+        double yh = 0;
+        for (int q = rows->ptr[r]; q < rows->ptr[r + 1]; q++)
+          yh += rows->w[q] * (double)Bh[(size_t)rows->lv[q] * n_tx + j];
+        double res = log(fmax(Y[e], 0.0) + lbl.eps * W) - log(fmax(yh, 0.0) + lbl.eps * W);
+        if (!isfinite(res)) continue;
+        ss += res * res;
+        n++;
+      }
+    }
+  }
+  out->steps_held = held;
+  out->readings = n;
+  out->level = level;
+  if (n) out->frame_log_rmse = sqrt(ss / n);
+out:
+  free(ptr), free(lv), free(w), free(Yt), free(mt), free(ref);
+  btf_free(Bh);
+  return rc;
+}
+
+static int warn(json_t *w, const char *fmt, ...) __attribute__((format(printf, 2, 3)));
+static int warn(json_t *w, const char *fmt, ...)
+{
+  char buf[256];
+  va_list ap;
+  va_start(ap, fmt);
+  vsnprintf(buf, sizeof buf, fmt, ap);
+  va_end(ap);
+  if (w) json_array_append_new(w, json_string(buf));
+  return 1;
+}
+
+int btf_logfit_flags(const btf_logmux_info_t *info, const btf_logmux_heldout_t *ho, int n_lv,
+                     int n_tx, json_t *warnings)
+{
+  int n = 0;
+  const double entries = (double)n_lv * n_tx;
+  if (info && (info->level > 2 || info->level < 0.5))
+    n += warn(warnings, "the sample reads %.3gx the training's brightness (fitted at that level)",
+              info->level);
+  if (info && entries > 0 && info->n_clamped > 0.01 * entries)
+    n += warn(warnings, "%.1f%% of the result's entries are clamped at the cap or the floor",
+              100.0 * info->n_clamped / entries);
+  if (info && n_tx > 0 && info->n_unconverged > 0.1 * n_tx)
+    n += warn(warnings, "%.0f%% of the texels stopped at the iteration cap",
+              100.0 * info->n_unconverged / n_tx);
+  if (ho && ho->frame_log_rmse > BTF_LOGFIT_WARN_HELDOUT)
+    n += warn(warnings, "sample outside the basis: frames it did not see are predicted with a "
+              "log residual of %.2f (above %.2g)", ho->frame_log_rmse, BTF_LOGFIT_WARN_HELDOUT);
+  return n;
 }

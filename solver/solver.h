@@ -254,6 +254,47 @@ int btf_logmux_result(const btf_logbasis_t *lb, const btf_rig_t *rig,
                       const btf_logfit_opts_t *fo, const char *meta_extra, btf_factor_t *F,
                       btf_logmux_info_t *info, btf_error_t *err);
 
+/* Held-out check of a log fit (logresult.c): the rows of every `every`-th
+ * step (steps of rows_per_step rows, in order; the held steps are those
+ * with index % every == every / 2) are left out, the others fitted as the
+ * final fit fits them (btf_logbasis_fit_mux_leveled, the MAP at lambda, <
+ * 0: btf_logfit_lambda_auto of all rows), and the held-out readings
+ * predicted from that fit: frame_log_rmse is the RMS over their unmasked
+ * finite readings of ln(max(y, 0) + eps W) - ln(yh + eps W), the fit's
+ * own residual on frames it did not see. It is not an estimate of the
+ * result's log-RMSE over every entry: a sum of K LEDs averages its terms'
+ * errors, and on btf eval --preset tiny (4 folds, 160 4L fits) the truth
+ * was 0.3-0.5x the frame residual for single LEDs and 1-30x for sums;
+ * it flags a fit the basis cannot explain (btf_logfit_flags). NaN (and 0
+ * steps held) when there are fewer than 3 steps or no held reading. Cost:
+ * one MAP fit of the kept rows, without the posterior. */
+typedef struct btf_logmux_heldout {
+  int steps_held;
+  long readings;
+  double frame_log_rmse;
+  double level;         /* the held-out fit's level */
+} btf_logmux_heldout_t;
+int btf_logmux_heldout(const btf_logbasis_t *lb, const btf_rig_t *rig,
+                       const btf_logmux_rows_t *rows, int rows_per_step, const float *Y,
+                       const uint8_t *mask, int n_tx, double lambda, int every,
+                       btf_logmux_heldout_t *out, btf_error_t *err);
+
+/* Quality flags of a log fit (logresult.c), one rule each, every warning
+ * naming its cause and number:
+ *  - level outside [1/2, 2]: the sample reads that many times the
+ *    training's brightness (fitted at its level, btf_logbasis_fit_mux_leveled);
+ *  - more than 1% of the result's entries clamped (at the cap or the floor);
+ *  - more than 10% of the texels stopped at the iteration cap;
+ *  - a held-out frame log residual above BTF_LOGFIT_WARN_HELDOUT: the
+ *    basis does not explain frames it did not see (in class at `tiny` it
+ *    stays at or below 1.3 on every code and n_s of btf eval, 4 folds).
+ * Writes them as strings into warnings (a JSON array; NULL: only counted)
+ * and returns how many. */
+#define BTF_LOGFIT_WARN_HELDOUT 1.5
+struct json_t;
+int btf_logfit_flags(const btf_logmux_info_t *info, const btf_logmux_heldout_t *ho, int n_lv,
+                     int n_tx, struct json_t *warnings);
+
 /* ---- log models in the factorised file (logfile.c) ----------------------- */
 /* The log basis travels as a factorised EXR whose meta holds kind
  * "log-svd", the eps and the per-row reference. rig_from: any stored BTF

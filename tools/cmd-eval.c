@@ -685,6 +685,14 @@ static int run_logmux(ctx_t *c, rows_t *R, int twin, const btf_schedule_t *sch,
              info.n_unconverged, info.n_clamped);
     rc = score(c, r);
   }
+  /* the product's held-out check of this fit (what btfd reports): the
+   * log residual of frames the fit did not see, in est_err */
+  if (!rc) {
+    btf_logmux_heldout_t ho;
+    rc = btf_logmux_heldout(&c->lb, c->rig, &rows, c->rig->n_cam, Y, mk, c->n_tx, o.lambda, 5,
+                            &ho, err);
+    r->est_err = ho.frame_log_rmse;
+  }
   free(lv);
   free(lref);
   btf_sched_logmux_rows_free(&rows);
@@ -1209,7 +1217,11 @@ static int write_md(const char *path, const char *preset, int n_folds, int n_pla
   fprintf(f, "\n");
   fprintf(f, "\nParadigm 5's n_s is the frames it used before its stop rule fired (mean over "
              "folds), of the paradigm 4 schedule with the n_s in its code column; its running "
-             "estimate (predict-before-fold residual) is the est_err column of eval.csv.\n\n");
+             "estimate (predict-before-fold residual) is the est_err column of eval.csv. For the "
+             "4L rows est_err is btfd's held-out check (btf_logmux_heldout): the log residual "
+             "of every 5th step's frames predicted by a fit of the others. It flags a basis "
+             "that cannot explain the frames; it is not calibrated as the log-RMSE of every "
+             "entry.\n\n");
   /* targets */
   const row_t *p2 = find(mean, P_FULLMUX, -1), *p4 = find(mean, P_PAPER, ns[N_NS - 1]);
   fprintf(f, "## Targets\n\n");

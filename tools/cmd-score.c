@@ -5,9 +5,37 @@
  * mismatched input, 2 on bad usage. */
 #include "tools/btf-tool.h"
 
+#include <jansson.h>
 #include <stdio.h>
 #include <stdlib.h>
 #include <string.h>
+
+/* The result's own quality flags (btfd's final solve writes them: the
+ * capture's saturation and retakes, the fit's clamps, unconverged texels,
+ * level and held-out check, and the verdict), so a score is read beside
+ * what the product said of its result. */
+static void print_quality(const char *meta)
+{
+  json_t *j = meta ? json_loads(meta, 0, NULL) : NULL, *q = json_object_get(j, "quality");
+  if (!json_is_object(q)) {
+    printf("quality: the result carries no quality flags\n");
+    json_decref(j);
+    return;
+  }
+  printf("quality: %s; saturated %lld, retakes %lld, clamped %lld, unconverged texels %lld, "
+         "level %.3g, held-out frame log residual %.3g\n",
+         json_string_value(json_object_get(q, "verdict")),
+         (long long)json_integer_value(json_object_get(q, "saturated")),
+         (long long)json_integer_value(json_object_get(q, "retakes")),
+         (long long)json_integer_value(json_object_get(q, "clamped")),
+         (long long)json_integer_value(json_object_get(q, "unconverged_texels")),
+         json_number_value(json_object_get(q, "level")),
+         json_number_value(json_object_get(q, "heldout_frame_log_residual")));
+  json_t *w = json_object_get(q, "warnings");
+  for (size_t i = 0; i < json_array_size(w); i++)
+    printf("warning: %s\n", json_string_value(json_array_get(w, i)));
+  json_decref(j);
+}
 
 int cmd_score(int argc, char **argv)
 {
@@ -38,6 +66,7 @@ int cmd_score(int argc, char **argv)
   if (stride > 1)
     printf("median(truth) over every %d-th view\n", stride);
   btf_print_metrics(stdout, "result vs truth", &m);
+  print_quality(f.meta_json);
   btf_factor_free(&f);
   return 0;
 }

@@ -8,8 +8,12 @@
 # against the scaled material. Then a kill -9 in the middle of that retake
 # (the fault shim holds the retake's shot for 4 s, a timeout the executor
 # retries): the restarted scan redoes the step, retakes it again, and its
-# result equals the uninterrupted scan's.
+# result equals the uninterrupted scan's. Both complete with a quality
+# warning that names the level. Last, a sample from the outside generator
+# (hard shadows, a quarter of it at the floor), which the leather basis
+# cannot explain: it completes, and its verdict says so. $4 is btf.
 . "$(dirname "$0")/lib.sh"
+BTF=$4
 command -v exrheader >/dev/null || { echo "exrheader (openexr) not installed"; exit 77; }
 
 "$TRUTH" scaled tiny leather 1 100 "$T/bright.btf.d" || fail "cannot write the bright sample"
@@ -66,6 +70,15 @@ awk -v s="$nsat" -v t="$total" 'BEGIN{exit !(s <= 0.001 * t)}' || fail "$nsat of
 ok "$nret retakes, $nsat of $total entries left saturated"
 "$TRUTH" truth "$T/state/scans/$REF/result.exr" tiny leather 1 0.3 100 || fail "truth"
 ok "result matches the 100x brighter material"
+api GET "/api/v1/scans/$REF"
+body | grep -q '"message":"quality warning: the sample reads [0-9.]*x the training' \
+  || fail "no level warning in the completed scan's status: $(body)"
+grep -q "$REF: quality: the sample reads" "$LOG" || fail "no quality warning in the log"
+"$BTF" score "$T/state/scans/$REF/result.exr" --truth "$T/bright.btf.d" > "$T/score.txt" \
+  || fail "btf score"
+grep -q '^quality: warning; saturated 0, retakes [1-9]' "$T/score.txt" && grep -q '^warning: the sample reads' "$T/score.txt" \
+  || fail "btf score does not print the flags: $(cat "$T/score.txt")"
+ok "status, log and btf score carry the level warning"
 
 # kill -9 while the retake's shot is held
 submit "{\"sample\": \"bright-kill\", $OPTS}"
@@ -88,4 +101,18 @@ wait_state "$K" completed 120
 [ "$(frame_exps "$T/state/scans/$K/frames/s00000.exr" | wc -l)" = "$taken" ] \
   || fail "the redone step 0 took another number of exposures"
 ok "resumed after the kill: step 0 redone with its retakes, result equals the reference"
+stop_btfd
+
+"$BTF" synth --generator outside --preset tiny --class outside-b --count 1 --out "$T/ob" \
+  >/dev/null 2>&1 || fail "btf synth --generator outside"
+conf "$T/ob.conf" 0 "sim.btf = $T/ob/outside-b-00.btf.d"
+start_btfd "$T/ob.conf"
+submit "{\"sample\": \"outside-b\", $OPTS}"
+wait_state "$SCAN" completed 120
+api GET "/api/v1/scans/$SCAN"
+body | grep -q '"message":"quality warning: ' || fail "the outside sample completed silently: $(body)"
+"$BTF" score "$T/state/scans/$SCAN/result.exr" --truth "$T/ob/outside-b-00.btf.d" > "$T/score.txt"
+grep -q '^quality: warning' "$T/score.txt" || fail "no warning verdict: $(cat "$T/score.txt")"
+lr=$(sed -n 's/.*log-RMSE \([0-9.]*\).*/\1/p' "$T/score.txt")
+ok "outside sample (log-RMSE $lr against its truth) ends completed with: $(grep '^warning' "$T/score.txt" | head -2 | tr '\n' ' ')"
 stop_btfd
