@@ -728,14 +728,18 @@ static int cmp_dbl(const void *a, const void *b)
   return (x > y) - (x < y);
 }
 
-double btf_logmux_resid_level(const btf_logbasis_t *lb, const btf_logmux_rows_t *rows,
-                              const float *Y, const uint8_t *mask, int n_tx, const float *Bh)
+/* exp of the median over the readings (subsampled to ~1e6) of ln(max(y,
+ * 0) + eps W) - ln(yh + eps W), yh = sum_k w_k x_k with x the fit Bh, or
+ * (Bh NULL) the training median ref: the frames' level against the fit,
+ * or against the basis at z = 0. 1 when nothing is measured. */
+static double level_of(const btf_logbasis_t *lb, const btf_logmux_rows_t *rows, const float *Y,
+                       const uint8_t *mask, int n_tx, const float *Bh)
 {
-  if (!lb || !rows || rows->m <= 0 || !Y || !Bh || n_tx <= 0) return 1;
+  if (!lb || !lb->ref || !rows || rows->m <= 0 || !Y || n_tx <= 0) return 1;
   const double eps = lb->eps;
   const size_t n_all = (size_t)rows->m * n_tx;
-  /* a subsample of ~1e6 readings: the median of a million is exact to
-   * far below the level's own spread, and paper-size frames stay cheap */
+  /* the median of a million is exact to far below the level's own spread,
+   * and paper-size frames stay cheap */
   const size_t stride = n_all > 1000000 ? n_all / 1000000 + 1 : 1;
   double *v = malloc(sizeof(double) * (n_all / stride + 1));
   if (!v) return 1;
@@ -749,7 +753,7 @@ double btf_logmux_resid_level(const btf_logbasis_t *lb, const btf_logmux_rows_t 
       if (e % stride || !isfinite(Y[e]) || (mask && !mask[e])) continue;
       double yh = 0;
       for (int q = rows->ptr[i]; q < rows->ptr[i + 1]; q++)
-        yh += rows->w[q] * (double)Bh[(size_t)rows->lv[q] * n_tx + j];
+        yh += rows->w[q] * (double)(Bh ? Bh[(size_t)rows->lv[q] * n_tx + j] : lb->ref[rows->lv[q]]);
       double r = log(fmax(Y[e], 0.0) + eps * W) - log(fmax(yh, 0.0) + eps * W);
       if (isfinite(r)) v[n++] = r;
     }
@@ -757,11 +761,17 @@ double btf_logmux_resid_level(const btf_logbasis_t *lb, const btf_logmux_rows_t 
   double g = 1;
   if (n) {
     qsort(v, n, sizeof *v, cmp_dbl);
-    double med = n % 2 ? v[n / 2] : 0.5 * (v[n / 2 - 1] + v[n / 2]);
-    g = exp(med);
+    g = exp(n % 2 ? v[n / 2] : 0.5 * (v[n / 2 - 1] + v[n / 2]));
   }
   free(v);
-  return isfinite(g) && g > 0 ? g : 1;
+  /* the range a float32 basis and its cap can carry */
+  return isfinite(g) && g > 1e-20 && g < 1e20 ? g : 1;
+}
+
+double btf_logmux_resid_level(const btf_logbasis_t *lb, const btf_logmux_rows_t *rows,
+                              const float *Y, const uint8_t *mask, int n_tx, const float *Bh)
+{
+  return Bh ? level_of(lb, rows, Y, mask, n_tx, Bh) : 1;
 }
 
 #define LEVEL_TOL 1.5 /* a fit whose level is within this factor stands */
@@ -773,39 +783,6 @@ double btf_logmux_resid_level(const btf_logbasis_t *lb, const btf_logmux_rows_t 
  * the fit starts as trained, exactly as before levels existed. */
 #define LEVEL_START 2.0
 
-/* exp median of ln((max(y, 0) + eps W) / sum w (ref + eps)) over the
- * readings (subsampled as btf_logmux_resid_level) */
-static double prior_level(const btf_logbasis_t *lb, const btf_logmux_rows_t *rows,
-                          const float *Y, const uint8_t *mask, int n_tx)
-{
-  const double eps = lb->eps;
-  const size_t n_all = (size_t)rows->m * n_tx;
-  const size_t stride = n_all > 1000000 ? n_all / 1000000 + 1 : 1;
-  double *v = malloc(sizeof(double) * (n_all / stride + 1));
-  if (!v) return 1;
-  size_t n = 0;
-  for (int i = 0; i < rows->m; i++) {
-    double W = 0, pred = 0;
-    for (int q = rows->ptr[i]; q < rows->ptr[i + 1]; q++) {
-      W += rows->w[q];
-      pred += rows->w[q] * ((double)lb->ref[rows->lv[q]] + eps);
-    }
-    if (!(W > 0) || !(pred > 0)) continue;
-    for (int j = 0; j < n_tx; j++) {
-      size_t e = (size_t)i * n_tx + j;
-      if (e % stride || !isfinite(Y[e]) || (mask && !mask[e])) continue;
-      v[n++] = log((fmax(Y[e], 0.0) + eps * W) / pred);
-    }
-  }
-  double g = 1;
-  if (n) {
-    qsort(v, n, sizeof *v, cmp_dbl);
-    g = exp(n % 2 ? v[n / 2] : 0.5 * (v[n / 2 - 1] + v[n / 2]));
-  }
-  free(v);
-  return isfinite(g) && g > 1e-20 && g < 1e20 ? g : 1;
-}
-
 int btf_logbasis_fit_mux_leveled(const btf_logbasis_t *lb, const btf_logmux_rows_t *rows,
                                  const float *Y, const uint8_t *mask, int n_tx,
                                  const btf_logmux_opts_t *opts, float *ref, btf_logbasis_t *lbl,
@@ -816,9 +793,7 @@ int btf_logbasis_fit_mux_leveled(const btf_logbasis_t *lb, const btf_logmux_rows
   if (opts) o = *opts;
   else btf_logmux_opts_default(&o);
   const double cap0 = o.cap;
-  double g = rows && rows->m > 0 && Y && n_tx > 0 && lb && lb->ref ? prior_level(lb, rows, Y,
-                                                                                mask, n_tx)
-                                                                   : 1;
+  double g = level_of(lb, rows, Y, mask, n_tx, NULL);
   if (g <= LEVEL_START && g >= 1 / LEVEL_START) g = 1;
   else BTF_INFO(SUB, "the frames read %.3g x the training median: fitting at that level", g);
   *lbl = *lb;
@@ -829,7 +804,6 @@ int btf_logbasis_fit_mux_leveled(const btf_logbasis_t *lb, const btf_logmux_rows
     if ((rc = btf_logbasis_fit_mux(lbl, rows, Y, mask, n_tx, &o, Bh, info, err))) break;
     double r = btf_logmux_resid_level(lbl, rows, Y, mask, n_tx, Bh);
     if (r <= LEVEL_TOL && r >= 1 / LEVEL_TOL) break;
-    /* the float range the cap and the basis's ref can carry */
     double gn = g * r;
     if (!(gn > 1e-20 && gn < 1e20) || fit == LEVEL_FITS - 1) break;
     BTF_INFO(SUB, "fit %d: the frames are %.3g x the fit at level %.3g; fitting at %.3g", fit + 1,
