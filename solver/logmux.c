@@ -776,12 +776,15 @@ double btf_logmux_resid_level(const btf_logbasis_t *lb, const btf_logmux_rows_t 
 
 #define LEVEL_TOL 1.5 /* a fit whose level is within this factor stands */
 #define LEVEL_FITS 4
-/* The frames' median ratio to the training median's prediction (z = 0)
- * beyond which the first fit already starts at that ratio. Held-out
- * leathers read 0.85-1.07 (469 fits of btf eval --preset tiny, 2 folds,
- * every code and n_s), so within 2x either way the ratio says nothing and
- * the fit starts as trained, exactly as before levels existed. */
-#define LEVEL_START 2.0
+/* Why the first fit is always as trained, and the ratio to the training
+ * median's prediction (z = 0) only a second guess: held-out leathers read
+ * from 0.85 to 5.6 that way (btf eval --preset tiny, 3 folds; leather-03 is
+ * a pale one), and fitting a pale leather at 5.6 doubled its log-RMSE
+ * (0.27 -> 0.65 on the S-matrix at n_s 46) although the basis spans it. Its
+ * own fit's residual level stays within 1.5 there. A sample 100x brighter
+ * leaves a residual level of only ~2.5 after the first fit (the prior and
+ * the cap absorb the rest), so the second fit starts at the z = 0 ratio
+ * (~100) when that is further from 1, then refines on residuals. */
 
 int btf_logbasis_fit_mux_leveled(const btf_logbasis_t *lb, const btf_logmux_rows_t *rows,
                                  const float *Y, const uint8_t *mask, int n_tx,
@@ -793,9 +796,7 @@ int btf_logbasis_fit_mux_leveled(const btf_logbasis_t *lb, const btf_logmux_rows
   if (opts) o = *opts;
   else btf_logmux_opts_default(&o);
   const double cap0 = o.cap;
-  double g = level_of(lb, rows, Y, mask, n_tx, NULL);
-  if (g <= LEVEL_START && g >= 1 / LEVEL_START) g = 1;
-  else BTF_INFO(SUB, "the frames read %.3g x the training median: fitting at that level", g);
+  double g = 1;
   *lbl = *lb;
   int rc = 0;
   for (int fit = 0; fit < LEVEL_FITS; fit++) {
@@ -805,6 +806,10 @@ int btf_logbasis_fit_mux_leveled(const btf_logbasis_t *lb, const btf_logmux_rows
     double r = btf_logmux_resid_level(lbl, rows, Y, mask, n_tx, Bh);
     if (r <= LEVEL_TOL && r >= 1 / LEVEL_TOL) break;
     double gn = g * r;
+    if (fit == 0) {
+      const double g0 = level_of(lb, rows, Y, mask, n_tx, NULL);
+      if (fabs(log(g0)) > fabs(log(gn))) gn = g0;
+    }
     if (!(gn > 1e-20 && gn < 1e20) || fit == LEVEL_FITS - 1) break;
     BTF_INFO(SUB, "fit %d: the frames are %.3g x the fit at level %.3g; fitting at %.3g", fit + 1,
              r, g, gn);

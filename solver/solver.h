@@ -185,11 +185,11 @@ int btf_logbasis_fit_mux(const btf_logbasis_t *lb, const btf_logmux_rows_t *rows
 double btf_logmux_resid_level(const btf_logbasis_t *lb, const btf_logmux_rows_t *rows,
                               const float *Y, const uint8_t *mask, int n_tx, const float *Bh);
 /* btf_logbasis_fit_mux with the basis placed at the sample's level: the
- * frames are fitted as trained, or, when their median ratio to the
- * training median's prediction (z = 0) is beyond 2x either way (logmux.c
- * says why 2), with lb at that ratio; while the fit's level (above) is
- * off by more than 1.5x, they are fitted again with lb at the accumulated
- * level (at most 4 fits). Fitting the basis at level g is fitting Y / g with
+ * frames are fitted as trained; while the fit's level (above) is off by
+ * more than 1.5x, they are fitted again with lb at the accumulated level,
+ * the second fit at the frames' median ratio to the training median's
+ * prediction (z = 0) when that is further from 1 (at most 4 fits;
+ * logmux.c says why). Fitting the basis at level g is fitting Y / g with
  * the basis as trained: the prior is centred on the sample's brightness
  * and the cap (opts->cap, the brightest plausible entry) moves with it,
  * so a measured value brighter than anything in training is data, not an

@@ -54,6 +54,9 @@
  *
  * Sample counts keep the paper's rows-to-columns ratio n_s n_cam / d of
  * 100, 200, 400 at d = 1024 with 11 cameras: 1.07, 2.15, 4.30.
+ * Unknown samples (tools/eval-unknown.h): per fold, btfd's default scan of
+ * cross-class and out-of-range samples beside the held-out leather, in
+ * unknown.csv and unknown.md.
  * Outputs (OUT): eval.csv, eval.md, error-vs-time.svg/.png (and -4l, the
  * log-basis fits by K), render-*.png,
  * schedules/ (fold 0's paradigm 2 and 4 schedules, for checking rig time by
@@ -61,6 +64,7 @@
  */
 #include "tools/btf-tool.h"
 #include "tools/plan-k.h"
+#include "tools/eval-unknown.h"
 #include "tools/plot.h"
 #include "config/config.h"
 
@@ -1710,6 +1714,7 @@ int cmd_eval(int argc, char **argv)
           preset, where, all.n, db_dir, folds, ns[0], ns[1], ns[2], nK, nKc, nK - nKc, smat.name);
 
   rows_t R = {0};
+  btf_unk_t unk = {0};
   ctx_t c = {0};
   c.rig = &rig;
   c.seed = seed;
@@ -1995,6 +2000,23 @@ int cmd_eval(int argc, char **argv)
     if (!rc && f == 0) {
       rc = render_pairs(out, &rig, c.truth.m, keep4, keep4l, keep2, hold, ns[N_NS - 1], &err);
     }
+    /* btfd's default scan of samples the database does not hold, beside
+     * this fold's held-out leather (tools/eval-unknown.h) */
+    if (!rc) {
+      const int n_def = (int)ceil(1.5 * c.d / rig.n_cam);
+      btf_sample_t *ds = malloc(sizeof *ds * (size_t)n_def);
+      btf_schedule_t dsch = {0};
+      double kd;
+      rc = ds ? select_samples(&c, c.U, c.sigma, c.d, &smat, n_def, ds, &kd, &err)
+              : btf_error_set(&err, BTF_ENOMEM, "eval: out of memory");
+      if (!rc) rc = btf_plank_schedule(&c.plan, &smat, ds, n_def, &dsch, &err);
+      if (!rc)
+        rc = btf_eval_unknown_fold(&c.plan, &c.lb, c.U, c.sigma, c.d, &dsch, &c.truth, f, seed,
+                                   noise_free, &unk, &err);
+      if (!rc) rc = btf_eval_unknown_write(out, &unk, &err);
+      btf_sched_free(&dsch);
+      free(ds);
+    }
     if (!rc && f + 1 < folds)
       rc = write_outputs(out, preset, f + 1, folds, holds, &R, ns, btf_now_s() - t_start,
                          noise_free, &err);
@@ -2020,6 +2042,7 @@ int cmd_eval(int argc, char **argv)
   }
   if (rc) fprintf(stderr, "btf eval: %s\n", err.msg[0] ? err.msg : btf_strerror(rc));
   free(R.r);
+  btf_eval_unknown_free(&unk);
   for (int i = 0; i < n_tcodes; i++) btf_expo_table_free(&tables[i]);
   btf_free(c.xh);
   btf_free(keep4);

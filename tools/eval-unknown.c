@@ -1,0 +1,232 @@
+/* eval-unknown.c — btfd's default scan of samples the database does not
+ * hold (model in eval-unknown.h). Memory: one sample (n_lv x n_tx floats),
+ * its frames and the two expansions at a time. Cost per sample: one
+ * capture, btfd's final log fit with its posterior, the held-out fit and
+ * one Eq. 6 solve (at `small`, about 20 s). */
+#include "tools/eval-unknown.h"
+#include "sim/outside.h"
+#include "tools/btf-tool.h"
+
+#include <jansson.h>
+#include <math.h>
+#include <stdlib.h>
+#include <string.h>
+
+enum { S_HOLD, S_BRIGHT, S_DARK, S_FABRIC, S_METAL, S_OUT_A, S_OUT_B, S_OUT_BRIGHT, N_SAMPLES };
+
+/* Sample k of the sets into *B (allocated). */
+static int make_sample(int k, const btf_rig_t *rig, const btf_data_t *hold, btf_data_t *B,
+                       char *name, size_t nn, const char **set, btf_error_t *err)
+{
+  static const char *const out_cls[] = {"outside-a", "outside-b", "outside-bright"};
+  if (k <= S_DARK) {
+    const double scale = k == S_HOLD ? 1 : k == S_BRIGHT ? 100 : 0.01;
+    snprintf(name, nn, k == S_HOLD ? "%s" : k == S_BRIGHT ? "%s x100" : "%s /100", hold->name);
+    *set = k == S_HOLD ? "in-class" : "out-of-range";
+    int rc = btf_data_alloc(B, rig, name);
+    if (rc) return btf_error_set(err, rc, "unknown samples: out of memory");
+    for (size_t i = 0; i < (size_t)B->n_lv * B->n_tx; i++) B->m[i] = (float)(hold->m[i] * scale);
+    return 0;
+  }
+  if (k == S_FABRIC || k == S_METAL) {
+    const char *cls = k == S_FABRIC ? "fabric" : "metal";
+    snprintf(name, nn, "%s-00", cls);
+    *set = "cross-class";
+    return btf_sim_render(rig, cls, btf_sim_sample_seed(cls, 1, 0), B, err);
+  }
+  const char *cls = out_cls[k - S_OUT_A];
+  snprintf(name, nn, "%s-00", cls);
+  *set = "out-of-range";
+  btf_outside_params_t p;
+  int rc = btf_outside_params_class(cls, btf_outside_sample_seed(cls, 1, 0), &p, err);
+  return rc ? rc : btf_outside_render(rig, &p, B, err);
+}
+
+static int add_row(btf_unk_t *u, btf_unk_row_t **r)
+{
+  if (u->n == u->cap) {
+    int cap = u->cap ? 2 * u->cap : 16;
+    btf_unk_row_t *p = realloc(u->r, sizeof *p * (size_t)cap);
+    if (!p) return BTF_ENOMEM;
+    u->r = p, u->cap = cap;
+  }
+  *r = &u->r[u->n++];
+  memset(*r, 0, sizeof **r);
+  return 0;
+}
+
+/* One sample through the product's path into row r. */
+static int scan_one(const btf_plan_t *plan, const btf_logbasis_t *lb, const float *U,
+                    const float *sigma, int d, const btf_schedule_t *sched, const btf_data_t *B,
+                    uint64_t seed, int noise_free, btf_unk_row_t *r, btf_error_t *err)
+{
+  const btf_rig_t *rig = plan->rig;
+  const int n_lv = btf_rig_n_lv(rig), n_tx = btf_rig_n_tx(rig), nc = rig->n_cam;
+  btf_schedule_t s = *sched;
+  const size_t ny = (size_t)s.n_steps * nc * n_tx, nx = (size_t)n_lv * n_tx;
+  s.steps = malloc(sizeof *s.steps * (size_t)s.n_steps);
+  float *Y = malloc(sizeof(float) * ny), *xh = btf_alloc(sizeof(float) * nx);
+  float *V = malloc(sizeof(float) * (size_t)d * n_tx);
+  uint8_t *mk = malloc(ny);
+  btf_logmux_rows_t rows = {0};
+  btf_factor_t F = {0};
+  btf_logresult_t lr = {0};
+  int rc = 0, have_lr = 0;
+  if (!s.steps || !Y || !xh || !V || !mk) {
+    rc = btf_error_set(err, BTF_ENOMEM, "unknown samples: out of memory");
+    goto out;
+  }
+  /* a copy: the capture writes the exposures it took into the steps */
+  memcpy(s.steps, sched->steps, sizeof *s.steps * (size_t)s.n_steps);
+  if ((rc = btf_plank_capture(plan, B, &s, seed, noise_free, Y, mk, &r->retakes, err))) goto out;
+  size_t sat = 0;
+  for (size_t e = 0; e < ny; e++) sat += !mk[e];
+  r->sat_frac = (double)sat / (double)ny;
+  btf_plank_time_t t;
+  if ((rc = btf_plank_time(plan, &s, s.n_steps, &t, err))) goto out;
+  r->rig_time_s = t.total_s;
+  r->steps = s.n_steps;
+  /* btfd's final solve, its held-out check and its flags */
+  if ((rc = btf_sched_logmux_rows(&s, rig, NULL, s.n_steps, &rows, err))) goto out;
+  btf_logfit_opts_t fo;
+  btf_logfit_opts_default(&fo);
+  btf_logmux_info_t info;
+  if ((rc = btf_logmux_result(lb, rig, &rows, Y, mk, &fo, NULL, &F, &info, err))) goto out;
+  if ((rc = btf_logresult_from_factor(&F, &lr, err)) != 1) {
+    if (!rc) rc = btf_error_set(err, BTF_EFORMAT, "unknown samples: not a log result");
+    goto out;
+  }
+  have_lr = 1;
+  rc = btf_logresult_rows(&F, &lr, 0, n_lv, xh, err);
+  if (!rc) rc = btf_metrics_compute(B->m, xh, nx, &r->m4l);
+  btf_logmux_heldout_t ho;
+  if (!rc) rc = btf_logmux_heldout(lb, rig, &rows, nc, Y, mk, n_tx, fo.lambda, 5, &ho, err);
+  if (rc) goto out;
+  r->level = info.level;
+  r->heldout = ho.frame_log_rmse;
+  r->clamped = info.n_clamped;
+  r->unconverged = info.n_unconverged;
+  json_t *w = json_array();
+  r->n_warn = btf_logfit_flags(&info, &ho, n_lv, n_tx, w);
+  if (r->sat_frac > 1e-3) {
+    json_array_append_new(w, json_sprintf("%.2f%% of the entries stayed saturated",
+                                          100 * r->sat_frac));
+    r->n_warn++;
+  }
+  for (size_t i = 0; i < json_array_size(w); i++) {
+    size_t l = strlen(r->warnings);
+    snprintf(r->warnings + l, sizeof r->warnings - l, "%s%s", i ? "; " : "",
+             json_string_value(json_array_get(w, i)));
+  }
+  json_decref(w);
+  /* Eq. 6 on the same frames */
+  rc = btf_plank_recon(rig, U, sigma, d, &s, s.n_steps, 1, Y, mk, V, NULL, err);
+  if (!rc) btf_expand(U, n_lv, d, V, n_tx, xh);
+  if (!rc) rc = btf_metrics_compute(B->m, xh, nx, &r->m6);
+out:
+  if (have_lr) btf_logresult_free(&lr);
+  btf_factor_free(&F);
+  btf_sched_logmux_rows_free(&rows);
+  free(s.steps), free(Y), free(V), free(mk);
+  btf_free(xh);
+  return rc;
+}
+
+int btf_eval_unknown_fold(const btf_plan_t *plan, const btf_logbasis_t *lb, const float *U,
+                          const float *sigma, int d, const btf_schedule_t *sched,
+                          const btf_data_t *holdout, int fold, uint64_t seed, int noise_free,
+                          btf_unk_t *out, btf_error_t *err)
+{
+  int rc = 0;
+  for (int k = 0; k < N_SAMPLES && !rc; k++) {
+    btf_data_t B = {0};
+    btf_unk_row_t *r;
+    const char *set;
+    char name[64];
+    if ((rc = add_row(out, &r))) return btf_error_set(err, rc, "unknown samples: out of memory");
+    rc = make_sample(k, plan->rig, holdout, &B, name, sizeof name, &set, err);
+    r->fold = fold;
+    r->n_s = sched->n_steps;
+    snprintf(r->sample, sizeof r->sample, "%s", name);
+    snprintf(r->set, sizeof r->set, "%s", set);
+    snprintf(r->holdout, sizeof r->holdout, "%s", holdout->name);
+    if (!rc) rc = scan_one(plan, lb, U, sigma, d, sched, &B, seed, noise_free, r, err);
+    if (!rc)
+      BTF_INFO("eval", "fold %d, %s (%s): log-RMSE %.3f (Eq. 6 %.3f), rig %.0f s, %ld retakes, "
+               "level %.3g, held-out %.3f, %s", fold, name, set, r->m4l.log_rmse,
+               r->m6.log_rmse, r->rig_time_s, r->retakes, r->level, r->heldout,
+               r->n_warn ? r->warnings : "ok");
+    btf_data_free(&B);
+  }
+  return rc;
+}
+
+void btf_eval_unknown_free(btf_unk_t *u)
+{
+  free(u->r);
+  memset(u, 0, sizeof *u);
+}
+
+int btf_eval_unknown_write(const char *out_dir, const btf_unk_t *u, btf_error_t *err)
+{
+  char path[4200];
+  snprintf(path, sizeof path, "%s/unknown.csv", out_dir);
+  FILE *f = fopen(path, "w");
+  if (!f) return btf_error_set(err, BTF_EIO, "cannot write %s", path);
+  fprintf(f, "fold,holdout,sample,set,n_s,rig_time_s,retakes,saturated_frac,log_rmse,mean_rel,"
+             "eq6_log_rmse,eq6_mean_rel,level,heldout_residual,clamped,unconverged,verdict,"
+             "warnings\n");
+  for (int i = 0; i < u->n; i++) {
+    const btf_unk_row_t *r = &u->r[i];
+    fprintf(f, "%d,%s,%s,%s,%d,%.2f,%ld,%.3g,%.5g,%.5g,%.5g,%.5g,%.4g,%.4g,%ld,%ld,%s,\"%s\"\n",
+            r->fold, r->holdout, r->sample, r->set, r->n_s, r->rig_time_s, r->retakes,
+            r->sat_frac, r->m4l.log_rmse, r->m4l.mean_rel, r->m6.log_rmse, r->m6.mean_rel,
+            r->level, r->heldout, r->clamped, r->unconverged, r->n_warn ? "warning" : "ok",
+            r->warnings);
+  }
+  int bad = fclose(f) != 0;
+  snprintf(path, sizeof path, "%s/unknown.md", out_dir);
+  f = bad ? NULL : fopen(path, "w");
+  if (!f) return btf_error_set(err, BTF_EIO, "cannot write %s", path);
+  fprintf(f, "# btfd's default scan of samples the database does not hold\n\n"
+             "Each fold's bases, and btfd's default schedule on them (the S-matrix at n_s = "
+             "ceil(1.5 d / n_cam)), captured with the executor's auto exposure and fitted by "
+             "btfd's final log fit (tools/eval-unknown.h). \"× in-class\" is the sample's "
+             "log-RMSE over the held-out leather's, on the same fold; the rig time ratio "
+             "likewise. Eq. 6 is the paper's solve of the same frames. Verdict: btfd's "
+             "quality flags (docs/quality.md).\n\n"
+             "| fold | sample | set | rig time | × in-class | retakes | saturated | log-RMSE "
+             "| × in-class | Eq. 6 log-RMSE | level | held-out | verdict |\n"
+             "|---|---|---|---|---|---|---|---|---|---|---|---|---|\n");
+  for (int i = 0; i < u->n; i++) {
+    const btf_unk_row_t *r = &u->r[i], *h = NULL;
+    for (int k = 0; k < u->n && !h; k++)
+      if (u->r[k].fold == r->fold && !strcmp(u->r[k].set, "in-class")) h = &u->r[k];
+    fprintf(f, "| %d | %s | %s | %.0f s | %.2f | %ld | %.2g%% | %.3f | %.2f | %.3f | %.3g | %.3f "
+               "| %s%s%s |\n",
+            r->fold, r->sample, r->set, r->rig_time_s, h ? r->rig_time_s / h->rig_time_s : NAN,
+            r->retakes, 100 * r->sat_frac, r->m4l.log_rmse,
+            h ? r->m4l.log_rmse / h->m4l.log_rmse : NAN, r->m6.log_rmse, r->level, r->heldout,
+            r->n_warn ? "warning: " : "ok", r->n_warn ? r->warnings : "", "");
+  }
+  int n_bad = 0, n_silent = 0, n_target = 0, n_oor = 0, n_worse6 = 0;
+  for (int i = 0; i < u->n; i++) {
+    const btf_unk_row_t *r = &u->r[i], *h = NULL;
+    for (int k = 0; k < u->n && !h; k++)
+      if (u->r[k].fold == r->fold && !strcmp(u->r[k].set, "in-class")) h = &u->r[k];
+    if (!h || r == h) continue;
+    n_oor++;
+    const int meets = r->m4l.log_rmse <= 2 * h->m4l.log_rmse &&
+                      r->rig_time_s <= 3 * h->rig_time_s;
+    n_target += meets;
+    n_bad += !meets;
+    n_silent += !meets && !r->n_warn;
+    n_worse6 += r->m4l.log_rmse > r->m6.log_rmse;
+  }
+  fprintf(f, "\nOf %d cross-class and out-of-range scans, %d meet the target (log-RMSE at most "
+             "2x the in-class result, rig time at most 3x); of the %d that miss it, %d ended "
+             "without a warning. btfd's log fit was worse than Eq. 6 on the same frames in %d.\n",
+          n_oor, n_target, n_bad, n_silent, n_worse6);
+  if (fclose(f)) return btf_error_set(err, BTF_EIO, "cannot write %s", path);
+  return 0;
+}

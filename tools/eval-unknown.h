@@ -1,0 +1,57 @@
+/* eval-unknown.h — `btf eval`'s unknown samples: btfd's default scan of
+ * samples its database does not hold, side by side with the held-out
+ * leather (issue 18's three sets).
+ *
+ * Per fold, every sample goes through the product's path exactly: the
+ * fold's default schedule (btfd's: the S-matrix at n_s = ceil(1.5 d /
+ * n_cam), selected on the fold's basis), the executor's auto exposure
+ * (tools/plan-k.h btf_plank_capture: metered brackets, retakes), btfd's
+ * final log fit (solver.h btf_logmux_result: leveled, gamma 3, rank 8),
+ * its held-out check and quality flags (btf_logmux_heldout,
+ * btf_logfit_flags). Beside it the paper's Eq. 6 on the same frames
+ * (btf_plank_recon), for "never worse than Eq. 6".
+ * The sets:
+ *   in-class      the fold's held-out leather;
+ *   cross-class   a fabric and a metal of sim/ (seed 1, sample 0);
+ *   out-of-range  the held-out leather x100 and /100, and the outside
+ *                 generator's outside-a, outside-b and outside-bright
+ *                 (sim/outside.h, seed 1, sample 0).
+ */
+#ifndef BTF_TOOLS_EVAL_UNKNOWN_H
+#define BTF_TOOLS_EVAL_UNKNOWN_H
+
+#include "tools/plan-k.h"
+
+typedef struct btf_unk_row {
+  int fold;
+  char sample[64], set[16], holdout[64];
+  int n_s, steps;
+  double rig_time_s;
+  long retakes;
+  double sat_frac;             /* saturated entries / all captured entries */
+  btf_metrics_t m4l, m6;       /* btfd's log fit; Eq. 6 on the same frames */
+  double level, heldout;
+  long clamped, unconverged;
+  int n_warn;
+  char warnings[512];          /* "; "-joined */
+} btf_unk_row_t;
+
+typedef struct btf_unk {
+  btf_unk_row_t *r;
+  int n, cap;
+} btf_unk_t;
+
+/* Runs every sample of the sets above for one fold and appends its rows.
+ * plan: the fold's exposure plan (tables for sched's code); lb the fold's
+ * log basis; U, sigma, d its relative-L2 basis; holdout the held-out
+ * leather. */
+int btf_eval_unknown_fold(const btf_plan_t *plan, const btf_logbasis_t *lb, const float *U,
+                          const float *sigma, int d, const btf_schedule_t *sched,
+                          const btf_data_t *holdout, int fold, uint64_t seed, int noise_free,
+                          btf_unk_t *out, btf_error_t *err);
+/* OUT/unknown.csv (one row per fold and sample) and OUT/unknown.md (the
+ * table, means over the folds per sample, and the verdicts). */
+int btf_eval_unknown_write(const char *out_dir, const btf_unk_t *u, btf_error_t *err);
+void btf_eval_unknown_free(btf_unk_t *u);
+
+#endif
