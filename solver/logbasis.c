@@ -159,7 +159,7 @@ void btf_logbasis_free(btf_logbasis_t *lb)
   memset(lb, 0, sizeof *lb);
 }
 
-int btf_logbasis_train(int n_mat, const float *const *D, int n_lv, int n_tx, int d,
+static int logbasis_train(int n_mat, const float *const *D, int n_lv, int n_tx, int d,
                        btf_logbasis_t *out, btf_error_t *err)
 {
   if (!out) return btf_error_set(err, BTF_EINVAL, "logbasis: no output");
@@ -367,6 +367,17 @@ done:
   free(isuppz);
   return rc;
 }
+
+/* Training: its BLAS on one thread (serial.c says why). */
+int btf_logbasis_train(int n_mat, const float *const *D, int n_lv, int n_tx, int d,
+                       btf_logbasis_t *out, btf_error_t *err)
+{
+  btf_blas_serial_enter();
+  int rc = logbasis_train(n_mat, D, n_lv, n_tx, d, out, err);
+  btf_blas_serial_leave();
+  return rc;
+}
+
 
 int btf_logbasis_project(const btf_logbasis_t *lb, const float *B, int n_tx, float *Bh,
                          btf_error_t *err)

@@ -117,7 +117,7 @@ int btf_basis_merge_pow(int n_mat, const float *const *U, const float *const *si
                               err);
 }
 
-int btf_basis_merge_rows(int n_mat, const float *const *U, const float *const *sigma,
+static int merge_rows_train(int n_mat, const float *const *U, const float *const *sigma,
                          const int *c, int n_lv, int d, double pow_sigma, int flags,
                          float *U_out, float *sigma_out, btf_error_t *err)
 {
@@ -211,6 +211,18 @@ out:
   free(vt);
   return rc;
 }
+
+/* Training: its BLAS on one thread (serial.c says why). */
+int btf_basis_merge_rows(int n_mat, const float *const *U, const float *const *sigma,
+                         const int *c, int n_lv, int d, double pow_sigma, int flags,
+                         float *U_out, float *sigma_out, btf_error_t *err)
+{
+  btf_blas_serial_enter();
+  int rc = merge_rows_train(n_mat, U, sigma, c, n_lv, d, pow_sigma, flags, U_out, sigma_out, err);
+  btf_blas_serial_leave();
+  return rc;
+}
+
 
 int btf_basis_merge(int n_mat, const float *const *U, const float *const *sigma,
                     const int *c, int n_lv, int d, float *U_out, float *sigma_out,

@@ -109,6 +109,13 @@ int btf_basis_merge_rows(int n_mat, const float *const *U, const float *const *s
                          const int *c, int n_lv, int d, double pow_sigma, int flags,
                          float *U_out, float *sigma_out, btf_error_t *err);
 
+/* Basis training (btf_wlra, btf_basis_merge*, btf_logbasis_train) runs its
+ * BLAS and LAPACK on one OpenBLAS thread inside this scope, so a basis has
+ * the same bits under any OPENBLAS_NUM_THREADS (serial.c: why, and that no
+ * other BLAS work may run concurrently with training). Nestable. */
+void btf_blas_serial_enter(void);
+void btf_blas_serial_leave(void);
+
 /* ---- prior art: log-mapped SVD basis (Nielsen et al. 2015) ----------------
  * Data are mapped to y = ln((x + eps) / (ref + eps)) with ref the per-row
  * median over the training set; the basis is the top-d left singular

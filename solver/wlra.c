@@ -1597,7 +1597,7 @@ static int prepare(const float *D, int m, int n, const btf_wlra_opts_t *o,
   return 0;
 }
 
-int btf_wlra(const float *D, int n_lv, int n_tx, const btf_wlra_opts_t *o,
+static int wlra_train(const float *D, int n_lv, int n_tx, const btf_wlra_opts_t *o,
              btf_wlra_result_t *out, btf_error_t *err)
 {
   if (!D || !o || !out || n_lv <= 0 || n_tx <= 0)
@@ -1705,6 +1705,17 @@ fail:
   btf_wlra_result_free(out);
   return rc;
 }
+
+/* Training: its BLAS on one thread (serial.c says why). */
+int btf_wlra(const float *D, int n_lv, int n_tx, const btf_wlra_opts_t *o,
+             btf_wlra_result_t *out, btf_error_t *err)
+{
+  btf_blas_serial_enter();
+  int rc = wlra_train(D, n_lv, n_tx, o, out, err);
+  btf_blas_serial_leave();
+  return rc;
+}
+
 
 /* ---- weighted projection ------------------------------------------------- */
 /* The fast V-step on B: float32 Khatri-Rao Grams, float64 Cholesky, float64

@@ -26,3 +26,7 @@ test('heldout-leather', executable('test-heldout', 'test-heldout.c',
     include_directories : test_inc,
     dependencies : [solver_dep, sim_dep]),
   suite : 'properties', timeout : 600)
+test('train-threads', executable('test-train-threads', 'test-train-threads.c',
+    include_directories : test_inc,
+    dependencies : [solver_dep, sim_dep, patterns_dep]),
+  suite : 'properties', timeout : 300)
