@@ -14,8 +14,9 @@
  *   interlock again (a safety cut under the exposures discards the shot:
  *   BTF_ESTATE, pause, redo) -> HDR-merge each camera -> while too much of
  *   the frame is saturated, a retake (one more, shorter exposure on every
- *   camera, checked the same way) and the merge again -> meter -> spool write (tmp + fsync + rename) -> on_frame (the store's
- *   commit) -> solver queue (a queue still full after a bounded grace wait
+ *   camera, checked the same way) and the merge again -> meter -> spool
+ *   write (tmp + fsync + rename) -> on_frame (the store's commit) -> solver
+ *   queue (a queue still full after a bounded grace wait
  *   fails the scan; solver-thread.c).
  * The settle overlaps the stage motion and the exposure set that way (the
  * dome, the table and the cameras are separate devices; sim/timing.c's
@@ -91,7 +92,6 @@ typedef struct exec_ctx {
   int shot_exp;
   btf_expo_t expo;             /* auto exposure: metered on every recorded frame */
   uint16_t *raw_all;           /* n_cam x BTF_EXPO_MAX_EXP x n_tx: a step's exposures */
-  uint64_t *ids_all;           /* n_cam x BTF_EXPO_MAX_EXP */
   btf_hdr_noise_t *hdr;        /* n_cam: the bracket's noise records, which retakes share */
   float *drive;
   float *var;                  /* n_tx variance of one camera's merge */
@@ -284,13 +284,23 @@ static int replay(exec_ctx_t *x, btf_error_t *err)
       return btfd_error_wrap(err, rc, "recorded step %d cannot be replayed: ", k);
     }
     it->noise_rel = NAN;
-    /* the meter as the live run left it: the same frames in step order */
+    /* the meter as the live run left it: the same frames in step order;
+     * the step's retakes are what it took beyond the bracket the meter
+     * planned for it */
     const btf_sched_step_t *st = &s->sched.steps[k];
-    if ((rc = btf_expo_meter(&x->expo, st->pred_max, st->pred_low, it->fr.radiance,
-                             (size_t)s->n_cam * s->n_tx, err))) {
+    double planned[BTF_EXPO_MAX_EXP];
+    int n_planned = 0;
+    const size_t nfr = (size_t)s->n_cam * s->n_tx;
+    if ((rc = btf_expo_bracket(&x->expo, st->pred_max, st->pred_low, st->exposures_s, st->n_exp,
+                               planned, &n_planned, err)) ||
+        (rc = btf_expo_meter(&x->expo, st->pred_max, st->pred_low, it->fr.radiance, nfr, err))) {
       btfd_item_free(it);
       return btfd_error_wrap(err, rc, "recorded step %d: metering: ", k);
     }
+    pthread_mutex_lock(&s->mu);
+    if (it->fr.n_exp > n_planned) s->st.retakes += it->fr.n_exp - n_planned;
+    s->st.saturated += (long)btf_expo_saturated(it->fr.flags, nfr);
+    pthread_mutex_unlock(&s->mu);
     if (it->fr.rig_time_s > x->rig_time_s)
       x->rig_time_s = it->fr.rig_time_s;
     if ((rc = btfd_queue_push(s, it, 1))) {
@@ -436,7 +446,6 @@ static int shoot_checked(exec_ctx_t *x, int k, int r, const btf_sched_step_t *ru
     for (int e = 0; e < n; e++) {
       uint64_t id = x->shot.frame_id[(size_t)c * n + e];
       if (id > x->last_id[c]) x->last_id[c] = id;
-      x->ids_all[(size_t)c * BTF_EXPO_MAX_EXP + first + e] = id;
       memcpy(x->raw_all + ((size_t)c * BTF_EXPO_MAX_EXP + first + e) * npx,
              x->shot.raw + ((size_t)c * n + e) * npx, sizeof(uint16_t) * npx);
     }
@@ -544,6 +553,7 @@ static int live_step(exec_ctx_t *x, int k, btf_error_t *err)
   memcpy(x->hdr, x->shot.hdr, sizeof(btf_hdr_noise_t) * nc);
   double nacc;
   size_t ncnt, n_sat;
+  long n_retakes = 0; /* counted in the status when the frame is recorded */
   for (int r = 1;; r++) {
     if ((rc = merge_all(x, k, &run, x->hdr, &it->fr, &n_sat, &nacc, &ncnt, err))) {
       btfd_item_free(it);
@@ -554,18 +564,13 @@ static int live_step(exec_ctx_t *x, int k, btf_error_t *err)
       break;
     BTF_INFO("scan", "%s: step %d: %zu of %zu entries saturated: retake %d at %.3g ms",
              s->spec.id, k, n_sat, (size_t)nc * n, r, 1e3 * run.exposures_s[first]);
-    pthread_mutex_lock(&s->mu);
-    s->st.retakes++;
-    pthread_mutex_unlock(&s->mu);
+    n_retakes++;
     double retake_unix_s;
     if ((rc = shoot_checked(x, k, r, &run, first, 1, &retake_unix_s, err))) {
       btfd_item_free(it);
       return rc;
     }
   }
-  pthread_mutex_lock(&s->mu);
-  s->st.saturated += (long)n_sat;
-  pthread_mutex_unlock(&s->mu);
   if ((rc = btf_expo_meter(&x->expo, st->pred_max, st->pred_low, it->fr.radiance,
                            (size_t)nc * n, err))) {
     btfd_item_free(it);
@@ -599,6 +604,8 @@ static int live_step(exec_ctx_t *x, int k, btf_error_t *err)
   const double t_end = btf_now_s();
   pthread_mutex_lock(&s->mu);
   s->recorded[k] = 1;
+  s->st.retakes += n_retakes;
+  s->st.saturated += (long)n_sat;
   note_step_done(s, nc);
   s->tm.steps++;
   s->tm.merge_s += t_spool - t_merge;
@@ -643,7 +650,6 @@ void *btfd_executor_main(void *arg)
   x.var = malloc(sizeof(float) * s->n_tx);
   x.last_id = calloc(s->n_cam, sizeof *x.last_id);
   x.raw_all = btf_alloc(sizeof(uint16_t) * (size_t)s->n_cam * BTF_EXPO_MAX_EXP * s->n_tx);
-  x.ids_all = calloc((size_t)s->n_cam * BTF_EXPO_MAX_EXP, sizeof *x.ids_all);
   x.hdr = calloc((size_t)s->n_cam, sizeof *x.hdr);
   btf_error_t err = {0};
   int act = ACT_GO;
@@ -659,7 +665,7 @@ void *btfd_executor_main(void *arg)
   if (expo_rc) {
     snprintf(x.fail_msg, sizeof x.fail_msg, "auto exposure: %.230s", err.msg);
     act = ACT_FAIL;
-  } else if (!x.drive || !x.var || !x.last_id || !x.raw_all || !x.ids_all || !x.hdr) {
+  } else if (!x.drive || !x.var || !x.last_id || !x.raw_all || !x.hdr) {
     btf_error_set(&err, BTF_ENOMEM, "out of memory");
     snprintf(x.fail_msg, sizeof x.fail_msg, "%.255s", err.msg);
     act = ACT_FAIL;
@@ -770,7 +776,7 @@ void *btfd_executor_main(void *arg)
   btf_cam_shot_free(&x.shot);
   free(x.drive), free(x.var), free(x.last_id);
   btf_free(x.raw_all);
-  free(x.ids_all), free(x.hdr);
+  free(x.hdr);
   btf_expo_free(&x.expo);
   return NULL;
 }

@@ -91,7 +91,7 @@ typedef struct btfd_scan_status {
   int queue_depth, queue_high; /* solver queue now and its high-water mark */
   long queue_overflows;
   long retries;                /* device ops retried after BTF_ETIMEDOUT */
-  long retakes;                /* exposures added to saturated steps (auto exposure) */
+  long retakes;                /* exposures added to the recorded steps (auto exposure) */
   long saturated;              /* entries still saturated in the recorded frames */
   char stop_reason[128];       /* "schedule complete", "target error reached", ... */
   char message[256];           /* failure or pause reason */

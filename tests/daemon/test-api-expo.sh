@@ -100,7 +100,10 @@ wait_state "$K" completed 120
   || fail "the resumed scan's result differs from the uninterrupted one"
 [ "$(frame_exps "$T/state/scans/$K/frames/s00000.exr" | wc -l)" = "$taken" ] \
   || fail "the redone step 0 took another number of exposures"
-ok "resumed after the kill: step 0 redone with its retakes, result equals the reference"
+q_ref=$("$BTF" score "$T/state/scans/$REF/result.exr" --truth "$T/bright.btf.d" | grep '^quality:')
+q_k=$("$BTF" score "$T/state/scans/$K/result.exr" --truth "$T/bright.btf.d" | grep '^quality:')
+[ "$q_ref" = "$q_k" ] || fail "the resumed scan's flags differ: '$q_k' against '$q_ref'"
+ok "resumed after the kill: step 0 redone with its retakes, result and flags equal the reference"
 stop_btfd
 
 "$BTF" synth --generator outside --preset tiny --class outside-b --count 1 --out "$T/ob" \
