@@ -2011,8 +2011,8 @@ int cmd_eval(int argc, char **argv)
               : btf_error_set(&err, BTF_ENOMEM, "eval: out of memory");
       if (!rc) rc = btf_plank_schedule(&c.plan, &smat, ds, n_def, &dsch, &err);
       if (!rc)
-        rc = btf_eval_unknown_fold(&c.plan, &c.lb, c.U, c.sigma, c.d, &dsch, &c.truth, f, seed,
-                                   noise_free, &unk, &err);
+        rc = btf_eval_unknown_fold(&c.plan, &c.lb, c.U, c.sigma, c.d, &dsch, &c.truth, &proxy,
+                                   f, seed, noise_free, &unk, &err);
       if (!rc) rc = btf_eval_unknown_write(out, &unk, &err);
       btf_sched_free(&dsch);
       free(ds);

@@ -12,17 +12,20 @@
 #include <stdlib.h>
 #include <string.h>
 
-enum { S_HOLD, S_BRIGHT, S_DARK, S_FABRIC, S_METAL, S_OUT_A, S_OUT_B, S_OUT_BRIGHT, N_SAMPLES };
+enum { S_PROXY, S_HOLD, S_BRIGHT, S_DARK, S_FABRIC, S_METAL, S_OUT_A, S_OUT_B, S_OUT_BRIGHT,
+       N_SAMPLES };
 
 /* Sample k of the sets into *B (allocated). */
-static int make_sample(int k, const btf_rig_t *rig, const btf_data_t *hold, btf_data_t *B,
-                       char *name, size_t nn, const char **set, btf_error_t *err)
+static int make_sample(int k, const btf_rig_t *rig, const btf_data_t *hold,
+                       const btf_data_t *proxy, btf_data_t *B, char *name, size_t nn,
+                       const char **set, btf_error_t *err)
 {
   static const char *const out_cls[] = {"outside-a", "outside-b", "outside-bright"};
+  if (k == S_PROXY) hold = proxy;
   if (k <= S_DARK) {
-    const double scale = k == S_HOLD ? 1 : k == S_BRIGHT ? 100 : 0.01;
-    snprintf(name, nn, k == S_HOLD ? "%s" : k == S_BRIGHT ? "%s x100" : "%s /100", hold->name);
-    *set = k == S_HOLD ? "in-class" : "out-of-range";
+    const double scale = k <= S_HOLD ? 1 : k == S_BRIGHT ? 100 : 0.01;
+    snprintf(name, nn, k <= S_HOLD ? "%s" : k == S_BRIGHT ? "%s x100" : "%s /100", hold->name);
+    *set = k == S_PROXY ? "training" : k == S_HOLD ? "in-class" : "out-of-range";
     int rc = btf_data_alloc(B, rig, name);
     if (rc) return btf_error_set(err, rc, "unknown samples: out of memory");
     for (size_t i = 0; i < (size_t)B->n_lv * B->n_tx; i++) B->m[i] = (float)(hold->m[i] * scale);
@@ -134,8 +137,8 @@ out:
 
 int btf_eval_unknown_fold(const btf_plan_t *plan, const btf_logbasis_t *lb, const float *U,
                           const float *sigma, int d, const btf_schedule_t *sched,
-                          const btf_data_t *holdout, int fold, uint64_t seed, int noise_free,
-                          btf_unk_t *out, btf_error_t *err)
+                          const btf_data_t *holdout, const btf_data_t *proxy, int fold,
+                          uint64_t seed, int noise_free, btf_unk_t *out, btf_error_t *err)
 {
   int rc = 0;
   for (int k = 0; k < N_SAMPLES && !rc; k++) {
@@ -144,7 +147,7 @@ int btf_eval_unknown_fold(const btf_plan_t *plan, const btf_logbasis_t *lb, cons
     const char *set;
     char name[64];
     if ((rc = add_row(out, &r))) return btf_error_set(err, rc, "unknown samples: out of memory");
-    rc = make_sample(k, plan->rig, holdout, &B, name, sizeof name, &set, err);
+    rc = make_sample(k, plan->rig, holdout, proxy, &B, name, sizeof name, &set, err);
     r->fold = fold;
     r->n_s = sched->n_steps;
     snprintf(r->sample, sizeof r->sample, "%s", name);
@@ -165,6 +168,14 @@ void btf_eval_unknown_free(btf_unk_t *u)
 {
   free(u->r);
   memset(u, 0, sizeof *u);
+}
+
+/* The fold's row of a set ("in-class", "training"), or NULL. */
+static const btf_unk_row_t *set_row(const btf_unk_t *u, int fold, const char *set)
+{
+  for (int k = 0; k < u->n; k++)
+    if (u->r[k].fold == fold && !strcmp(u->r[k].set, set)) return &u->r[k];
+  return NULL;
 }
 
 int btf_eval_unknown_write(const char *out_dir, const btf_unk_t *u, btf_error_t *err)
@@ -194,27 +205,27 @@ int btf_eval_unknown_write(const char *out_dir, const btf_unk_t *u, btf_error_t 
              "btfd's final log fit (tools/eval-unknown.h). \"× in-class\" is the sample's "
              "log-RMSE over the held-out leather's, on the same fold; the rig time ratio "
              "likewise. Eq. 6 is the paper's solve of the same frames. Verdict: btfd's "
-             "quality flags (docs/quality.md).\n\n"
+             "quality flags (docs/quality.md). \"× training's\" is the held-out frame residual "
+             "over that of a training leather (the fold's proxy, in the basis) scanned the "
+             "same way: the reference a per-schedule threshold would use.\n\n"
              "| fold | sample | set | rig time | × in-class | retakes | saturated | log-RMSE "
-             "| × in-class | Eq. 6 log-RMSE | level | held-out | verdict |\n"
-             "|---|---|---|---|---|---|---|---|---|---|---|---|---|\n");
+             "| × in-class | Eq. 6 log-RMSE | level | held-out | × training's | verdict |\n"
+             "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|\n");
   for (int i = 0; i < u->n; i++) {
-    const btf_unk_row_t *r = &u->r[i], *h = NULL;
-    for (int k = 0; k < u->n && !h; k++)
-      if (u->r[k].fold == r->fold && !strcmp(u->r[k].set, "in-class")) h = &u->r[k];
+    const btf_unk_row_t *r = &u->r[i], *h = set_row(u, r->fold, "in-class"),
+                        *tr = set_row(u, r->fold, "training");
     fprintf(f, "| %d | %s | %s | %.0f s | %.2f | %ld | %.2g%% | %.3f | %.2f | %.3f | %.3g | %.3f "
-               "| %s%s%s |\n",
+               "| %.2f | %s%s |\n",
             r->fold, r->sample, r->set, r->rig_time_s, h ? r->rig_time_s / h->rig_time_s : NAN,
             r->retakes, 100 * r->sat_frac, r->m4l.log_rmse,
             h ? r->m4l.log_rmse / h->m4l.log_rmse : NAN, r->m6.log_rmse, r->level, r->heldout,
-            r->n_warn ? "warning: " : "ok", r->n_warn ? r->warnings : "", "");
+            tr ? r->heldout / tr->heldout : NAN, r->n_warn ? "warning: " : "ok",
+            r->n_warn ? r->warnings : "");
   }
   int n_bad = 0, n_silent = 0, n_target = 0, n_oor = 0, n_worse6 = 0;
   for (int i = 0; i < u->n; i++) {
-    const btf_unk_row_t *r = &u->r[i], *h = NULL;
-    for (int k = 0; k < u->n && !h; k++)
-      if (u->r[k].fold == r->fold && !strcmp(u->r[k].set, "in-class")) h = &u->r[k];
-    if (!h || r == h) continue;
+    const btf_unk_row_t *r = &u->r[i], *h = set_row(u, r->fold, "in-class");
+    if (!h || r == h || !strcmp(r->set, "training")) continue;
     n_oor++;
     const int meets = r->m4l.log_rmse <= 2 * h->m4l.log_rmse &&
                       r->rig_time_s <= 3 * h->rig_time_s;

@@ -11,6 +11,8 @@
  * btf_logfit_flags). Beside it the paper's Eq. 6 on the same frames
  * (btf_plank_recon), for "never worse than Eq. 6".
  * The sets:
+ *   training      a training leather (the fold's proxy, in the basis): the
+ *                 held-out check's reference for this schedule;
  *   in-class      the fold's held-out leather;
  *   cross-class   a fabric and a metal of sim/ (seed 1, sample 0);
  *   out-of-range  the held-out leather x100 and /100, and the outside
@@ -44,11 +46,11 @@ typedef struct btf_unk {
 /* Runs every sample of the sets above for one fold and appends its rows.
  * plan: the fold's exposure plan (tables for sched's code); lb the fold's
  * log basis; U, sigma, d its relative-L2 basis; holdout the held-out
- * leather. */
+ * leather, proxy a training leather. */
 int btf_eval_unknown_fold(const btf_plan_t *plan, const btf_logbasis_t *lb, const float *U,
                           const float *sigma, int d, const btf_schedule_t *sched,
-                          const btf_data_t *holdout, int fold, uint64_t seed, int noise_free,
-                          btf_unk_t *out, btf_error_t *err);
+                          const btf_data_t *holdout, const btf_data_t *proxy, int fold,
+                          uint64_t seed, int noise_free, btf_unk_t *out, btf_error_t *err);
 /* OUT/unknown.csv (one row per fold and sample) and OUT/unknown.md (the
  * table, means over the folds per sample, and the verdicts). */
 int btf_eval_unknown_write(const char *out_dir, const btf_unk_t *u, btf_error_t *err);
