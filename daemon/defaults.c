@@ -387,6 +387,94 @@ out:
   return rc;
 }
 
+/* The held-out check's reference (defaults.h): training leather 0 captured
+ * through the schedule as the rig would (each step's planned bracket
+ * through the camera model, the HDR merge; noise seeded by noise_seed),
+ * fitted in the log basis and checked as btfd checks a scan
+ * (btf_logmux_heldout). Its in-basis capture needs no retake and no
+ * metering, so the planned brackets stand. */
+static int build_ref(const btfd_config_t *cfg, const btf_rig_t *rig, const char *sched_path,
+                     const char *lb_path, const char *path, btf_error_t *err)
+{
+  btf_schedule_t sc = {0};
+  btf_logbasis_t lb = {0};
+  btf_data_t B = {0};
+  btf_logmux_rows_t rows = {0};
+  btf_cam_model_t cam;
+  btf_timing_t tim;
+  const int nc = rig->n_cam, n_tx = btf_rig_n_tx(rig);
+  float *Y = NULL, *img = malloc(sizeof(float) * n_tx);
+  uint8_t *mk = NULL, *fl = malloc(n_tx);
+  uint16_t *raw = malloc(sizeof(uint16_t) * (size_t)BTF_EXPO_MAX_EXP * n_tx);
+  double *acc = malloc(sizeof(double) * n_tx);
+  int rc = !img || !fl || !raw || !acc ? btf_error_set(err, BTF_ENOMEM, "out of memory") : 0;
+  if (!rc) rc = btf_sched_read(sched_path, &sc, err);
+  if (!rc) rc = btf_logbasis_load(lb_path, rig, &lb, err);
+  if (!rc) rc = btf_config_rig_phys_load(cfg->preset, &cam, &tim, NULL, 0, err);
+  if (!rc) rc = btf_sim_render(rig, "leather", btf_sim_sample_seed("leather", cfg->train_seed, 0),
+                               &B, err);
+  const size_t ny = (size_t)sc.n_steps * nc * n_tx;
+  if (!rc && (!(Y = malloc(sizeof(float) * (ny ? ny : 1))) || !(mk = malloc(ny ? ny : 1))))
+    rc = btf_error_set(err, BTF_ENOMEM, "out of memory");
+  btf_hdr_noise_t nz;
+  btf_cam_hdr_noise(&cam, &nz);
+  for (int k = 0; !rc && k < sc.n_steps; k++) {
+    const btf_sched_step_t *st = &sc.steps[k];
+    const float *P = sc.P + (size_t)st->pat * sc.n_led;
+    for (int c = 0; c < nc && !rc; c++) {
+      memset(acc, 0, sizeof(double) * n_tx);
+      for (int l = 0; l < rig->n_led; l++) {
+        if (P[l] == 0) continue;
+        const float *row = B.m + (size_t)btf_rig_lv(rig, st->rot, c, l) * n_tx;
+        for (int j = 0; j < n_tx; j++) acc[j] += (double)P[l] * row[j];
+      }
+      for (int j = 0; j < n_tx; j++) img[j] = (float)acc[j];
+      btf_sim_rng_t rng;
+      btf_sim_rng_seed(&rng, cfg->noise_seed ^ ((uint64_t)k << 20) ^ (uint64_t)c);
+      for (int e = 0; e < st->n_exp && !rc; e++)
+        rc = btf_cam_expose(&cam, img, n_tx, st->exposures_s[e], &rng, raw + (size_t)e * n_tx,
+                            NULL, err);
+      size_t row = ((size_t)k * nc + c) * n_tx;
+      if (!rc) rc = btf_hdr_merge(&nz, st->n_exp, st->exposures_s, raw, n_tx, Y + row, NULL, fl, err);
+      for (int j = 0; !rc && j < n_tx; j++) mk[row + j] = fl[j] != BTF_HDR_SATURATED;
+    }
+  }
+  btf_logmux_heldout_t ho = {0};
+  if (!rc) rc = btf_sched_logmux_rows(&sc, rig, NULL, sc.n_steps, &rows, err);
+  if (!rc) rc = btf_logmux_heldout(&lb, rig, &rows, nc, Y, mk, n_tx, -1, 5, &ho, err);
+  if (!rc && !(ho.frame_log_rmse > 0))
+    rc = btf_error_set(err, BTF_ENUMERIC, "held-out reference: no residual (%d steps)", sc.n_steps);
+  if (!rc) {
+    json_t *j = json_pack("{s:s,s:s,s:f,s:i}", "kind", "btfd heldout reference", "leather",
+                          B.name, "heldout_frame_log_residual", ho.frame_log_rmse, "steps_held",
+                          ho.steps_held);
+    rc = j ? write_json_atomic(path, j, err) : btf_error_set(err, BTF_ENOMEM, "out of memory");
+    json_decref(j);
+    if (!rc)
+      BTF_INFO("defaults", "held-out reference of %s: %s's frames predicted with log residual "
+               "%.4f", sched_path, B.name, ho.frame_log_rmse);
+  }
+  btf_sched_logmux_rows_free(&rows);
+  btf_sched_free(&sc);
+  btf_logbasis_free(&lb);
+  btf_data_free(&B);
+  free(Y), free(mk), free(img), free(fl), free(raw), free(acc);
+  return rc;
+}
+
+double btfd_defaults_heldout_ref(const char *schedule)
+{
+  char path[1300];
+  snprintf(path, sizeof path, "%s.ref.json", schedule);
+  json_t *j = json_load_file(path, 0, NULL);
+  const char *kind = json_string_value(json_object_get(j, "kind"));
+  double r = kind && !strcmp(kind, "btfd heldout reference")
+                 ? json_number_value(json_object_get(j, "heldout_frame_log_residual"))
+                 : 0;
+  json_decref(j);
+  return r > 0 && isfinite(r) ? r : 0;
+}
+
 static int basis_fp(const char *path, uint64_t *fp, btf_error_t *err)
 {
   btf_factor_t f = {0};
@@ -433,6 +521,10 @@ int btfd_defaults_get(const btfd_config_t *cfg, const btf_rig_t *rig, int n_s, c
   }
   if (!rc && log_basis && !btf_path_exists(log_basis))
     rc = train_log(cfg, rig, log_basis, err);
+  char ref[1300];
+  snprintf(ref, sizeof ref, "%s.ref.json", schedule);
+  if (!rc && log_basis && !btf_path_exists(ref))
+    rc = build_ref(cfg, rig, schedule, log_basis, ref, err);
   pthread_mutex_unlock(&build_mu);
   return rc;
 }

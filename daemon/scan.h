@@ -76,6 +76,10 @@ typedef struct btfd_scan_spec {
    * built-in model and btf_expo_opts_default(). */
   btf_cam_model_t cam;
   btf_expo_opts_t expo;
+  /* The held-out check's reference for this schedule (a training leather's
+   * residual, defaults.h), 0 when there is none: the quality flags then
+   * have only the absolute rule (solver.h btf_logfit_flags). */
+  double heldout_ref;
   const uint8_t *recorded;     /* n_steps flags from the store, or NULL */
   int n_recorded_len;
   int solver_queue_len;        /* bounded queue depth (0: 8) */

@@ -491,7 +491,8 @@ static int solve_log(solver_ctx_t *c, json_t *m, btf_factor_t *f, json_t *qualit
                               fo.lambda, 5, &ho, err);
     if (!rc) {
       json_t *q = json_object_get(quality, "warnings");
-      btf_logfit_flags(&info, &ho, s->n_lv, s->n_tx, q);
+      btf_logfit_flags(&info, &ho, s->spec.heldout_ref, s->n_lv, s->n_tx, q);
+      json_object_set_new(quality, "heldout_reference", jnum(s->spec.heldout_ref));
       json_object_set_new(quality, "clamped", json_integer(info.n_clamped));
       json_object_set_new(quality, "unconverged_texels", json_integer(info.n_unconverged));
       json_object_set_new(quality, "level", json_real(info.level));

@@ -306,8 +306,8 @@ static int warn(json_t *w, const char *fmt, ...)
   return 1;
 }
 
-int btf_logfit_flags(const btf_logmux_info_t *info, const btf_logmux_heldout_t *ho, int n_lv,
-                     int n_tx, json_t *warnings)
+int btf_logfit_flags(const btf_logmux_info_t *info, const btf_logmux_heldout_t *ho, double ref,
+                     int n_lv, int n_tx, json_t *warnings)
 {
   int n = 0;
   const double entries = (double)n_lv * n_tx;
@@ -323,5 +323,9 @@ int btf_logfit_flags(const btf_logmux_info_t *info, const btf_logmux_heldout_t *
   if (ho && ho->frame_log_rmse > BTF_LOGFIT_WARN_HELDOUT)
     n += warn(warnings, "sample outside the basis: frames it did not see are predicted with a "
               "log residual of %.2f (above %.2g)", ho->frame_log_rmse, BTF_LOGFIT_WARN_HELDOUT);
+  else if (ho && ref > 0 && ho->frame_log_rmse > BTF_LOGFIT_WARN_REF * ref)
+    n += warn(warnings, "sample outside the basis: frames it did not see are predicted %.1fx "
+              "worse than a training leather's (log residual %.3f against %.3f)",
+              ho->frame_log_rmse / ref, ho->frame_log_rmse, ref);
   return n;
 }

@@ -294,13 +294,19 @@ int btf_logmux_heldout(const btf_logbasis_t *lb, const btf_rig_t *rig,
  *  - more than 10% of the texels stopped at the iteration cap;
  *  - a held-out frame log residual above BTF_LOGFIT_WARN_HELDOUT: the
  *    basis does not explain frames it did not see (in class at `tiny` it
- *    stays at or below 1.3 on every code and n_s of btf eval, 4 folds).
+ *    stays at or below 1.3 on every code and n_s of btf eval, 4 folds);
+ *  - with a reference ref > 0 (the held-out residual of a training leather
+ *    captured through the same schedule), a residual above
+ *    BTF_LOGFIT_WARN_REF x ref: at `tiny` (btf eval's unknown.md, 3 folds)
+ *    every scan within 2x of the in-class log-RMSE read 1.26-1.91x its
+ *    reference, every scan beyond it 4.8-37x.
  * Writes them as strings into warnings (a JSON array; NULL: only counted)
  * and returns how many. */
 #define BTF_LOGFIT_WARN_HELDOUT 1.5
+#define BTF_LOGFIT_WARN_REF 3.0
 struct json_t;
-int btf_logfit_flags(const btf_logmux_info_t *info, const btf_logmux_heldout_t *ho, int n_lv,
-                     int n_tx, struct json_t *warnings);
+int btf_logfit_flags(const btf_logmux_info_t *info, const btf_logmux_heldout_t *ho, double ref,
+                     int n_lv, int n_tx, struct json_t *warnings);
 
 /* ---- log models in the factorised file (logfile.c) ----------------------- */
 /* The log basis travels as a factorised EXR whose meta holds kind

@@ -61,7 +61,8 @@ static int add_row(btf_unk_t *u, btf_unk_row_t **r)
 /* One sample through the product's path into row r. */
 static int scan_one(const btf_plan_t *plan, const btf_logbasis_t *lb, const float *U,
                     const float *sigma, int d, const btf_schedule_t *sched, const btf_data_t *B,
-                    uint64_t seed, int noise_free, btf_unk_row_t *r, btf_error_t *err)
+                    uint64_t seed, int noise_free, double ref, btf_unk_row_t *r,
+                    btf_error_t *err)
 {
   const btf_rig_t *rig = plan->rig;
   const int n_lv = btf_rig_n_lv(rig), n_tx = btf_rig_n_tx(rig), nc = rig->n_cam;
@@ -110,7 +111,7 @@ static int scan_one(const btf_plan_t *plan, const btf_logbasis_t *lb, const floa
   r->clamped = info.n_clamped;
   r->unconverged = info.n_unconverged;
   json_t *w = json_array();
-  r->n_warn = btf_logfit_flags(&info, &ho, n_lv, n_tx, w);
+  r->n_warn = btf_logfit_flags(&info, &ho, ref, n_lv, n_tx, w);
   if (r->sat_frac > 1e-3) {
     json_array_append_new(w, json_sprintf("%.2f%% of the entries stayed saturated",
                                           100 * r->sat_frac));
@@ -153,7 +154,12 @@ int btf_eval_unknown_fold(const btf_plan_t *plan, const btf_logbasis_t *lb, cons
     snprintf(r->sample, sizeof r->sample, "%s", name);
     snprintf(r->set, sizeof r->set, "%s", set);
     snprintf(r->holdout, sizeof r->holdout, "%s", holdout->name);
-    if (!rc) rc = scan_one(plan, lb, U, sigma, d, sched, &B, seed, noise_free, r, err);
+    /* the training leather (scanned first) is the held-out check's
+     * reference, as btfd's defaults record one for their schedule */
+    const btf_unk_row_t *tr = k == S_PROXY ? NULL : &out->r[out->n - 1 - k];
+    if (!rc)
+      rc = scan_one(plan, lb, U, sigma, d, sched, &B, seed, noise_free, tr ? tr->heldout : 0, r,
+                    err);
     if (!rc)
       BTF_INFO("eval", "fold %d, %s (%s): log-RMSE %.3f (Eq. 6 %.3f), rig %.0f s, %ld retakes, "
                "level %.3g, held-out %.3f, %s", fold, name, set, r->m4l.log_rmse,

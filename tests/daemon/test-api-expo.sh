@@ -9,9 +9,10 @@
 # (the fault shim holds the retake's shot for 4 s, a timeout the executor
 # retries): the restarted scan redoes the step, retakes it again, and its
 # result equals the uninterrupted scan's. Both complete with a quality
-# warning that names the level. Last, a sample from the outside generator
+# warning that names the level. Then a sample from the outside generator
 # (hard shadows, a quarter of it at the floor), which the leather basis
-# cannot explain: it completes, and its verdict says so. $4 is btf.
+# cannot explain: it completes, and its verdict says so; and a fabric,
+# which only the held-out check's reference catches. $4 is btf.
 . "$(dirname "$0")/lib.sh"
 BTF=$4
 command -v exrheader >/dev/null || { echo "exrheader (openexr) not installed"; exit 77; }
@@ -118,4 +119,18 @@ body | grep -q '"message":"quality warning: ' || fail "the outside sample comple
 grep -q '^quality: warning' "$T/score.txt" || fail "no warning verdict: $(cat "$T/score.txt")"
 lr=$(sed -n 's/.*log-RMSE \([0-9.]*\).*/\1/p' "$T/score.txt")
 ok "outside sample (log-RMSE $lr against its truth) ends completed with: $(grep '^warning' "$T/score.txt" | head -2 | tr '\n' ' ')"
+stop_btfd
+
+# A fabric on the leather basis: nothing clamps or stalls, its brightness is
+# the leathers'; only the held-out check against the schedule's reference (a
+# training leather captured the same way) says the basis does not explain it.
+ls "$T"/state/defaults/*/schedule-*.json.ref.json >/dev/null 2>&1 || fail "no held-out reference beside the default schedule"
+conf "$T/fab.conf" 0 "sim.material = fabric:1"
+start_btfd "$T/fab.conf"
+submit "{\"sample\": \"fabric\", $OPTS}"
+wait_state "$SCAN" completed 120
+api GET "/api/v1/scans/$SCAN"
+body | grep -q '"message":"quality warning: sample outside the basis: frames it did not see are predicted [0-9.]*x worse than a training leather' \
+  || fail "the fabric completed without the held-out warning: $(body)"
+ok "fabric on the leather basis: $(body | sed -n 's/.*"message":"\([^"]*\)".*/\1/p')"
 stop_btfd
