@@ -209,6 +209,32 @@ int main(void)
   bad(txt, "}", "", BTF_EFORMAT, "JSON");
   free(txt);
   CHECK(btf_sched_read("/nonexistent/x.json", &r, &e) == BTF_EIO);
+  /* the steps' predicted brightness (sim.h's auto exposure): written only
+   * when present, read back to the bit, part of the fingerprint only when
+   * present (a schedule without it keeps its fingerprint), and refused
+   * unless it is [max, low] with both > 0 */
+  {
+    const uint64_t fp0 = btf_sched_fingerprint(&s);
+    for (int i = 0; i < s.n_steps; i++)
+      s.steps[i].pred_max = 0.5 + 0.1 * i, s.steps[i].pred_low = 1e-4 * (i + 1);
+    CHECK(btf_sched_fingerprint(&s) != fp0);
+    CHECK(btf_sched_write(path, &s, &e) == 0);
+    CHECK(btf_sched_read(path, &r, &e) == 0);
+    ok = r.n_steps == s.n_steps;
+    for (int i = 0; ok && i < s.n_steps; i++)
+      ok = r.steps[i].pred_max == s.steps[i].pred_max && r.steps[i].pred_low == s.steps[i].pred_low;
+    CHECK(ok);
+    CHECK(btf_sched_fingerprint(&r) == btf_sched_fingerprint(&s));
+    btf_sched_free(&r);
+    char *tb = slurp(path);
+    bad(tb, "\"brightness\": [\n    0.5,", "\"brightness\": [\n    -0.5,", BTF_EFORMAT,
+        "steps[0].brightness");
+    bad(tb, "\"brightness\": [\n    0.5,", "\"brightness\": [\n    0.5, 1,", BTF_EFORMAT,
+        "brightness");
+    free(tb);
+    for (int i = 0; i < s.n_steps; i++) s.steps[i].pred_max = s.steps[i].pred_low = NAN;
+    CHECK(btf_sched_fingerprint(&s) == fp0);
+  }
   remove(path);
   btf_sched_free(&s);
 
