@@ -7,7 +7,8 @@
  *
  * The prior's spread and the cap are the basis's recorded training column
  * count and brightest entry, with the basis placed at the sample's level
- * (btf_logmux_level: the frames' median ratio to the training median), so
+ * when the training's does not explain the frames
+ * (btf_logbasis_fit_mux_leveled), so
  * a sample 100x brighter than the training is fitted about its own
  * brightness and its highlights are not clamped at the training's; the
  * result's meta keeps the level, and its model (ref, eps, cap) is the

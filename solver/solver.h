@@ -246,7 +246,8 @@ typedef struct btf_logfit_opts {
   double lambda;        /* < 0: the fit's default */
   double gamma;         /* shrink weight, >= 0 (0: the MAP fit, no shrink) */
   int rank;             /* shrink columns r, used when gamma > 0 */
-  int level;            /* 1: the basis at the frames' level (btf_logmux_level, the
+  int level;            /* 1: the basis at the frames' level when the training's
+                           does not explain them (btf_logbasis_fit_mux_leveled, the
                            default); 0: as trained */
 } btf_logfit_opts_t;
 void btf_logfit_opts_default(btf_logfit_opts_t *o);
