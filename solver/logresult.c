@@ -6,16 +6,17 @@
  * drift apart in what they fit or how they lay it out.
  *
  * The prior's spread and the cap are the basis's recorded training column
- * count and brightest entry, with the basis placed at the sample's level
- * when the training's does not explain the frames
- * (btf_logbasis_fit_mux_leveled), so
- * a sample 100x brighter than the training is fitted about its own
- * brightness and its highlights are not clamped at the training's; the
- * result's meta keeps the level, and its model (ref, eps, cap) is the
- * leveled basis's, so readers expand it unchanged. A basis without them is refused rather than
+ * count and brightest entry. A basis without them is refused rather than
  * fitted with sigma itself as the spread: that prior is ~sqrt(columns) =
  * 92x too loose at `small`, and on the demo's frames the fit ran away
  * (mean relative error 136 against 1.7).
+ *
+ * The basis is placed at the sample's level when the training's does not
+ * explain the frames (btf_logbasis_fit_mux_leveled), so a sample 100x
+ * brighter than the training is fitted about its own brightness and its
+ * highlights are not clamped at the training's. The result's meta keeps
+ * the level, and its model (ref, eps, cap) is the leveled basis's, so
+ * readers expand it unchanged.
  *
  * Memory beyond the inputs: the fit's expanded BTF and, for gamma > 0, the
  * per-entry log-variance (n_lv x n_tx floats each), freed before return. */
