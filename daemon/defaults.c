@@ -403,41 +403,31 @@ static int build_ref(const btfd_config_t *cfg, const btf_rig_t *rig, const char 
   btf_cam_model_t cam;
   btf_timing_t tim;
   const int nc = rig->n_cam, n_tx = btf_rig_n_tx(rig);
-  float *Y = NULL, *img = malloc(sizeof(float) * n_tx);
-  uint8_t *mk = NULL, *fl = malloc(n_tx);
-  uint16_t *raw = malloc(sizeof(uint16_t) * (size_t)BTF_EXPO_MAX_EXP * n_tx);
-  double *acc = malloc(sizeof(double) * n_tx);
-  int rc = !img || !fl || !raw || !acc ? btf_error_set(err, BTF_ENOMEM, "out of memory") : 0;
+  float *Y = NULL, *drive = malloc(sizeof(float) * rig->n_led);
+  const float **views = malloc(sizeof *views * nc);
+  uint8_t *mk = NULL;
+  int rc = !drive || !views ? btf_error_set(err, BTF_ENOMEM, "out of memory") : 0;
   if (!rc) rc = btf_sched_read(sched_path, &sc, err);
   if (!rc) rc = btf_logbasis_load(lb_path, rig, &lb, err);
   if (!rc) rc = btf_config_rig_phys_load(cfg->preset, &cam, &tim, NULL, 0, err);
   if (!rc) rc = btf_sim_render(rig, "leather", btf_sim_sample_seed("leather", cfg->train_seed, 0),
                                &B, err);
-  const size_t ny = (size_t)sc.n_steps * nc * n_tx;
+  const size_t per = (size_t)nc * n_tx, ny = (size_t)sc.n_steps * per;
   if (!rc && (!(Y = malloc(sizeof(float) * (ny ? ny : 1))) || !(mk = malloc(ny ? ny : 1))))
     rc = btf_error_set(err, BTF_ENOMEM, "out of memory");
-  btf_hdr_noise_t nz;
-  btf_cam_hdr_noise(&cam, &nz);
+  /* each step as the simulated rig shoots it (sim.h btf_sim_frame_views:
+   * the lit LEDs' sum, every exposure through the camera model, the merge) */
   for (int k = 0; !rc && k < sc.n_steps; k++) {
     const btf_sched_step_t *st = &sc.steps[k];
-    const float *P = sc.P + (size_t)st->pat * sc.n_led;
-    for (int c = 0; c < nc && !rc; c++) {
-      memset(acc, 0, sizeof(double) * n_tx);
-      for (int l = 0; l < rig->n_led; l++) {
-        if (P[l] == 0) continue;
-        const float *row = B.m + (size_t)btf_rig_lv(rig, st->rot, c, l) * n_tx;
-        for (int j = 0; j < n_tx; j++) acc[j] += (double)P[l] * row[j];
-      }
-      for (int j = 0; j < n_tx; j++) img[j] = (float)acc[j];
-      btf_sim_rng_t rng;
-      btf_sim_rng_seed(&rng, cfg->noise_seed ^ ((uint64_t)k << 20) ^ (uint64_t)c);
-      for (int e = 0; e < st->n_exp && !rc; e++)
-        rc = btf_cam_expose(&cam, img, n_tx, st->exposures_s[e], &rng, raw + (size_t)e * n_tx,
-                            NULL, err);
-      size_t row = ((size_t)k * nc + c) * n_tx;
-      if (!rc) rc = btf_hdr_merge(&nz, st->n_exp, st->exposures_s, raw, n_tx, Y + row, NULL, fl, err);
-      for (int j = 0; !rc && j < n_tx; j++) mk[row + j] = fl[j] != BTF_HDR_SATURATED;
-    }
+    for (int c = 0; c < nc; c++) views[c] = btf_data_view(&B, st->rot, c);
+    for (int l = 0; l < rig->n_led; l++) drive[l] = sc.P[(size_t)st->pat * sc.n_led + l];
+    btf_sim_frame_t sf;
+    rc = btf_sim_frame_views(rig, views, st->rot, -1, drive, st->n_exp, st->exposures_s, &cam,
+                             NULL, cfg->noise_seed ^ (uint64_t)k, 0, &sf, err);
+    if (rc) break;
+    memcpy(Y + (size_t)k * per, sf.radiance, sizeof(float) * per);
+    for (size_t i = 0; i < per; i++) mk[(size_t)k * per + i] = sf.flags[i] != BTF_HDR_SATURATED;
+    btf_sim_frame_free(&sf);
   }
   btf_logmux_heldout_t ho = {0};
   if (!rc) rc = btf_sched_logmux_rows(&sc, rig, NULL, sc.n_steps, &rows, err);
@@ -458,7 +448,7 @@ static int build_ref(const btfd_config_t *cfg, const btf_rig_t *rig, const char 
   btf_sched_free(&sc);
   btf_logbasis_free(&lb);
   btf_data_free(&B);
-  free(Y), free(mk), free(img), free(fl), free(raw), free(acc);
+  free(Y), free(mk), free(drive), free(views);
   return rc;
 }
 
