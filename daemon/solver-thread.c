@@ -491,7 +491,7 @@ static int solve_log(solver_ctx_t *c, json_t *m, btf_factor_t *f, json_t *qualit
                               fo.lambda, 5, &ho, err);
     if (!rc) {
       json_t *q = json_object_get(quality, "warnings");
-      btf_logfit_flags(&info, &ho, s->spec.heldout_ref, s->n_lv, s->n_tx, q);
+      btf_logfit_flags(&info, &ho, s->spec.heldout_ref, NAN, 0, s->n_lv, s->n_tx, q);
       json_object_set_new(quality, "heldout_reference", jnum(s->spec.heldout_ref));
       json_object_set_new(quality, "clamped", json_integer(info.n_clamped));
       json_object_set_new(quality, "unconverged_texels", json_integer(info.n_unconverged));
@@ -597,10 +597,8 @@ static int finish(solver_ctx_t *c, btf_error_t *err)
   const double n_entries = (double)c->n_added * s->n_cam * s->n_tx;
   json_object_set_new(quality, "saturated", json_integer(n_sat));
   json_object_set_new(quality, "retakes", json_integer(n_ret));
-  if (n_entries > 0 && n_sat > 1e-3 * n_entries)
-    json_array_append_new(json_object_get(quality, "warnings"),
-                          json_sprintf("%.2f%% of the recorded entries stayed saturated after "
-                                       "%ld retakes", 100.0 * n_sat / n_entries, n_ret));
+  btf_logfit_flags(NULL, NULL, 0, n_entries > 0 ? n_sat / n_entries : NAN, n_ret, s->n_lv,
+                   s->n_tx, json_object_get(quality, "warnings"));
   int rc = s->logb.d ? solve_log(c, m, &f, quality, err) : solve_relative(c, m, &f, err);
   json_decref(m);
   if (!rc) rc = attach_quality(s, &f, quality, err);

@@ -309,9 +309,12 @@ static int warn(json_t *w, const char *fmt, ...)
 }
 
 int btf_logfit_flags(const btf_logmux_info_t *info, const btf_logmux_heldout_t *ho, double ref,
-                     int n_lv, int n_tx, json_t *warnings)
+                     double sat_frac, long retakes, int n_lv, int n_tx, json_t *warnings)
 {
   int n = 0;
+  if (sat_frac > 1e-3)
+    n += warn(warnings, "%.2f%% of the recorded entries stayed saturated after %ld retakes",
+              100 * sat_frac, retakes);
   const double entries = (double)n_lv * n_tx;
   if (info && (info->level > 2 || info->level < 0.5))
     n += warn(warnings, "the sample reads %.3gx the training's brightness (fitted at that level)",

@@ -300,14 +300,18 @@ int btf_logmux_heldout(const btf_logbasis_t *lb, const btf_rig_t *rig,
  *    captured through the same schedule), a residual above
  *    BTF_LOGFIT_WARN_REF x ref: at `tiny` (btf eval's unknown.md, 3 folds)
  *    every scan within 2x of the in-class log-RMSE read 1.26-1.91x its
- *    reference, every scan beyond it 4.8-37x.
- * Writes them as strings into warnings (a JSON array; NULL: only counted)
- * and returns how many. */
+ *    reference, every scan beyond it 4.8-37x;
+ *  - more than 0.1% of the captured entries still saturated after the
+ *    retakes (sat_frac; NaN: not known), the capture's own flag.
+ * info or ho NULL skips their rules (a relative fit has neither). Writes
+ * them as strings into warnings (a JSON array; NULL: only counted) and
+ * returns how many. */
 #define BTF_LOGFIT_WARN_HELDOUT 1.5
 #define BTF_LOGFIT_WARN_REF 3.0
 struct json_t;
 int btf_logfit_flags(const btf_logmux_info_t *info, const btf_logmux_heldout_t *ho, double ref,
-                     int n_lv, int n_tx, struct json_t *warnings);
+                     double sat_frac, long retakes, int n_lv, int n_tx,
+                     struct json_t *warnings);
 
 /* ---- log models in the factorised file (logfile.c) ----------------------- */
 /* The log basis travels as a factorised EXR whose meta holds kind

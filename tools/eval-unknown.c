@@ -111,12 +111,7 @@ static int scan_one(const btf_plan_t *plan, const btf_logbasis_t *lb, const floa
   r->clamped = info.n_clamped;
   r->unconverged = info.n_unconverged;
   json_t *w = json_array();
-  r->n_warn = btf_logfit_flags(&info, &ho, ref, n_lv, n_tx, w);
-  if (r->sat_frac > 1e-3) {
-    json_array_append_new(w, json_sprintf("%.2f%% of the entries stayed saturated",
-                                          100 * r->sat_frac));
-    r->n_warn++;
-  }
+  r->n_warn = btf_logfit_flags(&info, &ho, ref, r->sat_frac, r->retakes, n_lv, n_tx, w);
   for (size_t i = 0; i < json_array_size(w); i++) {
     size_t l = strlen(r->warnings);
     snprintf(r->warnings + l, sizeof r->warnings - l, "%s%s", i ? "; " : "",
