@@ -26,6 +26,7 @@
 #include "config/config.h"
 #include "patterns/patterns.h"
 #include "sim/sim.h"
+#include "sim/simscan.h"
 #include "solver/solver.h"
 
 #include <cblas.h>
@@ -41,6 +42,8 @@
 /* The brightness file's kind: older caches (a minimum of the low
  * quantiles, no kind) are rebuilt under the new name, never misread. */
 #define EXPO_TABLE_KIND "btf_expo_table/1"
+/* The estimate's calibration file beside a schedule (SCHEDULE.cal.json). */
+#define CAL_KIND "btfd estimate calibration/1"
 
 static pthread_mutex_t build_mu = PTHREAD_MUTEX_INITIALIZER;
 static atomic_int cancelled;
@@ -387,82 +390,81 @@ out:
   return rc;
 }
 
-/* The held-out check's reference (defaults.h): training leather 0 captured
- * through the schedule as the rig would (each step's planned bracket
- * through the camera model, the HDR merge; noise seeded by noise_seed),
- * fitted in the log basis and checked as btfd checks a scan
- * (btf_logmux_heldout). Its in-basis capture needs no retake and no
- * metering, so the planned brackets stand. */
-static int build_ref(const btfd_config_t *cfg, const btf_rig_t *rig, const char *sched_path,
+/* The estimate's calibration (defaults.h): training leather 0 as the
+ * reference, and sim/simscan.h's calibration samples (a fabric and a
+ * metal of train_seed, the leather at 1/100), each captured through the
+ * schedule as the executor would (auto exposure from the steps' stored
+ * brightness; noise seeded by noise_seed), fitted by the final fit at the
+ * configured gamma and rank, and checked as btfd checks a scan. The file
+ * holds the model and its points, so an operator can see what the
+ * estimate stands on. */
+static int build_cal(const btfd_config_t *cfg, const btf_rig_t *rig, const char *sched_path,
                      const char *lb_path, const char *path, btf_error_t *err)
 {
   btf_schedule_t sc = {0};
   btf_logbasis_t lb = {0};
   btf_data_t B = {0};
-  btf_logmux_rows_t rows = {0};
   btf_cam_model_t cam;
   btf_timing_t tim;
-  const int nc = rig->n_cam, n_tx = btf_rig_n_tx(rig);
-  float *Y = NULL, *drive = malloc(sizeof(float) * rig->n_led);
-  const float **views = malloc(sizeof *views * nc);
-  uint8_t *mk = NULL;
-  int rc = !drive || !views ? btf_error_set(err, BTF_ENOMEM, "out of memory") : 0;
-  if (!rc) rc = btf_sched_read(sched_path, &sc, err);
+  btf_logest_t est;
+  btf_simscan_point_t pts[BTF_SIMSCAN_NCAL + 1];
+  const double t0 = btf_now_s();
+  int rc = btf_sched_read(sched_path, &sc, err);
   if (!rc) rc = btf_logbasis_load(lb_path, rig, &lb, err);
   if (!rc) rc = btf_config_rig_phys_load(cfg->preset, &cam, &tim, NULL, 0, err);
   if (!rc) rc = btf_sim_render(rig, "leather", btf_sim_sample_seed("leather", cfg->train_seed, 0),
                                &B, err);
-  const size_t per = (size_t)nc * n_tx, ny = (size_t)sc.n_steps * per;
-  if (!rc && (!(Y = malloc(sizeof(float) * (ny ? ny : 1))) || !(mk = malloc(ny ? ny : 1))))
-    rc = btf_error_set(err, BTF_ENOMEM, "out of memory");
-  /* each step as the simulated rig shoots it (sim.h btf_sim_frame_views:
-   * the lit LEDs' sum, every exposure through the camera model, the merge) */
-  for (int k = 0; !rc && k < sc.n_steps; k++) {
-    const btf_sched_step_t *st = &sc.steps[k];
-    for (int c = 0; c < nc; c++) views[c] = btf_data_view(&B, st->rot, c);
-    for (int l = 0; l < rig->n_led; l++) drive[l] = sc.P[(size_t)st->pat * sc.n_led + l];
-    btf_sim_frame_t sf;
-    rc = btf_sim_frame_views(rig, views, st->rot, -1, drive, st->n_exp, st->exposures_s, &cam,
-                             NULL, cfg->noise_seed ^ (uint64_t)k, 0, &sf, err);
-    if (rc) break;
-    memcpy(Y + (size_t)k * per, sf.radiance, sizeof(float) * per);
-    for (size_t i = 0; i < per; i++) mk[(size_t)k * per + i] = sf.flags[i] != BTF_HDR_SATURATED;
-    btf_sim_frame_free(&sf);
-  }
-  btf_logmux_heldout_t ho = {0};
-  if (!rc) rc = btf_sched_logmux_rows(&sc, rig, NULL, sc.n_steps, &rows, err);
-  if (!rc) rc = btf_logmux_heldout(&lb, rig, &rows, nc, Y, mk, n_tx, -1, 5, &ho, err);
-  if (!rc && !(ho.frame_log_rmse > 0))
-    rc = btf_error_set(err, BTF_ENUMERIC, "held-out reference: no residual (%d steps)", sc.n_steps);
+  btf_logfit_opts_t fo;
+  btf_logfit_opts_default(&fo);
+  fo.gamma = cfg->log_gamma;
+  fo.rank = cfg->log_rank;
+  BTF_INFO("defaults", "calibrating the error estimate of %s on %d samples", sched_path,
+           BTF_SIMSCAN_NCAL + 1);
+  if (!rc)
+    rc = btf_simscan_calibrate(rig, &cam, &cfg->expo, &lb, &fo, &sc, &B, cfg->train_seed,
+                               cfg->noise_seed, 0, &est, pts, err);
   if (!rc) {
-    json_t *j = json_pack("{s:s,s:s,s:f,s:i}", "kind", "btfd heldout reference", "leather",
-                          B.name, "heldout_frame_log_residual", ho.frame_log_rmse, "steps_held",
-                          ho.steps_held);
+    json_t *jp = json_array();
+    for (int k = 0; jp && k <= BTF_SIMSCAN_NCAL; k++)
+      json_array_append_new(jp, json_pack("{s:s,s:f,s:f,s:I}", "sample", pts[k].name,
+                                          "heldout_frame_log_residual", pts[k].r, "log_rmse",
+                                          pts[k].e, "retakes", (json_int_t)pts[k].retakes));
+    json_t *j = json_pack("{s:s,s:s,s:f,s:f,s:f,s:f,s:i,s:o}", "kind", CAL_KIND, "reference",
+                          B.name, "e0", est.e0, "r0", est.r0, "c", est.c, "b", est.b, "n_cal",
+                          est.n_cal, "points", jp);
     rc = j ? write_json_atomic(path, j, err) : btf_error_set(err, BTF_ENOMEM, "out of memory");
     json_decref(j);
     if (!rc)
-      BTF_INFO("defaults", "held-out reference of %s: %s's frames predicted with log residual "
-               "%.4f", sched_path, B.name, ho.frame_log_rmse);
+      BTF_INFO("defaults", "error estimate of %s: reference %s at log-RMSE %.3f (held-out "
+               "residual %.4f), c %.3g from %d samples, %.1f s", sched_path, B.name, est.e0,
+               est.r0, est.c, est.n_cal, btf_now_s() - t0);
   }
-  btf_sched_logmux_rows_free(&rows);
   btf_sched_free(&sc);
   btf_logbasis_free(&lb);
   btf_data_free(&B);
-  free(Y), free(mk), free(drive), free(views);
   return rc;
 }
 
-double btfd_defaults_heldout_ref(const char *schedule)
+int btfd_defaults_logest(const char *schedule, btf_logest_t *out)
 {
   char path[1300];
-  snprintf(path, sizeof path, "%s.ref.json", schedule);
+  snprintf(path, sizeof path, "%s.cal.json", schedule);
+  memset(out, 0, sizeof *out);
   json_t *j = json_load_file(path, 0, NULL);
   const char *kind = json_string_value(json_object_get(j, "kind"));
-  double r = kind && !strcmp(kind, "btfd heldout reference")
-                 ? json_number_value(json_object_get(j, "heldout_frame_log_residual"))
-                 : 0;
+  int ok = kind && !strcmp(kind, CAL_KIND);
+  if (ok) {
+    out->e0 = json_number_value(json_object_get(j, "e0"));
+    out->r0 = json_number_value(json_object_get(j, "r0"));
+    out->c = json_number_value(json_object_get(j, "c"));
+    out->b = json_number_value(json_object_get(j, "b"));
+    out->n_cal = (int)json_integer_value(json_object_get(j, "n_cal"));
+    /* a model the estimate cannot use is none, never a wrong number */
+    ok = isfinite(btf_logest_apply(out, out->r0));
+  }
   json_decref(j);
-  return r > 0 && isfinite(r) ? r : 0;
+  if (!ok) memset(out, 0, sizeof *out);
+  return ok;
 }
 
 static int basis_fp(const char *path, uint64_t *fp, btf_error_t *err)
@@ -511,10 +513,10 @@ int btfd_defaults_get(const btfd_config_t *cfg, const btf_rig_t *rig, int n_s, c
   }
   if (!rc && log_basis && !btf_path_exists(log_basis))
     rc = train_log(cfg, rig, log_basis, err);
-  char ref[1300];
-  snprintf(ref, sizeof ref, "%s.ref.json", schedule);
-  if (!rc && log_basis && !btf_path_exists(ref))
-    rc = build_ref(cfg, rig, schedule, log_basis, ref, err);
+  char cal[1300];
+  snprintf(cal, sizeof cal, "%s.cal.json", schedule);
+  if (!rc && log_basis && !btf_path_exists(cal))
+    rc = build_cal(cfg, rig, schedule, log_basis, cal, err);
   pthread_mutex_unlock(&build_mu);
   return rc;
 }

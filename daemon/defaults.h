@@ -15,10 +15,11 @@
  *   logbasis.exr              log-SVD basis of the same leathers (solver/
  *                             logbasis.c), for the final log fit; built only
  *                             when log_basis is asked for (final_fit = log)
- *   SCHEDULE.ref.json         the held-out check's reference for that
- *                             schedule: training leather 0 captured through
- *                             it and checked as a scan is (solver.h
- *                             btf_logmux_heldout); with the log basis only
+ *   SCHEDULE.cal.json         the error estimate's calibration for that
+ *                             schedule (solver.h btf_logest_t): training
+ *                             leather 0 and sim/simscan.h's calibration
+ *                             samples captured through it, fitted and
+ *                             checked as a scan is; with the log basis only
  * Each file is written to a temporary name and renamed, so a crash while
  * building leaves no file that looks complete. Concurrent callers are
  * serialised (one build at a time); progress goes to the log ("defaults").
@@ -27,6 +28,7 @@
 #define BTFD_DEFAULTS_H
 
 #include "daemon/config.h"
+#include "solver/solver.h"
 
 /* n_s <= 0: cfg->n_s, and if that is 0 too, ceil(1.5 d / n_cam). Writes
  * the paths of the (now existing) basis and schedule, and with log_basis
@@ -35,9 +37,10 @@ int btfd_defaults_get(const btfd_config_t *cfg, const btf_rig_t *rig, int n_s,
                       char *basis, size_t basis_len, char *schedule, size_t schedule_len,
                       char *log_basis, size_t log_len, int *n_s_used, btf_error_t *err);
 
-/* The held-out reference recorded beside a default schedule (above), or 0
- * when there is none (a library schedule, a cache from before). */
-double btfd_defaults_heldout_ref(const char *schedule);
+/* The error estimate's calibration recorded beside a default schedule
+ * (above) into *out: 1, or 0 with *out zeroed when there is none (a library
+ * schedule) or it is unusable. */
+int btfd_defaults_logest(const char *schedule, btf_logest_t *out);
 
 /* Asks a build in progress to give up at its next checkpoint (between
  * leathers, before the selection): it then returns BTF_ECANCELED and leaves

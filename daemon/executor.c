@@ -243,6 +243,7 @@ static void emit_progress(btfd_scan_t *s, int step)
                         "saturated", (json_int_t)s->st.saturated);
   if (o) {
     json_object_set_new(o, "running_err", jnum(s->st.running_err));
+    json_object_set_new(o, "estimated_log_rmse", jnum(s->st.est_log_rmse));
     json_object_set_new(o, "rig_elapsed_s", jnum(s->st.rig_elapsed_s));
     json_object_set_new(o, "rig_remaining_s", jnum(s->st.rig_remaining_s));
   }
@@ -751,7 +752,15 @@ void *btfd_executor_main(void *arg)
   } else if (solve && s->st.warning[0]) {
     /* completed, and says so: the result's quality warning is the status
      * message the store keeps */
-    snprintf(s->st.message, sizeof s->st.message, "quality warning: %.230s", s->st.warning);
+    if (isfinite(s->st.est_log_rmse))
+      snprintf(s->st.message, sizeof s->st.message,
+               "quality warning (estimated log-RMSE %.3g): %.200s", s->st.est_log_rmse,
+               s->st.warning);
+    else
+      snprintf(s->st.message, sizeof s->st.message, "quality warning: %.230s", s->st.warning);
+  } else if (solve && isfinite(s->st.est_log_rmse)) {
+    snprintf(s->st.message, sizeof s->st.message, "quality ok: estimated log-RMSE %.3g",
+             s->st.est_log_rmse);
   }
   s->st.queue_depth = s->q_len;
   ch = btfd_scan__set_state_locked(s, final_state);

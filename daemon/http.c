@@ -402,6 +402,9 @@ static json_t *scan_json(btfd_http_t *h, const btfd_scan_rec_t *r)
     if (s->verdict[0])
       json_object_set_new(o, "quality", json_pack("{s:s,s:s}", "verdict", s->verdict,
                                                   "warning", s->warning));
+    json_t *est = json_pack("{s:i,s:b}", "steps", s->est_steps, "final", s->est_final);
+    if (est) json_object_set_new(est, "log_rmse", jnum(s->est_log_rmse));
+    json_object_set_new(o, "estimate", est ? est : json_null());
     json_object_set_new(o, "solver_queue",
                         json_pack("{s:i,s:i,s:I}", "depth", s->queue_depth, "high",
                                   s->queue_high, "overflows", (json_int_t)s->queue_overflows));

@@ -178,7 +178,7 @@ static void run_scan(btfd_queue_t *q, btfd_scan_rec_t *rec)
                            sizeof spec.basis_path, spec.schedule_path,
                            sizeof spec.schedule_path, own_log ? spec.log_basis_path : NULL,
                            sizeof spec.log_basis_path, NULL, &err);
-    if (!rc && own_log) spec.heldout_ref = btfd_defaults_heldout_ref(spec.schedule_path);
+    if (!rc && own_log) btfd_defaults_logest(spec.schedule_path, &spec.est);
   }
   spec.log_gamma = cfg->log_gamma;
   spec.log_rank = cfg->log_rank;

@@ -241,6 +241,7 @@ int btfd_scan_start(btf_rigdev_t *rig, const btfd_scan_spec_t *spec,
   s->st.rig_remaining_s = s->sched.predicted_s;
   s->st.running_err = NAN;
   s->st.final_err = NAN;
+  s->st.est_log_rmse = NAN;
   snprintf(s->st.backends, sizeof s->st.backends, "light=%.24s camera=%.24s stage=%.24s trigger=%.24s",
            h.light, h.camera, h.stage, h.trigger[0] ? h.trigger : "none");
   btf_rigdev_cancel(rig, 0);

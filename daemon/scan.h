@@ -35,6 +35,7 @@
 #include "core/core.h"
 #include "drivers/rig.h"
 #include "sim/physics.h"
+#include "solver/solver.h"
 
 #include <stdint.h>
 
@@ -76,10 +77,10 @@ typedef struct btfd_scan_spec {
    * built-in model and btf_expo_opts_default(). */
   btf_cam_model_t cam;
   btf_expo_opts_t expo;
-  /* The held-out check's reference for this schedule (a training leather's
-   * residual, defaults.h), 0 when there is none: the quality flags then
-   * have only the absolute rule (solver.h btf_logfit_flags). */
-  double heldout_ref;
+  /* The error estimate's calibration for this schedule (defaults.h), all
+   * zero when there is none: there is then no estimate, and the quality
+   * flags have only the absolute held-out rule (solver.h btf_logfit_flags). */
+  btf_logest_t est;
   const uint8_t *recorded;     /* n_steps flags from the store, or NULL */
   int n_recorded_len;
   int solver_queue_len;        /* bounded queue depth (0: 8) */
@@ -97,6 +98,12 @@ typedef struct btfd_scan_status {
   long retries;                /* device ops retried after BTF_ETIMEDOUT */
   long retakes;                /* exposures added to the recorded steps (auto exposure) */
   long saturated;              /* entries still saturated in the recorded frames */
+  /* the calibrated estimate of the result's log-RMSE (solver.h
+   * btf_logest_t): live from the held-out check on the frames so far,
+   * final from the result's; NaN when there is none yet (or no
+   * calibration) */
+  double est_log_rmse;
+  int est_steps, est_final;    /* the steps it stands on; 1 once it is the result's */
   char stop_reason[128];       /* "schedule complete", "target error reached", ... */
   char message[256];           /* failure or pause reason */
   char verdict[16];            /* the result's quality verdict: "ok", "warning", "" before */

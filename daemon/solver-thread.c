@@ -174,6 +174,10 @@ typedef struct solver_ctx {
   long n_keep, cap_keep;
   int *steps;                  /* the schedule step of each kept frame (the log fit's rows) */
   double t_png;                /* wall time of the last preview.png */
+  /* the live estimate (live_estimate): when the last check ended, what it
+   * cost per texel, and the step count it last ran at */
+  double t_est_end, est_cost_s, est_per_texel_s;
+  long est_at;
 } solver_ctx_t;
 
 static void fail(solver_ctx_t *c, const btf_error_t *err, const char *what)
@@ -291,6 +295,82 @@ static int write_preview(solver_ctx_t *c, btf_error_t *err)
   return rc;
 }
 
+/* The live estimate: the final fit's held-out check (btf_logmux_heldout,
+ * every 5th step) on the frames so far, through the schedule's calibrated
+ * estimate (spec.est), so the number a scan shows while it runs is the
+ * one its result will carry, on fewer frames. It runs only once the frames
+ * give d rows, only with the queue empty, and at most a third of the
+ * solver's wall time; it fits a strided subset of the texels sized to take
+ * about EST_BUDGET_S (at least EST_MIN_TEXELS; the final check fits every
+ * texel), since a check of every texel costs a final fit (12 s at
+ * `small`). It never holds a frame back: the queue's grace (5 s) is far
+ * above the budget. A check that fails is logged and skipped: the estimate
+ * is a report, not the scan. */
+#define EST_BUDGET_S 0.5
+#define EST_MIN_TEXELS 16
+static void live_estimate(solver_ctx_t *c)
+{
+  btfd_scan_t *s = c->s;
+  const int nc = s->n_cam, n_tx = s->n_tx;
+  const long n_steps = c->n_keep / nc;
+  if (!s->logb.d || !(s->spec.est.e0 > 0) || n_steps * nc < s->d || n_steps < 5 ||
+      n_steps == c->est_at)
+    return;
+  const double now = btf_now_s();
+  pthread_mutex_lock(&s->mu);
+  const int idle = s->q_len == 0;
+  pthread_mutex_unlock(&s->mu);
+  if (!idle || (c->est_at && now - c->t_est_end < 2 * c->est_cost_s))
+    return;
+  int n_sub = c->est_per_texel_s > 0 ? (int)(EST_BUDGET_S / c->est_per_texel_s) : 4 * EST_MIN_TEXELS;
+  if (n_sub < EST_MIN_TEXELS) n_sub = EST_MIN_TEXELS;
+  if (n_sub > n_tx) n_sub = n_tx;
+  const size_t ne = (size_t)c->n_keep * n_sub;
+  float *Y = malloc(sizeof(float) * ne);
+  uint8_t *mk = malloc(ne);
+  btf_logmux_rows_t rows = {0};
+  btf_error_t err = {0};
+  btf_logmux_heldout_t ho = {0};
+  int rc = !Y || !mk ? btf_error_set(&err, BTF_ENOMEM, "out of memory") : 0;
+  for (long r = 0; !rc && r < c->n_keep; r++)
+    for (int i = 0; i < n_sub; i++) {
+      const size_t j = (size_t)((double)i * n_tx / n_sub), src = (size_t)r * n_tx + j;
+      Y[(size_t)r * n_sub + i] = c->KY[src];
+      mk[(size_t)r * n_sub + i] = c->KM[src] && isfinite(c->KY[src]);
+    }
+  if (!rc) rc = btf_sched_logmux_rows(&s->sched, s->geom, c->steps, (int)n_steps, &rows, &err);
+  btf_logfit_opts_t fo;
+  btf_logfit_opts_default(&fo);
+  if (!rc)
+    rc = btf_logmux_heldout(&s->logb, s->geom, &rows, nc, Y, mk, n_sub, fo.lambda, 5, &ho, &err);
+  btf_sched_logmux_rows_free(&rows);
+  free(Y), free(mk);
+  const double dt = btf_now_s() - now;
+  c->t_est_end = btf_now_s(), c->est_cost_s = dt, c->est_per_texel_s = dt / n_sub;
+  c->est_at = n_steps;
+  if (rc) {
+    BTF_WARN("scan", "%s: live estimate after %ld steps: %s", s->spec.id, n_steps, err.msg);
+    return;
+  }
+  const double e = btf_logest_apply(&s->spec.est, ho.frame_log_rmse);
+  BTF_INFO("scan", "%s: live estimate after %ld steps: log-RMSE %.3g (held-out residual %.4g, "
+           "%d texels, %.2f s)", s->spec.id, n_steps, e, ho.frame_log_rmse, n_sub, dt);
+  pthread_mutex_lock(&s->mu);
+  s->st.est_log_rmse = e;
+  s->st.est_steps = (int)n_steps;
+  pthread_mutex_unlock(&s->mu);
+  json_t *o = json_pack("{s:I,s:i,s:b}", "steps", (json_int_t)n_steps, "texels", n_sub, "final", 0);
+  if (o) {
+    json_object_set_new(o, "estimated_log_rmse", isfinite(e) ? json_real(e) : json_null());
+    json_object_set_new(o, "heldout_frame_log_residual",
+                        isfinite(ho.frame_log_rmse) ? json_real(ho.frame_log_rmse) : json_null());
+    char *txt = json_dumps(o, JSON_COMPACT | JSON_REAL_PRECISION(6));
+    if (txt) btfd_scan__emit(s, "estimate", txt);
+    free(txt);
+  }
+  json_decref(o);
+}
+
 static void process_frame(solver_ctx_t *c, btfd_item_t *it)
 {
   btfd_scan_t *s = c->s;
@@ -395,6 +475,7 @@ static void process_frame(solver_ctx_t *c, btfd_item_t *it)
     tprev = btf_now_s() - tp;
   }
   early_stop_check(c);
+  live_estimate(c);
   const double dt = btf_now_s() - t0;
   pthread_mutex_lock(&s->mu);
   if (isfinite(e))
@@ -491,8 +572,21 @@ static int solve_log(solver_ctx_t *c, json_t *m, btf_factor_t *f, json_t *qualit
                               fo.lambda, 5, &ho, err);
     if (!rc) {
       json_t *q = json_object_get(quality, "warnings");
-      btf_logfit_flags(&info, &ho, s->spec.heldout_ref, NAN, 0, s->n_lv, s->n_tx, q);
-      json_object_set_new(quality, "heldout_reference", jnum(s->spec.heldout_ref));
+      const btf_logest_t *est = s->spec.est.e0 > 0 ? &s->spec.est : NULL;
+      const double e = btf_logest_apply(est, ho.frame_log_rmse);
+      btf_logfit_flags(&info, &ho, est, NAN, 0, s->n_lv, s->n_tx, q);
+      json_object_set_new(quality, "estimated_log_rmse", jnum(e));
+      if (est)
+        json_object_set_new(quality, "estimate",
+                            json_pack("{s:f,s:f,s:f,s:f,s:i}", "reference_log_rmse", est->e0,
+                                      "reference_residual", est->r0, "c", est->c, "b", est->b,
+                                      "calibration_samples", est->n_cal));
+      json_object_set_new(quality, "heldout_reference", jnum(est ? est->r0 : NAN));
+      pthread_mutex_lock(&s->mu);
+      s->st.est_log_rmse = e;
+      s->st.est_steps = (int)(c->n_keep / s->n_cam);
+      s->st.est_final = 1;
+      pthread_mutex_unlock(&s->mu);
       json_object_set_new(quality, "clamped", json_integer(info.n_clamped));
       json_object_set_new(quality, "unconverged_texels", json_integer(info.n_unconverged));
       json_object_set_new(quality, "level", json_real(info.level));

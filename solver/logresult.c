@@ -308,8 +308,9 @@ static int warn(json_t *w, const char *fmt, ...)
   return 1;
 }
 
-int btf_logfit_flags(const btf_logmux_info_t *info, const btf_logmux_heldout_t *ho, double ref,
-                     double sat_frac, long retakes, int n_lv, int n_tx, json_t *warnings)
+int btf_logfit_flags(const btf_logmux_info_t *info, const btf_logmux_heldout_t *ho,
+                     const btf_logest_t *est, double sat_frac, long retakes, int n_lv, int n_tx,
+                     json_t *warnings)
 {
   int n = 0;
   if (sat_frac > 1e-3)
@@ -325,7 +326,12 @@ int btf_logfit_flags(const btf_logmux_info_t *info, const btf_logmux_heldout_t *
   if (info && n_tx > 0 && info->n_unconverged > 0.1 * n_tx)
     n += warn(warnings, "%.0f%% of the texels stopped at the iteration cap",
               100.0 * info->n_unconverged / n_tx);
-  if (ho && ho->frame_log_rmse > BTF_LOGFIT_WARN_HELDOUT)
+  const double ref = est ? est->r0 : 0, e = ho ? btf_logest_apply(est, ho->frame_log_rmse) : NAN;
+  if (est && e > BTF_LOGFIT_WARN_EST * est->e0)
+    n += warn(warnings, "sample outside the basis: estimated log-RMSE %.2f, %.1fx a training "
+              "leather's %.3f (held-out log residual %.3f against %.3f)", e, e / est->e0,
+              est->e0, ho->frame_log_rmse, ref);
+  else if (ho && ho->frame_log_rmse > BTF_LOGFIT_WARN_HELDOUT)
     n += warn(warnings, "sample outside the basis: frames it did not see are predicted with a "
               "log residual of %.2f (above %.2g)", ho->frame_log_rmse, BTF_LOGFIT_WARN_HELDOUT);
   else if (ho && ref > 0 && ho->frame_log_rmse > BTF_LOGFIT_WARN_REF * ref)

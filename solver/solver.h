@@ -293,25 +293,65 @@ int btf_logmux_heldout(const btf_logbasis_t *lb, const btf_rig_t *rig,
  *    training's brightness (fitted at its level, btf_logbasis_fit_mux_leveled);
  *  - more than 1% of the result's entries clamped (at the cap or the floor);
  *  - more than 10% of the texels stopped at the iteration cap;
- *  - a held-out frame log residual above BTF_LOGFIT_WARN_HELDOUT: the
+ *  - with a calibrated estimate est (btf_logest_t below, of this
+ *    schedule), an estimated log-RMSE above BTF_LOGFIT_WARN_EST x the
+ *    reference's: issue 18's target is 2x the in-class result;
+ *  - else a held-out frame log residual above BTF_LOGFIT_WARN_HELDOUT: the
  *    basis does not explain frames it did not see (in class at `tiny` it
  *    stays at or below 1.3 on every code and n_s of btf eval, 4 folds);
- *  - with a reference ref > 0 (the held-out residual of a training leather
- *    captured through the same schedule), a residual above
- *    BTF_LOGFIT_WARN_REF x ref: at `tiny` (btf eval's unknown.md, 3 folds)
+ *  - else, with a reference residual est->r0, a residual above
+ *    BTF_LOGFIT_WARN_REF x r0: at `tiny` (btf eval's unknown.md, 3 folds)
  *    every scan within 2x of the in-class log-RMSE read 1.26-1.91x its
- *    reference, every scan beyond it 4.8-37x;
+ *    reference, every scan beyond it 4.8-37x (a backstop should the
+ *    calibration's c be off);
  *  - more than 0.1% of the captured entries still saturated after the
  *    retakes (sat_frac; NaN: not known), the capture's own flag.
- * info or ho NULL skips their rules (a relative fit has neither). Writes
+ * info, ho or est NULL skips their rules (a relative fit has none). Writes
  * them as strings into warnings (a JSON array; NULL: only counted) and
  * returns how many. */
 #define BTF_LOGFIT_WARN_HELDOUT 1.5
 #define BTF_LOGFIT_WARN_REF 3.0
+#define BTF_LOGFIT_WARN_EST 2.0
 struct json_t;
-int btf_logfit_flags(const btf_logmux_info_t *info, const btf_logmux_heldout_t *ho, double ref,
-                     double sat_frac, long retakes, int n_lv, int n_tx,
+typedef struct btf_logest btf_logest_t;
+int btf_logfit_flags(const btf_logmux_info_t *info, const btf_logmux_heldout_t *ho,
+                     const btf_logest_t *est, double sat_frac, long retakes, int n_lv, int n_tx,
                      struct json_t *warnings);
+
+/* ---- calibrated estimate of a log fit's log-RMSE (logest.c) --------------
+ * The held-out frame residual r (btf_logmux_heldout) is the fit's error on
+ * frames it did not see, not on every entry: a sum of K LEDs averages its
+ * terms' errors, and bright entries rule a frame. Per schedule it maps to
+ * the result's log-RMSE as
+ *   est(r) = sqrt(e0^2 + c^2 (r^2b - r0^2b)),  est = e0 for r <= r0,
+ * anchored at a reference: a training leather captured through the
+ * schedule, whose true log-RMSE e0 and residual r0 are known (in class,
+ * the error is the basis's and the noise's floor, not the residual's).
+ * c comes from calibration samples of other classes scanned the same way
+ * (sim/simscan.h btf_simscan_calibrate): the geometric mean of each one's
+ * c, over those at least BTF_LOGEST_MIN_SPREAD x the reference in both
+ * error and residual; with none, c = BTF_LOGEST_C0. b is fixed: fitted by
+ * hand on btf eval --preset tiny (3 folds, 24 scans of every set), where
+ * b = 0.85 and a per-fold c (3.7-4.9) put every scan within 0.78-1.82x of
+ * its true log-RMSE; b in 0.7-0.9 did as well, 1.0 missed 2x on 9 of 24.
+ * The estimate names what a scan's frames say; a sample whose error does
+ * not show in frames the basis predicts (an error the schedule's patterns
+ * cannot see) is beyond it. */
+struct btf_logest {
+  double e0, r0;  /* the reference's true log-RMSE and held-out residual */
+  double c, b;
+  int n_cal;      /* calibration samples that set c (0: c = BTF_LOGEST_C0) */
+};
+#define BTF_LOGEST_B 0.85
+#define BTF_LOGEST_C0 4.0
+#define BTF_LOGEST_MIN_SPREAD 1.5
+/* n calibration points (r[i], e[i]); BTF_EINVAL when e0 or r0 is not
+ * positive and finite. Points that are non-finite or too close to the
+ * reference are skipped (not an error). */
+int btf_logest_fit(double e0, double r0, const double *r, const double *e, int n,
+                   btf_logest_t *out, btf_error_t *err);
+/* est(r); NaN for a model without a reference or a non-finite r. */
+double btf_logest_apply(const btf_logest_t *m, double r);
 
 /* ---- log models in the factorised file (logfile.c) ----------------------- */
 /* The log basis travels as a factorised EXR whose meta holds kind

@@ -207,14 +207,19 @@ static int do_wait(const client_t *c, const char *id)
     for (int i = 0; i < width; i++)
       bar[i] = i < fill ? '#' : '.';
     bar[width] = 0;
+    /* the calibrated estimate of the result's log-RMSE, once the frames
+     * give one (btfd's status "estimate") */
+    json_t *ej = json_object_get(j, "estimate");
+    double est = jnum(ej, "log_rmse");
     char line[256];
     snprintf(line, sizeof line, "%-9s [%s] %3.0f/%-3.0f rig %s  ETA %s  running error %s", state,
              bar, isfinite(done) ? done : 0, isfinite(total) ? total : 0, be, br, "");
-    char errs[32];
-    if (isfinite(e))
-      snprintf(errs, sizeof errs, "%.4f", e);
+    char errs[80];
+    int o = isfinite(e) ? snprintf(errs, sizeof errs, "%.4f", e) : snprintf(errs, sizeof errs, "-");
+    if (isfinite(est))
+      snprintf(errs + o, sizeof errs - o, "  est. log-RMSE %.3f", est);
     else
-      snprintf(errs, sizeof errs, "-");
+      snprintf(errs + o, sizeof errs - o, "  est. log-RMSE -");
     if (tty) {
       fprintf(stderr, "\r%s%s\033[K", line, errs);
       drawn = 1;
@@ -235,6 +240,10 @@ static int do_wait(const client_t *c, const char *id)
       double fe = jnum(j, "final_err");
       if (isfinite(fe))
         printf("final running error estimate %.4f\n", fe);
+      if (isfinite(est))
+        printf("estimated log-RMSE %.3f (%s, %.0f steps)\n", est,
+               json_is_true(json_object_get(ej, "final")) ? "the result's" : "live",
+               jnum(ej, "steps"));
       if (isfinite(el))
         printf("rig time %.1f s\n", el);
       int rc = (!strcmp(state, "completed") || !strcmp(state, "stopped")) ? 0 : 3;

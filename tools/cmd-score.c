@@ -31,6 +31,12 @@ static void print_quality(const char *meta)
          (long long)json_integer_value(json_object_get(q, "unconverged_texels")),
          json_number_value(json_object_get(q, "level")),
          json_number_value(json_object_get(q, "heldout_frame_log_residual")));
+  json_t *e = json_object_get(q, "estimated_log_rmse");
+  if (json_is_number(e))
+    printf("estimated log-RMSE %.3f (btfd's calibrated estimate; the score above is the truth's)"
+           "\n", json_number_value(e));
+  else
+    printf("estimated log-RMSE: none (the schedule has no calibration)\n");
   json_t *w = json_object_get(q, "warnings");
   for (size_t i = 0; i < json_array_size(w); i++)
     printf("warning: %s\n", json_string_value(json_array_get(w, i)));

@@ -5,6 +5,7 @@
  * one Eq. 6 solve (at `small`, about 20 s). */
 #include "tools/eval-unknown.h"
 #include "sim/outside.h"
+#include "sim/simscan.h"
 #include "tools/btf-tool.h"
 
 #include <jansson.h>
@@ -61,7 +62,7 @@ static int add_row(btf_unk_t *u, btf_unk_row_t **r)
 /* One sample through the product's path into row r. */
 static int scan_one(const btf_plan_t *plan, const btf_logbasis_t *lb, const float *U,
                     const float *sigma, int d, const btf_schedule_t *sched, const btf_data_t *B,
-                    uint64_t seed, int noise_free, double ref, btf_unk_row_t *r,
+                    uint64_t seed, int noise_free, const btf_logest_t *est, btf_unk_row_t *r,
                     btf_error_t *err)
 {
   const btf_rig_t *rig = plan->rig;
@@ -72,10 +73,7 @@ static int scan_one(const btf_plan_t *plan, const btf_logbasis_t *lb, const floa
   float *Y = malloc(sizeof(float) * ny), *xh = btf_alloc(sizeof(float) * nx);
   float *V = malloc(sizeof(float) * (size_t)d * n_tx);
   uint8_t *mk = malloc(ny);
-  btf_logmux_rows_t rows = {0};
-  btf_factor_t F = {0};
-  btf_logresult_t lr = {0};
-  int rc = 0, have_lr = 0;
+  int rc = 0;
   if (!s.steps || !Y || !xh || !V || !mk) {
     rc = btf_error_set(err, BTF_ENOMEM, "unknown samples: out of memory");
     goto out;
@@ -90,28 +88,19 @@ static int scan_one(const btf_plan_t *plan, const btf_logbasis_t *lb, const floa
   if ((rc = btf_plank_time(plan, &s, s.n_steps, &t, err))) goto out;
   r->rig_time_s = t.total_s;
   r->steps = s.n_steps;
-  /* btfd's final solve, its held-out check and its flags */
-  if ((rc = btf_sched_logmux_rows(&s, rig, NULL, s.n_steps, &rows, err))) goto out;
+  /* btfd's final solve, its held-out check, its estimate and its flags */
   btf_logfit_opts_t fo;
   btf_logfit_opts_default(&fo);
-  btf_logmux_info_t info;
-  if ((rc = btf_logmux_result(lb, rig, &rows, Y, mk, &fo, NULL, &F, &info, err))) goto out;
-  if ((rc = btf_logresult_from_factor(&F, &lr, err)) != 1) {
-    if (!rc) rc = btf_error_set(err, BTF_EFORMAT, "unknown samples: not a log result");
-    goto out;
-  }
-  have_lr = 1;
-  rc = btf_logresult_rows(&F, &lr, 0, n_lv, xh, err);
-  if (!rc) rc = btf_metrics_compute(B->m, xh, nx, &r->m4l);
-  btf_logmux_heldout_t ho;
-  if (!rc) rc = btf_logmux_heldout(lb, rig, &rows, nc, Y, mk, n_tx, fo.lambda, 5, &ho, err);
-  if (rc) goto out;
-  r->level = info.level;
-  r->heldout = ho.frame_log_rmse;
-  r->clamped = info.n_clamped;
-  r->unconverged = info.n_unconverged;
+  btf_simscan_fit_t fit;
+  if ((rc = btf_simscan_logfit(rig, lb, &fo, &s, Y, mk, B, NULL, &fit, err))) goto out;
+  r->m4l = fit.m;
+  r->level = fit.info.level;
+  r->heldout = fit.ho.frame_log_rmse;
+  r->estimate = btf_logest_apply(est, r->heldout);
+  r->clamped = fit.info.n_clamped;
+  r->unconverged = fit.info.n_unconverged;
   json_t *w = json_array();
-  r->n_warn = btf_logfit_flags(&info, &ho, ref, r->sat_frac, r->retakes, n_lv, n_tx, w);
+  r->n_warn = btf_logfit_flags(&fit.info, &fit.ho, est, r->sat_frac, r->retakes, n_lv, n_tx, w);
   for (size_t i = 0; i < json_array_size(w); i++) {
     size_t l = strlen(r->warnings);
     snprintf(r->warnings + l, sizeof r->warnings - l, "%s%s", i ? "; " : "",
@@ -123,9 +112,6 @@ static int scan_one(const btf_plan_t *plan, const btf_logbasis_t *lb, const floa
   if (!rc) btf_expand(U, n_lv, d, V, n_tx, xh);
   if (!rc) rc = btf_metrics_compute(B->m, xh, nx, &r->m6);
 out:
-  if (have_lr) btf_logresult_free(&lr);
-  btf_factor_free(&F);
-  btf_sched_logmux_rows_free(&rows);
   free(s.steps), free(Y), free(V), free(mk);
   btf_free(xh);
   return rc;
@@ -136,7 +122,24 @@ int btf_eval_unknown_fold(const btf_plan_t *plan, const btf_logbasis_t *lb, cons
                           const btf_data_t *holdout, const btf_data_t *proxy, int fold,
                           uint64_t seed, int noise_free, btf_unk_t *out, btf_error_t *err)
 {
-  int rc = 0;
+  /* the estimate's calibration, as btfd's defaults make it for their
+   * schedule: the proxy as the reference, sim/'s fabric, metal and dark
+   * calibration samples (never this set's samples) */
+  btf_logfit_opts_t fo;
+  btf_logfit_opts_default(&fo);
+  btf_logest_t est;
+  btf_simscan_point_t pts[BTF_SIMSCAN_NCAL + 1];
+  int rc = btf_simscan_calibrate(plan->rig, &plan->cam, &plan->expo, lb, &fo, sched, proxy, 1,
+                                 seed ^ 0xca1ULL, noise_free, &est, pts, err);
+  if (rc) return rc;
+  if (out->n_cal + BTF_SIMSCAN_NCAL + 1 <= BTF_UNK_MAX_CAL)
+    for (int k = 0; k <= BTF_SIMSCAN_NCAL; k++) {
+      out->cal[out->n_cal] = pts[k];
+      out->cal_fold[out->n_cal++] = fold;
+    }
+  if (fold < BTF_UNK_MAX_FOLDS) out->est[fold] = est;
+  BTF_INFO("eval", "fold %d: estimate calibrated on %d samples: e0 %.3f, r0 %.4f, c %.3g", fold,
+           est.n_cal, est.e0, est.r0, est.c);
   for (int k = 0; k < N_SAMPLES && !rc; k++) {
     btf_data_t B = {0};
     btf_unk_row_t *r;
@@ -149,16 +152,12 @@ int btf_eval_unknown_fold(const btf_plan_t *plan, const btf_logbasis_t *lb, cons
     snprintf(r->sample, sizeof r->sample, "%s", name);
     snprintf(r->set, sizeof r->set, "%s", set);
     snprintf(r->holdout, sizeof r->holdout, "%s", holdout->name);
-    /* the training leather (scanned first) is the held-out check's
-     * reference, as btfd's defaults record one for their schedule */
-    const btf_unk_row_t *tr = k == S_PROXY ? NULL : &out->r[out->n - 1 - k];
-    if (!rc)
-      rc = scan_one(plan, lb, U, sigma, d, sched, &B, seed, noise_free, tr ? tr->heldout : 0, r,
-                    err);
+    if (!rc) rc = scan_one(plan, lb, U, sigma, d, sched, &B, seed, noise_free, &est, r, err);
     if (!rc)
       BTF_INFO("eval", "fold %d, %s (%s): log-RMSE %.3f (Eq. 6 %.3f), rig %.0f s, %ld retakes, "
-               "level %.3g, held-out %.3f, %s", fold, name, set, r->m4l.log_rmse,
-               r->m6.log_rmse, r->rig_time_s, r->retakes, r->level, r->heldout,
+               "level %.3g, held-out %.3f, estimate %.3f, %s", fold, name, set,
+               r->m4l.log_rmse, r->m6.log_rmse, r->rig_time_s, r->retakes, r->level, r->heldout,
+               r->estimate,
                r->n_warn ? r->warnings : "ok");
     btf_data_free(&B);
   }
@@ -186,15 +185,16 @@ int btf_eval_unknown_write(const char *out_dir, const btf_unk_t *u, btf_error_t 
   FILE *f = fopen(path, "w");
   if (!f) return btf_error_set(err, BTF_EIO, "cannot write %s", path);
   fprintf(f, "fold,holdout,sample,set,n_s,rig_time_s,retakes,saturated_frac,log_rmse,mean_rel,"
-             "eq6_log_rmse,eq6_mean_rel,level,heldout_residual,clamped,unconverged,verdict,"
-             "warnings\n");
+             "eq6_log_rmse,eq6_mean_rel,level,heldout_residual,estimate,clamped,unconverged,"
+             "verdict,warnings\n");
   for (int i = 0; i < u->n; i++) {
     const btf_unk_row_t *r = &u->r[i];
-    fprintf(f, "%d,%s,%s,%s,%d,%.2f,%ld,%.3g,%.5g,%.5g,%.5g,%.5g,%.4g,%.4g,%ld,%ld,%s,\"%s\"\n",
+    fprintf(f, "%d,%s,%s,%s,%d,%.2f,%ld,%.3g,%.5g,%.5g,%.5g,%.5g,%.4g,%.4g,%.4g,%ld,%ld,%s,"
+               "\"%s\"\n",
             r->fold, r->holdout, r->sample, r->set, r->n_s, r->rig_time_s, r->retakes,
             r->sat_frac, r->m4l.log_rmse, r->m4l.mean_rel, r->m6.log_rmse, r->m6.mean_rel,
-            r->level, r->heldout, r->clamped, r->unconverged, r->n_warn ? "warning" : "ok",
-            r->warnings);
+            r->level, r->heldout, r->estimate, r->clamped, r->unconverged,
+            r->n_warn ? "warning" : "ok", r->warnings);
   }
   int bad = fclose(f) != 0;
   snprintf(path, sizeof path, "%s/unknown.md", out_dir);
@@ -208,20 +208,24 @@ int btf_eval_unknown_write(const char *out_dir, const btf_unk_t *u, btf_error_t 
              "likewise. Eq. 6 is the paper's solve of the same frames. Verdict: btfd's "
              "quality flags (docs/quality.md). \"× training's\" is the held-out frame residual "
              "over that of a training leather (the fold's proxy, in the basis) scanned the "
-             "same way: the reference a per-schedule threshold would use.\n\n"
+             "same way. \"Estimate\" is btfd's calibrated estimate of the log-RMSE "
+             "(solver.h btf_logest_t), calibrated per fold as btfd's defaults calibrate "
+             "their schedule (sim/simscan.h: the proxy and sim/'s fabric, metal and dark "
+             "samples, none of them in this table).\n\n"
              "| fold | sample | set | rig time | × in-class | retakes | saturated | log-RMSE "
-             "| × in-class | Eq. 6 log-RMSE | level | held-out | × training's | verdict |\n"
-             "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|\n");
+             "| × in-class | Eq. 6 log-RMSE | level | held-out | × training's | estimate "
+             "| ÷ true | verdict |\n"
+             "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|\n");
   for (int i = 0; i < u->n; i++) {
     const btf_unk_row_t *r = &u->r[i], *h = set_row(u, r->fold, "in-class"),
                         *tr = set_row(u, r->fold, "training");
     fprintf(f, "| %d | %s | %s | %.0f s | %.2f | %ld | %.2g%% | %.3f | %.2f | %.3f | %.3g | %.3f "
-               "| %.2f | %s%s |\n",
+               "| %.2f | %.3f | %.2f | %s%s |\n",
             r->fold, r->sample, r->set, r->rig_time_s, h ? r->rig_time_s / h->rig_time_s : NAN,
             r->retakes, 100 * r->sat_frac, r->m4l.log_rmse,
             h ? r->m4l.log_rmse / h->m4l.log_rmse : NAN, r->m6.log_rmse, r->level, r->heldout,
-            tr ? r->heldout / tr->heldout : NAN, r->n_warn ? "warning: " : "ok",
-            r->n_warn ? r->warnings : "");
+            tr ? r->heldout / tr->heldout : NAN, r->estimate, r->estimate / r->m4l.log_rmse,
+            r->n_warn ? "warning: " : "ok", r->n_warn ? r->warnings : "");
   }
   int n_bad = 0, n_silent = 0, n_target = 0, n_oor = 0, n_worse6 = 0;
   for (int i = 0; i < u->n; i++) {
@@ -239,6 +243,45 @@ int btf_eval_unknown_write(const char *out_dir, const btf_unk_t *u, btf_error_t 
              "2x the in-class result, rig time at most 3x); of the %d that miss it, %d ended "
              "without a warning. btfd's log fit was worse than Eq. 6 on the same frames in %d.\n",
           n_oor, n_target, n_bad, n_silent, n_worse6);
+  /* the estimate's calibration: within 2x of the true log-RMSE, per set */
+  static const char *const sets[] = {"training", "in-class", "cross-class", "out-of-range"};
+  fprintf(f, "\n## The estimate against the true log-RMSE\n\n"
+             "| set | scans | estimate within 2x | estimate ÷ true (min, median, max) |\n"
+             "|---|---|---|---|\n");
+  int all_n = 0, all_in = 0;
+  for (int k = 0; k < 4; k++) {
+    double q[256];
+    int n = 0, in = 0;
+    for (int i = 0; i < u->n && n < 256; i++) {
+      const btf_unk_row_t *r = &u->r[i];
+      if (strcmp(r->set, sets[k])) continue;
+      q[n] = r->estimate / r->m4l.log_rmse;
+      in += q[n] >= 0.5 && q[n] <= 2;
+      n++;
+    }
+    if (!n) continue;
+    for (int i = 1; i < n; i++)  /* insertion sort: a few dozen rows */
+      for (int j = i; j > 0 && !(q[j - 1] <= q[j]); j--) {
+        double t = q[j];
+        q[j] = q[j - 1], q[j - 1] = t;
+      }
+    fprintf(f, "| %s | %d | %d (%.0f%%) | %.2f, %.2f, %.2f |\n", sets[k], n, in, 100.0 * in / n,
+            q[0], n % 2 ? q[n / 2] : 0.5 * (q[n / 2 - 1] + q[n / 2]), q[n - 1]);
+    all_n += n, all_in += in;
+  }
+  fprintf(f, "| all | %d | %d (%.0f%%) | |\n", all_n, all_in,
+          all_n ? 100.0 * all_in / all_n : NAN);
+  fprintf(f, "\nThe calibration of each fold (est(r) = sqrt(e0^2 + c^2 (r^2b - r0^2b)), b = "
+             "%.2f; solver.h): its samples' held-out residual r and true log-RMSE e.\n\n"
+             "| fold | sample | r | e | retakes |\n|---|---|---|---|---|\n", BTF_LOGEST_B);
+  for (int i = 0; i < u->n_cal; i++)
+    fprintf(f, "| %d | %s | %.4f | %.3f | %ld |\n", u->cal_fold[i], u->cal[i].name, u->cal[i].r,
+            u->cal[i].e, u->cal[i].retakes);
+  fprintf(f, "\n| fold | e0 | r0 | c | samples that set c |\n|---|---|---|---|---|\n");
+  for (int k = 0; k < BTF_UNK_MAX_FOLDS; k++)
+    if (u->est[k].e0 > 0)
+      fprintf(f, "| %d | %.3f | %.4f | %.3f | %d |\n", k, u->est[k].e0, u->est[k].r0,
+              u->est[k].c, u->est[k].n_cal);
   if (fclose(f)) return btf_error_set(err, BTF_EIO, "cannot write %s", path);
   return 0;
 }

@@ -7,8 +7,9 @@
  * n_cam), selected on the fold's basis), the executor's auto exposure
  * (tools/plan-k.h btf_plank_capture: metered brackets, retakes), btfd's
  * final log fit (solver.h btf_logmux_result: leveled, gamma 3, rank 8),
- * its held-out check and quality flags (btf_logmux_heldout,
- * btf_logfit_flags). Beside it the paper's Eq. 6 on the same frames
+ * its held-out check, its calibrated estimate and quality flags
+ * (sim/simscan.h: btfd's calibration of the fold's schedule, on sim/'s
+ * calibration samples, none of them in these sets). Beside it the paper's Eq. 6 on the same frames
  * (btf_plank_recon), for "never worse than Eq. 6".
  * The sets:
  *   training      a training leather (the fold's proxy, in the basis): the
@@ -22,6 +23,7 @@
 #ifndef BTF_TOOLS_EVAL_UNKNOWN_H
 #define BTF_TOOLS_EVAL_UNKNOWN_H
 
+#include "sim/simscan.h"
 #include "tools/plan-k.h"
 
 typedef struct btf_unk_row {
@@ -33,14 +35,20 @@ typedef struct btf_unk_row {
   double sat_frac;             /* saturated entries / all captured entries */
   btf_metrics_t m4l, m6;       /* btfd's log fit; Eq. 6 on the same frames */
   double level, heldout;
+  double estimate;             /* btfd's calibrated estimate of the log-RMSE */
   long clamped, unconverged;
   int n_warn;
   char warnings[512];          /* "; "-joined */
 } btf_unk_row_t;
 
+#define BTF_UNK_MAX_FOLDS 16
+#define BTF_UNK_MAX_CAL 80
 typedef struct btf_unk {
   btf_unk_row_t *r;
   int n, cap;
+  btf_logest_t est[BTF_UNK_MAX_FOLDS];       /* each fold's calibration */
+  btf_simscan_point_t cal[BTF_UNK_MAX_CAL];  /* its points, reference first */
+  int cal_fold[BTF_UNK_MAX_CAL], n_cal;
 } btf_unk_t;
 
 /* Runs every sample of the sets above for one fold and appends its rows.

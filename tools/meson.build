@@ -18,6 +18,6 @@ btf_exe = executable('btf',
   'cmd-plan.c', 'cmd-simulate.c', 'cmd-reconstruct.c', 'cmd-render.c',
   'cmd-eval.c', 'eval-unknown.c', 'plan-k.c', 'plot.c', 'cmd-scan.c', 'cmd-score.c',
   include_directories : top_inc,
-  dependencies : [curl_dep, cairo_dep, btf_plan_dep, solver_dep, sim_dep, config_dep, core_dep, openblas_dep,
+  dependencies : [curl_dep, cairo_dep, btf_plan_dep, simscan_dep, solver_dep, sim_dep, config_dep, core_dep, openblas_dep,
                   jansson_dep],
   install : true)

@@ -6,29 +6,11 @@
  * pixel. */
 #include "tools/plan-k.h"
 #include "tools/btf-tool.h"
+#include "sim/simscan.h"
 
 #include <math.h>
 #include <stdlib.h>
 #include <string.h>
-
-/* Sum over the lit LEDs of rows (rot, cam, led) of B for every camera:
- * out is n_cam x n_tx. */
-static void pattern_image(const btf_rig_t *rig, const float *B, const btf_code_t *code, int rot,
-                          int pat, double *acc, float *out)
-{
-  int n_tx = btf_rig_n_tx(rig);
-  const float *P = code->P + (size_t)pat * code->n_led;
-  for (int cam = 0; cam < rig->n_cam; cam++) {
-    memset(acc, 0, sizeof(double) * n_tx);
-    for (int led = 0; led < rig->n_led; led++) {
-      if (P[led] == 0) continue;
-      const float *row = B + (size_t)btf_rig_lv(rig, rot, cam, led) * n_tx;
-      double w = P[led];
-      for (int j = 0; j < n_tx; j++) acc[j] += w * row[j];
-    }
-    for (int j = 0; j < n_tx; j++) out[(size_t)cam * n_tx + j] = (float)acc[j];
-  }
-}
 
 int btf_plank_schedule(const btf_plan_t *m, const btf_code_t *code, const btf_sample_t *s,
                        int n_s, btf_schedule_t *out, btf_error_t *err)
@@ -67,97 +49,12 @@ int btf_plank_time(const btf_plan_t *m, const btf_schedule_t *s, int n_steps,
   return rc;
 }
 
-/* splitmix64 finaliser: decorrelates the per-frame seeds. */
-static uint64_t mix64(uint64_t z)
-{
-  z += 0x9e3779b97f4a7c15ULL;
-  z = (z ^ (z >> 30)) * 0xbf58476d1ce4e5b9ULL;
-  z = (z ^ (z >> 27)) * 0x94d049bb133111ebULL;
-  return z ^ (z >> 31);
-}
-
-static uint64_t str_hash(const char *s)
-{
-  uint64_t h = 1469598103934665603ULL;
-  for (; *s; s++) h = (h ^ (unsigned char)*s) * 1099511628211ULL;
-  return h;
-}
-
 int btf_plank_capture(const btf_plan_t *m, const btf_data_t *truth, btf_schedule_t *sch,
                       uint64_t seed, int noise_free, float *Y, uint8_t *mask, long *n_retakes,
                       btf_error_t *err)
 {
-  const btf_rig_t *rig = m->rig;
-  if (truth->n_lv != btf_rig_n_lv(rig) || truth->n_tx != btf_rig_n_tx(rig) ||
-      sch->n_led != rig->n_led)
-    return btf_error_set(err, BTF_EMISMATCH, "capture: BTF or schedule does not fit the rig");
-  int n_tx = truth->n_tx, n_cam = rig->n_cam;
-  size_t n = (size_t)n_cam * n_tx;
-  btf_code_t code = {.n_pat = sch->n_pat, .n_led = sch->n_led, .P = sch->P};
-  snprintf(code.name, sizeof code.name, "%s", sch->code_name);
-  btf_hdr_noise_t nz;
-  btf_cam_hdr_noise(&m->cam, &nz);
-  btf_expo_t ex;
-  int rc = btf_expo_init(&ex, &m->cam, &m->expo, err);
-  if (rc) return rc;
-  float *img = malloc(sizeof(float) * n);
-  double *acc = malloc(sizeof(double) * n_tx);
-  uint16_t *raw = malloc(sizeof(uint16_t) * (size_t)n_cam * BTF_EXPO_MAX_EXP * n_tx);
-  uint8_t *flags = malloc(n);
-  btf_sim_rng_t *rng = malloc(sizeof *rng * n_cam);
-  if (!img || !acc || !raw || !flags || !rng) {
-    rc = btf_error_set(err, BTF_ENOMEM, "capture: out of memory");
-    goto out;
-  }
-  uint64_t code_h = str_hash(sch->code_name);
-  if (n_retakes) *n_retakes = 0;
-  for (int k = 0; k < sch->n_steps && !rc; k++) {
-    btf_sched_step_t *st = &sch->steps[k];
-    /* The executor's plan (sim.h's auto exposure): the bracket from the
-     * step's prediction and the gains metered so far, written back into
-     * the step so the rig time computed afterwards is the run's. */
-    if ((rc = btf_expo_bracket(&ex, st->pred_max, st->pred_low, st->exposures_s, st->n_exp,
-                               st->exposures_s, &st->n_exp, err)))
-      break;
-    pattern_image(rig, truth->m, &code, st->rot, st->pat, acc, img);
-    for (int cam = 0; cam < n_cam; cam++)
-      btf_sim_rng_seed(&rng[cam], mix64(seed ^ mix64(code_h ^ mix64(((uint64_t)st->rot << 40) ^
-                                                                     ((uint64_t)st->pat << 16) ^
-                                                                     (uint64_t)cam))));
-    int taken = 0;
-    for (;;) {
-      for (int cam = 0; cam < n_cam && !rc; cam++)
-        for (int e = taken; e < st->n_exp && !rc; e++)
-          rc = btf_cam_expose(&m->cam, img + (size_t)cam * n_tx, n_tx, st->exposures_s[e],
-                              noise_free ? NULL : &rng[cam],
-                              raw + ((size_t)cam * BTF_EXPO_MAX_EXP + e) * n_tx, NULL, err);
-      taken = st->n_exp;
-      for (int cam = 0; cam < n_cam && !rc; cam++) {
-        size_t row = (size_t)k * n_cam + cam;
-        rc = btf_hdr_merge(&nz, st->n_exp, st->exposures_s,
-                           raw + (size_t)cam * BTF_EXPO_MAX_EXP * n_tx, n_tx, Y + row * n_tx,
-                           NULL, flags + (size_t)cam * n_tx, err);
-      }
-      if (rc) break;
-      /* the executor's retake rule: one more, shorter exposure while too
-       * much of the step is saturated; charged in the step's rig time */
-      if (!btf_expo_retake(&ex, btf_expo_saturated(flags, n), n, st->exposures_s, &st->n_exp))
-        break;
-      if (n_retakes) (*n_retakes)++;
-    }
-    if (rc) break;
-    for (size_t i = 0; i < n; i++)
-      mask[(size_t)k * n + i] = flags[i] != BTF_HDR_SATURATED;
-    rc = btf_expo_meter(&ex, st->pred_max, st->pred_low, Y + (size_t)k * n, n, err);
-  }
-out:
-  free(img);
-  free(acc);
-  free(raw);
-  free(flags);
-  free(rng);
-  btf_expo_free(&ex);
-  return rc;
+  return btf_simscan_capture(m->rig, &m->cam, &m->expo, truth, sch, seed, noise_free, Y, mask,
+                             n_retakes, err);
 }
 
 int btf_plank_rows(const btf_rig_t *rig, const btf_schedule_t *sch, int n_steps,

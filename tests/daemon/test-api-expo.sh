@@ -11,8 +11,9 @@
 # result equals the uninterrupted scan's. Both complete with a quality
 # warning that names the level. Then a sample from the outside generator
 # (hard shadows, a quarter of it at the floor), which the leather basis
-# cannot explain: it completes, and its verdict says so; and a fabric,
-# which only the held-out check's reference catches. $4 is btf.
+# cannot explain: it completes, its verdict says so, and its calibrated
+# estimate is within 2x of its true log-RMSE; and a fabric, which only the
+# estimate catches, live and in the result. $4 is btf.
 . "$(dirname "$0")/lib.sh"
 BTF=$4
 command -v exrheader >/dev/null || { echo "exrheader (openexr) not installed"; exit 77; }
@@ -72,7 +73,7 @@ ok "$nret retakes, $nsat of $total entries left saturated"
 "$TRUTH" truth "$T/state/scans/$REF/result.exr" tiny leather 1 0.3 100 || fail "truth"
 ok "result matches the 100x brighter material"
 api GET "/api/v1/scans/$REF"
-body | grep -q '"message":"quality warning: the sample reads [0-9.]*x the training' \
+body | grep -q '"message":"quality warning (estimated log-RMSE [0-9.]*): the sample reads [0-9.]*x the training' \
   || fail "no level warning in the completed scan's status: $(body)"
 grep -q "$REF: quality: the sample reads" "$LOG" || fail "no quality warning in the log"
 "$BTF" score "$T/state/scans/$REF/result.exr" --truth "$T/bright.btf.d" > "$T/score.txt" \
@@ -114,23 +115,48 @@ start_btfd "$T/ob.conf"
 submit "{\"sample\": \"outside-b\", $OPTS}"
 wait_state "$SCAN" completed 120
 api GET "/api/v1/scans/$SCAN"
-body | grep -q '"message":"quality warning: ' || fail "the outside sample completed silently: $(body)"
+body | grep -q '"message":"quality warning' || fail "the outside sample completed silently: $(body)"
 "$BTF" score "$T/state/scans/$SCAN/result.exr" --truth "$T/ob/outside-b-00.btf.d" > "$T/score.txt"
 grep -q '^quality: warning' "$T/score.txt" || fail "no warning verdict: $(cat "$T/score.txt")"
-lr=$(sed -n 's/.*log-RMSE \([0-9.]*\).*/\1/p' "$T/score.txt")
-ok "outside sample (log-RMSE $lr against its truth) ends completed with: $(grep '^warning' "$T/score.txt" | head -2 | tr '\n' ' ')"
+lr=$(sed -n 's/.*log-RMSE \([0-9.]*\),.*/\1/p' "$T/score.txt" | head -1)
+est=$(sed -n 's/^estimated log-RMSE \([0-9.]*\) .*/\1/p' "$T/score.txt")
+# the failed fit's estimate must say it failed, and by about how much
+grep -q '^warning: sample outside the basis: estimated log-RMSE' "$T/score.txt" \
+  || fail "the estimate did not flag the failed fit: $(cat "$T/score.txt")"
+awk -v a="$est" -v b="$lr" 'BEGIN{exit !(a <= 2 * b && b <= 2 * a)}' \
+  || fail "outside-b: estimate $est is not within 2x of the true log-RMSE $lr"
+ok "outside sample (log-RMSE $lr against its truth, estimated $est) ends completed with: $(grep '^warning' "$T/score.txt" | head -3 | tr '\n' ' ')"
 stop_btfd
 
 # A fabric on the leather basis: nothing clamps or stalls, its brightness is
-# the leathers'; only the held-out check against the schedule's reference (a
-# training leather captured the same way) says the basis does not explain it.
-ls "$T"/state/defaults/*/schedule-*.json.ref.json >/dev/null 2>&1 || fail "no held-out reference beside the default schedule"
-conf "$T/fab.conf" 0 "sim.material = fabric:1"
+# the leathers'; only the held-out check, through the schedule's calibrated
+# estimate, says the basis does not explain it. The estimate is live (an
+# "estimate" event before the result) and the result's; it must land within
+# 2x of the log-RMSE btf score measures against the fabric's own truth.
+ls "$T"/state/defaults/*/schedule-*.json.cal.json >/dev/null 2>&1 || fail "no estimate calibration beside the default schedule"
+conf "$T/fab.conf" 0.02 "sim.material = fabric:1"
 start_btfd "$T/fab.conf"
 submit "{\"sample\": \"fabric\", $OPTS}"
+timeout 120 curl -s -N "$URL/api/v1/scans/$SCAN/events" > "$T/fab-events.txt" &
+EVPID=$!
 wait_state "$SCAN" completed 120
+kill "$EVPID" 2>/dev/null || true
+wait "$EVPID" 2>/dev/null || true
+grep -A1 '^event: estimate' "$T/fab-events.txt" | grep -q '"final":false' \
+  || fail "no live estimate on the event stream: $(grep -c '^event:' "$T/fab-events.txt") events"
+grep -q "$SCAN: live estimate after [0-9]* steps: log-RMSE" "$LOG" || fail "no live estimate in the log"
 api GET "/api/v1/scans/$SCAN"
-body | grep -q '"message":"quality warning: sample outside the basis: frames it did not see are predicted [0-9.]*x worse than a training leather' \
-  || fail "the fabric completed without the held-out warning: $(body)"
+body | grep -q '"message":"quality warning (estimated log-RMSE [0-9.]*): sample outside the basis: estimated log-RMSE' \
+  || fail "the fabric completed without the estimate's warning: $(body)"
 ok "fabric on the leather basis: $(body | sed -n 's/.*"message":"\([^"]*\)".*/\1/p')"
+# the simulated rig keeps the material it rendered (sim.cache): the truth
+FT=$(ls -d "$T"/state/sim/fabric-*.btf.d | head -1)
+[ -d "$FT" ] || fail "no cached fabric truth under state/sim"
+"$BTF" score "$T/state/scans/$SCAN/result.exr" --truth "$FT" > "$T/score.txt" || fail "btf score"
+lr=$(sed -n 's/.*log-RMSE \([0-9.]*\),.*/\1/p' "$T/score.txt" | head -1)
+est=$(sed -n 's/^estimated log-RMSE \([0-9.]*\) .*/\1/p' "$T/score.txt")
+[ -n "$lr" ] && [ -n "$est" ] || fail "btf score gave no log-RMSE or estimate: $(cat "$T/score.txt")"
+awk -v a="$est" -v b="$lr" 'BEGIN{exit !(a <= 2 * b && b <= 2 * a)}' \
+  || fail "estimate $est is not within 2x of the true log-RMSE $lr"
+ok "fabric: estimated log-RMSE $est, true $lr"
 stop_btfd

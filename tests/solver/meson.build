@@ -11,6 +11,7 @@ solver_tests = {
   'logbasis' : 'properties',
   'logmux' : 'stability',
   'logfile' : 'unit',
+  'logest' : 'unit',
   'recon-stability' : 'stability',
   'recon-properties' : 'properties',
 }

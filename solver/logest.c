@@ -1,0 +1,42 @@
+/* logest.c — the calibrated estimate of a log fit's log-RMSE from its
+ * held-out frame residual (model and measurements in solver.h). */
+#include "solver/solver.h"
+
+#include <math.h>
+
+double btf_logest_apply(const btf_logest_t *m, double r)
+{
+  if (!m || !(m->e0 > 0) || !(m->r0 > 0) || !(m->c > 0) || !(m->b > 0) || !isfinite(r) || r < 0)
+    return NAN;
+  const double b2 = 2 * m->b;
+  const double v = m->e0 * m->e0 + m->c * m->c * (pow(r, b2) - pow(m->r0, b2));
+  /* below the reference's residual the estimate stays at its error: a
+   * smaller residual is no evidence of a better fit than in class */
+  return v > m->e0 * m->e0 ? sqrt(v) : m->e0;
+}
+
+int btf_logest_fit(double e0, double r0, const double *r, const double *e, int n,
+                   btf_logest_t *out, btf_error_t *err)
+{
+  if (!(e0 > 0) || !isfinite(e0) || !(r0 > 0) || !isfinite(r0) || n < 0 || (n && (!r || !e)))
+    return btf_error_set(err, BTF_EINVAL,
+                         "estimate: the reference needs a positive error and residual (%g, %g)",
+                         e0, r0);
+  const double b = BTF_LOGEST_B, b2 = 2 * b;
+  double acc = 0;
+  int used = 0;
+  for (int i = 0; i < n; i++) {
+    /* only a sample plainly worse than the reference carries the slope:
+     * near it the difference of squares is noise */
+    if (!isfinite(r[i]) || !isfinite(e[i]) || r[i] < BTF_LOGEST_MIN_SPREAD * r0 ||
+        e[i] < BTF_LOGEST_MIN_SPREAD * e0)
+      continue;
+    const double dr = pow(r[i], b2) - pow(r0, b2), de = e[i] * e[i] - e0 * e0;
+    acc += 0.5 * log(de / dr);
+    used++;
+  }
+  out->e0 = e0, out->r0 = r0, out->b = b;
+  out->c = used ? exp(acc / used) : BTF_LOGEST_C0;
+  out->n_cal = used;
+  return 0;
+}

@@ -1,0 +1,72 @@
+/* test-logest.c — the calibrated estimate's model (solver.h btf_logest_t)
+ * against answers worked out by hand from its formula:
+ *   est(r) = sqrt(e0^2 + c^2 (r^2b - r0^2b)), est = e0 for r <= r0.
+ * Also its refusals and the edges: no usable calibration point, points at
+ * the reference, NaN and Inf, r = 0, a zero reference. */
+#include "check.h"
+#include "solver/solver.h"
+
+#include <math.h>
+
+int main(void)
+{
+  btf_error_t err = {0};
+  const double e0 = 0.25, r0 = 0.03, b = BTF_LOGEST_B;
+  /* points made by the model with c = 4.2: the fit must recover it */
+  const double c_true = 4.2;
+  double r[4] = {0.1, 0.3, 0.7, 0.031}, e[4];
+  for (int i = 0; i < 4; i++)
+    e[i] = sqrt(e0 * e0 + c_true * c_true * (pow(r[i], 2 * b) - pow(r0, 2 * b)));
+  btf_logest_t m;
+  CHECK(btf_logest_fit(e0, r0, r, e, 4, &m, &err) == 0);
+  CHECK_NEAR(m.c, c_true, 1e-12);
+  /* the fourth point sits at the reference (1.03x): too close to carry c */
+  CHECK(m.n_cal == 3);
+  CHECK(m.b == b && m.e0 == e0 && m.r0 == r0);
+  /* known answers: at the reference its own error; 0.5 worked by hand:
+   * 0.5^1.7 = 0.307786, 0.03^1.7 = 0.002585, 0.0625 + 17.64 * 0.305201 */
+  CHECK_NEAR(btf_logest_apply(&m, r0), e0, 1e-12);
+  CHECK_NEAR(btf_logest_apply(&m, 0.5), sqrt(0.0625 + 17.64 * (pow(0.5, 1.7) - pow(0.03, 1.7))),
+             1e-12);
+  CHECK_NEAR(btf_logest_apply(&m, 0.5), 2.3338, 1e-3);
+  /* a smaller residual than the reference's is no better than in class */
+  CHECK(btf_logest_apply(&m, 0.0) == e0);
+  CHECK(btf_logest_apply(&m, 0.01) == e0);
+  /* monotone in r */
+  double prev = 0;
+  for (double x = 0.03; x < 5; x *= 1.3) {
+    double v = btf_logest_apply(&m, x);
+    CHECK_MSG(v >= prev, "est(%g) = %g below est of a smaller r (%g)", x, v, prev);
+    prev = v;
+  }
+  /* non-finite or negative residuals, no model: NaN, never a number */
+  CHECK(isnan(btf_logest_apply(&m, NAN)));
+  CHECK(isnan(btf_logest_apply(&m, INFINITY)));
+  CHECK(isnan(btf_logest_apply(&m, -1)));
+  CHECK(isnan(btf_logest_apply(NULL, 0.1)));
+  btf_logest_t z = {0};
+  CHECK(isnan(btf_logest_apply(&z, 0.1)));
+  /* points that are NaN, Inf or no worse than the reference are skipped; with
+   * none left, c is the documented default and n_cal says so */
+  double rb[3] = {NAN, 0.2, 0.02}, eb[3] = {1.0, INFINITY, 0.2};
+  CHECK(btf_logest_fit(e0, r0, rb, eb, 3, &m, &err) == 0);
+  CHECK(m.n_cal == 0 && m.c == BTF_LOGEST_C0);
+  CHECK(btf_logest_fit(e0, r0, NULL, NULL, 0, &m, &err) == 0);
+  CHECK(m.n_cal == 0 && m.c == BTF_LOGEST_C0);
+  /* a point with e well above e0 but r below r0 is inconsistent: skipped */
+  double rc_[1] = {0.01}, ec_[1] = {1.0};
+  CHECK(btf_logest_fit(e0, r0, rc_, ec_, 1, &m, &err) == 0 && m.n_cal == 0);
+  /* the reference must be a measurement */
+  CHECK(btf_logest_fit(0, r0, r, e, 3, &m, &err) == BTF_EINVAL);
+  CHECK(btf_logest_fit(e0, NAN, r, e, 3, &m, &err) == BTF_EINVAL);
+  CHECK(btf_logest_fit(e0, INFINITY, r, e, 3, &m, &err) == BTF_EINVAL);
+  CHECK(btf_logest_fit(e0, r0, NULL, e, 3, &m, &err) == BTF_EINVAL);
+  /* two calibration points with their own c's: the geometric mean */
+  double r2[2] = {0.2, 0.6}, e2[2];
+  const double c1 = 3.0, c2 = 6.0;
+  e2[0] = sqrt(e0 * e0 + c1 * c1 * (pow(r2[0], 2 * b) - pow(r0, 2 * b)));
+  e2[1] = sqrt(e0 * e0 + c2 * c2 * (pow(r2[1], 2 * b) - pow(r0, 2 * b)));
+  CHECK(btf_logest_fit(e0, r0, r2, e2, 2, &m, &err) == 0);
+  CHECK_NEAR(m.c, sqrt(c1 * c2), 1e-12);
+  return check_result("logest");
+}
