@@ -39,6 +39,7 @@ void btfd_config_default(btfd_config_t *c)
   c->select_trials = 2000;
   c->early_stop = 0;
   c->target_err = 0.02;
+  c->target_log_rmse = 0;
   c->plateau_rel = 0;
   c->plateau_steps = 4;
   c->solver_queue_len = 8;
@@ -320,6 +321,7 @@ static int on_defaults(ctx_t *x, const char *key, const char *val)
     {"saturated_tolerance", NULL, &c->expo.sat_tol, 0, 0.5},
     {"select_time_s", NULL, &c->select_time_s, 0, 86400},
     {"target_err", NULL, &c->target_err, 0, 10},
+    {"target_log_rmse", NULL, &c->target_log_rmse, 0, 100},
     {"plateau_rel", NULL, &c->plateau_rel, 0, 1},
   };
   for (size_t i = 0; i < sizeof keys / sizeof keys[0]; i++) {

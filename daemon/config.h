@@ -62,6 +62,7 @@ typedef struct btfd_config {
                                   on every machine */
   int early_stop;
   double target_err;
+  double target_log_rmse;       /* early stop on the calibrated estimate (0: off) */
   double plateau_rel;
   int plateau_steps;
   int solver_queue_len;

@@ -281,15 +281,16 @@ static int check_scan(json_t *j, const char *where, const char **sample, json_t 
   json_object_foreach(j, k, v)
   {
     static const char *const known[] = {"sample", "n_s", "early_stop", "target_err",
-                                        "plateau_rel", "plateau_steps", "noise_seed", "basis",
-                                        "schedule", "log_basis", "final_fit", NULL};
+                                        "target_log_rmse", "plateau_rel", "plateau_steps",
+                                        "noise_seed", "basis", "schedule", "log_basis",
+                                        "final_fit", NULL};
     int ok = 0;
     for (int i = 0; known[i]; i++)
       if (!strcmp(k, known[i])) ok = 1;
     if (!ok) {
       snprintf(msg, n, "%sunknown field '%.60s' (known: sample, n_s, early_stop, target_err, "
-               "plateau_rel, plateau_steps, noise_seed, basis, schedule, log_basis, final_fit)", where,
-               k);
+               "target_log_rmse, plateau_rel, plateau_steps, noise_seed, basis, schedule, "
+               "log_basis, final_fit)", where, k);
       return -1;
     }
   }
@@ -312,6 +313,7 @@ static int check_scan(json_t *j, const char *where, const char **sample, json_t 
     {"n_s", 'i', 1, 100000},         {"plateau_steps", 'i', 1, 100000},
     {"noise_seed", 'i', 0, 9.0e18},  {"target_err", 'd', 1e-9, 10},
     {"plateau_rel", 'd', 0, 1},      {"early_stop", 'b', 0, 0},
+    {"target_log_rmse", 'd', 1e-6, 100},
     {"basis", 's', 0, 0},            {"schedule", 's', 0, 0},
     {"log_basis", 's', 0, 0},
   };

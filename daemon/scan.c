@@ -137,11 +137,18 @@ static int load(btfd_scan_t *s, const btfd_scan_spec_t *spec, btf_error_t *err)
     return btf_error_set(err, BTF_EINVAL, "scan spec: \"id\" is empty or not terminated");
   if (!spec->scan_dir[0])
     return btf_error_set(err, BTF_EINVAL, "scan spec: \"scan_dir\" is empty");
-  if (spec->early_stop && !(spec->target_err > 0) &&
+  if (spec->early_stop && !(spec->target_err > 0) && !(spec->target_log_rmse > 0) &&
       !(spec->plateau_steps > 0 && spec->plateau_rel > 0))
     return btf_error_set(err, BTF_EINVAL,
-                         "scan spec: \"early_stop\" needs target_err > 0 or plateau_rel > 0 "
-                         "with plateau_steps > 0");
+                         "scan spec: \"early_stop\" needs target_err > 0, target_log_rmse > 0 "
+                         "or plateau_rel > 0 with plateau_steps > 0");
+  if (spec->target_log_rmse < 0 || !isfinite(spec->target_log_rmse))
+    return btf_error_set(err, BTF_EINVAL, "scan spec: \"target_log_rmse\" must be finite and "
+                         ">= 0");
+  if (spec->early_stop && spec->target_log_rmse > 0 && !(spec->est.e0 > 0))
+    return btf_error_set(err, BTF_EINVAL,
+                         "scan spec: \"target_log_rmse\" needs the calibrated estimate, which "
+                         "only a default schedule with the log fit has");
   if (spec->target_err < 0 || !isfinite(spec->target_err) || spec->plateau_rel < 0 ||
       !isfinite(spec->plateau_rel) || spec->plateau_steps < 0)
     return btf_error_set(err, BTF_EINVAL,

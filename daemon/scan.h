@@ -69,6 +69,10 @@ typedef struct btfd_scan_spec {
    * (relative change < plateau_rel over plateau_steps steps; 0 disables). */
   int early_stop;
   double target_err;
+  /* > 0: the target is the calibrated estimate of the result's log-RMSE
+   * (est below), checked when the live estimate is, and target_err is not
+   * used */
+  double target_log_rmse;
   double plateau_rel;
   int plateau_steps;
   uint64_t noise_seed;         /* the sim camera's noise: per step, seed ^ step */

@@ -214,7 +214,7 @@ static void early_stop_check(solver_ctx_t *c)
   int i = c->n_err - 1;
   double e = smoothed(c, i);
   char reason[128] = "";
-  if (sp->target_err > 0 && e <= sp->target_err) {
+  if (!(sp->target_log_rmse > 0) && sp->target_err > 0 && e <= sp->target_err) {
     snprintf(reason, sizeof reason, "target error reached (%.4g <= %.4g after %ld steps)", e,
              sp->target_err, c->n_added);
   } else if (sp->plateau_steps > 0 && sp->plateau_rel > 0 &&
@@ -359,6 +359,19 @@ static void live_estimate(solver_ctx_t *c)
   s->st.est_log_rmse = e;
   s->st.est_steps = (int)n_steps;
   pthread_mutex_unlock(&s->mu);
+  /* early stop on the calibrated estimate: only once it stands on d rows
+   * (above), like the running estimate's rule */
+  if (s->spec.early_stop && s->spec.target_log_rmse > 0 && e <= s->spec.target_log_rmse) {
+    pthread_mutex_lock(&s->mu);
+    if (!s->early_stop_hit) {
+      s->early_stop_hit = 1;
+      snprintf(s->early_reason, sizeof s->early_reason,
+               "estimated log-RMSE reached the target (%.4g <= %.4g after %ld steps)", e,
+               s->spec.target_log_rmse, n_steps);
+    }
+    pthread_cond_broadcast(&s->cv);
+    pthread_mutex_unlock(&s->mu);
+  }
   json_t *o = json_pack("{s:I,s:i,s:b}", "steps", (json_int_t)n_steps, "texels", n_sub, "final", 0);
   if (o) {
     json_object_set_new(o, "estimated_log_rmse", isfinite(e) ? json_real(e) : json_null());

@@ -117,6 +117,50 @@ out:
   return rc;
 }
 
+/* Early stop on the estimate, offline: the held-out leather captured once
+ * through the schedule, then for every prefix of k steps (from the first
+ * that gives d rows, as btfd's rule) the final fit of those k steps, its
+ * estimate and its true log-RMSE, and the rig time of the k steps. The
+ * daemon checks on a texel subset while it runs; this checks all of them. */
+static int stop_curve(const btf_plan_t *plan, const btf_logbasis_t *lb, int d,
+                      const btf_schedule_t *sched, const btf_data_t *B, uint64_t seed,
+                      int noise_free, const btf_logest_t *est, int fold, btf_unk_t *out,
+                      btf_error_t *err)
+{
+  const btf_rig_t *rig = plan->rig;
+  const int nc = rig->n_cam, n_tx = btf_rig_n_tx(rig);
+  btf_schedule_t s = *sched;
+  const size_t ny = (size_t)s.n_steps * nc * n_tx;
+  s.steps = malloc(sizeof *s.steps * (size_t)s.n_steps);
+  float *Y = malloc(sizeof(float) * ny);
+  uint8_t *mk = malloc(ny);
+  int rc = !s.steps || !Y || !mk ? btf_error_set(err, BTF_ENOMEM, "early stop: out of memory") : 0;
+  if (!rc) {
+    memcpy(s.steps, sched->steps, sizeof *s.steps * (size_t)s.n_steps);
+    rc = btf_plank_capture(plan, B, &s, seed, noise_free, Y, mk, NULL, err);
+  }
+  btf_logfit_opts_t fo;
+  btf_logfit_opts_default(&fo);
+  const int k0 = (d + nc - 1) / nc > 5 ? (d + nc - 1) / nc : 5, n_full = s.n_steps;
+  for (int k = k0; !rc && k <= n_full && out->n_stop < BTF_UNK_MAX_STOP; k++) {
+    btf_schedule_t p = s;
+    p.n_steps = k;
+    btf_simscan_fit_t fit;
+    btf_plank_time_t t;
+    rc = btf_simscan_logfit(rig, lb, &fo, &p, Y, mk, B, NULL, &fit, err);
+    if (!rc) rc = btf_plank_time(plan, &s, k, &t, err);
+    if (rc) break;
+    btf_unk_stop_t *q = &out->stop[out->n_stop++];
+    q->fold = fold, q->steps = k, q->n_s = n_full;
+    q->rig_time_s = t.total_s;
+    q->log_rmse = fit.m.log_rmse;
+    q->estimate = btf_logest_apply(est, fit.ho.frame_log_rmse);
+    q->e0 = est->e0;
+  }
+  free(s.steps), free(Y), free(mk);
+  return rc;
+}
+
 int btf_eval_unknown_fold(const btf_plan_t *plan, const btf_logbasis_t *lb, const float *U,
                           const float *sigma, int d, const btf_schedule_t *sched,
                           const btf_data_t *holdout, const btf_data_t *proxy, int fold,
@@ -153,6 +197,8 @@ int btf_eval_unknown_fold(const btf_plan_t *plan, const btf_logbasis_t *lb, cons
     snprintf(r->set, sizeof r->set, "%s", set);
     snprintf(r->holdout, sizeof r->holdout, "%s", holdout->name);
     if (!rc) rc = scan_one(plan, lb, U, sigma, d, sched, &B, seed, noise_free, &est, r, err);
+    if (!rc && k == S_HOLD)
+      rc = stop_curve(plan, lb, d, sched, &B, seed, noise_free, &est, fold, out, err);
     if (!rc)
       BTF_INFO("eval", "fold %d, %s (%s): log-RMSE %.3f (Eq. 6 %.3f), rig %.0f s, %ld retakes, "
                "level %.3g, held-out %.3f, estimate %.3f, %s", fold, name, set,
@@ -282,6 +328,37 @@ int btf_eval_unknown_write(const char *out_dir, const btf_unk_t *u, btf_error_t 
     if (u->est[k].e0 > 0)
       fprintf(f, "| %d | %.3f | %.4f | %.3f | %d |\n", k, u->est[k].e0, u->est[k].r0,
               u->est[k].c, u->est[k].n_cal);
+  /* early stop on the estimate (issue 18's target: in class, >= 30% less
+   * rig time at <= 10% more log-RMSE than the full schedule) */
+  fprintf(f, "\n## Early stop on the estimate (held-out leather)\n\n"
+             "Each prefix of the schedule, from the first with d rows: its final fit, btfd's "
+             "estimate and the true log-RMSE. The rule stops at the first prefix whose "
+             "estimate is at most the target; targets are given as multiples of the "
+             "reference's e0 (the training leather's log-RMSE through the full schedule, "
+             "which the calibration file records).\n\n"
+             "| fold | steps | rig time | estimate | true log-RMSE |\n|---|---|---|---|---|\n");
+  for (int i = 0; i < u->n_stop; i++) {
+    const btf_unk_stop_t *q = &u->stop[i];
+    fprintf(f, "| %d | %d of %d | %.0f s | %.3f | %.3f |\n", q->fold, q->steps, q->n_s,
+            q->rig_time_s, q->estimate, q->log_rmse);
+  }
+  static const double mult[] = {1.05, 1.1, 1.2, 1.3, 1.5};
+  fprintf(f, "\n| target | fold | stops at | rig time ÷ full | log-RMSE ÷ full |\n"
+             "|---|---|---|---|---|\n");
+  for (size_t m = 0; m < sizeof mult / sizeof mult[0]; m++)
+    for (int fold = 0; fold < BTF_UNK_MAX_FOLDS; fold++) {
+      const btf_unk_stop_t *hit = NULL, *full = NULL;
+      for (int i = 0; i < u->n_stop; i++) {
+        const btf_unk_stop_t *q = &u->stop[i];
+        if (q->fold != fold) continue;
+        if (!hit && q->estimate <= mult[m] * q->e0) hit = q;
+        if (q->steps == q->n_s) full = q;
+      }
+      if (!full) continue;
+      if (!hit) hit = full;
+      fprintf(f, "| %.2f e0 | %d | %d of %d | %.2f | %.2f |\n", mult[m], fold, hit->steps,
+              hit->n_s, hit->rig_time_s / full->rig_time_s, hit->log_rmse / full->log_rmse);
+    }
   if (fclose(f)) return btf_error_set(err, BTF_EIO, "cannot write %s", path);
   return 0;
 }

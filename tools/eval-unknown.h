@@ -41,6 +41,12 @@ typedef struct btf_unk_row {
   char warnings[512];          /* "; "-joined */
 } btf_unk_row_t;
 
+/* One prefix of the held-out leather's scan (early stop on the estimate). */
+typedef struct btf_unk_stop {
+  int fold, steps, n_s;
+  double rig_time_s, log_rmse, estimate, e0;
+} btf_unk_stop_t;
+#define BTF_UNK_MAX_STOP 1024
 #define BTF_UNK_MAX_FOLDS 16
 #define BTF_UNK_MAX_CAL 80
 typedef struct btf_unk {
@@ -49,6 +55,8 @@ typedef struct btf_unk {
   btf_logest_t est[BTF_UNK_MAX_FOLDS];       /* each fold's calibration */
   btf_simscan_point_t cal[BTF_UNK_MAX_CAL];  /* its points, reference first */
   int cal_fold[BTF_UNK_MAX_CAL], n_cal;
+  btf_unk_stop_t stop[BTF_UNK_MAX_STOP];
+  int n_stop;
 } btf_unk_t;
 
 /* Runs every sample of the sets above for one fold and appends its rows.

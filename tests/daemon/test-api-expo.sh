@@ -159,4 +159,16 @@ est=$(sed -n 's/^estimated log-RMSE \([0-9.]*\) .*/\1/p' "$T/score.txt")
 awk -v a="$est" -v b="$lr" 'BEGIN{exit !(a <= 2 * b && b <= 2 * a)}' \
   || fail "estimate $est is not within 2x of the true log-RMSE $lr"
 ok "fabric: estimated log-RMSE $est, true $lr"
+
+# Early stop on the estimate: a target every estimate meets stops the scan
+# at the first live estimate, which needs d rows (tiny: d = 32, 3 cameras,
+# so step 11 at the earliest); n_s 24 leaves room to see it stop.
+submit "{\"sample\": \"fabric-stop\", \"early_stop\": true, \"target_log_rmse\": 50, \"n_s\": 24, \"noise_seed\": 3}"
+wait_state "$SCAN" completed 180
+api GET "/api/v1/scans/$SCAN"
+jfield stop_reason | grep -q "estimated log-RMSE reached the target" \
+  || fail "no early stop on the estimate: $(body)"
+sd=$(jfield steps_done)
+[ "$sd" -ge 11 ] && [ "$sd" -lt 24 ] || fail "stopped after $sd steps (d rows need 11; the schedule has 24)"
+ok "early stop on the estimate after $sd of 24 steps: $(jfield stop_reason)"
 stop_btfd

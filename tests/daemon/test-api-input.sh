@@ -37,6 +37,8 @@ bad 400 invalid_argument POST /api/v1/scans '{"sample": "a", "n_s": 0}'
 bad 400 invalid_argument POST /api/v1/scans '{"sample": "a", "n_s": 99999999999}'
 bad 400 invalid_argument POST /api/v1/scans '{"sample": "a", "early_stop": 1}'
 bad 400 invalid_argument POST /api/v1/scans '{"sample": "a", "target_err": -1}'
+bad 400 invalid_argument POST /api/v1/scans '{"sample": "a", "target_log_rmse": -1}'
+bad 400 invalid_argument POST /api/v1/scans '{"sample": "a", "target_log_rmse": "0.3"}'
 bad 400 invalid_argument POST /api/v1/scans '{"sample": "a", "colour": "red"}'
 grep -q "colour" "$T/resp" || fail "unknown field not named: $(body)"
 bad 400 invalid_argument POST /api/v1/scans '{"sample": "a", "basis": "b.exr"}'
