@@ -1224,8 +1224,8 @@ static int write_md(const char *path, const char *preset, int n_folds, int n_pla
              "estimate (predict-before-fold residual) is the est_err column of eval.csv. For the "
              "4L rows est_err is btfd's held-out check (btf_logmux_heldout): the log residual "
              "of every 5th step's frames predicted by a fit of the others. It flags a basis "
-             "that cannot explain the frames; it is not calibrated as the log-RMSE of every "
-             "entry.\n\n");
+             "that cannot explain the frames; btfd's calibrated estimate of the log-RMSE of "
+             "every entry, built on it, is scored in unknown.md.\n\n");
   /* targets */
   const row_t *p2 = find(mean, P_FULLMUX, -1), *p4 = find(mean, P_PAPER, ns[N_NS - 1]);
   fprintf(f, "## Targets\n\n");

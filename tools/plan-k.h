@@ -61,16 +61,10 @@ int btf_plank_schedule(const btf_plan_t *m, const btf_code_t *code,
 int btf_plank_time(const btf_plan_t *m, const btf_schedule_t *s, int n_steps,
                    btf_plank_time_t *t, btf_error_t *err);
 
-/* Simulated capture of truth's steps of schedule sch: Y (n_steps*n_cam x n_tx,
- * row step*n_cam + cam) merged radiance, mask (same shape) 0 where the merge
- * found every exposure saturated (the value is only a lower bound there).
- * Exposures are btfd's executor's (sim.h's auto exposure, m->expo): each
- * step's bracket is planned from its prediction and the gains metered on
- * the frames before it, and a step with too much saturated is retaken
- * with one more, shorter exposure. The exposures are written into the
- * steps of sch, so the rig time of sch computed afterwards is the run's;
- * *n_retakes (may be NULL) counts the retakes.
- * noise_free: mean electrons, still quantised and clipped. */
+/* Simulated capture of truth's steps of schedule sch through m's camera
+ * model and auto exposure: sim/simscan.h btf_simscan_capture (the model,
+ * the retakes and the seeding are documented there), which btfd's
+ * defaults also use to calibrate their estimate. */
 int btf_plank_capture(const btf_plan_t *m, const btf_data_t *truth, btf_schedule_t *sch,
                       uint64_t seed, int noise_free, float *Y, uint8_t *mask, long *n_retakes,
                       btf_error_t *err);
