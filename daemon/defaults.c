@@ -429,9 +429,13 @@ static int build_cal(const btfd_config_t *cfg, const btf_rig_t *rig, const char 
       json_array_append_new(jp, json_pack("{s:s,s:f,s:f,s:I}", "sample", pts[k].name,
                                           "heldout_frame_log_residual", pts[k].r, "log_rmse",
                                           pts[k].e, "retakes", (json_int_t)pts[k].retakes));
-    json_t *j = json_pack("{s:s,s:s,s:f,s:f,s:f,s:f,s:i,s:o}", "kind", CAL_KIND, "reference",
+    json_t *jk = json_array();
+    for (int i = 0; jk && i < est.n_k; i++)
+      json_array_append_new(jk, json_pack("{s:i,s:f,s:f}", "steps", est.k[i], "e0", est.e0k[i],
+                                          "r0", est.r0k[i]));
+    json_t *j = json_pack("{s:s,s:s,s:f,s:f,s:f,s:f,s:i,s:o,s:o}", "kind", CAL_KIND, "reference",
                           B.name, "e0", est.e0, "r0", est.r0, "c", est.c, "b", est.b, "n_cal",
-                          est.n_cal, "points", jp);
+                          est.n_cal, "points", jp, "reference_prefixes", jk);
     rc = j ? write_json_atomic(path, j, err) : btf_error_set(err, BTF_ENOMEM, "out of memory");
     json_decref(j);
     if (!rc)
@@ -459,8 +463,23 @@ int btfd_defaults_logest(const char *schedule, btf_logest_t *out)
     out->c = json_number_value(json_object_get(j, "c"));
     out->b = json_number_value(json_object_get(j, "b"));
     out->n_cal = (int)json_integer_value(json_object_get(j, "n_cal"));
+    json_t *jk = json_object_get(j, "reference_prefixes");
+    for (size_t i = 0; i < json_array_size(jk) && out->n_k < BTF_LOGEST_MAX_K; i++) {
+      json_t *p = json_array_get(jk, i);
+      const int k = (int)json_integer_value(json_object_get(p, "steps"));
+      const double e0 = json_number_value(json_object_get(p, "e0")),
+                   r0 = json_number_value(json_object_get(p, "r0"));
+      /* ascending, positive, finite; anything else makes the file unusable */
+      if (k < 1 || (out->n_k && k <= out->k[out->n_k - 1]) || !(e0 > 0) || !isfinite(e0) ||
+          !(r0 > 0) || !isfinite(r0)) {
+        ok = 0;
+        break;
+      }
+      out->k[out->n_k] = k, out->e0k[out->n_k] = e0, out->r0k[out->n_k] = r0;
+      out->n_k++;
+    }
     /* a model the estimate cannot use is none, never a wrong number */
-    ok = isfinite(btf_logest_apply(out, out->r0));
+    ok = ok && isfinite(btf_logest_apply(out, out->r0));
   }
   json_decref(j);
   if (!ok) memset(out, 0, sizeof *out);

@@ -352,7 +352,8 @@ static void live_estimate(solver_ctx_t *c)
     BTF_WARN("scan", "%s: live estimate after %ld steps: %s", s->spec.id, n_steps, err.msg);
     return;
   }
-  const double e = btf_logest_apply(&s->spec.est, ho.frame_log_rmse);
+  const btf_logest_t m = btf_logest_at(&s->spec.est, (int)n_steps);
+  const double e = btf_logest_apply(&m, ho.frame_log_rmse);
   BTF_INFO("scan", "%s: live estimate after %ld steps: log-RMSE %.3g (held-out residual %.4g, "
            "%d texels, %.2f s)", s->spec.id, n_steps, e, ho.frame_log_rmse, n_sub, dt);
   pthread_mutex_lock(&s->mu);
@@ -585,7 +586,10 @@ static int solve_log(solver_ctx_t *c, json_t *m, btf_factor_t *f, json_t *qualit
                               fo.lambda, 5, &ho, err);
     if (!rc) {
       json_t *q = json_object_get(quality, "warnings");
-      const btf_logest_t *est = s->spec.est.e0 > 0 ? &s->spec.est : NULL;
+      /* the model of this many steps: an early-stopped scan is anchored
+       * at the reference's error on the same prefix */
+      const btf_logest_t at = btf_logest_at(&s->spec.est, (int)(c->n_keep / s->n_cam));
+      const btf_logest_t *est = at.e0 > 0 ? &at : NULL;
       const double e = btf_logest_apply(est, ho.frame_log_rmse);
       btf_logfit_flags(&info, &ho, est, NAN, 0, s->n_lv, s->n_tx, q);
       json_object_set_new(quality, "estimated_log_rmse", jnum(e));

@@ -184,6 +184,18 @@ int btf_simscan_calibrate(const btf_rig_t *rig, const btf_cam_model_t *cam,
   float *Y = malloc(sizeof(float) * (ny ? ny : 1));
   uint8_t *mk = malloc(ny ? ny : 1);
   double r[N], e[N];
+  /* the reference's prefixes: from the first that gives d rows (and 5
+   * steps, btfd's live rule) to the step before the last, at most
+   * BTF_SIMSCAN_PREFIXES of them evenly spaced */
+  int pk[BTF_SIMSCAN_PREFIXES], n_pk = 0;
+  double pe[BTF_SIMSCAN_PREFIXES], pr[BTF_SIMSCAN_PREFIXES];
+  const int k0 = (lb->d + nc - 1) / nc > 5 ? (lb->d + nc - 1) / nc : 5, k1 = sched->n_steps - 1;
+  for (int i = 0; k0 <= k1 && i < BTF_SIMSCAN_PREFIXES; i++) {
+    const int k = BTF_SIMSCAN_PREFIXES == 1 || k1 == k0
+                      ? k0
+                      : k0 + (int)lround((double)i * (k1 - k0) / (BTF_SIMSCAN_PREFIXES - 1));
+    if (!n_pk || k > pk[n_pk - 1]) pk[n_pk++] = k;
+  }
   int rc = !s.steps || !Y || !mk ? btf_error_set(err, BTF_ENOMEM, "calibration: out of memory")
                                  : 0;
   for (int k = 0; k < N && !rc; k++) {
@@ -198,6 +210,13 @@ int btf_simscan_calibrate(const btf_rig_t *rig, const btf_cam_model_t *cam,
       rc = btf_simscan_capture(rig, cam, eo, &B, &s, noise_seed ^ (0x5ca1ab1eULL * (k + 1)),
                                noise_free, Y, mk, &ret, err);
     if (!rc) rc = btf_simscan_logfit(rig, lb, fo, &s, Y, mk, &B, NULL, &fit, err);
+    for (int i = 0; !rc && k == 0 && i < n_pk; i++) {
+      btf_schedule_t p = s;
+      p.n_steps = pk[i];
+      btf_simscan_fit_t pf;
+      rc = btf_simscan_logfit(rig, lb, fo, &p, Y, mk, &B, NULL, &pf, err);
+      pe[i] = pf.m.log_rmse, pr[i] = pf.ho.frame_log_rmse;
+    }
     if (!rc) {
       r[k] = fit.ho.frame_log_rmse, e[k] = fit.m.log_rmse;
       if (pts) {
@@ -208,6 +227,17 @@ int btf_simscan_calibrate(const btf_rig_t *rig, const btf_cam_model_t *cam,
     btf_data_free(&B);
   }
   if (!rc) rc = btf_logest_fit(e[0], r[0], r + 1, e + 1, N - 1, est, err);
+  if (!rc) {
+    /* a prefix whose check has no residual (too few steps held) is left
+     * out: the interpolation then spans it */
+    for (int i = 0; i < n_pk; i++)
+      if (pr[i] > 0 && isfinite(pr[i]) && pe[i] > 0 && isfinite(pe[i])) {
+        est->k[est->n_k] = pk[i], est->e0k[est->n_k] = pe[i], est->r0k[est->n_k] = pr[i];
+        est->n_k++;
+      }
+    est->k[est->n_k] = sched->n_steps, est->e0k[est->n_k] = e[0], est->r0k[est->n_k] = r[0];
+    est->n_k++;
+  }
   free(s.steps), free(Y), free(mk);
   return rc;
 }

@@ -55,8 +55,12 @@ int btf_simscan_logfit(const btf_rig_t *rig, const btf_logbasis_t *lb,
  * (never sim/outside.h, which stays an independent test set): a fabric
  * and a metal (sample 1 of class_seed: btf eval's cross-class set is
  * sample 0) and ref at 1/100 of its brightness (a dark finish). pts (may
- * be NULL) receives the BTF_SIMSCAN_NCAL + 1 points, the reference first. */
+ * be NULL) receives the BTF_SIMSCAN_NCAL + 1 points, the reference first.
+ * The reference is also fitted on up to BTF_SIMSCAN_PREFIXES prefixes of
+ * the schedule (from the first with lb->d rows and 5 steps), recorded in
+ * est's k, e0k, r0k with the full schedule last (btf_logest_at). */
 #define BTF_SIMSCAN_NCAL 3
+#define BTF_SIMSCAN_PREFIXES 4
 typedef struct btf_simscan_point {
   char name[64];
   double r, e;          /* held-out frame residual, true log-RMSE */

@@ -3,6 +3,7 @@
 #include "solver/solver.h"
 
 #include <math.h>
+#include <string.h>
 
 double btf_logest_apply(const btf_logest_t *m, double r)
 {
@@ -23,6 +24,7 @@ int btf_logest_fit(double e0, double r0, const double *r, const double *e, int n
                          "estimate: the reference needs a positive error and residual (%g, %g)",
                          e0, r0);
   const double b = BTF_LOGEST_B, b2 = 2 * b;
+  memset(out, 0, sizeof *out);
   double acc = 0;
   int used = 0;
   for (int i = 0; i < n; i++) {
@@ -39,4 +41,23 @@ int btf_logest_fit(double e0, double r0, const double *r, const double *e, int n
   out->c = used ? exp(acc / used) : BTF_LOGEST_C0;
   out->n_cal = used;
   return 0;
+}
+
+btf_logest_t btf_logest_at(const btf_logest_t *m, int steps)
+{
+  btf_logest_t o = *m;
+  if (m->n_k < 1 || m->n_k > BTF_LOGEST_MAX_K)
+    return o;
+  int i = 0;
+  while (i + 1 < m->n_k && m->k[i + 1] <= steps)
+    i++;
+  if (steps <= m->k[0] || i + 1 == m->n_k) {
+    const int j = steps <= m->k[0] ? 0 : m->n_k - 1;
+    o.e0 = m->e0k[j], o.r0 = m->r0k[j];
+    return o;
+  }
+  const double t = (double)(steps - m->k[i]) / (m->k[i + 1] - m->k[i]);
+  o.e0 = m->e0k[i] + t * (m->e0k[i + 1] - m->e0k[i]);
+  o.r0 = m->r0k[i] + t * (m->r0k[i + 1] - m->r0k[i]);
+  return o;
 }

@@ -337,10 +337,17 @@ int btf_logfit_flags(const btf_logmux_info_t *info, const btf_logmux_heldout_t *
  * The estimate names what a scan's frames say; a sample whose error does
  * not show in frames the basis predicts (an error the schedule's patterns
  * cannot see) is beyond it. */
+#define BTF_LOGEST_MAX_K 12
 struct btf_logest {
   double e0, r0;  /* the reference's true log-RMSE and held-out residual */
   double c, b;
   int n_cal;      /* calibration samples that set c (0: c = BTF_LOGEST_C0) */
+  /* The reference on prefixes of the schedule (a scan's first k steps:
+   * what a live estimate or an early-stopped result stands on), k
+   * ascending, n_k 0 when not recorded. In class the error falls with the
+   * rows, which the residual alone hardly shows: the anchor moves with it. */
+  int n_k, k[BTF_LOGEST_MAX_K];
+  double e0k[BTF_LOGEST_MAX_K], r0k[BTF_LOGEST_MAX_K];
 };
 #define BTF_LOGEST_B 0.85
 #define BTF_LOGEST_C0 4.0
@@ -352,6 +359,12 @@ int btf_logest_fit(double e0, double r0, const double *r, const double *e, int n
                    btf_logest_t *out, btf_error_t *err);
 /* est(r); NaN for a model without a reference or a non-finite r. */
 double btf_logest_apply(const btf_logest_t *m, double r);
+/* The model for a result of the schedule's first `steps` steps: e0 and r0
+ * interpolated linearly in the step count between the recorded prefixes
+ * (clamped to the first and last: before the first there is no live
+ * estimate, past the last the full schedule's); m itself when it has no
+ * prefixes. */
+btf_logest_t btf_logest_at(const btf_logest_t *m, int steps);
 
 /* ---- log models in the factorised file (logfile.c) ----------------------- */
 /* The log basis travels as a factorised EXR whose meta holds kind

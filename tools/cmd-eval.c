@@ -2013,7 +2013,19 @@ int cmd_eval(int argc, char **argv)
       if (!rc)
         rc = btf_eval_unknown_fold(&c.plan, &c.lb, c.U, c.sigma, c.d, &dsch, &c.truth, &proxy,
                                    f, seed, noise_free, &unk, &err);
+      /* early stop has room only on a schedule longer than the default
+       * (whose d rows come at 2/3 of it): one 3x as long */
+      btf_sample_t *ls = rc ? NULL : malloc(sizeof *ls * (size_t)(3 * n_def));
+      btf_schedule_t lsch = {0};
+      if (!rc && !ls) rc = btf_error_set(&err, BTF_ENOMEM, "eval: out of memory");
+      if (!rc) rc = select_samples(&c, c.U, c.sigma, c.d, &smat, 3 * n_def, ls, &kd, &err);
+      if (!rc) rc = btf_plank_schedule(&c.plan, &smat, ls, 3 * n_def, &lsch, &err);
+      if (!rc)
+        rc = btf_eval_unknown_stop(&c.plan, &c.lb, c.d, &lsch, &c.truth, &proxy, f, seed,
+                                   noise_free, &unk, &err);
       if (!rc) rc = btf_eval_unknown_write(out, &unk, &err);
+      btf_sched_free(&lsch);
+      free(ls);
       btf_sched_free(&dsch);
       free(ds);
     }

@@ -142,7 +142,10 @@ static int stop_curve(const btf_plan_t *plan, const btf_logbasis_t *lb, int d,
   btf_logfit_opts_t fo;
   btf_logfit_opts_default(&fo);
   const int k0 = (d + nc - 1) / nc > 5 ? (d + nc - 1) / nc : 5, n_full = s.n_steps;
-  for (int k = k0; !rc && k <= n_full && out->n_stop < BTF_UNK_MAX_STOP; k++) {
+  /* about 16 prefixes (each a final fit: 15 s at `small`), the last always */
+  const int stride = n_full - k0 > 16 ? (n_full - k0 + 15) / 16 : 1;
+  for (int k = k0; !rc && k <= n_full && out->n_stop < BTF_UNK_MAX_STOP;
+       k = k < n_full && k + stride > n_full ? n_full : k + stride) {
     btf_schedule_t p = s;
     p.n_steps = k;
     btf_simscan_fit_t fit;
@@ -154,11 +157,29 @@ static int stop_curve(const btf_plan_t *plan, const btf_logbasis_t *lb, int d,
     q->fold = fold, q->steps = k, q->n_s = n_full;
     q->rig_time_s = t.total_s;
     q->log_rmse = fit.m.log_rmse;
-    q->estimate = btf_logest_apply(est, fit.ho.frame_log_rmse);
+    const btf_logest_t at = btf_logest_at(est, k);
+    q->estimate = btf_logest_apply(&at, fit.ho.frame_log_rmse);
     q->e0 = est->e0;
   }
   free(s.steps), free(Y), free(mk);
   return rc;
+}
+
+int btf_eval_unknown_stop(const btf_plan_t *plan, const btf_logbasis_t *lb, int d,
+                          const btf_schedule_t *sched, const btf_data_t *holdout,
+                          const btf_data_t *proxy, int fold, uint64_t seed, int noise_free,
+                          btf_unk_t *out, btf_error_t *err)
+{
+  btf_logfit_opts_t fo;
+  btf_logfit_opts_default(&fo);
+  btf_logest_t est;
+  int rc = btf_simscan_calibrate(plan->rig, &plan->cam, &plan->expo, lb, &fo, sched, proxy, 1,
+                                 seed ^ 0xca1ULL, noise_free, &est, NULL, err);
+  if (!rc)
+    BTF_INFO("eval", "fold %d, n_s %d: estimate calibrated on %d samples: e0 %.3f, r0 %.4f, c "
+             "%.3g, %d reference prefixes", fold, sched->n_steps, est.n_cal, est.e0, est.r0,
+             est.c, est.n_k);
+  return rc ? rc : stop_curve(plan, lb, d, sched, holdout, seed, noise_free, &est, fold, out, err);
 }
 
 int btf_eval_unknown_fold(const btf_plan_t *plan, const btf_logbasis_t *lb, const float *U,
@@ -331,11 +352,14 @@ int btf_eval_unknown_write(const char *out_dir, const btf_unk_t *u, btf_error_t 
   /* early stop on the estimate (issue 18's target: in class, >= 30% less
    * rig time at <= 10% more log-RMSE than the full schedule) */
   fprintf(f, "\n## Early stop on the estimate (held-out leather)\n\n"
-             "Each prefix of the schedule, from the first with d rows: its final fit, btfd's "
-             "estimate and the true log-RMSE. The rule stops at the first prefix whose "
-             "estimate is at most the target; targets are given as multiples of the "
-             "reference's e0 (the training leather's log-RMSE through the full schedule, "
-             "which the calibration file records).\n\n"
+             "Prefixes of the schedule, from the first with d rows (about 16 of them, the "
+             "full schedule last): the final fit of those steps, btfd's estimate for that "
+             "many steps (btf_logest_at: anchored at the reference's error on the same "
+             "prefix) and the true log-RMSE. Two schedules per fold: btfd's default and one "
+             "3x as long, each calibrated as btfd calibrates a schedule. The rule stops at "
+             "the first prefix whose estimate is at most the target; targets are given as "
+             "multiples of the schedule's e0 (the training leather's log-RMSE through the "
+             "full schedule, which the calibration file records).\n\n"
              "| fold | steps | rig time | estimate | true log-RMSE |\n|---|---|---|---|---|\n");
   for (int i = 0; i < u->n_stop; i++) {
     const btf_unk_stop_t *q = &u->stop[i];
@@ -347,10 +371,18 @@ int btf_eval_unknown_write(const char *out_dir, const btf_unk_t *u, btf_error_t 
              "|---|---|---|---|---|\n");
   for (size_t m = 0; m < sizeof mult / sizeof mult[0]; m++)
     for (int fold = 0; fold < BTF_UNK_MAX_FOLDS; fold++) {
+     for (int ns = 0; ns < 2; ns++) {
+      /* ns 0: the default schedule's curve (the fold's first), 1: the longer one */
+      int n_s = -1, seen = 0;
+      for (int i = 0; i < u->n_stop; i++)
+        if (u->stop[i].fold == fold && (i == 0 || u->stop[i - 1].fold != fold ||
+                                        u->stop[i - 1].n_s != u->stop[i].n_s) && seen++ == ns)
+          n_s = u->stop[i].n_s;
+      if (n_s < 0) continue;
       const btf_unk_stop_t *hit = NULL, *full = NULL;
       for (int i = 0; i < u->n_stop; i++) {
         const btf_unk_stop_t *q = &u->stop[i];
-        if (q->fold != fold) continue;
+        if (q->fold != fold || q->n_s != n_s) continue;
         if (!hit && q->estimate <= mult[m] * q->e0) hit = q;
         if (q->steps == q->n_s) full = q;
       }
@@ -358,6 +390,7 @@ int btf_eval_unknown_write(const char *out_dir, const btf_unk_t *u, btf_error_t 
       if (!hit) hit = full;
       fprintf(f, "| %.2f e0 | %d | %d of %d | %.2f | %.2f |\n", mult[m], fold, hit->steps,
               hit->n_s, hit->rig_time_s / full->rig_time_s, hit->log_rmse / full->log_rmse);
+     }
     }
   if (fclose(f)) return btf_error_set(err, BTF_EIO, "cannot write %s", path);
   return 0;

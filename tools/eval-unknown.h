@@ -67,6 +67,14 @@ int btf_eval_unknown_fold(const btf_plan_t *plan, const btf_logbasis_t *lb, cons
                           const float *sigma, int d, const btf_schedule_t *sched,
                           const btf_data_t *holdout, const btf_data_t *proxy, int fold,
                           uint64_t seed, int noise_free, btf_unk_t *out, btf_error_t *err);
+/* Early stop on the estimate for a schedule sched of the fold (btf eval
+ * gives it one 3x btfd's default length): calibrated as btfd's defaults
+ * calibrate a schedule, then the held-out leather's final fit on about 16
+ * prefixes, with the estimate for each, appended to out->stop. */
+int btf_eval_unknown_stop(const btf_plan_t *plan, const btf_logbasis_t *lb, int d,
+                          const btf_schedule_t *sched, const btf_data_t *holdout,
+                          const btf_data_t *proxy, int fold, uint64_t seed, int noise_free,
+                          btf_unk_t *out, btf_error_t *err);
 /* OUT/unknown.csv (one row per fold and sample) and OUT/unknown.md (the
  * table, means over the folds per sample, and the verdicts). */
 int btf_eval_unknown_write(const char *out_dir, const btf_unk_t *u, btf_error_t *err);

@@ -68,5 +68,31 @@ int main(void)
   e2[1] = sqrt(e0 * e0 + c2 * c2 * (pow(r2[1], 2 * b) - pow(r0, 2 * b)));
   CHECK(btf_logest_fit(e0, r0, r2, e2, 2, &m, &err) == 0);
   CHECK_NEAR(m.c, sqrt(c1 * c2), 1e-12);
+  /* prefixes: e0 and r0 interpolated linearly in the steps, clamped */
+  btf_logest_t p = m;
+  p.n_k = 3;
+  p.k[0] = 10, p.e0k[0] = 0.4, p.r0k[0] = 0.05;
+  p.k[1] = 14, p.e0k[1] = 0.3, p.r0k[1] = 0.04;
+  p.k[2] = 16, p.e0k[2] = 0.25, p.r0k[2] = 0.03;
+  btf_logest_t a = btf_logest_at(&p, 12);
+  CHECK_NEAR(a.e0, 0.35, 1e-12);
+  CHECK_NEAR(a.r0, 0.045, 1e-12);
+  CHECK(a.c == p.c && a.b == p.b);
+  a = btf_logest_at(&p, 15);
+  CHECK_NEAR(a.e0, 0.275, 1e-12);
+  a = btf_logest_at(&p, 14);
+  CHECK(a.e0 == 0.3 && a.r0 == 0.04);
+  a = btf_logest_at(&p, 3);      /* before the first: the first */
+  CHECK(a.e0 == 0.4 && a.r0 == 0.05);
+  a = btf_logest_at(&p, 40);     /* past the last: the full schedule's */
+  CHECK(a.e0 == 0.25 && a.r0 == 0.03);
+  /* at a prefix, a residual at its reference reads its reference error */
+  a = btf_logest_at(&p, 12);
+  CHECK_NEAR(btf_logest_apply(&a, 0.045), 0.35, 1e-12);
+  /* no prefixes: the model itself */
+  a = btf_logest_at(&m, 12);
+  CHECK(a.e0 == m.e0 && a.r0 == m.r0);
+  /* fit resets the prefixes */
+  CHECK(btf_logest_fit(e0, r0, r, e, 4, &p, &err) == 0 && p.n_k == 0);
   return check_result("logest");
 }
