@@ -1560,7 +1560,7 @@ static void usage(FILE *f)
 {
   fprintf(f,
           "usage: btf eval --preset tiny|small [--db DIR] [--out DIR] [--folds N] "
-          "[--noise-free] [--seed S] [--holdout NAME,...]\n"
+          "[--noise-free] [--seed S] [--holdout NAME,...] [--unknown-only]\n"
           "Leave-one-out over the leather database: dense, fully multiplexed, sparse log-basis,\n"
           "sparse multiplexed (the paper) and early-stopped acquisitions, a sweep of LEDs per\n"
           "pattern K and the planner's pick; error against simulated rig time.\n"
@@ -1571,24 +1571,27 @@ static void usage(FILE *f)
           "               ~5 min per fold on 2 vCPUs)\n"
           "  --noise-free capture without photon and read noise (still quantised)\n"
           "  --holdout A,B  hold out exactly these leathers (overrides --folds)\n"
-          "  --seed S     database and noise seed (default 1)\n");
+          "  --seed S     database and noise seed (default 1)\n"
+          "  --unknown-only  only btfd's default scan of the unknown samples, its estimate\n"
+          "               and early stop (unknown.md; no eval.md, no paradigms)\n");
 }
 
 int cmd_eval(int argc, char **argv)
 {
   const char *preset = NULL, *db_dir = NULL, *out = NULL;
-  int folds = 0, noise_free = 0;
+  int folds = 0, noise_free = 0, unknown_only = 0;
   uint64_t seed = 1;
   static const struct option opts[] = {
     {"preset", required_argument, 0, 'p'}, {"db", required_argument, 0, 'D'},
     {"out", required_argument, 0, 'o'},    {"folds", required_argument, 0, 'f'},
     {"noise-free", no_argument, 0, 'n'},   {"seed", required_argument, 0, 's'},
     {"holdout", required_argument, 0, 'H'},
+    {"unknown-only", no_argument, 0, 'U'},
     {"help", no_argument, 0, 'h'},         {0, 0, 0, 0}};
   int ch;
   optind = 1;
   const char *holdout = NULL;
-  while ((ch = getopt_long(argc, argv, "p:D:o:f:ns:H:h", opts, NULL)) != -1) {
+  while ((ch = getopt_long(argc, argv, "p:D:o:f:ns:H:Uh", opts, NULL)) != -1) {
     switch (ch) {
     case 'p': preset = optarg; break;
     case 'D': db_dir = optarg; break;
@@ -1596,6 +1599,7 @@ int cmd_eval(int argc, char **argv)
     case 'f': if (btf_opt_int("--folds", optarg, 1, 1000, &folds)) return 2; break;
     case 'n': noise_free = 1; break;
     case 'H': holdout = optarg; break;
+    case 'U': unknown_only = 1; break;
     case 's': if (btf_opt_u64("--seed", optarg, &seed)) return 2; break;
     case 'h': usage(stdout); return 0;
     default: usage(stderr); return 2;
@@ -1734,7 +1738,7 @@ int cmd_eval(int argc, char **argv)
   float *keep4 = btf_alloc(sizeof(float) * nn), *keep2 = btf_alloc(sizeof(float) * nn);
   float *keep4l = btf_alloc(sizeof(float) * nn);
   /* work units for the ETA: training dominates */
-  double per_fold = 40 + 2 + 2 + 2 + N_NS * (5 + 2 * nK + 1);
+  double per_fold = unknown_only ? 40 + 2 + 20 : 40 + 2 + 2 + 2 + N_NS * (5 + 2 * nK + 1) + 20;
   btf_progress_begin(&c.prog, "eval", folds * per_fold);
   char holds[1024] = "";
   for (int f = 0; f < folds && !rc; f++) {
@@ -1775,230 +1779,233 @@ int cmd_eval(int argc, char **argv)
     c.proxy = &proxy;
     c.plan.tables = tables;
     c.plan.n_tables = n_tcodes;
-    row_t *r = rows_add(&R);
-    r->paradigm = P_DENSE;
-    r->fold = f;
-    snprintf(r->holdout, sizeof r->holdout, "%s", hold);
-    pathf(path, sizeof path, "%s/fold%d-p1.json", sdir, f);
-    rc = run_dense(&c, r, path, &err);
-    step_done(&c, 1);
-    double demux = NAN;
-    if (!rc) {
-      r = rows_add(&R);
-      r->paradigm = P_FULLMUX;
+    /* the paradigms (skipped with --unknown-only) */
+    if (!unknown_only) {
+      row_t *r = rows_add(&R);
+      r->paradigm = P_DENSE;
       r->fold = f;
       snprintf(r->holdout, sizeof r->holdout, "%s", hold);
-      pathf(path, sizeof path, "%s/fold%d-p2.json", sdir, f);
-      btf_schedule_t sch2;
-      float *Y2 = NULL;
-      uint8_t *M2 = NULL;
-      rc = run_fullmux(&c, r, &demux, path, &sch2, &Y2, &M2, &err);
-      if (!rc && f == 0) memcpy(keep2, c.xh, sizeof(float) * nn);
-      BTF_INFO("eval", "%s: paradigm 2 demultiplexed (before projection) mean relative %.4f",
-               hold, demux);
+      pathf(path, sizeof path, "%s/fold%d-p1.json", sdir, f);
+      rc = run_dense(&c, r, path, &err);
       step_done(&c, 1);
-      /* 2L: every frame of paradigm 2 fitted in the log basis, the most a
-       * multiplexed capture gives it (the floor under 4L's error). As the
-       * 4L K sweep but at lambda LOGMUX_LAMBDA_FULL: gamma picked on the proxy (a
-       * row in a bright sum is measured but not pinned down, so the shrink
-       * still matters; at `tiny` the MAP had 16x the projection's mean
-       * relative error). Each fit has every sample's rows: minutes. */
+      double demux = NAN;
       if (!rc) {
-        double l2 = LOGMUX_LAMBDA_FULL, g2 = -1;
-        rc = run_logmux(&c, &R, R.n - 1, &sch2, Y2, M2, &l2, &g2, 0, &err);
-        if (!rc) R.r[R.n - 1].paradigm = P_LOGMUX_FULL;
-        btf_sched_free(&sch2);
-        free(Y2);
-        free(M2);
-        step_done(&c, 2);
-      }
-    }
-    /* the best each basis allows: the held-out BTF projected in the basis's
-     * own metric (weighted for rel-L2, log space for the log basis) */
-    for (int b = 0; b < 2 && !rc; b++) {
-      r = rows_add(&R);
-      r->paradigm = P_PROJ;
-      r->fold = f;
-      snprintf(r->holdout, sizeof r->holdout, "%s", hold);
-      snprintf(r->code, sizeof r->code, "%s", b ? "log basis" : "rel-L2 basis");
-      double t0 = btf_now_s();
-      if (b == 0) {
-        rc = btf_project_metrics(&basis, &c.truth, &r->m, &err);
-      } else {
-        rc = btf_logbasis_project(&c.lb, c.truth.m, c.n_tx, c.xh, &err);
-        if (!rc) rc = score(&c, r);
-      }
-      r->compute_s = btf_now_s() - t0;
-      r->kappa = 1;
-    }
-    btf_sample_t *cs[MAX_K + 1][N_NS] = {{0}};
-    for (int q = 0; q < N_NS && !rc; q++) {
-      r = rows_add(&R);
-      r->paradigm = P_LOGSPARSE;
-      r->fold = f;
-      snprintf(r->holdout, sizeof r->holdout, "%s", hold);
-      rc = run_logsparse(&c, &ident, ns[q], r, &err);
-      step_done(&c, 1);
-      if (rc) break;
-      r = rows_add(&R);
-      r->paradigm = P_PAPER;
-      r->fold = f;
-      snprintf(r->holdout, sizeof r->holdout, "%s", hold);
-      btf_schedule_t sch;
-      float *Y;
-      uint8_t *mk;
-      cs[nK][q] = malloc(sizeof(btf_sample_t) * ns[q]);
-      pathf(path, sizeof path, "%s/fold%d-p4-ns%d.json", sdir, f, ns[q]);
-      rc = run_sparse(&c, &smat, ns[q], cs[nK][q], r, path, &sch, &Y, &mk, &err);
-      if (!rc && f == 0 && q == N_NS - 1) memcpy(keep4, c.xh, sizeof(float) * nn);
-      step_done(&c, 1);
-      if (rc) break;
-      int p4i = R.n - 1;
-      double lam4 = -1, gam4 = 0;
-      rc = run_logmux(&c, &R, p4i, &sch, Y, mk, &lam4, &gam4, 0, &err);
-      if (!rc && f == 0 && q == N_NS - 1) memcpy(keep4l, c.xh, sizeof(float) * nn);
-      step_done(&c, 1);
-      if (rc) break;
-      r = rows_add(&R);
-      r->paradigm = P_ONLINE;
-      r->fold = f;
-      snprintf(r->holdout, sizeof r->holdout, "%s", hold);
-      r->kappa = R.r[p4i].kappa; /* paradigm 4's selection */
-      rc = run_online(&c, &sch, Y, mk, r, &err);
-      /* key for aggregation: the schedule it stopped in */
-      pathf(r->code, sizeof r->code, "%s n_s %d", smat.name, ns[q]);
-      r->K = ns[q];
-      btf_sched_free(&sch);
-      free(Y);
-      free(mk);
-      step_done(&c, 1);
-      /* the turntable budget: every other rotation, the first half turn, the
-       * first three quarters (the arc whose travel brings the fixed overhead
-       * under what a 1/30 rig-time ratio allows at `small`, docs/rig-model.md) */
-      for (int v = 0; v < 3 && !rc && rig.n_rot >= 2; v++) {
-        unsigned char *ok = calloc((size_t)rig.n_rot, 1);
-        btf_sample_t *ts = malloc(sizeof(btf_sample_t) * ns[q]);
-        if (!ok || !ts) {
-          rc = btf_error_set(&err, BTF_ENOMEM, "eval: out of memory");
-        } else {
-          int n_ok = 0;
-          for (int k = 0; k < rig.n_rot; k++)
-            n_ok += ok[k] = v == 0 ? k % 2 == 0 : v == 1 ? 2 * k < rig.n_rot : 4 * k < 3 * rig.n_rot;
-          if (n_ok * smat.n_pat >= ns[q]) {
-            r = rows_add(&R);
-            r->paradigm = P_TURN;
-            r->fold = f;
-            snprintf(r->holdout, sizeof r->holdout, "%s", hold);
-            c.rot_allowed = ok;
-            btf_schedule_t tsch;
-            float *tY = NULL;
-            uint8_t *tmk = NULL;
-            rc = run_sparse(&c, &smat, ns[q], ts, r, NULL, &tsch, &tY, &tmk, &err);
-            c.rot_allowed = NULL;
-            if (v == 0)
-              snprintf(r->code, sizeof r->code, "%.24s every 2nd rotation (%d)", smat.name, n_ok);
-            else if (v == 1)
-              snprintf(r->code, sizeof r->code, "%.24s half turn (%d rotations)", smat.name, n_ok);
-            else
-              snprintf(r->code, sizeof r->code, "%.24s 3/4 turn (%d rotations)", smat.name, n_ok);
-            if (!rc) {
-              rc = run_logmux(&c, &R, R.n - 1, &tsch, tY, tmk, &lam4, &gam4, 0, &err);
-              btf_sched_free(&tsch);
-              free(tY);
-              free(tmk);
-            }
-          }
-        }
-        free(ok);
-        free(ts);
-      }
-      step_done(&c, 1);
-      int l4k0 = R.n; /* the 4L K-sweep rows of this n_s start after the first sweep row */
-      for (int i = 0; i < nK && !rc; i++) {
         r = rows_add(&R);
-        r->paradigm = P_KSWEEP;
+        r->paradigm = P_FULLMUX;
         r->fold = f;
         snprintf(r->holdout, sizeof r->holdout, "%s", hold);
-        cs[i][q] = malloc(sizeof(btf_sample_t) * ns[q]);
-        btf_schedule_t ksch;
-        float *kY = NULL;
-        uint8_t *kmk = NULL;
-        rc = run_sparse(&c, &kcode[i], ns[q], cs[i][q], r, NULL, &ksch, &kY, &kmk, &err);
+        pathf(path, sizeof path, "%s/fold%d-p2.json", sdir, f);
+        btf_schedule_t sch2;
+        float *Y2 = NULL;
+        uint8_t *M2 = NULL;
+        rc = run_fullmux(&c, r, &demux, path, &sch2, &Y2, &M2, &err);
+        if (!rc && f == 0) memcpy(keep2, c.xh, sizeof(float) * nn);
+        BTF_INFO("eval", "%s: paradigm 2 demultiplexed (before projection) mean relative %.4f",
+                 hold, demux);
         step_done(&c, 1);
-        if (rc) break;
-        double kl = -1, kg = -1;
-        rc = run_logmux(&c, &R, R.n - 1, &ksch, kY, kmk, &kl, &kg, 1, &err);
-        if (!rc) R.r[R.n - 1].paradigm = P_LOGMUX_K;
-        btf_sched_free(&ksch);
-        free(kY);
-        free(kmk);
-        step_done(&c, 1);
-      }
-      if (rc) break;
-      /* the 4L planner: the K rule (btf_plank_pick) on the proxy log-RMSE
-       * of the 4L fits of this n_s (the K sweep's and the S-matrix's, every
-       * rotation; plan-k.h says why log-RMSE), time the schedule's
-       * prediction */
-      {
-        const row_t *cand4[MAX_K + 2];
-        int nc4 = 0;
-        for (int i = l4k0; i < R.n; i++)
-          if (R.r[i].paradigm == P_LOGMUX_K && nc4 < MAX_K + 1) cand4[nc4++] = &R.r[i];
-        const row_t *s4 = NULL;
-        for (int i = R.n - 1; i >= 0; i--) /* this fold's */
-          if (R.r[i].paradigm == P_LOGMUX && R.r[i].fold == f && R.r[i].n_s == ns[q] &&
-              !strchr(R.r[i].code, ' ')) {
-            s4 = &R.r[i];
-            break;
-          }
-        if (s4) cand4[nc4++] = s4;
-        double pe[MAX_K + 2], pt[MAX_K + 2];
-        for (int i = 0; i < nc4; i++) pe[i] = cand4[i]->proxy_log, pt[i] = cand4[i]->planned_s;
-        int pk = btf_plank_pick(pe, pt, nc4, 0);
-        if (pk >= 0) {
-          row_t copy = *cand4[pk];
-          r = rows_add(&R);
-          *r = copy;
-          r->paradigm = P_LOGMUX_PLAN;
-          r->pick = pk;
-          BTF_INFO("eval", "%s n_s %d: the 4L planner picks %s (proxy log-RMSE %.4f, mean "
-                   "relative %.4f)", hold, ns[q], r->code, r->proxy_log, r->proxy_err);
+        /* 2L: every frame of paradigm 2 fitted in the log basis, the most a
+         * multiplexed capture gives it (the floor under 4L's error). As the
+         * 4L K sweep but at lambda LOGMUX_LAMBDA_FULL: gamma picked on the proxy (a
+         * row in a bright sum is measured but not pinned down, so the shrink
+         * still matters; at `tiny` the MAP had 16x the projection's mean
+         * relative error). Each fit has every sample's rows: minutes. */
+        if (!rc) {
+          double l2 = LOGMUX_LAMBDA_FULL, g2 = -1;
+          rc = run_logmux(&c, &R, R.n - 1, &sch2, Y2, M2, &l2, &g2, 0, &err);
+          if (!rc) R.r[R.n - 1].paradigm = P_LOGMUX_FULL;
+          btf_sched_free(&sch2);
+          free(Y2);
+          free(M2);
+          step_done(&c, 2);
         }
       }
-      /* planner */
-      btf_plank_cand_t cand[MAX_K + 1];
-      for (int i = 0; i <= nK; i++)
-        cand[i] = (btf_plank_cand_t){i < nK ? &kcode[i] : &smat, cs[i][q], ns[q]};
-      int pick = -1;
-      double t0 = btf_now_s(), pe_k[MAX_K + 1];
-      rc = btf_plank_choose(&c.plan, c.U, c.sigma, c.d, &proxy, cand, nK + 1, 0, seed ^ 0x5eed,
-                            pe_k, NULL, &pick, &err);
-      double t_plan = btf_now_s() - t0;
-      step_done(&c, 1);
-      if (rc) break;
-      /* each candidate's held-out result is its sweep (or paradigm 4) row:
-       * the prediction goes beside it, for the report's proxy_agreement,
-       * and the pick's is copied as the planner's row */
-      int held[MAX_K + 1];
-      for (int i = 0; i <= nK; i++) {
-        held[i] = candidate_row(&R, f, ns[q], cand[i].code->name);
-        if (held[i] >= 0) R.r[held[i]].proxy_log = pe_k[i];
-      }
-      const btf_code_t *pc = cand[pick].code;
-      if (held[pick] >= 0) {
-        row_t copy = R.r[held[pick]];
+      /* the best each basis allows: the held-out BTF projected in the basis's
+       * own metric (weighted for rel-L2, log space for the log basis) */
+      for (int b = 0; b < 2 && !rc; b++) {
         r = rows_add(&R);
-        *r = copy;
-        r->paradigm = P_PLAN;
-        r->pick = pick;
-        r->compute_s = t_plan;
+        r->paradigm = P_PROJ;
+        r->fold = f;
+        snprintf(r->holdout, sizeof r->holdout, "%s", hold);
+        snprintf(r->code, sizeof r->code, "%s", b ? "log basis" : "rel-L2 basis");
+        double t0 = btf_now_s();
+        if (b == 0) {
+          rc = btf_project_metrics(&basis, &c.truth, &r->m, &err);
+        } else {
+          rc = btf_logbasis_project(&c.lb, c.truth.m, c.n_tx, c.xh, &err);
+          if (!rc) rc = score(&c, r);
+        }
+        r->compute_s = btf_now_s() - t0;
+        r->kappa = 1;
       }
-      BTF_INFO("eval", "%s n_s %d: planner picks %s (%.1f s)", hold, ns[q], pc->name, t_plan);
-    }
-    for (int i = 0; i <= nK; i++)
-      for (int q = 0; q < N_NS; q++) free(cs[i][q]);
-    if (!rc && f == 0) {
-      rc = render_pairs(out, &rig, c.truth.m, keep4, keep4l, keep2, hold, ns[N_NS - 1], &err);
+      btf_sample_t *cs[MAX_K + 1][N_NS] = {{0}};
+      for (int q = 0; q < N_NS && !rc; q++) {
+        r = rows_add(&R);
+        r->paradigm = P_LOGSPARSE;
+        r->fold = f;
+        snprintf(r->holdout, sizeof r->holdout, "%s", hold);
+        rc = run_logsparse(&c, &ident, ns[q], r, &err);
+        step_done(&c, 1);
+        if (rc) break;
+        r = rows_add(&R);
+        r->paradigm = P_PAPER;
+        r->fold = f;
+        snprintf(r->holdout, sizeof r->holdout, "%s", hold);
+        btf_schedule_t sch;
+        float *Y;
+        uint8_t *mk;
+        cs[nK][q] = malloc(sizeof(btf_sample_t) * ns[q]);
+        pathf(path, sizeof path, "%s/fold%d-p4-ns%d.json", sdir, f, ns[q]);
+        rc = run_sparse(&c, &smat, ns[q], cs[nK][q], r, path, &sch, &Y, &mk, &err);
+        if (!rc && f == 0 && q == N_NS - 1) memcpy(keep4, c.xh, sizeof(float) * nn);
+        step_done(&c, 1);
+        if (rc) break;
+        int p4i = R.n - 1;
+        double lam4 = -1, gam4 = 0;
+        rc = run_logmux(&c, &R, p4i, &sch, Y, mk, &lam4, &gam4, 0, &err);
+        if (!rc && f == 0 && q == N_NS - 1) memcpy(keep4l, c.xh, sizeof(float) * nn);
+        step_done(&c, 1);
+        if (rc) break;
+        r = rows_add(&R);
+        r->paradigm = P_ONLINE;
+        r->fold = f;
+        snprintf(r->holdout, sizeof r->holdout, "%s", hold);
+        r->kappa = R.r[p4i].kappa; /* paradigm 4's selection */
+        rc = run_online(&c, &sch, Y, mk, r, &err);
+        /* key for aggregation: the schedule it stopped in */
+        pathf(r->code, sizeof r->code, "%s n_s %d", smat.name, ns[q]);
+        r->K = ns[q];
+        btf_sched_free(&sch);
+        free(Y);
+        free(mk);
+        step_done(&c, 1);
+        /* the turntable budget: every other rotation, the first half turn, the
+         * first three quarters (the arc whose travel brings the fixed overhead
+         * under what a 1/30 rig-time ratio allows at `small`, docs/rig-model.md) */
+        for (int v = 0; v < 3 && !rc && rig.n_rot >= 2; v++) {
+          unsigned char *ok = calloc((size_t)rig.n_rot, 1);
+          btf_sample_t *ts = malloc(sizeof(btf_sample_t) * ns[q]);
+          if (!ok || !ts) {
+            rc = btf_error_set(&err, BTF_ENOMEM, "eval: out of memory");
+          } else {
+            int n_ok = 0;
+            for (int k = 0; k < rig.n_rot; k++)
+              n_ok += ok[k] = v == 0 ? k % 2 == 0 : v == 1 ? 2 * k < rig.n_rot : 4 * k < 3 * rig.n_rot;
+            if (n_ok * smat.n_pat >= ns[q]) {
+              r = rows_add(&R);
+              r->paradigm = P_TURN;
+              r->fold = f;
+              snprintf(r->holdout, sizeof r->holdout, "%s", hold);
+              c.rot_allowed = ok;
+              btf_schedule_t tsch;
+              float *tY = NULL;
+              uint8_t *tmk = NULL;
+              rc = run_sparse(&c, &smat, ns[q], ts, r, NULL, &tsch, &tY, &tmk, &err);
+              c.rot_allowed = NULL;
+              if (v == 0)
+                snprintf(r->code, sizeof r->code, "%.24s every 2nd rotation (%d)", smat.name, n_ok);
+              else if (v == 1)
+                snprintf(r->code, sizeof r->code, "%.24s half turn (%d rotations)", smat.name, n_ok);
+              else
+                snprintf(r->code, sizeof r->code, "%.24s 3/4 turn (%d rotations)", smat.name, n_ok);
+              if (!rc) {
+                rc = run_logmux(&c, &R, R.n - 1, &tsch, tY, tmk, &lam4, &gam4, 0, &err);
+                btf_sched_free(&tsch);
+                free(tY);
+                free(tmk);
+              }
+            }
+          }
+          free(ok);
+          free(ts);
+        }
+        step_done(&c, 1);
+        int l4k0 = R.n; /* the 4L K-sweep rows of this n_s start after the first sweep row */
+        for (int i = 0; i < nK && !rc; i++) {
+          r = rows_add(&R);
+          r->paradigm = P_KSWEEP;
+          r->fold = f;
+          snprintf(r->holdout, sizeof r->holdout, "%s", hold);
+          cs[i][q] = malloc(sizeof(btf_sample_t) * ns[q]);
+          btf_schedule_t ksch;
+          float *kY = NULL;
+          uint8_t *kmk = NULL;
+          rc = run_sparse(&c, &kcode[i], ns[q], cs[i][q], r, NULL, &ksch, &kY, &kmk, &err);
+          step_done(&c, 1);
+          if (rc) break;
+          double kl = -1, kg = -1;
+          rc = run_logmux(&c, &R, R.n - 1, &ksch, kY, kmk, &kl, &kg, 1, &err);
+          if (!rc) R.r[R.n - 1].paradigm = P_LOGMUX_K;
+          btf_sched_free(&ksch);
+          free(kY);
+          free(kmk);
+          step_done(&c, 1);
+        }
+        if (rc) break;
+        /* the 4L planner: the K rule (btf_plank_pick) on the proxy log-RMSE
+         * of the 4L fits of this n_s (the K sweep's and the S-matrix's, every
+         * rotation; plan-k.h says why log-RMSE), time the schedule's
+         * prediction */
+        {
+          const row_t *cand4[MAX_K + 2];
+          int nc4 = 0;
+          for (int i = l4k0; i < R.n; i++)
+            if (R.r[i].paradigm == P_LOGMUX_K && nc4 < MAX_K + 1) cand4[nc4++] = &R.r[i];
+          const row_t *s4 = NULL;
+          for (int i = R.n - 1; i >= 0; i--) /* this fold's */
+            if (R.r[i].paradigm == P_LOGMUX && R.r[i].fold == f && R.r[i].n_s == ns[q] &&
+                !strchr(R.r[i].code, ' ')) {
+              s4 = &R.r[i];
+              break;
+            }
+          if (s4) cand4[nc4++] = s4;
+          double pe[MAX_K + 2], pt[MAX_K + 2];
+          for (int i = 0; i < nc4; i++) pe[i] = cand4[i]->proxy_log, pt[i] = cand4[i]->planned_s;
+          int pk = btf_plank_pick(pe, pt, nc4, 0);
+          if (pk >= 0) {
+            row_t copy = *cand4[pk];
+            r = rows_add(&R);
+            *r = copy;
+            r->paradigm = P_LOGMUX_PLAN;
+            r->pick = pk;
+            BTF_INFO("eval", "%s n_s %d: the 4L planner picks %s (proxy log-RMSE %.4f, mean "
+                     "relative %.4f)", hold, ns[q], r->code, r->proxy_log, r->proxy_err);
+          }
+        }
+        /* planner */
+        btf_plank_cand_t cand[MAX_K + 1];
+        for (int i = 0; i <= nK; i++)
+          cand[i] = (btf_plank_cand_t){i < nK ? &kcode[i] : &smat, cs[i][q], ns[q]};
+        int pick = -1;
+        double t0 = btf_now_s(), pe_k[MAX_K + 1];
+        rc = btf_plank_choose(&c.plan, c.U, c.sigma, c.d, &proxy, cand, nK + 1, 0, seed ^ 0x5eed,
+                              pe_k, NULL, &pick, &err);
+        double t_plan = btf_now_s() - t0;
+        step_done(&c, 1);
+        if (rc) break;
+        /* each candidate's held-out result is its sweep (or paradigm 4) row:
+         * the prediction goes beside it, for the report's proxy_agreement,
+         * and the pick's is copied as the planner's row */
+        int held[MAX_K + 1];
+        for (int i = 0; i <= nK; i++) {
+          held[i] = candidate_row(&R, f, ns[q], cand[i].code->name);
+          if (held[i] >= 0) R.r[held[i]].proxy_log = pe_k[i];
+        }
+        const btf_code_t *pc = cand[pick].code;
+        if (held[pick] >= 0) {
+          row_t copy = R.r[held[pick]];
+          r = rows_add(&R);
+          *r = copy;
+          r->paradigm = P_PLAN;
+          r->pick = pick;
+          r->compute_s = t_plan;
+        }
+        BTF_INFO("eval", "%s n_s %d: planner picks %s (%.1f s)", hold, ns[q], pc->name, t_plan);
+      }
+      for (int i = 0; i <= nK; i++)
+        for (int q = 0; q < N_NS; q++) free(cs[i][q]);
+      if (!rc && f == 0) {
+        rc = render_pairs(out, &rig, c.truth.m, keep4, keep4l, keep2, hold, ns[N_NS - 1], &err);
+      }
     }
     /* btfd's default scan of samples the database does not hold, beside
      * this fold's held-out leather (tools/eval-unknown.h) */
@@ -2024,12 +2031,13 @@ int cmd_eval(int argc, char **argv)
         rc = btf_eval_unknown_stop(&c.plan, &c.lb, c.d, &lsch, &c.truth, &proxy, f, seed,
                                    noise_free, &unk, &err);
       if (!rc) rc = btf_eval_unknown_write(out, &unk, &err);
+      step_done(&c, 20);
       btf_sched_free(&lsch);
       free(ls);
       btf_sched_free(&dsch);
       free(ds);
     }
-    if (!rc && f + 1 < folds)
+    if (!rc && f + 1 < folds && !unknown_only)
       rc = write_outputs(out, preset, f + 1, folds, holds, &R, ns, btf_now_s() - t_start,
                          noise_free, &err);
     btf_free(c.V);
@@ -2043,9 +2051,10 @@ int cmd_eval(int argc, char **argv)
   }
   btf_progress_end(&c.prog);
   if (!rc) {
-    rc = write_outputs(out, preset, folds, folds, holds, &R, ns, btf_now_s() - t_start,
-                       noise_free, &err);
-    pathf(path, sizeof path, "%s/eval.md", out);
+    if (!unknown_only)
+      rc = write_outputs(out, preset, folds, folds, holds, &R, ns, btf_now_s() - t_start,
+                         noise_free, &err);
+    pathf(path, sizeof path, "%s/%s.md", out, unknown_only ? "unknown" : "eval");
     FILE *md = rc ? NULL : fopen(path, "r");
     char buf[4096];
     size_t k;
