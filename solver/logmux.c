@@ -776,6 +776,7 @@ double btf_logmux_resid_level(const btf_logbasis_t *lb, const btf_logmux_rows_t 
 
 #define LEVEL_TOL 1.5 /* a fit whose level is within this factor stands */
 #define LEVEL_FITS 4
+#define LEVEL_FAR 10.0 /* beyond in-class spread of the z = 0 ratio (0.85-5.6) */
 /* Why the first fit is always as trained, and the ratio to the training
  * median's prediction (z = 0) only a second guess: held-out leathers read
  * from 0.85 to 5.6 that way (btf eval --preset tiny, 3 folds; leather-03 is
@@ -799,6 +800,9 @@ int btf_logbasis_fit_mux_leveled(const btf_logbasis_t *lb, const btf_logmux_rows
   double g = 1;
   *lbl = *lb;
   int rc = 0;
+  /* frames far from the training median's prediction start at that ratio */
+  const double g0 = level_of(lb, rows, Y, mask, n_tx, NULL);
+  if (g0 > LEVEL_FAR || g0 < 1 / LEVEL_FAR) g = g0;
   for (int fit = 0; fit < LEVEL_FITS; fit++) {
     if (g != 1) btf_logbasis_at_level(lb, g, ref, lbl);
     o.cap = cap0 * g;
@@ -806,10 +810,7 @@ int btf_logbasis_fit_mux_leveled(const btf_logbasis_t *lb, const btf_logmux_rows
     double r = btf_logmux_resid_level(lbl, rows, Y, mask, n_tx, Bh);
     if (r <= LEVEL_TOL && r >= 1 / LEVEL_TOL) break;
     double gn = g * r;
-    if (fit == 0) {
-      const double g0 = level_of(lb, rows, Y, mask, n_tx, NULL);
-      if (fabs(log(g0)) > fabs(log(gn))) gn = g0;
-    }
+    if (fit == 0 && g == 1 && fabs(log(g0)) > fabs(log(gn))) gn = g0;
     if (!(gn > 1e-20 && gn < 1e20) || fit == LEVEL_FITS - 1) break;
     BTF_INFO(SUB, "fit %d: the frames are %.3g x the fit at level %.3g; fitting at %.3g", fit + 1,
              r, g, gn);

@@ -191,6 +191,31 @@ int main(void)
       CHECK_MSG(w_lev < 0.02, "at its level: %g", w_lev);
       free(Y100);
     }
+    /* The same BTF 100x darker: most entries now sit below the trained
+     * eps (1e-3), where ln(y + eps) hides their structure, and the fit's own
+     * residual level stays within 1.5 as trained. The frames' ratio to the
+     * training median (~0.01, beyond the in-class spread) starts the fit at
+     * that level, where eps scales with it: recovered as the bright one. */
+    {
+      float *Yd = malloc(sizeof(float) * (size_t)m * n_tx);
+      for (size_t e = 0; e < (size_t)m * n_tx; e++) Yd[e] = 0.01f * Y[e];
+      double w_dark = 0;
+      fo = (btf_logfit_opts_t){0, 0, 0, 1};
+      CHECK(btf_logmux_result(&L, &rig, &rows, Yd, mask, &fo, NULL, &F, NULL, &err) == 0);
+      CHECK(btf_logresult_from_factor(&F, &lr, &err) == 1);
+      CHECK(btf_logresult_rows(&F, &lr, 0, n_lv, Bh, &err) == 0);
+      for (size_t e = 0; e < (size_t)n_lv * n_tx; e++)
+        w_dark = fmax(w_dark, fabs(Bh[e] - Yd[e]) / fmax(Yd[e], 1e-5));
+      const char *lvp = strstr(F.meta_json, "\"level\":");
+      const double lev = lvp ? atof(lvp + 8) : NAN;
+      fprintf(stderr, "100x darker: fitted at level %.3g, worst relative error %.3g\n", lev,
+              w_dark);
+      CHECK_MSG(lev > 0.005 && lev < 0.02, "dark level %g", lev);
+      CHECK_MSG(w_dark < 0.02, "at its level: %g", w_dark);
+      btf_logresult_free(&lr);
+      btf_factor_free(&F);
+      free(Yd);
+    }
     /* with the shrink: d + r columns */
     fo = (btf_logfit_opts_t){-1, 3, 2, 1};
     CHECK(btf_logmux_result(&L, &rig, &rows, Y, mask, &fo, NULL, &F, NULL, &err) == 0);

@@ -122,6 +122,62 @@ static int file_starts(const char *dir, const char *name, const char *magic, siz
   return got == n && !memcmp(buf, magic, n);
 }
 
+/* unknown.csv (issue 18's sets through btfd's default scan), against the
+ * issue's own targets rather than an earlier run: the calibrated estimate
+ * within 2x of the true log-RMSE in at least 90% of the scans; every scan
+ * that misses the 2x in-class target (or 3x its rig time) carries a
+ * warning; at most 0.1% saturated after the retakes; the 100x brighter
+ * and 100x darker leathers fitted at their own level. */
+enum { U_FOLD, U_HOLD, U_SAMPLE, U_SET, U_NS, U_RIG, U_RETAKES, U_SAT, U_LOG, U_MREL, U_LOG6,
+       U_MREL6, U_LEVEL, U_HELD, U_EST, U_CLAMP, U_UNCONV, U_VERDICT, U_WARN, NU };
+static void check_unknown(const char *out, int folds)
+{
+  char p[4400], line[4096];
+  snprintf(p, sizeof p, "%s/unknown.csv", out);
+  FILE *f = fopen(p, "r");
+  CHECK(f != NULL);
+  if (!f) return;
+  CHECK(fgets(line, sizeof line, f) != NULL);
+  CHECK(!strcmp(line, "fold,holdout,sample,set,n_s,rig_time_s,retakes,saturated_frac,log_rmse,"
+                      "mean_rel,eq6_log_rmse,eq6_mean_rel,level,heldout_residual,estimate,"
+                      "clamped,unconverged,verdict,warnings\n"));
+  row_t r[64];
+  int n = 0;
+  while (n < 64 && fgets(line, sizeof line, f)) CHECK(split(line, &r[n++]) == NU);
+  fclose(f);
+  CHECK_MSG(n == 9 * folds, "%d unknown rows for %d folds", n, folds);
+  int within = 0, bright = 0, dark = 0;
+  for (int i = 0; i < n; i++) {
+    const double lr = num(&r[i], U_LOG), est = num(&r[i], U_EST);
+    CHECK_MSG(isfinite(est) && est > 0, "%s: estimate %s", r[i].f[U_SAMPLE], r[i].f[U_EST]);
+    within += est >= 0.5 * lr && est <= 2 * lr;
+    CHECK_MSG(num(&r[i], U_SAT) <= 1e-3, "%s: %s saturated", r[i].f[U_SAMPLE], r[i].f[U_SAT]);
+    const row_t *h = NULL;
+    for (int k = 0; k < n; k++)
+      if (!strcmp(r[k].f[U_FOLD], r[i].f[U_FOLD]) && !strcmp(r[k].f[U_SET], "in-class"))
+        h = &r[k];
+    CHECK(h != NULL);
+    if (!h || h == &r[i] || !strcmp(r[i].f[U_SET], "training")) continue;
+    const int meets = lr <= 2 * num(h, U_LOG) && num(&r[i], U_RIG) <= 3 * num(h, U_RIG);
+    CHECK_MSG(meets || !strcmp(r[i].f[U_VERDICT], "warning"),
+              "fold %s, %s: log-RMSE %.3f (in class %.3f) and no warning", r[i].f[U_FOLD],
+              r[i].f[U_SAMPLE], lr, num(h, U_LOG));
+    const char *s = r[i].f[U_SAMPLE];
+    const double lev = num(&r[i], U_LEVEL);
+    if (strstr(s, " x100")) {
+      bright++;
+      CHECK_MSG(lev > 20 && lev < 2000, "%s fitted at level %g", s, lev);
+    }
+    if (strstr(s, " /100")) {
+      dark++;
+      CHECK_MSG(lev > 0.002 && lev < 0.2, "%s fitted at level %g", s, lev);
+    }
+  }
+  CHECK(bright == folds && dark == folds);
+  CHECK_MSG(within >= 0.9 * n, "estimate within 2x of the truth in %d of %d scans", within, n);
+  fprintf(stderr, "unknown samples: estimate within 2x in %d of %d scans\n", within, n);
+}
+
 int main(int argc, char **argv)
 {
   if (argc < 2) {
@@ -349,6 +405,7 @@ int main(int argc, char **argv)
   /* the dense protocol takes longest, the sparse one least */
   CHECK(hand[0] > hand[1] && hand[1] > hand[2]);
   free(rows);
+  check_unknown(out, 4);
   if (!check_failures) {
     snprintf(cmd, sizeof cmd, "rm -rf '%s'", dir);
     if (system(cmd)) fprintf(stderr, "could not remove %s\n", dir);
