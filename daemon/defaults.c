@@ -534,8 +534,15 @@ int btfd_defaults_get(const btfd_config_t *cfg, const btf_rig_t *rig, int n_s, c
     rc = train_log(cfg, rig, log_basis, err);
   char cal[1300];
   snprintf(cal, sizeof cal, "%s.cal.json", schedule);
-  if (!rc && log_basis && !btf_path_exists(cal))
+  btf_logest_t est;
+  if (!rc && log_basis && !btf_path_exists(cal)) {
     rc = build_cal(cfg, rig, schedule, log_basis, cal, err);
+  } else if (!rc && log_basis && !btfd_defaults_logest(schedule, &est)) {
+    /* damaged, or written by another version: a scan must never run
+     * without the estimate its schedule should have */
+    BTF_WARN("defaults", "%s is not a usable estimate calibration: building it again", cal);
+    rc = build_cal(cfg, rig, schedule, log_basis, cal, err);
+  }
   pthread_mutex_unlock(&build_mu);
   return rc;
 }

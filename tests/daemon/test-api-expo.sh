@@ -133,7 +133,12 @@ stop_btfd
 # estimate, says the basis does not explain it. The estimate is live (an
 # "estimate" event before the result) and the result's; it must land within
 # 2x of the log-RMSE btf score measures against the fabric's own truth.
-ls "$T"/state/defaults/*/schedule-*.json.cal.json >/dev/null 2>&1 || fail "no estimate calibration beside the default schedule"
+CAL=$(ls "$T"/state/defaults/*/schedule-*ns12-*.json.cal.json 2>/dev/null | head -1)
+[ -f "$CAL" ] || fail "no estimate calibration beside the default schedule"
+python3 -c 'import json,sys; j=json.load(open(sys.argv[1])); assert j["kind"].startswith("btfd estimate calibration") and j["c"] > 0 and len(j["points"]) == 4 and j["reference_prefixes"][-1]["steps"] == 12' "$CAL" \
+  || fail "the calibration file is not what defaults.h says: $(cat "$CAL")"
+# a damaged calibration is built again, never used and never silently dropped
+head -c 40 "$CAL" > "$CAL.tmp" && mv "$CAL.tmp" "$CAL"
 conf "$T/fab.conf" 0.02 "sim.material = fabric:1"
 start_btfd "$T/fab.conf"
 submit "{\"sample\": \"fabric\", $OPTS}"
@@ -145,6 +150,9 @@ wait "$EVPID" 2>/dev/null || true
 grep -A1 '^event: estimate' "$T/fab-events.txt" | grep -q '"final":false' \
   || fail "no live estimate on the event stream: $(grep -c '^event:' "$T/fab-events.txt") events"
 grep -q "$SCAN: live estimate after [0-9]* steps: log-RMSE" "$LOG" || fail "no live estimate in the log"
+grep -q "is not a usable estimate calibration: building it again" "$LOG" \
+  || fail "the damaged calibration was not rebuilt"
+python3 -c 'import json,sys; json.load(open(sys.argv[1]))' "$CAL" || fail "the rebuilt calibration is not JSON"
 api GET "/api/v1/scans/$SCAN"
 body | grep -q '"message":"quality warning (estimated log-RMSE [0-9.]*): sample outside the basis: estimated log-RMSE' \
   || fail "the fabric completed without the estimate's warning: $(body)"
