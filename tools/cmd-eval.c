@@ -2028,8 +2028,8 @@ int cmd_eval(int argc, char **argv)
       if (!rc) rc = select_samples(&c, c.U, c.sigma, c.d, &smat, 3 * n_def, ls, &kd, &err);
       if (!rc) rc = btf_plank_schedule(&c.plan, &smat, ls, 3 * n_def, &lsch, &err);
       if (!rc)
-        rc = btf_eval_unknown_stop(&c.plan, &c.lb, c.d, &lsch, &c.truth, &proxy, f, seed,
-                                   noise_free, &unk, &err);
+        rc = btf_eval_unknown_stop(&c.plan, &c.lb, c.U, c.sigma, c.d, &lsch, &c.truth, &proxy,
+                                   f, seed, noise_free, &unk, &err);
       if (!rc) rc = btf_eval_unknown_write(out, &unk, &err);
       step_done(&c, 20);
       btf_sched_free(&lsch);

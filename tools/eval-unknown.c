@@ -165,10 +165,10 @@ static int stop_curve(const btf_plan_t *plan, const btf_logbasis_t *lb, int d,
   return rc;
 }
 
-int btf_eval_unknown_stop(const btf_plan_t *plan, const btf_logbasis_t *lb, int d,
-                          const btf_schedule_t *sched, const btf_data_t *holdout,
-                          const btf_data_t *proxy, int fold, uint64_t seed, int noise_free,
-                          btf_unk_t *out, btf_error_t *err)
+int btf_eval_unknown_stop(const btf_plan_t *plan, const btf_logbasis_t *lb, const float *U,
+                          const float *sigma, int d, const btf_schedule_t *sched,
+                          const btf_data_t *holdout, const btf_data_t *proxy, int fold,
+                          uint64_t seed, int noise_free, btf_unk_t *out, btf_error_t *err)
 {
   btf_logfit_opts_t fo;
   btf_logfit_opts_default(&fo);
@@ -179,7 +179,29 @@ int btf_eval_unknown_stop(const btf_plan_t *plan, const btf_logbasis_t *lb, int 
     BTF_INFO("eval", "fold %d, n_s %d: estimate calibrated on %d samples: e0 %.3f, r0 %.4f, c "
              "%.3g, %d reference prefixes", fold, sched->n_steps, est.n_cal, est.e0, est.r0,
              est.c, est.n_k);
-  return rc ? rc : stop_curve(plan, lb, d, sched, holdout, seed, noise_free, &est, fold, out, err);
+  if (!rc) rc = stop_curve(plan, lb, d, sched, holdout, seed, noise_free, &est, fold, out, err);
+  /* what extending the scan would buy: every sample through the long
+   * schedule, as through the default one */
+  for (int k = 0; k < N_SAMPLES && !rc; k++) {
+    btf_data_t B = {0};
+    const char *set;
+    char name[64];
+    if (out->n_ext == BTF_UNK_MAX_EXT) break;
+    btf_unk_row_t *r = &out->ext[out->n_ext++];
+    memset(r, 0, sizeof *r);
+    rc = make_sample(k, plan->rig, holdout, proxy, &B, name, sizeof name, &set, err);
+    r->fold = fold;
+    r->n_s = sched->n_steps;
+    snprintf(r->sample, sizeof r->sample, "%s", name);
+    snprintf(r->set, sizeof r->set, "%s", set);
+    snprintf(r->holdout, sizeof r->holdout, "%s", holdout->name);
+    if (!rc) rc = scan_one(plan, lb, U, sigma, d, sched, &B, seed, noise_free, &est, r, err);
+    if (!rc)
+      BTF_INFO("eval", "fold %d, %s at n_s %d: log-RMSE %.3f, rig %.0f s, estimate %.3f", fold,
+               name, r->n_s, r->m4l.log_rmse, r->rig_time_s, r->estimate);
+    btf_data_free(&B);
+  }
+  return rc;
 }
 
 int btf_eval_unknown_fold(const btf_plan_t *plan, const btf_logbasis_t *lb, const float *U,
@@ -392,6 +414,35 @@ int btf_eval_unknown_write(const char *out_dir, const btf_unk_t *u, btf_error_t 
               hit->n_s, hit->rig_time_s / full->rig_time_s, hit->log_rmse / full->log_rmse);
      }
     }
+  /* extending: the same samples through the 3x schedule */
+  if (u->n_ext) {
+    fprintf(f, "\n## Extending the scan: the same samples through a schedule 3x as long\n\n"
+               "What the estimate could buy by extending a scan it flags: each sample through "
+               "the fold's 3x schedule (calibrated as btfd calibrates it), against the default "
+               "scan. \"Meets\" is issue 18's target: log-RMSE at most 2x the in-class "
+               "default scan's, rig time at most 3x its.\n\n"
+               "| fold | sample | set | default log-RMSE | 3x log-RMSE | ÷ | 3x rig time ÷ "
+               "in-class default | 3x estimate | meets |\n"
+               "|---|---|---|---|---|---|---|---|---|\n");
+    int n_m = 0, n_m0 = 0, n_o = 0;
+    for (int i = 0; i < u->n_ext; i++) {
+      const btf_unk_row_t *x = &u->ext[i], *d0 = NULL, *h = set_row(u, x->fold, "in-class");
+      for (int k = 0; k < u->n; k++)
+        if (u->r[k].fold == x->fold && !strcmp(u->r[k].sample, x->sample)) d0 = &u->r[k];
+      if (!d0 || !h) continue;
+      const int meets = x->m4l.log_rmse <= 2 * h->m4l.log_rmse &&
+                        x->rig_time_s <= 3 * h->rig_time_s;
+      const int meets0 = d0->m4l.log_rmse <= 2 * h->m4l.log_rmse &&
+                         d0->rig_time_s <= 3 * h->rig_time_s;
+      if (strcmp(x->set, "training") && strcmp(x->set, "in-class"))
+        n_o++, n_m += meets, n_m0 += meets0;
+      fprintf(f, "| %d | %s | %s | %.3f | %.3f | %.2f | %.2f | %.3f | %s |\n", x->fold, x->sample,
+              x->set, d0->m4l.log_rmse, x->m4l.log_rmse, x->m4l.log_rmse / d0->m4l.log_rmse,
+              x->rig_time_s / h->rig_time_s, x->estimate, meets ? "yes" : "no");
+    }
+    fprintf(f, "\nOf %d cross-class and out-of-range samples, %d meet the target through the "
+               "3x schedule, against %d through the default one.\n", n_o, n_m, n_m0);
+  }
   if (fclose(f)) return btf_error_set(err, BTF_EIO, "cannot write %s", path);
   return 0;
 }

@@ -48,6 +48,7 @@ typedef struct btf_unk_stop {
 } btf_unk_stop_t;
 #define BTF_UNK_MAX_STOP 1024
 #define BTF_UNK_MAX_FOLDS 16
+#define BTF_UNK_MAX_EXT 144
 #define BTF_UNK_MAX_CAL 80
 typedef struct btf_unk {
   btf_unk_row_t *r;
@@ -57,6 +58,8 @@ typedef struct btf_unk {
   int cal_fold[BTF_UNK_MAX_CAL], n_cal;
   btf_unk_stop_t stop[BTF_UNK_MAX_STOP];
   int n_stop;
+  btf_unk_row_t ext[BTF_UNK_MAX_EXT];         /* the samples through the long schedule */
+  int n_ext;
 } btf_unk_t;
 
 /* Runs every sample of the sets above for one fold and appends its rows.
@@ -70,11 +73,12 @@ int btf_eval_unknown_fold(const btf_plan_t *plan, const btf_logbasis_t *lb, cons
 /* Early stop on the estimate for a schedule sched of the fold (btf eval
  * gives it one 3x btfd's default length): calibrated as btfd's defaults
  * calibrate a schedule, then the held-out leather's final fit on about 16
- * prefixes, with the estimate for each, appended to out->stop. */
-int btf_eval_unknown_stop(const btf_plan_t *plan, const btf_logbasis_t *lb, int d,
-                          const btf_schedule_t *sched, const btf_data_t *holdout,
-                          const btf_data_t *proxy, int fold, uint64_t seed, int noise_free,
-                          btf_unk_t *out, btf_error_t *err);
+ * prefixes, with the estimate for each, appended to out->stop; and every
+ * sample of the sets through it (out->ext: what extending a scan buys). */
+int btf_eval_unknown_stop(const btf_plan_t *plan, const btf_logbasis_t *lb, const float *U,
+                          const float *sigma, int d, const btf_schedule_t *sched,
+                          const btf_data_t *holdout, const btf_data_t *proxy, int fold,
+                          uint64_t seed, int noise_free, btf_unk_t *out, btf_error_t *err);
 /* OUT/unknown.csv (one row per fold and sample) and OUT/unknown.md (the
  * table, means over the folds per sample, and the verdicts). */
 int btf_eval_unknown_write(const char *out_dir, const btf_unk_t *u, btf_error_t *err);
