@@ -1,6 +1,7 @@
 /* solver-thread.c — the solver thread of a scan: the bounded queue between
  * the executor and it, the online accumulator (solver/online.c), the
- * running error estimate, early stop, preview.png and the final solve.
+ * running error estimate, the live calibrated estimate (live_estimate),
+ * early stop, preview.png and the final solve.
  *
  * Queue. A ring of q_cap item pointers under s->mu. A live frame that finds
  * the ring full waits at most btfd_scan__queue_grace_s (5 s: the rig idles

@@ -165,42 +165,65 @@ static int stop_curve(const btf_plan_t *plan, const btf_logbasis_t *lb, int d,
   return rc;
 }
 
+/* The estimate's calibration of sched, as btfd's defaults make it for
+ * their schedule: the proxy as the reference, sim/'s fabric, metal and
+ * dark calibration samples (never this set's samples). */
+static int calibrate(const btf_plan_t *plan, const btf_logbasis_t *lb,
+                     const btf_schedule_t *sched, const btf_data_t *proxy, uint64_t seed,
+                     int noise_free, int fold, btf_logest_t *est, btf_simscan_point_t *pts,
+                     btf_error_t *err)
+{
+  btf_logfit_opts_t fo;
+  btf_logfit_opts_default(&fo);
+  int rc = btf_simscan_calibrate(plan->rig, &plan->cam, &plan->expo, lb, &fo, sched, proxy, 1,
+                                 seed ^ 0xca1ULL, noise_free, est, pts, err);
+  if (!rc)
+    BTF_INFO("eval", "fold %d, n_s %d: estimate calibrated on %d samples: e0 %.3f, r0 %.4f, c "
+             "%.3g, %d reference prefixes", fold, sched->n_steps, est->n_cal, est->e0, est->r0,
+             est->c, est->n_k);
+  return rc;
+}
+
+/* Sample k of the sets through sched, estimated with est, into row r. */
+static int scan_sample(int k, const btf_plan_t *plan, const btf_logbasis_t *lb, const float *U,
+                       const float *sigma, int d, const btf_schedule_t *sched,
+                       const btf_data_t *holdout, const btf_data_t *proxy, int fold,
+                       uint64_t seed, int noise_free, const btf_logest_t *est, btf_unk_row_t *r,
+                       btf_error_t *err)
+{
+  btf_data_t B = {0};
+  const char *set;
+  char name[64];
+  memset(r, 0, sizeof *r);
+  int rc = make_sample(k, plan->rig, holdout, proxy, &B, name, sizeof name, &set, err);
+  r->fold = fold;
+  r->n_s = sched->n_steps;
+  snprintf(r->sample, sizeof r->sample, "%s", name);
+  snprintf(r->set, sizeof r->set, "%s", rc ? "" : set);
+  snprintf(r->holdout, sizeof r->holdout, "%s", holdout->name);
+  if (!rc) rc = scan_one(plan, lb, U, sigma, d, sched, &B, seed, noise_free, est, r, err);
+  if (!rc)
+    BTF_INFO("eval", "fold %d, %s (%s) at n_s %d: log-RMSE %.3f (Eq. 6 %.3f), rig %.0f s, %ld "
+             "retakes, level %.3g, held-out %.3f, estimate %.3f, %s", fold, name, set, r->n_s,
+             r->m4l.log_rmse, r->m6.log_rmse, r->rig_time_s, r->retakes, r->level, r->heldout,
+             r->estimate, r->n_warn ? r->warnings : "ok");
+  btf_data_free(&B);
+  return rc;
+}
+
 int btf_eval_unknown_stop(const btf_plan_t *plan, const btf_logbasis_t *lb, const float *U,
                           const float *sigma, int d, const btf_schedule_t *sched,
                           const btf_data_t *holdout, const btf_data_t *proxy, int fold,
                           uint64_t seed, int noise_free, btf_unk_t *out, btf_error_t *err)
 {
-  btf_logfit_opts_t fo;
-  btf_logfit_opts_default(&fo);
   btf_logest_t est;
-  int rc = btf_simscan_calibrate(plan->rig, &plan->cam, &plan->expo, lb, &fo, sched, proxy, 1,
-                                 seed ^ 0xca1ULL, noise_free, &est, NULL, err);
-  if (!rc)
-    BTF_INFO("eval", "fold %d, n_s %d: estimate calibrated on %d samples: e0 %.3f, r0 %.4f, c "
-             "%.3g, %d reference prefixes", fold, sched->n_steps, est.n_cal, est.e0, est.r0,
-             est.c, est.n_k);
+  int rc = calibrate(plan, lb, sched, proxy, seed, noise_free, fold, &est, NULL, err);
   if (!rc) rc = stop_curve(plan, lb, d, sched, holdout, seed, noise_free, &est, fold, out, err);
   /* what extending the scan would buy: every sample through the long
    * schedule, as through the default one */
-  for (int k = 0; k < N_SAMPLES && !rc; k++) {
-    btf_data_t B = {0};
-    const char *set;
-    char name[64];
-    if (out->n_ext == BTF_UNK_MAX_EXT) break;
-    btf_unk_row_t *r = &out->ext[out->n_ext++];
-    memset(r, 0, sizeof *r);
-    rc = make_sample(k, plan->rig, holdout, proxy, &B, name, sizeof name, &set, err);
-    r->fold = fold;
-    r->n_s = sched->n_steps;
-    snprintf(r->sample, sizeof r->sample, "%s", name);
-    snprintf(r->set, sizeof r->set, "%s", set);
-    snprintf(r->holdout, sizeof r->holdout, "%s", holdout->name);
-    if (!rc) rc = scan_one(plan, lb, U, sigma, d, sched, &B, seed, noise_free, &est, r, err);
-    if (!rc)
-      BTF_INFO("eval", "fold %d, %s at n_s %d: log-RMSE %.3f, rig %.0f s, estimate %.3f", fold,
-               name, r->n_s, r->m4l.log_rmse, r->rig_time_s, r->estimate);
-    btf_data_free(&B);
-  }
+  for (int k = 0; k < N_SAMPLES && !rc && out->n_ext < BTF_UNK_MAX_EXT; k++)
+    rc = scan_sample(k, plan, lb, U, sigma, d, sched, holdout, proxy, fold, seed, noise_free,
+                     &est, &out->ext[out->n_ext++], err);
   return rc;
 }
 
@@ -209,15 +232,9 @@ int btf_eval_unknown_fold(const btf_plan_t *plan, const btf_logbasis_t *lb, cons
                           const btf_data_t *holdout, const btf_data_t *proxy, int fold,
                           uint64_t seed, int noise_free, btf_unk_t *out, btf_error_t *err)
 {
-  /* the estimate's calibration, as btfd's defaults make it for their
-   * schedule: the proxy as the reference, sim/'s fabric, metal and dark
-   * calibration samples (never this set's samples) */
-  btf_logfit_opts_t fo;
-  btf_logfit_opts_default(&fo);
   btf_logest_t est;
   btf_simscan_point_t pts[BTF_SIMSCAN_NCAL + 1];
-  int rc = btf_simscan_calibrate(plan->rig, &plan->cam, &plan->expo, lb, &fo, sched, proxy, 1,
-                                 seed ^ 0xca1ULL, noise_free, &est, pts, err);
+  int rc = calibrate(plan, lb, sched, proxy, seed, noise_free, fold, &est, pts, err);
   if (rc) return rc;
   if (out->n_cal + BTF_SIMSCAN_NCAL + 1 <= BTF_UNK_MAX_CAL)
     for (int k = 0; k <= BTF_SIMSCAN_NCAL; k++) {
@@ -225,30 +242,13 @@ int btf_eval_unknown_fold(const btf_plan_t *plan, const btf_logbasis_t *lb, cons
       out->cal_fold[out->n_cal++] = fold;
     }
   if (fold < BTF_UNK_MAX_FOLDS) out->est[fold] = est;
-  BTF_INFO("eval", "fold %d: estimate calibrated on %d samples: e0 %.3f, r0 %.4f, c %.3g", fold,
-           est.n_cal, est.e0, est.r0, est.c);
   for (int k = 0; k < N_SAMPLES && !rc; k++) {
-    btf_data_t B = {0};
     btf_unk_row_t *r;
-    const char *set;
-    char name[64];
     if ((rc = add_row(out, &r))) return btf_error_set(err, rc, "unknown samples: out of memory");
-    rc = make_sample(k, plan->rig, holdout, proxy, &B, name, sizeof name, &set, err);
-    r->fold = fold;
-    r->n_s = sched->n_steps;
-    snprintf(r->sample, sizeof r->sample, "%s", name);
-    snprintf(r->set, sizeof r->set, "%s", set);
-    snprintf(r->holdout, sizeof r->holdout, "%s", holdout->name);
-    if (!rc) rc = scan_one(plan, lb, U, sigma, d, sched, &B, seed, noise_free, &est, r, err);
+    rc = scan_sample(k, plan, lb, U, sigma, d, sched, holdout, proxy, fold, seed, noise_free,
+                     &est, r, err);
     if (!rc && k == S_HOLD)
-      rc = stop_curve(plan, lb, d, sched, &B, seed, noise_free, &est, fold, out, err);
-    if (!rc)
-      BTF_INFO("eval", "fold %d, %s (%s): log-RMSE %.3f (Eq. 6 %.3f), rig %.0f s, %ld retakes, "
-               "level %.3g, held-out %.3f, estimate %.3f, %s", fold, name, set,
-               r->m4l.log_rmse, r->m6.log_rmse, r->rig_time_s, r->retakes, r->level, r->heldout,
-               r->estimate,
-               r->n_warn ? r->warnings : "ok");
-    btf_data_free(&B);
+      rc = stop_curve(plan, lb, d, sched, holdout, seed, noise_free, &est, fold, out, err);
   }
   return rc;
 }
