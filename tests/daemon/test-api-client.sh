@@ -17,6 +17,9 @@ export BTFD_URL=$URL
 "$BTF" scan submit cli-1 --wait > "$T/wait.txt" 2> "$T/wait.err" || fail "submit --wait: $(cat "$T/wait.err")"
 grep -q '^scan s000001 completed' "$T/wait.txt" || fail "wait output: $(cat "$T/wait.txt")"
 grep -q '^rig time [0-9.]* s' "$T/wait.txt" || fail "no rig time: $(cat "$T/wait.txt")"
+# the result's calibrated estimate, kept in the completed scan's message
+grep -q '^scan s000001 completed.*: quality \(ok: \|warning (\)estimated log-RMSE [0-9.]*' "$T/wait.txt" \
+  || fail "no estimate in the wait output: $(cat "$T/wait.txt")"
 ok "submit --wait followed the scan to completion"
 
 "$BTF" scan status s000001 > "$T/status.json" || fail "status"
