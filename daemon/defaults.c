@@ -410,6 +410,14 @@ static int build_cal(const btfd_config_t *cfg, const btf_rig_t *rig, const char 
   btf_simscan_point_t pts[BTF_SIMSCAN_NCAL + 1];
   const double t0 = btf_now_s();
   int rc = btf_sched_read(sched_path, &sc, err);
+  if (!rc && sc.n_steps < 3) {
+    /* the held-out check needs 3 steps: such a scan has no estimate (its
+     * quality object says so), which is no reason to refuse the scan */
+    BTF_WARN("defaults", "%s has %d steps: too few for the held-out check, so its scans carry "
+             "no error estimate", sched_path, sc.n_steps);
+    btf_sched_free(&sc);
+    return 0;
+  }
   if (!rc) rc = btf_logbasis_load(lb_path, rig, &lb, err);
   if (!rc) rc = btf_config_rig_phys_load(cfg->preset, &cam, &tim, NULL, 0, err);
   if (!rc) rc = btf_sim_render(rig, "leather", btf_sim_sample_seed("leather", cfg->train_seed, 0),

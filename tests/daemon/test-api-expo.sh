@@ -179,4 +179,14 @@ jfield stop_reason | grep -q "estimated log-RMSE reached the target" \
 sd=$(jfield steps_done)
 [ "$sd" -ge 11 ] && [ "$sd" -lt 24 ] || fail "stopped after $sd steps (d rows need 11; the schedule has 24)"
 ok "early stop on the estimate after $sd of 24 steps: $(jfield stop_reason)"
+
+# Two steps are too few for the held-out check: the scan still completes,
+# says why it has no estimate, and its result carries none (never a number
+# made up)
+submit '{"sample": "two", "n_s": 2, "noise_seed": 3}'
+wait_state "$SCAN" completed 120
+grep -q "has 2 steps: too few for the held-out check" "$LOG" || fail "no word on the missing estimate"
+"$BTF" score "$T/state/scans/$SCAN/result.exr" --truth "$FT" > "$T/score2.txt" || fail "btf score"
+grep -q '^estimated log-RMSE: none' "$T/score2.txt" || fail "a 2-step result carries an estimate: $(cat "$T/score2.txt")"
+ok "a 2-step scan completes without an estimate, and says so"
 stop_btfd
