@@ -121,11 +121,13 @@ out:
  * through the schedule, then for every prefix of k steps (from the first
  * that gives d rows, as btfd's rule) the final fit of those k steps, its
  * estimate and its true log-RMSE, and the rig time of the k steps. The
- * daemon checks on a texel subset while it runs; this checks all of them. */
+ * daemon checks on a texel subset while it runs; this checks all of them.
+ * The full schedule's point is full, the same leather's row scanned through
+ * sched (scan_one: the same capture, seed and fit), not fitted again. */
 static int stop_curve(const btf_plan_t *plan, const btf_logbasis_t *lb, int d,
                       const btf_schedule_t *sched, const btf_data_t *B, uint64_t seed,
-                      int noise_free, const btf_logest_t *est, int fold, btf_unk_t *out,
-                      btf_error_t *err)
+                      int noise_free, const btf_logest_t *est, const btf_unk_row_t *full,
+                      int fold, btf_unk_t *out, btf_error_t *err)
 {
   const btf_rig_t *rig = plan->rig;
   const int nc = rig->n_cam, n_tx = btf_rig_n_tx(rig);
@@ -144,8 +146,7 @@ static int stop_curve(const btf_plan_t *plan, const btf_logbasis_t *lb, int d,
   const int k0 = (d + nc - 1) / nc > 5 ? (d + nc - 1) / nc : 5, n_full = s.n_steps;
   /* about 16 prefixes (each a final fit: 15 s at `small`), the last always */
   const int stride = n_full - k0 > 16 ? (n_full - k0 + 15) / 16 : 1;
-  for (int k = k0; !rc && k <= n_full && out->n_stop < BTF_UNK_MAX_STOP;
-       k = k < n_full && k + stride > n_full ? n_full : k + stride) {
+  for (int k = k0; !rc && k < n_full && out->n_stop < BTF_UNK_MAX_STOP; k += stride) {
     btf_schedule_t p = s;
     p.n_steps = k;
     btf_simscan_fit_t fit;
@@ -159,6 +160,14 @@ static int stop_curve(const btf_plan_t *plan, const btf_logbasis_t *lb, int d,
     q->log_rmse = fit.m.log_rmse;
     const btf_logest_t at = btf_logest_at(est, k);
     q->estimate = btf_logest_apply(&at, fit.ho.frame_log_rmse);
+    q->e0 = est->e0;
+  }
+  if (!rc && k0 <= n_full && out->n_stop < BTF_UNK_MAX_STOP) {
+    btf_unk_stop_t *q = &out->stop[out->n_stop++];
+    q->fold = fold, q->steps = n_full, q->n_s = n_full;
+    q->rig_time_s = full->rig_time_s;
+    q->log_rmse = full->m4l.log_rmse;
+    q->estimate = full->estimate;
     q->e0 = est->e0;
   }
   free(s.steps), free(Y), free(mk);
@@ -218,12 +227,18 @@ int btf_eval_unknown_stop(const btf_plan_t *plan, const btf_logbasis_t *lb, cons
 {
   btf_logest_t est;
   int rc = calibrate(plan, lb, sched, proxy, seed, noise_free, fold, &est, NULL, err);
-  if (!rc) rc = stop_curve(plan, lb, d, sched, holdout, seed, noise_free, &est, fold, out, err);
   /* what extending the scan would buy: every sample through the long
    * schedule, as through the default one */
-  for (int k = 0; k < N_SAMPLES && !rc && out->n_ext < BTF_UNK_MAX_EXT; k++)
+  const btf_unk_row_t *hold_row = NULL;
+  for (int k = 0; k < N_SAMPLES && !rc && out->n_ext < BTF_UNK_MAX_EXT; k++) {
+    btf_unk_row_t *r = &out->ext[out->n_ext++];
     rc = scan_sample(k, plan, lb, U, sigma, d, sched, holdout, proxy, fold, seed, noise_free,
-                     &est, &out->ext[out->n_ext++], err);
+                     &est, r, err);
+    if (k == S_HOLD) hold_row = r;
+  }
+  if (!rc && hold_row)
+    rc = stop_curve(plan, lb, d, sched, holdout, seed, noise_free, &est, hold_row, fold, out,
+                    err);
   return rc;
 }
 
@@ -248,7 +263,7 @@ int btf_eval_unknown_fold(const btf_plan_t *plan, const btf_logbasis_t *lb, cons
     rc = scan_sample(k, plan, lb, U, sigma, d, sched, holdout, proxy, fold, seed, noise_free,
                      &est, r, err);
     if (!rc && k == S_HOLD)
-      rc = stop_curve(plan, lb, d, sched, holdout, seed, noise_free, &est, fold, out, err);
+      rc = stop_curve(plan, lb, d, sched, holdout, seed, noise_free, &est, r, fold, out, err);
   }
   return rc;
 }
