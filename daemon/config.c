@@ -40,6 +40,8 @@ void btfd_config_default(btfd_config_t *c)
   c->early_stop = 0;
   c->target_err = 0.02;
   c->target_log_rmse = 0;
+  c->stop_gain = 0;
+  c->passes = 1;
   c->plateau_rel = 0;
   c->plateau_steps = 4;
   c->solver_queue_len = 8;
@@ -307,6 +309,7 @@ static int on_defaults(ctx_t *x, const char *key, const char *val)
   }
   struct { const char *k; int *i; double *d; double lo, hi; } keys[] = {
     {"n_s", &c->n_s, NULL, 0, 100000},
+    {"passes", &c->passes, NULL, 1, 8},
     {"train_count", &c->train_count, NULL, 1, 64},
     {"rank", &c->rank, NULL, 0, 100000},
     {"dims", &c->dims, NULL, 0, 1000000},
@@ -322,6 +325,7 @@ static int on_defaults(ctx_t *x, const char *key, const char *val)
     {"select_time_s", NULL, &c->select_time_s, 0, 86400},
     {"target_err", NULL, &c->target_err, 0, 10},
     {"target_log_rmse", NULL, &c->target_log_rmse, 0, 100},
+    {"stop_gain", NULL, &c->stop_gain, 0, 0.99},
     {"plateau_rel", NULL, &c->plateau_rel, 0, 1},
   };
   for (size_t i = 0; i < sizeof keys / sizeof keys[0]; i++) {

@@ -63,6 +63,9 @@ typedef struct btfd_config {
   int early_stop;
   double target_err;
   double target_log_rmse;       /* early stop on the calibrated estimate (0: off) */
+  double stop_gain;             /* early stop when the estimate says the rest of the
+                                   schedule would gain less than this fraction (0: off) */
+  int passes;                   /* turntable passes of the default schedule (patterns.h) */
   double plateau_rel;
   int plateau_steps;
   int solver_queue_len;

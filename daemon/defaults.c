@@ -358,6 +358,7 @@ static int build_schedule(const btfd_config_t *cfg, const btf_rig_t *rig, int n_
   o.exposure_user = &pl;
   o.brightness = plan_brightness;
   o.brightness_user = &pl;
+  o.passes = cfg->passes;
   uint64_t bfp = btf_sched_basis_fingerprint(f.U, f.n_lv, f.d, f.sigma);
   rc = btf_sched_build(rig, &code, smp, n_s, stats.lambda, kappa, bfp, &o, &sched, err);
   if (rc) {
@@ -533,8 +534,11 @@ int btfd_defaults_get(const btfd_config_t *cfg, const btf_rig_t *rig, int n_s, c
   uint64_t bfp = 0;
   if (!rc) rc = basis_fp(basis, &bfp, err);
   if (!rc) {
-    snprintf(schedule, schedule_len, "%s/schedule-%s-ns%d-%016llx.json", dir, cfg->code, n_s,
-             (unsigned long long)bfp);
+    /* one pass keeps the name it always had, so an existing cache stays */
+    char pass[16] = "";
+    if (cfg->passes > 1) snprintf(pass, sizeof pass, "-p%d", cfg->passes);
+    snprintf(schedule, schedule_len, "%s/schedule-%s-ns%d%s-%016llx.json", dir, cfg->code, n_s,
+             pass, (unsigned long long)bfp);
     if (!btf_path_exists(schedule))
       rc = build_schedule(cfg, rig, n_s, basis, bright, schedule, err);
   }

@@ -281,7 +281,8 @@ static int check_scan(json_t *j, const char *where, const char **sample, json_t 
   json_object_foreach(j, k, v)
   {
     static const char *const known[] = {"sample", "n_s", "early_stop", "target_err",
-                                        "target_log_rmse", "plateau_rel", "plateau_steps",
+                                        "target_log_rmse", "stop_gain", "plateau_rel",
+                                        "plateau_steps",
                                         "noise_seed", "basis", "schedule", "log_basis",
                                         "final_fit", NULL};
     int ok = 0;
@@ -289,7 +290,7 @@ static int check_scan(json_t *j, const char *where, const char **sample, json_t 
       if (!strcmp(k, known[i])) ok = 1;
     if (!ok) {
       snprintf(msg, n, "%sunknown field '%.60s' (known: sample, n_s, early_stop, target_err, "
-               "target_log_rmse, plateau_rel, plateau_steps, noise_seed, basis, schedule, "
+               "target_log_rmse, stop_gain, plateau_rel, plateau_steps, noise_seed, basis, schedule, "
                "log_basis, final_fit)", where, k);
       return -1;
     }
@@ -313,7 +314,7 @@ static int check_scan(json_t *j, const char *where, const char **sample, json_t 
     {"n_s", 'i', 1, 100000},         {"plateau_steps", 'i', 1, 100000},
     {"noise_seed", 'i', 0, 9.0e18},  {"target_err", 'd', 1e-9, 10},
     {"plateau_rel", 'd', 0, 1},      {"early_stop", 'b', 0, 0},
-    {"target_log_rmse", 'd', 1e-6, 100},
+    {"target_log_rmse", 'd', 1e-6, 100}, {"stop_gain", 'd', 1e-6, 0.99},
     {"basis", 's', 0, 0},            {"schedule", 's', 0, 0},
     {"log_basis", 's', 0, 0},
   };
@@ -406,6 +407,7 @@ static json_t *scan_json(btfd_http_t *h, const btfd_scan_rec_t *r)
                                                   "warning", s->warning));
     json_t *est = json_pack("{s:i,s:b}", "steps", s->est_steps, "final", s->est_final);
     if (est) json_object_set_new(est, "log_rmse", jnum(s->est_log_rmse));
+    if (est) json_object_set_new(est, "predicted_full_log_rmse", jnum(s->est_full_log_rmse));
     json_object_set_new(o, "estimate", est ? est : json_null());
     json_object_set_new(o, "solver_queue",
                         json_pack("{s:i,s:i,s:I}", "depth", s->queue_depth, "high",

@@ -203,6 +203,7 @@ static void run_scan(btfd_queue_t *q, btfd_scan_rec_t *rec)
   spec.early_stop = json_is_boolean(es) ? json_is_true(es) : cfg->early_stop;
   spec.target_err = opt_real(opt, "target_err", cfg->target_err);
   spec.target_log_rmse = opt_real(opt, "target_log_rmse", cfg->target_log_rmse);
+  spec.stop_gain = opt_real(opt, "stop_gain", cfg->stop_gain);
   spec.plateau_rel = opt_real(opt, "plateau_rel", cfg->plateau_rel);
   spec.plateau_steps = opt_int(opt, "plateau_steps", cfg->plateau_steps);
   json_t *ns = json_object_get(opt, "noise_seed");

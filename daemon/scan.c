@@ -138,17 +138,21 @@ static int load(btfd_scan_t *s, const btfd_scan_spec_t *spec, btf_error_t *err)
   if (!spec->scan_dir[0])
     return btf_error_set(err, BTF_EINVAL, "scan spec: \"scan_dir\" is empty");
   if (spec->early_stop && !(spec->target_err > 0) && !(spec->target_log_rmse > 0) &&
-      !(spec->plateau_steps > 0 && spec->plateau_rel > 0))
+      !(spec->stop_gain > 0) && !(spec->plateau_steps > 0 && spec->plateau_rel > 0))
     return btf_error_set(err, BTF_EINVAL,
-                         "scan spec: \"early_stop\" needs target_err > 0, target_log_rmse > 0 "
-                         "or plateau_rel > 0 with plateau_steps > 0");
+                         "scan spec: \"early_stop\" needs target_err > 0, target_log_rmse > 0, "
+                         "stop_gain > 0 or plateau_rel > 0 with plateau_steps > 0");
   if (spec->target_log_rmse < 0 || !isfinite(spec->target_log_rmse))
     return btf_error_set(err, BTF_EINVAL, "scan spec: \"target_log_rmse\" must be finite and "
                          ">= 0");
-  if (spec->early_stop && spec->target_log_rmse > 0 && !(spec->est.e0 > 0))
+  if (!(spec->stop_gain >= 0 && spec->stop_gain < 1))
+    return btf_error_set(err, BTF_EINVAL, "scan spec: \"stop_gain\" must be in [0, 1)");
+  if (spec->early_stop && (spec->target_log_rmse > 0 || spec->stop_gain > 0) &&
+      !(spec->est.e0 > 0))
     return btf_error_set(err, BTF_EINVAL,
-                         "scan spec: \"target_log_rmse\" needs the calibrated estimate, which "
-                         "only a default schedule with the log fit has");
+                         "scan spec: \"%s\" needs the calibrated estimate, which only a "
+                         "default schedule with the log fit has",
+                         spec->target_log_rmse > 0 ? "target_log_rmse" : "stop_gain");
   if (spec->target_err < 0 || !isfinite(spec->target_err) || spec->plateau_rel < 0 ||
       !isfinite(spec->plateau_rel) || spec->plateau_steps < 0)
     return btf_error_set(err, BTF_EINVAL,
@@ -249,6 +253,7 @@ int btfd_scan_start(btf_rigdev_t *rig, const btfd_scan_spec_t *spec,
   s->st.running_err = NAN;
   s->st.final_err = NAN;
   s->st.est_log_rmse = NAN;
+  s->st.est_full_log_rmse = NAN;
   snprintf(s->st.backends, sizeof s->st.backends, "light=%.24s camera=%.24s stage=%.24s trigger=%.24s",
            h.light, h.camera, h.stage, h.trigger[0] ? h.trigger : "none");
   btf_rigdev_cancel(rig, 0);

@@ -73,6 +73,11 @@ typedef struct btfd_scan_spec {
    * (est below), checked when the live estimate is, and target_err is not
    * used */
   double target_log_rmse;
+  /* > 0: stop once the calibrated estimate is within (1 + stop_gain) of
+   * what the full schedule is predicted to reach (solver.h
+   * btf_logest_final): the rest would gain less than that; as
+   * target_log_rmse, checked with the live estimate, replaces target_err */
+  double stop_gain;
   double plateau_rel;
   int plateau_steps;
   uint64_t noise_seed;         /* the sim camera's noise: per step, seed ^ step */
@@ -107,6 +112,7 @@ typedef struct btfd_scan_status {
    * final from the result's; NaN when there is none yet (or no
    * calibration) */
   double est_log_rmse;
+  double est_full_log_rmse;    /* what the whole schedule is predicted to reach (NaN: none) */
   int est_steps, est_final;    /* the steps it stands on; 1 once it is the result's */
   char stop_reason[128];       /* "schedule complete", "target error reached", ... */
   char message[256];           /* failure or pause reason */

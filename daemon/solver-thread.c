@@ -215,7 +215,8 @@ static void early_stop_check(solver_ctx_t *c)
   int i = c->n_err - 1;
   double e = smoothed(c, i);
   char reason[128] = "";
-  if (!(sp->target_log_rmse > 0) && sp->target_err > 0 && e <= sp->target_err) {
+  if (!(sp->target_log_rmse > 0) && !(sp->stop_gain > 0) && sp->target_err > 0 &&
+      e <= sp->target_err) {
     snprintf(reason, sizeof reason, "target error reached (%.4g <= %.4g after %ld steps)", e,
              sp->target_err, c->n_added);
   } else if (sp->plateau_steps > 0 && sp->plateau_rel > 0 &&
@@ -355,21 +356,35 @@ static void live_estimate(solver_ctx_t *c)
   }
   const btf_logest_t m = btf_logest_at(&s->spec.est, (int)n_steps);
   const double e = btf_logest_apply(&m, ho.frame_log_rmse);
-  BTF_INFO("scan", "%s: live estimate after %ld steps: log-RMSE %.3g (held-out residual %.4g, "
-           "%d texels, %.2f s)", s->spec.id, n_steps, e, ho.frame_log_rmse, n_sub, dt);
+  const double full = btf_logest_final(&s->spec.est, (int)n_steps, ho.frame_log_rmse);
+  BTF_INFO("scan", "%s: live estimate after %ld steps: log-RMSE %.3g, %.3g predicted for the "
+           "whole schedule (held-out residual %.4g, %d texels, %.2f s)", s->spec.id, n_steps, e,
+           full, ho.frame_log_rmse, n_sub, dt);
   pthread_mutex_lock(&s->mu);
   s->st.est_log_rmse = e;
+  s->st.est_full_log_rmse = full;
   s->st.est_steps = (int)n_steps;
   pthread_mutex_unlock(&s->mu);
   /* early stop on the calibrated estimate: only once it stands on d rows
-   * (above), like the running estimate's rule */
-  if (s->spec.early_stop && s->spec.target_log_rmse > 0 && e <= s->spec.target_log_rmse) {
+   * (above), like the running estimate's rule; the absolute target, or the
+   * gain the rest of the schedule is predicted to bring (the same rules as
+   * btf eval's unknown.md measures on prefixes) */
+  char reason[128] = "";
+  const btfd_scan_spec_t *sp = &s->spec;
+  if (sp->early_stop && sp->target_log_rmse > 0 && e <= sp->target_log_rmse)
+    snprintf(reason, sizeof reason,
+             "estimated log-RMSE reached the target (%.4g <= %.4g after %ld steps)", e,
+             sp->target_log_rmse, n_steps);
+  else if (sp->early_stop && sp->stop_gain > 0 && n_steps < s->sched.n_steps &&
+           e <= (1 + sp->stop_gain) * full)
+    snprintf(reason, sizeof reason,
+             "the rest would gain < %.0f%% (estimated log-RMSE %.3g, %.3g for all %d steps, "
+             "after %ld)", 100 * sp->stop_gain, e, full, s->sched.n_steps, n_steps);
+  if (reason[0]) {
     pthread_mutex_lock(&s->mu);
     if (!s->early_stop_hit) {
       s->early_stop_hit = 1;
-      snprintf(s->early_reason, sizeof s->early_reason,
-               "estimated log-RMSE reached the target (%.4g <= %.4g after %ld steps)", e,
-               s->spec.target_log_rmse, n_steps);
+      snprintf(s->early_reason, sizeof s->early_reason, "%s", reason);
     }
     pthread_cond_broadcast(&s->cv);
     pthread_mutex_unlock(&s->mu);
@@ -377,6 +392,7 @@ static void live_estimate(solver_ctx_t *c)
   json_t *o = json_pack("{s:I,s:i,s:b}", "steps", (json_int_t)n_steps, "texels", n_sub, "final", 0);
   if (o) {
     json_object_set_new(o, "estimated_log_rmse", isfinite(e) ? json_real(e) : json_null());
+    json_object_set_new(o, "predicted_full_log_rmse", isfinite(full) ? json_real(full) : json_null());
     json_object_set_new(o, "heldout_frame_log_residual",
                         isfinite(ho.frame_log_rmse) ? json_real(ho.frame_log_rmse) : json_null());
     char *txt = json_dumps(o, JSON_COMPACT | JSON_REAL_PRECISION(6));
@@ -594,6 +610,11 @@ static int solve_log(solver_ctx_t *c, json_t *m, btf_factor_t *f, json_t *qualit
       const double e = btf_logest_apply(est, ho.frame_log_rmse);
       btf_logfit_flags(&info, &ho, est, NAN, 0, s->n_lv, s->n_tx, q);
       json_object_set_new(quality, "estimated_log_rmse", jnum(e));
+      /* an early-stopped scan: what the rest would have brought, as the
+       * stop rule saw it (stop_gain) */
+      const int n_done = (int)(c->n_keep / s->n_cam);
+      const double full = est ? btf_logest_final(&s->spec.est, n_done, ho.frame_log_rmse) : NAN;
+      json_object_set_new(quality, "predicted_full_log_rmse", jnum(full));
       if (est)
         json_object_set_new(quality, "estimate",
                             json_pack("{s:f,s:f,s:f,s:f,s:i}", "reference_log_rmse", est->e0,
@@ -602,7 +623,8 @@ static int solve_log(solver_ctx_t *c, json_t *m, btf_factor_t *f, json_t *qualit
       json_object_set_new(quality, "heldout_reference", jnum(est ? est->r0 : NAN));
       pthread_mutex_lock(&s->mu);
       s->st.est_log_rmse = e;
-      s->st.est_steps = (int)(c->n_keep / s->n_cam);
+      s->st.est_full_log_rmse = full;
+      s->st.est_steps = n_done;
       s->st.est_final = 1;
       pthread_mutex_unlock(&s->mu);
       json_object_set_new(quality, "clamped", json_integer(info.n_clamped));

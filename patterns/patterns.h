@@ -264,6 +264,13 @@ typedef struct btf_sched_opts {
   double led_switch_s;             /* per step, default 0.01 s */
   double turn_deg_s;               /* turntable speed, default 10 °/s */
   double turn_settle_s;            /* per move, default 1 s */
+  int passes;                      /* turntable passes, default 1 (<= 1: one). With P > 1
+                                      the route is walked P times, back and forth; pass p
+                                      takes patterns p, p+P, ... (ascending) of each
+                                      rotation, so the end of the first pass has seen
+                                      every rotation. Costs about a route's moves per
+                                      extra pass; buys prefixes that cover the dome (an
+                                      early stop on the estimate, quality.md). */
 } btf_sched_opts_t;
 void btf_sched_opts_default(btf_sched_opts_t *o);
 

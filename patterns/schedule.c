@@ -41,6 +41,7 @@ void btf_sched_opts_default(btf_sched_opts_t *o)
   o->led_switch_s = 0.01;
   o->turn_deg_s = 10;
   o->turn_settle_s = 1;
+  o->passes = 1;
 }
 
 uint64_t btf_sched_basis_fingerprint(const float *U, int n_lv, int d, const float *sigma)
@@ -214,14 +215,18 @@ int btf_sched_build(const btf_rig_t *rig, const btf_code_t *code, const btf_samp
     rots[i] = smp[i].rot;
   }
   int nr = btf_sched_order(rig, rots, n_s, NULL);
+  const int n_pass = o->passes > 1 ? o->passes : 1;
   int k = 0;
-  for (int r = 0; r < nr; r++) {
+  for (int pass = 0; pass < n_pass; pass++)
+  for (int q = 0; q < nr; q++) {
+    /* odd passes walk the route back from where the last one ended */
+    const int r = pass % 2 ? nr - 1 - q : q;
     int np = 0;
     for (int i = 0; i < n_s; i++)
       if (smp[i].rot == rots[r])
         pats[np++] = smp[i].pat;
     qsort(pats, np, sizeof(int), cmp_int);
-    for (int i = 0; i < np; i++, k++) {
+    for (int i = pass; i < np; i += n_pass, k++) {
       btf_sched_step_t *st = &out->steps[k];
       st->rot = rots[r];
       st->pat = pats[i];

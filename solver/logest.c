@@ -61,3 +61,15 @@ btf_logest_t btf_logest_at(const btf_logest_t *m, int steps)
   o.r0 = m->r0k[i] + t * (m->r0k[i + 1] - m->r0k[i]);
   return o;
 }
+
+double btf_logest_final(const btf_logest_t *m, int steps, double r)
+{
+  const btf_logest_t at = btf_logest_at(m, steps);
+  if (!(m->e0 > 0) || !(at.r0 > 0) || !(m->c > 0) || !(m->b > 0) || !isfinite(r) || r < 0)
+    return NAN;
+  /* the sample's excess over the reference, as the prefix shows it, is
+   * what the basis does not explain: more rows of the same patterns leave
+   * it (unknown.md's extension table), only the in-class part falls */
+  const double b2 = 2 * m->b, x = m->c * m->c * (pow(r, b2) - pow(at.r0, b2));
+  return sqrt(m->e0 * m->e0 + (x > 0 ? x : 0));
+}

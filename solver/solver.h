@@ -365,6 +365,14 @@ double btf_logest_apply(const btf_logest_t *m, double r);
  * estimate, past the last the full schedule's); m itself when it has no
  * prefixes. */
 btf_logest_t btf_logest_at(const btf_logest_t *m, int steps);
+/* The full schedule's log-RMSE predicted from a prefix of `steps` steps
+ * whose residual is r: the reference's full-schedule error, plus the
+ * sample's excess over the reference at that prefix, held as it is:
+ *   sqrt(e0^2 + c^2 max(0, r^2b - r0(steps)^2b)).
+ * In class it is e0, so est / final is the reference's own curve e0(k)/e0;
+ * out of the basis the excess rules both and the ratio nears 1: more of
+ * the same frames would not help. NaN as btf_logest_apply. */
+double btf_logest_final(const btf_logest_t *m, int steps, double r);
 
 /* ---- log models in the factorised file (logfile.c) ----------------------- */
 /* The log basis travels as a factorised EXR whose meta holds kind

@@ -2028,8 +2028,16 @@ int cmd_eval(int argc, char **argv)
       if (!rc) rc = select_samples(&c, c.U, c.sigma, c.d, &smat, 3 * n_def, ls, &kd, &err);
       if (!rc) rc = btf_plank_schedule(&c.plan, &smat, ls, 3 * n_def, &lsch, &err);
       if (!rc)
-        rc = btf_eval_unknown_stop(&c.plan, &c.lb, c.U, c.sigma, c.d, &lsch, &c.truth, &proxy,
-                                   f, seed, noise_free, &unk, &err);
+        rc = btf_eval_unknown_stop(&c.plan, &c.lb, c.U, c.sigma, c.d, &lsch, 1, 1, &c.truth,
+                                   &proxy, f, seed, noise_free, &unk, &err);
+      /* the same samples in two turntable passes: every prefix past the
+       * first pass has seen every rotation (patterns.h passes) */
+      btf_schedule_t psch = {0};
+      if (!rc) rc = btf_plank_schedule_passes(&c.plan, &smat, ls, 3 * n_def, 2, &psch, &err);
+      if (!rc)
+        rc = btf_eval_unknown_stop(&c.plan, &c.lb, c.U, c.sigma, c.d, &psch, 2, 0, &c.truth,
+                                   &proxy, f, seed, noise_free, &unk, &err);
+      btf_sched_free(&psch);
       if (!rc) rc = btf_eval_unknown_write(out, &unk, &err);
       step_done(&c, 20);
       btf_sched_free(&lsch);

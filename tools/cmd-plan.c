@@ -40,7 +40,7 @@ static void usage(FILE *f)
           "                [--code smatrix|identity|klimit:K|arc:K] [--method fast|exchange]\n"
           "                [--time-limit S] [--lambda L] [--seed N]\n"
           "                [--db DIR | --prior DIR.btf.d | --median-radiance R]\n"
-          "                [--rotations I,J,...]\n"
+          "                [--rotations I,J,...] [--passes P]\n"
           "Selects N samples (rotation, pattern) minimising the condition number of\n"
           "S M U Sigma, orders them into rig steps with exposure brackets and prints\n"
           "kappa and the predicted rig time. --rig (default: the basis's rig name)\n"
@@ -54,7 +54,10 @@ static void usage(FILE *f)
           "executor's first plan of an in-class sample.\n"
           "--lambda: selection lambda (default automatic, patterns.h).\n"
           "--rotations: sample only at these turntable rotation indices (0-based;\n"
-          "default all): less travel for a shorter scan, at some error (docs/rig-model.md).\n",
+          "default all): less travel for a shorter scan, at some error (docs/rig-model.md).\n"
+          "--passes: walk the rotations P times back and forth (1..8, default 1), each\n"
+          "pass a share of every rotation's patterns: what an early stop needs\n"
+          "(docs/quality.md), for the turntable's moves once more per pass.\n",
           PLAN_MEDIAN_RADIANCE);
 }
 
@@ -96,7 +99,7 @@ int cmd_plan(int argc, char **argv)
 {
   const char *basis = NULL, *out = NULL, *rig_spec = NULL, *code_spec = "smatrix";
   const char *prior = NULL, *rot_spec = NULL, *db_dir = NULL;
-  int ns = 0, method = BTF_SELECT_FAST;
+  int ns = 0, method = BTF_SELECT_FAST, passes = 1;
   double tlim = 0, lambda = -1, med = PLAN_MEDIAN_RADIANCE;
   uint64_t seed = 1;
   static const struct option opts[] = {
@@ -107,9 +110,9 @@ int cmd_plan(int argc, char **argv)
       {"seed", required_argument, 0, 's'},   {"prior", required_argument, 0, 'p'},
       {"median-radiance", required_argument, 0, 'M'}, {"help", no_argument, 0, 'h'},
       {"rotations", required_argument, 0, 'R'}, {"db", required_argument, 0, 'D'},
-      {0, 0, 0, 0}};
+      {"passes", required_argument, 0, 'P'}, {0, 0, 0, 0}};
   int ch;
-  while ((ch = getopt_long(argc, argv, "b:o:r:n:c:m:t:l:s:p:M:hR:D:", opts, NULL)) != -1) {
+  while ((ch = getopt_long(argc, argv, "b:o:r:n:c:m:t:l:s:p:M:hR:D:P:", opts, NULL)) != -1) {
     switch (ch) {
     case 'b': basis = optarg; break;
     case 'o': out = optarg; break;
@@ -138,6 +141,9 @@ int cmd_plan(int argc, char **argv)
     case 'p': prior = optarg; break;
     case 'D': db_dir = optarg; break;
     case 'R': rot_spec = optarg; break;
+    case 'P':
+      if (btf_opt_int("--passes", optarg, 1, 8, &passes)) return 2;
+      break;
     case 'M':
       if (btf_opt_double("--median-radiance", optarg, 1e-30, 1e30, &med)) return 2;
       break;
@@ -268,6 +274,7 @@ int cmd_plan(int argc, char **argv)
   ts = btf_now_s() - ts;
   btf_sched_opts_t o;
   btf_plan_sched_opts(&plan, &o);
+  o.passes = passes;
   uint64_t bfp = btf_sched_basis_fingerprint(f.U, f.n_lv, f.d, f.sigma);
   if (btf_sched_build(rig, &code, smp, ns, st.lambda, kappa, bfp, &o, &sched, &err)) {
     fprintf(stderr, "btf plan: schedule: %s%s%s\n", err.msg, plan.last_err.msg[0] ? ": " : "",

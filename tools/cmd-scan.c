@@ -2,7 +2,7 @@
  * (DESIGN §5), over libcurl.
  *
  *   btf scan submit NAME [--n-s N] [--early-stop] [--target-error E] [--target-log-rmse L]
- *                        [--final-fit log|relative] [--wait]
+ *                        [--stop-gain G] [--final-fit log|relative] [--wait]
  *   btf scan submit --batch FILE.json      (a batch: {"start_at", "missed", "scans"})
  *   btf scan list | status ID | wait ID | pause ID [--immediate] | resume ID
  *   btf scan stop ID | abort ID | result ID --out FILE.exr
@@ -260,7 +260,7 @@ static int usage(void)
   fprintf(stderr,
           "usage: btf scan [--url URL] [--token T] COMMAND ...\n"
           "  submit NAME [--n-s N] [--early-stop] [--target-error E] [--target-log-rmse L]\n"
-          "         [--final-fit log|relative] [--wait]\n"
+          "         [--stop-gain G] [--final-fit log|relative] [--wait]\n"
           "  submit --batch FILE.json\n"
           "  list | status ID | wait ID | pause ID [--immediate] | resume ID\n"
           "  stop ID | abort ID | result ID --out FILE.exr\n"
@@ -317,7 +317,7 @@ int cmd_scan(int argc, char **argv)
   if (!strcmp(cmd, "submit")) {
     const char *name = NULL, *batch = NULL, *final_fit = NULL;
     int wait = 0, early = 0, n_s = 0;
-    double target = -1, target_log = -1;
+    double target = -1, target_log = -1, gain = -1;
     for (; i < argc; i++) {
       if (!strcmp(argv[i], "--batch") && i + 1 < argc)
         batch = argv[++i];
@@ -334,6 +334,10 @@ int cmd_scan(int argc, char **argv)
         early = 1;
       } else if (!strcmp(argv[i], "--target-log-rmse") && i + 1 < argc) {
         if (btf_opt_double("--target-log-rmse", argv[++i], 1e-6, 100, &target_log))
+          goto out_usage;
+        early = 1;
+      } else if (!strcmp(argv[i], "--stop-gain") && i + 1 < argc) {
+        if (btf_opt_double("--stop-gain", argv[++i], 1e-6, 0.99, &gain))
           goto out_usage;
         early = 1;
       } else if (!strcmp(argv[i], "--final-fit") && i + 1 < argc) {
@@ -381,6 +385,8 @@ int cmd_scan(int argc, char **argv)
       json_object_set_new(o, "target_err", json_real(target));
     if (target_log > 0)
       json_object_set_new(o, "target_log_rmse", json_real(target_log));
+    if (gain > 0)
+      json_object_set_new(o, "stop_gain", json_real(gain));
     if (final_fit)
       json_object_set_new(o, "final_fit", json_string(final_fit));
     char *body = json_dumps(o, JSON_COMPACT);

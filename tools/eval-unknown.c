@@ -125,7 +125,7 @@ out:
  * The full schedule's point is full, the same leather's row scanned through
  * sched (scan_one: the same capture, seed and fit), not fitted again. */
 static int stop_curve(const btf_plan_t *plan, const btf_logbasis_t *lb, int d,
-                      const btf_schedule_t *sched, const btf_data_t *B, uint64_t seed,
+                      const btf_schedule_t *sched, int passes, const btf_data_t *B, uint64_t seed,
                       int noise_free, const btf_logest_t *est, const btf_unk_row_t *full,
                       int fold, btf_unk_t *out, btf_error_t *err)
 {
@@ -155,19 +155,21 @@ static int stop_curve(const btf_plan_t *plan, const btf_logbasis_t *lb, int d,
     if (!rc) rc = btf_plank_time(plan, &s, k, &t, err);
     if (rc) break;
     btf_unk_stop_t *q = &out->stop[out->n_stop++];
-    q->fold = fold, q->steps = k, q->n_s = n_full;
+    q->fold = fold, q->steps = k, q->n_s = n_full, q->passes = passes;
     q->rig_time_s = t.total_s;
     q->log_rmse = fit.m.log_rmse;
     const btf_logest_t at = btf_logest_at(est, k);
     q->estimate = btf_logest_apply(&at, fit.ho.frame_log_rmse);
+    q->final = btf_logest_final(est, k, fit.ho.frame_log_rmse);
     q->e0 = est->e0;
   }
   if (!rc && k0 <= n_full && out->n_stop < BTF_UNK_MAX_STOP) {
     btf_unk_stop_t *q = &out->stop[out->n_stop++];
-    q->fold = fold, q->steps = n_full, q->n_s = n_full;
+    q->fold = fold, q->steps = n_full, q->n_s = n_full, q->passes = passes;
     q->rig_time_s = full->rig_time_s;
     q->log_rmse = full->m4l.log_rmse;
     q->estimate = full->estimate;
+    q->final = full->estimate;
     q->e0 = est->e0;
   }
   free(s.steps), free(Y), free(mk);
@@ -221,24 +223,28 @@ static int scan_sample(int k, const btf_plan_t *plan, const btf_logbasis_t *lb, 
 }
 
 int btf_eval_unknown_stop(const btf_plan_t *plan, const btf_logbasis_t *lb, const float *U,
-                          const float *sigma, int d, const btf_schedule_t *sched,
-                          const btf_data_t *holdout, const btf_data_t *proxy, int fold,
+                          const float *sigma, int d, const btf_schedule_t *sched, int passes,
+                          int ext, const btf_data_t *holdout, const btf_data_t *proxy, int fold,
                           uint64_t seed, int noise_free, btf_unk_t *out, btf_error_t *err)
 {
   btf_logest_t est;
+  btf_unk_row_t own;
   int rc = calibrate(plan, lb, sched, proxy, seed, noise_free, fold, &est, NULL, err);
   /* what extending the scan would buy: every sample through the long
-   * schedule, as through the default one */
+   * schedule, as through the default one; without ext the held-out leather
+   * alone, for the full schedule's point */
   const btf_unk_row_t *hold_row = NULL;
-  for (int k = 0; k < N_SAMPLES && !rc && out->n_ext < BTF_UNK_MAX_EXT; k++) {
-    btf_unk_row_t *r = &out->ext[out->n_ext++];
+  for (int k = 0; k < N_SAMPLES && !rc; k++) {
+    if (!ext && k != S_HOLD) continue;
+    if (ext && out->n_ext >= BTF_UNK_MAX_EXT) break;
+    btf_unk_row_t *r = ext ? &out->ext[out->n_ext++] : &own;
     rc = scan_sample(k, plan, lb, U, sigma, d, sched, holdout, proxy, fold, seed, noise_free,
                      &est, r, err);
     if (k == S_HOLD) hold_row = r;
   }
   if (!rc && hold_row)
-    rc = stop_curve(plan, lb, d, sched, holdout, seed, noise_free, &est, hold_row, fold, out,
-                    err);
+    rc = stop_curve(plan, lb, d, sched, passes, holdout, seed, noise_free, &est, hold_row, fold,
+                    out, err);
   return rc;
 }
 
@@ -263,7 +269,7 @@ int btf_eval_unknown_fold(const btf_plan_t *plan, const btf_logbasis_t *lb, cons
     rc = scan_sample(k, plan, lb, U, sigma, d, sched, holdout, proxy, fold, seed, noise_free,
                      &est, r, err);
     if (!rc && k == S_HOLD)
-      rc = stop_curve(plan, lb, d, sched, holdout, seed, noise_free, &est, r, fold, out, err);
+      rc = stop_curve(plan, lb, d, sched, 1, holdout, seed, noise_free, &est, r, fold, out, err);
   }
   return rc;
 }
@@ -403,31 +409,50 @@ int btf_eval_unknown_write(const char *out_dir, const btf_unk_t *u, btf_error_t 
     fprintf(f, "| %d | %d of %d | %.0f s | %.3f | %.3f |\n", q->fold, q->steps, q->n_s,
             q->rig_time_s, q->estimate, q->log_rmse);
   }
+  /* one curve per (fold, n_s, passes), in the order they were run */
   static const double mult[] = {1.05, 1.1, 1.2, 1.3, 1.5};
-  fprintf(f, "\n| target | fold | stops at | rig time ÷ full | log-RMSE ÷ full |\n"
-             "|---|---|---|---|---|\n");
-  for (size_t m = 0; m < sizeof mult / sizeof mult[0]; m++)
-    for (int fold = 0; fold < BTF_UNK_MAX_FOLDS; fold++) {
-     for (int ns = 0; ns < 2; ns++) {
-      /* ns 0: the default schedule's curve (the fold's first), 1: the longer one */
-      int n_s = -1, seen = 0;
-      for (int i = 0; i < u->n_stop; i++)
-        if (u->stop[i].fold == fold && (i == 0 || u->stop[i - 1].fold != fold ||
-                                        u->stop[i - 1].n_s != u->stop[i].n_s) && seen++ == ns)
-          n_s = u->stop[i].n_s;
-      if (n_s < 0) continue;
-      const btf_unk_stop_t *hit = NULL, *full = NULL;
+  int curve[BTF_UNK_MAX_STOP], n_curve = 0;
+  for (int i = 0; i < u->n_stop; i++) {
+    const btf_unk_stop_t *q = &u->stop[i];
+    int seen = 0;
+    for (int c = 0; c < n_curve && !seen; c++) {
+      const btf_unk_stop_t *p = &u->stop[curve[c]];
+      seen = p->fold == q->fold && p->n_s == q->n_s && p->passes == q->passes;
+    }
+    if (!seen) curve[n_curve++] = i;
+  }
+  fprintf(f, "\nWhere each rule stops. \"÷ full\" is against the same schedule run to its end; "
+             "\"÷ 1-pass\" against the same samples in one turntable pass, the scan a lab "
+             "runs without early stop. \"Meets\" is the issue's in-class target: at most 0.7 "
+             "of the 1-pass rig time at at most 1.1x its log-RMSE.\n\n"
+             "| target | fold | schedule | stops at | rig time ÷ full | rig time ÷ 1-pass | "
+             "log-RMSE ÷ 1-pass | meets |\n|---|---|---|---|---|---|---|---|\n");
+  static const double tol[] = {0.05, 0.1, 0.2};
+  const int n_rule = (int)(sizeof mult / sizeof mult[0] + sizeof tol / sizeof tol[0]);
+  for (int m = 0; m < n_rule; m++)
+    for (int c = 0; c < n_curve; c++) {
+      const int conv = m >= (int)(sizeof mult / sizeof mult[0]);
+      const double x = conv ? tol[m - sizeof mult / sizeof mult[0]] : mult[m];
+      const btf_unk_stop_t *c0 = &u->stop[curve[c]], *hit = NULL, *full = NULL, *one = NULL;
       for (int i = 0; i < u->n_stop; i++) {
         const btf_unk_stop_t *q = &u->stop[i];
-        if (q->fold != fold || q->n_s != n_s) continue;
-        if (!hit && q->estimate <= mult[m] * q->e0) hit = q;
+        if (q->fold != c0->fold || q->n_s != c0->n_s) continue;
+        if (q->passes == 1 && q->steps == q->n_s) one = q;
+        if (q->passes != c0->passes) continue;
+        if (!hit && (conv ? q->estimate <= (1 + x) * q->final : q->estimate <= x * q->e0))
+          hit = q;
         if (q->steps == q->n_s) full = q;
       }
-      if (!full) continue;
+      if (!full || !one) continue;
       if (!hit) hit = full;
-      fprintf(f, "| %.2f e0 | %d | %d of %d | %.2f | %.2f |\n", mult[m], fold, hit->steps,
-              hit->n_s, hit->rig_time_s / full->rig_time_s, hit->log_rmse / full->log_rmse);
-     }
+      const double t1 = hit->rig_time_s / one->rig_time_s, e1 = hit->log_rmse / one->log_rmse;
+      char rule[32];
+      if (conv) snprintf(rule, sizeof rule, "gain < %.0f%%", 100 * x);
+      else snprintf(rule, sizeof rule, "%.2f e0", x);
+      fprintf(f, "| %s | %d | %d steps, %d pass%s | %d | %.2f | %.2f | %.2f | %s |\n",
+              rule, c0->fold, c0->n_s, c0->passes, c0->passes > 1 ? "es" : "", hit->steps,
+              hit->rig_time_s / full->rig_time_s, t1, e1,
+              t1 <= 0.7 && e1 <= 1.1 ? "yes" : "no");
     }
   /* extending: the same samples through the 3x schedule */
   if (u->n_ext) {

@@ -44,7 +44,9 @@ typedef struct btf_unk_row {
 /* One prefix of the held-out leather's scan (early stop on the estimate). */
 typedef struct btf_unk_stop {
   int fold, steps, n_s;
+  int passes;                  /* the schedule's turntable passes (patterns.h) */
   double rig_time_s, log_rmse, estimate, e0;
+  double final;                /* btf_logest_final: the full schedule's predicted error */
 } btf_unk_stop_t;
 #define BTF_UNK_MAX_STOP 1024
 #define BTF_UNK_MAX_FOLDS 16
@@ -71,13 +73,14 @@ int btf_eval_unknown_fold(const btf_plan_t *plan, const btf_logbasis_t *lb, cons
                           const btf_data_t *holdout, const btf_data_t *proxy, int fold,
                           uint64_t seed, int noise_free, btf_unk_t *out, btf_error_t *err);
 /* Early stop on the estimate for a schedule sched of the fold (btf eval
- * gives it one 3x btfd's default length): calibrated as btfd's defaults
- * calibrate a schedule, then the held-out leather's final fit on about 16
- * prefixes, with the estimate for each, appended to out->stop; and every
- * sample of the sets through it (out->ext: what extending a scan buys). */
+ * gives it one 3x btfd's default length, in one turntable pass and in
+ * passes): calibrated as btfd's defaults calibrate a schedule, then the
+ * held-out leather's final fit on about 16 prefixes, with the estimate for
+ * each, appended to out->stop (passes tags them); with ext, every sample of
+ * the sets through it as well (out->ext: what extending a scan buys). */
 int btf_eval_unknown_stop(const btf_plan_t *plan, const btf_logbasis_t *lb, const float *U,
-                          const float *sigma, int d, const btf_schedule_t *sched,
-                          const btf_data_t *holdout, const btf_data_t *proxy, int fold,
+                          const float *sigma, int d, const btf_schedule_t *sched, int passes,
+                          int ext, const btf_data_t *holdout, const btf_data_t *proxy, int fold,
                           uint64_t seed, int noise_free, btf_unk_t *out, btf_error_t *err);
 /* OUT/unknown.csv (one row per fold and sample) and OUT/unknown.md (the
  * table, means over the folds per sample, and the verdicts). */

@@ -15,8 +15,15 @@
 int btf_plank_schedule(const btf_plan_t *m, const btf_code_t *code, const btf_sample_t *s,
                        int n_s, btf_schedule_t *out, btf_error_t *err)
 {
+  return btf_plank_schedule_passes(m, code, s, n_s, 1, out, err);
+}
+
+int btf_plank_schedule_passes(const btf_plan_t *m, const btf_code_t *code, const btf_sample_t *s,
+                              int n_s, int passes, btf_schedule_t *out, btf_error_t *err)
+{
   btf_sched_opts_t so;
   btf_plan_sched_opts((btf_plan_t *)m, &so);
+  so.passes = passes;
   int rc = btf_sched_build(m->rig, code, s, n_s, 0, 0, 0, &so, out, err);
   if (rc) {
     if (m->last_err.msg[0])

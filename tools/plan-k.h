@@ -57,6 +57,9 @@ typedef struct btf_plank_time {
 /* Schedule (ordered steps with planned brackets) of n_s samples of code. */
 int btf_plank_schedule(const btf_plan_t *m, const btf_code_t *code,
                        const btf_sample_t *s, int n_s, btf_schedule_t *out, btf_error_t *err);
+/* The same in `passes` turntable passes (patterns.h btf_sched_opts_t). */
+int btf_plank_schedule_passes(const btf_plan_t *m, const btf_code_t *code, const btf_sample_t *s,
+                              int n_s, int passes, btf_schedule_t *out, btf_error_t *err);
 /* Rig time of the first n_steps steps of a schedule (n_steps <= s->n_steps). */
 int btf_plank_time(const btf_plan_t *m, const btf_schedule_t *s, int n_steps,
                    btf_plank_time_t *t, btf_error_t *err);

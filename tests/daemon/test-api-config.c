@@ -4,7 +4,10 @@
 #include "check.h"
 #include "daemon/config.h"
 
+#include <stdio.h>
+#include <stdlib.h>
 #include <string.h>
+#include <unistd.h>
 
 int main(int argc, char **argv)
 {
@@ -34,6 +37,8 @@ int main(int argc, char **argv)
   CHECK(a.select_trials == b.select_trials);
   CHECK(a.early_stop == b.early_stop && a.target_err == b.target_err);
   CHECK(a.plateau_rel == b.plateau_rel && a.plateau_steps == b.plateau_steps);
+  CHECK(a.target_log_rmse == b.target_log_rmse && a.stop_gain == b.stop_gain);
+  CHECK(a.passes == b.passes);
   CHECK(a.solver_queue_len == b.solver_queue_len && a.noise_seed == b.noise_seed);
   CHECK(a.final_log == b.final_log && a.log_gamma == b.log_gamma && a.log_rank == b.log_rank);
   /* the built-in values the documentation promises */
@@ -41,6 +46,28 @@ int main(int argc, char **argv)
   CHECK(!strcmp(a.preset, "small") && !strcmp(btf_kv_get(&a.rig_kv, "camera"), "sim"));
   CHECK(a.max_body_bytes == 65536);
   CHECK(a.final_log == 1 && a.log_gamma == 3 && a.log_rank == 8);
+  CHECK(a.passes == 1 && a.stop_gain == 0 && a.target_log_rmse == 0);
+
+  /* out-of-range early-stop and schedule keys are refused, named */
+  static const char *const badkv[] = {"passes = 0", "passes = 9", "passes = 1.5",
+                                      "stop_gain = 1", "stop_gain = -0.1", "stop_gain = x"};
+  for (size_t i = 0; i < sizeof badkv / sizeof badkv[0]; i++) {
+    char path[] = "/tmp/btfd-conf-XXXXXX";
+    int fd = mkstemp(path);
+    FILE *f = fd >= 0 ? fdopen(fd, "w") : NULL;
+    CHECK(f != NULL);
+    if (!f) continue;
+    fprintf(f, "[defaults]\n%s\n", badkv[i]);
+    fclose(f);
+    btfd_config_t x;
+    btfd_config_default(&x);
+    char key[16];
+    sscanf(badkv[i], "%15s", key);
+    CHECK_MSG(btfd_config_load(&x, path, &err) == BTF_EINVAL && strstr(err.msg, key),
+              "'%s' accepted or not named: %s", badkv[i], err.msg);
+    btfd_config_free(&x);
+    unlink(path);
+  }
 
   btfd_config_t c;
   btfd_config_default(&c);

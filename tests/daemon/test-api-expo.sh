@@ -190,3 +190,62 @@ grep -q "has 2 steps: too few for the held-out check" "$LOG" || fail "no word on
 grep -q '^estimated log-RMSE: none' "$T/score2.txt" || fail "a 2-step result carries an estimate: $(cat "$T/score2.txt")"
 ok "a 2-step scan completes without an estimate, and says so"
 stop_btfd
+
+# Early stop on the predicted gain, on a schedule in two turntable passes
+# (passes = 2): its first pass visits every rotation, its second walks the
+# route back (checked on the file: rotation runs A then A reversed). A
+# leather the database does not hold runs once to its end and once with
+# stop_gain 0.1: the stopped scan must end before the last step, its reason
+# must satisfy the rule with the numbers it names (estimate <= 1.1x the
+# full schedule's prediction), and its true log-RMSE (btf score against the
+# truth the simulated rig kept) must stay within 1.5x of the full scan's
+# (btf eval measures 1.09-1.25x at tiny; docs/quality.md).
+conf "$T/p2.conf" 0.02 "sim.material = leather:99"
+echo "passes = 2" >> "$T/p2.conf"
+start_btfd "$T/p2.conf"
+submit '{"sample": "lfull", "n_s": 48, "noise_seed": 3}'
+FULL=$SCAN
+wait_state "$FULL" completed 180
+P2=$(ls "$T"/state/defaults/*/schedule-*-ns48-p2-*.json | head -1)
+[ -f "$P2" ] || fail "no two-pass default schedule (schedule-CODE-ns48-p2-BFP.json)"
+python3 - "$P2" <<'PY' || fail "the two-pass schedule is not a route and its way back"
+import json, sys
+st = json.load(open(sys.argv[1]))["steps"]
+runs = []
+for s in st:
+    if not runs or runs[-1] != s["rotation"]:
+        runs.append(s["rotation"])
+rots = sorted({s["rotation"] for s in st})
+n = len(rots)
+a = runs[:n]
+assert sorted(a) == rots, ("first pass misses rotations", runs)
+assert runs == a + a[::-1][1:] or runs == a + a[::-1], ("not back along the route", runs)
+print("rotation runs", runs)
+PY
+submit '{"sample": "lstop", "n_s": 48, "noise_seed": 3, "early_stop": true, "stop_gain": 0.1}'
+wait_state "$SCAN" completed 180
+api GET "/api/v1/scans/$SCAN"
+reason=$(jfield stop_reason)
+echo "$reason" | grep -q "the rest would gain < 10%" || fail "no stop on the gain: $(body)"
+sd=$(jfield steps_done)
+[ "$sd" -ge 11 ] && [ "$sd" -lt 48 ] || fail "stopped after $sd steps of 48"
+exrheader "$T/state/scans/$SCAN/result.exr" | grep -q 'predicted_full_log_rmse\\*"*:[0-9]' \
+  || fail "the result's quality has no predicted full log-RMSE"
+python3 - "$reason" <<'PY' || fail "the stop reason does not satisfy its own rule: $reason"
+import re, sys
+m = re.search(r"estimated log-RMSE ([0-9.e+-]+), ([0-9.e+-]+) for all 48 steps", sys.argv[1])
+e, f = float(m.group(1)), float(m.group(2))
+assert e <= 1.1 * f * (1 + 2e-3), (e, f)  # the reason rounds to 3 digits
+PY
+STOP=$SCAN
+MT=$(ls -d "$T"/state/sim/leather-*.btf.d | head -1)
+[ -d "$MT" ] || fail "no cached leather truth under state/sim"
+lf=$("$BTF" score "$T/state/scans/$FULL/result.exr" --truth "$MT" | sed -n 's/.*log-RMSE \([0-9.]*\),.*/\1/p' | head -1)
+ls_=$("$BTF" score "$T/state/scans/$STOP/result.exr" --truth "$MT" | sed -n 's/.*log-RMSE \([0-9.]*\),.*/\1/p' | head -1)
+[ -n "$lf" ] && [ -n "$ls_" ] || fail "btf score gave no log-RMSE"
+awk -v a="$ls_" -v b="$lf" 'BEGIN{exit !(a <= 1.5 * b)}' \
+  || fail "the early-stopped result (log-RMSE $ls_) is beyond 1.5x the full scan's ($lf)"
+rt_f=$(api GET "/api/v1/scans/$FULL" && jfield rig_elapsed_s)
+rt_s=$(api GET "/api/v1/scans/$STOP" && jfield rig_elapsed_s)
+ok "stop_gain 0.1 on the 2-pass schedule: $reason; log-RMSE $ls_ against $lf for all 48 steps, rig time $rt_s s against $rt_f s"
+stop_btfd

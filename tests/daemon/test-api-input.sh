@@ -39,6 +39,11 @@ bad 400 invalid_argument POST /api/v1/scans '{"sample": "a", "early_stop": 1}'
 bad 400 invalid_argument POST /api/v1/scans '{"sample": "a", "target_err": -1}'
 bad 400 invalid_argument POST /api/v1/scans '{"sample": "a", "target_log_rmse": -1}'
 bad 400 invalid_argument POST /api/v1/scans '{"sample": "a", "target_log_rmse": "0.3"}'
+bad 400 invalid_argument POST /api/v1/scans '{"sample": "a", "stop_gain": 0}'
+bad 400 invalid_argument POST /api/v1/scans '{"sample": "a", "stop_gain": 1}'
+bad 400 invalid_argument POST /api/v1/scans '{"sample": "a", "stop_gain": -0.1}'
+bad 400 invalid_argument POST /api/v1/scans '{"sample": "a", "stop_gain": "0.1"}'
+grep -q "stop_gain" "$T/resp" || fail "bad stop_gain not named: $(body)"
 bad 400 invalid_argument POST /api/v1/scans '{"sample": "a", "colour": "red"}'
 grep -q "colour" "$T/resp" || fail "unknown field not named: $(body)"
 bad 400 invalid_argument POST /api/v1/scans '{"sample": "a", "basis": "b.exr"}'

@@ -170,6 +170,55 @@ int main(void)
   }
   CHECK(s.rig_fp == btf_rig_fingerprint(&rig) && s.basis_fp == 0xabcdefULL);
 
+  /* passes: 2 walks of the route, the second back; pass p takes patterns
+   * p, p+2, ... (ascending) of each rotation. The route from 0° is 11, 0,
+   * 1, 5 (210°, tied with 0, 11, 1, 5; checked first). Written out by hand
+   * from the samples: rotation 0 has patterns {3, 198}, 1 {100}, 5 {2, 10},
+   * 11 {0, 7}. */
+  {
+    int route[7];
+    for (int i = 0; i < ns; i++) route[i] = smp[i].rot;
+    CHECK(btf_sched_order(&rig, route, ns, NULL) == 4);
+    CHECK(route[0] == 11 && route[1] == 0 && route[2] == 1 && route[3] == 5);
+    btf_sched_opts_t o2 = o;
+    o2.passes = 2;
+    btf_schedule_t s2;
+    CHECK(btf_sched_build(&rig, &code, smp, ns, 0.01, 42.5, 1, &o2, &s2, &e) == 0);
+    const int want[][2] = {{11, 0}, {0, 3}, {1, 100}, {5, 2}, /* pass 1: 11 -> 0 -> 1 -> 5 */
+                           {5, 10}, {0, 198}, {11, 7}};       /* pass 2: back, 1 has none */
+    CHECK(s2.n_steps == 7);
+    int same = 1;
+    for (int i = 0; i < 7 && s2.n_steps == 7; i++)
+      same &= s2.steps[i].rot == want[i][0] && s2.steps[i].pat == want[i][1];
+    CHECK_MSG(same, "two-pass order differs from the hand-written one");
+    double t = 0, at = 0;
+    for (int i = 0; i < s2.n_steps; i++) {
+      double a = rig.rot_deg[s2.steps[i].rot], mv = circ(at, a);
+      t += 0.01 + 0.1 + 0.05 + (mv > 0 ? mv / 10 + 1 : 0);
+      at = a;
+    }
+    CHECK_NEAR(s2.predicted_s, t, 1e-12);
+    CHECK(s2.predicted_s > s.predicted_s); /* the way back costs moves */
+    btf_sched_free(&s2);
+    /* more passes than any rotation has patterns: the extra passes are
+     * empty, every sample still once; passes <= 1 is one pass */
+    o2.passes = 8;
+    CHECK(btf_sched_build(&rig, &code, smp, ns, 0.01, 42.5, 1, &o2, &s2, &e) == 0);
+    int seen = 0;
+    for (int i = 0; i < ns; i++)
+      for (int k = 0; k < s2.n_steps; k++)
+        seen += s2.steps[k].rot == smp[i].rot && s2.steps[k].pat == smp[i].pat;
+    CHECK(s2.n_steps == ns && seen == ns);
+    btf_sched_free(&s2);
+    o2.passes = 0;
+    CHECK(btf_sched_build(&rig, &code, smp, ns, 0.01, 42.5, 1, &o2, &s2, &e) == 0);
+    same = 1;
+    for (int i = 0; i < ns; i++)
+      same &= s2.steps[i].rot == s.steps[i].rot && s2.steps[i].pat == s.steps[i].pat;
+    CHECK(same);
+    btf_sched_free(&s2);
+  }
+
   /* round trip */
   char path[] = "/tmp/btf-sched-XXXXXX";
   int fd = mkstemp(path);

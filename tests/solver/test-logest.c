@@ -92,6 +92,26 @@ int main(void)
   /* no prefixes: the model itself */
   a = btf_logest_at(&m, 12);
   CHECK(a.e0 == m.e0 && a.r0 == m.r0);
+  /* the full schedule's prediction from a prefix: the reference's full
+   * error plus the sample's excess over the prefix's reference, by hand */
+  p.e0 = 0.25, p.r0 = 0.03;
+  CHECK_NEAR(btf_logest_final(&p, 12, 0.045), 0.25, 1e-12); /* in class: e0 */
+  CHECK_NEAR(btf_logest_final(&p, 12, 0.01), 0.25, 1e-12);  /* below r0(k): e0 */
+  {
+    const double rr = 0.5, x = p.c * p.c * (pow(rr, 2 * b) - pow(0.045, 2 * b));
+    const double fin = sqrt(0.25 * 0.25 + x), now = sqrt(0.35 * 0.35 + x);
+    CHECK_NEAR(btf_logest_final(&p, 12, rr), fin, 1e-12);
+    a = btf_logest_at(&p, 12);
+    CHECK_NEAR(btf_logest_apply(&a, rr), now, 1e-12);
+    /* out of the basis the rest of the schedule is predicted to gain
+     * little: the stop_gain rule's ratio nears 1 */
+    CHECK(now / fin < 1.1 && 0.35 / 0.25 > 1.1);
+  }
+  CHECK_NEAR(btf_logest_final(&p, 40, 0.03), 0.25, 1e-12); /* at the end: e0 */
+  CHECK(isnan(btf_logest_final(&p, 12, NAN)));
+  CHECK(isnan(btf_logest_final(&p, 12, -1)));
+  btf_logest_t none = {0};
+  CHECK(isnan(btf_logest_final(&none, 12, 0.1)));
   /* fit resets the prefixes */
   CHECK(btf_logest_fit(e0, r0, r, e, 4, &p, &err) == 0 && p.n_k == 0);
   return check_result("logest");
