@@ -73,6 +73,9 @@ int btf_expand(const float *U, int n_lv, int d, const float *V, int n_tx, float 
 int btf_opt_int(const char *opt, const char *v, long lo, long hi, int *out);
 int btf_opt_u64(const char *opt, const char *v, uint64_t *out);
 int btf_opt_double(const char *opt, const char *v, double lo, double hi, double *out);
+/* A two-way option: *out = 1 for `yes`, 0 for `no` (e.g. "fast", "exchange");
+ * anything else is refused on stderr, naming both. 0 or -1, like the others. */
+int btf_opt_choice(const char *opt, const char *v, const char *yes, const char *no, int *out);
 
 void btf_print_metrics(FILE *f, const char *label, const btf_metrics_t *m);
 

@@ -121,14 +121,12 @@ int cmd_plan(int argc, char **argv)
       if (btf_opt_int("--ns", optarg, 1, 1 << 24, &ns)) return 2;
       break;
     case 'c': code_spec = optarg; break;
-    case 'm':
-      if (!strcmp(optarg, "fast")) method = BTF_SELECT_FAST;
-      else if (!strcmp(optarg, "exchange")) method = BTF_SELECT_EXCHANGE;
-      else {
-        fprintf(stderr, "btf plan: --method must be fast or exchange, not '%s'\n", optarg);
-        return 2;
-      }
+    case 'm': {
+      int fast;
+      if (btf_opt_choice("--method", optarg, "fast", "exchange", &fast)) return 2;
+      method = fast ? BTF_SELECT_FAST : BTF_SELECT_EXCHANGE;
       break;
+    }
     case 't':
       if (btf_opt_double("--time-limit", optarg, 0, 1e7, &tlim)) return 2;
       break;

@@ -390,11 +390,7 @@ int cmd_reconstruct(int argc, char **argv)
       if (btf_opt_int("--shrink-rank", optarg, 1, 64, &shrink_rank)) return 2;
       break;
     case 'V':
-      if (strcmp(optarg, "auto") && strcmp(optarg, "off")) {
-        fprintf(stderr, "btf reconstruct: --level must be auto or off, not '%s'\n", optarg);
-        return 2;
-      }
-      level = !strcmp(optarg, "auto");
+      if (btf_opt_choice("--level", optarg, "auto", "off", &level)) return 2;
       break;
     case 'j': json = 1; break;
     case 'h': usage(stdout); return 0;

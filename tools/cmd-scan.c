@@ -210,13 +210,15 @@ static int do_wait(const client_t *c, const char *id)
     /* the calibrated estimate of the result's log-RMSE, once the frames
      * give one (btfd's status "estimate") */
     json_t *ej = json_object_get(j, "estimate");
-    double est = jnum(ej, "log_rmse");
+    double est = jnum(ej, "log_rmse"), full = jnum(ej, "predicted_full_log_rmse");
     char line[256];
     snprintf(line, sizeof line, "%-9s [%s] %3.0f/%-3.0f rig %s  ETA %s  running error %s", state,
              bar, isfinite(done) ? done : 0, isfinite(total) ? total : 0, be, br, "");
-    char errs[80];
+    char errs[120];
     int o = isfinite(e) ? snprintf(errs, sizeof errs, "%.4f", e) : snprintf(errs, sizeof errs, "-");
-    if (isfinite(est))
+    if (isfinite(est) && isfinite(full) && !json_is_true(json_object_get(ej, "final")))
+      snprintf(errs + o, sizeof errs - o, "  est. log-RMSE %.3f (all steps: %.3f)", est, full);
+    else if (isfinite(est))
       snprintf(errs + o, sizeof errs - o, "  est. log-RMSE %.3f", est);
     else
       snprintf(errs + o, sizeof errs - o, "  est. log-RMSE -");
@@ -341,11 +343,10 @@ int cmd_scan(int argc, char **argv)
           goto out_usage;
         early = 1;
       } else if (!strcmp(argv[i], "--final-fit") && i + 1 < argc) {
+        int is_log;
         final_fit = argv[++i];
-        if (strcmp(final_fit, "log") && strcmp(final_fit, "relative")) {
-          fprintf(stderr, "btf scan: --final-fit must be log or relative, not '%s'\n", final_fit);
+        if (btf_opt_choice("--final-fit", final_fit, "log", "relative", &is_log))
           goto out_usage;
-        }
       } else if (argv[i][0] != '-' && !name)
         name = argv[i];
       else

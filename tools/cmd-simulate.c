@@ -68,11 +68,7 @@ int cmd_simulate(int argc, char **argv)
       break;
     case 'F': noise_free = 1; break;
     case 'A':
-      if (strcmp(optarg, "yes") && strcmp(optarg, "no")) {
-        fprintf(stderr, "btf simulate: --auto-exposure must be yes or no, not '%s'\n", optarg);
-        return 2;
-      }
-      meter = !strcmp(optarg, "yes");
+      if (btf_opt_choice("--auto-exposure", optarg, "yes", "no", &meter)) return 2;
       break;
     case 'h': usage(stdout); return 0;
     default: return 2;

@@ -233,6 +233,14 @@ int btf_opt_double(const char *opt, const char *v, double lo, double hi, double 
   return 0;
 }
 
+int btf_opt_choice(const char *opt, const char *v, const char *yes, const char *no, int *out)
+{
+  if (v && !strcmp(v, yes)) return *out = 1, 0;
+  if (v && !strcmp(v, no)) return *out = 0, 0;
+  fprintf(stderr, "btf: %s must be %s or %s, not '%s'\n", opt, yes, no, v ? v : "");
+  return -1;
+}
+
 void btf_print_metrics(FILE *f, const char *label, const btf_metrics_t *m)
 {
   fprintf(f,
