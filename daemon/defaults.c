@@ -506,7 +506,7 @@ static int basis_fp(const char *path, uint64_t *fp, btf_error_t *err)
 
 int btfd_defaults_get(const btfd_config_t *cfg, const btf_rig_t *rig, int n_s, char *basis,
                       size_t basis_len, char *schedule, size_t schedule_len, char *log_basis,
-                      size_t log_len, int *n_s_used, btf_error_t *err)
+                      size_t log_len, int *n_s_used, btf_logest_t *est, btf_error_t *err)
 {
   int d = cfg->dims ? cfg->dims : rig->dims_d;
   if (n_s <= 0) n_s = cfg->n_s;
@@ -546,14 +546,18 @@ int btfd_defaults_get(const btfd_config_t *cfg, const btf_rig_t *rig, int n_s, c
     rc = train_log(cfg, rig, log_basis, err);
   char cal[1300];
   snprintf(cal, sizeof cal, "%s.cal.json", schedule);
-  btf_logest_t est;
-  if (!rc && log_basis && !btf_path_exists(cal)) {
+  btf_logest_t own;
+  if (!est) est = &own;
+  memset(est, 0, sizeof *est);
+  /* read once: the check is the load */
+  if (!rc && log_basis && !btfd_defaults_logest(schedule, est)) {
+    /* missing, or damaged or written by another version: a scan must
+     * never run without the estimate its schedule should have */
+    if (btf_path_exists(cal))
+      BTF_WARN("defaults", "%s is not a usable estimate calibration: building it again", cal);
     rc = build_cal(cfg, rig, schedule, log_basis, cal, err);
-  } else if (!rc && log_basis && !btfd_defaults_logest(schedule, &est)) {
-    /* damaged, or written by another version: a scan must never run
-     * without the estimate its schedule should have */
-    BTF_WARN("defaults", "%s is not a usable estimate calibration: building it again", cal);
-    rc = build_cal(cfg, rig, schedule, log_basis, cal, err);
+    /* a schedule too short for the check has none (build_cal says so) */
+    if (!rc) btfd_defaults_logest(schedule, est);
   }
   pthread_mutex_unlock(&build_mu);
   return rc;

@@ -32,10 +32,13 @@
 
 /* n_s <= 0: cfg->n_s, and if that is 0 too, ceil(1.5 d / n_cam). Writes
  * the paths of the (now existing) basis and schedule, and with log_basis
- * non-NULL the log basis's; *n_s_used may be NULL. */
+ * non-NULL the log basis's and the schedule's estimate calibration into
+ * *est (zeroed when it has none: too few steps); *n_s_used and est may be
+ * NULL. */
 int btfd_defaults_get(const btfd_config_t *cfg, const btf_rig_t *rig, int n_s,
                       char *basis, size_t basis_len, char *schedule, size_t schedule_len,
-                      char *log_basis, size_t log_len, int *n_s_used, btf_error_t *err);
+                      char *log_basis, size_t log_len, int *n_s_used, btf_logest_t *est,
+                      btf_error_t *err);
 
 /* The error estimate's calibration recorded beside a default schedule
  * (above) into *out: 1, or 0 with *out zeroed when there is none (a library

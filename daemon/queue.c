@@ -177,8 +177,7 @@ static void run_scan(btfd_queue_t *q, btfd_scan_rec_t *rec)
     rc = btfd_defaults_get(cfg, &q->rig, opt_int(opt, "n_s", 0), spec.basis_path,
                            sizeof spec.basis_path, spec.schedule_path,
                            sizeof spec.schedule_path, own_log ? spec.log_basis_path : NULL,
-                           sizeof spec.log_basis_path, NULL, &err);
-    if (!rc && own_log) btfd_defaults_logest(spec.schedule_path, &spec.est);
+                           sizeof spec.log_basis_path, NULL, own_log ? &spec.est : NULL, &err);
   }
   spec.log_gamma = cfg->log_gamma;
   spec.log_rank = cfg->log_rank;
