@@ -282,16 +282,15 @@ static int check_scan(json_t *j, const char *where, const char **sample, json_t 
   {
     static const char *const known[] = {"sample", "n_s", "early_stop", "target_err",
                                         "target_log_rmse", "stop_gain", "plateau_rel",
-                                        "plateau_steps",
-                                        "noise_seed", "basis", "schedule", "log_basis",
-                                        "final_fit", NULL};
+                                        "plateau_steps", "noise_seed", "basis", "schedule",
+                                        "log_basis", "final_fit", NULL};
     int ok = 0;
     for (int i = 0; known[i]; i++)
       if (!strcmp(k, known[i])) ok = 1;
     if (!ok) {
       snprintf(msg, n, "%sunknown field '%.60s' (known: sample, n_s, early_stop, target_err, "
-               "target_log_rmse, stop_gain, plateau_rel, plateau_steps, noise_seed, basis, schedule, "
-               "log_basis, final_fit)", where, k);
+               "target_log_rmse, stop_gain, plateau_rel, plateau_steps, noise_seed, basis, "
+               "schedule, log_basis, final_fit)", where, k);
       return -1;
     }
   }

@@ -197,7 +197,8 @@ int btf_select_relative_basis(const float *U, int n_lv, int d, double power, flo
  * along the shortest turntable path from the home position 0° (the table is
  * assumed to turn either way without a cable limit, so travel between two
  * angles is their circular distance; see btf_sched_order), patterns in
- * increasing index within a rotation.
+ * increasing index within a rotation; in passes (opts.passes) that path is
+ * walked there and back, each pass a share of every rotation's patterns.
  *
  * Exposure hook: the camera model (sim/, another module) plans brackets. Until
  * it is wired in, btf_sched_opts_t.exposure is NULL and every step gets the

@@ -2,7 +2,11 @@
  *
  * Model (DESIGN §3, patterns.h): steps {rotation, pattern, exposures_s[]},
  * grouped by rotation, rotations in the order of the shortest turntable
- * walk from home (0°), patterns ascending within a rotation. Angles are
+ * walk from home (0°), patterns ascending within a rotation. With passes
+ * P > 1 (an extension of DESIGN §3's order; the file format is unchanged)
+ * that walk is made P times, back and forth, pass p taking patterns p,
+ * p+P, ... of each rotation: a scan cut short after the first pass has
+ * seen every rotation. Angles are
  * taken mod 360 and the distance between two is the circular one (the table
  * turns either way). The predicted time is the sum of the per-step times
  * (opts.step_time, or the placeholder model: exposures + readout each,
