@@ -15,6 +15,19 @@ static double circ(double a, double b)
   return x > 180 ? 360 - x : x;
 }
 
+/* the placeholder timing model by hand (defaults: LED switch 0.01 s, one
+ * 0.1 s exposure, readout 0.05 s; a move |Δ| / 10 °/s + 1 s settle) */
+static double hand_time(const btf_rig_t *rig, const btf_schedule_t *s)
+{
+  double t = 0, at = 0;
+  for (int i = 0; i < s->n_steps; i++) {
+    double a = rig->rot_deg[s->steps[i].rot], mv = circ(at, a);
+    t += 0.01 + 0.1 + 0.05 + (mv > 0 ? mv / 10 + 1 : 0);
+    at = a;
+  }
+  return t;
+}
+
 /* brute force: min over all permutations of the walk from 0° */
 static double best_walk(const double *ang, int n)
 {
@@ -155,13 +168,7 @@ int main(void)
   }
   CHECK(ok);
   {
-    double t = 0, at = 0;
-    for (int i = 0; i < s.n_steps; i++) {
-      double a = rig.rot_deg[s.steps[i].rot], mv = circ(at, a);
-      t += 0.01 + 0.1 + 0.05 + (mv > 0 ? mv / 10 + 1 : 0);
-      at = a;
-    }
-    CHECK_NEAR(s.predicted_s, t, 1e-12);
+    CHECK_NEAR(s.predicted_s, hand_time(&rig, &s), 1e-12);
     /* rotations {0,1,5,11}: 0 free, then 11 (-30), back to 1, 5: 30+60+120 */
     double tr;
     int rr[4] = {0, 1, 5, 11};
@@ -191,13 +198,7 @@ int main(void)
     for (int i = 0; i < 7 && s2.n_steps == 7; i++)
       same &= s2.steps[i].rot == want[i][0] && s2.steps[i].pat == want[i][1];
     CHECK_MSG(same, "two-pass order differs from the hand-written one");
-    double t = 0, at = 0;
-    for (int i = 0; i < s2.n_steps; i++) {
-      double a = rig.rot_deg[s2.steps[i].rot], mv = circ(at, a);
-      t += 0.01 + 0.1 + 0.05 + (mv > 0 ? mv / 10 + 1 : 0);
-      at = a;
-    }
-    CHECK_NEAR(s2.predicted_s, t, 1e-12);
+    CHECK_NEAR(s2.predicted_s, hand_time(&rig, &s2), 1e-12);
     CHECK(s2.predicted_s > s.predicted_s); /* the way back costs moves */
     btf_sched_free(&s2);
     /* more passes than any rotation has patterns: the extra passes are
