@@ -225,8 +225,48 @@ int btf_store_read_view(btf_store_t *s, int rot, int cam, float *block,
                         btf_error_t *err);
 /* Reads a whole stored BTF into memory. */
 int btf_store_load(const char *dir, btf_data_t *out, btf_error_t *err);
+/* Sets provenance[key] = json_text (a JSON value) in a complete store's
+ * btf.json, rewritten atomically (what was learnt after the views were
+ * written: btf import's inspection). */
+int btf_store_amend_provenance(const char *dir, const char *key, const char *json_text,
+                               btf_error_t *err);
 /* Writes a whole in-memory BTF. */
 int btf_store_save(const char *dir, const btf_data_t *b, int pixel, btf_error_t *err);
+
+/* ---- inspection (inspect.c): what measured data holds ---------------------
+ * Counts what a fit must not take at face value, for btf info, btf import's
+ * provenance and btf train's log (issue 24's report). Every count is of
+ * float entries (one LED, texel and channel). A view is flagged dead when
+ * its median is below BTF_INSPECT_DEAD x its darker neighbour's (the same
+ * camera one rotation either way; one rotation: the adjacent cameras), and
+ * scaled when it is below 1 / BTF_INSPECT_SCALE x that without being dead,
+ * or above BTF_INSPECT_SCALE x its brighter neighbour's. An entry is hot above BTF_INSPECT_HOT x the data's
+ * 1 - 1e-4 quantile (of a strided sample of at most 1e6 positive entries:
+ * exact for a BTF that small). Nothing is changed: the policy for each is
+ * the reader's (docs). */
+#define BTF_INSPECT_DEAD 1e-3
+#define BTF_INSPECT_SCALE 30.0
+#define BTF_INSPECT_HOT 100.0
+#define BTF_INSPECT_MAX_FLAGGED 16
+typedef struct btf_inspect {
+  long long entries, nan, inf, negative, zero, hot;
+  double median;           /* of the positive finite entries */
+  double high;             /* their 1 - 1e-4 quantile */
+  double neg_median_rel, neg_max_rel; /* |negative| / median: median and max (NaN: none) */
+  int views, dead_views, scaled_views;
+  int n_flagged;           /* the first BTF_INSPECT_MAX_FLAGGED flagged views */
+  int flagged[BTF_INSPECT_MAX_FLAGGED];   /* rot * n_cam + cam */
+  double flagged_ratio[BTF_INSPECT_MAX_FLAGGED]; /* its median over its neighbour's */
+  int worst_view;          /* the view furthest from its neighbours (-1: none) */
+  double worst_ratio;
+} btf_inspect_t;
+int btf_inspect_data(const btf_data_t *b, btf_inspect_t *out, btf_error_t *err);
+/* A stored BTF, read view by view twice (never whole in memory). */
+int btf_inspect_store(const char *dir, btf_inspect_t *out, btf_error_t *err);
+/* 1 when anything above is flagged (non-finite, negative, hot, a view). */
+int btf_inspect_flawed(const btf_inspect_t *o);
+/* JSON object text (caller frees; NULL on no memory); views named rRR_cCC. */
+char *btf_inspect_json(const btf_inspect_t *o, const btf_rig_t *rig);
 
 /* UTIA/Bonn import: src holds tv{tv}_pv{pv}/tl{tl}_pl{pl}_tv{tv}_pv{pv}.exr
  * (angles in degrees, RGB images all of one size). Every view folder must hold

@@ -561,3 +561,34 @@ int btf_store_save(const char *dir, const btf_data_t *b, int pixel, btf_error_t 
     }
   return btf_store_close(s, err);
 }
+
+int btf_store_amend_provenance(const char *dir, const char *key, const char *json_text,
+                               btf_error_t *err)
+{
+  char path[PATH_MAX];
+  if (snprintf(path, sizeof path, "%s/btf.json", dir) >= (int)sizeof path)
+    return btf_error_set(err, BTF_ERANGE, "path too long: %s", dir);
+  /* only a complete, readable store is amended */
+  btf_store_t *s;
+  int rc = btf_store_open(dir, &s, err);
+  if (rc) return rc;
+  btf_store_discard(s);
+  json_error_t je;
+  json_t *o = json_load_file(path, 0, &je), *v = json_loads(json_text ? json_text : "", 0, NULL);
+  json_t *prov = json_object_get(o, "provenance");
+  if (!o || !v || !json_is_object(prov)) {
+    json_decref(o), json_decref(v);
+    return btf_error_set(err, BTF_EINVAL, "%s: cannot amend its provenance with '%s'", path, key);
+  }
+  json_object_set_new(prov, key, v);
+  char *text = json_dumps(o, JSON_INDENT(2) | JSON_REAL_PRECISION(17));
+  json_decref(o);
+  size_t tl = text ? strlen(text) : 0;
+  char *nl = text ? malloc(tl + 2) : NULL;
+  if (nl) memcpy(nl, text, tl), memcpy(nl + tl, "\n", 2);
+  free(text);
+  if (!nl) return btf_error_set(err, BTF_ENOMEM, "out of memory");
+  rc = write_json_atomic(path, nl, err);
+  free(nl);
+  return rc;
+}

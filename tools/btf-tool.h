@@ -69,6 +69,13 @@ int btf_score_stored(const btf_factor_t *f, const char *truth, btf_metrics_t *m,
 /* Reconstruction U V of B's shape, in memory: xh = U (n_lv x d) V (d x n_tx). */
 int btf_expand(const float *U, int n_lv, int d, const float *V, int n_tx, float *xh);
 
+/* Inspects a loaded material (core.h btf_inspect_data) and says on report
+ * (stderr when NULL) what it found, one line; a flawed one also warns in
+ * the log. Returns the counts as JSON text (caller frees), NULL on failure. */
+char *btf_db_inspect(const btf_data_t *b, const char *who, FILE *report);
+/* btf_inspect_t as `btf info` prints it. */
+void btf_print_inspect(FILE *f, const btf_inspect_t *o, const btf_rig_t *rig);
+
 /* Option parsing helpers: print a clear message and return -1 when bad. */
 int btf_opt_int(const char *opt, const char *v, long lo, long hi, int *out);
 int btf_opt_u64(const char *opt, const char *v, uint64_t *out);

@@ -8,6 +8,7 @@
 #include <dirent.h>
 #include <errno.h>
 #include <jansson.h>
+#include <math.h>
 #include <stdlib.h>
 #include <string.h>
 
@@ -83,6 +84,38 @@ void btf_db_free(btf_db_t *db)
   memset(db, 0, sizeof *db);
 }
 
+char *btf_db_inspect(const btf_data_t *b, const char *who, FILE *report)
+{
+  btf_inspect_t in;
+  btf_error_t e = {0};
+  if (!report) report = stderr;
+  if (btf_inspect_data(b, &in, &e)) {
+    fprintf(report, "  %s: inspection failed: %s\n", who, e.msg);
+    return NULL;
+  }
+  if (!btf_inspect_flawed(&in)) {
+    fprintf(report, "  %s: inspection: clean\n", who);
+  } else {
+    /* said in full: training masks the non-finite entries and takes the
+     * rest as they are (docs/data.md), so the reader must see what that is */
+    fprintf(report, "  %s: inspection: %lld NaN, %lld Inf, %lld negative, %lld hot entries; "
+            "%d dead and %d off-scale views of %d\n", who, in.nan, in.inf, in.negative, in.hot,
+            in.dead_views, in.scaled_views, in.views);
+    BTF_WARN("train", "%s is flawed: %lld non-finite, %lld negative, %lld hot entries, %d dead "
+             "and %d off-scale views (btf info on it names them)", who, in.nan + in.inf,
+             in.negative, in.hot, in.dead_views, in.scaled_views);
+  }
+  return btf_inspect_json(&in, &b->rig);
+}
+
+static void add_inspection(json_t *mat, const btf_data_t *b, const char *who, FILE *report)
+{
+  char *t = btf_db_inspect(b, who, report);
+  json_t *j = t ? json_loads(t, 0, NULL) : NULL;
+  free(t);
+  if (j) json_object_set_new(mat, "inspection", j);
+}
+
 int btf_train_db(const btf_db_t *db, const btf_train_opts_t *o, btf_factor_t *out,
                  double *fit_err, btf_error_t *err)
 {
@@ -106,6 +139,8 @@ int btf_train_db(const btf_db_t *db, const btf_train_opts_t *o, btf_factor_t *ou
       btf_data_free(&b);
       break;
     }
+    json_t *mat = json_pack("{s:s}", "name", db->name[i]);
+    if (mat) add_inspection(mat, &b, db->name[i], o->report);
     btf_wlra_opts_t wo = o->wlra;
     FILE *trace = NULL;
     if (o->trace_dir) {
@@ -119,7 +154,10 @@ int btf_train_db(const btf_db_t *db, const btf_train_opts_t *o, btf_factor_t *ou
     rc = btf_wlra(b.m, b.n_lv, b.n_tx, &wo, &r, err);
     if (trace) fclose(trace);
     btf_data_free(&b);
-    if (rc) break;
+    if (rc) {
+      json_decref(mat);
+      break;
+    }
     U[i] = r.U;
     S[i] = r.sigma;
     c[i] = r.c;
@@ -128,8 +166,12 @@ int btf_train_db(const btf_db_t *db, const btf_train_opts_t *o, btf_factor_t *ou
     if (o->report)
       fprintf(o->report, "  %-14s rank %d: fit error (mean relative) %.4f, %d sweeps, %.1f s\n",
               db->name[i], r.c, r.objective, r.iters, btf_now_s() - t0);
-    json_array_append_new(mats, json_pack("{s:s,s:i,s:f,s:i}", "name", db->name[i], "rank",
-                                          r.c, "fit_mean_rel", r.objective, "sweeps", r.iters));
+    if (mat) {
+      json_object_set_new(mat, "rank", json_integer(r.c));
+      json_object_set_new(mat, "fit_mean_rel", json_real(r.objective));
+      json_object_set_new(mat, "sweeps", json_integer(r.iters));
+      json_array_append_new(mats, mat);
+    }
     btf_wlra_result_free(&r);
   }
   if (!rc) {
@@ -174,6 +216,7 @@ int btf_train_logbasis_db(const btf_db_t *db, int d, btf_logbasis_t *out, btf_er
   for (; k < db->n && !rc; k++) {
     rc = btf_store_load(db->path[k], &b[k], err);
     if (rc) break;
+    free(btf_db_inspect(&b[k], db->name[k], NULL));
     D[k] = b[k].m;
     if (k && (b[k].n_lv != b[0].n_lv || b[k].n_tx != b[0].n_tx))
       rc = btf_error_set(err, BTF_EMISMATCH, "%s: size differs from %s", db->name[k],
@@ -239,6 +282,27 @@ int btf_opt_choice(const char *opt, const char *v, const char *yes, const char *
   if (v && !strcmp(v, no)) return *out = 0, 0;
   fprintf(stderr, "btf: %s must be %s or %s, not '%s'\n", opt, yes, no, v ? v : "");
   return -1;
+}
+
+void btf_print_inspect(FILE *f, const btf_inspect_t *o, const btf_rig_t *rig)
+{
+  fprintf(f, "inspection: %lld entries: %lld NaN, %lld Inf, %lld negative", o->entries, o->nan,
+          o->inf, o->negative);
+  if (o->negative && isfinite(o->neg_median_rel))
+    fprintf(f, " (|x| / median: median %.3g, max %.3g)", o->neg_median_rel, o->neg_max_rel);
+  fprintf(f, ", %lld zero, %lld hot (above %g x the 1e-4 high quantile %.4g)\n", o->zero, o->hot,
+          BTF_INSPECT_HOT, o->high);
+  fprintf(f, "views:      %d: %d dead, %d off-scale against their neighbours", o->views,
+          o->dead_views, o->scaled_views);
+  for (int i = 0; i < o->n_flagged; i++)
+    fprintf(f, "%s r%02d_c%02d %.3gx", i ? "," : ":", o->flagged[i] / rig->n_cam,
+            o->flagged[i] % rig->n_cam, o->flagged_ratio[i]);
+  if (o->worst_view >= 0 && !o->n_flagged)
+    fprintf(f, "; furthest: r%02d_c%02d at %.3gx", o->worst_view / rig->n_cam,
+            o->worst_view % rig->n_cam, o->worst_ratio);
+  fprintf(f, "\n%s\n", btf_inspect_flawed(o) ? "verdict:    flawed (docs/data.md says what each fit "
+                                                  "does with it)"
+                                                : "verdict:    clean");
 }
 
 void btf_print_metrics(FILE *f, const char *label, const btf_metrics_t *m)

@@ -24,3 +24,9 @@ test('frames-exrheader', executable('test-frames-exrheader', 'test-frames.c',
     dependencies : core_dep),
   args : [exrheader.found() ? exrheader.full_path() : ''],
   suite : 'unit', timeout : 60)
+
+# inspection, and with the btf command line what btf info and btf train say
+test('inspect', executable('test-inspect', 'test-inspect.c',
+    include_directories : test_inc,
+    dependencies : core_dep),
+  args : [btf_exe], suite : 'unit', timeout : 120)
