@@ -262,7 +262,10 @@ static void t_pause(void)
   CHECK(st.state == BTFD_PAUSED && st.steps_done == 6);
   CHECK(btfd_scan_pause(s, 0) == BTF_ESTATE);
   CHECK(btfd_scan_resume(s) == 0);
-  CHECK(btfd_scan_resume(s) == BTF_ESTATE || 1); /* may race the executor's resume; no check */
+  /* a second resume races the executor taking the first: either it is
+   * still pending (accepted again) or the scan runs (refused); nothing else */
+  const int again = btfd_scan_resume(s);
+  CHECK_MSG(again == 0 || again == BTF_ESTATE, "a second resume returned %d", again);
   int state = btfd_scan_join(s);
   btfd_scan_status(s, &st);
   CHECK(state == BTFD_COMPLETED && st.steps_done == N_S);
