@@ -399,8 +399,9 @@ static json_t *scan_json(btfd_http_t *h, const btfd_scan_rec_t *r)
     remaining = s->rig_remaining_s;
     running_err = s->running_err;
     json_object_set_new(o, "retries", json_integer(r->retries + s->retries));
-    json_object_set_new(o, "exposure", json_pack("{s:I,s:I}", "retakes", (json_int_t)s->retakes,
-                                                 "saturated", (json_int_t)s->saturated));
+    json_object_set_new(o, "exposure", json_pack("{s:I,s:I,s:I}", "retakes", (json_int_t)s->retakes,
+                                                 "saturated", (json_int_t)s->saturated,
+                                                 "dead_images", (json_int_t)s->dead_images));
     if (s->verdict[0])
       json_object_set_new(o, "quality", json_pack("{s:s,s:s}", "verdict", s->verdict,
                                                   "warning", s->warning));

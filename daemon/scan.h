@@ -113,6 +113,8 @@ typedef struct btfd_scan_status {
    * calibration) */
   double est_log_rmse;
   double est_full_log_rmse;    /* what the whole schedule is predicted to reach (NaN: none) */
+  long dead_images;            /* (step, camera) images read dark while the others were not,
+                                  left out of the final fit (solver-thread.c) */
   int est_steps, est_final;    /* the steps it stands on; 1 once it is the result's */
   char stop_reason[128];       /* "schedule complete", "target error reached", ... */
   char message[256];           /* failure or pause reason */

@@ -174,6 +174,7 @@ typedef struct solver_ctx {
   uint8_t *KM;
   long n_keep, cap_keep;
   int *steps;                  /* the schedule step of each kept frame (the log fit's rows) */
+  int *dead_steps;             /* n_cam: steps whose image of that camera read dark (dead_images) */
   double t_png;                /* wall time of the last preview.png */
   /* the live estimate (live_estimate): when the last check ended, what it
    * cost per texel, and the step count it last ran at */
@@ -402,6 +403,55 @@ static void live_estimate(solver_ctx_t *c)
   json_decref(o);
 }
 
+/* A dead camera (or a lens cap) delivers images that merge to nothing but
+ * noise: every entry flagged BTF_HDR_DARK. Fitted as measurements of 0 they
+ * spoil the whole result (issue 24: one dead view of 132 took a projection
+ * from log-RMSE 0.059 to 4.16). An image is taken as dead when at least
+ * DEAD_DARK of it is dark while the step's other cameras' median is at most
+ * LIVE_DARK: auto exposure gives the low quantile an SNR of snr_target, so
+ * a live image is dark in well under 1% of its entries. Its rows leave the
+ * final fit (and the held-out check) and are counted, and the result says
+ * which camera; the preview keeps them, as it keeps every frame. The rule
+ * reads only the frame, so a replayed frame is judged as the live one was. */
+#define DEAD_DARK 0.95
+#define LIVE_DARK 0.5
+static void dead_images(solver_ctx_t *c, const btfd_item_t *it)
+{
+  btfd_scan_t *s = c->s;
+  const int nc = s->n_cam, n = s->n_tx;
+  if (nc < 2 || !c->dead_steps) return;
+  double frac[64];
+  const int m = nc < 64 ? nc : 64;
+  for (int cam = 0; cam < m; cam++) {
+    size_t dark = 0;
+    for (int j = 0; j < n; j++) dark += (it->fr.flags[(size_t)cam * n + j] & BTF_HDR_DARK) != 0;
+    frac[cam] = (double)dark / n;
+  }
+  for (int cam = 0; cam < m; cam++) {
+    if (frac[cam] < DEAD_DARK) continue;
+    double o[64];
+    int k = 0;
+    for (int q = 0; q < m; q++)
+      if (q != cam) o[k++] = frac[q];
+    /* the others' median, by insertion sort (at most 63) */
+    for (int i = 1; i < k; i++)
+      for (int j = i; j > 0 && o[j - 1] > o[j]; j--) {
+        const double t = o[j];
+        o[j] = o[j - 1], o[j - 1] = t;
+      }
+    const double med = k % 2 ? o[k / 2] : 0.5 * (o[k / 2 - 1] + o[k / 2]);
+    if (med > LIVE_DARK) continue;
+    memset(c->KM + (size_t)(c->n_keep + cam) * n, 0, (size_t)n);
+    if (!c->dead_steps[cam]++)
+      BTF_WARN("scan", "%s: step %d: camera %d read dark (%.0f%% of its entries, the others' "
+               "median %.1f%%): a dead camera or a lens cap? Its images leave the final fit",
+               s->spec.id, it->fr.step, cam, 100 * frac[cam], 100 * med);
+    pthread_mutex_lock(&s->mu);
+    s->st.dead_images++;
+    pthread_mutex_unlock(&s->mu);
+  }
+}
+
 static void process_frame(solver_ctx_t *c, btfd_item_t *it)
 {
   btfd_scan_t *s = c->s;
@@ -469,6 +519,7 @@ static void process_frame(solver_ctx_t *c, btfd_item_t *it)
   memcpy(c->KY + (size_t)c->n_keep * n, it->fr.radiance, sizeof(float) * (size_t)nc * n);
   for (size_t k = 0; k < (size_t)nc * n; k++)
     c->KM[(size_t)c->n_keep * n + k] = !(it->fr.flags[k] & BTF_HDR_SATURATED);
+  dead_images(c, it);
   c->steps[c->n_keep / nc] = it->fr.step;
   c->n_keep += nc;
   if ((rc = btf_online_add_frame(c->on, c->a, nc, it->fr.radiance, c->mask, &err))) {
@@ -731,6 +782,22 @@ static int finish(solver_ctx_t *c, btf_error_t *err)
   const double n_entries = (double)c->n_added * s->n_cam * s->n_tx;
   json_object_set_new(quality, "saturated", json_integer(n_sat));
   json_object_set_new(quality, "retakes", json_integer(n_ret));
+  /* a dead camera first: it is the cause of whatever else reads wrong */
+  long n_dead = 0;
+  json_t *dead = json_array();
+  for (int cam = 0; cam < s->n_cam && c->dead_steps; cam++) {
+    if (!c->dead_steps[cam]) continue;
+    n_dead += c->dead_steps[cam];
+    json_array_append_new(dead, json_pack("{s:i,s:i}", "camera", cam, "steps",
+                                          c->dead_steps[cam]));
+    char w[200];
+    snprintf(w, sizeof w, "camera %d read dark in %d of %ld steps while the others did not (a "
+             "dead camera or a lens cap?): its images were left out of the fit", cam,
+             c->dead_steps[cam], c->n_added);
+    json_array_append_new(json_object_get(quality, "warnings"), json_string(w));
+  }
+  json_object_set_new(quality, "dead_images", json_integer(n_dead));
+  json_object_set_new(quality, "dead_cameras", dead ? dead : json_null());
   btf_logfit_flags(NULL, NULL, 0, n_entries > 0 ? n_sat / n_entries : NAN, n_ret, s->n_lv,
                    s->n_tx, json_object_get(quality, "warnings"));
   int rc = s->logb.d ? solve_log(c, m, &f, quality, err) : solve_relative(c, m, &f, err);
@@ -791,7 +858,8 @@ void *btfd_solver_main(void *arg)
   c.a = malloc(sizeof(float) * (size_t)s->n_cam * d);
   c.mask = malloc((size_t)s->n_cam * n);
   c.Vp = calloc((size_t)d * n, sizeof(float));
-  if (!c.a || !c.mask || !c.Vp) {
+  c.dead_steps = calloc((size_t)s->n_cam, sizeof(int));
+  if (!c.a || !c.mask || !c.Vp || !c.dead_steps) {
     btf_error_set(&err, BTF_ENOMEM, "out of memory (%d x %d)", d, n);
     fail(&c, &err, "start");
   } else if (btf_online_create(d, n, s->basis.sigma, lambda, &oo, &c.on, &err)) {
@@ -823,5 +891,6 @@ void *btfd_solver_main(void *arg)
   }
   btf_online_free(c.on);
   free(c.a), free(c.mask), free(c.Vp), free(c.errs), free(c.KA), free(c.KY), free(c.KM), free(c.steps);
+  free(c.dead_steps);
   return NULL;
 }

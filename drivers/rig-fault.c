@@ -16,6 +16,9 @@
  *                    any): a stale buffer. Pixels are left as rendered. An
  *                    executor detects it by frame ids that do not increase
  *                    per camera, or stamps that are not what it applied.
+ *           dark     camera: from shot N on, camera CAM's pixels read its
+ *                    black level in every exposure (a dead sensor, a lens
+ *                    cap); the shots succeed. Persistent, like lost.
  *           slow     stage: the move (or home) runs, then takes 9x its rig
  *                    time again (10x in all, in *rig_s and in wall time).
  *           overtemp light: apply N is refused with BTF_ESTATE "over-
@@ -54,10 +57,10 @@
 
 enum { R_LIGHT, R_CAMERA, R_STAGE, R_TRIGGER, N_ROLE };
 enum { K_TIMEOUT = 1, K_LOST, K_DROP, K_CORRUPT, K_SLOW, K_OVERTEMP, K_INTERLOCK, K_UNREADY,
-       K_LAST = K_UNREADY };
+       K_DARK, K_LAST = K_DARK };
 static const char *const role_names[N_ROLE] = {"light", "camera", "stage", "trigger"};
 static const char *const kind_names[] = {"",     "timeout",  "lost",      "drop",   "corrupt",
-                                         "slow", "overtemp", "interlock", "unready"};
+                                         "slow", "overtemp", "interlock", "unready", "dark"};
 
 typedef struct fault_item {
   int role, kind;
@@ -89,7 +92,7 @@ int btf__fault_has_role(const btf_fault_list_t *fl, const char *role)
 static int kind_ok(int role, int kind)
 {
   if (kind == K_TIMEOUT || kind == K_LOST) return 1;
-  if (kind == K_DROP || kind == K_CORRUPT) return role == R_CAMERA;
+  if (kind == K_DROP || kind == K_CORRUPT || kind == K_DARK) return role == R_CAMERA;
   if (kind == K_SLOW) return role == R_STAGE;
   if (kind == K_OVERTEMP || kind == K_INTERLOCK || kind == K_UNREADY) return role == R_LIGHT;
   return 0;
@@ -151,7 +154,8 @@ int btf__fault_parse(const char *spec, const btf_kv_t *kv, btf_fault_list_t **ou
       if (ok && *end == ':') {
         char *e2;
         long c = strtol(end + 1, &e2, 10);
-        ok = (it.kind == K_DROP || it.kind == K_CORRUPT) && e2 != end + 1 && !*e2 && c >= 0 &&
+        ok = (it.kind == K_DROP || it.kind == K_CORRUPT || it.kind == K_DARK) && e2 != end + 1 &&
+             !*e2 && c >= 0 &&
              c < 1000;
         it.cam = (int)c;
       } else if (ok && *end) {
@@ -161,7 +165,7 @@ int btf__fault_parse(const char *spec, const btf_kv_t *kv, btf_fault_list_t **ou
     if (!ok) {
       rc = btf_error_set(err, BTF_EINVAL,
                          "fault: '%s' is not ROLE.KIND@N[:CAM] (roles light, camera, stage, "
-                         "trigger; kinds timeout, lost, camera drop|corrupt, stage slow, light "
+                         "trigger; kinds timeout, lost, camera drop|corrupt|dark, stage slow, light "
                          "overtemp|interlock|unready; N >= 1)",
                          tok);
       goto out;
@@ -206,6 +210,7 @@ typedef struct shim {
   int *prev_pat, *prev_rot;
   long add_timeouts, add_missing;
   int over_temp, interlock;    /* light: status bits an injected refusal left */
+  int dark_cam;                /* camera: the one reading its black level (-1: none) */
 } shim_t;
 
 static void shim_free(shim_t *s)
@@ -391,6 +396,15 @@ static int f_cam_shoot(void *self, int n_exp, const double *exposure_s, btf_cam_
     s->prev_rot[c] = c == cam ? keep_rot : out->stamp_rot[c];
   }
   s->n_exp_prev = out->n_exp;
+  if (f && f->kind == K_DARK && cam >= 0) s->dark_cam = cam;
+  if (s->dark_cam >= 0 && s->dark_cam < nc && out->raw && out->hdr) {
+    const double b = out->hdr[s->dark_cam].black_dn;
+    const uint16_t v = (uint16_t)(b > 0 ? (b < 65535 ? lround(b) : 65535) : 0);
+    for (int k = 0; k < out->n_exp; k++) {
+      uint16_t *px = out->raw + ((size_t)s->dark_cam * out->n_exp + k) * out->n_px;
+      for (size_t i = 0; i < out->n_px; i++) px[i] = v;
+    }
+  }
   if (f && f->kind == K_DROP) {
     s->add_timeouts++;
     s->add_missing++;
@@ -561,6 +575,7 @@ static int wrap(const btf_fault_list_t *fl, btf_rigdev_t *owner, int role, const
     return btf_error_set(err, BTF_ENOMEM, "fault: out of memory");
   }
   for (int c = 0; c < n_cam; c++) s->prev_pat[c] = s->prev_rot[c] = -1;
+  s->dark_cam = -1;
   for (int i = 0; i < fl->n; i++)
     if (fl->items[i].role == role) s->items[s->n++] = fl->items[i];
   s->owner = owner;

@@ -200,6 +200,38 @@ stop_btfd
 # full schedule's prediction), and its true log-RMSE (btf score against the
 # truth the simulated rig kept) must stay within 1.5x of the full scan's
 # (btf eval measures 1.09-1.25x at tiny; docs/quality.md).
+# A dead camera (fault camera.dark: from shot 4 on camera 1 reads its black
+# level): the scan completes with a warning that names the camera, its
+# images are counted and left out of the final fit, and the result stays
+# near the same leather's scan with every camera live (against the truth
+# the simulated rig kept; with the dark images fitted as zeros it is far off).
+conf "$T/dk0.conf" 0.02 "sim.material = leather:98"
+start_btfd "$T/dk0.conf"
+submit '{"sample": "live", "n_s": 16, "noise_seed": 3}'
+LIVE=$SCAN
+wait_state "$LIVE" completed 120
+stop_btfd
+conf "$T/dk.conf" 0.02 "sim.material = leather:98
+fault = camera.dark@4:1"
+start_btfd "$T/dk.conf"
+submit '{"sample": "dark", "n_s": 16, "noise_seed": 3}'
+wait_state "$SCAN" completed 120
+api GET "/api/v1/scans/$SCAN"
+body | grep -q '"message":"quality warning[^"]*camera 1 read dark in 1[0-9] of 16 steps' \
+  || fail "the dead camera is not the scan's warning: $(body)"
+grep -q "$SCAN: step [0-9]*: camera 1 read dark" "$LOG" || fail "no word on the dead camera in the log"
+exrheader "$T/state/scans/$SCAN/result.exr" | grep -q 'dead_images\\*"*:1[0-9]' \
+  || fail "the result does not count the dead images"
+DT=$(ls -d "$T"/state/sim/leather-*.btf.d | head -1)
+l0=$("$BTF" score "$T/state/scans/$LIVE/result.exr" --truth "$DT" | sed -n 's/.*log-RMSE \([0-9.]*\),.*/\1/p' | head -1)
+l1=$("$BTF" score "$T/state/scans/$SCAN/result.exr" --truth "$DT" | sed -n 's/.*log-RMSE \([0-9.]*\),.*/\1/p' | head -1)
+[ -n "$l0" ] && [ -n "$l1" ] || fail "btf score gave no log-RMSE"
+awk -v a="$l1" -v b="$l0" 'BEGIN{exit !(a <= 1.5 * b)}' \
+  || fail "with camera 1 dead the result reads log-RMSE $l1, beyond 1.5x the live scan's $l0"
+ok "dead camera 1: $(body | sed -n 's/.*"message":"\([^"]*\)".*/\1/p'); log-RMSE $l1 against $l0 with every camera live"
+stop_btfd
+rm -rf "$T"/state/sim/leather-*.btf.d
+
 conf "$T/p2.conf" 0.02 "sim.material = leather:99"
 echo "passes = 2" >> "$T/p2.conf"
 start_btfd "$T/p2.conf"
