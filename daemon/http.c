@@ -35,6 +35,7 @@
 #include <stdatomic.h>
 #include <stdlib.h>
 #include <string.h>
+#include <strings.h>
 #include <sys/stat.h>
 #include <time.h>
 #include <unistd.h>
@@ -202,7 +203,8 @@ static json_t *jnum(double v) { return isfinite(v) ? json_real(v) : json_null();
 static int token_ok(const btfd_config_t *cfg, const char *hdr)
 {
   if (cfg->n_tokens == 0) return 1;
-  if (!hdr || strncmp(hdr, "Bearer ", 7)) return 0;
+  /* the scheme is case-insensitive (RFC 9110 11.1), the token is not */
+  if (!hdr || strncasecmp(hdr, "Bearer ", 7)) return 0;
   const char *t = hdr + 7;
   size_t n = strlen(t);
   int ok = 0;
@@ -244,12 +246,25 @@ static int valid_id(const char *s, char prefix)
 
 /* ---- body validation ------------------------------------------------------- */
 
+/* "application/json", in any case, alone or before parameters
+ * ("; charset=utf-8"): the media type is case-insensitive and exact (RFC
+ * 9110 8.3.1), so "application/jsonx" is not it */
+static int media_is_json(const char *ct)
+{
+  static const char want[] = "application/json";
+  while (*ct == ' ' || *ct == '\t') ct++;
+  if (strncasecmp(ct, want, sizeof want - 1)) return 0;
+  ct += sizeof want - 1;
+  while (*ct == ' ' || *ct == '\t') ct++;
+  return *ct == 0 || *ct == ';';
+}
+
 static json_t *parse_body(btfd_http_t *h, struct MHD_Connection *c, req_t *r, int allow_empty,
                           enum MHD_Result *ret)
 {
   if (r->len == 0 && allow_empty) return json_object();
   const char *ct = MHD_lookup_connection_value(c, MHD_HEADER_KIND, "Content-Type");
-  if (ct && strncmp(ct, "application/json", 16)) {
+  if (ct && !media_is_json(ct)) {
     *ret = send_error(h, c, 415, "unsupported_media_type",
                       "Content-Type must be application/json, not '%.100s' (with curl: -H "
                       "'Content-Type: application/json')", ct);

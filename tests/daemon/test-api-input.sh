@@ -73,6 +73,18 @@ ok "10 MB body: 413 (declared length and chunked)"
 CODE=$(curl -s -o "$T/resp" -w '%{http_code}' -X POST -H 'Content-Type: text/plain' \
        --data-binary '{"sample":"a"}' "$URL/api/v1/scans")
 [ "$CODE" = 415 ] || fail "text/plain: $CODE"
+# the media type exactly, in any case, with or without parameters: '{}'
+# passes the type check and fails validation (400), never queueing a scan
+for ct in 'application/json' 'Application/JSON; charset=utf-8' 'application/json ;charset=UTF-8'; do
+  CODE=$(curl -s -o "$T/resp" -w '%{http_code}' -X POST -H "Content-Type: $ct" \
+         --data-binary '{}' "$URL/api/v1/scans")
+  [ "$CODE" = 400 ] || fail "Content-Type '$ct': $CODE, expected the body's 400"
+done
+for ct in 'application/jsonx' 'application/json-seq' 'text/json'; do
+  CODE=$(curl -s -o "$T/resp" -w '%{http_code}' -X POST -H "Content-Type: $ct" \
+         --data-binary '{"sample":"a"}' "$URL/api/v1/scans")
+  [ "$CODE" = 415 ] || fail "Content-Type '$ct': $CODE, expected 415"
+done
 bad 404 not_found GET /api/v1/scans/s999999
 bad 404 not_found GET /api/v1/scans/abc
 bad 404 not_found GET /api/v1/scans/s1x
@@ -136,6 +148,13 @@ TOKEN=$TOK; api GET /api/v1/scans/$GOOD
 expect 200 "right token"
 TOKEN=another-token-of-enough-length; api GET /metrics
 expect 200 "second token"
+# the scheme in any case (RFC 9110), the token exactly
+CODE=$(curl -s -o "$T/resp" -w '%{http_code}' -H "Authorization: bearer $TOK" "$URL/api/v1/scans")
+[ "$CODE" = 200 ] || fail "scheme 'bearer' refused: $CODE"
+CODE=$(curl -s -o "$T/resp" -w '%{http_code}' -H "Authorization: BEARER $TOK" "$URL/api/v1/scans")
+[ "$CODE" = 200 ] || fail "scheme 'BEARER' refused: $CODE"
+CODE=$(curl -s -o "$T/resp" -w '%{http_code}' -H "Authorization: Bearer ${TOK^^}" "$URL/api/v1/scans")
+[ "$CODE" = 401 ] || fail "an upper-cased token accepted: $CODE"
 TOKEN=""
 stop_btfd
 ok "tokens: missing or wrong 401, right 200, /health open"
