@@ -287,8 +287,8 @@ static json_t *parse_body(btfd_http_t *h, struct MHD_Connection *c, req_t *r, in
 
 /* Checks one scan description; on success *opts is the stored options
  * object (without sample). Returns 0 or writes msg. */
-static int check_scan(json_t *j, const char *where, const char **sample, json_t **opts,
-                      char *msg, size_t n)
+static int check_scan(const btfd_queue_t *q, json_t *j, const char *where, const char **sample,
+                      json_t **opts, char *msg, size_t n)
 {
   *opts = NULL;
   const char *k;
@@ -361,6 +361,14 @@ static int check_scan(json_t *j, const char *where, const char **sample, json_t 
   if (!json_object_get(j, "basis") != !json_object_get(j, "schedule")) {
     snprintf(msg, n, "%s'basis' and 'schedule' go together (a schedule is built for one "
              "basis)", where);
+    return -1;
+  }
+  /* a default scan's n_s against the rig, here rather than when it runs */
+  json_t *ns = json_object_get(j, "n_s");
+  char nmsg[200];
+  if (ns && q && !json_object_get(j, "schedule") &&
+      btfd_queue_check_ns(q, (int)json_integer_value(ns), nmsg, sizeof nmsg)) {
+    snprintf(msg, n, "%sfield %s", where, nmsg);
     return -1;
   }
   json_t *ff = json_object_get(j, "final_fit");
@@ -672,7 +680,7 @@ static enum MHD_Result route_submit(btfd_http_t *h, struct MHD_Connection *c, re
   const char *sample;
   json_t *opts;
   char msg[400];
-  if (check_scan(j, "", &sample, &opts, msg, sizeof msg)) {
+  if (check_scan(h->q, j, "", &sample, &opts, msg, sizeof msg)) {
     json_decref(j);
     return send_error(h, c, 400, "invalid_argument", "%s", msg);
   }
@@ -760,7 +768,7 @@ static enum MHD_Result route_batch(btfd_http_t *h, struct MHD_Connection *c, req
     if (!json_is_object(e)) {
       snprintf(msg, sizeof msg, "%smust be an object", where);
       bad = 1;
-    } else if (check_scan(e, where, &samples[i], &o, msg, sizeof msg)) {
+    } else if (check_scan(h->q, e, where, &samples[i], &o, msg, sizeof msg)) {
       bad = 1;
     } else {
       opts[i] = json_dumps(o, JSON_COMPACT | JSON_SORT_KEYS);

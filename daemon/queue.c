@@ -37,6 +37,7 @@ struct btfd_queue {
   btf_rigdev_health_t health;
   char rig_error[256];
   long scans_run, scans_failed, frames_recorded;
+  int max_ns, n_pat;           /* the default code's candidates: n_rot x n_pat (start) */
 };
 
 static void publish(btfd_queue_t *q, const char *id, const char *type, json_t *j)
@@ -368,6 +369,17 @@ int btfd_queue_start(const btfd_config_t *cfg, btfd_store_t *store, btfd_publish
    * the same records the exposure planner used. */
   if (!btf_kv_get(&q->kv, "sim.rig") && !strcmp(btf_kv_get(&q->kv, "camera"), "sim"))
     btf_kv_set(&q->kv, "sim.rig", cfg->preset);
+  /* what a default scan's n_s can be, known before any scan is queued */
+  btf_code_t code = {0};
+  if ((rc = btf_code_from_spec(cfg->code, &q->rig, &code, err))) {
+    btf_rig_free(&q->rig);
+    btf_kv_free(&q->kv);
+    free(q);
+    return rc;
+  }
+  q->n_pat = code.n_pat;
+  q->max_ns = q->rig.n_rot * code.n_pat;
+  btf_code_free(&code);
   pthread_mutex_init(&q->mu, NULL);
   pthread_cond_init(&q->cv, NULL);
   if (pthread_create(&q->thread, NULL, dispatcher, q)) {
@@ -378,6 +390,14 @@ int btfd_queue_start(const btfd_config_t *cfg, btfd_store_t *store, btfd_publish
   }
   *out = q;
   return 0;
+}
+
+int btfd_queue_check_ns(const btfd_queue_t *q, int n_s, char *msg, size_t len)
+{
+  if (n_s >= 1 && n_s <= q->max_ns) return 0;
+  snprintf(msg, len, "n_s = %d: a default scan takes 1..%d samples (%d rotations x %d patterns "
+           "of %s)", n_s, q->max_ns, q->rig.n_rot, q->n_pat, q->cfg->code);
+  return -1;
 }
 
 void btfd_queue_kick(btfd_queue_t *q)

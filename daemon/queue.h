@@ -36,6 +36,10 @@ int btfd_queue_start(const btfd_config_t *cfg, btfd_store_t *store, btfd_publish
 int btfd_queue_stop(btfd_queue_t *q, double wait_s);
 /* Wakes the dispatcher (a scan was queued or the queue changed). */
 void btfd_queue_kick(btfd_queue_t *q);
+/* 0 when n_s samples fit the default code on the rig (rotations x
+ * patterns), else -1 with msg saying what does: a submit is refused
+ * before it is queued, not failed when it runs. */
+int btfd_queue_check_ns(const btfd_queue_t *q, int n_s, char *msg, size_t len);
 
 enum btfd_cmd { BTFD_CMD_PAUSE = 0, BTFD_CMD_RESUME, BTFD_CMD_STOP, BTFD_CMD_ABORT };
 /* On the running scan: forwarded to btfd_scan_*. On a queued scan: abort

@@ -35,6 +35,12 @@ bad 400 invalid_argument POST /api/v1/scans '{"sample": "a", "n_s": "12"}'
 bad 400 invalid_argument POST /api/v1/scans '{"sample": "a", "n_s": 1.5}'
 bad 400 invalid_argument POST /api/v1/scans '{"sample": "a", "n_s": 0}'
 bad 400 invalid_argument POST /api/v1/scans '{"sample": "a", "n_s": 99999999999}'
+# tiny's S-matrix: 4 rotations x 31 patterns; more is refused at submit, named
+bad 400 invalid_argument POST /api/v1/scans '{"sample": "a", "n_s": 125}'
+grep -q "n_s = 125: a default scan takes 1..124 samples (4 rotations x 31 patterns" "$T/resp" \
+  || fail "n_s beyond the rig not explained: $(body)"
+bad 400 invalid_argument POST /api/v1/batches '{"start_at": "2030-01-01T00:00:00Z", "missed": "skip", "scans": [{"sample": "a", "n_s": 600}]}'
+grep -q "scans\[0\]: field n_s = 600" "$T/resp" || fail "a batch's n_s beyond the rig not named: $(body)"
 bad 400 invalid_argument POST /api/v1/scans '{"sample": "a", "early_stop": 1}'
 bad 400 invalid_argument POST /api/v1/scans '{"sample": "a", "target_err": -1}'
 bad 400 invalid_argument POST /api/v1/scans '{"sample": "a", "target_log_rmse": -1}'
