@@ -142,13 +142,28 @@ int main(int argc, char **argv)
   snprintf(path, sizeof path, "%s/scans", cfg.state_dir);
   if ((rc = btf_mkdir_p(path, &err))) {
     BTF_ERR("main", "state directory %s: %s", cfg.state_dir, err.msg);
+    btfd_config_free(&cfg);
     return 1;
   }
   snprintf(path, sizeof path, "%s/btfd.lock", cfg.state_dir);
   int lock_fd = open(path, O_RDWR | O_CREAT | O_CLOEXEC, 0600);
-  if (lock_fd < 0 || flock(lock_fd, LOCK_EX | LOCK_NB)) {
-    BTF_ERR("main", "state directory %s is in use by another btfd (%s)", cfg.state_dir,
+  if (lock_fd < 0) {
+    /* a read-only or foreign directory is not "in use": say what it is */
+    BTF_ERR("main", "state directory %s: cannot open %s for writing (%s)", cfg.state_dir, path,
             strerror(errno));
+    btfd_config_free(&cfg);
+    return 1;
+  }
+  if (flock(lock_fd, LOCK_EX | LOCK_NB)) {
+    const int e = errno;
+    if (e == EWOULDBLOCK)
+      BTF_ERR("main", "state directory %s is in use by another btfd (%s is locked)",
+              cfg.state_dir, path);
+    else
+      BTF_ERR("main", "state directory %s: cannot lock %s (%s)", cfg.state_dir, path,
+              strerror(e));
+    close(lock_fd);
+    btfd_config_free(&cfg);
     return 1;
   }
 

@@ -162,8 +162,21 @@ CODE=$(curl -s -o "$T/resp" -w '%{http_code}' -H "Authorization: BEARER $TOK" "$
 CODE=$(curl -s -o "$T/resp" -w '%{http_code}' -H "Authorization: Bearer ${TOK^^}" "$URL/api/v1/scans")
 [ "$CODE" = 401 ] || fail "an upper-cased token accepted: $CODE"
 TOKEN=""
+# a second btfd on the same state directory is refused as "in use"; one
+# that cannot open the lock file is told what is really wrong
+if timeout 10 "$BTFD" --config "$T/tok.conf" --state-dir "$T/state" --listen 127.0.0.1:0 > "$T/out2" 2>&1; then
+  fail "a second btfd started on a state directory in use"
+fi
+grep -q "is in use by another btfd" "$T/out2" || fail "second btfd: $(cat "$T/out2")"
 stop_btfd
-ok "tokens: missing or wrong 401, right 200, /health open"
+ok "tokens: missing or wrong 401, right 200, /health open; a second btfd refused"
+mkdir -p "$T/odd/scans" "$T/odd/btfd.lock"
+if timeout 10 "$BTFD" --config "$T/tok.conf" --state-dir "$T/odd" --listen 127.0.0.1:0 > "$T/out3" 2>&1; then
+  fail "started with a lock file it cannot open"
+fi
+grep -q "cannot open .*btfd.lock for writing" "$T/out3" && ! grep -q "in use" "$T/out3" \
+  || fail "an unopenable lock file reported as: $(cat "$T/out3")"
+ok "an unopenable state directory says why, not \"in use\""
 
 # -- listening off loopback needs tokens; --check-config
 if "$BTFD" --config "$T/btfd.conf" --state-dir "$T/state" --listen 0.0.0.0:0 > "$T/out" 2>&1; then
