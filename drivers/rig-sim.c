@@ -74,8 +74,10 @@
 #include "sim/sim.h"
 
 #include <pthread.h>
+#include <dirent.h>
 #include <errno.h>
 #include <ftw.h>
+#include <signal.h>
 #include <inttypes.h>
 #include <math.h>
 #include <stdio.h>
@@ -213,6 +215,30 @@ static int rm_one(const char *path, const struct stat *st, int flag, struct FTW 
   return remove(path);
 }
 
+/* Removes sdir's *.tmp-PID directories whose writer is gone (a btfd killed
+ * while it rendered a cache): they are never complete and never read, but
+ * each holds a material's worth of disk. A live writer's is left alone. */
+static void clean_stale(const char *sdir)
+{
+  DIR *d = opendir(sdir);
+  if (!d) return;
+  struct dirent *e;
+  while ((e = readdir(d))) {
+    const char *t = strstr(e->d_name, ".tmp-");
+    if (!t) continue;
+    char *end;
+    errno = 0;
+    const long pid = strtol(t + 5, &end, 10);
+    if (errno || *end || end == t + 5 || pid <= 0 || pid == (long)getpid()) continue;
+    if (kill((pid_t)pid, 0) == 0 || errno != ESRCH) continue;
+    char p[1400];
+    snprintf(p, sizeof p, "%s/%s", sdir, e->d_name);
+    BTF_INFO("rig", "sim: removing %s, left by a writer that is gone (pid %ld)", p, pid);
+    nftw(p, rm_one, 16, FTW_DEPTH | FTW_PHYS);
+  }
+  closedir(d);
+}
+
 /* Renders every view of the material into a FLOAT stored BTF at dir,
  * through dir.tmp-PID and a rename. */
 static int render_cache(sim_world_t *w, const char *dir, const char *name, btf_error_t *err)
@@ -293,6 +319,7 @@ static int world_source(sim_world_t *w, const btf_rigdev_cfg_t *cfg, int cache,
   snprintf(dir, sizeof dir, "%s/%s-%016" PRIx64 ".btf.d", sdir, name,
            btf_rig_fingerprint(&w->rig));
   if ((rc = btf_mkdir_p(sdir, err))) return rc;
+  clean_stale(sdir);
   btf_error_t e2 = {0};
   if (btf_store_open(dir, &w->store, &e2) != 0) {
     BTF_INFO("rig", "sim: rendering %s into %s once", w->source, dir);

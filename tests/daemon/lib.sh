@@ -14,11 +14,16 @@ TOKEN=""
 LOG="$T/btfd.log"
 : > "$LOG"
 
+EXTRA_PIDS=""  # other processes a test starts, stopped by PID at exit
 cleanup() {
   if [ -n "$PID" ] && kill -0 "$PID" 2>/dev/null; then
     kill -9 "$PID" 2>/dev/null || true
     wait "$PID" 2>/dev/null || true
   fi
+  for p in $EXTRA_PIDS; do
+    kill "$p" 2>/dev/null || true
+    wait "$p" 2>/dev/null || true
+  done
   rm -rf "$T"
 }
 trap cleanup EXIT

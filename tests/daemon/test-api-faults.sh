@@ -8,11 +8,22 @@
 #    rig open) runs into the same countdown, which shows the shim re-arms.
 . "$(dirname "$0")/lib.sh"
 
+# a material cache left half-written by a writer that is gone is removed
+# when the simulated rig opens; one whose writer lives (this shell) stays
+sleep 300 & LIVE_PID=$!
+EXTRA_PIDS="$LIVE_PID"
+mkdir -p "$T/state/sim/leather-0.btf.d.tmp-4194303/views" "$T/state/sim/leather-1.btf.d.tmp-$LIVE_PID"
 conf "$T/t.conf" 0.01 "fault = camera.timeout@3
 fault.time_scale = 0.01"
 start_btfd "$T/t.conf"
 submit '{"sample": "flaky"}'
 wait_state "$SCAN" completed 90
+[ ! -e "$T/state/sim/leather-0.btf.d.tmp-4194303" ] || fail "a dead writer's cache was left"
+[ -d "$T/state/sim/leather-1.btf.d.tmp-$LIVE_PID" ] || fail "a live writer's cache was removed"
+kill "$LIVE_PID"; wait "$LIVE_PID" 2>/dev/null || true
+grep -q "removing .*leather-0.btf.d.tmp-4194303, left by a writer that is gone" "$LOG" \
+  || fail "the removal is not logged"
+ok "a dead writer's half-written cache removed, a live one's kept"
 api GET "/api/v1/scans/$SCAN"
 [ "$(jfield retries)" -ge 1 ] || fail "no retry recorded: $(body)"
 [ "$(jfield steps_done)" = "$(jfield steps_total)" ] || fail "incomplete: $(body)"
