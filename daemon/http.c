@@ -852,7 +852,9 @@ static enum MHD_Result route_metrics(btfd_http_t *h, struct MHD_Connection *c)
   btfd_queue_snap_t s;
   btfd_queue_snapshot(h->q, &s);
   long counts[7], frames = 0;
-  btfd_store_counts(h->store, counts, &frames, NULL);
+  btf_error_t err = {0};
+  int rc = btfd_store_counts(h->store, counts, &frames, &err);
+  if (rc) return send_btf_error(h, c, rc, &err); /* a scrape must see the store fail */
   char *buf = NULL;
   size_t len = 0;
   FILE *f = open_memstream(&buf, &len);
@@ -1060,7 +1062,8 @@ static enum MHD_Result route(btfd_http_t *h, struct MHD_Connection *c, const cha
     if (!get) return method_not_allowed(h, c, m, url);
     char (*ids)[40];
     int n;
-    btfd_store_queue(h->store, &ids, &n, NULL);
+    int rc = btfd_store_queue(h->store, &ids, &n, &err);
+    if (rc) return send_btf_error(h, c, rc, &err);
     json_t *a = json_array();
     for (int i = 0; i < n; i++) json_array_append_new(a, json_string(ids[i]));
     free(ids);
@@ -1111,7 +1114,7 @@ static enum MHD_Result route(btfd_http_t *h, struct MHD_Connection *c, const cha
     if (rc) return send_btf_error(h, c, rc, &err);
     char (*ids)[40];
     int n;
-    btfd_store_queue(h->store, &ids, &n, NULL);
+    if ((rc = btfd_store_queue(h->store, &ids, &n, &err))) return send_btf_error(h, c, rc, &err);
     json_t *a = json_array();
     for (int i = 0; i < n; i++) json_array_append_new(a, json_string(ids[i]));
     free(ids);
@@ -1122,7 +1125,8 @@ static enum MHD_Result route(btfd_http_t *h, struct MHD_Connection *c, const cha
     if (!get) return method_not_allowed(h, c, m, url);
     btfd_batch_rec_t *bs;
     int n;
-    btfd_store_list_batches(h->store, &bs, &n, NULL);
+    int rc = btfd_store_list_batches(h->store, &bs, &n, &err);
+    if (rc) return send_btf_error(h, c, rc, &err);
     json_t *a = json_array();
     for (int i = 0; i < n; i++) json_array_append_new(a, batch_json(&bs[i], NULL));
     free(bs);

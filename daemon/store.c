@@ -440,19 +440,29 @@ int btfd_store_list_batches(btfd_store_t *s, btfd_batch_rec_t **out, int *n, btf
     unlock(s);
     return db_err(s, err, "batches");
   }
-  int cap = 0;
-  while (sqlite3_step(st) == SQLITE_ROW) {
+  int cap = 0, rc = 0, step;
+  while ((step = sqlite3_step(st)) == SQLITE_ROW) {
     if (*n == cap) {
       cap = cap ? 2 * cap : 8;
       btfd_batch_rec_t *p = realloc(*out, cap * sizeof **out);
-      if (!p) break;
+      if (!p) {
+        rc = btf_error_set(err, BTF_ENOMEM, "store: batches: out of memory");
+        break;
+      }
       *out = p;
     }
     read_batch(st, &(*out)[(*n)++]);
   }
+  /* a locked or damaged database is an error, never an empty list */
+  if (!rc && step != SQLITE_DONE) rc = db_err(s, err, "batches");
   sqlite3_finalize(st);
   unlock(s);
-  return 0;
+  if (rc) {
+    free(*out);
+    *out = NULL;
+    *n = 0;
+  }
+  return rc;
 }
 
 int btfd_store_recover(btfd_store_t *s, int *n_requeued, btf_error_t *err)
@@ -645,19 +655,31 @@ int btfd_store_queue(btfd_store_t *s, char (**ids)[40], int *n, btf_error_t *err
   *ids = NULL;
   *n = 0;
   lock(s);
-  int64_t k = scalar(s, "SELECT COUNT(*) FROM scans WHERE state = 'queued'", 0);
-  if (k > 0) {
+  int rc = 0;
+  int64_t k = scalar(s, "SELECT COUNT(*) FROM scans WHERE state = 'queued'", -1);
+  if (k < 0) rc = db_err(s, err, "queue");
+  if (!rc && k > 0) {
     *ids = calloc(k, 40);
     sqlite3_stmt *st;
-    if (*ids && sqlite3_prepare_v2(s->db, "SELECT id FROM scans WHERE state = 'queued' ORDER"
-                                          " BY queue_pos", -1, &st, NULL) == SQLITE_OK) {
-      while (*n < k && sqlite3_step(st) == SQLITE_ROW) col_str(st, 0, (*ids)[(*n)++], 40);
+    if (!*ids) {
+      rc = btf_error_set(err, BTF_ENOMEM, "store: queue: out of memory");
+    } else if (sqlite3_prepare_v2(s->db, "SELECT id FROM scans WHERE state = 'queued' ORDER"
+                                         " BY queue_pos", -1, &st, NULL) != SQLITE_OK) {
+      rc = db_err(s, err, "queue");
+    } else {
+      int step;
+      while (*n < k && (step = sqlite3_step(st)) == SQLITE_ROW) col_str(st, 0, (*ids)[(*n)++], 40);
+      if (*n < k && step != SQLITE_DONE) rc = db_err(s, err, "queue");
       sqlite3_finalize(st);
     }
   }
   unlock(s);
-  (void)err;
-  return 0;
+  if (rc) {
+    free(*ids);
+    *ids = NULL;
+    *n = 0;
+  }
+  return rc;
 }
 
 int btfd_store_queue_move(btfd_store_t *s, const char *id, int position, btf_error_t *err)
@@ -726,18 +748,26 @@ int btfd_store_counts(btfd_store_t *s, long counts[7], long *frames_total, btf_e
   for (int i = 0; i < 7; i++) counts[i] = 0;
   lock(s);
   sqlite3_stmt *st;
+  int rc = 0;
   if (sqlite3_prepare_v2(s->db, "SELECT state, COUNT(*) FROM scans GROUP BY state", -1, &st,
-                         NULL) == SQLITE_OK) {
-    while (sqlite3_step(st) == SQLITE_ROW) {
+                         NULL) != SQLITE_OK) {
+    rc = db_err(s, err, "counts");
+  } else {
+    int step;
+    while ((step = sqlite3_step(st)) == SQLITE_ROW) {
       int k = btfd_state_parse((const char *)sqlite3_column_text(st, 0));
       if (k >= 0 && k < 7) counts[k] = (long)sqlite3_column_int64(st, 1);
     }
+    if (step != SQLITE_DONE) rc = db_err(s, err, "counts");
     sqlite3_finalize(st);
   }
-  if (frames_total) *frames_total = (long)scalar(s, "SELECT COALESCE(SUM(n_cam),0) FROM frames", 0);
+  if (!rc && frames_total) {
+    const int64_t f = scalar(s, "SELECT COALESCE(SUM(n_cam),0) FROM frames", -1);
+    if (f < 0) rc = db_err(s, err, "counts");
+    else *frames_total = (long)f;
+  }
   unlock(s);
-  (void)err;
-  return 0;
+  return rc;
 }
 
 int btfd_store_ping(btfd_store_t *s)

@@ -216,3 +216,25 @@ check_bad '[defaults]\nlog_gamma = -1\n' 'c.conf:2: log_gamma'
 check_bad '[defaults]\nlog_shrink_rank = 0\n' 'c.conf:2: log_shrink_rank'
 check_bad 'garbage line\n' 'c.conf:1'
 ok "--check-config: shipped file valid, bad keys/values refused with file:line"
+
+# -- a database damaged under a running btfd answers 5xx with the store's
+# error, never 200 with empty lists
+conf "$T/dmg.conf" 0.01 ""
+rm -rf "$T/state"
+start_btfd "$T/dmg.conf"
+api GET /api/v1/queue
+expect 200 "queue before the damage"
+python3 - "$T/state/btfd.db" <<'PY' || fail "could not damage the database"
+import sqlite3, sys
+c = sqlite3.connect(sys.argv[1])
+c.executescript("ALTER TABLE scans RENAME TO gone; DROP TABLE batches; ALTER TABLE frames RENAME TO gone2;")
+c.close()
+PY
+for u in /api/v1/queue /api/v1/batches /metrics; do
+  api GET "$u"
+  [ "$CODE" = 500 ] || fail "GET $u on a damaged database: $CODE, expected 500: $(body)"
+done
+grep -q '"code":"io_error"' "$T/resp" || grep -q 'store: counts' "$T/resp" \
+  || fail "the damaged database's error is not said: $(body)"
+stop_btfd
+ok "a damaged database: queue, batches and metrics answer 500 with the store's error"

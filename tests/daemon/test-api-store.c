@@ -185,6 +185,39 @@ static void test_batches(void)
   btfd_store_close(s);
 }
 
+/* A damaged database answers with errors, never with empty lists (the
+ * REST layer maps them to 5xx): a table gone from under the store. */
+static void test_read_errors(void)
+{
+  char p[300];
+  path(p, sizeof p, "damaged.db");
+  btfd_store_t *s;
+  btf_error_t err = {0};
+  CHECK(btfd_store_open(p, &s, &err) == 0);
+  char id[40];
+  CHECK(btfd_store_add_scan(s, "a", "{}", NULL, id, &err) == 0);
+  char (*ids)[40];
+  int n;
+  long counts[7], frames;
+  btfd_batch_rec_t *bs;
+  CHECK(btfd_store_queue(s, &ids, &n, &err) == 0 && n == 1);
+  free(ids);
+  CHECK(btfd_store_counts(s, counts, &frames, &err) == 0 && counts[BTFD_QUEUED] == 1);
+  CHECK(btfd_store_list_batches(s, &bs, &n, &err) == 0 && n == 0);
+  free(bs);
+  sqlite3 *db;
+  CHECK(sqlite3_open(p, &db) == SQLITE_OK);
+  CHECK(sqlite3_exec(db, "ALTER TABLE scans RENAME TO gone; DROP TABLE batches; "
+                         "ALTER TABLE frames RENAME TO gone2;", NULL, NULL, NULL) == SQLITE_OK);
+  sqlite3_close(db);
+  memset(&err, 0, sizeof err);
+  CHECK(btfd_store_queue(s, &ids, &n, &err) == BTF_EIO && n == 0 && !ids);
+  CHECK_MSG(strstr(err.msg, "queue") != NULL, "%s", err.msg);
+  CHECK(btfd_store_counts(s, counts, &frames, &err) == BTF_EIO);
+  CHECK(btfd_store_list_batches(s, &bs, &n, &err) == BTF_EIO && n == 0 && !bs);
+  btfd_store_close(s);
+}
+
 int main(void)
 {
   snprintf(dir, sizeof dir, "%s/btfd-store.XXXXXX", getenv("TMPDIR") ? getenv("TMPDIR") : "/tmp");
@@ -192,6 +225,7 @@ int main(void)
   test_versions();
   test_queue();
   test_batches();
+  test_read_errors();
   char cmd[600];
   snprintf(cmd, sizeof cmd, "rm -rf '%s'", dir);
   if (system(cmd)) fprintf(stderr, "could not remove %s\n", dir);
