@@ -37,9 +37,12 @@ static int check_failures, check_count;
     CHECK_MSG(fabs(ca_ - cb_) <= (tol) * sc_, "%.9g vs %.9g (tol %g)", ca_, cb_, (double)(tol)); \
   } while (0)
 
+/* A test that ran no check proved nothing: it fails (a skip is exit 77,
+ * before this). */
 static inline int check_result(const char *name)
 {
   fprintf(stderr, "%s: %d checks, %d failed\n", name, check_count, check_failures);
-  return check_failures ? 1 : 0;
+  if (!check_count) fprintf(stderr, "%s: no check ran: a test that cannot fail\n", name);
+  return check_failures || !check_count ? 1 : 0;
 }
 #endif
