@@ -611,6 +611,18 @@ static int solve_relative(solver_ctx_t *c, json_t *m, btf_factor_t *f, btf_error
   return f->meta_json ? 0 : btf_error_set(err, BTF_ENOMEM, "result: out of memory");
 }
 
+/* path as the result names it: relative to the state directory (the scan
+ * directory's grandparent), so a result handed on carries no server path;
+ * a path outside it by its file name. */
+static const char *state_rel(const btfd_scan_spec_t *sp, const char *path)
+{
+  const char *cut = strstr(sp->scan_dir, "/scans/");
+  const size_t n = cut ? (size_t)(cut - sp->scan_dir) : 0;
+  if (n && !strncmp(path, sp->scan_dir, n) && path[n] == '/') return path + n + 1;
+  const char *b = strrchr(path, '/');
+  return b ? b + 1 : path;
+}
+
 /* The log fit (solver/logresult.c, what `btf reconstruct --log-basis`
  * writes) of the kept frames, rows in the order they arrived. The mask is
  * the saturation mask and, as offline, no non-finite value. */
@@ -631,7 +643,7 @@ static int solve_log(solver_ctx_t *c, json_t *m, btf_factor_t *f, json_t *qualit
                              err);
   if (!rc) {
     json_object_set_new(m, "fit", json_string("log"));
-    json_object_set_new(m, "log_basis", json_string(s->spec.log_basis_path));
+    json_object_set_new(m, "log_basis", json_string(state_rel(&s->spec, s->spec.log_basis_path)));
     extra = json_dumps(m, JSON_COMPACT | JSON_REAL_PRECISION(9));
     if (!extra)
       rc = btf_error_set(err, BTF_ENOMEM, "log fit: out of memory");

@@ -30,6 +30,10 @@ submit "{\"sample\": \"bright\", $OPTS}"
 REF=$SCAN
 wait_state "$REF" completed 120
 ok "reference scan $REF of the 100x brighter sample completed"
+# the result names its bases relative to the state directory: no server path
+exrheader "$T/state/scans/$REF/result.exr" | grep -v "^file " > "$T/hdr.txt" || fail "exrheader"
+grep -q 'log_basis\\*"*:\\*"*defaults/' "$T/hdr.txt" || fail "no state-relative log basis in the meta"
+! grep -q "$T" "$T/hdr.txt" || fail "the result's metadata holds a server path: $(grep -o "[^\"]*$T[^\"]*" "$T/hdr.txt" | head -2)"
 
 # the schedule's first step as planned, and as taken
 SCHED=$(ls "$T"/state/defaults/*/schedule-*.json | head -1)
