@@ -17,9 +17,11 @@ done
 cp "$timer" "$tmp/"
 # The hardening must actually be there: a unit that lost it still verifies.
 for k in Type=notify WatchdogSec= StateDirectory=btfd NoNewPrivileges=yes ProtectSystem=strict \
-         SystemCallFilter=@system-service; do
+         SystemCallFilter=@system-service ProtectProc=invisible PrivateMounts=yes; do
   grep -q "^$k" "$tmp/btfd.service" || { echo "FAIL: btfd.service lacks $k"; exit 1; }
 done
+# a reload that reloads nothing must not be offered
+! grep -q '^ExecReload=' "$tmp/btfd.service" || { echo "FAIL: btfd.service offers a reload btfd does not do"; exit 1; }
 grep -q '^Unit=\|^OnCalendar=' "$tmp/btfd-batch.timer" || { echo "FAIL: timer has no OnCalendar"; exit 1; }
 fail=0
 for u in btfd.service btfd-batch.service btfd-batch.timer; do
