@@ -1,7 +1,7 @@
 /* main.c — btfd: configuration, the state directory, the store, the
  * dispatcher and the REST server, and the systemd protocol.
  *
- *   btfd [--config FILE] [--state-dir DIR] [--listen HOST:PORT]
+ *   btfd [--config FILE] [--state-dir DIR] [--listen HOST:PORT] [--archive-spool]
  *   btfd --check-config FILE
  *
  * Threads: signals (TERM, INT, HUP) are blocked before any thread starts
@@ -24,11 +24,14 @@
 #include "daemon/store.h"
 #include "patterns/patterns.h"
 
+#include <ctype.h>
+#include <dirent.h>
 #include <errno.h>
 #include <fcntl.h>
 #include <getopt.h>
 #include <math.h>
 #include <signal.h>
+#include <stdio.h>
 #include <stdlib.h>
 #include <string.h>
 #include <sys/file.h>
@@ -39,6 +42,7 @@
 static void usage(FILE *f)
 {
   fprintf(f, "usage: btfd [--config FILE] [--state-dir DIR] [--listen HOST:PORT]\n"
+             "            [--archive-spool]\n"
              "       btfd --check-config FILE\n"
              "  --config FILE        settings (INI; every key is documented in the shipped\n"
              "                       btfd.conf); without it the built-in defaults: the\n"
@@ -46,7 +50,57 @@ static void usage(FILE *f)
              "  --state-dir DIR      the store, spool and cached defaults [$STATE_DIRECTORY,\n"
              "                       else ~/.local/state/btfd, /var/lib/btfd for root]\n"
              "  --listen HOST:PORT   numeric address; port 0 picks a free one (logged)\n"
-             "  --check-config FILE  validate FILE and exit (0 valid, 1 not)\n");
+             "  --check-config FILE  validate FILE and exit (0 valid, 1 not)\n"
+             "  --archive-spool      the store knows no scan but the spool holds some (a\n"
+             "                       lost or replaced btfd.db): move them to\n"
+             "                       scans-archive-TIME and go on, ids after theirs\n");
+}
+
+/* Scan ids must never repeat for a state directory: a new scan would
+ * otherwise serve, and overwrite, an old scan's result. The spool's scan
+ * directories raise the store's id floor; a store that knows no scan
+ * beside a spool that holds some (btfd.db deleted or replaced) is refused,
+ * unless archive moves them aside first. */
+static int spool_check(const char *state_dir, btfd_store_t *store, int archive, btf_error_t *err)
+{
+  char dir[1100];
+  snprintf(dir, sizeof dir, "%s/scans", state_dir);
+  DIR *d = opendir(dir);
+  if (!d) return btf_error_set(err, BTF_EIO, "%s: %s", dir, strerror(errno));
+  long n_dirs = 0, max_seq = 0;
+  struct dirent *e;
+  while ((e = readdir(d))) {
+    char *end;
+    if (e->d_name[0] != 's' || !isdigit((unsigned char)e->d_name[1])) continue;
+    errno = 0;
+    const long v = strtol(e->d_name + 1, &end, 10);
+    if (errno || *end || v <= 0) continue;
+    n_dirs++;
+    if (v > max_seq) max_seq = v;
+  }
+  closedir(d);
+  long n_rows = 0;
+  int rc = btfd_store_n_scans(store, &n_rows, err);
+  if (rc) return rc;
+  if (n_dirs && !n_rows) {
+    if (!archive)
+      return btf_error_set(err, BTF_ESTATE,
+                           "%s holds %ld scans (up to s%06ld) that btfd.db does not know: a "
+                           "new database would issue their ids again and overwrite their "
+                           "results. Restore btfd.db, or start once with --archive-spool to "
+                           "move them aside", dir, n_dirs, max_seq);
+    char to[1200], stamp[32];
+    const time_t now = time(NULL);
+    struct tm tm;
+    gmtime_r(&now, &tm);
+    strftime(stamp, sizeof stamp, "%Y%m%dT%H%M%SZ", &tm);
+    snprintf(to, sizeof to, "%s/scans-archive-%s", state_dir, stamp);
+    if (rename(dir, to) || btf_mkdir_p(dir, err))
+      return btf_error_set(err, BTF_EIO, "archiving %s to %s: %s", dir, to, strerror(errno));
+    BTF_WARN("main", "%ld scans the store did not know moved to %s; new ids start after s%06ld",
+             n_dirs, to, max_seq);
+  }
+  return max_seq ? btfd_store_raise_id_floor(store, max_seq, err) : 0;
 }
 
 /* Everything that can be checked without starting: the file, the rig
@@ -87,18 +141,20 @@ static int check_all(btfd_config_t *cfg, btf_error_t *err)
 int main(int argc, char **argv)
 {
   const char *config = NULL, *state_dir = NULL, *listen = NULL, *check = NULL;
+  int archive = 0;
   static const struct option opts[] = {
     {"config", required_argument, 0, 'c'},  {"state-dir", required_argument, 0, 's'},
     {"listen", required_argument, 0, 'l'},  {"check-config", required_argument, 0, 'k'},
     {"help", no_argument, 0, 'h'},          {"version", no_argument, 0, 'V'},
-    {0, 0, 0, 0}};
+    {"archive-spool", no_argument, 0, 'A'}, {0, 0, 0, 0}};
   int ch;
-  while ((ch = getopt_long(argc, argv, "c:s:l:k:hV", opts, NULL)) != -1) {
+  while ((ch = getopt_long(argc, argv, "c:s:l:k:hVA", opts, NULL)) != -1) {
     switch (ch) {
     case 'c': config = optarg; break;
     case 's': state_dir = optarg; break;
     case 'l': listen = optarg; break;
     case 'k': check = optarg; break;
+    case 'A': archive = 1; break;
     case 'h': usage(stdout); return 0;
     case 'V': printf("btfd 0.1.0\n"); return 0;
     default: usage(stderr); return 2;
@@ -181,6 +237,7 @@ int main(int argc, char **argv)
   snprintf(path, sizeof path, "%s/btfd.db", cfg.state_dir);
   rc = btfd_store_open(path, &store, &err);
   int n_req = 0;
+  if (!rc) rc = spool_check(cfg.state_dir, store, archive, &err);
   if (!rc) rc = btfd_store_recover(store, &n_req, &err);
   if (!rc && n_req) BTF_INFO("main", "%d interrupted scan(s) re-queued for resume", n_req);
   if (!rc) rc = btfd_http_new(&cfg, store, &http, &err);

@@ -53,6 +53,12 @@ static const char *const migrations[] = {
   " missed TEXT NOT NULL, state TEXT NOT NULL, created_s REAL NOT NULL);",
   /* 1 -> 2: device operations retried after timeouts, kept in the history */
   "ALTER TABLE scans ADD COLUMN retries INTEGER NOT NULL DEFAULT 0;",
+  /* 2 -> 3: the last id ever issued per kind ('s' scans, 'b' batches), so
+   * an id never repeats when rows go (a cleared queue) or the spool holds
+   * scans the database does not (btfd --archive-spool) */
+  "CREATE TABLE id_floor (kind TEXT PRIMARY KEY, last INTEGER NOT NULL);"
+  "INSERT INTO id_floor SELECT 's', COALESCE(MAX(seq), 0) FROM scans;"
+  "INSERT INTO id_floor SELECT 'b', COALESCE(MAX(seq), 0) FROM batches;",
 };
 #define N_MIGRATIONS ((int)(sizeof migrations / sizeof migrations[0]))
 
@@ -265,10 +271,31 @@ static int end(btfd_store_t *s, int rc, btf_error_t *err)
 
 /* ---- scans ---------------------------------------------------------------- */
 
+/* The next seq of a kind: past every row and every id issued before. Under
+ * the caller's transaction, which records it. */
+static int64_t next_seq(btfd_store_t *s, char kind, btf_error_t *err, int *rc)
+{
+  const int64_t hi = scalar(s, kind == 's' ? "SELECT COALESCE(MAX(seq), 0) FROM scans"
+                                           : "SELECT COALESCE(MAX(seq), 0) FROM batches", -1);
+  const int64_t fl = scalar(s, kind == 's' ? "SELECT last FROM id_floor WHERE kind = 's'"
+                                           : "SELECT last FROM id_floor WHERE kind = 'b'", 0);
+  if (hi < 0 || fl < 0) {
+    *rc = db_err(s, err, "next id");
+    return -1;
+  }
+  const int64_t seq = (hi > fl ? hi : fl) + 1;
+  int r = RUN(s, err, "INSERT INTO id_floor (kind, last) VALUES (?, ?) ON CONFLICT(kind) DO "
+                      "UPDATE SET last = excluded.last", T(kind == 's' ? "s" : "b"), I(seq));
+  *rc = r < 0 ? r : 0;
+  return *rc ? -1 : seq;
+}
+
 static int insert_scan(btfd_store_t *s, const char *sample, const char *options,
                        const char *batch_id, char id_out[40], btf_error_t *err)
 {
-  int64_t seq = scalar(s, "SELECT MAX(seq) FROM scans", 0) + 1;
+  int rc0;
+  int64_t seq = next_seq(s, 's', err, &rc0);
+  if (rc0) return rc0;
   int64_t pos = scalar(s, "SELECT MAX(queue_pos) FROM scans", 0) + 1;
   snprintf(id_out, 40, "s%06lld", (long long)seq);
   int rc = RUN(s, err,
@@ -289,6 +316,29 @@ int btfd_store_add_scan(btfd_store_t *s, const char *sample, const char *options
   return rc;
 }
 
+int btfd_store_raise_id_floor(btfd_store_t *s, long scan_seq, btf_error_t *err)
+{
+  lock(s);
+  int rc = begin(s, err);
+  if (!rc) {
+    int r = RUN(s, err, "INSERT INTO id_floor (kind, last) VALUES ('s', ?) ON CONFLICT(kind) "
+                        "DO UPDATE SET last = MAX(last, excluded.last)", I(scan_seq));
+    rc = end(s, r < 0 ? r : 0, err);
+  }
+  unlock(s);
+  return rc;
+}
+
+int btfd_store_n_scans(btfd_store_t *s, long *n, btf_error_t *err)
+{
+  lock(s);
+  const int64_t k = scalar(s, "SELECT COUNT(*) FROM scans", -1);
+  const int rc = k < 0 ? db_err(s, err, "scan count") : 0;
+  unlock(s);
+  *n = k < 0 ? 0 : (long)k;
+  return rc;
+}
+
 int btfd_store_add_batch(btfd_store_t *s, double start_at_s, const char *missed, int n,
                          const char *const *samples, const char *const *options,
                          char id_out[40], char (*scan_ids)[40], btf_error_t *err)
@@ -296,12 +346,14 @@ int btfd_store_add_batch(btfd_store_t *s, double start_at_s, const char *missed,
   lock(s);
   int rc = begin(s, err);
   if (!rc) {
-    int64_t seq = scalar(s, "SELECT MAX(seq) FROM batches", 0) + 1;
-    snprintf(id_out, 40, "b%06lld", (long long)seq);
-    rc = RUN(s, err,
-             "INSERT INTO batches (id, seq, start_at_s, missed, state, created_s)"
-             " VALUES (?, ?, ?, ?, 'waiting', ?)",
-             T(id_out), I(seq), D(start_at_s), T(missed), D(btfd_wall_s()));
+    int64_t seq = next_seq(s, 'b', err, &rc);
+    if (!rc) {
+      snprintf(id_out, 40, "b%06lld", (long long)seq);
+      rc = RUN(s, err,
+               "INSERT INTO batches (id, seq, start_at_s, missed, state, created_s)"
+               " VALUES (?, ?, ?, ?, 'waiting', ?)",
+               T(id_out), I(seq), D(start_at_s), T(missed), D(btfd_wall_s()));
+    }
     for (int i = 0; i < n && rc >= 0; i++)
       rc = insert_scan(s, samples[i], options[i], id_out, scan_ids[i], err);
     rc = end(s, rc, err);

@@ -26,7 +26,7 @@
 
 #include <stdint.h>
 
-#define BTFD_STORE_SCHEMA 2
+#define BTFD_STORE_SCHEMA 3
 
 typedef struct btfd_store btfd_store_t;
 
@@ -119,6 +119,11 @@ int btfd_store_queue_move(btfd_store_t *s, const char *id, int position, btf_err
 int btfd_store_queue_clear(btfd_store_t *s, int *n_removed, btf_error_t *err);
 
 /* Counts per state (index = enum btfd_state, 7 entries) and frames total. */
+/* Scan ids never repeat: the next is past every row and past scan_seq
+ * (the highest id the spool holds, main.c), whatever is deleted. */
+int btfd_store_raise_id_floor(btfd_store_t *s, long scan_seq, btf_error_t *err);
+/* Rows in the scans table, in *n. */
+int btfd_store_n_scans(btfd_store_t *s, long *n, btf_error_t *err);
 int btfd_store_counts(btfd_store_t *s, long counts[7], long *frames_total, btf_error_t *err);
 /* 0 if the database answers a trivial query (health checks, watchdog). */
 int btfd_store_ping(btfd_store_t *s);

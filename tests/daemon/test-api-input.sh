@@ -238,3 +238,27 @@ grep -q '"code":"io_error"' "$T/resp" || grep -q 'store: counts' "$T/resp" \
   || fail "the damaged database's error is not said: $(body)"
 stop_btfd
 ok "a damaged database: queue, batches and metrics answer 500 with the store's error"
+
+# -- scan ids never repeat: a deleted btfd.db beside a spool is refused,
+# and --archive-spool moves the old scans aside with ids after theirs
+conf "$T/ids.conf" 0 ""
+rm -rf "$T/state"
+start_btfd "$T/ids.conf"
+submit '{"sample": "first", "n_s": 4}'
+FIRST=$SCAN
+wait_state "$FIRST" completed 120
+stop_btfd
+rm -f "$T/state/btfd.db" "$T/state/btfd.db-wal" "$T/state/btfd.db-shm"
+if timeout 20 "$BTFD" --config "$T/ids.conf" --state-dir "$T/state" --listen 127.0.0.1:0 > "$T/out4" 2>&1; then
+  fail "started on an empty database beside a spool"
+fi
+grep -q "holds 1 scans (up to $FIRST) that btfd.db does not know" "$T/out4" \
+  || fail "an empty database beside a spool: $(tail -3 "$T/out4")"
+[ -f "$T/state/scans/$FIRST/result.exr" ] || fail "the refused start touched the old result"
+launch_btfd "$BTFD" --config "$T/ids.conf" --state-dir "$T/state" --listen 127.0.0.1:0 --archive-spool
+ls -d "$T"/state/scans-archive-*/"$FIRST" > /dev/null 2>&1 || fail "the old scan was not archived"
+submit '{"sample": "second", "n_s": 4}'
+[ "$SCAN" != "$FIRST" ] && [ "${SCAN#s}" -gt "${FIRST#s}" ] \
+  || fail "after the archive the new scan got id $SCAN (the old one was $FIRST)"
+stop_btfd
+ok "a lost btfd.db beside a spool is refused; --archive-spool moves $FIRST aside, the next scan is $SCAN"

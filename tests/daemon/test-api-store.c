@@ -71,8 +71,11 @@ static void test_versions(void)
   CHECK(btfd_store_get_scan(s, "s000001", &r, &err) == 0);
   CHECK(!strcmp(r.sample, "old") && r.state == BTFD_COMPLETED && r.steps_done == 7);
   CHECK(r.final_err == 0.125 && r.retries == 0);
+  /* the migrated id floor continues after the old rows */
+  char nid[40];
+  CHECK(btfd_store_add_scan(s, "new", "{}", NULL, nid, &err) == 0 && !strcmp(nid, "s000002"));
   btfd_store_close(s);
-  CHECK(version_of(p) == BTFD_STORE_SCHEMA && BTFD_STORE_SCHEMA == 2);
+  CHECK(version_of(p) == BTFD_STORE_SCHEMA && BTFD_STORE_SCHEMA == 3);
 
   /* A newer schema is refused, and the file is left as it was. */
   CHECK(sqlite3_open(p, &db) == SQLITE_OK);
@@ -187,6 +190,39 @@ static void test_batches(void)
 
 /* A damaged database answers with errors, never with empty lists (the
  * REST layer maps them to 5xx): a table gone from under the store. */
+/* Ids never repeat: not after rows are deleted, not below a floor raised
+ * from the spool, not after a restart. */
+static void test_ids(void)
+{
+  char p[300];
+  path(p, sizeof p, "ids.db");
+  btfd_store_t *s;
+  btf_error_t err = {0};
+  CHECK(btfd_store_open(p, &s, &err) == 0);
+  char id[40];
+  for (int i = 0; i < 3; i++) CHECK(btfd_store_add_scan(s, "q", "{}", NULL, id, &err) == 0);
+  CHECK(!strcmp(id, "s000003"));
+  long n = -1;
+  CHECK(btfd_store_n_scans(s, &n, &err) == 0 && n == 3);
+  /* rows gone from under the store (a hand-edited database): the floor holds */
+  sqlite3 *db;
+  CHECK(sqlite3_open(p, &db) == SQLITE_OK);
+  CHECK(sqlite3_exec(db, "DELETE FROM scans", NULL, NULL, NULL) == SQLITE_OK);
+  sqlite3_close(db);
+  CHECK(btfd_store_n_scans(s, &n, &err) == 0 && n == 0);
+  CHECK(btfd_store_add_scan(s, "q", "{}", NULL, id, &err) == 0);
+  CHECK_MSG(!strcmp(id, "s000004"), "after the rows went the next id is %s", id);
+  CHECK(btfd_store_raise_id_floor(s, 41, &err) == 0);
+  CHECK(btfd_store_raise_id_floor(s, 7, &err) == 0); /* never lowered */
+  CHECK(btfd_store_add_scan(s, "q", "{}", NULL, id, &err) == 0);
+  CHECK_MSG(!strcmp(id, "s000042"), "past a floor of 41 the next id is %s", id);
+  btfd_store_close(s);
+  /* and after a restart */
+  CHECK(btfd_store_open(p, &s, &err) == 0);
+  CHECK(btfd_store_add_scan(s, "q", "{}", NULL, id, &err) == 0 && !strcmp(id, "s000043"));
+  btfd_store_close(s);
+}
+
 static void test_read_errors(void)
 {
   char p[300];
@@ -225,6 +261,7 @@ int main(void)
   test_versions();
   test_queue();
   test_batches();
+  test_ids();
   test_read_errors();
   char cmd[600];
   snprintf(cmd, sizeof cmd, "rm -rf '%s'", dir);
