@@ -10,6 +10,7 @@ typedef struct btf_modbus_counters {
   long reconnects;             /* successful reopenings after a dropped link */
   long exceptions;             /* Modbus exception replies */
   long bad_replies;            /* CRC, framing or content errors */
+  long busy;                   /* busy (6) or acknowledge (5) replies, sent again */
 } btf_modbus_counters_t;
 
 /* Counters of the bus a light or stage self of the "modbus" backend uses

@@ -57,7 +57,11 @@
  * MODBUS_ERROR_RECOVERY_NONE (LINK recovery retries until it succeeds,
  * which blocks). Errors: no answer in the timeout -> BTF_ETIMEDOUT (the
  * next request flushes first, so a late reply is never taken for the next
- * one's); an exception reply -> BTF_EDEVICE naming the exception; a reply
+ * one's); exceptions 5 (acknowledge) and 6 (busy) are temporary: the
+ * request is sent again after 10 ms, doubling to 0.2 s, for at most
+ * modbus.busy_s, then BTF_ETIMEDOUT (the executor's retry budget takes
+ * over; counted as busy); any other exception reply -> BTF_EDEVICE naming
+ * the exception, at once; a reply
  * that is wrong (CRC, framing, slave, content) -> BTF_EDEVICE; a dropped
  * link (reset, broken pipe, closed by the peer) -> the context is closed
  * and BTF_ETIMEDOUT returned, and the next op reconnects once (counted):
@@ -80,6 +84,9 @@
  *   modbus.move_timeout_s   bounded wait for a move (default 60)
  *   modbus.home_timeout_s   bounded wait for homing (default 120)
  *   modbus.poll_ms      poll interval while waiting, 0..1000 (default 5)
+ *   modbus.busy_s       how long a device may answer busy (exception 6) or
+ *                       acknowledge (5) before the op gives up, 0..60
+ *                       (default 2)
  * The rig geometry gives the number of LEDs (1..198).
  */
 #include "drivers/rig.h"
@@ -111,7 +118,7 @@
 typedef struct mb_cfg {
   const char *uri, *stage_uri; /* into the caller's kv, during open only */
   int light_unit, stage_unit;
-  double timeout_ms, apply_timeout_s, move_timeout_s, home_timeout_s, poll_ms;
+  double timeout_ms, apply_timeout_s, move_timeout_s, home_timeout_s, poll_ms, busy_s;
 } mb_cfg_t;
 
 typedef struct mb_bus {
@@ -139,7 +146,7 @@ typedef struct mb_dev {
   mb_bus_t *bus;
   btf_rigdev_t *owner;
   int unit;
-  double apply_timeout_s, move_timeout_s, home_timeout_s, poll_s;
+  double apply_timeout_s, move_timeout_s, home_timeout_s, poll_s, busy_s;
   int n_led;
   uint8_t coils[MB_MAX_LED];
   uint16_t levels[MB_MAX_LED];
@@ -149,7 +156,7 @@ typedef struct mb_dev {
 static const char *const mb_keys[] = {
   "modbus.uri", "modbus.stage_uri", "modbus.light_unit", "modbus.stage_unit",
   "modbus.timeout_ms", "modbus.apply_timeout_s", "modbus.move_timeout_s",
-  "modbus.home_timeout_s", "modbus.poll_ms"};
+  "modbus.home_timeout_s", "modbus.poll_ms", "modbus.busy_s"};
 
 /* ---- settings ------------------------------------------------------------ */
 
@@ -175,7 +182,8 @@ static int cfg_read(const btf_kv_t *kv, mb_cfg_t *c, btf_error_t *err)
                       err)) ||
       (rc = parse_num(kv, "modbus.home_timeout_s", 120, 0.001, 3600, 0, &c->home_timeout_s,
                       err)) ||
-      (rc = parse_num(kv, "modbus.poll_ms", 5, 0, 1000, 0, &c->poll_ms, err)))
+      (rc = parse_num(kv, "modbus.poll_ms", 5, 0, 1000, 0, &c->poll_ms, err)) ||
+      (rc = parse_num(kv, "modbus.busy_s", 2, 0, 60, 0, &c->busy_s, err)))
     return rc;
   c->light_unit = (int)lu;
   c->stage_unit = (int)su;
@@ -415,38 +423,60 @@ static int bus_fail(mb_dev_t *d, const char *what, btf_error_t *err)
                        b->uri, dev, d->unit, what, modbus_strerror(e));
 }
 
+enum { OP_RD_IN, OP_WR_REG, OP_WR_REGS, OP_WR_BITS };
+
+/* One request, sent again while the device answers that it is busy (6)
+ * or has acknowledged a long command (5), for at most busy_s (top). */
+static int call(mb_dev_t *d, int op, int addr, int nb, void *p, uint16_t v, const char *what,
+                btf_error_t *err)
+{
+  double wait = 0.01, spent = 0;
+  for (;;) {
+    int rc = bus_begin(d, err);
+    if (rc) return rc;
+    modbus_t *ctx = d->bus->ctx;
+    const int got = op == OP_RD_IN   ? modbus_read_input_registers(ctx, addr, nb, p)
+                    : op == OP_WR_REG ? modbus_write_register(ctx, addr, v)
+                    : op == OP_WR_REGS ? modbus_write_registers(ctx, addr, nb, p)
+                                       : modbus_write_bits(ctx, addr, nb, p);
+    if (got == (op == OP_WR_REG ? 1 : nb)) return 0;
+    const int e = errno;
+    if (e != EMBXSBUSY && e != EMBXACK) return bus_fail(d, what, err);
+    d->bus->n.busy++;
+    if (spent >= d->busy_s)
+      return btf_error_set(err, BTF_ETIMEDOUT,
+                           "modbus %s: %s unit %d answered %s (exception %d) to %s for %.2g s",
+                           d->bus->uri, d->is_stage ? "turntable" : "dome", d->unit,
+                           e == EMBXSBUSY ? "busy" : "acknowledge", e - MODBUS_ENOBASE, what,
+                           spent);
+    const double t = fmin(wait, d->busy_s - spent);
+    struct timespec ts = {(time_t)t, (long)((t - (time_t)t) * 1e9)};
+    nanosleep(&ts, NULL);
+    spent += t;
+    wait = fmin(2 * wait, 0.2);
+  }
+}
+
 static int rd_in(mb_dev_t *d, int addr, int nb, uint16_t *dst, const char *what, btf_error_t *err)
 {
-  int rc = bus_begin(d, err);
-  if (rc) return rc;
-  if (modbus_read_input_registers(d->bus->ctx, addr, nb, dst) != nb) return bus_fail(d, what, err);
-  return 0;
+  return call(d, OP_RD_IN, addr, nb, dst, 0, what, err);
 }
 
 static int wr_reg(mb_dev_t *d, int addr, uint16_t v, const char *what, btf_error_t *err)
 {
-  int rc = bus_begin(d, err);
-  if (rc) return rc;
-  if (modbus_write_register(d->bus->ctx, addr, v) != 1) return bus_fail(d, what, err);
-  return 0;
+  return call(d, OP_WR_REG, addr, 1, NULL, v, what, err);
 }
 
 static int wr_regs(mb_dev_t *d, int addr, int nb, const uint16_t *v, const char *what,
                    btf_error_t *err)
 {
-  int rc = bus_begin(d, err);
-  if (rc) return rc;
-  if (modbus_write_registers(d->bus->ctx, addr, nb, v) != nb) return bus_fail(d, what, err);
-  return 0;
+  return call(d, OP_WR_REGS, addr, nb, (void *)v, 0, what, err);
 }
 
 static int wr_bits(mb_dev_t *d, int addr, int nb, const uint8_t *v, const char *what,
                    btf_error_t *err)
 {
-  int rc = bus_begin(d, err);
-  if (rc) return rc;
-  if (modbus_write_bits(d->bus->ctx, addr, nb, v) != nb) return bus_fail(d, what, err);
-  return 0;
+  return call(d, OP_WR_BITS, addr, nb, (void *)v, 0, what, err);
 }
 
 /* Waits poll_s; cancellable waits return BTF_ECANCELED when the owner's
@@ -645,6 +675,7 @@ static int dev_open(void **self, const btf_rigdev_cfg_t *cfg, int is_stage, btf_
   d->owner = cfg->owner;
   d->unit = is_stage ? c.stage_unit : c.light_unit;
   d->apply_timeout_s = c.apply_timeout_s;
+  d->busy_s = c.busy_s;
   d->move_timeout_s = c.move_timeout_s;
   d->home_timeout_s = c.home_timeout_s;
   d->poll_s = c.poll_ms / 1000.0;

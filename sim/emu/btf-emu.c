@@ -66,7 +66,10 @@
  * --interlock-at-apply N, --overtemp-at-apply N, --overcurrent-at-apply N:
  * the fault starts as that apply arrives (so it is refused);
  * --slow-move-at N: that move takes --slow-factor times its time;
- * --stage-fault-at-move N: that move stops half way in state 3. At run
+ * --stage-fault-at-move N: that move stops half way in state 3;
+ * --busy-at-request N: that request and the --busy-count K - 1 after it
+ * (default 3) are answered with exception --busy-code (6, busy, or 5,
+ * acknowledge: both temporary) and not carried out. At run
  * time: SIGUSR1 toggles the interlock, SIGUSR2 toggles answering, and
  * lines written to the --control FIFO (created if missing, see --help)
  * set any of them. SIGTERM or SIGINT: a clean exit (log "exit").
@@ -116,6 +119,8 @@ typedef struct emu {
   FILE *log;
   long mute_at_req, mute_at_apply, ilk_at_apply, hot_at_apply, amp_at_apply, slow_at_move,
       fault_at_move;
+  long busy_at_req, busy_count;
+  int busy_code;
   double slow_factor;
   /* counters */
   long n_req, n_apply, n_move;
@@ -504,6 +509,12 @@ static void handle(emu_t *e, modbus_t *ctx, const uint8_t *req, int len, int h, 
   e->n_req++;
   if (e->mute_at_req == e->n_req) set_mute(e, 1, "request");
   if (e->muted) return;
+  if (e->busy_at_req > 0 && e->n_req >= e->busy_at_req &&
+      e->n_req < e->busy_at_req + e->busy_count) {
+    logf_(e, "busy request=%ld code=%d", e->n_req, e->busy_code);
+    modbus_reply_exception(ctx, req, e->busy_code);
+    return;
+  }
   if (!dome && !table) {
     modbus_reply_exception(ctx, req, MODBUS_EXCEPTION_GATEWAY_TARGET);
     return;
@@ -666,6 +677,9 @@ static void usage(FILE *f)
       "  --overcurrent-at-apply N  over-current from apply N\n"
       "  --slow-move-at N        move N takes --slow-factor F (default 10) times longer\n"
       "  --stage-fault-at-move N move N stops half way in fault (state 3)\n"
+      "  --busy-at-request N     requests N .. N+K-1 get exception C, not carried out\n"
+      "  --busy-count K          (default 3)\n"
+      "  --busy-code C           6 (busy, default) or 5 (acknowledge)\n"
       "Run time:\n"
       "  SIGUSR1 toggles the interlock; SIGUSR2 toggles answering (mute/unmute);\n"
       "  SIGTERM/SIGINT exit cleanly.\n"
@@ -755,6 +769,8 @@ int main(int argc, char **argv)
   e->stage_unit = 2;
   e->k = 1;
   e->slow_factor = 10;
+  e->busy_count = 3;
+  e->busy_code = MODBUS_EXCEPTION_SLAVE_OR_SERVER_BUSY;
   e->tim = btf_timing_default();
   e->log = stderr;
   const char *tcp = NULL, *rtu = NULL, *port_file = NULL, *log_path = NULL, *ctl = NULL,
@@ -762,7 +778,8 @@ int main(int argc, char **argv)
   long baud = 19200, data = 8, stop = 1;
   char parity = 'E';
   enum { O_TCP = 256, O_PORTF, O_RTU, O_BAUD, O_PAR, O_DATA, O_STOP, O_LEDS, O_LU, O_SU, O_RIG,
-         O_TS, O_LOG, O_CTL, O_MREQ, O_MAPP, O_ILK, O_HOT, O_AMP, O_SLOW, O_SLOWF, O_SFAULT };
+         O_TS, O_LOG, O_CTL, O_MREQ, O_MAPP, O_ILK, O_HOT, O_AMP, O_SLOW, O_SLOWF, O_SFAULT,
+         O_BUSY, O_BUSYN, O_BUSYC };
   static const struct option opts[] = {
     {"tcp", 1, 0, O_TCP}, {"port-file", 1, 0, O_PORTF}, {"rtu", 1, 0, O_RTU},
     {"baud", 1, 0, O_BAUD}, {"parity", 1, 0, O_PAR}, {"data", 1, 0, O_DATA},
@@ -772,7 +789,9 @@ int main(int argc, char **argv)
     {"mute-at-apply", 1, 0, O_MAPP}, {"interlock-at-apply", 1, 0, O_ILK},
     {"overtemp-at-apply", 1, 0, O_HOT}, {"overcurrent-at-apply", 1, 0, O_AMP},
     {"slow-move-at", 1, 0, O_SLOW}, {"slow-factor", 1, 0, O_SLOWF},
-    {"stage-fault-at-move", 1, 0, O_SFAULT}, {"help", 0, 0, 'h'}, {0, 0, 0, 0}};
+    {"stage-fault-at-move", 1, 0, O_SFAULT}, {"busy-at-request", 1, 0, O_BUSY},
+    {"busy-count", 1, 0, O_BUSYN}, {"busy-code", 1, 0, O_BUSYC},
+    {"help", 0, 0, 'h'}, {0, 0, 0, 0}};
   int c;
   while ((c = getopt_long(argc, argv, "h", opts, NULL)) != -1) {
     switch (c) {
@@ -804,6 +823,11 @@ int main(int argc, char **argv)
     case O_SLOW: e->slow_at_move = arg_long("--slow-move-at", optarg, 1, 1L << 40); break;
     case O_SLOWF: e->slow_factor = arg_double("--slow-factor", optarg, 1e-3, 1e6); break;
     case O_SFAULT: e->fault_at_move = arg_long("--stage-fault-at-move", optarg, 1, 1L << 40); break;
+    case O_BUSY: e->busy_at_req = arg_long("--busy-at-request", optarg, 1, 1L << 40); break;
+    case O_BUSYN: e->busy_count = arg_long("--busy-count", optarg, 1, 1L << 40); break;
+    case O_BUSYC:
+      e->busy_code = (int)arg_long("--busy-code", optarg, 5, 6);
+      break;
     case 'h': usage(stdout); return 0;
     default: usage(stderr); return 2;
     }

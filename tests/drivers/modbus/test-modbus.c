@@ -930,6 +930,69 @@ static void group_fault_rtu(void)
   btf_rig_free(&tiny);
 }
 
+/* Exceptions 6 (busy) and 5 (acknowledge) are temporary: the request is
+ * sent again, with backoff, within modbus.busy_s; the emulator's log
+ * counts what it refused, independently of the driver's counter. Past
+ * the budget the op is a timeout (the executor retries it), never the
+ * fatal device error other exceptions are. */
+static void group_busy(void)
+{
+  btf_rig_t tiny = {0};
+  btf_error_t err = {0};
+  CHECK(btf_rig_preset(&tiny, "tiny", &err) == 0);
+  float d[24];
+  for (int code = 6; code >= 5; code--) {
+    mu_emu_t m;
+    char uri[128], cs[8];
+    snprintf(cs, sizeof cs, "%d", code);
+    /* request 7: past open's probe, inside the first apply */
+    const char *busy[] = {"--time-scale", "0", "--busy-at-request", "7", "--busy-count", "3",
+                          "--busy-code", cs, NULL};
+    if (mu_emu_start(&m, g_emu, g_dir, code == 6 ? "busy" : "ack", 0, NULL, busy)) {
+      CHECK(0);
+      continue;
+    }
+    snprintf(uri, sizeof uri, "modbus.uri=tcp://127.0.0.1:%d", m.port);
+    const char *kv[] = {uri, NULL};
+    void *light = NULL;
+    CHECK_MSG(open_light(&tiny, kv, &light, &err) == 0, "%s", err.msg);
+    if (light) {
+      rand_drive(d, 24);
+      CHECK_MSG(LOPS.apply(light, d, 24, 0, NULL, &err) == 0, "exception %d: %s", code, err.msg);
+      btf_modbus_counters_t c;
+      CHECK(btf__modbus_counters(light, &c) == 0 && c.busy == 3 && c.exceptions == 0);
+      CHECK(mu_log_count(&m, " busy request=") == 3);
+      CHECK(mu_log_count(&m, " apply seq=") == 1); /* latched once, after the retries */
+      LOPS.close(light);
+    }
+    mu_stop(m.pid);
+  }
+  /* busy for good: a timeout after modbus.busy_s, naming what it answered */
+  mu_emu_t m;
+  const char *stuck[] = {"--time-scale", "0", "--busy-at-request", "7", "--busy-count",
+                         "100000", NULL};
+  if (!mu_emu_start(&m, g_emu, g_dir, "stuck", 0, NULL, stuck)) {
+    char uri[128];
+    snprintf(uri, sizeof uri, "modbus.uri=tcp://127.0.0.1:%d", m.port);
+    const char *kv[] = {uri, "modbus.busy_s=0.3", NULL};
+    void *light = NULL;
+    CHECK_MSG(open_light(&tiny, kv, &light, &err) == 0, "%s", err.msg);
+    if (light) {
+      rand_drive(d, 24);
+      const double t0 = btf_now_s();
+      CHECK(LOPS.apply(light, d, 24, 0, NULL, &err) == BTF_ETIMEDOUT);
+      const double dt = btf_now_s() - t0;
+      CHECK_MSG(dt >= 0.3 && dt < 2, "gave up after %.2f s (busy_s 0.3)", dt);
+      CHECK_MSG(strstr(err.msg, "answered busy (exception 6)"), "%s", err.msg);
+      LOPS.close(light);
+    }
+    mu_stop(m.pid);
+  } else {
+    CHECK(0);
+  }
+  btf_rig_free(&tiny);
+}
+
 int main(int argc, char **argv)
 {
   if (argc < 3) {
@@ -950,6 +1013,7 @@ int main(int argc, char **argv)
   else if (!strcmp(g, "rtu")) group_rtu();
   else if (!strcmp(g, "fault")) group_fault();
   else if (!strcmp(g, "fault-rtu")) group_fault_rtu();
+  else if (!strcmp(g, "busy")) group_busy();
   else {
     fprintf(stderr, "unknown group %s\n", g);
     return 2;
