@@ -151,6 +151,13 @@ typedef struct mb_dev {
   uint8_t coils[MB_MAX_LED];
   uint16_t levels[MB_MAX_LED];
   int homed;
+  /* An apply command sent but not confirmed (its reply or its sequence
+   * read failed): the pattern and the sequence before it. The next apply
+   * of the same pattern checks whether it latched before sending again. */
+  int pend;
+  uint16_t pend_seq0;
+  uint8_t pend_coils[MB_MAX_LED];
+  uint16_t pend_levels[MB_MAX_LED];
 } mb_dev_t;
 
 static const char *const mb_keys[] = {
@@ -548,6 +555,7 @@ static int dome_off(mb_dev_t *d, btf_error_t *err)
   uint8_t zero[MB_MAX_LED] = {0};
   uint16_t st[3];
   int rc;
+  d->pend = 0; /* an off moves the sequence too: an earlier apply can no longer be told */
   if ((rc = wr_bits(d, 0, d->n_led, zero, "the coil write (off)", err)) ||
       (rc = rd_in(d, MB_IN_SEQ, 3, st, "the status read", err)) ||
       (rc = wait_ready(d, 0, st, err)) ||
@@ -592,6 +600,19 @@ static int light_apply(void *self, const float *drive, int n_led, int pattern_id
     d->coils[l] = drive[l] > 0;
     d->levels[l] = (uint16_t)lrint((double)drive[l] * 65535.0);
   }
+  /* a retry of an apply whose confirmation was lost: if the sequence moved
+   * on by one since, the controller latched it, and sending it again
+   * would latch it twice (the settle restarts, and the sequence skips) */
+  if (d->pend) {
+    const int same = !memcmp(d->pend_coils, d->coils, (size_t)n_led) &&
+                     !memcmp(d->pend_levels, d->levels, sizeof(uint16_t) * (size_t)n_led);
+    d->pend = 0;
+    if (same && st[0] == (uint16_t)(d->pend_seq0 + 1)) {
+      BTF_INFO("rig", "modbus %s: dome unit %d had latched the unconfirmed apply (sequence %u): "
+               "not applied again", d->bus->uri, d->unit, st[0]);
+      goto out;
+    }
+  }
   if ((rc = wr_bits(d, 0, n_led, d->coils, "the coil write", err))) goto out;
   for (int a = 0; a < n_led; a += MODBUS_MAX_WRITE_REGISTERS) {
     int nb = n_led - a < MODBUS_MAX_WRITE_REGISTERS ? n_led - a : MODBUS_MAX_WRITE_REGISTERS;
@@ -602,8 +623,14 @@ static int light_apply(void *self, const float *drive, int n_led, int pattern_id
     rc = dome_fault(d, st, err);
     goto out;
   }
+  d->pend = 1;
+  d->pend_seq0 = st[0];
+  memcpy(d->pend_coils, d->coils, (size_t)n_led);
+  memcpy(d->pend_levels, d->levels, sizeof(uint16_t) * (size_t)n_led);
   if ((rc = wr_reg(d, MB_REG_APPLY, 1, "the apply command", err))) goto out;
   rc = wait_seq(d, st[0], d->apply_timeout_s, 1, 1, st, err);
+  /* confirmed one way or the other: the sequence moved, or a fault holds */
+  if (rc != BTF_ETIMEDOUT && rc != BTF_ECANCELED) d->pend = 0;
   if (rc == 1 || (!rc && (st[1] & MB_ST_FAULTS))) rc = dome_fault(d, st, err);
 out:
   if (rig_s) *rig_s = btf_now_s() - t0;

@@ -69,7 +69,9 @@
  * --stage-fault-at-move N: that move stops half way in state 3;
  * --busy-at-request N: that request and the --busy-count K - 1 after it
  * (default 3) are answered with exception --busy-code (6, busy, or 5,
- * acknowledge: both temporary) and not carried out. At run
+ * acknowledge: both temporary) and not carried out;
+ * --lose-reply-at-apply N: apply N is carried out (latched as any) but its
+ * reply is never sent, a reply lost on the line. At run
  * time: SIGUSR1 toggles the interlock, SIGUSR2 toggles answering, and
  * lines written to the --control FIFO (created if missing, see --help)
  * set any of them. SIGTERM or SIGINT: a clean exit (log "exit").
@@ -119,7 +121,7 @@ typedef struct emu {
   FILE *log;
   long mute_at_req, mute_at_apply, ilk_at_apply, hot_at_apply, amp_at_apply, slow_at_move,
       fault_at_move;
-  long busy_at_req, busy_count;
+  long busy_at_req, busy_count, lose_at_apply;
   int busy_code;
   double slow_factor;
   /* counters */
@@ -536,6 +538,10 @@ static void handle(emu_t *e, modbus_t *ctx, const uint8_t *req, int len, int h, 
    * copies came with earlier requests (holding 1000 shares no request
    * with them: the map has a hole between). */
   if (apply) apply_command(e, now);
+  if (apply && e->lose_at_apply == e->n_apply) {
+    logf_(e, "reply-lost apply=%ld", e->n_apply);
+    return;
+  }
   if (cmd) table_cmd(e, cmd, target, now);
   if (dome) dome_inputs(e);
   else table_inputs(e, now);
@@ -680,6 +686,7 @@ static void usage(FILE *f)
       "  --busy-at-request N     requests N .. N+K-1 get exception C, not carried out\n"
       "  --busy-count K          (default 3)\n"
       "  --busy-code C           6 (busy, default) or 5 (acknowledge)\n"
+      "  --lose-reply-at-apply N apply N is carried out, its reply never sent\n"
       "Run time:\n"
       "  SIGUSR1 toggles the interlock; SIGUSR2 toggles answering (mute/unmute);\n"
       "  SIGTERM/SIGINT exit cleanly.\n"
@@ -779,7 +786,7 @@ int main(int argc, char **argv)
   char parity = 'E';
   enum { O_TCP = 256, O_PORTF, O_RTU, O_BAUD, O_PAR, O_DATA, O_STOP, O_LEDS, O_LU, O_SU, O_RIG,
          O_TS, O_LOG, O_CTL, O_MREQ, O_MAPP, O_ILK, O_HOT, O_AMP, O_SLOW, O_SLOWF, O_SFAULT,
-         O_BUSY, O_BUSYN, O_BUSYC };
+         O_BUSY, O_BUSYN, O_BUSYC, O_LOSE };
   static const struct option opts[] = {
     {"tcp", 1, 0, O_TCP}, {"port-file", 1, 0, O_PORTF}, {"rtu", 1, 0, O_RTU},
     {"baud", 1, 0, O_BAUD}, {"parity", 1, 0, O_PAR}, {"data", 1, 0, O_DATA},
@@ -791,6 +798,7 @@ int main(int argc, char **argv)
     {"slow-move-at", 1, 0, O_SLOW}, {"slow-factor", 1, 0, O_SLOWF},
     {"stage-fault-at-move", 1, 0, O_SFAULT}, {"busy-at-request", 1, 0, O_BUSY},
     {"busy-count", 1, 0, O_BUSYN}, {"busy-code", 1, 0, O_BUSYC},
+    {"lose-reply-at-apply", 1, 0, O_LOSE},
     {"help", 0, 0, 'h'}, {0, 0, 0, 0}};
   int c;
   while ((c = getopt_long(argc, argv, "h", opts, NULL)) != -1) {
@@ -824,6 +832,7 @@ int main(int argc, char **argv)
     case O_SLOWF: e->slow_factor = arg_double("--slow-factor", optarg, 1e-3, 1e6); break;
     case O_SFAULT: e->fault_at_move = arg_long("--stage-fault-at-move", optarg, 1, 1L << 40); break;
     case O_BUSY: e->busy_at_req = arg_long("--busy-at-request", optarg, 1, 1L << 40); break;
+    case O_LOSE: e->lose_at_apply = arg_long("--lose-reply-at-apply", optarg, 1, 1L << 40); break;
     case O_BUSYN: e->busy_count = arg_long("--busy-count", optarg, 1, 1L << 40); break;
     case O_BUSYC:
       e->busy_code = (int)arg_long("--busy-code", optarg, 5, 6);

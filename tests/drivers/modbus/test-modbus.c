@@ -990,6 +990,37 @@ static void group_busy(void)
   } else {
     CHECK(0);
   }
+  /* An apply carried out whose reply is lost (--lose-reply-at-apply 2):
+   * the op times out; the executor's retry of the same pattern finds the
+   * sequence moved on by one and does not latch it again. A different
+   * pattern after that is applied as always. */
+  const char *lose[] = {"--time-scale", "0", "--lose-reply-at-apply", "2", NULL};
+  if (!mu_emu_start(&m, g_emu, g_dir, "lose", 0, NULL, lose)) {
+    char uri[128];
+    snprintf(uri, sizeof uri, "modbus.uri=tcp://127.0.0.1:%d", m.port);
+    const char *kv[] = {uri, "modbus.timeout_ms=100", NULL};
+    void *light = NULL;
+    CHECK_MSG(open_light(&tiny, kv, &light, &err) == 0, "%s", err.msg);
+    if (light) {
+      float a[24], b[24];
+      rand_drive(a, 24);
+      for (int i = 0; i < 24; i++) b[i] = 1 - a[i];
+      CHECK(LOPS.apply(light, a, 24, 0, NULL, &err) == 0);
+      CHECK(LOPS.apply(light, b, 24, 1, NULL, &err) == BTF_ETIMEDOUT);
+      CHECK(mu_wait_log(&m, " reply-lost apply=2", 1, 2) == 0);
+      CHECK_MSG(LOPS.apply(light, b, 24, 1, NULL, &err) == 0, "%s", err.msg); /* the retry */
+      btf_light_status_t ls;
+      CHECK(LOPS.status(light, &ls, &err) == 0);
+      CHECK_MSG(ls.seq == 2, "sequence %u after 2 patterns: latched twice?", ls.seq);
+      CHECK(mu_log_count(&m, " apply seq=") == 2);
+      CHECK(LOPS.apply(light, a, 24, 2, NULL, &err) == 0);
+      CHECK(LOPS.status(light, &ls, &err) == 0 && ls.seq == 3);
+      LOPS.close(light);
+    }
+    mu_stop(m.pid);
+  } else {
+    CHECK(0);
+  }
   btf_rig_free(&tiny);
 }
 
