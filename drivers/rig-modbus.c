@@ -46,6 +46,10 @@
  * modbus.home_timeout_s; a move before the first home is BTF_ESTATE (as
  * the sim). Stop is command 3 and waits (at most 5 s) until the table is no
  * longer moving. position returns the axis position modulo 360 in [0, 360).
+ * With modbus.axis = wrapped the controller keeps its position in
+ * [0, 360000) and takes targets only there: the target is the angle mod
+ * 360 deg, the controller picks the way round, and positions are compared
+ * on the circle (359.995 deg is at 0).
  * rig_s is the measured wall time of the op, for every op.
  *
  * Bus. One libmodbus context per URI, shared through the composer's
@@ -84,6 +88,8 @@
  *   modbus.move_timeout_s   bounded wait for a move (default 60)
  *   modbus.home_timeout_s   bounded wait for homing (default 120)
  *   modbus.poll_ms      poll interval while waiting, 0..1000 (default 5)
+ *   modbus.axis         unwrapped (default: a continuous axis, the target
+ *                       gives the direction) or wrapped (0..360 deg)
  *   modbus.busy_s       how long a device may answer busy (exception 6) or
  *                       acknowledge (5) before the op gives up, 0..60
  *                       (default 2)
@@ -119,6 +125,7 @@ typedef struct mb_cfg {
   const char *uri, *stage_uri; /* into the caller's kv, during open only */
   int light_unit, stage_unit;
   double timeout_ms, apply_timeout_s, move_timeout_s, home_timeout_s, poll_ms, busy_s;
+  int wrapped;
 } mb_cfg_t;
 
 typedef struct mb_bus {
@@ -147,6 +154,7 @@ typedef struct mb_dev {
   btf_rigdev_t *owner;
   int unit;
   double apply_timeout_s, move_timeout_s, home_timeout_s, poll_s, busy_s;
+  int wrapped;                 /* modbus.axis = wrapped */
   int n_led;
   uint8_t coils[MB_MAX_LED];
   uint16_t levels[MB_MAX_LED];
@@ -163,7 +171,7 @@ typedef struct mb_dev {
 static const char *const mb_keys[] = {
   "modbus.uri", "modbus.stage_uri", "modbus.light_unit", "modbus.stage_unit",
   "modbus.timeout_ms", "modbus.apply_timeout_s", "modbus.move_timeout_s",
-  "modbus.home_timeout_s", "modbus.poll_ms", "modbus.busy_s"};
+  "modbus.home_timeout_s", "modbus.poll_ms", "modbus.busy_s", "modbus.axis"};
 
 /* ---- settings ------------------------------------------------------------ */
 
@@ -192,6 +200,10 @@ static int cfg_read(const btf_kv_t *kv, mb_cfg_t *c, btf_error_t *err)
       (rc = parse_num(kv, "modbus.poll_ms", 5, 0, 1000, 0, &c->poll_ms, err)) ||
       (rc = parse_num(kv, "modbus.busy_s", 2, 0, 60, 0, &c->busy_s, err)))
     return rc;
+  const char *ax = btf_kv_get(kv, "modbus.axis");
+  if (ax && strcmp(ax, "wrapped") && strcmp(ax, "unwrapped"))
+    return btf_error_set(err, BTF_EINVAL, "modbus.axis = '%s': expected wrapped or unwrapped", ax);
+  c->wrapped = ax && !strcmp(ax, "wrapped");
   c->light_unit = (int)lu;
   c->stage_unit = (int)su;
   c->uri = btf_kv_get(kv, "modbus.uri");
@@ -703,6 +715,7 @@ static int dev_open(void **self, const btf_rigdev_cfg_t *cfg, int is_stage, btf_
   d->unit = is_stage ? c.stage_unit : c.light_unit;
   d->apply_timeout_s = c.apply_timeout_s;
   d->busy_s = c.busy_s;
+  d->wrapped = c.wrapped;
   d->move_timeout_s = c.move_timeout_s;
   d->home_timeout_s = c.home_timeout_s;
   d->poll_s = c.poll_ms / 1000.0;
@@ -771,6 +784,16 @@ static int rd_stage(mb_dev_t *d, int32_t *pos_mdeg, int *state, btf_error_t *err
   return 0;
 }
 
+/* pos - target in mdeg: plain on a continuous axis, the shorter way round
+ * on a wrapped one */
+static int64_t off_target(const mb_dev_t *d, int64_t pos, int64_t target)
+{
+  int64_t x = pos - target;
+  if (!d->wrapped) return x;
+  x = ((x % 360000) + 360000) % 360000;
+  return x > 180000 ? x - 360000 : x;
+}
+
 /* Polls until idle at target (to MB_TOL_MDEG). */
 static int wait_at(mb_dev_t *d, int64_t target, double timeout_s, const char *what,
                    btf_error_t *err)
@@ -787,7 +810,7 @@ static int wait_at(mb_dev_t *d, int64_t target, double timeout_s, const char *wh
                            "(at %.3f deg)",
                            d->bus->uri, d->unit, what, pos / 1000.0);
     if (state == 0) {
-      if (llabs((int64_t)pos - target) <= MB_TOL_MDEG) return 0;
+      if (llabs(off_target(d, pos, target)) <= MB_TOL_MDEG) return 0;
       if (seen_busy || el > MB_START_GRACE_S)
         return btf_error_set(err, BTF_EDEVICE,
                              "modbus %s: turntable unit %d stopped at %.3f deg during %s (target "
@@ -838,7 +861,8 @@ static int stage_move(void *self, double angle_deg, double *rig_s, btf_error_t *
   int64_t want = llround(fmod(angle_deg, 360.0) * 1000.0);
   int64_t delta = ((want - (int64_t)pos) % 360000 + 360000) % 360000;
   if (delta > 180000) delta -= 360000;
-  int64_t target = (int64_t)pos + delta;
+  /* continuous: the absolute target says the way; wrapped: the angle itself */
+  int64_t target = d->wrapped ? ((want % 360000) + 360000) % 360000 : (int64_t)pos + delta;
   if (target > INT32_MAX || target < INT32_MIN) {
     rc = btf_error_set(err, BTF_ERANGE, "modbus stage: axis position %d mdeg too far out; home",
                        pos);

@@ -70,6 +70,10 @@
  * --busy-at-request N: that request and the --busy-count K - 1 after it
  * (default 3) are answered with exception --busy-code (6, busy, or 5,
  * acknowledge: both temporary) and not carried out;
+ * --axis wrapped: the table reports its position in [0, 360000) and takes
+ * targets only there (others are exception 3), moving the shorter way
+ * round (180 deg forward); the default, unwrapped, is the continuous axis
+ * above.
  * --lose-reply-at-apply N: apply N is carried out (latched as any) but its
  * reply is never sent, a reply lost on the line. At run
  * time: SIGUSR1 toggles the interlock, SIGUSR2 toggles answering, and
@@ -122,6 +126,7 @@ typedef struct emu {
   long mute_at_req, mute_at_apply, ilk_at_apply, hot_at_apply, amp_at_apply, slow_at_move,
       fault_at_move;
   long busy_at_req, busy_count, lose_at_apply;
+  int wrapped;                 /* --axis wrapped */
   int busy_code;
   double slow_factor;
   /* counters */
@@ -350,6 +355,12 @@ static void table_cmd(emu_t *e, int cmd, int32_t target_mdeg, double now)
     return;
   }
   double target = target_mdeg;
+  if (e->wrapped) { /* the shorter way round, then reported mod 360 deg */
+    double dd = fmod(target - at, 360000.0);
+    if (dd > 180000) dd -= 360000;
+    if (dd <= -180000) dd += 360000;
+    target = at + dd;
+  }
   e->n_move++;
   e->slow = e->slow_at_move == e->n_move ? e->slow_factor : 1;
   e->p0 = at;
@@ -390,6 +401,10 @@ static double advance(emu_t *e, double now)
       logf_(e, "stage-fault at=%.0f", e->pos_mdeg);
     } else if (now >= e->t_end) {
       e->pos_mdeg = e->p1;
+      if (e->wrapped) {
+        e->pos_mdeg = fmod(e->pos_mdeg, 360000.0);
+        if (e->pos_mdeg < 0) e->pos_mdeg += 360000;
+      }
       e->tstate = T_IDLE;
       logf_(e, "move-done at=%.0f", e->pos_mdeg);
     } else {
@@ -411,6 +426,11 @@ static double advance(emu_t *e, double now)
 static void table_inputs(emu_t *e, double now)
 {
   double p = table_pos(e, now);
+  if (e->wrapped) {
+    p = fmod(p, 360000.0);
+    if (p < 0) p += 360000;
+    if (llround(p) >= 360000) p = 0;
+  }
   int32_t v = (int32_t)llround(p);
   e->table->tab_input_registers[0] = (uint16_t)((uint32_t)v >> 16);
   e->table->tab_input_registers[1] = (uint16_t)((uint32_t)v & 0xffff);
@@ -494,6 +514,8 @@ static int validate(emu_t *e, int dome, const uint8_t *req, int len, int h, int 
       for (int a = 0; a < 2; a++)
         if (a >= addr && a < addr + nb) w[a] = written(req, h, fc, addr, a);
       *target = (int32_t)(((uint32_t)w[0] << 16) | w[1]);
+      if (c == 1 && e->wrapped && (*target < 0 || *target >= 360000))
+        return MODBUS_EXCEPTION_ILLEGAL_DATA_VALUE;
     }
     return 0;
   }
@@ -687,6 +709,7 @@ static void usage(FILE *f)
       "  --busy-count K          (default 3)\n"
       "  --busy-code C           6 (busy, default) or 5 (acknowledge)\n"
       "  --lose-reply-at-apply N apply N is carried out, its reply never sent\n"
+      "  --axis unwrapped|wrapped  the table's position: continuous (default) or 0..360 deg\n"
       "Run time:\n"
       "  SIGUSR1 toggles the interlock; SIGUSR2 toggles answering (mute/unmute);\n"
       "  SIGTERM/SIGINT exit cleanly.\n"
@@ -786,7 +809,7 @@ int main(int argc, char **argv)
   char parity = 'E';
   enum { O_TCP = 256, O_PORTF, O_RTU, O_BAUD, O_PAR, O_DATA, O_STOP, O_LEDS, O_LU, O_SU, O_RIG,
          O_TS, O_LOG, O_CTL, O_MREQ, O_MAPP, O_ILK, O_HOT, O_AMP, O_SLOW, O_SLOWF, O_SFAULT,
-         O_BUSY, O_BUSYN, O_BUSYC, O_LOSE };
+         O_BUSY, O_BUSYN, O_BUSYC, O_LOSE, O_AXIS };
   static const struct option opts[] = {
     {"tcp", 1, 0, O_TCP}, {"port-file", 1, 0, O_PORTF}, {"rtu", 1, 0, O_RTU},
     {"baud", 1, 0, O_BAUD}, {"parity", 1, 0, O_PAR}, {"data", 1, 0, O_DATA},
@@ -798,7 +821,7 @@ int main(int argc, char **argv)
     {"slow-move-at", 1, 0, O_SLOW}, {"slow-factor", 1, 0, O_SLOWF},
     {"stage-fault-at-move", 1, 0, O_SFAULT}, {"busy-at-request", 1, 0, O_BUSY},
     {"busy-count", 1, 0, O_BUSYN}, {"busy-code", 1, 0, O_BUSYC},
-    {"lose-reply-at-apply", 1, 0, O_LOSE},
+    {"lose-reply-at-apply", 1, 0, O_LOSE}, {"axis", 1, 0, O_AXIS},
     {"help", 0, 0, 'h'}, {0, 0, 0, 0}};
   int c;
   while ((c = getopt_long(argc, argv, "h", opts, NULL)) != -1) {
@@ -833,6 +856,13 @@ int main(int argc, char **argv)
     case O_SFAULT: e->fault_at_move = arg_long("--stage-fault-at-move", optarg, 1, 1L << 40); break;
     case O_BUSY: e->busy_at_req = arg_long("--busy-at-request", optarg, 1, 1L << 40); break;
     case O_LOSE: e->lose_at_apply = arg_long("--lose-reply-at-apply", optarg, 1, 1L << 40); break;
+    case O_AXIS:
+      if (strcmp(optarg, "wrapped") && strcmp(optarg, "unwrapped")) {
+        fprintf(stderr, "btf-emu: --axis must be wrapped or unwrapped, not '%s'\n", optarg);
+        return 2;
+      }
+      e->wrapped = !strcmp(optarg, "wrapped");
+      break;
     case O_BUSYN: e->busy_count = arg_long("--busy-count", optarg, 1, 1L << 40); break;
     case O_BUSYC:
       e->busy_code = (int)arg_long("--busy-code", optarg, 5, 6);

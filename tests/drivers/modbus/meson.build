@@ -8,7 +8,8 @@ if modbus_dep.found() and is_variable('btf_emu_exe')
     include_directories : test_inc, dependencies : [drivers_dep, modbus_dep, thread_dep])
   foreach g : [['keys', ['unit', 'drivers']], ['tcp', ['unit', 'drivers']],
                ['rtu', ['unit', 'drivers']], ['fault', ['drivers', 'fault']],
-               ['fault-rtu', ['drivers', 'fault']], ['busy', ['drivers', 'fault']]]
+               ['fault-rtu', ['drivers', 'fault']], ['busy', ['drivers', 'fault']],
+               ['axis', ['unit', 'drivers']]]
     test('drivers-modbus-' + g[0], test_modbus,
       args : [g[0], btf_emu_exe.full_path(), socat_path],
       depends : btf_emu_exe, suite : g[1], timeout : 60, is_parallel : false)

@@ -1024,6 +1024,70 @@ static void group_busy(void)
   btf_rig_free(&tiny);
 }
 
+/* A table that keeps 0..360 deg (btf-emu --axis wrapped): with
+ * modbus.axis = wrapped every move of check_moves' list lands, and its
+ * position reads right; the continuous axis's negative target (330 deg
+ * from 90 is -30000 mdeg) is refused there, so the unwrapped default fails
+ * at the first move across 0, naming the exception. */
+static void group_axis(void)
+{
+  btf_rig_t tiny = {0};
+  btf_error_t err = {0};
+  CHECK(btf_rig_preset(&tiny, "tiny", &err) == 0);
+  for (int wrapped = 1; wrapped >= 0; wrapped--) {
+    mu_emu_t m;
+    const char *args[] = {"--time-scale", "0", "--axis", "wrapped", NULL};
+    if (mu_emu_start(&m, g_emu, g_dir, wrapped ? "axis-w" : "axis-u", 0, NULL, args)) {
+      CHECK(0);
+      continue;
+    }
+    char uri[128];
+    snprintf(uri, sizeof uri, "modbus.uri=tcp://127.0.0.1:%d", m.port);
+    const char *kv[] = {uri, wrapped ? "modbus.axis=wrapped" : "modbus.axis=unwrapped", NULL};
+    void *stage = NULL;
+    CHECK_MSG(open_stage(&tiny, kv, &stage, &err) == 0, "%s", err.msg);
+    if (stage) {
+      double rs, pos;
+      CHECK(SOPS.home(stage, &rs, &err) == 0);
+      const double to[] = {90, 330, 30, 200, 20, -45, 359.9995};
+      int failed_at = -1;
+      for (int i = 0; i < 7 && failed_at < 0; i++) {
+        if (SOPS.move(stage, to[i], &rs, &err)) {
+          failed_at = i;
+          break;
+        }
+        CHECK(SOPS.position(stage, &pos, &err) == 0);
+        double want = fmod(to[i] + 360, 360), dd = fabs(pos - want);
+        CHECK_MSG(fmin(dd, 360 - dd) <= 0.01, "at %g want %g", pos, want);
+        /* a wrapped controller's report stays in 0..360 deg */
+        const double at = mu_last_value(&m, " move-done ", "at=");
+        double dm = fabs(at - fmod(to[i] + 360, 360) * 1000);
+        dm = fmin(dm, 360000 - dm);
+        CHECK_MSG(at >= 0 && at < 360000 && dm <= 1, "the table reports %g mdeg for %g deg", at,
+                  to[i]);
+      }
+      if (wrapped) {
+        CHECK_MSG(failed_at < 0, "move %d failed: %s", failed_at, err.msg);
+        /* at 359.9995, 0.0004 is 0.0009 deg away across 0: no move sent */
+        const int moves = mu_log_count(&m, " move ");
+        CHECK(moves == 7);
+        CHECK(SOPS.move(stage, 0.0004, &rs, &err) == 0 && mu_log_count(&m, " move ") == moves);
+      } else {
+        CHECK_MSG(failed_at == 1 && strstr(err.msg, "exception 3"),
+                  "the unwrapped default against a wrapped table: move %d, %s", failed_at,
+                  err.msg);
+      }
+      SOPS.close(stage);
+    }
+    mu_stop(m.pid);
+  }
+  btf_error_t e2 = {0};
+  const char *bad[] = {"modbus.uri=tcp://127.0.0.1:1", "modbus.axis=circular", NULL};
+  void *st = NULL;
+  CHECK(open_stage(&tiny, bad, &st, &e2) == BTF_EINVAL && strstr(e2.msg, "modbus.axis"));
+  btf_rig_free(&tiny);
+}
+
 int main(int argc, char **argv)
 {
   if (argc < 3) {
@@ -1045,6 +1109,7 @@ int main(int argc, char **argv)
   else if (!strcmp(g, "fault")) group_fault();
   else if (!strcmp(g, "fault-rtu")) group_fault_rtu();
   else if (!strcmp(g, "busy")) group_busy();
+  else if (!strcmp(g, "axis")) group_axis();
   else {
     fprintf(stderr, "unknown group %s\n", g);
     return 2;
