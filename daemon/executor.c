@@ -435,6 +435,8 @@ static int shoot_checked(exec_ctx_t *x, int k, int r, const btf_sched_step_t *ru
     cut = "over-temperature";
   else if (x->light_st.over_current)
     cut = "over-current";
+  else if (x->light_st.fault_latched)
+    cut = "a dome fault that came and went (the controller's latched fault bit)";
   if (!cut) {
     int door_open;
     if ((rc = trigger_door_open(x, &door_open, err))) {

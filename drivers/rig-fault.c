@@ -25,6 +25,9 @@
  *           interlock        temperature" / "interlock open" (the dome's
  *                    status bits), and status shows the bit until the next
  *                    apply that goes through. Nothing is lit by it.
+ *           blip     light: apply N goes through, and status then shows the
+ *                    latched fault bit (a door opened and shut, gone by
+ *                    the time it is read) until the next apply.
  *           unready  light: wait_ready call N (counted apart, over
  *                    wait_ready calls only) never sees the dome ready:
  *                    after the bounded wait ("fault.timeout_s") it returns
@@ -57,10 +60,11 @@
 
 enum { R_LIGHT, R_CAMERA, R_STAGE, R_TRIGGER, N_ROLE };
 enum { K_TIMEOUT = 1, K_LOST, K_DROP, K_CORRUPT, K_SLOW, K_OVERTEMP, K_INTERLOCK, K_UNREADY,
-       K_DARK, K_LAST = K_DARK };
+       K_DARK, K_BLIP, K_LAST = K_BLIP };
 static const char *const role_names[N_ROLE] = {"light", "camera", "stage", "trigger"};
 static const char *const kind_names[] = {"",     "timeout",  "lost",      "drop",   "corrupt",
-                                         "slow", "overtemp", "interlock", "unready", "dark"};
+                                         "slow", "overtemp", "interlock", "unready", "dark",
+                                         "blip"};
 
 typedef struct fault_item {
   int role, kind;
@@ -94,7 +98,8 @@ static int kind_ok(int role, int kind)
   if (kind == K_TIMEOUT || kind == K_LOST) return 1;
   if (kind == K_DROP || kind == K_CORRUPT || kind == K_DARK) return role == R_CAMERA;
   if (kind == K_SLOW) return role == R_STAGE;
-  if (kind == K_OVERTEMP || kind == K_INTERLOCK || kind == K_UNREADY) return role == R_LIGHT;
+  if (kind == K_OVERTEMP || kind == K_INTERLOCK || kind == K_UNREADY || kind == K_BLIP)
+    return role == R_LIGHT;
   return 0;
 }
 
@@ -165,7 +170,7 @@ int btf__fault_parse(const char *spec, const btf_kv_t *kv, btf_fault_list_t **ou
     if (!ok) {
       rc = btf_error_set(err, BTF_EINVAL,
                          "fault: '%s' is not ROLE.KIND@N[:CAM] (roles light, camera, stage, "
-                         "trigger; kinds timeout, lost, camera drop|corrupt|dark, stage slow, light "
+                         "trigger; kinds timeout, lost, camera drop|corrupt|dark, stage slow, light blip|"
                          "overtemp|interlock|unready; N >= 1)",
                          tok);
       goto out;
@@ -210,6 +215,7 @@ typedef struct shim {
   int *prev_pat, *prev_rot;
   long add_timeouts, add_missing;
   int over_temp, interlock;    /* light: status bits an injected refusal left */
+  int latched;                 /* light: the latched fault bit a blip left */
   int dark_cam;                /* camera: the one reading its black level (-1: none) */
 } shim_t;
 
@@ -295,7 +301,8 @@ static int f_light_apply(void *self, const float *drive, int n_led, int pattern_
   }
   rc = ((const btf_light_ops_t *)s->inner)->apply(s->inner_self, drive, n_led, pattern_id,
                                                    rig_s, err);
-  if (!rc) s->over_temp = s->interlock = 0;
+  if (!rc) s->over_temp = s->interlock = s->latched = 0;
+  if (!rc && f && f->kind == K_BLIP) s->latched = 1;
   return rc;
 }
 
@@ -336,6 +343,7 @@ static int f_light_status(void *self, btf_light_status_t *st, btf_error_t *err)
   int rc = ((const btf_light_ops_t *)s->inner)->status(s->inner_self, st, err);
   if (!rc && s->over_temp) st->over_temp = 1, st->ready = 0;
   if (!rc && s->interlock) st->interlock_open = 1, st->ready = 0;
+  if (!rc && s->latched) st->fault_latched = 1;
   return rc;
 }
 

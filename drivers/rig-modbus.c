@@ -116,6 +116,7 @@
 #define MB_ST_OVERCURRENT 0x4
 #define MB_ST_INTERLOCK 0x8
 #define MB_ST_FAULTS (MB_ST_OVERTEMP | MB_ST_OVERCURRENT | MB_ST_INTERLOCK)
+#define MB_ST_LATCHED 0x10  /* a fault since the last apply (docs/hardware.md) */
 #define MB_TOL_MDEG 10
 #define MB_START_GRACE_S 0.25
 #define MB_STOP_WAIT_S 5.0
@@ -677,6 +678,7 @@ static int light_status(void *self, btf_light_status_t *s, btf_error_t *err)
   s->ready = !!(st[1] & MB_ST_READY);
   s->over_temp = !!(st[1] & MB_ST_OVERTEMP);
   s->over_current = !!(st[1] & MB_ST_OVERCURRENT);
+  s->fault_latched = !!(st[1] & MB_ST_LATCHED);
   s->interlock_open = !!(st[1] & MB_ST_INTERLOCK);
   s->temperature_c = (int16_t)st[2] / 10.0;
   return 0;

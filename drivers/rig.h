@@ -64,6 +64,10 @@ typedef struct btf_rigdev_cfg {
 typedef struct btf_light_status {
   int ready;
   int over_temp, over_current, interlock_open;
+  /* a fault held at some moment since the last apply went through, even if
+   * it has cleared since (0 where the backend cannot tell): a shot taken
+   * under it is not the pattern's */
+  int fault_latched;
   double temperature_c;        /* NaN if unknown */
   uint32_t seq;                /* applied-pattern sequence number */
 } btf_light_status_t;

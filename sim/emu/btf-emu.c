@@ -32,7 +32,10 @@
  * refused (logged, sequence unchanged), an all-off apply goes through; a
  * fault during the settle cuts the settling pattern (no "settled"). An
  * apply while the previous pattern settles is accepted (the settle starts
- * again at its latch); only one before its latch is busy.
+ * again at its latch); only one before its latch is busy. Input 1002 bit 4
+ * is the latched fault: set whenever a fault bit sets, held after the fault
+ * clears, and cleared by the next apply that goes through (unless a fault
+ * still holds), so a door opened and shut within one shot is still seen.
  * Turntable: the axis is continuous, in millidegrees (signed 32-bit, high
  * word first in input 0..1); command 1 moves to the absolute target in
  * holding 0..1 along the trapezoid of the rig's turntable speed and
@@ -114,6 +117,7 @@
 #define ST_OVERTEMP 0x2
 #define ST_OVERCURRENT 0x4
 #define ST_INTERLOCK 0x8
+#define ST_LATCHED 0x10
 
 enum { T_IDLE = 0, T_MOVING = 1, T_HOMING = 2, T_FAULT = 3 };
 
@@ -126,6 +130,7 @@ typedef struct emu {
   long mute_at_req, mute_at_apply, ilk_at_apply, hot_at_apply, amp_at_apply, slow_at_move,
       fault_at_move;
   long busy_at_req, busy_count, lose_at_apply;
+  int fault_seen;              /* the latched fault bit (input 1002 bit 4) */
   int wrapped;                 /* --axis wrapped */
   int busy_code;
   double slow_factor;
@@ -239,7 +244,10 @@ static void set_fault(emu_t *e, int *flag, int on, const char *name)
     logf_(e, "overtemp on temp=%.1f", EMU_TEMP_HOT_C);
   else
     logf_(e, "%s %s", name, on ? "on" : "off");
-  if (on) safety_cut(e);
+  if (on) {
+    e->fault_seen = 1;
+    safety_cut(e);
+  }
 }
 
 static void set_mute(emu_t *e, int on, const char *why)
@@ -280,6 +288,7 @@ static void apply_command(emu_t *e, double now)
     logf_(e, "refuse apply=%ld reason=%s", e->n_apply, fault_name(e));
     return;
   }
+  e->fault_seen = faults(e); /* held until an apply goes through */
   e->pending = 1;
   e->settling = 0;
   e->apply_done = now + e->tim.led_switch_s * e->k;
@@ -293,6 +302,7 @@ static void dome_inputs(emu_t *e)
   if (e->overtemp) st |= ST_OVERTEMP;
   if (e->overcurrent) st |= ST_OVERCURRENT;
   if (e->interlock) st |= ST_INTERLOCK;
+  if (e->fault_seen) st |= ST_LATCHED;
   double sum = 0;
   for (int i = 0; i < e->n_led; i++)
     if (e->lit_coil[i]) sum += e->lit_level[i];

@@ -5,7 +5,7 @@ test_scan_exe = executable('test-scan', 'test-scan.c',
   include_directories : test_inc,
   dependencies : [btfd_scan_dep, sim_dep])
 foreach c : ['full', 'pause', 'pause-now', 'stop', 'abort', 'lost', 'unrecorded',
-             'timeout', 'corrupt', 'overtemp', 'overflow', 'early', 'crash', 'badspec']
+             'timeout', 'corrupt', 'overtemp', 'blip', 'overflow', 'early', 'crash', 'badspec']
   test('scan-' + c, test_scan_exe, args : [c], suite : 'daemon', timeout : 120)
 endforeach
 

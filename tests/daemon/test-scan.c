@@ -515,6 +515,42 @@ static void t_overtemp(void)
   btf_factor_free(&ref);
 }
 
+/* A fault that came and went within a shot (light.blip: the latched fault
+ * bit, the live bits clear): the shot is discarded and the scan pauses,
+ * naming it; resumed, the step is redone and the result equals the
+ * uninterrupted one. */
+static void t_blip(void)
+{
+  btf_factor_t ref;
+  CHECK(reference(&ref) == 0);
+  btfd_scan_spec_t sp;
+  fx_spec(&fx, &sp, "blip");
+  recorder_t r;
+  rec_init(&r, fx.sched.n_steps);
+  btf_rigdev_t *rig = fx_rig(&fx, "light.blip@5", "0", NULL);
+  btfd_scan_t *s;
+  btfd_scan_status_t st;
+  fx_run(&fx, rig, &sp, &r, &st, &s);
+  wait_state(s, BTFD_PAUSED, 20);
+  btfd_scan_status(s, &st);
+  fprintf(stderr, "paused after %d steps: %s\n", st.steps_done, st.message);
+  CHECK(st.state == BTFD_PAUSED && strstr(st.message, "latched fault bit") != NULL);
+  CHECK(st.steps_done == 4); /* apply 5 is step 4's: its shot is not recorded */
+  CHECK(btfd_scan_resume(s) == 0);
+  int state = btfd_scan_join(s);
+  btfd_scan_status(s, &st);
+  CHECK_MSG(state == BTFD_COMPLETED, "%s: %s", btfd_state_name(state), st.message);
+  btfd_scan_free(s);
+  btf_rigdev_close(rig);
+  CHECK(r.n_dup == 0 && r.n_calls == N_S);
+  btf_factor_t res;
+  CHECK(fx_result(sp.scan_dir, &res) == 0);
+  double dv = fx_result_diff(&res, &ref);
+  CHECK_MSG(dv < 1e-5, "differs from uninterrupted by %g", dv);
+  btf_factor_free(&res);
+  btf_factor_free(&ref);
+}
+
 static void t_overflow(void)
 {
   btfd_scan_spec_t sp;
@@ -796,6 +832,8 @@ int main(int argc, char **argv)
     t_retry("camera.timeout@3,light.timeout@5,stage.timeout@2", 3);
   else if (!strcmp(c, "corrupt"))
     t_retry("camera.corrupt@4", 1);
+  else if (!strcmp(c, "blip"))
+    t_blip();
   else if (!strcmp(c, "overtemp"))
     t_overtemp();
   else if (!strcmp(c, "overflow"))

@@ -1081,6 +1081,40 @@ static void group_axis(void)
     }
     mu_stop(m.pid);
   }
+  /* The latched fault bit: a door opened and shut between two status
+   * reads is still seen, until the next apply goes through. */
+  {
+    mu_emu_t m;
+    const char *args[] = {"--time-scale", "0", NULL};
+    if (!mu_emu_start(&m, g_emu, g_dir, "latch", 0, NULL, args)) {
+      char uri[128];
+      snprintf(uri, sizeof uri, "modbus.uri=tcp://127.0.0.1:%d", m.port);
+      const char *kv[] = {uri, NULL};
+      void *light = NULL;
+      float d[24];
+      CHECK_MSG(open_light(&tiny, kv, &light, &err) == 0, "%s", err.msg);
+      if (light) {
+        btf_light_status_t ls;
+        rand_drive(d, 24);
+        CHECK(LOPS.apply(light, d, 24, 0, NULL, &err) == 0);
+        CHECK(LOPS.status(light, &ls, &err) == 0 && !ls.fault_latched && !ls.interlock_open);
+        kill(m.pid, SIGUSR1);
+        CHECK(mu_wait_log(&m, " interlock open", 1, 3) == 0);
+        kill(m.pid, SIGUSR1);
+        CHECK(mu_wait_log(&m, " interlock closed", 1, 3) == 0);
+        CHECK(LOPS.status(light, &ls, &err) == 0);
+        CHECK_MSG(!ls.interlock_open && ls.fault_latched,
+                  "after the door opened and shut: open %d, latched %d", ls.interlock_open,
+                  ls.fault_latched);
+        CHECK(LOPS.apply(light, d, 24, 1, NULL, &err) == 0);
+        CHECK(LOPS.status(light, &ls, &err) == 0 && !ls.fault_latched);
+        LOPS.close(light);
+      }
+      mu_stop(m.pid);
+    } else {
+      CHECK(0);
+    }
+  }
   btf_error_t e2 = {0};
   const char *bad[] = {"modbus.uri=tcp://127.0.0.1:1", "modbus.axis=circular", NULL};
   void *st = NULL;
