@@ -166,11 +166,17 @@ static int rig_op(exec_ctx_t *x, int kind, int a, const btf_sched_step_t *st, bt
   }
 }
 
+/* An off that the dome did not confirm leaves st.dome_lit set (the
+ * dispatcher then keeps trying, queue.c); a confirmed one clears it. */
 static void lights_off(exec_ctx_t *x)
 {
-  btf_error_t e;
-  if (x->light->off(x->light_self, &e))
-    BTF_WARN("scan", "%s: LEDs off failed: %s", x->s->spec.id, e.msg);
+  btf_error_t e = {0};
+  const int rc = x->light->off(x->light_self, &e);
+  if (rc) BTF_WARN("scan", "%s: LEDs off failed: %s", x->s->spec.id, e.msg);
+  pthread_mutex_lock(&x->s->mu);
+  x->s->st.dome_lit = rc != 0;
+  if (rc) snprintf(x->s->st.dome_lit_why, sizeof x->s->st.dome_lit_why, "%.200s", e.msg);
+  pthread_mutex_unlock(&x->s->mu);
 }
 
 /* The checkpoint between steps. Pausing turns the LEDs off (heat, and the

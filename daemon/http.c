@@ -813,6 +813,20 @@ static json_t *batch_json(const btfd_batch_rec_t *b, char (*ids)[40])
   return o;
 }
 
+/* What an operator must act on: the dome may be lit after an LEDs-off the
+ * controller did not confirm (queue.c keeps retrying). */
+static json_t *alarms_json(const btfd_queue_snap_t *s)
+{
+  json_t *a = json_array();
+  if (s->dome_lit) {
+    char m[400];
+    snprintf(m, sizeof m, "dome may be lit: %.250s (%ld tries to turn it off so far)",
+             s->dome_lit_why, s->dome_off_tries);
+    json_array_append_new(a, json_string(m));
+  }
+  return a;
+}
+
 static enum MHD_Result route_rig(btfd_http_t *h, struct MHD_Connection *c)
 {
   btfd_queue_snap_t s;
@@ -826,6 +840,7 @@ static enum MHD_Result route_rig(btfd_http_t *h, struct MHD_Connection *c)
   json_object_set_new(o, "preset", json_string(h->cfg->preset));
   json_object_set_new(o, "in_use", json_boolean(s.running));
   json_object_set_new(o, "open_error", s.rig_error[0] ? json_string(s.rig_error) : json_null());
+  json_object_set_new(o, "alarms", alarms_json(&s));
   if (s.have_rig) {
     const btf_rigdev_health_t *r = &s.rig;
     json_object_set_new(o, "health", json_pack(
@@ -862,6 +877,14 @@ static enum MHD_Result route_metrics(btfd_http_t *h, struct MHD_Connection *c)
   fprintf(f, "# HELP btfd_uptime_seconds Seconds since btfd started.\n"
              "# TYPE btfd_uptime_seconds gauge\nbtfd_uptime_seconds %.3f\n",
           btf_now_s() - h->t0);
+  {
+    btfd_queue_snap_t qs;
+    btfd_queue_snapshot(h->q, &qs);
+    fprintf(f, "# HELP btfd_dome_may_be_lit 1 while an LEDs-off is unconfirmed (btfd retries it).\n"
+               "# TYPE btfd_dome_may_be_lit gauge\nbtfd_dome_may_be_lit %d\n"
+               "# TYPE btfd_dome_off_tries_total counter\nbtfd_dome_off_tries_total %ld\n",
+            qs.dome_lit, qs.dome_off_tries);
+  }
   fprintf(f, "# HELP btfd_scans Scans in the store by state.\n# TYPE btfd_scans gauge\n");
   for (int i = 0; i < 7; i++)
     fprintf(f, "btfd_scans{state=\"%s\"} %ld\n", btfd_state_name(i), counts[i]);
@@ -952,9 +975,13 @@ static enum MHD_Result route(btfd_http_t *h, struct MHD_Connection *c, const cha
   if (!strcmp(url, "/health")) {
     if (!get) return method_not_allowed(h, c, m, url);
     int st = btfd_store_ping(h->store);
-    return send_json(h, c, st ? 503 : 200,
-                     json_pack("{s:s,s:s,s:f}", "status", st ? "store unavailable" : "ok",
-                               "version", "0.1.0", "uptime_s", btf_now_s() - h->t0));
+    btfd_queue_snap_t qs;
+    btfd_queue_snapshot(h->q, &qs);
+    json_t *o = json_pack("{s:s,s:s,s:f}", "status",
+                          st ? "store unavailable" : qs.dome_lit ? "alarm" : "ok", "version",
+                          "0.1.0", "uptime_s", btf_now_s() - h->t0);
+    json_object_set_new(o, "alarms", alarms_json(&qs));
+    return send_json(h, c, st ? 503 : 200, o);
   }
   if (!token_ok(h->cfg, MHD_lookup_connection_value(c, MHD_HEADER_KIND, "Authorization")))
     return send_error(h, c, 401, "unauthorized", "missing or wrong bearer token");

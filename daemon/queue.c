@@ -17,6 +17,9 @@
 #include <string.h>
 #include <time.h>
 
+#define DOME_RETRY_FIRST_S 0.5
+#define DOME_RETRY_MAX_S 10.0
+
 struct btfd_queue {
   const btfd_config_t *cfg;
   btfd_store_t *store;
@@ -38,6 +41,12 @@ struct btfd_queue {
   char rig_error[256];
   long scans_run, scans_failed, frames_recorded;
   int max_ns, n_pat;           /* the default code's candidates: n_rot x n_pat (start) */
+  /* A scan ended with its LEDs-off unconfirmed: the dome may be lit. Until
+   * an off is confirmed the dispatcher retries it and starts no scan. */
+  int dome_lit;
+  char dome_lit_why[256];
+  double dome_retry_at, dome_retry_s;
+  long dome_off_tries;
 };
 
 static void publish(btfd_queue_t *q, const char *id, const char *type, json_t *j)
@@ -302,11 +311,52 @@ static void run_scan(btfd_queue_t *q, btfd_scan_rec_t *rec)
   q->cur_id[0] = 0;
   snprintf(q->phase, sizeof q->phase, "idle");
   if (final == BTFD_FAILED) q->scans_failed++;
+  if (st.dome_lit) {
+    q->dome_lit = 1;
+    snprintf(q->dome_lit_why, sizeof q->dome_lit_why, "scan %.30s: LEDs off not confirmed: %.180s",
+             rec->id, st.dome_lit_why);
+    q->dome_retry_s = DOME_RETRY_FIRST_S;
+    q->dome_retry_at = btfd_wall_s() + q->dome_retry_s;
+  }
   pthread_mutex_unlock(&q->mu);
+  if (st.dome_lit)
+    BTF_ERR("queue", "ALARM: the dome may be lit (%s): btfd keeps turning it off, and starts "
+            "no scan until the dome confirms", q->dome_lit_why);
   btfd_scan_free(scan);
   btf_rigdev_close(dev);
   free(recorded);
   json_decref(opt);
+}
+
+/* ---- the dome alarm ---------------------------------------------------------- */
+
+/* One try at turning off a dome that may be lit: open the rig (the scan's
+ * is closed), send an all-off apply, and clear the alarm once the dome
+ * confirms it; else back off (0.5 s doubling to 10 s). Dispatcher thread. */
+static void dome_off_try(btfd_queue_t *q)
+{
+  btf_rigdev_cfg_t rc_cfg = {.rig = &q->rig, .kv = &q->kv, .state_dir = q->cfg->state_dir};
+  btf_rigdev_t *dev = NULL;
+  btf_error_t err = {0};
+  int rc = btf_rigdev_open(&rc_cfg, &dev, &err);
+  if (!rc) {
+    void *ls;
+    const btf_light_ops_t *l = btf_rigdev_light(dev, &ls);
+    rc = l && l->off ? l->off(ls, &err) : btf_error_set(&err, BTF_EUNSUPPORTED, "no light");
+  }
+  if (dev) btf_rigdev_close(dev);
+  pthread_mutex_lock(&q->mu);
+  q->dome_off_tries++;
+  const long n = q->dome_off_tries;
+  if (!rc) {
+    q->dome_lit = 0;
+  } else {
+    q->dome_retry_s = fmin(2 * q->dome_retry_s, DOME_RETRY_MAX_S);
+    q->dome_retry_at = btfd_wall_s() + q->dome_retry_s;
+  }
+  pthread_mutex_unlock(&q->mu);
+  if (!rc) BTF_INFO("queue", "the dome confirmed its LEDs off (try %ld): alarm cleared", n);
+  else BTF_WARN("queue", "LEDs off, try %ld: %s (again in %.1f s)", n, err.msg, q->dome_retry_s);
 }
 
 /* ---- the thread ------------------------------------------------------------ */
@@ -320,11 +370,20 @@ static void *dispatcher(void *arg)
       pthread_mutex_unlock(&q->mu);
       break;
     }
+    const int lit = q->dome_lit;
+    const double retry_at = q->dome_retry_at;
     pthread_mutex_unlock(&q->mu);
     btfd_scan_rec_t rec;
     btf_error_t err = {0};
     double next = 0, now = btfd_wall_s();
-    int rc = btfd_store_next(q->store, now, q->cfg->batch_grace_s, &rec, &next, &err);
+    if (lit && now >= retry_at) {
+      dome_off_try(q);
+      continue;
+    }
+    /* no scan while the dome may be lit: its patterns would go the same way */
+    int rc = lit ? BTF_ENOTFOUND
+                 : btfd_store_next(q->store, now, q->cfg->batch_grace_s, &rec, &next, &err);
+    if (lit) next = retry_at;
     if (rc == 0) {
       run_scan(q, &rec);
       continue;
@@ -501,6 +560,9 @@ void btfd_queue_snapshot(btfd_queue_t *q, btfd_queue_snap_t *out)
     out->have_rig = 1;
   }
   snprintf(out->rig_error, sizeof out->rig_error, "%s", q->rig_error);
+  out->dome_lit = q->dome_lit;
+  snprintf(out->dome_lit_why, sizeof out->dome_lit_why, "%s", q->dome_lit_why);
+  out->dome_off_tries = q->dome_off_tries;
   out->scans_run = q->scans_run;
   out->scans_failed = q->scans_failed;
   out->frames_recorded = q->frames_recorded;

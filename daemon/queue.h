@@ -56,6 +56,9 @@ typedef struct btfd_queue_snap {
   int have_rig;
   btf_rigdev_health_t rig;     /* last known health (valid if have_rig) */
   char rig_error[256];         /* last open failure */
+  int dome_lit;                /* alarm: an LEDs-off not confirmed yet (queue.c retries) */
+  char dome_lit_why[256];
+  long dome_off_tries;
   long scans_run, scans_failed;
   long frames_recorded;
 } btfd_queue_snap_t;

@@ -113,6 +113,8 @@ typedef struct btfd_scan_status {
    * calibration) */
   double est_log_rmse;
   double est_full_log_rmse;    /* what the whole schedule is predicted to reach (NaN: none) */
+  int dome_lit;                /* the last LEDs-off was not confirmed: the dome may be lit */
+  char dome_lit_why[208];
   long dead_images;            /* (step, camera) images read dark while the others were not,
                                   left out of the final fit (solver-thread.c) */
   int est_steps, est_final;    /* the steps it stands on; 1 once it is the result's */

@@ -53,3 +53,36 @@ submit '{"sample": "lost2"}'
 wait_state "$SCAN" failed 60
 ok "lost camera failed the scan at step 4 with frames kept; daemon serving"
 stop_btfd
+
+# The dome lost mid-scan (light.lost@5): the scan fails and its LEDs-off at
+# the end cannot be confirmed, so the dome may be lit. btfd raises the
+# alarm, starts no scan while it holds, and keeps turning the dome off (a
+# fresh rig open each try) until the dome confirms; the queued scan runs
+# only after that.
+conf "$T/d.conf" 0.01 "fault = light.lost@5"
+start_btfd "$T/d.conf"
+submit '{"sample": "dome-lost"}'
+DL=$SCAN
+submit '{"sample": "after", "n_s": 4}'
+AFTER=$SCAN
+wait_state "$DL" failed 60
+for i in $(seq 1 100); do grep -q "confirmed its LEDs off" "$LOG" && break; sleep 0.1; done
+grep -q "ALARM: the dome may be lit (scan $DL: LEDs off not confirmed" "$LOG" \
+  || fail "no alarm for an unconfirmed LEDs-off"
+grep -q "the dome confirmed its LEDs off (try 1): alarm cleared" "$LOG" \
+  || fail "the dome was not turned off after the failure"
+api GET /metrics
+grep -q '^btfd_dome_may_be_lit 0$' "$T/resp" && grep -q '^btfd_dome_off_tries_total 1$' "$T/resp" \
+  || fail "metrics after the alarm: $(grep dome "$T/resp")"
+api GET /health
+grep -q '"status":"ok"' "$T/resp" && grep -q '"alarms":\[\]' "$T/resp" || fail "health: $(body)"
+# the next scan started only after the alarm cleared (4 steps: done before
+# the re-armed countdown's 5th light op)
+wait_state "$AFTER" completed 60
+a=$(grep -n "ALARM: the dome may be lit" "$LOG" | head -1 | cut -d: -f1)
+c=$(grep -n "confirmed its LEDs off" "$LOG" | head -1 | cut -d: -f1)
+s=$(grep -n "scan $AFTER: [0-9]* steps" "$LOG" | head -1 | cut -d: -f1)
+[ -n "$a" ] && [ -n "$c" ] && [ -n "$s" ] && [ "$a" -lt "$c" ] && [ "$c" -lt "$s" ] \
+  || fail "scan $AFTER started before the dome confirmed off (log lines $a, $c, $s)"
+stop_btfd
+ok "dome lost: alarm raised, LEDs off retried and confirmed before the next scan"
