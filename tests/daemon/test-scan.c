@@ -281,6 +281,26 @@ static void t_pause(void)
   btf_factor_free(&ref);
 }
 
+/* The end every interrupted-and-resumed scan must reach: completed, each
+ * step recorded once, and the result the uninterrupted scan's (ref, freed). */
+static void expect_as_uninterrupted(btfd_scan_t *s, btf_rigdev_t *rig, const recorder_t *r,
+                                    const btfd_scan_spec_t *sp, btf_factor_t *ref)
+{
+  btfd_scan_status_t st;
+  int state = btfd_scan_join(s);
+  btfd_scan_status(s, &st);
+  CHECK_MSG(state == BTFD_COMPLETED, "%s: %s", btfd_state_name(state), st.message);
+  btfd_scan_free(s);
+  btf_rigdev_close(rig);
+  CHECK(r->n_dup == 0 && r->n_calls == N_S);
+  btf_factor_t res;
+  CHECK(fx_result(sp->scan_dir, &res) == 0);
+  double dv = fx_result_diff(&res, ref);
+  CHECK_MSG(dv < 1e-5, "differs from uninterrupted by %g", dv);
+  btf_factor_free(&res);
+  btf_factor_free(ref);
+}
+
 static void t_pause_now(void)
 {
   btf_factor_t ref;
@@ -305,18 +325,7 @@ static void t_pause_now(void)
   fprintf(stderr, "immediate pause took %.3f s (homing had %.1f s left)\n", dt, 1.3);
   CHECK(dt < 0.5);
   CHECK(btfd_scan_resume(s) == 0);
-  int state = btfd_scan_join(s);
-  btfd_scan_status(s, &st);
-  CHECK_MSG(state == BTFD_COMPLETED, "%s: %s", btfd_state_name(state), st.message);
-  btfd_scan_free(s);
-  btf_rigdev_close(rig);
-  CHECK(r.n_dup == 0 && r.n_calls == N_S);
-  btf_factor_t res;
-  CHECK(fx_result(sp.scan_dir, &res) == 0);
-  double dv = fx_result_diff(&res, &ref);
-  CHECK_MSG(dv < 1e-5, "differs from uninterrupted by %g", dv);
-  btf_factor_free(&res);
-  btf_factor_free(&ref);
+  expect_as_uninterrupted(s, rig, &r, &sp, &ref);
 }
 
 static int do_stop(btfd_scan_t *s) { return btfd_scan_stop(s); }
@@ -501,18 +510,7 @@ static void t_overtemp(void)
     /* wait until it runs again before looking for the next pause */
     wait_state(s, BTFD_RUNNING, 20);
   }
-  int state = btfd_scan_join(s);
-  btfd_scan_status(s, &st);
-  CHECK_MSG(state == BTFD_COMPLETED, "%s: %s", btfd_state_name(state), st.message);
-  btfd_scan_free(s);
-  btf_rigdev_close(rig);
-  CHECK(r.n_dup == 0 && r.n_calls == N_S);
-  btf_factor_t res;
-  CHECK(fx_result(sp.scan_dir, &res) == 0);
-  double dv = fx_result_diff(&res, &ref);
-  CHECK_MSG(dv < 1e-5, "differs from uninterrupted by %g", dv);
-  btf_factor_free(&res);
-  btf_factor_free(&ref);
+  expect_as_uninterrupted(s, rig, &r, &sp, &ref);
 }
 
 /* A fault that came and went within a shot (light.blip: the latched fault
@@ -537,18 +535,7 @@ static void t_blip(void)
   CHECK(st.state == BTFD_PAUSED && strstr(st.message, "latched fault bit") != NULL);
   CHECK(st.steps_done == 4); /* apply 5 is step 4's: its shot is not recorded */
   CHECK(btfd_scan_resume(s) == 0);
-  int state = btfd_scan_join(s);
-  btfd_scan_status(s, &st);
-  CHECK_MSG(state == BTFD_COMPLETED, "%s: %s", btfd_state_name(state), st.message);
-  btfd_scan_free(s);
-  btf_rigdev_close(rig);
-  CHECK(r.n_dup == 0 && r.n_calls == N_S);
-  btf_factor_t res;
-  CHECK(fx_result(sp.scan_dir, &res) == 0);
-  double dv = fx_result_diff(&res, &ref);
-  CHECK_MSG(dv < 1e-5, "differs from uninterrupted by %g", dv);
-  btf_factor_free(&res);
-  btf_factor_free(&ref);
+  expect_as_uninterrupted(s, rig, &r, &sp, &ref);
 }
 
 static void t_overflow(void)
