@@ -117,14 +117,14 @@ static int check_all(btfd_config_t *cfg, btf_error_t *err)
   }
   /* config.c checked the code's name; its K must also fit this rig */
   rc = btf_code_spec_check(cfg->code, rig.n_led, err);
-  btf_rig_free(&rig);
   if (rc) {
     char m[sizeof err->msg];
     snprintf(m, sizeof m, "%s", err->msg);
+    btf_rig_free(&rig);
     return btf_error_set(err, rc, "[defaults] %.450s", m);
   }
   const char *roles[4] = {"light", "camera", "stage", "trigger"};
-  for (int i = 0; i < 4; i++) {
+  for (int i = 0; i < 4 && !rc; i++) {
     const char *v = btf_kv_get(&cfg->rig_kv, roles[i]);
     int known = !v ? 0
                 : i == 0 ? btf_light_backend(v) != NULL
@@ -132,10 +132,17 @@ static int check_all(btfd_config_t *cfg, btf_error_t *err)
                 : i == 2 ? btf_stage_backend(v) != NULL
                          : (!strcmp(v, "none") || btf_trigger_backend(v) != NULL);
     if (!known)
-      return btf_error_set(err, BTF_EINVAL, "[rig] %s = '%s': no such backend in this build",
-                           roles[i], v ? v : "");
+      rc = btf_error_set(err, BTF_EINVAL, "[rig] %s = '%s': no such backend in this build",
+                         roles[i], v ? v : "");
   }
-  return 0;
+  /* each backend's own keys, as its open would read them */
+  if (!rc && (rc = btf_rigdev_check_keys(&rig, &cfg->rig_kv, err))) {
+    char m[sizeof err->msg];
+    snprintf(m, sizeof m, "%s", err->msg);
+    btf_error_set(err, rc, "[rig] %.450s", m);
+  }
+  btf_rig_free(&rig);
+  return rc;
 }
 
 int main(int argc, char **argv)

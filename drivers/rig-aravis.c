@@ -324,6 +324,20 @@ static int parse_settings(aravis_t *a, const btf_rigdev_cfg_t *cfg, btf_error_t 
   return 0;
 }
 
+int btf__aravis_check(const btf_rig_t *rig, const btf_kv_t *kv, btf_error_t *err)
+{
+  aravis_t a;
+  memset(&a, 0, sizeof a);
+  a.n_cam = rig->n_cam;
+  a.cams = calloc((size_t)(a.n_cam > 0 ? a.n_cam : 1), sizeof *a.cams);
+  if (!a.cams) return btf_error_set(err, BTF_ENOMEM, "aravis: out of memory");
+  btf_rigdev_cfg_t cfg = {.rig = rig, .kv = kv};
+  int rc = parse_settings(&a, &cfg, err);
+  free(a.cams);
+  free(a.h);
+  return rc;
+}
+
 /* ---- one camera ---------------------------------------------------------- */
 
 static int cam_err(btf_error_t *err, int code, const acam_t *c, const char *what, GError *ge)

@@ -167,6 +167,14 @@ static int parse_settings(gpio_trig_t *g, const btf_kv_t *kv, btf_gpio_bias_t *b
   return 0;
 }
 
+int btf__gpio_check(const btf_kv_t *kv, btf_error_t *err)
+{
+  gpio_trig_t g;
+  btf_gpio_bias_t bias;
+  memset(&g, 0, sizeof g);
+  return parse_settings(&g, kv, &bias, err);
+}
+
 static void gpio_close(void *self)
 {
   gpio_trig_t *g = self;

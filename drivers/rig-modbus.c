@@ -213,6 +213,12 @@ static int cfg_read(const btf_kv_t *kv, mb_cfg_t *c, btf_error_t *err)
   return 0;
 }
 
+int btf__modbus_check(const btf_kv_t *kv, btf_error_t *err)
+{
+  mb_cfg_t c;
+  return cfg_read(kv, &c, err);
+}
+
 static int parse_int_in(const char *s, size_t n, long lo, long hi, long *out)
 {
   char buf[32];

@@ -18,19 +18,27 @@ extern const btf_stage_ops_t btf__sim_stage_ops;
 extern const btf_trigger_ops_t btf__sim_trigger_ops;
 /* Hardware backends, each built only with its meson feature (drivers/
  * meson.build defines BTF_HAVE_<LIB> when it compiles the file). */
+/* Each family's key check: what its open parses from the settings (unknown
+ * keys, values out of range), without touching a device; for
+ * btf_rigdev_check_keys (btfd --check-config). */
 #ifdef BTF_HAVE_MODBUS
 extern const btf_light_ops_t btf__modbus_light_ops;  /* rig-modbus.c, "modbus" */
 extern const btf_stage_ops_t btf__modbus_stage_ops;  /* rig-modbus.c, "modbus" */
+int btf__modbus_check(const btf_kv_t *kv, btf_error_t *err);
 #endif
 #ifdef BTF_HAVE_ARAVIS
 extern const btf_camera_ops_t btf__aravis_camera_ops; /* rig-aravis.c, "aravis" */
+int btf__aravis_check(const btf_rig_t *rig, const btf_kv_t *kv, btf_error_t *err);
 #endif
 #ifdef BTF_HAVE_GPIOD
 extern const btf_trigger_ops_t btf__gpio_trigger_ops; /* rig-gpio.c, "gpio" */
+int btf__gpio_check(const btf_kv_t *kv, btf_error_t *err);
 #endif
 #ifdef BTF_HAVE_USB
 extern const btf_stage_ops_t btf__usb_stage_ops;     /* rig-usb.c, "usb" */
+int btf__usb_check(const btf_kv_t *kv, btf_error_t *err);
 #endif
+int btf__sim_check(const btf_kv_t *kv, btf_error_t *err);
 
 /* The slot of a family of backends: "sim", "modbus" (the dome and the
  * turntable may share one bus: an RTU line can be opened only once),

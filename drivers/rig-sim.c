@@ -337,6 +337,26 @@ static int world_source(sim_world_t *w, const btf_rigdev_cfg_t *cfg, int cache,
   return 0;
 }
 
+/* The sim family's keys and their values, as world_new parses them. */
+int btf__sim_check(const btf_kv_t *kv, btf_error_t *err)
+{
+  int rc = btf__kv_check_known(kv, "sim", sim_keys, (int)(sizeof sim_keys / sizeof *sim_keys), err);
+  int cache, noise;
+  double d;
+  if (!rc) rc = parse_double(kv, "sim.time_scale", 1, 0, 1e6, &d, err);
+  if (!rc) rc = parse_onoff(kv, "sim.noise", 1, &noise, err);
+  if (!rc) rc = parse_onoff(kv, "sim.cache", 1, &cache, err);
+  if (!rc) rc = parse_double(kv, "sim.cache_mb", 1024, 0, 1e9, &d, err);
+  if (!rc) rc = btf__kv_num(kv, "sim", "sim.threads", 0, 0, BTF_SIM_MAX_CAM, 1, &d, err);
+  const char *mat = btf_kv_get(kv, "sim.material");
+  if (!rc && mat) {
+    char cls[32];
+    uint64_t seed;
+    rc = parse_material(mat, cls, sizeof cls, &seed, err);
+  }
+  return rc;
+}
+
 static int world_new(const btf_rigdev_cfg_t *cfg, sim_world_t **out, btf_error_t *err)
 {
   *out = NULL;

@@ -284,6 +284,13 @@ static int parse_settings(usb_stage_t *s, const btf_kv_t *kv, btf_error_t *err)
   return 0;
 }
 
+int btf__usb_check(const btf_kv_t *kv, btf_error_t *err)
+{
+  usb_stage_t s;
+  memset(&s, 0, sizeof s);
+  return parse_settings(&s, kv, err);
+}
+
 /* ---- finding the device ------------------------------------------------- */
 
 /* The device's serial string: sysfs first (/sys/bus/usb/devices/B-P.P.P/

@@ -303,6 +303,37 @@ static void close_roles(btf_rigdev_t *r)
   r->trigger_self = r->stage_self = r->camera_self = r->light_self = NULL;
 }
 
+int btf_rigdev_check_keys(const btf_rig_t *rig, const btf_kv_t *kv, btf_error_t *err)
+{
+  const char *roles[4] = {"light", "camera", "stage", "trigger"};
+  int rc = 0;
+  for (int i = 0; i < 4 && !rc; i++) {
+    const char *v = btf_kv_get(kv, roles[i]);
+    if (!v) continue;
+    if (!strcmp(v, "sim")) rc = btf__sim_check(kv, err);
+#ifdef BTF_HAVE_MODBUS
+    else if (!strcmp(v, "modbus")) rc = btf__modbus_check(kv, err);
+#endif
+#ifdef BTF_HAVE_ARAVIS
+    else if (!strcmp(v, "aravis")) rc = btf__aravis_check(rig, kv, err);
+#endif
+#ifdef BTF_HAVE_GPIOD
+    else if (!strcmp(v, "gpio")) rc = btf__gpio_check(kv, err);
+#endif
+#ifdef BTF_HAVE_USB
+    else if (!strcmp(v, "usb")) rc = btf__usb_check(kv, err);
+#endif
+  }
+  (void)rig;
+  const char *fspec = btf_kv_get(kv, "fault");
+  if (!rc && fspec && *fspec) {
+    btf_fault_list_t *fl = NULL;
+    rc = btf__fault_parse(fspec, kv, &fl, err);
+    btf__fault_list_free(fl);
+  }
+  return rc;
+}
+
 int btf_rigdev_open(const btf_rigdev_cfg_t *cfg, btf_rigdev_t **out, btf_error_t *err)
 {
   if (!out) return btf_error_set(err, BTF_EINVAL, "rig: no output");

@@ -196,6 +196,11 @@ typedef struct btf_rigdev btf_rigdev_t;
  * cfg and its kv are read during the call only. The sim's keys are listed
  * at the top of rig-sim.c. */
 int btf_rigdev_open(const btf_rigdev_cfg_t *cfg, btf_rigdev_t **out, btf_error_t *err);
+/* What open would refuse in the settings, without opening anything: each
+ * configured backend's keys and values (its family's unknown keys, values
+ * out of range or unparsable), and the fault spec. For btfd
+ * --check-config; a device's own answers are still open's to judge. */
+int btf_rigdev_check_keys(const btf_rig_t *rig, const btf_kv_t *kv, btf_error_t *err);
 void btf_rigdev_close(btf_rigdev_t *r);
 
 /* The roles, for the executor (never NULL except trigger ops). */

@@ -215,6 +215,16 @@ check_bad '[defaults]\nfinal_fit = logarithmic\n' 'c.conf:2: final_fit'
 check_bad '[defaults]\nlog_gamma = -1\n' 'c.conf:2: log_gamma'
 check_bad '[defaults]\nlog_shrink_rank = 0\n' 'c.conf:2: log_shrink_rank'
 check_bad 'garbage line\n' 'c.conf:1'
+# each backend's own keys and values, as its open reads them (issue 19, item 8)
+check_bad '[rig]\nsim.noise = maybe\n' "sim.noise = 'maybe' is not on/off"
+check_bad '[rig]\nsim.nosie = on\n' "unknown key 'sim.nosie'"
+check_bad '[rig]\nsim.material = wood:1\n' 'sim.material'
+check_bad '[rig]\nfault = camera.explode@1\n' 'fault'
+printf '[rig]\nlight = modbus\nmodbus.uri = tcp://127.0.0.1:1\n' > "$T/mb.conf"
+if "$BTFD" --check-config "$T/mb.conf" > "$T/out" 2>&1; then
+  check_bad '[rig]\nlight = modbus\nmodbus.uri = tcp://127.0.0.1:1\nmodbus.timeout_ms = 0\n' 'modbus.timeout_ms'
+  check_bad '[rig]\nstage = modbus\nmodbus.uri = tcp://127.0.0.1:1\nmodbus.axis = circular\n' 'modbus.axis'
+fi
 ok "--check-config: shipped file valid, bad keys/values refused with file:line"
 
 # -- a database damaged under a running btfd answers 5xx with the store's
