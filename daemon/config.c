@@ -27,6 +27,7 @@ void btfd_config_default(btfd_config_t *c)
   c->max_body_bytes = 64 * 1024;
   c->http_threads = 2;
   c->max_connections = 256;
+  c->max_connections_per_ip = 64;
   c->batch_grace_s = 300;
   snprintf(c->preset, sizeof c->preset, "small");
   snprintf(c->code, sizeof c->code, "smatrix");
@@ -227,6 +228,12 @@ static int on_daemon(ctx_t *x, const char *key, const char *val)
   if (!strcmp(key, "max_connections")) {
     if (p_int(val, 8, 100000, &c->max_connections))
       return btf_error_set(err, BTF_EINVAL, "max_connections = '%s': expected 8..100000", val);
+    return 0;
+  }
+  if (!strcmp(key, "max_connections_per_ip")) {
+    if (p_int(val, 1, 100000, &c->max_connections_per_ip))
+      return btf_error_set(err, BTF_EINVAL, "max_connections_per_ip = '%s': expected 1..100000",
+                           val);
     return 0;
   }
   if (!strcmp(key, "batch_grace_s")) {

@@ -43,6 +43,7 @@ typedef struct btfd_config {
   size_t max_body_bytes;
   int http_threads;
   int max_connections;
+  int max_connections_per_ip;  /* one client's share, so others (health) stay reachable */
   double batch_grace_s;        /* a batch seen later than start + grace missed its start */
   /* [rig] */
   btf_kv_t rig_kv;

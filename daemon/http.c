@@ -1283,6 +1283,8 @@ int btfd_http_start(btfd_http_t *h, btfd_queue_t *q, int *port_out, btf_error_t 
   h->d = MHD_start_daemon(flags, 0, NULL, NULL, handler, h, MHD_OPTION_SOCK_ADDR, &ss,
                           MHD_OPTION_THREAD_POOL_SIZE, (unsigned)h->cfg->http_threads,
                           MHD_OPTION_CONNECTION_LIMIT, (unsigned)h->cfg->max_connections,
+                          MHD_OPTION_PER_IP_CONNECTION_LIMIT,
+                          (unsigned)h->cfg->max_connections_per_ip,
                           MHD_OPTION_CONNECTION_TIMEOUT, 60u, MHD_OPTION_NOTIFY_COMPLETED,
                           completed, h, MHD_OPTION_EXTERNAL_LOGGER, mhd_log, h,
                           MHD_OPTION_END);
