@@ -1,5 +1,6 @@
 /* check.h — the smallest test harness: CHECK prints the failing expression
- * with file and line and counts it; main returns check_result(). A test
+ * with file and line and counts it (CHECK_EQ and CHECK_NEAR print both
+ * sides as well); main returns check_result(). A test
  * must be able to fail, so every CHECK compares against an independent
  * computation or a known answer. Exit 77 means "skipped" to meson. */
 #ifndef BTF_CHECK_H
@@ -27,6 +28,13 @@ static int check_failures, check_count;
       fprintf(stderr, __VA_ARGS__);                                            \
       fputc('\n', stderr);                                                     \
     }                                                                          \
+  } while (0)
+
+/* a == b for integers (long long), printing both sides when not */
+#define CHECK_EQ(a, b)                                                         \
+  do {                                                                         \
+    long long ea_ = (long long)(a), eb_ = (long long)(b);                      \
+    CHECK_MSG(ea_ == eb_, "%lld vs %lld", ea_, eb_);                           \
   } while (0)
 
 /* |a-b| <= tol * max(1, |b|) */

@@ -60,7 +60,8 @@ int main(int argc, char **argv)
   long long put = 0;
   for (size_t i = 0; i < per; i += 20, put++) v[i] = (float)(-0.05 * med);
   CHECK(btf_inspect_data(&b, &in, &err) == 0);
-  CHECK(in.negative == put && btf_inspect_flawed(&in));
+  CHECK_EQ(in.negative, put);
+  CHECK(btf_inspect_flawed(&in));
   CHECK_NEAR(in.neg_median_rel, 0.05, 0.005);
   CHECK(!in.dead_views && !in.scaled_views);
 
@@ -68,7 +69,7 @@ int main(int argc, char **argv)
   fill_clean(&b);
   for (int i = 0; i < 200; i++) v[i * 7] = -(fabsf(v[i * 7]) + 1);
   CHECK(btf_inspect_data(&b, &in, &err) == 0);
-  CHECK(in.negative == 200);
+  CHECK_EQ(in.negative, 200);
   CHECK(in.neg_max_rel > 1 / med * 0.99);
 
   /* the whole view zero: a dead camera, named */
@@ -97,7 +98,9 @@ int main(int argc, char **argv)
   fill_clean(&b);
   for (int i = 0; i < 200; i++) v[i] = NAN, v[1000 + i] = INFINITY;
   CHECK(btf_inspect_data(&b, &in, &err) == 0);
-  CHECK(in.nan == 200 && in.inf == 200 && btf_inspect_flawed(&in));
+  CHECK_EQ(in.nan, 200);
+  CHECK_EQ(in.inf, 200);
+  CHECK(btf_inspect_flawed(&in));
   CHECK(!in.dead_views && !in.scaled_views && !in.hot);
 
   /* 5 hot entries at 1e4 x max */
@@ -106,7 +109,8 @@ int main(int argc, char **argv)
   for (size_t i = 0; i < (size_t)b.n_lv * b.n_tx; i++) mx = b.m[i] > mx ? b.m[i] : mx;
   for (int i = 0; i < 5; i++) v[100 + 31 * i] = 1e4f * mx;
   CHECK(btf_inspect_data(&b, &in, &err) == 0);
-  CHECK(in.hot == 5 && !in.scaled_views && !in.dead_views);
+  CHECK_EQ(in.hot, 5);
+  CHECK(!in.scaled_views && !in.dead_views);
 
   /* stored: the same counts, read view by view */
   for (int i = 0; i < 50; i++) v[2000 + i] = -0.5f;
