@@ -29,6 +29,7 @@ void btfd_config_default(btfd_config_t *c)
   c->max_connections = 256;
   c->max_connections_per_ip = 64;
   c->batch_grace_s = 300;
+  c->min_free_mb = 256;
   snprintf(c->preset, sizeof c->preset, "small");
   snprintf(c->code, sizeof c->code, "smatrix");
   c->n_s = 0;
@@ -234,6 +235,11 @@ static int on_daemon(ctx_t *x, const char *key, const char *val)
     if (p_int(val, 1, 100000, &c->max_connections_per_ip))
       return btf_error_set(err, BTF_EINVAL, "max_connections_per_ip = '%s': expected 1..100000",
                            val);
+    return 0;
+  }
+  if (!strcmp(key, "min_free_mb")) {
+    if (p_real(val, 0, 1e9, &c->min_free_mb))
+      return btf_error_set(err, BTF_EINVAL, "min_free_mb = '%s': expected 0..1e9", val);
     return 0;
   }
   if (!strcmp(key, "batch_grace_s")) {

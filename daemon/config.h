@@ -45,6 +45,7 @@ typedef struct btfd_config {
   int max_connections;
   int max_connections_per_ip;  /* one client's share, so others (health) stay reachable */
   double batch_grace_s;        /* a batch seen later than start + grace missed its start */
+  double min_free_mb;          /* /health is degraded below this free space in the state dir */
   /* [rig] */
   btf_kv_t rig_kv;
   /* [defaults] */

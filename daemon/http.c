@@ -37,6 +37,7 @@
 #include <string.h>
 #include <strings.h>
 #include <sys/stat.h>
+#include <sys/statvfs.h>
 #include <time.h>
 #include <unistd.h>
 
@@ -977,11 +978,21 @@ static enum MHD_Result route(btfd_http_t *h, struct MHD_Connection *c, const cha
     int st = btfd_store_ping(h->store);
     btfd_queue_snap_t qs;
     btfd_queue_snapshot(h->q, &qs);
+    /* a full disk loses frames: say so before a scan finds out */
+    struct statvfs fs;
+    double free_mb = NAN;
+    if (statvfs(h->cfg->state_dir, &fs) == 0)
+      free_mb = (double)fs.f_bavail * (double)fs.f_frsize / (1024.0 * 1024.0);
+    const int low = isfinite(free_mb) && free_mb < h->cfg->min_free_mb;
+    char deg[160];
+    snprintf(deg, sizeof deg, "degraded: the state directory has %.1f MiB free (min_free_mb %g)",
+             free_mb, h->cfg->min_free_mb);
     json_t *o = json_pack("{s:s,s:s,s:f}", "status",
-                          st ? "store unavailable" : qs.dome_lit ? "alarm" : "ok", "version",
-                          "0.1.0", "uptime_s", btf_now_s() - h->t0);
+                          st ? "store unavailable" : low ? deg : qs.dome_lit ? "alarm" : "ok",
+                          "version", "0.1.0", "uptime_s", btf_now_s() - h->t0);
+    json_object_set_new(o, "free_mb", jnum(free_mb));
     json_object_set_new(o, "alarms", alarms_json(&qs));
-    return send_json(h, c, st ? 503 : 200, o);
+    return send_json(h, c, st || low ? 503 : 200, o);
   }
   if (!token_ok(h->cfg, MHD_lookup_connection_value(c, MHD_HEADER_KIND, "Authorization")))
     return send_error(h, c, 401, "unauthorized", "missing or wrong bearer token");

@@ -15,6 +15,7 @@ LOG="$T/btfd.log"
 : > "$LOG"
 
 EXTRA_PIDS=""  # other processes a test starts, stopped by PID at exit
+EXTRA_MOUNTS="" # file systems a test mounts under $T, unmounted at exit
 cleanup() {
   if [ -n "$PID" ] && kill -0 "$PID" 2>/dev/null; then
     kill -9 "$PID" 2>/dev/null || true
@@ -24,6 +25,7 @@ cleanup() {
     kill "$p" 2>/dev/null || true
     wait "$p" 2>/dev/null || true
   done
+  for m in $EXTRA_MOUNTS; do umount "$m" 2>/dev/null || true; done
   rm -rf "$T"
 }
 trap cleanup EXIT

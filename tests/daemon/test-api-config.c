@@ -24,7 +24,7 @@ int main(int argc, char **argv)
   CHECK(a.watchdog == b.watchdog && a.max_body_bytes == b.max_body_bytes);
   CHECK(a.http_threads == b.http_threads && a.max_connections == b.max_connections);
   CHECK(a.max_connections_per_ip == b.max_connections_per_ip && a.max_connections_per_ip == 64);
-  CHECK(a.batch_grace_s == b.batch_grace_s);
+  CHECK(a.batch_grace_s == b.batch_grace_s && a.min_free_mb == b.min_free_mb);
   CHECK(a.rig_kv.n == b.rig_kv.n);
   for (int i = 0; i < a.rig_kv.n && i < b.rig_kv.n; i++)
     CHECK_MSG(!strcmp(a.rig_kv.key[i], b.rig_kv.key[i]) &&

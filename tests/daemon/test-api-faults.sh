@@ -86,3 +86,28 @@ s=$(grep -n "scan $AFTER: [0-9]* steps" "$LOG" | head -1 | cut -d: -f1)
   || fail "scan $AFTER started before the dome confirmed off (log lines $a, $c, $s)"
 stop_btfd
 ok "dome lost: alarm raised, LEDs off retried and confirmed before the next scan"
+
+# A nearly full state directory (a 32 MiB tmpfs, min_free_mb 8): /health
+# answers 503 "degraded" with the free space, and ok again once space
+# returns. Skipped where this user may not mount.
+mkdir -p "$T/small"
+if mount -t tmpfs -o size=32m tmpfs "$T/small" 2>/dev/null; then
+  EXTRA_MOUNTS="$T/small"
+  conf "$T/full.conf" 0.01 "" "min_free_mb = 8"
+  launch_btfd "$BTFD" --config "$T/full.conf" --state-dir "$T/small/state" --listen 127.0.0.1:0
+  api GET /health
+  expect 200 "health with room"
+  head -c $((27 * 1024 * 1024)) /dev/zero > "$T/small/filler" 2>/dev/null || true
+  api GET /health
+  expect 503 "health with the state directory nearly full"
+  grep -q '"status":"degraded: the state directory has [0-9.]* MiB free (min_free_mb 8)"' "$T/resp" \
+    || fail "degraded health does not say why: $(body)"
+  rm -f "$T/small/filler"
+  api GET /health
+  expect 200 "health once space returned"
+  stop_btfd
+  umount "$T/small" && EXTRA_MOUNTS=""
+  ok "a nearly full state directory: /health 503 degraded, then ok once space returned"
+else
+  echo "skipped: cannot mount a tmpfs here"
+fi
