@@ -438,6 +438,14 @@ static json_t *scan_json(btfd_http_t *h, const btfd_scan_rec_t *r)
                                   s->queue_high, "overflows", (json_int_t)s->queue_overflows));
     if (s->message[0]) json_object_set_new(o, "message", json_string(s->message));
   }
+  char held_msg[400];
+  int held_state;
+  const int held = !(live && snap.running) &&
+                   btfd_queue_unrecorded(h->q, r->id, &held_state, held_msg, sizeof held_msg);
+  if (held) {
+    state = held_state;
+    json_object_set_new(o, "message", json_string(held_msg));
+  }
   json_object_set_new(o, "state", json_string(btfd_state_name(state)));
   json_object_set_new(o, "phase", json_string(live ? snap.phase : state == BTFD_QUEUED ? "queued" : "done"));
   if (!json_object_get(o, "message")) json_object_set_new(o, "message", json_string(r->message));
@@ -983,10 +991,14 @@ static enum MHD_Result route(btfd_http_t *h, struct MHD_Connection *c, const cha
     double free_mb = NAN;
     if (statvfs(h->cfg->state_dir, &fs) == 0)
       free_mb = (double)fs.f_bavail * (double)fs.f_frsize / (1024.0 * 1024.0);
-    const int low = isfinite(free_mb) && free_mb < h->cfg->min_free_mb;
-    char deg[160];
-    snprintf(deg, sizeof deg, "degraded: the state directory has %.1f MiB free (min_free_mb %g)",
-             free_mb, h->cfg->min_free_mb);
+    const int low = (isfinite(free_mb) && free_mb < h->cfg->min_free_mb) || qs.unrecorded;
+    char deg[200];
+    if (qs.unrecorded)
+      snprintf(deg, sizeof deg, "degraded: %d scan end(s) not recorded, the store cannot be "
+               "written (%.1f MiB free)", qs.unrecorded, free_mb);
+    else
+      snprintf(deg, sizeof deg, "degraded: the state directory has %.1f MiB free (min_free_mb "
+               "%g)", free_mb, h->cfg->min_free_mb);
     json_t *o = json_pack("{s:s,s:s,s:f}", "status",
                           st ? "store unavailable" : low ? deg : qs.dome_lit ? "alarm" : "ok",
                           "version", "0.1.0", "uptime_s", btf_now_s() - h->t0);

@@ -17,6 +17,7 @@
 #include <string.h>
 #include <time.h>
 
+#define UNREC_MAX 16
 #define DOME_RETRY_FIRST_S 0.5
 #define DOME_RETRY_MAX_S 10.0
 
@@ -47,6 +48,15 @@ struct btfd_queue {
   char dome_lit_why[256];
   double dome_retry_at, dome_retry_s;
   long dome_off_tries;
+  /* Final states the store refused (a full disk): held here, shown by the
+   * REST layer over the store's "running", and written once it can be. */
+  int n_unrec;
+  struct unrec {
+    char id[40], msg[256], reason[128];
+    int state;
+    double final_err;
+    long retries;
+  } unrec[UNREC_MAX];
 };
 
 static void publish(btfd_queue_t *q, const char *id, const char *type, json_t *j)
@@ -131,8 +141,19 @@ static void finish(btfd_queue_t *q, const char *id, int state, const char *msg,
                    const char *reason, double final_err, long retries)
 {
   btf_error_t err = {0};
-  if (btfd_store_finish(q->store, id, state, msg, reason, final_err, retries, &err))
-    BTF_ERR("queue", "scan %s: final state not stored: %s", id, err.msg);
+  if (btfd_store_finish(q->store, id, state, msg, reason, final_err, retries, &err)) {
+    BTF_ERR("queue", "scan %s: final state not stored (%s): held until the store can be "
+            "written", id, err.msg);
+    pthread_mutex_lock(&q->mu);
+    if (q->n_unrec < UNREC_MAX) {
+      struct unrec *u = &q->unrec[q->n_unrec++];
+      snprintf(u->id, sizeof u->id, "%s", id);
+      snprintf(u->msg, sizeof u->msg, "%.255s", msg ? msg : "");
+      snprintf(u->reason, sizeof u->reason, "%.127s", reason ? reason : "");
+      u->state = state, u->final_err = final_err, u->retries = retries;
+    }
+    pthread_mutex_unlock(&q->mu);
+  }
   publish_state(q, id, state, msg);
   BTF_INFO("queue", "scan %s %s%s%s", id, btfd_state_name(state), msg && *msg ? ": " : "",
            msg ? msg : "");
@@ -328,6 +349,49 @@ static void run_scan(btfd_queue_t *q, btfd_scan_rec_t *rec)
   json_decref(opt);
 }
 
+/* Writes the held final states; 1 while any is still held. */
+static int flush_unrecorded(btfd_queue_t *q)
+{
+  pthread_mutex_lock(&q->mu);
+  int n = q->n_unrec;
+  struct unrec u[UNREC_MAX];
+  memcpy(u, q->unrec, sizeof(struct unrec) * (size_t)n);
+  pthread_mutex_unlock(&q->mu);
+  int left = 0;
+  for (int i = 0; i < n; i++) {
+    btf_error_t err = {0};
+    if (btfd_store_finish(q->store, u[i].id, u[i].state, u[i].msg, u[i].reason, u[i].final_err,
+                          u[i].retries, &err)) {
+      u[left++] = u[i];
+    } else {
+      BTF_INFO("queue", "scan %s: its final state (%s) is stored now", u[i].id,
+               btfd_state_name(u[i].state));
+    }
+  }
+  pthread_mutex_lock(&q->mu);
+  /* finish() may have added more meanwhile (only the dispatcher calls it,
+   * and it is here): keep what is left */
+  memcpy(q->unrec, u, sizeof(struct unrec) * (size_t)left);
+  q->n_unrec = left;
+  pthread_mutex_unlock(&q->mu);
+  return left > 0;
+}
+
+int btfd_queue_unrecorded(btfd_queue_t *q, const char *id, int *state, char *msg, size_t len)
+{
+  int found = 0;
+  pthread_mutex_lock(&q->mu);
+  for (int i = 0; i < q->n_unrec && !found; i++)
+    if (!strcmp(q->unrec[i].id, id)) {
+      found = 1;
+      *state = q->unrec[i].state;
+      snprintf(msg, len, "%s (not recorded yet: the store could not be written)",
+               q->unrec[i].msg);
+    }
+  pthread_mutex_unlock(&q->mu);
+  return found;
+}
+
 /* ---- the dome alarm ---------------------------------------------------------- */
 
 /* One try at turning off a dome that may be lit: open the rig (the scan's
@@ -380,9 +444,12 @@ static void *dispatcher(void *arg)
       dome_off_try(q);
       continue;
     }
+    /* a final state the store refused goes first; no scan meanwhile (its
+     * frames would meet the same full disk) */
+    const int held = flush_unrecorded(q);
     /* no scan while the dome may be lit: its patterns would go the same way */
-    int rc = lit ? BTF_ENOTFOUND
-                 : btfd_store_next(q->store, now, q->cfg->batch_grace_s, &rec, &next, &err);
+    int rc = lit || held ? BTF_ENOTFOUND
+                         : btfd_store_next(q->store, now, q->cfg->batch_grace_s, &rec, &next, &err);
     if (lit) next = retry_at;
     if (rc == 0) {
       run_scan(q, &rec);
@@ -563,6 +630,7 @@ void btfd_queue_snapshot(btfd_queue_t *q, btfd_queue_snap_t *out)
   out->dome_lit = q->dome_lit;
   snprintf(out->dome_lit_why, sizeof out->dome_lit_why, "%s", q->dome_lit_why);
   out->dome_off_tries = q->dome_off_tries;
+  out->unrecorded = q->n_unrec;
   out->scans_run = q->scans_run;
   out->scans_failed = q->scans_failed;
   out->frames_recorded = q->frames_recorded;

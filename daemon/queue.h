@@ -59,9 +59,13 @@ typedef struct btfd_queue_snap {
   int dome_lit;                /* alarm: an LEDs-off not confirmed yet (queue.c retries) */
   char dome_lit_why[256];
   long dome_off_tries;
+  int unrecorded;              /* final states the store refused, held in memory */
   long scans_run, scans_failed;
   long frames_recorded;
 } btfd_queue_snap_t;
 void btfd_queue_snapshot(btfd_queue_t *q, btfd_queue_snap_t *out);
+/* A finished scan whose final state the store refused (a full disk): 1 and
+ * its state and message, held until the store takes them; else 0. */
+int btfd_queue_unrecorded(btfd_queue_t *q, const char *id, int *state, char *msg, size_t len);
 
 #endif

@@ -105,9 +105,36 @@ if mount -t tmpfs -o size=32m tmpfs "$T/small" 2>/dev/null; then
   rm -f "$T/small/filler"
   api GET /health
   expect 200 "health once space returned"
+  ok "a nearly full state directory: /health 503 degraded, then ok once space returned"
+
+  # The disk fills during a scan: the scan ends failed in the API (never
+  # "running"), its end reaches the store once space returns (held in
+  # memory meanwhile, /health degraded), and a restart finds it failed,
+  # not resumable.
+  submit '{"sample": "fills", "n_s": 16, "noise_seed": 3}'
+  FS=$SCAN
+  wait_steps "$FS" 1 60
+  head -c $((40 * 1024 * 1024)) /dev/zero > "$T/small/filler" 2>/dev/null || true
+  for i in $(seq 1 200); do
+    api GET "/api/v1/scans/$FS"
+    [ "$(jfield state)" = failed ] && break
+    sleep 0.1
+  done
+  [ "$(jfield state)" = failed ] || fail "a scan on a full disk: $(body)"
+  echo "on the full disk: $(jfield message)"
+  api GET /health
+  expect 503 "health on a full disk"
+  rm -f "$T/small/filler"
+  for i in $(seq 1 50); do api GET /health; [ "$CODE" = 200 ] && break; sleep 0.1; done
+  expect 200 "health once the disk has room again"
+  stop_btfd
+  launch_btfd "$BTFD" --config "$T/full.conf" --state-dir "$T/small/state" --listen 127.0.0.1:0
+  api GET "/api/v1/scans/$FS"
+  [ "$(jfield state)" = failed ] && [ "$(jfield resumes)" = 0 ] \
+    || fail "after the restart the full-disk scan reads: $(body)"
   stop_btfd
   umount "$T/small" && EXTRA_MOUNTS=""
-  ok "a nearly full state directory: /health 503 degraded, then ok once space returned"
+  ok "the disk filled during scan $FS: failed in the API and, once space returned, in the store"
 else
   echo "skipped: cannot mount a tmpfs here"
 fi
