@@ -209,7 +209,10 @@ static int parse_roi(const char *v, int roi[4])
   return *p ? -1 : 0;
 }
 
-static int parse_settings(aravis_t *a, const btf_rigdev_cfg_t *cfg, btf_error_t *err)
+/* read_files 0: the keys only (btfd --check-config on a config written for
+ * another machine names a calibration file that is not here) */
+static int parse_settings(aravis_t *a, const btf_rigdev_cfg_t *cfg, int read_files,
+                          btf_error_t *err)
 {
   const btf_kv_t *kv = cfg->kv;
   int rc0 = btf__kv_check_known(kv, "aravis", arv_keys, (int)(sizeof arv_keys / sizeof *arv_keys), err);
@@ -314,7 +317,8 @@ static int parse_settings(aravis_t *a, const btf_rigdev_cfg_t *cfg, btf_error_t 
                          a->nz.sat_dn, m.black_dn);
 
   v = btf_kv_get(kv, "aravis.calibration");
-  if (v) {
+  if (v && !*v) return btf_error_set(err, BTF_EINVAL, "aravis: aravis.calibration is empty");
+  if (v && read_files) {
     a->h = malloc((size_t)a->n_cam * 9 * sizeof *a->h);
     if (!a->h) return btf_error_set(err, BTF_ENOMEM, "aravis: out of memory");
     btf_error_t e3 = {0};
@@ -332,7 +336,7 @@ int btf__aravis_check(const btf_rig_t *rig, const btf_kv_t *kv, btf_error_t *err
   a.cams = calloc((size_t)(a.n_cam > 0 ? a.n_cam : 1), sizeof *a.cams);
   if (!a.cams) return btf_error_set(err, BTF_ENOMEM, "aravis: out of memory");
   btf_rigdev_cfg_t cfg = {.rig = rig, .kv = kv};
-  int rc = parse_settings(&a, &cfg, err);
+  int rc = parse_settings(&a, &cfg, 0, err);
   free(a.cams);
   free(a.h);
   return rc;
@@ -720,7 +724,7 @@ static int arv_open(void **self, const btf_rigdev_cfg_t *cfg, btf_error_t *err)
     atomic_init(&a->cams[i].lost, 0);
   }
   int rc;
-  if ((rc = parse_settings(a, cfg, err)) || (rc = resolve(a, err))) goto fail;
+  if ((rc = parse_settings(a, cfg, 1, err)) || (rc = resolve(a, err))) goto fail;
   for (int i = 0; i < a->n_cam; i++)
     if ((rc = cam_connect(a, &a->cams[i], err))) goto fail;
   BTF_INFO("rig", "aravis: %d camera(s), %s, %s trigger, %dx%d texels", a->n_cam, a->fmt.name,
