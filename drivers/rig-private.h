@@ -37,6 +37,14 @@ int btf__gpio_check(const btf_kv_t *kv, btf_error_t *err);
 #ifdef BTF_HAVE_USB
 extern const btf_stage_ops_t btf__usb_stage_ops;     /* rig-usb.c, "usb" */
 int btf__usb_check(const btf_kv_t *kv, btf_error_t *err);
+/* The bulk transfer the usb backend uses (libusb_bulk_transfer's shape,
+ * the handle as void *): a test puts a transport in between to make a
+ * reply come late, which umockdev's scripts cannot time. */
+typedef int (*btf__usb_xfer_fn)(void *h, unsigned char ep, unsigned char *data, int len,
+                                int *done, unsigned timeout_ms);
+extern btf__usb_xfer_fn btf__usb_xfer;
+int btf__usb_xfer_libusb(void *h, unsigned char ep, unsigned char *data, int len, int *done,
+                         unsigned timeout_ms);
 #endif
 int btf__sim_check(const btf_kv_t *kv, btf_error_t *err);
 

@@ -34,7 +34,11 @@
  * Every reply is checked: 12 bytes, magic, crc, the command echo, the
  * sequence echo, state 0..3, angle in range, no unknown flag bits; any
  * mismatch is BTF_EDEVICE naming what was wrong (a reply is never used in
- * part). A stale reply (another seq) is not skipped: it is an error too.
+ * part). A reply with another seq is an error too, with one exception:
+ * after a reply timed out, that reply may still arrive, ahead of the next
+ * request's. So while one may be late, a well-formed reply whose seq is one
+ * of the last 16 requests' is dropped (logged) and the next read taken;
+ * the right seq ends the wait for it.
  *
  * Ops. move = STATUS (where it is; not homed -> BTF_ESTATE; already within
  * 0.01 deg -> done) -> MOVE -> STATUS every poll interval until idle; idle
@@ -106,6 +110,7 @@ typedef struct usb_stage {
   unsigned timeout_ms;
   double move_timeout_s, home_timeout_s, poll_s;
   uint8_t seq;                 /* of the last request sent */
+  int late;                    /* a reply timed out and may still come */
 } usb_stage_t;
 
 typedef struct reply {
@@ -210,6 +215,13 @@ static int usb_error(int lrc, const char *what, btf_error_t *err)
   return btf_error_set(err, BTF_EDEVICE, "usb stage: %s: %s", what, libusb_error_name(lrc));
 }
 
+int btf__usb_xfer_libusb(void *h, unsigned char ep, unsigned char *data, int len, int *done,
+                         unsigned timeout_ms)
+{
+  return libusb_bulk_transfer(h, ep, data, len, done, timeout_ms);
+}
+btf__usb_xfer_fn btf__usb_xfer = btf__usb_xfer_libusb;
+
 /* One request and its reply. */
 static int transact(usb_stage_t *s, int cmd, int32_t arg, int dir, reply_t *r, btf_error_t *err)
 {
@@ -221,16 +233,32 @@ static int transact(usb_stage_t *s, int cmd, int32_t arg, int dir, reply_t *r, b
   char what[48];
   snprintf(what, sizeof what, "%s (seq %u) send", cmd_name(cmd), seq);
   int n = 0;
-  int lrc = libusb_bulk_transfer(s->h, s->ep_out, out, USB_FRAME, &n, s->timeout_ms);
+  int lrc = btf__usb_xfer(s->h, s->ep_out, out, USB_FRAME, &n, s->timeout_ms);
   if (lrc) return usb_error(lrc, what, err);
   if (n != USB_FRAME)
     return btf_error_set(err, BTF_EDEVICE, "usb stage: %s: %d of %d bytes went out", what, n,
                          USB_FRAME);
   snprintf(what, sizeof what, "%s (seq %u) reply", cmd_name(cmd), seq);
-  n = 0;
-  lrc = libusb_bulk_transfer(s->h, s->ep_in, in, (int)sizeof in, &n, s->timeout_ms);
-  if (lrc) return usb_error(lrc, what, err);
-  return parse_reply(in, n, cmd, seq, r, err);
+  for (int tries = 0;; tries++) {
+    n = 0;
+    memset(in, 0, sizeof in);
+    lrc = btf__usb_xfer(s->h, s->ep_in, in, (int)sizeof in, &n, s->timeout_ms);
+    if (lrc == LIBUSB_ERROR_TIMEOUT) s->late = 1;
+    if (lrc) return usb_error(lrc, what, err);
+    /* an earlier request's late reply, well formed: not this one's */
+    const uint8_t rs = n == USB_FRAME ? in[3] : seq;
+    if (s->late && rs != seq && (uint8_t)(seq - rs) <= 16 && tries < 16) {
+      reply_t old;
+      btf_error_t e2 = {0};
+      if (!parse_reply(in, n, in[2] & 0x7f, rs, &old, &e2)) {
+        BTF_INFO("rig", "usb stage: dropped a late reply (seq %u) before seq %u's", rs, seq);
+        continue;
+      }
+    }
+    const int rc = parse_reply(in, n, cmd, seq, r, err);
+    if (!rc) s->late = 0;
+    return rc;
+  }
 }
 
 /* ---- settings ----------------------------------------------------------- */

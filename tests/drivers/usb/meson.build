@@ -6,11 +6,12 @@
 # Without umockdev-run the device scenarios skip (exit 77) with the reason.
 if usb_dep.found()
   test_usb = executable('test-usb', 'test-usb.c',
-    include_directories : test_inc, dependencies : [drivers_dep])
+    include_directories : test_inc, dependencies : [drivers_dep, usb_dep])
   test('drivers-usb-keys', test_usb, args : ['keys'], suite : ['unit', 'drivers'], timeout : 60)
   umockdev_run = find_program('umockdev-run', required : false)
-  foreach sc : ['basic', 'badreply', 'timeout', 'open', 'wrap', 'compose']
-    script = sc + '.ioctl'
+  foreach sc : ['basic', 'badreply', 'timeout', 'open', 'wrap', 'compose', 'late']
+    # late: wrap's script, through a transport that holds one reply back
+    script = (sc == 'late' ? 'wrap' : sc) + '.ioctl'
     if umockdev_run.found()
       test('drivers-usb-' + sc, umockdev_run,
            args : ['-d', files('stage.umockdev'),

@@ -25,6 +25,8 @@
  *   timeout   a stage that never arrives => BTF_ETIMEDOUT within bounds;
  *   open      serial matching (sysfs), wrong serial, wrong vid/pid;
  *   wrap      300 requests: the sequence byte wraps and stays paired;
+ *   late      wrap's script, one reply held back past the timeout: the
+ *             late reply is dropped by its seq ahead of the next one's;
  *   compose   btf_rigdev_open with stage = usb, trigger = gpio (an
  *             injected line), light and camera sim; home, the trigger
  *             pulse, health, a cancelled move and the stop after it;
@@ -37,6 +39,7 @@
 #include "drivers/rig-private.h"
 #include "drivers/rig.h"
 
+#include <libusb.h>
 #include <math.h>
 #include <stdio.h>
 #include <stdlib.h>
@@ -168,6 +171,51 @@ static void scenario_wrap(void)
   }
   CHECK(bad == 0);
   ops->close(s);
+}
+
+/* A reply that comes late (an injected transport over umockdev's wrap
+ * script, seq k's reply at k degrees): the reply to request 2 is held back
+ * and the read times out; it then arrives ahead of request 3's, which the
+ * backend must drop by its seq, so request 3 reads 3 degrees, not 2. */
+static int late_n, late_have, late_len;
+static unsigned char late_buf[64];
+static int late_xfer(void *h, unsigned char ep, unsigned char *data, int len, int *done,
+                     unsigned timeout_ms)
+{
+  if (!(ep & 0x80)) return btf__usb_xfer_libusb(h, ep, data, len, done, timeout_ms);
+  if (late_have) { /* the late one first */
+    memcpy(data, late_buf, (size_t)late_len);
+    *done = late_len;
+    late_have = 0;
+    return 0;
+  }
+  int rc = btf__usb_xfer_libusb(h, ep, data, len, done, timeout_ms);
+  if (++late_n == 2 && !rc) { /* request 2's reply: held back */
+    memcpy(late_buf, data, (size_t)*done);
+    late_len = *done;
+    late_have = 1;
+    *done = 0;
+    return LIBUSB_ERROR_TIMEOUT;
+  }
+  return rc;
+}
+
+static void scenario_late(void)
+{
+  void *s = NULL;
+  btf_error_t err = {0};
+  btf__usb_xfer = late_xfer;
+  CHECK_MSG(open_usb(KV(DEV_KV), &s, &err) == 0, "%s", err.msg); /* request 1 */
+  if (!s) return;
+  double deg = -1;
+  CHECK(ops->position(s, &deg, &err) == BTF_ETIMEDOUT); /* request 2: no answer in time */
+  deg = -1;
+  CHECK_MSG(ops->position(s, &deg, &err) == 0, "request 3: %s", err.msg);
+  CHECK_NEAR(deg, 3.0, 1e-9);
+  CHECK(ops->position(s, &deg, &err) == 0);
+  CHECK_NEAR(deg, 4.0, 1e-9);
+  ops->close(s);
+  btf__usb_xfer = btf__usb_xfer_libusb;
 }
 
 static void scenario_open(void)
@@ -345,6 +393,7 @@ int main(int argc, char **argv)
   else if (strcmp(sc, "timeout") == 0) scenario_timeout();
   else if (strcmp(sc, "open") == 0) scenario_open();
   else if (strcmp(sc, "wrap") == 0) scenario_wrap();
+  else if (strcmp(sc, "late") == 0) scenario_late();
   else if (strcmp(sc, "compose") == 0) scenario_compose();
   else if (strcmp(sc, "keys") == 0) scenario_keys();
   else {
