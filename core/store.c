@@ -282,6 +282,33 @@ static int write_json_atomic(const char *path, const char *text, btf_error_t *er
   return rc;
 }
 
+/* dir/btf.json := o (indented, a final newline), through a temporary and a
+ * rename, then the directory fsynced: the last step of a complete store,
+ * and of amending one. */
+static int write_btf_json(const char *dir, const json_t *o, btf_error_t *err)
+{
+  char path[PATH_MAX];
+  if (snprintf(path, sizeof path, "%s/btf.json", dir) >= (int)sizeof path)
+    return btf_error_set(err, BTF_ERANGE, "path too long: %s", dir);
+  char *text = json_dumps(o, JSON_INDENT(2) | JSON_REAL_PRECISION(17));
+  if (!text) return btf_error_set(err, BTF_ENOMEM, "stored BTF %s: cannot build btf.json", dir);
+  size_t tl = strlen(text);
+  char *nl = malloc(tl + 2);
+  if (nl) {
+    memcpy(nl, text, tl);
+    memcpy(nl + tl, "\n", 2);
+  }
+  free(text);
+  if (!nl) return btf_error_set(err, BTF_ENOMEM, "out of memory");
+  int rc = write_json_atomic(path, nl, err);
+  free(nl);
+  if (!rc) {
+    int e = btf_fsync_path(dir);
+    if (e) rc = btf_error_set(err, BTF_EIO, "%s: fsync of directory: %s", dir, btf_strerror(e));
+  }
+  return rc;
+}
+
 int btf_store_close(btf_store_t *s, btf_error_t *err)
 {
   if (!s) return btf_error_set(err, BTF_EINVAL, "stored BTF: no store");
@@ -317,31 +344,8 @@ int btf_store_close(btf_store_t *s, btf_error_t *err)
     rc = btf_error_set(err, BTF_ENOMEM, "stored BTF %s: cannot build btf.json", s->dir);
     goto out;
   }
-  char *text = json_dumps(o, JSON_INDENT(2) | JSON_REAL_PRECISION(17));
+  rc = write_btf_json(s->dir, o, err);
   json_decref(o);
-  if (!text) {
-    rc = btf_error_set(err, BTF_ENOMEM, "stored BTF %s: cannot build btf.json", s->dir);
-    goto out;
-  }
-  char path[PATH_MAX];
-  snprintf(path, sizeof path, "%s/btf.json", s->dir);
-  size_t tl = strlen(text);
-  char *nl = malloc(tl + 2);
-  if (nl) {
-    memcpy(nl, text, tl);
-    memcpy(nl + tl, "\n", 2);
-  }
-  free(text);
-  if (!nl) {
-    rc = btf_error_set(err, BTF_ENOMEM, "out of memory");
-    goto out;
-  }
-  rc = write_json_atomic(path, nl, err);
-  free(nl);
-  if (!rc) {
-    int e = btf_fsync_path(s->dir);
-    if (e) rc = btf_error_set(err, BTF_EIO, "%s: fsync of directory: %s", s->dir, btf_strerror(e));
-  }
 out:
   store_free(s);
   return rc;
@@ -581,14 +585,7 @@ int btf_store_amend_provenance(const char *dir, const char *key, const char *jso
     return btf_error_set(err, BTF_EINVAL, "%s: cannot amend its provenance with '%s'", path, key);
   }
   json_object_set_new(prov, key, v);
-  char *text = json_dumps(o, JSON_INDENT(2) | JSON_REAL_PRECISION(17));
+  rc = write_btf_json(dir, o, err);
   json_decref(o);
-  size_t tl = text ? strlen(text) : 0;
-  char *nl = text ? malloc(tl + 2) : NULL;
-  if (nl) memcpy(nl, text, tl), memcpy(nl + tl, "\n", 2);
-  free(text);
-  if (!nl) return btf_error_set(err, BTF_ENOMEM, "out of memory");
-  rc = write_json_atomic(path, nl, err);
-  free(nl);
   return rc;
 }
