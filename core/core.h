@@ -240,8 +240,8 @@ int btf_store_save(const char *dir, const btf_data_t *b, int pixel, btf_error_t 
  * its median is below BTF_INSPECT_DEAD x its darker neighbour's (the same
  * camera one rotation either way; one rotation: the adjacent cameras), and
  * scaled when it is below 1 / BTF_INSPECT_SCALE x that without being dead,
- * or above BTF_INSPECT_SCALE x its brighter neighbour's. An entry is hot above BTF_INSPECT_HOT x the data's
- * 1 - 1e-4 quantile (of a strided sample of at most 1e6 positive entries:
+ * or above BTF_INSPECT_SCALE x its brighter neighbour's. An entry is hot
+ * above BTF_INSPECT_HOT x the data's 1 - 1e-4 quantile (of a strided sample of at most 1e6 positive entries:
  * exact for a BTF that small). Nothing is changed: the policy for each is
  * the reader's (docs). */
 #define BTF_INSPECT_DEAD 1e-3
@@ -254,6 +254,7 @@ typedef struct btf_inspect {
   double high;             /* their 1 - 1e-4 quantile */
   double neg_median_rel, neg_max_rel; /* |negative| / median: median and max (NaN: none) */
   int views, dead_views, scaled_views;
+  int n_cam;               /* the rig's, so a view index names rRR_cCC */
   int n_flagged;           /* the first BTF_INSPECT_MAX_FLAGGED flagged views */
   int flagged[BTF_INSPECT_MAX_FLAGGED];   /* rot * n_cam + cam */
   double flagged_ratio[BTF_INSPECT_MAX_FLAGGED]; /* its median over its neighbour's */
@@ -266,7 +267,7 @@ int btf_inspect_store(const char *dir, btf_inspect_t *out, btf_error_t *err);
 /* 1 when anything above is flagged (non-finite, negative, hot, a view). */
 int btf_inspect_flawed(const btf_inspect_t *o);
 /* JSON object text (caller frees; NULL on no memory); views named rRR_cCC. */
-char *btf_inspect_json(const btf_inspect_t *o, const btf_rig_t *rig);
+char *btf_inspect_json(const btf_inspect_t *o);
 
 /* UTIA/Bonn import: src holds tv{tv}_pv{pv}/tl{tl}_pl{pl}_tv{tv}_pv{pv}.exr
  * (angles in degrees, RGB images all of one size). Every view folder must hold

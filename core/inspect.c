@@ -11,7 +11,8 @@
  *   2. hot entries, above BTF_INSPECT_HOT x the sample's 1 - 1e-4 quantile.
  * A view's neighbours are the same camera at the adjacent rotations (the
  * same elevation, seen 1 rotation step round), or with one rotation the
- * adjacent cameras. Its ratio is its median over the median of theirs.
+ * adjacent cameras. It is too dark against the darker of them and too
+ * bright against the brighter.
  * Thresholds were set on btfd's synthetic classes, where every view stays
  * well inside them (test-inspect has the measured spread), and a damaged
  * view well outside.
@@ -50,6 +51,7 @@ static int acc_init(acc_t *a, const btf_rig_t *rig, btf_inspect_t *o, btf_error_
   if (!a->vmed || !a->pos || !a->neg || !a->scratch)
     return btf_error_set(err, BTF_ENOMEM, "inspect: out of memory");
   o->views = nv;
+  o->n_cam = rig->n_cam;
   o->worst_view = -1;
   o->median = o->high = o->neg_median_rel = o->neg_max_rel = NAN;
   return 0;
@@ -185,7 +187,7 @@ int btf_inspect_flawed(const btf_inspect_t *o)
 
 static json_t *jnum(double v) { return isfinite(v) ? json_real(v) : json_null(); }
 
-char *btf_inspect_json(const btf_inspect_t *o, const btf_rig_t *rig)
+char *btf_inspect_json(const btf_inspect_t *o)
 {
   json_t *j = json_pack("{s:I,s:I,s:I,s:I,s:I,s:I,s:i,s:i,s:i}", "entries",
                         (json_int_t)o->entries, "nan", (json_int_t)o->nan, "inf",
@@ -201,7 +203,7 @@ char *btf_inspect_json(const btf_inspect_t *o, const btf_rig_t *rig)
   for (int i = 0; i < o->n_flagged; i++) {
     char name[32];
     const int v = o->flagged[i];
-    snprintf(name, sizeof name, "r%02d_c%02d", rig ? v / rig->n_cam : v, rig ? v % rig->n_cam : 0);
+    snprintf(name, sizeof name, "r%02d_c%02d", v / o->n_cam, v % o->n_cam);
     json_array_append_new(fl, json_pack("{s:s,s:o}", "view", name, "ratio",
                                         jnum(o->flagged_ratio[i])));
   }

@@ -74,7 +74,7 @@ int btf_expand(const float *U, int n_lv, int d, const float *V, int n_tx, float 
  * the log. Returns the counts as JSON text (caller frees), NULL on failure. */
 char *btf_db_inspect(const btf_data_t *b, const char *who, FILE *report);
 /* btf_inspect_t as `btf info` prints it. */
-void btf_print_inspect(FILE *f, const btf_inspect_t *o, const btf_rig_t *rig);
+void btf_print_inspect(FILE *f, const btf_inspect_t *o);
 
 /* Option parsing helpers: print a clear message and return -1 when bad. */
 int btf_opt_int(const char *opt, const char *v, long lo, long hi, int *out);

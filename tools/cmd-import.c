@@ -43,18 +43,12 @@ int cmd_import(int argc, char **argv)
   /* what the data holds, into its provenance and onto the terminal: a
    * measured set's flaws must be seen before anything trains on it */
   btf_inspect_t in;
-  btf_store_t *s = NULL;
-  btf_rig_t rig = {0};
   char *js = NULL;
-  rc = btf_store_open(out, &s, &err);
-  if (!rc) rc = btf_rig_copy(&rig, btf_store_rig(s));
-  if (s) btf_store_discard(s);
-  if (!rc) rc = btf_inspect_store(out, &in, &err);
-  if (!rc && !(js = btf_inspect_json(&in, &rig))) rc = btf_error_set(&err, BTF_ENOMEM, "out of memory");
+  rc = btf_inspect_store(out, &in, &err);
+  if (!rc && !(js = btf_inspect_json(&in))) rc = btf_error_set(&err, BTF_ENOMEM, "out of memory");
   if (!rc) rc = btf_store_amend_provenance(out, "inspection", js, &err);
-  if (!rc) btf_print_inspect(stderr, &in, &rig);
+  if (!rc) btf_print_inspect(stderr, &in);
   free(js);
-  btf_rig_free(&rig);
   if (rc) {
     fprintf(stderr, "btf import: inspection: %s\n", err.msg[0] ? err.msg : btf_strerror(rc));
     return 1;

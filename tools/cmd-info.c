@@ -39,18 +39,11 @@ int cmd_info(int argc, char **argv)
     printf("size:       %.1f MB as float32\n", 4.0 * btf_rig_n_lv(r) * btf_rig_n_tx(r) / 1e6);
     const char *p = btf_store_provenance(s);
     printf("provenance: %s\n", p ? p : "(none)");
-    btf_rig_t rig;
-    int rc = btf_rig_copy(&rig, r);
     btf_store_discard(s);
-    if (rc) {
-      fprintf(stderr, "btf info: out of memory\n");
-      return 1;
-    }
     btf_inspect_t in;
-    rc = btf_inspect_store(path, &in, &err);
+    int rc = btf_inspect_store(path, &in, &err);
     if (rc) fprintf(stderr, "btf info: inspection: %s\n", err.msg);
-    else btf_print_inspect(stdout, &in, &rig);
-    btf_rig_free(&rig);
+    else btf_print_inspect(stdout, &in);
     return rc ? 1 : 0;
   }
   btf_factor_t f;

@@ -105,7 +105,7 @@ char *btf_db_inspect(const btf_data_t *b, const char *who, FILE *report)
              "and %d off-scale views (btf info on it names them)", who, in.nan + in.inf,
              in.negative, in.hot, in.dead_views, in.scaled_views);
   }
-  return btf_inspect_json(&in, &b->rig);
+  return btf_inspect_json(&in);
 }
 
 static void add_inspection(json_t *mat, const btf_data_t *b, const char *who, FILE *report)
@@ -284,7 +284,7 @@ int btf_opt_choice(const char *opt, const char *v, const char *yes, const char *
   return -1;
 }
 
-void btf_print_inspect(FILE *f, const btf_inspect_t *o, const btf_rig_t *rig)
+void btf_print_inspect(FILE *f, const btf_inspect_t *o)
 {
   fprintf(f, "inspection: %lld entries: %lld NaN, %lld Inf, %lld negative", o->entries, o->nan,
           o->inf, o->negative);
@@ -295,11 +295,11 @@ void btf_print_inspect(FILE *f, const btf_inspect_t *o, const btf_rig_t *rig)
   fprintf(f, "views:      %d: %d dead, %d off-scale against their neighbours", o->views,
           o->dead_views, o->scaled_views);
   for (int i = 0; i < o->n_flagged; i++)
-    fprintf(f, "%s r%02d_c%02d %.3gx", i ? "," : ":", o->flagged[i] / rig->n_cam,
-            o->flagged[i] % rig->n_cam, o->flagged_ratio[i]);
+    fprintf(f, "%s r%02d_c%02d %.3gx", i ? "," : ":", o->flagged[i] / o->n_cam,
+            o->flagged[i] % o->n_cam, o->flagged_ratio[i]);
   if (o->worst_view >= 0 && !o->n_flagged)
-    fprintf(f, "; furthest: r%02d_c%02d at %.3gx", o->worst_view / rig->n_cam,
-            o->worst_view % rig->n_cam, o->worst_ratio);
+    fprintf(f, "; furthest: r%02d_c%02d at %.3gx", o->worst_view / o->n_cam,
+            o->worst_view % o->n_cam, o->worst_ratio);
   fprintf(f, "\n%s\n", btf_inspect_flawed(o) ? "verdict:    flawed (docs/data.md says what each fit "
                                                   "does with it)"
                                                 : "verdict:    clean");

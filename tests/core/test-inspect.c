@@ -78,7 +78,7 @@ int main(int argc, char **argv)
   CHECK(btf_inspect_data(&b, &in, &err) == 0);
   CHECK(in.zero == (long long)per && in.dead_views == 1 && in.scaled_views == 0);
   CHECK(in.n_flagged == 1 && in.flagged[0] == 1 * rig.n_cam + 2 && in.flagged_ratio[0] == 0);
-  char *j0 = btf_inspect_json(&in, &rig);
+  char *j0 = btf_inspect_json(&in);
   CHECK(j0 && strstr(j0, "\"view\":\"r01_c02\"") && strstr(j0, "\"dead_views\":1"));
   free(j0);
 
@@ -126,7 +126,7 @@ int main(int argc, char **argv)
   CHECK(in.n_flagged == 1 && in.flagged[0] == 3 * rig.n_cam);
   CHECK(btf_inspect_store("/nonexistent/x.btf.d", &in, &err) != 0);
   /* the counts into the store's provenance (btf import), the rest kept */
-  char *js = btf_inspect_json(&in, &rig);
+  char *js = btf_inspect_json(&in);
   CHECK(js != NULL);
   CHECK_MSG(btf_store_amend_provenance(dir, "inspection", js, &err) == 0, "%s", err.msg);
   free(js);
