@@ -337,17 +337,29 @@ static int world_source(sim_world_t *w, const btf_rigdev_cfg_t *cfg, int cache,
   return 0;
 }
 
-/* The sim family's keys and their values, as world_new parses them. */
-int btf__sim_check(const btf_kv_t *kv, btf_error_t *err)
+/* The sim family's plain settings: what world_new and the key check read. */
+typedef struct sim_keys {
+  double time_scale, cache_mb, threads;
+  int noise, cache;
+} sim_keys_t;
+
+static int parse_keys(const btf_kv_t *kv, sim_keys_t *k, btf_error_t *err)
 {
   int rc = btf__kv_check_known(kv, "sim", sim_keys, (int)(sizeof sim_keys / sizeof *sim_keys), err);
-  int cache, noise;
-  double d;
-  if (!rc) rc = parse_double(kv, "sim.time_scale", 1, 0, 1e6, &d, err);
-  if (!rc) rc = parse_onoff(kv, "sim.noise", 1, &noise, err);
-  if (!rc) rc = parse_onoff(kv, "sim.cache", 1, &cache, err);
-  if (!rc) rc = parse_double(kv, "sim.cache_mb", 1024, 0, 1e9, &d, err);
-  if (!rc) rc = btf__kv_num(kv, "sim", "sim.threads", 0, 0, BTF_SIM_MAX_CAM, 1, &d, err);
+  if (!rc) rc = parse_double(kv, "sim.time_scale", 1, 0, 1e6, &k->time_scale, err);
+  if (!rc) rc = parse_onoff(kv, "sim.noise", 1, &k->noise, err);
+  if (!rc) rc = parse_onoff(kv, "sim.cache", 1, &k->cache, err);
+  if (!rc) rc = parse_double(kv, "sim.cache_mb", 1024, 0, 1e9, &k->cache_mb, err);
+  if (!rc) rc = btf__kv_num(kv, "sim", "sim.threads", 0, 0, BTF_SIM_MAX_CAM, 1, &k->threads, err);
+  return rc;
+}
+
+/* The sim family's keys and their values, as world_new parses them, and
+ * the material as world_source does. */
+int btf__sim_check(const btf_kv_t *kv, btf_error_t *err)
+{
+  sim_keys_t k;
+  int rc = parse_keys(kv, &k, err);
   const char *mat = btf_kv_get(kv, "sim.material");
   if (!rc && mat) {
     char cls[32];
@@ -363,19 +375,16 @@ static int world_new(const btf_rigdev_cfg_t *cfg, sim_world_t **out, btf_error_t
   if (!cfg || !cfg->rig || !cfg->kv)
     return btf_error_set(err, BTF_EINVAL, "sim: missing geometry or settings");
   const btf_kv_t *kv = cfg->kv;
-  int rc0 = btf__kv_check_known(kv, "sim", sim_keys, (int)(sizeof sim_keys / sizeof *sim_keys), err);
-  if (rc0) return rc0;
+  sim_keys_t k;
+  int rc = parse_keys(kv, &k, err);
+  if (rc) return rc;
   sim_world_t *w = calloc(1, sizeof *w);
   if (!w) return btf_error_set(err, BTF_ENOMEM, "sim: out of memory");
-  int rc, cache;
-  double cache_mb, threads;
-  if ((rc = parse_double(kv, "sim.time_scale", 1, 0, 1e6, &w->time_scale, err)) ||
-      (rc = parse_onoff(kv, "sim.noise", 1, &w->noise, err)) ||
-      (rc = parse_onoff(kv, "sim.cache", 1, &cache, err)) ||
-      (rc = parse_double(kv, "sim.cache_mb", 1024, 0, 1e9, &cache_mb, err)) ||
-      (rc = btf__kv_num(kv, "sim", "sim.threads", 0, 0, BTF_SIM_MAX_CAM, 1, &threads, err)))
-    goto fail;
-  w->threads = (int)threads;
+  const int cache = k.cache;
+  const double cache_mb = k.cache_mb;
+  w->time_scale = k.time_scale;
+  w->noise = k.noise;
+  w->threads = (int)k.threads;
   w->threads_auto = w->threads == 0;
   if (w->threads == 0) {
     long n = sysconf(_SC_NPROCESSORS_ONLN);
