@@ -420,26 +420,20 @@ static void dead_images(solver_ctx_t *c, const btfd_item_t *it)
   btfd_scan_t *s = c->s;
   const int nc = s->n_cam, n = s->n_tx;
   if (nc < 2 || !c->dead_steps) return;
-  double frac[64];
+  float frac[64];
   const int m = nc < 64 ? nc : 64;
   for (int cam = 0; cam < m; cam++) {
     size_t dark = 0;
     for (int j = 0; j < n; j++) dark += (it->fr.flags[(size_t)cam * n + j] & BTF_HDR_DARK) != 0;
-    frac[cam] = (double)dark / n;
+    frac[cam] = (float)dark / n;
   }
   for (int cam = 0; cam < m; cam++) {
     if (frac[cam] < DEAD_DARK) continue;
-    double o[64];
-    int k = 0;
+    float o[64];
+    size_t k = 0;
     for (int q = 0; q < m; q++)
       if (q != cam) o[k++] = frac[q];
-    /* the others' median, by insertion sort (at most 63) */
-    for (int i = 1; i < k; i++)
-      for (int j = i; j > 0 && o[j - 1] > o[j]; j--) {
-        const double t = o[j];
-        o[j] = o[j - 1], o[j - 1] = t;
-      }
-    const double med = k % 2 ? o[k / 2] : 0.5 * (o[k / 2 - 1] + o[k / 2]);
+    const double med = btf_median_inplace_f(o, k); /* the others' */
     if (med > LIVE_DARK) continue;
     memset(c->KM + (size_t)(c->n_keep + cam) * n, 0, (size_t)n);
     if (!c->dead_steps[cam]++)
