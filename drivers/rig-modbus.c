@@ -792,14 +792,18 @@ static int rd_stage(mb_dev_t *d, int32_t *pos_mdeg, int *state, btf_error_t *err
   return 0;
 }
 
+/* x mdeg the shorter way round, in (-180000, 180000] */
+static int64_t circ_mdeg(int64_t x)
+{
+  x = ((x % 360000) + 360000) % 360000;
+  return x > 180000 ? x - 360000 : x;
+}
+
 /* pos - target in mdeg: plain on a continuous axis, the shorter way round
  * on a wrapped one */
 static int64_t off_target(const mb_dev_t *d, int64_t pos, int64_t target)
 {
-  int64_t x = pos - target;
-  if (!d->wrapped) return x;
-  x = ((x % 360000) + 360000) % 360000;
-  return x > 180000 ? x - 360000 : x;
+  return d->wrapped ? circ_mdeg(pos - target) : pos - target;
 }
 
 /* Polls until idle at target (to MB_TOL_MDEG). */
@@ -867,8 +871,7 @@ static int stage_move(void *self, double angle_deg, double *rig_s, btf_error_t *
     goto out;
   }
   int64_t want = llround(fmod(angle_deg, 360.0) * 1000.0);
-  int64_t delta = ((want - (int64_t)pos) % 360000 + 360000) % 360000;
-  if (delta > 180000) delta -= 360000;
+  const int64_t delta = circ_mdeg(want - (int64_t)pos);
   /* continuous: the absolute target says the way; wrapped: the angle itself */
   int64_t target = d->wrapped ? ((want % 360000) + 360000) % 360000 : (int64_t)pos + delta;
   if (target > INT32_MAX || target < INT32_MIN) {
