@@ -377,7 +377,7 @@ static void live_estimate(solver_ctx_t *c)
              "estimated log-RMSE reached the target (%.4g <= %.4g after %ld steps)", e,
              sp->target_log_rmse, n_steps);
   else if (sp->early_stop && sp->stop_gain > 0 && n_steps < s->sched.n_steps &&
-           e <= (1 + sp->stop_gain) * full)
+           btf_logest_gain_reached(e, full, sp->stop_gain))
     snprintf(reason, sizeof reason,
              "the rest would gain < %.0f%% (estimated log-RMSE %.3g, %.3g for all %d steps, "
              "after %ld)", 100 * sp->stop_gain, e, full, s->sched.n_steps, n_steps);

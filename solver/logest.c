@@ -73,3 +73,8 @@ double btf_logest_final(const btf_logest_t *m, int steps, double r)
   const double b2 = 2 * m->b, x = m->c * m->c * (pow(r, b2) - pow(at.r0, b2));
   return sqrt(m->e0 * m->e0 + (x > 0 ? x : 0));
 }
+
+int btf_logest_gain_reached(double est, double full, double g)
+{
+  return est <= (1 + g) * full; /* false for NaN on either side */
+}

@@ -373,6 +373,10 @@ btf_logest_t btf_logest_at(const btf_logest_t *m, int steps);
  * out of the basis the excess rules both and the ratio nears 1: more of
  * the same frames would not help. NaN as btf_logest_apply. */
 double btf_logest_final(const btf_logest_t *m, int steps, double r);
+/* The stop on the predicted gain (btfd's stop_gain, btf eval's "gain < g"
+ * rows): 1 when a prefix's estimate est is within (1 + g) of full, its
+ * btf_logest_final; 0 when either is NaN. */
+int btf_logest_gain_reached(double est, double full, double g);
 
 /* ---- log models in the factorised file (logfile.c) ----------------------- */
 /* The log basis travels as a factorised EXR whose meta holds kind

@@ -410,7 +410,6 @@ int btf_eval_unknown_write(const char *out_dir, const btf_unk_t *u, btf_error_t 
             q->rig_time_s, q->estimate, q->log_rmse);
   }
   /* one curve per (fold, n_s, passes), in the order they were run */
-  static const double mult[] = {1.05, 1.1, 1.2, 1.3, 1.5};
   int curve[BTF_UNK_MAX_STOP], n_curve = 0;
   for (int i = 0; i < u->n_stop; i++) {
     const btf_unk_stop_t *q = &u->stop[i];
@@ -427,19 +426,22 @@ int btf_eval_unknown_write(const char *out_dir, const btf_unk_t *u, btf_error_t 
              "of the 1-pass rig time at at most 1.1x its log-RMSE.\n\n"
              "| target | fold | schedule | stops at | rig time ÷ full | rig time ÷ 1-pass | "
              "log-RMSE ÷ 1-pass | meets |\n|---|---|---|---|---|---|---|---|\n");
-  static const double tol[] = {0.05, 0.1, 0.2};
-  const int n_rule = (int)(sizeof mult / sizeof mult[0] + sizeof tol / sizeof tol[0]);
-  for (int m = 0; m < n_rule; m++)
+  /* btfd's two rules: an absolute target (here a multiple of e0), and the
+   * predicted gain (btf_logest_gain_reached, as the solver thread) */
+  static const struct { int gain; double x; } rules[] = {
+    {0, 1.05}, {0, 1.1}, {0, 1.2}, {0, 1.3}, {0, 1.5}, {1, 0.05}, {1, 0.1}, {1, 0.2}};
+  for (size_t m = 0; m < sizeof rules / sizeof rules[0]; m++)
     for (int c = 0; c < n_curve; c++) {
-      const int conv = m >= (int)(sizeof mult / sizeof mult[0]);
-      const double x = conv ? tol[m - sizeof mult / sizeof mult[0]] : mult[m];
+      const int conv = rules[m].gain;
+      const double x = rules[m].x;
       const btf_unk_stop_t *c0 = &u->stop[curve[c]], *hit = NULL, *full = NULL, *one = NULL;
       for (int i = 0; i < u->n_stop; i++) {
         const btf_unk_stop_t *q = &u->stop[i];
         if (q->fold != c0->fold || q->n_s != c0->n_s) continue;
         if (q->passes == 1 && q->steps == q->n_s) one = q;
         if (q->passes != c0->passes) continue;
-        if (!hit && (conv ? q->estimate <= (1 + x) * q->final : q->estimate <= x * q->e0))
+        if (!hit && (conv ? btf_logest_gain_reached(q->estimate, q->final, x)
+                          : q->estimate <= x * q->e0))
           hit = q;
         if (q->steps == q->n_s) full = q;
       }

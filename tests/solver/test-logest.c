@@ -108,6 +108,9 @@ int main(void)
     CHECK(now / fin < 1.1 && 0.35 / 0.25 > 1.1);
   }
   CHECK_NEAR(btf_logest_final(&p, 40, 0.03), 0.25, 1e-12); /* at the end: e0 */
+  /* the stop rule on it: within (1 + g), and never on NaN */
+  CHECK(btf_logest_gain_reached(0.33, 0.30, 0.1) && !btf_logest_gain_reached(0.34, 0.30, 0.1));
+  CHECK(!btf_logest_gain_reached(NAN, 0.3, 0.1) && !btf_logest_gain_reached(0.3, NAN, 0.1));
   CHECK(isnan(btf_logest_final(&p, 12, NAN)));
   CHECK(isnan(btf_logest_final(&p, 12, -1)));
   btf_logest_t none = {0};
