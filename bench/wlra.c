@@ -295,7 +295,7 @@ int main(int argc, char **argv)
 
   /* One sweep's kernels alone, for the GEMM rate (flops counted inside). */
   {
-    btf_wlra__prob_t Pb = {D, m, n, (size_t)n, 1.0, 1e-3};
+    btf_wlra__prob_t Pb = {D, m, n, (size_t)n, 1.0, 1e-3, NULL};
     double med = btf_wlra__median(D, (size_t)m * n);
     Pb.inv_scale = 1.0 / med;
     double *U = malloc(sizeof(double) * (size_t)m * c), *V = malloc(sizeof(double) * (size_t)c * n);

@@ -247,11 +247,12 @@ int btf_store_save(const char *dir, const btf_data_t *b, int pixel, btf_error_t 
 #define BTF_INSPECT_DEAD 1e-3
 #define BTF_INSPECT_SCALE 30.0
 #define BTF_INSPECT_HOT 100.0
-#define BTF_INSPECT_MAX_FLAGGED 16
+#define BTF_INSPECT_MAX_FLAGGED 256 /* beyond `paper`'s 132 views: every one can be named */
 typedef struct btf_inspect {
   long long entries, nan, inf, negative, zero, hot;
   double median;           /* of the positive finite entries */
   double high;             /* their 1 - 1e-4 quantile */
+  double hot_at;           /* BTF_INSPECT_HOT x high: above it an entry is hot (Inf: none) */
   double neg_median_rel, neg_max_rel; /* |negative| / median: median and max (NaN: none) */
   int views, dead_views, scaled_views;
   int n_cam;               /* the rig's, so a view index names rRR_cCC */
@@ -264,6 +265,11 @@ typedef struct btf_inspect {
 int btf_inspect_data(const btf_data_t *b, btf_inspect_t *out, btf_error_t *err);
 /* A stored BTF, read view by view twice (never whole in memory). */
 int btf_inspect_store(const char *dir, btf_inspect_t *out, btf_error_t *err);
+/* Marks (1) the rows of every flagged view in mask (n_lv bytes; others 0):
+ * the fits leave them out (docs/data.md). Only the first
+ * BTF_INSPECT_MAX_FLAGGED flagged views are named; the fits' weight model
+ * rejects the rest entry by entry. Returns the number of views marked. */
+int btf_inspect_row_mask(const btf_inspect_t *o, const btf_rig_t *rig, unsigned char *mask);
 /* 1 when anything above is flagged (non-finite, negative, hot, a view). */
 int btf_inspect_flawed(const btf_inspect_t *o);
 /* JSON object text (caller frees; NULL on no memory); views named rRR_cCC. */

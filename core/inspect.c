@@ -101,6 +101,7 @@ static void middle(acc_t *a)
     o->neg_max_rel = quantile(a->neg, a->n_neg, 1.0) / o->median;
   }
   a->hot_at = o->high > 0 ? BTF_INSPECT_HOT * o->high : INFINITY;
+  o->hot_at = a->hot_at;
   double worst = 0;
   for (int rot = 0; rot < r->n_rot; rot++)
     for (int cam = 0; cam < r->n_cam; cam++) {
@@ -178,6 +179,16 @@ int btf_inspect_store(const char *dir, btf_inspect_t *out, btf_error_t *err)
   free(blk);
   btf_store_discard(s);
   return rc;
+}
+
+int btf_inspect_row_mask(const btf_inspect_t *o, const btf_rig_t *rig, unsigned char *mask)
+{
+  memset(mask, 0, (size_t)btf_rig_n_lv(rig));
+  for (int i = 0; i < o->n_flagged; i++) {
+    const int v = o->flagged[i];
+    memset(mask + btf_rig_lv(rig, v / rig->n_cam, v % rig->n_cam, 0), 1, (size_t)rig->n_led);
+  }
+  return o->n_flagged;
 }
 
 int btf_inspect_flawed(const btf_inspect_t *o)

@@ -313,6 +313,21 @@ int btf_logfit_flags(const btf_logmux_info_t *info, const btf_logmux_heldout_t *
                      json_t *warnings)
 {
   int n = 0;
+  /* the headline first: the status shows the first warning only, and
+   * "outside the basis" is what the operator must act on (the others are
+   * often its symptoms) */
+  const double ref = est ? est->r0 : 0, e = ho ? btf_logest_apply(est, ho->frame_log_rmse) : NAN;
+  if (est && e > BTF_LOGFIT_WARN_EST * est->e0)
+    n += warn(warnings, "sample outside the basis: estimated log-RMSE %.2f, %.1fx a training "
+              "leather's %.3f (held-out log residual %.3f against %.3f)", e, e / est->e0,
+              est->e0, ho->frame_log_rmse, ref);
+  else if (ho && ho->frame_log_rmse > BTF_LOGFIT_WARN_HELDOUT)
+    n += warn(warnings, "sample outside the basis: frames it did not see are predicted with a "
+              "log residual of %.2f (above %.2g)", ho->frame_log_rmse, BTF_LOGFIT_WARN_HELDOUT);
+  else if (ho && ref > 0 && ho->frame_log_rmse > BTF_LOGFIT_WARN_REF * ref)
+    n += warn(warnings, "sample outside the basis: frames it did not see are predicted %.1fx "
+              "worse than a training leather's (log residual %.3f against %.3f)",
+              ho->frame_log_rmse / ref, ho->frame_log_rmse, ref);
   if (sat_frac > 1e-3)
     n += warn(warnings, "%.2f%% of the recorded entries stayed saturated after %ld retakes",
               100 * sat_frac, retakes);
@@ -326,17 +341,5 @@ int btf_logfit_flags(const btf_logmux_info_t *info, const btf_logmux_heldout_t *
   if (info && n_tx > 0 && info->n_unconverged > 0.1 * n_tx)
     n += warn(warnings, "%.0f%% of the texels stopped at the iteration cap",
               100.0 * info->n_unconverged / n_tx);
-  const double ref = est ? est->r0 : 0, e = ho ? btf_logest_apply(est, ho->frame_log_rmse) : NAN;
-  if (est && e > BTF_LOGFIT_WARN_EST * est->e0)
-    n += warn(warnings, "sample outside the basis: estimated log-RMSE %.2f, %.1fx a training "
-              "leather's %.3f (held-out log residual %.3f against %.3f)", e, e / est->e0,
-              est->e0, ho->frame_log_rmse, ref);
-  else if (ho && ho->frame_log_rmse > BTF_LOGFIT_WARN_HELDOUT)
-    n += warn(warnings, "sample outside the basis: frames it did not see are predicted with a "
-              "log residual of %.2f (above %.2g)", ho->frame_log_rmse, BTF_LOGFIT_WARN_HELDOUT);
-  else if (ho && ref > 0 && ho->frame_log_rmse > BTF_LOGFIT_WARN_REF * ref)
-    n += warn(warnings, "sample outside the basis: frames it did not see are predicted %.1fx "
-              "worse than a training leather's (log residual %.3f against %.3f)",
-              ho->frame_log_rmse / ref, ho->frame_log_rmse, ref);
   return n;
 }

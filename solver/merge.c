@@ -38,6 +38,7 @@
  */
 #include "solver/solver.h"
 
+#include <cblas.h>
 #include <lapacke.h>
 #include <math.h>
 #include <stdlib.h>
@@ -230,4 +231,127 @@ int btf_basis_merge(int n_mat, const float *const *U, const float *const *sigma,
 {
   return btf_basis_merge_rows(n_mat, U, sigma, c, n_lv, d, 1.0, BTF_MERGE_ROWNORM, U_out,
                               sigma_out, err);
+}
+
+/* Rows a material's fit never saw (a view its inspection left out) come
+ * out of the WLRA as zeros: the U-step's ridge gives an unobserved row the
+ * minimum-norm answer. Merged as they are, those zeros say "this material
+ * is black there" and pull the merged basis. So they are filled first,
+ * from the other materials: with O = [U_j S_j] (j != k, S_j as the merge
+ * weighs it, rows unmasked in j) and K material k's known rows,
+ * W = argmin ||O[K] W - U_k[K]||^2 + ridge, and U_k[masked] = O[masked] W.
+ * One solve per material on the normal equations (Cholesky, ridge 1e-8 x
+ * the mean diagonal: O's columns are near-collinear across similar
+ * materials). A row masked in every material stays zero: nothing knows it.
+ * Measured (test-dirty, tiny-96, 11 leathers each with a dead view of its
+ * own): held-out log-RMSE 1.53x the clean basis's merged as zeros; an EM
+ * fill from the merged basis (d columns) 1.44x after 3 rounds, 1.37x after
+ * 9 (slow: d is below the inputs' span); this fill 1.12x. Cost per masked
+ * material: 2 n_lv T^2 flop (dsyrk), T = sum c_m; memory n_lv T doubles
+ * twice (paper: 11 x 256 columns, 0.6 GB each, ~1.6 Tflop in all). */
+int btf_basis_merge_masked(int n_mat, const float *const *U, const float *const *sigma,
+                           const int *c, int n_lv, int d, const unsigned char *const *row_mask,
+                           float *U_out, float *sigma_out, btf_error_t *err)
+{
+  int any = 0;
+  for (int k = 0; row_mask && k < n_mat; k++)
+    for (int i = 0; row_mask[k] && i < n_lv && !any; i++)
+      any = row_mask[k][i] != 0;
+  if (!any)
+    return btf_basis_merge(n_mat, U, sigma, c, n_lv, d, U_out, sigma_out, err);
+  long T = 0;
+  for (int k = 0; k < n_mat; k++)
+    T += c[k] > 0 ? c[k] : 0;
+  const float **Uf = calloc(n_mat, sizeof *Uf);
+  float **own = calloc(n_mat, sizeof *own);
+  double *O = malloc(sizeof(double) * (size_t)n_lv * T); /* row-major n_lv x T */
+  double *G = malloc(sizeof(double) * (size_t)T * T), *R = malloc(sizeof(double) * (size_t)T * T);
+  int rc = 0;
+  if (!Uf || !own || !O || !G || !R) {
+    rc = btf_error_set(err, BTF_ENOMEM, "merge: out of memory");
+    goto out;
+  }
+  /* O: every material's columns as the merge weighs them; a masked row 0 */
+  long col = 0;
+  for (int k = 0; k < n_mat; k++) {
+    double fn = 0;
+    for (int a = 0; a < c[k]; a++) fn += (double)sigma[k][a] * sigma[k][a];
+    fn = fn > 0 ? sqrt(fn) : 1;
+    for (int a = 0; a < c[k]; a++, col++)
+      for (int i = 0; i < n_lv; i++)
+        O[(size_t)i * T + col] = row_mask[k] && row_mask[k][i]
+                                     ? 0
+                                     : U[k][(size_t)i * c[k] + a] * (double)sigma[k][a] / fn;
+  }
+  col = 0;
+  for (int k = 0; k < n_mat; col += c[k], k++) {
+    Uf[k] = U[k];
+    if (!row_mask[k] || c[k] <= 0) continue;
+    const int ck = c[k];
+    const long p = T - ck; /* the others' columns: [0, col) and [col + ck, T) */
+    if (!(own[k] = malloc(sizeof(float) * (size_t)n_lv * ck))) {
+      rc = btf_error_set(err, BTF_ENOMEM, "merge: out of memory");
+      goto out;
+    }
+    memcpy(own[k], U[k], sizeof(float) * (size_t)n_lv * ck);
+    Uf[k] = own[k];
+    if (p <= 0) continue;
+    /* the known rows of O (less material k's columns) and of U_k, packed */
+    int nk = 0;
+    for (int i = 0; i < n_lv; i++) nk += !row_mask[k][i];
+    double *Ok = malloc(sizeof(double) * ((size_t)nk + 1) * p);
+    double *Uk = malloc(sizeof(double) * ((size_t)nk + 1) * ck);
+    double *o = malloc(sizeof(double) * (size_t)p);
+    if (!Ok || !Uk || !o) {
+      free(Ok);
+      free(Uk);
+      free(o);
+      rc = btf_error_set(err, BTF_ENOMEM, "merge: out of memory");
+      goto out;
+    }
+    for (int i = 0, r = 0; i < n_lv; i++) {
+      if (row_mask[k][i]) continue;
+      for (long a = 0, q = 0; a < T; a++)
+        if (a < col || a >= col + ck) Ok[(size_t)r * p + q++] = O[(size_t)i * T + a];
+      for (int b = 0; b < ck; b++) Uk[(size_t)r * ck + b] = U[k][(size_t)i * ck + b];
+      r++;
+    }
+    cblas_dsyrk(CblasRowMajor, CblasUpper, CblasTrans, (int)p, nk, 1.0, Ok, (int)p, 0.0, G,
+                (int)p);
+    cblas_dgemm(CblasRowMajor, CblasTrans, CblasNoTrans, (int)p, ck, nk, 1.0, Ok, (int)p, Uk,
+                ck, 0.0, R, ck);
+    free(Ok);
+    free(Uk);
+    double tr = 0;
+    for (long a = 0; a < p; a++) tr += G[(size_t)a * p + a];
+    for (long a = 0; a < p; a++) G[(size_t)a * p + a] += 1e-8 * (tr > 0 ? tr / p : 1);
+    if (LAPACKE_dposv(LAPACK_ROW_MAJOR, 'U', (int)p, ck, G, (int)p, R, ck) != 0) {
+      BTF_WARN("merge", "material %d: its masked rows could not be filled; left at zero", k);
+      free(o);
+      continue;
+    }
+    long filled = 0;
+    for (int i = 0; i < n_lv; i++) {
+      if (!row_mask[k][i]) continue;
+      for (long a = 0, q = 0; a < T; a++)
+        if (a < col || a >= col + ck) o[q++] = O[(size_t)i * T + a];
+      for (int b = 0; b < ck; b++) {
+        double v = 0;
+        for (long a = 0; a < p; a++) v += o[a] * R[(size_t)a * ck + b];
+        own[k][(size_t)i * ck + b] = (float)v;
+      }
+      filled++;
+    }
+    free(o);
+    BTF_DBG("merge", "material %d: %ld masked rows filled from the other materials", k, filled);
+  }
+  rc = btf_basis_merge(n_mat, Uf, sigma, c, n_lv, d, U_out, sigma_out, err);
+out:
+  for (int k = 0; own && k < n_mat; k++) free(own[k]);
+  free(own);
+  free(Uf);
+  free(O);
+  free(G);
+  free(R);
+  return rc;
 }

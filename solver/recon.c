@@ -154,6 +154,7 @@
  * (docs/eval-small/eval.md has the rows side by side).
  */
 #include "solver/recon-private.h"
+#include "solver/robust-private.h"
 
 #include <cblas.h>
 #include <lapacke.h>
@@ -527,6 +528,7 @@ int btf_recon_solve(const float *A, int m, int d, const float *Y, int n_tx,
   }
   const double rcond = o->rcond > 0 ? o->rcond : 1e-12;
   const double eps = btf_recon__eps(Y, N, o->floor_rel);
+  const int robust = o->weighting == BTF_RECON_RELATIVE && o->robust;
   int rc = 0;
   const int r = m < d ? m : d;
   double *K = malloc(sizeof(double) * (size_t)m * d);
@@ -706,12 +708,33 @@ int btf_recon_solve(const float *A, int m, int d, const float *Y, int n_tx,
         for (int i = 0; i < m; i++) {
           int live = !M || M[(size_t)i * n_tx + j];
           double yy = o->nonneg_weights ? y[i] : 1.0;
+          /* the weight model's first pass: a reading at or below 0 says
+           * nothing about its relative error */
+          if (robust && !(y[i] > 0)) live = 0;
           w[i] = live ? 1.0 / (yy > eps ? yy : eps) : 0.0;
         }
       }
-      int npass = o->weighting == BTF_RECON_RELATIVE ? 1 + (o->irls_iter > 0 ? o->irls_iter : 0) : 1;
+      int irls = o->irls_iter > 0 ? o->irls_iter : 0;
+      if (robust && irls < 1) irls = 1;
+      int npass = o->weighting == BTF_RECON_RELATIVE ? 1 + irls : 1;
       for (int pass = 0; pass < npass; pass++) {
-        if (pass > 0)
+        if (pass > 0 && robust) {
+          /* prediction-based scale times the biweight of the asinh
+           * residual, every live row again (robust-private.h) */
+          size_t nrej = 0;
+          for (int i = 0; i < m; i++) {
+            if (M && !M[(size_t)i * n_tx + j]) {
+              w[i] = 0;
+              continue;
+            }
+            double pr = cblas_ddot(d, K + (size_t)i * d, 1, z, 1);
+            double b = btf_robust__sqrt_biweight(btf_robust__resid(y[i], pr, 1.0 / eps) /
+                                                 BTF_ROBUST_K_MIN);
+            w[i] = b / (pr > eps ? pr : eps);
+            nrej += !(b > 0);
+          }
+          if (pass == npass - 1) inf->n_rejected += nrej;
+        } else if (pass > 0)
           for (int i = 0; i < m; i++) {
             if (w[i] == 0)
               continue;

@@ -52,6 +52,41 @@ void btf_metrics_acc_finish(btf_metrics_acc_t *a, btf_metrics_t *m); /* frees a 
 /* ---- relative-L2 weighted low-rank approximation (WLRA) ------------------ */
 enum btf_wlra_method { BTF_WLRA_REFERENCE = 0, BTF_WLRA_FAST = 1 };
 
+/* ---- the weight model for measured data (robust.c) -----------------------
+ * Fits weigh entries by 1 / max(s, phi), s taken first from the data (its
+ * finite positive entries only) and then, round by round, from the fit's own
+ * prediction times Tukey's biweight of the asinh residual: negatives, zeros
+ * of dead views, off-scale views and hot entries are rejected instead of
+ * spoiling the fit, and noisy negatives near the floor are weighed by what
+ * they should be. robust.c says why. rounds = 0 is the plain relative
+ * model, weights 1 / max(d, eps) from every finite entry. */
+typedef struct btf_robust_opts {
+  int rounds;          /* reweighting rounds after the first fit (default 2) */
+  double noise;        /* noise floor phi in D's units; <= 0: the metric's eps */
+  double k_min;        /* the rejection cut on |r| never falls below (default 3) */
+  const unsigned char *row_mask; /* n_lv; nonzero: row left out (a flagged view) */
+  double hot_at;       /* > 0: entries above it are left out (the inspection's hot rule) */
+} btf_robust_opts_t;
+void btf_robust_opts_default(btf_robust_opts_t *o);
+/* What an inspection (core/inspect.c) gives the fits: its flagged views as
+ * ro's row mask (mask: n_lv bytes, the caller's, kept while ro is used) and
+ * its hot threshold. A fit of a whole basis needs the views masked: a dead
+ * view's rows are fitted as zeros by U itself, so no residual shows them.
+ * Returns the number of views masked. */
+int btf_robust_from_inspection(btf_robust_opts_t *ro, const btf_inspect_t *in,
+                               const btf_rig_t *rig, unsigned char *mask);
+
+typedef struct btf_robust_stats {
+  size_t n;            /* entries */
+  size_t nonfinite;    /* NaN/Inf: weight 0 */
+  size_t masked_rows;  /* entries of the rows the caller left out */
+  size_t nonpositive;  /* d <= 0, left out of the first fit */
+  size_t hot;          /* above hot_at: left out */
+  size_t rejected;     /* weight 0 after the last round (first fit: the non-positive) */
+  size_t downweighted; /* kept at less than half their weight */
+  double phi, cut;     /* the noise floor; the last round's cut on |r| */
+} btf_robust_stats_t;
+
 typedef struct btf_wlra_opts {
   int method;           /* BTF_WLRA_REFERENCE or BTF_WLRA_FAST */
   int rank;             /* c */
@@ -64,8 +99,14 @@ typedef struct btf_wlra_opts {
   double time_limit_s;  /* 0: none */
   FILE *trace_csv;      /* if set: "iter,time_s,objective" per sweep */
   int progress;         /* draw a progress bar */
+  btf_robust_opts_t robust; /* the weight model; rounds 0 (the opts_default) is
+                           the plain relative model */
+  int robust_every;     /* sweeps between reweighting rounds (default 3) */
 } btf_wlra_opts_t;
 void btf_wlra_opts_default(btf_wlra_opts_t *o);
+/* The defaults with the weight model for measured data: what btf train,
+ * btf eval and btfd's default basis use. */
+void btf_wlra_opts_product(btf_wlra_opts_t *o);
 
 typedef struct btf_wlra_result {
   int n_lv, n_tx, c;
@@ -76,6 +117,7 @@ typedef struct btf_wlra_result {
   int iters;
   double seconds;
   size_t n_masked;      /* entries given weight 0 */
+  btf_robust_stats_t robust; /* what the weight model did (rounds > 0) */
 } btf_wlra_result_t;
 void btf_wlra_result_free(btf_wlra_result_t *r);
 
@@ -87,6 +129,12 @@ int btf_wlra(const float *D, int n_lv, int n_tx, const btf_wlra_opts_t *o,
  * d x n_tx, allocated by the caller. eps <= 0 means 1e-3 * median(B). */
 int btf_project_weighted(const float *U, int n_lv, int d, const float *B, int n_tx,
                          double eps, float *V, btf_error_t *err);
+/* The same under the weight model for measured data (o NULL: its defaults;
+ * o->noise <= 0: eps = 1e-3 * median(B)): what btf project, btf eval and
+ * the priors use. st (may be NULL) gets its counts. */
+int btf_project_robust(const float *U, int n_lv, int d, const float *B, int n_tx,
+                       const btf_robust_opts_t *o, float *V, btf_robust_stats_t *st,
+                       btf_error_t *err);
 
 /* Merge per-material bases into one of d columns (paper §3, §4). U[m] is
  * n_lv x c[m], sigma[m] its c[m] values. Writes U_out (n_lv x d, orthonormal
@@ -94,6 +142,12 @@ int btf_project_weighted(const float *U, int n_lv, int d, const float *B, int n_
 int btf_basis_merge(int n_mat, const float *const *U, const float *const *sigma,
                     const int *c, int n_lv, int d, float *U_out, float *sigma_out,
                     btf_error_t *err);
+/* The same where some materials' fits left rows out (row_mask[k]: n_lv
+ * bytes, nonzero = left out, or NULL; row_mask itself may be NULL): those
+ * rows are filled from the merged basis, not merged as zeros (merge.c). */
+int btf_basis_merge_masked(int n_mat, const float *const *U, const float *const *sigma,
+                           const int *c, int n_lv, int d, const unsigned char *const *row_mask,
+                           float *U_out, float *sigma_out, btf_error_t *err);
 /* (added by solver) btf_basis_merge = btf_basis_merge_rows(pow 1,
  * BTF_MERGE_ROWNORM). btf_basis_merge_pow: no row normalisation; each
  * material's columns are weighted by sigma^pow_sigma, normalised to unit
@@ -434,6 +488,12 @@ typedef struct btf_recon_opts {
   double lambda;        /* >= 0: fixed; < 0: chosen (GCV for PLAIN, held-out
                            samples for RELATIVE; see recon.c) */
   int irls_iter;        /* RELATIVE: reweighting passes with w = 1/max(A v, eps) */
+  int robust;           /* RELATIVE: the weight model for measured data
+                           (robust.c): the first pass leaves y <= 0 out, and
+                           each reweighting pass (irls_iter of them, at least
+                           1) multiplies w by the biweight of the asinh
+                           residual, so a hot, negative or off-scale reading
+                           is rejected (counted in info.n_rejected) */
   double floor_rel;     /* eps = floor_rel * median(Y); <= 0 means 1e-3 */
   double rcond;         /* singular values of A Sigma below rcond * s_max are
                            dropped (minimum-norm limit); <= 0 means 1e-12 */
@@ -468,6 +528,7 @@ typedef struct btf_recon_info {
   size_t n_masked;      /* Y entries given weight 0 */
   int n_empty_cols;     /* columns with every row masked (V = 0) */
   long n_fallback;      /* per-column systems re-solved by QR (ill-conditioned) */
+  size_t n_rejected;    /* robust: live Y entries weight 0 after the last pass */
 } btf_recon_info_t;
 
 /* mask: m x n_tx bytes (0 = masked) or NULL. sigma: d positive values or NULL

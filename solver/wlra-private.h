@@ -31,6 +31,12 @@ typedef struct btf_wlra__prob {
   size_t ldd;
   double inv_scale;  /* d^ = d * inv_scale */
   double floor_hat;  /* w^ = 1 / max(d^, floor_hat) */
+  /* Optional: the scale each entry's weight is taken from, in D's units and
+   * layout (leading dimension ldd): w^ = 1 / max(s * inv_scale, floor_hat)
+   * instead of from d itself, so that a noisy or negative d is weighed by
+   * what it should be (the weight model, robust.c). s = +Inf gives weight 0
+   * (the entry is masked). NULL: weights come from D. */
+  const float *S;
 } btf_wlra__prob_t;
 
 /* Counters a solve pass fills (summed over calls). */
@@ -92,5 +98,16 @@ int btf_wlra__objective_block(const btf_wlra__prob_t *P, int c, const double *U,
 /* Median of the finite entries of x (quickselect on a copy; above 2^25
  * entries a fixed stride subsample of about 2^24 is used). NaN if none. */
 double btf_wlra__median(const float *x, size_t n);
+
+/* The weight model (robust.c). init: S for the first fit (max(d, phi) for
+ * finite 0 < d <= hot_at on live rows, +Inf otherwise), counts into st
+ * (reset). reweight: S from the prediction pred_scale * U V (U m x c, V
+ * c x n, float64 row-major) and the biweight of the asinh residual; sets
+ * st->cut, st->rejected and st->downweighted. BTF_ENOMEM or 0. */
+void btf_robust__init(const float *D, int m, int n, size_t ldd, double phi,
+                      const btf_robust_opts_t *o, float *S, btf_robust_stats_t *st);
+int btf_robust__reweight(const float *D, int m, int n, size_t ldd, const double *U,
+                         const double *V, int c, double pred_scale, double phi,
+                         const btf_robust_opts_t *o, float *S, btf_robust_stats_t *st);
 
 #endif

@@ -212,6 +212,13 @@ void btf_wlra_opts_default(btf_wlra_opts_t *o)
   o->seed = 1;
 }
 
+void btf_wlra_opts_product(btf_wlra_opts_t *o)
+{
+  btf_wlra_opts_default(o);
+  btf_robust_opts_default(&o->robust);
+  o->robust_every = 3;
+}
+
 void btf_wlra_result_free(btf_wlra_result_t *r)
 {
   if (!r)
@@ -261,16 +268,17 @@ static void fill_q(const btf_wlra__prob_t *P, int i0, int nr, int j0, int nc,
   const float inv = (float)P->inv_scale, fl = (float)P->floor_hat;
   for (int r = 0; r < nr; r++) {
     const float *d = P->D + (size_t)(i0 + r) * P->ldd + j0;
+    const float *sv = P->S ? P->S + (size_t)(i0 + r) * P->ldd + j0 : d;
     float *q = Q + (size_t)r * nc, *qd = QD + (size_t)r * nc;
     /* Branch-free so that it vectorises: NaN and +-Inf (all exponent bits
      * set) get weight 0 through an integer mask (GCC 12 keeps a float
      * select on |x| <= FLT_MAX as a branch and the loop scalar). */
     for (int j = 0; j < nc; j++) {
-      float x = d[j], dh = x * inv;
+      float x = d[j], dh = x * inv, sh = sv[j] * inv;
       uint32_t u;
       memcpy(&u, &x, sizeof u);
       const uint32_t keep = (u & 0x7f800000u) != 0x7f800000u ? 0xffffffffu : 0u;
-      float w = 1.f / (dh > fl ? dh : fl);
+      float w = 1.f / (sh > fl ? sh : fl); /* s = +Inf: w = 0 */
       float a = w * w, b = w * w * dh;
       uint32_t ab, bb;
       memcpy(&ab, &a, sizeof ab);
@@ -283,16 +291,20 @@ static void fill_q(const btf_wlra__prob_t *P, int i0, int nr, int j0, int nc,
   }
 }
 
-/* w^ and d^ of one entry in float64; 0 weight for non-finite. */
-static inline void entry_wd(const btf_wlra__prob_t *P, float x, double *w, double *dh)
+/* w^ and d^ of entry (i, j) in float64; 0 weight for a non-finite d (or an
+ * infinite scale). */
+static inline void entry_wd(const btf_wlra__prob_t *P, size_t i, size_t j, double *w,
+                            double *dh)
 {
+  const float x = P->D[i * P->ldd + j];
   if (!isfinite(x)) {
     *w = 0;
     *dh = 0;
     return;
   }
   *dh = (double)x * P->inv_scale;
-  *w = 1.0 / fmax(*dh, P->floor_hat);
+  const double sh = P->S ? (double)P->S[i * P->ldd + j] * P->inv_scale : *dh;
+  *w = 1.0 / fmax(sh, P->floor_hat);
 }
 
 /* Khatri-Rao rows: kr[r] = upper triangle of f_r f_r^T. */
@@ -862,11 +874,10 @@ static int vstep_rebuild64(const btf_wlra__prob_t *P, int c, const double *U,
       const int nr = m - ib < rmax ? m - ib : rmax;
       build_kr64(U + (size_t)ib * c, nr, c, KR);
       for (int r = 0; r < nr; r++) {
-        const float *d = P->D + (size_t)(ib + r) * P->ldd;
         double *q = Q + (size_t)r * k, *qd = QD + (size_t)r * k;
         for (int t = 0; t < k; t++) {
           double w, dh;
-          entry_wd(P, d[Jt[t]], &w, &dh);
+          entry_wd(P, (size_t)(ib + r), (size_t)Jt[t], &w, &dh);
           q[t] = w * w;
           qd[t] = w * w * dh;
         }
@@ -1028,11 +1039,10 @@ int btf_wlra__ustep_solve(const btf_wlra__prob_t *P, int c, const double *V,
           for (int j = 0; j < n; j++)
             Z[(size_t)n * c + (size_t)j * c + a] = V[(size_t)a * n + j];
       }
-      const float *d = P->D + (size_t)i * P->ldd;
       const double *Vt = Z + (size_t)n * c;
       for (int j = 0; j < n; j++) {
         double w, dh;
-        entry_wd(P, d[j], &w, &dh);
+        entry_wd(P, (size_t)i, (size_t)j, &w, &dh);
         for (int a = 0; a < c; a++)
           Z[(size_t)j * c + a] = w * Vt[(size_t)j * c + a];
         y[j] = w * dh;
@@ -1097,13 +1107,17 @@ out:
 /* ---- objective ----------------------------------------------------------- */
 /* (w^ (t - d^))^2 of one entry, 0 for a non-finite d (counted in *cnt if
  * finite). Branch-free through an integer mask, as fill_q. */
-static inline double obj_term(float x, double t, double inv, double fl, size_t *cnt)
+static inline double obj_term(float x, float sx, double t, double inv, double fl,
+                              size_t *cnt)
 {
-  double dh = (double)x * inv;
-  double e = (t - dh) / (dh > fl ? dh : fl), e2 = e * e;
-  uint32_t u;
+  double dh = (double)x * inv, sh = (double)sx * inv;
+  double e = (t - dh) / (sh > fl ? sh : fl), e2 = e * e;
+  uint32_t u, us;
   memcpy(&u, &x, sizeof u);
-  const int ok = (u & 0x7f800000u) != 0x7f800000u;
+  memcpy(&us, &sx, sizeof us);
+  /* a masked entry (s = +Inf) is not counted: the objective is the RMS
+   * over the entries the fit weighs */
+  const int ok = (u & 0x7f800000u) != 0x7f800000u && (us & 0x7f800000u) != 0x7f800000u;
   uint64_t eb, keep = (uint64_t)0 - (uint64_t)ok;
   memcpy(&eb, &e2, sizeof eb);
   eb &= keep;
@@ -1135,15 +1149,16 @@ int btf_wlra__objective_block(const btf_wlra__prob_t *P, int c, const double *U,
                   U + (size_t)ib * c, c, V + jb, n, 0.0, T, nc);
       for (int r = 0; r < nr; r++) {
         const float *d = P->D + (size_t)(ib + r) * P->ldd + jb;
+        const float *sv = P->S ? P->S + (size_t)(ib + r) * P->ldd + jb : d;
         const double *t = T + (size_t)r * nc;
         const double inv = P->inv_scale, fl = P->floor_hat;
         for (int j0l = 0; j0l < nc; j0l += OB_L) {
           if (j0l + OB_L <= nc) {
             for (int l = 0; l < OB_L; l++) /* branch-free, as fill_q */
-              acc[l] += obj_term(d[j0l + l], t[j0l + l], inv, fl, &cnt);
+              acc[l] += obj_term(d[j0l + l], sv[j0l + l], t[j0l + l], inv, fl, &cnt);
           } else {
             for (int l = 0; j0l + l < nc; l++)
-              acc[l] += obj_term(d[j0l + l], t[j0l + l], inv, fl, &cnt);
+              acc[l] += obj_term(d[j0l + l], sv[j0l + l], t[j0l + l], inv, fl, &cnt);
           }
         }
       }
@@ -1218,7 +1233,7 @@ static void fill_vcol(void *vctx)
   const int m = x->P->m, c = x->c, j = x->idx;
   for (int i = 0; i < m; i++) {
     double w, dh;
-    entry_wd(x->P, x->P->D[(size_t)i * x->P->ldd + j], &w, &dh);
+    entry_wd(x->P, (size_t)i, (size_t)j, &w, &dh);
     for (int k = 0; k < c; k++)
       x->A[i + (size_t)k * m] = w * x->F[(size_t)i * c + k];
     x->b[i] = w * dh;
@@ -1229,10 +1244,9 @@ static void fill_urow(void *vctx)
 {
   ref_ctx_t *x = vctx;
   const int n = x->P->n, c = x->c, i = x->idx;
-  const float *d = x->P->D + (size_t)i * x->P->ldd;
   for (int j = 0; j < n; j++) {
     double w, dh;
-    entry_wd(x->P, d[j], &w, &dh);
+    entry_wd(x->P, (size_t)i, (size_t)j, &w, &dh);
     x->b[j] = w * dh;
     for (int k = 0; k < c; k++)
       x->A[j + (size_t)k * n] = w * x->F[(size_t)k * n + j];
@@ -1377,9 +1391,10 @@ static int apply_A(const btf_wlra__prob_t *P, const float *a, const float *b, in
     int nr = m - ib < rb ? m - ib : rb;
     for (int r = 0; r < nr; r++) {
       const float *d = P->D + (size_t)(ib + r) * P->ldd;
+      const float *sv = P->S ? P->S + (size_t)(ib + r) * P->ldd : NULL;
       float *o = B + (size_t)r * n, ar = a[ib + r];
       for (int j = 0; j < n; j++)
-        o[j] = isfinite(d[j]) ? ar * (d[j] * inv) * b[j] : 0.f;
+        o[j] = isfinite(d[j]) && (!sv || isfinite(sv[j])) ? ar * (d[j] * inv) * b[j] : 0.f;
     }
     if (!trans)
       cblas_sgemm(CblasRowMajor, CblasNoTrans, CblasNoTrans, nr, l, n, 1.f, B, n, X, l,
@@ -1445,7 +1460,9 @@ static int fast_init(const btf_wlra__prob_t *P, int c, uint64_t seed, double *U,
       double w, dh;
       if (!isfinite(d[j]))
         continue;
-      entry_wd(P, d[j], &w, &dh);
+      entry_wd(P, (size_t)i, (size_t)j, &w, &dh);
+      if (!(w > 0))
+        continue;
       double lw = log(w);
       ra[i] += lw;
       rn[i]++;
@@ -1623,15 +1640,26 @@ static int wlra_train(const float *D, int n_lv, int n_tx, const btf_wlra_opts_t 
   if (rc)
     return rc;
   double fr = o->floor_rel > 0 ? o->floor_rel : 1e-3;
-  double scale = eps / fr; /* D^ = D / scale */
-  btf_wlra__prob_t P = {D, m, n, (size_t)n, 1.0 / scale, fr};
+  const btf_robust_opts_t *ro = &o->robust;
+  const int rounds = ro->rounds > 0 ? ro->rounds : 0;
+  const int every = o->robust_every > 0 ? o->robust_every : 3;
+  const double phi = ro->noise > eps ? ro->noise : eps;
+  double scale = phi / fr; /* D^ = D / scale */
+  btf_wlra__prob_t P = {D, m, n, (size_t)n, 1.0 / scale, fr, NULL};
   btf_wlra__stats_t st = {0};
+  btf_robust_stats_t rs = {0};
   double *U = calloc((size_t)m * c, sizeof(double));
   double *V = calloc((size_t)c * n, sizeof(double));
-  if (!U || !V) {
-    rc = btf_error_set(err, BTF_ENOMEM, "wlra: out of memory (U, V)");
+  float *S = rounds ? btf_alloc(sizeof(float) * (size_t)m * n) : NULL;
+  if (!U || !V || (rounds && !S)) {
+    rc = btf_error_set(err, BTF_ENOMEM, "wlra: out of memory (U, V, scales)");
     goto fail;
   }
+  if (rounds) {
+    btf_robust__init(D, m, n, (size_t)n, phi, ro, S, &rs);
+    P.S = S;
+  }
+  int round = 0, since = 0;
   const int fast = o->method == BTF_WLRA_FAST;
   if (fast) {
     if ((rc = fast_init(&P, c, o->seed, U, V))) {
@@ -1664,8 +1692,22 @@ static int wlra_train(const float *D, int n_lv, int n_tx, const btf_wlra_opts_t 
         goto nomem;
     }
     it++;
+    since++;
+    /* A reweighting round every `every` sweeps, and at once where the fit
+     * has converged under the current weights; the objective is then that
+     * of the new weights, so convergence is judged afresh. */
+    int reweighted = 0;
     if ((rc = objective(&P, c, U, V, &obj)))
       goto nomem;
+    if (round < rounds && it < o->max_iter &&
+        (since >= every || (o->tol_rel > 0 && prev - obj < o->tol_rel * prev))) {
+      if ((rc = btf_robust__reweight(D, m, n, (size_t)n, U, V, c, scale, phi, ro, S, &rs)) ||
+          (rc = objective(&P, c, U, V, &obj)))
+        goto nomem;
+      round++;
+      since = 0;
+      reweighted = 1;
+    }
     double t = btf_now_s() - t0;
     if (o->trace_csv) {
       fprintf(o->trace_csv, "%d,%.6f,%.9g\n", it, t, obj);
@@ -1675,9 +1717,12 @@ static int wlra_train(const float *D, int n_lv, int n_tx, const btf_wlra_opts_t 
       btf_progress_update(&pg, it);
     if (o->time_limit_s > 0 && t >= o->time_limit_s)
       break;
-    if (fast && o->tol_rel > 0 && prev - obj < o->tol_rel * prev)
+    if (!reweighted && fast && o->tol_rel > 0 && prev - obj < o->tol_rel * prev)
       break;
   }
+  if (rounds)
+    BTF_DBG("wlra", "weight model: %d rounds, %zu of %zu entries rejected, %zu down-weighted "
+            "(cut %.3g)", round, rs.rejected, rs.n, rs.downweighted, rs.cut);
   if (o->progress)
     btf_progress_end(&pg);
   BTF_DBG("wlra", "%s: %d sweeps, %ld solves, %ld rebuilt in float64, %ld regularised",
@@ -1691,8 +1736,10 @@ static int wlra_train(const float *D, int n_lv, int n_tx, const btf_wlra_opts_t 
   out->iters = it;
   out->seconds = btf_now_s() - t0;
   out->n_masked = n_masked;
+  out->robust = rs;
   free(U);
   free(V);
+  btf_free(S);
   return 0;
 nomem:
   if (rc == BTF_ENOMEM)
@@ -1702,6 +1749,7 @@ nomem:
 fail:
   free(U);
   free(V);
+  btf_free(S);
   btf_wlra_result_free(out);
   return rc;
 }
@@ -1723,9 +1771,12 @@ int btf_wlra(const float *D, int n_lv, int n_tx, const btf_wlra_opts_t *o,
  * coordinates) for a rank-deficient basis or a column whose weighted basis
  * is singular; a coefficient whose weighted basis column is exactly zero
  * is 0. NaN/Inf entries of B get weight 0. eps <= 0 with median(B) <= 0 is
- * BTF_ENUMERIC (no floor can be derived; pass eps). */
-int btf_project_weighted(const float *U, int n_lv, int d, const float *B, int n_tx,
-                         double eps, float *V, btf_error_t *err)
+ * BTF_ENUMERIC (no floor can be derived; pass eps). ro NULL or rounds 0:
+ * the plain relative model (weights from B); else robust.c's model, with
+ * its counts in *st (may be NULL). */
+static int project(const float *U, int n_lv, int d, const float *B, int n_tx, double eps,
+                   const btf_robust_opts_t *ro, float *V, btf_robust_stats_t *rst,
+                   btf_error_t *err)
 {
   if (!U || !B || !V || n_lv <= 0 || d <= 0 || n_tx <= 0)
     return btf_error_set(err, BTF_EINVAL, "project: bad arguments");
@@ -1738,19 +1789,35 @@ int btf_project_weighted(const float *U, int n_lv, int d, const float *B, int n_
                            "project: median(B) = %g gives no positive floor; pass eps",
                            med);
   }
-  const double fr = 1e-3, scale = eps / fr;
-  btf_wlra__prob_t P = {B, n_lv, n_tx, (size_t)n_tx, 1.0 / scale, fr};
+  const int rounds = ro && ro->rounds > 0 ? ro->rounds : 0;
+  const double phi = ro && ro->noise > eps ? ro->noise : eps;
+  const double fr = 1e-3, scale = phi / fr;
+  btf_wlra__prob_t P = {B, n_lv, n_tx, (size_t)n_tx, 1.0 / scale, fr, NULL};
   btf_wlra__stats_t st = {0};
+  btf_robust_stats_t rs = {0};
   double *Ud = malloc(sizeof(double) * (size_t)n_lv * d);
   double *Vd = malloc(sizeof(double) * (size_t)d * n_tx);
+  float *S = rounds ? btf_alloc(sizeof(float) * N) : NULL;
   int rc = 0;
-  if (!Ud || !Vd) {
+  if (!Ud || !Vd || (rounds && !S)) {
     rc = btf_error_set(err, BTF_ENOMEM, "project: out of memory");
     goto out;
   }
   for (size_t k = 0; k < (size_t)n_lv * d; k++)
     Ud[k] = U[k];
-  if ((rc = btf_wlra__vstep(&P, d, Ud, Vd, 0, n_tx, &st))) {
+  if (rounds) {
+    btf_robust__init(B, n_lv, n_tx, (size_t)n_tx, phi, ro, S, &rs);
+    P.S = S;
+  }
+  for (int round = 0; round <= rounds; round++) {
+    if (round > 0 &&
+        (rc = btf_robust__reweight(B, n_lv, n_tx, (size_t)n_tx, Ud, Vd, d, scale, phi, ro, S,
+                                   &rs)))
+      break;
+    if ((rc = btf_wlra__vstep(&P, d, Ud, Vd, 0, n_tx, &st)))
+      break;
+  }
+  if (rc) {
     btf_error_set(err, rc, "project: out of memory");
     goto out;
   }
@@ -1759,8 +1826,32 @@ int btf_project_weighted(const float *U, int n_lv, int d, const float *B, int n_
   if (st.n_ridge)
     BTF_DBG("wlra", "project: %ld of %ld columns rank-deficient (ridge)", st.n_ridge,
             st.n_solve);
+  if (rounds)
+    BTF_DBG("wlra", "project: %zu of %zu entries rejected, %zu down-weighted (cut %.3g)",
+            rs.rejected, rs.n, rs.downweighted, rs.cut);
 out:
+  if (rst)
+    *rst = rs;
   free(Ud);
   free(Vd);
+  btf_free(S);
   return rc;
+}
+
+int btf_project_weighted(const float *U, int n_lv, int d, const float *B, int n_tx,
+                         double eps, float *V, btf_error_t *err)
+{
+  return project(U, n_lv, d, B, n_tx, eps, NULL, V, NULL, err);
+}
+
+int btf_project_robust(const float *U, int n_lv, int d, const float *B, int n_tx,
+                       const btf_robust_opts_t *o, float *V, btf_robust_stats_t *st,
+                       btf_error_t *err)
+{
+  btf_robust_opts_t def;
+  if (!o) {
+    btf_robust_opts_default(&def);
+    o = &def;
+  }
+  return project(U, n_lv, d, B, n_tx, o->noise, o, V, st, err);
 }

@@ -6,6 +6,8 @@
 #include "core/core.h"
 #include "solver/solver.h"
 
+#include <jansson.h>
+
 int cmd_synth(int argc, char **argv);
 int cmd_train(int argc, char **argv);
 int cmd_project(int argc, char **argv);
@@ -54,7 +56,12 @@ int btf_train_logbasis_db(const btf_db_t *db, int d, btf_logbasis_t *out, btf_er
 
 /* Projects B onto a basis file's basis (relative-L2: weighted projection;
  * log-SVD: log-space projection) and computes the metrics. */
-int btf_project_metrics(const btf_factor_t *basis, const btf_data_t *B, btf_metrics_t *m,
+/* The relative-L2 projection is the product's (btf_project_robust) with the
+ * views the inspection flags left out; st (may be NULL) gets its counts and
+ * *masked_views (may be NULL) how many views were left out. With `plain`,
+ * the plain relative weights of every finite entry instead (st->n = 0). */
+int btf_project_metrics(const btf_factor_t *basis, const btf_data_t *B, int plain,
+                        btf_metrics_t *m, btf_robust_stats_t *st, int *masked_views,
                         btf_error_t *err);
 
 /* A result (U V, with coefficients) against a stored BTF, streamed by view:
@@ -72,7 +79,11 @@ int btf_expand(const float *U, int n_lv, int d, const float *V, int n_tx, float 
 /* Inspects a loaded material (core.h btf_inspect_data) and says on report
  * (stderr when NULL) what it found, one line; a flawed one also warns in
  * the log. Returns the counts as JSON text (caller frees), NULL on failure. */
-char *btf_db_inspect(const btf_data_t *b, const char *who, FILE *report);
+/* What the weight model did (btf_project_robust, training): one line, and
+ * the same as JSON (the basis meta, btf project --json). */
+void btf_print_robust(FILE *f, const char *who, const btf_robust_stats_t *s, int masked_views);
+json_t *btf_robust_json(const btf_robust_stats_t *s, int masked_views);
+char *btf_db_inspect(const btf_data_t *b, const char *who, FILE *report, btf_inspect_t *out);
 /* btf_inspect_t as `btf info` prints it. */
 void btf_print_inspect(FILE *f, const btf_inspect_t *o);
 

@@ -17,7 +17,7 @@
  *   2 full multiplexing: every (rotation, pattern) of the S-matrix;
  *     demultiplexed per view by least squares (LAPACK QR, dgels; a column
  *     with saturated rows is re-solved without them), then the weighted
- *     projection onto the basis (btf_project_weighted, paper Eq. 2).
+ *     projection onto the basis (btf_project_robust, paper Eq. 2).
  *   3 sparse single-LED, log basis (prior art): n_s (rotation, LED) samples
  *     selected on the log basis (btf_select), fitted in log space (plain Eq.
  *     6 with GCV, btf_recon_solve), mapped back. The fitted log ratio is
@@ -356,7 +356,10 @@ static int run_fullmux(ctx_t *c, row_t *r, double *demux_mean_rel, const char *s
       double eps = fmax(1e-3 * med, n_neg ? 3 * sqrt(s2 / n_neg) : 0);
       BTF_INFO("eval", "paradigm 2: projection floor eps %.3g (1e-3 median %.3g, %zu negative "
                "entries)", eps, 1e-3 * med, n_neg);
-      rc = btf_project_weighted(c->U, c->n_lv, c->d, X, c->n_tx, eps, c->V, err);
+      btf_robust_opts_t ro;
+      btf_robust_opts_default(&ro);
+      ro.noise = eps;
+      rc = btf_project_robust(c->U, c->n_lv, c->d, X, c->n_tx, &ro, c->V, NULL, err);
     }
     if (!rc) btf_expand(c->U, c->n_lv, c->d, c->V, c->n_tx, c->xh);
     r->compute_s = btf_now_s() - t0;
@@ -778,7 +781,10 @@ static int meta_materials_match(const char *meta, const btf_db_t *train)
 {
   json_t *j = meta ? json_loads(meta, 0, NULL) : NULL;
   json_t *mats = j ? json_object_get(j, "materials") : NULL;
-  int ok = json_is_array(mats) && (int)json_array_size(mats) == train->n;
+  /* a basis cached before the weight model (no "weights") is retrained */
+  const char *w = j ? json_string_value(json_object_get(j, "weights")) : NULL;
+  int ok = json_is_array(mats) && (int)json_array_size(mats) == train->n && w &&
+           !strcmp(w, "robust");
   for (int i = 0; ok && i < train->n; i++) {
     const char *nm = json_string_value(json_object_get(json_array_get(mats, i), "name"));
     ok = nm && !strcmp(nm, train->name[i]);
@@ -797,7 +803,7 @@ static int get_basis(const char *cache, const btf_db_t *train, const char *hold,
     btf_factor_free(f);
   }
   btf_train_opts_t to = {0};
-  btf_wlra_opts_default(&to.wlra);
+  btf_wlra_opts_product(&to.wlra);
   to.wlra.rank = c;
   to.dims = d;
   int rc = btf_train_db(train, &to, f, NULL, err);
@@ -1829,7 +1835,7 @@ int cmd_eval(int argc, char **argv)
         snprintf(r->code, sizeof r->code, "%s", b ? "log basis" : "rel-L2 basis");
         double t0 = btf_now_s();
         if (b == 0) {
-          rc = btf_project_metrics(&basis, &c.truth, &r->m, &err);
+          rc = btf_project_metrics(&basis, &c.truth, 0, &r->m, NULL, NULL, &err);
         } else {
           rc = btf_logbasis_project(&c.lb, c.truth.m, c.n_tx, c.xh, &err);
           if (!rc) rc = score(&c, r);

@@ -4,26 +4,33 @@
 #include "tools/btf-tool.h"
 
 #include <getopt.h>
+#include <stdlib.h>
 
 int cmd_project(int argc, char **argv)
 {
   const char *basis = NULL, *btf = NULL;
-  int json = 0;
+  int json = 0, robust = 1;
   static const struct option opts[] = {{"basis", required_argument, 0, 'b'},
                                        {"btf", required_argument, 0, 'B'},
                                        {"json", no_argument, 0, 'j'},
+                                       {"weights", required_argument, 0, 'w'},
                                        {"help", no_argument, 0, 'h'},
                                        {0, 0, 0, 0}};
   int ch;
-  while ((ch = getopt_long(argc, argv, "b:B:jh", opts, NULL)) != -1) {
+  while ((ch = getopt_long(argc, argv, "b:B:jw:h", opts, NULL)) != -1) {
     switch (ch) {
     case 'b': basis = optarg; break;
     case 'B': btf = optarg; break;
     case 'j': json = 1; break;
+    case 'w': if (btf_opt_choice("--weights", optarg, "robust", "data", &robust)) return 2; break;
     case 'h':
-      printf("usage: btf project --basis basis.exr --btf NAME.btf.d [--json]\n"
+      printf("usage: btf project --basis basis.exr --btf NAME.btf.d [--weights robust|data] [--json]\n"
              "Prints the held-out projection error: mean relative error, log-RMSE,\n"
-             "relative RMSE, median relative error and tone-mapped PSNR.\n");
+             "relative RMSE, median relative error and tone-mapped PSNR, all against\n"
+             "the BTF as stored. A relative-L2 basis is fitted under the weight model\n"
+             "for measured data (docs/data.md), and what it rejected is printed;\n"
+             "--weights data fits every finite entry with the plain weights 1/max(x, eps)\n"
+             "(the minimiser of the mean relative error on clean data).\n");
       return 0;
     default: return 2;
     }
@@ -45,18 +52,26 @@ int cmd_project(int argc, char **argv)
     return 1;
   }
   btf_metrics_t m;
+  btf_robust_stats_t rs;
+  int masked_views = 0;
   double t0 = btf_now_s();
-  int rc = btf_project_metrics(&f, &b, &m, &err);
+  int rc = btf_project_metrics(&f, &b, !robust, &m, &rs, &masked_views, &err);
   if (rc) {
     fprintf(stderr, "btf project: %s\n", err.msg[0] ? err.msg : btf_strerror(rc));
   } else if (json) {
+    json_t *w = rs.n ? btf_robust_json(&rs, masked_views) : json_null();
+    char *wt = json_dumps(w, JSON_COMPACT | JSON_ENCODE_ANY);
+    json_decref(w);
     printf("{\"btf\":\"%s\",\"d\":%d,\"mean_rel\":%.6g,\"log_rmse\":%.6g,\"rel_rmse\":%.6g,"
-           "\"median_rel\":%.6g,\"psnr_tm\":%.6g}\n",
-           b.name, f.d, m.mean_rel, m.log_rmse, m.rel_rmse, m.median_rel, m.psnr_tm);
+           "\"median_rel\":%.6g,\"psnr_tm\":%.6g,\"weights\":%s}\n",
+           b.name, f.d, m.mean_rel, m.log_rmse, m.rel_rmse, m.median_rel, m.psnr_tm,
+           wt ? wt : "null");
+    free(wt);
   } else {
     char label[256];
     snprintf(label, sizeof label, "%s onto %s (d = %d)", b.name, basis, f.d);
     btf_print_metrics(stdout, label, &m);
+    if (rs.n) btf_print_robust(stdout, b.name, &rs, masked_views);
     fprintf(stderr, "btf project: %.2f s\n", btf_now_s() - t0);
   }
   btf_data_free(&b);

@@ -14,8 +14,8 @@ int cmd_train(int argc, char **argv)
 {
   const char *db_dir = NULL, *out = NULL, *method = "fast", *cls = NULL, *trace = NULL;
   const char *exclude[MAX_EXCLUDE + 1] = {0};
-  int n_ex = 0, rank = 0, dims = 0, iters = 0;
-  double tol = -1;
+  int n_ex = 0, rank = 0, dims = 0, iters = 0, robust = 1;
+  double tol = -1, noise = 0;
   uint64_t seed = 1;
   static const struct option opts[] = {
     {"db", required_argument, 0, 'D'},      {"rank", required_argument, 0, 'c'},
@@ -23,10 +23,11 @@ int cmd_train(int argc, char **argv)
     {"method", required_argument, 0, 'm'},  {"exclude", required_argument, 0, 'x'},
     {"class", required_argument, 0, 'C'},   {"iters", required_argument, 0, 'i'},
     {"tol", required_argument, 0, 't'},     {"seed", required_argument, 0, 's'},
-    {"trace-dir", required_argument, 0, 'T'}, {"help", no_argument, 0, 'h'},
+    {"trace-dir", required_argument, 0, 'T'}, {"weights", required_argument, 0, 'w'},
+    {"noise-floor", required_argument, 0, 'n'}, {"help", no_argument, 0, 'h'},
     {0, 0, 0, 0}};
   int ch;
-  while ((ch = getopt_long(argc, argv, "D:c:d:o:m:x:C:i:t:s:T:h", opts, NULL)) != -1) {
+  while ((ch = getopt_long(argc, argv, "D:c:d:o:m:x:C:i:t:s:T:w:n:h", opts, NULL)) != -1) {
     switch (ch) {
     case 'D': db_dir = optarg; break;
     case 'c': if (btf_opt_int("--rank", optarg, 1, 100000, &rank)) return 2; break;
@@ -42,15 +43,22 @@ int cmd_train(int argc, char **argv)
     case 't': if (btf_opt_double("--tol", optarg, 0, 1, &tol)) return 2; break;
     case 's': if (btf_opt_u64("--seed", optarg, &seed)) return 2; break;
     case 'T': trace = optarg; break;
+    case 'w': if (btf_opt_choice("--weights", optarg, "robust", "data", &robust)) return 2; break;
+    case 'n': if (btf_opt_double("--noise-floor", optarg, 0, 1e30, &noise)) return 2; break;
     case 'h':
       printf("usage: btf train --db DIR --out basis.exr [--rank c] [--dims d]\n"
              "                 [--method reference|fast|logsvd] [--exclude NAME]... [--class C]\n"
              "                 [--iters N] [--tol T] [--seed S] [--trace-dir DIR]\n"
+             "                 [--weights robust|data] [--noise-floor X]\n"
              "  --rank, --dims  per-material rank c and merged columns d [rig preset's]\n"
              "  --method        reference: the paper's ALS; fast: batched Grams [fast];\n"
              "                  logsvd: the log-mapped SVD baseline (Nielsen et al. 2015)\n"
              "  --exclude NAME  leave a material out (repeatable), e.g. a held-out sample\n"
-             "  --trace-dir DIR one objective-against-time CSV per material\n");
+             "  --trace-dir DIR one objective-against-time CSV per material\n"
+             "  --weights       robust: the weight model for measured data (flagged views\n"
+             "                  left out, gross flaws rejected; docs/data.md) [robust];\n"
+             "                  data: the plain 1/max(x, eps) weights of every finite entry\n"
+             "  --noise-floor X the data's noise floor in its units [1e-3 x the median]\n");
       return 0;
     default: return 2;
     }
@@ -104,13 +112,15 @@ int cmd_train(int argc, char **argv)
     }
   } else {
     btf_train_opts_t to = {0};
-    btf_wlra_opts_default(&to.wlra);
+    btf_wlra_opts_product(&to.wlra);
     to.wlra.method = m == 0 ? BTF_WLRA_REFERENCE : BTF_WLRA_FAST;
     to.wlra.rank = rank;
     to.wlra.seed = seed;
     to.wlra.progress = 1;
     if (iters) to.wlra.max_iter = iters;
     if (tol >= 0) to.wlra.tol_rel = tol;
+    if (!robust) to.wlra.robust.rounds = 0;
+    to.wlra.robust.noise = noise;
     to.dims = dims;
     to.report = stderr;
     to.trace_dir = trace;

@@ -84,20 +84,22 @@ void btf_db_free(btf_db_t *db)
   memset(db, 0, sizeof *db);
 }
 
-char *btf_db_inspect(const btf_data_t *b, const char *who, FILE *report)
+char *btf_db_inspect(const btf_data_t *b, const char *who, FILE *report, btf_inspect_t *out)
 {
   btf_inspect_t in;
   btf_error_t e = {0};
+  if (out) memset(out, 0, sizeof *out);
   if (!report) report = stderr;
   if (btf_inspect_data(b, &in, &e)) {
     fprintf(report, "  %s: inspection failed: %s\n", who, e.msg);
     return NULL;
   }
+  if (out) *out = in;
   if (!btf_inspect_flawed(&in)) {
     fprintf(report, "  %s: inspection: clean\n", who);
   } else {
-    /* said in full: training masks the non-finite entries and takes the
-     * rest as they are (docs/data.md), so the reader must see what that is */
+    /* said in full: the reader must see what the fit was given
+     * (docs/data.md says what it does with each flaw) */
     fprintf(report, "  %s: inspection: %lld NaN, %lld Inf, %lld negative, %lld hot entries; "
             "%d dead and %d off-scale views of %d\n", who, in.nan, in.inf, in.negative, in.hot,
             in.dead_views, in.scaled_views, in.views);
@@ -108,9 +110,10 @@ char *btf_db_inspect(const btf_data_t *b, const char *who, FILE *report)
   return btf_inspect_json(&in);
 }
 
-static void add_inspection(json_t *mat, const btf_data_t *b, const char *who, FILE *report)
+static void add_inspection(json_t *mat, const btf_data_t *b, const char *who, FILE *report,
+                           btf_inspect_t *in)
 {
-  char *t = btf_db_inspect(b, who, report);
+  char *t = btf_db_inspect(b, who, report, in);
   json_t *j = t ? json_loads(t, 0, NULL) : NULL;
   free(t);
   if (j) json_object_set_new(mat, "inspection", j);
@@ -122,6 +125,7 @@ int btf_train_db(const btf_db_t *db, const btf_train_opts_t *o, btf_factor_t *ou
   int rc = 0, n = db->n;
   float **U = calloc(n, sizeof *U), **S = calloc(n, sizeof *S);
   int *c = calloc(n, sizeof *c);
+  unsigned char **masks = calloc(n, sizeof *masks); /* views each fit left out */
   btf_rig_t rig = {0};
   json_t *mats = json_array();
   int n_lv = 0;
@@ -140,8 +144,19 @@ int btf_train_db(const btf_db_t *db, const btf_train_opts_t *o, btf_factor_t *ou
       break;
     }
     json_t *mat = json_pack("{s:s}", "name", db->name[i]);
-    if (mat) add_inspection(mat, &b, db->name[i], o->report);
+    btf_inspect_t in;
+    memset(&in, 0, sizeof in);
+    if (mat) add_inspection(mat, &b, db->name[i], o->report, &in);
     btf_wlra_opts_t wo = o->wlra;
+    /* the views the inspection flags and its hot entries are left out */
+    unsigned char *rmask = NULL;
+    int n_masked_views = 0;
+    if (wo.robust.rounds > 0 && masks && (rmask = malloc((size_t)b.n_lv)))
+      n_masked_views = btf_robust_from_inspection(&wo.robust, &in, &b.rig, rmask);
+    if (n_masked_views) { /* kept for the merge, which fills those rows */
+      masks[i] = rmask;
+      rmask = NULL;
+    }
     FILE *trace = NULL;
     if (o->trace_dir) {
       char p[4096];
@@ -152,6 +167,7 @@ int btf_train_db(const btf_db_t *db, const btf_train_opts_t *o, btf_factor_t *ou
     btf_wlra_result_t r;
     double t0 = btf_now_s();
     rc = btf_wlra(b.m, b.n_lv, b.n_tx, &wo, &r, err);
+    free(rmask);
     if (trace) fclose(trace);
     btf_data_free(&b);
     if (rc) {
@@ -166,7 +182,12 @@ int btf_train_db(const btf_db_t *db, const btf_train_opts_t *o, btf_factor_t *ou
     if (o->report)
       fprintf(o->report, "  %-14s rank %d: fit error (mean relative) %.4f, %d sweeps, %.1f s\n",
               db->name[i], r.c, r.objective, r.iters, btf_now_s() - t0);
+    const btf_robust_stats_t *rs = &r.robust;
+    if (wo.robust.rounds > 0 && o->report)
+      btf_print_robust(o->report, db->name[i], rs, n_masked_views);
     if (mat) {
+      if (wo.robust.rounds > 0)
+        json_object_set_new(mat, "weights", btf_robust_json(rs, n_masked_views));
       json_object_set_new(mat, "rank", json_integer(r.c));
       json_object_set_new(mat, "fit_mean_rel", json_real(r.objective));
       json_object_set_new(mat, "sweeps", json_integer(r.iters));
@@ -183,11 +204,13 @@ int btf_train_db(const btf_db_t *db, const btf_train_opts_t *o, btf_factor_t *ou
                d, o->dims);
     rc = btf_factor_alloc(out, &rig, d, 0);
     if (!rc)
-      rc = btf_basis_merge(n, (const float *const *)U, (const float *const *)S, c, n_lv, d,
-                           out->U, out->sigma, err);
+      rc = btf_basis_merge_masked(n, (const float *const *)U, (const float *const *)S, c, n_lv,
+                                  d, (const unsigned char *const *)masks, out->U, out->sigma,
+                                  err);
     if (!rc) {
-      json_t *meta = json_pack("{s:s,s:s,s:i,s:i,s:o}", "kind", "relative-l2", "method",
+      json_t *meta = json_pack("{s:s,s:s,s:s,s:i,s:i,s:o}", "kind", "relative-l2", "method",
                                o->wlra.method == BTF_WLRA_REFERENCE ? "reference" : "fast",
+                               "weights", o->wlra.robust.rounds > 0 ? "robust" : "data",
                                "rank", o->wlra.rank, "dims", d, "materials", mats);
       mats = NULL;
       out->meta_json = json_dumps(meta, JSON_COMPACT);
@@ -200,10 +223,12 @@ int btf_train_db(const btf_db_t *db, const btf_train_opts_t *o, btf_factor_t *ou
   for (int i = 0; i < n; i++) {
     free(U[i]);
     free(S[i]);
+    if (masks) free(masks[i]);
   }
   free(U);
   free(S);
   free(c);
+  free(masks);
   btf_rig_free(&rig);
   return rc;
 }
@@ -216,7 +241,7 @@ int btf_train_logbasis_db(const btf_db_t *db, int d, btf_logbasis_t *out, btf_er
   for (; k < db->n && !rc; k++) {
     rc = btf_store_load(db->path[k], &b[k], err);
     if (rc) break;
-    free(btf_db_inspect(&b[k], db->name[k], NULL));
+    free(btf_db_inspect(&b[k], db->name[k], NULL, NULL));
     D[k] = b[k].m;
     if (k && (b[k].n_lv != b[0].n_lv || b[k].n_tx != b[0].n_tx))
       rc = btf_error_set(err, BTF_EMISMATCH, "%s: size differs from %s", db->name[k],
@@ -313,13 +338,16 @@ void btf_print_metrics(FILE *f, const char *label, const btf_metrics_t *m)
           label, m->mean_rel, m->log_rmse, m->rel_rmse, m->median_rel, m->psnr_tm);
 }
 
-int btf_project_metrics(const btf_factor_t *basis, const btf_data_t *B, btf_metrics_t *m,
+int btf_project_metrics(const btf_factor_t *basis, const btf_data_t *B, int plain,
+                        btf_metrics_t *m, btf_robust_stats_t *st, int *masked_views,
                         btf_error_t *err)
 {
   if (basis->n_lv != B->n_lv)
     return btf_error_set(err, BTF_EMISMATCH, "basis has %d light/view rows, the BTF %d",
                          basis->n_lv, B->n_lv);
   size_t n = (size_t)B->n_lv * B->n_tx;
+  if (st) memset(st, 0, sizeof *st);
+  if (masked_views) *masked_views = 0;
   float *xh = btf_alloc(n * sizeof(float));
   if (!xh) return btf_error_set(err, BTF_ENOMEM, "projection: out of memory");
   btf_logbasis_t lb;
@@ -329,14 +357,45 @@ int btf_project_metrics(const btf_factor_t *basis, const btf_data_t *B, btf_metr
     btf_logbasis_free(&lb);
   } else if (rc == 0) {
     float *V = btf_alloc(sizeof(float) * basis->d * B->n_tx);
-    rc = V ? btf_project_weighted(basis->U, B->n_lv, basis->d, B->m, B->n_tx, 0, V, err)
-           : btf_error_set(err, BTF_ENOMEM, "projection: out of memory");
+    unsigned char *mask = malloc((size_t)B->n_lv);
+    btf_inspect_t in;
+    btf_error_t ie = {0};
+    btf_robust_opts_t ro;
+    btf_robust_opts_default(&ro);
+    /* the views the inspection flags and its hot entries are left out, as
+     * training leaves them */
+    if (plain) ro.rounds = 0;
+    if (mask && !plain && !btf_inspect_data(B, &in, &ie)) {
+      int k = btf_robust_from_inspection(&ro, &in, &B->rig, mask);
+      if (masked_views) *masked_views = k;
+    }
+    rc = V && mask ? btf_project_robust(basis->U, B->n_lv, basis->d, B->m, B->n_tx, &ro, V, st,
+                                        err)
+                   : btf_error_set(err, BTF_ENOMEM, "projection: out of memory");
     if (!rc) btf_expand(basis->U, B->n_lv, basis->d, V, B->n_tx, xh);
     btf_free(V);
+    free(mask);
   }
   if (!rc) rc = btf_metrics_compute(B->m, xh, n, m);
   btf_free(xh);
   return rc;
+}
+
+void btf_print_robust(FILE *f, const char *who, const btf_robust_stats_t *s, int masked_views)
+{
+  fprintf(f, "  %s: weights: %zu of %zu entries rejected (%zu hot), %zu down-weighted, %zu "
+          "non-finite masked, %d flagged views (%zu entries) left out; noise floor %.3g, "
+          "cut %.2f\n", who, s->rejected, s->n, s->hot, s->downweighted, s->nonfinite,
+          masked_views, s->masked_rows, s->phi, s->cut);
+}
+
+json_t *btf_robust_json(const btf_robust_stats_t *s, int masked_views)
+{
+  return json_pack("{s:I,s:I,s:I,s:I,s:I,s:i,s:I,s:f,s:f}", "entries", (json_int_t)s->n,
+                   "rejected", (json_int_t)s->rejected, "hot", (json_int_t)s->hot, "nonfinite",
+                   (json_int_t)s->nonfinite, "downweighted", (json_int_t)s->downweighted,
+                   "masked_views", masked_views, "masked_entries", (json_int_t)s->masked_rows,
+                   "noise_floor", s->phi, "cut", s->cut);
 }
 
 int btf_score_stored(const btf_factor_t *f, const char *truth, btf_metrics_t *m,

@@ -31,3 +31,8 @@ test('train-threads', executable('test-train-threads', 'test-train-threads.c',
     include_directories : test_inc,
     dependencies : [solver_dep, sim_dep, patterns_dep]),
   suite : 'properties', timeout : 300)
+# dirty measured data (issue 24): see test-dirty.c
+test('dirty', executable('test-dirty', 'test-dirty.c',
+    include_directories : test_inc,
+    dependencies : [solver_dep, sim_dep]),
+  suite : 'properties', timeout : 600)

@@ -85,14 +85,16 @@ check "no temporary frame left" '! ls "$T"/frames/*.tmp >/dev/null 2>&1'
 tsim=$(sed -n 's/.* rig time \([0-9.]*\) s .*/\1/p' "$T/sim.txt")
 check "simulated rig time ($tsim) is the schedule's ($tpred)" 'awk -v a="$tsim" -v b="$tpred" "BEGIN{exit !(a - b < 0.06 && b - a < 0.06)}"'
 
-"$BTF" project --json --basis "$T/basis.exr" --btf "$T/db/leather-03.btf.d" >"$T/p3b.json"
+"$BTF" project --json --weights data --basis "$T/basis.exr" --btf "$T/db/leather-03.btf.d" >"$T/p3b.json"
 "$BTF" reconstruct --json --basis "$T/basis.exr" --schedule "$T/sched.json" --frames "$T/frames" --truth "$T/db/leather-03.btf.d" --out "$T/result.exr" >"$T/rec.json" 2>"$T/rec.err"
 check "reconstruct exits 0" '[ $? -eq 0 ] && [ -f "$T/result.exr" ]'
 check "reconstruct used every frame" 'grep -q "\"frames\":12,\"steps\":12,\"missing\":0" "$T/rec.json"'
 "$BTF" info "$T/result.exr" >"$T/rinfo.txt"
 check "result has coefficients" 'grep -q "d = 18" "$T/rinfo.txt" && ! grep -q "basis only" "$T/rinfo.txt"'
-# The weighted projection minimises the mean relative error over the basis's
-# span, so no reconstruction in that span can beat it: a lower bound that
+# The plain weighted projection (--weights data) minimises the mean relative
+# error over the basis's span, so no reconstruction in that span can beat it
+# (the robust one need not: it trades mean relative error for log-RMSE on
+# clean data, docs/data.md): a lower bound that
 # must hold. 12 multiplexed samples leave the dark rows unconstrained, so
 # above it only a sanity bound: linear relative RMSE within 2x the
 # projection's (measured 0.06-0.10 against 0.055-0.12).

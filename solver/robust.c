@@ -1,0 +1,194 @@
+/* robust.c — the weight model for measured data (issue 24): the scale an
+ * entry's relative weight is taken from, for training (wlra.c) and the
+ * weighted projection.
+ *
+ * The plain relative model weighs entry d by 1 / max(d, eps)^2. On measured
+ * data that fails two ways. A small negative after black-level subtraction
+ * (or a zero of a dead camera) gets the floor's weight, a million times a
+ * typical entry's, with a target near zero: 0.04% of the data as small
+ * negatives wrecked a whole projection. And a gross flaw (a view at a wrong
+ * exposure scale, a hot pixel) is fitted like any entry.
+ *
+ * The model here:
+ *  1. The first fit weighs only finite d > 0 on rows not masked by the
+ *     caller (the views an inspection flagged), by 1 / max(d, phi): for clean
+ *     data this is exactly the plain relative fit.
+ *  2. Each round then takes every entry's scale from the prediction t of
+ *     the fit so far, s = max(t, phi), never from the sign of a noisy d, and
+ *     multiplies the weight by Tukey's biweight of the residual
+ *       r = asinh(d / phi) - asinh(t / phi).
+ *     asinh is linear within the noise floor phi and logarithmic above it,
+ *     so r is the relative (log) error for entries well above the floor and
+ *     the error in units of the floor for entries near or below it: a noisy
+ *     negative on a dark truth (t ~ phi) has |r| ~ 1 and is kept; a negative
+ *     or zero where the fit predicts a typical value (t = 1000 phi) has
+ *     |r| > 7 and is rejected, as is a view 1e8 too bright (|r| ~ 18) or a
+ *     hot pixel. t is taken at 0 where it is negative (a BTF is not): else
+ *     a negative prediction makes a negative d look consistent, and keeps
+ *     it at the floor's weight. Tukey's cut is
+ *     k = max(4.685 * 1.4826 * MAD(r), k_min): the 95%-efficiency constant
+ *     on a robust spread, never below k_min (default 3, a factor 20), so
+ *     that a near-perfect fit does not start rejecting the basis's ordinary
+ *     misses. On clean data the MAD is far below it and the cut is k_min.
+ *
+ * Measured (tests/solver/test-dirty.c; `small`: basis c 32, d 128 without
+ * leather-11, its projection, log-RMSE): plain 0.0805, this model 0.0660
+ * (517 of 20.1 M entries rejected); with 5% of every entry at -0.05 x the
+ * median, plain 6.75, this 0.0674. k_min 1: 0.0845 clean (the rejected
+ * misses are the largest errors, so rejecting them costs); 3 and 5: 0.0660.
+ * 3 also rejects a view at 20x or more off its scale, which the inspection
+ * (30x) can miss. Without the clamp of t at 0 the dirty case was 0.0933:
+ * negative predictions kept negative entries. Weights from the data (d)
+ * instead of the prediction on the kept entries: tiny 0.0797 against
+ * 0.0730.
+ * phi is the noise floor: by default the metric's eps (1e-3 x the median),
+ * which keeps the clean fit relative down to where the metric stops
+ * looking; a caller that knows the camera's noise passes it.
+ *
+ * Scales are stored as floats in D's layout: s = +Inf is weight 0. */
+#include "solver/robust-private.h"
+#include "solver/wlra-private.h"
+
+#include <math.h>
+#include <stdlib.h>
+#include <string.h>
+
+#include <cblas.h>
+
+
+void btf_robust_opts_default(btf_robust_opts_t *o)
+{
+  memset(o, 0, sizeof *o);
+  o->rounds = 2;
+  o->k_min = BTF_ROBUST_K_MIN;
+}
+
+static int row_live(const unsigned char *mask, int i) { return !mask || !mask[i]; }
+
+int btf_robust_from_inspection(btf_robust_opts_t *ro, const btf_inspect_t *in,
+                               const btf_rig_t *rig, unsigned char *mask)
+{
+  if (in->hot && in->hot_at > 0 && isfinite(in->hot_at))
+    ro->hot_at = in->hot_at;
+  if (!in->n_flagged)
+    return 0;
+  int k = btf_inspect_row_mask(in, rig, mask);
+  ro->row_mask = mask;
+  return k;
+}
+
+void btf_robust__init(const float *D, int m, int n, size_t ldd, double phi,
+                      const btf_robust_opts_t *o, float *S, btf_robust_stats_t *st)
+{
+  memset(st, 0, sizeof *st);
+  st->n = (size_t)m * n;
+  st->phi = phi;
+  const float fphi = (float)phi;
+  const float hot = o->hot_at > 0 ? (float)o->hot_at : INFINITY;
+  const unsigned char *row_mask = o->row_mask;
+  for (int i = 0; i < m; i++) {
+    const float *d = D + (size_t)i * ldd;
+    float *s = S + (size_t)i * ldd;
+    if (!row_live(row_mask, i)) {
+      for (int j = 0; j < n; j++) {
+        s[j] = INFINITY;
+        st->masked_rows++;
+      }
+      continue;
+    }
+    for (int j = 0; j < n; j++) {
+      if (!isfinite(d[j])) {
+        s[j] = INFINITY;
+        st->nonfinite++;
+      } else if (!(d[j] > 0)) {
+        s[j] = INFINITY;
+        st->nonpositive++;
+      } else if (d[j] > hot) {
+        s[j] = INFINITY;
+        st->hot++;
+      } else {
+        s[j] = d[j] > fphi ? d[j] : fphi;
+      }
+    }
+  }
+  st->rejected = st->nonpositive + st->hot;
+}
+
+int btf_robust__reweight(const float *D, int m, int n, size_t ldd, const double *U,
+                         const double *V, int c, double pred_scale, double phi,
+                         const btf_robust_opts_t *o, float *S, btf_robust_stats_t *st)
+{
+  const double k_min = o->k_min > 0 ? o->k_min : BTF_ROBUST_K_MIN;
+  const float hot = o->hot_at > 0 ? (float)o->hot_at : INFINITY;
+  const unsigned char *row_mask = o->row_mask;
+  enum { RB = 64 };
+  double *T = malloc(sizeof(double) * RB * (size_t)n);
+  /* a strided sample of |r| for the spread: at most ~1e6 entries */
+  size_t stride = (size_t)m * n / 1000000 + 1, ns = 0;
+  float *samp = malloc(sizeof(float) * ((size_t)m * n / stride + 2));
+  if (!T || !samp) {
+    free(T);
+    free(samp);
+    return BTF_ENOMEM;
+  }
+  const double inv_phi = 1.0 / phi;
+  size_t idx = 0;
+  /* pass 1: r into S (finite, live entries), the sample of |r| */
+  for (int ib = 0; ib < m; ib += RB) {
+    const int nr = m - ib < RB ? m - ib : RB;
+    cblas_dgemm(CblasRowMajor, CblasNoTrans, CblasNoTrans, nr, n, c, pred_scale,
+                U + (size_t)ib * c, c, V, n, 0.0, T, n);
+    for (int r = 0; r < nr; r++) {
+      const int i = ib + r;
+      const float *d = D + (size_t)i * ldd;
+      float *s = S + (size_t)i * ldd;
+      const double *t = T + (size_t)r * n;
+      const int live = row_live(row_mask, i);
+      for (int j = 0; j < n; j++, idx++) {
+        if (!live || !isfinite(d[j]) || d[j] > hot) {
+          s[j] = INFINITY;
+          continue;
+        }
+        const double res = btf_robust__resid(d[j], t[j], inv_phi);
+        s[j] = (float)res;
+        if (idx % stride == 0)
+          samp[ns++] = (float)fabs(res);
+      }
+    }
+  }
+  double mad = ns ? btf_median_inplace_f(samp, ns) : 0;
+  double k = BTF_ROBUST_TUKEY_C * BTF_ROBUST_MAD_SIGMA * mad;
+  if (!(k >= k_min))
+    k = k_min;
+  st->cut = k;
+  st->rejected = st->hot;
+  st->downweighted = 0;
+  /* pass 2: S = max(t, phi) / sqrt(biweight(r / k)) */
+  const double inv_k = 1.0 / k;
+  for (int ib = 0; ib < m; ib += RB) {
+    const int nr = m - ib < RB ? m - ib : RB;
+    cblas_dgemm(CblasRowMajor, CblasNoTrans, CblasNoTrans, nr, n, c, pred_scale,
+                U + (size_t)ib * c, c, V, n, 0.0, T, n);
+    for (int r = 0; r < nr; r++) {
+      float *s = S + (size_t)(ib + r) * ldd;
+      const double *t = T + (size_t)r * n;
+      for (int j = 0; j < n; j++) {
+        if (isinf(s[j]))
+          continue;
+        const double b = btf_robust__sqrt_biweight(s[j] * inv_k);
+        if (!(b > 0)) {
+          s[j] = INFINITY;
+          st->rejected++;
+          continue;
+        }
+        if (b * b < 0.5)
+          st->downweighted++;
+        const double base = t[j] > phi ? t[j] : phi;
+        s[j] = (float)(base / b);
+      }
+    }
+  }
+  free(T);
+  free(samp);
+  return 0;
+}
