@@ -388,6 +388,17 @@ uint64_t btf_frame_checksum(const btf_frame_t *f);
 void btf_frame_path(char *buf, size_t n, const char *dir, int step);
 int btf_frame_write(const char *path, btf_frame_t *f, btf_error_t *err);
 int btf_frame_read(const char *path, btf_frame_t *f, btf_error_t *err);
+/* The dead-camera rule (docs/data.md): camera c's image is dead when at
+ * least BTF_FRAME_DEAD_DARK of its entries are flagged BTF_HDR_DARK while
+ * the other cameras' median fraction is at most BTF_FRAME_LIVE_DARK (a dead
+ * sensor or a lens cap: auto exposure gives a live image's low quantile its
+ * target SNR, so a live one is dark in well under 1%). dead[c] = 1 for those
+ * (n_cam bytes), frac[c] each camera's dark fraction (may be NULL). Returns
+ * how many; 0 with fewer than 2 cameras. btfd's solver thread and btf
+ * reconstruct leave those images out of the fit. */
+#define BTF_FRAME_DEAD_DARK 0.95
+#define BTF_FRAME_LIVE_DARK 0.5
+int btf_frame_dead_cameras(const btf_frame_t *f, unsigned char *dead, float *frac);
 
 /* ---- pictures (core/image.c, libpng) --------------------------------------
  * Tone mapping for people to look at, one rule for every picture (previews,

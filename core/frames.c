@@ -361,3 +361,32 @@ fail:
   btf_frame_free(f);
   return rc;
 }
+
+int btf_frame_dead_cameras(const btf_frame_t *f, unsigned char *dead, float *frac_out)
+{
+  const int nc = f->n_cam;
+  const size_t n = (size_t)f->width * f->height * 3;
+  memset(dead, 0, (size_t)(nc > 0 ? nc : 0));
+  if (nc < 2 || !f->flags) return 0;
+  float *frac = malloc(sizeof(float) * nc * 2);
+  if (!frac) return 0;
+  float *o = frac + nc;
+  for (int cam = 0; cam < nc; cam++) {
+    size_t dk = 0;
+    for (size_t j = 0; j < n; j++) dk += (f->flags[(size_t)cam * n + j] & BTF_HDR_DARK) != 0;
+    frac[cam] = n ? (float)dk / n : 0;
+    if (frac_out) frac_out[cam] = frac[cam];
+  }
+  int k = 0;
+  for (int cam = 0; cam < nc; cam++) {
+    if (frac[cam] < BTF_FRAME_DEAD_DARK) continue;
+    size_t q = 0;
+    for (int c = 0; c < nc; c++)
+      if (c != cam) o[q++] = frac[c];
+    if (btf_median_inplace_f(o, q) > BTF_FRAME_LIVE_DARK) continue; /* the others' */
+    dead[cam] = 1;
+    k++;
+  }
+  free(frac);
+  return k;
+}

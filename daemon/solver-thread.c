@@ -406,35 +406,26 @@ static void live_estimate(solver_ctx_t *c)
 /* A dead camera (or a lens cap) delivers images that merge to nothing but
  * noise: every entry flagged BTF_HDR_DARK. Fitted as measurements of 0 they
  * spoil the whole result (issue 24: one dead view of 132 took a projection
- * from log-RMSE 0.059 to 4.16). An image is taken as dead when at least
- * DEAD_DARK of it is dark while the step's other cameras' median is at most
- * LIVE_DARK: auto exposure gives the low quantile an SNR of snr_target, so
- * a live image is dark in well under 1% of its entries. Its rows leave the
- * final fit (and the held-out check) and are counted, and the result says
- * which camera; the preview keeps them, as it keeps every frame. The rule
- * reads only the frame, so a replayed frame is judged as the live one was. */
-#define DEAD_DARK 0.95
-#define LIVE_DARK 0.5
+ * from log-RMSE 0.059 to 4.16). btf_frame_dead_cameras is the rule (core.h;
+ * btf reconstruct applies it too). Its rows leave the final fit (and the
+ * held-out check) and are counted, and the result says which camera; the
+ * preview keeps them, as it keeps every frame. The rule reads only the
+ * frame, so a replayed frame is judged as the live one was. */
 static void dead_images(solver_ctx_t *c, const btfd_item_t *it)
 {
   btfd_scan_t *s = c->s;
   const int nc = s->n_cam, n = s->n_tx;
-  if (nc < 2 || !c->dead_steps) return;
+  if (nc < 2 || !c->dead_steps || nc > 64) return;
+  unsigned char dead[64];
   float frac[64];
-  const int m = nc < 64 ? nc : 64;
-  for (int cam = 0; cam < m; cam++) {
-    size_t dark = 0;
-    for (int j = 0; j < n; j++) dark += (it->fr.flags[(size_t)cam * n + j] & BTF_HDR_DARK) != 0;
-    frac[cam] = (float)dark / n;
-  }
-  for (int cam = 0; cam < m; cam++) {
-    if (frac[cam] < DEAD_DARK) continue;
+  if (!btf_frame_dead_cameras(&it->fr, dead, frac)) return;
+  for (int cam = 0; cam < nc; cam++) {
+    if (!dead[cam]) continue;
     float o[64];
     size_t k = 0;
-    for (int q = 0; q < m; q++)
+    for (int q = 0; q < nc; q++)
       if (q != cam) o[k++] = frac[q];
-    const double med = btf_median_inplace_f(o, k); /* the others' */
-    if (med > LIVE_DARK) continue;
+    const double med = btf_median_inplace_f(o, k); /* the others', for the log */
     memset(c->KM + (size_t)(c->n_keep + cam) * n, 0, (size_t)n);
     if (!c->dead_steps[cam]++)
       BTF_WARN("scan", "%s: step %d: camera %d read dark (%.0f%% of its entries, the others' "
@@ -686,6 +677,16 @@ static int solve_log(solver_ctx_t *c, json_t *m, btf_factor_t *f, json_t *qualit
       pthread_mutex_unlock(&s->mu);
       json_object_set_new(quality, "clamped", json_integer(info.n_clamped));
       json_object_set_new(quality, "unconverged_texels", json_integer(info.n_unconverged));
+      /* the weight model's rejections (docs/data.md): a few are the basis's
+       * own misses; more than 1% of the readings is flawed data */
+      json_object_set_new(quality, "rejected_readings", json_integer(info.n_rejected));
+      const double readings = (double)c->n_keep * s->n_tx;
+      if (readings > 0 && info.n_rejected > 0.01 * readings) {
+        char w[200];
+        snprintf(w, sizeof w, "%.1f%% of the readings were rejected as flawed (hot, negative or "
+                 "off-scale pixels) and left out of the fit", 100 * info.n_rejected / readings);
+        json_array_append_new(q, json_string(w));
+      }
       json_object_set_new(quality, "level", json_real(info.level));
       json_object_set_new(quality, "heldout_frame_log_residual", jnum(ho.frame_log_rmse));
       json_object_set_new(quality, "heldout_steps", json_integer(ho.steps_held));

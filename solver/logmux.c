@@ -97,6 +97,7 @@
  * the seconds of the linear solve. It is an offline reconstruction there,
  * unless the log basis is kept at d ~ 128 (the Gram then 0.07 Gflop).
  */
+#include "robust-private.h"
 #include "solver.h"
 
 #include <cblas.h>
@@ -120,9 +121,15 @@ void btf_logmux_opts_default(btf_logmux_opts_t *o)
   o->log_resid = 1;
 }
 
+void btf_logmux_opts_product(btf_logmux_opts_t *o)
+{
+  btf_logmux_opts_default(o);
+  o->robust = 2; /* the weight model for measured data (docs/data.md) */
+}
+
 typedef struct tex {
   double f_prev, mu, *z, *z_prev;
-  int iters, done;
+  int iters, done, round;
 } tex_t;
 
 /* Cholesky solve of the d x d system G (row-major, overwritten) for h. */
@@ -224,7 +231,7 @@ static void jacobians(const btf_logmux_rows_t *rows, const double *om, int n_tx,
  * scratch; *Xv (n_lv x d) and *Rv (d x d) floats, or on the reference path
  * *Xd (n_lv x d doubles, the solve on a copy of Ud), are allocated here. */
 static int posterior_logvar(const btf_logbasis_t *lb, const btf_logmux_rows_t *rows,
-                            int log_resid, double *om, int n_tx, int j0, int nb,
+                            int log_resid, double *om, const float *rw, int n_tx, int j0, int nb,
                             const double *Lf, const int *need, int n_need, const int *qloc,
                             const double *lo, const double *hi, const double *lref, const double *Us,
                             const double *prec, double lambda, double *Eb,
@@ -252,7 +259,7 @@ static int posterior_logvar(const btf_logbasis_t *lb, const btf_logmux_rows_t *r
       double *w = om + (size_t)i * n_tx + j0 + b, sh = 0;
       if (*w == 0) continue;
       for (int q = rows->ptr[i]; q < rows->ptr[i + 1]; q++) sh += rows->w[q] * fabs(Et[qloc[q]]);
-      *w = 1.0 / sh;
+      *w = (rw ? rw[(size_t)i * n_tx + j0 + b] : 1.0) / sh;
     }
   }
   for (int c0 = 0; c0 < nb; c0 += js->nbj) {
@@ -351,6 +358,9 @@ int btf_logbasis_fit_mux(const btf_logbasis_t *lb, const btf_logmux_rows_t *rows
          *g = NULL, *Ud = NULL, *E = NULL;
   float *Xv = NULL, *Rv = NULL;
   double *Xd = NULL, *lt = NULL;
+  float *rw = NULL; /* the robust rounds' factor on each reading's weight */
+  const int rounds = o.log_resid && o.robust > 0 ? o.robust : 0;
+  long n_rej = 0;
   tex_t *tx = NULL;
   jac_scratch_t js = {0};
   int tb[BLOCK], tall[BLOCK];
@@ -429,6 +439,33 @@ int btf_logbasis_fit_mux(const btf_logbasis_t *lb, const btf_logmux_rows_t *rows
         if (om[e] != 0) lt[e] = log(fmax(Y[e], 0.0) + eps * W);
       }
     }
+    if (rounds) {
+      /* a reading below -eps W sits out the first fit (-1), as in
+       * robust.c: no noise reads so far below 0; the first reweighting
+       * judges it (a 0 stays in: a clipped dark reading; a dead camera's
+       * images are the frame rule's, btf_frame_dead_cameras) */
+      if (!(rw = malloc(sizeof(float) * (size_t)m * n_tx))) goto oom;
+      /* So does one more than a factor e^7 (1100) off what the prior
+       * predicts (z = 0: every entry at the basis's reference, already at
+       * the sample's level in the leveled fit): a camera at a wrong scale,
+       * a hot pixel. A clean reading of a texel is within a few units of
+       * it; fitted from the start, the gross one pulls the first fit
+       * enough to hide. */
+      for (int i = 0; i < m; i++) {
+        double W = 0, s0 = 0;
+        for (int q = rows->ptr[i]; q < rows->ptr[i + 1]; q++) {
+          W += rows->w[q];
+          s0 += rows->w[q] * ((double)lb->ref[rows->lv[q]] + eps);
+        }
+        const double l0 = s0 > 0 ? log(s0) : 0;
+        for (int j = 0; j < n_tx; j++) {
+          size_t e = (size_t)i * n_tx + j;
+          rw[e] = 1.f;
+          if (om[e] != 0 && (!(Y[e] > -eps * W) || lt[e] - l0 > BTF_ROBUST_PRIOR_CUT))
+            rw[e] = -1.f, om[e] = 0;
+        }
+      }
+    }
   } else {
     size_t n_ok = 0;
     float *tmp = malloc(sizeof(float) * (size_t)m * n_tx);
@@ -454,8 +491,9 @@ int btf_logbasis_fit_mux(const btf_logbasis_t *lb, const btf_logmux_rows_t *rows
       tx[b].mu = 1e-3;
       tx[b].iters = 0;
       tx[b].done = 0;
+      tx[b].round = 0;
     }
-    for (int pass = 0; pass < o.max_iter; pass++) {
+    for (int pass = 0; pass < o.max_iter * (1 + rounds); pass++) {
       int live = 0;
       for (int b = 0; b < nb; b++) {
         live += !tx[b].done;
@@ -494,8 +532,9 @@ int btf_logbasis_fit_mux(const btf_logbasis_t *lb, const btf_logmux_rows_t *rows
             double sh = 0;
             for (int q = rows->ptr[i]; q < rows->ptr[i + 1]; q++)
               sh += rows->w[q] * fabs(Et[qloc[q]]);
-            om[(size_t)i * n_tx + j] = 1.0 / sh;
-            rb[i] = lt[(size_t)i * n_tx + j] - log(sh);
+            const double rwi = rw ? rw[(size_t)i * n_tx + j] : 1.0;
+            om[(size_t)i * n_tx + j] = rwi / sh;
+            rb[i] = rwi * (lt[(size_t)i * n_tx + j] - log(sh));
           } else {
             double yh = 0;
             for (int q = rows->ptr[i]; q < rows->ptr[i + 1]; q++)
@@ -521,6 +560,25 @@ int btf_logbasis_fit_mux(const btf_logbasis_t *lb, const btf_logmux_rows_t *rows
         int small = t->f_prev - f <= o.tol * f;
         t->f_prev = f;
         t->mu = fmax(t->mu / 3, 1e-9);
+        if (small && t->round < rounds) {
+          /* converged under these weights: reweigh every reading by the
+           * biweight of its own log residual at this point, and go on from
+           * here (the objective is a new one: judged afresh) */
+          for (int i = 0; i < m; i++) {
+            const size_t e = (size_t)i * n_tx + j;
+            if (!(rw[e] < 0) && (om[e] == 0 || !(rw[e] > 0))) continue; /* masked, rejected */
+            double sh = 0;
+            for (int q = rows->ptr[i]; q < rows->ptr[i + 1]; q++)
+              sh += rows->w[q] * fabs(Et[qloc[q]]);
+            const double b = btf_robust__sqrt_biweight((lt[e] - log(sh)) / BTF_ROBUST_K_LOG);
+            rw[e] = (float)b;
+            om[e] = b > 0 ? b / sh : 0;
+          }
+          t->round++;
+          t->f_prev = INFINITY;
+          t->mu = 1e-3;
+          continue;
+        }
         if (small) {
           t->done = 1;
           continue;
@@ -556,6 +614,7 @@ int btf_logbasis_fit_mux(const btf_logbasis_t *lb, const btf_logmux_rows_t *rows
       }
     }
     for (int b = 0; b < nb; b++) {
+      for (int i = 0; rw && i < m; i++) n_rej += !(rw[(size_t)i * n_tx + j0 + b] > 0);
       if (!tx[b].done) {
         n_unconv++;
         /* the last evaluated point may be a rejected one: keep the accepted */
@@ -588,7 +647,7 @@ int btf_logbasis_fit_mux(const btf_logbasis_t *lb, const btf_logmux_rows_t *rows
       }
     }
     if (o.logvar && o.lambda > 0) {
-      rc = posterior_logvar(lb, rows, o.log_resid, om, n_tx, j0, nb, Lf, need, n_need, qloc,
+      rc = posterior_logvar(lb, rows, o.log_resid, om, rw, n_tx, j0, nb, Lf, need, n_need, qloc,
                             lo, hi, lref, Us, prec, o.lambda, E, tall, &js, G, &Xv, &Rv, Ud,
                             &Xd, o.logvar, err);
     } else if (o.logvar) { /* lambda 0: no prior, no noise model; the MAP stands */
@@ -599,6 +658,7 @@ int btf_logbasis_fit_mux(const btf_logbasis_t *lb, const btf_logmux_rows_t *rows
   }
   if (info && !rc) {
     info->n_unconverged = n_unconv;
+    info->n_rejected = n_rej;
     info->iters_mean = (double)iter_sum / n_tx;
     info->iters_max = iter_max;
     info->level = 1;
@@ -621,6 +681,7 @@ done:
   free(need);
   free(qloc);
   free(om);
+  free(rw);
   free(lt);
   free(res);
   free(prec);

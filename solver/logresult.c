@@ -91,6 +91,7 @@ void btf_logfit_opts_default(btf_logfit_opts_t *o)
   o->gamma = 3;
   o->rank = 8;
   o->level = 1;
+  o->robust = 2;
 }
 
 int btf_logmux_result(const btf_logbasis_t *lb, const btf_rig_t *rig,
@@ -135,7 +136,8 @@ int btf_logmux_result(const btf_logbasis_t *lb, const btf_rig_t *rig,
     goto out;
   }
   btf_logmux_opts_t o;
-  btf_logmux_opts_default(&o);
+  btf_logmux_opts_product(&o);
+  o.robust = fo->robust;
   o.lambda = fo->lambda >= 0 ? fo->lambda : btf_logfit_lambda_auto(rig, rows);
   o.cap = lb->train_max;
   o.prior_n = lb->n_cols;
@@ -256,7 +258,7 @@ int btf_logmux_heldout(const btf_logbasis_t *lb, const btf_rig_t *rig,
     }
   }
   btf_logmux_opts_t o;
-  btf_logmux_opts_default(&o);
+  btf_logmux_opts_product(&o); /* as the final fit it estimates */
   o.lambda = lambda >= 0 ? lambda : btf_logfit_lambda_auto(rig, rows);
   o.cap = lb->train_max;
   o.prior_n = lb->n_cols;

@@ -17,6 +17,14 @@
  *   weighs every texel alike whatever its brightness (the data term is
  *   dimensionless; without c_j the prior would crush dark texels, with a
  *   absolute-metric Sigma doubly so).
+ * robust (the product's, btf_recon_opts_product): the weight model for
+ *   measured data (robust.c, docs/data.md). The first pass leaves out a
+ *   reading below -eps or above e^7 x its column's median; irls_iter (2)
+ *   passes then weigh every live reading by 1 / max(k_i z_j, eps) times
+ *   Tukey's biweight of asinh(y/eps) - asinh(max(k_i z_j, 0)/eps), cut 3,
+ *   and take c_j over the readings kept. Clean: the same error (tiny, 12
+ *   samples: 0.3732 against 0.3739 plain); a camera image at 1e8 or with
+ *   negatives: rejected (tests/tools/dirty-recon.sh).
  * Masks: mask[i,j] = 0 (saturated, dead, non-finite with mask_nonfinite)
  *   gives w_ij = 0. In PLAIN mode masked columns get their own 0/1-weighted
  *   system; the rest share the SVD.
@@ -192,6 +200,10 @@ void btf_recon_opts_product(btf_recon_opts_t *o, const float *U, int n_lv, int d
   o->nonneg_n_lv = U ? n_lv : 0;
   o->nonneg_iter = 3;
   o->nonneg_gamma = multiplexed ? 1.0 : 3.0;
+  /* the weight model for measured data (docs/data.md): a hot, dead or
+   * off-scale reading is rejected, not fitted */
+  o->robust = 1;
+  o->irls_iter = 2;
 }
 
 double btf_recon__eps(const float *Y, size_t n, double floor_rel)
@@ -700,19 +712,36 @@ int btf_recon_solve(const float *A, int m, int d, const float *Y, int n_tx,
         for (int i = 0; i < m; i++)
           w[i] = (!M || M[(size_t)i * n_tx + j]) ? 1.0 : 0.0;
       } else {
-        double cj = sqrt(ysq / n_live / knorm2); /* brightness in z units */
+        /* the weight model's first pass (robust.c): a reading below -eps
+         * or more than e^7 above the column's median reading (a camera at
+         * a wrong scale, a hot pixel) sits out, and the reweighting passes
+         * judge it against the fit (a 0 stays: a clipped dark reading; a
+         * dead camera's images are the frame rule's,
+         * btf_frame_dead_cameras);
+         * the brightness c_j is taken over the readings in use, so one
+         * such reading cannot set the prior's scale */
+        double ymed = 0;
+        if (robust) {
+          int nl = 0;
+          for (int i = 0; i < m; i++)
+            if ((!M || M[(size_t)i * n_tx + j]) && y[i] > 0) wkf[nl++] = (float)y[i];
+          ymed = nl ? btf_kth_f(wkf, (size_t)nl, (size_t)nl / 2) : 0;
+        }
+        double ysq_used = 0;
+        int n_used = 0;
+        for (int i = 0; i < m; i++) {
+          int live = !M || M[(size_t)i * n_tx + j];
+          double yy = o->nonneg_weights ? y[i] : 1.0;
+          if (robust && (!(y[i] > -eps) || y[i] > exp(BTF_ROBUST_PRIOR_CUT) * ymed)) live = 0;
+          w[i] = live ? 1.0 / (yy > eps ? yy : eps) : 0.0;
+          if (live) ysq_used += y[i] * y[i], n_used++;
+        }
+        if (robust) ysq = ysq_used, n_live = n_used;
+        double cj = n_live ? sqrt(ysq / n_live / knorm2) : 0; /* brightness in z units */
         cjv = cj;
         /* data term sum w^2 (k z - y)^2 is dimensionless; z ~ c_j, so the
          * prior lambda^2 ||z / c_j||^2 = (lambda^2 / c_j^2) ||z||^2 */
         lam2 = cj > 0 ? inf->lambda * inf->lambda / (cj * cj) : lam2;
-        for (int i = 0; i < m; i++) {
-          int live = !M || M[(size_t)i * n_tx + j];
-          double yy = o->nonneg_weights ? y[i] : 1.0;
-          /* the weight model's first pass: a reading at or below 0 says
-           * nothing about its relative error */
-          if (robust && !(y[i] > 0)) live = 0;
-          w[i] = live ? 1.0 / (yy > eps ? yy : eps) : 0.0;
-        }
       }
       int irls = o->irls_iter > 0 ? o->irls_iter : 0;
       if (robust && irls < 1) irls = 1;
@@ -732,6 +761,16 @@ int btf_recon_solve(const float *A, int m, int d, const float *Y, int n_tx,
                                                  BTF_ROBUST_K_MIN);
             w[i] = b / (pr > eps ? pr : eps);
             nrej += !(b > 0);
+          }
+          /* c_j over the readings kept */
+          double yk = 0;
+          int nk = 0;
+          for (int i = 0; i < m; i++)
+            if (w[i] > 0) yk += y[i] * y[i], nk++;
+          double cj = nk ? sqrt(yk / nk / knorm2) : 0;
+          if (cj > 0) {
+            cjv = cj;
+            lam2 = inf->lambda * inf->lambda / (cj * cj);
           }
           if (pass == npass - 1) inf->n_rejected += nrej;
         } else if (pass > 0)

@@ -9,6 +9,16 @@
 #define BTF_ROBUST_TUKEY_C 4.685
 #define BTF_ROBUST_MAD_SIGMA 1.4826
 #define BTF_ROBUST_K_MIN 3.0
+/* the log fit's cut (logmux.c): its residual is ln(y + eps W) - ln(yh +
+ * eps W), floored at the basis's eps, so a shadow it misses reads a few
+ * units off where asinh's would read less; 5 (a factor 150) keeps those and
+ * still rejects a dead pixel (-7), a hot one (9 and up), a camera at a
+ * wrong scale (18 at 1e8) */
+#define BTF_ROBUST_K_LOG 5.0
+/* the first fit of a reconstruction holds out a reading more than e^7
+ * (1100x) off the prior's prediction (logmux.c) or its column's median
+ * reading (recon.c); the reweighting judges it against that fit */
+#define BTF_ROBUST_PRIOR_CUT 7.0
 
 /* r = asinh(d / phi) - asinh(max(t, 0) / phi): a log error well above the
  * noise floor phi, an error in units of phi near and below it; a negative

@@ -10,9 +10,14 @@
  * exposure scale, a hot pixel) is fitted like any entry.
  *
  * The model here:
- *  1. The first fit weighs only finite d > 0 on rows not masked by the
- *     caller (the views an inspection flagged), by 1 / max(d, phi): for clean
- *     data this is exactly the plain relative fit.
+ *  1. The first fit leaves out every d below -phi (no noise reads so far
+ *     below 0: a flaw, fitted at the floor's weight it would drag the fit
+ *     too far for its residual to show) and the rows masked by the caller
+ *     (the views an inspection flagged), and weighs the rest by
+ *     1 / max(d, phi): for clean data this is exactly the plain relative
+ *     fit. A 0 stays in: a clipped dark reading is a measurement, and held
+ *     out, a shadow the first fit overshoots would be rejected for good (a
+ *     dead view is the inspection's, a dead camera the frame rule's).
  *  2. Each round then takes every entry's scale from the prediction t of
  *     the fit so far, s = max(t, phi), never from the sign of a noisy d, and
  *     multiplies the weight by Tukey's biweight of the residual
@@ -100,7 +105,7 @@ void btf_robust__init(const float *D, int m, int n, size_t ldd, double phi,
       if (!isfinite(d[j])) {
         s[j] = INFINITY;
         st->nonfinite++;
-      } else if (!(d[j] > 0)) {
+      } else if (!(d[j] > -fphi)) {
         s[j] = INFINITY;
         st->nonpositive++;
       } else if (d[j] > hot) {

@@ -53,8 +53,8 @@ void btf_metrics_acc_finish(btf_metrics_acc_t *a, btf_metrics_t *m); /* frees a 
 enum btf_wlra_method { BTF_WLRA_REFERENCE = 0, BTF_WLRA_FAST = 1 };
 
 /* ---- the weight model for measured data (robust.c) -----------------------
- * Fits weigh entries by 1 / max(s, phi), s taken first from the data (its
- * finite positive entries only) and then, round by round, from the fit's own
+ * Fits weigh entries by 1 / max(s, phi), s taken first from the data (less
+ * its entries below -phi) and then, round by round, from the fit's own
  * prediction times Tukey's biweight of the asinh residual: negatives, zeros
  * of dead views, off-scale views and hot entries are rejected instead of
  * spoiling the fit, and noisy negatives near the floor are weighed by what
@@ -80,7 +80,7 @@ typedef struct btf_robust_stats {
   size_t n;            /* entries */
   size_t nonfinite;    /* NaN/Inf: weight 0 */
   size_t masked_rows;  /* entries of the rows the caller left out */
-  size_t nonpositive;  /* d <= 0, left out of the first fit */
+  size_t nonpositive;  /* d <= -phi (below 0 beyond noise), out of the first fit */
   size_t hot;          /* above hot_at: left out */
   size_t rejected;     /* weight 0 after the last round (first fit: the non-positive) */
   size_t downweighted; /* kept at less than half their weight */
@@ -218,6 +218,13 @@ typedef struct btf_logmux_opts {
   int log_resid;        /* 1: residuals ln(max(y,0) + eps W_i) - ln(yh + eps W_i),
                            W_i the row's weight sum (logmux.c); 0: relative
                            residuals (y - yh) / max(y, floor) */
+  int robust;           /* log_resid only: reweighting rounds of the weight
+                           model for measured data (robust.c): once a texel
+                           converges, each reading's weight is multiplied by
+                           Tukey's biweight of its log residual (cut 3, a
+                           factor 20) and the fit goes on from there; a hot,
+                           off-scale or dead reading is rejected (counted in
+                           info.n_rejected). 0: none (the plain fit) */
   int reference_path;   /* 1: the per-texel Jacobian loop and the float64
                            triangular solve of the posterior, the code before
                            the texel-batched DGEMMs and the float32 SGEMM-class
@@ -226,12 +233,16 @@ typedef struct btf_logmux_opts {
 } btf_logmux_opts_t;
 typedef struct btf_logmux_info {
   long n_clamped, n_unconverged;
+  long n_rejected;      /* readings (row, texel) the robust rounds rejected */
   double iters_mean;
   int iters_max;
   double level, cap;    /* the basis's level and the cap the fit used (the
                            leveled fit's; 1 and opts.cap otherwise) */
 } btf_logmux_info_t;
 void btf_logmux_opts_default(btf_logmux_opts_t *o);
+/* The defaults with the weight model (robust 2): what btfd, btf reconstruct
+ * and btf eval fit frames with. */
+void btf_logmux_opts_product(btf_logmux_opts_t *o);
 int btf_logbasis_fit_mux(const btf_logbasis_t *lb, const btf_logmux_rows_t *rows,
                          const float *Y, const uint8_t *mask, int n_tx,
                          const btf_logmux_opts_t *opts, float *Bh, btf_logmux_info_t *info,
@@ -303,6 +314,8 @@ typedef struct btf_logfit_opts {
   int level;            /* 1: the basis at the frames' level when the training's
                            does not explain them (btf_logbasis_fit_mux_leveled, the
                            default); 0: as trained */
+  int robust;           /* the weight model's rounds (btf_logmux_opts_t.robust;
+                           default 2); 0: the plain fit */
 } btf_logfit_opts_t;
 void btf_logfit_opts_default(btf_logfit_opts_t *o);
 /* The default lambda for these rows of rig's LEDs (logresult.c): 0.2 when

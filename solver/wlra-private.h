@@ -100,7 +100,7 @@ int btf_wlra__objective_block(const btf_wlra__prob_t *P, int c, const double *U,
 double btf_wlra__median(const float *x, size_t n);
 
 /* The weight model (robust.c). init: S for the first fit (max(d, phi) for
- * finite 0 < d <= hot_at on live rows, +Inf otherwise), counts into st
+ * finite -phi < d <= hot_at on live rows, +Inf otherwise), counts into st
  * (reset). reweight: S from the prediction pred_scale * U V (U m x c, V
  * c x n, float64 row-major) and the biweight of the asinh residual; sets
  * st->cut, st->rejected and st->downweighted. BTF_ENOMEM or 0. */

@@ -59,9 +59,10 @@ int btf_train_logbasis_db(const btf_db_t *db, int d, btf_logbasis_t *out, btf_er
 /* The relative-L2 projection is the product's (btf_project_robust) with the
  * views the inspection flags left out; st (may be NULL) gets its counts and
  * *masked_views (may be NULL) how many views were left out. With `plain`,
- * the plain relative weights of every finite entry instead (st->n = 0). */
-int btf_project_metrics(const btf_factor_t *basis, const btf_data_t *B, int plain,
-                        btf_metrics_t *m, btf_robust_stats_t *st, int *masked_views,
+ * the plain relative weights of every finite entry instead (st->n = 0).
+ * The metrics are against truth (same geometry; NULL: B itself). */
+int btf_project_metrics(const btf_factor_t *basis, const btf_data_t *B, const btf_data_t *truth,
+                        int plain, btf_metrics_t *m, btf_robust_stats_t *st, int *masked_views,
                         btf_error_t *err);
 
 /* A result (U V, with coefficients) against a stored BTF, streamed by view:

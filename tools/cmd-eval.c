@@ -589,7 +589,7 @@ static int run_logmux(ctx_t *c, rows_t *R, int twin, const btf_schedule_t *sch,
   int rc = btf_sched_logmux_rows(sch, c->rig, NULL, sch->n_steps, &rows, err);
   if (rc) return rc;
   btf_logmux_opts_t o;
-  btf_logmux_opts_default(&o);
+  btf_logmux_opts_product(&o);
   o.cap = c->train_max;
   o.prior_n = c->prior_n;
   btf_logmux_info_t info;
@@ -1835,7 +1835,7 @@ int cmd_eval(int argc, char **argv)
         snprintf(r->code, sizeof r->code, "%s", b ? "log basis" : "rel-L2 basis");
         double t0 = btf_now_s();
         if (b == 0) {
-          rc = btf_project_metrics(&basis, &c.truth, 0, &r->m, NULL, NULL, &err);
+          rc = btf_project_metrics(&basis, &c.truth, NULL, 0, &r->m, NULL, NULL, &err);
         } else {
           rc = btf_logbasis_project(&c.lb, c.truth.m, c.n_tx, c.xh, &err);
           if (!rc) rc = score(&c, r);

@@ -8,29 +8,34 @@
 
 int cmd_project(int argc, char **argv)
 {
-  const char *basis = NULL, *btf = NULL;
+  const char *basis = NULL, *btf = NULL, *truth = NULL;
   int json = 0, robust = 1;
   static const struct option opts[] = {{"basis", required_argument, 0, 'b'},
                                        {"btf", required_argument, 0, 'B'},
                                        {"json", no_argument, 0, 'j'},
                                        {"weights", required_argument, 0, 'w'},
+                                       {"truth", required_argument, 0, 't'},
                                        {"help", no_argument, 0, 'h'},
                                        {0, 0, 0, 0}};
   int ch;
-  while ((ch = getopt_long(argc, argv, "b:B:jw:h", opts, NULL)) != -1) {
+  while ((ch = getopt_long(argc, argv, "b:B:jw:t:h", opts, NULL)) != -1) {
     switch (ch) {
     case 'b': basis = optarg; break;
     case 'B': btf = optarg; break;
     case 'j': json = 1; break;
+    case 't': truth = optarg; break;
     case 'w': if (btf_opt_choice("--weights", optarg, "robust", "data", &robust)) return 2; break;
     case 'h':
-      printf("usage: btf project --basis basis.exr --btf NAME.btf.d [--weights robust|data] [--json]\n"
+      printf("usage: btf project --basis basis.exr --btf NAME.btf.d [--weights robust|data]\n"
+             "                   [--truth CLEAN.btf.d] [--json]\n"
              "Prints the held-out projection error: mean relative error, log-RMSE,\n"
              "relative RMSE, median relative error and tone-mapped PSNR, all against\n"
              "the BTF as stored. A relative-L2 basis is fitted under the weight model\n"
              "for measured data (docs/data.md), and what it rejected is printed;\n"
              "--weights data fits every finite entry with the plain weights 1/max(x, eps)\n"
-             "(the minimiser of the mean relative error on clean data).\n");
+             "(the minimiser of the mean relative error on clean data). --truth scores the\n"
+             "projection of a flawed BTF against its clean truth instead (a non-finite\n"
+             "truth entry is skipped).\n");
       return 0;
     default: return 2;
     }
@@ -51,11 +56,26 @@ int cmd_project(int argc, char **argv)
     btf_factor_free(&f);
     return 1;
   }
+  btf_data_t tb = {0};
+  if (truth && btf_store_load(truth, &tb, &err)) {
+    fprintf(stderr, "btf project: --truth: %s\n", err.msg);
+    btf_data_free(&b);
+    btf_factor_free(&f);
+    return 1;
+  }
+  if (truth && (!btf_rig_equal(&tb.rig, &b.rig) || tb.n_tx != b.n_tx)) {
+    fprintf(stderr, "btf project: --truth %s has another rig geometry than %s\n", truth, btf);
+    btf_data_free(&tb);
+    btf_data_free(&b);
+    btf_factor_free(&f);
+    return 1;
+  }
   btf_metrics_t m;
   btf_robust_stats_t rs;
   int masked_views = 0;
   double t0 = btf_now_s();
-  int rc = btf_project_metrics(&f, &b, !robust, &m, &rs, &masked_views, &err);
+  int rc = btf_project_metrics(&f, &b, truth ? &tb : NULL, !robust, &m, &rs, &masked_views, &err);
+  btf_data_free(&tb);
   if (rc) {
     fprintf(stderr, "btf project: %s\n", err.msg[0] ? err.msg : btf_strerror(rc));
   } else if (json) {

@@ -62,11 +62,16 @@
 #include <stdlib.h>
 #include <string.h>
 
+/* --weights data: the plain fits, every unmasked reading at its relative
+ * weight (no reweighting rounds), for comparison and for the checks that a
+ * fit of every row is the projection */
+static int weights_data;
+
 static void usage(FILE *f)
 {
   fprintf(f,
           "usage: btf reconstruct --basis B.exr --schedule S.json --frames DIR --out result.exr\n"
-          "                       [--lambda L] [--truth DIR.btf.d] [--json]\n"
+          "                       [--lambda L] [--truth DIR.btf.d] [--json] [--weights robust|data]\n"
           "       btf reconstruct --basis B.exr --log-basis LB.exr [--gamma G] [--shrink-rank R]\n"
           "                       [--level auto|off] ... --out R.exr|R.btf.d\n"
           "Folds the frames DIR/s{NNNNN}.exr of the schedule's steps into the online\n"
@@ -79,7 +84,10 @@ static void usage(FILE *f)
           "expanded with the exact shrink. --level auto (btfd's) fits the frames with the\n"
           "log basis placed at their own brightness (a sample brighter or darker than the\n"
           "training is not pulled to the training's level, nor clamped at its brightest\n"
-          "entry); off fits the basis as trained.\n");
+          "entry); off fits the basis as trained. Both fits use the weight model for\n"
+          "measured data (docs/data.md): a hot, negative or off-scale reading is rejected\n"
+          "and counted, a dead camera's images (btfd's rule) left out and named;\n"
+          "--weights data fits every unmasked reading with the plain weights.\n");
 }
 
 /* Reads step k's frame at path into fr and checks that it is that step's
@@ -109,6 +117,37 @@ static int read_frame(const char *path, int k, const btf_schedule_t *s, uint64_t
           (unsigned long long)fr->schedule_fp, k, st->rot, st->pat, nc, rig->width, rig->height,
           (unsigned long long)sfp);
   return 1;
+}
+
+/* The dead-camera rule (btf_frame_dead_cameras, as btfd applies it): a dead
+ * camera's image of this frame leaves the fit (mask, nc x n_tx rows of this
+ * frame, zeroed). Counts into dead_per_cam (nc) and returns the count. */
+static int mask_dead(const btf_frame_t *fr, uint8_t *mask, int n_tx, int *dead_per_cam)
+{
+  unsigned char dead[64];
+  if (fr->n_cam > 64 || !btf_frame_dead_cameras(fr, dead, NULL)) return 0;
+  int k = 0;
+  for (int cam = 0; cam < fr->n_cam; cam++)
+    if (dead[cam]) {
+      memset(mask + (size_t)cam * n_tx, 0, (size_t)n_tx);
+      dead_per_cam[cam]++;
+      k++;
+    }
+  return k;
+}
+
+/* Names each camera the rule found dead (stderr); the total. */
+static int report_dead(const int *dead_per_cam, int nc, int n_frames)
+{
+  int tot = 0;
+  for (int cam = 0; cam < nc; cam++) {
+    if (!dead_per_cam[cam]) continue;
+    tot += dead_per_cam[cam];
+    fprintf(stderr, "btf reconstruct: camera %d read dark in %d of %d frames while the others "
+            "did not (a dead camera or a lens cap?): those images were left out of the fit\n",
+            cam, dead_per_cam[cam], n_frames);
+  }
+  return tot;
 }
 
 /* After the frame loop: 1 (printed) if no frame was there; else lists the
@@ -148,7 +187,8 @@ static int reconstruct_log(const btf_factor_t *f, const btf_schedule_t *s, const
   const size_t ol = strlen(out);
   const int expanded = ol >= 6 && !strcmp(out + ol - 6, ".btf.d");
   uint8_t *mask = NULL;
-  int *used = NULL, *missing = NULL, n_missing = 0, n_used = 0, rc = 1;
+  int *used = NULL, *missing = NULL, n_missing = 0, n_used = 0, rc = 1, n_dead = 0;
+  int dead_cam[64] = {0};
   double t0 = btf_now_s(), last_time_s = 0, y_max = 0;
   if (btf_logbasis_load(lb_path, rig, &lb, &err)) {
     fprintf(stderr, "btf reconstruct: %s\n", err.msg);
@@ -178,6 +218,7 @@ static int reconstruct_log(const btf_factor_t *f, const btf_schedule_t *s, const
       btf_progress_end(&pg);
       goto done;
     }
+    const int m0 = m;
     for (int cam = 0; cam < nc; cam++, m++)
       for (int j = 0; j < n_tx; j++) {
         size_t e = (size_t)cam * n_tx + j, o = (size_t)m * n_tx + j;
@@ -187,6 +228,7 @@ static int reconstruct_log(const btf_factor_t *f, const btf_schedule_t *s, const
         mask[o] = !(fr.flags[e] & BTF_HDR_SATURATED) && isfinite(y);
         if (mask[o] && y > y_max) y_max = y;
       }
+    mask_dead(&fr, mask + (size_t)m0 * n_tx, n_tx, dead_cam);
     last_time_s = fr.rig_time_s;
     used[n_used++] = k;
     btf_frame_free(&fr);
@@ -194,6 +236,9 @@ static int reconstruct_log(const btf_factor_t *f, const btf_schedule_t *s, const
   }
   btf_progress_end(&pg);
   if (frames_used(n_used, n_missing, missing, s->n_steps, frames)) goto done;
+  n_dead = report_dead(dead_cam, nc, n_used);
+  size_t n_masked = 0; /* saturated, non-finite, a dead camera's */
+  for (size_t e = 0; e < (size_t)m * n_tx; e++) n_masked += !mask[e];
   if (!(y_max > 0)) {
     fprintf(stderr, "btf reconstruct: no frame holds a positive unsaturated value; nothing to "
             "fit\n");
@@ -218,8 +263,10 @@ static int reconstruct_log(const btf_factor_t *f, const btf_schedule_t *s, const
   fo.gamma = gamma;
   fo.rank = shrink_rank;
   fo.level = level;
+  if (weights_data) fo.robust = 0;
   btf_logmux_opts_t o;
-  btf_logmux_opts_default(&o);
+  btf_logmux_opts_product(&o);
+  if (weights_data) o.robust = 0;
   o.lambda = lambda >= 0 ? lambda : btf_logfit_lambda_auto(rig, &rows);
   fo.lambda = o.lambda;
   o.prior_n = lb.n_cols;
@@ -288,6 +335,8 @@ static int reconstruct_log(const btf_factor_t *f, const btf_schedule_t *s, const
     json_object_set_new(meta, "level", json_real(lev));
     json_object_set_new(meta, "clamped", json_integer(info.n_clamped));
     json_object_set_new(meta, "unconverged", json_integer(info.n_unconverged));
+    json_object_set_new(meta, "rejected", json_integer(info.n_rejected));
+    json_object_set_new(meta, "dead_images", json_integer(n_dead));
     json_object_set_new(meta, "shrink_rank", json_integer(0));
     res.provenance_json = json_dumps(meta, JSON_COMPACT | JSON_REAL_PRECISION(9));
     json_decref(meta);
@@ -302,10 +351,10 @@ static int reconstruct_log(const btf_factor_t *f, const btf_schedule_t *s, const
   else snprintf(form, sizeof form, "factorised, rank-%d shrink", r);
   if (!json)
     printf("result %s: %d of %d frames (%d rows, log basis d = %d), lambda %.3g, gamma %.3g "
-           "(%s), level %.3g, cap %.4g, %ld entries clamped, %ld of %d texels unconverged; rig time %.1f s; "
-           "fit %.2f s\n",
+           "(%s), level %.3g, cap %.4g, %ld entries clamped, %ld of %d texels unconverged, "
+           "%ld of %zu readings rejected (docs/data.md); rig time %.1f s; fit %.2f s\n",
            out, n_used, s->n_steps, m, lb.d, o.lambda, gamma, form, lev, o.cap, info.n_clamped,
-           info.n_unconverged, n_tx, last_time_s, ts);
+           info.n_unconverged, n_tx, info.n_rejected, (size_t)m * n_tx, last_time_s, ts);
   if (truth) {
     /* the metrics of what was written: the factorised result by its
      * expansion rule, the expanded one as it is */
@@ -329,10 +378,10 @@ static int reconstruct_log(const btf_factor_t *f, const btf_schedule_t *s, const
     }
     if (json)
       printf("{\"frames\":%d,\"steps\":%d,\"missing\":%d,\"lambda\":%.6g,\"gamma\":%.6g,"
-             "\"mean_rel\":%.6g,\"log_rmse\":%.6g,\"rel_rmse\":%.6g,\"median_rel\":%.6g,"
-             "\"psnr_tm\":%.6g}\n",
-             n_used, s->n_steps, n_missing, o.lambda, gamma, mt.mean_rel, mt.log_rmse,
-             mt.rel_rmse, mt.median_rel, mt.psnr_tm);
+             "\"masked\":%zu,\"rejected\":%ld,\"dead_images\":%d,\"mean_rel\":%.6g,"
+             "\"log_rmse\":%.6g,\"rel_rmse\":%.6g,\"median_rel\":%.6g,\"psnr_tm\":%.6g}\n",
+             n_used, s->n_steps, n_missing, o.lambda, gamma, n_masked, info.n_rejected, n_dead,
+             mt.mean_rel, mt.log_rmse, mt.rel_rmse, mt.median_rel, mt.psnr_tm);
     else {
       char label[4200];
       snprintf(label, sizeof label, "%s against %s", out, truth);
@@ -370,9 +419,9 @@ int cmd_reconstruct(int argc, char **argv)
       {"json", no_argument, 0, 'j'},         {"help", no_argument, 0, 'h'},
       {"log-basis", required_argument, 0, 'L'}, {"gamma", required_argument, 0, 'g'},
       {"shrink-rank", required_argument, 0, 'r'}, {"level", required_argument, 0, 'V'},
-      {0, 0, 0, 0}};
-  int ch;
-  while ((ch = getopt_long(argc, argv, "b:s:f:o:l:t:jhL:g:r:V:", opts, NULL)) != -1) {
+      {"weights", required_argument, 0, 'w'}, {0, 0, 0, 0}};
+  int ch, robust = 1;
+  while ((ch = getopt_long(argc, argv, "b:s:f:o:l:t:jhL:g:r:V:w:", opts, NULL)) != -1) {
     switch (ch) {
     case 'b': basis = optarg; break;
     case 's': sched_path = optarg; break;
@@ -393,6 +442,10 @@ int cmd_reconstruct(int argc, char **argv)
       if (btf_opt_choice("--level", optarg, "auto", "off", &level)) return 2;
       break;
     case 'j': json = 1; break;
+    case 'w':
+      if (btf_opt_choice("--weights", optarg, "robust", "data", &robust)) return 2;
+      weights_data = !robust;
+      break;
     case 'h': usage(stdout); return 0;
     default: return 2;
     }
@@ -408,7 +461,8 @@ int cmd_reconstruct(int argc, char **argv)
   btf_frame_t fr = {0};
   float *a = NULL;
   uint8_t *mask = NULL;
-  int *missing = NULL, n_missing = 0, n_used = 0, rc = 1;
+  int *missing = NULL, n_missing = 0, n_used = 0, rc = 1, n_dead = 0;
+  int dead_cam[64] = {0};
   double t0 = btf_now_s(), last_pred = NAN, last_time_s = 0;
   if (btf_factor_read(basis, &f, &err)) {
     fprintf(stderr, "btf reconstruct: %s\n", err.msg);
@@ -446,6 +500,7 @@ int cmd_reconstruct(int argc, char **argv)
   btf_online_opts_t oo;
   btf_online_opts_default(&oo);
   btf_recon_opts_product(&oo.recon, f.U, f.n_lv, f.d, multiplexed);
+  if (weights_data) oo.recon.robust = 0, oo.recon.irls_iter = 0;
   if (lambda >= 0) oo.recon.lambda = lambda;
   oo.keep_frames = 1;
   oo.max_rows = s.n_steps * rig->n_cam;
@@ -482,6 +537,7 @@ int cmd_reconstruct(int argc, char **argv)
       goto done;
     }
     for (size_t i = 0; i < (size_t)nc * n_tx; i++) mask[i] = !(fr.flags[i] & BTF_HDR_SATURATED);
+    mask_dead(&fr, mask, n_tx, dead_cam);
     /* a preview costs d^2 n_tx (5e10 flop at `paper`): score about ten
      * frames of the schedule, always the last one present */
     int score = n_used > 0 && (n_used % pred_stride == 0 || k == s.n_steps - 1);
@@ -501,6 +557,7 @@ int cmd_reconstruct(int argc, char **argv)
   }
   btf_progress_end(&pg);
   if (frames_used(n_used, n_missing, missing, s.n_steps, frames)) goto done;
+  n_dead = report_dead(dead_cam, nc, n_used);
   if (btf_factor_alloc(&res, rig, f.d, 1)) {
     fprintf(stderr, "btf reconstruct: out of memory\n");
     goto done;
@@ -521,10 +578,12 @@ int cmd_reconstruct(int argc, char **argv)
     }
   json_t *miss = json_array();
   for (int i = 0; i < n_missing; i++) json_array_append_new(miss, json_integer(missing[i]));
-  json_t *meta = json_pack("{s:s,s:i,s:i,s:o,s:f,s:f,s:f,s:i,s:I}", "kind", "reconstruction",
-                           "frames", n_used, "steps", s.n_steps, "missing_steps", miss,
-                           "lambda", info.lambda, "kappa", info.kappa, "rig_time_s",
-                           last_time_s, "rank", info.rank, "masked", (json_int_t)info.n_masked);
+  json_t *meta = json_pack("{s:s,s:i,s:i,s:o,s:f,s:f,s:f,s:i,s:I,s:I,s:i}", "kind",
+                           "reconstruction", "frames", n_used, "steps", s.n_steps,
+                           "missing_steps", miss, "lambda", info.lambda, "kappa", info.kappa,
+                           "rig_time_s", last_time_s, "rank", info.rank, "masked",
+                           (json_int_t)info.n_masked, "rejected", (json_int_t)info.n_rejected,
+                           "dead_images", n_dead);
   res.meta_json = meta ? json_dumps(meta, JSON_COMPACT | JSON_REAL_PRECISION(9)) : NULL;
   json_decref(meta);
   if (btf_factor_write(out, &res, &err)) {
@@ -533,9 +592,10 @@ int cmd_reconstruct(int argc, char **argv)
   }
   if (!json)
     printf("result %s: %d of %d frames (%d x %d rows, d = %d), lambda %.3g, kappa %.4g, %zu "
-           "samples masked; rig time %.1f s; predicted residual of the last frame %.4g; solve %.2f s\n",
+           "samples masked, %zu readings rejected (docs/data.md); rig time %.1f s; predicted "
+           "residual of the last frame %.4g; solve %.2f s\n",
            out, n_used, s.n_steps, n_used, nc, f.d, info.lambda, info.kappa, info.n_masked,
-           last_time_s, last_pred, ts);
+           info.n_rejected, last_time_s, last_pred, ts);
   if (truth) {
     btf_metrics_t m;
     if (btf_score_stored(&res, truth, &m, NULL, &err)) {
@@ -543,10 +603,11 @@ int cmd_reconstruct(int argc, char **argv)
       goto done;
     }
     if (json)
-      printf("{\"frames\":%d,\"steps\":%d,\"missing\":%d,\"lambda\":%.6g,\"mean_rel\":%.6g,"
-             "\"log_rmse\":%.6g,\"rel_rmse\":%.6g,\"median_rel\":%.6g,\"psnr_tm\":%.6g}\n",
-             n_used, s.n_steps, n_missing, info.lambda, m.mean_rel, m.log_rmse, m.rel_rmse,
-             m.median_rel, m.psnr_tm);
+      printf("{\"frames\":%d,\"steps\":%d,\"missing\":%d,\"lambda\":%.6g,\"masked\":%zu,"
+             "\"rejected\":%zu,\"dead_images\":%d,\"mean_rel\":%.6g,\"log_rmse\":%.6g,"
+             "\"rel_rmse\":%.6g,\"median_rel\":%.6g,\"psnr_tm\":%.6g}\n",
+             n_used, s.n_steps, n_missing, info.lambda, info.n_masked, info.n_rejected, n_dead,
+             m.mean_rel, m.log_rmse, m.rel_rmse, m.median_rel, m.psnr_tm);
     else {
       char label[4200];
       snprintf(label, sizeof label, "%s against %s", out, truth);

@@ -338,8 +338,8 @@ void btf_print_metrics(FILE *f, const char *label, const btf_metrics_t *m)
           label, m->mean_rel, m->log_rmse, m->rel_rmse, m->median_rel, m->psnr_tm);
 }
 
-int btf_project_metrics(const btf_factor_t *basis, const btf_data_t *B, int plain,
-                        btf_metrics_t *m, btf_robust_stats_t *st, int *masked_views,
+int btf_project_metrics(const btf_factor_t *basis, const btf_data_t *B, const btf_data_t *truth,
+                        int plain, btf_metrics_t *m, btf_robust_stats_t *st, int *masked_views,
                         btf_error_t *err)
 {
   if (basis->n_lv != B->n_lv)
@@ -376,7 +376,7 @@ int btf_project_metrics(const btf_factor_t *basis, const btf_data_t *B, int plai
     btf_free(V);
     free(mask);
   }
-  if (!rc) rc = btf_metrics_compute(B->m, xh, n, m);
+  if (!rc) rc = btf_metrics_compute(truth ? truth->m : B->m, xh, n, m);
   btf_free(xh);
   return rc;
 }

@@ -97,7 +97,15 @@ static void proj_err(const float *U, int d, const btf_data_t *X, const float *B,
   btf_robust_opts_t o;
   btf_robust_opts_default(&o);
   if (!robust) o.rounds = 0;
+  /* as btf project does (tools/db.c): the inspection's flagged views and hot
+   * entries left out */
+  unsigned char *mask = malloc((size_t)n_lv);
+  btf_data_t Bd = *X;
+  Bd.m = (float *)B;
+  btf_inspect_t in;
+  if (robust && !btf_inspect_data(&Bd, &in, &err)) btf_robust_from_inspection(&o, &in, &X->rig, mask);
   CHECK_MSG(btf_project_robust(U, n_lv, d, B, n_tx, &o, V, st, &err) == 0, "%s", err.msg);
+  free(mask);
   cblas_sgemm(CblasRowMajor, CblasNoTrans, CblasNoTrans, n_lv, n_tx, d, 1.f, U, d, V, n_tx,
               0.f, Bh, n_tx);
   btf_metrics_t m;
@@ -224,7 +232,7 @@ int main(void)
     double pa, po;
     proj_err(U, d, &X, B, 0, r0, r1, &s0, &pa, &po);
     proj_err(U, d, &X, B, 1, r0, r1, &s1, &all, &other);
-    size_t gone = s1.rejected + s1.nonfinite;
+    size_t gone = s1.rejected + s1.nonfinite + s1.masked_rows;
     printf("%-22s | %.4f (%5.2fx) | %.4f (%5.2fx) | %zu (%zu)\n", names[t], po,
            po / ref_other, other, other / ref_other, gone, put);
     CHECK_MSG(other <= 1.2 * ref_other, "%s: other views %.4f > 1.2 x clean %.4f", names[t],
@@ -236,16 +244,19 @@ int main(void)
       CHECK_MSG(clean_rej < N / 1000, "clean: %zu of %zu rejected", clean_rej, N);
       continue;
     }
-    /* NaN/Inf are masked (counted as non-finite, never silently); the rest
-     * rejected: at least what was put in, less the few whose damage left
-     * them consistent with the fit (a zero where the truth is dark) */
+    /* NaN/Inf are masked (counted as non-finite, never silently), a dead or
+     * off-scale view masked whole by the inspection, the rest rejected by
+     * the weight model: at least what was put in */
     if (t == NAN200 || t == INF200) {
       size_t distinct = 0;
       for (size_t k = 0; k < per; k++) distinct += !isfinite(v[k]);
       CHECK_EQ(s1.nonfinite, distinct);
+    } else if (t == ZERO || t == SCALE) { /* the inspection's: the view masked whole */
+      CHECK_EQ(s1.masked_rows, per);
+      CHECK_MSG(s1.rejected <= clean_rej + N / 1000, "%s: rejected %zu", names[t], s1.rejected);
     } else {
-      CHECK_MSG(s1.rejected >= clean_rej + (t == ZERO ? put * 9 / 10 : put * 99 / 100),
-                "%s: rejected %zu, put in %zu", names[t], s1.rejected, put);
+      CHECK_MSG(s1.rejected >= clean_rej + put * 99 / 100, "%s: rejected %zu, put in %zu",
+                names[t], s1.rejected, put);
       CHECK_MSG(s1.rejected <= clean_rej + put + N / 1000, "%s: rejected %zu, put in %zu",
                 names[t], s1.rejected, put);
     }

@@ -142,7 +142,7 @@ int main(void)
     memset(mask, 1, (size_t)m * n_tx);
     btf_logmux_rows_t rows = {m, ptr, lvi, w};
     /* level off: the basis as trained, whose span the capture is in */
-    btf_logfit_opts_t fo = {0, 0, 0, 0};
+    btf_logfit_opts_t fo = {0, 0, 0, 0, 2};
     btf_factor_t F;
     CHECK(btf_logmux_result(&L, &rig, &rows, Y, mask, &fo, "{\"scan\":\"t\"}", &F, NULL, &err)
           == 0);
@@ -168,7 +168,7 @@ int main(void)
       CHECK(ymax > 2 * L.train_max);
       double w_off = 0, w_lev = 0;
       for (int lev = 0; lev < 2; lev++) {
-        fo = (btf_logfit_opts_t){0, 0, 0, lev};
+        fo = (btf_logfit_opts_t){0, 0, 0, lev, 2};
         CHECK(btf_logmux_result(&L, &rig, &rows, Y100, mask, &fo, NULL, &F, NULL, &err) == 0);
         CHECK(btf_logresult_from_factor(&F, &lr, &err) == 1);
         CHECK(btf_logresult_rows(&F, &lr, 0, n_lv, Bh, &err) == 0);
@@ -200,7 +200,7 @@ int main(void)
       float *Yd = malloc(sizeof(float) * (size_t)m * n_tx);
       for (size_t e = 0; e < (size_t)m * n_tx; e++) Yd[e] = 0.01f * Y[e];
       double w_dark = 0;
-      fo = (btf_logfit_opts_t){0, 0, 0, 1};
+      fo = (btf_logfit_opts_t){0, 0, 0, 1, 2};
       CHECK(btf_logmux_result(&L, &rig, &rows, Yd, mask, &fo, NULL, &F, NULL, &err) == 0);
       CHECK(btf_logresult_from_factor(&F, &lr, &err) == 1);
       CHECK(btf_logresult_rows(&F, &lr, 0, n_lv, Bh, &err) == 0);
@@ -217,14 +217,14 @@ int main(void)
       free(Yd);
     }
     /* with the shrink: d + r columns */
-    fo = (btf_logfit_opts_t){-1, 3, 2, 1};
+    fo = (btf_logfit_opts_t){-1, 3, 2, 1, 2};
     CHECK(btf_logmux_result(&L, &rig, &rows, Y, mask, &fo, NULL, &F, NULL, &err) == 0);
     CHECK(F.d == d + 2);
     btf_factor_free(&F);
-    fo = (btf_logfit_opts_t){-1, 3, 0, 1};
+    fo = (btf_logfit_opts_t){-1, 3, 0, 1, 2};
     CHECK(btf_logmux_result(&L, &rig, &rows, Y, mask, &fo, NULL, &F, NULL, &err) == BTF_EINVAL);
     CHECK(F.U == NULL);
-    fo = (btf_logfit_opts_t){-1, 0, 0, 1};
+    fo = (btf_logfit_opts_t){-1, 0, 0, 1, 2};
     /* all dark, all NaN, all masked: nothing to fit */
     for (int c = 0; c < 3; c++) {
       for (size_t e = 0; e < (size_t)m * n_tx; e++) {

@@ -112,9 +112,15 @@ check "reconstruction relative RMSE $lr <= 2 x projection's $lp" 'awk -v r="$lr"
 "$BTF" plan --basis "$T/basis.exr" --ns 96 --code identity --prior "$T/db/leather-00.btf.d" --out "$T/sid.json" >/dev/null 2>&1
 "$BTF" simulate --schedule "$T/sid.json" --btf "$T/db/leather-03.btf.d" --noise-free --auto-exposure no --out "$T/fid" >/dev/null 2>&1
 "$BTF" reconstruct --json --lambda 0 --basis "$T/basis.exr" --schedule "$T/sid.json" --frames "$T/fid" --truth "$T/db/leather-03.btf.d" --out "$T/rid.exr" >"$T/rid.json" 2>/dev/null
+"$BTF" reconstruct --json --lambda 0 --weights data --basis "$T/basis.exr" --schedule "$T/sid.json" --frames "$T/fid" --truth "$T/db/leather-03.btf.d" --out "$T/ridp.exr" >"$T/ridp.json" 2>/dev/null
 check "full identity schedule reconstructs" '[ $? -eq 0 ] && grep -q "\"frames\":96" "$T/rid.json"'
+# Both under the weight model (docs/data.md): btf project's default, and the
+# product's reconstruction options.
 ei=$(sed 's/.*"mean_rel":\([^,]*\).*/\1/' "$T/rid.json")
-check "full identity schedule error $ei = projection $ep within 1%" 'awk -v r="$ei" -v p="$ep" "BEGIN{exit !(r >= p * 0.999 && r <= p * 1.01)}"'
+epr=$(sed 's/.*"mean_rel":\([^,]*\).*/\1/' "$T/p3.json")
+check "full identity schedule error $ei = projection $epr within 1%" 'awk -v r="$ei" -v p="$epr" "BEGIN{exit !(r >= p * 0.99 && r <= p * 1.01)}"'
+eip=$(sed 's/.*"mean_rel":\([^,]*\).*/\1/' "$T/ridp.json")
+check "plain weights: full identity schedule error $eip = plain projection $ep within 1%" 'awk -v r="$eip" -v p="$ep" "BEGIN{exit !(r >= p * 0.999 && r <= p * 1.01)}"'
 
 # --log-basis: the same frames fitted in a log-SVD basis (d 18, trained
 # without leather-03), written expanded as a stored BTF. A known answer
@@ -122,12 +128,13 @@ check "full identity schedule error $ei = projection $ep within 1%" 'awk -v r="$
 # schedule) and lambda 0, the fit's log residuals are the log map of every
 # entry, so it is the least squares in log space over every row: the
 # log-space projection, to the float32 frames' rounding (--level off: the
-# basis as trained, as the projection uses it). The sparse fit
+# basis as trained, as the projection uses it; --weights data: the plain
+# fit, as the projection is, not the weight model's). The sparse fit
 # without the shrink (gamma 0) sees fewer rows, so its mean relative error
 # is at least the identity fit's.
 "$BTF" train --db "$T/db" --exclude leather-03 --method logsvd --dims 18 --out "$T/log18.exr" 2>/dev/null
 "$BTF" project --json --basis "$T/log18.exr" --btf "$T/db/leather-03.btf.d" >"$T/pl18.json"
-"$BTF" reconstruct --json --lambda 0 --gamma 0 --level off --basis "$T/basis.exr" --log-basis "$T/log18.exr" --schedule "$T/sid.json" --frames "$T/fid" --truth "$T/db/leather-03.btf.d" --out "$T/lid.btf.d" >"$T/lid.json" 2>"$T/lid.err"
+"$BTF" reconstruct --json --lambda 0 --gamma 0 --level off --weights data --basis "$T/basis.exr" --log-basis "$T/log18.exr" --schedule "$T/sid.json" --frames "$T/fid" --truth "$T/db/leather-03.btf.d" --out "$T/lid.btf.d" >"$T/lid.json" 2>"$T/lid.err"
 check "log-basis reconstruct of the identity schedule" '[ $? -eq 0 ] && [ -f "$T/lid.btf.d/btf.json" ] && grep -q "\"frames\":96" "$T/lid.json"'
 epl=$(sed 's/.*"mean_rel":\([^,]*\).*/\1/' "$T/pl18.json")
 eli=$(sed 's/.*"mean_rel":\([^,]*\).*/\1/' "$T/lid.json")

@@ -22,3 +22,8 @@ test('eval', executable('test-eval', 'test-eval.c',
 test('plot', executable('test-plot', 'test-plot.c', '../../tools/plot.c',
        include_directories : [top_inc, test_inc], dependencies : [cairo_dep, core_dep, m_dep]),
      suite : 'unit', timeout : 30)
+# measured-data flaws through the command line's reconstruction (issue 24)
+btf_damage_exe = executable('btf-damage', 'btf-damage.c',
+  include_directories : [top_inc, test_inc], dependencies : [core_dep])
+test('dirty-recon', find_program('dirty-recon.sh'), args : [btf_exe, btf_damage_exe],
+     suite : 'unit', timeout : 300)
