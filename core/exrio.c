@@ -9,7 +9,12 @@
  * is 19 MB in HALF; ZIP manages ~30 MB/s on the target machines, which would
  * make a 5 GB BTF a three-minute write, and the data (HDR radiance, noisy
  * coefficients) barely compresses. The reader decodes every compression the
- * C core knows, so imported or hand-made files may use any.
+ * C core knows, so imported or hand-made files may use any. Do not turn on
+ * ZIP or ZIPS here with Debian 12's OpenEXR 3.1: its C-core encoder writes
+ * a corrupt chunk when zlib's output is exactly the raw size (upstream
+ * issue 2306, fixed in 3.4; tests/tools/utia-gen.c met it on 12 of 403 small
+ * images). Neither the C++ library, which labs' files come from, nor the
+ * C core's decoder is affected.
  *
  * Errors: the C core reports details through a callback; we keep the last
  * message in a thread-local buffer and prefix it with the file name, so the

@@ -136,6 +136,7 @@ int btf_robust__reweight(const float *D, int m, int n, size_t ldd, const double 
     free(samp);
     return BTF_ENOMEM;
   }
+  st->phi = phi;
   const double inv_phi = 1.0 / phi;
   size_t idx = 0;
   /* pass 1: r into S (finite, live entries), the sample of |r| */

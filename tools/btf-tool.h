@@ -58,12 +58,13 @@ int btf_train_logbasis_db(const btf_db_t *db, int d, btf_logbasis_t *out, btf_er
  * log-SVD: log-space projection) and computes the metrics. */
 /* The relative-L2 projection is the product's (btf_project_robust) with the
  * views the inspection flags left out; st (may be NULL) gets its counts and
- * *masked_views (may be NULL) how many views were left out. With `plain`,
- * the plain relative weights of every finite entry instead (st->n = 0).
+ * *masked_views (may be NULL) how many views were left out. ro: the weight
+ * model's options (NULL: its defaults; rounds 0: the plain relative weights
+ * of every finite entry, st->n = 0).
  * The metrics are against truth (same geometry; NULL: B itself). */
 int btf_project_metrics(const btf_factor_t *basis, const btf_data_t *B, const btf_data_t *truth,
-                        int plain, btf_metrics_t *m, btf_robust_stats_t *st, int *masked_views,
-                        btf_error_t *err);
+                        const btf_robust_opts_t *ro, btf_metrics_t *m, btf_robust_stats_t *st,
+                        int *masked_views, btf_error_t *err);
 
 /* A result (U V, with coefficients) against a stored BTF, streamed by view:
  * B^ = U V is expanded one view at a time, so a `paper` result is scored in

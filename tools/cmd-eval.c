@@ -1835,7 +1835,7 @@ int cmd_eval(int argc, char **argv)
         snprintf(r->code, sizeof r->code, "%s", b ? "log basis" : "rel-L2 basis");
         double t0 = btf_now_s();
         if (b == 0) {
-          rc = btf_project_metrics(&basis, &c.truth, NULL, 0, &r->m, NULL, NULL, &err);
+          rc = btf_project_metrics(&basis, &c.truth, NULL, NULL, &r->m, NULL, NULL, &err);
         } else {
           rc = btf_logbasis_project(&c.lb, c.truth.m, c.n_tx, c.xh, &err);
           if (!rc) rc = score(&c, r);

@@ -10,24 +10,27 @@ int cmd_project(int argc, char **argv)
 {
   const char *basis = NULL, *btf = NULL, *truth = NULL;
   int json = 0, robust = 1;
+  double noise = 0;
   static const struct option opts[] = {{"basis", required_argument, 0, 'b'},
                                        {"btf", required_argument, 0, 'B'},
                                        {"json", no_argument, 0, 'j'},
                                        {"weights", required_argument, 0, 'w'},
                                        {"truth", required_argument, 0, 't'},
+                                       {"noise-floor", required_argument, 0, 'n'},
                                        {"help", no_argument, 0, 'h'},
                                        {0, 0, 0, 0}};
   int ch;
-  while ((ch = getopt_long(argc, argv, "b:B:jw:t:h", opts, NULL)) != -1) {
+  while ((ch = getopt_long(argc, argv, "b:B:jw:t:n:h", opts, NULL)) != -1) {
     switch (ch) {
     case 'b': basis = optarg; break;
     case 'B': btf = optarg; break;
     case 'j': json = 1; break;
     case 't': truth = optarg; break;
+    case 'n': if (btf_opt_double("--noise-floor", optarg, 0, 1e30, &noise)) return 2; break;
     case 'w': if (btf_opt_choice("--weights", optarg, "robust", "data", &robust)) return 2; break;
     case 'h':
       printf("usage: btf project --basis basis.exr --btf NAME.btf.d [--weights robust|data]\n"
-             "                   [--truth CLEAN.btf.d] [--json]\n"
+             "                   [--noise-floor X] [--truth CLEAN.btf.d] [--json]\n"
              "Prints the held-out projection error: mean relative error, log-RMSE,\n"
              "relative RMSE, median relative error and tone-mapped PSNR, all against\n"
              "the BTF as stored. A relative-L2 basis is fitted under the weight model\n"
@@ -35,7 +38,8 @@ int cmd_project(int argc, char **argv)
              "--weights data fits every finite entry with the plain weights 1/max(x, eps)\n"
              "(the minimiser of the mean relative error on clean data). --truth scores the\n"
              "projection of a flawed BTF against its clean truth instead (a non-finite\n"
-             "truth entry is skipped).\n");
+             "truth entry is skipped). --noise-floor: the data's noise in its units (the\n"
+             "camera's read noise after the merge) [1e-3 x the median].\n");
       return 0;
     default: return 2;
     }
@@ -74,7 +78,11 @@ int cmd_project(int argc, char **argv)
   btf_robust_stats_t rs;
   int masked_views = 0;
   double t0 = btf_now_s();
-  int rc = btf_project_metrics(&f, &b, truth ? &tb : NULL, !robust, &m, &rs, &masked_views, &err);
+  btf_robust_opts_t ro;
+  btf_robust_opts_default(&ro);
+  if (!robust) ro.rounds = 0;
+  ro.noise = noise;
+  int rc = btf_project_metrics(&f, &b, truth ? &tb : NULL, &ro, &m, &rs, &masked_views, &err);
   btf_data_free(&tb);
   if (rc) {
     fprintf(stderr, "btf project: %s\n", err.msg[0] ? err.msg : btf_strerror(rc));

@@ -108,8 +108,8 @@ int cmd_realism(int argc, char **argv)
     free(fit);
     btf_data_t h;
     btf_metrics_t mr = {0}, ml = {0};
-    if (btf_store_load(holdout[k], &h, &err) || btf_project_metrics(&basis[k], &h, NULL, 0, &mr, NULL, NULL, &err) ||
-        btf_project_metrics(&lbf, &h, NULL, 0, &ml, NULL, NULL, &err)) {
+    if (btf_store_load(holdout[k], &h, &err) || btf_project_metrics(&basis[k], &h, NULL, NULL, &mr, NULL, NULL, &err) ||
+        btf_project_metrics(&lbf, &h, NULL, NULL, &ml, NULL, NULL, &err)) {
       fprintf(stderr, "btf realism: %s\n", err.msg);
       rc = 1;
     }
@@ -135,7 +135,7 @@ int cmd_realism(int argc, char **argv)
       printf("| %s |", h.name);
       for (int b = 0; b < n_cls; b++) {
         btf_metrics_t m;
-        if (ok[b] && !btf_project_metrics(&basis[b], &h, NULL, 0, &m, NULL, NULL, &err))
+        if (ok[b] && !btf_project_metrics(&basis[b], &h, NULL, NULL, &m, NULL, NULL, &err))
           printf(" %.4f |", m.mean_rel);
         else
           printf(" - |");

@@ -339,8 +339,8 @@ void btf_print_metrics(FILE *f, const char *label, const btf_metrics_t *m)
 }
 
 int btf_project_metrics(const btf_factor_t *basis, const btf_data_t *B, const btf_data_t *truth,
-                        int plain, btf_metrics_t *m, btf_robust_stats_t *st, int *masked_views,
-                        btf_error_t *err)
+                        const btf_robust_opts_t *ro_in, btf_metrics_t *m, btf_robust_stats_t *st,
+                        int *masked_views, btf_error_t *err)
 {
   if (basis->n_lv != B->n_lv)
     return btf_error_set(err, BTF_EMISMATCH, "basis has %d light/view rows, the BTF %d",
@@ -361,10 +361,11 @@ int btf_project_metrics(const btf_factor_t *basis, const btf_data_t *B, const bt
     btf_inspect_t in;
     btf_error_t ie = {0};
     btf_robust_opts_t ro;
-    btf_robust_opts_default(&ro);
+    if (ro_in) ro = *ro_in;
+    else btf_robust_opts_default(&ro);
+    const int plain = ro.rounds <= 0;
     /* the views the inspection flags and its hot entries are left out, as
      * training leaves them */
-    if (plain) ro.rounds = 0;
     if (mask && !plain && !btf_inspect_data(B, &in, &ie)) {
       int k = btf_robust_from_inspection(&ro, &in, &B->rig, mask);
       if (masked_views) *masked_views = k;

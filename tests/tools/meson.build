@@ -27,3 +27,7 @@ btf_damage_exe = executable('btf-damage', 'btf-damage.c',
   include_directories : [top_inc, test_inc], dependencies : [core_dep])
 test('dirty-recon', find_program('dirty-recon.sh'), args : [btf_exe, btf_damage_exe],
      suite : 'unit', timeout : 300)
+utia_gen_exe = executable('utia-gen', 'utia-gen.c',
+  include_directories : [top_inc, test_inc], dependencies : [core_dep, sim_dep])
+test('import-dirty', find_program('import-dirty.sh'), args : [btf_exe, utia_gen_exe],
+     suite : 'unit', timeout : 300)
