@@ -23,7 +23,7 @@ static void metrics_of(const float *U, int n_lv, int d, const btf_data_t *b, btf
   btf_error_t err;
   float *V = malloc(sizeof(float) * (size_t)d * b->n_tx);
   float *Bh = malloc(sizeof(float) * (size_t)n_lv * b->n_tx);
-  if (btf_project_robust(U, n_lv, d, b->m, b->n_tx, NULL, V, NULL, &err)) {
+  if (btf_project_weighted(U, n_lv, d, b->m, b->n_tx, 0, V, &err)) {
     fprintf(stderr, "project: %s\n", err.msg);
     exit(1);
   }
@@ -64,7 +64,7 @@ int main(int argc, char **argv)
       return 1;
     }
     btf_wlra_opts_t o;
-    btf_wlra_opts_product(&o);
+    btf_wlra_opts_default(&o);
     o.rank = c;
     char cpath[512] = "";
     FILE *cf = NULL;
@@ -105,7 +105,7 @@ int main(int argc, char **argv)
   btf_sim_render(&rig, "leather", btf_sim_sample_seed("leather", 1, nt), &test, &err);
   {
     btf_wlra_opts_t o;
-    btf_wlra_opts_product(&o);
+    btf_wlra_opts_default(&o);
     o.rank = c;
     btf_wlra_result_t r;
     btf_wlra(test.m, test.n_lv, test.n_tx, &o, &r, &err);

@@ -290,7 +290,7 @@ static int ablation(const char *basis, const char *held)
   printf("ablation: basis %s (d %d), held-out %s (%d x %d)\n", basis, d, held, B.n_lv, n_tx);
   float *Vp = malloc(sizeof(float) * (size_t)d * n_tx);
   double t0 = now();
-  btf_project_robust(bs.U, B.n_lv, d, B.m, n_tx, NULL, Vp, NULL, &err);
+  btf_project_weighted(bs.U, B.n_lv, d, B.m, n_tx, 0, Vp, &err);
   rigdata_t R = {&bs, &B, 0, NULL};
   btf_metrics_t mp;
   score(&R, Vp, &mp);

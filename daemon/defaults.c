@@ -131,7 +131,9 @@ static int train(const btfd_config_t *cfg, const btf_rig_t *rig, const char *dir
     btf_wlra_result_t r = {0};
     if (basis_path) {
       btf_wlra_opts_t wo;
-      btf_wlra_opts_product(&wo);
+      /* the sim's leathers are clean by construction: the plain weights, as
+       * btf train's auto gives a clean material (docs/data.md) */
+      btf_wlra_opts_default(&wo);
       wo.method = BTF_WLRA_FAST;
       wo.rank = c;
       wo.seed = cfg->train_seed;

@@ -130,6 +130,8 @@ void btf_logmux_opts_product(btf_logmux_opts_t *o)
 typedef struct tex {
   double f_prev, mu, *z, *z_prev;
   int iters, done, round;
+  int cap;           /* evaluations allowed: max_iter per round it will run */
+  int stopped;       /* at the cap before the tolerance (unconverged) */
 } tex_t;
 
 /* Cholesky solve of the d x d system G (row-major, overwritten) for h. */
@@ -440,8 +442,8 @@ int btf_logbasis_fit_mux(const btf_logbasis_t *lb, const btf_logmux_rows_t *rows
       }
     }
     if (rounds) {
-      /* a reading below -eps W sits out the first fit (-1), as in
-       * robust.c: no noise reads so far below 0; the first reweighting
+      /* a reading below -20 eps W sits out the first fit (-1), as in
+       * recon.c: noise does not read so far below 0; the first reweighting
        * judges it (a 0 stays in: a clipped dark reading; a dead camera's
        * images are the frame rule's, btf_frame_dead_cameras) */
       if (!(rw = malloc(sizeof(float) * (size_t)m * n_tx))) goto oom;
@@ -461,7 +463,8 @@ int btf_logbasis_fit_mux(const btf_logbasis_t *lb, const btf_logmux_rows_t *rows
         for (int j = 0; j < n_tx; j++) {
           size_t e = (size_t)i * n_tx + j;
           rw[e] = 1.f;
-          if (om[e] != 0 && (!(Y[e] > -eps * W) || lt[e] - l0 > BTF_ROBUST_PRIOR_CUT))
+          if (om[e] != 0 &&
+              (!(Y[e] > -BTF_ROBUST_NEG_FLOORS * eps * W) || lt[e] - l0 > BTF_ROBUST_PRIOR_CUT))
             rw[e] = -1.f, om[e] = 0;
         }
       }
@@ -491,11 +494,18 @@ int btf_logbasis_fit_mux(const btf_logbasis_t *lb, const btf_logmux_rows_t *rows
       tx[b].mu = 1e-3;
       tx[b].iters = 0;
       tx[b].done = 0;
-      tx[b].round = 0;
+      /* the reweighting rounds only for a texel whose first fit held a
+       * reading out: a clean texel's fit is the plain one (as recon.c) */
+      int held = 0;
+      for (int i = 0; rw && i < m && !held; i++) held = rw[(size_t)i * n_tx + j0 + b] < 0;
+      tx[b].round = held ? 0 : rounds;
+      tx[b].cap = o.max_iter * (1 + (held ? rounds : 0));
+      tx[b].stopped = 0;
     }
     for (int pass = 0; pass < o.max_iter * (1 + rounds); pass++) {
       int live = 0;
       for (int b = 0; b < nb; b++) {
+        if (!tx[b].done && tx[b].iters >= tx[b].cap) tx[b].done = tx[b].stopped = 1;
         live += !tx[b].done;
         for (int k = 0; k < d; k++) Zb[(size_t)k * nb + b] = tx[b].z[k];
       }
@@ -615,7 +625,7 @@ int btf_logbasis_fit_mux(const btf_logbasis_t *lb, const btf_logmux_rows_t *rows
     }
     for (int b = 0; b < nb; b++) {
       for (int i = 0; rw && i < m; i++) n_rej += !(rw[(size_t)i * n_tx + j0 + b] > 0);
-      if (!tx[b].done) {
+      if (!tx[b].done || tx[b].stopped) {
         n_unconv++;
         /* the last evaluated point may be a rejected one: keep the accepted */
         if (isfinite(tx[b].f_prev)) memcpy(tx[b].z, tx[b].z_prev, sizeof(double) * d);

@@ -19,7 +19,7 @@
  *   absolute-metric Sigma doubly so).
  * robust (the product's, btf_recon_opts_product): the weight model for
  *   measured data (robust.c, docs/data.md). The first pass leaves out a
- *   reading below -eps or above e^7 x its column's median; irls_iter (2)
+ *   reading below -20 eps or above e^7 x its column's median; irls_iter (2)
  *   passes then weigh every live reading by 1 / max(k_i z_j, eps) times
  *   Tukey's biweight of asinh(y/eps) - asinh(max(k_i z_j, 0)/eps), cut 3,
  *   and take c_j over the readings kept. Clean: the same error (tiny, 12
@@ -708,11 +708,12 @@ int btf_recon_solve(const float *A, int m, int d, const float *Y, int n_tx,
         continue;
       }
       double lam2 = inf->lambda * inf->lambda, cjv = 0;
+      int held = 0; /* readings the weight model's first pass held out */
       if (o->weighting == BTF_RECON_PLAIN) {
         for (int i = 0; i < m; i++)
           w[i] = (!M || M[(size_t)i * n_tx + j]) ? 1.0 : 0.0;
       } else {
-        /* the weight model's first pass (robust.c): a reading below -eps
+        /* the weight model's first pass (robust.c): a reading below -20 eps
          * or more than e^7 above the column's median reading (a camera at
          * a wrong scale, a hot pixel) sits out, and the reweighting passes
          * judge it against the fit (a 0 stays: a clipped dark reading; a
@@ -732,7 +733,9 @@ int btf_recon_solve(const float *A, int m, int d, const float *Y, int n_tx,
         for (int i = 0; i < m; i++) {
           int live = !M || M[(size_t)i * n_tx + j];
           double yy = o->nonneg_weights ? y[i] : 1.0;
-          if (robust && (!(y[i] > -eps) || y[i] > exp(BTF_ROBUST_PRIOR_CUT) * ymed)) live = 0;
+          if (robust && live &&
+              (!(y[i] > -BTF_ROBUST_NEG_FLOORS * eps) || y[i] > exp(BTF_ROBUST_PRIOR_CUT) * ymed))
+            live = 0, held++;
           w[i] = live ? 1.0 / (yy > eps ? yy : eps) : 0.0;
           if (live) ysq_used += y[i] * y[i], n_used++;
         }
@@ -743,11 +746,17 @@ int btf_recon_solve(const float *A, int m, int d, const float *Y, int n_tx,
          * prior lambda^2 ||z / c_j||^2 = (lambda^2 / c_j^2) ||z||^2 */
         lam2 = cj > 0 ? inf->lambda * inf->lambda / (cj * cj) : lam2;
       }
+      /* the reweighting only for a column whose first pass held a reading
+       * out: a clean column's fit is the plain one (a sparse single-LED
+       * fit loses shadows it misses by more than the cut: tiny, K = 1, n_s
+       * 23, log-RMSE 0.166 -> 0.191 with every column reweighted) */
+      const int use_robust = robust && held > 0;
       int irls = o->irls_iter > 0 ? o->irls_iter : 0;
-      if (robust && irls < 1) irls = 1;
+      if (robust && !use_robust) irls = 0;
+      if (use_robust && irls < 1) irls = 1;
       int npass = o->weighting == BTF_RECON_RELATIVE ? 1 + irls : 1;
       for (int pass = 0; pass < npass; pass++) {
-        if (pass > 0 && robust) {
+        if (pass > 0 && use_robust) {
           /* prediction-based scale times the biweight of the asinh
            * residual, every live row again (robust-private.h) */
           size_t nrej = 0;

@@ -19,6 +19,11 @@
  * (1100x) off the prior's prediction (logmux.c) or its column's median
  * reading (recon.c); the reweighting judges it against that fit */
 #define BTF_ROBUST_PRIOR_CUT 7.0
+/* ... and a reading below -20 x its floor (recon.c: eps = 1e-3 x the
+ * median reading; logmux.c: eps W): a frame's noise reads negative in its
+ * dark pixels all the time (tiny, noisy single-LED frames, held out below
+ * -eps: log-RMSE 0.126 -> 0.141), a flaw reads far below */
+#define BTF_ROBUST_NEG_FLOORS 20.0
 
 /* r = asinh(d / phi) - asinh(max(t, 0) / phi): a log error well above the
  * noise floor phi, an error in units of phi near and below it; a negative

@@ -42,6 +42,9 @@ typedef struct btf_train_opts {
   int dims;               /* d of the merged basis */
   FILE *report;           /* per-material lines (NULL: quiet) */
   const char *trace_dir;  /* write one CSV trace per material here (NULL: none) */
+  int weights_auto;       /* the weight model (wlra.robust) only for a material
+                             its inspection finds flawed; a clean one gets the
+                             plain weights (docs/data.md says why) */
 } btf_train_opts_t;
 
 /* Trains a per-material basis for every database entry, one material in
@@ -59,8 +62,9 @@ int btf_train_logbasis_db(const btf_db_t *db, int d, btf_logbasis_t *out, btf_er
 /* The relative-L2 projection is the product's (btf_project_robust) with the
  * views the inspection flags left out; st (may be NULL) gets its counts and
  * *masked_views (may be NULL) how many views were left out. ro: the weight
- * model's options (NULL: its defaults; rounds 0: the plain relative weights
- * of every finite entry, st->n = 0).
+ * model's options (NULL: its defaults with auto rounds; rounds 0: the plain relative weights
+ * of every finite entry, st->n = 0; rounds < 0: auto, the model's default
+ * rounds where the inspection finds B flawed, else the plain weights).
  * The metrics are against truth (same geometry; NULL: B itself). */
 int btf_project_metrics(const btf_factor_t *basis, const btf_data_t *B, const btf_data_t *truth,
                         const btf_robust_opts_t *ro, btf_metrics_t *m, btf_robust_stats_t *st,
@@ -96,6 +100,8 @@ int btf_opt_double(const char *opt, const char *v, double lo, double hi, double 
 /* A two-way option: *out = 1 for `yes`, 0 for `no` (e.g. "fast", "exchange");
  * anything else is refused on stderr, naming both. 0 or -1, like the others. */
 int btf_opt_choice(const char *opt, const char *v, const char *yes, const char *no, int *out);
+/* --weights auto|robust|data: *out = 2, 1, 0 (0 or -1, like the others). */
+int btf_opt_weights(const char *v, int *out);
 
 void btf_print_metrics(FILE *f, const char *label, const btf_metrics_t *m);
 

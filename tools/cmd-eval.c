@@ -784,7 +784,7 @@ static int meta_materials_match(const char *meta, const btf_db_t *train)
   /* a basis cached before the weight model (no "weights") is retrained */
   const char *w = j ? json_string_value(json_object_get(j, "weights")) : NULL;
   int ok = json_is_array(mats) && (int)json_array_size(mats) == train->n && w &&
-           !strcmp(w, "robust");
+           !strcmp(w, "auto");
   for (int i = 0; ok && i < train->n; i++) {
     const char *nm = json_string_value(json_object_get(json_array_get(mats, i), "name"));
     ok = nm && !strcmp(nm, train->name[i]);
@@ -804,6 +804,7 @@ static int get_basis(const char *cache, const btf_db_t *train, const char *hold,
   }
   btf_train_opts_t to = {0};
   btf_wlra_opts_product(&to.wlra);
+  to.weights_auto = 1; /* btf train's default */
   to.wlra.rank = c;
   to.dims = d;
   int rc = btf_train_db(train, &to, f, NULL, err);

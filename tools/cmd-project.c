@@ -9,7 +9,7 @@
 int cmd_project(int argc, char **argv)
 {
   const char *basis = NULL, *btf = NULL, *truth = NULL;
-  int json = 0, robust = 1;
+  int json = 0, weights = 2;
   double noise = 0;
   static const struct option opts[] = {{"basis", required_argument, 0, 'b'},
                                        {"btf", required_argument, 0, 'B'},
@@ -27,16 +27,17 @@ int cmd_project(int argc, char **argv)
     case 'j': json = 1; break;
     case 't': truth = optarg; break;
     case 'n': if (btf_opt_double("--noise-floor", optarg, 0, 1e30, &noise)) return 2; break;
-    case 'w': if (btf_opt_choice("--weights", optarg, "robust", "data", &robust)) return 2; break;
+    case 'w': if (btf_opt_weights(optarg, &weights)) return 2; break;
     case 'h':
-      printf("usage: btf project --basis basis.exr --btf NAME.btf.d [--weights robust|data]\n"
+      printf("usage: btf project --basis basis.exr --btf NAME.btf.d [--weights auto|robust|data]\n"
              "                   [--noise-floor X] [--truth CLEAN.btf.d] [--json]\n"
              "Prints the held-out projection error: mean relative error, log-RMSE,\n"
              "relative RMSE, median relative error and tone-mapped PSNR, all against\n"
              "the BTF as stored. A relative-L2 basis is fitted under the weight model\n"
-             "for measured data (docs/data.md), and what it rejected is printed;\n"
-             "--weights data fits every finite entry with the plain weights 1/max(x, eps)\n"
-             "(the minimiser of the mean relative error on clean data). --truth scores the\n"
+             "for measured data (docs/data.md) where the inspection finds the BTF flawed\n"
+             "(auto; robust: always), and what it rejected is printed; data fits every\n"
+             "finite entry with the plain weights 1/max(x, eps) (the minimiser of the\n"
+             "mean relative error on clean data). --truth scores the\n"
              "projection of a flawed BTF against its clean truth instead (a non-finite\n"
              "truth entry is skipped). --noise-floor: the data's noise in its units (the\n"
              "camera's read noise after the merge) [1e-3 x the median].\n");
@@ -80,7 +81,8 @@ int cmd_project(int argc, char **argv)
   double t0 = btf_now_s();
   btf_robust_opts_t ro;
   btf_robust_opts_default(&ro);
-  if (!robust) ro.rounds = 0;
+  if (weights == 0) ro.rounds = 0;
+  if (weights == 2) ro.rounds = -1; /* auto */
   ro.noise = noise;
   int rc = btf_project_metrics(&f, &b, truth ? &tb : NULL, &ro, &m, &rs, &masked_views, &err);
   btf_data_free(&tb);

@@ -77,6 +77,7 @@ int cmd_realism(int argc, char **argv)
     btf_store_discard(s);
     btf_train_opts_t to = {0};
     btf_wlra_opts_product(&to.wlra);
+    to.weights_auto = 1; /* btf train's default */
     to.wlra.rank = c;
     to.wlra.progress = 1;
     to.dims = d;

@@ -14,7 +14,7 @@ int cmd_train(int argc, char **argv)
 {
   const char *db_dir = NULL, *out = NULL, *method = "fast", *cls = NULL, *trace = NULL;
   const char *exclude[MAX_EXCLUDE + 1] = {0};
-  int n_ex = 0, rank = 0, dims = 0, iters = 0, robust = 1;
+  int n_ex = 0, rank = 0, dims = 0, iters = 0, weights = 2;
   double tol = -1, noise = 0;
   uint64_t seed = 1;
   static const struct option opts[] = {
@@ -43,21 +43,22 @@ int cmd_train(int argc, char **argv)
     case 't': if (btf_opt_double("--tol", optarg, 0, 1, &tol)) return 2; break;
     case 's': if (btf_opt_u64("--seed", optarg, &seed)) return 2; break;
     case 'T': trace = optarg; break;
-    case 'w': if (btf_opt_choice("--weights", optarg, "robust", "data", &robust)) return 2; break;
+    case 'w': if (btf_opt_weights(optarg, &weights)) return 2; break;
     case 'n': if (btf_opt_double("--noise-floor", optarg, 0, 1e30, &noise)) return 2; break;
     case 'h':
       printf("usage: btf train --db DIR --out basis.exr [--rank c] [--dims d]\n"
              "                 [--method reference|fast|logsvd] [--exclude NAME]... [--class C]\n"
              "                 [--iters N] [--tol T] [--seed S] [--trace-dir DIR]\n"
-             "                 [--weights robust|data] [--noise-floor X]\n"
+             "                 [--weights auto|robust|data] [--noise-floor X]\n"
              "  --rank, --dims  per-material rank c and merged columns d [rig preset's]\n"
              "  --method        reference: the paper's ALS; fast: batched Grams [fast];\n"
              "                  logsvd: the log-mapped SVD baseline (Nielsen et al. 2015)\n"
              "  --exclude NAME  leave a material out (repeatable), e.g. a held-out sample\n"
              "  --trace-dir DIR one objective-against-time CSV per material\n"
              "  --weights       robust: the weight model for measured data (flagged views\n"
-             "                  left out, gross flaws rejected; docs/data.md) [robust];\n"
-             "                  data: the plain 1/max(x, eps) weights of every finite entry\n"
+             "                  left out, gross flaws rejected; docs/data.md); data: the\n"
+             "                  plain 1/max(x, eps) weights of every finite entry; auto:\n"
+             "                  robust for a material its inspection finds flawed [auto]\n"
              "  --noise-floor X the data's noise floor in its units [1e-3 x the median]\n");
       return 0;
     default: return 2;
@@ -119,7 +120,8 @@ int cmd_train(int argc, char **argv)
     to.wlra.progress = 1;
     if (iters) to.wlra.max_iter = iters;
     if (tol >= 0) to.wlra.tol_rel = tol;
-    if (!robust) to.wlra.robust.rounds = 0;
+    if (!weights) to.wlra.robust.rounds = 0;
+    to.weights_auto = weights == 2;
     to.wlra.robust.noise = noise;
     to.dims = dims;
     to.report = stderr;

@@ -148,6 +148,7 @@ int btf_train_db(const btf_db_t *db, const btf_train_opts_t *o, btf_factor_t *ou
     memset(&in, 0, sizeof in);
     if (mat) add_inspection(mat, &b, db->name[i], o->report, &in);
     btf_wlra_opts_t wo = o->wlra;
+    if (o->weights_auto && !btf_inspect_flawed(&in)) wo.robust.rounds = 0;
     /* the views the inspection flags and its hot entries are left out */
     unsigned char *rmask = NULL;
     int n_masked_views = 0;
@@ -210,7 +211,9 @@ int btf_train_db(const btf_db_t *db, const btf_train_opts_t *o, btf_factor_t *ou
     if (!rc) {
       json_t *meta = json_pack("{s:s,s:s,s:s,s:i,s:i,s:o}", "kind", "relative-l2", "method",
                                o->wlra.method == BTF_WLRA_REFERENCE ? "reference" : "fast",
-                               "weights", o->wlra.robust.rounds > 0 ? "robust" : "data",
+                               "weights", o->wlra.robust.rounds <= 0 ? "data"
+                                          : o->weights_auto         ? "auto"
+                                                                    : "robust",
                                "rank", o->wlra.rank, "dims", d, "materials", mats);
       mats = NULL;
       out->meta_json = json_dumps(meta, JSON_COMPACT);
@@ -301,6 +304,18 @@ int btf_opt_double(const char *opt, const char *v, double lo, double hi, double 
   return 0;
 }
 
+int btf_opt_weights(const char *v, int *out)
+{
+  if (!strcmp(v, "auto")) *out = 2;
+  else if (!strcmp(v, "robust")) *out = 1;
+  else if (!strcmp(v, "data")) *out = 0;
+  else {
+    fprintf(stderr, "--weights: '%s' is not auto, robust or data\n", v);
+    return -1;
+  }
+  return 0;
+}
+
 int btf_opt_choice(const char *opt, const char *v, const char *yes, const char *no, int *out)
 {
   if (v && !strcmp(v, yes)) return *out = 1, 0;
@@ -362,13 +377,20 @@ int btf_project_metrics(const btf_factor_t *basis, const btf_data_t *B, const bt
     btf_error_t ie = {0};
     btf_robust_opts_t ro;
     if (ro_in) ro = *ro_in;
-    else btf_robust_opts_default(&ro);
-    const int plain = ro.rounds <= 0;
+    else btf_robust_opts_default(&ro), ro.rounds = -1; /* auto, btf project's default */
+    const int automatic = ro.rounds < 0;
+    if (automatic) ro.rounds = 2;
+    int plain = ro.rounds <= 0;
     /* the views the inspection flags and its hot entries are left out, as
      * training leaves them */
     if (mask && !plain && !btf_inspect_data(B, &in, &ie)) {
-      int k = btf_robust_from_inspection(&ro, &in, &B->rig, mask);
-      if (masked_views) *masked_views = k;
+      if (automatic && !btf_inspect_flawed(&in)) {
+        ro.rounds = 0;
+        plain = 1;
+      } else {
+        int k = btf_robust_from_inspection(&ro, &in, &B->rig, mask);
+        if (masked_views) *masked_views = k;
+      }
     }
     rc = V && mask ? btf_project_robust(basis->U, B->n_lv, basis->d, B->m, B->n_tx, &ro, V, st,
                                         err)

@@ -97,7 +97,7 @@ static void fx_init(fixture_t *fx)
     if (btf_sim_render(&fx->rig, "leather", btf_sim_sample_seed("leather", 1, i), &b, &err))
       fx_fail("render", &err);
     btf_wlra_opts_t o;
-    btf_wlra_opts_product(&o);
+    btf_wlra_opts_default(&o);
     o.method = BTF_WLRA_FAST;
     o.rank = c;
     memset(&res[i], 0, sizeof res[i]);
@@ -120,7 +120,7 @@ static void fx_init(fixture_t *fx)
     const int n_tx = fx->truth.n_tx;
     float *V = malloc(sizeof(float) * (size_t)fx->d * n_tx);
     float *Bh = malloc(sizeof(float) * (size_t)n_lv * n_tx);
-    if (btf_project_robust(fx->U, n_lv, fx->d, fx->truth.m, n_tx, NULL, V, NULL, &err))
+    if (btf_project_weighted(fx->U, n_lv, fx->d, fx->truth.m, n_tx, 0, V, &err))
       fx_fail("project", &err);
     for (int i = 0; i < n_lv; i++)
       for (int j = 0; j < n_tx; j++) {

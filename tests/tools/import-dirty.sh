@@ -13,8 +13,8 @@
 # and misregistration are real information loss, not outliers: no weight
 # can give back what they took. So the bounds are against the plain weights
 # (--weights data), which the weight model must beat on training and on
-# projection, and loose ones against the clean pipeline (measured: 1.74x and
-# 2.48x; the plain projection 3.6x). The importer's inspection must report
+# projection, and loose ones against the clean pipeline (measured: 1.75x and
+# 2.52x; the plain projection 3.97x). The importer's inspection must report
 # the negatives and the dead view, and btf train the views it left out.
 # FLAWS=... runs every leather with those flaws only (an experiment).
 set -u
