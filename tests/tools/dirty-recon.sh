@@ -17,12 +17,7 @@
 set -u
 BTF=$1
 DMG=$2
-T=$(mktemp -d "${TMPDIR:-/tmp}/btf-dirty-XXXXXX")
-trap 'rm -rf "$T"' EXIT
-fail=0
-check() { if ! eval "$2"; then echo "FAIL: $1" >&2; fail=1; fi; }
-num() { sed -n "s/.*\"$1\":\\([^,}]*\\).*/\\1/p" "$2"; }
-le() { awk -v a="$1" -v b="$2" -v f="$3" 'BEGIN{exit !(a > 0 && a <= b * f)}'; }
+. "$(dirname "$0")/util.sh"
 
 "$BTF" synth --preset tiny --class leather --count 12 --seed 1 --out "$T/db" 2>/dev/null
 "$BTF" train --db "$T/db" --exclude leather-11 --out "$T/rel.exr" 2>/dev/null

@@ -20,12 +20,7 @@
 set -u
 BTF=$1
 GEN=$2
-T=$(mktemp -d "${TMPDIR:-/tmp}/btf-import-dirty-XXXXXX")
-trap 'rm -rf "$T"' EXIT
-fail=0
-check() { if ! eval "$2"; then echo "FAIL: $1" >&2; fail=1; fi; }
-num() { sed -n "s/.*\"$1\":\\([^,}]*\\).*/\\1/p" "$2"; }
-le() { awk -v a="$1" -v b="$2" -v f="$3" 'BEGIN{exit !(a > 0 && a <= b * f)}'; }
+. "$(dirname "$0")/util.sh"
 
 mkdir -p "$T/src" "$T/dbc" "$T/dbd"
 for k in 00 01 02 03 04 05 06 07 08 09 10 11; do
