@@ -50,6 +50,11 @@
  * which keeps the clean fit relative down to where the metric stops
  * looking; a caller that knows the camera's noise passes it.
  *
+ * When to apply it is the caller's: the model is not free on clean data (a
+ * basis trained under it loses the hardest entries a sparse reconstruction
+ * needs), so btf train and btf project apply it where the inspection finds
+ * the data flawed (docs/data.md has the numbers).
+ *
  * Scales are stored as floats in D's layout: s = +Inf is weight 0. */
 #include "solver/robust-private.h"
 #include "solver/wlra-private.h"
@@ -59,7 +64,6 @@
 #include <string.h>
 
 #include <cblas.h>
-
 
 void btf_robust_opts_default(btf_robust_opts_t *o)
 {

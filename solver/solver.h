@@ -113,7 +113,8 @@ typedef struct btf_wlra_result {
   float *U;             /* n_lv x c, orthonormal columns */
   float *V;             /* c x n_tx, rows mutually orthogonal, D ~ U V */
   float *sigma;         /* c: row norms of V, descending */
-  double objective;     /* final mean relative error (RMS of W (UV - D)) */
+  double objective;     /* final mean relative error (RMS of W (UV - D)); under the
+                           weight model over the entries it kept, at their weights */
   int iters;
   double seconds;
   size_t n_masked;      /* entries given weight 0 */
