@@ -578,7 +578,9 @@ int btf_store_amend_provenance(const char *dir, const char *key, const char *jso
   if (rc) return rc;
   btf_store_discard(s);
   json_error_t je;
-  json_t *o = json_load_file(path, 0, &je), *v = json_loads(json_text ? json_text : "", 0, NULL);
+  /* a scalar is a JSON value too (a noise floor) */
+  json_t *o = json_load_file(path, 0, &je),
+         *v = json_loads(json_text ? json_text : "", JSON_DECODE_ANY, NULL);
   json_t *prov = json_object_get(o, "provenance");
   if (!o || !v || !json_is_object(prov)) {
     json_decref(o), json_decref(v);

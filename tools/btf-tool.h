@@ -85,6 +85,9 @@ int btf_expand(const float *U, int n_lv, int d, const float *V, int n_tx, float 
 /* Inspects a loaded material (core.h btf_inspect_data) and says on report
  * (stderr when NULL) what it found, one line; a flawed one also warns in
  * the log. Returns the counts as JSON text (caller frees), NULL on failure. */
+/* provenance.noise_floor of a stored BTF (btf import --noise-floor), 0 if
+ * none or not a positive number. */
+double btf_data_noise_floor(const btf_data_t *b);
 /* What the weight model did (btf_project_robust, training): one line, and
  * the same as JSON (the basis meta, btf project --json). */
 void btf_print_robust(FILE *f, const char *who, const btf_robust_stats_t *s, int masked_views);

@@ -149,6 +149,8 @@ int btf_train_db(const btf_db_t *db, const btf_train_opts_t *o, btf_factor_t *ou
     if (mat) add_inspection(mat, &b, db->name[i], o->report, &in);
     btf_wlra_opts_t wo = o->wlra;
     if (o->weights_auto && !btf_inspect_flawed(&in)) wo.robust.rounds = 0;
+    /* the capture's own noise floor, where its importer recorded one */
+    if (!(wo.robust.noise > 0)) wo.robust.noise = btf_data_noise_floor(&b);
     /* the views the inspection flags and its hot entries are left out */
     unsigned char *rmask = NULL;
     int n_masked_views = 0;
@@ -378,6 +380,7 @@ int btf_project_metrics(const btf_factor_t *basis, const btf_data_t *B, const bt
     btf_robust_opts_t ro;
     if (ro_in) ro = *ro_in;
     else btf_robust_opts_default(&ro), ro.rounds = -1; /* auto, btf project's default */
+    if (!(ro.noise > 0)) ro.noise = btf_data_noise_floor(B);
     const int automatic = ro.rounds < 0;
     if (automatic) ro.rounds = 2;
     int plain = ro.rounds <= 0;
@@ -402,6 +405,14 @@ int btf_project_metrics(const btf_factor_t *basis, const btf_data_t *B, const bt
   if (!rc) rc = btf_metrics_compute(truth ? truth->m : B->m, xh, n, m);
   btf_free(xh);
   return rc;
+}
+
+double btf_data_noise_floor(const btf_data_t *b)
+{
+  json_t *j = b->provenance_json ? json_loads(b->provenance_json, 0, NULL) : NULL;
+  double v = j ? json_number_value(json_object_get(j, "noise_floor")) : 0;
+  json_decref(j);
+  return v > 0 && isfinite(v) ? v : 0;
 }
 
 void btf_print_robust(FILE *f, const char *who, const btf_robust_stats_t *s, int masked_views)

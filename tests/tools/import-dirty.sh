@@ -55,6 +55,13 @@ ecd=$(P "$T/bc.exr" "$T/dbd/leather-11.btf.d" d-11)
 edd=$(P "$T/bd.exr" "$T/dbd/leather-11.btf.d" d-11)
 edcp=$(P "$T/bdp.exr" "$T/dbc/leather-11.btf.d" c-11 "--weights data")
 ecdp=$(P "$T/bc.exr" "$T/dbd/leather-11.btf.d" d-11 "--weights data")
+# a noise floor given at import is the provenance's, and the floor btf
+# project then weighs that BTF with (docs/data.md: the lab's own noise)
+"$BTF" import --utia "$T/src/d-11" --out "$T/dn.btf.d" --noise-floor 2.5e-4 2>/dev/null
+"$BTF" project --json --basis "$T/bc.exr" --btf "$T/dn.btf.d" --truth "$T/src/d-11.truth.btf.d" >"$T/pn.json"
+check "the imported noise floor is kept and used" 'python3 -c "import json,sys; j=json.load(open(sys.argv[1])); p=json.load(open(sys.argv[2])); sys.exit(not (j[\"provenance\"][\"noise_floor\"] == 2.5e-4 and abs(p[\"weights\"][\"noise_floor\"] - 2.5e-4) < 1e-12))" "$T/dn.btf.d/btf.json" "$T/pn.json"'
+"$BTF" import --utia "$T/src/d-11" --out "$T/bad.btf.d" --noise-floor -1 2>"$T/bad.err"
+check "a negative noise floor is refused" '[ $? -eq 2 ] && grep -q -- "--noise-floor" "$T/bad.err" && [ ! -e "$T/bad.btf.d" ]'
 # (each score needs utia-gen's truth on the importer's rig: btf project
 # refuses another geometry, and le refuses an empty number)
 check "the clean pipeline scores ($ecc)" 'le "$ecc" 1 1'
