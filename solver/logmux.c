@@ -447,7 +447,7 @@ int btf_logbasis_fit_mux(const btf_logbasis_t *lb, const btf_logmux_rows_t *rows
        * judges it (a 0 stays in: a clipped dark reading; a dead camera's
        * images are the frame rule's, btf_frame_dead_cameras) */
       if (!(rw = malloc(sizeof(float) * (size_t)m * n_tx))) goto oom;
-      /* So does one more than a factor e^7 (1100) off what the prior
+      /* So does one more than a factor e^7 (1100) above what the prior
        * predicts (z = 0: every entry at the basis's reference, already at
        * the sample's level in the leveled fit): a camera at a wrong scale,
        * a hot pixel. A clean reading of a texel is within a few units of

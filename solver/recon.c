@@ -19,12 +19,13 @@
  *   absolute-metric Sigma doubly so).
  * robust (the product's, btf_recon_opts_product): the weight model for
  *   measured data (robust.c, docs/data.md). The first pass leaves out a
- *   reading below -20 eps or above e^7 x its column's median; irls_iter (2)
- *   passes then weigh every live reading by 1 / max(k_i z_j, eps) times
- *   Tukey's biweight of asinh(y/eps) - asinh(max(k_i z_j, 0)/eps), cut 3,
- *   and take c_j over the readings kept. Clean: the same error (tiny, 12
- *   samples: 0.3732 against 0.3739 plain); a camera image at 1e8 or with
- *   negatives: rejected (tests/tools/dirty-recon.sh).
+ *   reading below -20 eps or above e^7 x its column's median; a column
+ *   that held one out then gets irls_iter (2) passes that weigh every live
+ *   reading by 1 / max(k_i z_j, eps) times Tukey's biweight of asinh(y/eps)
+ *   - asinh(max(k_i z_j, 0)/eps), cut 3, with c_j over the readings kept. A
+ *   column that held none out is fitted exactly as without the model. A
+ *   camera image at 1e8 or with negatives: rejected, under 1% on the other
+ *   views (tests/tools/dirty-recon.sh).
  * Masks: mask[i,j] = 0 (saturated, dead, non-finite with mask_nonfinite)
  *   gives w_ij = 0. In PLAIN mode masked columns get their own 0/1-weighted
  *   system; the rest share the SVD.
