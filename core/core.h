@@ -393,12 +393,15 @@ int btf_frame_read(const char *path, btf_frame_t *f, btf_error_t *err);
  * the other cameras' median fraction is at most BTF_FRAME_LIVE_DARK (a dead
  * sensor or a lens cap: auto exposure gives a live image's low quantile its
  * target SNR, so a live one is dark in well under 1%). dead[c] = 1 for those
- * (n_cam bytes), frac[c] each camera's dark fraction (may be NULL). Returns
- * how many; 0 with fewer than 2 cameras. btfd's solver thread and btf
- * reconstruct leave those images out of the fit. */
+ * (n_cam bytes), frac[c] each camera's dark fraction and others[c] (for
+ * the cameras dark enough to be judged) the other cameras' median fraction
+ * (either may be NULL). Returns how many; 0 with fewer than 2 cameras.
+ * btfd's solver thread and btf reconstruct leave those images out of the
+ * fit. */
 #define BTF_FRAME_DEAD_DARK 0.95
 #define BTF_FRAME_LIVE_DARK 0.5
-int btf_frame_dead_cameras(const btf_frame_t *f, unsigned char *dead, float *frac);
+int btf_frame_dead_cameras(const btf_frame_t *f, unsigned char *dead, float *frac,
+                           float *others);
 
 /* ---- pictures (core/image.c, libpng) --------------------------------------
  * Tone mapping for people to look at, one rule for every picture (previews,

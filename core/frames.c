@@ -362,7 +362,8 @@ fail:
   return rc;
 }
 
-int btf_frame_dead_cameras(const btf_frame_t *f, unsigned char *dead, float *frac_out)
+int btf_frame_dead_cameras(const btf_frame_t *f, unsigned char *dead, float *frac_out,
+                           float *others_out)
 {
   const int nc = f->n_cam;
   const size_t n = (size_t)f->width * f->height * 3;
@@ -383,7 +384,9 @@ int btf_frame_dead_cameras(const btf_frame_t *f, unsigned char *dead, float *fra
     size_t q = 0;
     for (int c = 0; c < nc; c++)
       if (c != cam) o[q++] = frac[c];
-    if (btf_median_inplace_f(o, q) > BTF_FRAME_LIVE_DARK) continue; /* the others' */
+    const float med = (float)btf_median_inplace_f(o, q); /* the others' */
+    if (others_out) others_out[cam] = med;
+    if (med > BTF_FRAME_LIVE_DARK) continue;
     dead[cam] = 1;
     k++;
   }

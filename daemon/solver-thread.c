@@ -417,20 +417,15 @@ static void dead_images(solver_ctx_t *c, const btfd_item_t *it)
   const int nc = s->n_cam, n = s->n_tx;
   if (nc < 2 || !c->dead_steps || nc > 64) return;
   unsigned char dead[64];
-  float frac[64];
-  if (!btf_frame_dead_cameras(&it->fr, dead, frac)) return;
+  float frac[64], med[64];
+  if (!btf_frame_dead_cameras(&it->fr, dead, frac, med)) return;
   for (int cam = 0; cam < nc; cam++) {
     if (!dead[cam]) continue;
-    float o[64];
-    size_t k = 0;
-    for (int q = 0; q < nc; q++)
-      if (q != cam) o[k++] = frac[q];
-    const double med = btf_median_inplace_f(o, k); /* the others', for the log */
     memset(c->KM + (size_t)(c->n_keep + cam) * n, 0, (size_t)n);
     if (!c->dead_steps[cam]++)
       BTF_WARN("scan", "%s: step %d: camera %d read dark (%.0f%% of its entries, the others' "
                "median %.1f%%): a dead camera or a lens cap? Its images leave the final fit",
-               s->spec.id, it->fr.step, cam, 100 * frac[cam], 100 * med);
+               s->spec.id, it->fr.step, cam, 100 * frac[cam], 100 * med[cam]);
     pthread_mutex_lock(&s->mu);
     s->st.dead_images++;
     pthread_mutex_unlock(&s->mu);

@@ -46,6 +46,8 @@ typedef struct btf_train_opts {
                              its inspection finds flawed; a clean one gets the
                              plain weights (docs/data.md says why) */
 } btf_train_opts_t;
+/* btf train's defaults: the fast WLRA with the weight model, auto. */
+void btf_train_opts_product(btf_train_opts_t *o);
 
 /* Trains a per-material basis for every database entry, one material in
  * memory at a time, and merges them into d columns. out is a bare basis

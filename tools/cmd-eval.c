@@ -802,9 +802,8 @@ static int get_basis(const char *cache, const btf_db_t *train, const char *hold,
     if (f->d == d && meta_materials_match(f->meta_json, train)) return 0;
     btf_factor_free(f);
   }
-  btf_train_opts_t to = {0};
-  btf_wlra_opts_product(&to.wlra);
-  to.weights_auto = 1; /* btf train's default */
+  btf_train_opts_t to;
+  btf_train_opts_product(&to);
   to.wlra.rank = c;
   to.dims = d;
   int rc = btf_train_db(train, &to, f, NULL, err);

@@ -75,9 +75,8 @@ int cmd_realism(int argc, char **argv)
     btf_store_open(db.path[0], &s, NULL);
     int c = rank ? rank : btf_store_rig(s)->rank_c, d = dims ? dims : btf_store_rig(s)->dims_d;
     btf_store_discard(s);
-    btf_train_opts_t to = {0};
-    btf_wlra_opts_product(&to.wlra);
-    to.weights_auto = 1; /* btf train's default */
+    btf_train_opts_t to;
+    btf_train_opts_product(&to);
     to.wlra.rank = c;
     to.wlra.progress = 1;
     to.dims = d;

@@ -125,7 +125,7 @@ static int read_frame(const char *path, int k, const btf_schedule_t *s, uint64_t
 static int mask_dead(const btf_frame_t *fr, uint8_t *mask, int n_tx, int *dead_per_cam)
 {
   unsigned char dead[64];
-  if (fr->n_cam > 64 || !btf_frame_dead_cameras(fr, dead, NULL)) return 0;
+  if (fr->n_cam > 64 || !btf_frame_dead_cameras(fr, dead, NULL, NULL)) return 0;
   int k = 0;
   for (int cam = 0; cam < fr->n_cam; cam++)
     if (dead[cam]) {

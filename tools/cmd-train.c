@@ -112,8 +112,8 @@ int cmd_train(int argc, char **argv)
       btf_logbasis_free(&lb);
     }
   } else {
-    btf_train_opts_t to = {0};
-    btf_wlra_opts_product(&to.wlra);
+    btf_train_opts_t to;
+    btf_train_opts_product(&to);
     to.wlra.method = m == 0 ? BTF_WLRA_REFERENCE : BTF_WLRA_FAST;
     to.wlra.rank = rank;
     to.wlra.seed = seed;

@@ -119,6 +119,27 @@ static void add_inspection(json_t *mat, const btf_data_t *b, const char *who, FI
   if (j) json_object_set_new(mat, "inspection", j);
 }
 
+void btf_train_opts_product(btf_train_opts_t *o)
+{
+  memset(o, 0, sizeof *o);
+  btf_wlra_opts_product(&o->wlra);
+  o->weights_auto = 1;
+}
+
+/* The weight model for one BTF, as training and projection both apply it:
+ * auto leaves a BTF its inspection finds clean to the plain weights (rounds
+ * 0); a flawed one (or any, when not auto) gets the inspection's flagged
+ * views as a row mask (mask: n_lv bytes) and its hot threshold. The floor
+ * is the BTF's own (provenance noise_floor) unless ro has one. Returns the
+ * number of views masked. */
+static int weights_for(const btf_data_t *b, const btf_inspect_t *in, int automatic,
+                       btf_robust_opts_t *ro, unsigned char *mask)
+{
+  if (!(ro->noise > 0)) ro->noise = btf_data_noise_floor(b);
+  if (automatic && !btf_inspect_flawed(in)) ro->rounds = 0;
+  return ro->rounds > 0 && mask ? btf_robust_from_inspection(ro, in, &b->rig, mask) : 0;
+}
+
 int btf_train_db(const btf_db_t *db, const btf_train_opts_t *o, btf_factor_t *out,
                  double *fit_err, btf_error_t *err)
 {
@@ -148,14 +169,8 @@ int btf_train_db(const btf_db_t *db, const btf_train_opts_t *o, btf_factor_t *ou
     memset(&in, 0, sizeof in);
     if (mat) add_inspection(mat, &b, db->name[i], o->report, &in);
     btf_wlra_opts_t wo = o->wlra;
-    if (o->weights_auto && !btf_inspect_flawed(&in)) wo.robust.rounds = 0;
-    /* the capture's own noise floor, where its importer recorded one */
-    if (!(wo.robust.noise > 0)) wo.robust.noise = btf_data_noise_floor(&b);
-    /* the views the inspection flags and its hot entries are left out */
-    unsigned char *rmask = NULL;
-    int n_masked_views = 0;
-    if (wo.robust.rounds > 0 && masks && (rmask = malloc((size_t)b.n_lv)))
-      n_masked_views = btf_robust_from_inspection(&wo.robust, &in, &b.rig, rmask);
+    unsigned char *rmask = masks ? malloc((size_t)b.n_lv) : NULL;
+    int n_masked_views = weights_for(&b, &in, o->weights_auto, &wo.robust, rmask);
     if (n_masked_views) { /* kept for the merge, which fills those rows */
       masks[i] = rmask;
       rmask = NULL;
@@ -377,23 +392,17 @@ int btf_project_metrics(const btf_factor_t *basis, const btf_data_t *B, const bt
     unsigned char *mask = malloc((size_t)B->n_lv);
     btf_inspect_t in;
     btf_error_t ie = {0};
-    btf_robust_opts_t ro;
-    if (ro_in) ro = *ro_in;
-    else btf_robust_opts_default(&ro), ro.rounds = -1; /* auto, btf project's default */
-    if (!(ro.noise > 0)) ro.noise = btf_data_noise_floor(B);
-    const int automatic = ro.rounds < 0;
-    if (automatic) ro.rounds = 2;
-    int plain = ro.rounds <= 0;
-    /* the views the inspection flags and its hot entries are left out, as
-     * training leaves them */
-    if (mask && !plain && !btf_inspect_data(B, &in, &ie)) {
-      if (automatic && !btf_inspect_flawed(&in)) {
-        ro.rounds = 0;
-        plain = 1;
-      } else {
-        int k = btf_robust_from_inspection(&ro, &in, &B->rig, mask);
-        if (masked_views) *masked_views = k;
-      }
+    btf_robust_opts_t ro, def;
+    btf_robust_opts_default(&def);
+    ro = ro_in ? *ro_in : def;
+    const int automatic = !ro_in || ro.rounds < 0; /* NULL: btf project's default, auto */
+    if (automatic) ro.rounds = def.rounds;
+    /* the weights as training gives them (weights_for) */
+    if (mask && ro.rounds > 0 && !btf_inspect_data(B, &in, &ie)) {
+      int k = weights_for(B, &in, automatic, &ro, mask);
+      if (masked_views) *masked_views = k;
+    } else if (!(ro.noise > 0)) {
+      ro.noise = btf_data_noise_floor(B);
     }
     rc = V && mask ? btf_project_robust(basis->U, B->n_lv, basis->d, B->m, B->n_tx, &ro, V, st,
                                         err)
