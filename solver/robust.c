@@ -10,9 +10,10 @@
  * exposure scale, a hot pixel) is fitted like any entry.
  *
  * The model here:
- *  1. The first fit leaves out every d below -phi (no noise reads so far
- *     below 0: a flaw, fitted at the floor's weight it would drag the fit
- *     too far for its residual to show) and the rows masked by the caller
+ *  1. The first fit leaves out every d below -20 phi (no noise reads so
+ *     far below 0: a flaw, fitted at the floor's weight it would drag the
+ *     fit too far for its residual to show; the frames' fits use the same
+ *     20, recon.c) and the rows masked by the caller
  *     (the views an inspection flagged), and weighs the rest by
  *     1 / max(d, phi): for clean data this is exactly the plain relative
  *     fit. A 0 stays in: a clipped dark reading is a measurement, and held
@@ -109,7 +110,7 @@ void btf_robust__init(const float *D, int m, int n, size_t ldd, double phi,
       if (!isfinite(d[j])) {
         s[j] = INFINITY;
         st->nonfinite++;
-      } else if (!(d[j] > -fphi)) {
+      } else if (!(d[j] > -BTF_ROBUST_NEG_FLOORS * fphi)) {
         s[j] = INFINITY;
         st->nonpositive++;
       } else if (d[j] > hot) {
@@ -123,6 +124,32 @@ void btf_robust__init(const float *D, int m, int n, size_t ldd, double phi,
   st->rejected = st->nonpositive + st->hot;
 }
 
+/* The floor the data's own noise sets (see the header): among the darkest
+ * DARK_Q of the sampled entries by their prediction t, where the fit's
+ * error (relative, so small in absolute terms) falls below the additive
+ * noise, the entries that read below their prediction: 1.4826 x their
+ * median t - d. Noise is symmetric; a fit's miss at a dark prediction is
+ * mostly one way, the data brighter (a basis row that no training BTF
+ * showed predicts 0 where the data is typical: counted both ways it read as
+ * a floor at the data's median), so only that side would mislead. */
+#define DARK_Q 0.01
+#define DARK_MIN 50
+static double dark_floor(float *tq, float *res, size_t ns)
+{
+  const size_t want = (size_t)(DARK_Q * (double)ns);
+  if (want < DARK_MIN) return 0;
+  float *cp = malloc(sizeof(float) * ns);
+  if (!cp) return 0;
+  memcpy(cp, tq, sizeof(float) * ns);
+  const float q = btf_kth_f(cp, ns, want);
+  size_t k = 0;
+  for (size_t i = 0; i < ns; i++)
+    if (tq[i] <= q && res[i] < 0) cp[k++] = -res[i];
+  const double f = k >= DARK_MIN / 2 ? BTF_ROBUST_MAD_SIGMA * btf_median_inplace_f(cp, k) : 0;
+  free(cp);
+  return f;
+}
+
 int btf_robust__reweight(const float *D, int m, int n, size_t ldd, const double *U,
                          const double *V, int c, double pred_scale, double phi,
                          const btf_robust_opts_t *o, float *S, btf_robust_stats_t *st)
@@ -132,18 +159,18 @@ int btf_robust__reweight(const float *D, int m, int n, size_t ldd, const double 
   const unsigned char *row_mask = o->row_mask;
   enum { RB = 64 };
   double *T = malloc(sizeof(double) * RB * (size_t)n);
-  /* a strided sample of |r| for the spread: at most ~1e6 entries */
+  /* a strided sample of |r| for the spread, and of (t, |d - t|) for the
+   * dark floor: at most ~1e6 entries */
   size_t stride = (size_t)m * n / 1000000 + 1, ns = 0;
-  float *samp = malloc(sizeof(float) * ((size_t)m * n / stride + 2));
-  if (!T || !samp) {
-    free(T);
-    free(samp);
+  const size_t cap = (size_t)m * n / stride + 2;
+  float *samp = malloc(sizeof(float) * cap), *tq = malloc(sizeof(float) * cap);
+  float *ad = malloc(sizeof(float) * cap);
+  if (!T || !samp || !tq || !ad) {
+    free(T), free(samp), free(tq), free(ad);
     return BTF_ENOMEM;
   }
-  st->phi = phi;
-  const double inv_phi = 1.0 / phi;
   size_t idx = 0;
-  /* pass 1: r into S (finite, live entries), the sample of |r| */
+  /* pass 1: d - t into S (finite, live entries), the dark sample */
   for (int ib = 0; ib < m; ib += RB) {
     const int nr = m - ib < RB ? m - ib : RB;
     cblas_dgemm(CblasRowMajor, CblasNoTrans, CblasNoTrans, nr, n, c, pred_scale,
@@ -159,13 +186,34 @@ int btf_robust__reweight(const float *D, int m, int n, size_t ldd, const double 
           s[j] = INFINITY;
           continue;
         }
-        const double res = btf_robust__resid(d[j], t[j], inv_phi);
-        s[j] = (float)res;
-        if (idx % stride == 0)
-          samp[ns++] = (float)fabs(res);
+        s[j] = (float)(d[j] - t[j]);
+        if (idx % stride == 0) {
+          tq[ns] = (float)t[j];
+          ad[ns++] = s[j];
+        }
       }
     }
   }
+  /* the given floor, or the one the dark entries show if that is higher:
+   * below it, the asinh residual must stay linear, so noise is weighed
+   * and never rejected as a factor-20 error (a floor at 0.2 x the read
+   * noise rejected one dark reading of a noisy leather and cost 13%) */
+  const double dark = o->no_dark_floor ? 0 : dark_floor(tq, ad, ns);
+  if (dark > phi) phi = dark;
+  st->phi = phi;
+  const double inv_phi = 1.0 / phi;
+  ns = idx = 0;
+  for (int i = 0; i < m; i++) {
+    const float *d = D + (size_t)i * ldd;
+    float *s = S + (size_t)i * ldd;
+    for (int j = 0; j < n; j++, idx++) {
+      if (isinf(s[j])) continue;
+      const double res = btf_robust__resid(d[j], (double)d[j] - s[j], inv_phi);
+      s[j] = (float)res;
+      if (idx % stride == 0) samp[ns++] = (float)fabs(res);
+    }
+  }
+  free(tq), free(ad);
   double mad = ns ? btf_median_inplace_f(samp, ns) : 0;
   double k = BTF_ROBUST_TUKEY_C * BTF_ROBUST_MAD_SIGMA * mad;
   if (!(k >= k_min))

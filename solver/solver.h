@@ -66,6 +66,7 @@ typedef struct btf_robust_opts {
   double k_min;        /* the rejection cut on |r| never falls below (default 3) */
   const unsigned char *row_mask; /* n_lv; nonzero: row left out (a flagged view) */
   double hot_at;       /* > 0: entries above it are left out (the inspection's hot rule) */
+  int no_dark_floor;   /* 1: phi as given, never raised to the dark entries' noise */
 } btf_robust_opts_t;
 void btf_robust_opts_default(btf_robust_opts_t *o);
 /* What an inspection (core/inspect.c) gives the fits: its flagged views as
@@ -80,7 +81,7 @@ typedef struct btf_robust_stats {
   size_t n;            /* entries */
   size_t nonfinite;    /* NaN/Inf: weight 0 */
   size_t masked_rows;  /* entries of the rows the caller left out */
-  size_t nonpositive;  /* d <= -phi (below 0 beyond noise), out of the first fit */
+  size_t nonpositive;  /* d <= -20 phi (below 0 beyond noise), out of the first fit */
   size_t hot;          /* above hot_at: left out */
   size_t rejected;     /* weight 0 after the last round (first fit: the non-positive) */
   size_t downweighted; /* kept at less than half their weight */

@@ -34,13 +34,15 @@ int cmd_project(int argc, char **argv)
              "Prints the held-out projection error: mean relative error, log-RMSE,\n"
              "relative RMSE, median relative error and tone-mapped PSNR, all against\n"
              "the BTF as stored. A relative-L2 basis is fitted under the weight model\n"
-             "for measured data (docs/data.md) where the inspection finds the BTF flawed\n"
-             "(auto; robust: always), and what it rejected is printed; data fits every\n"
+             "for measured data (docs/data.md) where the BTF is measured (imported) or\n"
+             "its inspection finds it flawed (auto; robust: always), and what it\n"
+             "rejected is printed; data fits every\n"
              "finite entry with the plain weights 1/max(x, eps) (the minimiser of the\n"
              "mean relative error on clean data). --truth scores the\n"
              "projection of a flawed BTF against its clean truth instead (a non-finite\n"
              "truth entry is skipped). --noise-floor: the data's noise in its units (the\n"
-             "camera's read noise after the merge) [1e-3 x the median].\n");
+             "camera's read noise after the merge) [estimated from the darkest entries,\n"
+             "at least 1e-3 x the median].\n");
       return 0;
     default: return 2;
     }

@@ -58,8 +58,10 @@ int cmd_train(int argc, char **argv)
              "  --weights       robust: the weight model for measured data (flagged views\n"
              "                  left out, gross flaws rejected; docs/data.md); data: the\n"
              "                  plain 1/max(x, eps) weights of every finite entry; auto:\n"
-             "                  robust for a material its inspection finds flawed [auto]\n"
-             "  --noise-floor X the data's noise floor in its units [1e-3 x the median]\n");
+             "                  robust for a measured (imported) material or one its\n"
+             "                  inspection finds flawed [auto]\n"
+             "  --noise-floor X the data's noise floor in its units [estimated from the\n"
+             "                  darkest entries, at least 1e-3 x the median]\n");
       return 0;
     default: return 2;
     }

@@ -126,9 +126,23 @@ void btf_train_opts_product(btf_train_opts_t *o)
   o->weights_auto = 1;
 }
 
+/* A measured BTF (btf import's provenance names its importer), as opposed
+ * to one btf synth rendered: clean by construction. */
+static int btf_data_measured(const btf_data_t *b)
+{
+  json_t *j = b->provenance_json ? json_loads(b->provenance_json, 0, NULL) : NULL;
+  const int m = j && json_is_string(json_object_get(j, "importer"));
+  json_decref(j);
+  return m;
+}
+
 /* The weight model for one BTF, as training and projection both apply it:
- * auto leaves a BTF its inspection finds clean to the plain weights (rounds
- * 0); a flawed one (or any, when not auto) gets the inspection's flagged
+ * auto leaves a synthetic BTF its inspection finds clean to the plain
+ * weights (rounds 0). A measured one always gets the model: its flaws
+ * include some no inspection sees (a misregistered view: projected 0.0511
+ * against 0.0916 plain in import-dirty's sets), and on a clean measured
+ * set the model costs nothing (0.02496 against 0.02504; trained, 0.0247
+ * against 0.0250). A flawed one (or any, when not auto) gets the inspection's flagged
  * views as a row mask (mask: n_lv bytes) and its hot threshold. The floor
  * is the BTF's own (provenance noise_floor) unless ro has one. Returns the
  * number of views masked. */
@@ -136,7 +150,7 @@ static int weights_for(const btf_data_t *b, const btf_inspect_t *in, int automat
                        btf_robust_opts_t *ro, unsigned char *mask)
 {
   if (!(ro->noise > 0)) ro->noise = btf_data_noise_floor(b);
-  if (automatic && !btf_inspect_flawed(in)) ro->rounds = 0;
+  if (automatic && !btf_inspect_flawed(in) && !btf_data_measured(b)) ro->rounds = 0;
   return ro->rounds > 0 && mask ? btf_robust_from_inspection(ro, in, &b->rig, mask) : 0;
 }
 

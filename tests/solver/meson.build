@@ -14,6 +14,7 @@ solver_tests = {
   'logest' : 'unit',
   'recon-stability' : 'stability',
   'recon-properties' : 'properties',
+  'noise-floor' : 'unit',
 }
 foreach t, suite : solver_tests
   test(t, executable('test-' + t, 'test-' + t + '.c',

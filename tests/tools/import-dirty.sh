@@ -62,6 +62,20 @@ ecdp=$(P "$T/bc.exr" "$T/dbd/leather-11.btf.d" d-11 "--weights data")
 check "the imported noise floor is kept and used" 'python3 -c "import json,sys; j=json.load(open(sys.argv[1])); p=json.load(open(sys.argv[2])); sys.exit(not (j[\"provenance\"][\"noise_floor\"] == 2.5e-4 and abs(p[\"weights\"][\"noise_floor\"] - 2.5e-4) < 1e-12))" "$T/dn.btf.d/btf.json" "$T/pn.json"'
 "$BTF" import --utia "$T/src/d-11" --out "$T/bad.btf.d" --noise-floor -1 2>"$T/bad.err"
 check "a negative noise floor is refused" '[ $? -eq 2 ] && grep -q -- "--noise-floor" "$T/bad.err" && [ ! -e "$T/bad.btf.d" ]'
+# read noise alone, which the inspection does not flag: a measured BTF
+# gets the model all the same, its floor is the noise's own (known: the SD
+# utia-gen drew with) and its projection no worse than the plain weights'
+# (measured 0.02732 against 0.02742; held at eps, the floor 0.2 x the
+# noise, one noisy dark entry taken for a miss cost 0.0311)
+"$GEN" "$T/src/n-11" leather 11 noise 111 >"$T/gen-n.txt"
+sd=$(sed -n 's/.*noise SD \([0-9.e+-]*\).*/\1/p' "$T/gen-n.txt")
+"$BTF" import --utia "$T/src/n-11" --out "$T/n.btf.d" 2>/dev/null
+en=$(P "$T/bc.exr" "$T/n.btf.d" n-11)
+floor=$(python3 -c 'import json,sys; print(json.load(open(sys.argv[1]))["weights"]["noise_floor"])' "$T/p.json")
+enp=$(P "$T/bc.exr" "$T/n.btf.d" n-11 "--weights data")
+echo "read noise alone: floor $floor for an SD of $sd; log-RMSE $en (plain weights $enp)"
+check "read noise: the floor $floor is the SD $sd within 0.7-1.5x" 'awk -v f="$floor" -v s="$sd" "BEGIN{exit !(s > 0 && f >= 0.7 * s && f <= 1.5 * s)}"'
+check "read noise: the model ($en) is no worse than the plain weights ($enp)" 'le "$en" "$enp" 1.01'
 # (each score needs utia-gen's truth on the importer's rig: btf project
 # refuses another geometry, and le refuses an empty number)
 check "the clean pipeline scores ($ecc)" 'le "$ecc" 1 1'

@@ -162,7 +162,9 @@ int main(int argc, char **argv)
       }
     }
   }
-  printf("%ld negative, %ld saturated of %zu\n", n_neg, n_sat, N);
+  printf("%ld negative, %ld saturated of %zu", n_neg, n_sat, N);
+  if (f_noise) printf("; noise SD %.6g", 0.005 * med);
+  printf("\n");
   btf_data_free(&b);
   btf_rig_free(&rig);
   return 0;
