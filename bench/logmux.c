@@ -80,7 +80,7 @@ int main(int argc, char **argv)
     }
   }
   ptr[m] = q;
-  btf_logmux_rows_t rows = {m, ptr, lv, w};
+  btf_logmux_rows_t rows = {m, ptr, lv, w, NULL};
 
   /* the truth and its measurements */
   float *Y = malloc(sizeof(float) * (size_t)m * n_tx);

@@ -350,6 +350,12 @@ enum btf_hdr_flag {
 int btf_hdr_merge(const btf_hdr_noise_t *nz, int n_exp, const double *exposure_s,
                   const uint16_t *raw, size_t n_px, float *radiance, float *variance,
                   uint8_t *flags, btf_error_t *err);
+/* The merge's SD at zero radiance for this bracket, in radiance units: the
+ * noise floor of the frame (the fits' floor for its dark readings). At zero
+ * signal only the longest exposure t is used (the others are "near zero"),
+ * so it is sqrt(dark t + read^2 + gain^2/12) / (scale t). NaN for bad
+ * arguments. */
+double btf_hdr_zero_sd(const btf_hdr_noise_t *nz, int n_exp, const double *exposure_s);
 
 /* ---- merged sample frames (core/frames.c) --------------------------------
  * What a scan captures, one file per schedule step: the HDR-merged images of
@@ -361,10 +367,12 @@ int btf_hdr_merge(const btf_hdr_noise_t *nz, int n_exp, const double *exposure_s
  * fR + 4 fG + 16 fB, 0 = all valid; flags[] holds them per channel), attribute
  * "frame" (JSON string: step, rot, pat, rig_time_s, exposures_s[],
  * schedule_fp, checksum as 16 hex digits; optional applied_unix_s and
- * shot_unix_s, written only when > 0). checksum = FNV-1a 64 over the
+ * shot_unix_s, written only when > 0, and noise_sd[n_cam], written when
+ * recorded). checksum = FNV-1a 64 over the
  * radiance then the flag bytes. Written to PATH.tmp, fsynced, renamed and
  * the directory fsynced: a file that exists under its final name is whole.
  * The reader recomputes the checksum: a mismatch is BTF_EFORMAT. */
+#define BTF_FRAME_CAM_MAX 100 /* two-digit camera index in the channel names */
 typedef struct btf_frame {
   int step, rot, pat;
   int n_cam, width, height;    /* n_tx = width * height * 3 per camera */
@@ -380,6 +388,10 @@ typedef struct btf_frame {
    * recorded (offline simulation). They let a dry run be checked against a
    * device's own log (the emulator's timestamps). */
   double applied_unix_s, shot_unix_s;
+  /* Per camera, the merge's SD at zero radiance (btf_hdr_zero_sd): the
+   * floor the fits give the frame's dark readings. 0 = not recorded (a
+   * frame from before it was), and the fits fall back to their eps. */
+  float noise_sd[BTF_FRAME_CAM_MAX];
 } btf_frame_t;
 int btf_frame_alloc(btf_frame_t *f, int n_cam, int width, int height);
 void btf_frame_free(btf_frame_t *f);

@@ -14,7 +14,8 @@
  * "frame" is a JSON object {"step", "rot", "pat", "n_cam", "rig_time_s",
  * "exposures_s": [...], "schedule_fp": "16 hex", "checksum": "16 hex"}, plus
  * "applied_unix_s" and "shot_unix_s" when recorded (> 0; not covered by
- * the checksum, which covers pixels only).
+ * the checksum, which covers pixels only), and "noise_sd": [n_cam numbers
+ * >= 0] when recorded (any > 0).
  *
  * Invariants:
  *  - checksum = FNV-1a 64 over the radiance bytes (native float32, n_cam *
@@ -37,7 +38,7 @@
 #include <stdlib.h>
 #include <string.h>
 
-#define FRAME_CAM_MAX 100 /* two-digit camera index in the channel names */
+#define FRAME_CAM_MAX BTF_FRAME_CAM_MAX
 
 int btf_frame_alloc(btf_frame_t *f, int n_cam, int width, int height)
 {
@@ -173,6 +174,21 @@ int btf_frame_write(const char *path, btf_frame_t *f, btf_error_t *err)
     json_object_set_new(o, "applied_unix_s", json_real(f->applied_unix_s));
   if (o && f->shot_unix_s > 0 && isfinite(f->shot_unix_s))
     json_object_set_new(o, "shot_unix_s", json_real(f->shot_unix_s));
+  int any_nz = 0;
+  for (int c = 0; c < f->n_cam; c++) {
+    if (!(f->noise_sd[c] >= 0) || !isfinite(f->noise_sd[c])) {
+      json_decref(o);
+      free(fl), free(ch);
+      return btf_error_set(err, BTF_EINVAL, "frame %s: noise_sd[%d] = %g is not >= 0", path, c,
+                           (double)f->noise_sd[c]);
+    }
+    any_nz |= f->noise_sd[c] > 0;
+  }
+  if (o && any_nz) {
+    json_t *nz = json_array();
+    for (int c = 0; c < f->n_cam; c++) json_array_append_new(nz, json_real(f->noise_sd[c]));
+    json_object_set_new(o, "noise_sd", nz);
+  }
   char *js = o ? json_dumps(o, JSON_COMPACT | JSON_REAL_PRECISION(17)) : NULL;
   json_decref(o);
   if (!js) {
@@ -212,7 +228,7 @@ static int parse_meta(const char *js, btf_frame_t *f, uint64_t *cs, const char *
   }
   static const char *keys[] = {"step", "rot", "pat", "n_cam", "rig_time_s",
                                "exposures_s", "schedule_fp", "checksum", "applied_unix_s",
-                               "shot_unix_s"};
+                               "shot_unix_s", "noise_sd"};
   const char *key;
   json_t *val;
   json_object_foreach(o, key, val) {
@@ -261,6 +277,24 @@ static int parse_meta(const char *js, btf_frame_t *f, uint64_t *cs, const char *
       goto out;
     }
     *wall_dst[i] = json_number_value(w);
+  }
+  json_t *nz = json_object_get(o, "noise_sd");
+  if (nz) {
+    if (!json_is_array(nz) || (int)json_array_size(nz) != f->n_cam) {
+      rc = btf_error_set(err, BTF_EFORMAT, "frame %s: field 'noise_sd' is not %d numbers", path,
+                         f->n_cam);
+      goto out;
+    }
+    for (int c = 0; c < f->n_cam; c++) {
+      json_t *e = json_array_get(nz, c);
+      const double v = json_is_number(e) ? json_number_value(e) : NAN;
+      if (!(v >= 0) || !isfinite(v) || v > 3e38) {
+        rc = btf_error_set(err, BTF_EFORMAT, "frame %s: noise_sd[%d] is not a number >= 0", path,
+                           c);
+        goto out;
+      }
+      f->noise_sd[c] = (float)v;
+    }
   }
   if (parse_hex16(json_string_value(json_object_get(o, "schedule_fp")), &f->schedule_fp)) {
     rc = btf_error_set(err, BTF_EFORMAT, "frame %s: field 'schedule_fp' is not 16 hex digits", path);
@@ -345,6 +379,7 @@ int btf_frame_read(const char *path, btf_frame_t *f, btf_error_t *err)
   memcpy(f->exposures_s, m.exposures_s, sizeof f->exposures_s);
   f->schedule_fp = m.schedule_fp;
   f->applied_unix_s = m.applied_unix_s, f->shot_unix_s = m.shot_unix_s;
+  memcpy(f->noise_sd, m.noise_sd, sizeof f->noise_sd);
   f->checksum = btf_frame_checksum(f);
   if (f->checksum != cs) {
     rc = btf_error_set(err, BTF_EFORMAT,

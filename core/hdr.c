@@ -81,3 +81,15 @@ int btf_hdr_merge(const btf_hdr_noise_t *nz, int n_exp, const double *exposure_s
   }
   return 0;
 }
+
+double btf_hdr_zero_sd(const btf_hdr_noise_t *nz, int n_exp, const double *exposure_s)
+{
+  if (!nz || !exposure_s || n_exp < 1 || !(nz->scale_e_per_s > 0)) return NAN;
+  double t = 0;
+  for (int k = 0; k < n_exp; k++)
+    if (exposure_s[k] > t) t = exposure_s[k];
+  if (!(t > 0) || !isfinite(t)) return NAN;
+  const double g = nz->gain_e_per_dn;
+  const double v = nz->dark_e_per_s * t + nz->read_noise_e * nz->read_noise_e + g * g / 12.0;
+  return sqrt(v) / (nz->scale_e_per_s * t);
+}

@@ -43,7 +43,9 @@
  * quantiles, no kind) are rebuilt under the new name, never misread. */
 #define EXPO_TABLE_KIND "btf_expo_table/1"
 /* The estimate's calibration file beside a schedule (SCHEDULE.cal.json). */
-#define CAL_KIND "btfd estimate calibration/1"
+/* /2: the log fit takes the frames' noise floors (btf_frame_t.noise_sd); a /1 file was
+ * calibrated without them, so it is rebuilt, never used */
+#define CAL_KIND "btfd estimate calibration/2"
 
 static pthread_mutex_t build_mu = PTHREAD_MUTEX_INITIALIZER;
 static atomic_int cancelled;

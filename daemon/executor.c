@@ -482,6 +482,8 @@ static int merge_all(exec_ctx_t *x, int k, const btf_sched_step_t *run, const bt
                            fl, err);
     if (rc) return btfd_error_wrap(err, rc, "step %d camera %d: HDR merge: ", k, c);
     noise_rel_cam(y, x->var, fl, (size_t)npx, nacc, ncnt);
+    const double sd0 = btf_hdr_zero_sd(&hdr[c], run->n_exp, run->exposures_s);
+    fr->noise_sd[c] = isfinite(sd0) ? (float)sd0 : 0.f;
     *n_sat += btf_expo_saturated(fl, (size_t)npx);
   }
   return 0;

@@ -172,6 +172,7 @@ typedef struct solver_ctx {
    * images and the saturation mask, n_keep rows */
   float *KA, *KY;
   uint8_t *KM;
+  float *KN;                   /* each kept row's noise floor (btf_frame_t.noise_sd) */
   long n_keep, cap_keep;
   int *steps;                  /* the schedule step of each kept frame (the log fit's rows) */
   int *dead_steps;             /* n_cam: steps whose image of that camera read dark (dead_images) */
@@ -342,6 +343,7 @@ static void live_estimate(solver_ctx_t *c)
       mk[(size_t)r * n_sub + i] = c->KM[src] && isfinite(c->KY[src]);
     }
   if (!rc) rc = btf_sched_logmux_rows(&s->sched, s->geom, c->steps, (int)n_steps, &rows, &err);
+  rows.noise = c->KN;
   btf_logfit_opts_t fo;
   btf_logfit_opts_default(&fo);
   if (!rc)
@@ -488,7 +490,10 @@ static void process_frame(solver_ctx_t *c, btfd_item_t *it)
     int *st = km ? realloc(c->steps, sizeof(int) * (size_t)(cap / nc + 1)) : NULL;
     if (st)
       c->steps = st;
-    if (!st) {
+    float *kn = st ? realloc(c->KN, sizeof(float) * (size_t)cap) : NULL;
+    if (kn)
+      c->KN = kn;
+    if (!kn) {
       btf_error_set(&err, BTF_ENOMEM, "out of memory keeping %ld rows of %d texels", cap, n);
       fail(c, &err, "keep frame");
       return;
@@ -500,6 +505,7 @@ static void process_frame(solver_ctx_t *c, btfd_item_t *it)
   for (size_t k = 0; k < (size_t)nc * n; k++)
     c->KM[(size_t)c->n_keep * n + k] = !(it->fr.flags[k] & BTF_HDR_SATURATED);
   dead_images(c, it);
+  for (int cam = 0; cam < nc; cam++) c->KN[c->n_keep + cam] = it->fr.noise_sd[cam];
   c->steps[c->n_keep / nc] = it->fr.step;
   c->n_keep += nc;
   if ((rc = btf_online_add_frame(c->on, c->a, nc, it->fr.radiance, c->mask, &err))) {
@@ -621,6 +627,7 @@ static int solve_log(solver_ctx_t *c, json_t *m, btf_factor_t *f, json_t *qualit
     mask[e] = c->KM[e] && isfinite(c->KY[e]);
   rc = btf_sched_logmux_rows(&s->sched, s->geom, c->steps, (int)(c->n_keep / s->n_cam), &rows,
                              err);
+  rows.noise = c->KN; /* the camera's floor for each kept row */
   if (!rc) {
     json_object_set_new(m, "fit", json_string("log"));
     json_object_set_new(m, "log_basis", json_string(state_rel(&s->spec, s->spec.log_basis_path)));
@@ -892,7 +899,8 @@ void *btfd_solver_main(void *arg)
     btfd_item_free(it);
   }
   btf_online_free(c.on);
-  free(c.a), free(c.mask), free(c.Vp), free(c.errs), free(c.KA), free(c.KY), free(c.KM), free(c.steps);
+  free(c.a), free(c.mask), free(c.Vp), free(c.errs), free(c.KA), free(c.KY), free(c.KM), free(c.KN),
+      free(c.steps);
   free(c.dead_steps);
   return NULL;
 }

@@ -738,7 +738,7 @@ int btf_sched_logmux_rows(const btf_schedule_t *s, const btf_rig_t *rig, const i
     }
   }
   ptr[m] = q;
-  *rows = (btf_logmux_rows_t){m, ptr, lv, w};
+  *rows = (btf_logmux_rows_t){m, ptr, lv, w, NULL};
   return 0;
 }
 

@@ -119,10 +119,24 @@ out:
   return rc;
 }
 
-int btf_simscan_logfit(const btf_rig_t *rig, const btf_logbasis_t *lb,
-                       const btf_logfit_opts_t *fo, const btf_schedule_t *sch, const float *Y,
-                       const uint8_t *mask, const btf_data_t *truth, btf_factor_t *F,
-                       btf_simscan_fit_t *out, btf_error_t *err)
+float *btf_simscan_noise(const btf_cam_model_t *cam, const btf_schedule_t *sch, int n_cam)
+{
+  float *nz = malloc(sizeof(float) * ((size_t)sch->n_steps * n_cam + 1));
+  if (!nz) return NULL;
+  btf_hdr_noise_t h;
+  btf_cam_hdr_noise(cam, &h);
+  for (int k = 0; k < sch->n_steps; k++) {
+    const double sd = btf_hdr_zero_sd(&h, sch->steps[k].n_exp, sch->steps[k].exposures_s);
+    for (int c = 0; c < n_cam; c++) nz[(size_t)k * n_cam + c] = isfinite(sd) ? (float)sd : 0.f;
+  }
+  return nz;
+}
+
+int btf_simscan_logfit(const btf_rig_t *rig, const btf_cam_model_t *cam,
+                       const btf_logbasis_t *lb, const btf_logfit_opts_t *fo,
+                       const btf_schedule_t *sch, const float *Y, const uint8_t *mask,
+                       const btf_data_t *truth, btf_factor_t *F, btf_simscan_fit_t *out,
+                       btf_error_t *err)
 {
   const int n_lv = btf_rig_n_lv(rig), n_tx = btf_rig_n_tx(rig);
   const size_t nx = (size_t)n_lv * n_tx;
@@ -134,6 +148,9 @@ int btf_simscan_logfit(const btf_rig_t *rig, const btf_logbasis_t *lb,
   int rc = xh ? 0 : btf_error_set(err, BTF_ENOMEM, "simulated scan: out of memory"), have_lr = 0;
   memset(out, 0, sizeof *out);
   if (!rc) rc = btf_sched_logmux_rows(sch, rig, NULL, sch->n_steps, &rows, err);
+  float *nz = !rc && cam ? btf_simscan_noise(cam, sch, rig->n_cam) : NULL;
+  if (!rc && cam && !nz) rc = btf_error_set(err, BTF_ENOMEM, "simulated scan: out of memory");
+  rows.noise = nz;
   if (!rc) rc = btf_logmux_result(lb, rig, &rows, Y, mask, fo, NULL, F, &out->info, err);
   if (!rc) {
     rc = btf_logresult_from_factor(F, &lr, err);
@@ -148,6 +165,7 @@ int btf_simscan_logfit(const btf_rig_t *rig, const btf_logbasis_t *lb,
   if (have_lr) btf_logresult_free(&lr);
   btf_factor_free(&own);
   btf_sched_logmux_rows_free(&rows);
+  free(nz);
   btf_free(xh);
   return rc;
 }
@@ -209,12 +227,13 @@ int btf_simscan_calibrate(const btf_rig_t *rig, const btf_cam_model_t *cam,
     if (!rc)
       rc = btf_simscan_capture(rig, cam, eo, &B, &s, noise_seed ^ (0x5ca1ab1eULL * (k + 1)),
                                noise_free, Y, mk, &ret, err);
-    if (!rc) rc = btf_simscan_logfit(rig, lb, fo, &s, Y, mk, &B, NULL, &fit, err);
+    const btf_cam_model_t *fc = noise_free ? NULL : cam;
+    if (!rc) rc = btf_simscan_logfit(rig, fc, lb, fo, &s, Y, mk, &B, NULL, &fit, err);
     for (int i = 0; !rc && k == 0 && i < n_pk; i++) {
       btf_schedule_t p = s;
       p.n_steps = pk[i];
       btf_simscan_fit_t pf;
-      rc = btf_simscan_logfit(rig, lb, fo, &p, Y, mk, &B, NULL, &pf, err);
+      rc = btf_simscan_logfit(rig, fc, lb, fo, &p, Y, mk, &B, NULL, &pf, err);
       pe[i] = pf.m.log_rmse, pr[i] = pf.ho.frame_log_rmse;
     }
     if (!rc) {

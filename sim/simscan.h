@@ -35,18 +35,27 @@ int btf_simscan_capture(const btf_rig_t *rig, const btf_cam_model_t *cam,
                         uint64_t seed, int noise_free, float *Y, uint8_t *mask,
                         long *n_retakes, btf_error_t *err);
 
+/* Each row's noise floor, as btfd's frames record it (btf_frame_t
+ * noise_sd): the merge's SD at zero signal for the exposures the capture
+ * wrote into sch's steps, row step * n_cam + cam. A malloc'd array of
+ * n_steps * n_cam, or NULL (out of memory). */
+float *btf_simscan_noise(const btf_cam_model_t *cam, const btf_schedule_t *sch, int n_cam);
+
 /* btfd's final log fit of captured frames (btf_logmux_result with fo), its
  * held-out check (btf_logmux_heldout, every 5th step) and the result
- * against the truth. F (may be NULL) receives the result. */
+ * against the truth. F (may be NULL) receives the result. cam: the camera
+ * the frames were captured with, whose noise floors the fit takes as btfd
+ * takes the frames' (NULL: none, for noise-free frames). */
 typedef struct btf_simscan_fit {
   btf_metrics_t m;
   btf_logmux_info_t info;
   btf_logmux_heldout_t ho;
 } btf_simscan_fit_t;
-int btf_simscan_logfit(const btf_rig_t *rig, const btf_logbasis_t *lb,
-                       const btf_logfit_opts_t *fo, const btf_schedule_t *sch, const float *Y,
-                       const uint8_t *mask, const btf_data_t *truth, btf_factor_t *F,
-                       btf_simscan_fit_t *out, btf_error_t *err);
+int btf_simscan_logfit(const btf_rig_t *rig, const btf_cam_model_t *cam,
+                       const btf_logbasis_t *lb, const btf_logfit_opts_t *fo,
+                       const btf_schedule_t *sch, const float *Y, const uint8_t *mask,
+                       const btf_data_t *truth, btf_factor_t *F, btf_simscan_fit_t *out,
+                       btf_error_t *err);
 
 /* The estimate's calibration for a schedule: the reference ref (a training
  * leather) and BTF_SIMSCAN_NCAL samples of other classes, each captured

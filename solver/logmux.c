@@ -359,7 +359,7 @@ int btf_logbasis_fit_mux(const btf_logbasis_t *lb, const btf_logmux_rows_t *rows
   double *Us = NULL, *lref = NULL, *lo = NULL, *hi = NULL, *L = NULL, *Zb = NULL, *G = NULL,
          *g = NULL, *Ud = NULL, *E = NULL;
   float *Xv = NULL, *Rv = NULL;
-  double *Xd = NULL, *lt = NULL;
+  double *Xd = NULL, *lt = NULL, *ex = NULL; /* ex: each row's floor above eps W */
   float *rw = NULL; /* the robust rounds' factor on each reading's weight */
   const int rounds = o.log_resid && o.robust > 0 ? o.robust : 0;
   long n_rej = 0;
@@ -430,15 +430,19 @@ int btf_logbasis_fit_mux(const btf_logbasis_t *lb, const btf_logmux_rows_t *rows
      * so a sum of W's worth of terms is at least eps W, and a reading below
      * that (noise around dark entries) is read as that floor */
     lt = malloc(sizeof(double) * (size_t)m * n_tx);
-    if (!lt) goto oom;
+    ex = malloc(sizeof(double) * (size_t)m);
+    if (!lt || !ex) goto oom;
     for (int i = 0; i < m; i++) {
       double W = 0;
       for (int q = rows->ptr[i]; q < rows->ptr[i + 1]; q++) W += rows->w[q];
+      /* the camera's noise, where it is above eps W, is the floor: a dark
+       * reading's noise then costs what it is, not ln(noise / eps W) */
+      ex[i] = btf_logmux_row_floor(rows, i, eps * W) - eps * W;
       for (int j = 0; j < n_tx; j++) {
         size_t e = (size_t)i * n_tx + j;
         /* a row with no light (W 0) says nothing */
         om[e] = W > 0 && isfinite(Y[e]) && (!mask || mask[e]) ? 1.0 : 0.0;
-        if (om[e] != 0) lt[e] = log(fmax(Y[e], 0.0) + eps * W);
+        if (om[e] != 0) lt[e] = log(fmax(Y[e], 0.0) + eps * W + ex[i]);
       }
     }
     if (rounds) {
@@ -459,12 +463,13 @@ int btf_logbasis_fit_mux(const btf_logbasis_t *lb, const btf_logmux_rows_t *rows
           W += rows->w[q];
           s0 += rows->w[q] * ((double)lb->ref[rows->lv[q]] + eps);
         }
-        const double l0 = s0 > 0 ? log(s0) : 0;
+        const double l0 = s0 > 0 ? log(s0 + ex[i]) : 0;
         for (int j = 0; j < n_tx; j++) {
           size_t e = (size_t)i * n_tx + j;
           rw[e] = 1.f;
           if (om[e] != 0 &&
-              (!(Y[e] > -BTF_ROBUST_NEG_FLOORS * eps * W) || lt[e] - l0 > BTF_ROBUST_PRIOR_CUT))
+              (!(Y[e] > -BTF_ROBUST_NEG_FLOORS * (eps * W + ex[i])) ||
+               lt[e] - l0 > BTF_ROBUST_PRIOR_CUT))
             rw[e] = -1.f, om[e] = 0;
         }
       }
@@ -539,7 +544,7 @@ int btf_logbasis_fit_mux(const btf_logbasis_t *lb, const btf_logmux_rows_t *rows
           if (o.log_resid) {
             /* s = yh + eps W > 0; the row's weight is 1 / s at this point,
              * which the Jacobian below (and the posterior) read */
-            double sh = 0;
+            double sh = ex[i];
             for (int q = rows->ptr[i]; q < rows->ptr[i + 1]; q++)
               sh += rows->w[q] * fabs(Et[qloc[q]]);
             const double rwi = rw ? rw[(size_t)i * n_tx + j] : 1.0;
@@ -577,7 +582,7 @@ int btf_logbasis_fit_mux(const btf_logbasis_t *lb, const btf_logmux_rows_t *rows
           for (int i = 0; i < m; i++) {
             const size_t e = (size_t)i * n_tx + j;
             if (!(rw[e] < 0) && (om[e] == 0 || !(rw[e] > 0))) continue; /* masked, rejected */
-            double sh = 0;
+            double sh = ex[i];
             for (int q = rows->ptr[i]; q < rows->ptr[i + 1]; q++)
               sh += rows->w[q] * fabs(Et[qloc[q]]);
             const double b = btf_robust__sqrt_biweight((lt[e] - log(sh)) / BTF_ROBUST_K_LOG);
@@ -693,6 +698,7 @@ done:
   free(om);
   free(rw);
   free(lt);
+  free(ex);
   free(res);
   free(prec);
   free(Us);
@@ -825,7 +831,8 @@ static double level_of(const btf_logbasis_t *lb, const btf_logmux_rows_t *rows, 
       double yh = 0;
       for (int q = rows->ptr[i]; q < rows->ptr[i + 1]; q++)
         yh += rows->w[q] * (double)(Bh ? Bh[(size_t)rows->lv[q] * n_tx + j] : lb->ref[rows->lv[q]]);
-      double r = log(fmax(Y[e], 0.0) + eps * W) - log(fmax(yh, 0.0) + eps * W);
+      const double fl = btf_logmux_row_floor(rows, i, eps * W);
+      double r = log(fmax(Y[e], 0.0) + fl) - log(fmax(yh, 0.0) + fl);
       if (isfinite(r)) v[n++] = r;
     }
   }
@@ -900,4 +907,10 @@ void btf_logbasis_at_level(const btf_logbasis_t *lb, double g, float *ref, btf_l
   out->ref = ref;
   out->eps = g * lb->eps;
   out->train_max = g * lb->train_max;
+}
+
+double btf_logmux_row_floor(const btf_logmux_rows_t *rows, int i, double eps_w)
+{
+  const double n = rows && rows->noise ? (double)rows->noise[i] : 0;
+  return n > eps_w && isfinite(n) ? n : eps_w;
 }

@@ -231,12 +231,13 @@ int btf_logmux_heldout(const btf_logbasis_t *lb, const btf_rig_t *rig,
   float *Yt = malloc(sizeof(float) * (size_t)rows->m * n_tx);
   uint8_t *mt = malloc((size_t)rows->m * n_tx);
   float *Bh = btf_alloc(sizeof(float) * (size_t)n_lv * n_tx), *ref = malloc(sizeof(float) * n_lv);
+  float *nz = rows->noise ? malloc(sizeof(float) * rows->m) : NULL;
   int rc = 0;
-  if (!ptr || !lv || !w || !Yt || !mt || !Bh || !ref) {
+  if (!ptr || !lv || !w || !Yt || !mt || !Bh || !ref || (rows->noise && !nz)) {
     rc = btf_error_set(err, BTF_ENOMEM, "held-out check: out of memory");
     goto out;
   }
-  btf_logmux_rows_t tr = {0, ptr, lv, w};
+  btf_logmux_rows_t tr = {0, ptr, lv, w, nz};
   ptr[0] = 0;
   int held = 0;
   for (int st = 0; st < n_steps; st++) {
@@ -251,6 +252,7 @@ int btf_logmux_heldout(const btf_logbasis_t *lb, const btf_rig_t *rig,
         w[ptr[tr.m] + nq] = rows->w[q];
       }
       memcpy(Yt + (size_t)tr.m * n_tx, Y + (size_t)r * n_tx, sizeof(float) * n_tx);
+      if (nz) nz[tr.m] = rows->noise[r];
       for (int j = 0; j < n_tx; j++)
         mt[(size_t)tr.m * n_tx + j] = !mask || mask[(size_t)r * n_tx + j];
       ptr[tr.m + 1] = ptr[tr.m] + nq;
@@ -281,7 +283,8 @@ int btf_logmux_heldout(const btf_logbasis_t *lb, const btf_rig_t *rig,
         double yh = 0;
         for (int q = rows->ptr[r]; q < rows->ptr[r + 1]; q++)
           yh += rows->w[q] * (double)Bh[(size_t)rows->lv[q] * n_tx + j];
-        double res = log(fmax(Y[e], 0.0) + lbl.eps * W) - log(fmax(yh, 0.0) + lbl.eps * W);
+        const double fl = btf_logmux_row_floor(rows, r, lbl.eps * W);
+        double res = log(fmax(Y[e], 0.0) + fl) - log(fmax(yh, 0.0) + fl);
         if (!isfinite(res)) continue;
         ss += res * res;
         n++;
@@ -293,7 +296,7 @@ int btf_logmux_heldout(const btf_logbasis_t *lb, const btf_rig_t *rig,
   out->level = level;
   if (n) out->frame_log_rmse = sqrt(ss / n);
 out:
-  free(ptr), free(lv), free(w), free(Yt), free(mt), free(ref);
+  free(ptr), free(lv), free(w), free(Yt), free(mt), free(ref), free(nz);
   btf_free(Bh);
   return rc;
 }

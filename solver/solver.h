@@ -204,7 +204,12 @@ typedef struct btf_logmux_rows {
   const int *ptr;       /* m + 1 offsets into lv, w */
   const int *lv;        /* basis row of each term */
   const float *w;       /* its weight (the LED level) */
+  const float *noise;   /* m, or NULL: each reading's noise SD at zero signal (the
+                           HDR merge's, btf_hdr_zero_sd), in Y's units; its log
+                           residual's floor is then max(eps W, noise), not eps W */
 } btf_logmux_rows_t;
+/* That floor of reading i, eps_w = eps W of its row (logmux.c). */
+double btf_logmux_row_floor(const btf_logmux_rows_t *rows, int i, double eps_w);
 typedef struct btf_logmux_opts {
   double lambda;        /* prior weight = expected relative residual (0.02) */
   int max_iter;         /* evaluations per texel (40) */

@@ -616,6 +616,11 @@ static int run_logmux(ctx_t *c, rows_t *R, int twin, const btf_schedule_t *sch,
     if (!rc)
       rc = btf_plank_capture(&c->plan, c->proxy, &ps, c->seed ^ 0x10a, c->noise_free, Yp, mp,
                              NULL, err);
+    /* the proxy's frames' noise floors, as btfd's frames carry them */
+    float *nzp = !rc && !c->noise_free ? btf_simscan_noise(&c->plan.cam, &ps, c->rig->n_cam)
+                                       : NULL;
+    if (!rc && !c->noise_free && !nzp) rc = btf_error_set(err, BTF_ENOMEM, "eval: out of memory");
+    rows.noise = nzp;
     free(ps.steps);
     /* each fit at the frames' level, as the product fits (solver.h) */
     btf_logbasis_t lbp = c->lb;
@@ -668,12 +673,17 @@ static int run_logmux(ctx_t *c, rows_t *R, int twin, const btf_schedule_t *sch,
     }
     r->proxy_err = best;
     r->proxy_log = best_log;
+    rows.noise = NULL;
+    free(nzp);
     free(Yp);
     free(xs);
     free(mp);
   }
   o.lambda = *lambda;
   o.logvar = *gamma > 0 ? lv : NULL; /* gamma 0 keeps the MAP: no posterior needed */
+  float *nz = !rc && !c->noise_free ? btf_simscan_noise(&c->plan.cam, sch, c->rig->n_cam) : NULL;
+  if (!rc && !c->noise_free && !nz) rc = btf_error_set(err, BTF_ENOMEM, "eval: out of memory");
+  rows.noise = nz;
   double t1 = btf_now_s();
   btf_logbasis_t lbh = c->lb;
   double lev = 1, cap_h;
@@ -702,6 +712,7 @@ static int run_logmux(ctx_t *c, rows_t *R, int twin, const btf_schedule_t *sch,
   }
   free(lv);
   free(lref);
+  free(nz);
   btf_sched_logmux_rows_free(&rows);
   return rc;
 }

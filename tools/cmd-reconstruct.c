@@ -181,7 +181,7 @@ static int reconstruct_log(const btf_factor_t *f, const btf_schedule_t *s, const
   btf_frame_t fr = {0};
   btf_data_t res = {0}, tb = {0};
   btf_factor_t F = {0};
-  float *Y = NULL, *lvar = NULL;
+  float *Y = NULL, *lvar = NULL, *noise = NULL;
   btf_logmux_rows_t rows = {0};
   /* R.btf.d: the exact per-entry shrink, expanded; otherwise factorised */
   const size_t ol = strlen(out);
@@ -197,9 +197,10 @@ static int reconstruct_log(const btf_factor_t *f, const btf_schedule_t *s, const
   size_t m_max = (size_t)s->n_steps * nc;
   Y = malloc(sizeof(float) * m_max * n_tx);
   mask = malloc(m_max * n_tx);
+  noise = malloc(sizeof(float) * (m_max ? m_max : 1));
   used = calloc(s->n_steps ? s->n_steps : 1, sizeof(int));
   missing = calloc(s->n_steps ? s->n_steps : 1, sizeof(int));
-  if (!Y || !mask || !used || !missing) {
+  if (!Y || !mask || !noise || !used || !missing) {
     fprintf(stderr, "btf reconstruct: out of memory\n");
     goto done;
   }
@@ -219,7 +220,8 @@ static int reconstruct_log(const btf_factor_t *f, const btf_schedule_t *s, const
       goto done;
     }
     const int m0 = m;
-    for (int cam = 0; cam < nc; cam++, m++)
+    for (int cam = 0; cam < nc; cam++, m++) {
+      noise[m] = fr.noise_sd[cam]; /* the merge's floor, as btfd's fit takes it */
       for (int j = 0; j < n_tx; j++) {
         size_t e = (size_t)cam * n_tx + j, o = (size_t)m * n_tx + j;
         float y = fr.radiance[e];
@@ -228,6 +230,7 @@ static int reconstruct_log(const btf_factor_t *f, const btf_schedule_t *s, const
         mask[o] = !(fr.flags[e] & BTF_HDR_SATURATED) && isfinite(y);
         if (mask[o] && y > y_max) y_max = y;
       }
+    }
     mask_dead(&fr, mask + (size_t)m0 * n_tx, n_tx, dead_cam);
     last_time_s = fr.rig_time_s;
     used[n_used++] = k;
@@ -249,6 +252,7 @@ static int reconstruct_log(const btf_factor_t *f, const btf_schedule_t *s, const
     fprintf(stderr, "btf reconstruct: %s\n", err.msg);
     goto done;
   }
+  rows.noise = noise;
   json_t *miss = json_array();
   for (int i = 0; i < n_missing; i++) json_array_append_new(miss, json_integer(missing[i]));
   json_t *meta = json_pack("{s:s,s:i,s:i,s:o,s:f}", "log_basis", lb_path, "frames", n_used,
@@ -395,7 +399,7 @@ static int reconstruct_log(const btf_factor_t *f, const btf_schedule_t *s, const
   rc = 0;
 done:
   btf_frame_free(&fr);
-  free(Y), free(mask), free(used), free(missing);
+  free(Y), free(mask), free(noise), free(used), free(missing);
   btf_sched_logmux_rows_free(&rows);
   btf_free(lvar);
   btf_data_free(&res);

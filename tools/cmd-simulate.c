@@ -227,6 +227,9 @@ int cmd_simulate(int argc, char **argv)
     fr.rig_time_s = end_k;
     fr.n_exp = step->n_exp;
     memcpy(fr.exposures_s, step->exposures_s, sizeof(double) * step->n_exp);
+    const double sd0 = btf_hdr_zero_sd(&nz, step->n_exp, step->exposures_s);
+    /* noise-free frames have no floor to give the fits */
+    for (int c = 0; c < fr.n_cam; c++) fr.noise_sd[c] = isfinite(sd0) && !noise_free ? (float)sd0 : 0.f;
     fr.schedule_fp = sfp;
     char path[4096];
     btf_frame_path(path, sizeof path, out, k);

@@ -92,7 +92,9 @@ static int scan_one(const btf_plan_t *plan, const btf_logbasis_t *lb, const floa
   btf_logfit_opts_t fo;
   btf_logfit_opts_default(&fo);
   btf_simscan_fit_t fit;
-  if ((rc = btf_simscan_logfit(rig, lb, &fo, &s, Y, mk, B, NULL, &fit, err))) goto out;
+  if ((rc = btf_simscan_logfit(rig, noise_free ? NULL : &plan->cam, lb, &fo, &s, Y, mk, B, NULL,
+                               &fit, err)))
+    goto out;
   r->m4l = fit.m;
   r->level = fit.info.level;
   r->heldout = fit.ho.frame_log_rmse;
@@ -151,7 +153,8 @@ static int stop_curve(const btf_plan_t *plan, const btf_logbasis_t *lb, int d,
     p.n_steps = k;
     btf_simscan_fit_t fit;
     btf_plank_time_t t;
-    rc = btf_simscan_logfit(rig, lb, &fo, &p, Y, mk, B, NULL, &fit, err);
+    rc = btf_simscan_logfit(rig, noise_free ? NULL : &plan->cam, lb, &fo, &p, Y, mk, B, NULL,
+                            &fit, err);
     if (!rc) rc = btf_plank_time(plan, &s, k, &t, err);
     if (rc) break;
     btf_unk_stop_t *q = &out->stop[out->n_stop++];

@@ -113,6 +113,7 @@ int main(void)
   CHECK(g.schedule_fp == 0x0123456789abcdefULL);
   CHECK(g.checksum == f.checksum);
   CHECK(g.applied_unix_s == 0 && g.shot_unix_s == 0); /* not recorded: absent */
+  for (int c = 0; c < NC; c++) CHECK(g.noise_sd[c] == 0); /* likewise */
   btf_frame_free(&g);
   CHECK(g.radiance == NULL && g.flags == NULL);
 
@@ -130,6 +131,20 @@ int main(void)
     CHECK(w.checksum == f.checksum); /* stamps are metadata, not pixels */
     btf_frame_free(&w);
     f.applied_unix_s = f.shot_unix_s = 0;
+    /* the noise floors likewise, per camera, as floats */
+    for (int c = 0; c < NC; c++) f.noise_sd[c] = 1e-4f * (float)(c + 1) / 3;
+    CHECK_MSG(btf_frame_write(wpath, &f, &e) == 0, "%s", e.msg);
+    CHECK_MSG(btf_frame_read(wpath, &w, &e) == 0, "%s", e.msg);
+    for (int c = 0; c < NC; c++) CHECK_EQ(w.noise_sd[c], f.noise_sd[c]);
+    btf_frame_free(&w);
+    /* a floor that is no SD is refused, and nothing is written */
+    f.noise_sd[1] = -1;
+    snprintf(wpath, sizeof wpath, "%s/neg.exr", tmp);
+    CHECK(btf_frame_write(wpath, &f, &e) == BTF_EINVAL && strstr(e.msg, "noise_sd[1]"));
+    CHECK(tu_file_size(wpath) < 0);
+    f.noise_sd[1] = NAN;
+    CHECK(btf_frame_write(wpath, &f, &e) == BTF_EINVAL);
+    memset(f.noise_sd, 0, sizeof f.noise_sd);
   }
 
   /* layout (core.h): c{CC}.G pixel (x, y) = radiance[cam][(y*W+x)*3+1];
@@ -263,10 +278,16 @@ int main(void)
       "\"schedule_fp\":\"00000000000000ff\",\"checksum\":\"0000000000000000\"}",
       "{\"step\":1,\"rot\":0,\"pat\":2,\"n_cam\":3,\"rig_time_s\":1.5,\"exposures_s\":[0.1],"
       "\"schedule_fp\":\"ff\",\"checksum\":\"0000000000000000\"}",
-      "not json"};
+      "not json",
+      "{\"step\":1,\"rot\":0,\"pat\":2,\"n_cam\":3,\"rig_time_s\":1.5,\"exposures_s\":[0.1],"
+      "\"schedule_fp\":\"00000000000000ff\",\"checksum\":\"0000000000000000\","
+      "\"noise_sd\":[0.1,0.2]}",
+      "{\"step\":1,\"rot\":0,\"pat\":2,\"n_cam\":3,\"rig_time_s\":1.5,\"exposures_s\":[0.1],"
+      "\"schedule_fp\":\"00000000000000ff\",\"checksum\":\"0000000000000000\","
+      "\"noise_sd\":[0.1,-0.2,0.3]}"};
   const char *why[] = {"unknown field 'x'", "'step'", "exposures_s[0]", "schedule_fp",
-                       "not a JSON object"};
-  for (int i = 0; i < 5; i++) {
+                       "not a JSON object", "'noise_sd' is not 3", "noise_sd[1]"};
+  for (int i = 0; i < 7; i++) {
     at.s = bad_js[i];
     CHECK(btf__exr_write_atomic(bpath, &part, 1, &e) == 0);
     memset(&e, 0, sizeof e);

@@ -144,9 +144,46 @@ static void test_noisy(void)
   free(f);
 }
 
+/* btf_hdr_zero_sd against the merge itself: the empirical SD of the merged
+ * radiance of pixels at zero radiance, exposed through the camera model, is
+ * what it predicts (within 3%: 40000 pixels give the SD to 0.4%), for a
+ * bracket and for a single exposure; bad arguments give NaN. */
+static void test_zero_sd(void)
+{
+  btf_cam_model_t c = btf_cam_model_default();
+  btf_hdr_noise_t nz;
+  btf_cam_hdr_noise(&c, &nz);
+  enum { NP = 40000 };
+  static const double br[2][3] = {{0.002, 0.016, 0.128}, {0.5, 0, 0}};
+  static const int nb[2] = {3, 1};
+  float *Lt = calloc(NP, sizeof *Lt), *L = malloc(NP * sizeof *L);
+  uint16_t *raw = malloc((size_t)3 * NP * sizeof *raw);
+  uint8_t *f = malloc(NP);
+  btf_sim_rng_t r;
+  btf_sim_rng_seed(&r, 77);
+  for (int b = 0; b < 2; b++) {
+    for (int k = 0; k < nb[b]; k++)
+      CHECK(btf_cam_expose(&c, Lt, NP, br[b][k], &r, raw + (size_t)k * NP, NULL, NULL) == 0);
+    CHECK(btf_hdr_merge(&nz, nb[b], br[b], raw, NP, L, NULL, f, NULL) == 0);
+    double s = 0, s2 = 0;
+    for (int i = 0; i < NP; i++) s += L[i], s2 += (double)L[i] * L[i];
+    const double mean = s / NP, sd = sqrt(s2 / NP - mean * mean);
+    const double pred = btf_hdr_zero_sd(&nz, nb[b], br[b]);
+    printf("zero-signal SD, bracket %d: measured %.4g, predicted %.4g (mean %.3g)\n", b, sd, pred,
+           mean);
+    CHECK_MSG(fabs(sd / pred - 1) < 0.03, "bracket %d: SD %g, predicted %g", b, sd, pred);
+  }
+  const double t0[1] = {0};
+  CHECK(isnan(btf_hdr_zero_sd(&nz, 1, t0)));
+  CHECK(isnan(btf_hdr_zero_sd(&nz, 0, br[0])));
+  CHECK(isnan(btf_hdr_zero_sd(NULL, 3, br[0])));
+  free(Lt), free(L), free(raw), free(f);
+}
+
 int main(void)
 {
   test_exact();
   test_noisy();
+  test_zero_sd();
   return check_result("test-hdr");
 }

@@ -140,7 +140,7 @@ int main(void)
       }
     }
     memset(mask, 1, (size_t)m * n_tx);
-    btf_logmux_rows_t rows = {m, ptr, lvi, w};
+    btf_logmux_rows_t rows = {m, ptr, lvi, w, NULL};
     /* level off: the basis as trained, whose span the capture is in */
     btf_logfit_opts_t fo = {0, 0, 0, 0, 2};
     btf_factor_t F;
@@ -262,17 +262,17 @@ int main(void)
     dome.n_led = 6;
     dome.n_cam = 1;
     dome.led_dir = dirs;
-    btf_logmux_rows_t single = {3, ptr1, lv, w}, mixed = {3, ptr2, lv, w}, none = {0, ptr1, lv, w};
+    btf_logmux_rows_t single = {3, ptr1, lv, w, NULL}, mixed = {3, ptr2, lv, w, NULL}, none = {0, ptr1, lv, w, NULL};
     CHECK(btf_logfit_lambda_auto(&dome, &single) == 0.2);
     /* one sum of LEDs 1 and 2 (one ring) beside two single rows: median K 1 */
     CHECK(btf_logfit_lambda_auto(&dome, &mixed) == 0.2);
     /* arcs of 3 on ring A at rotation 1 (lv = n_led + led), median K 3 */
     const int ptr3[] = {0, 3, 6}, lv3[] = {6, 7, 8, 7, 8, 9};
-    btf_logmux_rows_t arc3 = {2, ptr3, lv3, w};
+    btf_logmux_rows_t arc3 = {2, ptr3, lv3, w, NULL};
     CHECK_NEAR(btf_logfit_lambda_auto(&dome, &arc3), 0.2 / sqrt(3.0), 1e-15);
     /* one of the two sums crosses rings (LED 3 with LED 4): not arcs */
     const int lv4[] = {0, 1, 2, 3, 4, 5};
-    btf_logmux_rows_t cross = {2, ptr3, lv4, w};
+    btf_logmux_rows_t cross = {2, ptr3, lv4, w, NULL};
     CHECK(btf_logfit_lambda_auto(&dome, &cross) == 0.02);
     CHECK(btf_logfit_lambda_auto(&dome, &none) == 0.02);
   }

@@ -24,6 +24,9 @@
  *  - btf_logmux_shrink at gamma 1.5 against the minimiser of the mean
  *    squared relative error over log-normal samples (sum 1/x / sum 1/x^2),
  *    and its edge cases (gamma 0, v 0, v huge -> 0, in place);
+ *  - the camera's noise floor (rows.noise): the fit is a minimum of the
+ *    objective with that floor, and beats the fit at eps W against the
+ *    truth (0.059 against 0.085);
  *  - stability: every row masked (the prior: x = ref), a NaN measurement
  *    (weight 0: the same result as masking it), fewer rows than d at lambda
  *    0 (finite, fits the rows), all-zero measurements (finite, >= 0), the
@@ -114,7 +117,7 @@ static void measure(const prob_t *p, double noise, float *Y)
 
 static btf_logmux_rows_t rows_of(const prob_t *p)
 {
-  return (btf_logmux_rows_t){p->m, p->ptr, p->lv, p->w};
+  return (btf_logmux_rows_t){p->m, p->ptr, p->lv, p->w, NULL};
 }
 
 static double max_rel(const prob_t *p, const float *Bh)
@@ -132,6 +135,8 @@ static void free_prob(prob_t *p)
 
 /* which residual the fits below use (opts.log_resid) */
 static int g_log;
+/* the rows' noise floors (btf_logmux_rows_t.noise; NULL: none) */
+static const float *g_noise;
 
 /* residuals of texel j, written out: r_i(z) = (y_i - yh_i(z)) / max(y_i,
  * ey), or with g_log ln(max(y_i, 0) + eps W_i) - ln(yh_i(z) + eps W_i), W_i
@@ -149,8 +154,8 @@ static void residuals(const prob_t *p, const float *Y, const double *z, int j, d
       yh += p->w[q] * (((double)p->lb.ref[l] + p->lb.eps) * exp(v) - p->lb.eps);
     }
     double y = Y[i * N_TX + j];
-    r[i] = g_log ? log(fmax(y, 0) + p->lb.eps * W) - log(yh + p->lb.eps * W)
-                 : (y - yh) / fmax(y, ey);
+    const double fl = g_noise && g_noise[i] > p->lb.eps * W ? g_noise[i] : p->lb.eps * W;
+    r[i] = g_log ? log(fmax(y, 0) + fl) - log(yh - p->lb.eps * W + fl) : (y - yh) / fmax(y, ey);
   }
 }
 
@@ -260,6 +265,70 @@ static void test_minimum(void)
     for (int k = 0; k < D; k++) zerr = fmax(zerr, fabs(z[k] - p.z[k * N_TX + j]));
     CHECK_MSG(zerr < 0.3, "texel %d: 3%% noise moved z by %.3g", j, zerr);
   }
+  free_prob(&p);
+}
+
+/* The camera's noise floor (rows.noise, the log residual's floor max(eps W,
+ * noise)): ref over four decades, readings with additive noise of SD s =
+ * 0.01, the darkest sums' own size (measured: 8 of 160 below 3 s). The fit with the floor is a minimum of the objective
+ * written out here with that floor, and it recovers the truth better than
+ * the fit at eps W, where a dark reading's noise costs ln(s / eps W). */
+static void test_noise_floor(void)
+{
+  prob_t p = {0};
+  make_basis(&p, 1e-3, 10);
+  make_truth(&p, 0.5);
+  make_rows(&p, NOISY_M);
+  float Y[NOISY_M * N_TX], Bh[N_LV * N_TX], B0[N_LV * N_TX], nz[NOISY_M];
+  const double s = 0.01;
+  measure(&p, 0, Y);
+  int dark = 0;
+  for (int i = 0; i < NOISY_M * N_TX; i++) {
+    dark += Y[i] < 3 * s;
+    Y[i] += (float)(s * nrand());
+  }
+  for (int i = 0; i < NOISY_M; i++) nz[i] = (float)s;
+  btf_logmux_opts_t o;
+  btf_logmux_opts_default(&o);
+  o.log_resid = 1;
+  o.lambda = 0.05;
+  o.prior_n = 16;
+  o.cap = 1e9;
+  o.tol = 1e-13;
+  o.max_iter = 300;
+  btf_logmux_rows_t r = rows_of(&p);
+  btf_error_t err = {0};
+  CHECK(btf_logbasis_fit_mux(&p.lb, &r, Y, NULL, N_TX, &o, B0, NULL, &err) == 0);
+  r.noise = nz;
+  CHECK(btf_logbasis_fit_mux(&p.lb, &r, Y, NULL, N_TX, &o, Bh, NULL, &err) == 0);
+  const int was_log = g_log;
+  g_log = 1, g_noise = nz;
+  for (int j = 0; j < N_TX; j++) {
+    double z[D];
+    z_of(&p, Bh, j, z);
+    double f0 = objective(&p, Y, &o, z, j, 0), worst = INFINITY;
+    for (int k = 0; k < D; k++)
+      for (int sg = -1; sg <= 1; sg += 2) {
+        double zz[D];
+        memcpy(zz, z, sizeof zz);
+        zz[k] += sg * 1e-3;
+        worst = fmin(worst, objective(&p, Y, &o, zz, j, 0) - f0);
+      }
+    CHECK_MSG(worst > -1e-7 * fmax(f0, 1), "noise floor, texel %d: a coordinate step lowers f "
+              "by %.3g (f %.6g): not a minimum", j, -worst, f0);
+  }
+  g_log = was_log, g_noise = NULL;
+  double e0 = 0, e1 = 0;
+  for (int i = 0; i < N_LV * N_TX; i++) {
+    const double t = log(p.x[i] + p.lb.eps);
+    e0 += pow(log(B0[i] + p.lb.eps) - t, 2);
+    e1 += pow(log(Bh[i] + p.lb.eps) - t, 2);
+  }
+  e0 = sqrt(e0 / (N_LV * N_TX)), e1 = sqrt(e1 / (N_LV * N_TX));
+  fprintf(stderr, "noise floor: %d of %d readings below 3 SD; log error over every row %.4f "
+          "at eps W, %.4f with the floor\n", dark, NOISY_M * N_TX, e0, e1);
+  CHECK_MSG(dark > 0, "no reading near the noise: the test tests nothing");
+  CHECK_MSG(e1 < 0.9 * e0, "with the floor %.4f, at eps W %.4f", e1, e0);
   free_prob(&p);
 }
 
@@ -633,5 +702,6 @@ int main(void)
   test_lowrank();
   test_shrink();
   test_stability();
+  test_noise_floor();
   return check_result("logmux");
 }
