@@ -573,6 +573,7 @@ static int solve_relative(solver_ctx_t *c, json_t *m, btf_factor_t *f, btf_error
   btf_recon_info_t info;
   btf_recon_opts_t ro = c->ro;
   ro.mask_nonfinite = 1;
+  ro.row_noise = c->KN; /* the camera's floor of each kept row */
   if (!(ro.lambda >= 0))
     ro.lambda = 0.01;
   memset(&info, 0, sizeof info);

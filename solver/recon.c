@@ -439,13 +439,15 @@ static double choose_lambda_cv(const float *A, int m, int d, const float *Y, int
   float *At = malloc(sizeof(float) * (size_t)m * d), *Yt = malloc(sizeof(float) * (size_t)m * n_tx);
   uint8_t *Mt = malloc((size_t)m * n_tx);
   float *Vf = malloc(sizeof(float) * (size_t)d * n_tx);
-  if (!At || !Yt || !Mt || !Vf) {
-    free(At), free(Yt), free(Mt), free(Vf);
+  float *Nt = o->row_noise ? malloc(sizeof(float) * (size_t)m) : NULL;
+  if (!At || !Yt || !Mt || !Vf || (o->row_noise && !Nt)) {
+    free(At), free(Yt), free(Mt), free(Vf), free(Nt);
     return BTF_RECON_LAMBDA_REL;
   }
   btf_recon_opts_t oc = *o;
   oc.nonneg_U = NULL;
   oc.mask_nonfinite = 1;
+  oc.row_noise = Nt;
   for (int q = 0; q < 4; q++)
     for (int fold = 0; fold < 4; fold++) {
       int mt = 0;
@@ -455,6 +457,7 @@ static double choose_lambda_cv(const float *A, int m, int d, const float *Y, int
           memcpy(Yt + (size_t)mt * n_tx, Y + (size_t)i * n_tx, sizeof(float) * n_tx);
           for (int j = 0; j < n_tx; j++)
             Mt[(size_t)mt * n_tx + j] = mask ? mask[(size_t)i * n_tx + j] : 1;
+          if (Nt) Nt[mt] = o->row_noise[i];
           mt++;
         }
       oc.lambda = grid[q];
@@ -487,7 +490,7 @@ static double choose_lambda_cv(const float *A, int m, int d, const float *Y, int
       best = q;
   BTF_DBG("recon", "cv lambda: %g %g %g %g -> %g", score[0], score[1], score[2], score[3],
           grid[best]);
-  free(At), free(Yt), free(Mt), free(Vf);
+  free(At), free(Yt), free(Mt), free(Vf), free(Nt);
   return grid[best];
 }
 
@@ -644,13 +647,21 @@ int btf_recon_solve(const float *A, int m, int d, const float *Y, int n_tx,
     uint8_t *act = NULL;
     double *sgv = malloc(sizeof(double) * d);
     float *wkf = malloc(sizeof(float) * m); /* w_i ||k_i|| for the nn weight */
-    if (!WK || !G || !w || !y || !z || !wkf || !sgv) {
-      free(WK), free(G), free(w), free(y), free(z), free(wkf), free(sgv);
+    /* each row's floor: the camera's noise where the weight model runs and
+     * the frame recorded it (a dark reading then weighs what its noise
+     * says, not 1 / eps), else eps */
+    double *fl = malloc(sizeof(double) * m);
+    if (!WK || !G || !w || !y || !z || !wkf || !sgv || !fl) {
+      free(WK), free(G), free(w), free(y), free(z), free(wkf), free(sgv), free(fl);
       rc = btf_error_set(err, BTF_ENOMEM, "recon: out of memory");
       goto out;
     }
     for (int k = 0; k < d; k++)
       sgv[k] = sigma ? sigma[k] : 1.0;
+    for (int i = 0; i < m; i++) {
+      const double nz = robust && o->row_noise ? (double)o->row_noise[i] : 0;
+      fl[i] = nz > eps && isfinite(nz) ? nz : eps;
+    }
     if (o->weighting == BTF_RECON_RELATIVE && o->nonneg_U && o->nonneg_n_lv > 0) {
       int nl = o->nonneg_n_lv;
       KU = malloc(sizeof(double) * (size_t)nl * d);
@@ -662,7 +673,7 @@ int btf_recon_solve(const float *A, int m, int d, const float *Y, int n_tx,
       h0 = malloc(sizeof(double) * d);
       if (!KU || !Wr || !kun || !pred || !act || !G0 || !h0) {
         free(KU), free(Wr), free(kun), free(pred), free(act), free(G0), free(h0);
-        free(WK), free(G), free(w), free(y), free(z), free(wkf), free(sgv);
+        free(WK), free(G), free(w), free(y), free(z), free(wkf), free(sgv), free(fl);
         rc = btf_error_set(err, BTF_ENOMEM, "recon: out of memory (non-negativity)");
         goto out;
       }
@@ -675,7 +686,7 @@ int btf_recon_solve(const float *A, int m, int d, const float *Y, int n_tx,
         }
         if (!isfinite(nn)) {
           free(KU), free(Wr), free(kun), free(pred), free(act), free(G0), free(h0);
-          free(WK), free(G), free(w), free(y), free(z), free(wkf), free(sgv);
+          free(WK), free(G), free(w), free(y), free(z), free(wkf), free(sgv), free(fl);
           rc = btf_error_set(err, BTF_ENUMERIC,
                              "recon: nonneg_U row %d has a non-finite entry (corrupt basis)", l);
           goto out;
@@ -735,9 +746,9 @@ int btf_recon_solve(const float *A, int m, int d, const float *Y, int n_tx,
           int live = !M || M[(size_t)i * n_tx + j];
           double yy = o->nonneg_weights ? y[i] : 1.0;
           if (robust && live &&
-              (!(y[i] > -BTF_ROBUST_NEG_FLOORS * eps) || y[i] > exp(BTF_ROBUST_PRIOR_CUT) * ymed))
+              (!(y[i] > -BTF_ROBUST_NEG_FLOORS * fl[i]) || y[i] > exp(BTF_ROBUST_PRIOR_CUT) * ymed))
             live = 0, held++;
-          w[i] = live ? 1.0 / (yy > eps ? yy : eps) : 0.0;
+          w[i] = live ? 1.0 / (yy > fl[i] ? yy : fl[i]) : 0.0;
           if (live) ysq_used += y[i] * y[i], n_used++;
         }
         if (robust) ysq = ysq_used, n_live = n_used;
@@ -767,9 +778,9 @@ int btf_recon_solve(const float *A, int m, int d, const float *Y, int n_tx,
               continue;
             }
             double pr = cblas_ddot(d, K + (size_t)i * d, 1, z, 1);
-            double b = btf_robust__sqrt_biweight(btf_robust__resid(y[i], pr, 1.0 / eps) /
+            double b = btf_robust__sqrt_biweight(btf_robust__resid(y[i], pr, 1.0 / fl[i]) /
                                                  BTF_ROBUST_K_MIN);
-            w[i] = b / (pr > eps ? pr : eps);
+            w[i] = b / (pr > fl[i] ? pr : fl[i]);
             nrej += !(b > 0);
           }
           /* c_j over the readings kept */
@@ -838,7 +849,7 @@ int btf_recon_solve(const float *A, int m, int d, const float *Y, int n_tx,
     }
     free(WK), free(G), free(w), free(y), free(z);
     free(KU), free(Wr), free(kun), free(pred), free(act), free(G0), free(h0), free(sgv);
-    free(wkf);
+    free(wkf), free(fl);
     if (rc)
       goto out;
   }

@@ -515,6 +515,8 @@ typedef struct btf_recon_opts {
                            residual, so a hot, negative or off-scale reading
                            is rejected (counted in info.n_rejected) */
   double floor_rel;     /* eps = floor_rel * median(Y); <= 0 means 1e-3 */
+  const float *row_noise; /* robust: m, or NULL: each row's noise SD at zero signal
+                           (btf_frame_t.noise_sd); its floor is max(eps, noise) */
   double rcond;         /* singular values of A Sigma below rcond * s_max are
                            dropped (minimum-norm limit); <= 0 means 1e-12 */
   int mask_nonfinite;   /* 0: NaN/Inf in Y is BTF_ENUMERIC; 1: masked */

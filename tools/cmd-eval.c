@@ -504,8 +504,8 @@ static int run_sparse(ctx_t *c, const btf_code_t *code, int n_s, btf_sample_t *s
   if (!rc) rc = capture(c, &sch, &Y, &mk, err);
   if (!rc) {
     double t0 = btf_now_s();
-    rc = btf_plank_recon(c->rig, c->U, c->sigma, c->d, &sch, sch.n_steps, code->k_max > 1, Y, mk,
-                         c->V, NULL, err);
+    rc = btf_plank_recon(c->rig, c->noise_free ? NULL : &c->plan.cam, c->U, c->sigma, c->d, &sch,
+                         sch.n_steps, code->k_max > 1, Y, mk, c->V, NULL, err);
     if (!rc) btf_expand(c->U, c->n_lv, c->d, c->V, c->n_tx, c->xh);
     r->compute_s = btf_now_s() - t0;
     btf_plank_time_t t;

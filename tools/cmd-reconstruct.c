@@ -463,7 +463,7 @@ int cmd_reconstruct(int argc, char **argv)
   btf_schedule_t s = {0};
   btf_online_t *on = NULL;
   btf_frame_t fr = {0};
-  float *a = NULL;
+  float *a = NULL, *row_noise = NULL;
   uint8_t *mask = NULL;
   int *missing = NULL, n_missing = 0, n_used = 0, rc = 1, n_dead = 0;
   int dead_cam[64] = {0};
@@ -509,7 +509,12 @@ int cmd_reconstruct(int argc, char **argv)
   oo.keep_frames = 1;
   oo.max_rows = s.n_steps * rig->n_cam;
   int n_tx = btf_rig_n_tx(rig), nc = rig->n_cam;
-  if (btf_online_create(f.d, n_tx, f.sigma, oo.recon.lambda, &oo, &on, &err)) {
+  /* each added row's noise floor, filled as the frames go in (the final
+   * solve reads it through the options, as btfd's does) */
+  row_noise = calloc((size_t)s.n_steps * nc + 1, sizeof(float));
+  oo.recon.row_noise = row_noise;
+  if (!row_noise) btf_error_set(&err, BTF_ENOMEM, "out of memory");
+  if (!row_noise || btf_online_create(f.d, n_tx, f.sigma, oo.recon.lambda, &oo, &on, &err)) {
     fprintf(stderr, "btf reconstruct: %s\n", err.msg);
     goto done;
   }
@@ -554,6 +559,7 @@ int cmd_reconstruct(int argc, char **argv)
       fprintf(stderr, "btf reconstruct: frame %s: %s\n", path, err.msg);
       goto done;
     }
+    for (int cam = 0; cam < nc; cam++) row_noise[(size_t)n_used * nc + cam] = fr.noise_sd[cam];
     last_time_s = fr.rig_time_s;
     n_used++;
     btf_frame_free(&fr);
@@ -625,7 +631,7 @@ int cmd_reconstruct(int argc, char **argv)
   rc = 0;
 done:
   btf_frame_free(&fr);
-  free(a), free(mask), free(missing);
+  free(a), free(mask), free(missing), free(row_noise);
   btf_online_free(on);
   btf_factor_free(&res);
   btf_sched_free(&s);

@@ -110,7 +110,8 @@ static int scan_one(const btf_plan_t *plan, const btf_logbasis_t *lb, const floa
   }
   json_decref(w);
   /* Eq. 6 on the same frames */
-  rc = btf_plank_recon(rig, U, sigma, d, &s, s.n_steps, 1, Y, mk, V, NULL, err);
+  rc = btf_plank_recon(rig, noise_free ? NULL : &plan->cam, U, sigma, d, &s, s.n_steps, 1, Y, mk,
+                       V, NULL, err);
   if (!rc) btf_expand(U, n_lv, d, V, n_tx, xh);
   if (!rc) rc = btf_metrics_compute(B->m, xh, nx, &r->m6);
 out:

@@ -85,19 +85,25 @@ void btf_plank_recon_opts(btf_recon_opts_t *o, const float *U, int n_lv, int d, 
   o->mask_nonfinite = 1;
 }
 
-int btf_plank_recon(const btf_rig_t *rig, const float *U, const float *sigma, int d,
-                    const btf_schedule_t *sch, int n_steps, int multiplexed, const float *Y,
-                    const uint8_t *mask, float *V, btf_recon_info_t *info, btf_error_t *err)
+int btf_plank_recon(const btf_rig_t *rig, const btf_cam_model_t *cam, const float *U,
+                    const float *sigma, int d, const btf_schedule_t *sch, int n_steps,
+                    int multiplexed, const float *Y, const uint8_t *mask, float *V,
+                    btf_recon_info_t *info, btf_error_t *err)
 {
   int m = n_steps * rig->n_cam;
   float *A = malloc(sizeof(float) * (size_t)m * d);
-  if (!A) return btf_error_set(err, BTF_ENOMEM, "recon: out of memory");
+  float *nz = cam ? btf_simscan_noise(cam, sch, rig->n_cam) : NULL;
+  if (!A || (cam && !nz)) {
+    free(A), free(nz);
+    return btf_error_set(err, BTF_ENOMEM, "recon: out of memory");
+  }
   int rc = btf_plank_rows(rig, sch, n_steps, U, d, A, err);
   btf_recon_opts_t o;
   btf_plank_recon_opts(&o, U, btf_rig_n_lv(rig), d, multiplexed);
+  o.row_noise = nz;
   if (!rc)
     rc = btf_recon_solve(A, m, d, Y, btf_rig_n_tx(rig), mask, sigma, &o, V, info, err);
-  free(A);
+  free(A), free(nz);
   return rc;
 }
 
@@ -143,8 +149,8 @@ int btf_plank_choose(const btf_plan_t *m, const float *U, const float *sigma, in
     if (!Y || !mk) rc = btf_error_set(err, BTF_ENOMEM, "plan K: out of memory");
     if (!rc) rc = btf_plank_capture(m, proxy, &sch, seed, 0, Y, mk, NULL, err);
     if (!rc)
-      rc = btf_plank_recon(rig, U, sigma, d, &sch, sch.n_steps, cand[i].code->k_max > 1, Y, mk,
-                           V, NULL, err);
+      rc = btf_plank_recon(rig, &m->cam, U, sigma, d, &sch, sch.n_steps,
+                           cand[i].code->k_max > 1, Y, mk, V, NULL, err);
     if (!rc) {
       btf_expand(U, n_lv, d, V, n_tx, xh);
       btf_metrics_t mt;

@@ -82,10 +82,13 @@ void btf_plank_recon_opts(btf_recon_opts_t *o, const float *U, int n_lv, int d,
                           int multiplexed);
 
 /* Reconstructs V (d x n_tx) from the first n_steps steps of sch and their
- * frames Y/mask (as btf_plank_capture writes them). */
-int btf_plank_recon(const btf_rig_t *rig, const float *U, const float *sigma, int d,
-                    const btf_schedule_t *sch, int n_steps, int multiplexed, const float *Y,
-                    const uint8_t *mask, float *V, btf_recon_info_t *info, btf_error_t *err);
+ * frames Y/mask (as btf_plank_capture writes them). cam: the camera they
+ * were captured with, whose noise floors the weight model takes as
+ * btfd's relative solve takes the frames' (NULL: none, noise-free). */
+int btf_plank_recon(const btf_rig_t *rig, const btf_cam_model_t *cam, const float *U,
+                    const float *sigma, int d, const btf_schedule_t *sch, int n_steps,
+                    int multiplexed, const float *Y, const uint8_t *mask, float *V,
+                    btf_recon_info_t *info, btf_error_t *err);
 
 typedef struct btf_plank_cand {
   const btf_code_t *code;

@@ -5,7 +5,10 @@
  *  - the error against the truth falls as n_s grows, on average over seeds;
  *  - online (Gram path) == batch (SVD path), with and without masks;
  *  - the online prediction: residual 1 before any preview (V = 0), ~0 on an
- *    in-span frame after one.
+ *    in-span frame after one;
+ *  - the camera's noise floor (row_noise): readings over three decades with
+ *    additive noise; with the floor no reading is taken for a flaw and the
+ *    coefficients come closer to the truth than at eps.
  */
 #include "check.h"
 #include "solver/solver.h"
@@ -309,8 +312,55 @@ static void test_product(void)
   free(U), free(Vt), free(B), free(V), free(A), free(Y);
 }
 
+static void test_row_noise(void)
+{
+  const int d = 8, n = 40, m = 60;
+  float *A = malloc(sizeof(float) * m * d), *Vt = malloc(sizeof(float) * d * n);
+  float *Y = malloc(sizeof(float) * m * n), *V0 = malloc(sizeof(float) * d * n);
+  float *V1 = malloc(sizeof(float) * d * n), *nz = malloc(sizeof(float) * m);
+  float *srt = malloc(sizeof(float) * m * n);
+  tr_seed(33);
+  for (int i = 0; i < m; i++) {
+    const double row = pow(10, -3 * tr_u()); /* rows over three decades */
+    for (int k = 0; k < d; k++) A[i * d + k] = (float)(row * (0.05 + tr_u()));
+  }
+  for (int k = 0; k < d * n; k++) Vt[k] = (float)(0.2 + tr_u());
+  tr_matmul(A, m, d, Vt, n, Y);
+  memcpy(srt, Y, sizeof(float) * m * n);
+  const double med = btf_median_f(srt, (size_t)m * n), sd = 0.02 * med;
+  int dark = 0;
+  for (int k = 0; k < m * n; k++) {
+    dark += Y[k] < 3 * sd;
+    Y[k] += (float)(sd * tr_n());
+  }
+  for (int i = 0; i < m; i++) nz[i] = (float)sd;
+  btf_recon_opts_t o;
+  btf_recon_opts_product(&o, NULL, 0, d, 1);
+  btf_recon_info_t i0, i1;
+  btf_error_t err;
+  CHECK(btf_recon_solve(A, m, d, Y, n, NULL, NULL, &o, V0, &i0, &err) == 0);
+  o.row_noise = nz;
+  CHECK(btf_recon_solve(A, m, d, Y, n, NULL, NULL, &o, V1, &i1, &err) == 0);
+  const double e0 = tr_relerr_ff(V0, Vt, (size_t)d * n), e1 = tr_relerr_ff(V1, Vt, (size_t)d * n);
+  printf("row noise: %d of %d readings below 3 SD; coefficient error %.4f at eps (%ld rejected), "
+         "%.4f with the floor (%ld rejected)\n", dark, m * n, e0, i0.n_rejected, e1,
+         i1.n_rejected);
+  CHECK_MSG(dark > m * n / 20, "only %d readings near the noise: the test tests little", dark);
+  CHECK_MSG(e1 < 0.8 * e0, "with the floor %.4f, at eps %.4f", e1, e0);
+  CHECK_MSG(i1.n_rejected <= i0.n_rejected, "rejected %ld with the floor, %ld at eps",
+            i1.n_rejected, i0.n_rejected);
+  /* without the weight model the floor is not used: the plain relative fit */
+  o.robust = 0, o.irls_iter = 0;
+  CHECK(btf_recon_solve(A, m, d, Y, n, NULL, NULL, &o, V1, NULL, &err) == 0);
+  o.row_noise = NULL;
+  CHECK(btf_recon_solve(A, m, d, Y, n, NULL, NULL, &o, V0, NULL, &err) == 0);
+  CHECK(!memcmp(V0, V1, sizeof(float) * d * n));
+  free(A), free(Vt), free(Y), free(V0), free(V1), free(nz), free(srt);
+}
+
 int main(void)
 {
+  test_row_noise();
   test_product();
   test_exact_in_span();
   test_against_reference();
