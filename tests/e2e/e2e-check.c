@@ -637,5 +637,11 @@ int main(int argc, char **argv)
       fail("rig time off the plan by more than %.0f%%", 100 * tol);
     }
   }
+  /* everything freed, so LeakSanitizer's pass (scripts/test) reads clean */
+  json_decref(scan);
+  free(fr);
+  for (int c = 0; c < N_CAM; c++) free(cams[c].ev);
+  free(emu.ev);
+  free(s.rot_deg), free(s.pat), free(s.steps);
   return n_fail ? 1 : 0;
 }

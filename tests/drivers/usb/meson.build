@@ -4,6 +4,8 @@
 # written by hand from the protocol table in rig-usb.c: an OUT URB, then
 # indented under it the IN URB that answers it). 'keys' needs no device.
 # Without umockdev-run the device scenarios skip (exit 77) with the reason.
+# Under umockdev-run they are in the suite 'preload', which the sanitizer
+# setup leaves out (tests/meson.build says why).
 if usb_dep.found()
   test_usb = executable('test-usb', 'test-usb.c',
     include_directories : test_inc, dependencies : [drivers_dep, usb_dep])
@@ -17,7 +19,7 @@ if usb_dep.found()
            args : ['-d', files('stage.umockdev'),
                    '-i', '/dev/bus/usb/001/005=' + (meson.current_source_dir() / script),
                    '--', test_usb, sc],
-           suite : ['unit', 'drivers'], timeout : 60)
+           suite : ['unit', 'drivers', 'preload'], timeout : 60)
     else
       test('drivers-usb-' + sc, test_usb, args : [sc, 'no-umockdev'],
            suite : ['unit', 'drivers'], timeout : 60)
