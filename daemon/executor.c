@@ -441,6 +441,8 @@ static int shoot_checked(exec_ctx_t *x, int k, int r, const btf_sched_step_t *ru
     cut = "over-temperature";
   else if (x->light_st.over_current)
     cut = "over-current";
+  else if (x->light_st.watchdog_cut)
+    cut = "the dome controller's watchdog (no heartbeat from btfd within modbus.watchdog_ms)";
   else if (x->light_st.fault_latched)
     cut = "a dome fault that came and went (the controller's latched fault bit)";
   if (!cut) {

@@ -93,7 +93,21 @@
  *   modbus.busy_s       how long a device may answer busy (exception 6) or
  *                       acknowledge (5) before the op gives up, 0..60
  *                       (default 2)
+ *   modbus.watchdog_ms  the dome controller's watchdog (docs/hardware.md):
+ *                       0 (default) leaves it off; T in 50..60000 arms it at
+ *                       open (holding 1001 := T; a controller that refuses
+ *                       fails the open, naming the key) and a heartbeat
+ *                       thread writes holding 1002 every T/4, so the
+ *                       controller cuts the LEDs itself once this host has
+ *                       been silent for T (stopped, hung, dead, its link
+ *                       cut). Close disarms it (1001 := 0), and so does an
+ *                       open with 0, for an armed one a crashed host left
+ *                       (a controller without it refuses: ignored).
  * The rig geometry gives the number of LEDs (1..198).
+ *
+ * Threads. The heartbeat thread shares the bus with the ops, so every
+ * request holds the bus's mutex (a request, not an op: the heartbeat gets
+ * in between an op's requests and during its waits).
  */
 #include "drivers/rig.h"
 #include "drivers/rig-private.h"
@@ -102,6 +116,7 @@
 #include <errno.h>
 #include <math.h>
 #include <modbus.h>
+#include <pthread.h>
 #include <stdint.h>
 #include <stdio.h>
 #include <stdlib.h>
@@ -117,6 +132,9 @@
 #define MB_ST_INTERLOCK 0x8
 #define MB_ST_FAULTS (MB_ST_OVERTEMP | MB_ST_OVERCURRENT | MB_ST_INTERLOCK)
 #define MB_ST_LATCHED 0x10  /* a fault since the last apply (docs/hardware.md) */
+#define MB_ST_WATCHDOG 0x20 /* the controller's watchdog cut the LEDs since the last apply */
+#define MB_REG_WD_MS 1001
+#define MB_REG_WD_BEAT 1002
 #define MB_TOL_MDEG 10
 #define MB_START_GRACE_S 0.25
 #define MB_STOP_WAIT_S 5.0
@@ -126,6 +144,7 @@ typedef struct mb_cfg {
   const char *uri, *stage_uri; /* into the caller's kv, during open only */
   int light_unit, stage_unit;
   double timeout_ms, apply_timeout_s, move_timeout_s, home_timeout_s, poll_ms, busy_s;
+  double watchdog_ms;
   int wrapped;
 } mb_cfg_t;
 
@@ -138,6 +157,7 @@ typedef struct mb_bus {
   int dirty;                   /* a reply may still be in flight: flush first */
   double timeout_ms;
   btf_modbus_counters_t n;
+  pthread_mutex_t mu;          /* held for each request (the heartbeat shares the bus) */
 } mb_bus_t;
 
 /* What the "modbus" slot holds: the open buses of one composed rig. */
@@ -167,12 +187,19 @@ typedef struct mb_dev {
   uint16_t pend_seq0;
   uint8_t pend_coils[MB_MAX_LED];
   uint16_t pend_levels[MB_MAX_LED];
+  /* the dome's watchdog heartbeat (modbus.watchdog_ms > 0) */
+  int wd_ms, wd_thread;
+  pthread_t wd_thr;
+  pthread_mutex_t wd_mu;
+  pthread_cond_t wd_cv;
+  int wd_stop;
 } mb_dev_t;
 
 static const char *const mb_keys[] = {
   "modbus.uri", "modbus.stage_uri", "modbus.light_unit", "modbus.stage_unit",
   "modbus.timeout_ms", "modbus.apply_timeout_s", "modbus.move_timeout_s",
-  "modbus.home_timeout_s", "modbus.poll_ms", "modbus.busy_s", "modbus.axis"};
+  "modbus.home_timeout_s", "modbus.poll_ms", "modbus.busy_s", "modbus.axis",
+  "modbus.watchdog_ms"};
 
 /* ---- settings ------------------------------------------------------------ */
 
@@ -199,8 +226,12 @@ static int cfg_read(const btf_kv_t *kv, mb_cfg_t *c, btf_error_t *err)
       (rc = parse_num(kv, "modbus.home_timeout_s", 120, 0.001, 3600, 0, &c->home_timeout_s,
                       err)) ||
       (rc = parse_num(kv, "modbus.poll_ms", 5, 0, 1000, 0, &c->poll_ms, err)) ||
-      (rc = parse_num(kv, "modbus.busy_s", 2, 0, 60, 0, &c->busy_s, err)))
+      (rc = parse_num(kv, "modbus.busy_s", 2, 0, 60, 0, &c->busy_s, err)) ||
+      (rc = parse_num(kv, "modbus.watchdog_ms", 0, 0, 60000, 1, &c->watchdog_ms, err)))
     return rc;
+  if (c->watchdog_ms > 0 && c->watchdog_ms < 50)
+    return btf_error_set(err, BTF_ERANGE, "modbus.watchdog_ms = %g: 0 (off) or 50..60000",
+                         c->watchdog_ms);
   const char *ax = btf_kv_get(kv, "modbus.axis");
   if (ax && strcmp(ax, "wrapped") && strcmp(ax, "unwrapped"))
     return btf_error_set(err, BTF_EINVAL, "modbus.axis = '%s': expected wrapped or unwrapped", ax);
@@ -324,6 +355,7 @@ static void bus_free(mb_bus_t *b)
     modbus_close(b->ctx);
     modbus_free(b->ctx);
   }
+  pthread_mutex_destroy(&b->mu);
   free(b);
 }
 
@@ -333,8 +365,10 @@ static int bus_open(const char *key, const char *uri, double timeout_ms, mb_bus_
   *out = NULL;
   mb_bus_t *b = calloc(1, sizeof *b);
   if (!b) return btf_error_set(err, BTF_ENOMEM, "modbus: out of memory");
+  pthread_mutex_init(&b->mu, NULL);
   int rc = uri_context(key, uri, &b->ctx, err);
   if (rc) {
+    pthread_mutex_destroy(&b->mu);
     free(b);
     return rc;
   }
@@ -458,17 +492,29 @@ static int call(mb_dev_t *d, int op, int addr, int nb, void *p, uint16_t v, cons
 {
   double wait = 0.01, spent = 0;
   for (;;) {
+    pthread_mutex_lock(&d->bus->mu);
     int rc = bus_begin(d, err);
-    if (rc) return rc;
+    if (rc) {
+      pthread_mutex_unlock(&d->bus->mu);
+      return rc;
+    }
     modbus_t *ctx = d->bus->ctx;
     const int got = op == OP_RD_IN   ? modbus_read_input_registers(ctx, addr, nb, p)
                     : op == OP_WR_REG ? modbus_write_register(ctx, addr, v)
                     : op == OP_WR_REGS ? modbus_write_registers(ctx, addr, nb, p)
                                        : modbus_write_bits(ctx, addr, nb, p);
-    if (got == (op == OP_WR_REG ? 1 : nb)) return 0;
+    if (got == (op == OP_WR_REG ? 1 : nb)) {
+      pthread_mutex_unlock(&d->bus->mu);
+      return 0;
+    }
     const int e = errno;
-    if (e != EMBXSBUSY && e != EMBXACK) return bus_fail(d, what, err);
+    if (e != EMBXSBUSY && e != EMBXACK) {
+      rc = bus_fail(d, what, err);
+      pthread_mutex_unlock(&d->bus->mu);
+      return rc;
+    }
     d->bus->n.busy++;
+    pthread_mutex_unlock(&d->bus->mu);
     if (spent >= d->busy_s)
       return btf_error_set(err, BTF_ETIMEDOUT,
                            "modbus %s: %s unit %d answered %s (exception %d) to %s for %.2g s",
@@ -685,6 +731,7 @@ static int light_status(void *self, btf_light_status_t *s, btf_error_t *err)
   s->over_temp = !!(st[1] & MB_ST_OVERTEMP);
   s->over_current = !!(st[1] & MB_ST_OVERCURRENT);
   s->fault_latched = !!(st[1] & MB_ST_LATCHED);
+  s->watchdog_cut = !!(st[1] & MB_ST_WATCHDOG);
   s->interlock_open = !!(st[1] & MB_ST_INTERLOCK);
   s->temperature_c = (int16_t)st[2] / 10.0;
   return 0;
@@ -692,10 +739,60 @@ static int light_status(void *self, btf_light_status_t *s, btf_error_t *err)
 
 /* ---- open / close (both roles) ------------------------------------------- */
 
+/* Every wd_ms / 4: one write of holding 1002 (a counter). A failed one is
+ * logged once per run of failures; the ops see the bus's state for
+ * themselves. */
+static void *wd_main(void *p)
+{
+  mb_dev_t *d = p;
+  const double period = d->wd_ms / 4000.0;
+  uint16_t beat = 0;
+  int failing = 0;
+  pthread_mutex_lock(&d->wd_mu);
+  while (!d->wd_stop) {
+    struct timespec ts;
+    clock_gettime(CLOCK_REALTIME, &ts);
+    const double t = ts.tv_sec + ts.tv_nsec * 1e-9 + period;
+    ts.tv_sec = (time_t)t;
+    ts.tv_nsec = (long)((t - (double)ts.tv_sec) * 1e9);
+    pthread_cond_timedwait(&d->wd_cv, &d->wd_mu, &ts);
+    if (d->wd_stop) break;
+    pthread_mutex_unlock(&d->wd_mu);
+    btf_error_t e = {0};
+    const int rc = wr_reg(d, MB_REG_WD_BEAT, beat++, "the watchdog heartbeat", &e);
+    if (rc && !failing)
+      BTF_WARN("rig", "%s (the controller's watchdog cuts the LEDs after %d ms without one)",
+               e.msg, d->wd_ms);
+    else if (!rc && failing)
+      BTF_INFO("rig", "modbus %s: dome unit %d: heartbeats go through again", d->bus->uri,
+               d->unit);
+    failing = rc != 0;
+    pthread_mutex_lock(&d->wd_mu);
+  }
+  pthread_mutex_unlock(&d->wd_mu);
+  return NULL;
+}
+
 static void dev_close(void *self)
 {
   mb_dev_t *d = self;
   if (!d) return;
+  if (d->wd_thread) {
+    pthread_mutex_lock(&d->wd_mu);
+    d->wd_stop = 1;
+    pthread_cond_signal(&d->wd_cv);
+    pthread_mutex_unlock(&d->wd_mu);
+    pthread_join(d->wd_thr, NULL);
+    /* disarmed, so a closed rig is not a silent host (best effort: a
+     * controller that does not answer now cuts the LEDs on its own) */
+    btf_error_t e = {0};
+    if (wr_reg(d, MB_REG_WD_MS, 0, "the watchdog disarm", &e))
+      BTF_WARN("rig", "%s", e.msg);
+  }
+  if (d->wd_ms) {
+    pthread_cond_destroy(&d->wd_cv);
+    pthread_mutex_destroy(&d->wd_mu);
+  }
   bus_put(d);
   if (d->fam && --d->fam->users == 0) {
     if (d->fam->slot) *d->fam->slot = NULL;
@@ -751,12 +848,39 @@ static int dev_open(void **self, const btf_rigdev_cfg_t *cfg, int is_stage, btf_
   if (is_stage) {
     rc = rd_in(d, 0, 3, st, "the probe read", err);
   } else {
+    pthread_mutex_lock(&d->bus->mu);
     rc = bus_begin(d, err);
     if (!rc && modbus_read_bits(d->bus->ctx, 0, d->n_led, d->coils) != d->n_led)
       rc = bus_fail(d, "the probe read of the coils", err);
+    pthread_mutex_unlock(&d->bus->mu);
     if (!rc) rc = rd_in(d, MB_IN_SEQ, 3, st, "the probe read", err);
   }
   if (rc) goto fail;
+  if (!is_stage && c.watchdog_ms == 0) {
+    /* off: disarm one a crashed host may have left armed, which would
+     * otherwise cut every pattern this host applies; a controller without
+     * the watchdog refuses the write (exception 2), which is as good */
+    btf_error_t e2 = {0};
+    if (wr_reg(d, MB_REG_WD_MS, 0, "the watchdog disarm", &e2) && !strstr(e2.msg, "exception 2"))
+      BTF_INFO("rig", "%s", e2.msg);
+  }
+  if (!is_stage && c.watchdog_ms > 0) {
+    d->wd_ms = (int)c.watchdog_ms;
+    pthread_mutex_init(&d->wd_mu, NULL);
+    pthread_cond_init(&d->wd_cv, NULL);
+    if ((rc = wr_reg(d, MB_REG_WD_MS, (uint16_t)d->wd_ms, "the watchdog timeout", err))) {
+      char why[sizeof err->msg];
+      snprintf(why, sizeof why, "%s", err->msg);
+      btf_error_set(err, rc, "%s: a dome controller without the watchdog (holding 1001, "
+                    "docs/hardware.md) needs modbus.watchdog_ms = 0", why);
+      goto fail;
+    }
+    if (pthread_create(&d->wd_thr, NULL, wd_main, d)) {
+      rc = btf_error_set(err, BTF_ENOMEM, "modbus: cannot start the watchdog heartbeat");
+      goto fail;
+    }
+    d->wd_thread = 1;
+  }
   BTF_INFO("rig", "modbus: %s unit %d on %s", is_stage ? "turntable" : "dome", d->unit,
            d->bus->uri);
   *self = d;

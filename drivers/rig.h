@@ -68,6 +68,9 @@ typedef struct btf_light_status {
    * it has cleared since (0 where the backend cannot tell): a shot taken
    * under it is not the pattern's */
   int fault_latched;
+  /* the controller's watchdog cut the LEDs since the last apply (its
+   * heartbeat from this host stopped; 0 where the backend has none) */
+  int watchdog_cut;
   double temperature_c;        /* NaN if unknown */
   uint32_t seq;                /* applied-pattern sequence number */
 } btf_light_status_t;

@@ -36,6 +36,13 @@
  * is the latched fault: set whenever a fault bit sets, held after the fault
  * clears, and cleared by the next apply that goes through (unless a fault
  * still holds), so a door opened and shut within one shot is still seen.
+ * The watchdog (docs/hardware.md): holding 1001 is its timeout in ms (0,
+ * the default: off; above 60000 exception 3), and any write to holding
+ * 1001 or 1002 (the heartbeat) feeds it. When more than that time passes
+ * without one, the controller cuts the LEDs itself, drops a pending apply
+ * and sets input 1002 bits 4 and 5 (logged "watchdog-off"), held until
+ * the next apply goes through; the timeout counts in wall time, whatever
+ * --time-scale says.
  * Turntable: the axis is continuous, in millidegrees (signed 32-bit, high
  * word first in input 0..1); command 1 moves to the absolute target in
  * holding 0..1 along the trapezoid of the rig's turntable speed and
@@ -56,7 +63,8 @@
  * "SECONDS.MICROS EVENT key=value ..." with CLOCK_REALTIME. Events: start,
  * connect, disconnect, apply (seq=S n=K leds=I:LEVEL,... or leds=-; at
  * the latch), settled (seq=S; the settle's end), refuse (apply=N
- * reason=R), safety-off (reason=R), interlock
+ * reason=R), safety-off (reason=R), watchdog (timeout_ms=T), watchdog-off
+ * (silent_ms=S timeout_ms=T lit=0|1), interlock
  * (open|closed), overtemp (on temp=T|off), overcurrent (on|off), mute,
  * unmute, move (from=P to=T slow=F), move-done (at=P), home (from=P),
  * home-done (at=0), stop (at=P), stage-fault (at=P|off), mark (TEXT),
@@ -111,6 +119,8 @@
 #define EMU_MAX_LED 198
 #define EMU_MAX_CLIENTS 32
 #define EMU_REG_APPLY 1000
+#define EMU_REG_WD_MS 1001   /* the watchdog's timeout, ms (0: off) */
+#define EMU_REG_WD_BEAT 1002 /* heartbeat: any write feeds the watchdog */
 #define EMU_TEMP_BASE_C 25.0
 #define EMU_TEMP_HOT_C 85.0
 #define ST_READY 0x1
@@ -118,6 +128,7 @@
 #define ST_OVERCURRENT 0x4
 #define ST_INTERLOCK 0x8
 #define ST_LATCHED 0x10
+#define ST_WATCHDOG 0x20
 
 enum { T_IDLE = 0, T_MOVING = 1, T_HOMING = 2, T_FAULT = 3 };
 
@@ -131,6 +142,10 @@ typedef struct emu {
       fault_at_move;
   long busy_at_req, busy_count, lose_at_apply;
   int fault_seen;              /* the latched fault bit (input 1002 bit 4) */
+  int wd_ms;                   /* holding 1001: the watchdog's timeout (0: off) */
+  double wd_last;              /* wall time of the last heartbeat (or of arming it) */
+  int wd_tripped;              /* input 1002 bit 5: the watchdog cut the LEDs */
+  int no_watchdog;             /* --no-watchdog: 1001..1002 outside the map */
   int wrapped;                 /* --axis wrapped */
   int busy_code;
   double slow_factor;
@@ -289,6 +304,7 @@ static void apply_command(emu_t *e, double now)
     return;
   }
   e->fault_seen = faults(e); /* held until an apply goes through */
+  e->wd_tripped = 0;
   e->pending = 1;
   e->settling = 0;
   e->apply_done = now + e->tim.led_switch_s * e->k;
@@ -303,6 +319,7 @@ static void dome_inputs(emu_t *e)
   if (e->overcurrent) st |= ST_OVERCURRENT;
   if (e->interlock) st |= ST_INTERLOCK;
   if (e->fault_seen) st |= ST_LATCHED;
+  if (e->wd_tripped) st |= ST_WATCHDOG;
   double sum = 0;
   for (int i = 0; i < e->n_led; i++)
     if (e->lit_coil[i]) sum += e->lit_level[i];
@@ -311,6 +328,34 @@ static void dome_inputs(emu_t *e)
   e->dome->tab_input_registers[1] = st;
   e->dome->tab_input_registers[2] = (uint16_t)(int16_t)lrint(t * 10);
   e->dome->tab_registers[EMU_REG_APPLY] = e->pending ? 1 : 0;
+  e->dome->tab_registers[EMU_REG_WD_MS] = (uint16_t)e->wd_ms;
+}
+
+/* The host fell silent for longer than the watchdog's timeout: the
+ * controller cuts the LEDs itself, as for a fault (an apply on its way is
+ * dropped), and says so in bits 4 and 5 until the next apply goes through. */
+static void watchdog_check(emu_t *e, double now)
+{
+  if (e->wd_ms <= 0 || e->wd_tripped || now - e->wd_last <= e->wd_ms / 1000.0) return;
+  int lit = e->pending;
+  for (int i = 0; i < e->n_led; i++) lit |= e->lit_coil[i];
+  e->wd_tripped = 1;
+  e->fault_seen = 1;
+  e->pending = 0;
+  e->settling = 0;
+  memset(e->lit_coil, 0, sizeof e->lit_coil);
+  logf_(e, "watchdog-off silent_ms=%.0f timeout_ms=%d lit=%d", 1e3 * (now - e->wd_last),
+        e->wd_ms, lit);
+}
+
+/* A write to the watchdog's registers (holding 1001..1002). */
+static void watchdog_write(emu_t *e, int addr, uint16_t v, double now)
+{
+  if (addr == EMU_REG_WD_MS && v != e->wd_ms) {
+    e->wd_ms = v;
+    logf_(e, "watchdog timeout_ms=%u", v);
+  }
+  e->wd_last = now;
 }
 
 /* ---- turntable ------------------------------------------------------------- */
@@ -391,6 +436,9 @@ static void table_cmd(emu_t *e, int cmd, int32_t target_mdeg, double now)
 static double advance(emu_t *e, double now)
 {
   double next = now + 1.0;
+  watchdog_check(e, now);
+  if (e->wd_ms > 0 && !e->wd_tripped && e->wd_last + e->wd_ms / 1000.0 < next)
+    next = e->wd_last + e->wd_ms / 1000.0;
   if (e->pending) {
     if (now >= e->apply_done) apply_complete(e);
     else if (e->apply_done < next) next = e->apply_done;
@@ -485,7 +533,8 @@ static int validate(emu_t *e, int dome, const uint8_t *req, int len, int h, int 
     if (fc == 4)
       return (dome ? in_range(addr, nb, 1001, 1004) : in_range(addr, nb, 0, 3))
                  ? 0 : MODBUS_EXCEPTION_ILLEGAL_DATA_ADDRESS;
-    return (dome ? in_range(addr, nb, 0, e->n_led) || in_range(addr, nb, 1000, 1001)
+    return (dome ? in_range(addr, nb, 0, e->n_led) ||
+                       in_range(addr, nb, 1000, e->no_watchdog ? 1001 : 1003)
                  : in_range(addr, nb, 0, 3))
                ? 0 : MODBUS_EXCEPTION_ILLEGAL_DATA_ADDRESS;
   case 5:
@@ -506,6 +555,12 @@ static int validate(emu_t *e, int dome, const uint8_t *req, int len, int h, int 
     }
     if (dome) {
       if (in_range(addr, nb, 0, e->n_led)) return 0;
+      if (!e->no_watchdog && in_range(addr, nb, EMU_REG_WD_MS, EMU_REG_WD_BEAT + 1)) {
+        if (addr == EMU_REG_WD_MS && written(req, h, fc, addr, EMU_REG_WD_MS) > 60000)
+          return MODBUS_EXCEPTION_ILLEGAL_DATA_VALUE;
+        *apply = -1; /* a watchdog write */
+        return 0;
+      }
       if (!in_range(addr, nb, 1000, 1001)) return MODBUS_EXCEPTION_ILLEGAL_DATA_ADDRESS;
       if (written(req, h, fc, addr, 1000) != 1) return MODBUS_EXCEPTION_ILLEGAL_DATA_VALUE;
       if (e->pending) return MODBUS_EXCEPTION_SLAVE_OR_SERVER_BUSY;
@@ -559,6 +614,12 @@ static void handle(emu_t *e, modbus_t *ctx, const uint8_t *req, int len, int h, 
   if (ex) {
     modbus_reply_exception(ctx, req, ex);
     return;
+  }
+  if (apply < 0) {
+    const int addr = req[h + 1] << 8 | req[h + 2];
+    const int nb = req[h] == MODBUS_FC_WRITE_SINGLE_REGISTER ? 1 : (req[h + 3] << 8 | req[h + 4]);
+    for (int a = addr; a < addr + nb; a++) watchdog_write(e, a, written(req, h, req[h], addr, a), now);
+    apply = 0;
   }
   if (apply && e->mute_at_apply == e->n_apply + 1) {
     e->n_apply++;
@@ -720,6 +781,8 @@ static void usage(FILE *f)
       "  --busy-code C           6 (busy, default) or 5 (acknowledge)\n"
       "  --lose-reply-at-apply N apply N is carried out, its reply never sent\n"
       "  --axis unwrapped|wrapped  the table's position: continuous (default) or 0..360 deg\n"
+      "  --no-watchdog           a controller without the watchdog: holding 1001..1002\n"
+      "                          are outside the map (exception 2)\n"
       "Run time:\n"
       "  SIGUSR1 toggles the interlock; SIGUSR2 toggles answering (mute/unmute);\n"
       "  SIGTERM/SIGINT exit cleanly.\n"
@@ -728,7 +791,7 @@ static void usage(FILE *f)
       "      reply on|off   stage-fault on|off   slow-factor F   mark TEXT   quit\n"
       "Log lines: 'SECONDS.MICROS EVENT key=value...' (CLOCK_REALTIME), events\n"
       "  apply seq=S n=K leds=I:LEVEL,...|- (latched)   settled seq=S   refuse\n"
-      "  safety-off   interlock\n"
+      "  safety-off   watchdog timeout_ms=T   watchdog-off   interlock\n"
       "  overtemp   overcurrent   mute   unmute   move from=P to=T   move-done at=P\n"
       "  home   home-done   stop at=P   stage-fault   connect   disconnect   mark   exit\n"
       "  (angles: axis millidegrees).\n",
@@ -819,7 +882,7 @@ int main(int argc, char **argv)
   char parity = 'E';
   enum { O_TCP = 256, O_PORTF, O_RTU, O_BAUD, O_PAR, O_DATA, O_STOP, O_LEDS, O_LU, O_SU, O_RIG,
          O_TS, O_LOG, O_CTL, O_MREQ, O_MAPP, O_ILK, O_HOT, O_AMP, O_SLOW, O_SLOWF, O_SFAULT,
-         O_BUSY, O_BUSYN, O_BUSYC, O_LOSE, O_AXIS };
+         O_BUSY, O_BUSYN, O_BUSYC, O_LOSE, O_AXIS, O_NOWD };
   static const struct option opts[] = {
     {"tcp", 1, 0, O_TCP}, {"port-file", 1, 0, O_PORTF}, {"rtu", 1, 0, O_RTU},
     {"baud", 1, 0, O_BAUD}, {"parity", 1, 0, O_PAR}, {"data", 1, 0, O_DATA},
@@ -832,6 +895,7 @@ int main(int argc, char **argv)
     {"stage-fault-at-move", 1, 0, O_SFAULT}, {"busy-at-request", 1, 0, O_BUSY},
     {"busy-count", 1, 0, O_BUSYN}, {"busy-code", 1, 0, O_BUSYC},
     {"lose-reply-at-apply", 1, 0, O_LOSE}, {"axis", 1, 0, O_AXIS},
+    {"no-watchdog", 0, 0, O_NOWD},
     {"help", 0, 0, 'h'}, {0, 0, 0, 0}};
   int c;
   while ((c = getopt_long(argc, argv, "h", opts, NULL)) != -1) {
@@ -866,6 +930,7 @@ int main(int argc, char **argv)
     case O_SFAULT: e->fault_at_move = arg_long("--stage-fault-at-move", optarg, 1, 1L << 40); break;
     case O_BUSY: e->busy_at_req = arg_long("--busy-at-request", optarg, 1, 1L << 40); break;
     case O_LOSE: e->lose_at_apply = arg_long("--lose-reply-at-apply", optarg, 1, 1L << 40); break;
+    case O_NOWD: e->no_watchdog = 1; break;
     case O_AXIS:
       if (strcmp(optarg, "wrapped") && strcmp(optarg, "unwrapped")) {
         fprintf(stderr, "btf-emu: --axis must be wrapped or unwrapped, not '%s'\n", optarg);
@@ -903,7 +968,7 @@ int main(int argc, char **argv)
     fprintf(stderr, "btf-emu: cannot open the log %s: %s\n", log_path, strerror(errno));
     return 1;
   }
-  e->dome = modbus_mapping_new_start_address(0, (unsigned)e->n_led, 0, 0, 0, EMU_REG_APPLY + 1,
+  e->dome = modbus_mapping_new_start_address(0, (unsigned)e->n_led, 0, 0, 0, EMU_REG_WD_BEAT + 1,
                                              1001, 3);
   e->table = modbus_mapping_new(0, 0, 3, 3);
   if (!e->dome || !e->table) {

@@ -9,7 +9,7 @@ if modbus_dep.found() and is_variable('btf_emu_exe')
   foreach g : [['keys', ['unit', 'drivers']], ['tcp', ['unit', 'drivers']],
                ['rtu', ['unit', 'drivers']], ['fault', ['drivers', 'fault']],
                ['fault-rtu', ['drivers', 'fault']], ['busy', ['drivers', 'fault']],
-               ['axis', ['unit', 'drivers']]]
+               ['axis', ['unit', 'drivers']], ['watchdog', ['drivers', 'fault']]]
     test('drivers-modbus-' + g[0], test_modbus,
       args : [g[0], btf_emu_exe.full_path(), socat_path],
       depends : btf_emu_exe, suite : g[1], timeout : 60, is_parallel : false)

@@ -1122,6 +1122,104 @@ static void group_axis(void)
   btf_rig_free(&tiny);
 }
 
+/* ---- the controller's watchdog (docs/hardware.md, issue 19 item 1) ------
+ * Against btf-emu's watchdog (holding 1001 the timeout, 1002 the
+ * heartbeat): the driver arms it at open, its heartbeat keeps a lit dome
+ * lit through a silence of 4x the timeout, a host that stops (SIGSTOP of
+ * a child process that holds the open dome) has its LEDs cut by the
+ * controller within the timeout, the next open reads why (watchdog_cut and
+ * the latched bit) and an apply clears it, close disarms it, and a
+ * controller without the registers fails the open naming the key. */
+static void group_watchdog(void)
+{
+  btf_rig_t tiny = {0};
+  btf_error_t err = {0};
+  CHECK(btf_rig_preset(&tiny, "tiny", &err) == 0);
+  float d[24];
+  mu_emu_t m;
+  const char *wd[] = {"--time-scale", "0", NULL};
+  if (mu_emu_start(&m, g_emu, g_dir, "wd", 0, NULL, wd)) {
+    CHECK(0);
+    return;
+  }
+  char uri[128];
+  snprintf(uri, sizeof uri, "modbus.uri=tcp://127.0.0.1:%d", m.port);
+  const char *kv[] = {uri, "modbus.watchdog_ms=200", NULL};
+  void *light = NULL;
+  CHECK_MSG(open_light(&tiny, kv, &light, &err) == 0, "%s", err.msg);
+  if (light) {
+    CHECK(mu_wait_log(&m, " watchdog timeout_ms=200", 1, 3) == 0);
+    rand_drive(d, 24);
+    d[0] = 1; /* lit for sure */
+    CHECK_MSG(LOPS.apply(light, d, 24, 0, NULL, &err) == 0, "%s", err.msg);
+    mu_sleep(0.8); /* no op of ours for 4 timeouts: only the heartbeat */
+    btf_light_status_t st;
+    CHECK(LOPS.status(light, &st, &err) == 0);
+    CHECK_MSG(mu_log_count(&m, " watchdog-off") == 0 && !st.watchdog_cut && !st.fault_latched,
+              "the dome was cut while the heartbeat ran (%d watchdog-off lines)",
+              mu_log_count(&m, " watchdog-off"));
+    LOPS.close(light);
+    CHECK(mu_wait_log(&m, " watchdog timeout_ms=0", 1, 3) == 0); /* close disarmed it */
+  }
+  /* a host that stops: the dome open and lit in a child, which is then
+   * stopped; the controller cuts the LEDs without a word from anyone */
+  int pfd[2];
+  CHECK(pipe(pfd) == 0);
+  pid_t child = fork();
+  if (child == 0) {
+    close(pfd[0]);
+    btf_error_t e2 = {0};
+    void *l2 = NULL;
+    float d2[24] = {1, 1, 1};
+    if (open_light(&tiny, kv, &l2, &e2) || LOPS.apply(l2, d2, 24, 1, NULL, &e2)) _exit(3);
+    if (write(pfd[1], "k", 1) != 1) _exit(4);
+    for (;;) pause();
+  }
+  close(pfd[1]);
+  char ok = 0;
+  CHECK(read(pfd[0], &ok, 1) == 1 && ok == 'k');
+  close(pfd[0]);
+  const double t0 = btf_now_s();
+  kill(child, SIGSTOP);
+  CHECK(mu_wait_log(&m, " watchdog-off", 1, 3) == 0);
+  const double dt = btf_now_s() - t0;
+  CHECK_MSG(dt < 0.2 + 0.5, "the LEDs were cut %.2f s after the host stopped (timeout 0.2 s)", dt);
+  CHECK(mu_log_count(&m, "lit=1") == 1);
+  mu_kill(child);
+  light = NULL;
+  const char *plain[] = {uri, NULL};
+  CHECK_MSG(open_light(&tiny, plain, &light, &err) == 0, "%s", err.msg);
+  if (light) {
+    btf_light_status_t st;
+    CHECK(LOPS.status(light, &st, &err) == 0);
+    CHECK(st.watchdog_cut && st.fault_latched && !st.over_temp && !st.interlock_open);
+    rand_drive(d, 24);
+    CHECK_MSG(LOPS.apply(light, d, 24, 2, NULL, &err) == 0, "%s", err.msg);
+    CHECK(LOPS.status(light, &st, &err) == 0);
+    CHECK(!st.watchdog_cut && !st.fault_latched); /* the apply cleared both */
+    LOPS.close(light);
+  }
+  mu_stop(m.pid);
+  /* a controller without the registers: the open fails, naming the key */
+  const char *nowd[] = {"--time-scale", "0", "--no-watchdog", NULL};
+  if (!mu_emu_start(&m, g_emu, g_dir, "nowd", 0, NULL, nowd)) {
+    snprintf(uri, sizeof uri, "modbus.uri=tcp://127.0.0.1:%d", m.port);
+    light = NULL;
+    CHECK(open_light(&tiny, kv, &light, &err) == BTF_EDEVICE && !light);
+    CHECK_MSG(strstr(err.msg, "modbus.watchdog_ms = 0") && strstr(err.msg, "exception 2"), "%s",
+              err.msg);
+    CHECK_MSG(open_light(&tiny, plain, &light, &err) == 0, "%s", err.msg); /* off: as before */
+    if (light) LOPS.close(light);
+    mu_stop(m.pid);
+  } else {
+    CHECK(0);
+  }
+  /* out of range: refused before any device is touched */
+  const char *bad[] = {uri, "modbus.watchdog_ms=20", NULL};
+  light = NULL;
+  CHECK(open_light(&tiny, bad, &light, &err) == BTF_ERANGE && strstr(err.msg, "watchdog_ms"));
+}
+
 int main(int argc, char **argv)
 {
   if (argc < 3) {
@@ -1144,6 +1242,7 @@ int main(int argc, char **argv)
   else if (!strcmp(g, "fault-rtu")) group_fault_rtu();
   else if (!strcmp(g, "busy")) group_busy();
   else if (!strcmp(g, "axis")) group_axis();
+  else if (!strcmp(g, "watchdog")) group_watchdog();
   else {
     fprintf(stderr, "unknown group %s\n", g);
     return 2;
