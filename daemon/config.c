@@ -28,6 +28,7 @@ void btfd_config_default(btfd_config_t *c)
   c->http_threads = 2;
   c->max_connections = 256;
   c->max_connections_per_ip = 64;
+  c->header_timeout_s = 10;
   c->batch_grace_s = 300;
   c->min_free_mb = 256;
   snprintf(c->preset, sizeof c->preset, "small");
@@ -235,6 +236,11 @@ static int on_daemon(ctx_t *x, const char *key, const char *val)
     if (p_int(val, 1, 100000, &c->max_connections_per_ip))
       return btf_error_set(err, BTF_EINVAL, "max_connections_per_ip = '%s': expected 1..100000",
                            val);
+    return 0;
+  }
+  if (!strcmp(key, "header_timeout_s")) {
+    if (p_real(val, 0, 3600, &c->header_timeout_s))
+      return btf_error_set(err, BTF_EINVAL, "header_timeout_s = '%s': expected 0..3600", val);
     return 0;
   }
   if (!strcmp(key, "min_free_mb")) {

@@ -44,6 +44,7 @@ typedef struct btfd_config {
   int http_threads;
   int max_connections;
   int max_connections_per_ip;  /* one client's share, so others (health) stay reachable */
+  double header_timeout_s;     /* a request's headers must arrive within this (0: no limit) */
   double batch_grace_s;        /* a batch seen later than start + grace missed its start */
   double min_free_mb;          /* /health is degraded below this free space in the state dir */
   /* [rig] */

@@ -22,6 +22,20 @@
  * waiter list; btfd_http_publish and the keep-alive ticker resume waiters.
  * A stream that falls more than RING events behind gets an "overrun" event
  * (the client should re-read the status), never a silent gap.
+ *
+ * Connection guard (issue 19, item 9). MHD's own timeout restarts on every
+ * byte, so a slowloris client sending a byte now and then holds its slot
+ * for ever, and enough of them from enough addresses lock everyone out.
+ * Every connection is tracked from MHD's connect notification: it waits
+ * for headers from its start, and again from the end of each request (a
+ * keep-alive connection's next one). The guard thread shuts (shutdown(2),
+ * MHD then closes it) a connection that has waited longer than
+ * header_timeout_s, and while more than 7/8 of max_connections are open it
+ * shuts the oldest waiting ones first, down to that mark, so new clients
+ * find a slot. A connection whose headers are in (its request being
+ * served, an event stream) is never touched. The list is under guard_mu,
+ * which MHD's close notification takes too: a tracked fd is not closed
+ * while the guard holds it.
  */
 #include "daemon/http.h"
 
@@ -36,6 +50,7 @@
 #include <stdlib.h>
 #include <string.h>
 #include <strings.h>
+#include <sys/socket.h>
 #include <sys/stat.h>
 #include <sys/statvfs.h>
 #include <time.h>
@@ -52,6 +67,14 @@ typedef struct ev {
 } ev_t;
 
 typedef struct stream stream_t;
+
+typedef struct conn_rec {
+  struct conn_rec *prev, *next;
+  int fd;
+  double since;                /* waiting for headers since */
+  int waiting;                 /* 1: no request's headers in yet */
+  int shut;                    /* the guard shut it */
+} conn_rec_t;
 
 struct btfd_http {
   const btfd_config_t *cfg;
@@ -72,6 +95,13 @@ struct btfd_http {
   int ticker_on;
   /* counters */
   atomic_long req_2xx, req_4xx, req_5xx, req_total;
+  /* the connection guard (top) */
+  pthread_mutex_t guard_mu;
+  pthread_cond_t guard_cv;
+  conn_rec_t *conns;
+  int guard_on, guard_quit;
+  pthread_t guard;
+  atomic_long shut_deadline, shut_pressure;
 };
 
 struct stream {
@@ -87,6 +117,8 @@ struct stream {
   stream_t *next;              /* waiter list */
   int sent_status;
 };
+
+static void conn_mark(btfd_http_t *h, struct MHD_Connection *c, int waiting);
 
 typedef struct req {
   char *body;
@@ -912,6 +944,12 @@ static enum MHD_Result route_metrics(btfd_http_t *h, struct MHD_Connection *c)
              "btfd_http_requests_total{class=\"4xx\"} %ld\n"
              "btfd_http_requests_total{class=\"5xx\"} %ld\n",
           atomic_load(&h->req_2xx), atomic_load(&h->req_4xx), atomic_load(&h->req_5xx));
+  fprintf(f, "# HELP btfd_http_connections_shut_total Connections the guard shut before their "
+             "headers came: past header_timeout_s, or the oldest waiting under pressure.\n"
+             "# TYPE btfd_http_connections_shut_total counter\n"
+             "btfd_http_connections_shut_total{reason=\"header_timeout\"} %ld\n"
+             "btfd_http_connections_shut_total{reason=\"pressure\"} %ld\n",
+          atomic_load(&h->shut_deadline), atomic_load(&h->shut_pressure));
   pthread_mutex_lock(&h->ev_mu);
   int ns = h->n_streams;
   pthread_mutex_unlock(&h->ev_mu);
@@ -1205,6 +1243,7 @@ static enum MHD_Result handler(void *cls, struct MHD_Connection *c, const char *
   btfd_http_t *h = cls;
   req_t *rq = *con_cls;
   if (!rq) {
+    conn_mark(h, c, 0); /* the headers are in: the guard leaves it be */
     rq = calloc(1, sizeof *rq);
     if (!rq) return MHD_NO;
     *con_cls = rq;
@@ -1251,9 +1290,105 @@ static enum MHD_Result handler(void *cls, struct MHD_Connection *c, const char *
   return route(h, c, url, method, rq);
 }
 
+/* ---- the connection guard (top) ------------------------------------------- */
+
+static conn_rec_t *conn_of(struct MHD_Connection *c)
+{
+  const union MHD_ConnectionInfo *ci =
+      MHD_get_connection_info(c, MHD_CONNECTION_INFO_SOCKET_CONTEXT);
+  return ci ? ci->socket_context : NULL;
+}
+
+/* The request's headers are in (waiting 0) or it has ended (1: waiting for
+ * the next one's). */
+static void conn_mark(btfd_http_t *h, struct MHD_Connection *c, int waiting)
+{
+  conn_rec_t *r = conn_of(c);
+  if (!r) return;
+  pthread_mutex_lock(&h->guard_mu);
+  r->waiting = waiting;
+  r->since = btf_now_s();
+  pthread_mutex_unlock(&h->guard_mu);
+}
+
+static void notify_conn(void *cls, struct MHD_Connection *c, void **socket_context,
+                        enum MHD_ConnectionNotificationCode toe)
+{
+  btfd_http_t *h = cls;
+  if (toe == MHD_CONNECTION_NOTIFY_STARTED) {
+    conn_rec_t *r = calloc(1, sizeof *r);
+    const union MHD_ConnectionInfo *ci =
+        MHD_get_connection_info(c, MHD_CONNECTION_INFO_CONNECTION_FD);
+    *socket_context = r;
+    if (!r || !ci) return; /* untracked: MHD's own timeout still bounds it */
+    r->fd = ci->connect_fd;
+    r->waiting = 1;
+    r->since = btf_now_s();
+    pthread_mutex_lock(&h->guard_mu);
+    r->next = h->conns;
+    if (h->conns) h->conns->prev = r;
+    h->conns = r;
+    pthread_mutex_unlock(&h->guard_mu);
+    return;
+  }
+  conn_rec_t *r = *socket_context;
+  if (!r) return;
+  pthread_mutex_lock(&h->guard_mu);
+  if (r->prev) r->prev->next = r->next;
+  else if (h->conns == r) h->conns = r->next;
+  if (r->next) r->next->prev = r->prev;
+  pthread_mutex_unlock(&h->guard_mu);
+  free(r);
+  *socket_context = NULL;
+}
+
+static void *guard_main(void *arg)
+{
+  btfd_http_t *h = arg;
+  const double limit = h->cfg->header_timeout_s;
+  const int mark = h->cfg->max_connections - h->cfg->max_connections / 8;
+  int pressed = 0;
+  pthread_mutex_lock(&h->guard_mu);
+  while (!h->guard_quit) {
+    struct timespec ts;
+    clock_gettime(CLOCK_REALTIME, &ts);
+    /* under pressure every 20 ms: at its limit MHD stops accepting, and a
+     * client queues in the kernel's accept queue behind every connection
+     * an attacker made before it; each pass frees the slots that drain
+     * that queue (measured: /health in 3.5 s at 200 ms, under 1 s here) */
+    ts.tv_nsec += (pressed ? 20 : 200) * 1000000L;
+    if (ts.tv_nsec >= 1000000000L) ts.tv_sec++, ts.tv_nsec -= 1000000000L;
+    pthread_cond_timedwait(&h->guard_cv, &h->guard_mu, &ts);
+    if (h->guard_quit) break;
+    const double now = btf_now_s();
+    int open = 0;
+    for (conn_rec_t *r = h->conns; r; r = r->next) open += !r->shut;
+    for (conn_rec_t *r = h->conns; r; r = r->next)
+      if (r->waiting && !r->shut && limit > 0 && now - r->since > limit) {
+        shutdown(r->fd, SHUT_RDWR);
+        r->shut = 1, open--;
+        h->shut_deadline++;
+      }
+    /* under pressure: the longest-waiting first */
+    while (open > mark) {
+      conn_rec_t *old = NULL;
+      for (conn_rec_t *r = h->conns; r; r = r->next)
+        if (r->waiting && !r->shut && (!old || r->since <= old->since)) old = r;
+      if (!old) break;
+      shutdown(old->fd, SHUT_RDWR);
+      old->shut = 1, open--;
+      h->shut_pressure++;
+    }
+    pressed = open >= mark;
+  }
+  pthread_mutex_unlock(&h->guard_mu);
+  return NULL;
+}
+
 static void completed(void *cls, struct MHD_Connection *c, void **con_cls,
                       enum MHD_RequestTerminationCode toe)
 {
+  conn_mark(cls, c, 1);
   req_t *rq = *con_cls;
   if (rq) {
     free(rq->body);
@@ -1281,6 +1416,8 @@ int btfd_http_new(const btfd_config_t *cfg, btfd_store_t *store, btfd_http_t **o
   h->t0 = btf_now_s();
   pthread_mutex_init(&h->ev_mu, NULL);
   pthread_cond_init(&h->tick_cv, NULL);
+  pthread_mutex_init(&h->guard_mu, NULL);
+  pthread_cond_init(&h->guard_cv, NULL);
   *out = h;
   return 0;
 }
@@ -1309,14 +1446,15 @@ int btfd_http_start(btfd_http_t *h, btfd_queue_t *q, int *port_out, btf_error_t 
                           MHD_OPTION_PER_IP_CONNECTION_LIMIT,
                           (unsigned)h->cfg->max_connections_per_ip,
                           MHD_OPTION_CONNECTION_TIMEOUT, 60u, MHD_OPTION_NOTIFY_COMPLETED,
-                          completed, h, MHD_OPTION_EXTERNAL_LOGGER, mhd_log, h,
-                          MHD_OPTION_END);
+                          completed, h, MHD_OPTION_NOTIFY_CONNECTION, notify_conn, h,
+                          MHD_OPTION_EXTERNAL_LOGGER, mhd_log, h, MHD_OPTION_END);
   if (!h->d)
     return btf_error_set(err, BTF_EIO, "cannot listen on %s:%d: %s", h->cfg->listen_host,
                          h->cfg->listen_port, strerror(errno ? errno : EADDRINUSE));
   const union MHD_DaemonInfo *di = MHD_get_daemon_info(h->d, MHD_DAEMON_INFO_BIND_PORT);
   if (port_out) *port_out = di ? di->port : h->cfg->listen_port;
   if (pthread_create(&h->ticker, NULL, ticker, h) == 0) h->ticker_on = 1;
+  if (pthread_create(&h->guard, NULL, guard_main, h) == 0) h->guard_on = 1;
   return 0;
 }
 
@@ -1330,6 +1468,14 @@ void btfd_http_stop(btfd_http_t *h)
   pthread_mutex_unlock(&h->ev_mu);
   if (h->ticker_on) pthread_join(h->ticker, NULL);
   h->ticker_on = 0;
+  if (h->guard_on) {
+    pthread_mutex_lock(&h->guard_mu);
+    h->guard_quit = 1;
+    pthread_cond_signal(&h->guard_cv);
+    pthread_mutex_unlock(&h->guard_mu);
+    pthread_join(h->guard, NULL);
+    h->guard_on = 0;
+  }
   if (h->d) {
     /* Give resumed streams a moment to end before the sockets close. */
     struct timespec ts = {0, 50 * 1000000L};
