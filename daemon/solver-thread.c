@@ -165,6 +165,11 @@ typedef struct solver_ctx {
   long n_added;
   double *errs;                /* predicted residuals, one per frame after the first */
   int n_err, cap_err;
+  /* running_err.tsv in the scan directory: each step's predicted residual
+   * as first computed, so a resumed scan's replay reuses it (err_log, top) */
+  FILE *err_log;
+  double *rec_err;             /* n_steps; NaN: none recorded */
+  uint64_t *rec_sum;           /* the frame checksum each was recorded for */
   double noise_sum;            /* sum of noise_rel of live frames */
   int noise_n;
   int failed;
@@ -455,11 +460,22 @@ static void process_frame(solver_ctx_t *c, btfd_item_t *it)
   for (size_t k = 0; k < (size_t)nc * n; k++)
     c->mask[k] = !(it->fr.flags[k] & BTF_HDR_SATURATED);
   double e = NAN;
-  if (c->n_added > 0) {
+  const int k = it->fr.step;
+  const int recorded = c->rec_err && k >= 0 && k < s->sched.n_steps && isfinite(c->rec_err[k]) &&
+                       c->rec_sum[k] == it->fr.checksum;
+  if (c->n_added > 0 && recorded) {
+    e = c->rec_err[k]; /* as the live frame predicted it (a replay's previews are not its) */
+  } else if (c->n_added > 0) {
     if ((rc = btf_online_predict(c->on, c->a, nc, it->fr.radiance, c->mask, &e, &err))) {
       fail(c, &err, "predict");
       return;
     }
+    if (c->err_log && isfinite(e)) {
+      fprintf(c->err_log, "%d\t%016llx\t%.17g\n", k, (unsigned long long)it->fr.checksum, e);
+      fflush(c->err_log);
+    }
+  }
+  if (c->n_added > 0) {
     if (c->n_err == c->cap_err) {
       int nc2 = c->cap_err ? 2 * c->cap_err : 64;
       double *q = realloc(c->errs, sizeof(double) * nc2);
@@ -847,6 +863,45 @@ static void final_opts(btfd_scan_t *s, btf_recon_opts_t *o)
   btf_recon_opts_product(o, s->basis.U, s->n_lv, s->d, multiplexed);
 }
 
+/* The running error of a replayed frame must be the one its live self
+ * predicted: the replay folds frames in faster than the rig took them, so
+ * its previews are deferred at other moments, and a recomputed residual
+ * (and final_err, and an early stop on it) would differ after a kill -9.
+ * So each residual, the step and the frame's checksum are appended to
+ * running_err.tsv as computed, and read back here; a line whose checksum
+ * is not the replayed frame's is not used. A log that cannot be written
+ * costs only that. */
+static void err_log_open(solver_ctx_t *c)
+{
+  btfd_scan_t *s = c->s;
+  const int n = s->sched.n_steps;
+  char path[1200];
+  snprintf(path, sizeof path, "%s/running_err.tsv", s->spec.scan_dir);
+  c->rec_err = malloc(sizeof(double) * (size_t)(n > 0 ? n : 1));
+  c->rec_sum = calloc((size_t)(n > 0 ? n : 1), sizeof(uint64_t));
+  if (!c->rec_err || !c->rec_sum) {
+    free(c->rec_err), free(c->rec_sum);
+    c->rec_err = NULL, c->rec_sum = NULL;
+    return;
+  }
+  for (int k = 0; k < n; k++) c->rec_err[k] = NAN;
+  FILE *f = fopen(path, "r");
+  int got = 0;
+  if (f) {
+    int k;
+    unsigned long long sum;
+    double e;
+    while (fscanf(f, "%d %llx %lg", &k, &sum, &e) == 3)
+      if (k >= 0 && k < n && isfinite(e)) c->rec_err[k] = e, c->rec_sum[k] = sum, got++;
+    fclose(f);
+  }
+  c->err_log = fopen(path, "a");
+  if (!c->err_log)
+    BTF_WARN("scan", "%s: %s: %s (a resume recomputes the running error)", s->spec.id, path,
+             strerror(errno));
+  if (got) BTF_INFO("scan", "%s: %d recorded running errors for the replay", s->spec.id, got);
+}
+
 void *btfd_solver_main(void *arg)
 {
   btfd_scan_t *s = arg;
@@ -875,6 +930,7 @@ void *btfd_solver_main(void *arg)
   } else if (btf_online_create(d, n, s->basis.sigma, lambda, &oo, &c.on, &err)) {
     fail(&c, &err, "start");
   }
+  err_log_open(&c);
   for (;;) {
     btfd_item_t *it = pop(s);
     if (it->end) {
@@ -900,6 +956,8 @@ void *btfd_solver_main(void *arg)
     btfd_item_free(it);
   }
   btf_online_free(c.on);
+  if (c.err_log) fclose(c.err_log);
+  free(c.rec_err), free(c.rec_sum);
   free(c.a), free(c.mask), free(c.Vp), free(c.errs), free(c.KA), free(c.KY), free(c.KM), free(c.KN),
       free(c.steps);
   free(c.dead_steps);

@@ -69,3 +69,42 @@ ok "$KILLS kills ($RUNNING_KILLS while running), resumed $(jfield resumes) times
 "$TRUTH" truth "$T/state/scans/$K/result.exr" tiny leather 1 0.15 || fail "truth"
 ok "resumed result equals the uninterrupted one"
 stop_btfd
+
+# kill -9 between the last frame and the final solve (issue 19, item 13):
+# the resumed scan replays every frame and solves; its final running error
+# is the uninterrupted scan's to the last digit (each residual as its live
+# frame predicted it, from running_err.tsv), as is its result. The moment
+# is caught by polling: every step recorded while the scan still runs.
+start_btfd "$T/btfd.conf"
+api GET "/api/v1/scans/$REF"
+REF_ERR=$(jfield final_err)
+caught=""
+for try in 1 2 3 4; do
+  submit "{\"sample\": \"last-$try\", $OPTS}"
+  L=$SCAN
+  TOTAL=60
+  while :; do
+    api GET "/api/v1/scans/$L"
+    ST=$(jfield state) N=$(jfield steps_done)
+    [ "$ST" = completed ] && break
+    if [ "$ST" = running ] && [ "$N" = "$TOTAL" ]; then
+      kill9_btfd
+      caught=$L
+      break
+    fi
+    sleep 0.02
+  done
+  [ -n "$caught" ] && break
+done
+[ -n "$caught" ] || fail "4 scans completed before a kill between their last frame and the final solve"
+start_btfd "$T/btfd.conf"
+wait_state "$caught" completed 120
+api GET "/api/v1/scans/$caught"
+GOT_ERR=$(jfield final_err)
+[ "$(jfield resumes)" -ge 1 ] || fail "the killed scan did not resume: $(body)"
+[ -n "$REF_ERR" ] && [ "$GOT_ERR" = "$REF_ERR" ] \
+  || fail "final_err after a kill before the final solve: $GOT_ERR, uninterrupted $REF_ERR"
+"$TRUTH" compare "$T/state/scans/$caught/result.exr" "$T/state/scans/$REF/result.exr" 1e-4 \
+  || fail "the result after a kill before the final solve differs from the uninterrupted one"
+ok "kill -9 after all $TOTAL frames, before the final solve (try $try): final_err $GOT_ERR, the uninterrupted scan's"
+stop_btfd
