@@ -274,6 +274,17 @@ int btf_inspect_row_mask(const btf_inspect_t *o, const btf_rig_t *rig, unsigned 
 int btf_inspect_flawed(const btf_inspect_t *o);
 /* JSON object text (caller frees; NULL on no memory); views named rRR_cCC. */
 char *btf_inspect_json(const btf_inspect_t *o);
+/* Inspects a loaded material and says on report (NULL: nothing) what it
+ * found, one line; a flawed one also warns in the log, always. *out (may be
+ * NULL) gets the counts. Returns them as JSON text (caller frees), NULL
+ * when the inspection failed (said on report). */
+char *btf_inspect_report(const btf_data_t *b, const char *who, FILE *report, btf_inspect_t *out);
+/* provenance.noise_floor of a stored BTF (btf import --noise-floor), 0 if
+ * none or not a positive number. */
+double btf_data_noise_floor(const btf_data_t *b);
+/* 1 for a measured BTF (btf import's provenance names its importer), 0 for
+ * one btf synth rendered: clean by construction. */
+int btf_data_measured(const btf_data_t *b);
 
 /* UTIA/Bonn import: src holds tv{tv}_pv{pv}/tl{tl}_pl{pl}_tv{tv}_pv{pv}.exr
  * (angles in degrees, RGB images all of one size). Every view folder must hold

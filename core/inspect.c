@@ -223,3 +223,46 @@ char *btf_inspect_json(const btf_inspect_t *o)
   json_decref(j);
   return t;
 }
+
+char *btf_inspect_report(const btf_data_t *b, const char *who, FILE *report, btf_inspect_t *out)
+{
+  btf_inspect_t in;
+  btf_error_t e = {0};
+  if (out) memset(out, 0, sizeof *out);
+  if (btf_inspect_data(b, &in, &e)) {
+    if (report) fprintf(report, "  %s: inspection failed: %s\n", who, e.msg);
+    BTF_WARN("inspect", "%s: inspection failed: %s", who, e.msg);
+    return NULL;
+  }
+  if (out) *out = in;
+  if (!btf_inspect_flawed(&in)) {
+    if (report) fprintf(report, "  %s: inspection: clean\n", who);
+  } else {
+    /* said in full: the reader must see what the fit was given
+     * (docs/data.md says what it does with each flaw) */
+    if (report)
+      fprintf(report, "  %s: inspection: %lld NaN, %lld Inf, %lld negative, %lld hot entries; "
+              "%d dead and %d off-scale views of %d\n", who, in.nan, in.inf, in.negative, in.hot,
+              in.dead_views, in.scaled_views, in.views);
+    BTF_WARN("train", "%s is flawed: %lld non-finite, %lld negative, %lld hot entries, %d dead "
+             "and %d off-scale views (btf info on it names them)", who, in.nan + in.inf,
+             in.negative, in.hot, in.dead_views, in.scaled_views);
+  }
+  return btf_inspect_json(&in);
+}
+
+double btf_data_noise_floor(const btf_data_t *b)
+{
+  json_t *j = b->provenance_json ? json_loads(b->provenance_json, 0, NULL) : NULL;
+  double v = j ? json_number_value(json_object_get(j, "noise_floor")) : 0;
+  json_decref(j);
+  return v > 0 && isfinite(v) ? v : 0;
+}
+
+int btf_data_measured(const btf_data_t *b)
+{
+  json_t *j = b->provenance_json ? json_loads(b->provenance_json, 0, NULL) : NULL;
+  const int m = j && json_is_string(json_object_get(j, "importer"));
+  json_decref(j);
+  return m;
+}

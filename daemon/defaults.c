@@ -4,8 +4,9 @@
  * train_seed, k), k = 0.., which never equal the simulated rig's own
  * material unless configured so) are rendered one at a time in memory,
  * each fitted by the fast relative-L2 WLRA at rank c, and the per-material
- * bases merged to d columns (solver/). Only the n_lv x c bases are kept, so
- * memory is one material (80 MB at `small`) plus the bases.
+ * bases merged to d columns: solver/train.h's btf_train_basis, the training
+ * `btf train` runs. Only the n_lv x c bases are kept, so memory is one
+ * material (80 MB at `small`) plus the bases.
  *
  * Brightness for exposure planning: sim's brightness table (btf_expo_table,
  * the one plan `btf eval` and `btf plan --db` use too) of the code's
@@ -28,6 +29,7 @@
 #include "sim/sim.h"
 #include "sim/simscan.h"
 #include "solver/solver.h"
+#include "solver/train.h"
 
 #include <cblas.h>
 #include <errno.h>
@@ -87,15 +89,40 @@ static int write_table(const char *path, const btfd_config_t *cfg, const btf_rig
   return rc;
 }
 
+/* The training materials, rendered one at a time: leather m of train_seed,
+ * folded into the code's brightness table (tab non-NULL) while in memory. */
+typedef struct {
+  const btfd_config_t *cfg;
+  const btf_rig_t *rig;
+  const btf_code_t *code;
+  btf_expo_table_t *tab;
+} render_src_t;
+
+static int render_source(void *user, int m, btf_data_t *B, char *name, btf_error_t *err)
+{
+  render_src_t *s = user;
+  int rc = btf_sim_render(s->rig, "leather", btf_sim_sample_seed("leather", s->cfg->train_seed, m),
+                          B, err);
+  if (!rc && s->tab)
+    rc = btf_expo_table_fold(s->tab, s->rig, s->code->P, B, s->cfg->expo.low_frac, err);
+  if (rc) {
+    btf_data_free(B);
+    return rc;
+  }
+  snprintf(name, BTF_NAME_MAX, "%s", B->name);
+  return 0;
+}
+
 /* Renders the training leathers once and builds what is missing: the basis
- * (basis_path non-NULL) and the code's brightness table (bright_path
- * non-NULL). */
+ * (basis_path non-NULL), by the one training btf train runs too
+ * (solver/train.h, its product options: the sim's leathers are clean, so
+ * auto gives them the plain weights), and the code's brightness table
+ * (bright_path non-NULL). */
 static int train(const btfd_config_t *cfg, const btf_rig_t *rig, const char *dir,
                  const char *basis_path, const char *bright_path, btf_error_t *err)
 {
   int n = cfg->train_count, c = cfg->rank ? cfg->rank : rig->rank_c;
   int d = cfg->dims ? cfg->dims : rig->dims_d;
-  int n_lv = btf_rig_n_lv(rig);
   if (basis_path && (c < 1 || d < 1))
     return btf_error_set(err, BTF_EINVAL, "defaults: rig '%s' gives no rank/dims: set "
                          "[defaults] rank and dims", rig->name);
@@ -110,87 +137,48 @@ static int train(const btfd_config_t *cfg, const btf_rig_t *rig, const char *dir
     btf_code_free(&code);
     return rc;
   }
-  float **U = calloc(n, sizeof *U), **S = calloc(n, sizeof *S);
-  int *cs = calloc(n, sizeof *cs);
-  json_t *mats = json_array();
-  if (!U || !S || !cs) rc = btf_error_set(err, BTF_ENOMEM, "out of memory");
-  double t0 = btf_now_s();
-  if (basis_path)
+  render_src_t src = {cfg, rig, &code, bright_path ? &tab : NULL};
+  const double t0 = btf_now_s();
+  btf_factor_t f = {0};
+  if (basis_path) {
     BTF_INFO("defaults", "first use: training the default basis for rig %s (%d leathers, c = "
              "%d, d = %d) in %s", rig->name, n, c, d, dir);
-  else
-    BTF_INFO("defaults", "code %s: the brightness of its patterns over the %d training "
-             "leathers (the basis stays as it is)", cfg->code, n);
-  for (int m = 0; m < n && !rc; m++) {
-    if (atomic_load(&cancelled)) {
-      rc = btf_error_set(err, BTF_ECANCELED, "defaults: training cancelled");
-      break;
-    }
-    uint64_t seed = btf_sim_sample_seed("leather", cfg->train_seed, m);
-    btf_data_t B;
-    rc = btf_sim_render(rig, "leather", seed, &B, err);
-    if (rc) break;
-    btf_wlra_result_t r = {0};
-    if (basis_path) {
-      btf_wlra_opts_t wo;
-      /* the sim's leathers are clean by construction: the plain weights, as
-       * btf train's auto gives a clean material (docs/data.md) */
-      btf_wlra_opts_default(&wo);
-      wo.method = BTF_WLRA_FAST;
-      wo.rank = c;
-      wo.seed = cfg->train_seed;
-      wo.max_iter = cfg->train_iters;
-      rc = btf_wlra(B.m, B.n_lv, B.n_tx, &wo, &r, err);
-    }
-    if (!rc && bright_path)
-      rc = btf_expo_table_fold(&tab, rig, code.P, &B, cfg->expo.low_frac, err);
-    char name[BTF_NAME_MAX];
-    snprintf(name, sizeof name, "%s", B.name);
-    btf_data_free(&B);
-    if (rc) {
-      btf_wlra_result_free(&r);
-      break;
-    }
-    if (basis_path) {
-      U[m] = r.U;
-      S[m] = r.sigma;
-      cs[m] = r.c;
-      r.U = r.sigma = NULL;
-      json_array_append_new(mats, json_pack("{s:s,s:f}", "name", name, "fit_mean_rel",
-                                            r.objective));
-    }
-    btf_wlra_result_free(&r);
-    double el = btf_now_s() - t0;
-    BTF_INFO("defaults", "leather %d/%d done, %.0f s elapsed, ETA %.0f s", m + 1, n, el,
-             el / (m + 1) * (n - m - 1));
-  }
-  btf_factor_t f = {0};
-  if (!rc && basis_path) {
-    rc = btf_factor_alloc(&f, rig, d, 0);
-    if (!rc)
-      rc = btf_basis_merge(n, (const float *const *)U, (const float *const *)S, cs, n_lv, d,
-                           f.U, f.sigma, err);
-    if (!rc) {
-      json_t *meta = json_pack("{s:s,s:s,s:i,s:i,s:s,s:I,s:o}", "kind", "relative-l2", "method",
-                               "fast", "rank", c, "dims", d, "source", "btfd defaults",
-                               "train_seed", (json_int_t)cfg->train_seed, "materials", mats);
-      mats = NULL;
+    btf_train_opts_t to;
+    btf_train_opts_product(&to);
+    to.wlra.rank = c;
+    to.wlra.seed = cfg->train_seed;
+    to.wlra.max_iter = cfg->train_iters;
+    to.dims = d;
+    to.cancel = &cancelled;
+    to.log_what = "leather";
+    rc = btf_train_basis(n, render_source, &src, &to, &f, NULL, err);
+    json_t *meta = rc ? NULL : json_loads(f.meta_json, 0, NULL);
+    if (meta) {
+      /* what the cache key says, and who trained it */
+      json_object_set_new(meta, "source", json_string("btfd defaults"));
+      json_object_set_new(meta, "train_seed", json_integer((json_int_t)cfg->train_seed));
+      free(f.meta_json);
       f.meta_json = json_dumps(meta, JSON_COMPACT);
       json_decref(meta);
-      rc = btf_factor_write(basis_path, &f, err);
     }
+    if (!rc) rc = btf_factor_write(basis_path, &f, err);
     if (!rc) BTF_INFO("defaults", "basis written to %s in %.1f s", basis_path, btf_now_s() - t0);
+  } else {
+    BTF_INFO("defaults", "code %s: the brightness of its patterns over the %d training "
+             "leathers (the basis stays as it is)", cfg->code, n);
+    for (int m = 0; m < n && !rc; m++) {
+      if (atomic_load(&cancelled)) {
+        rc = btf_error_set(err, BTF_ECANCELED, "defaults: training cancelled");
+        break;
+      }
+      btf_data_t B;
+      char name[BTF_NAME_MAX];
+      rc = render_source(&src, m, &B, name, err);
+      if (!rc) btf_data_free(&B);
+    }
   }
   if (!rc && bright_path) rc = write_table(bright_path, cfg, rig, &tab, err);
   btf_factor_free(&f);
-  json_decref(mats);
-  for (int m = 0; m < n; m++) {
-    free(U ? U[m] : NULL);
-    free(S ? S[m] : NULL);
-  }
-  free(U);
-  free(S);
-  free(cs);
   btf_expo_table_free(&tab);
   btf_code_free(&code);
   return rc;

@@ -1453,8 +1453,14 @@ int btfd_http_start(btfd_http_t *h, btfd_queue_t *q, int *port_out, btf_error_t 
                          h->cfg->listen_port, strerror(errno ? errno : EADDRINUSE));
   const union MHD_DaemonInfo *di = MHD_get_daemon_info(h->d, MHD_DAEMON_INFO_BIND_PORT);
   if (port_out) *port_out = di ? di->port : h->cfg->listen_port;
+  /* without the ticker event streams stall, and without the guard a
+   * slowloris locks everyone out: neither is a daemon to run */
   if (pthread_create(&h->ticker, NULL, ticker, h) == 0) h->ticker_on = 1;
-  if (pthread_create(&h->guard, NULL, guard_main, h) == 0) h->guard_on = 1;
+  if (h->ticker_on && pthread_create(&h->guard, NULL, guard_main, h) == 0) h->guard_on = 1;
+  if (!h->guard_on) {
+    btfd_http_stop(h);
+    return btf_error_set(err, BTF_ENOMEM, "cannot start the HTTP threads (ticker, guard)");
+  }
   return 0;
 }
 

@@ -5,6 +5,7 @@
 
 #include "core/core.h"
 #include "solver/solver.h"
+#include "solver/train.h"
 
 #include <jansson.h>
 
@@ -36,18 +37,6 @@ int btf_db_list(const char *dir, const char *cls, const char *const *exclude, bt
 void btf_db_free(btf_db_t *db);
 /* "leather-03" -> "leather" into buf. */
 void btf_db_class_of(const char *name, char *buf, size_t n);
-
-typedef struct btf_train_opts {
-  btf_wlra_opts_t wlra;   /* rank, method, iterations, seed ... */
-  int dims;               /* d of the merged basis */
-  FILE *report;           /* per-material lines (NULL: quiet) */
-  const char *trace_dir;  /* write one CSV trace per material here (NULL: none) */
-  int weights_auto;       /* the weight model (wlra.robust) only for a material
-                             its inspection finds flawed; a clean one gets the
-                             plain weights (docs/data.md says why) */
-} btf_train_opts_t;
-/* btf train's defaults: the fast WLRA with the weight model, auto. */
-void btf_train_opts_product(btf_train_opts_t *o);
 
 /* Trains a per-material basis for every database entry, one material in
  * memory at a time, and merges them into d columns. out is a bare basis
@@ -84,17 +73,6 @@ int btf_score_stored(const btf_factor_t *f, const char *truth, btf_metrics_t *m,
 /* Reconstruction U V of B's shape, in memory: xh = U (n_lv x d) V (d x n_tx). */
 int btf_expand(const float *U, int n_lv, int d, const float *V, int n_tx, float *xh);
 
-/* Inspects a loaded material (core.h btf_inspect_data) and says on report
- * (stderr when NULL) what it found, one line; a flawed one also warns in
- * the log. Returns the counts as JSON text (caller frees), NULL on failure. */
-/* provenance.noise_floor of a stored BTF (btf import --noise-floor), 0 if
- * none or not a positive number. */
-double btf_data_noise_floor(const btf_data_t *b);
-/* What the weight model did (btf_project_robust, training): one line, and
- * the same as JSON (the basis meta, btf project --json). */
-void btf_print_robust(FILE *f, const char *who, const btf_robust_stats_t *s, int masked_views);
-json_t *btf_robust_json(const btf_robust_stats_t *s, int masked_views);
-char *btf_db_inspect(const btf_data_t *b, const char *who, FILE *report, btf_inspect_t *out);
 /* btf_inspect_t as `btf info` prints it. */
 void btf_print_inspect(FILE *f, const btf_inspect_t *o);
 

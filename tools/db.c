@@ -84,187 +84,18 @@ void btf_db_free(btf_db_t *db)
   memset(db, 0, sizeof *db);
 }
 
-char *btf_db_inspect(const btf_data_t *b, const char *who, FILE *report, btf_inspect_t *out)
+/* The database's entries, loaded one at a time. */
+static int load_source(void *user, int i, btf_data_t *b, char *name, btf_error_t *err)
 {
-  btf_inspect_t in;
-  btf_error_t e = {0};
-  if (out) memset(out, 0, sizeof *out);
-  if (!report) report = stderr;
-  if (btf_inspect_data(b, &in, &e)) {
-    fprintf(report, "  %s: inspection failed: %s\n", who, e.msg);
-    return NULL;
-  }
-  if (out) *out = in;
-  if (!btf_inspect_flawed(&in)) {
-    fprintf(report, "  %s: inspection: clean\n", who);
-  } else {
-    /* said in full: the reader must see what the fit was given
-     * (docs/data.md says what it does with each flaw) */
-    fprintf(report, "  %s: inspection: %lld NaN, %lld Inf, %lld negative, %lld hot entries; "
-            "%d dead and %d off-scale views of %d\n", who, in.nan, in.inf, in.negative, in.hot,
-            in.dead_views, in.scaled_views, in.views);
-    BTF_WARN("train", "%s is flawed: %lld non-finite, %lld negative, %lld hot entries, %d dead "
-             "and %d off-scale views (btf info on it names them)", who, in.nan + in.inf,
-             in.negative, in.hot, in.dead_views, in.scaled_views);
-  }
-  return btf_inspect_json(&in);
-}
-
-static void add_inspection(json_t *mat, const btf_data_t *b, const char *who, FILE *report,
-                           btf_inspect_t *in)
-{
-  char *t = btf_db_inspect(b, who, report, in);
-  json_t *j = t ? json_loads(t, 0, NULL) : NULL;
-  free(t);
-  if (j) json_object_set_new(mat, "inspection", j);
-}
-
-void btf_train_opts_product(btf_train_opts_t *o)
-{
-  memset(o, 0, sizeof *o);
-  btf_wlra_opts_product(&o->wlra);
-  o->weights_auto = 1;
-}
-
-/* A measured BTF (btf import's provenance names its importer), as opposed
- * to one btf synth rendered: clean by construction. */
-static int btf_data_measured(const btf_data_t *b)
-{
-  json_t *j = b->provenance_json ? json_loads(b->provenance_json, 0, NULL) : NULL;
-  const int m = j && json_is_string(json_object_get(j, "importer"));
-  json_decref(j);
-  return m;
-}
-
-/* The weight model for one BTF, as training and projection both apply it:
- * auto leaves a synthetic BTF its inspection finds clean to the plain
- * weights (rounds 0). A measured one always gets the model: its flaws
- * include some no inspection sees (a misregistered view: projected 0.0511
- * against 0.0916 plain in import-dirty's sets), and on a clean measured
- * set the model costs nothing (0.02496 against 0.02504; trained, 0.0247
- * against 0.0250). A flawed one (or any, when not auto) gets the inspection's flagged
- * views as a row mask (mask: n_lv bytes) and its hot threshold. The floor
- * is the BTF's own (provenance noise_floor) unless ro has one. Returns the
- * number of views masked. */
-static int weights_for(const btf_data_t *b, const btf_inspect_t *in, int automatic,
-                       btf_robust_opts_t *ro, unsigned char *mask)
-{
-  if (!(ro->noise > 0)) ro->noise = btf_data_noise_floor(b);
-  if (automatic && !btf_inspect_flawed(in) && !btf_data_measured(b)) ro->rounds = 0;
-  return ro->rounds > 0 && mask ? btf_robust_from_inspection(ro, in, &b->rig, mask) : 0;
+  const btf_db_t *db = user;
+  snprintf(name, BTF_NAME_MAX, "%s", db->name[i]);
+  return btf_store_load(db->path[i], b, err);
 }
 
 int btf_train_db(const btf_db_t *db, const btf_train_opts_t *o, btf_factor_t *out,
                  double *fit_err, btf_error_t *err)
 {
-  int rc = 0, n = db->n;
-  float **U = calloc(n, sizeof *U), **S = calloc(n, sizeof *S);
-  int *c = calloc(n, sizeof *c);
-  unsigned char **masks = calloc(n, sizeof *masks); /* views each fit left out */
-  btf_rig_t rig = {0};
-  json_t *mats = json_array();
-  int n_lv = 0;
-  memset(out, 0, sizeof *out);
-  for (int i = 0; i < n && !rc; i++) {
-    btf_data_t b;
-    rc = btf_store_load(db->path[i], &b, err);
-    if (rc) break;
-    if (i == 0) {
-      btf_rig_copy(&rig, &b.rig);
-      n_lv = b.n_lv;
-    } else if (!btf_rig_equal(&rig, &b.rig)) {
-      rc = btf_error_set(err, BTF_EMISMATCH, "%s: rig geometry differs from %s", db->name[i],
-                         db->name[0]);
-      btf_data_free(&b);
-      break;
-    }
-    json_t *mat = json_pack("{s:s}", "name", db->name[i]);
-    btf_inspect_t in;
-    memset(&in, 0, sizeof in);
-    if (mat) add_inspection(mat, &b, db->name[i], o->report, &in);
-    btf_wlra_opts_t wo = o->wlra;
-    unsigned char *rmask = masks ? malloc((size_t)b.n_lv) : NULL;
-    int n_masked_views = weights_for(&b, &in, o->weights_auto, &wo.robust, rmask);
-    if (n_masked_views) { /* kept for the merge, which fills those rows */
-      masks[i] = rmask;
-      rmask = NULL;
-    }
-    FILE *trace = NULL;
-    if (o->trace_dir) {
-      char p[4096];
-      snprintf(p, sizeof p, "%s/%s.csv", o->trace_dir, db->name[i]);
-      trace = fopen(p, "w");
-      wo.trace_csv = trace;
-    }
-    btf_wlra_result_t r;
-    double t0 = btf_now_s();
-    rc = btf_wlra(b.m, b.n_lv, b.n_tx, &wo, &r, err);
-    free(rmask);
-    if (trace) fclose(trace);
-    btf_data_free(&b);
-    if (rc) {
-      json_decref(mat);
-      break;
-    }
-    U[i] = r.U;
-    S[i] = r.sigma;
-    c[i] = r.c;
-    r.U = r.sigma = NULL;
-    if (fit_err) fit_err[i] = r.objective;
-    if (o->report)
-      fprintf(o->report, "  %-14s rank %d: fit error (mean relative) %.4f, %d sweeps, %.1f s\n",
-              db->name[i], r.c, r.objective, r.iters, btf_now_s() - t0);
-    const btf_robust_stats_t *rs = &r.robust;
-    if (wo.robust.rounds > 0 && o->report)
-      btf_print_robust(o->report, db->name[i], rs, n_masked_views);
-    if (mat) {
-      if (wo.robust.rounds > 0)
-        json_object_set_new(mat, "weights", btf_robust_json(rs, n_masked_views));
-      json_object_set_new(mat, "rank", json_integer(r.c));
-      json_object_set_new(mat, "fit_mean_rel", json_real(r.objective));
-      json_object_set_new(mat, "sweeps", json_integer(r.iters));
-      json_array_append_new(mats, mat);
-    }
-    btf_wlra_result_free(&r);
-  }
-  if (!rc) {
-    int total = 0;
-    for (int i = 0; i < n; i++) total += c[i];
-    int d = o->dims < total ? o->dims : total;
-    if (d < o->dims)
-      BTF_WARN("train", "only %d basis columns in all; merged basis has d = %d, not %d", total,
-               d, o->dims);
-    rc = btf_factor_alloc(out, &rig, d, 0);
-    if (!rc)
-      rc = btf_basis_merge_masked(n, (const float *const *)U, (const float *const *)S, c, n_lv,
-                                  d, (const unsigned char *const *)masks, out->U, out->sigma,
-                                  err);
-    if (!rc) {
-      json_t *meta = json_pack("{s:s,s:s,s:s,s:i,s:i,s:o}", "kind", "relative-l2", "method",
-                               o->wlra.method == BTF_WLRA_REFERENCE ? "reference" : "fast",
-                               "weights", o->wlra.robust.rounds <= 0 ? "data"
-                                          : o->weights_auto         ? "auto"
-                                                                    : "robust",
-                               "rank", o->wlra.rank, "dims", d, "materials", mats);
-      mats = NULL;
-      out->meta_json = json_dumps(meta, JSON_COMPACT);
-      json_decref(meta);
-    } else {
-      btf_factor_free(out);
-    }
-  }
-  json_decref(mats);
-  for (int i = 0; i < n; i++) {
-    free(U[i]);
-    free(S[i]);
-    if (masks) free(masks[i]);
-  }
-  free(U);
-  free(S);
-  free(c);
-  free(masks);
-  btf_rig_free(&rig);
-  return rc;
+  return btf_train_basis(db->n, load_source, (void *)db, o, out, fit_err, err);
 }
 
 int btf_train_logbasis_db(const btf_db_t *db, int d, btf_logbasis_t *out, btf_error_t *err)
@@ -275,7 +106,7 @@ int btf_train_logbasis_db(const btf_db_t *db, int d, btf_logbasis_t *out, btf_er
   for (; k < db->n && !rc; k++) {
     rc = btf_store_load(db->path[k], &b[k], err);
     if (rc) break;
-    free(btf_db_inspect(&b[k], db->name[k], NULL, NULL));
+    free(btf_inspect_report(&b[k], db->name[k], stderr, NULL));
     D[k] = b[k].m;
     if (k && (b[k].n_lv != b[0].n_lv || b[k].n_tx != b[0].n_tx))
       rc = btf_error_set(err, BTF_EMISMATCH, "%s: size differs from %s", db->name[k],
@@ -411,9 +242,9 @@ int btf_project_metrics(const btf_factor_t *basis, const btf_data_t *B, const bt
     ro = ro_in ? *ro_in : def;
     const int automatic = !ro_in || ro.rounds < 0; /* NULL: btf project's default, auto */
     if (automatic) ro.rounds = def.rounds;
-    /* the weights as training gives them (weights_for) */
+    /* the weights as training gives them (btf_train_weights) */
     if (mask && ro.rounds > 0 && !btf_inspect_data(B, &in, &ie)) {
-      int k = weights_for(B, &in, automatic, &ro, mask);
+      int k = btf_train_weights(B, &in, automatic, &ro, mask);
       if (masked_views) *masked_views = k;
     } else if (!(ro.noise > 0)) {
       ro.noise = btf_data_noise_floor(B);
@@ -428,31 +259,6 @@ int btf_project_metrics(const btf_factor_t *basis, const btf_data_t *B, const bt
   if (!rc) rc = btf_metrics_compute(truth ? truth->m : B->m, xh, n, m);
   btf_free(xh);
   return rc;
-}
-
-double btf_data_noise_floor(const btf_data_t *b)
-{
-  json_t *j = b->provenance_json ? json_loads(b->provenance_json, 0, NULL) : NULL;
-  double v = j ? json_number_value(json_object_get(j, "noise_floor")) : 0;
-  json_decref(j);
-  return v > 0 && isfinite(v) ? v : 0;
-}
-
-void btf_print_robust(FILE *f, const char *who, const btf_robust_stats_t *s, int masked_views)
-{
-  fprintf(f, "  %s: weights: %zu of %zu entries rejected (%zu hot), %zu down-weighted, %zu "
-          "non-finite masked, %d flagged views (%zu entries) left out; noise floor %.3g, "
-          "cut %.2f\n", who, s->rejected, s->n, s->hot, s->downweighted, s->nonfinite,
-          masked_views, s->masked_rows, s->phi, s->cut);
-}
-
-json_t *btf_robust_json(const btf_robust_stats_t *s, int masked_views)
-{
-  return json_pack("{s:I,s:I,s:I,s:I,s:I,s:i,s:I,s:f,s:f}", "entries", (json_int_t)s->n,
-                   "rejected", (json_int_t)s->rejected, "hot", (json_int_t)s->hot, "nonfinite",
-                   (json_int_t)s->nonfinite, "downweighted", (json_int_t)s->downweighted,
-                   "masked_views", masked_views, "masked_entries", (json_int_t)s->masked_rows,
-                   "noise_floor", s->phi, "cut", s->cut);
 }
 
 int btf_score_stored(const btf_factor_t *f, const char *truth, btf_metrics_t *m,

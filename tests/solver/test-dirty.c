@@ -19,6 +19,7 @@
 #include "check.h"
 #include "sim/sim.h"
 #include "solver/solver.h"
+#include "solver/train.h"
 
 #include <cblas.h>
 #include <stdlib.h>
@@ -30,59 +31,63 @@ static uint64_t rng = 0x9e3779b97f4a7c15ull;
 typedef void (*damage_fn)(btf_data_t *b);
 
 static size_t g_masked; /* entries of flagged views the last class_basis left out */
+
+typedef struct {
+  const btf_rig_t *rig;
+  int skip;
+  damage_fn damage;
+} src_t;
+
+/* leather i of seed 1, the held-out one (skip) passed over, damaged */
+static int leather_source(void *user, int i, btf_data_t *b, char *name, btf_error_t *err)
+{
+  const src_t *s = user;
+  const int k = i < s->skip ? i : i + 1;
+  int rc = btf_sim_render(s->rig, "leather", btf_sim_sample_seed("leather", 1, k), b, err);
+  if (rc) return rc;
+  if (s->damage) s->damage(b);
+  snprintf(name, BTF_NAME_MAX, "%s", b->name);
+  return 0;
+}
+
+/* The class basis of n leathers as btf train makes it (btf_train_basis,
+ * the inspection's flagged views and hot entries left out) under the WLRA
+ * options ob, the weight model on (ob->robust.rounds > 0) or off, without
+ * auto. *rejected and g_masked: the meta's counts over the materials. */
 static int class_basis(const btf_rig_t *rig, int n, int skip, const btf_wlra_opts_t *ob,
                        damage_fn damage, float *U_out, size_t *rejected)
 {
   btf_error_t err;
-  float **U = calloc(n, sizeof *U), **S = calloc(n, sizeof *S), sg[1024];
-  int *cs = calloc(n, sizeof *cs), k = 0, rc = 0;
-  btf_wlra_result_t *res = calloc(n, sizeof *res);
-  unsigned char **masks = calloc(n, sizeof *masks);
+  btf_train_opts_t to;
+  btf_train_opts_product(&to);
+  const int mask_nonfinite = to.wlra.mask_nonfinite;
+  to.wlra = *ob;
+  to.wlra.rank = rig->rank_c;
+  to.wlra.mask_nonfinite = mask_nonfinite;
+  to.weights_auto = 0;
+  to.dims = rig->dims_d;
+  src_t src = {rig, skip, damage};
+  btf_factor_t f;
   *rejected = 0;
   g_masked = 0;
-  for (int i = 0; k < n; i++) {
-    if (i == skip) continue;
-    btf_data_t b;
-    memset(&b, 0, sizeof b);
-    if ((rc = btf_sim_render(rig, "leather", btf_sim_sample_seed("leather", 1, i), &b, &err)))
-      break;
-    if (damage) damage(&b);
-    btf_wlra_opts_t o = *ob;
-    o.rank = rig->rank_c;
-    o.mask_nonfinite = 1;
-    /* as btf train does (tools/db.c): the inspection's flagged views and
-     * hot entries left out */
-    btf_inspect_t in;
-    unsigned char *mask = malloc((size_t)b.n_lv);
-    if (o.robust.rounds > 0 && mask && !btf_inspect_data(&b, &in, &err) &&
-        btf_robust_from_inspection(&o.robust, &in, &b.rig, mask) > 0) {
-      masks[k] = mask;
-      mask = NULL;
-    }
-    rc = btf_wlra(b.m, b.n_lv, b.n_tx, &o, &res[k], &err);
-    free(mask);
-    btf_data_free(&b);
-    if (rc) break;
-    *rejected += res[k].robust.rejected;
-    g_masked += res[k].robust.masked_rows;
-    U[k] = res[k].U;
-    S[k] = res[k].sigma;
-    cs[k] = res[k].c;
-    k++;
+  int rc = btf_train_basis(n, leather_source, &src, &to, &f, NULL, &err);
+  if (rc) {
+    fprintf(stderr, "train: %s\n", err.msg);
+    return rc;
   }
-  if (!rc)
-    rc = btf_basis_merge_masked(n, (const float *const *)U, (const float *const *)S, cs,
-                                btf_rig_n_lv(rig), rig->dims_d,
-                                (const unsigned char *const *)masks, U_out, sg, &err);
-  if (rc) fprintf(stderr, "train: %s\n", err.msg);
-  for (int i = 0; i < k; i++) btf_wlra_result_free(&res[i]);
-  for (int i = 0; i < n; i++) free(masks[i]);
-  free(masks);
-  free(res);
-  free(U);
-  free(S);
-  free(cs);
-  return rc;
+  CHECK(f.d == rig->dims_d && f.n_lv == btf_rig_n_lv(rig));
+  memcpy(U_out, f.U, sizeof(float) * (size_t)f.n_lv * f.d);
+  json_t *meta = json_loads(f.meta_json, 0, NULL), *mats = json_object_get(meta, "materials");
+  CHECK_MSG(json_array_size(mats) == (size_t)n, "meta has %zu materials of %d",
+            json_array_size(mats), n);
+  for (size_t k = 0; k < json_array_size(mats); k++) {
+    json_t *w = json_object_get(json_array_get(mats, k), "weights");
+    *rejected += (size_t)json_integer_value(json_object_get(w, "rejected"));
+    g_masked += (size_t)json_integer_value(json_object_get(w, "masked_entries"));
+  }
+  json_decref(meta);
+  btf_factor_free(&f);
+  return 0;
 }
 
 /* log-RMSE against truth X of B projected onto U (robust or plain): over

@@ -13,11 +13,15 @@
  *    enough that OpenBLAS threads its GEMV/QR/eigensolver calls (below a
  *    size threshold it runs a call on one thread whatever the setting, so
  *    the `tiny` leathers alone would not reach those paths).
+ * The product's one training (solver/train.h btf_train_basis, as btfd's
+ * defaults call it) must give the sequence's merged basis bit for bit under
+ * every thread count, so what is compared here is what btfd runs.
  * Exit 77 (skip) if OpenBLAS does not take a second thread. */
 #include "check.h"
 #include "patterns/patterns.h"
 #include "sim/sim.h"
 #include "solver/solver.h"
+#include "solver/train.h"
 
 #include <cblas.h>
 #include <stdlib.h>
@@ -200,6 +204,47 @@ static float *synthetic(int n_lv, int n_tx)
   return D;
 }
 
+static btf_rig_t *g_rig;
+
+static int render_leather(void *user, int m, btf_data_t *b, char *name, btf_error_t *err)
+{
+  (void)user;
+  int rc = btf_sim_render(g_rig, "leather", btf_sim_sample_seed("leather", 1, m), b, err);
+  if (!rc) snprintf(name, BTF_NAME_MAX, "%s", b->name);
+  return rc;
+}
+
+/* btf_train_basis with btfd's defaults' options against the sequence's
+ * merged basis (under 1 thread), under every thread count. */
+static void product_set(btf_rig_t *rig, const float *const *D, int c, int d)
+{
+  const int n_lv = btf_rig_n_lv(rig), n_tx = btf_rig_n_tx(rig);
+  run_t ref;
+  openblas_set_num_threads(1);
+  CHECK(train(N_MAT, D, n_lv, n_tx, c, d, 15, 2, &ref) == 0);
+  g_rig = rig;
+  for (int t = 0; t < N_RUNS; t++) {
+    openblas_set_num_threads(threads[t]);
+    btf_train_opts_t to;
+    btf_train_opts_product(&to);
+    to.wlra.rank = c;
+    to.wlra.seed = 1;
+    to.wlra.max_iter = 15;
+    to.dims = d;
+    btf_factor_t f;
+    btf_error_t err = {0};
+    int rc = btf_train_basis(N_MAT, render_leather, NULL, &to, &f, NULL, &err);
+    CHECK_MSG(rc == 0, "btf_train_basis: %s", err.msg);
+    if (rc) continue;
+    basis_t b = {f.n_lv, f.d, f.U, f.sigma};
+    same_basis("btf_train_basis against the sequence", threads[t], &ref.merged, &b);
+    CHECK_MSG(btf_sched_basis_fingerprint(f.U, f.n_lv, f.d, f.sigma) == ref.fp,
+              "btf_train_basis fingerprint under %d threads", threads[t]);
+    btf_factor_free(&f);
+  }
+  drop_run(&ref);
+}
+
 int main(void)
 {
   openblas_set_num_threads(2);
@@ -224,6 +269,7 @@ int main(void)
   if (!rc)
     run_set("tiny", N_MAT, D, n_lv, n_tx, c, N_MAT * c < rig.dims_d ? N_MAT * c : rig.dims_d,
             15, 2);
+  if (!rc) product_set(&rig, D, c, N_MAT * c < rig.dims_d ? N_MAT * c : rig.dims_d);
   for (int m = 0; m < N_MAT; m++) btf_data_free(&B[m]);
   btf_rig_free(&rig);
 

@@ -81,4 +81,27 @@ for c in zero scale hot5; do
   done
   [ $c = zero ] && check "a dead view: its images named dead" '[ "$(num dead_images "$T/vzero-log.json")" -ge 1 ]'
 done
+
+# NaN and Inf in a training BTF (a failed merge): btf train masks and counts
+# them (before, it refused the whole training: "wlra: D has 200 NaN/Inf
+# entries"), and the basis projects the held-out leather within 1.2x of the
+# clean basis's. The log-SVD basis needs every entry: it refuses, naming it.
+"$BTF" project --json --basis "$T/rel.exr" --btf "$T/db/leather-11.btf.d" >"$T/p0.json" 2>/dev/null
+p0=$(num log_rmse "$T/p0.json")
+for c in nan200 inf200; do
+  rm -rf "$T/db2" && cp -r "$T/db" "$T/db2" && rm -rf "$T/db2/leather-03.btf.d"
+  put=$("$DMG" "$T/db/leather-03.btf.d" "$T/db2/leather-03.btf.d" "$T/t3.btf.d" $c "$ROT" 1 7)
+  "$BTF" train --db "$T/db2" --exclude leather-11 --out "$T/rel2.exr" 2>"$T/train2.err"
+  check "btf train with $c in leather-03: trained" '[ -f "$T/rel2.exr" ]'
+  check "btf train with $c: $put non-finite masked and counted" \
+    'grep -q "leather-03: weights: .* $put non-finite masked" "$T/train2.err"'
+  "$BTF" project --json --basis "$T/rel2.exr" --btf "$T/db/leather-11.btf.d" >"$T/p2.json" 2>/dev/null
+  p2=$(num log_rmse "$T/p2.json")
+  echo "training with $c in one leather: held-out projection $p2 (clean basis $p0)"
+  check "training with $c: held-out projection $p2 within 1.2 x $p0" 'le "$p2" "$p0" 1.2'
+  rm -f "$T/rel2.exr"
+done
+"$BTF" train --db "$T/db2" --exclude leather-11 --method logsvd --out "$T/log2.exr" 2>"$T/log2.err"
+check "log-SVD training refuses a non-finite entry, naming it" \
+  '[ ! -e "$T/log2.exr" ] && grep -q "material 3 entry .* is inf" "$T/log2.err"'
 exit $fail
