@@ -17,6 +17,16 @@
 #include <string.h>
 #include <unistd.h>
 
+const char *const btfd_builtin_classes[] = {"leather", "fabric", "metal", NULL};
+
+int btfd_config_class_known(const btfd_config_t *c, const char *name)
+{
+  (void)c; /* a lab's own classes will be the config's too */
+  for (int i = 0; name && btfd_builtin_classes[i]; i++)
+    if (!strcmp(name, btfd_builtin_classes[i])) return 1;
+  return 0;
+}
+
 void btfd_config_default(btfd_config_t *c)
 {
   memset(c, 0, sizeof *c);
@@ -33,6 +43,7 @@ void btfd_config_default(btfd_config_t *c)
   c->min_free_mb = 256;
   snprintf(c->preset, sizeof c->preset, "small");
   snprintf(c->code, sizeof c->code, "smatrix");
+  snprintf(c->cls, sizeof c->cls, "leather");
   c->n_s = 0;
   c->train_count = 8;
   c->train_seed = 1;
@@ -295,6 +306,13 @@ static int on_defaults(ctx_t *x, const char *key, const char *val)
       return btf_error_set(err, BTF_EINVAL, "code = '%s': longer than %zu characters", val,
                            sizeof c->code - 1);
     snprintf(c->code, sizeof c->code, "%s", val);
+    return 0;
+  }
+  if (!strcmp(key, "class")) {
+    if (!btfd_config_class_known(c, val))
+      return btf_error_set(err, BTF_EINVAL, "class = '%s': expected one of %s", val,
+                           BTFD_BUILTIN_CLASSES);
+    snprintf(c->cls, sizeof c->cls, "%s", val);
     return 0;
   }
   if (!strcmp(key, "train_seed") || !strcmp(key, "noise_seed")) {

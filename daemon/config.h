@@ -52,6 +52,8 @@ typedef struct btfd_config {
   /* [defaults] */
   char preset[256];            /* rig geometry: preset name or rig file */
   char code[32];               /* smatrix | identity | klimit:K | arc:K (patterns.h) */
+  char cls[32];                /* the material class of a default scan that names none:
+                                  leather, fabric or metal (defaults.h) */
   int n_s;                     /* 0: automatic, ceil(1.5 d / n_cam) */
   int train_count;             /* leathers synthesised for the default basis */
   uint64_t train_seed;
@@ -77,6 +79,13 @@ typedef struct btfd_config {
   double log_gamma;            /* the log fit's posterior shrink weight (>= 0) */
   int log_rank;                /* its shrink columns in result.exr */
 } btfd_config_t;
+
+/* The material classes btfd's defaults know: sim/'s synthetic database,
+ * each trained on first use (defaults.h). NULL-terminated; the text for
+ * error messages. */
+extern const char *const btfd_builtin_classes[];
+#define BTFD_BUILTIN_CLASSES "leather, fabric, metal"
+int btfd_config_class_known(const btfd_config_t *c, const char *name);
 
 /* Built-in defaults (no file). */
 void btfd_config_default(btfd_config_t *c);

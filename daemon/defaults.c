@@ -89,11 +89,13 @@ static int write_table(const char *path, const btfd_config_t *cfg, const btf_rig
   return rc;
 }
 
-/* The training materials, rendered one at a time: leather m of train_seed,
- * folded into the code's brightness table (tab non-NULL) while in memory. */
+/* The training materials, rendered one at a time: sample m of the class
+ * and train_seed, folded into the code's brightness table (tab non-NULL)
+ * while in memory. */
 typedef struct {
   const btfd_config_t *cfg;
   const btf_rig_t *rig;
+  const char *cls;
   const btf_code_t *code;
   btf_expo_table_t *tab;
 } render_src_t;
@@ -101,8 +103,8 @@ typedef struct {
 static int render_source(void *user, int m, btf_data_t *B, char *name, btf_error_t *err)
 {
   render_src_t *s = user;
-  int rc = btf_sim_render(s->rig, "leather", btf_sim_sample_seed("leather", s->cfg->train_seed, m),
-                          B, err);
+  int rc = btf_sim_render(s->rig, s->cls, btf_sim_sample_seed(s->cls, s->cfg->train_seed, m), B,
+                          err);
   if (!rc && s->tab)
     rc = btf_expo_table_fold(s->tab, s->rig, s->code->P, B, s->cfg->expo.low_frac, err);
   if (rc) {
@@ -113,13 +115,14 @@ static int render_source(void *user, int m, btf_data_t *B, char *name, btf_error
   return 0;
 }
 
-/* Renders the training leathers once and builds what is missing: the basis
- * (basis_path non-NULL), by the one training btf train runs too
- * (solver/train.h, its product options: the sim's leathers are clean, so
+/* Renders the class's training samples once and builds what is missing:
+ * the basis (basis_path non-NULL), by the one training btf train runs too
+ * (solver/train.h, its product options: the sim's samples are clean, so
  * auto gives them the plain weights), and the code's brightness table
  * (bright_path non-NULL). */
-static int train(const btfd_config_t *cfg, const btf_rig_t *rig, const char *dir,
-                 const char *basis_path, const char *bright_path, btf_error_t *err)
+static int train(const btfd_config_t *cfg, const btf_rig_t *rig, const char *cls,
+                 const char *dir, const char *basis_path, const char *bright_path,
+                 btf_error_t *err)
 {
   int n = cfg->train_count, c = cfg->rank ? cfg->rank : rig->rank_c;
   int d = cfg->dims ? cfg->dims : rig->dims_d;
@@ -127,7 +130,7 @@ static int train(const btfd_config_t *cfg, const btf_rig_t *rig, const char *dir
     return btf_error_set(err, BTF_EINVAL, "defaults: rig '%s' gives no rank/dims: set "
                          "[defaults] rank and dims", rig->name);
   if (basis_path && (long)n * c < d)
-    return btf_error_set(err, BTF_EINVAL, "defaults: %d leathers x rank %d < dims %d: raise "
+    return btf_error_set(err, BTF_EINVAL, "defaults: %d samples x rank %d < dims %d: raise "
                          "[defaults] train_count", n, c, d);
   btf_code_t code = {0};
   btf_expo_table_t tab = {0};
@@ -137,12 +140,12 @@ static int train(const btfd_config_t *cfg, const btf_rig_t *rig, const char *dir
     btf_code_free(&code);
     return rc;
   }
-  render_src_t src = {cfg, rig, &code, bright_path ? &tab : NULL};
+  render_src_t src = {cfg, rig, cls, &code, bright_path ? &tab : NULL};
   const double t0 = btf_now_s();
   btf_factor_t f = {0};
   if (basis_path) {
-    BTF_INFO("defaults", "first use: training the default basis for rig %s (%d leathers, c = "
-             "%d, d = %d) in %s", rig->name, n, c, d, dir);
+    BTF_INFO("defaults", "first use: training the default basis for rig %s (class %s, %d "
+             "samples, c = %d, d = %d) in %s", rig->name, cls, n, c, d, dir);
     btf_train_opts_t to;
     btf_train_opts_product(&to);
     to.wlra.rank = c;
@@ -150,13 +153,14 @@ static int train(const btfd_config_t *cfg, const btf_rig_t *rig, const char *dir
     to.wlra.max_iter = cfg->train_iters;
     to.dims = d;
     to.cancel = &cancelled;
-    to.log_what = "leather";
+    to.log_what = cls;
     rc = btf_train_basis(n, render_source, &src, &to, &f, NULL, err);
     json_t *meta = rc ? NULL : json_loads(f.meta_json, 0, NULL);
     if (meta) {
       /* what the cache key says, and who trained it */
       json_object_set_new(meta, "source", json_string("btfd defaults"));
       json_object_set_new(meta, "train_seed", json_integer((json_int_t)cfg->train_seed));
+      json_object_set_new(meta, "class", json_string(cls));
       free(f.meta_json);
       f.meta_json = json_dumps(meta, JSON_COMPACT);
       json_decref(meta);
@@ -164,8 +168,8 @@ static int train(const btfd_config_t *cfg, const btf_rig_t *rig, const char *dir
     if (!rc) rc = btf_factor_write(basis_path, &f, err);
     if (!rc) BTF_INFO("defaults", "basis written to %s in %.1f s", basis_path, btf_now_s() - t0);
   } else {
-    BTF_INFO("defaults", "code %s: the brightness of its patterns over the %d training "
-             "leathers (the basis stays as it is)", cfg->code, n);
+    BTF_INFO("defaults", "code %s: the brightness of its patterns over the %d training %s "
+             "samples (the basis stays as it is)", cfg->code, n, cls);
     for (int m = 0; m < n && !rc; m++) {
       if (atomic_load(&cancelled)) {
         rc = btf_error_set(err, BTF_ECANCELED, "defaults: training cancelled");
@@ -188,8 +192,8 @@ static int train(const btfd_config_t *cfg, const btf_rig_t *rig, const char *dir
  * relative-L2 basis (rendered again: the SVD needs them all at once, 80 MB
  * each at `small`, and a cache that has basis.exr but not logbasis.exr,
  * from before final_fit = log or from a build cut short, needs only this). */
-static int train_log(const btfd_config_t *cfg, const btf_rig_t *rig, const char *path,
-                     btf_error_t *err)
+static int train_log(const btfd_config_t *cfg, const btf_rig_t *rig, const char *cls,
+                     const char *path, btf_error_t *err)
 {
   int n = cfg->train_count, d = cfg->dims ? cfg->dims : rig->dims_d;
   btf_data_t *B = calloc(n, sizeof *B);
@@ -198,18 +202,17 @@ static int train_log(const btfd_config_t *cfg, const btf_rig_t *rig, const char 
   btf_factor_t f = {0};
   int rc = !B || !D ? btf_error_set(err, BTF_ENOMEM, "out of memory") : 0;
   double t0 = btf_now_s();
-  BTF_INFO("defaults", "first use: training the log basis of the final fit (%d leathers, d = "
-           "%d; %.0f MB of renderings)", n, d,
+  BTF_INFO("defaults", "first use: training the log basis of the final fit (class %s, %d "
+           "samples, d = %d; %.0f MB of renderings)", cls, n, d,
            (double)n * btf_rig_n_lv(rig) * btf_rig_n_tx(rig) * 4 / 1e6);
   for (int m = 0; m < n && !rc; m++) {
     if (atomic_load(&cancelled)) {
       rc = btf_error_set(err, BTF_ECANCELED, "defaults: training cancelled");
       break;
     }
-    rc = btf_sim_render(rig, "leather", btf_sim_sample_seed("leather", cfg->train_seed, m),
-                        &B[m], err);
+    rc = btf_sim_render(rig, cls, btf_sim_sample_seed(cls, cfg->train_seed, m), &B[m], err);
     if (rc == BTF_ENOMEM)
-      btf_error_set(err, rc, "out of memory rendering %d leathers for the log basis: set "
+      btf_error_set(err, rc, "out of memory rendering %d samples for the log basis: set "
                     "[defaults] final_fit = relative, or give scans a trained log_basis", n);
     D[m] = B[m].m;
   }
@@ -383,16 +386,17 @@ out:
   return rc;
 }
 
-/* The estimate's calibration (defaults.h): training leather 0 as the
- * reference, and sim/simscan.h's calibration samples (a fabric and a
- * metal of train_seed, the leather at 1/100), each captured through the
+/* The estimate's calibration (defaults.h): the class's training sample 0
+ * as the reference, and sim/simscan.h's calibration samples (two of the
+ * other classes, of train_seed, and the reference at 1/100), each captured through the
  * schedule as the executor would (auto exposure from the steps' stored
  * brightness; noise seeded by noise_seed), fitted by the final fit at the
  * configured gamma and rank, and checked as btfd checks a scan. The file
  * holds the model and its points, so an operator can see what the
  * estimate stands on. */
-static int build_cal(const btfd_config_t *cfg, const btf_rig_t *rig, const char *sched_path,
-                     const char *lb_path, const char *path, btf_error_t *err)
+static int build_cal(const btfd_config_t *cfg, const btf_rig_t *rig, const char *cls,
+                     const char *sched_path, const char *lb_path, const char *path,
+                     btf_error_t *err)
 {
   btf_schedule_t sc = {0};
   btf_logbasis_t lb = {0};
@@ -413,8 +417,7 @@ static int build_cal(const btfd_config_t *cfg, const btf_rig_t *rig, const char 
   }
   if (!rc) rc = btf_logbasis_load(lb_path, rig, &lb, err);
   if (!rc) rc = btf_config_rig_phys_load(cfg->preset, &cam, &tim, NULL, 0, err);
-  if (!rc) rc = btf_sim_render(rig, "leather", btf_sim_sample_seed("leather", cfg->train_seed, 0),
-                               &B, err);
+  if (!rc) rc = btf_sim_render(rig, cls, btf_sim_sample_seed(cls, cfg->train_seed, 0), &B, err);
   btf_logfit_opts_t fo;
   btf_logfit_opts_default(&fo);
   fo.gamma = cfg->log_gamma;
@@ -422,8 +425,8 @@ static int build_cal(const btfd_config_t *cfg, const btf_rig_t *rig, const char 
   BTF_INFO("defaults", "calibrating the error estimate of %s on %d samples", sched_path,
            BTF_SIMSCAN_NCAL + 1);
   if (!rc)
-    rc = btf_simscan_calibrate(rig, &cam, &cfg->expo, &lb, &fo, &sc, &B, cfg->train_seed,
-                               cfg->noise_seed, 0, &est, pts, err);
+    rc = btf_simscan_calibrate(rig, &cam, &cfg->expo, &lb, &fo, &sc, &B, cls,
+                               cfg->train_seed, cfg->noise_seed, 0, &est, pts, err);
   if (!rc) {
     json_t *jp = json_array();
     for (int k = 0; jp && k <= BTF_SIMSCAN_NCAL; k++)
@@ -496,30 +499,104 @@ static int basis_fp(const char *path, uint64_t *fp, btf_error_t *err)
   return rc;
 }
 
-int btfd_defaults_get(const btfd_config_t *cfg, const btf_rig_t *rig, int n_s, char *basis,
-                      size_t basis_len, char *schedule, size_t schedule_len, char *log_basis,
-                      size_t log_len, int *n_s_used, btf_logest_t *est, btf_error_t *err)
+/* What the classes endpoint shows while a build runs (one at a time,
+ * under build_mu), and the fingerprints of the bases read so far, so a
+ * listing reads a basis file once. */
+static pthread_mutex_t info_mu = PTHREAD_MUTEX_INITIALIZER;
+static char building[32];
+enum { FP_CACHE = 16 };
+static struct {
+  char path[1300];
+  uint64_t fp;
+} fp_cache[FP_CACHE];
+static int n_fp_cache;
+
+static void set_building(const char *cls)
 {
+  pthread_mutex_lock(&info_mu);
+  snprintf(building, sizeof building, "%s", cls ? cls : "");
+  pthread_mutex_unlock(&info_mu);
+}
+
+/* The cache directory of a class. The key covers everything the files
+ * depend on; leather's has no class suffix, so a cache from before the
+ * classes stays in use. */
+static void class_dir(const btfd_config_t *cfg, const btf_rig_t *rig, const char *cls,
+                      char *dir, size_t n)
+{
+  const int d = cfg->dims ? cfg->dims : rig->dims_d;
+  char suffix[40] = "";
+  if (strcmp(cls, "leather")) snprintf(suffix, sizeof suffix, "-%s", cls);
+  snprintf(dir, n, "%s/defaults/%s-%016llx-c%d-d%d-n%d-s%llu%s", cfg->state_dir, rig->name,
+           (unsigned long long)btf_rig_fingerprint(rig), cfg->rank ? cfg->rank : rig->rank_c, d,
+           cfg->train_count, (unsigned long long)cfg->train_seed, suffix);
+}
+
+int btfd_defaults_class_info(const btfd_config_t *cfg, const btf_rig_t *rig, const char *cls,
+                             btfd_class_info_t *out, btf_error_t *err)
+{
+  memset(out, 0, sizeof *out);
+  if (!btfd_config_class_known(cfg, cls))
+    return btf_error_set(err, BTF_ENOTFOUND, "class '%s' is not known (known: %s)", cls,
+                         BTFD_BUILTIN_CLASSES);
+  char dir[1200], path[1300];
+  class_dir(cfg, rig, cls, dir, sizeof dir);
+  out->train_count = cfg->train_count;
+  out->rank = cfg->rank ? cfg->rank : rig->rank_c;
+  out->dims = cfg->dims ? cfg->dims : rig->dims_d;
+  snprintf(path, sizeof path, "%s/basis.exr", dir);
+  out->have_basis = btf_path_exists(path);
+  char lpath[1300];
+  snprintf(lpath, sizeof lpath, "%s/logbasis.exr", dir);
+  out->have_log_basis = btf_path_exists(lpath);
+  pthread_mutex_lock(&info_mu);
+  const int is_building = !strcmp(building, cls);
+  int rc = 0;
+  if (out->have_basis) {
+    int k = 0;
+    while (k < n_fp_cache && strcmp(fp_cache[k].path, path)) k++;
+    if (k < n_fp_cache) {
+      out->basis_fp = fp_cache[k].fp;
+    } else if (!(rc = basis_fp(path, &out->basis_fp, err)) && n_fp_cache < FP_CACHE) {
+      snprintf(fp_cache[n_fp_cache].path, sizeof fp_cache[0].path, "%s", path);
+      fp_cache[n_fp_cache++].fp = out->basis_fp;
+    }
+  }
+  pthread_mutex_unlock(&info_mu);
+  snprintf(out->state, sizeof out->state, "%s",
+           is_building                                                  ? "building"
+           : out->have_basis && (!cfg->final_log || out->have_log_basis) ? "ready"
+                                                                         : "not built");
+  return rc;
+}
+
+int btfd_defaults_get(const btfd_config_t *cfg, const btf_rig_t *rig, const char *cls, int n_s,
+                      char *basis, size_t basis_len, char *schedule, size_t schedule_len,
+                      char *log_basis, size_t log_len, int *n_s_used, btf_logest_t *est,
+                      btf_error_t *err)
+{
+  if (!cls) cls = cfg->cls;
+  if (!btfd_config_class_known(cfg, cls))
+    return btf_error_set(err, BTF_ENOTFOUND, "class '%s' is not known (known: %s)", cls,
+                         BTFD_BUILTIN_CLASSES);
   int d = cfg->dims ? cfg->dims : rig->dims_d;
   if (n_s <= 0) n_s = cfg->n_s;
   if (n_s <= 0) n_s = (int)ceil(1.5 * d / rig->n_cam);
   if (n_s_used) *n_s_used = n_s;
   char dir[1200], bright[1300];
-  /* The cache key covers everything the files depend on. */
-  snprintf(dir, sizeof dir, "%s/defaults/%s-%016llx-c%d-d%d-n%d-s%llu", cfg->state_dir,
-           rig->name, (unsigned long long)btf_rig_fingerprint(rig),
-           cfg->rank ? cfg->rank : rig->rank_c, d, cfg->train_count,
-           (unsigned long long)cfg->train_seed);
+  class_dir(cfg, rig, cls, dir, sizeof dir);
   snprintf(basis, basis_len, "%s/basis.exr", dir);
   snprintf(bright, sizeof bright, "%s/expo-%s.json", dir, cfg->code);
   if (log_basis) snprintf(log_basis, log_len, "%s/logbasis.exr", dir);
   int rc = 0;
   pthread_mutex_lock(&build_mu);
+  set_building(cls);
   const int need_basis = !btf_path_exists(basis), need_bright = !btf_path_exists(bright);
   if (need_basis || need_bright) {
     rc = btf_mkdir_p(dir, err);
-    if (!rc) rc = train(cfg, rig, dir, need_basis ? basis : NULL, need_bright ? bright : NULL,
-                        err);
+    if (!rc)
+      rc = train(cfg, rig, cls, dir, need_basis ? basis : NULL, need_bright ? bright : NULL,
+                 err);
   }
   /* The schedule is named by the basis it was selected on, so a schedule
    * can never be paired with another basis than its own. */
@@ -535,7 +612,7 @@ int btfd_defaults_get(const btfd_config_t *cfg, const btf_rig_t *rig, int n_s, c
       rc = build_schedule(cfg, rig, n_s, basis, bright, schedule, err);
   }
   if (!rc && log_basis && !btf_path_exists(log_basis))
-    rc = train_log(cfg, rig, log_basis, err);
+    rc = train_log(cfg, rig, cls, log_basis, err);
   char cal[1300];
   snprintf(cal, sizeof cal, "%s.cal.json", schedule);
   btf_logest_t own;
@@ -547,10 +624,11 @@ int btfd_defaults_get(const btfd_config_t *cfg, const btf_rig_t *rig, int n_s, c
      * never run without the estimate its schedule should have */
     if (btf_path_exists(cal))
       BTF_WARN("defaults", "%s is not a usable estimate calibration: building it again", cal);
-    rc = build_cal(cfg, rig, schedule, log_basis, cal, err);
+    rc = build_cal(cfg, rig, cls, schedule, log_basis, cal, err);
     /* a schedule too short for the check has none (build_cal says so) */
     if (!rc) btfd_defaults_logest(schedule, est);
   }
+  set_building(NULL);
   pthread_mutex_unlock(&build_mu);
   return rc;
 }

@@ -1,23 +1,26 @@
 /* defaults.h — the basis and schedule a scan gets when it names neither.
  *
- * Built on first use and cached under STATE/defaults/RIG-FP16/ (the rig's
- * name and geometry fingerprint, so changing the preset never reuses a
- * stale basis):
+ * One set per material class (config.h: leather, fabric, metal; a scan's
+ * "class", else [defaults] class). Built on first use and cached under
+ * STATE/defaults/RIG-FP16-cC-dD-nN-sS[-CLASS]/ (the rig's name and geometry
+ * fingerprint, so changing the preset never reuses a stale basis; the
+ * training's rank, dims, count and seed; no suffix for leather):
  *   basis.exr                 relative-L2 basis trained on train_count
- *                             synthetic leathers (sim/), merged to d columns
+ *                             synthetic samples of the class (sim/),
+ *                             merged to d columns
  *   expo-CODE.json            sim's brightness table of the code's candidate
- *                             samples (rot, pat) over the training leathers:
+ *                             samples (rot, pat) over the training samples:
  *                             the prediction the executor meters against
  *   schedule-CODE-nsN-BFP.json
  *                             selection (patterns/ FAST, κ_λ) on the basis
  *                             with fingerprint BFP, each step with its
  *                             predicted brightness and its first bracket
- *   logbasis.exr              log-SVD basis of the same leathers (solver/
+ *   logbasis.exr              log-SVD basis of the same samples (solver/
  *                             logbasis.c), for the final log fit; built only
  *                             when log_basis is asked for (final_fit = log)
  *   SCHEDULE.cal.json         the error estimate's calibration for that
  *                             schedule (solver.h btf_logest_t): training
- *                             leather 0 and sim/simscan.h's calibration
+ *                             sample 0 and sim/simscan.h's calibration
  *                             samples captured through it, fitted and
  *                             checked as a scan is; with the log basis only
  * Each file is written to a temporary name and renamed, so a crash while
@@ -30,15 +33,31 @@
 #include "daemon/config.h"
 #include "solver/solver.h"
 
-/* n_s <= 0: cfg->n_s, and if that is 0 too, ceil(1.5 d / n_cam). Writes
+/* For the material class cls (NULL: cfg->cls; an unknown one is
+ * BTF_ENOTFOUND): n_s <= 0: cfg->n_s, and if that is 0 too, ceil(1.5 d / n_cam). Writes
  * the paths of the (now existing) basis and schedule, and with log_basis
  * non-NULL the log basis's and the schedule's estimate calibration into
  * *est (zeroed when it has none: too few steps); *n_s_used and est may be
  * NULL. */
-int btfd_defaults_get(const btfd_config_t *cfg, const btf_rig_t *rig, int n_s,
+int btfd_defaults_get(const btfd_config_t *cfg, const btf_rig_t *rig, const char *cls, int n_s,
                       char *basis, size_t basis_len, char *schedule, size_t schedule_len,
                       char *log_basis, size_t log_len, int *n_s_used, btf_logest_t *est,
                       btf_error_t *err);
+
+/* A class's defaults as GET /api/v1/classes shows them. state: "ready"
+ * (the basis, and the log basis where final_fit is log, are built),
+ * "building" (a scan is building them now) or "not built" (built on the
+ * first scan of the class). basis_fp: the basis's fingerprint
+ * (patterns.h btf_sched_basis_fingerprint, as in its schedules' names),
+ * 0 before it exists. Thread-safe; BTF_ENOTFOUND for an unknown class. */
+typedef struct btfd_class_info {
+  char state[16];
+  int train_count, rank, dims;
+  int have_basis, have_log_basis;
+  uint64_t basis_fp;
+} btfd_class_info_t;
+int btfd_defaults_class_info(const btfd_config_t *cfg, const btf_rig_t *rig, const char *cls,
+                             btfd_class_info_t *out, btf_error_t *err);
 
 /* The error estimate's calibration recorded beside a default schedule
  * (above) into *out: 1, or 0 with *out zeroed when there is none (a library
@@ -46,7 +65,7 @@ int btfd_defaults_get(const btfd_config_t *cfg, const btf_rig_t *rig, int n_s,
 int btfd_defaults_logest(const char *schedule, btf_logest_t *out);
 
 /* Asks a build in progress to give up at its next checkpoint (between
- * leathers, before the selection): it then returns BTF_ECANCELED and leaves
+ * samples, before the selection): it then returns BTF_ECANCELED and leaves
  * no file. Thread-safe; for shutdown. */
 void btfd_defaults_cancel(int on);
 

@@ -38,6 +38,7 @@
  * while the guard holds it.
  */
 #include "daemon/http.h"
+#include "daemon/defaults.h"
 
 #include <arpa/inet.h>
 #include <errno.h>
@@ -320,9 +321,10 @@ static json_t *parse_body(btfd_http_t *h, struct MHD_Connection *c, req_t *r, in
 
 /* Checks one scan description; on success *opts is the stored options
  * object (without sample). Returns 0 or writes msg. */
-static int check_scan(const btfd_queue_t *q, json_t *j, const char *where, const char **sample,
+static int check_scan(const btfd_http_t *h, json_t *j, const char *where, const char **sample,
                       json_t **opts, char *msg, size_t n)
 {
+  const btfd_queue_t *q = h->q;
   *opts = NULL;
   const char *k;
   json_t *v;
@@ -331,14 +333,14 @@ static int check_scan(const btfd_queue_t *q, json_t *j, const char *where, const
     static const char *const known[] = {"sample", "n_s", "early_stop", "target_err",
                                         "target_log_rmse", "stop_gain", "plateau_rel",
                                         "plateau_steps", "noise_seed", "basis", "schedule",
-                                        "log_basis", "final_fit", NULL};
+                                        "log_basis", "final_fit", "class", NULL};
     int ok = 0;
     for (int i = 0; known[i]; i++)
       if (!strcmp(k, known[i])) ok = 1;
     if (!ok) {
       snprintf(msg, n, "%sunknown field '%.60s' (known: sample, n_s, early_stop, target_err, "
                "target_log_rmse, stop_gain, plateau_rel, plateau_steps, noise_seed, basis, "
-               "schedule, log_basis, final_fit)", where, k);
+               "schedule, log_basis, final_fit, class)", where, k);
       return -1;
     }
   }
@@ -426,8 +428,27 @@ static int check_scan(const btfd_queue_t *q, json_t *j, const char *where, const
              where);
     return -1;
   }
+  json_t *cl = json_object_get(j, "class");
+  if (cl && (!json_is_string(cl) || !btfd_config_class_known(h->cfg, json_string_value(cl)))) {
+    snprintf(msg, n, "%sfield 'class' must be one of %s%s%.40s%s", where, BTFD_BUILTIN_CLASSES,
+             json_is_string(cl) ? ", not '" : "", json_is_string(cl) ? json_string_value(cl) : "",
+             json_is_string(cl) ? "'" : "");
+    return -1;
+  }
+  if (cl && json_object_get(j, "basis")) {
+    snprintf(msg, n, "%s'class' chooses the default basis: not with a library 'basis'", where);
+    return -1;
+  }
   *opts = json_deep_copy(j);
+  if (!*opts) {
+    snprintf(msg, n, "%sout of memory", where);
+    return -1;
+  }
   json_object_del(*opts, "sample");
+  /* the class is fixed at submit: a scan resumed after a config change
+   * keeps the basis its frames were taken for */
+  if (!cl && !json_object_get(j, "basis"))
+    json_object_set_new(*opts, "class", json_string(h->cfg->cls));
   return 0;
 }
 
@@ -478,6 +499,8 @@ static json_t *scan_json(btfd_http_t *h, const btfd_scan_rec_t *r)
     state = held_state;
     json_object_set_new(o, "message", json_string(held_msg));
   }
+  if (live && !snap.running && snap.preparing[0] && !json_object_get(o, "message"))
+    json_object_set_new(o, "message", json_string(snap.preparing));
   json_object_set_new(o, "state", json_string(btfd_state_name(state)));
   json_object_set_new(o, "phase", json_string(live ? snap.phase : state == BTFD_QUEUED ? "queued" : "done"));
   if (!json_object_get(o, "message")) json_object_set_new(o, "message", json_string(r->message));
@@ -499,6 +522,8 @@ static json_t *scan_json(btfd_http_t *h, const btfd_scan_rec_t *r)
   json_object_set_new(o, "resumes", json_integer(r->resumes));
   if (!json_object_get(o, "retries")) json_object_set_new(o, "retries", json_integer(r->retries));
   json_t *opts = json_loads(r->options, 0, NULL);
+  json_t *cls = json_object_get(opts, "class");
+  json_object_set_new(o, "class", json_is_string(cls) ? json_copy(cls) : json_null());
   json_object_set_new(o, "options", opts ? opts : json_object());
   char p[1200];
   snprintf(p, sizeof p, "%s/scans/%s/result.exr", h->cfg->state_dir, r->id);
@@ -721,7 +746,7 @@ static enum MHD_Result route_submit(btfd_http_t *h, struct MHD_Connection *c, re
   const char *sample;
   json_t *opts;
   char msg[400];
-  if (check_scan(h->q, j, "", &sample, &opts, msg, sizeof msg)) {
+  if (check_scan(h, j, "", &sample, &opts, msg, sizeof msg)) {
     json_decref(j);
     return send_error(h, c, 400, "invalid_argument", "%s", msg);
   }
@@ -809,7 +834,7 @@ static enum MHD_Result route_batch(btfd_http_t *h, struct MHD_Connection *c, req
     if (!json_is_object(e)) {
       snprintf(msg, sizeof msg, "%smust be an object", where);
       bad = 1;
-    } else if (check_scan(h->q, e, where, &samples[i], &o, msg, sizeof msg)) {
+    } else if (check_scan(h, e, where, &samples[i], &o, msg, sizeof msg)) {
       bad = 1;
     } else {
       opts[i] = json_dumps(o, JSON_COMPACT | JSON_SORT_KEYS);
@@ -1014,6 +1039,32 @@ static enum MHD_Result method_not_allowed(btfd_http_t *h, struct MHD_Connection 
   return send_error(h, c, 405, "method_not_allowed", "%s is not allowed on %.200s", m, url);
 }
 
+/* GET /api/v1/classes: the material classes a default scan may name, and
+ * the state of each one's defaults (defaults.h). */
+static enum MHD_Result route_classes(btfd_http_t *h, struct MHD_Connection *c)
+{
+  json_t *a = json_array();
+  btf_error_t err = {0};
+  for (int i = 0; btfd_builtin_classes[i]; i++) {
+    btfd_class_info_t ci;
+    int rc = btfd_defaults_class_info(h->cfg, btfd_queue_rig(h->q), btfd_builtin_classes[i], &ci,
+                                      &err);
+    if (rc) {
+      json_decref(a);
+      return send_btf_error(h, c, rc, &err);
+    }
+    char fp[20];
+    snprintf(fp, sizeof fp, "%016llx", (unsigned long long)ci.basis_fp);
+    json_array_append_new(
+        a, json_pack("{s:s,s:s,s:b,s:i,s:i,s:i,s:b,s:b,s:o}", "name", btfd_builtin_classes[i],
+                     "state", ci.state, "default", !strcmp(btfd_builtin_classes[i], h->cfg->cls),
+                     "train_count", ci.train_count, "rank", ci.rank, "dims", ci.dims, "basis",
+                     ci.have_basis, "log_basis", ci.have_log_basis, "basis_fingerprint",
+                     ci.have_basis ? json_string(fp) : json_null()));
+  }
+  return send_json(h, c, 200, json_pack("{s:o}", "classes", a));
+}
+
 static enum MHD_Result route(btfd_http_t *h, struct MHD_Connection *c, const char *url,
                              const char *m, req_t *rq)
 {
@@ -1055,6 +1106,8 @@ static enum MHD_Result route(btfd_http_t *h, struct MHD_Connection *c, const cha
     return send_error(h, c, 404, "not_found", "no route %.200s", url);
   const char *p = url + strlen(api);
   if (!strcmp(p, "rig")) return get ? route_rig(h, c) : method_not_allowed(h, c, m, url);
+  if (!strcmp(p, "classes"))
+    return get ? route_classes(h, c) : method_not_allowed(h, c, m, url);
   if (!strcmp(p, "scans")) {
     if (post) return route_submit(h, c, rq);
     if (!get) return method_not_allowed(h, c, m, url);

@@ -37,6 +37,7 @@ struct btfd_queue {
   btf_rigdev_t *dev;
   char cur_id[40];
   char phase[32];
+  char preparing[200];         /* what a preparing scan waits for (snapshot) */
   int have_rig;
   btf_rigdev_health_t health;
   char rig_error[256];
@@ -205,11 +206,33 @@ static void run_scan(btfd_queue_t *q, btfd_scan_rec_t *rec)
                            sizeof spec.schedule_path, &err);
   } else if (!rc) {
     const int own_log = want_log && !lname;
-    rc = btfd_defaults_get(cfg, &q->rig, opt_int(opt, "n_s", 0), spec.basis_path,
+    /* http.c stored the class at submit; a scan queued before the classes
+     * has none and was a leather's */
+    const char *cls = json_string_value(json_object_get(opt, "class"));
+    snprintf(spec.cls, sizeof spec.cls, "%s", cls ? cls : "leather");
+    /* a class's first scan builds its defaults (minutes): the scan says so */
+    btfd_class_info_t ci;
+    btf_error_t ie = {0};
+    if (!btfd_defaults_class_info(cfg, &q->rig, spec.cls, &ci, &ie) &&
+        strcmp(ci.state, "ready")) {
+      char why[200];
+      snprintf(why, sizeof why, "preparing: waiting for the %s class's defaults (%s), built on "
+               "its first scan", spec.cls, !strcmp(ci.state, "building") ? "another scan is "
+               "building them" : "basis, schedule and estimate");
+      pthread_mutex_lock(&q->mu);
+      snprintf(q->preparing, sizeof q->preparing, "%s", why);
+      pthread_mutex_unlock(&q->mu);
+      publish_state(q, rec->id, BTFD_RUNNING, why);
+      BTF_INFO("queue", "scan %s: %s", rec->id, why);
+    }
+    rc = btfd_defaults_get(cfg, &q->rig, spec.cls, opt_int(opt, "n_s", 0), spec.basis_path,
                            sizeof spec.basis_path, spec.schedule_path,
                            sizeof spec.schedule_path, own_log ? spec.log_basis_path : NULL,
                            sizeof spec.log_basis_path, NULL, own_log ? &spec.est : NULL, &err);
   }
+  pthread_mutex_lock(&q->mu);
+  q->preparing[0] = 0;
+  pthread_mutex_unlock(&q->mu);
   spec.log_gamma = cfg->log_gamma;
   spec.log_rank = cfg->log_rank;
   int n_steps = 0;
@@ -518,6 +541,8 @@ int btfd_queue_start(const btfd_config_t *cfg, btfd_store_t *store, btfd_publish
   return 0;
 }
 
+const btf_rig_t *btfd_queue_rig(const btfd_queue_t *q) { return &q->rig; }
+
 int btfd_queue_check_ns(const btfd_queue_t *q, int n_s, char *msg, size_t len)
 {
   if (n_s >= 1 && n_s <= q->max_ns) return 0;
@@ -615,6 +640,7 @@ void btfd_queue_snapshot(btfd_queue_t *q, btfd_queue_snap_t *out)
   pthread_mutex_lock(&q->mu);
   snprintf(out->id, sizeof out->id, "%s", q->cur_id);
   snprintf(out->phase, sizeof out->phase, "%s", q->phase);
+  snprintf(out->preparing, sizeof out->preparing, "%s", q->preparing);
   if (q->scan) {
     out->running = 1;
     btfd_scan_status(q->scan, &out->st);

@@ -40,6 +40,8 @@ void btfd_queue_kick(btfd_queue_t *q);
  * patterns), else -1 with msg saying what does: a submit is refused
  * before it is queued, not failed when it runs. */
 int btfd_queue_check_ns(const btfd_queue_t *q, int n_s, char *msg, size_t len);
+/* The rig geometry the queue's scans run on (fixed for its life). */
+const btf_rig_t *btfd_queue_rig(const btfd_queue_t *q);
 
 enum btfd_cmd { BTFD_CMD_PAUSE = 0, BTFD_CMD_RESUME, BTFD_CMD_STOP, BTFD_CMD_ABORT };
 /* On the running scan: forwarded to btfd_scan_*. On a queued scan: abort
@@ -52,6 +54,7 @@ typedef struct btfd_queue_snap {
   int running;                 /* 1 if a scan object is live */
   char id[40];
   char phase[32];              /* "idle", "preparing", "scanning" */
+  char preparing[200];         /* while preparing: what it waits for ("" if nothing said) */
   btfd_scan_status_t st;       /* valid if running */
   int have_rig;
   btf_rigdev_health_t rig;     /* last known health (valid if have_rig) */

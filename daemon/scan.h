@@ -54,6 +54,7 @@ int btfd_state_parse(const char *s);             /* -1 if unknown */
 typedef struct btfd_scan_spec {
   char id[40];
   char sample[64];
+  char cls[32];                /* the material class of a default scan ("" for a library basis) */
   char scan_dir[1024];         /* created if missing */
   char basis_path[1024];       /* factorised EXR (bare basis) */
   char schedule_path[1024];    /* schedule JSON (patterns/) */

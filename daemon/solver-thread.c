@@ -793,6 +793,7 @@ static int finish(solver_ctx_t *c, btf_error_t *err)
   if (!m)
     return btf_error_set(err, BTF_ENOMEM, "result: out of memory");
   json_object_set_new(m, "final_err", jnum(final_err));
+  if (s->spec.cls[0]) json_object_set_new(m, "class", json_string(s->spec.cls));
   btf_factor_t f;
   memset(&f, 0, sizeof f);
   /* quality flags: the capture's (saturation, retakes), the fit's

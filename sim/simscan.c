@@ -171,11 +171,14 @@ int btf_simscan_logfit(const btf_rig_t *rig, const btf_cam_model_t *cam,
 }
 
 /* Calibration sample k (0: the reference itself) into *B. */
-static int cal_sample(int k, const btf_rig_t *rig, const btf_data_t *ref, uint64_t class_seed,
-                      btf_data_t *B, btf_error_t *err)
+static int cal_sample(int k, const btf_rig_t *rig, const btf_data_t *ref, const char *ref_class,
+                      uint64_t class_seed, btf_data_t *B, btf_error_t *err)
 {
   if (k == 1 || k == 2) {
-    const char *cls = k == 1 ? "fabric" : "metal";
+    static const char *const classes[] = {"leather", "fabric", "metal"};
+    const char *cls = NULL;
+    for (int i = 0, seen = 0; i < 3 && !cls; i++)
+      if (strcmp(classes[i], ref_class ? ref_class : "leather") && ++seen == k) cls = classes[i];
     return btf_sim_render(rig, cls, btf_sim_sample_seed(cls, class_seed, 1), B, err);
   }
   char name[80];
@@ -190,9 +193,9 @@ static int cal_sample(int k, const btf_rig_t *rig, const btf_data_t *ref, uint64
 int btf_simscan_calibrate(const btf_rig_t *rig, const btf_cam_model_t *cam,
                           const btf_expo_opts_t *eo, const btf_logbasis_t *lb,
                           const btf_logfit_opts_t *fo, const btf_schedule_t *sched,
-                          const btf_data_t *ref, uint64_t class_seed, uint64_t noise_seed,
-                          int noise_free, btf_logest_t *est, btf_simscan_point_t *pts,
-                          btf_error_t *err)
+                          const btf_data_t *ref, const char *ref_class, uint64_t class_seed,
+                          uint64_t noise_seed, int noise_free, btf_logest_t *est,
+                          btf_simscan_point_t *pts, btf_error_t *err)
 {
   enum { N = BTF_SIMSCAN_NCAL + 1 };
   const int nc = rig->n_cam, n_tx = btf_rig_n_tx(rig);
@@ -223,7 +226,7 @@ int btf_simscan_calibrate(const btf_rig_t *rig, const btf_cam_model_t *cam,
     /* each sample from the schedule as planned: the capture writes the
      * exposures it took into the steps */
     memcpy(s.steps, sched->steps, sizeof *s.steps * (size_t)s.n_steps);
-    rc = cal_sample(k, rig, ref, class_seed, &B, err);
+    rc = cal_sample(k, rig, ref, ref_class, class_seed, &B, err);
     if (!rc)
       rc = btf_simscan_capture(rig, cam, eo, &B, &s, noise_seed ^ (0x5ca1ab1eULL * (k + 1)),
                                noise_free, Y, mk, &ret, err);

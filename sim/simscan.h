@@ -58,12 +58,14 @@ int btf_simscan_logfit(const btf_rig_t *rig, const btf_cam_model_t *cam,
                        btf_error_t *err);
 
 /* The estimate's calibration for a schedule: the reference ref (a training
- * leather) and BTF_SIMSCAN_NCAL samples of other classes, each captured
- * and fitted as above, their true log-RMSE and held-out residual into
- * btf_logest_fit. The calibration samples are sim/'s own generator only
- * (never sim/outside.h, which stays an independent test set): a fabric
- * and a metal (sample 1 of class_seed: btf eval's cross-class set is
- * sample 0) and ref at 1/100 of its brightness (a dark finish). pts (may
+ * sample of class ref_class, NULL: leather) and BTF_SIMSCAN_NCAL samples
+ * of other classes, each captured and fitted as above, their true log-RMSE
+ * and held-out residual into btf_logest_fit. The calibration samples are
+ * sim/'s own generator only (never sim/outside.h, which stays an
+ * independent test set): the first two of sim's classes leather, fabric,
+ * metal that are not ref_class (for a leather: a fabric and a metal),
+ * sample 1 of class_seed (btf eval's cross-class set is sample 0), and ref
+ * at 1/100 of its brightness (a dark finish). pts (may
  * be NULL) receives the BTF_SIMSCAN_NCAL + 1 points, the reference first.
  * The reference is also fitted on up to BTF_SIMSCAN_PREFIXES prefixes of
  * the schedule (from the first with lb->d rows and 5 steps), recorded in
@@ -78,8 +80,8 @@ typedef struct btf_simscan_point {
 int btf_simscan_calibrate(const btf_rig_t *rig, const btf_cam_model_t *cam,
                           const btf_expo_opts_t *eo, const btf_logbasis_t *lb,
                           const btf_logfit_opts_t *fo, const btf_schedule_t *sched,
-                          const btf_data_t *ref, uint64_t class_seed, uint64_t noise_seed,
-                          int noise_free, btf_logest_t *est, btf_simscan_point_t *pts,
-                          btf_error_t *err);
+                          const btf_data_t *ref, const char *ref_class, uint64_t class_seed,
+                          uint64_t noise_seed, int noise_free, btf_logest_t *est,
+                          btf_simscan_point_t *pts, btf_error_t *err);
 
 #endif

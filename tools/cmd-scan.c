@@ -2,7 +2,7 @@
  * (DESIGN §5), over libcurl.
  *
  *   btf scan submit NAME [--n-s N] [--early-stop] [--target-error E] [--target-log-rmse L]
- *                        [--stop-gain G] [--final-fit log|relative] [--wait]
+ *                        [--stop-gain G] [--final-fit log|relative] [--class C] [--wait]
  *   btf scan submit --batch FILE.json      (a batch: {"start_at", "missed", "scans"})
  *   btf scan list | status ID | wait ID | pause ID [--immediate] | resume ID
  *   btf scan stop ID | abort ID | result ID --out FILE.exr
@@ -262,8 +262,9 @@ static int usage(void)
   fprintf(stderr,
           "usage: btf scan [--url URL] [--token T] COMMAND ...\n"
           "  submit NAME [--n-s N] [--early-stop] [--target-error E] [--target-log-rmse L]\n"
-          "         [--stop-gain G] [--final-fit log|relative] [--wait]\n"
+          "         [--stop-gain G] [--final-fit log|relative] [--class C] [--wait]\n"
           "  submit --batch FILE.json\n"
+          "  classes (the material classes and their defaults' state)\n"
           "  list | status ID | wait ID | pause ID [--immediate] | resume ID\n"
           "  stop ID | abort ID | result ID --out FILE.exr\n"
           "URL defaults to $BTFD_URL or " SCAN_DEFAULT_URL "; the token to $BTFD_TOKEN.\n");
@@ -317,7 +318,7 @@ int cmd_scan(int argc, char **argv)
   char path[512];
 
   if (!strcmp(cmd, "submit")) {
-    const char *name = NULL, *batch = NULL, *final_fit = NULL;
+    const char *name = NULL, *batch = NULL, *final_fit = NULL, *cls = NULL;
     int wait = 0, early = 0, n_s = 0;
     double target = -1, target_log = -1, gain = -1;
     for (; i < argc; i++) {
@@ -347,6 +348,8 @@ int cmd_scan(int argc, char **argv)
         final_fit = argv[++i];
         if (btf_opt_choice("--final-fit", final_fit, "log", "relative", &is_log))
           goto out_usage;
+      } else if (!strcmp(argv[i], "--class") && i + 1 < argc) {
+        cls = argv[++i]; /* btfd knows its classes: it answers 400 for another */
       } else if (argv[i][0] != '-' && !name)
         name = argv[i];
       else
@@ -390,6 +393,8 @@ int cmd_scan(int argc, char **argv)
       json_object_set_new(o, "stop_gain", json_real(gain));
     if (final_fit)
       json_object_set_new(o, "final_fit", json_string(final_fit));
+    if (cls)
+      json_object_set_new(o, "class", json_string(cls));
     char *body = json_dumps(o, JSON_COMPACT);
     json_decref(o);
     json_t *r = call_json(&c, "POST", "/scans", body, !wait);
@@ -409,10 +414,10 @@ int cmd_scan(int argc, char **argv)
     json_decref(r);
     goto out;
   }
-  if (!strcmp(cmd, "list")) {
+  if (!strcmp(cmd, "list") || !strcmp(cmd, "classes")) {
     if (i != argc)
       goto out_usage;
-    json_t *r = call_json(&c, "GET", "/scans", NULL, 1);
+    json_t *r = call_json(&c, "GET", !strcmp(cmd, "list") ? "/scans" : "/classes", NULL, 1);
     rc = r ? 0 : 1;
     json_decref(r);
     goto out;

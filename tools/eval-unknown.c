@@ -190,7 +190,7 @@ static int calibrate(const btf_plan_t *plan, const btf_logbasis_t *lb,
 {
   btf_logfit_opts_t fo;
   btf_logfit_opts_default(&fo);
-  int rc = btf_simscan_calibrate(plan->rig, &plan->cam, &plan->expo, lb, &fo, sched, proxy, 1,
+  int rc = btf_simscan_calibrate(plan->rig, &plan->cam, &plan->expo, lb, &fo, sched, proxy, NULL, 1,
                                  seed ^ 0xca1ULL, noise_free, est, pts, err);
   if (!rc)
     BTF_INFO("eval", "fold %d, n_s %d: estimate calibrated on %d samples: e0 %.3f, r0 %.4f, c "

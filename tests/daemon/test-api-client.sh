@@ -45,6 +45,17 @@ set -e
 [ "$r0" = 2 ] || fail "--final-fit best exited $r0, expected 2 (usage)"
 ok "the default final fit is log; a bad --final-fit is a usage error"
 
+# classes: listed, and a scan's class from --class (btfd refuses one it
+# does not know: the client exits 1 with its message)
+"$BTF" scan classes > "$T/classes.json" || fail "classes"
+python3 -c "import json,sys; c={x['name']: x for x in json.load(open(sys.argv[1]))['classes']}; sys.exit(not (sorted(c) == ['fabric', 'leather', 'metal'] and c['leather']['state'] == 'ready' and c['metal']['state'] == 'not built'))" "$T/classes.json" \
+  || fail "btf scan classes: $(cat "$T/classes.json")"
+set +e
+"$BTF" scan submit cli-steel --class steel > /dev/null 2> "$T/cls.err"; r0=$?
+set -e
+[ "$r0" = 1 ] && grep -q "leather, fabric, metal" "$T/cls.err" || fail "--class steel: exit $r0, $(cat "$T/cls.err")"
+ok "btf scan classes lists the built leather; --class steel is refused with the known classes"
+
 # A slow second scan to drive: pause, resume, abort.
 stop_btfd
 conf "$T/btfd.conf" 0.3

@@ -127,27 +127,35 @@ int main(int argc, char **argv)
   const size_t N = (size_t)b.n_lv * b.n_tx, per = (size_t)b.rig.n_led * b.n_tx;
   float mx = 0;
   for (size_t k = 0; k < N; k++) mx = b.m[k] > mx ? b.m[k] : mx;
-  const double med = btf_median_inplace_f(memcpy(malloc(sizeof(float) * N), b.m,
-                                                 sizeof(float) * N), N);
-  float *v = btf_data_view(&b, rot, cam);
+  float *tmp = malloc(sizeof(float) * N);
   float *keep = malloc(sizeof(float) * per);
+  if (!tmp || !keep) {
+    fprintf(stderr, "btf-damage: out of memory\n");
+    return 1;
+  }
+  const double med = btf_median_inplace_f(memcpy(tmp, b.m, sizeof(float) * N), N);
+  free(tmp);
+  float *v = btf_data_view(&b, rot, cam);
   memcpy(keep, v, sizeof(float) * per);
   size_t put = damage(cs, v, per, med, mx);
+  int rc = 0;
   if (put == (size_t)-1) {
     fprintf(stderr, "btf-damage: unknown case %s\n", cs);
-    return 2;
+    rc = 2;
   }
   /* FLOAT pixels: a half would turn 1e8 x and 1e4 x max into Inf */
-  if (btf_store_save(argv[2], &b, BTF_PIXEL_FLOAT, &err)) {
+  if (!rc && btf_store_save(argv[2], &b, BTF_PIXEL_FLOAT, &err)) {
     fprintf(stderr, "btf-damage: %s\n", err.msg);
-    return 1;
+    rc = 1;
   }
   memcpy(v, keep, sizeof(float) * per);
   for (size_t k = 0; k < per; k++) v[k] = NAN;
-  if (btf_store_save(argv[3], &b, BTF_PIXEL_FLOAT, &err)) {
+  if (!rc && btf_store_save(argv[3], &b, BTF_PIXEL_FLOAT, &err)) {
     fprintf(stderr, "btf-damage: %s\n", err.msg);
-    return 1;
+    rc = 1;
   }
-  printf("%zu\n", put);
-  return 0;
+  if (!rc) printf("%zu\n", put);
+  free(keep);
+  btf_data_free(&b);
+  return rc;
 }

@@ -1218,6 +1218,7 @@ static void group_watchdog(void)
   const char *bad[] = {uri, "modbus.watchdog_ms=20", NULL};
   light = NULL;
   CHECK(open_light(&tiny, bad, &light, &err) == BTF_ERANGE && strstr(err.msg, "watchdog_ms"));
+  btf_rig_free(&tiny);
 }
 
 int main(int argc, char **argv)
