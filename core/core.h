@@ -292,6 +292,21 @@ int btf_data_measured(const btf_data_t *b);
 int btf_import_utia(const char *src, const char *dst, int pixel,
                     btf_error_t *err);
 
+/* A database is a directory of NAME.btf.d entries. The class of an entry is
+ * its name up to the last '-' ("leather-03" -> "leather"). */
+typedef struct btf_db {
+  int n;
+  char **name;   /* "leather-03" */
+  char **path;   /* "DIR/leather-03.btf.d" */
+} btf_db_t;
+/* Lists complete entries (with btf.json), sorted by name; cls (NULL: any)
+ * keeps one class, exclude (NULL-terminated list) drops names. */
+int btf_db_list(const char *dir, const char *cls, const char *const *exclude, btf_db_t *db,
+                btf_error_t *err);
+void btf_db_free(btf_db_t *db);
+/* "leather-03" -> "leather" into buf. */
+void btf_db_class_of(const char *name, char *buf, size_t n);
+
 /* ---- factorised BTF (DESIGN §3) ------------------------------------------
  * One multi-part EXR. Part "basis": width d, height n_lv, channel "U" FLOAT,
  * attribute "sigma" (float vector, d), "geometry" (JSON string). Part
@@ -316,7 +331,14 @@ int btf_factor_read(const char *path, btf_factor_t *f, btf_error_t *err);
 /* Small helpers shared by the file writers. */
 int btf_mkdir_p(const char *path, btf_error_t *err);
 int btf_fsync_path(const char *path);       /* fsync a file or directory */
+/* text to PATH.tmp, fsynced and renamed onto path: a reader sees the old
+ * file or the whole new one. */
+int btf_write_text_atomic(const char *path, const char *text, btf_error_t *err);
 int btf_path_exists(const char *path);
+/* FNV-1a, 64-bit, over n bytes, continuing from h (BTF_FNV1A_BASIS to
+ * start): the hash of every fingerprint and checksum in btfd. */
+#define BTF_FNV1A_BASIS 0xcbf29ce484222325ULL
+uint64_t btf_fnv1a(uint64_t h, const void *p, size_t n);
 
 
 /* ---- HDR merge of an exposure bracket (core/hdr.c) -----------------------

@@ -67,12 +67,7 @@ void btf_frame_free(btf_frame_t *f)
   memset(f, 0, sizeof *f);
 }
 
-static uint64_t fnv(uint64_t h, const void *p, size_t n)
-{
-  const uint8_t *b = p;
-  for (size_t i = 0; i < n; i++) h = (h ^ b[i]) * 0x100000001b3ULL;
-  return h;
-}
+static uint64_t fnv(uint64_t h, const void *p, size_t n) { return btf_fnv1a(h, p, n); }
 
 uint64_t btf_frame_checksum(const btf_frame_t *f)
 {

@@ -198,15 +198,7 @@ void btf_rig_view_dir(const btf_rig_t *r, int rot, int cam, double out[3])
   to_sample(r, rot, r->cam_dir + 3 * cam, out);
 }
 
-static uint64_t fnv(uint64_t h, const void *p, size_t n)
-{
-  const unsigned char *b = p;
-  for (size_t i = 0; i < n; i++) {
-    h ^= b[i];
-    h *= 1099511628211ULL;
-  }
-  return h;
-}
+static uint64_t fnv(uint64_t h, const void *p, size_t n) { return btf_fnv1a(h, p, n); }
 
 static uint64_t fnv_dirs(uint64_t h, const double *v, int n)
 {

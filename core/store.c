@@ -591,3 +591,77 @@ int btf_store_amend_provenance(const char *dir, const char *key, const char *jso
   json_decref(o);
   return rc;
 }
+
+/* ---- a database: a directory of stored BTFs (core.h) ---------------------- */
+
+static int cmp_str(const void *a, const void *b)
+{
+  return strcmp(*(char *const *)a, *(char *const *)b);
+}
+
+void btf_db_class_of(const char *name, char *buf, size_t n)
+{
+  snprintf(buf, n, "%s", name);
+  char *dash = strrchr(buf, '-');
+  if (dash) *dash = 0;
+}
+
+int btf_db_list(const char *dir, const char *cls, const char *const *exclude, btf_db_t *db,
+                btf_error_t *err)
+{
+  memset(db, 0, sizeof *db);
+  DIR *d = opendir(dir);
+  if (!d) return btf_error_set(err, -errno, "database %s: %s", dir, strerror(errno));
+  char **names = NULL;
+  int n = 0, cap = 0;
+  struct dirent *e;
+  while ((e = readdir(d))) {
+    size_t len = strlen(e->d_name);
+    if (len <= 6 || strcmp(e->d_name + len - 6, ".btf.d")) continue;
+    char name[256], klass[256], json[4096];
+    snprintf(name, sizeof name, "%.*s", (int)(len - 6), e->d_name);
+    btf_db_class_of(name, klass, sizeof klass);
+    if (cls && strcmp(cls, klass)) continue;
+    int skip = 0;
+    for (int i = 0; exclude && exclude[i]; i++)
+      if (!strcmp(exclude[i], name)) skip = 1;
+    snprintf(json, sizeof json, "%s/%s/btf.json", dir, e->d_name);
+    if (skip) continue;
+    if (!btf_path_exists(json)) {
+      BTF_WARN("db", "%s/%s is incomplete (no btf.json): skipped", dir, e->d_name);
+      continue;
+    }
+    if (n == cap) {
+      cap = cap ? 2 * cap : 16;
+      names = realloc(names, cap * sizeof *names);
+    }
+    names[n++] = strdup(name);
+  }
+  closedir(d);
+  if (!n) {
+    free(names);
+    return btf_error_set(err, BTF_ENOTFOUND, "database %s: no %s entries", dir,
+                         cls ? cls : "complete");
+  }
+  qsort(names, n, sizeof *names, cmp_str);
+  db->n = n;
+  db->name = names;
+  db->path = calloc(n, sizeof *db->path);
+  for (int i = 0; i < n; i++) {
+    size_t l = strlen(dir) + strlen(names[i]) + 16;
+    db->path[i] = malloc(l);
+    snprintf(db->path[i], l, "%s/%s.btf.d", dir, names[i]);
+  }
+  return 0;
+}
+
+void btf_db_free(btf_db_t *db)
+{
+  for (int i = 0; i < db->n; i++) {
+    free(db->name[i]);
+    free(db->path[i]);
+  }
+  free(db->name);
+  free(db->path);
+  memset(db, 0, sizeof *db);
+}

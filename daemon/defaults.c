@@ -24,6 +24,7 @@
  * is the rig timing model's figure (sim's btf_timing_schedule) for the
  * preset's [timing]. */
 #include "daemon/defaults.h"
+#include "daemon/classes.h"
 #include "config/config.h"
 #include "patterns/patterns.h"
 #include "sim/sim.h"
@@ -40,6 +41,7 @@
 #include <stdatomic.h>
 #include <stdlib.h>
 #include <string.h>
+#include <sys/stat.h>
 
 /* The brightness file's kind: older caches (a minimum of the low
  * quantiles, no kind) are rebuilt under the new name, never misread. */
@@ -56,15 +58,11 @@ void btfd_defaults_cancel(int on) { atomic_store(&cancelled, on); }
 
 static int write_json_atomic(const char *path, json_t *j, btf_error_t *err)
 {
-  char tmp[PATH_MAX];
-  if (snprintf(tmp, sizeof tmp, "%s.tmp", path) >= (int)sizeof tmp)
-    return btf_error_set(err, BTF_ERANGE, "path too long: %s.tmp", path);
-  if (json_dump_file(j, tmp, JSON_COMPACT))
-    return btf_error_set(err, BTF_EIO, "cannot write %s", tmp);
-  btf_fsync_path(tmp);
-  if (rename(tmp, path))
-    return btf_error_set(err, -errno, "rename %s: %s", tmp, strerror(errno));
-  return 0;
+  char *text = json_dumps(j, JSON_COMPACT);
+  int rc = text ? btf_write_text_atomic(path, text, err)
+                : btf_error_set(err, BTF_ENOMEM, "%s: out of memory", path);
+  free(text);
+  return rc;
 }
 
 static int write_table(const char *path, const btfd_config_t *cfg, const btf_rig_t *rig,
@@ -89,13 +87,57 @@ static int write_table(const char *path, const btfd_config_t *cfg, const btf_rig
   return rc;
 }
 
-/* The training materials, rendered one at a time: sample m of the class
- * and train_seed, folded into the code's brightness table (tab non-NULL)
- * while in memory. */
+/* A class's training samples: sim/'s renderings of a built-in class
+ * (train_count of them, of train_seed), or a lab's stored BTFs, one
+ * loaded at a time. */
 typedef struct {
   const btfd_config_t *cfg;
   const btf_rig_t *rig;
-  const char *cls;
+  const btfd_class_t *cls;
+  btf_db_t db;                 /* a lab's */
+  int n;
+} samples_t;
+
+static int samples_open(samples_t *s, const btfd_config_t *cfg, const btf_rig_t *rig,
+                        const btfd_class_t *cls, btf_error_t *err)
+{
+  memset(s, 0, sizeof *s);
+  s->cfg = cfg, s->rig = rig, s->cls = cls;
+  s->n = cfg->train_count;
+  if (!cls->dir[0]) return 0;
+  int rc = btf_db_list(cls->dir, NULL, NULL, &s->db, err);
+  if (rc) {
+    char why[sizeof err->msg];
+    snprintf(why, sizeof why, "%s", err->msg);
+    return btf_error_set(err, rc, "class %s: %s", cls->name, why);
+  }
+  s->n = s->db.n;
+  return 0;
+}
+
+static void samples_close(samples_t *s)
+{
+  if (s->cls && s->cls->dir[0]) btf_db_free(&s->db);
+}
+
+static int samples_load(const samples_t *s, int m, btf_data_t *B, btf_error_t *err)
+{
+  if (!s->cls->dir[0])
+    return btf_sim_render(s->rig, s->cls->name,
+                          btf_sim_sample_seed(s->cls->name, s->cfg->train_seed, m), B, err);
+  int rc = btf_store_load(s->db.path[m], B, err);
+  if (!rc && !btf_rig_equal(&B->rig, s->rig)) {
+    btf_data_free(B);
+    rc = btf_error_set(err, BTF_EMISMATCH, "class %s: %s has another geometry than the rig's "
+                       "(%s)", s->cls->name, s->db.name[m], s->rig->name);
+  }
+  return rc;
+}
+
+/* The training materials for btf_train_basis, each folded into the code's
+ * brightness table (tab non-NULL) while in memory. */
+typedef struct {
+  const samples_t *smp;
   const btf_code_t *code;
   btf_expo_table_t *tab;
 } render_src_t;
@@ -103,10 +145,10 @@ typedef struct {
 static int render_source(void *user, int m, btf_data_t *B, char *name, btf_error_t *err)
 {
   render_src_t *s = user;
-  int rc = btf_sim_render(s->rig, s->cls, btf_sim_sample_seed(s->cls, s->cfg->train_seed, m), B,
-                          err);
-  if (!rc && s->tab)
-    rc = btf_expo_table_fold(s->tab, s->rig, s->code->P, B, s->cfg->expo.low_frac, err);
+  int rc = samples_load(s->smp, m, B, err);
+  if (rc) return rc;
+  if (s->tab)
+    rc = btf_expo_table_fold(s->tab, s->smp->rig, s->code->P, B, s->smp->cfg->expo.low_frac, err);
   if (rc) {
     btf_data_free(B);
     return rc;
@@ -120,27 +162,33 @@ static int render_source(void *user, int m, btf_data_t *B, char *name, btf_error
  * (solver/train.h, its product options: the sim's samples are clean, so
  * auto gives them the plain weights), and the code's brightness table
  * (bright_path non-NULL). */
-static int train(const btfd_config_t *cfg, const btf_rig_t *rig, const char *cls,
+static int train(const btfd_config_t *cfg, const btf_rig_t *rig, const btfd_class_t *klass,
                  const char *dir, const char *basis_path, const char *bright_path,
                  btf_error_t *err)
 {
-  int n = cfg->train_count, c = cfg->rank ? cfg->rank : rig->rank_c;
+  samples_t smp;
+  int rc = samples_open(&smp, cfg, rig, klass, err);
+  if (rc) return rc;
+  const char *cls = klass->name;
+  int n = smp.n, c = cfg->rank ? cfg->rank : rig->rank_c;
   int d = cfg->dims ? cfg->dims : rig->dims_d;
   if (basis_path && (c < 1 || d < 1))
-    return btf_error_set(err, BTF_EINVAL, "defaults: rig '%s' gives no rank/dims: set "
-                         "[defaults] rank and dims", rig->name);
-  if (basis_path && (long)n * c < d)
-    return btf_error_set(err, BTF_EINVAL, "defaults: %d samples x rank %d < dims %d: raise "
-                         "[defaults] train_count", n, c, d);
+    rc = btf_error_set(err, BTF_EINVAL, "defaults: rig '%s' gives no rank/dims: set "
+                       "[defaults] rank and dims", rig->name);
+  else if (basis_path && (long)n * c < d)
+    rc = btf_error_set(err, BTF_EINVAL, "defaults: %d samples x rank %d < dims %d: %s", n, c, d,
+                       klass->dir[0] ? "add stored BTFs to the class's directory"
+                                     : "raise [defaults] train_count");
   btf_code_t code = {0};
   btf_expo_table_t tab = {0};
-  int rc = btf_code_from_spec(cfg->code, rig, &code, err);
+  if (!rc) rc = btf_code_from_spec(cfg->code, rig, &code, err);
   if (!rc && bright_path) rc = btf_expo_table_init(&tab, code.name, rig->n_rot, code.n_pat, n, err);
   if (rc) {
     btf_code_free(&code);
+    samples_close(&smp);
     return rc;
   }
-  render_src_t src = {cfg, rig, cls, &code, bright_path ? &tab : NULL};
+  render_src_t src = {&smp, &code, bright_path ? &tab : NULL};
   const double t0 = btf_now_s();
   btf_factor_t f = {0};
   if (basis_path) {
@@ -159,7 +207,8 @@ static int train(const btfd_config_t *cfg, const btf_rig_t *rig, const char *cls
     if (meta) {
       /* what the cache key says, and who trained it */
       json_object_set_new(meta, "source", json_string("btfd defaults"));
-      json_object_set_new(meta, "train_seed", json_integer((json_int_t)cfg->train_seed));
+      if (!klass->dir[0])
+        json_object_set_new(meta, "train_seed", json_integer((json_int_t)cfg->train_seed));
       json_object_set_new(meta, "class", json_string(cls));
       free(f.meta_json);
       f.meta_json = json_dumps(meta, JSON_COMPACT);
@@ -185,6 +234,7 @@ static int train(const btfd_config_t *cfg, const btf_rig_t *rig, const char *cls
   btf_factor_free(&f);
   btf_expo_table_free(&tab);
   btf_code_free(&code);
+  samples_close(&smp);
   return rc;
 }
 
@@ -192,15 +242,19 @@ static int train(const btfd_config_t *cfg, const btf_rig_t *rig, const char *cls
  * relative-L2 basis (rendered again: the SVD needs them all at once, 80 MB
  * each at `small`, and a cache that has basis.exr but not logbasis.exr,
  * from before final_fit = log or from a build cut short, needs only this). */
-static int train_log(const btfd_config_t *cfg, const btf_rig_t *rig, const char *cls,
+static int train_log(const btfd_config_t *cfg, const btf_rig_t *rig, const btfd_class_t *klass,
                      const char *path, btf_error_t *err)
 {
-  int n = cfg->train_count, d = cfg->dims ? cfg->dims : rig->dims_d;
+  samples_t smp;
+  int rc = samples_open(&smp, cfg, rig, klass, err);
+  if (rc) return rc;
+  const char *cls = klass->name;
+  int n = smp.n, d = cfg->dims ? cfg->dims : rig->dims_d;
   btf_data_t *B = calloc(n, sizeof *B);
   const float **D = calloc(n, sizeof *D);
   btf_logbasis_t lb = {0};
   btf_factor_t f = {0};
-  int rc = !B || !D ? btf_error_set(err, BTF_ENOMEM, "out of memory") : 0;
+  rc = !B || !D ? btf_error_set(err, BTF_ENOMEM, "out of memory") : 0;
   double t0 = btf_now_s();
   BTF_INFO("defaults", "first use: training the log basis of the final fit (class %s, %d "
            "samples, d = %d; %.0f MB of renderings)", cls, n, d,
@@ -210,9 +264,9 @@ static int train_log(const btfd_config_t *cfg, const btf_rig_t *rig, const char 
       rc = btf_error_set(err, BTF_ECANCELED, "defaults: training cancelled");
       break;
     }
-    rc = btf_sim_render(rig, cls, btf_sim_sample_seed(cls, cfg->train_seed, m), &B[m], err);
+    rc = samples_load(&smp, m, &B[m], err);
     if (rc == BTF_ENOMEM)
-      btf_error_set(err, rc, "out of memory rendering %d samples for the log basis: set "
+      btf_error_set(err, rc, "out of memory holding %d samples for the log basis: set "
                     "[defaults] final_fit = relative, or give scans a trained log_basis", n);
     D[m] = B[m].m;
   }
@@ -229,6 +283,7 @@ static int train_log(const btfd_config_t *cfg, const btf_rig_t *rig, const char 
              btf_now_s() - t0);
   btf_factor_free(&f);
   btf_logbasis_free(&lb);
+  samples_close(&smp);
   return rc;
 }
 
@@ -394,10 +449,11 @@ out:
  * configured gamma and rank, and checked as btfd checks a scan. The file
  * holds the model and its points, so an operator can see what the
  * estimate stands on. */
-static int build_cal(const btfd_config_t *cfg, const btf_rig_t *rig, const char *cls,
+static int build_cal(const btfd_config_t *cfg, const btf_rig_t *rig, const btfd_class_t *klass,
                      const char *sched_path, const char *lb_path, const char *path,
                      btf_error_t *err)
 {
+  const char *cls = klass->name;
   btf_schedule_t sc = {0};
   btf_logbasis_t lb = {0};
   btf_data_t B = {0};
@@ -417,7 +473,10 @@ static int build_cal(const btfd_config_t *cfg, const btf_rig_t *rig, const char 
   }
   if (!rc) rc = btf_logbasis_load(lb_path, rig, &lb, err);
   if (!rc) rc = btf_config_rig_phys_load(cfg->preset, &cam, &tim, NULL, 0, err);
-  if (!rc) rc = btf_sim_render(rig, cls, btf_sim_sample_seed(cls, cfg->train_seed, 0), &B, err);
+  samples_t smp;
+  const int have_smp = !rc && !(rc = samples_open(&smp, cfg, rig, klass, err));
+  if (!rc) rc = samples_load(&smp, 0, &B, err);
+  if (have_smp) samples_close(&smp);
   btf_logfit_opts_t fo;
   btf_logfit_opts_default(&fo);
   fo.gamma = cfg->log_gamma;
@@ -520,28 +579,56 @@ static void set_building(const char *cls)
 
 /* The cache directory of a class. The key covers everything the files
  * depend on; leather's has no class suffix, so a cache from before the
- * classes stays in use. */
-static void class_dir(const btfd_config_t *cfg, const btf_rig_t *rig, const char *cls,
-                      char *dir, size_t n)
+ * classes stays in use. A lab's class is keyed by its directory's
+ * contents too (each entry's name, btf.json size and time), so an entry
+ * added or replaced trains the class again. */
+static int class_dir(const btfd_config_t *cfg, const btf_rig_t *rig, const btfd_class_t *cls,
+                     char *dir, size_t n, int *n_samples, btf_error_t *err)
 {
   const int d = cfg->dims ? cfg->dims : rig->dims_d;
-  char suffix[40] = "";
-  if (strcmp(cls, "leather")) snprintf(suffix, sizeof suffix, "-%s", cls);
-  snprintf(dir, n, "%s/defaults/%s-%016llx-c%d-d%d-n%d-s%llu%s", cfg->state_dir, rig->name,
-           (unsigned long long)btf_rig_fingerprint(rig), cfg->rank ? cfg->rank : rig->rank_c, d,
-           cfg->train_count, (unsigned long long)cfg->train_seed, suffix);
+  char suffix[96] = "";
+  int count = cfg->train_count;
+  if (cls->dir[0]) {
+    btf_db_t db;
+    int rc = btf_db_list(cls->dir, NULL, NULL, &db, err);
+    if (rc) {
+      char why[sizeof err->msg];
+      snprintf(why, sizeof why, "%s", err->msg);
+      return btf_error_set(err, rc, "class %s: %s", cls->name, why);
+    }
+    uint64_t h = btf_fnv1a(BTF_FNV1A_BASIS, cls->dir, strlen(cls->dir));
+    for (int i = 0; i < db.n; i++) {
+      char j[1300];
+      struct stat st;
+      snprintf(j, sizeof j, "%s/btf.json", db.path[i]);
+      int64_t v[2] = {0, 0};
+      if (!stat(j, &st)) v[0] = (int64_t)st.st_size, v[1] = (int64_t)st.st_mtime;
+      h = btf_fnv1a(h, db.name[i], strlen(db.name[i]) + 1);
+      h = btf_fnv1a(h, v, sizeof v);
+    }
+    count = db.n;
+    btf_db_free(&db);
+    snprintf(suffix, sizeof suffix, "-lab-%s-%016llx", cls->name, (unsigned long long)h);
+    snprintf(dir, n, "%s/defaults/%s-%016llx-c%d-d%d%s", cfg->state_dir, rig->name,
+             (unsigned long long)btf_rig_fingerprint(rig), cfg->rank ? cfg->rank : rig->rank_c,
+             d, suffix);
+  } else {
+    if (strcmp(cls->name, "leather")) snprintf(suffix, sizeof suffix, "-%s", cls->name);
+    snprintf(dir, n, "%s/defaults/%s-%016llx-c%d-d%d-n%d-s%llu%s", cfg->state_dir, rig->name,
+             (unsigned long long)btf_rig_fingerprint(rig), cfg->rank ? cfg->rank : rig->rank_c,
+             d, cfg->train_count, (unsigned long long)cfg->train_seed, suffix);
+  }
+  if (n_samples) *n_samples = count;
+  return 0;
 }
 
-int btfd_defaults_class_info(const btfd_config_t *cfg, const btf_rig_t *rig, const char *cls,
-                             btfd_class_info_t *out, btf_error_t *err)
+int btfd_defaults_class_info(const btfd_config_t *cfg, const btf_rig_t *rig,
+                             const btfd_class_t *cls, btfd_class_info_t *out, btf_error_t *err)
 {
   memset(out, 0, sizeof *out);
-  if (!btfd_config_class_known(cfg, cls))
-    return btf_error_set(err, BTF_ENOTFOUND, "class '%s' is not known (known: %s)", cls,
-                         BTFD_BUILTIN_CLASSES);
   char dir[1200], path[1300];
-  class_dir(cfg, rig, cls, dir, sizeof dir);
-  out->train_count = cfg->train_count;
+  int rc = class_dir(cfg, rig, cls, dir, sizeof dir, &out->train_count, err);
+  if (rc) return rc;
   out->rank = cfg->rank ? cfg->rank : rig->rank_c;
   out->dims = cfg->dims ? cfg->dims : rig->dims_d;
   snprintf(path, sizeof path, "%s/basis.exr", dir);
@@ -550,8 +637,7 @@ int btfd_defaults_class_info(const btfd_config_t *cfg, const btf_rig_t *rig, con
   snprintf(lpath, sizeof lpath, "%s/logbasis.exr", dir);
   out->have_log_basis = btf_path_exists(lpath);
   pthread_mutex_lock(&info_mu);
-  const int is_building = !strcmp(building, cls);
-  int rc = 0;
+  const int is_building = !strcmp(building, cls->name);
   if (out->have_basis) {
     int k = 0;
     while (k < n_fp_cache && strcmp(fp_cache[k].path, path)) k++;
@@ -570,27 +656,29 @@ int btfd_defaults_class_info(const btfd_config_t *cfg, const btf_rig_t *rig, con
   return rc;
 }
 
-int btfd_defaults_get(const btfd_config_t *cfg, const btf_rig_t *rig, const char *cls, int n_s,
-                      char *basis, size_t basis_len, char *schedule, size_t schedule_len,
-                      char *log_basis, size_t log_len, int *n_s_used, btf_logest_t *est,
-                      btf_error_t *err)
+int btfd_defaults_get(const btfd_config_t *cfg, const btf_rig_t *rig, const btfd_class_t *cls,
+                      int n_s, char *basis, size_t basis_len, char *schedule,
+                      size_t schedule_len, char *log_basis, size_t log_len, int *n_s_used,
+                      btf_logest_t *est, btf_error_t *err)
 {
-  if (!cls) cls = cfg->cls;
-  if (!btfd_config_class_known(cfg, cls))
-    return btf_error_set(err, BTF_ENOTFOUND, "class '%s' is not known (known: %s)", cls,
-                         BTFD_BUILTIN_CLASSES);
+  btfd_class_t def;
+  if (!cls) {
+    memset(&def, 0, sizeof def);
+    snprintf(def.name, sizeof def.name, "%s", cfg->cls);
+    cls = &def;
+  }
   int d = cfg->dims ? cfg->dims : rig->dims_d;
   if (n_s <= 0) n_s = cfg->n_s;
   if (n_s <= 0) n_s = (int)ceil(1.5 * d / rig->n_cam);
   if (n_s_used) *n_s_used = n_s;
   char dir[1200], bright[1300];
-  class_dir(cfg, rig, cls, dir, sizeof dir);
+  int rc = class_dir(cfg, rig, cls, dir, sizeof dir, NULL, err);
+  if (rc) return rc;
   snprintf(basis, basis_len, "%s/basis.exr", dir);
   snprintf(bright, sizeof bright, "%s/expo-%s.json", dir, cfg->code);
   if (log_basis) snprintf(log_basis, log_len, "%s/logbasis.exr", dir);
-  int rc = 0;
   pthread_mutex_lock(&build_mu);
-  set_building(cls);
+  set_building(cls->name);
   const int need_basis = !btf_path_exists(basis), need_bright = !btf_path_exists(bright);
   if (need_basis || need_bright) {
     rc = btf_mkdir_p(dir, err);

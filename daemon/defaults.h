@@ -30,34 +30,36 @@
 #ifndef BTFD_DEFAULTS_H
 #define BTFD_DEFAULTS_H
 
+#include "daemon/classes.h"
 #include "daemon/config.h"
 #include "solver/solver.h"
 
-/* For the material class cls (NULL: cfg->cls; an unknown one is
- * BTF_ENOTFOUND): n_s <= 0: cfg->n_s, and if that is 0 too, ceil(1.5 d / n_cam). Writes
+/* For the material class cls (classes.h; NULL: the built-in cfg->cls):
+ * n_s <= 0: cfg->n_s, and if that is 0 too, ceil(1.5 d / n_cam). Writes
  * the paths of the (now existing) basis and schedule, and with log_basis
  * non-NULL the log basis's and the schedule's estimate calibration into
  * *est (zeroed when it has none: too few steps); *n_s_used and est may be
  * NULL. */
-int btfd_defaults_get(const btfd_config_t *cfg, const btf_rig_t *rig, const char *cls, int n_s,
-                      char *basis, size_t basis_len, char *schedule, size_t schedule_len,
-                      char *log_basis, size_t log_len, int *n_s_used, btf_logest_t *est,
-                      btf_error_t *err);
+int btfd_defaults_get(const btfd_config_t *cfg, const btf_rig_t *rig, const btfd_class_t *cls,
+                      int n_s, char *basis, size_t basis_len, char *schedule,
+                      size_t schedule_len, char *log_basis, size_t log_len, int *n_s_used,
+                      btf_logest_t *est, btf_error_t *err);
 
 /* A class's defaults as GET /api/v1/classes shows them. state: "ready"
  * (the basis, and the log basis where final_fit is log, are built),
  * "building" (a scan is building them now) or "not built" (built on the
  * first scan of the class). basis_fp: the basis's fingerprint
  * (patterns.h btf_sched_basis_fingerprint, as in its schedules' names),
- * 0 before it exists. Thread-safe; BTF_ENOTFOUND for an unknown class. */
+ * 0 before it exists; train_count: the samples it is (or will be) trained
+ * on. Thread-safe. */
 typedef struct btfd_class_info {
   char state[16];
   int train_count, rank, dims;
   int have_basis, have_log_basis;
   uint64_t basis_fp;
 } btfd_class_info_t;
-int btfd_defaults_class_info(const btfd_config_t *cfg, const btf_rig_t *rig, const char *cls,
-                             btfd_class_info_t *out, btf_error_t *err);
+int btfd_defaults_class_info(const btfd_config_t *cfg, const btf_rig_t *rig,
+                             const btfd_class_t *cls, btfd_class_info_t *out, btf_error_t *err);
 
 /* The error estimate's calibration recorded beside a default schedule
  * (above) into *out: 1, or 0 with *out zeroed when there is none (a library

@@ -429,8 +429,11 @@ static int check_scan(const btfd_http_t *h, json_t *j, const char *where, const 
     return -1;
   }
   json_t *cl = json_object_get(j, "class");
-  if (cl && (!json_is_string(cl) || !btfd_config_class_known(h->cfg, json_string_value(cl)))) {
-    snprintf(msg, n, "%sfield 'class' must be one of %s%s%.40s%s", where, BTFD_BUILTIN_CLASSES,
+  if (cl && (!json_is_string(cl) || !q ||
+             !btfd_classes_get(btfd_queue_classes(q), json_string_value(cl), NULL))) {
+    char names[600] = BTFD_BUILTIN_CLASSES;
+    if (q) btfd_classes_names(btfd_queue_classes(q), names, sizeof names);
+    snprintf(msg, n, "%sfield 'class' must be one of %.300s%s%.40s%s", where, names,
              json_is_string(cl) ? ", not '" : "", json_is_string(cl) ? json_string_value(cl) : "",
              json_is_string(cl) ? "'" : "");
     return -1;
@@ -1039,28 +1042,70 @@ static enum MHD_Result method_not_allowed(btfd_http_t *h, struct MHD_Connection 
   return send_error(h, c, 405, "method_not_allowed", "%s is not allowed on %.200s", m, url);
 }
 
-/* GET /api/v1/classes: the material classes a default scan may name, and
- * the state of each one's defaults (defaults.h). */
-static enum MHD_Result route_classes(btfd_http_t *h, struct MHD_Connection *c)
+static json_t *class_json(btfd_http_t *h, const btfd_class_t *cl, btf_error_t *err, int *rc)
 {
-  json_t *a = json_array();
+  btfd_class_info_t ci;
+  *rc = btfd_defaults_class_info(h->cfg, btfd_queue_rig(h->q), cl, &ci, err);
+  if (*rc) return NULL;
+  char fp[20];
+  snprintf(fp, sizeof fp, "%016llx", (unsigned long long)ci.basis_fp);
+  json_t *o = json_pack("{s:s,s:s,s:s,s:b,s:i,s:i,s:i,s:b,s:b,s:o}", "name", cl->name, "kind",
+                        cl->dir[0] ? "lab" : "built-in", "state", ci.state, "default",
+                        !strcmp(cl->name, h->cfg->cls), "train_count", ci.train_count, "rank",
+                        ci.rank, "dims", ci.dims, "basis", ci.have_basis, "log_basis",
+                        ci.have_log_basis, "basis_fingerprint",
+                        ci.have_basis ? json_string(fp) : json_null());
+  if (o && cl->dir[0]) json_object_set_new(o, "dir", json_string(cl->dir));
+  return o;
+}
+
+/* GET /api/v1/classes: the material classes a default scan may name, and
+ * the state of each one's defaults (defaults.h). POST registers a lab's
+ * class, {"name": N, "dir": "/abs/database"}: 201 with its entry. */
+static enum MHD_Result route_classes(btfd_http_t *h, struct MHD_Connection *c, int post,
+                                     req_t *rq)
+{
+  btfd_classes_t *reg = btfd_queue_classes(h->q);
   btf_error_t err = {0};
-  for (int i = 0; btfd_builtin_classes[i]; i++) {
-    btfd_class_info_t ci;
-    int rc = btfd_defaults_class_info(h->cfg, btfd_queue_rig(h->q), btfd_builtin_classes[i], &ci,
-                                      &err);
+  int rc = 0;
+  if (post) {
+    enum MHD_Result ret;
+    json_t *j = parse_body(h, c, rq, 0, &ret);
+    if (!j) return ret;
+    const char *k;
+    json_t *v;
+    json_object_foreach(j, k, v)
+    {
+      if (strcmp(k, "name") && strcmp(k, "dir")) {
+        json_decref(j);
+        return send_error(h, c, 400, "invalid_argument", "unknown field '%.60s' (known: name, "
+                          "dir)", k);
+      }
+    }
+    const char *name = json_string_value(json_object_get(j, "name"));
+    const char *dir = json_string_value(json_object_get(j, "dir"));
+    if (!name || !dir) {
+      json_decref(j);
+      return send_error(h, c, 400, "invalid_argument", "'name' and 'dir' are required strings");
+    }
+    rc = btfd_classes_add(reg, name, dir, btfd_queue_rig(h->q), &err);
+    btfd_class_t cl;
+    if (!rc && !btfd_classes_get(reg, name, &cl))
+      rc = btf_error_set(&err, BTF_ESTATE, "class %s vanished", name);
+    json_decref(j);
+    if (rc) return send_btf_error(h, c, rc, &err);
+    json_t *o = class_json(h, &cl, &err, &rc);
+    return rc ? send_btf_error(h, c, rc, &err) : send_json(h, c, 201, o);
+  }
+  json_t *a = json_array();
+  btfd_class_t cl;
+  for (int i = 0; btfd_classes_at(reg, i, &cl); i++) {
+    json_t *o = class_json(h, &cl, &err, &rc);
     if (rc) {
       json_decref(a);
       return send_btf_error(h, c, rc, &err);
     }
-    char fp[20];
-    snprintf(fp, sizeof fp, "%016llx", (unsigned long long)ci.basis_fp);
-    json_array_append_new(
-        a, json_pack("{s:s,s:s,s:b,s:i,s:i,s:i,s:b,s:b,s:o}", "name", btfd_builtin_classes[i],
-                     "state", ci.state, "default", !strcmp(btfd_builtin_classes[i], h->cfg->cls),
-                     "train_count", ci.train_count, "rank", ci.rank, "dims", ci.dims, "basis",
-                     ci.have_basis, "log_basis", ci.have_log_basis, "basis_fingerprint",
-                     ci.have_basis ? json_string(fp) : json_null()));
+    json_array_append_new(a, o);
   }
   return send_json(h, c, 200, json_pack("{s:o}", "classes", a));
 }
@@ -1107,7 +1152,7 @@ static enum MHD_Result route(btfd_http_t *h, struct MHD_Connection *c, const cha
   const char *p = url + strlen(api);
   if (!strcmp(p, "rig")) return get ? route_rig(h, c) : method_not_allowed(h, c, m, url);
   if (!strcmp(p, "classes"))
-    return get ? route_classes(h, c) : method_not_allowed(h, c, m, url);
+    return get || post ? route_classes(h, c, post, rq) : method_not_allowed(h, c, m, url);
   if (!strcmp(p, "scans")) {
     if (post) return route_submit(h, c, rq);
     if (!get) return method_not_allowed(h, c, m, url);

@@ -28,6 +28,7 @@ struct btfd_queue {
   void *pub_user;
   btf_rig_t rig;
   btf_kv_t kv;
+  btfd_classes_t *classes;     /* the classes a default scan may name (classes.h) */
   pthread_t thread;
   pthread_mutex_t mu;
   pthread_cond_t cv;
@@ -210,10 +211,13 @@ static void run_scan(btfd_queue_t *q, btfd_scan_rec_t *rec)
      * has none and was a leather's */
     const char *cls = json_string_value(json_object_get(opt, "class"));
     snprintf(spec.cls, sizeof spec.cls, "%s", cls ? cls : "leather");
+    btfd_class_t klass;
+    if (!btfd_classes_get(q->classes, spec.cls, &klass))
+      rc = btf_error_set(&err, BTF_ENOTFOUND, "class '%s' is no longer known", spec.cls);
     /* a class's first scan builds its defaults (minutes): the scan says so */
     btfd_class_info_t ci;
     btf_error_t ie = {0};
-    if (!btfd_defaults_class_info(cfg, &q->rig, spec.cls, &ci, &ie) &&
+    if (!rc && !btfd_defaults_class_info(cfg, &q->rig, &klass, &ci, &ie) &&
         strcmp(ci.state, "ready")) {
       char why[200];
       snprintf(why, sizeof why, "preparing: waiting for the %s class's defaults (%s), built on "
@@ -225,7 +229,8 @@ static void run_scan(btfd_queue_t *q, btfd_scan_rec_t *rec)
       publish_state(q, rec->id, BTFD_RUNNING, why);
       BTF_INFO("queue", "scan %s: %s", rec->id, why);
     }
-    rc = btfd_defaults_get(cfg, &q->rig, spec.cls, opt_int(opt, "n_s", 0), spec.basis_path,
+    if (!rc)
+      rc = btfd_defaults_get(cfg, &q->rig, &klass, opt_int(opt, "n_s", 0), spec.basis_path,
                            sizeof spec.basis_path, spec.schedule_path,
                            sizeof spec.schedule_path, own_log ? spec.log_basis_path : NULL,
                            sizeof spec.log_basis_path, NULL, own_log ? &spec.est : NULL, &err);
@@ -529,9 +534,16 @@ int btfd_queue_start(const btfd_config_t *cfg, btfd_store_t *store, btfd_publish
   q->n_pat = code.n_pat;
   q->max_ns = q->rig.n_rot * code.n_pat;
   btf_code_free(&code);
+  if ((rc = btfd_classes_open(cfg->state_dir, &q->classes, err))) {
+    btf_rig_free(&q->rig);
+    btf_kv_free(&q->kv);
+    free(q);
+    return rc;
+  }
   pthread_mutex_init(&q->mu, NULL);
   pthread_cond_init(&q->cv, NULL);
   if (pthread_create(&q->thread, NULL, dispatcher, q)) {
+    btfd_classes_free(q->classes);
     btf_rig_free(&q->rig);
     btf_kv_free(&q->kv);
     free(q);
@@ -542,6 +554,8 @@ int btfd_queue_start(const btfd_config_t *cfg, btfd_store_t *store, btfd_publish
 }
 
 const btf_rig_t *btfd_queue_rig(const btfd_queue_t *q) { return &q->rig; }
+
+btfd_classes_t *btfd_queue_classes(const btfd_queue_t *q) { return q->classes; }
 
 int btfd_queue_check_ns(const btfd_queue_t *q, int n_s, char *msg, size_t len)
 {
@@ -592,6 +606,7 @@ int btfd_queue_stop(btfd_queue_t *q, double wait_s)
   btfd_defaults_cancel(0);
   pthread_mutex_destroy(&q->mu);
   pthread_cond_destroy(&q->cv);
+  btfd_classes_free(q->classes);
   btf_rig_free(&q->rig);
   btf_kv_free(&q->kv);
   free(q);

@@ -16,6 +16,7 @@
 #ifndef BTFD_QUEUE_H
 #define BTFD_QUEUE_H
 
+#include "daemon/classes.h"
 #include "daemon/config.h"
 #include "daemon/scan.h"
 #include "daemon/store.h"
@@ -42,6 +43,8 @@ void btfd_queue_kick(btfd_queue_t *q);
 int btfd_queue_check_ns(const btfd_queue_t *q, int n_s, char *msg, size_t len);
 /* The rig geometry the queue's scans run on (fixed for its life). */
 const btf_rig_t *btfd_queue_rig(const btfd_queue_t *q);
+/* The class registry the queue owns (classes.h; thread-safe). */
+btfd_classes_t *btfd_queue_classes(const btfd_queue_t *q);
 
 enum btfd_cmd { BTFD_CMD_PAUSE = 0, BTFD_CMD_RESUME, BTFD_CMD_STOP, BTFD_CMD_ABORT };
 /* On the running scan: forwarded to btfd_scan_*. On a queued scan: abort

@@ -50,22 +50,13 @@ void btf_sched_opts_default(btf_sched_opts_t *o)
 
 uint64_t btf_sched_basis_fingerprint(const float *U, int n_lv, int d, const float *sigma)
 {
-  uint64_t h = 0xcbf29ce484222325ULL;
-#define FNV(byte) (h = (h ^ (uint8_t)(byte)) * 0x100000001b3ULL)
   int32_t dims[2] = {n_lv, d};
-  const uint8_t *p = (const uint8_t *)dims;
-  for (size_t i = 0; i < sizeof dims; i++)
-    FNV(p[i]);
-  p = (const uint8_t *)U;
-  for (size_t i = 0; U && i < (size_t)n_lv * d * sizeof(float); i++)
-    FNV(p[i]);
+  uint64_t h = btf_fnv1a(BTF_FNV1A_BASIS, dims, sizeof dims);
+  if (U) h = btf_fnv1a(h, U, (size_t)n_lv * d * sizeof(float));
   for (int k = 0; k < d; k++) {
     float v = sigma ? sigma[k] : 1.0f;
-    p = (const uint8_t *)&v;
-    for (size_t i = 0; i < sizeof v; i++)
-      FNV(p[i]);
+    h = btf_fnv1a(h, &v, sizeof v);
   }
-#undef FNV
   return h;
 }
 
@@ -674,13 +665,8 @@ int btf_sched_rows(const btf_schedule_t *s, const btf_rig_t *rig, const float *U
 
 uint64_t btf_sched_fingerprint(const btf_schedule_t *sc)
 {
-  uint64_t h = 0xcbf29ce484222325ULL;
-#define FNV_BYTES(ptr, len)                                                    \
-  do {                                                                         \
-    const uint8_t *p_ = (const uint8_t *)(ptr);                                \
-    for (size_t i_ = 0; i_ < (size_t)(len); i_++)                              \
-      h = (h ^ p_[i_]) * 0x100000001b3ULL;                                     \
-  } while (0)
+  uint64_t h = BTF_FNV1A_BASIS;
+#define FNV_BYTES(ptr, len) (h = btf_fnv1a(h, (ptr), (size_t)(len)))
   FNV_BYTES(&sc->rig_fp, sizeof sc->rig_fp);
   FNV_BYTES(&sc->basis_fp, sizeof sc->basis_fp);
   int32_t dims[4] = {sc->n_led, sc->n_rot, sc->n_pat, sc->n_steps};

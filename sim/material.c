@@ -39,15 +39,7 @@ int btf_sim_class_default_count(const char *cls)
   return i < 0 ? 0 : i == 0 ? 12 : 8;
 }
 
-uint64_t btf_sim__fnv(const char *s)
-{
-  uint64_t h = 14695981039346656037ULL;
-  for (; *s; s++) {
-    h ^= (unsigned char)*s;
-    h *= 1099511628211ULL;
-  }
-  return h;
-}
+uint64_t btf_sim__fnv(const char *s) { return btf_fnv1a(BTF_FNV1A_BASIS, s, strlen(s)); }
 
 uint64_t btf_sim_sample_seed(const char *cls, uint64_t db_seed, int k)
 {

@@ -38,12 +38,9 @@ static uint64_t mix64(uint64_t z)
   return z ^ (z >> 31);
 }
 
-static uint64_t str_hash(const char *s)
-{
-  uint64_t h = 1469598103934665603ULL;
-  for (; *s; s++) h = (h ^ (unsigned char)*s) * 1099511628211ULL;
-  return h;
-}
+/* FNV-1a from a basis one digit short of the standard one: kept, since
+ * every calibration's noise seeds derive from it */
+static uint64_t str_hash(const char *s) { return btf_fnv1a(1469598103934665603ULL, s, strlen(s)); }
 
 int btf_simscan_capture(const btf_rig_t *rig, const btf_cam_model_t *cam,
                         const btf_expo_opts_t *eo, const btf_data_t *truth, btf_schedule_t *sch,

@@ -23,21 +23,6 @@ int cmd_eval(int argc, char **argv);
 int cmd_score(int argc, char **argv);
 int cmd_scan(int argc, char **argv);
 
-/* A database is a directory of NAME.btf.d entries. The class of an entry is
- * its name up to the last '-' ("leather-03" -> "leather"). */
-typedef struct btf_db {
-  int n;
-  char **name;   /* "leather-03" */
-  char **path;   /* "DIR/leather-03.btf.d" */
-} btf_db_t;
-/* Lists complete entries (with btf.json), sorted by name; cls (NULL: any)
- * keeps one class, exclude (NULL-terminated list) drops names. */
-int btf_db_list(const char *dir, const char *cls, const char *const *exclude, btf_db_t *db,
-                btf_error_t *err);
-void btf_db_free(btf_db_t *db);
-/* "leather-03" -> "leather" into buf. */
-void btf_db_class_of(const char *name, char *buf, size_t n);
-
 /* Trains a per-material basis for every database entry, one material in
  * memory at a time, and merges them into d columns. out is a bare basis
  * (V = NULL) with the entries, ranks and per-material fit errors in meta.

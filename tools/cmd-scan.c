@@ -265,6 +265,7 @@ static int usage(void)
           "         [--stop-gain G] [--final-fit log|relative] [--class C] [--wait]\n"
           "  submit --batch FILE.json\n"
           "  classes (the material classes and their defaults' state)\n"
+          "  class-add NAME DIR (a lab's class: DIR a database of stored BTFs, absolute)\n"
           "  list | status ID | wait ID | pause ID [--immediate] | resume ID\n"
           "  stop ID | abort ID | result ID --out FILE.exr\n"
           "URL defaults to $BTFD_URL or " SCAN_DEFAULT_URL "; the token to $BTFD_TOKEN.\n");
@@ -411,6 +412,20 @@ int cmd_scan(int argc, char **argv)
       goto out;
     }
     rc = 0;
+    json_decref(r);
+    goto out;
+  }
+  if (!strcmp(cmd, "class-add")) {
+    if (i + 2 != argc)
+      goto out_usage;
+    char *abs = realpath(argv[i + 1], NULL); /* btfd needs an absolute path */
+    json_t *o = json_pack("{s:s,s:s}", "name", argv[i], "dir", abs ? abs : argv[i + 1]);
+    free(abs);
+    char *body = o ? json_dumps(o, JSON_COMPACT) : NULL;
+    json_decref(o);
+    json_t *r = body ? call_json(&c, "POST", "/classes", body, 1) : NULL;
+    free(body);
+    rc = r ? 0 : 1;
     json_decref(r);
     goto out;
   }

@@ -14,13 +14,13 @@ endforeach
 test_api_truth = executable('test-api-truth', 'test-api-truth.c',
   include_directories : [top_inc, test_inc],
   dependencies : [core_dep, sim_dep, solver_dep, openblas_dep])
-foreach t : ['scan', 'control', 'crash', 'faults', 'input', 'load', 'defaults', 'classes']
+foreach t : ['scan', 'control', 'crash', 'faults', 'input', 'load', 'defaults']
   test('api-' + t, find_program('test-api-' + t + '.sh'),
        args : [btfd_exe, test_api_truth,
                meson.project_source_root() / 'daemon' / 'btfd.conf'],
        suite : 'daemon', timeout : 180)
 endforeach
-foreach t : ['client', 'finalfit', 'expo']
+foreach t : ['client', 'finalfit', 'expo', 'classes']
   test('api-' + t, find_program('test-api-' + t + '.sh'),
        args : [btfd_exe, test_api_truth,
                meson.project_source_root() / 'daemon' / 'btfd.conf', btf_exe],

@@ -17,8 +17,16 @@
 #    the log-RMSE only 0.81 against 0.83: the S-matrix frames show neither
 #    basis a metal's dark entries.)
 #  - [defaults] class is the class of a scan that names none, and is stored
-#    with the scan at submit.
+#    with the scan at submit;
+#  - a lab's class: a directory of stored BTFs (here `btf synth` fabrics of
+#    another seed) registered with POST /api/v1/classes (bad names, paths,
+#    too few entries and another geometry refused, nothing registered); it
+#    survives a restart (STATE/classes.json), is trained from those BTFs on
+#    its first scan, and beats the leather defaults on a fabric; an entry
+#    added to the directory makes it "not built" again.
+# $4 is the btf binary.
 . "$(dirname "$0")/lib.sh"
+BTF=$4
 
 conf "$T/btfd.conf" 0.01 "sim.material = metal:99"
 start_btfd "$T/btfd.conf"
@@ -101,3 +109,75 @@ printf '[defaults]\nclass = steel\n' > "$T/bad.conf"
 "$BTFD" --check-config "$T/bad.conf" > "$T/cc.txt" 2>&1 && fail "class = steel accepted"
 grep -q "class = 'steel'" "$T/cc.txt" || fail "config error: $(cat "$T/cc.txt")"
 ok "[defaults] class is a scan's class when it names none; an unknown one is a config error"
+
+# -- a lab's class from a directory
+"$BTF" synth --preset tiny --class fabric --count 4 --seed 7 --out "$T/labdb" 2>/dev/null
+"$BTF" synth --preset tiny --class fabric --count 1 --seed 8 --out "$T/one" 2>/dev/null
+"$BTF" synth --preset small --class fabric --count 2 --seed 7 --out "$T/small" 2>/dev/null
+conf "$T/btfd3.conf" 0.01 "sim.material = fabric:99"
+start_btfd "$T/btfd3.conf"
+for b in "{\"name\": \"Lab\", \"dir\": \"$T/labdb\"}:400" \
+         "{\"name\": \"lab-fabric\", \"dir\": \"labdb\"}:400" \
+         "{\"name\": \"lab-fabric\", \"dir\": \"$T/nowhere\"}:400" \
+         "{\"name\": \"lab-fabric\", \"dir\": \"$T/one\"}:400" \
+         "{\"name\": \"lab-fabric\", \"dir\": \"$T/small\"}:409" \
+         "{\"name\": \"metal\", \"dir\": \"$T/labdb\"}:409" \
+         "{\"name\": \"lab-fabric\"}:400"; do
+  api POST /api/v1/classes "${b%:*}"
+  expect "${b##*:}" "register ${b%:*}"
+done
+[ ! -e "$T/state/classes.json" ] || fail "a refused registration was written: $(cat "$T/state/classes.json")"
+api POST /api/v1/classes "{\"name\": \"lab-fabric\", \"dir\": \"$T/labdb\"}"
+expect 201 "register lab-fabric"
+[ "$(jfield state)" = "not built" ] && [ "$(jfield train_count)" = 4 ] && [ "$(jfield kind)" = lab ] \
+  || fail "the registered class: $(body)"
+api POST /api/v1/classes "{\"name\": \"lab-fabric\", \"dir\": \"$T/labdb\"}"
+expect 409 "register lab-fabric twice"
+stop_btfd
+start_btfd "$T/btfd3.conf"
+api GET /api/v1/classes
+grep -q '"name":"lab-fabric"' "$T/resp" || fail "lab-fabric lost over a restart: $(body)"
+ok "a lab's class registered (bad name, relative, missing, 1-entry, other-geometry dirs and a taken name refused), kept over a restart"
+
+submit '{"sample": "fabric-lab", "class": "lab-fabric", "n_s": 24, "noise_seed": 5}'
+FID=$SCAN
+wait_state "$FID" completed 180
+grep -q "first use: training the default basis for rig tiny (class lab-fabric, 4 samples" "$LOG" \
+  || fail "lab-fabric not trained on its 4 BTFs"
+submit '{"sample": "fabric-leather", "class": "leather", "n_s": 24, "noise_seed": 5}'
+GID=$SCAN
+wait_state "$GID" completed 180
+"$TRUTH" truth "$T/state/scans/$FID/result.exr" tiny fabric 99 1e9 > "$T/t-f.txt" || true
+"$TRUTH" truth "$T/state/scans/$GID/result.exr" tiny fabric 99 1e9 > "$T/t-g.txt" || true
+cat "$T/t-f.txt" "$T/t-g.txt"
+fm() { sed -n "s/^result vs fabric:99: .*$1 \([0-9.eE+-]*\).*/\1/p" "$2"; }
+FL=$(fm 'log-RMSE' "$T/t-f.txt"); GL=$(fm 'log-RMSE' "$T/t-g.txt")
+awk -v f="$FL" -v g="$GL" 'BEGIN { exit !(f > 0 && f < g) }' \
+  || fail "fabric on the lab's fabric class $FL, on the leather defaults $GL"
+api GET /api/v1/classes
+python3 - "$T/resp" <<'PY' || fail "classes after the lab scan: $(body)"
+import json, sys
+c = {x["name"]: x for x in json.load(open(sys.argv[1]))["classes"]}
+assert c["lab-fabric"]["state"] == "ready" and c["lab-fabric"]["basis_fingerprint"], c
+PY
+cp -r "$T/one/fabric-00.btf.d" "$T/labdb/fabric-09.btf.d"
+api GET /api/v1/classes
+python3 - "$T/resp" <<'PY' || fail "classes after an entry was added: $(body)"
+import json, sys
+c = {x["name"]: x for x in json.load(open(sys.argv[1]))["classes"]}
+assert c["lab-fabric"]["state"] == "not built" and c["lab-fabric"]["train_count"] == 5, c
+PY
+stop_btfd
+ok "a fabric on the lab's class: log-RMSE $FL, on the leather defaults $GL; an added entry makes the class not built again"
+
+# a damaged class list: btfd refuses to start and says which file, rather
+# than failing every scan of its classes later
+cp "$T/state/classes.json" "$T/classes.good"
+printf '{"kind": "btfd classes/1", "classes": [{"name": "x"' > "$T/state/classes.json"
+set +e
+timeout 20 "$BTFD" --config "$T/btfd3.conf" --state-dir "$T/state" --listen 127.0.0.1:0 > "$T/bad.log" 2>&1
+r=$?
+set -e
+[ "$r" != 0 ] && [ "$r" != 124 ] && grep -q "classes.json" "$T/bad.log" \
+  || fail "a damaged classes.json: exit $r, $(cat "$T/bad.log")"
+ok "a damaged classes.json stops btfd at start, naming the file"
