@@ -1101,10 +1101,11 @@ static enum MHD_Result route_classes(btfd_http_t *h, struct MHD_Connection *c, i
   btfd_class_t cl;
   for (int i = 0; btfd_classes_at(reg, i, &cl); i++) {
     json_t *o = class_json(h, &cl, &err, &rc);
-    if (rc) {
-      json_decref(a);
-      return send_btf_error(h, c, rc, &err);
-    }
+    /* a lab's directory gone or unreadable spoils its class, not the list */
+    if (rc)
+      o = json_pack("{s:s,s:s,s:s,s:s,s:s}", "name", cl.name, "kind",
+                    cl.dir[0] ? "lab" : "built-in", "state", "unavailable", "error", err.msg,
+                    "dir", cl.dir);
     json_array_append_new(a, o);
   }
   return send_json(h, c, 200, json_pack("{s:o}", "classes", a));

@@ -1131,6 +1131,9 @@ static double proxy_agreement(const rows_t *R, int l4, int n_s, int log)
   return pairs ? (double)agree / pairs : NAN;
 }
 
+/* The class the leave-one-out runs over (--class): the report's words. */
+static const char *g_cls = "leather";
+
 static int write_md(const char *path, const char *preset, int n_folds, int n_planned,
                     const char *holds, const rows_t *R,
                     const rows_t *mean, const rows_t *worst, const int *ns, double total_s,
@@ -1140,16 +1143,19 @@ static int write_md(const char *path, const char *preset, int n_folds, int n_pla
   pathf(tmp, sizeof tmp, "%s.tmp", path);
   FILE *f = fopen(tmp, "w");
   if (!f) return btf_error_set(err, -errno, "%s: %s", tmp, strerror(errno));
-  fprintf(f, "# btf eval --preset %s\n\n", preset);
+  if (strcmp(g_cls, "leather"))
+    fprintf(f, "# btf eval --preset %s --class %s\n\n", preset, g_cls);
+  else
+    fprintf(f, "# btf eval --preset %s\n\n", preset);
   if (n_folds < n_planned)
     fprintf(f, "**Partial: %d of %d folds done so far.**\n\n", n_folds, n_planned);
-  fprintf(f, "Leave-one-out over the leather database: %d fold(s), held out: %s. Each cell is "
+  fprintf(f, "Leave-one-out over the %s database: %d fold(s), held out: %s. Each cell is "
              "the mean over folds, the worst in brackets. Capture %s through the camera model "
              "(docs/rig-model.md); rig time from the timing model; n_s from the paper's ratio "
              "n_s n_cam / d = 1.07, 2.15, 4.30 (n_s = %d, %d, %d). Compute time is the "
              "reconstruction after the frames are in (%d BLAS thread%s; for 4L without the lambda "
-             "pick on the training leather). Eval wall time %.0f s.\n\n",
-          n_folds, holds, noise_free ? "noise-free" : "with photon, dark and read noise", ns[0],
+             "pick on the training sample). Eval wall time %.0f s.\n\n",
+          g_cls, n_folds, holds, noise_free ? "noise-free" : "with photon, dark and read noise", ns[0],
           ns[1], ns[2], openblas_get_num_threads(), openblas_get_num_threads() == 1 ? "" : "s",
           total_s);
   fprintf(f, "| paradigm | code | K | n_s | rig time | compute s | κ | mean rel | log-RMSE | "
@@ -1192,7 +1198,7 @@ static int write_md(const char *path, const char *preset, int n_folds, int n_pla
   free(idx);
   fprintf(f, "\nκ: for the sparse selections κ_λ of A = S M U Σ (patterns.h, what btf_select "
              "minimises); for paradigms 1 and 2 κ(P) of the code; 1 for the projections. Exposures are btfd's "
-             "executor's auto exposure (sim.h): each step's bracket from the training leathers' "
+             "executor's auto exposure (sim.h): each step's bracket from the training samples' "
              "brightness table scaled by the gains metered on the frames before it, and a step "
              "with more than %g%% of its entries saturated retaken with one more, %gx shorter "
              "exposure, charged in its rig time. Retakes, mean per fold:",
@@ -1223,7 +1229,7 @@ static int write_md(const char *path, const char *preset, int n_folds, int n_pla
              "schedule from");
   for (int k = 0; k < N_LOGMUX_LAMBDAS; k++)
     fprintf(f, "%s %g", k ? (k + 1 == N_LOGMUX_LAMBDAS ? " and" : ",") : "", logmux_lambdas[k]);
-  fprintf(f, " on a training leather captured through the same schedule (never the held-out "
+  fprintf(f, " on a training sample captured through the same schedule (never the held-out "
              "one), and with it gamma from");
   for (int k = 0; k < N_LOGMUX_GAMMAS; k++)
     fprintf(f, "%s %g", k ? (k + 1 == N_LOGMUX_GAMMAS ? " and" : ",") : "", logmux_gammas[k]);
@@ -1382,7 +1388,7 @@ static int write_md(const char *path, const char *preset, int n_folds, int n_pla
     }
   }
   fprintf(f, "\n## Pattern density K\n\nPlanner (tools/plan-k.c): for each n_s it simulates every "
-             "code's capture of a training leather (never the held-out one) through the same "
+             "code's capture of a training sample (never the held-out one) through the same "
              "camera and timing model, reconstructs it, and takes the lowest predicted "
              "log-RMSE (a faster code within 2%% wins). Log-RMSE because the proxy ranks the "
              "codes by it as the held-out sample does far more often than by mean relative "
@@ -1577,11 +1583,13 @@ static void usage(FILE *f)
 {
   fprintf(f,
           "usage: btf eval --preset tiny|small [--db DIR] [--out DIR] [--folds N] "
-          "[--noise-free] [--seed S] [--holdout NAME,...] [--unknown-only]\n"
-          "Leave-one-out over the leather database: dense, fully multiplexed, sparse log-basis,\n"
+          "[--noise-free] [--seed S] [--holdout NAME,...] [--unknown-only] [--class C]\n"
+          "Leave-one-out over a class's database: dense, fully multiplexed, sparse log-basis,\n"
           "sparse multiplexed (the paper) and early-stopped acquisitions, a sweep of LEDs per\n"
           "pattern K and the planner's pick; error against simulated rig time.\n"
-          "  --db DIR     leather database (default: OUT/db, synthesised when missing)\n"
+          "  --class C    the class: leather (default), fabric or metal; the unknown-sample\n"
+          "               sets run beside leather only (cross-class is relative to it)\n"
+          "  --db DIR     the class's database (default: OUT/db, synthesised when missing)\n"
           "  --out DIR    results (default eval-PRESET)\n"
           "  --folds N    held-out leathers, evenly spaced from the last (default: all for\n"
           "               tiny; 2 for small, since each fold trains a basis on 11 leathers,\n"
@@ -1603,12 +1611,13 @@ int cmd_eval(int argc, char **argv)
     {"out", required_argument, 0, 'o'},    {"folds", required_argument, 0, 'f'},
     {"noise-free", no_argument, 0, 'n'},   {"seed", required_argument, 0, 's'},
     {"holdout", required_argument, 0, 'H'},
-    {"unknown-only", no_argument, 0, 'U'},
+    {"unknown-only", no_argument, 0, 'U'}, {"class", required_argument, 0, 'C'},
     {"help", no_argument, 0, 'h'},         {0, 0, 0, 0}};
   int ch;
   optind = 1;
   const char *holdout = NULL;
-  while ((ch = getopt_long(argc, argv, "p:D:o:f:ns:H:Uh", opts, NULL)) != -1) {
+  const char *cls = "leather";
+  while ((ch = getopt_long(argc, argv, "p:D:o:f:ns:H:UC:h", opts, NULL)) != -1) {
     switch (ch) {
     case 'p': preset = optarg; break;
     case 'D': db_dir = optarg; break;
@@ -1617,6 +1626,7 @@ int cmd_eval(int argc, char **argv)
     case 'n': noise_free = 1; break;
     case 'H': holdout = optarg; break;
     case 'U': unknown_only = 1; break;
+    case 'C': cls = optarg; break;
     case 's': if (btf_opt_u64("--seed", optarg, &seed)) return 2; break;
     case 'h': usage(stdout); return 0;
     default: usage(stderr); return 2;
@@ -1630,6 +1640,16 @@ int cmd_eval(int argc, char **argv)
     fprintf(stderr, "btf eval: --preset tiny|small is required\n");
     return 2;
   }
+  if (btf_sim_class_default_count(cls) <= 0) {
+    fprintf(stderr, "btf eval: --class %s: expected leather, fabric or metal\n", cls);
+    return 2;
+  }
+  const int leather = !strcmp(cls, "leather");
+  if (unknown_only && !leather) {
+    fprintf(stderr, "btf eval: --unknown-only runs beside leather only\n");
+    return 2;
+  }
+  g_cls = cls;
   char outbuf[4096], cache[4096], dbbuf[4096], sdir[4096], path[4096];
   if (!out) {
     pathf(outbuf, sizeof outbuf, "eval-%s", preset);
@@ -1661,11 +1681,12 @@ int cmd_eval(int argc, char **argv)
   if (!db_dir) {
     pathf(dbbuf, sizeof dbbuf, "%s/db", out);
     db_dir = dbbuf;
-    int want = btf_sim_class_default_count("leather");
-    if (btf_db_list(db_dir, "leather", NULL, &all, NULL) || all.n < want) {
+    int want = btf_sim_class_default_count(cls);
+    if (btf_db_list(db_dir, cls, NULL, &all, NULL) || all.n < want) {
       btf_db_free(&all);
-      fprintf(stderr, "btf eval: synthesising %d leathers (%s) into %s\n", want, preset, db_dir);
-      if (btf_sim_synth_db(db_dir, &rig, "leather", want, seed, BTF_PIXEL_FLOAT, &err)) {
+      fprintf(stderr, "btf eval: synthesising %d %s samples (%s) into %s\n", want, cls, preset,
+              db_dir);
+      if (btf_sim_synth_db(db_dir, &rig, cls, want, seed, BTF_PIXEL_FLOAT, &err)) {
         fprintf(stderr, "btf eval: %s\n", err.msg);
         btf_rig_free(&rig);
         return 1;
@@ -1674,14 +1695,14 @@ int cmd_eval(int argc, char **argv)
       btf_db_free(&all);
     }
   }
-  if (btf_db_list(db_dir, "leather", NULL, &all, &err)) {
+  if (btf_db_list(db_dir, cls, NULL, &all, &err)) {
     fprintf(stderr, "btf eval: %s\n", err.msg);
     btf_rig_free(&rig);
     return 1;
   }
   if (all.n < 3) {
-    fprintf(stderr, "btf eval: %s holds %d leathers; leave-one-out needs at least 3\n", db_dir,
-            all.n);
+    fprintf(stderr, "btf eval: %s holds %d %s samples; leave-one-out needs at least 3\n",
+            db_dir, all.n, cls);
     btf_db_free(&all);
     btf_rig_free(&rig);
     return 1;
@@ -1698,7 +1719,7 @@ int cmd_eval(int argc, char **argv)
       int h;
       for (h = 0; h < all.n && strcmp(all.name[h], t); h++);
       if (h == all.n || folds == 1000) {
-        fprintf(stderr, "btf eval: --holdout: no leather '%s' in %s\n", t, db_dir);
+        fprintf(stderr, "btf eval: --holdout: no %s sample '%s' in %s\n", cls, t, db_dir);
         btf_db_free(&all);
         btf_rig_free(&rig);
         return 2;
@@ -1730,9 +1751,10 @@ int cmd_eval(int argc, char **argv)
       return 1;
     }
   }
-  fprintf(stderr, "btf eval: %s rig (%s), %d leathers in %s, %d fold(s), n_s = %d %d %d, "
+  fprintf(stderr, "btf eval: %s rig (%s), %d %s samples in %s, %d fold(s), n_s = %d %d %d, "
                   "K sweep of %d codes (%d circulant, %d arcs) + %s\n",
-          preset, where, all.n, db_dir, folds, ns[0], ns[1], ns[2], nK, nKc, nK - nKc, smat.name);
+          preset, where, all.n, cls, db_dir, folds, ns[0], ns[1], ns[2], nK, nKc, nK - nKc,
+          smat.name);
 
   rows_t R = {0};
   btf_unk_t unk = {0};
@@ -1755,7 +1777,8 @@ int cmd_eval(int argc, char **argv)
   float *keep4 = btf_alloc(sizeof(float) * nn), *keep2 = btf_alloc(sizeof(float) * nn);
   float *keep4l = btf_alloc(sizeof(float) * nn);
   /* work units for the ETA: training dominates */
-  double per_fold = unknown_only ? 40 + 2 + 20 : 40 + 2 + 2 + 2 + N_NS * (5 + 2 * nK + 1) + 20;
+  double per_fold = unknown_only ? 40 + 2 + 20
+                                 : 40 + 2 + 2 + 2 + N_NS * (5 + 2 * nK + 1) + (leather ? 20 : 0);
   btf_progress_begin(&c.prog, "eval", folds * per_fold);
   char holds[1024] = "";
   for (int f = 0; f < folds && !rc; f++) {
@@ -1764,7 +1787,7 @@ int cmd_eval(int argc, char **argv)
     snprintf(holds + strlen(holds), sizeof holds - strlen(holds), "%s%s", f ? ", " : "", hold);
     const char *ex[2] = {hold, NULL};
     btf_db_t train;
-    if ((rc = btf_db_list(db_dir, "leather", ex, &train, &err))) break;
+    if ((rc = btf_db_list(db_dir, cls, ex, &train, &err))) break;
     btf_factor_t basis;
     rc = get_basis(cache, &train, hold, rig.rank_c, rig.dims_d, &basis, &err);
     step_done(&c, 40);
@@ -2026,7 +2049,7 @@ int cmd_eval(int argc, char **argv)
     }
     /* btfd's default scan of samples the database does not hold, beside
      * this fold's held-out leather (tools/eval-unknown.h) */
-    if (!rc) {
+    if (!rc && leather) {
       const int n_def = (int)ceil(1.5 * c.d / rig.n_cam);
       btf_sample_t *ds = malloc(sizeof *ds * (size_t)n_def);
       btf_schedule_t dsch = {0};

@@ -167,8 +167,21 @@ import json, sys
 c = {x["name"]: x for x in json.load(open(sys.argv[1]))["classes"]}
 assert c["lab-fabric"]["state"] == "not built" and c["lab-fabric"]["train_count"] == 5, c
 PY
+mv "$T/labdb" "$T/labdb.away"
+api GET /api/v1/classes
+expect 200 "classes with a lab's directory gone"
+python3 - "$T/resp" <<'PY' || fail "classes with the directory gone: $(body)"
+import json, sys
+c = {x["name"]: x for x in json.load(open(sys.argv[1]))["classes"]}
+assert c["lab-fabric"]["state"] == "unavailable" and "labdb" in c["lab-fabric"]["error"], c
+assert c["leather"]["state"] == "ready", c
+PY
+submit '{"sample": "fabric-gone", "class": "lab-fabric", "n_s": 24}'
+wait_state "$SCAN" failed 60
+grep -q "lab-fabric" "$T/resp" || fail "the failed scan does not name the class: $(body)"
+mv "$T/labdb.away" "$T/labdb"
 stop_btfd
-ok "a fabric on the lab's class: log-RMSE $FL, on the leather defaults $GL; an added entry makes the class not built again"
+ok "a fabric on the lab's class: log-RMSE $FL, on the leather defaults $GL; an added entry makes the class not built again; a vanished directory marks it unavailable and fails its scan by name"
 
 # a damaged class list: btfd refuses to start and says which file, rather
 # than failing every scan of its classes later

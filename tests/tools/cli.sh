@@ -250,6 +250,8 @@ check "a database basis projects an outside sample" '[ $? -eq 0 ] && grep -q "\"
 "$BTF" synth --preset nonesuch --out "$T/x" 2>"$T/e4"; check "bad preset" '[ $? -eq 1 ] && grep -q nonesuch "$T/e4"'
 "$BTF" project --basis "$T/db/leather-00.btf.d/btf.json" --btf "$T/db/leather-00.btf.d" 2>"$T/e5"; check "not an EXR" '[ $? -eq 1 ] && [ -s "$T/e5" ]'
 "$BTF" import --utia "$T/nonesuch" --out "$T/imp.btf.d" 2>"$T/e6"; check "import of a missing set fails" '[ $? -eq 1 ] && grep -q nonesuch "$T/e6" && [ ! -e "$T/imp.btf.d/btf.json" ]'
+"$BTF" eval --preset tiny --class steel --out "$T/ev" 2>"$T/e20"; check "eval of an unknown class" '[ $? -eq 2 ] && grep -q steel "$T/e20" && [ ! -e "$T/ev" ]'
+"$BTF" eval --preset tiny --class metal --unknown-only --out "$T/ev" 2>"$T/e21"; check "the unknown sets beside leather only" '[ $? -eq 2 ] && grep -q "leather only" "$T/e21" && [ ! -e "$T/ev" ]'
 "$BTF" frobnicate 2>/dev/null; check "unknown command" '[ $? -eq 2 ]'
 check "no partial output left" '[ ! -e "$T/x.exr" ] && ! ls "$T"/*.tmp >/dev/null 2>&1'
 
