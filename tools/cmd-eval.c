@@ -64,6 +64,7 @@
  */
 #include "tools/btf-tool.h"
 #include "tools/plan-k.h"
+#include "tools/eval-classes.h"
 #include "tools/eval-unknown.h"
 #include "tools/plot.h"
 #include "config/config.h"
@@ -1579,6 +1580,57 @@ static int k_list(int n_led, int k_smatrix, int *K)
   return n;
 }
 
+/* --classes, one fold: the fold's default leather schedule (what a scan
+ * starts on), a held-out sample of each class through it, fitted on each
+ * class's log basis (leather's is the fold's; fabric's and metal's are
+ * trained without their own held-out sample, chosen by the fold rule). */
+static int classes_fold(ctx_t *c, const btf_code_t *smat, const char *cache, const char *db_dir,
+                        int folds, int f, uint64_t seed, int noise_free, btf_ecl_t *ecl,
+                        btf_error_t *err)
+{
+  const int n_def = (int)ceil(1.5 * c->d / c->rig->n_cam);
+  btf_sample_t *ds = malloc(sizeof *ds * (size_t)n_def);
+  btf_schedule_t dsch = {0};
+  btf_logbasis_t lbk[BTF_ECL_NCLASS];
+  btf_data_t held[BTF_ECL_NCLASS];
+  memset(lbk, 0, sizeof lbk);
+  memset(held, 0, sizeof held);
+  double kd;
+  int rc = ds ? select_samples(c, c->U, c->sigma, c->d, smat, n_def, ds, &kd, err)
+              : btf_error_set(err, BTF_ENOMEM, "eval: out of memory");
+  if (!rc) rc = btf_plank_schedule(&c->plan, smat, ds, n_def, &dsch, err);
+  const btf_logbasis_t *lb[BTF_ECL_NCLASS] = {&c->lb, &lbk[1], &lbk[2]};
+  for (int k = 1; !rc && k < BTF_ECL_NCLASS; k++) {
+    btf_db_t all = {0}, train = {0};
+    rc = btf_db_list(db_dir, btf_ecl_class[k], NULL, &all, err);
+    if (!rc && all.n < 3)
+      rc = btf_error_set(err, BTF_ENOTFOUND, "%s holds %d %s samples: --classes needs 3",
+                         db_dir, all.n, btf_ecl_class[k]);
+    const char *hold = NULL;
+    if (!rc) {
+      const int fk = folds < all.n ? folds : all.n;
+      hold = all.name[all.n - 1 - (int)((long)(f % fk) * all.n / fk)];
+      const char *ex[2] = {hold, NULL};
+      rc = btf_db_list(db_dir, btf_ecl_class[k], ex, &train, err);
+    }
+    if (!rc) rc = get_logbasis(cache, &train, hold, c->d, &lbk[k], err);
+    for (int i = 0; !rc && i < all.n; i++)
+      if (!strcmp(all.name[i], hold)) rc = btf_store_load(all.path[i], &held[k], err);
+    btf_db_free(&train);
+    btf_db_free(&all);
+  }
+  for (int k = 0; !rc && k < BTF_ECL_NCLASS; k++)
+    rc = btf_eval_classes_sample(&c->plan, lb, &dsch, k ? &held[k] : &c->truth, k, f,
+                                 seed ^ (0xc1a55ULL * (k + 1)), noise_free, ecl, err);
+  for (int k = 1; k < BTF_ECL_NCLASS; k++) {
+    btf_logbasis_free(&lbk[k]);
+    btf_data_free(&held[k]);
+  }
+  btf_sched_free(&dsch);
+  free(ds);
+  return rc;
+}
+
 static void usage(FILE *f)
 {
   fprintf(f,
@@ -1598,13 +1650,15 @@ static void usage(FILE *f)
           "  --holdout A,B  hold out exactly these leathers (overrides --folds)\n"
           "  --seed S     database and noise seed (default 1)\n"
           "  --unknown-only  only btfd's default scan of the unknown samples, its estimate\n"
-          "               and early stop (unknown.md; no eval.md, no paradigms)\n");
+          "               and early stop (unknown.md; no eval.md, no paradigms)\n"
+          "  --classes    only the class choice from the frames: a held-out leather, fabric\n"
+          "               and metal per fold, fitted on each class's log basis (classes.md)\n");
 }
 
 int cmd_eval(int argc, char **argv)
 {
   const char *preset = NULL, *db_dir = NULL, *out = NULL;
-  int folds = 0, noise_free = 0, unknown_only = 0;
+  int folds = 0, noise_free = 0, unknown_only = 0, classes = 0;
   uint64_t seed = 1;
   static const struct option opts[] = {
     {"preset", required_argument, 0, 'p'}, {"db", required_argument, 0, 'D'},
@@ -1612,12 +1666,13 @@ int cmd_eval(int argc, char **argv)
     {"noise-free", no_argument, 0, 'n'},   {"seed", required_argument, 0, 's'},
     {"holdout", required_argument, 0, 'H'},
     {"unknown-only", no_argument, 0, 'U'}, {"class", required_argument, 0, 'C'},
+    {"classes", no_argument, 0, 'K'},
     {"help", no_argument, 0, 'h'},         {0, 0, 0, 0}};
   int ch;
   optind = 1;
   const char *holdout = NULL;
   const char *cls = "leather";
-  while ((ch = getopt_long(argc, argv, "p:D:o:f:ns:H:UC:h", opts, NULL)) != -1) {
+  while ((ch = getopt_long(argc, argv, "p:D:o:f:ns:H:UC:Kh", opts, NULL)) != -1) {
     switch (ch) {
     case 'p': preset = optarg; break;
     case 'D': db_dir = optarg; break;
@@ -1627,6 +1682,7 @@ int cmd_eval(int argc, char **argv)
     case 'H': holdout = optarg; break;
     case 'U': unknown_only = 1; break;
     case 'C': cls = optarg; break;
+    case 'K': classes = 1; break;
     case 's': if (btf_opt_u64("--seed", optarg, &seed)) return 2; break;
     case 'h': usage(stdout); return 0;
     default: usage(stderr); return 2;
@@ -1645,8 +1701,12 @@ int cmd_eval(int argc, char **argv)
     return 2;
   }
   const int leather = !strcmp(cls, "leather");
-  if (unknown_only && !leather) {
-    fprintf(stderr, "btf eval: --unknown-only runs beside leather only\n");
+  if ((unknown_only || classes) && !leather) {
+    fprintf(stderr, "btf eval: --unknown-only and --classes run beside leather only\n");
+    return 2;
+  }
+  if (unknown_only && classes) {
+    fprintf(stderr, "btf eval: --unknown-only or --classes, not both\n");
     return 2;
   }
   g_cls = cls;
@@ -1693,6 +1753,22 @@ int cmd_eval(int argc, char **argv)
       }
     } else {
       btf_db_free(&all);
+    }
+    /* --classes: the other classes' databases beside it */
+    for (int k = 1; classes && k < BTF_ECL_NCLASS; k++) {
+      const char *kc = btf_ecl_class[k];
+      const int wk = btf_sim_class_default_count(kc);
+      btf_db_t have = {0};
+      const int enough = !btf_db_list(db_dir, kc, NULL, &have, NULL) && have.n >= wk;
+      btf_db_free(&have);
+      if (enough) continue;
+      fprintf(stderr, "btf eval: synthesising %d %s samples (%s) into %s\n", wk, kc, preset,
+              db_dir);
+      if (btf_sim_synth_db(db_dir, &rig, kc, wk, seed, BTF_PIXEL_FLOAT, &err)) {
+        fprintf(stderr, "btf eval: %s\n", err.msg);
+        btf_rig_free(&rig);
+        return 1;
+      }
     }
   }
   if (btf_db_list(db_dir, cls, NULL, &all, &err)) {
@@ -1758,6 +1834,7 @@ int cmd_eval(int argc, char **argv)
 
   rows_t R = {0};
   btf_unk_t unk = {0};
+  btf_ecl_t ecl = {0};
   ctx_t c = {0};
   c.rig = &rig;
   c.seed = seed;
@@ -1777,7 +1854,7 @@ int cmd_eval(int argc, char **argv)
   float *keep4 = btf_alloc(sizeof(float) * nn), *keep2 = btf_alloc(sizeof(float) * nn);
   float *keep4l = btf_alloc(sizeof(float) * nn);
   /* work units for the ETA: training dominates */
-  double per_fold = unknown_only ? 40 + 2 + 20
+  double per_fold = unknown_only || classes ? 40 + 2 + 20
                                  : 40 + 2 + 2 + 2 + N_NS * (5 + 2 * nK + 1) + (leather ? 20 : 0);
   btf_progress_begin(&c.prog, "eval", folds * per_fold);
   char holds[1024] = "";
@@ -1819,8 +1896,13 @@ int cmd_eval(int argc, char **argv)
     c.proxy = &proxy;
     c.plan.tables = tables;
     c.plan.n_tables = n_tcodes;
-    /* the paradigms (skipped with --unknown-only) */
-    if (!unknown_only) {
+    /* can the frames choose the class? (--classes only; eval-classes.h) */
+    if (classes) {
+      rc = classes_fold(&c, &smat, cache, db_dir, folds, f, seed, noise_free, &ecl, &err);
+      step_done(&c, 20);
+    }
+    /* the paradigms (skipped with --unknown-only and --classes) */
+    if (!unknown_only && !classes) {
       row_t *r = rows_add(&R);
       r->paradigm = P_DENSE;
       r->fold = f;
@@ -2049,7 +2131,7 @@ int cmd_eval(int argc, char **argv)
     }
     /* btfd's default scan of samples the database does not hold, beside
      * this fold's held-out leather (tools/eval-unknown.h) */
-    if (!rc && leather) {
+    if (!rc && leather && !classes) {
       const int n_def = (int)ceil(1.5 * c.d / rig.n_cam);
       btf_sample_t *ds = malloc(sizeof *ds * (size_t)n_def);
       btf_schedule_t dsch = {0};
@@ -2085,7 +2167,7 @@ int cmd_eval(int argc, char **argv)
       btf_sched_free(&dsch);
       free(ds);
     }
-    if (!rc && f + 1 < folds && !unknown_only)
+    if (!rc && f + 1 < folds && !unknown_only && !classes)
       rc = write_outputs(out, preset, f + 1, folds, holds, &R, ns, btf_now_s() - t_start,
                          noise_free, &err);
     btf_free(c.V);
@@ -2099,10 +2181,13 @@ int cmd_eval(int argc, char **argv)
   }
   btf_progress_end(&c.prog);
   if (!rc) {
-    if (!unknown_only)
+    if (classes)
+      rc = btf_eval_classes_write(out, preset, &ecl, &err);
+    else if (!unknown_only)
       rc = write_outputs(out, preset, folds, folds, holds, &R, ns, btf_now_s() - t_start,
                          noise_free, &err);
-    pathf(path, sizeof path, "%s/%s.md", out, unknown_only ? "unknown" : "eval");
+    pathf(path, sizeof path, "%s/%s.md", out,
+          classes ? "classes" : unknown_only ? "unknown" : "eval");
     FILE *md = rc ? NULL : fopen(path, "r");
     char buf[4096];
     size_t k;
@@ -2112,6 +2197,7 @@ int cmd_eval(int argc, char **argv)
   if (rc) fprintf(stderr, "btf eval: %s\n", err.msg[0] ? err.msg : btf_strerror(rc));
   free(R.r);
   btf_eval_unknown_free(&unk);
+  btf_eval_classes_free(&ecl);
   for (int i = 0; i < n_tcodes; i++) btf_expo_table_free(&tables[i]);
   btf_free(c.xh);
   btf_free(keep4);

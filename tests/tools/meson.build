@@ -31,3 +31,6 @@ utia_gen_exe = executable('utia-gen', 'utia-gen.c',
   include_directories : [top_inc, test_inc], dependencies : [core_dep, sim_dep])
 test('import-dirty', find_program('import-dirty.sh'), args : [btf_exe, utia_gen_exe],
      suite : 'unit', timeout : 300)
+# can the frames choose the class (issue 23): btf eval --classes, tiny
+test('eval-classes', find_program('eval-classes.sh'), args : [btf_exe],
+     suite : 'sim', timeout : 180)
