@@ -309,8 +309,8 @@ static int on_defaults(ctx_t *x, const char *key, const char *val)
     return 0;
   }
   if (!strcmp(key, "class")) {
-    if (!btfd_config_class_known(c, val))
-      return btf_error_set(err, BTF_EINVAL, "class = '%s': expected one of %s", val,
+    if (strcmp(val, "auto") && !btfd_config_class_known(c, val))
+      return btf_error_set(err, BTF_EINVAL, "class = '%s': expected auto or one of %s", val,
                            BTFD_BUILTIN_CLASSES);
     snprintf(c->cls, sizeof c->cls, "%s", val);
     return 0;

@@ -512,10 +512,17 @@ static int build_cal(const btfd_config_t *cfg, const btf_rig_t *rig, const btfd_
   return rc;
 }
 
+static int logest_load(const char *path, btf_logest_t *out);
+
 int btfd_defaults_logest(const char *schedule, btf_logest_t *out)
 {
   char path[1300];
   snprintf(path, sizeof path, "%s.cal.json", schedule);
+  return logest_load(path, out);
+}
+
+static int logest_load(const char *path, btf_logest_t *out)
+{
   memset(out, 0, sizeof *out);
   json_t *j = json_load_file(path, 0, NULL);
   const char *kind = json_string_value(json_object_get(j, "kind"));
@@ -717,6 +724,26 @@ int btfd_defaults_get(const btfd_config_t *cfg, const btf_rig_t *rig, const btfd
     if (!rc) btfd_defaults_logest(schedule, est);
   }
   set_building(NULL);
+  pthread_mutex_unlock(&build_mu);
+  return rc;
+}
+
+int btfd_defaults_cross_cal(const btfd_config_t *cfg, const btf_rig_t *rig,
+                            const btfd_class_t *cls, const char *schedule,
+                            const char *log_basis, btf_logest_t *est, btf_error_t *err)
+{
+  char path[1400];
+  snprintf(path, sizeof path, "%s.cal-%s.json", schedule, cls->name);
+  pthread_mutex_lock(&build_mu);
+  int rc = 0;
+  if (!logest_load(path, est)) {
+    if (btf_path_exists(path))
+      BTF_WARN("defaults", "%s is not a usable estimate calibration: building it again", path);
+    set_building(cls->name);
+    rc = build_cal(cfg, rig, cls, schedule, log_basis, path, err);
+    set_building(NULL);
+    if (!rc) logest_load(path, est); /* a schedule too short has none */
+  }
   pthread_mutex_unlock(&build_mu);
   return rc;
 }

@@ -66,6 +66,14 @@ int btfd_defaults_class_info(const btfd_config_t *cfg, const btf_rig_t *rig,
  * schedule) or it is unusable. */
 int btfd_defaults_logest(const char *schedule, btf_logest_t *out);
 
+/* "class": "auto": the estimate's calibration of another class's log
+ * basis on a schedule (SCHEDULE.cal-CLASS.json beside it: cls's training
+ * sample 0 as the reference, as for its own), built on first use; *est is
+ * zeroed when the schedule is too short for one. */
+int btfd_defaults_cross_cal(const btfd_config_t *cfg, const btf_rig_t *rig,
+                            const btfd_class_t *cls, const char *schedule,
+                            const char *log_basis, btf_logest_t *est, btf_error_t *err);
+
 /* Asks a build in progress to give up at its next checkpoint (between
  * samples, before the selection): it then returns BTF_ECANCELED and leaves
  * no file. Thread-safe; for shutdown. */

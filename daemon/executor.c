@@ -774,6 +774,12 @@ void *btfd_executor_main(void *arg)
     snprintf(s->st.message, sizeof s->st.message, "quality ok: estimated log-RMSE %.3g",
              s->st.est_log_rmse);
   }
+  /* class auto: the store's message keeps the choice too */
+  if (solve && s->result_written && s->st.cls_chosen[0]) {
+    const size_t l = strlen(s->st.message);
+    snprintf(s->st.message + l, sizeof s->st.message - l, "%sclass %s (chosen by the frames)",
+             l ? "; " : "", s->st.cls_chosen);
+  }
   s->st.queue_depth = s->q_len;
   ch = btfd_scan__set_state_locked(s, final_state);
   pthread_mutex_unlock(&s->mu);

@@ -429,11 +429,13 @@ static int check_scan(const btfd_http_t *h, json_t *j, const char *where, const 
     return -1;
   }
   json_t *cl = json_object_get(j, "class");
-  if (cl && (!json_is_string(cl) || !q ||
-             !btfd_classes_get(btfd_queue_classes(q), json_string_value(cl), NULL))) {
+  const int is_auto = json_is_string(cl) && !strcmp(json_string_value(cl), "auto");
+  if (cl && !is_auto &&
+      (!json_is_string(cl) || !q ||
+       !btfd_classes_get(btfd_queue_classes(q), json_string_value(cl), NULL))) {
     char names[600] = BTFD_BUILTIN_CLASSES;
     if (q) btfd_classes_names(btfd_queue_classes(q), names, sizeof names);
-    snprintf(msg, n, "%sfield 'class' must be one of %.300s%s%.40s%s", where, names,
+    snprintf(msg, n, "%sfield 'class' must be auto or one of %.300s%s%.40s%s", where, names,
              json_is_string(cl) ? ", not '" : "", json_is_string(cl) ? json_string_value(cl) : "",
              json_is_string(cl) ? "'" : "");
     return -1;
@@ -441,6 +443,22 @@ static int check_scan(const btfd_http_t *h, json_t *j, const char *where, const 
   if (cl && json_object_get(j, "basis")) {
     snprintf(msg, n, "%s'class' chooses the default basis: not with a library 'basis'", where);
     return -1;
+  }
+  /* auto chooses between the classes' log bases: the log fit, theirs */
+  const int want_auto =
+      is_auto || (!cl && !json_object_get(j, "basis") && !strcmp(h->cfg->cls, "auto"));
+  if (want_auto) {
+    const char *f = json_string_value(json_object_get(j, "final_fit"));
+    if (f ? !strcmp(f, "relative") : !h->cfg->final_log) {
+      snprintf(msg, n, "%sclass auto chooses between the classes' log bases: it needs "
+               "final_fit \"log\"", where);
+      return -1;
+    }
+    if (json_object_get(j, "log_basis")) {
+      snprintf(msg, n, "%sclass auto uses each class's own log basis: not with a library "
+               "'log_basis'", where);
+      return -1;
+    }
   }
   *opts = json_deep_copy(j);
   if (!*opts) {
@@ -452,6 +470,10 @@ static int check_scan(const btfd_http_t *h, json_t *j, const char *where, const 
    * keeps the basis its frames were taken for */
   if (!cl && !json_object_get(j, "basis"))
     json_object_set_new(*opts, "class", json_string(h->cfg->cls));
+  /* the class whose schedule an auto scan runs, fixed with it */
+  if (want_auto)
+    json_object_set_new(*opts, "probe_class",
+                        json_string(strcmp(h->cfg->cls, "auto") ? h->cfg->cls : "leather"));
   return 0;
 }
 
@@ -493,6 +515,7 @@ static json_t *scan_json(btfd_http_t *h, const btfd_scan_rec_t *r)
                         json_pack("{s:i,s:i,s:I}", "depth", s->queue_depth, "high",
                                   s->queue_high, "overflows", (json_int_t)s->queue_overflows));
     if (s->message[0]) json_object_set_new(o, "message", json_string(s->message));
+    if (s->cls_chosen[0]) json_object_set_new(o, "class_chosen", json_string(s->cls_chosen));
   }
   char held_msg[400];
   int held_state;

@@ -161,6 +161,46 @@ static void finish(btfd_queue_t *q, const char *id, int state, const char *msg,
            msg ? msg : "");
 }
 
+/* "class": "auto": every other class's log basis, and its calibration on
+ * the probe's schedule, into spec (built on first use, as the probe's). A
+ * lab's class that cannot be built (its directory gone) is left out of the
+ * choice with a warning; a built-in one that fails fails the scan. */
+static int auto_classes(btfd_queue_t *q, int n_s, btfd_scan_spec_t *spec, btf_error_t *err)
+{
+  const btfd_config_t *cfg = q->cfg;
+  btfd_class_t k;
+  spec->n_alt = 0;
+  for (int i = 0; btfd_classes_at(q->classes, i, &k); i++) {
+    if (!strcmp(k.name, spec->cls)) continue;
+    if (spec->n_alt == BTFD_ALT_MAX) {
+      BTF_WARN("queue", "scan %s: class auto: only %d classes besides %s are compared; %s and "
+               "after are left out", spec->id, BTFD_ALT_MAX, spec->cls, k.name);
+      break;
+    }
+    const int a = spec->n_alt;
+    char basis[1024], sched[1024];
+    btf_error_t e = {0};
+    int rc = btfd_defaults_get(cfg, &q->rig, &k, n_s, basis, sizeof basis, sched, sizeof sched,
+                               spec->alt_log_basis[a], sizeof spec->alt_log_basis[a], NULL, NULL,
+                               &e);
+    if (!rc)
+      rc = btfd_defaults_cross_cal(cfg, &q->rig, &k, spec->schedule_path, spec->alt_log_basis[a],
+                                   &spec->alt_est[a], &e);
+    if (rc == BTF_ECANCELED) return btf_error_set(err, rc, "%s", e.msg);
+    if (rc && k.dir[0]) {
+      BTF_WARN("queue", "scan %s: class auto: %s left out of the choice: %s", spec->id, k.name,
+               e.msg);
+      continue;
+    }
+    if (rc) return btf_error_set(err, rc, "class auto: %s: %s", k.name, e.msg);
+    snprintf(spec->alt_cls[a], sizeof spec->alt_cls[a], "%s", k.name);
+    spec->n_alt++;
+  }
+  BTF_INFO("queue", "scan %s: class auto: the %s schedule, %d other classes to choose from",
+           spec->id, spec->cls, spec->n_alt);
+  return 0;
+}
+
 static void run_scan(btfd_queue_t *q, btfd_scan_rec_t *rec)
 {
   const btfd_config_t *cfg = q->cfg;
@@ -210,6 +250,11 @@ static void run_scan(btfd_queue_t *q, btfd_scan_rec_t *rec)
     /* http.c stored the class at submit; a scan queued before the classes
      * has none and was a leather's */
     const char *cls = json_string_value(json_object_get(opt, "class"));
+    /* auto: the scan runs its probe class's schedule, and the final fit
+     * chooses between every class's log basis (solver-thread.c) */
+    const int is_auto = cls && !strcmp(cls, "auto");
+    const char *probe = json_string_value(json_object_get(opt, "probe_class"));
+    if (is_auto) cls = probe ? probe : "leather";
     snprintf(spec.cls, sizeof spec.cls, "%s", cls ? cls : "leather");
     btfd_class_t klass;
     if (!btfd_classes_get(q->classes, spec.cls, &klass))
@@ -221,8 +266,9 @@ static void run_scan(btfd_queue_t *q, btfd_scan_rec_t *rec)
         strcmp(ci.state, "ready")) {
       char why[200];
       snprintf(why, sizeof why, "preparing: waiting for the %s class's defaults (%s), built on "
-               "its first scan", spec.cls, !strcmp(ci.state, "building") ? "another scan is "
-               "building them" : "basis, schedule and estimate");
+               "its first scan%s", spec.cls, !strcmp(ci.state, "building") ? "another scan is "
+               "building them" : "basis, schedule and estimate",
+               is_auto ? "; class auto: every class's too" : "");
       pthread_mutex_lock(&q->mu);
       snprintf(q->preparing, sizeof q->preparing, "%s", why);
       pthread_mutex_unlock(&q->mu);
@@ -234,6 +280,7 @@ static void run_scan(btfd_queue_t *q, btfd_scan_rec_t *rec)
                            sizeof spec.basis_path, spec.schedule_path,
                            sizeof spec.schedule_path, own_log ? spec.log_basis_path : NULL,
                            sizeof spec.log_basis_path, NULL, own_log ? &spec.est : NULL, &err);
+    if (!rc && is_auto) rc = auto_classes(q, opt_int(opt, "n_s", 0), &spec, &err);
   }
   pthread_mutex_lock(&q->mu);
   q->preparing[0] = 0;

@@ -58,6 +58,7 @@ struct btfd_scan {
   btf_schedule_t sched;
   btf_factor_t basis;          /* bare basis U, sigma */
   btf_logbasis_t logb;         /* the final log fit's basis (d 0: the relative solve) */
+  btf_logbasis_t alt_logb[BTFD_ALT_MAX]; /* "class": "auto": spec.alt_log_basis, loaded */
   int n_cam, n_tx, d, n_lv;
   char frames_dir[1100];
 

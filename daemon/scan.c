@@ -101,6 +101,7 @@ static void scan_free_parts(btfd_scan_t *s)
   btf_sched_free(&s->sched);
   btf_factor_free(&s->basis);
   btf_logbasis_free(&s->logb);
+  for (int k = 0; k < BTFD_ALT_MAX; k++) btf_logbasis_free(&s->alt_logb[k]);
   free(s->recorded);
   btfd_item_free(s->end_item);
   if (s->q) {
@@ -120,6 +121,20 @@ static int load_log_basis(btfd_scan_t *s, const btfd_scan_spec_t *spec, btf_erro
 {
   int rc = btf_logbasis_load(spec->log_basis_path, s->geom, &s->logb, err);
   if (rc) return btfd_error_wrap(err, rc, "scan spec \"log_basis_path\": ");
+  if (spec->n_alt < 0 || spec->n_alt > BTFD_ALT_MAX) {
+    btf_logbasis_free(&s->logb);
+    return btf_error_set(err, BTF_EINVAL, "scan spec: \"n_alt\" %d: 0..%d", spec->n_alt,
+                         BTFD_ALT_MAX);
+  }
+  /* the other classes' log bases: checked (and held) from the start */
+  for (int k = 0; k < spec->n_alt; k++) {
+    rc = btf_logbasis_load(spec->alt_log_basis[k], s->geom, &s->alt_logb[k], err);
+    if (rc) {
+      for (int j = 0; j <= k; j++) btf_logbasis_free(&s->alt_logb[j]);
+      btf_logbasis_free(&s->logb);
+      return btfd_error_wrap(err, rc, "scan spec: class %s's log basis: ", spec->alt_cls[k]);
+    }
+  }
   if (!(spec->log_gamma >= 0) || !isfinite(spec->log_gamma) ||
       (spec->log_gamma > 0 && spec->log_rank < 1)) {
     btf_logbasis_free(&s->logb);

@@ -51,6 +51,7 @@ enum btfd_state {
 const char *btfd_state_name(int state);          /* "queued", ... */
 int btfd_state_parse(const char *s);             /* -1 if unknown */
 
+#define BTFD_ALT_MAX 8
 typedef struct btfd_scan_spec {
   char id[40];
   char sample[64];
@@ -91,6 +92,14 @@ typedef struct btfd_scan_spec {
    * zero when there is none: there is then no estimate, and the quality
    * flags have only the absolute held-out rule (solver.h btf_logfit_flags). */
   btf_logest_t est;
+  /* "class": "auto" (classes.h): the other classes' log bases, each with
+   * its calibration for this schedule. The final fit then takes the class
+   * (cls above, the probe whose schedule the scan runs, or one of these)
+   * whose held-out frame residual is lowest, and reports the choice. */
+  int n_alt;
+  char alt_cls[BTFD_ALT_MAX][32];
+  char alt_log_basis[BTFD_ALT_MAX][1024];
+  btf_logest_t alt_est[BTFD_ALT_MAX];
   const uint8_t *recorded;     /* n_steps flags from the store, or NULL */
   int n_recorded_len;
   int solver_queue_len;        /* bounded queue depth (0: 8) */
@@ -123,6 +132,7 @@ typedef struct btfd_scan_status {
   char message[256];           /* failure or pause reason */
   char verdict[16];            /* the result's quality verdict: "ok", "warning", "" before */
   char warning[256];           /* its first warning ("" when ok) */
+  char cls_chosen[32];         /* "class": "auto": the class the final fit chose ("" before) */
   char backends[128];          /* "light=sim camera=sim stage=sim trigger=none" */
 } btfd_scan_status_t;
 

@@ -626,6 +626,73 @@ static const char *state_rel(const btfd_scan_spec_t *sp, const char *path)
   return b ? b + 1 : path;
 }
 
+/* "class": "auto": the class whose log basis predicts the held-out frames
+ * best (btf_logmux_heldout, the final fit's own check; btf eval --classes
+ * measures the rule) becomes the scan's, before the final fit. Its log
+ * basis and calibration replace the probe's; the choice and every class's
+ * residual go into the result's meta (m), an event and the status. */
+static int choose_class(solver_ctx_t *c, const btf_logmux_rows_t *rows, const uint8_t *mask,
+                        json_t *m, btf_error_t *err)
+{
+  btfd_scan_t *s = c->s;
+  btf_logfit_opts_t fo;
+  btf_logfit_opts_default(&fo);
+  const int n = 1 + s->spec.n_alt;
+  double r[1 + BTFD_ALT_MAX];
+  int best = -1, rc = 0;
+  json_t *res = json_object();
+  for (int k = 0; k < n && !rc; k++) {
+    const btf_logbasis_t *lb = k ? &s->alt_logb[k - 1] : &s->logb;
+    btf_logmux_heldout_t ho;
+    rc = btf_logmux_heldout(lb, s->geom, rows, s->n_cam, c->KY, mask, s->n_tx, fo.lambda, 5,
+                            &ho, err);
+    r[k] = rc ? NAN : ho.frame_log_rmse;
+    if (!rc && isfinite(r[k]) && (best < 0 || r[k] < r[best])) best = k;
+    json_object_set_new(res, k ? s->spec.alt_cls[k - 1] : s->spec.cls, jnum(r[k]));
+  }
+  if (!rc && best < 0)
+    rc = btf_error_set(err, BTF_ENUMERIC, "class auto: no class's log basis predicts the "
+                       "held-out frames (every residual non-finite)");
+  if (rc) {
+    json_decref(res);
+    return rc;
+  }
+  char probe[32], chosen[32];
+  snprintf(probe, sizeof probe, "%s", s->spec.cls);
+  snprintf(chosen, sizeof chosen, "%s", best ? s->spec.alt_cls[best - 1] : probe);
+  json_t *ch = json_pack("{s:s,s:s,s:s,s:o}", "rule", "lowest held-out frame residual",
+                         "probe", probe, "chosen", chosen, "residuals", res);
+  if (best) {
+    /* the chosen class's basis and calibration are the scan's from here */
+    btf_logbasis_t t = s->logb;
+    s->logb = s->alt_logb[best - 1];
+    s->alt_logb[best - 1] = t;
+    char lp[1024];
+    snprintf(lp, sizeof lp, "%s", s->spec.alt_log_basis[best - 1]);
+    snprintf(s->spec.alt_log_basis[best - 1], sizeof s->spec.alt_log_basis[0], "%s",
+             s->spec.log_basis_path);
+    snprintf(s->spec.log_basis_path, sizeof s->spec.log_basis_path, "%s", lp);
+    const btf_logest_t e = s->spec.est;
+    s->spec.est = s->spec.alt_est[best - 1];
+    s->spec.alt_est[best - 1] = e;
+    snprintf(s->spec.alt_cls[best - 1], sizeof s->spec.alt_cls[0], "%s", probe);
+    snprintf(s->spec.cls, sizeof s->spec.cls, "%s", chosen);
+  }
+  json_object_set_new(m, "class", json_string(chosen));
+  if (ch) {
+    char *txt = json_dumps(ch, JSON_COMPACT | JSON_REAL_PRECISION(6));
+    if (txt) btfd_scan__emit(s, "class", txt);
+    free(txt);
+    json_object_set_new(m, "class_choice", ch);
+  }
+  pthread_mutex_lock(&s->mu);
+  snprintf(s->st.cls_chosen, sizeof s->st.cls_chosen, "%s", chosen);
+  pthread_mutex_unlock(&s->mu);
+  BTF_INFO("scan", "%s: class auto: %s (held-out residual %.4f; the probe %s's %.4f)",
+           s->spec.id, chosen, r[best], probe, r[0]);
+  return 0;
+}
+
 /* The log fit (solver/logresult.c, what `btf reconstruct --log-basis`
  * writes) of the kept frames, rows in the order they arrived. The mask is
  * the saturation mask and, as offline, no non-finite value. */
@@ -645,6 +712,7 @@ static int solve_log(solver_ctx_t *c, json_t *m, btf_factor_t *f, json_t *qualit
   rc = btf_sched_logmux_rows(&s->sched, s->geom, c->steps, (int)(c->n_keep / s->n_cam), &rows,
                              err);
   rows.noise = c->KN; /* the camera's floor for each kept row */
+  if (!rc && s->spec.n_alt > 0) rc = choose_class(c, &rows, mask, m, err);
   if (!rc) {
     json_object_set_new(m, "fit", json_string("log"));
     json_object_set_new(m, "log_basis", json_string(state_rel(&s->spec, s->spec.log_basis_path)));

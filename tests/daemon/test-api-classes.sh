@@ -16,6 +16,13 @@
 #    error. (Measured at n_s 24: 0.084 against 0.230, 1.26 against 17.2;
 #    the log-RMSE only 0.81 against 0.83: the S-matrix frames show neither
 #    basis a metal's dark entries.)
+#  - "class": "auto" runs the leather schedule and lets the final fit take
+#    the class whose log basis predicts the held-out frames best: on the
+#    metal it chooses metal (status message, "class" event, result meta,
+#    log) within 1.2x of the log-RMSE with class metal given, and on a
+#    fabric, with the lab's fabric class among the candidates, a fabric
+#    class within 1.2x of class fabric given; auto with the relative fit or
+#    a library log basis is refused;
 #  - [defaults] class is the class of a scan that names none, and is stored
 #    with the scan at submit;
 #  - a lab's class: a directory of stored BTFs (here `btf synth` fabrics of
@@ -43,7 +50,8 @@ PY
 ok "GET /api/v1/classes: three classes, none built, leather the default"
 
 for b in '{"sample": "x", "class": "steel"}' '{"sample": "x", "class": 3}' \
-         '{"sample": "x", "class": "auto"}' \
+         '{"sample": "x", "class": "auto", "final_fit": "relative"}' \
+         '{"sample": "x", "class": "auto", "log_basis": "lb.exr"}' \
          '{"sample": "x", "class": "metal", "basis": "b.exr", "schedule": "s.json"}'; do
   api POST /api/v1/scans "$b"
   expect 400 "submit $b"
@@ -53,7 +61,7 @@ api POST /api/v1/scans '{"sample": "x", "class": "steel"}'
 grep -q "leather, fabric, metal" "$T/resp" || fail "the known classes are not named: $(body)"
 api GET /api/v1/scans
 [ "$(grep -o '"id"' "$T/resp" | wc -l)" = 0 ] || fail "a refused scan was queued: $(body)"
-ok "unknown, non-string and auto classes, and a class with a library basis: 400"
+ok "unknown and non-string classes, auto with the relative fit or a library log basis, and a class with a library basis: 400"
 
 submit '{"sample": "metal-own", "class": "metal", "n_s": 24, "noise_seed": 5}'
 MID=$SCAN
@@ -93,6 +101,33 @@ EM=$(metric 'log-RMSE' "$T/t-m.txt"); EL=$(metric 'log-RMSE' "$T/t-l.txt")
 awk -v m="$RM" -v l="$RL" -v a="$MM" -v b="$ML" 'BEGIN { exit !(m > 0 && l > 2 * m && a < b) }' \
   || fail "metal on the metal basis: relative RMSE $RM, mean relative $MM; on the leather basis $RL, $ML"
 ok "the same metal on the metal basis: relative RMSE $RM, mean relative $MM, log-RMSE $EM; on the leather basis $RL, $ML, $EL"
+
+# class auto: the scan runs the leather schedule (the probe), and the final
+# fit takes the class whose log basis predicts the held-out frames best
+submit '{"sample": "metal-auto", "class": "auto", "n_s": 24, "noise_seed": 5}'
+AID=$SCAN
+timeout 180 curl -s -N "$URL/api/v1/scans/$AID/events" > "$T/events-a.txt" &
+EV=$!
+EXTRA_PIDS="$EXTRA_PIDS $EV"
+wait_state "$AID" completed 180
+for i in $(seq 1 100); do grep -q '"state":"completed"' "$T/events-a.txt" && break; sleep 0.05; done
+kill "$EV" 2>/dev/null || true
+grep -q '^event: class' "$T/events-a.txt" && grep -q '"chosen":"metal"' "$T/events-a.txt" \
+  || fail "no class event: $(grep -c '' "$T/events-a.txt") lines"
+
+api GET "/api/v1/scans/$AID"
+[ "$(jfield class)" = auto ] || fail "auto scan's class: $(body)"
+grep -q 'class metal (chosen by the frames)' "$T/resp" || fail "the auto scan's message: $(body)"
+exrheader "$T/state/scans/$AID/result.exr" > "$T/hdr-a.txt" 2>&1 || fail "exrheader"
+grep -q 'class_choice' "$T/hdr-a.txt" && grep -q 'lowest held-out frame residual' "$T/hdr-a.txt" \
+  || fail "the result's meta has no class choice"
+grep -q "scan: $AID: class auto: metal (held-out residual .*; the probe leather's" "$LOG" || fail "no choice in the log"
+"$TRUTH" truth "$T/state/scans/$AID/result.exr" tiny metal 99 1e9 > "$T/t-a.txt" || true
+cat "$T/t-a.txt"
+EA=$(metric 'log-RMSE' "$T/t-a.txt")
+awk -v a="$EA" -v m="$EM" 'BEGIN { exit !(a > 0 && a <= 1.2 * m) }' \
+  || fail "metal with class auto: log-RMSE $EA, with class metal $EM: not within 1.2x"
+ok "class auto on a metal: chose metal, log-RMSE $EA against $EM with the class given"
 stop_btfd
 
 conf "$T/btfd2.conf" 0.01 "sim.material = metal:99" "" 
@@ -160,6 +195,22 @@ import json, sys
 c = {x["name"]: x for x in json.load(open(sys.argv[1]))["classes"]}
 assert c["lab-fabric"]["state"] == "ready" and c["lab-fabric"]["basis_fingerprint"], c
 PY
+# class auto on a fabric, with the lab's class among the candidates
+submit '{"sample": "fabric-auto", "class": "auto", "n_s": 24, "noise_seed": 5}'
+UID_=$SCAN
+wait_state "$UID_" completed 240
+api GET "/api/v1/scans/$UID_"
+CH=$(sed -n 's/.*class \([a-z-]*\) (chosen by the frames).*/\1/p' "$T/resp")
+"$TRUTH" truth "$T/state/scans/$UID_/result.exr" tiny fabric 99 1e9 > "$T/t-u.txt" || true
+UL=$(fm 'log-RMSE' "$T/t-u.txt")
+submit '{"sample": "fabric-given", "class": "fabric", "n_s": 24, "noise_seed": 5}'
+wait_state "$SCAN" completed 180
+"$TRUTH" truth "$T/state/scans/$SCAN/result.exr" tiny fabric 99 1e9 > "$T/t-b.txt" || true
+BL=$(fm 'log-RMSE' "$T/t-b.txt")
+echo "fabric with class auto: chose $CH, log-RMSE $UL (fabric given: $BL, lab-fabric given: $FL)"
+case "$CH" in fabric|lab-fabric) ;; *) fail "class auto on a fabric chose '$CH': $(body)" ;; esac
+awk -v u="$UL" -v f="$BL" 'BEGIN { exit !(u > 0 && u <= 1.2 * f) }' \
+  || fail "fabric with class auto: log-RMSE $UL, with class fabric given $BL: not within 1.2x"
 cp -r "$T/one/fabric-00.btf.d" "$T/labdb/fabric-09.btf.d"
 api GET /api/v1/classes
 python3 - "$T/resp" <<'PY' || fail "classes after an entry was added: $(body)"
@@ -181,7 +232,7 @@ wait_state "$SCAN" failed 60
 grep -q "lab-fabric" "$T/resp" || fail "the failed scan does not name the class: $(body)"
 mv "$T/labdb.away" "$T/labdb"
 stop_btfd
-ok "a fabric on the lab's class: log-RMSE $FL, on the leather defaults $GL; an added entry makes the class not built again; a vanished directory marks it unavailable and fails its scan by name"
+ok "a fabric on the lab's class: log-RMSE $FL, on the leather defaults $GL, class auto $UL (chose $CH; class fabric given $BL); an added entry makes the class not built again; a vanished directory marks it unavailable and fails its scan by name"
 
 # a damaged class list: btfd refuses to start and says which file, rather
 # than failing every scan of its classes later
