@@ -280,6 +280,10 @@ static void run_scan(btfd_queue_t *q, btfd_scan_rec_t *rec)
                            sizeof spec.basis_path, spec.schedule_path,
                            sizeof spec.schedule_path, own_log ? spec.log_basis_path : NULL,
                            sizeof spec.log_basis_path, NULL, own_log ? &spec.est : NULL, &err);
+    if (!rc && is_auto && !own_log)
+      rc = btf_error_set(&err, BTF_EINVAL, "class auto chooses between the classes' log bases, "
+                         "and this scan's final fit is the relative one (final_fit changed "
+                         "since it was submitted?)");
     if (!rc && is_auto) rc = auto_classes(q, opt_int(opt, "n_s", 0), &spec, &err);
   }
   pthread_mutex_lock(&q->mu);

@@ -35,6 +35,16 @@
 . "$(dirname "$0")/lib.sh"
 BTF=$4
 
+# judge ID MATERIAL SEED: the truth helper's metrics of scan ID's result
+# against that material (its own pass rule, far below another sample, is
+# for in-class results: only the metrics are wanted here) into $T/t-ID.txt
+judge() {
+  "$TRUTH" truth "$T/state/scans/$1/result.exr" tiny "$2" "$3" 1e9 > "$T/t-$1.txt" || true
+  cat "$T/t-$1.txt"
+}
+# metric ID WHAT: one of judge's numbers ("log-RMSE", "relative RMSE", ...)
+metric() { sed -n "s/^result vs [a-z]*:[0-9]*: .*$2 \([0-9.eE+-]*\).*/\1/p" "$T/t-$1.txt"; }
+
 conf "$T/btfd.conf" 0.01 "sim.material = metal:99"
 start_btfd "$T/btfd.conf"
 api GET /api/v1/classes
@@ -89,15 +99,11 @@ ok "class metal: built on first use and said so; status, result meta and /classe
 submit '{"sample": "metal-on-leather", "class": "leather", "n_s": 24, "noise_seed": 5}'
 LID=$SCAN
 wait_state "$LID" completed 180
-# the helper's own pass rule (far below another metal) is for in-class
-# results; here only its metrics are wanted
-"$TRUTH" truth "$T/state/scans/$MID/result.exr" tiny metal 99 1e9 > "$T/t-m.txt" || true
-"$TRUTH" truth "$T/state/scans/$LID/result.exr" tiny metal 99 1e9 > "$T/t-l.txt" || true
-cat "$T/t-m.txt" "$T/t-l.txt"
-metric() { sed -n "s/^result vs metal:99: .*$1 \([0-9.eE+-]*\).*/\1/p" "$2"; }
-RM=$(metric 'relative RMSE' "$T/t-m.txt"); RL=$(metric 'relative RMSE' "$T/t-l.txt")
-MM=$(metric 'mean relative error' "$T/t-m.txt"); ML=$(metric 'mean relative error' "$T/t-l.txt")
-EM=$(metric 'log-RMSE' "$T/t-m.txt"); EL=$(metric 'log-RMSE' "$T/t-l.txt")
+judge "$MID" metal 99
+judge "$LID" metal 99
+RM=$(metric "$MID" 'relative RMSE'); RL=$(metric "$LID" 'relative RMSE')
+MM=$(metric "$MID" 'mean relative error'); ML=$(metric "$LID" 'mean relative error')
+EM=$(metric "$MID" 'log-RMSE'); EL=$(metric "$LID" 'log-RMSE')
 awk -v m="$RM" -v l="$RL" -v a="$MM" -v b="$ML" 'BEGIN { exit !(m > 0 && l > 2 * m && a < b) }' \
   || fail "metal on the metal basis: relative RMSE $RM, mean relative $MM; on the leather basis $RL, $ML"
 ok "the same metal on the metal basis: relative RMSE $RM, mean relative $MM, log-RMSE $EM; on the leather basis $RL, $ML, $EL"
@@ -122,9 +128,8 @@ exrheader "$T/state/scans/$AID/result.exr" > "$T/hdr-a.txt" 2>&1 || fail "exrhea
 grep -q 'class_choice' "$T/hdr-a.txt" && grep -q 'lowest held-out frame residual' "$T/hdr-a.txt" \
   || fail "the result's meta has no class choice"
 grep -q "scan: $AID: class auto: metal (held-out residual .*; the probe leather's" "$LOG" || fail "no choice in the log"
-"$TRUTH" truth "$T/state/scans/$AID/result.exr" tiny metal 99 1e9 > "$T/t-a.txt" || true
-cat "$T/t-a.txt"
-EA=$(metric 'log-RMSE' "$T/t-a.txt")
+judge "$AID" metal 99
+EA=$(metric "$AID" 'log-RMSE')
 awk -v a="$EA" -v m="$EM" 'BEGIN { exit !(a > 0 && a <= 1.2 * m) }' \
   || fail "metal with class auto: log-RMSE $EA, with class metal $EM: not within 1.2x"
 ok "class auto on a metal: chose metal, log-RMSE $EA against $EM with the class given"
@@ -182,11 +187,9 @@ grep -q "first use: training the default basis for rig tiny (class lab-fabric, 4
 submit '{"sample": "fabric-leather", "class": "leather", "n_s": 24, "noise_seed": 5}'
 GID=$SCAN
 wait_state "$GID" completed 180
-"$TRUTH" truth "$T/state/scans/$FID/result.exr" tiny fabric 99 1e9 > "$T/t-f.txt" || true
-"$TRUTH" truth "$T/state/scans/$GID/result.exr" tiny fabric 99 1e9 > "$T/t-g.txt" || true
-cat "$T/t-f.txt" "$T/t-g.txt"
-fm() { sed -n "s/^result vs fabric:99: .*$1 \([0-9.eE+-]*\).*/\1/p" "$2"; }
-FL=$(fm 'log-RMSE' "$T/t-f.txt"); GL=$(fm 'log-RMSE' "$T/t-g.txt")
+judge "$FID" fabric 99
+judge "$GID" fabric 99
+FL=$(metric "$FID" 'log-RMSE'); GL=$(metric "$GID" 'log-RMSE')
 awk -v f="$FL" -v g="$GL" 'BEGIN { exit !(f > 0 && f < g) }' \
   || fail "fabric on the lab's fabric class $FL, on the leather defaults $GL"
 api GET /api/v1/classes
@@ -201,12 +204,12 @@ UID_=$SCAN
 wait_state "$UID_" completed 240
 api GET "/api/v1/scans/$UID_"
 CH=$(sed -n 's/.*class \([a-z-]*\) (chosen by the frames).*/\1/p' "$T/resp")
-"$TRUTH" truth "$T/state/scans/$UID_/result.exr" tiny fabric 99 1e9 > "$T/t-u.txt" || true
-UL=$(fm 'log-RMSE' "$T/t-u.txt")
+judge "$UID_" fabric 99
+UL=$(metric "$UID_" 'log-RMSE')
 submit '{"sample": "fabric-given", "class": "fabric", "n_s": 24, "noise_seed": 5}'
 wait_state "$SCAN" completed 180
-"$TRUTH" truth "$T/state/scans/$SCAN/result.exr" tiny fabric 99 1e9 > "$T/t-b.txt" || true
-BL=$(fm 'log-RMSE' "$T/t-b.txt")
+judge "$SCAN" fabric 99
+BL=$(metric "$SCAN" 'log-RMSE')
 echo "fabric with class auto: chose $CH, log-RMSE $UL (fabric given: $BL, lab-fabric given: $FL)"
 case "$CH" in fabric|lab-fabric) ;; *) fail "class auto on a fabric chose '$CH': $(body)" ;; esac
 awk -v u="$UL" -v f="$BL" 'BEGIN { exit !(u > 0 && u <= 1.2 * f) }' \

@@ -55,6 +55,16 @@ set +e
 set -e
 [ "$r0" = 1 ] && grep -q "leather, fabric, metal" "$T/cls.err" || fail "--class steel: exit $r0, $(cat "$T/cls.err")"
 ok "btf scan classes lists the built leather; --class steel is refused with the known classes"
+"$BTF" synth --preset tiny --class fabric --count 2 --seed 3 --out "$T/labdb" 2>/dev/null
+BTF_ABS=$(cd "$(dirname "$BTF")" && pwd)/$(basename "$BTF")
+(cd "$T" && "$BTF_ABS" scan class-add lab-x labdb) > "$T/add.json" || fail "class-add: $(cat "$T/add.json")"
+grep -q '"state": "not built"' "$T/add.json" && grep -q "\"dir\": \"$T/labdb\"" "$T/add.json" \
+  || fail "class-add's answer (a relative dir made absolute): $(cat "$T/add.json")"
+set +e
+"$BTF" scan class-add lab-x "$T/labdb" > /dev/null 2> "$T/add.err"; r0=$?
+set -e
+[ "$r0" = 1 ] && grep -q "exists already" "$T/add.err" || fail "class-add twice: exit $r0, $(cat "$T/add.err")"
+ok "btf scan class-add registers a lab's class from a relative directory; twice is refused"
 
 # A slow second scan to drive: pause, resume, abort.
 stop_btfd
