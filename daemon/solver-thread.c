@@ -639,29 +639,34 @@ static int choose_class(solver_ctx_t *c, const btf_logmux_rows_t *rows, const ui
   btf_logfit_opts_default(&fo);
   const int n = 1 + s->spec.n_alt;
   double r[1 + BTFD_ALT_MAX];
-  int best = -1, rc = 0;
+  int best = -1;
   json_t *res = json_object();
-  for (int k = 0; k < n && !rc; k++) {
+  char why[sizeof err->msg] = "";
+  for (int k = 0; k < n; k++) {
     const btf_logbasis_t *lb = k ? &s->alt_logb[k - 1] : &s->logb;
     btf_logmux_heldout_t ho;
-    rc = btf_logmux_heldout(lb, s->geom, rows, s->n_cam, c->KY, mask, s->n_tx, fo.lambda, 5,
-                            &ho, err);
-    r[k] = rc ? NAN : ho.frame_log_rmse;
-    if (!rc && isfinite(r[k]) && (best < 0 || r[k] < r[best])) best = k;
+    btf_error_t e = {0};
+    /* a class whose check cannot run is out of the choice, said below */
+    int rk = btf_logmux_heldout(lb, s->geom, rows, s->n_cam, c->KY, mask, s->n_tx, fo.lambda, 5,
+                                &ho, &e);
+    r[k] = rk ? NAN : ho.frame_log_rmse;
+    if (rk && !why[0]) snprintf(why, sizeof why, "%s", e.msg);
+    if (isfinite(r[k]) && (best < 0 || r[k] < r[best])) best = k;
     json_object_set_new(res, k ? s->spec.alt_cls[k - 1] : s->spec.cls, jnum(r[k]));
-  }
-  if (!rc && best < 0)
-    rc = btf_error_set(err, BTF_ENUMERIC, "class auto: no class's log basis predicts the "
-                       "held-out frames (every residual non-finite)");
-  if (rc) {
-    json_decref(res);
-    return rc;
   }
   char probe[32], chosen[32];
   snprintf(probe, sizeof probe, "%s", s->spec.cls);
+  /* no residual at all (too few frames for the check): the probe's class
+   * stays, and the choice says it was not made */
+  const int none = best < 0;
+  if (none) {
+    best = 0;
+    BTF_WARN("scan", "%s: class auto: no class could be checked (%s): the probe %s is kept",
+             s->spec.id, why[0] ? why : "no finite held-out residual", probe);
+  }
   snprintf(chosen, sizeof chosen, "%s", best ? s->spec.alt_cls[best - 1] : probe);
-  json_t *ch = json_pack("{s:s,s:s,s:s,s:o}", "rule", "lowest held-out frame residual",
-                         "probe", probe, "chosen", chosen, "residuals", res);
+  json_t *ch = json_pack("{s:s,s:s,s:s,s:o,s:b}", "rule", "lowest held-out frame residual",
+                         "probe", probe, "chosen", chosen, "residuals", res, "made", !none);
   if (best) {
     /* the chosen class's basis and calibration are the scan's from here */
     btf_logbasis_t t = s->logb;

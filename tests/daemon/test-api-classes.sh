@@ -133,6 +133,15 @@ EA=$(metric "$AID" 'log-RMSE')
 awk -v a="$EA" -v m="$EM" 'BEGIN { exit !(a > 0 && a <= 1.2 * m) }' \
   || fail "metal with class auto: log-RMSE $EA, with class metal $EM: not within 1.2x"
 ok "class auto on a metal: chose metal, log-RMSE $EA against $EM with the class given"
+# too few steps for the held-out check (fewer than 3): nothing to choose
+# by, so the probe's class stays, and the result says the choice was not made
+submit '{"sample": "metal-auto-short", "class": "auto", "n_s": 2}'
+wait_state "$SCAN" completed 180
+exrheader "$T/state/scans/$SCAN/result.exr" > "$T/hdr-s.txt" 2>&1 || fail "exrheader"
+grep -q '\\"made\\":false\|"made":false' "$T/hdr-s.txt" || fail "a 2-step auto scan's choice: $(grep -o 'class_choice.\{0,200\}' "$T/hdr-s.txt")"
+grep -q "scan: $SCAN: class auto: no class could be checked .*the probe leather is kept" "$LOG" \
+  || fail "no warning for the choice not made"
+ok "class auto on 2 steps: no held-out check, the probe's leather kept and the choice marked not made"
 stop_btfd
 
 conf "$T/btfd2.conf" 0.01 "sim.material = metal:99" "" 
