@@ -319,6 +319,28 @@ static json_t *parse_body(btfd_http_t *h, struct MHD_Connection *c, req_t *r, in
   return j;
 }
 
+/* The first field of j that known (NULL-terminated; NULL: none allowed)
+ * does not list, with "unknown field 'K' (known: a, b)" or "(no fields)"
+ * in msg; NULL when every field is known. */
+static const char *unknown_field(json_t *j, const char *const *known, char *msg, size_t n)
+{
+  const char *k;
+  json_t *v;
+  json_object_foreach(j, k, v)
+  {
+    int ok = 0;
+    for (int i = 0; known && known[i] && !ok; i++) ok = !strcmp(k, known[i]);
+    if (ok) continue;
+    size_t at = (size_t)snprintf(msg, n, "unknown field '%.60s' (%s", k,
+                                 known && known[0] ? "known: " : "no fields");
+    for (int i = 0; known && known[i] && at < n; i++)
+      at += (size_t)snprintf(msg + at, n - at, "%s%s", i ? ", " : "", known[i]);
+    if (at < n) snprintf(msg + at, n - at, ")");
+    return k;
+  }
+  return NULL;
+}
+
 /* Checks one scan description; on success *opts is the stored options
  * object (without sample). Returns 0 or writes msg. */
 static int check_scan(const btfd_http_t *h, json_t *j, const char *where, const char **sample,
@@ -326,23 +348,15 @@ static int check_scan(const btfd_http_t *h, json_t *j, const char *where, const 
 {
   const btfd_queue_t *q = h->q;
   *opts = NULL;
-  const char *k;
   json_t *v;
-  json_object_foreach(j, k, v)
-  {
-    static const char *const known[] = {"sample", "n_s", "early_stop", "target_err",
-                                        "target_log_rmse", "stop_gain", "plateau_rel",
-                                        "plateau_steps", "noise_seed", "basis", "schedule",
-                                        "log_basis", "final_fit", "class", NULL};
-    int ok = 0;
-    for (int i = 0; known[i]; i++)
-      if (!strcmp(k, known[i])) ok = 1;
-    if (!ok) {
-      snprintf(msg, n, "%sunknown field '%.60s' (known: sample, n_s, early_stop, target_err, "
-               "target_log_rmse, stop_gain, plateau_rel, plateau_steps, noise_seed, basis, "
-               "schedule, log_basis, final_fit, class)", where, k);
-      return -1;
-    }
+  static const char *const known[] = {"sample", "n_s", "early_stop", "target_err",
+                                      "target_log_rmse", "stop_gain", "plateau_rel",
+                                      "plateau_steps", "noise_seed", "basis", "schedule",
+                                      "log_basis", "final_fit", "class", NULL};
+  char um[400];
+  if (unknown_field(j, known, um, sizeof um)) {
+    snprintf(msg, n, "%s%s", where, um);
+    return -1;
   }
   json_t *s = json_object_get(j, "sample");
   if (!s) {
@@ -817,17 +831,11 @@ static enum MHD_Result route_batch(btfd_http_t *h, struct MHD_Connection *c, req
   enum MHD_Result ret = MHD_NO;
   json_t *j = parse_body(h, c, rq, 0, &ret);
   if (!j) return ret;
-  const char *k;
-  json_t *v;
-  json_object_foreach(j, k, v)
-  {
-    if (strcmp(k, "start_at") && strcmp(k, "missed") && strcmp(k, "scans")) {
-      /* k lives in j: answer before releasing it */
-      ret = send_error(h, c, 400, "invalid_argument",
-                       "unknown field '%.60s' (known: start_at, missed, scans)", k);
-      json_decref(j);
-      return ret;
-    }
+  static const char *const known[] = {"start_at", "missed", "scans", NULL};
+  char um[200];
+  if (unknown_field(j, known, um, sizeof um)) {
+    json_decref(j);
+    return send_error(h, c, 400, "invalid_argument", "%s", um);
   }
   double start;
   if (parse_time(json_object_get(j, "start_at"), &start)) {
@@ -1095,15 +1103,11 @@ static enum MHD_Result route_classes(btfd_http_t *h, struct MHD_Connection *c, i
     enum MHD_Result ret;
     json_t *j = parse_body(h, c, rq, 0, &ret);
     if (!j) return ret;
-    const char *k;
-    json_t *v;
-    json_object_foreach(j, k, v)
-    {
-      if (strcmp(k, "name") && strcmp(k, "dir")) {
-        json_decref(j);
-        return send_error(h, c, 400, "invalid_argument", "unknown field '%.60s' (known: name, "
-                          "dir)", k);
-      }
+    static const char *const known[] = {"name", "dir", NULL};
+    char um[200];
+    if (unknown_field(j, known, um, sizeof um)) {
+      json_decref(j);
+      return send_error(h, c, 400, "invalid_argument", "%s", um);
     }
     const char *name = json_string_value(json_object_get(j, "name"));
     const char *dir = json_string_value(json_object_get(j, "dir"));
@@ -1225,16 +1229,16 @@ static enum MHD_Result route(btfd_http_t *h, struct MHD_Connection *c, const cha
       json_t *j = parse_body(h, c, rq, 1, &ret);
       if (!j) return ret;
       int immediate = 0;
+      static const char *const pause_known[] = {"immediate", NULL};
+      char um[200];
+      if (unknown_field(j, cmd == BTFD_CMD_PAUSE ? pause_known : NULL, um, sizeof um)) {
+        json_decref(j);
+        return send_error(h, c, 400, "invalid_argument", "%s", um);
+      }
       const char *k;
       json_t *v;
       json_object_foreach(j, k, v)
       {
-        if (cmd != BTFD_CMD_PAUSE || strcmp(k, "immediate")) {
-          ret = send_error(h, c, 400, "invalid_argument", "unknown field '%.60s'%s", k,
-                           cmd == BTFD_CMD_PAUSE ? " (known: immediate)" : " (no fields)");
-          json_decref(j);
-          return ret;
-        }
         if (!json_is_boolean(v)) {
           json_decref(j);
           return send_error(h, c, 400, "invalid_argument", "field 'immediate' must be true or false");
@@ -1288,16 +1292,11 @@ static enum MHD_Result route(btfd_http_t *h, struct MHD_Connection *c, const cha
     enum MHD_Result ret = MHD_NO;
     json_t *j = parse_body(h, c, rq, clear, &ret);
     if (!j) return ret;
-    const char *k;
-    json_t *v;
-    json_object_foreach(j, k, v)
-    {
-      if (clear || (strcmp(k, "id") && strcmp(k, "position"))) {
-        ret = send_error(h, c, 400, "invalid_argument", "unknown field '%.60s'%s", k,
-                         clear ? " (no fields)" : " (known: id, position)");
-        json_decref(j);
-        return ret;
-      }
+    static const char *const move_known[] = {"id", "position", NULL};
+    char um[200];
+    if (unknown_field(j, clear ? NULL : move_known, um, sizeof um)) {
+      json_decref(j);
+      return send_error(h, c, 400, "invalid_argument", "%s", um);
     }
     int rc;
     if (clear) {

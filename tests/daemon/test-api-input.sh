@@ -51,7 +51,15 @@ bad 400 invalid_argument POST /api/v1/scans '{"sample": "a", "stop_gain": -0.1}'
 bad 400 invalid_argument POST /api/v1/scans '{"sample": "a", "stop_gain": "0.1"}'
 grep -q "stop_gain" "$T/resp" || fail "bad stop_gain not named: $(body)"
 bad 400 invalid_argument POST /api/v1/scans '{"sample": "a", "colour": "red"}'
-grep -q "colour" "$T/resp" || fail "unknown field not named: $(body)"
+grep -q "unknown field 'colour' (known: sample, n_s, early_stop, target_err, target_log_rmse, stop_gain, plateau_rel, plateau_steps, noise_seed, basis, schedule, log_basis, final_fit, class)" "$T/resp" \
+  || fail "unknown field not named with the known ones: $(body)"
+# every body's unknown field is answered the same way, with what is known
+bad 400 invalid_argument POST /api/v1/batches '{"start_at": "2030-01-01T00:00:00Z", "scans": [], "when": 1}'
+grep -q "unknown field 'when' (known: start_at, missed, scans)" "$T/resp" || fail "batch field: $(body)"
+bad 400 invalid_argument POST /api/v1/classes '{"name": "x", "dir": "/x", "size": 1}'
+grep -q "unknown field 'size' (known: name, dir)" "$T/resp" || fail "class field: $(body)"
+bad 400 invalid_argument POST /api/v1/queue/clear '{"all": true}'
+grep -q "unknown field 'all' (no fields)" "$T/resp" || fail "queue/clear field: $(body)"
 bad 400 invalid_argument POST /api/v1/scans '{"sample": "a", "basis": "b.exr"}'
 bad 400 invalid_argument POST /api/v1/scans '{"sample": "a", "basis": "../x", "schedule": "y"}'
 bad 400 invalid_argument POST /api/v1/scans '{"sample": "a", "final_fit": "best"}'
