@@ -97,31 +97,6 @@ int btf_fsync_path(const char *path)
   return rc;
 }
 
-int btf_write_text_atomic(const char *path, const char *text, btf_error_t *err)
-{
-  char tmp[4200];
-  if (snprintf(tmp, sizeof tmp, "%s.tmp", path) >= (int)sizeof tmp)
-    return btf_error_set(err, BTF_ERANGE, "path too long: %s.tmp", path);
-  FILE *f = fopen(tmp, "w");
-  if (!f) return btf_error_set(err, -errno, "cannot write %s: %s", tmp, strerror(errno));
-  const size_t n = strlen(text);
-  int bad = fwrite(text, 1, n, f) != n;
-  bad |= fflush(f) != 0;
-  bad |= fsync(fileno(f)) != 0;
-  const int e = errno;
-  bad |= fclose(f) != 0;
-  if (bad) {
-    unlink(tmp);
-    return btf_error_set(err, BTF_EIO, "cannot write %s: %s", tmp, strerror(e ? e : EIO));
-  }
-  if (rename(tmp, path)) {
-    const int re = errno;
-    unlink(tmp);
-    return btf_error_set(err, -re, "rename %s: %s", tmp, strerror(re));
-  }
-  return 0;
-}
-
 uint64_t btf_fnv1a(uint64_t h, const void *p, size_t n)
 {
   const unsigned char *b = p;

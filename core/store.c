@@ -256,7 +256,7 @@ int btf_store_write_view(btf_store_t *s, int rot, int cam, const float *block, b
   return rc;
 }
 
-static int write_json_atomic(const char *path, const char *text, btf_error_t *err)
+int btf_write_text_atomic(const char *path, const char *text, btf_error_t *err)
 {
   char tmp[PATH_MAX];
   if (snprintf(tmp, sizeof tmp, "%s.tmp", path) >= (int)sizeof tmp)
@@ -300,7 +300,7 @@ static int write_btf_json(const char *dir, const json_t *o, btf_error_t *err)
   }
   free(text);
   if (!nl) return btf_error_set(err, BTF_ENOMEM, "out of memory");
-  int rc = write_json_atomic(path, nl, err);
+  int rc = btf_write_text_atomic(path, nl, err);
   free(nl);
   if (!rc) {
     int e = btf_fsync_path(dir);
