@@ -747,3 +747,22 @@ int btfd_defaults_cross_cal(const btfd_config_t *cfg, const btf_rig_t *rig,
   pthread_mutex_unlock(&build_mu);
   return rc;
 }
+
+int btfd_defaults_log_basis(const btfd_config_t *cfg, const btf_rig_t *rig,
+                            const btfd_class_t *cls, char *log_basis, size_t log_len,
+                            btf_error_t *err)
+{
+  char dir[1200];
+  int rc = class_dir(cfg, rig, cls, dir, sizeof dir, NULL, err);
+  if (rc) return rc;
+  snprintf(log_basis, log_len, "%s/logbasis.exr", dir);
+  pthread_mutex_lock(&build_mu);
+  if (!btf_path_exists(log_basis)) {
+    set_building(cls->name);
+    rc = btf_mkdir_p(dir, err);
+    if (!rc) rc = train_log(cfg, rig, cls, log_basis, err);
+    set_building(NULL);
+  }
+  pthread_mutex_unlock(&build_mu);
+  return rc;
+}

@@ -66,6 +66,12 @@ int btfd_defaults_class_info(const btfd_config_t *cfg, const btf_rig_t *rig,
  * schedule) or it is unusable. */
 int btfd_defaults_logest(const char *schedule, btf_logest_t *out);
 
+/* "class": "auto": another class's log basis alone (its logbasis.exr in
+ * the class's cache, built on first use), into log_basis. */
+int btfd_defaults_log_basis(const btfd_config_t *cfg, const btf_rig_t *rig,
+                            const btfd_class_t *cls, char *log_basis, size_t log_len,
+                            btf_error_t *err);
+
 /* "class": "auto": the estimate's calibration of another class's log
  * basis on a schedule (SCHEDULE.cal-CLASS.json beside it: cls's training
  * sample 0 as the reference, as for its own), built on first use; *est is

@@ -162,10 +162,11 @@ static void finish(btfd_queue_t *q, const char *id, int state, const char *msg,
 }
 
 /* "class": "auto": every other class's log basis, and its calibration on
- * the probe's schedule, into spec (built on first use, as the probe's). A
+ * the probe's schedule, into spec (built on first use; the choice needs
+ * nothing else of theirs, so no basis or schedule of theirs is built). A
  * lab's class that cannot be built (its directory gone) is left out of the
  * choice with a warning; a built-in one that fails fails the scan. */
-static int auto_classes(btfd_queue_t *q, int n_s, btfd_scan_spec_t *spec, btf_error_t *err)
+static int auto_classes(btfd_queue_t *q, btfd_scan_spec_t *spec, btf_error_t *err)
 {
   const btfd_config_t *cfg = q->cfg;
   btfd_class_t k;
@@ -178,11 +179,9 @@ static int auto_classes(btfd_queue_t *q, int n_s, btfd_scan_spec_t *spec, btf_er
       break;
     }
     const int a = spec->n_alt;
-    char basis[1024], sched[1024];
     btf_error_t e = {0};
-    int rc = btfd_defaults_get(cfg, &q->rig, &k, n_s, basis, sizeof basis, sched, sizeof sched,
-                               spec->alt_log_basis[a], sizeof spec->alt_log_basis[a], NULL, NULL,
-                               &e);
+    int rc = btfd_defaults_log_basis(cfg, &q->rig, &k, spec->alt_log_basis[a],
+                                     sizeof spec->alt_log_basis[a], &e);
     if (!rc)
       rc = btfd_defaults_cross_cal(cfg, &q->rig, &k, spec->schedule_path, spec->alt_log_basis[a],
                                    &spec->alt_est[a], &e);
@@ -268,7 +267,7 @@ static void run_scan(btfd_queue_t *q, btfd_scan_rec_t *rec)
       snprintf(why, sizeof why, "preparing: waiting for the %s class's defaults (%s), built on "
                "its first scan%s", spec.cls, !strcmp(ci.state, "building") ? "another scan is "
                "building them" : "basis, schedule and estimate",
-               is_auto ? "; class auto: every class's too" : "");
+               is_auto ? "; class auto: every class's log basis too" : "");
       pthread_mutex_lock(&q->mu);
       snprintf(q->preparing, sizeof q->preparing, "%s", why);
       pthread_mutex_unlock(&q->mu);
@@ -284,7 +283,7 @@ static void run_scan(btfd_queue_t *q, btfd_scan_rec_t *rec)
       rc = btf_error_set(&err, BTF_EINVAL, "class auto chooses between the classes' log bases, "
                          "and this scan's final fit is the relative one (final_fit changed "
                          "since it was submitted?)");
-    if (!rc && is_auto) rc = auto_classes(q, opt_int(opt, "n_s", 0), &spec, &err);
+    if (!rc && is_auto) rc = auto_classes(q, &spec, &err);
   }
   pthread_mutex_lock(&q->mu);
   q->preparing[0] = 0;
