@@ -632,7 +632,8 @@ static const char *state_rel(const btfd_scan_spec_t *sp, const char *path)
  * basis and calibration replace the probe's; the choice and every class's
  * residual go into the result's meta (m), an event and the status. */
 static int choose_class(solver_ctx_t *c, const btf_logmux_rows_t *rows, const uint8_t *mask,
-                        json_t *m, btf_error_t *err)
+                        json_t *m, btf_logmux_heldout_t *chosen_ho, int *have_ho,
+                        btf_error_t *err)
 {
   btfd_scan_t *s = c->s;
   btf_logfit_opts_t fo;
@@ -640,16 +641,18 @@ static int choose_class(solver_ctx_t *c, const btf_logmux_rows_t *rows, const ui
   const int n = 1 + s->spec.n_alt;
   double r[1 + BTFD_ALT_MAX];
   int best = -1;
+  btf_logmux_heldout_t hos[1 + BTFD_ALT_MAX];
+  int ok[1 + BTFD_ALT_MAX];
   json_t *res = json_object();
   char why[sizeof err->msg] = "";
   for (int k = 0; k < n; k++) {
     const btf_logbasis_t *lb = k ? &s->alt_logb[k - 1] : &s->logb;
-    btf_logmux_heldout_t ho;
     btf_error_t e = {0};
     /* a class whose check cannot run is out of the choice, said below */
     int rk = btf_logmux_heldout(lb, s->geom, rows, s->n_cam, c->KY, mask, s->n_tx, fo.lambda, 5,
-                                &ho, &e);
-    r[k] = rk ? NAN : ho.frame_log_rmse;
+                                &hos[k], &e);
+    ok[k] = !rk;
+    r[k] = rk ? NAN : hos[k].frame_log_rmse;
     if (rk && !why[0]) snprintf(why, sizeof why, "%s", e.msg);
     if (isfinite(r[k]) && (best < 0 || r[k] < r[best])) best = k;
     json_object_set_new(res, k ? s->spec.alt_cls[k - 1] : s->spec.cls, jnum(r[k]));
@@ -665,6 +668,10 @@ static int choose_class(solver_ctx_t *c, const btf_logmux_rows_t *rows, const ui
              s->spec.id, why[0] ? why : "no finite held-out residual", probe);
   }
   snprintf(chosen, sizeof chosen, "%s", best ? s->spec.alt_cls[best - 1] : probe);
+  /* the final fit's own held-out check is this one: the same basis, rows,
+   * readings and lambda */
+  *have_ho = ok[best];
+  if (ok[best]) *chosen_ho = hos[best];
   json_t *ch = json_pack("{s:s,s:s,s:s,s:o,s:b}", "rule", "lowest held-out frame residual",
                          "probe", probe, "chosen", chosen, "residuals", res, "made", !none);
   if (best) {
@@ -717,7 +724,9 @@ static int solve_log(solver_ctx_t *c, json_t *m, btf_factor_t *f, json_t *qualit
   rc = btf_sched_logmux_rows(&s->sched, s->geom, c->steps, (int)(c->n_keep / s->n_cam), &rows,
                              err);
   rows.noise = c->KN; /* the camera's floor for each kept row */
-  if (!rc && s->spec.n_alt > 0) rc = choose_class(c, &rows, mask, m, err);
+  btf_logmux_heldout_t ho;
+  int have_ho = 0;
+  if (!rc && s->spec.n_alt > 0) rc = choose_class(c, &rows, mask, m, &ho, &have_ho, err);
   if (!rc) {
     json_object_set_new(m, "fit", json_string("log"));
     json_object_set_new(m, "log_basis", json_string(state_rel(&s->spec, s->spec.log_basis_path)));
@@ -737,8 +746,7 @@ static int solve_log(solver_ctx_t *c, json_t *m, btf_factor_t *f, json_t *qualit
                info.n_unconverged, s->n_tx);
     /* the fit's own quality flags, and its held-out check: every 5th
      * step's frames predicted by a fit of the others */
-    btf_logmux_heldout_t ho;
-    if (!rc)
+    if (!rc && !have_ho)
       rc = btf_logmux_heldout(&s->logb, s->geom, &rows, s->n_cam, c->KY, mask, s->n_tx,
                               fo.lambda, 5, &ho, err);
     if (!rc) {
