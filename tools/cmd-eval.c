@@ -1580,6 +1580,21 @@ static int k_list(int n_led, int k_smatrix, int *K)
   return n;
 }
 
+/* btfd's default schedule for the fold: the S-matrix at n_s = ceil(1.5 d /
+ * n_cam), selected on the fold's basis (daemon/defaults.c's rule). */
+static int default_schedule(ctx_t *c, const btf_code_t *smat, btf_schedule_t *out,
+                            btf_error_t *err)
+{
+  const int n_def = (int)ceil(1.5 * c->d / c->rig->n_cam);
+  btf_sample_t *ds = malloc(sizeof *ds * (size_t)n_def);
+  double kd;
+  int rc = ds ? select_samples(c, c->U, c->sigma, c->d, smat, n_def, ds, &kd, err)
+              : btf_error_set(err, BTF_ENOMEM, "eval: out of memory");
+  if (!rc) rc = btf_plank_schedule(&c->plan, smat, ds, n_def, out, err);
+  free(ds);
+  return rc;
+}
+
 /* --classes, one fold: the fold's default leather schedule (what a scan
  * starts on), a held-out sample of each class through it, fitted on each
  * class's log basis (leather's is the fold's; fabric's and metal's are
@@ -1588,17 +1603,12 @@ static int classes_fold(ctx_t *c, const btf_code_t *smat, const char *cache, con
                         int folds, int f, uint64_t seed, int noise_free, btf_ecl_t *ecl,
                         btf_error_t *err)
 {
-  const int n_def = (int)ceil(1.5 * c->d / c->rig->n_cam);
-  btf_sample_t *ds = malloc(sizeof *ds * (size_t)n_def);
   btf_schedule_t dsch = {0};
   btf_logbasis_t lbk[BTF_ECL_NCLASS];
   btf_data_t held[BTF_ECL_NCLASS];
   memset(lbk, 0, sizeof lbk);
   memset(held, 0, sizeof held);
-  double kd;
-  int rc = ds ? select_samples(c, c->U, c->sigma, c->d, smat, n_def, ds, &kd, err)
-              : btf_error_set(err, BTF_ENOMEM, "eval: out of memory");
-  if (!rc) rc = btf_plank_schedule(&c->plan, smat, ds, n_def, &dsch, err);
+  int rc = default_schedule(c, smat, &dsch, err);
   const btf_logbasis_t *lb[BTF_ECL_NCLASS] = {&c->lb, &lbk[1], &lbk[2]};
   for (int k = 1; !rc && k < BTF_ECL_NCLASS; k++) {
     btf_db_t all = {0}, train = {0};
@@ -1627,7 +1637,6 @@ static int classes_fold(ctx_t *c, const btf_code_t *smat, const char *cache, con
     btf_data_free(&held[k]);
   }
   btf_sched_free(&dsch);
-  free(ds);
   return rc;
 }
 
@@ -1741,30 +1750,17 @@ int cmd_eval(int argc, char **argv)
   if (!db_dir) {
     pathf(dbbuf, sizeof dbbuf, "%s/db", out);
     db_dir = dbbuf;
-    int want = btf_sim_class_default_count(cls);
-    if (btf_db_list(db_dir, cls, NULL, &all, NULL) || all.n < want) {
-      btf_db_free(&all);
-      fprintf(stderr, "btf eval: synthesising %d %s samples (%s) into %s\n", want, cls, preset,
-              db_dir);
-      if (btf_sim_synth_db(db_dir, &rig, cls, want, seed, BTF_PIXEL_FLOAT, &err)) {
-        fprintf(stderr, "btf eval: %s\n", err.msg);
-        btf_rig_free(&rig);
-        return 1;
-      }
-    } else {
-      btf_db_free(&all);
-    }
-    /* --classes: the other classes' databases beside it */
-    for (int k = 1; classes && k < BTF_ECL_NCLASS; k++) {
-      const char *kc = btf_ecl_class[k];
-      const int wk = btf_sim_class_default_count(kc);
+    /* the class's database, and with --classes the other classes' beside it */
+    for (int k = 0; k < (classes ? BTF_ECL_NCLASS : 1); k++) {
+      const char *kc = k ? btf_ecl_class[k] : cls;
+      const int want = btf_sim_class_default_count(kc);
       btf_db_t have = {0};
-      const int enough = !btf_db_list(db_dir, kc, NULL, &have, NULL) && have.n >= wk;
+      const int enough = !btf_db_list(db_dir, kc, NULL, &have, NULL) && have.n >= want;
       btf_db_free(&have);
       if (enough) continue;
-      fprintf(stderr, "btf eval: synthesising %d %s samples (%s) into %s\n", wk, kc, preset,
+      fprintf(stderr, "btf eval: synthesising %d %s samples (%s) into %s\n", want, kc, preset,
               db_dir);
-      if (btf_sim_synth_db(db_dir, &rig, kc, wk, seed, BTF_PIXEL_FLOAT, &err)) {
+      if (btf_sim_synth_db(db_dir, &rig, kc, want, seed, BTF_PIXEL_FLOAT, &err)) {
         fprintf(stderr, "btf eval: %s\n", err.msg);
         btf_rig_free(&rig);
         return 1;
@@ -2133,12 +2129,9 @@ int cmd_eval(int argc, char **argv)
      * this fold's held-out leather (tools/eval-unknown.h) */
     if (!rc && leather && !classes) {
       const int n_def = (int)ceil(1.5 * c.d / rig.n_cam);
-      btf_sample_t *ds = malloc(sizeof *ds * (size_t)n_def);
       btf_schedule_t dsch = {0};
       double kd;
-      rc = ds ? select_samples(&c, c.U, c.sigma, c.d, &smat, n_def, ds, &kd, &err)
-              : btf_error_set(&err, BTF_ENOMEM, "eval: out of memory");
-      if (!rc) rc = btf_plank_schedule(&c.plan, &smat, ds, n_def, &dsch, &err);
+      rc = default_schedule(&c, &smat, &dsch, &err);
       if (!rc)
         rc = btf_eval_unknown_fold(&c.plan, &c.lb, c.U, c.sigma, c.d, &dsch, &c.truth, &proxy,
                                    f, seed, noise_free, &unk, &err);
@@ -2165,7 +2158,6 @@ int cmd_eval(int argc, char **argv)
       btf_sched_free(&lsch);
       free(ls);
       btf_sched_free(&dsch);
-      free(ds);
     }
     if (!rc && f + 1 < folds && !unknown_only && !classes)
       rc = write_outputs(out, preset, f + 1, folds, holds, &R, ns, btf_now_s() - t_start,
