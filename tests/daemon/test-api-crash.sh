@@ -74,34 +74,39 @@ stop_btfd
 # the resumed scan replays every frame and solves; its final running error
 # is the uninterrupted scan's to the last digit (each residual as its live
 # frame predicted it, from running_err.tsv), as is its result. The moment
-# is caught by polling: every step recorded while the scan still runs.
-start_btfd "$T/btfd.conf"
-api GET "/api/v1/scans/$REF"
-REF_ERR=$(jfield final_err)
+# is caught by polling: every step recorded while the scan still runs. The
+# final solve at tiny is short, so a kill sent on that answer can land
+# after it: the restarted btfd then finds the scan completed, never
+# resumed. That try missed the window, and the next sample tries again.
 caught=""
-for try in 1 2 3 4; do
+for try in 1 2 3 4 5 6; do
+  start_btfd "$T/btfd.conf"
+  [ "$try" = 1 ] && { api GET "/api/v1/scans/$REF"; REF_ERR=$(jfield final_err); }
   submit "{\"sample\": \"last-$try\", $OPTS}"
   L=$SCAN
   TOTAL=60
+  killed=""
   while :; do
     api GET "/api/v1/scans/$L"
     ST=$(jfield state) N=$(jfield steps_done)
     [ "$ST" = completed ] && break
     if [ "$ST" = running ] && [ "$N" = "$TOTAL" ]; then
       kill9_btfd
-      caught=$L
+      killed=1
       break
     fi
     sleep 0.02
   done
-  [ -n "$caught" ] && break
+  if [ -z "$killed" ]; then stop_btfd; continue; fi
+  start_btfd "$T/btfd.conf"
+  wait_state "$L" completed 120
+  api GET "/api/v1/scans/$L"
+  if [ "$(jfield resumes)" -ge 1 ]; then caught=$L; break; fi
+  echo "try $try: the kill landed after the final solve (completed, never resumed); again"
+  stop_btfd
 done
-[ -n "$caught" ] || fail "4 scans completed before a kill between their last frame and the final solve"
-start_btfd "$T/btfd.conf"
-wait_state "$caught" completed 120
-api GET "/api/v1/scans/$caught"
+[ -n "$caught" ] || fail "6 scans completed before a kill between their last frame and the final solve"
 GOT_ERR=$(jfield final_err)
-[ "$(jfield resumes)" -ge 1 ] || fail "the killed scan did not resume: $(body)"
 [ -n "$REF_ERR" ] && [ "$GOT_ERR" = "$REF_ERR" ] \
   || fail "final_err after a kill before the final solve: $GOT_ERR, uninterrupted $REF_ERR"
 "$TRUTH" compare "$T/state/scans/$caught/result.exr" "$T/state/scans/$REF/result.exr" 1e-4 \
