@@ -44,6 +44,8 @@ void btfd_config_default(btfd_config_t *c)
   snprintf(c->preset, sizeof c->preset, "small");
   snprintf(c->code, sizeof c->code, "smatrix");
   snprintf(c->cls, sizeof c->cls, "leather");
+  c->auto_switch = 1;
+  c->auto_probe_steps = 0;
   c->n_s = 0;
   c->train_count = 8;
   c->train_seed = 1;
@@ -313,6 +315,17 @@ static int on_defaults(ctx_t *x, const char *key, const char *val)
       return btf_error_set(err, BTF_EINVAL, "class = '%s': expected auto or one of %s", val,
                            BTFD_BUILTIN_CLASSES);
     snprintf(c->cls, sizeof c->cls, "%s", val);
+    return 0;
+  }
+  if (!strcmp(key, "auto_switch")) {
+    if (p_bool(val, &c->auto_switch))
+      return btf_error_set(err, BTF_EINVAL, "auto_switch = '%s': expected true or false", val);
+    return 0;
+  }
+  if (!strcmp(key, "auto_probe_steps")) {
+    if (p_int(val, 0, 100000, &c->auto_probe_steps))
+      return btf_error_set(err, BTF_EINVAL, "auto_probe_steps = '%s': expected 0..100000 (0: "
+                           "the live estimate's first step)", val);
     return 0;
   }
   if (!strcmp(key, "train_seed") || !strcmp(key, "noise_seed")) {

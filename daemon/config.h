@@ -54,6 +54,11 @@ typedef struct btfd_config {
   char code[32];               /* smatrix | identity | klimit:K | arc:K (patterns.h) */
   char cls[32];                /* the material class of a default scan that names none:
                                   leather, fabric or metal (defaults.h) */
+  /* "class": "auto": after auto_probe_steps steps (0: the live estimate's
+   * first, max(5, ceil(d / n_cam))) the frames choose a class, and with
+   * auto_switch the scan goes on with the chosen class's schedule (scan.h) */
+  int auto_switch;
+  int auto_probe_steps;
   int n_s;                     /* 0: automatic, ceil(1.5 d / n_cam) */
   int train_count;             /* leathers synthesised for the default basis */
   uint64_t train_seed;

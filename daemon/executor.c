@@ -637,6 +637,74 @@ static int live_step(exec_ctx_t *x, int k, btf_error_t *err)
   return 0;
 }
 
+/* "class": "auto"'s switch (switch.c): at step k >= probe_steps the
+ * executor waits for the solver's choice on the first frames, then, where
+ * it names another schedule, writes the amendment and walks that
+ * schedule's steps not yet taken. Returns 1 when a command or a verdict
+ * came first (the checkpoint then answers it, and the wait resumes after
+ * it), else 0. A schedule that cannot be read, or an amendment that
+ * cannot be written, keeps the probe's schedule (logged): the choice then
+ * stays the final fit's, and nothing on disk says otherwise. */
+static int await_switch(exec_ctx_t *x, int k)
+{
+  btfd_scan_t *s = x->s;
+  pthread_mutex_lock(&s->mu);
+  while (!s->cls_decided && !s->abort_req && !s->stop_req && !s->pause_req &&
+         !s->solver_failed && !s->early_stop_hit)
+    pthread_cond_wait(&s->cv, &s->mu);
+  const int decided = s->cls_decided;
+  char path[1024];
+  snprintf(path, sizeof path, "%s", s->switch_path);
+  pthread_mutex_unlock(&s->mu);
+  if (!decided) return 1;
+  /* the solver made the choice and will not touch spec's classes again
+   * before the end marker: reading them here is safe */
+  const char *probe = s->cls_probe, *chosen = s->spec.cls;
+  btf_schedule_t alt = {0};
+  btf_error_t err = {0};
+  int *idx = NULL, n = 0, dropped = 0;
+  int rc = path[0] ? btf_sched_read(path, &alt, &err) : 0;
+  if (!rc && path[0]) rc = btfd_scan__alt_fits(&s->sched, &alt, &err);
+  if (!rc && path[0]) {
+    idx = malloc(sizeof(int) * (size_t)(alt.n_steps ? alt.n_steps : 1));
+    if (!idx) rc = btf_error_set(&err, BTF_ENOMEM, "out of memory");
+    else btfd_scan__amend_plan(&s->sched, k, &alt, idx, &n, &dropped);
+    if (!rc && k + n > s->n_cap)
+      rc = btf_error_set(&err, BTF_ERANGE, "%d steps from step %d: room for %d", n, k, s->n_cap);
+  }
+  if (!rc)
+    rc = btfd_scan__amend_write(s, probe, chosen, path, path[0] ? &alt : NULL, idx, n, k,
+                                dropped, &err);
+  if (rc) {
+    BTF_WARN("scan", "%s: class auto: the %s schedule does not take over (%s): the %s schedule "
+             "goes on", s->spec.id, chosen, err.msg, probe);
+  } else if (path[0]) {
+    btfd_scan__amend_steps(s, &alt, idx, n, k);
+    pthread_mutex_lock(&s->mu);
+    s->st.switch_at = k, s->st.switch_added = n, s->st.switch_dropped = dropped;
+    const int total = s->st.steps_total;
+    const double pred = s->sched.predicted_s;
+    pthread_mutex_unlock(&s->mu);
+    json_t *o = json_pack("{s:s,s:s,s:s,s:i,s:i,s:i,s:i,s:f}", "stage", "switch", "probe",
+                          probe, "chosen", chosen, "at_step", k, "steps_added", n,
+                          "steps_dropped", dropped, "steps_total", total, "predicted_rig_s",
+                          pred);
+    char *txt = o ? json_dumps(o, JSON_COMPACT) : NULL;
+    json_decref(o);
+    if (txt) btfd_scan__emit(s, "class", txt);
+    free(txt);
+    BTF_INFO("scan", "%s: class auto: the %s schedule takes over at step %d: %d of its steps "
+             "not yet taken run instead of the %s schedule's last %d (%d steps in all, "
+             "predicted rig time %.0f s)", s->spec.id, chosen, k, n, probe, dropped, total, pred);
+  }
+  pthread_mutex_lock(&s->mu);
+  s->switch_done = 1;
+  pthread_mutex_unlock(&s->mu);
+  free(idx);
+  btf_sched_free(&alt);
+  return 0;
+}
+
 /* The end marker was allocated at start (s->end_item), so ending a scan
  * never depends on an allocation succeeding. */
 static void push_end(btfd_scan_t *s, int solve)
@@ -693,6 +761,9 @@ void *btfd_executor_main(void *arg)
       break;
     while (k < s->sched.n_steps && s->recorded[k])
       k++;
+    if (!s->switch_done && s->spec.probe_steps > 0 && s->spec.n_alt > 0 &&
+        k >= s->spec.probe_steps && k < s->sched.n_steps && await_switch(&x, k))
+      continue;
     if (k == s->sched.n_steps) {
       act = ACT_DONE;
       break;
@@ -777,8 +848,13 @@ void *btfd_executor_main(void *arg)
   /* class auto: the store's message keeps the choice too */
   if (solve && s->result_written && s->st.cls_chosen[0]) {
     const size_t l = strlen(s->st.message);
-    snprintf(s->st.message + l, sizeof s->st.message - l, "%sclass %s (chosen by the frames)",
-             l ? "; " : "", s->st.cls_chosen);
+    if (s->st.switch_at)
+      snprintf(s->st.message + l, sizeof s->st.message - l, "%sclass %s (chosen by the frames; "
+               "the %s schedule from step %d)", l ? "; " : "", s->st.cls_chosen, s->st.cls_early,
+               s->st.switch_at);
+    else
+      snprintf(s->st.message + l, sizeof s->st.message - l, "%sclass %s (chosen by the frames)",
+               l ? "; " : "", s->st.cls_chosen);
   }
   s->st.queue_depth = s->q_len;
   ch = btfd_scan__set_state_locked(s, final_state);

@@ -530,6 +530,12 @@ static json_t *scan_json(btfd_http_t *h, const btfd_scan_rec_t *r)
                                   s->queue_high, "overflows", (json_int_t)s->queue_overflows));
     if (s->message[0]) json_object_set_new(o, "message", json_string(s->message));
     if (s->cls_chosen[0]) json_object_set_new(o, "class_chosen", json_string(s->cls_chosen));
+    if (s->cls_early[0])
+      json_object_set_new(o, "class_switch",
+                          json_pack("{s:s,s:b,s:i,s:i,s:i}", "first_frames", s->cls_early,
+                                    "switched", s->switch_at > 0, "at_step", s->switch_at,
+                                    "steps_added", s->switch_added, "steps_dropped",
+                                    s->switch_dropped));
   }
   char held_msg[400];
   int held_state;

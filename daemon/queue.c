@@ -111,6 +111,16 @@ static void on_event(void *user, const char *id, const char *type, const char *j
     }
     json_decref(j);
   }
+  if (!strcmp(type, "class")) {
+    /* a switch of schedule: the history's step count follows it */
+    json_t *j = json_loads(json, 0, NULL);
+    json_t *n = json_object_get(j, "steps_total");
+    btf_error_t err = {0};
+    if (json_is_integer(n) &&
+        btfd_store_set_steps_total(q->store, id, (int)json_integer_value(n), &err))
+      BTF_WARN("queue", "scan %s: steps_total not stored: %s", id, err.msg);
+    json_decref(j);
+  }
   if (q->pub) q->pub(q->pub_user, id, type, json);
 }
 
@@ -166,7 +176,7 @@ static void finish(btfd_queue_t *q, const char *id, int state, const char *msg,
  * nothing else of theirs, so no basis or schedule of theirs is built). A
  * lab's class that cannot be built (its directory gone) is left out of the
  * choice with a warning; a built-in one that fails fails the scan. */
-static int auto_classes(btfd_queue_t *q, btfd_scan_spec_t *spec, btf_error_t *err)
+static int auto_classes(btfd_queue_t *q, btfd_scan_spec_t *spec, int n_s, btf_error_t *err)
 {
   const btfd_config_t *cfg = q->cfg;
   btfd_class_t k;
@@ -180,8 +190,16 @@ static int auto_classes(btfd_queue_t *q, btfd_scan_spec_t *spec, btf_error_t *er
     }
     const int a = spec->n_alt;
     btf_error_t e = {0};
-    int rc = btfd_defaults_log_basis(cfg, &q->rig, &k, spec->alt_log_basis[a],
-                                     sizeof spec->alt_log_basis[a], &e);
+    /* the switch needs the class's schedule, so its whole defaults (basis,
+     * schedule, log basis, calibration); the choice alone, its log basis */
+    char basis[1024];
+    int rc = cfg->auto_switch
+                 ? btfd_defaults_get(cfg, &q->rig, &k, n_s, basis, sizeof basis,
+                                     spec->alt_schedule[a], sizeof spec->alt_schedule[a],
+                                     spec->alt_log_basis[a], sizeof spec->alt_log_basis[a], NULL,
+                                     &spec->alt_sched_est[a], &e)
+                 : btfd_defaults_log_basis(cfg, &q->rig, &k, spec->alt_log_basis[a],
+                                           sizeof spec->alt_log_basis[a], &e);
     if (!rc)
       rc = btfd_defaults_cross_cal(cfg, &q->rig, &k, spec->schedule_path, spec->alt_log_basis[a],
                                    &spec->alt_est[a], &e);
@@ -267,7 +285,9 @@ static void run_scan(btfd_queue_t *q, btfd_scan_rec_t *rec)
       snprintf(why, sizeof why, "preparing: waiting for the %s class's defaults (%s), built on "
                "its first scan%s", spec.cls, !strcmp(ci.state, "building") ? "another scan is "
                "building them" : "basis, schedule and estimate",
-               is_auto ? "; class auto: every class's log basis too" : "");
+               is_auto ? (cfg->auto_switch ? "; class auto: every class's defaults too"
+                                           : "; class auto: every class's log basis too")
+                       : "");
       pthread_mutex_lock(&q->mu);
       snprintf(q->preparing, sizeof q->preparing, "%s", why);
       pthread_mutex_unlock(&q->mu);
@@ -283,7 +303,9 @@ static void run_scan(btfd_queue_t *q, btfd_scan_rec_t *rec)
       rc = btf_error_set(&err, BTF_EINVAL, "class auto chooses between the classes' log bases, "
                          "and this scan's final fit is the relative one (final_fit changed "
                          "since it was submitted?)");
-    if (!rc && is_auto) rc = auto_classes(q, &spec, &err);
+    if (!rc && is_auto) rc = auto_classes(q, &spec, opt_int(opt, "n_s", 0), &err);
+    if (!rc && is_auto && cfg->auto_switch)
+      spec.probe_steps = cfg->auto_probe_steps ? cfg->auto_probe_steps : BTFD_PROBE_LIVE;
   }
   pthread_mutex_lock(&q->mu);
   q->preparing[0] = 0;
@@ -291,14 +313,7 @@ static void run_scan(btfd_queue_t *q, btfd_scan_rec_t *rec)
   spec.log_gamma = cfg->log_gamma;
   spec.log_rank = cfg->log_rank;
   int n_steps = 0;
-  if (!rc) {
-    btf_schedule_t sc;
-    rc = btf_sched_read(spec.schedule_path, &sc, &err);
-    if (!rc) {
-      n_steps = sc.n_steps;
-      btf_sched_free(&sc);
-    }
-  }
+  if (!rc) rc = btfd_scan_steps(&spec, &n_steps, &err);
   int n_rec = 0;
   if (!rc && n_steps > 0) {
     recorded = calloc(n_steps, 1);

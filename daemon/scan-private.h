@@ -55,7 +55,14 @@ struct btfd_scan {
   btfd_scan_spec_t spec;       /* copy; spec.recorded points at recorded below */
   uint8_t *recorded;           /* n_steps flags (owned copy) */
   btfd_scan_hooks_t hooks;
+  /* The schedule the executor walks. A switch (spec.probe_steps) replaces
+   * its steps from the switch on, in place: steps has room for n_cap, so
+   * the array never moves under the solver thread, which reads only the
+   * steps of frames it was handed (the queue orders those writes before
+   * its reads). n_steps changes under mu; the solver reads it there. */
   btf_schedule_t sched;
+  int n_cap;
+  uint64_t spool_fp;           /* the schedule as loaded: what every spool frame carries */
   btf_factor_t basis;          /* bare basis U, sigma */
   btf_logbasis_t logb;         /* the final log fit's basis (d 0: the relative solve) */
   btf_logbasis_t alt_logb[BTFD_ALT_MAX]; /* "class": "auto": spec.alt_log_basis, loaded */
@@ -77,6 +84,15 @@ struct btfd_scan {
   int solver_failed;
   char solver_msg[256];
   int result_written;
+  /* the choice on the first frames (spec.probe_steps): the solver sets
+   * cls_decided with switch_path (the chosen class's schedule, "" to stay)
+   * and early_json (its residuals, for the event and the result); the
+   * executor, waiting at step probe_steps, applies it and sets
+   * switch_done */
+  int cls_decided, switch_done;
+  char switch_path[1024];
+  char cls_probe[32];          /* the class whose schedule the scan started on */
+  char *early_json;
 
   /* bounded queue (under mu) */
   btfd_item_t **q;
@@ -110,6 +126,28 @@ int btfd_error_wrap(btf_error_t *err, int code, const char *fmt, ...)
 int btfd_scan__set_state_locked(btfd_scan_t *s, int state);
 void btfd_scan__emit_state(btfd_scan_t *s);
 void btfd_scan__emit(btfd_scan_t *s, const char *type, const char *json);
+
+/* The switch: scan_dir/amend.json, written by the executor before the
+ * first step it adds, read back by a resumed scan's load. Replaces
+ * s->sched's steps from `at` on with alt's steps idx[0..n) (room checked)
+ * and the prediction pro rata. */
+void btfd_scan__amend_steps(btfd_scan_t *s, const btf_schedule_t *alt, const int *idx, int n,
+                            int at);
+/* alt fits the base schedule for a switch (same rig and code), else
+ * BTF_EMISMATCH saying why; plan: alt's steps not taken by base's 0..at-1
+ * into idx (room for alt->n_steps), and the base steps left out */
+int btfd_scan__alt_fits(const btf_schedule_t *base, const btf_schedule_t *alt, btf_error_t *err);
+int btfd_scan__amend_plan(const btf_schedule_t *base, int at, const btf_schedule_t *alt,
+                          int *idx, int *n, int *dropped);
+/* Class j of spec.alt_* becomes the scan's (log basis, path, name,
+ * calibration: on its own schedule where own_schedule, the switch) and
+ * the scan's goes into slot j. The solver thread's, or load's before it. */
+void btfd_scan__swap_class(btfd_scan_t *s, int j, int own_schedule);
+/* A resumed scan's amend.json, applied (steps and class) at load. */
+int btfd_scan__amend_load(btfd_scan_t *s, btf_error_t *err);
+int btfd_scan__amend_write(btfd_scan_t *s, const char *probe, const char *chosen,
+                           const char *alt_path, const btf_schedule_t *alt, const int *idx,
+                           int n, int at, int dropped, btf_error_t *err);
 
 /* ---- executor.c ------------------------------------------------------------- */
 void *btfd_executor_main(void *arg);

@@ -103,6 +103,7 @@ static void scan_free_parts(btfd_scan_t *s)
   btf_logbasis_free(&s->logb);
   for (int k = 0; k < BTFD_ALT_MAX; k++) btf_logbasis_free(&s->alt_logb[k]);
   free(s->recorded);
+  free(s->early_json);
   btfd_item_free(s->end_item);
   if (s->q) {
     for (int i = 0; i < s->q_len; i++)
@@ -140,6 +141,49 @@ static int load_log_basis(btfd_scan_t *s, const btfd_scan_spec_t *spec, btf_erro
     btf_logbasis_free(&s->logb);
     return btf_error_set(err, BTF_EINVAL, "scan spec: \"log_gamma\" %g must be >= 0, and "
                          "\"log_rank\" %d >= 1 with it", spec->log_gamma, spec->log_rank);
+  }
+  return 0;
+}
+
+/* Room in the schedule for a switch (switch.c): with probe_steps > 0, a
+ * class whose schedule can take over (the same code and rig) can add all
+ * of its steps, so steps gets room for the longest once, here, and never
+ * moves while the threads run. A schedule that cannot take over is left
+ * out of the switch with a warning; its class still takes part in the
+ * choice. */
+static int switch_room(btfd_scan_t *s, btf_error_t *err)
+{
+  btfd_scan_spec_t *sp = &s->spec;
+  int most = 0;
+  if (sp->probe_steps == BTFD_PROBE_LIVE) {
+    const int r = (s->d + s->n_cam - 1) / s->n_cam;
+    sp->probe_steps = r > 5 ? r : 5;
+  }
+  if (sp->probe_steps < 0 || sp->probe_steps > 100000)
+    return btf_error_set(err, BTF_EINVAL, "scan spec: \"probe_steps\" %d: 0..100000, or "
+                         "BTFD_PROBE_LIVE", sp->probe_steps);
+  for (int j = 0; j < sp->n_alt; j++) {
+    if (sp->probe_steps <= 0) sp->alt_schedule[j][0] = 0;
+    if (!sp->alt_schedule[j][0]) continue;
+    btf_schedule_t alt;
+    btf_error_t e = {0};
+    int rc = btf_sched_read(sp->alt_schedule[j], &alt, &e);
+    if (!rc) {
+      rc = btfd_scan__alt_fits(&s->sched, &alt, &e);
+      if (!rc && alt.n_steps > most) most = alt.n_steps;
+      btf_sched_free(&alt);
+    }
+    if (rc) {
+      BTF_WARN("scan", "%s: class auto: the %s schedule cannot take over (%s): that class is "
+               "chosen on the frames, with no switch", sp->id, sp->alt_cls[j], e.msg);
+      sp->alt_schedule[j][0] = 0;
+    }
+  }
+  s->n_cap = s->sched.n_steps + most;
+  if (most) {
+    btf_sched_step_t *st = realloc(s->sched.steps, sizeof *st * (size_t)s->n_cap);
+    if (!st) return btf_error_set(err, BTF_ENOMEM, "out of memory");
+    s->sched.steps = st;
   }
   return 0;
 }
@@ -209,21 +253,26 @@ static int load(btfd_scan_t *s, const btfd_scan_spec_t *spec, btf_error_t *err)
                          s->sched.n_led, s->sched.n_rot, s->geom->n_led, s->geom->n_rot);
   if (s->sched.n_steps <= 0)
     return btf_error_set(err, BTF_EINVAL, "schedule: no steps");
+  s->spool_fp = btf_sched_fingerprint(&s->sched);
   void *cself;
   const btf_camera_ops_t *cam = btf_rigdev_camera(s->rig, &cself);
   if (cam->n_cam && cam->n_cam(cself) != s->n_cam)
     return btf_error_set(err, BTF_EMISMATCH, "camera array has %d cameras, the rig %d",
                          cam->n_cam(cself), s->n_cam);
+  s->spec = *spec;
+  /* a resumed class auto scan's switch: its schedule and class as its
+   * frames were taken */
+  if ((rc = switch_room(s, err)) || (rc = btfd_scan__amend_load(s, err)))
+    return rc;
   if (spec->recorded && spec->n_recorded_len != s->sched.n_steps)
     return btf_error_set(err, BTF_EINVAL,
                          "scan spec: \"recorded\" has %d flags, the schedule %d steps",
                          spec->n_recorded_len, s->sched.n_steps);
-  s->recorded = calloc(s->sched.n_steps, 1);
+  s->recorded = calloc(s->n_cap, 1);
   if (!s->recorded)
     return btf_error_set(err, BTF_ENOMEM, "out of memory");
   for (int k = 0; spec->recorded && k < s->sched.n_steps; k++)
     s->recorded[k] = spec->recorded[k] != 0;
-  s->spec = *spec;
   if (s->spec.cam.full_well_e == 0) s->spec.cam = btf_cam_model_default();
   if (s->spec.expo.max_bracket == 0) s->spec.expo = btf_expo_opts_default();
   if ((rc = btf_cam_check(&s->spec.cam, err)) || (rc = btf_expo_check(&s->spec.expo, err)))

@@ -100,6 +100,20 @@ typedef struct btfd_scan_spec {
   char alt_cls[BTFD_ALT_MAX][32];
   char alt_log_basis[BTFD_ALT_MAX][1024];
   btf_logest_t alt_est[BTFD_ALT_MAX];
+  /* The switch (probe_steps > 0): once the frames of the first probe_steps
+   * steps are in, the solver thread chooses the class on them (the same
+   * rule), and where it is not the probe and its class has a schedule
+   * (alt_schedule, "" none), the executor goes on with that schedule's
+   * steps not yet taken (same code: the rotation and pattern of a step
+   * decide whether it was). The amendment is written to
+   * scan_dir/amend.json before any of its steps runs, and a resumed scan
+   * reads it back, so the schedule it resumes is the one its frames were
+   * taken for. alt_sched_est: each class's calibration on its own
+   * schedule, which the estimate uses from the switch on. */
+  int probe_steps;             /* 0: no choice before the final fit; BTFD_PROBE_LIVE: */
+#define BTFD_PROBE_LIVE (-1)   /* the live estimate's first step, max(5, ceil(d / n_cam)) */
+  char alt_schedule[BTFD_ALT_MAX][1024];
+  btf_logest_t alt_sched_est[BTFD_ALT_MAX];
   const uint8_t *recorded;     /* n_steps flags from the store, or NULL */
   int n_recorded_len;
   int solver_queue_len;        /* bounded queue depth (0: 8) */
@@ -133,6 +147,11 @@ typedef struct btfd_scan_status {
   char verdict[16];            /* the result's quality verdict: "ok", "warning", "" before */
   char warning[256];           /* its first warning ("" when ok) */
   char cls_chosen[32];         /* "class": "auto": the class the final fit chose ("" before) */
+  /* the choice on the first frames (spec.probe_steps): "" before it */
+  char cls_early[32];
+  int switch_at;               /* the step the chosen schedule took over at (0: no switch) */
+  int switch_added;            /* steps it added (its steps not yet taken) */
+  int switch_dropped;          /* steps of the probe's schedule it left out */
   char backends[128];          /* "light=sim camera=sim stage=sim trigger=none" */
 } btfd_scan_status_t;
 
@@ -166,6 +185,10 @@ int btfd_scan_resume(btfd_scan_t *s);
 int btfd_scan_stop(btfd_scan_t *s);
 int btfd_scan_abort(btfd_scan_t *s);
 void btfd_scan_status(btfd_scan_t *s, btfd_scan_status_t *out);
+/* The steps a scan of spec has: its schedule's, or, once a class auto
+ * switch was written (scan_dir/amend.json), the amended count; the length
+ * of spec.recorded. */
+int btfd_scan_steps(const btfd_scan_spec_t *spec, int *n_steps, btf_error_t *err);
 /* Waits for the threads to end; returns the final state. */
 int btfd_scan_join(btfd_scan_t *s);
 void btfd_scan_free(btfd_scan_t *s);

@@ -168,7 +168,8 @@ typedef struct solver_ctx {
   /* running_err.tsv in the scan directory: each step's predicted residual
    * as first computed, so a resumed scan's replay reuses it (err_log, top) */
   FILE *err_log;
-  double *rec_err;             /* n_steps; NaN: none recorded */
+  double *rec_err;             /* rec_n (the schedule's room, s->n_cap); NaN: none recorded */
+  int rec_n;
   uint64_t *rec_sum;           /* the frame checksum each was recorded for */
   double noise_sum;            /* sum of noise_rel of live frames */
   int noise_n;
@@ -379,15 +380,18 @@ static void live_estimate(solver_ctx_t *c)
    * btf eval's unknown.md measures on prefixes) */
   char reason[128] = "";
   const btfd_scan_spec_t *sp = &s->spec;
+  pthread_mutex_lock(&s->mu);
+  const int n_total = s->sched.n_steps; /* a class switch changes it (executor.c) */
+  pthread_mutex_unlock(&s->mu);
   if (sp->early_stop && sp->target_log_rmse > 0 && e <= sp->target_log_rmse)
     snprintf(reason, sizeof reason,
              "estimated log-RMSE reached the target (%.4g <= %.4g after %ld steps)", e,
              sp->target_log_rmse, n_steps);
-  else if (sp->early_stop && sp->stop_gain > 0 && n_steps < s->sched.n_steps &&
+  else if (sp->early_stop && sp->stop_gain > 0 && n_steps < n_total &&
            btf_logest_gain_reached(e, full, sp->stop_gain))
     snprintf(reason, sizeof reason,
              "the rest would gain < %.0f%% (estimated log-RMSE %.3g, %.3g for all %d steps, "
-             "after %ld)", 100 * sp->stop_gain, e, full, s->sched.n_steps, n_steps);
+             "after %ld)", 100 * sp->stop_gain, e, full, n_total, n_steps);
   if (reason[0]) {
     pthread_mutex_lock(&s->mu);
     if (!s->early_stop_hit) {
@@ -439,6 +443,8 @@ static void dead_images(solver_ctx_t *c, const btfd_item_t *it)
   }
 }
 
+static void decide_class(solver_ctx_t *c); /* with the final fit's class choice, below */
+
 static void process_frame(solver_ctx_t *c, btfd_item_t *it)
 {
   btfd_scan_t *s = c->s;
@@ -461,7 +467,7 @@ static void process_frame(solver_ctx_t *c, btfd_item_t *it)
     c->mask[k] = !(it->fr.flags[k] & BTF_HDR_SATURATED);
   double e = NAN;
   const int k = it->fr.step;
-  const int recorded = c->rec_err && k >= 0 && k < s->sched.n_steps && isfinite(c->rec_err[k]) &&
+  const int recorded = c->rec_err && k >= 0 && k < c->rec_n && isfinite(c->rec_err[k]) &&
                        c->rec_sum[k] == it->fr.checksum;
   if (c->n_added > 0 && recorded) {
     e = c->rec_err[k]; /* as the live frame predicted it (a replay's previews are not its) */
@@ -491,7 +497,7 @@ static void process_frame(solver_ctx_t *c, btfd_item_t *it)
       c->errs[c->n_err++] = e;
   }
   if (c->n_keep + nc > c->cap_keep) {
-    long cap = c->cap_keep ? 2 * c->cap_keep : (long)s->sched.n_steps * nc;
+    long cap = c->cap_keep ? 2 * c->cap_keep : (long)s->n_cap * nc;
     while (cap < c->n_keep + nc)
       cap *= 2;
     float *ka = realloc(c->KA, sizeof(float) * (size_t)cap * d);
@@ -559,6 +565,7 @@ static void process_frame(solver_ctx_t *c, btfd_item_t *it)
     tprev = btf_now_s() - tp;
   }
   early_stop_check(c);
+  decide_class(c);
   live_estimate(c);
   const double dt = btf_now_s() - t0;
   pthread_mutex_lock(&s->mu);
@@ -657,38 +664,42 @@ static int choose_class(solver_ctx_t *c, const btf_logmux_rows_t *rows, const ui
     if (isfinite(r[k]) && (best < 0 || r[k] < r[best])) best = k;
     json_object_set_new(res, k ? s->spec.alt_cls[k - 1] : s->spec.cls, jnum(r[k]));
   }
-  char probe[32], chosen[32];
-  snprintf(probe, sizeof probe, "%s", s->spec.cls);
+  /* probe: the class whose schedule the scan started on; so_far: the
+   * scan's class before this choice (the first frames' where they chose) */
+  char probe[32], so_far[32], chosen[32];
+  snprintf(probe, sizeof probe, "%s", s->cls_probe[0] ? s->cls_probe : s->spec.cls);
+  snprintf(so_far, sizeof so_far, "%s", s->spec.cls);
   /* no residual at all (too few frames for the check): the probe's class
    * stays, and the choice says it was not made */
   const int none = best < 0;
   if (none) {
     best = 0;
-    BTF_WARN("scan", "%s: class auto: no class could be checked (%s): the probe %s is kept",
-             s->spec.id, why[0] ? why : "no finite held-out residual", probe);
+    BTF_WARN("scan", "%s: class auto: no class could be checked (%s): %s is kept",
+             s->spec.id, why[0] ? why : "no finite held-out residual", so_far);
   }
-  snprintf(chosen, sizeof chosen, "%s", best ? s->spec.alt_cls[best - 1] : probe);
+  snprintf(chosen, sizeof chosen, "%s", best ? s->spec.alt_cls[best - 1] : so_far);
   /* the final fit's own held-out check is this one: the same basis, rows,
    * readings and lambda */
   *have_ho = ok[best];
   if (ok[best]) *chosen_ho = hos[best];
-  json_t *ch = json_pack("{s:s,s:s,s:s,s:o,s:b}", "rule", "lowest held-out frame residual",
-                         "probe", probe, "chosen", chosen, "residuals", res, "made", !none);
-  if (best) {
-    /* the chosen class's basis and calibration are the scan's from here */
-    btf_logbasis_t t = s->logb;
-    s->logb = s->alt_logb[best - 1];
-    s->alt_logb[best - 1] = t;
-    char lp[1024];
-    snprintf(lp, sizeof lp, "%s", s->spec.alt_log_basis[best - 1]);
-    snprintf(s->spec.alt_log_basis[best - 1], sizeof s->spec.alt_log_basis[0], "%s",
-             s->spec.log_basis_path);
-    snprintf(s->spec.log_basis_path, sizeof s->spec.log_basis_path, "%s", lp);
-    const btf_logest_t e = s->spec.est;
-    s->spec.est = s->spec.alt_est[best - 1];
-    s->spec.alt_est[best - 1] = e;
-    snprintf(s->spec.alt_cls[best - 1], sizeof s->spec.alt_cls[0], "%s", probe);
-    snprintf(s->spec.cls, sizeof s->spec.cls, "%s", chosen);
+  json_t *ch = json_pack("{s:s,s:s,s:s,s:s,s:o,s:b}", "rule", "lowest held-out frame residual",
+                         "probe", probe, "before", so_far, "chosen", chosen, "residuals", res,
+                         "made", !none);
+  /* the chosen class's basis and calibration are the scan's from here */
+  if (best) btfd_scan__swap_class(s, best - 1, 0);
+  /* the choice on the first frames, and the switch it made */
+  pthread_mutex_lock(&s->mu);
+  json_t *early = s->early_json ? json_loads(s->early_json, 0, NULL) : NULL;
+  const int sw_at = s->st.switch_at, sw_add = s->st.switch_added, sw_drop = s->st.switch_dropped;
+  pthread_mutex_unlock(&s->mu);
+  if (ch && early) {
+    json_object_set_new(early, "switch",
+                        sw_at ? json_pack("{s:i,s:i,s:i}", "at_step", sw_at, "steps_added",
+                                          sw_add, "steps_dropped", sw_drop)
+                              : json_null());
+    json_object_set_new(ch, "first_frames", early);
+  } else {
+    json_decref(early);
   }
   json_object_set_new(m, "class", json_string(chosen));
   if (ch) {
@@ -700,9 +711,94 @@ static int choose_class(solver_ctx_t *c, const btf_logmux_rows_t *rows, const ui
   pthread_mutex_lock(&s->mu);
   snprintf(s->st.cls_chosen, sizeof s->st.cls_chosen, "%s", chosen);
   pthread_mutex_unlock(&s->mu);
-  BTF_INFO("scan", "%s: class auto: %s (held-out residual %.4f; the probe %s's %.4f)",
-           s->spec.id, chosen, r[best], probe, r[0]);
+  BTF_INFO("scan", "%s: class auto on all %d steps: %s (held-out residual %.4f; %s, the "
+           "class so far, %.4f)", s->spec.id, rows->m / s->n_cam, chosen, r[best], so_far,
+           r[0]);
   return 0;
+}
+
+/* "class": "auto" on the first frames (spec.probe_steps, scan.h): the
+ * final fit's rule (the lowest held-out frame residual) on the frames of
+ * the first probe_steps steps, over a strided subset of at most
+ * DECIDE_TEXELS texels (a statistic, as the live estimate's is; every
+ * texel would cost a final fit per class at paper size). A class other
+ * than the probe becomes the scan's here (its basis for the live
+ * estimate, its calibration), and its schedule, where it has one, goes to
+ * the executor, which waits at step probe_steps for this choice. The
+ * final fit chooses again on every frame. Replayed frames decide as the
+ * live ones did, unless the choice is on record (amend.json). */
+#define DECIDE_TEXELS 1024
+static void decide_class(solver_ctx_t *c)
+{
+  btfd_scan_t *s = c->s;
+  const btfd_scan_spec_t *sp = &s->spec;
+  if (s->cls_decided || sp->probe_steps <= 0 || sp->n_alt <= 0 || c->n_added < sp->probe_steps)
+    return;
+  const int nc = s->n_cam, n_tx = s->n_tx;
+  const long n_steps = c->n_keep / nc;
+  const int n_sub = n_tx < DECIDE_TEXELS ? n_tx : DECIDE_TEXELS;
+  const size_t ne = (size_t)c->n_keep * n_sub;
+  float *Y = malloc(sizeof(float) * (ne ? ne : 1));
+  uint8_t *mk = malloc(ne ? ne : 1);
+  btf_logmux_rows_t rows = {0};
+  btf_error_t err = {0};
+  int rc = !Y || !mk ? btf_error_set(&err, BTF_ENOMEM, "out of memory") : 0;
+  for (long r = 0; !rc && r < c->n_keep; r++)
+    for (int i = 0; i < n_sub; i++) {
+      const size_t j = (size_t)((double)i * n_tx / n_sub), src = (size_t)r * n_tx + j;
+      Y[(size_t)r * n_sub + i] = c->KY[src];
+      mk[(size_t)r * n_sub + i] = c->KM[src] && isfinite(c->KY[src]);
+    }
+  if (!rc) rc = btf_sched_logmux_rows(&s->sched, s->geom, c->steps, (int)n_steps, &rows, &err);
+  rows.noise = c->KN;
+  btf_logfit_opts_t fo;
+  btf_logfit_opts_default(&fo);
+  const int n = 1 + sp->n_alt;
+  int best = -1;
+  double r[1 + BTFD_ALT_MAX];
+  json_t *res = json_object();
+  for (int k = 0; !rc && k < n; k++) {
+    const btf_logbasis_t *lb = k ? &s->alt_logb[k - 1] : &s->logb;
+    btf_logmux_heldout_t ho;
+    btf_error_t e = {0};
+    r[k] = btf_logmux_heldout(lb, s->geom, &rows, nc, Y, mk, n_sub, fo.lambda, 5, &ho, &e)
+               ? NAN
+               : ho.frame_log_rmse;
+    if (isfinite(r[k]) && (best < 0 || r[k] < r[best])) best = k;
+    json_object_set_new(res, k ? sp->alt_cls[k - 1] : sp->cls,
+                        isfinite(r[k]) ? json_real(r[k]) : json_null());
+  }
+  btf_sched_logmux_rows_free(&rows);
+  free(Y), free(mk);
+  if (rc)
+    BTF_WARN("scan", "%s: class auto on the first %ld steps: %s: the probe is kept", sp->id,
+             n_steps, err.msg);
+  char probe[32], chosen[32], path[1024] = "";
+  snprintf(probe, sizeof probe, "%s", sp->cls);
+  const int made = best >= 0;
+  if (best > 0) {
+    snprintf(path, sizeof path, "%s", sp->alt_schedule[best - 1]);
+    btfd_scan__swap_class(s, best - 1, path[0] != 0);
+  }
+  snprintf(chosen, sizeof chosen, "%s", s->spec.cls);
+  json_t *o = json_pack("{s:s,s:s,s:I,s:o,s:b,s:b}", "probe", probe, "chosen", chosen, "steps",
+                        (json_int_t)n_steps, "residuals", res, "made", made, "switch",
+                        path[0] != 0);
+  char *txt = o ? json_dumps(o, JSON_COMPACT | JSON_REAL_PRECISION(6)) : NULL;
+  json_decref(o);
+  BTF_INFO("scan", "%s: class auto on the first %ld steps: %s (held-out residual %.4f; the "
+           "probe %s's %.4f)%s", sp->id, n_steps, chosen, made ? r[best] : NAN, probe,
+           made ? r[0] : NAN, path[0] ? ": its schedule takes over" : "");
+  if (txt) btfd_scan__emit(s, "class", txt);
+  pthread_mutex_lock(&s->mu);
+  s->cls_decided = 1;
+  snprintf(s->switch_path, sizeof s->switch_path, "%s", path);
+  snprintf(s->cls_probe, sizeof s->cls_probe, "%s", probe);
+  snprintf(s->st.cls_early, sizeof s->st.cls_early, "%s", chosen);
+  free(s->early_json);
+  s->early_json = txt;
+  pthread_cond_broadcast(&s->cv);
+  pthread_mutex_unlock(&s->mu);
 }
 
 /* The log fit (solver/logresult.c, what `btf reconstruct --log-basis`
@@ -756,7 +852,18 @@ static int solve_log(solver_ctx_t *c, json_t *m, btf_factor_t *f, json_t *qualit
       const btf_logest_t at = btf_logest_at(&s->spec.est, (int)(c->n_keep / s->n_cam));
       const btf_logest_t *est = at.e0 > 0 ? &at : NULL;
       const double e = btf_logest_apply(est, ho.frame_log_rmse);
+      const size_t n_before = json_array_size(q);
       btf_logfit_flags(&info, &ho, est, NAN, 0, s->n_lv, s->n_tx, q);
+      /* class auto: outside the chosen class's basis is outside every
+       * class's, since the chosen one predicts the held-out frames best;
+       * the headline says so (issue 23: a sample that fits no class) */
+      const char *w0 = json_string_value(json_array_get(q, n_before));
+      if (s->spec.n_alt > 0 && w0 && !strncmp(w0, "sample outside the basis", 24)) {
+        char w[300];
+        snprintf(w, sizeof w, "the sample fits none of the %d classes well (the best is %s): %s",
+                 1 + s->spec.n_alt, s->spec.cls, w0);
+        json_array_set_new(q, n_before, json_string(w));
+      }
       json_object_set_new(quality, "estimated_log_rmse", jnum(e));
       /* an early-stopped scan: what the rest would have brought, as the
        * stop rule saw it (stop_gain) */
@@ -956,9 +1063,10 @@ static void final_opts(btfd_scan_t *s, btf_recon_opts_t *o)
 static void err_log_open(solver_ctx_t *c)
 {
   btfd_scan_t *s = c->s;
-  const int n = s->sched.n_steps;
+  const int n = s->n_cap;
   char path[1200];
   snprintf(path, sizeof path, "%s/running_err.tsv", s->spec.scan_dir);
+  c->rec_n = n;
   c->rec_err = malloc(sizeof(double) * (size_t)(n > 0 ? n : 1));
   c->rec_sum = calloc((size_t)(n > 0 ? n : 1), sizeof(uint64_t));
   if (!c->rec_err || !c->rec_sum) {

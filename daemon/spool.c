@@ -23,7 +23,9 @@
 
 uint64_t btfd_spool_schedule_fp(const btfd_scan_t *s)
 {
-  return btf_sched_fingerprint(&s->sched);
+  /* the schedule as loaded: a class switch (switch.c) amends its steps
+   * later, and every frame, before and after, belongs to this scan */
+  return s->spool_fp;
 }
 
 int btfd_spool_write(btfd_scan_t *s, btf_frame_t *f, char *path, size_t n, btf_error_t *err)

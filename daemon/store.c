@@ -609,6 +609,16 @@ int btfd_store_set_running(btfd_store_t *s, const char *id, int steps_total,
   return rc < 0 ? rc : 0;
 }
 
+int btfd_store_set_steps_total(btfd_store_t *s, const char *id, int steps_total,
+                               btf_error_t *err)
+{
+  lock(s);
+  int rc = RUN(s, err, "UPDATE scans SET steps_total = ? WHERE id = ?", I(steps_total), T(id));
+  unlock(s);
+  if (rc == 0) return btf_error_set(err, BTF_ENOTFOUND, "no scan '%s'", id);
+  return rc < 0 ? rc : 0;
+}
+
 int btfd_store_set_state(btfd_store_t *s, const char *id, int state, const char *message,
                          btf_error_t *err)
 {

@@ -94,6 +94,9 @@ int btfd_store_next(btfd_store_t *s, double now_s, double grace_s, btfd_scan_rec
  * finish: any -> a final state with history fields. */
 int btfd_store_set_running(btfd_store_t *s, const char *id, int steps_total,
                            const char *backends, btf_error_t *err);
+/* A class auto switch changed the scan's step count (scan.h). */
+int btfd_store_set_steps_total(btfd_store_t *s, const char *id, int steps_total,
+                               btf_error_t *err);
 int btfd_store_set_state(btfd_store_t *s, const char *id, int state, const char *message,
                          btf_error_t *err);
 int btfd_store_finish(btfd_store_t *s, const char *id, int state, const char *message,

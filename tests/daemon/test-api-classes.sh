@@ -16,10 +16,16 @@
 #    error. (Measured at n_s 24: 0.084 against 0.230, 1.26 against 17.2;
 #    the log-RMSE only 0.81 against 0.83: the S-matrix frames show neither
 #    basis a metal's dark entries.)
-#  - "class": "auto" runs the leather schedule and lets the final fit take
-#    the class whose log basis predicts the held-out frames best: on the
+#  - "class": "auto" starts on the leather schedule; after its first
+#    frames (the live estimate's first step) they choose the class, and the
+#    chosen class's schedule takes over with its steps not yet taken
+#    (amend.json; the "class" events, the status's class_switch, the
+#    history's steps_total and the result meta say so); the final fit takes
+#    the class whose log basis predicts every held-out frame best: on the
 #    metal it chooses metal (status message, "class" event, result meta,
-#    log) within 1.2x of the log-RMSE with class metal given, and on a
+#    log) within 1.2x of the log-RMSE with class metal given; killed -9
+#    after the switch it resumes on the switched schedule, and its result
+#    is the uninterrupted one's; on a
 #    fabric, with the lab's fabric class among the candidates, a fabric
 #    class within 1.2x of class fabric given; auto with the relative fit or
 #    a library log basis is refused;
@@ -30,7 +36,9 @@
 #    too few entries and another geometry refused, nothing registered); it
 #    survives a restart (STATE/classes.json), is trained from those BTFs on
 #    its first scan, and beats the leather defaults on a fabric; an entry
-#    added to the directory makes it "not built" again.
+#    added to the directory makes it "not built" again;
+#  - a sample from outside every class (the outside generator) scanned
+#    with class auto completes with the warning that it fits none of them.
 # $4 is the btf binary.
 . "$(dirname "$0")/lib.sh"
 BTF=$4
@@ -123,23 +131,81 @@ grep -q '^event: class' "$T/events-a.txt" && grep -q '"chosen":"metal"' "$T/even
 
 api GET "/api/v1/scans/$AID"
 [ "$(jfield class)" = auto ] || fail "auto scan's class: $(body)"
-grep -q 'class metal (chosen by the frames)' "$T/resp" || fail "the auto scan's message: $(body)"
+grep -q 'class metal (chosen by the frames' "$T/resp" || fail "the auto scan's message: $(body)"
 exrheader "$T/state/scans/$AID/result.exr" > "$T/hdr-a.txt" 2>&1 || fail "exrheader"
 grep -q 'class_choice' "$T/hdr-a.txt" && grep -q 'lowest held-out frame residual' "$T/hdr-a.txt" \
   || fail "the result's meta has no class choice"
-grep -q "scan: $AID: class auto: metal (held-out residual .*; the probe leather's" "$LOG" || fail "no choice in the log"
+grep -q "scan: $AID: class auto on the first [0-9]* steps: metal (held-out residual .*; the probe leather's .*its schedule takes over" "$LOG" \
+  || fail "no choice on the first frames in the log"
+grep -q "scan: $AID: class auto on all [0-9]* steps: metal (held-out residual" "$LOG" || fail "no final choice in the log"
+# the switch: the events, the status, the history and the result agree on
+# it, and the steps run are the leather schedule's first AT and the metal
+# schedule's others (amend.json; the spool frames' rotation and pattern)
+python3 - "$T/events-a.txt" "$T/resp" "$T/hdr-a.txt" "$T/state/scans/$AID/amend.json" \
+    "$T"/state/defaults/*-metal/schedule-smatrix-ns24-*[0-9a-f].json "$T"/state/defaults/*[0-9]/schedule-smatrix-ns24-*[0-9a-f].json <<'PY' || fail "the switch: $(body)"
+import json, re, sys
+ev = [json.loads(l[6:]) for l in open(sys.argv[1]) if l.startswith("data: {")]
+cls = [e for e in ev if "probe" in e and ("stage" in e or "switch" in e)]
+first = [e for e in cls if "switch" in e and "stage" not in e]
+sw = [e for e in cls if e.get("stage") == "switch"]
+assert len(first) == 1 and first[0]["chosen"] == "metal" and first[0]["probe"] == "leather" \
+    and first[0]["switch"] is True, cls
+assert set(first[0]["residuals"]) == {"leather", "fabric", "metal"}, first
+assert len(sw) == 1, cls
+sw = sw[0]
+st = json.load(open(sys.argv[2]))
+assert "the metal schedule from step %d)" % sw["at_step"] in st["message"], st
+assert st["steps_total"] == sw["steps_total"] == st["steps_done"], (st, sw)
+hdr = open(sys.argv[3]).read().replace('\\"', '"')
+m = re.search(r'"first_frames":\{.*?"switch":\{"at_step":(\d+),"steps_added":(\d+)', hdr)
+assert m and int(m.group(1)) == sw["at_step"] and int(m.group(2)) == sw["steps_added"], hdr[:400]
+am = json.load(open(sys.argv[4]))
+metal, leather = json.load(open(sys.argv[5])), json.load(open(sys.argv[6]))
+at = am["at"]
+def key(st): return (st["rotation"], st["pattern"])
+taken = {key(x) for x in leather["steps"][:at]}
+want = [i for i, x in enumerate(metal["steps"]) if key(x) not in taken]
+assert am["steps"] == want and am["n_steps"] == at + len(want) == st["steps_total"], (am, want)
+assert am["dropped"] == len(leather["steps"]) - at, am
+print("switch at step %d: %d metal steps added, %d leather steps dropped, %d in all"
+      % (at, len(want), am["dropped"], am["n_steps"]))
+PY
 judge "$AID" metal 99
 EA=$(metric "$AID" 'log-RMSE')
 awk -v a="$EA" -v m="$EM" 'BEGIN { exit !(a > 0 && a <= 1.2 * m) }' \
   || fail "metal with class auto: log-RMSE $EA, with class metal $EM: not within 1.2x"
-ok "class auto on a metal: chose metal, log-RMSE $EA against $EM with the class given"
+ok "class auto on a metal: chose metal on the first frames and switched to its schedule, log-RMSE $EA against $EM with the class given"
+# kill -9 after the switch: the resumed scan walks the switched schedule
+# (amend.json), replays its frames, and its result is the uninterrupted one's
+submit '{"sample": "metal-auto-kill", "class": "auto", "n_s": 24, "noise_seed": 5}'
+KID=$SCAN
+AT=$(python3 -c "import json,sys; print(json.load(open(sys.argv[1]))['at'])" "$T/state/scans/$AID/amend.json")
+wait_steps "$KID" $((AT + 3)) 120
+[ -f "$T/state/scans/$KID/amend.json" ] || fail "no amend.json after step $((AT + 3))"
+api GET "/api/v1/scans/$KID"
+python3 - "$T/resp" "$AT" <<'PY' || fail "the running auto scan's status: $(body)"
+import json, sys
+st = json.load(open(sys.argv[1]))
+cs = st["class_switch"]
+assert st["state"] == "running" and cs["switched"] and cs["first_frames"] == "metal", st
+assert cs["at_step"] == int(sys.argv[2]) and st["steps_total"] == cs["at_step"] + cs["steps_added"], st
+PY
+kill9_btfd
+start_btfd "$T/btfd.conf"
+wait_state "$KID" completed 180
+api GET "/api/v1/scans/$KID"
+[ "$(jfield resumes)" -ge 1 ] || fail "the killed auto scan did not resume: $(body)"
+grep -q "scan: $KID: resumes the switch: class metal from step $AT" "$LOG" || fail "the resume did not read the switch"
+"$TRUTH" compare "$T/state/scans/$KID/result.exr" "$T/state/scans/$AID/result.exr" 1e-4 \
+  || fail "the auto scan killed after its switch differs from the uninterrupted one"
+ok "class auto killed -9 after the switch: resumed on the switched schedule, result equal to the uninterrupted one"
 # too few steps for the held-out check (fewer than 3): nothing to choose
 # by, so the probe's class stays, and the result says the choice was not made
 submit '{"sample": "metal-auto-short", "class": "auto", "n_s": 2}'
 wait_state "$SCAN" completed 180
 exrheader "$T/state/scans/$SCAN/result.exr" > "$T/hdr-s.txt" 2>&1 || fail "exrheader"
 grep -q '\\"made\\":false\|"made":false' "$T/hdr-s.txt" || fail "a 2-step auto scan's choice: $(grep -o 'class_choice.\{0,200\}' "$T/hdr-s.txt")"
-grep -q "scan: $SCAN: class auto: no class could be checked .*the probe leather is kept" "$LOG" \
+grep -q "scan: $SCAN: class auto: no class could be checked .*leather is kept" "$LOG" \
   || fail "no warning for the choice not made"
 ok "class auto on 2 steps: no held-out check, the probe's leather kept and the choice marked not made"
 stop_btfd
@@ -212,7 +278,7 @@ submit '{"sample": "fabric-auto", "class": "auto", "n_s": 24, "noise_seed": 5}'
 UID_=$SCAN
 wait_state "$UID_" completed 240
 api GET "/api/v1/scans/$UID_"
-CH=$(sed -n 's/.*class \([a-z-]*\) (chosen by the frames).*/\1/p' "$T/resp")
+CH=$(sed -n "s/.*class \([a-z-]*\) (chosen by the frames.*/\1/p" "$T/resp")
 judge "$UID_" fabric 99
 UL=$(metric "$UID_" 'log-RMSE')
 submit '{"sample": "fabric-given", "class": "fabric", "n_s": 24, "noise_seed": 5}'
@@ -223,6 +289,21 @@ echo "fabric with class auto: chose $CH, log-RMSE $UL (fabric given: $BL, lab-fa
 case "$CH" in fabric|lab-fabric) ;; *) fail "class auto on a fabric chose '$CH': $(body)" ;; esac
 awk -v u="$UL" -v f="$BL" 'BEGIN { exit !(u > 0 && u <= 1.2 * f) }' \
   || fail "fabric with class auto: log-RMSE $UL, with class fabric given $BL: not within 1.2x"
+# a sample that fits no class (the outside generator's dark leather with
+# hard shadows, docs/quality.md): class auto completes with a warning that
+# says so, as its headline (the status message)
+"$BTF" synth --generator outside --preset tiny --class outside-b --count 1 --out "$T/ob" \
+  >/dev/null 2>&1 || fail "btf synth --generator outside"
+stop_btfd
+conf "$T/ob.conf" 0.01 "sim.btf = $T/ob/outside-b-00.btf.d"
+start_btfd "$T/ob.conf"
+submit '{"sample": "outside-auto", "class": "auto", "n_s": 24, "noise_seed": 5}'
+wait_state "$SCAN" completed 240
+grep -q '"message":"quality warning[^"]*: the sample fits none of the 4 classes well (the best is [a-z-]*): sample outside the basis' "$T/resp" \
+  || fail "the outside sample with class auto: $(body)"
+ok "a sample that fits no class: class auto completes with 'fits none of the 4 classes well' as its warning"
+stop_btfd
+start_btfd "$T/btfd3.conf"
 cp -r "$T/one/fabric-00.btf.d" "$T/labdb/fabric-09.btf.d"
 api GET /api/v1/classes
 python3 - "$T/resp" <<'PY' || fail "classes after an entry was added: $(body)"

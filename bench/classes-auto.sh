@@ -1,0 +1,87 @@
+#!/bin/bash
+# classes-auto.sh — what "class": "auto" costs and gains through btfd itself
+# (issue 23), at `tiny` on the simulated rig: for held-out samples of each
+# built-in class (sim.material = CLASS:SEED, seeds the defaults never train
+# on), three scans of the same frames' noise seed:
+#   given   the sample's own class named at submit (its schedule, its basis);
+#   final   class auto, auto_switch off: the leather schedule throughout, the
+#           final fit chooses (the rule before the switch);
+#   switch  class auto as shipped: the first frames choose, the chosen
+#           class's schedule takes over, the final fit chooses again.
+# Each is scored against the rendered sample (the truth helper's log-RMSE),
+# with its rig time and steps. Prints one row per sample and scan kind, then
+# the medians of the ratios to `given`.
+#   bench/classes-auto.sh BTFD TRUTH [SEEDS...]   (default seeds: 97 98 99)
+# Run from the build directory's parent or anywhere: paths are as given.
+set -eu
+HERE=$(cd "$(dirname "$0")" && pwd)
+. "$HERE/../tests/daemon/lib.sh"
+shift 2
+SEEDS=${*:-97 98 99}
+OPTS='"n_s": 24, "noise_seed": 5'
+ROWS="$T/rows.tsv"
+: > "$ROWS"
+
+scan_one() { # KIND CLASS SEED BODY
+  submit "$4"
+  local id=$SCAN
+  wait_state "$id" completed 600
+  api GET "/api/v1/scans/$id"
+  local rig steps ch
+  rig=$(jfield rig_elapsed_s)
+  steps=$(jfield steps_total)
+  ch=$(sed -n 's/.*class \([a-z-]*\) (chosen by the frames.*/\1/p' "$T/resp")
+  "$TRUTH" truth "$T/state/scans/$id/result.exr" tiny "$2" "$3" 1e9 > "$T/t.txt" 2>/dev/null || true
+  local e
+  e=$(sed -n "s/^result vs [a-z]*:[0-9]*: .*log-RMSE \([0-9.eE+-]*\).*/\1/p" "$T/t.txt" | head -1)
+  printf '%s\t%s:%s\t%s\t%s\t%s\t%s\n' "$1" "$2" "$3" "${ch:-$2}" "$e" "$rig" "$steps" >> "$ROWS"
+  printf '%-7s %-12s chose %-8s log-RMSE %-8s rig %6.1f s, %s steps\n' "$1" "$2:$3" \
+    "${ch:-$2}" "$e" "$rig" "$steps"
+}
+
+for cls in leather fabric metal; do
+  for seed in $SEEDS; do
+    for sw in true false; do
+      conf "$T/btfd.conf" 0.01 "sim.material = $cls:$seed"
+      sed -i "s/^\[defaults\]$/[defaults]\nauto_switch = $sw/" "$T/btfd.conf"
+      start_btfd "$T/btfd.conf"
+      if [ "$sw" = true ]; then
+        scan_one given "$cls" "$seed" "{\"sample\": \"$cls-$seed-given\", \"class\": \"$cls\", $OPTS}"
+        scan_one switch "$cls" "$seed" "{\"sample\": \"$cls-$seed-sw\", \"class\": \"auto\", $OPTS}"
+      else
+        scan_one final "$cls" "$seed" "{\"sample\": \"$cls-$seed-fin\", \"class\": \"auto\", $OPTS}"
+      fi
+      stop_btfd
+    done
+  done
+done
+
+python3 - "$ROWS" <<'PY'
+import statistics, sys
+rows = [l.rstrip("\n").split("\t") for l in open(sys.argv[1])]
+by = {}
+for kind, sample, chose, e, rig, steps in rows:
+    by.setdefault(sample, {})[kind] = (chose, float(e), float(rig), int(steps))
+print()
+print("| sample | given: log-RMSE / rig s | auto, final choice only | auto with the switch |")
+print("|---|---|---|---|")
+ratios = {"final": ([], []), "switch": ([], [])}
+right = {"final": 0, "switch": 0}
+for s, k in by.items():
+    g = k["given"]
+    cells = ["%.3f / %.0f" % (g[1], g[2])]
+    for kind in ("final", "switch"):
+        c = k[kind]
+        cells.append("%.3f / %.0f (%s; %.2fx, rig %.2fx)" % (c[1], c[2], c[0], c[1] / g[1],
+                                                             c[2] / g[2]))
+        ratios[kind][0].append(c[1] / g[1])
+        ratios[kind][1].append(c[2] / g[2])
+        right[kind] += c[0] == s.split(":")[0]
+    print("| %s | %s |" % (s, " | ".join(cells)))
+n = len(by)
+for kind in ("final", "switch"):
+    e, r = ratios[kind]
+    print("%s: %d of %d chose the sample's class; log-RMSE vs given: median %.2fx, worst "
+          "%.2fx; rig time: median %.2fx" % (kind, right[kind], n, statistics.median(e), max(e),
+                                            statistics.median(r)))
+PY
