@@ -7,7 +7,10 @@
 #   final   class auto, auto_switch off: the leather schedule throughout, the
 #           final fit chooses (the rule before the switch);
 #   switch  class auto as shipped: the first frames choose, the chosen
-#           class's schedule takes over, the final fit chooses again.
+#           class's schedule takes over for the planned length, the final
+#           fit chooses again;
+#   extend  the same with auto_switch_extend: every step of the chosen
+#           schedule not yet taken.
 # Each is scored against the rendered sample (the truth helper's log-RMSE),
 # with its rig time and steps. Prints one row per sample and scan kind, then
 # the medians of the ratios to `given`.
@@ -31,6 +34,9 @@ scan_one() { # KIND CLASS SEED BODY
   rig=$(jfield rig_elapsed_s)
   steps=$(jfield steps_total)
   ch=$(sed -n 's/.*class \([a-z-]*\) (chosen by the frames.*/\1/p' "$T/resp")
+  # the switch, where the first frames made one: "the metal schedule from step 11"
+  local sw
+  sw=$(sed -n 's/.*(chosen by the frames; the \([a-z-]*\) schedule from step \([0-9]*\)).*/\1@\2/p' "$T/resp")
   "$TRUTH" truth "$T/state/scans/$id/result.exr" tiny "$2" "$3" 1e9 > "$T/t.txt" 2>/dev/null || true
   local e
   e=$(sed -n "s/^result vs [a-z]*:[0-9]*: .*log-RMSE \([0-9.eE+-]*\).*/\1/p" "$T/t.txt" | head -1)
@@ -41,16 +47,18 @@ scan_one() { # KIND CLASS SEED BODY
 
 for cls in leather fabric metal; do
   for seed in $SEEDS; do
-    for sw in true false; do
+    for mode in switch final extend; do
       conf "$T/btfd.conf" 0.01 "sim.material = $cls:$seed"
-      sed -i "s/^\[defaults\]$/[defaults]\nauto_switch = $sw/" "$T/btfd.conf"
+      case $mode in
+        switch) set -- yes no ;;
+        final) set -- no no ;;
+        extend) set -- yes yes ;;
+      esac
+      sed -i "s/^\[defaults\]$/[defaults]\nauto_switch = $1\nauto_switch_extend = $2/" "$T/btfd.conf"
       start_btfd "$T/btfd.conf"
-      if [ "$sw" = true ]; then
-        scan_one given "$cls" "$seed" "{\"sample\": \"$cls-$seed-given\", \"class\": \"$cls\", $OPTS}"
-        scan_one switch "$cls" "$seed" "{\"sample\": \"$cls-$seed-sw\", \"class\": \"auto\", $OPTS}"
-      else
-        scan_one final "$cls" "$seed" "{\"sample\": \"$cls-$seed-fin\", \"class\": \"auto\", $OPTS}"
-      fi
+      [ "$mode" = switch ] && scan_one given "$cls" "$seed" \
+        "{\"sample\": \"$cls-$seed-given\", \"class\": \"$cls\", $OPTS}"
+      scan_one "$mode" "$cls" "$seed" "{\"sample\": \"$cls-$seed-$mode\", \"class\": \"auto\", $OPTS}"
       stop_btfd
     done
   done
@@ -60,28 +68,32 @@ python3 - "$ROWS" <<'PY'
 import statistics, sys
 rows = [l.rstrip("\n").split("\t") for l in open(sys.argv[1])]
 by = {}
-for kind, sample, chose, e, rig, steps in rows:
-    by.setdefault(sample, {})[kind] = (chose, float(e), float(rig), int(steps))
+for kind, sample, chose, e, rig, steps, sw in rows:
+    by.setdefault(sample, {})[kind] = (chose, float(e), float(rig), int(steps), sw)
+kinds = ("final", "switch", "extend")
 print()
-print("| sample | given: log-RMSE / rig s | auto, final choice only | auto with the switch |")
-print("|---|---|---|---|")
-ratios = {"final": ([], []), "switch": ([], [])}
-right = {"final": 0, "switch": 0}
+print("| sample | given: log-RMSE / rig s | auto, final choice only | auto, switch (planned "
+      "length) | auto, switch (all its steps) |")
+print("|---|---|---|---|---|")
+ratios = {k: ([], []) for k in kinds}
+right = {k: 0 for k in kinds}
 for s, k in by.items():
     g = k["given"]
     cells = ["%.3f / %.0f" % (g[1], g[2])]
-    for kind in ("final", "switch"):
+    for kind in kinds:
         c = k[kind]
-        cells.append("%.3f / %.0f (%s; %.2fx, rig %.2fx)" % (c[1], c[2], c[0], c[1] / g[1],
-                                                             c[2] / g[2]))
+        sw = "" if c[4] == "-" else ", %s from step %s" % tuple(c[4].split("@"))
+        cells.append("%.3f / %.0f (%s%s; %.2fx, rig %.2fx)" % (c[1], c[2], c[0], sw,
+                                                              c[1] / g[1], c[2] / g[2]))
         ratios[kind][0].append(c[1] / g[1])
         ratios[kind][1].append(c[2] / g[2])
         right[kind] += c[0] == s.split(":")[0]
     print("| %s | %s |" % (s, " | ".join(cells)))
+print()
 n = len(by)
-for kind in ("final", "switch"):
+for kind in kinds:
     e, r = ratios[kind]
-    print("%s: %d of %d chose the sample's class; log-RMSE vs given: median %.2fx, worst "
-          "%.2fx; rig time: median %.2fx" % (kind, right[kind], n, statistics.median(e), max(e),
-                                            statistics.median(r)))
+    print("- %s: %d of %d chose the sample's class; log-RMSE against the class given: median "
+          "%.2fx, worst %.2fx; rig time: median %.2fx, worst %.2fx" % (
+              kind, right[kind], n, statistics.median(e), max(e), statistics.median(r), max(r)))
 PY

@@ -317,9 +317,9 @@ static int on_defaults(ctx_t *x, const char *key, const char *val)
     snprintf(c->cls, sizeof c->cls, "%s", val);
     return 0;
   }
-  if (!strcmp(key, "auto_switch")) {
-    if (p_bool(val, &c->auto_switch))
-      return btf_error_set(err, BTF_EINVAL, "auto_switch = '%s': expected true or false", val);
+  if (!strcmp(key, "auto_switch") || !strcmp(key, "auto_switch_extend")) {
+    if (p_bool(val, !strcmp(key, "auto_switch") ? &c->auto_switch : &c->auto_switch_extend))
+      return btf_error_set(err, BTF_EINVAL, "%s = '%s': expected yes or no", key, val);
     return 0;
   }
   if (!strcmp(key, "auto_probe_steps")) {

@@ -58,6 +58,7 @@ typedef struct btfd_config {
    * first, max(5, ceil(d / n_cam))) the frames choose a class, and with
    * auto_switch the scan goes on with the chosen class's schedule (scan.h) */
   int auto_switch;
+  int auto_switch_extend;      /* the switch adds all its steps not taken, not the planned length */
   int auto_probe_steps;
   int n_s;                     /* 0: automatic, ceil(1.5 d / n_cam) */
   int train_count;             /* leathers synthesised for the default basis */

@@ -668,7 +668,7 @@ static int await_switch(exec_ctx_t *x, int k)
   if (!rc && path[0]) {
     idx = malloc(sizeof(int) * (size_t)(alt.n_steps ? alt.n_steps : 1));
     if (!idx) rc = btf_error_set(&err, BTF_ENOMEM, "out of memory");
-    else btfd_scan__amend_plan(&s->sched, k, &alt, idx, &n, &dropped);
+    else btfd_scan__amend_plan(&s->sched, k, &alt, s->spec.switch_extend, idx, &n, &dropped);
     if (!rc && k + n > s->n_cap)
       rc = btf_error_set(&err, BTF_ERANGE, "%d steps from step %d: room for %d", n, k, s->n_cap);
   }

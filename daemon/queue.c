@@ -306,6 +306,7 @@ static void run_scan(btfd_queue_t *q, btfd_scan_rec_t *rec)
     if (!rc && is_auto) rc = auto_classes(q, &spec, opt_int(opt, "n_s", 0), &err);
     if (!rc && is_auto && cfg->auto_switch)
       spec.probe_steps = cfg->auto_probe_steps ? cfg->auto_probe_steps : BTFD_PROBE_LIVE;
+    spec.switch_extend = cfg->auto_switch_extend;
   }
   pthread_mutex_lock(&q->mu);
   q->preparing[0] = 0;

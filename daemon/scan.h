@@ -110,6 +110,8 @@ typedef struct btfd_scan_spec {
    * reads it back, so the schedule it resumes is the one its frames were
    * taken for. alt_sched_est: each class's calibration on its own
    * schedule, which the estimate uses from the switch on. */
+  int switch_extend;           /* 1: all the chosen schedule's steps not yet taken; 0: as
+                                  many as the probe's left out (the planned length) */
   int probe_steps;             /* 0: no choice before the final fit; BTFD_PROBE_LIVE: */
 #define BTFD_PROBE_LIVE (-1)   /* the live estimate's first step, max(5, ceil(d / n_cam)) */
   char alt_schedule[BTFD_ALT_MAX][1024];

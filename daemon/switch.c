@@ -6,7 +6,8 @@
  * applies the choice, never before probe_steps) the rest of the probe's
  * schedule is left out, and the chosen class's schedule steps whose
  * (rotation, pattern) no step 0..at-1 took run instead, in that schedule's
- * order. The frames already taken stay: every one is a measurement of the
+ * order: as many as were left out (the scan's planned length), rotation
+ * by rotation (amend_plan), or all of them (spec.switch_extend). The frames already taken stay: every one is a measurement of the
  * sample whatever basis reads it, and those that the chosen schedule has
  * too are not taken twice. Both schedules use the same code (btfd's
  * [defaults] code), which is checked: a pattern index then means the same
@@ -51,16 +52,49 @@ int btfd_scan__alt_fits(const btf_schedule_t *base, const btf_schedule_t *alt, b
 }
 
 int btfd_scan__amend_plan(const btf_schedule_t *base, int at, const btf_schedule_t *alt,
-                          int *idx, int *n, int *dropped)
+                          int extend, int *idx, int *n, int *dropped)
 {
-  *n = 0;
+  int m = 0;
   for (int i = 0; i < alt->n_steps; i++) {
     int taken = 0;
     for (int k = 0; k < at && !taken; k++)
       taken = base->steps[k].rot == alt->steps[i].rot && base->steps[k].pat == alt->steps[i].pat;
-    if (!taken) idx[(*n)++] = i;
+    if (!taken) idx[m++] = i;
   }
   *dropped = base->n_steps - at;
+  *n = m;
+  if (extend || m <= *dropped) return 0;
+  /* The scan's length as planned: as many as the probe's steps left out,
+   * rotation by rotation. Schedules go by rotation, so the steps left out
+   * are the views the scan has not seen yet: each rotation gets as many of
+   * the chosen schedule's steps as it loses (the first in that schedule's
+   * order), and what a rotation cannot fill goes to the first steps not
+   * picked. An even spread through the chosen schedule instead gave the
+   * rotations already walked steps the unseen ones needed: at `tiny` the
+   * held-out residual of a metal went from 0.09 to 0.23. */
+  const int nr = base->n_rot;
+  int left = *dropped;
+  int *want = calloc((size_t)(nr > 0 ? nr : 1), sizeof *want);
+  unsigned char *pick = calloc((size_t)m, 1);
+  if (!want || !pick) {
+    /* no memory for the balance: the first ones, still the planned length */
+    free(want), free(pick);
+    *n = *dropped;
+    return 0;
+  }
+  for (int k = at; k < base->n_steps; k++)
+    if (base->steps[k].rot >= 0 && base->steps[k].rot < nr) want[base->steps[k].rot]++;
+  for (int i = 0; i < m && left; i++) {
+    const int r = alt->steps[idx[i]].rot;
+    if (r >= 0 && r < nr && want[r] > 0) want[r]--, pick[i] = 1, left--;
+  }
+  for (int i = 0; i < m && left; i++)
+    if (!pick[i]) pick[i] = 1, left--;
+  int w = 0;
+  for (int i = 0; i < m; i++)
+    if (pick[i]) idx[w++] = idx[i];
+  free(want), free(pick);
+  *n = w;
   return 0;
 }
 

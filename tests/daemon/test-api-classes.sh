@@ -18,8 +18,8 @@
 #    basis a metal's dark entries.)
 #  - "class": "auto" starts on the leather schedule; after its first
 #    frames (the live estimate's first step) they choose the class, and the
-#    chosen class's schedule takes over with its steps not yet taken
-#    (amend.json; the "class" events, the status's class_switch, the
+#    chosen class's schedule takes over with its steps not yet taken, as
+#    many per rotation as the leather steps it leaves out (amend.json; the "class" events, the status's class_switch, the
 #    history's steps_total and the result meta say so); the final fit takes
 #    the class whose log basis predicts every held-out frame best: on the
 #    metal it chooses metal (status message, "class" event, result meta,
@@ -164,7 +164,25 @@ metal, leather = json.load(open(sys.argv[5])), json.load(open(sys.argv[6]))
 at = am["at"]
 def key(st): return (st["rotation"], st["pattern"])
 taken = {key(x) for x in leather["steps"][:at]}
-want = [i for i, x in enumerate(metal["steps"]) if key(x) not in taken]
+full = [i for i, x in enumerate(metal["steps"]) if key(x) not in taken]
+# the planned length: each rotation gets as many metal steps as it loses
+# leather ones, the first in the metal schedule's order; the rest of the
+# budget goes to the first not picked
+drop = len(leather["steps"]) - at
+loses = {}
+for x in leather["steps"][at:]:
+    loses[x["rotation"]] = loses.get(x["rotation"], 0) + 1
+pick = []
+for i in full:
+    r = metal["steps"][i]["rotation"]
+    if len(pick) < drop and loses.get(r, 0) > 0:
+        loses[r] -= 1
+        pick.append(i)
+for i in full:
+    if len(pick) < drop and i not in pick:
+        pick.append(i)
+want = sorted(pick, key=full.index)
+assert len(want) == min(drop, len(full)) and len(set(want)) == len(want), (full, want)
 assert am["steps"] == want and am["n_steps"] == at + len(want) == st["steps_total"], (am, want)
 assert am["dropped"] == len(leather["steps"]) - at, am
 print("switch at step %d: %d metal steps added, %d leather steps dropped, %d in all"
