@@ -4,9 +4,9 @@
 # built-in class (sim.material = CLASS:SEED, seeds the defaults never train
 # on), three scans of the same frames' noise seed:
 #   given   the sample's own class named at submit (its schedule, its basis);
-#   final   class auto, auto_switch off: the leather schedule throughout, the
-#           final fit chooses (the rule before the switch);
-#   switch  class auto as shipped: the first frames choose, the chosen
+#   final   class auto as shipped (auto_switch off): the leather schedule
+#           throughout, the final fit chooses;
+#   switch  class auto with auto_switch: the first frames choose, the chosen
 #           class's schedule takes over for the planned length, the final
 #           fit chooses again;
 #   extend  the same with auto_switch_extend: every step of the chosen
@@ -40,9 +40,11 @@ scan_one() { # KIND CLASS SEED BODY
   "$TRUTH" truth "$T/state/scans/$id/result.exr" tiny "$2" "$3" 1e9 > "$T/t.txt" 2>/dev/null || true
   local e
   e=$(sed -n "s/^result vs [a-z]*:[0-9]*: .*log-RMSE \([0-9.eE+-]*\).*/\1/p" "$T/t.txt" | head -1)
-  printf '%s\t%s:%s\t%s\t%s\t%s\t%s\n' "$1" "$2" "$3" "${ch:-$2}" "$e" "$rig" "$steps" >> "$ROWS"
-  printf '%-7s %-12s chose %-8s log-RMSE %-8s rig %6.1f s, %s steps\n' "$1" "$2:$3" \
-    "${ch:-$2}" "$e" "$rig" "$steps"
+  [ "$1" = given ] && ch=$2
+  printf '%s\t%s:%s\t%s\t%s\t%s\t%s\t%s\n' "$1" "$2" "$3" "${ch:-?}" "$e" "$rig" "$steps" \
+    "${sw:--}" >> "$ROWS"
+  printf '%-7s %-12s chose %-8s log-RMSE %-8s rig %6.1f s, %s steps, switch %s\n' "$1" "$2:$3" \
+    "${ch:-?}" "$e" "$rig" "$steps" "${sw:--}"
 }
 
 for cls in leather fabric metal; do

@@ -44,7 +44,7 @@ void btfd_config_default(btfd_config_t *c)
   snprintf(c->preset, sizeof c->preset, "small");
   snprintf(c->code, sizeof c->code, "smatrix");
   snprintf(c->cls, sizeof c->cls, "leather");
-  c->auto_switch = 1;
+  c->auto_switch = 0;
   c->auto_probe_steps = 0;
   c->n_s = 0;
   c->train_count = 8;

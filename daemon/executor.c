@@ -835,12 +835,15 @@ void *btfd_executor_main(void *arg)
   } else if (solve && s->st.warning[0]) {
     /* completed, and says so: the result's quality warning is the status
      * message the store keeps */
+    /* room left for the class auto choice appended below (its ~80 chars) */
+    const int w = s->st.cls_chosen[0] ? 120 : 200;
     if (isfinite(s->st.est_log_rmse))
       snprintf(s->st.message, sizeof s->st.message,
-               "quality warning (estimated log-RMSE %.3g): %.200s", s->st.est_log_rmse,
+               "quality warning (estimated log-RMSE %.3g): %.*s", s->st.est_log_rmse, w,
                s->st.warning);
     else
-      snprintf(s->st.message, sizeof s->st.message, "quality warning: %.230s", s->st.warning);
+      snprintf(s->st.message, sizeof s->st.message, "quality warning: %.*s", w + 30,
+               s->st.warning);
   } else if (solve && isfinite(s->st.est_log_rmse)) {
     snprintf(s->st.message, sizeof s->st.message, "quality ok: estimated log-RMSE %.3g",
              s->st.est_log_rmse);

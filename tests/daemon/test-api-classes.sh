@@ -16,8 +16,9 @@
 #    error. (Measured at n_s 24: 0.084 against 0.230, 1.26 against 17.2;
 #    the log-RMSE only 0.81 against 0.83: the S-matrix frames show neither
 #    basis a metal's dark entries.)
-#  - "class": "auto" starts on the leather schedule; after its first
-#    frames (the live estimate's first step) they choose the class, and the
+#  - "class": "auto" starts on the leather schedule; with auto_switch on,
+#    after its first frames (the live estimate's first step) they choose
+#    the class, and the
 #    chosen class's schedule takes over with its steps not yet taken, as
 #    many per rotation as the leather steps it leaves out (amend.json; the "class" events, the status's class_switch, the
 #    history's steps_total and the result meta say so); the final fit takes
@@ -54,6 +55,10 @@ judge() {
 metric() { sed -n "s/^result vs [a-z]*:[0-9]*: .*$2 \([0-9.eE+-]*\).*/\1/p" "$T/t-$1.txt"; }
 
 conf "$T/btfd.conf" 0.01 "sim.material = metal:99"
+# the switch of schedule is off by default (docs/classes.md: at tiny it
+# costs more than it brings); this part tests it, the fabric part below
+# tests auto without it
+echo "auto_switch = yes" >> "$T/btfd.conf"
 start_btfd "$T/btfd.conf"
 api GET /api/v1/classes
 expect 200 "classes"
