@@ -43,7 +43,7 @@ void btfd_config_default(btfd_config_t *c)
   c->min_free_mb = 256;
   snprintf(c->preset, sizeof c->preset, "small");
   snprintf(c->code, sizeof c->code, "smatrix");
-  snprintf(c->cls, sizeof c->cls, "leather");
+  snprintf(c->cls, sizeof c->cls, "auto");
   c->auto_switch = 0;
   c->auto_probe_steps = 0;
   c->n_s = 0;

@@ -52,7 +52,8 @@ typedef struct btfd_config {
   /* [defaults] */
   char preset[256];            /* rig geometry: preset name or rig file */
   char code[32];               /* smatrix | identity | klimit:K | arc:K (patterns.h) */
-  char cls[32];                /* the material class of a default scan that names none:
+  char cls[32];                /* the material class of a default scan that names none
+                                  (auto, the built-in default, or a class):
                                   leather, fabric or metal (defaults.h) */
   /* "class": "auto": after auto_probe_steps steps (0: the live estimate's
    * first, max(5, ceil(d / n_cam))) the frames choose a class, and with

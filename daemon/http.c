@@ -1141,7 +1141,8 @@ static enum MHD_Result route_classes(btfd_http_t *h, struct MHD_Connection *c, i
                     "dir", cl.dir);
     json_array_append_new(a, o);
   }
-  return send_json(h, c, 200, json_pack("{s:o}", "classes", a));
+  /* "auto": no class is the default, the frames choose */
+  return send_json(h, c, 200, json_pack("{s:o,s:s}", "classes", a, "default", h->cfg->cls));
 }
 
 static enum MHD_Result route(btfd_http_t *h, struct MHD_Connection *c, const char *url,

@@ -316,6 +316,30 @@ static int write_preview(solver_ctx_t *c, btf_error_t *err)
  * `small`). It never holds a frame back: the queue's grace (5 s) is far
  * above the budget. A check that fails is logged and skipped: the estimate
  * is a report, not the scan. */
+/* The kept frames on n_sub texels, evenly strided (the live checks fit a
+ * subset: a statistic), with the final fit's mask (saturation, and no
+ * non-finite value). *Y and *mk are allocated here. */
+static int texel_subset(const solver_ctx_t *c, int n_sub, float **Y, uint8_t **mk,
+                        btf_error_t *err)
+{
+  const int n_tx = c->s->n_tx;
+  const size_t ne = (size_t)c->n_keep * n_sub;
+  *Y = malloc(sizeof(float) * (ne ? ne : 1));
+  *mk = malloc(ne ? ne : 1);
+  if (!*Y || !*mk) {
+    free(*Y), free(*mk);
+    *Y = NULL, *mk = NULL;
+    return btf_error_set(err, BTF_ENOMEM, "out of memory");
+  }
+  for (long r = 0; r < c->n_keep; r++)
+    for (int i = 0; i < n_sub; i++) {
+      const size_t j = (size_t)((double)i * n_tx / n_sub), src = (size_t)r * n_tx + j;
+      (*Y)[(size_t)r * n_sub + i] = c->KY[src];
+      (*mk)[(size_t)r * n_sub + i] = c->KM[src] && isfinite(c->KY[src]);
+    }
+  return 0;
+}
+
 #define EST_BUDGET_S 0.5
 #define EST_MIN_TEXELS 16
 static void live_estimate(solver_ctx_t *c)
@@ -335,19 +359,12 @@ static void live_estimate(solver_ctx_t *c)
   int n_sub = c->est_per_texel_s > 0 ? (int)(EST_BUDGET_S / c->est_per_texel_s) : 4 * EST_MIN_TEXELS;
   if (n_sub < EST_MIN_TEXELS) n_sub = EST_MIN_TEXELS;
   if (n_sub > n_tx) n_sub = n_tx;
-  const size_t ne = (size_t)c->n_keep * n_sub;
-  float *Y = malloc(sizeof(float) * ne);
-  uint8_t *mk = malloc(ne);
+  float *Y = NULL;
+  uint8_t *mk = NULL;
   btf_logmux_rows_t rows = {0};
   btf_error_t err = {0};
   btf_logmux_heldout_t ho = {0};
-  int rc = !Y || !mk ? btf_error_set(&err, BTF_ENOMEM, "out of memory") : 0;
-  for (long r = 0; !rc && r < c->n_keep; r++)
-    for (int i = 0; i < n_sub; i++) {
-      const size_t j = (size_t)((double)i * n_tx / n_sub), src = (size_t)r * n_tx + j;
-      Y[(size_t)r * n_sub + i] = c->KY[src];
-      mk[(size_t)r * n_sub + i] = c->KM[src] && isfinite(c->KY[src]);
-    }
+  int rc = texel_subset(c, n_sub, &Y, &mk, &err);
   if (!rc) rc = btf_sched_logmux_rows(&s->sched, s->geom, c->steps, (int)n_steps, &rows, &err);
   rows.noise = c->KN;
   btf_logfit_opts_t fo;
@@ -737,18 +754,11 @@ static void decide_class(solver_ctx_t *c)
   const int nc = s->n_cam, n_tx = s->n_tx;
   const long n_steps = c->n_keep / nc;
   const int n_sub = n_tx < DECIDE_TEXELS ? n_tx : DECIDE_TEXELS;
-  const size_t ne = (size_t)c->n_keep * n_sub;
-  float *Y = malloc(sizeof(float) * (ne ? ne : 1));
-  uint8_t *mk = malloc(ne ? ne : 1);
+  float *Y = NULL;
+  uint8_t *mk = NULL;
   btf_logmux_rows_t rows = {0};
   btf_error_t err = {0};
-  int rc = !Y || !mk ? btf_error_set(&err, BTF_ENOMEM, "out of memory") : 0;
-  for (long r = 0; !rc && r < c->n_keep; r++)
-    for (int i = 0; i < n_sub; i++) {
-      const size_t j = (size_t)((double)i * n_tx / n_sub), src = (size_t)r * n_tx + j;
-      Y[(size_t)r * n_sub + i] = c->KY[src];
-      mk[(size_t)r * n_sub + i] = c->KM[src] && isfinite(c->KY[src]);
-    }
+  int rc = texel_subset(c, n_sub, &Y, &mk, &err);
   if (!rc) rc = btf_sched_logmux_rows(&s->sched, s->geom, c->steps, (int)n_steps, &rows, &err);
   rows.noise = c->KN;
   btf_logfit_opts_t fo;

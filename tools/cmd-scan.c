@@ -183,7 +183,7 @@ static int do_wait(const client_t *c, const char *id)
   char path[256];
   snprintf(path, sizeof path, "/scans/%s", id);
   int tty = isatty(2), drawn = 0, errors = 0;
-  char last_state[32] = "";
+  char last_state[32] = "", last_msg[300] = "";
   for (;;) {
     json_t *j = call_json(c, "GET", path, NULL, 0);
     if (!j) {
@@ -222,13 +222,23 @@ static int do_wait(const client_t *c, const char *id)
       snprintf(errs + o, sizeof errs - o, "  est. log-RMSE %.3f", est);
     else
       snprintf(errs + o, sizeof errs - o, "  est. log-RMSE -");
-    if (tty) {
+    /* before the first step the message is what the scan waits for (a
+     * class's first build takes minutes): shown instead of the numbers */
+    const char *pmsg = jstr(j, "message");
+    const int preparing = !(total > 0) && *pmsg && !state_terminal(state);
+    if (tty && preparing) {
+      fprintf(stderr, "\r%-9s %.150s\033[K", state, pmsg);
+      drawn = 1;
+    } else if (tty) {
       fprintf(stderr, "\r%s%s\033[K", line, errs);
       drawn = 1;
+    } else if (preparing && strcmp(pmsg, last_msg)) {
+      fprintf(stderr, "%-9s %s\n", state, pmsg);
     } else if (strcmp(state, last_state)) {
       fprintf(stderr, "%s%s\n", line, errs);
     }
     snprintf(last_state, sizeof last_state, "%s", state);
+    snprintf(last_msg, sizeof last_msg, "%s", preparing ? pmsg : "");
     if (state_terminal(state)) {
       if (drawn)
         fputc('\n', stderr);

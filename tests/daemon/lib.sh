@@ -53,6 +53,9 @@ ${3:-}
 preset = tiny
 select_trials = 200
 select_time_s = 0
+# leather unless a test says otherwise: the built-in class auto builds
+# every class on first use, which test-api-classes and the demo exercise
+class = leather
 EOC
 }
 

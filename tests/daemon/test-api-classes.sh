@@ -31,7 +31,7 @@
 #    class within 1.2x of class fabric given; auto with the relative fit or
 #    a library log basis is refused;
 #  - [defaults] class is the class of a scan that names none, and is stored
-#    with the scan at submit;
+#    with the scan at submit; without one it is auto, and /classes says so;
 #  - a lab's class: a directory of stored BTFs (here `btf synth` fabrics of
 #    another seed) registered with POST /api/v1/classes (bad names, paths,
 #    too few entries and another geometry refused, nothing registered); it
@@ -67,7 +67,7 @@ import json, sys
 c = json.load(open(sys.argv[1]))["classes"]
 assert [x["name"] for x in c] == ["leather", "fabric", "metal"], c
 assert all(x["state"] == "not built" and x["basis_fingerprint"] is None for x in c), c
-assert [x["default"] for x in c] == [True, False, False], c
+assert [x["default"] for x in c] == [True, False, False], c  # lib.sh's conf: leather
 assert all(x["train_count"] == 8 and x["rank"] > 0 and x["dims"] > 0 for x in c), c
 PY
 ok "GET /api/v1/classes: three classes, none built, leather the default"
@@ -246,7 +246,23 @@ stop_btfd
 printf '[defaults]\nclass = steel\n' > "$T/bad.conf"
 "$BTFD" --check-config "$T/bad.conf" > "$T/cc.txt" 2>&1 && fail "class = steel accepted"
 grep -q "class = 'steel'" "$T/cc.txt" || fail "config error: $(cat "$T/cc.txt")"
-ok "[defaults] class is a scan's class when it names none; an unknown one is a config error"
+# the built-in default is auto: a config that names no class
+grep -v '^class = ' "$T/btfd2.conf" | grep -v '^# leather unless\|^# every class on first' > "$T/btfd-auto.conf"
+start_btfd "$T/btfd-auto.conf"
+api GET /api/v1/classes
+python3 - "$T/resp" <<'PY' || fail "classes with the built-in default: $(body)"
+import json, sys
+r = json.load(open(sys.argv[1]))
+assert r["default"] == "auto" and not any(x["default"] for x in r["classes"]), r
+PY
+api POST /api/v1/scans '{"sample": "default-auto", "n_s": 12}'
+expect 202 "submit without a class, built-in default"
+DID=$(jfield id)
+api GET "/api/v1/scans/$DID"
+[ "$(jfield class)" = auto ] || fail "the built-in default class: $(body)"
+api POST /api/v1/scans/"$DID"/abort '{}'
+stop_btfd
+ok "[defaults] class is a scan's class when it names none (auto when the config names none); an unknown one is a config error"
 
 # -- a lab's class from a directory
 "$BTF" synth --preset tiny --class fabric --count 4 --seed 7 --out "$T/labdb" 2>/dev/null

@@ -30,7 +30,9 @@ int main(int argc, char **argv)
     CHECK_MSG(!strcmp(a.rig_kv.key[i], b.rig_kv.key[i]) &&
               !strcmp(a.rig_kv.val[i], b.rig_kv.val[i]), "[rig] %s", a.rig_kv.key[i]);
   CHECK(!strcmp(a.preset, b.preset) && !strcmp(a.code, b.code) && a.n_s == b.n_s);
-  CHECK(!strcmp(a.cls, b.cls) && !strcmp(a.cls, "leather"));
+  CHECK(!strcmp(a.cls, b.cls) && !strcmp(a.cls, "auto"));
+  CHECK(a.auto_switch == b.auto_switch && a.auto_switch == 0);
+  CHECK(a.auto_switch_extend == b.auto_switch_extend && a.auto_probe_steps == b.auto_probe_steps);
   CHECK(a.train_count == b.train_count && a.train_seed == b.train_seed);
   CHECK(a.rank == b.rank && a.dims == b.dims && a.train_iters == b.train_iters);
   CHECK(a.expo.snr_target == b.expo.snr_target && a.expo.low_frac == b.expo.low_frac);

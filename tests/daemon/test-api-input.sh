@@ -222,6 +222,9 @@ done
 check_bad '[defaults]\nfinal_fit = logarithmic\n' 'c.conf:2: final_fit'
 check_bad '[defaults]\nlog_gamma = -1\n' 'c.conf:2: log_gamma'
 check_bad '[defaults]\nlog_shrink_rank = 0\n' 'c.conf:2: log_shrink_rank'
+check_bad '[defaults]\nauto_switch = sometimes\n' "c.conf:2: auto_switch = 'sometimes': expected yes or no"
+check_bad '[defaults]\nauto_switch_extend = 2\n' 'c.conf:2: auto_switch_extend'
+check_bad '[defaults]\nauto_probe_steps = -1\n' 'c.conf:2: auto_probe_steps'
 check_bad 'garbage line\n' 'c.conf:1'
 # each backend's own keys and values, as its open reads them (issue 19, item 8)
 check_bad '[rig]\nsim.noise = maybe\n' "sim.noise = 'maybe' is not on/off"
