@@ -28,6 +28,9 @@ aravis_dep = dependency('aravis-0.8', required : get_option('aravis'))
 usb_dep = dependency('libusb-1.0', required : get_option('usb'))
 
 top_inc = include_directories('.')
+# the one version string: btf --version, btfd --version, /health, /metrics
+configure_file(output : 'btf-version.h',
+               configuration : {'BTF_VERSION' : '"' + meson.project_version() + '"'})
 
 subdir('core')
 subdir('config')

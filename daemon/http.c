@@ -38,6 +38,7 @@
  * while the guard holds it.
  */
 #include "daemon/http.h"
+#include "btf-version.h"
 #include "daemon/defaults.h"
 
 #include <arpa/inet.h>
@@ -1170,7 +1171,7 @@ static enum MHD_Result route(btfd_http_t *h, struct MHD_Connection *c, const cha
                "%g)", free_mb, h->cfg->min_free_mb);
     json_t *o = json_pack("{s:s,s:s,s:f}", "status",
                           st ? "store unavailable" : low ? deg : qs.dome_lit ? "alarm" : "ok",
-                          "version", "0.1.0", "uptime_s", btf_now_s() - h->t0);
+                          "version", BTF_VERSION, "uptime_s", btf_now_s() - h->t0);
     json_object_set_new(o, "free_mb", jnum(free_mb));
     json_object_set_new(o, "alarms", alarms_json(&qs));
     return send_json(h, c, st || low ? 503 : 200, o);

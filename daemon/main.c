@@ -18,6 +18,7 @@
  * for the life of the process, so two daemons never share one store.
  */
 #include "config/config.h"
+#include "btf-version.h"
 #include "daemon/config.h"
 #include "daemon/http.h"
 #include "daemon/queue.h"
@@ -163,7 +164,7 @@ int main(int argc, char **argv)
     case 'k': check = optarg; break;
     case 'A': archive = 1; break;
     case 'h': usage(stdout); return 0;
-    case 'V': printf("btfd 0.1.0\n"); return 0;
+    case 'V': printf("btfd %s\n", BTF_VERSION); return 0;
     default: usage(stderr); return 2;
     }
   }

@@ -3,6 +3,7 @@
  * Each sub-command lives in its own cmd-*.c with the signature
  * int cmd_NAME(int argc, char **argv) (argv[0] is the sub-command) and
  * returns a process exit status: 0 success, 1 failure, 2 usage error. */
+#include "btf-version.h"
 #include "tools/btf-tool.h"
 
 #include <cblas.h>
@@ -55,6 +56,10 @@ int main(int argc, char **argv)
   }
   if (!strcmp(argv[1], "-h") || !strcmp(argv[1], "--help") || !strcmp(argv[1], "help")) {
     usage(stdout);
+    return 0;
+  }
+  if (!strcmp(argv[1], "--version") || !strcmp(argv[1], "version")) {
+    printf("btf %s\n", BTF_VERSION);
     return 0;
   }
   for (size_t i = 0; i < sizeof cmds / sizeof cmds[0]; i++)

@@ -267,9 +267,9 @@ static int do_wait(const client_t *c, const char *id)
   }
 }
 
-static int usage(void)
+static int usage_to(FILE *f)
 {
-  fprintf(stderr,
+  fprintf(f,
           "usage: btf scan [--url URL] [--token T] COMMAND ...\n"
           "  submit NAME [--n-s N] [--early-stop] [--target-error E] [--target-log-rmse L]\n"
           "         [--stop-gain G] [--final-fit log|relative] [--class C] [--wait]\n"
@@ -281,6 +281,7 @@ static int usage(void)
           "URL defaults to $BTFD_URL or " SCAN_DEFAULT_URL "; the token to $BTFD_TOKEN.\n");
   return 2;
 }
+static int usage(void) { return usage_to(stderr); }
 
 static char *read_text(const char *path)
 {
@@ -312,6 +313,13 @@ int cmd_scan(int argc, char **argv)
   client_t c = {getenv("BTFD_URL"), getenv("BTFD_TOKEN")};
   if (!c.url || !*c.url)
     c.url = SCAN_DEFAULT_URL;
+  /* --help anywhere, on any verb, is the help: never a request (it once
+   * went out as GET /api/v1/scans/--help) */
+  for (int j = 1; j < argc; j++)
+    if (!strcmp(argv[j], "--help") || !strcmp(argv[j], "-h")) {
+      usage_to(stdout);
+      return 0;
+    }
   int i = 1;
   for (; i < argc && argv[i][0] == '-'; i++) {
     if (!strcmp(argv[i], "--url") && i + 1 < argc)
@@ -450,7 +458,7 @@ int cmd_scan(int argc, char **argv)
   if (i >= argc)
     goto out_usage;
   const char *id = argv[i++];
-  if (strchr(id, '/') || strchr(id, '?') || strlen(id) > 64) {
+  if (id[0] == '-' || strchr(id, '/') || strchr(id, '?') || strlen(id) > 64) {
     fprintf(stderr, "btf scan: bad scan id '%s'\n", id);
     goto out;
   }

@@ -47,6 +47,13 @@ int cmd_score(int argc, char **argv)
 {
   const char *res = NULL, *truth = NULL;
   for (int i = 1; i < argc; i++) {
+    if (!strcmp(argv[i], "--help") || !strcmp(argv[i], "-h")) {
+      printf("usage: btf score RESULT.exr --truth DIR.btf.d\n"
+             "Scores a factorised result against the ground-truth BTF (mean relative error,\n"
+             "log-RMSE, relative RMSE, median relative error, tone-mapped PSNR) and prints\n"
+             "the result's quality flags.\n");
+      return 0;
+    }
     if (!strcmp(argv[i], "--truth") && i + 1 < argc)
       truth = argv[++i];
     else if (argv[i][0] != '-' && !res)

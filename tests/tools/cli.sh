@@ -7,6 +7,8 @@
 # least as well as the held-out one, and the exit codes are 0/1/2 as documented.
 set -u
 BTF=$1
+BTFD=${2:-}
+VERSION=${3:-}
 T=$(mktemp -d "${TMPDIR:-/tmp}/btf-cli-XXXXXX")
 trap 'rm -rf "$T"' EXIT
 fail=0
@@ -14,6 +16,22 @@ check() { if ! eval "$2"; then echo "FAIL: $1" >&2; fail=1; fi; }
 
 "$BTF" synth --preset tiny --class leather --count 4 --seed 7 --out "$T/db" 2>"$T/synth.err"
 check "synth exits 0" '[ $? -eq 0 ]'
+
+# CLI conventions (issue 22, item 5): --help on every command and every
+# `scan` verb prints the usage to stdout and exits 0, sending nothing (no
+# daemon listens on the URL given); --version prints meson's version
+for c in synth train plan eval simulate reconstruct project score info import realism render \
+         "scan" "scan submit" "scan status" "scan wait" "scan pause" "scan result" "scan list"; do
+  # shellcheck disable=SC2086
+  BTFD_URL=http://127.0.0.1:1 "$BTF" $c --help >"$T/help.txt" 2>"$T/help.err"
+  r=$?
+  check "btf $c --help: exit $r, stdout $(head -c 60 "$T/help.txt"), stderr $(head -c 80 "$T/help.err")" \
+    '[ "$r" -eq 0 ] && grep -q "^usage: btf" "$T/help.txt" && [ ! -s "$T/help.err" ]'
+done
+check "btf --version" '[ "$("$BTF" --version)" = "btf $VERSION" ]'
+[ -n "$BTFD" ] && check "btfd --version" '[ "$("$BTFD" --version)" = "btfd $VERSION" ]'
+check "a scan id that is an option is refused, not requested" \
+  '! BTFD_URL=http://127.0.0.1:1 "$BTF" scan status --bogus 2>"$T/id.err" && grep -q "bad scan id" "$T/id.err"'
 check "synth wrote 4 entries" '[ $(ls -d "$T"/db/*.btf.d | wc -l) -eq 4 ]'
 
 "$BTF" info "$T/db/leather-00.btf.d" >"$T/info.txt"

@@ -2,7 +2,8 @@
 test('config', executable('test-config', 'test-config.c',
        include_directories : [top_inc, test_inc], dependencies : [config_dep]),
      args : [meson.project_source_root() / 'config' / 'rigs'], suite : 'unit')
-test('cli', find_program('cli.sh'), args : [btf_exe], suite : 'unit', timeout : 300)
+test('cli', find_program('cli.sh'), args : [btf_exe, btfd_exe, meson.project_version()],
+     suite : 'unit', timeout : 300)
 test('plan', executable('test-plan', 'test-plan.c',
        include_directories : [top_inc, test_inc], dependencies : [btf_plan_dep]),
      suite : 'unit', timeout : 60)
