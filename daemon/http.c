@@ -159,8 +159,10 @@ static void count(btfd_http_t *h, int status)
   else atomic_fetch_add(&h->req_5xx, 1);
 }
 
-static enum MHD_Result send_text(btfd_http_t *h, struct MHD_Connection *c, int status,
-                                 const char *ctype, char *text, size_t len)
+/* location: the Location header of a 201/202 (what was created), or NULL */
+static enum MHD_Result send_text_at(btfd_http_t *h, struct MHD_Connection *c, int status,
+                                    const char *ctype, char *text, size_t len,
+                                    const char *location)
 {
   struct MHD_Response *r =
       MHD_create_response_from_buffer(len, text, MHD_RESPMEM_MUST_FREE);
@@ -171,14 +173,21 @@ static enum MHD_Result send_text(btfd_http_t *h, struct MHD_Connection *c, int s
   MHD_add_response_header(r, "Content-Type", ctype);
   MHD_add_response_header(r, "Cache-Control", "no-store");
   if (status == 401) MHD_add_response_header(r, "WWW-Authenticate", "Bearer realm=\"btfd\"");
+  if (location) MHD_add_response_header(r, "Location", location);
   enum MHD_Result ret = MHD_queue_response(c, status, r);
   MHD_destroy_response(r);
   count(h, status);
   return ret;
 }
 
-static enum MHD_Result send_json(btfd_http_t *h, struct MHD_Connection *c, int status,
-                                 json_t *j)
+static enum MHD_Result send_text(btfd_http_t *h, struct MHD_Connection *c, int status,
+                                 const char *ctype, char *text, size_t len)
+{
+  return send_text_at(h, c, status, ctype, text, len, NULL);
+}
+
+static enum MHD_Result send_json_at(btfd_http_t *h, struct MHD_Connection *c, int status,
+                                    json_t *j, const char *location)
 {
   char *s = json_dumps(j, JSON_COMPACT);
   json_decref(j);
@@ -191,7 +200,13 @@ static enum MHD_Result send_json(btfd_http_t *h, struct MHD_Connection *c, int s
     s = t;
     n++;
   }
-  return send_text(h, c, status, "application/json", s, n);
+  return send_text_at(h, c, status, "application/json", s, n, location);
+}
+
+static enum MHD_Result send_json(btfd_http_t *h, struct MHD_Connection *c, int status,
+                                 json_t *j)
+{
+  return send_json_at(h, c, status, j, NULL);
 }
 
 static enum MHD_Result send_error(btfd_http_t *h, struct MHD_Connection *c, int status,
@@ -809,8 +824,8 @@ static enum MHD_Result route_submit(btfd_http_t *h, struct MHD_Connection *c, re
   btfd_queue_kick(h->q);
   char href[80];
   snprintf(href, sizeof href, "/api/v1/scans/%s", id);
-  return send_json(h, c, 202, json_pack("{s:s,s:s,s:s}", "id", id, "state", "queued", "href",
-                                        href));
+  return send_json_at(h, c, 202, json_pack("{s:s,s:s,s:s}", "id", id, "state", "queued",
+                                           "href", href), href);
 }
 
 static int parse_time(json_t *v, double *out)
@@ -969,6 +984,12 @@ static enum MHD_Result route_rig(btfd_http_t *h, struct MHD_Connection *c)
   return send_json(h, c, 200, o);
 }
 
+/* Prometheus text format: every metric gets its HELP and TYPE lines */
+static void mhead(FILE *f, const char *name, const char *type, const char *help)
+{
+  fprintf(f, "# HELP %s %s\n# TYPE %s %s\n", name, help, name, type);
+}
+
 static enum MHD_Result route_metrics(btfd_http_t *h, struct MHD_Connection *c)
 {
   btfd_queue_snap_t s;
@@ -981,85 +1002,97 @@ static enum MHD_Result route_metrics(btfd_http_t *h, struct MHD_Connection *c)
   size_t len = 0;
   FILE *f = open_memstream(&buf, &len);
   if (!f) return send_error(h, c, 503, "unavailable", "out of memory");
-  fprintf(f, "# HELP btfd_uptime_seconds Seconds since btfd started.\n"
-             "# TYPE btfd_uptime_seconds gauge\nbtfd_uptime_seconds %.3f\n",
-          btf_now_s() - h->t0);
-  {
-    btfd_queue_snap_t qs;
-    btfd_queue_snapshot(h->q, &qs);
-    fprintf(f, "# HELP btfd_dome_may_be_lit 1 while an LEDs-off is unconfirmed (btfd retries it).\n"
-               "# TYPE btfd_dome_may_be_lit gauge\nbtfd_dome_may_be_lit %d\n"
-               "# TYPE btfd_dome_off_tries_total counter\nbtfd_dome_off_tries_total %ld\n",
-            qs.dome_lit, qs.dome_off_tries);
-  }
-  fprintf(f, "# HELP btfd_scans Scans in the store by state.\n# TYPE btfd_scans gauge\n");
+  mhead(f, "btfd_build_info", "gauge", "Always 1; the labels name this btfd.");
+  fprintf(f, "btfd_build_info{version=\"%s\"} 1\n", BTF_VERSION);
+  mhead(f, "btfd_uptime_seconds", "gauge", "Seconds since btfd started.");
+  fprintf(f, "btfd_uptime_seconds %.3f\n", btf_now_s() - h->t0);
+  mhead(f, "btfd_dome_may_be_lit", "gauge",
+        "1 while an LEDs-off is unconfirmed (btfd retries it).");
+  fprintf(f, "btfd_dome_may_be_lit %d\n", s.dome_lit);
+  mhead(f, "btfd_dome_off_tries_total", "counter",
+        "LEDs-off retries sent while the dome may be lit.");
+  fprintf(f, "btfd_dome_off_tries_total %ld\n", s.dome_off_tries);
+  mhead(f, "btfd_scans", "gauge", "Scans in the store by state.");
   for (int i = 0; i < 7; i++)
     fprintf(f, "btfd_scans{state=\"%s\"} %ld\n", btfd_state_name(i), counts[i]);
-  fprintf(f, "# HELP btfd_frames_stored Merged camera frames recorded in the store.\n"
-             "# TYPE btfd_frames_stored gauge\nbtfd_frames_stored %ld\n", frames);
-  fprintf(f, "# HELP btfd_steps_recorded_total Steps recorded since start.\n"
-             "# TYPE btfd_steps_recorded_total counter\nbtfd_steps_recorded_total %ld\n",
-          s.frames_recorded);
-  fprintf(f, "# HELP btfd_scans_started_total Scans the dispatcher started since start.\n"
-             "# TYPE btfd_scans_started_total counter\nbtfd_scans_started_total %ld\n"
-             "# TYPE btfd_scans_failed_total counter\nbtfd_scans_failed_total %ld\n",
-          s.scans_run, s.scans_failed);
-  fprintf(f, "# HELP btfd_http_requests_total Answered requests by status class.\n"
-             "# TYPE btfd_http_requests_total counter\n"
-             "btfd_http_requests_total{class=\"2xx\"} %ld\n"
+  mhead(f, "btfd_frames_stored", "gauge", "Merged camera frames recorded in the store.");
+  fprintf(f, "btfd_frames_stored %ld\n", frames);
+  mhead(f, "btfd_steps_recorded_total", "counter", "Steps recorded since start.");
+  fprintf(f, "btfd_steps_recorded_total %ld\n", s.frames_recorded);
+  mhead(f, "btfd_scans_started_total", "counter", "Scans the dispatcher started since start.");
+  fprintf(f, "btfd_scans_started_total %ld\n", s.scans_run);
+  mhead(f, "btfd_scans_failed_total", "counter", "Scans that failed since start.");
+  fprintf(f, "btfd_scans_failed_total %ld\n", s.scans_failed);
+  mhead(f, "btfd_http_requests_total", "counter", "Answered requests by status class.");
+  fprintf(f, "btfd_http_requests_total{class=\"2xx\"} %ld\n"
              "btfd_http_requests_total{class=\"4xx\"} %ld\n"
              "btfd_http_requests_total{class=\"5xx\"} %ld\n",
           atomic_load(&h->req_2xx), atomic_load(&h->req_4xx), atomic_load(&h->req_5xx));
-  fprintf(f, "# HELP btfd_http_connections_shut_total Connections the guard shut before their "
-             "headers came: past header_timeout_s, or the oldest waiting under pressure.\n"
-             "# TYPE btfd_http_connections_shut_total counter\n"
-             "btfd_http_connections_shut_total{reason=\"header_timeout\"} %ld\n"
+  mhead(f, "btfd_http_connections_shut_total", "counter",
+        "Connections the guard shut before their headers came: past header_timeout_s, or "
+        "the oldest waiting under pressure.");
+  fprintf(f, "btfd_http_connections_shut_total{reason=\"header_timeout\"} %ld\n"
              "btfd_http_connections_shut_total{reason=\"pressure\"} %ld\n",
           atomic_load(&h->shut_deadline), atomic_load(&h->shut_pressure));
   pthread_mutex_lock(&h->ev_mu);
   int ns = h->n_streams;
   pthread_mutex_unlock(&h->ev_mu);
-  fprintf(f, "# TYPE btfd_event_streams gauge\nbtfd_event_streams %d\n", ns);
-  fprintf(f, "# HELP btfd_scan_running 1 while a scan holds the rig.\n"
-             "# TYPE btfd_scan_running gauge\nbtfd_scan_running %d\n", s.running);
+  mhead(f, "btfd_event_streams", "gauge", "Open event streams (GET .../events).");
+  fprintf(f, "btfd_event_streams %d\n", ns);
+  mhead(f, "btfd_scan_running", "gauge", "1 while a scan holds the rig.");
+  fprintf(f, "btfd_scan_running %d\n", s.running);
   if (s.running) {
+    /* the running scan's figures; its id is the label, so a series never
+     * carries two scans' numbers */
     const btfd_scan_status_t *t = &s.st;
-    fprintf(f, "# TYPE btfd_scan_steps_done gauge\nbtfd_scan_steps_done %d\n"
-               "# TYPE btfd_scan_steps_total gauge\nbtfd_scan_steps_total %d\n"
-               "# TYPE btfd_scan_rig_elapsed_seconds gauge\nbtfd_scan_rig_elapsed_seconds %.3f\n"
-               "# TYPE btfd_scan_rig_remaining_seconds gauge\n"
-               "btfd_scan_rig_remaining_seconds %.3f\n"
-               "# TYPE btfd_scan_solver_queue_depth gauge\nbtfd_scan_solver_queue_depth %d\n"
-               "# TYPE btfd_scan_solver_queue_high gauge\nbtfd_scan_solver_queue_high %d\n"
-               "# TYPE btfd_scan_solver_queue_overflows_total counter\n"
-               "btfd_scan_solver_queue_overflows_total %ld\n"
-               "# TYPE btfd_scan_device_retries_total counter\n"
-               "btfd_scan_device_retries_total %ld\n",
-            t->steps_done, t->steps_total, t->rig_elapsed_s, t->rig_remaining_s,
-            t->queue_depth, t->queue_high, t->queue_overflows, t->retries);
-    if (isfinite(t->running_err))
-      fprintf(f, "# TYPE btfd_scan_running_error gauge\nbtfd_scan_running_error %.6g\n",
-              t->running_err);
+    char l[80];
+    snprintf(l, sizeof l, "{scan=\"%.40s\"}", s.id);
+    mhead(f, "btfd_scan_steps_done", "gauge", "Steps recorded of the running scan.");
+    fprintf(f, "btfd_scan_steps_done%s %d\n", l, t->steps_done);
+    mhead(f, "btfd_scan_steps_total", "gauge", "Steps of the running scan's schedule.");
+    fprintf(f, "btfd_scan_steps_total%s %d\n", l, t->steps_total);
+    mhead(f, "btfd_scan_rig_elapsed_seconds", "gauge", "Rig time the running scan has taken.");
+    fprintf(f, "btfd_scan_rig_elapsed_seconds%s %.3f\n", l, t->rig_elapsed_s);
+    mhead(f, "btfd_scan_rig_remaining_seconds", "gauge",
+          "Rig time the running scan's schedule predicts is left.");
+    fprintf(f, "btfd_scan_rig_remaining_seconds%s %.3f\n", l, t->rig_remaining_s);
+    mhead(f, "btfd_scan_solver_queue_depth", "gauge", "Frames waiting for the solver.");
+    fprintf(f, "btfd_scan_solver_queue_depth%s %d\n", l, t->queue_depth);
+    mhead(f, "btfd_scan_solver_queue_high", "gauge", "The solver queue's high-water mark.");
+    fprintf(f, "btfd_scan_solver_queue_high%s %d\n", l, t->queue_high);
+    mhead(f, "btfd_scan_solver_queue_overflows", "gauge",
+          "Frames the running scan found the solver queue full for.");
+    fprintf(f, "btfd_scan_solver_queue_overflows%s %ld\n", l, t->queue_overflows);
+    mhead(f, "btfd_scan_device_retries", "gauge",
+          "Device operations the running scan retried after a timeout.");
+    fprintf(f, "btfd_scan_device_retries%s %ld\n", l, t->retries);
+    if (isfinite(t->running_err)) {
+      mhead(f, "btfd_scan_running_error", "gauge",
+            "The running scan's last predicted-frame residual.");
+      fprintf(f, "btfd_scan_running_error%s %.6g\n", l, t->running_err);
+    }
   }
   if (s.have_rig) {
     const btf_rigdev_health_t *r = &s.rig;
-    fprintf(f, "# TYPE btfd_rig_camera_frames_total counter\nbtfd_rig_camera_frames_total %ld\n"
-               "# TYPE btfd_rig_camera_missing_packets_total counter\n"
-               "btfd_rig_camera_missing_packets_total %ld\n"
-               "# TYPE btfd_rig_camera_underruns_total counter\n"
-               "btfd_rig_camera_underruns_total %ld\n"
-               "# TYPE btfd_rig_camera_timeouts_total counter\n"
-               "btfd_rig_camera_timeouts_total %ld\n"
-               "# TYPE btfd_rig_camera_reconnects_total counter\n"
-               "btfd_rig_camera_reconnects_total %ld\n"
-               "# TYPE btfd_rig_interlock_open gauge\nbtfd_rig_interlock_open %d\n"
-               "# TYPE btfd_rig_simulated gauge\nbtfd_rig_simulated %d\n",
-            r->cam.frames, r->cam.missing_packets, r->cam.underruns, r->cam.timeouts,
-            r->cam.reconnects,
-            r->interlock_open, r->simulated);
-    if (isfinite(r->light_st.temperature_c))
-      fprintf(f, "# TYPE btfd_rig_light_temperature_celsius gauge\n"
-                 "btfd_rig_light_temperature_celsius %.1f\n", r->light_st.temperature_c);
+    mhead(f, "btfd_rig_camera_frames_total", "counter", "Frames the cameras delivered.");
+    fprintf(f, "btfd_rig_camera_frames_total %ld\n", r->cam.frames);
+    mhead(f, "btfd_rig_camera_missing_packets_total", "counter",
+          "GigE packets the cameras' streams missed.");
+    fprintf(f, "btfd_rig_camera_missing_packets_total %ld\n", r->cam.missing_packets);
+    mhead(f, "btfd_rig_camera_underruns_total", "counter", "Camera buffer underruns.");
+    fprintf(f, "btfd_rig_camera_underruns_total %ld\n", r->cam.underruns);
+    mhead(f, "btfd_rig_camera_timeouts_total", "counter", "Camera frames that timed out.");
+    fprintf(f, "btfd_rig_camera_timeouts_total %ld\n", r->cam.timeouts);
+    mhead(f, "btfd_rig_camera_reconnects_total", "counter", "Camera reconnections.");
+    fprintf(f, "btfd_rig_camera_reconnects_total %ld\n", r->cam.reconnects);
+    mhead(f, "btfd_rig_interlock_open", "gauge", "1 while the dome's interlock is open.");
+    fprintf(f, "btfd_rig_interlock_open %d\n", r->interlock_open);
+    mhead(f, "btfd_rig_simulated", "gauge", "1 when the rig is the simulator.");
+    fprintf(f, "btfd_rig_simulated %d\n", r->simulated);
+    if (isfinite(r->light_st.temperature_c)) {
+      mhead(f, "btfd_rig_light_temperature_celsius", "gauge", "The LED dome's temperature.");
+      fprintf(f, "btfd_rig_light_temperature_celsius %.1f\n", r->light_st.temperature_c);
+    }
   }
   fclose(f);
   return send_text(h, c, 200, "text/plain; version=0.0.4", buf, len);

@@ -106,10 +106,10 @@ api() {
   local auth=()
   [ -n "$TOKEN" ] && auth=(-H "Authorization: Bearer $TOKEN")
   if [ $# -ge 3 ]; then
-    CODE=$(curl -s -o "$T/resp" -w '%{http_code}' -X "$1" "${auth[@]}" \
+    CODE=$(curl -s -D "$T/hdrs" -o "$T/resp" -w '%{http_code}' -X "$1" "${auth[@]}" \
            -H 'Content-Type: application/json' --data-binary "$3" "$URL$2")
   else
-    CODE=$(curl -s -o "$T/resp" -w '%{http_code}' -X "$1" "${auth[@]}" "$URL$2")
+    CODE=$(curl -s -D "$T/hdrs" -o "$T/resp" -w '%{http_code}' -X "$1" "${auth[@]}" "$URL$2")
   fi
 }
 body() { cat "$T/resp"; }
@@ -119,10 +119,12 @@ expect() { # expect CODE what
   [ "$CODE" = "$1" ] || fail "$2: HTTP $CODE, expected $1: $(body)"
 }
 
-submit() { # submit BODY -> SCAN id
+submit() { # submit BODY -> SCAN id; the 202 names the new scan in Location too
   api POST /api/v1/scans "$1"
   expect 202 "submit $1"
   SCAN=$(jfield id)
+  tr -d '\r' < "$T/hdrs" | grep -qx "Location: /api/v1/scans/$SCAN" \
+    || fail "submit $1: no Location: /api/v1/scans/$SCAN in $(tr -d '\r' < "$T/hdrs" | tr '\n' '|')"
 }
 
 # wait_state ID STATE SECONDS: polls GET until the state matches.
@@ -144,4 +146,44 @@ wait_steps() {
     sleep 0.05
   done
   fail "scan $1 did not reach $2 steps in $3 s (now: $(body))"
+}
+
+# check_metrics FILE: a /metrics body in the Prometheus text format as
+# btfd promises it (issue 22, item 6): every sample's metric has its # HELP
+# and # TYPE lines before it, btfd_build_info names the version, and while a
+# scan runs its series carry the scan's id as a label
+check_metrics() {
+  python3 - "$1" <<'PY'
+import re, sys
+help_, type_, errs = set(), {}, []
+running = None
+for line in open(sys.argv[1]):
+    line = line.rstrip("\n")
+    if line.startswith("# HELP "):
+        help_.add(line.split()[2])
+    elif line.startswith("# TYPE "):
+        type_[line.split()[2]] = line.split()[3]
+    elif line:
+        m = re.match(r'([a-z_]+)(\{[^}]*\})? (\S+)$', line)
+        if not m:
+            errs.append("not a sample: " + line)
+            continue
+        name, labels, value = m.groups()
+        if name not in help_ or name not in type_:
+            errs.append("no HELP/TYPE before " + name)
+        if name == "btfd_build_info" and not re.match(r'\{version="[0-9][^"]*"\}$', labels or ""):
+            errs.append("build_info: " + line)
+        if name == "btfd_scan_running":
+            running = value == "1"
+        if name.startswith("btfd_scan_") and name != "btfd_scan_running" and \
+                not re.match(r'\{scan="s[0-9]+"\}$', labels or ""):
+            errs.append("a running scan's series without its id: " + line)
+        if type_.get(name) == "counter" and not name.endswith("_total"):
+            errs.append("a counter not named _total: " + name)
+if "btfd_build_info" not in type_:
+    errs.append("no btfd_build_info")
+for e in errs:
+    print(e, file=sys.stderr)
+sys.exit(1 if errs else 0)
+PY
 }

@@ -74,6 +74,7 @@ grep -q "the dome confirmed its LEDs off (try 1): alarm cleared" "$LOG" \
 api GET /metrics
 grep -q '^btfd_dome_may_be_lit 0$' "$T/resp" && grep -q '^btfd_dome_off_tries_total 1$' "$T/resp" \
   || fail "metrics after the alarm: $(grep dome "$T/resp")"
+check_metrics "$T/resp" || fail "/metrics is not what btfd promises"
 api GET /health
 grep -q '"status":"ok"' "$T/resp" && grep -q '"alarms":\[\]' "$T/resp" || fail "health: $(body)"
 # the next scan started only after the alarm cleared (4 steps: done before

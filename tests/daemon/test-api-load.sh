@@ -186,6 +186,9 @@ grep -q never "$T/slow.txt" && fail "slowloris connections outlived header_timeo
 awk '{for (i = 3; i <= NF; i++) if ($i < 1.5 || $i > 4.5) exit 1}' "$T/slow.txt" \
   || fail "slowloris connections shut outside 2 s (+ the guard's and the poll's cadence): $(cat "$T/slow.txt")"
 api GET /metrics
+check_metrics "$T/resp" || fail "/metrics is not what btfd promises"
+grep -q "^btfd_scan_steps_done{scan=\"$ID\"} " "$T/resp" || ! grep -q '^btfd_scan_running 1$' "$T/resp" \
+  || fail "a running scan's metrics without its id: $(grep btfd_scan_ "$T/resp")"
 SHUT_T=$(sed -n 's/^btfd_http_connections_shut_total{reason="header_timeout"} \([0-9]*\)/\1/p' "$T/resp")
 SHUT_P=$(sed -n 's/^btfd_http_connections_shut_total{reason="pressure"} \([0-9]*\)/\1/p' "$T/resp")
 [ "${SHUT_T:-0}" -ge 5 ] && [ "${SHUT_P:-0}" -gt 0 ] \
