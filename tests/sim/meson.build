@@ -11,7 +11,8 @@ test_sim_db = executable('test-sim-db', 'test-sim-db.c',
   include_directories : test_inc,
   c_args : ['-DBTF_SIM_TEST_STORE=1'],
   dependencies : [sim_dep, core_dep])
-test('sim-db-small', test_sim_db, suite : ['sim'], timeout : 600)
+# 'slow': scripts/test --quick leaves these out (CI runs them)
+test('sim-db-small', test_sim_db, suite : ['sim', 'slow'], timeout : 600)
 
 # rig physics: camera noise, HDR merge, timing and its calibration
 test('camera', executable('test-camera', 'test-camera.c',

@@ -19,7 +19,7 @@ test('plank', executable('test-plank', 'test-plank.c', '../../tools/plan-k.c',
      suite : 'unit', timeout : 30)
 test('eval', executable('test-eval', 'test-eval.c',
        include_directories : [top_inc, test_inc], dependencies : [patterns_dep]),
-     args : [btf_exe], suite : 'sim', timeout : 180)
+     args : [btf_exe], suite : ['sim', 'slow'], timeout : 180)
 test('plot', executable('test-plot', 'test-plot.c', '../../tools/plot.c',
        include_directories : [top_inc, test_inc], dependencies : [cairo_dep, core_dep, m_dep]),
      suite : 'unit', timeout : 30)
