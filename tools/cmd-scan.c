@@ -267,6 +267,36 @@ static int do_wait(const client_t *c, const char *id)
   }
 }
 
+/* `btf scan list` and `classes` for people: one row per scan (newest
+ * first, as btfd lists them) or class; --json prints btfd's reply */
+static void print_table(json_t *r, int scans)
+{
+  json_t *a = json_object_get(r, scans ? "scans" : "classes"), *e;
+  size_t k;
+  if (scans) {
+    printf("%-10s %-10s %9s %8s %-10s %-20s %s\n", "ID", "STATE", "STEPS", "RIG", "CLASS",
+           "CREATED", "SAMPLE");
+    json_array_foreach(a, k, e) {
+      char steps[32], rig[32];
+      snprintf(steps, sizeof steps, "%.0f/%.0f", jnum(e, "steps_done"), jnum(e, "steps_total"));
+      fmt_dur(rig, sizeof rig, jnum(e, "rig_elapsed_s"));
+      printf("%-10s %-10s %9s %8s %-10s %-20s %s\n", jstr(e, "id"), jstr(e, "state"), steps,
+             rig, *jstr(e, "class") ? jstr(e, "class") : "-", jstr(e, "created_at"),
+             jstr(e, "sample"));
+    }
+    return;
+  }
+  printf("%-16s %-9s %-12s %6s %5s %5s  %s\n", "NAME", "KIND", "STATE", "TRAIN", "RANK", "DIMS",
+         "BASIS");
+  json_array_foreach(a, k, e) {
+    printf("%-16s %-9s %-12s %6.0f %5.0f %5.0f  %s%s\n", jstr(e, "name"), jstr(e, "kind"),
+           jstr(e, "state"), jnum(e, "train_count"), jnum(e, "rank"), jnum(e, "dims"),
+           *jstr(e, "basis_fingerprint") ? jstr(e, "basis_fingerprint") : "-",
+           json_is_true(json_object_get(e, "default")) ? "  (default)" : "");
+  }
+  printf("a scan that names no class: %s\n", jstr(r, "default"));
+}
+
 static int usage_to(FILE *f)
 {
   fprintf(f,
@@ -274,9 +304,9 @@ static int usage_to(FILE *f)
           "  submit NAME [--n-s N] [--early-stop] [--target-error E] [--target-log-rmse L]\n"
           "         [--stop-gain G] [--final-fit log|relative] [--class C] [--wait]\n"
           "  submit --batch FILE.json\n"
-          "  classes (the material classes and their defaults' state)\n"
+          "  classes [--json] (the material classes and their defaults' state)\n"
           "  class-add NAME DIR (a lab's class: DIR a database of stored BTFs, absolute)\n"
-          "  list | status ID | wait ID | pause ID [--immediate] | resume ID\n"
+          "  list [--json] | status ID | wait ID | pause ID [--immediate] | resume ID\n"
           "  stop ID | abort ID | result ID --out FILE.exr\n"
           "URL defaults to $BTFD_URL or " SCAN_DEFAULT_URL "; the token to $BTFD_TOKEN.\n");
   return 2;
@@ -448,9 +478,14 @@ int cmd_scan(int argc, char **argv)
     goto out;
   }
   if (!strcmp(cmd, "list") || !strcmp(cmd, "classes")) {
-    if (i != argc)
-      goto out_usage;
-    json_t *r = call_json(&c, "GET", !strcmp(cmd, "list") ? "/scans" : "/classes", NULL, 1);
+    int as_json = 0;
+    for (; i < argc; i++) {
+      if (!strcmp(argv[i], "--json")) as_json = 1;
+      else goto out_usage;
+    }
+    const int list = !strcmp(cmd, "list");
+    json_t *r = call_json(&c, "GET", list ? "/scans" : "/classes", NULL, as_json);
+    if (r && !as_json) print_table(r, list);
     rc = r ? 0 : 1;
     json_decref(r);
     goto out;

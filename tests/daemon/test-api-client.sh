@@ -24,9 +24,21 @@ ok "submit --wait followed the scan to completion"
 
 "$BTF" scan status s000001 > "$T/status.json" || fail "status"
 grep -q '"state": "completed"' "$T/status.json" || fail "status: $(cat "$T/status.json")"
-"$BTF" scan list > "$T/list.json" || fail "list"
+"$BTF" scan list --json > "$T/list.json" || fail "list"
 grep -q '"s000001"' "$T/list.json" || fail "list: $(cat "$T/list.json")"
-ok "status and list"
+"$BTF" scan list > "$T/list.txt" || fail "list table"
+# a row per scan, each as its JSON says (id, state, steps done/total)
+python3 - "$T/list.json" "$T/list.txt" <<'PY' || fail "list table: $(cat "$T/list.txt")"
+import json, sys
+scans = json.load(open(sys.argv[1]))["scans"]
+rows = [l.split() for l in open(sys.argv[2]).read().splitlines()]
+assert rows[0][:4] == ["ID", "STATE", "STEPS", "RIG"], rows[0]
+assert len(rows) == 1 + len(scans), rows
+for s, r in zip(scans, rows[1:]):
+    assert r[0] == s["id"] and r[1] == s["state"], (s, r)
+    assert r[2] == "%d/%d" % (s["steps_done"], s["steps_total"]), (s, r)
+PY
+ok "status, and list as JSON and as a table"
 
 "$BTF" scan result s000001 --out "$T/r.exr" > /dev/null || fail "result"
 cmp -s "$T/r.exr" "$T/state/scans/s000001/result.exr" || fail "downloaded result differs from the spool's"
@@ -47,14 +59,19 @@ ok "the default final fit is log; a bad --final-fit is a usage error"
 
 # classes: listed, and a scan's class from --class (btfd refuses one it
 # does not know: the client exits 1 with its message)
-"$BTF" scan classes > "$T/classes.json" || fail "classes"
+"$BTF" scan classes --json > "$T/classes.json" || fail "classes"
 python3 -c "import json,sys; c={x['name']: x for x in json.load(open(sys.argv[1]))['classes']}; sys.exit(not (sorted(c) == ['fabric', 'leather', 'metal'] and c['leather']['state'] == 'ready' and c['metal']['state'] == 'not built'))" "$T/classes.json" \
   || fail "btf scan classes: $(cat "$T/classes.json")"
 set +e
 "$BTF" scan submit cli-steel --class steel > /dev/null 2> "$T/cls.err"; r0=$?
 set -e
 [ "$r0" = 1 ] && grep -q "leather, fabric, metal" "$T/cls.err" || fail "--class steel: exit $r0, $(cat "$T/cls.err")"
-ok "btf scan classes lists the built leather; --class steel is refused with the known classes"
+# the table for people: a row per class, its state as the JSON has it
+"$BTF" scan classes > "$T/classes.txt" || fail "classes table"
+grep -q '^NAME  *KIND  *STATE' "$T/classes.txt" && grep -q '^leather  *built-in  *ready  *8 ' "$T/classes.txt" \
+  && grep -q '^metal  *built-in  *not built ' "$T/classes.txt" && grep -q '^a scan that names no class: leather$' "$T/classes.txt" \
+  || fail "btf scan classes (table): $(cat "$T/classes.txt")"
+ok "btf scan classes lists the built leather (JSON and table); --class steel is refused with the known classes"
 "$BTF" synth --preset tiny --class fabric --count 2 --seed 3 --out "$T/labdb" 2>/dev/null
 BTF_ABS=$(cd "$(dirname "$BTF")" && pwd)/$(basename "$BTF")
 (cd "$T" && "$BTF_ABS" scan class-add lab-x labdb) > "$T/add.json" || fail "class-add: $(cat "$T/add.json")"
