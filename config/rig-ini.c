@@ -29,26 +29,6 @@ typedef struct {
   int have_name;
 } ctx_t;
 
-static int parse_int(const char *v, int lo, int hi, int *out)
-{
-  char *end;
-  errno = 0;
-  long x = strtol(v, &end, 10);
-  if (errno || end == v || *end || x < lo || x > hi) return -1;
-  *out = (int)x;
-  return 0;
-}
-
-static int parse_real(const char *v, double lo, double hi, double *out)
-{
-  char *end;
-  errno = 0;
-  double x = strtod(v, &end);
-  if (errno || end == v || *end || !isfinite(x) || x < lo || x > hi) return -1;
-  *out = x;
-  return 0;
-}
-
 /* [camera] and [timing]: ranges are physical plausibility bounds, wide
  * enough for any industrial camera and stage, narrow enough to catch a unit
  * slip (ms for s, e- for ke-). */
@@ -79,8 +59,8 @@ static int on_phys(ctx_t *c, const char *section, const char *key, const char *v
   };
   for (size_t i = 0; i < sizeof keys / sizeof keys[0]; i++) {
     if (strcmp(section, keys[i].sec) || strcmp(key, keys[i].k)) continue;
-    int bad = keys[i].i ? parse_int(val, (int)keys[i].lo, (int)keys[i].hi, keys[i].i)
-                        : parse_real(val, keys[i].lo, keys[i].hi, keys[i].d);
+    int bad = keys[i].i ? btf_parse_int(val, (int)keys[i].lo, (int)keys[i].hi, keys[i].i)
+                        : btf_parse_double(val, keys[i].lo, keys[i].hi, keys[i].d);
     if (bad)
       c->rc = btf_error_set(c->err, BTF_EINVAL, "%s = '%s' is not a number in [%g, %g]", key,
                             val, keys[i].lo, keys[i].hi);
@@ -129,8 +109,8 @@ static int on_kv(void *user, const char *section, const char *key, const char *v
   }
   for (size_t i = 0; i < sizeof keys / sizeof keys[0]; i++) {
     if (strcmp(key, keys[i].k)) continue;
-    int bad = keys[i].i ? parse_int(val, (int)keys[i].lo, (int)keys[i].hi, keys[i].i)
-                        : parse_real(val, keys[i].lo, keys[i].hi, keys[i].d);
+    int bad = keys[i].i ? btf_parse_int(val, (int)keys[i].lo, (int)keys[i].hi, keys[i].i)
+                        : btf_parse_double(val, keys[i].lo, keys[i].hi, keys[i].d);
     if (bad)
       c->rc = btf_error_set(c->err, BTF_EINVAL, "%s = '%s' is not a number in [%g, %g]",
                             key, val, keys[i].lo, keys[i].hi);

@@ -96,6 +96,18 @@ void btf_progress_end(btf_progress_t *p);
 /* Monotonic seconds. */
 double btf_now_s(void);
 
+/* ---- numbers from text (parse.c) ------------------------------------------
+ * Config values, command-line options and device replies: the whole string
+ * is the number (no empty string, no trailing text, no overflow), within
+ * [lo, hi]; a double is also finite; an int or long is decimal; a u64
+ * takes any base strtoull does (a seed may be hex) and refuses a sign
+ * ("-1" would wrap). 0, or -1 with *out untouched: the caller says what
+ * it expected. */
+int btf_parse_long(const char *s, long lo, long hi, long *out);
+int btf_parse_int(const char *s, int lo, int hi, int *out);
+int btf_parse_double(const char *s, double lo, double hi, double *out);
+int btf_parse_u64(const char *s, uint64_t *out);
+
 /* ---- rig geometry -------------------------------------------------------
  * Directions are unit vectors in the rig frame: z is the sample normal when
  * the turntable is at 0, x points to azimuth 0. Rotation r turns the sample

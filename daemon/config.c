@@ -79,37 +79,6 @@ typedef struct {
   int rc;
 } ctx_t;
 
-static int p_int(const char *v, long lo, long hi, int *out)
-{
-  char *end;
-  errno = 0;
-  long x = strtol(v, &end, 10);
-  if (errno || end == v || *end || x < lo || x > hi) return -1;
-  *out = (int)x;
-  return 0;
-}
-
-static int p_real(const char *v, double lo, double hi, double *out)
-{
-  char *end;
-  errno = 0;
-  double x = strtod(v, &end);
-  if (errno || end == v || *end || !isfinite(x) || x < lo || x > hi) return -1;
-  *out = x;
-  return 0;
-}
-
-static int p_u64(const char *v, uint64_t *out)
-{
-  char *end;
-  errno = 0;
-  if (*v == '-') return -1;
-  unsigned long long x = strtoull(v, &end, 0);
-  if (errno || end == v || *end) return -1;
-  *out = x;
-  return 0;
-}
-
 static int p_bool(const char *v, int *out)
 {
   if (!strcmp(v, "1") || !strcmp(v, "yes") || !strcmp(v, "true") || !strcmp(v, "on"))
@@ -148,7 +117,7 @@ int btfd_config_set_listen(btfd_config_t *c, const char *spec, btf_error_t *err)
     if (!host[0]) snprintf(host, sizeof host, "127.0.0.1");
   }
   int port;
-  if (p_int(colon + 1, 0, 65535, &port))
+  if (btf_parse_int(colon + 1, 0, 65535, &port))
     return btf_error_set(err, BTF_EINVAL, "listen '%s': port must be 0..65535", spec);
   struct in_addr a4;
   struct in6_addr a6;
@@ -230,39 +199,39 @@ static int on_daemon(ctx_t *x, const char *key, const char *val)
   }
   int kib;
   if (!strcmp(key, "max_body_kib")) {
-    if (p_int(val, 1, 16384, &kib))
+    if (btf_parse_int(val, 1, 16384, &kib))
       return btf_error_set(err, BTF_EINVAL, "max_body_kib = '%s': expected 1..16384", val);
     c->max_body_bytes = (size_t)kib * 1024;
     return 0;
   }
   if (!strcmp(key, "http_threads")) {
-    if (p_int(val, 1, 64, &c->http_threads))
+    if (btf_parse_int(val, 1, 64, &c->http_threads))
       return btf_error_set(err, BTF_EINVAL, "http_threads = '%s': expected 1..64", val);
     return 0;
   }
   if (!strcmp(key, "max_connections")) {
-    if (p_int(val, 8, 100000, &c->max_connections))
+    if (btf_parse_int(val, 8, 100000, &c->max_connections))
       return btf_error_set(err, BTF_EINVAL, "max_connections = '%s': expected 8..100000", val);
     return 0;
   }
   if (!strcmp(key, "max_connections_per_ip")) {
-    if (p_int(val, 1, 100000, &c->max_connections_per_ip))
+    if (btf_parse_int(val, 1, 100000, &c->max_connections_per_ip))
       return btf_error_set(err, BTF_EINVAL, "max_connections_per_ip = '%s': expected 1..100000",
                            val);
     return 0;
   }
   if (!strcmp(key, "header_timeout_s")) {
-    if (p_real(val, 0, 3600, &c->header_timeout_s))
+    if (btf_parse_double(val, 0, 3600, &c->header_timeout_s))
       return btf_error_set(err, BTF_EINVAL, "header_timeout_s = '%s': expected 0..3600", val);
     return 0;
   }
   if (!strcmp(key, "min_free_mb")) {
-    if (p_real(val, 0, 1e9, &c->min_free_mb))
+    if (btf_parse_double(val, 0, 1e9, &c->min_free_mb))
       return btf_error_set(err, BTF_EINVAL, "min_free_mb = '%s': expected 0..1e9", val);
     return 0;
   }
   if (!strcmp(key, "batch_grace_s")) {
-    if (p_real(val, 0, 1e7, &c->batch_grace_s))
+    if (btf_parse_double(val, 0, 1e7, &c->batch_grace_s))
       return btf_error_set(err, BTF_EINVAL, "batch_grace_s = '%s': expected 0..1e7", val);
     return 0;
   }
@@ -323,20 +292,20 @@ static int on_defaults(ctx_t *x, const char *key, const char *val)
     return 0;
   }
   if (!strcmp(key, "auto_probe_steps")) {
-    if (p_int(val, 0, 100000, &c->auto_probe_steps))
+    if (btf_parse_int(val, 0, 100000, &c->auto_probe_steps))
       return btf_error_set(err, BTF_EINVAL, "auto_probe_steps = '%s': expected 0..100000 (0: "
                            "the live estimate's first step)", val);
     return 0;
   }
   if (!strcmp(key, "train_seed") || !strcmp(key, "noise_seed")) {
-    if (p_u64(val, !strcmp(key, "train_seed") ? &c->train_seed : &c->noise_seed))
+    if (btf_parse_u64(val, !strcmp(key, "train_seed") ? &c->train_seed : &c->noise_seed))
       return btf_error_set(err, BTF_EINVAL, "%s = '%s': expected an unsigned integer", key,
                            val);
     return 0;
   }
   if (!strcmp(key, "select_trials")) {
     int v;
-    if (p_int(val, 0, 100000000, &v))
+    if (btf_parse_int(val, 0, 100000000, &v))
       return btf_error_set(err, BTF_EINVAL, "select_trials = '%s': expected 0..1e8", val);
     c->select_trials = v;
     return 0;
@@ -380,8 +349,8 @@ static int on_defaults(ctx_t *x, const char *key, const char *val)
   };
   for (size_t i = 0; i < sizeof keys / sizeof keys[0]; i++) {
     if (strcmp(key, keys[i].k)) continue;
-    int bad = keys[i].i ? p_int(val, (long)keys[i].lo, (long)keys[i].hi, keys[i].i)
-                        : p_real(val, keys[i].lo, keys[i].hi, keys[i].d);
+    int bad = keys[i].i ? btf_parse_int(val, (int)keys[i].lo, (int)keys[i].hi, keys[i].i)
+                        : btf_parse_double(val, keys[i].lo, keys[i].hi, keys[i].d);
     if (bad)
       return btf_error_set(err, BTF_EINVAL, "%s = '%s' is not a number in [%g, %g]", key, val,
                            keys[i].lo, keys[i].hi);

@@ -256,12 +256,9 @@ static int parse_int_in(const char *s, size_t n, long lo, long hi, long *out)
   if (n == 0 || n >= sizeof buf) return -1;
   memcpy(buf, s, n);
   buf[n] = 0;
-  char *end;
-  errno = 0;
-  long v = strtol(buf, &end, 10);
-  if (*end || errno || buf[0] == '-' || buf[0] == '+' || v < lo || v > hi) return -1;
-  *out = v;
-  return 0;
+  /* digits only: a sign or a space is not part of a unit number or a baud rate */
+  if (buf[0] < '0' || buf[0] > '9') return -1;
+  return btf_parse_long(buf, lo, hi, out);
 }
 
 /* Makes the libmodbus context a URI names (not connected yet). */

@@ -115,10 +115,8 @@ int btf__kv_num(const btf_kv_t *kv, const char *family, const char *key, double 
   const char *v = btf_kv_get(kv, key);
   *out = def;
   if (!v) return 0;
-  char *end;
-  errno = 0;
-  double d = strtod(v, &end);
-  if (end == v || *end || errno || !isfinite(d) || d < lo || d > hi || (whole && d != floor(d)))
+  double d;
+  if (btf_parse_double(v, lo, hi, &d) || (whole && d != floor(d)))
     return btf_error_set(err, BTF_EINVAL, "%s: %s = '%.100s' is not a %snumber in [%g, %g]",
                          family, key, v, whole ? "whole " : "", lo, hi);
   *out = d;

@@ -56,10 +56,8 @@ int btf_expand(const float *U, int n_lv, int d, const float *V, int n_tx, float 
 
 int btf_opt_int(const char *opt, const char *v, long lo, long hi, int *out)
 {
-  char *end;
-  errno = 0;
-  long x = strtol(v ? v : "", &end, 10);
-  if (!v || errno || end == v || *end || x < lo || x > hi) {
+  long x;
+  if (btf_parse_long(v, lo, hi, &x)) {
     fprintf(stderr, "btf: %s needs a whole number in [%ld, %ld], not '%s'\n", opt, lo, hi,
             v ? v : "");
     return -1;
@@ -70,27 +68,19 @@ int btf_opt_int(const char *opt, const char *v, long lo, long hi, int *out)
 
 int btf_opt_u64(const char *opt, const char *v, uint64_t *out)
 {
-  char *end;
-  errno = 0;
-  unsigned long long x = strtoull(v ? v : "", &end, 0);
-  if (!v || errno || end == v || *end || *v == '-') {
+  if (btf_parse_u64(v, out)) {
     fprintf(stderr, "btf: %s needs a non-negative whole number, not '%s'\n", opt, v ? v : "");
     return -1;
   }
-  *out = x;
   return 0;
 }
 
 int btf_opt_double(const char *opt, const char *v, double lo, double hi, double *out)
 {
-  char *end;
-  errno = 0;
-  double x = strtod(v ? v : "", &end);
-  if (!v || errno || end == v || *end || !(x >= lo && x <= hi)) {
+  if (btf_parse_double(v, lo, hi, out)) {
     fprintf(stderr, "btf: %s needs a number in [%g, %g], not '%s'\n", opt, lo, hi, v ? v : "");
     return -1;
   }
-  *out = x;
   return 0;
 }
 

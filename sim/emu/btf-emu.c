@@ -720,8 +720,10 @@ static int control_line(emu_t *e, char *line)
   int v = arg ? onoff(arg) : -1;
   if (!strcmp(line, "interlock") && arg && !strcmp(arg, "toggle")) v = !e->interlock;
   if (!strcmp(line, "slow-factor") && arg) {
-    double f = strtod(arg, NULL);
-    if (f > 0 && isfinite(f)) e->slow_factor = f;
+    /* a factor that is not a number > 0 is a control error like any other */
+    double f;
+    if (btf_parse_double(arg, 1e-9, 1e9, &f)) logf_(e, "control-error line=%s %s", line, arg);
+    else e->slow_factor = f;
     return 0;
   }
   if (v < 0) {
@@ -800,10 +802,8 @@ static void usage(FILE *f)
 
 static long arg_long(const char *opt, const char *v, long lo, long hi)
 {
-  char *end;
-  errno = 0;
-  long x = strtol(v, &end, 10);
-  if (!*v || *end || errno || x < lo || x > hi) {
+  long x;
+  if (btf_parse_long(v, lo, hi, &x)) {
     fprintf(stderr, "btf-emu: %s '%s' is not a whole number in [%ld, %ld]\n", opt, v, lo, hi);
     exit(2);
   }
@@ -812,10 +812,8 @@ static long arg_long(const char *opt, const char *v, long lo, long hi)
 
 static double arg_double(const char *opt, const char *v, double lo, double hi)
 {
-  char *end;
-  errno = 0;
-  double x = strtod(v, &end);
-  if (!*v || *end || errno || !isfinite(x) || x < lo || x > hi) {
+  double x;
+  if (btf_parse_double(v, lo, hi, &x)) {
     fprintf(stderr, "btf-emu: %s '%s' is not a number in [%g, %g]\n", opt, v, lo, hi);
     exit(2);
   }

@@ -4,7 +4,7 @@
 # on what it wrote; without exrheader that one test is skipped (exit 77).
 exrheader = find_program('exrheader', required : false)
 
-foreach t : ['rig', 'half', 'store', 'factor', 'import', 'frames', 'image', 'alloc']
+foreach t : ['rig', 'half', 'store', 'factor', 'import', 'frames', 'image', 'alloc', 'parse']
   exe = executable('test-' + t, 'test-' + t + '.c',
     include_directories : test_inc,
     dependencies : core_dep)
