@@ -89,6 +89,10 @@ typedef struct btf_progress {
   double t0, t_last_draw;
   int enabled, drawn;
 } btf_progress_t;
+/* A duration as a clock reads it, for progress lines and ETAs: "M:SS"
+ * under an hour, "H:MM:SS" from one, rounded to the second; "--:--" for
+ * a negative, non-finite or absurd (> 1e7 s) one (an ETA not known yet). */
+void btf_fmt_clock(char *b, size_t n, double s);
 void btf_progress_begin(btf_progress_t *p, const char *label, double total);
 void btf_progress_update(btf_progress_t *p, double done);
 void btf_progress_end(btf_progress_t *p);

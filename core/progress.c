@@ -8,17 +8,17 @@
 #include <string.h>
 #include <unistd.h>
 
-static void fmt_time(char *buf, size_t n, double s)
+void btf_fmt_clock(char *buf, size_t n, double s)
 {
-  if (s < 0 || s != s || s > 1e7) {
+  if (!(s >= 0 && s <= 1e7)) {
     snprintf(buf, n, "--:--");
     return;
   }
-  int t = (int)(s + 0.5);
+  const int t = (int)(s + 0.5);
   if (t >= 3600)
     snprintf(buf, n, "%d:%02d:%02d", t / 3600, t / 60 % 60, t % 60);
   else
-    snprintf(buf, n, "%02d:%02d", t / 60, t % 60);
+    snprintf(buf, n, "%d:%02d", t / 60, t % 60);
 }
 
 static void draw(btf_progress_t *p, int final)
@@ -32,8 +32,8 @@ static void draw(btf_progress_t *p, int final)
   if (frac > 1) frac = 1;
   double eta = frac > 0 ? el * (1 - frac) / frac : -1;
   char e1[16], e2[16];
-  fmt_time(e1, sizeof e1, el);
-  fmt_time(e2, sizeof e2, final ? 0 : eta);
+  btf_fmt_clock(e1, sizeof e1, el);
+  btf_fmt_clock(e2, sizeof e2, final ? 0 : eta);
   char bar[31];
   int k = (int)(frac * 30);
   for (int i = 0; i < 30; i++)

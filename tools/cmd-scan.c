@@ -166,15 +166,6 @@ static int state_terminal(const char *s)
          !strcmp(s, "failed");
 }
 
-static void fmt_dur(char *b, size_t n, double s)
-{
-  if (!isfinite(s) || s < 0)
-    snprintf(b, n, "--:--");
-  else if (s >= 3600)
-    snprintf(b, n, "%d:%02d:%02d", (int)(s / 3600), (int)fmod(s / 60, 60), (int)fmod(s, 60));
-  else
-    snprintf(b, n, "%d:%02d", (int)(s / 60), (int)fmod(s, 60));
-}
 
 /* Polls until the scan ends. Returns 0 completed/stopped, 3 failed/aborted,
  * 1 on a transport or reply error. */
@@ -200,8 +191,8 @@ static int do_wait(const client_t *c, const char *id)
     double el = jnum(j, "rig_elapsed_s"), rem = jnum(j, "rig_remaining_s");
     double e = jnum(j, "running_err");
     char be[32], br[32];
-    fmt_dur(be, sizeof be, el);
-    fmt_dur(br, sizeof br, rem);
+    btf_fmt_clock(be, sizeof be, el);
+    btf_fmt_clock(br, sizeof br, rem);
     int width = 30, fill = total > 0 ? (int)lround(width * done / total) : 0;
     char bar[64];
     for (int i = 0; i < width; i++)
@@ -279,7 +270,7 @@ static void print_table(json_t *r, int scans)
     json_array_foreach(a, k, e) {
       char steps[32], rig[32];
       snprintf(steps, sizeof steps, "%.0f/%.0f", jnum(e, "steps_done"), jnum(e, "steps_total"));
-      fmt_dur(rig, sizeof rig, jnum(e, "rig_elapsed_s"));
+      btf_fmt_clock(rig, sizeof rig, jnum(e, "rig_elapsed_s"));
       printf("%-10s %-10s %9s %8s %-10s %-20s %s\n", jstr(e, "id"), jstr(e, "state"), steps,
              rig, *jstr(e, "class") ? jstr(e, "class") : "-", jstr(e, "created_at"),
              jstr(e, "sample"));

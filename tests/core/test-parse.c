@@ -3,12 +3,22 @@
  * whole string is one, in range, finite, without a wrapped sign; on refusal
  * *out keeps what it had. Known answers, including the edges strtol and
  * strtod get wrong when used bare: trailing text, an empty string, ERANGE,
- * "nan"/"inf", and strtoull's silent wrap of "-1". */
+ * "nan"/"inf", and strtoull's silent wrap of "-1". And the way back for
+ * durations (btf_fmt_clock), which the progress lines and btf scan share. */
 #include "check.h"
 #include "core/core.h"
 
 #include <math.h>
 #include <stdint.h>
+#include <string.h>
+
+static int clock_is(double s, const char *want)
+{
+  char b[32];
+  btf_fmt_clock(b, sizeof b, s);
+  if (strcmp(b, want)) fprintf(stderr, "btf_fmt_clock(%g) = '%s', not '%s'\n", s, b, want);
+  return !strcmp(b, want);
+}
 
 int main(void)
 {
@@ -47,5 +57,9 @@ int main(void)
   CHECK(btf_parse_u64("+1", &u) == -1);
   CHECK(btf_parse_u64("18446744073709551616", &u) == -1 && u == 7);
   CHECK(btf_parse_u64("", &u) == -1 && btf_parse_u64(NULL, &u) == -1);
+  CHECK(clock_is(0, "0:00") && clock_is(59.4, "0:59") && clock_is(59.6, "1:00"));
+  CHECK(clock_is(3599.4, "59:59") && clock_is(3600, "1:00:00") && clock_is(90061, "25:01:01"));
+  CHECK(clock_is(-1, "--:--") && clock_is(NAN, "--:--") && clock_is(INFINITY, "--:--") &&
+        clock_is(2e7, "--:--"));
   return check_result("parse");
 }
