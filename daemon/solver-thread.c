@@ -316,6 +316,23 @@ static int write_preview(solver_ctx_t *c, btf_error_t *err)
  * `small`). It never holds a frame back: the queue's grace (5 s) is far
  * above the budget. A check that fails is logged and skipped: the estimate
  * is a report, not the scan. */
+/* btf_sched_logmux_rows on the schedule as it stands: a class switch
+ * (executor.c) changes n_steps under mu while this thread reads the steps
+ * of frames it has, which the switch never touches */
+static btf_schedule_t sched_view(btfd_scan_t *s)
+{
+  pthread_mutex_lock(&s->mu);
+  const btf_schedule_t view = s->sched;
+  pthread_mutex_unlock(&s->mu);
+  return view;
+}
+static int sched_rows(btfd_scan_t *s, const btf_rig_t *rig, const int *steps, int n,
+                      btf_logmux_rows_t *rows, btf_error_t *err)
+{
+  const btf_schedule_t view = sched_view(s);
+  return btf_sched_logmux_rows(&view, rig, steps, n, rows, err);
+}
+
 /* The kept frames on n_sub texels, evenly strided (the live checks fit a
  * subset: a statistic), with the final fit's mask (saturation, and no
  * non-finite value). *Y and *mk are allocated here. */
@@ -365,7 +382,7 @@ static void live_estimate(solver_ctx_t *c)
   btf_error_t err = {0};
   btf_logmux_heldout_t ho = {0};
   int rc = texel_subset(c, n_sub, &Y, &mk, &err);
-  if (!rc) rc = btf_sched_logmux_rows(&s->sched, s->geom, c->steps, (int)n_steps, &rows, &err);
+  if (!rc) rc = sched_rows(s, s->geom, c->steps, (int)n_steps, &rows, &err);
   rows.noise = c->KN;
   btf_logfit_opts_t fo;
   btf_logfit_opts_default(&fo);
@@ -470,7 +487,8 @@ static void process_frame(solver_ctx_t *c, btfd_item_t *it)
   const double t0 = btf_now_s();
   double tprev = 0, tsolve = 0;
   int n_png = 0;
-  int rc = btf_sched_rows(&s->sched, s->geom, s->basis.U, d, it->fr.step, c->a, &err);
+  const btf_schedule_t view = sched_view(s);
+  int rc = btf_sched_rows(&view, s->geom, s->basis.U, d, it->fr.step, c->a, &err);
   if (rc) {
     fail(c, &err, "operator rows");
     return;
@@ -759,7 +777,7 @@ static void decide_class(solver_ctx_t *c)
   btf_logmux_rows_t rows = {0};
   btf_error_t err = {0};
   int rc = texel_subset(c, n_sub, &Y, &mk, &err);
-  if (!rc) rc = btf_sched_logmux_rows(&s->sched, s->geom, c->steps, (int)n_steps, &rows, &err);
+  if (!rc) rc = sched_rows(s, s->geom, c->steps, (int)n_steps, &rows, &err);
   rows.noise = c->KN;
   btf_logfit_opts_t fo;
   btf_logfit_opts_default(&fo);
@@ -827,7 +845,7 @@ static int solve_log(solver_ctx_t *c, json_t *m, btf_factor_t *f, json_t *qualit
     return btf_error_set(err, BTF_ENOMEM, "log fit: out of memory");
   for (size_t e = 0; e < ne; e++)
     mask[e] = c->KM[e] && isfinite(c->KY[e]);
-  rc = btf_sched_logmux_rows(&s->sched, s->geom, c->steps, (int)(c->n_keep / s->n_cam), &rows,
+  rc = sched_rows(s, s->geom, c->steps, (int)(c->n_keep / s->n_cam), &rows,
                              err);
   rows.noise = c->KN; /* the camera's floor for each kept row */
   btf_logmux_heldout_t ho;

@@ -270,10 +270,16 @@ int btfd_scan__amend_load(btfd_scan_t *s, btf_error_t *err)
       if (a.idx[i] >= alt.n_steps)
         rc = btf_error_set(err, BTF_EFORMAT, "amend.json: step %d is not in %s", a.idx[i],
                            a.schedule);
-    if (!rc && (a.at > s->sched.n_steps || a.n_steps > s->n_cap))
-      rc = btf_error_set(err, BTF_EFORMAT, "amend.json: %d steps from %d do not fit this "
-                         "scan's schedule (%d steps, room for %d)", a.n, a.at,
-                         s->sched.n_steps, s->n_cap);
+    if (!rc && a.at > s->sched.n_steps)
+      rc = btf_error_set(err, BTF_EFORMAT, "amend.json: a switch at step %d of a %d-step "
+                         "schedule", a.at, s->sched.n_steps);
+    /* the switch's room, whatever the config says now (auto_switch turned
+     * off since, or another extend): the threads have not started */
+    if (!rc && a.n_steps > s->n_cap) {
+      btf_sched_step_t *st = realloc(s->sched.steps, sizeof *st * (size_t)a.n_steps);
+      if (!st) rc = btf_error_set(err, BTF_ENOMEM, "out of memory");
+      else s->sched.steps = st, s->n_cap = a.n_steps;
+    }
     if (!rc) btfd_scan__amend_steps(s, &alt, a.idx, a.n, a.at);
   }
   if (!rc) {
