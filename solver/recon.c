@@ -62,105 +62,12 @@
  *   prediction) + n_active d^2. A soft constraint: B^ may keep small
  *   negatives; clamp at 0 when materialising (bench-recon reports both).
  *
- * Ablation, `small` leather: basis from `btf train` on
- * leather-00..10 (c 32, d = 128), held-out leather-11, noise-free.
- * Reference: the weighted projection of the full held-out BTF
- * (btf_project_weighted), mean relative error 0.0308, log-RMSE 0.0334.
- * Targets at n_s = 50: log-RMSE <= 2x, mean relative <= 10x the projection.
- * Codes: QR199 = cyclic quadratic-residue S-matrix (100 LEDs on), single =
- * one LED, K5/K20 = btf_code_klimited. Samples: random distinct (rotation,
- * pattern); FAST = btf_select FAST on U; FAST-rel = btf_select FAST on
- * btf_select_relative_basis(U, power 0.5) (rows scaled by |U[l,0]|^-1/2,
- * the first column predicting brightness). "nn" = non-negativity passes.
- *
- * Earlier measurements (random samples, n_s 50), mean_rel / log-RMSE:
- *  QR199 plain Eq. 6, GCV 4.73 / 0.158; relative l .01 3.82 / 0.126;
- *  relative + 2 IRLS passes: no gain (irls_iter, off by default);
- *  relative + Gaussian direction prior (3.55 / 0.122) or class-mean shape
- *  prior (4.73 / 0.152): no gain, removed;
- *  relative + nn gamma 1: 0.873 / 0.122 (28x / 3.7x). Single LED: plain
- *  14.6 / 0.208; relative l .1 + nn gamma 3: 2.11 / 0.115 (68x / 3.4x).
- * Now, `bench-recon ablation` (C, the product's options unless
- * noted; FAST runs 2000 exchange trials, deterministic), n_s = 50:
- *  code   samples   variant                    mean_rel  log_rmse  x proj (mr / log)
- *  QR199  random    plain Eq. 6, GCV             4.87    0.159     158 / 4.76
- *  QR199  random    relative, l .01              3.90    0.126     127 / 3.78
- *  QR199  random    product (nn, l .01 g 1)      0.826   0.123      27 / 3.68
- *  QR199  FAST      product                      1.40    0.119      46 / 3.57
- *  QR199  FAST-rel  product                      0.980   0.121      32 / 3.60
- *  K20    FAST      product                      1.15    0.0991     38 / 2.96
- *  K20    FAST-rel  product                      1.25    0.0991     41 / 2.96
- *  K5     FAST      product                      1.07    0.0878     35 / 2.63
- *  K5     FAST-rel  product                      1.15    0.0920     38 / 2.75
- *  single random    product (nn, l .1 g 3)       2.11    0.115      69 / 3.44
- *  single FAST      product                      0.894   0.0797     29 / 2.38
- *  single FAST-rel  plain Eq. 6, GCV             5.39    0.119     175 / 3.56
- *  single FAST-rel  relative, l .1               2.22    0.0808     72 / 2.42
- *  single FAST-rel  product                      1.44    0.0752     47 / 2.25
- *  single FAST-rel  product, n_s 12 / 25: 11.2 / 0.194 (kappa 1.3e6, m ~ d),
- *                   1.61 / 0.0962
- * numpy prototype of this solver (same data; its QR199 random product row
- * 0.864 / 0.122 matches C): single-LED selection variants, product options:
- *  FAST-rel power .25 / .75 / 1: 0.989 / 0.0782, 1.30 / 0.0760, 1.75 / 0.0784;
- *  brightness from the mean training row instead of |U[:,0]|: 1.16 / 0.0732;
- *  FAST on the orthonormalised relative basis (diag(b^-p) U R^-1, Q R =
- *  diag(1/b) U, i.e. A-optimal in the relative metric), p 1 / .5:
- *  1.27 / 0.0798, 1.06 / 0.0741; exchange for 90 s instead of 15: no change;
- *  lambda .03 / .3 (g 3): 1.74 / 0.0764, 1.17 / 0.0850; gamma 10: 0.0754.
- *  K5 FAST-rel with l .1 g 3: 1.09 / 0.111 (l .01 g 1 better for any K > 1).
- * Dead ends (removed or never kept): per-row envelopes [min, max] of
- *  B / texel mean from training as a two-sided active set: 2.18 / 0.163;
- *  even the held-out BTF's own envelope: 0.963 / 0.107. GLS weights
- *  1 / sqrt(sum_l P_il b_l^2) from the TRUE b (an oracle) for multiplexed
- *  rows: QR199 random 1.28 / 0.168, K5 FAST 1.20 / 0.0923 (no gain).
- * Camera noise: `btf plan` (FAST on U, prior leather-00) + `btf simulate`
- *  (camera model, HDR merge) + `btf reconstruct` (these options) on
- *  leather-11: identity noise-free 0.605 / 0.0806, noisy 0.633 / 0.0819
- *  (rig time 1545 s); S-matrix noise-free 1.35 / 0.118, noisy 2.00 / 0.146
- *  (rig time 196 s). A simple shot + read model in numpy agrees: single
- *  FAST-rel 1.49 / 0.0753 noisy (as noise-free).
- * Re-measured after the rig change that put the lowest LED ring at 82 deg
- * (was 77; leather now HDR): db re-synthesised, basis re-trained the same
- * way; projection 0.0731 / 0.0805 (the grazing ring is harder for the basis
- * too). n_s = 50, mean_rel / log-RMSE (x projection):
- *  QR199  random    plain Eq. 6, GCV    12.4  / 0.312  (170 / 3.88)
- *  QR199  random    product              3.11 / 0.303  ( 43 / 3.76)
- *  QR199  FAST      product              3.02 / 0.317  ( 41 / 3.93)
- *  K5     random    product              8.76 / 0.245  (120 / 3.04)
- *  K5     FAST      product              3.36 / 0.210  ( 46 / 2.61)
- *  single random    product              9.71 / 0.215  (133 / 2.66)
- *  single FAST      product              3.18 / 0.143  ( 43 / 1.78)
- *  single FAST-rel  product              3.36 / 0.140  ( 46 / 1.74)
- * i.e. the log-RMSE target (2x) is met by single-LED selected samples with
- * these options; mean relative error stays at 40-46x (the shadow entries).
- * Reading: the samples move log-RMSE, not the solver: a kappa-optimised
- * selection beats random for every code (single 0.115 -> 0.080), and
- * fewer LEDs per pattern keep the dark rows visible (selected: single 0.075
- * < K5 0.088 < K20 0.099 < QR199 0.12). Best log-RMSE 0.075 (2.25x the
- * projection): single-LED, FAST on the relative basis, these options. The
- * 2x log-RMSE target is nearly met, the 10x mean-relative one is not (best
- * 0.83-0.89, 27-29x): 99.5% of the squared relative error sits in the top
- * 0.01% of entries (truth below eps = 1e-3 median: per-texel hard shadows
- * in rows that are bright on average, estimated at 100-2000 eps), which no
- * selection of 4% of the rows can locate; the same entries hold ~35% of the
- * log-squared error. mean_rel moves by 2x between selections of equal
- * log-RMSE (it is a handful of entries), so log-RMSE decides here.
- * Multiplexing loses dark-row information but buys rig time (8x shorter
- * here); camera noise hurts the S-matrix (log-RMSE +24%) more than single
- * LEDs (+2%), so choosing K is a rig-time against error trade for the
- * planner, not a noise one.
- * lambda: multiplexed .01 / gamma 1, single .1 / gamma 3
- * (btf_recon_opts_product). The held-out-sample lambda rule finds .1 for
- * single-LED samples but .001 for multiplexed ones (a multiplexed residual
- * is dominated by bright entries and cannot see the dark rows), so the
- * product fixes lambda by the code ("one LED per pattern or not") instead.
- * Beyond this solver: the same multiplexed frames fitted in the log basis
- * (logmux.c, Gauss-Newton on the sums, then the posterior shrink; `btf eval`
- * paradigm 4L) reach a mean relative error of 1.56 against this solver's
- * 9.90 at `small`, n_s 50 (log-RMSE 0.226 against 0.481), because a model
- * that is linear in log space extrapolates the dark rows it never sees
- * multiplicatively, and the shrink lowers the rows it is unsure of
- * (docs/eval-small/eval.md has the rows side by side).
+ * lambda: multiplexed .01 / gamma 1, single LED .1 / gamma 3
+ * (btf_recon_opts_product), fixed by the code: a held-out lambda rule finds
+ * .001 for multiplexed frames, whose residual the bright entries dominate
+ * and which cannot see the dark rows.
+ * Measurements (the ablations behind these options and the dead ends):
+ * docs/perf/recon.md; bench/recon.c reproduces them.
  */
 #include "solver/recon-private.h"
 #include "solver/robust-private.h"
