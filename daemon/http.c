@@ -905,8 +905,11 @@ static enum MHD_Result route_batch(btfd_http_t *h, struct MHD_Connection *c, req
   if (!bad && !rc) {
     json_t *arr = json_array();
     for (size_t i = 0; i < n; i++) json_array_append_new(arr, json_string(ids[i]));
-    ret = send_json(h, c, 202, json_pack("{s:s,s:o,s:o,s:s}", "id", bid, "start_at",
-                                         jtime(start), "scans", arr, "missed", missed));
+    char loc[80];
+    snprintf(loc, sizeof loc, "/api/v1/batches/%s", bid);
+    ret = send_json_at(h, c, 202, json_pack("{s:s,s:o,s:o,s:s}", "id", bid, "start_at",
+                                            jtime(start), "scans", arr, "missed", missed),
+                       loc);
     BTF_INFO("http", "batch %s of %zu scans queued, start %.0f", bid, n, start);
     btfd_queue_kick(h->q);
   } else if (bad) {
@@ -1230,13 +1233,8 @@ static enum MHD_Result route(btfd_http_t *h, struct MHD_Connection *c, const cha
     int state = -1, limit = 100;
     if (sq && (state = btfd_state_parse(sq)) < 0)
       return send_error(h, c, 400, "invalid_argument", "state '%.40s' is not a scan state", sq);
-    if (lq) {
-      char *e;
-      long v = strtol(lq, &e, 10);
-      if (*e || e == lq || v < 1 || v > 1000)
-        return send_error(h, c, 400, "invalid_argument", "limit must be 1..1000");
-      limit = (int)v;
-    }
+    if (lq && btf_parse_int(lq, 1, 1000, &limit))
+      return send_error(h, c, 400, "invalid_argument", "limit must be 1..1000");
     btfd_scan_rec_t *rs;
     int n;
     int rc = btfd_store_list_scans(h->store, state, limit, &rs, &n, &err);

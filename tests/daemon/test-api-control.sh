@@ -115,6 +115,7 @@ NOW=$(date +%s)
 api POST /api/v1/batches "{\"start_at\": $((NOW + 4)), \"scans\": [{\"sample\": \"b1\"}, {\"sample\": \"b2\", \"n_s\": 12}]}"
 expect 202 "batch"
 B=$(jfield id)
+tr -d '\r' < "$T/hdrs" | grep -qx "Location: /api/v1/batches/$B" || fail "the batch's 202 has no Location"
 B1=$(sed -n 's/.*"scans":\["\([^"]*\)","\([^"]*\)"\].*/\1/p' "$T/resp")
 B2=$(sed -n 's/.*"scans":\["\([^"]*\)","\([^"]*\)"\].*/\2/p' "$T/resp")
 [ -n "$B1" ] && [ -n "$B2" ] || fail "batch reply: $(body)"
