@@ -1092,6 +1092,25 @@ static enum MHD_Result route_metrics(btfd_http_t *h, struct MHD_Connection *c)
     fprintf(f, "btfd_rig_interlock_open %d\n", r->interlock_open);
     mhead(f, "btfd_rig_simulated", "gauge", "1 when the rig is the simulator.");
     fprintf(f, "btfd_rig_simulated %d\n", r->simulated);
+    if (r->have_bus) {
+      /* the Modbus bus of the dome and the turntable (docs/hardware.md) */
+      const btf_modbus_counters_t *b = &r->bus;
+      mhead(f, "btfd_rig_bus_requests_total", "counter", "Modbus transactions started.");
+      fprintf(f, "btfd_rig_bus_requests_total %ld\n", b->requests);
+      mhead(f, "btfd_rig_bus_timeouts_total", "counter",
+            "Modbus transactions with no answer within modbus.timeout_ms.");
+      fprintf(f, "btfd_rig_bus_timeouts_total %ld\n", b->timeouts);
+      mhead(f, "btfd_rig_bus_reconnects_total", "counter", "Modbus links reopened after a drop.");
+      fprintf(f, "btfd_rig_bus_reconnects_total %ld\n", b->reconnects);
+      mhead(f, "btfd_rig_bus_exceptions_total", "counter", "Modbus exception replies.");
+      fprintf(f, "btfd_rig_bus_exceptions_total %ld\n", b->exceptions);
+      mhead(f, "btfd_rig_bus_bad_replies_total", "counter",
+            "Modbus replies with a CRC, framing or content error.");
+      fprintf(f, "btfd_rig_bus_bad_replies_total %ld\n", b->bad_replies);
+      mhead(f, "btfd_rig_bus_busy_total", "counter",
+            "Modbus busy (6) or acknowledge (5) replies, sent again.");
+      fprintf(f, "btfd_rig_bus_busy_total %ld\n", b->busy);
+    }
     if (isfinite(r->light_st.temperature_c)) {
       mhead(f, "btfd_rig_light_temperature_celsius", "gauge", "The LED dome's temperature.");
       fprintf(f, "btfd_rig_light_temperature_celsius %.1f\n", r->light_st.temperature_c);

@@ -4,14 +4,7 @@
 #ifndef BTF_MODBUS_HOOKS_H
 #define BTF_MODBUS_HOOKS_H
 
-typedef struct btf_modbus_counters {
-  long requests;               /* transactions started on the bus */
-  long timeouts;               /* no answer within modbus.timeout_ms */
-  long reconnects;             /* successful reopenings after a dropped link */
-  long exceptions;             /* Modbus exception replies */
-  long bad_replies;            /* CRC, framing or content errors */
-  long busy;                   /* busy (6) or acknowledge (5) replies, sent again */
-} btf_modbus_counters_t;
+#include "drivers/rig.h" /* btf_modbus_counters_t, which the health shows too */
 
 /* Counters of the bus a light or stage self of the "modbus" backend uses
  * (shared by both when they share the bus). 0, or BTF_EINVAL when self is

@@ -17,6 +17,7 @@
  */
 #include "drivers/rig.h"
 #include "drivers/rig-private.h"
+#include "drivers/modbus-hooks.h"
 
 #include <errno.h>
 #include <math.h>
@@ -488,8 +489,17 @@ void btf_rigdev_health_update(btf_rigdev_t *r, const char *last_error)
     else if (!qerr[0])
       snprintf(qerr, sizeof qerr, "interlock: %.200s", e.msg);
   }
+  btf_modbus_counters_t bus = {0};
+  int have_bus = 0;
+#ifdef BTF_HAVE_MODBUS
+  /* the backend checks that self is its own (the fault shim's is not) */
+  have_bus = (!strcmp(r->light->name, "modbus") && !btf__modbus_counters(r->light_self, &bus)) ||
+             (!strcmp(r->stage->name, "modbus") && !btf__modbus_counters(r->stage_self, &bus));
+#endif
   pthread_mutex_lock(&r->mu);
   btf_rigdev_health_t *h = &r->health;
+  h->have_bus = have_bus;
+  h->bus = bus;
   if (have_ls) h->light_st = ls;
   h->cam = cc;
   if (have_deg) h->stage_deg = deg;

@@ -168,6 +168,17 @@ typedef struct btf_trigger_ops {
 } btf_trigger_ops_t;
 
 /* ---- the composed rig ------------------------------------------------------ */
+/* The Modbus bus's counters (rig-modbus.c), shared by the dome and the
+ * turntable when they share the bus. */
+typedef struct btf_modbus_counters {
+  long requests;               /* transactions started on the bus */
+  long timeouts;               /* no answer within modbus.timeout_ms */
+  long reconnects;             /* successful reopenings after a dropped link */
+  long exceptions;             /* Modbus exception replies */
+  long bad_replies;            /* CRC, framing or content errors */
+  long busy;                   /* busy (6) or acknowledge (5) replies, sent again */
+} btf_modbus_counters_t;
+
 typedef struct btf_rigdev_health {
   char light[32], camera[32], stage[32], trigger[32]; /* backend names */
   int simulated;               /* 1 if any backend is the simulator */
@@ -175,6 +186,10 @@ typedef struct btf_rigdev_health {
   btf_cam_counters_t cam;
   double stage_deg;
   int interlock_open;
+  /* where the light or the stage is the "modbus" backend (not behind the
+   * fault shim): its bus's counters; have_bus 0 otherwise */
+  int have_bus;
+  btf_modbus_counters_t bus;
   char last_error[256];
 } btf_rigdev_health_t;
 

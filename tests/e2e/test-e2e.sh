@@ -311,7 +311,15 @@ scan|scan-rtu)
     *) fail "backends recorded: $(body)" ;; esac
   api GET /api/v1/rig
   grep -q '"simulated":false' "$T/resp" || fail "rig health: $(body)"
-  ok "scan $ID: flow checked against btf-emu's and the cameras' logs"
+  # the bus counters btfd exports: a clean run against btf-emu timed out,
+  # dropped and was refused nothing, and took at least two transactions a
+  # step (the apply and its status)
+  bus() { sed -n "s/^btfd_rig_bus_$1_total \([0-9]*\)$/\1/p" "$T/run/metrics.txt"; }
+  N=$(jfield steps_total)
+  [ "$(bus timeouts)" = 0 ] && [ "$(bus reconnects)" = 0 ] && [ "$(bus exceptions)" = 0 ] \
+    && [ "$(bus bad_replies)" = 0 ] && [ "${MODE}" = scan-rtu -o "$(bus requests)" -ge $((2 * N)) ] \
+    || fail "bus counters of a clean run ($N steps): $(grep btfd_rig_bus "$T/run/metrics.txt" | tr '\n' ' ')"
+  ok "scan $ID: flow checked against btf-emu's and the cameras' logs; bus: $(bus requests) requests, no timeout"
   ;;
 fault-emu-stops)
   await "$ID" steps_done 3 60
@@ -325,7 +333,9 @@ fault-emu-stops)
   [ "$(jfield steps_done)" -ge "$BEFORE" ] || fail "steps recorded before the fault are gone: $(body)"
   collect "$ID"
   check recorded
-  ok "scan $ID failed: $MSG"
+  T_OUT=$(sed -n 's/^btfd_rig_bus_timeouts_total \([0-9]*\)$/\1/p' "$T/run/metrics.txt")
+  [ "${T_OUT:-0}" -ge 1 ] || fail "btf-emu stopped, but /metrics counts ${T_OUT:-no} bus timeouts"
+  ok "scan $ID failed: $MSG; /metrics counts $T_OUT bus timeouts"
   ;;
 fault-camera-killed)
   await "$ID" steps_done 3 60
