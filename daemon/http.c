@@ -1249,19 +1249,32 @@ static enum MHD_Result route(btfd_http_t *h, struct MHD_Connection *c, const cha
     if (!get) return method_not_allowed(h, c, m, url);
     const char *sq = MHD_lookup_connection_value(c, MHD_GET_ARGUMENT_KIND, "state");
     const char *lq = MHD_lookup_connection_value(c, MHD_GET_ARGUMENT_KIND, "limit");
+    const char *bq = MHD_lookup_connection_value(c, MHD_GET_ARGUMENT_KIND, "before");
     int state = -1, limit = 100;
     if (sq && (state = btfd_state_parse(sq)) < 0)
       return send_error(h, c, 400, "invalid_argument", "state '%.40s' is not a scan state", sq);
     if (lq && btf_parse_int(lq, 1, 1000, &limit))
       return send_error(h, c, 400, "invalid_argument", "limit must be 1..1000");
+    /* the cursor: the last id of the page before; one the store has */
+    btfd_scan_rec_t br;
+    if (bq && !valid_id(bq, 's'))
+      return send_error(h, c, 400, "invalid_argument", "before '%.30s' is not a scan id", bq);
+    int rc = bq ? btfd_store_get_scan(h->store, bq, &br, &err) : 0;
+    if (rc) return send_btf_error(h, c, rc, &err);
     btfd_scan_rec_t *rs;
     int n;
-    int rc = btfd_store_list_scans(h->store, state, limit, &rs, &n, &err);
+    rc = btfd_store_list_scans(h->store, state, bq, limit, &rs, &n, &err);
     if (rc) return send_btf_error(h, c, rc, &err);
     json_t *a = json_array();
     for (int i = 0; i < n; i++) json_array_append_new(a, scan_json(h, &rs[i]));
+    /* a full page may have more behind it: where to read on */
+    char next[160] = "";
+    if (n == limit && n > 0)
+      snprintf(next, sizeof next, "/api/v1/scans?before=%s&limit=%d%s%s", rs[n - 1].id, limit,
+               sq ? "&state=" : "", sq ? btfd_state_name(state) : "");
     free(rs);
-    return send_json(h, c, 200, json_pack("{s:o}", "scans", a));
+    return send_json(h, c, 200, json_pack("{s:o,s:o}", "scans", a, "next",
+                                          next[0] ? json_string(next) : json_null()));
   }
   if (!strncmp(p, "scans/", 6)) {
     char id[24];

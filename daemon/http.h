@@ -3,7 +3,7 @@
  * Routes (JSON unless noted; every route but GET /health needs
  * "Authorization: Bearer TOKEN" when tokens are configured):
  *   POST /api/v1/scans                      {"sample": NAME, ...} -> 202 {id, state}
- *   GET  /api/v1/scans[?state=S&limit=N]    newest first
+ *   GET  /api/v1/scans[?state=S&limit=N&before=ID]  newest first; "next" pages on
  *   GET  /api/v1/scans/{id}                 state, progress, rig time, running error
  *   POST /api/v1/scans/{id}/pause|resume|stop|abort   ({"immediate": true} for pause)
  *   GET  /api/v1/scans/{id}/result          the factorised EXR (application/octet-stream)

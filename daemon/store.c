@@ -385,15 +385,17 @@ int btfd_store_get_scan(btfd_store_t *s, const char *id, btfd_scan_rec_t *out,
   return rc;
 }
 
-static int list_where(btfd_store_t *s, const char *sql, const char *arg, int arg_i,
-                      btfd_scan_rec_t **out, int *n, btf_error_t *err)
+/* sql's parameters: ?1 and ?2 the texts a1, a2 (NULL binds NULL), ?3 the limit */
+static int list_where(btfd_store_t *s, const char *sql, const char *a1, const char *a2,
+                      int limit, btfd_scan_rec_t **out, int *n, btf_error_t *err)
 {
   *out = NULL;
   *n = 0;
   sqlite3_stmt *st;
   if (sqlite3_prepare_v2(s->db, sql, -1, &st, NULL) != SQLITE_OK) return db_err(s, err, sql);
-  if (arg) bind_text(st, 1, arg);
-  if (arg_i) sqlite3_bind_int(st, arg ? 2 : 1, arg_i);
+  if (a1) bind_text(st, 1, a1);
+  if (a2) bind_text(st, 2, a2);
+  sqlite3_bind_int(st, 3, limit);
   int cap = 0, r;
   while ((r = sqlite3_step(st)) == SQLITE_ROW) {
     if (*n == cap) {
@@ -420,17 +422,16 @@ static int list_where(btfd_store_t *s, const char *sql, const char *arg, int arg
   return 0;
 }
 
-int btfd_store_list_scans(btfd_store_t *s, int state, int limit, btfd_scan_rec_t **out,
-                          int *n, btf_error_t *err)
+int btfd_store_list_scans(btfd_store_t *s, int state, const char *before, int limit,
+                          btfd_scan_rec_t **out, int *n, btf_error_t *err)
 {
   if (limit <= 0) limit = 1000;
   lock(s);
-  int rc = state < 0
-               ? list_where(s, "SELECT " SCAN_COLS " FROM scans ORDER BY seq DESC LIMIT ?",
-                            NULL, limit, out, n, err)
-               : list_where(s, "SELECT " SCAN_COLS " FROM scans WHERE state = ? ORDER BY seq"
-                               " DESC LIMIT ?",
-                            btfd_state_name(state), limit, out, n, err);
+  int rc = list_where(s,
+                      "SELECT " SCAN_COLS " FROM scans WHERE (?1 IS NULL OR state = ?1) AND"
+                      " (?2 IS NULL OR seq < (SELECT seq FROM scans WHERE id = ?2))"
+                      " ORDER BY seq DESC LIMIT ?3",
+                      state < 0 ? NULL : btfd_state_name(state), before, limit, out, n, err);
   unlock(s);
   return rc;
 }

@@ -74,9 +74,11 @@ int btfd_store_add_batch(btfd_store_t *s, double start_at_s, const char *missed,
                          char id_out[40], char (*scan_ids)[40], btf_error_t *err);
 int btfd_store_get_scan(btfd_store_t *s, const char *id, btfd_scan_rec_t *out,
                         btf_error_t *err);
-/* state < 0: all. Newest first, at most limit (<= 0: 1000). *out malloc'd. */
-int btfd_store_list_scans(btfd_store_t *s, int state, int limit, btfd_scan_rec_t **out,
-                          int *n, btf_error_t *err);
+/* state < 0: all. Newest first, at most limit (<= 0: 1000); before (a
+ * scan id, or NULL): only scans older than it, the next page's cursor.
+ * *out malloc'd. */
+int btfd_store_list_scans(btfd_store_t *s, int state, const char *before, int limit,
+                          btfd_scan_rec_t **out, int *n, btf_error_t *err);
 int btfd_store_get_batch(btfd_store_t *s, const char *id, btfd_batch_rec_t *out,
                          char (**scan_ids)[40], btf_error_t *err);
 int btfd_store_list_batches(btfd_store_t *s, btfd_batch_rec_t **out, int *n, btf_error_t *err);

@@ -146,4 +146,30 @@ expect 202 "late batch, run"
 LR=$(sed -n 's/.*"scans":\["\([^"]*\)"\].*/\1/p' "$T/resp")
 wait_state "$LR" completed 60
 ok "missed start: skip fails the scan, run runs it late"
+
+# the history page by page: following "next" from limit=2 gives every scan
+# of the one-page list, newest first, each once; the cursor is checked
+api GET "/api/v1/scans?limit=1000"
+cp "$T/resp" "$T/all.json"
+url="/api/v1/scans?limit=2"
+: > "$T/pages.txt"
+for i in $(seq 1 50); do
+  api GET "$url"
+  expect 200 "page $i"
+  python3 -c "import json,sys; r=json.load(open(sys.argv[1])); [print(x['id']) for x in r['scans']]; print('NEXT', r['next'] or '')" "$T/resp" > "$T/page.txt"
+  grep -v '^NEXT' "$T/page.txt" >> "$T/pages.txt" || true
+  url=$(sed -n 's/^NEXT //p' "$T/page.txt")
+  [ -n "$url" ] || break
+done
+python3 - "$T/all.json" "$T/pages.txt" <<'PY' || fail "paging: $(cat "$T/pages.txt" | tr '\n' ' ')"
+import json, sys
+want = [x["id"] for x in json.load(open(sys.argv[1]))["scans"]]
+got = open(sys.argv[2]).read().split()
+assert len(want) >= 5 and got == want, (want, got)
+PY
+api GET "/api/v1/scans?before=s999999"
+expect 404 "before a scan that does not exist"
+api GET "/api/v1/scans?before=x;drop"
+expect 400 "before that is not a scan id"
+ok "history pages: limit=2 and next walk every scan once, newest first ($(wc -l < "$T/pages.txt") scans)"
 stop_btfd
