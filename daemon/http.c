@@ -96,7 +96,7 @@ struct btfd_http {
   pthread_cond_t tick_cv;
   int ticker_on;
   /* counters */
-  atomic_long req_2xx, req_4xx, req_5xx, req_total;
+  atomic_long req_2xx, req_3xx, req_4xx, req_5xx, req_total;
   /* the connection guard (top) */
   pthread_mutex_t guard_mu;
   pthread_cond_t guard_cv;
@@ -155,6 +155,7 @@ static void count(btfd_http_t *h, int status)
 {
   atomic_fetch_add(&h->req_total, 1);
   if (status < 300) atomic_fetch_add(&h->req_2xx, 1);
+  else if (status < 400) atomic_fetch_add(&h->req_3xx, 1);
   else if (status < 500) atomic_fetch_add(&h->req_4xx, 1);
   else atomic_fetch_add(&h->req_5xx, 1);
 }
@@ -787,16 +788,30 @@ static enum MHD_Result send_file(btfd_http_t *h, struct MHD_Connection *c, const
     if (fd >= 0) close(fd);
     return send_error(h, c, 404, "not_found", "file not available");
   }
-  struct MHD_Response *r = MHD_create_response_from_fd((uint64_t)st.st_size, fd);
-  if (!r) {
-    close(fd);
-    return MHD_NO;
+  /* The files are replaced by rename (a new inode and time), never
+   * rewritten in place: inode, size and mtime name a version. A client
+   * that has it gets 304 and no body (a preview polled every second). */
+  char etag[96];
+  snprintf(etag, sizeof etag, "\"%llx-%llx-%llx\"", (unsigned long long)st.st_ino,
+           (unsigned long long)st.st_size,
+           (unsigned long long)st.st_mtim.tv_sec * 1000000000ull + (unsigned long long)st.st_mtim.tv_nsec);
+  const char *inm = MHD_lookup_connection_value(c, MHD_HEADER_KIND, "If-None-Match");
+  const int same = inm && (!strcmp(inm, "*") || strstr(inm, etag));
+  struct MHD_Response *r =
+      same ? MHD_create_response_from_buffer(0, (void *)"", MHD_RESPMEM_PERSISTENT)
+           : MHD_create_response_from_fd((uint64_t)st.st_size, fd);
+  if (same || !r) close(fd);
+  if (!r) return MHD_NO;
+  MHD_add_response_header(r, "ETag", etag);
+  MHD_add_response_header(r, "Cache-Control", "no-cache");
+  if (!same) {
+    MHD_add_response_header(r, "Content-Type", ctype);
+    if (disposition) MHD_add_response_header(r, "Content-Disposition", disposition);
   }
-  MHD_add_response_header(r, "Content-Type", ctype);
-  if (disposition) MHD_add_response_header(r, "Content-Disposition", disposition);
-  enum MHD_Result ret = MHD_queue_response(c, 200, r);
+  const int status = same ? 304 : 200;
+  enum MHD_Result ret = MHD_queue_response(c, status, r);
   MHD_destroy_response(r);
-  count(h, 200);
+  count(h, status);
   return ret;
 }
 
@@ -1028,9 +1043,11 @@ static enum MHD_Result route_metrics(btfd_http_t *h, struct MHD_Connection *c)
   fprintf(f, "btfd_scans_failed_total %ld\n", s.scans_failed);
   mhead(f, "btfd_http_requests_total", "counter", "Answered requests by status class.");
   fprintf(f, "btfd_http_requests_total{class=\"2xx\"} %ld\n"
+             "btfd_http_requests_total{class=\"3xx\"} %ld\n"
              "btfd_http_requests_total{class=\"4xx\"} %ld\n"
              "btfd_http_requests_total{class=\"5xx\"} %ld\n",
-          atomic_load(&h->req_2xx), atomic_load(&h->req_4xx), atomic_load(&h->req_5xx));
+          atomic_load(&h->req_2xx), atomic_load(&h->req_3xx), atomic_load(&h->req_4xx),
+          atomic_load(&h->req_5xx));
   mhead(f, "btfd_http_connections_shut_total", "counter",
         "Connections the guard shut before their headers came: past header_timeout_s, or "
         "the oldest waiting under pressure.");

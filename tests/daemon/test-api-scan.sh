@@ -61,6 +61,21 @@ ok "result matches the ground truth"
 CODE=$(curl -s -o "$T/p.png" -w '%{http_code}' "$URL/api/v1/scans/$ID1/preview.png")
 [ "$CODE" = 200 ] || fail "preview: $CODE"
 [ "$(head -c 4 "$T/p.png" | od -An -tx1 | tr -d ' ')" = 89504e47 ] || fail "preview not PNG"
+# ETag: the same file again is 304 with no body; another version (the
+# preview replaced by rename, as the solver does) is 200 with a new tag
+CODE=$(curl -s -D "$T/h1" -o /dev/null -w '%{http_code}' "$URL/api/v1/scans/$ID1/preview.png")
+TAG=$(tr -d '\r' < "$T/h1" | sed -n 's/^ETag: //p')
+[ "$CODE" = 200 ] && [ -n "$TAG" ] || fail "preview: $CODE, ETag '$TAG'"
+CODE=$(curl -s -D "$T/h2" -o "$T/p2" -w '%{http_code}' -H "If-None-Match: $TAG" "$URL/api/v1/scans/$ID1/preview.png")
+[ "$CODE" = 304 ] && [ ! -s "$T/p2" ] || fail "preview with its own ETag: $CODE, $(wc -c < "$T/p2") bytes"
+cp "$T/state/scans/$ID1/preview.png" "$T/pp.tmp" && mv "$T/pp.tmp" "$T/state/scans/$ID1/preview.png"
+CODE=$(curl -s -D "$T/h3" -o "$T/p3" -w '%{http_code}' -H "If-None-Match: $TAG" "$URL/api/v1/scans/$ID1/preview.png")
+TAG3=$(tr -d '\r' < "$T/h3" | sed -n 's/^ETag: //p')
+[ "$CODE" = 200 ] && [ "$TAG3" != "$TAG" ] && cmp -s "$T/p3" "$T/p.png" \
+  || fail "a replaced preview with the old ETag: $CODE, tag $TAG3 (was $TAG)"
+CODE=$(curl -s -o /dev/null -w '%{http_code}' -H "If-None-Match: $TAG3" "$URL/api/v1/scans/$ID1/result")
+[ "$CODE" = 200 ] || fail "the result with the preview's ETag: $CODE"
+ok "preview and result: ETag, 304 for the same version, 200 for a new one"
 
 api GET /api/v1/rig
 expect 200 rig
