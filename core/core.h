@@ -89,6 +89,13 @@ typedef struct btf_progress {
   double t0, t_last_draw;
   int enabled, drawn;
 } btf_progress_t;
+/* fn(ctx, i) for i in 0..n-1 on up to `threads` threads (the caller is one
+ * of them; no more than 64): indices are handed out one by one as threads
+ * free up, so the result may depend on i but must not depend on which
+ * thread ran it. A thread that cannot be started costs only speed. */
+typedef void (*btf_task_fn)(void *ctx, int i);
+void btf_parallel_for(int n, int threads, btf_task_fn fn, void *ctx);
+
 /* A duration as a clock reads it, for progress lines and ETAs: "M:SS"
  * under an hour, "H:MM:SS" from one, rounded to the second; "--:--" for
  * a negative, non-finite or absurd (> 1e7 s) one (an ETA not known yet). */

@@ -2,6 +2,7 @@
  * Drawn only when stderr is a terminal (or BTF_PROGRESS=1 forces it), so
  * logs and CI output stay clean. The ETA is the elapsed time scaled by the
  * remaining fraction: plain, and honest for the steady loops we time. */
+#include <pthread.h>
 #include "core.h"
 
 #include <stdlib.h>
@@ -71,4 +72,33 @@ void btf_progress_end(btf_progress_t *p)
   p->done = p->total;
   if (p->enabled)
     draw(p, 1);
+}
+
+/* ---- the parallel for (core.h) ------------------------------------------- */
+typedef struct pf {
+  int n, next;
+  btf_task_fn fn;
+  void *ctx;
+} pf_t;
+
+static void *pf_worker(void *arg)
+{
+  pf_t *p = arg;
+  for (;;) {
+    int i = __atomic_fetch_add(&p->next, 1, __ATOMIC_RELAXED);
+    if (i >= p->n) return NULL;
+    p->fn(p->ctx, i);
+  }
+}
+
+void btf_parallel_for(int n, int threads, btf_task_fn fn, void *ctx)
+{
+  pf_t p = {n, 0, fn, ctx};
+  if (threads > n) threads = n;
+  pthread_t tid[64];
+  int started = 0;
+  for (int t = 1; t < threads && t < 64; t++)
+    if (!pthread_create(&tid[started], NULL, pf_worker, &p)) started++;
+  pf_worker(&p); /* the caller works too; if no thread started it does all */
+  for (int t = 0; t < started; t++) pthread_join(tid[t], NULL);
 }

@@ -627,9 +627,9 @@ static int current_rot(const sim_world_t *w)
   return -1;
 }
 
-/* Per-camera work on up to w->threads threads (cameras c = tid, tid + nt,
- * ...). Each camera's result depends on its index only, so frames do not
- * depend on the thread count. */
+/* Per-camera work on up to w->threads threads (core's parallel for). Each
+ * camera's result depends on its index only, so frames do not depend on the
+ * thread count. */
 typedef struct shot_job {
   sim_world_t *w;
   const float *blocks;
@@ -641,35 +641,9 @@ typedef struct shot_job {
   char msg[BTF_SIM_MAX_CAM][160];
 } shot_job_t;
 
-typedef struct worker {
-  sim_world_t *w;
-  void (*fn)(void *arg, int cam);
-  void *arg;
-  int tid, nt;
-} worker_t;
-
-static void *worker_main(void *p)
-{
-  worker_t *wk = p;
-  for (int c = wk->tid; c < wk->w->rig.n_cam; c += wk->nt) wk->fn(wk->arg, c);
-  return NULL;
-}
-
 static void run_per_camera(sim_world_t *w, int parallel, void (*fn)(void *, int), void *arg)
 {
-  int nt = parallel ? w->threads : 1;
-  if (nt > w->rig.n_cam) nt = w->rig.n_cam;
-  if (nt < 1) nt = 1;
-  pthread_t th[BTF_SIM_MAX_CAM];
-  worker_t wk[BTF_SIM_MAX_CAM];
-  int started = 0;
-  for (int i = 0; i < nt; i++) wk[i] = (worker_t){w, fn, arg, i, nt};
-  for (int i = 1; i < nt && started == i - 1; i++)
-    if (pthread_create(&th[i], NULL, worker_main, &wk[i]) == 0) started = i;
-  /* Shares whose thread did not start run here. */
-  for (int i = started + 1; i < nt; i++) worker_main(&wk[i]);
-  worker_main(&wk[0]);
-  for (int i = 1; i <= started; i++) pthread_join(th[i], NULL);
+  btf_parallel_for(w->rig.n_cam, parallel ? w->threads : 1, fn, arg);
 }
 
 typedef struct fill_job {

@@ -82,7 +82,7 @@ static int write_one(const char *outdir, const btf_rig_t *rig, const char *cls, 
       held[nh++] = s;
     }
     c.rot0 = r0;
-    if (!c.rc) btf_sim__parallel_for((r1 - r0) * rig->n_cam, btf_sim__threads(), db_task, &c);
+    if (!c.rc) btf_parallel_for((r1 - r0) * rig->n_cam, btf_sim__threads(), db_task, &c);
     for (int i = 0; i < nh; i++) btf_sim__rot_release(m, held[i]);
   }
   pthread_mutex_destroy(&c.lock);

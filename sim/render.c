@@ -37,34 +37,6 @@ int btf_sim__threads(void)
   return n < 1 ? 1 : n > 64 ? 64 : n;
 }
 
-typedef struct pf {
-  int n, next;
-  btf_sim__task_fn fn;
-  void *ctx;
-} pf_t;
-
-static void *pf_worker(void *arg)
-{
-  pf_t *p = arg;
-  for (;;) {
-    int i = __atomic_fetch_add(&p->next, 1, __ATOMIC_RELAXED);
-    if (i >= p->n) return NULL;
-    p->fn(p->ctx, i);
-  }
-}
-
-void btf_sim__parallel_for(int n, int threads, btf_sim__task_fn fn, void *ctx)
-{
-  pf_t p = {n, 0, fn, ctx};
-  if (threads > n) threads = n;
-  pthread_t tid[64];
-  int started = 0;
-  for (int t = 1; t < threads && t < 64; t++)
-    if (!pthread_create(&tid[started], NULL, pf_worker, &p)) started++;
-  pf_worker(&p);  /* the caller works too; if no thread started it does all */
-  for (int t = 0; t < started; t++) pthread_join(tid[t], NULL);
-}
-
 /* ---- material lifetime ---------------------------------------------------- */
 int btf_sim_material_new_params(const btf_rig_t *rig, const btf_sim_params_t *p,
                                 btf_sim_material_t **out, btf_error_t *err)
@@ -252,7 +224,7 @@ btf_sim__slot_t *btf_sim__rot_acquire(btf_sim_material_t *m, int rot)
       }
       pthread_mutex_unlock(&m->lock);
       table_ctx_t c = {m, idle};
-      btf_sim__parallel_for(m->rig.n_led, btf_sim__threads(), table_task, &c);
+      btf_parallel_for(m->rig.n_led, btf_sim__threads(), table_task, &c);
       pthread_mutex_lock(&m->lock);
       idle->ready = 1;
       pthread_cond_broadcast(&m->cond);
@@ -540,7 +512,7 @@ int btf_sim_render_params(const btf_rig_t *rig, const btf_sim_params_t *p,
       held[nh++] = s;
     }
     c.rot0 = r0;
-    if (!c.rc) btf_sim__parallel_for((r1 - r0) * rig->n_cam, btf_sim__threads(), render_task, &c);
+    if (!c.rc) btf_parallel_for((r1 - r0) * rig->n_cam, btf_sim__threads(), render_task, &c);
     for (int k = 0; k < nh; k++) btf_sim__rot_release(m, held[k]);
   }
   btf_sim_material_free(m);

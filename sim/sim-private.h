@@ -158,9 +158,8 @@ int btf_sim__build_maps(btf_sim_material_t *m, btf_error_t *err);
 float btf_sim__vis(const btf_sim_material_t *m, int pt, const double d[3]);
 float btf_sim__height_at(const btf_sim_material_t *m, double x_grid, double y_grid);
 
-/* Parallel for over [0, n) with `threads` workers pulling indices in order. */
-typedef void (*btf_sim__task_fn)(void *ctx, int i);
-void btf_sim__parallel_for(int n, int threads, btf_sim__task_fn fn, void *ctx);
+/* The thread count for sim's parallel work (core.h btf_parallel_for):
+ * btf_sim_set_threads, else BTF_SIM_THREADS, else the online CPUs (1..64). */
 int btf_sim__threads(void);
 
 /* Acquire the tables of rotation rot (computing them if absent); release
