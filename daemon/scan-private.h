@@ -138,8 +138,8 @@ void btfd_scan__amend_steps(btfd_scan_t *s, const btf_schedule_t *alt, const int
  * into idx (room for alt->n_steps; as many as base steps are left out,
  * unless extend), and the base steps left out */
 int btfd_scan__alt_fits(const btf_schedule_t *base, const btf_schedule_t *alt, btf_error_t *err);
-int btfd_scan__amend_plan(const btf_schedule_t *base, int at, const btf_schedule_t *alt,
-                          int extend, int *idx, int *n, int *dropped);
+void btfd_scan__amend_plan(const btf_schedule_t *base, int at, const btf_schedule_t *alt,
+                           int extend, int *idx, int *n, int *dropped);
 /* Class j of spec.alt_* becomes the scan's (log basis, path, name,
  * calibration: on its own schedule where own_schedule, the switch) and
  * the scan's goes into slot j. The solver thread's, or load's before it. */

@@ -7,9 +7,10 @@
  * schedule is left out, and the chosen class's schedule steps whose
  * (rotation, pattern) no step 0..at-1 took run instead, in that schedule's
  * order: as many as were left out (the scan's planned length), rotation
- * by rotation (amend_plan), or all of them (spec.switch_extend). The frames already taken stay: every one is a measurement of the
- * sample whatever basis reads it, and those that the chosen schedule has
- * too are not taken twice. Both schedules use the same code (btfd's
+ * by rotation (amend_plan), or all of them (spec.switch_extend). The frames
+ * already taken stay: every one is a measurement of the sample whatever
+ * basis reads it, and those that the chosen schedule has too are not taken
+ * twice. Both schedules use the same code (btfd's
  * [defaults] code), which is checked: a pattern index then means the same
  * LEDs in both.
  *
@@ -51,8 +52,8 @@ int btfd_scan__alt_fits(const btf_schedule_t *base, const btf_schedule_t *alt, b
   return 0;
 }
 
-int btfd_scan__amend_plan(const btf_schedule_t *base, int at, const btf_schedule_t *alt,
-                          int extend, int *idx, int *n, int *dropped)
+void btfd_scan__amend_plan(const btf_schedule_t *base, int at, const btf_schedule_t *alt,
+                           int extend, int *idx, int *n, int *dropped)
 {
   int m = 0;
   for (int i = 0; i < alt->n_steps; i++) {
@@ -63,7 +64,7 @@ int btfd_scan__amend_plan(const btf_schedule_t *base, int at, const btf_schedule
   }
   *dropped = base->n_steps - at;
   *n = m;
-  if (extend || m <= *dropped) return 0;
+  if (extend || m <= *dropped) return;
   /* The scan's length as planned: as many as the probe's steps left out,
    * rotation by rotation. Schedules go by rotation, so the steps left out
    * are the views the scan has not seen yet: each rotation gets as many of
@@ -80,7 +81,7 @@ int btfd_scan__amend_plan(const btf_schedule_t *base, int at, const btf_schedule
     /* no memory for the balance: the first ones, still the planned length */
     free(want), free(pick);
     *n = *dropped;
-    return 0;
+    return;
   }
   for (int k = at; k < base->n_steps; k++)
     if (base->steps[k].rot >= 0 && base->steps[k].rot < nr) want[base->steps[k].rot]++;
@@ -95,7 +96,6 @@ int btfd_scan__amend_plan(const btf_schedule_t *base, int at, const btf_schedule
     if (pick[i]) idx[w++] = idx[i];
   free(want), free(pick);
   *n = w;
-  return 0;
 }
 
 void btfd_scan__amend_steps(btfd_scan_t *s, const btf_schedule_t *alt, const int *idx, int n,
