@@ -179,7 +179,9 @@ write_calib() {
 # The daemon's config is config/btfd-hw.conf itself, with only what must
 # differ on loopback replaced: addresses, the software trigger (no GPIO
 # here), the fake cameras' format and a ROI, short timeouts, this test's rig
-# file and a small basis. The fake cameras' images do not depend on the LEDs
+# file and a small basis of one class (leather: the class choice is
+# test-api-classes's, and its first-use builds would only slow the run).
+# The fake cameras' images do not depend on the LEDs
 # or the exposure (a fill pattern, saturated in places at any exposure), so
 # auto exposure is off and no step is retaken: each camera is triggered with
 # the schedule's exposures, which the checker holds it to. Every replaced
@@ -206,6 +208,7 @@ aravis.calibration = $T/calib.txt
 aravis.black_dn = 0
 aravis.gain_e_per_dn = 78
 preset = $RIG
+class = leather
 train_count = 4
 train_iters = 8
 n_s = 10
