@@ -190,6 +190,21 @@ static int auto_classes(btfd_queue_t *q, btfd_scan_spec_t *spec, int n_s, btf_er
     }
     const int a = spec->n_alt;
     btf_error_t e = {0};
+    /* a class built now takes minutes: the scan says which, as it does for
+     * its own class (run_scan) */
+    btfd_class_info_t ci;
+    if (!btfd_defaults_class_info(cfg, &q->rig, &k, &ci, &e) &&
+        (cfg->auto_switch ? strcmp(ci.state, "ready") != 0 : !ci.have_log_basis)) {
+      char why[200];
+      snprintf(why, sizeof why, "preparing: class auto: building the %s class's %s, on its "
+               "first use", k.name, cfg->auto_switch ? "defaults" : "log basis");
+      pthread_mutex_lock(&q->mu);
+      snprintf(q->preparing, sizeof q->preparing, "%s", why);
+      pthread_mutex_unlock(&q->mu);
+      publish_state(q, spec->id, BTFD_RUNNING, why);
+      BTF_INFO("queue", "scan %s: %s", spec->id, why);
+    }
+    memset(&e, 0, sizeof e);
     /* the switch needs the class's schedule, so its whole defaults (basis,
      * schedule, log basis, calibration); the choice alone, its log basis */
     char basis[1024];

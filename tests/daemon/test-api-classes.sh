@@ -140,6 +140,8 @@ grep -q 'class metal (chosen by the frames' "$T/resp" || fail "the auto scan's m
 exrheader "$T/state/scans/$AID/result.exr" > "$T/hdr-a.txt" 2>&1 || fail "exrheader"
 grep -q 'class_choice' "$T/hdr-a.txt" && grep -q 'lowest held-out frame residual' "$T/hdr-a.txt" \
   || fail "the result's meta has no class choice"
+grep -q "scan $AID: preparing: class auto: building the fabric class's defaults, on its first use" "$LOG" \
+  || fail "the auto scan did not say it builds the fabric class"
 grep -q "scan: $AID: class auto on the first [0-9]* steps: metal (held-out residual .*; the probe leather's .*its schedule takes over" "$LOG" \
   || fail "no choice on the first frames in the log"
 grep -q "scan: $AID: class auto on all [0-9]* steps: metal (held-out residual" "$LOG" || fail "no final choice in the log"
