@@ -668,6 +668,34 @@ static const char *state_rel(const btfd_scan_spec_t *sp, const char *path)
   return b ? b + 1 : path;
 }
 
+/* "class": "auto": every class's held-out frame residual on these rows and
+ * readings (Y, mask: n_tx columns), btfd's held-out check: class 0 the
+ * scan's own (s->logb, spec.cls), class k spec.alt_cls[k - 1]. r[k] is NaN
+ * where the check cannot run (ok[k] 0, the first such message in why);
+ * each residual goes into res by the class's name. Returns the class with
+ * the lowest finite residual, -1 when none has one. */
+static int class_residuals(btfd_scan_t *s, const btf_logmux_rows_t *rows, const float *Y,
+                           const uint8_t *mask, int n_tx, double *r, int *ok,
+                           btf_logmux_heldout_t *hos, json_t *res, char *why, size_t why_n)
+{
+  btf_logfit_opts_t fo;
+  btf_logfit_opts_default(&fo);
+  int best = -1;
+  for (int k = 0; k < 1 + s->spec.n_alt; k++) {
+    const btf_logbasis_t *lb = k ? &s->alt_logb[k - 1] : &s->logb;
+    btf_error_t e = {0};
+    const int rk = btf_logmux_heldout(lb, s->geom, rows, s->n_cam, Y, mask, n_tx, fo.lambda, 5,
+                                      &hos[k], &e);
+    ok[k] = !rk;
+    r[k] = rk ? NAN : hos[k].frame_log_rmse;
+    if (rk && why && !why[0]) snprintf(why, why_n, "%s", e.msg);
+    if (isfinite(r[k]) && (best < 0 || r[k] < r[best])) best = k;
+    json_object_set_new(res, k ? s->spec.alt_cls[k - 1] : s->spec.cls,
+                        isfinite(r[k]) ? json_real(r[k]) : json_null());
+  }
+  return best;
+}
+
 /* "class": "auto": the class whose log basis predicts the held-out frames
  * best (btf_logmux_heldout, the final fit's own check; btf eval --classes
  * measures the rule) becomes the scan's, before the final fit. Its log
@@ -678,27 +706,13 @@ static int choose_class(solver_ctx_t *c, const btf_logmux_rows_t *rows, const ui
                         btf_error_t *err)
 {
   btfd_scan_t *s = c->s;
-  btf_logfit_opts_t fo;
-  btf_logfit_opts_default(&fo);
-  const int n = 1 + s->spec.n_alt;
   double r[1 + BTFD_ALT_MAX];
-  int best = -1;
   btf_logmux_heldout_t hos[1 + BTFD_ALT_MAX];
   int ok[1 + BTFD_ALT_MAX];
   json_t *res = json_object();
   char why[sizeof err->msg] = "";
-  for (int k = 0; k < n; k++) {
-    const btf_logbasis_t *lb = k ? &s->alt_logb[k - 1] : &s->logb;
-    btf_error_t e = {0};
-    /* a class whose check cannot run is out of the choice, said below */
-    int rk = btf_logmux_heldout(lb, s->geom, rows, s->n_cam, c->KY, mask, s->n_tx, fo.lambda, 5,
-                                &hos[k], &e);
-    ok[k] = !rk;
-    r[k] = rk ? NAN : hos[k].frame_log_rmse;
-    if (rk && !why[0]) snprintf(why, sizeof why, "%s", e.msg);
-    if (isfinite(r[k]) && (best < 0 || r[k] < r[best])) best = k;
-    json_object_set_new(res, k ? s->spec.alt_cls[k - 1] : s->spec.cls, jnum(r[k]));
-  }
+  /* a class whose check cannot run is out of the choice, said below */
+  int best = class_residuals(s, rows, c->KY, mask, s->n_tx, r, ok, hos, res, why, sizeof why);
   /* probe: the class whose schedule the scan started on; so_far: the
    * scan's class before this choice (the first frames' where they chose) */
   char probe[32], so_far[32], chosen[32];
@@ -779,23 +793,12 @@ static void decide_class(solver_ctx_t *c)
   int rc = texel_subset(c, n_sub, &Y, &mk, &err);
   if (!rc) rc = sched_rows(s, s->geom, c->steps, (int)n_steps, &rows, &err);
   rows.noise = c->KN;
-  btf_logfit_opts_t fo;
-  btf_logfit_opts_default(&fo);
-  const int n = 1 + sp->n_alt;
-  int best = -1;
   double r[1 + BTFD_ALT_MAX];
+  int ok[1 + BTFD_ALT_MAX];
+  btf_logmux_heldout_t hos[1 + BTFD_ALT_MAX];
   json_t *res = json_object();
-  for (int k = 0; !rc && k < n; k++) {
-    const btf_logbasis_t *lb = k ? &s->alt_logb[k - 1] : &s->logb;
-    btf_logmux_heldout_t ho;
-    btf_error_t e = {0};
-    r[k] = btf_logmux_heldout(lb, s->geom, &rows, nc, Y, mk, n_sub, fo.lambda, 5, &ho, &e)
-               ? NAN
-               : ho.frame_log_rmse;
-    if (isfinite(r[k]) && (best < 0 || r[k] < r[best])) best = k;
-    json_object_set_new(res, k ? sp->alt_cls[k - 1] : sp->cls,
-                        isfinite(r[k]) ? json_real(r[k]) : json_null());
-  }
+  const int best =
+      rc ? -1 : class_residuals(s, &rows, Y, mk, n_sub, r, ok, hos, res, NULL, 0);
   btf_sched_logmux_rows_free(&rows);
   free(Y), free(mk);
   if (rc)
