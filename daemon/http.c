@@ -792,9 +792,10 @@ static enum MHD_Result send_file(btfd_http_t *h, struct MHD_Connection *c, const
    * rewritten in place: inode, size and mtime name a version. A client
    * that has it gets 304 and no body (a preview polled every second). */
   char etag[96];
+  const unsigned long long mtime_ns = (unsigned long long)st.st_mtim.tv_sec * 1000000000ull +
+                                      (unsigned long long)st.st_mtim.tv_nsec;
   snprintf(etag, sizeof etag, "\"%llx-%llx-%llx\"", (unsigned long long)st.st_ino,
-           (unsigned long long)st.st_size,
-           (unsigned long long)st.st_mtim.tv_sec * 1000000000ull + (unsigned long long)st.st_mtim.tv_nsec);
+           (unsigned long long)st.st_size, mtime_ns);
   const char *inm = MHD_lookup_connection_value(c, MHD_HEADER_KIND, "If-None-Match");
   const int same = inm && (!strcmp(inm, "*") || strstr(inm, etag));
   struct MHD_Response *r =
@@ -1008,6 +1009,21 @@ static void mhead(FILE *f, const char *name, const char *type, const char *help)
   fprintf(f, "# HELP %s %s\n# TYPE %s %s\n", name, help, name, type);
 }
 
+/* a metric of one sample: its head, then "NAME[LABELS] VALUE" (fmt, one value) */
+static void metric(FILE *f, const char *name, const char *type, const char *help,
+                   const char *labels, const char *fmt, ...) __attribute__((format(printf, 6, 7)));
+static void metric(FILE *f, const char *name, const char *type, const char *help,
+                   const char *labels, const char *fmt, ...)
+{
+  mhead(f, name, type, help);
+  fprintf(f, "%s%s ", name, labels ? labels : "");
+  va_list ap;
+  va_start(ap, fmt);
+  vfprintf(f, fmt, ap);
+  va_end(ap);
+  fputc('\n', f);
+}
+
 static enum MHD_Result route_metrics(btfd_http_t *h, struct MHD_Connection *c)
 {
   btfd_queue_snap_t s;
@@ -1022,25 +1038,23 @@ static enum MHD_Result route_metrics(btfd_http_t *h, struct MHD_Connection *c)
   if (!f) return send_error(h, c, 503, "unavailable", "out of memory");
   mhead(f, "btfd_build_info", "gauge", "Always 1; the labels name this btfd.");
   fprintf(f, "btfd_build_info{version=\"%s\"} 1\n", BTF_VERSION);
-  mhead(f, "btfd_uptime_seconds", "gauge", "Seconds since btfd started.");
-  fprintf(f, "btfd_uptime_seconds %.3f\n", btf_now_s() - h->t0);
-  mhead(f, "btfd_dome_may_be_lit", "gauge",
-        "1 while an LEDs-off is unconfirmed (btfd retries it).");
-  fprintf(f, "btfd_dome_may_be_lit %d\n", s.dome_lit);
-  mhead(f, "btfd_dome_off_tries_total", "counter",
-        "LEDs-off retries sent while the dome may be lit.");
-  fprintf(f, "btfd_dome_off_tries_total %ld\n", s.dome_off_tries);
+  metric(f, "btfd_uptime_seconds", "gauge", "Seconds since btfd started.", NULL, "%.3f",
+         btf_now_s() - h->t0);
+  metric(f, "btfd_dome_may_be_lit", "gauge",
+         "1 while an LEDs-off is unconfirmed (btfd retries it).", NULL, "%d", s.dome_lit);
+  metric(f, "btfd_dome_off_tries_total", "counter",
+         "LEDs-off retries sent while the dome may be lit.", NULL, "%ld", s.dome_off_tries);
   mhead(f, "btfd_scans", "gauge", "Scans in the store by state.");
   for (int i = 0; i < 7; i++)
     fprintf(f, "btfd_scans{state=\"%s\"} %ld\n", btfd_state_name(i), counts[i]);
-  mhead(f, "btfd_frames_stored", "gauge", "Merged camera frames recorded in the store.");
-  fprintf(f, "btfd_frames_stored %ld\n", frames);
-  mhead(f, "btfd_steps_recorded_total", "counter", "Steps recorded since start.");
-  fprintf(f, "btfd_steps_recorded_total %ld\n", s.frames_recorded);
-  mhead(f, "btfd_scans_started_total", "counter", "Scans the dispatcher started since start.");
-  fprintf(f, "btfd_scans_started_total %ld\n", s.scans_run);
-  mhead(f, "btfd_scans_failed_total", "counter", "Scans that failed since start.");
-  fprintf(f, "btfd_scans_failed_total %ld\n", s.scans_failed);
+  metric(f, "btfd_frames_stored", "gauge", "Merged camera frames recorded in the store.", NULL,
+         "%ld", frames);
+  metric(f, "btfd_steps_recorded_total", "counter", "Steps recorded since start.", NULL, "%ld",
+         s.frames_recorded);
+  metric(f, "btfd_scans_started_total", "counter", "Scans the dispatcher started since start.",
+         NULL, "%ld", s.scans_run);
+  metric(f, "btfd_scans_failed_total", "counter", "Scans that failed since start.", NULL, "%ld",
+         s.scans_failed);
   mhead(f, "btfd_http_requests_total", "counter", "Answered requests by status class.");
   fprintf(f, "btfd_http_requests_total{class=\"2xx\"} %ld\n"
              "btfd_http_requests_total{class=\"3xx\"} %ld\n"
@@ -1057,80 +1071,72 @@ static enum MHD_Result route_metrics(btfd_http_t *h, struct MHD_Connection *c)
   pthread_mutex_lock(&h->ev_mu);
   int ns = h->n_streams;
   pthread_mutex_unlock(&h->ev_mu);
-  mhead(f, "btfd_event_streams", "gauge", "Open event streams (GET .../events).");
-  fprintf(f, "btfd_event_streams %d\n", ns);
-  mhead(f, "btfd_scan_running", "gauge", "1 while a scan holds the rig.");
-  fprintf(f, "btfd_scan_running %d\n", s.running);
+  metric(f, "btfd_event_streams", "gauge", "Open event streams (GET .../events).", NULL, "%d", ns);
+  metric(f, "btfd_scan_running", "gauge", "1 while a scan holds the rig.", NULL, "%d", s.running);
   if (s.running) {
     /* the running scan's figures; its id is the label, so a series never
      * carries two scans' numbers */
     const btfd_scan_status_t *t = &s.st;
     char l[80];
     snprintf(l, sizeof l, "{scan=\"%.40s\"}", s.id);
-    mhead(f, "btfd_scan_steps_done", "gauge", "Steps recorded of the running scan.");
-    fprintf(f, "btfd_scan_steps_done%s %d\n", l, t->steps_done);
-    mhead(f, "btfd_scan_steps_total", "gauge", "Steps of the running scan's schedule.");
-    fprintf(f, "btfd_scan_steps_total%s %d\n", l, t->steps_total);
-    mhead(f, "btfd_scan_rig_elapsed_seconds", "gauge", "Rig time the running scan has taken.");
-    fprintf(f, "btfd_scan_rig_elapsed_seconds%s %.3f\n", l, t->rig_elapsed_s);
-    mhead(f, "btfd_scan_rig_remaining_seconds", "gauge",
-          "Rig time the running scan's schedule predicts is left.");
-    fprintf(f, "btfd_scan_rig_remaining_seconds%s %.3f\n", l, t->rig_remaining_s);
-    mhead(f, "btfd_scan_solver_queue_depth", "gauge", "Frames waiting for the solver.");
-    fprintf(f, "btfd_scan_solver_queue_depth%s %d\n", l, t->queue_depth);
-    mhead(f, "btfd_scan_solver_queue_high", "gauge", "The solver queue's high-water mark.");
-    fprintf(f, "btfd_scan_solver_queue_high%s %d\n", l, t->queue_high);
-    mhead(f, "btfd_scan_solver_queue_overflows", "gauge",
-          "Frames the running scan found the solver queue full for.");
-    fprintf(f, "btfd_scan_solver_queue_overflows%s %ld\n", l, t->queue_overflows);
-    mhead(f, "btfd_scan_device_retries", "gauge",
-          "Device operations the running scan retried after a timeout.");
-    fprintf(f, "btfd_scan_device_retries%s %ld\n", l, t->retries);
+    metric(f, "btfd_scan_steps_done", "gauge", "Steps recorded of the running scan.", l, "%d",
+           t->steps_done);
+    metric(f, "btfd_scan_steps_total", "gauge", "Steps of the running scan's schedule.", l, "%d",
+           t->steps_total);
+    metric(f, "btfd_scan_rig_elapsed_seconds", "gauge", "Rig time the running scan has taken.", l,
+           "%.3f", t->rig_elapsed_s);
+    metric(f, "btfd_scan_rig_remaining_seconds", "gauge",
+           "Rig time the running scan's schedule predicts is left.", l, "%.3f", t->rig_remaining_s);
+    metric(f, "btfd_scan_solver_queue_depth", "gauge", "Frames waiting for the solver.", l, "%d",
+           t->queue_depth);
+    metric(f, "btfd_scan_solver_queue_high", "gauge", "The solver queue's high-water mark.", l,
+           "%d", t->queue_high);
+    metric(f, "btfd_scan_solver_queue_overflows", "gauge",
+           "Frames the running scan found the solver queue full for.", l, "%ld",
+           t->queue_overflows);
+    metric(f, "btfd_scan_device_retries", "gauge",
+           "Device operations the running scan retried after a timeout.", l, "%ld", t->retries);
     if (isfinite(t->running_err)) {
-      mhead(f, "btfd_scan_running_error", "gauge",
-            "The running scan's last predicted-frame residual.");
-      fprintf(f, "btfd_scan_running_error%s %.6g\n", l, t->running_err);
+      metric(f, "btfd_scan_running_error", "gauge",
+             "The running scan's last predicted-frame residual.", l, "%.6g", t->running_err);
     }
   }
   if (s.have_rig) {
     const btf_rigdev_health_t *r = &s.rig;
-    mhead(f, "btfd_rig_camera_frames_total", "counter", "Frames the cameras delivered.");
-    fprintf(f, "btfd_rig_camera_frames_total %ld\n", r->cam.frames);
-    mhead(f, "btfd_rig_camera_missing_packets_total", "counter",
-          "GigE packets the cameras' streams missed.");
-    fprintf(f, "btfd_rig_camera_missing_packets_total %ld\n", r->cam.missing_packets);
-    mhead(f, "btfd_rig_camera_underruns_total", "counter", "Camera buffer underruns.");
-    fprintf(f, "btfd_rig_camera_underruns_total %ld\n", r->cam.underruns);
-    mhead(f, "btfd_rig_camera_timeouts_total", "counter", "Camera frames that timed out.");
-    fprintf(f, "btfd_rig_camera_timeouts_total %ld\n", r->cam.timeouts);
-    mhead(f, "btfd_rig_camera_reconnects_total", "counter", "Camera reconnections.");
-    fprintf(f, "btfd_rig_camera_reconnects_total %ld\n", r->cam.reconnects);
-    mhead(f, "btfd_rig_interlock_open", "gauge", "1 while the dome's interlock is open.");
-    fprintf(f, "btfd_rig_interlock_open %d\n", r->interlock_open);
-    mhead(f, "btfd_rig_simulated", "gauge", "1 when the rig is the simulator.");
-    fprintf(f, "btfd_rig_simulated %d\n", r->simulated);
+    metric(f, "btfd_rig_camera_frames_total", "counter", "Frames the cameras delivered.", NULL,
+           "%ld", r->cam.frames);
+    metric(f, "btfd_rig_camera_missing_packets_total", "counter",
+           "GigE packets the cameras' streams missed.", NULL, "%ld", r->cam.missing_packets);
+    metric(f, "btfd_rig_camera_underruns_total", "counter", "Camera buffer underruns.", NULL, "%ld",
+           r->cam.underruns);
+    metric(f, "btfd_rig_camera_timeouts_total", "counter", "Camera frames that timed out.", NULL,
+           "%ld", r->cam.timeouts);
+    metric(f, "btfd_rig_camera_reconnects_total", "counter", "Camera reconnections.", NULL, "%ld",
+           r->cam.reconnects);
+    metric(f, "btfd_rig_interlock_open", "gauge", "1 while the dome's interlock is open.", NULL,
+           "%d", r->interlock_open);
+    metric(f, "btfd_rig_simulated", "gauge", "1 when the rig is the simulator.", NULL, "%d",
+           r->simulated);
     if (r->have_bus) {
       /* the Modbus bus of the dome and the turntable (docs/hardware.md) */
       const btf_modbus_counters_t *b = &r->bus;
-      mhead(f, "btfd_rig_bus_requests_total", "counter", "Modbus transactions started.");
-      fprintf(f, "btfd_rig_bus_requests_total %ld\n", b->requests);
-      mhead(f, "btfd_rig_bus_timeouts_total", "counter",
-            "Modbus transactions with no answer within modbus.timeout_ms.");
-      fprintf(f, "btfd_rig_bus_timeouts_total %ld\n", b->timeouts);
-      mhead(f, "btfd_rig_bus_reconnects_total", "counter", "Modbus links reopened after a drop.");
-      fprintf(f, "btfd_rig_bus_reconnects_total %ld\n", b->reconnects);
-      mhead(f, "btfd_rig_bus_exceptions_total", "counter", "Modbus exception replies.");
-      fprintf(f, "btfd_rig_bus_exceptions_total %ld\n", b->exceptions);
-      mhead(f, "btfd_rig_bus_bad_replies_total", "counter",
-            "Modbus replies with a CRC, framing or content error.");
-      fprintf(f, "btfd_rig_bus_bad_replies_total %ld\n", b->bad_replies);
-      mhead(f, "btfd_rig_bus_busy_total", "counter",
-            "Modbus busy (6) or acknowledge (5) replies, sent again.");
-      fprintf(f, "btfd_rig_bus_busy_total %ld\n", b->busy);
+      metric(f, "btfd_rig_bus_requests_total", "counter", "Modbus transactions started.", NULL,
+             "%ld", b->requests);
+      metric(f, "btfd_rig_bus_timeouts_total", "counter",
+             "Modbus transactions with no answer within modbus.timeout_ms.", NULL, "%ld",
+             b->timeouts);
+      metric(f, "btfd_rig_bus_reconnects_total", "counter", "Modbus links reopened after a drop.",
+             NULL, "%ld", b->reconnects);
+      metric(f, "btfd_rig_bus_exceptions_total", "counter", "Modbus exception replies.", NULL,
+             "%ld", b->exceptions);
+      metric(f, "btfd_rig_bus_bad_replies_total", "counter",
+             "Modbus replies with a CRC, framing or content error.", NULL, "%ld", b->bad_replies);
+      metric(f, "btfd_rig_bus_busy_total", "counter",
+             "Modbus busy (6) or acknowledge (5) replies, sent again.", NULL, "%ld", b->busy);
     }
     if (isfinite(r->light_st.temperature_c)) {
-      mhead(f, "btfd_rig_light_temperature_celsius", "gauge", "The LED dome's temperature.");
-      fprintf(f, "btfd_rig_light_temperature_celsius %.1f\n", r->light_st.temperature_c);
+      metric(f, "btfd_rig_light_temperature_celsius", "gauge", "The LED dome's temperature.", NULL,
+             "%.1f", r->light_st.temperature_c);
     }
   }
   fclose(f);
