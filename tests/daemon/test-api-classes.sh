@@ -238,12 +238,15 @@ stop_btfd
 conf "$T/btfd2.conf" 0.01 "sim.material = metal:99" "" 
 printf 'class = fabric\n' >> "$T/btfd2.conf"
 start_btfd "$T/btfd2.conf"
-api POST /api/v1/scans '{"sample": "default-class", "n_s": 12}'
-expect 202 "submit without a class"
-DID=$(jfield id)
-api GET "/api/v1/scans/$DID"
-[ "$(jfield class)" = fabric ] || fail "[defaults] class = fabric: $(body)"
-api POST /api/v1/scans/"$DID"/abort '{}'
+# default_class SAMPLE WANT: a scan submitted without a class gets WANT
+# (fixed at submit); it is aborted at once
+default_class() {
+  submit "{\"sample\": \"$1\", \"n_s\": 12}"
+  api GET "/api/v1/scans/$SCAN"
+  [ "$(jfield class)" = "$2" ] || fail "a scan that names no class, class $2 expected: $(body)"
+  api POST "/api/v1/scans/$SCAN/abort" '{}'
+}
+default_class default-class fabric
 stop_btfd
 printf '[defaults]\nclass = steel\n' > "$T/bad.conf"
 "$BTFD" --check-config "$T/bad.conf" > "$T/cc.txt" 2>&1 && fail "class = steel accepted"
@@ -257,12 +260,7 @@ import json, sys
 r = json.load(open(sys.argv[1]))
 assert r["default"] == "auto" and not any(x["default"] for x in r["classes"]), r
 PY
-api POST /api/v1/scans '{"sample": "default-auto", "n_s": 12}'
-expect 202 "submit without a class, built-in default"
-DID=$(jfield id)
-api GET "/api/v1/scans/$DID"
-[ "$(jfield class)" = auto ] || fail "the built-in default class: $(body)"
-api POST /api/v1/scans/"$DID"/abort '{}'
+default_class default-auto auto
 stop_btfd
 ok "[defaults] class is a scan's class when it names none (auto when the config names none); an unknown one is a config error"
 
