@@ -171,9 +171,21 @@ static void finish(btfd_queue_t *q, const char *id, int state, const char *msg,
            msg ? msg : "");
 }
 
+/* What a scan waits for before its first step (a class's first build takes
+ * minutes): the snapshot's preparing line, a state event and the log. */
+static void say_preparing(btfd_queue_t *q, const char *id, const char *why)
+{
+  pthread_mutex_lock(&q->mu);
+  snprintf(q->preparing, sizeof q->preparing, "%s", why);
+  pthread_mutex_unlock(&q->mu);
+  publish_state(q, id, BTFD_RUNNING, why);
+  BTF_INFO("queue", "scan %s: %s", id, why);
+}
+
 /* "class": "auto": every other class's log basis, and its calibration on
  * the probe's schedule, into spec (built on first use; the choice needs
- * nothing else of theirs, so no basis or schedule of theirs is built). A
+ * nothing else of theirs, so with auto_switch off no basis or schedule of
+ * theirs is built; with it on, their whole defaults and schedules). A
  * lab's class that cannot be built (its directory gone) is left out of the
  * choice with a warning; a built-in one that fails fails the scan. */
 static int auto_classes(btfd_queue_t *q, btfd_scan_spec_t *spec, int n_s, btf_error_t *err)
@@ -198,11 +210,7 @@ static int auto_classes(btfd_queue_t *q, btfd_scan_spec_t *spec, int n_s, btf_er
       char why[200];
       snprintf(why, sizeof why, "preparing: class auto: building the %s class's %s, on its "
                "first use", k.name, cfg->auto_switch ? "defaults" : "log basis");
-      pthread_mutex_lock(&q->mu);
-      snprintf(q->preparing, sizeof q->preparing, "%s", why);
-      pthread_mutex_unlock(&q->mu);
-      publish_state(q, spec->id, BTFD_RUNNING, why);
-      BTF_INFO("queue", "scan %s: %s", spec->id, why);
+      say_preparing(q, spec->id, why);
     }
     memset(&e, 0, sizeof e);
     /* the switch needs the class's schedule, so its whole defaults (basis,
@@ -303,11 +311,7 @@ static void run_scan(btfd_queue_t *q, btfd_scan_rec_t *rec)
                is_auto ? (cfg->auto_switch ? "; class auto: every class's defaults too"
                                            : "; class auto: every class's log basis too")
                        : "");
-      pthread_mutex_lock(&q->mu);
-      snprintf(q->preparing, sizeof q->preparing, "%s", why);
-      pthread_mutex_unlock(&q->mu);
-      publish_state(q, rec->id, BTFD_RUNNING, why);
-      BTF_INFO("queue", "scan %s: %s", rec->id, why);
+      say_preparing(q, rec->id, why);
     }
     if (!rc)
       rc = btfd_defaults_get(cfg, &q->rig, &klass, opt_int(opt, "n_s", 0), spec.basis_path,
