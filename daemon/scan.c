@@ -156,8 +156,7 @@ static int switch_room(btfd_scan_t *s, btf_error_t *err)
   btfd_scan_spec_t *sp = &s->spec;
   int most = 0;
   if (sp->probe_steps == BTFD_PROBE_LIVE) {
-    const int r = (s->d + s->n_cam - 1) / s->n_cam;
-    sp->probe_steps = r > 5 ? r : 5;
+    sp->probe_steps = btf_logest_min_steps(s->d, s->n_cam);
   }
   if (sp->probe_steps < 0 || sp->probe_steps > 100000)
     return btf_error_set(err, BTF_EINVAL, "scan spec: \"probe_steps\" %d: 0..100000, or "

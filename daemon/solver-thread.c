@@ -364,7 +364,7 @@ static void live_estimate(solver_ctx_t *c)
   btfd_scan_t *s = c->s;
   const int nc = s->n_cam, n_tx = s->n_tx;
   const long n_steps = c->n_keep / nc;
-  if (!s->logb.d || !(s->spec.est.e0 > 0) || n_steps * nc < s->d || n_steps < 5 ||
+  if (!s->logb.d || !(s->spec.est.e0 > 0) || n_steps < btf_logest_min_steps(s->d, nc) ||
       n_steps == c->est_at)
     return;
   const double now = btf_now_s();

@@ -207,7 +207,7 @@ int btf_simscan_calibrate(const btf_rig_t *rig, const btf_cam_model_t *cam,
    * BTF_SIMSCAN_PREFIXES of them evenly spaced */
   int pk[BTF_SIMSCAN_PREFIXES], n_pk = 0;
   double pe[BTF_SIMSCAN_PREFIXES], pr[BTF_SIMSCAN_PREFIXES];
-  const int k0 = (lb->d + nc - 1) / nc > 5 ? (lb->d + nc - 1) / nc : 5, k1 = sched->n_steps - 1;
+  const int k0 = btf_logest_min_steps(lb->d, nc), k1 = sched->n_steps - 1;
   for (int i = 0; k0 <= k1 && i < BTF_SIMSCAN_PREFIXES; i++) {
     const int k = BTF_SIMSCAN_PREFIXES == 1 || k1 == k0
                       ? k0

@@ -78,3 +78,9 @@ int btf_logest_gain_reached(double est, double full, double g)
 {
   return est <= (1 + g) * full; /* false for NaN on either side */
 }
+
+int btf_logest_min_steps(int d, int n_cam)
+{
+  const int r = n_cam > 0 ? (d + n_cam - 1) / n_cam : d;
+  return r > 5 ? r : 5;
+}

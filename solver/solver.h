@@ -433,6 +433,10 @@ int btf_logest_fit(double e0, double r0, const double *r, const double *e, int n
                    btf_logest_t *out, btf_error_t *err);
 /* est(r); NaN for a model without a reference or a non-finite r. */
 double btf_logest_apply(const btf_logest_t *m, double r);
+/* The fewest steps a live estimate (the held-out check on a prefix) stands
+ * on: d rows of n_cam per step for the fit, and 5 steps so that one is held
+ * out: max(5, ceil(d / n_cam)). */
+int btf_logest_min_steps(int d, int n_cam);
 /* The model for a result of the schedule's first `steps` steps: e0 and r0
  * interpolated linearly in the step count between the recorded prefixes
  * (clamped to the first and last: before the first there is no live

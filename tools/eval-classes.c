@@ -39,7 +39,7 @@ int btf_eval_classes_sample(const btf_plan_t *plan, const btf_logbasis_t *const 
   /* the first prefix: btfd's live rule (enough rows for the basis, 5
    * steps), then halfway, then the whole schedule */
   const int d = lb[0]->d, n_full = s.n_steps;
-  int k0 = (d + nc - 1) / nc > 5 ? (d + nc - 1) / nc : 5;
+  int k0 = btf_logest_min_steps(d, nc);
   if (k0 > n_full) k0 = n_full;
   const int ks[BTF_ECL_NPREFIX] = {k0, (k0 + n_full + 1) / 2, n_full};
   btf_logfit_opts_t fo;

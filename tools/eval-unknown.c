@@ -146,7 +146,7 @@ static int stop_curve(const btf_plan_t *plan, const btf_logbasis_t *lb, int d,
   }
   btf_logfit_opts_t fo;
   btf_logfit_opts_default(&fo);
-  const int k0 = (d + nc - 1) / nc > 5 ? (d + nc - 1) / nc : 5, n_full = s.n_steps;
+  const int k0 = btf_logest_min_steps(d, nc), n_full = s.n_steps;
   /* about 16 prefixes (each a final fit: 15 s at `small`), the last always */
   const int stride = n_full - k0 > 16 ? (n_full - k0 + 15) / 16 : 1;
   for (int k = k0; !rc && k < n_full && out->n_stop < BTF_UNK_MAX_STOP; k += stride) {
