@@ -493,6 +493,21 @@ void btf_logresult_free(btf_logresult_t *lr);
 /* Rows lv0 .. lv0 + n - 1 of the result, out n x n_tx. */
 int btf_logresult_rows(const btf_factor_t *f, const btf_logresult_t *lr, int lv0, int n,
                        float *out, btf_error_t *err);
+/* Rows lv0 .. lv0 + n - 1 (n x n_tx into out) of what a result predicts
+ * (score.c): lr from btf_logresult_from_factor for a log-model result, NULL
+ * for U V. The one rule every picture and score of a result uses.
+ * BTF_EINVAL for a bare basis, BTF_ERANGE for rows outside it. */
+int btf_result_rows(const btf_factor_t *f, const btf_logresult_t *lr, int lv0, int n,
+                    float *out, btf_error_t *err);
+
+/* A result (U V, with coefficients) against a stored BTF, streamed by view:
+ * B^ = U V is expanded one view at a time (score.c), so a `paper` result is scored in
+ * the memory of one view beside the truth's median sample. median(truth)
+ * (the metrics' eps) is taken over every median_stride-th view, 1 when the
+ * BTF has at most 2^26 entries (then the truth is read once). BTF_EINVAL
+ * for a bare basis, BTF_EMISMATCH for another geometry. */
+int btf_score_stored(const btf_factor_t *f, const char *truth, btf_metrics_t *m,
+                     int *median_stride, btf_error_t *err);
 
 /* ---- reconstruction from sparse multiplexed samples (paper Eq. 6) --------
  * (added by recon) The measurement operator comes as rows: sample (rot, pat)

@@ -46,15 +46,6 @@ int btf_project_metrics(const btf_factor_t *basis, const btf_data_t *B, const bt
                         const btf_robust_opts_t *ro, btf_metrics_t *m, btf_robust_stats_t *st,
                         int *masked_views, btf_error_t *err);
 
-/* A result (U V, with coefficients) against a stored BTF, streamed by view:
- * B^ = U V is expanded one view at a time, so a `paper` result is scored in
- * the memory of one view beside the truth's median sample. median(truth)
- * (the metrics' eps) is taken over every median_stride-th view, 1 when the
- * BTF has at most 2^26 entries (then the truth is read once). BTF_EINVAL
- * for a bare basis, BTF_EMISMATCH for another geometry. */
-int btf_score_stored(const btf_factor_t *f, const char *truth, btf_metrics_t *m,
-                     int *median_stride, btf_error_t *err);
-
 /* Reconstruction U V of B's shape, in memory: xh = U (n_lv x d) V (d x n_tx). */
 int btf_expand(const float *U, int n_lv, int d, const float *V, int n_tx, float *xh);
 

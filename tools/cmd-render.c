@@ -2,8 +2,8 @@
  * view, for people to look at.
  *
  * The image is row lv = (rot * n_cam + view) * n_led + light of B: for a
- * factorised result B^[lv] = U[lv,:] V (float64 sums over d; a log-model
- * result by its expansion rule, solver.h btf_logresult_rows), for a stored
+ * factorised result what btf_result_rows predicts (U[lv,:] V, or a log-model
+ * result's expansion rule), for a stored
  * BTF the row itself, so a reconstruction and its ground truth render side
  * by side with the same --exposure. Tone mapping is core's one curve
  * (btf_tonemap_srgb8, the PSNR metric's); the default exposure is the
@@ -126,18 +126,10 @@ int cmd_render(int argc, char **argv)
       goto done;
     }
     memcpy(img, blk + (size_t)light * n_tx, sizeof(float) * n_tx);
-  } else if (is_log) {
-    if (btf_logresult_rows(&f, &lr, btf_rig_lv(rig, rot, view, light), 1, img, &err)) {
-      fprintf(stderr, "btf render: %s\n", err.msg);
-      goto done;
-    }
-  } else {
-    const float *u = f.U + (size_t)btf_rig_lv(rig, rot, view, light) * f.d;
-    for (int j = 0; j < n_tx; j++) {
-      double s = 0;
-      for (int k = 0; k < f.d; k++) s += (double)u[k] * f.V[(size_t)k * n_tx + j];
-      img[j] = (float)s;
-    }
+  } else if (btf_result_rows(&f, is_log ? &lr : NULL, btf_rig_lv(rig, rot, view, light), 1, img,
+                             &err)) {
+    fprintf(stderr, "btf render: %s\n", err.msg);
+    goto done;
   }
   int n_bad = 0;
   for (int j = 0; j < n_tx; j++) n_bad += !isfinite(img[j]);
