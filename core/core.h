@@ -481,5 +481,8 @@ void btf_tonemap_srgb8(const float *rgb, size_t n_px, double exposure, uint8_t *
 /* Writes an 8-bit RGB PNG (rows top first), via PATH.tmp + rename. */
 int btf_png_write_rgb8(const char *path, const uint8_t *rgb, int width, int height,
                        btf_error_t *err);
+/* The same PNG into memory (*out, *len; free *out), for a server's reply. */
+int btf_png_encode_rgb8(const uint8_t *rgb, int width, int height, uint8_t **out, size_t *len,
+                        btf_error_t *err);
 
 #endif

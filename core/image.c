@@ -125,3 +125,29 @@ int btf_png_write_rgb8(const char *path, const uint8_t *rgb, int width, int heig
   free(tmp);
   return 0;
 }
+
+int btf_png_encode_rgb8(const uint8_t *rgb, int width, int height, uint8_t **out, size_t *len,
+                        btf_error_t *err)
+{
+  *out = NULL;
+  *len = 0;
+  if (!rgb || width < 1 || height < 1 || width > (1 << 20) || height > (1 << 20))
+    return btf_error_set(err, BTF_EINVAL, "png: bad arguments (%dx%d)", width, height);
+  char *buf = NULL;
+  size_t n = 0;
+  FILE *fp = open_memstream(&buf, &n);
+  if (!fp) return btf_error_set(err, BTF_ENOMEM, "png: out of memory");
+  png_ctx_t ctx = {.msg = ""};
+  int rc = png_encode(fp, rgb, width, height, &ctx);
+  if (fclose(fp) && !rc) {
+    rc = BTF_ENOMEM;
+    snprintf(ctx.msg, sizeof ctx.msg, "out of memory");
+  }
+  if (rc) {
+    free(buf);
+    return btf_error_set(err, rc, "png: %s", ctx.msg);
+  }
+  *out = (uint8_t *)buf;
+  *len = n;
+  return 0;
+}

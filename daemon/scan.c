@@ -308,6 +308,16 @@ int btfd_scan_start(btf_rigdev_t *rig, const btfd_scan_spec_t *spec,
     scan_free_parts(s);
     return rc;
   }
+  /* a simulated rig knows the truth: the console draws and scores the
+   * result against it (scan_dir/truth, the stored BTF's directory) */
+  char truth[1100];
+  if (btf_rigdev_sim_truth(rig, truth, sizeof truth) == 0) {
+    char tp[1200];
+    btf_error_t te = {0};
+    snprintf(tp, sizeof tp, "%s/truth", spec->scan_dir);
+    if (btf_write_text_atomic(tp, truth, &te))
+      BTF_WARN("scan", "%s: %s (the console will not show the truth)", spec->id, te.msg);
+  }
   btf_rigdev_health_t h;
   btf_rigdev_health(rig, &h);
   s->st.state = BTFD_QUEUED;

@@ -447,6 +447,13 @@ static int f_cam_set_noise_seed(void *self, uint64_t seed)
   return in->set_noise_seed ? in->set_noise_seed(s->inner_self, seed) : BTF_EUNSUPPORTED;
 }
 
+static int f_cam_truth_dir(void *self, char *buf, size_t n)
+{
+  shim_t *s = self;
+  const btf_camera_ops_t *in = s->inner;
+  return in->truth_dir ? in->truth_dir(s->inner_self, buf, n) : BTF_EUNSUPPORTED;
+}
+
 static void f_cam_close(void *self)
 {
   shim_t *s = self;
@@ -457,7 +464,7 @@ static void f_cam_close(void *self)
 static const btf_camera_ops_t fault_camera_ops = {
   .name = "fault", .open = f_open, .n_cam = f_cam_n, .shoot = f_cam_shoot,
   .counters = f_cam_counters, .close = f_cam_close, .set_noise_seed = f_cam_set_noise_seed,
-  .prepare = f_cam_prepare,
+  .prepare = f_cam_prepare, .truth_dir = f_cam_truth_dir,
 };
 
 /* ---- stage -------------------------------------------------------------- */

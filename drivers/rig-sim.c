@@ -110,6 +110,7 @@ typedef struct sim_world {
   btf_store_t *store;
   btf_sim_material_t *mat;
   char source[1100];
+  char truth_dir[1200];          /* the store's directory, "" without one */
   int n_slot;
   rot_slot_t *slots;
   uint64_t clock;
@@ -303,6 +304,7 @@ static int world_source(sim_world_t *w, const btf_rigdev_cfg_t *cfg, int cache,
       return btf_error_set(err, BTF_EMISMATCH,
                            "sim: sim.btf = %s has a different geometry from the rig", btf);
     snprintf(w->source, sizeof w->source, "stored BTF %s", btf);
+    snprintf(w->truth_dir, sizeof w->truth_dir, "%s", btf);
     return 0;
   }
   char cls[32];
@@ -334,6 +336,7 @@ static int world_source(sim_world_t *w, const btf_rigdev_cfg_t *cfg, int cache,
   w->mat = NULL;
   snprintf(w->source + strlen(w->source), sizeof w->source - strlen(w->source),
            " (cached in %s)", dir);
+  snprintf(w->truth_dir, sizeof w->truth_dir, "%s", dir);
   return 0;
 }
 
@@ -816,6 +819,13 @@ static int cam_prepare(void *self, double exposure_s, double *rig_s, btf_error_t
 
 static void cam_counters(void *self, btf_cam_counters_t *c) { *c = ((sim_world_t *)self)->counters; }
 
+static int cam_truth_dir(void *self, char *buf, size_t n)
+{
+  const sim_world_t *w = self;
+  if (!w->truth_dir[0]) return BTF_ENOTFOUND;
+  return (size_t)snprintf(buf, n, "%s", w->truth_dir) < n ? 0 : BTF_ERANGE;
+}
+
 static int cam_set_noise_seed(void *self, uint64_t seed)
 {
   sim_world_t *w = self;
@@ -832,6 +842,7 @@ static int cam_open(void **self, const btf_rigdev_cfg_t *cfg, btf_error_t *err)
 const btf_camera_ops_t btf__sim_camera_ops = {
   .name = "sim", .open = cam_open, .n_cam = cam_n, .shoot = cam_shoot,
   .counters = cam_counters, .close = world_put, .set_noise_seed = cam_set_noise_seed,
+  .truth_dir = cam_truth_dir,
   .prepare = cam_prepare,
 };
 

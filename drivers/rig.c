@@ -525,3 +525,11 @@ int btf_rigdev_set_noise_seed(btf_rigdev_t *r, uint64_t seed)
   if (!r->camera->set_noise_seed) return BTF_EUNSUPPORTED;
   return r->camera->set_noise_seed(r->camera_self, seed);
 }
+
+int btf_rigdev_sim_truth(btf_rigdev_t *r, char *buf, size_t n)
+{
+  if (!r || !buf || n == 0) return BTF_EINVAL;
+  buf[0] = 0;
+  if (!r->camera->truth_dir) return BTF_EUNSUPPORTED;
+  return r->camera->truth_dir(r->camera_self, buf, n);
+}

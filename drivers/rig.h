@@ -137,6 +137,9 @@ typedef struct btf_camera_ops {
   /* Added (optional, NULL on hardware): sets the seed of the simulated
    * camera noise; see btf_rigdev_set_noise_seed. */
   int (*set_noise_seed)(void *self, uint64_t seed);
+  /* Optional, NULL on hardware: the stored BTF directory the simulated
+   * frames come from; see btf_rigdev_sim_truth. */
+  int (*truth_dir)(void *self, char *buf, size_t n);
   /* Added (optional; NULL: shoot sets every exposure itself). Sets, in
    * advance, the exposure of the next shot's first frame on every camera
    * (while the LEDs settle and the stage moves); a shoot whose first
@@ -243,6 +246,12 @@ int btf_rigdev_cancelled(const btf_rigdev_t *r);
  * BTF_EUNSUPPORTED when the camera is not simulated (hardware has its own
  * noise). */
 int btf_rigdev_set_noise_seed(btf_rigdev_t *r, uint64_t seed);
+/* The ground truth of a simulated rig: the stored BTF directory its frames
+ * are rendered from (sim.btf, or the material's cache), into buf. 0, or
+ * BTF_EUNSUPPORTED when the camera is not simulated, BTF_ENOTFOUND when the
+ * material is rendered without a cache (no state directory). The console
+ * draws and scores a result against it. */
+int btf_rigdev_sim_truth(btf_rigdev_t *r, char *buf, size_t n);
 
 /* Backends register here (one line per backend in rig.c). */
 const btf_light_ops_t *btf_light_backend(const char *name);
