@@ -28,9 +28,12 @@ aravis_dep = dependency('aravis-0.8', required : get_option('aravis'))
 usb_dep = dependency('libusb-1.0', required : get_option('usb'))
 
 top_inc = include_directories('.')
-# the one version string: btf --version, btfd --version, /health, /metrics
+# the one version string: btf --version, btfd --version, /health, /metrics;
+# and where btfd finds its installed operator console (daemon/console/)
 configure_file(output : 'btf-version.h',
-               configuration : {'BTF_VERSION' : '"' + meson.project_version() + '"'})
+               configuration : {'BTF_VERSION' : '"' + meson.project_version() + '"',
+                                'BTFD_CONSOLE_DIR' : '"' + (get_option('prefix') /
+                                  get_option('datadir') / 'btfd' / 'console') + '"'})
 
 subdir('core')
 subdir('config')

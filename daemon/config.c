@@ -6,6 +6,7 @@
  * backend's prefix ("sim.", "modbus.", ...), so a typo in a role name or a
  * prefix is still caught here and not silently ignored. */
 #include "daemon/config.h"
+#include "btf-version.h"
 #include "patterns/patterns.h"
 
 #include <arpa/inet.h>
@@ -171,6 +172,13 @@ static int on_daemon(ctx_t *x, const char *key, const char *val)
       return btf_error_set(err, BTF_EINVAL, "state_dir must be at most %zu characters",
                            sizeof c->state_dir - 1);
     snprintf(c->state_dir, sizeof c->state_dir, "%s", val);
+    return 0;
+  }
+  if (!strcmp(key, "console_dir")) {
+    if (strlen(val) >= sizeof c->console_dir)
+      return btf_error_set(err, BTF_EINVAL, "console_dir must be at most %zu characters",
+                           sizeof c->console_dir - 1);
+    snprintf(c->console_dir, sizeof c->console_dir, "%s", val);
     return 0;
   }
   if (!strcmp(key, "tokens")) return set_tokens(c, val, err);
@@ -394,8 +402,42 @@ int btfd_config_load(btfd_config_t *c, const char *path, btf_error_t *err)
   return 0;
 }
 
+/* The console's files: a configured directory must hold them (a typo is
+ * refused at start, not found by the operator's browser); unset, the
+ * installed copy, else the build tree's beside the executable, else none
+ * (GET / then says so). */
+static int find_console(btfd_config_t *c, btf_error_t *err)
+{
+  char idx[1100];
+  if (!strcmp(c->console_dir, "none")) return 0;
+  if (c->console_dir[0]) {
+    snprintf(idx, sizeof idx, "%s/index.html", c->console_dir);
+    if (!btf_path_exists(idx))
+      return btf_error_set(err, BTF_EINVAL, "console_dir = %s has no index.html (\"none\" "
+                           "turns the console off)", c->console_dir);
+    return 0;
+  }
+  snprintf(idx, sizeof idx, "%s/index.html", BTFD_CONSOLE_DIR);
+  if (btf_path_exists(idx)) {
+    snprintf(c->console_dir, sizeof c->console_dir, "%s", BTFD_CONSOLE_DIR);
+    return 0;
+  }
+  char exe[900];
+  ssize_t n = readlink("/proc/self/exe", exe, sizeof exe - 1);
+  if (n > 0) {
+    exe[n] = 0;
+    char *slash = strrchr(exe, '/');
+    if (slash) *slash = 0;
+    snprintf(idx, sizeof idx, "%s/console/index.html", exe);
+    if (btf_path_exists(idx)) snprintf(c->console_dir, sizeof c->console_dir, "%s/console", exe);
+  }
+  if (!c->console_dir[0]) snprintf(c->console_dir, sizeof c->console_dir, "none");
+  return 0;
+}
+
 int btfd_config_finish(btfd_config_t *c, btf_error_t *err)
 {
+  int rc;
   if (!c->state_dir[0]) {
     const char *sd = getenv("STATE_DIRECTORY"); /* systemd StateDirectory= */
     const char *xdg = getenv("XDG_STATE_HOME");
@@ -414,6 +456,7 @@ int btfd_config_finish(btfd_config_t *c, btf_error_t *err)
                            "--state-dir");
     }
   }
+  if ((rc = find_console(c, err))) return rc;
   if (!btfd_config_is_loopback(c->listen_host) && c->n_tokens == 0)
     return btf_error_set(err, BTF_EINVAL,
                          "listen %s is not a loopback address: [daemon] tokens are required "

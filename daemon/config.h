@@ -47,6 +47,9 @@ typedef struct btfd_config {
   double header_timeout_s;     /* a request's headers must arrive within this (0: no limit) */
   double batch_grace_s;        /* a batch seen later than start + grace missed its start */
   double min_free_mb;          /* /health is degraded below this free space in the state dir */
+  char console_dir[1024];      /* the operator console's files; "" until finish: the
+                                  installed ones, else those beside the executable (a
+                                  build tree); "none": no console */
   /* [rig] */
   btf_kv_t rig_kv;
   /* [defaults] */

@@ -37,7 +37,7 @@
  * which MHD's close notification takes too: a tracked fd is not closed
  * while the guard holds it.
  */
-#include "daemon/http.h"
+#include "daemon/http-private.h"
 #include "btf-version.h"
 #include "daemon/defaults.h"
 
@@ -58,54 +58,6 @@
 #include <time.h>
 #include <unistd.h>
 
-#define RING 1024
-#define KEEPALIVE_S 15
-
-typedef struct ev {
-  uint64_t seq;
-  char id[40];
-  char type[16];
-  char *json;
-} ev_t;
-
-typedef struct stream stream_t;
-
-typedef struct conn_rec {
-  struct conn_rec *prev, *next;
-  int fd;
-  double since;                /* waiting for headers since */
-  int waiting;                 /* 1: no request's headers in yet */
-  int shut;                    /* the guard shut it */
-} conn_rec_t;
-
-struct btfd_http {
-  const btfd_config_t *cfg;
-  btfd_store_t *store;
-  btfd_queue_t *q;
-  struct MHD_Daemon *d;
-  double t0;
-  /* events, under ev_mu */
-  pthread_mutex_t ev_mu;
-  ev_t ring[RING];
-  uint64_t next_seq;           /* seq of the next event; ring[seq % RING] */
-  stream_t *waiters;           /* suspended streams */
-  uint64_t ka_gen;
-  int quitting;
-  int n_streams;
-  pthread_t ticker;
-  pthread_cond_t tick_cv;
-  int ticker_on;
-  /* counters */
-  atomic_long req_2xx, req_3xx, req_4xx, req_5xx, req_total;
-  /* the connection guard (top) */
-  pthread_mutex_t guard_mu;
-  pthread_cond_t guard_cv;
-  conn_rec_t *conns;
-  int guard_on, guard_quit;
-  pthread_t guard;
-  atomic_long shut_deadline, shut_pressure;
-};
-
 struct stream {
   btfd_http_t *h;
   struct MHD_Connection *conn;
@@ -122,12 +74,6 @@ struct stream {
 
 static void conn_mark(btfd_http_t *h, struct MHD_Connection *c, int waiting);
 
-typedef struct req {
-  char *body;
-  size_t len, cap;
-  int too_large;
-  int answered_early;
-} req_t;
 
 /* ---- errors ---------------------------------------------------------------- */
 
@@ -151,7 +97,7 @@ int btfd_http_status(int code, const char **name)
   return 500;
 }
 
-static void count(btfd_http_t *h, int status)
+void http_count(btfd_http_t *h, int status)
 {
   atomic_fetch_add(&h->req_total, 1);
   if (status < 300) atomic_fetch_add(&h->req_2xx, 1);
@@ -161,7 +107,7 @@ static void count(btfd_http_t *h, int status)
 }
 
 /* location: the Location header of a 201/202 (what was created), or NULL */
-static enum MHD_Result send_text_at(btfd_http_t *h, struct MHD_Connection *c, int status,
+enum MHD_Result http_send_text_at(btfd_http_t *h, struct MHD_Connection *c, int status,
                                     const char *ctype, char *text, size_t len,
                                     const char *location)
 {
@@ -177,17 +123,17 @@ static enum MHD_Result send_text_at(btfd_http_t *h, struct MHD_Connection *c, in
   if (location) MHD_add_response_header(r, "Location", location);
   enum MHD_Result ret = MHD_queue_response(c, status, r);
   MHD_destroy_response(r);
-  count(h, status);
+  http_count(h, status);
   return ret;
 }
 
-static enum MHD_Result send_text(btfd_http_t *h, struct MHD_Connection *c, int status,
+enum MHD_Result http_send_text(btfd_http_t *h, struct MHD_Connection *c, int status,
                                  const char *ctype, char *text, size_t len)
 {
-  return send_text_at(h, c, status, ctype, text, len, NULL);
+  return http_send_text_at(h, c, status, ctype, text, len, NULL);
 }
 
-static enum MHD_Result send_json_at(btfd_http_t *h, struct MHD_Connection *c, int status,
+enum MHD_Result http_send_json_at(btfd_http_t *h, struct MHD_Connection *c, int status,
                                     json_t *j, const char *location)
 {
   char *s = json_dumps(j, JSON_COMPACT);
@@ -201,19 +147,16 @@ static enum MHD_Result send_json_at(btfd_http_t *h, struct MHD_Connection *c, in
     s = t;
     n++;
   }
-  return send_text_at(h, c, status, "application/json", s, n, location);
+  return http_send_text_at(h, c, status, "application/json", s, n, location);
 }
 
-static enum MHD_Result send_json(btfd_http_t *h, struct MHD_Connection *c, int status,
+enum MHD_Result http_send_json(btfd_http_t *h, struct MHD_Connection *c, int status,
                                  json_t *j)
 {
-  return send_json_at(h, c, status, j, NULL);
+  return http_send_json_at(h, c, status, j, NULL);
 }
 
-static enum MHD_Result send_error(btfd_http_t *h, struct MHD_Connection *c, int status,
-                                  const char *code, const char *fmt, ...)
-    __attribute__((format(printf, 5, 6)));
-static enum MHD_Result send_error(btfd_http_t *h, struct MHD_Connection *c, int status,
+enum MHD_Result http_send_error(btfd_http_t *h, struct MHD_Connection *c, int status,
                                   const char *code, const char *fmt, ...)
 {
   char msg[600];
@@ -223,15 +166,15 @@ static enum MHD_Result send_error(btfd_http_t *h, struct MHD_Connection *c, int 
   va_end(ap);
   if (status >= 500) BTF_WARN("http", "%d %s: %s", status, code, msg);
   else BTF_DBG("http", "%d %s: %s", status, code, msg);
-  return send_json(h, c, status, json_pack("{s:{s:s,s:s}}", "error", "code", code, "message", msg));
+  return http_send_json(h, c, status, json_pack("{s:{s:s,s:s}}", "error", "code", code, "message", msg));
 }
 
-static enum MHD_Result send_btf_error(btfd_http_t *h, struct MHD_Connection *c, int rc,
+enum MHD_Result http_send_btf_error(btfd_http_t *h, struct MHD_Connection *c, int rc,
                                       const btf_error_t *err)
 {
   const char *name;
   int status = btfd_http_status(rc, &name);
-  return send_error(h, c, status, name, "%s", err && err->msg[0] ? err->msg : btf_strerror(rc));
+  return http_send_error(h, c, status, name, "%s", err && err->msg[0] ? err->msg : btf_strerror(rc));
 }
 
 /* ---- small helpers --------------------------------------------------------- */
@@ -247,7 +190,7 @@ static json_t *jtime(double t)
   return json_string(b);
 }
 
-static json_t *jnum(double v) { return isfinite(v) ? json_real(v) : json_null(); }
+json_t *http_jnum(double v) { return isfinite(v) ? json_real(v) : json_null(); }
 
 /* Constant time in the token's length: no early exit on the first
  * mismatching byte, and every configured token is compared. */
@@ -285,7 +228,7 @@ int btfd_http_valid_name(const char *s)
   return strstr(s, "..") == NULL;
 }
 
-static int valid_id(const char *s, char prefix)
+int http_valid_id(const char *s, char prefix)
 {
   if (s[0] != prefix) return 0;
   size_t n = strlen(s);
@@ -316,7 +259,7 @@ static json_t *parse_body(btfd_http_t *h, struct MHD_Connection *c, req_t *r, in
   if (r->len == 0 && allow_empty) return json_object();
   const char *ct = MHD_lookup_connection_value(c, MHD_HEADER_KIND, "Content-Type");
   if (ct && !media_is_json(ct)) {
-    *ret = send_error(h, c, 415, "unsupported_media_type",
+    *ret = http_send_error(h, c, 415, "unsupported_media_type",
                       "Content-Type must be application/json, not '%.100s' (with curl: -H "
                       "'Content-Type: application/json')", ct);
     return NULL;
@@ -324,13 +267,13 @@ static json_t *parse_body(btfd_http_t *h, struct MHD_Connection *c, req_t *r, in
   json_error_t je;
   json_t *j = json_loadb(r->body ? r->body : "", r->len, JSON_REJECT_DUPLICATES, &je);
   if (!j) {
-    *ret = send_error(h, c, 400, "invalid_json", "body is not JSON: %s (line %d, column %d)",
+    *ret = http_send_error(h, c, 400, "invalid_json", "body is not JSON: %s (line %d, column %d)",
                       je.text, je.line, je.column);
     return NULL;
   }
   if (!json_is_object(j)) {
     json_decref(j);
-    *ret = send_error(h, c, 400, "invalid_json", "body must be a JSON object");
+    *ret = http_send_error(h, c, 400, "invalid_json", "body must be a JSON object");
     return NULL;
   }
   return j;
@@ -539,8 +482,8 @@ static json_t *scan_json(btfd_http_t *h, const btfd_scan_rec_t *r)
       json_object_set_new(o, "quality", json_pack("{s:s,s:s}", "verdict", s->verdict,
                                                   "warning", s->warning));
     json_t *est = json_pack("{s:i,s:b}", "steps", s->est_steps, "final", s->est_final);
-    if (est) json_object_set_new(est, "log_rmse", jnum(s->est_log_rmse));
-    if (est) json_object_set_new(est, "predicted_full_log_rmse", jnum(s->est_full_log_rmse));
+    if (est) json_object_set_new(est, "log_rmse", http_jnum(s->est_log_rmse));
+    if (est) json_object_set_new(est, "predicted_full_log_rmse", http_jnum(s->est_full_log_rmse));
     json_object_set_new(o, "estimate", est ? est : json_null());
     json_object_set_new(o, "solver_queue",
                         json_pack("{s:i,s:i,s:I}", "depth", s->queue_depth, "high",
@@ -573,9 +516,9 @@ static json_t *scan_json(btfd_http_t *h, const btfd_scan_rec_t *r)
   json_object_set_new(o, "steps_total", json_integer(steps_total));
   json_object_set_new(o, "frames_done", json_integer(frames));
   json_object_set_new(o, "rig_elapsed_s", json_real(elapsed));
-  json_object_set_new(o, "rig_remaining_s", jnum(remaining));
-  json_object_set_new(o, "running_err", jnum(running_err));
-  json_object_set_new(o, "final_err", jnum(final_err));
+  json_object_set_new(o, "rig_remaining_s", http_jnum(remaining));
+  json_object_set_new(o, "running_err", http_jnum(running_err));
+  json_object_set_new(o, "final_err", http_jnum(final_err));
   json_object_set_new(o, "stop_reason", json_string(r->stop_reason));
   json_object_set_new(o, "backends", json_string(r->backends));
   json_object_set_new(o, "batch", r->batch_id[0] ? json_string(r->batch_id) : json_null());
@@ -591,6 +534,8 @@ static json_t *scan_json(btfd_http_t *h, const btfd_scan_rec_t *r)
   char p[1200];
   snprintf(p, sizeof p, "%s/scans/%s/result.exr", h->cfg->state_dir, r->id);
   json_object_set_new(o, "has_result", json_boolean(btf_path_exists(p)));
+  snprintf(p, sizeof p, "%s/scans/%s/preview.png", h->cfg->state_dir, r->id);
+  json_object_set_new(o, "has_preview", json_boolean(btf_path_exists(p)));
   return o;
 }
 
@@ -623,8 +568,10 @@ void btfd_http_publish(void *hp, const char *scan_id, const char *type, const ch
   snprintf(e->id, sizeof e->id, "%s", scan_id);
   snprintf(e->type, sizeof e->type, "%s", type);
   e->json = strdup(json);
+  const uint64_t seq = e->seq;
   resume_waiters(h, scan_id);
   pthread_mutex_unlock(&h->ev_mu);
+  btfd_view_log_event(h, scan_id, seq, type, json);
 }
 
 static void stream_append(stream_t *s, const char *fmt, ...) __attribute__((format(printf, 2, 3)));
@@ -730,7 +677,7 @@ static enum MHD_Result route_events(btfd_http_t *h, struct MHD_Connection *c,
                                     const btfd_scan_rec_t *r)
 {
   stream_t *s = calloc(1, sizeof *s);
-  if (!s) return send_error(h, c, 503, "unavailable", "out of memory");
+  if (!s) return http_send_error(h, c, 503, "unavailable", "out of memory");
   s->h = h;
   s->conn = c;
   snprintf(s->id, sizeof s->id, "%s", r->id);
@@ -757,7 +704,7 @@ static enum MHD_Result route_events(btfd_http_t *h, struct MHD_Connection *c,
   MHD_add_response_header(resp, "Cache-Control", "no-store");
   enum MHD_Result ret = MHD_queue_response(c, 200, resp);
   MHD_destroy_response(resp);
-  count(h, 200);
+  http_count(h, 200);
   return ret;
 }
 
@@ -779,14 +726,21 @@ static void *ticker(void *arg)
 
 /* ---- routes ------------------------------------------------------------------- */
 
-static enum MHD_Result send_file(btfd_http_t *h, struct MHD_Connection *c, const char *path,
-                                 const char *ctype, const char *disposition)
+enum MHD_Result http_send_file(btfd_http_t *h, struct MHD_Connection *c, const char *path,
+                               const char *ctype, const char *disposition)
+{
+  return http_send_file_with(h, c, path, ctype, disposition, NULL);
+}
+
+enum MHD_Result http_send_file_with(btfd_http_t *h, struct MHD_Connection *c, const char *path,
+                                    const char *ctype, const char *disposition,
+                                    const char *const *headers)
 {
   int fd = open(path, O_RDONLY | O_CLOEXEC);
   struct stat st;
   if (fd < 0 || fstat(fd, &st) || !S_ISREG(st.st_mode)) {
     if (fd >= 0) close(fd);
-    return send_error(h, c, 404, "not_found", "file not available");
+    return http_send_error(h, c, 404, "not_found", "file not available");
   }
   /* The files are replaced by rename (a new inode and time), never
    * rewritten in place: inode, size and mtime name a version. A client
@@ -805,6 +759,7 @@ static enum MHD_Result send_file(btfd_http_t *h, struct MHD_Connection *c, const
   if (!r) return MHD_NO;
   MHD_add_response_header(r, "ETag", etag);
   MHD_add_response_header(r, "Cache-Control", "no-cache");
+  for (int i = 0; headers && headers[i]; i += 2) MHD_add_response_header(r, headers[i], headers[i + 1]);
   if (!same) {
     MHD_add_response_header(r, "Content-Type", ctype);
     if (disposition) MHD_add_response_header(r, "Content-Disposition", disposition);
@@ -812,7 +767,7 @@ static enum MHD_Result send_file(btfd_http_t *h, struct MHD_Connection *c, const
   const int status = same ? 304 : 200;
   enum MHD_Result ret = MHD_queue_response(c, status, r);
   MHD_destroy_response(r);
-  count(h, status);
+  http_count(h, status);
   return ret;
 }
 
@@ -826,7 +781,7 @@ static enum MHD_Result route_submit(btfd_http_t *h, struct MHD_Connection *c, re
   char msg[400];
   if (check_scan(h, j, "", &sample, &opts, msg, sizeof msg)) {
     json_decref(j);
-    return send_error(h, c, 400, "invalid_argument", "%s", msg);
+    return http_send_error(h, c, 400, "invalid_argument", "%s", msg);
   }
   char *os = json_dumps(opts, JSON_COMPACT | JSON_SORT_KEYS);
   json_decref(opts);
@@ -836,11 +791,11 @@ static enum MHD_Result route_submit(btfd_http_t *h, struct MHD_Connection *c, re
   free(os);
   if (!rc) BTF_INFO("http", "scan %s queued (sample %s)", id, sample);
   json_decref(j);
-  if (rc) return send_btf_error(h, c, rc, &err);
+  if (rc) return http_send_btf_error(h, c, rc, &err);
   btfd_queue_kick(h->q);
   char href[80];
   snprintf(href, sizeof href, "/api/v1/scans/%s", id);
-  return send_json_at(h, c, 202, json_pack("{s:s,s:s,s:s}", "id", id, "state", "queued",
+  return http_send_json_at(h, c, 202, json_pack("{s:s,s:s,s:s}", "id", id, "state", "queued",
                                            "href", href), href);
 }
 
@@ -873,25 +828,25 @@ static enum MHD_Result route_batch(btfd_http_t *h, struct MHD_Connection *c, req
   char um[200];
   if (unknown_field(j, known, um, sizeof um)) {
     json_decref(j);
-    return send_error(h, c, 400, "invalid_argument", "%s", um);
+    return http_send_error(h, c, 400, "invalid_argument", "%s", um);
   }
   double start;
   if (parse_time(json_object_get(j, "start_at"), &start)) {
     json_decref(j);
-    return send_error(h, c, 400, "invalid_argument",
+    return http_send_error(h, c, 400, "invalid_argument",
                       "field 'start_at' is required: Unix seconds or \"YYYY-MM-DDTHH:MM:SSZ\"");
   }
   json_t *m = json_object_get(j, "missed");
   const char *missed = m ? json_string_value(m) : "run";
   if (!missed || (strcmp(missed, "run") && strcmp(missed, "skip"))) {
     json_decref(j);
-    return send_error(h, c, 400, "invalid_argument", "field 'missed' must be \"run\" or \"skip\"");
+    return http_send_error(h, c, 400, "invalid_argument", "field 'missed' must be \"run\" or \"skip\"");
   }
   json_t *sc = json_object_get(j, "scans");
   size_t n = json_is_array(sc) ? json_array_size(sc) : 0;
   if (n < 1 || n > 100) {
     json_decref(j);
-    return send_error(h, c, 400, "invalid_argument",
+    return http_send_error(h, c, 400, "invalid_argument",
                       "field 'scans' must be an array of 1..100 scan objects");
   }
   const char **samples = calloc(n, sizeof *samples);
@@ -923,15 +878,15 @@ static enum MHD_Result route_batch(btfd_http_t *h, struct MHD_Connection *c, req
     for (size_t i = 0; i < n; i++) json_array_append_new(arr, json_string(ids[i]));
     char loc[80];
     snprintf(loc, sizeof loc, "/api/v1/batches/%s", bid);
-    ret = send_json_at(h, c, 202, json_pack("{s:s,s:o,s:o,s:s}", "id", bid, "start_at",
+    ret = http_send_json_at(h, c, 202, json_pack("{s:s,s:o,s:o,s:s}", "id", bid, "start_at",
                                             jtime(start), "scans", arr, "missed", missed),
                        loc);
     BTF_INFO("http", "batch %s of %zu scans queued, start %.0f", bid, n, start);
     btfd_queue_kick(h->q);
   } else if (bad) {
-    ret = send_error(h, c, 400, "invalid_argument", "%s", msg);
+    ret = http_send_error(h, c, 400, "invalid_argument", "%s", msg);
   } else {
-    ret = send_btf_error(h, c, rc, &err);
+    ret = http_send_btf_error(h, c, rc, &err);
   }
   for (size_t i = 0; i < n && opts; i++) free(opts[i]);
   free(opts);
@@ -990,17 +945,17 @@ static enum MHD_Result route_rig(btfd_http_t *h, struct MHD_Connection *c)
         "light", r->light, "camera", r->camera, "stage", r->stage, "trigger", r->trigger,
         "simulated", r->simulated, "light_status", "ready", r->light_st.ready, "over_temp",
         r->light_st.over_temp, "over_current", r->light_st.over_current, "interlock_open",
-        r->light_st.interlock_open, "temperature_c", jnum(r->light_st.temperature_c), "seq",
+        r->light_st.interlock_open, "temperature_c", http_jnum(r->light_st.temperature_c), "seq",
         (json_int_t)r->light_st.seq, "camera_counters", "frames", (json_int_t)r->cam.frames,
         "missing_packets", (json_int_t)r->cam.missing_packets, "underruns",
         (json_int_t)r->cam.underruns, "timeouts", (json_int_t)r->cam.timeouts, "reconnects",
-        (json_int_t)r->cam.reconnects, "stage_deg", jnum(r->stage_deg), "interlock_open",
+        (json_int_t)r->cam.reconnects, "stage_deg", http_jnum(r->stage_deg), "interlock_open",
         r->interlock_open, "last_error", r->last_error));
     json_object_set_new(o, "health_live", json_boolean(s.running));
   } else {
     json_object_set_new(o, "health", json_null());
   }
-  return send_json(h, c, 200, o);
+  return http_send_json(h, c, 200, o);
 }
 
 /* Prometheus text format: every metric gets its HELP and TYPE lines */
@@ -1031,11 +986,11 @@ static enum MHD_Result route_metrics(btfd_http_t *h, struct MHD_Connection *c)
   long counts[7], frames = 0;
   btf_error_t err = {0};
   int rc = btfd_store_counts(h->store, counts, &frames, &err);
-  if (rc) return send_btf_error(h, c, rc, &err); /* a scrape must see the store fail */
+  if (rc) return http_send_btf_error(h, c, rc, &err); /* a scrape must see the store fail */
   char *buf = NULL;
   size_t len = 0;
   FILE *f = open_memstream(&buf, &len);
-  if (!f) return send_error(h, c, 503, "unavailable", "out of memory");
+  if (!f) return http_send_error(h, c, 503, "unavailable", "out of memory");
   mhead(f, "btfd_build_info", "gauge", "Always 1; the labels name this btfd.");
   fprintf(f, "btfd_build_info{version=\"%s\"} 1\n", BTF_VERSION);
   metric(f, "btfd_uptime_seconds", "gauge", "Seconds since btfd started.", NULL, "%.3f",
@@ -1140,7 +1095,7 @@ static enum MHD_Result route_metrics(btfd_http_t *h, struct MHD_Connection *c)
     }
   }
   fclose(f);
-  return send_text(h, c, 200, "text/plain; version=0.0.4", buf, len);
+  return http_send_text(h, c, 200, "text/plain; version=0.0.4", buf, len);
 }
 
 static int cmd_of(const char *s)
@@ -1152,10 +1107,10 @@ static int cmd_of(const char *s)
   return -1;
 }
 
-static enum MHD_Result method_not_allowed(btfd_http_t *h, struct MHD_Connection *c,
+enum MHD_Result http_method_not_allowed(btfd_http_t *h, struct MHD_Connection *c,
                                           const char *m, const char *url)
 {
-  return send_error(h, c, 405, "method_not_allowed", "%s is not allowed on %.200s", m, url);
+  return http_send_error(h, c, 405, "method_not_allowed", "%s is not allowed on %.200s", m, url);
 }
 
 static json_t *class_json(btfd_http_t *h, const btfd_class_t *cl, btf_error_t *err, int *rc)
@@ -1192,22 +1147,22 @@ static enum MHD_Result route_classes(btfd_http_t *h, struct MHD_Connection *c, i
     char um[200];
     if (unknown_field(j, known, um, sizeof um)) {
       json_decref(j);
-      return send_error(h, c, 400, "invalid_argument", "%s", um);
+      return http_send_error(h, c, 400, "invalid_argument", "%s", um);
     }
     const char *name = json_string_value(json_object_get(j, "name"));
     const char *dir = json_string_value(json_object_get(j, "dir"));
     if (!name || !dir) {
       json_decref(j);
-      return send_error(h, c, 400, "invalid_argument", "'name' and 'dir' are required strings");
+      return http_send_error(h, c, 400, "invalid_argument", "'name' and 'dir' are required strings");
     }
     rc = btfd_classes_add(reg, name, dir, btfd_queue_rig(h->q), &err);
     btfd_class_t cl;
     if (!rc && !btfd_classes_get(reg, name, &cl))
       rc = btf_error_set(&err, BTF_ESTATE, "class %s vanished", name);
     json_decref(j);
-    if (rc) return send_btf_error(h, c, rc, &err);
+    if (rc) return http_send_btf_error(h, c, rc, &err);
     json_t *o = class_json(h, &cl, &err, &rc);
-    return rc ? send_btf_error(h, c, rc, &err) : send_json(h, c, 201, o);
+    return rc ? http_send_btf_error(h, c, rc, &err) : http_send_json(h, c, 201, o);
   }
   json_t *a = json_array();
   btfd_class_t cl;
@@ -1221,7 +1176,7 @@ static enum MHD_Result route_classes(btfd_http_t *h, struct MHD_Connection *c, i
     json_array_append_new(a, o);
   }
   /* "auto": no class is the default, the frames choose */
-  return send_json(h, c, 200, json_pack("{s:o,s:s}", "classes", a, "default", h->cfg->cls));
+  return http_send_json(h, c, 200, json_pack("{s:o,s:s}", "classes", a, "default", h->cfg->cls));
 }
 
 static enum MHD_Result route(btfd_http_t *h, struct MHD_Connection *c, const char *url,
@@ -1229,8 +1184,10 @@ static enum MHD_Result route(btfd_http_t *h, struct MHD_Connection *c, const cha
 {
   int get = !strcmp(m, "GET") || !strcmp(m, "HEAD"), post = !strcmp(m, "POST");
   btf_error_t err = {0};
+  enum MHD_Result ret;
+  if (btfd_console_route(h, c, url, m, &ret)) return ret;
   if (!strcmp(url, "/health")) {
-    if (!get) return method_not_allowed(h, c, m, url);
+    if (!get) return http_method_not_allowed(h, c, m, url);
     int st = btfd_store_ping(h->store);
     btfd_queue_snap_t qs;
     btfd_queue_snapshot(h->q, &qs);
@@ -1250,44 +1207,44 @@ static enum MHD_Result route(btfd_http_t *h, struct MHD_Connection *c, const cha
     json_t *o = json_pack("{s:s,s:s,s:f}", "status",
                           st ? "store unavailable" : low ? deg : qs.dome_lit ? "alarm" : "ok",
                           "version", BTF_VERSION, "uptime_s", btf_now_s() - h->t0);
-    json_object_set_new(o, "free_mb", jnum(free_mb));
+    json_object_set_new(o, "free_mb", http_jnum(free_mb));
     json_object_set_new(o, "alarms", alarms_json(&qs));
-    return send_json(h, c, st || low ? 503 : 200, o);
+    return http_send_json(h, c, st || low ? 503 : 200, o);
   }
   if (!token_ok(h->cfg, MHD_lookup_connection_value(c, MHD_HEADER_KIND, "Authorization")))
-    return send_error(h, c, 401, "unauthorized", "missing or wrong bearer token");
+    return http_send_error(h, c, 401, "unauthorized", "missing or wrong bearer token");
   if (!strcmp(url, "/metrics")) {
-    if (!get) return method_not_allowed(h, c, m, url);
+    if (!get) return http_method_not_allowed(h, c, m, url);
     return route_metrics(h, c);
   }
   const char *api = "/api/v1/";
   if (strncmp(url, api, strlen(api)))
-    return send_error(h, c, 404, "not_found", "no route %.200s", url);
+    return http_send_error(h, c, 404, "not_found", "no route %.200s", url);
   const char *p = url + strlen(api);
-  if (!strcmp(p, "rig")) return get ? route_rig(h, c) : method_not_allowed(h, c, m, url);
+  if (!strcmp(p, "rig")) return get ? route_rig(h, c) : http_method_not_allowed(h, c, m, url);
   if (!strcmp(p, "classes"))
-    return get || post ? route_classes(h, c, post, rq) : method_not_allowed(h, c, m, url);
+    return get || post ? route_classes(h, c, post, rq) : http_method_not_allowed(h, c, m, url);
   if (!strcmp(p, "scans")) {
     if (post) return route_submit(h, c, rq);
-    if (!get) return method_not_allowed(h, c, m, url);
+    if (!get) return http_method_not_allowed(h, c, m, url);
     const char *sq = MHD_lookup_connection_value(c, MHD_GET_ARGUMENT_KIND, "state");
     const char *lq = MHD_lookup_connection_value(c, MHD_GET_ARGUMENT_KIND, "limit");
     const char *bq = MHD_lookup_connection_value(c, MHD_GET_ARGUMENT_KIND, "before");
     int state = -1, limit = 100;
     if (sq && (state = btfd_state_parse(sq)) < 0)
-      return send_error(h, c, 400, "invalid_argument", "state '%.40s' is not a scan state", sq);
+      return http_send_error(h, c, 400, "invalid_argument", "state '%.40s' is not a scan state", sq);
     if (lq && btf_parse_int(lq, 1, 1000, &limit))
-      return send_error(h, c, 400, "invalid_argument", "limit must be 1..1000");
+      return http_send_error(h, c, 400, "invalid_argument", "limit must be 1..1000");
     /* the cursor: the last id of the page before; one the store has */
     btfd_scan_rec_t br;
-    if (bq && !valid_id(bq, 's'))
-      return send_error(h, c, 400, "invalid_argument", "before '%.30s' is not a scan id", bq);
+    if (bq && !http_valid_id(bq, 's'))
+      return http_send_error(h, c, 400, "invalid_argument", "before '%.30s' is not a scan id", bq);
     int rc = bq ? btfd_store_get_scan(h->store, bq, &br, &err) : 0;
-    if (rc) return send_btf_error(h, c, rc, &err);
+    if (rc) return http_send_btf_error(h, c, rc, &err);
     btfd_scan_rec_t *rs;
     int n;
     rc = btfd_store_list_scans(h->store, state, bq, limit, &rs, &n, &err);
-    if (rc) return send_btf_error(h, c, rc, &err);
+    if (rc) return http_send_btf_error(h, c, rc, &err);
     json_t *a = json_array();
     for (int i = 0; i < n; i++) json_array_append_new(a, scan_json(h, &rs[i]));
     /* a full page may have more behind it: where to read on */
@@ -1296,29 +1253,29 @@ static enum MHD_Result route(btfd_http_t *h, struct MHD_Connection *c, const cha
       snprintf(next, sizeof next, "/api/v1/scans?before=%s&limit=%d%s%s", rs[n - 1].id, limit,
                sq ? "&state=" : "", sq ? btfd_state_name(state) : "");
     free(rs);
-    return send_json(h, c, 200, json_pack("{s:o,s:o}", "scans", a, "next",
+    return http_send_json(h, c, 200, json_pack("{s:o,s:o}", "scans", a, "next",
                                           next[0] ? json_string(next) : json_null()));
   }
   if (!strncmp(p, "scans/", 6)) {
     char id[24];
     const char *rest = p + 6, *slash = strchr(rest, '/');
     size_t n = slash ? (size_t)(slash - rest) : strlen(rest);
-    if (n >= sizeof id) return send_error(h, c, 404, "not_found", "no scan with that id");
+    if (n >= sizeof id) return http_send_error(h, c, 404, "not_found", "no scan with that id");
     memcpy(id, rest, n);
     id[n] = 0;
-    if (!valid_id(id, 's'))
-      return send_error(h, c, 404, "not_found", "'%.30s' is not a scan id", id);
+    if (!http_valid_id(id, 's'))
+      return http_send_error(h, c, 404, "not_found", "'%.30s' is not a scan id", id);
     btfd_scan_rec_t r;
     int rc = btfd_store_get_scan(h->store, id, &r, &err);
-    if (rc) return send_btf_error(h, c, rc, &err);
+    if (rc) return http_send_btf_error(h, c, rc, &err);
     const char *sub = slash ? slash + 1 : "";
     if (!*sub) {
-      if (!get) return method_not_allowed(h, c, m, url);
-      return send_json(h, c, 200, scan_json(h, &r));
+      if (!get) return http_method_not_allowed(h, c, m, url);
+      return http_send_json(h, c, 200, scan_json(h, &r));
     }
     int cmd = cmd_of(sub);
     if (cmd >= 0) {
-      if (!post) return method_not_allowed(h, c, m, url);
+      if (!post) return http_method_not_allowed(h, c, m, url);
       enum MHD_Result ret = MHD_NO;
       json_t *j = parse_body(h, c, rq, 1, &ret);
       if (!j) return ret;
@@ -1327,7 +1284,7 @@ static enum MHD_Result route(btfd_http_t *h, struct MHD_Connection *c, const cha
       char um[200];
       if (unknown_field(j, cmd == BTFD_CMD_PAUSE ? pause_known : NULL, um, sizeof um)) {
         json_decref(j);
-        return send_error(h, c, 400, "invalid_argument", "%s", um);
+        return http_send_error(h, c, 400, "invalid_argument", "%s", um);
       }
       const char *k;
       json_t *v;
@@ -1335,53 +1292,54 @@ static enum MHD_Result route(btfd_http_t *h, struct MHD_Connection *c, const cha
       {
         if (!json_is_boolean(v)) {
           json_decref(j);
-          return send_error(h, c, 400, "invalid_argument", "field 'immediate' must be true or false");
+          return http_send_error(h, c, 400, "invalid_argument", "field 'immediate' must be true or false");
         }
         immediate = json_is_true(v);
       }
       json_decref(j);
       rc = btfd_queue_command(h->q, id, cmd, immediate, &err);
-      if (rc) return send_btf_error(h, c, rc, &err);
+      if (rc) return http_send_btf_error(h, c, rc, &err);
       BTF_INFO("http", "scan %s: %s requested", id, sub);
       btfd_queue_kick(h->q);
-      return send_json(h, c, 202, json_pack("{s:s,s:s}", "id", id, "requested", sub));
+      return http_send_json(h, c, 202, json_pack("{s:s,s:s}", "id", id, "requested", sub));
     }
-    if (!get) return method_not_allowed(h, c, m, url);
+    if (btfd_view_route(h, c, id, sub, m, &ret)) return ret;
+    if (!get) return http_method_not_allowed(h, c, m, url);
     char path[1200];
     if (!strcmp(sub, "result")) {
       snprintf(path, sizeof path, "%s/scans/%s/result.exr", h->cfg->state_dir, id);
       if (!btf_path_exists(path))
-        return send_error(h, c, 409, "no_result", "scan %s has no result (state %s)", id,
+        return http_send_error(h, c, 409, "no_result", "scan %s has no result (state %s)", id,
                           btfd_state_name(r.state));
       char disp[200];
       snprintf(disp, sizeof disp, "attachment; filename=\"%s-%s.exr\"", r.sample, id);
-      return send_file(h, c, path, "application/octet-stream", disp);
+      return http_send_file(h, c, path, "application/octet-stream", disp);
     }
     if (!strcmp(sub, "preview.png")) {
       snprintf(path, sizeof path, "%s/scans/%s/preview.png", h->cfg->state_dir, id);
       if (!btf_path_exists(path))
-        return send_error(h, c, 409, "no_preview", "scan %s has no preview yet", id);
-      return send_file(h, c, path, "image/png", NULL);
+        return http_send_error(h, c, 409, "no_preview", "scan %s has no preview yet", id);
+      return http_send_file(h, c, path, "image/png", NULL);
     }
     if (!strcmp(sub, "events")) return route_events(h, c, &r);
-    return send_error(h, c, 404, "not_found", "no route %.200s", url);
+    return http_send_error(h, c, 404, "not_found", "no route %.200s", url);
   }
   if (!strcmp(p, "queue")) {
-    if (!get) return method_not_allowed(h, c, m, url);
+    if (!get) return http_method_not_allowed(h, c, m, url);
     char (*ids)[40];
     int n;
     int rc = btfd_store_queue(h->store, &ids, &n, &err);
-    if (rc) return send_btf_error(h, c, rc, &err);
+    if (rc) return http_send_btf_error(h, c, rc, &err);
     json_t *a = json_array();
     for (int i = 0; i < n; i++) json_array_append_new(a, json_string(ids[i]));
     free(ids);
     btfd_queue_snap_t snap;
     btfd_queue_snapshot(h->q, &snap);
-    return send_json(h, c, 200, json_pack("{s:o,s:o}", "order", a, "running",
+    return http_send_json(h, c, 200, json_pack("{s:o,s:o}", "order", a, "running",
                                           snap.id[0] ? json_string(snap.id) : json_null()));
   }
   if (!strcmp(p, "queue/move") || !strcmp(p, "queue/clear")) {
-    if (!post) return method_not_allowed(h, c, m, url);
+    if (!post) return http_method_not_allowed(h, c, m, url);
     int clear = !strcmp(p, "queue/clear");
     enum MHD_Result ret = MHD_NO;
     json_t *j = parse_body(h, c, rq, clear, &ret);
@@ -1390,65 +1348,65 @@ static enum MHD_Result route(btfd_http_t *h, struct MHD_Connection *c, const cha
     char um[200];
     if (unknown_field(j, clear ? NULL : move_known, um, sizeof um)) {
       json_decref(j);
-      return send_error(h, c, 400, "invalid_argument", "%s", um);
+      return http_send_error(h, c, 400, "invalid_argument", "%s", um);
     }
     int rc;
     if (clear) {
       int nr = 0;
       rc = btfd_store_queue_clear(h->store, &nr, &err);
       json_decref(j);
-      if (rc) return send_btf_error(h, c, rc, &err);
-      return send_json(h, c, 200, json_pack("{s:i}", "removed", nr));
+      if (rc) return http_send_btf_error(h, c, rc, &err);
+      return http_send_json(h, c, 200, json_pack("{s:i}", "removed", nr));
     }
     json_t *jid = json_object_get(j, "id"), *jp = json_object_get(j, "position");
     if (!json_is_string(jid) || !json_is_integer(jp) || json_integer_value(jp) < 0 ||
         json_integer_value(jp) > 1000000) {
       json_decref(j);
-      return send_error(h, c, 400, "invalid_argument",
+      return http_send_error(h, c, 400, "invalid_argument",
                         "fields 'id' (a scan id) and 'position' (integer >= 0) are required");
     }
     char id[40];
     snprintf(id, sizeof id, "%s", json_string_value(jid));
     int pos = (int)json_integer_value(jp);
     json_decref(j);
-    if (!valid_id(id, 's'))
-      return send_error(h, c, 404, "not_found", "'%.30s' is not a scan id", id);
+    if (!http_valid_id(id, 's'))
+      return http_send_error(h, c, 404, "not_found", "'%.30s' is not a scan id", id);
     rc = btfd_store_queue_move(h->store, id, pos, &err);
-    if (rc) return send_btf_error(h, c, rc, &err);
+    if (rc) return http_send_btf_error(h, c, rc, &err);
     char (*ids)[40];
     int n;
-    if ((rc = btfd_store_queue(h->store, &ids, &n, &err))) return send_btf_error(h, c, rc, &err);
+    if ((rc = btfd_store_queue(h->store, &ids, &n, &err))) return http_send_btf_error(h, c, rc, &err);
     json_t *a = json_array();
     for (int i = 0; i < n; i++) json_array_append_new(a, json_string(ids[i]));
     free(ids);
-    return send_json(h, c, 200, json_pack("{s:o}", "order", a));
+    return http_send_json(h, c, 200, json_pack("{s:o}", "order", a));
   }
   if (!strcmp(p, "batches")) {
     if (post) return route_batch(h, c, rq);
-    if (!get) return method_not_allowed(h, c, m, url);
+    if (!get) return http_method_not_allowed(h, c, m, url);
     btfd_batch_rec_t *bs;
     int n;
     int rc = btfd_store_list_batches(h->store, &bs, &n, &err);
-    if (rc) return send_btf_error(h, c, rc, &err);
+    if (rc) return http_send_btf_error(h, c, rc, &err);
     json_t *a = json_array();
     for (int i = 0; i < n; i++) json_array_append_new(a, batch_json(&bs[i], NULL));
     free(bs);
-    return send_json(h, c, 200, json_pack("{s:o}", "batches", a));
+    return http_send_json(h, c, 200, json_pack("{s:o}", "batches", a));
   }
   if (!strncmp(p, "batches/", 8)) {
-    if (!get) return method_not_allowed(h, c, m, url);
+    if (!get) return http_method_not_allowed(h, c, m, url);
     const char *id = p + 8;
-    if (!valid_id(id, 'b'))
-      return send_error(h, c, 404, "not_found", "'%.30s' is not a batch id", id);
+    if (!http_valid_id(id, 'b'))
+      return http_send_error(h, c, 404, "not_found", "'%.30s' is not a batch id", id);
     btfd_batch_rec_t b;
     char (*ids)[40];
     int rc = btfd_store_get_batch(h->store, id, &b, &ids, &err);
-    if (rc) return send_btf_error(h, c, rc, &err);
+    if (rc) return http_send_btf_error(h, c, rc, &err);
     json_t *o = batch_json(&b, ids);
     free(ids);
-    return send_json(h, c, 200, o);
+    return http_send_json(h, c, 200, o);
   }
-  return send_error(h, c, 404, "not_found", "no route %.200s", url);
+  return http_send_error(h, c, 404, "not_found", "no route %.200s", url);
 }
 
 static enum MHD_Result handler(void *cls, struct MHD_Connection *c, const char *url,
@@ -1468,7 +1426,7 @@ static enum MHD_Result handler(void *cls, struct MHD_Connection *c, const char *
       unsigned long long v = strtoull(cl, &e, 10);
       if (*e || v > h->cfg->max_body_bytes) {
         rq->answered_early = 1;
-        return send_error(h, c, 413, "payload_too_large", "body over the limit of %zu bytes",
+        return http_send_error(h, c, 413, "payload_too_large", "body over the limit of %zu bytes",
                           h->cfg->max_body_bytes);
       }
     }
@@ -1500,7 +1458,7 @@ static enum MHD_Result handler(void *cls, struct MHD_Connection *c, const char *
   }
   if (rq->answered_early) return MHD_YES;
   if (rq->too_large)
-    return send_error(h, c, 413, "payload_too_large", "body over the limit of %zu bytes",
+    return http_send_error(h, c, 413, "payload_too_large", "body over the limit of %zu bytes",
                       h->cfg->max_body_bytes);
   return route(h, c, url, method, rq);
 }
@@ -1629,6 +1587,10 @@ int btfd_http_new(const btfd_config_t *cfg, btfd_store_t *store, btfd_http_t **o
   h->cfg = cfg;
   h->store = store;
   h->t0 = btf_now_s();
+  if (btfd_view_new(&h->view)) {
+    free(h);
+    return btf_error_set(err, BTF_ENOMEM, "out of memory");
+  }
   pthread_mutex_init(&h->ev_mu, NULL);
   pthread_cond_init(&h->tick_cv, NULL);
   pthread_mutex_init(&h->guard_mu, NULL);
@@ -1710,6 +1672,7 @@ void btfd_http_free(btfd_http_t *h)
 {
   if (!h) return;
   for (int i = 0; i < RING; i++) free(h->ring[i].json);
+  btfd_view_free(h->view);
   pthread_mutex_destroy(&h->ev_mu);
   pthread_cond_destroy(&h->tick_cv);
   free(h);

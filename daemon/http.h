@@ -1,7 +1,7 @@
 /* http.h — btfd's REST surface (DESIGN §5) on libmicrohttpd.
  *
- * Routes (JSON unless noted; every route but GET /health needs
- * "Authorization: Bearer TOKEN" when tokens are configured):
+ * Routes (JSON unless noted; every route but GET /health and the console's
+ * files needs "Authorization: Bearer TOKEN" when tokens are configured):
  *   POST /api/v1/scans                      {"sample": NAME, ...} -> 202 {id, state}
  *   GET  /api/v1/scans[?state=S&limit=N&before=ID]  newest first; "next" pages on
  *   GET  /api/v1/scans/{id}                 state, progress, rig time, running error
@@ -9,12 +9,14 @@
  *   GET  /api/v1/scans/{id}/result          the factorised EXR (application/octet-stream)
  *   GET  /api/v1/scans/{id}/preview.png     image/png
  *   GET  /api/v1/scans/{id}/events          text/event-stream
+ *   GET  /api/v1/scans/{id}/view|render|score|log   the console's viewer (view.c)
  *   GET  /api/v1/queue                      {"order": [ids]}
  *   POST /api/v1/queue/move                 {"id": ID, "position": N}
  *   POST /api/v1/queue/clear
  *   POST /api/v1/batches                    {"start_at", "missed", "scans": [...]} -> 202
  *   GET  /api/v1/batches, /api/v1/batches/{id}
  *   GET  /api/v1/rig, /health, /metrics (Prometheus text 0.0.4)
+ *   GET  /, /console/FILE                   the operator console (console.c; no token)
  * Errors: {"error": {"code": "...", "message": "..."}}; btfd_http_status is
  * the one place that maps core.h codes to HTTP statuses.
  *

@@ -77,6 +77,44 @@ CODE=$(curl -s -o /dev/null -w '%{http_code}' -H "If-None-Match: $TAG3" "$URL/ap
 [ "$CODE" = 200 ] || fail "the result with the preview's ETag: $CODE"
 ok "preview and result: ETag, 304 for the same version, 200 for a new one"
 
+# the console's routes (daemon/view.c, console.c): their refusals; the
+# browser test (tests/console) checks their pictures against the judge
+api GET "/api/v1/scans/$ID1/render?led=0&cam=0&rot=0"
+expect 200 "render"
+grep -qi '^X-Btf-Exposure: [0-9]' "$T/hdrs" || fail "render without X-Btf-Exposure"
+for q in 'cam=0&rot=0' 'led=24&cam=0&rot=0' 'led=-1&cam=0&rot=0' 'led=0&cam=3&rot=0' \
+         'led=0&cam=0&rot=4' 'led=x&cam=0&rot=0' 'led=0&cam=0&rot=0&of=both' \
+         'led=0&cam=0&rot=0&exposure=0' 'led=0&cam=0&rot=0&ev=99'; do
+  api GET "/api/v1/scans/$ID1/render?$q"
+  expect 400 "render?$q"
+  grep -q '"invalid_argument"' "$T/resp" || fail "render?$q: $(body)"
+done
+api POST "/api/v1/scans/$ID1/render" '{}'
+expect 405 "POST render"
+api GET "/api/v1/scans/s999999/view"
+expect 404 "view of an unknown scan"
+api GET "/api/v1/scans/$ID1/view"
+expect 200 "view"
+grep -q '"n_led":24' "$T/resp" && grep -q '"truth":true' "$T/resp" || fail "view: $(body)"
+api GET "/api/v1/scans/$ID1/log"
+expect 200 "log"
+grep -q '"type":"quality"' "$T/resp" || fail "the log has no quality event: $(body | head -c 300)"
+# the truth known, a sample from hardware's point of view: the truth file gone
+mv "$T/state/scans/$ID1/truth" "$T/truth.saved"
+touch "$T/state/scans/$ID1/result.exr"  # a new version: the viewer reads it again
+api GET "/api/v1/scans/$ID1/score"
+expect 409 "score without a truth"
+grep -q '"no_truth"' "$T/resp" || fail "score without a truth: $(body)"
+api GET "/api/v1/scans/$ID1/render?led=0&cam=0&rot=0&of=truth"
+expect 409 "truth picture without a truth"
+mv "$T/truth.saved" "$T/state/scans/$ID1/truth"
+CODE=$(curl -s --path-as-is -o "$T/resp" -w '%{http_code}' "$URL/console/../btfd.db")
+[ "$CODE" = 404 ] || fail "console traversal: $CODE"
+CODE=$(curl -s -D "$T/hdrs" -o "$T/resp" -w '%{http_code}' "$URL/")
+[ "$CODE" = 200 ] && grep -qi "^Content-Security-Policy: default-src 'none'" "$T/hdrs" \
+  || fail "console: $CODE, $(tr -d '\r' < "$T/hdrs" | tr '\n' '|')"
+ok "console routes: render's bad arguments 400, no truth 409, traversal 404, CSP on /"
+
 api GET /api/v1/rig
 expect 200 rig
 grep -q '"simulated":true' "$T/resp" || fail "rig health: $(body)"

@@ -17,6 +17,11 @@
  *   test-api-truth scaled PRESET CLASS SEED SCALE OUT.btf.d
  *     Writes that material, every entry times SCALE, as a stored BTF (a
  *     sample brighter or darker than the database, for sim.btf).
+ *   test-api-truth row RESULT.exr PRESET CLASS SEED ROT CAM LED
+ *     Prints one light-view row as JSON, {"result": [...], "truth": [...]}
+ *     (n_tx values each, texel by texel, R G B): the result's B^ by this
+ *     file's own expansion and the material rendered afresh. The console's
+ *     test decodes btfd's pictures and checks them against these.
  *   test-api-truth compare A.exr B.exr TOL
  *     Passes if the two results' B^ agree to TOL relative RMS (a resumed
  *     scan against an uninterrupted one).
@@ -149,6 +154,40 @@ int main(int argc, char **argv)
     btf_rig_free(&rig);
     btf_factor_free(&f);
     return check_result("api-truth");
+  }
+  if (argc == 9 && !strcmp(argv[1], "row")) {
+    btf_factor_t f;
+    if (load(argv[2], &f)) return 2;
+    btf_rig_t rig;
+    btf_error_t err = {0};
+    btf_data_t t0;
+    if (btf_rig_preset(&rig, argv[3], &err) ||
+        btf_sim_render(&rig, argv[4], strtoull(argv[5], NULL, 0), &t0, &err)) {
+      fprintf(stderr, "%s\n", err.msg);
+      return 2;
+    }
+    const int rot = atoi(argv[6]), cam = atoi(argv[7]), led = atoi(argv[8]);
+    if (!btf_rig_equal(&rig, &f.rig) || rot < 0 || rot >= rig.n_rot || cam < 0 ||
+        cam >= rig.n_cam || led < 0 || led >= rig.n_led) {
+      fprintf(stderr, "row: another geometry, or (rot, cam, led) outside it\n");
+      return 2;
+    }
+    float *xh = expand(&f);
+    if (!xh) return 2;
+    const size_t lv = (size_t)btf_rig_lv(&rig, rot, cam, led);
+    const float *rows[2] = {xh + lv * f.n_tx, t0.m + lv * t0.n_tx};
+    printf("{");
+    for (int k = 0; k < 2; k++) {
+      printf("%s\"%s\": [", k ? ", " : "", k ? "truth" : "result");
+      for (int j = 0; j < f.n_tx; j++) printf("%s%.9g", j ? ", " : "", rows[k][j]);
+      printf("]");
+    }
+    printf("}\n");
+    btf_free(xh);
+    btf_data_free(&t0);
+    btf_rig_free(&rig);
+    btf_factor_free(&f);
+    return 0;
   }
   if (argc == 5 && !strcmp(argv[1], "compare")) {
     btf_factor_t a, b;
