@@ -272,6 +272,31 @@ static void note_step_done(btfd_scan_t *s, int n_cam)
       s->sched.n_steps ? s->sched.predicted_s * (double)left / s->sched.n_steps : 0;
 }
 
+/* The rig-time budget (scan.h budget_s): 1 when step k, at the predicted
+ * time of a step, would end past it; the reason is then set. The step time
+ * is the mean of this run's steps after its first, whose time holds the
+ * homing and the first exposure settings; until there is one, the
+ * schedule's own pro-rata prediction. The first step always runs, so a
+ * completed scan always has a result. */
+static int budget_reached(btfd_scan_t *s, int k)
+{
+  if (!(s->spec.budget_s > 0)) return 0;
+  pthread_mutex_lock(&s->mu);
+  const int done = s->st.steps_done;
+  const double t = s->st.rig_elapsed_s;
+  if (done > 0 && s->budget_n0 < 0) s->budget_n0 = done, s->budget_t0 = t;
+  const double per = s->budget_n0 >= 0 && done > s->budget_n0
+                         ? (t - s->budget_t0) / (done - s->budget_n0)
+                         : s->sched.predicted_s / (s->sched.n_steps > 0 ? s->sched.n_steps : 1);
+  const int hit = done > 0 && t + per > s->spec.budget_s;
+  if (hit)
+    snprintf(s->early_reason, sizeof s->early_reason,
+             "rig-time budget %.0f s: %d of %d steps in %.0f s, the next (%.0f s) would pass it",
+             s->spec.budget_s, done, s->sched.n_steps, t, per);
+  pthread_mutex_unlock(&s->mu);
+  return hit;
+}
+
 /* Replays the recorded steps into the solver. */
 static int replay(exec_ctx_t *x, btf_error_t *err)
 {
@@ -766,6 +791,10 @@ void *btfd_executor_main(void *arg)
       continue;
     if (k == s->sched.n_steps) {
       act = ACT_DONE;
+      break;
+    }
+    if (budget_reached(s, k)) {
+      act = ACT_EARLY;
       break;
     }
     int rc = live_step(&x, k, &err);

@@ -312,7 +312,7 @@ static int check_scan(const btfd_http_t *h, json_t *j, const char *where, const 
   static const char *const known[] = {"sample", "n_s", "early_stop", "target_err",
                                       "target_log_rmse", "stop_gain", "plateau_rel",
                                       "plateau_steps", "noise_seed", "basis", "schedule",
-                                      "log_basis", "final_fit", "class", NULL};
+                                      "log_basis", "final_fit", "class", "budget_s", NULL};
   char um[400];
   if (unknown_field(j, known, um, sizeof um)) {
     snprintf(msg, n, "%s%s", where, um);
@@ -338,6 +338,7 @@ static int check_scan(const btfd_http_t *h, json_t *j, const char *where, const 
     {"noise_seed", 'i', 0, 9.0e18},  {"target_err", 'd', 1e-9, 10},
     {"plateau_rel", 'd', 0, 1},      {"early_stop", 'b', 0, 0},
     {"target_log_rmse", 'd', 1e-6, 100}, {"stop_gain", 'd', 1e-6, 0.99},
+    {"budget_s", 'd', 1, 1e7},
     {"basis", 's', 0, 0},            {"schedule", 's', 0, 0},
     {"log_basis", 's', 0, 0},
   };
@@ -366,6 +367,18 @@ static int check_scan(const btfd_http_t *h, json_t *j, const char *where, const 
         snprintf(msg, n, "%sfield '%s' must be %s", where, rules[i].k, bad);
       return -1;
     }
+  }
+  /* a stop rule without the early stop would be kept and never applied */
+  json_t *es = json_object_get(j, "early_stop");
+  if (!(json_is_boolean(es) ? json_is_true(es) : h->cfg->early_stop)) {
+    static const char *const rules[] = {"target_err", "target_log_rmse", "stop_gain",
+                                        "plateau_rel", "plateau_steps", NULL};
+    for (int i = 0; rules[i]; i++)
+      if (json_object_get(j, rules[i])) {
+        snprintf(msg, n, "%sfield '%s' is a rule of the early stop, which is off for this "
+                 "scan: add \"early_stop\": true", where, rules[i]);
+        return -1;
+      }
   }
   if (!json_object_get(j, "basis") != !json_object_get(j, "schedule")) {
     snprintf(msg, n, "%s'basis' and 'schedule' go together (a schedule is built for one "

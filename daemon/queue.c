@@ -349,6 +349,7 @@ static void run_scan(btfd_queue_t *q, btfd_scan_rec_t *rec)
   spec.stop_gain = opt_real(opt, "stop_gain", cfg->stop_gain);
   spec.plateau_rel = opt_real(opt, "plateau_rel", cfg->plateau_rel);
   spec.plateau_steps = opt_int(opt, "plateau_steps", cfg->plateau_steps);
+  spec.budget_s = opt_real(opt, "budget_s", 0);
   json_t *ns = json_object_get(opt, "noise_seed");
   spec.noise_seed = json_is_integer(ns) ? (uint64_t)json_integer_value(ns) : cfg->noise_seed;
   spec.solver_queue_len = cfg->solver_queue_len;

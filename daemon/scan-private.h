@@ -81,6 +81,10 @@ struct btfd_scan {
   /* solver -> executor (under mu) */
   int early_stop_hit;
   char early_reason[128];
+  /* the budget's reference (executor.c budget_reached): rig time and steps
+   * once the first step of this run was in; n0 -1 before */
+  double budget_t0;
+  int budget_n0;
   int solver_failed;
   char solver_msg[256];
   int result_written;

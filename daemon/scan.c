@@ -203,6 +203,8 @@ static int load(btfd_scan_t *s, const btfd_scan_spec_t *spec, btf_error_t *err)
   if (spec->target_log_rmse < 0 || !isfinite(spec->target_log_rmse))
     return btf_error_set(err, BTF_EINVAL, "scan spec: \"target_log_rmse\" must be finite and "
                          ">= 0");
+  if (!(spec->budget_s >= 0) || !isfinite(spec->budget_s))
+    return btf_error_set(err, BTF_EINVAL, "scan spec: \"budget_s\" must be finite and >= 0");
   if (!(spec->stop_gain >= 0 && spec->stop_gain < 1))
     return btf_error_set(err, BTF_EINVAL, "scan spec: \"stop_gain\" must be in [0, 1)");
   if (spec->early_stop && (spec->target_log_rmse > 0 || spec->stop_gain > 0) &&
@@ -298,6 +300,7 @@ int btfd_scan_start(btf_rigdev_t *rig, const btfd_scan_spec_t *spec,
   btfd_scan_t *s = calloc(1, sizeof *s);
   if (!s)
     return btf_error_set(err, BTF_ENOMEM, "out of memory");
+  s->budget_n0 = -1;
   pthread_mutex_init(&s->mu, NULL);
   pthread_cond_init(&s->cv, NULL);
   s->rig = rig;

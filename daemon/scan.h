@@ -82,6 +82,10 @@ typedef struct btfd_scan_spec {
   double stop_gain;
   double plateau_rel;
   int plateau_steps;
+  /* > 0: a rig-time budget, seconds. Before each step after the first the
+   * executor predicts the step's time (the mean of the steps taken) and
+   * ends the scan, solved and completed, when it would pass the budget. */
+  double budget_s;
   uint64_t noise_seed;         /* the sim camera's noise: per step, seed ^ step */
   /* Auto exposure (sim.h btf_expo_*): the camera model the brackets are
    * planned for and the options. Zero (full_well_e 0, max_bracket 0): the

@@ -2,7 +2,8 @@
  * (DESIGN §5), over libcurl.
  *
  *   btf scan submit NAME [--n-s N] [--early-stop] [--target-error E] [--target-log-rmse L]
- *                        [--stop-gain G] [--final-fit log|relative] [--class C] [--wait]
+ *                        [--stop-gain G] [--budget S] [--final-fit log|relative] [--class C]
+ *                        [--wait]
  *   btf scan submit --batch FILE.json      (a batch: {"start_at", "missed", "scans"})
  *   btf scan list | status ID | wait ID | pause ID [--immediate] | resume ID
  *   btf scan stop ID | abort ID | result ID --out FILE.exr
@@ -293,7 +294,9 @@ static int usage_to(FILE *f)
   fprintf(f,
           "usage: btf scan [--url URL] [--token T] COMMAND ...\n"
           "  submit NAME [--n-s N] [--early-stop] [--target-error E] [--target-log-rmse L]\n"
-          "         [--stop-gain G] [--final-fit log|relative] [--class C] [--wait]\n"
+          "         [--stop-gain G] [--budget S] [--final-fit log|relative] [--class C] [--wait]\n"
+          "         (--budget: a rig-time budget in seconds; the scan ends, solved, before a\n"
+          "         step that would pass it)\n"
           "  submit --batch FILE.json\n"
           "  classes [--json] (the material classes and their defaults' state)\n"
           "  class-add NAME DIR (a lab's class: DIR a database of stored BTFs, absolute)\n"
@@ -360,7 +363,7 @@ int cmd_scan(int argc, char **argv)
   if (!strcmp(cmd, "submit")) {
     const char *name = NULL, *batch = NULL, *final_fit = NULL, *cls = NULL;
     int wait = 0, early = 0, n_s = 0;
-    double target = -1, target_log = -1, gain = -1;
+    double target = -1, target_log = -1, gain = -1, budget = -1;
     for (; i < argc; i++) {
       if (!strcmp(argv[i], "--batch") && i + 1 < argc)
         batch = argv[++i];
@@ -383,6 +386,9 @@ int cmd_scan(int argc, char **argv)
         if (btf_opt_double("--stop-gain", argv[++i], 1e-6, 0.99, &gain))
           goto out_usage;
         early = 1;
+      } else if (!strcmp(argv[i], "--budget") && i + 1 < argc) {
+        if (btf_opt_double("--budget", argv[++i], 1, 1e7, &budget))
+          goto out_usage;
       } else if (!strcmp(argv[i], "--final-fit") && i + 1 < argc) {
         int is_log;
         final_fit = argv[++i];
@@ -431,6 +437,8 @@ int cmd_scan(int argc, char **argv)
       json_object_set_new(o, "target_log_rmse", json_real(target_log));
     if (gain > 0)
       json_object_set_new(o, "stop_gain", json_real(gain));
+    if (budget > 0)
+      json_object_set_new(o, "budget_s", json_real(budget));
     if (final_fit)
       json_object_set_new(o, "final_fit", json_string(final_fit));
     if (cls)

@@ -445,7 +445,7 @@ async function command(cmd) {
 
 /* ---- submit and batches ----------------------------------------------------------- */
 
-const FIELDS = ['sample', 'class', 'n_s', 'final_fit', 'target_log_rmse', 'stop_gain', 'noise_seed'];
+const FIELDS = ['sample', 'class', 'n_s', 'final_fit', 'target_log_rmse', 'stop_gain', 'budget_s', 'noise_seed'];
 
 function clearErrors() {
   for (const f of FIELDS) $('err-' + f).textContent = '';
@@ -470,9 +470,12 @@ function scanBody() {
     $('f-' + f).removeAttribute('aria-invalid');
     if (v === '') continue;
     if (['n_s', 'noise_seed'].includes(f)) body[f] = /^-?\d+$/.test(v) ? Number(v) : v;
-    else if (['target_log_rmse', 'stop_gain'].includes(f)) body[f] = isFinite(Number(v)) ? Number(v) : v;
+    else if (['target_log_rmse', 'stop_gain', 'budget_s'].includes(f)) body[f] = isFinite(Number(v)) ? Number(v) : v;
     else body[f] = v;
   }
+  /* a stop rule is the early stop's: without early_stop btfd would keep it
+   * and never apply it */
+  if (body.target_log_rmse !== undefined || body.stop_gain !== undefined) body.early_stop = true;
   return body;
 }
 

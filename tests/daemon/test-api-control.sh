@@ -51,6 +51,33 @@ api GET "/api/v1/scans/$S/result"
 expect 200 "stopped scan's result"
 ok "stop after $SD steps keeps a result"
 
+# -- a rig-time budget: the scan ends, solved and completed, within it and
+# not much before it: another step of its own mean (after the first, which
+# holds the homing) would have passed it
+submit '{"sample": "bud1"}'
+S=$SCAN
+wait_state "$S" completed 60
+api GET "/api/v1/scans/$S"
+FULL=$(jfield rig_elapsed_s)
+BUDGET=$(awk -v f="$FULL" 'BEGIN { printf "%.0f", f / 2 }')
+submit "{\"sample\": \"bud2\", \"budget_s\": $BUDGET}"
+S=$SCAN
+wait_state "$S" completed 60
+api GET "/api/v1/scans/$S"
+BD=$(jfield steps_done)
+BT=$(jfield rig_elapsed_s)
+grep -q '"stop_reason":"rig-time budget' "$T/resp" && [ "$(jfield has_result)" = true ] \
+  || fail "budget: $(body)"
+awk -v t="$BT" -v n="$BD" -v b="$BUDGET" -v f="$FULL" -v m="$TOTAL" \
+  'BEGIN { exit !(n >= 2 && t <= b && t + 2 * f / m > b) }' \
+  || fail "budget $BUDGET s: $BD steps in $BT s (must end within it, and not a step early)"
+[ "$BD" -lt "$TOTAL" ] || fail "budget: every step ran"
+for b in 0 -5 '"60"' 1e9; do
+  api POST /api/v1/scans "{\"sample\": \"bud3\", \"budget_s\": $b}"
+  expect 400 "budget_s $b"
+done
+ok "budget $BUDGET s of a $FULL s scan: completed after $BD of $TOTAL steps, $BT s of rig time; bad budgets 400"
+
 # -- abort: frames kept, no result
 submit '{"sample": "ab1"}'
 A=$SCAN
