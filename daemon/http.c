@@ -49,6 +49,7 @@
 #include <microhttpd.h>
 #include <pthread.h>
 #include <stdatomic.h>
+#include <stddef.h>
 #include <stdlib.h>
 #include <string.h>
 #include <strings.h>
@@ -952,7 +953,14 @@ static enum MHD_Result route_rig(btfd_http_t *h, struct MHD_Connection *c)
   json_object_set_new(o, "alarms", alarms_json(&s));
   if (s.have_rig) {
     const btf_rigdev_health_t *r = &s.rig;
-    json_object_set_new(o, "health", json_pack(
+    json_t *per = json_array();
+    for (int i = 0; i < r->cam.n_per; i++)
+      json_array_append_new(per, json_pack("{s:i,s:I,s:I,s:I,s:I}", "camera", i, "frames",
+                                           (json_int_t)r->cam.per[i].frames, "missing_packets",
+                                           (json_int_t)r->cam.per[i].missing_packets, "timeouts",
+                                           (json_int_t)r->cam.per[i].timeouts, "reconnects",
+                                           (json_int_t)r->cam.per[i].reconnects));
+    json_t *ho = json_pack(
         "{s:s,s:s,s:s,s:s,s:b,s:{s:b,s:b,s:b,s:b,s:o,s:I},s:{s:I,s:I,s:I,s:I,s:I},"
         "s:o,s:b,s:s}",
         "light", r->light, "camera", r->camera, "stage", r->stage, "trigger", r->trigger,
@@ -963,7 +971,11 @@ static enum MHD_Result route_rig(btfd_http_t *h, struct MHD_Connection *c)
         "missing_packets", (json_int_t)r->cam.missing_packets, "underruns",
         (json_int_t)r->cam.underruns, "timeouts", (json_int_t)r->cam.timeouts, "reconnects",
         (json_int_t)r->cam.reconnects, "stage_deg", http_jnum(r->stage_deg), "interlock_open",
-        r->interlock_open, "last_error", r->last_error));
+        r->interlock_open, "last_error", r->last_error);
+    /* camera by camera: which one drops packets */
+    if (ho) json_object_set_new(ho, "cameras", per);
+    else json_decref(per);
+    json_object_set_new(o, "health", ho);
     json_object_set_new(o, "health_live", json_boolean(s.running));
   } else {
     json_object_set_new(o, "health", json_null());
@@ -1081,6 +1093,22 @@ static enum MHD_Result route_metrics(btfd_http_t *h, struct MHD_Connection *c)
            "%ld", r->cam.timeouts);
     metric(f, "btfd_rig_camera_reconnects_total", "counter", "Camera reconnections.", NULL, "%ld",
            r->cam.reconnects);
+    /* camera by camera, where the backend counts them (the totals above sum them) */
+    static const struct { const char *name, *help; size_t off; } percam[] = {
+        {"btfd_rig_camera_frames_by_camera_total", "Frames each camera delivered.",
+         offsetof(btf_cam_counts_t, frames)},
+        {"btfd_rig_camera_missing_packets_by_camera_total", "GigE packets each camera's stream missed.",
+         offsetof(btf_cam_counts_t, missing_packets)},
+        {"btfd_rig_camera_timeouts_by_camera_total", "Frames of each camera that timed out.",
+         offsetof(btf_cam_counts_t, timeouts)},
+        {"btfd_rig_camera_reconnects_by_camera_total", "Reconnections of each camera.",
+         offsetof(btf_cam_counts_t, reconnects)}};
+    for (size_t m = 0; r->cam.n_per > 0 && m < sizeof percam / sizeof percam[0]; m++) {
+      mhead(f, percam[m].name, "counter", percam[m].help);
+      for (int i = 0; i < r->cam.n_per; i++)
+        fprintf(f, "%s{camera=\"%d\"} %ld\n", percam[m].name, i,
+                *(const long *)((const char *)&r->cam.per[i] + percam[m].off));
+    }
     metric(f, "btfd_rig_interlock_open", "gauge", "1 while the dome's interlock is open.", NULL,
            "%d", r->interlock_open);
     metric(f, "btfd_rig_simulated", "gauge", "1 when the rig is the simulator.", NULL, "%d",

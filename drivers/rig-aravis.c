@@ -140,6 +140,7 @@ typedef struct acam {
   double exposure_us;          /* last written and read back, -1 unknown */
   guint64 base_missing, base_underruns, base_resent; /* of closed streams */
   long stale;
+  btf_cam_counts_t counts;     /* this camera's frames, timeouts, reconnects */
 } acam_t;
 
 typedef struct aravis {
@@ -652,6 +653,7 @@ static int cam_reconnect(aravis_t *a, acam_t *c, const char *why, btf_error_t *e
     memset(&last, 0, sizeof last);
     if (cam_connect(a, c, &last) == 0) {
       a->counters.reconnects++;
+      c->counts.reconnects++;
       return btf_error_set(err, BTF_ETIMEDOUT,
                            "aravis camera %d (%s, serial %s): %s; reconnected after %.2f s, the "
                            "shot is lost",
@@ -870,6 +872,7 @@ static int arv_shoot(void *self, int n_exp, const double *exposure_s, btf_cam_sh
           c->pending = 0;
           arv_stream_push_buffer(c->stream, b);
           a->counters.timeouts++;
+          c->counts.timeouts++;
           char what[160];
           snprintf(what, sizeof what, "exposure %d of %d: the frame arrived with status '%s'",
                    k + 1, n_exp, status_name(st));
@@ -887,6 +890,7 @@ static int arv_shoot(void *self, int n_exp, const double *exposure_s, btf_cam_sh
       }
       if (!b) {
         a->counters.timeouts++;
+        c->counts.timeouts++;
         char what[200];
         snprintf(what, sizeof what,
                  "no frame within %.3f s of the trigger (exposure %d of %d, %g s; "
@@ -927,6 +931,7 @@ static int arv_shoot(void *self, int n_exp, const double *exposure_s, btf_cam_sh
   }
   for (int k = 0; k < n_exp; k++) out->exposure_s[k] = exposure_s[k];
   a->counters.frames += (long)a->n_cam * n_exp;
+  for (int i = 0; i < a->n_cam; i++) a->cams[i].counts.frames += n_exp;
   if (rig_s) *rig_s = btf_now_s() - t0;
   return 0;
 }
@@ -936,11 +941,16 @@ static void arv_counters(void *self, btf_cam_counters_t *out)
   aravis_t *a = self;
   *out = a->counters;
   long miss = 0, under = 0;
+  out->n_per = a->n_cam < BTF_CAM_COUNTED ? a->n_cam : BTF_CAM_COUNTED;
   for (int i = 0; i < a->n_cam; i++) {
     guint64 m, u, r;
     acc_stats(&a->cams[i], &m, &u, &r);
     miss += (long)m;
     under += (long)u;
+    if (i < out->n_per) {
+      out->per[i] = a->cams[i].counts;
+      out->per[i].missing_packets = (long)m;
+    }
   }
   out->missing_packets = miss;
   out->underruns = under;

@@ -214,6 +214,7 @@ typedef struct shim {
   uint64_t *prev_id;           /* n_cam * 16 */
   int *prev_pat, *prev_rot;
   long add_timeouts, add_missing;
+  btf_cam_counts_t add_per[BTF_CAM_COUNTED]; /* the faults that name a camera */
   int over_temp, interlock;    /* light: status bits an injected refusal left */
   int latched;                 /* light: the latched fault bit a blip left */
   int dark_cam;                /* camera: the one reading its black level (-1: none) */
@@ -396,6 +397,7 @@ static int f_cam_shoot(void *self, int n_exp, const double *exposure_s, btf_cam_
     out->stamp_pattern[cam] = s->prev_pat[cam];
     out->stamp_rot[cam] = s->prev_rot[cam];
     s->add_missing++;
+    if (cam < BTF_CAM_COUNTED) s->add_per[cam].missing_packets++;
   }
   for (int c = 0; c < nc; c++) {
     for (int k = 0; k < out->n_exp && k < 16; k++)
@@ -416,6 +418,8 @@ static int f_cam_shoot(void *self, int n_exp, const double *exposure_s, btf_cam_
   if (f && f->kind == K_DROP) {
     s->add_timeouts++;
     s->add_missing++;
+    if (cam >= 0 && cam < BTF_CAM_COUNTED)
+      s->add_per[cam].timeouts++, s->add_per[cam].missing_packets++;
     return btf_error_set(err, BTF_ETIMEDOUT,
                          "camera %d: frame did not arrive (dropped, fault injected at shot %ld)",
                          cam, s->count);
@@ -438,6 +442,10 @@ static void f_cam_counters(void *self, btf_cam_counters_t *c)
   ((const btf_camera_ops_t *)s->inner)->counters(s->inner_self, c);
   c->timeouts += s->add_timeouts;
   c->missing_packets += s->add_missing;
+  for (int i = 0; i < c->n_per; i++) {
+    c->per[i].timeouts += s->add_per[i].timeouts;
+    c->per[i].missing_packets += s->add_per[i].missing_packets;
+  }
 }
 
 static int f_cam_set_noise_seed(void *self, uint64_t seed)

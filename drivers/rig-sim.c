@@ -788,6 +788,8 @@ static int cam_shoot(void *self, int n_exp, const double *exposure_s, btf_cam_sh
   }
   w->shots_since_seed++;
   w->counters.frames += (long)n_cam * n_exp;
+  w->counters.n_per = n_cam < BTF_CAM_COUNTED ? n_cam : BTF_CAM_COUNTED;
+  for (int c = 0; c < w->counters.n_per; c++) w->counters.per[c].frames += n_exp;
   if (rig_s) *rig_s = t;
   w->clock_s += t;
   w->step_start_s = w->clock_s;

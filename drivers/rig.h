@@ -120,8 +120,17 @@ typedef struct btf_cam_shot {
 int btf_cam_shot_alloc(btf_cam_shot_t *s, int n_cam, int n_exp, size_t n_px);
 void btf_cam_shot_free(btf_cam_shot_t *s);
 
+/* The camera array's counters: the totals, and camera by camera for the
+ * first n_per (at most BTF_CAM_COUNTED; 0 where a backend keeps totals
+ * only) so an operator sees which camera drops packets. */
+#define BTF_CAM_COUNTED 32
+typedef struct btf_cam_counts {
+  long frames, missing_packets, timeouts, reconnects;
+} btf_cam_counts_t;
 typedef struct btf_cam_counters {
   long frames, missing_packets, underruns, timeouts, reconnects;
+  int n_per;
+  btf_cam_counts_t per[BTF_CAM_COUNTED];
 } btf_cam_counters_t;
 
 typedef struct btf_camera_ops {

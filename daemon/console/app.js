@@ -177,6 +177,9 @@ function renderRig(rig) {
     const cc = h.camera_counters;
     row('cameras', `${cc.frames} frames, ${cc.missing_packets} missing packets, ${cc.timeouts} timeouts, ` +
         `${cc.underruns} underruns, ${cc.reconnects} reconnects`);
+    for (const c of h.cameras || [])
+      row(`camera ${c.camera}`, `${c.frames} frames, ${c.missing_packets} missing packets, ` +
+          `${c.timeouts} timeouts, ${c.reconnects} reconnects`);
     if (h.last_error) row('last error', h.last_error);
     row('live', rig.health_live ? 'yes (a scan holds the rig)' : 'last seen');
   }

@@ -40,7 +40,7 @@ try:
     from selenium.webdriver.common.by import By
     from selenium.webdriver.common.keys import Keys
     from selenium.webdriver.common.action_chains import ActionChains
-    from selenium.webdriver.support.ui import WebDriverWait
+    from selenium.webdriver.support.ui import Select
 except ImportError:
     print("FAIL: python3-selenium is missing (scripts/deps installs it)", file=sys.stderr)
     sys.exit(1)
@@ -90,7 +90,10 @@ def write_conf(path, tokens=False):
         f.write("[daemon]\nlog_level = info\n")
         if tokens:
             f.write(f"tokens = {TOKEN}\n")
-        f.write("[rig]\nsim.time_scale = 0.12\n"
+        f.write("[rig]\nsim.time_scale = 0.12\n")
+        if tokens:  # and a camera that goes dark: a scan with a warning
+            f.write("fault = camera.dark@4:1\n")
+        f.write(""
                 "[defaults]\npreset = tiny\nselect_trials = 200\nselect_time_s = 0\n"
                 "class = leather\n")
 
@@ -347,6 +350,11 @@ def main():
         fail(f"first contentful paint {fcp} ms (limit 1000)")
     ok(f"page loads with no console error or failed request: {weight} bytes, first paint "
        f"{fcp:.0f} ms, history shows {warm}")
+    per = api.get("/api/v1/rig")["health"]["cameras"]
+    for c in per:
+        want = f"camera {c['camera']}\n{c['frames']} frames, {c['missing_packets']} missing packets"
+        wait(lambda: want in text("rig-list"), 5, f"the rig panel's row of camera {c['camera']}")
+    ok(f"the rig panel shows each of the {len(per)} cameras' counters as /api/v1/rig has them")
     shot("console-idle")
 
     # 2. a bad n_s: the API's own message, at the field
@@ -527,7 +535,57 @@ def main():
         fail("the scan detail lacks its quality flags or events")
     ok(f"scan detail: score {text('d-score')!r} equals the judge's; {len(ev)} events and the "
        "quality flags are listed")
+    dl = os.path.join(T, "downloads")
+    os.makedirs(dl)
+    driver.execute_cdp_cmd("Browser.setDownloadBehavior", {"behavior": "allow", "downloadPath": dl})
+    driver.find_element(By.ID, "d-download").click()
+    got = os.path.join(dl, f"form-scan-{sid}.exr")
+    wait(lambda: os.path.exists(got) and os.path.getsize(got) == os.path.getsize(result), 15,
+         "the downloaded result")
+    with open(got, "rb") as a, open(result, "rb") as b:
+        if a.read() != b.read():
+            fail("the downloaded result is not btfd's result.exr")
+    ok(f"the result downloads through the page: {os.path.getsize(got)} bytes, btfd's own file")
     shot("console-viewer")
+
+    # 6b. history: ten a page, Older and Newer, the state and sample filters
+    st, r, _ = api.call("POST", "/api/v1/scans", {"sample": "holder-2"})
+    holder = r["id"]
+    wait(lambda: api.get("/api/v1/queue")["running"] == holder, 20, "the second holder to run")
+    for i in range(11):
+        hid = api.call("POST", "/api/v1/scans", {"sample": f"hist-{i}"})[1]["id"]
+        api.call("POST", f"/api/v1/scans/{hid}/abort")
+    api.call("POST", f"/api/v1/scans/{holder}/abort")
+    wait(lambda: api.scan(holder)["state"] == "aborted", 20, "the second holder to abort")
+
+    def rows():
+        return [tr.get_attribute("data-id") for tr in
+                driver.find_elements(By.CSS_SELECTOR, "#history-table tbody tr")]
+
+    def ids(q):
+        return [s["id"] for s in api.get("/api/v1/scans?" + q)["scans"]]
+    first = ids("limit=10")
+    wait(lambda: rows() == first, 12, "the history's first page (the page refreshes it every 5 s)")
+    driver.find_element(By.ID, "h-older").click()
+    second = ids(f"limit=10&before={first[-1]}")
+    wait(lambda: rows() == second, 10, "the history's second page")
+    driver.find_element(By.ID, "h-newer").click()
+    wait(lambda: rows() == first, 10, "the first page again")
+    Select(driver.find_element(By.ID, "h-state")).select_by_visible_text("completed")
+    done = ids("state=completed&limit=10")
+    wait(lambda: rows() == done, 10, "the completed scans")
+    Select(driver.find_element(By.ID, "h-state")).select_by_visible_text("aborted")
+    aborted = ids("state=aborted&limit=10")
+    wait(lambda: rows() == aborted, 10, "the aborted scans")
+    driver.find_element(By.ID, "h-sample").send_keys("hist-1")
+    want = [s["id"] for s in api.get("/api/v1/scans?state=aborted&limit=10")["scans"]
+            if "hist-1" in s["sample"]]
+    wait(lambda: rows() == want, 10, "the sample filter")
+    driver.find_element(By.ID, "h-sample").clear()
+    Select(driver.find_element(By.ID, "h-state")).select_by_visible_text("all")
+    ok(f"history: pages {first[0]}..{first[-1]} and {second[0]}..{second[-1]} as the API's "
+       f"cursor gives them; state filters ({len(done)} completed, {len(aborted)} aborted) and "
+       f"the sample filter ({len(want)} rows)")
 
     # 7. keyboard only: submit, pause, resume, abort
     driver.get(url)
@@ -594,6 +652,13 @@ def main():
         fail(f"resumes {s['resumes']}, plot points {pts_before} -> {pts}")
     ok(f"btfd killed mid-scan and restarted: the page reconnected and followed {rid} "
        f"(resumed {s['resumes']}x) to completed; plot points {pts_before} -> {pts}")
+    warns = api.get(f"/api/v1/scans/{rid}/view")["meta"]["quality"]["warnings"]
+    if not warns:
+        fail(f"{rid} with a dark camera has no warning")
+    shown = [li.text for li in driver.find_elements(By.CSS_SELECTOR, "#warnings li.warn")]
+    if warns[0] not in shown:
+        fail(f"the warning {warns[0]!r} is not among the page's {shown}")
+    ok(f"the scan's warning shows as it arrives: {warns[0][:70]!r}...")
     shot("console-resumed")
     print(f"console: {checks} checks, 0 failed")
 

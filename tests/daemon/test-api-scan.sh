@@ -114,6 +114,25 @@ CODE=$(curl -s -D "$T/hdrs" -o "$T/resp" -w '%{http_code}' "$URL/")
 [ "$CODE" = 200 ] && grep -qi "^Content-Security-Policy: default-src 'none'" "$T/hdrs" \
   || fail "console: $CODE, $(tr -d '\r' < "$T/hdrs" | tr '\n' '|')"
 ok "console routes: render's bad arguments 400, no truth 409, traversal 404, CSP on /"
+# the cameras one by one: three of them, each with the same frames (a
+# simulated shot takes every camera), summing to the total
+api GET /api/v1/rig
+expect 200 rig
+python3 - "$T/resp" <<'PY' || fail "per-camera counters: $(body)"
+import json, sys
+h = json.load(open(sys.argv[1]))["health"]
+per = h["cameras"]
+assert [c["camera"] for c in per] == [0, 1, 2], per
+assert sum(c["frames"] for c in per) == h["camera_counters"]["frames"] > 0, per
+assert len({c["frames"] for c in per}) == 1, per
+PY
+api GET /metrics
+expect 200 metrics
+for c in 0 1 2; do
+  grep -q "^btfd_rig_camera_frames_by_camera_total{camera=\"$c\"} [1-9]" "$T/resp" \
+    || fail "no per-camera frames for camera $c in /metrics"
+done
+ok "per-camera counters in /api/v1/rig and /metrics"
 
 api GET /api/v1/rig
 expect 200 rig

@@ -414,6 +414,11 @@ static void test_shots(const btf_rig_t *rig)
   btf__aravis_camera_ops.counters(self, &cc);
   CHECK(cc.frames == 3L * n_addr);
   CHECK(cc.missing_packets == 0 && cc.timeouts == 0 && cc.reconnects == 0);
+  /* camera by camera: each delivered its three */
+  CHECK_MSG(cc.n_per == n_addr, "n_per %d", cc.n_per);
+  for (int i = 0; i < cc.n_per; i++)
+    CHECK_MSG(cc.per[i].frames == 3 && cc.per[i].timeouts == 0 && cc.per[i].missing_packets == 0,
+              "camera %d: %ld frames, %ld timeouts", i, cc.per[i].frames, cc.per[i].timeouts);
   btf__aravis_camera_ops.close(self);
 
   /* by serial, in another order: camera 0 is now the third address */
@@ -512,6 +517,10 @@ static void test_loss(const btf_rig_t *rig)
   btf_cam_counters_t cc;
   btf__aravis_camera_ops.counters(self, &cc);
   CHECK_MSG(cc.reconnects == 1, "reconnects %ld", cc.reconnects);
+  /* the one that was killed, and only it */
+  for (int i = 0; i < cc.n_per; i++)
+    CHECK_MSG(cc.per[i].reconnects == (i == 1), "camera %d: %ld reconnects", i,
+              cc.per[i].reconnects);
   btf__aravis_camera_ops.close(self);
   btf_cam_shot_free(&shot);
 }
@@ -716,6 +725,7 @@ static void test_composer(const btf_rig_t *rig)
     btf_cam_counters_t cc;
     ops->counters(cs, &cc);
     CHECK(cc.timeouts == 1 && cc.frames == 0);
+    CHECK(cc.n_per == n_addr && cc.per[0].timeouts == 1);
     btf_cam_shot_free(&shot);
     btf_rigdev_close(r);
   }
