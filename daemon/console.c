@@ -51,30 +51,16 @@ static int valid_name(const char *s)
   return 1;
 }
 
-int btfd_console_route(btfd_http_t *h, struct MHD_Connection *c, const char *url,
-                       const char *method, enum MHD_Result *ret)
+enum MHD_Result http_route_console(btfd_http_t *h, struct MHD_Connection *c, const http_call_t *k)
 {
-  const char *name;
-  if (!strcmp(url, "/") || !strcmp(url, "/index.html")) name = "index.html";
-  else if (!strncmp(url, "/console/", 9)) name = url + 9;
-  else return 0;
-  if (strcmp(method, "GET") && strcmp(method, "HEAD")) {
-    *ret = http_method_not_allowed(h, c, method, url);
-    return 1;
-  }
-  if (!strcmp(h->cfg->console_dir, "none")) {
-    *ret = http_send_error(h, c, 404, "not_found",
+  const char *name = k->rest[0] ? k->rest : "index.html";
+  if (!strcmp(h->cfg->console_dir, "none"))
+    return http_send_error(h, c, 404, "not_found",
                            "the operator console is not installed (console_dir = none); the "
                            "REST API is under /api/v1/");
-    return 1;
-  }
   const char *mime = valid_name(name) ? mime_of(name) : NULL;
-  if (!mime) {
-    *ret = http_send_error(h, c, 404, "not_found", "no console file %.80s", url);
-    return 1;
-  }
+  if (!mime) return http_send_error(h, c, 404, "not_found", "no console file %.80s", k->url);
   char path[1200];
   snprintf(path, sizeof path, "%s/%s", h->cfg->console_dir, name);
-  *ret = http_send_file_with(h, c, path, mime, NULL, security_headers);
-  return 1;
+  return http_send_file_with(h, c, path, mime, NULL, security_headers);
 }

@@ -1,7 +1,12 @@
-/* http-private.h — what the REST server's files share (http.c: the request
- * life, events and the scan, queue and admin routes; console.c: the
- * operator console's files; view.c: pictures and scores of a result).
- * Not an interface for anything outside daemon/http*.c, console.c, view.c.
+/* http-private.h — what the REST server's files share:
+ *   http.c         the request life, the route table, replies, the
+ *                  connection guard, start and stop;
+ *   http-events.c  the event ring and the event streams;
+ *   http-scans.c   scans, the queue and batches, and body validation;
+ *   http-admin.c   /health, /metrics, /api/v1/rig and /api/v1/classes;
+ *   console.c      the operator console's files;
+ *   view.c         a result's pictures, its score and the scan's log.
+ * Not an interface for anything outside those files.
  */
 #ifndef BTFD_HTTP_PRIVATE_H
 #define BTFD_HTTP_PRIVATE_H
@@ -16,7 +21,6 @@
 typedef struct btfd_view btfd_view_t;
 
 #define RING 1024
-#define KEEPALIVE_S 15
 
 typedef struct ev {
   uint64_t seq;
@@ -105,13 +109,60 @@ enum MHD_Result http_send_file_with(btfd_http_t *h, struct MHD_Connection *c, co
 enum MHD_Result http_method_not_allowed(btfd_http_t *h, struct MHD_Connection *c,
                                         const char *m, const char *url);
 json_t *http_jnum(double v); /* null for a non-finite value */
+/* A sample or library file name: [A-Za-z0-9._-], starting alphanumeric,
+ * no "..", 1..63 characters. */
+int btfd_http_valid_name(const char *s);
 /* "s000012" / "b000003": prefix, then 1..19 digits */
 int http_valid_id(const char *s, char prefix);
 
-/* The console (console.c): GET / and /console/FILE, from cfg->console_dir.
- * 1 and *ret set when url is the console's, 0 when it is not. */
-int btfd_console_route(btfd_http_t *h, struct MHD_Connection *c, const char *url,
-                       const char *method, enum MHD_Result *ret);
+/* One request as the route table (http.c) hands it to its handler: the
+ * method is one the route allows; rest is what follows a prefix route's
+ * prefix (non-empty), "" for an exact route. */
+typedef struct http_call {
+  const char *url, *method, *rest;
+  req_t *rq;
+  int get, post;               /* GET or HEAD; POST */
+} http_call_t;
+typedef enum MHD_Result (*http_route_fn)(btfd_http_t *h, struct MHD_Connection *c,
+                                         const http_call_t *k);
+
+/* Handlers of the route table. */
+enum MHD_Result http_route_console(btfd_http_t *h, struct MHD_Connection *c, const http_call_t *k);
+enum MHD_Result http_route_health(btfd_http_t *h, struct MHD_Connection *c, const http_call_t *k);
+enum MHD_Result http_route_metrics(btfd_http_t *h, struct MHD_Connection *c,
+                                   const http_call_t *k);
+enum MHD_Result http_route_rig(btfd_http_t *h, struct MHD_Connection *c, const http_call_t *k);
+enum MHD_Result http_route_classes(btfd_http_t *h, struct MHD_Connection *c,
+                                   const http_call_t *k);
+enum MHD_Result http_route_scans(btfd_http_t *h, struct MHD_Connection *c, const http_call_t *k);
+enum MHD_Result http_route_scan(btfd_http_t *h, struct MHD_Connection *c, const http_call_t *k);
+enum MHD_Result http_route_queue(btfd_http_t *h, struct MHD_Connection *c, const http_call_t *k);
+enum MHD_Result http_route_queue_edit(btfd_http_t *h, struct MHD_Connection *c,
+                                      const http_call_t *k);
+enum MHD_Result http_route_batches(btfd_http_t *h, struct MHD_Connection *c,
+                                   const http_call_t *k);
+enum MHD_Result http_route_batch(btfd_http_t *h, struct MHD_Connection *c, const http_call_t *k);
+
+/* Body validation (http-scans.c). parse_body: the request's body as a JSON
+ * object (allow_empty: no body is {}), or NULL with *ret the 4xx already
+ * queued. unknown_field: the first key of j that known (NULL-terminated)
+ * does not list, with "unknown field 'K' (known: a, b)" or "(no fields)"
+ * in msg; NULL when every key is known. */
+json_t *http_parse_body(btfd_http_t *h, struct MHD_Connection *c, req_t *r, int allow_empty,
+                        enum MHD_Result *ret);
+const char *http_unknown_field(json_t *j, const char *const *known, char *msg, size_t n);
+/* A scan's status object (GET /api/v1/scans/{id}, the streams' first event). */
+json_t *http_scan_json(btfd_http_t *h, const btfd_scan_rec_t *r);
+/* The alarms of a queue snapshot, as /health and /api/v1/rig show them. */
+json_t *http_alarms_json(const btfd_queue_snap_t *s);
+
+/* Events (http-events.c). resume_waiters: resumes the suspended streams of
+ * scan id (NULL: all); the caller holds ev_mu. The ticker resumes every
+ * stream each KEEPALIVE_S for its keep-alive, until quitting. */
+void http_resume_waiters(btfd_http_t *h, const char *id);
+void *http_ticker_main(void *arg);
+enum MHD_Result http_route_events(btfd_http_t *h, struct MHD_Connection *c,
+                                  const btfd_scan_rec_t *r);
 
 /* The result viewer (view.c): GET /api/v1/scans/{id}/view, render, score
  * and log. 1 and *ret set when sub is one of them, 0 when not. */

@@ -16,7 +16,7 @@ microhttpd_dep = dependency('libmicrohttpd')
 sqlite_dep = dependency('sqlite3')
 systemd_dep = dependency('libsystemd')
 btfd_exe = executable('btfd',
-  'main.c', 'config.c', 'store.c', 'http.c', 'console.c', 'view.c', 'queue.c', 'defaults.c', 'classes.c',
+  'main.c', 'config.c', 'store.c', 'http.c', 'http-events.c', 'http-scans.c', 'http-admin.c', 'console.c', 'view.c', 'queue.c', 'defaults.c', 'classes.c',
   include_directories : top_inc,
   dependencies : [btfd_scan_dep, simscan_dep, drivers_dep, patterns_dep, solver_dep, sim_dep, config_dep,
                   core_dep, microhttpd_dep, sqlite_dep, jansson_dep, inih_dep, systemd_dep,

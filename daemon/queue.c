@@ -188,9 +188,9 @@ static void say_preparing(btfd_queue_t *q, const char *id, const char *why)
  * theirs is built; with it on, their whole defaults and schedules). A
  * lab's class that cannot be built (its directory gone) is left out of the
  * choice with a warning; a built-in one that fails fails the scan. */
-static int auto_classes(btfd_queue_t *q, btfd_scan_spec_t *spec, int n_s, btf_error_t *err)
+static int auto_classes(btfd_queue_t *q, const btfd_config_t *cfg, btfd_scan_spec_t *spec,
+                        int n_s, btf_error_t *err)
 {
-  const btfd_config_t *cfg = q->cfg;
   btfd_class_t k;
   spec->n_alt = 0;
   for (int i = 0; btfd_classes_at(q->classes, i, &k); i++) {
@@ -244,6 +244,7 @@ static int auto_classes(btfd_queue_t *q, btfd_scan_spec_t *spec, int n_s, btf_er
 static void run_scan(btfd_queue_t *q, btfd_scan_rec_t *rec)
 {
   const btfd_config_t *cfg = q->cfg;
+  btfd_config_t *own_cfg = NULL; /* a scan's own code (below) */
   btf_error_t err = {0};
   btfd_scan_spec_t spec;
   memset(&spec, 0, sizeof spec);
@@ -313,6 +314,18 @@ static void run_scan(btfd_queue_t *q, btfd_scan_rec_t *rec)
                        : "");
       say_preparing(q, rec->id, why);
     }
+    /* the code fixed at submit (http.c), where it is not btfd's own now: the
+     * defaults of a config naming it, built beside the others' */
+    const char *code = json_string_value(json_object_get(opt, "code"));
+    if (!rc && code && strcmp(code, cfg->code)) {
+      if (strlen(code) >= sizeof cfg->code || !(own_cfg = malloc(sizeof *own_cfg))) {
+        rc = btf_error_set(&err, BTF_ENOMEM, "code '%.40s': out of memory", code);
+      } else {
+        *own_cfg = *cfg; /* shallow: read only, never freed but the struct */
+        snprintf(own_cfg->code, sizeof own_cfg->code, "%s", code);
+        cfg = own_cfg;
+      }
+    }
     if (!rc)
       rc = btfd_defaults_get(cfg, &q->rig, &klass, opt_int(opt, "n_s", 0), spec.basis_path,
                            sizeof spec.basis_path, spec.schedule_path,
@@ -322,7 +335,7 @@ static void run_scan(btfd_queue_t *q, btfd_scan_rec_t *rec)
       rc = btf_error_set(&err, BTF_EINVAL, "class auto chooses between the classes' log bases, "
                          "and this scan's final fit is the relative one (final_fit changed "
                          "since it was submitted?)");
-    if (!rc && is_auto) rc = auto_classes(q, &spec, opt_int(opt, "n_s", 0), &err);
+    if (!rc && is_auto) rc = auto_classes(q, cfg, &spec, opt_int(opt, "n_s", 0), &err);
     if (!rc && is_auto && cfg->auto_switch)
       spec.probe_steps = cfg->auto_probe_steps ? cfg->auto_probe_steps : BTFD_PROBE_LIVE;
     spec.switch_extend = cfg->auto_switch_extend;
@@ -372,6 +385,7 @@ static void run_scan(btfd_queue_t *q, btfd_scan_rec_t *rec)
     snprintf(q->phase, sizeof q->phase, "idle");
     pthread_mutex_unlock(&q->mu);
     free(recorded);
+    free(own_cfg);
     json_decref(opt);
     return;
   }
@@ -408,6 +422,7 @@ static void run_scan(btfd_queue_t *q, btfd_scan_rec_t *rec)
     if (dev) btf_rigdev_close(dev);
     finish(q, rec->id, BTFD_FAILED, msg, "", NAN, 0);
     free(recorded);
+    free(own_cfg);
     json_decref(opt);
     return;
   }
@@ -460,6 +475,7 @@ static void run_scan(btfd_queue_t *q, btfd_scan_rec_t *rec)
   btfd_scan_free(scan);
   btf_rigdev_close(dev);
   free(recorded);
+  free(own_cfg);
   json_decref(opt);
 }
 
@@ -643,11 +659,23 @@ const btf_rig_t *btfd_queue_rig(const btfd_queue_t *q) { return &q->rig; }
 
 btfd_classes_t *btfd_queue_classes(const btfd_queue_t *q) { return q->classes; }
 
-int btfd_queue_check_ns(const btfd_queue_t *q, int n_s, char *msg, size_t len)
+int btfd_queue_check_ns(const btfd_queue_t *q, const char *code, int n_s, char *msg, size_t len)
 {
-  if (n_s >= 1 && n_s <= q->max_ns) return 0;
+  int n_pat = q->n_pat;
+  if (code) {
+    btf_code_t c = {0};
+    btf_error_t e = {0};
+    if (btf_code_from_spec(code, &q->rig, &c, &e)) {
+      snprintf(msg, len, "'code' = '%.40s': %.200s", code, e.msg);
+      return -1;
+    }
+    n_pat = c.n_pat;
+    btf_code_free(&c);
+  }
+  const int max_ns = q->rig.n_rot * n_pat;
+  if (n_s == 0 || (n_s >= 1 && n_s <= max_ns)) return 0;
   snprintf(msg, len, "n_s = %d: a default scan takes 1..%d samples (%d rotations x %d patterns "
-           "of %s)", n_s, q->max_ns, q->rig.n_rot, q->n_pat, q->cfg->code);
+           "of %s)", n_s, max_ns, q->rig.n_rot, n_pat, code ? code : q->cfg->code);
   return -1;
 }
 

@@ -37,10 +37,11 @@ int btfd_queue_start(const btfd_config_t *cfg, btfd_store_t *store, btfd_publish
 int btfd_queue_stop(btfd_queue_t *q, double wait_s);
 /* Wakes the dispatcher (a scan was queued or the queue changed). */
 void btfd_queue_kick(btfd_queue_t *q);
-/* 0 when n_s samples fit the default code on the rig (rotations x
- * patterns), else -1 with msg saying what does: a submit is refused
- * before it is queued, not failed when it runs. */
-int btfd_queue_check_ns(const btfd_queue_t *q, int n_s, char *msg, size_t len);
+/* 0 when code (NULL: the default [defaults] code) is a code for the rig
+ * and n_s (0: not given) samples fit it (rotations x patterns), else -1
+ * with msg saying why, or what does fit: a submit is refused before it is
+ * queued, not failed when it runs. */
+int btfd_queue_check_ns(const btfd_queue_t *q, const char *code, int n_s, char *msg, size_t len);
 /* The rig geometry the queue's scans run on (fixed for its life). */
 const btf_rig_t *btfd_queue_rig(const btfd_queue_t *q);
 /* The class registry the queue owns (classes.h; thread-safe). */

@@ -448,7 +448,7 @@ async function command(cmd) {
 
 /* ---- submit and batches ----------------------------------------------------------- */
 
-const FIELDS = ['sample', 'class', 'n_s', 'final_fit', 'target_log_rmse', 'stop_gain', 'budget_s', 'noise_seed'];
+const FIELDS = ['sample', 'class', 'code', 'n_s', 'final_fit', 'target_log_rmse', 'stop_gain', 'budget_s', 'noise_seed'];
 
 function clearErrors() {
   for (const f of FIELDS) $('err-' + f).textContent = '';
@@ -520,6 +520,9 @@ async function submitBatch(ev) {
 async function renderBatches() {
   const b = await apiJson('/api/v1/batches');
   const tb = $('batch-table').tBodies[0];
+  const key = JSON.stringify(b.batches);
+  if (tb.dataset.key === key) return;
+  tb.dataset.key = key;
   tb.replaceChildren();
   for (const x of b.batches)
     tb.append(el('tr', { 'data-id': x.id }, el('td', {}, x.id), el('td', {}, x.start_at || ''),
@@ -553,6 +556,13 @@ async function renderHistory() {
   hist.next = r.scans.length === 10 ? r.scans[9].id : null;
   const filt = $('h-sample').value.trim().toLowerCase();
   const tb = $('history-table').tBodies[0];
+  /* redrawn only when it changed: a row keeps the focus and the pointer
+   * across the refreshes */
+  const key = JSON.stringify([filt, r.scans.map((s) => [s.id, s.state, s.message, s.rig_elapsed_s])]);
+  if (tb.dataset.key === key) return;
+  tb.dataset.key = key;
+  const had = document.activeElement && tb.contains(document.activeElement)
+    ? document.activeElement.dataset.id : null;
   tb.replaceChildren();
   for (const s of r.scans) {
     if (filt && !s.sample.toLowerCase().includes(filt)) continue;
@@ -562,6 +572,7 @@ async function renderHistory() {
       el('td', {}, s.id), el('td', {}, s.sample), el('td', {}, s.state), el('td', {}, s.class || ''),
       el('td', {}, clock(s.rig_elapsed_s)), el('td', {}, s.message || ''));
     tb.append(tr);
+    if (s.id === had) tr.focus();
   }
   $('h-older').disabled = !hist.next;
   $('h-newer').disabled = hist.page === 0;

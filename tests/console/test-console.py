@@ -291,6 +291,14 @@ def shot(name):
     driver.save_screenshot(os.path.join(SHOTS, name + ".png"))
 
 
+def click_when(css, what, timeout=10):
+    """Finds and clicks, again if the page redrew the element between the two."""
+    def go():
+        driver.find_element(By.CSS_SELECTOR, css).click()
+        return True
+    wait(go, timeout, what)
+
+
 def tab_to(id_, limit=250):
     """Presses Tab until the element with id_ has the focus (keyboard only)."""
     for _ in range(limit):
@@ -367,9 +375,17 @@ def main():
     wait(lambda: text("err-n_s") == ref["error"]["message"], 5, "the n_s message at its field")
     if driver.find_element(By.ID, "f-n_s").get_attribute("aria-invalid") != "true":
         fail("the n_s field is not marked invalid")
-    ok(f"a bad n_s shows the API's message at the field: {text('err-n_s')!r}")
     shot("console-bad-ns")
+    st, ref2, _ = api.call("POST", "/api/v1/scans", {"sample": "bad-code", "code": "arc:0"})
     driver.find_element(By.ID, "f-n_s").clear()
+    driver.find_element(By.ID, "f-code").send_keys("arc:0")
+    driver.find_element(By.ID, "submit-btn").click()
+    wait(lambda: st == 400 and text("err-code") == ref2["error"]["message"], 5,
+         "the code's message at its field")
+    if text("err-n_s"):
+        fail("the n_s message stayed after another submit")
+    driver.find_element(By.ID, "f-code").clear()
+    ok(f"a bad n_s, and a bad code, show the API's message at their field: {text('err-code')!r}")
     driver.find_element(By.ID, "f-sample").clear()
 
     # 3. a scan through the form, followed to completed
@@ -425,13 +441,14 @@ def main():
     ok(f"abort of {sid2} asks first (cancel keeps it running), then aborts")
 
     # 5. queue reorder, clear; a batch
-    st, r, _ = api.call("POST", "/api/v1/scans", {"sample": "holder"})
+    st, r, _ = api.call("POST", "/api/v1/scans", {"sample": "holder", "n_s": 48})
     holder = r["id"]
     wait(lambda: api.get("/api/v1/queue")["running"] == holder, 20, "the holder to run")
     q = [api.call("POST", "/api/v1/scans", {"sample": f"q{i}"})[1]["id"] for i in range(3)]
     wait(lambda: len(driver.find_elements(By.CSS_SELECTOR, "#queue-list li")) == 3, 10,
          "three queued scans on the page")
-    driver.find_element(By.CSS_SELECTOR, f"#queue-list li[data-id='{q[0]}'] button[aria-label='move {q[0]} down']").click()
+    click_when(f"#queue-list li[data-id='{q[0]}'] button[aria-label='move {q[0]} down']",
+               f"the down button of {q[0]}")
     wait(lambda: api.get("/api/v1/queue")["order"] == [q[1], q[0], q[2]], 10,
          "the API's order to change")
     wait(lambda: [li.get_attribute("data-id") for li in
@@ -464,9 +481,7 @@ def main():
 
     # 6. the result viewer, against the judge
     driver.execute_script("window.scrollTo(0, 0)")
-    row = wait(lambda: driver.find_element(By.CSS_SELECTOR, f"#history-table tr[data-id='{sid}']"),
-               10, f"{sid} in the history")
-    row.click()
+    click_when(f"#history-table tr[data-id='{sid}']", f"{sid} in the history")
     wait(lambda: not driver.find_element(By.ID, "detail").get_attribute("hidden") and
          driver.find_element(By.ID, "v-error").get_attribute("src"), 15, "the viewer's pictures")
     result = os.path.join(T, "state", "scans", sid, "result.exr")
@@ -507,7 +522,7 @@ def main():
     if len(set(px0)) < 8:
         fail("the result picture is blank")
     led = 13
-    driver.find_element(By.CSS_SELECTOR, f"#dome circle[data-led='{led}']").click()
+    click_when(f"#dome circle[data-led='{led}']", f"LED {led} on the dome")
     wait(lambda: driver.find_element(By.ID, "v-result").get_attribute("data-led") == str(led), 10,
          "the pictures of the clicked LED")
     px1 = check_pictures(led)
@@ -549,14 +564,17 @@ def main():
     shot("console-viewer")
 
     # 6b. history: ten a page, Older and Newer, the state and sample filters
-    st, r, _ = api.call("POST", "/api/v1/scans", {"sample": "holder-2"})
+    st, r, _ = api.call("POST", "/api/v1/scans", {"sample": "holder-2", "n_s": 48})
     holder = r["id"]
     wait(lambda: api.get("/api/v1/queue")["running"] == holder, 20, "the second holder to run")
     for i in range(11):
         hid = api.call("POST", "/api/v1/scans", {"sample": f"hist-{i}"})[1]["id"]
         api.call("POST", f"/api/v1/scans/{hid}/abort")
     api.call("POST", f"/api/v1/scans/{holder}/abort")
-    wait(lambda: api.scan(holder)["state"] == "aborted", 20, "the second holder to abort")
+    # it may have finished first on a loaded machine: either way it is done
+    wait(lambda: api.scan(holder)["state"] in ("aborted", "completed"), 20,
+         "the second holder to end")
+    wait(lambda: api.get("/api/v1/queue")["running"] is None, 20, "the rig to be free")
 
     def rows():
         return [tr.get_attribute("data-id") for tr in
