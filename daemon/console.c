@@ -1,5 +1,7 @@
 /* console.c — the operator console's files: GET / is console_dir/index.html,
- * GET /console/NAME is console_dir/NAME.
+ * GET /console/NAME is console_dir/NAME, GET /api/v1/openapi.json is
+ * console_dir/openapi.json (the REST surface described, installed with the
+ * page that uses it).
  *
  * The page is plain HTML, CSS and JavaScript with no build step and no
  * external asset, and talks to btfd only through the public REST API (see
@@ -33,6 +35,7 @@ static const char *mime_of(const char *name)
       {".html", "text/html; charset=utf-8"},     {".js", "text/javascript; charset=utf-8"},
       {".css", "text/css; charset=utf-8"},       {".svg", "image/svg+xml"},
       {".png", "image/png"},                     {".txt", "text/plain; charset=utf-8"},
+      {".json", "application/json"},
   };
   const char *dot = strrchr(name, '.');
   for (size_t i = 0; dot && i < sizeof map / sizeof map[0]; i++)
@@ -53,7 +56,9 @@ static int valid_name(const char *s)
 
 enum MHD_Result http_route_console(btfd_http_t *h, struct MHD_Connection *c, const http_call_t *k)
 {
-  const char *name = k->rest[0] ? k->rest : "index.html";
+  const char *name = k->rest[0]                                  ? k->rest
+                     : !strcmp(k->url, "/api/v1/openapi.json") ? "openapi.json"
+                                                                : "index.html";
   if (!strcmp(h->cfg->console_dir, "none"))
     return http_send_error(h, c, 404, "not_found",
                            "the operator console is not installed (console_dir = none); the "

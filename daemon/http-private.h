@@ -115,6 +115,18 @@ int btfd_http_valid_name(const char *s);
 /* "s000012" / "b000003": prefix, then 1..19 digits */
 int http_valid_id(const char *s, char prefix);
 
+/* Methods a route allows (HEAD goes with GET). */
+enum { HTTP_GET = 1, HTTP_POST = 2 };
+/* The routes under a prefix route that has some: the name after the
+ * prefix's {id} ("" the resource itself) and its methods; NULL-terminated.
+ * The one list of what exists there: the handler refuses anything else,
+ * btfd --routes prints it, the OpenAPI test holds the description to it. */
+typedef struct http_sub {
+  const char *name;
+  int methods;
+} http_sub_t;
+extern const http_sub_t http_scan_subs[];
+
 /* One request as the route table (http.c) hands it to its handler: the
  * method is one the route allows; rest is what follows a prefix route's
  * prefix (non-empty), "" for an exact route. */

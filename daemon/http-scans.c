@@ -497,6 +497,12 @@ static json_t *batch_json(const btfd_batch_rec_t *b, char (*ids)[40])
   return o;
 }
 
+const http_sub_t http_scan_subs[] = {
+    {"", HTTP_GET},          {"pause", HTTP_POST},  {"resume", HTTP_POST},  {"stop", HTTP_POST},
+    {"abort", HTTP_POST},    {"result", HTTP_GET},  {"preview.png", HTTP_GET},
+    {"events", HTTP_GET},    {"view", HTTP_GET},    {"render", HTTP_GET},   {"score", HTTP_GET},
+    {"log", HTTP_GET},       {NULL, 0}};
+
 static int cmd_of(const char *s)
 {
   if (!strcmp(s, "pause")) return BTFD_CMD_PAUSE;
@@ -550,6 +556,11 @@ enum MHD_Result http_route_scan(btfd_http_t *h, struct MHD_Connection *c, const 
   char id[24];
   const char *rest = k->rest, *slash = strchr(rest, '/');
   size_t n = slash ? (size_t)(slash - rest) : strlen(rest);
+  const http_sub_t *s = http_scan_subs;
+  while (s->name && strcmp(s->name, slash ? slash + 1 : "")) s++;
+  if (!s->name) return http_send_error(h, c, 404, "not_found", "no route %.200s", k->url);
+  if (!((get && (s->methods & HTTP_GET)) || (post && (s->methods & HTTP_POST))))
+    return http_method_not_allowed(h, c, k->method, k->url);
   if (n >= sizeof id) return http_send_error(h, c, 404, "not_found", "no scan with that id");
   memcpy(id, rest, n);
   id[n] = 0;
@@ -559,14 +570,10 @@ enum MHD_Result http_route_scan(btfd_http_t *h, struct MHD_Connection *c, const 
   int rc = btfd_store_get_scan(h->store, id, &r, &err);
   if (rc) return http_send_btf_error(h, c, rc, &err);
   const char *sub = slash ? slash + 1 : "";
-  if (!*sub) {
-    if (!get) return http_method_not_allowed(h, c, k->method, k->url);
-    return http_send_json(h, c, 200, http_scan_json(h, &r));
-  }
+  if (!*sub) return http_send_json(h, c, 200, http_scan_json(h, &r));
   int cmd = cmd_of(sub);
   if (cmd >= 0) {
-    if (!post) return http_method_not_allowed(h, c, k->method, k->url);
-    enum MHD_Result ret = MHD_NO;
+    ret = MHD_NO;
     json_t *j = http_parse_body(h, c, rq, 1, &ret);
     if (!j) return ret;
     int immediate = 0;
@@ -594,7 +601,6 @@ enum MHD_Result http_route_scan(btfd_http_t *h, struct MHD_Connection *c, const 
     return http_send_json(h, c, 202, json_pack("{s:s,s:s}", "id", id, "requested", sub));
   }
   if (btfd_view_route(h, c, id, sub, k->method, &ret)) return ret;
-  if (!get) return http_method_not_allowed(h, c, k->method, k->url);
   char path[1200];
   if (!strcmp(sub, "result")) {
     snprintf(path, sizeof path, "%s/scans/%s/result.exr", h->cfg->state_dir, id);

@@ -270,30 +270,53 @@ enum MHD_Result http_method_not_allowed(btfd_http_t *h, struct MHD_Connection *c
 
 /* ---- the route table ----------------------------------------------------------- */
 
-enum { M_GET = 1, M_POST = 2 };
 /* prefix: the path is a prefix and the rest of the url (non-empty) goes to
- * the handler; open: no token needed (the console's files hold no data,
- * /health is for probes). Methods outside the mask answer 405. */
+ * the handler, shown: how --routes names it, subs: the routes under it;
+ * open: no token needed (the console's files and the API's description
+ * hold no data, /health is for probes). Methods outside the mask answer
+ * 405. */
 static const struct http_route {
   const char *path;
   int prefix, methods, open;
   http_route_fn fn;
+  const char *shown;
+  const http_sub_t *subs;
 } routes[] = {
-    {"/", 0, M_GET, 1, http_route_console},
-    {"/index.html", 0, M_GET, 1, http_route_console},
-    {"/console/", 1, M_GET, 1, http_route_console},
-    {"/health", 0, M_GET, 1, http_route_health},
-    {"/metrics", 0, M_GET, 0, http_route_metrics},
-    {"/api/v1/rig", 0, M_GET, 0, http_route_rig},
-    {"/api/v1/classes", 0, M_GET | M_POST, 0, http_route_classes},
-    {"/api/v1/scans", 0, M_GET | M_POST, 0, http_route_scans},
-    {"/api/v1/scans/", 1, M_GET | M_POST, 0, http_route_scan},
-    {"/api/v1/queue", 0, M_GET, 0, http_route_queue},
-    {"/api/v1/queue/move", 0, M_POST, 0, http_route_queue_edit},
-    {"/api/v1/queue/clear", 0, M_POST, 0, http_route_queue_edit},
-    {"/api/v1/batches", 0, M_GET | M_POST, 0, http_route_batches},
-    {"/api/v1/batches/", 1, M_GET, 0, http_route_batch},
+    {"/", 0, HTTP_GET, 1, http_route_console, NULL, NULL},
+    {"/index.html", 0, HTTP_GET, 1, http_route_console, NULL, NULL},
+    {"/console/", 1, HTTP_GET, 1, http_route_console, "/console/{file}", NULL},
+    {"/health", 0, HTTP_GET, 1, http_route_health, NULL, NULL},
+    {"/metrics", 0, HTTP_GET, 0, http_route_metrics, NULL, NULL},
+    {"/api/v1/openapi.json", 0, HTTP_GET, 1, http_route_console, NULL, NULL},
+    {"/api/v1/rig", 0, HTTP_GET, 0, http_route_rig, NULL, NULL},
+    {"/api/v1/classes", 0, HTTP_GET | HTTP_POST, 0, http_route_classes, NULL, NULL},
+    {"/api/v1/scans", 0, HTTP_GET | HTTP_POST, 0, http_route_scans, NULL, NULL},
+    {"/api/v1/scans/", 1, HTTP_GET | HTTP_POST, 0, http_route_scan, "/api/v1/scans/{id}",
+     http_scan_subs},
+    {"/api/v1/queue", 0, HTTP_GET, 0, http_route_queue, NULL, NULL},
+    {"/api/v1/queue/move", 0, HTTP_POST, 0, http_route_queue_edit, NULL, NULL},
+    {"/api/v1/queue/clear", 0, HTTP_POST, 0, http_route_queue_edit, NULL, NULL},
+    {"/api/v1/batches", 0, HTTP_GET | HTTP_POST, 0, http_route_batches, NULL, NULL},
+    {"/api/v1/batches/", 1, HTTP_GET, 0, http_route_batch, "/api/v1/batches/{id}", NULL},
 };
+
+static void print_route(FILE *f, int methods, const char *path, const char *sub)
+{
+  static const struct { int bit; const char *name; } ms[] = {{HTTP_GET, "GET"}, {HTTP_POST, "POST"}};
+  for (size_t i = 0; i < sizeof ms / sizeof ms[0]; i++)
+    if (methods & ms[i].bit) fprintf(f, "%s %s%s%s\n", ms[i].name, path, sub && *sub ? "/" : "",
+                                     sub ? sub : "");
+}
+
+void btfd_http_print_routes(FILE *f)
+{
+  for (size_t i = 0; i < sizeof routes / sizeof routes[0]; i++) {
+    const struct http_route *r = &routes[i];
+    if (!r->subs) print_route(f, r->methods, r->shown ? r->shown : r->path, NULL);
+    for (const http_sub_t *s = r->subs; s && s->name; s++)
+      print_route(f, s->methods, r->shown, s->name);
+  }
+}
 
 static enum MHD_Result dispatch(btfd_http_t *h, struct MHD_Connection *c, const char *url,
                                 const char *m, req_t *rq)
@@ -313,7 +336,7 @@ static enum MHD_Result dispatch(btfd_http_t *h, struct MHD_Connection *c, const 
       !token_ok(h->cfg, MHD_lookup_connection_value(c, MHD_HEADER_KIND, "Authorization")))
     return http_send_error(h, c, 401, "unauthorized", "missing or wrong bearer token");
   if (!r) return http_send_error(h, c, 404, "not_found", "no route %.200s", url);
-  if (!((k.get && (r->methods & M_GET)) || (k.post && (r->methods & M_POST))))
+  if (!((k.get && (r->methods & HTTP_GET)) || (k.post && (r->methods & HTTP_POST))))
     return http_method_not_allowed(h, c, m, url);
   return r->fn(h, c, &k);
 }

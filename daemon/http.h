@@ -17,6 +17,7 @@
  *   GET  /api/v1/batches, /api/v1/batches/{id}
  *   GET  /api/v1/rig, /health, /metrics (Prometheus text 0.0.4)
  *   GET  /, /console/FILE                   the operator console (console.c; no token)
+ *   GET  /api/v1/openapi.json               this surface described (OpenAPI 3; no token)
  * Errors: {"error": {"code": "...", "message": "..."}}; btfd_http_status is
  * the one place that maps core.h codes to HTTP statuses.
  *
@@ -32,6 +33,8 @@
 #include "daemon/queue.h"
 #include "daemon/store.h"
 
+#include <stdio.h>
+
 typedef struct btfd_http btfd_http_t;
 
 /* Creates the server (events can be published before start). */
@@ -43,6 +46,9 @@ void btfd_http_stop(btfd_http_t *h);
 void btfd_http_free(btfd_http_t *h);
 /* The publisher the dispatcher calls (btfd_publish_fn). Thread-safe. */
 void btfd_http_publish(void *h, const char *scan_id, const char *type, const char *json);
+/* Every route, a line each ("GET /api/v1/scans/{id}/result"): btfd
+ * --routes, which the OpenAPI description's test compares with it. */
+void btfd_http_print_routes(FILE *f);
 /* core.h code -> HTTP status and the error's "code" string. */
 int btfd_http_status(int btf_code, const char **code_name);
 

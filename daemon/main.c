@@ -3,6 +3,7 @@
  *
  *   btfd [--config FILE] [--state-dir DIR] [--listen HOST:PORT] [--archive-spool]
  *   btfd --check-config FILE
+ *   btfd --routes          (the REST routes, as the OpenAPI test reads them)
  *
  * Threads: signals (TERM, INT, HUP) are blocked before any thread starts
  * and taken by this thread alone with sigtimedwait, so no handler runs in
@@ -45,6 +46,7 @@ static void usage(FILE *f)
   fprintf(f, "usage: btfd [--config FILE] [--state-dir DIR] [--listen HOST:PORT]\n"
              "            [--archive-spool]\n"
              "       btfd --check-config FILE\n"
+             "       btfd --routes\n"
              "  --config FILE        settings (INI; every key is documented in the shipped\n"
              "                       btfd.conf); without it the built-in defaults: the\n"
              "                       simulated rig, preset small, 127.0.0.1:8470\n"
@@ -52,6 +54,7 @@ static void usage(FILE *f)
              "                       else ~/.local/state/btfd, /var/lib/btfd for root]\n"
              "  --listen HOST:PORT   numeric address; port 0 picks a free one (logged)\n"
              "  --check-config FILE  validate FILE and exit (0 valid, 1 not)\n"
+             "  --routes             print the REST routes, a method and path each, and exit\n"
              "  --archive-spool      the store knows no scan but the spool holds some (a\n"
              "                       lost or replaced btfd.db): move them to\n"
              "                       scans-archive-TIME and go on, ids after theirs\n");
@@ -154,9 +157,10 @@ int main(int argc, char **argv)
     {"config", required_argument, 0, 'c'},  {"state-dir", required_argument, 0, 's'},
     {"listen", required_argument, 0, 'l'},  {"check-config", required_argument, 0, 'k'},
     {"help", no_argument, 0, 'h'},          {"version", no_argument, 0, 'V'},
-    {"archive-spool", no_argument, 0, 'A'}, {0, 0, 0, 0}};
+    {"archive-spool", no_argument, 0, 'A'}, {"routes", no_argument, 0, 'R'},
+    {0, 0, 0, 0}};
   int ch;
-  while ((ch = getopt_long(argc, argv, "c:s:l:k:hVA", opts, NULL)) != -1) {
+  while ((ch = getopt_long(argc, argv, "c:s:l:k:hVAR", opts, NULL)) != -1) {
     switch (ch) {
     case 'c': config = optarg; break;
     case 's': state_dir = optarg; break;
@@ -165,6 +169,7 @@ int main(int argc, char **argv)
     case 'A': archive = 1; break;
     case 'h': usage(stdout); return 0;
     case 'V': printf("btfd %s\n", BTF_VERSION); return 0;
+    case 'R': btfd_http_print_routes(stdout); return 0;
     default: usage(stderr); return 2;
     }
   }

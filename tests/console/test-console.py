@@ -363,6 +363,13 @@ def main():
         want = f"camera {c['camera']}\n{c['frames']} frames, {c['missing_packets']} missing packets"
         wait(lambda: want in text("rig-list"), 5, f"the rig panel's row of camera {c['camera']}")
     ok(f"the rig panel shows each of the {len(per)} cameras' counters as /api/v1/rig has them")
+    classes = api.get("/api/v1/classes")
+    offered = [o.get_attribute("value") for o in
+               driver.find_elements(By.CSS_SELECTOR, "#f-class option")]
+    want = ["", "auto"] + [c["name"] for c in classes["classes"]]
+    if offered != want or not {"leather", "fabric", "metal"} <= set(offered):
+        fail(f"the class picker offers {offered}, /api/v1/classes {want}")
+    ok(f"the submit form offers the classes /api/v1/classes lists: {offered[1:]}")
     shot("console-idle")
 
     # 2. a bad n_s: the API's own message, at the field

@@ -14,7 +14,7 @@ endforeach
 test_api_truth = executable('test-api-truth', 'test-api-truth.c',
   include_directories : [top_inc, test_inc],
   dependencies : [core_dep, sim_dep, solver_dep, openblas_dep])
-foreach t : ['scan', 'control', 'crash', 'faults', 'input', 'load', 'defaults']
+foreach t : ['scan', 'control', 'crash', 'faults', 'input', 'load', 'defaults', 'openapi']
   test('api-' + t, find_program('test-api-' + t + '.sh'),
        args : [btfd_exe, test_api_truth,
                meson.project_source_root() / 'daemon' / 'btfd.conf'],

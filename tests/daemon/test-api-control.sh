@@ -78,6 +78,28 @@ for b in 0 -5 '"60"' 1e9; do
 done
 ok "budget $BUDGET s of a $FULL s scan: completed after $BD of $TOTAL steps, $BT s of rig time; bad budgets 400"
 
+# -- a scan's own code: its schedule is built for it on the same basis (a
+# code is no reason to train again), and a scan that names none keeps the
+# one btfd had when it was submitted
+api GET "/api/v1/scans/$S"
+grep -q '"options":{[^}]*"code":"smatrix"' "$T/resp" || fail "the default code is not fixed at submit: $(body)"
+submit '{"sample": "code1", "code": "arc:3", "n_s": 10}'
+S=$SCAN
+wait_state "$S" completed 90
+api GET "/api/v1/scans/$S"
+[ "$(jfield steps_total)" = 10 ] || fail "code arc:3, n_s 10: $(body)"
+grep -q "schedule .*/schedule-arc:3-ns10-[0-9a-f]*\.json: 10 steps" "$LOG" || fail "no arc:3 schedule built"
+[ "$(grep -c 'first use: training the default basis' "$LOG")" = 1 ] || fail "a code trained the basis again"
+for b in '"bogus"' '"arc:0"' '3' '""'; do
+  api POST /api/v1/scans "{\"sample\": \"code2\", \"code\": $b}"
+  expect 400 "code $b"
+  grep -q "'code'" "$T/resp" || fail "code $b: the field is not named: $(body)"
+done
+api POST /api/v1/scans '{"sample": "code3", "code": "arc:3", "n_s": 100000}'
+expect 400 "n_s beyond the arc:3 candidates"
+grep -q "patterns of arc:3" "$T/resp" || fail "n_s against arc:3: $(body)"
+ok "code arc:3 per scan: 10 steps on the same basis; bad codes and n_s beyond its candidates 400"
+
 # -- abort: frames kept, no result
 submit '{"sample": "ab1"}'
 A=$SCAN
