@@ -2,7 +2,7 @@
  * against btf-emu: a pattern apply of the rig's 198 LEDs and a stage move,
  * on loopback TCP and on an RTU pty pair (socat), medians and p99.
  *
- * usage: bench-modbus [BTF_EMU] [N]   (default: ../sim/emu/btf-emu next to
+ * usage: bench-modbus [BTF_EMU] [N]   (default: ../tools/emu/btf-emu next to
  *        this program; N = 1000 applies per transport)
  *
  * What is timed. The emulator runs at --time-scale 0, so the device itself
@@ -223,7 +223,7 @@ int main(int argc, char **argv)
   self[k > 0 ? k : 0] = 0;
   char *slash = strrchr(self, '/');
   if (slash) *slash = 0;
-  snprintf(emu, sizeof emu, "%s/../sim/emu/btf-emu", self);
+  snprintf(emu, sizeof emu, "%s/../tools/emu/btf-emu", self);
   g_emu = argc > 1 ? argv[1] : getenv("BTF_EMU") ? getenv("BTF_EMU") : emu;
   int n = argc > 2 ? atoi(argv[2]) : 1000;
   if (n < 20) n = 20;

@@ -13,7 +13,7 @@
 
 #include "core/core.h"
 /* Types and defaults only (no link dependency on sim/). */
-#include "sim/physics.h"
+#include "core/physics.h"
 
 /* Parses one rig INI file into params. */
 int btf_config_rig_params_file(const char *path, btf_rig_params_t *p, btf_error_t *err);
@@ -22,7 +22,7 @@ int btf_config_rig_params_file(const char *path, btf_rig_params_t *p, btf_error_
 int btf_config_rig_load(const char *spec, btf_rig_t *rig, char *where, size_t where_len,
                         btf_error_t *err);
 
-/* [camera] and [timing] of a rig file (sim/physics.h records); keys a file
+/* [camera] and [timing] of a rig file (core/physics.h records); keys a file
  * omits keep the built-in defaults. The _load form resolves spec as
  * btf_config_rig_load does; a built-in preset without a file gives the
  * defaults and where = "built-in". Errors name file and line like the rest. */

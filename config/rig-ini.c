@@ -3,7 +3,7 @@
  * the preset named by `name` (or of `small` if the name is not a preset), so
  * a file may state only what differs. Sections: [rig] (geometry, core's
  * btf_rig_params_t), [camera] and [timing] (the rig physics records of
- * sim/physics.h, missing keys keep btf_cam_model_default() and
+ * core/physics.h, missing keys keep btf_cam_model_default() and
  * btf_timing_default()). Every parse validates all three sections, so a
  * file that loads as a rig is also a valid physics description. */
 #include "config/config.h"

@@ -20,7 +20,7 @@
 
 #include "core/core.h"
 #include "drivers/rig.h"
-#include "sim/physics.h"
+#include "core/physics.h"
 
 #include <stddef.h>
 #include <stdint.h>

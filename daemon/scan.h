@@ -34,7 +34,7 @@
 
 #include "core/core.h"
 #include "drivers/rig.h"
-#include "sim/physics.h"
+#include "core/physics.h"
 #include "solver/solver.h"
 
 #include <stdint.h>

@@ -26,7 +26,7 @@
  * "sim.cache_mb", default 1024 MiB, at least one rotation): a schedule
  * ordered by rotation reads or renders each view once.
  *
- * Time. Every op reports the timing model's rig time (sim/physics.h, from
+ * Time. Every op reports the timing model's rig time (core/physics.h, from
  * "sim.rig" = a rig spec for config/'s btf_config_rig_phys_load, or the
  * built-in defaults), and the world keeps a rig clock, the sum of every
  * op's rig_s. apply = led_switch_s unless the same pattern id and drive

@@ -6,8 +6,6 @@ sim_lib = static_library('btfsim',
   dependencies : [core_dep, jansson_dep, openblas_dep, m_dep, thread_dep])
 sim_dep = declare_dependency(link_with : sim_lib, include_directories : top_inc,
   dependencies : [core_dep, m_dep, thread_dep])
-# Device emulators (btf-emu: the Modbus dome and turntable).
-subdir('emu')
 
 # simscan.c: a simulated sample through a schedule and btfd's final fit,
 # and the estimate's calibration (sim/simscan.h). A library of its own

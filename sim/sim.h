@@ -119,8 +119,8 @@ int btf_sim_synth_db(const char *outdir, const btf_rig_t *rig, const char *cls,
 
 /* ==== rig physics: camera noise, exposure planning, timing, frames =========
  * sim/camera.c, sim/timing.c, sim/frame.c; the parameter records and their
- * defaults are in sim/physics.h; docs/rig-model.md derives the numbers. */
-#include "sim/physics.h"
+ * defaults are in core/physics.h; docs/rig-model.md derives the numbers. */
+#include "core/physics.h"
 
 /* Random numbers: xoshiro256** (Blackman & Vigna) seeded through splitmix64.
  * Normal deviates by Box-Muller (both values used in turn); Poisson by

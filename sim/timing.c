@@ -1,4 +1,4 @@
-/* timing.c — rig time of a schedule (sim.h, parameters in sim/physics.h).
+/* timing.c — rig time of a schedule (sim.h, parameters in core/physics.h).
  *
  * Model: the dome, the turntable and the cameras are separate devices, and
  * the executor overlaps what can overlap (daemon/executor.c: apply latches

@@ -20,9 +20,7 @@ allowed = {
 KNOWN = {
     ("sim/simscan.h", "patterns"),   # the simulated scan drives a schedule
     ("sim/simscan.h", "solver"),     # and fits it: belongs above sim
-    ("sim/emu/btf-emu.c", "config"), # the emulator reads rig files: leaves sim
     ("drivers/rig-sim.c", "config"), # the daemon should hand it the physics
-    ("config/config.h", "sim"),      # the rig model (physics.h) moves below
 }
 found, bad = set(), []
 for mod in allowed:

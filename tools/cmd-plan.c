@@ -1,7 +1,7 @@
 /* cmd-plan.c — `btf plan`: sample selection plus the schedule the rig runs.
  *
  * The basis file gives the geometry (U's rows are in the rig layout); --rig
- * gives the camera and timing records of the rig file (sim/physics.h) and
+ * gives the camera and timing records of the rig file (core/physics.h) and
  * must describe the same geometry. Selection minimises κ_λ(S M U Σ)
  * (patterns.h); the schedule's brackets come from tools/plan.c's brightness
  * prediction (--db: sim's brightness table over a database, the prediction

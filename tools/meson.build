@@ -21,3 +21,7 @@ btf_exe = executable('btf',
   dependencies : [curl_dep, cairo_dep, btf_plan_dep, simscan_dep, solver_dep, sim_dep, config_dep, core_dep, openblas_dep,
                   jansson_dep],
   install : true)
+
+# btf-emu: the Modbus dome and turntable emulator (a dry-run and test peer;
+# it reads rig files, so it lives with the tools, above config/)
+subdir('emu')

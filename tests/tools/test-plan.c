@@ -9,7 +9,7 @@
  *   single-LED predictions is the requested median radiance.
  * - Timing: a schedule built with the hooks has predicted_s equal to the
  *   timing model's figure for the whole schedule, and a two-step schedule's
- *   time equals the hand sum of the model's terms (sim/physics.h defaults).
+ *   time equals the hand sum of the model's terms (core/physics.h defaults).
  * - A prior that predicts nothing bright fails the build, naming the step.
  */
 #include "check.h"
