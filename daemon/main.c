@@ -145,6 +145,10 @@ static int check_all(btfd_config_t *cfg, btf_error_t *err)
     snprintf(m, sizeof m, "%s", err->msg);
     btf_error_set(err, rc, "[rig] %.450s", m);
   }
+  /* the simulated devices' physics, as the queue reads them at start */
+  btf_cam_model_t cam;
+  btf_timing_t tim;
+  if (!rc) rc = btfd_queue_sim_physics(cfg, &cam, &tim, err);
   btf_rig_free(&rig);
   return rc;
 }

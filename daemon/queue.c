@@ -44,6 +44,8 @@ struct btfd_queue {
   char rig_error[256];
   long scans_run, scans_failed, frames_recorded;
   int max_ns, n_pat;           /* the default code's candidates: n_rot x n_pat (start) */
+  btf_cam_model_t sim_cam;     /* the simulated devices' physics (btfd_queue_sim_physics) */
+  btf_timing_t sim_tim;
   /* A scan ended with its LEDs-off unconfirmed: the dome may be lit. Until
    * an off is confirmed the dispatcher retries it and starts no scan. */
   int dome_lit;
@@ -390,7 +392,8 @@ static void run_scan(btfd_queue_t *q, btfd_scan_rec_t *rec)
     return;
   }
   if (!rc) {
-    btf_rigdev_cfg_t rc_cfg = {.rig = &q->rig, .kv = &q->kv, .state_dir = cfg->state_dir};
+    btf_rigdev_cfg_t rc_cfg = {.rig = &q->rig, .kv = &q->kv, .state_dir = cfg->state_dir,
+                               .sim_cam = &q->sim_cam, .sim_tim = &q->sim_tim};
     rc = btf_rigdev_open(&rc_cfg, &dev, &err);
     pthread_mutex_lock(&q->mu);
     if (rc) {
@@ -529,7 +532,8 @@ int btfd_queue_unrecorded(btfd_queue_t *q, const char *id, int *state, char *msg
  * confirms it; else back off (0.5 s doubling to 10 s). Dispatcher thread. */
 static void dome_off_try(btfd_queue_t *q)
 {
-  btf_rigdev_cfg_t rc_cfg = {.rig = &q->rig, .kv = &q->kv, .state_dir = q->cfg->state_dir};
+  btf_rigdev_cfg_t rc_cfg = {.rig = &q->rig, .kv = &q->kv, .state_dir = q->cfg->state_dir,
+                             .sim_cam = &q->sim_cam, .sim_tim = &q->sim_tim};
   btf_rigdev_t *dev = NULL;
   btf_error_t err = {0};
   int rc = btf_rigdev_open(&rc_cfg, &dev, &err);
@@ -621,10 +625,15 @@ int btfd_queue_start(const btfd_config_t *cfg, btfd_store_t *store, btfd_publish
     return rc;
   }
   for (int i = 0; i < cfg->rig_kv.n; i++) btf_kv_set(&q->kv, cfg->rig_kv.key[i], cfg->rig_kv.val[i]);
-  /* The simulated camera's physics follow the preset's [camera]/[timing],
-   * the same records the exposure planner used. */
-  if (!btf_kv_get(&q->kv, "sim.rig") && !strcmp(btf_kv_get(&q->kv, "camera"), "sim"))
-    btf_kv_set(&q->kv, "sim.rig", cfg->preset);
+  /* The simulated devices' physics follow sim.rig's [camera]/[timing], else
+   * the preset's, the same records the exposure planner used; read here,
+   * handed to the drivers (drivers/ does not read config). */
+  if ((rc = btfd_queue_sim_physics(cfg, &q->sim_cam, &q->sim_tim, err))) {
+    btf_rig_free(&q->rig);
+    btf_kv_free(&q->kv);
+    free(q);
+    return rc;
+  }
   /* what a default scan's n_s can be, known before any scan is queued */
   btf_code_t code = {0};
   if ((rc = btf_code_from_spec(cfg->code, &q->rig, &code, err))) {
@@ -658,6 +667,19 @@ int btfd_queue_start(const btfd_config_t *cfg, btfd_store_t *store, btfd_publish
 const btf_rig_t *btfd_queue_rig(const btfd_queue_t *q) { return &q->rig; }
 
 btfd_classes_t *btfd_queue_classes(const btfd_queue_t *q) { return q->classes; }
+
+int btfd_queue_sim_physics(const btfd_config_t *cfg, btf_cam_model_t *cam, btf_timing_t *tim,
+                           btf_error_t *err)
+{
+  const char *spec = btf_kv_get(&cfg->rig_kv, "sim.rig");
+  *cam = btf_cam_model_default();
+  *tim = btf_timing_default();
+  btf_error_t e2 = {0};
+  int rc = btf_config_rig_phys_load(spec ? spec : cfg->preset, cam, tim, NULL, 0, &e2);
+  if (rc && spec) return btf_error_set(err, rc, "[rig] sim.rig = '%s': %s", spec, e2.msg);
+  if (rc) return btf_error_set(err, rc, "[defaults] preset = '%s': %s", cfg->preset, e2.msg);
+  return 0;
+}
 
 int btfd_queue_check_ns(const btfd_queue_t *q, const char *code, int n_s, char *msg, size_t len)
 {

@@ -37,6 +37,11 @@ int btfd_queue_start(const btfd_config_t *cfg, btfd_store_t *store, btfd_publish
 int btfd_queue_stop(btfd_queue_t *q, double wait_s);
 /* Wakes the dispatcher (a scan was queued or the queue changed). */
 void btfd_queue_kick(btfd_queue_t *q);
+/* The simulated devices' camera and timing models: the [camera] and
+ * [timing] of [rig] sim.rig's rig file, else the preset's (built-in
+ * defaults for what a file leaves out). The error names the key. */
+int btfd_queue_sim_physics(const btfd_config_t *cfg, btf_cam_model_t *cam, btf_timing_t *tim,
+                           btf_error_t *err);
 /* 0 when code (NULL: the default [defaults] code) is a code for the rig
  * and n_s (0: not given) samples fit it (rotations x patterns), else -1
  * with msg saying why, or what does fit: a submit is refused before it is

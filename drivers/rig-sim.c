@@ -26,9 +26,10 @@
  * "sim.cache_mb", default 1024 MiB, at least one rotation): a schedule
  * ordered by rotation reads or renders each view once.
  *
- * Time. Every op reports the timing model's rig time (core/physics.h, from
- * "sim.rig" = a rig spec for config/'s btf_config_rig_phys_load, or the
- * built-in defaults), and the world keeps a rig clock, the sum of every
+ * Time. Every op reports the timing model's rig time (core/physics.h: the
+ * owner's cfg->sim_tim, read from "sim.rig" or its preset's rig file, else
+ * the built-in defaults; the camera model likewise), and the world keeps a
+ * rig clock, the sum of every
  * op's rig_s. apply = led_switch_s unless the same pattern id and drive
  * are already lit (then 0): at its end the pattern is latched and settles
  * until settle_end = clock + led_settle_s; wait_ready = max(0, settle_end
@@ -70,7 +71,6 @@
  */
 #include "drivers/rig.h"
 #include "drivers/rig-private.h"
-#include "config/config.h"
 #include "sim/sim.h"
 
 #include <pthread.h>
@@ -136,6 +136,8 @@ typedef struct sim_world {
   long pulses;
 } sim_world_t;
 
+/* sim.rig is the owner's to read (it hands over sim_cam, sim_tim): known
+ * here so a config naming it is not refused as a typo */
 static const char *const sim_keys[] = {"sim.btf",   "sim.material", "sim.rig",
                                        "sim.time_scale", "sim.noise", "sim.cache",
                                        "sim.cache_mb", "sim.threads"};
@@ -393,17 +395,8 @@ static int world_new(const btf_rigdev_cfg_t *cfg, sim_world_t **out, btf_error_t
     long n = sysconf(_SC_NPROCESSORS_ONLN);
     w->threads = n < 1 ? 1 : n > BTF_SIM_MAX_CAM ? BTF_SIM_MAX_CAM : (int)n;
   }
-  w->cam = btf_cam_model_default();
-  w->tim = btf_timing_default();
-  const char *spec = btf_kv_get(kv, "sim.rig");
-  if (spec) {
-    char where[1024];
-    btf_error_t e2 = {0};
-    if ((rc = btf_config_rig_phys_load(spec, &w->cam, &w->tim, where, sizeof where, &e2))) {
-      btf_error_set(err, rc, "sim: sim.rig = '%s': %s", spec, e2.msg);
-      goto fail;
-    }
-  }
+  w->cam = cfg->sim_cam ? *cfg->sim_cam : btf_cam_model_default();
+  w->tim = cfg->sim_tim ? *cfg->sim_tim : btf_timing_default();
   if ((rc = btf_cam_check(&w->cam, err)) || (rc = btf_timing_check(&w->tim, err))) goto fail;
   if ((rc = btf_rig_copy(&w->rig, cfg->rig))) {
     rc = btf_error_set(err, BTF_ENOMEM, "sim: out of memory");

@@ -33,6 +33,7 @@
 #define BTF_RIG_H
 
 #include "core/core.h"
+#include "core/physics.h"
 
 #include <stdint.h>
 
@@ -53,6 +54,11 @@ typedef struct btf_rigdev_cfg {
   const btf_rig_t *rig;        /* geometry (copied by the backends that need it) */
   const btf_kv_t *kv;          /* settings, see above */
   const char *state_dir;       /* for backends that cache (the sim's material) */
+  /* The rig's physics for the simulated devices (core/physics.h), resolved
+   * by the owner, which reads the rig file's [camera] and [timing] (btfd:
+   * sim.rig, else its preset); NULL: the built-in defaults. Copied. */
+  const btf_cam_model_t *sim_cam;
+  const btf_timing_t *sim_tim;
   /* Added for the drivers: set by btf_rigdev_open for the backends it opens
    * (callers leave it NULL). Backends reach the cancel flag and the state
    * they share (the sim world) through it; a backend opened alone, with

@@ -20,7 +20,6 @@ allowed = {
 KNOWN = {
     ("sim/simscan.h", "patterns"),   # the simulated scan drives a schedule
     ("sim/simscan.h", "solver"),     # and fits it: belongs above sim
-    ("drivers/rig-sim.c", "config"), # the daemon should hand it the physics
 }
 found, bad = set(), []
 for mod in allowed:

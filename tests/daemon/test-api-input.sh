@@ -236,6 +236,13 @@ check_bad '[rig]\nsim.noise = maybe\n' "sim.noise = 'maybe' is not on/off"
 check_bad '[rig]\nsim.nosie = on\n' "unknown key 'sim.nosie'"
 check_bad '[rig]\nsim.material = wood:1\n' 'sim.material'
 check_bad '[rig]\nfault = camera.explode@1\n' 'fault'
+# the sim's physics file is btfd's to read (the drivers get the records)
+check_bad '[rig]\nsim.rig = no-such-rig-file.ini\n' "sim.rig = 'no-such-rig-file.ini'"
+printf '[rig]\nsim.rig = no-such-rig-file.ini\n' > "$T/sr.conf"
+if "$BTFD" --config "$T/sr.conf" --state-dir "$T/sr" --listen 127.0.0.1:0 > "$T/out" 2>&1; then
+  fail "btfd started with sim.rig naming no file"
+fi
+grep -q "sim.rig = 'no-such-rig-file.ini'" "$T/out" || fail "start with a bad sim.rig: $(cat "$T/out")"
 printf '[rig]\nlight = modbus\nmodbus.uri = tcp://127.0.0.1:1\n' > "$T/mb.conf"
 if "$BTFD" --check-config "$T/mb.conf" > "$T/out" 2>&1; then
   check_bad '[rig]\nlight = modbus\nmodbus.uri = tcp://127.0.0.1:1\nmodbus.timeout_ms = 0\n' 'modbus.timeout_ms'

@@ -87,7 +87,6 @@ static void test_bad_settings(void)
     {"sim.material=wood:1", "sim.material", BTF_EINVAL},
     {"sim.material=leather:-3", "sim.material", BTF_EINVAL},
     {"sim.material=leather", "sim.material", BTF_EINVAL},
-    {"sim.rig=no-such-rig-file.ini", "sim.rig", 1},
     {"sim.btf=/nonexistent/x.btf.d", "x.btf.d", 1},
   };
   for (size_t i = 0; i < sizeof bad / sizeof bad[0]; i++) {
