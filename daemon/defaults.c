@@ -28,7 +28,7 @@
 #include "config/config.h"
 #include "patterns/patterns.h"
 #include "sim/sim.h"
-#include "sim/simscan.h"
+#include "simscan/simscan.h"
 #include "solver/solver.h"
 #include "solver/train.h"
 
@@ -442,7 +442,7 @@ out:
 }
 
 /* The estimate's calibration (defaults.h): the class's training sample 0
- * as the reference, and sim/simscan.h's calibration samples (two of the
+ * as the reference, and simscan/simscan.h's calibration samples (two of the
  * other classes, of train_seed, and the reference at 1/100), each captured through the
  * schedule as the executor would (auto exposure from the steps' stored
  * brightness; noise seeded by noise_seed), fitted by the final fit at the

@@ -20,7 +20,7 @@
  *                             when log_basis is asked for (final_fit = log)
  *   SCHEDULE.cal.json         the error estimate's calibration for that
  *                             schedule (solver.h btf_logest_t): training
- *                             sample 0 and sim/simscan.h's calibration
+ *                             sample 0 and simscan/simscan.h's calibration
  *                             samples captured through it, fitted and
  *                             checked as a scan is; with the log basis only
  * Each file is written to a temporary name and renamed, so a crash while

@@ -402,7 +402,7 @@ int btf_logfit_flags(const btf_logmux_info_t *info, const btf_logmux_heldout_t *
  * schedule, whose true log-RMSE e0 and residual r0 are known (in class,
  * the error is the basis's and the noise's floor, not the residual's).
  * c comes from calibration samples of other classes scanned the same way
- * (sim/simscan.h btf_simscan_calibrate): the geometric mean of each one's
+ * (simscan/simscan.h btf_simscan_calibrate): the geometric mean of each one's
  * c, over those at least BTF_LOGEST_MIN_SPREAD x the reference in both
  * error and residual; with none, c = BTF_LOGEST_C0. b is fixed: fitted by
  * hand on btf eval --preset tiny (3 folds, 24 scans of every set), where

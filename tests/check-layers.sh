@@ -1,26 +1,25 @@
 #!/bin/bash
 # check-layers.sh SRCDIR — includes point only down DESIGN.md §2's table:
 # core includes nothing of ours, solver core, patterns core and solver, sim
-# core, drivers core and sim, config core (its error type), daemon all of
-# those, tools everything. An include of another module outside that is a
-# failure, naming the file and line. KNOWN lists the ones the module moves of
-# issue 22 (item 1) are to remove; one that is gone from the code must leave
-# the list too, so the list only shrinks.
+# core, simscan those four, drivers core and sim, config core (its error
+# type), daemon all of those, tools everything. An include of another module outside that is a
+# failure, naming the file and line. KNOWN would list exceptions; it is
+# empty, and one that is gone from the code must leave it, so it only
+# shrinks.
 set -eu
 cd "$1"
 python3 - <<'PY'
 import os, re, sys
 allowed = {
     "core": set(), "solver": {"core"}, "patterns": {"core", "solver"}, "sim": {"core"},
+    "simscan": {"core", "solver", "patterns", "sim"},
     "drivers": {"core", "sim"}, "config": {"core"},
-    "daemon": {"core", "solver", "patterns", "sim", "drivers", "config"},
-    "tools": {"core", "solver", "patterns", "sim", "drivers", "config", "daemon"},
+    "daemon": {"core", "solver", "patterns", "sim", "simscan", "drivers", "config"},
+    "tools": {"core", "solver", "patterns", "sim", "simscan", "drivers", "config", "daemon"},
 }
-# file -> modules it includes against the table, until the moves land
-KNOWN = {
-    ("sim/simscan.h", "patterns"),   # the simulated scan drives a schedule
-    ("sim/simscan.h", "solver"),     # and fits it: belongs above sim
-}
+# file -> modules it includes against the table, as a known exception: the
+# module moves of issue 22 (item 1) removed the last ones; keep it empty
+KNOWN = set()
 found, bad = set(), []
 for mod in allowed:
     for root, _, files in os.walk(mod):
@@ -43,6 +42,6 @@ for k in sorted(KNOWN - found):
     bad.append("%s no longer includes %s: take it off KNOWN in tests/check-layers.sh" % (k[0], k[1]))
 for b in bad:
     print("FAIL:", b)
-print("layers: %d known exceptions (issue 22, item 1), %d failures" % (len(found), len(bad)))
+print("layers: %d known exceptions, %d failures" % (len(found), len(bad)))
 sys.exit(1 if bad else 0)
 PY

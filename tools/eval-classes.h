@@ -2,7 +2,7 @@
  *
  * The rule measured (issue 23, "class": "auto"): fit each class's log
  * basis to the frames and take the class whose held-out frame residual
- * (btfd's held-out check, sim/simscan.h btf_simscan_logfit) is lowest.
+ * (btfd's held-out check, simscan/simscan.h btf_simscan_logfit) is lowest.
  * Per fold, a held-out sample of every class (leather, fabric, metal) goes
  * through the product's path: the fold's default leather schedule (the
  * schedule an auto scan starts on), the executor's auto exposure with its
@@ -14,7 +14,7 @@
 #ifndef BTF_TOOLS_EVAL_CLASSES_H
 #define BTF_TOOLS_EVAL_CLASSES_H
 
-#include "sim/simscan.h"
+#include "simscan/simscan.h"
 #include "tools/plan-k.h"
 
 #define BTF_ECL_NCLASS 3

@@ -5,7 +5,7 @@
  * one Eq. 6 solve (at `small`, about 20 s). */
 #include "tools/eval-unknown.h"
 #include "sim/outside.h"
-#include "sim/simscan.h"
+#include "simscan/simscan.h"
 #include "tools/btf-tool.h"
 
 #include <jansson.h>
@@ -324,7 +324,7 @@ int btf_eval_unknown_write(const char *out_dir, const btf_unk_t *u, btf_error_t 
              "over that of a training leather (the fold's proxy, in the basis) scanned the "
              "same way. \"Estimate\" is btfd's calibrated estimate of the log-RMSE "
              "(solver.h btf_logest_t), calibrated per fold as btfd's defaults calibrate "
-             "their schedule (sim/simscan.h: the proxy and sim/'s fabric, metal and dark "
+             "their schedule (simscan/simscan.h: the proxy and sim/'s fabric, metal and dark "
              "samples, none of them in this table).\n\n"
              "| fold | sample | set | rig time | × in-class | retakes | saturated | log-RMSE "
              "| × in-class | Eq. 6 log-RMSE | level | held-out | × training's | estimate "

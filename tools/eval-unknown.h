@@ -8,7 +8,7 @@
  * (tools/plan-k.h btf_plank_capture: metered brackets, retakes), btfd's
  * final log fit (solver.h btf_logmux_result: leveled, gamma 3, rank 8),
  * its held-out check, its calibrated estimate and quality flags
- * (sim/simscan.h: btfd's calibration of the fold's schedule, on sim/'s
+ * (simscan/simscan.h: btfd's calibration of the fold's schedule, on sim/'s
  * calibration samples, none of them in these sets). Beside it the paper's Eq. 6 on the same frames
  * (btf_plank_recon), for "never worse than Eq. 6".
  * The sets:
@@ -23,7 +23,7 @@
 #ifndef BTF_TOOLS_EVAL_UNKNOWN_H
 #define BTF_TOOLS_EVAL_UNKNOWN_H
 
-#include "sim/simscan.h"
+#include "simscan/simscan.h"
 #include "tools/plan-k.h"
 
 typedef struct btf_unk_row {

@@ -6,7 +6,7 @@
  * pixel. */
 #include "tools/plan-k.h"
 #include "tools/btf-tool.h"
-#include "sim/simscan.h"
+#include "simscan/simscan.h"
 
 #include <math.h>
 #include <stdlib.h>

@@ -65,7 +65,7 @@ int btf_plank_time(const btf_plan_t *m, const btf_schedule_t *s, int n_steps,
                    btf_plank_time_t *t, btf_error_t *err);
 
 /* Simulated capture of truth's steps of schedule sch through m's camera
- * model and auto exposure: sim/simscan.h btf_simscan_capture (the model,
+ * model and auto exposure: simscan/simscan.h btf_simscan_capture (the model,
  * the retakes and the seeding are documented there), which btfd's
  * defaults also use to calibrate their estimate. */
 int btf_plank_capture(const btf_plan_t *m, const btf_data_t *truth, btf_schedule_t *sch,

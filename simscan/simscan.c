@@ -5,7 +5,7 @@
  * normal deviate per exposure and pixel; the fit is the final fit's (at
  * `small`, about 12 s with its posterior) and the held-out check's (one
  * MAP fit more). */
-#include "sim/simscan.h"
+#include "simscan/simscan.h"
 
 #include <math.h>
 #include <stdlib.h>

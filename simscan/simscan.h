@@ -17,8 +17,8 @@
  * cam) is seeded from (seed, code name, rot, pat, cam) only, so two
  * paradigms that take the same sample see the same frame, as on a rig.
  */
-#ifndef BTF_SIM_SIMSCAN_H
-#define BTF_SIM_SIMSCAN_H
+#ifndef BTF_SIMSCAN_H
+#define BTF_SIMSCAN_H
 
 #include "core/core.h"
 #include "patterns/patterns.h"
