@@ -25,6 +25,9 @@
 
 #include "solver/solver.h"
 
+#include <math.h>
+#include <stdint.h>
+
 typedef struct btf_wlra__prob {
   const float *D;
   int m, n;
@@ -52,6 +55,75 @@ typedef struct btf_wlra__stats {
  * Gram gets the ridge. See wlra.c. */
 #ifndef BTF_WLRA__TAU32
 #define BTF_WLRA__TAU32 1e-6
+/* ---- what wlra.c's files share ------------------------------------------ */
+/* Workspaces of the small SPD solves (wlra-spd.c): one system, and SB_L
+ * systems side by side (lane-minor: x[k * SB_L + l] is entry k of system l). */
+typedef struct solve_ws {
+  int c;
+  double *A, *As, *b, *s, *work;
+  int *iwork;
+} solve_ws_t;
+
+#define SB_L 8
+typedef struct solve_batch {
+  int c;
+  double *A;   /* packed lower (column a holds rows b >= a), p x SB_L */
+  double *b, *s, *x, *z, *cs; /* c x SB_L each */
+} solve_batch_t;
+
+/* w^ and d^ of entry (i, j) in float64; 0 weight for a non-finite d (or an
+ * infinite scale). */
+static inline void entry_wd(const btf_wlra__prob_t *P, size_t i, size_t j, double *w,
+                            double *dh)
+{
+  const float x = P->D[i * P->ldd + j];
+  if (!isfinite(x)) {
+    *w = 0;
+    *dh = 0;
+    return;
+  }
+  *dh = (double)x * P->inv_scale;
+  const double sh = P->S ? (double)P->S[i * P->ldd + j] * P->inv_scale : *dh;
+  *w = 1.0 / fmax(sh, P->floor_hat);
+}
+
+/* The PRNG of the initialisation (splitmix64, Steele, Lea, Flood 2014). */
+static inline uint64_t sm64(uint64_t *s)
+{
+  uint64_t z = (*s += 0x9e3779b97f4a7c15ULL);
+  z = (z ^ (z >> 30)) * 0xbf58476d1ce4e5b9ULL;
+  z = (z ^ (z >> 27)) * 0x94d049bb133111ebULL;
+  return z ^ (z >> 31);
+}
+/* Uniform in the open interval (-1/2, 1/2). */
+static inline double sm64_centred(uint64_t *s)
+{
+  return ((double)(sm64(s) >> 11) + 0.5) * 0x1.0p-53 - 0.5;
+}
+
+/* wlra-spd.c: the small SPD solves, single and batched, and the V-step's
+ * float64 rebuild of the systems the float32 solve refused. */
+int btf_wlra__solve_ws_init(solve_ws_t *w, int c);
+void btf_wlra__solve_ws_free(solve_ws_t *w);
+int btf_wlra__spd_solve(solve_ws_t *w, double *v, double tau, int ridge,
+                     btf_wlra__stats_t *st);
+int btf_wlra__solve_batch_init(solve_batch_t *w, int c);
+void btf_wlra__spd_solve_batch(solve_batch_t *w, const float *G, size_t ldg, const float *R,
+                            size_t ldr, int nsys, double *v, unsigned char *ok,
+                            double tau, btf_wlra__stats_t *st);
+void btf_wlra__gram64(solve_ws_t *w, const double *Z, const double *y, int K);
+int btf_wlra__vstep_rebuild64(const btf_wlra__prob_t *P, int c, const double *U,
+                           const int *J, int nj, double *V, solve_ws_t *sw,
+                           btf_wlra__stats_t *st);
+/* wlra-ref.c: the reference steps, per-system Householder QR in float64. */
+int btf_wlra__ref_vstep(const btf_wlra__prob_t *P, int c, const double *U, double *V,
+                     btf_wlra__stats_t *st);
+int btf_wlra__ref_ustep(const btf_wlra__prob_t *P, int c, const double *V, double *U,
+                     btf_wlra__stats_t *st);
+/* wlra-init.c: the fast initialisation (rank-one weights, truncated SVD). */
+int btf_wlra__fast_init(const btf_wlra__prob_t *P, int c, uint64_t seed, double *U,
+                     double *V);
+
 #endif
 #define BTF_WLRA__TAU64 1e-12
 
