@@ -25,3 +25,8 @@ btf_exe = executable('btf',
 # btf-emu: the Modbus dome and turntable emulator (a dry-run and test peer;
 # it reads rig files, so it lives with the tools, above config/)
 subdir('emu')
+
+# the man pages (help2man) and bash's completion of btf
+subdir('man')
+install_data('btf.bash-completion', rename : 'btf',
+             install_dir : get_option('datadir') / 'bash-completion' / 'completions')

@@ -35,3 +35,12 @@ test('import-dirty', find_program('import-dirty.sh'), args : [btf_exe, utia_gen_
 # can the frames choose the class (issue 23): btf eval --classes, tiny
 test('eval-classes', find_program('eval-classes.sh'), args : [btf_exe],
      suite : 'sim', timeout : 180)
+
+# the man pages (when help2man built them; scripts/deps installs it) and the
+# bash completion, against the programs' own --help
+man_args = [btf_exe, meson.project_source_root() / 'tools' / 'btf.bash-completion', btfd_exe]
+if is_variable('btf_man')
+  man_args += [btf_man, btfd_man]
+endif
+test('man-completion', find_program('man-completion.sh'), args : man_args, suite : 'unit',
+     timeout : 60)
