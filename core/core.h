@@ -258,7 +258,7 @@ int btf_store_save(const char *dir, const btf_data_t *b, int pixel, btf_error_t 
 
 /* ---- inspection (inspect.c): what measured data holds ---------------------
  * Counts what a fit must not take at face value, for btf info, btf import's
- * provenance and btf train's log (issue 24's report). Every count is of
+ * provenance and btf train's log. Every count is of
  * float entries (one LED, texel and channel). A view is flagged dead when
  * its median is below BTF_INSPECT_DEAD x its darker neighbour's (the same
  * camera one rotation either way; one rotation: the adjacent cameras), and

@@ -15,7 +15,7 @@
  * matched or refused, so an unauthenticated client learns nothing of the
  * routes.
  *
- * Connection guard (issue 19, item 9). MHD's own timeout restarts on every
+ * Connection guard. MHD's own timeout restarts on every
  * byte, so a slowloris client sending a byte now and then holds its slot
  * for ever, and enough of them from enough addresses lock everyone out.
  * Every connection is tracked from MHD's connect notification: it waits

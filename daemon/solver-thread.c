@@ -450,7 +450,7 @@ static void live_estimate(solver_ctx_t *c)
 
 /* A dead camera (or a lens cap) delivers images that merge to nothing but
  * noise: every entry flagged BTF_HDR_DARK. Fitted as measurements of 0 they
- * spoil the whole result (issue 24: one dead view of 132 took a projection
+ * spoil the whole result (one dead view of 132 took a projection
  * from log-RMSE 0.059 to 4.16). btf_frame_dead_cameras is the rule (core.h;
  * btf reconstruct applies it too). Its rows leave the final fit (and the
  * held-out check) and are counted, and the result says which camera; the
@@ -887,7 +887,7 @@ static int solve_log(solver_ctx_t *c, json_t *m, btf_factor_t *f, json_t *qualit
       btf_logfit_flags(&info, &ho, est, NAN, 0, s->n_lv, s->n_tx, q);
       /* class auto: outside the chosen class's basis is outside every
        * class's, since the chosen one predicts the held-out frames best;
-       * the headline says so (issue 23: a sample that fits no class) */
+       * the headline says so: the sample fits no class */
       const char *w0 = json_string_value(json_array_get(q, n_before));
       if (s->spec.n_alt > 0 && w0 && !strncmp(w0, "sample outside the basis", 24)) {
         char w[300];

@@ -59,7 +59,7 @@ typedef struct btf_rigdev_cfg {
    * sim.rig, else its preset); NULL: the built-in defaults. Copied. */
   const btf_cam_model_t *sim_cam;
   const btf_timing_t *sim_tim;
-  /* Added for the drivers: set by btf_rigdev_open for the backends it opens
+  /* Set by btf_rigdev_open for the backends it opens
    * (callers leave it NULL). Backends reach the cancel flag and the state
    * they share (the sim world) through it; a backend opened alone, with
    * owner NULL, has a private world and never sees a cancel. */
@@ -94,7 +94,7 @@ typedef struct btf_light_ops {
   int (*off)(void *self, btf_error_t *err);
   int (*status)(void *self, btf_light_status_t *st, btf_error_t *err);
   void (*close)(void *self);
-  /* Added (optional; NULL: apply already waits for the settle). Blocks,
+  /* Optional (NULL: apply already waits for the settle). Blocks,
    * bounded and cancellable through the rig's cancel flag like the other
    * waits, until the dome reports the latched pattern settled (ready,
    * DESIGN §4 status bit 0); *rig_s = the wait, only what was left of the
@@ -149,13 +149,13 @@ typedef struct btf_camera_ops {
                double *rig_s, btf_error_t *err);
   void (*counters)(void *self, btf_cam_counters_t *c);
   void (*close)(void *self);
-  /* Added (optional, NULL on hardware): sets the seed of the simulated
+  /* Optional, NULL on hardware: sets the seed of the simulated
    * camera noise; see btf_rigdev_set_noise_seed. */
   int (*set_noise_seed)(void *self, uint64_t seed);
   /* Optional, NULL on hardware: the stored BTF directory the simulated
    * frames come from; see btf_rigdev_sim_truth. */
   int (*truth_dir)(void *self, char *buf, size_t n);
-  /* Added (optional; NULL: shoot sets every exposure itself). Sets, in
+  /* Optional (NULL: shoot sets every exposure itself). Sets, in
    * advance, the exposure of the next shot's first frame on every camera
    * (while the LEDs settle and the stage moves); a shoot whose first
    * exposure equals it does not set, or charge, it again. rig_s: the time
@@ -253,7 +253,7 @@ void btf_rigdev_health_update(btf_rigdev_t *r, const char *last_error);
 void btf_rigdev_cancel(btf_rigdev_t *r, int on);
 int btf_rigdev_cancelled(const btf_rigdev_t *r);
 
-/* Added. The simulated camera's noise: shot i (0-based) after this call
+/* The simulated camera's noise: shot i (0-based) after this call
  * draws camera c's noise from a seed mixed from (seed, i, c), so an
  * executor that calls it with seed ^ step before each step gets the same
  * frames for that step in a resumed scan as in an uninterrupted one,

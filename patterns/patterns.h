@@ -178,7 +178,7 @@ int btf_select_rows(const btf_rig_t *rig, const float *U, const float *sigma, in
                     const btf_code_t *code, const btf_sample_t *s, int n_s,
                     double *A, btf_error_t *err);
 
-/* (added by recon) Selection in the relative metric: btf_select optimises
+/* Selection in the relative metric: btf_select optimises
  * κ of the rows as they are, so bright rows dominate and the dark, shadowed
  * light/view rows that decide the relative error stay unsampled. Passing
  * U_out = diag(b)^-power U instead of U, b_l = |U[l,0]| (the basis's first

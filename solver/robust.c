@@ -1,4 +1,4 @@
-/* robust.c — the weight model for measured data (issue 24): the scale an
+/* robust.c — the weight model for measured data: the scale an
  * entry's relative weight is taken from, for training (wlra.c) and the
  * weighted projection.
  *

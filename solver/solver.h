@@ -150,14 +150,14 @@ int btf_basis_merge(int n_mat, const float *const *U, const float *const *sigma,
 int btf_basis_merge_masked(int n_mat, const float *const *U, const float *const *sigma,
                            const int *c, int n_lv, int d, const unsigned char *const *row_mask,
                            float *U_out, float *sigma_out, btf_error_t *err);
-/* (added by solver) btf_basis_merge = btf_basis_merge_rows(pow 1,
+/* btf_basis_merge = btf_basis_merge_rows(pow 1,
  * BTF_MERGE_ROWNORM). btf_basis_merge_pow: no row normalisation; each
  * material's columns are weighted by sigma^pow_sigma, normalised to unit
  * Frobenius norm per material (merge.c). d > sum c is BTF_ERANGE. */
 int btf_basis_merge_pow(int n_mat, const float *const *U, const float *const *sigma,
                         const int *c, int n_lv, int d, double pow_sigma, float *U_out,
                         float *sigma_out, btf_error_t *err);
-/* (added by solver) flags: BTF_MERGE_ROWNORM merges in row-normalised
+/* flags: BTF_MERGE_ROWNORM merges in row-normalised
  * coordinates (each light/view row of the concatenation scaled to unit
  * norm, then mapped back and re-orthonormalised), see merge.c. */
 #define BTF_MERGE_ROWNORM 1
@@ -369,7 +369,7 @@ int btf_logmux_heldout(const btf_logbasis_t *lb, const btf_rig_t *rig,
  *  - more than 10% of the texels stopped at the iteration cap;
  *  - with a calibrated estimate est (btf_logest_t below, of this
  *    schedule), an estimated log-RMSE above BTF_LOGFIT_WARN_EST x the
- *    reference's: issue 18's target is 2x the in-class result;
+ *    reference's: a result within 2x of the in-class one is the target;
  *  - else a held-out frame log residual above BTF_LOGFIT_WARN_HELDOUT: the
  *    basis does not explain frames it did not see (in class at `tiny` it
  *    stays at or below 1.3 on every code and n_s of btf eval, 4 folds);
@@ -510,7 +510,7 @@ int btf_score_stored(const btf_factor_t *f, const char *truth, btf_metrics_t *m,
                      int *median_stride, btf_error_t *err);
 
 /* ---- reconstruction from sparse multiplexed samples (paper Eq. 6) --------
- * (added by recon) The measurement operator comes as rows: sample (rot, pat)
+ * The measurement operator comes as rows: sample (rot, pat)
  * and camera cam give a = sum_led P[pat,led] U[lv(rot,cam,led),:] (length d)
  * and an image y (n_tx). A is m x d, Y is m x n_tx, float32 row-major.
  * Solved: V = argmin ||A V - Y||^2 + ||lambda Sigma^-1 V||^2 (BTF_RECON_PLAIN)

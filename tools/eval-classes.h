@@ -1,6 +1,6 @@
 /* eval-classes.h — `btf eval --classes`: can the frames choose the class?
  *
- * The rule measured (issue 23, "class": "auto"): fit each class's log
+ * The rule measured ("class": "auto"): fit each class's log
  * basis to the frames and take the class whose held-out frame residual
  * (btfd's held-out check, simscan/simscan.h btf_simscan_logfit) is lowest.
  * Per fold, a held-out sample of every class (leather, fabric, metal) goes

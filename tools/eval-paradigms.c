@@ -1,6 +1,6 @@
 /* eval-paradigms.c — `btf eval`'s acquisitions: reconstruction error
  * against acquisition time,
- * leave-one-out over the leather database (issue 3).
+ * leave-one-out over the class's database.
  *
  * Per fold one leather is held out; the relative-L2 basis (btf_train_db) and
  * the log-SVD basis (btf_train_logbasis_db) are trained on the others and
@@ -34,7 +34,7 @@
  *     another reconstruction, lambda and the posterior shrink gamma picked
  *     on a training leather.
  *   projection: the held-out BTF projected onto each basis in its own
- *     metric, the best the basis allows (issue 3's "against the projection").
+ *     metric, the best the basis allows (the reference every sparse result is judged against).
  *   5 as 4 in schedule order through the online accumulator: each frame is
  *     predicted before it is folded in; stop when the running estimate stops
  *     falling (plateau rule below), report the frames used.

@@ -396,7 +396,7 @@ int btf_eval_unknown_write(const char *out_dir, const btf_unk_t *u, btf_error_t 
     if (u->est[k].e0 > 0)
       fprintf(f, "| %d | %.3f | %.4f | %.3f | %d |\n", k, u->est[k].e0, u->est[k].r0,
               u->est[k].c, u->est[k].n_cal);
-  /* early stop on the estimate (issue 18's target: in class, >= 30% less
+  /* early stop on the estimate (the target: in class, >= 30% less
    * rig time at <= 10% more log-RMSE than the full schedule) */
   fprintf(f, "\n## Early stop on the estimate (held-out leather)\n\n"
              "Prefixes of the schedule, from the first with d rows (about 16 of them, the "

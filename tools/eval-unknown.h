@@ -1,6 +1,6 @@
 /* eval-unknown.h — `btf eval`'s unknown samples: btfd's default scan of
  * samples its database does not hold, side by side with the held-out
- * leather (issue 18's three sets).
+ * leather: in-class, cross-class and out-of-range.
  *
  * Per fold, every sample goes through the product's path exactly: the
  * fold's default schedule (btfd's: the S-matrix at n_s = ceil(1.5 d /
