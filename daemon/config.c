@@ -161,26 +161,24 @@ static int set_tokens(btfd_config_t *c, const char *v, btf_error_t *err)
 static const char *const rig_prefixes[] = {"sim.", "modbus.", "aravis.", "gpio.", "usb.",
                                            "fault.", NULL};
 
+/* A text value into a fixed buffer: one that does not fit is refused, never cut. */
+static int set_text(char *dst, size_t n, const char *key, const char *val, btf_error_t *err)
+{
+  if (strlen(val) >= n)
+    return btf_error_set(err, BTF_EINVAL, "%s must be at most %zu characters", key, n - 1);
+  snprintf(dst, n, "%s", val);
+  return 0;
+}
+
 static int on_daemon(ctx_t *x, const char *key, const char *val)
 {
   btfd_config_t *c = x->c;
   btf_error_t *err = x->err;
   if (!strcmp(key, "listen")) return btfd_config_set_listen(c, val, err);
-  if (!strcmp(key, "state_dir")) {
-    /* empty: the default location, resolved in finish */
-    if (strlen(val) >= sizeof c->state_dir)
-      return btf_error_set(err, BTF_EINVAL, "state_dir must be at most %zu characters",
-                           sizeof c->state_dir - 1);
-    snprintf(c->state_dir, sizeof c->state_dir, "%s", val);
-    return 0;
-  }
-  if (!strcmp(key, "console_dir")) {
-    if (strlen(val) >= sizeof c->console_dir)
-      return btf_error_set(err, BTF_EINVAL, "console_dir must be at most %zu characters",
-                           sizeof c->console_dir - 1);
-    snprintf(c->console_dir, sizeof c->console_dir, "%s", val);
-    return 0;
-  }
+  /* empty: the default location, resolved in finish */
+  if (!strcmp(key, "state_dir")) return set_text(c->state_dir, sizeof c->state_dir, key, val, err);
+  if (!strcmp(key, "console_dir"))
+    return set_text(c->console_dir, sizeof c->console_dir, key, val, err);
   if (!strcmp(key, "tokens")) return set_tokens(c, val, err);
   if (!strcmp(key, "log_level") || !strncmp(key, "log_level.", 10)) {
     if (btf_log_level_parse(val) < 0)
