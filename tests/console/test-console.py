@@ -154,6 +154,15 @@ class Api:
         return self.get(f"/api/v1/scans/{sid}")
 
 
+def abort(api, sid):
+    """Aborts a scan, again while btfd answers 409 busy (a scan preparing its
+    schedule takes commands once it runs)."""
+    def go():
+        st, r, _ = api.call("POST", f"/api/v1/scans/{sid}/abort")
+        return st == 202 or (st == 409 and r["error"]["code"] != "busy")
+    wait(go, 30, f"btfd to take the abort of {sid}")
+
+
 def wait(cond, timeout, what):
     t0 = time.time()
     last = None
@@ -483,7 +492,7 @@ def main():
     driver.find_element(By.ID, "confirm-yes").click()
     wait(lambda: api.get("/api/v1/queue")["order"] == [], 10, "the queue to be cleared")
     ok("the queue is cleared after its confirmation")
-    api.call("POST", f"/api/v1/scans/{holder}/abort")
+    abort(api, holder)
     wait(lambda: api.scan(holder)["state"] == "aborted", 20, "the holder to abort")
 
     # 6. the result viewer, against the judge
@@ -576,8 +585,8 @@ def main():
     wait(lambda: api.get("/api/v1/queue")["running"] == holder, 20, "the second holder to run")
     for i in range(11):
         hid = api.call("POST", "/api/v1/scans", {"sample": f"hist-{i}"})[1]["id"]
-        api.call("POST", f"/api/v1/scans/{hid}/abort")
-    api.call("POST", f"/api/v1/scans/{holder}/abort")
+        abort(api, hid)
+    abort(api, holder)
     # it may have finished first on a loaded machine: either way it is done
     wait(lambda: api.scan(holder)["state"] in ("aborted", "completed"), 20,
          "the second holder to end")
