@@ -690,14 +690,31 @@ enum MHD_Result http_route_batches(btfd_http_t *h, struct MHD_Connection *c, con
   btf_error_t err = {0};
   if (k->post) return route_batch(h, c, k->rq);
   if (!k->get) return http_method_not_allowed(h, c, k->method, k->url);
+  /* pages as the scans' do: ?before=ID&limit=N, "next" the following one */
+  const char *lq = MHD_lookup_connection_value(c, MHD_GET_ARGUMENT_KIND, "limit");
+  const char *bq = MHD_lookup_connection_value(c, MHD_GET_ARGUMENT_KIND, "before");
+  int limit = 100;
+  if (lq && btf_parse_int(lq, 1, 1000, &limit))
+    return http_send_error(h, c, 400, "invalid_argument", "limit must be 1..1000");
+  if (bq && !http_valid_id(bq, 'b'))
+    return http_send_error(h, c, 400, "invalid_argument", "before '%.30s' is not a batch id", bq);
+  btfd_batch_rec_t b0;
+  char (*ids0)[40] = NULL;
+  int rc = bq ? btfd_store_get_batch(h->store, bq, &b0, &ids0, &err) : 0;
+  free(ids0);
+  if (rc) return http_send_btf_error(h, c, rc, &err);
   btfd_batch_rec_t *bs;
   int n;
-  int rc = btfd_store_list_batches(h->store, &bs, &n, &err);
+  rc = btfd_store_list_batches(h->store, bq, limit, &bs, &n, &err);
   if (rc) return http_send_btf_error(h, c, rc, &err);
   json_t *a = json_array();
   for (int i = 0; i < n; i++) json_array_append_new(a, batch_json(&bs[i], NULL));
+  char next[120] = "";
+  if (n == limit && n > 0)
+    snprintf(next, sizeof next, "/api/v1/batches?before=%s&limit=%d", bs[n - 1].id, limit);
   free(bs);
-  return http_send_json(h, c, 200, json_pack("{s:o}", "batches", a));
+  return http_send_json(h, c, 200, json_pack("{s:o,s:o}", "batches", a, "next",
+                                             next[0] ? json_string(next) : json_null()));
 }
 
 enum MHD_Result http_route_batch(btfd_http_t *h, struct MHD_Connection *c, const http_call_t *k)

@@ -14,7 +14,7 @@
  *   POST /api/v1/queue/move                 {"id": ID, "position": N}
  *   POST /api/v1/queue/clear
  *   POST /api/v1/batches                    {"start_at", "missed", "scans": [...]} -> 202
- *   GET  /api/v1/batches, /api/v1/batches/{id}
+ *   GET  /api/v1/batches[?limit=N&before=ID], /api/v1/batches/{id}
  *   GET  /api/v1/rig, /health, /metrics (Prometheus text 0.0.4)
  *   GET  /, /console/FILE                   the operator console (console.c; no token)
  *   GET  /api/v1/openapi.json               this surface described (OpenAPI 3; no token)

@@ -482,17 +482,23 @@ int btfd_store_get_batch(btfd_store_t *s, const char *id, btfd_batch_rec_t *out,
   return rc;
 }
 
-int btfd_store_list_batches(btfd_store_t *s, btfd_batch_rec_t **out, int *n, btf_error_t *err)
+int btfd_store_list_batches(btfd_store_t *s, const char *before, int limit,
+                            btfd_batch_rec_t **out, int *n, btf_error_t *err)
 {
   *out = NULL;
   *n = 0;
   lock(s);
   sqlite3_stmt *st;
-  if (sqlite3_prepare_v2(s->db, BATCH_SQL " ORDER BY seq DESC LIMIT 1000", -1, &st, NULL) !=
-      SQLITE_OK) {
+  if (sqlite3_prepare_v2(s->db, BATCH_SQL
+                         " WHERE (?1 IS NULL OR seq < (SELECT seq FROM batches WHERE id = ?1))"
+                         " ORDER BY seq DESC LIMIT ?2",
+                         -1, &st, NULL) != SQLITE_OK) {
     unlock(s);
     return db_err(s, err, "batches");
   }
+  if (before) sqlite3_bind_text(st, 1, before, -1, SQLITE_TRANSIENT);
+  else sqlite3_bind_null(st, 1);
+  sqlite3_bind_int(st, 2, limit > 0 ? limit : 1000);
   int cap = 0, rc = 0, step;
   while ((step = sqlite3_step(st)) == SQLITE_ROW) {
     if (*n == cap) {

@@ -81,7 +81,10 @@ int btfd_store_list_scans(btfd_store_t *s, int state, const char *before, int li
                           btfd_scan_rec_t **out, int *n, btf_error_t *err);
 int btfd_store_get_batch(btfd_store_t *s, const char *id, btfd_batch_rec_t *out,
                          char (**scan_ids)[40], btf_error_t *err);
-int btfd_store_list_batches(btfd_store_t *s, btfd_batch_rec_t **out, int *n, btf_error_t *err);
+/* Newest first, at most limit (<= 0: 1000), older than before (a batch id)
+ * when it is not NULL: pages, as btfd_store_list_scans. */
+int btfd_store_list_batches(btfd_store_t *s, const char *before, int limit,
+                            btfd_batch_rec_t **out, int *n, btf_error_t *err);
 
 /* The queued scan to run next at wall time now_s: the first in queue order
  * whose batch (if any) has started or whose start time has come. Batches

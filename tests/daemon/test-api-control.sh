@@ -221,4 +221,33 @@ expect 404 "before a scan that does not exist"
 api GET "/api/v1/scans?before=x;drop"
 expect 400 "before that is not a scan id"
 ok "history pages: limit=2 and next walk every scan once, newest first ($(wc -l < "$T/pages.txt") scans)"
+
+# the batches page the same way
+for i in 1 2 3 4; do
+  api POST /api/v1/batches "{\"start_at\": \"2099-01-0${i}T00:00:00Z\", \"scans\": [{\"sample\": \"bp$i\"}]}"
+  expect 202 "batch $i"
+done
+api GET /api/v1/batches
+cp "$T/resp" "$T/allb.json"
+url="/api/v1/batches?limit=2"
+: > "$T/bpages.txt"
+for i in $(seq 1 20); do
+  api GET "$url"
+  expect 200 "batch page $i"
+  python3 -c "import json,sys; r=json.load(open(sys.argv[1])); [print(x['id']) for x in r['batches']]; print('NEXT', r['next'] or '')" "$T/resp" > "$T/page.txt"
+  grep -v '^NEXT' "$T/page.txt" >> "$T/bpages.txt" || true
+  url=$(sed -n 's/^NEXT //p' "$T/page.txt")
+  [ -n "$url" ] || break
+done
+python3 - "$T/allb.json" "$T/bpages.txt" <<'PY' || fail "batch paging: $(tr '\n' ' ' < "$T/bpages.txt")"
+import json, sys
+want = [x["id"] for x in json.load(open(sys.argv[1]))["batches"]]
+got = open(sys.argv[2]).read().split()
+assert len(want) >= 5 and got == want and want == sorted(want, reverse=True), (want, got)
+PY
+api GET "/api/v1/batches?before=b999999"
+expect 404 "before a batch that does not exist"
+api GET "/api/v1/batches?before=s000001"
+expect 400 "before that is not a batch id"
+ok "batch pages: limit=2 and next walk every batch once, newest first ($(wc -l < "$T/bpages.txt") batches)"
 stop_btfd

@@ -239,7 +239,7 @@ static void test_read_errors(void)
   CHECK(btfd_store_queue(s, &ids, &n, &err) == 0 && n == 1);
   free(ids);
   CHECK(btfd_store_counts(s, counts, &frames, &err) == 0 && counts[BTFD_QUEUED] == 1);
-  CHECK(btfd_store_list_batches(s, &bs, &n, &err) == 0 && n == 0);
+  CHECK(btfd_store_list_batches(s, NULL, 0, &bs, &n, &err) == 0 && n == 0);
   free(bs);
   sqlite3 *db;
   CHECK(sqlite3_open(p, &db) == SQLITE_OK);
@@ -250,7 +250,7 @@ static void test_read_errors(void)
   CHECK(btfd_store_queue(s, &ids, &n, &err) == BTF_EIO && n == 0 && !ids);
   CHECK_MSG(strstr(err.msg, "queue") != NULL, "%s", err.msg);
   CHECK(btfd_store_counts(s, counts, &frames, &err) == BTF_EIO);
-  CHECK(btfd_store_list_batches(s, &bs, &n, &err) == BTF_EIO && n == 0 && !bs);
+  CHECK(btfd_store_list_batches(s, NULL, 0, &bs, &n, &err) == BTF_EIO && n == 0 && !bs);
   btfd_store_close(s);
 }
 
