@@ -613,6 +613,8 @@ static int write_plot(const char *out, int l4, const rows_t *mean, btf_error_t *
       se[k].n++;
     }
   }
+  /* more series than colours: no two may look alike */
+  btf_plot_distinct(se, ns);
   /* sort each series by time so lines run left to right */
   for (int k = 0; k < ns; k++)
     for (int i = 0; i < se[k].n; i++)

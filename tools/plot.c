@@ -38,6 +38,28 @@ void btf_plot_color(int i, double rgb[3])
   memcpy(rgb, pal[((i % n) + n) % n], sizeof(double) * 3);
 }
 
+static int same_look(const btf_plot_series_t *a, const btf_plot_series_t *b)
+{
+  return a->marker == b->marker && !memcmp(a->rgb, b->rgb, sizeof a->rgb);
+}
+
+int btf_plot_distinct(btf_plot_series_t *se, int n)
+{
+  int changed = 0;
+  for (int j = 1; j < n; j++) {
+    int clash = 0;
+    for (int i = 0; i < j && !clash; i++) clash = same_look(&se[i], &se[j]);
+    for (int step = 1; clash && step < BTF_MARK_COUNT; step++) {
+      btf_plot_series_t t = se[j];
+      t.marker = (se[j].marker + step) % BTF_MARK_COUNT;
+      int c2 = 0;
+      for (int i = 0; i < j && !c2; i++) c2 = same_look(&se[i], &t);
+      if (!c2) se[j].marker = t.marker, clash = 0, changed++;
+    }
+  }
+  return changed;
+}
+
 typedef struct axis {
   double lo, hi;  /* in plotted units (log10 when log) */
   int log;

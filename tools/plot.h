@@ -46,8 +46,15 @@ typedef struct btf_plot {
   int n_marks;
 } btf_plot_t;
 
-/* Distinct colour i of a fixed qualitative palette. */
+/* Distinct colour i of a fixed qualitative palette (BTF_PLOT_COLORS of
+ * them, then again). */
+#define BTF_PLOT_COLORS 12
 void btf_plot_color(int i, double rgb[3]);
+/* Gives series that share a colour and a marker another marker, the next
+ * free one after theirs, so no two series look alike while there are at
+ * most BTF_PLOT_COLORS * BTF_MARK_COUNT of them; the first of each look
+ * keeps its marker. Returns how many were changed. */
+int btf_plot_distinct(btf_plot_series_t *se, int n);
 
 /* The ticks drawn on an axis spanning [lo, hi] in axis units (log10 of the
  * value on a log axis): at most max positions v[] in increasing order,

@@ -9,6 +9,7 @@
 #include "tools/plot.h"
 
 #include <math.h>
+#include <string.h>
 
 static int placed(int n, const double *ax, const double *ay, double x0, double y0, double x1,
                   double y1, const double *want_x, const double *want_y)
@@ -46,8 +47,37 @@ static int same_ticks(double lo, double hi, int log, const double *want, const i
   return 1;
 }
 
+/* 30 series of the eval's kinds: colours cycle every 12, markers by
+ * kind. After btf_plot_distinct no two look alike, and the first of each
+ * look is as it was. */
+static void test_distinct(void)
+{
+  btf_plot_series_t se[30];
+  int kind[30];
+  memset(se, 0, sizeof se);
+  for (int i = 0; i < 30; i++) {
+    btf_plot_color(i, se[i].rgb);
+    kind[i] = i < 20 ? BTF_MARK_CIRCLE : BTF_MARK_TRIANGLE;
+    se[i].marker = kind[i];
+  }
+  int before = 0;
+  for (int i = 0; i < 30; i++)
+    for (int j = i + 1; j < 30; j++)
+      before += se[i].marker == se[j].marker && !memcmp(se[i].rgb, se[j].rgb, sizeof se[i].rgb);
+  CHECK(before > 0); /* the case exists */
+  int changed = btf_plot_distinct(se, 30);
+  CHECK(changed == before);
+  for (int i = 0; i < 30; i++)
+    for (int j = i + 1; j < 30; j++)
+      CHECK_MSG(se[i].marker != se[j].marker || memcmp(se[i].rgb, se[j].rgb, sizeof se[i].rgb),
+                "series %d and %d look alike", i, j);
+  for (int i = 0; i < BTF_PLOT_COLORS; i++) CHECK(se[i].marker == kind[i]);
+  for (int i = 0; i < 30; i++) CHECK(se[i].marker >= 0 && se[i].marker < BTF_MARK_COUNT);
+}
+
 int main(void)
 {
+  test_distinct();
   {
     const double w[] = {0.2, 0.5, 1, 2, 5, 10, 20, 50};
     const int m[] = {0, 0, 1, 0, 0, 1, 0, 0};
