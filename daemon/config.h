@@ -81,6 +81,9 @@ typedef struct btfd_config {
   double stop_gain;             /* early stop when the estimate says the rest of the
                                    schedule would gain less than this fraction (0: off) */
   int passes;                   /* turntable passes of the default schedule (patterns.h) */
+  uint64_t rot_mask;            /* the rotations a default schedule may visit, bit r for
+                                   rotation r; 0: every one. Not a config key: a scan's
+                                   "rotations" sets it on its own copy (queue.c) */
   double plateau_rel;
   int plateau_steps;
   int solver_queue_len;

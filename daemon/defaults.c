@@ -365,10 +365,19 @@ static int build_schedule(const btfd_config_t *cfg, const btf_rig_t *rig, int n_
                        rig->name);
     goto out;
   }
+  /* a scan's own rotations: samples only there (the brightness table still
+   * covers every rotation) */
+  unsigned char rot_ok[64];
+  int n_rot_ok = rig->n_rot;
+  if (cfg->rot_mask) {
+    n_rot_ok = 0;
+    for (int r = 0; r < rig->n_rot && r < 64; r++)
+      n_rot_ok += rot_ok[r] = (cfg->rot_mask >> r) & 1;
+  }
   size_t n_cand = (size_t)rig->n_rot * code.n_pat;
-  if (n_s < 1 || (size_t)n_s > n_cand) {
+  if (n_s < 1 || (size_t)n_s > (size_t)n_rot_ok * code.n_pat) {
     rc = btf_error_set(err, BTF_ERANGE, "n_s = %d: must be 1..%zu (rotations x patterns)", n_s,
-                       n_cand);
+                       (size_t)n_rot_ok * code.n_pat);
     goto out;
   }
   pl.n_pat = code.n_pat;
@@ -394,6 +403,7 @@ static int build_schedule(const btfd_config_t *cfg, const btf_rig_t *rig, int n_
   so.time_limit_s = cfg->select_time_s;
   so.max_trials = cfg->select_trials;
   so.stats = &stats;
+  if (cfg->rot_mask) so.rot_allowed = rot_ok;
   double kappa;
   rc = btf_select(rig, f.U, f.sigma, f.d, &code, n_s, &so, smp, &kappa, err);
   if (rc) goto out;
@@ -699,8 +709,12 @@ int btfd_defaults_get(const btfd_config_t *cfg, const btf_rig_t *rig, const btfd
   if (!rc) rc = basis_fp(basis, &bfp, err);
   if (!rc) {
     /* one pass keeps the name it always had, so an existing cache stays */
-    char pass[16] = "";
+    char pass[48] = "";
     if (cfg->passes > 1) snprintf(pass, sizeof pass, "-p%d", cfg->passes);
+    /* a scan's rotations: their mask in the name (bit r, rotation r) */
+    if (cfg->rot_mask)
+      snprintf(pass + strlen(pass), sizeof pass - strlen(pass), "-r%llx",
+               (unsigned long long)cfg->rot_mask);
     snprintf(schedule, schedule_len, "%s/schedule-%s-ns%d%s-%016llx.json", dir, cfg->code, n_s,
              pass, (unsigned long long)bfp);
     if (!btf_path_exists(schedule))

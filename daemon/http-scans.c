@@ -91,7 +91,8 @@ static int check_scan(const btfd_http_t *h, json_t *j, const char *where, const 
   static const char *const known[] = {"sample", "n_s", "early_stop", "target_err",
                                       "target_log_rmse", "stop_gain", "plateau_rel",
                                       "plateau_steps", "noise_seed", "basis", "schedule",
-                                      "log_basis", "final_fit", "class", "budget_s", "code", NULL};
+                                      "log_basis", "final_fit", "class", "budget_s", "code",
+                                      "rotations", NULL};
   char um[400];
   if (http_unknown_field(j, known, um, sizeof um)) {
     snprintf(msg, n, "%s%s", where, um);
@@ -177,10 +178,36 @@ static int check_scan(const btfd_http_t *h, json_t *j, const char *where, const 
     snprintf(msg, n, "%s'code' applies to the default schedule only, not with 'schedule'", where);
     return -1;
   }
+  /* the rotations a default schedule may visit: distinct indices of the rig's */
+  json_t *rots = json_object_get(j, "rotations");
+  int n_rot = 0;
+  if (rots) {
+    const int rig_rot = q ? btfd_queue_rig(q)->n_rot : 64;
+    uint64_t seen = 0;
+    size_t i;
+    json_t *v;
+    int bad = !json_is_array(rots) || json_array_size(rots) == 0;
+    json_array_foreach(rots, i, v)
+    {
+      json_int_t r = json_is_integer(v) ? json_integer_value(v) : -1;
+      if (r < 0 || r >= rig_rot || r >= 64 || ((seen >> r) & 1)) bad = 1;
+      else seen |= 1ull << r, n_rot++;
+    }
+    if (bad) {
+      snprintf(msg, n, "%sfield 'rotations' must be a non-empty array of distinct rotation "
+               "indices 0..%d", where, rig_rot - 1);
+      return -1;
+    }
+    if (json_object_get(j, "schedule")) {
+      snprintf(msg, n, "%s'rotations' applies to the default schedule only, not with "
+               "'schedule'", where);
+      return -1;
+    }
+  }
   char nmsg[300];
-  if ((ns || code) && q && !json_object_get(j, "schedule") &&
-      btfd_queue_check_ns(q, json_string_value(code), ns ? (int)json_integer_value(ns) : 0, nmsg,
-                          sizeof nmsg)) {
+  if ((ns || code || rots) && q && !json_object_get(j, "schedule") &&
+      btfd_queue_check_ns(q, json_string_value(code), n_rot,
+                          ns ? (int)json_integer_value(ns) : 0, nmsg, sizeof nmsg)) {
     snprintf(msg, n, "%sfield %s", where, nmsg);
     return -1;
   }

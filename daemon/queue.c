@@ -316,15 +316,21 @@ static void run_scan(btfd_queue_t *q, btfd_scan_rec_t *rec)
                        : "");
       say_preparing(q, rec->id, why);
     }
-    /* the code fixed at submit (http.c), where it is not btfd's own now: the
-     * defaults of a config naming it, built beside the others' */
+    /* the code fixed at submit (http.c), where it is not btfd's own now, and
+     * the scan's rotations: the defaults of a config naming them, built
+     * beside the others' */
     const char *code = json_string_value(json_object_get(opt, "code"));
-    if (!rc && code && strcmp(code, cfg->code)) {
+    json_t *rots = json_object_get(opt, "rotations");
+    if (!rc && ((code && strcmp(code, cfg->code)) || json_array_size(rots) > 0)) {
       if (strlen(code) >= sizeof cfg->code || !(own_cfg = malloc(sizeof *own_cfg))) {
         rc = btf_error_set(&err, BTF_ENOMEM, "code '%.40s': out of memory", code);
       } else {
         *own_cfg = *cfg; /* shallow: read only, never freed but the struct */
-        snprintf(own_cfg->code, sizeof own_cfg->code, "%s", code);
+        if (code) snprintf(own_cfg->code, sizeof own_cfg->code, "%s", code);
+        /* http.c checked the rotations at submit: distinct, on the rig */
+        size_t i;
+        json_t *v;
+        json_array_foreach(rots, i, v) own_cfg->rot_mask |= 1ull << json_integer_value(v);
         cfg = own_cfg;
       }
     }
@@ -681,8 +687,10 @@ int btfd_queue_sim_physics(const btfd_config_t *cfg, btf_cam_model_t *cam, btf_t
   return 0;
 }
 
-int btfd_queue_check_ns(const btfd_queue_t *q, const char *code, int n_s, char *msg, size_t len)
+int btfd_queue_check_ns(const btfd_queue_t *q, const char *code, int n_rot, int n_s, char *msg,
+                        size_t len)
 {
+  if (n_rot <= 0) n_rot = q->rig.n_rot;
   int n_pat = q->n_pat;
   if (code) {
     btf_code_t c = {0};
@@ -694,10 +702,10 @@ int btfd_queue_check_ns(const btfd_queue_t *q, const char *code, int n_s, char *
     n_pat = c.n_pat;
     btf_code_free(&c);
   }
-  const int max_ns = q->rig.n_rot * n_pat;
+  const int max_ns = n_rot * n_pat;
   if (n_s == 0 || (n_s >= 1 && n_s <= max_ns)) return 0;
   snprintf(msg, len, "n_s = %d: a default scan takes 1..%d samples (%d rotations x %d patterns "
-           "of %s)", n_s, max_ns, q->rig.n_rot, n_pat, code ? code : q->cfg->code);
+           "of %s)", n_s, max_ns, n_rot, n_pat, code ? code : q->cfg->code);
   return -1;
 }
 

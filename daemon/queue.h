@@ -43,10 +43,12 @@ void btfd_queue_kick(btfd_queue_t *q);
 int btfd_queue_sim_physics(const btfd_config_t *cfg, btf_cam_model_t *cam, btf_timing_t *tim,
                            btf_error_t *err);
 /* 0 when code (NULL: the default [defaults] code) is a code for the rig
- * and n_s (0: not given) samples fit it (rotations x patterns), else -1
+ * and n_s (0: not given) samples fit it on n_rot rotations (0: all of the
+ * rig's) x its patterns, else -1
  * with msg saying why, or what does fit: a submit is refused before it is
  * queued, not failed when it runs. */
-int btfd_queue_check_ns(const btfd_queue_t *q, const char *code, int n_s, char *msg, size_t len);
+int btfd_queue_check_ns(const btfd_queue_t *q, const char *code, int n_rot, int n_s, char *msg,
+                        size_t len);
 /* The rig geometry the queue's scans run on (fixed for its life). */
 const btf_rig_t *btfd_queue_rig(const btfd_queue_t *q);
 /* The class registry the queue owns (classes.h; thread-safe). */

@@ -448,7 +448,7 @@ async function command(cmd) {
 
 /* ---- submit and batches ----------------------------------------------------------- */
 
-const FIELDS = ['sample', 'class', 'code', 'n_s', 'final_fit', 'target_log_rmse', 'stop_gain', 'budget_s', 'noise_seed'];
+const FIELDS = ['sample', 'class', 'code', 'rotations', 'n_s', 'final_fit', 'target_log_rmse', 'stop_gain', 'budget_s', 'noise_seed'];
 
 function clearErrors() {
   for (const f of FIELDS) $('err-' + f).textContent = '';
@@ -472,7 +472,8 @@ function scanBody() {
     const v = $('f-' + f).value.trim();
     $('f-' + f).removeAttribute('aria-invalid');
     if (v === '') continue;
-    if (['n_s', 'noise_seed'].includes(f)) body[f] = /^-?\d+$/.test(v) ? Number(v) : v;
+    if (f === 'rotations') body[f] = v.split(/[\s,]+/).filter((x) => x).map((x) => (/^\d+$/.test(x) ? Number(x) : x));
+    else if (['n_s', 'noise_seed'].includes(f)) body[f] = /^-?\d+$/.test(v) ? Number(v) : v;
     else if (['target_log_rmse', 'stop_gain', 'budget_s'].includes(f)) body[f] = isFinite(Number(v)) ? Number(v) : v;
     else body[f] = v;
   }

@@ -100,6 +100,32 @@ expect 400 "n_s beyond the arc:3 candidates"
 grep -q "patterns of arc:3" "$T/resp" || fail "n_s against arc:3: $(body)"
 ok "code arc:3 per scan: 10 steps on the same basis; bad codes and n_s beyond its candidates 400"
 
+# -- a scan's own rotations: its schedule visits only those (read from the
+# schedule file it ran), on the same basis
+submit '{"sample": "rot1", "rotations": [1, 3], "n_s": 8}'
+S=$SCAN
+wait_state "$S" completed 90
+api GET "/api/v1/scans/$S"
+[ "$(jfield steps_total)" = 8 ] || fail "rotations [1, 3], n_s 8: $(body)"
+RS=$(sed -n 's/.*schedule \(.*\/schedule-smatrix-ns8-ra-[0-9a-f]*\.json\): 8 steps.*/\1/p' "$LOG" | head -1)
+[ -n "$RS" ] && [ -f "$RS" ] || fail "no schedule built for rotations 1 and 3 (mask a)"
+python3 - "$RS" <<'PY' || fail "the schedule visits other rotations: $RS"
+import json, sys
+steps = json.load(open(sys.argv[1]))["steps"]
+rots = {s["rotation"] for s in steps}
+assert len(steps) == 8 and rots <= {1, 3} and rots == {1, 3}, rots
+PY
+[ "$(grep -c 'first use: training the default basis' "$LOG")" = 1 ] || fail "rotations trained the basis again"
+for b in '[]' '[4]' '[-1]' '[1, 1]' '"1,3"' '[1.5]'; do
+  api POST /api/v1/scans "{\"sample\": \"rot2\", \"rotations\": $b}"
+  expect 400 "rotations $b"
+  grep -q "'rotations'" "$T/resp" || fail "rotations $b: the field is not named: $(body)"
+done
+api POST /api/v1/scans '{"sample": "rot3", "rotations": [0], "n_s": 40}'
+expect 400 "n_s beyond one rotation's patterns"
+grep -q "1 rotations x 31 patterns" "$T/resp" || fail "n_s against one rotation: $(body)"
+ok "rotations [1, 3] per scan: an 8-step schedule on those two only; bad rotations and n_s beyond them 400"
+
 # -- abort: frames kept, no result
 submit '{"sample": "ab1"}'
 A=$SCAN

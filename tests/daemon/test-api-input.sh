@@ -56,7 +56,7 @@ grep -q "early_stop" "$T/resp" || fail "a stop rule without early_stop: $(body)"
 bad 400 invalid_argument POST /api/v1/scans '{"sample": "a", "stop_gain": 0.1, "early_stop": false}'
 bad 400 invalid_argument POST /api/v1/scans '{"sample": "a", "plateau_rel": 0.01}'
 bad 400 invalid_argument POST /api/v1/scans '{"sample": "a", "colour": "red"}'
-grep -q "unknown field 'colour' (known: sample, n_s, early_stop, target_err, target_log_rmse, stop_gain, plateau_rel, plateau_steps, noise_seed, basis, schedule, log_basis, final_fit, class, budget_s, code)" "$T/resp" \
+grep -q "unknown field 'colour' (known: sample, n_s, early_stop, target_err, target_log_rmse, stop_gain, plateau_rel, plateau_steps, noise_seed, basis, schedule, log_basis, final_fit, class, budget_s, code, rotations)" "$T/resp" \
   || fail "unknown field not named with the known ones: $(body)"
 # every body's unknown field is answered the same way, with what is known
 bad 400 invalid_argument POST /api/v1/batches '{"start_at": "2030-01-01T00:00:00Z", "scans": [], "when": 1}'
