@@ -273,8 +273,9 @@ function showStatus(s) {
   $('run-state').textContent = s.state;
   $('run-class').textContent = s.class ? `class ${s.class}` : '';
   $('run-progress').value = s.progress || 0;
+  const ended = ['completed', 'stopped', 'aborted', 'failed'].includes(s.state);
   $('run-text').textContent = `step ${s.steps_done} of ${s.steps_total} · rig time ${clock(s.rig_elapsed_s)}` +
-    ` · ETA ${clock(s.rig_remaining_s)}` +
+    (ended ? '' : ` · ETA ${clock(s.rig_remaining_s)}`) +
     (s.estimated_log_rmse !== undefined ? ` · estimated log-RMSE ${num(s.estimated_log_rmse)}` : '');
   $('run-message').textContent = s.message || '';
   const live = s.state === 'running' || s.state === 'paused';

@@ -7,7 +7,7 @@ would. Every check reads the outcome from btfd's REST API or from an
 independent judge (test-api-truth's own expansion of the result and its own
 rendering of the material), never from the page's own idea of it.
 
-  test-console.py BTFD TRUTH_HELPER SHOTS_DIR
+  test-console.py BTFD TRUTH_HELPER SHOTS_DIR [BTF_EMU]
 
 Cases, in order: the page loads clean (no console error, no failed request,
 under 300 kB, first paint under 1 s); a bad n_s shows the API's message at
@@ -16,7 +16,9 @@ the progress and the error plot moving from the event stream; pause, resume
 and abort (with its confirmation); queue reorder and clear; a batch; the
 result viewer (its pictures checked pixel by pixel against the judge, and
 changing with the LED clicked); the score against the judge's; keyboard-only
-use of the main actions; the token flow; a btfd restart mid-scan survived.
+use of the main actions; the token flow; a btfd restart mid-scan survived;
+with BTF_EMU (a build with the Modbus backend), the "dome may be lit" alarm
+shown while btf-emu, the dome, is stopped, and gone once it answers again.
 Screenshots go to SHOTS_DIR. Exit 0 pass, 1 fail. Chromium, chromedriver and
 python3-selenium are Debian packages that scripts/deps installs: without
 them this test fails, it does not skip.
@@ -46,6 +48,7 @@ except ImportError:
     sys.exit(1)
 
 BTFD, TRUTH, SHOTS = sys.argv[1], sys.argv[2], sys.argv[3]
+EMU = sys.argv[4] if len(sys.argv) > 4 else None
 T = tempfile.mkdtemp(prefix="btfd-console.")
 LOG = os.path.join(T, "btfd.log")
 TOKEN = "console-test-token-0123456789"
@@ -85,13 +88,13 @@ def cleanup():
     shutil.rmtree(T, ignore_errors=True)
 
 
-def write_conf(path, tokens=False):
+def write_conf(path, tokens=False, rig=""):
     with open(path, "w") as f:
         f.write("[daemon]\nlog_level = info\n")
         if tokens:
             f.write(f"tokens = {TOKEN}\n")
-        f.write("[rig]\nsim.time_scale = 0.12\n")
-        if tokens:  # and a camera that goes dark: a scan with a warning
+        f.write("[rig]\nsim.time_scale = 0.12\n" + rig)
+        if tokens and not rig:  # and a camera that goes dark: a scan with a warning
             f.write("fault = camera.dark@4:1\n")
         f.write(""
                 "[defaults]\npreset = tiny\nselect_trials = 200\nselect_time_s = 0\n"
@@ -358,15 +361,24 @@ def main():
         "return n.encodedBodySize + performance.getEntriesByType('resource')"
         ".filter(r => !r.name.includes('/api/') && !r.name.endsWith('/health'))"
         ".reduce((s, r) => s + r.encodedBodySize, 0);")
-    fcp = driver.execute_script(
-        "const p = performance.getEntriesByName('first-contentful-paint')[0];"
-        "return p ? p.startTime : null;")
     if not weight or weight >= 300 * 1024:
         fail(f"page weight {weight} bytes (limit 300 kB)")
-    if fcp is None or fcp >= 1000:
-        fail(f"first contentful paint {fcp} ms (limit 1000)")
+    # the page's first paint, not the browser's cold start: the median of
+    # three loads after this first one (a CI machine runs other tests beside)
+    fcps = []
+    for _ in range(3):
+        driver.get(url)
+        wait(lambda: text("conn") == "connected", 10, "the page to connect again")
+        fcps.append(driver.execute_script(
+            "const p = performance.getEntriesByName('first-contentful-paint')[0];"
+            "return p ? p.startTime : null;"))
+    if None in fcps:
+        fail(f"no first contentful paint reported: {fcps}")
+    fcp = sorted(fcps)[1]
+    if fcp >= 1000:
+        fail(f"first contentful paint {fcps} ms, median {fcp} (limit 1000)")
     ok(f"page loads with no console error or failed request: {weight} bytes, first paint "
-       f"{fcp:.0f} ms, history shows {warm}")
+       f"{fcp:.0f} ms (median of {', '.join(f'{x:.0f}' for x in fcps)}), history shows {warm}")
     per = api.get("/api/v1/rig")["health"]["cameras"]
     for c in per:
         want = f"camera {c['camera']}\n{c['frames']} frames, {c['missing_packets']} missing packets"
@@ -693,6 +705,46 @@ def main():
     if warns[0] not in shown:
         fail(f"the warning {warns[0]!r} is not among the page's {shown}")
     ok(f"the scan's warning shows as it arrives: {warns[0][:70]!r}...")
+
+    # 10. the alarm: the dome (btf-emu) stops answering, so the LEDs-off
+    # after the failed scan is never confirmed
+    if not EMU:
+        print("console: the alarm case needs btf-emu (a build with the Modbus backend): "
+              "not run")
+    else:
+        stop(p)
+        port_file = os.path.join(T, "emu.port")
+        elog = open(LOG, "a")
+        emu = subprocess.Popen([EMU, "--tcp", "127.0.0.1:0", "--port-file", port_file,
+                                "--leds", "24", "--rig", "tiny", "--time-scale", "0.02",
+                                "--log", os.path.join(T, "emu.log")], stdout=elog, stderr=elog)
+        procs.append(emu)
+        eport = wait(lambda: open(port_file).read().strip() if os.path.exists(port_file) else None,
+                     10, "btf-emu's port")
+        write_conf(conf, tokens=True, rig=f"light = modbus\nmodbus.uri = tcp://127.0.0.1:{eport}\n"
+                                          "modbus.timeout_ms = 200\n")
+        p, _ = start_btfd(conf, port)
+        wait(lambda: text("conn") == "connected", 15, "the page to reconnect")
+        st, r, _ = api.call("POST", "/api/v1/scans", {"sample": "dark-dome"})
+        aid = r["id"]
+        wait(lambda: api.scan(aid)["steps_done"] >= 1, 60, f"{aid} a step in on the Modbus dome")
+        emu.send_signal(signal.SIGSTOP)
+
+        def alarm_api():
+            a = api.get("/health")["alarms"]
+            return a[0] if a else None
+        why = wait(alarm_api, 60, "the API's 'dome may be lit' alarm")
+        wait(lambda: driver.find_element(By.ID, "alarm").is_displayed() and
+             text("alarm").startswith("dome may be lit"), 10, "the page's alarm bar")
+        if not why.startswith("dome may be lit"):
+            fail(f"the alarm reads {why!r}")
+        shot("console-alarm")
+        emu.send_signal(signal.SIGCONT)
+        wait(lambda: alarm_api() is None, 60, "the alarm to clear once the dome answers")
+        wait(lambda: not driver.find_element(By.ID, "alarm").is_displayed(), 10,
+             "the page's alarm bar to go")
+        ok(f"the alarm shows while the dome does not confirm its off ({why[:60]!r}...), "
+           "and goes once it does")
     shot("console-resumed")
     print(f"console: {checks} checks, 0 failed")
 
