@@ -29,3 +29,5 @@ subdir('e2e')
 # includes point only down DESIGN.md §2's table (issue 22, item 1)
 test('layers', find_program('check-layers.sh'), args : [meson.project_source_root()],
      suite : 'unit', timeout : 30)
+test('layers-fails', find_program('check-layers-fails.sh'), args : [meson.project_source_root()],
+     suite : 'unit', timeout : 60)
