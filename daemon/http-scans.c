@@ -539,23 +539,42 @@ static int cmd_of(const char *s)
   return -1;
 }
 
+/* A list's page: ?limit=N (1..1000, default 100) and ?before=ID, the last
+ * id of the page before, an id of kind prefix (NULL: the first page). 0, or
+ * -1 with the 400 queued in *ret. Whether the store has that id is the
+ * caller's to ask. */
+static int page_query(btfd_http_t *h, struct MHD_Connection *c, char prefix, const char *what,
+                      int *limit, const char **before, enum MHD_Result *ret)
+{
+  const char *lq = MHD_lookup_connection_value(c, MHD_GET_ARGUMENT_KIND, "limit");
+  *before = MHD_lookup_connection_value(c, MHD_GET_ARGUMENT_KIND, "before");
+  *limit = 100;
+  if (lq && btf_parse_int(lq, 1, 1000, limit)) {
+    *ret = http_send_error(h, c, 400, "invalid_argument", "limit must be 1..1000");
+    return -1;
+  }
+  if (*before && !http_valid_id(*before, prefix)) {
+    *ret = http_send_error(h, c, 400, "invalid_argument", "before '%.30s' is not a %s id",
+                           *before, what);
+    return -1;
+  }
+  return 0;
+}
+
 enum MHD_Result http_route_scans(btfd_http_t *h, struct MHD_Connection *c, const http_call_t *k)
 {
   btf_error_t err = {0};
   if (k->post) return route_submit(h, c, k->rq);
   if (!k->get) return http_method_not_allowed(h, c, k->method, k->url);
   const char *sq = MHD_lookup_connection_value(c, MHD_GET_ARGUMENT_KIND, "state");
-  const char *lq = MHD_lookup_connection_value(c, MHD_GET_ARGUMENT_KIND, "limit");
-  const char *bq = MHD_lookup_connection_value(c, MHD_GET_ARGUMENT_KIND, "before");
-  int state = -1, limit = 100;
+  int state = -1, limit;
+  const char *bq;
+  enum MHD_Result ret;
   if (sq && (state = btfd_state_parse(sq)) < 0)
     return http_send_error(h, c, 400, "invalid_argument", "state '%.40s' is not a scan state", sq);
-  if (lq && btf_parse_int(lq, 1, 1000, &limit))
-    return http_send_error(h, c, 400, "invalid_argument", "limit must be 1..1000");
-  /* the cursor: the last id of the page before; one the store has */
+  if (page_query(h, c, 's', "scan", &limit, &bq, &ret)) return ret;
+  /* the cursor: one the store has */
   btfd_scan_rec_t br;
-  if (bq && !http_valid_id(bq, 's'))
-    return http_send_error(h, c, 400, "invalid_argument", "before '%.30s' is not a scan id", bq);
   int rc = bq ? btfd_store_get_scan(h->store, bq, &br, &err) : 0;
   if (rc) return http_send_btf_error(h, c, rc, &err);
   btfd_scan_rec_t *rs;
@@ -718,13 +737,10 @@ enum MHD_Result http_route_batches(btfd_http_t *h, struct MHD_Connection *c, con
   if (k->post) return route_batch(h, c, k->rq);
   if (!k->get) return http_method_not_allowed(h, c, k->method, k->url);
   /* pages as the scans' do: ?before=ID&limit=N, "next" the following one */
-  const char *lq = MHD_lookup_connection_value(c, MHD_GET_ARGUMENT_KIND, "limit");
-  const char *bq = MHD_lookup_connection_value(c, MHD_GET_ARGUMENT_KIND, "before");
-  int limit = 100;
-  if (lq && btf_parse_int(lq, 1, 1000, &limit))
-    return http_send_error(h, c, 400, "invalid_argument", "limit must be 1..1000");
-  if (bq && !http_valid_id(bq, 'b'))
-    return http_send_error(h, c, 400, "invalid_argument", "before '%.30s' is not a batch id", bq);
+  int limit;
+  const char *bq;
+  enum MHD_Result ret;
+  if (page_query(h, c, 'b', "batch", &limit, &bq, &ret)) return ret;
   btfd_batch_rec_t b0;
   char (*ids0)[40] = NULL;
   int rc = bq ? btfd_store_get_batch(h->store, bq, &b0, &ids0, &err) : 0;
