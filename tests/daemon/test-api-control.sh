@@ -226,16 +226,21 @@ ok "missed start: skip fails the scan, run runs it late"
 # of the one-page list, newest first, each once; the cursor is checked
 api GET "/api/v1/scans?limit=1000"
 cp "$T/resp" "$T/all.json"
-url="/api/v1/scans?limit=2"
-: > "$T/pages.txt"
-for i in $(seq 1 50); do
-  api GET "$url"
-  expect 200 "page $i"
-  python3 -c "import json,sys; r=json.load(open(sys.argv[1])); [print(x['id']) for x in r['scans']]; print('NEXT', r['next'] or '')" "$T/resp" > "$T/page.txt"
-  grep -v '^NEXT' "$T/page.txt" >> "$T/pages.txt" || true
-  url=$(sed -n 's/^NEXT //p' "$T/page.txt")
-  [ -n "$url" ] || break
-done
+# walk_pages URL KEY OUT: follows "next" from URL, writing the ids of each
+# page's KEY list to OUT in order
+walk_pages() {
+  local url=$1 i
+  : > "$3"
+  for i in $(seq 1 50); do
+    api GET "$url"
+    expect 200 "page $i of $1"
+    python3 -c "import json,sys; r=json.load(open(sys.argv[1])); [print(x['id']) for x in r[sys.argv[2]]]; print('NEXT', r['next'] or '')" "$T/resp" "$2" > "$T/page.txt"
+    grep -v '^NEXT' "$T/page.txt" >> "$3" || true
+    url=$(sed -n 's/^NEXT //p' "$T/page.txt")
+    [ -n "$url" ] || break
+  done
+}
+walk_pages "/api/v1/scans?limit=2" scans "$T/pages.txt"
 python3 - "$T/all.json" "$T/pages.txt" <<'PY' || fail "paging: $(cat "$T/pages.txt" | tr '\n' ' ')"
 import json, sys
 want = [x["id"] for x in json.load(open(sys.argv[1]))["scans"]]
@@ -255,16 +260,7 @@ for i in 1 2 3 4; do
 done
 api GET /api/v1/batches
 cp "$T/resp" "$T/allb.json"
-url="/api/v1/batches?limit=2"
-: > "$T/bpages.txt"
-for i in $(seq 1 20); do
-  api GET "$url"
-  expect 200 "batch page $i"
-  python3 -c "import json,sys; r=json.load(open(sys.argv[1])); [print(x['id']) for x in r['batches']]; print('NEXT', r['next'] or '')" "$T/resp" > "$T/page.txt"
-  grep -v '^NEXT' "$T/page.txt" >> "$T/bpages.txt" || true
-  url=$(sed -n 's/^NEXT //p' "$T/page.txt")
-  [ -n "$url" ] || break
-done
+walk_pages "/api/v1/batches?limit=2" batches "$T/bpages.txt"
 python3 - "$T/allb.json" "$T/bpages.txt" <<'PY' || fail "batch paging: $(tr '\n' ' ' < "$T/bpages.txt")"
 import json, sys
 want = [x["id"] for x in json.load(open(sys.argv[1]))["batches"]]
