@@ -36,6 +36,7 @@ configure_file(output : 'btf-version.h',
                                   get_option('datadir') / 'btfd' / 'console') + '"'})
 
 subdir('core')
+subdir('model')
 subdir('config')
 subdir('solver')
 subdir('patterns')

@@ -20,7 +20,7 @@
 #include "drivers/modbus-hooks.h"
 #include "drivers/rig-private.h"
 #include "drivers/rig.h"
-#include "sim/sim.h"
+#include "model/model.h"
 
 #include <errno.h>
 #include <fcntl.h>

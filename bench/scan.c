@@ -13,12 +13,12 @@
  * scan, not per step); the solver thread still drains every frame.
  * Prints the mean per live step of each phase and the ratio of the daemon's
  * work (merge + spool + record + solver) to the step's rig time predicted by
- * the sim's timing model (led settle, exposures, readout: the wall time the
+ * model.h's timing model (led settle, exposures, readout: the wall time the
  * hardware takes anyway). The scan directory is a temporary one, removed.
  * Built by default, never run by meson test.
  */
 #include "daemon/scan-private.h"
-#include "sim/sim.h"
+#include "model/model.h"
 
 #include <inttypes.h>
 #include <lapacke.h>

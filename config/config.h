@@ -13,7 +13,7 @@
 
 #include "core/core.h"
 /* Types and defaults only (no link dependency on sim/). */
-#include "core/physics.h"
+#include "model/physics.h"
 
 /* Parses one rig INI file into params. */
 int btf_config_rig_params_file(const char *path, btf_rig_params_t *p, btf_error_t *err);
@@ -22,7 +22,7 @@ int btf_config_rig_params_file(const char *path, btf_rig_params_t *p, btf_error_
 int btf_config_rig_load(const char *spec, btf_rig_t *rig, char *where, size_t where_len,
                         btf_error_t *err);
 
-/* [camera] and [timing] of a rig file (core/physics.h records); keys a file
+/* [camera] and [timing] of a rig file (model/physics.h records); keys a file
  * omits keep the built-in defaults. The _load form resolves spec as
  * btf_config_rig_load does; a built-in preset without a file gives the
  * defaults and where = "built-in". Errors name file and line like the rest. */
@@ -30,5 +30,13 @@ int btf_config_rig_phys_file(const char *path, btf_cam_model_t *cam, btf_timing_
                              btf_error_t *err);
 int btf_config_rig_phys_load(const char *spec, btf_cam_model_t *cam, btf_timing_t *tim,
                              char *where, size_t where_len, btf_error_t *err);
+/* Camera and timing records for data of geometry geom: spec (a preset name
+ * or a rig file) when given, which must then describe geom (BTF_EMISMATCH
+ * naming both otherwise); without spec, the rig file named like geom, or
+ * the built-in records for a geometry without one (imported, custom).
+ * where receives the file used or "built-in". */
+int btf_config_rig_phys_for(const char *spec, const btf_rig_t *geom, btf_cam_model_t *cam,
+                            btf_timing_t *tim, char *where, size_t where_len,
+                            btf_error_t *err);
 
 #endif

@@ -3,7 +3,7 @@ rigs_dir = get_option('prefix') / get_option('datadir') / 'btfd' / 'rigs'
 config_lib = static_library('btfconfig', 'rig-ini.c',
   include_directories : top_inc,
   c_args : ['-DBTF_RIGS_DIR="' + rigs_dir + '"'],
-  dependencies : [core_dep, inih_dep])
+  dependencies : [core_dep, model_dep, inih_dep])
 config_dep = declare_dependency(link_with : config_lib, include_directories : top_inc,
-  dependencies : [core_dep, inih_dep])
+  dependencies : [core_dep, model_dep, inih_dep])
 install_data('rigs/tiny.ini', 'rigs/small.ini', 'rigs/paper.ini', install_dir : rigs_dir)

@@ -3,7 +3,7 @@
  * the preset named by `name` (or of `small` if the name is not a preset), so
  * a file may state only what differs. Sections: [rig] (geometry, core's
  * btf_rig_params_t), [camera] and [timing] (the rig physics records of
- * core/physics.h, missing keys keep btf_cam_model_default() and
+ * model/physics.h, missing keys keep btf_cam_model_default() and
  * btf_timing_default()). Every parse validates all three sections, so a
  * file that loads as a rig is also a valid physics description. */
 #include "config/config.h"
@@ -223,4 +223,30 @@ int btf_config_rig_load(const char *spec, btf_rig_t *rig, char *where, size_t wh
   if (rc) return rc;
   if (where) snprintf(where, where_len, "%s", path);
   return btf_rig_build(rig, &p, err);
+}
+
+int btf_config_rig_phys_for(const char *spec, const btf_rig_t *geom, btf_cam_model_t *cam,
+                      btf_timing_t *tim, char *where, size_t where_len, btf_error_t *err)
+{
+  if (spec) {
+    btf_rig_t r = {0};
+    int rc = btf_config_rig_load(spec, &r, where, where_len, err);
+    if (rc) return rc;
+    if (!btf_rig_equal(&r, geom)) {
+      rc = btf_error_set(err, BTF_EMISMATCH,
+                         "rig %s (%d LEDs x %d cameras x %d rotations, %dx%d texels) is not the "
+                         "geometry of the data (%d x %d x %d, %dx%d)",
+                         spec, r.n_led, r.n_cam, r.n_rot, r.width, r.height, geom->n_led,
+                         geom->n_cam, geom->n_rot, geom->width, geom->height);
+      btf_rig_free(&r);
+      return rc;
+    }
+    btf_rig_free(&r);
+    return btf_config_rig_phys_load(spec, cam, tim, where, where_len, err);
+  }
+  if (!btf_config_rig_phys_load(geom->name, cam, tim, where, where_len, NULL)) return 0;
+  *cam = btf_cam_model_default();
+  *tim = btf_timing_default();
+  if (where && where_len) snprintf(where, where_len, "built-in");
+  return 0;
 }

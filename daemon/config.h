@@ -20,7 +20,7 @@
 
 #include "core/core.h"
 #include "drivers/rig.h"
-#include "core/physics.h"
+#include "model/physics.h"
 
 #include <stddef.h>
 #include <stdint.h>

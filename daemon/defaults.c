@@ -8,25 +8,27 @@
  * `btf train` runs. Only the n_lv x c bases are kept, so memory is one
  * material (80 MB at `small`) plus the bases.
  *
- * Brightness for exposure planning: sim's brightness table (btf_expo_table,
- * the one plan `btf eval` and `btf plan --db` use too) of the code's
+ * Brightness for exposure planning: model.h's brightness table
+ * (btf_expo_table, planned through patterns/plan.h as `btf eval` and `btf
+ * plan --db` plan) of the code's
  * candidates over the same leathers, while each is in memory. A code whose
  * table is missing renders the leathers again for the table alone: a new
  * code never retrains the basis, so schedules planned on it stay valid.
  * It is measured data of the class, not a prediction through the basis.
  * Each schedule step carries its prediction, and the executor meters the
- * sample against it (sim.h's auto exposure).
+ * sample against it (model.h's auto exposure).
  *
  * Selection: patterns/ FAST (A-optimal greedy + guided exchange) with the
  * automatic λ, ended by a trial cap (select_trials), so the default
  * schedule is the same on every machine; select_time_s is only a safety cap
  * (the log says when it, not the trial cap, ended the selection). The schedule's predicted time
- * is the rig timing model's figure (sim's btf_timing_schedule) for the
+ * is the rig timing model's figure (model.h's btf_timing_schedule) for the
  * preset's [timing]. */
 #include "daemon/defaults.h"
 #include "daemon/classes.h"
 #include "config/config.h"
 #include "patterns/patterns.h"
+#include "patterns/plan.h"
 #include "sim/sim.h"
 #include "simscan/simscan.h"
 #include "solver/solver.h"
@@ -287,35 +289,6 @@ static int train_log(const btfd_config_t *cfg, const btf_rig_t *rig, const btfd_
   return rc;
 }
 
-typedef struct {
-  btf_expo_t expo;             /* no frame metered: the gains are 1 */
-  int n_pat;
-  double *bmax, *blow;
-  btf_error_t err;
-} plan_t;
-
-static int plan_brightness(void *user, const btf_rig_t *rig, const btf_code_t *code, int rot,
-                           int pat, double *pred_max, double *pred_low)
-{
-  plan_t *p = user;
-  size_t k = (size_t)rot * p->n_pat + pat;
-  *pred_max = p->bmax[k];
-  *pred_low = p->blow[k];
-  return 0;
-}
-
-/* The executor's first bracket for the step, before any frame is metered:
- * btf_expo_bracket at gains 1 (sim.h), so the schedule's exposures and its
- * predicted rig time are what an in-class sample gets. */
-static int plan_exposure(void *user, const btf_rig_t *rig, const btf_code_t *code, int rot,
-                         int pat, double *exposures_s, int *n_exp)
-{
-  plan_t *p = user;
-  size_t k = (size_t)rot * p->n_pat + pat;
-  return btf_expo_bracket(&p->expo, p->bmax[k], p->blow[k], NULL, 0, exposures_s, n_exp,
-                          &p->err);
-}
-
 static int read_brightness(const char *path, size_t n_cand, double *bmax, double *blow,
                            btf_error_t *err)
 {
@@ -350,16 +323,27 @@ static int build_schedule(const btfd_config_t *cfg, const btf_rig_t *rig, int n_
   btf_code_t code = {0};
   btf_schedule_t sched = {0};
   btf_sample_t *smp = NULL;
-  plan_t pl = {0};
+  btf_expo_table_t tab = {0};
+  btf_plan_t pl;
   btf_cam_model_t cam;
   btf_timing_t tim = btf_timing_default();
-  btf_timing_step_t *ts = NULL;
   double t0 = btf_now_s();
   int rc = btf_factor_read(basis_path, &f, err);
+  btf_plan_init(&pl, rig, f.U, f.d);
   if (!rc) rc = btf_code_from_spec(cfg->code, rig, &code, err);
   if (!rc) rc = btf_config_rig_phys_load(cfg->preset, &cam, &tim, NULL, 0, err);
-  if (!rc) rc = btf_expo_init(&pl.expo, &cam, &cfg->expo, err);
+  if (!rc) rc = btf_expo_check(&cfg->expo, err);
+  if (!rc) rc = btf_cam_check(&cam, err);
   if (rc) goto out;
+  /* patterns/plan.h's hooks, as `btf plan --db` and `btf eval` plan: the
+   * bracket is btf_expo_bracket at gains 1 (no frame metered yet), so the
+   * schedule's exposures and its predicted rig time are what an in-class
+   * sample gets */
+  pl.cam = cam;
+  pl.timing = tim;
+  pl.expo = cfg->expo;
+  pl.tables = &tab;
+  pl.n_tables = 1;
   if (!btf_rig_equal(&f.rig, rig)) {
     rc = btf_error_set(err, BTF_EMISMATCH, "%s: basis geometry differs from rig %s", basis_path,
                        rig->name);
@@ -380,15 +364,13 @@ static int build_schedule(const btfd_config_t *cfg, const btf_rig_t *rig, int n_
                        (size_t)n_rot_ok * code.n_pat);
     goto out;
   }
-  pl.n_pat = code.n_pat;
-  pl.bmax = malloc(n_cand * sizeof(double));
-  pl.blow = malloc(n_cand * sizeof(double));
+  if ((rc = btf_expo_table_init(&tab, code.name, rig->n_rot, code.n_pat, 1, err))) goto out;
   smp = malloc(n_s * sizeof *smp);
-  if (!pl.bmax || !pl.blow || !smp) {
+  if (!smp) {
     rc = btf_error_set(err, BTF_ENOMEM, "out of memory");
     goto out;
   }
-  if ((rc = read_brightness(bright_path, n_cand, pl.bmax, pl.blow, err))) goto out;
+  if ((rc = read_brightness(bright_path, n_cand, tab.max, tab.low, err))) goto out;
   if (atomic_load(&cancelled)) {
     rc = btf_error_set(err, BTF_ECANCELED, "defaults: schedule cancelled");
     goto out;
@@ -413,38 +395,25 @@ static int build_schedule(const btfd_config_t *cfg, const btf_rig_t *rig, int n_
                      "speed (raise select_time_s or lower select_trials)"
                    : stats.converged ? ", converged" : ", trial cap reached");
   btf_sched_opts_t o;
-  btf_sched_opts_default(&o);
-  o.exposure = plan_exposure;
-  o.exposure_user = &pl;
-  o.brightness = plan_brightness;
-  o.brightness_user = &pl;
+  btf_plan_sched_opts(&pl, &o);
   o.passes = cfg->passes;
   uint64_t bfp = btf_sched_basis_fingerprint(f.U, f.n_lv, f.d, f.sigma);
   rc = btf_sched_build(rig, &code, smp, n_s, stats.lambda, kappa, bfp, &o, &sched, err);
   if (rc) {
-    if (pl.err.code) btf_error_set(err, rc, "exposure planning: %s", pl.err.msg);
+    if (pl.last_err.code) btf_error_set(err, rc, "exposure planning: %s", pl.last_err.msg);
     goto out;
   }
-  ts = calloc(sched.n_steps, sizeof *ts);
-  if (!ts) {
-    rc = btf_error_set(err, BTF_ENOMEM, "out of memory");
-    goto out;
-  }
-  for (int i = 0; i < sched.n_steps; i++)
-    ts[i] = (btf_timing_step_t){sched.steps[i].rot, sched.steps[i].pat, sched.steps[i].n_exp,
-                                sched.steps[i].exposures_s};
-  rc = btf_timing_schedule(&tim, rig->rot_deg, rig->n_rot, ts, sched.n_steps, NULL,
-                           &sched.predicted_s, err);
+  /* the whole schedule through the timing model, not the sum of the
+   * per-step differences the hook gave (equal up to rounding) */
+  rc = btf_plan_schedule_time(&tim, &sched, NULL, &sched.predicted_s, err);
   if (!rc) rc = btf_sched_write(path, &sched, err);
   if (!rc)
     BTF_INFO("defaults", "schedule %s: %d steps, kappa %.3g, predicted rig time %.0f s (built "
              "in %.1f s)", path, sched.n_steps, kappa, sched.predicted_s, btf_now_s() - t0);
 out:
-  free(ts);
   free(smp);
-  free(pl.bmax);
-  free(pl.blow);
-  btf_expo_free(&pl.expo);
+  btf_expo_table_free(&tab);
+  btf_plan_free(&pl);
   btf_sched_free(&sched);
   btf_code_free(&code);
   btf_factor_free(&f);

@@ -19,7 +19,7 @@
  *   queue (a queue still full after a bounded grace wait
  *   fails the scan; solver-thread.c).
  * The settle overlaps the stage motion and the exposure set that way (the
- * dome, the table and the cameras are separate devices; sim/timing.c's
+ * dome, the table and the cameras are separate devices; model/timing.c's
  * model). The calls themselves are sequential in this one thread (rig.h:
  * one owner), so on hardware, where rig_s is wall time, the move and the
  * exposure set add up while the settle hides under them; the sim charges

@@ -17,7 +17,7 @@
 
 #include "daemon/scan.h"
 #include "patterns/patterns.h"
-#include "sim/sim.h"
+#include "model/model.h"
 #include "solver/solver.h"
 
 #include <pthread.h>

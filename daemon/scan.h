@@ -34,7 +34,7 @@
 
 #include "core/core.h"
 #include "drivers/rig.h"
-#include "core/physics.h"
+#include "model/physics.h"
 #include "solver/solver.h"
 
 #include <stdint.h>

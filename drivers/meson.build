@@ -1,10 +1,10 @@
 # drivers/: the rig interface (rig.h), its composer and backends. The
-# simulator and the fault shim need nothing beyond core, sim and config;
+# simulator and the fault shim need nothing beyond core, model and sim;
 # each hardware backend joins behind its meson feature and defines
 # BTF_HAVE_<LIB> for rig.c's tables.
 drivers_src = ['rig.c', 'rig-sim.c', 'rig-fault.c']
 drivers_args = []
-drivers_deps = [core_dep, sim_dep, config_dep, m_dep, thread_dep]
+drivers_deps = [core_dep, model_dep, sim_dep, m_dep, thread_dep]
 if modbus_dep.found()
   drivers_src += ['rig-modbus.c']
   drivers_args += ['-DBTF_HAVE_MODBUS']

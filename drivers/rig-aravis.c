@@ -103,7 +103,7 @@
 #include "drivers/rig.h"
 #include "drivers/rig-private.h"
 #include "drivers/rectify.h"
-#include "sim/sim.h"
+#include "model/model.h"
 
 #include <arv.h>
 #include <arpa/inet.h>

@@ -26,7 +26,7 @@
  * "sim.cache_mb", default 1024 MiB, at least one rotation): a schedule
  * ordered by rotation reads or renders each view once.
  *
- * Time. Every op reports the timing model's rig time (core/physics.h: the
+ * Time. Every op reports the timing model's rig time (model/physics.h: the
  * owner's cfg->sim_tim, read from "sim.rig" or its preset's rig file, else
  * the built-in defaults; the camera model likewise), and the world keeps a
  * rig clock, the sum of every
@@ -39,7 +39,7 @@
  * the exposure differs from the cameras' current one) after the rig time
  * spent since the step began (the last latch or the end of the last shot:
  * the stage moving meanwhile; the cameras are another device, so the set
- * runs in parallel with the motion, as in sim/timing.c); shoot = per
+ * runs in parallel with the motion, as in model/timing.c); shoot = per
  * exposure exposure_set_s (when it differs from the cameras' current one,
  * so not for a prepared first frame), trigger_s, the exposure, readout_s.
  * In the executor's order (apply, home/move, prepare, wait_ready, shoot)

@@ -33,7 +33,7 @@
 #define BTF_RIG_H
 
 #include "core/core.h"
-#include "core/physics.h"
+#include "model/physics.h"
 
 #include <stdint.h>
 
@@ -54,7 +54,7 @@ typedef struct btf_rigdev_cfg {
   const btf_rig_t *rig;        /* geometry (copied by the backends that need it) */
   const btf_kv_t *kv;          /* settings, see above */
   const char *state_dir;       /* for backends that cache (the sim's material) */
-  /* The rig's physics for the simulated devices (core/physics.h), resolved
+  /* The rig's physics for the simulated devices (model/physics.h), resolved
    * by the owner, which reads the rig file's [camera] and [timing] (btfd:
    * sim.rig, else its preset); NULL: the built-in defaults. Copied. */
   const btf_cam_model_t *sim_cam;

@@ -172,3 +172,11 @@ int btf_sim_frame_views(const btf_rig_t *rig, const float *const *views, int rot
   return frame_impl(&src, rig, rot, cam, drive, n_exp, exposures_s, cm, tm, seed, noise_free,
                     out, err);
 }
+
+uint64_t btf_sim_step_seed(uint64_t seed, int step)
+{
+  uint64_t z = seed + 0x9e3779b97f4a7c15ULL * ((uint64_t)step + 1);
+  z = (z ^ (z >> 30)) * 0xbf58476d1ce4e5b9ULL;
+  z = (z ^ (z >> 27)) * 0x94d049bb133111ebULL;
+  return z ^ (z >> 31);
+}

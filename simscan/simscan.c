@@ -6,6 +6,7 @@
  * `small`, about 12 s with its posterior) and the held-out check's (one
  * MAP fit more). */
 #include "simscan/simscan.h"
+#include "sim/sim.h"
 
 #include <math.h>
 #include <stdlib.h>

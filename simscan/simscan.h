@@ -22,7 +22,7 @@
 
 #include "core/core.h"
 #include "patterns/patterns.h"
-#include "sim/sim.h"
+#include "model/model.h"
 #include "solver/solver.h"
 
 /* Y (n_steps*n_cam x n_tx, row step*n_cam + cam): merged radiance; mask

@@ -16,6 +16,7 @@ add_test_setup('asan',
   timeout_multiplier : 5,
   exclude_suites : ['preload'])
 subdir('core')
+subdir('model')
 subdir('solver')
 subdir('sim')
 subdir('drivers')
@@ -26,7 +27,7 @@ subdir('tools')
 subdir('systemd')
 subdir('e2e')
 
-# includes point only down DESIGN.md §2's table (issue 22, item 1)
+# includes point only down docs/architecture.md's table
 test('layers', find_program('check-layers.sh'), args : [meson.project_source_root()],
      suite : 'unit', timeout : 30)
 test('layers-fails', find_program('check-layers-fails.sh'), args : [meson.project_source_root()],

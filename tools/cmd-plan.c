@@ -1,9 +1,9 @@
 /* cmd-plan.c — `btf plan`: sample selection plus the schedule the rig runs.
  *
  * The basis file gives the geometry (U's rows are in the rig layout); --rig
- * gives the camera and timing records of the rig file (core/physics.h) and
+ * gives the camera and timing records of the rig file (model/physics.h) and
  * must describe the same geometry. Selection minimises κ_λ(S M U Σ)
- * (patterns.h); the schedule's brackets come from tools/plan.c's brightness
+ * (patterns.h); the schedule's brackets come from patterns/plan.c's brightness
  * prediction (--db: sim's brightness table over a database, the prediction
  * btfd's defaults and btf eval use; --prior: a stored BTF of the class;
  * else the basis's first component at --median-radiance), planned as
@@ -12,7 +12,7 @@
  * measured at).
  */
 #include "tools/btf-tool.h"
-#include "tools/plan.h"
+#include "patterns/plan.h"
 
 #include <errno.h>
 #include <getopt.h>
@@ -176,7 +176,7 @@ int cmd_plan(int argc, char **argv)
   int n_rot_ok = rig->n_rot;
   btf_plan_init(&plan, rig, f.U, f.d);
   char where[512];
-  if (btf_plan_rig_phys(rig_spec, rig, &plan.cam, &plan.timing, where, sizeof where, &err)) {
+  if (btf_config_rig_phys_for(rig_spec, rig, &plan.cam, &plan.timing, where, sizeof where, &err)) {
     fprintf(stderr, "btf plan: --rig: %s\n", err.msg);
     goto done;
   }

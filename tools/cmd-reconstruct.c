@@ -54,7 +54,7 @@
  * in the result's meta. No frame at all is an error.
  */
 #include "tools/btf-tool.h"
-#include "tools/plan.h"
+#include "patterns/plan.h"
 
 #include <getopt.h>
 #include <jansson.h>

@@ -8,11 +8,11 @@
  * HDR merge (btf_sim_frame_views). Exposures are btfd's executor's (sim.h's
  * auto exposure): the step's bracket from its prediction and the gains
  * metered so far, and retakes of a saturated step, each retake r a shot of
- * its own with seed btf_plan_step_seed(step seed, r). The frame's flags are
+ * its own with seed btf_sim_step_seed(step seed, r). The frame's flags are
  * the merge's (saturated / dark), its rig time the timing model's at the
- * end of the step with the exposures taken (tools/plan.c), so
+ * end of the step with the exposures taken (patterns/plan.c), so
  * reconstructing the first k frames is what the rig would know k frames
- * in. Noise of step k comes from btf_plan_step_seed(seed, k) only: one step
+ * in. Noise of step k comes from btf_sim_step_seed(seed, k) only: one step
  * re-simulated after the same frames gives the same frame.
  *
  * Streaming: the views of one rotation (n_cam blocks of n_led x n_tx) are
@@ -20,7 +20,8 @@
  * each view is read once (n_cam x 37 MB at `paper`).
  */
 #include "tools/btf-tool.h"
-#include "tools/plan.h"
+#include "patterns/plan.h"
+#include "sim/sim.h"
 
 #include <getopt.h>
 #include <math.h>
@@ -117,7 +118,7 @@ int cmd_simulate(int argc, char **argv)
   btf_cam_model_t cam;
   btf_timing_t tim;
   char where[512];
-  if (btf_plan_rig_phys(rig_spec, rig, &cam, &tim, where, sizeof where, &err)) {
+  if (btf_config_rig_phys_for(rig_spec, rig, &cam, &tim, where, sizeof where, &err)) {
     fprintf(stderr, "btf simulate: --rig: %s\n", err.msg);
     goto done;
   }
@@ -182,8 +183,8 @@ int cmd_simulate(int argc, char **argv)
     /* shot r = 0 the bracket, r > 0 retake r (one exposure, its own seed) */
     for (int r = 0, first = 0;; r++) {
       btf_sim_frame_t sf;
-      uint64_t sseed = btf_plan_step_seed(seed, k);
-      if (r) sseed = btf_plan_step_seed(sseed, r);
+      uint64_t sseed = btf_sim_step_seed(seed, k);
+      if (r) sseed = btf_sim_step_seed(sseed, r);
       if (btf_sim_frame_views(rig, (const float *const *)views, step->rot, -1, drive,
                               step->n_exp - first, step->exposures_s + first, &cam, NULL, sseed,
                               noise_free, &sf, &err)) {

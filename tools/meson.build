@@ -1,12 +1,4 @@
 # tools/: the `btf` command line.
-# plan.c (the exposure and timing hooks of schedules, tools/plan.h) is a
-# library of its own so that tests and `btf eval` link the same code.
-btf_plan_lib = static_library('btfplan', 'plan.c',
-  include_directories : top_inc,
-  dependencies : [patterns_dep, sim_dep, config_dep, core_dep, openblas_dep, lapacke_dep, m_dep])
-btf_plan_dep = declare_dependency(link_with : btf_plan_lib, include_directories : top_inc,
-  dependencies : [patterns_dep, sim_dep, config_dep, core_dep, openblas_dep, lapacke_dep, m_dep])
-
 # cairo: the plots and image strips of `btf eval` (plot.c).
 cairo_dep = dependency('cairo')
 # libcurl: `btf scan`, the daemon's REST client (cmd-scan.c).
@@ -18,7 +10,7 @@ btf_exe = executable('btf',
   'cmd-plan.c', 'cmd-simulate.c', 'cmd-reconstruct.c', 'cmd-render.c',
   'cmd-eval.c', 'eval-paradigms.c', 'eval-report.c', 'eval-unknown.c', 'eval-classes.c', 'plan-k.c', 'plot.c', 'cmd-scan.c', 'cmd-score.c',
   include_directories : top_inc,
-  dependencies : [curl_dep, cairo_dep, btf_plan_dep, simscan_dep, solver_dep, sim_dep, config_dep, core_dep, openblas_dep,
+  dependencies : [curl_dep, cairo_dep, simscan_dep, solver_dep, sim_dep, config_dep, core_dep, openblas_dep,
                   jansson_dep],
   install : true)
 

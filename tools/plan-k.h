@@ -7,7 +7,7 @@
  * Model. A sample (rot, pat) lights the LEDs of row pat of a code at full
  * drive; camera cam then sees truth[col] = sum_led P[pat,led] B[lv(rot,cam,
  * led)][col]. Its exposure bracket is planned (btf_cam_plan_bracket, SNR 20)
- * by tools/plan.h's hooks from the same sum over a *prediction* of B (the
+ * by patterns/plan.h's hooks from the same sum over a *prediction* of B (the
  * evaluation gives it the training database's mean BTF, never the sample
  * being measured). Each exposure goes through
  * btf_cam_expose (Poisson shot, read noise, 12-bit ADC, clipping) and the
@@ -35,7 +35,7 @@
  * pair was dominated by arc-5 alone. At the smallest n_s (rows ~1.1 d)
  * neither metric ranks better than 56-78%: there the pick is a guess.
  *
- * Exposures and timing are tools/plan.h's (btf_plan_t, the caller's, with
+ * Exposures and timing are patterns/plan.h's (btf_plan_t, the caller's, with
  * its prior set); the reconstruction is btf_recon_opts_product's (solver.h).
  */
 #ifndef BTF_PLAN_K_H
@@ -43,9 +43,9 @@
 
 #include "core/core.h"
 #include "patterns/patterns.h"
-#include "sim/sim.h"
+#include "model/model.h"
 #include "solver/solver.h"
-#include "tools/plan.h"
+#include "patterns/plan.h"
 
 /* What the rig time is made of (counted over the steps, for reports). */
 typedef struct btf_plank_time {

@@ -134,7 +134,7 @@ static void t_full(void)
   CHECK(st.rig_elapsed_s > 30);             /* homing alone is 30 s of rig time */
   {
     /* The sim's ops (apply to the latch, home/move, prepare, wait_ready,
-     * shoot: their own clock) sum to sim/timing.c's overlapped model of
+     * shoot: their own clock) sum to model/timing.c's overlapped model of
      * the same steps, with the sim's default timing. */
     btf_timing_step_t *ts = calloc((size_t)fx.sched.n_steps, sizeof *ts);
     for (int k = 0; ts && k < fx.sched.n_steps; k++)

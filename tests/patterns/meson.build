@@ -1,4 +1,4 @@
-# tests for patterns/
+# tests for patterns/ (plan: the exposure and timing hooks of schedules)
 #
 # unit: S-matrix identities and κ against an independent SVD, K-limited row
 # weights, κ of a selection against dgesvd, argument errors.
@@ -10,6 +10,7 @@ patterns_tests = {
   'select-properties' : 'properties',
   'select-relative' : 'properties',
   'schedule' : 'unit',
+  'plan' : 'unit',
 }
 foreach t, suite : patterns_tests
   test(t, executable('test-' + t, 'test-' + t + '.c',

@@ -14,14 +14,11 @@ test_sim_db = executable('test-sim-db', 'test-sim-db.c',
 # 'slow': scripts/test --quick leaves these out (CI runs them)
 test('sim-db-small', test_sim_db, suite : ['sim', 'slow'], timeout : 600)
 
-# rig physics: camera noise, HDR merge, timing and its calibration
+# rig physics: camera noise, HDR merge (timing: tests/model)
 test('camera', executable('test-camera', 'test-camera.c',
        include_directories : test_inc, dependencies : [sim_dep, core_dep]),
      suite : ['unit', 'properties'], timeout : 60)
 test('hdr', executable('test-hdr', 'test-hdr.c',
-       include_directories : test_inc, dependencies : [sim_dep, core_dep]),
-     suite : ['unit', 'properties'], timeout : 60)
-test('timing', executable('test-timing', 'test-timing.c',
        include_directories : test_inc, dependencies : [sim_dep, core_dep]),
      suite : ['unit', 'properties'], timeout : 60)
 test('frame', executable('test-frame', 'test-frame.c',

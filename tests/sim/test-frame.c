@@ -51,7 +51,7 @@ int main(void)
   }
   CHECK(ok_truth);
   CHECK(ok_rad);
-  /* Rig time (sim/timing.c): LED switch 0.05, then max(settle 1.5, the
+  /* Rig time (model/timing.c): LED switch 0.05, then max(settle 1.5, the
    * first exposure set 0.15) = 1.55 before the first trigger; per exposure
    * 0.01 + t + 0.08, every one after the first with its own set 0.15. */
   double t_ref = 1.55;

@@ -4,18 +4,15 @@ test('config', executable('test-config', 'test-config.c',
      args : [meson.project_source_root() / 'config' / 'rigs'], suite : 'unit')
 test('cli', find_program('cli.sh'), args : [btf_exe, btfd_exe, meson.project_version()],
      suite : 'unit', timeout : 300)
-test('plan', executable('test-plan', 'test-plan.c',
-       include_directories : [top_inc, test_inc], dependencies : [btf_plan_dep]),
-     suite : 'unit', timeout : 60)
 test('expo', executable('test-expo', 'test-expo.c', '../../tools/plan-k.c',
        '../../tools/db.c',
        include_directories : [top_inc, test_inc],
-       dependencies : [btf_plan_dep, simscan_dep, solver_dep, sim_dep, patterns_dep, core_dep, config_dep]),
+       dependencies : [simscan_dep, solver_dep, sim_dep, patterns_dep, core_dep, config_dep]),
      suite : 'unit', timeout : 60)
 test('plank', executable('test-plank', 'test-plank.c', '../../tools/plan-k.c',
        '../../tools/db.c',
        include_directories : [top_inc, test_inc],
-       dependencies : [btf_plan_dep, simscan_dep, solver_dep, sim_dep, patterns_dep, core_dep]),
+       dependencies : [simscan_dep, solver_dep, sim_dep, patterns_dep, core_dep]),
      suite : 'unit', timeout : 30)
 test('eval', executable('test-eval', 'test-eval.c',
        include_directories : [top_inc, test_inc], dependencies : [patterns_dep]),

@@ -93,7 +93,7 @@
  */
 #include "config/config.h"
 #include "core/core.h"
-#include "sim/sim.h"
+#include "model/model.h"
 
 #include <arpa/inet.h>
 #include <errno.h>

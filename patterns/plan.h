@@ -1,10 +1,11 @@
 /* plan.h — the rig model wired into schedules: exposure brackets predicted
- * from the basis, and step times from sim's timing model.
+ * from the basis or from brightness tables, and step times from the timing
+ * model (model/model.h).
  *
- * patterns/ may not depend on sim/ (DESIGN §2), so the hooks that
- * btf_sched_build calls (btf_sched_exposure_fn, btf_sched_time_fn) live
- * here, in tools/, where both are visible. `btf plan`, `btf simulate` and
- * `btf eval` share them.
+ * The hooks btf_sched_build calls (btf_sched_brightness_fn,
+ * btf_sched_exposure_fn, btf_sched_time_fn) for every schedule btfd and the
+ * CLI plan: btfd's defaults (tables of the class's training materials),
+ * `btf plan`, `btf simulate` and `btf eval`.
  *
  * Brightness prediction. A sample (rot, pat) gives camera cam the image
  *   y[cam][col] = sum_led P[pat,led] B[lv(rot,cam,led)][col] = a_cam . v_col
@@ -22,9 +23,9 @@
  *    camera is alike, so the bracket spans only the spread over cameras.
  * The predicted images Y = A Vp (n_cam x n_p) give btf_cam_brightness's
  * brightest value and low_frac quantile. Or, with p->tables, the brightness
- * comes from sim's tables of the training materials' exact images (the
+ * comes from model.h's tables of the training materials' exact images (the
  * prediction btfd's defaults use). Each step of a schedule stores that
- * prediction, and its bracket is sim.h's btf_expo_bracket of it before any
+ * prediction, and its bracket is model.h's btf_expo_bracket of it before any
  * frame is metered (first exposure puts the brightest at 80% of the linear
  * range, last gives the low quantile snr_target): the plan btfd's executor
  * starts from and then meters. A prediction with no positive value (a
@@ -38,12 +39,12 @@
  * per-step times sum exactly to btf_timing_schedule of the whole schedule,
  * and a schedule's predicted_s is the rig model's figure.
  */
-#ifndef BTF_TOOLS_PLAN_H
-#define BTF_TOOLS_PLAN_H
+#ifndef BTF_PATTERNS_PLAN_H
+#define BTF_PATTERNS_PLAN_H
 
 #include "core/core.h"
 #include "patterns/patterns.h"
-#include "sim/sim.h"
+#include "model/model.h"
 
 typedef struct btf_plan {
   const btf_rig_t *rig;   /* not owned */
@@ -53,9 +54,9 @@ typedef struct btf_plan {
   int n_prior;
   btf_cam_model_t cam;
   btf_timing_t timing;
-  btf_expo_opts_t expo;   /* auto exposure (sim.h): btf_expo_opts_default() */
+  btf_expo_opts_t expo;   /* auto exposure (model.h): btf_expo_opts_default() */
   /* When set (not owned), the brightness comes from these tables of
-   * candidates (sim.h btf_expo_table_t: the training materials' exact
+   * candidates (model.h btf_expo_table_t: the training materials' exact
    * images, what btfd's defaults use), the one named like the schedule's
    * code, instead of the prior; a code without one is BTF_EMISMATCH. */
   const btf_expo_table_t *tables;
@@ -81,7 +82,7 @@ int btf_plan_predict(const btf_plan_t *p, const btf_code_t *code, int rot, int p
  * the table's entry, or btf_cam_brightness of the prior's images. */
 int btf_plan_brightness(const btf_plan_t *p, const btf_code_t *code, int rot, int pat,
                         double *pred_max, double *pred_low, btf_error_t *err);
-/* The bracket for sample (rot, pat): sim.h's btf_expo_bracket of that
+/* The bracket for sample (rot, pat): model.h's btf_expo_bracket of that
  * brightness before any frame is metered (what the executor's first
  * bracket of an in-class sample is). */
 int btf_plan_bracket(const btf_plan_t *p, const btf_code_t *code, int rot, int pat,
@@ -107,17 +108,5 @@ void btf_plan_sched_opts(btf_plan_t *p, btf_sched_opts_t *o);
  * homing, *total_s the whole. */
 int btf_plan_schedule_time(const btf_timing_t *t, const btf_schedule_t *s, double *end_s,
                            double *total_s, btf_error_t *err);
-
-/* Per-step noise seed of a simulated capture: splitmix64 of (seed, step),
- * so a step's frame does not depend on which other steps were simulated. */
-uint64_t btf_plan_step_seed(uint64_t seed, int step);
-
-/* Camera and timing records for a rig: spec (a preset name or a rig file,
- * config/) when given, which must then describe geometry geom (BTF_EMISMATCH
- * naming both otherwise); without spec, the rig file named like geom, or
- * the built-in records for a geometry without one (imported, custom).
- * where receives the file used or "built-in". */
-int btf_plan_rig_phys(const char *spec, const btf_rig_t *geom, btf_cam_model_t *cam,
-                      btf_timing_t *tim, char *where, size_t where_len, btf_error_t *err);
 
 #endif

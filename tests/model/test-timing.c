@@ -3,7 +3,7 @@
  * about a day (within 20% of 24 h) and the sparse multiplexed one minutes.
  * The calibration figures are the ones derived by hand in docs/rig-model.md
  * (written out here as numbers), not the code's own output. */
-#include "sim/sim.h"
+#include "model/model.h"
 #include "tests/check.h"
 
 #include <stdlib.h>

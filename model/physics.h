@@ -1,10 +1,10 @@
 /* physics.h — parameter records of the rig physics: the camera and the
  * timing model (types and built-in defaults only, no code to link).
  *
- * In core/, below every module, because the rig's model is read by config/
- * (the [camera] and [timing] sections of a rig file), planned with by
+ * In model/, below every module but core, because the rig's model is read by
+ * config/ (the [camera] and [timing] sections of a rig file), planned with by
  * patterns/ and sim/, and run by the drivers and the daemon; the code that
- * uses these records (noise, brackets, timing) is sim/'s. The built-in defaults here
+ * uses these records (brackets, timing) is model.h's, the noise sim/'s. The built-in defaults here
  * are what the shipped config/rigs/NAME.ini files state; tests/tools/test-config.c
  * holds the files to them. docs/rig-model.md says where every number comes
  * from and shows the arithmetic of the one-day dense protocol.
@@ -13,8 +13,8 @@
  * _deg degrees. Radiance is the BTF's unit (radiance per unit LED irradiance,
  * sim.h), at full LED drive.
  */
-#ifndef BTF_CORE_PHYSICS_H
-#define BTF_CORE_PHYSICS_H
+#ifndef BTF_MODEL_PHYSICS_H
+#define BTF_MODEL_PHYSICS_H
 
 /* Camera (one of the 11; all are alike). A pixel collects
  *   mean_e = (scale_e_per_s * radiance + dark_e_per_s) * exposure_s
@@ -76,7 +76,7 @@ static inline btf_timing_t btf_timing_default(void)
   return t;
 }
 
-/* Auto exposure (sim/exposure.c, sim.h's btf_expo_*): how a step's bracket
+/* Auto exposure (model/exposure.c, model.h's btf_expo_*): how a step's bracket
  * is planned from the predicted brightness and the metered gains, and when
  * a saturated step is retaken. One record for btfd's executor, `btf
  * simulate`, `btf plan` and `btf eval`, so they plan alike. */

@@ -1,4 +1,4 @@
-/* test-plan.c — the schedule hooks of tools/plan.c.
+/* test-plan.c — the schedule hooks of patterns/plan.c.
  *
  * - Brightness: for a BTF that lies in the basis's span (B = U V, all
  *   entries > 0), the prior from B recovers V, so the predicted images of a
@@ -9,11 +9,11 @@
  *   single-LED predictions is the requested median radiance.
  * - Timing: a schedule built with the hooks has predicted_s equal to the
  *   timing model's figure for the whole schedule, and a two-step schedule's
- *   time equals the hand sum of the model's terms (core/physics.h defaults).
+ *   time equals the hand sum of the model's terms (model/physics.h defaults).
  * - A prior that predicts nothing bright fails the build, naming the step.
  */
 #include "check.h"
-#include "tools/plan.h"
+#include "patterns/plan.h"
 
 #include <stdlib.h>
 #include <string.h>

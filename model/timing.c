@@ -1,4 +1,4 @@
-/* timing.c — rig time of a schedule (sim.h, parameters in core/physics.h).
+/* timing.c — rig time of a schedule (model.h, parameters in physics.h).
  *
  * Model: the dome, the turntable and the cameras are separate devices, and
  * the executor overlaps what can overlap (daemon/executor.c: apply latches
@@ -26,7 +26,7 @@
  * Invariant: the total is the sum of the listed terms and maxima exactly,
  * so a test can redo it by hand.
  */
-#include "sim/sim.h"
+#include "model/model.h"
 
 #include <math.h>
 

@@ -1,13 +1,13 @@
 /* exposure.c — auto exposure: the one plan of brackets, metering and retakes
  * that btfd's executor, `btf simulate`, `btf plan` and `btf eval` share
- * (model in sim.h, btf_expo_*; options in physics.h).
+ * (model.h's btf_expo_*; options in physics.h).
  *
  * Precision: gains and brightness in float64; the quantile of a merged
  * frame is a quickselect on a float32 copy (btf_cam_brightness). Cost per
  * metered frame: O(n) in its entries, a copy of n floats. The brightness
  * table costs one n_pat x n_led x n_tx SGEMM per view and material.
  */
-#include "sim/sim.h"
+#include "model/model.h"
 
 #include <cblas.h>
 #include <math.h>

@@ -1,4 +1,4 @@
-/* plan.c — exposure and timing hooks for schedules (model in plan.h).
+/* plan.c — the exposure and timing hooks of schedules (plan.h).
  *
  * Precision: rows of S M U and the prior's normal equations in float64,
  * predicted images rounded to float32 for btf_cam_brightness. Cost per
@@ -7,8 +7,7 @@
  * 50-sample schedule is well under a second; the prior from a reference
  * BTF is one n_lv x d x n_tx product (2.6 Gflop at `small`).
  */
-#include "tools/plan.h"
-#include "config/config.h"
+#include "patterns/plan.h"
 
 #include <cblas.h>
 #include <lapacke.h>
@@ -261,38 +260,4 @@ int btf_plan_schedule_time(const btf_timing_t *t, const btf_schedule_t *s, doubl
   if (!rc) rc = btf_timing_schedule(t, s->rot_deg, s->n_rot, ts, s->n_steps, NULL, total_s, err);
   free(ts);
   return rc;
-}
-
-uint64_t btf_plan_step_seed(uint64_t seed, int step)
-{
-  uint64_t z = seed + 0x9e3779b97f4a7c15ULL * ((uint64_t)step + 1);
-  z = (z ^ (z >> 30)) * 0xbf58476d1ce4e5b9ULL;
-  z = (z ^ (z >> 27)) * 0x94d049bb133111ebULL;
-  return z ^ (z >> 31);
-}
-
-int btf_plan_rig_phys(const char *spec, const btf_rig_t *geom, btf_cam_model_t *cam,
-                      btf_timing_t *tim, char *where, size_t where_len, btf_error_t *err)
-{
-  if (spec) {
-    btf_rig_t r = {0};
-    int rc = btf_config_rig_load(spec, &r, where, where_len, err);
-    if (rc) return rc;
-    if (!btf_rig_equal(&r, geom)) {
-      rc = btf_error_set(err, BTF_EMISMATCH,
-                         "rig %s (%d LEDs x %d cameras x %d rotations, %dx%d texels) is not the "
-                         "geometry of the data (%d x %d x %d, %dx%d)",
-                         spec, r.n_led, r.n_cam, r.n_rot, r.width, r.height, geom->n_led,
-                         geom->n_cam, geom->n_rot, geom->width, geom->height);
-      btf_rig_free(&r);
-      return rc;
-    }
-    btf_rig_free(&r);
-    return btf_config_rig_phys_load(spec, cam, tim, where, where_len, err);
-  }
-  if (!btf_config_rig_phys_load(geom->name, cam, tim, where, where_len, NULL)) return 0;
-  *cam = btf_cam_model_default();
-  *tim = btf_timing_default();
-  if (where && where_len) snprintf(where, where_len, "built-in");
-  return 0;
 }
