@@ -288,23 +288,9 @@ int btf_code_klimited(int n_led, int K, uint64_t seed, btf_code_t *c, btf_error_
  * dark, so their values stay close and the sum informs every member. A
  * compact blob of nearest LEDs mixes inclinations and so hides a grazing LED
  * under its brighter neighbour from the next ring up.
- *   Measured at `small` (fold leather-11: bases trained on the other 11,
- *   btf plan / simulate with noise / reconstruct --log-basis, gamma 0, the
- *   best lambda of 0.02-0.2 each), n_s 50; log-RMSE, mean relative, rig
- *   time. The log basis's projection: 0.0501, 0.097.
- *     single LEDs (klimit-1)       0.094  0.21  1573 s
- *     circulant klimit-2           0.161  1.25   855 s
- *     5 nearest LEDs (a blob)      0.153  1.12   511 s
- *     arc-2                        0.096  0.20  1190 s
- *     arc-5                        0.086  0.21   991 s
- *     arc-10                       0.110  0.40   745 s
- *   Fold leather-05 (projection 0.064, 0.155): arc-5 0.102 0.62 1062 s,
- *   single LEDs 0.108 0.99 1643 s.
- *   So arc-5 beats single LEDs in both errors at 63% of their rig time,
- *   and stays within 2x the projection's log-RMSE, which no spread-out
- *   code reached (docs/eval-small: 2.9x at K = 2). The slowest steps are
- *   grazing arcs at the exposure cap, which is why the time falls by less
- *   than K. */
+ * At `small` arc-5 beat single LEDs in both errors at 63% of their rig
+ * time, within 2x the log projection's log-RMSE, which no spread-out code
+ * reached (docs/perf/patterns.md, "arcs"). */
 #define ARC_RING_TOL (BTF_RIG_RING_TOL_DEG * M_PI / 180)
 
 typedef struct arc_led {

@@ -53,12 +53,8 @@
  * guide_refresh). A duplicated candidate has K_c ≈ 0 once its twin is in,
  * so it is never picked while an independent one remains.
  *
- * Measured (bench-select, `small`, random orthonormal U, σ 1..1e-3, 5 s
- * each, medians of 3 seeds, 2 shared vCPUs under load): κ exchange / fast =
- * 0.97 (n_s 12), 0.99 (25), 1.10 (50); fast's greedy alone takes 0.7-2.4 s.
- * On this basis a random start is already within ~35% of what either
- * reaches, so the methods end close; on `tiny` fast is 15-35% lower at
- * equal time (test-select-properties).
+ * FAST ends close to the paper's exchange at equal time on `small` and
+ * lower on `tiny` (docs/perf/patterns.md, "select"; bench-select).
  */
 #include "patterns/patterns.h"
 

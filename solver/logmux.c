@@ -27,12 +27,8 @@
  *     * median of the unmasked y. They agree with the log residual to first
  *     order, but cap an undershoot at 1 while an overshoot grows without
  *     bound, and give a dark, noisy reading the weight 1 / eps_y.
- *     Measured at `small` (fold leather-11, n_s 50, gamma 0, noise):
- *     single LEDs at lambda 0.3 gave log-RMSE 0.125 (relative) against
- *     0.102 (log), mean relative 0.24 against 0.28; K = 2 at 0.02 0.153
- *     against 0.153, the S-matrix 0.247 against 0.247. At `tiny` (btf
- *     eval, 12 folds) every 4L row improved, the S-matrix at n_s 46 from
- *     0.92 / 0.297 to 0.49 / 0.206, and the eval ran in 32 s instead of 76.
+ *     The log residual won or tied at every point measured
+ *     (docs/perf/solver.md, "logmux: the residual").
  *   Either way a sum is as bright as its brightest term (an absolute fit
  *   would let highlights decide); the Jacobian row is omega_i sum_k w_ik
  *   (x_l + eps) u_l with omega_i = 1 / (yh_i + eps W_i) for the log
@@ -75,23 +71,17 @@
  * trades a bias of 1.5 v in ln x (log-RMSE) for the overshoots that
  * dominate a mean of squared relative errors. btf_logmux_shrink applies
  * exp(-gamma v); `btf eval` picks gamma with lambda on a training leather.
- * Measured there (`small`, the training proxy of fold 0 at n_s 13, lambda
- * 0.02): mean relative 6.09 (MAP), 2.12 at gamma 1.5, 1.05 at 3; log-RMSE
- * 0.261, 0.231, 0.250 -- the MAP overshoots in log space too, where rows
- * are unseen. The proxy picks gamma 3 to 6 (n_s 13 to 50), so the Laplace
- * variance reads 2-4x smaller than the errors it should describe. On the
- * held-out leathers at n_s 50: mean relative 4.96 -> 1.56, log-RMSE 0.228
- * -> 0.226 (docs/eval-small/eval.md, 4L rows).
+ * The proxy picks gamma 3 to 6 (n_s 13 to 50), so the Laplace variance
+ * reads 2-4x smaller than the errors it should describe. On the held-out
+ * leathers the shrink lowers the mean relative error about 3x at an
+ * unchanged log-RMSE (docs/perf/solver.md, "logmux: the shrink").
  *
  * Cost per texel and iteration: forward 2 n_need d, J m nnz_row d, Gram m d^2,
  * solve d^3 / 3. At `small` (m 550, d 128, QR199 100 LEDs per row) ~16 Mflop,
- * ~5-8 evaluations per texel. The Jacobian was a scalar axpy loop per texel
- * and took most of it; it is now one DGEMM per measurement over the
- * block's texels (jacobian_batch), and the posterior's product with all
- * n_lv rows a float32 triangular multiply. bench-logmux (synthetic, `small`
- * size, n_s 50, 1 thread, median of 3): fit 14.1 s -> 5.2 s (2.7x), fit +
- * posterior 31.8 s -> 12.0 s (2.6x); the fit is bitwise the same, the
- * variance within 1.6e-7.
+ * ~5-8 evaluations per texel. The Jacobian is one DGEMM per measurement
+ * over the block's texels (jacobian_batch), and the posterior's product
+ * with all n_lv rows a float32 triangular multiply (bench-logmux;
+ * docs/perf/solver.md, "logmux: batching").
  * At `paper` (m 4400 at n_s 400, d 1024, 16384 texels) the Gram alone is
  * m d^2 = 4.6 Gflop per texel and evaluation, ~6e14 flop for 8: hours, not
  * the seconds of the linear solve. It is an offline reconstruction there,

@@ -29,26 +29,19 @@
 #include <stdlib.h>
 #include <string.h>
 
-/* Measured at `small` (fold leather-11, n_s 50, mean relative error /
- * log-RMSE): on the S-matrix btf eval picks 0.02 at nearly every point;
- * with single LEDs and log residuals (logmux.c), gamma 0, 0.1 gave 0.32 /
- * 0.105, 0.2 0.28 / 0.099 and 0.5 0.30 / 0.112, and btf eval's pick on the
- * training proxy was 0.2 at every n_s of both folds. A sum of several LEDs
- * is measured at a better relative noise than a single dim LED, and the
- * shrink (gamma) rather than the prior tames its fit's overshoots. */
+/* The default priors of the log fit: a sum of several LEDs is measured at
+ * a better relative noise than a single dim LED, and the shrink (gamma)
+ * rather than the prior tames its fit's overshoots; btf eval's pick
+ * agreed (docs/perf/solver.md, "logresult: lambda"). */
 #define LOGFIT_LAMBDA_MUX 0.02
 #define LOGFIT_LAMBDA_SINGLE 0.2
 
 /* Why the arc rule: a sum of LEDs of one ring (patterns.h's arcs) informs
  * each member almost as a single LED does, so it wants a prior near the
- * single-LED one, weakening with the LEDs per row. Measured at `small` (fold
- * leather-11, n_s 50, gamma 3, the product's shrink; log-RMSE / mean
- * relative at lambda 0.02, 0.05, 0.1, 0.2):
- *   arc-2   0.140/0.68  0.116/0.26  0.104/0.19  0.109/0.18
- *   arc-5   0.111/0.23  0.093/0.20  0.090/0.19  0.101/0.20
- *   arc-10  0.122/0.46  0.110/0.34  0.113/0.33  0.127/0.33
- * and 0.2 / sqrt(K) = 0.14, 0.089, 0.063 sits at or next to each best; the
- * circulant codes' sums (LEDs spread over the dome) did best at 0.02-0.05. */
+ * single-LED one, weakening with the LEDs per row: 0.2 / sqrt(K) sat at or
+ * next to the best lambda of arcs of 2, 5 and 10, and the circulant codes'
+ * sums did best at 0.02-0.05 (docs/perf/solver.md, "logresult: the arc
+ * rule"). */
 static int one_ring(const btf_rig_t *rig, const btf_logmux_rows_t *rows, int i)
 {
   double z0 = btf_rig_led_incl(rig, rows->lv[rows->ptr[i]] % rig->n_led);

@@ -20,15 +20,9 @@
  * mapped back (diag(r) P), re-orthonormalised (QR), and ordered with their
  * sigma by the SVD of Q^T M.
  *
- * Measured (bench-merge, sim leathers at `small`, c 32, d 128, 11 training
- * leathers, held-out leather 11, weighted projection):
- *   held-out onto its own rank-32 basis   mean_rel 0.185 log_rmse 0.447
- *   absolute sigma, no normalisation       0.404 / 0.776
- *   pow 1, per-material normalised          0.398 / 0.776
- *   pow 0.5 / pow 0                         0.425 / 0.786, 0.490 / 0.967
- *   pow 1, normalised, row-normalised       0.386 / 0.757   <- default
- * The per-material rank-32 fits themselves are 0.07-0.33 after 15 sweeps,
- * so on these data the merge is not what limits the held-out error.
+ * The row normalisation was the best of the weightings tried, and the
+ * merge is not what limits the held-out error (docs/perf/solver.md,
+ * "merge: weighting"; bench-merge).
  *
  * Precision: M and its thin SVD (dgesdd) in float64; the output is float32,
  * orthonormal to ~1e-7. Cost 4 n_lv T^2 + O(T^3), T = sum c_m (paper:
@@ -243,10 +237,8 @@ int btf_basis_merge(int n_mat, const float *const *U, const float *const *sigma,
  * One solve per material on the normal equations (Cholesky, ridge 1e-8 x
  * the mean diagonal: O's columns are near-collinear across similar
  * materials). A row masked in every material stays zero: nothing knows it.
- * Measured (test-dirty, tiny-96, 11 leathers each with a dead view of its
- * own): held-out log-RMSE 1.53x the clean basis's merged as zeros; an EM
- * fill from the merged basis (d columns) 1.44x after 3 rounds, 1.37x after
- * 9 (slow: d is below the inputs' span); this fill 1.12x. Cost per masked
+ * This fill beat zeros and an EM fill from the merged basis on dead views
+ * (docs/perf/solver.md, "merge: filling masked rows"). Cost per masked
  * material: 2 n_lv T^2 flop (dsyrk), T = sum c_m; memory n_lv T doubles
  * twice (paper: 11 x 256 columns, 0.6 GB each, ~1.6 Tflop in all). */
 int btf_basis_merge_masked(int n_mat, const float *const *U, const float *const *sigma,

@@ -37,16 +37,10 @@
  *     that a near-perfect fit does not start rejecting the basis's ordinary
  *     misses. On clean data the MAD is far below it and the cut is k_min.
  *
- * Measured (tests/solver/test-dirty.c; `small`: basis c 32, d 128 without
- * leather-11, its projection, log-RMSE): plain 0.0805, this model 0.0660
- * (517 of 20.1 M entries rejected); with 5% of every entry at -0.05 x the
- * median, plain 6.75, this 0.0674. k_min 1: 0.0845 clean (the rejected
- * misses are the largest errors, so rejecting them costs); 3 and 5: 0.0660.
- * 3 also rejects a view at 20x or more off its scale, which the inspection
- * (30x) can miss. Without the clamp of t at 0 the dirty case was 0.0933:
- * negative predictions kept negative entries. Weights from the data (d)
- * instead of the prediction on the kept entries: tiny 0.0797 against
- * 0.0730.
+ * k_min 3 keeps the clean fit as good as the plain one and the dirty fit
+ * as good as the clean one; the clamp of t at 0 and weights from the
+ * prediction each matter (docs/perf/solver.md, "robust: the weight
+ * model"; tests/solver/test-dirty.c holds the dirty case).
  * phi is the noise floor: by default the metric's eps (1e-3 x the median),
  * which keeps the clean fit relative down to where the metric stops
  * looking; a caller that knows the camera's noise passes it.
