@@ -6,7 +6,10 @@ project('btfd', 'c',
                      'b_ndebug=false'])
 
 cc = meson.get_compiler('c')
-add_project_arguments('-D_GNU_SOURCE', '-Wno-unused-parameter', language : 'c')
+add_project_arguments('-D_GNU_SOURCE', '-Wno-unused-parameter',
+  # a call to an undeclared function links and then runs with a guessed
+  # signature: never let it build
+  '-Werror=implicit-function-declaration', language : 'c')
 
 m_dep = cc.find_library('m')
 thread_dep = dependency('threads')

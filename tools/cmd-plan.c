@@ -13,6 +13,7 @@
  */
 #include "tools/btf-tool.h"
 #include "patterns/plan.h"
+#include "config/config.h"
 
 #include <errno.h>
 #include <getopt.h>

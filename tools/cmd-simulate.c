@@ -21,6 +21,7 @@
  */
 #include "tools/btf-tool.h"
 #include "patterns/plan.h"
+#include "config/config.h"
 #include "sim/sim.h"
 
 #include <getopt.h>

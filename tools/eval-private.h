@@ -7,6 +7,7 @@
 
 #include "tools/btf-tool.h"
 #include "tools/plan-k.h"
+#include "sim/sim.h"
 
 #define N_NS 3
 

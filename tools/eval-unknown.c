@@ -5,6 +5,7 @@
  * one Eq. 6 solve (at `small`, about 20 s). */
 #include "tools/eval-unknown.h"
 #include "sim/outside.h"
+#include "sim/sim.h"
 #include "simscan/simscan.h"
 #include "tools/btf-tool.h"
 

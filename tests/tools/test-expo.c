@@ -13,6 +13,7 @@
 #include "check.h"
 #include "config/config.h"
 #include "tools/plan-k.h"
+#include "sim/sim.h"
 
 #include <stdlib.h>
 #include <string.h>
