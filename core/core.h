@@ -212,6 +212,9 @@ static inline float *btf_data_view(btf_data_t *b, int rot, int cam) {
  * n; NaN for n = 0. */
 float btf_kth_f(float *a, size_t n, size_t k);
 double btf_median_inplace_f(float *a, size_t n);
+/* Median of n floats (copies; non-finite entries ignored). NaN if none or
+ * out of memory. */
+double btf_median_f(const float *x, size_t n);
 
 /* 64-byte aligned allocation (for BLAS); 2 MB aligned and advised for
  * transparent huge pages from 2 MB up. Free with btf_free. NULL on failure. */
@@ -478,6 +481,15 @@ int btf_frame_dead_cameras(const btf_frame_t *f, unsigned char *dead, float *fra
  * 8 bit. The metric uses exposure = 1 / (4 median(truth)); pass the same to
  * compare pictures. Non-finite input is drawn as 0. */
 void btf_tonemap_srgb8(const float *rgb, size_t n_px, double exposure, uint8_t *out);
+/* Relative error as a colour: log10(rel) from -3 to 0 on a dark-to-light
+ * ramp (black, blue, red, yellow, white), which the eye reads in order
+ * without a legend; rel <= 1e-3 is black, rel >= 1 and NaN white. */
+void btf_heat_rgb8(double rel, uint8_t px[3]);
+/* The relative-error map of an estimate of an RGB image: per pixel the mean
+ * over its channels of |est - truth| / max(truth, eps), eps = 1e-3 x the
+ * median of truth (the metrics' floor; 1e-3 if that median is not > 0), as
+ * btf_heat_rgb8. n_px pixels of 3 floats each. */
+void btf_relerr_heat_rgb8(const float *truth, const float *est, size_t n_px, uint8_t *out);
 /* Writes an 8-bit RGB PNG (rows top first), via PATH.tmp + rename. */
 int btf_png_write_rgb8(const char *path, const uint8_t *rgb, int width, int height,
                        btf_error_t *err);

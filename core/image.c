@@ -22,6 +22,31 @@
 #include <string.h>
 #include <unistd.h>
 
+void btf_heat_rgb8(double rel, uint8_t px[3])
+{
+  static const double stops[5][3] = {
+      {0, 0, 0}, {40, 60, 200}, {210, 40, 40}, {250, 210, 40}, {255, 255, 255}};
+  double t = !isfinite(rel) ? 1 : rel <= 1e-3 ? 0 : rel >= 1 ? 1 : (log10(rel) + 3) / 3;
+  double p = t * 4;
+  int i = p >= 4 ? 3 : (int)p;
+  double f = p - i;
+  for (int k = 0; k < 3; k++)
+    px[k] = (uint8_t)lround(stops[i][k] + f * (stops[i + 1][k] - stops[i][k]));
+}
+
+void btf_relerr_heat_rgb8(const float *truth, const float *est, size_t n_px, uint8_t *out)
+{
+  double med = btf_median_f(truth, 3 * n_px), eps = 1e-3 * (med > 0 && isfinite(med) ? med : 1);
+  for (size_t p = 0; p < n_px; p++) {
+    double s = 0;
+    for (int k = 0; k < 3; k++) {
+      double x = truth[3 * p + k], xh = est[3 * p + k];
+      s += fabs(xh - x) / fmax(x, eps);
+    }
+    btf_heat_rgb8(s / 3, out + 3 * p);
+  }
+}
+
 void btf_tonemap_srgb8(const float *rgb, size_t n_px, double exposure, uint8_t *out)
 {
   int ok = isfinite(exposure) && exposure > 0;

@@ -4,6 +4,7 @@
 #include "core.h"
 
 #include <math.h>
+#include <stdlib.h>
 
 /* k-th smallest (0-based) of a[0..n), reordering a. Hoare partition with a
  * median-of-three pivot: equal keys split evenly, so runs of identical
@@ -56,3 +57,15 @@ double btf_median_inplace_f(float *a, size_t n)
   return 0.5 * ((double)lo + hi);
 }
 
+double btf_median_f(const float *x, size_t n)
+{
+  if (!x || n == 0) return NAN;
+  float *a = malloc(n * sizeof *a);
+  if (!a) return NAN;
+  size_t m = 0;
+  for (size_t i = 0; i < n; i++)
+    if (isfinite(x[i])) a[m++] = x[i];
+  double med = btf_median_inplace_f(a, m);
+  free(a);
+  return med;
+}

@@ -210,20 +210,6 @@ static int truth_row(btfd_view_t *v, int rot, int cam, int led, float *out, btf_
   return 0;
 }
 
-/* log10(rel) from -3 to 0 on a dark-to-light ramp (black, blue, red,
- * yellow, white): the eye reads order in it without a legend's help. */
-static void heat(double rel, uint8_t *px)
-{
-  static const double stops[5][3] = {
-      {0, 0, 0}, {40, 60, 200}, {210, 40, 40}, {250, 210, 40}, {255, 255, 255}};
-  double t = !isfinite(rel) ? 1 : rel <= 1e-3 ? 0 : rel >= 1 ? 1 : (log10(rel) + 3) / 3;
-  double p = t * 4;
-  int i = p >= 4 ? 3 : (int)p;
-  double f = p - i;
-  for (int k = 0; k < 3; k++)
-    px[k] = (uint8_t)lround(stops[i][k] + f * (stops[i + 1][k] - stops[i][k]));
-}
-
 static enum MHD_Result route_render(btfd_http_t *h, struct MHD_Connection *c, btfd_view_t *v)
 {
   const btf_rig_t *r = &v->f.rig;
@@ -267,15 +253,7 @@ static enum MHD_Result route_render(btfd_http_t *h, struct MHD_Connection *c, bt
   }
   exposure *= exp2(ev);
   if (!rc && want_err) {
-    double med = btf_median_f(tru, n_tx), eps = 1e-3 * (med > 0 && isfinite(med) ? med : 1);
-    for (int p = 0; p < w * ht; p++) {
-      double s = 0;
-      for (int k = 0; k < 3; k++) {
-        double x = tru[3 * p + k], xh = img[3 * p + k];
-        s += fabs(xh - x) / fmax(x, eps);
-      }
-      heat(s / 3, px + 3 * p);
-    }
+    btf_relerr_heat_rgb8(tru, img, (size_t)w * ht, px);
   } else if (!rc) {
     btf_tonemap_srgb8(want_truth ? tru : img, (size_t)w * ht, exposure, px);
   }

@@ -51,19 +51,6 @@
 
 /* ---- selection ----------------------------------------------------------- */
 
-double btf_median_f(const float *x, size_t n)
-{
-  if (!x || n == 0) return NAN;
-  float *a = malloc(n * sizeof *a);
-  if (!a) return NAN;
-  size_t m = 0;
-  for (size_t i = 0; i < n; i++)
-    if (isfinite(x[i])) a[m++] = x[i];
-  double med = btf_median_inplace_f(a, m);
-  free(a);
-  return med;
-}
-
 /* ---- per-entry kernel shared by the whole-array and streaming paths -------- */
 
 #define HIST_LO 1e-10

@@ -37,8 +37,6 @@ typedef struct btf_metrics {
   size_t n, n_nonfinite;
 } btf_metrics_t;
 
-/* Median of n floats (copies; non-finite entries ignored). NaN if none. */
-double btf_median_f(const float *x, size_t n);
 /* Whole-array metrics; median(x) computed here. */
 int btf_metrics_compute(const float *x, const float *xh, size_t n, btf_metrics_t *m);
 /* Streaming metrics for data that never fits in memory: give median(x)

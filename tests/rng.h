@@ -6,12 +6,12 @@
 #include <math.h>
 #include <stdint.h>
 
-static double urand(void)
+static inline double urand(void)
 {
   rng ^= rng << 13;
   rng ^= rng >> 7;
   rng ^= rng << 17;
   return ((rng >> 11) + 0.5) / 9007199254740992.0;
 }
-static double nrand(void) { return sqrt(-2 * log(urand())) * cos(6.283185307179586 * urand()); }
+static inline double nrand(void) { return sqrt(-2 * log(urand())) * cos(6.283185307179586 * urand()); }
 #endif

@@ -200,10 +200,13 @@ static int render_pairs(const char *out, const btf_rig_t *rig, const float *trut
   int pairs[3][3] = {{0, rig->n_cam / 2, 0},
                      {rig->n_rot / 3, rig->n_cam - 1, rig->n_led / 2},
                      {(2 * rig->n_rot) / 3, 0, rig->n_led - 1}};
-  uint8_t *img[4];
+  /* row 1 the pictures, row 2 each reconstruction's relative error against
+   * the truth (the truth's own cell left empty) */
+  uint8_t *img[8] = {0};
   int rc = 0;
-  for (int k = 0; k < 4; k++)
-    if (!(img[k] = malloc((size_t)w * h * 3))) rc = btf_error_set(err, BTF_ENOMEM, "eval: out of memory");
+  for (int k = 0; k < 8; k++)
+    if (k != 4 && !(img[k] = malloc((size_t)w * h * 3)))
+      rc = btf_error_set(err, BTF_ENOMEM, "eval: out of memory");
   int scale = 256 / (w > h ? w : h);
   if (scale < 1) scale = 1;
   for (int q = 0; q < 3 && !rc; q++) {
@@ -213,16 +216,20 @@ static int render_pairs(const char *out, const btf_rig_t *rig, const float *trut
     double med = btf_median_f(src[0], n_tx);
     double expo = med > 0 ? 1.0 / (4 * med) : 1.0;
     for (int k = 0; k < 4; k++) btf_tonemap_srgb8(src[k], (size_t)w * h, expo, img[k]);
+    for (int k = 1; k < 4; k++) btf_relerr_heat_rgb8(src[0], src[k], (size_t)w * h, img[4 + k]);
     char path[4096], cap[256], l4[64], l4l[64];
     eval_pathf(path, sizeof path, "%s/render-%d.png", out, q + 1);
     snprintf(cap, sizeof cap, "%s, rotation %d, camera %d, LED %d", hold, pairs[q][0],
              pairs[q][1], pairs[q][2]);
     snprintf(l4, sizeof l4, "paradigm 4 (n_s %d)", n_s);
     snprintf(l4l, sizeof l4l, "4L, same frames");
-    const char *labels[4] = {"truth", l4, l4l, "paradigm 2"};
-    rc = btf_plot_image_strip(path, 4, (const uint8_t *const *)img, w, h, scale, labels, cap, err);
+    const char *labels[8] = {"truth", l4, l4l, "paradigm 2",
+                             NULL, "its relative error", "its relative error",
+                             "its relative error"};
+    rc = btf_plot_image_grid(path, 2, 4, (const uint8_t *const *)img, w, h, scale, labels, cap,
+                             "relative error |estimate - truth| / truth (mean over RGB)", err);
   }
-  for (int k = 0; k < 4; k++) free(img[k]);
+  for (int k = 0; k < 8; k++) free(img[k]);
   return rc;
 }
 

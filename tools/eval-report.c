@@ -542,7 +542,7 @@ static int write_md(const char *path, const char *preset, int n_folds, int n_pla
     fprintf(f, ".\n");
   }
   fprintf(f, "\nPlots: error-vs-time.svg / .png, and the 4L K sweep in error-vs-time-4l.svg / "
-             ".png. Renderings (truth | paradigm 4 | 4L | paradigm 2): "
+             ".png. Renderings (truth | paradigm 4 | 4L | paradigm 2, each with its relative-error heat map below): "
              "render-1.png, render-2.png, render-3.png.\n");
   int bad = ferror(f);
   bad |= fclose(f);
@@ -557,12 +557,36 @@ static int write_md(const char *path, const char *preset, int n_folds, int n_pla
  * l4 1: error-vs-time-4l, the log-basis fits of multiplexed frames (4L,
  * its K sweep and planner) beside paradigms 1 to 3, so that neither plot
  * runs out of distinguishable colours. */
-static int in_plot(int l4, int p)
+static int in_plot(int l4, const row_t *r)
 {
+  const int p = r->paradigm;
   if (p == P_PROJ) return 0;
   if (p == P_DENSE || p == P_FULLMUX || p == P_LOGSPARSE) return 1;
   int is4l = p == P_LOGMUX || p == P_LOGMUX_K || p == P_LOGMUX_PLAN || p == P_LOGMUX_FULL;
+  /* 4L on fewer rotations is read against 4 on them, in the first plot */
+  if (l4 && p == P_LOGMUX && r->turn[0]) return 0;
   return l4 ? is4l : !is4l || p == P_LOGMUX;
+}
+
+/* The small multiples: which column a row's series is drawn in. The
+ * product's paradigms (4 and 4L on every rotation) sit in every column of
+ * the first plot, the references (1 to 3, 2L and 4L) in every column of
+ * the second, so each family reads against them on the same axes. */
+static const char *plot_cols[2][3] = {
+    {"the paradigms", "LEDs per pattern K (paradigm 4)", "fewer rotations"},
+    {"4L by K: circulant codes", "4L by K: arcs", NULL}};
+static int arc_code(const char *code) { return !strncmp(code, "arc", 3); }
+static int plot_group(int l4, const row_t *r)
+{
+  const int p = r->paradigm;
+  if (!l4) {
+    if ((p == P_PAPER || p == P_LOGMUX) && !r->turn[0]) return BTF_PLOT_EVERY_GROUP;
+    if (p == P_KSWEEP || p == P_PLAN) return 1;
+    if (p == P_TURN || p == P_LOGMUX) return 2;
+    return 0;
+  }
+  if (p == P_LOGMUX_K || p == P_LOGMUX_PLAN) return arc_code(r->code) ? 1 : 0;
+  return BTF_PLOT_EVERY_GROUP;
 }
 
 static int write_plot(const char *out, int l4, const rows_t *mean, btf_error_t *err)
@@ -574,7 +598,7 @@ static int write_plot(const char *out, int l4, const rows_t *mean, btf_error_t *
   char keys[32][80];
   for (int i = 0; i < mean->n; i++) {
     const row_t *r = &mean->r[i];
-    if (r->paradigm == P_PLAN || r->paradigm == P_LOGMUX_PLAN || !in_plot(l4, r->paradigm))
+    if (r->paradigm == P_PLAN || r->paradigm == P_LOGMUX_PLAN || !in_plot(l4, r))
       continue;
     char key[80];
     if (r->paradigm == P_KSWEEP)
@@ -604,6 +628,7 @@ static int write_plot(const char *out, int l4, const rows_t *mean, btf_error_t *
                       : r->paradigm == P_ONLINE ? BTF_MARK_DIAMOND
                       : r->paradigm == P_LOGSPARSE ? BTF_MARK_TRIANGLE : BTF_MARK_CROSS;
       se[ns].line = r->paradigm != P_ONLINE;
+      se[ns].group = plot_group(l4, r);
       ns++;
     }
     if (se[k].n < 16) {
@@ -636,8 +661,10 @@ static int write_plot(const char *out, int l4, const rows_t *mean, btf_error_t *
       snprintf(mlab[nm / 2], sizeof mlab[0], "%s n_s %d: K=%d", who, r->n_s, r->K);
     else
       snprintf(mlab[nm / 2], sizeof mlab[0], "%s n_s %d (mixed K)", who, r->n_s);
-    marks[nm++] = (btf_plot_mark_t){0, r->rig_time_s, r->m.mean_rel, mlab[(nm - 1) / 2]};
-    marks[nm++] = (btf_plot_mark_t){1, r->rig_time_s, r->m.log_rmse, mlab[(nm - 2) / 2]};
+    const int g = plot_group(l4, r);
+    const char *lab = mlab[nm / 2];
+    marks[nm++] = (btf_plot_mark_t){0, r->rig_time_s, r->m.mean_rel, lab, g};
+    marks[nm++] = (btf_plot_mark_t){1, r->rig_time_s, r->m.log_rmse, lab, g};
   }
   btf_plot_t p = {
     .title = l4 ? "Log-basis fits of multiplexed frames (4L) by K: error against rig time"
@@ -651,6 +678,9 @@ static int write_plot(const char *out, int l4, const rows_t *mean, btf_error_t *
     .n_series = ns,
     .marks = marks,
     .n_marks = nm,
+    .n_groups = l4 ? 2 : 3,
+    .group_title = {plot_cols[l4][0], plot_cols[l4][1], plot_cols[l4][2]},
+    .pareto = 1,
   };
   char svg[4096], png[4096];
   eval_pathf(svg, sizeof svg, "%s/error-vs-time%s.svg", out, l4 ? "-4l" : "");

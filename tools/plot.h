@@ -1,7 +1,13 @@
 /* plot.h — scatter/line plots and labelled image strips, drawn with cairo.
  *
  * A plot is one or more panels sharing the x data of their series; each
- * panel has its own y quantity. Axes may be logarithmic (decades labelled,
+ * panel has its own y quantity. With groups (small multiples) the panels
+ * become a grid: one row per y quantity, one column per group, every cell
+ * on the same axes as the others in its row; a series is drawn in its own
+ * group's column, or in every column (group BTF_PLOT_EVERY_GROUP: the
+ * references the others are read against). Optionally each cell draws its
+ * Pareto front: the staircase through the points no other point beats in
+ * both x and y. Axes may be logarithmic (decades labelled,
  * non-positive values dropped from a log axis and counted in the return of
  * btf_plot_write as a warning in err->msg, never drawn at a wrong place).
  * Files are written to PATH.tmp and renamed, so a file under its final name
@@ -17,6 +23,8 @@ enum btf_plot_marker {
   BTF_MARK_COUNT
 };
 
+#define BTF_PLOT_EVERY_GROUP (-1)
+
 typedef struct btf_plot_series {
   const char *label;
   int n;
@@ -25,13 +33,17 @@ typedef struct btf_plot_series {
   int marker;               /* enum btf_plot_marker */
   double rgb[3];
   int line;                 /* join the points in order */
+  int group;                /* column of a grouped plot, or BTF_PLOT_EVERY_GROUP */
 } btf_plot_series_t;
 
-/* A highlighted point (drawn as a ring with a label) in panel `panel`. */
+/* A highlighted point (drawn as a ring with a label) in panel `panel` (a
+ * grouped plot: the row), in column `group` of a grouped plot (or
+ * BTF_PLOT_EVERY_GROUP). */
 typedef struct btf_plot_mark {
   int panel;
   double x, y;
   const char *label;
+  int group;
 } btf_plot_mark_t;
 
 typedef struct btf_plot {
@@ -44,6 +56,9 @@ typedef struct btf_plot {
   int n_series;
   const btf_plot_mark_t *marks;
   int n_marks;
+  int n_groups;              /* 0 or 1: panels side by side; 2..4: the grid above */
+  const char *group_title[4];
+  int pareto;                /* draw each cell's Pareto front (lower x and y are better) */
 } btf_plot_t;
 
 /* Distinct colour i of a fixed qualitative palette (BTF_PLOT_COLORS of
@@ -55,6 +70,13 @@ void btf_plot_color(int i, double rgb[3]);
  * most BTF_PLOT_COLORS * BTF_MARK_COUNT of them; the first of each look
  * keeps its marker. Returns how many were changed. */
 int btf_plot_distinct(btf_plot_series_t *se, int n);
+
+/* The Pareto front of n points (lower is better in both x and y): the
+ * indices of the points that no other point matches or beats in both and
+ * beats in one, in increasing x (so decreasing y); of identical points the
+ * first. Non-finite points, and points <= 0 on a log axis (logx, logy), take
+ * no part. idx needs room for n. Returns the count. O(n log n). */
+int btf_plot_pareto(int n, const double *x, const double *y, int logx, int logy, int *idx);
 
 /* The ticks drawn on an axis spanning [lo, hi] in axis units (log10 of the
  * value on a log axis): at most max positions v[] in increasing order,
@@ -80,6 +102,15 @@ void btf_plot_place_labels(int n, const double *ax, const double *ay, const doub
 int btf_plot_write(const btf_plot_t *p, const char *svg_path, const char *png_path,
                    btf_error_t *err);
 
+/* A grid of n_rows x n_cols RGB8 images (w x h each, rows top first; image
+ * r * n_cols + c, NULL leaves the cell empty), each scaled by an integer
+ * factor (nearest neighbour) under its label (labels[r * n_cols + c], may be
+ * NULL), the caption on top and, when heat_legend is given, a colour bar of
+ * core's btf_heat_rgb8 from 0.001 to 1 under the grid, titled heat_legend.
+ * One PNG. */
+int btf_plot_image_grid(const char *png_path, int n_rows, int n_cols, const uint8_t *const *rgb,
+                        int w, int h, int scale, const char *const *labels, const char *caption,
+                        const char *heat_legend, btf_error_t *err);
 /* Side by side: n RGB8 images (w x h each, rows top first), each scaled by an
  * integer factor (nearest neighbour, texels stay visible) under its label,
  * written as one PNG. */

@@ -7,15 +7,52 @@
  * zero, negative, NaN, +-Inf and huge input, a bad exposure. PNG: written,
  * read back with libpng's simplified reader independently of the writer,
  * the bytes and size equal; no temporary left; an unwritable path fails
- * cleanly. */
+ * cleanly. Heat map: colours worked out by hand from the ramp's stops
+ * (rel 0.01 is a third of the way from blue (40, 60, 200) to red (210, 40,
+ * 40): (96.7, 53.3, 146.7); rel 0.1 two thirds from red to yellow (250,
+ * 210, 40): (236.7, 153.3, 40)), its clamps, NaN, and the error map's
+ * floor at 1e-3 x the truth's median. */
 #include "check.h"
 #include "core/core.h"
 #include "util.h"
 
 #include <png.h>
 
+static int px_is(const uint8_t *p, int r, int g, int b) { return p[0] == r && p[1] == g && p[2] == b; }
+
+static void test_heat(void)
+{
+  uint8_t p[3];
+  btf_heat_rgb8(1e-3, p);
+  CHECK(px_is(p, 0, 0, 0));
+  btf_heat_rgb8(1e-7, p);
+  CHECK(px_is(p, 0, 0, 0));
+  btf_heat_rgb8(0, p);
+  CHECK(px_is(p, 0, 0, 0));
+  btf_heat_rgb8(1e-2, p);
+  CHECK(px_is(p, 97, 53, 147));
+  btf_heat_rgb8(0.1, p);
+  CHECK(px_is(p, 237, 153, 40));
+  btf_heat_rgb8(1, p);
+  CHECK(px_is(p, 255, 255, 255));
+  btf_heat_rgb8(50, p);
+  CHECK(px_is(p, 255, 255, 255));
+  btf_heat_rgb8(NAN, p);
+  CHECK(px_is(p, 255, 255, 255));
+  btf_heat_rgb8(INFINITY, p);
+  CHECK(px_is(p, 255, 255, 255));
+  /* truth median 0.5 (of 0, 0, 0, 1, 1, 1), so eps 5e-4: the dark pixel's
+   * 5e-6 miss reads 0.01, the bright one's 10% reads 0.1 */
+  const float tru[6] = {1, 1, 1, 0, 0, 0}, est[6] = {1.1f, 0.9f, 1.1f, 5e-6f, 5e-6f, 5e-6f};
+  uint8_t m[6];
+  btf_relerr_heat_rgb8(tru, est, 2, m);
+  CHECK(px_is(m, 237, 153, 40));
+  CHECK(px_is(m + 3, 97, 53, 147));
+}
+
 int main(void)
 {
+  test_heat();
   float v[] = {1, 0.01f, 0.25f, 4, 100, 3, 0, -2, NAN, INFINITY, -INFINITY, 1e30f};
   uint8_t want[] = {186, 31, 123, 230, 254, 224, 0, 0, 0, 0, 0, 255};
   uint8_t out[12];

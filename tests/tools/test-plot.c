@@ -4,12 +4,95 @@
  * long log axes get decades only, linear axes steps of 1, 2 or 5 x 10^k,
  * and empty or non-finite ranges give no ticks. Label placement (the eval
  * plot's planner labels once lay on top of each other) against spots worked
- * out by hand: 50 x 10 boxes, rings of radius 11, a 400 x 300 panel. */
+ * out by hand: 50 x 10 boxes, rings of radius 11, a 400 x 300 panel. The
+ * Pareto front against a hand-worked set and against the O(n^2) definition
+ * on random points with ties, NaN and non-positive values on a log axis;
+ * a grouped plot refuses a series outside its groups and draws otherwise. */
 #include "check.h"
 #include "tools/plot.h"
 
 #include <math.h>
+#include <stdio.h>
+#include <stdlib.h>
 #include <string.h>
+#include <unistd.h>
+
+static uint64_t rng = 0x2545f4914f6cdd1dULL;
+#include "rng.h"
+
+/* the definition: i is on the front iff usable and no usable j has
+ * x_j <= x_i, y_j <= y_i with one strict, nor is an identical earlier point */
+static int on_front(int n, const double *x, const double *y, int logx, int logy, int i)
+{
+#define OK(v, lg) (isfinite(v) && (!(lg) || (v) > 0))
+  if (!OK(x[i], logx) || !OK(y[i], logy)) return 0;
+  for (int j = 0; j < n; j++) {
+    if (j == i || !OK(x[j], logx) || !OK(y[j], logy)) continue;
+    if (x[j] <= x[i] && y[j] <= y[i] && (x[j] < x[i] || y[j] < y[i])) return 0;
+    if (x[j] == x[i] && y[j] == y[i] && j < i) return 0;
+  }
+  return 1;
+#undef OK
+}
+
+static void test_pareto(void)
+{
+  /* by hand: (1,5) (2,3) (2,4) (3,3) (4,1) (5,2) (1,5) again, NaN */
+  const double x[] = {1, 2, 2, 3, 4, 5, 1, NAN, 0.5};
+  const double y[] = {5, 3, 4, 3, 1, 2, 5, 0.1, -1};
+  int idx[9];
+  int n = btf_plot_pareto(8, x, y, 0, 0, idx);
+  CHECK(n == 3 && idx[0] == 0 && idx[1] == 1 && idx[2] == 4);
+  /* on a linear axis (0.5, -1) beats all; on a log y axis it takes no part */
+  n = btf_plot_pareto(9, x, y, 0, 0, idx);
+  CHECK(n == 1 && idx[0] == 8);
+  n = btf_plot_pareto(9, x, y, 0, 1, idx);
+  CHECK(n == 3 && idx[0] == 0);
+  CHECK(btf_plot_pareto(0, x, y, 0, 0, idx) == 0);
+  for (int trial = 0; trial < 200; trial++) {
+    double rx[40], ry[40];
+    int m = 1 + (int)(urand() * 40), ri[40];
+    for (int i = 0; i < m; i++) {
+      /* coarse values make ties common */
+      rx[i] = floor(urand() * 8) - 1;
+      ry[i] = floor(urand() * 8) - 1;
+      if (urand() < 0.05) rx[i] = NAN;
+      if (urand() < 0.05) ry[i] = INFINITY;
+    }
+    int lx = trial & 1, ly = (trial >> 1) & 1;
+    int k = btf_plot_pareto(m, rx, ry, lx, ly, ri), want = 0;
+    for (int i = 0; i < m; i++) want += on_front(m, rx, ry, lx, ly, i);
+    CHECK(k == want);
+    for (int q = 0; q < k; q++) {
+      CHECK(on_front(m, rx, ry, lx, ly, ri[q]));
+      if (q) CHECK(rx[ri[q]] > rx[ri[q - 1]] && ry[ri[q]] < ry[ri[q - 1]]);
+    }
+  }
+}
+
+static void test_groups(void)
+{
+  const double x[] = {10, 100, 1000}, y0[] = {1, 0.5, 0.2}, y1[] = {0.3, 0.2, 0.1};
+  btf_plot_series_t se[2] = {
+      {.label = "a", .n = 3, .x = x, .y = {y0, y1}, .group = 0},
+      {.label = "ref", .n = 3, .x = x, .y = {y1, y0}, .group = BTF_PLOT_EVERY_GROUP},
+  };
+  btf_plot_t p = {.n_panels = 2, .ylabel = {"e", "f"}, .logx = 1, .logy = 1, .series = se,
+                  .n_series = 2, .n_groups = 2, .group_title = {"one", "two"}, .pareto = 1};
+  char dir[] = "/tmp/test-plot.XXXXXX", path[64];
+  CHECK(mkdtemp(dir) != NULL);
+  snprintf(path, sizeof path, "%s/g.png", dir);
+  btf_error_t err = {0};
+  CHECK(btf_plot_write(&p, NULL, path, &err) == 0);
+  CHECK(access(path, F_OK) == 0);
+  se[0].group = 2; /* only groups 0 and 1 exist */
+  CHECK(btf_plot_write(&p, NULL, path, &err) == BTF_EINVAL && strstr(err.msg, "group 2"));
+  p.n_groups = 5;
+  se[0].group = 0;
+  CHECK(btf_plot_write(&p, NULL, path, &err) == BTF_EINVAL);
+  remove(path);
+  rmdir(dir);
+}
 
 static int placed(int n, const double *ax, const double *ay, double x0, double y0, double x1,
                   double y1, const double *want_x, const double *want_y)
@@ -78,6 +161,8 @@ static void test_distinct(void)
 int main(void)
 {
   test_distinct();
+  test_pareto();
+  test_groups();
   {
     const double w[] = {0.2, 0.5, 1, 2, 5, 10, 20, 50};
     const int m[] = {0, 0, 1, 0, 0, 1, 0, 0};
