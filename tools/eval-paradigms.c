@@ -84,7 +84,7 @@ int eval_run_dense(ctx_t *c, row_t *r, const char *sched_path, btf_error_t *err)
     btf_code_free(&code);
     return btf_error_set(err, BTF_ENOMEM, "eval: out of memory");
   }
-  btf_schedule_t sch;
+  btf_schedule_t sch = {0};
   float *Y = NULL;
   uint8_t *mk = NULL;
   rc = btf_plank_schedule(&c->plan, &code, s, n, &sch, err);
@@ -125,6 +125,10 @@ static int demux_view(const btf_code_t *code, const float *Yv, const uint8_t *Mv
   int np = code->n_pat, nl = code->n_led;
   double *A = malloc(sizeof(double) * np * nl), *B = malloc(sizeof(double) * (size_t)np * n_tx);
   int *full = malloc(sizeof(int) * n_tx), nf = 0, rc = 0;
+  if (!A || !B || !full) {
+    free(A), free(B), free(full);
+    return btf_error_set(err, BTF_ENOMEM, "eval: out of memory (demultiplexing)");
+  }
   for (int j = 0; j < n_tx; j++) {
     int ok = 1;
     for (int i = 0; i < np && ok; i++) ok = Mv[(size_t)i * n_tx + j] != 0;
@@ -188,11 +192,12 @@ int eval_run_fullmux(ctx_t *c, row_t *r, double *demux_mean_rel, const char *sch
     btf_code_free(&code);
     return btf_error_set(err, BTF_ENOMEM, "eval: out of memory");
   }
-  btf_schedule_t sch;
+  btf_schedule_t sch = {0};
   float *Y = NULL, *Yv = NULL, *X = NULL;
   uint8_t *mk = NULL, *Mv = NULL;
   int *step_of = malloc(sizeof(int) * n);
-  rc = btf_plank_schedule(&c->plan, &code, s, n, &sch, err);
+  rc = step_of ? btf_plank_schedule(&c->plan, &code, s, n, &sch, err)
+               : btf_error_set(err, BTF_ENOMEM, "eval: out of memory");
   if (!rc) rc = eval_capture(c, &sch, &Y, &mk, err);
   if (!rc) {
     double t0 = btf_now_s();
@@ -202,6 +207,7 @@ int eval_run_fullmux(ctx_t *c, row_t *r, double *demux_mean_rel, const char *sch
     Yv = malloc(sizeof(float) * (size_t)code.n_pat * c->n_tx);
     Mv = malloc((size_t)code.n_pat * c->n_tx);
     X = btf_alloc(sizeof(float) * (size_t)c->n_lv * c->n_tx);
+    if (!Yv || !Mv || !X) rc = btf_error_set(err, BTF_ENOMEM, "eval: out of memory");
     for (int rot = 0; rot < rig->n_rot && !rc; rot++)
       for (int cam = 0; cam < rig->n_cam && !rc; cam++) {
         for (int p = 0; p < code.n_pat; p++) {
@@ -310,14 +316,15 @@ int eval_run_logsparse(ctx_t *c, const btf_code_t *ident, int n_s, row_t *r, btf
   btf_schedule_t sch = {0};
   float *Y = NULL, *A = NULL;
   uint8_t *mk = NULL;
-  int rc = eval_select_samples(c, c->lb.U, c->lb.sigma, c->lb.d, ident, n_s, s, &r->kappa, err);
+  int rc = !s ? btf_error_set(err, BTF_ENOMEM, "eval: out of memory") : eval_select_samples(c, c->lb.U, c->lb.sigma, c->lb.d, ident, n_s, s, &r->kappa, err);
   if (!rc) rc = btf_plank_schedule(&c->plan, ident, s, n_s, &sch, err);
   if (!rc) rc = eval_capture(c, &sch, &Y, &mk, err);
   int m = n_s * rig->n_cam, d = c->lb.d;
   if (!rc) {
     double t0 = btf_now_s();
     A = malloc(sizeof(float) * (size_t)m * d);
-    rc = btf_plank_rows(rig, &sch, sch.n_steps, c->lb.U, d, A, err);
+    rc = A ? btf_plank_rows(rig, &sch, sch.n_steps, c->lb.U, d, A, err)
+           : btf_error_set(err, BTF_ENOMEM, "eval: out of memory");
     /* the log map of the basis: y = ln((x + eps) / (ref + eps)); a merged
      * value <= 0 (noise around a dark entry) maps as 0 does */
     for (int k = 0; k < sch.n_steps && !rc; k++)
@@ -613,7 +620,8 @@ int eval_run_online(ctx_t *c, const btf_schedule_t *sch, const float *Y, const u
   if (rc) return rc;
   float *A = malloc(sizeof(float) * (size_t)ns * n_cam * d);
   double *pred = calloc(ns, sizeof *pred);
-  rc = btf_plank_rows(rig, sch, ns, c->U, d, A, err);
+  rc = A && pred ? btf_plank_rows(rig, sch, ns, c->U, d, A, err)
+                 : btf_error_set(err, BTF_ENOMEM, "eval: out of memory");
   int k_min = (d + n_cam - 1) / n_cam, W = 4, used = ns;
   double t0 = btf_now_s(), est = NAN;
   for (int k = 0; k < ns && !rc; k++) {
