@@ -23,6 +23,9 @@ openexr_dep = declare_dependency(
 jansson_dep = dependency('jansson')
 inih_dep = dependency('inih')
 png_dep = dependency('libpng')
+# cairo: text and lines in pictures people read: the eval's plots and image
+# grids (tools/plot.c) and a scan's labelled preview (daemon/preview.c)
+cairo_dep = dependency('cairo')
 
 # Hardware backends: each optional, the simulator build needs none.
 modbus_dep = dependency('libmodbus', required : get_option('modbus'))

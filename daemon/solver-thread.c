@@ -69,13 +69,14 @@
  * same frames in the same order as an uninterrupted one (equal to float
  * tolerance, bit-identical in the tests).
  *
- * preview.png: the preview BTF under one light and view (rotation 0, the
- * middle camera, LED 0, the top of the dome), U_row V_p, tone-mapped with
- * core's rule (exposure 1 / (4 median)), nearest-neighbour enlarged to at
- * least 128 px. It is written at most once a second (the picture's write
- * fsyncs twice) and once at the end.
+ * preview.png: the preview BTF U_row V_p under a few light directions of
+ * one view (rotation 0, the middle camera; preview.h's grid), each cell
+ * labelled with its LED, the picture titled with the step, the rig time and
+ * the live estimate. It is written at most once a second (the picture's
+ * write fsyncs twice) and once at the end, from the result.
  */
 #include "daemon/scan-private.h"
+#include "daemon/preview.h"
 
 #include <errno.h>
 #include <jansson.h>
@@ -248,60 +249,77 @@ static void early_stop_check(solver_ctx_t *c)
   pthread_mutex_unlock(&s->mu);
 }
 
-/* preview.png of one light/view image img (n_tx, consumed as scratch) */
-static int write_png(solver_ctx_t *c, float *img, btf_error_t *err)
+/* The preview's cells (preview.h): rotation 0, the middle camera, the LEDs
+ * btfd_preview_leds picks; lv[k] their rows, label[k] their names. */
+static int preview_cells(const btfd_scan_t *s, int *lv, char (*label)[48])
+{
+  const btf_rig_t *g = s->geom;
+  int leds[BTFD_PREVIEW_MAX];
+  const int n = btfd_preview_leds(g, leds, BTFD_PREVIEW_MAX);
+  for (int k = 0; k < n; k++) {
+    lv[k] = btf_rig_lv(g, 0, g->n_cam / 2, leds[k]);
+    /* the angle from the zenith, as the console's dome map shows it */
+    snprintf(label[k], sizeof label[k], "LED %d, %.0f\u00b0", leds[k],
+             btf_rig_led_incl(g, leds[k]) * 180 / M_PI);
+  }
+  return n;
+}
+
+/* preview.png of the cells' images img[k] (n_tx each), titled with the
+ * scan's progress and estimate as the status has them now */
+static int write_png(solver_ctx_t *c, int n, float *const *img, char (*label)[48], int final,
+                     btf_error_t *err)
 {
   btfd_scan_t *s = c->s;
-  const btf_rig_t *g = s->geom;
-  const int n = s->n_tx, w = g->width, h = g->height;
-  float *tmp = malloc(sizeof(float) * n);
-  int f = 1;
-  while (f * (w > h ? w : h) < 128)
-    f++;
-  uint8_t *px8 = malloc((size_t)n);
-  uint8_t *big = malloc((size_t)w * f * h * f * 3);
-  int rc = 0;
-  if (!tmp || !px8 || !big) {
-    rc = btf_error_set(err, BTF_ENOMEM, "preview: out of memory");
-    goto out;
-  }
-  memcpy(tmp, img, sizeof(float) * n);
-  double med = btf_median_f(tmp, n);
-  btf_tonemap_srgb8(img, (size_t)w * h, med > 0 && isfinite(med) ? 1.0 / (4 * med) : 1.0, px8);
-  for (int y = 0; y < h * f; y++)
-    for (int x = 0; x < w * f; x++)
-      memcpy(big + ((size_t)y * w * f + x) * 3, px8 + ((size_t)(y / f) * w + x / f) * 3, 3);
+  pthread_mutex_lock(&s->mu);
+  const btfd_scan_status_t st = s->st;
+  pthread_mutex_unlock(&s->mu);
+  char title[200], sub[200], clk[32];
+  btf_fmt_clock(clk, sizeof clk, st.rig_elapsed_s);
+  if (final)
+    snprintf(title, sizeof title, "%s: the result, %d steps, rig time %s", s->spec.id,
+             st.steps_done, clk);
+  else
+    snprintf(title, sizeof title, "%s: step %d of %d, rig time %s", s->spec.id, st.steps_done,
+             st.steps_total, clk);
+  char est[96];
+  if (isfinite(st.est_log_rmse))
+    snprintf(est, sizeof est, "estimated log-RMSE %.3g (%s %d steps)", st.est_log_rmse,
+             st.est_final ? "the result's, on" : "on", st.est_steps);
+  else
+    snprintf(est, sizeof est, "no estimate yet");
+  snprintf(sub, sizeof sub, "%s; rotation 0, camera %d", est, s->geom->n_cam / 2);
+  const char *lab[BTFD_PREVIEW_MAX];
+  for (int k = 0; k < n; k++) lab[k] = label[k];
   char path[1200];
   snprintf(path, sizeof path, "%s/preview.png", s->spec.scan_dir);
-  rc = btf_png_write_rgb8(path, big, w * f, h * f, err);
-out:
-  free(tmp), free(px8), free(big);
-  return rc;
+  return btfd_preview_write(path, s->geom->width, s->geom->height, n,
+                            (const float *const *)img, lab, title, sub, err);
 }
 
-/* The preview's light/view: rotation 0, the middle camera, LED 0. */
-static int preview_lv(const btfd_scan_t *s)
-{
-  return btf_rig_lv(s->geom, 0, s->geom->n_cam / 2, 0);
-}
-
-static int write_preview(solver_ctx_t *c, btf_error_t *err)
+static int write_preview(solver_ctx_t *c, int final, btf_error_t *err)
 {
   btfd_scan_t *s = c->s;
   const int d = s->d, n = s->n_tx;
-  const float *u = s->basis.U + (size_t)preview_lv(s) * d;
-  float *img = malloc(sizeof(float) * n);
-  if (!img) return btf_error_set(err, BTF_ENOMEM, "preview: out of memory");
-  for (int j = 0; j < n; j++)
-    img[j] = 0;
-  for (int k = 0; k < d; k++) {
-    const float *vk = c->Vp + (size_t)k * n;
-    const float uk = u[k];
-    for (int j = 0; j < n; j++)
-      img[j] += uk * vk[j];
+  int lv[BTFD_PREVIEW_MAX];
+  char label[BTFD_PREVIEW_MAX][48];
+  const int nc = preview_cells(s, lv, label);
+  float *img[BTFD_PREVIEW_MAX] = {0};
+  int rc = 0;
+  for (int q = 0; q < nc && !rc; q++) {
+    if (!(img[q] = calloc(n, sizeof(float)))) {
+      rc = btf_error_set(err, BTF_ENOMEM, "preview: out of memory");
+      break;
+    }
+    const float *u = s->basis.U + (size_t)lv[q] * d;
+    for (int k = 0; k < d; k++) {
+      const float *vk = c->Vp + (size_t)k * n;
+      const float uk = u[k];
+      for (int j = 0; j < n; j++) img[q][j] += uk * vk[j];
+    }
   }
-  int rc = write_png(c, img, err);
-  free(img);
+  if (!rc) rc = write_png(c, nc, img, label, final, err);
+  for (int q = 0; q < nc; q++) free(img[q]);
   return rc;
 }
 
@@ -593,7 +611,7 @@ static void process_frame(solver_ctx_t *c, btfd_item_t *it)
     if (tp - c->t_png >= PNG_PERIOD_S) {
       c->t_png = tp;
       n_png = 1;
-      if ((rc = write_preview(c, &err)))
+      if ((rc = write_preview(c, 0, &err)))
         /* a preview picture that cannot be written is not worth the scan */
         BTF_WARN("scan", "%s: preview.png: %s", s->spec.id, err.msg);
     }
@@ -944,18 +962,23 @@ static int result_preview(solver_ctx_t *c, const btf_factor_t *f, btf_error_t *e
     /* the running preview is plain Eq. 6 (cheap enough for every frame),
      * far noisier in the dark rows */
     memcpy(c->Vp, f->V, sizeof(float) * (size_t)s->d * s->n_tx);
-    return write_preview(c, err);
+    return write_preview(c, 1, err);
   }
   btf_logresult_t lr;
   int rc = btf_logresult_from_factor(f, &lr, err);
   if (rc != 1)
     return rc < 0 ? rc : btf_error_set(err, BTF_EFORMAT, "preview: not a log-model result");
-  float *img = malloc(sizeof(float) * s->n_tx);
-  rc = img ? btf_logresult_rows(f, &lr, preview_lv(s), 1, img, err)
-           : btf_error_set(err, BTF_ENOMEM, "preview: out of memory");
-  if (!rc)
-    rc = write_png(c, img, err);
-  free(img);
+  int lv[BTFD_PREVIEW_MAX];
+  char label[BTFD_PREVIEW_MAX][48];
+  const int nc = preview_cells(s, lv, label);
+  float *img[BTFD_PREVIEW_MAX] = {0};
+  rc = 0;
+  for (int q = 0; q < nc && !rc; q++)
+    rc = (img[q] = malloc(sizeof(float) * s->n_tx))
+             ? btf_logresult_rows(f, &lr, lv[q], 1, img[q], err)
+             : btf_error_set(err, BTF_ENOMEM, "preview: out of memory");
+  if (!rc) rc = write_png(c, nc, img, label, 1, err);
+  for (int q = 0; q < nc; q++) free(img[q]);
   btf_logresult_free(&lr);
   return rc;
 }
@@ -1160,7 +1183,7 @@ void *btfd_solver_main(void *arg)
       if (solve && !c.failed) {
         /* preview.png shows the final frames */
         if (!c.preview_due || !btf_online_preview(c.on, c.Vp, &err))
-          write_preview(&c, &err);
+          write_preview(&c, 0, &err);
         if (finish(&c, &err))
           fail(&c, &err, "final solve");
       }

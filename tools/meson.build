@@ -1,6 +1,4 @@
 # tools/: the `btf` command line.
-# cairo: the plots and image strips of `btf eval` (plot.c).
-cairo_dep = dependency('cairo')
 # libcurl: `btf scan`, the daemon's REST client (cmd-scan.c).
 curl_dep = dependency('libcurl')
 

@@ -102,6 +102,14 @@ async function showImage(img, path) {
   return r;
 }
 
+function clearImage(img) {
+  const old = img.dataset.url;
+  delete img.dataset.url;
+  delete img.dataset.scan;
+  img.removeAttribute('src');
+  if (old) URL.revokeObjectURL(old);
+}
+
 /* ---- small helpers ------------------------------------------------------------ */
 
 function el(tag, attrs, ...kids) {
@@ -359,7 +367,16 @@ async function refreshPreview(id) {
   previewBusy = true;
   try {
     const s = await apiJson(`/api/v1/scans/${id}`);
-    if (s.has_preview) await showImage($('preview'), `/api/v1/scans/${id}/preview.png`);
+    /* a picture of another scan must never stand for this one: a scan that
+     * has none yet shows none, and a reply for a scan no longer followed is
+     * dropped */
+    if (!stream || stream.id !== id) return;
+    if (s.has_preview) {
+      await showImage($('preview'), `/api/v1/scans/${id}/preview.png`);
+      $('preview').dataset.scan = id;
+    } else {
+      clearImage($('preview'));
+    }
   } catch (e) {
     /* the next event tries again */
   } finally {
@@ -388,6 +405,7 @@ async function follow(id) {
   if (plot.id !== id) {
     plot = { id, pts: [] };
     $('warnings').replaceChildren();
+    clearImage($('preview'));
     drawPlot();
   }
   await backfill(id);

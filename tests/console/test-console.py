@@ -442,9 +442,16 @@ def main():
     shot("console-completed")
 
     # 4. pause, resume; abort with its confirmation
+    wait(lambda: driver.find_element(By.ID, "preview").get_attribute("data-scan") == sid, 10,
+         f"the preview of {sid}")
     st, r, _ = api.call("POST", "/api/v1/scans", {"sample": "steer"})
     sid2 = r["id"]
     wait(lambda: text("run-id") == sid2 and text("run-state") == "running", 20, f"{sid2} running")
+    # the finished scan's picture must not stand for the new one
+    shown_for = driver.find_element(By.ID, "preview").get_attribute("data-scan")
+    if shown_for == sid:
+        fail(f"{sid2} runs but the preview still shows {sid}'s picture")
+    ok(f"the preview showed {sid}'s picture, and not once {sid2} ran")
     driver.find_element(By.ID, "btn-pause").click()
     wait(lambda: api.scan(sid2)["state"] == "paused", 20, "the API to say paused")
     wait(lambda: text("run-state") == "paused", 10, "the page to say paused")

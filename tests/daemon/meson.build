@@ -14,6 +14,10 @@ endforeach
 test_api_truth = executable('test-api-truth', 'test-api-truth.c',
   include_directories : [top_inc, test_inc],
   dependencies : [core_dep, sim_dep, solver_dep, openblas_dep])
+# preview.png's labelled grid against the layout worked out by hand
+test('preview', executable('test-preview', 'test-preview.c',
+       include_directories : test_inc, dependencies : [btfd_scan_dep, png_dep]),
+     suite : 'unit', timeout : 60)
 foreach t : ['scan', 'control', 'crash', 'faults', 'input', 'load', 'defaults', 'openapi']
   test('api-' + t, find_program('test-api-' + t + '.sh'),
        args : [btfd_exe, test_api_truth,
