@@ -32,6 +32,7 @@ modbus_dep = dependency('libmodbus', required : get_option('modbus'))
 gpiod_dep = dependency('libgpiod', required : get_option('gpiod'))
 aravis_dep = dependency('aravis-0.8', required : get_option('aravis'))
 usb_dep = dependency('libusb-1.0', required : get_option('usb'))
+mpi_dep = dependency('ompi-c', required : get_option('mpi'))
 
 top_inc = include_directories('.')
 # the one version string: btf --version, btfd --version, /health, /metrics;

@@ -90,73 +90,105 @@ static int train_one(btf_data_t *b, const char *name, const btf_train_opts_t *o,
   return 0;
 }
 
+void btf_train_mat_free(btf_train_mat_t *m)
+{
+  if (!m) return;
+  free(m->U), free(m->sigma), free(m->mask);
+  json_decref(m->meta);
+  memset(m, 0, sizeof *m);
+}
+
 int btf_train_basis(int n, btf_train_source_fn source, void *user, const btf_train_opts_t *o,
                     btf_factor_t *out, double *fit_err, btf_error_t *err)
 {
   memset(out, 0, sizeof *out);
   if (n < 1) return btf_error_set(err, BTF_EINVAL, "train: no materials");
-  int rc = 0, n_lv = 0;
-  float **U = calloc(n, sizeof *U), **S = calloc(n, sizeof *S);
-  int *c = calloc(n, sizeof *c);
-  unsigned char **masks = calloc(n, sizeof *masks); /* views each fit left out */
-  char(*names)[BTF_NAME_MAX] = calloc(n, sizeof *names);
+  const int n_ranks = o->n_ranks > 1 ? o->n_ranks : 1, rank = n_ranks > 1 ? o->rank : 0;
+  if (n_ranks > 1 && (!o->gather || rank < 0 || rank >= n_ranks))
+    return btf_error_set(err, BTF_EINVAL, "train: rank %d of %d without a gather", rank,
+                         n_ranks);
+  int rc = 0;
+  btf_train_mat_t *mats = calloc(n, sizeof *mats);
   btf_rig_t rig = {0};
-  json_t *mats = json_array();
-  if (!U || !S || !c || !masks || !names || !mats)
-    rc = btf_error_set(err, BTF_ENOMEM, "train: out of memory");
+  json_t *jmats = json_array();
+  if (!mats || !jmats) rc = btf_error_set(err, BTF_ENOMEM, "train: out of memory");
   const double t0 = btf_now_s();
-  for (int i = 0; i < n && !rc; i++) {
+  int n_mine = 0;
+  for (int i = 0; i < n; i++) n_mine += i % n_ranks == rank;
+  for (int i = 0, done = 0; i < n && !rc; i++) {
+    if (i % n_ranks != rank) continue;
     if (o->cancel && atomic_load(o->cancel)) {
       rc = btf_error_set(err, BTF_ECANCELED, "training cancelled");
       break;
     }
+    btf_train_mat_t *m = &mats[i];
     btf_data_t b;
     memset(&b, 0, sizeof b);
-    rc = source(user, i, &b, names[i], err);
+    rc = source(user, i, &b, m->name, err);
     if (rc) break;
-    if (i == 0) {
-      btf_rig_copy(&rig, &b.rig);
-      n_lv = b.n_lv;
-    } else if (!btf_rig_equal(&rig, &b.rig)) {
-      rc = btf_error_set(err, BTF_EMISMATCH, "%s: rig geometry differs from %s", names[i],
-                         names[0]);
-    }
-    json_t *mat = json_pack("{s:s}", "name", names[i]);
+    if (!rig.n_led) btf_rig_copy(&rig, &b.rig);
+    else if (!btf_rig_equal(&rig, &b.rig))
+      rc = btf_error_set(err, BTF_EMISMATCH, "%s: rig geometry differs from %s", m->name,
+                         mats[rank].name);
+    m->meta = json_pack("{s:s}", "name", m->name);
     btf_wlra_result_t r;
     memset(&r, 0, sizeof r);
-    if (!rc && !mat) rc = btf_error_set(err, BTF_ENOMEM, "train: out of memory");
-    if (!rc) rc = train_one(&b, names[i], o, mat, &r, &masks[i], err);
+    if (!rc && !m->meta) rc = btf_error_set(err, BTF_ENOMEM, "train: out of memory");
+    if (!rc) rc = train_one(&b, m->name, o, m->meta, &r, &m->mask, err);
+    m->n_lv = b.n_lv;
+    m->rig_fp = btf_rig_fingerprint(&b.rig);
     btf_data_free(&b);
     if (rc) {
-      json_decref(mat);
       btf_wlra_result_free(&r);
       break;
     }
-    U[i] = r.U;
-    S[i] = r.sigma;
-    c[i] = r.c;
+    m->U = r.U;
+    m->sigma = r.sigma;
+    m->c = r.c;
+    m->fit = r.objective;
     r.U = r.sigma = NULL;
-    if (fit_err) fit_err[i] = r.objective;
-    json_array_append_new(mats, mat);
     btf_wlra_result_free(&r);
+    done++;
     if (o->log_what) {
       const double el = btf_now_s() - t0;
-      BTF_INFO("train", "%s %d/%d done, %.0f s elapsed, ETA %.0f s", o->log_what, i + 1, n, el,
-               el / (i + 1) * (n - i - 1));
+      BTF_INFO("train", "%s %d/%d done, %.0f s elapsed, ETA %.0f s", o->log_what, done, n_mine,
+               el, el / done * (n_mine - done));
     }
   }
-  if (!rc) {
+  if (n_ranks > 1) {
+    /* every process takes part, the failed ones too, so none waits forever */
+    int rg = o->gather(o->gather_user, n, mats, rc, err);
+    if (!rc) rc = rg;
+  }
+  if (!rc && rank == 0) {
+    /* the merge, on the fits of every material in order */
+    const uint64_t fp = btf_rig_fingerprint(&rig);
     int total = 0;
-    for (int i = 0; i < n; i++) total += c[i];
+    for (int i = 0; i < n && !rc; i++) {
+      if (mats[i].rig_fp != fp || mats[i].n_lv != mats[0].n_lv)
+        rc = btf_error_set(err, BTF_EMISMATCH, "%s: rig geometry differs from %s", mats[i].name,
+                           mats[0].name);
+      total += mats[i].c;
+    }
     const int d = o->dims < total ? o->dims : total;
-    if (d < o->dims)
+    if (!rc && d < o->dims)
       BTF_WARN("train", "only %d basis columns in all; merged basis has d = %d, not %d", total,
                d, o->dims);
-    rc = btf_factor_alloc(out, &rig, d, 0);
+    float **U = calloc(n, sizeof *U), **S = calloc(n, sizeof *S);
+    int *c = calloc(n, sizeof *c);
+    unsigned char **masks = calloc(n, sizeof *masks);
+    if (!rc && (!U || !S || !c || !masks)) rc = btf_error_set(err, BTF_ENOMEM, "train: out of memory");
+    for (int i = 0; i < n && !rc; i++) {
+      U[i] = mats[i].U, S[i] = mats[i].sigma, c[i] = mats[i].c, masks[i] = mats[i].mask;
+      if (fit_err) fit_err[i] = mats[i].fit;
+      json_array_append(jmats, mats[i].meta);
+    }
+    if (!rc) rc = btf_factor_alloc(out, &rig, d, 0);
     if (!rc)
-      rc = btf_basis_merge_masked(n, (const float *const *)U, (const float *const *)S, c, n_lv,
-                                  d, (const unsigned char *const *)masks, out->U, out->sigma,
-                                  err);
+      rc = btf_basis_merge_masked(n, (const float *const *)U, (const float *const *)S, c,
+                                  mats[0].n_lv, d, (const unsigned char *const *)masks, out->U,
+                                  out->sigma, err);
+    free(U), free(S), free(c), free(masks);
     json_t *meta = NULL;
     if (!rc) {
       meta = json_pack("{s:s,s:s,s:s,s:i,s:i,s:O}", "kind", "relative-l2", "method",
@@ -164,24 +196,16 @@ int btf_train_basis(int n, btf_train_source_fn source, void *user, const btf_tra
                        o->wlra.robust.rounds <= 0 ? "data"
                        : o->weights_auto          ? "auto"
                                                   : "robust",
-                       "rank", o->wlra.rank, "dims", d, "materials", mats);
+                       "rank", o->wlra.rank, "dims", d, "materials", jmats);
       out->meta_json = meta ? json_dumps(meta, JSON_COMPACT) : NULL;
       if (!out->meta_json) rc = btf_error_set(err, BTF_ENOMEM, "train: out of memory");
     }
     json_decref(meta);
     if (rc) btf_factor_free(out);
   }
-  json_decref(mats);
-  for (int i = 0; i < n; i++) {
-    if (U) free(U[i]);
-    if (S) free(S[i]);
-    if (masks) free(masks[i]);
-  }
-  free(U);
-  free(S);
-  free(c);
-  free(masks);
-  free(names);
+  json_decref(jmats);
+  for (int i = 0; mats && i < n; i++) btf_train_mat_free(&mats[i]);
+  free(mats);
   btf_rig_free(&rig);
   return rc;
 }

@@ -12,6 +12,25 @@
 #include <stdatomic.h>
 #include <stdio.h>
 
+/* One material's fit, as the merge takes it. */
+typedef struct btf_train_mat {
+  float *U, *sigma;        /* n_lv x c and c (owned) */
+  int c, n_lv;
+  unsigned char *mask;     /* n_lv: the views its fit left out, or NULL (owned) */
+  char name[BTF_NAME_MAX];
+  json_t *meta;            /* its record in the basis meta (a reference) */
+  double fit;              /* its final objective */
+  uint64_t rig_fp;         /* btf_rig_fingerprint of its geometry */
+} btf_train_mat_t;
+
+/* A training spread over processes (an MPI run of `btf train`, tools/mpi.h):
+ * called once by every process after it fitted its share, with rc_local its
+ * own outcome (0 or an error code). It returns an error on every process if
+ * any failed (err saying which), and otherwise fills, on rank 0, each
+ * material another process fitted (the owner keeps nothing it needs). */
+typedef int (*btf_train_gather_fn)(void *user, int n, btf_train_mat_t *mats, int rc_local,
+                                   btf_error_t *err);
+
 typedef struct btf_train_opts {
   btf_wlra_opts_t wlra;   /* rank, method, iterations, seed ... */
   int dims;               /* d of the merged basis (fewer when the ranks sum to less) */
@@ -24,6 +43,14 @@ typedef struct btf_train_opts {
   const atomic_int *cancel; /* nonzero: give up between materials (NULL: never) */
   const char *log_what;   /* non-NULL: an INFO line per material with the ETA,
                              "leather 3/8 done, ..." (log domain "train") */
+  /* Materials over processes: this one fits the materials i with
+   * i % n_ranks == rank, then gather (above) brings every fit to rank 0,
+   * which merges them in material order: the basis one process trains,
+   * bit for bit. A rank other than 0 returns 0 with no basis (out->U NULL).
+   * n_ranks <= 1 (the default): one process fits every material. */
+  int rank, n_ranks;
+  btf_train_gather_fn gather;
+  void *gather_user;
 } btf_train_opts_t;
 /* The product's defaults: the fast WLRA with the weight model, auto. */
 void btf_train_opts_product(btf_train_opts_t *o);
@@ -41,6 +68,7 @@ typedef int (*btf_train_source_fn)(void *user, int i, btf_data_t *out, char *nam
  * (may be NULL, n entries) receives each material's final objective. */
 int btf_train_basis(int n, btf_train_source_fn source, void *user, const btf_train_opts_t *o,
                     btf_factor_t *out, double *fit_err, btf_error_t *err);
+void btf_train_mat_free(btf_train_mat_t *m);
 
 /* The weight model's decision for one BTF, the same for training and for
  * projection: ro's floor is the BTF's own (provenance noise_floor) unless

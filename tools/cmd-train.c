@@ -1,7 +1,10 @@
 /* cmd-train.c — `btf train`: learn a basis from a database.
  * Methods: the paper's reference ALS, the fast path (the default), or the
- * log-space SVD of the prior art (stored with its per-row reference). */
+ * log-space SVD of the prior art (stored with its per-row reference).
+ * Under mpirun (tools/btf-mpi.h) the materials are spread over the ranks and
+ * rank 0 merges and writes the basis, the same file one process writes. */
 #include "tools/btf-tool.h"
+#include "tools/btf-mpi.h"
 
 #include <getopt.h>
 #include <jansson.h>
@@ -10,7 +13,22 @@
 
 #define MAX_EXCLUDE 64
 
+static int train_main(int argc, char **argv, int mpi_rank, int mpi_size);
+
 int cmd_train(int argc, char **argv)
+{
+  int mpi_rank, mpi_size;
+  btf_error_t err = {0};
+  if (btf_mpi_start(&argc, &argv, &mpi_rank, &mpi_size, &err)) {
+    fprintf(stderr, "btf train: %s\n", err.msg);
+    return 1;
+  }
+  int rc = train_main(argc, argv, mpi_rank, mpi_size);
+  btf_mpi_stop();
+  return rc;
+}
+
+static int train_main(int argc, char **argv, int mpi_rank, int mpi_size)
 {
   const char *db_dir = NULL, *out = NULL, *method = "fast", *cls = NULL, *trace = NULL;
   const char *exclude[MAX_EXCLUDE + 1] = {0};
@@ -61,7 +79,10 @@ int cmd_train(int argc, char **argv)
              "                  robust for a measured (imported) material or one its\n"
              "                  inspection finds flawed [auto]\n"
              "  --noise-floor X the data's noise floor in its units [estimated from the\n"
-             "                  darkest entries, at least 1e-3 x the median]\n");
+             "                  darkest entries, at least 1e-3 x the median]\n"
+             "Under mpirun (a build with the mpi feature) the materials are spread over\n"
+             "the ranks, rank 0 merges them and writes the basis: the file one process\n"
+             "writes, bit for bit.\n");
       return 0;
     default: return 2;
     }
@@ -74,6 +95,11 @@ int cmd_train(int argc, char **argv)
         : !strcmp(method, "logsvd") ? 2 : -1;
   if (m < 0) {
     fprintf(stderr, "btf train: --method must be reference, fast or logsvd\n");
+    return 2;
+  }
+  if (m == 2 && mpi_size > 1) {
+    /* one SVD of every material's data: nothing to spread by material */
+    fprintf(stderr, "btf train: --method logsvd runs in one process, not under mpirun\n");
     return 2;
   }
   btf_error_t err = {0};
@@ -101,8 +127,19 @@ int cmd_train(int argc, char **argv)
     btf_db_free(&db);
     return 1;
   }
-  fprintf(stderr, "btf train: %d materials from %s, method %s, c = %d, d = %d\n", db.n, db_dir,
-          method, rank, dims);
+  if (mpi_size > db.n) {
+    fprintf(stderr, "btf train: %d ranks for %d materials: use at most %d\n", mpi_size, db.n,
+            db.n);
+    btf_db_free(&db);
+    return 2;
+  }
+  if (mpi_size > 1)
+    fprintf(stderr, "btf train: rank %d of %d: materials %d, %d + %d, ... of %d from %s, method "
+            "%s, c = %d, d = %d\n", mpi_rank, mpi_size, mpi_rank, mpi_rank, mpi_size, db.n,
+            db_dir, method, rank, dims);
+  else
+    fprintf(stderr, "btf train: %d materials from %s, method %s, c = %d, d = %d\n", db.n,
+            db_dir, method, rank, dims);
   double t0 = btf_now_s();
   int rc;
   btf_factor_t f;
@@ -128,9 +165,17 @@ int cmd_train(int argc, char **argv)
     to.dims = dims;
     to.report = stderr;
     to.trace_dir = trace;
+    to.rank = mpi_rank;
+    to.n_ranks = mpi_size;
+    to.gather = mpi_size > 1 ? btf_mpi_train_gather : NULL;
     rc = btf_train_db(&db, &to, &f, NULL, &err);
   }
   btf_db_free(&db);
+  if (!rc && mpi_rank != 0) {
+    fprintf(stderr, "btf train: rank %d: its fits went to rank 0 in %.1f s\n", mpi_rank,
+            btf_now_s() - t0);
+    return 0;
+  }
   if (!rc) {
     rc = btf_factor_write(out, &f, &err);
     btf_factor_free(&f);

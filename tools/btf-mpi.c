@@ -1,0 +1,150 @@
+/* btf-mpi.c — btf's MPI runs (btf-mpi.h; named apart from OpenMPI's mpi.h).
+ * Without BTF_HAVE_MPI only the refusal. */
+#include "tools/btf-mpi.h"
+
+#include <stdlib.h>
+#include <string.h>
+
+static int under_mpirun(void)
+{
+  const char *s = getenv("OMPI_COMM_WORLD_SIZE");
+  return s && *s;
+}
+
+#ifdef BTF_HAVE_MPI
+#include <mpi.h>
+
+static int started;
+
+int btf_mpi_start(int *argc, char ***argv, int *rank, int *size, btf_error_t *err)
+{
+  *rank = 0, *size = 1;
+  if (!under_mpirun()) return 0;
+  if (MPI_Init(argc, argv) != MPI_SUCCESS)
+    return btf_error_set(err, BTF_EIO, "MPI_Init failed");
+  started = 1;
+  MPI_Comm_rank(MPI_COMM_WORLD, rank);
+  MPI_Comm_size(MPI_COMM_WORLD, size);
+  return 0;
+}
+
+void btf_mpi_stop(void)
+{
+  if (started) MPI_Finalize();
+  started = 0;
+}
+
+enum { TAG_HEAD = 0, TAG_U, TAG_S, TAG_MASK, TAG_META, N_TAGS };
+
+int btf_mpi_train_gather(void *user, int n, btf_train_mat_t *mats, int rc_local,
+                         btf_error_t *err)
+{
+  (void)user;
+  int rank, size;
+  MPI_Comm_rank(MPI_COMM_WORLD, &rank);
+  MPI_Comm_size(MPI_COMM_WORLD, &size);
+  /* the lowest failed rank, or size when none failed */
+  int mine = rc_local ? rank : size, first = size;
+  if (MPI_Allreduce(&mine, &first, 1, MPI_INT, MPI_MIN, MPI_COMM_WORLD) != MPI_SUCCESS)
+    return btf_error_set(err, BTF_EIO, "train: MPI_Allreduce failed");
+  if (first < size)
+    return rc_local ? rc_local
+                    : btf_error_set(err, BTF_EIO, "train: rank %d of %d failed (its output says "
+                                    "why)", first, size);
+  int rc = 0;
+  for (int i = 0; i < n; i++) {
+    const int owner = i % size;
+    if (owner == 0 || (rank != 0 && rank != owner)) continue;
+    btf_train_mat_t *m = &mats[i];
+    const int tag = i * N_TAGS;
+    /* head: n_lv, c, has mask, meta length; fit; fingerprint; name */
+    struct {
+      int n_lv, c, has_mask, meta_len;
+      double fit;
+      uint64_t fp;
+      char name[BTF_NAME_MAX];
+    } h;
+    if (rank == owner) {
+      char *meta = json_dumps(m->meta, JSON_COMPACT);
+      memset(&h, 0, sizeof h);
+      h.n_lv = m->n_lv, h.c = m->c, h.has_mask = m->mask != NULL;
+      h.meta_len = meta ? (int)strlen(meta) + 1 : 0;
+      h.fit = m->fit, h.fp = m->rig_fp;
+      memcpy(h.name, m->name, sizeof h.name);
+      /* a failed dump still sends its head, so rank 0 is not left waiting */
+      MPI_Send(&h, (int)sizeof h, MPI_BYTE, 0, tag + TAG_HEAD, MPI_COMM_WORLD);
+      MPI_Send(m->U, h.n_lv * h.c, MPI_FLOAT, 0, tag + TAG_U, MPI_COMM_WORLD);
+      MPI_Send(m->sigma, h.c, MPI_FLOAT, 0, tag + TAG_S, MPI_COMM_WORLD);
+      if (h.has_mask) MPI_Send(m->mask, h.n_lv, MPI_BYTE, 0, tag + TAG_MASK, MPI_COMM_WORLD);
+      if (h.meta_len) MPI_Send(meta, h.meta_len, MPI_CHAR, 0, tag + TAG_META, MPI_COMM_WORLD);
+      free(meta);
+      continue;
+    }
+    /* rank 0: every part is received, even after an error, so the owner
+     * finishes its sends */
+    MPI_Recv(&h, (int)sizeof h, MPI_BYTE, owner, tag + TAG_HEAD, MPI_COMM_WORLD,
+             MPI_STATUS_IGNORE);
+    const size_t nu = (size_t)h.n_lv * h.c;
+    m->U = malloc(sizeof(float) * (nu ? nu : 1));
+    m->sigma = malloc(sizeof(float) * (h.c > 0 ? h.c : 1));
+    m->mask = h.has_mask ? malloc(h.n_lv > 0 ? h.n_lv : 1) : NULL;
+    char *meta = h.meta_len ? malloc(h.meta_len) : NULL;
+    if (!m->U || !m->sigma || (h.has_mask && !m->mask) || (h.meta_len && !meta)) {
+      /* cannot hold them: fail after draining the sends into one buffer */
+      rc = btf_error_set(err, BTF_ENOMEM, "train: out of memory for %s's fit", h.name);
+      free(m->U), free(m->sigma), free(m->mask), free(meta);
+      m->U = m->sigma = NULL, m->mask = NULL, meta = NULL;
+    }
+    MPI_Status st;
+    for (int part = TAG_U; part < N_TAGS; part++) {
+      if ((part == TAG_MASK && !h.has_mask) || (part == TAG_META && !h.meta_len)) continue;
+      void *dst = part == TAG_U ? (void *)m->U : part == TAG_S ? (void *)m->sigma
+                : part == TAG_MASK ? (void *)m->mask : (void *)meta;
+      MPI_Datatype ty = part == TAG_U || part == TAG_S ? MPI_FLOAT : MPI_BYTE;
+      int cnt = part == TAG_U ? (int)nu : part == TAG_S ? h.c : part == TAG_MASK ? h.n_lv
+                                                                                 : h.meta_len;
+      if (dst) {
+        MPI_Recv(dst, cnt, ty, owner, tag + part, MPI_COMM_WORLD, &st);
+      } else {
+        /* drain what cannot be kept */
+        MPI_Probe(owner, tag + part, MPI_COMM_WORLD, &st);
+        int bytes;
+        MPI_Get_count(&st, MPI_BYTE, &bytes);
+        char *junk = malloc(bytes > 0 ? bytes : 1);
+        MPI_Recv(junk, bytes, MPI_BYTE, owner, tag + part, MPI_COMM_WORLD, &st);
+        free(junk);
+      }
+    }
+    if (rc) continue;
+    m->n_lv = h.n_lv, m->c = h.c, m->fit = h.fit, m->rig_fp = h.fp;
+    memcpy(m->name, h.name, sizeof m->name);
+    m->name[sizeof m->name - 1] = 0;
+    m->meta = meta ? json_loads(meta, 0, NULL) : NULL;
+    free(meta);
+    if (!m->meta) rc = btf_error_set(err, BTF_EFORMAT, "train: %s's record from rank %d is not "
+                                     "JSON", m->name, owner);
+  }
+  return rc;
+}
+
+#else /* no MPI */
+
+int btf_mpi_start(int *argc, char ***argv, int *rank, int *size, btf_error_t *err)
+{
+  (void)argc, (void)argv;
+  *rank = 0, *size = 1;
+  if (under_mpirun())
+    return btf_error_set(err, BTF_EINVAL, "this btf was built without MPI, so under mpirun each "
+                         "copy would do all the work: rebuild with meson -Dmpi=enabled");
+  return 0;
+}
+
+void btf_mpi_stop(void) {}
+
+int btf_mpi_train_gather(void *user, int n, btf_train_mat_t *mats, int rc_local,
+                         btf_error_t *err)
+{
+  (void)user, (void)n, (void)mats;
+  return rc_local ? rc_local : btf_error_set(err, BTF_EINVAL, "train: no MPI in this build");
+}
+#endif

@@ -1,0 +1,25 @@
+/* btf-mpi.h — `btf` under mpirun (meson feature mpi, OpenMPI).
+ *
+ * A command that can spread its work calls btf_mpi_start: launched by
+ * mpirun (OMPI_COMM_WORLD_SIZE in the environment) it joins the job and
+ * gives its rank and the job's size; run on its own it is rank 0 of 1 and
+ * MPI is never initialised, so plain runs pay nothing. A btf built without
+ * the feature refuses to run under mpirun, since each copy would then do
+ * the whole work and write the same files.
+ */
+#ifndef BTF_TOOLS_BTF_MPI_H
+#define BTF_TOOLS_BTF_MPI_H
+
+#include "core/core.h"
+#include "solver/train.h"
+
+int btf_mpi_start(int *argc, char ***argv, int *rank, int *size, btf_error_t *err);
+/* Ends the job's MPI (a no-op when btf_mpi_start did not start it). */
+void btf_mpi_stop(void);
+/* btf_train_gather_fn over MPI_COMM_WORLD: every rank learns whether any
+ * failed (MPI_Allreduce), then each material's owner (i % size) sends its
+ * fit to rank 0, one message per part, tagged by material. */
+int btf_mpi_train_gather(void *user, int n, btf_train_mat_t *mats, int rc_local,
+                         btf_error_t *err);
+
+#endif
