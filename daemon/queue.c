@@ -39,6 +39,7 @@ struct btfd_queue {
   char cur_id[40];
   char phase[32];
   char preparing[200];         /* what a preparing scan waits for (snapshot) */
+  int abort_prep;              /* an abort arrived while the scan prepared its defaults */
   int have_rig;
   btf_rigdev_health_t health;
   char rig_error[256];
@@ -381,8 +382,26 @@ static void run_scan(btfd_queue_t *q, btfd_scan_rec_t *rec)
   }
 
   pthread_mutex_lock(&q->mu);
-  int quit_early = q->quit;
+  int quit_early = q->quit, aborted = q->abort_prep; /* the operator's abort wins over a resume */
+  q->abort_prep = 0;
   pthread_mutex_unlock(&q->mu);
+  if (aborted) {
+    /* the operator's abort stopped the defaults build at its next check
+     * (between materials, before the selection): nothing was taken, and
+     * what was built stays unclaimed for the next scan to redo */
+    btfd_defaults_cancel(0);
+    BTF_INFO("queue", "scan %s aborted while preparing%s%s", rec->id, rc ? ": " : "",
+             rc ? err.msg : "");
+    pthread_mutex_lock(&q->mu);
+    q->cur_id[0] = 0;
+    snprintf(q->phase, sizeof q->phase, "idle");
+    pthread_mutex_unlock(&q->mu);
+    finish(q, rec->id, BTFD_ABORTED, "aborted while preparing its defaults", "", NAN, 0);
+    free(recorded);
+    free(own_cfg);
+    json_decref(opt);
+    return;
+  }
   if (quit_early) {
     /* Shutdown arrived while the defaults were built: leave the scan
      * "running" so the next start resumes it, and start nothing. */
@@ -442,6 +461,12 @@ static void run_scan(btfd_queue_t *q, btfd_scan_rec_t *rec)
   q->scan = scan;
   snprintf(q->phase, sizeof q->phase, "scanning");
   if (q->quit) btfd_scan_abort(scan); /* stop arrived between the check and here */
+  if (q->abort_prep) {
+    /* an abort that came after the check above: the scan ends at once */
+    q->abort_prep = 0;
+    btfd_defaults_cancel(0);
+    btfd_scan_abort(scan);
+  }
   pthread_mutex_unlock(&q->mu);
   BTF_INFO("queue", "scan %s: %d steps (%d already recorded), %s", rec->id, st.steps_total,
            n_rec, st.backends);
@@ -776,11 +801,22 @@ int btfd_queue_command(btfd_queue_t *q, const char *id, int cmd, int immediate,
     if (rc) return btf_error_set(err, rc, "%s scan %s: %s", names[cmd], id, btf_strerror(rc));
     return 0;
   }
-  int preparing = !strcmp(q->cur_id, id);
+  int preparing = id[0] && !strcmp(q->cur_id, id);
+  if (preparing && cmd == BTFD_CMD_ABORT) {
+    /* the build checks the cancel between materials and before the
+     * selection; the dispatcher then ends the scan aborted */
+    q->abort_prep = 1;
+    btfd_defaults_cancel(1);
+    pthread_mutex_unlock(&q->mu);
+    BTF_INFO("queue", "scan %s: abort while preparing: the defaults build stops at its next "
+             "check", id);
+    return 0;
+  }
   pthread_mutex_unlock(&q->mu);
   if (preparing)
-    return btf_error_set(err, BTF_EBUSY, "scan %s is preparing its basis and schedule; "
-                         "try again in a moment", id);
+    return btf_error_set(err, BTF_EBUSY, "scan %s is preparing its basis and schedule, and "
+                         "has taken nothing to %s yet: abort it, or try again once it runs",
+                         id, names[cmd]);
   btfd_scan_rec_t r;
   int rc = btfd_store_get_scan(q->store, id, &r, err);
   if (rc) return rc;
