@@ -124,6 +124,7 @@ enum { HTTP_GET = 1, HTTP_POST = 2 };
 typedef struct http_sub {
   const char *name;
   int methods;
+  int cmd;                     /* the scan command it is (BTFD_CMD_*), or -1 */
 } http_sub_t;
 extern const http_sub_t http_scan_subs[];
 

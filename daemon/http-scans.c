@@ -525,19 +525,19 @@ static json_t *batch_json(const btfd_batch_rec_t *b, char (*ids)[40])
 }
 
 const http_sub_t http_scan_subs[] = {
-    {"", HTTP_GET},          {"pause", HTTP_POST},  {"resume", HTTP_POST},  {"stop", HTTP_POST},
-    {"abort", HTTP_POST},    {"result", HTTP_GET},  {"preview.png", HTTP_GET},
-    {"events", HTTP_GET},    {"view", HTTP_GET},    {"render", HTTP_GET},   {"score", HTTP_GET},
-    {"log", HTTP_GET},       {NULL, 0}};
-
-static int cmd_of(const char *s)
-{
-  if (!strcmp(s, "pause")) return BTFD_CMD_PAUSE;
-  if (!strcmp(s, "resume")) return BTFD_CMD_RESUME;
-  if (!strcmp(s, "stop")) return BTFD_CMD_STOP;
-  if (!strcmp(s, "abort")) return BTFD_CMD_ABORT;
-  return -1;
-}
+    {"", HTTP_GET, -1},
+    {"pause", HTTP_POST, BTFD_CMD_PAUSE},
+    {"resume", HTTP_POST, BTFD_CMD_RESUME},
+    {"stop", HTTP_POST, BTFD_CMD_STOP},
+    {"abort", HTTP_POST, BTFD_CMD_ABORT},
+    {"result", HTTP_GET, -1},
+    {"preview.png", HTTP_GET, -1},
+    {"events", HTTP_GET, -1},
+    {"view", HTTP_GET, -1},
+    {"render", HTTP_GET, -1},
+    {"score", HTTP_GET, -1},
+    {"log", HTTP_GET, -1},
+    {NULL, 0, -1}};
 
 /* A list's page: ?limit=N (1..1000, default 100) and ?before=ID, the last
  * id of the page before, an id of kind prefix (NULL: the first page). 0, or
@@ -617,7 +617,7 @@ enum MHD_Result http_route_scan(btfd_http_t *h, struct MHD_Connection *c, const 
   if (rc) return http_send_btf_error(h, c, rc, &err);
   const char *sub = slash ? slash + 1 : "";
   if (!*sub) return http_send_json(h, c, 200, http_scan_json(h, &r));
-  int cmd = cmd_of(sub);
+  const int cmd = s->cmd;
   if (cmd >= 0) {
     ret = MHD_NO;
     json_t *j = http_parse_body(h, c, rq, 1, &ret);

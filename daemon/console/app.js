@@ -106,6 +106,7 @@ function clearImage(img) {
   const old = img.dataset.url;
   delete img.dataset.url;
   delete img.dataset.scan;
+  delete img.dataset.etag;
   img.removeAttribute('src');
   if (old) URL.revokeObjectURL(old);
 }
@@ -362,21 +363,39 @@ function onEvent(id, type, d) {
 }
 
 let previewBusy = false;
+/* The preview by a conditional GET: its ETag (btfd's) answers 304 while the
+ * picture is the one shown, so once a scan has a picture a progress event
+ * costs one small request. */
 async function refreshPreview(id) {
   if (previewBusy) return;
   previewBusy = true;
   try {
-    const s = await apiJson(`/api/v1/scans/${id}`);
+    const img = $('preview');
+    const same = img.dataset.scan === id && img.dataset.etag;
+    /* until this scan's first picture, the status says whether there is
+     * one (a GET of none would log a 409 in the browser each step) */
+    if (!same && !(await apiJson(`/api/v1/scans/${id}`)).has_preview) {
+      if (stream && stream.id === id) clearImage(img);
+      return;
+    }
+    const r = await api(`/api/v1/scans/${id}/preview.png`,
+      { headers: same ? { 'If-None-Match': img.dataset.etag } : {} });
     /* a picture of another scan must never stand for this one: a scan that
      * has none yet shows none, and a reply for a scan no longer followed is
      * dropped */
-    if (!stream || stream.id !== id) return;
-    if (s.has_preview) {
-      await showImage($('preview'), `/api/v1/scans/${id}/preview.png`);
-      $('preview').dataset.scan = id;
-    } else {
-      clearImage($('preview'));
+    if (!stream || stream.id !== id || r.status === 304) return;
+    if (!r.ok) {
+      if (r.status === 409 || r.status === 404) clearImage(img);
+      return;
     }
+    const blob = await r.blob();
+    if (!stream || stream.id !== id) return;
+    const old = img.dataset.url;
+    img.dataset.url = URL.createObjectURL(blob);
+    img.src = img.dataset.url;
+    if (old) URL.revokeObjectURL(old);
+    img.dataset.scan = id;
+    img.dataset.etag = r.headers.get('ETag') || '';
   } catch (e) {
     /* the next event tries again */
   } finally {

@@ -158,12 +158,11 @@ class Api:
 
 
 def abort(api, sid):
-    """Aborts a scan, again while btfd answers 409 busy (a scan preparing its
-    schedule takes commands once it runs)."""
-    def go():
-        st, r, _ = api.call("POST", f"/api/v1/scans/{sid}/abort")
-        return st == 202 or (st == 409 and r["error"]["code"] != "busy")
-    wait(go, 30, f"btfd to take the abort of {sid}")
+    """Aborts a scan: 202 whether it runs or still prepares its defaults, 409
+    once it has ended."""
+    st, r, _ = api.call("POST", f"/api/v1/scans/{sid}/abort")
+    if st != 202 and not (st == 409 and r["error"]["code"] == "conflict"):
+        fail(f"abort of {sid}: {st} {r}")
 
 
 def wait(cond, timeout, what):
@@ -439,6 +438,12 @@ def main():
         fail(f"progress {sorted(seen_prog)} / plot points {sorted(seen_pts)} did not move")
     ok(f"{sid} submitted through the form and followed to completed: progress took "
        f"{len(seen_prog)} values, the error plot {sorted(seen_pts)[-1]} points")
+    # the page follows the preview by its ETag: unchanged pictures come back
+    # 304 (nothing else the page asks for is conditional)
+    m = re.search(r'btfd_http_requests_total\{class="3xx"\} (\d+)', api.get("/metrics").decode())
+    if not m or int(m.group(1)) < 1:
+        fail("the page never asked for the preview conditionally (no 304 in /metrics)")
+    ok(f"the preview is polled by its ETag: {m.group(1)} answers 304")
     shot("console-completed")
 
     # 4. pause, resume; abort with its confirmation
