@@ -12,7 +12,10 @@ test_inc = include_directories('.')
 # ("ASan runtime does not come first in initial library list").
 add_test_setup('asan',
   env : ['ASAN_OPTIONS=detect_leaks=1:allocator_may_return_null=1:halt_on_error=1:abort_on_error=0',
-         'UBSAN_OPTIONS=halt_on_error=1:print_stacktrace=1'],
+         'UBSAN_OPTIONS=halt_on_error=1:print_stacktrace=1',
+         # fontconfig's one pattern per process under cairo's text (lsan.supp)
+         'LSAN_OPTIONS=suppressions=' + meson.project_source_root() / 'tests' / 'lsan.supp' +
+         ':print_suppressions=0'],
   timeout_multiplier : 5,
   exclude_suites : ['preload'])
 subdir('core')
