@@ -387,8 +387,9 @@ static void run_scan(btfd_queue_t *q, btfd_scan_rec_t *rec)
   pthread_mutex_unlock(&q->mu);
   if (aborted) {
     /* the operator's abort stopped the defaults build at its next check
-     * (between materials, before the selection): nothing was taken, and
-     * what was built stays unclaimed for the next scan to redo */
+     * (between materials, before the selection): nothing was taken; a
+     * piece already written whole (the basis) stays, and the next scan
+     * builds the rest */
     btfd_defaults_cancel(0);
     BTF_INFO("queue", "scan %s aborted while preparing%s%s", rec->id, rc ? ": " : "",
              rc ? err.msg : "");
