@@ -78,6 +78,18 @@ for b in 0 -5 '"60"' 1e9; do
 done
 ok "budget $BUDGET s of a $FULL s scan: completed after $BD of $TOTAL steps, $BT s of rig time; bad budgets 400"
 
+# refused FIELD SAMPLE VALUE...: each value of FIELD in a submit is a 400
+# whose message names the field
+refused() {
+  local field=$1 sample=$2 b
+  shift 2
+  for b in "$@"; do
+    api POST /api/v1/scans "{\"sample\": \"$sample\", \"$field\": $b}"
+    expect 400 "$field $b"
+    grep -q "'$field'" "$T/resp" || fail "$field $b: the field is not named: $(body)"
+  done
+}
+
 # -- a scan's own code: its schedule is built for it on the same basis (a
 # code is no reason to train again), and a scan that names none keeps the
 # one btfd had when it was submitted
@@ -90,11 +102,7 @@ api GET "/api/v1/scans/$S"
 [ "$(jfield steps_total)" = 10 ] || fail "code arc:3, n_s 10: $(body)"
 grep -q "schedule .*/schedule-arc:3-ns10-[0-9a-f]*\.json: 10 steps" "$LOG" || fail "no arc:3 schedule built"
 [ "$(grep -c 'first use: training the default basis' "$LOG")" = 1 ] || fail "a code trained the basis again"
-for b in '"bogus"' '"arc:0"' '3' '""'; do
-  api POST /api/v1/scans "{\"sample\": \"code2\", \"code\": $b}"
-  expect 400 "code $b"
-  grep -q "'code'" "$T/resp" || fail "code $b: the field is not named: $(body)"
-done
+refused code code2 '"bogus"' '"arc:0"' '3' '""'
 api POST /api/v1/scans '{"sample": "code3", "code": "arc:3", "n_s": 100000}'
 expect 400 "n_s beyond the arc:3 candidates"
 grep -q "patterns of arc:3" "$T/resp" || fail "n_s against arc:3: $(body)"
@@ -116,11 +124,7 @@ rots = {s["rotation"] for s in steps}
 assert len(steps) == 8 and rots <= {1, 3} and rots == {1, 3}, rots
 PY
 [ "$(grep -c 'first use: training the default basis' "$LOG")" = 1 ] || fail "rotations trained the basis again"
-for b in '[]' '[4]' '[-1]' '[1, 1]' '"1,3"' '[1.5]'; do
-  api POST /api/v1/scans "{\"sample\": \"rot2\", \"rotations\": $b}"
-  expect 400 "rotations $b"
-  grep -q "'rotations'" "$T/resp" || fail "rotations $b: the field is not named: $(body)"
-done
+refused rotations rot2 '[]' '[4]' '[-1]' '[1, 1]' '"1,3"' '[1.5]'
 api POST /api/v1/scans '{"sample": "rot3", "rotations": [0], "n_s": 40}'
 expect 400 "n_s beyond one rotation's patterns"
 grep -q "1 rotations x 31 patterns" "$T/resp" || fail "n_s against one rotation: $(body)"
