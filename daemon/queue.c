@@ -385,33 +385,26 @@ static void run_scan(btfd_queue_t *q, btfd_scan_rec_t *rec)
   int quit_early = q->quit, aborted = q->abort_prep; /* the operator's abort wins over a resume */
   q->abort_prep = 0;
   pthread_mutex_unlock(&q->mu);
-  if (aborted) {
-    /* the operator's abort stopped the defaults build at its next check
-     * (between materials, before the selection): nothing was taken; a
-     * piece already written whole (the basis) stays, and the next scan
-     * builds the rest */
-    btfd_defaults_cancel(0);
-    BTF_INFO("queue", "scan %s aborted while preparing%s%s", rec->id, rc ? ": " : "",
-             rc ? err.msg : "");
+  if (aborted || quit_early) {
+    if (aborted) {
+      /* the operator's abort stopped the defaults build at its next check
+       * (between materials, before the selection): nothing was taken; a
+       * piece already written whole (the basis) stays, and the next scan
+       * builds the rest */
+      btfd_defaults_cancel(0);
+      BTF_INFO("queue", "scan %s aborted while preparing%s%s", rec->id, rc ? ": " : "",
+               rc ? err.msg : "");
+    } else {
+      /* Shutdown arrived while the defaults were built: leave the scan
+       * "running" so the next start resumes it, and start nothing. */
+      btfd_store_set_state(q->store, rec->id, BTFD_RUNNING,
+                           "daemon stopped before the scan started: resumes on restart", NULL);
+    }
     pthread_mutex_lock(&q->mu);
     q->cur_id[0] = 0;
     snprintf(q->phase, sizeof q->phase, "idle");
     pthread_mutex_unlock(&q->mu);
-    finish(q, rec->id, BTFD_ABORTED, "aborted while preparing its defaults", "", NAN, 0);
-    free(recorded);
-    free(own_cfg);
-    json_decref(opt);
-    return;
-  }
-  if (quit_early) {
-    /* Shutdown arrived while the defaults were built: leave the scan
-     * "running" so the next start resumes it, and start nothing. */
-    btfd_store_set_state(q->store, rec->id, BTFD_RUNNING,
-                         "daemon stopped before the scan started: resumes on restart", NULL);
-    pthread_mutex_lock(&q->mu);
-    q->cur_id[0] = 0;
-    snprintf(q->phase, sizeof q->phase, "idle");
-    pthread_mutex_unlock(&q->mu);
+    if (aborted) finish(q, rec->id, BTFD_ABORTED, "aborted while preparing its defaults", "", NAN, 0);
     free(recorded);
     free(own_cfg);
     json_decref(opt);
