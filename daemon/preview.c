@@ -99,10 +99,9 @@ int btfd_preview_write(const char *path, int w, int h, int n, const float *const
   W = text_room(W, title, subtitle);
   const size_t n_px = (size_t)w * h;
   uint8_t *px8 = malloc(n_px * 3), *out = malloc((size_t)W * H * 3);
-  float *tmp = malloc(sizeof(float) * n_px * 3);
   cairo_surface_t *sf = cairo_image_surface_create(CAIRO_FORMAT_RGB24, W, H);
   int rc = 0;
-  if (!px8 || !out || !tmp || cairo_surface_status(sf) != CAIRO_STATUS_SUCCESS) {
+  if (!px8 || !out || cairo_surface_status(sf) != CAIRO_STATUS_SUCCESS) {
     rc = btf_error_set(err, BTF_ENOMEM, "preview: out of memory");
     goto done;
   }
@@ -113,8 +112,8 @@ int btfd_preview_write(const char *path, int w, int h, int n, const float *const
   unsigned char *data = cairo_image_surface_get_data(sf);
   const int stride = cairo_image_surface_get_stride(sf);
   for (int k = 0; k < n; k++) {
-    memcpy(tmp, img[k], sizeof(float) * n_px * 3);
-    double med = btf_median_f(tmp, n_px * 3);
+    /* btf_median_f works on its own copy */
+    double med = btf_median_f(img[k], n_px * 3);
     btf_tonemap_srgb8(img[k], n_px, med > 0 && isfinite(med) ? 1.0 / (4 * med) : 1.0, px8);
     const int ox = GAP + k * (w * f + GAP), oy = HEAD + LABEL;
     for (int y = 0; y < h * f; y++) {
@@ -149,6 +148,6 @@ int btfd_preview_write(const char *path, int w, int h, int n, const float *const
   rc = btf_png_write_rgb8(path, out, W, H, err);
 done:
   cairo_surface_destroy(sf);
-  free(px8), free(out), free(tmp);
+  free(px8), free(out);
   return rc;
 }

@@ -470,7 +470,7 @@ int btf_logbasis_fit_mux(const btf_logbasis_t *lb, const btf_logmux_rows_t *rows
     if (!tmp) goto oom;
     for (size_t e = 0; e < (size_t)m * n_tx; e++)
       if (isfinite(Y[e]) && (!mask || mask[e])) tmp[n_ok++] = Y[e];
-    double med = n_ok ? btf_median_f(tmp, n_ok) : NAN;
+    double med = n_ok ? btf_median_inplace_f(tmp, n_ok) : NAN; /* tmp is a scratch copy */
     free(tmp);
     double ey = med > 0 && isfinite(med) ? o.floor_rel * med : 0;
     if (!(ey > 0)) ey = o.floor_rel * o.cap;
