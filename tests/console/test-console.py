@@ -368,9 +368,19 @@ def main():
     for _ in range(3):
         driver.get(url)
         wait(lambda: text("conn") == "connected", 10, "the page to connect again")
-        fcps.append(driver.execute_script(
-            "const p = performance.getEntriesByName('first-contentful-paint')[0];"
-            "return p ? p.startTime : null;"))
+
+        def fcp_entry():
+            return driver.execute_script(
+                "const p = performance.getEntriesByName('first-contentful-paint')[0];"
+                "return p ? p.startTime : null;")
+        # the browser queues the paint entry after the frame: the page can
+        # say "connected" before it is readable, so give it a moment
+        t0 = time.time()
+        v = fcp_entry()
+        while v is None and time.time() - t0 < 5:
+            time.sleep(0.05)
+            v = fcp_entry()
+        fcps.append(v)
     if None in fcps:
         fail(f"no first contentful paint reported: {fcps}")
     fcp = sorted(fcps)[1]
