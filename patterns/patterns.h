@@ -288,6 +288,16 @@ int btf_sched_build(const btf_rig_t *rig, const btf_code_t *code, const btf_samp
                     int n_s, double lambda, double kappa, uint64_t basis_fp,
                     const btf_sched_opts_t *o, btf_schedule_t *out, btf_error_t *err);
 void btf_sched_free(btf_schedule_t *s);
+/* out = a's steps, then b's: one schedule over the union of their codes.
+ * out's patterns are a's, then b's where b's code differs (b's steps then
+ * index b's rows after a's), so a step still lights the LEDs it did. Both
+ * must be for the same rig (rig and basis fingerprints, LEDs, rotations);
+ * the code name is "A+B" (A alone when the codes are equal), the predicted
+ * time the sum (the caller's timing model gives the real one, turntable
+ * moves between the two included). BTF_EMISMATCH, BTF_ENOMEM. The
+ * fallback extension (docs/quality.md) appends a second code's steps so. */
+int btf_sched_append(const btf_schedule_t *a, const btf_schedule_t *b, btf_schedule_t *out,
+                     btf_error_t *err);
 /* JSON (written to PATH.tmp, then renamed). */
 int btf_sched_write(const char *path, const btf_schedule_t *s, btf_error_t *err);
 /* Strict: every key required, no unknown keys, indices in range, LED lists

@@ -161,6 +161,46 @@ void btf_sched_free(btf_schedule_t *s)
   memset(s, 0, sizeof *s);
 }
 
+int btf_sched_append(const btf_schedule_t *a, const btf_schedule_t *b, btf_schedule_t *out,
+                     btf_error_t *err)
+{
+  memset(out, 0, sizeof *out);
+  if (a->rig_fp != b->rig_fp || a->basis_fp != b->basis_fp || a->n_led != b->n_led ||
+      a->n_rot != b->n_rot)
+    return btf_error_set(err, BTF_EMISMATCH, "schedule append: the two schedules are for "
+                         "another rig or basis");
+  for (int r = 0; r < a->n_rot; r++)
+    if (a->rot_deg[r] != b->rot_deg[r])
+      return btf_error_set(err, BTF_EMISMATCH, "schedule append: other rotations");
+  const int same = a->n_pat == b->n_pat &&
+                   !memcmp(a->P, b->P, sizeof(float) * (size_t)a->n_pat * a->n_led);
+  const int n_pat = same ? a->n_pat : a->n_pat + b->n_pat, n = a->n_steps + b->n_steps;
+  out->rot_deg = malloc(sizeof(double) * (size_t)a->n_rot);
+  out->P = btf_alloc(sizeof(float) * (size_t)n_pat * a->n_led);
+  out->steps = malloc(sizeof *out->steps * (size_t)(n ? n : 1));
+  if (!out->rot_deg || !out->P || !out->steps) {
+    btf_sched_free(out);
+    return btf_error_set(err, BTF_ENOMEM, "schedule append: out of memory");
+  }
+  out->rig_fp = a->rig_fp, out->basis_fp = a->basis_fp;
+  out->n_led = a->n_led, out->n_rot = a->n_rot, out->n_pat = n_pat;
+  memcpy(out->rot_deg, a->rot_deg, sizeof(double) * (size_t)a->n_rot);
+  memcpy(out->P, a->P, sizeof(float) * (size_t)a->n_pat * a->n_led);
+  if (!same)
+    memcpy(out->P + (size_t)a->n_pat * a->n_led, b->P, sizeof(float) * (size_t)b->n_pat * b->n_led);
+  if (same) snprintf(out->code_name, sizeof out->code_name, "%s", a->code_name);
+  else snprintf(out->code_name, sizeof out->code_name, "%.31s+%.31s", a->code_name, b->code_name);
+  out->lambda = a->lambda, out->kappa = a->kappa;
+  memcpy(out->steps, a->steps, sizeof *out->steps * (size_t)a->n_steps);
+  for (int k = 0; k < b->n_steps; k++) {
+    out->steps[a->n_steps + k] = b->steps[k];
+    if (!same) out->steps[a->n_steps + k].pat += a->n_pat;
+  }
+  out->n_steps = n;
+  out->predicted_s = a->predicted_s + b->predicted_s;
+  return 0;
+}
+
 static int cmp_int(const void *a, const void *b)
 {
   int x = *(const int *)a, y = *(const int *)b;

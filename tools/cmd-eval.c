@@ -262,6 +262,32 @@ static int default_schedule(ctx_t *c, const btf_code_t *smat, btf_schedule_t *ou
   return rc;
 }
 
+/* btfd's fallback extension for the fold (docs/quality.md): the default
+ * schedule, then 3 n_def samples of code fb selected on the fold's basis,
+ * in BTF_EVAL_FALLBACK_PASSES turntable passes so that a prefix cut by the
+ * rig-time budget has seen every rotation, appended (patterns.h
+ * btf_sched_append). *budget_s: the budget, BTF_EVAL_FALLBACK_BUDGET x the
+ * default's predicted rig time. */
+static int fallback_schedule(ctx_t *c, const btf_schedule_t *dsch, const btf_code_t *fb,
+                             btf_schedule_t *out, double *budget_s, btf_error_t *err)
+{
+  const int n_def = dsch->n_steps, n = 3 * n_def;
+  btf_sample_t *fs = malloc(sizeof *fs * (size_t)n);
+  btf_schedule_t fsch = {0};
+  btf_plank_time_t td;
+  double kd;
+  int rc = fs ? btf_plank_time(&c->plan, dsch, n_def, &td, err)
+              : btf_error_set(err, BTF_ENOMEM, "eval: out of memory");
+  if (!rc) rc = eval_select_samples(c, c->U, c->sigma, c->d, fb, n, fs, &kd, err);
+  if (!rc)
+    rc = btf_plank_schedule_passes(&c->plan, fb, fs, n, BTF_EVAL_FALLBACK_PASSES, &fsch, err);
+  if (!rc) rc = btf_sched_append(dsch, &fsch, out, err);
+  *budget_s = BTF_EVAL_FALLBACK_BUDGET * td.total_s;
+  btf_sched_free(&fsch);
+  free(fs);
+  return rc;
+}
+
 /* --classes, one fold: the fold's default leather schedule (what a scan
  * starts on), a held-out sample of each class through it, fitted on each
  * class's log basis (leather's is the fold's; fabric's and metal's are
@@ -311,7 +337,8 @@ static void usage(FILE *f)
 {
   fprintf(f,
           "usage: btf eval --preset tiny|small [--db DIR] [--out DIR] [--folds N] "
-          "[--noise-free] [--seed S] [--holdout NAME,...] [--unknown-only] [--class C]\n"
+          "[--noise-free] [--seed S] [--holdout NAME,...] [--unknown-only] [--fallback-only]\n"
+          "                 [--class C]\n"
           "Leave-one-out over a class's database: dense, fully multiplexed, sparse log-basis,\n"
           "sparse multiplexed (the paper) and early-stopped acquisitions, a sweep of LEDs per\n"
           "pattern K and the planner's pick; error against simulated rig time.\n"
@@ -327,6 +354,8 @@ static void usage(FILE *f)
           "  --seed S     database and noise seed (default 1)\n"
           "  --unknown-only  only btfd's default scan of the unknown samples, its estimate\n"
           "               and early stop (unknown.md; no eval.md, no paradigms)\n"
+          "  --fallback-only  --unknown-only without the early stop and the 3x schedule:\n"
+          "               the default scan and the fallback extension (fallback.md)\n"
           "  --classes    only the class choice from the frames: a held-out leather, fabric\n"
           "               and metal per fold, fitted on each class's log basis (classes.md)\n");
 }
@@ -334,7 +363,7 @@ static void usage(FILE *f)
 int cmd_eval(int argc, char **argv)
 {
   const char *preset = NULL, *db_dir = NULL, *out = NULL;
-  int folds = 0, noise_free = 0, unknown_only = 0, classes = 0;
+  int folds = 0, noise_free = 0, unknown_only = 0, classes = 0, fallback_only = 0;
   uint64_t seed = 1;
   static const struct option opts[] = {
     {"preset", required_argument, 0, 'p'}, {"db", required_argument, 0, 'D'},
@@ -342,13 +371,13 @@ int cmd_eval(int argc, char **argv)
     {"noise-free", no_argument, 0, 'n'},   {"seed", required_argument, 0, 's'},
     {"holdout", required_argument, 0, 'H'},
     {"unknown-only", no_argument, 0, 'U'}, {"class", required_argument, 0, 'C'},
-    {"classes", no_argument, 0, 'K'},
+    {"classes", no_argument, 0, 'K'},      {"fallback-only", no_argument, 0, 'F'},
     {"help", no_argument, 0, 'h'},         {0, 0, 0, 0}};
   int ch;
   optind = 1;
   const char *holdout = NULL;
   const char *cls = "leather";
-  while ((ch = getopt_long(argc, argv, "p:D:o:f:ns:H:UC:Kh", opts, NULL)) != -1) {
+  while ((ch = getopt_long(argc, argv, "p:D:o:f:ns:H:UC:KFh", opts, NULL)) != -1) {
     switch (ch) {
     case 'p': preset = optarg; break;
     case 'D': db_dir = optarg; break;
@@ -357,6 +386,7 @@ int cmd_eval(int argc, char **argv)
     case 'n': noise_free = 1; break;
     case 'H': holdout = optarg; break;
     case 'U': unknown_only = 1; break;
+    case 'F': unknown_only = fallback_only = 1; break;
     case 'C': cls = optarg; break;
     case 'K': classes = 1; break;
     case 's': if (btf_opt_u64("--seed", optarg, &seed)) return 2; break;
@@ -819,19 +849,36 @@ int cmd_eval(int argc, char **argv)
       btf_sample_t *ls = rc ? NULL : malloc(sizeof *ls * (size_t)(3 * n_def));
       btf_schedule_t lsch = {0};
       if (!rc && !ls) rc = btf_error_set(&err, BTF_ENOMEM, "eval: out of memory");
-      if (!rc) rc = eval_select_samples(&c, c.U, c.sigma, c.d, &smat, 3 * n_def, ls, &kd, &err);
-      if (!rc) rc = btf_plank_schedule(&c.plan, &smat, ls, 3 * n_def, &lsch, &err);
+      if (!rc && !fallback_only) {
+        rc = eval_select_samples(&c, c.U, c.sigma, c.d, &smat, 3 * n_def, ls, &kd, &err);
+        if (!rc) rc = btf_plank_schedule(&c.plan, &smat, ls, 3 * n_def, &lsch, &err);
+        if (!rc)
+          rc = btf_eval_unknown_stop(&c.plan, &c.lb, c.U, c.sigma, c.d, &lsch, 1, 1, &c.truth,
+                                     &proxy, f, seed, noise_free, &unk, &err);
+        /* the same samples in two turntable passes: every prefix past the
+         * first pass has seen every rotation (patterns.h passes) */
+        btf_schedule_t psch = {0};
+        if (!rc) rc = btf_plank_schedule_passes(&c.plan, &smat, ls, 3 * n_def, 2, &psch, &err);
+        if (!rc)
+          rc = btf_eval_unknown_stop(&c.plan, &c.lb, c.U, c.sigma, c.d, &psch, 2, 0, &c.truth,
+                                     &proxy, f, seed, noise_free, &unk, &err);
+        btf_sched_free(&psch);
+      }
+      /* the fallback extension: the default schedule, then arcs */
+      btf_code_t fb;
+      btf_schedule_t fsch = {0};
+      int have_fb = 0;
+      double fb_budget = 0;
+      if (!rc && !(rc = btf_code_from_spec(BTF_EVAL_FALLBACK_CODE, &rig, &fb, &err))) {
+        have_fb = 1;
+        rc = fallback_schedule(&c, &dsch, &fb, &fsch, &fb_budget, &err);
+      }
       if (!rc)
-        rc = btf_eval_unknown_stop(&c.plan, &c.lb, c.U, c.sigma, c.d, &lsch, 1, 1, &c.truth,
-                                   &proxy, f, seed, noise_free, &unk, &err);
-      /* the same samples in two turntable passes: every prefix past the
-       * first pass has seen every rotation (patterns.h passes) */
-      btf_schedule_t psch = {0};
-      if (!rc) rc = btf_plank_schedule_passes(&c.plan, &smat, ls, 3 * n_def, 2, &psch, &err);
-      if (!rc)
-        rc = btf_eval_unknown_stop(&c.plan, &c.lb, c.U, c.sigma, c.d, &psch, 2, 0, &c.truth,
-                                   &proxy, f, seed, noise_free, &unk, &err);
-      btf_sched_free(&psch);
+        rc = btf_eval_unknown_fallback(&c.plan, &c.lb, c.U, c.sigma, c.d, &fsch, &c.truth,
+                                       &proxy, f, dsch.n_steps, fb_budget, seed, noise_free,
+                                       &unk, &err);
+      btf_sched_free(&fsch);
+      if (have_fb) btf_code_free(&fb);
       if (!rc) rc = btf_eval_unknown_write(out, &unk, &err);
       step_done(&c, 20);
       btf_sched_free(&lsch);

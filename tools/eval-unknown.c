@@ -63,8 +63,8 @@ static int add_row(btf_unk_t *u, btf_unk_row_t **r)
 /* One sample through the product's path into row r. */
 static int scan_one(const btf_plan_t *plan, const btf_logbasis_t *lb, const float *U,
                     const float *sigma, int d, const btf_schedule_t *sched, const btf_data_t *B,
-                    uint64_t seed, int noise_free, const btf_logest_t *est, btf_unk_row_t *r,
-                    btf_error_t *err)
+                    uint64_t seed, int noise_free, const btf_logest_t *est, int n_min,
+                    double budget_s, btf_unk_row_t *r, btf_error_t *err)
 {
   const btf_rig_t *rig = plan->rig;
   const int n_lv = btf_rig_n_lv(rig), n_tx = btf_rig_n_tx(rig), nc = rig->n_cam;
@@ -82,10 +82,20 @@ static int scan_one(const btf_plan_t *plan, const btf_logbasis_t *lb, const floa
   /* a copy: the capture writes the exposures it took into the steps */
   memcpy(s.steps, sched->steps, sizeof *s.steps * (size_t)s.n_steps);
   if ((rc = btf_plank_capture(plan, B, &s, seed, noise_free, Y, mk, &r->retakes, err))) goto out;
-  size_t sat = 0;
-  for (size_t e = 0; e < ny; e++) sat += !mk[e];
-  r->sat_frac = (double)sat / (double)ny;
+  /* a rig-time budget (the fallback extension): the longest prefix of at
+   * least n_min steps whose rig time, as captured, fits it, as btfd's
+   * executor stops adding steps (frames past it are never taken) */
   btf_plank_time_t t;
+  if (budget_s > 0)
+    for (int k = s.n_steps; k > n_min; k--) {
+      if ((rc = btf_plank_time(plan, &s, k, &t, err))) goto out;
+      if (t.total_s <= budget_s) break;
+      s.n_steps = k - 1;
+    }
+  size_t sat = 0;
+  const size_t ny_run = (size_t)s.n_steps * nc * n_tx;
+  for (size_t e = 0; e < ny_run; e++) sat += !mk[e];
+  r->sat_frac = (double)sat / (double)ny_run;
   if ((rc = btf_plank_time(plan, &s, s.n_steps, &t, err))) goto out;
   r->rig_time_s = t.total_s;
   r->steps = s.n_steps;
@@ -204,8 +214,8 @@ static int calibrate(const btf_plan_t *plan, const btf_logbasis_t *lb,
 static int scan_sample(int k, const btf_plan_t *plan, const btf_logbasis_t *lb, const float *U,
                        const float *sigma, int d, const btf_schedule_t *sched,
                        const btf_data_t *holdout, const btf_data_t *proxy, int fold,
-                       uint64_t seed, int noise_free, const btf_logest_t *est, btf_unk_row_t *r,
-                       btf_error_t *err)
+                       uint64_t seed, int noise_free, const btf_logest_t *est, int n_min,
+                       double budget_s, btf_unk_row_t *r, btf_error_t *err)
 {
   btf_data_t B = {0};
   const char *set;
@@ -217,7 +227,9 @@ static int scan_sample(int k, const btf_plan_t *plan, const btf_logbasis_t *lb, 
   snprintf(r->sample, sizeof r->sample, "%s", name);
   snprintf(r->set, sizeof r->set, "%s", rc ? "" : set);
   snprintf(r->holdout, sizeof r->holdout, "%s", holdout->name);
-  if (!rc) rc = scan_one(plan, lb, U, sigma, d, sched, &B, seed, noise_free, est, r, err);
+  if (!rc)
+    rc = scan_one(plan, lb, U, sigma, d, sched, &B, seed, noise_free, est, n_min, budget_s, r,
+                  err);
   if (!rc)
     BTF_INFO("eval", "fold %d, %s (%s) at n_s %d: log-RMSE %.3f (Eq. 6 %.3f), rig %.0f s, %ld "
              "retakes, level %.3g, held-out %.3f, estimate %.3f, %s", fold, name, set, r->n_s,
@@ -244,12 +256,27 @@ int btf_eval_unknown_stop(const btf_plan_t *plan, const btf_logbasis_t *lb, cons
     if (ext && out->n_ext >= BTF_UNK_MAX_EXT) break;
     btf_unk_row_t *r = ext ? &out->ext[out->n_ext++] : &own;
     rc = scan_sample(k, plan, lb, U, sigma, d, sched, holdout, proxy, fold, seed, noise_free,
-                     &est, r, err);
+                     &est, 0, 0, r, err);
     if (k == S_HOLD) hold_row = r;
   }
   if (!rc && hold_row)
     rc = stop_curve(plan, lb, d, sched, passes, holdout, seed, noise_free, &est, hold_row, fold,
                     out, err);
+  return rc;
+}
+
+int btf_eval_unknown_fallback(const btf_plan_t *plan, const btf_logbasis_t *lb, const float *U,
+                              const float *sigma, int d, const btf_schedule_t *sched,
+                              const btf_data_t *holdout, const btf_data_t *proxy, int fold,
+                              int n_min, double budget_s, uint64_t seed, int noise_free,
+                              btf_unk_t *out, btf_error_t *err)
+{
+  btf_logest_t est;
+  int rc = calibrate(plan, lb, sched, proxy, seed, noise_free, fold, &est, NULL, err);
+  snprintf(out->fb_code, sizeof out->fb_code, "%s", sched->code_name);
+  for (int k = 0; k < N_SAMPLES && !rc && out->n_fb < BTF_UNK_MAX_EXT; k++)
+    rc = scan_sample(k, plan, lb, U, sigma, d, sched, holdout, proxy, fold, seed, noise_free,
+                     &est, n_min, budget_s, &out->fb[out->n_fb++], err);
   return rc;
 }
 
@@ -272,7 +299,7 @@ int btf_eval_unknown_fold(const btf_plan_t *plan, const btf_logbasis_t *lb, cons
     btf_unk_row_t *r;
     if ((rc = add_row(out, &r))) return btf_error_set(err, rc, "unknown samples: out of memory");
     rc = scan_sample(k, plan, lb, U, sigma, d, sched, holdout, proxy, fold, seed, noise_free,
-                     &est, r, err);
+                     &est, 0, 0, r, err);
     if (!rc && k == S_HOLD)
       rc = stop_curve(plan, lb, d, sched, 1, holdout, seed, noise_free, &est, r, fold, out, err);
   }
@@ -291,6 +318,72 @@ static const btf_unk_row_t *set_row(const btf_unk_t *u, int fold, const char *se
   for (int k = 0; k < u->n; k++)
     if (u->r[k].fold == fold && !strcmp(u->r[k].set, set)) return &u->r[k];
   return NULL;
+}
+
+/* OUT/fallback.csv and OUT/fallback.md: the fallback extension's rows
+ * beside the default scan's. */
+static int write_fallback(const char *out_dir, const btf_unk_t *u, btf_error_t *err)
+{
+  char path[4200];
+  snprintf(path, sizeof path, "%s/fallback.csv", out_dir);
+  FILE *f = fopen(path, "w");
+  if (!f) return btf_error_set(err, BTF_EIO, "cannot write %s", path);
+  fprintf(f, "fold,holdout,sample,set,schedule,n_s,rig_time_s,retakes,saturated_frac,log_rmse,"
+             "mean_rel,eq6_log_rmse,eq6_mean_rel,level,heldout_residual,estimate,clamped,"
+             "unconverged,verdict,warnings\n");
+  for (int i = 0; i < u->n_fb; i++) {
+    const btf_unk_row_t *r = &u->fb[i];
+    fprintf(f, "%d,%s,%s,%s,%s,%d,%.2f,%ld,%.3g,%.5g,%.5g,%.5g,%.5g,%.4g,%.4g,%.4g,%ld,%ld,%s,"
+               "\"%s\"\n",
+            r->fold, r->holdout, r->sample, r->set, u->fb_code, r->steps, r->rig_time_s,
+            r->retakes, r->sat_frac, r->m4l.log_rmse, r->m4l.mean_rel, r->m6.log_rmse,
+            r->m6.mean_rel, r->level, r->heldout, r->estimate, r->clamped, r->unconverged,
+            r->n_warn ? "warning" : "ok", r->warnings);
+  }
+  int bad = fclose(f) != 0;
+  snprintf(path, sizeof path, "%s/fallback.md", out_dir);
+  f = bad ? NULL : fopen(path, "w");
+  if (!f) return btf_error_set(err, BTF_EIO, "cannot write %s", path);
+  /* extending with another code: the default, then the fallback's steps */
+    fprintf(f, "# Extending the scan with the fallback code (%s)\n\n"
+               "The default schedule, then %s steps selected on the fold's basis, as many as "
+               "fit %.0fx the default's predicted rig time (patterns.h btf_sched_append), "
+               "captured and fitted as above, calibrated as btfd calibrates a schedule. "
+               "\"Extends\": btfd's rule, the default scan's verdict reads \"sample outside "
+               "the basis\"; \"adaptive\" is then the extended scan's result, else the "
+               "default's. \"Meets\" is issue 18's target: log-RMSE at most 2x the in-class "
+               "default scan's, rig time at most 3x its.\n\n"
+               "| fold | sample | set | default log-RMSE | extended log-RMSE | ÷ | Eq. 6 | "
+               "extended rig time ÷ in-class default | estimate | extends | adaptive "
+               "log-RMSE | meets |\n"
+               "|---|---|---|---|---|---|---|---|---|---|---|---|\n",
+            u->fb_code, BTF_EVAL_FALLBACK_CODE, BTF_EVAL_FALLBACK_BUDGET);
+    int n_o = 0, n_m = 0, n_m0 = 0, n_x = 0, n_xi = 0, n_i = 0;
+    for (int i = 0; i < u->n_fb; i++) {
+      const btf_unk_row_t *x = &u->fb[i], *d0 = NULL, *h = set_row(u, x->fold, "in-class");
+      for (int k = 0; k < u->n; k++)
+        if (u->r[k].fold == x->fold && !strcmp(u->r[k].sample, x->sample)) d0 = &u->r[k];
+      if (!d0 || !h) continue;
+      const int ext = strstr(d0->warnings, "outside the basis") != NULL;
+      const btf_unk_row_t *a = ext ? x : d0;
+      const int meets = a->m4l.log_rmse <= 2 * h->m4l.log_rmse &&
+                        a->rig_time_s <= 3 * h->rig_time_s;
+      const int meets0 = d0->m4l.log_rmse <= 2 * h->m4l.log_rmse &&
+                         d0->rig_time_s <= 3 * h->rig_time_s;
+      if (strcmp(x->set, "training") && strcmp(x->set, "in-class"))
+        n_o++, n_m += meets, n_m0 += meets0, n_x += ext;
+      else
+        n_i++, n_xi += ext;
+      fprintf(f, "| %d | %s | %s | %.3f | %.3f | %.2f | %.3f | %.2f | %.3f | %s | %.3f | %s |\n",
+              x->fold, x->sample, x->set, d0->m4l.log_rmse, x->m4l.log_rmse,
+              x->m4l.log_rmse / d0->m4l.log_rmse, x->m6.log_rmse, x->rig_time_s / h->rig_time_s,
+              x->estimate, ext ? "yes" : "no", a->m4l.log_rmse, meets ? "yes" : "no");
+    }
+    fprintf(f, "\nOf %d cross-class and out-of-range samples, btfd's rule extends %d, and %d "
+               "meet the target with it, against %d through the default scan alone. It extends "
+               "%d of %d training and in-class scans.\n", n_o, n_x, n_m, n_m0, n_xi, n_i);
+    if (fclose(f)) return btf_error_set(err, BTF_EIO, "cannot write %s", path);
+  return 0;
 }
 
 int btf_eval_unknown_write(const char *out_dir, const btf_unk_t *u, btf_error_t *err)
@@ -491,5 +584,5 @@ int btf_eval_unknown_write(const char *out_dir, const btf_unk_t *u, btf_error_t 
                "3x schedule, against %d through the default one.\n", n_o, n_m, n_m0);
   }
   if (fclose(f)) return btf_error_set(err, BTF_EIO, "cannot write %s", path);
-  return 0;
+  return u->n_fb ? write_fallback(out_dir, u, err) : 0;
 }

@@ -62,6 +62,9 @@ typedef struct btf_unk {
   int n_stop;
   btf_unk_row_t ext[BTF_UNK_MAX_EXT];         /* the samples through the long schedule */
   int n_ext;
+  btf_unk_row_t fb[BTF_UNK_MAX_EXT];          /* ... through the default and the fallback */
+  int n_fb;
+  char fb_code[64];
 } btf_unk_t;
 
 /* Runs every sample of the sets above for one fold and appends its rows.
@@ -82,6 +85,18 @@ int btf_eval_unknown_stop(const btf_plan_t *plan, const btf_logbasis_t *lb, cons
                           const float *sigma, int d, const btf_schedule_t *sched, int passes,
                           int ext, const btf_data_t *holdout, const btf_data_t *proxy, int fold,
                           uint64_t seed, int noise_free, btf_unk_t *out, btf_error_t *err);
+/* The fallback extension (docs/quality.md): every sample through sched,
+ * btfd's default schedule with the fallback code's steps appended
+ * (patterns.h btf_sched_append), calibrated as btfd calibrates it; rows
+ * into out->fb. */
+#define BTF_EVAL_FALLBACK_CODE "arc:5"
+#define BTF_EVAL_FALLBACK_PASSES 3
+#define BTF_EVAL_FALLBACK_BUDGET 3.0  /* the extended scan's rig time over the default's, at most */
+int btf_eval_unknown_fallback(const btf_plan_t *plan, const btf_logbasis_t *lb, const float *U,
+                              const float *sigma, int d, const btf_schedule_t *sched,
+                              const btf_data_t *holdout, const btf_data_t *proxy, int fold,
+                              int n_min, double budget_s, uint64_t seed, int noise_free,
+                              btf_unk_t *out, btf_error_t *err);
 /* OUT/unknown.csv (one row per fold and sample) and OUT/unknown.md (the
  * table, means over the folds per sample, and the verdicts). */
 int btf_eval_unknown_write(const char *out_dir, const btf_unk_t *u, btf_error_t *err);

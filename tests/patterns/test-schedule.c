@@ -392,6 +392,45 @@ int main(void)
   o.fixed_exposure_s = 0;
   CHECK(btf_sched_build(&rig, &code, smp, 1, 0, 0, 0, &o, &s, &e) == BTF_EINVAL);
 
+  /* append: another code's steps after the first's. Every step of the
+   * union lights exactly the LEDs it lit in its own schedule (against the
+   * codes' own matrices), in order; one code twice keeps its patterns */
+  {
+    btf_code_t arc;
+    CHECK(btf_code_arc(&rig, 5, &arc, &e) == 0);
+    btf_sample_t sa[] = {{3, 1}, {0, 0}, {7, 2}};
+    btf_schedule_t a, b, u;
+    btf_sched_opts_default(&o);
+    CHECK(btf_sched_build(&rig, &code, smp, ns, 0, 0, 9, &o, &a, &e) == 0);
+    CHECK(btf_sched_build(&rig, &arc, sa, 3, 0, 0, 9, &o, &b, &e) == 0);
+    CHECK(btf_sched_append(&a, &b, &u, &e) == 0);
+    CHECK(u.n_steps == a.n_steps + b.n_steps && u.n_pat == code.n_pat + arc.n_pat);
+    char want_name[160];
+    snprintf(want_name, sizeof want_name, "%s+%s", code.name, arc.name);
+    CHECK(!strcmp(u.code_name, want_name));
+    CHECK_NEAR(u.predicted_s, a.predicted_s + b.predicted_s, 1e-9);
+    int same = 1;
+    for (int k = 0; k < u.n_steps; k++) {
+      const btf_sched_step_t *st = &u.steps[k];
+      const btf_sched_step_t *src = k < a.n_steps ? &a.steps[k] : &b.steps[k - a.n_steps];
+      const float *want = k < a.n_steps ? code.P + (size_t)src->pat * rig.n_led
+                                        : arc.P + (size_t)src->pat * rig.n_led;
+      same &= st->rot == src->rot && st->n_exp == src->n_exp;
+      same &= !memcmp(u.P + (size_t)st->pat * rig.n_led, want, sizeof(float) * rig.n_led);
+    }
+    CHECK(same);
+    btf_sched_free(&u);
+    CHECK(btf_sched_append(&a, &a, &u, &e) == 0);
+    CHECK(u.n_pat == a.n_pat && u.n_steps == 2 * a.n_steps && !strcmp(u.code_name, a.code_name));
+    btf_sched_free(&u);
+    b.basis_fp ^= 1; /* another basis's selection */
+    CHECK(btf_sched_append(&a, &b, &u, &e) == BTF_EMISMATCH);
+    CHECK(u.P == NULL && u.steps == NULL);
+    btf_sched_free(&a);
+    btf_sched_free(&b);
+    btf_code_free(&arc);
+  }
+
   btf_code_free(&code);
   btf_rig_free(&rig);
   return check_result("schedule");
