@@ -59,6 +59,8 @@ void btfd_config_default(btfd_config_t *c)
   c->target_log_rmse = 0;
   c->stop_gain = 0;
   c->passes = 1;
+  c->fallback[0] = 0; /* none until measured at small (docs/quality.md) */
+  c->fallback_budget = 3;
   c->plateau_rel = 0;
   c->plateau_steps = 4;
   c->solver_queue_len = 8;
@@ -285,6 +287,20 @@ static int on_defaults(ctx_t *x, const char *key, const char *val)
     snprintf(c->code, sizeof c->code, "%s", val);
     return 0;
   }
+  if (!strcmp(key, "fallback")) {
+    if (!strcmp(val, "none")) {
+      c->fallback[0] = 0;
+      return 0;
+    }
+    btf_error_t e = {0};
+    if (btf_code_spec_check(val, 0, &e))
+      return btf_error_set(err, BTF_EINVAL, "fallback = '%s': %s (or none)", val, e.msg);
+    if (strlen(val) >= sizeof c->fallback)
+      return btf_error_set(err, BTF_EINVAL, "fallback = '%s': longer than %zu characters", val,
+                           sizeof c->fallback - 1);
+    snprintf(c->fallback, sizeof c->fallback, "%s", val);
+    return 0;
+  }
   if (!strcmp(key, "class")) {
     if (strcmp(val, "auto") && !btfd_config_class_known(c, val))
       return btf_error_set(err, BTF_EINVAL, "class = '%s': expected auto or one of %s", val,
@@ -344,6 +360,7 @@ static int on_defaults(ctx_t *x, const char *key, const char *val)
     {"solver_queue_len", &c->solver_queue_len, NULL, 1, 4096},
     {"log_shrink_rank", &c->log_rank, NULL, 1, 256},
     {"log_gamma", NULL, &c->log_gamma, 0, 100},
+    {"fallback_budget", NULL, &c->fallback_budget, 1, 50},
     {"snr_target", NULL, &c->expo.snr_target, 1, 1e4},
     {"low_quantile", NULL, &c->expo.low_frac, 0, 0.5},
     {"saturated_tolerance", NULL, &c->expo.sat_tol, 0, 0.5},

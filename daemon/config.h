@@ -81,6 +81,12 @@ typedef struct btfd_config {
   double stop_gain;             /* early stop when the estimate says the rest of the
                                    schedule would gain less than this fraction (0: off) */
   int passes;                   /* turntable passes of the default schedule (patterns.h) */
+  /* The fallback extension (docs/quality.md): where the default
+   * schedule's frames read "sample outside the basis", the scan goes on
+   * with fallback's steps (a code spec, "" none) until its rig time would
+   * pass fallback_budget x the default schedule's predicted time */
+  char fallback[32];
+  double fallback_budget;
   uint64_t rot_mask;            /* the rotations a default schedule may visit, bit r for
                                    rotation r; 0: every one. Not a config key: a scan's
                                    "rotations" sets it on its own copy (queue.c) */

@@ -54,6 +54,8 @@
 #define CAL_KIND "btfd estimate calibration/2"
 
 static pthread_mutex_t build_mu = PTHREAD_MUTEX_INITIALIZER;
+/* the fallback's turntable passes: each a share of every rotation */
+#define FALLBACK_PASSES 3
 static atomic_int cancelled;
 
 void btfd_defaults_cancel(int on) { atomic_store(&cancelled, on); }
@@ -708,6 +710,79 @@ int btfd_defaults_get(const btfd_config_t *cfg, const btf_rig_t *rig, const btfd
   }
   set_building(NULL);
   pthread_mutex_unlock(&build_mu);
+  return rc;
+}
+
+int btfd_defaults_fallback(const btfd_config_t *cfg, const btf_rig_t *rig,
+                           const btfd_class_t *cls, const char *schedule, const char *log_basis,
+                           char *union_path, size_t union_len, btf_logest_t *est,
+                           btf_error_t *err)
+{
+  btfd_class_t def;
+  if (!cls) {
+    memset(&def, 0, sizeof def);
+    snprintf(def.name, sizeof def.name, "%s", cfg->cls);
+    cls = &def;
+  }
+  memset(est, 0, sizeof *est);
+  if (!cfg->fallback[0]) return btf_error_set(err, BTF_EINVAL, "no fallback code configured");
+  /* the fallback's own planning: its code, 3x the default's samples in
+   * FALLBACK_PASSES turntable passes (so that a budget cut has seen every
+   * rotation), the scan's rotations */
+  btfd_config_t fc = *cfg;
+  snprintf(fc.code, sizeof fc.code, "%s", cfg->fallback);
+  fc.passes = FALLBACK_PASSES;
+  char dir[1200], basis[1300], bright[1300], fpath[1500];
+  int rc = class_dir(cfg, rig, cls, dir, sizeof dir, NULL, err);
+  if (rc) return rc;
+  snprintf(basis, sizeof basis, "%s/basis.exr", dir);
+  snprintf(bright, sizeof bright, "%s/expo-%s.json", dir, fc.code);
+  btf_schedule_t def_s = {0}, fb_s = {0}, un = {0};
+  pthread_mutex_lock(&build_mu);
+  set_building(cls->name);
+  rc = btf_sched_read(schedule, &def_s, err);
+  uint64_t bfp = 0;
+  if (!rc) rc = basis_fp(basis, &bfp, err);
+  if (!rc && !btf_path_exists(bright)) rc = train(&fc, rig, cls, dir, NULL, bright, err);
+  const int n_fb = 3 * def_s.n_steps;
+  if (!rc) {
+    char rot[24] = "";
+    if (cfg->rot_mask) snprintf(rot, sizeof rot, "-r%llx", (unsigned long long)cfg->rot_mask);
+    snprintf(fpath, sizeof fpath, "%s/schedule-%s-ns%d-p%d%s-%016llx.json", dir, fc.code, n_fb,
+             FALLBACK_PASSES, rot, (unsigned long long)bfp);
+    if (!btf_path_exists(fpath)) rc = build_schedule(&fc, rig, n_fb, basis, bright, fpath, err);
+  }
+  if (!rc) rc = btf_sched_read(fpath, &fb_s, err);
+  if (!rc) {
+    snprintf(union_path, union_len, "%s.fallback-%s.json", schedule, fc.code);
+    if (!btf_path_exists(union_path)) {
+      rc = btf_sched_append(&def_s, &fb_s, &un, err);
+      if (!rc) {
+        btf_timing_t tim = btf_timing_default();
+        btf_cam_model_t cam;
+        rc = btf_config_rig_phys_load(cfg->preset, &cam, &tim, NULL, 0, err);
+        if (!rc) rc = btf_plan_schedule_time(&tim, &un, NULL, &un.predicted_s, err);
+      }
+      if (!rc) rc = btf_sched_write(union_path, &un, err);
+      if (!rc)
+        BTF_INFO("defaults", "fallback schedule %s: %d steps of %s after the default's %d, "
+                 "predicted rig time %.0f s in all", union_path, fb_s.n_steps, fb_s.code_name,
+                 def_s.n_steps, un.predicted_s);
+    }
+  }
+  if (!rc && !btfd_defaults_logest(union_path, est)) {
+    char cal[1600];
+    snprintf(cal, sizeof cal, "%s.cal.json", union_path);
+    if (btf_path_exists(cal))
+      BTF_WARN("defaults", "%s is not a usable estimate calibration: building it again", cal);
+    rc = build_cal(cfg, rig, cls, union_path, log_basis, cal, err);
+    if (!rc) btfd_defaults_logest(union_path, est);
+  }
+  set_building(NULL);
+  pthread_mutex_unlock(&build_mu);
+  btf_sched_free(&def_s);
+  btf_sched_free(&fb_s);
+  btf_sched_free(&un);
   return rc;
 }
 

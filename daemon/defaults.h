@@ -80,6 +80,18 @@ int btfd_defaults_cross_cal(const btfd_config_t *cfg, const btf_rig_t *rig,
                             const btfd_class_t *cls, const char *schedule,
                             const char *log_basis, btf_logest_t *est, btf_error_t *err);
 
+/* The fallback extension (config.h fallback; docs/quality.md): beside the
+ * default schedule, cfg->fallback's brightness table (expo-CODE.json), its
+ * schedule of 3x the default's samples in 3 turntable passes, selected on
+ * the same basis (schedule-CODE-nsN-p3-BFP.json), the two appended
+ * (patterns.h btf_sched_append) into union_path = SCHEDULE.fallback-CODE.json,
+ * and that schedule's estimate calibration (its .cal.json, as build_cal
+ * makes one) into *est. Built on first use, like the rest. */
+int btfd_defaults_fallback(const btfd_config_t *cfg, const btf_rig_t *rig,
+                           const btfd_class_t *cls, const char *schedule, const char *log_basis,
+                           char *union_path, size_t union_len, btf_logest_t *est,
+                           btf_error_t *err);
+
 /* Asks a build in progress to give up at its next checkpoint (between
  * samples, before the selection): it then returns BTF_ECANCELED and leaves
  * no file. Thread-safe; for shutdown. */

@@ -730,6 +730,74 @@ static int await_switch(exec_ctx_t *x, int k)
   return 0;
 }
 
+/* The fallback extension (fallback.c) at step fb_from: waits for the
+ * solver's check of the default schedule's frames, then writes the
+ * decision and, where it extends, walks the fallback's steps. Returns 1
+ * when a command or a verdict came first (as await_switch). A decision
+ * that cannot be written keeps the default schedule (logged): no frame of
+ * an added step may exist without it. */
+static int await_fallback(exec_ctx_t *x, int k)
+{
+  btfd_scan_t *s = x->s;
+  pthread_mutex_lock(&s->mu);
+  while (!s->fb_decided && !s->abort_req && !s->stop_req && !s->pause_req &&
+         !s->solver_failed && !s->early_stop_hit)
+    pthread_cond_wait(&s->cv, &s->mu);
+  const int decided = s->fb_decided;
+  s->fb_t0 = s->st.rig_elapsed_s;
+  pthread_mutex_unlock(&s->mu);
+  if (!decided) return 1;
+  btf_error_t err = {0};
+  if (btfd_scan__fallback_apply(s, &err)) {
+    BTF_WARN("scan", "%s: the fallback decision cannot be written (%s): the default schedule "
+             "ends the scan", s->spec.id, err.msg);
+    pthread_mutex_lock(&s->mu);
+    s->fb_extend = 0;
+    pthread_mutex_unlock(&s->mu);
+  } else if (s->fb_extend) {
+    pthread_mutex_lock(&s->mu);
+    const int total = s->st.steps_total;
+    const double pred = s->sched.predicted_s;
+    pthread_mutex_unlock(&s->mu);
+    json_t *o = json_pack("{s:s,s:i,s:i,s:i,s:f,s:f}", "stage", "extend", "at_step", k,
+                          "steps_added", s->fb_n, "steps_total", total, "predicted_rig_s", pred,
+                          "budget_s", s->spec.fallback_budget_s);
+    char *txt = o ? json_dumps(o, JSON_COMPACT) : NULL;
+    json_decref(o);
+    if (txt) btfd_scan__emit(s, "fallback", txt);
+    free(txt);
+    BTF_INFO("scan", "%s: the fallback's %d steps follow from step %d (rig-time budget %.0f s, "
+             "%.0f s so far)", s->spec.id, s->fb_n, k, s->spec.fallback_budget_s,
+             s->fb_t0);
+  }
+  pthread_mutex_lock(&s->mu);
+  s->fb_done = 1;
+  pthread_mutex_unlock(&s->mu);
+  (void)x;
+  return 0;
+}
+
+/* The fallback's budget (scan.h fallback_budget_s): 1 when fallback step
+ * k, at the mean time of the fallback steps so far (before the first, the
+ * schedule's pro-rata prediction), would end past it; the reason is then
+ * set. Both stand on the recorded frames' rig times, so a resumed scan
+ * cuts where the live one would have. */
+static int fallback_budget_reached(btfd_scan_t *s, int k)
+{
+  if (!s->fb_extend || k < s->fb_from || !(s->spec.fallback_budget_s > 0)) return 0;
+  pthread_mutex_lock(&s->mu);
+  const double t = s->st.rig_elapsed_s;
+  const int done = k - s->fb_from;
+  const double per = done > 0 ? (t - s->fb_t0) / done : s->fb_pred_s / (s->fb_n ? s->fb_n : 1);
+  const int hit = t + per > s->spec.fallback_budget_s;
+  if (hit)
+    snprintf(s->early_reason, sizeof s->early_reason,
+             "fallback: rig-time budget %.0f s: %d of its %d steps in %.0f s in all, the next "
+             "(%.0f s) would pass it", s->spec.fallback_budget_s, done, s->fb_n, t, per);
+  pthread_mutex_unlock(&s->mu);
+  return hit;
+}
+
 /* The end marker was allocated at start (s->end_item), so ending a scan
  * never depends on an allocation succeeding. */
 static void push_end(btfd_scan_t *s, int solve)
@@ -789,6 +857,12 @@ void *btfd_executor_main(void *arg)
     if (!s->switch_done && s->spec.probe_steps > 0 && s->spec.n_alt > 0 &&
         k >= s->spec.probe_steps && k < s->sched.n_steps && await_switch(&x, k))
       continue;
+    if (s->fb_from > 0 && !s->fb_done && k == s->fb_from && await_fallback(&x, k))
+      continue;
+    if (k < s->sched.n_steps && fallback_budget_reached(s, k)) {
+      act = ACT_EARLY;
+      break;
+    }
     if (k == s->sched.n_steps) {
       act = ACT_DONE;
       break;
@@ -864,8 +938,9 @@ void *btfd_executor_main(void *arg)
   } else if (solve && s->st.warning[0]) {
     /* completed, and says so: the result's quality warning is the status
      * message the store keeps */
-    /* room left for the class auto choice appended below (its ~80 chars) */
-    const int w = s->st.cls_chosen[0] ? 120 : 200;
+    /* room left for the class auto choice and the fallback appended below
+     * (~80 and ~55 chars) */
+    const int w = (s->st.cls_chosen[0] ? 120 : 200) - (s->st.fallback_at ? 60 : 0);
     if (isfinite(s->st.est_log_rmse))
       snprintf(s->st.message, sizeof s->st.message,
                "quality warning (estimated log-RMSE %.3g): %.*s", s->st.est_log_rmse, w,
@@ -876,6 +951,13 @@ void *btfd_executor_main(void *arg)
   } else if (solve && isfinite(s->st.est_log_rmse)) {
     snprintf(s->st.message, sizeof s->st.message, "quality ok: estimated log-RMSE %.3g",
              s->st.est_log_rmse);
+  }
+  /* the fallback extension: the store's message says the scan took it */
+  if (solve && s->result_written && s->st.fallback_at) {
+    const size_t l = strlen(s->st.message);
+    snprintf(s->st.message + l, sizeof s->st.message - l, "%sextended by the fallback from "
+             "step %d (%d of its %d steps)", l ? "; " : "", s->st.fallback_at,
+             s->st.steps_done - s->st.fallback_at, s->st.fallback_added);
   }
   /* class auto: the store's message keeps the choice too */
   if (solve && s->result_written && s->st.cls_chosen[0]) {

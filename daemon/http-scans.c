@@ -342,6 +342,9 @@ json_t *http_scan_json(btfd_http_t *h, const btfd_scan_rec_t *r)
                                     "switched", s->switch_at > 0, "at_step", s->switch_at,
                                     "steps_added", s->switch_added, "steps_dropped",
                                     s->switch_dropped));
+    if (s->fallback_at)
+      json_object_set_new(o, "fallback", json_pack("{s:i,s:i}", "at_step", s->fallback_at,
+                                                   "steps_added", s->fallback_added));
   }
   char held_msg[400];
   int held_state;

@@ -2,7 +2,7 @@
 # the btfd executable links; the REST side (main.c, http.c, store.c) adds its
 # sources below.
 btfd_scan_lib = static_library('btfd_scan',
-  'scan.c', 'executor.c', 'solver-thread.c', 'spool.c', 'switch.c', 'preview.c',
+  'scan.c', 'executor.c', 'solver-thread.c', 'spool.c', 'switch.c', 'fallback.c', 'preview.c',
   include_directories : top_inc,
   dependencies : [core_dep, solver_dep, patterns_dep, drivers_dep, jansson_dep, cairo_dep,
                   thread_dep, m_dep])

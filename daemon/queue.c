@@ -114,8 +114,9 @@ static void on_event(void *user, const char *id, const char *type, const char *j
     }
     json_decref(j);
   }
-  if (!strcmp(type, "class")) {
-    /* a switch of schedule: the history's step count follows it */
+  if (!strcmp(type, "class") || !strcmp(type, "fallback")) {
+    /* a switch of schedule, or the fallback's steps: the history's step
+     * count follows it */
     json_t *j = json_loads(json, 0, NULL);
     json_t *n = json_object_get(j, "steps_total");
     btf_error_t err = {0};
@@ -348,6 +349,26 @@ static void run_scan(btfd_queue_t *q, btfd_scan_rec_t *rec)
     if (!rc && is_auto && cfg->auto_switch)
       spec.probe_steps = cfg->auto_probe_steps ? cfg->auto_probe_steps : BTFD_PROBE_LIVE;
     spec.switch_extend = cfg->auto_switch_extend;
+    /* the fallback extension (scan.h): its union schedule and calibration
+     * beside the class's defaults; a fallback that cannot be built leaves
+     * the scan on its default schedule, with a warning */
+    if (!rc && cfg->fallback[0] && own_log && !spec.probe_steps && spec.est.e0 > 0) {
+      btf_error_t fe = {0};
+      btf_schedule_t ds = {0};
+      int frc = btfd_defaults_fallback(cfg, &q->rig, &klass, spec.schedule_path,
+                                       spec.log_basis_path, spec.fallback_schedule,
+                                       sizeof spec.fallback_schedule, &spec.fallback_est, &fe);
+      if (!frc) frc = btf_sched_read(spec.schedule_path, &ds, &fe);
+      if (!frc && !(spec.fallback_est.e0 > 0))
+        frc = btf_error_set(&fe, BTF_EINVAL, "the extended schedule has no estimate calibration");
+      if (!frc) spec.fallback_budget_s = cfg->fallback_budget * ds.predicted_s;
+      btf_sched_free(&ds);
+      if (frc) {
+        BTF_WARN("queue", "scan %s: fallback %s: %s: the scan runs its default schedule only",
+                 rec->id, cfg->fallback, fe.msg);
+        spec.fallback_schedule[0] = 0;
+      }
+    }
   }
   pthread_mutex_lock(&q->mu);
   q->preparing[0] = 0;

@@ -97,6 +97,17 @@ struct btfd_scan {
   char switch_path[1024];
   char cls_probe[32];          /* the class whose schedule the scan started on */
   char *early_json;
+  /* the fallback extension (fallback.c): fb_from, the default schedule's
+   * steps (0: none for this scan); fb_steps, the fallback's fb_n steps
+   * after them (owned); the solver sets fb_decided, fb_extend and fb_json
+   * (the decision) once fb_from steps are in; the executor, waiting at
+   * step fb_from, applies it and sets fb_done */
+  int fb_from, fb_n;
+  btf_sched_step_t *fb_steps;
+  double fb_pred_s;
+  double fb_t0;                /* rig time when step fb_from began */
+  int fb_decided, fb_extend, fb_done;
+  char *fb_json;
 
   /* bounded queue (under mu) */
   btfd_item_t **q;
@@ -119,6 +130,20 @@ extern double btfd_scan__queue_grace_s;
 
 /* Timing breakdown (a copy under the lock), for the bench and the log. */
 void btfd_scan__timing(btfd_scan_t *s, btfd_scan_timing_t *out);
+
+/* ---- fallback.c ------------------------------------------------------------ */
+/* At load, after the switch's: the fallback's steps and patterns (the
+ * union's rows widen the schedule's P, so its steps index them), room for
+ * them, and a resumed scan's decision (scan_dir/fallback.json). 0, or an
+ * error for a damaged or foreign fallback.json; a fallback schedule that
+ * does not fit this scan only turns the fallback off (logged). */
+int btfd_scan__fallback_load(btfd_scan_t *s, btf_error_t *err);
+/* The executor's half at step fb_from: writes fallback.json, and with
+ * fb_extend appends the fallback's steps. */
+int btfd_scan__fallback_apply(btfd_scan_t *s, btf_error_t *err);
+/* The steps a scan_dir's fallback.json adds (0 when there is none, or it
+ * did not extend), for btfd_scan_steps. */
+int btfd_scan__fallback_steps(const char *scan_dir, int *n_steps, btf_error_t *err);
 
 /* ---- scan.c ---------------------------------------------------------------- */
 /* Prefixes err's message (the callee's detail) with a formatted context and

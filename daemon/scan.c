@@ -104,6 +104,8 @@ static void scan_free_parts(btfd_scan_t *s)
   for (int k = 0; k < BTFD_ALT_MAX; k++) btf_logbasis_free(&s->alt_logb[k]);
   free(s->recorded);
   free(s->early_json);
+  free(s->fb_json);
+  free(s->fb_steps);
   btfd_item_free(s->end_item);
   if (s->q) {
     for (int i = 0; i < s->q_len; i++)
@@ -263,7 +265,8 @@ static int load(btfd_scan_t *s, const btfd_scan_spec_t *spec, btf_error_t *err)
   s->spec = *spec;
   /* a resumed class auto scan's switch: its schedule and class as its
    * frames were taken */
-  if ((rc = switch_room(s, err)) || (rc = btfd_scan__amend_load(s, err)))
+  if ((rc = switch_room(s, err)) || (rc = btfd_scan__amend_load(s, err)) ||
+      (rc = btfd_scan__fallback_load(s, err)))
     return rc;
   if (spec->recorded && spec->n_recorded_len != s->sched.n_steps)
     return btf_error_set(err, BTF_EINVAL,

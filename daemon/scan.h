@@ -120,6 +120,17 @@ typedef struct btfd_scan_spec {
 #define BTFD_PROBE_LIVE (-1)   /* the live estimate's first step, max(5, ceil(d / n_cam)) */
   char alt_schedule[BTFD_ALT_MAX][1024];
   btf_logest_t alt_sched_est[BTFD_ALT_MAX];
+  /* The fallback extension (fallback.c; docs/quality.md): the default
+   * schedule with the fallback code's steps appended (defaults.h
+   * btfd_defaults_fallback; "" none), its estimate calibration, and the
+   * rig-time budget of the whole scan. Once the default schedule's steps
+   * are in, the solver checks their frames; where they read "sample
+   * outside the basis" the executor goes on with the fallback's steps,
+   * each only while the budget leaves room for it. Off while class auto
+   * may switch schedules (probe_steps > 0). */
+  char fallback_schedule[1024];
+  btf_logest_t fallback_est;
+  double fallback_budget_s;
   const uint8_t *recorded;     /* n_steps flags from the store, or NULL */
   int n_recorded_len;
   int solver_queue_len;        /* bounded queue depth (0: 8) */
@@ -158,6 +169,8 @@ typedef struct btfd_scan_status {
   int switch_at;               /* the step the chosen schedule took over at (0: no switch) */
   int switch_added;            /* steps it added (its steps not yet taken) */
   int switch_dropped;          /* steps of the probe's schedule it left out */
+  int fallback_at;             /* the step the fallback's steps began at (0: none) */
+  int fallback_added;          /* the fallback steps planned (the budget may end it sooner) */
   char backends[128];          /* "light=sim camera=sim stage=sim trigger=none" */
 } btfd_scan_status_t;
 

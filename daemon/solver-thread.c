@@ -496,6 +496,7 @@ static void dead_images(solver_ctx_t *c, const btfd_item_t *it)
 }
 
 static void decide_class(solver_ctx_t *c); /* with the final fit's class choice, below */
+static void decide_fallback(solver_ctx_t *c); /* the fallback extension, below */
 
 static void process_frame(solver_ctx_t *c, btfd_item_t *it)
 {
@@ -619,6 +620,7 @@ static void process_frame(solver_ctx_t *c, btfd_item_t *it)
   }
   early_stop_check(c);
   decide_class(c);
+  decide_fallback(c);
   live_estimate(c);
   const double dt = btf_now_s() - t0;
   pthread_mutex_lock(&s->mu);
@@ -850,6 +852,67 @@ static void decide_class(solver_ctx_t *c)
   pthread_mutex_unlock(&s->mu);
 }
 
+/* The fallback extension's check (fallback.c): once the default
+ * schedule's fb_from steps are in, the final fit's held-out rule on their
+ * frames (over at most DECIDE_TEXELS texels, as the class choice), with
+ * the calibration of that many steps: where it reads "sample outside the
+ * basis" (solver.h btf_logfit_outside) the executor, waiting at step
+ * fb_from, goes on with the fallback's steps, and the estimate takes the
+ * extended schedule's calibration. A check that cannot run keeps the
+ * default (logged). */
+static void decide_fallback(solver_ctx_t *c)
+{
+  btfd_scan_t *s = c->s;
+  const int nc = s->n_cam, n_tx = s->n_tx;
+  if (!s->fb_from || s->fb_decided || c->n_added < s->fb_from || !s->logb.d) return;
+  const long n_steps = c->n_keep / nc;
+  const int n_sub = n_tx < DECIDE_TEXELS ? n_tx : DECIDE_TEXELS;
+  float *Y = NULL;
+  uint8_t *mk = NULL;
+  btf_logmux_rows_t rows = {0};
+  btf_error_t err = {0};
+  btf_logmux_heldout_t ho = {0};
+  btf_logfit_opts_t fo;
+  btf_logfit_opts_default(&fo);
+  int rc = texel_subset(c, n_sub, &Y, &mk, &err);
+  if (!rc) rc = sched_rows(s, s->geom, c->steps, (int)n_steps, &rows, &err);
+  rows.noise = c->KN;
+  if (!rc)
+    rc = btf_logmux_heldout(&s->logb, s->geom, &rows, nc, Y, mk, n_sub, fo.lambda, 5, &ho, &err);
+  btf_sched_logmux_rows_free(&rows);
+  free(Y), free(mk);
+  const btf_logest_t at = btf_logest_at(&s->spec.est, (int)n_steps);
+  const btf_logest_t *est = at.e0 > 0 ? &at : NULL;
+  const int extend = !rc && btf_logfit_outside(&ho, est);
+  const double e = btf_logest_apply(est, ho.frame_log_rmse);
+  if (rc)
+    BTF_WARN("scan", "%s: fallback check after %ld steps: %s: the default schedule only",
+             s->spec.id, n_steps, err.msg);
+  json_t *o = json_pack("{s:s,s:I,s:b,s:o,s:o,s:o,s:o,s:f}", "rule",
+                        "sample outside the basis on the default schedule's frames", "steps",
+                        (json_int_t)n_steps, "extend", extend, "heldout_frame_log_residual",
+                        isfinite(ho.frame_log_rmse) ? json_real(ho.frame_log_rmse) : json_null(),
+                        "estimated_log_rmse", isfinite(e) ? json_real(e) : json_null(),
+                        "reference_log_rmse", est ? json_real(est->e0) : json_null(),
+                        "steps_added", json_integer(extend ? s->fb_n : 0), "budget_s",
+                        s->spec.fallback_budget_s);
+  char *txt = o ? json_dumps(o, JSON_COMPACT | JSON_REAL_PRECISION(6)) : NULL;
+  json_decref(o);
+  BTF_INFO("scan", "%s: fallback check after %ld steps: held-out residual %.4g, estimated "
+           "log-RMSE %.3g: %s", s->spec.id, n_steps, ho.frame_log_rmse, e,
+           extend ? "sample outside the basis, the fallback's steps follow"
+                  : "the default schedule is enough");
+  if (txt) btfd_scan__emit(s, "fallback", txt);
+  pthread_mutex_lock(&s->mu);
+  s->fb_decided = 1;
+  s->fb_extend = extend;
+  if (extend) s->spec.est = s->spec.fallback_est;
+  free(s->fb_json);
+  s->fb_json = txt;
+  pthread_cond_broadcast(&s->cv);
+  pthread_mutex_unlock(&s->mu);
+}
+
 /* The log fit (solver/logresult.c, what `btf reconstruct --log-basis`
  * writes) of the kept frames, rows in the order they arrived. The mask is
  * the saturation mask and, as offline, no non-finite value. */
@@ -946,6 +1009,11 @@ static int solve_log(solver_ctx_t *c, json_t *m, btf_factor_t *f, json_t *qualit
       json_object_set_new(quality, "level", json_real(info.level));
       json_object_set_new(quality, "heldout_frame_log_residual", jnum(ho.frame_log_rmse));
       json_object_set_new(quality, "heldout_steps", json_integer(ho.steps_held));
+      /* the fallback extension's decision (fallback.c), as the event told it */
+      pthread_mutex_lock(&s->mu);
+      json_t *fb = s->fb_json ? json_loads(s->fb_json, 0, NULL) : NULL;
+      pthread_mutex_unlock(&s->mu);
+      if (fb) json_object_set_new(quality, "fallback", fb);
     }
   }
   free(extra);

@@ -216,6 +216,9 @@ int btfd_scan_steps(const btfd_scan_spec_t *spec, int *n_steps, btf_error_t *err
   if ((rc = amend_read(spec->scan_dir, &a, err))) return rc;
   if (a.have && a.idx) *n_steps = a.n_steps;
   free(a.idx), free(a.first);
+  int fb = 0;
+  if ((rc = btfd_scan__fallback_steps(spec->scan_dir, &fb, err))) return rc;
+  if (fb > *n_steps) *n_steps = fb;
   return 0;
 }
 

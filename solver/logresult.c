@@ -306,6 +306,15 @@ static int warn(json_t *w, const char *fmt, ...)
   return 1;
 }
 
+int btf_logfit_outside(const btf_logmux_heldout_t *ho, const btf_logest_t *est)
+{
+  if (!ho) return 0;
+  const double e = btf_logest_apply(est, ho->frame_log_rmse);
+  return (est && e > BTF_LOGFIT_WARN_EST * est->e0) ||
+         ho->frame_log_rmse > BTF_LOGFIT_WARN_HELDOUT ||
+         (est && est->r0 > 0 && ho->frame_log_rmse > BTF_LOGFIT_WARN_REF * est->r0);
+}
+
 int btf_logfit_flags(const btf_logmux_info_t *info, const btf_logmux_heldout_t *ho,
                      const btf_logest_t *est, double sat_frac, long retakes, int n_lv, int n_tx,
                      json_t *warnings)

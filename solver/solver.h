@@ -386,6 +386,10 @@ int btf_logmux_heldout(const btf_logbasis_t *lb, const btf_rig_t *rig,
 #define BTF_LOGFIT_WARN_EST 2.0
 struct json_t;
 typedef struct btf_logest btf_logest_t;
+/* 1 where the first rule above fires, the "sample outside the basis"
+ * headline (est may be NULL: the residual rules alone); what btfd's
+ * fallback extension asks of a scan's frames (docs/quality.md). */
+int btf_logfit_outside(const btf_logmux_heldout_t *ho, const btf_logest_t *est);
 int btf_logfit_flags(const btf_logmux_info_t *info, const btf_logmux_heldout_t *ho,
                      const btf_logest_t *est, double sat_frac, long retakes, int n_lv, int n_tx,
                      struct json_t *warnings);

@@ -24,7 +24,7 @@ foreach t : ['scan', 'control', 'crash', 'faults', 'input', 'load', 'defaults', 
                meson.project_source_root() / 'daemon' / 'btfd.conf'],
        suite : 'daemon', timeout : 180)
 endforeach
-foreach t : ['client', 'finalfit', 'expo', 'classes']
+foreach t : ['client', 'finalfit', 'expo', 'classes', 'fallback']
   test('api-' + t, find_program('test-api-' + t + '.sh'),
        args : [btfd_exe, test_api_truth,
                meson.project_source_root() / 'daemon' / 'btfd.conf', btf_exe],

@@ -43,6 +43,7 @@ int main(int argc, char **argv)
   CHECK(a.plateau_rel == b.plateau_rel && a.plateau_steps == b.plateau_steps);
   CHECK(a.target_log_rmse == b.target_log_rmse && a.stop_gain == b.stop_gain);
   CHECK(a.passes == b.passes);
+  CHECK(!strcmp(a.fallback, b.fallback) && a.fallback_budget == b.fallback_budget);
   CHECK(a.solver_queue_len == b.solver_queue_len && a.noise_seed == b.noise_seed);
   CHECK(a.final_log == b.final_log && a.log_gamma == b.log_gamma && a.log_rank == b.log_rank);
   /* the built-in values the documentation promises */
@@ -51,10 +52,13 @@ int main(int argc, char **argv)
   CHECK(a.max_body_bytes == 65536);
   CHECK(a.final_log == 1 && a.log_gamma == 3 && a.log_rank == 8);
   CHECK(a.passes == 1 && a.stop_gain == 0 && a.target_log_rmse == 0);
+  CHECK(a.fallback[0] == 0 && a.fallback_budget == 3);
 
   /* out-of-range early-stop and schedule keys are refused, named */
   static const char *const badkv[] = {"passes = 0", "passes = 9", "passes = 1.5",
-                                      "stop_gain = 1", "stop_gain = -0.1", "stop_gain = x"};
+                                      "stop_gain = 1", "stop_gain = -0.1", "stop_gain = x",
+                                      "fallback = frob", "fallback = arc:0",
+                                      "fallback_budget = 0.5", "fallback_budget = 51"};
   for (size_t i = 0; i < sizeof badkv / sizeof badkv[0]; i++) {
     char path[] = "/tmp/btfd-conf-XXXXXX";
     int fd = mkstemp(path);
@@ -71,6 +75,24 @@ int main(int argc, char **argv)
               "'%s' accepted or not named: %s", badkv[i], err.msg);
     btfd_config_free(&x);
     unlink(path);
+  }
+
+  {
+    /* a fallback code is taken as written, none turns it off again */
+    char path[] = "/tmp/btfd-conf-XXXXXX";
+    int fd = mkstemp(path);
+    FILE *f = fd >= 0 ? fdopen(fd, "w") : NULL;
+    CHECK(f != NULL);
+    if (f) {
+      fprintf(f, "[defaults]\nfallback = arc:5\nfallback_budget = 2.5\n");
+      fclose(f);
+      btfd_config_t x;
+      btfd_config_default(&x);
+      CHECK(btfd_config_load(&x, path, &err) == 0);
+      CHECK(!strcmp(x.fallback, "arc:5") && x.fallback_budget == 2.5);
+      btfd_config_free(&x);
+      unlink(path);
+    }
   }
 
   btfd_config_t c;
