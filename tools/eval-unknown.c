@@ -109,6 +109,10 @@ static int scan_one(const btf_plan_t *plan, const btf_logbasis_t *lb, const floa
   r->m4l = fit.m;
   r->level = fit.info.level;
   r->heldout = fit.ho.frame_log_rmse;
+  /* a scan the budget cut: the calibration of that many steps, as btfd's
+   * final fit reads it */
+  const btf_logest_t at = btf_logest_at(est, s.n_steps);
+  if (s.n_steps < sched->n_steps && at.e0 > 0) est = &at;
   r->estimate = btf_logest_apply(est, r->heldout);
   r->clamped = fit.info.n_clamped;
   r->unconverged = fit.info.n_unconverged;
@@ -320,6 +324,12 @@ static const btf_unk_row_t *set_row(const btf_unk_t *u, int fold, const char *se
   return NULL;
 }
 
+static int dbl_cmp(const void *a, const void *b)
+{
+  const double x = *(const double *)a, y = *(const double *)b;
+  return (x > y) - (x < y);
+}
+
 /* OUT/fallback.csv and OUT/fallback.md: the fallback extension's rows
  * beside the default scan's. */
 static int write_fallback(const char *out_dir, const btf_unk_t *u, btf_error_t *err)
@@ -382,6 +392,22 @@ static int write_fallback(const char *out_dir, const btf_unk_t *u, btf_error_t *
     fprintf(f, "\nOf %d cross-class and out-of-range samples, btfd's rule extends %d, and %d "
                "meet the target with it, against %d through the default scan alone. It extends "
                "%d of %d training and in-class scans.\n", n_o, n_x, n_m, n_m0, n_xi, n_i);
+    /* the estimate on the extended frames, as the result reports it */
+    int n_e = 0, n_in = 0;
+    double q[BTF_UNK_MAX_EXT];
+    for (int i = 0; i < u->n_fb; i++) {
+      const btf_unk_row_t *x = &u->fb[i];
+      if (!(isfinite(x->estimate) && x->m4l.log_rmse > 0)) continue;
+      q[n_e] = x->estimate / x->m4l.log_rmse;
+      n_in += q[n_e] >= 0.5 && q[n_e] <= 2;
+      n_e++;
+    }
+    if (n_e) {
+      qsort(q, (size_t)n_e, sizeof *q, dbl_cmp);
+      fprintf(f, "The estimate (the extended schedule's calibration, at the steps taken) lands "
+                 "within 2x of the true log-RMSE in %d of %d scans (estimate ÷ true: %.2f, "
+                 "median %.2f, %.2f).\n", n_in, n_e, q[0], q[n_e / 2], q[n_e - 1]);
+    }
     if (fclose(f)) return btf_error_set(err, BTF_EIO, "cannot write %s", path);
   return 0;
 }
