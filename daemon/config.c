@@ -59,7 +59,7 @@ void btfd_config_default(btfd_config_t *c)
   c->target_log_rmse = 0;
   c->stop_gain = 0;
   c->passes = 1;
-  c->fallback[0] = 0; /* none until measured at small (docs/quality.md) */
+  snprintf(c->fallback, sizeof c->fallback, "arc:5"); /* docs/quality.md, fallback.md */
   c->fallback_budget = 3;
   c->plateau_rel = 0;
   c->plateau_steps = 4;

@@ -748,13 +748,17 @@ int btfd_defaults_fallback(const btfd_config_t *cfg, const btf_rig_t *rig,
   if (!rc) {
     char rot[24] = "";
     if (cfg->rot_mask) snprintf(rot, sizeof rot, "-r%llx", (unsigned long long)cfg->rot_mask);
-    snprintf(fpath, sizeof fpath, "%s/schedule-%s-ns%d-p%d%s-%016llx.json", dir, fc.code, n_fb,
+    /* fallback-*, never schedule-*: a scan's own schedules keep their
+     * names to themselves */
+    snprintf(fpath, sizeof fpath, "%s/fallback-%s-ns%d-p%d%s-%016llx.json", dir, fc.code, n_fb,
              FALLBACK_PASSES, rot, (unsigned long long)bfp);
     if (!btf_path_exists(fpath)) rc = build_schedule(&fc, rig, n_fb, basis, bright, fpath, err);
   }
   if (!rc) rc = btf_sched_read(fpath, &fb_s, err);
   if (!rc) {
-    snprintf(union_path, union_len, "%s.fallback-%s.json", schedule, fc.code);
+    const char *base = strrchr(schedule, '/');
+    snprintf(union_path, union_len, "%.*s+%s", (int)(strlen(fpath) - 5), fpath,
+             base ? base + 1 : schedule);
     if (!btf_path_exists(union_path)) {
       rc = btf_sched_append(&def_s, &fb_s, &un, err);
       if (!rc) {

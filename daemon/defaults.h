@@ -83,8 +83,9 @@ int btfd_defaults_cross_cal(const btfd_config_t *cfg, const btf_rig_t *rig,
 /* The fallback extension (config.h fallback; docs/quality.md): beside the
  * default schedule, cfg->fallback's brightness table (expo-CODE.json), its
  * schedule of 3x the default's samples in 3 turntable passes, selected on
- * the same basis (schedule-CODE-nsN-p3-BFP.json), the two appended
- * (patterns.h btf_sched_append) into union_path = SCHEDULE.fallback-CODE.json,
+ * the same basis (fallback-CODE-nsN-p3-BFP.json), the two appended
+ * (patterns.h btf_sched_append) into union_path =
+ * fallback-CODE-nsN-p3-BFP+SCHEDULE (SCHEDULE the default's file name),
  * and that schedule's estimate calibration (its .cal.json, as build_cal
  * makes one) into *est. Built on first use, like the rest. */
 int btfd_defaults_fallback(const btfd_config_t *cfg, const btf_rig_t *rig,

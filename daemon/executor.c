@@ -935,40 +935,41 @@ void *btfd_executor_main(void *arg)
              s->solver_msg[0] ? s->solver_msg : "no result was written");
   } else if (solve && !have_frames) {
     snprintf(s->st.message, sizeof s->st.message, "no frame captured: no result");
-  } else if (solve && s->st.warning[0]) {
+  } else if (solve && (s->st.warning[0] || isfinite(s->st.est_log_rmse))) {
     /* completed, and says so: the result's quality warning is the status
-     * message the store keeps */
-    /* room left for the class auto choice and the fallback appended below
-     * (~80 and ~55 chars) */
-    const int w = (s->st.cls_chosen[0] ? 120 : 200) - (s->st.fallback_at ? 60 : 0);
-    if (isfinite(s->st.est_log_rmse))
-      snprintf(s->st.message, sizeof s->st.message,
-               "quality warning (estimated log-RMSE %.3g): %.*s", s->st.est_log_rmse, w,
-               s->st.warning);
+     * message the store keeps, with what the scan did on its way (the
+     * fallback's steps, class auto's choice) after it; the warning gets
+     * the room the rest leaves */
+    char tail[200] = "";
+    if (s->result_written && s->st.fallback_at)
+      snprintf(tail, sizeof tail, "; fallback from step %d (%d of %d steps)", s->st.fallback_at,
+               s->st.steps_done - s->st.fallback_at, s->st.fallback_added);
+    const size_t l = strlen(tail);
+    if (s->result_written && s->st.cls_chosen[0] && s->st.switch_at)
+      snprintf(tail + l, sizeof tail - l, "; class %s (chosen by the frames; the %s schedule "
+               "from step %d)", s->st.cls_chosen, s->st.cls_early, s->st.switch_at);
+    else if (s->result_written && s->st.cls_chosen[0])
+      snprintf(tail + l, sizeof tail - l, "; class %s (chosen by the frames)", s->st.cls_chosen);
+    char head[64];
+    if (!s->st.warning[0])
+      snprintf(head, sizeof head, "quality ok: estimated log-RMSE %.3g", s->st.est_log_rmse);
+    else if (isfinite(s->st.est_log_rmse))
+      snprintf(head, sizeof head, "quality warning (estimated log-RMSE %.3g): ",
+               s->st.est_log_rmse);
     else
-      snprintf(s->st.message, sizeof s->st.message, "quality warning: %.*s", w + 30,
-               s->st.warning);
-  } else if (solve && isfinite(s->st.est_log_rmse)) {
-    snprintf(s->st.message, sizeof s->st.message, "quality ok: estimated log-RMSE %.3g",
-             s->st.est_log_rmse);
-  }
-  /* the fallback extension: the store's message says the scan took it */
-  if (solve && s->result_written && s->st.fallback_at) {
-    const size_t l = strlen(s->st.message);
-    snprintf(s->st.message + l, sizeof s->st.message - l, "%sextended by the fallback from "
-             "step %d (%d of its %d steps)", l ? "; " : "", s->st.fallback_at,
-             s->st.steps_done - s->st.fallback_at, s->st.fallback_added);
-  }
-  /* class auto: the store's message keeps the choice too */
-  if (solve && s->result_written && s->st.cls_chosen[0]) {
-    const size_t l = strlen(s->st.message);
-    if (s->st.switch_at)
-      snprintf(s->st.message + l, sizeof s->st.message - l, "%sclass %s (chosen by the frames; "
-               "the %s schedule from step %d)", l ? "; " : "", s->st.cls_chosen, s->st.cls_early,
-               s->st.switch_at);
-    else
-      snprintf(s->st.message + l, sizeof s->st.message - l, "%sclass %s (chosen by the frames)",
-               l ? "; " : "", s->st.cls_chosen);
+      snprintf(head, sizeof head, "quality warning: ");
+    const size_t cap = sizeof s->st.message - 1, hl = strlen(head);
+    size_t tl = strlen(tail), wl = strlen(s->st.warning);
+    if (hl + tl > cap) tl = cap - hl;
+    if (hl + wl + tl > cap) wl = cap - hl - tl;
+    memcpy(s->st.message, head, hl);
+    memcpy(s->st.message + hl, s->st.warning, wl);
+    memcpy(s->st.message + hl + wl, tail, tl);
+    s->st.message[hl + wl + tl] = 0;
+  } else if (solve && s->result_written && s->st.cls_chosen[0]) {
+    /* no estimate, no warning: the choice alone */
+    snprintf(s->st.message, sizeof s->st.message, "class %s (chosen by the frames)",
+             s->st.cls_chosen);
   }
   s->st.queue_depth = s->q_len;
   ch = btfd_scan__set_state_locked(s, final_state);

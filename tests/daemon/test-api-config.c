@@ -52,7 +52,7 @@ int main(int argc, char **argv)
   CHECK(a.max_body_bytes == 65536);
   CHECK(a.final_log == 1 && a.log_gamma == 3 && a.log_rank == 8);
   CHECK(a.passes == 1 && a.stop_gain == 0 && a.target_log_rmse == 0);
-  CHECK(a.fallback[0] == 0 && a.fallback_budget == 3);
+  CHECK(!strcmp(a.fallback, "arc:5") && a.fallback_budget == 3);
 
   /* out-of-range early-stop and schedule keys are refused, named */
   static const char *const badkv[] = {"passes = 0", "passes = 9", "passes = 1.5",
@@ -78,18 +78,22 @@ int main(int argc, char **argv)
   }
 
   {
-    /* a fallback code is taken as written, none turns it off again */
+    /* a fallback code is taken as written, none turns it off */
     char path[] = "/tmp/btfd-conf-XXXXXX";
     int fd = mkstemp(path);
     FILE *f = fd >= 0 ? fdopen(fd, "w") : NULL;
     CHECK(f != NULL);
     if (f) {
-      fprintf(f, "[defaults]\nfallback = arc:5\nfallback_budget = 2.5\n");
+      fprintf(f, "[defaults]\nfallback = klimit:3\nfallback_budget = 2.5\n");
       fclose(f);
       btfd_config_t x;
       btfd_config_default(&x);
       CHECK(btfd_config_load(&x, path, &err) == 0);
-      CHECK(!strcmp(x.fallback, "arc:5") && x.fallback_budget == 2.5);
+      CHECK(!strcmp(x.fallback, "klimit:3") && x.fallback_budget == 2.5);
+      f = fopen(path, "w");
+      CHECK(f != NULL);
+      if (f) fprintf(f, "[defaults]\nfallback = none\n"), fclose(f);
+      CHECK(btfd_config_load(&x, path, &err) == 0 && x.fallback[0] == 0);
       btfd_config_free(&x);
       unlink(path);
     }

@@ -60,7 +60,7 @@ N_ALL=$(python3 -c 'import json,sys; d=json.load(open(sys.argv[1])); assert d["e
 api GET "/api/v1/scans/$F"
 [ "$(jfield steps_total)" = "$N_ALL" ] && [ "$(jfield steps_done)" = "$N_ALL" ] \
   || fail "steps of the extended scan against fallback.json's $N_ALL: $(body)"
-body | grep -q 'extended by the fallback from step 12' || fail "the message: $(body)"
+body | grep -q 'fallback from step 12 (36 of 36 steps)' || fail "the message: $(body)"
 [ -f "$T/state/scans/$F/frames/s$(printf %05d $((N_ALL - 1))).exr" ] || fail "no frame of the last step"
 # the added steps light 5 LEDs of one ring each: the union's patterns
 python3 - "$T/state/scans/$F/fallback.json" "$T/state" <<'PY' || fail "the fallback schedule's steps"
@@ -115,7 +115,7 @@ api GET "/api/v1/scans/$B"
 done_b=$(jfield steps_done)
 [ "$done_b" -gt 12 ] && [ "$done_b" -lt "$N_ALL" ] || fail "the tight budget ran $done_b steps: $(body)"
 body | grep -q '"stop_reason":"fallback: rig-time budget' || fail "no budget reason: $(body)"
-SCHED=$(ls "$T"/state/defaults/*/schedule-*ns12-*.json | grep -v fallback | head -1)
+SCHED=$(ls "$T"/state/defaults/*/schedule-*ns12-*.json | head -1)
 pred=$(python3 -c 'import json,sys; print(json.load(open(sys.argv[1]))["predicted_time_s"])' "$SCHED")
 el=$(jfield rig_elapsed_s)
 awk -v e="$el" -v p="$pred" 'BEGIN{exit !(e <= 1.6 * p)}' \

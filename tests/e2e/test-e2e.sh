@@ -239,6 +239,12 @@ collect() { # collect SCAN_ID -> $T/run/
   expect 200 metrics
   cp "$T/resp" "$d/metrics.txt"
   f=$(ls "$T"/state/defaults/*/schedule-*.json 2>/dev/null | head -1)
+  # a scan the fallback extended ran the default schedule with its steps
+  # appended (docs/quality.md): that schedule is the one its frames hold to
+  if [ -f "$T/state/scans/$1/fallback.json" ]; then
+    f=$(python3 -c 'import json,sys; d=json.load(open(sys.argv[1])); print(d["schedule"] if d["extend"] else sys.argv[2])' \
+        "$T/state/scans/$1/fallback.json" "$f") || fail "cannot read fallback.json"
+  fi
   [ -n "$f" ] || fail "no schedule file in the state directory"
   cp "$f" "$d/schedule.json"
   : > "$d/frames.jsonl"
