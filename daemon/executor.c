@@ -773,7 +773,6 @@ static int await_fallback(exec_ctx_t *x, int k)
   pthread_mutex_lock(&s->mu);
   s->fb_done = 1;
   pthread_mutex_unlock(&s->mu);
-  (void)x;
   return 0;
 }
 

@@ -128,7 +128,22 @@ static void append(btfd_scan_t *s, int at)
 int btfd_scan__fallback_load(btfd_scan_t *s, btf_error_t *err)
 {
   btfd_scan_spec_t *sp = &s->spec;
-  if (!sp->fallback_schedule[0]) return 0;
+  {
+    /* a decision on record holds, whatever the config says now (another
+     * fallback code, or none since): the frames were taken under it */
+    fb_file_t f0;
+    int rc0 = fb_read(sp->scan_dir, &f0, err);
+    free(f0.decision);
+    if (rc0) return btfd_error_wrap(err, rc0, "%s: ", sp->id);
+    if (!f0.have && !sp->fallback_schedule[0]) return 0;
+    if (f0.have && strcmp(f0.schedule, sp->fallback_schedule)) {
+      if (!f0.extend) return 0; /* decided against: nothing to rebuild */
+      BTF_WARN("scan", "%s: resumes the fallback it took (%s), not the config's now; its "
+               "estimate keeps the default schedule's calibration", sp->id, f0.schedule);
+      snprintf(sp->fallback_schedule, sizeof sp->fallback_schedule, "%s", f0.schedule);
+      memset(&sp->fallback_est, 0, sizeof sp->fallback_est);
+    }
+  }
   int switching = 0;
   for (int j = 0; j < sp->n_alt; j++) switching |= sp->probe_steps > 0 && sp->alt_schedule[j][0];
   btf_schedule_t u = {0};
@@ -178,7 +193,7 @@ int btfd_scan__fallback_load(btfd_scan_t *s, btf_error_t *err)
     if (!rc) {
       if (f.extend) {
         append(s, s->fb_from);
-        sp->est = sp->fallback_est;
+        if (sp->fallback_est.e0 > 0) sp->est = sp->fallback_est;
       }
       s->fb_decided = s->fb_done = 1;
       s->fb_extend = f.extend;

@@ -906,7 +906,9 @@ static void decide_fallback(solver_ctx_t *c)
   pthread_mutex_lock(&s->mu);
   s->fb_decided = 1;
   s->fb_extend = extend;
-  if (extend) s->spec.est = s->spec.fallback_est;
+  /* the extended schedule's calibration from here (a decision the executor
+   * then fails to write keeps it: read at the steps taken it is close) */
+  if (extend && s->spec.fallback_est.e0 > 0) s->spec.est = s->spec.fallback_est;
   free(s->fb_json);
   s->fb_json = txt;
   pthread_cond_broadcast(&s->cv);

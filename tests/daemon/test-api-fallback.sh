@@ -8,9 +8,10 @@
 # completed message, and the result against the sample's own truth (btf
 # score) must be clearly better than the default scan's. An in-class
 # leather is not extended. A tight budget ends the extension inside it.
-# Then a kill -9 in the middle of the extension: the restarted scan keeps
-# the decision, takes the rest of the fallback's steps, and its result
-# equals the uninterrupted scan's. $4 is btf.
+# Then a kill -9 in the middle of the extension, and a restart with the
+# fallback turned off in the config: the restarted scan keeps the decision
+# on record, takes the rest of the fallback's steps, and its result equals
+# the uninterrupted scan's. $4 is btf.
 . "$(dirname "$0")/lib.sh"
 BTF=$4
 command -v python3 >/dev/null || { echo "python3 not installed"; exit 77; }
@@ -143,13 +144,17 @@ body | grep -q "\"fallback\":{\"at_step\":12,\"steps_added\":$((N_ALL - 12))}" \
 cp "$T/state/scans/$K/fallback.json" "$T/fb-before.json"
 kill9_btfd
 ok "kill -9 at step $(jfield steps_done) of $N_ALL"
-start_btfd "$T/slow.conf"
+# restarted with the fallback turned off since: the decision on record holds
+sed 's/^fallback = arc:5$/fallback = none/' "$T/slow.conf" > "$T/slow-none.conf"
+grep -q '^fallback = none$' "$T/slow-none.conf" || fail "no fallback = none in the restart config"
+start_btfd "$T/slow-none.conf"
 wait_state "$K" completed 240
+grep -q "$K: resumes the fallback it took" "$LOG" || fail "the resume did not say it keeps the fallback"
 cmp -s "$T/fb-before.json" "$T/state/scans/$K/fallback.json" || fail "the decision was taken again"
 api GET "/api/v1/scans/$K"
 [ "$(jfield steps_done)" = "$N_ALL" ] || fail "the resumed scan's steps: $(body)"
 "$TRUTH" compare "$T/state/scans/$K/result.exr" "$T/state/scans/$F/result.exr" 1e-4 \
   || fail "the resumed scan's result differs from the uninterrupted one"
-ok "resumed: the decision kept, all $N_ALL steps, result equal to the uninterrupted scan's"
+ok "resumed with fallback = none: the decision kept, all $N_ALL steps, result equal to the uninterrupted scan's"
 stop_btfd
 echo "PASS"
