@@ -312,7 +312,8 @@ static void run_scan(btfd_queue_t *q, btfd_scan_rec_t *rec)
       char why[200];
       snprintf(why, sizeof why, "preparing: waiting for the %s class's defaults (%s), built on "
                "its first scan%s", spec.cls, !strcmp(ci.state, "building") ? "another scan is "
-               "building them" : "basis, schedule and estimate",
+               "building them" : cfg->fallback[0] ? "basis, schedule, estimate and fallback"
+                                                  : "basis, schedule and estimate",
                is_auto ? (cfg->auto_switch ? "; class auto: every class's defaults too"
                                            : "; class auto: every class's log basis too")
                        : "");
