@@ -375,6 +375,18 @@ static int texel_subset(const solver_ctx_t *c, int n_sub, float **Y, uint8_t **m
   return 0;
 }
 
+/* The live checks' inputs: the kept frames on n_sub texels and the rows of
+ * the steps they came from, with each reading's noise floor. */
+static int subset_rows(const solver_ctx_t *c, int n_sub, float **Y, uint8_t **mk,
+                       btf_logmux_rows_t *rows, btf_error_t *err)
+{
+  btfd_scan_t *s = c->s;
+  int rc = texel_subset(c, n_sub, Y, mk, err);
+  if (!rc) rc = sched_rows(s, s->geom, c->steps, (int)(c->n_keep / s->n_cam), rows, err);
+  rows->noise = c->KN;
+  return rc;
+}
+
 #define EST_BUDGET_S 0.5
 #define EST_MIN_TEXELS 16
 static void live_estimate(solver_ctx_t *c)
@@ -399,9 +411,7 @@ static void live_estimate(solver_ctx_t *c)
   btf_logmux_rows_t rows = {0};
   btf_error_t err = {0};
   btf_logmux_heldout_t ho = {0};
-  int rc = texel_subset(c, n_sub, &Y, &mk, &err);
-  if (!rc) rc = sched_rows(s, s->geom, c->steps, (int)n_steps, &rows, &err);
-  rows.noise = c->KN;
+  int rc = subset_rows(c, n_sub, &Y, &mk, &rows, &err);
   btf_logfit_opts_t fo;
   btf_logfit_opts_default(&fo);
   if (!rc)
@@ -810,9 +820,7 @@ static void decide_class(solver_ctx_t *c)
   uint8_t *mk = NULL;
   btf_logmux_rows_t rows = {0};
   btf_error_t err = {0};
-  int rc = texel_subset(c, n_sub, &Y, &mk, &err);
-  if (!rc) rc = sched_rows(s, s->geom, c->steps, (int)n_steps, &rows, &err);
-  rows.noise = c->KN;
+  int rc = subset_rows(c, n_sub, &Y, &mk, &rows, &err);
   double r[1 + BTFD_ALT_MAX];
   int ok[1 + BTFD_ALT_MAX];
   btf_logmux_heldout_t hos[1 + BTFD_ALT_MAX];
@@ -874,9 +882,7 @@ static void decide_fallback(solver_ctx_t *c)
   btf_logmux_heldout_t ho = {0};
   btf_logfit_opts_t fo;
   btf_logfit_opts_default(&fo);
-  int rc = texel_subset(c, n_sub, &Y, &mk, &err);
-  if (!rc) rc = sched_rows(s, s->geom, c->steps, (int)n_steps, &rows, &err);
-  rows.noise = c->KN;
+  int rc = subset_rows(c, n_sub, &Y, &mk, &rows, &err);
   if (!rc)
     rc = btf_logmux_heldout(&s->logb, s->geom, &rows, nc, Y, mk, n_sub, fo.lambda, 5, &ho, &err);
   btf_sched_logmux_rows_free(&rows);

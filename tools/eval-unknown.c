@@ -330,6 +330,20 @@ static int dbl_cmp(const void *a, const void *b)
   return (x > y) - (x < y);
 }
 
+/* One CSV row of a scan (unknown.csv, fallback.csv); n_s: the steps it
+ * stands for (the schedule's, or those a budget left). */
+#define CSV_HEAD "fold,holdout,sample,set,n_s,rig_time_s,retakes,saturated_frac,log_rmse," \
+                 "mean_rel,eq6_log_rmse,eq6_mean_rel,level,heldout_residual,estimate," \
+                 "clamped,unconverged,verdict,warnings"
+static void csv_row(FILE *f, const btf_unk_row_t *r, int n_s)
+{
+  fprintf(f, "%d,%s,%s,%s,%d,%.2f,%ld,%.3g,%.5g,%.5g,%.5g,%.5g,%.4g,%.4g,%.4g,%ld,%ld,%s,\"%s\"\n",
+          r->fold, r->holdout, r->sample, r->set, n_s, r->rig_time_s, r->retakes, r->sat_frac,
+          r->m4l.log_rmse, r->m4l.mean_rel, r->m6.log_rmse, r->m6.mean_rel, r->level,
+          r->heldout, r->estimate, r->clamped, r->unconverged, r->n_warn ? "warning" : "ok",
+          r->warnings);
+}
+
 /* OUT/fallback.csv and OUT/fallback.md: the fallback extension's rows
  * beside the default scan's. */
 static int write_fallback(const char *out_dir, const btf_unk_t *u, btf_error_t *err)
@@ -338,17 +352,10 @@ static int write_fallback(const char *out_dir, const btf_unk_t *u, btf_error_t *
   snprintf(path, sizeof path, "%s/fallback.csv", out_dir);
   FILE *f = fopen(path, "w");
   if (!f) return btf_error_set(err, BTF_EIO, "cannot write %s", path);
-  fprintf(f, "fold,holdout,sample,set,schedule,n_s,rig_time_s,retakes,saturated_frac,log_rmse,"
-             "mean_rel,eq6_log_rmse,eq6_mean_rel,level,heldout_residual,estimate,clamped,"
-             "unconverged,verdict,warnings\n");
+  fprintf(f, "schedule,%s\n", CSV_HEAD);
   for (int i = 0; i < u->n_fb; i++) {
-    const btf_unk_row_t *r = &u->fb[i];
-    fprintf(f, "%d,%s,%s,%s,%s,%d,%.2f,%ld,%.3g,%.5g,%.5g,%.5g,%.5g,%.4g,%.4g,%.4g,%ld,%ld,%s,"
-               "\"%s\"\n",
-            r->fold, r->holdout, r->sample, r->set, u->fb_code, r->steps, r->rig_time_s,
-            r->retakes, r->sat_frac, r->m4l.log_rmse, r->m4l.mean_rel, r->m6.log_rmse,
-            r->m6.mean_rel, r->level, r->heldout, r->estimate, r->clamped, r->unconverged,
-            r->n_warn ? "warning" : "ok", r->warnings);
+    fprintf(f, "%s,", u->fb_code);
+    csv_row(f, &u->fb[i], u->fb[i].steps);
   }
   int bad = fclose(f) != 0;
   snprintf(path, sizeof path, "%s/fallback.md", out_dir);
@@ -418,18 +425,8 @@ int btf_eval_unknown_write(const char *out_dir, const btf_unk_t *u, btf_error_t 
   snprintf(path, sizeof path, "%s/unknown.csv", out_dir);
   FILE *f = fopen(path, "w");
   if (!f) return btf_error_set(err, BTF_EIO, "cannot write %s", path);
-  fprintf(f, "fold,holdout,sample,set,n_s,rig_time_s,retakes,saturated_frac,log_rmse,mean_rel,"
-             "eq6_log_rmse,eq6_mean_rel,level,heldout_residual,estimate,clamped,unconverged,"
-             "verdict,warnings\n");
-  for (int i = 0; i < u->n; i++) {
-    const btf_unk_row_t *r = &u->r[i];
-    fprintf(f, "%d,%s,%s,%s,%d,%.2f,%ld,%.3g,%.5g,%.5g,%.5g,%.5g,%.4g,%.4g,%.4g,%ld,%ld,%s,"
-               "\"%s\"\n",
-            r->fold, r->holdout, r->sample, r->set, r->n_s, r->rig_time_s, r->retakes,
-            r->sat_frac, r->m4l.log_rmse, r->m4l.mean_rel, r->m6.log_rmse, r->m6.mean_rel,
-            r->level, r->heldout, r->estimate, r->clamped, r->unconverged,
-            r->n_warn ? "warning" : "ok", r->warnings);
-  }
+  fprintf(f, "%s\n", CSV_HEAD);
+  for (int i = 0; i < u->n; i++) csv_row(f, &u->r[i], u->r[i].n_s);
   int bad = fclose(f) != 0;
   snprintf(path, sizeof path, "%s/unknown.md", out_dir);
   f = bad ? NULL : fopen(path, "w");
