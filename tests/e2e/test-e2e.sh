@@ -37,7 +37,11 @@
 #                        cut between its triggers if the shot was kept)
 # Every fault run then checks that no frame was lost: the spool holds every
 # step the store counts, each as the schedule says and taken under its
-# pattern (e2e-check recorded).
+# pattern (e2e-check recorded). The fallback extension is off here
+# (fallback = none): the emulated sample reads outside the basis, and its
+# arcs would add 30 steps that the flow check's timing plan does not model
+# once the budget cuts them (test-api-fallback covers the extension; its
+# steps go through the same LED-list path as any other pattern).
 #
 # The run is two processes: tests/drivers/aravis/netns-cams.sh creates the
 # namespace and runs this script inside it (BTF_ARAVIS_NS set), where
@@ -212,6 +216,7 @@ class = leather
 train_count = 4
 train_iters = 8
 n_s = 10
+fallback = none
 snr_target = 100
 auto_exposure = no
 saturated_tolerance = 0.5
