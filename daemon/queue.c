@@ -364,7 +364,11 @@ static void run_scan(btfd_queue_t *q, btfd_scan_rec_t *rec)
         frc = btf_error_set(&fe, BTF_EINVAL, "the extended schedule has no estimate calibration");
       if (!frc) spec.fallback_budget_s = cfg->fallback_budget * ds.predicted_s;
       btf_sched_free(&ds);
-      if (frc) {
+      if (frc == BTF_ECANCELED) {
+        /* an abort, or btfd stopping, while it was built: as for the
+         * defaults themselves */
+        rc = btf_error_set(&err, frc, "%s", fe.msg);
+      } else if (frc) {
         BTF_WARN("queue", "scan %s: fallback %s: %s: the scan runs its default schedule only",
                  rec->id, cfg->fallback, fe.msg);
         spec.fallback_schedule[0] = 0;
