@@ -56,6 +56,10 @@ select_time_s = 0
 # leather unless a test says otherwise: the built-in class auto builds
 # every class on first use, which test-api-classes and the demo exercise
 class = leather
+# no fallback unless a test says otherwise (a later line wins): it builds
+# another schedule and calibration on first use, and extends every sample
+# the basis cannot explain; test-api-fallback exercises it
+fallback = none
 EOC
 }
 

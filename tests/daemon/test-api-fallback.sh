@@ -27,7 +27,6 @@ score() { # score RESULT TRUTH -> log-RMSE
 
 # the default scan alone: what the fallback must beat
 conf "$T/plain.conf" 0 "sim.btf = $OA"
-echo "fallback = none" >> "$T/plain.conf"
 start_btfd "$T/plain.conf"
 submit "{\"sample\": \"oa-plain\", $OPTS}"
 P=$SCAN
@@ -146,7 +145,7 @@ kill9_btfd
 ok "kill -9 at step $(jfield steps_done) of $N_ALL"
 # restarted with the fallback turned off since: the decision on record holds
 sed 's/^fallback = arc:5$/fallback = none/' "$T/slow.conf" > "$T/slow-none.conf"
-grep -q '^fallback = none$' "$T/slow-none.conf" || fail "no fallback = none in the restart config"
+! grep -q '^fallback = arc:5$' "$T/slow-none.conf" || fail "the restart config still names the fallback"
 start_btfd "$T/slow-none.conf"
 wait_state "$K" completed 240
 grep -q "$K: resumes the fallback it took" "$LOG" || fail "the resume did not say it keeps the fallback"
