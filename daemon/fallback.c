@@ -128,6 +128,7 @@ static void append(btfd_scan_t *s, int at)
 int btfd_scan__fallback_load(btfd_scan_t *s, btf_error_t *err)
 {
   btfd_scan_spec_t *sp = &s->spec;
+  int on_record = 0;
   {
     /* a decision on record holds, whatever the config says now (another
      * fallback code, or none since): the frames were taken under it */
@@ -135,6 +136,7 @@ int btfd_scan__fallback_load(btfd_scan_t *s, btf_error_t *err)
     int rc0 = fb_read(sp->scan_dir, &f0, err);
     free(f0.decision);
     if (rc0) return btfd_error_wrap(err, rc0, "%s: ", sp->id);
+    on_record = f0.have && f0.extend;
     if (!f0.have && !sp->fallback_schedule[0]) return 0;
     if (f0.have && strcmp(f0.schedule, sp->fallback_schedule)) {
       if (!f0.extend) return 0; /* decided against: nothing to rebuild */
@@ -160,6 +162,14 @@ int btfd_scan__fallback_load(btfd_scan_t *s, btf_error_t *err)
     if (st) s->sched.steps = st;
     tail = malloc(sizeof *tail * (size_t)n_fb);
     if (!P || !st || !tail) rc = btf_error_set(&e, BTF_ENOMEM, "out of memory");
+  }
+  if (rc && on_record) {
+    /* its recorded steps need the schedule it was extended with */
+    btf_free(P);
+    free(tail);
+    btf_sched_free(&u);
+    return btf_error_set(err, rc, "%s: fallback.json: the scan was extended with %s, which "
+                         "cannot be loaded now: %s", sp->id, sp->fallback_schedule, e.msg);
   }
   if (rc) {
     BTF_WARN("scan", "%s: the fallback %s is off for this scan: %s", sp->id,
