@@ -716,7 +716,7 @@ int btfd_defaults_get(const btfd_config_t *cfg, const btf_rig_t *rig, const btfd
 int btfd_defaults_fallback(const btfd_config_t *cfg, const btf_rig_t *rig,
                            const btfd_class_t *cls, const char *schedule, const char *log_basis,
                            char *union_path, size_t union_len, btf_logest_t *est,
-                           btf_error_t *err)
+                           double *default_s, btf_error_t *err)
 {
   btfd_class_t def;
   if (!cls) {
@@ -725,6 +725,7 @@ int btfd_defaults_fallback(const btfd_config_t *cfg, const btf_rig_t *rig,
     cls = &def;
   }
   memset(est, 0, sizeof *est);
+  *default_s = 0;
   if (!cfg->fallback[0]) return btf_error_set(err, BTF_EINVAL, "no fallback code configured");
   /* the fallback's own planning: its code, 3x the default's samples in
    * FALLBACK_PASSES turntable passes (so that a budget cut has seen every
@@ -741,6 +742,7 @@ int btfd_defaults_fallback(const btfd_config_t *cfg, const btf_rig_t *rig,
   pthread_mutex_lock(&build_mu);
   set_building(cls->name);
   rc = btf_sched_read(schedule, &def_s, err);
+  if (!rc) *default_s = def_s.predicted_s;
   uint64_t bfp = 0;
   if (!rc) rc = basis_fp(basis, &bfp, err);
   if (!rc && !btf_path_exists(bright)) rc = train(&fc, rig, cls, dir, NULL, bright, err);

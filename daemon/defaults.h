@@ -87,11 +87,12 @@ int btfd_defaults_cross_cal(const btfd_config_t *cfg, const btf_rig_t *rig,
  * (patterns.h btf_sched_append) into union_path =
  * fallback-CODE-nsN-p3-BFP+SCHEDULE (SCHEDULE the default's file name),
  * and that schedule's estimate calibration (its .cal.json, as build_cal
- * makes one) into *est. Built on first use, like the rest. */
+ * makes one) into *est; *default_s the default schedule's predicted rig
+ * time (the budget's unit). Built on first use, like the rest. */
 int btfd_defaults_fallback(const btfd_config_t *cfg, const btf_rig_t *rig,
                            const btfd_class_t *cls, const char *schedule, const char *log_basis,
                            char *union_path, size_t union_len, btf_logest_t *est,
-                           btf_error_t *err);
+                           double *default_s, btf_error_t *err);
 
 /* Asks a build in progress to give up at its next checkpoint (between
  * samples, before the selection): it then returns BTF_ECANCELED and leaves

@@ -128,30 +128,29 @@ static void append(btfd_scan_t *s, int at)
 int btfd_scan__fallback_load(btfd_scan_t *s, btf_error_t *err)
 {
   btfd_scan_spec_t *sp = &s->spec;
-  int on_record = 0;
-  {
-    /* a decision on record holds, whatever the config says now (another
-     * fallback code, or none since): the frames were taken under it */
-    fb_file_t f0;
-    int rc0 = fb_read(sp->scan_dir, &f0, err);
-    free(f0.decision);
-    if (rc0) return btfd_error_wrap(err, rc0, "%s: ", sp->id);
-    on_record = f0.have && f0.extend;
-    if (!f0.have && !sp->fallback_schedule[0]) return 0;
-    if (f0.have && strcmp(f0.schedule, sp->fallback_schedule)) {
-      if (!f0.extend) return 0; /* decided against: nothing to rebuild */
-      BTF_WARN("scan", "%s: resumes the fallback it took (%s), not the config's now; its "
-               "estimate keeps the default schedule's calibration", sp->id, f0.schedule);
-      snprintf(sp->fallback_schedule, sizeof sp->fallback_schedule, "%s", f0.schedule);
-      memset(&sp->fallback_est, 0, sizeof sp->fallback_est);
+  /* a decision on record holds, whatever the config says now (another
+   * fallback code, or none since): the frames were taken under it */
+  fb_file_t f;
+  int rc = fb_read(sp->scan_dir, &f, err);
+  if (rc) return btfd_error_wrap(err, rc, "%s: ", sp->id);
+  const int on_record = f.have && f.extend;
+  if (!f.have && !sp->fallback_schedule[0]) return 0;
+  if (f.have && strcmp(f.schedule, sp->fallback_schedule)) {
+    if (!f.extend) { /* decided against: nothing to rebuild */
+      free(f.decision);
+      return 0;
     }
+    BTF_WARN("scan", "%s: resumes the fallback it took (%s), not the config's now; its "
+             "estimate keeps the default schedule's calibration", sp->id, f.schedule);
+    snprintf(sp->fallback_schedule, sizeof sp->fallback_schedule, "%s", f.schedule);
+    memset(&sp->fallback_est, 0, sizeof sp->fallback_est);
   }
   int switching = 0;
   for (int j = 0; j < sp->n_alt; j++) switching |= sp->probe_steps > 0 && sp->alt_schedule[j][0];
   btf_schedule_t u = {0};
   btf_error_t e = {0};
-  int rc = switching ? btf_error_set(&e, BTF_EINVAL, "class auto may switch schedules")
-                     : btf_sched_read(sp->fallback_schedule, &u, &e);
+  rc = switching ? btf_error_set(&e, BTF_EINVAL, "class auto may switch schedules")
+                 : btf_sched_read(sp->fallback_schedule, &u, &e);
   if (!rc) rc = extends(&s->sched, &u, &e);
   float *P = NULL;
   btf_sched_step_t *st = NULL, *tail = NULL;
@@ -168,6 +167,7 @@ int btfd_scan__fallback_load(btfd_scan_t *s, btf_error_t *err)
     btf_free(P);
     free(tail);
     btf_sched_free(&u);
+    free(f.decision);
     return btf_error_set(err, rc, "%s: fallback.json: the scan was extended with %s, which "
                          "cannot be loaded now: %s", sp->id, sp->fallback_schedule, e.msg);
   }
@@ -178,6 +178,7 @@ int btfd_scan__fallback_load(btfd_scan_t *s, btf_error_t *err)
     btf_free(P);
     free(tail);
     btf_sched_free(&u);
+    free(f.decision);
     return 0;
   }
   memcpy(P, u.P, sizeof(float) * (size_t)u.n_pat * u.n_led);
@@ -190,11 +191,10 @@ int btfd_scan__fallback_load(btfd_scan_t *s, btf_error_t *err)
   s->fb_steps = tail;
   s->fb_pred_s = u.predicted_s > s->sched.predicted_s ? u.predicted_s - s->sched.predicted_s : 0;
   s->n_cap += n_fb;
-  const unsigned long long ufp = btf_sched_fingerprint(&u);
+  s->fb_fp = btf_sched_fingerprint(&u);
+  const unsigned long long ufp = s->fb_fp;
   btf_sched_free(&u);
   /* a resumed scan: the decision its frames were taken under */
-  fb_file_t f;
-  if ((rc = fb_read(sp->scan_dir, &f, err))) return btfd_error_wrap(err, rc, "%s: ", sp->id);
   if (f.have) {
     if (f.fp != ufp || f.at != s->fb_from || (f.extend && f.n_steps != s->fb_from + n_fb))
       rc = btf_error_set(err, BTF_EMISMATCH, "%s: fallback.json: the fallback schedule %s has "
@@ -221,11 +221,8 @@ int btfd_scan__fallback_apply(btfd_scan_t *s, btf_error_t *err)
 {
   char path[1200], fp[24];
   fb_path(s->spec.scan_dir, path, sizeof path);
-  btf_schedule_t u = {0};
-  int rc = btf_sched_read(s->spec.fallback_schedule, &u, err);
-  if (rc) return rc;
-  snprintf(fp, sizeof fp, "%016llx", (unsigned long long)btf_sched_fingerprint(&u));
-  btf_sched_free(&u);
+  /* the schedule as loaded (btfd_scan__fallback_load): its steps are the ones run */
+  snprintf(fp, sizeof fp, "%016llx", (unsigned long long)s->fb_fp);
   pthread_mutex_lock(&s->mu);
   const int extend = s->fb_extend;
   json_t *dec = s->fb_json ? json_loads(s->fb_json, 0, NULL) : NULL;
@@ -237,8 +234,8 @@ int btfd_scan__fallback_apply(btfd_scan_t *s, btf_error_t *err)
   else json_decref(dec);
   char *txt = o ? json_dumps(o, JSON_COMPACT | JSON_REAL_PRECISION(17)) : NULL;
   json_decref(o);
-  rc = txt ? btf_write_text_atomic(path, txt, err)
-           : btf_error_set(err, BTF_ENOMEM, "fallback.json: out of memory");
+  const int rc = txt ? btf_write_text_atomic(path, txt, err)
+                     : btf_error_set(err, BTF_ENOMEM, "fallback.json: out of memory");
   free(txt);
   if (!rc && extend) append(s, s->fb_from);
   return rc;

@@ -355,15 +355,14 @@ static void run_scan(btfd_queue_t *q, btfd_scan_rec_t *rec)
      * the scan on its default schedule, with a warning */
     if (!rc && cfg->fallback[0] && own_log && !spec.probe_steps && spec.est.e0 > 0) {
       btf_error_t fe = {0};
-      btf_schedule_t ds = {0};
+      double default_s = 0;
       int frc = btfd_defaults_fallback(cfg, &q->rig, &klass, spec.schedule_path,
                                        spec.log_basis_path, spec.fallback_schedule,
-                                       sizeof spec.fallback_schedule, &spec.fallback_est, &fe);
-      if (!frc) frc = btf_sched_read(spec.schedule_path, &ds, &fe);
+                                       sizeof spec.fallback_schedule, &spec.fallback_est,
+                                       &default_s, &fe);
       if (!frc && !(spec.fallback_est.e0 > 0))
         frc = btf_error_set(&fe, BTF_EINVAL, "the extended schedule has no estimate calibration");
-      if (!frc) spec.fallback_budget_s = cfg->fallback_budget * ds.predicted_s;
-      btf_sched_free(&ds);
+      if (!frc) spec.fallback_budget_s = cfg->fallback_budget * default_s;
       if (frc == BTF_ECANCELED) {
         /* an abort, or btfd stopping, while it was built: as for the
          * defaults themselves */

@@ -105,6 +105,7 @@ struct btfd_scan {
   int fb_from, fb_n;
   btf_sched_step_t *fb_steps;
   double fb_pred_s;
+  uint64_t fb_fp;              /* the fallback schedule's fingerprint, as loaded */
   double fb_t0;                /* rig time when step fb_from began */
   int fb_decided, fb_extend, fb_done;
   char *fb_json;

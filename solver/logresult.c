@@ -306,13 +306,23 @@ static int warn(json_t *w, const char *fmt, ...)
   return 1;
 }
 
+/* Which of the "sample outside the basis" rules (solver.h) fires first: 1
+ * the estimate, 2 the held-out residual, 3 its ratio to the reference's;
+ * 0 none. One place, for the flags and btf_logfit_outside. */
+static int outside_rule(const btf_logmux_heldout_t *ho, const btf_logest_t *est, double *e)
+{
+  *e = ho ? btf_logest_apply(est, ho->frame_log_rmse) : NAN;
+  if (!ho) return 0;
+  if (est && *e > BTF_LOGFIT_WARN_EST * est->e0) return 1;
+  if (ho->frame_log_rmse > BTF_LOGFIT_WARN_HELDOUT) return 2;
+  if (est && est->r0 > 0 && ho->frame_log_rmse > BTF_LOGFIT_WARN_REF * est->r0) return 3;
+  return 0;
+}
+
 int btf_logfit_outside(const btf_logmux_heldout_t *ho, const btf_logest_t *est)
 {
-  if (!ho) return 0;
-  const double e = btf_logest_apply(est, ho->frame_log_rmse);
-  return (est && e > BTF_LOGFIT_WARN_EST * est->e0) ||
-         ho->frame_log_rmse > BTF_LOGFIT_WARN_HELDOUT ||
-         (est && est->r0 > 0 && ho->frame_log_rmse > BTF_LOGFIT_WARN_REF * est->r0);
+  double e;
+  return outside_rule(ho, est, &e) != 0;
 }
 
 int btf_logfit_flags(const btf_logmux_info_t *info, const btf_logmux_heldout_t *ho,
@@ -323,15 +333,17 @@ int btf_logfit_flags(const btf_logmux_info_t *info, const btf_logmux_heldout_t *
   /* the headline first: the status shows the first warning only, and
    * "outside the basis" is what the operator must act on (the others are
    * often its symptoms) */
-  const double ref = est ? est->r0 : 0, e = ho ? btf_logest_apply(est, ho->frame_log_rmse) : NAN;
-  if (est && e > BTF_LOGFIT_WARN_EST * est->e0)
+  double e;
+  const int rule = outside_rule(ho, est, &e);
+  const double ref = est ? est->r0 : 0;
+  if (rule == 1)
     n += warn(warnings, "sample outside the basis: estimated log-RMSE %.2f, %.1fx a training "
               "leather's %.3f (held-out log residual %.3f against %.3f)", e, e / est->e0,
               est->e0, ho->frame_log_rmse, ref);
-  else if (ho && ho->frame_log_rmse > BTF_LOGFIT_WARN_HELDOUT)
+  else if (rule == 2)
     n += warn(warnings, "sample outside the basis: frames it did not see are predicted with a "
               "log residual of %.2f (above %.2g)", ho->frame_log_rmse, BTF_LOGFIT_WARN_HELDOUT);
-  else if (ho && ref > 0 && ho->frame_log_rmse > BTF_LOGFIT_WARN_REF * ref)
+  else if (rule == 3)
     n += warn(warnings, "sample outside the basis: frames it did not see are predicted %.1fx "
               "worse than a training leather's (log residual %.3f against %.3f)",
               ho->frame_log_rmse / ref, ho->frame_log_rmse, ref);
