@@ -155,5 +155,49 @@ api GET "/api/v1/scans/$K"
 "$TRUTH" compare "$T/state/scans/$K/result.exr" "$T/state/scans/$F/result.exr" 1e-4 \
   || fail "the resumed scan's result differs from the uninterrupted one"
 ok "resumed with fallback = none: the decision kept, all $N_ALL steps, result equal to the uninterrupted scan's"
+
+# kill_mid ID: the scan killed 4 steps into its extension; leaves NF, its frame count
+kill_mid() {
+  wait_steps "$1" 16 60
+  kill9_btfd
+  NF=$(ls "$T/state/scans/$1/frames" | wc -l)
+}
+# fails_named ID WHAT: the resume fails, the message names WHAT, no frame is lost
+fails_named() {
+  wait_state "$1" failed 60
+  api GET "/api/v1/scans/$1"
+  body | grep -q "$2" || fail "the failed resume does not say '$2': $(body)"
+  [ "$(ls "$T/state/scans/$1/frames" | wc -l)" = "$NF" ] || fail "frames of $1 changed"
+}
+# a fallback.json cut short (a disk that filled, a hand edit): the resume
+# must fail with the file named, not resume without the decision
+stop_btfd
+start_btfd "$T/slow.conf"
+submit "{\"sample\": \"oa-torn\", $OPTS}"
+TORN=$SCAN
+kill_mid "$TORN"
+printf '{"extend": true, "at": 1' > "$T/state/scans/$TORN/fallback.json"
+start_btfd "$T/slow.conf"
+fails_named "$TORN" "fallback.json"
+ok "a torn fallback.json: the resume fails and names it, $NF frames kept"
+
+# the extended schedule changed under a scan on record as extended (an
+# exposure of an added step): its recorded steps are no longer the file's
+submit "{\"sample\": \"oa-changed\", $OPTS}"
+CH=$SCAN
+kill_mid "$CH"
+UNION=$(python3 -c 'import json,sys; print(json.load(open(sys.argv[1]))["schedule"])' \
+        "$T/state/scans/$CH/fallback.json")
+case $UNION in /*) ;; *) UNION="$T/state/$UNION" ;; esac
+python3 - "$UNION" <<'PY' || fail "editing the union schedule"
+import json, sys
+u = json.load(open(sys.argv[1]))
+st = u["steps"][-1]
+st["exposures_s"] = [2 * e for e in st["exposures_s"]]
+json.dump(u, open(sys.argv[1], "w"))
+PY
+start_btfd "$T/slow.conf"
+fails_named "$CH" "has changed since the decision"
+ok "the extended schedule edited after the decision: the resume fails and says so, $NF frames kept"
 stop_btfd
 echo "PASS"
