@@ -16,8 +16,8 @@
 #include <stdlib.h>
 #include <string.h>
 
-static const char *const class_names[] = {"leather", "fabric", "metal"};
-enum { N_CLASSES = 3 };
+static const char *const class_names[] = {"leather", "fabric", "metal", "broad"};
+enum { N_CLASSES = 4 };
 
 int btf_sim_class_count(void) { return N_CLASSES; }
 
@@ -36,7 +36,10 @@ static int class_index(const char *cls)
 int btf_sim_class_default_count(const char *cls)
 {
   int i = class_index(cls);
-  return i < 0 ? 0 : i == 0 ? 12 : 8;
+  /* broad spans more than one class: as many as leather. 23 of them
+   * projected the outside samples no better than 11 did (`small`, within
+   * 3%), at 5x the log basis's training time. */
+  return i < 0 ? 0 : i == 0 || i == 3 ? 12 : 8;
 }
 
 uint64_t btf_sim__fnv(const char *s) { return btf_fnv1a(BTF_FNV1A_BASIS, s, strlen(s)); }
@@ -242,13 +245,58 @@ static void draw_metal(btf_sim__rng_t *r, btf_sim_params_t *p)
   p->alpha_cavity = btf_sim__rng_uni(r, 1.2, 1.8);
 }
 
+static double rng_loguni(btf_sim__rng_t *r, double a, double b)
+{
+  return a * pow(b / a, btf_sim__rng_u01(r));
+}
+
+/* The broad class: what a lab will meet beyond finished leather (issue 18,
+ * item 7). Grain and dent reliefs up to steep walls with hard shadows,
+ * any dye from near black to pale, gloss from matte to sharp (GGX alpha
+ * 0.05-0.6) and coats up to F0 0.5, stray light down to 1e-6 of an LED:
+ * entries over up to 8 decades. Log-uniform where a range spans a decade
+ * or more, so its low end is drawn as often as its high one. */
+static void draw_broad(btf_sim__rng_t *r, btf_sim_params_t *p)
+{
+  const int dents = btf_sim__rng_u01(r) < 0.3;
+  p->relief = dents ? BTF_SIM_RELIEF_HAMMERED : BTF_SIM_RELIEF_LEATHER;
+  p->feature_texel = btf_sim__rng_uni(r, 2.0, 6.0);
+  /* 0.04 (finished leather) to 0.35 of the cell: walls steep enough for
+   * cast shadows several texels long under the low ring */
+  p->depth_texel = p->feature_texel * rng_loguni(r, 0.04, 0.35);
+  p->crease_frac = btf_sim__rng_uni(r, 0.10, 0.35);
+  p->fine_depth_texel = p->depth_texel * btf_sim__rng_uni(r, dents ? 0.02 : 0.10, 0.30);
+  p->pore_density = dents ? 0 : btf_sim__rng_uni(r, 0, 0.12);
+  p->pore_radius_texel = btf_sim__rng_uni(r, 0.12, 0.30);
+  p->pore_depth_texel = btf_sim__rng_uni(r, 0.15, 0.45);
+  double hue = btf_sim__rng_uni(r, 0, 360), sat = btf_sim__rng_uni(r, 0, 0.85);
+  double val = rng_loguni(r, 0.01, 0.85);
+  hsv_rgb(hue, sat, val, p->albedo_rgb);
+  hsv_rgb(hue, fmin(1, sat * 1.15), val * btf_sim__rng_uni(r, 0.4, 0.9), p->albedo2_rgb);
+  p->albedo_var = btf_sim__rng_uni(r, 0, 0.25);
+  p->cavity_dark = btf_sim__rng_uni(r, 0.3, 1.0);
+  /* three in four are plain dielectrics; the rest carry a strong clear
+   * coat or lacquer, up to half the light reflected at normal incidence */
+  double f0 = btf_sim__rng_u01(r) < 0.75 ? fresnel_f0(btf_sim__rng_uni(r, 1.40, 1.80))
+                                         : rng_loguni(r, 0.08, 0.5);
+  for (int k = 0; k < 3; k++) p->f0_rgb[k] = f0;
+  p->alpha_u = p->alpha_v = rng_loguni(r, 0.05, 0.6);
+  p->alpha_var = btf_sim__rng_uni(r, 0.05, 0.25);
+  p->alpha_cavity = btf_sim__rng_uni(r, 1.0, 1.6);
+  p->spec_weight = 1;
+  p->on_sigma_deg = btf_sim__rng_uni(r, 0, 30);
+  p->penumbra_deg = rng_loguni(r, 0.3, 6);
+  p->interrefl = btf_sim__rng_uni(r, 0.3, 1.0);
+  p->floor_irr = rng_loguni(r, 1e-6, 8e-5);
+}
+
 int btf_sim_params_draw(const char *cls, uint64_t seed, btf_sim_params_t *p,
                         btf_error_t *err)
 {
   int ci = class_index(cls);
   if (ci < 0)
     return btf_error_set(err, BTF_ENOTFOUND,
-                         "unknown material class '%s' (known: leather, fabric, metal)",
+                         "unknown material class '%s' (known: leather, fabric, metal, broad)",
                          cls ? cls : "(null)");
   memset(p, 0, sizeof *p);
   snprintf(p->cls, sizeof p->cls, "%s", cls);
@@ -258,7 +306,8 @@ int btf_sim_params_draw(const char *cls, uint64_t seed, btf_sim_params_t *p,
   switch (ci) {
   case 0: draw_leather(&r, p); break;
   case 1: draw_fabric(&r, p); break;
-  default: draw_metal(&r, p); break;
+  case 2: draw_metal(&r, p); break;
+  default: draw_broad(&r, p); break;
   }
   return 0;
 }

@@ -31,10 +31,10 @@
 
 #include <stdint.h>
 
-/* Classes: "leather", "fabric", "metal" (index order is stable). */
+/* Classes: "leather", "fabric", "metal", "broad" (index order is stable). */
 int btf_sim_class_count(void);
 const char *btf_sim_class_name(int i);
-/* Samples a database holds by default: leather 12, others 8 (enough to hold one out and still span a class); 0 if unknown. */
+/* Samples a database holds by default: leather and broad 12, others 8 (enough to hold one out and still span a class); 0 if unknown. */
 int btf_sim_class_default_count(const char *cls);
 /* Seed of sample k of class cls in a database with seed db_seed. Depends on
  * (cls, db_seed, k) only, so adding classes never changes other samples. */

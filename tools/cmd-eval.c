@@ -342,7 +342,7 @@ static void usage(FILE *f)
           "Leave-one-out over a class's database: dense, fully multiplexed, sparse log-basis,\n"
           "sparse multiplexed (the paper) and early-stopped acquisitions, a sweep of LEDs per\n"
           "pattern K and the planner's pick; error against simulated rig time.\n"
-          "  --class C    the class: leather (default), fabric or metal; the unknown-sample\n"
+          "  --class C    the class: leather (default), fabric, metal or broad; the unknown-sample\n"
           "               sets run beside leather only (cross-class is relative to it)\n"
           "  --db DIR     the class's database (default: OUT/db, synthesised when missing)\n"
           "  --out DIR    results (default eval-PRESET)\n"
@@ -403,7 +403,7 @@ int cmd_eval(int argc, char **argv)
     return 2;
   }
   if (btf_sim_class_default_count(cls) <= 0) {
-    fprintf(stderr, "btf eval: --class %s: expected leather, fabric or metal\n", cls);
+    fprintf(stderr, "btf eval: --class %s: expected leather, fabric, metal or broad\n", cls);
     return 2;
   }
   const int leather = !strcmp(cls, "leather");

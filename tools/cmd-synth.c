@@ -19,7 +19,7 @@ typedef struct synth_gen {
 } synth_gen_t;
 
 static const synth_gen_t synth_gens[] = {
-  {"sim", "the synthetic database (default; count: leather 12, others 8)",
+  {"sim", "the synthetic database (default; count: leather and broad 12, others 8)",
    btf_sim_class_count, btf_sim_class_name, btf_sim_synth_db},
   {"outside", "samples from outside the database (count: 1 per preset, 8 drawn)",
    btf_outside_class_count, btf_outside_class_name, btf_outside_synth},

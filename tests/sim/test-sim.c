@@ -49,6 +49,31 @@ static void test_classes(void)
   CHECK(differ == 12);
 }
 
+/* The broad class spans what issue 18 asks of a broader database: gloss
+ * down to GGX alpha 0.05, coats up to F0 0.5, hard shadows, near-black and
+ * pale dyes, and (rendered, below) more decades than leather. */
+static void test_broad(void)
+{
+  CHECK(btf_sim_class_default_count("broad") == 12);
+  double a_min = 1, a_max = 0, f_max = 0, pen_min = 90, v_min = 1, v_max = 0, steep = 0;
+  for (int k = 0; k < 12; k++) {
+    btf_sim_params_t p;
+    CHECK(btf_sim_params_draw("broad", btf_sim_sample_seed("broad", 1, k), &p, NULL) == 0);
+    CHECK(p.relief == BTF_SIM_RELIEF_LEATHER || p.relief == BTF_SIM_RELIEF_HAMMERED);
+    CHECK(p.alpha_u >= 0.05 && p.alpha_u <= 0.6 && p.f0_rgb[0] <= 0.5 && p.floor_irr >= 1e-6);
+    double v = fmax(p.albedo_rgb[0], fmax(p.albedo_rgb[1], p.albedo_rgb[2]));
+    a_min = fmin(a_min, p.alpha_u), a_max = fmax(a_max, p.alpha_u);
+    f_max = fmax(f_max, p.f0_rgb[0]), pen_min = fmin(pen_min, p.penumbra_deg);
+    v_min = fmin(v_min, v), v_max = fmax(v_max, v);
+    steep = fmax(steep, p.depth_texel / p.feature_texel);
+  }
+  CHECK_MSG(a_min < 0.08 && a_max > 0.35, "broad: alpha %.3g-%.3g", a_min, a_max);
+  CHECK_MSG(f_max > 0.15, "broad: F0 at most %.3g", f_max);
+  CHECK_MSG(pen_min < 1, "broad: penumbra at least %.3g deg", pen_min);
+  CHECK_MSG(v_min < 0.03 && v_max > 0.4, "broad: albedo %.3g-%.3g", v_min, v_max);
+  CHECK_MSG(steep > 0.2, "broad: depth at most %.3g of the cell", steep);
+}
+
 static void test_determinism(void)
 {
   btf_data_t a, b, c;
@@ -107,6 +132,10 @@ static void test_range(void)
       btf_data_free(&b);
     }
     CHECK_MSG(dr_best >= 1e4, "%s: best dynamic range %.3g < 1e4", cls, dr_best);
+    /* the broad class reaches the 1e7-1e8 of a lab's darkest dyes with
+     * the sharpest gloss (issue 18 item 7), and stays a float's range */
+    if (!strcmp(cls, "broad"))
+      CHECK_MSG(dr_best >= 1e7 && dr_best <= 1e10, "broad: best dynamic range %.3g", dr_best);
     fprintf(stderr, "tiny %s: %d of %d samples with dynamic range >= 1e4\n", cls, n_hdr, n);
   }
 }
@@ -268,6 +297,7 @@ int main(void)
     return 1;
   }
   test_classes();
+  test_broad();
   test_determinism();
   test_range();
   test_pit_shadow();
