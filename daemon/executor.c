@@ -662,6 +662,16 @@ static int live_step(exec_ctx_t *x, int k, btf_error_t *err)
   return 0;
 }
 
+/* With s->mu held: waits until the solver sets *decided, or until a
+ * command or a verdict comes first; returns *decided. */
+static int wait_decision_locked(btfd_scan_t *s, const int *decided)
+{
+  while (!*decided && !s->abort_req && !s->stop_req && !s->pause_req && !s->solver_failed &&
+         !s->early_stop_hit)
+    pthread_cond_wait(&s->cv, &s->mu);
+  return *decided;
+}
+
 /* "class": "auto"'s switch (switch.c): at step k >= probe_steps the
  * executor waits for the solver's choice on the first frames, then, where
  * it names another schedule, writes the amendment and walks that
@@ -674,10 +684,7 @@ static int await_switch(exec_ctx_t *x, int k)
 {
   btfd_scan_t *s = x->s;
   pthread_mutex_lock(&s->mu);
-  while (!s->cls_decided && !s->abort_req && !s->stop_req && !s->pause_req &&
-         !s->solver_failed && !s->early_stop_hit)
-    pthread_cond_wait(&s->cv, &s->mu);
-  const int decided = s->cls_decided;
+  const int decided = wait_decision_locked(s, &s->cls_decided);
   char path[1024];
   snprintf(path, sizeof path, "%s", s->switch_path);
   pthread_mutex_unlock(&s->mu);
@@ -740,10 +747,7 @@ static int await_fallback(exec_ctx_t *x, int k)
 {
   btfd_scan_t *s = x->s;
   pthread_mutex_lock(&s->mu);
-  while (!s->fb_decided && !s->abort_req && !s->stop_req && !s->pause_req &&
-         !s->solver_failed && !s->early_stop_hit)
-    pthread_cond_wait(&s->cv, &s->mu);
-  const int decided = s->fb_decided;
+  const int decided = wait_decision_locked(s, &s->fb_decided);
   s->fb_t0 = s->st.rig_elapsed_s;
   pthread_mutex_unlock(&s->mu);
   if (!decided) return 1;
