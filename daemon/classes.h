@@ -1,7 +1,7 @@
 /* classes.h — the material classes a default scan may name.
  *
  * Two kinds:
- *  - built-in: sim/'s synthetic leather, fabric and metal (config.h), whose
+ *  - built-in: sim/'s synthetic leather, fabric, metal and broad (config.h), whose
  *    training samples are rendered;
  *  - a lab's: a directory of stored BTFs of one class (measured ones
  *    through `btf import`, or synthetic), registered while btfd runs

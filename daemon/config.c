@@ -18,13 +18,33 @@
 #include <string.h>
 #include <unistd.h>
 
-const char *const btfd_builtin_classes[] = {"leather", "fabric", "metal", NULL};
+const char *const btfd_builtin_classes[] = {"leather", "fabric", "metal", "broad", NULL};
 
 int btfd_config_class_known(const btfd_config_t *c, const char *name)
 {
   (void)c; /* a lab's own classes will be the config's too */
   for (int i = 0; name && btfd_builtin_classes[i]; i++)
     if (!strcmp(name, btfd_builtin_classes[i])) return 1;
+  return 0;
+}
+
+/* a class's name as classes.c takes it: a lab's class may be registered
+ * after the config is read, so only its form is checked here */
+static int class_name_ok(const char *s)
+{
+  size_t n = strlen(s);
+  if (n < 1 || n > 31 || !(s[0] >= 'a' && s[0] <= 'z')) return 0;
+  for (size_t i = 0; i < n; i++)
+    if (!((s[i] >= 'a' && s[i] <= 'z') || (s[i] >= '0' && s[i] <= '9') || s[i] == '_' ||
+          s[i] == '-'))
+      return 0;
+  return 1;
+}
+
+int btfd_config_auto_excluded(const btfd_config_t *c, const char *name)
+{
+  for (int i = 0; i < c->n_auto_exclude; i++)
+    if (!strcmp(c->auto_exclude[i], name)) return 1;
   return 0;
 }
 
@@ -45,6 +65,11 @@ void btfd_config_default(btfd_config_t *c)
   snprintf(c->preset, sizeof c->preset, "small");
   snprintf(c->code, sizeof c->code, "smatrix");
   snprintf(c->cls, sizeof c->cls, "auto");
+  /* broad is compared only where a lab asks: at tiny its log basis read
+   * held-out broad samples worse than leather's, and took a leather from
+   * it (docs/classes.md "The broad class") */
+  snprintf(c->auto_exclude[0], sizeof c->auto_exclude[0], "broad");
+  c->n_auto_exclude = 1;
   c->auto_switch = 0;
   c->auto_probe_steps = 0;
   c->n_s = 0;
@@ -311,6 +336,27 @@ static int on_defaults(ctx_t *x, const char *key, const char *val)
   if (!strcmp(key, "auto_switch") || !strcmp(key, "auto_switch_extend")) {
     if (p_bool(val, !strcmp(key, "auto_switch") ? &c->auto_switch : &c->auto_switch_extend))
       return btf_error_set(err, BTF_EINVAL, "%s = '%s': expected yes or no", key, val);
+    return 0;
+  }
+  if (!strcmp(key, "auto_exclude")) {
+    c->n_auto_exclude = 0;
+    if (!strcmp(val, "none")) return 0;
+    char buf[512];
+    if (strlen(val) >= sizeof buf)
+      return btf_error_set(err, BTF_EINVAL, "auto_exclude: longer than %zu characters",
+                           sizeof buf - 1);
+    snprintf(buf, sizeof buf, "%s", val);
+    char *save = NULL;
+    for (char *t = strtok_r(buf, ", \t", &save); t; t = strtok_r(NULL, ", \t", &save)) {
+      if (!class_name_ok(t))
+        return btf_error_set(err, BTF_EINVAL, "auto_exclude: '%s' is not a class name (1-31 "
+                             "of a-z 0-9 _ -, starting with a letter)", t);
+      if (c->n_auto_exclude == 8)
+        return btf_error_set(err, BTF_EINVAL, "auto_exclude: at most 8 classes");
+      snprintf(c->auto_exclude[c->n_auto_exclude++], sizeof c->auto_exclude[0], "%s", t);
+    }
+    if (!c->n_auto_exclude)
+      return btf_error_set(err, BTF_EINVAL, "auto_exclude: empty (none, or class names)");
     return 0;
   }
   if (!strcmp(key, "auto_probe_steps")) {

@@ -57,12 +57,16 @@ typedef struct btfd_config {
   char code[32];               /* smatrix | identity | klimit:K | arc:K (patterns.h) */
   char cls[32];                /* the material class of a default scan that names none
                                   (auto, the built-in default, or a class):
-                                  leather, fabric or metal (defaults.h) */
+                                  leather, fabric, metal or broad (defaults.h) */
   /* "class": "auto": after auto_probe_steps steps (0: the live estimate's
    * first, max(5, ceil(d / n_cam))) the frames choose a class, and with
    * auto_switch the scan goes on with the chosen class's schedule (scan.h) */
   int auto_switch;
   int auto_switch_extend;      /* the switch adds all its steps not taken, not the planned length */
+  /* classes class auto leaves out of the choice (none by default): each
+   * class in it costs its log basis on the first auto scan */
+  char auto_exclude[8][32];
+  int n_auto_exclude;
   int auto_probe_steps;
   int n_s;                     /* 0: automatic, ceil(1.5 d / n_cam) */
   int train_count;             /* leathers synthesised for the default basis */
@@ -103,7 +107,9 @@ typedef struct btfd_config {
  * each trained on first use (defaults.h). NULL-terminated; the text for
  * error messages. */
 extern const char *const btfd_builtin_classes[];
-#define BTFD_BUILTIN_CLASSES "leather, fabric, metal"
+/* 1 if [defaults] auto_exclude names the class */
+int btfd_config_auto_excluded(const btfd_config_t *c, const char *name);
+#define BTFD_BUILTIN_CLASSES "leather, fabric, metal, broad"
 int btfd_config_class_known(const btfd_config_t *c, const char *name);
 
 /* Built-in defaults (no file). */

@@ -1,6 +1,6 @@
 /* defaults.h — the basis and schedule a scan gets when it names neither.
  *
- * One set per material class (config.h: leather, fabric, metal; a scan's
+ * One set per material class (config.h: leather, fabric, metal, broad; a scan's
  * "class", else [defaults] class). Built on first use and cached under
  * STATE/defaults/RIG-FP16-cC-dD-nN-sS[-CLASS]/ (the rig's name and geometry
  * fingerprint, so changing the preset never reuses a stale basis; the

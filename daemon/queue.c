@@ -198,7 +198,7 @@ static int auto_classes(btfd_queue_t *q, const btfd_config_t *cfg, btfd_scan_spe
   btfd_class_t k;
   spec->n_alt = 0;
   for (int i = 0; btfd_classes_at(q->classes, i, &k); i++) {
-    if (!strcmp(k.name, spec->cls)) continue;
+    if (!strcmp(k.name, spec->cls) || btfd_config_auto_excluded(cfg, k.name)) continue;
     if (spec->n_alt == BTFD_ALT_MAX) {
       BTF_WARN("queue", "scan %s: class auto: only %d classes besides %s are compared; %s and "
                "after are left out", spec->id, BTFD_ALT_MAX, spec->cls, k.name);

@@ -207,7 +207,7 @@ static int parse_material(const char *v, char *cls, size_t n, uint64_t *seed, bt
   if (!ok)
     return btf_error_set(err, BTF_EINVAL,
                          "sim: sim.material = '%s' is not CLASS:SEED with CLASS one of leather, "
-                         "fabric, metal",
+                         "fabric, metal, broad",
                          v);
   return 0;
 }

@@ -290,7 +290,7 @@ static int fallback_schedule(ctx_t *c, const btf_schedule_t *dsch, const btf_cod
 
 /* --classes, one fold: the fold's default leather schedule (what a scan
  * starts on), a held-out sample of each class through it, fitted on each
- * class's log basis (leather's is the fold's; fabric's and metal's are
+ * class's log basis (leather's is the fold's; the other classes' are
  * trained without their own held-out sample, chosen by the fold rule). */
 static int classes_fold(ctx_t *c, const btf_code_t *smat, const char *cache, const char *db_dir,
                         int folds, int f, uint64_t seed, int noise_free, btf_ecl_t *ecl,
@@ -302,7 +302,9 @@ static int classes_fold(ctx_t *c, const btf_code_t *smat, const char *cache, con
   memset(lbk, 0, sizeof lbk);
   memset(held, 0, sizeof held);
   int rc = default_schedule(c, smat, &dsch, err);
-  const btf_logbasis_t *lb[BTF_ECL_NCLASS] = {&c->lb, &lbk[1], &lbk[2]};
+  const btf_logbasis_t *lb[BTF_ECL_NCLASS];
+  lb[0] = &c->lb;
+  for (int k = 1; k < BTF_ECL_NCLASS; k++) lb[k] = &lbk[k];
   for (int k = 1; !rc && k < BTF_ECL_NCLASS; k++) {
     btf_db_t all = {0}, train = {0};
     rc = btf_db_list(db_dir, btf_ecl_class[k], NULL, &all, err);
@@ -356,8 +358,8 @@ static void usage(FILE *f)
           "               and early stop (unknown.md; no eval.md, no paradigms)\n"
           "  --fallback-only  --unknown-only without the early stop and the 3x schedule:\n"
           "               the default scan and the fallback extension (fallback.md)\n"
-          "  --classes    only the class choice from the frames: a held-out leather, fabric\n"
-          "               and metal per fold, fitted on each class's log basis (classes.md)\n");
+          "  --classes    only the class choice from the frames: a held-out sample of each\n"
+          "               built-in class per fold, fitted on each class's log basis (classes.md)\n");
 }
 
 int cmd_eval(int argc, char **argv)

@@ -3,7 +3,8 @@
  * The rule measured ("class": "auto"): fit each class's log
  * basis to the frames and take the class whose held-out frame residual
  * (btfd's held-out check, simscan/simscan.h btf_simscan_logfit) is lowest.
- * Per fold, a held-out sample of every class (leather, fabric, metal) goes
+ * Per fold, a held-out sample of every built-in class (leather, fabric, metal,
+ * broad: the classes btfd's class auto compares) goes
  * through the product's path: the fold's default leather schedule (the
  * schedule an auto scan starts on), the executor's auto exposure with its
  * noise, then btfd's final log fit on each class's log basis (trained
@@ -17,7 +18,11 @@
 #include "simscan/simscan.h"
 #include "tools/plan-k.h"
 
-#define BTF_ECL_NCLASS 3
+#define BTF_ECL_NCLASS 4
+/* the first BTF_ECL_NDEFAULT classes are the ones btfd's class auto
+ * compares by default ([defaults] auto_exclude = broad); the report's main
+ * tables are theirs, and a last section adds broad to the choice */
+#define BTF_ECL_NDEFAULT 3
 #define BTF_ECL_NPREFIX 3
 extern const char *const btf_ecl_class[BTF_ECL_NCLASS];
 

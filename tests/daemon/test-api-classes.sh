@@ -1,7 +1,7 @@
 #!/bin/bash
 # test-api-classes.sh — material classes in btfd's defaults (issue 23), over
 # HTTP, on the simulated rig with a metal on the turntable:
-#  - GET /api/v1/classes lists leather, fabric and metal, none built, leather
+#  - GET /api/v1/classes lists leather, fabric, metal and broad, none built, leather
 #    the default;
 #  - a class btfd does not know, a class that is not a string, and a class
 #    with a library basis are refused at submit (400, naming the classes),
@@ -65,12 +65,12 @@ expect 200 "classes"
 python3 - "$T/resp" <<'PY' || fail "classes before any scan: $(body)"
 import json, sys
 c = json.load(open(sys.argv[1]))["classes"]
-assert [x["name"] for x in c] == ["leather", "fabric", "metal"], c
+assert [x["name"] for x in c] == ["leather", "fabric", "metal", "broad"], c
 assert all(x["state"] == "not built" and x["basis_fingerprint"] is None for x in c), c
-assert [x["default"] for x in c] == [True, False, False], c  # lib.sh's conf: leather
+assert [x["default"] for x in c] == [True, False, False, False], c  # lib.sh's conf: leather
 assert all(x["train_count"] == 8 and x["rank"] > 0 and x["dims"] > 0 for x in c), c
 PY
-ok "GET /api/v1/classes: three classes, none built, leather the default"
+ok "GET /api/v1/classes: four classes, none built, leather the default"
 
 for b in '{"sample": "x", "class": "steel"}' '{"sample": "x", "class": 3}' \
          '{"sample": "x", "class": "auto", "final_fit": "relative"}' \
@@ -157,7 +157,7 @@ first = [e for e in cls if "switch" in e and "stage" not in e]
 sw = [e for e in cls if e.get("stage") == "switch"]
 assert len(first) == 1 and first[0]["chosen"] == "metal" and first[0]["probe"] == "leather" \
     and first[0]["switch"] is True, cls
-assert set(first[0]["residuals"]) == {"leather", "fabric", "metal"}, first
+assert set(first[0]["residuals"]) == {"leather", "fabric", "metal"}, first  # broad: auto_exclude
 assert len(sw) == 1, cls
 sw = sw[0]
 st = json.load(open(sys.argv[2]))
@@ -341,6 +341,30 @@ wait_state "$SCAN" completed 240
 grep -q '"message":"quality warning[^"]*: the sample fits none of the 4 classes well (the best is [a-z-]*): sample outside the basis' "$T/resp" \
   || fail "the outside sample with class auto: $(body)"
 ok "a sample that fits no class: class auto completes with 'fits none of the 4 classes well' as its warning"
+# auto_exclude: broad is left out by default (above: 4 classes, and no
+# broad residual); "none" compares it too, a list leaves those out
+stop_btfd
+printf 'auto_exclude = none\n' >> "$T/ob.conf"
+start_btfd "$T/ob.conf"
+submit '{"sample": "outside-all", "class": "auto", "n_s": 24, "noise_seed": 5}'
+wait_state "$SCAN" completed 240
+grep -q 'fits none of the 5 classes well' "$T/resp" || fail "auto_exclude = none: $(body)"
+grep -q "scan $SCAN: class auto: the leather schedule, 4 other classes to choose from" "$LOG" \
+  || fail "auto_exclude = none: the log does not say 4 other classes"
+exrheader "$T/state/scans/$SCAN/result.exr" 2>/dev/null > "$T/hdr-x.txt"
+grep -q 'broad' "$T/hdr-x.txt" || fail "auto_exclude = none: no broad in the result's choice"
+stop_btfd
+printf 'auto_exclude = broad, metal\n' >> "$T/ob.conf"
+start_btfd "$T/ob.conf"
+submit '{"sample": "outside-excl", "class": "auto", "n_s": 24, "noise_seed": 5}'
+wait_state "$SCAN" completed 240
+grep -q 'fits none of the 3 classes well' "$T/resp" || fail "auto_exclude: $(body)"
+grep -q "scan $SCAN: class auto: the leather schedule, 2 other classes to choose from" "$LOG" \
+  || fail "auto_exclude: the log does not say 2 other classes"
+exrheader "$T/state/scans/$SCAN/result.exr" 2>/dev/null > "$T/hdr-x.txt"
+grep -q 'lab-fabric' "$T/hdr-x.txt" && ! grep -q 'broad' "$T/hdr-x.txt" && ! grep -q '"metal"\|\\"metal\\"' "$T/hdr-x.txt" \
+  || fail "auto_exclude: the result's class choice: $(grep -o 'residuals[^}]*' "$T/hdr-x.txt")"
+ok "auto_exclude: none compares broad too (5 classes); broad, metal leaves both out (3)"
 stop_btfd
 start_btfd "$T/btfd3.conf"
 cp -r "$T/one/fabric-00.btf.d" "$T/labdb/fabric-09.btf.d"

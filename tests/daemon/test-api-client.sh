@@ -60,7 +60,7 @@ ok "the default final fit is log; a bad --final-fit is a usage error"
 # classes: listed, and a scan's class from --class (btfd refuses one it
 # does not know: the client exits 1 with its message)
 "$BTF" scan classes --json > "$T/classes.json" || fail "classes"
-python3 -c "import json,sys; c={x['name']: x for x in json.load(open(sys.argv[1]))['classes']}; sys.exit(not (sorted(c) == ['fabric', 'leather', 'metal'] and c['leather']['state'] == 'ready' and c['metal']['state'] == 'not built'))" "$T/classes.json" \
+python3 -c "import json,sys; c={x['name']: x for x in json.load(open(sys.argv[1]))['classes']}; sys.exit(not (sorted(c) == ['broad', 'fabric', 'leather', 'metal'] and c['leather']['state'] == 'ready' and c['metal']['state'] == 'not built'))" "$T/classes.json" \
   || fail "btf scan classes: $(cat "$T/classes.json")"
 set +e
 "$BTF" scan submit cli-steel --class steel > /dev/null 2> "$T/cls.err"; r0=$?

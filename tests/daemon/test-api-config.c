@@ -43,6 +43,8 @@ int main(int argc, char **argv)
   CHECK(a.plateau_rel == b.plateau_rel && a.plateau_steps == b.plateau_steps);
   CHECK(a.target_log_rmse == b.target_log_rmse && a.stop_gain == b.stop_gain);
   CHECK(a.passes == b.passes);
+  CHECK(a.n_auto_exclude == b.n_auto_exclude && a.n_auto_exclude == 1);
+  CHECK(btfd_config_auto_excluded(&a, "broad") && btfd_config_auto_excluded(&b, "broad"));
   CHECK(!strcmp(a.fallback, b.fallback) && a.fallback_budget == b.fallback_budget);
   CHECK(a.solver_queue_len == b.solver_queue_len && a.noise_seed == b.noise_seed);
   CHECK(a.final_log == b.final_log && a.log_gamma == b.log_gamma && a.log_rank == b.log_rank);
@@ -58,7 +60,9 @@ int main(int argc, char **argv)
   static const char *const badkv[] = {"passes = 0", "passes = 9", "passes = 1.5",
                                       "stop_gain = 1", "stop_gain = -0.1", "stop_gain = x",
                                       "fallback = frob", "fallback = arc:0",
-                                      "fallback_budget = 0.5", "fallback_budget = 51"};
+                                      "fallback_budget = 0.5", "fallback_budget = 51",
+                                      "auto_exclude = Metal", "auto_exclude = ,",
+                                      "auto_exclude = a,b,c,d,e,f,g,h,i"};
   for (size_t i = 0; i < sizeof badkv / sizeof badkv[0]; i++) {
     char path[] = "/tmp/btfd-conf-XXXXXX";
     int fd = mkstemp(path);
@@ -94,6 +98,17 @@ int main(int argc, char **argv)
       CHECK(f != NULL);
       if (f) fprintf(f, "[defaults]\nfallback = none\n"), fclose(f);
       CHECK(btfd_config_load(&x, path, &err) == 0 && x.fallback[0] == 0);
+      /* auto_exclude: names by comma or space, none empties it */
+      f = fopen(path, "w");
+      CHECK(f != NULL);
+      if (f) fprintf(f, "[defaults]\nauto_exclude = broad, lab-1 metal\n"), fclose(f);
+      CHECK(btfd_config_load(&x, path, &err) == 0 && x.n_auto_exclude == 3);
+      CHECK(btfd_config_auto_excluded(&x, "broad") && btfd_config_auto_excluded(&x, "lab-1") &&
+            btfd_config_auto_excluded(&x, "metal") && !btfd_config_auto_excluded(&x, "fabric"));
+      f = fopen(path, "w");
+      CHECK(f != NULL);
+      if (f) fprintf(f, "[defaults]\nauto_exclude = none\n"), fclose(f);
+      CHECK(btfd_config_load(&x, path, &err) == 0 && x.n_auto_exclude == 0);
       btfd_config_free(&x);
       unlink(path);
     }
