@@ -27,17 +27,6 @@ static int n_builtin(void)
   return n;
 }
 
-static int valid_name(const char *s)
-{
-  size_t n = strlen(s);
-  if (n < 1 || n > 31 || !(s[0] >= 'a' && s[0] <= 'z')) return 0;
-  for (size_t i = 0; i < n; i++)
-    if (!((s[i] >= 'a' && s[i] <= 'z') || (s[i] >= '0' && s[i] <= '9') || s[i] == '_' ||
-          s[i] == '-'))
-      return 0;
-  return 1;
-}
-
 static int save(const btfd_classes_t *r, btf_error_t *err)
 {
   json_t *a = json_array();
@@ -75,7 +64,7 @@ int btfd_classes_open(const char *state_dir, btfd_classes_t **out, btf_error_t *
       json_t *e = json_array_get(a, i);
       const char *name = json_string_value(json_object_get(e, "name"));
       const char *dir = json_string_value(json_object_get(e, "dir"));
-      if (!name || !dir || !valid_name(name) || dir[0] != '/' ||
+      if (!name || !dir || !btfd_class_name_valid(name) || dir[0] != '/' ||
           strlen(dir) >= sizeof r->lab[0].dir || btfd_config_class_known(NULL, name) ||
           r->n == BTFD_CLASSES_MAX) {
         rc = btf_error_set(err, BTF_EFORMAT, "%s: entry %zu is not a usable class", r->path, i);
@@ -184,7 +173,7 @@ static int check_dir(const char *dir, const btf_rig_t *rig, int *n_entries, btf_
 int btfd_classes_add(btfd_classes_t *r, const char *name, const char *dir,
                      const btf_rig_t *rig, btf_error_t *err)
 {
-  if (!name || !valid_name(name))
+  if (!name || !btfd_class_name_valid(name))
     return btf_error_set(err, BTF_EINVAL, "class name '%.40s': 1..31 of a-z 0-9 _ -, starting "
                          "with a letter", name ? name : "");
   if (!dir || dir[0] != '/' || strlen(dir) >= sizeof r->lab[0].dir)

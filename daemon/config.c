@@ -28,9 +28,7 @@ int btfd_config_class_known(const btfd_config_t *c, const char *name)
   return 0;
 }
 
-/* a class's name as classes.c takes it: a lab's class may be registered
- * after the config is read, so only its form is checked here */
-static int class_name_ok(const char *s)
+int btfd_class_name_valid(const char *s)
 {
   size_t n = strlen(s);
   if (n < 1 || n > 31 || !(s[0] >= 'a' && s[0] <= 'z')) return 0;
@@ -348,7 +346,9 @@ static int on_defaults(ctx_t *x, const char *key, const char *val)
     snprintf(buf, sizeof buf, "%s", val);
     char *save = NULL;
     for (char *t = strtok_r(buf, ", \t", &save); t; t = strtok_r(NULL, ", \t", &save)) {
-      if (!class_name_ok(t))
+      /* a lab's class may be registered after the config is read, so
+       * only the name's form is checked here */
+      if (!btfd_class_name_valid(t))
         return btf_error_set(err, BTF_EINVAL, "auto_exclude: '%s' is not a class name (1-31 "
                              "of a-z 0-9 _ -, starting with a letter)", t);
       if (c->n_auto_exclude == 8)

@@ -107,6 +107,8 @@ typedef struct btfd_config {
  * each trained on first use (defaults.h). NULL-terminated; the text for
  * error messages. */
 extern const char *const btfd_builtin_classes[];
+/* 1 if s can name a class: 1-31 of a-z 0-9 _ -, starting with a letter */
+int btfd_class_name_valid(const char *s);
 /* 1 if [defaults] auto_exclude names the class */
 int btfd_config_auto_excluded(const btfd_config_t *c, const char *name);
 #define BTFD_BUILTIN_CLASSES "leather, fabric, metal, broad"

@@ -343,25 +343,23 @@ grep -q '"message":"quality warning[^"]*: the sample fits none of the 4 classes 
 ok "a sample that fits no class: class auto completes with 'fits none of the 4 classes well' as its warning"
 # auto_exclude: broad is left out by default (above: 4 classes, and no
 # broad residual); "none" compares it too, a list leaves those out
-stop_btfd
-printf 'auto_exclude = none\n' >> "$T/ob.conf"
-start_btfd "$T/ob.conf"
-submit '{"sample": "outside-all", "class": "auto", "n_s": 24, "noise_seed": 5}'
-wait_state "$SCAN" completed 240
-grep -q 'fits none of the 5 classes well' "$T/resp" || fail "auto_exclude = none: $(body)"
-grep -q "scan $SCAN: class auto: the leather schedule, 4 other classes to choose from" "$LOG" \
-  || fail "auto_exclude = none: the log does not say 4 other classes"
-exrheader "$T/state/scans/$SCAN/result.exr" 2>/dev/null > "$T/hdr-x.txt"
+# excl_scan VALUE SAMPLE N_CLASSES: the outside sample with auto_exclude =
+# VALUE; the warning counts N_CLASSES, the log the others; hdr-x.txt the
+# result's header
+excl_scan() {
+  stop_btfd
+  printf 'auto_exclude = %s\n' "$1" >> "$T/ob.conf"
+  start_btfd "$T/ob.conf"
+  submit "{\"sample\": \"$2\", \"class\": \"auto\", \"n_s\": 24, \"noise_seed\": 5}"
+  wait_state "$SCAN" completed 240
+  grep -q "fits none of the $3 classes well" "$T/resp" || fail "auto_exclude = $1: $(body)"
+  grep -q "scan $SCAN: class auto: the leather schedule, $(($3 - 1)) other classes to choose from" \
+    "$LOG" || fail "auto_exclude = $1: the log does not say $(($3 - 1)) other classes"
+  exrheader "$T/state/scans/$SCAN/result.exr" 2>/dev/null > "$T/hdr-x.txt"
+}
+excl_scan none outside-all 5
 grep -q 'broad' "$T/hdr-x.txt" || fail "auto_exclude = none: no broad in the result's choice"
-stop_btfd
-printf 'auto_exclude = broad, metal\n' >> "$T/ob.conf"
-start_btfd "$T/ob.conf"
-submit '{"sample": "outside-excl", "class": "auto", "n_s": 24, "noise_seed": 5}'
-wait_state "$SCAN" completed 240
-grep -q 'fits none of the 3 classes well' "$T/resp" || fail "auto_exclude: $(body)"
-grep -q "scan $SCAN: class auto: the leather schedule, 2 other classes to choose from" "$LOG" \
-  || fail "auto_exclude: the log does not say 2 other classes"
-exrheader "$T/state/scans/$SCAN/result.exr" 2>/dev/null > "$T/hdr-x.txt"
+excl_scan "broad, metal" outside-excl 3
 grep -q 'lab-fabric' "$T/hdr-x.txt" && ! grep -q 'broad' "$T/hdr-x.txt" && ! grep -q '"metal"\|\\"metal\\"' "$T/hdr-x.txt" \
   || fail "auto_exclude: the result's class choice: $(grep -o 'residuals[^}]*' "$T/hdr-x.txt")"
 ok "auto_exclude: none compares broad too (5 classes); broad, metal leaves both out (3)"
