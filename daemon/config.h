@@ -63,8 +63,8 @@ typedef struct btfd_config {
    * auto_switch the scan goes on with the chosen class's schedule (scan.h) */
   int auto_switch;
   int auto_switch_extend;      /* the switch adds all its steps not taken, not the planned length */
-  /* classes class auto leaves out of the choice (none by default): each
-   * class in it costs its log basis on the first auto scan */
+  /* classes class auto leaves out of the choice ("broad" by default): each
+   * class compared costs its log basis on the first auto scan */
   char auto_exclude[8][32];
   int n_auto_exclude;
   int auto_probe_steps;
