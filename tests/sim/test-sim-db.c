@@ -83,6 +83,9 @@ int main(void)
   for (int ci = 0; ci < btf_sim_class_count(); ci++) {
     const char *cls = btf_sim_class_name(ci);
     int n = btf_sim_class_default_count(cls);
+    /* broad: its first 6 here (all 12 span 1.8e6-3.1e9 at small, measured
+     * once; test-sim checks all 12 at tiny), to keep the suite's time */
+    if (!strcmp(cls, "broad")) n = 6;
     double drs[64] = {0};
     int n_hdr = 0, is_fabric = !strcmp(cls, "fabric");
     double t_cls = 0, dr_min = INFINITY, dr_max = 0, mean_sum = 0, med_sum = 0;
