@@ -363,6 +363,21 @@ excl_scan "broad, metal" outside-excl 3
 grep -q 'lab-fabric' "$T/hdr-x.txt" && ! grep -q 'broad' "$T/hdr-x.txt" && ! grep -q '"metal"\|\\"metal\\"' "$T/hdr-x.txt" \
   || fail "auto_exclude: the result's class choice: $(grep -o 'residuals[^}]*' "$T/hdr-x.txt")"
 ok "auto_exclude: none compares broad too (5 classes); broad, metal leaves both out (3)"
+# broad named at submit, left out of auto or not: its own defaults are built
+# on first use (basis, schedule, log basis, calibration) and the scan runs
+# on them
+submit '{"sample": "outside-broad", "class": "broad", "n_s": 24, "noise_seed": 5}'
+BID=$SCAN
+wait_state "$BID" completed 240
+grep -q "first use: training the default basis for rig tiny (class broad" "$LOG" \
+  || fail "no broad training"
+api GET "/api/v1/scans/$BID"
+[ "$(jfield class)" = broad ] || fail "status class: $(body)"
+ls "$T"/state/defaults/*-broad/schedule-*.json >/dev/null 2>&1 || fail "no broad schedule"
+api GET /api/v1/classes
+python3 -c 'import json,sys; c={x["name"]: x for x in json.load(open(sys.argv[1]))["classes"]}; assert c["broad"]["state"] == "ready" and c["broad"]["basis_fingerprint"], c' \
+  "$T/resp" || fail "classes after the broad scan: $(body)"
+ok "class broad: built on first use, its own schedule, status and /classes name it"
 stop_btfd
 start_btfd "$T/btfd3.conf"
 cp -r "$T/one/fabric-00.btf.d" "$T/labdb/fabric-09.btf.d"
