@@ -254,7 +254,7 @@ static double rng_loguni(btf_sim__rng_t *r, double a, double b)
  * item 7). Grain and dent reliefs up to steep walls with hard shadows,
  * any dye from near black to pale, gloss from matte to sharp (GGX alpha
  * 0.05-0.6) and coats up to F0 0.5, stray light down to 1e-6 of an LED:
- * entries over up to 8 decades. Log-uniform where a range spans a decade
+ * entries over 6 to 9 decades at `small`. Log-uniform where a range spans a decade
  * or more, so its low end is drawn as often as its high one. */
 static void draw_broad(btf_sim__rng_t *r, btf_sim_params_t *p)
 {
