@@ -37,7 +37,7 @@ int btf_sim_class_default_count(const char *cls)
 {
   int i = class_index(cls);
   /* broad spans more than one class: as many as leather. 23 of them
-   * projected the outside samples no better than 11 did (`small`, within
+   * projected the outside samples no better than 12 did (`small`, within
    * 3%), at 5x the log basis's training time. */
   return i < 0 ? 0 : i == 0 || i == 3 ? 12 : 8;
 }
