@@ -37,8 +37,9 @@ stage train "$BTF" train --db "$OUT/db" --exclude "$HOLD" --out "$OUT/basis.exr"
 stage train-log "$BTF" train --db "$OUT/db" --exclude "$HOLD" --method logsvd \
   --out "$OUT/logbasis.exr"
 # btfd's default n_s: ceil(1.5 d / n_cam), from the basis's d and the rig's cameras
-D=$("$BTF" info "$OUT/basis.exr" | sed -n 's/.*d = \([0-9]*\).*/\1/p' | head -1)
-NC=$("$BTF" info "$OUT/basis.exr" | sed -n 's/^rig: *[a-z]*: [0-9]* LEDs x \([0-9]*\) cameras.*/\1/p')
+INFO=$("$BTF" info "$OUT/basis.exr")
+D=$(sed -n 's/.*d = \([0-9]*\).*/\1/p' <<< "$INFO" | head -1)
+NC=$(sed -n 's/^rig: *[a-z]*: [0-9]* LEDs x \([0-9]*\) cameras.*/\1/p' <<< "$INFO")
 NS=$(( (3 * D + 2 * NC - 1) / (2 * NC) ))
 stage plan "$BTF" plan --basis "$OUT/basis.exr" --ns "$NS" --db "$OUT/db" \
   --out "$OUT/schedule.json"

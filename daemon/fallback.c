@@ -162,23 +162,18 @@ int btfd_scan__fallback_load(btfd_scan_t *s, btf_error_t *err)
     tail = malloc(sizeof *tail * (size_t)n_fb);
     if (!P || !st || !tail) rc = btf_error_set(&e, BTF_ENOMEM, "out of memory");
   }
-  if (rc && on_record) {
-    /* its recorded steps need the schedule it was extended with */
+  if (rc) {
     btf_free(P);
     free(tail);
     btf_sched_free(&u);
     free(f.decision);
-    return btf_error_set(err, rc, "%s: fallback.json: the scan was extended with %s, which "
-                         "cannot be loaded now: %s", sp->id, sp->fallback_schedule, e.msg);
-  }
-  if (rc) {
+    /* its recorded steps need the schedule it was extended with */
+    if (on_record)
+      return btf_error_set(err, rc, "%s: fallback.json: the scan was extended with %s, which "
+                           "cannot be loaded now: %s", sp->id, sp->fallback_schedule, e.msg);
     BTF_WARN("scan", "%s: the fallback %s is off for this scan: %s", sp->id,
              sp->fallback_schedule, e.msg);
     sp->fallback_schedule[0] = 0;
-    btf_free(P);
-    free(tail);
-    btf_sched_free(&u);
-    free(f.decision);
     return 0;
   }
   memcpy(P, u.P, sizeof(float) * (size_t)u.n_pat * u.n_led);
