@@ -56,6 +56,8 @@
 static pthread_mutex_t build_mu = PTHREAD_MUTEX_INITIALIZER;
 /* the fallback's turntable passes: each a share of every rotation */
 #define FALLBACK_PASSES 3
+/* the fallback's samples per step of the default schedule */
+#define FALLBACK_FACTOR 3
 static atomic_int cancelled;
 
 void btfd_defaults_cancel(int on) { atomic_store(&cancelled, on); }
@@ -317,68 +319,82 @@ static int read_brightness(const char *path, size_t n_cand, double *bmax, double
   return rc;
 }
 
-static int build_schedule(const btfd_config_t *cfg, const btf_rig_t *rig, int n_s,
-                          const char *basis_path, const char *bright_path, const char *path,
-                          btf_error_t *err)
-{
-  btf_factor_t f = {0};
-  btf_code_t code = {0};
-  btf_schedule_t sched = {0};
-  btf_sample_t *smp = NULL;
-  btf_expo_table_t tab = {0};
+/* A class's selection of one code's samples: its basis, the code, the
+ * code's brightness table and the plan hooks, as `btf plan --db` and
+ * `btf eval` plan (patterns/plan.h). The bracket is btf_expo_bracket at
+ * gains 1 (no frame metered yet), so a schedule's exposures and its
+ * predicted rig time are what an in-class sample gets. */
+typedef struct {
+  const btfd_config_t *cfg;
+  const btf_rig_t *rig;
+  btf_factor_t f;
+  btf_code_t code;
+  btf_expo_table_t tab;
   btf_plan_t pl;
+  unsigned char rot_ok[64];
+  int n_rot_ok;
+} sel_t;
+
+static void sel_close(sel_t *c)
+{
+  btf_expo_table_free(&c->tab);
+  btf_plan_free(&c->pl);
+  btf_code_free(&c->code);
+  btf_factor_free(&c->f);
+}
+
+static int sel_open(sel_t *c, const btfd_config_t *cfg, const btf_rig_t *rig,
+                    const char *basis_path, const char *bright_path, btf_error_t *err)
+{
+  memset(c, 0, sizeof *c);
+  c->cfg = cfg, c->rig = rig;
   btf_cam_model_t cam;
   btf_timing_t tim = btf_timing_default();
-  double t0 = btf_now_s();
-  int rc = btf_factor_read(basis_path, &f, err);
-  btf_plan_init(&pl, rig, f.U, f.d);
-  if (!rc) rc = btf_code_from_spec(cfg->code, rig, &code, err);
+  int rc = btf_factor_read(basis_path, &c->f, err);
+  btf_plan_init(&c->pl, rig, c->f.U, c->f.d);
+  if (!rc) rc = btf_code_from_spec(cfg->code, rig, &c->code, err);
   if (!rc) rc = btf_config_rig_phys_load(cfg->preset, &cam, &tim, NULL, 0, err);
   if (!rc) rc = btf_expo_check(&cfg->expo, err);
   if (!rc) rc = btf_cam_check(&cam, err);
-  if (rc) goto out;
-  /* patterns/plan.h's hooks, as `btf plan --db` and `btf eval` plan: the
-   * bracket is btf_expo_bracket at gains 1 (no frame metered yet), so the
-   * schedule's exposures and its predicted rig time are what an in-class
-   * sample gets */
-  pl.cam = cam;
-  pl.timing = tim;
-  pl.expo = cfg->expo;
-  pl.tables = &tab;
-  pl.n_tables = 1;
-  if (!btf_rig_equal(&f.rig, rig)) {
+  if (!rc && !btf_rig_equal(&c->f.rig, rig))
     rc = btf_error_set(err, BTF_EMISMATCH, "%s: basis geometry differs from rig %s", basis_path,
                        rig->name);
-    goto out;
-  }
+  c->pl.cam = cam;
+  c->pl.timing = tim;
+  c->pl.expo = cfg->expo;
+  c->pl.tables = &c->tab;
+  c->pl.n_tables = 1;
   /* a scan's own rotations: samples only there (the brightness table still
    * covers every rotation) */
-  unsigned char rot_ok[64];
-  int n_rot_ok = rig->n_rot;
+  c->n_rot_ok = rig->n_rot;
   if (cfg->rot_mask) {
-    n_rot_ok = 0;
+    c->n_rot_ok = 0;
     for (int r = 0; r < rig->n_rot && r < 64; r++)
-      n_rot_ok += rot_ok[r] = (cfg->rot_mask >> r) & 1;
+      c->n_rot_ok += c->rot_ok[r] = (cfg->rot_mask >> r) & 1;
   }
-  size_t n_cand = (size_t)rig->n_rot * code.n_pat;
-  if (n_s < 1 || (size_t)n_s > (size_t)n_rot_ok * code.n_pat) {
-    rc = btf_error_set(err, BTF_ERANGE, "n_s = %d: must be 1..%zu (rotations x patterns)", n_s,
-                       (size_t)n_rot_ok * code.n_pat);
-    goto out;
-  }
-  if ((rc = btf_expo_table_init(&tab, code.name, rig->n_rot, code.n_pat, 1, err))) goto out;
-  smp = malloc(n_s * sizeof *smp);
-  if (!smp) {
-    rc = btf_error_set(err, BTF_ENOMEM, "out of memory");
-    goto out;
-  }
-  if ((rc = read_brightness(bright_path, n_cand, tab.max, tab.low, err))) goto out;
-  if (atomic_load(&cancelled)) {
-    rc = btf_error_set(err, BTF_ECANCELED, "defaults: schedule cancelled");
-    goto out;
-  }
+  if (!rc) rc = btf_expo_table_init(&c->tab, c->code.name, rig->n_rot, c->code.n_pat, 1, err);
+  if (!rc)
+    rc = read_brightness(bright_path, (size_t)rig->n_rot * c->code.n_pat, c->tab.max,
+                         c->tab.low, err);
+  if (rc) sel_close(c);
+  return rc;
+}
+
+/* btf_plan_select_fn: n_s samples by FAST, at the configured seed, time
+ * limit and trial cap */
+static int sel_pick(void *user, int n_s, btf_sample_t *smp, double *lambda, double *kappa,
+                    btf_error_t *err)
+{
+  sel_t *c = user;
+  const btfd_config_t *cfg = c->cfg;
+  const size_t n_cand = (size_t)c->rig->n_rot * c->code.n_pat;
+  if (n_s < 1 || (size_t)n_s > (size_t)c->n_rot_ok * c->code.n_pat)
+    return btf_error_set(err, BTF_ERANGE, "n_s = %d: must be 1..%zu (rotations x patterns)",
+                         n_s, (size_t)c->n_rot_ok * c->code.n_pat);
+  if (atomic_load(&cancelled))
+    return btf_error_set(err, BTF_ECANCELED, "defaults: schedule cancelled");
   BTF_INFO("defaults", "selecting %d samples of %zu (code %s, %d patterns, time limit %g s)",
-           n_s, n_cand, code.name, code.n_pat, cfg->select_time_s);
+           n_s, n_cand, c->code.name, c->code.n_pat, cfg->select_time_s);
   btf_select_opts_t so;
   btf_select_opts_default(&so);
   btf_select_stats_t stats = {0};
@@ -387,38 +403,79 @@ static int build_schedule(const btfd_config_t *cfg, const btf_rig_t *rig, int n_
   so.time_limit_s = cfg->select_time_s;
   so.max_trials = cfg->select_trials;
   so.stats = &stats;
-  if (cfg->rot_mask) so.rot_allowed = rot_ok;
-  double kappa;
-  rc = btf_select(rig, f.U, f.sigma, f.d, &code, n_s, &so, smp, &kappa, err);
-  if (rc) goto out;
+  if (cfg->rot_mask) so.rot_allowed = c->rot_ok;
+  int rc = btf_select(c->rig, c->f.U, c->f.sigma, c->f.d, &c->code, n_s, &so, smp, kappa, err);
+  if (rc) return rc;
+  *lambda = stats.lambda;
   BTF_INFO("defaults", "selection: kappa %.4g (greedy %.4g), %ld exchange trials, %ld accepted, "
-           "%.1f s%s", kappa, stats.kappa_greedy, stats.trials, stats.accepted, stats.time_s,
+           "%.1f s%s", *kappa, stats.kappa_greedy, stats.trials, stats.accepted, stats.time_s,
            stats.timed_out ? " - ended by select_time_s, so this schedule depends on the machine's "
                      "speed (raise select_time_s or lower select_trials)"
                    : stats.converged ? ", converged" : ", trial cap reached");
+  return 0;
+}
+
+static int build_schedule(const btfd_config_t *cfg, const btf_rig_t *rig, int n_s,
+                          const char *basis_path, const char *bright_path, const char *path,
+                          btf_error_t *err)
+{
+  btf_schedule_t sched = {0};
+  btf_sample_t *smp = NULL;
+  sel_t c;
+  double t0 = btf_now_s(), lambda = 0, kappa = 0;
+  int rc = sel_open(&c, cfg, rig, basis_path, bright_path, err);
+  if (rc) return rc;
+  smp = malloc((n_s > 0 ? n_s : 1) * sizeof *smp);
+  rc = smp ? sel_pick(&c, n_s, smp, &lambda, &kappa, err)
+           : btf_error_set(err, BTF_ENOMEM, "out of memory");
+  if (rc) goto out;
   btf_sched_opts_t o;
-  btf_plan_sched_opts(&pl, &o);
+  btf_plan_sched_opts(&c.pl, &o);
   o.passes = cfg->passes;
-  uint64_t bfp = btf_sched_basis_fingerprint(f.U, f.n_lv, f.d, f.sigma);
-  rc = btf_sched_build(rig, &code, smp, n_s, stats.lambda, kappa, bfp, &o, &sched, err);
+  uint64_t bfp = btf_sched_basis_fingerprint(c.f.U, c.f.n_lv, c.f.d, c.f.sigma);
+  rc = btf_sched_build(rig, &c.code, smp, n_s, lambda, kappa, bfp, &o, &sched, err);
   if (rc) {
-    if (pl.last_err.code) btf_error_set(err, rc, "exposure planning: %s", pl.last_err.msg);
+    if (c.pl.last_err.code) btf_error_set(err, rc, "exposure planning: %s", c.pl.last_err.msg);
     goto out;
   }
   /* the whole schedule through the timing model, not the sum of the
    * per-step differences the hook gave (equal up to rounding) */
-  rc = btf_plan_schedule_time(&tim, &sched, NULL, &sched.predicted_s, err);
+  rc = btf_plan_schedule_time(&c.pl.timing, &sched, NULL, &sched.predicted_s, err);
   if (!rc) rc = btf_sched_write(path, &sched, err);
   if (!rc)
     BTF_INFO("defaults", "schedule %s: %d steps, kappa %.3g, predicted rig time %.0f s (built "
              "in %.1f s)", path, sched.n_steps, kappa, sched.predicted_s, btf_now_s() - t0);
 out:
   free(smp);
-  btf_expo_table_free(&tab);
-  btf_plan_free(&pl);
   btf_sched_free(&sched);
-  btf_code_free(&code);
-  btf_factor_free(&f);
+  sel_close(&c);
+  return rc;
+}
+
+/* The fallback's union schedule (defaults.h btfd_defaults_fallback): the
+ * default def, then FALLBACK_FACTOR x its steps of fc's code, in
+ * FALLBACK_PASSES passes (patterns/plan.h btf_plan_fallback, the plan `btf
+ * eval` makes too; why long, not to the budget, is there). */
+static int build_fallback(const btfd_config_t *fc, const btf_rig_t *rig,
+                          const btf_schedule_t *def, const char *basis_path,
+                          const char *bright_path, const char *path, btf_error_t *err)
+{
+  sel_t c;
+  const double t0 = btf_now_s();
+  int rc = sel_open(&c, fc, rig, basis_path, bright_path, err);
+  if (rc) return rc;
+  btf_schedule_t fb = {0}, un = {0};
+  rc = btf_plan_fallback(&c.pl, &c.code, def, FALLBACK_FACTOR * def->n_steps, FALLBACK_PASSES,
+                         sel_pick, &c, &fb, &un, err);
+  if (!rc) rc = btf_sched_write(path, &un, err);
+  if (!rc)
+    BTF_INFO("defaults", "fallback schedule %s: %d steps of %s after the default's %d, "
+             "predicted rig time %.0f s in all; a scan runs them while within %g x the "
+             "default's %.0f s (built in %.1f s)", path, fb.n_steps, fb.code_name, def->n_steps,
+             un.predicted_s, fc->fallback_budget, def->predicted_s, btf_now_s() - t0);
+  btf_sched_free(&fb);
+  btf_sched_free(&un);
+  sel_close(&c);
   return rc;
 }
 
@@ -432,7 +489,7 @@ out:
  * estimate stands on. */
 static int build_cal(const btfd_config_t *cfg, const btf_rig_t *rig, const btfd_class_t *klass,
                      const char *sched_path, const char *lb_path, const char *path,
-                     btf_error_t *err)
+                     double budget_s, int n_min, btf_error_t *err)
 {
   const char *cls = klass->name;
   btf_schedule_t sc = {0};
@@ -465,14 +522,19 @@ static int build_cal(const btfd_config_t *cfg, const btf_rig_t *rig, const btfd_
   BTF_INFO("defaults", "calibrating the error estimate of %s on %d samples", sched_path,
            BTF_SIMSCAN_NCAL + 1);
   if (!rc)
-    rc = btf_simscan_calibrate(rig, &cam, &cfg->expo, &lb, &fo, &sc, &B, cls,
-                               cfg->train_seed, cfg->noise_seed, 0, &est, pts, err);
+  {
+    /* a fallback union: each sample as far as the executor's budget takes it */
+    btf_simscan_cut_t cut = {.timing = tim, .budget_s = budget_s, .n_min = n_min};
+    rc = btf_simscan_calibrate(rig, &cam, &cfg->expo, &lb, &fo, &sc, budget_s > 0 ? &cut : NULL,
+                               &B, cls, cfg->train_seed, cfg->noise_seed, 0, &est, pts, err);
+  }
   if (!rc) {
     json_t *jp = json_array();
     for (int k = 0; jp && k <= BTF_SIMSCAN_NCAL; k++)
-      json_array_append_new(jp, json_pack("{s:s,s:f,s:f,s:I}", "sample", pts[k].name,
+      json_array_append_new(jp, json_pack("{s:s,s:f,s:f,s:I,s:i}", "sample", pts[k].name,
                                           "heldout_frame_log_residual", pts[k].r, "log_rmse",
-                                          pts[k].e, "retakes", (json_int_t)pts[k].retakes));
+                                          pts[k].e, "retakes", (json_int_t)pts[k].retakes,
+                                          "steps", pts[k].steps));
     json_t *jk = json_array();
     for (int i = 0; jk && i < est.n_k; i++)
       json_array_append_new(jk, json_pack("{s:i,s:f,s:f}", "steps", est.k[i], "e0", est.e0k[i],
@@ -480,6 +542,10 @@ static int build_cal(const btfd_config_t *cfg, const btf_rig_t *rig, const btfd_
     json_t *j = json_pack("{s:s,s:s,s:f,s:f,s:f,s:f,s:i,s:o,s:o}", "kind", CAL_KIND, "reference",
                           B.name, "e0", est.e0, "r0", est.r0, "c", est.c, "b", est.b, "n_cal",
                           est.n_cal, "points", jp, "reference_prefixes", jk);
+    /* the cut the points were taken at: the budget, and the steps always run */
+    if (j && budget_s > 0)
+      json_object_set_new(j, "budget_cut", json_pack("{s:f,s:i}", "rig_time_s", budget_s,
+                                                     "min_steps", n_min));
     rc = j ? write_json_atomic(path, j, err) : btf_error_set(err, BTF_ENOMEM, "out of memory");
     json_decref(j);
     if (!rc)
@@ -704,7 +770,7 @@ int btfd_defaults_get(const btfd_config_t *cfg, const btf_rig_t *rig, const btfd
      * never run without the estimate its schedule should have */
     if (btf_path_exists(cal))
       BTF_WARN("defaults", "%s is not a usable estimate calibration: building it again", cal);
-    rc = build_cal(cfg, rig, cls, schedule, log_basis, cal, err);
+    rc = build_cal(cfg, rig, cls, schedule, log_basis, cal, 0, 0, err);
     /* a schedule too short for the check has none (build_cal says so) */
     if (!rc) btfd_defaults_logest(schedule, est);
   }
@@ -727,68 +793,48 @@ int btfd_defaults_fallback(const btfd_config_t *cfg, const btf_rig_t *rig,
   memset(est, 0, sizeof *est);
   *default_s = 0;
   if (!cfg->fallback[0]) return btf_error_set(err, BTF_EINVAL, "no fallback code configured");
-  /* the fallback's own planning: its code, 3x the default's samples in
-   * FALLBACK_PASSES turntable passes (so that a budget cut has seen every
-   * rotation), the scan's rotations */
+  /* the fallback's own planning: its code, sized to the budget, the
+   * scan's rotations */
   btfd_config_t fc = *cfg;
   snprintf(fc.code, sizeof fc.code, "%s", cfg->fallback);
-  fc.passes = FALLBACK_PASSES;
-  char dir[1200], basis[1300], bright[1300], fpath[1500];
+  char dir[1200], basis[1300], bright[1300];
   int rc = class_dir(cfg, rig, cls, dir, sizeof dir, NULL, err);
   if (rc) return rc;
   snprintf(basis, sizeof basis, "%s/basis.exr", dir);
   snprintf(bright, sizeof bright, "%s/expo-%s.json", dir, fc.code);
-  btf_schedule_t def_s = {0}, fb_s = {0}, un = {0};
+  btf_schedule_t def_s = {0};
   pthread_mutex_lock(&build_mu);
   set_building(cls->name);
   rc = btf_sched_read(schedule, &def_s, err);
   if (!rc) *default_s = def_s.predicted_s;
-  uint64_t bfp = 0;
-  if (!rc) rc = basis_fp(basis, &bfp, err);
   if (!rc && !btf_path_exists(bright)) rc = train(&fc, rig, cls, dir, NULL, bright, err);
-  const int n_fb = 3 * def_s.n_steps;
   if (!rc) {
     char rot[24] = "";
     if (cfg->rot_mask) snprintf(rot, sizeof rot, "-r%llx", (unsigned long long)cfg->rot_mask);
     /* fallback-*, never schedule-*: a scan's own schedules keep their
-     * names to themselves */
-    snprintf(fpath, sizeof fpath, "%s/fallback-%s-ns%d-p%d%s-%016llx.json", dir, fc.code, n_fb,
-             FALLBACK_PASSES, rot, (unsigned long long)bfp);
-    if (!btf_path_exists(fpath)) rc = build_schedule(&fc, rig, n_fb, basis, bright, fpath, err);
-  }
-  if (!rc) rc = btf_sched_read(fpath, &fb_s, err);
-  if (!rc) {
+     * names to themselves. The name holds what the union and its
+     * calibration depend on: the code, its samples and passes, the budget
+     * (the calibration's cut), the rotations and the default schedule (its
+     * fingerprint, then its name; the basis is the default's) */
     const char *base = strrchr(schedule, '/');
-    snprintf(union_path, union_len, "%.*s+%s", (int)(strlen(fpath) - 5), fpath,
-             base ? base + 1 : schedule);
-    if (!btf_path_exists(union_path)) {
-      rc = btf_sched_append(&def_s, &fb_s, &un, err);
-      if (!rc) {
-        btf_timing_t tim = btf_timing_default();
-        btf_cam_model_t cam;
-        rc = btf_config_rig_phys_load(cfg->preset, &cam, &tim, NULL, 0, err);
-        if (!rc) rc = btf_plan_schedule_time(&tim, &un, NULL, &un.predicted_s, err);
-      }
-      if (!rc) rc = btf_sched_write(union_path, &un, err);
-      if (!rc)
-        BTF_INFO("defaults", "fallback schedule %s: %d steps of %s after the default's %d, "
-                 "predicted rig time %.0f s in all", union_path, fb_s.n_steps, fb_s.code_name,
-                 def_s.n_steps, un.predicted_s);
-    }
+    snprintf(union_path, union_len, "%s/fallback-%s-ns%d-p%d-b%g%s-%016llx+%s", dir, fc.code,
+             FALLBACK_FACTOR * def_s.n_steps, FALLBACK_PASSES, cfg->fallback_budget, rot,
+             (unsigned long long)btf_sched_fingerprint(&def_s), base ? base + 1 : schedule);
+    if (!btf_path_exists(union_path))
+      rc = build_fallback(&fc, rig, &def_s, basis, bright, union_path, err);
   }
   if (!rc && !btfd_defaults_logest(union_path, est)) {
     char cal[1600];
     snprintf(cal, sizeof cal, "%s.cal.json", union_path);
     if (btf_path_exists(cal))
       BTF_WARN("defaults", "%s is not a usable estimate calibration: building it again", cal);
-    rc = build_cal(cfg, rig, cls, union_path, log_basis, cal, err);
+    rc = build_cal(cfg, rig, cls, union_path, log_basis, cal,
+                   cfg->fallback_budget * def_s.predicted_s, def_s.n_steps, err);
     if (!rc) btfd_defaults_logest(union_path, est);
   }
   set_building(NULL);
   pthread_mutex_unlock(&build_mu);
   btf_sched_free(&def_s);
-  btf_sched_free(&fb_s);
-  btf_sched_free(&un);
   return rc;
 }
 
@@ -804,7 +850,7 @@ int btfd_defaults_cross_cal(const btfd_config_t *cfg, const btf_rig_t *rig,
     if (btf_path_exists(path))
       BTF_WARN("defaults", "%s is not a usable estimate calibration: building it again", path);
     set_building(cls->name);
-    rc = build_cal(cfg, rig, cls, schedule, log_basis, path, err);
+    rc = build_cal(cfg, rig, cls, schedule, log_basis, path, 0, 0, err);
     set_building(NULL);
     if (!rc) logest_load(path, est); /* a schedule too short has none */
   }

@@ -196,10 +196,7 @@ int btfd_scan__fallback_load(btfd_scan_t *s, btf_error_t *err)
                          "changed since the decision (fingerprint %016llx, the decision's "
                          "%016llx)", sp->id, sp->fallback_schedule, ufp, f.fp);
     if (!rc) {
-      if (f.extend) {
-        append(s, s->fb_from);
-        if (sp->fallback_est.e0 > 0) sp->est = sp->fallback_est;
-      }
+      if (f.extend) append(s, s->fb_from);
       s->fb_decided = s->fb_done = 1;
       s->fb_extend = f.extend;
       s->fb_t0 = f.t0;

@@ -387,6 +387,19 @@ static int subset_rows(const solver_ctx_t *c, int n_sub, float **Y, uint8_t **mk
   return rc;
 }
 
+/* The estimate's calibration for a result of n_steps steps: the fallback
+ * union's once one of its added steps is in, the default schedule's until
+ * then. A scan whose budget left it at the default's last step has taken
+ * exactly the default schedule's frames, which that calibration measured;
+ * the union's is calibrated at its budget's cut (simscan.h). */
+static const btf_logest_t *est_for(btfd_scan_t *s, long n_steps)
+{
+  pthread_mutex_lock(&s->mu);
+  const int ext = s->fb_extend && n_steps > s->fb_from;
+  pthread_mutex_unlock(&s->mu);
+  return ext && s->spec.fallback_est.e0 > 0 ? &s->spec.fallback_est : &s->spec.est;
+}
+
 #define EST_BUDGET_S 0.5
 #define EST_MIN_TEXELS 16
 static void live_estimate(solver_ctx_t *c)
@@ -425,9 +438,10 @@ static void live_estimate(solver_ctx_t *c)
     BTF_WARN("scan", "%s: live estimate after %ld steps: %s", s->spec.id, n_steps, err.msg);
     return;
   }
-  const btf_logest_t m = btf_logest_at(&s->spec.est, (int)n_steps);
+  const btf_logest_t *cal = est_for(s, n_steps);
+  const btf_logest_t m = btf_logest_at(cal, (int)n_steps);
   const double e = btf_logest_apply(&m, ho.frame_log_rmse);
-  const double full = btf_logest_final(&s->spec.est, (int)n_steps, ho.frame_log_rmse);
+  const double full = btf_logest_final(cal, (int)n_steps, ho.frame_log_rmse);
   BTF_INFO("scan", "%s: live estimate after %ld steps: log-RMSE %.3g, %.3g predicted for the "
            "whole schedule (held-out residual %.4g, %d texels, %.2f s)", s->spec.id, n_steps, e,
            full, ho.frame_log_rmse, n_sub, dt);
@@ -911,10 +925,7 @@ static void decide_fallback(solver_ctx_t *c)
   if (txt) btfd_scan__emit(s, "fallback", txt);
   pthread_mutex_lock(&s->mu);
   s->fb_decided = 1;
-  s->fb_extend = extend;
-  /* the extended schedule's calibration from here (a decision the executor
-   * then fails to write keeps it: read at the steps taken it is close) */
-  if (extend && s->spec.fallback_est.e0 > 0) s->spec.est = s->spec.fallback_est;
+  s->fb_extend = extend; /* est_for: the union's calibration once its steps are in */
   free(s->fb_json);
   s->fb_json = txt;
   pthread_cond_broadcast(&s->cv);
@@ -969,7 +980,8 @@ static int solve_log(solver_ctx_t *c, json_t *m, btf_factor_t *f, json_t *qualit
       json_t *q = json_object_get(quality, "warnings");
       /* the model of this many steps: an early-stopped scan is anchored
        * at the reference's error on the same prefix */
-      const btf_logest_t at = btf_logest_at(&s->spec.est, (int)(c->n_keep / s->n_cam));
+      const btf_logest_t *cal = est_for(s, (long)(c->n_keep / s->n_cam));
+      const btf_logest_t at = btf_logest_at(cal, (int)(c->n_keep / s->n_cam));
       const btf_logest_t *est = at.e0 > 0 ? &at : NULL;
       const double e = btf_logest_apply(est, ho.frame_log_rmse);
       const size_t n_before = json_array_size(q);
@@ -988,7 +1000,7 @@ static int solve_log(solver_ctx_t *c, json_t *m, btf_factor_t *f, json_t *qualit
       /* an early-stopped scan: what the rest would have brought, as the
        * stop rule saw it (stop_gain) */
       const int n_done = (int)(c->n_keep / s->n_cam);
-      const double full = est ? btf_logest_final(&s->spec.est, n_done, ho.frame_log_rmse) : NAN;
+      const double full = est ? btf_logest_final(cal, n_done, ho.frame_log_rmse) : NAN;
       json_object_set_new(quality, "predicted_full_log_rmse", jnum(full));
       if (est)
         json_object_set_new(quality, "estimate",

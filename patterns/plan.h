@@ -109,4 +109,29 @@ void btf_plan_sched_opts(btf_plan_t *p, btf_sched_opts_t *o);
 int btf_plan_schedule_time(const btf_timing_t *t, const btf_schedule_t *s, double *end_s,
                            double *total_s, btf_error_t *err);
 
+/* ---- the fallback extension's plan (plan-fallback.c) ---------------------
+ * One plan for btfd's defaults and `btf eval` (docs/quality.md): n samples
+ * of a second code, chosen by the caller's selection (select, FAST in both
+ * callers, with their own seed and trial cap), in `passes` turntable
+ * passes, appended to the default schedule def.
+ *
+ * Planned long, not to the budget. btfd's executor runs an appended step
+ * only while the scan stays within fallback_budget x the default's
+ * predicted rig time, so the sample's own brightness sets how many run: a
+ * bright one takes short exposures and more steps. A schedule sized to fit
+ * the budget at the class's predicted brightness (tried: the most samples
+ * whose union fits, by bisection over selections) took 10-14 arcs at
+ * `tiny` where the long one's cut took 8-48, and read 1.2-1.6x worse on
+ * outside-a, the metal and outside-bright (btf eval --preset tiny --folds 3
+ * --unknown-only). The passes make a cut prefix see every rotation, and
+ * the estimate is calibrated at the cut (simscan.h btf_simscan_cut_t).
+ *
+ * fb: the fallback's steps alone (basis fingerprint the default's), un:
+ * def then them (btf_sched_append), un->predicted_s the timing model's. */
+typedef int (*btf_plan_select_fn)(void *user, int n_s, btf_sample_t *out, double *lambda,
+                                  double *kappa, btf_error_t *err);
+int btf_plan_fallback(btf_plan_t *p, const btf_code_t *code, const btf_schedule_t *def, int n,
+                      int passes, btf_plan_select_fn select, void *user, btf_schedule_t *fb,
+                      btf_schedule_t *un, btf_error_t *err);
+
 #endif

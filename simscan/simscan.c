@@ -7,6 +7,7 @@
  * MAP fit more). */
 #include "simscan/simscan.h"
 #include "sim/sim.h"
+#include "patterns/plan.h"
 
 #include <math.h>
 #include <stdlib.h>
@@ -188,26 +189,56 @@ static int cal_sample(int k, const btf_rig_t *rig, const btf_data_t *ref, const 
   return 0;
 }
 
+int btf_simscan_cut_steps(const btf_simscan_cut_t *cut, const btf_schedule_t *captured,
+                          int *n_steps, btf_error_t *err)
+{
+  const int n = captured->n_steps;
+  *n_steps = n;
+  if (!cut || n < 1) return 0;
+  double *end_s = malloc(sizeof(double) * (size_t)n), total;
+  if (!end_s) return btf_error_set(err, BTF_ENOMEM, "budget cut: out of memory");
+  int rc = btf_plan_schedule_time(&cut->timing, captured, end_s, &total, err);
+  if (!rc)
+    while (*n_steps > cut->n_min && *n_steps > 1 && end_s[*n_steps - 1] > cut->budget_s)
+      (*n_steps)--;
+  free(end_s);
+  return rc;
+}
+
+/* k inserted into the ascending list pk (of *n, room for cap) unless there */
+static void add_prefix(int *pk, int *n, int cap, int k)
+{
+  int i = 0;
+  while (i < *n && pk[i] < k) i++;
+  if ((i < *n && pk[i] == k) || *n >= cap) return;
+  memmove(pk + i + 1, pk + i, sizeof *pk * (size_t)(*n - i));
+  pk[i] = k;
+  (*n)++;
+}
+
 int btf_simscan_calibrate(const btf_rig_t *rig, const btf_cam_model_t *cam,
                           const btf_expo_opts_t *eo, const btf_logbasis_t *lb,
                           const btf_logfit_opts_t *fo, const btf_schedule_t *sched,
-                          const btf_data_t *ref, const char *ref_class, uint64_t class_seed,
-                          uint64_t noise_seed, int noise_free, btf_logest_t *est,
-                          btf_simscan_point_t *pts, btf_error_t *err)
+                          const btf_simscan_cut_t *cut, const btf_data_t *ref,
+                          const char *ref_class, uint64_t class_seed, uint64_t noise_seed,
+                          int noise_free, btf_logest_t *est, btf_simscan_point_t *pts,
+                          btf_error_t *err)
 {
-  enum { N = BTF_SIMSCAN_NCAL + 1 };
+  enum { N = BTF_SIMSCAN_NCAL + 1, MAX_PK = BTF_SIMSCAN_PREFIXES + 2 };
   const int nc = rig->n_cam, n_tx = btf_rig_n_tx(rig);
   const size_t ny = (size_t)sched->n_steps * nc * n_tx;
   btf_schedule_t s = *sched;
   s.steps = malloc(sizeof *s.steps * (size_t)(s.n_steps ? s.n_steps : 1));
   float *Y = malloc(sizeof(float) * (ny ? ny : 1));
   uint8_t *mk = malloc(ny ? ny : 1);
-  double r[N], e[N];
+  double r[N], e[N], ae[N], ar[N];
+  int kept[N];
   /* the reference's prefixes: from the first that gives d rows (and 5
    * steps, btfd's live rule) to the step before the last, at most
-   * BTF_SIMSCAN_PREFIXES of them evenly spaced */
-  int pk[BTF_SIMSCAN_PREFIXES], n_pk = 0;
-  double pe[BTF_SIMSCAN_PREFIXES], pr[BTF_SIMSCAN_PREFIXES];
+   * BTF_SIMSCAN_PREFIXES of them evenly spaced; with a cut also where the
+   * default schedule ends and where the reference's own scan is cut */
+  int pk[MAX_PK], n_pk = 0;
+  double pe[MAX_PK], pr[MAX_PK];
   const int k0 = btf_logest_min_steps(lb->d, nc), k1 = sched->n_steps - 1;
   for (int i = 0; k0 <= k1 && i < BTF_SIMSCAN_PREFIXES; i++) {
     const int k = BTF_SIMSCAN_PREFIXES == 1 || k1 == k0
@@ -223,13 +254,24 @@ int btf_simscan_calibrate(const btf_rig_t *rig, const btf_cam_model_t *cam,
     long ret = 0;
     /* each sample from the schedule as planned: the capture writes the
      * exposures it took into the steps */
-    memcpy(s.steps, sched->steps, sizeof *s.steps * (size_t)s.n_steps);
+    memcpy(s.steps, sched->steps, sizeof *s.steps * (size_t)sched->n_steps);
+    s.n_steps = sched->n_steps;
     rc = cal_sample(k, rig, ref, ref_class, class_seed, &B, err);
     if (!rc)
       rc = btf_simscan_capture(rig, cam, eo, &B, &s, noise_seed ^ (0x5ca1ab1eULL * (k + 1)),
                                noise_free, Y, mk, &ret, err);
+    if (!rc) rc = btf_simscan_cut_steps(cut, &s, &kept[k], err);
     const btf_cam_model_t *fc = noise_free ? NULL : cam;
-    if (!rc) rc = btf_simscan_logfit(rig, fc, lb, fo, &s, Y, mk, &B, NULL, &fit, err);
+    /* the reference's full scan is the model's anchor; its prefixes, the
+     * cut's among them, are fitted below */
+    if (!rc && k == 0 && cut && kept[0] >= k0 && kept[0] < sched->n_steps) {
+      add_prefix(pk, &n_pk, MAX_PK, kept[0]);
+      if (cut->n_min >= k0 && cut->n_min < sched->n_steps)
+        add_prefix(pk, &n_pk, MAX_PK, cut->n_min);
+    }
+    btf_schedule_t fs = s;
+    if (k) fs.n_steps = kept[k];
+    if (!rc) rc = btf_simscan_logfit(rig, fc, lb, fo, &fs, Y, mk, &B, NULL, &fit, err);
     for (int i = 0; !rc && k == 0 && i < n_pk; i++) {
       btf_schedule_t p = s;
       p.n_steps = pk[i];
@@ -242,21 +284,37 @@ int btf_simscan_calibrate(const btf_rig_t *rig, const btf_cam_model_t *cam,
       if (pts) {
         snprintf(pts[k].name, sizeof pts[k].name, "%s", B.name);
         pts[k].r = r[k], pts[k].e = e[k], pts[k].retakes = ret;
+        pts[k].steps = k ? kept[k] : sched->n_steps;
       }
     }
     btf_data_free(&B);
   }
-  if (!rc) rc = btf_logest_fit(e[0], r[0], r + 1, e + 1, N - 1, est, err);
-  if (!rc) {
+  /* the prefix table, then each calibration sample against the reference
+   * at its own step count */
+  btf_logest_t tab;
+  memset(&tab, 0, sizeof tab);
+  for (int i = 0; !rc && i < n_pk; i++)
     /* a prefix whose check has no residual (too few steps held) is left
      * out: the interpolation then spans it */
-    for (int i = 0; i < n_pk; i++)
-      if (pr[i] > 0 && isfinite(pr[i]) && pe[i] > 0 && isfinite(pe[i])) {
-        est->k[est->n_k] = pk[i], est->e0k[est->n_k] = pe[i], est->r0k[est->n_k] = pr[i];
-        est->n_k++;
-      }
-    est->k[est->n_k] = sched->n_steps, est->e0k[est->n_k] = e[0], est->r0k[est->n_k] = r[0];
-    est->n_k++;
+    if (pr[i] > 0 && isfinite(pr[i]) && pe[i] > 0 && isfinite(pe[i])) {
+      tab.k[tab.n_k] = pk[i], tab.e0k[tab.n_k] = pe[i], tab.r0k[tab.n_k] = pr[i];
+      tab.n_k++;
+    }
+  if (!rc) {
+    tab.k[tab.n_k] = sched->n_steps, tab.e0k[tab.n_k] = e[0], tab.r0k[tab.n_k] = r[0];
+    tab.n_k++;
+    tab.e0 = e[0], tab.r0 = r[0];
+    for (int k = 1; k < N; k++) {
+      const btf_logest_t at = btf_logest_at(&tab, kept[k]);
+      ae[k] = at.e0, ar[k] = at.r0;
+    }
+    rc = btf_logest_fit_anchored(e[0], r[0], r + 1, e + 1, ae + 1, ar + 1, N - 1, est, err);
+  }
+  if (!rc) {
+    est->n_k = tab.n_k;
+    memcpy(est->k, tab.k, sizeof tab.k);
+    memcpy(est->e0k, tab.e0k, sizeof tab.e0k);
+    memcpy(est->r0k, tab.r0k, sizeof tab.r0k);
   }
   free(s.steps), free(Y), free(mk);
   return rc;

@@ -57,6 +57,22 @@ int btf_simscan_logfit(const btf_rig_t *rig, const btf_cam_model_t *cam,
                        const btf_data_t *truth, btf_factor_t *F, btf_simscan_fit_t *out,
                        btf_error_t *err);
 
+/* The fallback's rig-time budget, as btfd's executor applies it
+ * (docs/quality.md): an appended step runs only while the scan stays within
+ * budget_s, so a scan's result stands on the longest prefix of at least
+ * n_min steps (the default schedule's, always run) whose rig time, by the
+ * timing model over the exposures the capture took, fits. A bright sample
+ * takes short exposures and more steps, a dark one fewer. */
+typedef struct btf_simscan_cut {
+  btf_timing_t timing;
+  double budget_s;
+  int n_min;
+} btf_simscan_cut_t;
+/* *n_steps: that prefix of captured (a schedule whose steps hold the
+ * exposures a capture took), at least min(n_min, its steps). */
+int btf_simscan_cut_steps(const btf_simscan_cut_t *cut, const btf_schedule_t *captured,
+                          int *n_steps, btf_error_t *err);
+
 /* The estimate's calibration for a schedule: the reference ref (a training
  * sample of class ref_class, NULL: leather) and BTF_SIMSCAN_NCAL samples
  * of other classes, each captured and fitted as above, their true log-RMSE
@@ -69,19 +85,30 @@ int btf_simscan_logfit(const btf_rig_t *rig, const btf_cam_model_t *cam,
  * be NULL) receives the BTF_SIMSCAN_NCAL + 1 points, the reference first.
  * The reference is also fitted on up to BTF_SIMSCAN_PREFIXES prefixes of
  * the schedule (from the first with lb->d rows and 5 steps), recorded in
- * est's k, e0k, r0k with the full schedule last (btf_logest_at). */
+ * est's k, e0k, r0k with the full schedule last (btf_logest_at).
+ *
+ * With cut (NULL: none), every sample's scan is cut as the executor cuts it
+ * (btf_simscan_cut_steps) and fitted on the steps it kept; each
+ * calibration sample's c is then against the reference at its own step
+ * count (btf_logest_fit_anchored), and the reference's prefixes include
+ * cut->n_min and its own cut. Why: a fallback union runs only as far as
+ * its budget, 26-38 of 72 steps at `small`; calibrated on the whole union,
+ * the estimate of a cut scan read 0.29-0.74x its true log-RMSE
+ * (docs/eval-small-fallback). */
 #define BTF_SIMSCAN_NCAL 3
 #define BTF_SIMSCAN_PREFIXES 4
 typedef struct btf_simscan_point {
   char name[64];
   double r, e;          /* held-out frame residual, true log-RMSE */
   long retakes;
+  int steps;            /* the steps it was fitted on (the schedule's, or the cut's) */
 } btf_simscan_point_t;
 int btf_simscan_calibrate(const btf_rig_t *rig, const btf_cam_model_t *cam,
                           const btf_expo_opts_t *eo, const btf_logbasis_t *lb,
                           const btf_logfit_opts_t *fo, const btf_schedule_t *sched,
-                          const btf_data_t *ref, const char *ref_class, uint64_t class_seed,
-                          uint64_t noise_seed, int noise_free, btf_logest_t *est,
-                          btf_simscan_point_t *pts, btf_error_t *err);
+                          const btf_simscan_cut_t *cut, const btf_data_t *ref,
+                          const char *ref_class, uint64_t class_seed, uint64_t noise_seed,
+                          int noise_free, btf_logest_t *est, btf_simscan_point_t *pts,
+                          btf_error_t *err);
 
 #endif

@@ -19,7 +19,15 @@ double btf_logest_apply(const btf_logest_t *m, double r)
 int btf_logest_fit(double e0, double r0, const double *r, const double *e, int n,
                    btf_logest_t *out, btf_error_t *err)
 {
-  if (!(e0 > 0) || !isfinite(e0) || !(r0 > 0) || !isfinite(r0) || n < 0 || (n && (!r || !e)))
+  return btf_logest_fit_anchored(e0, r0, r, e, NULL, NULL, n, out, err);
+}
+
+int btf_logest_fit_anchored(double e0, double r0, const double *r, const double *e,
+                            const double *e0i, const double *r0i, int n, btf_logest_t *out,
+                            btf_error_t *err)
+{
+  if (!(e0 > 0) || !isfinite(e0) || !(r0 > 0) || !isfinite(r0) || n < 0 || (n && (!r || !e)) ||
+      !e0i != !r0i)
     return btf_error_set(err, BTF_EINVAL,
                          "estimate: the reference needs a positive error and residual (%g, %g)",
                          e0, r0);
@@ -28,12 +36,14 @@ int btf_logest_fit(double e0, double r0, const double *r, const double *e, int n
   double acc = 0;
   int used = 0;
   for (int i = 0; i < n; i++) {
-    /* only a sample plainly worse than the reference carries the slope:
-     * near it the difference of squares is noise */
-    if (!isfinite(r[i]) || !isfinite(e[i]) || r[i] < BTF_LOGEST_MIN_SPREAD * r0 ||
-        e[i] < BTF_LOGEST_MIN_SPREAD * e0)
+    const double ae = e0i ? e0i[i] : e0, ar = r0i ? r0i[i] : r0;
+    /* only a sample plainly worse than its anchor carries the slope: near
+     * it the difference of squares is noise (an anchor that is not
+     * positive and finite carries nothing) */
+    if (!(ae > 0) || !isfinite(ae) || !(ar > 0) || !isfinite(ar) || !isfinite(r[i]) ||
+        !isfinite(e[i]) || r[i] < BTF_LOGEST_MIN_SPREAD * ar || e[i] < BTF_LOGEST_MIN_SPREAD * ae)
       continue;
-    const double dr = pow(r[i], b2) - pow(r0, b2), de = e[i] * e[i] - e0 * e0;
+    const double dr = pow(r[i], b2) - pow(ar, b2), de = e[i] * e[i] - ae * ae;
     acc += 0.5 * log(de / dr);
     used++;
   }

@@ -433,6 +433,15 @@ struct btf_logest {
  * reference are skipped (not an error). */
 int btf_logest_fit(double e0, double r0, const double *r, const double *e, int n,
                    btf_logest_t *out, btf_error_t *err);
+/* The same with each point against its own anchor (e0i[i], r0i[i]), both
+ * or neither NULL (NULL: e0, r0 for all): a calibration sample whose scan a
+ * rig-time budget cut at another step count than the reference's full
+ * schedule is compared with the reference at that count (btf_logest_at of
+ * its prefixes). out's e0, r0 are the given ones; a point whose anchor is
+ * not positive and finite is skipped. */
+int btf_logest_fit_anchored(double e0, double r0, const double *r, const double *e,
+                            const double *e0i, const double *r0i, int n, btf_logest_t *out,
+                            btf_error_t *err);
 /* est(r); NaN for a model without a reference or a non-finite r. */
 double btf_logest_apply(const btf_logest_t *m, double r);
 /* The fewest steps a live estimate (the held-out check on a prefix) stands

@@ -262,29 +262,38 @@ static int default_schedule(ctx_t *c, const btf_code_t *smat, btf_schedule_t *ou
   return rc;
 }
 
+/* btf_plan_select_fn over eval_select_samples: the fold's basis */
+typedef struct {
+  ctx_t *c;
+  const btf_code_t *code;
+} fb_sel_t;
+
+static int fb_select(void *user, int n_s, btf_sample_t *s, double *lambda, double *kappa,
+                     btf_error_t *err)
+{
+  fb_sel_t *f = user;
+  *lambda = 0;
+  return eval_select_samples(f->c, f->c->U, f->c->sigma, f->c->d, f->code, n_s, s, kappa, err);
+}
+
 /* btfd's fallback extension for the fold (docs/quality.md): the default
  * schedule, then 3 n_def samples of code fb selected on the fold's basis,
- * in BTF_EVAL_FALLBACK_PASSES turntable passes so that a prefix cut by the
- * rig-time budget has seen every rotation, appended (patterns.h
- * btf_sched_append). *budget_s: the budget, BTF_EVAL_FALLBACK_BUDGET x the
- * default's predicted rig time. */
+ * in BTF_EVAL_FALLBACK_PASSES turntable passes (patterns/plan.h
+ * btf_plan_fallback, btfd's plan). *budget_s: BTF_EVAL_FALLBACK_BUDGET x
+ * the default's predicted rig time, where the scans are cut as btfd's
+ * executor cuts them. */
 static int fallback_schedule(ctx_t *c, const btf_schedule_t *dsch, const btf_code_t *fb,
                              btf_schedule_t *out, double *budget_s, btf_error_t *err)
 {
-  const int n_def = dsch->n_steps, n = 3 * n_def;
-  btf_sample_t *fs = malloc(sizeof *fs * (size_t)n);
-  btf_schedule_t fsch = {0};
   btf_plank_time_t td;
-  double kd;
-  int rc = fs ? btf_plank_time(&c->plan, dsch, n_def, &td, err)
-              : btf_error_set(err, BTF_ENOMEM, "eval: out of memory");
-  if (!rc) rc = eval_select_samples(c, c->U, c->sigma, c->d, fb, n, fs, &kd, err);
-  if (!rc)
-    rc = btf_plank_schedule_passes(&c->plan, fb, fs, n, BTF_EVAL_FALLBACK_PASSES, &fsch, err);
-  if (!rc) rc = btf_sched_append(dsch, &fsch, out, err);
+  btf_schedule_t fsch = {0};
+  int rc = btf_plank_time(&c->plan, dsch, dsch->n_steps, &td, err);
+  if (rc) return rc;
   *budget_s = BTF_EVAL_FALLBACK_BUDGET * td.total_s;
+  fb_sel_t fs = {c, fb};
+  rc = btf_plan_fallback(&c->plan, fb, dsch, 3 * dsch->n_steps, BTF_EVAL_FALLBACK_PASSES,
+                         fb_select, &fs, &fsch, out, err);
   btf_sched_free(&fsch);
-  free(fs);
   return rc;
 }
 

@@ -86,12 +86,8 @@ static int scan_one(const btf_plan_t *plan, const btf_logbasis_t *lb, const floa
    * least n_min steps whose rig time, as captured, fits it, as btfd's
    * executor stops adding steps (frames past it are never taken) */
   btf_plank_time_t t;
-  if (budget_s > 0)
-    for (int k = s.n_steps; k > n_min; k--) {
-      if ((rc = btf_plank_time(plan, &s, k, &t, err))) goto out;
-      if (t.total_s <= budget_s) break;
-      s.n_steps = k - 1;
-    }
+  const btf_simscan_cut_t cut = {.timing = plan->timing, .budget_s = budget_s, .n_min = n_min};
+  if (budget_s > 0 && (rc = btf_simscan_cut_steps(&cut, &s, &s.n_steps, err))) goto out;
   size_t sat = 0;
   const size_t ny_run = (size_t)s.n_steps * nc * n_tx;
   for (size_t e = 0; e < ny_run; e++) sat += !mk[e];
@@ -197,16 +193,17 @@ static int stop_curve(const btf_plan_t *plan, const btf_logbasis_t *lb, int d,
 
 /* The estimate's calibration of sched, as btfd's defaults make it for
  * their schedule: the proxy as the reference, sim/'s fabric, metal and
- * dark calibration samples (never this set's samples). */
+ * dark calibration samples (never this set's samples); cut: a fallback
+ * union's budget (NULL: none). */
 static int calibrate(const btf_plan_t *plan, const btf_logbasis_t *lb,
-                     const btf_schedule_t *sched, const btf_data_t *proxy, uint64_t seed,
-                     int noise_free, int fold, btf_logest_t *est, btf_simscan_point_t *pts,
-                     btf_error_t *err)
+                     const btf_schedule_t *sched, const btf_simscan_cut_t *cut,
+                     const btf_data_t *proxy, uint64_t seed, int noise_free, int fold,
+                     btf_logest_t *est, btf_simscan_point_t *pts, btf_error_t *err)
 {
   btf_logfit_opts_t fo;
   btf_logfit_opts_default(&fo);
-  int rc = btf_simscan_calibrate(plan->rig, &plan->cam, &plan->expo, lb, &fo, sched, proxy, NULL, 1,
-                                 seed ^ 0xca1ULL, noise_free, est, pts, err);
+  int rc = btf_simscan_calibrate(plan->rig, &plan->cam, &plan->expo, lb, &fo, sched, cut, proxy,
+                                 NULL, 1, seed ^ 0xca1ULL, noise_free, est, pts, err);
   if (!rc)
     BTF_INFO("eval", "fold %d, n_s %d: estimate calibrated on %d samples: e0 %.3f, r0 %.4f, c "
              "%.3g, %d reference prefixes", fold, sched->n_steps, est->n_cal, est->e0, est->r0,
@@ -250,7 +247,7 @@ int btf_eval_unknown_stop(const btf_plan_t *plan, const btf_logbasis_t *lb, cons
 {
   btf_logest_t est;
   btf_unk_row_t own;
-  int rc = calibrate(plan, lb, sched, proxy, seed, noise_free, fold, &est, NULL, err);
+  int rc = calibrate(plan, lb, sched, NULL, proxy, seed, noise_free, fold, &est, NULL, err);
   /* what extending the scan would buy: every sample through the long
    * schedule, as through the default one; without ext the held-out leather
    * alone, for the full schedule's point */
@@ -276,7 +273,9 @@ int btf_eval_unknown_fallback(const btf_plan_t *plan, const btf_logbasis_t *lb, 
                               btf_unk_t *out, btf_error_t *err)
 {
   btf_logest_t est;
-  int rc = calibrate(plan, lb, sched, proxy, seed, noise_free, fold, &est, NULL, err);
+  const btf_simscan_cut_t cut = {.timing = plan->timing, .budget_s = budget_s, .n_min = n_min};
+  int rc = calibrate(plan, lb, sched, budget_s > 0 ? &cut : NULL, proxy, seed, noise_free, fold,
+                     &est, NULL, err);
   snprintf(out->fb_code, sizeof out->fb_code, "%s", sched->code_name);
   for (int k = 0; k < N_SAMPLES && !rc && out->n_fb < BTF_UNK_MAX_EXT; k++)
     rc = scan_sample(k, plan, lb, U, sigma, d, sched, holdout, proxy, fold, seed, noise_free,
@@ -291,7 +290,7 @@ int btf_eval_unknown_fold(const btf_plan_t *plan, const btf_logbasis_t *lb, cons
 {
   btf_logest_t est;
   btf_simscan_point_t pts[BTF_SIMSCAN_NCAL + 1];
-  int rc = calibrate(plan, lb, sched, proxy, seed, noise_free, fold, &est, pts, err);
+  int rc = calibrate(plan, lb, sched, NULL, proxy, seed, noise_free, fold, &est, pts, err);
   if (rc) return rc;
   if (out->n_cal + BTF_SIMSCAN_NCAL + 1 <= BTF_UNK_MAX_CAL)
     for (int k = 0; k <= BTF_SIMSCAN_NCAL; k++) {

@@ -7,7 +7,8 @@
 # "fallback" event, fallback.json, the status, the result's quality and the
 # completed message, and the result against the sample's own truth (btf
 # score) must be clearly better than the default scan's. An in-class
-# leather is not extended. A tight budget ends the extension inside it.
+# leather is not extended. A tight budget ends the extension inside it, and
+# the extension's estimate is calibrated at each budget's cut.
 # Then a kill -9 in the middle of the extension, and a restart with the
 # fallback turned off in the config: the restarted scan keeps the decision
 # on record, takes the rest of the fallback's steps, and its result equals
@@ -121,6 +122,33 @@ el=$(jfield rig_elapsed_s)
 awk -v e="$el" -v p="$pred" 'BEGIN{exit !(e <= 1.6 * p)}' \
   || fail "rig time $el s passed the budget 1.6 x $pred s"
 ok "budget 1.6x: $done_b steps, rig time $el s of $(awk -v p="$pred" 'BEGIN{print 1.6*p}') s"
+# the extension's estimate is calibrated where the executor cuts it: one
+# calibration per budget, its samples fitted on the steps the budget left
+# (at 1.6x the dark sample keeps the default's 12 alone; a tighter budget
+# never leaves more), at least 12
+python3 - "$pred" "$N_ALL" "$T"/state/defaults/*/fallback-arc:5-ns36-p3-b*.json.cal.json <<'PY' \
+  || fail "the extension's calibrations: $(ls "$T"/state/defaults/*/)"
+import json, re, sys
+pred, n_all, files = float(sys.argv[1]), int(sys.argv[2]), sys.argv[3:]
+seen = {}
+for f in files:
+    b = float(re.search(r"-b([0-9.]+)-", f).group(1))
+    j = json.load(open(f))
+    cut = j["budget_cut"]
+    assert abs(cut["rig_time_s"] - b * pred) <= 1e-6 * b * pred, (f, cut, pred)
+    assert cut["min_steps"] == 12, cut
+    pts = j["points"]
+    assert pts[0]["steps"] == n_all, pts[0]
+    for p in pts[1:]:
+        assert 12 <= p["steps"] <= n_all, p
+    seen[b] = [p["steps"] for p in pts[1:]]
+# 50x (the first scans), 3x (the in-class leather's default), 1.6x
+assert sorted(seen) == [1.6, 3, 50], seen
+assert seen[50] == [n_all] * 3, seen
+assert min(seen[1.6]) == 12 and max(seen[1.6]) < n_all, seen
+assert all(a <= b for a, b in zip(seen[1.6], seen[3])), seen
+print("calibration steps per budget:", seen)
+PY
 stop_btfd
 
 # kill -9 in the middle of the extension, on a slower clock

@@ -68,6 +68,28 @@ int main(void)
   e2[1] = sqrt(e0 * e0 + c2 * c2 * (pow(r2[1], 2 * b) - pow(r0, 2 * b)));
   CHECK(btf_logest_fit(e0, r0, r2, e2, 2, &m, &err) == 0);
   CHECK_NEAR(m.c, sqrt(c1 * c2), 1e-12);
+  /* anchored: each point made by the model against its own anchor, with
+   * c = 4.2; against the reference's full-schedule anchor instead, the
+   * same points give another c (so the test can fail). The second point's
+   * anchor is not finite and the fourth sits 1.2x its anchor: skipped. */
+  {
+    const double ra[4] = {0.25, 0.5, 0.4, 0.12}, a0e[4] = {0.3, 0.35, 0.3, 0.3},
+                 a0r[4] = {0.1, NAN, 0.12, 0.1};
+    double ea[4];
+    for (int i = 0; i < 4; i++)
+      ea[i] = sqrt(a0e[i] * a0e[i] +
+                   c_true * c_true * (pow(ra[i], 2 * b) - pow(isfinite(a0r[i]) ? a0r[i] : r0, 2 * b)));
+    btf_logest_t ma, mf;
+    CHECK(btf_logest_fit_anchored(e0, r0, ra, ea, a0e, a0r, 4, &ma, &err) == 0);
+    CHECK_NEAR(ma.c, c_true, 1e-12);
+    CHECK(ma.n_cal == 2 && ma.e0 == e0 && ma.r0 == r0);
+    CHECK(btf_logest_fit_anchored(e0, r0, ra, ea, NULL, NULL, 4, &mf, &err) == 0);
+    CHECK_MSG(fabs(mf.c - c_true) > 0.05, "unanchored c %g should differ from %g", mf.c, c_true);
+    /* NULL anchors are btf_logest_fit's */
+    CHECK(btf_logest_fit(e0, r0, ra, ea, 4, &ma, &err) == 0 && ma.c == mf.c);
+    /* both anchors or neither */
+    CHECK(btf_logest_fit_anchored(e0, r0, ra, ea, a0e, NULL, 4, &ma, &err) == BTF_EINVAL);
+  }
   /* prefixes: e0 and r0 interpolated linearly in the steps, clamped */
   btf_logest_t p = m;
   p.n_k = 3;

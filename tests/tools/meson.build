@@ -14,6 +14,10 @@ test('plank', executable('test-plank', 'test-plank.c', '../../tools/plan-k.c',
        include_directories : [top_inc, test_inc],
        dependencies : [simscan_dep, solver_dep, sim_dep, patterns_dep, core_dep]),
      suite : 'unit', timeout : 30)
+test('fallback-plan', executable('test-fallback-plan', 'test-fallback-plan.c',
+       include_directories : [top_inc, test_inc],
+       dependencies : [simscan_dep, solver_dep, sim_dep, patterns_dep, core_dep]),
+     suite : 'unit', timeout : 60)
 test('eval', executable('test-eval', 'test-eval.c',
        include_directories : [top_inc, test_inc], dependencies : [patterns_dep]),
      args : [btf_exe], suite : ['sim', 'slow'], timeout : 180)
