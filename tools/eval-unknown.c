@@ -63,8 +63,9 @@ static int add_row(btf_unk_t *u, btf_unk_row_t **r)
 /* One sample through the product's path into row r. */
 static int scan_one(const btf_plan_t *plan, const btf_logbasis_t *lb, const float *U,
                     const float *sigma, int d, const btf_schedule_t *sched, const btf_data_t *B,
-                    uint64_t seed, int noise_free, const btf_logest_t *est, int n_min,
-                    double budget_s, btf_unk_row_t *r, btf_error_t *err)
+                    uint64_t seed, int noise_free, const btf_logest_t *est,
+                    const btf_logest_t *def_est, int n_min, double budget_s, btf_unk_row_t *r,
+                    btf_error_t *err)
 {
   const btf_rig_t *rig = plan->rig;
   const int n_lv = btf_rig_n_lv(rig), n_tx = btf_rig_n_tx(rig), nc = rig->n_cam;
@@ -106,7 +107,10 @@ static int scan_one(const btf_plan_t *plan, const btf_logbasis_t *lb, const floa
   r->level = fit.info.level;
   r->heldout = fit.ho.frame_log_rmse;
   /* a scan the budget cut: the calibration of that many steps, as btfd's
-   * final fit reads it */
+   * final fit reads it; one the budget left at the default's steps (a dark
+   * sample) took the default schedule's frames alone, and btfd reads it
+   * with the default's calibration (solver-thread.c est_for) */
+  if (budget_s > 0 && s.n_steps <= n_min && def_est && def_est->e0 > 0) est = def_est;
   const btf_logest_t at = btf_logest_at(est, s.n_steps);
   if (s.n_steps < sched->n_steps && at.e0 > 0) est = &at;
   r->estimate = btf_logest_apply(est, r->heldout);
@@ -215,8 +219,9 @@ static int calibrate(const btf_plan_t *plan, const btf_logbasis_t *lb,
 static int scan_sample(int k, const btf_plan_t *plan, const btf_logbasis_t *lb, const float *U,
                        const float *sigma, int d, const btf_schedule_t *sched,
                        const btf_data_t *holdout, const btf_data_t *proxy, int fold,
-                       uint64_t seed, int noise_free, const btf_logest_t *est, int n_min,
-                       double budget_s, btf_unk_row_t *r, btf_error_t *err)
+                       uint64_t seed, int noise_free, const btf_logest_t *est,
+                       const btf_logest_t *def_est, int n_min, double budget_s,
+                       btf_unk_row_t *r, btf_error_t *err)
 {
   btf_data_t B = {0};
   const char *set;
@@ -229,7 +234,8 @@ static int scan_sample(int k, const btf_plan_t *plan, const btf_logbasis_t *lb, 
   snprintf(r->set, sizeof r->set, "%s", rc ? "" : set);
   snprintf(r->holdout, sizeof r->holdout, "%s", holdout->name);
   if (!rc)
-    rc = scan_one(plan, lb, U, sigma, d, sched, &B, seed, noise_free, est, n_min, budget_s, r,
+    rc = scan_one(plan, lb, U, sigma, d, sched, &B, seed, noise_free, est, def_est, n_min,
+                  budget_s, r,
                   err);
   if (!rc)
     BTF_INFO("eval", "fold %d, %s (%s) at n_s %d: log-RMSE %.3f (Eq. 6 %.3f), rig %.0f s, %ld "
@@ -257,7 +263,7 @@ int btf_eval_unknown_stop(const btf_plan_t *plan, const btf_logbasis_t *lb, cons
     if (ext && out->n_ext >= BTF_UNK_MAX_EXT) break;
     btf_unk_row_t *r = ext ? &out->ext[out->n_ext++] : &own;
     rc = scan_sample(k, plan, lb, U, sigma, d, sched, holdout, proxy, fold, seed, noise_free,
-                     &est, 0, 0, r, err);
+                     &est, NULL, 0, 0, r, err);
     if (k == S_HOLD) hold_row = r;
   }
   if (!rc && hold_row)
@@ -277,9 +283,12 @@ int btf_eval_unknown_fallback(const btf_plan_t *plan, const btf_logbasis_t *lb, 
   int rc = calibrate(plan, lb, sched, budget_s > 0 ? &cut : NULL, proxy, seed, noise_free, fold,
                      &est, NULL, err);
   snprintf(out->fb_code, sizeof out->fb_code, "%s", sched->code_name);
+  /* the fold's default-schedule calibration (btf_eval_unknown_fold) */
+  const btf_logest_t *def = fold < BTF_UNK_MAX_FOLDS && out->est[fold].e0 > 0 ? &out->est[fold]
+                                                                            : NULL;
   for (int k = 0; k < N_SAMPLES && !rc && out->n_fb < BTF_UNK_MAX_EXT; k++)
     rc = scan_sample(k, plan, lb, U, sigma, d, sched, holdout, proxy, fold, seed, noise_free,
-                     &est, n_min, budget_s, &out->fb[out->n_fb++], err);
+                     &est, def, n_min, budget_s, &out->fb[out->n_fb++], err);
   return rc;
 }
 
@@ -302,7 +311,7 @@ int btf_eval_unknown_fold(const btf_plan_t *plan, const btf_logbasis_t *lb, cons
     btf_unk_row_t *r;
     if ((rc = add_row(out, &r))) return btf_error_set(err, rc, "unknown samples: out of memory");
     rc = scan_sample(k, plan, lb, U, sigma, d, sched, holdout, proxy, fold, seed, noise_free,
-                     &est, 0, 0, r, err);
+                     &est, NULL, 0, 0, r, err);
     if (!rc && k == S_HOLD)
       rc = stop_curve(plan, lb, d, sched, 1, holdout, seed, noise_free, &est, r, fold, out, err);
   }
