@@ -178,6 +178,44 @@ static void check_unknown(const char *out, int folds)
   fprintf(stderr, "unknown samples: estimate within 2x in %d of %d scans\n", within, n);
 }
 
+/* fallback.csv (every sample through the default schedule and the fallback
+ * code's steps, cut at the budget as btfd's executor cuts it): the
+ * estimate, calibrated at that cut, within 2x of the true log-RMSE in at
+ * least 90% of the scans, as issue 18 asks of every scan; each scan at
+ * least the default's steps and at most the union's (`tiny`: ceil(1.5 d /
+ * n_cam) = 16, and 3 x 16 more). */
+static void check_fallback(const char *out, int folds)
+{
+  char p[4400], line[4096];
+  snprintf(p, sizeof p, "%s/fallback.csv", out);
+  FILE *f = fopen(p, "r");
+  CHECK(f != NULL);
+  if (!f) return;
+  CHECK(fgets(line, sizeof line, f) != NULL);
+  CHECK(!strncmp(line, "schedule,fold,holdout,sample,set,n_s,rig_time_s,", 48));
+  row_t r[64];
+  int n = 0;
+  while (n < 64 && fgets(line, sizeof line, f)) CHECK(split(line, &r[n++]) == NU + 1);
+  fclose(f);
+  CHECK_MSG(n == 9 * folds, "%d fallback rows for %d folds", n, folds);
+  int within = 0, cut = 0;
+  for (int i = 0; i < n; i++) {
+    /* the fields of unknown.csv, one to the right */
+    const double lr = num(&r[i], U_LOG + 1), est = num(&r[i], U_EST + 1);
+    const int steps = atoi(r[i].f[U_NS + 1]);
+    CHECK_MSG(isfinite(est) && est > 0, "%s: estimate %s", r[i].f[U_SAMPLE + 1],
+              r[i].f[U_EST + 1]);
+    within += est >= 0.5 * lr && est <= 2 * lr;
+    CHECK_MSG(steps >= 16 && steps <= 64, "%s: %d steps", r[i].f[U_SAMPLE + 1], steps);
+    cut += steps < 64;
+  }
+  /* the budget cut some scans and not others (a bright sample runs all) */
+  CHECK_MSG(cut > 0 && cut < n, "%d of %d fallback scans cut by the budget", cut, n);
+  CHECK_MSG(within >= 0.9 * n, "extended scans: estimate within 2x in %d of %d", within, n);
+  fprintf(stderr, "fallback: estimate within 2x in %d of %d scans, %d cut by the budget\n",
+          within, n, cut);
+}
+
 int main(int argc, char **argv)
 {
   if (argc < 2) {
@@ -406,6 +444,7 @@ int main(int argc, char **argv)
   CHECK(hand[0] > hand[1] && hand[1] > hand[2]);
   free(rows);
   check_unknown(out, 4);
+  check_fallback(out, 4);
   if (!check_failures) {
     snprintf(cmd, sizeof cmd, "rm -rf '%s'", dir);
     if (system(cmd)) fprintf(stderr, "could not remove %s\n", dir);
