@@ -121,7 +121,7 @@ int btf_plan_schedule_time(const btf_timing_t *t, const btf_schedule_t *s, doubl
  * bright one takes short exposures and more steps. A schedule sized to fit
  * the budget at the class's predicted brightness (tried: the most samples
  * whose union fits, by bisection over selections) took 10-14 arcs at
- * `tiny` where the long one's cut took 8-48, and read 1.2-1.6x worse on
+ * `tiny` where the long one's cut took 8-48, and read 1.1-1.6x worse on
  * outside-a, the metal and outside-bright (btf eval --preset tiny --folds 3
  * --unknown-only). The passes make a cut prefix see every rotation, and
  * the estimate is calibrated at the cut (simscan.h btf_simscan_cut_t).

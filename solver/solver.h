@@ -86,6 +86,32 @@ typedef struct btf_robust_stats {
   double phi, cut;     /* the noise floor; the last round's cut on |r| */
 } btf_robust_stats_t;
 
+/* One material's fit over processes (distributed ALS; docs/mpi.md): each
+ * process solves the V step for its block of texel columns and the U step
+ * for its block of light-view rows, and the factors are exchanged after
+ * each half-sweep. Each process owns whole blocks of the fast method's
+ * Grams (512 rows, 512 columns; solver/wlra.c), split as evenly as they
+ * go, so each block is computed as in one process, bit for bit, and the
+ * fit is one process's up to the objective's order of summation (a
+ * process may own no block of a small material). Everything else
+ * (the floor, the start, the rebalancing, the weight model's rounds, the
+ * final orthonormalisation) every process computes alike on the whole
+ * material, so each ends with the same factors. The hooks (tools/btf-mpi.c
+ * over MPI; a test may give its own):
+ *  - gather: X holds off[size] rows of row_len doubles, this process's rows
+ *    [off[rank], off[rank + 1]) its own; on return every process holds
+ *    every row. rc_local is this process's outcome so far: when any
+ *    process's is nonzero, every process gets the first failed one's code
+ *    back and X is left as it was (so none waits on a failed one);
+ *  - sum: x[0..n) summed over the processes, in rank order (the same
+ *    bits on every process, whatever the arrival order). */
+typedef struct btf_wlra_comm {
+  int rank, size;
+  int (*gather)(void *user, double *X, int row_len, const int *off, int rc_local);
+  int (*sum)(void *user, double *x, int n);
+  void *user;
+} btf_wlra_comm_t;
+
 typedef struct btf_wlra_opts {
   int method;           /* BTF_WLRA_REFERENCE or BTF_WLRA_FAST */
   int rank;             /* c */
@@ -101,6 +127,8 @@ typedef struct btf_wlra_opts {
   btf_robust_opts_t robust; /* the weight model; rounds 0 (the opts_default) is
                            the plain relative model */
   int robust_every;     /* sweeps between reweighting rounds (default 3) */
+  const btf_wlra_comm_t *comm; /* the fit over processes (fast method only); NULL or
+                           size <= 1: one process */
 } btf_wlra_opts_t;
 void btf_wlra_opts_default(btf_wlra_opts_t *o);
 /* The defaults with the weight model for measured data: what btf train,
@@ -118,6 +146,8 @@ typedef struct btf_wlra_result {
   double seconds;
   size_t n_masked;      /* entries given weight 0 */
   btf_robust_stats_t robust; /* what the weight model did (rounds > 0) */
+  long solves;          /* the small systems this process solved (over processes: its
+                           share of the V and U steps) */
 } btf_wlra_result_t;
 void btf_wlra_result_free(btf_wlra_result_t *r);
 

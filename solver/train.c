@@ -103,20 +103,29 @@ int btf_train_basis(int n, btf_train_source_fn source, void *user, const btf_tra
 {
   memset(out, 0, sizeof *out);
   if (n < 1) return btf_error_set(err, BTF_EINVAL, "train: no materials");
-  const int n_ranks = o->n_ranks > 1 ? o->n_ranks : 1, rank = n_ranks > 1 ? o->rank : 0;
+  const btf_wlra_comm_t *split = o->split && o->split->size > 1 ? o->split : NULL;
+  /* split: every process takes every material (n_ranks 1 here), rank 0 merges */
+  const int n_ranks = !split && o->n_ranks > 1 ? o->n_ranks : 1,
+            rank = split ? split->rank : n_ranks > 1 ? o->rank : 0;
   if (n_ranks > 1 && (!o->gather || rank < 0 || rank >= n_ranks))
     return btf_error_set(err, BTF_EINVAL, "train: rank %d of %d without a gather", rank,
                          n_ranks);
+  btf_train_opts_t ol = *o;
+  if (split) {
+    ol.wlra.comm = split;
+    if (rank) ol.report = NULL, ol.trace_dir = NULL, ol.wlra.progress = 0, ol.log_what = NULL;
+    o = &ol;
+  }
   int rc = 0;
   btf_train_mat_t *mats = calloc(n, sizeof *mats);
   btf_rig_t rig = {0};
   json_t *jmats = json_array();
   if (!mats || !jmats) rc = btf_error_set(err, BTF_ENOMEM, "train: out of memory");
   const double t0 = btf_now_s();
-  int n_mine = 0;
-  for (int i = 0; i < n; i++) n_mine += i % n_ranks == rank;
+  int n_mine = 0, first = 0;
+  for (int i = 0; i < n; i++) n_mine += split || i % n_ranks == rank;
   for (int i = 0, done = 0; i < n && !rc; i++) {
-    if (i % n_ranks != rank) continue;
+    if (!split && i % n_ranks != rank) continue;
     if (o->cancel && atomic_load(o->cancel)) {
       rc = btf_error_set(err, BTF_ECANCELED, "training cancelled");
       break;
@@ -125,11 +134,21 @@ int btf_train_basis(int n, btf_train_source_fn source, void *user, const btf_tra
     btf_data_t b;
     memset(&b, 0, sizeof b);
     rc = source(user, i, &b, m->name, err);
+    if (split) {
+      /* one process that cannot read the material stops them all */
+      double bad = rc != 0;
+      const int rs = split->sum(split->user, &bad, 1);
+      if (!rc && (rs || bad > 0)) {
+        btf_data_free(&b);
+        rc = rs ? rs : btf_error_set(err, BTF_EIO, "train: another process could not read "
+                                     "material %d (its output says why)", i);
+      }
+    }
     if (rc) break;
-    if (!rig.n_led) btf_rig_copy(&rig, &b.rig);
+    if (!rig.n_led) btf_rig_copy(&rig, &b.rig), first = i;
     else if (!btf_rig_equal(&rig, &b.rig))
       rc = btf_error_set(err, BTF_EMISMATCH, "%s: rig geometry differs from %s", m->name,
-                         mats[rank].name);
+                         mats[first].name);
     m->meta = json_pack("{s:s}", "name", m->name);
     btf_wlra_result_t r;
     memset(&r, 0, sizeof r);
@@ -142,6 +161,9 @@ int btf_train_basis(int n, btf_train_source_fn source, void *user, const btf_tra
       btf_wlra_result_free(&r);
       break;
     }
+    if (split)
+      BTF_INFO("train", "%s: rank %d of %d solved %ld of the fit's small systems", m->name,
+               split->rank, split->size, r.solves);
     m->U = r.U;
     m->sigma = r.sigma;
     m->c = r.c;

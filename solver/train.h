@@ -51,6 +51,12 @@ typedef struct btf_train_opts {
   int rank, n_ranks;
   btf_train_gather_fn gather;
   void *gather_user;
+  /* Each material over every process instead (solver.h btf_wlra_comm_t,
+   * distributed ALS): all of them fit every material together, in order,
+   * and rank 0 merges; rank, n_ranks and gather are then not used. The
+   * processes agree after reading each material, so one that cannot read
+   * it stops them all. Only rank 0 reports, traces and shows progress. */
+  const btf_wlra_comm_t *split;
 } btf_train_opts_t;
 /* The product's defaults: the fast WLRA with the weight model, auto. */
 void btf_train_opts_product(btf_train_opts_t *o);

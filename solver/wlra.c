@@ -609,6 +609,83 @@ static int prepare(const float *D, int m, int n, const btf_wlra_opts_t *o,
   return 0;
 }
 
+/* ---- one material over processes (solver.h btf_wlra_comm_t) -------------- */
+typedef struct {
+  const btf_wlra_comm_t *cm;
+  int *row_off, *col_off; /* size + 1 each: the even blocks */
+  double *Vt;             /* n x c: V's columns as rows, what the gather moves */
+} dist_t;
+
+static void dist_free(dist_t *d)
+{
+  free(d->row_off), free(d->col_off), free(d->Vt);
+  memset(d, 0, sizeof *d);
+}
+
+static int dist_init(dist_t *d, const btf_wlra_comm_t *cm, int m, int n, int c)
+{
+  memset(d, 0, sizeof *d);
+  d->cm = cm;
+  d->row_off = malloc(sizeof(int) * (size_t)(cm->size + 1));
+  d->col_off = malloc(sizeof(int) * (size_t)(cm->size + 1));
+  d->Vt = malloc(sizeof(double) * (size_t)n * c);
+  if (!d->row_off || !d->col_off || !d->Vt) {
+    dist_free(d);
+    return BTF_ENOMEM;
+  }
+  /* whole Gram blocks (UB_ROWS rows of the U step, VB_COLS columns of the
+   * V step) to each process, as evenly as they go: a block is then the
+   * same computation, to the bit, as in one process, so the fit is one
+   * process's up to the objective's order of summation. A process may
+   * get none (fewer blocks than processes). */
+  const long long nbr = (m + UB_ROWS - 1) / UB_ROWS, nbc = (n + VB_COLS - 1) / VB_COLS;
+  for (int p = 0; p <= cm->size; p++) {
+    const long long r = p * nbr / cm->size * UB_ROWS, q = p * nbc / cm->size * VB_COLS;
+    d->row_off[p] = (int)(r < m ? r : m);
+    d->col_off[p] = (int)(q < n ? q : n);
+  }
+  return 0;
+}
+
+/* this process's columns of V (c x n) to every process; rc as the hook's */
+static int dist_gather_v(dist_t *d, int n, int c, double *V, int rc)
+{
+  const int j0 = d->col_off[d->cm->rank], j1 = d->col_off[d->cm->rank + 1];
+  for (int j = j0; j < j1 && !rc; j++)
+    for (int a = 0; a < c; a++) d->Vt[(size_t)j * c + a] = V[(size_t)a * n + j];
+  rc = d->cm->gather(d->cm->user, d->Vt, c, d->col_off, rc);
+  for (int j = 0; j < n && !rc; j++)
+    for (int a = 0; a < c; a++) V[(size_t)a * n + j] = d->Vt[(size_t)j * c + a];
+  return rc;
+}
+
+/* The objective over every process (each sums its rows), and the stop that
+ * any process asks for (its time limit), agreed by all; rc_local: this
+ * process's outcome so far, agreed too (a failed process still takes part,
+ * so none waits on it). Without d: objective() and stop = want_stop. */
+static int objective_all(const btf_wlra__prob_t *P, int c, const double *U, const double *V,
+                         dist_t *d, int rc_local, int want_stop, double *obj, int *stop)
+{
+  if (!d) {
+    *stop = want_stop;
+    return rc_local ? rc_local : objective(P, c, U, V, obj);
+  }
+  double s = 0;
+  size_t cnt = 0;
+  const int r = d->cm->rank;
+  int rc = rc_local || d->row_off[r] == d->row_off[r + 1]
+               ? rc_local
+               : btf_wlra__objective_block(P, c, U, V, d->row_off[r], d->row_off[r + 1], 0,
+                                           P->n, &s, &cnt);
+  double x[4] = {s, (double)cnt, rc != 0, want_stop != 0};
+  const int rs = d->cm->sum(d->cm->user, x, 4);
+  if (rs) return rc ? rc : rs;
+  if (x[2] > 0) return rc ? rc : BTF_EIO;
+  *obj = x[1] > 0 ? sqrt(x[0] / x[1]) : 0.0;
+  *stop = x[3] > 0;
+  return 0;
+}
+
 static int wlra_train(const float *D, int n_lv, int n_tx, const btf_wlra_opts_t *o,
              btf_wlra_result_t *out, btf_error_t *err)
 {
@@ -620,6 +697,12 @@ static int wlra_train(const float *D, int n_lv, int n_tx, const btf_wlra_opts_t 
     return btf_error_set(err, BTF_EINVAL, "wlra: rank %d must be positive", o->rank);
   if (o->max_iter < 0)
     return btf_error_set(err, BTF_EINVAL, "wlra: max_iter %d < 0", o->max_iter);
+  const btf_wlra_comm_t *cm = o->comm && o->comm->size > 1 ? o->comm : NULL;
+  if (cm && (o->method != BTF_WLRA_FAST || cm->rank < 0 || cm->rank >= cm->size ||
+             !cm->gather || !cm->sum))
+    return btf_error_set(err, BTF_EINVAL, "wlra: over processes only the fast method, with "
+                         "both hooks and a rank in 0..size-1 (rank %d of %d)", cm->rank,
+                         cm->size);
   memset(out, 0, sizeof *out);
   const int m = n_lv, n = n_tx;
   int c = o->rank;
@@ -646,9 +729,17 @@ static int wlra_train(const float *D, int n_lv, int n_tx, const btf_wlra_opts_t 
   double *U = calloc((size_t)m * c, sizeof(double));
   double *V = calloc((size_t)c * n, sizeof(double));
   float *S = rounds ? btf_alloc(sizeof(float) * (size_t)m * n) : NULL;
-  if (!U || !V || (rounds && !S)) {
+  dist_t dd = {0}, *dp = NULL;
+  /* the processes' blocks: columns for the V step, rows for the U step */
+  int i0 = 0, i1 = m, j0 = 0, j1 = n;
+  if (!U || !V || (rounds && !S) || (cm && dist_init(&dd, cm, m, n, c))) {
     rc = btf_error_set(err, BTF_ENOMEM, "wlra: out of memory (U, V, scales)");
     goto fail;
+  }
+  if (cm) {
+    dp = &dd;
+    i0 = dd.row_off[cm->rank], i1 = dd.row_off[cm->rank + 1];
+    j0 = dd.col_off[cm->rank], j1 = dd.col_off[cm->rank + 1];
   }
   if (rounds) {
     btf_robust__init(D, m, n, (size_t)n, phi, ro, S, &rs);
@@ -667,7 +758,8 @@ static int wlra_train(const float *D, int n_lv, int n_tx, const btf_wlra_opts_t 
       U[k] = sm64_centred(&s);
   }
   double obj, prev;
-  if ((rc = objective(&P, c, U, V, &obj)))
+  int stop = 0;
+  if ((rc = objective_all(&P, c, U, V, dp, 0, 0, &obj, &stop)))
     goto nomem;
   if (o->trace_csv)
     fprintf(o->trace_csv, "iter,time_s,objective\n0,%.6f,%.9g\n", btf_now_s() - t0, obj);
@@ -677,7 +769,19 @@ static int wlra_train(const float *D, int n_lv, int n_tx, const btf_wlra_opts_t 
   int it = 0;
   while (it < o->max_iter) {
     prev = obj;
-    if (fast) {
+    if (fast && dp) {
+      /* each half-step on this process's block, then its rows to all; a
+       * failure is agreed at the next exchange, so every process leaves
+       * together */
+      rc = j1 > j0 ? btf_wlra__vstep(&P, c, U, V, j0, j1, &st) : 0;
+      if ((rc = dist_gather_v(dp, n, c, V, rc)))
+        goto nomem;
+      rc = rebalance_v(n, c, V);
+      if (!rc && i1 > i0) rc = btf_wlra__ustep(&P, c, V, U, i0, i1, &st);
+      if ((rc = cm->gather(cm->user, U, c, dd.row_off, rc)))
+        goto nomem;
+      rc = rebalance_u(m, n, c, U, V); /* agreed by the objective below */
+    } else if (fast) {
       if ((rc = btf_wlra__vstep(&P, c, U, V, 0, n, &st)) || (rc = rebalance_v(n, c, V)) ||
           (rc = btf_wlra__ustep(&P, c, V, U, 0, m, &st)) ||
           (rc = rebalance_u(m, n, c, U, V)))
@@ -692,12 +796,16 @@ static int wlra_train(const float *D, int n_lv, int n_tx, const btf_wlra_opts_t 
      * has converged under the current weights; the objective is then that
      * of the new weights, so convergence is judged afresh. */
     int reweighted = 0;
-    if ((rc = objective(&P, c, U, V, &obj)))
+    /* over processes the time limit is any one's, agreed with the objective */
+    const int late = dp && o->time_limit_s > 0 && btf_now_s() - t0 >= o->time_limit_s;
+    if ((rc = objective_all(&P, c, U, V, dp, rc, late, &obj, &stop)))
       goto nomem;
     if (round < rounds && it < o->max_iter &&
         (since >= every || (o->tol_rel > 0 && prev - obj < o->tol_rel * prev))) {
-      if ((rc = btf_robust__reweight(D, m, n, (size_t)n, U, V, c, scale, phi, ro, S, &rs)) ||
-          (rc = objective(&P, c, U, V, &obj)))
+      int st2 = 0;
+      /* the weight model on the whole material, alike on every process */
+      rc = btf_robust__reweight(D, m, n, (size_t)n, U, V, c, scale, phi, ro, S, &rs);
+      if ((rc = objective_all(&P, c, U, V, dp, rc, 0, &obj, &st2)))
         goto nomem;
       round++;
       since = 0;
@@ -710,7 +818,7 @@ static int wlra_train(const float *D, int n_lv, int n_tx, const btf_wlra_opts_t 
     }
     if (o->progress)
       btf_progress_update(&pg, it);
-    if (o->time_limit_s > 0 && t >= o->time_limit_s)
+    if (dp ? stop : o->time_limit_s > 0 && t >= o->time_limit_s)
       break;
     if (!reweighted && fast && o->tol_rel > 0 && prev - obj < o->tol_rel * prev)
       break;
@@ -732,9 +840,11 @@ static int wlra_train(const float *D, int n_lv, int n_tx, const btf_wlra_opts_t 
   out->seconds = btf_now_s() - t0;
   out->n_masked = n_masked;
   out->robust = rs;
+  out->solves = st.n_solve;
   free(U);
   free(V);
   btf_free(S);
+  dist_free(&dd);
   return 0;
 nomem:
   if (rc == BTF_ENOMEM)
@@ -745,6 +855,7 @@ fail:
   free(U);
   free(V);
   btf_free(S);
+  dist_free(&dd);
   btf_wlra_result_free(out);
   return rc;
 }

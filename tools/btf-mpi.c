@@ -127,6 +127,71 @@ int btf_mpi_train_gather(void *user, int n, btf_train_mat_t *mats, int rc_local,
   return rc;
 }
 
+static int wlra_gather(void *user, double *X, int row_len, const int *off, int rc_local)
+{
+  (void)user;
+  int rank, size;
+  MPI_Comm_rank(MPI_COMM_WORLD, &rank);
+  MPI_Comm_size(MPI_COMM_WORLD, &size);
+  int mine = rc_local ? rank : size, first = size;
+  if (MPI_Allreduce(&mine, &first, 1, MPI_INT, MPI_MIN, MPI_COMM_WORLD) != MPI_SUCCESS)
+    return BTF_EIO;
+  if (first < size) {
+    /* every rank leaves with the failed one's code */
+    int code = rc_local;
+    MPI_Bcast(&code, 1, MPI_INT, first, MPI_COMM_WORLD);
+    return code ? code : BTF_EIO;
+  }
+  int *cnt = malloc(sizeof(int) * (size_t)size), *dsp = malloc(sizeof(int) * (size_t)size);
+  int ok = cnt && dsp, all = 0;
+  /* a rank short of memory cannot gather: agreed, like a failure */
+  if (MPI_Allreduce(&ok, &all, 1, MPI_INT, MPI_MIN, MPI_COMM_WORLD) != MPI_SUCCESS || !all) {
+    free(cnt), free(dsp);
+    return BTF_ENOMEM;
+  }
+  for (int p = 0; p < size; p++) {
+    cnt[p] = (off[p + 1] - off[p]) * row_len;
+    dsp[p] = off[p] * row_len;
+  }
+  const int rc = MPI_Allgatherv(MPI_IN_PLACE, 0, MPI_DATATYPE_NULL, X, cnt, dsp, MPI_DOUBLE,
+                                MPI_COMM_WORLD) == MPI_SUCCESS ? 0 : BTF_EIO;
+  free(cnt), free(dsp);
+  return rc;
+}
+
+static int wlra_sum(void *user, double *x, int n)
+{
+  (void)user;
+  int size;
+  MPI_Comm_size(MPI_COMM_WORLD, &size);
+  double *all = malloc(sizeof(double) * (size_t)size * (n > 0 ? n : 1));
+  int ok = all != NULL, every = 0;
+  if (MPI_Allreduce(&ok, &every, 1, MPI_INT, MPI_MIN, MPI_COMM_WORLD) != MPI_SUCCESS || !every) {
+    free(all);
+    return BTF_ENOMEM;
+  }
+  int rc = MPI_Allgather(x, n, MPI_DOUBLE, all, n, MPI_DOUBLE, MPI_COMM_WORLD) == MPI_SUCCESS
+               ? 0 : BTF_EIO;
+  for (int i = 0; !rc && i < n; i++) {
+    double s = 0;
+    for (int p = 0; p < size; p++) s += all[(size_t)p * n + i];
+    x[i] = s;
+  }
+  free(all);
+  return rc;
+}
+
+int btf_mpi_wlra_comm(btf_wlra_comm_t *c, btf_error_t *err)
+{
+  (void)err;
+  memset(c, 0, sizeof *c);
+  MPI_Comm_rank(MPI_COMM_WORLD, &c->rank);
+  MPI_Comm_size(MPI_COMM_WORLD, &c->size);
+  c->gather = wlra_gather;
+  c->sum = wlra_sum;
+  return 0;
+}
+
 #else /* no MPI */
 
 int btf_mpi_start(int *argc, char ***argv, int *rank, int *size, btf_error_t *err)
@@ -146,5 +211,10 @@ int btf_mpi_train_gather(void *user, int n, btf_train_mat_t *mats, int rc_local,
 {
   (void)user, (void)n, (void)mats;
   return rc_local ? rc_local : btf_error_set(err, BTF_EINVAL, "train: no MPI in this build");
+}
+int btf_mpi_wlra_comm(btf_wlra_comm_t *c, btf_error_t *err)
+{
+  memset(c, 0, sizeof *c);
+  return btf_error_set(err, BTF_EINVAL, "this btf was built without MPI");
 }
 #endif

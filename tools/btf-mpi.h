@@ -22,4 +22,11 @@ void btf_mpi_stop(void);
 int btf_mpi_train_gather(void *user, int n, btf_train_mat_t *mats, int rc_local,
                          btf_error_t *err);
 
+/* The hooks of one material's fit over every rank of MPI_COMM_WORLD
+ * (solver.h btf_wlra_comm_t): the blocks gathered with MPI_Allgatherv
+ * after an MPI_Allreduce that agrees on failure, and sums in rank order
+ * over an MPI_Allgather, so every rank holds the same bits. rank and size
+ * are the job's. Without MPI: BTF_EINVAL. */
+int btf_mpi_wlra_comm(btf_wlra_comm_t *c, btf_error_t *err);
+
 #endif

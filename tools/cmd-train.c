@@ -32,7 +32,7 @@ static int train_main(int argc, char **argv, int mpi_rank, int mpi_size)
 {
   const char *db_dir = NULL, *out = NULL, *method = "fast", *cls = NULL, *trace = NULL;
   const char *exclude[MAX_EXCLUDE + 1] = {0};
-  int n_ex = 0, rank = 0, dims = 0, iters = 0, weights = 2;
+  int n_ex = 0, rank = 0, dims = 0, iters = 0, weights = 2, split = 0;
   double tol = -1, noise = 0;
   uint64_t seed = 1;
   static const struct option opts[] = {
@@ -43,7 +43,7 @@ static int train_main(int argc, char **argv, int mpi_rank, int mpi_size)
     {"tol", required_argument, 0, 't'},     {"seed", required_argument, 0, 's'},
     {"trace-dir", required_argument, 0, 'T'}, {"weights", required_argument, 0, 'w'},
     {"noise-floor", required_argument, 0, 'n'}, {"help", no_argument, 0, 'h'},
-    {0, 0, 0, 0}};
+    {"split", no_argument, 0, 'S'},         {0, 0, 0, 0}};
   int ch;
   while ((ch = getopt_long(argc, argv, "D:c:d:o:m:x:C:i:t:s:T:w:n:h", opts, NULL)) != -1) {
     switch (ch) {
@@ -63,11 +63,12 @@ static int train_main(int argc, char **argv, int mpi_rank, int mpi_size)
     case 'T': trace = optarg; break;
     case 'w': if (btf_opt_weights(optarg, &weights)) return 2; break;
     case 'n': if (btf_opt_double("--noise-floor", optarg, 0, 1e30, &noise)) return 2; break;
+    case 'S': split = 1; break;
     case 'h':
       printf("usage: btf train --db DIR --out basis.exr [--rank c] [--dims d]\n"
              "                 [--method reference|fast|logsvd] [--exclude NAME]... [--class C]\n"
              "                 [--iters N] [--tol T] [--seed S] [--trace-dir DIR]\n"
-             "                 [--weights auto|robust|data] [--noise-floor X]\n"
+             "                 [--weights auto|robust|data] [--noise-floor X] [--split]\n"
              "  --rank, --dims  per-material rank c and merged columns d [rig preset's]\n"
              "  --method        reference: the paper's ALS; fast: batched Grams [fast];\n"
              "                  logsvd: the log-mapped SVD baseline (Nielsen et al. 2015)\n"
@@ -82,7 +83,9 @@ static int train_main(int argc, char **argv, int mpi_rank, int mpi_size)
              "                  darkest entries, at least 1e-3 x the median]\n"
              "Under mpirun (a build with the mpi feature) the materials are spread over\n"
              "the ranks, rank 0 merges them and writes the basis: the file one process\n"
-             "writes, bit for bit.\n");
+             "writes, bit for bit. With --split every material's fit is spread over all\n"
+             "the ranks instead (texel columns for the V step, light-view rows for the U\n"
+             "step; docs/mpi.md): any number of ranks, the same fit within 1e-6.\n");
       return 0;
     default: return 2;
     }
@@ -127,13 +130,21 @@ static int train_main(int argc, char **argv, int mpi_rank, int mpi_size)
     btf_db_free(&db);
     return 1;
   }
-  if (mpi_size > db.n) {
+  if (split && (m != 1 || mpi_size < 2)) {
+    fprintf(stderr, "btf train: --split needs --method fast and mpirun with 2 or more ranks\n");
+    btf_db_free(&db);
+    return 2;
+  }
+  if (mpi_size > db.n && !split) {
     fprintf(stderr, "btf train: %d ranks for %d materials: use at most %d\n", mpi_size, db.n,
             db.n);
     btf_db_free(&db);
     return 2;
   }
-  if (mpi_size > 1)
+  if (split)
+    fprintf(stderr, "btf train: rank %d of %d: a share of every material's fit, %d from %s, c "
+            "= %d, d = %d\n", mpi_rank, mpi_size, db.n, db_dir, rank, dims);
+  else if (mpi_size > 1)
     fprintf(stderr, "btf train: rank %d of %d: materials %d, %d + %d, ... of %d from %s, method "
             "%s, c = %d, d = %d\n", mpi_rank, mpi_size, mpi_rank, mpi_rank, mpi_size, db.n,
             db_dir, method, rank, dims);
@@ -168,12 +179,16 @@ static int train_main(int argc, char **argv, int mpi_rank, int mpi_size)
     to.rank = mpi_rank;
     to.n_ranks = mpi_size;
     to.gather = mpi_size > 1 ? btf_mpi_train_gather : NULL;
-    rc = btf_train_db(&db, &to, &f, NULL, &err);
+    btf_wlra_comm_t comm;
+    rc = split ? btf_mpi_wlra_comm(&comm, &err) : 0;
+    if (split) to.split = &comm;
+    if (!rc) rc = btf_train_db(&db, &to, &f, NULL, &err);
   }
   btf_db_free(&db);
   if (!rc && mpi_rank != 0) {
-    fprintf(stderr, "btf train: rank %d: its fits went to rank 0 in %.1f s\n", mpi_rank,
-            btf_now_s() - t0);
+    fprintf(stderr, split ? "btf train: rank %d: its shares of the fits done in %.1f s\n"
+                          : "btf train: rank %d: its fits went to rank 0 in %.1f s\n",
+            mpi_rank, btf_now_s() - t0);
     return 0;
   }
   if (!rc) {

@@ -15,6 +15,7 @@ solver_tests = {
   'recon-stability' : 'stability',
   'recon-properties' : 'properties',
   'noise-floor' : 'unit',
+  'wlra-split' : 'unit',
 }
 foreach t, suite : solver_tests
   test(t, executable('test-' + t, 'test-' + t + '.c',
