@@ -304,9 +304,16 @@ int btf_simscan_calibrate(const btf_rig_t *rig, const btf_cam_model_t *cam,
     tab.k[tab.n_k] = sched->n_steps, tab.e0k[tab.n_k] = e[0], tab.r0k[tab.n_k] = r[0];
     tab.n_k++;
     tab.e0 = e[0], tab.r0 = r[0];
+    /* with a cut, a sample the budget left at the default's steps (a dark
+     * one) is not a point of this schedule's slope: btfd reads such a scan
+     * with the default schedule's calibration (daemon/solver-thread.c
+     * est_for). Unless every sample was left there. */
+    int beyond = 0;
+    for (int k = 1; k < N; k++) beyond += !cut || kept[k] > cut->n_min;
     for (int k = 1; k < N; k++) {
       const btf_logest_t at = btf_logest_at(&tab, kept[k]);
-      ae[k] = at.e0, ar[k] = at.r0;
+      const int use = !beyond || !cut || kept[k] > cut->n_min;
+      ae[k] = use ? at.e0 : NAN, ar[k] = use ? at.r0 : NAN;
     }
     rc = btf_logest_fit_anchored(e[0], r[0], r + 1, e + 1, ae + 1, ar + 1, N - 1, est, err);
   }

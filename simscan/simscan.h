@@ -91,7 +91,9 @@ int btf_simscan_cut_steps(const btf_simscan_cut_t *cut, const btf_schedule_t *ca
  * (btf_simscan_cut_steps) and fitted on the steps it kept; each
  * calibration sample's c is then against the reference at its own step
  * count (btf_logest_fit_anchored), and the reference's prefixes include
- * cut->n_min and its own cut. Why: a fallback union runs only as far as
+ * cut->n_min and its own cut. A sample the budget left at n_min steps
+ * carries no slope (btfd reads such a scan with the default schedule's
+ * calibration), unless every sample was left there. Why: a fallback union runs only as far as
  * its budget, 26-38 of 72 steps at `small`; calibrated on the whole union,
  * the estimate of a cut scan read 0.29-0.74x its true log-RMSE
  * (docs/eval-small-fallback). */

@@ -13,7 +13,8 @@
  *    time is within the budget (end times from the timing model);
  *  - a budget no scan reaches calibrates exactly as no cut; a budget below
  *    the default's time fits every calibration sample on the default's
- *    steps, and c is the geometric mean of each point's c
+ *    steps; a budget between leaves the samples cut at the default's steps
+ *    out of the slope; and c is the geometric mean of each point's c
  *    against the reference at those steps, worked out here from the
  *    formula (solver.h btf_logest_t). */
 #include "check.h"
@@ -183,6 +184,37 @@ int main(void)
   CHECK_MSG(used >= 1, "no calibration sample at the cut is worse than the reference");
   CHECK(e_def.n_cal == used);
   CHECK_NEAR(e_def.c, exp(acc / used), 1e-9 * e_def.c);
+
+  /* a budget between: the points the budget left at the default's steps
+   * carry no slope (btfd reads those scans with the default's
+   * calibration), unless all were left there; each other point against the
+   * reference's prefixes, interpolated here by hand */
+  btf_logest_t e_mid;
+  btf_simscan_point_t pm[BTF_SIMSCAN_NCAL + 1];
+  cut.budget_s = end[n_def + 5];
+  CHECK(btf_simscan_calibrate(&rig, &cam, &pl.expo, &lb, &fo, &un, &cut, &L[0], NULL, 1, 9, 0,
+                              &e_mid, pm, &e) == 0);
+  int beyond = 0;
+  for (int i = 1; i <= BTF_SIMSCAN_NCAL; i++) beyond += pm[i].steps > n_def;
+  acc = 0, used = 0;
+  for (int i = 1; i <= BTF_SIMSCAN_NCAL; i++) {
+    if (beyond && pm[i].steps <= n_def) continue;
+    int j = 0;
+    while (j + 1 < e_mid.n_k && e_mid.k[j + 1] <= pm[i].steps) j++;
+    double ae = e_mid.e0k[j], ar = e_mid.r0k[j];
+    if (j + 1 < e_mid.n_k && pm[i].steps > e_mid.k[j]) {
+      const double t = (double)(pm[i].steps - e_mid.k[j]) / (e_mid.k[j + 1] - e_mid.k[j]);
+      ae += t * (e_mid.e0k[j + 1] - ae), ar += t * (e_mid.r0k[j + 1] - ar);
+    }
+    if (pm[i].r < BTF_LOGEST_MIN_SPREAD * ar || pm[i].e < BTF_LOGEST_MIN_SPREAD * ae) continue;
+    acc += 0.5 * log((pm[i].e * pm[i].e - ae * ae) / (pow(pm[i].r, b2) - pow(ar, b2)));
+    used++;
+  }
+  fprintf(stderr, "budget %.0f s: calibration samples at %d, %d, %d steps, %d of them past the "
+          "default's %d; c %.3f from %d\n", cut.budget_s, pm[1].steps, pm[2].steps, pm[3].steps,
+          beyond, n_def, e_mid.c, e_mid.n_cal);
+  CHECK(e_mid.n_cal == used);
+  if (used) CHECK_NEAR(e_mid.c, exp(acc / used), 1e-9 * e_mid.c);
 
   btf_sched_free(&fb), btf_sched_free(&un), btf_sched_free(&def);
   btf_logbasis_free(&lb);
