@@ -612,7 +612,7 @@ static int prepare(const float *D, int m, int n, const btf_wlra_opts_t *o,
 /* ---- one material over processes (solver.h btf_wlra_comm_t) -------------- */
 typedef struct {
   const btf_wlra_comm_t *cm;
-  int *row_off, *col_off; /* size + 1 each: the even blocks */
+  int *row_off, *col_off; /* size + 1 each: each process's whole Gram blocks */
   double *Vt;             /* n x c: V's columns as rows, what the gather moves */
 } dist_t;
 
@@ -645,6 +645,15 @@ static int dist_init(dist_t *d, const btf_wlra_comm_t *cm, int m, int n, int c)
     d->col_off[p] = (int)(q < n ? q : n);
   }
   return 0;
+}
+
+/* rc agreed over the processes: this one's, or BTF_EIO when another's
+ * failed (its own output says why) */
+static int agree(const btf_wlra_comm_t *cm, int rc)
+{
+  double bad = rc != 0;
+  const int rs = cm->sum(cm->user, &bad, 1);
+  return rc ? rc : rs ? rs : bad > 0 ? BTF_EIO : 0;
 }
 
 /* this process's columns of V (c x n) to every process; rc as the hook's */
@@ -732,8 +741,12 @@ static int wlra_train(const float *D, int n_lv, int n_tx, const btf_wlra_opts_t 
   dist_t dd = {0}, *dp = NULL;
   /* the processes' blocks: columns for the V step, rows for the U step */
   int i0 = 0, i1 = m, j0 = 0, j1 = n;
-  if (!U || !V || (rounds && !S) || (cm && dist_init(&dd, cm, m, n, c))) {
-    rc = btf_error_set(err, BTF_ENOMEM, "wlra: out of memory (U, V, scales)");
+  rc = !U || !V || (rounds && !S) || (cm && dist_init(&dd, cm, m, n, c)) ? BTF_ENOMEM : 0;
+  /* over processes every one leaves together, so none waits on this one */
+  if (cm) rc = agree(cm, rc);
+  if (rc) {
+    btf_error_set(err, rc, rc == BTF_ENOMEM ? "wlra: out of memory (U, V, scales)"
+                                            : "wlra: another process failed");
     goto fail;
   }
   if (cm) {
@@ -748,7 +761,9 @@ static int wlra_train(const float *D, int n_lv, int n_tx, const btf_wlra_opts_t 
   int round = 0, since = 0;
   const int fast = o->method == BTF_WLRA_FAST;
   if (fast) {
-    if ((rc = btf_wlra__fast_init(&P, c, o->seed, U, V))) {
+    rc = btf_wlra__fast_init(&P, c, o->seed, U, V);
+    if (cm) rc = agree(cm, rc);
+    if (rc) {
       btf_error_set(err, rc, "wlra: initialisation failed");
       goto fail;
     }
