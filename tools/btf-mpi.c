@@ -2,6 +2,7 @@
  * Without BTF_HAVE_MPI only the refusal. */
 #include "tools/btf-mpi.h"
 
+#include <limits.h>
 #include <stdlib.h>
 #include <string.h>
 
@@ -127,6 +128,65 @@ int btf_mpi_train_gather(void *user, int n, btf_train_mat_t *mats, int rc_local,
   return rc;
 }
 
+int btf_mpi_agree(int rc_local, btf_error_t *err)
+{
+  int rank, size;
+  MPI_Comm_rank(MPI_COMM_WORLD, &rank);
+  MPI_Comm_size(MPI_COMM_WORLD, &size);
+  int mine = rc_local ? rank : size, first = size;
+  if (MPI_Allreduce(&mine, &first, 1, MPI_INT, MPI_MIN, MPI_COMM_WORLD) != MPI_SUCCESS)
+    return btf_error_set(err, BTF_EIO, "MPI_Allreduce failed");
+  if (first == size) return 0;
+  return rc_local ? rc_local
+                  : btf_error_set(err, BTF_EIO, "rank %d of %d failed (its output says why)",
+                                  first, size);
+}
+
+int btf_mpi_gather_bytes(const void *mine, size_t n, void **all, size_t *n_all, int rc_local,
+                         btf_error_t *err)
+{
+  *all = NULL, *n_all = 0;
+  int rank, size;
+  MPI_Comm_rank(MPI_COMM_WORLD, &rank);
+  MPI_Comm_size(MPI_COMM_WORLD, &size);
+  if (n > (size_t)INT_MAX && !rc_local)
+    rc_local = btf_error_set(err, BTF_ERANGE, "gather: %zu bytes on rank %d", n, rank);
+  int rc = btf_mpi_agree(rc_local, err);
+  if (rc) return rc;
+  int cnt = (int)n, *cnts = NULL, *dsp = NULL;
+  if (rank == 0) {
+    cnts = malloc(sizeof(int) * (size_t)size);
+    dsp = malloc(sizeof(int) * (size_t)size);
+  }
+  rc = rank == 0 && (!cnts || !dsp) ? btf_error_set(err, BTF_ENOMEM, "gather: out of memory") : 0;
+  if ((rc = btf_mpi_agree(rc, err))) {
+    free(cnts), free(dsp);
+    return rc;
+  }
+  MPI_Gather(&cnt, 1, MPI_INT, cnts, 1, MPI_INT, 0, MPI_COMM_WORLD);
+  char *buf = NULL;
+  if (rank == 0) {
+    size_t tot = 0;
+    for (int p = 0; p < size; p++) dsp[p] = (int)tot, tot += (size_t)cnts[p];
+    if (tot > (size_t)INT_MAX)
+      rc = btf_error_set(err, BTF_ERANGE, "gather: %zu bytes in all", tot);
+    else if (!(buf = malloc(tot ? tot : 1)))
+      rc = btf_error_set(err, BTF_ENOMEM, "gather: out of memory for %zu bytes", tot);
+    *n_all = tot;
+  }
+  if ((rc = btf_mpi_agree(rc, err))) {
+    free(cnts), free(dsp), free(buf);
+    *n_all = 0;
+    return rc;
+  }
+  rc = MPI_Gatherv(mine, cnt, MPI_BYTE, buf, cnts, dsp, MPI_BYTE, 0, MPI_COMM_WORLD) ==
+               MPI_SUCCESS ? 0 : btf_error_set(err, BTF_EIO, "MPI_Gatherv failed");
+  free(cnts), free(dsp);
+  if (rc) free(buf), buf = NULL, *n_all = 0;
+  *all = buf;
+  return rc;
+}
+
 static int wlra_gather(void *user, double *X, int row_len, const int *off, int rc_local)
 {
   (void)user;
@@ -216,5 +276,22 @@ int btf_mpi_wlra_comm(btf_wlra_comm_t *c, btf_error_t *err)
 {
   memset(c, 0, sizeof *c);
   return btf_error_set(err, BTF_EINVAL, "this btf was built without MPI");
+}
+
+int btf_mpi_agree(int rc_local, btf_error_t *err)
+{
+  (void)err;
+  return rc_local;
+}
+
+int btf_mpi_gather_bytes(const void *mine, size_t n, void **all, size_t *n_all, int rc_local,
+                         btf_error_t *err)
+{
+  *all = NULL, *n_all = 0;
+  if (rc_local) return rc_local;
+  if (!(*all = malloc(n ? n : 1))) return btf_error_set(err, BTF_ENOMEM, "out of memory");
+  if (n) memcpy(*all, mine, n);
+  *n_all = n;
+  return 0;
 }
 #endif

@@ -22,6 +22,16 @@ void btf_mpi_stop(void);
 int btf_mpi_train_gather(void *user, int n, btf_train_mat_t *mats, int rc_local,
                          btf_error_t *err);
 
+/* 0 on every rank when every rank's rc_local is 0; otherwise each rank
+ * returns its own code, or BTF_EIO naming the first failed rank (its own
+ * output says why). Without MPI: rc_local. */
+int btf_mpi_agree(int rc_local, btf_error_t *err);
+/* Every rank's n bytes at mine, concatenated in rank order into *all on
+ * rank 0 (malloc'd, *n_all bytes; NULL and 0 elsewhere), after the ranks
+ * agree on rc_local as btf_mpi_agree does. */
+int btf_mpi_gather_bytes(const void *mine, size_t n, void **all, size_t *n_all, int rc_local,
+                         btf_error_t *err);
+
 /* The hooks of one material's fit over every rank of MPI_COMM_WORLD
  * (solver.h btf_wlra_comm_t): the blocks gathered with MPI_Allgatherv
  * after an MPI_Allreduce that agrees on failure, and sums in rank order

@@ -6,6 +6,7 @@
  * eval-private.h is what the three files share.
  */
 #include "tools/eval-private.h"
+#include "tools/btf-mpi.h"
 #include "tools/eval-classes.h"
 #include "tools/eval-unknown.h"
 #include "tools/plot.h"
@@ -18,6 +19,7 @@
 #include <stdlib.h>
 #include <string.h>
 #include <stdarg.h>
+#include <stddef.h>
 #include <sys/stat.h>
 #include <unistd.h>
 
@@ -371,7 +373,132 @@ static void usage(FILE *f)
           "               built-in class per fold, fitted on each class's log basis (classes.md)\n");
 }
 
+static int eval_main(int argc, char **argv, int mpi_rank, int mpi_size);
+
+/* ---- folds over MPI ranks ------------------------------------------------
+ * Under mpirun rank r runs the folds f with f % size == r; each fold is
+ * seeded by itself alone, so its rows are the ones one process makes. At
+ * the end every rank's rows (plain structs, sent as bytes) come to rank 0,
+ * which puts them in fold order, as one process appends them, and writes
+ * the reports. */
+
+/* n items of `size` bytes at *items (malloc'd, *n of them), every rank's
+ * concatenated on rank 0 and put in fold order (the int at fold_off in
+ * each item), the order within a fold kept; cap > 0: at most cap kept, as
+ * one process stops appending there. Other ranks: *items untouched. */
+static int merge_items(void **items, int *n, size_t size, size_t fold_off, int folds, int cap,
+                       int rank, int rc_local, btf_error_t *err)
+{
+  void *all = NULL;
+  size_t n_all = 0;
+  int rc = btf_mpi_gather_bytes(*items, (size_t)*n * size, &all, &n_all, rc_local, err);
+  if (rc || rank) return rc;
+  const size_t cnt = n_all / size;
+  char *sorted = malloc(n_all ? n_all : 1);
+  if (!sorted) {
+    free(all);
+    return btf_error_set(err, BTF_ENOMEM, "eval: out of memory merging the ranks' rows");
+  }
+  size_t k = 0;
+  for (int f = 0; f < folds; f++)
+    for (size_t i = 0; i < cnt; i++) {
+      int fi;
+      memcpy(&fi, (char *)all + i * size + fold_off, sizeof fi);
+      if (fi != f || (cap > 0 && k == (size_t)cap)) continue;
+      memcpy(sorted + k * size, (char *)all + i * size, size);
+      k++;
+    }
+  free(all);
+  free(*items);
+  *items = sorted;
+  *n = (int)k;
+  return 0;
+}
+
+/* a fixed array of a struct into a malloc'd one and back, for merge_items */
+static int merge_fixed(void *arr, int *n, size_t size, size_t fold_off, int folds, int cap,
+                       int rank, int rc_local, btf_error_t *err)
+{
+  void *tmp = malloc((size_t)(*n ? *n : 1) * size);
+  if (!tmp && !rc_local) rc_local = btf_error_set(err, BTF_ENOMEM, "eval: out of memory");
+  if (tmp) memcpy(tmp, arr, (size_t)*n * size);
+  int m = tmp ? *n : 0;
+  int rc = merge_items(&tmp, &m, size, fold_off, folds, cap, rank, rc_local, err);
+  if (!rc && !rank) {
+    memcpy(arr, tmp, (size_t)m * size);
+    *n = m;
+  }
+  free(tmp);
+  return rc;
+}
+
+static int mpi_merge(rows_t *R, btf_unk_t *u, btf_ecl_t *ecl, int folds, int rank, int size,
+                     int rc_local, btf_error_t *err)
+{
+  void *p = R->r;
+  int rc = merge_items(&p, &R->n, sizeof(row_t), offsetof(row_t, fold), folds, 0, rank,
+                       rc_local, err);
+  R->r = p, R->cap = R->n;
+  p = u->r;
+  if (!rc)
+    rc = merge_items(&p, &u->n, sizeof(btf_unk_row_t), offsetof(btf_unk_row_t, fold), folds, 0,
+                     rank, 0, err);
+  u->r = p, u->cap = u->n;
+  p = ecl->r;
+  if (!rc)
+    rc = merge_items(&p, &ecl->n, sizeof(btf_ecl_row_t), offsetof(btf_ecl_row_t, fold), folds,
+                     0, rank, 0, err);
+  ecl->r = p, ecl->cap = ecl->n;
+  if (!rc)
+    rc = merge_fixed(u->stop, &u->n_stop, sizeof u->stop[0], offsetof(btf_unk_stop_t, fold),
+                     folds, BTF_UNK_MAX_STOP, rank, 0, err);
+  if (!rc)
+    rc = merge_fixed(u->ext, &u->n_ext, sizeof u->ext[0], offsetof(btf_unk_row_t, fold), folds,
+                     BTF_UNK_MAX_EXT, rank, 0, err);
+  if (!rc)
+    rc = merge_fixed(u->fb, &u->n_fb, sizeof u->fb[0], offsetof(btf_unk_row_t, fold), folds,
+                     BTF_UNK_MAX_EXT, rank, 0, err);
+  /* the calibration points with their folds, as one struct */
+  typedef struct {
+    int fold;
+    btf_simscan_point_t pt;
+  } cal_t;
+  cal_t cal[BTF_UNK_MAX_CAL];
+  int n_cal = u->n_cal;
+  for (int i = 0; i < n_cal; i++) cal[i].fold = u->cal_fold[i], cal[i].pt = u->cal[i];
+  if (!rc)
+    rc = merge_fixed(cal, &n_cal, sizeof cal[0], offsetof(cal_t, fold), folds, BTF_UNK_MAX_CAL,
+                     rank, 0, err);
+  if (!rc && !rank) {
+    for (int i = 0; i < n_cal; i++) u->cal_fold[i] = cal[i].fold, u->cal[i] = cal[i].pt;
+    u->n_cal = n_cal;
+  }
+  /* each fold's calibration from the rank that ran it */
+  void *all = NULL;
+  size_t n_all = 0;
+  if (!rc) rc = btf_mpi_gather_bytes(u->est, sizeof u->est, &all, &n_all, 0, err);
+  if (!rc && !rank && n_all == (size_t)size * sizeof u->est)
+    for (int f = 0; f < folds && f < BTF_UNK_MAX_FOLDS; f++)
+      memcpy(&u->est[f], (char *)all + (size_t)(f % size) * sizeof u->est + f * sizeof u->est[0],
+             sizeof u->est[0]);
+  free(all);
+  return rc;
+}
+
 int cmd_eval(int argc, char **argv)
+{
+  int mpi_rank, mpi_size;
+  btf_error_t err = {0};
+  if (btf_mpi_start(&argc, &argv, &mpi_rank, &mpi_size, &err)) {
+    fprintf(stderr, "btf eval: %s\n", err.msg);
+    return 1;
+  }
+  int rc = eval_main(argc, argv, mpi_rank, mpi_size);
+  btf_mpi_stop();
+  return rc;
+}
+
+static int eval_main(int argc, char **argv, int mpi_rank, int mpi_size)
 {
   const char *preset = NULL, *db_dir = NULL, *out = NULL;
   int folds = 0, noise_free = 0, unknown_only = 0, classes = 0, fallback_only = 0;
@@ -458,8 +585,10 @@ int cmd_eval(int argc, char **argv)
   if (!db_dir) {
     eval_pathf(dbbuf, sizeof dbbuf, "%s/db", out);
     db_dir = dbbuf;
-    /* the class's database, and with --classes the other classes' beside it */
-    for (int k = 0; k < (classes ? BTF_ECL_NCLASS : 1); k++) {
+    /* the class's database, and with --classes the other classes' beside it;
+     * under mpirun rank 0 writes it and the others wait for it */
+    int src = 0;
+    for (int k = 0; k < (classes ? BTF_ECL_NCLASS : 1) && mpi_rank == 0 && !src; k++) {
       const char *kc = k ? btf_ecl_class[k] : cls;
       const int want = btf_sim_class_default_count(kc);
       btf_db_t have = {0};
@@ -468,11 +597,13 @@ int cmd_eval(int argc, char **argv)
       if (enough) continue;
       fprintf(stderr, "btf eval: synthesising %d %s samples (%s) into %s\n", want, kc, preset,
               db_dir);
-      if (btf_sim_synth_db(db_dir, &rig, kc, want, seed, BTF_PIXEL_FLOAT, &err)) {
-        fprintf(stderr, "btf eval: %s\n", err.msg);
-        btf_rig_free(&rig);
-        return 1;
-      }
+      src = btf_sim_synth_db(db_dir, &rig, kc, want, seed, BTF_PIXEL_FLOAT, &err);
+    }
+    if (mpi_size > 1) src = btf_mpi_agree(src, &err);
+    if (src) {
+      fprintf(stderr, "btf eval: %s\n", err.msg);
+      btf_rig_free(&rig);
+      return 1;
     }
   }
   if (btf_db_list(db_dir, cls, NULL, &all, &err)) {
@@ -535,6 +666,9 @@ int cmd_eval(int argc, char **argv)
                   "K sweep of %d codes (%d circulant, %d arcs) + %s\n",
           preset, where, all.n, cls, db_dir, folds, ns[0], ns[1], ns[2], nK, nKc, nK - nKc,
           smat.name);
+  if (mpi_size > 1)
+    fprintf(stderr, "btf eval: rank %d of %d: folds %d, %d + %d, ... of %d\n", mpi_rank,
+            mpi_size, mpi_rank, mpi_rank, mpi_size, folds);
 
   rows_t R = {0};
   btf_unk_t unk = {0};
@@ -560,12 +694,28 @@ int cmd_eval(int argc, char **argv)
   /* work units for the ETA: training dominates */
   double per_fold = unknown_only || classes ? 40 + 2 + 20
                                  : 40 + 2 + 2 + 2 + N_NS * (5 + 2 * nK + 1) + (leather ? 20 : 0);
-  btf_progress_begin(&c.prog, "eval", folds * per_fold);
+  /* --classes holds out fold f's sample f % count of each other class, and
+   * caches the basis trained without it: two ranks would write one file
+   * at once once folds pass a class's count */
+  for (int k = 1; classes && mpi_size > 1 && k < BTF_ECL_NCLASS; k++) {
+    btf_db_t kd = {0};
+    if (!btf_db_list(db_dir, btf_ecl_class[k], NULL, &kd, NULL) && folds > kd.n) {
+      fprintf(stderr, "btf eval: --classes under mpirun: %d folds for %d %s samples; use at "
+              "most %d, or run it in one process\n", folds, kd.n, btf_ecl_class[k], kd.n);
+      btf_db_free(&kd);
+      return 2;
+    }
+    btf_db_free(&kd);
+  }
+  int my_folds = 0;
+  for (int f = 0; f < folds; f++) my_folds += f % mpi_size == mpi_rank;
+  btf_progress_begin(&c.prog, "eval", my_folds * per_fold);
   char holds[1024] = "";
   for (int f = 0; f < folds && !rc; f++) {
     int h = hold_idx[f];
     const char *hold = all.name[h];
     snprintf(holds + strlen(holds), sizeof holds - strlen(holds), "%s%s", f ? ", " : "", hold);
+    if (f % mpi_size != mpi_rank) continue; /* another rank's */
     const char *ex[2] = {hold, NULL};
     btf_db_t train;
     if ((rc = btf_db_list(db_dir, cls, ex, &train, &err))) break;
@@ -890,13 +1040,13 @@ int cmd_eval(int argc, char **argv)
                                        &unk, &err);
       btf_sched_free(&fsch);
       if (have_fb) btf_code_free(&fb);
-      if (!rc) rc = btf_eval_unknown_write(out, &unk, &err);
+      if (!rc && mpi_size == 1) rc = btf_eval_unknown_write(out, &unk, &err);
       step_done(&c, 20);
       btf_sched_free(&lsch);
       free(ls);
       btf_sched_free(&dsch);
     }
-    if (!rc && f + 1 < folds && !unknown_only && !classes)
+    if (!rc && f + 1 < folds && !unknown_only && !classes && mpi_size == 1)
       rc = eval_write_outputs(out, preset, f + 1, folds, holds, &R, ns, btf_now_s() - t_start,
                          noise_free, &err);
     btf_free(c.V);
@@ -909,6 +1059,18 @@ int cmd_eval(int argc, char **argv)
     btf_db_free(&train);
   }
   btf_progress_end(&c.prog);
+  if (mpi_size > 1) {
+    /* every rank's rows to rank 0, in fold order; the failed rank's reason
+     * is in its own output */
+    int mr = mpi_merge(&R, &unk, &ecl, folds, mpi_rank, mpi_size, rc, &err);
+    if (!rc) rc = mr;
+    if (!rc && mpi_rank) {
+      fprintf(stderr, "btf eval: rank %d: its %d fold(s) went to rank 0 in %.1f s\n", mpi_rank,
+              my_folds, btf_now_s() - t_start);
+      goto done;
+    }
+    if (!rc && leather && !classes) rc = btf_eval_unknown_write(out, &unk, &err);
+  }
   if (!rc) {
     if (classes)
       rc = btf_eval_classes_write(out, preset, &ecl, &err);
@@ -924,6 +1086,7 @@ int cmd_eval(int argc, char **argv)
     if (md) fclose(md);
   }
   if (rc) fprintf(stderr, "btf eval: %s\n", err.msg[0] ? err.msg : btf_strerror(rc));
+done:
   free(R.r);
   btf_eval_unknown_free(&unk);
   btf_eval_classes_free(&ecl);

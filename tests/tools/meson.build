@@ -45,10 +45,13 @@ if is_variable('btf_man')
 endif
 test('man-completion', find_program('man-completion.sh'), args : man_args, suite : 'unit',
      timeout : 60)
-# `btf train` under mpirun -np 2 and -np 3 on loopback (the mpi feature).
+# `btf train` under mpirun -np 2 and -np 3, `btf eval`'s folds over 2 ranks,
+# on loopback (the mpi feature).
 # Its own suite, so the sanitizer pass leaves it out: OpenMPI's start-up
 # keeps allocations LeakSanitizer would report as ours.
 if mpi_dep.found()
   test('mpi-train', find_program('mpi-train.sh'), args : [btf_exe], suite : 'mpi',
        timeout : 300)
+  test('mpi-eval', find_program('mpi-eval.sh'), args : [btf_exe], suite : 'mpi',
+       timeout : 400)
 endif
