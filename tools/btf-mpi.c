@@ -35,6 +35,20 @@ void btf_mpi_stop(void)
   started = 0;
 }
 
+int btf_mpi_agree(int rc_local, btf_error_t *err)
+{
+  int rank, size;
+  MPI_Comm_rank(MPI_COMM_WORLD, &rank);
+  MPI_Comm_size(MPI_COMM_WORLD, &size);
+  int mine = rc_local ? rank : size, first = size;
+  if (MPI_Allreduce(&mine, &first, 1, MPI_INT, MPI_MIN, MPI_COMM_WORLD) != MPI_SUCCESS)
+    return btf_error_set(err, BTF_EIO, "MPI_Allreduce failed");
+  if (first == size) return 0;
+  return rc_local ? rc_local
+                  : btf_error_set(err, BTF_EIO, "rank %d of %d failed (its output says why)",
+                                  first, size);
+}
+
 enum { TAG_HEAD = 0, TAG_U, TAG_S, TAG_MASK, TAG_META, N_TAGS };
 
 int btf_mpi_train_gather(void *user, int n, btf_train_mat_t *mats, int rc_local,
@@ -44,15 +58,8 @@ int btf_mpi_train_gather(void *user, int n, btf_train_mat_t *mats, int rc_local,
   int rank, size;
   MPI_Comm_rank(MPI_COMM_WORLD, &rank);
   MPI_Comm_size(MPI_COMM_WORLD, &size);
-  /* the lowest failed rank, or size when none failed */
-  int mine = rc_local ? rank : size, first = size;
-  if (MPI_Allreduce(&mine, &first, 1, MPI_INT, MPI_MIN, MPI_COMM_WORLD) != MPI_SUCCESS)
-    return btf_error_set(err, BTF_EIO, "train: MPI_Allreduce failed");
-  if (first < size)
-    return rc_local ? rc_local
-                    : btf_error_set(err, BTF_EIO, "train: rank %d of %d failed (its output says "
-                                    "why)", first, size);
-  int rc = 0;
+  int rc = btf_mpi_agree(rc_local, err);
+  if (rc) return rc;
   for (int i = 0; i < n; i++) {
     const int owner = i % size;
     if (owner == 0 || (rank != 0 && rank != owner)) continue;
@@ -126,20 +133,6 @@ int btf_mpi_train_gather(void *user, int n, btf_train_mat_t *mats, int rc_local,
                                      "JSON", m->name, owner);
   }
   return rc;
-}
-
-int btf_mpi_agree(int rc_local, btf_error_t *err)
-{
-  int rank, size;
-  MPI_Comm_rank(MPI_COMM_WORLD, &rank);
-  MPI_Comm_size(MPI_COMM_WORLD, &size);
-  int mine = rc_local ? rank : size, first = size;
-  if (MPI_Allreduce(&mine, &first, 1, MPI_INT, MPI_MIN, MPI_COMM_WORLD) != MPI_SUCCESS)
-    return btf_error_set(err, BTF_EIO, "MPI_Allreduce failed");
-  if (first == size) return 0;
-  return rc_local ? rc_local
-                  : btf_error_set(err, BTF_EIO, "rank %d of %d failed (its output says why)",
-                                  first, size);
 }
 
 int btf_mpi_gather_bytes(const void *mine, size_t n, void **all, size_t *n_all, int rc_local,

@@ -130,21 +130,32 @@ static int file_starts(const char *dir, const char *name, const char *magic, siz
  * and 100x darker leathers fitted at their own level. */
 enum { U_FOLD, U_HOLD, U_SAMPLE, U_SET, U_NS, U_RIG, U_RETAKES, U_SAT, U_LOG, U_MREL, U_LOG6,
        U_MREL6, U_LEVEL, U_HELD, U_EST, U_CLAMP, U_UNCONV, U_VERDICT, U_WARN, NU };
-static void check_unknown(const char *out, int folds)
+/* OUT/name's header line into head and up to 64 rows of nf fields into r;
+ * returns the rows read (-1: no file) */
+static int read_csv(const char *out, const char *name, char *head, size_t hlen, row_t *r,
+                    int nf)
 {
   char p[4400], line[4096];
-  snprintf(p, sizeof p, "%s/unknown.csv", out);
+  snprintf(p, sizeof p, "%s/%s", out, name);
   FILE *f = fopen(p, "r");
-  CHECK(f != NULL);
-  if (!f) return;
-  CHECK(fgets(line, sizeof line, f) != NULL);
+  CHECK_MSG(f != NULL, "no %s", p);
+  if (!f) return -1;
+  CHECK(fgets(head, (int)hlen, f) != NULL);
+  int n = 0;
+  while (n < 64 && fgets(line, sizeof line, f)) CHECK(split(line, &r[n++]) == nf);
+  fclose(f);
+  return n;
+}
+
+static void check_unknown(const char *out, int folds)
+{
+  char line[4096];
+  row_t r[64];
+  const int n = read_csv(out, "unknown.csv", line, sizeof line, r, NU);
+  if (n < 0) return;
   CHECK(!strcmp(line, "fold,holdout,sample,set,n_s,rig_time_s,retakes,saturated_frac,log_rmse,"
                       "mean_rel,eq6_log_rmse,eq6_mean_rel,level,heldout_residual,estimate,"
                       "clamped,unconverged,verdict,warnings\n"));
-  row_t r[64];
-  int n = 0;
-  while (n < 64 && fgets(line, sizeof line, f)) CHECK(split(line, &r[n++]) == NU);
-  fclose(f);
   CHECK_MSG(n == 9 * folds, "%d unknown rows for %d folds", n, folds);
   int within = 0, bright = 0, dark = 0;
   for (int i = 0; i < n; i++) {
@@ -186,17 +197,11 @@ static void check_unknown(const char *out, int folds)
  * n_cam) = 16, and 3 x 16 more). */
 static void check_fallback(const char *out, int folds)
 {
-  char p[4400], line[4096];
-  snprintf(p, sizeof p, "%s/fallback.csv", out);
-  FILE *f = fopen(p, "r");
-  CHECK(f != NULL);
-  if (!f) return;
-  CHECK(fgets(line, sizeof line, f) != NULL);
-  CHECK(!strncmp(line, "schedule,fold,holdout,sample,set,n_s,rig_time_s,", 48));
+  char line[4096];
   row_t r[64];
-  int n = 0;
-  while (n < 64 && fgets(line, sizeof line, f)) CHECK(split(line, &r[n++]) == NU + 1);
-  fclose(f);
+  const int n = read_csv(out, "fallback.csv", line, sizeof line, r, NU + 1);
+  if (n < 0) return;
+  CHECK(!strncmp(line, "schedule,fold,holdout,sample,set,n_s,rig_time_s,", 48));
   CHECK_MSG(n == 9 * folds, "%d fallback rows for %d folds", n, folds);
   int within = 0, cut = 0;
   for (int i = 0; i < n; i++) {
