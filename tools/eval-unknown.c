@@ -372,8 +372,10 @@ static int write_fallback(const char *out_dir, const btf_unk_t *u, btf_error_t *
   /* extending with another code: the default, then the fallback's steps */
     fprintf(f, "# Extending the scan with the fallback code (%s)\n\n"
                "The default schedule, then %s steps selected on the fold's basis, as many as "
-               "fit %.0fx the default's predicted rig time (patterns.h btf_sched_append), "
-               "captured and fitted as above, calibrated as btfd calibrates a schedule. "
+               "fit %.0fx the default's predicted rig time (patterns.h btf_plan_fallback), "
+               "captured and fitted as above, calibrated as btfd calibrates the union: at the "
+               "budget's cut, a scan left at the default's steps read with the default's "
+               "calibration. "
                "\"Extends\": btfd's rule, the default scan's verdict reads \"sample outside "
                "the basis\"; \"adaptive\" is then the extended scan's result, else the "
                "default's. \"Meets\" is issue 18's target: log-RMSE at most 2x the in-class "
