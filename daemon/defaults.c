@@ -793,8 +793,9 @@ int btfd_defaults_fallback(const btfd_config_t *cfg, const btf_rig_t *rig,
   memset(est, 0, sizeof *est);
   *default_s = 0;
   if (!cfg->fallback[0]) return btf_error_set(err, BTF_EINVAL, "no fallback code configured");
-  /* the fallback's own planning: its code, sized to the budget, the
-   * scan's rotations */
+  /* the fallback's own planning: its code, FALLBACK_FACTOR x the default's
+   * samples (planned long; the executor's budget decides how many run),
+   * the scan's rotations */
   btfd_config_t fc = *cfg;
   snprintf(fc.code, sizeof fc.code, "%s", cfg->fallback);
   char dir[1200], basis[1300], bright[1300];

@@ -387,17 +387,16 @@ static int subset_rows(const solver_ctx_t *c, int n_sub, float **Y, uint8_t **mk
   return rc;
 }
 
-/* The estimate's calibration for a result of n_steps steps: the fallback
- * union's once one of its added steps is in, the default schedule's until
- * then. A scan whose budget left it at the default's last step has taken
- * exactly the default schedule's frames, which that calibration measured;
- * the union's is calibrated at its budget's cut (simscan.h). */
+/* The estimate's calibration for a result of n_steps steps (solver.h
+ * btf_logest_pick): the fallback union's once one of its added steps is
+ * in, the default schedule's until then. */
 static const btf_logest_t *est_for(btfd_scan_t *s, long n_steps)
 {
   pthread_mutex_lock(&s->mu);
-  const int ext = s->fb_extend && n_steps > s->fb_from;
+  const int extended = s->fb_extend;
   pthread_mutex_unlock(&s->mu);
-  return ext && s->spec.fallback_est.e0 > 0 ? &s->spec.fallback_est : &s->spec.est;
+  return btf_logest_pick(&s->spec.est, extended ? &s->spec.fallback_est : NULL, (int)n_steps,
+                         s->fb_from);
 }
 
 #define EST_BUDGET_S 0.5

@@ -306,8 +306,8 @@ int btf_simscan_calibrate(const btf_rig_t *rig, const btf_cam_model_t *cam,
     tab.e0 = e[0], tab.r0 = r[0];
     /* with a cut, a sample the budget left at the default's steps (a dark
      * one) is not a point of this schedule's slope: btfd reads such a scan
-     * with the default schedule's calibration (daemon/solver-thread.c
-     * est_for). Unless every sample was left there. */
+     * with the default schedule's calibration (solver.h btf_logest_pick).
+     * Unless every sample was left there. */
     int beyond = 0;
     for (int k = 1; k < N; k++) beyond += !cut || kept[k] > cut->n_min;
     for (int k = 1; k < N; k++) {

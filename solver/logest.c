@@ -72,6 +72,12 @@ btf_logest_t btf_logest_at(const btf_logest_t *m, int steps)
   return o;
 }
 
+const btf_logest_t *btf_logest_pick(const btf_logest_t *def, const btf_logest_t *ext,
+                                    int steps, int n_default)
+{
+  return ext && ext->e0 > 0 && steps > n_default ? ext : def;
+}
+
 double btf_logest_final(const btf_logest_t *m, int steps, double r)
 {
   const btf_logest_t at = btf_logest_at(m, steps);

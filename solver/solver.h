@@ -484,6 +484,14 @@ int btf_logest_min_steps(int d, int n_cam);
  * estimate, past the last the full schedule's); m itself when it has no
  * prefixes. */
 btf_logest_t btf_logest_at(const btf_logest_t *m, int steps);
+/* The calibration a result of `steps` steps is read with, for a scan whose
+ * default schedule of n_default steps may have been extended (btfd's
+ * fallback, docs/quality.md): ext (the union's, calibrated at the budget's
+ * cut) once a step past n_default is in and ext has a reference, else def.
+ * A scan the budget left at the default's steps took exactly the default
+ * schedule's frames, which def measured. ext may be NULL (not extended). */
+const btf_logest_t *btf_logest_pick(const btf_logest_t *def, const btf_logest_t *ext,
+                                    int steps, int n_default);
 /* The full schedule's log-RMSE predicted from a prefix of `steps` steps
  * whose residual is r: the reference's full-schedule error, plus the
  * sample's excess over the reference at that prefix, held as it is:

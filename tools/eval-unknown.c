@@ -106,11 +106,11 @@ static int scan_one(const btf_plan_t *plan, const btf_logbasis_t *lb, const floa
   r->m4l = fit.m;
   r->level = fit.info.level;
   r->heldout = fit.ho.frame_log_rmse;
-  /* a scan the budget cut: the calibration of that many steps, as btfd's
-   * final fit reads it; one the budget left at the default's steps (a dark
-   * sample) took the default schedule's frames alone, and btfd reads it
-   * with the default's calibration (solver-thread.c est_for) */
-  if (budget_s > 0 && s.n_steps <= n_min && def_est && def_est->e0 > 0) est = def_est;
+  /* a scan the budget cut: the calibration btfd reads it with
+   * (btf_logest_pick: the default's when no added step ran), at that many
+   * steps */
+  if (budget_s > 0 && def_est && def_est->e0 > 0)
+    est = btf_logest_pick(def_est, est, s.n_steps, n_min);
   const btf_logest_t at = btf_logest_at(est, s.n_steps);
   if (s.n_steps < sched->n_steps && at.e0 > 0) est = &at;
   r->estimate = btf_logest_apply(est, r->heldout);

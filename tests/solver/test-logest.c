@@ -90,6 +90,17 @@ int main(void)
     /* both anchors or neither */
     CHECK(btf_logest_fit_anchored(e0, r0, ra, ea, a0e, NULL, 4, &ma, &err) == BTF_EINVAL);
   }
+  /* which calibration reads an extended scan: the union's only past the
+   * default's steps and only with a reference */
+  {
+    btf_logest_t d = {0}, x = {0}, none = {0};
+    d.e0 = 0.2, x.e0 = 0.3;
+    CHECK(btf_logest_pick(&d, &x, 19, 18) == &x);
+    CHECK(btf_logest_pick(&d, &x, 18, 18) == &d);
+    CHECK(btf_logest_pick(&d, &x, 12, 18) == &d);
+    CHECK(btf_logest_pick(&d, NULL, 40, 18) == &d);
+    CHECK(btf_logest_pick(&d, &none, 40, 18) == &d);
+  }
   /* prefixes: e0 and r0 interpolated linearly in the steps, clamped */
   btf_logest_t p = m;
   p.n_k = 3;
