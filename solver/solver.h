@@ -111,6 +111,10 @@ typedef struct btf_wlra_comm {
   int (*sum)(void *user, double *x, int n);
   void *user;
 } btf_wlra_comm_t;
+/* rc agreed over cm's processes through its sum: this one's own rc, or
+ * BTF_EIO when only another's failed (its own output says why), or the
+ * hook's error. */
+int btf_wlra_comm_agree(const btf_wlra_comm_t *cm, int rc);
 
 typedef struct btf_wlra_opts {
   int method;           /* BTF_WLRA_REFERENCE or BTF_WLRA_FAST */

@@ -136,12 +136,11 @@ int btf_train_basis(int n, btf_train_source_fn source, void *user, const btf_tra
     rc = source(user, i, &b, m->name, err);
     if (split) {
       /* one process that cannot read the material stops them all */
-      double bad = rc != 0;
-      const int rs = split->sum(split->user, &bad, 1);
-      if (!rc && (rs || bad > 0)) {
+      const int ag = btf_wlra_comm_agree(split, rc);
+      if (!rc && ag) {
         btf_data_free(&b);
-        rc = rs ? rs : btf_error_set(err, BTF_EIO, "train: another process could not read "
-                                     "material %d (its output says why)", i);
+        rc = ag != BTF_EIO ? ag : btf_error_set(err, BTF_EIO, "train: another process could not "
+                                                "read material %d (its output says why)", i);
       }
     }
     if (rc) break;

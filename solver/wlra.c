@@ -647,9 +647,7 @@ static int dist_init(dist_t *d, const btf_wlra_comm_t *cm, int m, int n, int c)
   return 0;
 }
 
-/* rc agreed over the processes: this one's, or BTF_EIO when another's
- * failed (its own output says why) */
-static int agree(const btf_wlra_comm_t *cm, int rc)
+int btf_wlra_comm_agree(const btf_wlra_comm_t *cm, int rc)
 {
   double bad = rc != 0;
   const int rs = cm->sum(cm->user, &bad, 1);
@@ -743,7 +741,7 @@ static int wlra_train(const float *D, int n_lv, int n_tx, const btf_wlra_opts_t 
   int i0 = 0, i1 = m, j0 = 0, j1 = n;
   rc = !U || !V || (rounds && !S) || (cm && dist_init(&dd, cm, m, n, c)) ? BTF_ENOMEM : 0;
   /* over processes every one leaves together, so none waits on this one */
-  if (cm) rc = agree(cm, rc);
+  if (cm) rc = btf_wlra_comm_agree(cm, rc);
   if (rc) {
     btf_error_set(err, rc, rc == BTF_ENOMEM ? "wlra: out of memory (U, V, scales)"
                                             : "wlra: another process failed");
@@ -762,7 +760,7 @@ static int wlra_train(const float *D, int n_lv, int n_tx, const btf_wlra_opts_t 
   const int fast = o->method == BTF_WLRA_FAST;
   if (fast) {
     rc = btf_wlra__fast_init(&P, c, o->seed, U, V);
-    if (cm) rc = agree(cm, rc);
+    if (cm) rc = btf_wlra_comm_agree(cm, rc);
     if (rc) {
       btf_error_set(err, rc, "wlra: initialisation failed");
       goto fail;

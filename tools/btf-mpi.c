@@ -3,8 +3,23 @@
 #include "tools/btf-mpi.h"
 
 #include <limits.h>
+#include <stdio.h>
 #include <stdlib.h>
 #include <string.h>
+
+int btf_mpi_main(const char *who, int argc, char **argv,
+                 int (*run)(int argc, char **argv, int rank, int size))
+{
+  int rank, size;
+  btf_error_t err = {0};
+  if (btf_mpi_start(&argc, &argv, &rank, &size, &err)) {
+    fprintf(stderr, "btf %s: %s\n", who, err.msg);
+    return 1;
+  }
+  const int rc = run(argc, argv, rank, size);
+  btf_mpi_stop();
+  return rc;
+}
 
 static int under_mpirun(void)
 {
@@ -35,14 +50,25 @@ void btf_mpi_stop(void)
   started = 0;
 }
 
-int btf_mpi_agree(int rc_local, btf_error_t *err)
+/* The lowest rank whose flag is set, size when none is, -1 when the
+ * MPI_Allreduce itself failed: every agreement between the ranks. */
+static int first_flagged(int flag)
 {
   int rank, size;
   MPI_Comm_rank(MPI_COMM_WORLD, &rank);
   MPI_Comm_size(MPI_COMM_WORLD, &size);
-  int mine = rc_local ? rank : size, first = size;
+  int mine = flag ? rank : size, first = size;
   if (MPI_Allreduce(&mine, &first, 1, MPI_INT, MPI_MIN, MPI_COMM_WORLD) != MPI_SUCCESS)
-    return btf_error_set(err, BTF_EIO, "MPI_Allreduce failed");
+    return -1;
+  return first;
+}
+
+int btf_mpi_agree(int rc_local, btf_error_t *err)
+{
+  int size;
+  MPI_Comm_size(MPI_COMM_WORLD, &size);
+  const int first = first_flagged(rc_local != 0);
+  if (first < 0) return btf_error_set(err, BTF_EIO, "MPI_Allreduce failed");
   if (first == size) return 0;
   return rc_local ? rc_local
                   : btf_error_set(err, BTF_EIO, "rank %d of %d failed (its output says why)",
@@ -183,12 +209,10 @@ int btf_mpi_gather_bytes(const void *mine, size_t n, void **all, size_t *n_all, 
 static int wlra_gather(void *user, double *X, int row_len, const int *off, int rc_local)
 {
   (void)user;
-  int rank, size;
-  MPI_Comm_rank(MPI_COMM_WORLD, &rank);
+  int size;
   MPI_Comm_size(MPI_COMM_WORLD, &size);
-  int mine = rc_local ? rank : size, first = size;
-  if (MPI_Allreduce(&mine, &first, 1, MPI_INT, MPI_MIN, MPI_COMM_WORLD) != MPI_SUCCESS)
-    return BTF_EIO;
+  const int first = first_flagged(rc_local != 0);
+  if (first < 0) return BTF_EIO;
   if (first < size) {
     /* every rank leaves with the failed one's code */
     int code = rc_local;
@@ -196,9 +220,8 @@ static int wlra_gather(void *user, double *X, int row_len, const int *off, int r
     return code ? code : BTF_EIO;
   }
   int *cnt = malloc(sizeof(int) * (size_t)size), *dsp = malloc(sizeof(int) * (size_t)size);
-  int ok = cnt && dsp, all = 0;
   /* a rank short of memory cannot gather: agreed, like a failure */
-  if (MPI_Allreduce(&ok, &all, 1, MPI_INT, MPI_MIN, MPI_COMM_WORLD) != MPI_SUCCESS || !all) {
+  if (first_flagged(!cnt || !dsp) != size) {
     free(cnt), free(dsp);
     return BTF_ENOMEM;
   }
@@ -218,8 +241,7 @@ static int wlra_sum(void *user, double *x, int n)
   int size;
   MPI_Comm_size(MPI_COMM_WORLD, &size);
   double *all = malloc(sizeof(double) * (size_t)size * (n > 0 ? n : 1));
-  int ok = all != NULL, every = 0;
-  if (MPI_Allreduce(&ok, &every, 1, MPI_INT, MPI_MIN, MPI_COMM_WORLD) != MPI_SUCCESS || !every) {
+  if (first_flagged(!all) != size) {
     free(all);
     return BTF_ENOMEM;
   }

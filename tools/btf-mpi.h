@@ -16,6 +16,11 @@
 int btf_mpi_start(int *argc, char ***argv, int *rank, int *size, btf_error_t *err);
 /* Ends the job's MPI (a no-op when btf_mpi_start did not start it). */
 void btf_mpi_stop(void);
+/* A command that can spread its work: btf_mpi_start, then
+ * run(argc, argv, rank, size), then btf_mpi_stop; a start that fails says
+ * "btf WHO: why" and returns 1. */
+int btf_mpi_main(const char *who, int argc, char **argv,
+                 int (*run)(int argc, char **argv, int rank, int size));
 /* btf_train_gather_fn over MPI_COMM_WORLD: every rank learns whether any
  * failed (MPI_Allreduce), then each material's owner (i % size) sends its
  * fit to rank 0, one message per part, tagged by material. */

@@ -485,18 +485,7 @@ static int mpi_merge(rows_t *R, btf_unk_t *u, btf_ecl_t *ecl, int folds, int ran
   return rc;
 }
 
-int cmd_eval(int argc, char **argv)
-{
-  int mpi_rank, mpi_size;
-  btf_error_t err = {0};
-  if (btf_mpi_start(&argc, &argv, &mpi_rank, &mpi_size, &err)) {
-    fprintf(stderr, "btf eval: %s\n", err.msg);
-    return 1;
-  }
-  int rc = eval_main(argc, argv, mpi_rank, mpi_size);
-  btf_mpi_stop();
-  return rc;
-}
+int cmd_eval(int argc, char **argv) { return btf_mpi_main("eval", argc, argv, eval_main); }
 
 static int eval_main(int argc, char **argv, int mpi_rank, int mpi_size)
 {

@@ -15,18 +15,7 @@
 
 static int train_main(int argc, char **argv, int mpi_rank, int mpi_size);
 
-int cmd_train(int argc, char **argv)
-{
-  int mpi_rank, mpi_size;
-  btf_error_t err = {0};
-  if (btf_mpi_start(&argc, &argv, &mpi_rank, &mpi_size, &err)) {
-    fprintf(stderr, "btf train: %s\n", err.msg);
-    return 1;
-  }
-  int rc = train_main(argc, argv, mpi_rank, mpi_size);
-  btf_mpi_stop();
-  return rc;
-}
+int cmd_train(int argc, char **argv) { return btf_mpi_main("train", argc, argv, train_main); }
 
 static int train_main(int argc, char **argv, int mpi_rank, int mpi_size)
 {
