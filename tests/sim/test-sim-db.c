@@ -14,6 +14,7 @@
 #include <math.h>
 #include <stdlib.h>
 #include <string.h>
+#include <sys/stat.h>
 
 /* Pale deep plain weaves stay below 1e4: the lit flanks of the neighbouring
  * yarns face the shadowed ones (a one-bounce view-factor estimate fills them
@@ -158,12 +159,17 @@ int main(void)
     return 1;
   }
   double t0 = btf_now_s();
-  int rc = btf_sim_synth_db(dir, &rig, "leather", 0, 1, BTF_PIXEL_FLOAT, &err);
+  /* 4 leathers: the store round trip of leather-03 is what is checked; the
+   * renders above already cover every sample */
+  int rc = btf_sim_synth_db(dir, &rig, "leather", 4, 1, BTF_PIXEL_FLOAT, &err);
   double dt = btf_now_s() - t0;
   CHECK_MSG(rc == 0, "synth_db: %s", err.msg);
-  fprintf(stderr, "small: 12 leathers rendered and written (FLOAT) in %.1f s\n", dt);
+  fprintf(stderr, "small: 4 leathers rendered and written (FLOAT) in %.1f s\n", dt);
   if (!rc) {
     char path[256];
+    struct stat st;
+    snprintf(path, sizeof path, "%s/leather-04.btf.d", dir);
+    CHECK_MSG(stat(path, &st) != 0, "synth_db wrote a fifth leather for count 4");
     snprintf(path, sizeof path, "%s/leather-03.btf.d", dir);
     btf_data_t a, b;
     rc = btf_store_load(path, &a, &err);
