@@ -113,7 +113,17 @@ enum btf_select_method {
 /* FAST's greedy criterion. A-optimal (min trace (λ²I + AᵀA)⁻¹) weighs the
  * weak directions that decide κ; D-optimal (max log det) is blind to Σ for
  * λ -> 0 (det(AᵀA) = det(Σ)² det(UᵀMᵀSᵀSMU)), measured worse on κ. */
-enum btf_select_greedy { BTF_GREEDY_A = 0, BTF_GREEDY_D = 1 };
+enum btf_select_greedy { BTF_GREEDY_A = 0, BTF_GREEDY_D = 1, BTF_GREEDY_BAYES = 2 };
+/* BTF_GREEDY_BAYES, the expected-error design (design.c's btf_expected_error
+ * is its figure): the block greedy on the Bayesian A-criterion of the rows
+ * (P U) ∘ sigma, trace(diag(sigma²) (λ²I + AᵀA)⁻¹). With sigma the
+ * training's singular values over prior_n columns (coefficient spread s_k =
+ * sigma_k / sqrt(prior_n), as the log fit's prior) and λ = ν sqrt(prior_n)
+ * for a relative noise ν per row, that is (ν²)⁻¹ times the posterior's
+ * summed variance of z: the expected squared error of the fit, over the
+ * entries, up to n_lv. κ is not looked at: FAST's exchange on κ_λ, which
+ * would trade the design back for conditioning, is skipped, and λ must be
+ * given (> 0). */
 
 typedef struct btf_select_stats {
   double lambda;        /* λ used */
@@ -190,6 +200,40 @@ int btf_select_rows(const btf_rig_t *rig, const float *U, const float *sigma, in
  * U[:,0], or zero on half the rows). */
 int btf_select_relative_basis(const float *U, int n_lv, int d, double power, float *U_out,
                               btf_error_t *err);
+
+/* ---- expected error (design.c) --------------------------------------------
+ * What a selection is expected to cost in error, from the basis prior and
+ * the camera's noise, rather than κ alone (Bayesian A-optimal design).
+ *
+ * Model: the log fit (solver.h btf_logmux_*), linearised at the prior
+ * (every row at its training median, z = 0): a step's reading of camera
+ * view v is y = sum_l P_l g_l exp(u_l z), g_l = lv_gain (the log basis's
+ * ref + eps), so ln y ≈ ln y0 + j z with y0 = sum_l P_l g_l and the row
+ * j = sum_l P_l g_l u_l / y0 (btf_select's log rows). Truth: z ~ N(0, S²),
+ * S = diag(sigma / sqrt(prior_n)) (prior_n <= 0: sigma), the training's
+ * spread; each row's reading has relative noise sd ν_r. The fit is the MAP
+ * z^ = argmin |J z - ln y|² + λ_f² |S⁻¹ z|² (λ_f: the relative residual
+ * the fit assumes, solver.h btf_logfit_opts_t lambda). Then with M = JᵀJ +
+ * λ_f² S⁻², z^ - z = M⁻¹(Jᵀn - λ_f² S⁻² z) and, G = UᵀU / n_lv,
+ *   ms_noise = tr(G M⁻¹ Jᵀ diag(ν²) J M⁻¹)   (the frames' noise)
+ *   ms_prior = λ_f⁴ tr(G M⁻¹ S⁻² M⁻¹)        (the prior's pull on z)
+ * are the expected squared log errors per entry, exactly for the linearised
+ * model (the unit test checks it by Monte Carlo). Not in it: the basis's
+ * own error (add the projection's floor), the nonlinearity away from the
+ * prior, clamping. Without lv_gain the rows are the linear model's, (P U)
+ * with y0 = 1. All float64; the d x d system by Cholesky.
+ * Returns 0 and the figures; ms = +Inf where M is singular (λ_f = 0 and the
+ * rows do not span z: the fit leaves directions undetermined); BTF_EINVAL
+ * for bad sizes or a sigma entry <= 0 or not finite, a row_sd entry < 0 or
+ * not finite, λ_f < 0; BTF_ERANGE for a sample outside the code or rig;
+ * BTF_ENOMEM. */
+typedef struct btf_expected {
+  double ms_noise, ms_prior, ms; /* per entry, in ln units²; ms = their sum */
+} btf_expected_t;
+int btf_expected_error(const btf_rig_t *rig, const float *U, const float *sigma, int d,
+                       double prior_n, const float *lv_gain, const btf_code_t *code,
+                       const btf_sample_t *s, int n_s, const double *row_sd, double noise_sd,
+                       double fit_lambda, btf_expected_t *out, btf_error_t *err);
 
 /* ---- schedules (schedule.c, DESIGN §3) ------------------------------------
  * A schedule is what the rig executes: steps {rotation, pattern,
@@ -316,5 +360,19 @@ uint64_t btf_sched_fingerprint(const btf_schedule_t *s);
  * P[pat, led] * U[lv(rot, cam, led), :]. Sizes checked against rig. */
 int btf_sched_rows(const btf_schedule_t *s, const btf_rig_t *rig, const float *U, int d,
                    int step, float *a, btf_error_t *err);
+
+/* ---- expected error, continued (design.c) ---- */
+/* The rows' relative noise sd for btf_expected_error, from the camera
+ * model: for steps[0..n) of s (n_cam rows per step, camera order), the
+ * reading y0 = sum_l P_l lv_radiance_l (the predicted radiance: the log
+ * basis's ref + eps at the sample's level) at each exposure the step holds,
+ * shot, dark, read and quantisation noise (model.h btf_cam_var_dn),
+ * combined by inverse variance over the exposures it leaves in the linear
+ * range (none: the shortest, as a retake would at least give), over y0.
+ * BTF_EINVAL for a row predicted <= 0, BTF_ERANGE for a step outside. */
+struct btf_cam_model;
+int btf_expected_row_sd(const struct btf_cam_model *cam, const btf_rig_t *rig,
+                        const btf_schedule_t *s, int n, const float *lv_radiance,
+                        double *row_sd, btf_error_t *err);
 
 #endif

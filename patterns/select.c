@@ -456,8 +456,10 @@ static int chol_small(double *a, int n)
   return 0;
 }
 
+/* colw (d, NULL: ones): the A gain weighs column k of M⁻¹ by colw_k², i.e.
+ * the criterion is trace(diag(colw²) M⁻¹) (BTF_GREEDY_BAYES: colw = sigma) */
 static int greedy(sel_t *s, int *idx, char *used, int n_s, double lam_g, int aopt,
-                  btf_error_t *err)
+                  const float *colw, btf_error_t *err)
 {
   int nc = s->n_cam, d = s->d, N = s->n_cand;
   size_t nrow = (size_t)N * nc, blk = (size_t)nc * d;
@@ -536,7 +538,8 @@ static int greedy(sel_t *s, int *idx, char *used, int n_s, double lam_g, int aop
           double inv = 1.0 / tmp[a * nc + a], ss = 0;
           for (int k = 0; k < d; k++) {
             qa[k] *= inv;
-            ss += qa[k] * qa[k];
+            const double w = colw ? (double)colw[k] : 1.0;
+            ss += qa[k] * qa[k] * w * w;
           }
           sc += ss;
         }
@@ -635,6 +638,11 @@ int btf_select(const btf_rig_t *rig, const float *U, const float *sigma, int d,
   if (!isfinite(o->lambda) || (o->lambda < 0 && !(o->lambda_rel > 0)))
     return btf_error_set(err, BTF_EINVAL, "select: lambda %g / lambda_rel %g invalid",
                          o->lambda, o->lambda_rel);
+  if (o->greedy != BTF_GREEDY_A && o->greedy != BTF_GREEDY_D && o->greedy != BTF_GREEDY_BAYES)
+    return btf_error_set(err, BTF_EINVAL, "select: unknown greedy criterion %d", o->greedy);
+  if (o->greedy == BTF_GREEDY_BAYES && !(o->lambda > 0))
+    return btf_error_set(err, BTF_EINVAL, "select: the Bayesian design needs lambda = noise x "
+                         "sqrt(prior_n) > 0, not %g", o->lambda);
   if (o->lv_gain)
     for (int i = 0; i < btf_rig_n_lv(rig); i++)
       if (!(o->lv_gain[i] > 0) || !isfinite(o->lv_gain[i]))
@@ -678,7 +686,8 @@ int btf_select(const btf_rig_t *rig, const float *U, const float *sigma, int d,
   }
   uint64_t rng = o->seed ^ 0x5851f42d4c957f2dULL;
   if (o->method == BTF_SELECT_FAST) {
-    rc = greedy(&s, idx, used, n_s, lambda > 0 ? lambda : lam_auto, o->greedy != BTF_GREEDY_D, err);
+    rc = greedy(&s, idx, used, n_s, lambda > 0 ? lambda : lam_auto, o->greedy != BTF_GREEDY_D,
+                o->greedy == BTF_GREEDY_BAYES ? sigma : NULL, err);
     if (rc)
       goto out;
   } else {
@@ -705,8 +714,9 @@ int btf_select(const btf_rig_t *rig, const float *U, const float *sigma, int d,
   st.kappa_greedy = kap;
   long swaps = (long)n_s * (s.n_free - n_s);
   long max_stall = o->max_stall > 0 ? o->max_stall : (swaps < 5000 ? swaps : 5000);
-  exchange(&s, idx, used, n_s, lambda, t_end, o->max_trials, max_stall, &rng, &kap, &st,
-           o->method == BTF_SELECT_FAST);
+  if (o->method != BTF_SELECT_FAST || o->greedy != BTF_GREEDY_BAYES)
+    exchange(&s, idx, used, n_s, lambda, t_end, o->max_trials, max_stall, &rng, &kap, &st,
+             o->method == BTF_SELECT_FAST);
   qsort(idx, n_s, sizeof(int), cmp_int);
   kap = kappa_sel(&s, idx, n_s, lambda, &st.kappa_plain);
   if (!isfinite(kap) && !(kap > 0)) {
