@@ -41,7 +41,7 @@ static void usage(FILE *f)
           "                [--code smatrix|identity|klimit:K|arc:K] [--method fast|exchange]\n"
           "                [--time-limit S] [--lambda L] [--seed N]\n"
           "                [--db DIR | --prior DIR.btf.d | --median-radiance R]\n"
-          "                [--rotations I,J,...] [--passes P]\n"
+          "                [--rotations I,J,...] [--passes P] [--design kappa|bayes]\n"
           "Selects N samples (rotation, pattern) minimising the condition number of\n"
           "S M U Sigma, orders them into rig steps with exposure brackets and prints\n"
           "kappa and the predicted rig time. --rig (default: the basis's rig name)\n"
@@ -58,7 +58,10 @@ static void usage(FILE *f)
           "default all): less travel for a shorter scan, at some error (docs/rig-model.md).\n"
           "--passes: walk the rotations P times back and forth (1..8, default 1), each\n"
           "pass a share of every rotation's patterns: what an early stop needs\n"
-          "(docs/quality.md), for the turntable's moves once more per pass.\n",
+          "(docs/quality.md), for the turntable's moves once more per pass.\n"
+          "--design: kappa (default) selects on the condition number; bayes, for a log\n"
+          "basis, on the log fit's expected error under the basis prior (patterns.h\n"
+          "BTF_GREEDY_BAYES). With a log basis both print that expected error.\n",
           PLAN_MEDIAN_RADIANCE);
 }
 
@@ -96,11 +99,52 @@ static unsigned char *parse_rotations(const char *spec, int n_rot, int *n_ok)
   return ok;
 }
 
+/* The log fit's lambda for code's patterns (btf_logfit_lambda_auto over
+ * one step of each pattern): 0 where out of memory. */
+static double code_fit_lambda(const btf_rig_t *rig, const btf_code_t *code)
+{
+  btf_schedule_t s = {0};
+  s.n_led = code->n_led, s.n_rot = rig->n_rot, s.n_pat = code->n_pat, s.P = code->P;
+  s.n_steps = code->n_pat;
+  s.steps = calloc((size_t)code->n_pat, sizeof *s.steps);
+  btf_logmux_rows_t rows = {0};
+  double lam = 0;
+  if (s.steps) {
+    for (int p = 0; p < code->n_pat; p++) s.steps[p].pat = p;
+    if (!btf_sched_logmux_rows(&s, rig, NULL, s.n_steps, &rows, NULL)) {
+      lam = btf_logfit_lambda_auto(rig, &rows);
+      btf_sched_logmux_rows_free(&rows);
+    }
+  }
+  free(s.steps);
+  return lam;
+}
+
+/* The expected error (patterns.h btf_expected_error) of the log fit on the
+ * schedule's samples, each row's noise from the camera at its brackets. */
+static int expected_of(const btf_rig_t *rig, const btf_logbasis_t *lb,
+                       const btf_cam_model_t *cam, const btf_code_t *code,
+                       const btf_schedule_t *sch, const float *rad, double fit_lambda,
+                       btf_expected_t *ex, btf_error_t *err)
+{
+  const int n = sch->n_steps;
+  btf_sample_t *s = malloc(sizeof *s * (size_t)n);
+  double *sd = malloc(sizeof(double) * (size_t)n * rig->n_cam);
+  int rc = !s || !sd ? btf_error_set(err, BTF_ENOMEM, "out of memory") : 0;
+  for (int i = 0; !rc && i < n; i++) s[i].rot = sch->steps[i].rot, s[i].pat = sch->steps[i].pat;
+  if (!rc) rc = btf_expected_row_sd(cam, rig, sch, n, rad, sd, err);
+  if (!rc)
+    rc = btf_expected_error(rig, lb->U, lb->sigma, lb->d, lb->n_cols, rad, code, s, n, sd, 0,
+                            fit_lambda, ex, err);
+  free(s), free(sd);
+  return rc;
+}
+
 int cmd_plan(int argc, char **argv)
 {
   const char *basis = NULL, *out = NULL, *rig_spec = NULL, *code_spec = "smatrix";
   const char *prior = NULL, *rot_spec = NULL, *db_dir = NULL;
-  int ns = 0, method = BTF_SELECT_FAST, passes = 1;
+  int ns = 0, method = BTF_SELECT_FAST, passes = 1, bayes = 0;
   double tlim = 0, lambda = -1, med = PLAN_MEDIAN_RADIANCE;
   uint64_t seed = 1;
   static const struct option opts[] = {
@@ -111,9 +155,10 @@ int cmd_plan(int argc, char **argv)
       {"seed", required_argument, 0, 's'},   {"prior", required_argument, 0, 'p'},
       {"median-radiance", required_argument, 0, 'M'}, {"help", no_argument, 0, 'h'},
       {"rotations", required_argument, 0, 'R'}, {"db", required_argument, 0, 'D'},
-      {"passes", required_argument, 0, 'P'}, {0, 0, 0, 0}};
+      {"passes", required_argument, 0, 'P'}, {"design", required_argument, 0, 'E'},
+      {0, 0, 0, 0}};
   int ch;
-  while ((ch = getopt_long(argc, argv, "b:o:r:n:c:m:t:l:s:p:M:hR:D:P:", opts, NULL)) != -1) {
+  while ((ch = getopt_long(argc, argv, "b:o:r:n:c:m:t:l:s:p:M:hR:D:P:E:", opts, NULL)) != -1) {
     switch (ch) {
     case 'b': basis = optarg; break;
     case 'o': out = optarg; break;
@@ -143,6 +188,12 @@ int cmd_plan(int argc, char **argv)
     case 'P':
       if (btf_opt_int("--passes", optarg, 1, 8, &passes)) return 2;
       break;
+    case 'E': {
+      int kap;
+      if (btf_opt_choice("--design", optarg, "kappa", "bayes", &kap)) return 2;
+      bayes = !kap;
+      break;
+    }
     case 'M':
       if (btf_opt_double("--median-radiance", optarg, 1e-30, 1e30, &med)) return 2;
       break;
@@ -166,6 +217,8 @@ int cmd_plan(int argc, char **argv)
   btf_sample_t *smp = NULL;
   float *gain = NULL;
   btf_expo_table_t table = {0};
+  btf_logbasis_t lb = {0};
+  int is_log = 0;
   int rc = 1;
   double t0 = btf_now_s();
   if (btf_factor_read(basis, &f, &err)) {
@@ -243,21 +296,35 @@ int cmd_plan(int argc, char **argv)
   so.rot_allowed = rot_ok;
   /* a log basis plans for the log fit (btf reconstruct --log-basis): its
    * rows weighted by their predicted share of each pattern's sum */
-  btf_logbasis_t lb = {0};
-  int is_log = btf_logbasis_from_factor(&f, &lb, &err);
+  is_log = btf_logbasis_from_factor(&f, &lb, &err);
   if (is_log < 0) {
     fprintf(stderr, "btf plan: --basis %s: %s\n", basis, err.msg);
     goto done;
   }
+  if (bayes && !is_log) {
+    fprintf(stderr, "btf plan: --design bayes designs for the log fit: --basis must be a log "
+            "basis (btf train --log)\n");
+    goto done;
+  }
   if (is_log) {
     if (!(gain = malloc(sizeof(float) * f.n_lv))) {
-      btf_logbasis_free(&lb);
       fprintf(stderr, "btf plan: out of memory\n");
       goto done;
     }
     for (int l = 0; l < f.n_lv; l++) gain[l] = (float)(lb.ref[l] + lb.eps);
-    btf_logbasis_free(&lb);
     so.lv_gain = gain;
+  }
+  /* the design's noise is the log fit's own: the relative residual per row
+   * its prior weight assumes for this code (btf_logfit_lambda_auto), in the
+   * prior's units (patterns.h BTF_GREEDY_BAYES) */
+  double fit_lambda = is_log ? code_fit_lambda(rig, &code) : 0;
+  if (bayes) {
+    if (!(fit_lambda > 0)) {
+      fprintf(stderr, "btf plan: out of memory\n");
+      goto done;
+    }
+    so.greedy = BTF_GREEDY_BAYES;
+    so.lambda = fit_lambda * sqrt(lb.n_cols > 0 ? lb.n_cols : 1);
   }
   smp = malloc(sizeof *smp * ns);
   double kappa;
@@ -301,11 +368,23 @@ int cmd_plan(int argc, char **argv)
   if (rot_ok) printf("rotations: samples at %d of %d (--rotations %s)\n", n_rot_ok, rig->n_rot, rot_spec);
   printf("predicted rig time %.1f s (%.2f min): %d exposures, %.1f s exposing; rig model %s\n",
          sched.predicted_s, sched.predicted_s / 60, n_exp, exp_s, where);
+  if (is_log) {
+    btf_expected_t ex;
+    if (expected_of(rig, &lb, &plan.cam, &code, &sched, gain, fit_lambda, &ex, &err)) {
+      fprintf(stderr, "btf plan: expected error: %s\n", err.msg);
+      goto done;
+    }
+    printf("expected log-RMSE %.4f (noise %.4f, prior %.4f) for the log fit at lambda %.3g, %s "
+           "design: linearised at the prior, the camera's noise at these brackets, without the "
+           "basis's own error\n", sqrt(ex.ms), sqrt(ex.ms_noise), sqrt(ex.ms_prior), fit_lambda,
+           bayes ? "the Bayesian" : "the kappa");
+  }
   fprintf(stderr, "btf plan: %.2f s\n", btf_now_s() - t0);
   rc = 0;
 done:
   free(smp);
   free(gain);
+  btf_logbasis_free(&lb);
   free(rot_ok);
   btf_sched_free(&sched);
   btf_code_free(&code);
