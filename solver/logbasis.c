@@ -268,6 +268,10 @@ static int logbasis_train(int n_mat, const float *const *D, int n_lv, int n_tx, 
   double *Wc = malloc((size_t)msz * k * sizeof *Wc);
   isuppz = malloc(2 * (size_t)k * sizeof *isuppz);
   if (!w || !W || !Wc || !isuppz) { free(Wc); rc = BTF_ENOMEM; goto fail; }
+  /* the energy outside the top k, for the basis's own error (tail_ms):
+   * trace of the Gram = |Y|_F², before the eigensolver overwrites it */
+  double trace = 0;
+  for (int i = 0; i < msz; i++) trace += G[(size_t)i * msz + i];
   lapack_int found = 0;
   lapack_int info = LAPACKE_dsyevr(LAPACK_COL_MAJOR, 'V', 'I', 'L', msz, G, msz, 0, 0,
                                    msz - k + 1, msz, 0.0, &found, w, Wc, msz, isuppz);
@@ -340,6 +344,9 @@ static int logbasis_train(int n_mat, const float *const *D, int n_lv, int n_tx, 
 
   out->n_cols = N;
   out->train_max = x_max;
+  double kept = 0;
+  for (int c = 0; c < rank; c++) kept += w[c];
+  out->tail_ms = fmax(trace - kept, 0) / ((double)n_lv * N);
   out->U = btf_alloc((size_t)n_lv * rank * sizeof(float));
   out->sigma = btf_alloc((size_t)rank * sizeof(float));
   if (!out->U || !out->sigma) { rc = BTF_ENOMEM; goto fail; }

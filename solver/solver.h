@@ -216,6 +216,10 @@ typedef struct btf_logbasis {
   double eps;
   double n_cols;        /* training columns behind sigma (0: unknown) */
   double train_max;     /* the brightest training entry (0: unknown) */
+  double tail_ms;       /* the training's mean squared mapped residual per entry
+                           outside the d columns, |Y|² - sum sigma², over n_lv
+                           n_cols: the basis's own error in ln units² (in-sample,
+                           so a floor; 0: unknown, a file written before) */
 } btf_logbasis_t;
 int btf_logbasis_train(int n_mat, const float *const *D, int n_lv, int n_tx, int d,
                        btf_logbasis_t *out, btf_error_t *err);

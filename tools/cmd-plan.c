@@ -374,10 +374,17 @@ int cmd_plan(int argc, char **argv)
       fprintf(stderr, "btf plan: expected error: %s\n", err.msg);
       goto done;
     }
-    printf("expected log-RMSE %.4f (noise %.4f, prior %.4f) for the log fit at lambda %.3g, %s "
-           "design: linearised at the prior, the camera's noise at these brackets, without the "
-           "basis's own error\n", sqrt(ex.ms), sqrt(ex.ms_noise), sqrt(ex.ms_prior), fit_lambda,
-           bayes ? "the Bayesian" : "the kappa");
+    const char *dn = bayes ? "the Bayesian" : "the kappa";
+    if (lb.tail_ms > 0)
+      printf("expected log-RMSE %.4f: the basis's own %.4f (its training residual) and the fit's "
+             "%.4f (noise %.4f, prior %.4f) at lambda %.3g, %s design, linearised at the prior, "
+             "the camera's noise at these brackets\n", sqrt(ex.ms + lb.tail_ms),
+             sqrt(lb.tail_ms), sqrt(ex.ms), sqrt(ex.ms_noise), sqrt(ex.ms_prior), fit_lambda, dn);
+    else
+      printf("expected log-RMSE %.4f (noise %.4f, prior %.4f) for the log fit at lambda %.3g, %s "
+             "design: linearised at the prior, the camera's noise at these brackets, without the "
+             "basis's own error (this basis does not record it: train it again)\n", sqrt(ex.ms),
+             sqrt(ex.ms_noise), sqrt(ex.ms_prior), fit_lambda, dn);
   }
   fprintf(stderr, "btf plan: %.2f s\n", btf_now_s() - t0);
   rc = 0;

@@ -194,6 +194,33 @@ static void test_lowrank(int n_mat, int n_lv, int n_tx, int r)
   CHECK(lb2.d == r);
   CHECK(btf_logbasis_project(&lb2, H, n_tx, Bh, &err) == 0);
   CHECK(max_rel_err(H, Bh, ne, lb2.eps) > 1e-2);
+  /* the basis's own error (tail_ms): the mapped training's residual
+   * outside U, by hand; about none for the full-rank basis */
+  for (int t = 0; t < 2; t++) {
+    const btf_logbasis_t *b = t ? &lb2 : &lb;
+    const int N = n_mat * n_tx, dd = b->d;
+    double res = 0, tot = 0, *y = malloc(N * sizeof *y), *c = malloc(dd * N * sizeof *c);
+    for (int k = 0; k < dd * N; k++) c[k] = 0;
+    for (int pass = 0; pass < 2; pass++) /* c = Uᵀ Y, then |Y - U c|² */
+      for (int i = 0; i < n_lv; i++) {
+        for (int m = 0; m < n_mat; m++)
+          for (int j = 0; j < n_tx; j++)
+            y[m * n_tx + j] = log((L.D[m][(size_t)i * n_tx + j] + b->eps) / (b->ref[i] + b->eps));
+        for (int j = 0; j < N; j++) {
+          double v = y[j];
+          for (int k = 0; k < dd; k++) {
+            if (!pass) c[k * N + j] += (double)b->U[i * dd + k] * y[j];
+            else v -= (double)b->U[i * dd + k] * c[k * N + j];
+          }
+          if (pass) res += v * v, tot += y[j] * y[j];
+        }
+      }
+    res /= (double)n_lv * N, tot /= (double)n_lv * N;
+    if (t) CHECK_MSG(fabs(b->tail_ms - res) <= 1e-4 * res && res > 1e-3 * tot,
+                     "tail_ms %.6g, by hand %.6g (of %.6g)", b->tail_ms, res, tot);
+    else CHECK_MSG(b->tail_ms <= 1e-9 * tot, "full rank: tail_ms %.3g of %.3g", b->tail_ms, tot);
+    free(y), free(c);
+  }
   btf_logbasis_free(&lb2);
   CHECK(lb2.U == NULL && lb2.d == 0);
 

@@ -9,7 +9,7 @@
  *  - malformed meta is refused with BTF_EFORMAT, not read as something:
  *    a result without log_cap, with log_d outside 1..d, with a non-number
  *    in log_ref; a log basis with a non-number in log_ref;
- *  - a log basis written before log_columns / log_train_max reads them as
+ *  - a log basis written before log_columns / log_train_max / log_tail_ms reads them as
  *    0 (unknown), which btf reconstruct refuses;
  *  - a factor of another kind is neither (0);
  *  - btf_logmux_result (logresult.c): a noise-free single-LED capture of
@@ -106,6 +106,17 @@ int main(void)
   f.meta_json = meta_with(&f, "log-svd", 0, 0, 0);
   CHECK(btf_logbasis_from_factor(&f, &lb, &err) == 1);
   CHECK(lb.n_cols == 0 && lb.train_max == 0 && lb.eps == 1e-3 && lb.d == D);
+  CHECK(lb.tail_ms == 0);
+  /* the basis's own error goes through the file */
+  lb.n_cols = 40, lb.train_max = 2.5, lb.tail_ms = 0.00123;
+  btf_factor_t f2;
+  btf_logbasis_t lb2;
+  CHECK(btf_logbasis_to_factor_rig(&lb, &rig, &f2, &err) == 0);
+  CHECK(btf_logbasis_from_factor(&f2, &lb2, &err) == 1);
+  CHECK_NEAR(lb2.tail_ms, 0.00123, 1e-12);
+  CHECK(lb2.n_cols == 40 && lb2.train_max == 2.5);
+  btf_logbasis_free(&lb2);
+  btf_factor_free(&f2);
   btf_logbasis_free(&lb);
   /* another kind is neither */
   free(f.meta_json);
@@ -121,7 +132,7 @@ int main(void)
   {
     const int d = 3, m = n_lv;
     btf_logbasis_t L = {n_lv, d, malloc(sizeof(float) * n_lv * d), malloc(sizeof(float) * d),
-                        malloc(sizeof(float) * n_lv), 1e-3, 100, 10};
+                        malloc(sizeof(float) * n_lv), 1e-3, 100, 10, 0};
     for (int e = 0; e < n_lv * d; e++) L.U[e] = (float)(0.1 * nrand());
     for (int k = 0; k < d; k++) L.sigma[k] = (float)(1.0 / (k + 1));
     for (int l = 0; l < n_lv; l++) L.ref[l] = (float)(0.01 + 0.001 * l);
