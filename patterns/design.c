@@ -5,8 +5,8 @@
  * variance, written out for the rows a selection gives. Formed as: J (m x
  * d) the rows; M = JᵀJ + λ² S⁻² factored by Cholesky (dpotrf, float64)
  * and inverted (dpotri: X = M⁻¹); G = UᵀU / n_lv by DSYRK over the basis;
- * then T = J X, ms_noise = sum_r ν_r² (T G Tᵀ)_rr and ms_prior = λ⁴ sum_k
- * s_k⁻² (X G X)_kk. Cost n_lv d² + m d² + d³: 0.5 Gflop at `small` (d 128,
+ * then T = J X, ms_noise = sum_r ν_r² (T G Tᵀ)_rr, ms_prior = λ⁴ sum_k
+ * s_k⁻² (X G X)_kk and ms_shrink = γ² mean_l (λ² (U X Uᵀ)_ll)². Cost n_lv d² + m d² + d³: 0.5 Gflop at `small` (d 128,
  * n_lv 26,136), under a second; at `paper` (d 1024) the n_lv d² term is 27
  * Gflop, and G could be taken once per basis.
  *
@@ -17,6 +17,7 @@
  * and rows that do not span) is the undetermined case: +Inf. */
 #include "patterns/patterns.h"
 #include "model/model.h"
+#include "solver/solver.h"
 
 #include <cblas.h>
 #include <lapacke.h>
@@ -46,7 +47,8 @@ static void log_row(const btf_rig_t *rig, const float *U, int d, const float *ga
 int btf_expected_error(const btf_rig_t *rig, const float *U, const float *sigma, int d,
                        double prior_n, const float *lv_gain, const btf_code_t *code,
                        const btf_sample_t *s, int n_s, const double *row_sd, double noise_sd,
-                       double fit_lambda, btf_expected_t *out, btf_error_t *err)
+                       double fit_lambda, double shrink_gamma, btf_expected_t *out,
+                       btf_error_t *err)
 {
   if (!rig || !U || !sigma || !code || !code->P || !s || !out || d < 1 || n_s < 1)
     return btf_error_set(err, BTF_EINVAL, "expected error: NULL input or empty sizes");
@@ -55,6 +57,8 @@ int btf_expected_error(const btf_rig_t *rig, const float *U, const float *sigma,
                          code->n_led, rig->n_led);
   if (!(fit_lambda >= 0) || !isfinite(fit_lambda))
     return btf_error_set(err, BTF_EINVAL, "expected error: fit lambda %g", fit_lambda);
+  if (!(shrink_gamma >= 0) || !isfinite(shrink_gamma))
+    return btf_error_set(err, BTF_EINVAL, "expected error: shrink gamma %g", shrink_gamma);
   if (!row_sd && (!(noise_sd >= 0) || !isfinite(noise_sd)))
     return btf_error_set(err, BTF_EINVAL, "expected error: noise sd %g", noise_sd);
   for (int k = 0; k < d; k++)
@@ -96,7 +100,7 @@ int btf_expected_error(const btf_rig_t *rig, const float *U, const float *sigma,
   }
   if (LAPACKE_dpotrf(LAPACK_ROW_MAJOR, 'U', d, X, d) ||
       LAPACKE_dpotri(LAPACK_ROW_MAJOR, 'U', d, X, d)) {
-    out->ms_noise = out->ms_prior = out->ms = INFINITY;
+    out->ms_noise = out->ms_prior = out->ms_shrink = out->ms = INFINITY;
     goto out;
   }
   for (int a = 0; a < d; a++) /* X = M⁻¹, both triangles */
@@ -129,9 +133,25 @@ int btf_expected_error(const btf_rig_t *rig, const float *U, const float *sigma,
       }
       msp += q / (sk * sk);
     }
+  /* the shrink's offset: γ v_l with v_l = λ² (U X Uᵀ)_ll, squared and
+   * averaged over the rows, UX in row blocks of TG's room */
+  double mss = 0;
+  if (shrink_gamma > 0 && l2 > 0)
+    for (int l0 = 0; l0 < n_lv; l0 += m) {
+      const int nb = n_lv - l0 < m ? n_lv - l0 : m;
+      cblas_dgemm(CblasRowMajor, CblasNoTrans, CblasNoTrans, nb, d, d, 1.0, Ud + (size_t)l0 * d,
+                  d, X, d, 0.0, TG, d);
+      for (int r = 0; r < nb; r++) {
+        double v = 0;
+        for (int k = 0; k < d; k++) v += TG[(size_t)r * d + k] * Ud[(size_t)(l0 + r) * d + k];
+        v *= l2;
+        mss += v * v;
+      }
+    }
   out->ms_noise = msn;
   out->ms_prior = l2 * l2 * msp;
-  out->ms = out->ms_noise + out->ms_prior;
+  out->ms_shrink = shrink_gamma * shrink_gamma * mss / n_lv;
+  out->ms = out->ms_noise + out->ms_prior + out->ms_shrink;
 out:
   free(J), free(X), free(G), free(T), free(TG), free(Ud);
   return rc;
@@ -181,4 +201,59 @@ int btf_expected_row_sd(const btf_cam_model_t *cam, const btf_rig_t *rig,
     }
   }
   return 0;
+}
+
+/* xorshift64* and Box-Muller: the draws are the same on every machine */
+static double unit_draw(uint64_t *st)
+{
+  *st ^= *st >> 12, *st ^= *st << 25, *st ^= *st >> 27;
+  return ((double)((*st * 0x2545F4914F6CDD1DULL) >> 11) + 0.5) * (1.0 / 9007199254740992.0);
+}
+
+int btf_expected_error_sample(const btf_rig_t *rig, const struct btf_logbasis *lb,
+                              const struct btf_cam_model *cam, const btf_code_t *code,
+                              const btf_schedule_t *sch, double fit_lambda, double shrink_gamma,
+                              int n_pts, uint64_t seed, btf_expected_t *out, btf_error_t *err)
+{
+  if (!rig || !lb || !lb->U || !lb->ref || !cam || !code || !sch || !out || n_pts < 1)
+    return btf_error_set(err, BTF_EINVAL, "expected error: NULL input or no points");
+  const int n_lv = btf_rig_n_lv(rig), d = lb->d, n = sch->n_steps;
+  if (lb->n_lv != n_lv)
+    return btf_error_set(err, BTF_EMISMATCH, "expected error: log basis has %d rows, rig %d",
+                         lb->n_lv, n_lv);
+  float *x = malloc(sizeof(float) * (size_t)n_lv);
+  double *z = malloc(sizeof(double) * (size_t)d);
+  double *sd = malloc(sizeof(double) * (size_t)(n > 0 ? n : 1) * rig->n_cam);
+  btf_sample_t *s = malloc(sizeof *s * (size_t)(n > 0 ? n : 1));
+  int rc = !x || !z || !sd || !s ? btf_error_set(err, BTF_ENOMEM, "expected error: out of memory")
+                                 : 0;
+  for (int i = 0; !rc && i < n; i++) s[i].rot = sch->steps[i].rot, s[i].pat = sch->steps[i].pat;
+  const double sc = lb->n_cols > 0 ? 1.0 / sqrt(lb->n_cols) : 1.0;
+  uint64_t st = seed * 0x9E3779B97F4A7C15ULL + 1;
+  btf_expected_t sum = {0};
+  for (int k = 0; !rc && k < n_pts; k++) {
+    /* the point: the median texel first, then draws from the prior */
+    for (int c = 0; c < d; c++) {
+      const double g = sqrt(-2 * log(unit_draw(&st))) * cos(2 * M_PI * unit_draw(&st));
+      z[c] = k ? g * lb->sigma[c] * sc : 0;
+    }
+    for (int l = 0; l < n_lv; l++) {
+      double u = 0;
+      for (int c = 0; c < d; c++) u += (double)lb->U[(size_t)l * d + c] * z[c];
+      /* as the fit's clamp, at most the training's brightest (x + eps > 0) */
+      const double hi = lb->train_max > 0 ? log((lb->train_max + lb->eps) / (lb->ref[l] + lb->eps))
+                                          : INFINITY;
+      x[l] = (float)((lb->ref[l] + lb->eps) * exp(fmin(u, hi)));
+    }
+    btf_expected_t e;
+    rc = btf_expected_row_sd(cam, rig, sch, n, x, sd, err);
+    if (!rc)
+      rc = btf_expected_error(rig, lb->U, lb->sigma, d, lb->n_cols, x, code, s, n, sd, 0,
+                              fit_lambda, shrink_gamma, &e, err);
+    sum.ms_noise += e.ms_noise / n_pts, sum.ms_prior += e.ms_prior / n_pts;
+    sum.ms_shrink += e.ms_shrink / n_pts, sum.ms += e.ms / n_pts;
+  }
+  if (!rc) *out = sum;
+  free(x), free(z), free(sd), free(s);
+  return rc;
 }

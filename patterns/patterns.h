@@ -218,22 +218,27 @@ int btf_select_relative_basis(const float *U, int n_lv, int d, double power, flo
  *   ms_noise = tr(G M⁻¹ Jᵀ diag(ν²) J M⁻¹)   (the frames' noise)
  *   ms_prior = λ_f⁴ tr(G M⁻¹ S⁻² M⁻¹)        (the prior's pull on z)
  * are the expected squared log errors per entry, exactly for the linearised
- * model (the unit test checks it by Monte Carlo). Not in it: the basis's
+ * model (the unit test checks it by Monte Carlo). The fit's posterior shrink
+ * (solver.h btf_logmux_shrink, γ = shrink_gamma, 0: none) lowers each entry
+ * by γ v_l, v_l = λ_f² u_l M⁻¹ u_lᵀ its Laplace variance, which adds
+ *   ms_shrink = γ² mean_l v_l²
+ * (uncorrelated with the rest: z^ - z has mean zero under the prior). Not in it: the basis's
  * own error (add the projection's floor), the nonlinearity away from the
  * prior, clamping. Without lv_gain the rows are the linear model's, (P U)
  * with y0 = 1. All float64; the d x d system by Cholesky.
  * Returns 0 and the figures; ms = +Inf where M is singular (λ_f = 0 and the
  * rows do not span z: the fit leaves directions undetermined); BTF_EINVAL
  * for bad sizes or a sigma entry <= 0 or not finite, a row_sd entry < 0 or
- * not finite, λ_f < 0; BTF_ERANGE for a sample outside the code or rig;
+ * not finite, λ_f < 0 or γ < 0; BTF_ERANGE for a sample outside the code or rig;
  * BTF_ENOMEM. */
 typedef struct btf_expected {
-  double ms_noise, ms_prior, ms; /* per entry, in ln units²; ms = their sum */
+  double ms_noise, ms_prior, ms_shrink, ms; /* per entry, in ln units²; ms = their sum */
 } btf_expected_t;
 int btf_expected_error(const btf_rig_t *rig, const float *U, const float *sigma, int d,
                        double prior_n, const float *lv_gain, const btf_code_t *code,
                        const btf_sample_t *s, int n_s, const double *row_sd, double noise_sd,
-                       double fit_lambda, btf_expected_t *out, btf_error_t *err);
+                       double fit_lambda, double shrink_gamma, btf_expected_t *out,
+                       btf_error_t *err);
 
 /* ---- schedules (schedule.c, DESIGN §3) ------------------------------------
  * A schedule is what the rig executes: steps {rotation, pattern,
@@ -362,6 +367,22 @@ int btf_sched_rows(const btf_schedule_t *s, const btf_rig_t *rig, const float *U
                    int step, float *a, btf_error_t *err);
 
 /* ---- expected error, continued (design.c) ---- */
+struct btf_cam_model;
+struct btf_logbasis;
+/* btf_expected_error averaged over the sample rather than taken at its
+ * median texel: n_pts texels, the first the median (z = 0), the rest drawn
+ * from the prior z ~ N(0, S²) (xorshift from seed: the same everywhere),
+ * each linearised at its own values x = (ref + eps) exp(U z) (at most the
+ * training's brightest) with its rows' noise from cam at sch's brackets
+ * (btf_expected_row_sd). A texel away from the median weighs a pattern's
+ * LEDs otherwise and reads darker or brighter, so the rows and their noise
+ * are its own; at the median alone the figure read 1.4-1.8x under the
+ * simulated error of S-matrix scans at `tiny` (docs/design.md). The
+ * components are the means of each point's. */
+int btf_expected_error_sample(const btf_rig_t *rig, const struct btf_logbasis *lb,
+                              const struct btf_cam_model *cam, const btf_code_t *code,
+                              const btf_schedule_t *sch, double fit_lambda, double shrink_gamma,
+                              int n_pts, uint64_t seed, btf_expected_t *out, btf_error_t *err);
 /* The rows' relative noise sd for btf_expected_error, from the camera
  * model: for steps[0..n) of s (n_cam rows per step, camera order), the
  * reading y0 = sum_l P_l lv_radiance_l (the predicted radiance: the log
@@ -370,7 +391,6 @@ int btf_sched_rows(const btf_schedule_t *s, const btf_rig_t *rig, const float *U
  * combined by inverse variance over the exposures it leaves in the linear
  * range (none: the shortest, as a retake would at least give), over y0.
  * BTF_EINVAL for a row predicted <= 0, BTF_ERANGE for a step outside. */
-struct btf_cam_model;
 int btf_expected_row_sd(const struct btf_cam_model *cam, const btf_rig_t *rig,
                         const btf_schedule_t *s, int n, const float *lv_radiance,
                         double *row_sd, btf_error_t *err);

@@ -33,6 +33,8 @@
  * leaves no headroom for bright texels; the default errs towards short
  * exposures (no sample lost to saturation), and --prior is the better plan. */
 #define PLAN_MEDIAN_RADIANCE 0.03
+/* texels the expected error is averaged over (the median and draws) */
+#define PLAN_EXPECT_PTS 16
 
 static void usage(FILE *f)
 {
@@ -120,24 +122,18 @@ static double code_fit_lambda(const btf_rig_t *rig, const btf_code_t *code)
   return lam;
 }
 
-/* The expected error (patterns.h btf_expected_error) of the log fit on the
- * schedule's samples, each row's noise from the camera at its brackets. */
+/* The expected error of the log fit on the schedule's samples over the
+ * sample's texels (patterns.h btf_expected_error_sample), with the final
+ * fit's shrink as btfd and btf reconstruct apply it. */
 static int expected_of(const btf_rig_t *rig, const btf_logbasis_t *lb,
                        const btf_cam_model_t *cam, const btf_code_t *code,
-                       const btf_schedule_t *sch, const float *rad, double fit_lambda,
-                       btf_expected_t *ex, btf_error_t *err)
+                       const btf_schedule_t *sch, double fit_lambda, btf_expected_t *ex,
+                       btf_error_t *err)
 {
-  const int n = sch->n_steps;
-  btf_sample_t *s = malloc(sizeof *s * (size_t)n);
-  double *sd = malloc(sizeof(double) * (size_t)n * rig->n_cam);
-  int rc = !s || !sd ? btf_error_set(err, BTF_ENOMEM, "out of memory") : 0;
-  for (int i = 0; !rc && i < n; i++) s[i].rot = sch->steps[i].rot, s[i].pat = sch->steps[i].pat;
-  if (!rc) rc = btf_expected_row_sd(cam, rig, sch, n, rad, sd, err);
-  if (!rc)
-    rc = btf_expected_error(rig, lb->U, lb->sigma, lb->d, lb->n_cols, rad, code, s, n, sd, 0,
-                            fit_lambda, ex, err);
-  free(s), free(sd);
-  return rc;
+  btf_logfit_opts_t fo;
+  btf_logfit_opts_default(&fo);
+  return btf_expected_error_sample(rig, lb, cam, code, sch, fit_lambda, fo.gamma,
+                                   PLAN_EXPECT_PTS, 1, ex, err);
 }
 
 int cmd_plan(int argc, char **argv)
@@ -370,21 +366,23 @@ int cmd_plan(int argc, char **argv)
          sched.predicted_s, sched.predicted_s / 60, n_exp, exp_s, where);
   if (is_log) {
     btf_expected_t ex;
-    if (expected_of(rig, &lb, &plan.cam, &code, &sched, gain, fit_lambda, &ex, &err)) {
+    if (expected_of(rig, &lb, &plan.cam, &code, &sched, fit_lambda, &ex, &err)) {
       fprintf(stderr, "btf plan: expected error: %s\n", err.msg);
       goto done;
     }
     const char *dn = bayes ? "the Bayesian" : "the kappa";
     if (lb.tail_ms > 0)
       printf("expected log-RMSE %.4f: the basis's own %.4f (its training residual) and the fit's "
-             "%.4f (noise %.4f, prior %.4f) at lambda %.3g, %s design, linearised at the prior, "
-             "the camera's noise at these brackets\n", sqrt(ex.ms + lb.tail_ms),
-             sqrt(lb.tail_ms), sqrt(ex.ms), sqrt(ex.ms_noise), sqrt(ex.ms_prior), fit_lambda, dn);
+             "%.4f (noise %.4f, prior %.4f, shrink %.4f) at lambda %.3g, %s design, linearised "
+             "at the prior, the camera's noise at these brackets\n", sqrt(ex.ms + lb.tail_ms),
+             sqrt(lb.tail_ms), sqrt(ex.ms), sqrt(ex.ms_noise), sqrt(ex.ms_prior),
+             sqrt(ex.ms_shrink), fit_lambda, dn);
     else
-      printf("expected log-RMSE %.4f (noise %.4f, prior %.4f) for the log fit at lambda %.3g, %s "
-             "design: linearised at the prior, the camera's noise at these brackets, without the "
-             "basis's own error (this basis does not record it: train it again)\n", sqrt(ex.ms),
-             sqrt(ex.ms_noise), sqrt(ex.ms_prior), fit_lambda, dn);
+      printf("expected log-RMSE %.4f (noise %.4f, prior %.4f, shrink %.4f) for the log fit at "
+             "lambda %.3g, %s design: linearised at the prior, the camera's noise at these "
+             "brackets, without the basis's own error (this basis does not record it: train it "
+             "again)\n", sqrt(ex.ms), sqrt(ex.ms_noise), sqrt(ex.ms_prior), sqrt(ex.ms_shrink),
+             fit_lambda, dn);
   }
   fprintf(stderr, "btf plan: %.2f s\n", btf_now_s() - t0);
   rc = 0;

@@ -33,6 +33,9 @@ utia_gen_exe = executable('utia-gen', 'utia-gen.c',
   include_directories : [top_inc, test_inc], dependencies : [core_dep, sim_dep])
 test('import-dirty', find_program('import-dirty.sh'), args : [btf_exe, utia_gen_exe],
      suite : 'unit', timeout : 300)
+# the expected error against the simulated one, both designs (issue 25)
+test('design-predict', find_program('design.sh'), args : [btf_exe], suite : 'unit',
+     timeout : 120)
 # can the frames choose the class (issue 23): btf eval --classes, tiny
 test('eval-classes', find_program('eval-classes.sh'), args : [btf_exe],
      suite : 'sim', timeout : 180)

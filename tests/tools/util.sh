@@ -1,4 +1,4 @@
-# util.sh — sourced by the command-line tests (dirty-recon.sh,
+# util.sh — sourced by the command-line tests (dirty-recon.sh, design.sh,
 # import-dirty.sh): a temporary directory removed on exit, and the checks.
 #   check NAME EXPR   evaluates EXPR; a false one prints "FAIL: NAME" and
 #                     makes the test fail (exit $fail at the end)
