@@ -57,7 +57,7 @@ row_t *eval_rows_add(rows_t *R)
   }
   row_t *r = &R->r[R->n++];
   memset(r, 0, sizeof *r);
-  r->est_err = r->proxy_err = r->proxy_log = NAN;
+  r->est_err = r->proxy_err = r->proxy_log = r->expected = NAN;
   r->pick = -1;
   return r;
 }
@@ -682,7 +682,8 @@ static int eval_main(int argc, char **argv, int mpi_rank, int mpi_size)
   float *keep4l = btf_alloc(sizeof(float) * nn);
   /* work units for the ETA: training dominates */
   double per_fold = unknown_only || classes ? 40 + 2 + 20
-                                 : 40 + 2 + 2 + 2 + N_NS * (5 + 2 * nK + 1) + (leather ? 20 : 0);
+                                 : 40 + 2 + 2 + 2 + N_NS * (5 + 2 * nK + 1 + 2 * (1 + nK - nKc)) +
+                                       (leather ? 20 : 0);
   /* --classes holds out fold f's sample f % count of each other class, and
    * caches the basis trained without it: two ranks would write one file
    * at once once folds pass a class's count */
@@ -831,6 +832,7 @@ static int eval_main(int argc, char **argv, int mpi_rank, int mpi_size)
         double lam4 = -1, gam4 = 0;
         rc = eval_run_logmux(&c, &R, p4i, &sch, Y, mk, &lam4, &gam4, 0, &err);
         if (!rc && f == 0 && q == N_NS - 1) memcpy(keep4l, c.xh, sizeof(float) * nn);
+        if (!rc) rc = eval_expected(&c, &smat, &sch, &R.r[R.n - 1], &err);
         step_done(&c, 1);
         if (rc) {
           btf_sched_free(&sch);
@@ -912,10 +914,22 @@ static int eval_main(int argc, char **argv, int mpi_rank, int mpi_size)
           double kl = -1, kg = -1;
           rc = eval_run_logmux(&c, &R, R.n - 1, &ksch, kY, kmk, &kl, &kg, 1, &err);
           if (!rc) R.r[R.n - 1].paradigm = P_LOGMUX_K;
+          if (!rc) rc = eval_expected(&c, &kcode[i], &ksch, &R.r[R.n - 1], &err);
           btf_sched_free(&ksch);
           free(kY);
           free(kmk);
           step_done(&c, 1);
+        }
+        if (rc) break;
+        /* 4D: the S-matrix and the arcs designed for the basis (issue 25),
+         * beside their κ selections above */
+        for (int i = -1; i < nK && !rc; i++) {
+          const btf_code_t *dc = i < 0 ? &smat : &kcode[i];
+          if (i >= 0 && strncmp(dc->name, "arc", 3)) continue;
+          rc = eval_run_design(&c, &R, dc, ns[q], &err);
+          if (!rc) R.r[R.n - 1].fold = f;
+          if (!rc) snprintf(R.r[R.n - 1].holdout, sizeof R.r[0].holdout, "%s", hold);
+          step_done(&c, 2);
         }
         if (rc) break;
         /* the 4L planner: the K rule (btf_plank_pick) on the proxy log-RMSE

@@ -12,6 +12,7 @@
  * measured at).
  */
 #include "tools/btf-tool.h"
+#include "tools/plan-k.h"
 #include "patterns/plan.h"
 #include "config/config.h"
 
@@ -33,8 +34,6 @@
  * leaves no headroom for bright texels; the default errs towards short
  * exposures (no sample lost to saturation), and --prior is the better plan. */
 #define PLAN_MEDIAN_RADIANCE 0.03
-/* texels the expected error is averaged over (the median and draws) */
-#define PLAN_EXPECT_PTS 16
 
 static void usage(FILE *f)
 {
@@ -99,41 +98,6 @@ static unsigned char *parse_rotations(const char *spec, int n_rot, int *n_ok)
     p = end + 1;
   }
   return ok;
-}
-
-/* The log fit's lambda for code's patterns (btf_logfit_lambda_auto over
- * one step of each pattern): 0 where out of memory. */
-static double code_fit_lambda(const btf_rig_t *rig, const btf_code_t *code)
-{
-  btf_schedule_t s = {0};
-  s.n_led = code->n_led, s.n_rot = rig->n_rot, s.n_pat = code->n_pat, s.P = code->P;
-  s.n_steps = code->n_pat;
-  s.steps = calloc((size_t)code->n_pat, sizeof *s.steps);
-  btf_logmux_rows_t rows = {0};
-  double lam = 0;
-  if (s.steps) {
-    for (int p = 0; p < code->n_pat; p++) s.steps[p].pat = p;
-    if (!btf_sched_logmux_rows(&s, rig, NULL, s.n_steps, &rows, NULL)) {
-      lam = btf_logfit_lambda_auto(rig, &rows);
-      btf_sched_logmux_rows_free(&rows);
-    }
-  }
-  free(s.steps);
-  return lam;
-}
-
-/* The expected error of the log fit on the schedule's samples over the
- * sample's texels (patterns.h btf_expected_error_sample), with the final
- * fit's shrink as btfd and btf reconstruct apply it. */
-static int expected_of(const btf_rig_t *rig, const btf_logbasis_t *lb,
-                       const btf_cam_model_t *cam, const btf_code_t *code,
-                       const btf_schedule_t *sch, double fit_lambda, btf_expected_t *ex,
-                       btf_error_t *err)
-{
-  btf_logfit_opts_t fo;
-  btf_logfit_opts_default(&fo);
-  return btf_expected_error_sample(rig, lb, cam, code, sch, fit_lambda, fo.gamma,
-                                   PLAN_EXPECT_PTS, 1, ex, err);
 }
 
 int cmd_plan(int argc, char **argv)
@@ -310,17 +274,12 @@ int cmd_plan(int argc, char **argv)
     for (int l = 0; l < f.n_lv; l++) gain[l] = (float)(lb.ref[l] + lb.eps);
     so.lv_gain = gain;
   }
-  /* the design's noise is the log fit's own: the relative residual per row
-   * its prior weight assumes for this code (btf_logfit_lambda_auto), in the
-   * prior's units (patterns.h BTF_GREEDY_BAYES) */
-  double fit_lambda = is_log ? code_fit_lambda(rig, &code) : 0;
-  if (bayes) {
-    if (!(fit_lambda > 0)) {
-      fprintf(stderr, "btf plan: out of memory\n");
-      goto done;
-    }
-    so.greedy = BTF_GREEDY_BAYES;
-    so.lambda = fit_lambda * sqrt(lb.n_cols > 0 ? lb.n_cols : 1);
+  /* the log fit's lambda for this code: the design's noise and the
+   * expected error's fit (tools/plan-k.h) */
+  double fit_lambda = is_log ? btf_plank_fit_lambda(rig, &code) : 0;
+  if (is_log && !(fit_lambda > 0)) {
+    fprintf(stderr, "btf plan: out of memory\n");
+    goto done;
   }
   smp = malloc(sizeof *smp * ns);
   double kappa;
@@ -329,6 +288,14 @@ int cmd_plan(int argc, char **argv)
     goto done;
   }
   double ts = btf_now_s();
+  if (bayes) {
+    if (btf_plank_design_opts(rig, &lb, &code, gain, &so, &err)) {
+      fprintf(stderr, "btf plan: %s\n", err.msg);
+      goto done;
+    }
+    so.rot_allowed = rot_ok;
+    so.stats = &st;
+  }
   if (btf_select(rig, f.U, f.sigma, f.d, &code, ns, &so, smp, &kappa, &err)) {
     fprintf(stderr, "btf plan: selection: %s\n", err.msg);
     goto done;
@@ -366,7 +333,11 @@ int cmd_plan(int argc, char **argv)
          sched.predicted_s, sched.predicted_s / 60, n_exp, exp_s, where);
   if (is_log) {
     btf_expected_t ex;
-    if (expected_of(rig, &lb, &plan.cam, &code, &sched, fit_lambda, &ex, &err)) {
+    btf_logfit_opts_t fo; /* the final fit's shrink, as btfd's and btf reconstruct's */
+    btf_logfit_opts_default(&fo);
+    double tot;
+    if (btf_plank_expected(rig, &lb, &plan.cam, &code, &sched, fit_lambda, fo.gamma, &tot, &ex,
+                           &err)) {
       fprintf(stderr, "btf plan: expected error: %s\n", err.msg);
       goto done;
     }
@@ -374,7 +345,7 @@ int cmd_plan(int argc, char **argv)
     if (lb.tail_ms > 0)
       printf("expected log-RMSE %.4f: the basis's own %.4f (its training residual) and the fit's "
              "%.4f (noise %.4f, prior %.4f, shrink %.4f) at lambda %.3g, %s design, linearised "
-             "at the prior, the camera's noise at these brackets\n", sqrt(ex.ms + lb.tail_ms),
+             "at the prior, the camera's noise at these brackets\n", tot,
              sqrt(lb.tail_ms), sqrt(ex.ms), sqrt(ex.ms_noise), sqrt(ex.ms_prior),
              sqrt(ex.ms_shrink), fit_lambda, dn);
     else

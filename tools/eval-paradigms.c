@@ -600,6 +600,68 @@ int eval_run_logmux(ctx_t *c, rows_t *R, int twin, const btf_schedule_t *sch,
   return rc;
 }
 
+int eval_expected(ctx_t *c, const btf_code_t *code, const btf_schedule_t *sch, row_t *r,
+                  btf_error_t *err)
+{
+  return btf_plank_expected(c->rig, &c->lb, &c->plan.cam, code, sch, r->lambda, r->gamma,
+                            &r->expected, NULL, err);
+}
+
+/* ---- paradigm 4D: designed for the basis ---------------------------------
+ * The samples chosen on the expected error of the log fit (patterns.h
+ * BTF_GREEDY_BAYES on the fold's log basis, tools/plan-k.h), then captured,
+ * timed and fitted exactly as a 4L K-sweep row (lambda and gamma on the
+ * training proxy), so it sits on the same front as the κ selections of the
+ * same code and n_s. Its expected log-RMSE, and the 4L rows', are the
+ * figure `btf plan` prints, at the lambda and gamma the fit used. */
+int eval_run_design(ctx_t *c, rows_t *R, const btf_code_t *code, int n_s, btf_error_t *err)
+{
+  btf_schedule_t sch = {0};
+  float *Y = NULL, *gain = malloc(sizeof(float) * (size_t)c->n_lv);
+  uint8_t *mk = NULL;
+  btf_sample_t *s = malloc(sizeof *s * (size_t)n_s);
+  btf_select_opts_t so;
+  btf_select_stats_t st = {0};
+  double kappa = NAN;
+  int rc = !gain || !s ? btf_error_set(err, BTF_ENOMEM, "eval: out of memory") : 0;
+  if (!rc) rc = btf_plank_design_opts(c->rig, &c->lb, code, gain, &so, err);
+  so.rot_allowed = c->rot_allowed;
+  so.stats = &st;
+  double t0 = btf_now_s();
+  if (!rc) rc = btf_select(c->rig, c->lb.U, c->lb.sigma, c->lb.d, code, n_s, &so, s, &kappa, err);
+  const double t_design = btf_now_s() - t0;
+  if (!rc) rc = btf_plank_schedule(&c->plan, code, s, n_s, &sch, err);
+  if (!rc) rc = eval_capture(c, &sch, &Y, &mk, err);
+  btf_plank_time_t t;
+  if (!rc) rc = btf_plank_time(&c->plan, &sch, sch.n_steps, &t, err);
+  if (!rc) {
+    /* the twin the 4L fit copies (timing, n_s, code), dropped after it */
+    const int twin = R->n;
+    row_t *r = eval_rows_add(R);
+    eval_fill_time(c, r, &t);
+    r->n_s = n_s;
+    r->K = code->k_max;
+    r->kappa = kappa;
+    snprintf(r->code, sizeof r->code, "%s", code->name);
+    double l = -1, g = -1;
+    rc = eval_run_logmux(c, R, twin, &sch, Y, mk, &l, &g, 1, err);
+    if (!rc) {
+      R->r[twin] = R->r[R->n - 1];
+      R->n--;
+      r = &R->r[twin];
+      r->paradigm = P_DESIGN;
+      r->design_s = t_design;
+      rc = eval_expected(c, code, &sch, r, err);
+      BTF_INFO("eval", "paradigm 4D %s n_s %d: designed in %.2f s, log-RMSE %.4f, expected "
+               "%.4f, rig %.0f s", code->name, n_s, t_design, r->m.log_rmse, r->expected,
+               r->rig_time_s);
+    }
+  }
+  btf_sched_free(&sch);
+  free(Y), free(mk), free(s), free(gain);
+  return rc;
+}
+
 /* ---- paradigm 5: online, predict-before-fold, plateau stop ---------------
  * Rule: after at least ceil(d / n_cam) frames (fewer rows than basis
  * columns cannot pin the preview down), let e_k be the median of the last

@@ -12,7 +12,7 @@
 #define N_NS 3
 
 enum { P_DENSE = 1, P_FULLMUX, P_LOGSPARSE, P_PAPER, P_ONLINE, P_KSWEEP, P_PLAN, P_TURN, P_LOGMUX, P_PROJ,
-       P_LOGMUX_K, P_LOGMUX_PLAN, P_LOGMUX_FULL };
+       P_LOGMUX_K, P_LOGMUX_PLAN, P_LOGMUX_FULL, P_DESIGN };
 extern const char *const eval_pname[];
 
 /* 4L's grids (eval-paradigms.c, whose paradigm-4L comment says why):
@@ -45,6 +45,9 @@ typedef struct row {
   double lambda, gamma;       /* paradigm 4L: lambda and the shrink chosen on the training proxy */
   double proxy_err, proxy_log; /* 4L: the proxy's mean relative error and log-RMSE there */
   double planned_s;           /* the schedule's predicted rig time (before any retake) */
+  double design_s;            /* 4D: the design's compute time (the selection) */
+  double expected;            /* 4L and 4D: the expected log-RMSE of the fit on this
+                                 schedule (tools/plan-k.h btf_plank_expected), NaN elsewhere */
   btf_metrics_t m;
 } row_t;
 
@@ -104,6 +107,13 @@ int eval_run_sparse(ctx_t *c, const btf_code_t *code, int n_s, btf_sample_t *s, 
 int eval_run_logmux(ctx_t *c, rows_t *R, int twin, const btf_schedule_t *sch,
                       const float *Y, const uint8_t *mk,
                       double *lambda, double *gamma, int sweep, btf_error_t *err);
+/* 4D: n_s samples of code designed on the fold's log basis for its expected
+ * error (btf_plank_design_opts), captured and fitted as the 4L K sweep is;
+ * one row appended. */
+int eval_run_design(ctx_t *c, rows_t *R, const btf_code_t *code, int n_s, btf_error_t *err);
+/* r->expected for a 4L fit (its lambda and gamma) of code on sch. */
+int eval_expected(ctx_t *c, const btf_code_t *code, const btf_schedule_t *sch, row_t *r,
+                  btf_error_t *err);
 int eval_run_online(ctx_t *c, const btf_schedule_t *sch, const float *Y, const uint8_t *mk,
                       row_t *r, btf_error_t *err);
 

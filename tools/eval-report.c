@@ -18,7 +18,8 @@ const char *const eval_pname[] = {"", "1 dense single-LED", "2 full multiplexing
                               "5 = 4 + early stop", "K sweep", "planner pick",
                               "4 on fewer rotations", "4L sparse multiplexed, log basis",
                               "projection (the basis's best)", "4L K sweep", "4L planner pick",
-                              "2L full multiplexing, log-basis fit"};
+                              "2L full multiplexing, log-basis fit",
+                              "4D designed for the basis, log-basis fit"};
 
 /* ---- reports ---------------------------------------------------------------- */
 /* Rows of one (paradigm, code, n_s) across folds are aggregated together;
@@ -50,7 +51,7 @@ static void aggregate(const rows_t *R, rows_t *mean, rows_t *worst)
     double cnt = 0;
 #define FIELDS(X) X(exposure_sum_s) X(rig_time_s) X(compute_s) X(kappa) X(est_err) \
   X(m.mean_rel) X(m.log_rmse) X(m.rel_rmse) X(m.median_rel) X(lambda) X(gamma) \
-  X(proxy_err) X(proxy_log) X(planned_s)
+  X(proxy_err) X(proxy_log) X(planned_s) X(expected) X(design_s)
 #define ZERO(f) m->f = 0;
     FIELDS(ZERO) m->m.psnr_tm = 0;
     double steps = 0, frames = 0, ns = 0, rt = 0, cl = 0;
@@ -104,11 +105,11 @@ static void aggregate(const rows_t *R, rows_t *mean, rows_t *worst)
 
 static void csv_row(FILE *f, const char *stat, const row_t *r)
 {
-  fprintf(f, "%s,%d,%s,%d,\"%s\",%s,%d,%d,%d,%d,%ld,%.6g,%.6g,%.6g,%.6g,%.6g,%.6g,%.6g,%.6g,%.6g,%.6g,%d\n",
+  fprintf(f, "%s,%d,%s,%d,\"%s\",%s,%d,%d,%d,%d,%ld,%.6g,%.6g,%.6g,%.6g,%.6g,%.6g,%.6g,%.6g,%.6g,%.6g,%d,%.6g\n",
           stat, r->fold, r->holdout, r->paradigm, eval_pname[r->paradigm], r->code, r->K, r->n_s,
           r->steps, r->frames, r->retakes, r->exposure_sum_s, r->rig_time_s, r->compute_s, r->kappa,
           r->m.mean_rel, r->m.log_rmse, r->m.rel_rmse, r->m.median_rel, r->m.psnr_tm, r->est_err,
-          r->pick);
+          r->pick, r->expected);
 }
 
 static int write_csv(const char *path, const rows_t *R, const rows_t *mean, const rows_t *worst,
@@ -120,7 +121,7 @@ static int write_csv(const char *path, const rows_t *R, const rows_t *mean, cons
   if (!f) return btf_error_set(err, -errno, "%s: %s", tmp, strerror(errno));
   fprintf(f, "stat,fold,holdout,paradigm,method,code,K,n_s,steps,frames,retakes,exposure_sum_s,"
              "rig_time_s,compute_s,kappa,mean_rel,log_rmse,rel_rmse,median_rel,psnr_tm,"
-             "est_err,planner_pick\n");
+             "est_err,planner_pick,expected\n");
   for (int i = 0; i < R->n; i++) csv_row(f, "fold", &R->r[i]);
   for (int i = 0; i < mean->n; i++) csv_row(f, "mean", &mean->r[i]);
   for (int i = 0; i < worst->n; i++) csv_row(f, "worst", &worst->r[i]);
@@ -249,6 +250,90 @@ static double proxy_agreement(const rows_t *R, int l4, int n_s, int log)
 
 /* The class the leave-one-out runs over (--class): the report's words. */
 const char *eval_class = "leather";
+
+/* The κ selection's 4L row of (code, n_s) among the mean rows: the S-matrix
+ * on every rotation (4L) or the code's 4L K-sweep row. */
+static const row_t *kappa_twin(const rows_t *mean, const char *code, int n_s)
+{
+  for (int i = 0; i < mean->n; i++) {
+    const row_t *a = &mean->r[i];
+    if (a->n_s == n_s && !strcmp(a->code, code) &&
+        (a->paradigm == P_LOGMUX_K || (a->paradigm == P_LOGMUX && !a->turn[0])))
+      return a;
+  }
+  return NULL;
+}
+
+static int dbl_cmp(const void *a, const void *b)
+{
+  double x = *(const double *)a, y = *(const double *)b;
+  return (x > y) - (x < y);
+}
+
+/* 4D against the κ selections, and the expected error against the true */
+static void write_design(FILE *f, const rows_t *R, const rows_t *mean)
+{
+  int any = 0;
+  for (int i = 0; i < mean->n && !any; i++) any = mean->r[i].paradigm == P_DESIGN;
+  if (!any) return;
+  fprintf(f, "\n## Designed for the basis (4D)\n\nThe samples chosen on the expected error of "
+             "the log fit under the basis prior and the camera's noise (Bayesian A-optimal: "
+             "patterns.h BTF_GREEDY_BAYES, `btf plan --design bayes`) against the κ selection "
+             "of the same code and n_s (the 4L rows: the S-matrix, and the 4L K sweep's arcs); "
+             "both captured, timed and fitted alike. Expected: the log-RMSE `btf plan` "
+             "predicts for the schedule (tools/plan-k.h btf_plank_expected: the linearised "
+             "fit over 16 texels of the prior, with the basis's own error and the fit's "
+             "lambda and shrink), before any frame is taken. Means over folds.\n\n");
+  fprintf(f, "| code | n_s | κ log-RMSE | κ rig time | κ expected | 4D log-RMSE | 4D rig time | "
+             "4D expected | log-RMSE ÷ κ's | rig time ÷ κ's | design s |\n"
+             "|---|---|---|---|---|---|---|---|---|---|---|\n");
+  for (int i = 0; i < mean->n; i++) {
+    const row_t *d = &mean->r[i];
+    if (d->paradigm != P_DESIGN) continue;
+    const row_t *k = kappa_twin(mean, d->code, d->n_s);
+    char td[32], tk[32];
+    fmt_time(td, sizeof td, d->rig_time_s);
+    fmt_time(tk, sizeof tk, k ? k->rig_time_s : NAN);
+    fprintf(f, "| %s | %d | %.4f | %s | %.4f | %.4f | %s | %.4f | %.3f | %.3f | %.2f |\n", d->code,
+            d->n_s, k ? k->m.log_rmse : NAN, tk, k ? k->expected : NAN, d->m.log_rmse, td,
+            d->expected, k ? d->m.log_rmse / k->m.log_rmse : NAN,
+            k ? d->rig_time_s / k->rig_time_s : NAN, d->design_s);
+  }
+  /* per fold: how often the design wins, and the expected error's aim */
+  int n_d = 0, n_win = 0, n_ex = 0, n_in = 0;
+  double *q = malloc(sizeof(double) * (size_t)(R->n ? R->n : 1));
+  for (int i = 0; q && i < R->n; i++) {
+    const row_t *a = &R->r[i];
+    if (a->paradigm == P_DESIGN) {
+      for (int j = 0; j < R->n; j++) {
+        const row_t *b = &R->r[j];
+        if (b->fold == a->fold && b->n_s == a->n_s && !strcmp(b->code, a->code) &&
+            (b->paradigm == P_LOGMUX_K || (b->paradigm == P_LOGMUX && !b->turn[0]))) {
+          n_d++;
+          n_win += a->m.log_rmse <= b->m.log_rmse;
+          break;
+        }
+      }
+    }
+    if (isfinite(a->expected) && a->expected > 0 &&
+        (a->paradigm == P_DESIGN || a->paradigm == P_LOGMUX_K ||
+         (a->paradigm == P_LOGMUX && !a->turn[0]))) {
+      const double t = a->m.log_rmse / a->expected;
+      q[n_ex++] = t;
+      n_in += t <= 1.5 && t >= 1 / 1.5;
+    }
+  }
+  fprintf(f, "\nPer fold, the design's log-RMSE is at or below the κ selection's in %d of %d "
+             "(code, n_s) pairs.", n_win, n_d);
+  if (n_ex) {
+    qsort(q, n_ex, sizeof *q, dbl_cmp);
+    fprintf(f, " The expected log-RMSE lands within 1.5x of the true one in %d of %d fits (4L "
+               "and 4D); true ÷ expected %.2f, median %.2f, %.2f.", n_in, n_ex, q[0],
+            n_ex % 2 ? q[n_ex / 2] : 0.5 * (q[n_ex / 2 - 1] + q[n_ex / 2]), q[n_ex - 1]);
+  }
+  fprintf(f, "\n");
+  free(q);
+}
 
 static int write_md(const char *path, const char *preset, int n_folds, int n_planned,
                     const char *holds, const rows_t *R,
@@ -541,6 +626,7 @@ static int write_md(const char *path, const char *preset, int n_folds, int n_pla
     }
     fprintf(f, ".\n");
   }
+  write_design(f, R, mean);
   fprintf(f, "\nPlots: error-vs-time.svg / .png, and the 4L K sweep in error-vs-time-4l.svg / "
              ".png. Renderings (truth | paradigm 4 | 4L | paradigm 2, each with its relative-error heat map below): "
              "render-1.png, render-2.png, render-3.png.\n");
@@ -562,7 +648,8 @@ static int in_plot(int l4, const row_t *r)
   const int p = r->paradigm;
   if (p == P_PROJ) return 0;
   if (p == P_DENSE || p == P_FULLMUX || p == P_LOGSPARSE) return 1;
-  int is4l = p == P_LOGMUX || p == P_LOGMUX_K || p == P_LOGMUX_PLAN || p == P_LOGMUX_FULL;
+  int is4l = p == P_LOGMUX || p == P_LOGMUX_K || p == P_LOGMUX_PLAN || p == P_LOGMUX_FULL ||
+             p == P_DESIGN;
   /* 4L on fewer rotations is read against 4 on them, in the first plot */
   if (l4 && p == P_LOGMUX && r->turn[0]) return 0;
   return l4 ? is4l : !is4l || p == P_LOGMUX;
@@ -585,7 +672,7 @@ static int plot_group(int l4, const row_t *r)
     if (p == P_TURN || p == P_LOGMUX) return 2;
     return 0;
   }
-  if (p == P_LOGMUX_K || p == P_LOGMUX_PLAN) return arc_code(r->code) ? 1 : 0;
+  if (p == P_LOGMUX_K || p == P_LOGMUX_PLAN || p == P_DESIGN) return arc_code(r->code) ? 1 : 0;
   return BTF_PLOT_EVERY_GROUP;
 }
 
@@ -605,6 +692,8 @@ static int write_plot(const char *out, int l4, const rows_t *mean, btf_error_t *
       snprintf(key, sizeof key, "K = %d (%.60s)", r->K, r->code);
     else if (r->paradigm == P_LOGMUX_K)
       snprintf(key, sizeof key, "4L, K = %d%s", r->K, strncmp(r->code, "arc", 3) ? "" : " arc");
+    else if (r->paradigm == P_DESIGN)
+      snprintf(key, sizeof key, "4D designed, %.40s", strncmp(r->code, "arc", 3) ? "S-matrix" : r->code);
     else if (r->paradigm == P_TURN)
       snprintf(key, sizeof key, "4 on %.70s", r->turn[0] ? r->turn : r->code);
     else if (r->paradigm == P_LOGMUX)
@@ -625,7 +714,7 @@ static int write_plot(const char *out, int l4, const rows_t *mean, btf_error_t *
       se[ns].marker = r->paradigm == P_KSWEEP ? BTF_MARK_CIRCLE
                       : r->paradigm == P_PAPER || r->paradigm == P_TURN ? BTF_MARK_SQUARE
                       : r->paradigm == P_LOGMUX || r->paradigm == P_LOGMUX_K ? BTF_MARK_TRIANGLE
-                      : r->paradigm == P_ONLINE ? BTF_MARK_DIAMOND
+                      : r->paradigm == P_ONLINE || r->paradigm == P_DESIGN ? BTF_MARK_DIAMOND
                       : r->paradigm == P_LOGSPARSE ? BTF_MARK_TRIANGLE : BTF_MARK_CROSS;
       se[ns].line = r->paradigm != P_ONLINE;
       se[ns].group = plot_group(l4, r);

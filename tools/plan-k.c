@@ -176,3 +176,49 @@ out:
   btf_free(xh);
   return rc;
 }
+
+double btf_plank_fit_lambda(const btf_rig_t *rig, const btf_code_t *code)
+{
+  btf_schedule_t s = {0};
+  s.n_led = code->n_led, s.n_rot = rig->n_rot, s.n_pat = code->n_pat, s.P = code->P;
+  s.n_steps = code->n_pat;
+  s.steps = calloc((size_t)code->n_pat, sizeof *s.steps);
+  btf_logmux_rows_t rows = {0};
+  double lam = 0;
+  if (s.steps) {
+    for (int p = 0; p < code->n_pat; p++) s.steps[p].pat = p;
+    if (!btf_sched_logmux_rows(&s, rig, NULL, s.n_steps, &rows, NULL)) {
+      lam = btf_logfit_lambda_auto(rig, &rows);
+      btf_sched_logmux_rows_free(&rows);
+    }
+  }
+  free(s.steps);
+  return lam;
+}
+
+int btf_plank_design_opts(const btf_rig_t *rig, const btf_logbasis_t *lb, const btf_code_t *code,
+                          float *gain, btf_select_opts_t *so, btf_error_t *err)
+{
+  const double lam = btf_plank_fit_lambda(rig, code);
+  if (!(lam > 0)) return btf_error_set(err, BTF_ENOMEM, "design: out of memory");
+  for (int l = 0; l < lb->n_lv; l++) gain[l] = (float)(lb->ref[l] + lb->eps);
+  btf_select_opts_default(so);
+  so->greedy = BTF_GREEDY_BAYES;
+  so->lambda = lam * sqrt(lb->n_cols > 0 ? lb->n_cols : 1);
+  so->lv_gain = gain;
+  return 0;
+}
+
+int btf_plank_expected(const btf_rig_t *rig, const btf_logbasis_t *lb,
+                       const btf_cam_model_t *cam, const btf_code_t *code,
+                       const btf_schedule_t *sch, double lambda, double gamma, double *total,
+                       btf_expected_t *ex, btf_error_t *err)
+{
+  btf_expected_t e;
+  int rc = btf_expected_error_sample(rig, lb, cam, code, sch, lambda, gamma, PLANK_EXPECT_PTS, 1,
+                                     &e, err);
+  if (rc) return rc;
+  if (ex) *ex = e;
+  *total = lb->tail_ms > 0 ? sqrt(e.ms + lb->tail_ms) : NAN;
+  return 0;
+}

@@ -110,4 +110,29 @@ int btf_plank_choose(const btf_plan_t *m, const float *U, const float *sigma, in
                      double budget_s, uint64_t seed, double *pred_err, double *pred_time_s,
                      int *pick, btf_error_t *err);
 
+/* ---- the expected-error design (issue 25; patterns.h "expected error") ---
+ * One implementation for `btf plan --design bayes` and `btf eval`'s
+ * designed rows. */
+/* The log fit's lambda for code's patterns (btf_logfit_lambda_auto over one
+ * step of each pattern); 0 where out of memory. */
+double btf_plank_fit_lambda(const btf_rig_t *rig, const btf_code_t *code);
+/* The selection options of the expected-error design on a log basis:
+ * BTF_GREEDY_BAYES at the median texel (so->lv_gain = gain, filled here
+ * with ref + eps, n_lv floats the caller owns), its noise the one the log
+ * fit's lambda for code assumes, in the prior's units. so is reset first;
+ * the caller may then set rot_allowed and stats and call btf_select with
+ * lb's U and sigma. BTF_ENOMEM. */
+int btf_plank_design_opts(const btf_rig_t *rig, const btf_logbasis_t *lb, const btf_code_t *code,
+                          float *gain, btf_select_opts_t *so, btf_error_t *err);
+/* The expected log-RMSE of the log fit (lambda, shrink gamma) on sch's
+ * steps, over PLANK_EXPECT_PTS texels of the prior, the camera's noise at
+ * the steps' brackets, plus the basis's own error (lb->tail_ms; NAN in
+ * *total where the basis does not record it). ex (may be NULL) receives
+ * the fit's parts. */
+#define PLANK_EXPECT_PTS 16
+int btf_plank_expected(const btf_rig_t *rig, const btf_logbasis_t *lb,
+                       const btf_cam_model_t *cam, const btf_code_t *code,
+                       const btf_schedule_t *sch, double lambda, double gamma, double *total,
+                       btf_expected_t *ex, btf_error_t *err);
+
 #endif
