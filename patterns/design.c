@@ -6,9 +6,10 @@
  * d) the rows; M = JᵀJ + λ² S⁻² factored by Cholesky (dpotrf, float64)
  * and inverted (dpotri: X = M⁻¹); G = UᵀU / n_lv by DSYRK over the basis;
  * then T = J X, ms_noise = sum_r ν_r² (T G Tᵀ)_rr, ms_prior = λ⁴ sum_k
- * s_k⁻² (X G X)_kk and ms_shrink = γ² mean_l (λ² (U X Uᵀ)_ll)². Cost n_lv d² + m d² + d³: 0.5 Gflop at `small` (d 128,
- * n_lv 26,136), under a second; at `paper` (d 1024) the n_lv d² term is 27
- * Gflop, and G could be taken once per basis.
+ * s_k⁻² (X G X)_kk and ms_shrink = γ² mean_l (λ² (U X Uᵀ)_ll)². Cost
+ * about 2 n_lv d² + m d² + d³: 1 Gflop at `small` (d 128, n_lv 26,136),
+ * under a second; at `paper` (d 1024) the n_lv d² terms are 55 Gflop, and
+ * G could be taken once per basis.
  *
  * Why X explicitly: the traces need M⁻¹ from both sides; d is at most a
  * few thousand and M is symmetric positive definite once λ > 0, so the
@@ -203,7 +204,7 @@ int btf_expected_row_sd(const btf_cam_model_t *cam, const btf_rig_t *rig,
   return 0;
 }
 
-/* xorshift64* and Box-Muller: the draws are the same on every machine */
+/* xorshift64* and Box-Muller: the draws follow from the seed alone */
 static double unit_draw(uint64_t *st)
 {
   *st ^= *st >> 12, *st ^= *st << 25, *st ^= *st >> 27;
@@ -250,6 +251,7 @@ int btf_expected_error_sample(const btf_rig_t *rig, const struct btf_logbasis *l
     if (!rc)
       rc = btf_expected_error(rig, lb->U, lb->sigma, d, lb->n_cols, x, code, s, n, sd, 0,
                               fit_lambda, shrink_gamma, &e, err);
+    if (rc) break;
     sum.ms_noise += e.ms_noise / n_pts, sum.ms_prior += e.ms_prior / n_pts;
     sum.ms_shrink += e.ms_shrink / n_pts, sum.ms += e.ms / n_pts;
   }

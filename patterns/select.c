@@ -640,6 +640,9 @@ int btf_select(const btf_rig_t *rig, const float *U, const float *sigma, int d,
                          o->lambda, o->lambda_rel);
   if (o->greedy != BTF_GREEDY_A && o->greedy != BTF_GREEDY_D && o->greedy != BTF_GREEDY_BAYES)
     return btf_error_set(err, BTF_EINVAL, "select: unknown greedy criterion %d", o->greedy);
+  if (o->greedy == BTF_GREEDY_BAYES && o->method != BTF_SELECT_FAST)
+    return btf_error_set(err, BTF_EINVAL, "select: the Bayesian design is the fast method's "
+                         "greedy (the exchange optimises kappa)");
   if (o->greedy == BTF_GREEDY_BAYES && !(o->lambda > 0))
     return btf_error_set(err, BTF_EINVAL, "select: the Bayesian design needs lambda = noise x "
                          "sqrt(prior_n) > 0, not %g", o->lambda);

@@ -169,6 +169,11 @@ int cmd_plan(int argc, char **argv)
     fprintf(stderr, "btf plan: --db and --prior exclude each other\n");
     return 2;
   }
+  if (bayes && (method != BTF_SELECT_FAST || lambda >= 0 || tlim > 0)) {
+    fprintf(stderr, "btf plan: --method, --lambda and --time-limit are the kappa selection's; "
+            "--design bayes takes its noise from the log fit and has no exchange\n");
+    return 2;
+  }
   btf_error_t err = {0};
   btf_factor_t f;
   btf_code_t code = {0};

@@ -311,6 +311,8 @@ int main(void)
         BTF_ERANGE);
   o.lambda = -1;
   CHECK(btf_select(&rig, U, sigma, D, &code, ns, &o, des, NULL, &e) == BTF_EINVAL);
+  o.lambda = noise * sqrt(pn), o.method = BTF_SELECT_EXCHANGE;
+  CHECK(btf_select(&rig, U, sigma, D, &code, ns, &o, des, NULL, &e) == BTF_EINVAL);
 
   btf_code_free(&code);
   btf_code_free(&id);

@@ -163,6 +163,14 @@ check "log fit of every row ($eli, $lli) = log projection ($epl, $lpl)" 'awk -v 
 # test-select-unit); the schedule it writes is captured and fitted.
 "$BTF" plan --basis "$T/log18.exr" --ns 12 --code klimit:2 --prior "$T/db/leather-00.btf.d" --out "$T/slog.json" >"$T/plog2.txt" 2>&1
 check "plan on a log basis says it selects for the log model" '[ $? -eq 0 ] && grep -q "of the log model.s rows at the prior" "$T/plog2.txt"'
+# --design bayes (docs/design.md) on a log basis only, and without the κ
+# selection's knobs
+"$BTF" plan --basis "$T/log18.exr" --ns 12 --code klimit:2 --design bayes --prior "$T/db/leather-00.btf.d" --out "$T/sbay.json" >"$T/pbay.txt" 2>&1
+check "plan --design bayes prints the expected error" '[ $? -eq 0 ] && grep -q "^expected log-RMSE [0-9.]*.*the Bayesian design" "$T/pbay.txt"'
+"$BTF" plan --basis "$T/basis.exr" --ns 12 --design bayes --out "$T/sx.json" 2>"$T/ebay"
+check "--design bayes on a relative basis refused" '[ $? -ne 0 ] && grep -q "must be a log basis" "$T/ebay" && [ ! -e "$T/sx.json" ]'
+"$BTF" plan --basis "$T/log18.exr" --ns 12 --design bayes --lambda 0.1 --out "$T/sx.json" 2>"$T/ebay"
+check "--design bayes with --lambda refused" '[ $? -eq 2 ] && grep -q "kappa selection" "$T/ebay" && [ ! -e "$T/sx.json" ]'
 "$BTF" simulate --schedule "$T/slog.json" --btf "$T/db/leather-03.btf.d" --out "$T/flog" >/dev/null 2>&1
 "$BTF" reconstruct --json --basis "$T/log18.exr" --log-basis "$T/log18.exr" --schedule "$T/slog.json" --frames "$T/flog" --truth "$T/db/leather-03.btf.d" --out "$T/rlog.exr" >"$T/rlog.json" 2>/dev/null
 check "its schedule is fitted in the log basis" '[ $? -eq 0 ] && grep -q "\"frames\":12" "$T/rlog.json" && grep -q "\"log_rmse\":[0-9]" "$T/rlog.json"'
