@@ -58,7 +58,7 @@ int main(int argc, char **argv)
     return 1;
   }
   btf_logbasis_t lb = {n_lv, d, malloc(sizeof(float) * (size_t)n_lv * d),
-                       malloc(sizeof(float) * d), malloc(sizeof(float) * n_lv), 1e-4, 0, 0, 0};
+                       malloc(sizeof(float) * d), malloc(sizeof(float) * n_lv), 1e-4, 0, 0, 0, 0};
   for (size_t e = 0; e < (size_t)n_lv * d; e++) lb.U[e] = (float)(nrand() / sqrt(n_lv) * 8);
   for (int k = 0; k < d; k++) lb.sigma[k] = (float)(2 * pow(0.96, k));
   for (int l = 0; l < n_lv; l++) lb.ref[l] = (float)pow(10, -3 + 2 * urand());

@@ -159,6 +159,122 @@ void btf_logbasis_free(btf_logbasis_t *lb)
   memset(lb, 0, sizeof *lb);
 }
 
+/* Leave-one-material-out residual from the tall Gram G = YᵀY (N x N, upper
+ * triangle): for each of up to LOO_MAX held-out materials (material k n_mat
+ * / n_loo), the top-k eigenpairs of the others' principal block give their
+ * basis U' = Y' W Λ^-1/2, and the held-out columns' residual outside it is
+ * tr(G_mm) - |Λ^-1/2 Wᵀ G_m'm|²: no pass over the data. The mapping (eps,
+ * ref) stays the full training's. *loo_ms: the mean residual per entry
+ * (over n_lv n_tx), 0 if n_mat < 3. */
+#define LOO_MAX 6
+static int loo_residual(const double *G, int N, int n_mat, int n_tx, int n_lv, int d,
+                        double *loo_ms)
+{
+  *loo_ms = 0;
+  if (n_mat < 3) return 0;
+  const int n_loo = n_mat < LOO_MAX ? n_mat : LOO_MAX, No = N - n_tx;
+  const int k = d < No ? d : No;
+  double *Gs = malloc(sizeof(double) * (size_t)No * No);
+  double *B = malloc(sizeof(double) * (size_t)No * n_tx);
+  double *Wc = malloc(sizeof(double) * (size_t)No * k), *w = malloc(sizeof(double) * No);
+  double *P = malloc(sizeof(double) * (size_t)k * n_tx);
+  int *idx = malloc(sizeof(int) * No);
+  lapack_int *sup = malloc(sizeof(lapack_int) * 2 * (size_t)k);
+  int rc = !Gs || !B || !Wc || !w || !P || !idx || !sup ? BTF_ENOMEM : 0;
+#define GSYM(i, j) ((i) <= (j) ? G[(size_t)(i) * N + (j)] : G[(size_t)(j) * N + (i)])
+  double sum = 0;
+  for (int t = 0; !rc && t < n_loo; t++) {
+    const int m = (int)((long)t * n_mat / n_loo), c0 = m * n_tx;
+    for (int j = 0, o = 0; j < N; j++)
+      if (j < c0 || j >= c0 + n_tx) idx[o++] = j;
+    for (int a = 0; a < No; a++)
+      for (int b = a; b < No; b++) Gs[(size_t)a * No + b] = GSYM(idx[a], idx[b]);
+    for (int a = 0; a < No; a++)
+      for (int c = 0; c < n_tx; c++) B[(size_t)a * n_tx + c] = GSYM(idx[a], c0 + c);
+    double tr = 0;
+    for (int c = 0; c < n_tx; c++) tr += GSYM(c0 + c, c0 + c);
+    lapack_int found = 0;
+    /* row-major upper = column-major lower, as the basis's own solve */
+    if (LAPACKE_dsyevr(LAPACK_COL_MAJOR, 'V', 'I', 'L', No, Gs, No, 0, 0, No - k + 1, No, 0.0,
+                       &found, w, Wc, No, sup) ||
+        found != k) {
+      rc = BTF_ENUMERIC;
+      break;
+    }
+    /* P = Wᵀ B (k x n_tx); Wc's column c is row c of Wc in column-major */
+    cblas_dgemm(CblasRowMajor, CblasNoTrans, CblasNoTrans, k, n_tx, No, 1.0, Wc, No, B, n_tx,
+                0.0, P, n_tx);
+    const double tol = w[k - 1] * (double)(n_lv + No) * DBL_EPSILON;
+    double kept = 0;
+    for (int c = 0; c < k; c++) {
+      if (!(w[c] > tol)) continue;
+      double q = 0;
+      for (int j = 0; j < n_tx; j++) q += P[(size_t)c * n_tx + j] * P[(size_t)c * n_tx + j];
+      kept += q / w[c];
+    }
+    sum += fmax(tr - kept, 0) / ((double)n_lv * n_tx);
+  }
+#undef GSYM
+  if (!rc) *loo_ms = sum / n_loo;
+  free(Gs), free(B), free(Wc), free(w), free(P), free(idx), free(sup);
+  return rc;
+}
+
+/* The same from the wide Gram G = YYᵀ (n_lv x n_lv, upper triangle), for
+ * n_lv <= LOO_WIDE_MAX: the others' Gram is G - Y_m Y_mᵀ (the held-out
+ * material mapped again, n_lv x n_tx), its top-k eigenvectors are their
+ * basis, and the held-out residual is |Y_m|² - |U'ᵀ Y_m|². An n_lv³
+ * eigensolver per material: beyond LOO_WIDE_MAX rows (`paper`: 26,136)
+ * not computed. */
+#define LOO_WIDE_MAX 4096
+static int loo_residual_wide(const double *G, const float *const *D, int n_mat, int n_tx,
+                             int n_lv, int d, double eps, const double *lref, double *loo_ms)
+{
+  *loo_ms = 0;
+  if (n_mat < 3 || n_lv > LOO_WIDE_MAX) return 0;
+  const int n_loo = n_mat < LOO_MAX ? n_mat : LOO_MAX, k = d < n_lv ? d : n_lv;
+  double *Gm = malloc(sizeof(double) * (size_t)n_lv * n_lv);
+  double *Ym = malloc(sizeof(double) * (size_t)n_lv * n_tx);
+  double *Wc = malloc(sizeof(double) * (size_t)n_lv * k), *w = malloc(sizeof(double) * n_lv);
+  double *P = malloc(sizeof(double) * (size_t)k * n_tx);
+  lapack_int *sup = malloc(sizeof(lapack_int) * 2 * (size_t)k);
+  int rc = !Gm || !Ym || !Wc || !w || !P || !sup ? BTF_ENOMEM : 0;
+  double sum = 0;
+  for (int t = 0; !rc && t < n_loo; t++) {
+    const int m = (int)((long)t * n_mat / n_loo);
+    double tot = 0;
+    for (int i = 0; i < n_lv; i++)
+      for (int j = 0; j < n_tx; j++) {
+        const double y = logmap(D[m][(size_t)i * n_tx + j], eps, lref[i]);
+        Ym[(size_t)i * n_tx + j] = y;
+        tot += y * y;
+      }
+    memcpy(Gm, G, sizeof(double) * (size_t)n_lv * n_lv);
+    cblas_dsyrk(CblasRowMajor, CblasUpper, CblasNoTrans, n_lv, n_tx, -1.0, Ym, n_tx, 1.0, Gm,
+                n_lv);
+    lapack_int found = 0;
+    if (LAPACKE_dsyevr(LAPACK_COL_MAJOR, 'V', 'I', 'L', n_lv, Gm, n_lv, 0, 0, n_lv - k + 1, n_lv,
+                       0.0, &found, w, Wc, n_lv, sup) ||
+        found != k) {
+      rc = BTF_ENUMERIC;
+      break;
+    }
+    /* P = U'ᵀ Y_m, U' the eigenvectors (rows of Wc in row-major terms) */
+    cblas_dgemm(CblasRowMajor, CblasNoTrans, CblasNoTrans, k, n_tx, n_lv, 1.0, Wc, n_lv, Ym, n_tx,
+                0.0, P, n_tx);
+    const double tol = w[k - 1] * (double)(n_lv + (n_mat - 1) * n_tx) * DBL_EPSILON;
+    double kept = 0;
+    for (int c = 0; c < k; c++) {
+      if (!(w[c] > tol)) continue;
+      for (int j = 0; j < n_tx; j++) kept += P[(size_t)c * n_tx + j] * P[(size_t)c * n_tx + j];
+    }
+    sum += fmax(tot - kept, 0) / ((double)n_lv * n_tx);
+  }
+  if (!rc) *loo_ms = sum / n_loo;
+  free(Gm), free(Ym), free(Wc), free(w), free(P), free(sup);
+  return rc;
+}
+
 static int logbasis_train(int n_mat, const float *const *D, int n_lv, int n_tx, int d,
                        btf_logbasis_t *out, btf_error_t *err)
 {
@@ -269,9 +385,16 @@ static int logbasis_train(int n_mat, const float *const *D, int n_lv, int n_tx, 
   isuppz = malloc(2 * (size_t)k * sizeof *isuppz);
   if (!w || !W || !Wc || !isuppz) { free(Wc); rc = BTF_ENOMEM; goto fail; }
   /* the energy outside the top k, for the basis's own error (tail_ms):
-   * trace of the Gram = |Y|_F², before the eigensolver overwrites it */
-  double trace = 0;
+   * trace of the Gram = |Y|_F², before the eigensolver overwrites it; and
+   * the held-out materials' (loo_ms) */
+  double trace = 0, loo_ms = 0;
   for (int i = 0; i < msz; i++) trace += G[(size_t)i * msz + i];
+  if ((rc = tall ? loo_residual(G, N, n_mat, n_tx, n_lv, d, &loo_ms)
+                 : loo_residual_wide(G, D, n_mat, n_tx, n_lv, d, eps, lref, &loo_ms))) {
+    if (rc == BTF_ENUMERIC)
+      rc = btf_error_set(err, BTF_ENUMERIC, "logbasis: held-out eigensolver failed");
+    goto fail;
+  }
   lapack_int found = 0;
   lapack_int info = LAPACKE_dsyevr(LAPACK_COL_MAJOR, 'V', 'I', 'L', msz, G, msz, 0, 0,
                                    msz - k + 1, msz, 0.0, &found, w, Wc, msz, isuppz);
@@ -347,6 +470,7 @@ static int logbasis_train(int n_mat, const float *const *D, int n_lv, int n_tx, 
   double kept = 0;
   for (int c = 0; c < rank; c++) kept += w[c];
   out->tail_ms = fmax(trace - kept, 0) / ((double)n_lv * N);
+  out->loo_ms = loo_ms;
   out->U = btf_alloc((size_t)n_lv * rank * sizeof(float));
   out->sigma = btf_alloc((size_t)rank * sizeof(float));
   if (!out->U || !out->sigma) { rc = BTF_ENOMEM; goto fail; }

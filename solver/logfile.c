@@ -33,9 +33,9 @@ int btf_logbasis_to_factor_rig(const btf_logbasis_t *lb, const btf_rig_t *rig, b
   memcpy(f->sigma, lb->sigma, sizeof(float) * lb->d);
   json_t *ref = json_array();
   for (int i = 0; i < lb->n_lv; i++) json_array_append_new(ref, json_real(lb->ref[i]));
-  json_t *meta = json_pack("{s:s,s:f,s:o,s:f,s:f,s:f}", "kind", "log-svd", "log_eps", lb->eps,
-                           "log_ref", ref, "log_columns", lb->n_cols, "log_train_max",
-                           lb->train_max, "log_tail_ms", lb->tail_ms);
+  json_t *meta = json_pack("{s:s,s:f,s:o,s:f,s:f,s:f,s:f}", "kind", "log-svd", "log_eps",
+                           lb->eps, "log_ref", ref, "log_columns", lb->n_cols, "log_train_max",
+                           lb->train_max, "log_tail_ms", lb->tail_ms, "log_loo_ms", lb->loo_ms);
   f->meta_json = json_dumps(meta, JSON_COMPACT | JSON_REAL_PRECISION(9));
   json_decref(meta);
   if (!f->meta_json) {
@@ -71,6 +71,8 @@ int btf_logbasis_from_factor(const btf_factor_t *f, btf_logbasis_t *lb, btf_erro
   lb->train_max = json_is_number(tm) && json_number_value(tm) > 0 ? json_number_value(tm) : 0;
   json_t *tl = json_object_get(meta, "log_tail_ms");
   lb->tail_ms = json_is_number(tl) && json_number_value(tl) > 0 ? json_number_value(tl) : 0;
+  json_t *lo = json_object_get(meta, "log_loo_ms");
+  lb->loo_ms = json_is_number(lo) && json_number_value(lo) > 0 ? json_number_value(lo) : 0;
   lb->U = malloc(sizeof(float) * f->n_lv * f->d);
   lb->sigma = malloc(sizeof(float) * f->d);
   lb->ref = malloc(sizeof(float) * f->n_lv);

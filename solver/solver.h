@@ -220,6 +220,13 @@ typedef struct btf_logbasis {
                            outside the d columns, |Y|² - sum sigma², over n_lv
                            n_cols: the basis's own error in ln units² (in-sample,
                            so a floor; 0: unknown, a file written before) */
+  double loo_ms;        /* the same for materials held out of the training: the
+                           mean over up to 6 (material k M / 6) of each one's
+                           residual outside the basis of the others, in the full
+                           training's mapping (logbasis.c). What a new sample of
+                           the class is expected to miss; 0: not computed (fewer
+                           than 3 materials, more than 4096 rows where n_lv < N,
+                           or a file written before) */
 } btf_logbasis_t;
 int btf_logbasis_train(int n_mat, const float *const *D, int n_lv, int n_tx, int d,
                        btf_logbasis_t *out, btf_error_t *err);

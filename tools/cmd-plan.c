@@ -347,12 +347,14 @@ int cmd_plan(int argc, char **argv)
       goto done;
     }
     const char *dn = bayes ? "the Bayesian" : "the kappa";
-    if (lb.tail_ms > 0)
-      printf("expected log-RMSE %.4f: the basis's own %.4f (its training residual) and the fit's "
-             "%.4f (noise %.4f, prior %.4f, shrink %.4f) at lambda %.3g, %s design, linearised "
-             "at the prior, the camera's noise at these brackets\n", tot,
-             sqrt(lb.tail_ms), sqrt(ex.ms), sqrt(ex.ms_noise), sqrt(ex.ms_prior),
-             sqrt(ex.ms_shrink), fit_lambda, dn);
+    if (btf_plank_basis_own(&lb) > 0)
+      printf("expected log-RMSE %.4f: the basis's own %.4f (%s) and the fit's %.4f (noise "
+             "%.4f, prior %.4f, shrink %.4f) at lambda %.3g, %s design, linearised at the "
+             "prior, the camera's noise at these brackets\n", tot,
+             sqrt(btf_plank_basis_own(&lb)),
+             lb.loo_ms > 0 ? "of materials held out of its training" : "its training residual",
+             sqrt(ex.ms), sqrt(ex.ms_noise), sqrt(ex.ms_prior), sqrt(ex.ms_shrink), fit_lambda,
+             dn);
     else
       printf("expected log-RMSE %.4f (noise %.4f, prior %.4f, shrink %.4f) for the log fit at "
              "lambda %.3g, %s design: linearised at the prior, the camera's noise at these "

@@ -209,6 +209,11 @@ int btf_plank_design_opts(const btf_rig_t *rig, const btf_logbasis_t *lb, const 
   return 0;
 }
 
+double btf_plank_basis_own(const btf_logbasis_t *lb)
+{
+  return lb->loo_ms > 0 ? lb->loo_ms : lb->tail_ms;
+}
+
 int btf_plank_expected(const btf_rig_t *rig, const btf_logbasis_t *lb,
                        const btf_cam_model_t *cam, const btf_code_t *code,
                        const btf_schedule_t *sch, double lambda, double gamma, double *total,
@@ -219,6 +224,7 @@ int btf_plank_expected(const btf_rig_t *rig, const btf_logbasis_t *lb,
                                      &e, err);
   if (rc) return rc;
   if (ex) *ex = e;
-  *total = lb->tail_ms > 0 ? sqrt(e.ms + lb->tail_ms) : NAN;
+  const double own = btf_plank_basis_own(lb);
+  *total = own > 0 ? sqrt(e.ms + own) : NAN;
   return 0;
 }

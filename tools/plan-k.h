@@ -124,10 +124,14 @@ double btf_plank_fit_lambda(const btf_rig_t *rig, const btf_code_t *code);
  * lb's U and sigma. BTF_ENOMEM. */
 int btf_plank_design_opts(const btf_rig_t *rig, const btf_logbasis_t *lb, const btf_code_t *code,
                           float *gain, btf_select_opts_t *so, btf_error_t *err);
+/* The basis's own error in ln units² that the expected error adds: the
+ * residual of materials held out of its training (lb->loo_ms), else the
+ * training's own (lb->tail_ms, a floor), 0 if it records neither. */
+double btf_plank_basis_own(const btf_logbasis_t *lb);
 /* The expected log-RMSE of the log fit (lambda, shrink gamma) on sch's
  * steps, over PLANK_EXPECT_PTS texels of the prior, the camera's noise at
- * the steps' brackets, plus the basis's own error (lb->tail_ms; NAN in
- * *total where the basis does not record it). ex (may be NULL) receives
+ * the steps' brackets, plus the basis's own error (btf_plank_basis_own;
+ * NAN in *total where the basis records none). ex (may be NULL) receives
  * the fit's parts. */
 #define PLANK_EXPECT_PTS 16
 int btf_plank_expected(const btf_rig_t *rig, const btf_logbasis_t *lb,

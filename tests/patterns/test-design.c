@@ -216,7 +216,7 @@ int main(void)
    * at ref + eps with the camera's row noise there; more points are
    * deterministic for a seed and differ from the median's */
   {
-    btf_logbasis_t lb = {n_lv, D, U, sigma, malloc(sizeof(float) * n_lv), 1e-3, pn, 50, 0};
+    btf_logbasis_t lb = {n_lv, D, U, sigma, malloc(sizeof(float) * n_lv), 1e-3, pn, 50, 0, 0};
     float *gx = malloc(sizeof(float) * n_lv);
     for (int l = 0; l < n_lv; l++) lb.ref[l] = 0.02f * (1 + (l % 7)), gx[l] = lb.ref[l] + 1e-3f;
     btf_schedule_t s2 = {0};

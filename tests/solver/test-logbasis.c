@@ -221,6 +221,52 @@ static void test_lowrank(int n_mat, int n_lv, int n_tx, int r)
     else CHECK_MSG(b->tail_ms <= 1e-9 * tot, "full rank: tail_ms %.3g of %.3g", b->tail_ms, tot);
     free(y), free(c);
   }
+  /* the held-out materials' residual (loo_ms), by hand where there are 3
+   * materials or more (both Grams: YᵀY and YYᵀ): each held out in turn,
+   * the others' mapped columns' top d left singular vectors by dgesvd, the
+   * held-out columns' residual outside them; else 0 */
+  {
+    const int N = n_mat * n_tx;
+    (void)N;
+    if (n_mat < 3) {
+      CHECK(lb2.loo_ms == 0);
+    } else {
+      const int n_loo = n_mat < 6 ? n_mat : 6, No = N - n_tx, dd = lb2.d;
+      double sum = 0;
+      double *Yo = malloc(sizeof(double) * n_lv * No), *Ym = malloc(sizeof(double) * n_lv * n_tx);
+      double *sv = malloc(sizeof(double) * No), *Us = malloc(sizeof(double) * n_lv * n_lv);
+      double *sup = malloc(sizeof(double) * No);
+      for (int t = 0; t < n_loo; t++) {
+        const int m0 = t * n_mat / n_loo;
+        for (int i = 0; i < n_lv; i++)
+          for (int m = 0, o = 0; m < n_mat; m++)
+            for (int j = 0; j < n_tx; j++) {
+              const double y = log((L.D[m][(size_t)i * n_tx + j] + lb2.eps) / (lb2.ref[i] + lb2.eps));
+              if (m == m0) Ym[i * n_tx + j] = y;
+              else Yo[(size_t)i * No + o++] = y;
+            }
+        CHECK(LAPACKE_dgesvd(LAPACK_ROW_MAJOR, 'A', 'N', n_lv, No, Yo, No, sv, Us, n_lv, NULL, 1,
+                             sup) == 0);
+        double res = 0;
+        for (int j = 0; j < n_tx; j++) {
+          double tot = 0, kept = 0;
+          for (int i = 0; i < n_lv; i++) tot += Ym[i * n_tx + j] * Ym[i * n_tx + j];
+          for (int k = 0; k < dd; k++) {
+            double c = 0;
+            for (int i = 0; i < n_lv; i++) c += Us[(size_t)i * n_lv + k] * Ym[i * n_tx + j];
+            kept += c * c;
+          }
+          res += tot - kept;
+        }
+        sum += res / ((double)n_lv * n_tx);
+      }
+      const double loo = sum / n_loo;
+      CHECK_MSG(fabs(lb2.loo_ms - loo) <= 1e-6 * loo && loo > lb2.tail_ms,
+                "loo_ms %.8g, by hand %.8g (in-sample %.6g)", lb2.loo_ms, loo, lb2.tail_ms);
+      fprintf(stderr, "held-out residual %.6g against the training's %.6g\n", loo, lb2.tail_ms);
+      free(Yo), free(Ym), free(sv), free(Us), free(sup);
+    }
+  }
   btf_logbasis_free(&lb2);
   CHECK(lb2.U == NULL && lb2.d == 0);
 
@@ -272,6 +318,7 @@ int main(void)
 {
   test_lowrank(3, 300, 40, 5); /* N = 120 <= n_lv: Gram Y^T Y, U = Y W / sigma + QR */
   test_lowrank(2, 60, 100, 4); /* N = 200 > n_lv: Gram Y Y^T */
+  test_lowrank(4, 50, 30, 4);  /* N = 120 > n_lv: Y Y^T, with materials held out */
   test_rejects();
   return check_result("test-logbasis");
 }

@@ -132,7 +132,7 @@ int main(void)
   {
     const int d = 3, m = n_lv;
     btf_logbasis_t L = {n_lv, d, malloc(sizeof(float) * n_lv * d), malloc(sizeof(float) * d),
-                        malloc(sizeof(float) * n_lv), 1e-3, 100, 10, 0};
+                        malloc(sizeof(float) * n_lv), 1e-3, 100, 10, 0, 0};
     for (int e = 0; e < n_lv * d; e++) L.U[e] = (float)(0.1 * nrand());
     for (int k = 0; k < d; k++) L.sigma[k] = (float)(1.0 / (k + 1));
     for (int l = 0; l < n_lv; l++) L.ref[l] = (float)(0.01 + 0.001 * l);
