@@ -201,7 +201,14 @@ awk -v a="$EA" -v m="$EM" 'BEGIN { exit !(a > 0 && a <= 1.2 * m) }' \
   || fail "metal with class auto: log-RMSE $EA, with class metal $EM: not within 1.2x"
 ok "class auto on a metal: chose metal on the first frames and switched to its schedule, log-RMSE $EA against $EM with the class given"
 # kill -9 after the switch: the resumed scan walks the switched schedule
-# (amend.json), replays its frames, and its result is the uninterrupted one's
+# (amend.json), replays its frames, and its result is the uninterrupted one's.
+# At a tenth of real time, not a hundredth: at 0.01 the 24 steps take about
+# a second, and the scan could finish between the status check below and the
+# kill (seen once under load). The result does not depend on the time scale.
+stop_btfd
+conf "$T/btfd-slow.conf" 0.1 "sim.material = metal:99"
+echo "auto_switch = yes" >> "$T/btfd-slow.conf"
+start_btfd "$T/btfd-slow.conf"
 submit '{"sample": "metal-auto-kill", "class": "auto", "n_s": 24, "noise_seed": 5}'
 KID=$SCAN
 AT=$(python3 -c "import json,sys; print(json.load(open(sys.argv[1]))['at'])" "$T/state/scans/$AID/amend.json")
@@ -216,7 +223,7 @@ assert st["state"] == "running" and cs["switched"] and cs["first_frames"] == "me
 assert cs["at_step"] == int(sys.argv[2]) and st["steps_total"] == cs["at_step"] + cs["steps_added"], st
 PY
 kill9_btfd
-start_btfd "$T/btfd.conf"
+start_btfd "$T/btfd-slow.conf"
 wait_state "$KID" completed 180
 api GET "/api/v1/scans/$KID"
 [ "$(jfield resumes)" -ge 1 ] || fail "the killed auto scan did not resume: $(body)"
