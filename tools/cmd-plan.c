@@ -268,7 +268,7 @@ int cmd_plan(int argc, char **argv)
   }
   if (bayes && !is_log) {
     fprintf(stderr, "btf plan: --design bayes designs for the log fit: --basis must be a log "
-            "basis (btf train --log)\n");
+            "basis (btf train --method logsvd)\n");
     goto done;
   }
   if (is_log) {
@@ -341,13 +341,14 @@ int cmd_plan(int argc, char **argv)
     btf_logfit_opts_t fo; /* the final fit's shrink, as btfd's and btf reconstruct's */
     btf_logfit_opts_default(&fo);
     double tot;
-    if (btf_plank_expected(rig, &lb, &plan.cam, &code, &sched, fit_lambda, fo.gamma, &tot, &ex,
-                           &err)) {
-      fprintf(stderr, "btf plan: expected error: %s\n", err.msg);
-      goto done;
-    }
+    /* the schedule is written and complete: a figure that cannot be formed
+     * is said so, not an error of the plan */
+    const int erc = btf_plank_expected(rig, &lb, &plan.cam, &code, &sched, fit_lambda, fo.gamma,
+                                       &tot, &ex, &err);
     const char *dn = bayes ? "the Bayesian" : "the kappa";
-    if (btf_plank_basis_own(&lb) > 0)
+    if (erc)
+      printf("expected log-RMSE not computed: %s\n", err.msg);
+    else if (btf_plank_basis_own(&lb) > 0)
       printf("expected log-RMSE %.4f: the basis's own %.4f (%s) and the fit's %.4f (noise "
              "%.4f, prior %.4f, shrink %.4f) at lambda %.3g, %s design, linearised at the "
              "prior, the camera's noise at these brackets\n", tot,
