@@ -167,6 +167,13 @@ void btf_logbasis_free(btf_logbasis_t *lb)
  * ref) stays the full training's. *loo_ms: the mean residual per entry
  * (over n_lv n_tx), 0 if n_mat < 3. */
 #define LOO_MAX 6
+/* The held-out residual costs LOO_MAX eigensolvers of the Gram's order:
+ * under a second at `tiny` (288), 2-3 min at `small` (a 2,560-column Gram
+ * per held-out material, 11 leathers), where it doubled the training. Above
+ * this order it is not computed and the training's residual stands in: at
+ * `small` the two read alike (0.0487 against a held-out leather's 0.050,
+ * docs/design.md). */
+#define LOO_GRAM_MAX 2048
 static int loo_residual(const double *G, int N, int n_mat, int n_tx, int n_lv, int d,
                         double *loo_ms)
 {
@@ -220,18 +227,15 @@ static int loo_residual(const double *G, int N, int n_mat, int n_tx, int n_lv, i
   return rc;
 }
 
-/* The same from the wide Gram G = YYᵀ (n_lv x n_lv, upper triangle), for
- * n_lv <= LOO_WIDE_MAX: the others' Gram is G - Y_m Y_mᵀ (the held-out
- * material mapped again, n_lv x n_tx), its top-k eigenvectors are their
- * basis, and the held-out residual is |Y_m|² - |U'ᵀ Y_m|². An n_lv³
- * eigensolver per material: beyond LOO_WIDE_MAX rows (`paper`: 26,136)
- * not computed. */
-#define LOO_WIDE_MAX 4096
+/* The same from the wide Gram G = YYᵀ (n_lv x n_lv, upper triangle): the
+ * others' Gram is G - Y_m Y_mᵀ (the held-out material mapped again, n_lv x
+ * n_tx), its top-k eigenvectors are their basis, and the held-out residual
+ * is |Y_m|² - |U'ᵀ Y_m|². */
 static int loo_residual_wide(const double *G, const float *const *D, int n_mat, int n_tx,
                              int n_lv, int d, double eps, const double *lref, double *loo_ms)
 {
   *loo_ms = 0;
-  if (n_mat < 3 || n_lv > LOO_WIDE_MAX) return 0;
+  if (n_mat < 3) return 0;
   const int n_loo = n_mat < LOO_MAX ? n_mat : LOO_MAX, k = d < n_lv ? d : n_lv;
   double *Gm = malloc(sizeof(double) * (size_t)n_lv * n_lv);
   double *Ym = malloc(sizeof(double) * (size_t)n_lv * n_tx);
@@ -389,7 +393,9 @@ static int logbasis_train(int n_mat, const float *const *D, int n_lv, int n_tx, 
    * the held-out materials' (loo_ms) */
   double trace = 0, loo_ms = 0;
   for (int i = 0; i < msz; i++) trace += G[(size_t)i * msz + i];
-  if ((rc = tall ? loo_residual(G, N, n_mat, n_tx, n_lv, d, &loo_ms)
+  /* six eigensolvers of the Gram's size: only where that is cheap (LOO_GRAM_MAX) */
+  if (msz <= LOO_GRAM_MAX &&
+      (rc = tall ? loo_residual(G, N, n_mat, n_tx, n_lv, d, &loo_ms)
                  : loo_residual_wide(G, D, n_mat, n_tx, n_lv, d, eps, lref, &loo_ms))) {
     if (rc == BTF_ENUMERIC)
       rc = btf_error_set(err, BTF_ENUMERIC, "logbasis: held-out eigensolver failed");

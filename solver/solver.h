@@ -225,8 +225,9 @@ typedef struct btf_logbasis {
                            residual outside the basis of the others, in the full
                            training's mapping (logbasis.c). What a new sample of
                            the class is expected to miss; 0: not computed (fewer
-                           than 3 materials, more than 4096 rows where n_lv < N,
-                           or a file written before) */
+                           than 3 materials, a Gram of order above 2048 (`small`
+                           and `paper`: its cost, logbasis.c), or a file written
+                           before) */
 } btf_logbasis_t;
 int btf_logbasis_train(int n_mat, const float *const *D, int n_lv, int n_tx, int d,
                        btf_logbasis_t *out, btf_error_t *err);

@@ -933,14 +933,16 @@ static int eval_main(int argc, char **argv, int mpi_rank, int mpi_size)
         }
         if (rc) break;
         /* the 4L planner: the K rule (btf_plank_pick) on the proxy log-RMSE
-         * of the 4L fits of this n_s (the K sweep's and the S-matrix's, every
-         * rotation; plan-k.h says why log-RMSE), time the schedule's
-         * prediction */
+         * of the 4L fits of this n_s (the K sweep's, the designed codes' and
+         * the S-matrix's, every rotation; plan-k.h says why log-RMSE), time
+         * the schedule's prediction */
         {
-          const row_t *cand4[MAX_K + 2];
+          const row_t *cand4[2 * MAX_K + 4];
           int nc4 = 0;
           for (int i = l4k0; i < R.n; i++)
-            if (R.r[i].paradigm == P_LOGMUX_K && nc4 < MAX_K + 1) cand4[nc4++] = &R.r[i];
+            if ((R.r[i].paradigm == P_LOGMUX_K || R.r[i].paradigm == P_DESIGN) &&
+                nc4 < 2 * MAX_K + 3)
+              cand4[nc4++] = &R.r[i];
           const row_t *s4 = NULL;
           for (int i = R.n - 1; i >= 0; i--) /* this fold's */
             if (R.r[i].paradigm == P_LOGMUX && R.r[i].fold == f && R.r[i].n_s == ns[q] &&
@@ -949,13 +951,16 @@ static int eval_main(int argc, char **argv, int mpi_rank, int mpi_size)
               break;
             }
           if (s4) cand4[nc4++] = s4;
-          double pe[MAX_K + 2], pt[MAX_K + 2];
+          double pe[2 * MAX_K + 4], pt[2 * MAX_K + 4];
           for (int i = 0; i < nc4; i++) pe[i] = cand4[i]->proxy_log, pt[i] = cand4[i]->planned_s;
           int pk = btf_plank_pick(pe, pt, nc4, 0);
           if (pk >= 0) {
             row_t copy = *cand4[pk];
             r = eval_rows_add(&R);
             *r = copy;
+            /* a designed pick says so: its code is also a K-sweep row's */
+            if (copy.paradigm == P_DESIGN)
+              snprintf(r->code + strlen(r->code), sizeof r->code - strlen(r->code), " designed");
             r->paradigm = P_LOGMUX_PLAN;
             r->pick = pk;
             BTF_INFO("eval", "%s n_s %d: the 4L planner picks %s (proxy log-RMSE %.4f, mean "

@@ -602,7 +602,8 @@ static int write_md(const char *path, const char *preset, int n_folds, int n_pla
                  "log-RMSE, or 0.02, with gamma "
                  "picked at each) "
                  "and the same rule on those proxy fits "
-                 "(4L planner, candidates the K sweep and the S-matrix on every rotation):\n\n");
+                 "(4L planner, candidates the K sweep, the codes designed for the basis (4D) "
+                 "and the S-matrix on every rotation):\n\n");
     for (int i = 0; i < mean->n; i++) {
       const row_t *r = &mean->r[i];
       if (r->paradigm != (l4 ? P_LOGMUX_PLAN : P_PLAN)) continue;

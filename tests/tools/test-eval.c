@@ -19,8 +19,8 @@
  *    every 4L K-sweep row (paradigm 11) those of its K-sweep twin
  *    (paradigm 6), the 2L row (13) those of paradigm 2; each 4L planner
  *    row (12) is one of its candidates at
- *    its fold and n_s (a paradigm 11 row, or 9 on every rotation) with the
- *    same numbers;
+ *    its fold and n_s (a paradigm 11 row, 9 on every rotation, or a 4D row
+ *    14, its code then marked " designed") with the same numbers;
  *  - each 4D row (14: samples designed for the basis) has its κ twin, the
  *    4L row of the same code and n_s, and every 4L K-sweep and 4D row an
  *    expected log-RMSE (the prediction btf plan prints) within 3x of its
@@ -320,10 +320,16 @@ int main(int argc, char **argv)
         /* 11: the K-sweep row of the same code and n_s captured its frames;
          * 12: a copy of one candidate of its fold and n_s */
         int hits = 0;
+        /* a 4L planner's designed pick (a 4D row) says " designed" after the code */
+        char code[96];
+        snprintf(code, sizeof code, "%s", rows[i].f[C_CODE]);
+        const size_t cl = strlen(code);
+        const int designed = par == 12 && cl > 9 && !strcmp(code + cl - 9, " designed");
+        if (designed) code[cl - 9] = 0;
         for (int k = 0; k < n; k++) {
           if (strcmp(rows[k].f[C_STAT], "fold") || atoi(rows[k].f[C_FOLD]) != fold) continue;
           int pk = atoi(rows[k].f[C_PAR]);
-          if (strcmp(rows[k].f[C_NS], rows[i].f[C_NS]) || strcmp(rows[k].f[C_CODE], rows[i].f[C_CODE]))
+          if (strcmp(rows[k].f[C_NS], rows[i].f[C_NS]) || strcmp(rows[k].f[C_CODE], code))
             continue;
           if ((par == 11 && pk == 6) || (par == 13 && pk == 2))
             hits += num(&rows[k], C_RIG) == num(&rows[i], C_RIG);
@@ -331,7 +337,7 @@ int main(int argc, char **argv)
            * rotation, an arc's K-sweep row) has the same code and n_s */
           if (par == 14)
             hits += pk == 11 || (pk == 9 && !strchr(rows[k].f[C_CODE], ' '));
-          if (par == 12 && (pk == 11 || pk == 9))
+          if (par == 12 && (designed ? pk == 14 : pk == 11 || pk == 9))
             hits += num(&rows[k], C_RIG) == num(&rows[i], C_RIG) &&
                     num(&rows[k], C_MREL) == num(&rows[i], C_MREL) &&
                     num(&rows[k], C_LOG) == num(&rows[i], C_LOG);
