@@ -45,10 +45,11 @@
 BTF=$4
 
 # judge ID MATERIAL SEED: the truth helper's metrics of scan ID's result
-# against that material (its own pass rule, far below another sample, is
-# for in-class results: only the metrics are wanted here) into $T/t-ID.txt
+# against that material (its metrics mode: the pass rule, far below another
+# sample, is for in-class results) into $T/t-ID.txt
 judge() {
-  "$TRUTH" truth "$T/state/scans/$1/result.exr" tiny "$2" "$3" 1e9 > "$T/t-$1.txt" || true
+  "$TRUTH" metrics "$T/state/scans/$1/result.exr" tiny "$2" "$3" > "$T/t-$1.txt" ||
+    fail "scan $1's result has non-finite entries"
   cat "$T/t-$1.txt"
 }
 # metric ID WHAT: one of judge's numbers ("log-RMSE", "relative RMSE", ...)

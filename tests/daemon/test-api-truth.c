@@ -14,6 +14,10 @@
  *     more than on the daemon; the solver's own tests bound it.)
  *   test-api-truth truth RESULT.exr PRESET CLASS SEED MAX_REL_RMSE SCALE
  *     The same against the material with every entry times SCALE.
+ *   test-api-truth metrics RESULT.exr PRESET CLASS SEED
+ *     The same numbers printed, without the pass rule (it is for in-class
+ *     results; a cross-class scan's test reads the metrics only). Fails
+ *     only on a non-finite entry.
  *   test-api-truth scaled PRESET CLASS SEED SCALE OUT.btf.d
  *     Writes that material, every entry times SCALE, as a stored BTF (a
  *     sample brighter or darker than the database, for sim.btf).
@@ -110,7 +114,8 @@ int main(int argc, char **argv)
     btf_rig_free(&rig);
     return rc ? 2 : 0;
   }
-  if ((argc == 7 || argc == 8) && !strcmp(argv[1], "truth")) {
+  const int metrics_only = argc == 6 && !strcmp(argv[1], "metrics");
+  if (((argc == 7 || argc == 8) && !strcmp(argv[1], "truth")) || metrics_only) {
     btf_factor_t f;
     if (load(argv[2], &f)) return 2;
     btf_rig_t rig;
@@ -121,7 +126,7 @@ int main(int argc, char **argv)
     }
     CHECK(btf_rig_equal(&rig, &f.rig));
     uint64_t seed = strtoull(argv[5], NULL, 0);
-    double max_rmse = atof(argv[6]);
+    double max_rmse = metrics_only ? INFINITY : atof(argv[6]);
     btf_data_t t0, t1;
     if (btf_sim_render(&rig, argv[4], seed, &t0, &err) ||
         btf_sim_render(&rig, argv[4], seed + 1, &t1, &err)) {
@@ -143,11 +148,13 @@ int main(int argc, char **argv)
            "relative RMSE %.4f\n", argv[4], (unsigned long long)seed + 1, m1.mean_rel,
            m1.log_rmse, m1.rel_rmse);
     CHECK(m0.n_nonfinite == 0);
-    CHECK_MSG(m0.rel_rmse < max_rmse, "relative RMSE %.4f >= %.4f", m0.rel_rmse, max_rmse);
-    CHECK_MSG(m0.mean_rel < 0.25 * m1.mean_rel, "mean relative error %.4f not far below %.4f "
-              "against another material", m0.mean_rel, m1.mean_rel);
-    CHECK_MSG(m0.log_rmse < 0.5 * m1.log_rmse, "log-RMSE %.4f not clearly below %.4f against "
-              "another material", m0.log_rmse, m1.log_rmse);
+    if (!metrics_only) {
+      CHECK_MSG(m0.rel_rmse < max_rmse, "relative RMSE %.4f >= %.4f", m0.rel_rmse, max_rmse);
+      CHECK_MSG(m0.mean_rel < 0.25 * m1.mean_rel, "mean relative error %.4f not far below %.4f "
+                "against another material", m0.mean_rel, m1.mean_rel);
+      CHECK_MSG(m0.log_rmse < 0.5 * m1.log_rmse, "log-RMSE %.4f not clearly below %.4f against "
+                "another material", m0.log_rmse, m1.log_rmse);
+    }
     btf_free(xh);
     btf_data_free(&t0);
     btf_data_free(&t1);
@@ -212,7 +219,8 @@ int main(int argc, char **argv)
     btf_factor_free(&b);
     return check_result("api-compare");
   }
-  fprintf(stderr, "usage: test-api-truth truth RESULT PRESET CLASS SEED MAX_REL_RMSE\n"
+  fprintf(stderr, "usage: test-api-truth truth RESULT PRESET CLASS SEED MAX_REL_RMSE [SCALE]\n"
+                  "       test-api-truth metrics RESULT PRESET CLASS SEED\n"
                   "       test-api-truth compare A.exr B.exr TOL\n");
   return 2;
 }
