@@ -7,9 +7,10 @@
  * and inverted (dpotri: X = M⁻¹); G = UᵀU / n_lv by DSYRK over the basis;
  * then T = J X, ms_noise = sum_r ν_r² (T G Tᵀ)_rr, ms_prior = λ⁴ sum_k
  * s_k⁻² (X G X)_kk and ms_shrink = γ² mean_l (λ² (U X Uᵀ)_ll)². Cost
- * about 2 n_lv d² + m d² + d³: 1 Gflop at `small` (d 128, n_lv 26,136),
- * under a second; at `paper` (d 1024) the n_lv d² terms are 55 Gflop, and
- * G could be taken once per basis.
+ * per figure about 2 n_lv d² (the shrink's U X) + m d² + d³, and n_lv d²
+ * once for G, which btf_expected_error_sample shares over its points: 1
+ * Gflop at `small` (d 128, n_lv 26,136), under a second; at `paper` (d
+ * 1024) 55 Gflop a point and 27 for G.
  *
  * Why X explicitly: the traces need M⁻¹ from both sides; d is at most a
  * few thousand and M is symmetric positive definite once λ > 0, so the
@@ -45,47 +46,25 @@ static void log_row(const btf_rig_t *rig, const float *U, int d, const float *ga
     for (int k = 0; k < d; k++) row[k] /= y0;
 }
 
-int btf_expected_error(const btf_rig_t *rig, const float *U, const float *sigma, int d,
-                       double prior_n, const float *lv_gain, const btf_code_t *code,
-                       const btf_sample_t *s, int n_s, const double *row_sd, double noise_sd,
-                       double fit_lambda, double shrink_gamma, btf_expected_t *out,
-                       btf_error_t *err)
+/* Ud: the basis in float64 (n_lv x d), G = UᵀU / n_lv (d x d, both
+ * triangles): the same for every selection and linearisation point of a
+ * basis, so formed once by the callers (basis_grams). The arguments are
+ * btf_expected_error's, checked there. */
+static int expected_core(const btf_rig_t *rig, const double *Ud, const double *G,
+                         const float *U, const float *sigma, int d, double prior_n,
+                         const float *lv_gain, const btf_code_t *code, const btf_sample_t *s,
+                         int n_s, const double *row_sd, double noise_sd, double fit_lambda,
+                         double shrink_gamma, btf_expected_t *out, btf_error_t *err)
 {
-  if (!rig || !U || !sigma || !code || !code->P || !s || !out || d < 1 || n_s < 1)
-    return btf_error_set(err, BTF_EINVAL, "expected error: NULL input or empty sizes");
-  if (code->n_led != rig->n_led)
-    return btf_error_set(err, BTF_EMISMATCH, "expected error: code has %d LEDs, rig %d",
-                         code->n_led, rig->n_led);
-  if (!(fit_lambda >= 0) || !isfinite(fit_lambda))
-    return btf_error_set(err, BTF_EINVAL, "expected error: fit lambda %g", fit_lambda);
-  if (!(shrink_gamma >= 0) || !isfinite(shrink_gamma))
-    return btf_error_set(err, BTF_EINVAL, "expected error: shrink gamma %g", shrink_gamma);
-  if (!row_sd && (!(noise_sd >= 0) || !isfinite(noise_sd)))
-    return btf_error_set(err, BTF_EINVAL, "expected error: noise sd %g", noise_sd);
-  for (int k = 0; k < d; k++)
-    if (!(sigma[k] > 0) || !isfinite(sigma[k]))
-      return btf_error_set(err, BTF_EINVAL,
-                           "expected error: sigma[%d] = %g (the prior needs every spread > 0)",
-                           k, (double)sigma[k]);
   const int nc = rig->n_cam, n_lv = btf_rig_n_lv(rig);
   const int m = n_s * nc;
-  for (int i = 0; i < n_s; i++)
-    if (s[i].rot < 0 || s[i].rot >= rig->n_rot || s[i].pat < 0 || s[i].pat >= code->n_pat)
-      return btf_error_set(err, BTF_ERANGE, "expected error: sample %d (%d, %d) outside the rig "
-                           "or code", i, s[i].rot, s[i].pat);
-  if (row_sd)
-    for (int r = 0; r < m; r++)
-      if (!(row_sd[r] >= 0) || !isfinite(row_sd[r]))
-        return btf_error_set(err, BTF_EINVAL, "expected error: row %d noise sd %g", r, row_sd[r]);
   const double sc = prior_n > 0 ? 1.0 / sqrt(prior_n) : 1.0;
   double *J = malloc(sizeof(double) * (size_t)m * d);
   double *X = malloc(sizeof(double) * (size_t)d * d);
-  double *G = malloc(sizeof(double) * (size_t)d * d);
   double *T = malloc(sizeof(double) * (size_t)m * d);
   double *TG = malloc(sizeof(double) * (size_t)m * d);
-  double *Ud = malloc(sizeof(double) * (size_t)n_lv * d);
   int rc = 0;
-  if (!J || !X || !G || !T || !TG || !Ud) {
+  if (!J || !X || !T || !TG) {
     rc = btf_error_set(err, BTF_ENOMEM, "expected error: %d x %d rows", m, d);
     goto out;
   }
@@ -106,10 +85,6 @@ int btf_expected_error(const btf_rig_t *rig, const float *U, const float *sigma,
   }
   for (int a = 0; a < d; a++) /* X = M⁻¹, both triangles */
     for (int b = 0; b < a; b++) X[(size_t)a * d + b] = X[(size_t)b * d + a];
-  for (size_t i = 0; i < (size_t)n_lv * d; i++) Ud[i] = U[i];
-  cblas_dsyrk(CblasRowMajor, CblasUpper, CblasTrans, d, n_lv, 1.0 / n_lv, Ud, d, 0.0, G, d);
-  for (int a = 0; a < d; a++)
-    for (int b = 0; b < a; b++) G[(size_t)a * d + b] = G[(size_t)b * d + a];
   /* the noise: T = J X, sum_r ν_r² (T G Tᵀ)_rr */
   cblas_dgemm(CblasRowMajor, CblasNoTrans, CblasNoTrans, m, d, d, 1.0, J, d, X, d, 0.0, T, d);
   cblas_dgemm(CblasRowMajor, CblasNoTrans, CblasNoTrans, m, d, d, 1.0, T, d, G, d, 0.0, TG, d);
@@ -154,7 +129,64 @@ int btf_expected_error(const btf_rig_t *rig, const float *U, const float *sigma,
   out->ms_shrink = shrink_gamma * shrink_gamma * mss / n_lv;
   out->ms = out->ms_noise + out->ms_prior + out->ms_shrink;
 out:
-  free(J), free(X), free(G), free(T), free(TG), free(Ud);
+  free(J), free(X), free(T), free(TG);
+  return rc;
+}
+
+/* *Ud and *G for expected_core (malloc'd; both NULL after a failure) */
+static int basis_grams(const float *U, int n_lv, int d, double **Ud, double **G, btf_error_t *err)
+{
+  *Ud = malloc(sizeof(double) * (size_t)n_lv * d);
+  *G = malloc(sizeof(double) * (size_t)d * d);
+  if (!*Ud || !*G) {
+    free(*Ud), free(*G);
+    *Ud = *G = NULL;
+    return btf_error_set(err, BTF_ENOMEM, "expected error: %d x %d basis", n_lv, d);
+  }
+  for (size_t i = 0; i < (size_t)n_lv * d; i++) (*Ud)[i] = U[i];
+  cblas_dsyrk(CblasRowMajor, CblasUpper, CblasTrans, d, n_lv, 1.0 / n_lv, *Ud, d, 0.0, *G, d);
+  for (int a = 0; a < d; a++)
+    for (int b = 0; b < a; b++) (*G)[(size_t)a * d + b] = (*G)[(size_t)b * d + a];
+  return 0;
+}
+
+int btf_expected_error(const btf_rig_t *rig, const float *U, const float *sigma, int d,
+                       double prior_n, const float *lv_gain, const btf_code_t *code,
+                       const btf_sample_t *s, int n_s, const double *row_sd, double noise_sd,
+                       double fit_lambda, double shrink_gamma, btf_expected_t *out,
+                       btf_error_t *err)
+{
+  if (!rig || !U || !sigma || !code || !code->P || !s || !out || d < 1 || n_s < 1)
+    return btf_error_set(err, BTF_EINVAL, "expected error: NULL input or empty sizes");
+  if (code->n_led != rig->n_led)
+    return btf_error_set(err, BTF_EMISMATCH, "expected error: code has %d LEDs, rig %d",
+                         code->n_led, rig->n_led);
+  if (!(fit_lambda >= 0) || !isfinite(fit_lambda))
+    return btf_error_set(err, BTF_EINVAL, "expected error: fit lambda %g", fit_lambda);
+  if (!(shrink_gamma >= 0) || !isfinite(shrink_gamma))
+    return btf_error_set(err, BTF_EINVAL, "expected error: shrink gamma %g", shrink_gamma);
+  if (!row_sd && (!(noise_sd >= 0) || !isfinite(noise_sd)))
+    return btf_error_set(err, BTF_EINVAL, "expected error: noise sd %g", noise_sd);
+  for (int k = 0; k < d; k++)
+    if (!(sigma[k] > 0) || !isfinite(sigma[k]))
+      return btf_error_set(err, BTF_EINVAL,
+                           "expected error: sigma[%d] = %g (the prior needs every spread > 0)",
+                           k, (double)sigma[k]);
+  const int m = n_s * rig->n_cam;
+  for (int i = 0; i < n_s; i++)
+    if (s[i].rot < 0 || s[i].rot >= rig->n_rot || s[i].pat < 0 || s[i].pat >= code->n_pat)
+      return btf_error_set(err, BTF_ERANGE, "expected error: sample %d (%d, %d) outside the rig "
+                           "or code", i, s[i].rot, s[i].pat);
+  if (row_sd)
+    for (int r = 0; r < m; r++)
+      if (!(row_sd[r] >= 0) || !isfinite(row_sd[r]))
+        return btf_error_set(err, BTF_EINVAL, "expected error: row %d noise sd %g", r, row_sd[r]);
+  double *Ud, *G;
+  int rc = basis_grams(U, btf_rig_n_lv(rig), d, &Ud, &G, err);
+  if (!rc)
+    rc = expected_core(rig, Ud, G, U, sigma, d, prior_n, lv_gain, code, s, n_s, row_sd, noise_sd,
+                       fit_lambda, shrink_gamma, out, err);
+  free(Ud), free(G);
   return rc;
 }
 
@@ -232,6 +264,7 @@ int btf_expected_error_sample(const btf_rig_t *rig, const struct btf_logbasis *l
   const double sc = lb->n_cols > 0 ? 1.0 / sqrt(lb->n_cols) : 1.0;
   uint64_t st = seed * 0x9E3779B97F4A7C15ULL + 1;
   btf_expected_t sum = {0};
+  double *Ud = NULL, *G = NULL;
   for (int k = 0; !rc && k < n_pts; k++) {
     /* the point: the median texel first, then draws from the prior */
     for (int c = 0; c < d; c++) {
@@ -248,14 +281,20 @@ int btf_expected_error_sample(const btf_rig_t *rig, const struct btf_logbasis *l
     }
     btf_expected_t e;
     rc = btf_expected_row_sd(cam, rig, sch, n, x, sd, err);
-    if (!rc)
+    /* the first point through the public function, which checks the
+     * arguments; the rest share the basis's Grams */
+    if (!rc && k == 0)
       rc = btf_expected_error(rig, lb->U, lb->sigma, d, lb->n_cols, x, code, s, n, sd, 0,
                               fit_lambda, shrink_gamma, &e, err);
+    if (!rc && k == 0 && n_pts > 1) rc = basis_grams(lb->U, n_lv, d, &Ud, &G, err);
+    if (!rc && k > 0)
+      rc = expected_core(rig, Ud, G, lb->U, lb->sigma, d, lb->n_cols, x, code, s, n, sd, 0,
+                         fit_lambda, shrink_gamma, &e, err);
     if (rc) break;
     sum.ms_noise += e.ms_noise / n_pts, sum.ms_prior += e.ms_prior / n_pts;
     sum.ms_shrink += e.ms_shrink / n_pts, sum.ms += e.ms / n_pts;
   }
   if (!rc) *out = sum;
-  free(x), free(z), free(sd), free(s);
+  free(x), free(z), free(sd), free(s), free(Ud), free(G);
   return rc;
 }

@@ -251,15 +251,14 @@ static double proxy_agreement(const rows_t *R, int l4, int n_s, int log)
 /* The class the leave-one-out runs over (--class): the report's words. */
 const char *eval_class = "leather";
 
-/* The κ selection's 4L row of (code, n_s) among the mean rows: the S-matrix
- * on every rotation (4L) or the code's 4L K-sweep row. */
+/* The κ selection's 4L row of (code, n_s) among the mean rows: a 4L
+ * candidate (is_candidate: the S-matrix on every rotation, or the code's 4L
+ * K-sweep row). */
 static const row_t *kappa_twin(const rows_t *mean, const char *code, int n_s)
 {
   for (int i = 0; i < mean->n; i++) {
     const row_t *a = &mean->r[i];
-    if (a->n_s == n_s && !strcmp(a->code, code) &&
-        (a->paradigm == P_LOGMUX_K || (a->paradigm == P_LOGMUX && !a->turn[0])))
-      return a;
+    if (a->n_s == n_s && !strcmp(a->code, code) && is_candidate(a, 1)) return a;
   }
   return NULL;
 }
@@ -308,7 +307,7 @@ static void write_design(FILE *f, const rows_t *R, const rows_t *mean)
       for (int j = 0; j < R->n; j++) {
         const row_t *b = &R->r[j];
         if (b->fold == a->fold && b->n_s == a->n_s && !strcmp(b->code, a->code) &&
-            (b->paradigm == P_LOGMUX_K || (b->paradigm == P_LOGMUX && !b->turn[0]))) {
+            is_candidate(b, 1)) {
           n_d++;
           n_win += a->m.log_rmse <= b->m.log_rmse;
           break;
@@ -316,8 +315,7 @@ static void write_design(FILE *f, const rows_t *R, const rows_t *mean)
       }
     }
     if (isfinite(a->expected) && a->expected > 0 &&
-        (a->paradigm == P_DESIGN || a->paradigm == P_LOGMUX_K ||
-         (a->paradigm == P_LOGMUX && !a->turn[0]))) {
+        (a->paradigm == P_DESIGN || is_candidate(a, 1))) {
       const double t = a->m.log_rmse / a->expected;
       q[n_ex++] = t;
       n_in += t <= 1.5 && t >= 1 / 1.5;
